@@ -1,0 +1,182 @@
+"""Result files: atomic writers and the solution folder (``solution.npz`` + ``solution.json``).
+
+Results are data (STYLE principle 3): arrays in ``npz`` (loaded with ``allow_pickle=False``) and a
+JSON document with a schema version, the resolved scenario and library versions. Every writer goes
+through a temporary file in the same folder and :func:`os.replace`, so a failed step never leaves a
+file that claims success.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from starship_mj.errors import ScenarioError, SolutionFolderError
+from starship_mj.scenario import Scenario, scenario_from_dict
+from starship_mj.trajectory import Trajectory
+
+SCHEMA_VERSION = 1
+SOLUTION_JSON = "solution.json"
+SOLUTION_NPZ = "solution.npz"
+# Arrays every solution.npz holds (the Trajectory); costates etc. are optional extras.
+TRAJECTORY_ARRAYS = ("time_s", "state", "control", "segment_sizes")
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of Python and the libraries behind a result."""
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for pkg in ("starship-mj", "numpy", "scipy", "casadi", "mujoco"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; move it into place only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _finite_or_none(obj: Any) -> Any:
+    """JSON has no NaN/inf: write them as null."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_or_none(v) for v in obj]
+    return obj
+
+
+def write_json(path: str | Path, document: Mapping[str, Any]) -> None:
+    """Write a JSON document atomically (NaN/inf become null)."""
+    text = json.dumps(
+        _finite_or_none(json.loads(json.dumps(document, default=_json_default))), indent=2
+    )
+    with atomic_path(path) as tmp:
+        tmp.write_text(text + "\n", encoding="utf-8")
+
+
+def write_npz(path: str | Path, **arrays: np.ndarray) -> None:
+    """Write arrays to an ``npz`` atomically."""
+    with atomic_path(path) as tmp, tmp.open("wb") as fh:
+        np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()})
+
+
+def read_json(path: str | Path) -> dict[str, Any]:
+    """Read a JSON document; a missing or corrupt file is a :class:`SolutionFolderError`."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SolutionFolderError(f"{path}: missing") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SolutionFolderError(f"{path}: not a readable JSON document ({exc})") from None
+    if not isinstance(doc, dict):
+        raise SolutionFolderError(f"{path}: expected a JSON object")
+    return doc
+
+
+@dataclass(frozen=True)
+class SolutionFolder:
+    """A solution read back from disk."""
+
+    path: Path
+    trajectory: Trajectory
+    summary: dict[str, Any]
+    scenario: Scenario
+    arrays: dict[str, np.ndarray]
+
+
+def save_solution(
+    folder: str | Path,
+    trajectory: Trajectory,
+    summary: Mapping[str, Any],
+    extra_arrays: Mapping[str, np.ndarray] | None = None,
+) -> None:
+    """Write ``solution.npz`` then ``solution.json`` (the JSON last: it is the success marker)."""
+    folder = Path(folder)
+    arrays = {name: getattr(trajectory, name) for name in TRAJECTORY_ARRAYS}
+    arrays.update(extra_arrays or {})
+    write_npz(folder / SOLUTION_NPZ, **arrays)
+    doc = {"schema_version": SCHEMA_VERSION, **summary, "versions": library_versions()}
+    write_json(folder / SOLUTION_JSON, doc)
+
+
+def load_solution(folder: str | Path, require_optimal: bool = True) -> SolutionFolder:
+    """Read a solution folder written by ``starship-mj solve``.
+
+    Raises
+    ------
+    SolutionFolderError
+        Missing folder/files, corrupt arrays, or (``require_optimal``) a non-optimal status.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise SolutionFolderError(f"{folder}: no such solution folder")
+    summary = read_json(folder / SOLUTION_JSON)
+    if require_optimal and summary.get("status") != "optimal":
+        raise SolutionFolderError(
+            f"{folder / SOLUTION_JSON}: status is {summary.get('status')!r}, not 'optimal'"
+        )
+    npz_path = folder / SOLUTION_NPZ
+    try:
+        with np.load(npz_path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise SolutionFolderError(f"{npz_path}: missing") from None
+    except Exception as exc:  # zipfile/pickle/ValueError: any unreadable npz
+        raise SolutionFolderError(f"{npz_path}: corrupt ({type(exc).__name__}: {exc})") from None
+    missing = [k for k in TRAJECTORY_ARRAYS if k not in arrays]
+    if missing:
+        raise SolutionFolderError(f"{npz_path}: missing array(s) {', '.join(missing)}")
+    try:
+        trajectory = Trajectory(**{k: arrays[k] for k in TRAJECTORY_ARRAYS})
+    except ValueError as exc:
+        raise SolutionFolderError(f"{npz_path}: {exc}") from None
+    if not all(np.all(np.isfinite(arrays[k])) for k in ("time_s", "state", "control")):
+        raise SolutionFolderError(f"{npz_path}: non-finite trajectory values")
+    if "scenario" not in summary or not isinstance(summary["scenario"], dict):
+        raise SolutionFolderError(f"{folder / SOLUTION_JSON}: no 'scenario' object")
+    try:
+        scenario = scenario_from_dict(summary["scenario"], base_dir=folder)
+    except ScenarioError as exc:
+        raise SolutionFolderError(f"{folder / SOLUTION_JSON}: scenario invalid ({exc})") from None
+    return SolutionFolder(folder, trajectory, summary, scenario, arrays)

@@ -1,0 +1,422 @@
+"""Scenarios: frozen dataclasses loaded from TOML, validated in one place.
+
+Every key is optional and defaults to the seed problem (SPEC section 1). The TOML layout is SPEC
+section 3, plus the project's own tables ``[touchdown]``, ``[dispersions]`` and ``[tracking]``.
+Units are in the key names; angles in the file are degrees, the physics works in radians.
+
+Use :func:`load_scenario` for a file and :func:`default_scenario` for the seed. Variants are made
+with :func:`dataclasses.replace` (or :func:`scenario_from_dict` on a modified :func:`scenario_to_dict`),
+never by mutation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from starship_mj.errors import ScenarioError
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    mass_kg: float = 181000.0
+    pitch_inertia_kg_m2: float = 3.7708e7
+    length_m: float = 50.0
+    diameter_m: float = 9.0
+    cm_to_gimbal_m: float = 20.0
+    max_thrust_n: float = 6.7e6
+    throttle_min: float = 0.15
+    throttle_max: float = 1.0
+    gimbal_max_deg: float = 12.0
+
+
+@dataclass(frozen=True)
+class Environment:
+    gravity_m_s2: float = 9.81
+    air_density_kg_m3: float = 1.225
+
+
+@dataclass(frozen=True)
+class Aero:
+    # "default" or a CSV path; relative paths are resolved against the scenario file's folder.
+    table: str = "default"
+
+
+@dataclass(frozen=True)
+class InitialState:
+    altitude_m: float = 550.0
+    north_m: float = 0.0
+    v_up_m_s: float = -123.0
+    v_north_m_s: float = 0.0
+    pitch_deg: float = -90.0
+    pitch_rate_deg_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class FinalState:
+    # None means "cm_to_gimbal_m": the CM ends l_cm above ground, i.e. the legs on the ground.
+    altitude_m: float | None = None
+    north_m: float = 0.0
+    v_up_m_s: float = 0.0
+    v_north_m_s: float = 0.0
+    pitch_deg: float = 0.0
+    pitch_rate_deg_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Cost:
+    throttle_weight: float = 1.0
+    gimbal_weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class Solver:
+    nodes: int = 100  # total number of collocation points
+    max_iterations: int = 500
+    max_cpu_s: float = 30.0
+    tolerance: float = 1e-8
+
+
+@dataclass(frozen=True)
+class Constraints:
+    ground_clearance: bool = False
+    glide_slope_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class Touchdown:
+    """Criteria that decide ``landed``, measured at the first leg contact (SPEC section 3)."""
+
+    max_v_up_m_s: float = 2.0
+    max_v_north_m_s: float = 1.0
+    max_pitch_deg: float = 5.0
+    max_pitch_rate_deg_s: float = 5.0
+    max_north_miss_m: float = 10.0
+
+
+@dataclass(frozen=True)
+class Dispersions:
+    """1-sigma Gaussian dispersions of the flown vehicle (truncated at 3 sigma)."""
+
+    altitude_m: float = 5.0
+    north_m: float = 5.0
+    v_up_m_s: float = 2.0
+    v_north_m_s: float = 2.0
+    pitch_deg: float = 1.0
+    pitch_rate_deg_s: float = 0.5
+    max_thrust_fraction: float = 0.01
+    mass_fraction: float = 0.02
+    aero_fraction: float = 0.10
+    cm_offset_m: float = 0.5
+
+
+@dataclass(frozen=True)
+class Tracking:
+    control_rate_hz: float = 50.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "seed"
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    environment: Environment = field(default_factory=Environment)
+    aero: Aero = field(default_factory=Aero)
+    initial: InitialState = field(default_factory=InitialState)
+    final: FinalState = field(default_factory=FinalState)
+    cost: Cost = field(default_factory=Cost)
+    solver: Solver = field(default_factory=Solver)
+    constraints: Constraints = field(default_factory=Constraints)
+    touchdown: Touchdown = field(default_factory=Touchdown)
+    dispersions: Dispersions = field(default_factory=Dispersions)
+    tracking: Tracking = field(default_factory=Tracking)
+    # Folder against which a relative aero table path is resolved (not a TOML key).
+    base_dir: str = field(default=".", compare=False)
+
+    @property
+    def final_altitude_m(self) -> float:
+        """Final CM altitude (m): ``[final] altitude_m`` or, by default, ``cm_to_gimbal_m``."""
+        if self.final.altitude_m is None:
+            return self.vehicle.cm_to_gimbal_m
+        return self.final.altitude_m
+
+    def initial_state(self) -> tuple[float, ...]:
+        """Seed-ordered initial state ``(r_up, r_north, v_up, v_north, phi, omega)`` in SI/rad."""
+        return _state_tuple(self.initial, self.initial.altitude_m)
+
+    def final_state(self) -> tuple[float, ...]:
+        """Seed-ordered final state ``(r_up, r_north, v_up, v_north, phi, omega)`` in SI/rad."""
+        return _state_tuple(self.final, self.final_altitude_m)
+
+    def aero_table_path(self) -> Path | None:
+        """Path of the user CSV, or None for the built-in default table."""
+        if self.aero.table == "default":
+            return None
+        path = Path(self.aero.table)
+        return path if path.is_absolute() else Path(self.base_dir) / path
+
+
+def _state_tuple(s: InitialState | FinalState, altitude_m: float) -> tuple[float, ...]:
+    return (
+        altitude_m,
+        s.north_m,
+        s.v_up_m_s,
+        s.v_north_m_s,
+        math.radians(s.pitch_deg),
+        math.radians(s.pitch_rate_deg_s),
+    )
+
+
+# The TOML tables and the dataclass behind each.
+_SECTIONS: dict[str, type] = {
+    "vehicle": Vehicle,
+    "environment": Environment,
+    "aero": Aero,
+    "initial": InitialState,
+    "final": FinalState,
+    "cost": Cost,
+    "solver": Solver,
+    "constraints": Constraints,
+    "touchdown": Touchdown,
+    "dispersions": Dispersions,
+    "tracking": Tracking,
+}
+
+
+def default_scenario() -> Scenario:
+    """The seed problem (SPEC section 1)."""
+    return Scenario()
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load and validate a scenario TOML file; ``None`` gives the built-in seed scenario.
+
+    Raises
+    ------
+    ScenarioError
+        File missing or not TOML, unknown key, wrong type, NaN/inf or impossible value.
+    """
+    if path is None:
+        return default_scenario()
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"scenario file {path}: cannot read ({exc.strerror})") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario file {path}: not valid TOML ({exc})") from None
+    return scenario_from_dict(raw, base_dir=path.parent)
+
+
+def scenario_from_dict(raw: dict[str, Any], base_dir: str | Path = ".") -> Scenario:
+    """Build a validated :class:`Scenario` from a TOML-shaped dict (as :func:`scenario_to_dict`)."""
+    raw = dict(raw)
+    raw.pop("base_dir", None)
+    name = raw.pop("name", "seed")
+    if not isinstance(name, str) or not name.strip():
+        raise ScenarioError("name: must be a non-empty string")
+    if any(c in name for c in "/\\") or name.startswith("."):
+        raise ScenarioError(f"name: {name!r} must not contain path separators or start with '.'")
+    sections: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key not in _SECTIONS:
+            known = ", ".join(["name", *_SECTIONS])
+            raise ScenarioError(f"{key}: unknown key (known top-level keys: {known})")
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{key}: must be a table, got {type(value).__name__}")
+        sections[key] = _build_section(key, _SECTIONS[key], value)
+    scenario = Scenario(name=name, base_dir=str(base_dir), **sections)
+    validate_scenario(scenario)
+    return scenario
+
+
+def _build_section(section: str, cls: type, values: dict[str, Any]) -> Any:
+    hints = typing.get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    for key, value in values.items():
+        full = f"{section}.{key}"
+        if key not in hints:
+            known = ", ".join(f.name for f in dataclasses.fields(cls))
+            raise ScenarioError(f"{full}: unknown key (known in [{section}]: {known})")
+        kwargs[key] = _coerce(full, hints[key], value)
+    return cls(**kwargs)
+
+
+def _coerce(key: str, hint: Any, value: Any) -> Any:
+    allowed = typing.get_args(hint) if isinstance(hint, types.UnionType) else (hint,)
+    # bool is a subclass of int in Python: check it first and strictly.
+    if bool in allowed:
+        if isinstance(value, bool):
+            return value
+        raise ScenarioError(f"{key}: must be true or false, got {value!r}")
+    if isinstance(value, bool):
+        raise ScenarioError(f"{key}: must be a number, got a boolean")
+    if int in allowed:
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        raise ScenarioError(f"{key}: must be an integer, got {value!r}")
+    if float in allowed:
+        if not isinstance(value, int | float):
+            raise ScenarioError(f"{key}: must be a number, got {type(value).__name__} {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ScenarioError(f"{key}: must be finite, got {value}")
+        return value
+    if str in allowed:
+        if isinstance(value, str):
+            return value
+        raise ScenarioError(f"{key}: must be a string, got {type(value).__name__}")
+    raise AssertionError(f"unsupported type hint {hint} for {key}")  # a bug, not user input
+
+
+def validate_scenario(s: Scenario) -> None:
+    """Check physical consistency; raise :class:`ScenarioError` naming the first bad key."""
+    v, e = s.vehicle, s.environment
+
+    def require(ok: bool, key: str, why: str) -> None:
+        if not ok:
+            raise ScenarioError(f"{key}: {why}")
+
+    # Non-finite values can only come from direct construction; TOML loading rejects them earlier.
+    for section in _SECTIONS:
+        obj = getattr(s, section)
+        for f in dataclasses.fields(obj):
+            val = getattr(obj, f.name)
+            if isinstance(val, float) and not math.isfinite(val):
+                raise ScenarioError(f"{section}.{f.name}: must be finite, got {val}")
+
+    require(v.mass_kg > 0, "vehicle.mass_kg", f"must be > 0, got {v.mass_kg}")
+    require(
+        v.pitch_inertia_kg_m2 > 0,
+        "vehicle.pitch_inertia_kg_m2",
+        f"must be > 0, got {v.pitch_inertia_kg_m2}",
+    )
+    require(v.length_m > 0, "vehicle.length_m", f"must be > 0, got {v.length_m}")
+    require(v.diameter_m > 0, "vehicle.diameter_m", f"must be > 0, got {v.diameter_m}")
+    require(
+        v.diameter_m < v.length_m,
+        "vehicle.diameter_m",
+        f"must be smaller than length_m ({v.length_m}), got {v.diameter_m}",
+    )
+    require(
+        0 < v.cm_to_gimbal_m < v.length_m,
+        "vehicle.cm_to_gimbal_m",
+        f"must be in (0, length_m={v.length_m}), got {v.cm_to_gimbal_m}",
+    )
+    require(v.max_thrust_n > 0, "vehicle.max_thrust_n", f"must be > 0, got {v.max_thrust_n}")
+    require(
+        0 <= v.throttle_min <= 1, "vehicle.throttle_min", f"must be in [0, 1], got {v.throttle_min}"
+    )
+    require(
+        0 < v.throttle_max <= 1, "vehicle.throttle_max", f"must be in (0, 1], got {v.throttle_max}"
+    )
+    require(
+        v.throttle_min < v.throttle_max,
+        "vehicle.throttle_min",
+        f"must be < throttle_max ({v.throttle_max}), got {v.throttle_min}",
+    )
+    require(
+        0 < v.gimbal_max_deg < 90,
+        "vehicle.gimbal_max_deg",
+        f"must be in (0, 90) deg, got {v.gimbal_max_deg}",
+    )
+    require(e.gravity_m_s2 > 0, "environment.gravity_m_s2", f"must be > 0, got {e.gravity_m_s2}")
+    require(
+        e.air_density_kg_m3 >= 0,
+        "environment.air_density_kg_m3",
+        f"must be >= 0, got {e.air_density_kg_m3}",
+    )
+    require(bool(s.aero.table.strip()), "aero.table", "must be 'default' or a CSV path")
+    require(
+        s.initial.altitude_m > s.final_altitude_m,
+        "initial.altitude_m",
+        f"must be above the final altitude ({s.final_altitude_m} m), got {s.initial.altitude_m}",
+    )
+    require(
+        s.final_altitude_m > 0,
+        "final.altitude_m",
+        f"must be > 0 (the CM above ground), got {s.final_altitude_m}",
+    )
+    for key in ("pitch_deg",):
+        for section in ("initial", "final"):
+            val = getattr(getattr(s, section), key)
+            require(abs(val) <= 180, f"{section}.{key}", f"must be in [-180, 180], got {val}")
+    require(
+        s.cost.throttle_weight >= 0 and s.cost.gimbal_weight >= 0,
+        "cost.throttle_weight" if s.cost.throttle_weight < 0 else "cost.gimbal_weight",
+        "must be >= 0",
+    )
+    require(
+        s.cost.throttle_weight + s.cost.gimbal_weight > 0,
+        "cost.throttle_weight",
+        "throttle_weight and gimbal_weight cannot both be 0",
+    )
+    require(s.solver.nodes >= 4, "solver.nodes", f"must be >= 4, got {s.solver.nodes}")
+    require(s.solver.nodes <= 20000, "solver.nodes", f"must be <= 20000, got {s.solver.nodes}")
+    require(
+        s.solver.max_iterations >= 1,
+        "solver.max_iterations",
+        f"must be >= 1, got {s.solver.max_iterations}",
+    )
+    require(s.solver.max_cpu_s > 0, "solver.max_cpu_s", f"must be > 0, got {s.solver.max_cpu_s}")
+    require(
+        0 < s.solver.tolerance < 1, "solver.tolerance", f"must be in (0, 1), got {s.solver.tolerance}"
+    )
+    require(
+        0 <= s.constraints.glide_slope_deg < 90,
+        "constraints.glide_slope_deg",
+        f"must be in [0, 90), got {s.constraints.glide_slope_deg}",
+    )
+    for f in dataclasses.fields(s.touchdown):
+        val = getattr(s.touchdown, f.name)
+        require(val > 0, f"touchdown.{f.name}", f"must be > 0, got {val}")
+    for f in dataclasses.fields(s.dispersions):
+        val = getattr(s.dispersions, f.name)
+        require(val >= 0, f"dispersions.{f.name}", f"must be >= 0 (a 1-sigma value), got {val}")
+    for key in ("max_thrust_fraction", "mass_fraction", "aero_fraction"):
+        val = getattr(s.dispersions, key)
+        # 3-sigma truncation must keep the scale factor positive.
+        require(val < 1 / 3, f"dispersions.{key}", f"must be < 1/3 (3 sigma below 100%), got {val}")
+    require(
+        s.tracking.control_rate_hz > 0,
+        "tracking.control_rate_hz",
+        f"must be > 0, got {s.tracking.control_rate_hz}",
+    )
+
+
+def scenario_to_dict(s: Scenario) -> dict[str, Any]:
+    """The resolved scenario as a TOML/JSON-shaped dict (every value, final altitude resolved)."""
+    out: dict[str, Any] = {"name": s.name}
+    for section in _SECTIONS:
+        out[section] = dataclasses.asdict(getattr(s, section))
+    out["final"]["altitude_m"] = s.final_altitude_m
+    table_path = s.aero_table_path()
+    out["aero"]["table"] = "default" if table_path is None else str(table_path.resolve())
+    return out
+
+
+def scenario_to_toml(s: Scenario) -> str:
+    """Serialise the resolved scenario back to TOML text (loads to an equal scenario)."""
+    d = scenario_to_dict(s)
+    lines = [f"name = {_toml_value(d.pop('name'))}"]
+    for section, values in d.items():
+        lines.append(f"\n[{section}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in values.items())
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return repr(v)

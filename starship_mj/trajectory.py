@@ -1,0 +1,168 @@
+"""A solved trajectory and the interpolant its transcription defines.
+
+The optimizer (``optimize/``) uses Legendre-Gauss-Radau (LGR) collocation in segments. Inside segment
+j, over ``[t_j, t_{j+1}]`` with ``d_j`` collocation points (the segment start and ``d_j - 1`` interior LGR
+points; the segment end is the next segment's start):
+
+* the state is the degree-``d_j`` polynomial through the ``d_j`` collocation points and the segment end;
+* the control is the degree-``d_j - 1`` polynomial through the ``d_j`` collocation points (there is no
+  control variable at the segment end; the polynomial is evaluated up to it).
+
+States are therefore continuous; controls may jump at segment boundaries, which is where
+re-propagation must break its integration (:attr:`Trajectory.segment_bounds_s`).
+
+This module sits below every engine: the optimizer builds a :class:`Trajectory`, the ``solve_ivp``
+verification and the MuJoCo replay consume one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+
+def lgr_points(n: int) -> np.ndarray:
+    """The ``n`` Legendre-Gauss-Radau points on ``[-1, 1)`` (including -1), ascending; shape (n,).
+
+    Roots of ``P_{n-1}(tau) + P_n(tau)``.
+    """
+    if n < 1:
+        raise ValueError("need at least one LGR point")
+    if n == 1:
+        return np.array([-1.0])
+    coeffs = np.zeros(n + 1)
+    coeffs[n - 1] = 1.0
+    coeffs[n] = 1.0
+    roots = np.polynomial.legendre.legroots(coeffs)
+    roots = np.sort(roots.real)
+    roots[0] = -1.0
+    return roots
+
+
+def barycentric_weights(nodes: np.ndarray) -> np.ndarray:
+    """Barycentric Lagrange weights of distinct nodes; shape (n,)."""
+    diff = nodes[:, None] - nodes[None, :]
+    np.fill_diagonal(diff, 1.0)
+    return 1.0 / np.prod(diff, axis=1)
+
+
+def lagrange_matrix(nodes: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Matrix L (len(at), len(nodes)) with ``L @ values`` = the interpolating polynomial at ``at``."""
+    w = barycentric_weights(nodes)
+    diff = at[:, None] - nodes[None, :]
+    exact = diff == 0.0
+    diff[exact] = 1.0
+    terms = w[None, :] / diff
+    mat = terms / terms.sum(axis=1, keepdims=True)
+    rows = exact.any(axis=1)
+    mat[rows] = exact[rows].astype(float)
+    return mat
+
+
+def differentiation_matrix(nodes: np.ndarray) -> np.ndarray:
+    """D (n, n) with ``(D @ values)[i]`` = derivative of the interpolant at ``nodes[i]``."""
+    w = barycentric_weights(nodes)
+    diff = nodes[:, None] - nodes[None, :]
+    np.fill_diagonal(diff, 1.0)
+    mat = (w[None, :] / w[:, None]) / diff
+    np.fill_diagonal(mat, 0.0)
+    np.fill_diagonal(mat, -mat.sum(axis=1))
+    return mat
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """States and controls on an LGR-segment grid, with the transcription's interpolant.
+
+    Attributes
+    ----------
+    time_s : ndarray, shape (N + 1,)
+        The N collocation times followed by the final time.
+    state : ndarray, shape (N + 1, 6)
+        States at ``time_s`` (seed order, SI units, radians).
+    control : ndarray, shape (N, 2)
+        ``(throttle, gimbal_rad)`` at the N collocation points.
+    segment_sizes : ndarray of int, shape (n_segments,)
+        Collocation points per segment; sums to N.
+    """
+
+    time_s: np.ndarray
+    state: np.ndarray
+    control: np.ndarray
+    segment_sizes: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = int(np.sum(self.segment_sizes))
+        if self.control.shape != (n, 2) or self.state.shape != (n + 1, 6):
+            raise ValueError(
+                f"inconsistent trajectory: {n} collocation points, state {self.state.shape}, "
+                f"control {self.control.shape}"
+            )
+        if self.time_s.shape != (n + 1,) or np.any(np.diff(self.time_s) <= 0):
+            raise ValueError("time_s must have N + 1 strictly increasing entries")
+
+    @property
+    def t_final_s(self) -> float:
+        return float(self.time_s[-1])
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of collocation points N."""
+        return int(self.control.shape[0])
+
+    @cached_property
+    def _segment_starts(self) -> np.ndarray:
+        return np.concatenate([[0], np.cumsum(self.segment_sizes)]).astype(int)
+
+    @property
+    def segment_bounds_s(self) -> np.ndarray:
+        """Segment boundary times, shape (n_segments + 1,): where controls may be discontinuous."""
+        return self.time_s[self._segment_starts]
+
+    @property
+    def collocation_time_s(self) -> np.ndarray:
+        """Times of the N collocation points, shape (N,)."""
+        return self.time_s[:-1]
+
+    def _segment_index(self, t: np.ndarray) -> np.ndarray:
+        bounds = self.segment_bounds_s
+        idx = np.searchsorted(bounds, t, side="right") - 1
+        return np.clip(idx, 0, len(self.segment_sizes) - 1)
+
+    def _evaluate(self, t: np.ndarray, values: np.ndarray, include_end: bool) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        scalar = t.ndim == 0
+        t = np.atleast_1d(t)
+        out = np.empty((t.size, values.shape[1]))
+        seg = self._segment_index(t)
+        starts = self._segment_starts
+        for j in np.unique(seg):
+            sel = seg == j
+            hi = starts[j + 1] + (1 if include_end else 0)
+            nodes = self.time_s[starts[j] : hi]
+            out[sel] = lagrange_matrix(nodes, t[sel]) @ values[starts[j] : hi]
+        return out[0] if scalar else out
+
+    def state_at(self, t: float | np.ndarray) -> np.ndarray:
+        """State polynomial at times t (s); shape (6,) for a scalar, else (len(t), 6).
+
+        Times outside ``[0, t_f]`` extrapolate the first/last segment's polynomial.
+        """
+        return self._evaluate(np.asarray(t), self.state, include_end=True)
+
+    def control_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Control polynomial at times t (s); shape (2,) for a scalar, else (len(t), 2).
+
+        At a segment boundary the value of the segment that starts there is returned.
+        """
+        return self._evaluate(np.asarray(t), self.control, include_end=False)
+
+    def control_at_segment(self, t: np.ndarray, segment: int) -> np.ndarray:
+        """Control polynomial of one segment at times t (for integrating inside that segment)."""
+        starts = self._segment_starts
+        nodes = self.time_s[starts[segment] : starts[segment + 1]]
+        return lagrange_matrix(nodes, np.atleast_1d(np.asarray(t, float))) @ self.control[
+            starts[segment] : starts[segment + 1]
+        ]
