@@ -1,0 +1,184 @@
+"""Independent verification: re-propagate a solution's controls with ``scipy.integrate.solve_ivp``.
+
+The collocated states are a claim; this module checks it by integrating the ONE physics
+(:func:`starship_mj.physics.rhs`) from the solution's initial state with DOP853 at tight tolerances,
+the controls interpolated one of three ways:
+
+``consistent``
+    The transcription's own control polynomials (:class:`~starship_mj.trajectory.Trajectory`),
+    integrated segment by segment because controls may jump at segment boundaries.
+``linear``
+    Piecewise linear through the collocation-point controls (the seed's ODE45 choice); integration
+    breaks at every collocation time, where the interpolant has kinks.
+``zoh``
+    Zero-order hold of each collocation-point control until the next collocation time.
+
+After the last collocation time both ``linear`` and ``zoh`` hold the last control.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from starship_mj.compare import compare_timeseries
+from starship_mj.physics import STATE_NAMES, VehicleParams, rhs
+from starship_mj.trajectory import Trajectory
+
+INTERPOLATIONS = ("consistent", "linear", "zoh")
+# DOP853 tolerances: relative 1e-11 keeps the integration error (~1e-8 m on 550 m) four orders
+# below the 1 mm target, so what verify measures is the transcription, not the integrator.
+RTOL = 1e-11
+ATOL = np.array([1e-9, 1e-9, 1e-10, 1e-10, 1e-12, 1e-12])
+# Default pass/fail limits of `starship-mj verify` (collocation at 100 nodes does ~1e-4 m).
+DEFAULT_POSITION_TOLERANCE_M = 1e-2
+DEFAULT_PITCH_TOLERANCE_DEG = 1e-2
+
+
+@dataclass(frozen=True)
+class Propagation:
+    """A piecewise dense ``solve_ivp`` solution.
+
+    Attributes
+    ----------
+    interpolation : str
+    breaks_s : ndarray, shape (n_pieces + 1,)
+        Piece boundaries; each piece is one ``solve_ivp`` call.
+    n_rhs_evaluations : int
+    """
+
+    interpolation: str
+    breaks_s: np.ndarray
+    pieces: tuple[Any, ...]
+    n_rhs_evaluations: int
+
+    def __call__(self, t: float | np.ndarray) -> np.ndarray:
+        """States at times t (s) inside ``[breaks_s[0], breaks_s[-1]]``: shape (6,) or (n, 6)."""
+        t = np.asarray(t, dtype=float)
+        scalar = t.ndim == 0
+        tt = np.atleast_1d(t)
+        idx = np.clip(np.searchsorted(self.breaks_s, tt, side="right") - 1, 0, len(self.pieces) - 1)
+        out = np.empty((tt.size, 6))
+        for j in np.unique(idx):
+            sel = idx == j
+            out[sel] = self.pieces[j](tt[sel]).T
+        return out[0] if scalar else out
+
+
+def _control_function(
+    trajectory: Trajectory, interpolation: str, piece: int, piece_bounds: np.ndarray
+) -> Any:
+    tc = trajectory.collocation_time_s
+    uc = trajectory.control
+    if interpolation == "consistent":
+        return lambda t: trajectory.control_at_segment(np.array([t]), piece)[0]
+    if interpolation == "linear":
+        return lambda t: np.array([np.interp(t, tc, uc[:, 0]), np.interp(t, tc, uc[:, 1])])
+    if interpolation == "zoh":
+        # On piece k the held value is that of collocation point k (piece bounds are the nodes).
+        k = min(piece, len(uc) - 1)
+        held = uc[k].copy()
+        return lambda t: held
+    raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
+
+
+def propagate(
+    trajectory: Trajectory,
+    params: VehicleParams,
+    x0: Sequence[float] | None = None,
+    interpolation: str = "consistent",
+    t_end: float | None = None,
+    rtol: float = RTOL,
+    atol: np.ndarray | float = ATOL,
+) -> Propagation:
+    """Integrate the physics under the trajectory's controls from ``x0`` (default: its first state).
+
+    Raises
+    ------
+    RuntimeError
+        If ``solve_ivp`` fails on any piece (never silently).
+    """
+    if interpolation not in INTERPOLATIONS:
+        raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
+    t_end = trajectory.t_final_s if t_end is None else float(t_end)
+    if interpolation == "consistent":
+        breaks = trajectory.segment_bounds_s.copy()
+    else:
+        breaks = np.append(trajectory.collocation_time_s, trajectory.t_final_s)
+    breaks = breaks[breaks < t_end]
+    breaks = np.append(breaks, t_end)
+    x = np.array(trajectory.state[0] if x0 is None else x0, dtype=float)
+    pieces = []
+    n_eval = 0
+    for j in range(len(breaks) - 1):
+        control = _control_function(trajectory, interpolation, j, breaks)
+
+        def f(t: float, y: np.ndarray, control: Any = control) -> tuple[float, ...]:
+            return rhs(y, control(t), params)
+
+        sol = solve_ivp(
+            f, (breaks[j], breaks[j + 1]), x, method="DOP853", rtol=rtol, atol=atol,
+            dense_output=True,
+        )  # fmt: skip
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp failed on piece {j} ({interpolation}): {sol.message}")
+        n_eval += sol.nfev
+        pieces.append(sol.sol)
+        x = sol.y[:, -1]
+    return Propagation(interpolation, breaks, tuple(pieces), n_eval)
+
+
+def state_errors(trajectory: Trajectory, propagation: Propagation) -> dict[str, Any]:
+    """Errors of the propagated states against the collocated ones, at the nodes.
+
+    Returns the ``verify.json`` figures for one interpolation: ``final_state_error`` (keyed by
+    state name, propagated minus collocated, SI/rad), ``max_position_error_m``,
+    ``max_velocity_error_m_s``, ``max_pitch_error_deg`` (maxima over every node).
+    """
+    cmp = compare_timeseries(
+        (trajectory.time_s, trajectory.state), propagation, names=STATE_NAMES
+    )
+    final = propagation(trajectory.t_final_s) - trajectory.state[-1]
+    d = cmp.difference
+    return {
+        "interpolation": propagation.interpolation,
+        "final_state_error": {n: float(final[i]) for i, n in enumerate(STATE_NAMES)},
+        "final_position_error_m": float(math.hypot(final[0], final[1])),
+        "final_pitch_error_deg": float(abs(math.degrees(final[4]))),
+        "max_position_error_m": float(np.max(np.hypot(d[:, 0], d[:, 1]))),
+        "max_velocity_error_m_s": float(np.max(np.hypot(d[:, 2], d[:, 3]))),
+        "max_pitch_error_deg": float(np.degrees(np.max(np.abs(d[:, 4])))),
+        "rhs_evaluations": propagation.n_rhs_evaluations,
+    }
+
+
+def verify_solution(
+    trajectory: Trajectory,
+    params: VehicleParams,
+    interpolations: Sequence[str] = INTERPOLATIONS,
+) -> tuple[dict[str, Any], dict[str, Propagation]]:
+    """Propagate under each requested interpolation; the first one is the primary.
+
+    Returns
+    -------
+    document : dict
+        ``verify.json`` content: the primary interpolation's figures at the top level (SPEC keys)
+        and every interpolation's under ``by_interpolation``.
+    propagations : dict
+        The :class:`Propagation` of each interpolation, for plots.
+    """
+    if not interpolations:
+        raise ValueError("at least one interpolation is needed")
+    propagations = {}
+    by_interp = {}
+    for name in interpolations:
+        propagations[name] = propagate(trajectory, params, interpolation=name)
+        by_interp[name] = state_errors(trajectory, propagations[name])
+    primary = by_interp[interpolations[0]]
+    document = {**primary, "by_interpolation": by_interp, "nodes": trajectory.n_nodes}
+    return document, propagations

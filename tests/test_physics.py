@@ -1,0 +1,130 @@
+"""The one physics definition: symbolic == numeric, derivatives, and physical sanity."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from starship_mj import physics as ph
+
+# Symbolic (CasADi SX) and numeric (Python floats) run the same operations: agreement is to
+# round-off, scaled by the largest term (|v_up| ~ 123 m/s, accelerations ~ 40 m/s^2).
+SYMBOLIC_NUMERIC_TOL = 1e-12
+# Central differences with h = 1e-6 (relative) have truncation + round-off error ~ 1e-7 relative.
+JACOBIAN_FD_RTOL = 1e-6
+
+
+def random_states(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = np.column_stack([
+        rng.uniform(0, 600, n), rng.uniform(-100, 100, n), rng.uniform(-130, 30, n),
+        rng.uniform(-40, 40, n), rng.uniform(-math.pi, math.pi, n), rng.uniform(-1, 1, n),
+    ])  # fmt: skip
+    u = np.column_stack([rng.uniform(0.15, 1.0, n), rng.uniform(-0.2094, 0.2094, n)])
+    return x, u
+
+
+def test_symbolic_and_numeric_agree(seed_params):
+    f = ph.casadi_rhs_function(seed_params)
+    x, u = random_states(200)
+    for xi, ui in zip(x, u, strict=True):
+        numeric = np.array(ph.rhs(tuple(xi), tuple(ui), seed_params))
+        symbolic = np.array(f(xi, ui)).ravel()
+        scale = max(1.0, float(np.max(np.abs(numeric))))
+        assert np.max(np.abs(numeric - symbolic)) <= SYMBOLIC_NUMERIC_TOL * scale
+
+
+def test_vectorised_numpy_matches_scalar(seed_params):
+    x, u = random_states(50, seed=1)
+    batch = ph.rhs_array(x, u, seed_params)
+    for i in range(len(x)):
+        np.testing.assert_allclose(batch[i], ph.rhs(tuple(x[i]), tuple(u[i]), seed_params),
+                                   rtol=0, atol=1e-12)  # fmt: skip
+
+
+def test_casadi_jacobian_matches_finite_differences(seed_params):
+    xs, us = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
+    f = ph.casadi_rhs_function(seed_params)
+    jac = ca.Function("rhs_jacobian", [xs, us], [ca.jacobian(f(xs, us), ca.vertcat(xs, us))])
+    x, u = random_states(30, seed=2)
+    for xi, ui in zip(x, u, strict=True):
+        z = np.concatenate([xi, ui])
+        analytic = np.array(jac(xi, ui))
+        fd = np.empty_like(analytic)
+        for j in range(8):
+            h = 1e-6 * max(1.0, abs(z[j]))
+            zp, zm = z.copy(), z.copy()
+            zp[j] += h
+            zm[j] -= h
+            fd[:, j] = (np.array(ph.rhs(zp[:6], zp[6:], seed_params))
+                        - np.array(ph.rhs(zm[:6], zm[6:], seed_params))) / (2 * h)  # fmt: skip
+        scale = np.maximum(1.0, np.abs(analytic))
+        assert np.max(np.abs(analytic - fd) / scale) < JACOBIAN_FD_RTOL
+
+
+def test_hover_gives_zero_acceleration(seed_params):
+    p = seed_params
+    throttle = p.mass_kg * p.gravity_m_s2 / p.max_thrust_n
+    xdot = ph.rhs((100.0, 0.0, 0.0, 0.0, 0.0, 0.0), (throttle, 0.0), p)
+    np.testing.assert_allclose(xdot, 0.0, atol=1e-12)
+
+
+def test_free_fall_without_air_is_g(seed_params):
+    p = dataclasses.replace(seed_params, air_density_kg_m3=0.0)
+    xdot = ph.rhs((300.0, 5.0, -50.0, 3.0, -1.0, 0.2), (0.0, 0.1), p)
+    np.testing.assert_allclose(xdot, (-50.0, 3.0, -p.gravity_m_s2, 0.0, 0.2, 0.0), atol=1e-12)
+
+
+def test_thrust_direction_and_torque_sign(seed_params):
+    p = dataclasses.replace(seed_params, air_density_kg_m3=0.0)
+    phi, delta, thr = -0.3, 0.1, 0.6
+    f_up, f_north, moment = ph.wrench((100.0, 0, 0, 0, phi, 0), (thr, delta), p)
+    thrust = thr * p.max_thrust_n
+    assert f_up == pytest.approx(thrust * math.cos(phi + delta))
+    assert f_north == pytest.approx(thrust * math.sin(phi + delta))
+    # SPEC: M_tvc = -l_cm F sin(delta): a positive gimbal pitches the nose toward negative phi.
+    assert moment == pytest.approx(-p.cm_to_gimbal_m * thrust * math.sin(delta))
+    assert moment < 0
+
+
+def test_aero_force_never_adds_energy(seed_params):
+    x, _ = random_states(500, seed=3)
+    for xi in x:
+        f_up, f_north, _ = ph.wrench(tuple(xi), (0.0, 0.0), seed_params)
+        assert f_up * xi[2] + f_north * xi[3] <= 1e-9
+
+
+def test_pitch_moment_restores_tail_first_descent(seed_params):
+    # Upright, falling: alpha = 180 deg. Pitch the nose slightly north (phi > 0): alpha < 180,
+    # the moment must push phi back down, and vice versa.
+    for phi, sign in ((0.05, -1), (-0.05, +1)):
+        _, _, moment = ph.wrench((300.0, 0, -60.0, 0, phi, 0), (0.0, 0.0), seed_params)
+        assert np.sign(moment) == sign
+
+
+def test_belly_flop_moment_pitches_the_vehicle_upright(seed_params):
+    _, _, moment = ph.wrench((550.0, 0, -123.0, 0, -math.pi / 2, 0), (0.0, 0.0), seed_params)
+    assert moment > 0  # phi grows from -90 deg toward 0
+
+
+def test_values_and_derivatives_finite_at_zero_airspeed(seed_params):
+    xs, us = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
+    f = ph.casadi_rhs_function(seed_params)
+    out = f(xs, us)
+    z = ca.vertcat(xs, us)
+    g = ca.Function("g", [xs, us], [out, ca.jacobian(out, z), ca.hessian(ca.sum1(out), z)[0]])
+    for x in ((20.0, 0, 0, 0, 0, 0), (20.0, 0, 0, 0, -1.5, 0.3)):
+        for value in g(x, (0.5, 0.05)):
+            assert np.all(np.isfinite(np.array(value)))
+    assert np.all(np.isfinite(ph.rhs((20.0, 0, 0, 0, 0, 0), (0.5, 0.0), seed_params)))
+
+
+def test_scaled_aero_scales_each_column(seed_params):
+    x = (300.0, 0, -80.0, 10.0, -1.0, 0.0)
+    base = np.array(ph.wrench(x, (0.0, 0.0), seed_params))
+    doubled = dataclasses.replace(seed_params, aero=seed_params.aero.scaled(2.0, 2.0, 2.0))
+    np.testing.assert_allclose(np.array(ph.wrench(x, (0.0, 0.0), doubled)), 2 * base, rtol=1e-12)

@@ -1,0 +1,81 @@
+"""The LGR-segment interpolant and the trajectory comparison utility, on analytic functions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from starship_mj.compare import assert_timeseries_near_equal, compare_timeseries
+from starship_mj.trajectory import (
+    Trajectory,
+    differentiation_matrix,
+    lagrange_matrix,
+    lgr_points,
+)
+
+
+def test_lgr_points_are_radau_roots():
+    pts = lgr_points(4)
+    assert pts[0] == -1.0 and np.all(np.diff(pts) > 0) and pts[-1] < 1.0
+    # Radau quadrature with n points integrates polynomials of degree 2n - 2 exactly.
+    np.testing.assert_allclose(lgr_points(3), [-1.0, (1 - np.sqrt(6)) / 5, (1 + np.sqrt(6)) / 5])
+
+
+def test_lagrange_and_differentiation_are_exact_for_polynomials():
+    nodes = np.append(lgr_points(5), 1.0)
+    poly = np.polynomial.Polynomial([0.3, -1.0, 2.0, 0.5, -0.7, 0.1])  # degree 5
+    at = np.linspace(-1, 1, 17)
+    np.testing.assert_allclose(lagrange_matrix(nodes, at) @ poly(nodes), poly(at), atol=1e-12)
+    np.testing.assert_allclose(
+        differentiation_matrix(nodes) @ poly(nodes), poly.deriv()(nodes), atol=1e-11
+    )
+
+
+def make_trajectory(fx, fu, sizes=(4, 4, 3), t_f=3.0) -> Trajectory:
+    bounds = np.linspace(0, t_f, len(sizes) + 1)
+    times = []
+    for j, d in enumerate(sizes):
+        tau = lgr_points(d)
+        times.append(bounds[j] + (tau + 1) / 2 * (bounds[j + 1] - bounds[j]))
+    tc = np.concatenate(times)
+    t = np.append(tc, t_f)
+    return Trajectory(t, fx(t), fu(tc), np.array(sizes))
+
+
+def test_trajectory_reproduces_polynomials_of_its_degree():
+    fx = lambda t: np.column_stack([t**k for k in range(6)]) * 0 + np.column_stack(  # noqa: E731
+        [t**3, 1 + t, t**2, np.ones_like(t), -t, t**3 - t])
+    fu = lambda t: np.column_stack([0.2 + 0.1 * t**2, -0.05 * t])  # noqa: E731
+    traj = make_trajectory(fx, fu)
+    tt = np.linspace(0, 3, 40)
+    np.testing.assert_allclose(traj.state_at(tt), fx(tt), atol=1e-11)
+    np.testing.assert_allclose(traj.control_at(tt), fu(tt), atol=1e-12)
+    assert traj.state_at(1.5).shape == (6,) and traj.control_at(1.5).shape == (2,)
+    assert traj.segment_bounds_s.tolist() == [0.0, 1.0, 2.0, 3.0]
+
+
+def test_inconsistent_trajectory_is_rejected():
+    with pytest.raises(ValueError, match="inconsistent"):
+        Trajectory(np.arange(5.0), np.zeros((5, 6)), np.zeros((3, 2)), np.array([4]))
+
+
+def test_compare_finds_known_differences_on_different_grids():
+    ta = np.linspace(0, 2, 101)
+    tb = np.linspace(0, 2.5, 37)
+    a = np.column_stack([np.sin(ta), np.cos(ta) + 1e-3])
+    b = np.column_stack([np.sin(tb), np.cos(tb)])
+    cmp = compare_timeseries((ta, a), (tb, b), names=("s", "c"), abs_tol=[1e-5, 2e-3])
+    assert cmp.ok
+    assert cmp.max_abs["s"] < 1e-5  # cubic spline of sin on h = 0.07: error ~ h^4/384
+    assert cmp.max_abs["c"] == pytest.approx(1e-3, rel=1e-2)
+    assert cmp.time_s[-1] == 2.0  # overlap only
+    with pytest.raises(AssertionError, match="c worst"):
+        assert_timeseries_near_equal((ta, a), (tb, b), names=("s", "c"), abs_tol=1e-4)
+
+
+def test_compare_relative_tolerance_and_callables():
+    t = np.linspace(1, 2, 50)
+    exact = lambda tt: np.column_stack([100 * tt])  # noqa: E731
+    cmp = compare_timeseries((t, 100 * t * (1 + 1e-6)), exact, names=("x",), rel_tol=2e-6)
+    assert cmp.ok and cmp.max_rel["x"] == pytest.approx(1e-6, rel=1e-3)
+    assert not compare_timeseries((t, 100 * t * 1.01), exact, names=("x",), rel_tol=1e-3).ok
