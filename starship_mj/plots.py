@@ -62,3 +62,28 @@ def plot_verification(
         ax.set_xlabel("time [s]")
     fig.suptitle("V&V: collocated states vs solve_ivp (DOP853) re-propagation")
     return save_figure(fig, path)
+
+
+def plot_aero_table(model: Any, path: str | Path, table: np.ndarray | None = None) -> Path:
+    """The three coefficients against angle of attack (like the seed's Figure 3).
+
+    ``table`` (n, 4), if given, is drawn as markers over the smooth series the physics uses.
+    """
+    alpha = np.linspace(0.0, 360.0, 721)
+    coeffs = model.coefficients_deg(alpha)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, (name, color) in enumerate((("C_x", "C0"), ("C_z", "C1"), ("C_M", "C2"))):
+        ax.plot(alpha, coeffs[i], color=color, label=f"{name} (series used by the physics)")
+        if table is not None:
+            ax.plot(table[:, 0], table[:, i + 1], ".", color=color, ms=4)
+    for a, text in ((180.0, "tail-first\n(landing)"), (270.0, "belly-flop\n(start)")):
+        ax.axvline(a, color="0.6", lw=0.8, ls="--")
+        ax.text(a + 3, ax.get_ylim()[1] * 0.8, text, fontsize=8, color="0.3")
+    ax.set_xlim(0, 360)
+    ax.set_xticks(np.arange(0, 361, 45))
+    ax.set_xlabel("angle of attack alpha [deg]")
+    ax.set_ylabel("coefficient [-]")
+    ax.set_title(f"Aerodynamic table ({model.source}); dots: CSV rows")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    return save_figure(fig, path)
