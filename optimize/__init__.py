@@ -1,0 +1,10 @@
+"""The optimizer: LGR-segment direct collocation of the landing problem, solved by IPOPT.
+
+Public API: :func:`solve` (scenario -> :class:`Solution`), :func:`audit` (Pontryagin checks of a
+solution) and :func:`optimize.plots.write_plots`. See ``docs/optimize.md``.
+"""
+
+from optimize.solution import Solution
+from optimize.solve import solve
+
+__all__ = ["Solution", "solve"]

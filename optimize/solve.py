@@ -1,0 +1,356 @@
+"""``solve(scenario) -> Solution``: bounds, initial guess, IPOPT call, costates from multipliers."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from optimize.solution import Solution
+from optimize.transcription import (
+    DEFAULT_DEGREE,
+    T_FINAL_MAX_S,
+    T_FINAL_MIN_S,
+    BuiltNLP,
+    Mesh,
+    build_nlp,
+    make_mesh,
+    scaling_for,
+)
+from starship_mj.errors import SolveError
+from starship_mj.physics import VehicleParams, params_from_scenario, rhs_array
+from starship_mj.scenario import Scenario
+from starship_mj.trajectory import Trajectory
+
+# IPOPT settings common to every solve; tolerance and limits come from [solver].
+BASE_IPOPT_OPTIONS: dict[str, Any] = {
+    "linear_solver": "mumps",
+    "sb": "yes",
+    "print_timing_statistics": "no",
+    "mu_strategy": "adaptive",
+}
+# Warm start from a neighbouring solution: start close to the boundary with its multipliers.
+WARM_IPOPT_OPTIONS: dict[str, Any] = {
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-6,
+    "warm_start_slack_bound_push": 1e-6,
+    "warm_start_mult_bound_push": 1e-6,
+    "mu_init": 1e-4,
+}
+# If the first guess fails, retry with the guessed final time scaled by these factors.
+RETRY_TIME_FACTORS = (1.6, 0.7)
+# IPOPT statuses after which another initial guess cannot help (limits, user errors).
+NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
+
+
+def ipopt_options(scenario: Scenario, verbose: bool = False, warm: bool = False) -> dict[str, Any]:
+    """IPOPT options for a scenario (``[solver]`` tolerance, iteration and CPU limits)."""
+    s = scenario.solver
+    opts = dict(BASE_IPOPT_OPTIONS)
+    opts.update(
+        tol=float(s.tolerance),
+        max_iter=int(s.max_iterations),
+        max_cpu_time=float(s.max_cpu_s),
+        print_level=5 if verbose else 0,
+    )
+    if warm:
+        opts.update(WARM_IPOPT_OPTIONS)
+    return opts
+
+
+def time_guess_s(scenario: Scenario) -> float:
+    """A final-time guess: constant deceleration over the distance, or a fall-and-brake time."""
+    x0 = np.array(scenario.initial_state())
+    xf = np.array(scenario.final_state())
+    dist = float(np.hypot(*(x0[:2] - xf[:2])))
+    speeds = float(np.hypot(*x0[2:4]) + np.hypot(*xf[2:4]))
+    g = scenario.environment.gravity_m_s2
+    candidates = [math.sqrt(4.0 * dist / g)]
+    if speeds > 1e-6:
+        candidates.append(2.0 * dist / speeds)
+    return max(1.0, min(candidates))
+
+
+def initial_guess(
+    scenario: Scenario, p: VehicleParams, mesh: Mesh, t_final_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """States (N+1, 6) and controls (N, 2) of a kinematically consistent guess.
+
+    Each of position and pitch is the cubic Hermite polynomial matching both boundary values and
+    rates over ``t_final_s``; velocities and pitch rate are its derivatives. The throttle supplies
+    the acceleration the guess needs (clipped to the bounds); the gimbal is zero.
+    """
+    x0 = np.array(scenario.initial_state())
+    xf = np.array(scenario.final_state())
+    s = mesh.s
+    tf = t_final_s
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    d00, d10 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1
+    d01, d11 = -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
+    dd00, dd10, dd01, dd11 = 12 * s - 6, 6 * s - 4, -12 * s + 6, 6 * s - 2
+    x = np.empty((len(s), 6))
+    acc = np.empty((len(s), 2))
+    for pos, rate in ((0, 2), (1, 3), (4, 5)):
+        a, b, va, vb = x0[pos], xf[pos], x0[rate], xf[rate]
+        x[:, pos] = h00 * a + h10 * tf * va + h01 * b + h11 * tf * vb
+        x[:, rate] = (d00 * a + d10 * tf * va + d01 * b + d11 * tf * vb) / tf
+        if pos < 2:
+            acc[:, pos] = (dd00 * a + dd10 * tf * va + dd01 * b + dd11 * tf * vb) / tf**2
+    v = scenario.vehicle
+    need = np.hypot(acc[:, 0] + p.gravity_m_s2, acc[:, 1]) * p.mass_kg / p.max_thrust_n
+    u = np.column_stack(
+        [np.clip(need[:-1], v.throttle_min, v.throttle_max), np.zeros(mesh.n_nodes)]
+    )
+    return x, u
+
+
+def _resample(previous: Solution, mesh: Mesh) -> tuple[np.ndarray, np.ndarray, float]:
+    tf = previous.t_final_s
+    t = mesh.s * tf
+    return previous.state_at(t), previous.control_at(t[:-1]), tf
+
+
+def solve(
+    scenario: Scenario,
+    *,
+    nodes: int | None = None,
+    degree: int = DEFAULT_DEGREE,
+    warm_start: Solution | None = None,
+    verbose: bool = False,
+    raise_on_failure: bool = True,
+    params: VehicleParams | None = None,
+) -> Solution:
+    """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    nodes : int, optional
+        Total collocation points N (default ``scenario.solver.nodes``).
+    degree : int
+        Collocation points per segment (``>= nodes``: one global LGR polynomial).
+    warm_start : Solution, optional
+        A neighbouring solution: its primal and dual values start IPOPT (warm-start options);
+        resampled through its interpolant if its mesh differs.
+    verbose : bool
+        Print IPOPT's iteration lines.
+    raise_on_failure : bool
+        Raise :class:`SolveError` (one line with IPOPT's status) unless the solve is optimal; with
+        False the non-optimal :class:`Solution` is returned.
+    params : VehicleParams, optional
+        Physics to use instead of the scenario's (e.g. a pre-loaded aero model).
+
+    Returns
+    -------
+    Solution
+    """
+    p = params if params is not None else params_from_scenario(scenario)
+    n = int(nodes if nodes is not None else scenario.solver.nodes)
+    if n < 4:
+        raise SolveError(f"nodes must be >= 4, got {n}")
+    mesh = make_mesh(n, degree)
+    x0 = np.array(scenario.initial_state())
+    xf = np.array(scenario.final_state())
+    dist = float(np.hypot(*(x0[:2] - xf[:2])))
+    speed = max(float(np.hypot(*x0[2:4])), float(np.hypot(*xf[2:4])), math.sqrt(p.gravity_m_s2 * dist))
+    gimbal_max = math.radians(scenario.vehicle.gimbal_max_deg)
+    scaling = scaling_for(dist, speed, gimbal_max)
+    warm = warm_start is not None
+    nlp = build_nlp(
+        p,
+        mesh,
+        scaling,
+        hull_length_m=scenario.vehicle.length_m,
+        hull_diameter_m=scenario.vehicle.diameter_m,
+        ground_clearance=scenario.constraints.ground_clearance,
+        glide_slope=scenario.constraints.glide_slope_deg > 0,
+        ipopt_options=ipopt_options(scenario, verbose=verbose, warm=warm),
+    )
+    build_time = nlp.build_time_s if _fresh(nlp) else 0.0
+
+    lbx, ubx = _variable_bounds(nlp, scenario, x0, xf)
+    lbg = np.zeros(nlp.layout.n_defects + nlp.layout.n_path * (n + 1))
+    ubg = lbg.copy()
+    ubg[nlp.layout.n_defects :] = np.inf
+    par = np.array(
+        [
+            scenario.cost.throttle_weight,
+            scenario.cost.gimbal_weight,
+            scenario.final.north_m,
+            math.tan(math.radians(scenario.constraints.glide_slope_deg)),
+        ]
+    )
+
+    attempts: list[tuple[str, dict[str, Any]]] = []
+    if warm:
+        assert warm_start is not None
+        args = _warm_args(nlp, warm_start, mesh)
+        attempts.append(("warm start", args))
+    else:
+        t_guess = time_guess_s(scenario)
+        for factor in (1.0, *RETRY_TIME_FACTORS):
+            xg, ug = initial_guess(scenario, p, mesh, t_guess * factor)
+            w0 = _scaled_vector(nlp, xg, ug, t_guess * factor)
+            attempts.append((f"hermite t_f={t_guess * factor:.3g} s", {"x0": w0}))
+
+    total_time = 0.0
+    total_iter = 0
+    result: dict[str, Any] = {}
+    stats: dict[str, Any] = {}
+    label = ""
+    tried = 0
+    for label, args in attempts:
+        tried += 1
+        t0 = time.perf_counter()
+        result = nlp.solver(lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=par, **args)
+        total_time += time.perf_counter() - t0
+        stats = nlp.solver.stats()
+        total_iter += int(stats.get("iter_count", 0))
+        if stats.get("return_status") == "Solve_Succeeded":
+            break
+        if stats.get("return_status") in NO_RETRY_STATUSES:
+            break
+    return_status = str(stats.get("return_status", "unknown"))
+    status = "optimal" if return_status == "Solve_Succeeded" else return_status
+    solution = _extract(
+        nlp,
+        scenario,
+        p,
+        degree,
+        result,
+        par,
+        status=status,
+        return_status=return_status,
+        iterations=total_iter,
+        build_time_s=build_time,
+        solve_time_s=total_time,
+        guess=label,
+        attempts=tried,
+    )
+    if raise_on_failure and not solution.success:
+        raise SolveError(
+            f"IPOPT did not converge: {return_status} after {total_iter} iterations in "
+            f"{total_time:.2f} s ({tried} initial guess(es); {n} nodes)"
+        )
+    return solution
+
+
+_SEEN: set[int] = set()
+
+
+def _fresh(nlp: BuiltNLP) -> bool:
+    """True the first time a built NLP is used (its build time belongs to this solve)."""
+    key = id(nlp)
+    if key in _SEEN:
+        return False
+    _SEEN.add(key)
+    return True
+
+
+def _variable_bounds(
+    nlp: BuiltNLP, scenario: Scenario, x0: np.ndarray, xf: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    lay, sc, n = nlp.layout, nlp.scaling, nlp.layout.n_nodes
+    xs = np.array(sc.state)
+    xl = np.full((n + 1, 6), -np.inf)
+    xu = np.full((n + 1, 6), np.inf)
+    xl[0] = xu[0] = x0 / xs
+    xl[-1] = xu[-1] = xf / xs
+    v = scenario.vehicle
+    g = math.radians(v.gimbal_max_deg)
+    ul = np.tile([v.throttle_min / sc.control[0], -g / sc.control[1]], (n, 1))
+    uu = np.tile([v.throttle_max / sc.control[0], g / sc.control[1]], (n, 1))
+    tl, tu = T_FINAL_MIN_S / sc.time_s, T_FINAL_MAX_S / sc.time_s
+    return lay.join(xl, ul, tl), lay.join(xu, uu, tu)
+
+
+def _scaled_vector(nlp: BuiltNLP, x: np.ndarray, u: np.ndarray, tf: float) -> np.ndarray:
+    sc = nlp.scaling
+    return nlp.layout.join(x / np.array(sc.state), u / np.array(sc.control), tf / sc.time_s)
+
+
+def _warm_args(nlp: BuiltNLP, prev: Solution, mesh: Mesh) -> dict[str, Any]:
+    vec = prev.nlp_vectors
+    same = (
+        np.array_equal(prev.trajectory.segment_sizes, mesh.segment_sizes)
+        and tuple(vec["scaling_state"]) == nlp.scaling.state
+        and tuple(vec["scaling_control"]) == nlp.scaling.control
+        and float(vec["scaling_time"][0]) == nlp.scaling.time_s
+        and vec["lam_g"].size == nlp.layout.n_defects + nlp.layout.n_path * (mesh.n_nodes + 1)
+    )
+    if same:
+        return {"x0": vec["w"], "lam_g0": vec["lam_g"], "lam_x0": vec["lam_x"]}
+    x, u, tf = _resample(prev, mesh)
+    return {"x0": _scaled_vector(nlp, x, u, tf)}
+
+
+def _extract(
+    nlp: BuiltNLP,
+    scenario: Scenario,
+    p: VehicleParams,
+    degree: int,
+    result: dict[str, Any],
+    par: np.ndarray,
+    **info: Any,
+) -> Solution:
+    lay, sc, mesh = nlp.layout, nlp.scaling, nlp.mesh
+    n = lay.n_nodes
+    w = np.asarray(result["x"]).ravel()
+    lam_g = np.asarray(result["lam_g"]).ravel()
+    lam_x = np.asarray(result["lam_x"]).ravel()
+    xs_, us_, tfs = lay.split(w)
+    xs = np.array(sc.state)
+    us = np.array(sc.control)
+    x = xs_ * xs
+    u = us_ * us
+    tf = tfs * sc.time_s
+    # Covector mapping (docs/optimize.md): Lagrangian term lam . (D X - h/2 f) / scale gives
+    # lambda_i = -lam_i / (scale * w_i) with w_i the LGR weight on [-1, 1) of point i.
+    lam_def = lam_g[: lay.n_defects].reshape(n, 6)
+    costate = -lam_def / (xs[None, :] * mesh.lgr_weights[:, None])
+    _, lam_u, _ = lay.split(lam_x)
+    mu = lam_u / (us[None, :] * (tf * mesh.quad_weights)[:, None])
+    f = rhs_array(x[:-1], u, p)
+    running = 0.5 * (par[0] * u[:, 0] ** 2 + par[1] * u[:, 1] ** 2)
+    ham = running + np.sum(costate * f, axis=1)
+    t = mesh.s * tf
+    if not np.all(np.diff(t) > 0):  # a failed solve can end at a degenerate t_f
+        t = mesh.s * max(tf, T_FINAL_MIN_S)
+    traj = Trajectory(time_s=t, state=x, control=u, segment_sizes=mesh.segment_sizes.copy())
+    settings = {
+        "transcription": "LGR segments",
+        "degree": degree,
+        "scaling": {"state": list(sc.state), "control": list(sc.control), "time_s": sc.time_s},
+        "ipopt": {k: v for k, v in nlp.options.items()},
+        "ground_clearance": nlp.ground_clearance,
+        "glide_slope": nlp.glide_slope,
+    }
+    return Solution(
+        status=info["status"],
+        return_status=info["return_status"],
+        iterations=info["iterations"],
+        build_time_s=info["build_time_s"],
+        solve_time_s=info["solve_time_s"],
+        trajectory=traj,
+        cost=float(np.asarray(result["f"]).ravel()[0]),
+        costate=costate,
+        hamiltonian=ham,
+        control_bound_multipliers=mu,
+        scenario=scenario,
+        params=p,
+        degree=degree,
+        solver_settings=settings,
+        nlp_vectors={
+            "w": w,
+            "lam_g": lam_g,
+            "lam_x": lam_x,
+            "scaling_state": np.array(sc.state),
+            "scaling_control": np.array(sc.control),
+            "scaling_time": np.array([sc.time_s]),
+        },
+        initial_guess=info["guess"],
+        attempts=info["attempts"],
+    )

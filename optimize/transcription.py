@@ -1,0 +1,330 @@
+"""LGR-segment direct collocation of the landing problem, built once per structure and cached.
+
+The transcription (``docs/optimize.md``)
+---------------------------------------
+The normalised time ``s = t / t_f`` in ``[0, 1]`` is split into segments; segment ``j`` has ``d_j``
+collocation points: its start and ``d_j - 1`` interior Legendre-Gauss-Radau (LGR) points. The state is
+a decision variable at the N collocation points plus the final time (N + 1 points, shared at segment
+boundaries, so states are continuous); the control is a decision variable at the N collocation
+points. In each segment the dynamics are imposed at the collocation points through the LGR
+differentiation matrix,
+
+    D_j @ X_j = (h_j / 2) * f(X_i, U_i),      h_j = t_f * (length of segment j in s),
+
+and the cost is the LGR quadrature of the running cost. This is exactly the interpolant of
+:class:`starship_mj.trajectory.Trajectory`. Segments of modest degree keep the KKT matrix block
+sparse, so one IPOPT iteration costs O(N).
+
+Everything that changes between neighbouring problems (boundary states, control bounds, cost
+weights, the landing point's north coordinate) enters through bounds or NLP parameters, so the
+built solver is reused: :func:`build_nlp` caches on the physics, the mesh, the constraint set,
+the scaling and the IPOPT options.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from starship_mj.physics import N_CONTROLS, N_STATES, VehicleParams, casadi_ops, rhs
+from starship_mj.trajectory import differentiation_matrix, lgr_points
+
+# Collocation points per segment. Measured (bench/solve_scaling.py, docs/optimize.md): degree 4
+# gives the fastest solves at every N with max |H| well under 1e-4 at 100 nodes.
+DEFAULT_DEGREE = 4
+# Parameters of the NLP (values passed at solve time, not baked into the built solver).
+PARAM_NAMES = ("throttle_weight", "gimbal_weight", "landing_north_m", "tan_glide_slope")
+# Final-time bounds (s): wide, only there to keep t_f positive and finite.
+T_FINAL_MIN_S = 0.1
+T_FINAL_MAX_S = 1000.0
+# How many built solvers to keep (each ~ a few MB at 1600 nodes).
+CACHE_SIZE = 16
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """Segments of LGR collocation points on normalised time ``s`` in [0, 1].
+
+    Attributes
+    ----------
+    segment_sizes : ndarray of int, shape (n_segments,)
+        Collocation points per segment; sums to N.
+    s : ndarray, shape (N + 1,)
+        Normalised times of the N collocation points and of the end (1.0).
+    quad_weights : ndarray, shape (N,)
+        Quadrature weights on ``s`` in [0, 1]: ``integral_0^1 g ds ~ sum(quad_weights * g_i)``.
+    seg_half_length : ndarray, shape (N,)
+        Half the segment length (in s) of each collocation point's segment.
+    """
+
+    segment_sizes: np.ndarray
+    s: np.ndarray
+    quad_weights: np.ndarray
+    seg_half_length: np.ndarray
+    lgr_weights: np.ndarray  # (N,) LGR weights on [-1, 1) of each point in its segment
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.segment_sizes.sum())
+
+    @property
+    def starts(self) -> np.ndarray:
+        return np.concatenate([[0], np.cumsum(self.segment_sizes)]).astype(int)
+
+    def differentiation_block(self) -> np.ndarray:
+        """Dense (N, N + 1) matrix stacking each segment's (d_j, d_j + 1) LGR D matrix."""
+        n = self.n_nodes
+        big = np.zeros((n, n + 1))
+        for j, d in enumerate(self.segment_sizes):
+            a = self.starts[j]
+            big[a : a + d, a : a + d + 1] = _segment_d(int(d))
+        return big
+
+
+def lgr_weights(n: int) -> np.ndarray:
+    """Quadrature weights of the ``n`` LGR points on [-1, 1); shape (n,)."""
+    tau = lgr_points(n)
+    if n == 1:
+        return np.array([2.0])
+    p = np.polynomial.legendre.legval(tau, np.eye(n)[n - 1])
+    w = (1.0 - tau) / (n * n * p * p)
+    w[0] = 2.0 / (n * n)
+    return w
+
+
+def _segment_d(d: int) -> np.ndarray:
+    nodes = np.concatenate([lgr_points(d), [1.0]])
+    return differentiation_matrix(nodes)[:d, :]
+
+
+def make_mesh(n_nodes: int, degree: int = DEFAULT_DEGREE) -> Mesh:
+    """``n_nodes`` collocation points in segments of ``degree`` (or ``degree + 1``) points.
+
+    A single segment (``degree >= n_nodes``) is the global LGR pseudospectral method. Segment
+    lengths are proportional to their point counts, so the points are nearly uniform in density.
+    """
+    if n_nodes < 1 or degree < 1:
+        raise ValueError("need n_nodes >= 1 and degree >= 1")
+    n_seg = max(1, int(round(n_nodes / degree)))
+    base, extra = divmod(n_nodes, n_seg)
+    sizes = np.array([base + 1] * extra + [base] * (n_seg - extra), dtype=int)
+    bounds = np.concatenate([[0.0], np.cumsum(sizes) / n_nodes])
+    s, qw, half, lw = [], [], [], []
+    for j, d in enumerate(sizes):
+        a, b = bounds[j], bounds[j + 1]
+        tau = lgr_points(int(d))
+        w = lgr_weights(int(d))
+        s.append(a + (tau + 1.0) * (b - a) / 2.0)
+        qw.append(w * (b - a) / 2.0)
+        half.append(np.full(d, (b - a) / 2.0))
+        lw.append(w)
+    s.append([1.0])
+    return Mesh(sizes, np.concatenate(s), np.concatenate(qw), np.concatenate(half), np.concatenate(lw))
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """Variables in the NLP are physical / scale (states, controls) and t_f / time_s."""
+
+    state: tuple[float, ...]  # (6,)
+    control: tuple[float, float]
+    time_s: float
+
+
+def scaling_for(distance_m: float, speed_m_s: float, gimbal_max_rad: float) -> Scaling:
+    """Scales from the problem's size, rounded to powers of two.
+
+    Rounding keeps neighbouring scenarios (a start moved by a few metres) on the same cached NLP.
+    """
+    pos = 2.0 ** math.ceil(math.log2(max(distance_m, 1.0)))
+    vel = 2.0 ** math.ceil(math.log2(max(speed_m_s, 1.0)))
+    return Scaling(
+        state=(pos, pos, vel, vel, 1.0, 1.0),
+        control=(1.0, 2.0 ** math.ceil(math.log2(gimbal_max_rad))),
+        time_s=pos / vel,
+    )
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each quantity lives in the NLP vectors."""
+
+    n_nodes: int
+    n_path: int  # path constraints per state point
+
+    @property
+    def n_x(self) -> int:
+        return N_STATES * (self.n_nodes + 1)
+
+    @property
+    def n_u(self) -> int:
+        return N_CONTROLS * self.n_nodes
+
+    @property
+    def n_w(self) -> int:
+        return self.n_x + self.n_u + 1
+
+    @property
+    def n_defects(self) -> int:
+        return N_STATES * self.n_nodes
+
+    def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Scaled NLP vector -> (X (N+1, 6), U (N, 2), t_f) still scaled (column-major blocks)."""
+        w = np.asarray(w, dtype=float).ravel()
+        x = w[: self.n_x].reshape(self.n_nodes + 1, N_STATES)
+        u = w[self.n_x : self.n_x + self.n_u].reshape(self.n_nodes, N_CONTROLS)
+        return x, u, float(w[-1])
+
+    def join(self, x: np.ndarray, u: np.ndarray, tf: float) -> np.ndarray:
+        return np.concatenate([np.ravel(x), np.ravel(u), [tf]])
+
+
+@dataclass
+class BuiltNLP:
+    """A built IPOPT solver and everything needed to use it."""
+
+    solver: Any
+    mesh: Mesh
+    layout: Layout
+    scaling: Scaling
+    ground_clearance: bool
+    glide_slope: bool
+    build_time_s: float
+    options: dict[str, Any]
+
+
+def params_key(p: VehicleParams) -> str:
+    """A hashable fingerprint of the physics (values and aero coefficients)."""
+    h = hashlib.sha1()
+    for name in (
+        "mass_kg",
+        "pitch_inertia_kg_m2",
+        "cm_to_gimbal_m",
+        "max_thrust_n",
+        "ref_length_m",
+        "ref_diameter_m",
+        "gravity_m_s2",
+        "air_density_kg_m3",
+    ):
+        h.update(repr(float(getattr(p, name))).encode())
+    h.update(np.ascontiguousarray(p.aero.cos_coeffs, dtype=float).tobytes())
+    h.update(np.ascontiguousarray(p.aero.sin_coeffs, dtype=float).tobytes())
+    return h.hexdigest()
+
+
+_CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
+
+
+def clear_cache() -> None:
+    """Forget every built solver (benchmarks time cold builds with this)."""
+    _CACHE.clear()
+
+
+def build_nlp(
+    p: VehicleParams,
+    mesh: Mesh,
+    scaling: Scaling,
+    *,
+    hull_length_m: float,
+    hull_diameter_m: float,
+    ground_clearance: bool,
+    glide_slope: bool,
+    ipopt_options: dict[str, Any],
+) -> BuiltNLP:
+    """The cached IPOPT solver of the transcription (see module docstring).
+
+    Decision vector (scaled): ``X`` (N+1, 6) row by row, ``U`` (N, 2) row by row, then ``t_f``.
+    Constraints: the 6 N collocation defects (state units / scale), then per state point the path
+    constraints (``>= 0``, length / position scale): 4 hull corners' heights if
+    ``ground_clearance``, 2 glide-slope half-planes if ``glide_slope``.
+    """
+    key = (
+        params_key(p),
+        tuple(mesh.segment_sizes.tolist()),
+        scaling,
+        float(hull_length_m),
+        float(hull_diameter_m),
+        ground_clearance,
+        glide_slope,
+        tuple(sorted((k, repr(v)) for k, v in ipopt_options.items())),
+    )
+    cached = _CACHE.get(key)
+    if cached is not None:
+        _CACHE.move_to_end(key)
+        return cached
+    t0 = time.perf_counter()
+    n = mesh.n_nodes
+    n_path = (4 if ground_clearance else 0) + (2 if glide_slope else 0)
+    layout = Layout(n, n_path)
+
+    xs = ca.DM(scaling.state)
+    us = ca.DM(scaling.control)
+    w = ca.SX.sym("w", layout.n_w)
+    par = ca.SX.sym("p", len(PARAM_NAMES))
+    # 6 x (N+1) and 2 x N matrices (column k = point k), physical units.
+    x_scaled = ca.reshape(w[: layout.n_x], N_STATES, n + 1)
+    u_scaled = ca.reshape(w[layout.n_x : layout.n_x + layout.n_u], N_CONTROLS, n)
+    tf = w[-1] * scaling.time_s
+    x_phys = x_scaled * ca.repmat(xs, 1, n + 1)
+    u_phys = u_scaled * ca.repmat(us, 1, n)
+
+    # One point's dynamics, mapped over all collocation points.
+    xi = ca.SX.sym("x", N_STATES)
+    ui = ca.SX.sym("u", N_CONTROLS)
+    f_point = ca.Function(
+        "f", [xi, ui], [ca.vertcat(*rhs([xi[i] for i in range(6)], [ui[0], ui[1]], p, casadi_ops()))]
+    )
+    f_all = f_point.map(n)(x_phys[:, :n], u_phys)  # 6 x N
+
+    d_big = ca.sparsify(ca.DM(mesh.differentiation_block()))
+    half = ca.DM(mesh.seg_half_length).T  # 1 x N
+    defects = ca.mtimes(x_scaled, d_big.T) - (f_all / ca.repmat(xs, 1, n)) * (
+        tf * ca.repmat(half, N_STATES, 1)
+    )
+
+    g_parts = [ca.vec(defects)]
+    r_up, r_north, phi = x_phys[0, :], x_phys[1, :], x_phys[4, :]
+    if ground_clearance:
+        # Hull = L x D rectangle, aft end l_cm behind the CM: the 4 corners' heights >= 0.
+        lcm = p.cm_to_gimbal_m
+        corners = []
+        for along in (-lcm, hull_length_m - lcm):
+            for side in (-hull_diameter_m / 2.0, hull_diameter_m / 2.0):
+                corners.append(r_up + along * ca.cos(phi) - side * ca.sin(phi))
+        g_parts.append(ca.vec(ca.vertcat(*corners)) / scaling.state[0])
+    if glide_slope:
+        # Cone with its apex on the ground at the landing point: r_up >= tan(g) |north - n_f|,
+        # written as two smooth half-planes. The final CM sits l_cm inside it, not on its apex.
+        dn = r_north - par[2]
+        cone = ca.vertcat(r_up - par[3] * dn, r_up + par[3] * dn)
+        g_parts.append(ca.vec(cone) / scaling.state[0])
+    g = ca.vertcat(*g_parts)
+
+    # Cost: 1/2 integral (w_thr thr^2 + w_g delta^2) dt = t_f * sum(qw * ...) / 2.
+    qw = ca.DM(mesh.quad_weights).T
+    running = par[0] * u_phys[0, :] ** 2 + par[1] * u_phys[1, :] ** 2
+    cost = 0.5 * tf * ca.dot(qw, running)
+
+    nlp = {"x": w, "p": par, "f": cost, "g": g}
+    solver = ca.nlpsol("landing", "ipopt", nlp, {"ipopt": ipopt_options, "print_time": False})
+    built = BuiltNLP(
+        solver=solver,
+        mesh=mesh,
+        layout=layout,
+        scaling=scaling,
+        ground_clearance=ground_clearance,
+        glide_slope=glide_slope,
+        build_time_s=time.perf_counter() - t0,
+        options=dict(ipopt_options),
+    )
+    _CACHE[key] = built
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return built
