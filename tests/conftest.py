@@ -16,3 +16,13 @@ def seed_scenario() -> Scenario:
 @pytest.fixture(scope="session")
 def seed_params(seed_scenario: Scenario) -> VehicleParams:
     return params_from_scenario(seed_scenario)
+
+
+@pytest.fixture(scope="session")
+def seed_solution(seed_scenario: Scenario):
+    """The default problem solved once per test session (100 nodes, ~0.3 s)."""
+    import optimize
+
+    solution = optimize.solve(seed_scenario)
+    assert solution.success, solution.status
+    return solution
