@@ -1,0 +1,96 @@
+"""Figures of a solution (matplotlib, Agg): states and controls, costates, Hamiltonian.
+
+They mirror the seed's Figures 8, 9 and 7. Collocation points are drawn as markers, the
+transcription's interpolant as lines. Each PNG is written atomically.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from optimize.solution import Solution
+from starship_mj.physics import STATE_NAMES, STATE_UNITS
+from starship_mj.results import atomic_path
+
+PLOT_FILES = ("states_controls.png", "costates.png", "hamiltonian.png")
+# Points per segment of the dense interpolant lines.
+_DENSE = 12
+
+
+def _figure(rows: int, cols: int, size: tuple[float, float]):  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(rows, cols, figsize=size, sharex=True, squeeze=False)
+    return plt, fig, axes
+
+
+def _dense_times(sol: Solution) -> np.ndarray:
+    b = sol.trajectory.segment_bounds_s
+    parts = [np.linspace(b[j], b[j + 1], _DENSE, endpoint=False) for j in range(len(b) - 1)]
+    return np.concatenate([*parts, [b[-1]]])
+
+
+def _save(plt, fig, path: Path) -> None:  # type: ignore[no-untyped-def]
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def write_plots(sol: Solution, folder: str | Path) -> list[Path]:
+    """Write the three figures into ``folder``; returns their paths."""
+    folder = Path(folder)
+    tr = sol.trajectory
+    t = tr.time_s
+    td = _dense_times(sol)
+    xd = sol.state_at(td)
+    shown = [1.0, 1.0, 1.0, 1.0, 180 / np.pi, 180 / np.pi]
+    units = [*STATE_UNITS[:4], "deg", "deg/s"]
+    paths = []
+
+    plt, fig, axes = _figure(4, 2, (11, 10))
+    for i in range(6):
+        ax = axes.flat[i]
+        ax.plot(td, xd[:, i] * shown[i], "-", lw=1.2)
+        ax.plot(t, tr.state[:, i] * shown[i], ".", ms=3)
+        ax.set_ylabel(f"{STATE_NAMES[i]} [{units[i]}]")
+    ctl_t = td[:-1]
+    ud = np.vstack([sol.trajectory.control_at(ctl_t)])
+    for k, (name, factor, unit) in enumerate((("throttle", 1.0, "-"), ("gimbal", 180 / np.pi, "deg"))):
+        ax = axes.flat[6 + k]
+        ax.plot(ctl_t, ud[:, k] * factor, "-", lw=1.2)
+        ax.plot(t[:-1], tr.control[:, k] * factor, ".", ms=3)
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"States and controls (t_f = {sol.t_final_s:.3f} s, {sol.nodes} nodes)")
+    paths.append(folder / PLOT_FILES[0])
+    _save(plt, fig, paths[-1])
+
+    plt, fig, axes = _figure(3, 2, (11, 8))
+    lam_d = sol.costate_at(td[:-1])
+    for i in range(6):
+        ax = axes.flat[i]
+        ax.plot(td[:-1], lam_d[:, i], "-", lw=1.2)
+        ax.plot(t[:-1], sol.costate[:, i], ".", ms=3)
+        ax.set_ylabel(f"lambda_{STATE_NAMES[i]}")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle("Costates (from the NLP multipliers)")
+    paths.append(folder / PLOT_FILES[1])
+    _save(plt, fig, paths[-1])
+
+    plt, fig, axes = _figure(1, 1, (8, 4))
+    ax = axes[0, 0]
+    ax.plot(t[:-1], sol.hamiltonian, ".-", ms=3, lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("H")
+    ax.set_title(f"Hamiltonian (max |H| = {sol.hamiltonian_max_abs:.2e}; should be 0)")
+    paths.append(folder / PLOT_FILES[2])
+    _save(plt, fig, paths[-1])
+    return paths

@@ -1,0 +1,77 @@
+"""``starship-mj solve``: optimal landing by LGR collocation + IPOPT, audited, written to a folder."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from starship_mj.errors import ScenarioError, SolveError
+from starship_mj.results import SOLUTION_JSON, SOLUTION_NPZ, save_solution
+from starship_mj.scenario import load_scenario
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the seed's)")
+    parser.add_argument(
+        "--nodes", type=int, metavar="N", help="total collocation points (default [solver] nodes)"
+    )
+    parser.add_argument(
+        "--degree",
+        type=int,
+        default=None,
+        metavar="D",
+        help="collocation points per segment (default 4; >= N gives one global polynomial)",
+    )
+    parser.add_argument("--out", required=True, metavar="DIR", help="solution folder to write")
+    parser.add_argument("--verbose", action="store_true", help="show IPOPT's iteration lines")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+
+
+def run(args: argparse.Namespace) -> int:
+    # Heavy imports after argument parsing keep `--help` fast.
+    import optimize
+    from optimize.audit import audit
+    from optimize.plots import write_plots
+    from optimize.transcription import DEFAULT_DEGREE
+
+    scenario = load_scenario(args.scenario)
+    if args.nodes is not None:
+        if not 4 <= args.nodes <= 20000:
+            raise ScenarioError(f"--nodes: must be in [4, 20000], got {args.nodes}")
+        scenario = dataclasses.replace(
+            scenario, solver=dataclasses.replace(scenario.solver, nodes=args.nodes)
+        )
+    degree = DEFAULT_DEGREE if args.degree is None else args.degree
+    if degree < 1:
+        raise ScenarioError(f"--degree: must be >= 1, got {degree}")
+    out = Path(args.out)
+    n = scenario.solver.nodes
+    print(f"solve: scenario {scenario.name!r}, {n} nodes (LGR segments of {degree}); building NLP")
+    t0 = time.perf_counter()
+    try:
+        sol = optimize.solve(scenario, degree=degree, verbose=args.verbose)
+    except SolveError:
+        # Leave no file that claims success: a stale solution from an earlier run goes away.
+        for name in (SOLUTION_JSON, SOLUTION_NPZ):
+            (out / name).unlink(missing_ok=True)
+        raise
+    print(
+        f"solve: {sol.status} in {sol.iterations} iterations; build {sol.build_time_s * 1e3:.0f} ms,"
+        f" IPOPT {sol.solve_time_s * 1e3:.0f} ms; t_f = {sol.t_final_s:.4f} s, cost = {sol.cost:.6g}"
+    )
+    report = audit(sol)
+    print(
+        f"solve: audit max|H| = {report.hamiltonian_max_abs:.2e} (target "
+        f"{report.hamiltonian_target:g}), KKT sign violations {report.kkt_sign_violations}"
+    )
+    summary = sol.summary()
+    summary["audit"] = report.to_dict()
+    summary["wall_time_s"] = time.perf_counter() - t0
+    if not args.no_plots:
+        summary["plots"] = [p.name for p in write_plots(sol, out)]
+    save_solution(out, sol.trajectory, summary, sol.extra_arrays())
+    print(f"solve: wrote {out / SOLUTION_NPZ} and {out / SOLUTION_JSON}", file=sys.stdout)
+    return 0
