@@ -160,3 +160,8 @@ def test_cli_missing_solution_folder_is_one_line_exit_2(tmp_path: Path):
     )  # fmt: skip
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "no such solution folder" in proc.stderr
+
+
+def test_documented_example_file_is_the_default():
+    example = Path(__file__).parent.parent / "docs" / "scenario_example.toml"
+    assert scenario_to_dict(load_scenario(example)) == scenario_to_dict(default_scenario())

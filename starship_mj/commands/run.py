@@ -1,0 +1,120 @@
+"""``starship-mj run``: the whole study in one folder, from one command.
+
+Each stage is the corresponding subcommand run in-process with the same arguments a user would type
+(``solve``, ``verify``, ``replay`` x2, ``montecarlo``, ``render``), so ``run`` behaves exactly like the
+individual commands: a failing stage stops the pipeline with its one-line error and exit code, and
+what earlier stages wrote stays valid. ``report.md`` is written last, from the JSON files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from starship_mj.errors import ScenarioError, StarshipError
+from starship_mj.scenario import load_scenario, scenario_to_toml
+
+# Monte Carlo campaign sizes: the full study and the --quick first look.
+DEFAULT_RUNS = 200
+QUICK_RUNS = 12
+# Video settings of --quick (a first look; the full run renders 1280x720 at 30 fps).
+QUICK_VIDEO = ("--width", "640", "--height", "360", "--fps", "30", "--quality", "fast")
+
+
+@dataclass
+class StageResult:
+    name: str
+    seconds: float
+    status: str
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", type=Path, metavar="FILE", help="scenario TOML (default: seed)")
+    p.add_argument(
+        "--out", type=Path, metavar="DIR", help="output folder (default: renders/<scenario name>)"
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"trimmed sizes for CI and a first look ({QUICK_RUNS} Monte Carlo runs, 640x360 video)",
+    )
+    p.add_argument(
+        "--runs",
+        type=int,
+        metavar="N",
+        help=f"Monte Carlo runs (default {DEFAULT_RUNS}, --quick {QUICK_RUNS})",
+    )
+    p.add_argument("--workers", type=int, metavar="W", help="Monte Carlo worker processes")
+    p.add_argument("--no-video", action="store_true", help="skip the MP4 (no GL needed)")
+
+
+def _stages(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
+    folder = str(out)
+    solve = ["solve", "--out", folder]
+    if args.scenario is not None:
+        solve += ["--scenario", str(args.scenario)]
+    runs = args.runs if args.runs is not None else (QUICK_RUNS if args.quick else DEFAULT_RUNS)
+    montecarlo = ["montecarlo", folder, "--runs", str(runs)]
+    if args.workers is not None:
+        montecarlo += ["--workers", str(args.workers)]
+    stages = [
+        ("solve + Pontryagin audit", solve),
+        ("verify (solve_ivp)", ["verify", folder]),
+        ("replay open loop (MuJoCo)", ["replay", folder, "--mode", "open-loop"]),
+        ("replay tracking (MuJoCo)", ["replay", folder, "--mode", "tracking"]),
+        (f"Monte Carlo ({runs} runs x 2 modes)", montecarlo),
+    ]
+    if not args.no_video:
+        render = ["render", folder, "--mode", "tracking"]
+        if args.quick:
+            render += list(QUICK_VIDEO)
+        stages.append(("render MP4 + poster", render))
+    return stages
+
+
+def run(args: argparse.Namespace) -> int:
+    from starship_mj.cli import build_parser
+    from starship_mj.report import write_report
+
+    if args.runs is not None and args.runs < 1:
+        raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
+    # Validate the scenario before any work (one line, exit 2 on a bad file).
+    scenario = load_scenario(args.scenario)
+    out = args.out if args.out is not None else Path("renders") / scenario.name
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scenario.toml").write_text(scenario_to_toml(scenario), encoding="utf-8")
+
+    parser = build_parser()
+    results: list[StageResult] = []
+    stages = _stages(args, out)
+    total_t0 = time.perf_counter()
+    for i, (name, argv) in enumerate(stages, start=1):
+        print(f"\n[{i}/{len(stages)}] {name}: starship-mj {' '.join(argv)}", flush=True)
+        stage_args = parser.parse_args(argv)
+        t0 = time.perf_counter()
+        try:
+            code = int(stage_args.handler(stage_args))
+        except StarshipError as exc:
+            results.append(StageResult(name, time.perf_counter() - t0, f"FAILED: {exc}"))
+            _print_summary(results, time.perf_counter() - total_t0)
+            raise
+        results.append(StageResult(name, time.perf_counter() - t0, "ok" if code == 0 else str(code)))
+        if code != 0:
+            _print_summary(results, time.perf_counter() - total_t0)
+            return code
+    t0 = time.perf_counter()
+    report = write_report(out, stage_times={r.name: r.seconds for r in results})
+    results.append(StageResult("report.md", time.perf_counter() - t0, "ok"))
+    _print_summary(results, time.perf_counter() - total_t0)
+    print(f"\nreport: {report}")
+    return 0
+
+
+def _print_summary(results: list[StageResult], total_s: float) -> None:
+    width = max(len(r.name) for r in results)
+    print("\n" + "stage".ljust(width) + "   time [s]  status")
+    for r in results:
+        print(f"{r.name.ljust(width)} {r.seconds:10.2f}  {r.status}")
+    print(f"{'total'.ljust(width)} {total_s:10.2f}")

@@ -1,0 +1,200 @@
+"""``report.md``: the study in one page, built only from the result files in a run folder.
+
+Every number in the report is read from a JSON summary (``solution.json``, ``verify.json``,
+``replay_<mode>.json``, ``montecarlo.json``) and printed with :func:`fmt`, so the report and the
+files cannot disagree (a test parses both).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from starship_mj.results import atomic_path, library_versions
+
+# The seed report's figures (its section VII), quoted beside ours.
+SEED_DIDO_SOLVE_S = 50.5
+SEED_T_FINAL_S = 8.85
+SEED_H_FINAL = -1e-4
+
+# Plots, in reading order: (file name, caption). Files a stage did not write are left out.
+PLOTS = (
+    ("solution_states_controls.png", "Optimal states and controls (seed Figure 8)"),
+    ("solution_costates.png", "Costates from the NLP multipliers (seed Figure 9)"),
+    ("solution_hamiltonian.png", "Hamiltonian along the trajectory (seed Figure 7)"),
+    ("verify_states.png", "V&V: collocation vs solve_ivp, errors on a log scale (seed Figure 10)"),
+    ("replay_open-loop.png", "MuJoCo open loop vs the optimal trajectory vs solve_ivp"),
+    ("replay_tracking.png", "MuJoCo with the tracking layer vs the optimal trajectory"),
+    ("montecarlo_scatter.png", "Monte Carlo touchdown scatter (criteria box drawn)"),
+    ("montecarlo_histograms.png", "Monte Carlo touchdown histograms"),
+    ("montecarlo_landed.png", "Landed fraction with 95% confidence intervals"),
+    ("aero_table.png", "The aerodynamic table used (seed Figure 3)"),
+)
+
+
+def fmt(value: Any, digits: int = 4) -> str:
+    """The one number format of the report (tests parse it back)."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def _read(folder: Path, name: str) -> dict[str, Any]:
+    path = folder / name
+    if not path.exists():
+        return {}
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def _row(*cells: Any) -> str:
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
+def _touchdown_rows(replays: Mapping[str, dict[str, Any]]) -> list[str]:
+    rows = [
+        _row("mode", "touchdown", "t [s]", "v_up [m/s]", "v_north [m/s]", "north [m]",
+             "pitch [deg]", "pitch rate [deg/s]", "landed", "outcome"),  # fmt: skip
+        _row(*["---"] * 10),
+    ]
+    for mode, doc in replays.items():
+        if not doc:
+            continue
+        st = doc.get("touchdown_state") or {}
+        rows.append(
+            _row(mode, fmt(doc.get("touchdown")), fmt(doc.get("touchdown_time_s")),
+                 fmt(st.get("v_up_m_s")), fmt(st.get("v_north_m_s")), fmt(st.get("north_m")),
+                 fmt(st.get("pitch_deg")), fmt(st.get("pitch_rate_deg_s")),
+                 fmt(doc.get("landed")), fmt(doc.get("outcome")))  # fmt: skip
+        )
+    return rows
+
+
+def _confidence(mode_doc: dict[str, Any]) -> str:
+    for key in ("landed_fraction_ci95", "confidence_interval_95", "landed_ci95"):
+        ci = mode_doc.get(key)
+        if isinstance(ci, list | tuple) and len(ci) == 2:
+            return f"[{fmt(ci[0])}, {fmt(ci[1])}]"
+        if isinstance(ci, dict) and {"low", "high"} <= set(ci):
+            return f"[{fmt(ci['low'])}, {fmt(ci['high'])}]"
+    return "n/a"
+
+
+def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = None) -> str:
+    """The markdown text of the report for a run folder."""
+    folder = Path(folder)
+    sol = _read(folder, "solution.json")
+    ver = _read(folder, "verify.json")
+    replays = {m: _read(folder, f"replay_{m}.json") for m in ("open-loop", "tracking")}
+    mc = _read(folder, "montecarlo.json")
+    scenario = sol.get("scenario", {})
+    lines = [f"# starship-mj study: {scenario.get('name', folder.name)}", ""]
+
+    poster = next(iter(sorted(folder.glob("*poster*.png"))), None)
+    video = next(iter(sorted(folder.glob("*.mp4"))), None)
+    if poster is not None:
+        img = f"![landing]({poster.name})"
+        lines += [f"[{img}]({video.name})" if video else img, ""]
+        if video:
+            lines += [f"Video of the landing: [{video.name}]({video.name})", ""]
+
+    lines += [
+        "## The problem",
+        "A Starship-like vehicle (50 m x 9 m, 181 t) falls belly-first at 123 m/s, 550 m above the "
+        "pad. One gimbaled engine (throttle 15-100 %, gimbal +-12 deg) and the aerodynamics must "
+        "flip it upright and land it on its legs at rest, minimising the integral of "
+        "throttle^2 + gimbal^2 with the final time free (the seed report's problem, solved there "
+        "with DIDO). We solve it with CasADi + IPOPT, check it against Pontryagin and solve_ivp, "
+        "then fly it in MuJoCo open loop, with a tracking layer, and under dispersions.",
+        "",
+        "## Our figures beside the seed's",
+        _row("figure", "starship-mj", "seed (DIDO)"),
+        _row("---", "---", "---"),
+        _row("status", fmt(sol.get("status")), "solved"),
+        _row("final time [s]", fmt(sol.get("t_final_s")), fmt(SEED_T_FINAL_S)),
+        _row("cost J", fmt(sol.get("cost")), "n/a"),
+        _row("nodes", fmt(sol.get("nodes")), "100"),
+        _row("IPOPT iterations", fmt(sol.get("iterations")), "n/a"),
+    ]
+    solve_s = sol.get("solve_time_s")
+    build_s = sol.get("build_time_s")
+    lines.append(_row("solve time [s]", fmt(solve_s), fmt(SEED_DIDO_SOLVE_S)))
+    if isinstance(solve_s, float) and solve_s > 0:
+        total = solve_s + (build_s if isinstance(build_s, float) else 0.0)
+        lines.append(
+            _row("speed-up vs DIDO (build + solve)", f"{fmt(SEED_DIDO_SOLVE_S / total, 3)}x", "1x")
+        )
+    lines.append(_row("max abs H(t)", fmt(sol.get("hamiltonian_max_abs")), "~1e-4 (at t_f only)"))
+    audit = sol.get("audit", {})
+    for key, label in (
+        ("costate_residual_max", "costate ODE residual (exact AD)"),
+        ("seed_adjoint_discrepancy_max", "seed's hand adjoints vs exact"),
+        ("stationarity_residual_max", "stationarity residual dH/du + mu"),
+    ):
+        if key in audit:
+            lines.append(_row(label, fmt(audit[key]), "n/a"))
+    by = ver.get("by_interpolation", {})
+    for name, label in (("consistent", "transcription's interpolant"),
+                        ("linear", "linear (seed's choice)"), ("zoh", "zero-order hold")):  # fmt: skip
+        if name in by:
+            f = by[name]
+            lines.append(
+                _row(f"V&V final position error, {label} [m]", fmt(f["final_position_error_m"]),
+                     "visible (\"close enough\")" if name == "linear" else "n/a")  # fmt: skip
+            )
+    ol = replays["open-loop"].get("agreement_with_solve_ivp") or {}
+    if ol:
+        for key, val in ol.items():
+            lines.append(_row(f"MuJoCo vs solve_ivp, {key}", fmt(val), "n/a"))
+    for mode in ("open-loop", "tracking"):
+        m = mc.get(mode, {})
+        if "landed_fraction" in m:
+            lines.append(
+                _row(f"Monte Carlo landed fraction, {mode} ({fmt(mc.get('runs'))} runs)",
+                     f"{fmt(m['landed_fraction'])} (95% CI {_confidence(m)})", "n/a")  # fmt: skip
+            )
+    lines += ["", "## Touchdown in MuJoCo (first leg contact)", *_touchdown_rows(replays), ""]
+
+    lines += ["## Plots", ""]
+    for name, caption in PLOTS:
+        if (folder / name).exists():
+            lines += [f"### {caption}", f"![{caption}]({name})", ""]
+    known = {n for n, _ in PLOTS}
+    for extra in sorted(folder.glob("*.png")):
+        if extra.name not in known and "poster" not in extra.name:
+            lines += [f"### {extra.stem}", f"![{extra.stem}]({extra.name})", ""]
+
+    if stage_times:
+        lines += ["## Stage times", _row("stage", "seconds"), _row("---", "---")]
+        lines += [_row(k, fmt(v, 3)) for k, v in stage_times.items()]
+        lines += [_row("total", fmt(sum(stage_times.values()), 3)), ""]
+
+    lines += ["## Resolved scenario", "```json", json.dumps(scenario, indent=2), "```", ""]
+    versions = sol.get("versions") or library_versions()
+    lines += ["## Library versions", _row("library", "version"), _row("---", "---")]
+    lines += [_row(k, v) for k, v in versions.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(folder: str | Path, stage_times: Mapping[str, float] | None = None) -> Path:
+    """Write ``report.md`` (atomically) into the run folder and a copy of the aero plot."""
+    folder = Path(folder)
+    if not (folder / "aero_table.png").exists() and (folder / "solution.json").exists():
+        from starship_mj.aero import default_table_path, load_aero_model, read_table
+        from starship_mj.plots import plot_aero_table
+        from starship_mj.results import load_solution
+
+        user_table = load_solution(folder).scenario.aero_table_path()
+        table = read_table(user_table or default_table_path())
+        plot_aero_table(load_aero_model(user_table), folder / "aero_table.png", table)
+    out = folder / "report.md"
+    with atomic_path(out) as tmp:
+        tmp.write_text(build_report(folder, stage_times), encoding="utf-8")
+    return out
