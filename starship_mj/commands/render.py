@@ -1,0 +1,64 @@
+"""``starship-mj render DIR``: fly a solution in MuJoCo and render the flight to an MP4 + poster."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from starship_mj.errors import ScenarioError
+from starship_mj.results import load_solution, write_json
+
+MODES = ("tracking", "open-loop")
+CAMERAS = ("tracking", "wide", "pad", "split")
+QUALITIES = ("fast", "default", "high")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("folder", type=Path, metavar="DIR", help="solution folder (from solve)")
+    p.add_argument("--mode", choices=MODES, default="tracking", help="which replay to render")
+    p.add_argument("--camera", choices=CAMERAS, default="tracking", help="camera (default tracking)")
+    p.add_argument("--width", type=int, default=1280, help="frame width in pixels (even)")
+    p.add_argument("--height", type=int, default=720, help="frame height in pixels (even)")
+    p.add_argument("--fps", type=float, default=30.0, help="frames per second of video")
+    p.add_argument("--quality", choices=QUALITIES, default="default", help="MSAA/shadow preset")
+    p.add_argument("--gl", choices=("egl", "osmesa"), help="force an off-screen GL backend")
+    p.add_argument("--out", type=Path, metavar="FILE", help="MP4 path (default DIR/landing_<mode>.mp4)")
+
+
+def run(args: argparse.Namespace) -> int:
+    for name in ("width", "height"):
+        value = getattr(args, name)
+        if value < 16 or value > 3840 or value % 2:
+            raise ScenarioError(f"--{name}: must be an even number of pixels in [16, 3840], got {value}")
+    if not 1 <= args.fps <= 240:
+        raise ScenarioError(f"--fps: must be in [1, 240], got {args.fps}")
+    out = args.out if args.out is not None else args.folder / f"landing_{args.mode}.mp4"
+    if out.suffix.lower() != ".mp4":
+        raise ScenarioError(f"--out: must end in .mp4, got {out}")
+    folder = load_solution(args.folder)
+
+    # Choose the GL backend before anything imports mujoco (the replay does).
+    from starship_mj.gl_backend import select_backend
+
+    backend = select_backend(args.gl)
+    from starship_mj.render import render_flight
+    from starship_mj.sim.replay import fly
+
+    print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
+    flight = fly(folder.trajectory, folder.scenario, args.mode)
+    record = flight.to_flight_record(folder.trajectory)
+    result = render_flight(
+        record, out, camera=args.camera, width=args.width, height=args.height, fps=args.fps,
+        quality=args.quality, gl=backend, title=f"{folder.scenario.name}: {args.mode}",
+    )  # fmt: skip
+    summary = {
+        "mode": args.mode, "mp4": result.mp4_path.name, "poster": result.poster_path.name,
+        "frames": result.frames, "fps": result.fps, "frame_period_s": result.frame_period_s,
+        "width": result.width, "height": result.height, "camera": result.camera,
+        "quality": result.quality, "gl_backend": result.backend, "wall_s": result.wall_s,
+        "render_fps": result.render_fps,
+    }  # fmt: skip
+    write_json(out.with_name(out.stem + "_render.json"), summary)
+    print(f"render: {result.frames} frames at {result.render_fps:.1f} frames/s; wrote {out} "
+          f"and {result.poster_path}")  # fmt: skip
+    return 0
