@@ -1,0 +1,154 @@
+"""The MuJoCo model of the flown vehicle: MJCF + the scenario's mass, inertia and gravity.
+
+``mjcf/scene.xml`` (the vehicle plus the ground) is the geometry. The physical numbers come from the
+scenario (or a dispersed :class:`~starship_mj.physics.VehicleParams`) at load time and override the
+file: body mass, pitch inertia, gravity; fluid density/viscosity are forced to zero because the
+project applies its own aerodynamics through the force callback. The integrator is RK4 and the
+timestep must divide the tracking layer's control period exactly.
+
+Coordinates: ``qpos = (north, up, pitch)`` (joints ``slide_x``, ``slide_z``, ``pitch``), the pitch
+hinge about world +Y so that its angle is the SPEC's ``phi``; the seed-ordered state is
+``x = (r_up, r_north, v_up, v_north, phi, omega)``.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from starship_mj.physics import VehicleParams
+
+# 1/300 s: divides the 1/50 s control period and the 1/30 s video frame period exactly, keeps
+# RK4's error against DOP853 ~1e-5 m over the flight (tests/test_sim.py asserts <= 1 mm) and
+# costs ~2700 steps for a 9 s flight (bench/replay_speed.py).
+DEFAULT_TIMESTEP_S = 1.0 / 300.0
+# Distance from the CM to the farthest collision point (nose tip 30 m, hull radius 4.5 m, plus
+# the feet 20 m aft at 5 m radius): below this altitude contacts are possible, above it collision
+# detection is switched off to save ~2 us per step.
+CONTACT_RADIUS_M = 31.0
+JOINT_NAMES = ("slide_x", "slide_z", "pitch")
+VEHICLE_BODY = "vehicle"
+FOOT_PREFIX = "leg_foot_"
+HULL_PREFIX = "hull"
+GROUND_GEOM = "ground"
+
+
+def scene_xml_path() -> Path:
+    """Path of ``mjcf/scene.xml`` (robust to ``mjcf`` being seen as a namespace package)."""
+    import mjcf
+
+    scene_path = getattr(mjcf, "scene_path", None)
+    if scene_path is not None:
+        return Path(scene_path())
+    return Path(next(iter(mjcf.__path__))) / "scene.xml"
+
+
+def timestep_divides(period_s: float, timestep_s: float) -> bool:
+    """True when ``period_s`` is an integer multiple of ``timestep_s`` (to 1e-9 relative)."""
+    ratio = period_s / timestep_s
+    return round(ratio) >= 1 and abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio)
+
+
+@dataclass(frozen=True)
+class GeomIndex:
+    """Geom ids used to classify contacts (from the compiled model)."""
+
+    ground: int
+    feet: frozenset[int]
+    hull: frozenset[int]
+
+
+def load_model(
+    params: VehicleParams,
+    timestep_s: float = DEFAULT_TIMESTEP_S,
+    cm_offset_m: float = 0.0,
+) -> mujoco.MjModel:
+    """Compile the scene with the flown vehicle's numbers (cached per distinct argument set).
+
+    Parameters
+    ----------
+    params : VehicleParams
+        Mass (kg), pitch inertia (kg m^2) and gravity (m/s^2) override the MJCF's values.
+    timestep_s : float
+        RK4 timestep (s).
+    cm_offset_m : float
+        Centre of mass displacement along the long axis, towards the nose (m). The body origin
+        stays at the CM (so ``qpos`` is still the CM), the geometry moves ``-cm_offset_m`` along
+        the body axis: feet end up ``l_cm + cm_offset_m`` below the CM.
+
+    Returns
+    -------
+    mujoco.MjModel
+        Shared between callers with the same arguments: treat it as read-only.
+    """
+    return _compile(
+        float(params.mass_kg),
+        float(params.pitch_inertia_kg_m2),
+        float(params.gravity_m_s2),
+        float(timestep_s),
+        float(cm_offset_m),
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _compile(
+    mass_kg: float, inertia_kg_m2: float, gravity: float, timestep_s: float, cm_offset_m: float
+) -> mujoco.MjModel:
+    spec = mujoco.MjSpec.from_file(str(scene_xml_path()))
+    spec.option.timestep = timestep_s
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    spec.option.gravity = [0.0, 0.0, -gravity]
+    spec.option.density = 0.0
+    spec.option.viscosity = 0.0
+    body = spec.body(VEHICLE_BODY)
+    body.explicitinertial = True
+    body.mass = mass_kg
+    body.ipos = [0.0, 0.0, 0.0]
+    body.iquat = [1.0, 0.0, 0.0, 0.0]
+    # Pitch is about body y; x gets the same value (axisymmetric vehicle); roll (z) keeps the file's.
+    roll = float(body.inertia[2])
+    body.inertia = [inertia_kg_m2, inertia_kg_m2, roll]
+    if cm_offset_m:
+        for element in (*body.geoms, *body.sites, *body.cameras):
+            pos = list(element.pos)
+            pos[2] -= cm_offset_m
+            element.pos = pos
+    model = spec.compile()
+    for i, name in enumerate(JOINT_NAMES):
+        if model.joint(i).name != name:  # the MJCF contract (mjcf/starship.xml)
+            raise RuntimeError(f"MJCF joint {i} is {model.joint(i).name!r}, expected {name!r}")
+    return model
+
+
+def geom_index(model: mujoco.MjModel) -> GeomIndex:
+    """Ground, feet and hull geom ids of a model from :func:`load_model`."""
+    names = [model.geom(i).name for i in range(model.ngeom)]
+    return GeomIndex(
+        ground=names.index(GROUND_GEOM),
+        feet=frozenset(i for i, n in enumerate(names) if n.startswith(FOOT_PREFIX)),
+        hull=frozenset(i for i, n in enumerate(names) if n.startswith(HULL_PREFIX)),
+    )
+
+
+def state_to_qpos_qvel(x: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Seed-ordered state (6,) -> ``qpos`` (3,) = (north, up, phi), ``qvel`` (3,)."""
+    return (np.array([x[1], x[0], x[4]], dtype=float), np.array([x[3], x[2], x[5]], dtype=float))
+
+
+def qpos_qvel_to_state(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """``qpos/qvel`` arrays (..., 3) -> seed-ordered states (..., 6)."""
+    qpos = np.asarray(qpos, dtype=float)
+    qvel = np.asarray(qvel, dtype=float)
+    return np.stack(
+        [qpos[..., 1], qpos[..., 0], qvel[..., 1], qvel[..., 0], qpos[..., 2], qvel[..., 2]], -1
+    )
+
+
+def vehicle_height_bound_m(up_m: float) -> float:
+    """A lower bound of the clearance between any collision geom and the ground (m)."""
+    return up_m - CONTACT_RADIUS_M

@@ -1,0 +1,500 @@
+"""One MuJoCo flight of a reference trajectory, open loop or tracked, to touchdown and settling.
+
+:func:`fly` is the library entry point (the ``replay`` command and the Monte Carlo study call it).
+The flown vehicle (parameters, initial state, CM offset) may differ from the reference's; tracking
+gains always come from the nominal design (:func:`starship_mj.sim.tracking.design_tracking`).
+
+Flight sequence
+---------------
+1. Powered flight, stepped with RK4. Open loop: the solution's control polynomials at every RK4
+   stage time, precomputed (:func:`stage_feedforward`: exact at segment boundaries); at ``t_f`` the
+   program ends with engine cutoff -- the plan's touchdown. Tracking: feedforward as in open loop
+   plus the tracking layer's correction, recomputed at the control rate and held in between,
+   saturated to the scenario's bounds; terminal descent law near the ground and past ``t_f``.
+2. Touchdown: the first step after which MuJoCo reports a contact between the ground and a
+   ``leg_foot_*`` geom (a ``hull*`` geom first is a hull strike). The state at the end of that step
+   is the touchdown state; the SPEC's criteria (scenario ``[touchdown]``) are checked on it.
+3. Engine cut, :data:`SETTLE_S` seconds of settling; the vehicle "stays upright" if no hull geom
+   touches the ground and the pitch stays below :data:`TIP_OVER_DEG`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from starship_mj.physics import VehicleParams, params_from_scenario
+from starship_mj.scenario import Scenario
+from starship_mj.sim.callback import force_callback
+from starship_mj.sim.model import (
+    CONTACT_RADIUS_M,
+    DEFAULT_TIMESTEP_S,
+    geom_index,
+    load_model,
+    qpos_qvel_to_state,
+    state_to_qpos_qvel,
+    timestep_divides,
+)
+from starship_mj.sim.tracking import TrackingController, TrackingGains, design_tracking
+from starship_mj.trajectory import Trajectory
+
+MODES = ("open-loop", "tracking")
+OUTCOMES = ("landed", "hard_landing", "tipped_over", "hull_strike", "no_touchdown")
+# Seconds simulated after touchdown with the engine off.
+SETTLE_S = 3.0
+# The feet sit 5 m from the axis, 20 m below the CM: the static tip-over angle is atan(5/20) = 14
+# deg. A vehicle that pitches past this while settling is falling over.
+TIP_OVER_DEG = 14.0
+# Flight time allowed after the reference's t_f before "no touchdown" (s).
+EXTRA_TIME_S = 15.0
+_DISABLE_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+
+
+@dataclass(frozen=True)
+class TouchdownState:
+    """The state at the first ground contact (SI units except the angles in degrees)."""
+
+    time_s: float
+    altitude_m: float
+    north_m: float
+    v_up_m_s: float
+    v_north_m_s: float
+    pitch_deg: float
+    pitch_rate_deg_s: float
+
+    def as_dict(self) -> dict[str, float]:
+        """The ``replay_<mode>.json`` ``touchdown_state`` object (SPEC section 3), plus extras."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "time_s"}
+
+
+@dataclass(frozen=True)
+class FlightResult:
+    """Verdict and (optionally) the sampled trajectory of one flight.
+
+    Arrays are sampled at every MuJoCo step, from t = 0 to the end of settling:
+    ``time_s`` (n,), ``qpos``/``qvel`` (n, 3) as (north, up, pitch), ``throttle``/``gimbal_rad``
+    (n,) the command applied at the start of each step (the last row repeats).
+    ``touchdown_index`` is the row of the first contact (None if there was none).
+    """
+
+    mode: str
+    outcome: str
+    detail: str
+    touchdown: bool
+    contact_kind: str | None  # "leg", "hull" or None
+    touchdown_time_s: float | None
+    touchdown_state: TouchdownState | None
+    criteria: dict[str, bool]
+    landed: bool
+    upright_after_settling: bool | None
+    max_position_deviation_m: float
+    terminal_phase_start_s: float | None
+    timestep_s: float
+    n_steps: int
+    wall_s: float
+    touchdown_index: int | None
+    time_s: np.ndarray | None = field(default=None, repr=False)
+    qpos: np.ndarray | None = field(default=None, repr=False)
+    qvel: np.ndarray | None = field(default=None, repr=False)
+    throttle: np.ndarray | None = field(default=None, repr=False)
+    gimbal_rad: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def states(self) -> np.ndarray:
+        """Seed-ordered states (n, 6) of the recorded samples."""
+        if self.qpos is None or self.qvel is None:
+            raise ValueError("flight was not recorded (record=False)")
+        return qpos_qvel_to_state(self.qpos, self.qvel)
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON-ready verdict (``replay_<mode>.json`` keys, less the solve_ivp agreement)."""
+        return {
+            "mode": self.mode,
+            "outcome": self.outcome,
+            "outcome_detail": self.detail,
+            "touchdown": self.touchdown,
+            "first_contact": self.contact_kind,
+            "touchdown_time_s": self.touchdown_time_s,
+            "touchdown_state": None
+            if self.touchdown_state is None
+            else self.touchdown_state.as_dict(),
+            "criteria": self.criteria,
+            "landed": self.landed,
+            "upright_after_settling": self.upright_after_settling,
+            "max_position_deviation_m": self.max_position_deviation_m,
+            "terminal_phase_start_s": self.terminal_phase_start_s,
+            "timestep_s": self.timestep_s,
+            "steps": self.n_steps,
+            "wall_s": self.wall_s,
+        }
+
+    def to_flight_record(self, reference: Trajectory, n_reference: int = 400) -> Any:
+        """The render's :class:`starship_mj.render.FlightRecord` (imported lazily)."""
+        from starship_mj.render import FlightRecord
+
+        if self.qpos is None:
+            raise ValueError("flight was not recorded (record=False)")
+        ref_t = np.linspace(0.0, reference.t_final_s, n_reference)
+        ref_x = reference.state_at(ref_t)
+        return FlightRecord(
+            time_s=self.time_s,
+            qpos=self.qpos,
+            throttle=self.throttle,
+            gimbal_rad=self.gimbal_rad,
+            reference_qpos=np.stack([ref_x[:, 1], ref_x[:, 0], ref_x[:, 4]], -1),
+            reference_time_s=ref_t,
+            touchdown_time_s=self.touchdown_time_s,
+        )
+
+
+class _StageControl:
+    """``control(t, x)`` for the force callback: feedforward per RK4 stage + a held correction."""
+
+    __slots__ = ("thr", "gim", "n", "base", "t0", "inv_half", "w", "c_thr", "c_gim", "sat",
+                 "lo", "hi", "gmax", "last")  # fmt: skip
+
+    def __init__(self, thr: list[float], gim: list[float], dt: float, bounds: tuple[float, ...]):
+        self.thr, self.gim, self.n = thr, gim, len(thr)
+        self.base, self.t0, self.inv_half = 0, 0.0, 2.0 / dt
+        self.w, self.c_thr, self.c_gim, self.sat = 1.0, 0.0, 0.0, False
+        self.lo, self.hi, self.gmax = bounds
+        self.last = (0.0, 0.0)
+
+    def __call__(self, t: float, x: Any) -> tuple[float, float]:
+        # Stage 0, 1/2 or 1 of the current step (rows 3k, 3k+1, 3k+2 of the tables).
+        i = self.base + int((t - self.t0) * self.inv_half + 0.5)
+        if i < self.n:
+            thr = self.w * self.thr[i] + self.c_thr
+            gim = self.w * self.gim[i] + self.c_gim
+        else:
+            thr, gim = self.c_thr, self.c_gim
+        if self.sat:
+            thr = min(max(thr, self.lo), self.hi)
+            gim = min(max(gim, -self.gmax), self.gmax)
+        self.last = (thr, gim)
+        return thr, gim
+
+
+def stage_feedforward(reference: Trajectory, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The reference's controls at the RK4 stage times ``t_k, t_k + dt/2, t_k + dt``.
+
+    Returns ``(throttle, gimbal)`` each of shape (3 * n_steps,) for the steps that start before
+    ``t_f`` (rows ``3k, 3k+1, 3k+2``: stage times ``t_k``, ``t_k + dt/2``, ``t_k + dt``).
+
+    Inside a segment a stage gets the segment's control polynomial at its time. Controls may jump
+    at segment boundaries, which need not fall on step boundaries; sampling a jump at three
+    points makes an O(jump * dt) velocity error per straddling step (~3 mm of position over the
+    flight at 1/300 s). A straddling step instead gets the three stage values whose RK4 weights
+    (1/6, 2/3, 1/6 at tau = 0, 1/2, 1) reproduce the moments ``int tau^j u dtau``, j = 0, 1, 2, of
+    the piecewise control over the step: for a pure forcing term RK4 then advances the velocity
+    (moment 0) and the position (moments 0 and 1) exactly across the jump. After ``t_f`` the
+    control is 0 (the plan ends with engine cutoff), handled the same way.
+    """
+    t_f = reference.t_final_s
+    n_seg = len(reference.segment_sizes)
+    n_steps = max(1, math.ceil(t_f / dt - 1e-9))
+    t_step = np.arange(n_steps) * dt
+    stage_t = (t_step[:, None] + np.array([0.0, 0.5, 1.0])[None, :] * dt).ravel()
+    # Segment index at each step's start and end; n_seg stands for "after t_f" (control 0).
+    bounds = np.append(reference.segment_bounds_s[:-1], t_f)
+    seg_a = np.clip(np.searchsorted(bounds, t_step, side="right") - 1, 0, n_seg)
+    seg_b = np.clip(np.searchsorted(bounds, t_step + dt, side="left") - 1, 0, n_seg)
+    seg3 = np.repeat(seg_a, 3)
+    u = np.zeros((stage_t.size, 2))
+    for j in np.unique(seg3):
+        if j < n_seg:
+            sel = seg3 == j
+            u[sel] = reference.control_at_segment(stage_t[sel], int(j))
+    gauss_x, gauss_w = np.polynomial.legendre.leggauss(6)  # exact for degree <= 11
+    for k in np.nonzero(seg_b > seg_a)[0]:
+        m = np.zeros((3, 2))  # moments j = 0, 1, 2 of u(tau), tau in [0, 1]
+        edges = [0.0, *((bounds[seg_a[k] + 1 : seg_b[k] + 1] - t_step[k]) / dt), 1.0]
+        for piece, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+            j = int(seg_a[k]) + piece
+            if j >= n_seg or hi <= lo:
+                continue
+            tau = lo + (hi - lo) * 0.5 * (gauss_x + 1.0)
+            w = (hi - lo) * 0.5 * gauss_w
+            val = reference.control_at_segment(t_step[k] + tau * dt, j)
+            for order in range(3):
+                m[order] += (w * tau**order) @ val
+        u_mid = 6.0 * (m[1] - m[2])
+        u_end = 12.0 * m[2] - 6.0 * m[1]
+        u[3 * k] = 6.0 * m[0] - 4.0 * u_mid - u_end
+        u[3 * k + 1] = u_mid
+        u[3 * k + 2] = u_end
+    return u[:, 0].copy(), u[:, 1].copy()
+
+
+@functools.lru_cache(maxsize=16)
+def nominal_params(scenario: Scenario) -> VehicleParams:
+    """``params_from_scenario`` cached per scenario (loading the aero table is not free)."""
+    return params_from_scenario(scenario)
+
+
+def _criteria(state: TouchdownState, scenario: Scenario) -> dict[str, bool]:
+    c = scenario.touchdown
+    north_target = scenario.final.north_m
+    return {
+        "v_up": abs(state.v_up_m_s) <= c.max_v_up_m_s,
+        "v_north": abs(state.v_north_m_s) <= c.max_v_north_m_s,
+        "pitch": abs(state.pitch_deg) <= c.max_pitch_deg,
+        "pitch_rate": abs(state.pitch_rate_deg_s) <= c.max_pitch_rate_deg_s,
+        "north_miss": abs(state.north_m - north_target) <= c.max_north_miss_m,
+    }
+
+
+def _criteria_detail(state: TouchdownState, scenario: Scenario, ok: dict[str, bool]) -> str:
+    c = scenario.touchdown
+    parts = {
+        "v_up": f"|v_up| {abs(state.v_up_m_s):.2f} > {c.max_v_up_m_s} m/s",
+        "v_north": f"|v_north| {abs(state.v_north_m_s):.2f} > {c.max_v_north_m_s} m/s",
+        "pitch": f"|pitch| {abs(state.pitch_deg):.2f} > {c.max_pitch_deg} deg",
+        "pitch_rate": f"|pitch rate| {abs(state.pitch_rate_deg_s):.2f} > "
+        f"{c.max_pitch_rate_deg_s} deg/s",
+        "north_miss": f"north miss {abs(state.north_m - scenario.final.north_m):.2f} > "
+        f"{c.max_north_miss_m} m",
+    }
+    return ", ".join(parts[k] for k, good in ok.items() if not good)
+
+
+def fly(
+    reference: Trajectory,
+    scenario: Scenario,
+    mode: str,
+    *,
+    initial_state: Sequence[float] | None = None,
+    flown_params: VehicleParams | None = None,
+    cm_offset_m: float = 0.0,
+    gains: TrackingGains | None = None,
+    timestep_s: float = DEFAULT_TIMESTEP_S,
+    settle_s: float = SETTLE_S,
+    time_limit_s: float | None = None,
+    record: bool = True,
+) -> FlightResult:
+    """Fly ``reference`` in MuJoCo and judge the touchdown.
+
+    Parameters
+    ----------
+    reference : Trajectory
+        The optimal trajectory (its controls are the feedforward, its states the tracking target).
+    scenario : Scenario
+        Nominal scenario: bounds, touchdown criteria, control rate, nominal vehicle.
+    mode : {"open-loop", "tracking"}
+    initial_state : sequence of 6, optional
+        Flown initial state (seed order, SI/rad); default the reference's first state.
+    flown_params : VehicleParams, optional
+        The flown vehicle's physics (default: the scenario's).
+    cm_offset_m : float
+        CM displacement towards the nose (m): longer gimbal arm, aero moment transferred, feet
+        further below the CM.
+    gains : TrackingGains, optional
+        Tracking design (default: designed here on the nominal vehicle; pass it in to reuse).
+    timestep_s : float
+        RK4 step (s); must divide the control period ``1 / control_rate_hz``.
+    settle_s : float
+        Seconds simulated after touchdown, engine off.
+    time_limit_s : float, optional
+        Give up ("no_touchdown") at this time; default ``t_f + EXTRA_TIME_S``.
+    record : bool
+        Keep the sampled arrays in the result (False saves memory in large studies).
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    wall0 = time.perf_counter()
+    dt = float(timestep_s)
+    period = 1.0 / scenario.tracking.control_rate_hz
+    if mode == "tracking" and not timestep_divides(period, dt):
+        raise ValueError(f"timestep {dt} s does not divide the control period {period} s")
+    n_sub = max(1, round(period / dt))
+    nominal = nominal_params(scenario) if flown_params is None or mode == "tracking" else None
+    flown = flown_params if flown_params is not None else nominal
+    assert flown is not None
+    if cm_offset_m:
+        flown = dataclasses.replace(flown, cm_to_gimbal_m=flown.cm_to_gimbal_m + cm_offset_m)
+    controller = None
+    if mode == "tracking":
+        controller = TrackingController(
+            gains if gains is not None else design_tracking(reference, scenario, nominal)
+        )
+
+    template = load_model(flown, dt, cm_offset_m)
+    model = template.__copy__()  # the flight toggles collision detection on its own copy
+    data = mujoco.MjData(model)
+    geoms = geom_index(model)
+    x0 = reference.state[0] if initial_state is None else np.asarray(initial_state, float)
+    data.qpos[:], data.qvel[:] = state_to_qpos_qvel(x0)
+
+    thr_ff, gim_ff = stage_feedforward(reference, dt)
+    v = scenario.vehicle
+    control = _StageControl(
+        thr_ff.tolist(),
+        gim_ff.tolist(),
+        dt,
+        (v.throttle_min, v.throttle_max, math.radians(v.gimbal_max_deg)),
+    )
+    control.sat = mode == "tracking"
+
+    t_limit = reference.t_final_s + EXTRA_TIME_S if time_limit_s is None else time_limit_s
+    n_powered = int(math.ceil(t_limit / dt - 1e-9))
+    n_settle = int(math.ceil(settle_s / dt - 1e-9))
+    n_max = n_powered + n_settle
+    rec_q = np.empty((n_max + 1, 3))
+    rec_v = np.empty((n_max + 1, 3))
+    rec_u = np.empty((n_max + 1, 2))
+    qpos, qvel = data.qpos, data.qvel
+    rec_q[0], rec_v[0] = qpos, qvel
+
+    contact_kind: str | None = None
+    k_contact: int | None = None
+    k = 0
+    with force_callback(model, data, flown, control, cm_offset_m) as sim:
+        # Powered flight until the first ground contact or the time limit.
+        while k < n_powered:
+            t = k * dt
+            if controller is not None and k % n_sub == 0:
+                north, up, phi = qpos.tolist()
+                v_north, v_up, omega = qvel.tolist()
+                w, c_thr, c_gim = controller.update(t, (up, north, v_up, v_north, phi, omega))
+                control.w, control.c_thr, control.c_gim = w, c_thr, c_gim
+            # Collision detection only where a contact is possible within this step.
+            up, v_up = qpos[1], qvel[1]
+            far = up - CONTACT_RADIUS_M > abs(v_up) * dt + 1.0
+            model.opt.disableflags = _DISABLE_CONTACT if far else 0
+            control.base, control.t0 = 3 * k, t
+            sim.step()
+            data.time = (k + 1) * dt  # no drift of the accumulated time
+            k += 1
+            rec_q[k], rec_v[k], rec_u[k - 1] = qpos, qvel, control.last
+            if data.ncon:
+                contact_kind = _contact_kind(data, geoms)
+                if contact_kind is not None:
+                    k_contact = k
+                    break
+        if not math.isfinite(float(qpos[1])):
+            raise RuntimeError("MuJoCo state became non-finite during the flight")
+        # Settling: engine off, contacts on.
+        upright: bool | None = None
+        if k_contact is not None:
+            model.opt.disableflags = 0
+            control.w, control.c_thr, control.c_gim, control.sat = 0.0, 0.0, 0.0, False
+            max_pitch = 0.0
+            hull_hit = contact_kind == "hull"
+            for _ in range(n_settle):
+                control.base, control.t0 = 3 * k, k * dt
+                sim.step()
+                data.time = (k + 1) * dt
+                k += 1
+                rec_q[k], rec_v[k], rec_u[k - 1] = qpos, qvel, control.last
+                max_pitch = max(max_pitch, abs(float(qpos[2])))
+                if data.ncon and not hull_hit:
+                    hull_hit = any(
+                        int(g) in geoms.hull for pair in data.contact.geom[: data.ncon]
+                        for g in pair
+                    )  # fmt: skip
+            upright = (not hull_hit) and math.degrees(max_pitch) < TIP_OVER_DEG
+    rec_u[k] = rec_u[k - 1] if k else (0.0, 0.0)
+
+    n = k + 1
+    times = np.arange(n) * dt
+    states = qpos_qvel_to_state(rec_q[:n], rec_v[:n])
+    end = n if k_contact is None else k_contact + 1
+    deviation = _max_position_deviation(reference, times[:end], states[:end])
+
+    td_state = None
+    criteria: dict[str, bool] = {}
+    if k_contact is not None:
+        s = states[k_contact]
+        td_state = TouchdownState(
+            time_s=float(times[k_contact]),
+            altitude_m=float(s[0]),
+            north_m=float(s[1]),
+            v_up_m_s=float(s[2]),
+            v_north_m_s=float(s[3]),
+            pitch_deg=math.degrees(s[4]),
+            pitch_rate_deg_s=math.degrees(s[5]),
+        )
+        criteria = _criteria(td_state, scenario)
+    outcome, detail = _verdict(contact_kind, td_state, criteria, upright, scenario, t_limit)
+    touchdown = contact_kind == "leg"
+    landed = outcome == "landed"
+    return FlightResult(
+        mode=mode,
+        outcome=outcome,
+        detail=detail,
+        touchdown=touchdown,
+        contact_kind=contact_kind,
+        touchdown_time_s=None if td_state is None else td_state.time_s,
+        touchdown_state=td_state,
+        criteria=criteria,
+        landed=landed,
+        upright_after_settling=upright,
+        max_position_deviation_m=deviation,
+        terminal_phase_start_s=None if controller is None else controller.terminal_since_s,
+        timestep_s=dt,
+        n_steps=k,
+        wall_s=time.perf_counter() - wall0,
+        touchdown_index=k_contact,
+        time_s=times if record else None,
+        qpos=rec_q[:n].copy() if record else None,
+        qvel=rec_v[:n].copy() if record else None,
+        throttle=rec_u[:n, 0].copy() if record else None,
+        gimbal_rad=rec_u[:n, 1].copy() if record else None,
+    )
+
+
+def _contact_kind(data: mujoco.MjData, geoms: Any) -> str | None:
+    pairs = data.contact.geom[: data.ncon]
+    kinds = set()
+    for g1, g2 in pairs:
+        for g in (int(g1), int(g2)):
+            if g in geoms.hull:
+                kinds.add("hull")
+            elif g in geoms.feet:
+                kinds.add("leg")
+    if "hull" in kinds:
+        return "hull"
+    return "leg" if kinds else None
+
+
+def _max_position_deviation(reference: Trajectory, t: np.ndarray, x: np.ndarray) -> float:
+    """Largest distance (m) between the flown CM and the reference's at equal times.
+
+    Past ``t_f`` the reference is its final state.
+    """
+    ref = reference.state_at(np.minimum(t, reference.t_final_s))
+    return float(np.max(np.hypot(x[:, 0] - ref[:, 0], x[:, 1] - ref[:, 1])))
+
+
+def _verdict(
+    contact_kind: str | None,
+    td: TouchdownState | None,
+    criteria: dict[str, bool],
+    upright: bool | None,
+    scenario: Scenario,
+    t_limit: float,
+) -> tuple[str, str]:
+    if contact_kind is None or td is None:
+        return "no_touchdown", f"no ground contact by t = {t_limit:.2f} s"
+    if contact_kind == "hull":
+        return "hull_strike", f"the hull hit the ground first at t = {td.time_s:.3f} s"
+    outside = "" if all(criteria.values()) else _criteria_detail(td, scenario, criteria)
+    if not upright:
+        why = f" ({outside})" if outside else ""
+        return "tipped_over", f"touched down at t = {td.time_s:.3f} s{why}, then tipped over"
+    if not outside:
+        return "landed", (
+            f"landed at t = {td.time_s:.3f} s, v_up {td.v_up_m_s:.2f} m/s, "
+            f"v_north {td.v_north_m_s:.2f} m/s, pitch {td.pitch_deg:.2f} deg"
+        )
+    return "hard_landing", (
+        f"touched down at t = {td.time_s:.3f} s outside the criteria: {outside}"
+    )

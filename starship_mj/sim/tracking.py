@@ -1,0 +1,256 @@
+"""The tracking layer: gain design (offline) and the 50 Hz control law (online).
+
+Two phases (``docs/tracking.md`` has the reasoning and the measurements):
+
+1. **Reference tracking** -- a time-varying discrete LQR along the optimal trajectory. At every
+   control instant ``t_i = i * T_c`` the ONE physics is linearised about the reference
+   (``A_i = df/dx``, ``B_i = df/du``, exact CasADi Jacobians of :func:`starship_mj.physics.rhs`),
+   discretised with a zero-order hold (matrix exponential) and a backward Riccati recursion gives
+   ``K_i``. The command is ``u = u_ref(t) + sat(-K_i (x(t_i) - x_ref(t_i)))``: the feedforward is the
+   solution's control polynomial at each RK4 stage, the correction is held for one control period.
+2. **Terminal descent** -- the optimum reaches the ground at exactly zero speed (SPEC's knife-edge
+   ending), so following its *clock* turns a small altitude error into a hard or early touchdown.
+   Below :data:`SWITCH_HEIGHT_M` of leg height (or at the reference's final time, whichever comes
+   first) the law switches to a descent-rate profile tied to the measured height ``h``:
+   ``v_up_cmd = -max(v_td, k h)``, flown with a throttle law that inverts the vertical dynamics, and
+   a hover LQR on ``(north, v_north, phi, omega)`` that steers the gimbal. It keeps flying until the
+   legs touch, past ``t_f`` if need be.
+
+Gains are designed on the nominal vehicle (the reference's scenario); the flown vehicle may differ.
+:class:`TrackingGains` is plain arrays and floats: picklable, cheap to ship to worker processes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from starship_mj.physics import (
+    FLOAT_OPS,
+    N_CONTROLS,
+    N_STATES,
+    VehicleParams,
+    casadi_rhs_function,
+    params_from_scenario,
+    wrench,
+)
+from starship_mj.scenario import Scenario
+from starship_mj.trajectory import Trajectory
+
+# Bryson's rule: the largest acceptable excursion of each state / control sets its weight 1/max^2.
+# Positions to 2 m, velocities to 1 m/s, pitch to 2 deg, pitch rate to 4 deg/s.
+STATE_SCALE = np.array([2.0, 2.0, 1.0, 1.0, math.radians(2.0), math.radians(4.0)])
+# A throttle correction of 0.1 (0.67 MN, 0.37 g) and a gimbal correction of 3 deg cost as much.
+CONTROL_SCALE = np.array([0.1, math.radians(3.0)])
+# Terminal weight of the finite-horizon Riccati recursion (times Q).
+TERMINAL_WEIGHT = 10.0
+
+# Terminal phase. Switch when the legs are this high above the ground (m): low enough that the
+# reference has done the flip and most of the braking, high enough to leave ~2 s for the profile.
+SWITCH_HEIGHT_M = 12.0
+# Touchdown descent rate of the profile (m/s): well inside the 2 m/s criterion, with margin for a
+# thrust/mass dispersion of a few percent.
+TOUCHDOWN_SPEED_M_S = 0.75
+# Bounds of the profile's gain k (1/s); k itself is matched to the reference at the switch so that a
+# vehicle exactly on the reference sees no transient.
+DESCENT_GAIN_RANGE_1_S = (0.4, 1.5)
+# Bandwidth of the descent-rate loop (1/s).
+SPEED_LOOP_GAIN_1_S = 2.5
+# Hover LQR weights on (north, v_north, phi, omega) and the gimbal (Bryson maxima): the touchdown
+# criteria care about v_north, pitch and pitch rate more than about the miss distance.
+LATERAL_STATE_SCALE = np.array([8.0, 0.4, math.radians(1.5), math.radians(1.5)])
+LATERAL_CONTROL_SCALE = math.radians(4.0)
+
+
+@dataclass(frozen=True)
+class TrackingGains:
+    """Everything the online law needs (nominal-vehicle design; arrays and floats only).
+
+    Attributes
+    ----------
+    control_period_s : float
+    sample_time_s : ndarray, shape (n,)
+        Control instants ``i * T_c`` inside ``[0, t_f)``.
+    reference_state : ndarray, shape (n, 6)
+        Reference state at each control instant.
+    gain : ndarray, shape (n, 2, 6)
+        LQR gains ``K_i``: correction ``du = -K_i (x - x_ref)``.
+    """
+
+    control_period_s: float
+    sample_time_s: np.ndarray
+    reference_state: np.ndarray
+    gain: np.ndarray
+    t_final_s: float
+    throttle_bounds: tuple[float, float]
+    gimbal_max_rad: float
+    ground_altitude_m: float  # CM altitude with the legs on the ground (the reference's final r_up)
+    final_north_m: float
+    switch_height_m: float
+    descent_gain_1_s: float
+    touchdown_speed_m_s: float
+    speed_loop_gain_1_s: float
+    lateral_gain: np.ndarray  # shape (4,): gimbal = -K (north - north_f, v_north, phi, omega)
+    nominal: VehicleParams
+
+
+def _jacobians(params: VehicleParams, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
+    import casadi as ca
+
+    f = casadi_rhs_function(params)
+    xs = ca.SX.sym("x", N_STATES)
+    us = ca.SX.sym("u", N_CONTROLS)
+    xdot = f(xs, us)
+    jac = ca.Function("rhs_jacobians", [xs, us], [ca.jacobian(xdot, xs), ca.jacobian(xdot, us)])
+    jm = jac.map(x.shape[0])
+    a, b = jm(x.T, u.T)
+    a = np.asarray(a).reshape(N_STATES, x.shape[0], N_STATES).transpose(1, 0, 2)
+    b = np.asarray(b).reshape(N_STATES, x.shape[0], N_CONTROLS).transpose(1, 0, 2)
+    return a, b
+
+
+def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    n, m = b.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n] = a
+    aug[:n, n:] = b
+    e = scipy.linalg.expm(aug * dt)
+    return e[:n, :n], e[:n, n:]
+
+
+def design_tracking(
+    reference: Trajectory, scenario: Scenario, params: VehicleParams | None = None
+) -> TrackingGains:
+    """Design the tracking layer for a reference trajectory on the scenario's nominal vehicle."""
+    params = params_from_scenario(scenario) if params is None else params
+    period = 1.0 / scenario.tracking.control_rate_hz
+    t_f = reference.t_final_s
+    n = max(1, math.ceil(t_f / period - 1e-9))
+    times = np.arange(n) * period
+    x_ref = reference.state_at(times)
+    u_ref = reference.control_at(times)
+    # The Jacobians do not depend on the state's jacobian layout: columns of the (6, 6n) output.
+    a_all, b_all = _jacobians(params, x_ref, u_ref)
+
+    q = np.diag(1.0 / STATE_SCALE**2)
+    r = np.diag(1.0 / CONTROL_SCALE**2)
+    p = TERMINAL_WEIGHT * q
+    gains = np.empty((n, N_CONTROLS, N_STATES))
+    for i in range(n - 1, -1, -1):
+        ad, bd = _zoh(a_all[i], b_all[i], period)
+        bt_p = bd.T @ p
+        k = np.linalg.solve(r + bt_p @ bd, bt_p @ ad)
+        gains[i] = k
+        p = q + ad.T @ p @ (ad - bd @ k)
+        p = 0.5 * (p + p.T)
+
+    # Terminal descent gain k matched to the reference where its legs pass SWITCH_HEIGHT_M.
+    ground = float(reference.state[-1, 0])
+    dense_t = np.linspace(0.0, t_f, 2001)
+    dense_x = reference.state_at(dense_t)
+    h = dense_x[:, 0] - ground
+    above = np.nonzero(h > SWITCH_HEIGHT_M)[0]
+    if above.size and above[-1] + 1 < dense_t.size:
+        j = above[-1] + 1
+        k_descent = -dense_x[j, 2] / max(h[j], 1e-6)
+    else:
+        k_descent = DESCENT_GAIN_RANGE_1_S[0]
+    k_descent = float(np.clip(k_descent, *DESCENT_GAIN_RANGE_1_S))
+
+    v = scenario.vehicle
+    return TrackingGains(
+        control_period_s=period,
+        sample_time_s=times,
+        reference_state=x_ref,
+        gain=gains,
+        t_final_s=t_f,
+        throttle_bounds=(v.throttle_min, v.throttle_max),
+        gimbal_max_rad=math.radians(v.gimbal_max_deg),
+        ground_altitude_m=ground,
+        final_north_m=float(reference.state[-1, 1]),
+        switch_height_m=SWITCH_HEIGHT_M,
+        descent_gain_1_s=k_descent,
+        touchdown_speed_m_s=TOUCHDOWN_SPEED_M_S,
+        speed_loop_gain_1_s=SPEED_LOOP_GAIN_1_S,
+        lateral_gain=_hover_lqr(params, period),
+        nominal=params,
+    )
+
+
+def _hover_lqr(params: VehicleParams, period: float) -> np.ndarray:
+    """Discrete LQR gain (4,) of the hover linearisation, gimbal input.
+
+    ``north'' = (T/m)(phi + delta)``, ``phi'' = -(l_cm T / I) delta`` with ``T = m g``.
+    """
+    g = params.gravity_m_s2
+    thrust = params.mass_kg * g
+    a = np.zeros((4, 4))
+    a[0, 1] = 1.0
+    a[1, 2] = g
+    a[2, 3] = 1.0
+    b = np.array([[0.0], [g], [0.0], [-params.cm_to_gimbal_m * thrust / params.pitch_inertia_kg_m2]])
+    ad, bd = _zoh(a, b, period)
+    q = np.diag(1.0 / LATERAL_STATE_SCALE**2)
+    r = np.array([[1.0 / LATERAL_CONTROL_SCALE**2]])
+    p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
+    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+    return k[0]
+
+
+class TrackingController:
+    """The online law: call :meth:`update` at each control instant with the measured state.
+
+    :meth:`update` returns ``(feedforward_weight, throttle, gimbal_rad)``: with weight 1 the
+    command is the reference's control plus this correction; with weight 0 (terminal phase) it is
+    the command itself. Saturation to the scenario's bounds happens where the sum is formed.
+    """
+
+    def __init__(self, gains: TrackingGains):
+        self.g = gains
+        self.terminal_since_s: float | None = None
+        self._n = gains.sample_time_s.size
+
+    def _terminal_due(self, t: float, x: tuple[float, ...]) -> bool:
+        g = self.g
+        return x[0] - g.ground_altitude_m <= g.switch_height_m or t > g.t_final_s - g.control_period_s - 1e-9
+
+    def update(self, t: float, x: tuple[float, ...]) -> tuple[float, float, float]:
+        g = self.g
+        if self.terminal_since_s is None and self._terminal_due(t, x):
+            self.terminal_since_s = t
+        if self.terminal_since_s is None:
+            i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
+            du = g.gain[i] @ (np.asarray(x) - g.reference_state[i])
+            return 1.0, -float(du[0]), -float(du[1])
+        return (0.0, *self._terminal(x))
+
+    def _terminal(self, x: tuple[float, ...]) -> tuple[float, float]:
+        g = self.g
+        p = g.nominal
+        up, north, v_up, v_north, phi, omega = x
+        k_lat = g.lateral_gain
+        gimbal = -(
+            k_lat[0] * (north - g.final_north_m)
+            + k_lat[1] * v_north
+            + k_lat[2] * phi
+            + k_lat[3] * omega
+        )
+        gimbal = min(max(gimbal, -g.gimbal_max_rad), g.gimbal_max_rad)
+        h = max(up - g.ground_altitude_m, 0.0)
+        profile = g.descent_gain_1_s * h
+        if profile > g.touchdown_speed_m_s:
+            v_cmd = -profile
+            a_ff = -g.descent_gain_1_s * v_up  # d/dt(-k h) = -k v_up
+        else:
+            v_cmd = -g.touchdown_speed_m_s
+            a_ff = 0.0
+        a_cmd = a_ff + g.speed_loop_gain_1_s * (v_cmd - v_up)
+        aero_up = wrench(x, (0.0, 0.0), p, FLOAT_OPS)[0]
+        need = p.mass_kg * (p.gravity_m_s2 + a_cmd) - aero_up
+        cos_t = max(math.cos(phi + gimbal), 0.2)
+        throttle = need / (p.max_thrust_n * cos_t)
+        lo, hi = g.throttle_bounds
+        return min(max(throttle, lo), hi), gimbal
