@@ -23,10 +23,12 @@ import numpy as np
 
 from starship_mj.physics import VehicleParams
 
-# 1/300 s: divides the 1/50 s control period and the 1/30 s video frame period exactly, keeps
-# RK4's error against DOP853 ~1e-5 m over the flight (tests/test_sim.py asserts <= 1 mm) and
-# costs ~2700 steps for a 9 s flight (bench/replay_speed.py).
-DEFAULT_TIMESTEP_S = 1.0 / 300.0
+# 1/150 s: divides the 1/50 s control period (3 steps) and the 1/30 s video frame period (5 steps)
+# exactly; RK4 at this step stays within ~0.25 mm / 1e-4 deg of DOP853 over the seed flight
+# (tests/test_sim.py asserts 1 mm / 1e-3 deg) at ~1500 steps for a 10 s flight, which is what
+# makes the replay ~150x faster than real time (bench/replay_speed.py). The MJCF's own 1/600 s is
+# 4x the cost for no visible gain.
+DEFAULT_TIMESTEP_S = 1.0 / 150.0
 # Distance from the CM to the farthest collision point (nose tip 30 m, hull radius 4.5 m, plus
 # the feet 20 m aft at 5 m radius): below this altitude contacts are possible, above it collision
 # detection is switched off to save ~2 us per step.

@@ -14,7 +14,8 @@ Flight sequence
 2. Touchdown: the first step after which MuJoCo reports a contact between the ground and a
    ``leg_foot_*`` geom (a ``hull*`` geom first is a hull strike). The state at the end of that step
    is the touchdown state; the SPEC's criteria (scenario ``[touchdown]``) are checked on it.
-3. Engine cut, :data:`SETTLE_S` seconds of settling; the vehicle "stays upright" if no hull geom
+3. Engine cut, :data:`SETTLE_S` seconds of settling (implicitfast integrator, same timestep: RK4
+   gains nothing through stiff contacts and costs four callback calls a step); the vehicle "stays upright" if no hull geom
    touches the ground and the pitch stays below :data:`TIP_OVER_DEG`.
 """
 
@@ -100,6 +101,7 @@ class FlightResult:
     timestep_s: float
     n_steps: int
     wall_s: float
+    powered_wall_s: float  # wall time of the powered flight alone (to first contact)
     touchdown_index: int | None
     time_s: np.ndarray | None = field(default=None, repr=False)
     qpos: np.ndarray | None = field(default=None, repr=False)
@@ -134,6 +136,7 @@ class FlightResult:
             "timestep_s": self.timestep_s,
             "steps": self.n_steps,
             "wall_s": self.wall_s,
+            "powered_wall_s": self.powered_wall_s,
         }
 
     def to_flight_record(self, reference: Trajectory, n_reference: int = 400) -> Any:
@@ -379,14 +382,19 @@ def fly(
                 if contact_kind is not None:
                     k_contact = k
                     break
+        powered_wall = time.perf_counter() - wall0
         if not math.isfinite(float(qpos[1])):
             raise RuntimeError("MuJoCo state became non-finite during the flight")
-        # Settling: engine off, contacts on.
+        # Settling: engine off, contacts on. RK4 buys nothing through stiff contacts and costs
+        # four force-callback calls per step: settle with MuJoCo's implicitfast integrator.
         upright: bool | None = None
         if k_contact is not None:
             model.opt.disableflags = 0
+            model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
             control.w, control.c_thr, control.c_gim, control.sat = 0.0, 0.0, 0.0, False
             max_pitch = 0.0
+            is_hull = np.zeros(model.ngeom, dtype=bool)
+            is_hull[list(geoms.hull)] = True
             hull_hit = contact_kind == "hull"
             for _ in range(n_settle):
                 control.base, control.t0 = 3 * k, k * dt
@@ -396,10 +404,7 @@ def fly(
                 rec_q[k], rec_v[k], rec_u[k - 1] = qpos, qvel, control.last
                 max_pitch = max(max_pitch, abs(float(qpos[2])))
                 if data.ncon and not hull_hit:
-                    hull_hit = any(
-                        int(g) in geoms.hull for pair in data.contact.geom[: data.ncon]
-                        for g in pair
-                    )  # fmt: skip
+                    hull_hit = bool(is_hull[data.contact.geom[: data.ncon]].any())
             upright = (not hull_hit) and math.degrees(max_pitch) < TIP_OVER_DEG
     rec_u[k] = rec_u[k - 1] if k else (0.0, 0.0)
 
@@ -442,6 +447,7 @@ def fly(
         timestep_s=dt,
         n_steps=k,
         wall_s=time.perf_counter() - wall0,
+        powered_wall_s=powered_wall,
         touchdown_index=k_contact,
         time_s=times if record else None,
         qpos=rec_q[:n].copy() if record else None,

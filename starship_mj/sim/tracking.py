@@ -113,12 +113,28 @@ def _jacobians(params: VehicleParams, x: np.ndarray, u: np.ndarray) -> tuple[np.
 
 
 def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    n, m = b.shape
-    aug = np.zeros((n + m, n + m))
-    aug[:n, :n] = a
-    aug[:n, n:] = b
-    e = scipy.linalg.expm(aug * dt)
-    return e[:n, :n], e[:n, n:]
+    """Zero-order-hold discretisation of (a, b), batched over leading axes.
+
+    ``expm([[A, B], [0, 0]] dt)`` by scaling and squaring of a 12-term Taylor series: the
+    augmented matrices are small (8 x 8) and many (one per control instant), where a batched
+    series is ~100x faster than ``scipy.linalg.expm`` per matrix, and accurate to round-off.
+    """
+    n, m = b.shape[-2:]
+    aug = np.zeros((*a.shape[:-2], n + m, n + m))
+    aug[..., :n, :n] = a
+    aug[..., :n, n:] = b
+    aug *= dt
+    norm = float(np.max(np.sum(np.abs(aug), axis=-1)))
+    squarings = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0 else 0
+    aug /= 2.0**squarings
+    e = np.broadcast_to(np.eye(n + m), aug.shape).copy()
+    term = e.copy()
+    for j in range(1, 13):
+        term = term @ aug / j
+        e += term
+    for _ in range(squarings):
+        e = e @ e
+    return e[..., :n, :n], e[..., :n, n:]
 
 
 def design_tracking(
@@ -139,8 +155,9 @@ def design_tracking(
     r = np.diag(1.0 / CONTROL_SCALE**2)
     p = TERMINAL_WEIGHT * q
     gains = np.empty((n, N_CONTROLS, N_STATES))
+    ad_all, bd_all = _zoh(a_all, b_all, period)
     for i in range(n - 1, -1, -1):
-        ad, bd = _zoh(a_all[i], b_all[i], period)
+        ad, bd = ad_all[i], bd_all[i]
         bt_p = bd.T @ p
         k = np.linalg.solve(r + bt_p @ bd, bt_p @ ad)
         gains[i] = k

@@ -1,0 +1,230 @@
+"""``starship-mj replay DIR --mode open-loop|tracking [--perturb KEY=OFFSET ...]``.
+
+Flies the solution in MuJoCo (:func:`starship_mj.sim.fly`) and writes, beside the solution:
+``replay_<mode>.json`` (the verdict, SPEC section 3 keys), ``replay_<mode>.npz`` (the sampled
+flight: ``time_s``, ``qpos``, ``qvel``, ``throttle``, ``gimbal_rad``) and ``replay_<mode>.png``
+(MuJoCo vs the optimal trajectory vs ``solve_ivp``). The open-loop replay is cross-checked
+against ``solve_ivp`` integrating the same controls from the same initial state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from starship_mj.errors import ScenarioError
+from starship_mj.scenario import InitialState
+
+# --perturb keys are the scenario's [initial] keys; value index in the seed-ordered state and the
+# factor to SI/radians.
+_PERTURB_KEYS = {
+    "altitude_m": (0, 1.0),
+    "north_m": (1, 1.0),
+    "v_up_m_s": (2, 1.0),
+    "v_north_m_s": (3, 1.0),
+    "pitch_deg": (4, math.pi / 180.0),
+    "pitch_rate_deg_s": (5, math.pi / 180.0),
+}
+assert set(_PERTURB_KEYS) == {f.name for f in dataclasses.fields(InitialState)}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("solution", metavar="DIR", help="solution folder (from `starship-mj solve`)")
+    parser.add_argument(
+        "--mode", choices=("open-loop", "tracking"), default="tracking",
+        help="fly the optimal controls as they are, or with the tracking layer (default)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--perturb", nargs="+", default=[], metavar="KEY=OFFSET",
+        help="offsets added to the flown initial state, by [initial] key, e.g. north_m=15 "
+        "v_up_m_s=-3 pitch_deg=3 (the reference stays the solution's)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--timestep", type=float, default=None, metavar="S",
+        help="MuJoCo RK4 timestep in seconds (default 1/150; must divide the control period)",
+    )  # fmt: skip
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG")
+
+
+def parse_perturbations(items: list[str]) -> dict[str, float]:
+    """``["north_m=15", ...]`` -> ``{"north_m": 15.0}``; a bad key or value is a ScenarioError."""
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep:
+            raise ScenarioError(f"--perturb {item!r}: expected KEY=OFFSET")
+        if key not in _PERTURB_KEYS:
+            known = ", ".join(_PERTURB_KEYS)
+            raise ScenarioError(f"--perturb {key}: unknown key (known: {known})")
+        try:
+            offset = float(value)
+        except ValueError:
+            raise ScenarioError(f"--perturb {key}: offset must be a number, got {value!r}") from None
+        if not math.isfinite(offset):
+            raise ScenarioError(f"--perturb {key}: offset must be finite, got {value!r}")
+        out[key] = out.get(key, 0.0) + offset
+    return out
+
+
+def perturbed_state(x0: np.ndarray, offsets: dict[str, float]) -> np.ndarray:
+    """The seed-ordered state ``x0`` plus the ``[initial]``-keyed offsets (degrees converted)."""
+    x = np.array(x0, dtype=float)
+    for key, offset in offsets.items():
+        index, factor = _PERTURB_KEYS[key]
+        x[index] += offset * factor
+    return x
+
+
+def solve_ivp_agreement(result: Any, reference: Any, params: Any, x0: np.ndarray) -> dict[str, Any]:
+    """Max position (m) / pitch (deg) difference, MuJoCo vs ``solve_ivp`` with the same controls.
+
+    Compared at every MuJoCo sample up to the first contact (or ``t_f``, where the plan ends with
+    engine cutoff, whichever is first).
+    """
+    from starship_mj.verify import propagate
+
+    t_end = reference.t_final_s
+    if result.touchdown_time_s is not None:
+        t_end = min(t_end, result.touchdown_time_s)
+    sel = result.time_s <= t_end + 1e-12
+    t = result.time_s[sel]
+    x_mj = result.states[sel]
+    x_ivp = propagate(reference, params, x0=x0, t_end=float(t[-1]))(t)
+    return {
+        "up_to_s": float(t[-1]),
+        "samples": int(t.size),
+        "max_position_difference_m": float(
+            np.max(np.hypot(x_mj[:, 0] - x_ivp[:, 0], x_mj[:, 1] - x_ivp[:, 1]))
+        ),
+        "max_pitch_difference_deg": float(np.degrees(np.max(np.abs(x_mj[:, 4] - x_ivp[:, 4])))),
+        "max_velocity_difference_m_s": float(
+            np.max(np.hypot(x_mj[:, 2] - x_ivp[:, 2], x_mj[:, 3] - x_ivp[:, 3]))
+        ),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from starship_mj.results import library_versions, load_solution, write_json, write_npz
+    from starship_mj.sim import fly
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
+    from starship_mj.sim.replay import nominal_params
+
+    offsets = parse_perturbations(args.perturb)
+    timestep = DEFAULT_TIMESTEP_S if args.timestep is None else args.timestep
+    if not (math.isfinite(timestep) and 0 < timestep <= 0.02):
+        raise ScenarioError(f"--timestep: must be in (0, 0.02] s, got {args.timestep}")
+    folder = load_solution(args.solution)
+    reference, scenario = folder.trajectory, folder.scenario
+    period = 1.0 / scenario.tracking.control_rate_hz
+    ratio = period / timestep
+    if args.mode == "tracking" and abs(ratio - round(ratio)) > 1e-9 * ratio:
+        raise ScenarioError(
+            f"--timestep: {timestep} s does not divide the control period {period} s "
+            "(tracking.control_rate_hz)"
+        )
+    x0 = perturbed_state(reference.state[0], offsets)
+    print(f"replay: flying {folder.path} ({args.mode}, timestep {timestep:.6g} s)", flush=True)
+    result = fly(reference, scenario, args.mode, initial_state=x0, timestep_s=timestep)
+
+    params = nominal_params(scenario)
+    agreement = None
+    if args.mode == "open-loop":
+        agreement = solve_ivp_agreement(result, reference, params, x0)
+
+    out = Path(folder.path)
+    stem = f"replay_{args.mode}"
+    doc = {
+        "schema_version": 1,
+        **result.summary(),
+        "agreement_with_solve_ivp": agreement,
+        "perturbation": offsets,
+        "initial_state": {n: float(v) for n, v in zip(_PERTURB_KEYS, _state_to_keys(x0))},
+        "criteria_limits": dataclasses.asdict(scenario.touchdown),
+        "control_rate_hz": scenario.tracking.control_rate_hz,
+        "solution": str(out),
+        "versions": library_versions(),
+    }
+    write_npz(
+        out / f"{stem}.npz",
+        time_s=result.time_s,
+        qpos=result.qpos,
+        qvel=result.qvel,
+        throttle=result.throttle,
+        gimbal_rad=result.gimbal_rad,
+        state=result.states,
+    )
+    if not args.no_plots:
+        _plot(out / f"{stem}.png", result, reference, params, x0, args.mode)
+    write_json(out / f"{stem}.json", doc)
+    print(f"replay: {result.outcome}: {result.detail}")
+    if agreement is not None:
+        print(
+            f"replay: MuJoCo vs solve_ivp up to {agreement['up_to_s']:.3f} s: "
+            f"{agreement['max_position_difference_m']:.2e} m, "
+            f"{agreement['max_pitch_difference_deg']:.2e} deg"
+        )
+    print(f"replay: wrote {out / (stem + '.json')}")
+    return 0
+
+
+def _state_to_keys(x: np.ndarray) -> list[float]:
+    return [x[0], x[1], x[2], x[3], math.degrees(x[4]), math.degrees(x[5])]
+
+
+def _plot(path: Path, result: Any, reference: Any, params: Any, x0: np.ndarray, mode: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from starship_mj.results import atomic_path
+    from starship_mj.verify import propagate
+
+    t = result.time_s
+    x = result.states
+    t_ivp_end = reference.t_final_s
+    if result.touchdown_time_s is not None:
+        t_ivp_end = min(t_ivp_end, result.touchdown_time_s)
+    t_ivp = np.linspace(0.0, t_ivp_end, 600)
+    x_ivp = propagate(reference, params, x0=x0, t_end=t_ivp_end)(t_ivp)
+    t_ref, x_ref = reference.time_s, reference.state
+
+    fig, axes = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
+    panels = [
+        ("altitude (CM), m", 0, 1.0),
+        ("north, m", 1, 1.0),
+        ("v_up, m/s", 2, 1.0),
+        ("v_north, m/s", 3, 1.0),
+        ("pitch, deg", 4, 180.0 / math.pi),
+    ]
+    for ax, (label, i, f) in zip(axes.flat, panels, strict=False):
+        ax.plot(t, x[:, i] * f, "-", lw=1.6, label=f"MuJoCo ({mode})")
+        ax.plot(t_ivp, x_ivp[:, i] * f, "--", lw=1.2, label="solve_ivp (same open-loop controls)")
+        ax.plot(t_ref, x_ref[:, i] * f, "o", ms=2.5, label="optimal (collocation nodes)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    ax = axes.flat[5]
+    ax.plot(t, result.throttle, "-", lw=1.4, label="throttle (MuJoCo)")
+    ax.plot(t, np.degrees(result.gimbal_rad) / 10.0, "-", lw=1.4, label="gimbal / 10 deg")
+    ax.plot(reference.collocation_time_s, reference.control[:, 0], "o", ms=2.5,
+            label="optimal throttle")  # fmt: skip
+    ax.set_ylabel("control")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("time, s")
+    if result.touchdown_time_s is not None:
+        for ax in axes.flat:
+            ax.axvline(result.touchdown_time_s, color="k", lw=0.8, alpha=0.5)
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle(f"starship-mj replay ({mode}): {result.outcome}: {result.detail}", fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
