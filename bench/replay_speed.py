@@ -41,15 +41,18 @@ def main() -> None:
     t0 = time.perf_counter()
     gains = design_tracking(reference, scenario, params)
     design_s = time.perf_counter() - t0
-    print(f"timestep {args.timestep:.6g} s; t_f {reference.t_final_s:.3f} s; "
-          f"tracking design {design_s * 1e3:.1f} ms")
+    print(
+        f"timestep {args.timestep:.6g} s; t_f {reference.t_final_s:.3f} s; "
+        f"tracking design {design_s * 1e3:.1f} ms"
+    )
     for mode in ("open-loop", "tracking"):
         fly(reference, scenario, mode, gains=gains, timestep_s=args.timestep)  # warm caches
         walls, powered, result = [], [], None
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            result = fly(reference, scenario, mode, gains=gains, timestep_s=args.timestep,
-                         record=False)
+            result = fly(
+                reference, scenario, mode, gains=gains, timestep_s=args.timestep, record=False
+            )
             walls.append(time.perf_counter() - t0)
             powered.append(result.powered_wall_s)
         assert result is not None

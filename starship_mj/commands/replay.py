@@ -34,7 +34,9 @@ assert set(_PERTURB_KEYS) == {f.name for f in dataclasses.fields(InitialState)}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("solution", metavar="DIR", help="solution folder (from `starship-mj solve`)")
+    parser.add_argument(
+        "solution", metavar="DIR", help="solution folder (from `starship-mj solve`)"
+    )
     parser.add_argument(
         "--mode", choices=("open-loop", "tracking"), default="tracking",
         help="fly the optimal controls as they are, or with the tracking layer (default)",
@@ -65,7 +67,9 @@ def parse_perturbations(items: list[str]) -> dict[str, float]:
         try:
             offset = float(value)
         except ValueError:
-            raise ScenarioError(f"--perturb {key}: offset must be a number, got {value!r}") from None
+            raise ScenarioError(
+                f"--perturb {key}: offset must be a number, got {value!r}"
+            ) from None
         if not math.isfinite(offset):
             raise ScenarioError(f"--perturb {key}: offset must be finite, got {value!r}")
         out[key] = out.get(key, 0.0) + offset
@@ -84,8 +88,9 @@ def perturbed_state(x0: np.ndarray, offsets: dict[str, float]) -> np.ndarray:
 def solve_ivp_agreement(result: Any, reference: Any, params: Any, x0: np.ndarray) -> dict[str, Any]:
     """Max position (m) / pitch (deg) difference, MuJoCo vs ``solve_ivp`` with the same controls.
 
-    Compared at every MuJoCo sample up to the first contact (or ``t_f``, where the plan ends with
-    engine cutoff, whichever is first).
+    Compared at every MuJoCo sample of contact-free flight: up to the touchdown state (the last
+    sample before the first contact) and at most up to ``t_f``, where the plan ends with engine
+    cutoff.
     """
     from starship_mj.verify import propagate
 
@@ -144,7 +149,9 @@ def run(args: argparse.Namespace) -> int:
         **result.summary(),
         "agreement_with_solve_ivp": agreement,
         "perturbation": offsets,
-        "initial_state": {n: float(v) for n, v in zip(_PERTURB_KEYS, _state_to_keys(x0))},
+        "initial_state": {
+            n: float(v) for n, v in zip(_PERTURB_KEYS, _state_to_keys(x0), strict=True)
+        },
         "criteria_limits": dataclasses.asdict(scenario.touchdown),
         "control_rate_hz": scenario.tracking.control_rate_hz,
         "solution": str(out),

@@ -112,7 +112,7 @@ def _compile(
     body.mass = mass_kg
     body.ipos = [0.0, 0.0, 0.0]
     body.iquat = [1.0, 0.0, 0.0, 0.0]
-    # Pitch is about body y; x gets the same value (axisymmetric vehicle); roll (z) keeps the file's.
+    # Pitch is about body y; x gets the same value (axisymmetric); roll (z) keeps the file's.
     roll = float(body.inertia[2])
     body.inertia = [inertia_kg_m2, inertia_kg_m2, roll]
     if cm_offset_m:

@@ -12,11 +12,14 @@ Flight sequence
    plus the tracking layer's correction, recomputed at the control rate and held in between,
    saturated to the scenario's bounds; terminal descent law near the ground and past ``t_f``.
 2. Touchdown: the first step after which MuJoCo reports a contact between the ground and a
-   ``leg_foot_*`` geom (a ``hull*`` geom first is a hull strike). The state at the end of that step
-   is the touchdown state; the SPEC's criteria (scenario ``[touchdown]``) are checked on it.
+   ``leg_foot_*`` geom (a ``hull*`` geom first is a hull strike). The touchdown state is the last
+   contact-free sample, at the start of that step (at most one timestep before the contact: the
+   end-of-step state already carries part of the contact impulse, e.g. 19 -> 16 m/s in a hard
+   landing); the SPEC's criteria (scenario ``[touchdown]``) are checked on it.
 3. Engine cut, :data:`SETTLE_S` seconds of settling (implicitfast integrator, same timestep: RK4
-   gains nothing through stiff contacts and costs four callback calls a step); the vehicle "stays upright" if no hull geom
-   touches the ground and the pitch stays below :data:`TIP_OVER_DEG`.
+   gains nothing through stiff contacts and costs four callback calls a step); the vehicle
+   "stays upright" if no hull geom touches the ground and the pitch stays below
+   :data:`TIP_OVER_DEG`.
 """
 
 from __future__ import annotations
@@ -83,7 +86,8 @@ class FlightResult:
     Arrays are sampled at every MuJoCo step, from t = 0 to the end of settling:
     ``time_s`` (n,), ``qpos``/``qvel`` (n, 3) as (north, up, pitch), ``throttle``/``gimbal_rad``
     (n,) the command applied at the start of each step (the last row repeats).
-    ``touchdown_index`` is the row of the first contact (None if there was none).
+    ``touchdown_index`` is the row of the touchdown state: the last contact-free sample before
+    the first ground contact (None if there was none).
     """
 
     mode: str
@@ -411,15 +415,16 @@ def fly(
     n = k + 1
     times = np.arange(n) * dt
     states = qpos_qvel_to_state(rec_q[:n], rec_v[:n])
-    end = n if k_contact is None else k_contact + 1
+    end = n if k_contact is None else k_contact
     deviation = _max_position_deviation(reference, times[:end], states[:end])
 
     td_state = None
     criteria: dict[str, bool] = {}
-    if k_contact is not None:
-        s = states[k_contact]
+    k_touch = None if k_contact is None else k_contact - 1
+    if k_touch is not None:
+        s = states[k_touch]
         td_state = TouchdownState(
-            time_s=float(times[k_contact]),
+            time_s=float(times[k_touch]),
             altitude_m=float(s[0]),
             north_m=float(s[1]),
             v_up_m_s=float(s[2]),
@@ -448,7 +453,7 @@ def fly(
         n_steps=k,
         wall_s=time.perf_counter() - wall0,
         powered_wall_s=powered_wall,
-        touchdown_index=k_contact,
+        touchdown_index=k_touch,
         time_s=times if record else None,
         qpos=rec_q[:n].copy() if record else None,
         qvel=rec_v[:n].copy() if record else None,

@@ -6,7 +6,7 @@ Two phases (``docs/tracking.md`` has the reasoning and the measurements):
    control instant ``t_i = i * T_c`` the ONE physics is linearised about the reference
    (``A_i = df/dx``, ``B_i = df/du``, exact CasADi Jacobians of :func:`starship_mj.physics.rhs`),
    discretised with a zero-order hold (matrix exponential) and a backward Riccati recursion gives
-   ``K_i``. The command is ``u = u_ref(t) + sat(-K_i (x(t_i) - x_ref(t_i)))``: the feedforward is the
+   ``K_i``. The command is ``u = sat(u_ref(t) - K_i (x(t_i) - x_ref(t_i)))``: the feedforward is the
    solution's control polynomial at each RK4 stage, the correction is held for one control period.
 2. **Terminal descent** -- the optimum reaches the ground at exactly zero speed (SPEC's knife-edge
    ending), so following its *clock* turns a small altitude error into a hard or early touchdown.
@@ -208,7 +208,9 @@ def _hover_lqr(params: VehicleParams, period: float) -> np.ndarray:
     a[0, 1] = 1.0
     a[1, 2] = g
     a[2, 3] = 1.0
-    b = np.array([[0.0], [g], [0.0], [-params.cm_to_gimbal_m * thrust / params.pitch_inertia_kg_m2]])
+    b = np.array(
+        [[0.0], [g], [0.0], [-params.cm_to_gimbal_m * thrust / params.pitch_inertia_kg_m2]]
+    )
     ad, bd = _zoh(a, b, period)
     q = np.diag(1.0 / LATERAL_STATE_SCALE**2)
     r = np.array([[1.0 / LATERAL_CONTROL_SCALE**2]])
@@ -232,7 +234,10 @@ class TrackingController:
 
     def _terminal_due(self, t: float, x: tuple[float, ...]) -> bool:
         g = self.g
-        return x[0] - g.ground_altitude_m <= g.switch_height_m or t > g.t_final_s - g.control_period_s - 1e-9
+        return (
+            x[0] - g.ground_altitude_m <= g.switch_height_m
+            or t > g.t_final_s - g.control_period_s - 1e-9
+        )
 
     def update(self, t: float, x: tuple[float, ...]) -> tuple[float, float, float]:
         g = self.g

@@ -1,0 +1,333 @@
+"""MuJoCo flight (starship_mj.sim): model, force callback, open loop vs solve_ivp, touchdown.
+
+Cross-checks name both sides: MuJoCo (RK4, force callback) vs solve_ivp (DOP853, the same
+control polynomials, starship_mj.verify.propagate) vs the physics module's derivative.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from starship_mj.physics import params_from_scenario, rhs
+from starship_mj.scenario import default_scenario
+from starship_mj.sim import design_tracking, fly
+from starship_mj.sim.callback import force_callback
+from starship_mj.sim.model import (
+    DEFAULT_TIMESTEP_S,
+    JOINT_NAMES,
+    geom_index,
+    load_model,
+    state_to_qpos_qvel,
+)
+from starship_mj.sim.replay import _StageControl, stage_feedforward
+
+# MuJoCo RK4 at 1/150 s vs DOP853 at rtol 1e-11 with the same controls: measured 2.3e-4 m and
+# 6e-5 deg on the seed flight; the issue's acceptance limits are 1 mm and 1e-3 deg.
+AGREEMENT_POSITION_M = 1e-3
+AGREEMENT_PITCH_DEG = 1e-3
+# mj_forward's qacc vs physics.rhs: the same floating-point formula, divided by the same mass;
+# only summation order differs (~1e-15 relative).
+ACCELERATION_RTOL = 1e-9
+# SPEC section 3's perturbed start used throughout the issue.
+PERTURBED = {"north_m": 15.0, "v_up_m_s": -3.0, "pitch_deg": 3.0}
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return default_scenario()
+
+
+@pytest.fixture(scope="module")
+def params(scenario):
+    return params_from_scenario(scenario)
+
+
+@pytest.fixture(scope="module")
+def reference(scenario):
+    import optimize
+
+    return optimize.solve(scenario).trajectory
+
+
+@pytest.fixture(scope="module")
+def gains(reference, scenario, params):
+    return design_tracking(reference, scenario, params)
+
+
+@pytest.fixture(scope="module")
+def perturbed_x0(reference):
+    x0 = reference.state[0].copy()
+    x0[1] += PERTURBED["north_m"]
+    x0[2] += PERTURBED["v_up_m_s"]
+    x0[4] += math.radians(PERTURBED["pitch_deg"])
+    return x0
+
+
+@pytest.fixture(scope="module")
+def flights(reference, scenario, gains, perturbed_x0):
+    out = {}
+    for mode in ("open-loop", "tracking"):
+        out[mode, "nominal"] = fly(reference, scenario, mode, gains=gains)
+        out[mode, "perturbed"] = fly(
+            reference, scenario, mode, gains=gains, initial_state=perturbed_x0
+        )
+    return out
+
+
+# --- compiled model ------------------------------------------------------------------------------
+
+
+def test_compiled_model_takes_mass_inertia_gravity_from_the_scenario(scenario):
+    changed = dataclasses.replace(
+        scenario,
+        vehicle=dataclasses.replace(scenario.vehicle, mass_kg=150e3, pitch_inertia_kg_m2=3.1e7),
+        environment=dataclasses.replace(scenario.environment, gravity_m_s2=9.7),
+    )
+    for sc in (scenario, changed):
+        p = params_from_scenario(sc)
+        model = load_model(p)
+        body = model.body("vehicle").id
+        assert model.body_mass[body] == sc.vehicle.mass_kg
+        assert model.body_inertia[body][1] == sc.vehicle.pitch_inertia_kg_m2  # pitch about +Y
+        np.testing.assert_array_equal(model.body_ipos[body], 0.0)  # origin at the CM
+        np.testing.assert_array_equal(model.opt.gravity, [0.0, 0.0, -sc.environment.gravity_m_s2])
+        assert model.opt.density == 0.0 and model.opt.viscosity == 0.0
+        assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+        assert model.opt.timestep == DEFAULT_TIMESTEP_S
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        full_m = np.zeros((3, 3))
+        mujoco.mj_fullM(model, data, full_m)
+        np.testing.assert_allclose(
+            full_m,
+            np.diag([sc.vehicle.mass_kg, sc.vehicle.mass_kg, sc.vehicle.pitch_inertia_kg_m2]),
+        )
+
+
+def test_timestep_divides_control_and_video_periods():
+    for period in (1 / 50, 1 / 30):
+        ratio = period / DEFAULT_TIMESTEP_S
+        assert abs(ratio - round(ratio)) < 1e-9
+
+
+def test_joint_order_axes_and_dimensions(params):
+    model = load_model(params)
+    assert model.nq == 3 and model.nv == 3
+    assert tuple(model.joint(i).name for i in range(model.njnt)) == JOINT_NAMES
+    slide, hinge = mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE
+    assert [int(t) for t in model.jnt_type] == [slide, slide, hinge]
+    np.testing.assert_array_equal(model.jnt_axis, [[1, 0, 0], [0, 0, 1], [0, 1, 0]])
+    data = mujoco.MjData(model)
+    # Upright at r_up = l_cm: every foot sole on the ground plane z = 0.
+    data.qpos[:] = [0.0, params.cm_to_gimbal_m, 0.0]
+    mujoco.mj_forward(model, data)
+    geoms = geom_index(model)
+    assert len(geoms.feet) == 6 and len(geoms.hull) >= 1
+    for g in geoms.feet:
+        sole = data.geom_xpos[g][2] - model.geom_size[g][2]
+        assert sole == pytest.approx(0.0, abs=1e-9)
+    # Nose tip 30 m above the CM (50 m long), hull radius 4.5 m (9 m diameter).
+    nose = model.site("nose_site").id
+    assert data.site_xpos[nose][2] - params.cm_to_gimbal_m == pytest.approx(30.0)
+    tube = model.geom("hull_tube").id
+    assert model.geom_size[tube][0] == pytest.approx(4.5)
+    # Positive pitch moves the nose north (SPEC: nose along (cos phi, sin phi) in (up, north)).
+    data.qpos[2] = 0.3
+    mujoco.mj_forward(model, data)
+    d = data.site_xpos[nose] - data.xpos[model.body("vehicle").id]
+    np.testing.assert_allclose([d[0], d[2]], [30 * math.sin(0.3), 30 * math.cos(0.3)], atol=1e-9)
+
+
+# --- force callback ------------------------------------------------------------------------------
+
+
+def test_mj_forward_accelerations_equal_the_physics_derivative(params):
+    model = load_model(params)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(7)
+    u = [0.0, 0.0]
+    with force_callback(model, data, params, lambda t, x: (u[0], u[1])) as sim:
+        for _ in range(25):
+            x = np.array([rng.uniform(60, 600), rng.uniform(-100, 100), rng.uniform(-130, 5),
+                          rng.uniform(-30, 30), rng.uniform(-math.pi, math.pi),
+                          rng.uniform(-1.0, 1.0)])  # fmt: skip
+            u[:] = [rng.uniform(0.15, 1.0), rng.uniform(-0.2094, 0.2094)]
+            data.qpos[:], data.qvel[:] = state_to_qpos_qvel(x)
+            sim.forward()
+            xdot = rhs(x, u, params)
+            np.testing.assert_allclose(
+                data.qacc, [xdot[3], xdot[2], xdot[5]], rtol=ACCELERATION_RTOL, atol=1e-12
+            )
+
+
+def test_callback_is_restored_after_a_replay_and_after_an_exception(reference, scenario, params):
+    assert mujoco.get_mjcb_control() is None
+    fly(reference, scenario, "open-loop", record=False)
+    assert mujoco.get_mjcb_control() is None
+
+    calls = []
+
+    def previous(m, d):
+        calls.append(1)
+
+    mujoco.set_mjcb_control(previous)
+    try:
+        fly(reference, scenario, "open-loop", record=False)
+        assert mujoco.get_mjcb_control() is previous
+        model = load_model(params)
+        data = mujoco.MjData(model)
+
+        def broken(t, x):
+            raise ZeroDivisionError("inside the callback")
+
+        with pytest.raises(ZeroDivisionError, match="inside the callback"):
+            with force_callback(model, data, params, broken) as sim:
+                sim.step()
+        assert mujoco.get_mjcb_control() is previous
+        # Another MjData in the same process is passed on to the previous callback.
+        with force_callback(model, data, params, lambda t, x: (0.5, 0.0)):
+            other = mujoco.MjData(model)
+            mujoco.mj_forward(model, other)
+        assert calls
+    finally:
+        mujoco.set_mjcb_control(None)
+
+
+def test_a_replay_that_raises_leaves_no_callback(reference, scenario, monkeypatch):
+    def boom(self, t, x):
+        raise RuntimeError("control failed")
+
+    monkeypatch.setattr(_StageControl, "__call__", boom)
+    with pytest.raises(RuntimeError, match="control failed"):
+        fly(reference, scenario, "tracking", record=False)
+    assert mujoco.get_mjcb_control() is None
+
+
+def test_stage_feedforward_is_the_control_polynomial_away_from_segment_bounds(reference):
+    dt = DEFAULT_TIMESTEP_S
+    thr, gim = stage_feedforward(reference, dt)
+    n = thr.size // 3
+    t = (np.arange(n)[:, None] * dt + np.array([0, 0.5, 1.0]) * dt).ravel()
+    bounds = reference.segment_bounds_s
+    step_start = np.repeat(np.arange(n) * dt, 3)
+    inside = np.searchsorted(bounds, step_start, "right") == np.searchsorted(
+        bounds, step_start + dt, "left"
+    )
+    expected = reference.control_at(t[inside])
+    np.testing.assert_allclose(thr[inside], expected[:, 0], atol=1e-12)
+    np.testing.assert_allclose(gim[inside], expected[:, 1], atol=1e-12)
+
+
+# --- flights -------------------------------------------------------------------------------------
+
+
+def test_open_loop_mujoco_matches_solve_ivp(flights, reference, params):
+    """MuJoCo (RK4 + callback) vs solve_ivp (DOP853), same controls, up to the first contact."""
+    from starship_mj.commands.replay import solve_ivp_agreement
+
+    for case in ("nominal", "perturbed"):
+        result = flights["open-loop", case]
+        agreement = solve_ivp_agreement(result, reference, params, result.states[0])
+        assert agreement["max_position_difference_m"] <= AGREEMENT_POSITION_M, case
+        assert agreement["max_pitch_difference_deg"] <= AGREEMENT_PITCH_DEG, case
+        assert agreement["up_to_s"] > 0.6 * reference.t_final_s
+
+
+def test_identical_runs_are_bit_identical(reference, scenario, gains, flights):
+    again = fly(reference, scenario, "tracking", gains=gains)
+    first = flights["tracking", "nominal"]
+    for name in ("time_s", "qpos", "qvel", "throttle", "gimbal_rad"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(first, name))
+
+
+def test_every_recorded_value_is_finite(flights):
+    for result in flights.values():
+        for name in ("time_s", "qpos", "qvel", "throttle", "gimbal_rad"):
+            assert np.all(np.isfinite(getattr(result, name))), name
+        assert math.isfinite(result.max_position_deviation_m)
+
+
+def test_nominal_flight_lands_in_both_modes(flights, scenario):
+    for mode in ("open-loop", "tracking"):
+        r = flights[mode, "nominal"]
+        assert r.outcome == "landed", (mode, r.detail)
+        assert r.touchdown and r.landed and r.upright_after_settling and all(r.criteria.values())
+        td = r.touchdown_state
+        assert abs(td.v_up_m_s) <= scenario.touchdown.max_v_up_m_s
+        assert abs(td.pitch_deg) <= scenario.touchdown.max_pitch_deg
+
+
+def test_perturbed_start_lands_with_tracking_but_not_open_loop(flights):
+    tracked = flights["tracking", "perturbed"]
+    assert tracked.landed, tracked.detail
+    # The terminal descent law keeps the touchdown gentle (docs/tracking.md).
+    assert abs(tracked.touchdown_state.v_up_m_s) < 1.0
+    open_loop = flights["open-loop", "perturbed"]
+    assert not open_loop.landed, open_loop.detail
+    assert open_loop.outcome != "landed"
+
+
+def test_tracking_switches_to_the_terminal_law_before_t_f(flights, reference):
+    for case in ("nominal", "perturbed"):
+        r = flights["tracking", case]
+        assert r.terminal_phase_start_s is not None
+        assert r.terminal_phase_start_s < reference.t_final_s
+
+
+def test_no_touchdown_within_the_time_limit_is_reported(reference, scenario):
+    r = fly(reference, scenario, "open-loop", time_limit_s=3.0, record=False)
+    assert r.outcome == "no_touchdown" and not r.touchdown and not r.landed
+
+
+def test_flight_record_conversion(flights, reference):
+    pytest.importorskip("starship_mj.render")
+    record = flights["tracking", "nominal"].to_flight_record(reference)
+    assert record.qpos.shape[1] == 3 and record.reference_qpos.shape[1] == 3
+    assert record.touchdown_time_s == flights["tracking", "nominal"].touchdown_time_s
+
+
+# --- command line --------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def solution_dir(tmp_path_factory, reference, scenario):
+    import optimize
+    from starship_mj.results import save_solution
+    from starship_mj.scenario import scenario_to_dict
+
+    folder = tmp_path_factory.mktemp("solution")
+    save_solution(folder, reference, {"status": "optimal", "scenario": scenario_to_dict(scenario)})
+    assert optimize  # the fixture's reference comes from the optimizer
+    return folder
+
+
+def test_replay_command_writes_the_spec_keys(solution_dir):
+    from starship_mj.cli import main
+
+    assert main(["replay", str(solution_dir), "--mode", "open-loop", "--no-plots"]) == 0
+    doc = json.loads((solution_dir / "replay_open-loop.json").read_text())
+    for key in ("mode", "touchdown", "touchdown_time_s", "touchdown_state", "landed",
+                "max_position_deviation_m", "agreement_with_solve_ivp", "outcome"):  # fmt: skip
+        assert key in doc, key
+    assert set(doc["touchdown_state"]) >= {
+        "v_up_m_s", "v_north_m_s", "north_m", "pitch_deg", "pitch_rate_deg_s"
+    }  # fmt: skip
+    assert doc["mode"] == "open-loop" and doc["landed"] is True
+    assert doc["agreement_with_solve_ivp"]["max_position_difference_m"] <= AGREEMENT_POSITION_M
+    with np.load(solution_dir / "replay_open-loop.npz", allow_pickle=False) as npz:
+        assert {"time_s", "qpos", "qvel", "throttle", "gimbal_rad"} <= set(npz.files)
+
+
+@pytest.mark.parametrize("bad", ["speed=3", "north_m=abc", "north_m", "pitch_deg=nan"])
+def test_replay_command_rejects_bad_perturbations(solution_dir, bad, capsys):
+    from starship_mj.cli import main
+
+    assert main(["replay", str(solution_dir), "--perturb", bad]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--perturb" in err
