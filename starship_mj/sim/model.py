@@ -117,9 +117,16 @@ def _compile(
     body.inertia = [inertia_kg_m2, inertia_kg_m2, roll]
     if cm_offset_m:
         for element in (*body.geoms, *body.sites, *body.cameras):
-            pos = list(element.pos)
-            pos[2] -= cm_offset_m
-            element.pos = pos
+            fromto = getattr(element, "fromto", None)
+            if fromto is not None and not np.isnan(fromto[0]):  # capsules given by end points
+                ends = list(fromto)
+                ends[2] -= cm_offset_m
+                ends[5] -= cm_offset_m
+                element.fromto = ends
+            else:
+                pos = list(element.pos)
+                pos[2] -= cm_offset_m
+                element.pos = pos
     model = spec.compile()
     for i, name in enumerate(JOINT_NAMES):
         if model.joint(i).name != name:  # the MJCF contract (mjcf/starship.xml)
