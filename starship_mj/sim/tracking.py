@@ -231,6 +231,9 @@ class TrackingController:
         self.g = gains
         self.terminal_since_s: float | None = None
         self._n = gains.sample_time_s.size
+        # Plain-float copies: a 2x6 product in Python is ~5x cheaper than through NumPy.
+        self._gain = gains.gain.reshape(self._n, 12).tolist()
+        self._ref = gains.reference_state.tolist()
 
     def _terminal_due(self, t: float, x: tuple[float, ...]) -> bool:
         g = self.g
@@ -245,8 +248,12 @@ class TrackingController:
             self.terminal_since_s = t
         if self.terminal_since_s is None:
             i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
-            du = g.gain[i] @ (np.asarray(x) - g.reference_state[i])
-            return 1.0, -float(du[0]), -float(du[1])
+            k, r = self._gain[i], self._ref[i]
+            e0, e1, e2, e3, e4, e5 = (x[0] - r[0], x[1] - r[1], x[2] - r[2], x[3] - r[3],
+                                      x[4] - r[4], x[5] - r[5])  # fmt: skip
+            d_thr = k[0] * e0 + k[1] * e1 + k[2] * e2 + k[3] * e3 + k[4] * e4 + k[5] * e5
+            d_gim = k[6] * e0 + k[7] * e1 + k[8] * e2 + k[9] * e3 + k[10] * e4 + k[11] * e5
+            return 1.0, -d_thr, -d_gim
         return (0.0, *self._terminal(x))
 
     def _terminal(self, x: tuple[float, ...]) -> tuple[float, float]:
