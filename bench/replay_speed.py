@@ -5,6 +5,7 @@ Run: ``python bench/replay_speed.py [--timestep S] [--repeats N]``. Solves the d
 real-time factor is simulated seconds (powered flight + settling) per wall second; the per-step
 cost is the flight's wall time over its MuJoCo steps (RK4: four force-callback calls per step).
 The tracking gain design is timed separately (done once per reference, reused by Monte Carlo).
+Wall times are the best of the repeats; the CPU time (``time.process_time``) is printed too.
 """
 
 from __future__ import annotations
@@ -47,16 +48,18 @@ def main() -> None:
     )
     for mode in ("open-loop", "tracking"):
         fly(reference, scenario, mode, gains=gains, timestep_s=args.timestep)  # warm caches
-        walls, powered, result = [], [], None
+        walls, cpus, powered, result = [], [], [], None
         for _ in range(args.repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             result = fly(
                 reference, scenario, mode, gains=gains, timestep_s=args.timestep, record=False
             )
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
             powered.append(result.powered_wall_s)
         assert result is not None
-        wall, powered_wall = statistics.median(walls), statistics.median(powered)
+        # Best of the repeats: a shared machine only ever makes a run slower.
+        wall, powered_wall, cpu = min(walls), min(powered), statistics.median(cpus)
         sim_s = result.n_steps * result.timestep_s
         td = result.touchdown_time_s or float("nan")
         n_powered = round(td / result.timestep_s) if td == td else result.n_steps
@@ -65,7 +68,8 @@ def main() -> None:
             f"({sim_s:.2f} s simulated incl. settling) {wall * 1e3:.1f} ms: "
             f"{sim_s / wall:.0f}x real time; powered flight {n_powered} steps "
             f"{powered_wall * 1e3:.1f} ms: {td / powered_wall:.0f}x real time, "
-            f"{powered_wall / n_powered * 1e6:.1f} us/step (median of {args.repeats})"
+            f"{powered_wall / n_powered * 1e6:.1f} us/step (best of {args.repeats}; "
+            f"median CPU time of a whole run {cpu * 1e3:.1f} ms)"
         )
 
 
