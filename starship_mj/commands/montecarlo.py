@@ -1,0 +1,107 @@
+"""``starship-mj montecarlo DIR --runs N``: dispersed MuJoCo landings, locally or on Dask."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from starship_mj.errors import ScenarioError
+from starship_mj.montecarlo import MODES, default_workers, run_campaign, write_campaign
+from starship_mj.results import load_solution
+from starship_mj.scenario import load_scenario
+
+DEFAULT_RUNS = 1000
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("folder", type=Path, metavar="DIR", help="solution folder (from solve)")
+    p.add_argument(
+        "--runs",
+        type=int,
+        default=DEFAULT_RUNS,
+        metavar="N",
+        help=f"number of dispersed cases, each flown in both modes (default {DEFAULT_RUNS})",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="campaign seed; run i uses SeedSequence(S).spawn(N)[i] (default 0)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="W",
+        help=f"local worker processes (default: CPU count, {default_workers()} here)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on a Dask distributed cluster at ADDRESS (e.g. tcp://host:8786) "
+        "instead of local processes; needs pip install 'starship-mj[cluster]'",
+    )
+    p.add_argument(
+        "--chunk-size",
+        type=int,
+        metavar="K",
+        help="runs per task sent to a worker (default: about 4 tasks per worker, "
+        "at most 25); does not change results",
+    )
+    p.add_argument(
+        "--scenario",
+        type=Path,
+        metavar="FILE",
+        help="take [dispersions], [touchdown] and [tracking] from this scenario file "
+        "(the vehicle and the reference stay the solution's)",
+    )
+    p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.runs < 1:
+        raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
+    if args.workers is not None and args.workers < 1:
+        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    if args.chunk_size is not None and args.chunk_size < 1:
+        raise ScenarioError(f"--chunk-size: must be >= 1, got {args.chunk_size}")
+    if args.seed < 0:
+        raise ScenarioError(f"--seed: must be >= 0, got {args.seed}")
+    if args.scheduler is not None and args.workers is not None:
+        raise ScenarioError(
+            "--workers and --scheduler exclude each other (the cluster has its own)"
+        )
+    folder = load_solution(args.folder)
+    scenario = folder.scenario
+    if args.scenario is not None:
+        user = load_scenario(args.scenario)
+        scenario = dataclasses.replace(
+            scenario, dispersions=user.dispersions, touchdown=user.touchdown, tracking=user.tracking
+        )
+    result = run_campaign(
+        folder.trajectory,
+        scenario,
+        args.runs,
+        seed=args.seed,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        chunk_size=args.chunk_size,
+        progress=not args.no_progress,
+    )
+    doc = write_campaign(result, args.folder, plots=not args.no_plot)
+    for mode in MODES:
+        m = doc[mode]
+        lo, hi = m["landed_fraction_ci95"]
+        fails = ", ".join(f"{k} {v}" for k, v in m["outcomes"].items() if k != "landed") or "none"
+        print(
+            f"{mode:>9}: landed {m['landed']}/{result.runs} = {m['landed_fraction']:.1%} "
+            f"(95% CI {lo:.1%}..{hi:.1%}); failures: {fails}"
+        )
+    print(
+        f"montecarlo: {result.runs} cases x {len(MODES)} modes in {result.wall_s:.1f} s "
+        f"({result.cases_per_s:.1f} cases/s, {result.executor}); "
+        f"wrote {args.folder / 'montecarlo.json'}"
+    )
+    return 0

@@ -1,0 +1,795 @@
+"""Monte Carlo robustness of a solved landing: dispersed vehicles flown in MuJoCo, in parallel.
+
+A campaign draws N dispersed cases (SPEC section 3, scenario table ``[dispersions]``: 1-sigma
+Gaussian, truncated at 3 sigma) and flies every case twice -- open loop and with the tracking layer
+-- against the *same* nominal reference trajectory and the *same* nominal tracking gains. Only the
+flown vehicle is dispersed: its initial state, thrust, mass (and pitch inertia with it), each aero
+coefficient column and the position of its centre of mass along the long axis.
+
+Execution goes through the :class:`concurrent.futures.Executor` interface: a local process pool by
+default, or a Dask distributed cluster (``distributed.Client(address).get_executor()``; the optional
+``cluster`` extra). Work is sent in chunks of runs; each worker process builds its flight context
+(reference, scenario, aero model, MuJoCo model, tracking gains) once per campaign and caches it.
+
+Determinism: the dispersion of run ``i`` is drawn from its own generator,
+``numpy.random.SeedSequence(seed).spawn(N)[i]``, on the driver, and results are put back in run
+order, so a given seed gives identical per-run results whatever the executor, worker count or chunk
+size.
+
+Public API: :func:`draw_dispersions`, :func:`dispersed_case`, :func:`run_campaign`
+(-> :class:`CampaignResult`), :func:`campaign_summary`, :func:`write_campaign`,
+:func:`wilson_interval`.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import importlib
+import math
+import os
+import threading
+import time
+import uuid
+from collections import Counter
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from starship_mj.errors import ScenarioError
+from starship_mj.physics import VehicleParams, params_from_scenario
+from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
+from starship_mj.trajectory import Trajectory
+
+MODES = ("open-loop", "tracking")
+# Dispersion draws of one run, in this order (columns of the draws table). The aero_fraction sigma
+# applies to each coefficient column independently: a table error is not a uniform scale.
+DRAW_NAMES = (
+    "altitude_m",
+    "north_m",
+    "v_up_m_s",
+    "v_north_m_s",
+    "pitch_deg",
+    "pitch_rate_deg_s",
+    "max_thrust_fraction",
+    "mass_fraction",
+    "aero_cx_fraction",
+    "aero_cz_fraction",
+    "aero_cm_fraction",
+    "cm_offset_m",
+)
+# Each draw's 1-sigma field in :class:`~starship_mj.scenario.Dispersions`.
+_SIGMA_FIELD = {name: name for name in DRAW_NAMES} | {
+    "aero_cx_fraction": "aero_fraction",
+    "aero_cz_fraction": "aero_fraction",
+    "aero_cm_fraction": "aero_fraction",
+}
+TRUNCATION_SIGMA = 3.0
+# Touchdown quantities recorded per run and mode (absolute values are what the criteria bound).
+TOUCHDOWN_FIELDS = ("v_up_m_s", "v_north_m_s", "north_m", "pitch_deg", "pitch_rate_deg_s")
+# (statistic name, touchdown field, criteria field in scenario.touchdown)
+CRITERIA = (
+    ("v_up", "v_up_m_s", "max_v_up_m_s"),
+    ("v_north", "v_north_m_s", "max_v_north_m_s"),
+    ("north_miss", "north_m", "max_north_miss_m"),
+    ("pitch", "pitch_deg", "max_pitch_deg"),
+    ("pitch_rate", "pitch_rate_deg_s", "max_pitch_rate_deg_s"),
+)
+# Two-sided 95 % normal quantile for the Wilson interval.
+Z_95 = 1.959963984540054
+# Default flight adapter (``module:function``), resolved inside each worker.
+DEFAULT_FLIGHT = "starship_mj.montecarlo:mujoco_flight"
+# A chunk holds at most this many runs (a few seconds of work): small enough for a live progress
+# bar and load balance, large enough that per-future overhead (~ms on Dask) is negligible.
+MAX_CHUNK_RUNS = 25
+
+
+# --------------------------------------------------------------------------------------------
+# Dispersions
+# --------------------------------------------------------------------------------------------
+
+
+def sigma_vector(dispersions: Dispersions) -> np.ndarray:
+    """The 1-sigma value of each draw, in :data:`DRAW_NAMES` order; shape (12,)."""
+    return np.array([getattr(dispersions, _SIGMA_FIELD[n]) for n in DRAW_NAMES], dtype=float)
+
+
+def _truncated_normal(rng: np.random.Generator, n: int) -> np.ndarray:
+    """``n`` standard normal draws truncated at :data:`TRUNCATION_SIGMA` (rejection, per entry)."""
+    z = rng.standard_normal(n)
+    bad = np.abs(z) > TRUNCATION_SIGMA
+    while bad.any():
+        z[bad] = rng.standard_normal(int(bad.sum()))
+        bad = np.abs(z) > TRUNCATION_SIGMA
+    return z
+
+
+def draw_dispersions(
+    dispersions: Dispersions,
+    seed: int,
+    runs: int,
+    overrides: Mapping[int, Mapping[str, float]] | None = None,
+) -> np.ndarray:
+    """The dispersion draws of every run, physical units; shape (runs, 12), :data:`DRAW_NAMES`.
+
+    Run ``i`` uses ``numpy.random.SeedSequence(seed).spawn(runs)[i]`` alone, so its draws do not
+    depend on how the runs are later split between workers.
+
+    Parameters
+    ----------
+    overrides : mapping run index -> {draw name: value}, optional
+        Replace chosen draws of chosen runs after drawing (what-if studies, and the hook tests use
+        to inject an absurd case such as ``{"max_thrust_fraction": 1e6}``). Not truncated.
+    """
+    if runs < 1:
+        raise ScenarioError(f"--runs: must be >= 1, got {runs}")
+    sigma = sigma_vector(dispersions)
+    children = np.random.SeedSequence(seed).spawn(runs)
+    draws = np.stack([_truncated_normal(np.random.default_rng(c), len(sigma)) for c in children])
+    draws *= sigma
+    for index, values in (overrides or {}).items():
+        if not 0 <= index < runs:
+            raise ScenarioError(f"override: run index {index} outside 0..{runs - 1}")
+        for name, value in values.items():
+            if name not in DRAW_NAMES:
+                raise ScenarioError(f"override: unknown draw {name!r} (known: {DRAW_NAMES})")
+            draws[index, DRAW_NAMES.index(name)] = float(value)
+    return draws
+
+
+def dispersed_case(
+    nominal_state: Sequence[float], params: VehicleParams, draw: Sequence[float]
+) -> tuple[np.ndarray, VehicleParams, float]:
+    """Apply one row of draws to the nominal vehicle.
+
+    Returns
+    -------
+    (initial_state (6,), flown_params, cm_offset_m)
+        Initial state seed-ordered (SI, rad). Mass and pitch inertia scale together (the same
+        vehicle, more or less propellant); the thrust and each aero column scale by their own
+        factor. ``cm_offset_m`` (towards the nose) goes to the flight, which moves the geometry.
+    """
+    d = dict(zip(DRAW_NAMES, (float(v) for v in draw), strict=True))
+    x0 = np.asarray(nominal_state, dtype=float) + np.array(
+        [
+            d["altitude_m"],
+            d["north_m"],
+            d["v_up_m_s"],
+            d["v_north_m_s"],
+            math.radians(d["pitch_deg"]),
+            math.radians(d["pitch_rate_deg_s"]),
+        ]
+    )
+    mass_scale = 1.0 + d["mass_fraction"]
+    flown = dataclasses.replace(
+        params,
+        mass_kg=params.mass_kg * mass_scale,
+        pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 * mass_scale,
+        max_thrust_n=params.max_thrust_n * (1.0 + d["max_thrust_fraction"]),
+        aero=params.aero.scaled(
+            1.0 + d["aero_cx_fraction"], 1.0 + d["aero_cz_fraction"], 1.0 + d["aero_cm_fraction"]
+        ),
+    )
+    return x0, flown, d["cm_offset_m"]
+
+
+# --------------------------------------------------------------------------------------------
+# One flight: the adapter to starship_mj.sim (the only code that knows its API)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Touchdown:
+    """Outcome of one flight, plain values (what workers send back).
+
+    ``outcome`` is ``"landed"``, the flight's reason for not landing (e.g. a violated criterion, no
+    touchdown) or ``"error: <Type>: <message>"`` when the flight raised or went non-finite.
+    """
+
+    outcome: str
+    touchdown: bool
+    landed: bool
+    time_s: float = math.nan
+    v_up_m_s: float = math.nan
+    v_north_m_s: float = math.nan
+    north_m: float = math.nan
+    pitch_deg: float = math.nan
+    pitch_rate_deg_s: float = math.nan
+
+    @classmethod
+    def error(cls, exc: BaseException | str) -> Touchdown:
+        text = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
+        return cls(
+            outcome="error: " + " ".join(str(text).split())[:200], touchdown=False, landed=False
+        )
+
+
+# MuJoCo's control callback is process-global: two flights in threads of one process (a Dask
+# worker with threads, or a LocalCluster with processes=False) must not overlap.
+_FLIGHT_LOCK = threading.Lock()
+
+
+def mujoco_flight(
+    reference: Trajectory,
+    scenario: Scenario,
+    mode: str,
+    *,
+    initial_state: np.ndarray,
+    flown_params: VehicleParams,
+    cm_offset_m: float,
+    **options: Any,
+) -> Touchdown:
+    """Fly one dispersed case with :func:`starship_mj.sim.fly`; reduce it to a :class:`Touchdown`.
+
+    The adapter between this module and the MuJoCo harness: the only function that knows its API.
+    The tracking gains are designed once per (reference, scenario) on the *nominal* vehicle and
+    reused for every dispersed case. ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
+    """
+    from starship_mj.sim import fly
+
+    gains = _nominal_gains(reference, scenario) if mode == "tracking" else None
+    with _FLIGHT_LOCK:
+        result = fly(
+            reference,
+            scenario,
+            mode,
+            initial_state=initial_state,
+            flown_params=flown_params,
+            cm_offset_m=cm_offset_m,
+            gains=gains,
+            record=False,
+            **options,
+        )
+    td = result.touchdown_state
+    if not result.touchdown or td is None:
+        return Touchdown(outcome=str(result.outcome), touchdown=False, landed=False)
+    return Touchdown(
+        outcome=str(result.outcome),
+        touchdown=True,
+        landed=bool(result.landed),
+        time_s=float(td.time_s),
+        v_up_m_s=float(td.v_up_m_s),
+        v_north_m_s=float(td.v_north_m_s),
+        north_m=float(td.north_m),
+        pitch_deg=float(td.pitch_deg),
+        pitch_rate_deg_s=float(td.pitch_rate_deg_s),
+    )
+
+
+# id(reference) -> (reference, scenario, gains); the reference is kept so its id stays unique.
+_GAINS: dict[int, tuple[Trajectory, Scenario, Any]] = {}
+
+
+def _nominal_gains(reference: Trajectory, scenario: Scenario) -> Any:
+    hit = _GAINS.get(id(reference))
+    if hit is not None and hit[0] is reference and hit[1] == scenario:
+        return hit[2]
+    from starship_mj.sim import design_tracking
+    from starship_mj.sim.replay import nominal_params
+
+    with _FLIGHT_LOCK:
+        gains = design_tracking(reference, scenario, nominal_params(scenario))
+    if len(_GAINS) >= _MAX_CONTEXTS:
+        _GAINS.clear()
+    _GAINS[id(reference)] = (reference, scenario, gains)
+    return gains
+
+
+FlightFunction = Callable[..., Touchdown]
+
+
+def resolve_flight(flight: str | FlightFunction) -> FlightFunction:
+    """A flight function from ``"module:function"`` (resolved where it runs) or a callable."""
+    if callable(flight):
+        return flight
+    module_name, _, attr = flight.partition(":")
+    return getattr(importlib.import_module(module_name), attr)  # type: ignore[no-any-return]
+
+
+def _checked(td: Touchdown) -> Touchdown:
+    """A touchdown with a non-finite state is a failed run, not a data point."""
+    if td.touchdown and not all(
+        math.isfinite(getattr(td, f)) for f in ("time_s", *TOUCHDOWN_FIELDS)
+    ):
+        return Touchdown.error("non-finite touchdown state")
+    return td
+
+
+# --------------------------------------------------------------------------------------------
+# Workers: a per-process cache of the campaign context, and the chunk function
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CampaignPayload:
+    """What every worker needs, as plain data (no shared filesystem needed on a cluster)."""
+
+    token: str  # unique per campaign: the worker cache key
+    trajectory: dict[str, np.ndarray]
+    scenario: dict[str, Any]
+    aero_table: str | None  # CSV path of a user table (must exist on the workers), None = default
+    flight: str | FlightFunction = DEFAULT_FLIGHT
+    flight_options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class _WorkerContext:
+    reference: Trajectory
+    scenario: Scenario
+    params: VehicleParams
+    nominal_state: np.ndarray
+    flight: FlightFunction
+    flight_options: dict[str, Any]
+
+
+_CONTEXTS: dict[str, _WorkerContext] = {}
+_CONTEXTS_LOCK = threading.Lock()
+# Contexts kept per process: a campaign uses one; a long-lived Dask worker may see many.
+_MAX_CONTEXTS = 4
+
+
+def _context(payload: CampaignPayload) -> _WorkerContext:
+    with _CONTEXTS_LOCK:
+        ctx = _CONTEXTS.get(payload.token)
+        if ctx is None:
+            scenario = scenario_from_dict(payload.scenario)
+            if payload.aero_table is not None:
+                scenario = dataclasses.replace(
+                    scenario, aero=dataclasses.replace(scenario.aero, table=payload.aero_table)
+                )
+            ctx = _WorkerContext(
+                reference=Trajectory(**payload.trajectory),
+                scenario=scenario,
+                params=params_from_scenario(scenario),
+                nominal_state=np.array(scenario.initial_state()),
+                flight=resolve_flight(payload.flight),
+                flight_options=dict(payload.flight_options),
+            )
+            while len(_CONTEXTS) >= _MAX_CONTEXTS:
+                _CONTEXTS.pop(next(iter(_CONTEXTS)))
+            _CONTEXTS[payload.token] = ctx
+        return ctx
+
+
+def fly_case(ctx: _WorkerContext, draw: Sequence[float], mode: str) -> Touchdown:
+    """One dispersed case in one mode; any exception becomes that run's ``error`` outcome."""
+    try:
+        x0, flown, cm_offset = dispersed_case(ctx.nominal_state, ctx.params, draw)
+        return _checked(
+            ctx.flight(
+                ctx.reference,
+                ctx.scenario,
+                mode,
+                initial_state=x0,
+                flown_params=flown,
+                cm_offset_m=cm_offset,
+                **ctx.flight_options,
+            )
+        )
+    except Exception as exc:  # a failure inside one run is recorded, never fatal
+        return Touchdown.error(exc)
+
+
+def run_chunk(
+    payload: CampaignPayload, indices: Sequence[int], draws: np.ndarray
+) -> tuple[list[int], list[dict[str, Touchdown]], float]:
+    """Worker entry point: fly ``draws[k]`` (run ``indices[k]``) in every mode.
+
+    Returns the indices, one ``{mode: Touchdown}`` per run, and this chunk's busy time (s).
+    """
+    start = time.perf_counter()
+    ctx = _context(payload)
+    out = [{mode: fly_case(ctx, draw, mode) for mode in MODES} for draw in draws]
+    return list(indices), out, time.perf_counter() - start
+
+
+# --------------------------------------------------------------------------------------------
+# Executors
+# --------------------------------------------------------------------------------------------
+
+
+def default_workers() -> int:
+    """CPU count available to this process."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+@contextmanager
+def open_executor(
+    workers: int | None = None, scheduler: Any = None
+) -> Iterator[tuple[cf.Executor, int, str]]:
+    """An executor for a campaign: ``(executor, parallel slots, description)``.
+
+    ``scheduler`` None: a local :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers``
+    (default: CPU count). Else a Dask scheduler address (``"tcp://host:8786"``) or cluster object,
+    through ``distributed.Client(scheduler).get_executor()`` (needs the ``cluster`` extra).
+    """
+    if scheduler is None:
+        n = default_workers() if workers is None else int(workers)
+        if n < 1:
+            raise ScenarioError(f"--workers: must be >= 1, got {n}")
+        with cf.ProcessPoolExecutor(max_workers=n) as pool:
+            yield pool, n, f"local process pool, {n} worker(s)"
+        return
+    try:
+        import distributed
+    except ImportError:
+        raise ScenarioError(
+            "--scheduler needs Dask distributed, which is not installed: "
+            "pip install 'starship-mj[cluster]'"
+        ) from None
+    try:
+        client = distributed.Client(scheduler, timeout="20s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ScenarioError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    try:
+        info = client.scheduler_info()
+        slots = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()) or 1
+        address = getattr(client.scheduler, "address", scheduler)
+        yield client.get_executor(), slots, f"Dask cluster at {address}, {slots} thread(s)"
+    finally:
+        client.close()
+
+
+def chunk_size_for(runs: int, slots: int) -> int:
+    """About four chunks per parallel slot (load balance), at most :data:`MAX_CHUNK_RUNS` runs."""
+    return max(1, min(MAX_CHUNK_RUNS, math.ceil(runs / (4 * max(1, slots)))))
+
+
+# --------------------------------------------------------------------------------------------
+# The campaign
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """Every run of a campaign, in run order.
+
+    Attributes
+    ----------
+    draws : ndarray, shape (runs, 12)
+        Dispersion draws, :data:`DRAW_NAMES`, physical units.
+    touchdowns : dict mode -> list of Touchdown
+        One per run, for each of :data:`MODES`.
+    """
+
+    runs: int
+    seed: int
+    scenario: Scenario
+    draws: np.ndarray
+    touchdowns: dict[str, list[Touchdown]]
+    wall_s: float
+    executor: str
+    slots: int
+    chunk_size: int
+    busy_s: float
+    nominal: dict[str, Touchdown] = field(default_factory=dict)
+
+    @property
+    def cases_per_s(self) -> float:
+        """Dispersed cases (each flown in both modes) completed per wall-clock second."""
+        return self.runs / self.wall_s if self.wall_s > 0 else math.inf
+
+    def column(self, mode: str, name: str) -> np.ndarray:
+        """One field of every run's touchdown in ``mode``; shape (runs,)."""
+        return np.array([getattr(td, name) for td in self.touchdowns[mode]])
+
+
+def make_payload(
+    reference: Trajectory,
+    scenario: Scenario,
+    flight: str | FlightFunction = DEFAULT_FLIGHT,
+    flight_options: Mapping[str, Any] | None = None,
+) -> CampaignPayload:
+    """The plain-data campaign context shipped to workers."""
+    table = scenario.aero_table_path()
+    doc = scenario_to_dict(scenario)
+    doc["aero"]["table"] = "default"  # resolved path travels separately (workers' base_dir)
+    return CampaignPayload(
+        token=uuid.uuid4().hex,
+        trajectory={
+            k: np.asarray(getattr(reference, k))
+            for k in ("time_s", "state", "control", "segment_sizes")
+        },
+        scenario=doc,
+        aero_table=None if table is None else str(table.resolve()),
+        flight=flight,
+        flight_options=dict(flight_options or {}),
+    )
+
+
+def run_campaign(
+    reference: Trajectory,
+    scenario: Scenario,
+    runs: int,
+    *,
+    seed: int = 0,
+    workers: int | None = None,
+    scheduler: Any = None,
+    executor: cf.Executor | None = None,
+    chunk_size: int | None = None,
+    progress: bool = True,
+    overrides: Mapping[int, Mapping[str, float]] | None = None,
+    flight: str | FlightFunction = DEFAULT_FLIGHT,
+    flight_options: Mapping[str, Any] | None = None,
+    nominal: bool = True,
+) -> CampaignResult:
+    """Fly ``runs`` dispersed cases of ``reference`` in both modes; see the module docstring.
+
+    Parameters
+    ----------
+    reference : Trajectory
+        The (nominal) optimal trajectory; never dispersed.
+    scenario : Scenario
+        Nominal vehicle, ``[dispersions]`` (1-sigma), ``[touchdown]`` criteria, ``[tracking]``.
+    runs, seed
+        Number of cases and the campaign seed (``SeedSequence(seed).spawn(runs)``).
+    workers, scheduler, executor
+        Local process pool of ``workers`` (default CPU count); or a Dask scheduler address /
+        cluster; or any ready :class:`concurrent.futures.Executor` (not shut down here).
+    chunk_size : int, optional
+        Runs per submitted task (default :func:`chunk_size_for`). Does not change results.
+    progress : bool
+        Show a tqdm progress bar (on stderr).
+    overrides : mapping, optional
+        Per-run replacement draws (see :func:`draw_dispersions`): the fault-injection hook.
+    flight : ``"module:function"`` or callable
+        The flight function (default: MuJoCo via :func:`mujoco_flight`); it must be importable or
+        picklable where the workers run.
+    flight_options : mapping, optional
+        Extra keywords for the flight function (MuJoCo: ``timestep_s``, ``settle_s``).
+    nominal : bool
+        Also fly the undispersed case (in this process) and report it.
+    """
+    if runs < 1:
+        raise ScenarioError(f"--runs: must be >= 1, got {runs}")
+    if workers is not None and workers < 1:
+        raise ScenarioError(f"--workers: must be >= 1, got {workers}")
+    if chunk_size is not None and chunk_size < 1:
+        raise ScenarioError(f"chunk_size: must be >= 1, got {chunk_size}")
+    if seed < 0:
+        raise ScenarioError(f"--seed: must be >= 0, got {seed}")
+    draws = draw_dispersions(scenario.dispersions, seed, runs, overrides)
+    payload = make_payload(reference, scenario, flight, flight_options)
+
+    nominal_result: dict[str, Touchdown] = {}
+    if nominal:
+        # Also a smoke test of the context in this process: a broken setup fails here, loudly,
+        # instead of as N identical "error" runs.
+        ctx = _context(payload)
+        nominal_result = {m: fly_case(ctx, np.zeros(len(DRAW_NAMES)), m) for m in MODES}
+
+    start = time.perf_counter()
+    if executor is not None:
+        slots = workers or default_workers()
+        results, busy, size = _dispatch(executor, payload, draws, slots, chunk_size, progress)
+        description = f"{type(executor).__name__}"
+    else:
+        with open_executor(workers, scheduler) as (ex, slots, description):
+            results, busy, size = _dispatch(ex, payload, draws, slots, chunk_size, progress)
+    wall = time.perf_counter() - start
+    return CampaignResult(
+        runs=runs,
+        seed=seed,
+        scenario=scenario,
+        draws=draws,
+        touchdowns={m: [r[m] for r in results] for m in MODES},
+        wall_s=wall,
+        executor=description,
+        slots=slots,
+        chunk_size=size,
+        busy_s=busy,
+        nominal=nominal_result,
+    )
+
+
+def _dispatch(
+    executor: cf.Executor,
+    payload: CampaignPayload,
+    draws: np.ndarray,
+    slots: int,
+    chunk_size: int | None,
+    progress: bool,
+) -> tuple[list[dict[str, Touchdown]], float, int]:
+    from tqdm.auto import tqdm
+
+    runs = len(draws)
+    size = chunk_size or chunk_size_for(runs, slots)
+    results: list[dict[str, Touchdown] | None] = [None] * runs
+    futures: dict[cf.Future[Any], list[int]] = {}
+    for lo in range(0, runs, size):
+        idx = list(range(lo, min(runs, lo + size)))
+        futures[executor.submit(run_chunk, payload, idx, draws[idx])] = idx
+    busy = 0.0
+    with tqdm(total=runs, desc="montecarlo", unit="run", disable=not progress) as bar:
+        for fut in cf.as_completed(futures):
+            idx = futures[fut]
+            try:
+                got_idx, got, chunk_busy = fut.result()
+                busy += chunk_busy
+            except Exception as exc:  # a lost worker / unpicklable result: those runs failed
+                got_idx, got = idx, [dict.fromkeys(MODES, Touchdown.error(exc))] * len(idx)
+            for i, r in zip(got_idx, got, strict=True):
+                results[i] = r
+            bar.update(len(idx))
+            landed = sum(1 for r in results if r is not None and r["tracking"].landed)
+            done = sum(1 for r in results if r is not None)
+            bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
+    assert all(r is not None for r in results)
+    return results, busy, size  # type: ignore[return-value]
+
+
+# --------------------------------------------------------------------------------------------
+# Statistics and files
+# --------------------------------------------------------------------------------------------
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default); ``(lo, hi)``."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _stats(values: np.ndarray) -> dict[str, Any]:
+    v = np.abs(values[np.isfinite(values)])
+    if v.size == 0:
+        return {
+            "n": 0,
+            "mean": None,
+            "std": None,
+            "p50": None,
+            "p95": None,
+            "p99": None,
+            "max": None,
+        }
+    return {
+        "n": int(v.size),
+        "mean": float(v.mean()),
+        "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+        "p50": float(np.percentile(v, 50)),
+        "p95": float(np.percentile(v, 95)),
+        "p99": float(np.percentile(v, 99)),
+        "max": float(v.max()),
+    }
+
+
+def mode_summary(result: CampaignResult, mode: str) -> dict[str, Any]:
+    """``landed_fraction``, its Wilson 95 % interval and touchdown statistics of one mode."""
+    tds = result.touchdowns[mode]
+    n = len(tds)
+    landed = sum(td.landed for td in tds)
+    lo, hi = wilson_interval(landed, n)
+    crit = result.scenario.touchdown
+    violations = {}
+    for name, fld, limit_key in CRITERIA:
+        vals = np.abs(result.column(mode, fld))
+        violations[name] = int(np.sum(np.isfinite(vals) & (vals > getattr(crit, limit_key))))
+    return {
+        "landed": int(landed),
+        "landed_fraction": landed / n,
+        "landed_fraction_ci95": [lo, hi],
+        "landed_fraction_ci95_method": "Wilson score",
+        "touchdowns": int(sum(td.touchdown for td in tds)),
+        "errors": int(sum(td.outcome.startswith("error") for td in tds)),
+        "outcomes": dict(Counter(td.outcome for td in tds).most_common()),
+        "criterion_violations": violations,
+        "touchdown_time_s": _stats(result.column(mode, "time_s")),
+        "abs_v_up_m_s": _stats(result.column(mode, "v_up_m_s")),
+        "abs_v_north_m_s": _stats(result.column(mode, "v_north_m_s")),
+        "abs_north_miss_m": _stats(result.column(mode, "north_m") - result.scenario.final.north_m),
+        "abs_pitch_deg": _stats(result.column(mode, "pitch_deg")),
+        "abs_pitch_rate_deg_s": _stats(result.column(mode, "pitch_rate_deg_s")),
+    }
+
+
+def campaign_summary(result: CampaignResult) -> dict[str, Any]:
+    """The ``montecarlo.json`` document (SPEC section 3 keys first)."""
+    from starship_mj.results import SCHEMA_VERSION, library_versions
+
+    s = result.scenario
+    doc: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
+        "runs": result.runs,
+        "seed": result.seed,
+        "dispersions": dataclasses.asdict(s.dispersions)
+        | {
+            "distribution": f"Gaussian, 1-sigma values, truncated at {TRUNCATION_SIGMA:g} sigma",
+            "draws": list(DRAW_NAMES),
+            "seeding": "numpy.random.SeedSequence(seed).spawn(runs)[i] for run i",
+        },
+        "criteria": dataclasses.asdict(s.touchdown),
+        "wall_s": result.wall_s,
+    }
+    for mode in MODES:
+        doc[mode] = mode_summary(result, mode)
+    doc["nominal"] = {m: dataclasses.asdict(td) for m, td in result.nominal.items()}
+    doc["execution"] = {
+        "executor": result.executor,
+        "parallel_slots": result.slots,
+        "chunk_size": result.chunk_size,
+        "cases_per_s": result.cases_per_s,
+        "worker_busy_s": result.busy_s,
+    }
+    doc["scenario"] = scenario_to_dict(s)
+    doc["versions"] = library_versions()
+    return doc
+
+
+def run_table(result: CampaignResult) -> dict[str, np.ndarray]:
+    """Every run as columns: ``run``, the draws, and per mode the touchdown fields.
+
+    Mode columns are prefixed ``open_loop_`` / ``tracking_``.
+    """
+    cols: dict[str, np.ndarray] = {"run": np.arange(result.runs)}
+    for j, name in enumerate(DRAW_NAMES):
+        cols[f"draw_{name}"] = result.draws[:, j]
+    for mode in MODES:
+        prefix = mode.replace("-", "_") + "_"
+        cols[prefix + "landed"] = result.column(mode, "landed").astype(bool)
+        cols[prefix + "touchdown"] = result.column(mode, "touchdown").astype(bool)
+        cols[prefix + "outcome"] = result.column(mode, "outcome").astype(str)
+        for name in ("time_s", *TOUCHDOWN_FIELDS):
+            cols[prefix + name] = result.column(mode, name).astype(float)
+    return cols
+
+
+def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
+    import csv
+    import io
+
+    from starship_mj.results import atomic_path
+
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(cols)
+    for row in zip(*cols.values(), strict=True):
+        writer.writerow(
+            [
+                repr(float(v))
+                if isinstance(v, np.floating)
+                else (int(v) if isinstance(v, np.bool_) else v)
+                for v in row
+            ]
+        )
+    with atomic_path(path) as tmp:
+        tmp.write_text(buf.getvalue(), encoding="utf-8")
+
+
+OUTPUT_FILES = (
+    "montecarlo.json",
+    "montecarlo_runs.npz",
+    "montecarlo_runs.csv",
+    "montecarlo_scatter.png",
+    "montecarlo_histograms.png",
+    "montecarlo_landed.png",
+)
+
+
+def write_campaign(
+    result: CampaignResult, folder: str | Path, plots: bool = True
+) -> dict[str, Any]:
+    """Write the run table (npz + CSV), the plots and ``montecarlo.json`` (last) into ``folder``."""
+    from starship_mj.results import write_json, write_npz
+
+    folder = Path(folder)
+    cols = run_table(result)
+    write_npz(folder / "montecarlo_runs.npz", **cols)
+    _write_csv(folder / "montecarlo_runs.csv", cols)
+    doc = campaign_summary(result)
+    if plots:
+        from starship_mj.montecarlo_plots import write_plots
+
+        doc["plots"] = [p.name for p in write_plots(result, folder)]
+    write_json(folder / "montecarlo.json", doc)
+    return doc
