@@ -100,7 +100,7 @@ def solve_ivp_agreement(result: Any, reference: Any, params: Any, x0: np.ndarray
     sel = result.time_s <= t_end + 1e-12
     t = result.time_s[sel]
     x_mj = result.states[sel]
-    x_ivp = propagate(reference, params, x0=x0, t_end=float(t[-1]))(t)
+    x_ivp = propagate(reference, params, x0=x0.tolist(), t_end=float(t[-1]))(t)
     return {
         "up_to_s": float(t[-1]),
         "samples": int(t.size),
@@ -157,15 +157,7 @@ def run(args: argparse.Namespace) -> int:
         "solution": str(out),
         "versions": library_versions(),
     }
-    write_npz(
-        out / f"{stem}.npz",
-        time_s=result.time_s,
-        qpos=result.qpos,
-        qvel=result.qvel,
-        throttle=result.throttle,
-        gimbal_rad=result.gimbal_rad,
-        state=result.states,
-    )
+    write_npz(out / f"{stem}.npz", **result.arrays(), state=result.states)
     if not args.no_plots:
         _plot(out / f"{stem}.png", result, reference, params, x0, args.mode)
     write_json(out / f"{stem}.json", doc)
@@ -199,7 +191,7 @@ def _plot(path: Path, result: Any, reference: Any, params: Any, x0: np.ndarray, 
     if result.touchdown_time_s is not None:
         t_ivp_end = min(t_ivp_end, result.touchdown_time_s)
     t_ivp = np.linspace(0.0, t_ivp_end, 600)
-    x_ivp = propagate(reference, params, x0=x0, t_end=t_ivp_end)(t_ivp)
+    x_ivp = propagate(reference, params, x0=x0.tolist(), t_end=t_ivp_end)(t_ivp)
     t_ref, x_ref = reference.time_s, reference.state
 
     fig, axes = plt.subplots(3, 2, figsize=(12, 9), sharex=True)

@@ -113,12 +113,21 @@ class FlightResult:
     throttle: np.ndarray | None = field(default=None, repr=False)
     gimbal_rad: np.ndarray | None = field(default=None, repr=False)
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Recorded arrays by name: time_s, qpos, qvel, throttle, gimbal_rad.
+
+        Raises ValueError for a flight flown with ``record=False``.
+        """
+        out = {n: getattr(self, n) for n in ("time_s", "qpos", "qvel", "throttle", "gimbal_rad")}
+        if any(v is None for v in out.values()):
+            raise ValueError("flight was not recorded (record=False)")
+        return out
+
     @property
     def states(self) -> np.ndarray:
         """Seed-ordered states (n, 6) of the recorded samples."""
-        if self.qpos is None or self.qvel is None:
-            raise ValueError("flight was not recorded (record=False)")
-        return qpos_qvel_to_state(self.qpos, self.qvel)
+        a = self.arrays()
+        return qpos_qvel_to_state(a["qpos"], a["qvel"])
 
     def summary(self) -> dict[str, Any]:
         """The JSON-ready verdict (``replay_<mode>.json`` keys, less the solve_ivp agreement)."""
@@ -147,15 +156,14 @@ class FlightResult:
         """The render's :class:`starship_mj.render.FlightRecord` (imported lazily)."""
         from starship_mj.render import FlightRecord
 
-        if self.qpos is None:
-            raise ValueError("flight was not recorded (record=False)")
+        a = self.arrays()
         ref_t = np.linspace(0.0, reference.t_final_s, n_reference)
         ref_x = reference.state_at(ref_t)
         return FlightRecord(
-            time_s=self.time_s,
-            qpos=self.qpos,
-            throttle=self.throttle,
-            gimbal_rad=self.gimbal_rad,
+            time_s=a["time_s"],
+            qpos=a["qpos"],
+            throttle=a["throttle"],
+            gimbal_rad=a["gimbal_rad"],
             reference_qpos=np.stack([ref_x[:, 1], ref_x[:, 0], ref_x[:, 4]], -1),
             reference_time_s=ref_t,
             touchdown_time_s=self.touchdown_time_s,
@@ -278,7 +286,7 @@ def fly(
     scenario: Scenario,
     mode: str,
     *,
-    initial_state: Sequence[float] | None = None,
+    initial_state: Sequence[float] | np.ndarray | None = None,
     flown_params: VehicleParams | None = None,
     cm_offset_m: float = 0.0,
     gains: TrackingGains | None = None,
@@ -337,8 +345,8 @@ def fly(
     model = template.__copy__()  # the flight toggles collision detection on its own copy
     data = mujoco.MjData(model)
     geoms = geom_index(model)
-    x0 = reference.state[0] if initial_state is None else np.asarray(initial_state, float)
-    data.qpos[:], data.qvel[:] = state_to_qpos_qvel(x0)
+    x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
+    data.qpos[:], data.qvel[:] = state_to_qpos_qvel(x0.tolist())
 
     thr_ff, gim_ff = stage_feedforward(reference, dt)
     v = scenario.vehicle
