@@ -58,6 +58,10 @@ class Solution:
     nlp_vectors: dict[str, np.ndarray] = field(repr=False)
     initial_guess: str = "hermite"
     attempts: int = 1
+    # True when the final mesh has segment boundaries on the control switches (optimize.refine).
+    refined: bool = False
+    # IPOPT's process (CPU) time over all runs: steadier than wall time on a shared machine.
+    solve_cpu_s: float = 0.0
 
     @property
     def success(self) -> bool:
@@ -118,6 +122,7 @@ class Solution:
             "hamiltonian_max_abs": self.hamiltonian_max_abs,
             "scenario": scenario_to_dict(self.scenario),
             "build_time_s": self.build_time_s,
+            "solve_cpu_s": self.solve_cpu_s,
             "ipopt_return_status": self.return_status,
             "transcription": {
                 "method": "Legendre-Gauss-Radau collocation in segments",
@@ -127,5 +132,7 @@ class Solution:
             },
             "initial_guess": self.initial_guess,
             "attempts": self.attempts,
+            "mesh_refined": self.refined,
+            "segment_bounds_s": self.trajectory.segment_bounds_s.tolist(),
             "solver_settings": self.solver_settings,
         }

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any
 
 import numpy as np
 
+from optimize.refine import aligned_lengths, switch_times
 from optimize.solution import Solution
 from optimize.transcription import (
     DEFAULT_DEGREE,
@@ -17,6 +19,7 @@ from optimize.transcription import (
     Mesh,
     build_nlp,
     make_mesh,
+    mesh_with_lengths,
     scaling_for,
 )
 from starship_mj.errors import SolveError
@@ -41,6 +44,10 @@ WARM_IPOPT_OPTIONS: dict[str, Any] = {
 }
 # If the first guess fails, retry with the guessed final time scaled by these factors.
 RETRY_TIME_FACTORS = (1.6, 0.7)
+# Mesh refinement (optimize.refine): at most this many re-solves, stopping once no segment
+# boundary moves by more than REFINE_SHIFT_TOL (fraction of t_f).
+MAX_REFINE_PASSES = 2
+REFINE_SHIFT_TOL = 1e-3
 # IPOPT statuses after which another initial guess cannot help (limits, user errors).
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
 
@@ -119,6 +126,7 @@ def solve(
     nodes: int | None = None,
     degree: int = DEFAULT_DEGREE,
     warm_start: Solution | None = None,
+    refine: bool = True,
     verbose: bool = False,
     raise_on_failure: bool = True,
     params: VehicleParams | None = None,
@@ -133,8 +141,12 @@ def solve(
     degree : int
         Collocation points per segment (``>= nodes``: one global LGR polynomial).
     warm_start : Solution, optional
-        A neighbouring solution: its primal and dual values start IPOPT (warm-start options);
-        resampled through its interpolant if its mesh differs.
+        A neighbouring solution: its primal and dual values start IPOPT (warm-start options) on
+        its own (already refined) mesh; resampled through its interpolant if the mesh differs.
+    refine : bool
+        After a cold solve, move segment boundaries onto the control switch times
+        (:mod:`optimize.refine`) and re-solve from the first solution (same points, same built
+        solver). Not done after a warm start, whose mesh is already refined.
     verbose : bool
         Print IPOPT's iteration lines.
     raise_on_failure : bool
@@ -146,6 +158,7 @@ def solve(
     Returns
     -------
     Solution
+        ``iterations`` and ``solve_time_s`` add up every IPOPT run of this call.
     """
     p = params if params is not None else params_from_scenario(scenario)
     n = int(nodes if nodes is not None else scenario.solver.nodes)
@@ -155,87 +168,145 @@ def solve(
     x0 = np.array(scenario.initial_state())
     xf = np.array(scenario.final_state())
     dist = float(np.hypot(*(x0[:2] - xf[:2])))
-    speed = max(float(np.hypot(*x0[2:4])), float(np.hypot(*xf[2:4])), math.sqrt(p.gravity_m_s2 * dist))
-    gimbal_max = math.radians(scenario.vehicle.gimbal_max_deg)
-    scaling = scaling_for(dist, speed, gimbal_max)
-    warm = warm_start is not None
-    nlp = build_nlp(
-        p,
-        mesh,
-        scaling,
-        hull_length_m=scenario.vehicle.length_m,
-        hull_diameter_m=scenario.vehicle.diameter_m,
-        ground_clearance=scenario.constraints.ground_clearance,
-        glide_slope=scenario.constraints.glide_slope_deg > 0,
-        ipopt_options=ipopt_options(scenario, verbose=verbose, warm=warm),
+    speed = max(
+        float(np.hypot(*x0[2:4])), float(np.hypot(*xf[2:4])), math.sqrt(p.gravity_m_s2 * dist)
     )
-    build_time = nlp.build_time_s if _fresh(nlp) else 0.0
+    scaling = scaling_for(dist, speed, math.radians(scenario.vehicle.gimbal_max_deg))
+    warm = warm_start is not None
 
+    def built(warm_options: bool) -> BuiltNLP:
+        return build_nlp(
+            p,
+            mesh,
+            scaling,
+            hull_length_m=scenario.vehicle.length_m,
+            hull_diameter_m=scenario.vehicle.diameter_m,
+            ground_clearance=scenario.constraints.ground_clearance,
+            glide_slope=scenario.constraints.glide_slope_deg > 0,
+            ipopt_options=ipopt_options(scenario, verbose=verbose, warm=warm_options),
+        )
+
+    nlp = built(warm)
+    build_time = nlp.build_time_s if _fresh(nlp) else 0.0
     lbx, ubx = _variable_bounds(nlp, scenario, x0, xf)
     lbg = np.zeros(nlp.layout.n_defects + nlp.layout.n_path * (n + 1))
     ubg = lbg.copy()
     ubg[nlp.layout.n_defects :] = np.inf
-    par = np.array(
-        [
-            scenario.cost.throttle_weight,
-            scenario.cost.gimbal_weight,
-            scenario.final.north_m,
-            math.tan(math.radians(scenario.constraints.glide_slope_deg)),
-        ]
-    )
+    fixed_par = [
+        scenario.cost.throttle_weight,
+        scenario.cost.gimbal_weight,
+        scenario.final.north_m,
+        math.tan(math.radians(scenario.constraints.glide_slope_deg)),
+    ]
+    bounds = {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
 
-    attempts: list[tuple[str, dict[str, Any]]] = []
-    if warm:
-        assert warm_start is not None
-        args = _warm_args(nlp, warm_start, mesh)
-        attempts.append(("warm start", args))
+    attempts: list[tuple[str, Mesh, dict[str, Any]]] = []
+    if warm_start is not None:
+        wmesh, args = _warm_args(nlp, warm_start, mesh)
+        attempts.append(("warm start", wmesh, args))
     else:
         t_guess = time_guess_s(scenario)
         for factor in (1.0, *RETRY_TIME_FACTORS):
             xg, ug = initial_guess(scenario, p, mesh, t_guess * factor)
             w0 = _scaled_vector(nlp, xg, ug, t_guess * factor)
-            attempts.append((f"hermite t_f={t_guess * factor:.3g} s", {"x0": w0}))
+            attempts.append((f"hermite t_f={t_guess * factor:.3g} s", mesh, {"x0": w0}))
 
-    total_time = 0.0
-    total_iter = 0
-    result: dict[str, Any] = {}
-    stats: dict[str, Any] = {}
-    label = ""
-    tried = 0
-    for label, args in attempts:
-        tried += 1
-        t0 = time.perf_counter()
-        result = nlp.solver(lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=par, **args)
-        total_time += time.perf_counter() - t0
-        stats = nlp.solver.stats()
-        total_iter += int(stats.get("iter_count", 0))
-        if stats.get("return_status") == "Solve_Succeeded":
+    runs = _Runs()
+    solution: Solution | None = None
+    for label, run_mesh, args in attempts:
+        solution = runs.run(nlp, run_mesh, bounds, fixed_par, args, scenario, p, degree, label)
+        if solution.success or solution.return_status in NO_RETRY_STATUSES:
             break
-        if stats.get("return_status") in NO_RETRY_STATUSES:
-            break
-    return_status = str(stats.get("return_status", "unknown"))
-    status = "optimal" if return_status == "Solve_Succeeded" else return_status
-    solution = _extract(
-        nlp,
-        scenario,
-        p,
-        degree,
-        result,
-        par,
-        status=status,
-        return_status=return_status,
-        iterations=total_iter,
+    assert solution is not None
+    if refine and not warm and solution.success:
+        for _ in range(MAX_REFINE_PASSES):
+            lengths = aligned_lengths(
+                mesh.segment_sizes, switch_times(solution) / solution.t_final_s
+            )
+            shift = np.max(np.abs(np.cumsum(lengths) - np.cumsum(solution_mesh_lengths(solution))))
+            if shift <= REFINE_SHIFT_TOL:
+                break
+            new_mesh = mesh_with_lengths(mesh.segment_sizes, lengths)
+            wnlp = built(True)
+            build_time += wnlp.build_time_s if _fresh(wnlp) else 0.0
+            args = _warm_args(wnlp, solution, new_mesh)[1]
+            refined = runs.run(
+                wnlp, new_mesh, bounds, fixed_par, args, scenario, p, degree, solution.initial_guess
+            )
+            if not refined.success:  # keep the previous optimum
+                break
+            solution = dataclasses.replace(refined, refined=True)
+    solution = dataclasses.replace(
+        solution,
+        iterations=runs.iterations,
+        solve_time_s=runs.time_s,
+        solve_cpu_s=runs.cpu_s,
         build_time_s=build_time,
-        solve_time_s=total_time,
-        guess=label,
-        attempts=tried,
+        attempts=runs.count,
     )
     if raise_on_failure and not solution.success:
         raise SolveError(
-            f"IPOPT did not converge: {return_status} after {total_iter} iterations in "
-            f"{total_time:.2f} s ({tried} initial guess(es); {n} nodes)"
+            f"IPOPT did not converge: {solution.return_status} after {runs.iterations} iterations "
+            f"in {runs.time_s:.2f} s ({runs.count} run(s) from {len(attempts)} initial guess(es); "
+            f"{n} nodes)"
         )
     return solution
+
+
+def solution_mesh_lengths(sol: Solution) -> np.ndarray:
+    """Segment lengths in normalised time of a solution's mesh."""
+    return np.diff(sol.trajectory.segment_bounds_s) / sol.t_final_s
+
+
+class _Runs:
+    """Runs IPOPT and adds up iterations and time over the runs of one solve() call."""
+
+    def __init__(self) -> None:
+        self.iterations = 0
+        self.time_s = 0.0
+        self.cpu_s = 0.0
+        self.count = 0
+
+    def run(
+        self,
+        nlp: BuiltNLP,
+        mesh: Mesh,
+        bounds: dict[str, np.ndarray],
+        fixed_par: list[float],
+        args: dict[str, Any],
+        scenario: Scenario,
+        p: VehicleParams,
+        degree: int,
+        label: str,
+    ) -> Solution:
+        par = np.concatenate([fixed_par, mesh.segment_lengths])
+        t0 = time.perf_counter()
+        result = nlp.solver(p=par, **bounds, **args)
+        elapsed = time.perf_counter() - t0
+        stats = nlp.solver.stats()
+        self.cpu_s += float(stats.get("t_proc_total", 0.0))
+        iters = int(stats.get("iter_count", 0))
+        self.iterations += iters
+        self.time_s += elapsed
+        self.count += 1
+        return_status = str(stats.get("return_status", "unknown"))
+        status = "optimal" if return_status == "Solve_Succeeded" else return_status
+        return _extract(
+            nlp,
+            mesh,
+            scenario,
+            p,
+            degree,
+            result,
+            par,
+            status=status,
+            return_status=return_status,
+            iterations=iters,
+            build_time_s=0.0,
+            solve_time_s=elapsed,
+            guess=label,
+            attempts=1,
+        )
 
 
 _SEEN: set[int] = set()
@@ -272,7 +343,12 @@ def _scaled_vector(nlp: BuiltNLP, x: np.ndarray, u: np.ndarray, tf: float) -> np
     return nlp.layout.join(x / np.array(sc.state), u / np.array(sc.control), tf / sc.time_s)
 
 
-def _warm_args(nlp: BuiltNLP, prev: Solution, mesh: Mesh) -> dict[str, Any]:
+def _warm_args(nlp: BuiltNLP, prev: Solution, mesh: Mesh) -> tuple[Mesh, dict[str, Any]]:
+    """Start values from a previous solution, and the mesh to run on.
+
+    Same point counts and scaling: the previous mesh and all its primal/dual values. Otherwise
+    the previous interpolant resampled onto ``mesh`` (primal only).
+    """
     vec = prev.nlp_vectors
     same = (
         np.array_equal(prev.trajectory.segment_sizes, mesh.segment_sizes)
@@ -281,14 +357,26 @@ def _warm_args(nlp: BuiltNLP, prev: Solution, mesh: Mesh) -> dict[str, Any]:
         and float(vec["scaling_time"][0]) == nlp.scaling.time_s
         and vec["lam_g"].size == nlp.layout.n_defects + nlp.layout.n_path * (mesh.n_nodes + 1)
     )
-    if same:
-        return {"x0": vec["w"], "lam_g0": vec["lam_g"], "lam_x0": vec["lam_x"]}
+    if same and np.allclose(mesh.segment_lengths, solution_mesh_lengths(prev), atol=1e-12):
+        return mesh, {"x0": vec["w"], "lam_g0": vec["lam_g"], "lam_x0": vec["lam_x"]}
+    if same and _is_uniform(mesh):
+        prev_mesh = mesh_with_lengths(mesh.segment_sizes, solution_mesh_lengths(prev))
+        return prev_mesh, {"x0": vec["w"], "lam_g0": vec["lam_g"], "lam_x0": vec["lam_x"]}
     x, u, tf = _resample(prev, mesh)
-    return {"x0": _scaled_vector(nlp, x, u, tf)}
+    args: dict[str, Any] = {"x0": _scaled_vector(nlp, x, u, tf)}
+    if same:  # same structure: the multipliers are a fair start on a nearby mesh
+        args.update(lam_g0=vec["lam_g"], lam_x0=vec["lam_x"])
+    return mesh, args
+
+
+def _is_uniform(mesh: Mesh) -> bool:
+    sizes = mesh.segment_sizes
+    return bool(np.allclose(mesh.segment_lengths, sizes / sizes.sum(), atol=1e-12))
 
 
 def _extract(
     nlp: BuiltNLP,
+    mesh: Mesh,
     scenario: Scenario,
     p: VehicleParams,
     degree: int,
@@ -296,7 +384,7 @@ def _extract(
     par: np.ndarray,
     **info: Any,
 ) -> Solution:
-    lay, sc, mesh = nlp.layout, nlp.scaling, nlp.mesh
+    lay, sc = nlp.layout, nlp.scaling
     n = lay.n_nodes
     w = np.asarray(result["x"]).ravel()
     lam_g = np.asarray(result["lam_g"]).ravel()

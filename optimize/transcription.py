@@ -38,7 +38,7 @@ from starship_mj.trajectory import differentiation_matrix, lgr_points
 
 # Collocation points per segment. Measured (bench/solve_scaling.py, docs/optimize.md): degree 4
 # gives the fastest solves at every N with max |H| well under 1e-4 at 100 nodes.
-DEFAULT_DEGREE = 4
+DEFAULT_DEGREE = 6
 # Parameters of the NLP (values passed at solve time, not baked into the built solver).
 PARAM_NAMES = ("throttle_weight", "gimbal_weight", "landing_north_m", "tan_glide_slope")
 # Final-time bounds (s): wide, only there to keep t_f positive and finite.
@@ -69,6 +69,11 @@ class Mesh:
     quad_weights: np.ndarray
     seg_half_length: np.ndarray
     lgr_weights: np.ndarray  # (N,) LGR weights on [-1, 1) of each point in its segment
+
+    @property
+    def segment_lengths(self) -> np.ndarray:
+        """Segment lengths in s, shape (n_segments,)."""
+        return 2.0 * self.seg_half_length[self.starts[:-1]]
 
     @property
     def n_nodes(self) -> int:
@@ -115,7 +120,16 @@ def make_mesh(n_nodes: int, degree: int = DEFAULT_DEGREE) -> Mesh:
     n_seg = max(1, int(round(n_nodes / degree)))
     base, extra = divmod(n_nodes, n_seg)
     sizes = np.array([base + 1] * extra + [base] * (n_seg - extra), dtype=int)
-    bounds = np.concatenate([[0.0], np.cumsum(sizes) / n_nodes])
+    return mesh_with_lengths(sizes, sizes / n_nodes)
+
+
+def mesh_with_lengths(sizes: np.ndarray, lengths: np.ndarray) -> Mesh:
+    """A mesh of segments with given point counts and lengths in s (normalised to sum 1)."""
+    sizes = np.asarray(sizes, dtype=int)
+    lengths = np.asarray(lengths, dtype=float)
+    lengths = lengths / lengths.sum()
+    bounds = np.concatenate([[0.0], np.cumsum(lengths)])
+    bounds[-1] = 1.0
     s, qw, half, lw = [], [], [], []
     for j, d in enumerate(sizes):
         a, b = bounds[j], bounds[j + 1]
@@ -245,6 +259,7 @@ def build_nlp(
     constraints (``>= 0``, length / position scale): 4 hull corners' heights if
     ``ground_clearance``, 2 glide-slope half-planes if ``glide_slope``.
     """
+    # The key holds the segment sizes but not their lengths (those are parameters).
     key = (
         params_key(p),
         tuple(mesh.segment_sizes.tolist()),
@@ -267,7 +282,7 @@ def build_nlp(
     xs = ca.DM(scaling.state)
     us = ca.DM(scaling.control)
     w = ca.SX.sym("w", layout.n_w)
-    par = ca.SX.sym("p", len(PARAM_NAMES))
+    par = ca.SX.sym("p", len(PARAM_NAMES) + len(mesh.segment_sizes))
     # 6 x (N+1) and 2 x N matrices (column k = point k), physical units.
     x_scaled = ca.reshape(w[: layout.n_x], N_STATES, n + 1)
     u_scaled = ca.reshape(w[layout.n_x : layout.n_x + layout.n_u], N_CONTROLS, n)
@@ -284,7 +299,13 @@ def build_nlp(
     f_all = f_point.map(n)(x_phys[:, :n], u_phys)  # 6 x N
 
     d_big = ca.sparsify(ca.DM(mesh.differentiation_block()))
-    half = ca.DM(mesh.seg_half_length).T  # 1 x N
+    # Segment lengths (in s, summing to 1) are NLP parameters, so a refined mesh with the same
+    # segment sizes reuses this solver. half_lengths: 1 x N, each point's segment half length.
+    n_seg = len(mesh.segment_sizes)
+    seg_len = par[len(PARAM_NAMES) :]
+    owner = np.repeat(np.arange(n_seg), mesh.segment_sizes)
+    pick = ca.sparsify(ca.DM(np.eye(n_seg)[:, owner]))
+    half = 0.5 * ca.mtimes(seg_len.T, pick)
     defects = ca.mtimes(x_scaled, d_big.T) - (f_all / ca.repmat(xs, 1, n)) * (
         tf * ca.repmat(half, N_STATES, 1)
     )
@@ -308,12 +329,14 @@ def build_nlp(
     g = ca.vertcat(*g_parts)
 
     # Cost: 1/2 integral (w_thr thr^2 + w_g delta^2) dt = t_f * sum(qw * ...) / 2.
-    qw = ca.DM(mesh.quad_weights).T
+    qw = half * ca.DM(mesh.lgr_weights).T
     running = par[0] * u_phys[0, :] ** 2 + par[1] * u_phys[1, :] ** 2
     cost = 0.5 * tf * ca.dot(qw, running)
 
     nlp = {"x": w, "p": par, "f": cost, "g": g}
-    solver = ca.nlpsol("landing", "ipopt", nlp, {"ipopt": ipopt_options, "print_time": False})
+    solver = ca.nlpsol(
+        "landing", "ipopt", nlp, {"ipopt": ipopt_options, "print_time": False, "record_time": True}
+    )
     built = BuiltNLP(
         solver=solver,
         mesh=mesh,

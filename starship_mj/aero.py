@@ -44,7 +44,7 @@ BROADSIDE_CD = 1.2
 END_ON_CD = 0.8
 # Pitch-moment level, calibrated so the default optimum lands in about the seed's 8.85 s
 # (docs/aero.md, "Calibration of the moment level").
-DEFAULT_CM_LEVEL = 0.20
+DEFAULT_CM_LEVEL = 0.42
 
 
 @dataclass(frozen=True)
