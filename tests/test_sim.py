@@ -209,6 +209,17 @@ def test_a_replay_that_raises_leaves_no_callback(reference, scenario, monkeypatc
     assert mujoco.get_mjcb_control() is None
 
 
+def test_an_unstable_flight_raises_instead_of_restarting(
+    reference, scenario, params, tmp_path, monkeypatch
+):
+    # A NaN thrust: MuJoCo resets mjData to qpos = 0 and carries on; the flight must say so.
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to ./MUJOCO_LOG.TXT
+    broken = dataclasses.replace(params, max_thrust_n=float("nan"))
+    with pytest.raises(RuntimeError, match="unstable"):
+        fly(reference, scenario, "open-loop", flown_params=broken, record=False)
+    assert mujoco.get_mjcb_control() is None
+
+
 def test_stage_feedforward_is_the_control_polynomial_away_from_segment_bounds(reference):
     dt = DEFAULT_TIMESTEP_S
     thr, gim = stage_feedforward(reference, dt)

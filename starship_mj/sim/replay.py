@@ -60,6 +60,26 @@ TIP_OVER_DEG = 14.0
 # Flight time allowed after the reference's t_f before "no touchdown" (s).
 EXTRA_TIME_S = 15.0
 _DISABLE_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+# MuJoCo answers a NaN/inf/huge state or acceleration by resetting mjData and carrying on (with a
+# warning in MUJOCO_LOG.TXT): a flight would silently restart at qpos = 0, on the ground.
+_INSTABILITY_WARNINGS = tuple(
+    int(w)
+    for w in (
+        mujoco.mjtWarning.mjWARN_BADQPOS,
+        mujoco.mjtWarning.mjWARN_BADQVEL,
+        mujoco.mjtWarning.mjWARN_BADQACC,
+    )
+)
+
+
+def _check_stable(data: mujoco.MjData) -> None:
+    """Raise if MuJoCo flagged (and reset) a non-finite or huge state during the flight."""
+    counts = [int(data.warning[w].number) for w in _INSTABILITY_WARNINGS]
+    if any(counts) or not np.all(np.isfinite(data.qpos)) or not np.all(np.isfinite(data.qvel)):
+        raise RuntimeError(
+            f"MuJoCo flagged an unstable simulation at t = {data.time:.4f} s "
+            "(non-finite or huge state/acceleration: check the flown parameters)"
+        )
 
 
 @dataclass(frozen=True)
@@ -390,13 +410,13 @@ def fly(
             k += 1
             rec_q[k], rec_v[k], rec_u[k - 1] = qpos, qvel, control.last
             if data.ncon:
+                _check_stable(data)
                 contact_kind = _contact_kind(data, geoms)
                 if contact_kind is not None:
                     k_contact = k
                     break
         powered_wall = time.perf_counter() - wall0
-        if not math.isfinite(float(qpos[1])):
-            raise RuntimeError("MuJoCo state became non-finite during the flight")
+        _check_stable(data)
         # Settling: engine off, contacts on. RK4 buys nothing through stiff contacts and costs
         # four force-callback calls per step: settle with MuJoCo's implicitfast integrator.
         upright: bool | None = None
@@ -417,6 +437,7 @@ def fly(
                 max_pitch = max(max_pitch, abs(float(qpos[2])))
                 if data.ncon and not hull_hit:
                     hull_hit = bool(is_hull[data.contact.geom[: data.ncon]].any())
+            _check_stable(data)
             upright = (not hull_hit) and math.degrees(max_pitch) < TIP_OVER_DEG
     rec_u[k] = rec_u[k - 1] if k else (0.0, 0.0)
 
