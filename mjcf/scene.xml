@@ -17,14 +17,14 @@
     <headlight ambient="0.35 0.35 0.38" diffuse="0.45 0.45 0.45" specular="0.1 0.1 0.1"/>
     <!-- znear = 0.003 * extent = 0.9 m, zfar = 60 * extent = 18 km: depth precision enough to keep
          the pad markings from z-fighting with the ground even in the wide view. -->
-    <map znear="0.003" zfar="60" haze="0.25" shadowclip="2" shadowscale="0.6"/>
-    <quality shadowsize="4096" offsamples="4" numslices="24" numstacks="12"/>
+    <map znear="0.003" zfar="60" shadowclip="2" shadowscale="0.6"/>
+    <quality shadowsize="4096" offsamples="4" numslices="16" numstacks="8"/>
     <rgba haze="0.72 0.80 0.90 1"/>
   </visual>
 
   <asset>
     <texture name="sky_texture" type="skybox" builtin="gradient" rgb1="0.30 0.50 0.78"
-      rgb2="0.82 0.88 0.95" width="512" height="3072"/>
+      rgb2="0.82 0.88 0.95" width="32" height="192"/>
     <!-- 2 x 2 checker cells per repeat, 0.05 repeats per metre: 10 m grid cells. -->
     <texture name="ground_texture" type="2d" builtin="checker" mark="edge" rgb1="0.42 0.40 0.36"
       rgb2="0.46 0.44 0.40" markrgb="0.62 0.60 0.55" width="400" height="400"/>
@@ -43,7 +43,7 @@
       diffuse="0.2 0.22 0.25" specular="0 0 0" castshadow="false"/>
 
     <!-- The only collision geom of the world: the vehicle's feet and hull touch this. -->
-    <geom name="ground" type="plane" size="3000 3000 1" material="ground_material"
+    <geom name="ground" type="plane" size="3000 3000 100" material="ground_material"
       condim="3" friction="1 0.005 0.0001"/>
 
     <!-- Visual-only pad, 0.05 m proud of the ground so it does not z-fight. -->

@@ -1,0 +1,271 @@
+"""Head-up display drawn with Pillow onto rendered frames: time, altitude, speeds, pitch, throttle,
+gimbal, each as a bar (or dial) with its number.
+
+The static part of the panel (background, labels, bar frames) is drawn once; each frame only the
+bar fills and numbers are drawn, on the panel's own small crop of the frame, so the HUD costs about
+a millisecond per 1280x720 frame.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import pathlib
+from dataclasses import dataclass
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+# Colours (RGBA).
+_PANEL = (12, 16, 24, 165)
+_FRAME = (210, 215, 225, 255)
+_TEXT = (240, 242, 246, 255)
+_DIM = (160, 168, 180, 255)
+_FILL = (70, 190, 255, 255)
+_WARN = (255, 150, 60, 255)
+_GOOD = (90, 220, 120, 255)
+
+
+def _font_path() -> str | None:
+    """Return a TrueType font path: matplotlib's bundled DejaVu Sans, else a system copy."""
+    spec = importlib.util.find_spec("matplotlib")
+    candidates: list[pathlib.Path] = []
+    if spec is not None and spec.origin is not None:
+        candidates.append(
+            pathlib.Path(spec.origin).parent / "mpl-data" / "fonts" / "ttf" / "DejaVuSans.ttf"
+        )
+    candidates.append(pathlib.Path("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf"))
+    for path in candidates:
+        if path.is_file():
+            return str(path)
+    return None
+
+
+def load_font(size_px: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    """Return a sans-serif font of ``size_px`` pixels (Pillow's default font as a last resort)."""
+    path = _font_path()
+    if path is not None:
+        return ImageFont.truetype(path, size_px)
+    return ImageFont.load_default(size=size_px)
+
+
+@dataclass(frozen=True)
+class HudState:
+    """What the HUD shows for one frame (SI units, radians).
+
+    Attributes
+    ----------
+    time_s : float
+        Flight time.
+    altitude_m : float
+        Centre-of-mass altitude above the ground.
+    v_up_m_s, v_north_m_s : float
+        Velocity components.
+    pitch_rad : float
+        Pitch from vertical (0 upright, -pi/2 horizontal, nose south).
+    throttle : float
+        Throttle fraction, 0..1.
+    gimbal_rad : float
+        Gimbal angle.
+    touched_down : bool
+        True from the touchdown time on.
+    """
+
+    time_s: float
+    altitude_m: float
+    v_up_m_s: float
+    v_north_m_s: float
+    pitch_rad: float
+    throttle: float
+    gimbal_rad: float
+    touched_down: bool = False
+
+
+class Hud:
+    """HUD painter for frames of one size.
+
+    Parameters
+    ----------
+    width, height : int
+        Frame size, pixels.
+    altitude_max_m : float
+        Full scale of the altitude bar.
+    speed_max_m_s : float
+        Full scale of both speed bars (signed, centred at zero).
+    throttle_min : float
+        Throttle lower bound, marked on the throttle bar.
+    gimbal_max_rad : float
+        Full scale of the gimbal bar.
+    title : str
+        Small caption in the top-right corner ("" for none).
+    """
+
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        *,
+        altitude_max_m: float,
+        speed_max_m_s: float,
+        throttle_min: float = 0.15,
+        gimbal_max_rad: float = math.radians(12.0),
+        title: str = "",
+    ) -> None:
+        self.scale = s = max(height / 720.0, 0.25)
+        self.altitude_max_m = max(float(altitude_max_m), 1.0)
+        self.speed_max_m_s = max(float(speed_max_m_s), 1.0)
+        self.throttle_min = float(throttle_min)
+        self.gimbal_max_rad = max(float(gimbal_max_rad), 1e-6)
+        self.font = load_font(max(int(17 * s), 6))
+        self.font_big = load_font(max(int(24 * s), 7))
+        self.font_small = load_font(max(int(13 * s), 5))
+        # Panel layout (pixels, relative to the panel's top-left corner).
+        self.pad = int(12 * s)
+        self.row_h = int(34 * s)
+        self.label_w = int(62 * s)
+        self.bar_w = int(150 * s)
+        self.bar_h = max(int(12 * s), 2)
+        self.value_w = int(112 * s)
+        self.dial_r = int(34 * s)
+        rows = 6
+        self.panel_w = self.pad * 3 + self.label_w + self.bar_w + self.value_w
+        self.panel_h = self.pad * 2 + int(34 * s) + rows * self.row_h
+        self.origin = (int(16 * s), int(16 * s))
+        self.panel_w = min(self.panel_w, width - self.origin[0])
+        self.panel_h = min(self.panel_h, height - self.origin[1])
+        self.width, self.height = width, height
+        self.title = title
+        self._rows = ("ALT", "V/S", "H/S", "PITCH", "THR", "GIMB")
+        self._static = self._draw_static()
+        self._title_img = self._draw_title() if title else None
+
+    # -- layout helpers --------------------------------------------------------------------
+    def _bar_box(self, row: int) -> tuple[int, int, int, int]:
+        x0 = self.pad * 2 + self.label_w
+        y0 = self.pad + int(34 * self.scale) + row * self.row_h + (self.row_h - self.bar_h) // 2
+        return x0, y0, x0 + self.bar_w, y0 + self.bar_h
+
+    def _draw_static(self) -> Image.Image:
+        img = Image.new("RGBA", (self.panel_w, self.panel_h), (0, 0, 0, 0))
+        d = ImageDraw.Draw(img)
+        d.rounded_rectangle(
+            (0, 0, self.panel_w - 1, self.panel_h - 1), radius=int(10 * self.scale), fill=_PANEL
+        )
+        for row, label in enumerate(self._rows):
+            x0, y0, x1, y1 = self._bar_box(row)
+            d.text((self.pad, (y0 + y1) // 2), label, font=self.font, fill=_DIM, anchor="lm")
+            d.rectangle((x0, y0, x1, y1), outline=_FRAME, width=1)
+            if label in ("V/S", "H/S", "PITCH", "GIMB"):  # signed bars: centre tick
+                xc = (x0 + x1) // 2
+                d.line((xc, y0 - 3, xc, y1 + 3), fill=_FRAME, width=1)
+            if label == "THR":  # throttle floor
+                xm = x0 + int(self.throttle_min * (x1 - x0))
+                d.line((xm, y0 - 3, xm, y1 + 3), fill=_WARN, width=1)
+        return img
+
+    def _draw_title(self) -> Image.Image:
+        w = int(self.font_small.getlength(self.title)) + 2 * self.pad
+        h = int(22 * self.scale) + self.pad
+        img = Image.new("RGBA", (w, h), (0, 0, 0, 0))
+        d = ImageDraw.Draw(img)
+        d.rounded_rectangle((0, 0, w - 1, h - 1), radius=int(6 * self.scale), fill=_PANEL)
+        d.text((w // 2, h // 2), self.title, font=self.font_small, fill=_DIM, anchor="mm")
+        return img
+
+    def _signed(self, d: ImageDraw.ImageDraw, row: int, frac: float, colour) -> None:
+        x0, y0, x1, y1 = self._bar_box(row)
+        xc = (x0 + x1) / 2
+        xe = xc + max(-1.0, min(1.0, frac)) * (x1 - x0) / 2
+        m = self._inset()
+        d.rectangle((min(xc, xe), y0 + m, max(xc, xe), y1 - m), fill=colour)
+
+    def _unsigned(self, d: ImageDraw.ImageDraw, row: int, frac: float, colour) -> None:
+        x0, y0, x1, y1 = self._bar_box(row)
+        xe = x0 + max(0.0, min(1.0, frac)) * (x1 - x0)
+        m = self._inset()
+        d.rectangle((x0 + m, y0 + m, max(x0 + m, xe), y1 - m), fill=colour)
+
+    def _inset(self) -> int:
+        """Gap between a bar's frame and its fill, pixels (0 on tiny frames)."""
+        return 2 if self.bar_h >= 6 else 0
+
+    def _value(self, d: ImageDraw.ImageDraw, row: int, text: str) -> None:
+        _, y0, x1, y1 = self._bar_box(row)
+        d.text((x1 + self.pad, (y0 + y1) // 2), text, font=self.font, fill=_TEXT, anchor="lm")
+
+    # -- per frame ---------------------------------------------------------------------------
+    def draw(self, frame: np.ndarray, state: HudState) -> None:
+        """Paint the HUD onto ``frame`` in place.
+
+        Parameters
+        ----------
+        frame : numpy.ndarray, shape (height, width, 3), uint8
+            The rendered image (row 0 at the top).
+        state : HudState
+            Values to show.
+        """
+        ox, oy = self.origin
+        crop = frame[oy : oy + self.panel_h, ox : ox + self.panel_w]
+        img = Image.fromarray(crop).convert("RGBA")
+        img.alpha_composite(self._static)
+        d = ImageDraw.Draw(img)
+        d.text((self.pad, self.pad), f"T+ {state.time_s:6.2f} s", font=self.font_big, fill=_TEXT)
+        if state.touched_down:
+            d.text(
+                (self.panel_w - self.pad, self.pad + int(4 * self.scale)),
+                "TOUCHDOWN",
+                font=self.font,
+                fill=_GOOD,
+                anchor="ra",
+            )
+        self._unsigned(d, 0, state.altitude_m / self.altitude_max_m, _FILL)
+        self._value(d, 0, f"{state.altitude_m:7.1f} m")
+        vs_col = _WARN if state.v_up_m_s < -2.0 and state.altitude_m < 40.0 else _FILL
+        self._signed(d, 1, state.v_up_m_s / self.speed_max_m_s, vs_col)
+        self._value(d, 1, f"{state.v_up_m_s:+7.1f} m/s")
+        self._signed(d, 2, state.v_north_m_s / self.speed_max_m_s, _FILL)
+        self._value(d, 2, f"{state.v_north_m_s:+7.1f} m/s")
+        pitch_deg = math.degrees(state.pitch_rad)
+        self._signed(d, 3, pitch_deg / 90.0, _FILL)
+        self._value(d, 3, f"{pitch_deg:+7.1f} deg")
+        thr_col = _WARN if state.throttle > 0.999 else _FILL
+        self._unsigned(d, 4, state.throttle, thr_col)
+        self._value(d, 4, f"{100.0 * state.throttle:6.0f} %")
+        self._signed(d, 5, state.gimbal_rad / self.gimbal_max_rad, _FILL)
+        self._value(d, 5, f"{math.degrees(state.gimbal_rad):+7.1f} deg")
+        crop[...] = np.asarray(img)[..., :3]
+        self._draw_attitude(frame, state)
+        if self._title_img is not None:
+            w, h = self._title_img.size
+            x = self.width - w - ox
+            region = frame[oy : oy + h, x : x + w]
+            timg = Image.fromarray(region).convert("RGBA")
+            timg.alpha_composite(self._title_img)
+            region[...] = np.asarray(timg)[..., :3]
+
+    def _draw_attitude(self, frame: np.ndarray, state: HudState) -> None:
+        """Small dial under the panel: the vehicle's long axis and the thrust line, to scale."""
+        r = self.dial_r
+        size = 2 * r + 2 * self.pad
+        ox = self.origin[0]
+        oy = self.origin[1] + self.panel_h + int(8 * self.scale)
+        if oy + size > self.height or ox + size > self.width:
+            return
+        region = frame[oy : oy + size, ox : ox + size]
+        img = Image.fromarray(region).convert("RGBA")
+        d = ImageDraw.Draw(img)
+        c = size / 2
+        d.ellipse((0, 0, size - 1, size - 1), fill=_PANEL)
+        d.line((self.pad / 2, c, size - self.pad / 2, c), fill=_DIM, width=1)  # horizon
+        # Screen: +x right = north, +y down = -up. Nose direction (north, up) = (sin, cos) phi.
+        sx, sy = math.sin(state.pitch_rad), -math.cos(state.pitch_rad)
+        w = max(int(5 * self.scale), 2)
+        d.line((c - sx * r, c - sy * r, c + sx * r, c + sy * r), fill=_TEXT, width=w)
+        d.ellipse((c + sx * r - w, c + sy * r - w, c + sx * r + w, c + sy * r + w), fill=_TEXT)
+        if state.throttle > 0.0:
+            a = state.pitch_rad + state.gimbal_rad
+            px, py = -math.sin(a), math.cos(a)  # exhaust leaves opposite to the thrust
+            ln = r * (0.3 + 0.7 * state.throttle)
+            bx, by = c - sx * r, c - sy * r
+            d.line((bx, by, bx + px * ln, by + py * ln), fill=_WARN, width=max(w - 1, 1))
+        region[...] = np.asarray(img)[..., :3]

@@ -1,0 +1,685 @@
+"""Headless MP4 animation of a flown trajectory in the MuJoCo scene (``mjcf/scene.xml``).
+
+The renderer does not simulate. For each video frame it sets ``data.qpos`` from a
+:class:`FlightRecord` (linear interpolation between samples), runs ``mj_forward`` for the poses and
+renders off-screen (EGL, else OSMesa; see :mod:`starship_mj.gl_backend`). On top of MuJoCo's scene
+it adds user geoms: the engine plume (length follows throttle, direction follows the gimbaled
+thrust), the reference trajectory as a trail and the flown path so far. A Pillow HUD shows time,
+altitude, speeds, pitch, throttle and gimbal as bars. Frames stream into ``libx264`` (constant
+memory) in a temporary file that is renamed into place only on success, and a poster PNG is
+written beside the MP4.
+
+Frame times are exact multiples of the model timestep ``dt`` (1/600 s in the shipped MJCF):
+``t_k = t_0 + k * n * dt`` with ``n = max(1, round(1 / (fps * dt)))``; the video's frame rate is
+the effective ``1 / (n * dt)`` (exactly 30 or 50 fps with dt = 1/600 s).
+
+``mujoco`` is imported only inside :func:`render_flight`, after the backend probe has set
+``MUJOCO_GL``/``PYOPENGL_PLATFORM``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+import queue
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from starship_mj.gl_backend import select_backend
+from starship_mj.hud import Hud, HudState
+
+CAMERAS: tuple[str, ...] = ("tracking", "wide", "pad", "split")
+"""Camera choices: the three MJCF cameras, and ``split`` (tracking left, wide right)."""
+
+
+@dataclass(frozen=True)
+class QualityPreset:
+    """Render and encode settings of one quality level.
+
+    Attributes
+    ----------
+    msaa_samples : int
+        Multisample anti-aliasing samples of the off-screen buffer (``model.vis.quality.offsamples``).
+    shadows : bool
+        Shadow mapping from the sun light.
+    shadow_size : int
+        Shadow map size, pixels.
+    reflections : bool
+        Mirror reflections on reflective materials (the ground gets ``reflectance`` 0.15).
+    x264_preset : str
+        libx264 speed preset.
+    crf : int
+        libx264 constant-rate factor (lower = better, 18 is visually lossless).
+    """
+
+    msaa_samples: int
+    shadows: bool
+    shadow_size: int
+    reflections: bool
+    x264_preset: str
+    crf: int
+
+
+QUALITY: dict[str, QualityPreset] = {
+    "fast": QualityPreset(0, False, 1024, False, "ultrafast", 24),
+    "default": QualityPreset(0, False, 2048, False, "superfast", 21),
+    "high": QualityPreset(8, True, 4096, True, "medium", 18),
+}
+"""Quality levels. ``default`` is the one the CLI uses; bench/render_speed.py measures all three."""
+
+
+@dataclass(frozen=True)
+class FlightRecord:
+    """A flown trajectory to animate (what the replay records), plus the optimal reference.
+
+    Attributes
+    ----------
+    time_s : numpy.ndarray, shape (n,)
+        Sample times, s, strictly increasing.
+    qpos : numpy.ndarray, shape (n, 3)
+        MuJoCo generalised positions ``[north_m, altitude_m (CM), pitch_rad]``.
+    throttle : numpy.ndarray, shape (n,)
+        Throttle fraction, 0 = engine off.
+    gimbal_rad : numpy.ndarray, shape (n,)
+        Gimbal angle, rad (thrust along ``pitch + gimbal``).
+    reference_qpos : numpy.ndarray, shape (m, 3)
+        The optimal trajectory in the same coordinates (drawn as a trail); may have m = 0.
+    reference_time_s : numpy.ndarray, shape (m,)
+        Times of ``reference_qpos``, s.
+    touchdown_time_s : float or None
+        Time the first leg touched the ground, if it did.
+    qvel : numpy.ndarray, shape (n, 3), optional
+        ``[v_north, v_up, pitch_rate]``; when absent the HUD differentiates ``qpos``.
+    """
+
+    time_s: np.ndarray
+    qpos: np.ndarray
+    throttle: np.ndarray
+    gimbal_rad: np.ndarray
+    reference_qpos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    reference_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    touchdown_time_s: float | None = None
+    qvel: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        def arr(name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+            a = np.asarray(getattr(self, name), dtype=float)
+            ok = a.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, a.shape))
+            if not ok:
+                raise ValueError(f"FlightRecord.{name}: expected shape {shape}, got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"FlightRecord.{name}: contains NaN or inf")
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+            return a
+
+        t = arr("time_s", (None,))
+        n = t.shape[0]
+        if n < 1:
+            raise ValueError("FlightRecord.time_s: needs at least one sample")
+        if n > 1 and not np.all(np.diff(t) > 0):
+            raise ValueError("FlightRecord.time_s: must be strictly increasing")
+        arr("qpos", (n, 3))
+        arr("throttle", (n,))
+        arr("gimbal_rad", (n,))
+        m = np.asarray(self.reference_time_s).shape[0] if np.ndim(self.reference_time_s) else -1
+        arr("reference_time_s", (None,))
+        arr("reference_qpos", (m, 3))
+        if self.qvel is not None:
+            arr("qvel", (n, 3))
+        if self.touchdown_time_s is not None:
+            object.__setattr__(self, "touchdown_time_s", float(self.touchdown_time_s))
+
+    def velocities(self) -> np.ndarray:
+        """Return ``qvel`` (n, 3), differentiated from ``qpos`` when not recorded."""
+        if self.qvel is not None:
+            return self.qvel
+        if self.time_s.shape[0] < 2:
+            return np.zeros_like(self.qpos)
+        return np.gradient(self.qpos, self.time_s, axis=0)
+
+
+@dataclass(frozen=True)
+class RenderResult:
+    """What :func:`render_flight` wrote and how fast.
+
+    Attributes
+    ----------
+    mp4_path, poster_path : pathlib.Path
+        The video and its poster image.
+    frames : int
+        Frames in the video (including the hold at the end).
+    fps : float
+        Effective frame rate (``1 / (n * dt)``), frames per second of video.
+    frame_period_s : float
+        Simulation time between frames, s (a multiple of the model timestep).
+    width, height : int
+        Frame size, pixels.
+    camera, quality, backend : str
+        Settings used (``backend`` is ``"egl"`` or ``"osmesa"``).
+    wall_s : float
+        Wall-clock time of the whole render, s.
+    render_fps : float
+        Frames produced per wall-clock second, end to end (render + HUD + encode).
+    """
+
+    mp4_path: pathlib.Path
+    poster_path: pathlib.Path
+    frames: int
+    fps: float
+    frame_period_s: float
+    width: int
+    height: int
+    camera: str
+    quality: str
+    backend: str
+    wall_s: float
+    render_fps: float
+
+
+def frame_times(t0: float, t1: float, fps: float, dt: float) -> tuple[np.ndarray, float]:
+    """Frame times on the simulation grid.
+
+    Parameters
+    ----------
+    t0, t1 : float
+        First and last time of the record, s.
+    fps : float
+        Requested frames per second.
+    dt : float
+        Simulation timestep, s.
+
+    Returns
+    -------
+    times : numpy.ndarray, shape (k,)
+        ``t0 + i * n * dt`` for ``i = 0 ..`` while ``<= t1`` (n = max(1, round(1/(fps dt)))).
+    period : float
+        ``n * dt``, s; the effective frame rate is ``1 / period``.
+    """
+    if fps <= 0 or dt <= 0:
+        raise ValueError("fps and dt must be positive")
+    n = max(1, round(1.0 / (fps * dt)))
+    period = n * dt
+    count = int(math.floor((t1 - t0) / period + 1e-9)) + 1
+    return t0 + period * np.arange(count), period
+
+
+def _interp_rows(t: np.ndarray, tp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """Linear interpolation of each column of ``fp`` (len(tp), k) at times ``t``."""
+    if fp.ndim == 1:
+        return np.interp(t, tp, fp)
+    return np.stack([np.interp(t, tp, fp[:, j]) for j in range(fp.shape[1])], axis=1)
+
+
+def _poster_index(times: np.ndarray, qpos_f: np.ndarray, thr_f: np.ndarray) -> int:
+    """Pick a telling frame: mid-flip (pitch nearest -45 deg) with the engine lit, else the middle."""
+    lit = thr_f > 0.05
+    if np.any(lit):
+        score = np.abs(qpos_f[:, 2] + math.pi / 4) + np.where(lit, 0.0, 10.0)
+        return int(np.argmin(score))
+    return len(times) // 2
+
+
+class _SceneDecor:
+    """Adds plume and trail user geoms to an ``mjvScene`` after ``mjv_updateScene``."""
+
+    def __init__(self, mujoco: Any, model: Any, record: FlightRecord) -> None:
+        self.mj = mujoco
+        self.model = model
+        self.gimbal_site = model.site("gimbal_site").id
+        self.mat_eye = np.eye(3).ravel()
+        ref = record.reference_qpos
+        # Decimate polylines to at most ~160 segments (geoms are cheap, but not free).
+        step = max(1, len(ref) // 160)
+        self.ref_pts = self._to_world(ref[::step]) if len(ref) else np.zeros((0, 3))
+        if len(ref) and step > 1:
+            self.ref_pts = np.vstack([self.ref_pts, self._to_world(ref[-1:])])
+        self.flown_t = record.time_s
+        self.flown_pts = self._to_world(record.qpos)
+        self.flown_step = max(1, len(record.time_s) // 200)
+
+    @staticmethod
+    def _to_world(q: np.ndarray) -> np.ndarray:
+        """qpos rows [north, up, pitch] -> world points (x = north, y = 6 m behind the hull, z = up)."""
+        # y = +6 m puts the trails just behind the hull (radius 4.5 m) as seen from the cameras.
+        return np.stack([q[:, 0], np.full(len(q), 6.0), q[:, 1]], axis=1)
+
+    def _geom(self, scene: Any) -> Any | None:
+        if scene.ngeom >= scene.maxgeom:
+            return None
+        g = scene.geoms[scene.ngeom]
+        scene.ngeom += 1
+        return g
+
+    def _init(self, g: Any, gtype: int, size, pos, mat, rgba, emission: float) -> None:
+        self.mj.mjv_initGeom(
+            g, gtype, np.asarray(size, float), np.asarray(pos, float), mat, np.asarray(rgba, float)
+        )
+        g.emission = emission
+        g.category = self.mj.mjtCatBit.mjCAT_DECOR
+        g.transparent = rgba[3] < 1.0
+        g.castshadow = False
+
+    def _polyline(self, scene: Any, pts: np.ndarray, width_px: float, rgba) -> None:
+        # GL lines (width in pixels) cost almost nothing on llvmpipe; capsules cost ~10 ms/frame.
+        line = self.mj.mjtGeom.mjGEOM_LINE
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        for a, b, ln in zip(pts[:-1], pts[1:], seg):
+            if ln < 1e-6:
+                continue
+            g = self._geom(scene)
+            if g is None:
+                return
+            self._init(g, line, (width_px, 0, 0), (0, 0, 0), self.mat_eye, rgba, 1.0)
+            self.mj.mjv_connector(g, line, width_px, a, b)
+
+    def add(self, scene: Any, data: Any, t: float, throttle: float, gimbal: float,
+            line_px: float) -> None:
+        """Append trail and plume geoms for time ``t`` (data must hold the pose at ``t``)."""
+        self._polyline(scene, self.ref_pts, line_px, (0.2, 0.85, 1.0, 1.0))
+        k = int(np.searchsorted(self.flown_t, t, side="right"))
+        if k >= 2:
+            pts = self.flown_pts[:k:self.flown_step]
+            pts = np.vstack([pts, self.flown_pts[k - 1 : k]])
+            self._polyline(scene, pts, line_px, (1.0, 0.55, 0.2, 1.0))
+        if throttle > 1e-3:
+            self._plume(scene, data, throttle, gimbal)
+
+    def _plume(self, scene: Any, data: Any, throttle: float, gimbal: float) -> None:
+        mj = self.mj
+        pitch = float(data.qpos[2])
+        a = pitch + gimbal
+        # Thrust along (north, up) = (sin a, cos a); the exhaust leaves the other way.
+        exhaust = np.array([-math.sin(a), 0.0, -math.cos(a)])
+        origin = data.site_xpos[self.gimbal_site] + 0.3 * exhaust
+        length = 12.0 + 48.0 * throttle
+        # Do not push the plume through the ground: clip at z = 0 and spread a dust cloud there.
+        splash = None
+        if exhaust[2] < -1e-6:
+            to_ground = (origin[2] - 0.2) / -exhaust[2]
+            if to_ground < length:
+                splash = origin + to_ground * exhaust
+                length = max(to_ground, 0.5)
+        # Frame with local z along the exhaust.
+        z = exhaust
+        x = np.array([z[2], 0.0, -z[0]])  # perpendicular in the X-Z plane
+        y = np.cross(z, x)
+        mat = np.stack([x, y, z], axis=1).ravel()
+        ell = mj.mjtGeom.mjGEOM_ELLIPSOID
+        layers = (
+            # (radius m, length fraction, rgba, emission)
+            (3.6, 1.00, (1.0, 0.45, 0.12, 0.28), 0.9),
+            (2.4, 0.75, (1.0, 0.70, 0.25, 0.45), 1.0),
+            (1.3, 0.45, (1.0, 0.95, 0.80, 0.85), 1.0),
+        )
+        for radius, frac, rgba, em in layers:
+            half = 0.5 * frac * length
+            g = self._geom(scene)
+            if g is None:
+                return
+            r = radius * (0.6 + 0.4 * throttle)
+            # Centre 0.75 half-lengths downstream: the ellipsoid is ~full width at the nozzle
+            # exit (its upstream cap hides among the engine bells) and tapers downstream.
+            self._init(g, ell, (r, r, half), origin + 0.75 * half * exhaust, mat, rgba, em)
+        # Shock diamonds along the core.
+        sph = mj.mjtGeom.mjGEOM_SPHERE
+        for i in range(1, 4):
+            s = i * 0.12 * length
+            if s > length:
+                break
+            g = self._geom(scene)
+            if g is None:
+                return
+            self._init(g, sph, (0.75, 0, 0), origin + s * exhaust, self.mat_eye,
+                       (1.0, 0.98, 0.9, 0.9), 1.0)
+        if splash is not None:
+            spread = 6.0 + 14.0 * throttle
+            g = self._geom(scene)
+            if g is not None:
+                pos = np.array([splash[0], splash[1], 0.8])
+                self._init(g, ell, (spread, spread, 1.6), pos, self.mat_eye,
+                           (0.85, 0.78, 0.70, 0.45), 0.3)
+
+
+def default_scene_path() -> pathlib.Path:
+    """Path of the shipped ``scene.xml`` (the installed ``mjcf`` package, else the source tree)."""
+    try:
+        from mjcf import scene_path
+
+        return scene_path()
+    except ImportError:  # e.g. an editable install made before mjcf/ was a package
+        return pathlib.Path(__file__).resolve().parents[1] / "mjcf" / "scene.xml"
+
+
+def cm_world(data: Any) -> np.ndarray:
+    """World position (3,) of the vehicle's centre of mass from ``data.qpos`` [north, up, pitch]."""
+    return np.array([data.qpos[0], 0.0, data.qpos[1]])
+
+
+class _Finisher:
+    """Background thread: flip, HUD, poster and encode, overlapped with GL rendering.
+
+    A bounded queue keeps memory constant (at most ``depth`` frames in flight). The ffmpeg pipe
+    write and most Pillow/NumPy work release the GIL, so on two cores this overlaps with
+    ``mjr_render``/``mjr_readPixels`` in the main thread.
+    """
+
+    def __init__(self, writer: Any, hud: Hud, bar: Any, poster: pathlib.Path, poster_k: int,
+                 n_hold: int, depth: int = 3) -> None:
+        self.writer, self.hud, self.bar = writer, hud, bar
+        self.poster, self.poster_k, self.n_hold = poster, poster_k, n_hold
+        self.queue: queue.Queue[tuple[int, np.ndarray, HudState] | None] = queue.Queue(depth)
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, name="render-finisher", daemon=True)
+        self.thread.start()
+
+    def put(self, k: int, rgb: np.ndarray, state: HudState) -> None:
+        """Hand over frame ``k`` (bottom-up rows, as read from GL)."""
+        while True:
+            if self.error is not None:
+                raise RuntimeError("frame encoding failed") from self.error
+            try:
+                self.queue.put((k, rgb, state), timeout=0.5)
+                return
+            except queue.Full:
+                continue
+
+    def _run(self) -> None:
+        from PIL import Image
+
+        frame = None
+        try:
+            while True:
+                item = self.queue.get()
+                if item is None:
+                    break
+                k, rgb, state = item
+                frame = np.ascontiguousarray(rgb[::-1])
+                self.hud.draw(frame, state)
+                self.writer.append_data(frame)
+                if k == self.poster_k:
+                    Image.fromarray(frame).save(self.poster)
+                self.bar.update(1)
+            if frame is not None:
+                for _ in range(self.n_hold):
+                    self.writer.append_data(frame)
+                    self.bar.update(1)
+            self.writer.close()
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+            self.error = exc
+            while True:  # drain so the producer never blocks
+                try:
+                    if self.queue.get_nowait() is None:
+                        break
+                except queue.Empty:
+                    break
+
+    def finish(self) -> None:
+        """Flush, close the writer and join; re-raise a worker error."""
+        if self.thread.is_alive():
+            while self.thread.is_alive():
+                try:
+                    self.queue.put(None, timeout=0.5)
+                    break
+                except queue.Full:
+                    continue
+            self.thread.join()
+        if self.error is not None:
+            raise RuntimeError(f"frame encoding failed: {self.error}") from self.error
+
+
+def _open_writer(path: pathlib.Path, fps: float, preset: QualityPreset) -> Any:
+    import imageio.v2 as imageio
+
+    return imageio.get_writer(
+        str(path),
+        format="FFMPEG",  # type: ignore[arg-type]
+        fps=fps,
+        codec="libx264",
+        pixelformat="yuv420p",
+        macro_block_size=2,
+        quality=None,
+        ffmpeg_log_level="error",
+        ffmpeg_params=["-preset", preset.x264_preset, "-crf", str(preset.crf),
+                       "-movflags", "+faststart"],
+    )
+
+
+def render_flight(
+    flight: FlightRecord,
+    out_mp4: pathlib.Path | str,
+    *,
+    camera: str = "tracking",
+    width: int = 1280,
+    height: int = 720,
+    fps: float = 30.0,
+    quality: str = "default",
+    gl: str | None = None,
+    progress: bool = True,
+    hold_s: float = 1.0,
+    scene_xml: pathlib.Path | str | None = None,
+    title: str | None = None,
+) -> RenderResult:
+    """Render ``flight`` to an H.264 MP4 and a poster PNG (``<stem>_poster.png``).
+
+    Parameters
+    ----------
+    flight : FlightRecord
+        The trajectory and controls to show.
+    out_mp4 : path
+        Output video. Written to a temporary file in the same folder, renamed on success.
+    camera : {"tracking", "wide", "pad", "split"}
+        Camera: follow the vehicle (default), fixed view of the whole descent, low view near the
+        pad, or tracking and wide side by side.
+    width, height : int
+        Frame size, pixels; both must be even (yuv420p), at most 1920 x 1080 unless the model's
+        off-screen buffer is larger.
+    fps : float
+        Requested frame rate; the effective rate keeps frame times on the timestep grid
+        (see :func:`frame_times`).
+    quality : {"fast", "default", "high"}
+        See :data:`QUALITY`.
+    gl : {"egl", "osmesa"}, optional
+        Force a GL backend instead of probing EGL then OSMesa.
+    progress : bool
+        Show a tqdm progress bar (frames/s) on stderr.
+    hold_s : float
+        Seconds of still frames appended after the last sample.
+    scene_xml : path, optional
+        Scene to load instead of the shipped ``mjcf/scene.xml``.
+    title : str, optional
+        Caption shown in the top-right corner (default: the camera name).
+
+    Returns
+    -------
+    RenderResult
+
+    Raises
+    ------
+    RenderBackendError
+        No working off-screen GL backend.
+    ValueError
+        Bad camera, quality, size or fps.
+    """
+    if camera not in CAMERAS:
+        raise ValueError(f"camera must be one of {', '.join(CAMERAS)}; got {camera!r}")
+    if quality not in QUALITY:
+        raise ValueError(f"quality must be one of {', '.join(QUALITY)}; got {quality!r}")
+    if width <= 0 or height <= 0 or width % 2 or height % 2:
+        raise ValueError(f"width and height must be positive and even; got {width}x{height}")
+    if not fps > 0:
+        raise ValueError(f"fps must be positive; got {fps}")
+    preset = QUALITY[quality]
+    out_mp4 = pathlib.Path(out_mp4)
+    out_mp4.parent.mkdir(parents=True, exist_ok=True)
+    poster = out_mp4.with_name(out_mp4.stem + "_poster.png")
+    wall0 = time.perf_counter()
+
+    backend = select_backend(gl)  # sets MUJOCO_GL / PYOPENGL_PLATFORM before mujoco loads GL
+    import mujoco
+    from tqdm import tqdm
+
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    else:
+        from mujoco.osmesa import GLContext
+
+    if scene_xml is None:
+        scene_xml = default_scene_path()
+    model = mujoco.MjModel.from_xml_path(str(scene_xml))
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    model.vis.quality.offsamples = preset.msaa_samples
+    model.vis.quality.shadowsize = preset.shadow_size
+    if preset.reflections:
+        model.mat_reflectance[model.material("ground_material").id] = 0.15
+        model.mat_reflectance[model.material("stainless").id] = 0.0
+    data = mujoco.MjData(model)
+
+    times, period = frame_times(float(flight.time_s[0]), float(flight.time_s[-1]), fps,
+                                float(model.opt.timestep))
+    eff_fps = 1.0 / period
+    n_hold = max(0, int(round(hold_s * eff_fps)))
+    qpos_f = _interp_rows(times, flight.time_s, flight.qpos)
+    qvel_f = _interp_rows(times, flight.time_s, flight.velocities())
+    thr_f = np.interp(times, flight.time_s, flight.throttle)
+    gim_f = np.interp(times, flight.time_s, flight.gimbal_rad)
+    poster_k = _poster_index(times, qpos_f, thr_f)
+
+    views: list[tuple[str, Any]] = []  # (camera name, MjrRect)
+    if camera == "split":
+        half = width // 2
+        views = [("tracking", mujoco.MjrRect(0, 0, half, height)),
+                 ("wide", mujoco.MjrRect(half, 0, width - half, height))]
+    else:
+        views = [(camera, mujoco.MjrRect(0, 0, width, height))]
+
+    alt_max = float(max(np.max(flight.qpos[:, 1]), 1.0))
+    spd_max = float(max(np.max(np.abs(flight.velocities()[:, :2])), 1.0))
+    hud = Hud(width, height, altitude_max_m=alt_max, speed_max_m_s=spd_max,
+              title=title if title is not None else f"starship-mj | {camera} camera")
+    decor = _SceneDecor(mujoco, model, flight)
+    line_px = max(1.0, 2.5 * height / 720.0)
+
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out_mp4.stem}.", suffix=".partial.mp4",
+                                    dir=out_mp4.parent)
+    os.close(fd)
+    tmp_mp4 = pathlib.Path(tmp_name)
+    tmp_poster = poster.with_name(f".{poster.stem}.partial.png")
+    ctx = None
+    con = None
+    writer = None
+    bar = None
+    ok = False
+    try:
+        ctx = GLContext(max(width, model.vis.global_.offwidth),
+                        max(height, model.vis.global_.offheight))
+        ctx.make_current()
+        con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
+        scene = mujoco.MjvScene(model, maxgeom=2000)
+        scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = preset.shadows
+        scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = preset.reflections
+        scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = True
+        opt = mujoco.MjvOption()
+        pert = mujoco.MjvPerturb()
+        full = mujoco.MjrRect(0, 0, width, height)
+        cams = {}
+        for name, _ in views:
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            cam.fixedcamid = model.camera(name).id
+            cams[name] = cam
+        writer = _open_writer(tmp_mp4, eff_fps, preset)
+        bar = tqdm(total=len(times) + n_hold, unit="frame", desc=f"render {out_mp4.name}",
+                   disable=not progress, leave=False)
+        td = flight.touchdown_time_s
+        finisher = _Finisher(writer, hud, bar, tmp_poster, poster_k, n_hold)
+        try:
+            for k, t in enumerate(times):
+                data.qpos[:] = qpos_f[k]
+                data.qvel[:] = 0.0
+                mujoco.mj_forward(model, data)
+                for name, rect in views:
+                    mujoco.mjv_updateScene(model, data, opt, pert, cams[name],
+                                           mujoco.mjtCatBit.mjCAT_ALL, scene)
+                    decor.add(scene, data, float(t), float(thr_f[k]), float(gim_f[k]),
+                              line_px=line_px)
+                    mujoco.mjr_render(rect, scene, con)
+                rgb = np.empty((height, width, 3), dtype=np.uint8)
+                mujoco.mjr_readPixels(rgb, None, full, con)
+                finisher.put(k, rgb, HudState(
+                    time_s=float(t), altitude_m=float(qpos_f[k, 1]),
+                    v_up_m_s=float(qvel_f[k, 1]), v_north_m_s=float(qvel_f[k, 0]),
+                    pitch_rad=float(qpos_f[k, 2]), throttle=float(thr_f[k]),
+                    gimbal_rad=float(gim_f[k]), touched_down=td is not None and t >= td))
+        finally:
+            finisher.finish()  # re-raises an error of the worker thread
+        writer = None  # closed by the finisher
+        os.replace(tmp_mp4, out_mp4)
+        os.replace(tmp_poster, poster)
+        ok = True
+    finally:
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            try:
+                writer.close()
+            except Exception:  # noqa: BLE001 - already failing; keep the original error
+                pass
+        if con is not None:
+            con.free()
+        if ctx is not None:
+            ctx.free()
+        if not ok:
+            for p in (tmp_mp4, tmp_poster):
+                p.unlink(missing_ok=True)
+    wall = time.perf_counter() - wall0
+    n_frames = len(times) + n_hold
+    return RenderResult(
+        mp4_path=out_mp4, poster_path=poster, frames=n_frames, fps=eff_fps,
+        frame_period_s=period, width=width, height=height, camera=camera, quality=quality,
+        backend=backend, wall_s=wall, render_fps=n_frames / wall if wall > 0 else float("nan"),
+    )
+
+
+def synthetic_flight(duration_s: float = 9.0, dt: float = 1.0 / 600.0) -> FlightRecord:
+    """A plausible belly-flop-and-landing record for tests and benchmarks (no solver needed).
+
+    Falls horizontally from 550 m at -123 m/s, flips upright with the engine lit and lands at
+    the pad with the CM at 20 m. Smooth closed-form curves, not a solution of the dynamics.
+
+    Parameters
+    ----------
+    duration_s : float
+        Flight time, s.
+    dt : float
+        Sample period, s.
+
+    Returns
+    -------
+    FlightRecord
+    """
+    t = np.arange(0.0, duration_s + 0.5 * dt, dt)
+    s = t / duration_s
+    # Altitude: cubic Hermite from 550 m @ -123 m/s to 20 m @ 0 m/s.
+    h00, h10, h01 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2
+    alt = 550.0 * h00 + (-123.0 * duration_s) * h10 + 20.0 * h01
+    alt = np.maximum(alt, 20.0)
+    north = 60.0 * np.sin(np.pi * s) * (1 - s)
+    flip = 1.0 / (1.0 + np.exp(-(s - 0.45) * 14.0))
+    pitch = -np.pi / 2 * (1 - flip) + 0.12 * np.sin(np.pi * flip) * np.exp(-((s - 0.6) / 0.2) ** 2)
+    throttle = np.where(s > 0.25, 0.45 + 0.55 * np.exp(-((s - 0.5) / 0.18) ** 2), 0.0)
+    gimbal = np.radians(12.0) * np.sin(2 * np.pi * (s - 0.25) / 0.75) * (s > 0.25)
+    ref = np.stack([north * 0.9, alt, pitch], axis=1)[::30]
+    return FlightRecord(
+        time_s=t, qpos=np.stack([north, alt, pitch], axis=1), throttle=throttle,
+        gimbal_rad=gimbal, reference_qpos=ref, reference_time_s=t[::30],
+        touchdown_time_s=float(duration_s),
+    )

@@ -1,0 +1,113 @@
+"""Renderer: a tiny MP4 decodes back with the right frames, size and codec; the GL probe's
+failure path gives one line naming every backend tried."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from starship_mj import gl_backend
+from starship_mj.errors import RenderBackendError
+from starship_mj.render import FlightRecord, frame_times, render_flight, synthetic_flight
+
+NOT_BLANK_STD = 5.0  # grey levels; a blank (single-colour) frame has std ~0, ours ~40
+FRAMES_DIFFER_MEAN = 1.0  # mean |difference| between first and last frame, grey levels
+WIDTH, HEIGHT, FPS = 160, 90, 30.0
+
+
+@pytest.fixture(scope="module")
+def backend() -> str:
+    """The working GL backend, or skip (fail when STARSHIP_MJ_REQUIRE_GL=1, as in CI)."""
+    try:
+        return gl_backend.select_backend()
+    except RenderBackendError as exc:
+        if os.environ.get("STARSHIP_MJ_REQUIRE_GL") == "1":
+            pytest.fail(f"STARSHIP_MJ_REQUIRE_GL=1 but no GL backend: {exc}")
+        pytest.skip(f"no off-screen GL backend: {exc}")
+
+
+def _short_flight() -> FlightRecord:
+    full = synthetic_flight(duration_s=9.0)
+    # A dozen frames at 30 fps around the flip: samples 3.0 .. 3.4 s.
+    sel = (full.time_s >= 3.0 - 1e-9) & (full.time_s <= 3.0 + 11 / FPS + 1e-9)
+    return FlightRecord(
+        time_s=full.time_s[sel] - full.time_s[sel][0], qpos=full.qpos[sel],
+        throttle=full.throttle[sel], gimbal_rad=full.gimbal_rad[sel],
+        reference_qpos=full.reference_qpos, reference_time_s=full.reference_time_s,
+    )
+
+
+def test_frame_times_on_timestep_grid() -> None:
+    times, period = frame_times(0.0, 1.0, 30.0, 1.0 / 600.0)
+    assert period == pytest.approx(1.0 / 30.0, rel=1e-12) and len(times) == 31
+    steps = times / (1.0 / 600.0)
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)
+    _, period_1ms = frame_times(0.0, 1.0, 30.0, 0.002)  # 1/30 is not a multiple of 2 ms
+    assert period_1ms == pytest.approx(0.034)  # effective 29.4 fps
+
+
+def test_tiny_render_decodes(backend: str, tmp_path) -> None:
+    import imageio.v2 as imageio
+    import imageio_ffmpeg
+
+    flight = _short_flight()
+    out = tmp_path / "tiny.mp4"
+    result = render_flight(flight, out, width=WIDTH, height=HEIGHT, fps=FPS, quality="fast",
+                           progress=False, hold_s=0.0)
+    assert result.backend == backend
+    assert result.frames == 12 and result.fps == pytest.approx(FPS)
+    assert out.is_file() and result.poster_path.is_file()
+    assert result.poster_path.name == "tiny_poster.png"
+    assert not [p for p in tmp_path.iterdir() if "partial" in p.name]
+
+    reader = imageio.get_reader(str(out))
+    try:
+        meta = reader.get_meta_data()
+        frames = [np.asarray(f) for f in reader]
+    finally:
+        reader.close()
+    assert meta["codec"].startswith("h264")
+    assert len(frames) == 12
+    assert frames[0].shape == (HEIGHT, WIDTH, 3)
+    assert all(f.std() > NOT_BLANK_STD for f in frames)
+    diff = np.abs(frames[0].astype(float) - frames[-1].astype(float)).mean()
+    assert diff > FRAMES_DIFFER_MEAN
+    n_frames, _ = imageio_ffmpeg.count_frames_and_secs(str(out))
+    assert n_frames == 12
+
+
+def test_render_rejects_odd_size(tmp_path) -> None:
+    with pytest.raises(ValueError, match="even"):
+        render_flight(_short_flight(), tmp_path / "x.mp4", width=161, height=90)
+    assert not list(tmp_path.iterdir())
+
+
+def test_probe_failure_is_one_line_naming_both(monkeypatch) -> None:
+    gl_backend.reset_cache()
+    monkeypatch.setattr(gl_backend, "probe_backend", lambda name, **_: f"{name} is broken")
+    try:
+        with pytest.raises(RenderBackendError) as info:
+            gl_backend.select_backend()
+    finally:
+        gl_backend.reset_cache()
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert "egl" in msg and "osmesa" in msg
+    assert "libegl1" in msg and "libosmesa6" in msg
+    assert info.value.exit_code == 5
+
+
+def test_probe_bogus_backend_fails_in_subprocess() -> None:
+    reason = gl_backend.probe_backend("bogus_backend")
+    assert reason is not None and "\n" not in reason
+
+
+def test_flight_record_validates_shapes() -> None:
+    with pytest.raises(ValueError, match="qpos"):
+        FlightRecord(time_s=np.arange(3.0), qpos=np.zeros((3, 2)), throttle=np.zeros(3),
+                     gimbal_rad=np.zeros(3))
+    with pytest.raises(ValueError, match="increasing"):
+        FlightRecord(time_s=np.zeros(3), qpos=np.zeros((3, 3)), throttle=np.zeros(3),
+                     gimbal_rad=np.zeros(3))
