@@ -328,6 +328,9 @@ def _variable_bounds(
     xs = np.array(sc.state)
     xl = np.full((n + 1, 6), -np.inf)
     xu = np.full((n + 1, 6), np.inf)
+    # The CM never goes below the ground (always on; [constraints] ground_clearance adds the
+    # whole hull). Without it a too-fast start "lands" by diving underground and back.
+    xl[:, 0] = 0.0
     xl[0] = xu[0] = x0 / xs
     xl[-1] = xu[-1] = xf / xs
     v = scenario.vehicle

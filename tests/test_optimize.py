@@ -1,0 +1,237 @@
+"""The optimizer: convergence, boundary conditions, bounds, mesh convergence, path constraints,
+infeasibility, warm starts and the ``starship-mj solve`` command."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+import optimize
+from optimize.audit import audit
+from optimize.transcription import lgr_weights, make_mesh
+from starship_mj.cli import main
+from starship_mj.errors import SolveError
+from starship_mj.results import load_solution
+from starship_mj.scenario import Scenario, default_scenario, scenario_from_dict, scenario_to_dict
+
+# Seed section VII: "The trajectory took approximately 8.85 seconds"; our aero table is our own
+# (SPEC erratum 4), calibrated to it (docs/aero.md), so agree to the seed's two decimals + slack.
+SEED_T_FINAL_S = 8.85
+SEED_T_FINAL_TOL_S = 0.05
+# Boundary conditions are variable bounds: met to round-off after unscaling (issue 3: 1e-6).
+BOUNDARY_TOL = 1e-6
+# IPOPT ends within its bound_relax_factor (1e-8, relative) of a bound.
+BOUND_TOL = 1e-7
+# 100 vs 200 nodes on a switch-aligned mesh differ by ~1e-6 (t_f) and ~1e-8 (cost) relative;
+# these leave two orders for IPOPT's tolerance and platform round-off.
+MESH_TF_REL_TOL = 1e-4
+MESH_COST_REL_TOL = 1e-6
+# Path constraints are met to IPOPT's tol (1e-8) on constraints scaled by 1/512 m: ~5e-6 m.
+PATH_TOL_M = 1e-5
+# lambda_r_up/north constant: IPOPT's barrier terms of inactive bounds perturb them ~1e-8.
+LAMBDA_R_REL_TOL = 1e-6
+# An infeasible problem must fail within this wall time (s), iterations and CPU capped.
+INFEASIBLE_MAX_WALL_S = 20.0
+
+
+def scenario_with(**sections: dict) -> Scenario:
+    """The default scenario with some keys replaced, e.g. ``initial={"altitude_m": 60.0}``."""
+    d = scenario_to_dict(default_scenario())
+    d["final"]["altitude_m"] = None
+    del d["final"]["altitude_m"]
+    for section, values in sections.items():
+        d[section].update(values)
+    return scenario_from_dict(d)
+
+
+@pytest.fixture(scope="module")
+def solution() -> optimize.Solution:
+    return optimize.solve(default_scenario())
+
+
+def test_lgr_weights_integrate_polynomials_exactly() -> None:
+    # n LGR points integrate degree 2n - 2 exactly.
+    from starship_mj.trajectory import lgr_points
+
+    for n in (2, 4, 6):
+        tau, w = lgr_points(n), lgr_weights(n)
+        for k in range(2 * n - 1):
+            exact = (1 - (-1) ** (k + 1)) / (k + 1)
+            assert np.dot(w, tau**k) == pytest.approx(exact, abs=1e-13)
+
+
+def test_mesh_has_requested_total_points() -> None:
+    for n, d in ((100, 6), (50, 4), (17, 5), (10, 100)):
+        mesh = make_mesh(n, d)
+        assert mesh.n_nodes == n
+        assert mesh.s[0] == 0.0 and mesh.s[-1] == 1.0
+        assert np.all(np.diff(mesh.s) > 0)
+        assert mesh.quad_weights.sum() == pytest.approx(1.0, abs=1e-14)
+
+
+def test_default_converges_near_seed_final_time(solution: optimize.Solution) -> None:
+    assert solution.status == "optimal"
+    assert solution.nodes == 100
+    assert abs(solution.t_final_s - SEED_T_FINAL_S) < SEED_T_FINAL_TOL_S
+    assert solution.cost > 0
+    assert solution.iterations > 0
+
+
+def test_boundary_conditions_and_bounds(solution: optimize.Solution) -> None:
+    s = default_scenario()
+    x = solution.trajectory.state
+    np.testing.assert_allclose(x[0], s.initial_state(), atol=BOUNDARY_TOL)
+    np.testing.assert_allclose(x[-1], s.final_state(), atol=BOUNDARY_TOL)
+    u = solution.trajectory.control
+    g = math.radians(s.vehicle.gimbal_max_deg)
+    assert np.all(u[:, 0] >= s.vehicle.throttle_min - BOUND_TOL)
+    assert np.all(u[:, 0] <= s.vehicle.throttle_max + BOUND_TOL)
+    assert np.all(np.abs(u[:, 1]) <= g + BOUND_TOL)
+    assert np.all(x[:, 0] >= -BOUND_TOL)  # the CM never goes underground
+
+
+def test_interpolant_matches_nodes(solution: optimize.Solution) -> None:
+    tr = solution.trajectory
+    np.testing.assert_allclose(solution.state_at(tr.time_s), tr.state, atol=1e-9)
+    np.testing.assert_allclose(
+        solution.control_at(tr.collocation_time_s), tr.control, atol=1e-9
+    )
+    np.testing.assert_allclose(
+        solution.costate_at(tr.collocation_time_s), solution.costate, atol=1e-9
+    )
+
+
+def test_mesh_convergence(solution: optimize.Solution) -> None:
+    fine = optimize.solve(default_scenario(), nodes=200)
+    assert fine.status == "optimal"
+    assert fine.t_final_s == pytest.approx(solution.t_final_s, rel=MESH_TF_REL_TOL)
+    assert fine.cost == pytest.approx(solution.cost, rel=MESH_COST_REL_TOL)
+
+
+def test_audit_meets_targets(solution: optimize.Solution) -> None:
+    rep = audit(solution)
+    assert rep.hamiltonian_max_abs <= 1e-4  # issue 3 target at 100 nodes
+    assert rep.hamiltonian_ok
+    lam = np.abs(solution.costate).max(axis=0)
+    # Constant up to the barrier multipliers of r_up >= 0 (~1e-11, i.e. ~1e-8 relative).
+    assert rep.lambda_r_up_max_dev <= LAMBDA_R_REL_TOL * lam[0]
+    assert rep.lambda_r_north_max_dev <= LAMBDA_R_REL_TOL * lam[1]
+    # Stationarity dH/du + mu = 0 holds to IPOPT's dual tolerance.
+    assert max(rep.stationarity_max_abs.values()) <= 1e-6
+    assert rep.kkt_sign_violations == 0
+    # lambda' = -dH/dx to within 1 % of the scale of dH/dx away from control switches.
+    assert max(rep.costate_residual_relative_interior.values()) <= 1e-2
+    # The seed's frozen-coefficient adjoints are visibly wrong on this solution.
+    assert max(rep.seed_adjoint_discrepancy_relative.values()) > 0.1
+
+
+@pytest.mark.parametrize(
+    "sections",
+    [
+        {"initial": {"north_m": 50.0, "v_north_m_s": 10.0}},
+        {"initial": {"altitude_m": 700.0, "v_up_m_s": -100.0, "pitch_deg": -80.0}},
+        {"initial": {"altitude_m": 300.0, "v_up_m_s": 0.0, "pitch_deg": 0.0}},
+    ],
+    ids=["north-offset", "higher-steeper", "hover-start"],
+)
+def test_other_scenarios_converge(sections: dict) -> None:
+    s = scenario_with(**sections)
+    sol = optimize.solve(s)
+    assert sol.status == "optimal"
+    np.testing.assert_allclose(sol.trajectory.state[-1], s.final_state(), atol=BOUNDARY_TOL)
+
+
+def test_path_constraints_hold_at_every_node() -> None:
+    # Slower and lower than the seed: unconstrained, the tilted hull dips ~7 m into the ground.
+    s = scenario_with(
+        initial={"altitude_m": 400.0, "v_up_m_s": -60.0},
+        constraints={"ground_clearance": True, "glide_slope_deg": 45.0},
+    )
+    sol = optimize.solve(s)
+    assert sol.status == "optimal"
+    x = sol.trajectory.state
+    phi = x[:, 4]
+    lcm, length, half_d = 20.0, 50.0, 4.5
+    corners = [
+        x[:, 0] + a * np.cos(phi) - b * np.sin(phi)
+        for a in (-lcm, length - lcm)
+        for b in (-half_d, half_d)
+    ]
+    assert np.min(corners) >= -PATH_TOL_M
+    slope = math.tan(math.radians(45.0))
+    assert np.all(x[:, 0] - slope * np.abs(x[:, 1] - s.final.north_m) >= -PATH_TOL_M)
+    free = optimize.solve(scenario_with(initial={"altitude_m": 400.0, "v_up_m_s": -60.0}))
+    xf = free.trajectory.state
+    assert np.min(xf[:, 0] - lcm * np.cos(xf[:, 4]) - half_d * np.abs(np.sin(xf[:, 4]))) < -1.0
+
+
+def _infeasible() -> Scenario:
+    # 60 m up at -123 m/s: stopping takes ~280 m at full thrust.
+    return scenario_with(
+        initial={"altitude_m": 60.0}, solver={"max_iterations": 300, "max_cpu_s": 5.0}
+    )
+
+
+def test_infeasible_fails_cleanly() -> None:
+    t0 = time.perf_counter()
+    with pytest.raises(SolveError, match="IPOPT did not converge: "):
+        optimize.solve(_infeasible())
+    assert time.perf_counter() - t0 < INFEASIBLE_MAX_WALL_S
+    sol = optimize.solve(_infeasible(), raise_on_failure=False)
+    assert sol.status != "optimal" and not sol.success
+
+
+def test_warm_start_from_neighbour(solution: optimize.Solution) -> None:
+    s = scenario_with(initial={"altitude_m": 553.0, "north_m": 2.0})
+    warm = optimize.solve(s, warm_start=solution)
+    cold = optimize.solve(s)
+    assert warm.status == "optimal"
+    assert warm.iterations < cold.iterations
+    assert warm.t_final_s == pytest.approx(cold.t_final_s, rel=MESH_TF_REL_TOL)
+    assert warm.cost == pytest.approx(cold.cost, rel=MESH_COST_REL_TOL)
+
+
+def test_cli_writes_solution(tmp_path) -> None:
+    out = tmp_path / "sol"
+    assert main(["solve", "--nodes", "60", "--out", str(out)]) == 0
+    doc = json.loads((out / "solution.json").read_text())
+    for key in (
+        "status",
+        "t_final_s",
+        "cost",
+        "nodes",
+        "iterations",
+        "solve_time_s",
+        "hamiltonian_max_abs",
+        "scenario",
+        "build_time_s",
+        "audit",
+        "solver_settings",
+    ):
+        assert key in doc
+    assert doc["status"] == "optimal" and doc["nodes"] == 60
+    assert doc["scenario"]["solver"]["nodes"] == 60
+    loaded = load_solution(out)
+    assert loaded.arrays["costate"].shape == (60, 6)
+    assert loaded.arrays["hamiltonian"].shape == (60,)
+    assert loaded.arrays["control_bound_multipliers"].shape == (60, 2)
+    for name in ("states_controls.png", "costates.png", "hamiltonian.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_infeasible_exits_3_without_success_file(tmp_path, capsys) -> None:
+    scen = tmp_path / "bad.toml"
+    scen.write_text(
+        "[initial]\naltitude_m = 60.0\n[solver]\nmax_iterations = 300\nmax_cpu_s = 5.0\n"
+    )
+    out = tmp_path / "sol"
+    out.mkdir()
+    (out / "solution.json").write_text('{"status": "optimal"}')  # stale success from before
+    assert main(["solve", "--scenario", str(scen), "--out", str(out), "--no-plots"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "IPOPT did not converge" in err[0]
+    assert not (out / "solution.json").exists()
