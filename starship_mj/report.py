@@ -21,9 +21,9 @@ SEED_H_FINAL = -1e-4
 
 # Plots, in reading order: (file name, caption). Files a stage did not write are left out.
 PLOTS = (
-    ("solution_states_controls.png", "Optimal states and controls (seed Figure 8)"),
-    ("solution_costates.png", "Costates from the NLP multipliers (seed Figure 9)"),
-    ("solution_hamiltonian.png", "Hamiltonian along the trajectory (seed Figure 7)"),
+    ("states_controls.png", "Optimal states and controls (seed Figure 8)"),
+    ("costates.png", "Costates from the NLP multipliers (seed Figure 9)"),
+    ("hamiltonian.png", "Hamiltonian along the trajectory (seed Figure 7)"),
     ("verify_states.png", "V&V: collocation vs solve_ivp, errors on a log scale (seed Figure 10)"),
     ("replay_open-loop.png", "MuJoCo open loop vs the optimal trajectory vs solve_ivp"),
     ("replay_tracking.png", "MuJoCo with the tracking layer vs the optimal trajectory"),
@@ -134,12 +134,16 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
     lines.append(_row("max abs H(t)", fmt(sol.get("hamiltonian_max_abs")), "~1e-4 (at t_f only)"))
     audit = sol.get("audit", {})
     for key, label in (
-        ("costate_residual_max", "costate ODE residual (exact AD)"),
-        ("seed_adjoint_discrepancy_max", "seed's hand adjoints vs exact"),
-        ("stationarity_residual_max", "stationarity residual dH/du + mu"),
+        ("costate_residual_relative", "costate ODE residual vs exact AD, relative (max over states)"),
+        ("seed_adjoint_discrepancy_relative", "seed's hand adjoints vs exact AD, relative (max)"),
+        ("stationarity_max_abs", "stationarity residual dH/du + mu (max over controls)"),
     ):
-        if key in audit:
-            lines.append(_row(label, fmt(audit[key]), "n/a"))
+        values = audit.get(key)
+        if isinstance(values, dict) and values:
+            lines.append(_row(label, fmt(max(values.values())), "n/a"))
+    if "kkt_sign_violations" in audit:
+        lines.append(_row("KKT sign violations at control bounds", fmt(audit["kkt_sign_violations"]),
+                          "n/a"))  # fmt: skip
     by = ver.get("by_interpolation", {})
     for name, label in (("consistent", "transcription's interpolant"),
                         ("linear", "linear (seed's choice)"), ("zoh", "zero-order hold")):  # fmt: skip

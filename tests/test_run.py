@@ -1,0 +1,103 @@
+"""End to end: ``starship-mj run --quick`` writes every promised file, and the report agrees with them."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from starship_mj.report import fmt
+
+JSON_FILES = ("solution.json", "verify.json", "replay_open-loop.json", "replay_tracking.json",
+              "montecarlo.json")  # fmt: skip
+NPZ_FILES = ("solution.npz", "replay_open-loop.npz", "replay_tracking.npz", "montecarlo_runs.npz")
+PLOTS = ("states_controls.png", "costates.png", "hamiltonian.png", "verify_states.png",
+         "replay_open-loop.png", "replay_tracking.png", "montecarlo_scatter.png", "aero_table.png")
+VIDEO = ("landing_tracking.mp4", "landing_tracking_poster.png")
+
+
+def _gl_available() -> bool:
+    from starship_mj.errors import RenderBackendError
+    from starship_mj.gl_backend import select_backend
+
+    try:
+        select_backend()
+    except RenderBackendError:
+        if os.environ.get("STARSHIP_MJ_REQUIRE_GL") == "1":
+            raise
+        return False
+    return True
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess, bool]:
+    out = tmp_path_factory.mktemp("run") / "study"
+    video = _gl_available()
+    cmd = [sys.executable, "-m", "starship_mj", "run", "--quick", "--out", str(out)]
+    if not video:
+        cmd.append("--no-video")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    return out, proc, video
+
+
+def test_quick_run_succeeds_and_writes_every_file(quick_run):
+    out, proc, video = quick_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in JSON_FILES:
+        json.loads((out / name).read_text())
+    for name in NPZ_FILES:
+        with np.load(out / name, allow_pickle=False) as data:
+            assert data.files
+    for name in PLOTS + (("report.md", "scenario.toml") + (VIDEO if video else ())):
+        assert (out / name).stat().st_size > 0, name
+    assert "total" in proc.stdout  # the closing summary table
+
+
+def _report_cells(report: str) -> dict[str, list[str]]:
+    rows = {}
+    for line in report.splitlines():
+        if line.startswith("| ") and not line.startswith("| ---"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows[cells[0]] = cells[1:]
+    return rows
+
+
+def test_report_numbers_equal_the_json_files(quick_run):
+    out, proc, _ = quick_run
+    assert proc.returncode == 0
+    rows = _report_cells((out / "report.md").read_text())
+    sol = json.loads((out / "solution.json").read_text())
+    assert rows["final time [s]"][0] == fmt(sol["t_final_s"])
+    assert rows["cost J"][0] == fmt(sol["cost"])
+    assert rows["IPOPT iterations"][0] == fmt(sol["iterations"])
+    assert rows["max abs H(t)"][0] == fmt(sol["hamiltonian_max_abs"])
+    ver = json.loads((out / "verify.json").read_text())
+    key = "V&V final position error, linear (seed's choice) [m]"
+    assert rows[key][0] == fmt(ver["by_interpolation"]["linear"]["final_position_error_m"])
+    for mode in ("open-loop", "tracking"):
+        rep = json.loads((out / f"replay_{mode}.json").read_text())
+        assert rows[mode][0] == fmt(rep["touchdown"])
+        assert rows[mode][2] == fmt(rep["touchdown_state"]["v_up_m_s"])
+        assert rows[mode][7] == fmt(rep["landed"])
+    mc = json.loads((out / "montecarlo.json").read_text())
+    for mode in ("open-loop", "tracking"):
+        label = f"Monte Carlo landed fraction, {mode} ({fmt(mc['runs'])} runs)"
+        assert rows[label][0].startswith(fmt(mc[mode]["landed_fraction"]) + " ")
+
+
+def test_bad_scenario_stops_run_before_any_work(tmp_path: Path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[vehicle]\nthrottle_min = 0.9\nthrottle_max = 0.5\n")
+    out = tmp_path / "study"
+    proc = subprocess.run(
+        [sys.executable, "-m", "starship_mj", "run", "--scenario", str(bad), "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and "vehicle.throttle_min" in proc.stderr
+    assert not out.exists()
