@@ -42,6 +42,9 @@ from starship_mj.trajectory import differentiation_matrix
 ACTIVE_BOUND_TOL = 1e-6
 # |mu| below this counts as zero for the sign conditions (same units as dH/du).
 MU_ZERO_TOL = 1e-6
+# |mu| * (distance to the bound mu claims) above this breaks complementarity; IPOPT ends with
+# products ~ its barrier parameter (< 1e-8 at tol 1e-8).
+COMPLEMENTARITY_TOL = 1e-6
 # Target of issue 3: max |H| at 100 nodes.
 HAMILTONIAN_TARGET = 1e-4
 
@@ -195,13 +198,18 @@ def audit(sol: Solution) -> AuditReport:
         at_lo = u[:, k] <= lower[k] + ACTIVE_BOUND_TOL
         at_hi = u[:, k] >= upper[k] - ACTIVE_BOUND_TOL
         inside = ~(at_lo | at_hi)
-        violations += int(np.sum(at_lo & (mu[:, k] > MU_ZERO_TOL)))
-        violations += int(np.sum(at_hi & (mu[:, k] < -MU_ZERO_TOL)))
-        violations += int(np.sum(inside & (np.abs(mu[:, k]) > MU_ZERO_TOL)))
+        # mu < 0 claims the lower bound, mu > 0 the upper one (CasADi lam_x = z_U - z_L). A claim
+        # is a violation unless complementarity holds: |mu| * distance to that bound is ~0. This
+        # covers the interior case (mu = 0 for |delta| < limit, erratum 3) without a cut-off on
+        # "at the bound" at the weakly active points next to a switch.
+        gap = np.where(mu[:, k] < 0, u[:, k] - lower[k], upper[k] - u[:, k])
+        bad = (np.abs(mu[:, k]) > MU_ZERO_TOL) & (np.abs(mu[:, k]) * gap > COMPLEMENTARITY_TOL)
+        violations += int(np.sum(bad))
         counts[name] = {
             "at_lower": int(at_lo.sum()),
             "at_upper": int(at_hi.sum()),
             "interior": int(inside.sum()),
+            "sign_violations": int(bad.sum()),
         }
 
     lam_dot = costate_derivative(sol)
