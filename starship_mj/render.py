@@ -56,6 +56,9 @@ class QualityPreset:
         libx264 speed preset.
     crf : int
         libx264 constant-rate factor (lower = better, 18 is visually lossless).
+    render_scale : float
+        GL renders at this fraction of the output size and the frame is upscaled (bilinear)
+        before the HUD is drawn; llvmpipe's cost is per pixel, so 0.5 is about 3x faster.
     """
 
     msaa_samples: int
@@ -64,10 +67,11 @@ class QualityPreset:
     reflections: bool
     x264_preset: str
     crf: int
+    render_scale: float = 1.0
 
 
 QUALITY: dict[str, QualityPreset] = {
-    "fast": QualityPreset(0, False, 1024, False, "ultrafast", 24),
+    "fast": QualityPreset(0, False, 1024, False, "ultrafast", 24, render_scale=0.5),
     "default": QualityPreset(0, False, 2048, False, "superfast", 21),
     "high": QualityPreset(8, True, 4096, True, "medium", 18),
 }
@@ -371,7 +375,8 @@ class _Finisher:
     """
 
     def __init__(self, writer: Any, hud: Hud, bar: Any, poster: pathlib.Path, poster_k: int,
-                 n_hold: int, depth: int = 3) -> None:
+                 n_hold: int, size: tuple[int, int], depth: int = 3) -> None:
+        self.size = size  # output (width, height)
         self.writer, self.hud, self.bar = writer, hud, bar
         self.poster, self.poster_k, self.n_hold = poster, poster_k, n_hold
         self.queue: queue.Queue[tuple[int, np.ndarray, HudState] | None] = queue.Queue(depth)
@@ -401,6 +406,8 @@ class _Finisher:
                     break
                 k, rgb, state = item
                 frame = np.ascontiguousarray(rgb[::-1])
+                if frame.shape[:2] != self.size[::-1]:
+                    frame = np.array(Image.fromarray(frame).resize(self.size, Image.BILINEAR))
                 self.hud.draw(frame, state)
                 self.writer.append_data(frame)
                 if k == self.poster_k:
@@ -552,20 +559,23 @@ def render_flight(
     gim_f = np.interp(times, flight.time_s, flight.gimbal_rad)
     poster_k = _poster_index(times, qpos_f, thr_f)
 
+    # GL size (the output size times the preset's render scale, kept even).
+    gw = max(2, 2 * round(width * preset.render_scale / 2))
+    gh = max(2, 2 * round(height * preset.render_scale / 2))
     views: list[tuple[str, Any]] = []  # (camera name, MjrRect)
     if camera == "split":
-        half = width // 2
-        views = [("tracking", mujoco.MjrRect(0, 0, half, height)),
-                 ("wide", mujoco.MjrRect(half, 0, width - half, height))]
+        half = gw // 2
+        views = [("tracking", mujoco.MjrRect(0, 0, half, gh)),
+                 ("wide", mujoco.MjrRect(half, 0, gw - half, gh))]
     else:
-        views = [(camera, mujoco.MjrRect(0, 0, width, height))]
+        views = [(camera, mujoco.MjrRect(0, 0, gw, gh))]
 
     alt_max = float(max(np.max(flight.qpos[:, 1]), 1.0))
     spd_max = float(max(np.max(np.abs(flight.velocities()[:, :2])), 1.0))
     hud = Hud(width, height, altitude_max_m=alt_max, speed_max_m_s=spd_max,
               title=title if title is not None else f"starship-mj | {camera} camera")
     decor = _SceneDecor(mujoco, model, flight)
-    line_px = max(1.0, 2.5 * height / 720.0)
+    line_px = max(1.0, 2.5 * gh / 720.0)
 
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out_mp4.stem}.", suffix=".partial.mp4",
                                     dir=out_mp4.parent)
@@ -589,7 +599,7 @@ def render_flight(
         scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = True
         opt = mujoco.MjvOption()
         pert = mujoco.MjvPerturb()
-        full = mujoco.MjrRect(0, 0, width, height)
+        full = mujoco.MjrRect(0, 0, gw, gh)
         cams = {}
         for name, _ in views:
             cam = mujoco.MjvCamera()
@@ -600,7 +610,7 @@ def render_flight(
         bar = tqdm(total=len(times) + n_hold, unit="frame", desc=f"render {out_mp4.name}",
                    disable=not progress, leave=False)
         td = flight.touchdown_time_s
-        finisher = _Finisher(writer, hud, bar, tmp_poster, poster_k, n_hold)
+        finisher = _Finisher(writer, hud, bar, tmp_poster, poster_k, n_hold, (width, height))
         try:
             for k, t in enumerate(times):
                 data.qpos[:] = qpos_f[k]
@@ -612,7 +622,7 @@ def render_flight(
                     decor.add(scene, data, float(t), float(thr_f[k]), float(gim_f[k]),
                               line_px=line_px)
                     mujoco.mjr_render(rect, scene, con)
-                rgb = np.empty((height, width, 3), dtype=np.uint8)
+                rgb = np.empty((gh, gw, 3), dtype=np.uint8)
                 mujoco.mjr_readPixels(rgb, None, full, con)
                 finisher.put(k, rgb, HudState(
                     time_s=float(t), altitude_m=float(qpos_f[k, 1]),
