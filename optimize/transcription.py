@@ -44,6 +44,11 @@ PARAM_NAMES = ("throttle_weight", "gimbal_weight", "landing_north_m", "tan_glide
 # Final-time bounds (s): wide, only there to keep t_f positive and finite.
 T_FINAL_MIN_S = 0.1
 T_FINAL_MAX_S = 1000.0
+# "mx": an MX graph of the SX point function mapped over the points (the graph does not grow
+# with N: builds in ~40 ms at 100 nodes); "sx": one SX expression graph, ~1.4x faster IPOPT
+# iterations but ~8x slower to build (docs/optimize.md has the measurements); "mx-expand": the
+# MX graph expanded to SX by nlpsol (same as "sx").
+SYMBOLICS = "mx"
 # How many built solvers to keep (each ~ a few MB at 1600 nodes).
 CACHE_SIZE = 16
 
@@ -281,8 +286,9 @@ def build_nlp(
 
     xs = ca.DM(scaling.state)
     us = ca.DM(scaling.control)
-    w = ca.SX.sym("w", layout.n_w)
-    par = ca.SX.sym("p", len(PARAM_NAMES) + len(mesh.segment_sizes))
+    sym = ca.SX if SYMBOLICS == "sx" else ca.MX
+    w = sym.sym("w", layout.n_w)
+    par = sym.sym("p", len(PARAM_NAMES) + len(mesh.segment_sizes))
     # 6 x (N+1) and 2 x N matrices (column k = point k), physical units.
     x_scaled = ca.reshape(w[: layout.n_x], N_STATES, n + 1)
     u_scaled = ca.reshape(w[layout.n_x : layout.n_x + layout.n_u], N_CONTROLS, n)
@@ -335,7 +341,15 @@ def build_nlp(
 
     nlp = {"x": w, "p": par, "f": cost, "g": g}
     solver = ca.nlpsol(
-        "landing", "ipopt", nlp, {"ipopt": ipopt_options, "print_time": False, "record_time": True}
+        "landing",
+        "ipopt",
+        nlp,
+        {
+            "ipopt": ipopt_options,
+            "print_time": False,
+            "record_time": True,
+            "expand": SYMBOLICS == "mx-expand",
+        },
     )
     built = BuiltNLP(
         solver=solver,
