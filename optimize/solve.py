@@ -47,6 +47,9 @@ RETRY_TIME_FACTORS = (1.6, 0.7)
 # Mesh refinement (optimize.refine): at most this many re-solves, stopping once no segment
 # boundary moves by more than REFINE_SHIFT_TOL (fraction of t_f).
 MAX_REFINE_PASSES = 2
+# With refinement on, the first (uniform-mesh) solve only has to locate the switches: it stops at
+# this tolerance; the refined solve(s) converge to [solver] tolerance.
+PRESOLVE_TOL = 1e-5
 REFINE_SHIFT_TOL = 1e-3
 # IPOPT statuses after which another initial guess cannot help (limits, user errors).
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
@@ -174,7 +177,10 @@ def solve(
     scaling = scaling_for(dist, speed, math.radians(scenario.vehicle.gimbal_max_deg))
     warm = warm_start is not None
 
-    def built(warm_options: bool) -> BuiltNLP:
+    def built(warm_options: bool, tol: float | None = None) -> BuiltNLP:
+        opts = ipopt_options(scenario, verbose=verbose, warm=warm_options)
+        if tol is not None:
+            opts["tol"] = max(tol, opts["tol"])
         return build_nlp(
             p,
             mesh,
@@ -183,10 +189,10 @@ def solve(
             hull_diameter_m=scenario.vehicle.diameter_m,
             ground_clearance=scenario.constraints.ground_clearance,
             glide_slope=scenario.constraints.glide_slope_deg > 0,
-            ipopt_options=ipopt_options(scenario, verbose=verbose, warm=warm_options),
+            ipopt_options=opts,
         )
 
-    nlp = built(warm)
+    nlp = built(warm, None if (warm or not refine) else PRESOLVE_TOL)
     build_time = nlp.build_time_s if _fresh(nlp) else 0.0
     lbx, ubx = _variable_bounds(nlp, scenario, x0, xf)
     lbg = np.zeros(nlp.layout.n_defects + nlp.layout.n_path * (n + 1))
@@ -219,23 +225,8 @@ def solve(
             break
     assert solution is not None
     if refine and not warm and solution.success:
-        for _ in range(MAX_REFINE_PASSES):
-            lengths = aligned_lengths(
-                mesh.segment_sizes, switch_times(solution) / solution.t_final_s
-            )
-            shift = np.max(np.abs(np.cumsum(lengths) - np.cumsum(solution_mesh_lengths(solution))))
-            if shift <= REFINE_SHIFT_TOL:
-                break
-            new_mesh = mesh_with_lengths(mesh.segment_sizes, lengths)
-            wnlp = built(True)
-            build_time += wnlp.build_time_s if _fresh(wnlp) else 0.0
-            args = _warm_args(wnlp, solution, new_mesh)[1]
-            refined = runs.run(
-                wnlp, new_mesh, bounds, fixed_par, args, scenario, p, degree, solution.initial_guess
-            )
-            if not refined.success:  # keep the previous optimum
-                break
-            solution = dataclasses.replace(refined, refined=True)
+        solution = _refine(solution, runs, built, bounds, fixed_par, scenario, p, degree, mesh)
+        build_time += runs.build_time_s
     solution = dataclasses.replace(
         solution,
         iterations=runs.iterations,
@@ -253,6 +244,54 @@ def solve(
     return solution
 
 
+def _refine(
+    first: Solution,
+    runs: _Runs,
+    built: Any,
+    bounds: dict[str, np.ndarray],
+    fixed_par: list[float],
+    scenario: Scenario,
+    p: VehicleParams,
+    degree: int,
+    mesh: Mesh,
+) -> Solution:
+    """Switch-aligned re-solves from the loose first solve, ending at [solver] tolerance.
+
+    Each pass moves the segment boundaries onto the switch times of the previous solution and
+    re-solves warm (same built solver, new segment-length parameters). If the boundaries no
+    longer move, one warm pass on the same mesh still brings the loose first solve to full
+    tolerance. A failed warm pass falls back to a cold full-tolerance solve on the first mesh.
+    """
+    solution, converged = first, False
+    for _ in range(MAX_REFINE_PASSES):
+        lengths = aligned_lengths(mesh.segment_sizes, switch_times(solution) / solution.t_final_s)
+        current = solution_mesh_lengths(solution)
+        moved = np.max(np.abs(np.cumsum(lengths) - np.cumsum(current))) > REFINE_SHIFT_TOL
+        if not moved:
+            if converged:
+                break
+            lengths = current
+        new_mesh = mesh_with_lengths(mesh.segment_sizes, lengths)
+        wnlp = built(True)
+        runs.build_time_s += wnlp.build_time_s if _fresh(wnlp) else 0.0
+        args = _warm_args(wnlp, solution, new_mesh)[1]
+        label = first.initial_guess
+        attempt = runs.run(wnlp, new_mesh, bounds, fixed_par, args, scenario, p, degree, label)
+        if not attempt.success:
+            break
+        solution = dataclasses.replace(attempt, refined=solution.refined or bool(moved))
+        converged = True
+        if not moved:
+            break
+    if converged:
+        return solution
+    cnlp = built(False)
+    runs.build_time_s += cnlp.build_time_s if _fresh(cnlp) else 0.0
+    first_mesh = mesh_with_lengths(mesh.segment_sizes, solution_mesh_lengths(first))
+    args = {"x0": first.nlp_vectors["w"]}
+    return runs.run(cnlp, first_mesh, bounds, fixed_par, args, scenario, p, degree, "fallback")
+
+
 def solution_mesh_lengths(sol: Solution) -> np.ndarray:
     """Segment lengths in normalised time of a solution's mesh."""
     return np.diff(sol.trajectory.segment_bounds_s) / sol.t_final_s
@@ -266,6 +305,7 @@ class _Runs:
         self.time_s = 0.0
         self.cpu_s = 0.0
         self.count = 0
+        self.build_time_s = 0.0
 
     def run(
         self,

@@ -36,9 +36,9 @@ import numpy as np
 from starship_mj.physics import N_CONTROLS, N_STATES, VehicleParams, casadi_ops, rhs
 from starship_mj.trajectory import differentiation_matrix, lgr_points
 
-# Collocation points per segment. Measured (bench/solve_scaling.py, docs/optimize.md): degree 4
-# gives the fastest solves at every N with max |H| well under 1e-4 at 100 nodes.
-DEFAULT_DEGREE = 6
+# Collocation points per segment. Measured (docs/optimize.md): 4 is the fastest at 100 and 800
+# nodes with max |H| ~2e-5 at 100 nodes (3 reaches only 1e-4; 5-10 are 1.3-2x slower).
+DEFAULT_DEGREE = 4
 # Parameters of the NLP (values passed at solve time, not baked into the built solver).
 PARAM_NAMES = ("throttle_weight", "gimbal_weight", "landing_north_m", "tan_glide_slope")
 # Final-time bounds (s): wide, only there to keep t_f positive and finite.
