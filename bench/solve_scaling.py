@@ -102,8 +102,10 @@ def main() -> int:
     if 100 in by_n:
         total = by_n[100]["build_s"] + by_n[100]["solve_s"]
         out["seed_ratio_100"] = SEED_DIDO_S / total
-        print(f"100 nodes build + solve {total * 1e3:.0f} ms: {SEED_DIDO_S / total:.0f}x faster "
-              f"than the seed's DIDO ({SEED_DIDO_S} s)")
+        print(
+            f"100 nodes build + solve {total * 1e3:.0f} ms: {SEED_DIDO_S / total:.0f}x faster "
+            f"than the seed's DIDO ({SEED_DIDO_S} s)"
+        )
     if 100 in by_n and 1600 in by_n:
         growth = by_n[1600]["solve_per_node_ms"] / by_n[100]["solve_per_node_ms"]
         out["per_node_growth_100_to_1600"] = growth
@@ -113,8 +115,10 @@ def main() -> int:
     _solve_module._SEEN.clear()
     sol = optimize.solve(scenario, nodes=1000, degree=args.degree)
     out["build_plus_solve_1000_s"] = time.perf_counter() - t0
-    print(f"1000 nodes, cold build + solve: {out['build_plus_solve_1000_s']:.2f} s "
-          f"(build {sol.build_time_s:.2f} s, solve {sol.solve_time_s:.2f} s)")
+    print(
+        f"1000 nodes, cold build + solve: {out['build_plus_solve_1000_s']:.2f} s "
+        f"(build {sol.build_time_s:.2f} s, solve {sol.solve_time_s:.2f} s)"
+    )
     base = optimize.solve(scenario, nodes=100, degree=args.degree)
     near = neighbour(scenario)
     optimize.solve(near, nodes=100, degree=args.degree, warm_start=base)  # build warm solver
@@ -135,11 +139,16 @@ def main() -> int:
         "t_final_cold_s": c.t_final_s,
     }
     ws = out["warm_start_100"]
-    print(f"warm re-solve (start +3 m up, +2 m north), 100 nodes: {ws['solve_s'] * 1e3:.1f} ms, "
-          f"{ws['iterations']} iterations (cold: {ws['cold_solve_s'] * 1e3:.1f} ms, "
-          f"{ws['cold_iterations']} iterations)")
-    out["machine"] = {"cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0],
-                      "python": platform.python_version()}
+    print(
+        f"warm re-solve (start +3 m up, +2 m north), 100 nodes: {ws['solve_s'] * 1e3:.1f} ms, "
+        f"{ws['iterations']} iterations (cold: {ws['cold_solve_s'] * 1e3:.1f} ms, "
+        f"{ws['cold_iterations']} iterations)"
+    )
+    out["machine"] = {
+        "cpus": os.cpu_count(),
+        "load_avg_1min": os.getloadavg()[0],
+        "python": platform.python_version(),
+    }
     if args.json:
         args.json.write_text(json.dumps(out, indent=2) + "\n")
     return 0

@@ -1,7 +1,8 @@
 """Pontryagin audit of a solution: Hamiltonian, stationarity, KKT signs, costate dynamics.
 
 Every derivative of the physics here is exact (CasADi AD of :func:`starship_mj.physics.rhs`); the
-seed's hand-derived adjoint equations (seed section V.b.3, which treat ``C(alpha)`` as constants) are
+seed's hand-derived adjoint equations (seed section V.b.3, which treat ``C(alpha)`` as constants)
+are
 evaluated beside them to say how far they are from the exact ones on our solution (SPEC erratum 2).
 
 Conventions: ``H = L + lambda . f`` with ``L = 1/2 (w_thr throttle^2 + w_g delta^2)``; the augmented
@@ -125,8 +126,8 @@ def seed_adjoint_rhs(
 ) -> np.ndarray:
     """The seed's hand-derived ``dH/dx`` (seed V.b.3), rotation corrected (SPEC erratum 1).
 
-    ``C(alpha)`` is treated as constant (no ``d alpha / d x``), as in the seed. ``literal`` keeps the
-    seed's extra ``lambda_omega (-l_cm F_max T cos delta / I)`` term in ``dH/dphi`` (a gimbal
+    ``C(alpha)`` is treated as constant (no ``d alpha / d x``), as in the seed. ``literal`` keeps
+    the seed's extra ``lambda_omega (-l_cm F_max T cos delta / I)`` term in ``dH/dphi`` (a gimbal
     derivative that does not belong there); without it this is the exact derivative with frozen
     coefficients. Returns shape (n, 6).
     """
@@ -156,9 +157,10 @@ def seed_adjoint_rhs(
     for col, v in ((2, r_v_up), (3, v_n)):
         lam_r = l_rup if col == 2 else l_rn
         out[:, col] = lam_r + l_vup * k_f * v * a_up + l_vn * k_f * v * a_n + l_om * k_m * v * cm
-    out[:, 4] = l_vup * (-fmax * thr * np.sin(phi + dlt) - q_ld * (cx * sp + cz * cp)) / m + l_vn * (
-        fmax * thr * np.cos(phi + dlt) - q_ld * (cz * sp - cx * cp)
-    ) / m
+    out[:, 4] = (
+        l_vup * (-fmax * thr * np.sin(phi + dlt) - q_ld * (cx * sp + cz * cp)) / m
+        + l_vn * (fmax * thr * np.cos(phi + dlt) - q_ld * (cz * sp - cx * cp)) / m
+    )
     if literal:
         out[:, 4] += l_om * (-lcm * fmax * thr * np.cos(dlt)) / inertia
     out[:, 5] = l_phi

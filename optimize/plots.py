@@ -7,6 +7,7 @@ transcription's interpolant as lines. Each PNG is written atomically.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -19,7 +20,7 @@ PLOT_FILES = ("states_controls.png", "costates.png", "hamiltonian.png")
 _DENSE = 12
 
 
-def _figure(rows: int, cols: int, size: tuple[float, float]):  # type: ignore[no-untyped-def]
+def _figure(rows: int, cols: int, size: tuple[float, float]) -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -35,7 +36,7 @@ def _dense_times(sol: Solution) -> np.ndarray:
     return np.concatenate([*parts, [b[-1]]])
 
 
-def _save(plt, fig, path: Path) -> None:  # type: ignore[no-untyped-def]
+def _save(plt: Any, fig: Any, path: Path) -> None:
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
@@ -61,7 +62,9 @@ def write_plots(sol: Solution, folder: str | Path) -> list[Path]:
         ax.set_ylabel(f"{STATE_NAMES[i]} [{units[i]}]")
     ctl_t = td[:-1]
     ud = np.vstack([sol.trajectory.control_at(ctl_t)])
-    for k, (name, factor, unit) in enumerate((("throttle", 1.0, "-"), ("gimbal", 180 / np.pi, "deg"))):
+    for k, (name, factor, unit) in enumerate(
+        (("throttle", 1.0, "-"), ("gimbal", 180 / np.pi, "deg"))
+    ):
         ax = axes.flat[6 + k]
         ax.plot(ctl_t, ud[:, k] * factor, "-", lw=1.2)
         ax.plot(t[:-1], tr.control[:, k] * factor, ".", ms=3)

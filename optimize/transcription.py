@@ -3,7 +3,8 @@
 The transcription (``docs/optimize.md``)
 ---------------------------------------
 The normalised time ``s = t / t_f`` in ``[0, 1]`` is split into segments; segment ``j`` has ``d_j``
-collocation points: its start and ``d_j - 1`` interior Legendre-Gauss-Radau (LGR) points. The state is
+collocation points: its start and ``d_j - 1`` interior Legendre-Gauss-Radau (LGR) points. The state
+is
 a decision variable at the N collocation points plus the final time (N + 1 points, shared at segment
 boundaries, so states are continuous); the control is a decision variable at the N collocation
 points. In each segment the dynamics are imposed at the collocation points through the LGR
@@ -33,6 +34,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from optimize import derivatives
 from starship_mj.physics import N_CONTROLS, N_STATES, VehicleParams, casadi_ops, rhs
 from starship_mj.trajectory import differentiation_matrix, lgr_points
 
@@ -48,7 +50,7 @@ T_FINAL_MAX_S = 1000.0
 # with N: builds in ~40 ms at 100 nodes); "sx": one SX expression graph, ~1.4x faster IPOPT
 # iterations but ~8x slower to build (docs/optimize.md has the measurements); "mx-expand": the
 # MX graph expanded to SX by nlpsol (same as "sx").
-SYMBOLICS = "mx"
+SYMBOLICS = "custom"
 # How many built solvers to keep (each ~ a few MB at 1600 nodes).
 CACHE_SIZE = 16
 
@@ -145,7 +147,9 @@ def mesh_with_lengths(sizes: np.ndarray, lengths: np.ndarray) -> Mesh:
         half.append(np.full(d, (b - a) / 2.0))
         lw.append(w)
     s.append([1.0])
-    return Mesh(sizes, np.concatenate(s), np.concatenate(qw), np.concatenate(half), np.concatenate(lw))
+    return Mesh(
+        sizes, np.concatenate(s), np.concatenate(qw), np.concatenate(half), np.concatenate(lw)
+    )
 
 
 @dataclass(frozen=True)
@@ -286,9 +290,9 @@ def build_nlp(
 
     xs = ca.DM(scaling.state)
     us = ca.DM(scaling.control)
-    sym = ca.SX if SYMBOLICS == "sx" else ca.MX
-    w = sym.sym("w", layout.n_w)
-    par = sym.sym("p", len(PARAM_NAMES) + len(mesh.segment_sizes))
+    sym: Any = ca.SX if SYMBOLICS == "sx" else ca.MX  # Any: the graph type is chosen at run time
+    w: Any = sym.sym("w", layout.n_w)
+    par: Any = sym.sym("p", len(PARAM_NAMES) + len(mesh.segment_sizes))
     # 6 x (N+1) and 2 x N matrices (column k = point k), physical units.
     x_scaled = ca.reshape(w[: layout.n_x], N_STATES, n + 1)
     u_scaled = ca.reshape(w[layout.n_x : layout.n_x + layout.n_u], N_CONTROLS, n)
@@ -300,7 +304,9 @@ def build_nlp(
     xi = ca.SX.sym("x", N_STATES)
     ui = ca.SX.sym("u", N_CONTROLS)
     f_point = ca.Function(
-        "f", [xi, ui], [ca.vertcat(*rhs([xi[i] for i in range(6)], [ui[0], ui[1]], p, casadi_ops()))]
+        "f",
+        [xi, ui],
+        [ca.vertcat(*rhs([xi[i] for i in range(6)], [ui[0], ui[1]], p, casadi_ops()))],
     )
     f_all = f_point.map(n)(x_phys[:, :n], u_phys)  # 6 x N
 
@@ -339,18 +345,31 @@ def build_nlp(
     running = par[0] * u_phys[0, :] ** 2 + par[1] * u_phys[1, :] ** 2
     cost = 0.5 * tf * ca.dot(qw, running)
 
+    solver_options: dict[str, Any] = {
+        "ipopt": ipopt_options,
+        "print_time": False,
+        "record_time": True,
+        "expand": SYMBOLICS == "mx-expand",
+    }
+    if SYMBOLICS == "custom":
+        g, custom = _custom_derivatives(
+            f_point,
+            mesh,
+            scaling,
+            layout,
+            w,
+            par,
+            x_scaled,
+            u_scaled,
+            tf,
+            half,
+            d_big,
+            g_parts[1:],
+            cost,
+        )
+        solver_options.update(custom)
     nlp = {"x": w, "p": par, "f": cost, "g": g}
-    solver = ca.nlpsol(
-        "landing",
-        "ipopt",
-        nlp,
-        {
-            "ipopt": ipopt_options,
-            "print_time": False,
-            "record_time": True,
-            "expand": SYMBOLICS == "mx-expand",
-        },
-    )
+    solver = ca.nlpsol("landing", "ipopt", nlp, solver_options)
     built = BuiltNLP(
         solver=solver,
         mesh=mesh,
@@ -365,3 +384,65 @@ def build_nlp(
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
     return built
+
+
+def _custom_derivatives(
+    f_point: Any,
+    mesh: Mesh,
+    scaling: Scaling,
+    layout: Layout,
+    w: Any,
+    par: Any,
+    x_scaled: Any,
+    u_scaled: Any,
+    tf: Any,
+    half: Any,
+    d_big: Any,
+    path_parts: list[Any],
+    cost: Any,
+) -> tuple[Any, dict[str, Any]]:
+    """Constraints and the ``jac_g``/``hess_lag`` functions from per-point blocks (derivatives)."""
+    n, n_w, n_def = layout.n_nodes, layout.n_w, layout.n_defects
+    xs, us = np.array(scaling.state), np.array(scaling.control)
+    fun, jac_sp, hess_sp = derivatives.point_function(f_point, xs, us)
+    c = tf * half
+    dc_dtf = scaling.time_s * half
+    dyn = derivatives.dynamics_blocks(
+        fun, jac_sp, hess_sp, n, layout.n_x, n_w, n_def, x_scaled, u_scaled, c, dc_dtf, None
+    )
+    g_def = ca.vec(ca.mtimes(x_scaled, d_big.T) - dyn["f"] * ca.repmat(c, N_STATES, 1))
+    # Constant part: d(D X)/dX, rows 6 i + k, columns 6 m + k.
+    dense = mesh.differentiation_block()
+    pi, pm = np.nonzero(dense)
+    k = np.arange(N_STATES)
+    rows = (N_STATES * pi[:, None] + k).ravel()
+    cols = (N_STATES * pm[:, None] + k).ravel()
+    vals = np.repeat(dense[pi, pm], N_STATES)
+    order = np.lexsort((rows, cols))
+    jac_d = ca.DM(
+        ca.Sparsity.triplet(n_def, n_w, rows[order].tolist(), cols[order].tolist()), vals[order]
+    )
+    jac_def = dyn["jac"] + jac_d
+    g_path = ca.vertcat(*path_parts) if path_parts else ca.MX(0, 1)
+    g = ca.vertcat(g_def, g_path)
+    jac = ca.vertcat(jac_def, ca.jacobian(g_path, w)) if path_parts else jac_def
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", g.shape[0])
+    lam_def = ca.reshape(lam_g[:n_def], N_STATES, n)
+    hdyn = derivatives.dynamics_blocks(
+        fun, jac_sp, hess_sp, n, layout.n_x, n_w, n_def, x_scaled, u_scaled, c, dc_dtf, lam_def
+    )
+    rest = lam_f * cost
+    if path_parts:
+        rest = rest + ca.dot(lam_g[n_def:], g_path)
+    hess = hdyn["hess"] + ca.triu(ca.hessian(rest, w)[0])
+    return g, {
+        "jac_g": ca.Function("jac_g", [w, par], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
+        "hess_lag": ca.Function(
+            "hess_lag",
+            [w, par, lam_f, lam_g],
+            [hess],
+            ["x", "p", "lam_f", "lam_g"],
+            ["triu_hess_gamma_x_x"],
+        ),
+    }

@@ -97,9 +97,7 @@ def test_boundary_conditions_and_bounds(solution: optimize.Solution) -> None:
 def test_interpolant_matches_nodes(solution: optimize.Solution) -> None:
     tr = solution.trajectory
     np.testing.assert_allclose(solution.state_at(tr.time_s), tr.state, atol=1e-9)
-    np.testing.assert_allclose(
-        solution.control_at(tr.collocation_time_s), tr.control, atol=1e-9
-    )
+    np.testing.assert_allclose(solution.control_at(tr.collocation_time_s), tr.control, atol=1e-9)
     np.testing.assert_allclose(
         solution.costate_at(tr.collocation_time_s), solution.costate, atol=1e-9
     )

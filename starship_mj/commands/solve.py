@@ -1,4 +1,4 @@
-"""``starship-mj solve``: optimal landing by LGR collocation + IPOPT, audited, written to a folder."""
+"""``starship-mj solve``: optimal landing by LGR collocation + IPOPT, audited, written to DIR."""
 
 from __future__ import annotations
 
@@ -59,8 +59,9 @@ def run(args: argparse.Namespace) -> int:
             (out / name).unlink(missing_ok=True)
         raise
     print(
-        f"solve: {sol.status} in {sol.iterations} iterations; build {sol.build_time_s * 1e3:.0f} ms,"
-        f" IPOPT {sol.solve_time_s * 1e3:.0f} ms; t_f = {sol.t_final_s:.4f} s, cost = {sol.cost:.6g}"
+        f"solve: {sol.status} in {sol.iterations} iterations; "
+        f"build {sol.build_time_s * 1e3:.0f} ms, IPOPT {sol.solve_time_s * 1e3:.0f} ms; "
+        f"t_f = {sol.t_final_s:.4f} s, cost = {sol.cost:.6g}"
     )
     report = audit(sol)
     print(
