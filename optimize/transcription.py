@@ -29,6 +29,7 @@ import math
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import casadi as ca
@@ -90,14 +91,29 @@ class Mesh:
     def starts(self) -> np.ndarray:
         return np.concatenate([[0], np.cumsum(self.segment_sizes)]).astype(int)
 
+    def differentiation_triplets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows, columns and values of the (N, N + 1) block matrix of the segments' D matrices."""
+        rows, cols, vals = [], [], []
+        for j, d in enumerate(self.segment_sizes):
+            a = int(self.starts[j])
+            block = _segment_d(int(d))
+            r, c = np.nonzero(np.ones_like(block))
+            rows.append(a + r)
+            cols.append(a + c)
+            vals.append(block[r, c])
+        return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+
     def differentiation_block(self) -> np.ndarray:
         """Dense (N, N + 1) matrix stacking each segment's (d_j, d_j + 1) LGR D matrix."""
-        n = self.n_nodes
-        big = np.zeros((n, n + 1))
-        for j, d in enumerate(self.segment_sizes):
-            a = self.starts[j]
-            big[a : a + d, a : a + d + 1] = _segment_d(int(d))
+        big = np.zeros((self.n_nodes, self.n_nodes + 1))
+        r, c, v = self.differentiation_triplets()
+        big[r, c] = v
         return big
+
+
+@lru_cache(maxsize=64)
+def _lgr(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return lgr_points(n), lgr_weights(n)
 
 
 def lgr_weights(n: int) -> np.ndarray:
@@ -111,6 +127,15 @@ def lgr_weights(n: int) -> np.ndarray:
     return w
 
 
+def sparse_dm(n_rows: int, n_cols: int, rows: Any, cols: Any, vals: Any) -> ca.DM:
+    """A sparse DM from unique (row, column, value) triplets, without a dense intermediate."""
+    rows, cols, vals = np.asarray(rows), np.asarray(cols), np.asarray(vals, dtype=float)
+    order = np.lexsort((rows, cols))
+    sp = ca.Sparsity.triplet(n_rows, n_cols, rows[order].tolist(), cols[order].tolist())
+    return ca.DM(sp, vals[order])
+
+
+@lru_cache(maxsize=64)
 def _segment_d(d: int) -> np.ndarray:
     nodes = np.concatenate([lgr_points(d), [1.0]])
     return differentiation_matrix(nodes)[:d, :]
@@ -140,8 +165,7 @@ def mesh_with_lengths(sizes: np.ndarray, lengths: np.ndarray) -> Mesh:
     s, qw, half, lw = [], [], [], []
     for j, d in enumerate(sizes):
         a, b = bounds[j], bounds[j + 1]
-        tau = lgr_points(int(d))
-        w = lgr_weights(int(d))
+        tau, w = _lgr(int(d))
         s.append(a + (tau + 1.0) * (b - a) / 2.0)
         qw.append(w * (b - a) / 2.0)
         half.append(np.full(d, (b - a) / 2.0))
@@ -310,13 +334,13 @@ def build_nlp(
     )
     f_all = f_point.map(n)(x_phys[:, :n], u_phys)  # 6 x N
 
-    d_big = ca.sparsify(ca.DM(mesh.differentiation_block()))
+    d_big = sparse_dm(n, n + 1, *mesh.differentiation_triplets())
     # Segment lengths (in s, summing to 1) are NLP parameters, so a refined mesh with the same
     # segment sizes reuses this solver. half_lengths: 1 x N, each point's segment half length.
     n_seg = len(mesh.segment_sizes)
     seg_len = par[len(PARAM_NAMES) :]
     owner = np.repeat(np.arange(n_seg), mesh.segment_sizes)
-    pick = ca.sparsify(ca.DM(np.eye(n_seg)[:, owner]))
+    pick = sparse_dm(n_seg, n, owner, np.arange(n), np.ones(n))
     half = 0.5 * ca.mtimes(seg_len.T, pick)
     defects = ca.mtimes(x_scaled, d_big.T) - (f_all / ca.repmat(xs, 1, n)) * (
         tf * ca.repmat(half, N_STATES, 1)
@@ -412,16 +436,11 @@ def _custom_derivatives(
     )
     g_def = ca.vec(ca.mtimes(x_scaled, d_big.T) - dyn["f"] * ca.repmat(c, N_STATES, 1))
     # Constant part: d(D X)/dX, rows 6 i + k, columns 6 m + k.
-    dense = mesh.differentiation_block()
-    pi, pm = np.nonzero(dense)
+    pi, pm, pv = mesh.differentiation_triplets()
     k = np.arange(N_STATES)
     rows = (N_STATES * pi[:, None] + k).ravel()
     cols = (N_STATES * pm[:, None] + k).ravel()
-    vals = np.repeat(dense[pi, pm], N_STATES)
-    order = np.lexsort((rows, cols))
-    jac_d = ca.DM(
-        ca.Sparsity.triplet(n_def, n_w, rows[order].tolist(), cols[order].tolist()), vals[order]
-    )
+    jac_d = sparse_dm(n_def, n_w, rows, cols, np.repeat(pv, N_STATES))
     jac_def = dyn["jac"] + jac_d
     g_path = ca.vertcat(*path_parts) if path_parts else ca.MX(0, 1)
     g = ca.vertcat(g_def, g_path)
