@@ -182,12 +182,15 @@ def dispersed_case(
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Touchdown:
     """Outcome of one flight, plain values (what workers send back).
 
-    ``outcome`` is ``"landed"``, the flight's reason for not landing (e.g. a violated criterion, no
-    touchdown) or ``"error: <Type>: <message>"`` when the flight raised or went non-finite.
+    ``outcome`` is ``"landed"``, the flight's reason for not landing (``hard_landing``,
+    ``tipped_over``, ``hull_strike``, ``no_touchdown``) or ``"error: <Type>: <message>"`` when the
+    flight raised or went non-finite. ``touchdown`` is True when the legs touched first; the state
+    fields are those of the first ground contact (legs or hull), NaN when there was none.
+    Equality is bit-exact with NaN equal to NaN (the determinism checks compare results).
     """
 
     outcome: str
@@ -199,6 +202,17 @@ class Touchdown:
     north_m: float = math.nan
     pitch_deg: float = math.nan
     pitch_rate_deg_s: float = math.nan
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Touchdown):
+            return NotImplemented
+        return all(
+            a == b or (isinstance(a, float) and isinstance(b, float) and a != a and b != b)
+            for a, b in zip(dataclasses.astuple(self), dataclasses.astuple(other), strict=True)
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.outcome, self.touchdown, self.landed))
 
     @classmethod
     def error(cls, exc: BaseException | str) -> Touchdown:
@@ -245,11 +259,11 @@ def mujoco_flight(
             **options,
         )
     td = result.touchdown_state
-    if not result.touchdown or td is None:
+    if td is None:
         return Touchdown(outcome=str(result.outcome), touchdown=False, landed=False)
     return Touchdown(
         outcome=str(result.outcome),
-        touchdown=True,
+        touchdown=bool(result.touchdown),
         landed=bool(result.landed),
         time_s=float(td.time_s),
         v_up_m_s=float(td.v_up_m_s),
@@ -292,9 +306,10 @@ def resolve_flight(flight: str | FlightFunction) -> FlightFunction:
 
 def _checked(td: Touchdown) -> Touchdown:
     """A touchdown with a non-finite state is a failed run, not a data point."""
-    if td.touchdown and not all(
-        math.isfinite(getattr(td, f)) for f in ("time_s", *TOUCHDOWN_FIELDS)
-    ):
+    finite = [math.isfinite(getattr(td, f)) for f in ("time_s", *TOUCHDOWN_FIELDS)]
+    # All NaN is "no contact"; anything else short of all finite is a blown-up state.
+    no_contact = not any(finite) and not td.touchdown
+    if not all(finite) and not no_contact:
         return Touchdown.error("non-finite touchdown state")
     return td
 
@@ -673,7 +688,8 @@ def mode_summary(result: CampaignResult, mode: str) -> dict[str, Any]:
     crit = result.scenario.touchdown
     violations = {}
     for name, fld, limit_key in CRITERIA:
-        vals = np.abs(result.column(mode, fld))
+        offset = result.scenario.final.north_m if fld == "north_m" else 0.0
+        vals = np.abs(result.column(mode, fld) - offset)
         violations[name] = int(np.sum(np.isfinite(vals) & (vals > getattr(crit, limit_key))))
     return {
         "landed": int(landed),

@@ -81,8 +81,9 @@ def plot_histograms(result: CampaignResult, path: str | Path) -> Path:
     flat = axes.ravel()
     for ax, (label, fld, offset, limit) in zip(flat, items, strict=False):
         data = {m: np.abs(result.column(m, fld) - offset) for m in MODES}
-        finite = np.concatenate([d[np.isfinite(d)] for d in data.values()])
-        top = max(2.5 * limit, float(np.percentile(finite, 99)) if finite.size else limit)
+        # Zoom on the criterion (3x the limit): the region that decides landed or not; the last
+        # bin collects everything beyond, so open-loop tails stay counted.
+        top = 3.0 * limit
         bins = np.linspace(0.0, top, 40)
         for mode in MODES:
             d = data[mode]

@@ -121,7 +121,14 @@ def _outcomes(result: mc.CampaignResult) -> dict[str, list[mc.Touchdown]]:
 def test_identical_results_across_worker_counts_and_executors(solution) -> None:
     distributed = pytest.importorskip("distributed")
     runs, seed = 6, 11
-    kw = {"seed": seed, "progress": False, "nominal": False}
+    # Run 0 with twice the thrust never comes down under tracking: NaN fields must compare equal
+    # after a round trip through pickling.
+    kw = {
+        "seed": seed,
+        "progress": False,
+        "nominal": False,
+        "overrides": {0: {"max_thrust_fraction": 1.0}},
+    }
     ref = mc.run_campaign(solution.trajectory, solution.scenario, runs, workers=1, **kw)
     assert ref.executor.startswith("local process pool, 1")
     others = {
@@ -141,7 +148,8 @@ def test_identical_results_across_worker_counts_and_executors(solution) -> None:
                 chunk_size=2,
                 **kw,
             )
-    assert all(td.touchdown for m in mc.MODES for td in ref.touchdowns[m])
+    assert ref.touchdowns["tracking"][0].outcome == "no_touchdown"
+    assert all(td.touchdown for m in mc.MODES for td in ref.touchdowns[m][1:])
     for name, other in others.items():
         np.testing.assert_array_equal(other.draws, ref.draws, err_msg=name)
         assert _outcomes(other) == _outcomes(ref), name  # bit-identical per-run results
