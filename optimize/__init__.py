@@ -4,7 +4,8 @@ Public API: :func:`solve` (scenario -> :class:`Solution`), :func:`audit` (Pontry
 solution) and :func:`optimize.plots.write_plots`. See ``docs/optimize.md``.
 """
 
+from optimize.audit import AuditReport, audit
 from optimize.solution import Solution
 from optimize.solve import solve
 
-__all__ = ["Solution", "solve"]
+__all__ = ["AuditReport", "Solution", "audit", "solve"]

@@ -81,6 +81,12 @@ def write_plots(sol: Solution, folder: str | Path) -> list[Path]:
         ax.plot(td[:-1], lam_d[:, i], "-", lw=1.2)
         ax.plot(t[:-1], sol.costate[:, i], ".", ms=3)
         ax.set_ylabel(f"lambda_{STATE_NAMES[i]}")
+        ax.ticklabel_format(axis="y", useOffset=False)
+        values = sol.costate[:, i]
+        mid, spread = float(np.mean(values)), float(np.ptp(values))
+        if spread <= 1e-6 * max(abs(mid), 1e-300):  # constant (lambda_r): show it as a flat line
+            pad = max(abs(mid), 1e-12)
+            ax.set_ylim(mid - pad, mid + pad)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle("Costates (from the NLP multipliers)")
