@@ -13,6 +13,7 @@ Target (issue 6): >= 20 cases/s on a 2-core machine, near-linear speed-up from 1
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -52,7 +53,8 @@ def main() -> None:
     assert sol.success, sol.status
     reference, scenario = sol.trajectory, sol.scenario
     print(
-        f"machine: {mc.default_workers()} CPU(s) available; {args.runs} dispersed cases x 2 modes"
+        f"machine: {mc.default_workers()} CPU(s), load average {os.getloadavg()[0]:.2f} before "
+        f"the benchmark; {args.runs} dispersed cases x 2 modes"
     )
     for mode, t in _flight_times(reference, scenario).items():
         print(f"  one {mode:>9} flight (median, in-process): {t * 1e3:6.1f} ms")
@@ -73,11 +75,18 @@ def main() -> None:
             )
 
     base = results["pool-1"]
-    print(f"{'executor':>10} {'wall s':>8} {'cases/s':>8} {'speed-up':>9} {'chunk':>6}")
+    # cpu ms/case: worker CPU time per case. slots / that is what an otherwise idle machine would
+    # give; the wall-clock columns also absorb whatever else runs on a shared machine.
+    print(
+        f"{'executor':>10} {'wall s':>8} {'cases/s':>8} {'speed-up':>9} {'chunk':>6} "
+        f"{'cpu ms/case':>12} {'idle-machine cases/s':>21}"
+    )
     for name, r in results.items():
+        cpu = r.cpu_s / r.runs
         print(
             f"{name:>10} {r.wall_s:8.2f} {r.cases_per_s:8.2f} "
-            f"{base.wall_s / r.wall_s:8.2f}x {r.chunk_size:6d}"
+            f"{base.wall_s / r.wall_s:8.2f}x {r.chunk_size:6d} {cpu * 1e3:12.1f} "
+            f"{r.slots / cpu:21.2f}"
         )
         same = r.touchdowns == base.touchdowns and np.array_equal(r.draws, base.draws)
         assert same, f"{name}: per-run results differ from pool-1"

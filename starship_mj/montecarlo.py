@@ -394,12 +394,13 @@ def run_chunk(
 ) -> tuple[list[int], list[dict[str, Touchdown]], float]:
     """Worker entry point: fly ``draws[k]`` (run ``indices[k]``) in every mode.
 
-    Returns the indices, one ``{mode: Touchdown}`` per run, and this chunk's busy time (s).
+    Returns the indices, one ``{mode: Touchdown}`` per run, and the CPU time this chunk took (s,
+    the worker thread's own: a throughput figure that other load on the machine does not skew).
     """
-    start = time.perf_counter()
+    start = time.thread_time()
     ctx = _context(payload)
     out = [{mode: fly_case(ctx, draw, mode) for mode in MODES} for draw in draws]
-    return list(indices), out, time.perf_counter() - start
+    return list(indices), out, time.thread_time() - start
 
 
 # --------------------------------------------------------------------------------------------
@@ -483,7 +484,7 @@ class CampaignResult:
     executor: str
     slots: int
     chunk_size: int
-    busy_s: float
+    cpu_s: float  # worker CPU time over all chunks
     nominal: dict[str, Touchdown] = field(default_factory=dict)
 
     @property
@@ -599,7 +600,7 @@ def run_campaign(
         executor=description,
         slots=slots,
         chunk_size=size,
-        busy_s=busy,
+        cpu_s=busy,
         nominal=nominal_result,
     )
 
@@ -735,7 +736,8 @@ def campaign_summary(result: CampaignResult) -> dict[str, Any]:
         "parallel_slots": result.slots,
         "chunk_size": result.chunk_size,
         "cases_per_s": result.cases_per_s,
-        "worker_busy_s": result.busy_s,
+        "worker_cpu_s": result.cpu_s,
+        "cpu_s_per_case": result.cpu_s / result.runs,
     }
     doc["scenario"] = scenario_to_dict(s)
     doc["versions"] = library_versions()
