@@ -223,6 +223,8 @@ def solve(
         solution = runs.run(nlp, run_mesh, bounds, fixed_par, args, scenario, p, degree, label)
         if solution.success or solution.return_status in NO_RETRY_STATUSES:
             break
+        if runs.time_s >= scenario.solver.max_cpu_s:  # [solver] max_cpu_s bounds the whole call
+            break
     assert solution is not None
     if refine and not warm and solution.success:
         solution = _refine(solution, runs, built, bounds, fixed_par, scenario, p, degree, mesh)
