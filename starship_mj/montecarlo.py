@@ -142,7 +142,9 @@ def draw_dispersions(
 
 
 def dispersed_case(
-    nominal_state: Sequence[float], params: VehicleParams, draw: Sequence[float]
+    nominal_state: Sequence[float] | np.ndarray,
+    params: VehicleParams,
+    draw: Sequence[float] | np.ndarray,
 ) -> tuple[np.ndarray, VehicleParams, float]:
     """Apply one row of draws to the nominal vehicle.
 
@@ -301,7 +303,8 @@ def resolve_flight(flight: str | FlightFunction) -> FlightFunction:
     if callable(flight):
         return flight
     module_name, _, attr = flight.partition(":")
-    return getattr(importlib.import_module(module_name), attr)  # type: ignore[no-any-return]
+    fn: FlightFunction = getattr(importlib.import_module(module_name), attr)
+    return fn
 
 
 def _checked(td: Touchdown) -> Touchdown:
@@ -370,7 +373,7 @@ def _context(payload: CampaignPayload) -> _WorkerContext:
         return ctx
 
 
-def fly_case(ctx: _WorkerContext, draw: Sequence[float], mode: str) -> Touchdown:
+def fly_case(ctx: _WorkerContext, draw: Sequence[float] | np.ndarray, mode: str) -> Touchdown:
     """One dispersed case in one mode; any exception becomes that run's ``error`` outcome."""
     try:
         x0, flown, cm_offset = dispersed_case(ctx.nominal_state, ctx.params, draw)
