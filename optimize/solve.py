@@ -281,7 +281,7 @@ def _refine(
         attempt = runs.run(wnlp, new_mesh, bounds, fixed_par, args, scenario, p, degree, label)
         if not attempt.success:
             break
-        solution = dataclasses.replace(attempt, refined=solution.refined or bool(moved))
+        solution = attempt
         converged = True
         if not moved:
             break
@@ -333,7 +333,7 @@ class _Runs:
         self.count += 1
         return_status = str(stats.get("return_status", "unknown"))
         status = "optimal" if return_status == "Solve_Succeeded" else return_status
-        return _extract(
+        solution = _extract(
             nlp,
             mesh,
             scenario,
@@ -349,6 +349,7 @@ class _Runs:
             guess=label,
             attempts=1,
         )
+        return dataclasses.replace(solution, refined=not _is_uniform(mesh))
 
 
 _SEEN: set[int] = set()
@@ -407,6 +408,10 @@ def _warm_args(nlp: BuiltNLP, prev: Solution, mesh: Mesh) -> tuple[Mesh, dict[st
     if same and _is_uniform(mesh):
         prev_mesh = mesh_with_lengths(mesh.segment_sizes, solution_mesh_lengths(prev))
         return prev_mesh, {"x0": vec["w"], "lam_g0": vec["lam_g"], "lam_x0": vec["lam_x"]}
+    if not same and _is_uniform(mesh) and prev.success:
+        # Another node count: put the new segment boundaries on the previous switch times.
+        switches = switch_times(prev) / prev.t_final_s
+        mesh = mesh_with_lengths(mesh.segment_sizes, aligned_lengths(mesh.segment_sizes, switches))
     x, u, tf = _resample(prev, mesh)
     args: dict[str, Any] = {"x0": _scaled_vector(nlp, x, u, tf)}
     if same:  # same structure: the multipliers are a fair start on a nearby mesh

@@ -233,3 +233,12 @@ def test_cli_infeasible_exits_3_without_success_file(tmp_path, capsys) -> None:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "IPOPT did not converge" in err[0]
     assert not (out / "solution.json").exists()
+
+
+def test_warm_start_across_node_counts(solution: optimize.Solution) -> None:
+    # The 100-node optimum resampled onto 200 nodes, segment boundaries on its switch times.
+    fine = optimize.solve(default_scenario(), nodes=200, warm_start=solution)
+    assert fine.status == "optimal" and fine.nodes == 200 and fine.refined
+    assert fine.iterations < solution.iterations
+    assert fine.hamiltonian_max_abs <= 1e-4
+    assert fine.t_final_s == pytest.approx(solution.t_final_s, rel=MESH_TF_REL_TOL)
