@@ -167,6 +167,12 @@ def solve(
     n = int(nodes if nodes is not None else scenario.solver.nodes)
     if n < 4:
         raise SolveError(f"nodes must be >= 4, got {n}")
+    if degree < 1:
+        raise SolveError(f"degree must be >= 1, got {degree}")
+    if n != scenario.solver.nodes:  # the recorded scenario says what was solved
+        scenario = dataclasses.replace(
+            scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
+        )
     mesh = make_mesh(n, degree)
     x0 = np.array(scenario.initial_state())
     xf = np.array(scenario.final_state())
