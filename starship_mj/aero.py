@@ -103,7 +103,12 @@ def cylinder_table(
     alpha = np.radians(alpha_deg)
     axial = END_ON_CD * math.pi * diameter_m / (4.0 * length_m)  # end area rescaled to L*D
     table = np.column_stack(
-        [alpha_deg, -axial * np.cos(alpha), -BROADSIDE_CD * np.sin(alpha), -cm_level * np.sin(alpha)]
+        [
+            alpha_deg,
+            -axial * np.cos(alpha),
+            -BROADSIDE_CD * np.sin(alpha),
+            -cm_level * np.sin(alpha),
+        ]
     )
     table[-1, 1:] = table[0, 1:]  # both ends exactly equal (SPEC)
     return np.where(np.abs(table) < 1e-15, 0.0, table)

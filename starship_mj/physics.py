@@ -19,12 +19,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 
 from starship_mj.aero import AeroModel, load_aero_model
 from starship_mj.scenario import Scenario
+
+# A state or control: a sequence of floats, an array (components along axis 0) or CasADi scalars.
+Vector: TypeAlias = Sequence[Any] | np.ndarray
 
 STATE_NAMES = ("r_up", "r_north", "v_up", "v_north", "phi", "omega")
 STATE_UNITS = ("m", "m", "m/s", "m/s", "rad", "rad/s")
@@ -130,7 +133,7 @@ def aero_coefficients(cos_a: Any, sin_a: Any, aero: AeroModel) -> tuple[Any, Any
 
 
 def wrench(
-    x: Sequence[Any], u: Sequence[Any], p: VehicleParams, ops: Ops = FLOAT_OPS
+    x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS
 ) -> tuple[Any, Any, Any]:
     """Thrust + aerodynamic wrench on the vehicle, gravity excluded.
 
@@ -176,7 +179,7 @@ def wrench(
 
 
 def rhs(
-    x: Sequence[Any], u: Sequence[Any], p: VehicleParams, ops: Ops = FLOAT_OPS
+    x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS
 ) -> tuple[Any, Any, Any, Any, Any, Any]:
     """State derivative ``x' = f(x, u)``; same argument conventions as :func:`wrench`."""
     f_up, f_north, moment = wrench(x, u, p, ops)

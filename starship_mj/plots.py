@@ -35,9 +35,7 @@ def save_figure(fig: Any, path: str | Path, dpi: int = 110) -> Path:
     return path
 
 
-def plot_verification(
-    trajectory: Any, propagations: dict[str, Any], path: str | Path
-) -> Path:
+def plot_verification(trajectory: Any, propagations: dict[str, Any], path: str | Path) -> Path:
     """Seed Figure 10, quantified: collocated states (markers) vs propagated (lines), and the
     error of each state against time on a log scale, one line per interpolation."""
     t_fine = np.linspace(0.0, trajectory.t_final_s, 600)

@@ -60,8 +60,18 @@ def _row(*cells: Any) -> str:
 
 def _touchdown_rows(replays: Mapping[str, dict[str, Any]]) -> list[str]:
     rows = [
-        _row("mode", "touchdown", "t [s]", "v_up [m/s]", "v_north [m/s]", "north [m]",
-             "pitch [deg]", "pitch rate [deg/s]", "landed", "outcome"),  # fmt: skip
+        _row(
+            "mode",
+            "touchdown",
+            "t [s]",
+            "v_up [m/s]",
+            "v_north [m/s]",
+            "north [m]",
+            "pitch [deg]",
+            "pitch rate [deg/s]",
+            "landed",
+            "outcome",
+        ),  # fmt: skip
         _row(*["---"] * 10),
     ]
     for mode, doc in replays.items():
@@ -69,10 +79,18 @@ def _touchdown_rows(replays: Mapping[str, dict[str, Any]]) -> list[str]:
             continue
         st = doc.get("touchdown_state") or {}
         rows.append(
-            _row(mode, fmt(doc.get("touchdown")), fmt(doc.get("touchdown_time_s")),
-                 fmt(st.get("v_up_m_s")), fmt(st.get("v_north_m_s")), fmt(st.get("north_m")),
-                 fmt(st.get("pitch_deg")), fmt(st.get("pitch_rate_deg_s")),
-                 fmt(doc.get("landed")), fmt(doc.get("outcome")))  # fmt: skip
+            _row(
+                mode,
+                fmt(doc.get("touchdown")),
+                fmt(doc.get("touchdown_time_s")),
+                fmt(st.get("v_up_m_s")),
+                fmt(st.get("v_north_m_s")),
+                fmt(st.get("north_m")),
+                fmt(st.get("pitch_deg")),
+                fmt(st.get("pitch_rate_deg_s")),
+                fmt(doc.get("landed")),
+                fmt(doc.get("outcome")),
+            )  # fmt: skip
         )
     return rows
 
@@ -134,7 +152,10 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
     lines.append(_row("max abs H(t)", fmt(sol.get("hamiltonian_max_abs")), "~1e-4 (at t_f only)"))
     audit = sol.get("audit", {})
     for key, label in (
-        ("costate_residual_relative", "costate ODE residual vs exact AD, relative (max over states)"),
+        (
+            "costate_residual_relative",
+            "costate ODE residual vs exact AD, relative (max over states)",
+        ),
         ("seed_adjoint_discrepancy_relative", "seed's hand adjoints vs exact AD, relative (max)"),
         ("stationarity_max_abs", "stationarity residual dH/du + mu (max over controls)"),
     ):
@@ -150,8 +171,11 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
         if name in by:
             f = by[name]
             lines.append(
-                _row(f"V&V final position error, {label} [m]", fmt(f["final_position_error_m"]),
-                     "visible (\"close enough\")" if name == "linear" else "n/a")  # fmt: skip
+                _row(
+                    f"V&V final position error, {label} [m]",
+                    fmt(f["final_position_error_m"]),
+                    'visible ("close enough")' if name == "linear" else "n/a",
+                )  # fmt: skip
             )
     ol = replays["open-loop"].get("agreement_with_solve_ivp") or {}
     if ol:
@@ -161,8 +185,11 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
         m = mc.get(mode, {})
         if "landed_fraction" in m:
             lines.append(
-                _row(f"Monte Carlo landed fraction, {mode} ({fmt(mc.get('runs'))} runs)",
-                     f"{fmt(m['landed_fraction'])} (95% CI {_confidence(m)})", "n/a")  # fmt: skip
+                _row(
+                    f"Monte Carlo landed fraction, {mode} ({fmt(mc.get('runs'))} runs)",
+                    f"{fmt(m['landed_fraction'])} (95% CI {_confidence(m)})",
+                    "n/a",
+                )  # fmt: skip
             )
     lines += ["", "## Touchdown in MuJoCo (first leg contact)", *_touchdown_rows(replays), ""]
 

@@ -17,7 +17,7 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -101,7 +101,8 @@ def write_json(path: str | Path, document: Mapping[str, Any]) -> None:
 def write_npz(path: str | Path, **arrays: np.ndarray) -> None:
     """Write arrays to an ``npz`` atomically."""
     with atomic_path(path) as tmp, tmp.open("wb") as fh:
-        np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()})
+        # cast: numpy's stubs read **arrays as possibly targeting `allow_pickle`.
+        cast(Any, np.savez)(fh, **{k: np.asarray(v) for k, v in arrays.items()})
 
 
 def read_json(path: str | Path) -> dict[str, Any]:

@@ -369,7 +369,9 @@ def validate_scenario(s: Scenario) -> None:
     )
     require(s.solver.max_cpu_s > 0, "solver.max_cpu_s", f"must be > 0, got {s.solver.max_cpu_s}")
     require(
-        0 < s.solver.tolerance < 1, "solver.tolerance", f"must be in (0, 1), got {s.solver.tolerance}"
+        0 < s.solver.tolerance < 1,
+        "solver.tolerance",
+        f"must be in (0, 1), got {s.solver.tolerance}",
     )
     require(
         0 <= s.constraints.glide_slope_deg < 90,

@@ -163,6 +163,7 @@ class Trajectory:
         """Control polynomial of one segment at times t (for integrating inside that segment)."""
         starts = self._segment_starts
         nodes = self.time_s[starts[segment] : starts[segment + 1]]
-        return lagrange_matrix(nodes, np.atleast_1d(np.asarray(t, float))) @ self.control[
-            starts[segment] : starts[segment + 1]
-        ]
+        return (
+            lagrange_matrix(nodes, np.atleast_1d(np.asarray(t, float)))
+            @ self.control[starts[segment] : starts[segment + 1]]
+        )

@@ -140,9 +140,7 @@ def state_errors(trajectory: Trajectory, propagation: Propagation) -> dict[str, 
     state name, propagated minus collocated, SI/rad), ``max_position_error_m``,
     ``max_velocity_error_m_s``, ``max_pitch_error_deg`` (maxima over every node).
     """
-    cmp = compare_timeseries(
-        (trajectory.time_s, trajectory.state), propagation, names=STATE_NAMES
-    )
+    cmp = compare_timeseries((trajectory.time_s, trajectory.state), propagation, names=STATE_NAMES)
     final = propagation(trajectory.t_final_s) - trajectory.state[-1]
     d = cmp.difference
     return {

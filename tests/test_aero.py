@@ -94,7 +94,9 @@ def test_series_is_smooth_and_periodic_symbolically():
     model = aero.load_aero_model()
     a = ca.SX.sym("a")
     coeffs = ca.vertcat(*aero_coefficients(ca.cos(a), ca.sin(a), model))
-    f = ca.Function("c", [a], [coeffs, ca.jacobian(coeffs, a), ca.jacobian(ca.jacobian(coeffs, a), a)])
+    f = ca.Function(
+        "c", [a], [coeffs, ca.jacobian(coeffs, a), ca.jacobian(ca.jacobian(coeffs, a), a)]
+    )
     for k in range(3):  # value, first and second derivative match across 0 = 2 pi
         np.testing.assert_allclose(
             np.array(f(0.0)[k]).ravel(), np.array(f(2 * np.pi)[k]).ravel(), atol=1e-12

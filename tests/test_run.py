@@ -16,8 +16,16 @@ from starship_mj.report import fmt
 JSON_FILES = ("solution.json", "verify.json", "replay_open-loop.json", "replay_tracking.json",
               "montecarlo.json")  # fmt: skip
 NPZ_FILES = ("solution.npz", "replay_open-loop.npz", "replay_tracking.npz", "montecarlo_runs.npz")
-PLOTS = ("states_controls.png", "costates.png", "hamiltonian.png", "verify_states.png",
-         "replay_open-loop.png", "replay_tracking.png", "montecarlo_scatter.png", "aero_table.png")
+PLOTS = (
+    "states_controls.png",
+    "costates.png",
+    "hamiltonian.png",
+    "verify_states.png",
+    "replay_open-loop.png",
+    "replay_tracking.png",
+    "montecarlo_scatter.png",
+    "aero_table.png",
+)
 VIDEO = ("landing_tracking.mp4", "landing_tracking_poster.png")
 
 

@@ -92,7 +92,7 @@ def test_round_trip_through_toml_and_dict(tmp_path: Path):
         ("[vehicle]\nmass_kg = -5.0", "vehicle.mass_kg"),
         ("[vehicle]\nmass_kg = nan", "vehicle.mass_kg"),
         ("[vehicle]\nmax_thrust_n = inf", "vehicle.max_thrust_n"),
-        ("[vehicle]\nmass_kg = \"heavy\"", "vehicle.mass_kg"),
+        ('[vehicle]\nmass_kg = "heavy"', "vehicle.mass_kg"),
         ("[vehicle]\nthrottle_min = 0.9\nthrottle_max = 0.5", "vehicle.throttle_min"),
         ("[vehicle]\nthrottle_min = -0.1", "vehicle.throttle_min"),
         ("[vehicle]\nthrottle_max = 1.5", "vehicle.throttle_max"),
@@ -116,7 +116,7 @@ def test_round_trip_through_toml_and_dict(tmp_path: Path):
         ("[weather]\nwind = 3.0", "weather"),
         ("vehicle = 3", "vehicle"),
         ("name = 5", "name"),
-        ("name = \"../evil\"", "name"),
+        ('name = "../evil"', "name"),
     ],
 )
 def test_malformed_scenarios_name_the_key(tmp_path: Path, toml: str, key: str):

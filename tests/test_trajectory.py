@@ -43,9 +43,12 @@ def make_trajectory(fx, fu, sizes=(4, 4, 3), t_f=3.0) -> Trajectory:
 
 
 def test_trajectory_reproduces_polynomials_of_its_degree():
-    fx = lambda t: np.column_stack([t**k for k in range(6)]) * 0 + np.column_stack(  # noqa: E731
-        [t**3, 1 + t, t**2, np.ones_like(t), -t, t**3 - t])
-    fu = lambda t: np.column_stack([0.2 + 0.1 * t**2, -0.05 * t])  # noqa: E731
+    def fx(t):  # degree <= 3 in every column: within the state polynomials' degree
+        return np.column_stack([t**3, 1 + t, t**2, np.ones_like(t), -t, t**3 - t])
+
+    def fu(t):  # degree <= 2: within the control polynomials' degree (3 points per segment)
+        return np.column_stack([0.2 + 0.1 * t**2, -0.05 * t])
+
     traj = make_trajectory(fx, fu)
     tt = np.linspace(0, 3, 40)
     np.testing.assert_allclose(traj.state_at(tt), fx(tt), atol=1e-11)

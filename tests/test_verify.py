@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starship_mj.physics import params_from_scenario
 from starship_mj.results import save_solution
 from starship_mj.verify import INTERPOLATIONS, propagate, state_errors, verify_solution
 

@@ -16,20 +16,26 @@ QUALITIES = ("fast", "default", "high")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("folder", type=Path, metavar="DIR", help="solution folder (from solve)")
     p.add_argument("--mode", choices=MODES, default="tracking", help="which replay to render")
-    p.add_argument("--camera", choices=CAMERAS, default="tracking", help="camera (default tracking)")
+    p.add_argument(
+        "--camera", choices=CAMERAS, default="tracking", help="camera (default tracking)"
+    )
     p.add_argument("--width", type=int, default=1280, help="frame width in pixels (even)")
     p.add_argument("--height", type=int, default=720, help="frame height in pixels (even)")
     p.add_argument("--fps", type=float, default=30.0, help="frames per second of video")
     p.add_argument("--quality", choices=QUALITIES, default="default", help="MSAA/shadow preset")
     p.add_argument("--gl", choices=("egl", "osmesa"), help="force an off-screen GL backend")
-    p.add_argument("--out", type=Path, metavar="FILE", help="MP4 path (default DIR/landing_<mode>.mp4)")
+    p.add_argument(
+        "--out", type=Path, metavar="FILE", help="MP4 path (default DIR/landing_<mode>.mp4)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     for name in ("width", "height"):
         value = getattr(args, name)
         if value < 16 or value > 3840 or value % 2:
-            raise ScenarioError(f"--{name}: must be an even number of pixels in [16, 3840], got {value}")
+            raise ScenarioError(
+                f"--{name}: must be an even number of pixels in [16, 3840], got {value}"
+            )
     if not 1 <= args.fps <= 240:
         raise ScenarioError(f"--fps: must be in [1, 240], got {args.fps}")
     out = args.out if args.out is not None else args.folder / f"landing_{args.mode}.mp4"

@@ -100,7 +100,9 @@ def run(args: argparse.Namespace) -> int:
             results.append(StageResult(name, time.perf_counter() - t0, f"FAILED: {exc}"))
             _print_summary(results, time.perf_counter() - total_t0)
             raise
-        results.append(StageResult(name, time.perf_counter() - t0, "ok" if code == 0 else str(code)))
+        results.append(
+            StageResult(name, time.perf_counter() - t0, "ok" if code == 0 else str(code))
+        )
         if code != 0:
             _print_summary(results, time.perf_counter() - total_t0)
             return code
