@@ -25,7 +25,7 @@ from starship_mj.sim.model import (
     load_model,
     state_to_qpos_qvel,
 )
-from starship_mj.sim.replay import _StageControl, stage_feedforward
+from starship_mj.sim.replay import stage_feedforward
 
 # MuJoCo RK4 at 1/150 s vs DOP853 at rtol 1e-11 with the same controls: measured 2.3e-4 m and
 # 6e-5 deg on the seed flight; the acceptance limits are 1 mm and 1e-3 deg.
@@ -200,11 +200,14 @@ def test_callback_is_restored_after_a_replay_and_after_an_exception(reference, s
 
 
 def test_a_replay_that_raises_leaves_no_callback(reference, scenario, monkeypatch):
-    def boom(self, t, x):
-        raise RuntimeError("control failed")
+    import starship_mj.sim.callback as callback_module
 
-    monkeypatch.setattr(_StageControl, "__call__", boom)
-    with pytest.raises(RuntimeError, match="control failed"):
+    def boom(*args):
+        raise RuntimeError("physics failed")
+
+    # The stage control is evaluated inline in the callback: make the physics raise instead.
+    monkeypatch.setattr(callback_module, "float_wrench", lambda params, offset=0.0: boom)
+    with pytest.raises(RuntimeError, match="physics failed"):
         fly(reference, scenario, "tracking", record=False)
     assert mujoco.get_mjcb_control() is None
 
@@ -342,3 +345,101 @@ def test_replay_command_rejects_bad_perturbations(solution_dir, bad, capsys):
     assert main(["replay", str(solution_dir), "--perturb", bad]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--perturb" in err
+
+
+# --- speed-ups that must not change the physics ---------------------------------------------------
+
+
+def test_float_wrench_is_bit_identical_to_the_physics_wrench(params):
+    from starship_mj.aero import AeroModel
+    from starship_mj.physics import FLOAT_OPS, wrench
+    from starship_mj.sim.callback import float_wrench
+
+    rng = np.random.default_rng(7)
+    k = 4  # a user table with several harmonics in every column
+    busy = AeroModel(rng.normal(size=(3, k + 1)), np.c_[np.zeros(3), rng.normal(size=(3, k))],
+                     0.0, "random")  # fmt: skip
+    for p in (params, dataclasses.replace(params, aero=busy, cm_to_gimbal_m=21.3)):
+        for offset in (0.0, 0.83):
+            w = float_wrench(p, offset)
+            for _ in range(200):
+                x = tuple(float(v) for v in rng.normal(size=6) * [100, 100, 60, 60, 3, 1])
+                u = (float(rng.uniform(0.15, 1.0)), float(rng.uniform(-0.21, 0.21)))
+                f_up, f_north, moment = wrench(x, u, p, FLOAT_OPS)
+                if offset:  # aero moment transferred from the nominal CM (callback docstring)
+                    a_up, a_north, _ = wrench(x, (0.0, 0.0), p, FLOAT_OPS)
+                    moment -= offset * (a_north * math.cos(x[4]) - a_up * math.sin(x[4]))
+                assert w(x[2], x[3], x[4], *u) == (f_up, f_north, moment)
+            assert w(0.0, 0.0, 0.0, 0.5, 0.0) == wrench((0, 0, 0.0, 0.0, 0.0, 0), (0.5, 0.0), p)[:3]
+
+
+@pytest.mark.parametrize(("mass_scale", "offset"), [(1.0, 0.0), (1.04, 1.2), (0.95, -1.4)])
+def test_edited_model_equals_a_freshly_compiled_one(params, mass_scale, offset):
+    from starship_mj.sim.callback import force_callback
+    from starship_mj.sim.model import compile_model
+
+    p = dataclasses.replace(
+        params,
+        mass_kg=params.mass_kg * mass_scale,
+        pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 * mass_scale,
+    )
+    edited = load_model(p, DEFAULT_TIMESTEP_S, offset)
+    fresh = compile_model(
+        p.mass_kg, p.pitch_inertia_kg_m2, p.gravity_m_s2, DEFAULT_TIMESTEP_S, offset
+    )
+    body = fresh.body("vehicle").id
+    assert edited.body_mass[body] == fresh.body_mass[body] == p.mass_kg
+    np.testing.assert_array_equal(edited.body_inertia, fresh.body_inertia)
+    compared = 0
+    for name in dir(fresh):
+        value = getattr(fresh, name, None)
+        if (
+            name.startswith("_")
+            or not isinstance(value, np.ndarray)
+            or value.dtype.kind not in "fiub"
+        ):
+            continue
+        mine = getattr(edited, name)
+        assert mine.shape == value.shape, name
+        # fromto capsules: the compiler shifts the end points, the edit the centre (round-off).
+        np.testing.assert_allclose(mine, value, rtol=0, atol=1e-12, err_msg=name)
+        compared += 1
+    assert compared > 100
+    for sub in ("opt", "stat"):
+        for name in dir(getattr(fresh, sub)):
+            value = getattr(getattr(fresh, sub), name)
+            if not name.startswith("_") and isinstance(value, float | int | np.ndarray):
+                np.testing.assert_array_equal(getattr(getattr(edited, sub), name), value, name)
+
+    # A short flight on each: thrust, aero, a hard touchdown on the legs and settling contacts.
+    def run(model):
+        data = mujoco.MjData(model)
+        data.qpos[:], data.qvel[:] = (0.3, 21.5 + offset, 0.05), (0.5, -3.0, 0.02)
+        out = []
+        with force_callback(model, data, p, lambda t, x: (0.2, 0.01), offset) as sim:
+            for _ in range(300):
+                sim.step()
+                out.append(np.r_[data.qpos, data.qvel, data.ncon])
+        return np.array(out)
+
+    a, b = run(edited), run(fresh)
+    assert a[:, -1].max() > 0  # the contacts were exercised
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_early_end_of_settling_keeps_the_verdict(reference, scenario, gains, perturbed_x0):
+    for mode, x0 in (("tracking", None), ("open-loop", perturbed_x0), ("tracking", perturbed_x0)):
+        full = fly(reference, scenario, mode, gains=gains, initial_state=x0, record=False,
+                   stop_when_decided=False)  # fmt: skip
+        short = fly(reference, scenario, mode, gains=gains, initial_state=x0, record=False)
+        assert short.n_steps < full.n_steps, mode
+        assert (short.outcome, short.upright_after_settling, short.touchdown_state) == (
+            full.outcome, full.upright_after_settling, full.touchdown_state)  # fmt: skip
+
+
+def test_terminal_law_measures_the_flown_legs_height(reference, scenario, gains):
+    # CM 1.3 m towards the nose: the legs hang 1.3 m lower than the nominal l_cm says. The radar
+    # altimeter sees it; the nominal-l_cm height would still command ~k * 1.3 m/s at contact.
+    r = fly(reference, scenario, "tracking", gains=gains, cm_offset_m=1.3, record=False)
+    assert r.landed, r.detail
+    assert abs(r.touchdown_state.v_up_m_s) < 1.0

@@ -10,7 +10,10 @@ restores the previous callback; calls for any other ``MjData`` are passed on to 
 callback. Exceptions raised inside are captured (some MuJoCo versions swallow exceptions raised in
 Python callbacks) and re-raised by :meth:`CallbackHandle.step` right after ``mj_step``.
 
-The hot path is plain Python floats (``physics.FLOAT_OPS``): ~5 us per stage all told.
+The hot path is plain Python floats: :func:`float_wrench` specialises :func:`physics.wrench` (and
+the aero transfer of a CM offset) to one vehicle -- its coefficients baked in as float literals, the
+table's zero harmonics dropped -- with the same operations in the same order, so its results are
+bit-identical to ``physics.wrench`` (``tests/test_sim.py``); ~2 us per stage all told.
 """
 
 from __future__ import annotations
@@ -22,10 +25,44 @@ from typing import Any
 
 import mujoco
 
-from starship_mj.physics import FLOAT_OPS, VehicleParams, wrench
+from starship_mj.physics import VehicleParams
 
 # control(time_s, x) -> (throttle, gimbal_rad); x is the seed-ordered state tuple of the stage.
 ControlLaw = Callable[[float, tuple[float, ...]], tuple[float, float]]
+
+
+class StageControl:
+    """``control(t, x)`` for the force callback: feedforward per RK4 stage + a held correction.
+
+    ``thr``/``gim`` are the feedforward at the RK4 stages (``replay.stage_feedforward``: rows
+    ``3k, 3k+1, 3k+2`` for step k starting at ``t0``, row offset ``base``); the command is
+    ``w * feedforward + correction``, saturated if ``sat``. :func:`force_callback` evaluates it
+    inline (the same arithmetic as :meth:`__call__`, without the call).
+    """
+
+    __slots__ = ("thr", "gim", "n", "base", "t0", "inv_half", "w", "c_thr", "c_gim", "sat",
+                 "lo", "hi", "gmax", "last")  # fmt: skip
+
+    def __init__(self, thr: list[float], gim: list[float], dt: float, bounds: tuple[float, ...]):
+        self.thr, self.gim, self.n = thr, gim, len(thr)
+        self.base, self.t0, self.inv_half = 0, 0.0, 2.0 / dt
+        self.w, self.c_thr, self.c_gim, self.sat = 1.0, 0.0, 0.0, False
+        self.lo, self.hi, self.gmax = bounds
+        self.last = (0.0, 0.0)
+
+    def __call__(self, t: float, x: Any) -> tuple[float, float]:
+        # Stage 0, 1/2 or 1 of the current step (rows 3k, 3k+1, 3k+2 of the tables).
+        i = self.base + int((t - self.t0) * self.inv_half + 0.5)
+        if i < self.n:
+            thr = self.w * self.thr[i] + self.c_thr
+            gim = self.w * self.gim[i] + self.c_gim
+        else:
+            thr, gim = self.c_thr, self.c_gim
+        if self.sat:
+            thr = min(max(thr, self.lo), self.hi)
+            gim = min(max(gim, -self.gmax), self.gmax)
+        self.last = (thr, gim)
+        return thr, gim
 
 
 class CallbackHandle:
@@ -55,6 +92,75 @@ class CallbackHandle:
         self.check()
 
 
+# (f_up, f_north, moment) = w(v_up, v_north, phi, throttle, gimbal)
+FloatWrench = Callable[[float, float, float, float, float], tuple[float, float, float]]
+
+
+def float_wrench(params: VehicleParams, cm_offset_m: float = 0.0) -> FloatWrench:
+    """:func:`starship_mj.physics.wrench` (FLOAT_OPS) specialised to one vehicle.
+
+    The generated function performs exactly the operations of ``physics.wrench`` and
+    ``physics.aero_coefficients`` in the same order (the table's non-zero Fourier terms as float
+    literals, ``repr`` round-trips them exactly), so it returns bit-identical values; with a CM
+    offset it also applies the transfer of the aero moment, ``M -= offset * (F_aero . e_z)``, with
+    ``F_aero`` the aero part alone (what ``wrench`` gives at zero thrust). Removing the per-call
+    parameter look-ups and NumPy scalar reads makes it ~4x cheaper than the generic function.
+    """
+    from starship_mj.physics import V_EPS_M_S
+
+    cc, sc = params.aero.cos_coeffs, params.aero.sin_coeffs
+    r = repr
+    lines = [
+        "def w(v_up, v_north, phi, throttle, gimbal):",
+        "    sin_phi, cos_phi = sin(phi), cos(phi)",
+        f"    thrust = {r(float(params.max_thrust_n))} * throttle",
+        "    thrust_angle = phi + gimbal",
+        "    f_up = thrust * cos(thrust_angle)",
+        "    f_north = thrust * sin(thrust_angle)",
+        f"    moment = -{r(float(params.cm_to_gimbal_m))} * thrust * sin(gimbal)",
+        "    v_bx = v_up * cos_phi + v_north * sin_phi",
+        "    v_bz = -v_up * sin_phi + v_north * cos_phi",
+        "    speed_sq = v_up * v_up + v_north * v_north",
+        f"    inv_speed = 1.0 / sqrt(speed_sq + {r(V_EPS_M_S)} * {r(V_EPS_M_S)})",
+        "    cos_a = v_bx * inv_speed",
+        "    sin_a = v_bz * inv_speed",
+        f"    cx = {r(float(cc[0, 0]))}",
+        f"    cz = {r(float(cc[1, 0]))}",
+        f"    cm = {r(float(cc[2, 0]))}",
+        "    ck, sk = 1.0, 0.0",
+    ]
+    for k in range(1, params.aero.harmonics + 1):
+        lines.append("    ck, sk = ck * cos_a - sk * sin_a, sk * cos_a + ck * sin_a")
+        for row, name in enumerate(("cx", "cz", "cm")):
+            if cc[row, k]:
+                lines.append(f"    {name} = {name} + {r(float(cc[row, k]))} * ck")
+            if sc[row, k]:
+                lines.append(f"    {name} = {name} + {r(float(sc[row, k]))} * sk")
+    lines += [
+        f"    q = 0.5 * {r(float(params.air_density_kg_m3))} * speed_sq",
+        f"    force_scale = q * {r(float(params.force_ref_m2))}",
+        "    a_up = force_scale * (cx * cos_phi - cz * sin_phi)",
+        "    a_north = force_scale * (cx * sin_phi + cz * cos_phi)",
+        "    f_up = f_up + a_up",
+        "    f_north = f_north + a_north",
+        f"    moment = moment + q * {r(float(params.moment_ref_m3))} * cm",
+    ]
+    offset = float(cm_offset_m)
+    if offset:
+        lines.append(f"    moment -= {r(offset)} * (a_north * cos_phi - a_up * sin_phi)")
+    lines.append("    return f_up, f_north, moment")
+    namespace: dict[str, Any] = {
+        "sin": math.sin,
+        "cos": math.cos,
+        "sqrt": math.sqrt,
+        "nan": math.nan,
+        "inf": math.inf,
+    }
+    exec(compile("\n".join(lines), f"<float_wrench {params.aero.source}>", "exec"), namespace)  # noqa: S102
+    fn: FloatWrench = namespace["w"]
+    return fn
+
+
 @contextmanager
 def force_callback(
     model: mujoco.MjModel,
@@ -81,9 +187,7 @@ def force_callback(
     errors: list[BaseException] = []
     previous = mujoco.get_mjcb_control()
     qpos, qvel, qfrc = data.qpos, data.qvel, data.qfrc_applied
-    offset = float(cm_offset_m)
-    ops = FLOAT_OPS
-    no_thrust = (0.0, 0.0)
+    physics = float_wrench(params, cm_offset_m)
 
     def callback(m: Any, d: Any) -> None:
         if d is not data:  # another simulation in this process: not ours
@@ -93,16 +197,41 @@ def force_callback(
         try:
             north, up, phi = qpos.tolist()
             v_north, v_up, omega = qvel.tolist()
-            x = (up, north, v_up, v_north, phi, omega)
-            f_up, f_north, moment = wrench(x, control(d.time, x), params, ops)
-            if offset:
-                a_up, a_north, _ = wrench(x, no_thrust, params, ops)
-                moment -= offset * (a_north * math.cos(phi) - a_up * math.sin(phi))
+            throttle, gimbal = control(d.time, (up, north, v_up, v_north, phi, omega))
+            f_up, f_north, moment = physics(v_up, v_north, phi, throttle, gimbal)
             qfrc[0] = f_north
             qfrc[1] = f_up
             qfrc[2] = moment
         except BaseException as exc:  # noqa: BLE001 -- re-raised after mj_step
             errors.append(exc)
+
+    if type(control) is StageControl:
+        c = control
+
+        def callback(m: Any, d: Any) -> None:  # the same, with the stage control inlined
+            if d is not data:
+                if previous is not None:
+                    previous(m, d)
+                return
+            try:
+                north, up, phi = qpos.tolist()
+                v_north, v_up, omega = qvel.tolist()
+                i = c.base + int((d.time - c.t0) * c.inv_half + 0.5)
+                if i < c.n:
+                    thr = c.w * c.thr[i] + c.c_thr
+                    gim = c.w * c.gim[i] + c.c_gim
+                else:
+                    thr, gim = c.c_thr, c.c_gim
+                if c.sat:
+                    thr = min(max(thr, c.lo), c.hi)
+                    gim = min(max(gim, -c.gmax), c.gmax)
+                c.last = (thr, gim)
+                f_up, f_north, moment = physics(v_up, v_north, phi, thr, gim)
+                qfrc[0] = f_north
+                qfrc[1] = f_up
+                qfrc[2] = moment
+            except BaseException as exc:  # noqa: BLE001 -- re-raised after mj_step
+                errors.append(exc)
 
     mujoco.set_mjcb_control(callback)
     try:

@@ -14,6 +14,7 @@ hinge about world +Y so that its angle is the SPEC's ``phi``; the seed-ordered s
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,7 +71,12 @@ def load_model(
     timestep_s: float = DEFAULT_TIMESTEP_S,
     cm_offset_m: float = 0.0,
 ) -> mujoco.MjModel:
-    """Compile the scene with the flown vehicle's numbers (cached per distinct argument set).
+    """The scene with the flown vehicle's numbers: a fresh model, owned by the caller.
+
+    The MJCF is compiled once per (gravity, timestep) and process (:func:`_base_model`); each call
+    edits a copy of that compiled model (:func:`dispersed_copy`: ~0.5 ms instead of a ~15-30 ms
+    recompile per dispersed vehicle). ``tests/test_sim.py`` checks that the edited model equals a
+    freshly compiled one (:func:`compile_model`), array by array, and flies identically.
 
     Parameters
     ----------
@@ -82,25 +88,59 @@ def load_model(
         Centre of mass displacement along the long axis, towards the nose (m). The body origin
         stays at the CM (so ``qpos`` is still the CM), the geometry moves ``-cm_offset_m`` along
         the body axis: feet end up ``l_cm + cm_offset_m`` below the CM.
-
-    Returns
-    -------
-    mujoco.MjModel
-        Shared between callers with the same arguments: treat it as read-only.
     """
-    return _compile(
-        float(params.mass_kg),
-        float(params.pitch_inertia_kg_m2),
-        float(params.gravity_m_s2),
-        float(timestep_s),
-        float(cm_offset_m),
+    base = _base_model(float(params.gravity_m_s2), float(timestep_s))
+    return dispersed_copy(
+        base, float(params.mass_kg), float(params.pitch_inertia_kg_m2), float(cm_offset_m)
     )
 
 
-@functools.lru_cache(maxsize=64)
-def _compile(
+@functools.lru_cache(maxsize=8)
+def _base_model(gravity: float, timestep_s: float) -> mujoco.MjModel:
+    """The MJCF as compiled with its own mass and inertia (never handed out: copied)."""
+    spec = mujoco.MjSpec.from_file(str(scene_xml_path()))
+    body = spec.body(VEHICLE_BODY)
+    inertia = body.inertia
+    return compile_model(float(body.mass), float(inertia[0]), gravity, timestep_s, 0.0)
+
+
+def dispersed_copy(
+    base: mujoco.MjModel, mass_kg: float, inertia_kg_m2: float, cm_offset_m: float
+) -> mujoco.MjModel:
+    """A copy of a compiled model with another vehicle mass, pitch inertia and CM offset.
+
+    What the compiler would have produced from the edited MJCF: body mass and inertia; every
+    geom, site and camera of the vehicle (MuJoCo has already turned ``fromto`` capsules into
+    ``pos``/``quat``) and the vehicle's bounding-volume tree shifted by ``-cm_offset_m`` along the
+    body axis; then ``mj_setConst`` recomputes the derived constants (subtree mass, ``dof_M0``,
+    inverse weights, ``dof_length``, camera reference positions) and the mean mass/inertia
+    statistics are set as the compiler sets them.
+    """
+    model = base.__copy__()
+    bid = model.body(VEHICLE_BODY).id
+    model.body_mass[bid] = mass_kg
+    model.body_inertia[bid, 0] = inertia_kg_m2
+    model.body_inertia[bid, 1] = inertia_kg_m2
+    if cm_offset_m:
+        model.geom_pos[model.geom_bodyid == bid, 2] -= cm_offset_m
+        sites = model.site_bodyid == bid
+        model.site_pos[sites, 2] -= cm_offset_m
+        # A site at the body origin is flagged "same frame as the body"; moved, it is not.
+        moved = sites & (model.site_sameframe == int(mujoco.mjtSameFrame.mjSAMEFRAME_BODY))
+        model.site_sameframe[moved] = int(mujoco.mjtSameFrame.mjSAMEFRAME_BODYROT)
+        model.cam_pos[model.cam_bodyid == bid, 2] -= cm_offset_m
+        adr, num = int(model.body_bvhadr[bid]), int(model.body_bvhnum[bid])
+        model.bvh_aabb[adr : adr + num, 2] -= cm_offset_m  # node centres, body frame
+    mujoco.mj_setConst(model, mujoco.MjData(model))
+    model.stat.meanmass = float(np.mean(model.body_mass[1:]))
+    model.stat.meaninertia = float(np.mean(model.dof_M0))
+    return model
+
+
+def compile_model(
     mass_kg: float, inertia_kg_m2: float, gravity: float, timestep_s: float, cm_offset_m: float
 ) -> mujoco.MjModel:
+    """Compile the scene from the MJCF with these numbers (the reference for :func:`load_model`)."""
     spec = mujoco.MjSpec.from_file(str(scene_xml_path()))
     spec.option.timestep = timestep_s
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
@@ -161,3 +201,35 @@ def qpos_qvel_to_state(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
 def vehicle_height_bound_m(up_m: float) -> float:
     """A lower bound of the clearance between any collision geom and the ground (m)."""
     return up_m - CONTACT_RADIUS_M
+
+
+def profile_points(
+    model: mujoco.MjModel, geom_ids: Sequence[int]
+) -> tuple[tuple[float, float], ...]:
+    """Pitch-plane outline of some vehicle geoms: ``(x_body, z_body)`` points (m).
+
+    The corners of each geom's bounding box (exact for the box feet, a bound for the rest), in
+    the vehicle body frame, reduced to the vertices of their convex hull in the body's x-z plane
+    (the pitch plane). Over all attitudes, the lowest world point of those geoms is
+    ``up + min(-x sin(phi) + z cos(phi))`` over the returned points (:func:`lowest_point_m`).
+    """
+    corners = []
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    for g in geom_ids:
+        centre, half = model.geom_aabb[g, :3], model.geom_aabb[g, 3:]
+        mat = np.empty(9)
+        mujoco.mju_quat2Mat(mat, model.geom_quat[g])
+        local = centre + signs * half
+        corners.append(model.geom_pos[g] + local @ mat.reshape(3, 3).T)
+    pts = np.unique(np.concatenate(corners)[:, [0, 2]], axis=0)
+    if len(pts) >= 3:
+        import scipy.spatial
+
+        pts = pts[scipy.spatial.ConvexHull(pts).vertices]
+    return tuple((float(x), float(z)) for x, z in pts)
+
+
+def lowest_point_m(up_m: float, phi: float, points: Sequence[tuple[float, float]]) -> float:
+    """World altitude (m) of the lowest of ``points`` (from :func:`profile_points`)."""
+    s, c = math.sin(phi), math.cos(phi)
+    return up_m + min(z * c - x * s for x, z in points)

@@ -37,18 +37,21 @@ import numpy as np
 
 from starship_mj.physics import VehicleParams, params_from_scenario
 from starship_mj.scenario import Scenario
-from starship_mj.sim.callback import force_callback
+from starship_mj.sim.callback import StageControl, force_callback
 from starship_mj.sim.model import (
     CONTACT_RADIUS_M,
     DEFAULT_TIMESTEP_S,
     geom_index,
     load_model,
+    lowest_point_m,
+    profile_points,
     qpos_qvel_to_state,
     state_to_qpos_qvel,
     timestep_divides,
 )
 from starship_mj.sim.tracking import TrackingController, TrackingGains, design_tracking
 from starship_mj.trajectory import Trajectory
+
 
 MODES = ("open-loop", "tracking")
 OUTCOMES = ("landed", "hard_landing", "tipped_over", "hull_strike", "no_touchdown")
@@ -59,7 +62,21 @@ SETTLE_S = 3.0
 TIP_OVER_DEG = 14.0
 # Flight time allowed after the reference's t_f before "no touchdown" (s).
 EXTRA_TIME_S = 15.0
-_DISABLE_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+# Early end of settling (``stop_when_decided``). Engine off, the vehicle's mechanical energy
+# (kinetic + potential above resting on its feet, per unit mass) cannot grow: once it stays below
+# SETTLED_ENERGY_FRACTION of the energy needed to lift the CM over the outermost foot (tip over)
+# for SETTLED_HOLD_S, neither a tip-over nor a hull contact can follow. (A landed vehicle may
+# keep rocking a few tenths of a degree on its soft contacts for seconds: "at rest" would wait.)
+SETTLED_ENERGY_FRACTION = 0.25
+SETTLED_HOLD_S = 0.5
+# Collision detection is switched on when a geometric lower bound of the hull's clearance falls
+# below this margin (m) plus one step of travel.
+CONTACT_MARGIN_M = 1.0
+# Far from the ground nothing can touch: no collision detection and no constraint stage at all
+# (the scene has no joint limits, equality constraints or friction loss).
+_DISABLE_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(
+    mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+)
 # MuJoCo answers a NaN/inf/huge state or acceleration by resetting mjData and carrying on (with a
 # warning in MUJOCO_LOG.TXT): a flight would silently restart at qpos = 0, on the ground.
 _INSTABILITY_WARNINGS = tuple(
@@ -190,34 +207,6 @@ class FlightResult:
         )
 
 
-class _StageControl:
-    """``control(t, x)`` for the force callback: feedforward per RK4 stage + a held correction."""
-
-    __slots__ = ("thr", "gim", "n", "base", "t0", "inv_half", "w", "c_thr", "c_gim", "sat",
-                 "lo", "hi", "gmax", "last")  # fmt: skip
-
-    def __init__(self, thr: list[float], gim: list[float], dt: float, bounds: tuple[float, ...]):
-        self.thr, self.gim, self.n = thr, gim, len(thr)
-        self.base, self.t0, self.inv_half = 0, 0.0, 2.0 / dt
-        self.w, self.c_thr, self.c_gim, self.sat = 1.0, 0.0, 0.0, False
-        self.lo, self.hi, self.gmax = bounds
-        self.last = (0.0, 0.0)
-
-    def __call__(self, t: float, x: Any) -> tuple[float, float]:
-        # Stage 0, 1/2 or 1 of the current step (rows 3k, 3k+1, 3k+2 of the tables).
-        i = self.base + int((t - self.t0) * self.inv_half + 0.5)
-        if i < self.n:
-            thr = self.w * self.thr[i] + self.c_thr
-            gim = self.w * self.gim[i] + self.c_gim
-        else:
-            thr, gim = self.c_thr, self.c_gim
-        if self.sat:
-            thr = min(max(thr, self.lo), self.hi)
-            gim = min(max(gim, -self.gmax), self.gmax)
-        self.last = (thr, gim)
-        return thr, gim
-
-
 def stage_feedforward(reference: Trajectory, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The reference's controls at the RK4 stage times ``t_k, t_k + dt/2, t_k + dt``.
 
@@ -314,6 +303,7 @@ def fly(
     settle_s: float = SETTLE_S,
     time_limit_s: float | None = None,
     record: bool = True,
+    stop_when_decided: bool | None = None,
 ) -> FlightResult:
     """Fly ``reference`` in MuJoCo and judge the touchdown.
 
@@ -341,6 +331,13 @@ def fly(
         Give up ("no_touchdown") at this time; default ``t_f + EXTRA_TIME_S``.
     record : bool
         Keep the sampled arrays in the result (False saves memory in large studies).
+    stop_when_decided : bool, optional
+        End the settling phase as soon as its verdict cannot change: the hull touched the ground
+        or the pitch passed :data:`TIP_OVER_DEG` (tipped over), or the vehicle has been at rest
+        has lacked the energy to tip over for :data:`SETTLED_HOLD_S` (upright; see
+        :data:`SETTLED_ENERGY_FRACTION`).
+        Default: ``not record`` (campaign runs stop early; recorded replays keep the full settling
+        for the video).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -361,16 +358,21 @@ def fly(
             gains if gains is not None else design_tracking(reference, scenario, nominal)
         )
 
-    template = load_model(flown, dt, cm_offset_m)
-    model = template.__copy__()  # the flight toggles collision detection on its own copy
+    if stop_when_decided is None:
+        stop_when_decided = not record
+    model = load_model(flown, dt, cm_offset_m)  # a fresh copy: the flight toggles its options
     data = mujoco.MjData(model)
     geoms = geom_index(model)
+    # The flown vehicle's geometry: its feet (the radar altimeter's leg-plane height, for the
+    # terminal law) and its whole collision outline (when to switch collision detection on).
+    foot_points = profile_points(model, sorted(geoms.feet))
+    hull_points = profile_points(model, sorted(geoms.feet | geoms.hull))
     x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
     data.qpos[:], data.qvel[:] = state_to_qpos_qvel(x0.tolist())
 
     thr_ff, gim_ff = stage_feedforward(reference, dt)
     v = scenario.vehicle
-    control = _StageControl(
+    control = StageControl(
         thr_ff.tolist(),
         gim_ff.tolist(),
         dt,
@@ -393,17 +395,25 @@ def fly(
     k = 0
     with force_callback(model, data, flown, control, cm_offset_m) as sim:
         # Powered flight until the first ground contact or the time limit.
+        contact_off = True
+        model.opt.disableflags = _DISABLE_CONTACT
         while k < n_powered:
             t = k * dt
+            north, up, phi = qpos.tolist()
+            v_north, v_up, omega = qvel.tolist()
             if controller is not None and k % n_sub == 0:
-                north, up, phi = qpos.tolist()
-                v_north, v_up, omega = qvel.tolist()
-                w, c_thr, c_gim = controller.update(t, (up, north, v_up, v_north, phi, omega))
+                height = lowest_point_m(up, phi, foot_points)  # radar altimeter
+                w, c_thr, c_gim = controller.update(
+                    t, (up, north, v_up, v_north, phi, omega), height
+                )
                 control.w, control.c_thr, control.c_gim = w, c_thr, c_gim
-            # Collision detection only where a contact is possible within this step.
-            up, v_up = qpos[1], qvel[1]
-            far = up - CONTACT_RADIUS_M > abs(v_up) * dt + 1.0
-            model.opt.disableflags = _DISABLE_CONTACT if far else 0
+            # Collision detection only where a contact is possible within this step: first the
+            # vehicle's bounding sphere, then its outline at the current pitch.
+            reach = (abs(v_up) + abs(omega) * CONTACT_RADIUS_M) * dt + CONTACT_MARGIN_M
+            far = up - CONTACT_RADIUS_M > reach or lowest_point_m(up, phi, hull_points) > reach
+            if far != contact_off:
+                model.opt.disableflags = _DISABLE_CONTACT if far else 0
+                contact_off = far
             control.base, control.t0 = 3 * k, t
             sim.step()
             data.time = (k + 1) * dt  # no drift of the accumulated time
@@ -428,7 +438,21 @@ def fly(
             is_hull = np.zeros(model.ngeom, dtype=bool)
             is_hull[list(geoms.hull)] = True
             hull_hit = contact_kind == "hull"
+            n_rest = int(math.ceil(SETTLED_HOLD_S / dt - 1e-9))
+            rest = 0
+            # Feet plane l below the CM, outermost foot r from the axis: tipping lifts the CM
+            # from l to sqrt(l^2 + r^2).
+            feet_l = -min(z for _, z in foot_points)
+            feet_r = min(abs(x) for x, z in foot_points if z == -feet_l)
+            g_acc = float(-model.opt.gravity[2])
+            barrier = g_acc * (math.hypot(feet_l, feet_r) - feet_l)
+            e_max = SETTLED_ENERGY_FRACTION * barrier
+            radius_sq = flown.pitch_inertia_kg_m2 / flown.mass_kg
             for _ in range(n_settle):
+                if stop_when_decided and (
+                    hull_hit or math.degrees(max_pitch) >= TIP_OVER_DEG or rest >= n_rest
+                ):
+                    break
                 control.base, control.t0 = 3 * k, k * dt
                 sim.step()
                 data.time = (k + 1) * dt
@@ -437,6 +461,11 @@ def fly(
                 max_pitch = max(max_pitch, abs(float(qpos[2])))
                 if data.ncon and not hull_hit:
                     hull_hit = bool(is_hull[data.contact.geom[: data.ncon]].any())
+                if stop_when_decided:
+                    v_north, v_up, omega = qvel.tolist()
+                    energy = 0.5 * (v_north * v_north + v_up * v_up + radius_sq * omega * omega)
+                    energy += g_acc * (float(qpos[1]) - feet_l)
+                    rest = rest + 1 if energy < e_max else 0
             _check_stable(data)
             upright = (not hull_hit) and math.degrees(max_pitch) < TIP_OVER_DEG
     rec_u[k] = rec_u[k - 1] if k else (0.0, 0.0)

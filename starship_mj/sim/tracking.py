@@ -235,16 +235,23 @@ class TrackingController:
         self._gain = gains.gain.reshape(self._n, 12).tolist()
         self._ref = gains.reference_state.tolist()
 
-    def _terminal_due(self, t: float, x: tuple[float, ...]) -> bool:
+    def _terminal_due(self, t: float, height: float) -> bool:
         g = self.g
-        return (
-            x[0] - g.ground_altitude_m <= g.switch_height_m
-            or t > g.t_final_s - g.control_period_s - 1e-9
-        )
+        return height <= g.switch_height_m or t > g.t_final_s - g.control_period_s - 1e-9
 
-    def update(self, t: float, x: tuple[float, ...]) -> tuple[float, float, float]:
+    def update(
+        self, t: float, x: tuple[float, ...], height_m: float | None = None
+    ) -> tuple[float, float, float]:
+        """The command at control instant ``t`` for the measured state ``x``.
+
+        ``height_m`` is the measured height of the legs above the ground (m: the radar
+        altimeter, the lowest foot of the *flown* vehicle; ``starship_mj.sim.fly`` passes it).
+        Without it the height is estimated as ``x[0] - ground_altitude_m``, which assumes the
+        nominal CM-to-feet distance and an upright vehicle.
+        """
         g = self.g
-        if self.terminal_since_s is None and self._terminal_due(t, x):
+        height = x[0] - g.ground_altitude_m if height_m is None else height_m
+        if self.terminal_since_s is None and self._terminal_due(t, height):
             self.terminal_since_s = t
         if self.terminal_since_s is None:
             i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
@@ -254,9 +261,9 @@ class TrackingController:
             d_thr = k[0] * e0 + k[1] * e1 + k[2] * e2 + k[3] * e3 + k[4] * e4 + k[5] * e5
             d_gim = k[6] * e0 + k[7] * e1 + k[8] * e2 + k[9] * e3 + k[10] * e4 + k[11] * e5
             return 1.0, -d_thr, -d_gim
-        return (0.0, *self._terminal(x))
+        return (0.0, *self._terminal(x, height))
 
-    def _terminal(self, x: tuple[float, ...]) -> tuple[float, float]:
+    def _terminal(self, x: tuple[float, ...], height: float) -> tuple[float, float]:
         g = self.g
         p = g.nominal
         up, north, v_up, v_north, phi, omega = x
@@ -268,7 +275,7 @@ class TrackingController:
             + k_lat[3] * omega
         )
         gimbal = min(max(gimbal, -g.gimbal_max_rad), g.gimbal_max_rad)
-        h = max(up - g.ground_altitude_m, 0.0)
+        h = max(height, 0.0)
         profile = g.descent_gain_1_s * h
         if profile > g.touchdown_speed_m_s:
             v_cmd = -profile
