@@ -52,7 +52,6 @@ from starship_mj.sim.model import (
 from starship_mj.sim.tracking import TrackingController, TrackingGains, design_tracking
 from starship_mj.trajectory import Trajectory
 
-
 MODES = ("open-loop", "tracking")
 OUTCOMES = ("landed", "hard_landing", "tipped_over", "hull_strike", "no_touchdown")
 # Seconds simulated after touchdown with the engine off.
@@ -258,6 +257,23 @@ def stage_feedforward(reference: Trajectory, dt: float) -> tuple[np.ndarray, np.
     return u[:, 0].copy(), u[:, 1].copy()
 
 
+# (id(reference), dt) -> (reference, throttle list, gimbal list); the reference is kept so that its
+# id stays unique. Monte Carlo flies one reference thousands of times: build its tables once.
+_FEEDFORWARD: dict[tuple[int, float], tuple[Trajectory, list[float], list[float]]] = {}
+
+
+def _stage_feedforward_lists(reference: Trajectory, dt: float) -> tuple[list[float], list[float]]:
+    """:func:`stage_feedforward` as float lists, cached per reference and timestep."""
+    hit = _FEEDFORWARD.get((id(reference), dt))
+    if hit is not None and hit[0] is reference:
+        return hit[1], hit[2]
+    thr, gim = stage_feedforward(reference, dt)
+    if len(_FEEDFORWARD) >= 8:
+        _FEEDFORWARD.clear()
+    _FEEDFORWARD[id(reference), dt] = (reference, thr.tolist(), gim.tolist())
+    return _FEEDFORWARD[id(reference), dt][1:]  # type: ignore[return-value]
+
+
 @functools.lru_cache(maxsize=16)
 def nominal_params(scenario: Scenario) -> VehicleParams:
     """``params_from_scenario`` cached per scenario (loading the aero table is not free)."""
@@ -370,11 +386,11 @@ def fly(
     x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
     data.qpos[:], data.qvel[:] = state_to_qpos_qvel(x0.tolist())
 
-    thr_ff, gim_ff = stage_feedforward(reference, dt)
+    thr_ff, gim_ff = _stage_feedforward_lists(reference, dt)
     v = scenario.vehicle
     control = StageControl(
-        thr_ff.tolist(),
-        gim_ff.tolist(),
+        thr_ff,
+        gim_ff,
         dt,
         (v.throttle_min, v.throttle_max, math.radians(v.gimbal_max_deg)),
     )
@@ -383,12 +399,10 @@ def fly(
     t_limit = reference.t_final_s + EXTRA_TIME_S if time_limit_s is None else time_limit_s
     n_powered = int(math.ceil(t_limit / dt - 1e-9))
     n_settle = int(math.ceil(settle_s / dt - 1e-9))
-    n_max = n_powered + n_settle
-    rec_q = np.empty((n_max + 1, 3))
-    rec_v = np.empty((n_max + 1, 3))
-    rec_u = np.empty((n_max + 1, 2))
+    # Samples (north, up, phi, v_north, v_up, omega) at every step, and the command of each step.
+    rec_s: list[tuple[float, ...]] = []
+    rec_u: list[tuple[float, float]] = []
     qpos, qvel = data.qpos, data.qvel
-    rec_q[0], rec_v[0] = qpos, qvel
 
     contact_kind: str | None = None
     k_contact: int | None = None
@@ -401,6 +415,7 @@ def fly(
             t = k * dt
             north, up, phi = qpos.tolist()
             v_north, v_up, omega = qvel.tolist()
+            rec_s.append((north, up, phi, v_north, v_up, omega))
             if controller is not None and k % n_sub == 0:
                 height = lowest_point_m(up, phi, foot_points)  # radar altimeter
                 w, c_thr, c_gim = controller.update(
@@ -418,7 +433,7 @@ def fly(
             sim.step()
             data.time = (k + 1) * dt  # no drift of the accumulated time
             k += 1
-            rec_q[k], rec_v[k], rec_u[k - 1] = qpos, qvel, control.last
+            rec_u.append(control.last)
             if data.ncon:
                 _check_stable(data)
                 contact_kind = _contact_kind(data, geoms)
@@ -426,6 +441,7 @@ def fly(
                     k_contact = k
                     break
         powered_wall = time.perf_counter() - wall0
+        rec_s.append((*qpos.tolist(), *qvel.tolist()))
         _check_stable(data)
         # Settling: engine off, contacts on. RK4 buys nothing through stiff contacts and costs
         # four force-callback calls per step: settle with MuJoCo's implicitfast integrator.
@@ -457,7 +473,8 @@ def fly(
                 sim.step()
                 data.time = (k + 1) * dt
                 k += 1
-                rec_q[k], rec_v[k], rec_u[k - 1] = qpos, qvel, control.last
+                rec_s.append((*qpos.tolist(), *qvel.tolist()))
+                rec_u.append(control.last)
                 max_pitch = max(max_pitch, abs(float(qpos[2])))
                 if data.ncon and not hull_hit:
                     hull_hit = bool(is_hull[data.contact.geom[: data.ncon]].any())
@@ -468,11 +485,13 @@ def fly(
                     rest = rest + 1 if energy < e_max else 0
             _check_stable(data)
             upright = (not hull_hit) and math.degrees(max_pitch) < TIP_OVER_DEG
-    rec_u[k] = rec_u[k - 1] if k else (0.0, 0.0)
+    rec_u.append(rec_u[-1] if rec_u else (0.0, 0.0))
 
     n = k + 1
     times = np.arange(n) * dt
-    states = qpos_qvel_to_state(rec_q[:n], rec_v[:n])
+    samples = np.array(rec_s)
+    controls = np.array(rec_u)
+    states = qpos_qvel_to_state(samples[:, :3], samples[:, 3:])
     end = n if k_contact is None else k_contact
     deviation = _max_position_deviation(reference, times[:end], states[:end])
 
@@ -513,10 +532,10 @@ def fly(
         powered_wall_s=powered_wall,
         touchdown_index=k_touch,
         time_s=times if record else None,
-        qpos=rec_q[:n].copy() if record else None,
-        qvel=rec_v[:n].copy() if record else None,
-        throttle=rec_u[:n, 0].copy() if record else None,
-        gimbal_rad=rec_u[:n, 1].copy() if record else None,
+        qpos=samples[:, :3].copy() if record else None,
+        qvel=samples[:, 3:].copy() if record else None,
+        throttle=controls[:, 0].copy() if record else None,
+        gimbal_rad=controls[:, 1].copy() if record else None,
     )
 
 
