@@ -72,7 +72,7 @@ class QualityPreset:
 
 QUALITY: dict[str, QualityPreset] = {
     "fast": QualityPreset(0, False, 1024, False, "ultrafast", 24, render_scale=0.5),
-    "default": QualityPreset(0, False, 2048, False, "superfast", 21),
+    "default": QualityPreset(0, False, 2048, False, "superfast", 21, render_scale=0.75),
     "high": QualityPreset(8, True, 4096, True, "medium", 18),
 }
 """Quality levels. ``default`` is the one the CLI uses; bench/render_speed.py measures all three."""
@@ -441,6 +441,30 @@ class _Finisher:
             raise RuntimeError(f"frame encoding failed: {self.error}") from self.error
 
 
+def _linear_skybox_filter(mujoco: Any, con: Any) -> bool:
+    """Sample skybox textures with plain bilinear filtering instead of trilinear mipmapping.
+
+    The skybox is a smooth 32 px gradient that is only ever magnified, so the picture is bit for
+    bit the same, but llvmpipe's per-pixel mipmap level selection on a cube map cost about 11 ms
+    of a 1280x720 frame (about a third of the GL time). Returns False (and changes nothing) when
+    PyOpenGL's GL module cannot be used.
+    """
+    try:
+        from OpenGL import GL
+    except Exception:  # noqa: BLE001 - optional speed-up only
+        return False
+    try:
+        for i in range(con.ntexture):
+            if int(con.textureType[i]) != int(mujoco.mjtTexture.mjTEXTURE_SKYBOX):
+                continue
+            GL.glBindTexture(GL.GL_TEXTURE_CUBE_MAP, int(con.texture[i]))
+            GL.glTexParameteri(GL.GL_TEXTURE_CUBE_MAP, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR)
+        GL.glBindTexture(GL.GL_TEXTURE_CUBE_MAP, 0)
+    except Exception:  # noqa: BLE001 - optional speed-up only
+        return False
+    return True
+
+
 def _open_writer(path: pathlib.Path, fps: float, preset: QualityPreset) -> Any:
     import imageio.v2 as imageio
 
@@ -540,6 +564,9 @@ def render_flight(
     if scene_xml is None:
         scene_xml = default_scene_path()
     model = mujoco.MjModel.from_xml_path(str(scene_xml))
+    # GL size (the output size times the preset's render scale, kept even).
+    gw = max(2, 2 * round(width * preset.render_scale / 2))
+    gh = max(2, 2 * round(height * preset.render_scale / 2))
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)
     model.vis.quality.offsamples = preset.msaa_samples
@@ -559,9 +586,6 @@ def render_flight(
     gim_f = np.interp(times, flight.time_s, flight.gimbal_rad)
     poster_k = _poster_index(times, qpos_f, thr_f)
 
-    # GL size (the output size times the preset's render scale, kept even).
-    gw = max(2, 2 * round(width * preset.render_scale / 2))
-    gh = max(2, 2 * round(height * preset.render_scale / 2))
     views: list[tuple[str, Any]] = []  # (camera name, MjrRect)
     if camera == "split":
         half = gw // 2
@@ -592,6 +616,7 @@ def render_flight(
                         max(height, model.vis.global_.offheight))
         ctx.make_current()
         con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        _linear_skybox_filter(mujoco, con)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
         scene = mujoco.MjvScene(model, maxgeom=2000)
         scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = preset.shadows
