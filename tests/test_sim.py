@@ -200,14 +200,11 @@ def test_callback_is_restored_after_a_replay_and_after_an_exception(reference, s
 
 
 def test_a_replay_that_raises_leaves_no_callback(reference, scenario, monkeypatch):
-    import starship_mj.sim.callback as callback_module
+    import starship_mj.sim.replay as replay_module
 
-    def boom(*args):
-        raise RuntimeError("physics failed")
-
-    # The stage control is evaluated inline in the callback: make the physics raise instead.
-    monkeypatch.setattr(callback_module, "float_wrench", lambda params, offset=0.0: boom)
-    with pytest.raises(RuntimeError, match="physics failed"):
+    # The stage control is evaluated inside the (generated) callback: feed it a bad table.
+    monkeypatch.setattr(replay_module, "_stage_feedforward_lists", lambda ref, dt: (["x"], ["x"]))
+    with pytest.raises(TypeError, match="can't multiply"):
         fly(reference, scenario, "tracking", record=False)
     assert mujoco.get_mjcb_control() is None
 

@@ -96,6 +96,70 @@ class CallbackHandle:
 FloatWrench = Callable[[float, float, float, float, float], tuple[float, float, float]]
 
 
+def _wrench_lines(params: VehicleParams, cm_offset_m: float) -> list[str]:
+    """Statements computing ``f_up, f_north, moment`` from ``v_up, v_north, phi, throttle,
+    gimbal``: exactly the operations of ``physics.wrench`` / ``physics.aero_coefficients``, in
+    the same order, with the vehicle's numbers as float literals (``repr`` round-trips them)."""
+    from starship_mj.physics import V_EPS_M_S
+
+    cc, sc = params.aero.cos_coeffs, params.aero.sin_coeffs
+    r = repr
+    lines = [
+        "sin_phi, cos_phi = sin(phi), cos(phi)",
+        f"thrust = {r(float(params.max_thrust_n))} * throttle",
+        "thrust_angle = phi + gimbal",
+        "f_up = thrust * cos(thrust_angle)",
+        "f_north = thrust * sin(thrust_angle)",
+        f"moment = -{r(float(params.cm_to_gimbal_m))} * thrust * sin(gimbal)",
+        "v_bx = v_up * cos_phi + v_north * sin_phi",
+        "v_bz = -v_up * sin_phi + v_north * cos_phi",
+        "speed_sq = v_up * v_up + v_north * v_north",
+        f"inv_speed = 1.0 / sqrt(speed_sq + {r(V_EPS_M_S)} * {r(V_EPS_M_S)})",
+        "cos_a = v_bx * inv_speed",
+        "sin_a = v_bz * inv_speed",
+        f"cx = {r(float(cc[0, 0]))}",
+        f"cz = {r(float(cc[1, 0]))}",
+        f"cm = {r(float(cc[2, 0]))}",
+        "ck, sk = 1.0, 0.0",
+    ]
+    for k in range(1, params.aero.harmonics + 1):
+        lines.append("ck, sk = ck * cos_a - sk * sin_a, sk * cos_a + ck * sin_a")
+        for row, name in enumerate(("cx", "cz", "cm")):
+            if cc[row, k]:
+                lines.append(f"{name} = {name} + {r(float(cc[row, k]))} * ck")
+            if sc[row, k]:
+                lines.append(f"{name} = {name} + {r(float(sc[row, k]))} * sk")
+    lines += [
+        f"q = 0.5 * {r(float(params.air_density_kg_m3))} * speed_sq",
+        f"force_scale = q * {r(float(params.force_ref_m2))}",
+        "a_up = force_scale * (cx * cos_phi - cz * sin_phi)",
+        "a_north = force_scale * (cx * sin_phi + cz * cos_phi)",
+        "f_up = f_up + a_up",
+        "f_north = f_north + a_north",
+        f"moment = moment + q * {r(float(params.moment_ref_m3))} * cm",
+    ]
+    offset = float(cm_offset_m)
+    if offset:
+        lines.append(f"moment -= {r(offset)} * (a_north * cos_phi - a_up * sin_phi)")
+    return lines
+
+
+def _generated(source: str, name: str, label: str) -> Any:
+    namespace: dict[str, Any] = {
+        "sin": math.sin,
+        "cos": math.cos,
+        "sqrt": math.sqrt,
+        "nan": math.nan,
+        "inf": math.inf,
+    }
+    exec(compile(source, f"<{label}>", "exec"), namespace)  # noqa: S102
+    return namespace[name]
+
+
+def _indent(lines: list[str], depth: int) -> str:
+    return "".join(" " * (4 * depth) + line + "\n" for line in lines)
+
+
 def float_wrench(params: VehicleParams, cm_offset_m: float = 0.0) -> FloatWrench:
     """:func:`starship_mj.physics.wrench` (FLOAT_OPS) specialised to one vehicle.
 
@@ -106,59 +170,44 @@ def float_wrench(params: VehicleParams, cm_offset_m: float = 0.0) -> FloatWrench
     ``F_aero`` the aero part alone (what ``wrench`` gives at zero thrust). Removing the per-call
     parameter look-ups and NumPy scalar reads makes it ~4x cheaper than the generic function.
     """
-    from starship_mj.physics import V_EPS_M_S
-
-    cc, sc = params.aero.cos_coeffs, params.aero.sin_coeffs
-    r = repr
-    lines = [
-        "def w(v_up, v_north, phi, throttle, gimbal):",
-        "    sin_phi, cos_phi = sin(phi), cos(phi)",
-        f"    thrust = {r(float(params.max_thrust_n))} * throttle",
-        "    thrust_angle = phi + gimbal",
-        "    f_up = thrust * cos(thrust_angle)",
-        "    f_north = thrust * sin(thrust_angle)",
-        f"    moment = -{r(float(params.cm_to_gimbal_m))} * thrust * sin(gimbal)",
-        "    v_bx = v_up * cos_phi + v_north * sin_phi",
-        "    v_bz = -v_up * sin_phi + v_north * cos_phi",
-        "    speed_sq = v_up * v_up + v_north * v_north",
-        f"    inv_speed = 1.0 / sqrt(speed_sq + {r(V_EPS_M_S)} * {r(V_EPS_M_S)})",
-        "    cos_a = v_bx * inv_speed",
-        "    sin_a = v_bz * inv_speed",
-        f"    cx = {r(float(cc[0, 0]))}",
-        f"    cz = {r(float(cc[1, 0]))}",
-        f"    cm = {r(float(cc[2, 0]))}",
-        "    ck, sk = 1.0, 0.0",
-    ]
-    for k in range(1, params.aero.harmonics + 1):
-        lines.append("    ck, sk = ck * cos_a - sk * sin_a, sk * cos_a + ck * sin_a")
-        for row, name in enumerate(("cx", "cz", "cm")):
-            if cc[row, k]:
-                lines.append(f"    {name} = {name} + {r(float(cc[row, k]))} * ck")
-            if sc[row, k]:
-                lines.append(f"    {name} = {name} + {r(float(sc[row, k]))} * sk")
-    lines += [
-        f"    q = 0.5 * {r(float(params.air_density_kg_m3))} * speed_sq",
-        f"    force_scale = q * {r(float(params.force_ref_m2))}",
-        "    a_up = force_scale * (cx * cos_phi - cz * sin_phi)",
-        "    a_north = force_scale * (cx * sin_phi + cz * cos_phi)",
-        "    f_up = f_up + a_up",
-        "    f_north = f_north + a_north",
-        f"    moment = moment + q * {r(float(params.moment_ref_m3))} * cm",
-    ]
-    offset = float(cm_offset_m)
-    if offset:
-        lines.append(f"    moment -= {r(offset)} * (a_north * cos_phi - a_up * sin_phi)")
-    lines.append("    return f_up, f_north, moment")
-    namespace: dict[str, Any] = {
-        "sin": math.sin,
-        "cos": math.cos,
-        "sqrt": math.sqrt,
-        "nan": math.nan,
-        "inf": math.inf,
-    }
-    exec(compile("\n".join(lines), f"<float_wrench {params.aero.source}>", "exec"), namespace)  # noqa: S102
-    fn: FloatWrench = namespace["w"]
+    source = (
+        "def w(v_up, v_north, phi, throttle, gimbal):\n"
+        + _indent(_wrench_lines(params, cm_offset_m), 1)
+        + "    return f_up, f_north, moment\n"
+    )
+    fn: FloatWrench = _generated(source, "w", f"float_wrench {params.aero.source}")
     return fn
+
+
+_STAGE_CALLBACK_HEAD = """\
+def make(data, previous, qpos, qvel, qfrc, c, errors):
+    def callback(m, d):
+        if d is not data:
+            if previous is not None:
+                previous(m, d)
+            return
+        try:
+            north, up, phi = qpos.tolist()
+            v_north, v_up, omega = qvel.tolist()
+            i = c.base + int((d.time - c.t0) * c.inv_half + 0.5)
+            if i < c.n:
+                throttle = c.w * c.thr[i] + c.c_thr
+                gimbal = c.w * c.gim[i] + c.c_gim
+            else:
+                throttle, gimbal = c.c_thr, c.c_gim
+            if c.sat:
+                throttle = min(max(throttle, c.lo), c.hi)
+                gimbal = min(max(gimbal, -c.gmax), c.gmax)
+            c.last = (throttle, gimbal)
+"""
+_STAGE_CALLBACK_TAIL = """\
+            qfrc[0] = f_north
+            qfrc[1] = f_up
+            qfrc[2] = moment
+        except BaseException as exc:
+            errors.append(exc)
+    return callback
+"""
 
 
 @contextmanager
@@ -206,32 +255,15 @@ def force_callback(
             errors.append(exc)
 
     if type(control) is StageControl:
-        c = control
-
-        def callback(m: Any, d: Any) -> None:  # the same, with the stage control inlined
-            if d is not data:
-                if previous is not None:
-                    previous(m, d)
-                return
-            try:
-                north, up, phi = qpos.tolist()
-                v_north, v_up, omega = qvel.tolist()
-                i = c.base + int((d.time - c.t0) * c.inv_half + 0.5)
-                if i < c.n:
-                    thr = c.w * c.thr[i] + c.c_thr
-                    gim = c.w * c.gim[i] + c.c_gim
-                else:
-                    thr, gim = c.c_thr, c.c_gim
-                if c.sat:
-                    thr = min(max(thr, c.lo), c.hi)
-                    gim = min(max(gim, -c.gmax), c.gmax)
-                c.last = (thr, gim)
-                f_up, f_north, moment = physics(v_up, v_north, phi, thr, gim)
-                qfrc[0] = f_north
-                qfrc[1] = f_up
-                qfrc[2] = moment
-            except BaseException as exc:  # noqa: BLE001 -- re-raised after mj_step
-                errors.append(exc)
+        # The same, generated: stage control (StageControl.__call__'s arithmetic) and the
+        # wrench inlined in one function, no calls on the hot path.
+        source = (
+            _STAGE_CALLBACK_HEAD
+            + _indent(_wrench_lines(params, cm_offset_m), 3)
+            + _STAGE_CALLBACK_TAIL
+        )
+        make = _generated(source, "make", "stage force callback")
+        callback = make(data, previous, qpos, qvel, qfrc, control, errors)  # noqa: F811
 
     mujoco.set_mjcb_control(callback)
     try:

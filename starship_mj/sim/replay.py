@@ -70,12 +70,14 @@ SETTLED_ENERGY_FRACTION = 0.25
 SETTLED_HOLD_S = 0.5
 # Collision detection is switched on when a geometric lower bound of the hull's clearance falls
 # below this margin (m) plus one step of travel.
-CONTACT_MARGIN_M = 1.0
+CONTACT_MARGIN_M = 0.1
+_DSBL = mujoco.mjtDisableBit
+# Stages this model never needs (no springs, dampers or sensors; NOT actuation: mjcb_control, the
+# force callback, runs in the actuation stage): skipped throughout, which changes nothing.
+_DISABLE_ALWAYS = int(_DSBL.mjDSBL_SPRING) | int(_DSBL.mjDSBL_DAMPER) | int(_DSBL.mjDSBL_SENSOR)
 # Far from the ground nothing can touch: no collision detection and no constraint stage at all
 # (the scene has no joint limits, equality constraints or friction loss).
-_DISABLE_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(
-    mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
-)
+_DISABLE_CONTACT = _DISABLE_ALWAYS | int(_DSBL.mjDSBL_CONTACT) | int(_DSBL.mjDSBL_CONSTRAINT)
 # MuJoCo answers a NaN/inf/huge state or acceleration by resetting mjData and carrying on (with a
 # warning in MUJOCO_LOG.TXT): a flight would silently restart at qpos = 0, on the ground.
 _INSTABILITY_WARNINGS = tuple(
@@ -427,7 +429,7 @@ def fly(
             reach = (abs(v_up) + abs(omega) * CONTACT_RADIUS_M) * dt + CONTACT_MARGIN_M
             far = up - CONTACT_RADIUS_M > reach or lowest_point_m(up, phi, hull_points) > reach
             if far != contact_off:
-                model.opt.disableflags = _DISABLE_CONTACT if far else 0
+                model.opt.disableflags = _DISABLE_CONTACT if far else _DISABLE_ALWAYS
                 contact_off = far
             control.base, control.t0 = 3 * k, t
             sim.step()
@@ -447,7 +449,7 @@ def fly(
         # four force-callback calls per step: settle with MuJoCo's implicitfast integrator.
         upright: bool | None = None
         if k_contact is not None:
-            model.opt.disableflags = 0
+            model.opt.disableflags = _DISABLE_ALWAYS
             model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
             control.w, control.c_thr, control.c_gim, control.sat = 0.0, 0.0, 0.0, False
             max_pitch = 0.0
