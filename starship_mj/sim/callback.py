@@ -18,6 +18,7 @@ bit-identical to ``physics.wrench`` (``tests/test_sim.py``); ~2 us per stage all
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -96,63 +97,79 @@ class CallbackHandle:
 FloatWrench = Callable[[float, float, float, float, float], tuple[float, float, float]]
 
 
-def _wrench_lines(params: VehicleParams, cm_offset_m: float) -> list[str]:
+def _wrench_lines(params: VehicleParams, cm_offset_m: float) -> tuple[list[str], dict[str, float]]:
     """Statements computing ``f_up, f_north, moment`` from ``v_up, v_north, phi, throttle,
     gimbal``: exactly the operations of ``physics.wrench`` / ``physics.aero_coefficients``, in
-    the same order, with the vehicle's numbers as float literals (``repr`` round-trips them)."""
+    the same order, with the vehicle's numbers as names ``K_*`` (bound as closure constants).
+
+    Returns the lines and the values of the names. The lines depend only on the table's
+    non-zero Fourier terms and on whether there is a CM offset, so one compiled code object
+    serves every dispersed vehicle of a campaign (:func:`_code`).
+    """
     from starship_mj.physics import V_EPS_M_S
 
     cc, sc = params.aero.cos_coeffs, params.aero.sin_coeffs
-    r = repr
+    values = {
+        "K_thrust": float(params.max_thrust_n),
+        "K_lcm": float(params.cm_to_gimbal_m),
+        "K_eps": float(V_EPS_M_S),
+        "K_cx0": float(cc[0, 0]),
+        "K_cz0": float(cc[1, 0]),
+        "K_cm0": float(cc[2, 0]),
+        "K_rho": float(params.air_density_kg_m3),
+        "K_force_ref": float(params.force_ref_m2),
+        "K_moment_ref": float(params.moment_ref_m3),
+        "K_offset": float(cm_offset_m),
+    }
     lines = [
         "sin_phi, cos_phi = sin(phi), cos(phi)",
-        f"thrust = {r(float(params.max_thrust_n))} * throttle",
+        "thrust = K_thrust * throttle",
         "thrust_angle = phi + gimbal",
         "f_up = thrust * cos(thrust_angle)",
         "f_north = thrust * sin(thrust_angle)",
-        f"moment = -{r(float(params.cm_to_gimbal_m))} * thrust * sin(gimbal)",
+        "moment = -K_lcm * thrust * sin(gimbal)",
         "v_bx = v_up * cos_phi + v_north * sin_phi",
         "v_bz = -v_up * sin_phi + v_north * cos_phi",
         "speed_sq = v_up * v_up + v_north * v_north",
-        f"inv_speed = 1.0 / sqrt(speed_sq + {r(V_EPS_M_S)} * {r(V_EPS_M_S)})",
+        "inv_speed = 1.0 / sqrt(speed_sq + K_eps * K_eps)",
         "cos_a = v_bx * inv_speed",
         "sin_a = v_bz * inv_speed",
-        f"cx = {r(float(cc[0, 0]))}",
-        f"cz = {r(float(cc[1, 0]))}",
-        f"cm = {r(float(cc[2, 0]))}",
+        "cx = K_cx0",
+        "cz = K_cz0",
+        "cm = K_cm0",
         "ck, sk = 1.0, 0.0",
     ]
     for k in range(1, params.aero.harmonics + 1):
         lines.append("ck, sk = ck * cos_a - sk * sin_a, sk * cos_a + ck * sin_a")
         for row, name in enumerate(("cx", "cz", "cm")):
-            if cc[row, k]:
-                lines.append(f"{name} = {name} + {r(float(cc[row, k]))} * ck")
-            if sc[row, k]:
-                lines.append(f"{name} = {name} + {r(float(sc[row, k]))} * sk")
+            for kind, table, basis in (("c", cc, "ck"), ("s", sc, "sk")):
+                if table[row, k]:
+                    key = f"K_{name}_{kind}{k}"
+                    values[key] = float(table[row, k])
+                    lines.append(f"{name} = {name} + {key} * {basis}")
     lines += [
-        f"q = 0.5 * {r(float(params.air_density_kg_m3))} * speed_sq",
-        f"force_scale = q * {r(float(params.force_ref_m2))}",
+        "q = 0.5 * K_rho * speed_sq",
+        "force_scale = q * K_force_ref",
         "a_up = force_scale * (cx * cos_phi - cz * sin_phi)",
         "a_north = force_scale * (cx * sin_phi + cz * cos_phi)",
         "f_up = f_up + a_up",
         "f_north = f_north + a_north",
-        f"moment = moment + q * {r(float(params.moment_ref_m3))} * cm",
+        "moment = moment + q * K_moment_ref * cm",
     ]
-    offset = float(cm_offset_m)
-    if offset:
-        lines.append(f"moment -= {r(offset)} * (a_north * cos_phi - a_up * sin_phi)")
-    return lines
+    if cm_offset_m:
+        lines.append("moment -= K_offset * (a_north * cos_phi - a_up * sin_phi)")
+    return lines, values
+
+
+@functools.lru_cache(maxsize=32)
+def _code(source: str, label: str) -> Any:
+    return compile(source, f"<{label}>", "exec")
 
 
 def _generated(source: str, name: str, label: str) -> Any:
-    namespace: dict[str, Any] = {
-        "sin": math.sin,
-        "cos": math.cos,
-        "sqrt": math.sqrt,
-        "nan": math.nan,
-        "inf": math.inf,
-    }
-    exec(compile(source, f"<{label}>", "exec"), namespace)  # noqa: S102
+    """The function ``name`` defined by ``source`` (compiled once per distinct source)."""
+    namespace: dict[str, Any] = {"sin": math.sin, "cos": math.cos, "sqrt": math.sqrt}
+    exec(_code(source, label), namespace)  # noqa: S102
     return namespace[name]
 
 
@@ -164,23 +181,28 @@ def float_wrench(params: VehicleParams, cm_offset_m: float = 0.0) -> FloatWrench
     """:func:`starship_mj.physics.wrench` (FLOAT_OPS) specialised to one vehicle.
 
     The generated function performs exactly the operations of ``physics.wrench`` and
-    ``physics.aero_coefficients`` in the same order (the table's non-zero Fourier terms as float
-    literals, ``repr`` round-trips them exactly), so it returns bit-identical values; with a CM
-    offset it also applies the transfer of the aero moment, ``M -= offset * (F_aero . e_z)``, with
-    ``F_aero`` the aero part alone (what ``wrench`` gives at zero thrust). Removing the per-call
-    parameter look-ups and NumPy scalar reads makes it ~4x cheaper than the generic function.
+    ``physics.aero_coefficients`` in the same order (only the table's non-zero Fourier terms;
+    the vehicle's numbers bound as closure constants), so it returns bit-identical values; with a
+    CM offset it also applies the transfer of the aero moment, ``M -= offset * (F_aero . e_z)``,
+    with ``F_aero`` the aero part alone (what ``wrench`` gives at zero thrust). Removing the
+    per-call parameter look-ups and NumPy scalar reads makes it ~4x cheaper than the generic
+    function.
     """
+    lines, values = _wrench_lines(params, cm_offset_m)
+    names = sorted(values)
     source = (
-        "def w(v_up, v_north, phi, throttle, gimbal):\n"
-        + _indent(_wrench_lines(params, cm_offset_m), 1)
-        + "    return f_up, f_north, moment\n"
+        f"def make({', '.join(names)}):\n"
+        "    def w(v_up, v_north, phi, throttle, gimbal):\n"
+        + _indent(lines, 2)
+        + "        return f_up, f_north, moment\n"
+        "    return w\n"
     )
-    fn: FloatWrench = _generated(source, "w", f"float_wrench {params.aero.source}")
+    fn: FloatWrench = _generated(source, "make", "float_wrench")(*(values[n] for n in names))
     return fn
 
 
 _STAGE_CALLBACK_HEAD = """\
-def make(data, previous, qpos, qvel, qfrc, c, errors):
+def make(data, previous, qpos, qvel, qfrc, c, errors, {constants}):
     def callback(m, d):
         if d is not data:
             if previous is not None:
@@ -196,8 +218,15 @@ def make(data, previous, qpos, qvel, qfrc, c, errors):
             else:
                 throttle, gimbal = c.c_thr, c.c_gim
             if c.sat:
-                throttle = min(max(throttle, c.lo), c.hi)
-                gimbal = min(max(gimbal, -c.gmax), c.gmax)
+                # min(max(x, lo), hi), written out (the same result, NaN included).
+                if throttle < c.lo:
+                    throttle = c.lo
+                elif throttle > c.hi:
+                    throttle = c.hi
+                if gimbal < -c.gmax:
+                    gimbal = -c.gmax
+                elif gimbal > c.gmax:
+                    gimbal = c.gmax
             c.last = (throttle, gimbal)
 """
 _STAGE_CALLBACK_TAIL = """\
@@ -257,13 +286,17 @@ def force_callback(
     if type(control) is StageControl:
         # The same, generated: stage control (StageControl.__call__'s arithmetic) and the
         # wrench inlined in one function, no calls on the hot path.
+        lines, values = _wrench_lines(params, cm_offset_m)
+        names = sorted(values)
         source = (
-            _STAGE_CALLBACK_HEAD
-            + _indent(_wrench_lines(params, cm_offset_m), 3)
+            _STAGE_CALLBACK_HEAD.replace("{constants}", ", ".join(names))
+            + _indent(lines, 3)
             + _STAGE_CALLBACK_TAIL
         )
         make = _generated(source, "make", "stage force callback")
-        callback = make(data, previous, qpos, qvel, qfrc, control, errors)  # noqa: F811
+        callback = make(  # noqa: F811
+            data, previous, qpos, qvel, qfrc, control, errors, *(values[n] for n in names)
+        )
 
     mujoco.set_mjcb_control(callback)
     try:
