@@ -33,12 +33,13 @@ def _flight_times(reference, scenario, repeats: int = 5) -> dict[str, float]:  #
     out = {}
     for mode in mc.MODES:
         mc.fly_case(ctx, draws[0], mode)  # warm: gains, model compile
-        times = []
+        times, cpus = [], []
         for d in draws:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             mc.fly_case(ctx, d, mode)
             times.append(time.perf_counter() - t0)
-        out[mode] = statistics.median(times)
+            cpus.append(time.process_time() - c0)
+        out[mode] = (statistics.median(times), statistics.median(cpus))
     return out
 
 
@@ -56,14 +57,18 @@ def main() -> None:
         f"machine: {mc.default_workers()} CPU(s), load average {os.getloadavg()[0]:.2f} before "
         f"the benchmark; {args.runs} dispersed cases x 2 modes"
     )
-    for mode, t in _flight_times(reference, scenario).items():
-        print(f"  one {mode:>9} flight (median, in-process): {t * 1e3:6.1f} ms")
+    for mode, (t, c) in _flight_times(reference, scenario, repeats=11).items():
+        print(
+            f"  one {mode:>9} flight (median, in-process): {t * 1e3:6.1f} ms wall, {c * 1e3:6.1f} ms CPU"
+        )
 
     kw = {"seed": args.seed, "progress": False, "nominal": False}
     results = {}
+    loads = {}
     for workers in (1, 2):
         r = mc.run_campaign(reference, scenario, args.runs, workers=workers, **kw)
         results[f"pool-{workers}"] = r
+        loads[f"pool-{workers}"] = os.getloadavg()[0]
     if args.dask:
         import distributed
 
@@ -73,20 +78,21 @@ def main() -> None:
             results["dask-2"] = mc.run_campaign(
                 reference, scenario, args.runs, scheduler=cluster, **kw
             )
+            loads["dask-2"] = os.getloadavg()[0]
 
     base = results["pool-1"]
     # cpu ms/case: worker CPU time per case. slots / that is what an otherwise idle machine would
     # give; the wall-clock columns also absorb whatever else runs on a shared machine.
     print(
         f"{'executor':>10} {'wall s':>8} {'cases/s':>8} {'speed-up':>9} {'chunk':>6} "
-        f"{'cpu ms/case':>12} {'idle-machine cases/s':>21}"
+        f"{'cpu ms/case':>12} {'idle-machine cases/s':>21} {'load after':>11}"
     )
     for name, r in results.items():
         cpu = r.cpu_s / r.runs
         print(
             f"{name:>10} {r.wall_s:8.2f} {r.cases_per_s:8.2f} "
             f"{base.wall_s / r.wall_s:8.2f}x {r.chunk_size:6d} {cpu * 1e3:12.1f} "
-            f"{r.slots / cpu:21.2f}"
+            f"{r.slots / cpu:21.2f} {loads[name]:11.2f}"
         )
         same = r.touchdowns == base.touchdowns and np.array_equal(r.draws, base.draws)
         assert same, f"{name}: per-run results differ from pool-1"
