@@ -3,7 +3,8 @@
 ``mjcf/scene.xml`` (the vehicle plus the ground) is the geometry. The physical numbers come from the
 scenario (or a dispersed :class:`~starship_mj.physics.VehicleParams`) at load time and override the
 file: body mass, pitch inertia, gravity; fluid density/viscosity are forced to zero because the
-project applies its own aerodynamics through the force callback. The integrator is RK4 and the
+project applies its own aerodynamics through the force callback. The file is compiled once per
+process; each flight gets an edited copy (:func:`load_model`, :func:`dispersed_copy`). The integrator is RK4 and the
 timestep must divide the tracking layer's control period exactly.
 
 Coordinates: ``qpos = (north, up, pitch)`` (joints ``slide_x``, ``slide_z``, ``pitch``), the pitch

@@ -11,7 +11,8 @@ Two phases (``docs/tracking.md`` has the reasoning and the measurements):
 2. **Terminal descent** -- the optimum reaches the ground at exactly zero speed (SPEC's knife-edge
    ending), so following its *clock* turns a small altitude error into a hard or early touchdown.
    Below :data:`SWITCH_HEIGHT_M` of leg height (or at the reference's final time, whichever comes
-   first) the law switches to a descent-rate profile tied to the measured height ``h``:
+   first) the law switches to a descent-rate profile tied to the measured height ``h`` (a radar
+   altimeter: the flown vehicle's lowest foot above the ground, which ``fly`` passes in):
    ``v_up_cmd = -max(v_td, k h)``, flown with a throttle law that inverts the vertical dynamics, and
    a hover LQR on ``(north, v_north, phi, omega)`` that steers the gimbal. It keeps flying until the
    legs touch, past ``t_f`` if need be.
@@ -29,13 +30,11 @@ import numpy as np
 import scipy.linalg
 
 from starship_mj.physics import (
-    FLOAT_OPS,
     N_CONTROLS,
     N_STATES,
     VehicleParams,
     casadi_rhs_function,
     params_from_scenario,
-    wrench,
 )
 from starship_mj.scenario import Scenario
 from starship_mj.trajectory import Trajectory
@@ -234,6 +233,10 @@ class TrackingController:
         # Plain-float copies: a 2x6 product in Python is ~5x cheaper than through NumPy.
         self._gain = gains.gain.reshape(self._n, 12).tolist()
         self._ref = gains.reference_state.tolist()
+        # The nominal wrench, specialised (bit-identical to physics.wrench, ~4x cheaper).
+        from starship_mj.sim.callback import float_wrench
+
+        self._wrench = float_wrench(gains.nominal)
 
     def _terminal_due(self, t: float, height: float) -> bool:
         g = self.g
@@ -284,7 +287,7 @@ class TrackingController:
             v_cmd = -g.touchdown_speed_m_s
             a_ff = 0.0
         a_cmd = a_ff + g.speed_loop_gain_1_s * (v_cmd - v_up)
-        aero_up = wrench(x, (0.0, 0.0), p, FLOAT_OPS)[0]
+        aero_up = self._wrench(v_up, v_north, phi, 0.0, 0.0)[0]  # = wrench(x, (0, 0), p)[0]
         need = p.mass_kg * (p.gravity_m_s2 + a_cmd) - aero_up
         cos_t = max(math.cos(phi + gimbal), 0.2)
         throttle = need / (p.max_thrust_n * cos_t)
