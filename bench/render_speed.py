@@ -28,24 +28,35 @@ def main() -> None:
     ap.add_argument("--keep", type=pathlib.Path, default=None, help="folder to keep the videos")
     args = ap.parse_args()
     flight = synthetic_flight(duration_s=args.seconds)
-    print(f"{args.width}x{args.height}, camera {args.camera}, {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.2f}")
+    print(
+        f"{args.width}x{args.height}, camera {args.camera}, {os.cpu_count()} CPUs, "
+        f"load average {os.getloadavg()[0]:.2f}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.keep or pathlib.Path(tmp)
         for quality in args.quality:
             cpu0 = time.process_time()
             child0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            res = render_flight(flight, folder / f"bench_{quality}.mp4", camera=args.camera,
-                                width=args.width, height=args.height, quality=quality,
-                                progress=False, hold_s=0.0)
+            res = render_flight(
+                flight,
+                folder / f"bench_{quality}.mp4",
+                camera=args.camera,
+                width=args.width,
+                height=args.height,
+                quality=quality,
+                progress=False,
+                hold_s=0.0,
+            )
             cpu = (time.process_time() - cpu0) / res.frames * 1e3
             child1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            child = ((child1.ru_utime + child1.ru_stime) - (child0.ru_utime + child0.ru_stime))
+            child = (child1.ru_utime + child1.ru_stime) - (child0.ru_utime + child0.ru_stime)
             child = child / res.frames * 1e3  # ffmpeg/x264 (and the GL probe), reaped by now
             size = res.mp4_path.stat().st_size / 1024
-            print(f"{quality:8s} {res.render_fps:6.1f} frames/s  ({res.frames} frames in "
-                  f"{res.wall_s:5.1f} s; CPU/frame {cpu:5.1f} ms here + {child:5.1f} ms encoder; "
-                  f"backend {res.backend}, {size:7.0f} KiB; load {os.getloadavg()[0]:.2f})")
+            print(
+                f"{quality:8s} {res.render_fps:6.1f} frames/s  ({res.frames} frames in "
+                f"{res.wall_s:5.1f} s; CPU/frame {cpu:5.1f} ms here + {child:5.1f} ms encoder; "
+                f"backend {res.backend}, {size:7.0f} KiB; load {os.getloadavg()[0]:.2f})"
+            )
 
 
 if __name__ == "__main__":

@@ -152,9 +152,7 @@ def select_backend(force: str | None = None, *, candidates: Sequence[str] = BACK
             return name
         hint = FIX_HINT.get(name, "not a known backend (use egl or osmesa)")
         failures.append(f"{name}: {reason} ({hint})")
-    raise RenderBackendError(
-        "no working off-screen OpenGL backend; tried " + "; ".join(failures)
-    )
+    raise RenderBackendError("no working off-screen OpenGL backend; tried " + "; ".join(failures))
 
 
 def reset_cache() -> None:

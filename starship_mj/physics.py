@@ -132,9 +132,7 @@ def aero_coefficients(cos_a: Any, sin_a: Any, aero: AeroModel) -> tuple[Any, Any
     return cx, cz, cm
 
 
-def wrench(
-    x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS
-) -> tuple[Any, Any, Any]:
+def wrench(x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS) -> tuple[Any, Any, Any]:
     """Thrust + aerodynamic wrench on the vehicle, gravity excluded.
 
     Parameters

@@ -114,7 +114,9 @@ class FlightRecord:
     def __post_init__(self) -> None:
         def arr(name: str, shape: tuple[int | None, ...]) -> np.ndarray:
             a = np.asarray(getattr(self, name), dtype=float)
-            ok = a.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, a.shape))
+            ok = a.ndim == len(shape) and all(
+                s is None or s == d for s, d in zip(shape, a.shape, strict=True)
+            )
             if not ok:
                 raise ValueError(f"FlightRecord.{name}: expected shape {shape}, got {a.shape}")
             if not np.all(np.isfinite(a)):
@@ -274,7 +276,7 @@ class _SceneDecor:
         # GL lines (width in pixels) cost almost nothing on llvmpipe; capsules cost ~10 ms/frame.
         line = self.mj.mjtGeom.mjGEOM_LINE
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        for a, b, ln in zip(pts[:-1], pts[1:], seg):
+        for a, b, ln in zip(pts[:-1], pts[1:], seg, strict=False):
             if ln < 1e-6:
                 continue
             g = self._geom(scene)
@@ -283,13 +285,14 @@ class _SceneDecor:
             self._init(g, line, (width_px, 0, 0), (0, 0, 0), self.mat_eye, rgba, 1.0)
             self.mj.mjv_connector(g, line, width_px, a, b)
 
-    def add(self, scene: Any, data: Any, t: float, throttle: float, gimbal: float,
-            line_px: float) -> None:
+    def add(
+        self, scene: Any, data: Any, t: float, throttle: float, gimbal: float, line_px: float
+    ) -> None:
         """Append trail and plume geoms for time ``t`` (data must hold the pose at ``t``)."""
         self._polyline(scene, self.ref_pts, line_px, (0.2, 0.85, 1.0, 1.0))
         k = int(np.searchsorted(self.flown_t, t, side="right"))
         if k >= 2:
-            pts = self.flown_pts[:k:self.flown_step]
+            pts = self.flown_pts[: k : self.flown_step]
             pts = np.vstack([pts, self.flown_pts[k - 1 : k]])
             self._polyline(scene, pts, line_px, (1.0, 0.55, 0.2, 1.0))
         if throttle > 1e-3:
@@ -340,15 +343,17 @@ class _SceneDecor:
             g = self._geom(scene)
             if g is None:
                 return
-            self._init(g, sph, (0.75, 0, 0), origin + s * exhaust, self.mat_eye,
-                       (1.0, 0.98, 0.9, 0.9), 1.0)
+            self._init(
+                g, sph, (0.75, 0, 0), origin + s * exhaust, self.mat_eye, (1.0, 0.98, 0.9, 0.9), 1.0
+            )
         if splash is not None:
             spread = 6.0 + 14.0 * throttle
             g = self._geom(scene)
             if g is not None:
                 pos = np.array([splash[0], splash[1], 0.8])
-                self._init(g, ell, (spread, spread, 1.6), pos, self.mat_eye,
-                           (0.85, 0.78, 0.70, 0.45), 0.3)
+                self._init(
+                    g, ell, (spread, spread, 1.6), pos, self.mat_eye, (0.85, 0.78, 0.70, 0.45), 0.3
+                )
 
 
 def default_scene_path() -> pathlib.Path:
@@ -374,8 +379,17 @@ class _Finisher:
     ``mjr_render``/``mjr_readPixels`` in the main thread.
     """
 
-    def __init__(self, writer: Any, hud: Hud, bar: Any, poster: pathlib.Path, poster_k: int,
-                 n_hold: int, size: tuple[int, int], depth: int = 3) -> None:
+    def __init__(
+        self,
+        writer: Any,
+        hud: Hud,
+        bar: Any,
+        poster: pathlib.Path,
+        poster_k: int,
+        n_hold: int,
+        size: tuple[int, int],
+        depth: int = 3,
+    ) -> None:
         self.size = size  # output (width, height)
         self.writer, self.hud, self.bar = writer, hud, bar
         self.poster, self.poster_k, self.n_hold = poster, poster_k, n_hold
@@ -407,7 +421,9 @@ class _Finisher:
                 k, rgb, state = item
                 frame = np.ascontiguousarray(rgb[::-1])
                 if frame.shape[:2] != self.size[::-1]:
-                    frame = np.array(Image.fromarray(frame).resize(self.size, Image.BILINEAR))
+                    frame = np.array(
+                        Image.fromarray(frame).resize(self.size, Image.Resampling.BILINEAR)
+                    )
                 self.hud.draw(frame, state)
                 self.writer.append_data(frame)
                 if k == self.poster_k:
@@ -470,15 +486,21 @@ def _open_writer(path: pathlib.Path, fps: float, preset: QualityPreset) -> Any:
 
     return imageio.get_writer(
         str(path),
-        format="FFMPEG",  # type: ignore[arg-type]
+        format="FFMPEG",
         fps=fps,
         codec="libx264",
         pixelformat="yuv420p",
         macro_block_size=2,
         quality=None,
         ffmpeg_log_level="error",
-        ffmpeg_params=["-preset", preset.x264_preset, "-crf", str(preset.crf),
-                       "-movflags", "+faststart"],
+        ffmpeg_params=[
+            "-preset",
+            preset.x264_preset,
+            "-crf",
+            str(preset.crf),
+            "-movflags",
+            "+faststart",
+        ],
     )
 
 
@@ -576,8 +598,9 @@ def render_flight(
         model.mat_reflectance[model.material("stainless").id] = 0.0
     data = mujoco.MjData(model)
 
-    times, period = frame_times(float(flight.time_s[0]), float(flight.time_s[-1]), fps,
-                                float(model.opt.timestep))
+    times, period = frame_times(
+        float(flight.time_s[0]), float(flight.time_s[-1]), fps, float(model.opt.timestep)
+    )
     eff_fps = 1.0 / period
     n_hold = max(0, int(round(hold_s * eff_fps)))
     qpos_f = _interp_rows(times, flight.time_s, flight.qpos)
@@ -589,20 +612,28 @@ def render_flight(
     views: list[tuple[str, Any]] = []  # (camera name, MjrRect)
     if camera == "split":
         half = gw // 2
-        views = [("tracking", mujoco.MjrRect(0, 0, half, gh)),
-                 ("wide", mujoco.MjrRect(half, 0, gw - half, gh))]
+        views = [
+            ("tracking", mujoco.MjrRect(0, 0, half, gh)),
+            ("wide", mujoco.MjrRect(half, 0, gw - half, gh)),
+        ]
     else:
         views = [(camera, mujoco.MjrRect(0, 0, gw, gh))]
 
     alt_max = float(max(np.max(flight.qpos[:, 1]), 1.0))
     spd_max = float(max(np.max(np.abs(flight.velocities()[:, :2])), 1.0))
-    hud = Hud(width, height, altitude_max_m=alt_max, speed_max_m_s=spd_max,
-              title=title if title is not None else f"starship-mj | {camera} camera")
+    hud = Hud(
+        width,
+        height,
+        altitude_max_m=alt_max,
+        speed_max_m_s=spd_max,
+        title=title if title is not None else f"starship-mj | {camera} camera",
+    )
     decor = _SceneDecor(mujoco, model, flight)
     line_px = max(1.0, 2.5 * gh / 720.0)
 
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{out_mp4.stem}.", suffix=".partial.mp4",
-                                    dir=out_mp4.parent)
+    fd, tmp_name = tempfile.mkstemp(
+        prefix=f".{out_mp4.stem}.", suffix=".partial.mp4", dir=out_mp4.parent
+    )
     os.close(fd)
     tmp_mp4 = pathlib.Path(tmp_name)
     tmp_poster = poster.with_name(f".{poster.stem}.partial.png")
@@ -612,8 +643,9 @@ def render_flight(
     bar = None
     ok = False
     try:
-        ctx = GLContext(max(width, model.vis.global_.offwidth),
-                        max(height, model.vis.global_.offheight))
+        ctx = GLContext(
+            max(width, model.vis.global_.offwidth), max(height, model.vis.global_.offheight)
+        )
         ctx.make_current()
         con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
         _linear_skybox_filter(mujoco, con)
@@ -632,8 +664,13 @@ def render_flight(
             cam.fixedcamid = model.camera(name).id
             cams[name] = cam
         writer = _open_writer(tmp_mp4, eff_fps, preset)
-        bar = tqdm(total=len(times) + n_hold, unit="frame", desc=f"render {out_mp4.name}",
-                   disable=not progress, leave=False)
+        bar = tqdm(
+            total=len(times) + n_hold,
+            unit="frame",
+            desc=f"render {out_mp4.name}",
+            disable=not progress,
+            leave=False,
+        )
         td = flight.touchdown_time_s
         finisher = _Finisher(writer, hud, bar, tmp_poster, poster_k, n_hold, (width, height))
         try:
@@ -642,18 +679,29 @@ def render_flight(
                 data.qvel[:] = 0.0
                 mujoco.mj_forward(model, data)
                 for name, rect in views:
-                    mujoco.mjv_updateScene(model, data, opt, pert, cams[name],
-                                           mujoco.mjtCatBit.mjCAT_ALL, scene)
-                    decor.add(scene, data, float(t), float(thr_f[k]), float(gim_f[k]),
-                              line_px=line_px)
+                    mujoco.mjv_updateScene(
+                        model, data, opt, pert, cams[name], mujoco.mjtCatBit.mjCAT_ALL, scene
+                    )
+                    decor.add(
+                        scene, data, float(t), float(thr_f[k]), float(gim_f[k]), line_px=line_px
+                    )
                     mujoco.mjr_render(rect, scene, con)
                 rgb = np.empty((gh, gw, 3), dtype=np.uint8)
                 mujoco.mjr_readPixels(rgb, None, full, con)
-                finisher.put(k, rgb, HudState(
-                    time_s=float(t), altitude_m=float(qpos_f[k, 1]),
-                    v_up_m_s=float(qvel_f[k, 1]), v_north_m_s=float(qvel_f[k, 0]),
-                    pitch_rad=float(qpos_f[k, 2]), throttle=float(thr_f[k]),
-                    gimbal_rad=float(gim_f[k]), touched_down=td is not None and t >= td))
+                finisher.put(
+                    k,
+                    rgb,
+                    HudState(
+                        time_s=float(t),
+                        altitude_m=float(qpos_f[k, 1]),
+                        v_up_m_s=float(qvel_f[k, 1]),
+                        v_north_m_s=float(qvel_f[k, 0]),
+                        pitch_rad=float(qpos_f[k, 2]),
+                        throttle=float(thr_f[k]),
+                        gimbal_rad=float(gim_f[k]),
+                        touched_down=td is not None and t >= td,
+                    ),
+                )
         finally:
             finisher.finish()  # re-raises an error of the worker thread
         writer = None  # closed by the finisher
@@ -678,9 +726,18 @@ def render_flight(
     wall = time.perf_counter() - wall0
     n_frames = len(times) + n_hold
     return RenderResult(
-        mp4_path=out_mp4, poster_path=poster, frames=n_frames, fps=eff_fps,
-        frame_period_s=period, width=width, height=height, camera=camera, quality=quality,
-        backend=backend, wall_s=wall, render_fps=n_frames / wall if wall > 0 else float("nan"),
+        mp4_path=out_mp4,
+        poster_path=poster,
+        frames=n_frames,
+        fps=eff_fps,
+        frame_period_s=period,
+        width=width,
+        height=height,
+        camera=camera,
+        quality=quality,
+        backend=backend,
+        wall_s=wall,
+        render_fps=n_frames / wall if wall > 0 else float("nan"),
     )
 
 
@@ -709,12 +766,18 @@ def synthetic_flight(duration_s: float = 9.0, dt: float = 1.0 / 600.0) -> Flight
     alt = np.maximum(alt, 20.0)
     north = 60.0 * np.sin(np.pi * s) * (1 - s)
     flip = 1.0 / (1.0 + np.exp(-(s - 0.45) * 14.0))
-    pitch = -np.pi / 2 * (1 - flip) + 0.12 * np.sin(np.pi * flip) * np.exp(-((s - 0.6) / 0.2) ** 2)
-    throttle = np.where(s > 0.25, 0.45 + 0.55 * np.exp(-((s - 0.5) / 0.18) ** 2), 0.0)
+    pitch = -np.pi / 2 * (1 - flip) + 0.12 * np.sin(np.pi * flip) * np.exp(
+        -(((s - 0.6) / 0.2) ** 2)
+    )
+    throttle = np.where(s > 0.25, 0.45 + 0.55 * np.exp(-(((s - 0.5) / 0.18) ** 2)), 0.0)
     gimbal = np.radians(12.0) * np.sin(2 * np.pi * (s - 0.25) / 0.75) * (s > 0.25)
     ref = np.stack([north * 0.9, alt, pitch], axis=1)[::30]
     return FlightRecord(
-        time_s=t, qpos=np.stack([north, alt, pitch], axis=1), throttle=throttle,
-        gimbal_rad=gimbal, reference_qpos=ref, reference_time_s=t[::30],
+        time_s=t,
+        qpos=np.stack([north, alt, pitch], axis=1),
+        throttle=throttle,
+        gimbal_rad=gimbal,
+        reference_qpos=ref,
+        reference_time_s=t[::30],
         touchdown_time_s=float(duration_s),
     )

@@ -45,8 +45,9 @@ def test_pitch_convention_matches_spec(model: mujoco.MjModel) -> None:
         data.qpos[:] = [5.0, 100.0, theta]
         mujoco.mj_kinematics(model, data)
         nose = data.site_xpos[model.site("nose_site").id]
-        np.testing.assert_allclose(nose, [5.0 + 30 * math.sin(theta), 0.0,
-                                          100.0 + 30 * math.cos(theta)], atol=1e-9)
+        np.testing.assert_allclose(
+            nose, [5.0 + 30 * math.sin(theta), 0.0, 100.0 + 30 * math.cos(theta)], atol=1e-9
+        )
 
 
 @pytest.mark.parametrize("path", [scene_path(), vehicle_path()], ids=["scene", "vehicle"])
@@ -109,8 +110,11 @@ def test_feet_lowest_nose_highest(model: mujoco.MjModel) -> None:
     assert len(feet) >= 4 and len(hull) >= 1
     feet_low = [_world_z_extent(model, data, g)[0] for g in feet]
     np.testing.assert_allclose(feet_low, -L_CM_M, atol=FEET_PLANE_TOL_M)
-    others_low = [_world_z_extent(model, data, g)[0] for g in vehicle if g not in feet
-                  and model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE]
+    others_low = [
+        _world_z_extent(model, data, g)[0]
+        for g in vehicle
+        if g not in feet and model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE
+    ]
     assert min(others_low) > -L_CM_M + 0.1, "something hangs below the feet"
     top = max(_world_z_extent(model, data, g)[1] for g in hull)
     assert top == pytest.approx(30.0, abs=NOSE_TOL_M)
@@ -151,4 +155,4 @@ def test_five_m_s_touchdown_does_not_bounce(model: mujoco.MjModel) -> None:
         alts.append(data.qpos[1])
     alts = np.array(alts)
     assert L_CM_M - alts.min() < SETTLE_PENETRATION_MAX_M
-    assert alts[np.argmin(alts):].max() < L_CM_M + 0.01, "lifted off after touchdown"
+    assert alts[np.argmin(alts) :].max() < L_CM_M + 0.01, "lifted off after touchdown"

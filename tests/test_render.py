@@ -33,9 +33,12 @@ def _short_flight() -> FlightRecord:
     # A dozen frames at 30 fps around the flip: samples 3.0 .. 3.4 s.
     sel = (full.time_s >= 3.0 - 1e-9) & (full.time_s <= 3.0 + 11 / FPS + 1e-9)
     return FlightRecord(
-        time_s=full.time_s[sel] - full.time_s[sel][0], qpos=full.qpos[sel],
-        throttle=full.throttle[sel], gimbal_rad=full.gimbal_rad[sel],
-        reference_qpos=full.reference_qpos, reference_time_s=full.reference_time_s,
+        time_s=full.time_s[sel] - full.time_s[sel][0],
+        qpos=full.qpos[sel],
+        throttle=full.throttle[sel],
+        gimbal_rad=full.gimbal_rad[sel],
+        reference_qpos=full.reference_qpos,
+        reference_time_s=full.reference_time_s,
     )
 
 
@@ -54,8 +57,9 @@ def test_tiny_render_decodes(backend: str, tmp_path) -> None:
 
     flight = _short_flight()
     out = tmp_path / "tiny.mp4"
-    result = render_flight(flight, out, width=WIDTH, height=HEIGHT, fps=FPS, quality="fast",
-                           progress=False, hold_s=0.0)
+    result = render_flight(
+        flight, out, width=WIDTH, height=HEIGHT, fps=FPS, quality="fast", progress=False, hold_s=0.0
+    )
     assert result.backend == backend
     assert result.frames == 12 and result.fps == pytest.approx(FPS)
     assert out.is_file() and result.poster_path.is_file()
@@ -106,8 +110,13 @@ def test_probe_bogus_backend_fails_in_subprocess() -> None:
 
 def test_flight_record_validates_shapes() -> None:
     with pytest.raises(ValueError, match="qpos"):
-        FlightRecord(time_s=np.arange(3.0), qpos=np.zeros((3, 2)), throttle=np.zeros(3),
-                     gimbal_rad=np.zeros(3))
+        FlightRecord(
+            time_s=np.arange(3.0),
+            qpos=np.zeros((3, 2)),
+            throttle=np.zeros(3),
+            gimbal_rad=np.zeros(3),
+        )
     with pytest.raises(ValueError, match="increasing"):
-        FlightRecord(time_s=np.zeros(3), qpos=np.zeros((3, 3)), throttle=np.zeros(3),
-                     gimbal_rad=np.zeros(3))
+        FlightRecord(
+            time_s=np.zeros(3), qpos=np.zeros((3, 3)), throttle=np.zeros(3), gimbal_rad=np.zeros(3)
+        )

@@ -276,8 +276,9 @@ def _stage_feedforward_lists(reference: Trajectory, dt: float) -> tuple[list[flo
     thr, gim = stage_feedforward(reference, dt)
     if len(_FEEDFORWARD) >= 8:
         _FEEDFORWARD.clear()
-    _FEEDFORWARD[id(reference), dt] = (reference, thr.tolist(), gim.tolist())
-    return _FEEDFORWARD[id(reference), dt][1:]  # type: ignore[return-value]
+    entry = (reference, thr.tolist(), gim.tolist())
+    _FEEDFORWARD[id(reference), dt] = entry
+    return entry[1], entry[2]
 
 
 @functools.lru_cache(maxsize=16)
