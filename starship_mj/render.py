@@ -33,6 +33,7 @@ import numpy as np
 
 from starship_mj.gl_backend import select_backend
 from starship_mj.hud import Hud, HudState
+from starship_mj.results import move_into_place
 
 CAMERAS: tuple[str, ...] = ("tracking", "wide", "pad", "split")
 """Camera choices: the three MJCF cameras, and ``split`` (tracking left, wide right)."""
@@ -705,8 +706,8 @@ def render_flight(
         finally:
             finisher.finish()  # re-raises an error of the worker thread
         writer = None  # closed by the finisher
-        os.replace(tmp_mp4, out_mp4)
-        os.replace(tmp_poster, poster)
+        move_into_place(tmp_mp4, out_mp4)
+        move_into_place(tmp_poster, poster)
         ok = True
     finally:
         if bar is not None:

@@ -3,14 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from starship_mj.errors import ScenarioError
 from starship_mj.results import load_solution, write_json
 
+if TYPE_CHECKING:
+    from starship_mj.render import FlightRecord
+
 MODES = ("tracking", "open-loop")
 CAMERAS = ("tracking", "wide", "pad", "split")
 QUALITIES = ("fast", "default", "high")
+# The video ends this long after the first leg contact (the replay itself settles for longer).
+AFTER_TOUCHDOWN_S = 2.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
     flight = fly(folder.trajectory, folder.scenario, args.mode)
-    record = flight.to_flight_record(folder.trajectory)
+    record = _until(flight.to_flight_record(folder.trajectory), AFTER_TOUCHDOWN_S)
     result = render_flight(
         record, out, camera=args.camera, width=args.width, height=args.height, fps=args.fps,
         quality=args.quality, gl=backend, title=f"{folder.scenario.name}: {args.mode}",
@@ -68,3 +75,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"render: {result.frames} frames at {result.render_fps:.1f} frames/s; wrote {out} "
           f"and {result.poster_path}")  # fmt: skip
     return 0
+
+
+def _until(record: FlightRecord, after_touchdown_s: float) -> FlightRecord:
+    """The record cut ``after_touchdown_s`` after touchdown (unchanged without a touchdown)."""
+    if record.touchdown_time_s is None:
+        return record
+    keep = record.time_s <= record.touchdown_time_s + after_touchdown_s
+    return dataclasses.replace(
+        record,
+        time_s=record.time_s[keep],
+        qpos=record.qpos[keep],
+        throttle=record.throttle[keep],
+        gimbal_rad=record.gimbal_rad[keep],
+        qvel=None if record.qvel is None else record.qvel[keep],
+    )
