@@ -60,6 +60,10 @@ class QualityPreset:
     render_scale : float
         GL renders at this fraction of the output size and the frame is upscaled (bilinear)
         before the HUD is drawn; llvmpipe's cost is per pixel, so 0.5 is about 3x faster.
+    scale_in_encoder : bool
+        With ``render_scale < 1``: draw the HUD at the GL size and let ffmpeg's (C, SIMD) scaler
+        upscale the finished frame, instead of Pillow in this process (~12 ms a 720p frame).
+        The poster is still composed at full size.
     """
 
     msaa_samples: int
@@ -69,11 +73,16 @@ class QualityPreset:
     x264_preset: str
     crf: int
     render_scale: float = 1.0
+    scale_in_encoder: bool = False
 
 
 QUALITY: dict[str, QualityPreset] = {
-    "fast": QualityPreset(0, False, 1024, False, "ultrafast", 24, render_scale=0.5),
-    "default": QualityPreset(0, False, 2048, False, "superfast", 21, render_scale=0.75),
+    "fast": QualityPreset(
+        0, False, 1024, False, "ultrafast", 24, render_scale=0.5, scale_in_encoder=True
+    ),
+    "default": QualityPreset(
+        0, False, 2048, False, "superfast", 21, render_scale=0.75, scale_in_encoder=True
+    ),
     "high": QualityPreset(8, True, 4096, True, "medium", 18),
 }
 """Quality levels. ``default`` is the one the CLI uses; bench/render_speed.py measures all three."""
@@ -390,9 +399,13 @@ class _Finisher:
         n_hold: int,
         size: tuple[int, int],
         depth: int = 3,
+        poster_hud: Hud | None = None,
     ) -> None:
         self.size = size  # output (width, height)
         self.writer, self.hud, self.bar = writer, hud, bar
+        # Set when frames go to the encoder at GL size (it upscales): the poster gets its own
+        # full-size composition with this HUD.
+        self.poster_hud = poster_hud
         self.poster, self.poster_k, self.n_hold = poster, poster_k, n_hold
         self.queue: queue.Queue[tuple[int, np.ndarray, HudState] | None] = queue.Queue(depth)
         self.error: BaseException | None = None
@@ -421,6 +434,17 @@ class _Finisher:
                     break
                 k, rgb, state = item
                 frame = np.ascontiguousarray(rgb[::-1])
+                if self.poster_hud is not None:
+                    if k == self.poster_k:
+                        full = np.array(
+                            Image.fromarray(frame).resize(self.size, Image.Resampling.BILINEAR)
+                        )
+                        self.poster_hud.draw(full, state)
+                        Image.fromarray(full).save(self.poster)
+                    self.hud.draw(frame, state)
+                    self.writer.append_data(frame)
+                    self.bar.update(1)
+                    continue
                 if frame.shape[:2] != self.size[::-1]:
                     frame = np.array(
                         Image.fromarray(frame).resize(self.size, Image.Resampling.BILINEAR)
@@ -482,8 +506,13 @@ def _linear_skybox_filter(mujoco: Any, con: Any) -> bool:
     return True
 
 
-def _open_writer(path: pathlib.Path, fps: float, preset: QualityPreset) -> Any:
+def _open_writer(
+    path: pathlib.Path, fps: float, preset: QualityPreset, scale_to: tuple[int, int] | None = None
+) -> Any:
+    """Streaming H.264 writer; ``scale_to`` = (width, height) makes ffmpeg upscale the frames."""
     import imageio.v2 as imageio
+
+    scale = [] if scale_to is None else ["-vf", f"scale={scale_to[0]}:{scale_to[1]}:flags=bilinear"]
 
     return imageio.get_writer(
         str(path),
@@ -501,6 +530,7 @@ def _open_writer(path: pathlib.Path, fps: float, preset: QualityPreset) -> Any:
             str(preset.crf),
             "-movflags",
             "+faststart",
+            *scale,
         ],
     )
 
@@ -622,13 +652,19 @@ def render_flight(
 
     alt_max = float(max(np.max(flight.qpos[:, 1]), 1.0))
     spd_max = float(max(np.max(np.abs(flight.velocities()[:, :2])), 1.0))
-    hud = Hud(
-        width,
-        height,
-        altitude_max_m=alt_max,
-        speed_max_m_s=spd_max,
-        title=title if title is not None else f"starship-mj | {camera} camera",
-    )
+    encoder_scales = preset.scale_in_encoder and (gw, gh) != (width, height)
+
+    def make_hud(w: int, h: int) -> Hud:
+        return Hud(
+            w,
+            h,
+            altitude_max_m=alt_max,
+            speed_max_m_s=spd_max,
+            title=title if title is not None else f"starship-mj | {camera} camera",
+        )
+
+    hud = make_hud(gw, gh) if encoder_scales else make_hud(width, height)
+    poster_hud = make_hud(width, height) if encoder_scales else None
     decor = _SceneDecor(mujoco, model, flight)
     line_px = max(1.0, 2.5 * gh / 720.0)
 
@@ -664,7 +700,9 @@ def render_flight(
             cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
             cam.fixedcamid = model.camera(name).id
             cams[name] = cam
-        writer = _open_writer(tmp_mp4, eff_fps, preset)
+        writer = _open_writer(
+            tmp_mp4, eff_fps, preset, scale_to=(width, height) if encoder_scales else None
+        )
         bar = tqdm(
             total=len(times) + n_hold,
             unit="frame",
@@ -673,7 +711,9 @@ def render_flight(
             leave=False,
         )
         td = flight.touchdown_time_s
-        finisher = _Finisher(writer, hud, bar, tmp_poster, poster_k, n_hold, (width, height))
+        finisher = _Finisher(
+            writer, hud, bar, tmp_poster, poster_k, n_hold, (width, height), poster_hud=poster_hud
+        )
         try:
             for k, t in enumerate(times):
                 data.qpos[:] = qpos_f[k]
