@@ -132,6 +132,42 @@ def aero_coefficients(cos_a: Any, sin_a: Any, aero: AeroModel) -> tuple[Any, Any
     return cx, cz, cm
 
 
+def thrust_wrench(
+    x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS
+) -> tuple[Any, Any, Any]:
+    """Engine force (N, world up/north) and its pitch moment about the CM (N m).
+
+    Thrust ``F_max * throttle`` acts at the gimbal, ``l_cm`` aft of the CM, along ``phi + delta``.
+    """
+    phi = x[4]
+    throttle, gimbal = u[0], u[1]
+    thrust = p.max_thrust_n * throttle
+    thrust_angle = phi + gimbal
+    f_up = thrust * ops.cos(thrust_angle)
+    f_north = thrust * ops.sin(thrust_angle)
+    moment = -p.cm_to_gimbal_m * thrust * ops.sin(gimbal)
+    return f_up, f_north, moment
+
+
+def aero_wrench(x: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS) -> tuple[Any, Any, Any]:
+    """Aerodynamic force (N, world up/north) and pitch moment about the CM (N m)."""
+    v_up, v_north, phi = x[2], x[3], x[4]
+    sin_phi, cos_phi = ops.sin(phi), ops.cos(phi)
+    # Body-frame velocity along e_x (nose) and e_z.
+    v_bx = v_up * cos_phi + v_north * sin_phi
+    v_bz = -v_up * sin_phi + v_north * cos_phi
+    speed_sq = v_up * v_up + v_north * v_north
+    inv_speed = 1.0 / ops.sqrt(speed_sq + V_EPS_M_S * V_EPS_M_S)
+    cx, cz, cm = aero_coefficients(v_bx * inv_speed, v_bz * inv_speed, p.aero)
+    q = 0.5 * p.air_density_kg_m3 * speed_sq
+    force_scale = q * p.force_ref_m2
+    # Body (cx, cz) mapped with the same rotation as the thrust (SPEC erratum 1).
+    f_up = force_scale * (cx * cos_phi - cz * sin_phi)
+    f_north = force_scale * (cx * sin_phi + cz * cos_phi)
+    moment = q * p.moment_ref_m3 * cm
+    return f_up, f_north, moment
+
+
 def wrench(x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS) -> tuple[Any, Any, Any]:
     """Thrust + aerodynamic wrench on the vehicle, gravity excluded.
 
@@ -144,35 +180,32 @@ def wrench(x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS) -> tupl
         ``(throttle, gimbal_rad)``.
     p : VehicleParams
     ops : Ops
-        Backend: :data:`FLOAT_OPS`, :data:`NUMPY_OPS` or :func:`casadi_ops`.
+        Backend: :data:`FLOAT_OPS`, :data:`NUMPY_OPS`, :func:`casadi_ops`, or the tracer of
+        :mod:`starship_mj.codegen`.
 
     Returns
     -------
     (f_up_n, f_north_n, moment_pitch_n_m)
         World-frame force (N) at the CM and the pitch moment (N m, positive increases ``phi``).
     """
-    v_up, v_north, phi = x[2], x[3], x[4]
-    throttle, gimbal = u[0], u[1]
-    sin_phi, cos_phi = ops.sin(phi), ops.cos(phi)
+    t_up, t_north, t_moment = thrust_wrench(x, u, p, ops)
+    a_up, a_north, a_moment = aero_wrench(x, p, ops)
+    return t_up + a_up, t_north + a_north, t_moment + a_moment
 
-    thrust = p.max_thrust_n * throttle
-    thrust_angle = phi + gimbal
-    f_up = thrust * ops.cos(thrust_angle)
-    f_north = thrust * ops.sin(thrust_angle)
-    moment = -p.cm_to_gimbal_m * thrust * ops.sin(gimbal)
 
-    # Body-frame velocity along e_x (nose) and e_z.
-    v_bx = v_up * cos_phi + v_north * sin_phi
-    v_bz = -v_up * sin_phi + v_north * cos_phi
-    speed_sq = v_up * v_up + v_north * v_north
-    inv_speed = 1.0 / ops.sqrt(speed_sq + V_EPS_M_S * V_EPS_M_S)
-    cx, cz, cm = aero_coefficients(v_bx * inv_speed, v_bz * inv_speed, p.aero)
-    q = 0.5 * p.air_density_kg_m3 * speed_sq
-    force_scale = q * p.force_ref_m2
-    # Body (cx, cz) mapped with the same rotation as the thrust (SPEC erratum 1).
-    f_up = f_up + force_scale * (cx * cos_phi - cz * sin_phi)
-    f_north = f_north + force_scale * (cx * sin_phi + cz * cos_phi)
-    moment = moment + q * p.moment_ref_m3 * cm
+def shifted_cm_wrench(
+    x: Vector, u: Vector, p: VehicleParams, cm_offset_m: float, ops: Ops = FLOAT_OPS
+) -> tuple[Any, Any, Any]:
+    """:func:`wrench` of a vehicle whose CM sits ``cm_offset_m`` toward the nose of the nominal one.
+
+    ``p.cm_to_gimbal_m`` must already include the offset (the engine arm is longer). The aero
+    table is referenced to the nominal CM, so its moment is transferred to the shifted CM:
+    ``M = M_ref - offset * (F_aero . e_z)``.
+    """
+    f_up, f_north, moment = wrench(x, u, p, ops)
+    if cm_offset_m:  # a parameter, not the state
+        a_up, a_north, _ = aero_wrench(x, p, ops)
+        moment = moment - cm_offset_m * (a_north * ops.cos(x[4]) - a_up * ops.sin(x[4]))
     return f_up, f_north, moment
 
 

@@ -128,3 +128,37 @@ def test_scaled_aero_scales_each_column(seed_params):
     base = np.array(ph.wrench(x, (0.0, 0.0), seed_params))
     doubled = dataclasses.replace(seed_params, aero=seed_params.aero.scaled(2.0, 2.0, 2.0))
     np.testing.assert_allclose(np.array(ph.wrench(x, (0.0, 0.0), doubled)), 2 * base, rtol=1e-12)
+
+
+def test_shifted_cm_transfers_the_aero_moment(seed_params):
+    # Moving the CM toward the nose by d: M = M_ref - d * (F_aero . e_z); thrust is unchanged
+    # (its arm already includes d in cm_to_gimbal_m).
+    x, u, d = (300.0, 0.0, -80.0, 10.0, -1.0, 0.2), (0.6, 0.05), 0.7
+    base = ph.wrench(x, u, seed_params)
+    a_up, a_north, _ = ph.aero_wrench(x, seed_params)
+    e_z = (-math.sin(x[4]), math.cos(x[4]))
+    shifted = ph.shifted_cm_wrench(x, u, seed_params, d)
+    assert shifted[:2] == base[:2]
+    assert shifted[2] == pytest.approx(base[2] - d * (a_up * e_z[0] + a_north * e_z[1]), rel=1e-12)
+    assert ph.shifted_cm_wrench(x, u, seed_params, 0.0) == base
+
+
+def test_traced_physics_is_bit_identical_and_refuses_state_branches(seed_params):
+    from starship_mj.codegen import compile_function, trace
+
+    def fn(v_up, v_north, phi, throttle, gimbal, ops):
+        return ph.wrench((0.0, 0.0, v_up, v_north, phi, 0.0), (throttle, gimbal), seed_params, ops)
+
+    args = ("v_up", "v_north", "phi", "throttle", "gimbal")
+    traced = compile_function("w", args, trace(fn, args, ("a", "b", "c")), "a, b, c")
+    x, u = random_states(100, seed=5)
+    for xi, ui in zip(x, u, strict=True):
+        assert traced(xi[2], xi[3], xi[4], ui[0], ui[1]) == ph.wrench(
+            tuple(xi), tuple(ui), seed_params
+        )
+
+    def branches(v, ops):
+        return (v if v else 0.0,)
+
+    with pytest.raises(TypeError, match="must not branch"):
+        trace(branches, ("v",), ("out",))

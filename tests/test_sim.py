@@ -349,7 +349,7 @@ def test_replay_command_rejects_bad_perturbations(solution_dir, bad, capsys):
 
 def test_float_wrench_is_bit_identical_to_the_physics_wrench(params):
     from starship_mj.aero import AeroModel
-    from starship_mj.physics import FLOAT_OPS, wrench
+    from starship_mj.physics import FLOAT_OPS, shifted_cm_wrench, wrench
     from starship_mj.sim.callback import float_wrench
 
     rng = np.random.default_rng(7)
@@ -362,11 +362,8 @@ def test_float_wrench_is_bit_identical_to_the_physics_wrench(params):
             for _ in range(200):
                 x = tuple(float(v) for v in rng.normal(size=6) * [100, 100, 60, 60, 3, 1])
                 u = (float(rng.uniform(0.15, 1.0)), float(rng.uniform(-0.21, 0.21)))
-                f_up, f_north, moment = wrench(x, u, p, FLOAT_OPS)
-                if offset:  # aero moment transferred from the nominal CM (callback docstring)
-                    a_up, a_north, _ = wrench(x, (0.0, 0.0), p, FLOAT_OPS)
-                    moment -= offset * (a_north * math.cos(x[4]) - a_up * math.sin(x[4]))
-                assert w(x[2], x[3], x[4], *u) == (f_up, f_north, moment)
+                expected = shifted_cm_wrench(x, u, p, offset, FLOAT_OPS)
+                assert w(x[2], x[3], x[4], *u) == expected
             assert w(0.0, 0.0, 0.0, 0.5, 0.0) == wrench((0, 0, 0.0, 0.0, 0.0, 0), (0.5, 0.0), p)[:3]
 
 

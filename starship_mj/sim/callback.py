@@ -10,23 +10,23 @@ restores the previous callback; calls for any other ``MjData`` are passed on to 
 callback. Exceptions raised inside are captured (some MuJoCo versions swallow exceptions raised in
 Python callbacks) and re-raised by :meth:`CallbackHandle.step` right after ``mj_step``.
 
-The hot path is plain Python floats: :func:`float_wrench` specialises :func:`physics.wrench` (and
-the aero transfer of a CM offset) to one vehicle -- its coefficients baked in as float literals, the
-table's zero harmonics dropped -- with the same operations in the same order, so its results are
-bit-identical to ``physics.wrench`` (``tests/test_sim.py``); ~2 us per stage all told.
+The hot path is plain Python floats: :func:`float_wrench` is
+:func:`starship_mj.physics.shifted_cm_wrench` *traced* for one vehicle by
+:mod:`starship_mj.codegen` (straight-line code generated from the one physics, its coefficients as
+float literals), so its results are bit-identical to the physics module (``tests/test_sim.py``);
+~2 us per stage all told.
 """
 
 from __future__ import annotations
 
-import functools
-import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
 import mujoco
 
-from starship_mj.physics import VehicleParams
+from starship_mj.codegen import compile_function, compile_source, indent, trace
+from starship_mj.physics import VehicleParams, shifted_cm_wrench
 
 # control(time_s, x) -> (throttle, gimbal_rad); x is the seed-ordered state tuple of the stage.
 ControlLaw = Callable[[float, tuple[float, ...]], tuple[float, float]]
@@ -97,112 +97,36 @@ class CallbackHandle:
 FloatWrench = Callable[[float, float, float, float, float], tuple[float, float, float]]
 
 
-def _wrench_lines(params: VehicleParams, cm_offset_m: float) -> tuple[list[str], dict[str, float]]:
-    """Statements computing ``f_up, f_north, moment`` from ``v_up, v_north, phi, throttle,
-    gimbal``: exactly the operations of ``physics.wrench`` / ``physics.aero_coefficients``, in
-    the same order, with the vehicle's numbers as names ``K_*`` (bound as closure constants).
-
-    Returns the lines and the values of the names. The lines depend only on the table's
-    non-zero Fourier terms and on whether there is a CM offset, so one compiled code object
-    serves every dispersed vehicle of a campaign (:func:`_code`).
-    """
-    from starship_mj.physics import V_EPS_M_S
-
-    cc, sc = params.aero.cos_coeffs, params.aero.sin_coeffs
-    values = {
-        "K_thrust": float(params.max_thrust_n),
-        "K_lcm": float(params.cm_to_gimbal_m),
-        "K_eps": float(V_EPS_M_S),
-        "K_cx0": float(cc[0, 0]),
-        "K_cz0": float(cc[1, 0]),
-        "K_cm0": float(cc[2, 0]),
-        "K_rho": float(params.air_density_kg_m3),
-        "K_force_ref": float(params.force_ref_m2),
-        "K_moment_ref": float(params.moment_ref_m3),
-        "K_offset": float(cm_offset_m),
-    }
-    lines = [
-        "sin_phi, cos_phi = sin(phi), cos(phi)",
-        "thrust = K_thrust * throttle",
-        "thrust_angle = phi + gimbal",
-        "f_up = thrust * cos(thrust_angle)",
-        "f_north = thrust * sin(thrust_angle)",
-        "moment = -K_lcm * thrust * sin(gimbal)",
-        "v_bx = v_up * cos_phi + v_north * sin_phi",
-        "v_bz = -v_up * sin_phi + v_north * cos_phi",
-        "speed_sq = v_up * v_up + v_north * v_north",
-        "inv_speed = 1.0 / sqrt(speed_sq + K_eps * K_eps)",
-        "cos_a = v_bx * inv_speed",
-        "sin_a = v_bz * inv_speed",
-        "cx = K_cx0",
-        "cz = K_cz0",
-        "cm = K_cm0",
-        "ck, sk = 1.0, 0.0",
-    ]
-    for k in range(1, params.aero.harmonics + 1):
-        lines.append("ck, sk = ck * cos_a - sk * sin_a, sk * cos_a + ck * sin_a")
-        for row, name in enumerate(("cx", "cz", "cm")):
-            for kind, table, basis in (("c", cc, "ck"), ("s", sc, "sk")):
-                if table[row, k]:
-                    key = f"K_{name}_{kind}{k}"
-                    values[key] = float(table[row, k])
-                    lines.append(f"{name} = {name} + {key} * {basis}")
-    lines += [
-        "q = 0.5 * K_rho * speed_sq",
-        "force_scale = q * K_force_ref",
-        "a_up = force_scale * (cx * cos_phi - cz * sin_phi)",
-        "a_north = force_scale * (cx * sin_phi + cz * cos_phi)",
-        "f_up = f_up + a_up",
-        "f_north = f_north + a_north",
-        "moment = moment + q * K_moment_ref * cm",
-    ]
-    if cm_offset_m:
-        lines.append("moment -= K_offset * (a_north * cos_phi - a_up * sin_phi)")
-    return lines, values
+_WRENCH_ARGS = ("v_up", "v_north", "phi", "throttle", "gimbal")
+_WRENCH_OUTS = ("f_up", "f_north", "moment")
 
 
-@functools.lru_cache(maxsize=32)
-def _code(source: str, label: str) -> Any:
-    return compile(source, f"<{label}>", "exec")
+def _wrench_lines(params: VehicleParams, cm_offset_m: float) -> list[str]:
+    """Lines computing ``f_up, f_north, moment`` from ``v_up, v_north, phi, throttle, gimbal``:
+    :func:`starship_mj.physics.shifted_cm_wrench` traced for this vehicle (:mod:`codegen`)."""
 
+    def wrench_of(v_up: Any, v_north: Any, phi: Any, throttle: Any, gimbal: Any, ops: Any) -> Any:
+        x = (0.0, 0.0, v_up, v_north, phi, 0.0)  # the wrench does not depend on position/rate
+        return shifted_cm_wrench(x, (throttle, gimbal), params, cm_offset_m, ops)
 
-def _generated(source: str, name: str, label: str) -> Any:
-    """The function ``name`` defined by ``source`` (compiled once per distinct source)."""
-    namespace: dict[str, Any] = {"sin": math.sin, "cos": math.cos, "sqrt": math.sqrt}
-    exec(_code(source, label), namespace)  # noqa: S102
-    return namespace[name]
-
-
-def _indent(lines: list[str], depth: int) -> str:
-    return "".join(" " * (4 * depth) + line + "\n" for line in lines)
+    return trace(wrench_of, _WRENCH_ARGS, _WRENCH_OUTS)
 
 
 def float_wrench(params: VehicleParams, cm_offset_m: float = 0.0) -> FloatWrench:
-    """:func:`starship_mj.physics.wrench` (FLOAT_OPS) specialised to one vehicle.
+    """:func:`starship_mj.physics.shifted_cm_wrench` (float backend) specialised to one vehicle.
 
-    The generated function performs exactly the operations of ``physics.wrench`` and
-    ``physics.aero_coefficients`` in the same order (only the table's non-zero Fourier terms;
-    the vehicle's numbers bound as closure constants), so it returns bit-identical values; with a
-    CM offset it also applies the transfer of the aero moment, ``M -= offset * (F_aero . e_z)``,
-    with ``F_aero`` the aero part alone (what ``wrench`` gives at zero thrust). Removing the
-    per-call parameter look-ups and NumPy scalar reads makes it ~4x cheaper than the generic
-    function.
+    ``float_wrench(p, offset)(v_up, v_north, phi, throttle, gimbal) -> (f_up, f_north, moment)``
+    is generated by tracing the physics (:mod:`starship_mj.codegen`): the same operations in the
+    same order, so bit-identical values, ~3x cheaper per call.
     """
-    lines, values = _wrench_lines(params, cm_offset_m)
-    names = sorted(values)
-    source = (
-        f"def make({', '.join(names)}):\n"
-        "    def w(v_up, v_north, phi, throttle, gimbal):\n"
-        + _indent(lines, 2)
-        + "        return f_up, f_north, moment\n"
-        "    return w\n"
+    fn: FloatWrench = compile_function(
+        "float_wrench", _WRENCH_ARGS, _wrench_lines(params, cm_offset_m), ", ".join(_WRENCH_OUTS)
     )
-    fn: FloatWrench = _generated(source, "make", "float_wrench")(*(values[n] for n in names))
     return fn
 
 
 _STAGE_CALLBACK_HEAD = """\
-def make(data, previous, qpos, qvel, qfrc, c, errors, {constants}):
+def make(data, previous, qpos, qvel, qfrc, c, errors):
     def callback(m, d):
         if d is not data:
             if previous is not None:
@@ -286,16 +210,13 @@ def force_callback(
     if type(control) is StageControl:
         # The same, generated: stage control (StageControl.__call__'s arithmetic) and the
         # wrench inlined in one function, no calls on the hot path.
-        lines, values = _wrench_lines(params, cm_offset_m)
-        names = sorted(values)
         source = (
-            _STAGE_CALLBACK_HEAD.replace("{constants}", ", ".join(names))
-            + _indent(lines, 3)
+            _STAGE_CALLBACK_HEAD
+            + indent(_wrench_lines(params, cm_offset_m), 3)
             + _STAGE_CALLBACK_TAIL
         )
-        make = _generated(source, "make", "stage force callback")
-        callback = make(  # noqa: F811
-            data, previous, qpos, qvel, qfrc, control, errors, *(values[n] for n in names)
+        callback = compile_source(source, "make")(  # noqa: F811
+            data, previous, qpos, qvel, qfrc, control, errors
         )
 
     mujoco.set_mjcb_control(callback)
