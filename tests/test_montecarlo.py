@@ -106,6 +106,8 @@ def test_wilson_interval_matches_closed_forms() -> None:
     assert lo == 0.0 and hi == pytest.approx(z2 / (10 + z2), rel=1e-12)
     lo, hi = mc.wilson_interval(10, 20)
     assert lo + hi == pytest.approx(1.0, rel=1e-12)
+    # No successes (or no failures): the bound is exactly 0 (or 1), not round-off beside it.
+    assert mc.wilson_interval(0, 200)[0] == 0.0 and mc.wilson_interval(200, 200)[1] == 1.0
     # 990/1000 -> [0.9817, 0.9946] (Newcombe 1998, method 3, recomputed).
     lo, hi = mc.wilson_interval(990, 1000)
     assert (lo, hi) == (pytest.approx(0.98169, abs=5e-5), pytest.approx(0.99456, abs=5e-5))
