@@ -179,8 +179,19 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
             )
     ol = replays["open-loop"].get("agreement_with_solve_ivp") or {}
     if ol:
-        for key, val in ol.items():
-            lines.append(_row(f"MuJoCo vs solve_ivp, {key}", fmt(val), "n/a"))
+        for key, label in (
+            ("max_position_difference_m", "max position difference [m]"),
+            ("max_pitch_difference_deg", "max pitch difference [deg]"),
+            ("max_velocity_difference_m_s", "max velocity difference [m/s]"),
+        ):
+            if key in ol:
+                lines.append(
+                    _row(
+                        f"MuJoCo vs solve_ivp (open loop, to {fmt(ol.get('up_to_s'))} s), {label}",
+                        fmt(ol[key]),
+                        "n/a",
+                    )  # fmt: skip
+                )
     for mode in ("open-loop", "tracking"):
         m = mc.get(mode, {})
         if "landed_fraction" in m:

@@ -92,6 +92,9 @@ def test_report_numbers_equal_the_json_files(quick_run):
         assert rows[mode][0] == fmt(rep["touchdown"])
         assert rows[mode][2] == fmt(rep["touchdown_state"]["v_up_m_s"])
         assert rows[mode][7] == fmt(rep["landed"])
+    ol = json.loads((out / "replay_open-loop.json").read_text())["agreement_with_solve_ivp"]
+    key = f"MuJoCo vs solve_ivp (open loop, to {fmt(ol['up_to_s'])} s), max position difference [m]"
+    assert rows[key][0] == fmt(ol["max_position_difference_m"])
     mc = json.loads((out / "montecarlo.json").read_text())
     for mode in ("open-loop", "tracking"):
         label = f"Monte Carlo landed fraction, {mode} ({fmt(mc['runs'])} runs)"
