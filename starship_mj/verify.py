@@ -133,6 +133,16 @@ def propagate(
     return Propagation(interpolation, breaks, tuple(pieces), n_eval)
 
 
+def difference_maxima(difference: np.ndarray) -> dict[str, float]:
+    """Largest position (m), velocity (m/s) and pitch (deg) differences; difference (n, 6)."""
+    d = np.asarray(difference, dtype=float)
+    return {
+        "max_position_difference_m": float(np.max(np.hypot(d[:, 0], d[:, 1]))),
+        "max_velocity_difference_m_s": float(np.max(np.hypot(d[:, 2], d[:, 3]))),
+        "max_pitch_difference_deg": float(np.degrees(np.max(np.abs(d[:, 4])))),
+    }
+
+
 def state_errors(trajectory: Trajectory, propagation: Propagation) -> dict[str, Any]:
     """Errors of the propagated states against the collocated ones, at the nodes.
 
@@ -142,17 +152,35 @@ def state_errors(trajectory: Trajectory, propagation: Propagation) -> dict[str, 
     """
     cmp = compare_timeseries((trajectory.time_s, trajectory.state), propagation, names=STATE_NAMES)
     final = propagation(trajectory.t_final_s) - trajectory.state[-1]
-    d = cmp.difference
+    maxima = difference_maxima(cmp.difference)
     return {
         "interpolation": propagation.interpolation,
         "final_state_error": {n: float(final[i]) for i, n in enumerate(STATE_NAMES)},
         "final_position_error_m": float(math.hypot(final[0], final[1])),
         "final_pitch_error_deg": float(abs(math.degrees(final[4]))),
-        "max_position_error_m": float(np.max(np.hypot(d[:, 0], d[:, 1]))),
-        "max_velocity_error_m_s": float(np.max(np.hypot(d[:, 2], d[:, 3]))),
-        "max_pitch_error_deg": float(np.degrees(np.max(np.abs(d[:, 4])))),
+        "max_position_error_m": maxima["max_position_difference_m"],
+        "max_velocity_error_m_s": maxima["max_velocity_difference_m_s"],
+        "max_pitch_error_deg": maxima["max_pitch_difference_deg"],
         "rhs_evaluations": propagation.n_rhs_evaluations,
     }
+
+
+def agreement_with_propagation(
+    time_s: np.ndarray,
+    states: np.ndarray,
+    trajectory: Trajectory,
+    params: VehicleParams,
+    x0: Sequence[float],
+) -> dict[str, Any]:
+    """Another engine's flight (e.g. MuJoCo) vs ``solve_ivp`` under the same consistent controls.
+
+    ``states`` (n, 6) at ``time_s`` (n,), flown from ``x0``; compared at those samples.
+    """
+    propagation = propagate(trajectory, params, x0=x0, t_end=float(time_s[-1]))
+    cmp = compare_timeseries((time_s, states), propagation, names=STATE_NAMES)
+    return {"up_to_s": float(time_s[-1]), "samples": int(time_s.size)} | difference_maxima(
+        cmp.difference
+    )
 
 
 def verify_solution(

@@ -92,26 +92,15 @@ def solve_ivp_agreement(result: Any, reference: Any, params: Any, x0: np.ndarray
     sample before the first contact) and at most up to ``t_f``, where the plan ends with engine
     cutoff.
     """
-    from starship_mj.verify import propagate
+    from starship_mj.verify import agreement_with_propagation
 
     t_end = reference.t_final_s
     if result.touchdown_time_s is not None:
         t_end = min(t_end, result.touchdown_time_s)
     sel = result.time_s <= t_end + 1e-12
-    t = result.time_s[sel]
-    x_mj = result.states[sel]
-    x_ivp = propagate(reference, params, x0=x0.tolist(), t_end=float(t[-1]))(t)
-    return {
-        "up_to_s": float(t[-1]),
-        "samples": int(t.size),
-        "max_position_difference_m": float(
-            np.max(np.hypot(x_mj[:, 0] - x_ivp[:, 0], x_mj[:, 1] - x_ivp[:, 1]))
-        ),
-        "max_pitch_difference_deg": float(np.degrees(np.max(np.abs(x_mj[:, 4] - x_ivp[:, 4])))),
-        "max_velocity_difference_m_s": float(
-            np.max(np.hypot(x_mj[:, 2] - x_ivp[:, 2], x_mj[:, 3] - x_ivp[:, 3]))
-        ),
-    }
+    return agreement_with_propagation(
+        result.time_s[sel], result.states[sel], reference, params, x0.tolist()
+    )
 
 
 def run(args: argparse.Namespace) -> int:
