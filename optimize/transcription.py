@@ -24,6 +24,7 @@ the scaling and the IPOPT options.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import time
@@ -36,7 +37,14 @@ import casadi as ca
 import numpy as np
 
 from optimize import derivatives
-from starship_mj.physics import N_CONTROLS, N_STATES, VehicleParams, casadi_ops, rhs
+from starship_mj.physics import (
+    N_CONTROLS,
+    N_STATES,
+    VehicleParams,
+    casadi_ops,
+    hull_corner_heights,
+    rhs,
+)
 from starship_mj.trajectory import differentiation_matrix, lgr_points
 
 # Collocation points per segment. Measured (docs/optimize.md): 4 is the fastest at 100 and 800
@@ -350,11 +358,8 @@ def build_nlp(
     r_up, r_north, phi = x_phys[0, :], x_phys[1, :], x_phys[4, :]
     if ground_clearance:
         # Hull = L x D rectangle, aft end l_cm behind the CM: the 4 corners' heights >= 0.
-        lcm = p.cm_to_gimbal_m
-        corners = []
-        for along in (-lcm, hull_length_m - lcm):
-            for side in (-hull_diameter_m / 2.0, hull_diameter_m / 2.0):
-                corners.append(r_up + along * ca.cos(phi) - side * ca.sin(phi))
+        hull = dataclasses.replace(p, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m)
+        corners = hull_corner_heights((r_up, r_north, None, None, phi), hull, casadi_ops())
         g_parts.append(ca.vec(ca.vertcat(*corners)) / scaling.state[0])
     if glide_slope:
         # Cone with its apex on the ground at the landing point: r_up >= tan(g) |north - n_f|,

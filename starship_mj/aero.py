@@ -128,6 +128,8 @@ def read_table(path: str | Path) -> np.ndarray:
             rows = list(csv.reader(fh))
     except OSError as exc:
         raise ScenarioError(f"{where}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{where}: not UTF-8 text") from None
     if not rows:
         raise ScenarioError(f"{where}: empty file")
     header = [h.strip() for h in rows[0]]
@@ -212,6 +214,9 @@ def load_aero_model(path: str | Path | None = None) -> AeroModel:
 
 def write_table(table: np.ndarray, path: str | Path) -> None:
     """Write a coefficient table as CSV (used to regenerate the default table)."""
+    from starship_mj.results import atomic_path
+
     lines = [",".join(COLUMNS)]
     lines += [f"{a:.1f},{cx:.10f},{cz:.10f},{cm:.10f}" for a, cx, cz, cm in table]
-    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -83,6 +83,8 @@ CRITERIA = (
 Z_95 = 1.959963984540054
 # Default flight adapter (``module:function``), resolved inside each worker.
 DEFAULT_FLIGHT = "starship_mj.montecarlo:mujoco_flight"
+# Largest campaign accepted: its per-run tables (draws, touchdowns) stay below ~1 GB.
+MAX_RUNS = 1_000_000
 # A chunk holds at most this many runs (a few seconds of work): small enough for a live progress
 # bar and load balance, large enough that per-future overhead (~ms on Dask) is negligible.
 MAX_CHUNK_RUNS = 25
@@ -125,8 +127,8 @@ def draw_dispersions(
         Replace chosen draws of chosen runs after drawing (what-if studies, and the hook tests use
         to inject an absurd case such as ``{"max_thrust_fraction": 1e6}``). Not truncated.
     """
-    if runs < 1:
-        raise ScenarioError(f"--runs: must be >= 1, got {runs}")
+    if not 1 <= runs <= MAX_RUNS:
+        raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {runs}")
     sigma = sigma_vector(dispersions)
     children = np.random.SeedSequence(seed).spawn(runs)
     draws = np.stack([_truncated_normal(np.random.default_rng(c), len(sigma)) for c in children])
@@ -566,8 +568,8 @@ def run_campaign(
     nominal : bool
         Also fly the undispersed case (in this process) and report it.
     """
-    if runs < 1:
-        raise ScenarioError(f"--runs: must be >= 1, got {runs}")
+    if not 1 <= runs <= MAX_RUNS:
+        raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {runs}")
     if workers is not None and workers < 1:
         raise ScenarioError(f"--workers: must be >= 1, got {workers}")
     if chunk_size is not None and chunk_size < 1:

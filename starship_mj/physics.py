@@ -224,6 +224,26 @@ def rhs(
     )
 
 
+def hull_corner_heights(
+    x: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS
+) -> tuple[Any, Any, Any, Any]:
+    """Heights above ground (m) of the hull's four corners in the pitch plane.
+
+    The hull is the ``length x diameter`` rectangle whose aft end (the leg plane) sits
+    ``cm_to_gimbal_m`` behind the CM along ``-e_x``.
+    """
+    r_up, phi = x[0], x[4]
+    cos_phi, sin_phi = ops.cos(phi), ops.sin(phi)
+    aft, nose = -p.cm_to_gimbal_m, p.ref_length_m - p.cm_to_gimbal_m
+    half = p.ref_diameter_m / 2.0
+    return (
+        r_up + aft * cos_phi + half * sin_phi,
+        r_up + aft * cos_phi - half * sin_phi,
+        r_up + nose * cos_phi + half * sin_phi,
+        r_up + nose * cos_phi - half * sin_phi,
+    )
+
+
 def angle_of_attack(x: np.ndarray) -> np.ndarray:
     """Angle of attack (rad, in [0, 2 pi)) for diagnostics and plots; x has shape (..., 6).
 

@@ -32,6 +32,54 @@ SOLUTION_NPZ = "solution.npz"
 TRAJECTORY_ARRAYS = ("time_s", "state", "control", "segment_sizes")
 
 
+# What the later stages write into a solution folder; a new solution makes them stale.
+DOWNSTREAM_OUTPUTS = (
+    "verify.json",
+    "verify_states.png",
+    "replay_*.json",
+    "replay_*.npz",
+    "replay_*.png",
+    "montecarlo.json",
+    "montecarlo_*",
+    "landing_*.mp4",
+    "landing_*_poster.png",
+    "landing_*_render.json",
+    "report.md",
+    "aero_table.png",
+)
+# A user aero table is copied into the solution folder under this name, so the folder stands alone.
+AERO_TABLE_COPY = "aero_table.csv"
+
+
+def prepare_output_folder(folder: str | Path) -> Path:
+    """Create ``folder`` if needed and check it is a writable directory, before any work.
+
+    Raises
+    ------
+    ScenarioError
+        The folder cannot be created or written.
+    """
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ScenarioError(f"--out: cannot create {folder} ({exc.strerror})") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ScenarioError(f"--out: {folder} is not writable")
+    return folder
+
+
+def remove_stale_outputs(folder: str | Path) -> list[Path]:
+    """Delete what later stages wrote for an earlier solution in ``folder``; returns the paths."""
+    removed = []
+    for pattern in DOWNSTREAM_OUTPUTS:
+        for path in Path(folder).glob(pattern):
+            if path.is_file():
+                path.unlink()
+                removed.append(path)
+    return removed
+
+
 def library_versions() -> dict[str, str]:
     """Versions of Python and the libraries behind a result."""
     import importlib.metadata as md
@@ -145,6 +193,9 @@ def save_solution(
 ) -> None:
     """Write ``solution.npz`` then ``solution.json`` (the JSON last: it is the success marker)."""
     folder = Path(folder)
+    # The JSON is the success marker: remove an old one first, so a crash while the new arrays
+    # are written cannot leave an "optimal" summary beside them.
+    (folder / SOLUTION_JSON).unlink(missing_ok=True)
     arrays = {name: getattr(trajectory, name) for name in TRAJECTORY_ARRAYS}
     arrays.update(extra_arrays or {})
     write_npz(folder / SOLUTION_NPZ, **arrays)

@@ -208,6 +208,8 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"scenario file {path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"scenario file {path}: not UTF-8 text") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -345,6 +347,11 @@ def validate_scenario(s: Scenario) -> None:
         s.final_altitude_m > 0,
         "final.altitude_m",
         f"must be > 0 (the CM above ground), got {s.final_altitude_m}",
+    )
+    require(
+        s.final.v_up_m_s <= 0,
+        "final.v_up_m_s",
+        f"must be <= 0 (a touchdown does not move up), got {s.final.v_up_m_s}",
     )
     for key in ("pitch_deg",):
         for section in ("initial", "final"):

@@ -106,6 +106,8 @@ def propagate(
     if interpolation not in INTERPOLATIONS:
         raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     t_end = trajectory.t_final_s if t_end is None else float(t_end)
+    if not t_end > trajectory.time_s[0]:
+        raise ValueError(f"t_end must be after the trajectory's start, got {t_end}")
     if interpolation == "consistent":
         breaks = trajectory.segment_bounds_s.copy()
     else:

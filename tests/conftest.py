@@ -26,3 +26,10 @@ def seed_solution(seed_scenario: Scenario):
     solution = optimize.solve(seed_scenario)
     assert solution.success, solution.status
     return solution
+
+
+@pytest.fixture(autouse=True)
+def _work_in_a_temporary_folder(tmp_path, monkeypatch):
+    """Run every test from its own temporary folder: MuJoCo writes warnings of deliberately broken
+    flights to ./MUJOCO_LOG.TXT, and nothing a test does may litter the checkout."""
+    monkeypatch.chdir(tmp_path)

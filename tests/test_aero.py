@@ -78,11 +78,12 @@ def test_user_table_with_sharp_features_is_smoothed_with_a_warning(tmp_path: Pat
         ("alpha_deg,cx,cz,cm\n0,0,0,0\n180,abc,0,0\n360,0,0,0\n", "not numeric"),
         ("alpha_deg,cx,cz,cm\n0,0,0,0\n", "at least 3 rows"),
         ("", "empty file"),
+        (b"alpha_deg,cx,cz,cm\n0,0,0,0\xff\n", "not UTF-8"),
     ],
 )
-def test_malformed_tables_are_rejected(tmp_path: Path, text: str, fragment: str):
+def test_malformed_tables_are_rejected(tmp_path: Path, text: str | bytes, fragment: str):
     path = tmp_path / "bad.csv"
-    path.write_text(text)
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
     with pytest.raises(ScenarioError) as info:
         aero.load_aero_model(path)
     assert str(info.value).startswith("aero.table") and fragment in str(info.value)

@@ -34,8 +34,18 @@ MESH_COST_REL_TOL = 1e-6
 PATH_TOL_M = 1e-5
 # lambda_r_up/north constant: IPOPT's barrier terms of inactive bounds perturb them ~1e-8.
 LAMBDA_R_REL_TOL = 1e-6
-# An infeasible problem must fail within this wall time (s), iterations and CPU capped.
+# Issue 3 requires the infeasible case to fail "within a bounded time (seconds, not minutes)": a
+# behaviour bound far above the ~2 s it takes, not a speed target (the caps below do the work).
 INFEASIBLE_MAX_WALL_S = 20.0
+# Issue 3's Hamiltonian target at 100 nodes.
+HAMILTONIAN_TARGET = 1e-4
+# dH/du + mu = 0 holds to IPOPT's dual infeasibility tolerance (scaled), ~1e-8 in practice.
+STATIONARITY_TOL = 1e-6
+# lambda' = -dH/dx to within 1 % of the scale of dH/dx away from control switches (the LGR
+# costate estimate converges with the mesh: ~4e-3 at 100 nodes, ~2e-5 at 800).
+COSTATE_RESIDUAL_REL_TOL = 1e-2
+# The seed's frozen-coefficient adjoints are off by O(1) on this solution; 0.1 is "visibly wrong".
+SEED_ADJOINT_VISIBLE = 0.1
 
 
 def scenario_with(**sections: dict) -> Scenario:
@@ -112,19 +122,19 @@ def test_mesh_convergence(solution: optimize.Solution) -> None:
 
 def test_audit_meets_targets(solution: optimize.Solution) -> None:
     rep = audit(solution)
-    assert rep.hamiltonian_max_abs <= 1e-4  # issue 3 target at 100 nodes
+    assert rep.hamiltonian_max_abs <= HAMILTONIAN_TARGET
     assert rep.hamiltonian_ok
     lam = np.abs(solution.costate).max(axis=0)
     # Constant up to the barrier multipliers of r_up >= 0 (~1e-11, i.e. ~1e-8 relative).
     assert rep.lambda_r_up_max_dev <= LAMBDA_R_REL_TOL * lam[0]
     assert rep.lambda_r_north_max_dev <= LAMBDA_R_REL_TOL * lam[1]
     # Stationarity dH/du + mu = 0 holds to IPOPT's dual tolerance.
-    assert max(rep.stationarity_max_abs.values()) <= 1e-6
+    assert max(rep.stationarity_max_abs.values()) <= STATIONARITY_TOL
     assert rep.kkt_sign_violations == 0
     # lambda' = -dH/dx to within 1 % of the scale of dH/dx away from control switches.
-    assert max(rep.costate_residual_relative_interior.values()) <= 1e-2
+    assert max(rep.costate_residual_relative_interior.values()) <= COSTATE_RESIDUAL_REL_TOL
     # The seed's frozen-coefficient adjoints are visibly wrong on this solution.
-    assert max(rep.seed_adjoint_discrepancy_relative.values()) > 0.1
+    assert max(rep.seed_adjoint_discrepancy_relative.values()) > SEED_ADJOINT_VISIBLE
 
 
 @pytest.mark.parametrize(
@@ -153,6 +163,7 @@ def test_path_constraints_hold_at_every_node() -> None:
     assert sol.status == "optimal"
     x = sol.trajectory.state
     phi = x[:, 4]
+    # Independent of physics.hull_corner_heights (which the constraint uses): the corners by hand.
     lcm, length, half_d = 20.0, 50.0, 4.5
     corners = [
         x[:, 0] + a * np.cos(phi) - b * np.sin(phi)
@@ -240,5 +251,32 @@ def test_warm_start_across_node_counts(solution: optimize.Solution) -> None:
     fine = optimize.solve(default_scenario(), nodes=200, warm_start=solution)
     assert fine.status == "optimal" and fine.nodes == 200 and fine.refined
     assert fine.iterations < solution.iterations
-    assert fine.hamiltonian_max_abs <= 1e-4
+    assert fine.hamiltonian_max_abs <= HAMILTONIAN_TARGET
     assert fine.t_final_s == pytest.approx(solution.t_final_s, rel=MESH_TF_REL_TOL)
+
+
+def test_cli_copies_a_user_aero_table_into_the_solution_folder(tmp_path) -> None:
+    from starship_mj import aero
+    from starship_mj.results import AERO_TABLE_COPY, load_solution
+
+    table = tmp_path / "mine.csv"
+    aero.write_table(aero.cylinder_table(cm_level=0.45), table)
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('[aero]\ntable = "mine.csv"\n')
+    out = tmp_path / "sol"
+    assert main(["solve", "--scenario", str(scenario), "--out", str(out), "--no-plots"]) == 0
+    table.unlink()  # the folder must stand alone
+    folder = load_solution(out)
+    assert folder.summary["scenario"]["aero"]["table"] == AERO_TABLE_COPY
+    assert folder.scenario.aero_table_path() == out / AERO_TABLE_COPY
+
+
+def test_cli_resolve_removes_outputs_of_the_earlier_solution(tmp_path) -> None:
+    out = tmp_path / "sol"
+    out.mkdir()
+    (out / "verify.json").write_text("{}")
+    (out / "replay_tracking.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")
+    assert main(["solve", "--out", str(out), "--no-plots"]) == 0
+    assert not (out / "verify.json").exists() and not (out / "replay_tracking.json").exists()
+    assert (out / "notes.txt").exists()  # only known stage outputs are touched

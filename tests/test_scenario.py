@@ -113,6 +113,7 @@ def test_round_trip_through_toml_and_dict(tmp_path: Path):
         ("[touchdown]\nmax_v_up_m_s = 0.0", "touchdown.max_v_up_m_s"),
         ("[dispersions]\nmass_fraction = -0.1", "dispersions.mass_fraction"),
         ("[tracking]\ncontrol_rate_hz = 0.0", "tracking.control_rate_hz"),
+        ("[final]\nv_up_m_s = 1.0", "final.v_up_m_s"),
         ("[weather]\nwind = 3.0", "weather"),
         ("vehicle = 3", "vehicle"),
         ("name = 5", "name"),
@@ -136,6 +137,10 @@ def test_not_toml_and_missing_file(tmp_path: Path):
         load_scenario(bad)
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario(tmp_path / "nope.toml")
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes(b'name = "caf\xe9"\n')
+    with pytest.raises(ScenarioError, match="not UTF-8"):
+        load_scenario(latin)
 
 
 def test_cli_turns_scenario_error_into_one_line_and_exit_2(tmp_path: Path):

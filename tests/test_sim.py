@@ -34,6 +34,8 @@ AGREEMENT_PITCH_DEG = 1e-3
 # mj_forward's qacc vs physics.rhs: the same floating-point formula, divided by the same mass;
 # only summation order differs (~1e-15 relative).
 ACCELERATION_RTOL = 1e-9
+# The terminal law aims at 0.75 m/s; 1 m/s is half the 2 m/s criterion, the "gentle" margin.
+GENTLE_TOUCHDOWN_M_S = 1.0
 # SPEC section 3's perturbed start used throughout the issue.
 PERTURBED = {"north_m": 15.0, "v_up_m_s": -3.0, "pitch_deg": 3.0}
 
@@ -278,7 +280,7 @@ def test_perturbed_start_lands_with_tracking_but_not_open_loop(flights):
     tracked = flights["tracking", "perturbed"]
     assert tracked.landed, tracked.detail
     # The terminal descent law keeps the touchdown gentle (docs/tracking.md).
-    assert abs(tracked.touchdown_state.v_up_m_s) < 1.0
+    assert abs(tracked.touchdown_state.v_up_m_s) < GENTLE_TOUCHDOWN_M_S
     open_loop = flights["open-loop", "perturbed"]
     assert not open_loop.landed, open_loop.detail
     assert open_loop.outcome != "landed"
@@ -297,8 +299,9 @@ def test_no_touchdown_within_the_time_limit_is_reported(reference, scenario):
 
 
 def test_flight_record_conversion(flights, reference):
-    pytest.importorskip("starship_mj.render")
-    record = flights["tracking", "nominal"].to_flight_record(reference)
+    from starship_mj.commands.render import flight_record
+
+    record = flight_record(flights["tracking", "nominal"], reference)
     assert record.qpos.shape[1] == 3 and record.reference_qpos.shape[1] == 3
     assert record.touchdown_time_s == flights["tracking", "nominal"].touchdown_time_s
 
@@ -308,13 +311,11 @@ def test_flight_record_conversion(flights, reference):
 
 @pytest.fixture(scope="module")
 def solution_dir(tmp_path_factory, reference, scenario):
-    import optimize
     from starship_mj.results import save_solution
     from starship_mj.scenario import scenario_to_dict
 
     folder = tmp_path_factory.mktemp("solution")
     save_solution(folder, reference, {"status": "optimal", "scenario": scenario_to_dict(scenario)})
-    assert optimize  # the fixture's reference comes from the optimizer
     return folder
 
 
@@ -436,4 +437,4 @@ def test_terminal_law_measures_the_flown_legs_height(reference, scenario, gains)
     # altimeter sees it; the nominal-l_cm height would still command ~k * 1.3 m/s at contact.
     r = fly(reference, scenario, "tracking", gains=gains, cm_offset_m=1.3, record=False)
     assert r.landed, r.detail
-    assert abs(r.touchdown_state.v_up_m_s) < 1.0
+    assert abs(r.touchdown_state.v_up_m_s) < GENTLE_TOUCHDOWN_M_S

@@ -7,7 +7,13 @@ import dataclasses
 from pathlib import Path
 
 from starship_mj.errors import ScenarioError
-from starship_mj.montecarlo import MODES, default_workers, run_campaign, write_campaign
+from starship_mj.montecarlo import (
+    MAX_RUNS,
+    MODES,
+    default_workers,
+    run_campaign,
+    write_campaign,
+)
 from starship_mj.results import load_solution
 from starship_mj.scenario import load_scenario
 
@@ -63,6 +69,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.runs < 1:
         raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
+    if args.runs > MAX_RUNS:
+        raise ScenarioError(f"--runs: must be <= {MAX_RUNS}, got {args.runs}")
     if args.workers is not None and args.workers < 1:
         raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
     if args.chunk_size is not None and args.chunk_size < 1:

@@ -7,11 +7,15 @@ import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from starship_mj.errors import ScenarioError
 from starship_mj.results import load_solution, write_json
 
 if TYPE_CHECKING:
     from starship_mj.render import FlightRecord
+    from starship_mj.sim.replay import FlightResult
+    from starship_mj.trajectory import Trajectory
 
 MODES = ("tracking", "open-loop")
 CAMERAS = ("tracking", "wide", "pad", "split")
@@ -59,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
     flight = fly(folder.trajectory, folder.scenario, args.mode)
-    record = _until(flight.to_flight_record(folder.trajectory), AFTER_TOUCHDOWN_S)
+    record = _until(flight_record(flight, folder.trajectory), AFTER_TOUCHDOWN_S)
     result = render_flight(
         record, out, camera=args.camera, width=args.width, height=args.height, fps=args.fps,
         quality=args.quality, gl=backend, title=f"{folder.scenario.name}: {args.mode}",
@@ -75,6 +79,27 @@ def run(args: argparse.Namespace) -> int:
     print(f"render: {result.frames} frames at {result.render_fps:.1f} frames/s; wrote {out} "
           f"and {result.poster_path}")  # fmt: skip
     return 0
+
+
+def flight_record(
+    flight: FlightResult, reference: Trajectory, n_reference: int = 400
+) -> FlightRecord:
+    """What the renderer needs from a MuJoCo flight, with the reference as a trail."""
+    from starship_mj.render import FlightRecord
+
+    a = flight.arrays()
+    ref_t = np.linspace(0.0, reference.t_final_s, n_reference)
+    ref_x = reference.state_at(ref_t)
+    return FlightRecord(
+        time_s=a["time_s"],
+        qpos=a["qpos"],
+        throttle=a["throttle"],
+        gimbal_rad=a["gimbal_rad"],
+        # qpos order is (north, up, pitch); states are (up, north, v_up, v_north, pitch, rate).
+        reference_qpos=np.stack([ref_x[:, 1], ref_x[:, 0], ref_x[:, 4]], -1),
+        reference_time_s=ref_t,
+        touchdown_time_s=flight.touchdown_time_s,
+    )
 
 
 def _until(record: FlightRecord, after_touchdown_s: float) -> FlightRecord:

@@ -104,6 +104,7 @@ def solve_ivp_agreement(result: Any, reference: Any, params: Any, x0: np.ndarray
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.physics import hull_corner_heights
     from starship_mj.results import library_versions, load_solution, write_json, write_npz
     from starship_mj.sim import fly
     from starship_mj.sim.model import DEFAULT_TIMESTEP_S
@@ -123,6 +124,11 @@ def run(args: argparse.Namespace) -> int:
             "(tracking.control_rate_hz)"
         )
     x0 = perturbed_state(reference.state[0], offsets)
+    lowest = min(hull_corner_heights(x0, nominal_params(scenario)))
+    if lowest < 0.0:
+        raise ScenarioError(
+            f"--perturb: the flown start puts the hull {-lowest:.3g} m below the ground"
+        )
     print(f"replay: flying {folder.path} ({args.mode}, timestep {timestep:.6g} s)", flush=True)
     result = fly(reference, scenario, args.mode, initial_state=x0, timestep_s=timestep)
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from starship_mj.errors import ScenarioError, StarshipError
+from starship_mj.results import atomic_path, prepare_output_folder
 from starship_mj.scenario import load_scenario, scenario_to_toml
 
 # Monte Carlo campaign sizes: the full study and the --quick first look.
@@ -75,7 +76,7 @@ def _stages(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from starship_mj.cli import build_parser
+    from starship_mj.commands import build_parser
     from starship_mj.report import write_report
 
     if args.runs is not None and args.runs < 1:
@@ -83,8 +84,9 @@ def run(args: argparse.Namespace) -> int:
     # Validate the scenario before any work (one line, exit 2 on a bad file).
     scenario = load_scenario(args.scenario)
     out = args.out if args.out is not None else Path("renders") / scenario.name
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "scenario.toml").write_text(scenario_to_toml(scenario), encoding="utf-8")
+    prepare_output_folder(out)
+    with atomic_path(out / "scenario.toml") as tmp:
+        tmp.write_text(scenario_to_toml(scenario), encoding="utf-8")
 
     parser = build_parser()
     results: list[StageResult] = []

@@ -4,12 +4,21 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import shutil
 import sys
 import time
 from pathlib import Path
 
 from starship_mj.errors import ScenarioError, SolveError
-from starship_mj.results import SOLUTION_JSON, SOLUTION_NPZ, save_solution
+from starship_mj.physics import params_from_scenario
+from starship_mj.results import (
+    AERO_TABLE_COPY,
+    SOLUTION_JSON,
+    SOLUTION_NPZ,
+    prepare_output_folder,
+    remove_stale_outputs,
+    save_solution,
+)
 from starship_mj.scenario import load_scenario
 
 
@@ -47,16 +56,18 @@ def run(args: argparse.Namespace) -> int:
     degree = DEFAULT_DEGREE if args.degree is None else args.degree
     if degree < 1:
         raise ScenarioError(f"--degree: must be >= 1, got {degree}")
-    out = Path(args.out)
+    params = params_from_scenario(scenario)  # a bad aero table fails here, before any work
+    out = prepare_output_folder(Path(args.out))
     n = scenario.solver.nodes
     print(f"solve: scenario {scenario.name!r}, {n} nodes (LGR segments of {degree}); building NLP")
     t0 = time.perf_counter()
     try:
-        sol = optimize.solve(scenario, degree=degree, verbose=args.verbose)
+        sol = optimize.solve(scenario, degree=degree, verbose=args.verbose, params=params)
     except SolveError:
         # Leave no file that claims success: a stale solution from an earlier run goes away.
         for name in (SOLUTION_JSON, SOLUTION_NPZ):
             (out / name).unlink(missing_ok=True)
+        remove_stale_outputs(out)
         raise
     print(
         f"solve: {sol.status} in {sol.iterations} iterations; "
@@ -68,7 +79,14 @@ def run(args: argparse.Namespace) -> int:
         f"solve: audit max|H| = {report.hamiltonian_max_abs:.2e} (target "
         f"{report.hamiltonian_target:g}), KKT sign violations {report.kkt_sign_violations}"
     )
+    stale = remove_stale_outputs(out)
+    if stale:
+        print(f"solve: removed {len(stale)} output(s) of an earlier solution in {out}")
     summary = sol.summary()
+    table = scenario.aero_table_path()
+    if table is not None:  # the folder keeps its own copy: moving it or editing the CSV is safe
+        shutil.copyfile(table, out / AERO_TABLE_COPY)
+        summary["scenario"]["aero"]["table"] = AERO_TABLE_COPY
     summary["audit"] = report.to_dict()
     summary["wall_time_s"] = time.perf_counter() - t0
     if not args.no_plots:

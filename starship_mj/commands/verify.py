@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from starship_mj.errors import ScenarioError, VerificationError
@@ -46,8 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     for name in ("tolerance", "pitch_tolerance"):
         value = getattr(args, name)
-        if not value > 0:
-            raise ScenarioError(f"--{name.replace('_', '-')}: must be > 0, got {value}")
+        if not (math.isfinite(value) and value > 0):
+            raise ScenarioError(f"--{name.replace('_', '-')}: must be finite and > 0, got {value}")
     folder = load_solution(args.folder)
     interpolations = tuple(dict.fromkeys(args.interpolation or INTERPOLATIONS))
     params = params_from_scenario(folder.scenario)

@@ -194,23 +194,6 @@ class FlightResult:
             "powered_wall_s": self.powered_wall_s,
         }
 
-    def to_flight_record(self, reference: Trajectory, n_reference: int = 400) -> Any:
-        """The render's :class:`starship_mj.render.FlightRecord` (imported lazily)."""
-        from starship_mj.render import FlightRecord
-
-        a = self.arrays()
-        ref_t = np.linspace(0.0, reference.t_final_s, n_reference)
-        ref_x = reference.state_at(ref_t)
-        return FlightRecord(
-            time_s=a["time_s"],
-            qpos=a["qpos"],
-            throttle=a["throttle"],
-            gimbal_rad=a["gimbal_rad"],
-            reference_qpos=np.stack([ref_x[:, 1], ref_x[:, 0], ref_x[:, 4]], -1),
-            reference_time_s=ref_t,
-            touchdown_time_s=self.touchdown_time_s,
-        )
-
 
 def stage_feedforward(reference: Trajectory, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The reference's controls at the RK4 stage times ``t_k, t_k + dt/2, t_k + dt``.

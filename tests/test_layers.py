@@ -1,0 +1,99 @@
+"""The architecture as a test: no module imports from a layer above it (STYLE.md), engines are
+independent of each other. Lazy imports inside functions count too."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# Layer of each module (longest dotted prefix wins); data flows upward only.
+LAYERS = {
+    "starship_mj": 0,  # package __init__ (version)
+    "starship_mj.errors": 0,
+    "starship_mj.scenario": 0,
+    "starship_mj.aero": 0,
+    "starship_mj.physics": 0,
+    "starship_mj.trajectory": 0,
+    "starship_mj.codegen": 0,
+    "starship_mj.compare": 0,
+    "starship_mj.results": 0,
+    "mjcf": 0,
+    "starship_mj.plots": 1,
+    "starship_mj.gl_backend": 1,
+    "starship_mj.hud": 1,
+    "optimize": 2,  # engines
+    "starship_mj.verify": 2,
+    "starship_mj.sim": 2,
+    "starship_mj.render": 3,  # consumers of engines' results
+    "starship_mj.montecarlo": 3,
+    "starship_mj.montecarlo_plots": 3,
+    "starship_mj.report": 3,
+    "starship_mj.commands": 4,
+    "starship_mj.cli": 5,
+    "starship_mj.__main__": 5,
+}
+# Engines: none imports another (STYLE.md, "No engine imports another engine").
+ENGINES = ("optimize", "starship_mj.verify", "starship_mj.sim")
+
+
+def _layer_key(module: str) -> str | None:
+    parts = module.split(".")
+    for n in range(len(parts), 0, -1):
+        key = ".".join(parts[:n])
+        if key in LAYERS:
+            return key
+    return None
+
+
+def _modules() -> list[tuple[str, Path]]:
+    out = []
+    for package in ("starship_mj", "optimize", "mjcf"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            rel = path.relative_to(ROOT).with_suffix("")
+            parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+            out.append((".".join(parts), path))
+    return out
+
+
+def _imports(path: Path, module: str) -> set[str]:
+    names = set()
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative import
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, base] if base else anchor)
+            names.add(base)
+    return names
+
+
+MODULES = _modules()
+
+
+def test_every_module_has_a_layer():
+    assert [m for m, _ in MODULES if _layer_key(m) is None] == []
+
+
+@pytest.mark.parametrize(("module", "path"), MODULES, ids=[m for m, _ in MODULES])
+def test_no_import_from_a_layer_above(module: str, path: Path):
+    own = _layer_key(module)
+    assert own is not None
+    bad = []
+    for imported in _imports(path, module):
+        key = _layer_key(imported)
+        if key is None:
+            continue  # third-party
+        if LAYERS[key] > LAYERS[own]:
+            bad.append(f"{imported} (layer {LAYERS[key]} > {LAYERS[own]})")
+        mine = next((e for e in ENGINES if own.startswith(e)), None)
+        theirs = next((e for e in ENGINES if key.startswith(e)), None)
+        if mine and theirs and mine != theirs:
+            bad.append(f"{imported} (engine {mine} imports engine {theirs})")
+    assert bad == [], f"{module} imports {bad}"
