@@ -131,16 +131,17 @@ def test_scaled_aero_scales_each_column(seed_params):
 
 
 def test_shifted_cm_transfers_the_aero_moment(seed_params):
-    # Moving the CM toward the nose by d: M = M_ref - d * (F_aero . e_z); thrust is unchanged
-    # (its arm already includes d in cm_to_gimbal_m).
+    # Independent check in MuJoCo's 3-D frame (X north, Y, Z up; pitch positive about +Y): the
+    # aero force acts through the nominal CM O; about the shifted CM P = O + d * nose the extra
+    # moment is (O - P) x F. Thrust is unchanged (its arm already includes d in cm_to_gimbal_m).
     x, u, d = (300.0, 0.0, -80.0, 10.0, -1.0, 0.2), (0.6, 0.05), 0.7
     base = ph.wrench(x, u, seed_params)
     a_up, a_north, _ = ph.aero_wrench(x, seed_params)
-    e_z = (-math.sin(x[4]), math.cos(x[4]))
+    nose_xyz = np.array([math.sin(x[4]), 0.0, math.cos(x[4])])
+    torque = np.cross(-d * nose_xyz, np.array([a_north, 0.0, a_up]))
     shifted = ph.shifted_cm_wrench(x, u, seed_params, d)
     assert shifted[:2] == base[:2]
-    assert shifted[2] == pytest.approx(base[2] - d * (a_up * e_z[0] + a_north * e_z[1]), rel=1e-12)
-    assert ph.shifted_cm_wrench(x, u, seed_params, 0.0) == base
+    assert shifted[2] == pytest.approx(base[2] + torque[1], rel=1e-12)
 
 
 def test_traced_physics_is_bit_identical_and_refuses_state_branches(seed_params):

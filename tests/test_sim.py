@@ -438,3 +438,11 @@ def test_terminal_law_measures_the_flown_legs_height(reference, scenario, gains)
     r = fly(reference, scenario, "tracking", gains=gains, cm_offset_m=1.3, record=False)
     assert r.landed, r.detail
     assert abs(r.touchdown_state.v_up_m_s) < GENTLE_TOUCHDOWN_M_S
+
+
+def test_terminal_profile_aims_at_a_requested_touchdown_speed(scenario):
+    from starship_mj.sim.tracking import TOUCHDOWN_SPEED_M_S, terminal_touchdown_speed_m_s
+
+    assert terminal_touchdown_speed_m_s(scenario) == TOUCHDOWN_SPEED_M_S  # [final] v_up = 0
+    faster = dataclasses.replace(scenario, final=dataclasses.replace(scenario.final, v_up_m_s=-1.2))
+    assert terminal_touchdown_speed_m_s(faster) == 1.2

@@ -189,11 +189,18 @@ def design_tracking(
         final_north_m=float(reference.state[-1, 1]),
         switch_height_m=SWITCH_HEIGHT_M,
         descent_gain_1_s=k_descent,
-        touchdown_speed_m_s=TOUCHDOWN_SPEED_M_S,
+        touchdown_speed_m_s=terminal_touchdown_speed_m_s(scenario),
         speed_loop_gain_1_s=SPEED_LOOP_GAIN_1_S,
         lateral_gain=_hover_lqr(params, period),
         nominal=params,
     )
+
+
+def terminal_touchdown_speed_m_s(scenario: Scenario) -> float:
+    """The profile's touchdown descent rate: the scenario's ``[final] v_up_m_s`` when it asks for
+    a non-zero touchdown speed (SPEC: the knife-edge ending), else :data:`TOUCHDOWN_SPEED_M_S`."""
+    requested = -scenario.final.v_up_m_s
+    return requested if requested > 0 else TOUCHDOWN_SPEED_M_S
 
 
 def _hover_lqr(params: VehicleParams, period: float) -> np.ndarray:
