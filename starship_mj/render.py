@@ -673,7 +673,11 @@ def render_flight(
     )
     os.close(fd)
     tmp_mp4 = pathlib.Path(tmp_name)
-    tmp_poster = poster.with_name(f".{poster.stem}.partial.png")
+    fd, tmp_poster_name = tempfile.mkstemp(
+        prefix=f".{poster.stem}.", suffix=".partial.png", dir=out_mp4.parent
+    )
+    os.close(fd)
+    tmp_poster = pathlib.Path(tmp_poster_name)
     ctx = None
     con = None
     writer = None

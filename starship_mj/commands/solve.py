@@ -79,6 +79,11 @@ def run(args: argparse.Namespace) -> int:
         f"solve: audit max|H| = {report.hamiltonian_max_abs:.2e} (target "
         f"{report.hamiltonian_target:g}), KKT sign violations {report.kkt_sign_violations}"
     )
+    if not report.hamiltonian_ok:
+        print(
+            "solve: warning: max|H| is above the audit's target; the mesh may be too coarse "
+            "(try more --nodes)"
+        )
     stale = remove_stale_outputs(out)
     if stale:
         print(f"solve: removed {len(stale)} output(s) of an earlier solution in {out}")

@@ -446,8 +446,9 @@ def fly(
             hull_hit = contact_kind == "hull"
             n_rest = int(math.ceil(SETTLED_HOLD_S / dt - 1e-9))
             rest = 0
-            # Feet plane l below the CM, outermost foot r from the axis: tipping lifts the CM
-            # from l to sqrt(l^2 + r^2).
+            # Feet plane l below the CM, a sole corner r from the axis: tipping about it lifts
+            # the CM from l to sqrt(l^2 + r^2). The innermost corner gives the smallest barrier,
+            # i.e. the conservative one (the real pivot, the outermost edge, is further out).
             feet_l = -min(z for _, z in foot_points)
             feet_r = min(abs(x) for x, z in foot_points if z == -feet_l)
             g_acc = float(-model.opt.gravity[2])
