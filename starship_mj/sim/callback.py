@@ -37,8 +37,9 @@ class StageControl:
 
     ``thr``/``gim`` are the feedforward at the RK4 stages (``replay.stage_feedforward``: rows
     ``3k, 3k+1, 3k+2`` for step k starting at ``t0``, row offset ``base``); the command is
-    ``w * feedforward + correction``, saturated if ``sat``. :func:`force_callback` evaluates it
-    inline (the same arithmetic as :meth:`__call__`, without the call).
+    ``w * feedforward + correction``, saturated if ``sat``. The arithmetic is written once, in
+    :data:`_STAGE_CONTROL_LINES`: :meth:`__call__` runs it compiled, and :func:`force_callback`
+    inlines the same lines into its generated callback (no call on the hot path).
     """
 
     __slots__ = ("thr", "gim", "n", "base", "t0", "inv_half", "w", "c_thr", "c_gim", "sat",
@@ -52,18 +53,7 @@ class StageControl:
         self.last = (0.0, 0.0)
 
     def __call__(self, t: float, x: Any) -> tuple[float, float]:
-        # Stage 0, 1/2 or 1 of the current step (rows 3k, 3k+1, 3k+2 of the tables).
-        i = self.base + int((t - self.t0) * self.inv_half + 0.5)
-        if i < self.n:
-            thr = self.w * self.thr[i] + self.c_thr
-            gim = self.w * self.gim[i] + self.c_gim
-        else:
-            thr, gim = self.c_thr, self.c_gim
-        if self.sat:
-            thr = min(max(thr, self.lo), self.hi)
-            gim = min(max(gim, -self.gmax), self.gmax)
-        self.last = (thr, gim)
-        return thr, gim
+        return _stage_control(self, t)
 
 
 class CallbackHandle:
@@ -125,6 +115,31 @@ def float_wrench(params: VehicleParams, cm_offset_m: float = 0.0) -> FloatWrench
     return fn
 
 
+# The stage control, from ``c`` (a StageControl) and ``t`` (the stage time) to ``throttle, gimbal``.
+# Row 3k, 3k+1 or 3k+2 of the tables is stage 0, 1/2 or 1 of step k. Saturation is
+# min(max(x, lo), hi) written out (the same result, NaN included).
+_STAGE_CONTROL_LINES = (
+    "i = c.base + int((t - c.t0) * c.inv_half + 0.5)",
+    "if i < c.n:",
+    "    throttle = c.w * c.thr[i] + c.c_thr",
+    "    gimbal = c.w * c.gim[i] + c.c_gim",
+    "else:",
+    "    throttle, gimbal = c.c_thr, c.c_gim",
+    "if c.sat:",
+    "    if throttle < c.lo:",
+    "        throttle = c.lo",
+    "    elif throttle > c.hi:",
+    "        throttle = c.hi",
+    "    if gimbal < -c.gmax:",
+    "        gimbal = -c.gmax",
+    "    elif gimbal > c.gmax:",
+    "        gimbal = c.gmax",
+    "c.last = (throttle, gimbal)",
+)
+_stage_control = compile_function(
+    "stage_control", ("c", "t"), _STAGE_CONTROL_LINES, "throttle, gimbal"
+)
+
 _STAGE_CALLBACK_HEAD = """\
 def make(data, previous, qpos, qvel, qfrc, c, errors):
     def callback(m, d):
@@ -135,24 +150,8 @@ def make(data, previous, qpos, qvel, qfrc, c, errors):
         try:
             north, up, phi = qpos.tolist()
             v_north, v_up, omega = qvel.tolist()
-            i = c.base + int((d.time - c.t0) * c.inv_half + 0.5)
-            if i < c.n:
-                throttle = c.w * c.thr[i] + c.c_thr
-                gimbal = c.w * c.gim[i] + c.c_gim
-            else:
-                throttle, gimbal = c.c_thr, c.c_gim
-            if c.sat:
-                # min(max(x, lo), hi), written out (the same result, NaN included).
-                if throttle < c.lo:
-                    throttle = c.lo
-                elif throttle > c.hi:
-                    throttle = c.hi
-                if gimbal < -c.gmax:
-                    gimbal = -c.gmax
-                elif gimbal > c.gmax:
-                    gimbal = c.gmax
-            c.last = (throttle, gimbal)
-"""
+            t = d.time
+""" + indent(_STAGE_CONTROL_LINES, 3)
 _STAGE_CALLBACK_TAIL = """\
             qfrc[0] = f_north
             qfrc[1] = f_up
@@ -208,8 +207,8 @@ def force_callback(
             errors.append(exc)
 
     if type(control) is StageControl:
-        # The same, generated: stage control (StageControl.__call__'s arithmetic) and the
-        # wrench inlined in one function, no calls on the hot path.
+        # The same, generated: the stage control and the traced wrench inlined in one
+        # function, no calls on the hot path.
         source = (
             _STAGE_CALLBACK_HEAD
             + indent(_wrench_lines(params, cm_offset_m), 3)
