@@ -6,7 +6,9 @@ arrays on every call (~2.7 us). Rather than writing the equations a second time,
 *traces* the physics functions with symbolic stand-ins (a fourth backend besides floats, NumPy and
 CasADi): every arithmetic operation they perform is recorded as one line of Python, with the
 vehicle's numbers as exact float literals. Identical operations on identical operands are emitted
-once (common subexpressions). Compiled, the result performs the same IEEE operations in the same
+once (common subexpressions); ``x - 0.0`` is ``x`` (exact), so still air adds no work.
+Saturations and switches (``ops.fmin``/``fmax``/``where``) trace as calls of the float backend's
+own functions and conditional expressions. Compiled, the result performs the same IEEE operations in the same
 order as the float backend, so it returns bit-identical values (tested), ~3x faster.
 """
 
@@ -16,7 +18,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from starship_mj.physics import Ops
+from starship_mj.physics import FLOAT_OPS, Ops
 
 
 class _Recorder:
@@ -56,6 +58,8 @@ class Expr:
         self.recorder = recorder
 
     def _binary(self, op: str, other: Any, reflected: bool = False) -> Expr:
+        if op == "-" and not reflected and _is_zero(other):
+            return self  # x - 0.0 is x, bit for bit (-0.0 and NaN included): still air costs nothing
         a, b = _operand(self), _operand(other)
         return self.recorder.emit(f"{b} {op} {a}" if reflected else f"{a} {op} {b}")
 
@@ -83,6 +87,25 @@ class Expr:
     def __rtruediv__(self, other: Any) -> Expr:
         return self._binary("/", other, reflected=True)
 
+    def __pow__(self, other: Any) -> Expr:
+        return self._binary("**", other)
+
+    def __rpow__(self, other: Any) -> Expr:
+        return self._binary("**", other, reflected=True)
+
+    # Comparisons give a traced truth value, for ``ops.where`` (never for a Python ``if``).
+    def __lt__(self, other: Any) -> Expr:
+        return self._binary("<", other)
+
+    def __le__(self, other: Any) -> Expr:
+        return self._binary("<=", other)
+
+    def __gt__(self, other: Any) -> Expr:
+        return self._binary(">", other)
+
+    def __ge__(self, other: Any) -> Expr:
+        return self._binary(">=", other)
+
     def __neg__(self) -> Expr:
         return self.recorder.emit(f"-{self.name}")
 
@@ -90,16 +113,53 @@ class Expr:
         raise TypeError("the physics must not branch on the state (a traced value was tested)")
 
 
+def _is_zero(value: Any) -> bool:
+    """``value`` is +0.0 (x - (-0.0) is x + 0.0, which turns -0.0 into +0.0: not an identity)."""
+    return (
+        isinstance(value, float | int)
+        and not isinstance(value, bool)
+        and value == 0.0
+        and math.copysign(1.0, value) > 0
+    )
+
+
+# The functions generated code may call: the float backend's own, so results are identical.
+_NAMESPACE: dict[str, Any] = {
+    "sin": FLOAT_OPS.sin,
+    "cos": FLOAT_OPS.cos,
+    "sqrt": FLOAT_OPS.sqrt,
+    "exp": FLOAT_OPS.exp,
+    "log": FLOAT_OPS.log,
+    "fmin": FLOAT_OPS.fmin,
+    "fmax": FLOAT_OPS.fmax,
+}
+
+
 def _trace_ops(recorder: _Recorder) -> Ops:
-    def function(fname: str) -> Callable[[Any], Any]:
-        def apply(x: Any) -> Any:
-            if not isinstance(x, Expr):  # a constant: evaluate now, as the float backend would
-                return getattr(math, fname)(x)
-            return recorder.emit(f"{fname}({x.name})")
+    def function(fname: str) -> Callable[..., Any]:
+        def apply(*args: Any) -> Any:
+            if not any(isinstance(a, Expr) for a in args):  # constants: evaluate now, as floats
+                return _NAMESPACE[fname](*args)
+            return recorder.emit(f"{fname}({', '.join(_operand(a) for a in args)})")
 
         return apply
 
-    return Ops(function("sin"), function("cos"), function("sqrt"))
+    def where(condition: Any, if_true: Any, if_false: Any) -> Any:
+        if not isinstance(condition, Expr):  # a parameter test: decided now
+            return FLOAT_OPS.where(condition, if_true, if_false)
+        a, b = _operand(if_true), _operand(if_false)
+        return recorder.emit(f"({a} if {condition.name} else {b})")
+
+    return Ops(
+        function("sin"),
+        function("cos"),
+        function("sqrt"),
+        function("exp"),
+        function("log"),
+        function("fmin"),
+        function("fmax"),
+        where,
+    )
 
 
 def trace(
@@ -107,8 +167,9 @@ def trace(
 ) -> list[str]:
     """Lines of Python computing ``out_names = fn(*arg_names, ops)`` from local ``arg_names``.
 
-    ``fn(*args, ops)`` must use only arithmetic and ``ops`` on its arguments. The lines use
-    ``sin``, ``cos`` and ``sqrt`` from :mod:`math` (the namespace must provide them).
+    ``fn(*args, ops)`` must use only arithmetic, comparisons (for ``ops.where``) and ``ops`` on
+    its arguments. The lines call the float backend's functions by name (``sin``, ``fmin``, ...;
+    :func:`compile_source` provides them).
     """
     recorder = _Recorder()
     args = [Expr(name, recorder) for name in arg_names]
@@ -125,8 +186,8 @@ def indent(lines: Sequence[str], depth: int) -> str:
 
 
 def compile_source(source: str, name: str) -> Any:
-    """Execute generated ``source`` (with math's sin/cos/sqrt in scope) and return ``name``."""
-    namespace: dict[str, Any] = {"sin": math.sin, "cos": math.cos, "sqrt": math.sqrt}
+    """Execute generated ``source`` (the float backend's functions in scope); return ``name``."""
+    namespace: dict[str, Any] = dict(_NAMESPACE)
     exec(compile(source, f"<generated {name}>", "exec"), namespace)  # noqa: S102
     return namespace[name]
 

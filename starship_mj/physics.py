@@ -7,18 +7,21 @@ audit), NumPy/``solve_ivp`` evaluate them on floats or arrays, and the MuJoCo fo
 
 Conventions (SPEC section 1, ``docs/conventions.md``)
 ------------------------------------------------------
-State ``x = (r_up, r_north, v_up, v_north, phi, omega)`` (m, m/s, rad, rad/s), control
+State ``x = (r_up, r_north, v_up, v_north, phi, omega)`` (m, m/s, rad, rad/s; :data:`BASE_LAYOUT`,
+with the mass appended when it is a state: :class:`StateLayout`), control
 ``u = (throttle, gimbal_rad)``. The nose points along ``e_x = (cos phi, sin phi)`` in (up, north);
 ``e_z = (-sin phi, cos phi)``. Angle of attack: ``(cos alpha, sin alpha) = (v.e_x, v.e_z) / |v|``.
 Thrust acts ``l_cm`` aft of the CM along ``phi + delta``; its torque is ``-l_cm F sin(delta)``.
-Aero force ``q L D (cx e_x + cz e_z)``, moment ``q L pi (D/2)^2 cm``.
+Aero force ``q L D (cx e_x + cz e_z)``, moment ``q L pi (D/2)^2 cm``, with ``q`` and ``alpha``
+taken from the air-relative velocity ``v - w`` (``w`` the wind at the CM). The forces are a sum
+of pure terms (:data:`FORCE_TERMS`); ``docs/architecture.md`` shows how to add one.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, TypeAlias
 
 import numpy as np
@@ -28,12 +31,71 @@ from starship_mj.scenario import Scenario
 
 # A state or control: a sequence of floats, an array (components along axis 0) or CasADi scalars.
 Vector: TypeAlias = Sequence[Any] | np.ndarray
+# (f_up_n, f_north_n, moment_pitch_n_m): a force at the CM in world axes and the pitch moment.
+Wrench: TypeAlias = tuple[Any, Any, Any]
 
-STATE_NAMES = ("r_up", "r_north", "v_up", "v_north", "phi", "omega")
-STATE_UNITS = ("m", "m", "m/s", "m/s", "rad", "rad/s")
+# Standard gravity (m/s^2): the Isp convention, whatever the scenario's local gravity.
+G0_M_S2 = 9.80665
+# Still air: the wind value (w_up, w_north) in m/s that reproduces the first stage exactly.
+CALM_WIND_M_S: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Names, units and positions of the state vector's components.
+
+    The base layout is the pitch-plane rigid body ``(r_up, r_north, v_up, v_north, phi, omega)``;
+    :meth:`extended` appends states (mass, actuator or filter states) after it, so the base
+    components keep their indices in every layout.
+    """
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    _index: dict[str, int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if len(self.names) != len(self.units):
+            raise ValueError(f"{len(self.names)} state names for {len(self.units)} units")
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"state names must be unique: {self.names}")
+        object.__setattr__(self, "_index", {n: i for i, n in enumerate(self.names)})
+
+    @property
+    def size(self) -> int:
+        """Number of states."""
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        """Position of state ``name`` (KeyError naming the layout's states if absent)."""
+        try:
+            return self._index[name]
+        except KeyError:
+            raise KeyError(f"no state {name!r} in the layout {self.names}") from None
+
+    def has(self, name: str) -> bool:
+        """Whether the layout holds state ``name``."""
+        return name in self._index
+
+    def extended(self, names: Sequence[str], units: Sequence[str]) -> StateLayout:
+        """This layout with ``names`` (units ``units``) appended."""
+        return StateLayout((*self.names, *names), (*self.units, *units))
+
+
+BASE_LAYOUT = StateLayout(
+    ("r_up", "r_north", "v_up", "v_north", "phi", "omega"), ("m", "m", "m/s", "m/s", "rad", "rad/s")
+)
+# Mass as a 7th state (``VehicleParams.isp_s > 0``): the first extension.
+MASS_LAYOUT = BASE_LAYOUT.extended(("mass",), ("kg",))
+R_UP, R_NORTH, V_UP, V_NORTH, PHI, OMEGA = (BASE_LAYOUT.index(n) for n in BASE_LAYOUT.names)
+MASS = MASS_LAYOUT.index("mass")
+# The base (rigid-body) part of any layout's state: ``x[BASE_SLICE]``.
+BASE_SLICE = slice(0, BASE_LAYOUT.size)
+
+STATE_NAMES = BASE_LAYOUT.names
+STATE_UNITS = BASE_LAYOUT.units
 CONTROL_NAMES = ("throttle", "gimbal")
-N_STATES = 6
-N_CONTROLS = 2
+N_STATES = BASE_LAYOUT.size
+N_CONTROLS = len(CONTROL_NAMES)
 
 # Below this airspeed (m/s) the flow direction is blended toward "none": (cos a, sin a) =
 # v_body / sqrt(|v|^2 + V_EPS^2). It keeps the aero derivatives finite at |v| = 0 (the final
@@ -41,28 +103,52 @@ N_CONTROLS = 2
 V_EPS_M_S = 1e-2
 
 
+def _float_where(condition: Any, if_true: Any, if_false: Any) -> Any:
+    return if_true if condition else if_false
+
+
 @dataclass(frozen=True)
 class Ops:
-    """The math functions the physics needs, for one backend."""
+    """The math functions the physics needs, for one backend.
+
+    ``fmin``/``fmax``/``where`` are the saturations and switches: the physics never tests the
+    state with a Python ``if`` (a CasADi or traced value has no truth value). ``where(c, a, b)``
+    is ``a`` where the comparison ``c`` holds, else ``b``; both branches are evaluated. NaN
+    handling of ``fmin``/``fmax`` follows each backend (floats: Python's ``min``/``max``).
+    Powers use the ``**`` operator, which every backend supports.
+    """
 
     sin: Callable[[Any], Any]
     cos: Callable[[Any], Any]
     sqrt: Callable[[Any], Any]
+    exp: Callable[[Any], Any]
+    log: Callable[[Any], Any]
+    fmin: Callable[[Any, Any], Any]
+    fmax: Callable[[Any, Any], Any]
+    where: Callable[[Any, Any, Any], Any]
 
 
-FLOAT_OPS = Ops(math.sin, math.cos, math.sqrt)  # Python floats: fastest single-point calls
-NUMPY_OPS = Ops(np.sin, np.cos, np.sqrt)  # arrays: many states at once
+# Python floats: fastest single-point calls.
+FLOAT_OPS = Ops(math.sin, math.cos, math.sqrt, math.exp, math.log, min, max, _float_where)
+# Arrays: many states at once.
+NUMPY_OPS = Ops(np.sin, np.cos, np.sqrt, np.exp, np.log, np.minimum, np.maximum, np.where)
 
 
 def _casadi_ops() -> Ops:
     import casadi as ca
 
-    return Ops(ca.sin, ca.cos, ca.sqrt)
+    return Ops(ca.sin, ca.cos, ca.sqrt, ca.exp, ca.log, ca.fmin, ca.fmax, ca.if_else)
 
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Physical parameters of one vehicle, SI units (built from a scenario, or dispersed)."""
+    """Physical parameters of one vehicle, SI units (built from a scenario, or dispersed).
+
+    ``isp_s`` is the engine's specific impulse (s); 0 means constant mass (the seed) and the
+    state is :data:`BASE_LAYOUT`; above 0 the mass is a 7th state (:data:`MASS_LAYOUT`),
+    ``m' = -F / (isp_s g0)``, ``mass_kg`` is its initial value and the pitch inertia scales as
+    ``I0 m / m0``.
+    """
 
     mass_kg: float
     pitch_inertia_kg_m2: float
@@ -73,6 +159,7 @@ class VehicleParams:
     gravity_m_s2: float
     air_density_kg_m3: float
     aero: AeroModel
+    isp_s: float = 0.0
 
     @property
     def force_ref_m2(self) -> float:
@@ -83,6 +170,11 @@ class VehicleParams:
     def moment_ref_m3(self) -> float:
         """Reference volume of the moment coefficient, ``L_ref * pi * (D_ref/2)^2`` (m^3)."""
         return self.ref_length_m * math.pi * (self.ref_diameter_m / 2.0) ** 2
+
+    @property
+    def layout(self) -> StateLayout:
+        """The state layout of this vehicle's equations of motion."""
+        return MASS_LAYOUT if self.isp_s > 0 else BASE_LAYOUT
 
 
 def params_from_scenario(scenario: Scenario, aero: AeroModel | None = None) -> VehicleParams:
@@ -132,16 +224,28 @@ def aero_coefficients(cos_a: Any, sin_a: Any, aero: AeroModel) -> tuple[Any, Any
     return cx, cz, cm
 
 
-def thrust_wrench(
-    x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS
-) -> tuple[Any, Any, Any]:
+# -- Force terms --------------------------------------------------------------------------------
+# Each term is a pure function ``term(t, x, u, p, wind_m_s, ops) -> Wrench``: time (s), state (any
+# layout; terms read the components they need by name), control, parameters, the air velocity at
+# the CM (m/s, (up, north), evaluated by the caller from the world at (t, r_up)), and the backend.
+# :data:`FORCE_TERMS` lists them; :func:`wrench` sums them in that order. docs/architecture.md
+# walks through adding one.
+ForceTerm: TypeAlias = Callable[[Any, Vector, Vector, VehicleParams, Any, Ops], Wrench]
+
+
+def thrust_n(u: Vector, p: VehicleParams) -> Any:
+    """Engine thrust (N): ``F_max * throttle``."""
+    return p.max_thrust_n * u[0]
+
+
+def thrust_term(t: Any, x: Vector, u: Vector, p: VehicleParams, wind_m_s: Any, ops: Ops) -> Wrench:
     """Engine force (N, world up/north) and its pitch moment about the CM (N m).
 
     Thrust ``F_max * throttle`` acts at the gimbal, ``l_cm`` aft of the CM, along ``phi + delta``.
     """
-    phi = x[4]
-    throttle, gimbal = u[0], u[1]
-    thrust = p.max_thrust_n * throttle
+    phi = x[PHI]
+    gimbal = u[1]
+    thrust = thrust_n(u, p)
     thrust_angle = phi + gimbal
     f_up = thrust * ops.cos(thrust_angle)
     f_north = thrust * ops.sin(thrust_angle)
@@ -149,11 +253,17 @@ def thrust_wrench(
     return f_up, f_north, moment
 
 
-def aero_wrench(x: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS) -> tuple[Any, Any, Any]:
-    """Aerodynamic force (N, world up/north) and pitch moment about the CM (N m)."""
-    v_up, v_north, phi = x[2], x[3], x[4]
+def aero_term(t: Any, x: Vector, u: Vector, p: VehicleParams, wind_m_s: Any, ops: Ops) -> Wrench:
+    """Aerodynamic force (N, world up/north) and pitch moment about the CM (N m).
+
+    Dynamic pressure, angle of attack and force directions all come from the air-relative
+    velocity ``v - w`` (``wind_m_s`` = w, the air's velocity at the CM).
+    """
+    v_up = x[V_UP] - wind_m_s[0]
+    v_north = x[V_NORTH] - wind_m_s[1]
+    phi = x[PHI]
     sin_phi, cos_phi = ops.sin(phi), ops.cos(phi)
-    # Body-frame velocity along e_x (nose) and e_z.
+    # Body-frame air velocity along e_x (nose) and e_z.
     v_bx = v_up * cos_phi + v_north * sin_phi
     v_bz = -v_up * sin_phi + v_north * cos_phi
     speed_sq = v_up * v_up + v_north * v_north
@@ -168,60 +278,124 @@ def aero_wrench(x: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS) -> tuple[Any,
     return f_up, f_north, moment
 
 
-def wrench(x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS) -> tuple[Any, Any, Any]:
-    """Thrust + aerodynamic wrench on the vehicle, gravity excluded.
+# The forces on the vehicle besides gravity, summed in this order by :func:`wrench`.
+FORCE_TERMS: tuple[ForceTerm, ...] = (thrust_term, aero_term)
+
+
+def thrust_wrench(x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS) -> Wrench:
+    """:func:`thrust_term` at t = 0 (it depends on neither time nor wind)."""
+    return thrust_term(0.0, x, u, p, CALM_WIND_M_S, ops)
+
+
+def aero_wrench(
+    x: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS, wind_m_s: Any = CALM_WIND_M_S
+) -> Wrench:
+    """:func:`aero_term` (it depends on neither time nor control)."""
+    return aero_term(0.0, x, (0.0, 0.0), p, wind_m_s, ops)
+
+
+def wrench(
+    x: Vector,
+    u: Vector,
+    p: VehicleParams,
+    ops: Ops = FLOAT_OPS,
+    *,
+    wind_m_s: Any = CALM_WIND_M_S,
+    t: Any = 0.0,
+) -> Wrench:
+    """The sum of :data:`FORCE_TERMS`: every force on the vehicle but gravity.
 
     Parameters
     ----------
-    x : sequence of 6
-        State ``(r_up, r_north, v_up, v_north, phi, omega)``; floats, arrays of equal shape, or
-        CasADi scalars (index a CasADi vector as ``x[i]``).
+    x : sequence of ``p.layout.size``
+        State ``(r_up, r_north, v_up, v_north, phi, omega[, mass])``; floats, arrays of equal
+        shape, or CasADi scalars (index a CasADi vector as ``x[i]``).
     u : sequence of 2
         ``(throttle, gimbal_rad)``.
     p : VehicleParams
     ops : Ops
         Backend: :data:`FLOAT_OPS`, :data:`NUMPY_OPS`, :func:`casadi_ops`, or the tracer of
         :mod:`starship_mj.codegen`.
+    wind_m_s : pair
+        Air velocity at the CM ``(w_up, w_north)`` (m/s); the aerodynamics see ``v - w``.
+    t : float
+        Time (s), for terms that depend on it.
 
     Returns
     -------
     (f_up_n, f_north_n, moment_pitch_n_m)
         World-frame force (N) at the CM and the pitch moment (N m, positive increases ``phi``).
     """
-    t_up, t_north, t_moment = thrust_wrench(x, u, p, ops)
-    a_up, a_north, a_moment = aero_wrench(x, p, ops)
-    return t_up + a_up, t_north + a_north, t_moment + a_moment
+    f_up, f_north, moment = FORCE_TERMS[0](t, x, u, p, wind_m_s, ops)
+    for term in FORCE_TERMS[1:]:
+        d_up, d_north, d_moment = term(t, x, u, p, wind_m_s, ops)
+        f_up, f_north, moment = f_up + d_up, f_north + d_north, moment + d_moment
+    return f_up, f_north, moment
 
 
 def shifted_cm_wrench(
-    x: Vector, u: Vector, p: VehicleParams, cm_offset_m: float, ops: Ops = FLOAT_OPS
-) -> tuple[Any, Any, Any]:
+    x: Vector,
+    u: Vector,
+    p: VehicleParams,
+    cm_offset_m: float,
+    ops: Ops = FLOAT_OPS,
+    *,
+    wind_m_s: Any = CALM_WIND_M_S,
+    t: Any = 0.0,
+) -> Wrench:
     """:func:`wrench` of a vehicle whose CM sits ``cm_offset_m`` toward the nose of the nominal one.
 
     ``p.cm_to_gimbal_m`` must already include the offset (the engine arm is longer). The aero
     table is referenced to the nominal CM, so its moment is transferred to the shifted CM:
     ``M = M_ref - offset * (F_aero . e_z)``.
     """
-    f_up, f_north, moment = wrench(x, u, p, ops)
+    f_up, f_north, moment = wrench(x, u, p, ops, wind_m_s=wind_m_s, t=t)
     if cm_offset_m:  # a parameter, not the state
-        a_up, a_north, _ = aero_wrench(x, p, ops)
-        moment = moment - cm_offset_m * (a_north * ops.cos(x[4]) - a_up * ops.sin(x[4]))
+        a_up, a_north, _ = aero_wrench(x, p, ops, wind_m_s)
+        moment = moment - cm_offset_m * (a_north * ops.cos(x[PHI]) - a_up * ops.sin(x[PHI]))
     return f_up, f_north, moment
 
 
+def mass_flow_kg_s(u: Vector, p: VehicleParams) -> Any:
+    """Propellant mass flow ``m' = -F / (isp_s g0)`` (kg/s); requires ``p.isp_s > 0``."""
+    return -thrust_n(u, p) / (p.isp_s * G0_M_S2)
+
+
+def mass_and_inertia(x: Vector, p: VehicleParams) -> tuple[Any, Any]:
+    """Mass (kg) and pitch inertia (kg m^2): constant, or from the mass state (``I0 m / m0``)."""
+    if p.isp_s > 0:  # a parameter, not the state
+        mass = x[MASS]
+        return mass, p.pitch_inertia_kg_m2 * (mass / p.mass_kg)
+    return p.mass_kg, p.pitch_inertia_kg_m2
+
+
 def rhs(
-    x: Vector, u: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS
-) -> tuple[Any, Any, Any, Any, Any, Any]:
-    """State derivative ``x' = f(x, u)``; same argument conventions as :func:`wrench`."""
-    f_up, f_north, moment = wrench(x, u, p, ops)
-    return (
-        x[2],
-        x[3],
-        -p.gravity_m_s2 + f_up / p.mass_kg,
-        f_north / p.mass_kg,
-        x[5],
-        moment / p.pitch_inertia_kg_m2,
+    x: Vector,
+    u: Vector,
+    p: VehicleParams,
+    ops: Ops = FLOAT_OPS,
+    *,
+    wind_m_s: Any = CALM_WIND_M_S,
+    t: Any = 0.0,
+) -> tuple[Any, ...]:
+    """State derivative ``x' = f(t, x, u)`` in ``p.layout``; arguments as for :func:`wrench`.
+
+    Gravity is the one body force that acts per unit mass (MuJoCo applies it from the model,
+    which is why it is not in the wrench): ``v_up' = -g + f_up / m``.
+    """
+    f_up, f_north, moment = wrench(x, u, p, ops, wind_m_s=wind_m_s, t=t)
+    mass, inertia = mass_and_inertia(x, p)
+    base = (
+        x[V_UP],
+        x[V_NORTH],
+        -p.gravity_m_s2 + f_up / mass,
+        f_north / mass,
+        x[OMEGA],
+        moment / inertia,
     )
+    if p.isp_s > 0:
+        return (*base, mass_flow_kg_s(u, p))
+    return base
 
 
 def hull_corner_heights(
@@ -232,7 +406,7 @@ def hull_corner_heights(
     The hull is the ``length x diameter`` rectangle whose aft end (the leg plane) sits
     ``cm_to_gimbal_m`` behind the CM along ``-e_x``.
     """
-    r_up, phi = x[0], x[4]
+    r_up, phi = x[R_UP], x[PHI]
     cos_phi, sin_phi = ops.cos(phi), ops.sin(phi)
     aft, nose = -p.cm_to_gimbal_m, p.ref_length_m - p.cm_to_gimbal_m
     half = p.ref_diameter_m / 2.0
@@ -244,15 +418,17 @@ def hull_corner_heights(
     )
 
 
-def angle_of_attack(x: np.ndarray) -> np.ndarray:
-    """Angle of attack (rad, in [0, 2 pi)) for diagnostics and plots; x has shape (..., 6).
+def angle_of_attack(x: np.ndarray, wind_m_s: Any = CALM_WIND_M_S) -> np.ndarray:
+    """Angle of attack (rad, in [0, 2 pi)) for diagnostics and plots; x has shape (..., n_states).
 
     Not used by the dynamics (which never needs the angle itself).
     """
     x = np.asarray(x, dtype=float)
-    phi = x[..., 4]
-    v_bx = x[..., 2] * np.cos(phi) + x[..., 3] * np.sin(phi)
-    v_bz = -x[..., 2] * np.sin(phi) + x[..., 3] * np.cos(phi)
+    phi = x[..., PHI]
+    v_up = x[..., V_UP] - np.asarray(wind_m_s[0])
+    v_north = x[..., V_NORTH] - np.asarray(wind_m_s[1])
+    v_bx = v_up * np.cos(phi) + v_north * np.sin(phi)
+    v_bz = -v_up * np.sin(phi) + v_north * np.cos(phi)
     return np.mod(np.arctan2(v_bz, v_bx), 2 * np.pi)
 
 
@@ -261,19 +437,31 @@ def casadi_ops() -> Ops:
     return _casadi_ops()
 
 
-def casadi_rhs_function(p: VehicleParams, name: str = "rhs") -> Any:
-    """``ca.Function(name, [x(6), u(2)], [xdot(6)])`` built from SX symbols."""
+def casadi_rhs_function(p: VehicleParams, name: str = "rhs", with_wind: bool = False) -> Any:
+    """``ca.Function(name, [x(n), u(2)(, w(2))], [xdot(n)])`` from SX symbols, n = p.layout.size.
+
+    With ``with_wind`` the air velocity ``w = (w_up, w_north)`` is a third input; without, still air.
+    """
     import casadi as ca
 
-    x = ca.SX.sym("x", N_STATES)
+    n = p.layout.size
+    x = ca.SX.sym("x", n)
     u = ca.SX.sym("u", N_CONTROLS)
-    xdot = ca.vertcat(*rhs([x[i] for i in range(N_STATES)], [u[0], u[1]], p, casadi_ops()))
+    w = ca.SX.sym("w", 2)
+    wind = (w[0], w[1]) if with_wind else CALM_WIND_M_S
+    xs = [x[i] for i in range(n)]
+    xdot = ca.vertcat(*rhs(xs, [u[0], u[1]], p, casadi_ops(), wind_m_s=wind))
+    if with_wind:
+        return ca.Function(name, [x, u, w], [xdot], ["x", "u", "w"], ["xdot"])
     return ca.Function(name, [x, u], [xdot], ["x", "u"], ["xdot"])
 
 
-def rhs_array(x: np.ndarray, u: np.ndarray, p: VehicleParams) -> np.ndarray:
-    """Vectorised state derivative: x shape (n, 6), u shape (n, 2) -> shape (n, 6)."""
+def rhs_array(
+    x: np.ndarray, u: np.ndarray, p: VehicleParams, wind_m_s: np.ndarray | None = None
+) -> np.ndarray:
+    """Vectorised state derivative: x (n, n_states), u (n, 2), wind (n, 2) or None -> (n, n_states)."""
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
-    out = rhs(x.T, u.T, p, NUMPY_OPS)
+    wind = CALM_WIND_M_S if wind_m_s is None else np.asarray(wind_m_s, dtype=float).T
+    out = rhs(x.T, u.T, p, NUMPY_OPS, wind_m_s=wind)
     return np.stack([np.broadcast_to(np.asarray(c, dtype=float), x.shape[:-1]) for c in out], -1)

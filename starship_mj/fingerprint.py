@@ -1,0 +1,53 @@
+"""Content hashes of plain values, for caches that must never alias.
+
+A cache keyed by object identity or by a hand-written list of fields returns stale results when
+an object is rebuilt with the same id, or when a new field is added and forgotten. These hashes
+walk the *values* instead: dataclass fields (all of them, by :func:`dataclasses.fields`), NumPy
+arrays (dtype, shape and bytes), mappings, sequences and scalars.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+
+def _feed(h: Any, value: Any) -> None:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        h.update(f"<{type(value).__qualname__}>".encode())
+        for f in dataclasses.fields(value):
+            h.update(f.name.encode() + b"=")
+            _feed(h, getattr(value, f.name))
+    elif isinstance(value, np.ndarray):
+        a = np.ascontiguousarray(value)
+        h.update(f"<array {a.dtype.str} {a.shape}>".encode())
+        h.update(a.tobytes())
+    elif isinstance(value, Mapping):
+        h.update(b"<map>")
+        for k in sorted(value, key=repr):
+            _feed(h, k)
+            _feed(h, value[k])
+    elif isinstance(value, list | tuple):
+        h.update(f"<seq {len(value)}>".encode())
+        for v in value:
+            _feed(h, v)
+    elif isinstance(value, np.generic):  # a NumPy scalar hashes as the Python value it equals
+        _feed(h, value.item())
+    elif value is None or isinstance(value, bool | int | float | str | bytes):
+        # repr keeps every bit of a float (and tells 0.0 from -0.0, 1 from 1.0 and True).
+        h.update(f"<{type(value).__name__} {value!r}>".encode())
+    else:
+        raise TypeError(f"cannot fingerprint a {type(value).__name__}")
+    h.update(b";")
+
+
+def content_hash(*values: Any) -> str:
+    """A SHA-256 hex digest of the values' contents (equal contents give equal digests)."""
+    h = hashlib.sha256()
+    for v in values:
+        _feed(h, v)
+    return h.hexdigest()
