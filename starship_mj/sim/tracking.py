@@ -30,8 +30,9 @@ import numpy as np
 import scipy.linalg
 
 from starship_mj.physics import (
+    BASE_SLICE,
+    CONTROL_NAMES,
     N_CONTROLS,
-    N_STATES,
     VehicleParams,
     casadi_rhs_function,
     params_from_scenario,
@@ -73,9 +74,9 @@ class TrackingGains:
     control_period_s : float
     sample_time_s : ndarray, shape (n,)
         Control instants ``i * T_c`` inside ``[0, t_f)``.
-    reference_state : ndarray, shape (n, 6)
-        Reference state at each control instant.
-    gain : ndarray, shape (n, 2, 6)
+    reference_state : ndarray, shape (n, n_states)
+        Reference state at each control instant (the nominal vehicle's layout).
+    gain : ndarray, shape (n, 2, n_states)
         LQR gains ``K_i``: correction ``du = -K_i (x - x_ref)``.
     """
 
@@ -97,17 +98,19 @@ class TrackingGains:
 
 
 def _jacobians(params: VehicleParams, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Exact ``df/dx`` (n, n_x, n_x) and ``df/du`` (n, n_x, 2) of the one rhs at n points."""
     import casadi as ca
 
+    n_x = params.layout.size
     f = casadi_rhs_function(params)
-    xs = ca.SX.sym("x", N_STATES)
+    xs = ca.SX.sym("x", n_x)
     us = ca.SX.sym("u", N_CONTROLS)
     xdot = f(xs, us)
     jac = ca.Function("rhs_jacobians", [xs, us], [ca.jacobian(xdot, xs), ca.jacobian(xdot, us)])
     jm = jac.map(x.shape[0])
     a, b = jm(x.T, u.T)
-    a = np.asarray(a).reshape(N_STATES, x.shape[0], N_STATES).transpose(1, 0, 2)
-    b = np.asarray(b).reshape(N_STATES, x.shape[0], N_CONTROLS).transpose(1, 0, 2)
+    a = np.asarray(a).reshape(n_x, x.shape[0], n_x).transpose(1, 0, 2)
+    b = np.asarray(b).reshape(n_x, x.shape[0], N_CONTROLS).transpose(1, 0, 2)
     return a, b
 
 
@@ -147,13 +150,17 @@ def design_tracking(
     times = np.arange(n) * period
     x_ref = reference.state_at(times)
     u_ref = reference.control_at(times)
-    # The Jacobians do not depend on the state's jacobian layout: columns of the (6, 6n) output.
+    n_x = params.layout.size
+    if x_ref.shape[1] != n_x:
+        raise ValueError(
+            f"the reference has {x_ref.shape[1]} states, the vehicle's layout {params.layout.names}"
+        )
     a_all, b_all = _jacobians(params, x_ref, u_ref)
 
     q = np.diag(1.0 / STATE_SCALE**2)
     r = np.diag(1.0 / CONTROL_SCALE**2)
     p = TERMINAL_WEIGHT * q
-    gains = np.empty((n, N_CONTROLS, N_STATES))
+    gains = np.empty((n, N_CONTROLS, n_x))
     ad_all, bd_all = _zoh(a_all, b_all, period)
     for i in range(n - 1, -1, -1):
         ad, bd = ad_all[i], bd_all[i]
@@ -203,26 +210,51 @@ def terminal_touchdown_speed_m_s(scenario: Scenario) -> float:
     return requested if requested > 0 else TOUCHDOWN_SPEED_M_S
 
 
-def _hover_lqr(params: VehicleParams, period: float) -> np.ndarray:
-    """Discrete LQR gain (4,) of the hover linearisation, gimbal input.
+# The hover LQR's states, by name, and its input (the gimbal: throttle holds the descent rate).
+LATERAL_STATES = ("r_north", "v_north", "phi", "omega")
+_GIMBAL = CONTROL_NAMES.index("gimbal")
 
-    ``north'' = (T/m)(phi + delta)``, ``phi'' = -(l_cm T / I) delta`` with ``T = m g``.
+
+def hover_linearisation(params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of the lateral states (:data:`LATERAL_STATES`) and the gimbal at hover.
+
+    The exact CasADi Jacobians of the ONE :func:`starship_mj.physics.rhs` at rest, upright, with
+    the thrust equal to the weight (``T = m g``), restricted to the lateral subsystem: shapes
+    (4, 4) and (4, 1).
     """
-    g = params.gravity_m_s2
-    thrust = params.mass_kg * g
-    a = np.zeros((4, 4))
-    a[0, 1] = 1.0
-    a[1, 2] = g
-    a[2, 3] = 1.0
-    b = np.array(
-        [[0.0], [g], [0.0], [-params.cm_to_gimbal_m * thrust / params.pitch_inertia_kg_m2]]
-    )
+    layout = params.layout
+    x = np.zeros((1, layout.size))
+    if layout.has("mass"):
+        x[0, layout.index("mass")] = params.mass_kg
+    u = np.zeros((1, N_CONTROLS))
+    u[0, CONTROL_NAMES.index("throttle")] = params.mass_kg * params.gravity_m_s2 / params.max_thrust_n
+    a_full, b_full = _jacobians(params, x, u)
+    rows = [layout.index(name) for name in LATERAL_STATES]
+    return a_full[0][np.ix_(rows, rows)], b_full[0][rows][:, [_GIMBAL]]
+
+
+def _hover_lqr(params: VehicleParams, period: float) -> np.ndarray:
+    """Discrete LQR gain (4,) of the hover linearisation (:func:`hover_linearisation`)."""
+    a, b = hover_linearisation(params)
     ad, bd = _zoh(a, b, period)
     q = np.diag(1.0 / LATERAL_STATE_SCALE**2)
     r = np.array([[1.0 / LATERAL_CONTROL_SCALE**2]])
     p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
     k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
     return k[0]
+
+
+def _correction(
+    k_thr: list[float], k_gim: list[float], x_ref: list[float], x: tuple[float, ...]
+) -> tuple[float, float]:
+    """``-K (x - x_ref)`` for the two rows of K, summed left to right in plain floats."""
+    e = [xi - ri for xi, ri in zip(x, x_ref, strict=True)]
+    d_thr = k_thr[0] * e[0]
+    d_gim = k_gim[0] * e[0]
+    for j in range(1, len(e)):
+        d_thr = d_thr + k_thr[j] * e[j]
+        d_gim = d_gim + k_gim[j] * e[j]
+    return -d_thr, -d_gim
 
 
 class TrackingController:
@@ -237,8 +269,9 @@ class TrackingController:
         self.g = gains
         self.terminal_since_s: float | None = None
         self._n = gains.sample_time_s.size
-        # Plain-float copies: a 2x6 product in Python is ~5x cheaper than through NumPy.
-        self._gain = gains.gain.reshape(self._n, 12).tolist()
+        # Plain-float copies: a 2 x n_x product in Python is ~5x cheaper than through NumPy.
+        self._gain_thr = gains.gain[:, 0, :].tolist()
+        self._gain_gim = gains.gain[:, 1, :].tolist()
         self._ref = gains.reference_state.tolist()
         # The nominal wrench, specialised (bit-identical to physics.wrench, ~4x cheaper).
         from starship_mj.sim.callback import float_wrench
@@ -265,18 +298,13 @@ class TrackingController:
             self.terminal_since_s = t
         if self.terminal_since_s is None:
             i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
-            k, r = self._gain[i], self._ref[i]
-            e0, e1, e2, e3, e4, e5 = (x[0] - r[0], x[1] - r[1], x[2] - r[2], x[3] - r[3],
-                                      x[4] - r[4], x[5] - r[5])  # fmt: skip
-            d_thr = k[0] * e0 + k[1] * e1 + k[2] * e2 + k[3] * e3 + k[4] * e4 + k[5] * e5
-            d_gim = k[6] * e0 + k[7] * e1 + k[8] * e2 + k[9] * e3 + k[10] * e4 + k[11] * e5
-            return 1.0, -d_thr, -d_gim
+            return 1.0, *_correction(self._gain_thr[i], self._gain_gim[i], self._ref[i], x)
         return (0.0, *self._terminal(x, height))
 
     def _terminal(self, x: tuple[float, ...], height: float) -> tuple[float, float]:
         g = self.g
         p = g.nominal
-        up, north, v_up, v_north, phi, omega = x
+        up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
         k_lat = g.lateral_gain
         gimbal = -(
             k_lat[0] * (north - g.final_north_m)
