@@ -29,8 +29,14 @@ from optimize.transcription import params_key
 from starship_mj.physics import (
     N_CONTROLS,
     N_STATES,
+    OMEGA,
+    PHI,
+    R_NORTH,
+    R_UP,
     STATE_NAMES,
     V_EPS_M_S,
+    V_NORTH,
+    V_UP,
     VehicleParams,
     aero_coefficients,
     casadi_ops,
@@ -114,7 +120,7 @@ def _build_hamiltonian_function(p: VehicleParams) -> ca.Function:
 def hamiltonian_derivatives(
     sol: Solution, x: np.ndarray, u: np.ndarray, lam: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact (AD) ``H`` (n,), ``dH/dx`` (n, 6), ``dH/du`` (n, 2) at n points."""
+    """Exact (AD) ``H`` (n,), ``dH/dx`` (n, N_STATES), ``dH/du`` (n, 2) at n points."""
     fun = _hamiltonian_functions(sol.params).map(len(x))
     wts = np.tile([sol.scenario.cost.throttle_weight, sol.scenario.cost.gimbal_weight], (len(x), 1))
     h, hx, hu = fun(x.T, u.T, lam.T, wts.T)
@@ -129,11 +135,11 @@ def seed_adjoint_rhs(
     ``C(alpha)`` is treated as constant (no ``d alpha / d x``), as in the seed. ``literal`` keeps
     the seed's extra ``lambda_omega (-l_cm F_max T cos delta / I)`` term in ``dH/dphi`` (a gimbal
     derivative that does not belong there); without it this is the exact derivative with frozen
-    coefficients. Returns shape (n, 6).
+    coefficients. Returns shape (n, N_STATES).
     """
-    r_v_up, v_n, phi = x[:, 2], x[:, 3], x[:, 4]
+    r_v_up, v_n, phi = x[:, V_UP], x[:, V_NORTH], x[:, PHI]
     thr, dlt = u[:, 0], u[:, 1]
-    l_rup, l_rn, l_vup, l_vn, l_phi, l_om = lam.T
+    l_rup, l_rn, l_vup, l_vn, l_phi, l_om = (lam[:, i] for i in range(N_STATES))
     sp, cp = np.sin(phi), np.cos(phi)
     v_bx = r_v_up * cp + v_n * sp
     v_bz = -r_v_up * sp + v_n * cp
@@ -154,21 +160,21 @@ def seed_adjoint_rhs(
     k_m = rho * lref * math.pi * (dref / 2) ** 2 / inertia
     q_ld = 0.5 * rho * (r_v_up**2 + v_n**2) * lref * dref
     out = np.zeros_like(x)
-    for col, v in ((2, r_v_up), (3, v_n)):
-        lam_r = l_rup if col == 2 else l_rn
+    for col, v in ((V_UP, r_v_up), (V_NORTH, v_n)):
+        lam_r = l_rup if col == V_UP else l_rn
         out[:, col] = lam_r + l_vup * k_f * v * a_up + l_vn * k_f * v * a_n + l_om * k_m * v * cm
-    out[:, 4] = (
+    out[:, PHI] = (
         l_vup * (-fmax * thr * np.sin(phi + dlt) - q_ld * (cx * sp + cz * cp)) / m
         + l_vn * (fmax * thr * np.cos(phi + dlt) - q_ld * (cz * sp - cx * cp)) / m
     )
     if literal:
-        out[:, 4] += l_om * (-lcm * fmax * thr * np.cos(dlt)) / inertia
-    out[:, 5] = l_phi
+        out[:, PHI] += l_om * (-lcm * fmax * thr * np.cos(dlt)) / inertia
+    out[:, OMEGA] = l_phi
     return out
 
 
 def costate_derivative(sol: Solution) -> np.ndarray:
-    """``lambda'`` at the collocation points from each segment's costate polynomial; (N, 6)."""
+    """``lambda'`` at the collocation points from each segment's costate polynomial; (N, N_STATES)."""
     tr = sol.trajectory
     starts = np.concatenate([[0], np.cumsum(tr.segment_sizes)]).astype(int)
     out = np.empty_like(sol.costate)
@@ -229,7 +235,7 @@ def audit(sol: Solution) -> AuditReport:
     seed_diff = np.max(np.abs(seed - hx), axis=0)
     frozen_diff = np.max(np.abs(frozen - hx), axis=0)
 
-    lr_up, lr_n = lam[:, 0], lam[:, 1]
+    lr_up, lr_n = lam[:, R_UP], lam[:, R_NORTH]
     h_max = float(np.max(np.abs(h)))
     return AuditReport(
         hamiltonian_max_abs=h_max,

@@ -3,7 +3,7 @@
 CasADi's generic AD of the mapped dynamics either builds slowly (SX: one big expression graph,
 coloured Jacobian/Hessian) or evaluates slowly (MX: one directional sweep of the whole map per
 colour). The structure is known, though: each collocation defect depends on its own point's
-state and control through ``f`` (an 6 x 8 block), on the segment's states through the constant
+state and control through ``f`` (an N_STATES x (N_STATES + N_CONTROLS) block), on the segment's states through the constant
 LGR matrix D, and on t_f (one column). So one small SX function gives, per point, ``f``, its
 Jacobian nonzeros and the nonzeros of the Hessian of ``lambda . f``; it is mapped over the points
 and the nonzeros are placed into fixed sparsity patterns computed once with NumPy. The cost and
@@ -24,10 +24,10 @@ from starship_mj.physics import N_CONTROLS, N_STATES
 
 
 def point_function(f_point: Any, xs: np.ndarray, us: np.ndarray) -> tuple[Any, Any, Any]:
-    """SX function ``(x_s(6), u_s(2), lam(6)) -> (F, dF nz, grad(lam.F), triu hess(lam.F) nz)``.
+    """SX function ``(x_s(N_STATES), u_s(2), lam(N_STATES)) -> (F, dF nz, grad(lam.F), triu hess(lam.F) nz)``.
 
     ``F = f(xs * x_s, us * u_s) / xs`` is the scaled dynamics. Returns the function and the
-    sparsity patterns of ``dF/dz`` (6 x 8) and of ``triu(d2(lam.F)/dz2)`` (8 x 8), with
+    sparsity patterns of ``dF/dz`` (N_STATES x n_z) and of ``triu(d2(lam.F)/dz2)`` (n_z x n_z), n_z = N_STATES + 2, with
     ``z = (x_s, u_s)``.
     """
     xsym = ca.SX.sym("x", N_STATES)
@@ -76,7 +76,7 @@ def dynamics_blocks(
     """Mapped per-point values placed into the NLP's Jacobian (and Hessian, given ``lam_def``).
 
     ``c`` (1 x N) is ``t_f * half_length_i`` (the defect's factor on F), ``dc_dtf`` (1 x N) its
-    derivative with respect to the scaled t_f variable. Returns ``F`` (6 x N), the dynamics part of
+    derivative with respect to the scaled t_f variable. Returns ``F`` (N_STATES x N), the dynamics part of
     the constraint Jacobian (n_g x n_w) and, with multipliers, of the Lagrangian Hessian (triu).
     """
     lam_in = lam_def if lam_def is not None else ca.MX.zeros(N_STATES, n)
@@ -84,7 +84,7 @@ def dynamics_blocks(
     # Columns of z = (x_s, u_s) of point i in the NLP vector.
     point = np.arange(n)[:, None]
     zcols = np.hstack(
-        [N_STATES * point + np.arange(N_STATES), n_x + N_CONTROLS * point + np.arange(2)]
+        [N_STATES * point + np.arange(N_STATES), n_x + N_CONTROLS * point + np.arange(N_CONTROLS)]
     )
     jr, jc = _triplets(jac_sp)
     rows = (N_STATES * point + jr[None, :]).ravel()

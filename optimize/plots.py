@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from optimize.solution import Solution
-from starship_mj.physics import STATE_NAMES, STATE_UNITS
+from starship_mj.physics import N_STATES, STATE_NAMES, STATE_UNITS
 from starship_mj.results import atomic_path
 
 PLOT_FILES = ("states_controls.png", "costates.png", "hamiltonian.png")
@@ -50,12 +50,13 @@ def write_plots(sol: Solution, folder: str | Path) -> list[Path]:
     t = tr.time_s
     td = _dense_times(sol)
     xd = sol.state_at(td)
-    shown = [1.0, 1.0, 1.0, 1.0, 180 / np.pi, 180 / np.pi]
-    units = [*STATE_UNITS[:4], "deg", "deg/s"]
+    # Angles are shown in degrees.
+    shown = [180 / np.pi if unit.startswith("rad") else 1.0 for unit in STATE_UNITS]
+    units = [unit.replace("rad", "deg") for unit in STATE_UNITS]
     paths = []
 
     plt, fig, axes = _figure(4, 2, (11, 10))
-    for i in range(6):
+    for i in range(N_STATES):
         ax = axes.flat[i]
         ax.plot(td, xd[:, i] * shown[i], "-", lw=1.2)
         ax.plot(t, tr.state[:, i] * shown[i], ".", ms=3)
@@ -65,7 +66,7 @@ def write_plots(sol: Solution, folder: str | Path) -> list[Path]:
     for k, (name, factor, unit) in enumerate(
         (("throttle", 1.0, "-"), ("gimbal", 180 / np.pi, "deg"))
     ):
-        ax = axes.flat[6 + k]
+        ax = axes.flat[N_STATES + k]
         ax.plot(ctl_t, ud[:, k] * factor, "-", lw=1.2)
         ax.plot(t[:-1], tr.control[:, k] * factor, ".", ms=3)
         ax.set_ylabel(f"{name} [{unit}]")
@@ -76,7 +77,7 @@ def write_plots(sol: Solution, folder: str | Path) -> list[Path]:
 
     plt, fig, axes = _figure(3, 2, (11, 8))
     lam_d = sol.costate_at(td[:-1])
-    for i in range(6):
+    for i in range(N_STATES):
         ax = axes.flat[i]
         ax.plot(td[:-1], lam_d[:, i], "-", lw=1.2)
         ax.plot(t[:-1], sol.costate[:, i], ".", ms=3)

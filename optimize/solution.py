@@ -30,7 +30,7 @@ class Solution:
         States at the N collocation points and t_f, controls at the N collocation points.
     cost : float
         ``1/2 integral (w_thr throttle^2 + w_g delta^2) dt`` by the LGR quadrature.
-    costate : ndarray, shape (N, 6)
+    costate : ndarray, shape (N, n_states)
         Costate estimates at the collocation points, from the defect multipliers (covector
         mapping of the LGR transcription: ``lambda_i = -lam_g_i / (scale * w_i)``).
     hamiltonian : ndarray, shape (N,)
@@ -95,7 +95,7 @@ class Solution:
         t = np.atleast_1d(t)
         seg = tr._segment_index(t)
         starts = np.concatenate([[0], np.cumsum(tr.segment_sizes)]).astype(int)
-        out = np.empty((t.size, 6))
+        out = np.empty((t.size, self.costate.shape[1]))
         for j in np.unique(seg):
             sel = seg == j
             nodes = tr.time_s[starts[j] : starts[j + 1]]

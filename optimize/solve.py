@@ -23,7 +23,18 @@ from optimize.transcription import (
     scaling_for,
 )
 from starship_mj.errors import SolveError
-from starship_mj.physics import VehicleParams, params_from_scenario, rhs_array
+from starship_mj.physics import (
+    N_STATES,
+    OMEGA,
+    PHI,
+    R_NORTH,
+    R_UP,
+    V_NORTH,
+    V_UP,
+    VehicleParams,
+    params_from_scenario,
+    rhs_array,
+)
 from starship_mj.scenario import Scenario
 from starship_mj.trajectory import Trajectory
 
@@ -86,7 +97,7 @@ def time_guess_s(scenario: Scenario) -> float:
 def initial_guess(
     scenario: Scenario, p: VehicleParams, mesh: Mesh, t_final_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """States (N+1, 6) and controls (N, 2) of a kinematically consistent guess.
+    """States (N+1, N_STATES) and controls (N, 2) of a kinematically consistent guess.
 
     Each of position and pitch is the cubic Hermite polynomial matching both boundary values and
     rates over ``t_final_s``; velocities and pitch rate are its derivatives. The throttle supplies
@@ -101,13 +112,13 @@ def initial_guess(
     d00, d10 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1
     d01, d11 = -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
     dd00, dd10, dd01, dd11 = 12 * s - 6, 6 * s - 4, -12 * s + 6, 6 * s - 2
-    x = np.empty((len(s), 6))
+    x = np.empty((len(s), N_STATES))
     acc = np.empty((len(s), 2))
-    for pos, rate in ((0, 2), (1, 3), (4, 5)):
+    for pos, rate in ((R_UP, V_UP), (R_NORTH, V_NORTH), (PHI, OMEGA)):
         a, b, va, vb = x0[pos], xf[pos], x0[rate], xf[rate]
         x[:, pos] = h00 * a + h10 * tf * va + h01 * b + h11 * tf * vb
         x[:, rate] = (d00 * a + d10 * tf * va + d01 * b + d11 * tf * vb) / tf
-        if pos < 2:
+        if pos != PHI:
             acc[:, pos] = (dd00 * a + dd10 * tf * va + dd01 * b + dd11 * tf * vb) / tf**2
     v = scenario.vehicle
     need = np.hypot(acc[:, 0] + p.gravity_m_s2, acc[:, 1]) * p.mass_kg / p.max_thrust_n
@@ -164,6 +175,10 @@ def solve(
         ``iterations`` and ``solve_time_s`` add up every IPOPT run of this call.
     """
     p = params if params is not None else params_from_scenario(scenario)
+    if p.layout.size != N_STATES:
+        raise SolveError(
+            f"planning with the states {p.layout.names} is not supported yet (constant mass only)"
+        )
     n = int(nodes if nodes is not None else scenario.solver.nodes)
     if n < 4:
         raise SolveError(f"nodes must be >= 4, got {n}")
@@ -375,11 +390,11 @@ def _variable_bounds(
 ) -> tuple[np.ndarray, np.ndarray]:
     lay, sc, n = nlp.layout, nlp.scaling, nlp.layout.n_nodes
     xs = np.array(sc.state)
-    xl = np.full((n + 1, 6), -np.inf)
-    xu = np.full((n + 1, 6), np.inf)
+    xl = np.full((n + 1, N_STATES), -np.inf)
+    xu = np.full((n + 1, N_STATES), np.inf)
     # The CM never goes below the ground (always on; [constraints] ground_clearance adds the
     # whole hull). Without it a too-fast start "lands" by diving underground and back.
-    xl[:, 0] = 0.0
+    xl[:, R_UP] = 0.0
     xl[0] = xu[0] = x0 / xs
     xl[-1] = xu[-1] = xf / xs
     v = scenario.vehicle
@@ -453,7 +468,7 @@ def _extract(
     tf = tfs * sc.time_s
     # Covector mapping (docs/optimize.md): Lagrangian term lam . (D X - h/2 f) / scale gives
     # lambda_i = -lam_i / (scale * w_i) with w_i the LGR weight on [-1, 1) of point i.
-    lam_def = lam_g[: lay.n_defects].reshape(n, 6)
+    lam_def = lam_g[: lay.n_defects].reshape(n, N_STATES)
     costate = -lam_def / (xs[None, :] * mesh.lgr_weights[:, None])
     _, lam_u, _ = lay.split(lam_x)
     mu = lam_u / (us[None, :] * (tf * mesh.quad_weights)[:, None])

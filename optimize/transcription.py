@@ -38,8 +38,12 @@ import numpy as np
 
 from optimize import derivatives
 from starship_mj.physics import (
+    BASE_LAYOUT,
     N_CONTROLS,
     N_STATES,
+    PHI,
+    R_NORTH,
+    R_UP,
     VehicleParams,
     casadi_ops,
     hull_corner_heights,
@@ -188,7 +192,7 @@ def mesh_with_lengths(sizes: np.ndarray, lengths: np.ndarray) -> Mesh:
 class Scaling:
     """Variables in the NLP are physical / scale (states, controls) and t_f / time_s."""
 
-    state: tuple[float, ...]  # (6,)
+    state: tuple[float, ...]  # (N_STATES,), in the layout's order
     control: tuple[float, float]
     time_s: float
 
@@ -200,8 +204,9 @@ def scaling_for(distance_m: float, speed_m_s: float, gimbal_max_rad: float) -> S
     """
     pos = 2.0 ** math.ceil(math.log2(max(distance_m, 1.0)))
     vel = 2.0 ** math.ceil(math.log2(max(speed_m_s, 1.0)))
+    by_name = {"r_up": pos, "r_north": pos, "v_up": vel, "v_north": vel, "phi": 1.0, "omega": 1.0}
     return Scaling(
-        state=(pos, pos, vel, vel, 1.0, 1.0),
+        state=tuple(by_name[name] for name in BASE_LAYOUT.names),
         control=(1.0, 2.0 ** math.ceil(math.log2(gimbal_max_rad))),
         time_s=pos / vel,
     )
@@ -231,7 +236,7 @@ class Layout:
         return N_STATES * self.n_nodes
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """Scaled NLP vector -> (X (N+1, 6), U (N, 2), t_f) still scaled (column-major blocks)."""
+        """Scaled NLP vector -> (X (N+1, N_STATES), U (N, 2), t_f) still scaled (column-major blocks)."""
         w = np.asarray(w, dtype=float).ravel()
         x = w[: self.n_x].reshape(self.n_nodes + 1, N_STATES)
         u = w[self.n_x : self.n_x + self.n_u].reshape(self.n_nodes, N_CONTROLS)
@@ -295,8 +300,8 @@ def build_nlp(
 ) -> BuiltNLP:
     """The cached IPOPT solver of the transcription (see module docstring).
 
-    Decision vector (scaled): ``X`` (N+1, 6) row by row, ``U`` (N, 2) row by row, then ``t_f``.
-    Constraints: the 6 N collocation defects (state units / scale), then per state point the path
+    Decision vector (scaled): ``X`` (N+1, N_STATES) row by row, ``U`` (N, 2) row by row, then ``t_f``.
+    Constraints: the N_STATES * N collocation defects (state units / scale), then per state point the path
     constraints (``>= 0``, length / position scale): 4 hull corners' heights if
     ``ground_clearance``, 2 glide-slope half-planes if ``glide_slope``.
     """
@@ -325,7 +330,7 @@ def build_nlp(
     sym: Any = ca.SX if SYMBOLICS == "sx" else ca.MX  # Any: the graph type is chosen at run time
     w: Any = sym.sym("w", layout.n_w)
     par: Any = sym.sym("p", len(PARAM_NAMES) + len(mesh.segment_sizes))
-    # 6 x (N+1) and 2 x N matrices (column k = point k), physical units.
+    # N_STATES x (N+1) and 2 x N matrices (column k = point k), physical units.
     x_scaled = ca.reshape(w[: layout.n_x], N_STATES, n + 1)
     u_scaled = ca.reshape(w[layout.n_x : layout.n_x + layout.n_u], N_CONTROLS, n)
     tf = w[-1] * scaling.time_s
@@ -338,9 +343,9 @@ def build_nlp(
     f_point = ca.Function(
         "f",
         [xi, ui],
-        [ca.vertcat(*rhs([xi[i] for i in range(6)], [ui[0], ui[1]], p, casadi_ops()))],
+        [ca.vertcat(*rhs([xi[i] for i in range(N_STATES)], [ui[0], ui[1]], p, casadi_ops()))],
     )
-    f_all = f_point.map(n)(x_phys[:, :n], u_phys)  # 6 x N
+    f_all = f_point.map(n)(x_phys[:, :n], u_phys)  # N_STATES x N
 
     d_big = sparse_dm(n, n + 1, *mesh.differentiation_triplets())
     # Segment lengths (in s, summing to 1) are NLP parameters, so a refined mesh with the same
@@ -355,18 +360,20 @@ def build_nlp(
     )
 
     g_parts = [ca.vec(defects)]
-    r_up, r_north, phi = x_phys[0, :], x_phys[1, :], x_phys[4, :]
+    r_up, r_north, phi = x_phys[R_UP, :], x_phys[R_NORTH, :], x_phys[PHI, :]
     if ground_clearance:
         # Hull = L x D rectangle, aft end l_cm behind the CM: the 4 corners' heights >= 0.
         hull = dataclasses.replace(p, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m)
-        corners = hull_corner_heights((r_up, r_north, None, None, phi), hull, casadi_ops())
-        g_parts.append(ca.vec(ca.vertcat(*corners)) / scaling.state[0])
+        at = {R_UP: r_up, R_NORTH: r_north, PHI: phi}
+        hull_x = [at.get(i) for i in range(N_STATES)]
+        corners = hull_corner_heights(hull_x, hull, casadi_ops())
+        g_parts.append(ca.vec(ca.vertcat(*corners)) / scaling.state[R_UP])
     if glide_slope:
         # Cone with its apex on the ground at the landing point: r_up >= tan(g) |north - n_f|,
         # written as two smooth half-planes. The final CM sits l_cm inside it, not on its apex.
         dn = r_north - par[2]
         cone = ca.vertcat(r_up - par[3] * dn, r_up + par[3] * dn)
-        g_parts.append(ca.vec(cone) / scaling.state[0])
+        g_parts.append(ca.vec(cone) / scaling.state[R_UP])
     g = ca.vertcat(*g_parts)
 
     # Cost: 1/2 integral (w_thr thr^2 + w_g delta^2) dt = t_f * sum(qw * ...) / 2.
@@ -440,7 +447,7 @@ def _custom_derivatives(
         fun, jac_sp, hess_sp, n, layout.n_x, n_w, n_def, x_scaled, u_scaled, c, dc_dtf, None
     )
     g_def = ca.vec(ca.mtimes(x_scaled, d_big.T) - dyn["f"] * ca.repmat(c, N_STATES, 1))
-    # Constant part: d(D X)/dX, rows 6 i + k, columns 6 m + k.
+    # Constant part: d(D X)/dX, rows N_STATES i + k, columns N_STATES m + k.
     pi, pm, pv = mesh.differentiation_triplets()
     k = np.arange(N_STATES)
     rows = (N_STATES * pi[:, None] + k).ravel()

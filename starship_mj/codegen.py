@@ -59,7 +59,9 @@ class Expr:
 
     def _binary(self, op: str, other: Any, reflected: bool = False) -> Expr:
         if op == "-" and not reflected and _is_zero(other):
-            return self  # x - 0.0 is x, bit for bit (-0.0 and NaN included): still air costs nothing
+            return (
+                self  # x - 0.0 is x, bit for bit (-0.0 and NaN included): still air costs nothing
+            )
         a, b = _operand(self), _operand(other)
         return self.recorder.emit(f"{b} {op} {a}" if reflected else f"{a} {op} {b}")
 

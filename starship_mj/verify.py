@@ -19,7 +19,7 @@ After the last collocation time both ``linear`` and ``zoh`` hold the last contro
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,14 +27,18 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from starship_mj.compare import compare_timeseries
-from starship_mj.physics import STATE_NAMES, VehicleParams, rhs
+from starship_mj.physics import BASE_LAYOUT, R_UP, STATE_NAMES, VehicleParams, rhs
 from starship_mj.trajectory import Trajectory
 
 INTERPOLATIONS = ("consistent", "linear", "zoh")
+# wind(t_s, r_up_m) -> (w_up, w_north) in m/s: the air velocity at the CM.
+WindAt = Callable[[float, float], tuple[float, float]]
 # DOP853 tolerances: relative 1e-11 keeps the integration error (~1e-8 m on 550 m) four orders
 # below the 1 mm target, so what verify measures is the transcription, not the integrator.
 RTOL = 1e-11
-ATOL = np.array([1e-9, 1e-9, 1e-10, 1e-10, 1e-12, 1e-12])
+# Absolute tolerances by unit: m, m/s, rad and rad/s (and kg for a mass state).
+_ATOL_BY_UNIT = {"m": 1e-9, "m/s": 1e-10, "rad": 1e-12, "rad/s": 1e-12, "kg": 1e-6}
+ATOL = np.array([_ATOL_BY_UNIT[unit] for unit in BASE_LAYOUT.units])
 # Default pass/fail limits of `starship-mj verify` (collocation at 100 nodes does ~1e-4 m).
 DEFAULT_POSITION_TOLERANCE_M = 1e-2
 DEFAULT_PITCH_TOLERANCE_DEG = 1e-2
@@ -58,12 +62,15 @@ class Propagation:
     n_rhs_evaluations: int
 
     def __call__(self, t: float | np.ndarray) -> np.ndarray:
-        """States at times t (s) inside ``[breaks_s[0], breaks_s[-1]]``: shape (6,) or (n, 6)."""
+        """States at times t (s) inside ``[breaks_s[0], breaks_s[-1]]``.
+
+        Shape (n_states,) for a scalar t, else (n, n_states).
+        """
         t = np.asarray(t, dtype=float)
         scalar = t.ndim == 0
         tt = np.atleast_1d(t)
         idx = np.clip(np.searchsorted(self.breaks_s, tt, side="right") - 1, 0, len(self.pieces) - 1)
-        out = np.empty((tt.size, 6))
+        out = np.empty((tt.size, self.pieces[0](tt[0]).size))
         for j in np.unique(idx):
             sel = idx == j
             out[sel] = self.pieces[j](tt[sel]).T
@@ -94,9 +101,14 @@ def propagate(
     interpolation: str = "consistent",
     t_end: float | None = None,
     rtol: float = RTOL,
-    atol: np.ndarray | float = ATOL,
+    atol: np.ndarray | float | None = None,
+    wind: WindAt | None = None,
 ) -> Propagation:
     """Integrate the physics under the trajectory's controls from ``x0`` (default: its first state).
+
+    ``atol`` defaults to :data:`ATOL` by state unit (``params.layout``). ``wind(t, r_up) ->
+    (w_up, w_north)`` (m/s) is the air velocity at the CM, evaluated at every right-hand side call;
+    None is still air.
 
     Raises
     ------
@@ -115,13 +127,17 @@ def propagate(
     breaks = breaks[breaks < t_end]
     breaks = np.append(breaks, t_end)
     x = np.array(trajectory.state[0] if x0 is None else x0, dtype=float)
+    if atol is None:
+        atol = np.array([_ATOL_BY_UNIT[unit] for unit in params.layout.units])
     pieces = []
     n_eval = 0
     for j in range(len(breaks) - 1):
         control = _control_function(trajectory, interpolation, j, breaks)
 
         def f(t: float, y: np.ndarray, control: Any = control) -> tuple[float, ...]:
-            return rhs(y, control(t), params)
+            if wind is None:
+                return rhs(y, control(t), params)
+            return rhs(y, control(t), params, wind_m_s=wind(t, y[R_UP]), t=t)
 
         sol = solve_ivp(
             f, (breaks[j], breaks[j + 1]), x, method="DOP853", rtol=rtol, atol=atol,
@@ -136,7 +152,7 @@ def propagate(
 
 
 def difference_maxima(difference: np.ndarray) -> dict[str, float]:
-    """Largest position (m), velocity (m/s) and pitch (deg) differences; difference (n, 6)."""
+    """Largest position (m), velocity (m/s) and pitch (deg) differences; difference (n, n_states)."""
     d = np.asarray(difference, dtype=float)
     return {
         "max_position_difference_m": float(np.max(np.hypot(d[:, 0], d[:, 1]))),
@@ -176,7 +192,7 @@ def agreement_with_propagation(
 ) -> dict[str, Any]:
     """Another engine's flight (e.g. MuJoCo) vs ``solve_ivp`` under the same consistent controls.
 
-    ``states`` (n, 6) at ``time_s`` (n,), flown from ``x0``; compared at those samples.
+    ``states`` (n, n_states) at ``time_s`` (n,), flown from ``x0``; compared at those samples.
     """
     propagation = propagate(trajectory, params, x0=x0, t_end=float(time_s[-1]))
     cmp = compare_timeseries((time_s, states), propagation, names=STATE_NAMES)

@@ -227,7 +227,9 @@ def hover_linearisation(params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
     if layout.has("mass"):
         x[0, layout.index("mass")] = params.mass_kg
     u = np.zeros((1, N_CONTROLS))
-    u[0, CONTROL_NAMES.index("throttle")] = params.mass_kg * params.gravity_m_s2 / params.max_thrust_n
+    u[0, CONTROL_NAMES.index("throttle")] = (
+        params.mass_kg * params.gravity_m_s2 / params.max_thrust_n
+    )
     a_full, b_full = _jacobians(params, x, u)
     rows = [layout.index(name) for name in LATERAL_STATES]
     return a_full[0][np.ix_(rows, rows)], b_full[0][rows][:, [_GIMBAL]]
