@@ -25,7 +25,6 @@ import casadi as ca
 import numpy as np
 
 from optimize.solution import Solution
-from optimize.transcription import params_key
 from starship_mj.physics import (
     N_CONTROLS,
     N_STATES,
@@ -40,6 +39,7 @@ from starship_mj.physics import (
     VehicleParams,
     aero_coefficients,
     casadi_ops,
+    params_key,
     rhs,
 )
 from starship_mj.trajectory import differentiation_matrix

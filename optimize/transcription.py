@@ -25,7 +25,6 @@ the scaling and the IPOPT options.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 import time
 from collections import OrderedDict
@@ -47,6 +46,7 @@ from starship_mj.physics import (
     VehicleParams,
     casadi_ops,
     hull_corner_heights,
+    params_key,
     rhs,
 )
 from starship_mj.trajectory import differentiation_matrix, lgr_points
@@ -258,25 +258,6 @@ class BuiltNLP:
     glide_slope: bool
     build_time_s: float
     options: dict[str, Any]
-
-
-def params_key(p: VehicleParams) -> str:
-    """A hashable fingerprint of the physics (values and aero coefficients)."""
-    h = hashlib.sha1()
-    for name in (
-        "mass_kg",
-        "pitch_inertia_kg_m2",
-        "cm_to_gimbal_m",
-        "max_thrust_n",
-        "ref_length_m",
-        "ref_diameter_m",
-        "gravity_m_s2",
-        "air_density_kg_m3",
-    ):
-        h.update(repr(float(getattr(p, name))).encode())
-    h.update(np.ascontiguousarray(p.aero.cos_coeffs, dtype=float).tobytes())
-    h.update(np.ascontiguousarray(p.aero.sin_coeffs, dtype=float).tobytes())
-    return h.hexdigest()
 
 
 _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()

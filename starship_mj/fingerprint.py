@@ -10,13 +10,18 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections.abc import Mapping
-from typing import Any
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
+T = TypeVar("T")
+
 
 def _feed(h: Any, value: Any) -> None:
+    if isinstance(value, np.generic):  # a NumPy scalar hashes as the Python value it equals
+        value = value.item()
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         h.update(f"<{type(value).__qualname__}>".encode())
         for f in dataclasses.fields(value):
@@ -35,8 +40,6 @@ def _feed(h: Any, value: Any) -> None:
         h.update(f"<seq {len(value)}>".encode())
         for v in value:
             _feed(h, v)
-    elif isinstance(value, np.generic):  # a NumPy scalar hashes as the Python value it equals
-        _feed(h, value.item())
     elif value is None or isinstance(value, bool | int | float | str | bytes):
         # repr keeps every bit of a float (and tells 0.0 from -0.0, 1 from 1.0 and True).
         h.update(f"<{type(value).__name__} {value!r}>".encode())
@@ -51,3 +54,34 @@ def content_hash(*values: Any) -> str:
     for v in values:
         _feed(h, v)
     return h.hexdigest()
+
+
+class ContentCache(Generic[T]):
+    """A small least-recently-used cache whose keys are :func:`content_hash` digests.
+
+    Not locked: callers that share one across threads hold their own lock (the MuJoCo flights
+    already run one at a time per process).
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: OrderedDict[str, T] = OrderedDict()
+
+    def get(self, key: str, make: Callable[[], T]) -> T:
+        """The value stored under ``key``, made by ``make()`` (and stored) on a miss."""
+        hit = self._items.get(key)
+        if hit is not None:
+            self._items.move_to_end(key)
+            return hit
+        value = make()
+        self._items[key] = value
+        while len(self._items) > self.size:
+            self._items.popitem(last=False)
+        return value
+
+    def clear(self) -> None:
+        """Forget everything."""
+        self._items.clear()
+
+    def __len__(self) -> int:
+        return len(self._items)

@@ -244,12 +244,11 @@ def mujoco_flight(
     """Fly one dispersed case with :func:`starship_mj.sim.fly`; reduce it to a :class:`Touchdown`.
 
     The adapter between this module and the MuJoCo harness: the only function that knows its API.
-    The tracking gains are designed once per (reference, scenario) on the *nominal* vehicle and
-    reused for every dispersed case. ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
+    The tracking gains are designed on the *nominal* vehicle once per (reference, scenario)
+    content and reused for every dispersed case (``fly`` caches them). ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
     """
     from starship_mj.sim import fly
 
-    gains = _nominal_gains(reference, scenario) if mode == "tracking" else None
     with _FLIGHT_LOCK:
         result = fly(
             reference,
@@ -258,7 +257,6 @@ def mujoco_flight(
             initial_state=initial_state,
             flown_params=flown_params,
             cm_offset_m=cm_offset_m,
-            gains=gains,
             record=False,
             **options,
         )
@@ -276,25 +274,6 @@ def mujoco_flight(
         pitch_deg=float(td.pitch_deg),
         pitch_rate_deg_s=float(td.pitch_rate_deg_s),
     )
-
-
-# id(reference) -> (reference, scenario, gains); the reference is kept so its id stays unique.
-_GAINS: dict[int, tuple[Trajectory, Scenario, Any]] = {}
-
-
-def _nominal_gains(reference: Trajectory, scenario: Scenario) -> Any:
-    hit = _GAINS.get(id(reference))
-    if hit is not None and hit[0] is reference and hit[1] == scenario:
-        return hit[2]
-    from starship_mj.sim import design_tracking
-    from starship_mj.sim.replay import nominal_params
-
-    with _FLIGHT_LOCK:
-        gains = design_tracking(reference, scenario, nominal_params(scenario))
-    if len(_GAINS) >= _MAX_CONTEXTS:
-        _GAINS.clear()
-    _GAINS[id(reference)] = (reference, scenario, gains)
-    return gains
 
 
 FlightFunction = Callable[..., Touchdown]

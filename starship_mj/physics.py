@@ -27,6 +27,7 @@ from typing import Any, TypeAlias
 import numpy as np
 
 from starship_mj.aero import AeroModel, load_aero_model
+from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.scenario import Scenario
 
 # A state or control: a sequence of floats, an array (components along axis 0) or CasADi scalars.
@@ -193,6 +194,37 @@ def params_from_scenario(scenario: Scenario, aero: AeroModel | None = None) -> V
         air_density_kg_m3=e.air_density_kg_m3,
         aero=aero,
     )
+
+
+# scenario_params' cache (a flight asks for its scenario's vehicle each time it is flown).
+_PARAMS_CACHE: ContentCache[VehicleParams] = ContentCache(16)
+
+
+def _table_bytes(scenario: Scenario) -> bytes | None:
+    path = scenario.aero_table_path()
+    if path is None:
+        return None
+    try:
+        return path.read_bytes()
+    except OSError:
+        return None  # params_from_scenario reports the unreadable table
+
+
+def scenario_params(scenario: Scenario) -> VehicleParams:
+    """:func:`params_from_scenario`, cached by content (loading the aero table is not free).
+
+    The key is a hash of every scenario field and of the aero table file's bytes: two scenarios
+    that compare equal but read different tables (same name, other folder, or an edited file)
+    never share parameters.
+    """
+    key = content_hash(scenario, _table_bytes(scenario))
+    return _PARAMS_CACHE.get(key, lambda: params_from_scenario(scenario))
+
+
+def params_key(p: VehicleParams) -> str:
+    """A content fingerprint of the physics: every field's value, the aero coefficients included
+    (derived from the fields, so a new field can never be left out)."""
+    return content_hash(p)
 
 
 def aero_coefficients(cos_a: Any, sin_a: Any, aero: AeroModel) -> tuple[Any, Any, Any]:

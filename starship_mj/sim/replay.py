@@ -29,7 +29,6 @@ vehicle's lowest foot above the ground, from its MuJoCo geometry at the current 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import time
 from collections.abc import Sequence
@@ -39,7 +38,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from starship_mj.physics import VehicleParams, params_from_scenario
+from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.physics import VehicleParams, scenario_params
 from starship_mj.scenario import Scenario
 from starship_mj.sim.callback import StageControl, force_callback
 from starship_mj.sim.model import (
@@ -246,28 +246,33 @@ def stage_feedforward(reference: Trajectory, dt: float) -> tuple[np.ndarray, np.
     return u[:, 0].copy(), u[:, 1].copy()
 
 
-# (id(reference), dt) -> (reference, throttle list, gimbal list); the reference is kept so that its
-# id stays unique. Monte Carlo flies one reference thousands of times: build its tables once.
-_FEEDFORWARD: dict[tuple[int, float], tuple[Trajectory, list[float], list[float]]] = {}
+# Monte Carlo flies one reference thousands of times: build its tables and gains once. Keyed by
+# content (the reference's arrays, the scenario, the nominal vehicle), never by identity.
+_FEEDFORWARD: ContentCache[tuple[list[float], list[float]]] = ContentCache(8)
+_GAINS: ContentCache[TrackingGains] = ContentCache(8)
 
 
 def _stage_feedforward_lists(reference: Trajectory, dt: float) -> tuple[list[float], list[float]]:
-    """:func:`stage_feedforward` as float lists, cached per reference and timestep."""
-    hit = _FEEDFORWARD.get((id(reference), dt))
-    if hit is not None and hit[0] is reference:
-        return hit[1], hit[2]
-    thr, gim = stage_feedforward(reference, dt)
-    if len(_FEEDFORWARD) >= 8:
-        _FEEDFORWARD.clear()
-    entry = (reference, thr.tolist(), gim.tolist())
-    _FEEDFORWARD[id(reference), dt] = entry
-    return entry[1], entry[2]
+    """:func:`stage_feedforward` as float lists, cached by the reference's content and ``dt``."""
+
+    def make() -> tuple[list[float], list[float]]:
+        thr, gim = stage_feedforward(reference, dt)
+        return thr.tolist(), gim.tolist()
+
+    return _FEEDFORWARD.get(content_hash(reference, dt), make)
 
 
-@functools.lru_cache(maxsize=16)
+def tracking_gains(
+    reference: Trajectory, scenario: Scenario, nominal: VehicleParams
+) -> TrackingGains:
+    """:func:`design_tracking` on the nominal vehicle, cached by content."""
+    key = content_hash(reference, scenario, nominal)
+    return _GAINS.get(key, lambda: design_tracking(reference, scenario, nominal))
+
+
 def nominal_params(scenario: Scenario) -> VehicleParams:
-    """``params_from_scenario`` cached per scenario (loading the aero table is not free)."""
-    return params_from_scenario(scenario)
+    """The scenario's vehicle, cached by content (:func:`starship_mj.physics.scenario_params`)."""
+    return scenario_params(scenario)
 
 
 def _criteria(state: TouchdownState, scenario: Scenario) -> dict[str, bool]:
@@ -361,7 +366,7 @@ def fly(
     controller = None
     if mode == "tracking":
         controller = TrackingController(
-            gains if gains is not None else design_tracking(reference, scenario, nominal)
+            gains if gains is not None else tracking_gains(reference, scenario, nominal)
         )
 
     if stop_when_decided is None:

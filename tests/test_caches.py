@@ -1,0 +1,87 @@
+"""Caches are keyed by content: equal-looking inputs with different contents never alias."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from starship_mj import aero
+from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.physics import params_key, scenario_params, wrench
+from starship_mj.scenario import scenario_from_dict, scenario_to_dict
+
+
+def _coefficients(p):
+    return np.concatenate([p.aero.cos_coeffs, p.aero.sin_coeffs])
+
+
+@pytest.fixture
+def twin_scenarios(tmp_path, seed_scenario):
+    """Two scenarios naming ``aero_table.csv`` in two folders whose tables differ (cm level)."""
+    out = []
+    for folder, cm_level in (("a", 0.30), ("b", 0.45)):
+        (tmp_path / folder).mkdir()
+        aero.write_table(
+            aero.cylinder_table(cm_level=cm_level), tmp_path / folder / "aero_table.csv"
+        )
+        doc = scenario_to_dict(seed_scenario)
+        doc["aero"]["table"] = "aero_table.csv"
+        out.append(scenario_from_dict(doc, base_dir=tmp_path / folder))
+    return out
+
+
+def test_same_named_tables_in_two_folders_give_two_vehicles(twin_scenarios):
+    a, b = twin_scenarios
+    assert a == b  # base_dir takes no part in equality: the trap an lru_cache fell into
+    pa, pb = scenario_params(a), scenario_params(b)
+    assert not np.array_equal(_coefficients(pa), _coefficients(pb))
+    x, u = (300.0, 0.0, -60.0, 0.0, -1.0, 0.0), (0.0, 0.0)
+    assert wrench(x, u, pa)[2] != wrench(x, u, pb)[2]
+    assert params_key(pa) != params_key(pb)
+
+
+def test_same_named_tables_give_two_solutions(twin_scenarios):
+    import optimize
+
+    a, b = (optimize.solve(s) for s in twin_scenarios)
+    assert a.success and b.success
+    assert a.t_final_s != b.t_final_s
+
+
+def test_an_edited_table_is_reloaded(twin_scenarios, tmp_path):
+    a = twin_scenarios[0]
+    before = scenario_params(a)
+    aero.write_table(aero.cylinder_table(cm_level=0.6), tmp_path / "a" / "aero_table.csv")
+    after = scenario_params(a)
+    assert not np.array_equal(_coefficients(before), _coefficients(after))
+    assert scenario_params(a) is after  # unchanged content: a hit
+
+
+def test_params_key_sees_every_field(seed_params):
+    for f in dataclasses.fields(seed_params):
+        value = getattr(seed_params, f.name)
+        if isinstance(value, float):
+            changed = dataclasses.replace(seed_params, **{f.name: value * 1.5 + 1.0})
+            assert params_key(changed) != params_key(seed_params), f.name
+
+
+def test_content_hash_tells_values_apart_and_equal_contents_alike():
+    assert content_hash(np.arange(3.0)) == content_hash(np.arange(3.0))
+    assert content_hash(np.arange(3.0)) != content_hash(np.arange(3))  # dtype counts
+    assert content_hash(0.0) != content_hash(-0.0)
+    assert content_hash(1.0) != content_hash(1)
+    assert content_hash(np.float64(2.5)) == content_hash(2.5)
+    with pytest.raises(TypeError, match="cannot fingerprint"):
+        content_hash(object())
+
+
+def test_content_cache_evicts_the_least_recent():
+    cache: ContentCache[int] = ContentCache(2)
+    assert cache.get("a", lambda: 1) == 1
+    assert cache.get("b", lambda: 2) == 2
+    assert cache.get("a", lambda: 99) == 1  # hit, now the most recent
+    cache.get("c", lambda: 3)  # evicts "b"
+    assert cache.get("b", lambda: 4) == 4
+    assert len(cache) == 2
