@@ -19,14 +19,24 @@ float literals), so its results are bit-identical to the physics module (``tests
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
 import mujoco
 
 from starship_mj.codegen import compile_function, compile_source, indent, trace
-from starship_mj.physics import VehicleParams, shifted_cm_wrench
+from starship_mj.physics import (
+    BASE_LAYOUT,
+    CALM_WIND_M_S,
+    PHI,
+    V_NORTH,
+    V_UP,
+    VehicleParams,
+    mass_and_inertia,
+    rhs,
+    shifted_cm_wrench,
+)
 
 # control(time_s, x) -> (throttle, gimbal_rad); x is the seed-ordered state tuple of the stage.
 ControlLaw = Callable[[float, tuple[float, ...]], tuple[float, float]]
@@ -56,12 +66,62 @@ class StageControl:
         return _stage_control(self, t)
 
 
+# wind(time_s, r_up_m) -> (w_up, w_north) in m/s: the air velocity at the CM (the world's field).
+WindAt = Callable[[float, float], tuple[float, float]]
+# Stage times of MuJoCo's RK4 as fractions of the step; its weights.
+_RK4_NODES = (0.0, 0.5, 0.5, 1.0)
+_RK4_WEIGHTS = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+
+
+class ExtraStates:
+    """States beyond MuJoCo's ``qpos``/``qvel`` (e.g. the mass), integrated beside its RK4.
+
+    The callback runs once per RK4 stage (4 per step, ``mj_step``'s own ``mj_forward`` first) or
+    once per step (implicit integrators). At stage ``s`` it sees ``z = z_step + a_s dt k_{s-1}``
+    (``a = 0, 1/2, 1/2, 1``: the RK4 tableau MuJoCo uses for ``qpos``/``qvel``) and records
+    ``k_s``; :meth:`advance` then combines the stages with the RK4 weights, or takes an Euler
+    step after a single-stage step. So the whole augmented state is one RK4 integration.
+    """
+
+    __slots__ = ("names", "z", "k", "k_prev", "stage", "coef", "dt")
+
+    def __init__(self, names: tuple[str, ...], z0: Sequence[float], dt: float):
+        self.names = names
+        self.z = [float(v) for v in z0]
+        self.dt = dt
+        self.coef = tuple(a * dt for a in _RK4_NODES)
+        self.k: list[tuple[float, ...]] = [(0.0,) * len(names)] * len(_RK4_NODES)
+        self.k_prev = self.k[0]
+        self.stage = 0
+
+    def advance(self) -> None:
+        """End of a step: ``z`` moves to the next step's start."""
+        if self.stage == len(_RK4_NODES):
+            dt = self.dt
+            for j in range(len(self.z)):
+                incr = sum(w * k[j] for w, k in zip(_RK4_WEIGHTS, self.k, strict=True))
+                self.z[j] = self.z[j] + dt * incr
+        elif self.stage == 1:
+            for j in range(len(self.z)):
+                self.z[j] = self.z[j] + self.dt * self.k[0][j]
+        elif self.stage:
+            raise RuntimeError(f"{self.stage} force-callback calls in one step (expected 1 or 4)")
+        self.stage = 0
+
+
 class CallbackHandle:
     """What :func:`force_callback` yields: stepping that re-raises the callback's exceptions."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, errors: list[BaseException]):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        errors: list[BaseException],
+        extra: ExtraStates | None = None,
+    ):
         self.model = model
         self.data = data
+        self.extra = extra
         self._errors = errors
 
     def check(self) -> None:
@@ -74,44 +134,80 @@ class CallbackHandle:
     def step(self) -> None:
         """``mj_step`` once, then surface any exception raised inside the callback."""
         mujoco.mj_step(self.model, self.data)
+        if self.extra is not None:
+            self.extra.advance()
         if self._errors:
             self.check()
 
     def forward(self) -> None:
         """``mj_forward`` (accelerations at the current state), then surface exceptions."""
         mujoco.mj_forward(self.model, self.data)
+        if self.extra is not None:
+            self.extra.stage = 0  # an evaluation, not a step: the extra states stay
         self.check()
 
 
-# (f_up, f_north, moment) = w(v_up, v_north, phi, throttle, gimbal)
-FloatWrench = Callable[[float, float, float, float, float], tuple[float, float, float]]
-
+# (f_up, f_north, moment) = w(v_up, v_north, phi, throttle, gimbal[, w_up, w_north])
+FloatWrench = Callable[..., tuple[float, float, float]]
 
 _WRENCH_ARGS = ("v_up", "v_north", "phi", "throttle", "gimbal")
+_WIND_ARGS = ("w_up", "w_north")
 _WRENCH_OUTS = ("f_up", "f_north", "moment")
 
 
-def _wrench_lines(params: VehicleParams, cm_offset_m: float) -> list[str]:
-    """Lines computing ``f_up, f_north, moment`` from ``v_up, v_north, phi, throttle, gimbal``:
-    :func:`starship_mj.physics.shifted_cm_wrench` traced for this vehicle (:mod:`codegen`)."""
-
-    def wrench_of(v_up: Any, v_north: Any, phi: Any, throttle: Any, gimbal: Any, ops: Any) -> Any:
-        x = (0.0, 0.0, v_up, v_north, phi, 0.0)  # the wrench does not depend on position/rate
-        return shifted_cm_wrench(x, (throttle, gimbal), params, cm_offset_m, ops)
-
-    return trace(wrench_of, _WRENCH_ARGS, _WRENCH_OUTS)
+def _extra_names(params: VehicleParams) -> tuple[str, ...]:
+    return params.layout.names[BASE_LAYOUT.size :]
 
 
-def float_wrench(params: VehicleParams, cm_offset_m: float = 0.0) -> FloatWrench:
+def _generalised_force_lines(
+    params: VehicleParams, cm_offset_m: float, wind: bool, extra: bool
+) -> tuple[list[str], tuple[str, ...], tuple[str, ...]]:
+    """Lines computing MuJoCo's applied force and the extra states' derivatives, traced.
+
+    Arguments: :data:`_WRENCH_ARGS`, then ``w_up, w_north`` if ``wind``, then ``z_0, z_1, ...``
+    (the states after the base layout) if ``extra``. Outputs ``f_up, f_north, moment`` and
+    ``zdot_0, ...``. With a mass state the MuJoCo body keeps the initial mass and inertia, so the
+    wrench is scaled by ``m0 / m`` and ``I0 / I``: MuJoCo then integrates ``f / m(t)``.
+    """
+    layout = params.layout
+    names = _extra_names(params) if extra else ()
+    args = _WRENCH_ARGS + (_WIND_ARGS if wind else ()) + tuple(f"z_{j}" for j in range(len(names)))
+    outs = _WRENCH_OUTS + tuple(f"zdot_{j}" for j in range(len(names)))
+
+    def forces(*a: Any) -> Any:
+        *values, ops = a
+        v_up, v_north, phi, throttle, gimbal = values[:5]
+        w = (values[5], values[6]) if wind else CALM_WIND_M_S
+        # The wrench does not depend on position or pitch rate (tests/test_sim.py checks it).
+        x: list[Any] = [0.0] * layout.size
+        x[V_UP], x[V_NORTH], x[PHI] = v_up, v_north, phi
+        for j, name in enumerate(names):
+            x[layout.index(name)] = values[len(values) - len(names) + j]
+        u = (throttle, gimbal)
+        f_up, f_north, moment = shifted_cm_wrench(x, u, params, cm_offset_m, ops, wind_m_s=w)
+        if not names:
+            return f_up, f_north, moment
+        mass, inertia = mass_and_inertia(x, params)
+        f_up, f_north = f_up * (params.mass_kg / mass), f_north * (params.mass_kg / mass)
+        moment = moment * (params.pitch_inertia_kg_m2 / inertia)
+        derivatives = rhs(x, u, params, ops, wind_m_s=w)
+        return (f_up, f_north, moment, *derivatives[BASE_LAYOUT.size :])
+
+    return trace(forces, args, outs), args, outs
+
+
+def float_wrench(
+    params: VehicleParams, cm_offset_m: float = 0.0, wind: bool = False
+) -> FloatWrench:
     """:func:`starship_mj.physics.shifted_cm_wrench` (float backend) specialised to one vehicle.
 
     ``float_wrench(p, offset)(v_up, v_north, phi, throttle, gimbal) -> (f_up, f_north, moment)``
-    is generated by tracing the physics (:mod:`starship_mj.codegen`): the same operations in the
-    same order, so bit-identical values, ~3x cheaper per call.
+    (with ``wind``: ``w_up, w_north`` after the gimbal) is generated by tracing the physics
+    (:mod:`starship_mj.codegen`): the same operations in the same order, so bit-identical
+    values, ~3x cheaper per call.
     """
-    fn: FloatWrench = compile_function(
-        "float_wrench", _WRENCH_ARGS, _wrench_lines(params, cm_offset_m), ", ".join(_WRENCH_OUTS)
-    )
+    lines, args, outs = _generalised_force_lines(params, cm_offset_m, wind, extra=False)
+    fn: FloatWrench = compile_function("float_wrench", args, lines, ", ".join(outs))
     return fn
 
 
@@ -140,8 +236,9 @@ _stage_control = compile_function(
     "stage_control", ("c", "t"), _STAGE_CONTROL_LINES, "throttle, gimbal"
 )
 
-_STAGE_CALLBACK_HEAD = """\
-def make(data, previous, qpos, qvel, qfrc, c, errors):
+
+_CALLBACK_HEAD = """\
+def make(data, previous, qpos, qvel, qfrc, c, control, wind, ex, errors):
     def callback(m, d):
         if d is not data:
             if previous is not None:
@@ -151,8 +248,10 @@ def make(data, previous, qpos, qvel, qfrc, c, errors):
             north, up, phi = qpos.tolist()
             v_north, v_up, omega = qvel.tolist()
             t = d.time
-""" + indent(_STAGE_CONTROL_LINES, 3)
-_STAGE_CALLBACK_TAIL = """\
+"""
+_GENERIC_CONTROL = ("throttle, gimbal = control(t, (up, north, v_up, v_north, phi, omega))",)
+_WIND_LINE = ("w_up, w_north = wind(t, up)",)
+_CALLBACK_TAIL = """\
             qfrc[0] = f_north
             qfrc[1] = f_up
             qfrc[2] = moment
@@ -162,6 +261,32 @@ _STAGE_CALLBACK_TAIL = """\
 """
 
 
+def _extra_stage_lines(n_extra: int) -> tuple[list[str], list[str]]:
+    """Lines before the physics (this stage's extra states) and after it (record the stage)."""
+    before = ["s_ = ex.stage", "c_ = ex.coef[s_]", "kp_ = ex.k_prev"]
+    before += [f"z_{j} = ex.z[{j}] + c_ * kp_[{j}]" for j in range(n_extra)]
+    zdots = ", ".join(f"zdot_{j}" for j in range(n_extra))
+    after = [f"kn_ = ({zdots},)", "ex.k[s_] = kn_", "ex.k_prev = kn_", "ex.stage = s_ + 1"]
+    return before, after
+
+
+def _callback_source(
+    params: VehicleParams, cm_offset_m: float, stage_control: bool, wind: bool
+) -> str:
+    """The force callback's source: state read, control, wind, extra states, traced physics."""
+    n_extra = len(_extra_names(params))
+    physics, _, _ = _generalised_force_lines(params, cm_offset_m, wind, extra=n_extra > 0)
+    before, after = _extra_stage_lines(n_extra) if n_extra else ([], [])
+    body = [
+        *(_STAGE_CONTROL_LINES if stage_control else _GENERIC_CONTROL),
+        *(_WIND_LINE if wind else ()),
+        *before,
+        *physics,
+        *after,
+    ]
+    return _CALLBACK_HEAD + indent(body, 3) + _CALLBACK_TAIL
+
+
 @contextmanager
 def force_callback(
     model: mujoco.MjModel,
@@ -169,6 +294,7 @@ def force_callback(
     params: VehicleParams,
     control: ControlLaw,
     cm_offset_m: float = 0.0,
+    wind: WindAt | None = None,
 ) -> Iterator[CallbackHandle]:
     """Install the force callback for ``data`` for the duration of the block.
 
@@ -177,49 +303,35 @@ def force_callback(
     model, data
         The MuJoCo model (from :func:`starship_mj.sim.model.load_model`) and its data.
     params : VehicleParams
-        The flown vehicle's physics (may differ from the reference's: dispersions).
+        The flown vehicle's physics (may differ from the reference's: dispersions). States of its
+        layout beyond MuJoCo's (the mass when ``isp_s > 0``) are integrated by the handle's
+        :class:`ExtraStates`, starting from ``params.mass_kg``.
     control : callable
-        ``control(time_s, x) -> (throttle, gimbal_rad)``, called once per stage.
+        ``control(time_s, x) -> (throttle, gimbal_rad)``, called once per stage; a
+        :class:`StageControl` is inlined into the generated callback instead.
     cm_offset_m : float
         CM displacement towards the nose (m). ``params.cm_to_gimbal_m`` must already include it;
         the aerodynamic moment, referenced to the nominal CM, is transferred here:
         ``M = M_ref - offset * (F_aero . e_z)``.
+    wind : callable, optional
+        ``wind(time_s, r_up_m) -> (w_up, w_north)`` (m/s), evaluated at every stage; None is
+        still air (and costs nothing).
     """
     errors: list[BaseException] = []
     previous = mujoco.get_mjcb_control()
-    qpos, qvel, qfrc = data.qpos, data.qvel, data.qfrc_applied
-    physics = float_wrench(params, cm_offset_m)
-
-    def callback(m: Any, d: Any) -> None:
-        if d is not data:  # another simulation in this process: not ours
-            if previous is not None:
-                previous(m, d)
-            return
-        try:
-            north, up, phi = qpos.tolist()
-            v_north, v_up, omega = qvel.tolist()
-            throttle, gimbal = control(d.time, (up, north, v_up, v_north, phi, omega))
-            f_up, f_north, moment = physics(v_up, v_north, phi, throttle, gimbal)
-            qfrc[0] = f_north
-            qfrc[1] = f_up
-            qfrc[2] = moment
-        except BaseException as exc:  # noqa: BLE001 -- re-raised after mj_step
-            errors.append(exc)
-
-    if type(control) is StageControl:
-        # The same, generated: the stage control and the traced wrench inlined in one
-        # function, no calls on the hot path.
-        source = (
-            _STAGE_CALLBACK_HEAD
-            + indent(_wrench_lines(params, cm_offset_m), 3)
-            + _STAGE_CALLBACK_TAIL
-        )
-        callback = compile_source(source, "make")(  # noqa: F811
-            data, previous, qpos, qvel, qfrc, control, errors
-        )
-
+    names = _extra_names(params)
+    extra = None
+    if names:
+        z0 = [params.mass_kg if name == "mass" else 0.0 for name in names]
+        extra = ExtraStates(names, z0, float(model.opt.timestep))
+    stage_control = type(control) is StageControl
+    source = _callback_source(params, cm_offset_m, stage_control, wind is not None)
+    callback = compile_source(source, "make")(
+        data, previous, data.qpos, data.qvel, data.qfrc_applied,
+        control if stage_control else None, control, wind, extra, errors,
+    )  # fmt: skip
     mujoco.set_mjcb_control(callback)
     try:
-        yield CallbackHandle(model, data, errors)
+        yield CallbackHandle(model, data, errors, extra)
     finally:
         mujoco.set_mjcb_control(previous)

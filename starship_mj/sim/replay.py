@@ -39,9 +39,18 @@ import mujoco
 import numpy as np
 
 from starship_mj.fingerprint import ContentCache, content_hash
-from starship_mj.physics import VehicleParams, scenario_params
+from starship_mj.physics import (
+    OMEGA,
+    PHI,
+    R_NORTH,
+    R_UP,
+    V_NORTH,
+    V_UP,
+    VehicleParams,
+    scenario_params,
+)
 from starship_mj.scenario import Scenario
-from starship_mj.sim.callback import StageControl, force_callback
+from starship_mj.sim.callback import StageControl, WindAt, force_callback
 from starship_mj.sim.model import (
     CONTACT_RADIUS_M,
     DEFAULT_TIMESTEP_S,
@@ -154,6 +163,8 @@ class FlightResult:
     qvel: np.ndarray | None = field(default=None, repr=False)
     throttle: np.ndarray | None = field(default=None, repr=False)
     gimbal_rad: np.ndarray | None = field(default=None, repr=False)
+    # (n,) the flown mass at each sample when it is a state (isp_s > 0), else None.
+    mass_kg: np.ndarray | None = field(default=None, repr=False)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Recorded arrays by name: time_s, qpos, qvel, throttle, gimbal_rad.
@@ -301,6 +312,60 @@ def _criteria_detail(state: TouchdownState, scenario: Scenario, ok: dict[str, bo
     return ", ".join(parts[k] for k, good in ok.items() if not good)
 
 
+@dataclass(frozen=True)
+class _Vehicle:
+    """Stage 1's product: the flown vehicle in its MuJoCo world, ready to fly."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    geoms: Any  # sim.model.GeomIndex
+    flown: VehicleParams  # cm_to_gimbal_m includes the CM offset
+    cm_offset_m: float
+    dt: float
+    # The flown vehicle's geometry: its feet (the radar altimeter's leg-plane height, for the
+    # terminal law) and its whole collision outline (when to switch collision detection on).
+    foot_points: tuple[tuple[float, float], ...]
+    hull_points: tuple[tuple[float, float], ...]
+
+
+@dataclass
+class _Record:
+    """Samples ``(north, up, phi, v_north, v_up, omega)`` at every step, the command of each step
+    and, with a mass state, the mass at each sample."""
+
+    states: list[tuple[float, ...]] = field(default_factory=list)
+    commands: list[tuple[float, float]] = field(default_factory=list)
+    mass_kg: list[float] = field(default_factory=list)
+
+    def sample(self, vehicle: _Vehicle, extra: Any) -> None:
+        self.states.append((*vehicle.data.qpos.tolist(), *vehicle.data.qvel.tolist()))
+        if extra is not None:
+            self.mass_kg.append(extra.z[0])
+
+
+@dataclass(frozen=True)
+class _Flight:
+    """What every stage of one flight may read: the request, resolved once."""
+
+    reference: Trajectory
+    scenario: Scenario
+    mode: str
+    record: bool
+    t_limit_s: float
+    n_sub: int  # RK4 steps per control period
+    wall0: float  # perf_counter at the start
+
+
+@dataclass
+class _Powered:
+    """Stage 3's product: where the powered flight ended."""
+
+    steps: int
+    contact_kind: str | None
+    k_contact: int | None
+    wall_s: float
+
+
 def fly(
     reference: Trajectory,
     scenario: Scenario,
@@ -315,8 +380,14 @@ def fly(
     time_limit_s: float | None = None,
     record: bool = True,
     stop_when_decided: bool | None = None,
+    wind: WindAt | None = None,
 ) -> FlightResult:
     """Fly ``reference`` in MuJoCo and judge the touchdown.
+
+    Five stages, each a function called once: build the world and vehicle
+    (:func:`_build_vehicle`), design the controller (:func:`_design_controller`), fly the
+    powered phase (:func:`_fly_powered`), settle (:func:`_settle`), classify the touchdown
+    (:func:`_classify`).
 
     Parameters
     ----------
@@ -328,12 +399,13 @@ def fly(
     initial_state : sequence of 6, optional
         Flown initial state (seed order, SI/rad); default the reference's first state.
     flown_params : VehicleParams, optional
-        The flown vehicle's physics (default: the scenario's).
+        The flown vehicle's physics (default: the scenario's). With ``isp_s > 0`` its mass is a
+        state, starting at ``mass_kg``.
     cm_offset_m : float
         CM displacement towards the nose (m): longer gimbal arm, aero moment transferred, feet
         further below the CM.
     gains : TrackingGains, optional
-        Tracking design (default: designed here on the nominal vehicle; pass it in to reuse).
+        Tracking design (default: designed here on the nominal vehicle, cached by content).
     timestep_s : float
         RK4 step (s); must divide the control period ``1 / control_rate_hz``.
     settle_s : float
@@ -344,11 +416,14 @@ def fly(
         Keep the sampled arrays in the result (False saves memory in large studies).
     stop_when_decided : bool, optional
         End the settling phase as soon as its verdict cannot change: the hull touched the ground
-        or the pitch passed :data:`TIP_OVER_DEG` (tipped over), or the vehicle has been at rest
-        has lacked the energy to tip over for :data:`SETTLED_HOLD_S` (upright; see
+        or the pitch passed :data:`TIP_OVER_DEG` (tipped over), or the vehicle has lacked the
+        energy to tip over for :data:`SETTLED_HOLD_S` (upright; see
         :data:`SETTLED_ENERGY_FRACTION`).
         Default: ``not record`` (campaign runs stop early; recorded replays keep the full settling
         for the video).
+    wind : callable, optional
+        ``wind(time_s, r_up_m) -> (w_up, w_north)`` (m/s): the air velocity at the CM, evaluated
+        at every RK4 stage; None is still air.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -357,137 +432,235 @@ def fly(
     period = 1.0 / scenario.tracking.control_rate_hz
     if mode == "tracking" and not timestep_divides(period, dt):
         raise ValueError(f"timestep {dt} s does not divide the control period {period} s")
-    n_sub = max(1, round(period / dt))
     nominal = nominal_params(scenario) if flown_params is None or mode == "tracking" else None
     flown = flown_params if flown_params is not None else nominal
     assert flown is not None
+    controller = _design_controller(reference, scenario, mode, gains, nominal)
+    vehicle = _build_vehicle(flown, dt, cm_offset_m)
+    x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
+    vehicle.data.qpos[:], vehicle.data.qvel[:] = state_to_qpos_qvel(x0.tolist())
+    control = _stage_control(reference, scenario, dt, saturate=mode == "tracking")
+    flight = _Flight(
+        reference=reference,
+        scenario=scenario,
+        mode=mode,
+        record=record,
+        t_limit_s=reference.t_final_s + EXTRA_TIME_S if time_limit_s is None else time_limit_s,
+        n_sub=max(1, round(period / dt)),
+        wall0=wall0,
+    )
+    rec = _Record()
+    upright: bool | None = None
+    with force_callback(
+        vehicle.model, vehicle.data, vehicle.flown, control, cm_offset_m, wind
+    ) as sim:
+        powered = _fly_powered(flight, vehicle, sim, control, controller, rec)
+        k = powered.steps
+        if powered.k_contact is not None:
+            decided = not record if stop_when_decided is None else stop_when_decided
+            k, upright = _settle(vehicle, sim, control, powered, settle_s, decided, rec)
+    rec.commands.append(rec.commands[-1] if rec.commands else (0.0, 0.0))
+    return _classify(flight, vehicle, controller, rec, powered, k, upright)
+
+
+def _design_controller(
+    reference: Trajectory,
+    scenario: Scenario,
+    mode: str,
+    gains: TrackingGains | None,
+    nominal: VehicleParams | None,
+) -> TrackingController | None:
+    """Stage 2: the tracking layer (gains on the nominal vehicle), or None in open loop."""
+    if mode != "tracking":
+        return None
+    assert nominal is not None
+    return TrackingController(
+        gains if gains is not None else tracking_gains(reference, scenario, nominal)
+    )
+
+
+def _build_vehicle(flown: VehicleParams, dt: float, cm_offset_m: float) -> _Vehicle:
+    """Stage 1: the flown vehicle's MuJoCo model (a fresh copy: the flight toggles its options)."""
     if cm_offset_m:
         flown = dataclasses.replace(flown, cm_to_gimbal_m=flown.cm_to_gimbal_m + cm_offset_m)
-    controller = None
-    if mode == "tracking":
-        controller = TrackingController(
-            gains if gains is not None else tracking_gains(reference, scenario, nominal)
-        )
-
-    if stop_when_decided is None:
-        stop_when_decided = not record
-    model = load_model(flown, dt, cm_offset_m)  # a fresh copy: the flight toggles its options
-    data = mujoco.MjData(model)
+    model = load_model(flown, dt, cm_offset_m)
     geoms = geom_index(model)
-    # The flown vehicle's geometry: its feet (the radar altimeter's leg-plane height, for the
-    # terminal law) and its whole collision outline (when to switch collision detection on).
-    foot_points = profile_points(model, sorted(geoms.feet))
-    hull_points = profile_points(model, sorted(geoms.feet | geoms.hull))
-    x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
-    data.qpos[:], data.qvel[:] = state_to_qpos_qvel(x0.tolist())
+    return _Vehicle(
+        model=model,
+        data=mujoco.MjData(model),
+        geoms=geoms,
+        flown=flown,
+        cm_offset_m=cm_offset_m,
+        dt=dt,
+        foot_points=profile_points(model, sorted(geoms.feet)),
+        hull_points=profile_points(model, sorted(geoms.feet | geoms.hull)),
+    )
 
+
+def _stage_control(
+    reference: Trajectory, scenario: Scenario, dt: float, saturate: bool
+) -> StageControl:
+    """The feedforward at every RK4 stage, with the scenario's bounds (applied if ``saturate``)."""
     thr_ff, gim_ff = _stage_feedforward_lists(reference, dt)
     v = scenario.vehicle
-    control = StageControl(
-        thr_ff,
-        gim_ff,
-        dt,
-        (v.throttle_min, v.throttle_max, math.radians(v.gimbal_max_deg)),
-    )
-    control.sat = mode == "tracking"
+    bounds = (v.throttle_min, v.throttle_max, math.radians(v.gimbal_max_deg))
+    control = StageControl(thr_ff, gim_ff, dt, bounds)
+    control.sat = saturate
+    return control
 
-    t_limit = reference.t_final_s + EXTRA_TIME_S if time_limit_s is None else time_limit_s
-    n_powered = int(math.ceil(t_limit / dt - 1e-9))
-    n_settle = int(math.ceil(settle_s / dt - 1e-9))
-    # Samples (north, up, phi, v_north, v_up, omega) at every step, and the command of each step.
-    rec_s: list[tuple[float, ...]] = []
-    rec_u: list[tuple[float, float]] = []
+
+def _fly_powered(
+    flight: _Flight,
+    vehicle: _Vehicle,
+    sim: Any,
+    control: StageControl,
+    controller: TrackingController | None,
+    rec: _Record,
+) -> _Powered:
+    """Stage 3: RK4 steps until the first ground contact or the time limit.
+
+    Collision detection is on only where a contact is possible within the step: first the
+    vehicle's bounding sphere, then its outline at the current pitch.
+    """
+    model, data, dt = vehicle.model, vehicle.data, vehicle.dt
     qpos, qvel = data.qpos, data.qvel
-
+    n_powered = int(math.ceil(flight.t_limit_s / dt - 1e-9))
+    n_sub = flight.n_sub
     contact_kind: str | None = None
     k_contact: int | None = None
+    contact_off = True
+    model.opt.disableflags = _DISABLE_CONTACT
     k = 0
-    with force_callback(model, data, flown, control, cm_offset_m) as sim:
-        # Powered flight until the first ground contact or the time limit.
-        contact_off = True
-        model.opt.disableflags = _DISABLE_CONTACT
-        while k < n_powered:
-            t = k * dt
-            north, up, phi = qpos.tolist()
-            v_north, v_up, omega = qvel.tolist()
-            rec_s.append((north, up, phi, v_north, v_up, omega))
-            if controller is not None and k % n_sub == 0:
-                height = lowest_point_m(up, phi, foot_points)  # radar altimeter
-                w, c_thr, c_gim = controller.update(
-                    t, (up, north, v_up, v_north, phi, omega), height
-                )
-                control.w, control.c_thr, control.c_gim = w, c_thr, c_gim
-            # Collision detection only where a contact is possible within this step: first the
-            # vehicle's bounding sphere, then its outline at the current pitch.
-            reach = (abs(v_up) + abs(omega) * CONTACT_RADIUS_M) * dt + CONTACT_MARGIN_M
-            far = up - CONTACT_RADIUS_M > reach or lowest_point_m(up, phi, hull_points) > reach
-            if far != contact_off:
-                model.opt.disableflags = _DISABLE_CONTACT if far else _DISABLE_ALWAYS
-                contact_off = far
-            control.base, control.t0 = 3 * k, t
-            sim.step()
-            data.time = (k + 1) * dt  # no drift of the accumulated time
-            k += 1
-            rec_u.append(control.last)
-            if data.ncon:
-                _check_stable(data)
-                contact_kind = _contact_kind(data, geoms)
-                if contact_kind is not None:
-                    k_contact = k
-                    break
-        powered_wall = time.perf_counter() - wall0
-        rec_s.append((*qpos.tolist(), *qvel.tolist()))
-        _check_stable(data)
-        # Settling: engine off, contacts on. RK4 buys nothing through stiff contacts and costs
-        # four force-callback calls per step: settle with MuJoCo's implicitfast integrator.
-        upright: bool | None = None
-        if k_contact is not None:
-            model.opt.disableflags = _DISABLE_ALWAYS
-            model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-            control.w, control.c_thr, control.c_gim, control.sat = 0.0, 0.0, 0.0, False
-            max_pitch = 0.0
-            is_hull = np.zeros(model.ngeom, dtype=bool)
-            is_hull[list(geoms.hull)] = True
-            hull_hit = contact_kind == "hull"
-            n_rest = int(math.ceil(SETTLED_HOLD_S / dt - 1e-9))
-            rest = 0
-            # Feet plane l below the CM, a sole corner r from the axis: tipping about it lifts
-            # the CM from l to sqrt(l^2 + r^2). The innermost corner gives the smallest barrier,
-            # i.e. the conservative one (the real pivot, the outermost edge, is further out).
-            feet_l = -min(z for _, z in foot_points)
-            feet_r = min(abs(x) for x, z in foot_points if z == -feet_l)
-            g_acc = float(-model.opt.gravity[2])
-            barrier = g_acc * (math.hypot(feet_l, feet_r) - feet_l)
-            e_max = SETTLED_ENERGY_FRACTION * barrier
-            radius_sq = flown.pitch_inertia_kg_m2 / flown.mass_kg
-            for _ in range(n_settle):
-                if stop_when_decided and (
-                    hull_hit or math.degrees(max_pitch) >= TIP_OVER_DEG or rest >= n_rest
-                ):
-                    break
-                control.base, control.t0 = 3 * k, k * dt
-                sim.step()
-                data.time = (k + 1) * dt
-                k += 1
-                rec_s.append((*qpos.tolist(), *qvel.tolist()))
-                rec_u.append(control.last)
-                max_pitch = max(max_pitch, abs(float(qpos[2])))
-                if data.ncon and not hull_hit:
-                    hull_hit = bool(is_hull[data.contact.geom[: data.ncon]].any())
-                if stop_when_decided:
-                    v_north, v_up, omega = qvel.tolist()
-                    energy = 0.5 * (v_north * v_north + v_up * v_up + radius_sq * omega * omega)
-                    energy += g_acc * (float(qpos[1]) - feet_l)
-                    rest = rest + 1 if energy < e_max else 0
+    while k < n_powered:
+        t = k * dt
+        north, up, phi = qpos.tolist()
+        v_north, v_up, omega = qvel.tolist()
+        rec.states.append((north, up, phi, v_north, v_up, omega))
+        if sim.extra is not None:
+            rec.mass_kg.append(sim.extra.z[0])
+        if controller is not None and k % n_sub == 0:
+            height = lowest_point_m(up, phi, vehicle.foot_points)  # radar altimeter
+            w, c_thr, c_gim = controller.update(t, (up, north, v_up, v_north, phi, omega), height)
+            control.w, control.c_thr, control.c_gim = w, c_thr, c_gim
+        reach = (abs(v_up) + abs(omega) * CONTACT_RADIUS_M) * dt + CONTACT_MARGIN_M
+        far = up - CONTACT_RADIUS_M > reach or lowest_point_m(up, phi, vehicle.hull_points) > reach
+        if far != contact_off:
+            model.opt.disableflags = _DISABLE_CONTACT if far else _DISABLE_ALWAYS
+            contact_off = far
+        control.base, control.t0 = 3 * k, t
+        sim.step()
+        data.time = (k + 1) * dt  # no drift of the accumulated time
+        k += 1
+        rec.commands.append(control.last)
+        if data.ncon:
             _check_stable(data)
-            upright = (not hull_hit) and math.degrees(max_pitch) < TIP_OVER_DEG
-    rec_u.append(rec_u[-1] if rec_u else (0.0, 0.0))
+            contact_kind = _contact_kind(data, vehicle.geoms)
+            if contact_kind is not None:
+                k_contact = k
+                break
+    wall = time.perf_counter() - flight.wall0
+    rec.sample(vehicle, sim.extra)
+    _check_stable(data)
+    return _Powered(steps=k, contact_kind=contact_kind, k_contact=k_contact, wall_s=wall)
 
+
+def _tip_over_energy_m2_s2(vehicle: _Vehicle) -> tuple[float, float]:
+    """``(feet_l, barrier)``: the feet plane's depth below the CM (m) and the energy per unit mass
+    (m^2/s^2) that lifts the CM over the innermost sole corner.
+
+    Feet plane l below the CM, a sole corner r from the axis: tipping about it lifts the CM from
+    l to sqrt(l^2 + r^2). The innermost corner gives the smallest barrier, i.e. the conservative
+    one (the real pivot, the outermost edge, is further out).
+    """
+    feet_l = -min(z for _, z in vehicle.foot_points)
+    feet_r = min(abs(x) for x, z in vehicle.foot_points if z == -feet_l)
+    g_acc = float(-vehicle.model.opt.gravity[2])
+    return feet_l, g_acc * (math.hypot(feet_l, feet_r) - feet_l)
+
+
+def _settle(
+    vehicle: _Vehicle,
+    sim: Any,
+    control: StageControl,
+    powered: _Powered,
+    settle_s: float,
+    stop_when_decided: bool,
+    rec: _Record,
+) -> tuple[int, bool]:
+    """Stage 4: engine cut, contacts on, settle; returns (steps so far, stayed upright).
+
+    RK4 buys nothing through stiff contacts and costs four force-callback calls per step: settle
+    with MuJoCo's implicitfast integrator.
+    """
+    model, data, dt = vehicle.model, vehicle.data, vehicle.dt
+    qpos, qvel = data.qpos, data.qvel
+    model.opt.disableflags = _DISABLE_ALWAYS
+    model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    control.w, control.c_thr, control.c_gim, control.sat = 0.0, 0.0, 0.0, False
+    max_pitch = 0.0
+    is_hull = np.zeros(model.ngeom, dtype=bool)
+    is_hull[list(vehicle.geoms.hull)] = True
+    hull_hit = powered.contact_kind == "hull"
+    n_rest = int(math.ceil(SETTLED_HOLD_S / dt - 1e-9))
+    n_settle = int(math.ceil(settle_s / dt - 1e-9))
+    rest = 0
+    feet_l, barrier = _tip_over_energy_m2_s2(vehicle)
+    g_acc = float(-model.opt.gravity[2])
+    e_max = SETTLED_ENERGY_FRACTION * barrier
+    radius_sq = vehicle.flown.pitch_inertia_kg_m2 / vehicle.flown.mass_kg
+    k = powered.steps
+    for _ in range(n_settle):
+        if stop_when_decided and (
+            hull_hit or math.degrees(max_pitch) >= TIP_OVER_DEG or rest >= n_rest
+        ):
+            break
+        control.base, control.t0 = 3 * k, k * dt
+        sim.step()
+        data.time = (k + 1) * dt
+        k += 1
+        rec.sample(vehicle, sim.extra)
+        rec.commands.append(control.last)
+        max_pitch = max(max_pitch, abs(float(qpos[2])))
+        if data.ncon and not hull_hit:
+            hull_hit = bool(is_hull[data.contact.geom[: data.ncon]].any())
+        if stop_when_decided:
+            v_north, v_up, omega = qvel.tolist()
+            energy = 0.5 * (v_north * v_north + v_up * v_up + radius_sq * omega * omega)
+            energy += g_acc * (float(qpos[1]) - feet_l)
+            rest = rest + 1 if energy < e_max else 0
+    _check_stable(data)
+    return k, (not hull_hit) and math.degrees(max_pitch) < TIP_OVER_DEG
+
+
+def _touchdown_state(time_s: float, s: np.ndarray) -> TouchdownState:
+    return TouchdownState(
+        time_s=time_s,
+        altitude_m=float(s[R_UP]),
+        north_m=float(s[R_NORTH]),
+        v_up_m_s=float(s[V_UP]),
+        v_north_m_s=float(s[V_NORTH]),
+        pitch_deg=math.degrees(s[PHI]),
+        pitch_rate_deg_s=math.degrees(s[OMEGA]),
+    )
+
+
+def _classify(
+    flight: _Flight,
+    vehicle: _Vehicle,
+    controller: TrackingController | None,
+    rec: _Record,
+    powered: _Powered,
+    k: int,
+    upright: bool | None,
+) -> FlightResult:
+    """Stage 5: the touchdown state, the criteria, the verdict, and the result object."""
+    reference, scenario, record = flight.reference, flight.scenario, flight.record
     n = k + 1
-    times = np.arange(n) * dt
-    samples = np.array(rec_s)
-    controls = np.array(rec_u)
+    times = np.arange(n) * vehicle.dt
+    samples = np.array(rec.states)
+    controls = np.array(rec.commands)
     states = qpos_qvel_to_state(samples[:, :3], samples[:, 3:])
+    k_contact = powered.k_contact
     end = n if k_contact is None else k_contact
     deviation = _max_position_deviation(reference, times[:end], states[:end])
 
@@ -495,43 +668,36 @@ def fly(
     criteria: dict[str, bool] = {}
     k_touch = None if k_contact is None else k_contact - 1
     if k_touch is not None:
-        s = states[k_touch]
-        td_state = TouchdownState(
-            time_s=float(times[k_touch]),
-            altitude_m=float(s[0]),
-            north_m=float(s[1]),
-            v_up_m_s=float(s[2]),
-            v_north_m_s=float(s[3]),
-            pitch_deg=math.degrees(s[4]),
-            pitch_rate_deg_s=math.degrees(s[5]),
-        )
+        td_state = _touchdown_state(float(times[k_touch]), states[k_touch])
         criteria = _criteria(td_state, scenario)
-    outcome, detail = _verdict(contact_kind, td_state, criteria, upright, scenario, t_limit)
-    touchdown = contact_kind == "leg"
-    landed = outcome == "landed"
+    contact_kind = powered.contact_kind
+    outcome, detail = _verdict(
+        contact_kind, td_state, criteria, upright, scenario, flight.t_limit_s
+    )
     return FlightResult(
-        mode=mode,
+        mode=flight.mode,
         outcome=outcome,
         detail=detail,
-        touchdown=touchdown,
+        touchdown=contact_kind == "leg",
         contact_kind=contact_kind,
         touchdown_time_s=None if td_state is None else td_state.time_s,
         touchdown_state=td_state,
         criteria=criteria,
-        landed=landed,
+        landed=outcome == "landed",
         upright_after_settling=upright,
         max_position_deviation_m=deviation,
         terminal_phase_start_s=None if controller is None else controller.terminal_since_s,
-        timestep_s=dt,
+        timestep_s=vehicle.dt,
         n_steps=k,
-        wall_s=time.perf_counter() - wall0,
-        powered_wall_s=powered_wall,
+        wall_s=time.perf_counter() - flight.wall0,
+        powered_wall_s=powered.wall_s,
         touchdown_index=k_touch,
         time_s=times if record else None,
         qpos=samples[:, :3].copy() if record else None,
         qvel=samples[:, 3:].copy() if record else None,
         throttle=controls[:, 0].copy() if record else None,
         gimbal_rad=controls[:, 1].copy() if record else None,
+        mass_kg=np.array(rec.mass_kg) if record and rec.mass_kg else None,
     )
 
 
