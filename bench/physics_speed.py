@@ -1,20 +1,47 @@
-"""Cost of one evaluation of the physics: Python floats, vectorised NumPy, CasADi Function.
+"""Cost of the physics on every backend, and of the MuJoCo fast-path options, in one run.
 
-Run: ``python bench/physics_speed.py``. Prints the median over repeats (microseconds per call).
+Run: ``python bench/physics_speed.py [--quick]``. Prints medians over repeats:
+
+* one wrench (us per call): the generic float physics; the traced straight-line Python the force
+  callback uses (``starship_mj.codegen``), in still air and with the wind as arguments; a CasADi
+  ``Function`` of the same terms called per stage; the same CasADi function generated as C,
+  compiled with ``gcc -O2`` and called through ``ctypes``;
+* one RK4 step of MuJoCo (us per ``mj_step``: four callback calls) with the generated callback,
+  still air / wind / wind and a mass state;
+* one flight (CPU s per ``fly``) of the seed plan, open loop and tracking.
+
+docs/architecture.md quotes these figures and the choice they led to.
 """
 
 from __future__ import annotations
 
+import argparse
+import ctypes
+import dataclasses
+import math
+import shutil
 import statistics
+import subprocess
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
+import mujoco
 import numpy as np
 
 from starship_mj import physics as ph
 from starship_mj.scenario import default_scenario
+from starship_mj.sim import fly
+from starship_mj.sim.callback import StageControl, float_wrench, force_callback
+from starship_mj.sim.model import DEFAULT_TIMESTEP_S, load_model, state_to_qpos_qvel
+
+X = (300.0, 5.0, -80.0, 3.0, -0.8, 0.1)
+U = (0.6, 0.05)
+W = (0.5, 6.0)
 
 
-def median_us(fn, calls: int, repeats: int = 7) -> float:
+def median_us(fn: Any, calls: int, repeats: int = 7) -> float:
     samples = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -24,22 +51,156 @@ def median_us(fn, calls: int, repeats: int = 7) -> float:
     return statistics.median(samples)
 
 
+def casadi_wrench(p: ph.VehicleParams) -> Any:
+    """``ca.Function`` (v_up, v_north, phi, throttle, gimbal, w_up, w_north) -> wrench (3)."""
+    import casadi as ca
+
+    z = ca.SX.sym("z", 7)
+    x = [0.0, 0.0, z[0], z[1], z[2], 0.0]
+    out = ph.wrench(x, (z[3], z[4]), p, ph.casadi_ops(), wind_m_s=(z[5], z[6]))
+    return ca.Function("wrench", [z], [ca.vertcat(*out)])
+
+
+def compiled_c_wrench(fn: Any, folder: Path) -> Any | None:
+    """The CasADi function as C (``Function.generate``), gcc -O2, loaded with ctypes; a Python
+    callable ``(7 floats) -> (3 floats)``, or None without a C compiler."""
+    if shutil.which("gcc") is None:
+        return None
+    c_file = fn.generate("wrench_gen.c", {"with_header": False})
+    src = Path(c_file)
+    if not src.is_absolute():
+        src = Path.cwd() / src
+    target = folder / "wrench_gen.c"
+    shutil.move(str(src), target)
+    lib_path = folder / "wrench_gen.so"
+    subprocess.run(["gcc", "-O2", "-shared", "-fPIC", str(target), "-o", str(lib_path)], check=True)
+    lib = ctypes.CDLL(str(lib_path))
+    sizes = [ctypes.c_longlong() for _ in range(4)]
+    lib.wrench_work(*(ctypes.byref(s) for s in sizes))
+    inp = (ctypes.c_double * 7)()
+    out = (ctypes.c_double * 3)()
+    arg = (ctypes.POINTER(ctypes.c_double) * max(1, sizes[0].value))(
+        ctypes.cast(inp, ctypes.POINTER(ctypes.c_double))
+    )
+    res = (ctypes.POINTER(ctypes.c_double) * max(1, sizes[1].value))(
+        ctypes.cast(out, ctypes.POINTER(ctypes.c_double))
+    )
+    iw = (ctypes.c_longlong * max(1, sizes[2].value))()
+    w = (ctypes.c_double * max(1, sizes[3].value))()
+    call = lib.wrench
+
+    def evaluate(*z: float) -> tuple[float, float, float]:
+        inp[:] = z
+        call(arg, res, iw, w, 0)
+        return out[0], out[1], out[2]
+
+    return evaluate
+
+
+def wrench_costs(p: ph.VehicleParams, calls: int) -> dict[str, float]:
+    z = (X[2], X[3], X[4], *U, *W)
+    traced = float_wrench(p)
+    traced_wind = float_wrench(p, wind=True)
+    cas = casadi_wrench(p)
+    out = {
+        "physics.wrench, Python floats": median_us(lambda: ph.wrench(X, U, p, wind_m_s=W), calls),
+        "traced Python (the fast path), still air": median_us(lambda: traced(*z[:5]), calls),
+        "traced Python (the fast path), wind args": median_us(lambda: traced_wind(*z), calls),
+        "CasADi Function per call": median_us(lambda: cas(z), max(1, calls // 10)),
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        c_fn = compiled_c_wrench(cas, Path(tmp))
+        if c_fn is not None:
+            expected = ph.wrench(X, U, p, wind_m_s=W)
+            err = max(
+                abs(a - b) / max(abs(b), 1.0) for a, b in zip(c_fn(*z), expected, strict=True)
+            )
+            out["CasADi C (gcc -O2) via ctypes"] = median_us(lambda: c_fn(*z), calls)
+            print(f"  (generated C vs float physics: max relative difference {err:.1e})")
+    return out
+
+
+def _bare_step_us(p: ph.VehicleParams, steps: int) -> float:
+    samples = []
+    for _ in range(5):
+        model = load_model(p, DEFAULT_TIMESTEP_S)
+        data = mujoco.MjData(model)
+        data.qpos[:], data.qvel[:] = state_to_qpos_qvel(X)
+        model.opt.disableflags = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(model, data)
+        samples.append((time.perf_counter() - t0) / steps * 1e6)
+    return statistics.median(samples)
+
+
+def step_costs(p: ph.VehicleParams, steps: int) -> dict[str, float]:
+    """us per RK4 step of a constant-feedforward flight segment, for each fast-path variant."""
+    dt = DEFAULT_TIMESTEP_S
+    n = 3 * steps
+    cases = {
+        "still air": (p, None),
+        "wind": (p, lambda t, h: (0.0, 6.0 * (max(h, 1.0) / 10.0) ** (1 / 7))),
+        "wind + mass state": (
+            dataclasses.replace(p, isp_s=330.0),
+            lambda t, h: (0.0, 6.0 * (max(h, 1.0) / 10.0) ** (1 / 7)),
+        ),
+    }
+    out = {"no callback (MuJoCo's own cost)": _bare_step_us(p, steps)}
+    for name, (params, wind) in cases.items():
+        samples = []
+        for _ in range(5):
+            model = load_model(params, dt)
+            data = mujoco.MjData(model)
+            data.qpos[:], data.qvel[:] = state_to_qpos_qvel(X)
+            model.opt.disableflags = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+            control = StageControl([0.6] * n, [0.01] * n, dt, (0.15, 1.0, math.radians(12)))
+            with force_callback(model, data, params, control, wind=wind) as sim:
+                t0 = time.perf_counter()
+                for k in range(steps):
+                    control.base, control.t0 = 3 * k, k * dt
+                    sim.step()
+                samples.append((time.perf_counter() - t0) / steps * 1e6)
+        out[name] = statistics.median(samples)
+    return out
+
+
+def flight_costs(repeats: int) -> dict[str, float]:
+    import optimize
+
+    scenario = default_scenario()
+    reference = optimize.solve(scenario).trajectory
+    out = {}
+    for mode in ("open-loop", "tracking"):
+        fly(reference, scenario, mode, record=False)  # warm the caches (gains, tables)
+        samples = []
+        for _ in range(repeats):
+            c0 = time.process_time()
+            fly(reference, scenario, mode, record=False)
+            samples.append(time.process_time() - c0)
+        out[mode] = statistics.median(samples)
+    return out
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer calls (a smoke run)")
+    args = parser.parse_args()
+    calls, steps, repeats = (2000, 200, 2) if args.quick else (20000, 1500, 5)
     p = ph.params_from_scenario(default_scenario())
-    x = (300.0, 5.0, -80.0, 3.0, -0.8, 0.1)
-    u = (0.6, 0.05)
-    rhs_us = median_us(lambda: ph.rhs(x, u, p), 20000)
-    wrench_us = median_us(lambda: ph.wrench(x, u, p), 20000)
-    f = ph.casadi_rhs_function(p)
-    casadi_us = median_us(lambda: f(x, u), 5000)
-    xs = np.tile(np.array(x), (10000, 1))
-    us = np.tile(np.array(u), (10000, 1))
-    batch_us = median_us(lambda: ph.rhs_array(xs, us, p), 20) / 10000
-    print("physics evaluation cost (median of 7 repeats)")
-    print(f"  rhs, Python floats        {rhs_us:8.2f} us/call  ({1e6 / rhs_us:,.0f} calls/s)")
-    print(f"  wrench, Python floats     {wrench_us:8.2f} us/call")
-    print(f"  rhs, CasADi Function      {casadi_us:8.2f} us/call")
-    print(f"  rhs, NumPy batch of 1e4   {batch_us:8.3f} us/state")
+    print("one wrench (median of 7 repeats, us/call)")
+    for name, us in wrench_costs(p, calls).items():
+        print(f"  {name:44s} {us:8.2f}")
+    xs = np.tile(np.array(X), (10000, 1))
+    us_ = np.tile(np.array(U), (10000, 1))
+    batch = median_us(lambda: ph.rhs_array(xs, us_, p), 5) / 10000
+    print(f"  {'rhs, NumPy batch of 1e4 (per state)':44s} {batch:8.3f}")
+    print("one MuJoCo RK4 step with the generated callback (median of 5, us/step)")
+    for name, us in step_costs(p, steps).items():
+        print(f"  {name:44s} {us:8.2f}")
+    print(f"one seed flight, record=False (median of {repeats}, CPU s)")
+    for name, cpu in flight_costs(repeats).items():
+        print(f"  {name:44s} {cpu:8.3f}")
 
 
 if __name__ == "__main__":

@@ -10,11 +10,14 @@ restores the previous callback; calls for any other ``MjData`` are passed on to 
 callback. Exceptions raised inside are captured (some MuJoCo versions swallow exceptions raised in
 Python callbacks) and re-raised by :meth:`CallbackHandle.step` right after ``mj_step``.
 
-The hot path is plain Python floats: :func:`float_wrench` is
+The hot path is plain Python floats, generated per flight: the state read, the control (a
+:class:`StageControl` inlined, or a call of any control law), the wind value at the stage
+(``wind(t, r_up)``), the extra states beyond MuJoCo's (:class:`ExtraStates`: the mass) and
 :func:`starship_mj.physics.shifted_cm_wrench` *traced* for one vehicle by
-:mod:`starship_mj.codegen` (straight-line code generated from the one physics, its coefficients as
-float literals), so its results are bit-identical to the physics module (``tests/test_sim.py``);
-~2 us per stage all told.
+:mod:`starship_mj.codegen` (straight-line code, the coefficients as float literals), so its
+results are bit-identical to the physics module (``tests/test_sim.py``,
+``tests/test_fast_path.py``). ``docs/architecture.md`` has the costs and the alternatives
+measured.
 """
 
 from __future__ import annotations
