@@ -53,6 +53,9 @@ WARM_IPOPT_OPTIONS: dict[str, Any] = {
     "warm_start_mult_bound_push": 1e-6,
     "mu_init": 1e-4,
 }
+# The (up, north) components of the state's position and velocity.
+_POSITION = [R_UP, R_NORTH]
+_VELOCITY = [V_UP, V_NORTH]
 # If the first guess fails, retry with the guessed final time scaled by these factors.
 RETRY_TIME_FACTORS = (1.6, 0.7)
 # Mesh refinement (optimize.refine): at most this many re-solves, stopping once no segment
@@ -85,8 +88,8 @@ def time_guess_s(scenario: Scenario) -> float:
     """A final-time guess: constant deceleration over the distance, or a fall-and-brake time."""
     x0 = np.array(scenario.initial_state())
     xf = np.array(scenario.final_state())
-    dist = float(np.hypot(*(x0[:2] - xf[:2])))
-    speeds = float(np.hypot(*x0[2:4]) + np.hypot(*xf[2:4]))
+    dist = float(np.hypot(*(x0[_POSITION] - xf[_POSITION])))
+    speeds = float(np.hypot(*x0[_VELOCITY]) + np.hypot(*xf[_VELOCITY]))
     g = scenario.environment.gravity_m_s2
     candidates = [math.sqrt(4.0 * dist / g)]
     if speeds > 1e-6:
@@ -191,9 +194,11 @@ def solve(
     mesh = make_mesh(n, degree)
     x0 = np.array(scenario.initial_state())
     xf = np.array(scenario.final_state())
-    dist = float(np.hypot(*(x0[:2] - xf[:2])))
+    dist = float(np.hypot(*(x0[_POSITION] - xf[_POSITION])))
     speed = max(
-        float(np.hypot(*x0[2:4])), float(np.hypot(*xf[2:4])), math.sqrt(p.gravity_m_s2 * dist)
+        float(np.hypot(*x0[_VELOCITY])),
+        float(np.hypot(*xf[_VELOCITY])),
+        math.sqrt(p.gravity_m_s2 * dist),
     )
     scaling = scaling_for(dist, speed, math.radians(scenario.vehicle.gimbal_max_deg))
     warm = warm_start is not None

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from starship_mj.errors import ScenarioError
-from starship_mj.physics import VehicleParams, params_from_scenario
+from starship_mj.physics import STATE_NAMES, VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
 from starship_mj.trajectory import Trajectory
 
@@ -158,16 +158,15 @@ def dispersed_case(
         factor. ``cm_offset_m`` (towards the nose) goes to the flight, which moves the geometry.
     """
     d = dict(zip(DRAW_NAMES, (float(v) for v in draw), strict=True))
-    x0 = np.asarray(nominal_state, dtype=float) + np.array(
-        [
-            d["altitude_m"],
-            d["north_m"],
-            d["v_up_m_s"],
-            d["v_north_m_s"],
-            math.radians(d["pitch_deg"]),
-            math.radians(d["pitch_rate_deg_s"]),
-        ]
-    )
+    offsets = {
+        "r_up": d["altitude_m"],
+        "r_north": d["north_m"],
+        "v_up": d["v_up_m_s"],
+        "v_north": d["v_north_m_s"],
+        "phi": math.radians(d["pitch_deg"]),
+        "omega": math.radians(d["pitch_rate_deg_s"]),
+    }
+    x0 = np.asarray(nominal_state, dtype=float) + np.array([offsets[n] for n in STATE_NAMES])
     mass_scale = 1.0 + d["mass_fraction"]
     flown = dataclasses.replace(
         params,

@@ -22,6 +22,8 @@ from functools import cached_property
 
 import numpy as np
 
+from starship_mj.physics import N_CONTROLS, N_STATES
+
 
 def lgr_points(n: int) -> np.ndarray:
     """The ``n`` Legendre-Gauss-Radau points on ``[-1, 1)`` (including -1), ascending; shape (n,).
@@ -80,8 +82,8 @@ class Trajectory:
     ----------
     time_s : ndarray, shape (N + 1,)
         The N collocation times followed by the final time.
-    state : ndarray, shape (N + 1, 6)
-        States at ``time_s`` (seed order, SI units, radians).
+    state : ndarray, shape (N + 1, N_STATES)
+        States at ``time_s`` (``physics.BASE_LAYOUT`` order, SI units, radians).
     control : ndarray, shape (N, 2)
         ``(throttle, gimbal_rad)`` at the N collocation points.
     segment_sizes : ndarray of int, shape (n_segments,)
@@ -95,7 +97,7 @@ class Trajectory:
 
     def __post_init__(self) -> None:
         n = int(np.sum(self.segment_sizes))
-        if self.control.shape != (n, 2) or self.state.shape != (n + 1, 6):
+        if self.control.shape != (n, N_CONTROLS) or self.state.shape != (n + 1, N_STATES):
             raise ValueError(
                 f"inconsistent trajectory: {n} collocation points, state {self.state.shape}, "
                 f"control {self.control.shape}"

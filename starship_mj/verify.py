@@ -27,7 +27,17 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from starship_mj.compare import compare_timeseries
-from starship_mj.physics import BASE_LAYOUT, R_UP, STATE_NAMES, VehicleParams, rhs
+from starship_mj.physics import (
+    BASE_LAYOUT,
+    PHI,
+    R_NORTH,
+    R_UP,
+    STATE_NAMES,
+    V_NORTH,
+    V_UP,
+    VehicleParams,
+    rhs,
+)
 from starship_mj.trajectory import Trajectory
 
 INTERPOLATIONS = ("consistent", "linear", "zoh")
@@ -155,9 +165,9 @@ def difference_maxima(difference: np.ndarray) -> dict[str, float]:
     """Largest position (m), velocity (m/s) and pitch (deg) differences; difference (n, n_states)."""
     d = np.asarray(difference, dtype=float)
     return {
-        "max_position_difference_m": float(np.max(np.hypot(d[:, 0], d[:, 1]))),
-        "max_velocity_difference_m_s": float(np.max(np.hypot(d[:, 2], d[:, 3]))),
-        "max_pitch_difference_deg": float(np.degrees(np.max(np.abs(d[:, 4])))),
+        "max_position_difference_m": float(np.max(np.hypot(d[:, R_UP], d[:, R_NORTH]))),
+        "max_velocity_difference_m_s": float(np.max(np.hypot(d[:, V_UP], d[:, V_NORTH]))),
+        "max_pitch_difference_deg": float(np.degrees(np.max(np.abs(d[:, PHI])))),
     }
 
 
@@ -174,8 +184,8 @@ def state_errors(trajectory: Trajectory, propagation: Propagation) -> dict[str, 
     return {
         "interpolation": propagation.interpolation,
         "final_state_error": {n: float(final[i]) for i, n in enumerate(STATE_NAMES)},
-        "final_position_error_m": float(math.hypot(final[0], final[1])),
-        "final_pitch_error_deg": float(abs(math.degrees(final[4]))),
+        "final_position_error_m": float(math.hypot(final[R_UP], final[R_NORTH])),
+        "final_pitch_error_deg": float(abs(math.degrees(final[PHI]))),
         "max_position_error_m": maxima["max_position_difference_m"],
         "max_velocity_error_m_s": maxima["max_velocity_difference_m_s"],
         "max_pitch_error_deg": maxima["max_pitch_difference_deg"],

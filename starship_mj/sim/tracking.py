@@ -33,6 +33,9 @@ from starship_mj.physics import (
     BASE_SLICE,
     CONTROL_NAMES,
     N_CONTROLS,
+    R_NORTH,
+    R_UP,
+    V_UP,
     VehicleParams,
     casadi_rhs_function,
     params_from_scenario,
@@ -171,14 +174,14 @@ def design_tracking(
         p = 0.5 * (p + p.T)
 
     # Terminal descent gain k matched to the reference where its legs pass SWITCH_HEIGHT_M.
-    ground = float(reference.state[-1, 0])
+    ground = float(reference.state[-1, R_UP])
     dense_t = np.linspace(0.0, t_f, 2001)
     dense_x = reference.state_at(dense_t)
-    h = dense_x[:, 0] - ground
+    h = dense_x[:, R_UP] - ground
     above = np.nonzero(h > SWITCH_HEIGHT_M)[0]
     if above.size and above[-1] + 1 < dense_t.size:
         j = above[-1] + 1
-        k_descent = -dense_x[j, 2] / max(h[j], 1e-6)
+        k_descent = -dense_x[j, V_UP] / max(h[j], 1e-6)
     else:
         k_descent = DESCENT_GAIN_RANGE_1_S[0]
     k_descent = float(np.clip(k_descent, *DESCENT_GAIN_RANGE_1_S))
@@ -193,7 +196,7 @@ def design_tracking(
         throttle_bounds=(v.throttle_min, v.throttle_max),
         gimbal_max_rad=math.radians(v.gimbal_max_deg),
         ground_altitude_m=ground,
-        final_north_m=float(reference.state[-1, 1]),
+        final_north_m=float(reference.state[-1, R_NORTH]),
         switch_height_m=SWITCH_HEIGHT_M,
         descent_gain_1_s=k_descent,
         touchdown_speed_m_s=terminal_touchdown_speed_m_s(scenario),
@@ -291,11 +294,11 @@ class TrackingController:
 
         ``height_m`` is the measured height of the legs above the ground (m: the radar
         altimeter, the lowest foot of the *flown* vehicle; ``starship_mj.sim.fly`` passes it).
-        Without it the height is estimated as ``x[0] - ground_altitude_m``, which assumes the
+        Without it the height is estimated as ``r_up - ground_altitude_m``, which assumes the
         nominal CM-to-feet distance and an upright vehicle.
         """
         g = self.g
-        height = x[0] - g.ground_altitude_m if height_m is None else height_m
+        height = x[R_UP] - g.ground_altitude_m if height_m is None else height_m
         if self.terminal_since_s is None and self._terminal_due(t, height):
             self.terminal_since_s = t
         if self.terminal_since_s is None:
