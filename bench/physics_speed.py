@@ -16,8 +16,10 @@ docs/architecture.md quotes these figures and the choice they led to.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import dataclasses
+import functools
 import math
 import shutil
 import statistics
@@ -120,49 +122,46 @@ def wrench_costs(p: ph.VehicleParams, calls: int) -> dict[str, float]:
     return out
 
 
-def _bare_step_us(p: ph.VehicleParams, steps: int) -> float:
+def _shear(t: float, h: float) -> tuple[float, float]:
+    """A 1/7 power-law shear, 6 m/s at 10 m (m/s)."""
+    return 0.0, 6.0 * (max(h, 1.0) / 10.0) ** (1 / 7)
+
+
+def _step_us(params: ph.VehicleParams, steps: int, wind: Any, callback: bool) -> float:
+    """Median us per RK4 step (5 repeats after a warm-up) of a constant-feedforward segment,
+    contacts off."""
+    dt = DEFAULT_TIMESTEP_S
+    n = 3 * steps
     samples = []
-    for _ in range(5):
-        model = load_model(p, DEFAULT_TIMESTEP_S)
+    for _ in range(6):
+        model = load_model(params, dt)
         data = mujoco.MjData(model)
         data.qpos[:], data.qvel[:] = state_to_qpos_qvel(X)
         model.opt.disableflags = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            mujoco.mj_step(model, data)
-        samples.append((time.perf_counter() - t0) / steps * 1e6)
-    return statistics.median(samples)
+        control = StageControl([0.6] * n, [0.01] * n, dt, (0.15, 1.0, math.radians(12)))
+        with contextlib.ExitStack() as stack:
+            step: Any = functools.partial(mujoco.mj_step, model, data)
+            if callback:
+                step = stack.enter_context(
+                    force_callback(model, data, params, control, wind=wind)
+                ).step
+            t0 = time.perf_counter()
+            for k in range(steps):
+                control.base, control.t0 = 3 * k, k * dt
+                step()
+            samples.append((time.perf_counter() - t0) / steps * 1e6)
+    return statistics.median(samples[1:])
 
 
 def step_costs(p: ph.VehicleParams, steps: int) -> dict[str, float]:
-    """us per RK4 step of a constant-feedforward flight segment, for each fast-path variant."""
-    dt = DEFAULT_TIMESTEP_S
-    n = 3 * steps
-    cases = {
-        "still air": (p, None),
-        "wind": (p, lambda t, h: (0.0, 6.0 * (max(h, 1.0) / 10.0) ** (1 / 7))),
-        "wind + mass state": (
-            dataclasses.replace(p, isp_s=330.0),
-            lambda t, h: (0.0, 6.0 * (max(h, 1.0) / 10.0) ** (1 / 7)),
-        ),
+    """us per RK4 step for MuJoCo alone and each fast-path variant."""
+    massive = dataclasses.replace(p, isp_s=330.0)
+    return {
+        "no callback (MuJoCo's own cost)": _step_us(p, steps, None, callback=False),
+        "still air": _step_us(p, steps, None, callback=True),
+        "wind": _step_us(p, steps, _shear, callback=True),
+        "wind + mass state": _step_us(massive, steps, _shear, callback=True),
     }
-    out = {"no callback (MuJoCo's own cost)": _bare_step_us(p, steps)}
-    for name, (params, wind) in cases.items():
-        samples = []
-        for _ in range(5):
-            model = load_model(params, dt)
-            data = mujoco.MjData(model)
-            data.qpos[:], data.qvel[:] = state_to_qpos_qvel(X)
-            model.opt.disableflags = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-            control = StageControl([0.6] * n, [0.01] * n, dt, (0.15, 1.0, math.radians(12)))
-            with force_callback(model, data, params, control, wind=wind) as sim:
-                t0 = time.perf_counter()
-                for k in range(steps):
-                    control.base, control.t0 = 3 * k, k * dt
-                    sim.step()
-                samples.append((time.perf_counter() - t0) / steps * 1e6)
-        out[name] = statistics.median(samples)
-    return out
 
 
 def flight_costs(repeats: int) -> dict[str, float]:
