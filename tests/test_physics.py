@@ -14,6 +14,8 @@ from starship_mj import physics as ph
 # Symbolic (CasADi SX) and numeric (Python floats) run the same operations: agreement is to
 # round-off, scaled by the largest term (|v_up| ~ 123 m/s, accelerations ~ 40 m/s^2).
 SYMBOLIC_NUMERIC_TOL = 1e-12
+# NumPy's vectorised pow/exp/log may differ from the C library's by an ulp or two.
+VECTOR_MATH_RTOL = 1e-15
 # Central differences with h = 1e-6 (relative) have truncation + round-off error ~ 1e-7 relative.
 JACOBIAN_FD_RTOL = 1e-6
 
@@ -163,3 +165,67 @@ def test_traced_physics_is_bit_identical_and_refuses_state_branches(seed_params)
 
     with pytest.raises(TypeError, match="must not branch"):
         trace(branches, ("v",), ("out",))
+
+
+# --- the state layout, the new operations, the mass flow ------------------------------------------
+
+
+def test_state_layout_names_units_and_extension():
+    base = ph.BASE_LAYOUT
+    assert base.names == ph.STATE_NAMES and base.size == ph.N_STATES
+    assert [base.index(n) for n in base.names] == list(range(base.size))
+    grown = base.extended(("mass",), ("kg",))
+    assert grown == ph.MASS_LAYOUT and grown.index("mass") == ph.MASS == base.size
+    assert all(grown.index(n) == base.index(n) for n in base.names)  # base keeps its places
+    assert grown.has("mass") and not base.has("mass")
+    with pytest.raises(KeyError, match="no state 'mass'"):
+        base.index("mass")
+    with pytest.raises(ValueError, match="unique"):
+        base.extended(("phi",), ("rad",))
+    with pytest.raises(ValueError, match="units"):
+        ph.StateLayout(("a", "b"), ("m",))
+
+
+def test_saturations_and_switches_agree_on_every_backend():
+    def law(a, b, ops):
+        return (
+            ops.fmin(ops.fmax(a, -1.0), 2.0),
+            ops.where(a > b, ops.exp(b), ops.log(1.0 + b * b)),
+            (a * a + 1.0) ** 0.142857,
+        )
+
+    rng = np.random.default_rng(9)
+    pts = rng.normal(size=(50, 2)) * 3
+    floats = np.array([law(float(a), float(b), ph.FLOAT_OPS) for a, b in pts])
+    numpy = np.array(law(pts[:, 0], pts[:, 1], ph.NUMPY_OPS)).T
+    a, b = ca.SX.sym("a"), ca.SX.sym("b")
+    f = ca.Function("law", [a, b], [ca.vertcat(*law(a, b, ph.casadi_ops()))])
+    symbolic = np.array([np.array(f(x, y)).ravel() for x, y in pts])
+    np.testing.assert_allclose(numpy, floats, rtol=VECTOR_MATH_RTOL, atol=0.0)
+    np.testing.assert_allclose(symbolic, floats, rtol=SYMBOLIC_NUMERIC_TOL, atol=0.0)
+
+
+def test_mass_flow_and_inertia_scaling(seed_params):
+    """m' = -F_max throttle / (Isp g0); at half the mass the same wrench accelerates twice as
+    hard (the pitch inertia scales with the mass: I = I0 m / m0)."""
+    p = dataclasses.replace(seed_params, isp_s=330.0)
+    assert p.layout == ph.MASS_LAYOUT and seed_params.layout == ph.BASE_LAYOUT
+    x6 = (300.0, 5.0, -80.0, 3.0, -0.8, 0.1)
+    u = (0.6, 0.05)
+    full = ph.rhs((*x6, p.mass_kg), u, p)
+    half = ph.rhs((*x6, 0.5 * p.mass_kg), u, p)
+    assert full[ph.MASS] == half[ph.MASS] == -p.max_thrust_n * u[0] / (330.0 * ph.G0_M_S2)
+    assert full[:6] == ph.rhs(x6, u, seed_params)  # at the initial mass: the constant-mass rhs
+    g = p.gravity_m_s2
+    assert half[ph.V_UP] + g == pytest.approx(2.0 * (full[ph.V_UP] + g), rel=1e-14)
+    assert half[ph.V_NORTH] == pytest.approx(2.0 * full[ph.V_NORTH], rel=1e-14)
+    assert half[ph.OMEGA] == pytest.approx(2.0 * full[ph.OMEGA], rel=1e-14)
+
+
+def test_wind_is_the_air_moving_past_the_vehicle(seed_params):
+    """The aero force depends on v - w only: a vehicle drifting with the air feels none."""
+    x = (300.0, 0.0, -60.0, 12.0, -1.2, 0.0)
+    drifting = ph.aero_wrench(x, seed_params, wind_m_s=(x[2], x[3]))
+    assert all(abs(c) < 1e-9 for c in drifting)
+    shifted = ph.aero_wrench((300.0, 0.0, -50.0, 2.0, -1.2, 0.0), seed_params)
+    assert ph.aero_wrench(x, seed_params, wind_m_s=(-10.0, 10.0)) == pytest.approx(shifted)
