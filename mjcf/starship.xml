@@ -116,7 +116,7 @@
 
   <worldbody>
     <body name="vehicle" pos="0 0 0" childclass="starship">
-      <inertial pos="0 0 0" mass="181000" diaginertia="3.7708e7 3.7708e7 1.8326e6"/>
+      <inertial pos="0 0 0" mass="181000" diaginertia="3.7708e7 3.7708e7 1832625"/>
       <joint name="slide_x" type="slide" axis="1 0 0" damping="0" armature="0"/>
       <joint name="slide_z" type="slide" axis="0 0 1" damping="0" armature="0"/>
       <joint name="pitch" type="hinge" axis="0 1 0" damping="0" armature="0"/>

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from starship_mj.errors import ScenarioError
+from starship_mj.geometry import VehicleGeometry, min_length_m
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,11 @@ class Vehicle:
     throttle_min: float = 0.15
     throttle_max: float = 1.0
     gimbal_max_deg: float = 12.0
+
+    @property
+    def geometry(self) -> VehicleGeometry:
+        """The hull's shape (length, diameter, CM height above the feet), for the MuJoCo model."""
+        return VehicleGeometry(self.length_m, self.diameter_m, self.cm_to_gimbal_m)
 
 
 @dataclass(frozen=True)
@@ -312,8 +318,9 @@ def validate_scenario(s: Scenario) -> None:
     require(
         0 < v.cm_to_gimbal_m < v.length_m,
         "vehicle.cm_to_gimbal_m",
-        f"must be in (0, length_m={v.length_m}), got {v.cm_to_gimbal_m}",
+        f"must be in (0, length_m={v.length_m}) (the CM inside the hull), got {v.cm_to_gimbal_m}",
     )
+    _validate_geometry(v)
     require(v.max_thrust_n > 0, "vehicle.max_thrust_n", f"must be > 0, got {v.max_thrust_n}")
     require(
         0 <= v.throttle_min <= 1, "vehicle.throttle_min", f"must be in [0, 1], got {v.throttle_min}"
@@ -347,6 +354,19 @@ def validate_scenario(s: Scenario) -> None:
         s.final_altitude_m > 0,
         "final.altitude_m",
         f"must be > 0 (the CM above ground), got {s.final_altitude_m}",
+    )
+    require(
+        s.final_altitude_m >= v.cm_to_gimbal_m,
+        "final.altitude_m",
+        f"must be >= vehicle.cm_to_gimbal_m ({v.cm_to_gimbal_m} m, the feet on the ground), "
+        f"got {s.final_altitude_m}",
+    )
+    lowest = _lowest_hull_point_m(v, s.initial.altitude_m, math.radians(s.initial.pitch_deg))
+    require(
+        lowest > 0,
+        "initial.altitude_m",
+        f"the hull's lowest point starts {-lowest:.3g} m below the ground "
+        f"(altitude {s.initial.altitude_m} m, pitch {s.initial.pitch_deg} deg)",
     )
     require(
         s.final.v_up_m_s <= 0,
@@ -400,6 +420,35 @@ def validate_scenario(s: Scenario) -> None:
         "tracking.control_rate_hz",
         f"must be > 0, got {s.tracking.control_rate_hz}",
     )
+
+
+def _validate_geometry(v: Vehicle) -> None:
+    """The hull must hold its parts, and the mass its inertia (``docs/vehicle.md``)."""
+    shortest = min_length_m(v.diameter_m)
+    if v.length_m < shortest:
+        raise ScenarioError(
+            f"vehicle.length_m: must be >= {shortest:.4g} m for diameter_m = {v.diameter_m} "
+            f"(engine section, a one-diameter nose and half a diameter of tube), got {v.length_m}"
+        )
+    # I = sum m_i r_i^2 <= m r_max^2, r_max the hull's farthest point from the CM.
+    far = math.hypot(max(v.cm_to_gimbal_m, v.length_m - v.cm_to_gimbal_m), v.diameter_m / 2)
+    most = v.mass_kg * far**2
+    if v.pitch_inertia_kg_m2 > most:
+        raise ScenarioError(
+            f"vehicle.pitch_inertia_kg_m2: must be <= mass_kg * {far:.4g}^2 = {most:.4g} (all "
+            f"the mass at the hull's farthest point from the CM), got {v.pitch_inertia_kg_m2}"
+        )
+
+
+def _lowest_hull_point_m(v: Vehicle, altitude_m: float, pitch_rad: float) -> float:
+    """Altitude (m) of the lowest corner of the hull's pitch-plane rectangle.
+
+    The rectangle of ``physics.hull_corner_heights``: the feet plane ``cm_to_gimbal_m`` aft of
+    the CM, the nose ``length_m - cm_to_gimbal_m`` ahead of it, ``diameter_m`` wide.
+    """
+    c, s = math.cos(pitch_rad), math.sin(pitch_rad)
+    ends = (-v.cm_to_gimbal_m, v.length_m - v.cm_to_gimbal_m)
+    return altitude_m + min(z * c + side * v.diameter_m / 2 * s for z in ends for side in (-1, 1))
 
 
 def scenario_to_dict(s: Scenario) -> dict[str, Any]:

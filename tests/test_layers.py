@@ -17,6 +17,7 @@ LAYERS = {
     "starship_mj.scenario": 0,
     "starship_mj.aero": 0,
     "starship_mj.physics": 0,
+    "starship_mj.geometry": 0,
     "starship_mj.trajectory": 0,
     "starship_mj.codegen": 0,
     "starship_mj.compare": 0,
@@ -25,6 +26,7 @@ LAYERS = {
     "starship_mj.plots": 1,
     "starship_mj.gl_backend": 1,
     "starship_mj.hud": 1,
+    "starship_mj.vehicle_spec": 1,  # the MuJoCo vehicle (MjSpec), shared by sim and render
     "optimize": 2,  # engines
     "starship_mj.verify": 2,
     "starship_mj.sim": 2,

@@ -101,6 +101,16 @@ def test_round_trip_through_toml_and_dict(tmp_path: Path):
         ("[vehicle]\ncm_to_gimbal_m = 0.0", "vehicle.cm_to_gimbal_m"),
         ("[vehicle]\ncm_to_gimbal_m = 50.0", "vehicle.cm_to_gimbal_m"),
         ("[vehicle]\npitch_inertia_kg_m2 = 0", "vehicle.pitch_inertia_kg_m2"),
+        # Impossible geometry: the CM outside the hull, a hull too short for its nose and engine
+        # section (or wider than long), more inertia than the mass can have inside the hull.
+        ("[vehicle]\ncm_to_gimbal_m = -3.0", "vehicle.cm_to_gimbal_m"),
+        ("[vehicle]\ncm_to_gimbal_m = 60.0", "vehicle.cm_to_gimbal_m"),
+        ("[vehicle]\ndiameter_m = 60.0", "vehicle.diameter_m"),
+        ("[vehicle]\ndiameter_m = 35.0", "vehicle.length_m"),
+        ("[vehicle]\nlength_m = 14.0\ncm_to_gimbal_m = 5.0", "vehicle.length_m"),
+        ("[vehicle]\npitch_inertia_kg_m2 = 2e8", "vehicle.pitch_inertia_kg_m2"),
+        ("[final]\naltitude_m = 12.0", "final.altitude_m"),
+        ("[initial]\naltitude_m = 30.0\npitch_deg = 180.0", "initial.altitude_m"),
         ("[vehicle]\nwings = 2", "vehicle.wings"),
         ("[initial]\naltitude_m = 10.0", "initial.altitude_m"),
         ("[initial]\npitch_deg = 400.0", "initial.pitch_deg"),

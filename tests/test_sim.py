@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from starship_mj.geometry import VehicleGeometry
 from starship_mj.physics import params_from_scenario, rhs
 from starship_mj.scenario import default_scenario
 from starship_mj.sim import design_tracking, fly
@@ -36,6 +37,7 @@ AGREEMENT_PITCH_DEG = 1e-3
 ACCELERATION_RTOL = 1e-9
 # The terminal law aims at 0.75 m/s; 1 m/s is half the 2 m/s criterion, the "gentle" margin.
 GENTLE_TOUCHDOWN_M_S = 1.0
+SEED_GEOMETRY = VehicleGeometry()  # 50 m x 9 m, CM 20 m above the feet
 # SPEC section 3's perturbed start used throughout the issue.
 PERTURBED = {"north_m": 15.0, "v_up_m_s": -3.0, "pitch_deg": 3.0}
 
@@ -93,7 +95,7 @@ def test_compiled_model_takes_mass_inertia_gravity_from_the_scenario(scenario):
     )
     for sc in (scenario, changed):
         p = params_from_scenario(sc)
-        model = load_model(p)
+        model = load_model(sc.vehicle.geometry, p)
         body = model.body("vehicle").id
         assert model.body_mass[body] == sc.vehicle.mass_kg
         assert model.body_inertia[body][1] == sc.vehicle.pitch_inertia_kg_m2  # pitch about +Y
@@ -119,7 +121,7 @@ def test_timestep_divides_control_and_video_periods():
 
 
 def test_joint_order_axes_and_dimensions(params):
-    model = load_model(params)
+    model = load_model(SEED_GEOMETRY, params)
     assert model.nq == 3 and model.nv == 3
     assert tuple(model.joint(i).name for i in range(model.njnt)) == JOINT_NAMES
     slide, hinge = mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE
@@ -150,7 +152,7 @@ def test_joint_order_axes_and_dimensions(params):
 
 
 def test_mj_forward_accelerations_equal_the_physics_derivative(params):
-    model = load_model(params)
+    model = load_model(SEED_GEOMETRY, params)
     data = mujoco.MjData(model)
     rng = np.random.default_rng(7)
     u = [0.0, 0.0]
@@ -182,7 +184,7 @@ def test_callback_is_restored_after_a_replay_and_after_an_exception(reference, s
     try:
         fly(reference, scenario, "open-loop", record=False)
         assert mujoco.get_mjcb_control() is previous
-        model = load_model(params)
+        model = load_model(SEED_GEOMETRY, params)
         data = mujoco.MjData(model)
 
         def broken(t, x):
@@ -378,9 +380,9 @@ def test_edited_model_equals_a_freshly_compiled_one(params, mass_scale, offset):
         mass_kg=params.mass_kg * mass_scale,
         pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 * mass_scale,
     )
-    edited = load_model(p, DEFAULT_TIMESTEP_S, offset)
+    edited = load_model(SEED_GEOMETRY, p, DEFAULT_TIMESTEP_S, offset)
     fresh = compile_model(
-        p.mass_kg, p.pitch_inertia_kg_m2, p.gravity_m_s2, DEFAULT_TIMESTEP_S, offset
+        SEED_GEOMETRY, p.mass_kg, p.pitch_inertia_kg_m2, p.gravity_m_s2, DEFAULT_TIMESTEP_S, offset
     )
     body = fresh.body("vehicle").id
     assert edited.body_mass[body] == fresh.body_mass[body] == p.mass_kg

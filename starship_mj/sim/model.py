@@ -1,11 +1,14 @@
-"""The MuJoCo model of the flown vehicle: MJCF + the scenario's mass, inertia and gravity.
+"""The MuJoCo model of the flown vehicle, built from the scenario's geometry and numbers.
 
-``mjcf/scene.xml`` (the vehicle plus the ground) is the geometry. The physical numbers come from the
-scenario (or a dispersed :class:`~starship_mj.physics.VehicleParams`) at load time and override the
-file: body mass, pitch inertia, gravity; fluid density/viscosity are forced to zero because the
-project applies its own aerodynamics through the force callback. The file is compiled once per
-process; each flight gets an edited copy (:func:`load_model`, :func:`dispersed_copy`). The integrator is RK4 and the
-timestep must divide the tracking layer's control period exactly.
+:mod:`starship_mj.vehicle_spec` builds the scene (the landing site plus the vehicle laid out by
+the scenario's ``length_m``, ``diameter_m`` and ``cm_to_gimbal_m``) with ``mujoco.MjSpec``; the
+mass, pitch inertia and gravity come from the scenario (or a dispersed
+:class:`~starship_mj.physics.VehicleParams`); fluid density/viscosity are zero because the
+project applies its own aerodynamics through the force callback. Each geometry is compiled once
+per process; each flight gets an edited copy (:func:`load_model`, :func:`dispersed_copy`). The
+integrator is RK4 and the timestep must divide the tracking layer's control period exactly.
+:func:`vehicle_outline` derives, from the compiled collision geoms, the constants a flight needs:
+the feet's and the hull's outline, the contact radius and the static tip-over angle.
 
 Coordinates: ``qpos = (north, up, pitch)`` (joints ``slide_x``, ``slide_z``, ``pitch``), the pitch
 hinge about world +Y so that its angle is the SPEC's ``phi``; the seed-ordered state is
@@ -18,12 +21,19 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from starship_mj.geometry import VehicleGeometry
 from starship_mj.physics import VehicleParams
+from starship_mj.vehicle_spec import (
+    JOINT_NAMES,
+    VEHICLE_BODY,
+    compile_scene,
+    roll_inertia_kg_m2,
+    scene_spec,
+)
 
 # 1/150 s: divides the 1/50 s control period (3 steps) and the 1/30 s video frame period (5 steps)
 # exactly; RK4 at this step stays within ~0.25 mm / 1e-4 deg of DOP853 over the seed flight
@@ -31,25 +41,12 @@ from starship_mj.physics import VehicleParams
 # makes the replay ~150x faster than real time (bench/replay_speed.py). The MJCF's own 1/600 s is
 # 4x the cost for no visible gain.
 DEFAULT_TIMESTEP_S = 1.0 / 150.0
-# Distance from the CM to the farthest collision point (nose tip 30 m, hull radius 4.5 m, plus
-# the feet 20 m aft at 5 m radius): below this altitude contacts are possible, above it collision
-# detection is switched off to save ~2 us per step.
-CONTACT_RADIUS_M = 31.0
-JOINT_NAMES = ("slide_x", "slide_z", "pitch")
-VEHICLE_BODY = "vehicle"
 FOOT_PREFIX = "leg_foot_"
 HULL_PREFIX = "hull"
 GROUND_GEOM = "ground"
-
-
-def scene_xml_path() -> Path:
-    """Path of ``mjcf/scene.xml`` (robust to ``mjcf`` being seen as a namespace package)."""
-    import mjcf
-
-    scene_path = getattr(mjcf, "scene_path", None)
-    if scene_path is not None:
-        return Path(scene_path())
-    return Path(next(iter(mjcf.__path__))) / "scene.xml"
+# Outline points within this of the lowest one lie on the feet plane (the soles' corners).
+SOLE_PLANE_TOL_M = 1e-6
+__all__ = ["JOINT_NAMES", "VEHICLE_BODY"]  # re-exported: the harness's MJCF contract
 
 
 def timestep_divides(period_s: float, timestep_s: float) -> bool:
@@ -68,60 +65,74 @@ class GeomIndex:
 
 
 def load_model(
+    geometry: VehicleGeometry,
     params: VehicleParams,
     timestep_s: float = DEFAULT_TIMESTEP_S,
     cm_offset_m: float = 0.0,
 ) -> mujoco.MjModel:
-    """The scene with the flown vehicle's numbers: a fresh model, owned by the caller.
+    """The scene with the flown vehicle: a fresh model, owned by the caller.
 
-    The MJCF is compiled once per (gravity, timestep) and process (:func:`_base_model`); each call
-    edits a copy of that compiled model (:func:`dispersed_copy`: ~0.5 ms instead of a ~15-30 ms
-    recompile per dispersed vehicle). ``tests/test_sim.py`` checks that the edited model equals a
-    freshly compiled one (:func:`compile_model`), array by array, and flies identically.
+    Each geometry is built and compiled once per (gravity, timestep) and process
+    (:func:`_base_model`); each call edits a copy of that compiled model (:func:`dispersed_copy`:
+    ~0.5 ms instead of a ~15-30 ms build per dispersed vehicle). ``tests/test_sim.py`` checks
+    that the edited model equals a freshly built one (:func:`compile_model`), array by array, and
+    flies identically.
 
     Parameters
     ----------
+    geometry : VehicleGeometry
+        The nominal vehicle's length, diameter and CM height above the feet (m).
     params : VehicleParams
-        Mass (kg), pitch inertia (kg m^2) and gravity (m/s^2) override the MJCF's values.
+        Mass (kg), pitch inertia (kg m^2) and gravity (m/s^2) of the flown vehicle.
     timestep_s : float
         RK4 timestep (s).
     cm_offset_m : float
         Centre of mass displacement along the long axis, towards the nose (m). The body origin
         stays at the CM (so ``qpos`` is still the CM), the geometry moves ``-cm_offset_m`` along
-        the body axis: feet end up ``l_cm + cm_offset_m`` below the CM.
+        the body axis: feet end up ``cm_to_gimbal_m + cm_offset_m`` below the CM.
     """
-    base = _base_model(float(params.gravity_m_s2), float(timestep_s))
+    base = _base_model(geometry, float(params.gravity_m_s2), float(timestep_s))
     return dispersed_copy(
-        base, float(params.mass_kg), float(params.pitch_inertia_kg_m2), float(cm_offset_m)
+        base,
+        geometry,
+        float(params.mass_kg),
+        float(params.pitch_inertia_kg_m2),
+        float(cm_offset_m),
     )
 
 
 @functools.lru_cache(maxsize=8)
-def _base_model(gravity: float, timestep_s: float) -> mujoco.MjModel:
-    """The MJCF as compiled with its own mass and inertia (never handed out: copied)."""
-    spec = mujoco.MjSpec.from_file(str(scene_xml_path()))
-    body = spec.body(VEHICLE_BODY)
-    inertia = body.inertia
-    return compile_model(float(body.mass), float(inertia[0]), gravity, timestep_s, 0.0)
+def _base_model(geometry: VehicleGeometry, gravity: float, timestep_s: float) -> mujoco.MjModel:
+    """The built scene (never handed out: copied). Unit mass and inertia are placeholders:
+    :func:`dispersed_copy` sets the real ones, bit for bit as a build with them would."""
+    return compile_model(geometry, 1.0, 1.0, gravity, timestep_s, 0.0)
 
 
 def dispersed_copy(
-    base: mujoco.MjModel, mass_kg: float, inertia_kg_m2: float, cm_offset_m: float
+    base: mujoco.MjModel,
+    geometry: VehicleGeometry,
+    mass_kg: float,
+    inertia_kg_m2: float,
+    cm_offset_m: float,
 ) -> mujoco.MjModel:
     """A copy of a compiled model with another vehicle mass, pitch inertia and CM offset.
 
-    What the compiler would have produced from the edited MJCF: body mass and inertia; every
-    geom, site and camera of the vehicle (MuJoCo has already turned ``fromto`` capsules into
-    ``pos``/``quat``) and the vehicle's bounding-volume tree shifted by ``-cm_offset_m`` along the
-    body axis; then ``mj_setConst`` recomputes the derived constants (subtree mass, ``dof_M0``,
-    inverse weights, ``dof_length``, camera reference positions) and the mean mass/inertia
-    statistics are set as the compiler sets them.
+    What the compiler would have produced from the edited spec: body mass and inertia (roll by
+    :func:`~starship_mj.vehicle_spec.roll_inertia_kg_m2`); every geom, site and camera of the
+    vehicle (MuJoCo has already turned ``fromto`` capsules into ``pos``/``quat``) and the
+    vehicle's bounding-volume tree shifted by ``-cm_offset_m`` along the body axis; then
+    ``mj_setConst`` recomputes the derived constants (subtree mass, ``dof_M0``, inverse weights,
+    ``dof_length``, camera reference positions) and the mean mass/inertia statistics are set as
+    the compiler sets them.
     """
     model = base.__copy__()
     bid = model.body(VEHICLE_BODY).id
     model.body_mass[bid] = mass_kg
-    model.body_inertia[bid, 0] = inertia_kg_m2
-    model.body_inertia[bid, 1] = inertia_kg_m2
+    model.body_inertia[bid] = (
+        inertia_kg_m2,
+        inertia_kg_m2,
+        roll_inertia_kg_m2(mass_kg, inertia_kg_m2, geometry),
+    )
     if cm_offset_m:
         model.geom_pos[model.geom_bodyid == bid, 2] -= cm_offset_m
         sites = model.site_bodyid == bid
@@ -139,24 +150,21 @@ def dispersed_copy(
 
 
 def compile_model(
-    mass_kg: float, inertia_kg_m2: float, gravity: float, timestep_s: float, cm_offset_m: float
+    geometry: VehicleGeometry,
+    mass_kg: float,
+    inertia_kg_m2: float,
+    gravity: float,
+    timestep_s: float,
+    cm_offset_m: float,
 ) -> mujoco.MjModel:
-    """Compile the scene from the MJCF with these numbers (the reference for :func:`load_model`)."""
-    spec = mujoco.MjSpec.from_file(str(scene_xml_path()))
-    spec.option.timestep = timestep_s
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
-    spec.option.gravity = [0.0, 0.0, -gravity]
-    spec.option.density = 0.0
-    spec.option.viscosity = 0.0
-    body = spec.body(VEHICLE_BODY)
-    body.explicitinertial = True
-    body.mass = mass_kg
-    body.ipos = [0.0, 0.0, 0.0]
-    body.iquat = [1.0, 0.0, 0.0, 0.0]
-    # Pitch is about body y; x gets the same value (axisymmetric); roll (z) keeps the file's.
-    roll = float(body.inertia[2])
-    body.inertia = [inertia_kg_m2, inertia_kg_m2, roll]
+    """Build and compile the scene with these numbers (the reference for :func:`load_model`).
+
+    The CM offset moves every element of the vehicle body ``-cm_offset_m`` along its axis in the
+    spec, before compiling.
+    """
+    spec = scene_spec(geometry, mass_kg, inertia_kg_m2, gravity, timestep_s)
     if cm_offset_m:
+        body = spec.body(VEHICLE_BODY)
         for element in (*body.geoms, *body.sites, *body.cameras):
             fromto = getattr(element, "fromto", None)
             if fromto is not None and not np.isnan(fromto[0]):  # capsules given by end points
@@ -168,11 +176,7 @@ def compile_model(
                 pos = list(element.pos)
                 pos[2] -= cm_offset_m
                 element.pos = pos
-    model = spec.compile()
-    for i, name in enumerate(JOINT_NAMES):
-        if model.joint(i).name != name:  # the MJCF contract (mjcf/starship.xml)
-            raise RuntimeError(f"MJCF joint {i} is {model.joint(i).name!r}, expected {name!r}")
-    return model
+    return compile_scene(spec)
 
 
 def geom_index(model: mujoco.MjModel) -> GeomIndex:
@@ -197,11 +201,6 @@ def qpos_qvel_to_state(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     return np.stack(
         [qpos[..., 1], qpos[..., 0], qvel[..., 1], qvel[..., 0], qpos[..., 2], qvel[..., 2]], -1
     )
-
-
-def vehicle_height_bound_m(up_m: float) -> float:
-    """A lower bound of the clearance between any collision geom and the ground (m)."""
-    return up_m - CONTACT_RADIUS_M
 
 
 def profile_points(
@@ -234,3 +233,59 @@ def lowest_point_m(up_m: float, phi: float, points: Sequence[tuple[float, float]
     """World altitude (m) of the lowest of ``points`` (from :func:`profile_points`)."""
     s, c = math.sin(phi), math.cos(phi)
     return up_m + min(z * c - x * s for x, z in points)
+
+
+@dataclass(frozen=True)
+class VehicleOutline:
+    """What a flight needs to know of the flown vehicle's shape, from its collision geoms.
+
+    Attributes
+    ----------
+    foot_points, hull_points : tuple of (x_body, z_body)
+        Pitch-plane outline (:func:`profile_points`) of the feet, and of the feet and hull.
+    contact_radius_m : float
+        Farthest point of the collision outline from the CM (m): below this altitude contacts
+        are possible; above it the flight switches collision detection off.
+    feet_depth_m : float
+        Feet plane (the soles) below the CM (m).
+    pivot_m : float
+        Outermost sole point from the axis in the pitch plane (m): the edge the vehicle tips
+        over.
+    """
+
+    foot_points: tuple[tuple[float, float], ...]
+    hull_points: tuple[tuple[float, float], ...]
+    contact_radius_m: float
+    feet_depth_m: float
+    pivot_m: float
+
+    @property
+    def tip_over_deg(self) -> float:
+        """Static tip-over angle (deg): the pitch that puts the CM over the pivot edge.
+
+        ``atan(pivot_m / feet_depth_m)``; a vehicle that pitches past it while settling, engine
+        off, falls over (13.9 deg for the seed: feet edge 4.94 m out, CM 20 m above the soles).
+        """
+        return math.degrees(math.atan2(self.pivot_m, self.feet_depth_m))
+
+    @property
+    def tip_over_lift_m(self) -> float:
+        """How far tipping onto the pivot edge lifts the CM (m): the tip-over energy barrier
+        per unit mass and gravity."""
+        return math.hypot(self.feet_depth_m, self.pivot_m) - self.feet_depth_m
+
+
+def vehicle_outline(model: mujoco.MjModel) -> VehicleOutline:
+    """The :class:`VehicleOutline` of a model from :func:`load_model`."""
+    geoms = geom_index(model)
+    feet = profile_points(model, sorted(geoms.feet))
+    hull = profile_points(model, sorted(geoms.feet | geoms.hull))
+    depth = -min(z for _, z in feet)
+    sole = [abs(x) for x, z in feet if abs(z + depth) < SOLE_PLANE_TOL_M]
+    return VehicleOutline(
+        foot_points=feet,
+        hull_points=hull,
+        contact_radius_m=max(math.hypot(x, z) for x, z in hull),
+        feet_depth_m=depth,
+        pivot_m=max(sole),
+    )

@@ -18,8 +18,8 @@ Flight sequence
    landing); the SPEC's criteria (scenario ``[touchdown]``) are checked on it.
 3. Engine cut, :data:`SETTLE_S` seconds of settling (implicitfast integrator, same timestep: RK4
    gains nothing through stiff contacts and costs four callback calls a step); the vehicle
-   "stays upright" if no hull geom touches the ground and the pitch stays below
-   :data:`TIP_OVER_DEG`. Unrecorded flights (``stop_when_decided``) end it as soon as that
+   "stays upright" if no hull geom touches the ground and the pitch stays below the flown
+   vehicle's static tip-over angle (:attr:`~starship_mj.sim.model.VehicleOutline.tip_over_deg`). Unrecorded flights (``stop_when_decided``) end it as soon as that
    verdict cannot change.
 
 The tracking layer's terminal law gets the height a radar altimeter would measure: the flown
@@ -43,15 +43,14 @@ from starship_mj.physics import VehicleParams, params_from_scenario
 from starship_mj.scenario import Scenario
 from starship_mj.sim.callback import StageControl, force_callback
 from starship_mj.sim.model import (
-    CONTACT_RADIUS_M,
     DEFAULT_TIMESTEP_S,
     geom_index,
     load_model,
     lowest_point_m,
-    profile_points,
     qpos_qvel_to_state,
     state_to_qpos_qvel,
     timestep_divides,
+    vehicle_outline,
 )
 from starship_mj.sim.tracking import TrackingController, TrackingGains, design_tracking
 from starship_mj.trajectory import Trajectory
@@ -60,9 +59,6 @@ MODES = ("open-loop", "tracking")
 OUTCOMES = ("landed", "hard_landing", "tipped_over", "hull_strike", "no_touchdown")
 # Seconds simulated after touchdown with the engine off.
 SETTLE_S = 3.0
-# The feet sit 5 m from the axis, 20 m below the CM: the static tip-over angle is atan(5/20) = 14
-# deg. A vehicle that pitches past this while settling is falling over.
-TIP_OVER_DEG = 14.0
 # Flight time allowed after the reference's t_f before "no touchdown" (s).
 EXTRA_TIME_S = 15.0
 # Early end of settling (``stop_when_decided``). Engine off, the vehicle's mechanical energy
@@ -339,7 +335,7 @@ def fly(
         Keep the sampled arrays in the result (False saves memory in large studies).
     stop_when_decided : bool, optional
         End the settling phase as soon as its verdict cannot change: the hull touched the ground
-        or the pitch passed :data:`TIP_OVER_DEG` (tipped over), or the vehicle has been at rest
+        or the pitch passed the static tip-over angle (tipped over), or the vehicle has been at rest
         has lacked the energy to tip over for :data:`SETTLED_HOLD_S` (upright; see
         :data:`SETTLED_ENERGY_FRACTION`).
         Default: ``not record`` (campaign runs stop early; recorded replays keep the full settling
@@ -366,13 +362,16 @@ def fly(
 
     if stop_when_decided is None:
         stop_when_decided = not record
-    model = load_model(flown, dt, cm_offset_m)  # a fresh copy: the flight toggles its options
+    # A fresh copy: the flight toggles its options.
+    model = load_model(scenario.vehicle.geometry, flown, dt, cm_offset_m)
     data = mujoco.MjData(model)
     geoms = geom_index(model)
     # The flown vehicle's geometry: its feet (the radar altimeter's leg-plane height, for the
-    # terminal law) and its whole collision outline (when to switch collision detection on).
-    foot_points = profile_points(model, sorted(geoms.feet))
-    hull_points = profile_points(model, sorted(geoms.feet | geoms.hull))
+    # terminal law), its whole collision outline (when to switch collision detection on) and its
+    # tip-over angle.
+    outline = vehicle_outline(model)
+    foot_points, hull_points = outline.foot_points, outline.hull_points
+    contact_radius_m, tip_over_deg = outline.contact_radius_m, outline.tip_over_deg
     x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
     data.qpos[:], data.qvel[:] = state_to_qpos_qvel(x0.tolist())
 
@@ -414,8 +413,8 @@ def fly(
                 control.w, control.c_thr, control.c_gim = w, c_thr, c_gim
             # Collision detection only where a contact is possible within this step: first the
             # vehicle's bounding sphere, then its outline at the current pitch.
-            reach = (abs(v_up) + abs(omega) * CONTACT_RADIUS_M) * dt + CONTACT_MARGIN_M
-            far = up - CONTACT_RADIUS_M > reach or lowest_point_m(up, phi, hull_points) > reach
+            reach = (abs(v_up) + abs(omega) * contact_radius_m) * dt + CONTACT_MARGIN_M
+            far = up - contact_radius_m > reach or lowest_point_m(up, phi, hull_points) > reach
             if far != contact_off:
                 model.opt.disableflags = _DISABLE_CONTACT if far else _DISABLE_ALWAYS
                 contact_off = far
@@ -446,18 +445,15 @@ def fly(
             hull_hit = contact_kind == "hull"
             n_rest = int(math.ceil(SETTLED_HOLD_S / dt - 1e-9))
             rest = 0
-            # Feet plane l below the CM, a sole corner r from the axis: tipping about it lifts
-            # the CM from l to sqrt(l^2 + r^2). The innermost corner gives the smallest barrier,
-            # i.e. the conservative one (the real pivot, the outermost edge, is further out).
-            feet_l = -min(z for _, z in foot_points)
-            feet_r = min(abs(x) for x, z in foot_points if z == -feet_l)
+            # Tipping onto the pivot edge lifts the CM from the feet depth l to sqrt(l^2 + r^2).
+            feet_l = outline.feet_depth_m
             g_acc = float(-model.opt.gravity[2])
-            barrier = g_acc * (math.hypot(feet_l, feet_r) - feet_l)
+            barrier = g_acc * outline.tip_over_lift_m
             e_max = SETTLED_ENERGY_FRACTION * barrier
             radius_sq = flown.pitch_inertia_kg_m2 / flown.mass_kg
             for _ in range(n_settle):
                 if stop_when_decided and (
-                    hull_hit or math.degrees(max_pitch) >= TIP_OVER_DEG or rest >= n_rest
+                    hull_hit or math.degrees(max_pitch) >= tip_over_deg or rest >= n_rest
                 ):
                     break
                 control.base, control.t0 = 3 * k, k * dt
@@ -475,7 +471,7 @@ def fly(
                     energy += g_acc * (float(qpos[1]) - feet_l)
                     rest = rest + 1 if energy < e_max else 0
             _check_stable(data)
-            upright = (not hull_hit) and math.degrees(max_pitch) < TIP_OVER_DEG
+            upright = (not hull_hit) and math.degrees(max_pitch) < tip_over_deg
     rec_u.append(rec_u[-1] if rec_u else (0.0, 0.0))
 
     n = k + 1
