@@ -151,9 +151,7 @@ def test_the_derived_constants_scale_with_the_vehicle():
 
 
 def test_the_tracking_camera_distance_follows_the_length():
-    seed, long = (
-        compile_scene(scene_spec(g, 1e5, 2e7, 9.81)) for g in (VehicleGeometry(), LONG)
-    )
+    seed, long = (compile_scene(scene_spec(g, 1e5, 2e7, 9.81)) for g in (VehicleGeometry(), LONG))
     cam = seed.camera("tracking").id
     # Horizontal offsets scale with the length; the height is 28 m (seed) above the soles.
     np.testing.assert_allclose(long.cam_pos[cam][:2], 1.2 * seed.cam_pos[cam][:2], atol=1e-3)
