@@ -15,7 +15,7 @@ import resource
 import tempfile
 import time
 
-from starship_mj.render import QUALITY, render_flight, synthetic_flight
+from starship_mj.render import QUALITY, RenderSettings, render_flight, synthetic_flight
 
 
 def main() -> None:
@@ -37,9 +37,7 @@ def main() -> None:
         for quality in args.quality:
             cpu0 = time.process_time()
             child0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            res = render_flight(
-                flight,
-                folder / f"bench_{quality}.mp4",
+            settings = RenderSettings(
                 camera=args.camera,
                 width=args.width,
                 height=args.height,
@@ -47,6 +45,7 @@ def main() -> None:
                 progress=False,
                 hold_s=0.0,
             )
+            res = render_flight(flight, folder / f"bench_{quality}.mp4", settings)
             cpu = (time.process_time() - cpu0) / res.frames * 1e3
             child1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             child = (child1.ru_utime + child1.ru_stime) - (child0.ru_utime + child0.ru_stime)

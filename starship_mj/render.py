@@ -19,6 +19,7 @@ the effective ``1 / (n * dt)`` (exactly 30 or 50 fps with dt = 1/600 s).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import pathlib
@@ -31,12 +32,17 @@ from typing import Any
 
 import numpy as np
 
+from starship_mj.geometry import VehicleGeometry
 from starship_mj.gl_backend import select_backend
 from starship_mj.hud import Hud, HudState
 from starship_mj.results import move_into_place
 
 CAMERAS: tuple[str, ...] = ("tracking", "wide", "pad", "split")
 """Camera choices: the three MJCF cameras, and ``split`` (tracking left, wide right)."""
+# The renderer poses the vehicle and never simulates: gravity is only there to build the model.
+RENDER_GRAVITY_M_S2 = 9.81
+# Trails are drawn this far outside the hull radius, behind the vehicle as the cameras see it (m).
+TRAIL_CLEARANCE_M = 1.5
 
 
 @dataclass(frozen=True)
@@ -110,6 +116,8 @@ class FlightRecord:
         Time the first leg touched the ground, if it did.
     qvel : numpy.ndarray, shape (n, 3), optional
         ``[v_north, v_up, pitch_rate]``; when absent the HUD differentiates ``qpos``.
+    geometry : VehicleGeometry
+        The flown vehicle's shape (default the seed's): the scene shows this vehicle.
     """
 
     time_s: np.ndarray
@@ -120,6 +128,7 @@ class FlightRecord:
     reference_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     touchdown_time_s: float | None = None
     qvel: np.ndarray | None = None
+    geometry: VehicleGeometry = field(default_factory=VehicleGeometry)
 
     def __post_init__(self) -> None:
         def arr(name: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -248,6 +257,9 @@ class _SceneDecor:
     def __init__(self, mujoco: Any, model: Any, record: FlightRecord) -> None:
         self.mj = mujoco
         self.model = model
+        self.geometry = record.geometry
+        # The plume's size follows the engines, which scale with the diameter.
+        self.plume_scale = record.geometry.radial_scale
         self.gimbal_site = model.site("gimbal_site").id
         self.mat_eye = np.eye(3).ravel()
         ref = record.reference_qpos
@@ -260,11 +272,12 @@ class _SceneDecor:
         self.flown_pts = self._to_world(record.qpos)
         self.flown_step = max(1, len(record.time_s) // 200)
 
-    @staticmethod
-    def _to_world(q: np.ndarray) -> np.ndarray:
-        """qpos rows [north, up, pitch] -> world points (x = north, y = 6 m behind the hull, z = up)."""
-        # y = +6 m puts the trails just behind the hull (radius 4.5 m) as seen from the cameras.
-        return np.stack([q[:, 0], np.full(len(q), 6.0), q[:, 1]], axis=1)
+    def _to_world(self, q: np.ndarray) -> np.ndarray:
+        """qpos rows [north, up, pitch] -> world points (x = north, y behind the hull, z = up)."""
+        # 1.5 m outside the hull radius: the trails pass just behind the vehicle as seen from the
+        # cameras (y = 6 m for the seed's 4.5 m radius).
+        behind = self.geometry.radius_m + TRAIL_CLEARANCE_M
+        return np.stack([q[:, 0], np.full(len(q), behind), q[:, 1]], axis=1)
 
     def _geom(self, scene: Any) -> Any | None:
         if scene.ngeom >= scene.maxgeom:
@@ -314,8 +327,9 @@ class _SceneDecor:
         a = pitch + gimbal
         # Thrust along (north, up) = (sin a, cos a); the exhaust leaves the other way.
         exhaust = np.array([-math.sin(a), 0.0, -math.cos(a)])
-        origin = data.site_xpos[self.gimbal_site] + 0.3 * exhaust
-        length = 12.0 + 48.0 * throttle
+        k = self.plume_scale
+        origin = data.site_xpos[self.gimbal_site] + 0.3 * k * exhaust
+        length = (12.0 + 48.0 * throttle) * k
         # Do not push the plume through the ground: clip at z = 0 and spread a dust cloud there.
         splash = None
         if exhaust[2] < -1e-6:
@@ -340,7 +354,7 @@ class _SceneDecor:
             g = self._geom(scene)
             if g is None:
                 return
-            r = radius * (0.6 + 0.4 * throttle)
+            r = radius * k * (0.6 + 0.4 * throttle)
             # Centre 0.75 half-lengths downstream: the ellipsoid is ~full width at the nozzle
             # exit (its upstream cap hides among the engine bells) and tapers downstream.
             self._init(g, ell, (r, r, half), origin + 0.75 * half * exhaust, mat, rgba, em)
@@ -353,32 +367,35 @@ class _SceneDecor:
             g = self._geom(scene)
             if g is None:
                 return
+            diamond = (0.75 * k, 0, 0)
             self._init(
-                g, sph, (0.75, 0, 0), origin + s * exhaust, self.mat_eye, (1.0, 0.98, 0.9, 0.9), 1.0
+                g, sph, diamond, origin + s * exhaust, self.mat_eye, (1.0, 0.98, 0.9, 0.9), 1.0
             )
         if splash is not None:
-            spread = 6.0 + 14.0 * throttle
+            spread = (6.0 + 14.0 * throttle) * k
             g = self._geom(scene)
             if g is not None:
-                pos = np.array([splash[0], splash[1], 0.8])
-                self._init(
-                    g, ell, (spread, spread, 1.6), pos, self.mat_eye, (0.85, 0.78, 0.70, 0.45), 0.3
-                )
+                pos = np.array([splash[0], splash[1], 0.8 * k])
+                dust = (spread, spread, 1.6 * k)
+                self._init(g, ell, dust, pos, self.mat_eye, (0.85, 0.78, 0.70, 0.45), 0.3)
 
 
-def default_scene_path() -> pathlib.Path:
-    """Path of the shipped ``scene.xml`` (the installed ``mjcf`` package, else the source tree)."""
-    try:
-        from mjcf import scene_path
+@dataclass(frozen=True)
+class _FrameSink:
+    """Where finished frames go: the encoder, the progress bar and the poster.
 
-        return scene_path()
-    except ImportError:  # e.g. an editable install made before mjcf/ was a package
-        return pathlib.Path(__file__).resolve().parents[1] / "mjcf" / "scene.xml"
+    ``hud`` draws on the frames as encoded; ``poster_hud`` is set when they go to the encoder at
+    GL size (ffmpeg upscales them): the poster then gets its own full-size composition.
+    """
 
-
-def cm_world(data: Any) -> np.ndarray:
-    """World position (3,) of the vehicle's centre of mass from ``data.qpos`` [north, up, pitch]."""
-    return np.array([data.qpos[0], 0.0, data.qpos[1]])
+    writer: Any
+    bar: Any
+    hud: Hud
+    poster: pathlib.Path
+    poster_k: int
+    n_hold: int
+    size: tuple[int, int]  # output (width, height)
+    poster_hud: Hud | None = None
 
 
 class _Finisher:
@@ -389,24 +406,11 @@ class _Finisher:
     ``mjr_render``/``mjr_readPixels`` in the main thread.
     """
 
-    def __init__(
-        self,
-        writer: Any,
-        hud: Hud,
-        bar: Any,
-        poster: pathlib.Path,
-        poster_k: int,
-        n_hold: int,
-        size: tuple[int, int],
-        depth: int = 3,
-        poster_hud: Hud | None = None,
-    ) -> None:
-        self.size = size  # output (width, height)
-        self.writer, self.hud, self.bar = writer, hud, bar
-        # Set when frames go to the encoder at GL size (it upscales): the poster gets its own
-        # full-size composition with this HUD.
-        self.poster_hud = poster_hud
-        self.poster, self.poster_k, self.n_hold = poster, poster_k, n_hold
+    def __init__(self, sink: _FrameSink, depth: int = 3) -> None:
+        self.size = sink.size
+        self.writer, self.hud, self.bar = sink.writer, sink.hud, sink.bar
+        self.poster_hud = sink.poster_hud
+        self.poster, self.poster_k, self.n_hold = sink.poster, sink.poster_k, sink.n_hold
         self.queue: queue.Queue[tuple[int, np.ndarray, HudState] | None] = queue.Queue(depth)
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._run, name="render-finisher", daemon=True)
@@ -535,32 +539,15 @@ def _open_writer(
     )
 
 
-def render_flight(
-    flight: FlightRecord,
-    out_mp4: pathlib.Path | str,
-    *,
-    camera: str = "tracking",
-    width: int = 1280,
-    height: int = 720,
-    fps: float = 30.0,
-    quality: str = "default",
-    gl: str | None = None,
-    progress: bool = True,
-    hold_s: float = 1.0,
-    scene_xml: pathlib.Path | str | None = None,
-    title: str | None = None,
-) -> RenderResult:
-    """Render ``flight`` to an H.264 MP4 and a poster PNG (``<stem>_poster.png``).
+@dataclass(frozen=True)
+class RenderSettings:
+    """How to render a flight.
 
-    Parameters
+    Attributes
     ----------
-    flight : FlightRecord
-        The trajectory and controls to show.
-    out_mp4 : path
-        Output video. Written to a temporary file in the same folder, renamed on success.
     camera : {"tracking", "wide", "pad", "split"}
-        Camera: follow the vehicle (default), fixed view of the whole descent, low view near the
-        pad, or tracking and wide side by side.
+        Follow the vehicle (default), fixed view of the whole descent, low view near the pad, or
+        tracking and wide side by side.
     width, height : int
         Frame size, pixels; both must be even (yuv420p), at most 1920 x 1080 unless the model's
         off-screen buffer is larger.
@@ -575,10 +562,319 @@ def render_flight(
         Show a tqdm progress bar (frames/s) on stderr.
     hold_s : float
         Seconds of still frames appended after the last sample.
-    scene_xml : path, optional
-        Scene to load instead of the shipped ``mjcf/scene.xml``.
     title : str, optional
         Caption shown in the top-right corner (default: the camera name).
+    """
+
+    camera: str = "tracking"
+    width: int = 1280
+    height: int = 720
+    fps: float = 30.0
+    quality: str = "default"
+    gl: str | None = None
+    progress: bool = True
+    hold_s: float = 1.0
+    title: str | None = None
+
+    def check(self) -> None:
+        """Raise ValueError for a bad camera, quality, size or fps."""
+        if self.camera not in CAMERAS:
+            raise ValueError(f"camera must be one of {', '.join(CAMERAS)}; got {self.camera!r}")
+        if self.quality not in QUALITY:
+            raise ValueError(f"quality must be one of {', '.join(QUALITY)}; got {self.quality!r}")
+        w, h = self.width, self.height
+        if w <= 0 or h <= 0 or w % 2 or h % 2:
+            raise ValueError(f"width and height must be positive and even; got {w}x{h}")
+        if not self.fps > 0:
+            raise ValueError(f"fps must be positive; got {self.fps}")
+
+    @property
+    def preset(self) -> QualityPreset:
+        """The quality level's render and encode settings."""
+        return QUALITY[self.quality]
+
+    @property
+    def gl_size(self) -> tuple[int, int]:
+        """GL render size: the output size times the preset's render scale, kept even."""
+        scale = self.preset.render_scale
+        return (
+            max(2, 2 * round(self.width * scale / 2)),
+            max(2, 2 * round(self.height * scale / 2)),
+        )
+
+    @property
+    def encoder_scales(self) -> bool:
+        """True when frames go to ffmpeg at GL size and ffmpeg upscales them."""
+        return self.preset.scale_in_encoder and self.gl_size != (self.width, self.height)
+
+
+@dataclass(frozen=True)
+class _FramePlan:
+    """Every video frame's time and the record's values at it (linear interpolation).
+
+    ``times`` (k,), ``qpos``/``qvel`` (k, 3), ``throttle``/``gimbal_rad`` (k,); ``period`` the
+    simulation time between frames (s), ``n_hold`` still frames after the last one,
+    ``poster_k`` the frame that becomes the poster.
+    """
+
+    times: np.ndarray
+    period: float
+    n_hold: int
+    qpos: np.ndarray
+    qvel: np.ndarray
+    throttle: np.ndarray
+    gimbal_rad: np.ndarray
+    poster_k: int
+    touchdown_time_s: float | None
+
+    @property
+    def fps(self) -> float:
+        """The effective frame rate (frames per second of video)."""
+        return 1.0 / self.period
+
+    @property
+    def frames(self) -> int:
+        """Frames in the video, including the hold at the end."""
+        return len(self.times) + self.n_hold
+
+    def hud_state(self, k: int) -> HudState:
+        """What the HUD shows on frame ``k``."""
+        t, td = float(self.times[k]), self.touchdown_time_s
+        return HudState(
+            time_s=t,
+            altitude_m=float(self.qpos[k, 1]),
+            v_up_m_s=float(self.qvel[k, 1]),
+            v_north_m_s=float(self.qvel[k, 0]),
+            pitch_rad=float(self.qpos[k, 2]),
+            throttle=float(self.throttle[k]),
+            gimbal_rad=float(self.gimbal_rad[k]),
+            touched_down=td is not None and t >= td,
+        )
+
+
+def _plan_frames(flight: FlightRecord, settings: RenderSettings, dt: float) -> _FramePlan:
+    """Frame times on the model's timestep grid and the record interpolated at them."""
+    times, period = frame_times(float(flight.time_s[0]), float(flight.time_s[-1]), settings.fps, dt)
+    qpos_f = _interp_rows(times, flight.time_s, flight.qpos)
+    thr_f = np.interp(times, flight.time_s, flight.throttle)
+    return _FramePlan(
+        times=times,
+        period=period,
+        n_hold=max(0, int(round(settings.hold_s * (1.0 / period)))),
+        qpos=qpos_f,
+        qvel=_interp_rows(times, flight.time_s, flight.velocities()),
+        throttle=thr_f,
+        gimbal_rad=np.interp(times, flight.time_s, flight.gimbal_rad),
+        poster_k=_poster_index(times, qpos_f, thr_f),
+        touchdown_time_s=flight.touchdown_time_s,
+    )
+
+
+def _scene_model(mujoco: Any, geometry: VehicleGeometry, settings: RenderSettings) -> Any:
+    """The landing scene with the flown vehicle, set up for this quality and frame size.
+
+    Built from the geometry (:mod:`starship_mj.vehicle_spec`) at the MJCF's own 1/600 s step;
+    mass and inertia do not matter here (the renderer only poses the vehicle).
+    """
+    from starship_mj.vehicle_spec import compile_scene, scene_spec
+
+    model = compile_scene(scene_spec(geometry, 1.0, 1.0, RENDER_GRAVITY_M_S2))
+    preset = settings.preset
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, settings.width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, settings.height)
+    model.vis.quality.offsamples = preset.msaa_samples
+    model.vis.quality.shadowsize = preset.shadow_size
+    if preset.reflections:
+        model.mat_reflectance[model.material("ground_material").id] = 0.15
+        model.mat_reflectance[model.material("stainless").id] = 0.0
+    return model
+
+
+def _huds(flight: FlightRecord, settings: RenderSettings) -> tuple[Hud, Hud | None]:
+    """The HUD of the encoded frames and, when the encoder upscales, the poster's own."""
+    title = (
+        settings.title if settings.title is not None else f"starship-mj | {settings.camera} camera"
+    )
+
+    def make_hud(w: int, h: int) -> Hud:
+        return Hud(
+            w,
+            h,
+            altitude_max_m=float(max(np.max(flight.qpos[:, 1]), 1.0)),
+            speed_max_m_s=float(max(np.max(np.abs(flight.velocities()[:, :2])), 1.0)),
+            title=title,
+        )
+
+    if settings.encoder_scales:
+        return make_hud(*settings.gl_size), make_hud(settings.width, settings.height)
+    return make_hud(settings.width, settings.height), None
+
+
+class _GLScene:
+    """The off-screen GL context, MuJoCo's render context and scene, and the camera views."""
+
+    def __init__(self, mujoco: Any, backend: str, model: Any, settings: RenderSettings) -> None:
+        if backend == "egl":
+            from mujoco.egl import GLContext
+        else:
+            from mujoco.osmesa import GLContext
+        self.mj, self.model = mujoco, model
+        self.gw, self.gh = settings.gl_size
+        self.line_px = max(1.0, 2.5 * self.gh / 720.0)
+        self.ctx: Any = None
+        self.con: Any = None
+        try:
+            self.ctx = GLContext(
+                max(settings.width, model.vis.global_.offwidth),
+                max(settings.height, model.vis.global_.offheight),
+            )
+            self.ctx.make_current()
+            self.con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        except BaseException:
+            self.free()
+            raise
+        _linear_skybox_filter(mujoco, self.con)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.con)
+        preset = settings.preset
+        self.scene = mujoco.MjvScene(model, maxgeom=2000)
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = preset.shadows
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = preset.reflections
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = True
+        self.opt = mujoco.MjvOption()
+        self.pert = mujoco.MjvPerturb()
+        self.full = mujoco.MjrRect(0, 0, self.gw, self.gh)
+        self.views = [(self._camera(name), rect) for name, rect in self._rects(settings.camera)]
+
+    def _rects(self, camera: str) -> list[tuple[str, Any]]:
+        """(camera name, viewport) of each view: one, or tracking and wide side by side."""
+        rect = self.mj.MjrRect
+        if camera == "split":
+            half = self.gw // 2
+            return [
+                ("tracking", rect(0, 0, half, self.gh)),
+                ("wide", rect(half, 0, self.gw - half, self.gh)),
+            ]
+        return [(camera, rect(0, 0, self.gw, self.gh))]
+
+    def _camera(self, name: str) -> Any:
+        cam = self.mj.MjvCamera()
+        cam.type = self.mj.mjtCamera.mjCAMERA_FIXED
+        cam.fixedcamid = self.model.camera(name).id
+        return cam
+
+    def draw(self, data: Any, decor: _SceneDecor, plan: _FramePlan, k: int) -> np.ndarray:
+        """Render frame ``k`` of ``plan`` (``data`` posed at it): RGB rows bottom-up, GL size."""
+        mj = self.mj
+        for cam, rect in self.views:
+            mj.mjv_updateScene(
+                self.model, data, self.opt, self.pert, cam, mj.mjtCatBit.mjCAT_ALL, self.scene
+            )
+            decor.add(
+                self.scene,
+                data,
+                float(plan.times[k]),
+                float(plan.throttle[k]),
+                float(plan.gimbal_rad[k]),
+                line_px=self.line_px,
+            )
+            mj.mjr_render(rect, self.scene, self.con)
+        rgb = np.empty((self.gh, self.gw, 3), dtype=np.uint8)
+        mj.mjr_readPixels(rgb, None, self.full, self.con)
+        return rgb
+
+    def free(self) -> None:
+        """Release the render context and the GL context."""
+        if self.con is not None:
+            self.con.free()
+        if self.ctx is not None:
+            self.ctx.free()
+
+
+def _close_quietly(writer: Any) -> None:
+    """Close a writer on the way out (a no-op once the finisher closed it); keep the first error."""
+    try:
+        writer.close()
+    except Exception:  # noqa: BLE001 - already failing, or already closed
+        pass
+
+
+def _temporary_outputs(out_mp4: pathlib.Path, poster: pathlib.Path) -> tuple[pathlib.Path, ...]:
+    """Unique temporary files beside the outputs (renamed into place on success)."""
+    paths = []
+    for target, suffix in ((out_mp4, ".partial.mp4"), (poster, ".partial.png")):
+        fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=suffix, dir=out_mp4.parent)
+        os.close(fd)
+        paths.append(pathlib.Path(name))
+    return tuple(paths)
+
+
+def _encode(
+    mujoco: Any,
+    gl_scene: _GLScene,
+    flight: FlightRecord,
+    plan: _FramePlan,
+    settings: RenderSettings,
+    tmp_mp4: pathlib.Path,
+    tmp_poster: pathlib.Path,
+    out_name: str,
+) -> None:
+    """Render every frame of ``plan`` and stream it, with the HUD, into ``tmp_mp4``."""
+    from tqdm import tqdm
+
+    model = gl_scene.model
+    hud, poster_hud = _huds(flight, settings)
+    with contextlib.ExitStack() as stack:
+        writer = _open_writer(
+            tmp_mp4,
+            plan.fps,
+            settings.preset,
+            scale_to=(settings.width, settings.height) if settings.encoder_scales else None,
+        )
+        stack.callback(_close_quietly, writer)
+        bar = tqdm(
+            total=plan.frames,
+            unit="frame",
+            desc=f"render {out_name}",
+            disable=not settings.progress,
+            leave=False,
+        )
+        stack.callback(bar.close)
+        size = (settings.width, settings.height)
+        sink = _FrameSink(
+            writer, bar, hud, tmp_poster, plan.poster_k, plan.n_hold, size, poster_hud
+        )
+        finisher = _Finisher(sink)
+        decor = _SceneDecor(mujoco, model, flight)
+        data = mujoco.MjData(model)
+        try:
+            for k in range(len(plan.times)):
+                data.qpos[:] = plan.qpos[k]
+                data.qvel[:] = 0.0
+                mujoco.mj_forward(model, data)
+                finisher.put(k, gl_scene.draw(data, decor, plan, k), plan.hud_state(k))
+        finally:
+            finisher.finish()  # re-raises an error of the worker thread
+
+
+def render_flight(
+    flight: FlightRecord,
+    out_mp4: pathlib.Path | str,
+    settings: RenderSettings | None = None,
+) -> RenderResult:
+    """Render ``flight`` to an H.264 MP4 and a poster PNG (``<stem>_poster.png``).
+
+    Stages: check the settings, build the scene with the flown vehicle, plan the frames, open the
+    GL scene, render and encode into temporary files, move them into place.
+
+    Parameters
+    ----------
+    flight : FlightRecord
+        The trajectory and controls to show, and the vehicle's geometry.
+    out_mp4 : path
+        Output video. Written to a temporary file in the same folder, renamed on success.
+    settings : RenderSettings, optional
+        Camera, size, frame rate, quality, GL backend, progress, hold, title (default
+        ``RenderSettings()``).
 
     Returns
     -------
@@ -591,198 +887,45 @@ def render_flight(
     ValueError
         Bad camera, quality, size or fps.
     """
-    if camera not in CAMERAS:
-        raise ValueError(f"camera must be one of {', '.join(CAMERAS)}; got {camera!r}")
-    if quality not in QUALITY:
-        raise ValueError(f"quality must be one of {', '.join(QUALITY)}; got {quality!r}")
-    if width <= 0 or height <= 0 or width % 2 or height % 2:
-        raise ValueError(f"width and height must be positive and even; got {width}x{height}")
-    if not fps > 0:
-        raise ValueError(f"fps must be positive; got {fps}")
-    preset = QUALITY[quality]
+    settings = RenderSettings() if settings is None else settings
+    settings.check()
     out_mp4 = pathlib.Path(out_mp4)
     out_mp4.parent.mkdir(parents=True, exist_ok=True)
     poster = out_mp4.with_name(out_mp4.stem + "_poster.png")
     wall0 = time.perf_counter()
 
-    backend = select_backend(gl)  # sets MUJOCO_GL / PYOPENGL_PLATFORM before mujoco loads GL
+    backend = select_backend(settings.gl)  # sets MUJOCO_GL / PYOPENGL_PLATFORM before mujoco
     import mujoco
-    from tqdm import tqdm
 
-    if backend == "egl":
-        from mujoco.egl import GLContext
-    else:
-        from mujoco.osmesa import GLContext
-
-    if scene_xml is None:
-        scene_xml = default_scene_path()
-    model = mujoco.MjModel.from_xml_path(str(scene_xml))
-    # GL size (the output size times the preset's render scale, kept even).
-    gw = max(2, 2 * round(width * preset.render_scale / 2))
-    gh = max(2, 2 * round(height * preset.render_scale / 2))
-    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-    model.vis.quality.offsamples = preset.msaa_samples
-    model.vis.quality.shadowsize = preset.shadow_size
-    if preset.reflections:
-        model.mat_reflectance[model.material("ground_material").id] = 0.15
-        model.mat_reflectance[model.material("stainless").id] = 0.0
-    data = mujoco.MjData(model)
-
-    times, period = frame_times(
-        float(flight.time_s[0]), float(flight.time_s[-1]), fps, float(model.opt.timestep)
-    )
-    eff_fps = 1.0 / period
-    n_hold = max(0, int(round(hold_s * eff_fps)))
-    qpos_f = _interp_rows(times, flight.time_s, flight.qpos)
-    qvel_f = _interp_rows(times, flight.time_s, flight.velocities())
-    thr_f = np.interp(times, flight.time_s, flight.throttle)
-    gim_f = np.interp(times, flight.time_s, flight.gimbal_rad)
-    poster_k = _poster_index(times, qpos_f, thr_f)
-
-    views: list[tuple[str, Any]] = []  # (camera name, MjrRect)
-    if camera == "split":
-        half = gw // 2
-        views = [
-            ("tracking", mujoco.MjrRect(0, 0, half, gh)),
-            ("wide", mujoco.MjrRect(half, 0, gw - half, gh)),
-        ]
-    else:
-        views = [(camera, mujoco.MjrRect(0, 0, gw, gh))]
-
-    alt_max = float(max(np.max(flight.qpos[:, 1]), 1.0))
-    spd_max = float(max(np.max(np.abs(flight.velocities()[:, :2])), 1.0))
-    encoder_scales = preset.scale_in_encoder and (gw, gh) != (width, height)
-
-    def make_hud(w: int, h: int) -> Hud:
-        return Hud(
-            w,
-            h,
-            altitude_max_m=alt_max,
-            speed_max_m_s=spd_max,
-            title=title if title is not None else f"starship-mj | {camera} camera",
-        )
-
-    hud = make_hud(gw, gh) if encoder_scales else make_hud(width, height)
-    poster_hud = make_hud(width, height) if encoder_scales else None
-    decor = _SceneDecor(mujoco, model, flight)
-    line_px = max(1.0, 2.5 * gh / 720.0)
-
-    fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{out_mp4.stem}.", suffix=".partial.mp4", dir=out_mp4.parent
-    )
-    os.close(fd)
-    tmp_mp4 = pathlib.Path(tmp_name)
-    fd, tmp_poster_name = tempfile.mkstemp(
-        prefix=f".{poster.stem}.", suffix=".partial.png", dir=out_mp4.parent
-    )
-    os.close(fd)
-    tmp_poster = pathlib.Path(tmp_poster_name)
-    ctx = None
-    con = None
-    writer = None
-    bar = None
-    ok = False
+    model = _scene_model(mujoco, flight.geometry, settings)
+    plan = _plan_frames(flight, settings, float(model.opt.timestep))
+    tmp_mp4, tmp_poster = _temporary_outputs(out_mp4, poster)
     try:
-        ctx = GLContext(
-            max(width, model.vis.global_.offwidth), max(height, model.vis.global_.offheight)
-        )
-        ctx.make_current()
-        con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
-        _linear_skybox_filter(mujoco, con)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
-        scene = mujoco.MjvScene(model, maxgeom=2000)
-        scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = preset.shadows
-        scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = preset.reflections
-        scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = True
-        opt = mujoco.MjvOption()
-        pert = mujoco.MjvPerturb()
-        full = mujoco.MjrRect(0, 0, gw, gh)
-        cams = {}
-        for name, _ in views:
-            cam = mujoco.MjvCamera()
-            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
-            cam.fixedcamid = model.camera(name).id
-            cams[name] = cam
-        writer = _open_writer(
-            tmp_mp4, eff_fps, preset, scale_to=(width, height) if encoder_scales else None
-        )
-        bar = tqdm(
-            total=len(times) + n_hold,
-            unit="frame",
-            desc=f"render {out_mp4.name}",
-            disable=not progress,
-            leave=False,
-        )
-        td = flight.touchdown_time_s
-        finisher = _Finisher(
-            writer, hud, bar, tmp_poster, poster_k, n_hold, (width, height), poster_hud=poster_hud
-        )
+        gl_scene = _GLScene(mujoco, backend, model, settings)
         try:
-            for k, t in enumerate(times):
-                data.qpos[:] = qpos_f[k]
-                data.qvel[:] = 0.0
-                mujoco.mj_forward(model, data)
-                for name, rect in views:
-                    mujoco.mjv_updateScene(
-                        model, data, opt, pert, cams[name], mujoco.mjtCatBit.mjCAT_ALL, scene
-                    )
-                    decor.add(
-                        scene, data, float(t), float(thr_f[k]), float(gim_f[k]), line_px=line_px
-                    )
-                    mujoco.mjr_render(rect, scene, con)
-                rgb = np.empty((gh, gw, 3), dtype=np.uint8)
-                mujoco.mjr_readPixels(rgb, None, full, con)
-                finisher.put(
-                    k,
-                    rgb,
-                    HudState(
-                        time_s=float(t),
-                        altitude_m=float(qpos_f[k, 1]),
-                        v_up_m_s=float(qvel_f[k, 1]),
-                        v_north_m_s=float(qvel_f[k, 0]),
-                        pitch_rad=float(qpos_f[k, 2]),
-                        throttle=float(thr_f[k]),
-                        gimbal_rad=float(gim_f[k]),
-                        touched_down=td is not None and t >= td,
-                    ),
-                )
+            _encode(mujoco, gl_scene, flight, plan, settings, tmp_mp4, tmp_poster, out_mp4.name)
         finally:
-            finisher.finish()  # re-raises an error of the worker thread
-        writer = None  # closed by the finisher
+            gl_scene.free()
         move_into_place(tmp_mp4, out_mp4)
         move_into_place(tmp_poster, poster)
-        ok = True
-    finally:
-        if bar is not None:
-            bar.close()
-        if writer is not None:
-            try:
-                writer.close()
-            except Exception:  # noqa: BLE001 - already failing; keep the original error
-                pass
-        if con is not None:
-            con.free()
-        if ctx is not None:
-            ctx.free()
-        if not ok:
-            for p in (tmp_mp4, tmp_poster):
-                p.unlink(missing_ok=True)
+    except BaseException:
+        for p in (tmp_mp4, tmp_poster):
+            p.unlink(missing_ok=True)
+        raise
     wall = time.perf_counter() - wall0
-    n_frames = len(times) + n_hold
     return RenderResult(
         mp4_path=out_mp4,
         poster_path=poster,
-        frames=n_frames,
-        fps=eff_fps,
-        frame_period_s=period,
-        width=width,
-        height=height,
-        camera=camera,
-        quality=quality,
+        frames=plan.frames,
+        fps=plan.fps,
+        frame_period_s=plan.period,
+        width=settings.width,
+        height=settings.height,
+        camera=settings.camera,
+        quality=settings.quality,
         backend=backend,
         wall_s=wall,
-        render_fps=n_frames / wall if wall > 0 else float("nan"),
+        render_fps=plan.frames / wall if wall > 0 else float("nan"),
     )
 
 

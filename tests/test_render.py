@@ -10,7 +10,13 @@ import pytest
 
 from starship_mj import gl_backend
 from starship_mj.errors import RenderBackendError
-from starship_mj.render import FlightRecord, frame_times, render_flight, synthetic_flight
+from starship_mj.render import (
+    FlightRecord,
+    RenderSettings,
+    frame_times,
+    render_flight,
+    synthetic_flight,
+)
 
 NOT_BLANK_STD = 5.0  # grey levels; a blank (single-colour) frame has std ~0, ours ~40
 FRAMES_DIFFER_MEAN = 1.0  # mean |difference| between first and last frame, grey levels
@@ -57,9 +63,10 @@ def test_tiny_render_decodes(backend: str, tmp_path) -> None:
 
     flight = _short_flight()
     out = tmp_path / "tiny.mp4"
-    result = render_flight(
-        flight, out, width=WIDTH, height=HEIGHT, fps=FPS, quality="fast", progress=False, hold_s=0.0
+    settings = RenderSettings(
+        width=WIDTH, height=HEIGHT, fps=FPS, quality="fast", progress=False, hold_s=0.0
     )
+    result = render_flight(flight, out, settings)
     assert result.backend == backend
     assert result.frames == 12 and result.fps == pytest.approx(FPS)
     assert out.is_file() and result.poster_path.is_file()
@@ -84,7 +91,7 @@ def test_tiny_render_decodes(backend: str, tmp_path) -> None:
 
 def test_render_rejects_odd_size(tmp_path) -> None:
     with pytest.raises(ValueError, match="even"):
-        render_flight(_short_flight(), tmp_path / "x.mp4", width=161, height=90)
+        render_flight(_short_flight(), tmp_path / "x.mp4", RenderSettings(width=161, height=90))
     assert not list(tmp_path.iterdir())
 
 

@@ -303,8 +303,9 @@ def test_no_touchdown_within_the_time_limit_is_reported(reference, scenario):
 def test_flight_record_conversion(flights, reference):
     from starship_mj.commands.render import flight_record
 
-    record = flight_record(flights["tracking", "nominal"], reference)
+    record = flight_record(flights["tracking", "nominal"], reference, SEED_GEOMETRY)
     assert record.qpos.shape[1] == 3 and record.reference_qpos.shape[1] == 3
+    assert record.geometry == SEED_GEOMETRY
     assert record.touchdown_time_s == flights["tracking", "nominal"].touchdown_time_s
 
 

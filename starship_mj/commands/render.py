@@ -13,6 +13,7 @@ from starship_mj.errors import ScenarioError
 from starship_mj.results import load_solution, write_json
 
 if TYPE_CHECKING:
+    from starship_mj.geometry import VehicleGeometry
     from starship_mj.render import FlightRecord
     from starship_mj.sim.replay import FlightResult
     from starship_mj.trajectory import Trajectory
@@ -58,16 +59,17 @@ def run(args: argparse.Namespace) -> int:
     from starship_mj.gl_backend import select_backend
 
     backend = select_backend(args.gl)
-    from starship_mj.render import render_flight
+    from starship_mj.render import RenderSettings, render_flight
     from starship_mj.sim.replay import fly
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
     flight = fly(folder.trajectory, folder.scenario, args.mode)
-    record = _until(flight_record(flight, folder.trajectory), AFTER_TOUCHDOWN_S)
-    result = render_flight(
-        record, out, camera=args.camera, width=args.width, height=args.height, fps=args.fps,
+    record = flight_record(flight, folder.trajectory, folder.scenario.vehicle.geometry)
+    settings = RenderSettings(
+        camera=args.camera, width=args.width, height=args.height, fps=args.fps,
         quality=args.quality, gl=backend, title=f"{folder.scenario.name}: {args.mode}",
     )  # fmt: skip
+    result = render_flight(_until(record, AFTER_TOUCHDOWN_S), out, settings)
     summary = {
         "mode": args.mode, "mp4": result.mp4_path.name, "poster": result.poster_path.name,
         "frames": result.frames, "fps": result.fps, "frame_period_s": result.frame_period_s,
@@ -82,9 +84,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def flight_record(
-    flight: FlightResult, reference: Trajectory, n_reference: int = 400
+    flight: FlightResult,
+    reference: Trajectory,
+    geometry: VehicleGeometry,
+    n_reference: int = 400,
 ) -> FlightRecord:
-    """What the renderer needs from a MuJoCo flight, with the reference as a trail."""
+    """What the renderer needs from a MuJoCo flight of this vehicle, with the reference as a trail."""
     from starship_mj.render import FlightRecord
 
     a = flight.arrays()
@@ -99,6 +104,7 @@ def flight_record(
         reference_qpos=np.stack([ref_x[:, 1], ref_x[:, 0], ref_x[:, 4]], -1),
         reference_time_s=ref_t,
         touchdown_time_s=flight.touchdown_time_s,
+        geometry=geometry,
     )
 
 
