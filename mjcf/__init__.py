@@ -1,7 +1,8 @@
 """MJCF models of the starship-mj vehicle and its landing scene (XML shipped as package data).
 
 ``starship.xml`` is the vehicle alone (three joints: ``slide_x``, ``slide_z``, ``pitch``);
-``scene.xml`` includes it and adds ground, landing pad, sky, lights and cameras.
+``landing_site.xml`` is the ground, landing pad, sky, lights and fixed cameras; ``scene.xml``
+includes both (``starship_mj.vehicle_spec`` builds the same scene for any vehicle).
 """
 
 from __future__ import annotations
@@ -17,9 +18,14 @@ def scene_path() -> pathlib.Path:
     return MJCF_DIR / "scene.xml"
 
 
+def landing_site_path() -> pathlib.Path:
+    """Return the path of ``landing_site.xml`` (the scene without a vehicle)."""
+    return MJCF_DIR / "landing_site.xml"
+
+
 def vehicle_path() -> pathlib.Path:
     """Return the path of ``starship.xml`` (the vehicle body alone, no ground)."""
     return MJCF_DIR / "starship.xml"
 
 
-__all__ = ["MJCF_DIR", "scene_path", "vehicle_path"]
+__all__ = ["MJCF_DIR", "landing_site_path", "scene_path", "vehicle_path"]

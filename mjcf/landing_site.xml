@@ -2,8 +2,8 @@
   The landing site of starship-mj, without a vehicle: a gridded ground plane at z = 0,
   the landing pad at the origin (the target is north = 0), sky, lights and cameras.
 
-  Cameras (all look along +Y, so world +X = north is screen-right and +Z = up is screen-up):
-    tracking : follows the vehicle's centre of mass (mode="trackcom"), three-quarter view.
+  Cameras (all look along +Y, so world +X = north is screen-right and +Z = up is screen-up; the
+  vehicle brings a third, `tracking`, which follows its centre of mass):
     wide     : fixed; shows the whole descent from 550 m to the ground over about +-150 m north.
     pad      : fixed, low, near the pad; for the last seconds and touchdown.
 -->

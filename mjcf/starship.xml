@@ -14,8 +14,12 @@
   collide, so a contact with the ground is classified by the vehicle geom's name prefix.
   Everything else (legs, flaps, engine bells, heat shield) is visual only (class `visual`).
 
-  Mass and inertia below are the seed's values; the MuJoCo harness overrides them from the
-  scenario at load time. The project applies its own aerodynamics, hence density = viscosity = 0.
+  This file is the seed vehicle written out by hand. The harness builds every vehicle, this one
+  included, from the scenario's length, diameter and CM position (starship_mj/vehicle_spec.py,
+  docs/vehicle.md); tests/test_vehicle_spec.py checks that the seed's build compiles to exactly
+  this file's model. Mass and inertia below are the seed's (roll: the solid cylinder's
+  m r^2 / 2); the harness takes them from the scenario. The project applies its own
+  aerodynamics, hence density = viscosity = 0.
 -->
 <mujoco model="starship">
   <compiler angle="radian" autolimits="true"/>

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjcf import scene_path, vehicle_path
+from mjcf import landing_site_path, scene_path, vehicle_path
 
 FEET_PLANE_TOL_M = 0.03  # feet soles on body z = -20 "within a few cm" (the brief)
 NOSE_TOL_M = 0.05  # nose tip at body z = +30; the mesh tip vertex is exact, allow rounding
@@ -50,7 +50,9 @@ def test_pitch_convention_matches_spec(model: mujoco.MjModel) -> None:
         )
 
 
-@pytest.mark.parametrize("path", [scene_path(), vehicle_path()], ids=["scene", "vehicle"])
+@pytest.mark.parametrize(
+    "path", [scene_path(), landing_site_path(), vehicle_path()], ids=["scene", "site", "vehicle"]
+)
 def test_every_element_named_snake_case(path) -> None:
     root = ET.parse(path).getroot()
     in_defaults = {id(el) for d in root.iter("default") for el in d.iter()}

@@ -3,8 +3,9 @@
 The pieces, one concept per module:
 
 :mod:`~starship_mj.sim.model`
-    Load the MJCF (``mjcf/scene.xml``) with mass, pitch inertia and gravity taken from the
-    scenario, and convert between MuJoCo's ``qpos/qvel`` and the seed-ordered state.
+    The scene with the scenario's vehicle (built by :mod:`starship_mj.vehicle_spec`), with mass,
+    pitch inertia and gravity taken from the scenario; the constants derived from its collision
+    outline; conversion between MuJoCo's ``qpos/qvel`` and the seed-ordered state.
 :mod:`~starship_mj.sim.callback`
     The force callback (``mujoco.set_mjcb_control``) that writes the ONE physics' wrench into
     ``qfrc_applied`` at every RK4 stage, installed by a context manager that always restores the

@@ -19,8 +19,8 @@ Flight sequence
 3. Engine cut, :data:`SETTLE_S` seconds of settling (implicitfast integrator, same timestep: RK4
    gains nothing through stiff contacts and costs four callback calls a step); the vehicle
    "stays upright" if no hull geom touches the ground and the pitch stays below the flown
-   vehicle's static tip-over angle (:attr:`~starship_mj.sim.model.VehicleOutline.tip_over_deg`). Unrecorded flights (``stop_when_decided``) end it as soon as that
-   verdict cannot change.
+   vehicle's static tip-over angle (:attr:`~starship_mj.sim.model.VehicleOutline.tip_over_deg`).
+   Unrecorded flights (``stop_when_decided``) end it as soon as that verdict cannot change.
 
 The tracking layer's terminal law gets the height a radar altimeter would measure: the flown
 vehicle's lowest foot above the ground, from its MuJoCo geometry at the current pitch.
