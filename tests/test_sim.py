@@ -371,8 +371,16 @@ def test_float_wrench_is_bit_identical_to_the_physics_wrench(params):
             assert w(0.0, 0.0, 0.0, 0.5, 0.0) == wrench((0, 0, 0.0, 0.0, 0.0, 0), (0.5, 0.0), p)[:3]
 
 
-@pytest.mark.parametrize(("mass_scale", "offset"), [(1.0, 0.0), (1.04, 1.2), (0.95, -1.4)])
-def test_edited_model_equals_a_freshly_compiled_one(params, mass_scale, offset):
+@pytest.mark.parametrize(
+    ("geometry", "mass_scale", "offset"),
+    [
+        (SEED_GEOMETRY, 1.0, 0.0),
+        (SEED_GEOMETRY, 1.04, 1.2),
+        (SEED_GEOMETRY, 0.95, -1.4),
+        (VehicleGeometry(40.0, 7.2, 15.0), 0.8, 0.7),  # another vehicle, built from its geometry
+    ],
+)
+def test_edited_model_equals_a_freshly_compiled_one(params, geometry, mass_scale, offset):
     from starship_mj.sim.callback import force_callback
     from starship_mj.sim.model import compile_model
 
@@ -381,9 +389,9 @@ def test_edited_model_equals_a_freshly_compiled_one(params, mass_scale, offset):
         mass_kg=params.mass_kg * mass_scale,
         pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 * mass_scale,
     )
-    edited = load_model(SEED_GEOMETRY, p, DEFAULT_TIMESTEP_S, offset)
+    edited = load_model(geometry, p, DEFAULT_TIMESTEP_S, offset)
     fresh = compile_model(
-        SEED_GEOMETRY, p.mass_kg, p.pitch_inertia_kg_m2, p.gravity_m_s2, DEFAULT_TIMESTEP_S, offset
+        geometry, p.mass_kg, p.pitch_inertia_kg_m2, p.gravity_m_s2, DEFAULT_TIMESTEP_S, offset
     )
     body = fresh.body("vehicle").id
     assert edited.body_mass[body] == fresh.body_mass[body] == p.mass_kg
@@ -412,7 +420,8 @@ def test_edited_model_equals_a_freshly_compiled_one(params, mass_scale, offset):
     # A short flight on each: thrust, aero, a hard touchdown on the legs and settling contacts.
     def run(model):
         data = mujoco.MjData(model)
-        data.qpos[:], data.qvel[:] = (0.3, 21.5 + offset, 0.05), (0.5, -3.0, 0.02)
+        data.qpos[:] = (0.3, geometry.cm_to_gimbal_m + 1.5 + offset, 0.05)
+        data.qvel[:] = (0.5, -3.0, 0.02)
         out = []
         with force_callback(model, data, p, lambda t, x: (0.2, 0.01), offset) as sim:
             for _ in range(300):
