@@ -18,7 +18,7 @@ size.
 
 Public API: :func:`draw_dispersions`, :func:`dispersed_case`, :func:`run_campaign`
 (-> :class:`CampaignResult`), :func:`campaign_summary`, :func:`write_campaign`,
-:func:`wilson_interval`.
+:func:`wilson_interval` (from :mod:`starship_mj.stats`).
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ import numpy as np
 from starship_mj.errors import ScenarioError
 from starship_mj.physics import VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
+from starship_mj.stats import run_table_prefix, wilson_interval
 from starship_mj.trajectory import Trajectory
 
 MODES = ("open-loop", "tracking")
@@ -79,8 +80,6 @@ CRITERIA = (
     ("pitch", "pitch_deg", "max_pitch_deg"),
     ("pitch_rate", "pitch_rate_deg_s", "max_pitch_rate_deg_s"),
 )
-# Two-sided 95 % normal quantile for the Wilson interval.
-Z_95 = 1.959963984540054
 # Default flight adapter (``module:function``), resolved inside each worker.
 DEFAULT_FLIGHT = "starship_mj.montecarlo:mujoco_flight"
 # Largest campaign accepted: its per-run tables (draws, touchdowns) stay below ~1 GB.
@@ -101,7 +100,13 @@ def sigma_vector(dispersions: Dispersions) -> np.ndarray:
 
 
 def _truncated_normal(rng: np.random.Generator, n: int) -> np.ndarray:
-    """``n`` standard normal draws truncated at :data:`TRUNCATION_SIGMA` (rejection, per entry)."""
+    """``n`` standard normal draws truncated at :data:`TRUNCATION_SIGMA` (rejection, per entry).
+
+    Kept instead of ``scipy.stats.truncnorm.rvs`` (measured, one run = 12 draws: 7 us here
+    against 660 us; 470 us frozen): truncnorm samples by inverse CDF, so it would also change
+    every published campaign's draws for the same seed. The test suite checks these draws
+    against ``scipy.stats.truncnorm`` (Kolmogorov-Smirnov and moments).
+    """
     z = rng.standard_normal(n)
     bad = np.abs(z) > TRUNCATION_SIGMA
     while bad.any():
@@ -651,20 +656,6 @@ def _dispatch(
 # --------------------------------------------------------------------------------------------
 
 
-def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95 % by default); ``(lo, hi)``."""
-    if n <= 0:
-        return (0.0, 1.0)
-    p = successes / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    # At 0 or n successes the bound is exactly 0 or 1; the formula leaves round-off there.
-    lo = 0.0 if successes == 0 else max(0.0, centre - half)
-    hi = 1.0 if successes == n else min(1.0, centre + half)
-    return (lo, hi)
-
-
 def _stats(values: np.ndarray) -> dict[str, Any]:
     v = np.abs(values[np.isfinite(values)])
     if v.size == 0:
@@ -761,7 +752,7 @@ def run_table(result: CampaignResult) -> dict[str, np.ndarray]:
     for j, name in enumerate(DRAW_NAMES):
         cols[f"draw_{name}"] = result.draws[:, j]
     for mode in MODES:
-        prefix = mode.replace("-", "_") + "_"
+        prefix = run_table_prefix(mode)
         cols[prefix + "landed"] = result.column(mode, "landed").astype(bool)
         cols[prefix + "touchdown"] = result.column(mode, "touchdown").astype(bool)
         cols[prefix + "outcome"] = result.column(mode, "outcome").astype(str)
@@ -814,8 +805,9 @@ def write_campaign(
     _write_csv(folder / "montecarlo_runs.csv", cols)
     doc = campaign_summary(result)
     if plots:
+        # The plots read the result data (run table and summary), never this module.
         from starship_mj.montecarlo_plots import write_plots
 
-        doc["plots"] = [p.name for p in write_plots(result, folder)]
+        doc["plots"] = [p.name for p in write_plots(cols, doc, folder)]
     write_json(folder / "montecarlo.json", doc)
     return doc

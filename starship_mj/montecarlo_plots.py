@@ -1,25 +1,99 @@
-"""Plots of a Monte Carlo campaign: touchdown scatter, histograms, landed fraction with its CI."""
+"""Plots of a Monte Carlo campaign: touchdown scatter, histograms, landed fraction with its CI.
+
+The plots read the campaign's result data -- the run table (the columns of
+``montecarlo_runs.npz``) and the summary document (``montecarlo.json``) -- through
+:class:`CampaignData`, never the Monte Carlo engine, so they can be redrawn from a folder alone
+(:meth:`CampaignData.from_folder`).
+"""
 
 from __future__ import annotations
 
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from starship_mj.montecarlo import MODES, CampaignResult, wilson_interval
 from starship_mj.plots import plt, save_figure
+from starship_mj.stats import run_table_prefix, wilson_interval
 
 MODE_STYLE = {"open-loop": ("C3", "s"), "tracking": ("C0", "o")}
+# The running landed-fraction band is evaluated at most at this many run counts (log-spaced):
+# scipy's Wilson interval costs ~0.5 ms a call, so one per run would take ~1 s per 1000 runs,
+# and the band looks the same.
+RUNNING_POINTS = 200
 
 
-def plot_touchdown_scatter(result: CampaignResult, path: str | Path) -> Path:
+@dataclass(frozen=True)
+class CampaignData:
+    """A campaign as the plots see it: plain result data.
+
+    Attributes
+    ----------
+    table : mapping column name -> ndarray, shape (runs,)
+        The run table (``montecarlo_runs.npz``), mode columns prefixed ``open_loop_`` etc.
+    modes : tuple of str
+        The flown modes: the summary's entries that carry a ``landed_fraction``.
+    runs, seed : int
+    criteria : mapping
+        The touchdown criteria (``montecarlo.json`` ``criteria``; ``max_v_up_m_s``, ...).
+    final_north_m : float
+        North coordinate of the landing point (m); misses are measured from it.
+    """
+
+    table: Mapping[str, np.ndarray]
+    modes: tuple[str, ...]
+    runs: int
+    seed: int
+    criteria: Mapping[str, float]
+    final_north_m: float
+
+    @classmethod
+    def from_results(
+        cls, table: Mapping[str, np.ndarray], summary: Mapping[str, Any]
+    ) -> CampaignData:
+        """From a run table and its ``montecarlo.json`` document."""
+        modes = tuple(
+            k for k, v in summary.items() if isinstance(v, Mapping) and "landed_fraction" in v
+        )
+        return cls(
+            table=table,
+            modes=modes,
+            runs=int(summary["runs"]),
+            seed=int(summary["seed"]),
+            criteria=summary["criteria"],
+            final_north_m=float(summary["scenario"]["final"]["north_m"]),
+        )
+
+    @classmethod
+    def from_folder(cls, folder: str | Path) -> CampaignData:
+        """From the ``montecarlo_runs.npz`` and ``montecarlo.json`` written into ``folder``."""
+        folder = Path(folder)
+        with np.load(folder / "montecarlo_runs.npz", allow_pickle=False) as data:
+            table = {k: data[k] for k in data.files}
+        summary = json.loads((folder / "montecarlo.json").read_text(encoding="utf-8"))
+        return cls.from_results(table, summary)
+
+    def column(self, mode: str, name: str) -> np.ndarray:
+        """One touchdown field of every run in ``mode``; shape (runs,)."""
+        return np.asarray(self.table[run_table_prefix(mode) + name])
+
+
+def _style(mode: str, k: int) -> tuple[str, str]:
+    """(colour, marker) of a mode: the fixed pair of a known mode, else the k-th cycle colour."""
+    return MODE_STYLE.get(mode, (f"C{(k + 4) % 10}", "^"))
+
+
+def plot_touchdown_scatter(result: CampaignData, path: str | Path) -> Path:
     """North miss vs vertical touchdown speed, both modes, with the criteria box."""
-    crit = result.scenario.touchdown
-    north_f = result.scenario.final.north_m
+    crit = result.criteria
+    north_f = result.final_north_m
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.2))
     for ax, zoom in zip(axes, (False, True), strict=True):
-        for mode in MODES:
-            color, marker = MODE_STYLE[mode]
+        for k, mode in enumerate(result.modes):
+            color, marker = _style(mode, k)
             miss = result.column(mode, "north_m") - north_f
             v_up = np.abs(result.column(mode, "v_up_m_s"))
             landed = result.column(mode, "landed").astype(bool)
@@ -44,20 +118,20 @@ def plot_touchdown_scatter(result: CampaignResult, path: str | Path) -> Path:
                 label=f"{mode}: not landed",
             )
         box_x = [
-            -crit.max_north_miss_m,
-            crit.max_north_miss_m,
-            crit.max_north_miss_m,
-            -crit.max_north_miss_m,
-            -crit.max_north_miss_m,
+            -crit["max_north_miss_m"],
+            crit["max_north_miss_m"],
+            crit["max_north_miss_m"],
+            -crit["max_north_miss_m"],
+            -crit["max_north_miss_m"],
         ]
-        box_y = [0, 0, crit.max_v_up_m_s, crit.max_v_up_m_s, 0]
+        box_y = [0, 0, crit["max_v_up_m_s"], crit["max_v_up_m_s"], 0]
         ax.plot(box_x, box_y, "k--", lw=1.2, label="touchdown criteria")
         ax.set_xlabel("north miss at touchdown [m]")
         ax.set_ylabel("|vertical speed| at touchdown [m/s]")
         ax.grid(alpha=0.3)
         if zoom:
-            ax.set_xlim(-2 * crit.max_north_miss_m, 2 * crit.max_north_miss_m)
-            ax.set_ylim(0, 2 * crit.max_v_up_m_s)
+            ax.set_xlim(-2 * crit["max_north_miss_m"], 2 * crit["max_north_miss_m"])
+            ax.set_ylim(0, 2 * crit["max_v_up_m_s"])
             ax.set_title("zoom on the criteria box")
         else:
             ax.set_title(f"{result.runs} dispersed runs, seed {result.seed}")
@@ -66,40 +140,43 @@ def plot_touchdown_scatter(result: CampaignResult, path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
-def plot_histograms(result: CampaignResult, path: str | Path) -> Path:
+def plot_histograms(result: CampaignData, path: str | Path) -> Path:
     """Histograms of the five touchdown quantities (absolute values), both modes, with limits."""
-    crit = result.scenario.touchdown
-    north_f = result.scenario.final.north_m
+    crit = result.criteria
+    north_f = result.final_north_m
     items = (
-        ("|v_up| [m/s]", "v_up_m_s", 0.0, crit.max_v_up_m_s),
-        ("|v_north| [m/s]", "v_north_m_s", 0.0, crit.max_v_north_m_s),
-        ("|north miss| [m]", "north_m", north_f, crit.max_north_miss_m),
-        ("|pitch| [deg]", "pitch_deg", 0.0, crit.max_pitch_deg),
-        ("|pitch rate| [deg/s]", "pitch_rate_deg_s", 0.0, crit.max_pitch_rate_deg_s),
+        ("|v_up| [m/s]", "v_up_m_s", 0.0, crit["max_v_up_m_s"]),
+        ("|v_north| [m/s]", "v_north_m_s", 0.0, crit["max_v_north_m_s"]),
+        ("|north miss| [m]", "north_m", north_f, crit["max_north_miss_m"]),
+        ("|pitch| [deg]", "pitch_deg", 0.0, crit["max_pitch_deg"]),
+        ("|pitch rate| [deg/s]", "pitch_rate_deg_s", 0.0, crit["max_pitch_rate_deg_s"]),
     )
     fig, axes = plt.subplots(2, 3, figsize=(14, 7.5))
     flat = axes.ravel()
     for ax, (label, fld, offset, limit) in zip(flat, items, strict=False):
-        data = {m: np.abs(result.column(m, fld) - offset) for m in MODES}
+        data = {m: np.abs(result.column(m, fld) - offset) for m in result.modes}
         # Zoom on the criterion (3x the limit): the region that decides landed or not; the last
         # bin collects everything beyond, so open-loop tails stay counted.
         top = 3.0 * limit
         bins = np.linspace(0.0, top, 40)
-        for mode in MODES:
+        for k, mode in enumerate(result.modes):
             d = data[mode]
             d = np.clip(d[np.isfinite(d)], 0.0, top)  # the last bin collects the tail
-            ax.hist(d, bins=bins, color=MODE_STYLE[mode][0], alpha=0.55, label=mode)
+            ax.hist(d, bins=bins, color=_style(mode, k)[0], alpha=0.55, label=mode)
         ax.axvline(limit, color="k", ls="--", lw=1.2, label="criterion")
         ax.set_xlabel(label + " (last bin: all beyond)")
         ax.set_ylabel("runs")
         ax.grid(alpha=0.3)
     flat[0].legend(fontsize=8)
     ax = flat[-1]
-    outcomes = sorted({td.outcome for m in MODES for td in result.touchdowns[m]})
+    flown = {m: result.column(m, "outcome").astype(str) for m in result.modes}
+    outcomes = sorted({str(o) for m in result.modes for o in flown[m]})
     y = np.arange(len(outcomes))
-    for k, mode in enumerate(MODES):
-        counts = [sum(td.outcome == o for td in result.touchdowns[mode]) for o in outcomes]
-        ax.barh(y + 0.4 * k - 0.2, counts, height=0.4, color=MODE_STYLE[mode][0], label=mode)
+    height = 0.8 / max(1, len(result.modes))
+    for k, mode in enumerate(result.modes):
+        counts = [int(np.sum(flown[mode] == o)) for o in outcomes]
+        offset = height * (k - 0.5 * (len(result.modes) - 1))
+        ax.barh(y + offset, counts, height=height, color=_style(mode, k)[0], label=mode)
     ax.set_yticks(y, [o if len(o) <= 32 else o[:30] + "..." for o in outcomes], fontsize=7)
     ax.set_xlabel("runs")
     ax.set_title("outcomes")
@@ -108,15 +185,15 @@ def plot_histograms(result: CampaignResult, path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
-def plot_landed_fraction(result: CampaignResult, path: str | Path) -> Path:
+def plot_landed_fraction(result: CampaignData, path: str | Path) -> Path:
     """Landed fraction per mode with its Wilson 95 % interval, and its running estimate."""
     fig, (ax, ax_run) = plt.subplots(1, 2, figsize=(12, 4.5))
-    for k, mode in enumerate(MODES):
+    for k, mode in enumerate(result.modes):
         landed = result.column(mode, "landed").astype(bool)
         n = landed.size
         lo, hi = wilson_interval(int(landed.sum()), n)
         p = landed.mean()
-        color = MODE_STYLE[mode][0]
+        color = _style(mode, k)[0]
         ax.bar(k, p, color=color, alpha=0.7)
         ax.errorbar(
             k, p, yerr=[[max(0.0, p - lo)], [max(0.0, hi - p)]], color="k", capsize=8, lw=1.5
@@ -131,13 +208,12 @@ def plot_landed_fraction(result: CampaignResult, path: str | Path) -> Path:
         )
         counts = np.cumsum(landed)
         trials = np.arange(1, n + 1)
-        bounds = np.array(
-            [wilson_interval(int(c), int(t)) for c, t in zip(counts, trials, strict=True)]
-        )
+        at = np.unique(np.geomspace(1, n, min(n, RUNNING_POINTS)).round().astype(int))
+        bounds = np.array([wilson_interval(int(counts[t - 1]), int(t)) for t in at])
         ax_run.plot(trials, counts / trials, color=color, label=mode)
-        ax_run.fill_between(trials, bounds[:, 0], bounds[:, 1], color=color, alpha=0.2)
+        ax_run.fill_between(at, bounds[:, 0], bounds[:, 1], color=color, alpha=0.2)
     ax.axhline(0.99, color="0.4", ls=":", lw=1, label="99 % target")
-    ax.set_xticks(range(len(MODES)), MODES)
+    ax.set_xticks(range(len(result.modes)), result.modes)
     ax.set_ylim(0, 1.15)
     ax.set_ylabel("landed fraction")
     ax.set_title("landed fraction, Wilson 95 % interval")
@@ -151,9 +227,22 @@ def plot_landed_fraction(result: CampaignResult, path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
-def write_plots(result: CampaignResult, folder: str | Path) -> list[Path]:
-    """The three campaign figures into ``folder``."""
+def write_plots(
+    table: Mapping[str, np.ndarray], summary: Mapping[str, Any], folder: str | Path
+) -> list[Path]:
+    """The three campaign figures into ``folder``, from the run table and its summary document.
+
+    Parameters
+    ----------
+    table : mapping column name -> ndarray, shape (runs,)
+        The run table (``montecarlo_runs.npz`` columns).
+    summary : mapping
+        The ``montecarlo.json`` document of the same campaign.
+    folder : path
+        Where the PNGs go.
+    """
     folder = Path(folder)
+    result = CampaignData.from_results(table, summary)
     return [
         plot_touchdown_scatter(result, folder / "montecarlo_scatter.png"),
         plot_histograms(result, folder / "montecarlo_histograms.png"),

@@ -1,5 +1,6 @@
 """The architecture as a test: no module imports from a layer above it (STYLE.md), engines are
-independent of each other. Lazy imports inside functions count too."""
+independent of each other, and no two modules import each other, however indirectly. Lazy imports
+inside functions count too."""
 
 from __future__ import annotations
 
@@ -21,16 +22,18 @@ LAYERS = {
     "starship_mj.codegen": 0,
     "starship_mj.compare": 0,
     "starship_mj.results": 0,
+    "starship_mj.stats": 0,
     "mjcf": 0,
     "starship_mj.plots": 1,
     "starship_mj.gl_backend": 1,
     "starship_mj.hud": 1,
+    # The campaign plots read result data (run table + montecarlo.json), never the engine.
+    "starship_mj.montecarlo_plots": 1,
     "optimize": 2,  # engines
     "starship_mj.verify": 2,
     "starship_mj.sim": 2,
     "starship_mj.render": 3,  # consumers of engines' results
     "starship_mj.montecarlo": 3,
-    "starship_mj.montecarlo_plots": 3,
     "starship_mj.report": 3,
     "starship_mj.commands": 4,
     "starship_mj.cli": 5,
@@ -97,3 +100,64 @@ def test_no_import_from_a_layer_above(module: str, path: Path):
         if mine and theirs and mine != theirs:
             bad.append(f"{imported} (engine {mine} imports engine {theirs})")
     assert bad == [], f"{module} imports {bad}"
+
+
+def _module_of(imported: str, known: set[str]) -> str | None:
+    """The project module an import names (``from pkg import mod`` names ``pkg.mod``'s parent)."""
+    parts = imported.split(".")
+    for n in range(len(parts), 0, -1):
+        name = ".".join(parts[:n])
+        if name in known:
+            return name
+    return None
+
+
+def _import_graph() -> dict[str, set[str]]:
+    known = {m for m, _ in MODULES}
+    graph: dict[str, set[str]] = {}
+    for module, path in MODULES:
+        targets = {_module_of(name, known) for name in _imports(path, module)}
+        graph[module] = {t for t in targets if t is not None and t != module}
+    return graph
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle as a list of modules (first == last), or None (depth-first search)."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        path.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return [*path[path.index(nxt) :], nxt]
+            if nxt not in state and (found := visit(nxt)):
+                return found
+        path.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state and (found := visit(node)):
+            return found
+    return None
+
+
+def test_cycle_finder_finds_a_planted_cycle():
+    # The check below can fail: a two-module cycle like the old montecarlo <-> montecarlo_plots.
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _cycle(graph) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_no_import_cycles():
+    # Parent packages import their submodules (``sim/__init__`` re-exports ``sim.replay``), so an
+    # edge from a submodule to its own package is not a cycle of concepts: drop those.
+    graph = {m: {t for t in ts if not m.startswith(t + ".")} for m, ts in _import_graph().items()}
+    assert _cycle(graph) is None, " -> ".join(_cycle(graph) or [])
+
+
+def test_montecarlo_plots_do_not_import_the_engine():
+    graph = _import_graph()
+    assert "starship_mj.montecarlo" not in graph["starship_mj.montecarlo_plots"]

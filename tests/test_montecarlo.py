@@ -99,20 +99,6 @@ def test_dispersed_case_applies_every_draw(seed_scenario) -> None:
     assert flown.cm_to_gimbal_m == params.cm_to_gimbal_m  # the flight adds the offset
 
 
-def test_wilson_interval_matches_closed_forms() -> None:
-    # x = 0: the upper bound is z^2 / (n + z^2) (Wilson 1927); p = 1/2 is symmetric.
-    z2 = mc.Z_95**2
-    lo, hi = mc.wilson_interval(0, 10)
-    assert lo == 0.0 and hi == pytest.approx(z2 / (10 + z2), rel=1e-12)
-    lo, hi = mc.wilson_interval(10, 20)
-    assert lo + hi == pytest.approx(1.0, rel=1e-12)
-    # No successes (or no failures): the bound is exactly 0 (or 1), not round-off beside it.
-    assert mc.wilson_interval(0, 200)[0] == 0.0 and mc.wilson_interval(200, 200)[1] == 1.0
-    # 990/1000 -> [0.9817, 0.9946] (Newcombe 1998, method 3, recomputed).
-    lo, hi = mc.wilson_interval(990, 1000)
-    assert (lo, hi) == (pytest.approx(0.98169, abs=5e-5), pytest.approx(0.99456, abs=5e-5))
-
-
 # ---------------------------------------------------------------- determinism
 
 
