@@ -18,10 +18,17 @@ from starship_mj.errors import SolveError
 from starship_mj.results import load_solution
 from starship_mj.scenario import Scenario, default_scenario, scenario_from_dict, scenario_to_dict
 
-# Seed section VII: "The trajectory took approximately 8.85 seconds"; our aero table is our own
-# (SPEC erratum 4), calibrated to it (docs/aero.md), so agree to the seed's two decimals + slack.
-SEED_T_FINAL_S = 8.85
-SEED_T_FINAL_TOL_S = 0.05
+# Regression values of the default problem (100 nodes), recorded from this code (docs/optimize.md):
+# they catch any change of the physics, the table or the transcription, and validate nothing. In
+# particular the seed's "approximately 8.85 seconds" (its section VII) is no check: our aero table
+# is our own (SPEC erratum 4) and its moment level was calibrated to give that figure
+# (docs/aero.md). The transcription's validation is tests/test_transcription_closed_form.py: an
+# analytic optimum at several node counts.
+REGRESSION_T_FINAL_S = 8.846498434
+REGRESSION_COST = 1.489312081
+# IPOPT stops at tol 1e-8 (scaled); 1e-7 relative leaves room for platform round-off while a
+# change of the node count (100 -> 200 moves t_f by ~1e-6) still fails.
+REGRESSION_REL_TOL = 1e-7
 # Boundary conditions are variable bounds: met to round-off after unscaling (issue 3: 1e-6).
 BOUNDARY_TOL = 1e-6
 # IPOPT ends within its bound_relax_factor (1e-8, relative) of a bound.
@@ -83,11 +90,11 @@ def test_mesh_has_requested_total_points() -> None:
         assert mesh.quad_weights.sum() == pytest.approx(1.0, abs=1e-14)
 
 
-def test_default_converges_near_seed_final_time(solution: optimize.Solution) -> None:
+def test_default_converges_to_its_regression_values(solution: optimize.Solution) -> None:
     assert solution.status == "optimal"
     assert solution.nodes == 100
-    assert abs(solution.t_final_s - SEED_T_FINAL_S) < SEED_T_FINAL_TOL_S
-    assert solution.cost > 0
+    assert solution.t_final_s == pytest.approx(REGRESSION_T_FINAL_S, rel=REGRESSION_REL_TOL)
+    assert solution.cost == pytest.approx(REGRESSION_COST, rel=REGRESSION_REL_TOL)
     assert solution.iterations > 0
 
 
