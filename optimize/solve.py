@@ -8,6 +8,7 @@ import time
 from typing import Any
 
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
 
 from optimize.refine import aligned_lengths, switch_times
 from optimize.solution import Solution
@@ -94,21 +95,15 @@ def initial_guess(
     """
     x0 = np.array(scenario.initial_state())
     xf = np.array(scenario.final_state())
-    s = mesh.s
-    tf = t_final_s
-    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
-    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
-    d00, d10 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1
-    d01, d11 = -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
-    dd00, dd10, dd01, dd11 = 12 * s - 6, 6 * s - 4, -12 * s + 6, 6 * s - 2
-    x = np.empty((len(s), 6))
-    acc = np.empty((len(s), 2))
-    for pos, rate in ((0, 2), (1, 3), (4, 5)):
-        a, b, va, vb = x0[pos], xf[pos], x0[rate], xf[rate]
-        x[:, pos] = h00 * a + h10 * tf * va + h01 * b + h11 * tf * vb
-        x[:, rate] = (d00 * a + d10 * tf * va + d01 * b + d11 * tf * vb) / tf
-        if pos < 2:
-            acc[:, pos] = (dd00 * a + dd10 * tf * va + dd01 * b + dd11 * tf * vb) / tf**2
+    t = mesh.s * t_final_s
+    pos, rate = [0, 1, 4], [2, 3, 5]  # (r_up, r_north, phi) and their rates
+    hermite = CubicHermiteSpline(
+        [0.0, t_final_s], np.stack([x0[pos], xf[pos]]), np.stack([x0[rate], xf[rate]])
+    )
+    x = np.empty((len(t), 6))
+    x[:, pos] = hermite(t)
+    x[:, rate] = hermite(t, 1)
+    acc = hermite(t, 2)[:, :2]  # (up, north)
     v = scenario.vehicle
     need = np.hypot(acc[:, 0] + p.gravity_m_s2, acc[:, 1]) * p.mass_kg / p.max_thrust_n
     u = np.column_stack(

@@ -803,11 +803,12 @@ def synthetic_flight(duration_s: float = 9.0, dt: float = 1.0 / 600.0) -> Flight
     -------
     FlightRecord
     """
+    from scipy.interpolate import CubicHermiteSpline  # here: only tests and benchmarks need it
+
     t = np.arange(0.0, duration_s + 0.5 * dt, dt)
     s = t / duration_s
     # Altitude: cubic Hermite from 550 m @ -123 m/s to 20 m @ 0 m/s.
-    h00, h10, h01 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2
-    alt = 550.0 * h00 + (-123.0 * duration_s) * h10 + 20.0 * h01
+    alt = CubicHermiteSpline([0.0, duration_s], [550.0, 20.0], [-123.0, 0.0])(t)
     alt = np.maximum(alt, 20.0)
     north = 60.0 * np.sin(np.pi * s) * (1 - s)
     flip = 1.0 / (1.0 + np.exp(-(s - 0.45) * 14.0))

@@ -114,26 +114,49 @@ def _jacobians(params: VehicleParams, x: np.ndarray, u: np.ndarray) -> tuple[np.
 def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation of (a, b), batched over leading axes.
 
-    ``expm([[A, B], [0, 0]] dt)`` by scaling and squaring of a 12-term Taylor series: the
-    augmented matrices are small (8 x 8) and many (one per control instant), where a batched
-    series is ~100x faster than ``scipy.linalg.expm`` per matrix, and accurate to round-off.
+    ``Ad, Bd`` are blocks of ``expm([[A, B], [0, 0]] dt)`` (:func:`scipy.linalg.expm`, which takes
+    the whole stack at once: ~5 ms for a 9 s reference at 50 Hz, against ~1 ms for the 12-term
+    Taylor series this replaced; immaterial beside the ~20 ms design).
     """
     n, m = b.shape[-2:]
     aug = np.zeros((*a.shape[:-2], n + m, n + m))
     aug[..., :n, :n] = a
     aug[..., :n, n:] = b
-    aug *= dt
-    norm = float(np.max(np.sum(np.abs(aug), axis=-1)))
-    squarings = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0 else 0
-    aug /= 2.0**squarings
-    e = np.broadcast_to(np.eye(n + m), aug.shape).copy()
-    term = e.copy()
-    for j in range(1, 13):
-        term = term @ aug / j
-        e += term
-    for _ in range(squarings):
-        e = e @ e
+    e = scipy.linalg.expm(aug * dt)
     return e[..., :n, :n], e[..., :n, n:]
+
+
+def riccati_gains(
+    ad: np.ndarray, bd: np.ndarray, q: np.ndarray, r: np.ndarray, p_final: np.ndarray
+) -> np.ndarray:
+    """Finite-horizon discrete LQR gains by the backward Riccati recursion.
+
+    For ``x_{i+1} = Ad_i x_i + Bd_i u_i`` and cost ``sum(x'Qx + u'Ru) + x_n' P_n x_n``:
+    ``K_i = (R + B'P B)^-1 B'P A`` and ``P <- Q + A'P (A - B K_i)``, from ``P_n = p_final`` back.
+
+    Parameters
+    ----------
+    ad : ndarray, shape (n, nx, nx)
+    bd : ndarray, shape (n, nx, nu)
+    q : ndarray, shape (nx, nx)
+    r : ndarray, shape (nu, nu)
+    p_final : ndarray, shape (nx, nx)
+
+    Returns
+    -------
+    ndarray, shape (n, nu, nx)
+        ``K_i``: the optimal input is ``u_i = -K_i x_i``.
+    """
+    n, nx, nu = bd.shape
+    gains = np.empty((n, nu, nx))
+    p = p_final
+    for i in range(n - 1, -1, -1):
+        bt_p = bd[i].T @ p
+        k = np.linalg.solve(r + bt_p @ bd[i], bt_p @ ad[i])
+        gains[i] = k
+        p = q + ad[i].T @ p @ (ad[i] - bd[i] @ k)
+        p = 0.5 * (p + p.T)
+    return gains
 
 
 def design_tracking(
@@ -152,16 +175,8 @@ def design_tracking(
 
     q = np.diag(1.0 / STATE_SCALE**2)
     r = np.diag(1.0 / CONTROL_SCALE**2)
-    p = TERMINAL_WEIGHT * q
-    gains = np.empty((n, N_CONTROLS, N_STATES))
     ad_all, bd_all = _zoh(a_all, b_all, period)
-    for i in range(n - 1, -1, -1):
-        ad, bd = ad_all[i], bd_all[i]
-        bt_p = bd.T @ p
-        k = np.linalg.solve(r + bt_p @ bd, bt_p @ ad)
-        gains[i] = k
-        p = q + ad.T @ p @ (ad - bd @ k)
-        p = 0.5 * (p + p.T)
+    gains = riccati_gains(ad_all, bd_all, q, r, TERMINAL_WEIGHT * q)
 
     # Terminal descent gain k matched to the reference where its legs pass SWITCH_HEIGHT_M.
     ground = float(reference.state[-1, 0])
