@@ -8,9 +8,8 @@ a millisecond per 1280x720 frame.
 
 from __future__ import annotations
 
-import importlib.util
+import functools
 import math
-import pathlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,19 +25,19 @@ _WARN = (255, 150, 60, 255)
 _GOOD = (90, 220, 120, 255)
 
 
+@functools.lru_cache(maxsize=1)
 def _font_path() -> str | None:
-    """Return a TrueType font path: matplotlib's bundled DejaVu Sans, else a system copy."""
-    spec = importlib.util.find_spec("matplotlib")
-    candidates: list[pathlib.Path] = []
-    if spec is not None and spec.origin is not None:
-        candidates.append(
-            pathlib.Path(spec.origin).parent / "mpl-data" / "fonts" / "ttf" / "DejaVuSans.ttf"
+    """A TrueType sans-serif font: DejaVu Sans, which matplotlib bundles, found by its font
+    manager (imported here: ~0.5-1 s, paid once per process and only when a HUD is drawn)."""
+    from matplotlib import font_manager
+
+    try:
+        path: str = font_manager.findfont(
+            font_manager.FontProperties(family="DejaVu Sans"), fallback_to_default=False
         )
-    candidates.append(pathlib.Path("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf"))
-    for path in candidates:
-        if path.is_file():
-            return str(path)
-    return None
+    except ValueError:  # not found: Pillow's default font
+        return None
+    return path
 
 
 def load_font(size_px: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
