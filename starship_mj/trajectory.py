@@ -41,6 +41,13 @@ def lgr_points(n: int) -> np.ndarray:
     return roots
 
 
+# The transcription needs the interpolation and differentiation *matrices* (they enter the NLP),
+# which scipy.interpolate.BarycentricInterpolator gives only indirectly (interpolating the identity:
+# equal to 2e-16 here, tests/test_trajectory.py), and 2-5x slower per call (measured: 17 vs 80 us
+# for one point of a degree-4 segment, 48 vs 103 us for 500), which the per-stage feedforward and
+# solve_ivp's right-hand side pay at every call. So these stay.
+
+
 def barycentric_weights(nodes: np.ndarray) -> np.ndarray:
     """Barycentric Lagrange weights of distinct nodes; shape (n,)."""
     diff = nodes[:, None] - nodes[None, :]

@@ -13,6 +13,10 @@ from starship_mj.trajectory import (
     lgr_points,
 )
 
+# Two formulas of the same Lagrange basis (ours and scipy's) differ by round-off, growing with the
+# node count and, for derivatives, with 1 / spacing^2 (hence the n^2 below).
+SCIPY_MATCH_TOL = 1e-13
+
 
 def test_lgr_points_are_radau_roots():
     pts = lgr_points(4)
@@ -82,3 +86,18 @@ def test_compare_relative_tolerance_and_callables():
     cmp = compare_timeseries((t, 100 * t * (1 + 1e-6)), exact, names=("x",), rel_tol=2e-6)
     assert cmp.ok and cmp.max_rel["x"] == pytest.approx(1e-6, rel=1e-3)
     assert not compare_timeseries((t, 100 * t * 1.01), exact, names=("x",), rel_tol=1e-3).ok
+
+
+def test_matrices_equal_scipys_barycentric_interpolator() -> None:
+    # scipy's BarycentricInterpolator of the identity is the interpolation matrix; its derivative
+    # at the nodes is the differentiation matrix.
+    from scipy.interpolate import BarycentricInterpolator
+
+    for n in (2, 4, 7):
+        nodes = np.append(lgr_points(n), 1.0)
+        at = np.linspace(-1.2, 1.2, 31)
+        ref = BarycentricInterpolator(nodes, np.eye(n + 1))
+        np.testing.assert_allclose(lagrange_matrix(nodes, at), ref(at), atol=SCIPY_MATCH_TOL)
+        np.testing.assert_allclose(
+            differentiation_matrix(nodes), ref.derivative(nodes), atol=SCIPY_MATCH_TOL * n**2
+        )
