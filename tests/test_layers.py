@@ -5,6 +5,7 @@ inside functions count too."""
 from __future__ import annotations
 
 import ast
+from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
@@ -43,13 +44,18 @@ LAYERS = {
 ENGINES = ("optimize", "starship_mj.verify", "starship_mj.sim")
 
 
-def _layer_key(module: str) -> str | None:
+def _longest_prefix(module: str, names: Mapping[str, object] | set[str]) -> str | None:
+    """The longest dotted prefix of ``module`` (itself included) that is in ``names``."""
     parts = module.split(".")
     for n in range(len(parts), 0, -1):
         key = ".".join(parts[:n])
-        if key in LAYERS:
+        if key in names:
             return key
     return None
+
+
+def _layer_key(module: str) -> str | None:
+    return _longest_prefix(module, LAYERS)
 
 
 def _modules() -> list[tuple[str, Path]]:
@@ -102,21 +108,12 @@ def test_no_import_from_a_layer_above(module: str, path: Path):
     assert bad == [], f"{module} imports {bad}"
 
 
-def _module_of(imported: str, known: set[str]) -> str | None:
-    """The project module an import names (``from pkg import mod`` names ``pkg.mod``'s parent)."""
-    parts = imported.split(".")
-    for n in range(len(parts), 0, -1):
-        name = ".".join(parts[:n])
-        if name in known:
-            return name
-    return None
-
-
 def _import_graph() -> dict[str, set[str]]:
+    """Project module -> the project modules it imports (``from pkg import x`` counts as pkg)."""
     known = {m for m, _ in MODULES}
     graph: dict[str, set[str]] = {}
     for module, path in MODULES:
-        targets = {_module_of(name, known) for name in _imports(path, module)}
+        targets = {_longest_prefix(name, known) for name in _imports(path, module)}
         graph[module] = {t for t in targets if t is not None and t != module}
     return graph
 
