@@ -114,3 +114,17 @@ def test_short_period_limit_is_the_continuous_double_integrator_lqr() -> None:
     assert errors[-1] < SHORT_PERIOD_REL_TOL
     # First order in T: four times shorter, about four times closer.
     assert errors[0] / errors[1] == pytest.approx(4.0, rel=0.25)
+
+
+def test_short_period_limit_is_python_controls_integrator_lqr() -> None:
+    # python-control tests/statefbk_test.py, test_LQR_integrator: x' = u, Q = 1, R = 2 give
+    # S = sqrt(Q R) and K = S / R (the scalar CARE root). Observed 3.5e-4 relative at T = 1 ms.
+    q, r = 1.0, 2.0
+    k_cont = math.sqrt(q * r) / r
+    period = 1e-3
+    ad, bd = _zoh(np.array([[0.0]]), np.array([[1.0]]), period)
+    steps = int(round(20.0 / period))  # 20 s: 14 closed-loop time constants (1 / K = 1.4 s)
+    gains = riccati_gains(
+        *_stationary(ad, bd, steps), np.array([[q * period]]), np.array([[r * period]]), ad * 0
+    )
+    assert gains[0, 0, 0] == pytest.approx(k_cont, rel=SHORT_PERIOD_REL_TOL)
