@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 
 from starship_mj import physics as ph
+from starship_mj.geometry import VehicleGeometry
 from starship_mj.scenario import default_scenario
 from starship_mj.sim import fly
 from starship_mj.sim.callback import StageControl, float_wrench, force_callback
@@ -134,7 +135,7 @@ def _step_us(params: ph.VehicleParams, steps: int, wind: Any, callback: bool) ->
     n = 3 * steps
     samples = []
     for _ in range(6):
-        model = load_model(params, dt)
+        model = load_model(VehicleGeometry(), params, dt)  # the seed vehicle
         data = mujoco.MjData(model)
         data.qpos[:], data.qvel[:] = state_to_qpos_qvel(X)
         model.opt.disableflags = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)

@@ -21,13 +21,31 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, TypeAlias
 
 import numpy as np
 
 from starship_mj.aero import AeroModel, load_aero_model
 from starship_mj.fingerprint import ContentCache, content_hash
+
+# The state layout (its own module: the trajectory needs it without the physics), re-exported.
+from starship_mj.layout import BASE_LAYOUT as BASE_LAYOUT
+from starship_mj.layout import BASE_SLICE as BASE_SLICE
+from starship_mj.layout import CONTROL_NAMES as CONTROL_NAMES
+from starship_mj.layout import MASS as MASS
+from starship_mj.layout import MASS_LAYOUT as MASS_LAYOUT
+from starship_mj.layout import N_CONTROLS as N_CONTROLS
+from starship_mj.layout import N_STATES as N_STATES
+from starship_mj.layout import OMEGA as OMEGA
+from starship_mj.layout import PHI as PHI
+from starship_mj.layout import R_NORTH as R_NORTH
+from starship_mj.layout import R_UP as R_UP
+from starship_mj.layout import STATE_NAMES as STATE_NAMES
+from starship_mj.layout import STATE_UNITS as STATE_UNITS
+from starship_mj.layout import V_NORTH as V_NORTH
+from starship_mj.layout import V_UP as V_UP
+from starship_mj.layout import StateLayout as StateLayout
 from starship_mj.scenario import Scenario
 
 # A state or control: a sequence of floats, an array (components along axis 0) or CasADi scalars.
@@ -40,63 +58,6 @@ G0_M_S2 = 9.80665
 # Still air: the wind value (w_up, w_north) in m/s that reproduces the first stage exactly.
 CALM_WIND_M_S: tuple[float, float] = (0.0, 0.0)
 
-
-@dataclass(frozen=True)
-class StateLayout:
-    """Names, units and positions of the state vector's components.
-
-    The base layout is the pitch-plane rigid body ``(r_up, r_north, v_up, v_north, phi, omega)``;
-    :meth:`extended` appends states (mass, actuator or filter states) after it, so the base
-    components keep their indices in every layout.
-    """
-
-    names: tuple[str, ...]
-    units: tuple[str, ...]
-    _index: dict[str, int] = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        if len(self.names) != len(self.units):
-            raise ValueError(f"{len(self.names)} state names for {len(self.units)} units")
-        if len(set(self.names)) != len(self.names):
-            raise ValueError(f"state names must be unique: {self.names}")
-        object.__setattr__(self, "_index", {n: i for i, n in enumerate(self.names)})
-
-    @property
-    def size(self) -> int:
-        """Number of states."""
-        return len(self.names)
-
-    def index(self, name: str) -> int:
-        """Position of state ``name`` (KeyError naming the layout's states if absent)."""
-        try:
-            return self._index[name]
-        except KeyError:
-            raise KeyError(f"no state {name!r} in the layout {self.names}") from None
-
-    def has(self, name: str) -> bool:
-        """Whether the layout holds state ``name``."""
-        return name in self._index
-
-    def extended(self, names: Sequence[str], units: Sequence[str]) -> StateLayout:
-        """This layout with ``names`` (units ``units``) appended."""
-        return StateLayout((*self.names, *names), (*self.units, *units))
-
-
-BASE_LAYOUT = StateLayout(
-    ("r_up", "r_north", "v_up", "v_north", "phi", "omega"), ("m", "m", "m/s", "m/s", "rad", "rad/s")
-)
-# Mass as a 7th state (``VehicleParams.isp_s > 0``): the first extension.
-MASS_LAYOUT = BASE_LAYOUT.extended(("mass",), ("kg",))
-R_UP, R_NORTH, V_UP, V_NORTH, PHI, OMEGA = (BASE_LAYOUT.index(n) for n in BASE_LAYOUT.names)
-MASS = MASS_LAYOUT.index("mass")
-# The base (rigid-body) part of any layout's state: ``x[BASE_SLICE]``.
-BASE_SLICE = slice(0, BASE_LAYOUT.size)
-
-STATE_NAMES = BASE_LAYOUT.names
-STATE_UNITS = BASE_LAYOUT.units
-CONTROL_NAMES = ("throttle", "gimbal")
-N_STATES = BASE_LAYOUT.size
-N_CONTROLS = len(CONTROL_NAMES)
 
 # Below this airspeed (m/s) the flow direction is blended toward "none": (cos a, sin a) =
 # v_body / sqrt(|v|^2 + V_EPS^2). It keeps the aero derivatives finite at |v| = 0 (the final

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from starship_mj.codegen import compile_function, trace
+from starship_mj.geometry import VehicleGeometry
 from starship_mj.physics import (
     FLOAT_OPS,
     MASS,
@@ -81,7 +82,7 @@ def test_traced_saturations_and_switches_equal_the_float_backend():
 
 def test_mj_forward_accelerations_equal_the_rhs_with_wind_and_mass(seed_params):
     p = dataclasses.replace(seed_params, isp_s=ISP_S)
-    model = load_model(p)
+    model = load_model(VehicleGeometry(), p)  # the seed vehicle
     data = mujoco.MjData(model)
     rng = np.random.default_rng(8)
     u = [0.0, 0.0]

@@ -18,9 +18,9 @@ Flight sequence
    landing); the SPEC's criteria (scenario ``[touchdown]``) are checked on it.
 3. Engine cut, :data:`SETTLE_S` seconds of settling (implicitfast integrator, same timestep: RK4
    gains nothing through stiff contacts and costs four callback calls a step); the vehicle
-   "stays upright" if no hull geom touches the ground and the pitch stays below
-   :data:`TIP_OVER_DEG`. Unrecorded flights (``stop_when_decided``) end it as soon as that
-   verdict cannot change.
+   "stays upright" if no hull geom touches the ground and the pitch stays below the flown
+   vehicle's static tip-over angle (:attr:`~starship_mj.sim.model.VehicleOutline.tip_over_deg`).
+   Unrecorded flights (``stop_when_decided``) end it as soon as that verdict cannot change.
 
 The tracking layer's terminal law gets the height a radar altimeter would measure: the flown
 vehicle's lowest foot above the ground, from its MuJoCo geometry at the current pitch.
@@ -52,15 +52,15 @@ from starship_mj.physics import (
 from starship_mj.scenario import Scenario
 from starship_mj.sim.callback import StageControl, WindAt, force_callback
 from starship_mj.sim.model import (
-    CONTACT_RADIUS_M,
     DEFAULT_TIMESTEP_S,
+    VehicleOutline,
     geom_index,
     load_model,
     lowest_point_m,
-    profile_points,
     qpos_qvel_to_state,
     state_to_qpos_qvel,
     timestep_divides,
+    vehicle_outline,
 )
 from starship_mj.sim.tracking import TrackingController, TrackingGains, design_tracking
 from starship_mj.trajectory import Trajectory
@@ -69,9 +69,6 @@ MODES = ("open-loop", "tracking")
 OUTCOMES = ("landed", "hard_landing", "tipped_over", "hull_strike", "no_touchdown")
 # Seconds simulated after touchdown with the engine off.
 SETTLE_S = 3.0
-# The feet sit 5 m from the axis, 20 m below the CM: the static tip-over angle is atan(5/20) = 14
-# deg. A vehicle that pitches past this while settling is falling over.
-TIP_OVER_DEG = 14.0
 # Flight time allowed after the reference's t_f before "no touchdown" (s).
 EXTRA_TIME_S = 15.0
 # Early end of settling (``stop_when_decided``). Engine off, the vehicle's mechanical energy
@@ -323,9 +320,9 @@ class _Vehicle:
     cm_offset_m: float
     dt: float
     # The flown vehicle's geometry: its feet (the radar altimeter's leg-plane height, for the
-    # terminal law) and its whole collision outline (when to switch collision detection on).
-    foot_points: tuple[tuple[float, float], ...]
-    hull_points: tuple[tuple[float, float], ...]
+    # terminal law), its whole collision outline (when to switch collision detection on) and its
+    # tip-over angle.
+    outline: VehicleOutline
 
 
 @dataclass
@@ -416,8 +413,8 @@ def fly(
         Keep the sampled arrays in the result (False saves memory in large studies).
     stop_when_decided : bool, optional
         End the settling phase as soon as its verdict cannot change: the hull touched the ground
-        or the pitch passed :data:`TIP_OVER_DEG` (tipped over), or the vehicle has lacked the
-        energy to tip over for :data:`SETTLED_HOLD_S` (upright; see
+        or the pitch passed the static tip-over angle (tipped over), or the vehicle has lacked
+        the energy to tip over for :data:`SETTLED_HOLD_S` (upright; see
         :data:`SETTLED_ENERGY_FRACTION`).
         Default: ``not record`` (campaign runs stop early; recorded replays keep the full settling
         for the video).
@@ -436,7 +433,7 @@ def fly(
     flown = flown_params if flown_params is not None else nominal
     assert flown is not None
     controller = _design_controller(reference, scenario, mode, gains, nominal)
-    vehicle = _build_vehicle(flown, dt, cm_offset_m)
+    vehicle = _build_vehicle(scenario, flown, dt, cm_offset_m)
     x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
     vehicle.data.qpos[:], vehicle.data.qvel[:] = state_to_qpos_qvel(x0.tolist())
     control = _stage_control(reference, scenario, dt, saturate=mode == "tracking")
@@ -479,21 +476,22 @@ def _design_controller(
     )
 
 
-def _build_vehicle(flown: VehicleParams, dt: float, cm_offset_m: float) -> _Vehicle:
-    """Stage 1: the flown vehicle's MuJoCo model (a fresh copy: the flight toggles its options)."""
+def _build_vehicle(
+    scenario: Scenario, flown: VehicleParams, dt: float, cm_offset_m: float
+) -> _Vehicle:
+    """Stage 1: the flown vehicle's MuJoCo model, built from the scenario's geometry (a fresh
+    copy: the flight toggles its options)."""
     if cm_offset_m:
         flown = dataclasses.replace(flown, cm_to_gimbal_m=flown.cm_to_gimbal_m + cm_offset_m)
-    model = load_model(flown, dt, cm_offset_m)
-    geoms = geom_index(model)
+    model = load_model(scenario.vehicle.geometry, flown, dt, cm_offset_m)
     return _Vehicle(
         model=model,
         data=mujoco.MjData(model),
-        geoms=geoms,
+        geoms=geom_index(model),
         flown=flown,
         cm_offset_m=cm_offset_m,
         dt=dt,
-        foot_points=profile_points(model, sorted(geoms.feet)),
-        hull_points=profile_points(model, sorted(geoms.feet | geoms.hull)),
+        outline=vehicle_outline(model),
     )
 
 
@@ -526,6 +524,8 @@ def _fly_powered(
     qpos, qvel = data.qpos, data.qvel
     n_powered = int(math.ceil(flight.t_limit_s / dt - 1e-9))
     n_sub = flight.n_sub
+    outline = vehicle.outline
+    contact_radius_m = outline.contact_radius_m
     contact_kind: str | None = None
     k_contact: int | None = None
     contact_off = True
@@ -539,11 +539,11 @@ def _fly_powered(
         if sim.extra is not None:
             rec.mass_kg.append(sim.extra.z[0])
         if controller is not None and k % n_sub == 0:
-            height = lowest_point_m(up, phi, vehicle.foot_points)  # radar altimeter
+            height = lowest_point_m(up, phi, outline.foot_points)  # radar altimeter
             w, c_thr, c_gim = controller.update(t, (up, north, v_up, v_north, phi, omega), height)
             control.w, control.c_thr, control.c_gim = w, c_thr, c_gim
-        reach = (abs(v_up) + abs(omega) * CONTACT_RADIUS_M) * dt + CONTACT_MARGIN_M
-        far = up - CONTACT_RADIUS_M > reach or lowest_point_m(up, phi, vehicle.hull_points) > reach
+        reach = (abs(v_up) + abs(omega) * contact_radius_m) * dt + CONTACT_MARGIN_M
+        far = up - contact_radius_m > reach or lowest_point_m(up, phi, outline.hull_points) > reach
         if far != contact_off:
             model.opt.disableflags = _DISABLE_CONTACT if far else _DISABLE_ALWAYS
             contact_off = far
@@ -562,20 +562,6 @@ def _fly_powered(
     rec.sample(vehicle, sim.extra)
     _check_stable(data)
     return _Powered(steps=k, contact_kind=contact_kind, k_contact=k_contact, wall_s=wall)
-
-
-def _tip_over_energy_m2_s2(vehicle: _Vehicle) -> tuple[float, float]:
-    """``(feet_l, barrier)``: the feet plane's depth below the CM (m) and the energy per unit mass
-    (m^2/s^2) that lifts the CM over the innermost sole corner.
-
-    Feet plane l below the CM, a sole corner r from the axis: tipping about it lifts the CM from
-    l to sqrt(l^2 + r^2). The innermost corner gives the smallest barrier, i.e. the conservative
-    one (the real pivot, the outermost edge, is further out).
-    """
-    feet_l = -min(z for _, z in vehicle.foot_points)
-    feet_r = min(abs(x) for x, z in vehicle.foot_points if z == -feet_l)
-    g_acc = float(-vehicle.model.opt.gravity[2])
-    return feet_l, g_acc * (math.hypot(feet_l, feet_r) - feet_l)
 
 
 def _settle(
@@ -604,14 +590,17 @@ def _settle(
     n_rest = int(math.ceil(SETTLED_HOLD_S / dt - 1e-9))
     n_settle = int(math.ceil(settle_s / dt - 1e-9))
     rest = 0
-    feet_l, barrier = _tip_over_energy_m2_s2(vehicle)
+    # Tipping onto the pivot edge lifts the CM from the feet depth l to sqrt(l^2 + r^2).
+    outline = vehicle.outline
+    feet_l = outline.feet_depth_m
     g_acc = float(-model.opt.gravity[2])
+    barrier = g_acc * outline.tip_over_lift_m
     e_max = SETTLED_ENERGY_FRACTION * barrier
     radius_sq = vehicle.flown.pitch_inertia_kg_m2 / vehicle.flown.mass_kg
     k = powered.steps
     for _ in range(n_settle):
         if stop_when_decided and (
-            hull_hit or math.degrees(max_pitch) >= TIP_OVER_DEG or rest >= n_rest
+            hull_hit or math.degrees(max_pitch) >= outline.tip_over_deg or rest >= n_rest
         ):
             break
         control.base, control.t0 = 3 * k, k * dt
@@ -629,7 +618,7 @@ def _settle(
             energy += g_acc * (float(qpos[1]) - feet_l)
             rest = rest + 1 if energy < e_max else 0
     _check_stable(data)
-    return k, (not hull_hit) and math.degrees(max_pitch) < TIP_OVER_DEG
+    return k, (not hull_hit) and math.degrees(max_pitch) < outline.tip_over_deg
 
 
 def _touchdown_state(time_s: float, s: np.ndarray) -> TouchdownState:
