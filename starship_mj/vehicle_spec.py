@@ -104,14 +104,17 @@ def _um(x: float) -> float:
     return round(x, 6) + 0.0
 
 
-def _ring(radius: float, n: int, z: float, start: float = 0.0, span: float = 2 * math.pi) -> list:
-    """``n`` vertices (x, y, z) on a circle of ``radius`` at height ``z``, from angle ``start``."""
-    step = span / (n if span == 2 * math.pi else n - 1)
+def _circle_points(radius: float, z: float, angles: Iterable[float]) -> list[float]:
+    """Vertices (x, y, z), flattened, on a circle of ``radius`` at height ``z``."""
     out: list[float] = []
-    for k in range(n):
-        a = start + k * step
+    for a in angles:
         out += [_mm(radius * math.cos(a)), _mm(radius * math.sin(a)), z]
     return out
+
+
+def _ring(radius: float, n: int, z: float) -> list[float]:
+    """``n`` vertices evenly around a full circle, the first on +x."""
+    return _circle_points(radius, z, (2 * math.pi * k / n for k in range(n)))
 
 
 def ogive_vertices(radius_m: float, length_m: float) -> list[float]:
@@ -130,10 +133,13 @@ def bell_vertices(throat_m: float, exit_m: float, length_m: float) -> list[float
 
 
 def heat_shield_vertices(radius_m: float, z0_m: float, z1_m: float) -> list[float]:
-    """Half-shell on the belly (-x) side from body z0 to z1 (vertices in the body frame)."""
-    return sum(
-        (_ring(radius_m, _HEAT_SHIELD_POINTS, z, math.pi / 2, math.pi) for z in (z0_m, z1_m)), []
-    )
+    """Half-shell on the belly (-x) side from body z0 to z1 (vertices in the body frame).
+
+    Each end is an arc from +y through -x to -y, both ends included.
+    """
+    n = _HEAT_SHIELD_POINTS
+    arc = [math.pi / 2 + math.pi * k / (n - 1) for k in range(n)]
+    return _circle_points(radius_m, z0_m, arc) + _circle_points(radius_m, z1_m, arc)
 
 
 def scene_spec(

@@ -163,3 +163,20 @@ def test_min_length_leaves_room_for_the_engine_section_nose_and_a_tube():
         g = VehicleGeometry(min_length_m(diameter), diameter, 0.4 * min_length_m(diameter))
         z0, z1 = g.tube_z_m
         assert z1 - z0 == pytest.approx(0.5 * diameter)  # MIN_TUBE_DIAMETERS of tube left
+
+
+def test_every_valid_geometry_builds_with_feet_and_nose_in_place():
+    """Random hulls across the range validation accepts (fixed seed): each compiles, its feet are
+    the lowest collision points on the feet plane and the nose tip is the farthest ahead."""
+    rng = np.random.default_rng(12)
+    for _ in range(25):
+        diameter = float(rng.uniform(1.0, 20.0))
+        length = float(min_length_m(diameter) * rng.uniform(1.0, 8.0))
+        cm = float(length * rng.uniform(0.02, 0.98))
+        g = VehicleGeometry(length, diameter, cm)
+        outline = vehicle_outline(compile_scene(scene_spec(g, 1e5, 1e7, 9.81)))
+        assert outline.feet_depth_m == pytest.approx(cm, abs=2 * AXIAL_ROUNDING_M), g
+        top = max(z for _, z in outline.hull_points)
+        assert top == pytest.approx(g.nose_z_m, abs=PLANAR_ROUNDING_M + AXIAL_ROUNDING_M), g
+        assert outline.contact_radius_m >= max(cm, length - cm)
+        assert 0.0 < outline.tip_over_deg < 90.0
