@@ -15,6 +15,7 @@ Units: metres; positions are along the body's long axis from the CM, +z toward t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 SEED_LENGTH_M = 50.0
@@ -93,6 +94,19 @@ class VehicleGeometry:
     def footprint_radius_m(self) -> float:
         """Distance of the feet centres from the long axis (m)."""
         return SEED_FOOTPRINT_RADIUS_M * self.radial_scale
+
+    @property
+    def hull_corners_m(self) -> tuple[tuple[float, float], ...]:
+        """Body ``(x, z)`` corners of the hull's pitch-plane rectangle (m): the feet plane and the
+        nose tip, one radius either side of the axis (the rectangle of
+        ``physics.hull_corner_heights``)."""
+        r = self.radius_m
+        return tuple((x, z) for z in (self.feet_z_m, self.nose_z_m) for x in (-r, r))
+
+    def lowest_corner_m(self, altitude_m: float, pitch_rad: float) -> float:
+        """World altitude (m) of the rectangle's lowest corner with the CM at ``altitude_m``."""
+        c, s = math.cos(pitch_rad), math.sin(pitch_rad)
+        return altitude_m + min(z * c - x * s for x, z in self.hull_corners_m)
 
     def with_cm_offset(self, cm_offset_m: float) -> VehicleGeometry:
         """The same hull with its CM ``cm_offset_m`` toward the nose (feet further below it)."""

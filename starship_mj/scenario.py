@@ -361,7 +361,7 @@ def validate_scenario(s: Scenario) -> None:
         f"must be >= vehicle.cm_to_gimbal_m ({v.cm_to_gimbal_m} m, the feet on the ground), "
         f"got {s.final_altitude_m}",
     )
-    lowest = _lowest_hull_point_m(v, s.initial.altitude_m, math.radians(s.initial.pitch_deg))
+    lowest = v.geometry.lowest_corner_m(s.initial.altitude_m, math.radians(s.initial.pitch_deg))
     require(
         lowest > 0,
         "initial.altitude_m",
@@ -438,17 +438,6 @@ def _validate_geometry(v: Vehicle) -> None:
             f"vehicle.pitch_inertia_kg_m2: must be <= mass_kg * {far:.4g}^2 = {most:.4g} (all "
             f"the mass at the hull's farthest point from the CM), got {v.pitch_inertia_kg_m2}"
         )
-
-
-def _lowest_hull_point_m(v: Vehicle, altitude_m: float, pitch_rad: float) -> float:
-    """Altitude (m) of the lowest corner of the hull's pitch-plane rectangle.
-
-    The rectangle of ``physics.hull_corner_heights``: the feet plane ``cm_to_gimbal_m`` aft of
-    the CM, the nose ``length_m - cm_to_gimbal_m`` ahead of it, ``diameter_m`` wide.
-    """
-    c, s = math.cos(pitch_rad), math.sin(pitch_rad)
-    ends = (-v.cm_to_gimbal_m, v.length_m - v.cm_to_gimbal_m)
-    return altitude_m + min(z * c + side * v.diameter_m / 2 * s for z in ends for side in (-1, 1))
 
 
 def scenario_to_dict(s: Scenario) -> dict[str, Any]:

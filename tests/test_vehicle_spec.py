@@ -180,3 +180,27 @@ def test_every_valid_geometry_builds_with_feet_and_nose_in_place():
         assert top == pytest.approx(g.nose_z_m, abs=PLANAR_ROUNDING_M + AXIAL_ROUNDING_M), g
         assert outline.contact_radius_m >= max(cm, length - cm)
         assert 0.0 < outline.tip_over_deg < 90.0
+
+
+def test_the_geometry_rectangle_is_the_physics_one():
+    """Scenario validation (geometry.lowest_corner_m) and the optimizer's ground-clearance
+    constraint (physics.hull_corner_heights) see the same hull rectangle."""
+    import dataclasses
+
+    from starship_mj.physics import hull_corner_heights, params_from_scenario
+    from starship_mj.scenario import default_scenario
+
+    seed = default_scenario()
+    rng = np.random.default_rng(3)
+    for g in (VehicleGeometry(), SHORT, LONG):
+        vehicle = dataclasses.replace(
+            seed.vehicle,
+            length_m=g.length_m,
+            diameter_m=g.diameter_m,
+            cm_to_gimbal_m=g.cm_to_gimbal_m,
+        )
+        params = params_from_scenario(dataclasses.replace(seed, vehicle=vehicle))
+        for _ in range(20):
+            up, phi = float(rng.uniform(0, 100)), float(rng.uniform(-math.pi, math.pi))
+            physics = min(hull_corner_heights((up, 0.0, 0.0, 0.0, phi, 0.0), params))
+            assert g.lowest_corner_m(up, phi) == pytest.approx(physics, abs=CLOSED_FORM_TOL)
