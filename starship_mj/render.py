@@ -21,10 +21,8 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import pathlib
 import queue
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -35,7 +33,7 @@ import numpy as np
 from starship_mj.geometry import VehicleGeometry
 from starship_mj.gl_backend import select_backend
 from starship_mj.hud import Hud, HudState
-from starship_mj.results import move_into_place
+from starship_mj.results import atomic_path
 
 CAMERAS: tuple[str, ...] = ("tracking", "wide", "pad", "split")
 """Camera choices: the three MJCF cameras, and ``split`` (tracking left, wide right)."""
@@ -798,16 +796,6 @@ def _close_quietly(writer: Any) -> None:
         pass
 
 
-def _temporary_outputs(out_mp4: pathlib.Path, poster: pathlib.Path) -> tuple[pathlib.Path, ...]:
-    """Unique temporary files beside the outputs (renamed into place on success)."""
-    paths = []
-    for target, suffix in ((out_mp4, ".partial.mp4"), (poster, ".partial.png")):
-        fd, name = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=suffix, dir=out_mp4.parent)
-        os.close(fd)
-        paths.append(pathlib.Path(name))
-    return tuple(paths)
-
-
 def _encode(
     mujoco: Any,
     gl_scene: _GLScene,
@@ -899,19 +887,13 @@ def render_flight(
 
     model = _scene_model(mujoco, flight.geometry, settings)
     plan = _plan_frames(flight, settings, float(model.opt.timestep))
-    tmp_mp4, tmp_poster = _temporary_outputs(out_mp4, poster)
-    try:
+    # Both files are rendered into temporary files beside them and renamed only if all succeeds.
+    with atomic_path(out_mp4) as tmp_mp4, atomic_path(poster) as tmp_poster:
         gl_scene = _GLScene(mujoco, backend, model, settings)
         try:
             _encode(mujoco, gl_scene, flight, plan, settings, tmp_mp4, tmp_poster, out_mp4.name)
         finally:
             gl_scene.free()
-        move_into_place(tmp_mp4, out_mp4)
-        move_into_place(tmp_poster, poster)
-    except BaseException:
-        for p in (tmp_mp4, tmp_poster):
-            p.unlink(missing_ok=True)
-        raise
     wall = time.perf_counter() - wall0
     return RenderResult(
         mp4_path=out_mp4,

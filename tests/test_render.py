@@ -71,7 +71,7 @@ def test_tiny_render_decodes(backend: str, tmp_path) -> None:
     assert result.frames == 12 and result.fps == pytest.approx(FPS)
     assert out.is_file() and result.poster_path.is_file()
     assert result.poster_path.name == "tiny_poster.png"
-    assert not [p for p in tmp_path.iterdir() if "partial" in p.name]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
 
     reader = imageio.get_reader(str(out))
     try:
@@ -87,6 +87,26 @@ def test_tiny_render_decodes(backend: str, tmp_path) -> None:
     assert diff > FRAMES_DIFFER_MEAN
     n_frames, _ = imageio_ffmpeg.count_frames_and_secs(str(out))
     assert n_frames == 12
+
+
+def test_a_failed_render_leaves_nothing_and_keeps_the_previous_video(
+    backend: str, tmp_path, monkeypatch
+) -> None:
+    from starship_mj import render
+
+    out = tmp_path / "tiny.mp4"
+    out.write_bytes(b"previous video")
+
+    def failing_encode(*args, **kwargs):  # type: ignore[no-untyped-def]
+        args[5].write_bytes(b"half a video")  # tmp_mp4, as _encode receives it
+        raise RuntimeError("encoder died")
+
+    monkeypatch.setattr(render, "_encode", failing_encode)
+    settings = RenderSettings(width=WIDTH, height=HEIGHT, fps=FPS, progress=False, hold_s=0.0)
+    with pytest.raises(RuntimeError, match="encoder died"):
+        render_flight(_short_flight(), out, settings)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.mp4"]
+    assert out.read_bytes() == b"previous video"
 
 
 def test_render_rejects_odd_size(tmp_path) -> None:
