@@ -362,6 +362,17 @@ def mass_and_inertia(x: Vector, p: VehicleParams) -> tuple[Any, Any]:
     return p.mass_kg, p.pitch_inertia_kg_m2
 
 
+def initial_extra_states(p: VehicleParams) -> tuple[float, ...]:
+    """Initial values of the states after the base layout in ``p.layout`` (mass: ``p.mass_kg``)."""
+    start = {"mass": p.mass_kg}
+    return tuple(start[name] for name in p.layout.names[BASE_LAYOUT.size :])
+
+
+def extended_state(x_base: Sequence[float], p: VehicleParams) -> tuple[float, ...]:
+    """A base-layout state completed to ``p.layout`` with :func:`initial_extra_states`."""
+    return (*(float(v) for v in x_base), *initial_extra_states(p))
+
+
 def rhs(
     x: Vector,
     u: Vector,

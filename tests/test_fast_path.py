@@ -17,6 +17,7 @@ from starship_mj.physics import (
     FLOAT_OPS,
     MASS,
     MASS_LAYOUT,
+    extended_state,
     rhs,
     shifted_cm_wrench,
 )
@@ -118,7 +119,7 @@ def test_open_loop_flight_matches_solve_ivp_with_wind_and_mass(
         t_end = min(t_end, flight.touchdown_time_s)
     sel = flight.time_s <= t_end + 1e-12
     t = flight.time_s[sel]
-    x0 = list(reference.state[0]) + ([flown.mass_kg] if isp_s else [])
+    x0 = extended_state(reference.state[0], flown)
     ivp = propagate(reference, flown, x0=x0, t_end=float(t[-1]), wind=wind)(t)
     mj = flight.states[sel]
     position = np.hypot(mj[:, 0] - ivp[:, 0], mj[:, 1] - ivp[:, 1])

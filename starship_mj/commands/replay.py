@@ -18,17 +18,18 @@ from typing import Any
 import numpy as np
 
 from starship_mj.errors import ScenarioError
+from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.scenario import InitialState
 
 # --perturb keys are the scenario's [initial] keys; value index in the seed-ordered state and the
 # factor to SI/radians.
 _PERTURB_KEYS = {
-    "altitude_m": (0, 1.0),
-    "north_m": (1, 1.0),
-    "v_up_m_s": (2, 1.0),
-    "v_north_m_s": (3, 1.0),
-    "pitch_deg": (4, math.pi / 180.0),
-    "pitch_rate_deg_s": (5, math.pi / 180.0),
+    "altitude_m": (R_UP, 1.0),
+    "north_m": (R_NORTH, 1.0),
+    "v_up_m_s": (V_UP, 1.0),
+    "v_north_m_s": (V_NORTH, 1.0),
+    "pitch_deg": (PHI, math.pi / 180.0),
+    "pitch_rate_deg_s": (OMEGA, math.pi / 180.0),
 }
 assert set(_PERTURB_KEYS) == {f.name for f in dataclasses.fields(InitialState)}
 
@@ -168,7 +169,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _state_to_keys(x: np.ndarray) -> list[float]:
-    return [x[0], x[1], x[2], x[3], math.degrees(x[4]), math.degrees(x[5])]
+    """A state as the ``[initial]`` keys' values, in :data:`_PERTURB_KEYS` order (degrees)."""
+    return [math.degrees(x[i]) if f != 1.0 else x[i] for i, f in _PERTURB_KEYS.values()]
 
 
 def _plot(path: Path, result: Any, reference: Any, params: Any, x0: np.ndarray, mode: str) -> None:
@@ -191,11 +193,11 @@ def _plot(path: Path, result: Any, reference: Any, params: Any, x0: np.ndarray, 
 
     fig, axes = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
     panels = [
-        ("altitude (CM), m", 0, 1.0),
-        ("north, m", 1, 1.0),
-        ("v_up, m/s", 2, 1.0),
-        ("v_north, m/s", 3, 1.0),
-        ("pitch, deg", 4, 180.0 / math.pi),
+        ("altitude (CM), m", R_UP, 1.0),
+        ("north, m", R_NORTH, 1.0),
+        ("v_up, m/s", V_UP, 1.0),
+        ("v_north, m/s", V_NORTH, 1.0),
+        ("pitch, deg", PHI, 180.0 / math.pi),
     ]
     for ax, (label, i, f) in zip(axes.flat, panels, strict=False):
         ax.plot(t, x[:, i] * f, "-", lw=1.6, label=f"MuJoCo ({mode})")

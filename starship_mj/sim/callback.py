@@ -36,6 +36,7 @@ from starship_mj.physics import (
     V_NORTH,
     V_UP,
     VehicleParams,
+    initial_extra_states,
     mass_and_inertia,
     rhs,
     shifted_cm_wrench,
@@ -308,7 +309,7 @@ def force_callback(
     params : VehicleParams
         The flown vehicle's physics (may differ from the reference's: dispersions). States of its
         layout beyond MuJoCo's (the mass when ``isp_s > 0``) are integrated by the handle's
-        :class:`ExtraStates`, starting from ``params.mass_kg``.
+        :class:`ExtraStates`, from :func:`starship_mj.physics.initial_extra_states`.
     control : callable
         ``control(time_s, x) -> (throttle, gimbal_rad)``, called once per stage; a
         :class:`StageControl` is inlined into the generated callback instead.
@@ -325,8 +326,7 @@ def force_callback(
     names = _extra_names(params)
     extra = None
     if names:
-        z0 = [params.mass_kg if name == "mass" else 0.0 for name in names]
-        extra = ExtraStates(names, z0, float(model.opt.timestep))
+        extra = ExtraStates(names, initial_extra_states(params), float(model.opt.timestep))
     stage_control = type(control) is StageControl
     source = _callback_source(params, cm_offset_m, stage_control, wind is not None)
     callback = compile_source(source, "make")(
