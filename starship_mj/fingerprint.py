@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Hashable, Mapping
 from typing import Any, Generic, TypeVar
 
 import numpy as np
@@ -57,7 +57,8 @@ def content_hash(*values: Any) -> str:
 
 
 class ContentCache(Generic[T]):
-    """A small least-recently-used cache whose keys are :func:`content_hash` digests.
+    """A small least-recently-used cache keyed by contents: :func:`content_hash` digests, or
+    tuples of values whose equality and hash are by value (frozen dataclasses, strings, floats).
 
     Not locked: callers that share one across threads hold their own lock (the MuJoCo flights
     already run one at a time per process).
@@ -65,9 +66,9 @@ class ContentCache(Generic[T]):
 
     def __init__(self, size: int) -> None:
         self.size = size
-        self._items: OrderedDict[str, T] = OrderedDict()
+        self._items: OrderedDict[Hashable, T] = OrderedDict()
 
-    def get(self, key: str, make: Callable[[], T]) -> T:
+    def get(self, key: Hashable, make: Callable[[], T]) -> T:
         """The value stored under ``key``, made by ``make()`` (and stored) on a miss."""
         hit = self._items.get(key)
         if hit is not None:

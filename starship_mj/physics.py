@@ -19,6 +19,7 @@ of pure terms (:data:`FORCE_TERMS`); ``docs/architecture.md`` shows how to add o
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -161,12 +162,12 @@ def params_from_scenario(scenario: Scenario, aero: AeroModel | None = None) -> V
 _PARAMS_CACHE: ContentCache[VehicleParams] = ContentCache(16)
 
 
-def _table_bytes(scenario: Scenario) -> bytes | None:
+def _table_digest(scenario: Scenario) -> str | None:
     path = scenario.aero_table_path()
     if path is None:
         return None
     try:
-        return path.read_bytes()
+        return hashlib.sha256(path.read_bytes()).hexdigest()
     except OSError:
         return None  # params_from_scenario reports the unreadable table
 
@@ -174,11 +175,11 @@ def _table_bytes(scenario: Scenario) -> bytes | None:
 def scenario_params(scenario: Scenario) -> VehicleParams:
     """:func:`params_from_scenario`, cached by content (loading the aero table is not free).
 
-    The key is a hash of every scenario field and of the aero table file's bytes: two scenarios
-    that compare equal but read different tables (same name, other folder, or an edited file)
-    never share parameters.
+    The key is the scenario's value, its folder (which takes no part in its equality) and a hash
+    of the aero table file's bytes: two scenarios that compare equal but read different tables
+    (same name, other folder, or an edited file) never share parameters.
     """
-    key = content_hash(scenario, _table_bytes(scenario))
+    key = (scenario, scenario.base_dir, _table_digest(scenario))
     return _PARAMS_CACHE.get(key, lambda: params_from_scenario(scenario))
 
 

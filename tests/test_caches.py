@@ -85,3 +85,21 @@ def test_content_cache_evicts_the_least_recent():
     cache.get("c", lambda: 3)  # evicts "b"
     assert cache.get("b", lambda: 4) == 4
     assert len(cache) == 2
+
+
+def test_tracking_gains_follow_the_reference_content(seed_solution, seed_scenario, seed_params):
+    from starship_mj.sim.replay import tracking_gains
+    from starship_mj.trajectory import Trajectory
+
+    ref = seed_solution.trajectory
+
+    def copy(state):
+        return Trajectory(ref.time_s.copy(), state, ref.control.copy(), ref.segment_sizes.copy())
+
+    first = tracking_gains(ref, seed_scenario, seed_params)
+    assert tracking_gains(copy(ref.state.copy()), seed_scenario, seed_params) is first
+    moved = ref.state.copy()
+    moved[:, 1] += 5.0  # the same plan 5 m further north: another reference
+    other = tracking_gains(copy(moved), seed_scenario, seed_params)
+    assert other is not first
+    assert other.final_north_m == first.final_north_m + 5.0

@@ -47,6 +47,7 @@ from starship_mj.physics import (
     V_NORTH,
     V_UP,
     VehicleParams,
+    params_key,
     scenario_params,
 )
 from starship_mj.scenario import Scenario
@@ -273,8 +274,9 @@ def _stage_feedforward_lists(reference: Trajectory, dt: float) -> tuple[list[flo
 def tracking_gains(
     reference: Trajectory, scenario: Scenario, nominal: VehicleParams
 ) -> TrackingGains:
-    """:func:`design_tracking` on the nominal vehicle, cached by content."""
-    key = content_hash(reference, scenario, nominal)
+    """:func:`design_tracking` on the nominal vehicle, cached by content (the scenario by value:
+    its folder matters only through the aero table, which ``nominal`` carries)."""
+    key = (content_hash(reference), scenario, params_key(nominal))
     return _GAINS.get(key, lambda: design_tracking(reference, scenario, nominal))
 
 
