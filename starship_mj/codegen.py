@@ -15,6 +15,7 @@ order as the float backend, so it returns bit-identical values (tested), ~3x fas
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -179,7 +180,23 @@ def trace(
     if len(outputs) != len(out_names):
         raise ValueError(f"{len(outputs)} outputs for {len(out_names)} names")
     tail = [f"{name} = {_operand(value)}" for name, value in zip(out_names, outputs, strict=True)]
-    return recorder.lines + tail
+    return _live(recorder.lines, tail)
+
+
+_TEMPORARY = re.compile(r"\b_t\d+\b")
+
+
+def _live(lines: list[str], tail: list[str]) -> list[str]:
+    """``lines + tail`` without the lines no output depends on (a term traced for one output
+    computes others too, e.g. the accelerations beside the mass flow)."""
+    needed = set(_TEMPORARY.findall(" ".join(tail)))
+    kept: list[str] = []
+    for line in reversed(lines):
+        target, _, expression = line.partition(" = ")
+        if target in needed:
+            kept.append(line)
+            needed.update(_TEMPORARY.findall(expression))
+    return kept[::-1] + tail
 
 
 def indent(lines: Sequence[str], depth: int) -> str:
