@@ -141,3 +141,13 @@ def test_wind_changes_the_flight(reference, seed_scenario):
     assert windy.touchdown_state is not None and calm.touchdown_state is not None
     # +north air pushes a belly-first vehicle north: the miss grows that way.
     assert windy.touchdown_state.north_m > calm.touchdown_state.north_m + 1.0
+
+
+def test_trace_keeps_only_what_the_outputs_need():
+    def fn(a, b, ops):
+        _unused = ops.exp(a) * b  # noqa: F841 -- traced, then dropped
+        return (ops.sqrt(a) + b,)
+
+    lines = trace(fn, ("a", "b"), ("out",))
+    assert not any("exp" in line for line in lines)
+    assert compile_function("f", ("a", "b"), lines, "out")(4.0, 1.0) == 3.0
