@@ -16,11 +16,16 @@ import math
 import tomllib
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from starship_mj.errors import ScenarioError
+
+# Scenarios shipped inside the package (``starship_mj/data/presets/<name>.toml``).
+PRESETS = ("seed", "realistic")
 
 
 @dataclass(frozen=True)
@@ -114,11 +119,75 @@ class Dispersions:
     mass_fraction: float = 0.02
     aero_fraction: float = 0.10
     cm_offset_m: float = 0.5
+    # The world's dispersions (docs/world.md); 0 = not dispersed, which keeps every draw above.
+    wind_speed_m_s: float = 0.0
+    gyro_bias_deg_s: float = 0.0
+    isp_fraction: float = 0.0
 
 
 @dataclass(frozen=True)
 class Tracking:
     control_rate_hz: float = 50.0
+
+
+TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
+FILTERS = ("none", "ekf")
+
+
+@dataclass(frozen=True)
+class Wind:
+    """Air velocity ``w = (w_up, w_north)`` at the CM (SPEC section 4, ``docs/world.md``)."""
+
+    speed_m_s: float = 0.0  # steady wind at reference_height_m; + = air moving toward +north
+    reference_height_m: float = 10.0
+    shear_exponent: float = 0.142857  # power law in the CM altitude, clamped at >= 1 m
+    turbulence: str = "none"  # one of TURBULENCE_LEVELS (Dryden, MIL-HDBK-1797 low altitude)
+    gust_m_s: float = 0.0  # discrete 1-cos gust along north: amplitude
+    gust_start_s: float = 0.0
+    gust_length_s: float = 2.0
+    seed: int = 0  # turbulence realisation
+
+
+@dataclass(frozen=True)
+class Actuators:
+    """Between the controller's command and the engine; 0 = ideal (``docs/world.md``)."""
+
+    gimbal_rate_max_deg_s: float = 0.0  # 0 = unlimited
+    gimbal_time_constant_s: float = 0.0
+    throttle_rate_max_per_s: float = 0.0  # fraction of max thrust per second; 0 = unlimited
+    throttle_time_constant_s: float = 0.0
+    latency_s: float = 0.0  # transport delay from controller output to actuator input
+
+
+@dataclass(frozen=True)
+class Propellant:
+    """Mass flow ``m' = -F / (isp_s g0)``; ``isp_s = 0`` keeps the mass constant (the seed)."""
+
+    isp_s: float = 0.0
+    dry_mass_kg: float = 0.0  # the flight must end above it; 0 = no limit
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """What the controller sees: 1-sigma white noise per channel at ``rate_hz``; 0 = perfect."""
+
+    rate_hz: float = 50.0
+    altitude_m: float = 0.0  # also the leg-height (radar altimeter) reading's noise
+    north_m: float = 0.0
+    velocity_m_s: float = 0.0
+    pitch_deg: float = 0.0
+    pitch_rate_deg_s: float = 0.0
+    gyro_bias_deg_s: float = 0.0  # constant bias on the pitch-rate channel
+    filter: str = "none"  # one of FILTERS
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What the optimizer models of the world above."""
+
+    knows_wind: bool = True  # the steady profile only; turbulence and gusts are never planned
+    knows_propellant: bool = True
+    knows_rate_limits: bool = True  # lags and latency are never planned
 
 
 @dataclass(frozen=True)
@@ -135,6 +204,11 @@ class Scenario:
     touchdown: Touchdown = field(default_factory=Touchdown)
     dispersions: Dispersions = field(default_factory=Dispersions)
     tracking: Tracking = field(default_factory=Tracking)
+    wind: Wind = field(default_factory=Wind)
+    actuators: Actuators = field(default_factory=Actuators)
+    propellant: Propellant = field(default_factory=Propellant)
+    sensors: Sensors = field(default_factory=Sensors)
+    plan: Plan = field(default_factory=Plan)
     # Folder against which a relative aero table path is resolved (not a TOML key).
     base_dir: str = field(default=".", compare=False)
 
@@ -185,7 +259,14 @@ _SECTIONS: dict[str, type] = {
     "touchdown": Touchdown,
     "dispersions": Dispersions,
     "tracking": Tracking,
+    "wind": Wind,
+    "actuators": Actuators,
+    "propellant": Propellant,
+    "sensors": Sensors,
+    "plan": Plan,
 }
+# The sections a ``--world FILE`` may replace for a flight (SPEC section 4).
+WORLD_SECTIONS = ("wind", "actuators", "propellant", "sensors")
 
 
 def default_scenario() -> Scenario:
@@ -215,6 +296,78 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario file {path}: not valid TOML ({exc})") from None
     return scenario_from_dict(raw, base_dir=path.parent)
+
+
+def preset_path(name: str) -> Path:
+    """File of the preset ``name`` (one of :data:`PRESETS`) inside the installed package."""
+    if name not in PRESETS:
+        raise ScenarioError(f"--scenario: unknown preset {name!r} (presets: {', '.join(PRESETS)})")
+    return Path(str(resources.files("starship_mj") / "data" / "presets" / f"{name}.toml"))
+
+
+def resolve_scenario_arg(text: str | Path | None) -> Scenario:
+    """The scenario a ``--scenario`` argument names: a TOML file, or a preset of :data:`PRESETS`.
+
+    ``None`` gives the seed. Text that looks like a path (a ``.toml`` suffix or a folder part) or
+    names an existing file is loaded as a file; otherwise it must be a preset name.
+
+    Raises
+    ------
+    ScenarioError
+        Neither a readable scenario file nor a preset (the message lists the presets), or an
+        invalid scenario.
+    """
+    if text is None:
+        return default_scenario()
+    path = Path(text)
+    looks_like_path = path.suffix == ".toml" or len(path.parts) > 1 or path.is_file()
+    if looks_like_path:
+        return load_scenario(path)
+    if str(text) not in PRESETS:
+        raise ScenarioError(
+            f"--scenario: {str(text)!r} is neither a scenario file nor a preset "
+            f"(presets: {', '.join(PRESETS)})"
+        )
+    return load_scenario(preset_path(str(text)))
+
+
+def with_world(scenario: Scenario, path: str | Path) -> Scenario:
+    """``scenario`` with the world sections of the TOML file ``path`` replacing its own.
+
+    The file holds any of ``[wind] [actuators] [propellant] [sensors]`` (:data:`WORLD_SECTIONS`)
+    and nothing else; a section it holds replaces the scenario's whole section (keys it omits take
+    their defaults), the others stay. The result is validated like any scenario.
+
+    Raises
+    ------
+    ScenarioError
+        File missing or not TOML, a key outside the world sections, or an invalid value.
+    """
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ScenarioError(f"world file {path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"world file {path}: not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"world file {path}: not valid TOML ({exc})") from None
+    sections: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key not in WORLD_SECTIONS:
+            known = ", ".join(WORLD_SECTIONS)
+            raise ScenarioError(f"{key}: not a world section (a world file holds: {known})")
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{key}: must be a table, got {type(value).__name__}")
+        sections[key] = _build_section(key, _SECTIONS[key], value)
+    out = dataclasses.replace(scenario, **sections)
+    validate_scenario(out)
+    return out
+
+
+def world_to_dict(s: Scenario) -> dict[str, Any]:
+    """The resolved world sections (:data:`WORLD_SECTIONS`) as a JSON-shaped dict."""
+    return {section: dataclasses.asdict(getattr(s, section)) for section in WORLD_SECTIONS}
 
 
 def scenario_from_dict(raw: dict[str, Any], base_dir: str | Path = ".") -> Scenario:
@@ -391,7 +544,7 @@ def validate_scenario(s: Scenario) -> None:
     for f in dataclasses.fields(s.dispersions):
         val = getattr(s.dispersions, f.name)
         require(val >= 0, f"dispersions.{f.name}", f"must be >= 0 (a 1-sigma value), got {val}")
-    for key in ("max_thrust_fraction", "mass_fraction", "aero_fraction"):
+    for key in ("max_thrust_fraction", "mass_fraction", "aero_fraction", "isp_fraction"):
         val = getattr(s.dispersions, key)
         # 3-sigma truncation must keep the scale factor positive.
         require(val < 1 / 3, f"dispersions.{key}", f"must be < 1/3 (3 sigma below 100%), got {val}")
@@ -399,6 +552,48 @@ def validate_scenario(s: Scenario) -> None:
         s.tracking.control_rate_hz > 0,
         "tracking.control_rate_hz",
         f"must be > 0, got {s.tracking.control_rate_hz}",
+    )
+    _validate_world(s, require)
+
+
+def _validate_world(s: Scenario, require: Callable[[bool, str, str], None]) -> None:
+    """The world sections (SPEC section 4): signs, ranges and names, one key per message."""
+    w, a, pr, se = s.wind, s.actuators, s.propellant, s.sensors
+    require(
+        w.reference_height_m > 0,
+        "wind.reference_height_m",
+        f"must be > 0, got {w.reference_height_m}",
+    )
+    require(
+        0 <= w.shear_exponent <= 1,
+        "wind.shear_exponent",
+        f"must be in [0, 1], got {w.shear_exponent}",
+    )
+    require(
+        w.turbulence in TURBULENCE_LEVELS,
+        "wind.turbulence",
+        f"must be one of {', '.join(TURBULENCE_LEVELS)}, got {w.turbulence!r}",
+    )
+    require(w.gust_start_s >= 0, "wind.gust_start_s", f"must be >= 0, got {w.gust_start_s}")
+    require(w.gust_length_s > 0, "wind.gust_length_s", f"must be > 0, got {w.gust_length_s}")
+    require(w.seed >= 0, "wind.seed", f"must be >= 0, got {w.seed}")
+    for f in dataclasses.fields(a):
+        val = getattr(a, f.name)
+        require(val >= 0, f"actuators.{f.name}", f"must be >= 0 (0 = ideal), got {val}")
+    require(pr.isp_s >= 0, "propellant.isp_s", f"must be >= 0 (0 = constant mass), got {pr.isp_s}")
+    require(
+        0 <= pr.dry_mass_kg < s.vehicle.mass_kg,
+        "propellant.dry_mass_kg",
+        f"must be in [0, vehicle.mass_kg={s.vehicle.mass_kg}), got {pr.dry_mass_kg}",
+    )
+    require(se.rate_hz > 0, "sensors.rate_hz", f"must be > 0, got {se.rate_hz}")
+    for key in ("altitude_m", "north_m", "velocity_m_s", "pitch_deg", "pitch_rate_deg_s"):
+        val = getattr(se, key)
+        require(val >= 0, f"sensors.{key}", f"must be >= 0 (a 1-sigma value), got {val}")
+    require(
+        se.filter in FILTERS,
+        "sensors.filter",
+        f"must be one of {', '.join(FILTERS)}, got {se.filter!r}",
     )
 
 

@@ -15,7 +15,7 @@ from starship_mj.montecarlo import (
     write_campaign,
 )
 from starship_mj.results import load_solution
-from starship_mj.scenario import load_scenario
+from starship_mj.scenario import resolve_scenario_arg
 
 DEFAULT_RUNS = 1000
 
@@ -58,8 +58,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scenario",
         type=Path,
-        metavar="FILE",
-        help="take [dispersions], [touchdown] and [tracking] from this scenario file "
+        metavar="FILE|PRESET",
+        help="take [dispersions], [touchdown] and [tracking] from this scenario file or preset "
         "(the vehicle and the reference stay the solution's)",
     )
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     folder = load_solution(args.folder)
     scenario = folder.scenario
     if args.scenario is not None:
-        user = load_scenario(args.scenario)
+        user = resolve_scenario_arg(args.scenario)
         scenario = dataclasses.replace(
             scenario, dispersions=user.dispersions, touchdown=user.touchdown, tracking=user.tracking
         )

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from starship_mj.errors import ScenarioError, StarshipError
 from starship_mj.results import atomic_path, prepare_output_folder
-from starship_mj.scenario import load_scenario, scenario_to_toml
+from starship_mj.scenario import resolve_scenario_arg, scenario_to_toml
 
 # Monte Carlo campaign sizes: the full study and the --quick first look.
 DEFAULT_RUNS = 200
@@ -32,7 +32,12 @@ class StageResult:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", type=Path, metavar="FILE", help="scenario TOML (default: seed)")
+    p.add_argument(
+        "--scenario",
+        type=Path,
+        metavar="FILE|PRESET",
+        help="scenario TOML or preset (seed, realistic; default: seed)",
+    )
     p.add_argument(
         "--out", type=Path, metavar="DIR", help="output folder (default: renders/<scenario name>)"
     )
@@ -82,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     if args.runs is not None and args.runs < 1:
         raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
     # Validate the scenario before any work (one line, exit 2 on a bad file).
-    scenario = load_scenario(args.scenario)
+    scenario = resolve_scenario_arg(args.scenario)
     out = args.out if args.out is not None else Path("renders") / scenario.name
     prepare_output_folder(out)
     with atomic_path(out / "scenario.toml") as tmp:

@@ -19,11 +19,15 @@ from starship_mj.results import (
     remove_stale_outputs,
     save_solution,
 )
-from starship_mj.scenario import load_scenario
+from starship_mj.scenario import resolve_scenario_arg
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the seed's)")
+    parser.add_argument(
+        "--scenario",
+        metavar="FILE|PRESET",
+        help="scenario TOML or preset (seed, realistic; default: seed)",
+    )
     parser.add_argument(
         "--nodes", type=int, metavar="N", help="total collocation points (default [solver] nodes)"
     )
@@ -46,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from optimize.plots import write_plots
     from optimize.transcription import DEFAULT_DEGREE
 
-    scenario = load_scenario(args.scenario)
+    scenario = resolve_scenario_arg(args.scenario)
     if args.nodes is not None:
         if not 4 <= args.nodes <= 20000:
             raise ScenarioError(f"--nodes: must be in [4, 20000], got {args.nodes}")
