@@ -25,6 +25,7 @@ LAYERS = {
     "starship_mj.plots": 1,
     "starship_mj.gl_backend": 1,
     "starship_mj.hud": 1,
+    "starship_mj.world": 1,  # pure world models (wind, actuators, sensors, EKF) the engines call
     "optimize": 2,  # engines
     "starship_mj.verify": 2,
     "starship_mj.sim": 2,

@@ -1,0 +1,331 @@
+"""Wind at the vehicle's CM: steady power-law shear, Dryden turbulence and a discrete 1-cos gust.
+
+The aerodynamics sees the air velocity ``w = (w_up, w_north)`` (m/s) as a *value*: callers evaluate
+:meth:`WindField.value` at ``(t, r_up)`` and hand the result to the physics, which uses ``v - w``.
+Models, equations and sources: ``docs/world.md``.
+
+- Steady shear, ``w_north(h) = speed (max(h, 1 m) / h_ref)^a``: :func:`steady_wind_north_m_s`,
+  written against a tiny backend (:class:`WindOps`) so CasADi can trace it for the plan.
+- Dryden turbulence, MIL-F-8785C / MIL-HDBK-1797 low altitude (:func:`dryden_scales`), longitudinal
+  component along north and vertical component along up. A realisation is a deterministic function
+  of ``(seed, t)`` for a given airspeed profile (:class:`AirspeedProfile`, the frozen-field time
+  scale ``L / V``): seeded white noise through the exactly discretised shaping filters on a uniform
+  grid (:func:`turbulence_samples`), evaluated at any ``t`` by a C2 cubic spline.
+- The discrete gust along north, ``(A / 2)(1 - cos(2 pi (t - t0) / T))`` on ``[t0, t0 + T]``:
+  :func:`gust_north_m_s`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from starship_mj.scenario import Wind
+
+FT_M = 0.3048  # one foot (m)
+KNOT_M_S = 1852.0 / 3600.0  # one knot (m/s)
+# Wind speed at 20 ft (kt) of each turbulence level, MIL-F-8785C section 3.7.2.2 / MIL-HDBK-1797.
+W20_KT = {"light": 15.0, "moderate": 30.0, "severe": 45.0}
+# The low-altitude model's range (ft): its formulas hold for 10 ft <= h <= 1000 ft; outside it the
+# scales are held at the nearest end (docs/world.md, "Above 1000 ft").
+LOW_ALTITUDE_MIN_FT = 10.0
+LOW_ALTITUDE_MAX_FT = 1000.0
+# Floor on the frozen-field airspeed (m/s): as the vehicle comes to rest the time scale L / V would
+# grow without bound; below this speed the field drifts past at the floor (docs/world.md).
+AIRSPEED_FLOOR_M_S = 5.0
+# Grid of the turbulence realisation (s): 100 Hz, 50x finer than the shortest time scale flown
+# (L_w / V at the lowest altitude and the highest airspeed) and twice the control rate.
+TURBULENCE_DT_S = 0.01
+# How long past the profile's end the realisation runs (s): flights may outlast the plan.
+TURBULENCE_MARGIN_S = 30.0
+# The steady shear's altitude clamp (m): the power law is singular at h = 0.
+SHEAR_MIN_ALTITUDE_M = 1.0
+
+
+@dataclass(frozen=True)
+class WindOps:
+    """The two math functions the steady shear needs, for one backend."""
+
+    fmax: Callable[[Any, Any], Any]
+    pow: Callable[[Any, Any], Any]
+
+
+FLOAT_WIND_OPS = WindOps(max, math.pow)
+NUMPY_WIND_OPS = WindOps(np.maximum, np.power)
+
+
+def casadi_wind_ops() -> WindOps:
+    """The CasADi backend (imports CasADi on first use)."""
+    import casadi as ca
+
+    return WindOps(ca.fmax, ca.power)
+
+
+def steady_wind_north_m_s(r_up_m: Any, wind: Wind, ops: WindOps = FLOAT_WIND_OPS) -> Any:
+    """Steady power-law wind (m/s, + toward north) at CM altitude ``r_up_m`` (m).
+
+    ``w = speed (max(h, 1 m) / h_ref)^a``. Floats, arrays (with :data:`NUMPY_WIND_OPS`) and CasADi
+    symbols (with :func:`casadi_wind_ops`) alike; no branch on the state.
+    """
+    h = ops.fmax(r_up_m, SHEAR_MIN_ALTITUDE_M)
+    return wind.speed_m_s * ops.pow(h / wind.reference_height_m, wind.shear_exponent)
+
+
+def gust_north_m_s(t_s: float, wind: Wind) -> float:
+    """Discrete 1-cos gust (m/s, + toward north) at time ``t_s``: C1, zero outside its window."""
+    tau = (t_s - wind.gust_start_s) / wind.gust_length_s
+    if wind.gust_m_s == 0.0 or tau <= 0.0 or tau >= 1.0:
+        return 0.0
+    return 0.5 * wind.gust_m_s * (1.0 - math.cos(2.0 * math.pi * tau))
+
+
+@dataclass(frozen=True)
+class DrydenScales:
+    """Dryden intensities (m/s) and length scales (m) at one altitude."""
+
+    sigma_u_m_s: Any  # longitudinal (flown along north); float or array
+    sigma_w_m_s: Any  # vertical (flown along up)
+    length_u_m: Any
+    length_w_m: Any
+
+
+def dryden_scales(altitude_m: Any, level: str) -> DrydenScales:
+    """MIL-F-8785C low-altitude Dryden scales at CM altitude ``altitude_m`` for a turbulence level.
+
+    ``altitude_m`` is a float or an array (the fields are then arrays of its shape).
+
+    With ``h`` in ft (clamped to [10, 1000] ft) and ``W20`` the level's 20-ft wind:
+    ``L_w = h``, ``L_u = h / (0.177 + 0.000823 h)^1.2``, ``sigma_w = 0.1 W20``,
+    ``sigma_u = sigma_w / (0.177 + 0.000823 h)^0.4``. ``level = "none"`` gives zero intensities.
+    """
+    h_ft = np.clip(
+        np.asarray(altitude_m, dtype=float) / FT_M, LOW_ALTITUDE_MIN_FT, LOW_ALTITUDE_MAX_FT
+    )
+    base = 0.177 + 0.000823 * h_ft
+    sigma_w_m_s = 0.1 * W20_KT.get(level, 0.0) * KNOT_M_S
+    return DrydenScales(
+        sigma_u_m_s=sigma_w_m_s / base**0.4,
+        sigma_w_m_s=sigma_w_m_s,
+        length_u_m=h_ft / base**1.2 * FT_M,
+        length_w_m=h_ft * FT_M,
+    )
+
+
+def dryden_psd_u(omega_rad_s: np.ndarray, sigma_m_s: float, time_scale_s: float) -> np.ndarray:
+    """One-sided longitudinal PSD ((m/s)^2 per rad/s), ``T = L / V``; integrates to sigma^2."""
+    x = time_scale_s * np.asarray(omega_rad_s)
+    return sigma_m_s**2 * (2.0 * time_scale_s / math.pi) / (1.0 + x**2)
+
+
+def dryden_psd_w(omega_rad_s: np.ndarray, sigma_m_s: float, time_scale_s: float) -> np.ndarray:
+    """One-sided vertical PSD ((m/s)^2 per rad/s), ``T = L / V``; integrates to sigma^2."""
+    x = time_scale_s * np.asarray(omega_rad_s)
+    return sigma_m_s**2 * (time_scale_s / math.pi) * (1.0 + 3.0 * x**2) / (1.0 + x**2) ** 2
+
+
+@dataclass(frozen=True)
+class AirspeedProfile:
+    """Altitude and airspeed along the path the turbulence is generated for (the frozen field).
+
+    Arrays of shape ``(n,)`` on increasing ``time_s``; held constant beyond both ends.
+    """
+
+    time_s: np.ndarray
+    altitude_m: np.ndarray
+    airspeed_m_s: np.ndarray
+
+    @classmethod
+    def constant(cls, altitude_m: float, airspeed_m_s: float) -> AirspeedProfile:
+        """A fixed altitude and airspeed (a stationary field: the model's own PSD)."""
+        return cls(np.zeros(1), np.full(1, altitude_m), np.full(1, airspeed_m_s))
+
+    @classmethod
+    def from_path(
+        cls,
+        time_s: np.ndarray,
+        r_up_m: np.ndarray,
+        v_up_m_s: np.ndarray,
+        v_north_m_s: np.ndarray,
+        wind: Wind,
+    ) -> AirspeedProfile:
+        """The profile of a reference path (e.g. the plan): airspeed relative to the steady wind."""
+        w_north = steady_wind_north_m_s(np.asarray(r_up_m), wind, NUMPY_WIND_OPS)
+        airspeed = np.hypot(np.asarray(v_up_m_s), np.asarray(v_north_m_s) - w_north)
+        return cls(np.asarray(time_s, float), np.asarray(r_up_m, float), airspeed)
+
+    def at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Altitude (m) and frozen-field airspeed (m/s, floored) at times ``t_s``."""
+        h = np.interp(t_s, self.time_s, self.altitude_m)
+        v = np.interp(t_s, self.time_s, self.airspeed_m_s)
+        return h, np.maximum(v, AIRSPEED_FLOOR_M_S)
+
+
+def _unit_first_order(time_scale_s: np.ndarray, dt_s: float, noise: np.ndarray) -> np.ndarray:
+    """Unit-variance Gauss-Markov samples (the longitudinal filter ``1 / (1 + T s)``), exact steps."""
+    a = np.exp(-dt_s / time_scale_s)
+    b = np.sqrt(1.0 - a**2)
+    out = np.empty(noise.shape[0])
+    y = noise[0, 0]  # start in the stationary distribution
+    for k in range(noise.shape[0]):
+        out[k] = y
+        y = a[k] * y + b[k] * noise[k, 1]
+    return out
+
+
+def _unit_second_order(time_scale_s: np.ndarray, dt_s: float, noise: np.ndarray) -> np.ndarray:
+    """Unit-variance samples of the vertical filter ``(1 + sqrt(3) T s) / (1 + T s)^2``, exact steps.
+
+    State ``x' = A x + B n`` in controllable form (double pole ``-1/T``), scaled by the Cholesky
+    factor of its stationary covariance ``diag(T^3/4, T/4)`` so the scaled state has identity
+    covariance for every ``T``: a time-varying ``T`` keeps the variance exactly 1. Transition
+    ``e^{A dt} = e^{-dt/T} (I + dt (A + I/T))`` (the Jordan block), noise covariance
+    ``I - Phi Phi^T``; output ``xi_1 / 2 + sqrt(3) xi_2 / 2``.
+    """
+    n = noise.shape[0]
+    T = time_scale_s
+    e = np.exp(-dt_s / T)
+    # Phi = e (I + dt N), N = [[1/T, 1], [-1/T^2, -1/T]], in scaled coordinates
+    # xi = diag(2 T^-1.5, 2 T^-0.5) x: Phi_s = S Phi S^-1.
+    p11 = e * (1.0 + dt_s / T)
+    p12 = e * dt_s / T
+    p21 = -e * dt_s / T
+    p22 = e * (1.0 - dt_s / T)
+    # Cholesky of Q = I - Phi Phi^T.
+    q11 = 1.0 - p11**2 - p12**2
+    q12 = -(p11 * p21 + p12 * p22)
+    q22 = 1.0 - p21**2 - p22**2
+    l11 = np.sqrt(q11)
+    l21 = q12 / l11
+    l22 = np.sqrt(np.maximum(q22 - l21**2, 0.0))
+    out = np.empty(n)
+    x1, x2 = noise[0, 0], noise[0, 1]
+    for k in range(n):
+        out[k] = 0.5 * x1 + 0.5 * math.sqrt(3.0) * x2
+        n1, n2 = noise[k, 2], noise[k, 3]
+        x1, x2 = (
+            p11[k] * x1 + p12[k] * x2 + l11[k] * n1,
+            p21[k] * x1 + p22[k] * x2 + l21[k] * n1 + l22[k] * n2,
+        )
+    return out
+
+
+def turbulence_samples(
+    level: str,
+    seed: int,
+    profile: AirspeedProfile,
+    duration_s: float,
+    dt_s: float = TURBULENCE_DT_S,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Dryden realisation on the grid ``t_k = k dt_s``, ``0 <= t_k <= duration_s``.
+
+    Returns
+    -------
+    time_s, u_north_m_s, w_up_m_s : np.ndarray, each shape (n,)
+        The grid and the longitudinal (north) and vertical (up) turbulence on it. A deterministic
+        function of ``(level, seed, profile, duration_s, dt_s)``; zero for ``level = "none"``.
+    """
+    n = int(math.floor(duration_s / dt_s + 1e-9)) + 1
+    time_s = np.arange(n) * dt_s
+    h, v = profile.at(time_s)
+    scales = dryden_scales(h, level)
+    t_u = scales.length_u_m / v
+    t_w = scales.length_w_m / v
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x57_1D]))
+    noise = rng.standard_normal((n, 6))
+    u = scales.sigma_u_m_s * _unit_first_order(t_u, dt_s, noise[:, 0:2])
+    w = scales.sigma_w_m_s * _unit_second_order(t_w, dt_s, noise[:, 2:6])
+    return time_s, u, w
+
+
+class UniformSpline:
+    """C2 cubic spline through samples on a uniform grid, evaluated in O(1) on Python floats.
+
+    The MuJoCo callback calls it at every RK4 stage: the interval is ``int(t / dt)``, no search.
+    Held at the end values outside the grid.
+    """
+
+    def __init__(self, dt_s: float, values: np.ndarray) -> None:
+        self.dt_s = float(dt_s)
+        t = np.arange(values.shape[0]) * dt_s
+        spline = CubicSpline(t, values, bc_type="natural")
+        # Rows (c3, c2, c1, c0) of each interval as Python floats: no NumPy scalar overhead.
+        self._coeffs = [tuple(float(c) for c in row) for row in spline.c.T]
+        self._last = float(values[-1])
+        self._first = float(values[0])
+        self._n = len(self._coeffs)
+
+    def __call__(self, t_s: float) -> float:
+        if t_s <= 0.0:
+            return self._first
+        k = int(t_s / self.dt_s)
+        if k >= self._n:
+            return self._last
+        s = t_s - k * self.dt_s
+        c3, c2, c1, c0 = self._coeffs[k]
+        return ((c3 * s + c2) * s + c1) * s + c0
+
+
+class WindField:
+    """The air velocity ``(w_up, w_north)`` (m/s) at the CM, from a scenario's ``[wind]``.
+
+    Parameters
+    ----------
+    wind : Wind
+        The scenario's ``[wind]`` section (speed, shear, turbulence level and seed, gust).
+    profile : AirspeedProfile, optional
+        Path the turbulence's frozen field is generated for (usually the plan:
+        :meth:`AirspeedProfile.from_path`). Required unless ``wind.turbulence == "none"``.
+    duration_s : float, optional
+        Length of the turbulence realisation (s); default the profile's end plus
+        :data:`TURBULENCE_MARGIN_S`. Beyond it the turbulence holds its last value.
+    """
+
+    def __init__(
+        self,
+        wind: Wind,
+        profile: AirspeedProfile | None = None,
+        duration_s: float | None = None,
+    ) -> None:
+        self.wind = wind
+        self._speed = wind.speed_m_s
+        self._h_ref = wind.reference_height_m
+        self._exponent = wind.shear_exponent
+        self._turbulent = wind.turbulence != "none"
+        self._u: UniformSpline | None = None
+        self._w: UniformSpline | None = None
+        if self._turbulent:
+            if profile is None:
+                raise ValueError("WindField: a turbulent wind needs an AirspeedProfile")
+            if duration_s is None:
+                duration_s = float(profile.time_s[-1]) + TURBULENCE_MARGIN_S
+            _, u, w = turbulence_samples(wind.turbulence, wind.seed, profile, duration_s)
+            self._u = UniformSpline(TURBULENCE_DT_S, u)
+            self._w = UniformSpline(TURBULENCE_DT_S, w)
+
+    def steady_north(self, r_up_m: Any, ops: WindOps = FLOAT_WIND_OPS) -> Any:
+        """The steady shear alone (m/s) at ``r_up_m``: traceable (see :func:`steady_wind_north_m_s`)."""
+        return steady_wind_north_m_s(r_up_m, self.wind, ops)
+
+    def turbulence(self, t_s: float) -> tuple[float, float]:
+        """Turbulence ``(w_up, u_north)`` (m/s) at time ``t_s``; zeros when there is none."""
+        if self._u is None or self._w is None:
+            return 0.0, 0.0
+        return self._w(t_s), self._u(t_s)
+
+    def value(self, t_s: float, r_up_m: float) -> tuple[float, float]:
+        """Air velocity ``(w_up, w_north)`` (m/s) at time ``t_s`` and CM altitude ``r_up_m`` (m).
+
+        Floats in, floats out: the fast path the force callbacks call at every stage.
+        """
+        h = r_up_m if r_up_m > SHEAR_MIN_ALTITUDE_M else SHEAR_MIN_ALTITUDE_M
+        w_north = self._speed * (h / self._h_ref) ** self._exponent if self._speed else 0.0
+        w_up = 0.0
+        if self._u is not None and self._w is not None:
+            w_up = self._w(t_s)
+            w_north += self._u(t_s)
+        return w_up, w_north + gust_north_m_s(t_s, self.wind)

@@ -1,0 +1,213 @@
+"""Wind models against closed forms and the Dryden spectra (docs/world.md)."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.signal
+
+from starship_mj.scenario import Wind
+from starship_mj.world.wind import (
+    FT_M,
+    KNOT_M_S,
+    NUMPY_WIND_OPS,
+    TURBULENCE_DT_S,
+    AirspeedProfile,
+    UniformSpline,
+    WindField,
+    casadi_wind_ops,
+    dryden_psd_u,
+    dryden_psd_w,
+    dryden_scales,
+    gust_north_m_s,
+    steady_wind_north_m_s,
+    turbulence_samples,
+)
+
+# Band-averaged power of one long realisation vs the model's PSD (the issue's target).
+PSD_BAND_TOLERANCE = 0.10
+# Sample standard deviation of a 3000 s realisation vs sigma: ~1000 correlation times give a
+# relative standard error of ~3 %; 8 % is beyond 2.5 standard errors.
+SIGMA_TOLERANCE = 0.08
+# Floating-point agreement of two evaluations of the same closed form.
+EXACT = 1e-12
+# The low-altitude flight of the realism checks: 30 m (98 ft) at 120 m/s.
+ALTITUDE_M, AIRSPEED_M_S = 30.0, 120.0
+LONG_S = 3000.0
+
+
+@pytest.fixture(scope="module")
+def long_realisation() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    profile = AirspeedProfile.constant(ALTITUDE_M, AIRSPEED_M_S)
+    return turbulence_samples("moderate", 3, profile, LONG_S)
+
+
+def test_shear_closed_form_and_clamp():
+    wind = Wind(speed_m_s=8.0, reference_height_m=10.0, shear_exponent=1 / 7)
+    assert steady_wind_north_m_s(10.0, wind) == pytest.approx(8.0, abs=EXACT)
+    assert steady_wind_north_m_s(640.0, wind) == pytest.approx(8.0 * 64 ** (1 / 7), rel=EXACT)
+    # Clamped at 1 m: the ground and below see the 1-m wind.
+    at_1m = 8.0 * 0.1 ** (1 / 7)
+    for h in (1.0, 0.5, 0.0, -3.0):
+        assert steady_wind_north_m_s(h, wind) == pytest.approx(at_1m, rel=EXACT)
+    hs = np.array([0.0, 1.0, 10.0, 550.0])
+    np.testing.assert_allclose(
+        steady_wind_north_m_s(hs, wind, NUMPY_WIND_OPS),
+        [steady_wind_north_m_s(float(h), wind) for h in hs],
+        rtol=EXACT,
+    )
+    # Westward wind: the sign carries through.
+    assert steady_wind_north_m_s(10.0, Wind(speed_m_s=-5.0)) == pytest.approx(-5.0, abs=EXACT)
+
+
+def test_shear_traces_in_casadi_and_matches_floats():
+    wind = Wind(speed_m_s=8.0, shear_exponent=0.2)
+    h = ca.SX.sym("h")
+    f = ca.Function("w", [h], [steady_wind_north_m_s(h, wind, casadi_wind_ops())])
+    for hv in (0.2, 1.0, 20.0, 550.0):
+        assert float(f(hv)) == pytest.approx(steady_wind_north_m_s(hv, wind), rel=EXACT)
+    # d w / d h = a w / h above the clamp.
+    df = ca.Function("dw", [h], [ca.jacobian(f(h), h)])
+    assert float(df(20.0)) == pytest.approx(0.2 * steady_wind_north_m_s(20.0, wind) / 20.0)
+
+
+def test_gust_closed_form():
+    wind = Wind(gust_m_s=6.0, gust_start_s=2.0, gust_length_s=4.0)
+    assert gust_north_m_s(1.9, wind) == 0.0 and gust_north_m_s(6.1, wind) == 0.0
+    assert gust_north_m_s(2.0, wind) == pytest.approx(0.0, abs=EXACT)
+    assert gust_north_m_s(4.0, wind) == pytest.approx(6.0, abs=EXACT)  # the peak, mid-window
+    assert gust_north_m_s(3.0, wind) == pytest.approx(3.0, abs=EXACT)  # (A/2)(1 - cos(pi/2))
+    # C1: the slope vanishes at both ends of the window.
+    eps = 1e-6
+    for edge in (2.0, 6.0):
+        slope = (gust_north_m_s(edge + eps, wind) - gust_north_m_s(edge - eps, wind)) / (2 * eps)
+        assert abs(slope) < 1e-4
+
+
+def test_dryden_scales_follow_the_low_altitude_table():
+    w20 = {"light": 15.0, "moderate": 30.0, "severe": 45.0}
+    for level, kt in w20.items():
+        # At 1000 ft the low-altitude model is isotropic: L_u = L_w = h, sigma_u = sigma_w.
+        s = dryden_scales(1000 * FT_M, level)
+        assert s.sigma_w_m_s == pytest.approx(0.1 * kt * KNOT_M_S, rel=EXACT)
+        assert s.sigma_u_m_s == pytest.approx(s.sigma_w_m_s, rel=1e-12)
+        assert s.length_u_m == pytest.approx(1000 * FT_M, rel=1e-12)
+        assert s.length_w_m == pytest.approx(1000 * FT_M, rel=1e-12)
+    # At 100 ft, moderate: sigma_u = 5.064 ft/s / 0.2593^0.4 = 8.692 ft/s, L_u = 100/0.2593^1.2 ft.
+    s = dryden_scales(100 * FT_M, "moderate")
+    assert s.sigma_u_m_s / FT_M == pytest.approx(8.692, rel=1e-3)
+    assert s.length_u_m / FT_M == pytest.approx(505.1, rel=1e-3)
+    assert s.length_w_m / FT_M == pytest.approx(100.0, rel=1e-12)
+    # Clamped outside [10, 1000] ft; "none" is calm.
+    assert dryden_scales(5000.0, "severe") == dryden_scales(1000 * FT_M, "severe")
+    assert dryden_scales(0.0, "light") == dryden_scales(10 * FT_M, "light")
+    assert dryden_scales(100.0, "none").sigma_u_m_s == 0.0
+
+
+def test_psds_integrate_to_sigma_squared():
+    omega = np.logspace(-5, 5, 200001)
+    for psd in (dryden_psd_u, dryden_psd_w):
+        assert np.trapezoid(psd(omega, 2.0, 1.3), omega) == pytest.approx(4.0, rel=1e-3)
+
+
+@pytest.mark.parametrize("component", ["u", "w"])
+def test_spectrum_matches_the_model_psd_a_decade_each_side_of_the_break(
+    long_realisation, component
+):
+    _, u, w = long_realisation
+    s = dryden_scales(ALTITUDE_M, "moderate")
+    if component == "u":
+        samples, psd, sigma, length = u, dryden_psd_u, s.sigma_u_m_s, s.length_u_m
+    else:
+        samples, psd, sigma, length = w, dryden_psd_w, s.sigma_w_m_s, s.length_w_m
+    time_scale = length / AIRSPEED_M_S
+    f_hz, p_hz = scipy.signal.welch(samples, fs=1 / TURBULENCE_DT_S, nperseg=2**14)
+    f_break = 1 / (2 * math.pi * time_scale)
+    for lo, hi in ((f_break / 10, f_break), (f_break, 10 * f_break)):
+        band = (f_hz >= lo) & (f_hz < hi)
+        measured = np.trapezoid(p_hz[band], f_hz[band])
+        # One-sided per rad/s -> per Hz: Phi_Hz(f) = 2 pi Phi(2 pi f).
+        model = np.trapezoid(
+            2 * math.pi * psd(2 * math.pi * f_hz[band], sigma, time_scale), f_hz[band]
+        )
+        assert measured == pytest.approx(model, rel=PSD_BAND_TOLERANCE), (lo, hi)
+
+
+def test_realisation_sigmas_match_the_table(long_realisation):
+    _, u, w = long_realisation
+    s = dryden_scales(ALTITUDE_M, "moderate")
+    assert np.std(u) == pytest.approx(s.sigma_u_m_s, rel=SIGMA_TOLERANCE)
+    assert np.std(w) == pytest.approx(s.sigma_w_m_s, rel=SIGMA_TOLERANCE)
+
+
+def test_varying_time_scale_keeps_unit_variance():
+    # The vehicle slows from 120 to 5 m/s while descending: T grows 10-100x along the path.
+    t = np.linspace(0.0, 20.0, 21)
+    profile = AirspeedProfile(t, np.linspace(550.0, 20.0, 21), np.linspace(120.0, 0.0, 21))
+    runs = 300
+    ends = np.array([turbulence_samples("light", k, profile, 20.0)[1:] for k in range(runs)])
+    s = dryden_scales(20.0, "light")
+    var_u = np.mean(ends[:, 0, -1] ** 2) / s.sigma_u_m_s**2
+    var_w = np.mean(ends[:, 1, -1] ** 2) / s.sigma_w_m_s**2
+    # 300 independent draws: chi-square(300)/300 lies in [0.80, 1.22] with probability 0.999.
+    assert 0.80 < var_u < 1.22 and 0.80 < var_w < 1.22
+
+
+def test_turbulence_is_deterministic_per_seed():
+    profile = AirspeedProfile.constant(100.0, 60.0)
+    a = turbulence_samples("severe", 11, profile, 10.0)
+    b = turbulence_samples("severe", 11, profile, 10.0)
+    c = turbulence_samples("severe", 12, profile, 10.0)
+    np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(a[2], b[2])
+    assert np.max(np.abs(a[1] - c[1])) > 0.1 and np.max(np.abs(a[2] - c[2])) > 0.1
+    # The first seconds of a longer realisation are the same gusts.
+    longer = turbulence_samples("severe", 11, profile, 20.0)
+    np.testing.assert_array_equal(longer[1][: a[1].size], a[1])
+    assert np.all(turbulence_samples("none", 11, profile, 1.0)[1] == 0.0)
+
+
+def test_spline_interpolates_the_grid_and_is_c1():
+    values = np.sin(np.arange(200) * 0.1) + 0.3 * np.cos(np.arange(200) * 0.37)
+    spline = UniformSpline(0.01, values)
+    for k in (0, 1, 57, 198, 199):
+        assert spline(k * 0.01) == pytest.approx(values[k], abs=1e-12)
+    eps = 1e-7
+    for knot in (0.5, 1.23):  # left and right slopes agree at knots
+        left = (spline(knot) - spline(knot - eps)) / eps
+        right = (spline(knot + eps) - spline(knot)) / eps
+        assert left == pytest.approx(right, abs=1e-4)
+    assert spline(-1.0) == values[0] and spline(10.0) == values[-1]
+
+
+def test_wind_field_sums_its_parts():
+    wind = Wind(speed_m_s=8.0, turbulence="moderate", gust_m_s=3.0, gust_start_s=1.0, seed=4)
+    profile = AirspeedProfile.constant(100.0, 50.0)
+    field = WindField(wind, profile, duration_s=10.0)
+    t_grid, u, w = turbulence_samples("moderate", 4, profile, 10.0)
+    for t, r_up in ((0.0, 550.0), (1.5, 100.0), (2.37, 20.0), (7.0, 0.0)):
+        w_up, w_north = field.value(t, r_up)
+        tu, tn = field.turbulence(t)
+        assert w_up == tu
+        expect = steady_wind_north_m_s(r_up, wind) + tn + gust_north_m_s(t, wind)
+        assert w_north == pytest.approx(expect, abs=EXACT)
+    k = 150
+    assert field.turbulence(t_grid[k]) == pytest.approx((w[k], u[k]), abs=1e-12)
+    calm = WindField(Wind())
+    assert calm.value(3.0, 100.0) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="AirspeedProfile"):
+        WindField(Wind(turbulence="light"))
+
+
+def test_profile_from_path_is_the_airspeed_against_the_steady_wind():
+    wind = Wind(speed_m_s=10.0, shear_exponent=0.0)
+    profile = AirspeedProfile.from_path(
+        np.array([0.0, 1.0]), np.array([100.0, 50.0]), np.array([-3.0, 0.0]),
+        np.array([2.0, 10.0]), wind,
+    )  # fmt: skip
+    np.testing.assert_allclose(profile.airspeed_m_s, [math.hypot(3.0, 8.0), 0.0])
+    h, v = profile.at(np.array([1.0]))
+    assert v[0] == 5.0  # the floor
