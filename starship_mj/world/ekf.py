@@ -1,0 +1,195 @@
+"""Extended Kalman filter on the ONE physics, with CasADi Jacobians (``docs/world.md``).
+
+The filter takes the dynamics as a ``casadi.Function`` ``(x, u) -> xdot`` (the physics' rhs, e.g.
+``physics.casadi_rhs_function(params)``), discretises it by RK4 over the sensor period (the
+control held constant), and differentiates the discrete map symbolically (``ca.jacobian``): the
+prediction is ``x+ = f_d(x, u)``, ``P+ = F P F^T + Q`` with ``F = d f_d / d x``. The update with a
+measurement ``z = h(x) + v``, ``v ~ N(0, R)``, uses ``H = d h / d x`` and the Joseph form of the
+covariance update, which keeps ``P`` symmetric positive definite.
+
+:func:`with_gyro_bias` augments the dynamics by a constant pitch-rate gyro bias and
+:func:`navigation_measurement` is the matching measurement ``(r_up, r_north, v_up, v_north, phi,
+omega + bias)`` of :mod:`starship_mj.world.sensors`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from starship_mj.world.sensors import N_CHANNELS, PITCH_RATE, SensorModel
+
+
+def rk4_map(rhs: Any, dt_s: float, substeps: int = 1) -> Any:
+    """``ca.Function('f_d', [x, u], [x_next, F])``: RK4 over ``dt_s`` and its state Jacobian."""
+    n, m = rhs.size1_in(0), rhs.size1_in(1)
+    x = ca.SX.sym("x", n)
+    u = ca.SX.sym("u", m)
+    h = dt_s / substeps
+    xk = x
+    for _ in range(substeps):
+        k1 = rhs(xk, u)
+        k2 = rhs(xk + 0.5 * h * k1, u)
+        k3 = rhs(xk + 0.5 * h * k2, u)
+        k4 = rhs(xk + h * k3, u)
+        xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("f_d", [x, u], [xk, ca.jacobian(xk, x)], ["x", "u"], ["x_next", "F"])
+
+
+def with_gyro_bias(rhs: Any) -> Any:
+    """The dynamics ``(x, u) -> xdot`` augmented by a constant gyro bias state (rad/s, last)."""
+    n, m = rhs.size1_in(0), rhs.size1_in(1)
+    x = ca.SX.sym("x", n + 1)
+    u = ca.SX.sym("u", m)
+    xdot = ca.vertcat(rhs(x[:n], u), 0)
+    return ca.Function("rhs_with_gyro_bias", [x, u], [xdot], ["x", "u"], ["xdot"])
+
+
+def navigation_measurement(n_states: int, gyro_bias: bool) -> Any:
+    """``h(x)``: the 6 sensor channels of the first 6 states, plus the bias (last state) on omega."""
+    x = ca.SX.sym("x", n_states)
+    z = [x[i] for i in range(N_CHANNELS)]
+    if gyro_bias:
+        z[PITCH_RATE] = z[PITCH_RATE] + x[n_states - 1]
+    return ca.Function("h", [x], [ca.vertcat(*z)], ["x"], ["z"])
+
+
+def white_acceleration_noise(
+    dt_s: float, accel_psd: Sequence[float], bias_psd: float | None = None
+) -> np.ndarray:
+    """Per-step process covariance of white accelerations on ``(r_up, r_north, v_up, v_north, phi, omega)``.
+
+    ``accel_psd = (q_up, q_north, q_pitch)``: spectral densities ((m/s^2)^2/Hz, (rad/s^2)^2/Hz)
+    of unmodelled accelerations (wind, lags) on each position-rate pair; each pair gets
+    ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``. ``bias_psd`` adds a random-walk bias state (last).
+    """
+    n = N_CHANNELS + (0 if bias_psd is None else 1)
+    q = np.zeros((n, n))
+    block = np.array([[dt_s**3 / 3.0, dt_s**2 / 2.0], [dt_s**2 / 2.0, dt_s]])
+    for psd, (i, j) in zip(accel_psd, ((0, 2), (1, 3), (4, 5)), strict=True):
+        q[np.ix_((i, j), (i, j))] = psd * block
+    if bias_psd is not None:
+        q[-1, -1] = bias_psd * dt_s
+    return q
+
+
+class ExtendedKalmanFilter:
+    """EKF with a CasADi-discretised model, predicting and updating at the sensor rate.
+
+    Parameters
+    ----------
+    rhs : casadi.Function
+        ``(x (n,), u (m,)) -> xdot (n,)``, the continuous dynamics.
+    dt_s : float
+        Prediction step (s): the sensor period.
+    process_noise : np.ndarray, shape (n, n)
+        Per-step covariance ``Q`` of the prediction (e.g. :func:`white_acceleration_noise`).
+    measurement_noise : np.ndarray, shape (p, p)
+        ``R`` of the measurement (e.g. ``SensorModel.covariance()``).
+    x0 : array, shape (n,)
+        Initial estimate.
+    p0 : np.ndarray, shape (n, n)
+        Initial covariance.
+    measurement : casadi.Function, optional
+        ``x (n,) -> z (p,)``; default :func:`navigation_measurement` without a bias state.
+    substeps : int
+        RK4 steps per prediction.
+    """
+
+    def __init__(
+        self,
+        rhs: Any,
+        dt_s: float,
+        process_noise: np.ndarray,
+        measurement_noise: np.ndarray,
+        x0: Sequence[float] | np.ndarray,
+        p0: np.ndarray,
+        measurement: Any | None = None,
+        substeps: int = 1,
+    ) -> None:
+        n = rhs.size1_in(0)
+        self.dt_s = float(dt_s)
+        self._predict = rk4_map(rhs, dt_s, substeps)
+        h = measurement if measurement is not None else navigation_measurement(n, False)
+        x = ca.SX.sym("x", n)
+        self._measure = ca.Function("h_H", [x], [h(x), ca.jacobian(h(x), x)])
+        self.Q = np.array(process_noise, dtype=float)
+        self.R = np.array(measurement_noise, dtype=float)
+        self.x = np.array(x0, dtype=float).reshape(n)
+        self.P = np.array(p0, dtype=float)
+        self.gain: np.ndarray | None = None  # the last update's Kalman gain, shape (n, p)
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """1-sigma uncertainty of each state, ``sqrt(diag(P))``, shape (n,)."""
+        return np.sqrt(np.diag(self.P))
+
+    def predict(self, u: Sequence[float] | np.ndarray) -> None:
+        """Advance the estimate by one step under the control ``u`` held constant."""
+        x_next, F = self._predict(self.x, np.asarray(u, dtype=float))
+        F = np.asarray(F)
+        self.x = np.asarray(x_next).reshape(-1)
+        self.P = F @ self.P @ F.T + self.Q
+
+    def update(self, z: Sequence[float] | np.ndarray) -> None:
+        """Correct the estimate with the measurement ``z`` (shape (p,))."""
+        z_hat, H = self._measure(self.x)
+        H = np.asarray(H)
+        innovation = np.asarray(z, dtype=float) - np.asarray(z_hat).reshape(-1)
+        S = H @ self.P @ H.T + self.R
+        K = np.linalg.solve(S, H @ self.P).T  # P H^T S^-1, S and P symmetric
+        self.x = self.x + K @ innovation
+        joseph = np.eye(self.x.size) - K @ H
+        self.P = joseph @ self.P @ joseph.T + K @ self.R @ K.T
+        self.gain = K
+
+    def step(self, u: Sequence[float] | np.ndarray, z: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Predict under ``u``, update with ``z``; returns the new estimate (shape (n,))."""
+        self.predict(u)
+        self.update(z)
+        return self.x
+
+
+def navigation_filter(
+    rhs: Any,
+    sensors: SensorModel,
+    x0: Sequence[float] | np.ndarray,
+    initial_sigma: Sequence[float],
+    accel_psd: Sequence[float],
+    gyro_bias_sigma_rad_s: float = 0.0,
+) -> ExtendedKalmanFilter:
+    """The vehicle's navigation EKF at the sensor rate, with a gyro-bias state when it is uncertain.
+
+    Parameters
+    ----------
+    rhs : casadi.Function
+        The physics ``(x (6,), u (2,)) -> xdot (6,)``.
+    sensors : SensorModel
+        Rate and noise (``R = sensors.covariance()``).
+    x0 : array, shape (6,)
+        Initial estimate (the plan's start state).
+    initial_sigma : sequence of 6 floats
+        1-sigma of the initial estimate, SI units and radians.
+    accel_psd : sequence of 3 floats
+        Process noise, see :func:`white_acceleration_noise`.
+    gyro_bias_sigma_rad_s : float
+        Prior 1-sigma of the gyro bias; > 0 adds the bias as a 7th (constant) state estimated
+        from the pitch and pitch-rate channels.
+    """
+    dt = sensors.period_s
+    estimate_bias = gyro_bias_sigma_rad_s > 0.0
+    sigma0 = [*initial_sigma, gyro_bias_sigma_rad_s] if estimate_bias else list(initial_sigma)
+    x_init = [*x0, 0.0] if estimate_bias else list(x0)
+    model = with_gyro_bias(rhs) if estimate_bias else rhs
+    return ExtendedKalmanFilter(
+        model,
+        dt,
+        white_acceleration_noise(dt, accel_psd, 0.0 if estimate_bias else None),
+        sensors.covariance(),
+        x_init,
+        np.diag(np.square(sigma0)),
+        measurement=navigation_measurement(len(x_init), estimate_bias),
+    )
