@@ -180,3 +180,19 @@ def test_navigation_filter_estimates_a_gyro_bias():
     assert abs(ekf.x[6] - bias) < 3 * ekf.sigma[6] and ekf.sigma[6] < 0.5 * bias
     # The pitch estimate is consistent with its sigma while the bias is being learnt.
     assert abs(ekf.x[4] - x[4]) < 3 * ekf.sigma[4]
+
+
+def test_nonlinear_measurement_update_uses_its_jacobian():
+    # A range-like measurement z = x0^2 + x1: the update is the EKF formula with H = (2 x0, 1).
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+    f = ca.Function("f", [x, u], [ca.vertcat(x[1], u[0])])
+    h = ca.Function("h", [x], [x[0] ** 2 + x[1]])
+    p0 = np.array([[0.3, 0.05], [0.05, 0.2]])
+    R = np.array([[0.1]])
+    ekf = ExtendedKalmanFilter(f, 0.1, np.zeros((2, 2)), R, [1.5, -0.5], p0, measurement=h)
+    ekf.update([2.0])
+    H = np.array([[3.0, 1.0]])
+    K = p0 @ H.T / (H @ p0 @ H.T + R)
+    np.testing.assert_allclose(ekf.x, np.array([1.5, -0.5]) + K[:, 0] * (2.0 - 1.75), atol=ALGEBRA)
+    J = np.eye(2) - K @ H
+    np.testing.assert_allclose(ekf.P, J @ p0 @ J.T + K @ R @ K.T, atol=ALGEBRA)

@@ -39,6 +39,14 @@ def rk4_map(rhs: Any, dt_s: float, substeps: int = 1) -> Any:
     return ca.Function("f_d", [x, u], [xk, ca.jacobian(xk, x)], ["x", "u"], ["x_next", "F"])
 
 
+def _packed(f_d: Any) -> Any:
+    """``[x; u] -> [x_next; vec(F)]``: one input and one output make the per-step call cheapest."""
+    n, m = f_d.size1_in(0), f_d.size1_in(1)
+    xu = ca.SX.sym("xu", n + m)
+    x_next, F = f_d(xu[:n], xu[n:])
+    return ca.Function("f_d_packed", [xu], [ca.vertcat(x_next, ca.vec(F))])
+
+
 def with_gyro_bias(rhs: Any) -> Any:
     """The dynamics ``(x, u) -> xdot`` augmented by a constant gyro bias state (rad/s, last)."""
     n, m = rhs.size1_in(0), rhs.size1_in(1)
@@ -112,10 +120,17 @@ class ExtendedKalmanFilter:
     ) -> None:
         n = rhs.size1_in(0)
         self.dt_s = float(dt_s)
-        self._predict = rk4_map(rhs, dt_s, substeps)
+        self._n = n
+        self._predict = _packed(rk4_map(rhs, dt_s, substeps))
         h = measurement if measurement is not None else navigation_measurement(n, False)
         x = ca.SX.sym("x", n)
-        self._measure = ca.Function("h_H", [x], [h(x), ca.jacobian(h(x), x)])
+        jacobian = ca.jacobian(h(x), x)
+        # A linear measurement (the navigation channels) needs no CasADi call per update.
+        self._linear_h: tuple[np.ndarray, np.ndarray] | None = None
+        if jacobian.is_constant():
+            h0 = np.asarray(ca.DM(ca.substitute(h(x), x, ca.DM.zeros(n)))).reshape(-1)
+            self._linear_h = (np.asarray(ca.DM(jacobian)), h0)
+        self._measure = ca.Function("h_H", [x], [h(x), jacobian])
         self.Q = np.array(process_noise, dtype=float)
         self.R = np.array(measurement_noise, dtype=float)
         self.x = np.array(x0, dtype=float).reshape(n)
@@ -129,16 +144,21 @@ class ExtendedKalmanFilter:
 
     def predict(self, u: Sequence[float] | np.ndarray) -> None:
         """Advance the estimate by one step under the control ``u`` held constant."""
-        x_next, F = self._predict(self.x, np.asarray(u, dtype=float))
-        F = np.asarray(F)
-        self.x = np.asarray(x_next).reshape(-1)
+        n = self._n
+        packed = self._predict(np.concatenate((self.x, np.asarray(u, dtype=float)))).full()
+        F = packed[n:, 0].reshape(n, n, order="F")  # CasADi stores column-major
+        self.x = packed[:n, 0]
         self.P = F @ self.P @ F.T + self.Q
 
     def update(self, z: Sequence[float] | np.ndarray) -> None:
         """Correct the estimate with the measurement ``z`` (shape (p,))."""
-        z_hat, H = self._measure(self.x)
-        H = np.asarray(H)
-        innovation = np.asarray(z, dtype=float) - np.asarray(z_hat).reshape(-1)
+        if self._linear_h is not None:
+            H, h0 = self._linear_h
+            z_hat = H @ self.x + h0
+        else:
+            z_sym, H_dm = self._measure(self.x)
+            z_hat, H = np.asarray(z_sym).reshape(-1), np.asarray(H_dm)
+        innovation = np.asarray(z, dtype=float) - z_hat
         S = H @ self.P @ H.T + self.R
         K = np.linalg.solve(S, H @ self.P).T  # P H^T S^-1, S and P symmetric
         self.x = self.x + K @ innovation
