@@ -169,12 +169,14 @@ def _unit_first_order(time_scale_s: np.ndarray, dt_s: float, noise: np.ndarray) 
     """Unit-variance Gauss-Markov samples (the longitudinal filter ``1 / (1 + T s)``), exact steps."""
     a = np.exp(-dt_s / time_scale_s)
     b = np.sqrt(1.0 - a**2)
-    out = np.empty(noise.shape[0])
-    y = noise[0, 0]  # start in the stationary distribution
-    for k in range(noise.shape[0]):
+    # Python floats in the recursion: indexing NumPy arrays per step costs more than the step.
+    a_list, bn_list = a.tolist(), (b * noise[:, 1]).tolist()
+    out = [0.0] * len(a_list)
+    y = float(noise[0, 0])  # start in the stationary distribution
+    for k, (ak, bnk) in enumerate(zip(a_list, bn_list, strict=True)):
         out[k] = y
-        y = a[k] * y + b[k] * noise[k, 1]
-    return out
+        y = ak * y + bnk
+    return np.array(out)
 
 
 def _unit_second_order(time_scale_s: np.ndarray, dt_s: float, noise: np.ndarray) -> np.ndarray:
@@ -202,16 +204,17 @@ def _unit_second_order(time_scale_s: np.ndarray, dt_s: float, noise: np.ndarray)
     l11 = np.sqrt(q11)
     l21 = q12 / l11
     l22 = np.sqrt(np.maximum(q22 - l21**2, 0.0))
-    out = np.empty(n)
-    x1, x2 = noise[0, 0], noise[0, 1]
-    for k in range(n):
-        out[k] = 0.5 * x1 + 0.5 * math.sqrt(3.0) * x2
-        n1, n2 = noise[k, 2], noise[k, 3]
-        x1, x2 = (
-            p11[k] * x1 + p12[k] * x2 + l11[k] * n1,
-            p21[k] * x1 + p22[k] * x2 + l21[k] * n1 + l22[k] * n2,
-        )
-    return out
+    # Process noise of each step, precomputed; the recursion runs on Python floats.
+    w1 = (l11 * noise[:, 2]).tolist()
+    w2 = (l21 * noise[:, 2] + l22 * noise[:, 3]).tolist()
+    rows = zip(p11.tolist(), p12.tolist(), p21.tolist(), p22.tolist(), w1, w2, strict=True)
+    half_root3 = 0.5 * math.sqrt(3.0)
+    out = [0.0] * n
+    x1, x2 = float(noise[0, 0]), float(noise[0, 1])
+    for k, (a11, a12, a21, a22, n1, n2) in enumerate(rows):
+        out[k] = 0.5 * x1 + half_root3 * x2
+        x1, x2 = a11 * x1 + a12 * x2 + n1, a21 * x1 + a22 * x2 + n2
+    return np.array(out)
 
 
 def turbulence_samples(
