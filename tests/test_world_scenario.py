@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -108,10 +109,14 @@ def test_every_world_key_loads_and_round_trips(tmp_path: Path):
     ],
 )
 def test_bad_world_input_names_the_key(tmp_path: Path, toml: str, key: str):
-    path = tmp_path / "bad.toml"
+    _assert_one_line_naming(key, load_scenario, tmp_path, toml)
+
+
+def _assert_one_line_naming(key: str, load: Callable[[Path], object], tmp: Path, toml: str) -> None:
+    path = tmp / "input.toml"
     path.write_text(toml + "\n")
     with pytest.raises(ScenarioError) as info:
-        load_scenario(path)
+        load(path)
     message = str(info.value)
     assert message.startswith(key + ":") and "\n" not in message, message
 
@@ -187,12 +192,7 @@ def test_with_world_replaces_only_the_world_sections(tmp_path: Path):
     ],
 )
 def test_bad_world_file_names_the_key(tmp_path: Path, toml: str, key: str):
-    path = tmp_path / "world.toml"
-    path.write_text(toml + "\n")
-    with pytest.raises(ScenarioError) as info:
-        with_world(default_scenario(), path)
-    message = str(info.value)
-    assert message.startswith(key + ":") and "\n" not in message, message
+    _assert_one_line_naming(key, lambda path: with_world(default_scenario(), path), tmp_path, toml)
 
 
 def test_bad_world_file_unreadable(tmp_path: Path):
