@@ -8,6 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.signal
+from scipy.stats import chi2
 
 from starship_mj.scenario import Wind
 from starship_mj.world.wind import (
@@ -27,22 +28,29 @@ from starship_mj.world.wind import (
     turbulence_samples,
 )
 
-# Band-averaged power of one long realisation vs the model's PSD (the target).
+# Band-averaged power of one long realisation vs the model's PSD (the target). The
+# records below hold ~4500 independent spectral estimates in the narrowest band (bandwidth x
+# duration), a ~1.5 % standard error: across seeds 0-7 the worst band is off by 2.7 %.
 PSD_BAND_TOLERANCE = 0.10
-# Sample standard deviation of a 3000 s realisation vs sigma: ~1000 correlation times give a
-# relative standard error of ~3 %; 8 % is beyond 2.5 standard errors.
-SIGMA_TOLERANCE = 0.08
+# Sample standard deviation of those records vs sigma: ~1.5 % across seeds 0-7.
+SIGMA_TOLERANCE = 0.05
 # Floating-point agreement of two evaluations of the same closed form.
 EXACT = 1e-12
-# The low-altitude flight of the realism checks: 30 m (98 ft) at 120 m/s.
+# The low-altitude flight of the realism checks: 30 m (98 ft) at 120 m/s, where T_u = 1.27 s and
+# T_w = 0.25 s. Each component gets a record and grid that resolve a decade each side of its
+# break: u 40000 s at 20 Hz, w 8000 s at 100 Hz (both well below Nyquist at 10 x break).
 ALTITUDE_M, AIRSPEED_M_S = 30.0, 120.0
-LONG_S = 3000.0
+RECORDS = {"u": (40000.0, 0.05, 2**13), "w": (8000.0, TURBULENCE_DT_S, 2**14)}
 
 
 @pytest.fixture(scope="module")
-def long_realisation() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def long_realisation() -> dict[str, np.ndarray]:
     profile = AirspeedProfile.constant(ALTITUDE_M, AIRSPEED_M_S)
-    return turbulence_samples("moderate", 3, profile, LONG_S)
+    out = {}
+    for component, (duration_s, dt_s, _) in RECORDS.items():
+        _, u, w = turbulence_samples("moderate", 3, profile, duration_s, dt_s)
+        out[component] = u if component == "u" else w
+    return out
 
 
 def test_shear_closed_form_and_clamp():
@@ -117,14 +125,14 @@ def test_psds_integrate_to_sigma_squared():
 def test_spectrum_matches_the_model_psd_a_decade_each_side_of_the_break(
     long_realisation, component
 ):
-    _, u, w = long_realisation
     s = dryden_scales(ALTITUDE_M, "moderate")
     if component == "u":
-        samples, psd, sigma, length = u, dryden_psd_u, s.sigma_u_m_s, s.length_u_m
+        psd, sigma, length = dryden_psd_u, s.sigma_u_m_s, s.length_u_m
     else:
-        samples, psd, sigma, length = w, dryden_psd_w, s.sigma_w_m_s, s.length_w_m
+        psd, sigma, length = dryden_psd_w, s.sigma_w_m_s, s.length_w_m
     time_scale = length / AIRSPEED_M_S
-    f_hz, p_hz = scipy.signal.welch(samples, fs=1 / TURBULENCE_DT_S, nperseg=2**14)
+    _, dt_s, segment = RECORDS[component]
+    f_hz, p_hz = scipy.signal.welch(long_realisation[component], fs=1 / dt_s, nperseg=segment)
     f_break = 1 / (2 * math.pi * time_scale)
     for lo, hi in ((f_break / 10, f_break), (f_break, 10 * f_break)):
         band = (f_hz >= lo) & (f_hz < hi)
@@ -137,10 +145,9 @@ def test_spectrum_matches_the_model_psd_a_decade_each_side_of_the_break(
 
 
 def test_realisation_sigmas_match_the_table(long_realisation):
-    _, u, w = long_realisation
     s = dryden_scales(ALTITUDE_M, "moderate")
-    assert np.std(u) == pytest.approx(s.sigma_u_m_s, rel=SIGMA_TOLERANCE)
-    assert np.std(w) == pytest.approx(s.sigma_w_m_s, rel=SIGMA_TOLERANCE)
+    assert np.std(long_realisation["u"]) == pytest.approx(s.sigma_u_m_s, rel=SIGMA_TOLERANCE)
+    assert np.std(long_realisation["w"]) == pytest.approx(s.sigma_w_m_s, rel=SIGMA_TOLERANCE)
 
 
 def test_varying_time_scale_keeps_unit_variance():
@@ -152,8 +159,11 @@ def test_varying_time_scale_keeps_unit_variance():
     s = dryden_scales(20.0, "light")
     var_u = np.mean(ends[:, 0, -1] ** 2) / s.sigma_u_m_s**2
     var_w = np.mean(ends[:, 1, -1] ** 2) / s.sigma_w_m_s**2
-    # 300 independent draws: chi-square(300)/300 lies in [0.80, 1.22] with probability 0.999.
-    assert 0.80 < var_u < 1.22 and 0.80 < var_w < 1.22
+    # 300 independent draws of a unit variance: chi-square(300)/300, two-sided 99.9 % bounds
+    # [0.75, 1.29]. The unscaled vertical filter state (covariance diag(T^3/4, T/4)) would not
+    # keep it as T changes along the path.
+    lo, hi = chi2.ppf([0.0005, 0.9995], runs) / runs
+    assert lo < var_u < hi and lo < var_w < hi
 
 
 def test_turbulence_is_deterministic_per_seed():
