@@ -109,8 +109,27 @@ def test_dryden_scales_follow_the_low_altitude_table():
     assert s.sigma_u_m_s / FT_M == pytest.approx(8.692, rel=1e-3)
     assert s.length_u_m / FT_M == pytest.approx(505.1, rel=1e-3)
     assert s.length_w_m / FT_M == pytest.approx(100.0, rel=1e-12)
-    # Clamped outside [10, 1000] ft; "none" is calm.
-    assert dryden_scales(5000.0, "severe") == dryden_scales(1000 * FT_M, "severe")
+    # From 2000 ft, the medium/high-altitude model: L = 1750 ft, sigma from MIL-F-8785C Figure 7
+    # (moderate: 9.6 ft/s at 1750 ft, 10.6 at 3750 ft; 10.1 at 7500 ft, 8.0 at 15000 ft).
+    s = dryden_scales(2000 * FT_M, "moderate")
+    assert s.length_u_m / FT_M == pytest.approx(1750.0) and s.length_w_m / FT_M == pytest.approx(
+        1750.0
+    )
+    assert s.sigma_u_m_s / FT_M == pytest.approx(9.6 + 1.0 * 250 / 2000)
+    assert s.sigma_w_m_s == pytest.approx(s.sigma_u_m_s)
+    assert dryden_scales(10000 * FT_M, "moderate").sigma_w_m_s / FT_M == pytest.approx(9.4)
+    # Halfway between 1000 ft and 2000 ft: halfway between the two models' values.
+    mid, low = dryden_scales(1500 * FT_M, "moderate"), dryden_scales(1000 * FT_M, "moderate")
+    assert mid.length_u_m == pytest.approx(0.5 * (low.length_u_m + s.length_u_m))
+    assert mid.sigma_w_m_s == pytest.approx(0.5 * (low.sigma_w_m_s + s.sigma_w_m_s))
+    # Continuous where the models meet; held at 10 ft below it; "none" is calm.
+    for h_ft in (1000.0, 2000.0):
+        below, above = (
+            dryden_scales((h_ft - 1e-6) * FT_M, "severe"),
+            dryden_scales((h_ft + 1e-6) * FT_M, "severe"),
+        )
+        assert below.sigma_u_m_s == pytest.approx(above.sigma_u_m_s, rel=1e-6)
+        assert below.length_w_m == pytest.approx(above.length_w_m, rel=1e-6)
     assert dryden_scales(0.0, "light") == dryden_scales(10 * FT_M, "light")
     assert dryden_scales(100.0, "none").sigma_u_m_s == 0.0
 

@@ -6,7 +6,7 @@ Models, equations and sources: ``docs/world.md``.
 
 - Steady shear, ``w_north(h) = speed (max(h, 1 m) / h_ref)^a``: :func:`steady_wind_north_m_s`,
   written against a tiny backend (:class:`WindOps`) so CasADi can trace it for the plan.
-- Dryden turbulence, MIL-F-8785C / MIL-HDBK-1797 low altitude (:func:`dryden_scales`), longitudinal
+- Dryden turbulence, MIL-F-8785C / MIL-HDBK-1797 (:func:`dryden_scales`), longitudinal
   component along north and vertical component along up. A realisation is a deterministic function
   of ``(seed, t)`` for a given airspeed profile (:class:`AirspeedProfile`, the frozen-field time
   scale ``L / V``): seeded white noise through the exactly discretised shaping filters on a uniform
@@ -31,10 +31,21 @@ FT_M = 0.3048  # one foot (m)
 KNOT_M_S = 1852.0 / 3600.0  # one knot (m/s)
 # Wind speed at 20 ft (kt) of each turbulence level, MIL-F-8785C section 3.7.2.2 / MIL-HDBK-1797.
 W20_KT = {"light": 15.0, "moderate": 30.0, "severe": 45.0}
-# The low-altitude model's range (ft): its formulas hold for 10 ft <= h <= 1000 ft; outside it the
-# scales are held at the nearest end (docs/world.md, "Above 1000 ft").
+# The low-altitude model holds for 10 ft <= h <= 1000 ft (held at 10 ft below); from 2000 ft up the
+# medium/high-altitude model; linear interpolation between the two models' values in between
+# (MIL-F-8785C 3.7.2, MIL-HDBK-1797; docs/world.md, "Dryden turbulence").
 LOW_ALTITUDE_MIN_FT = 10.0
 LOW_ALTITUDE_MAX_FT = 1000.0
+HIGH_ALTITUDE_MIN_FT = 2000.0
+HIGH_ALTITUDE_LENGTH_FT = 1750.0  # L_u = L_w above 2000 ft
+# Medium/high-altitude intensities sigma_u = sigma_w (ft/s) against altitude (ft): MIL-F-8785C
+# Figure 7, the curves of exceedance probability 1e-2 (light), 1e-3 (moderate), 1e-5 (severe).
+HIGH_ALTITUDE_FT = (500, 1750, 3750, 7500, 15000, 25000, 35000, 45000, 55000, 65000, 75000, 80000)
+HIGH_ALTITUDE_SIGMA_FT_S = {
+    "light": (6.6, 6.9, 7.4, 6.7, 4.6, 2.7, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0),
+    "moderate": (8.6, 9.6, 10.6, 10.1, 8.0, 6.6, 5.0, 4.2, 2.7, 0.0, 0.0, 0.0),
+    "severe": (15.6, 17.6, 23.0, 23.6, 22.1, 20.0, 16.0, 15.1, 12.1, 7.9, 6.2, 5.1),
+}
 # Floor on the frozen-field airspeed (m/s): as the vehicle comes to rest the time scale L / V would
 # grow without bound; below this speed the field drifts past at the floor (docs/world.md).
 AIRSPEED_FLOOR_M_S = 5.0
@@ -95,24 +106,38 @@ class DrydenScales:
 
 
 def dryden_scales(altitude_m: Any, level: str) -> DrydenScales:
-    """MIL-F-8785C low-altitude Dryden scales at CM altitude ``altitude_m`` for a turbulence level.
+    """MIL-F-8785C Dryden scales at CM altitude ``altitude_m`` (m) for a turbulence level.
 
-    ``altitude_m`` is a float or an array (the fields are then arrays of its shape).
-
-    With ``h`` in ft (clamped to [10, 1000] ft) and ``W20`` the level's 20-ft wind:
+    ``altitude_m`` is a float or an array (the fields are then arrays of its shape). With ``h`` in
+    ft (held at >= 10 ft) and ``W20`` the level's 20-ft wind, below 1000 ft (low altitude):
     ``L_w = h``, ``L_u = h / (0.177 + 0.000823 h)^1.2``, ``sigma_w = 0.1 W20``,
-    ``sigma_u = sigma_w / (0.177 + 0.000823 h)^0.4``. ``level = "none"`` gives zero intensities.
+    ``sigma_u = sigma_w / (0.177 + 0.000823 h)^0.4``. From 2000 ft: ``L_u = L_w = 1750 ft`` and
+    ``sigma_u = sigma_w`` from the exceedance-probability table (:data:`HIGH_ALTITUDE_SIGMA_FT_S`).
+    In between, each scale is interpolated linearly in ``h`` between the two models' values at
+    1000 ft and 2000 ft. ``level = "none"`` gives zero intensities.
     """
-    h_ft = np.clip(
-        np.asarray(altitude_m, dtype=float) / FT_M, LOW_ALTITUDE_MIN_FT, LOW_ALTITUDE_MAX_FT
-    )
-    base = 0.177 + 0.000823 * h_ft
-    sigma_w_m_s = 0.1 * W20_KT.get(level, 0.0) * KNOT_M_S
+    h_ft = np.maximum(np.asarray(altitude_m, dtype=float) / FT_M, LOW_ALTITUDE_MIN_FT)
+    sigma_20_ft_s = 0.1 * W20_KT.get(level, 0.0) * KNOT_M_S / FT_M  # low-altitude sigma_w
+    high = HIGH_ALTITUDE_SIGMA_FT_S.get(level, (0.0,) * len(HIGH_ALTITUDE_FT))
+    # Low-altitude model, evaluated at min(h, 1000 ft).
+    h_low = np.minimum(h_ft, LOW_ALTITUDE_MAX_FT)
+    base = 0.177 + 0.000823 * h_low
+    low_u, low_w = sigma_20_ft_s / base**0.4, np.full_like(h_low, sigma_20_ft_s)
+    low_lu, low_lw = h_low / base**1.2, h_low
+    # Medium/high-altitude model, evaluated at max(h, 2000 ft).
+    high_sigma = np.interp(np.maximum(h_ft, HIGH_ALTITUDE_MIN_FT), HIGH_ALTITUDE_FT, high)
+    # Blend weight: 0 up to 1000 ft, 1 from 2000 ft.
+    f = np.clip((h_ft - LOW_ALTITUDE_MAX_FT) / (HIGH_ALTITUDE_MIN_FT - LOW_ALTITUDE_MAX_FT), 0, 1)
+
+    def blend(low: np.ndarray, high_value: Any) -> Any:
+        out = (1.0 - f) * low + f * high_value
+        return float(out) if out.ndim == 0 else out
+
     return DrydenScales(
-        sigma_u_m_s=sigma_w_m_s / base**0.4,
-        sigma_w_m_s=sigma_w_m_s,
-        length_u_m=h_ft / base**1.2 * FT_M,
-        length_w_m=h_ft * FT_M,
+        sigma_u_m_s=blend(low_u, high_sigma) * FT_M,
+        sigma_w_m_s=blend(low_w, high_sigma) * FT_M,
+        length_u_m=blend(low_lu, HIGH_ALTITUDE_LENGTH_FT) * FT_M,
+        length_w_m=blend(low_lw, HIGH_ALTITUDE_LENGTH_FT) * FT_M,
     )
 
 
