@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from starship_mj.cli import main
 from starship_mj.errors import ScenarioError
 from starship_mj.scenario import (
     PRESETS,
@@ -23,6 +26,7 @@ from starship_mj.scenario import (
     with_world,
     world_to_dict,
 )
+from starship_mj.world.build import build_world
 
 WORLD_TOML = """
 [wind]
@@ -214,3 +218,31 @@ def test_cli_unknown_preset_is_one_line_exit_2(tmp_path: Path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "presets: seed, realistic" in lines[0], proc.stderr
     assert not out.exists()
+
+
+def _reference() -> tuple[np.ndarray, np.ndarray]:
+    t = np.linspace(0.0, 9.0, 10)
+    state = np.zeros((10, 6))
+    state[:, 0] = np.linspace(550.0, 20.0, 10)
+    state[:, 2] = np.linspace(-123.0, 0.0, 10)
+    return t, state
+
+
+def test_seed_world_is_ideal_and_realistic_is_not():
+    t, state = _reference()
+    seed = build_world(default_scenario(), t, state)
+    assert seed.ideal and seed.calm and seed.wind.value(3.0, 200.0) == (0.0, 0.0)
+    real = build_world(resolve_scenario_arg("realistic"), t, state)
+    assert not real.ideal and not real.calm and not real.actuators.ideal
+    assert real.filter == "ekf" and not real.sensors.perfect
+    again = build_world(resolve_scenario_arg("realistic"), t, state)
+    assert real.wind.value(4.2, 150.0) == again.wind.value(4.2, 150.0)  # the same gusts
+    assert real.wind.value(4.2, 150.0)[0] != 0.0  # vertical turbulence
+
+
+def test_cli_solve_takes_a_preset(tmp_path: Path):
+    out = tmp_path / "out"
+    assert main(["solve", "--scenario", "realistic", "--out", str(out), "--no-plots"]) == 0
+    doc = json.loads((out / "solution.json").read_text())
+    assert doc["scenario"]["name"] == "realistic"
+    assert doc["scenario"]["wind"]["turbulence"] == "moderate"

@@ -1,0 +1,84 @@
+"""One flight's world, built once from the scenario and the reference path (``docs/world.md``).
+
+The flight code's "build world" stage: :func:`build_world` turns the scenario's world sections into
+the models the engines call, so no engine reads ``[wind]``, ``[actuators]`` or ``[sensors]`` itself.
+A Monte Carlo run disperses the scenario first (wind speed, turbulence seed, gyro bias, ...), then
+builds its world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from starship_mj.scenario import Scenario
+from starship_mj.world.actuators import ActuatorModel
+from starship_mj.world.sensors import SensorModel
+from starship_mj.world.wind import AirspeedProfile, WindField
+
+# Columns of the reference state the turbulence profile reads (the physics' seed order).
+_R_UP, _V_UP, _V_NORTH = 0, 2, 3
+
+
+@dataclass(frozen=True)
+class World:
+    """The world models of one flight.
+
+    Attributes
+    ----------
+    wind : WindField
+        ``wind.value(t, r_up) -> (w_up, w_north)`` for the aero term.
+    actuators : ActuatorModel
+        Feed it commands through :class:`~starship_mj.world.actuators.FlownActuators`.
+    sensors : SensorModel
+        Draw measurements with :class:`~starship_mj.world.sensors.SensorSuite`.
+    filter : str
+        ``"none"`` (the controller sees the measurements) or ``"ekf"``.
+    """
+
+    wind: WindField
+    actuators: ActuatorModel
+    sensors: SensorModel
+    filter: str
+
+    @property
+    def calm(self) -> bool:
+        """True when the air is still everywhere (the seed's world)."""
+        w = self.wind.wind
+        return w.speed_m_s == 0.0 and w.turbulence == "none" and w.gust_m_s == 0.0
+
+    @property
+    def ideal(self) -> bool:
+        """True when nothing differs from the first stage: calm, ideal actuators, exact state."""
+        return self.calm and self.actuators.ideal and self.sensors.perfect and self.filter == "none"
+
+
+def build_world(
+    scenario: Scenario, reference_time_s: np.ndarray, reference_state: np.ndarray
+) -> World:
+    """The world of a flight of ``scenario`` along a reference path (usually the plan).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its ``[wind] [actuators] [sensors]`` sections (the flight's, e.g. after ``--world``).
+    reference_time_s : np.ndarray, shape (n,)
+        Times of the reference path (s).
+    reference_state : np.ndarray, shape (n, 6)
+        States on it, seed order: the turbulence's frozen field is generated along it.
+    """
+    state = np.asarray(reference_state, dtype=float)
+    profile = AirspeedProfile.from_path(
+        np.asarray(reference_time_s, dtype=float),
+        state[:, _R_UP],
+        state[:, _V_UP],
+        state[:, _V_NORTH],
+        scenario.wind,
+    )
+    return World(
+        wind=WindField(scenario.wind, profile),
+        actuators=ActuatorModel.from_section(scenario.actuators),
+        sensors=SensorModel.from_section(scenario.sensors),
+        filter=scenario.sensors.filter,
+    )
