@@ -19,6 +19,7 @@ LAYERS = {
     "starship_mj.scenario": 0,
     "starship_mj.aero": 0,
     "starship_mj.physics": 0,
+    "starship_mj.geometry": 0,
     "starship_mj.trajectory": 0,
     "starship_mj.codegen": 0,
     "starship_mj.compare": 0,
@@ -29,6 +30,7 @@ LAYERS = {
     "starship_mj.gl_backend": 1,
     "starship_mj.hud": 1,
     "starship_mj.world": 1,  # pure world models (wind, actuators, sensors, EKF) the engines call
+    "starship_mj.vehicle_spec": 1,  # the MuJoCo vehicle (MjSpec), shared by sim and render
     # The campaign plots read result data (run table + montecarlo.json), never the engine.
     "starship_mj.montecarlo_plots": 1,
     "optimize": 2,  # engines
