@@ -10,16 +10,15 @@ import pytest
 import scipy.signal
 from scipy.stats import chi2
 
+from starship_mj.physics import NUMPY_OPS, casadi_ops
 from starship_mj.scenario import Wind
 from starship_mj.world.wind import (
     FT_M,
     KNOT_M_S,
-    NUMPY_WIND_OPS,
     TURBULENCE_DT_S,
     AirspeedProfile,
     UniformSpline,
     WindField,
-    casadi_wind_ops,
     dryden_psd_u,
     dryden_psd_w,
     dryden_scales,
@@ -63,7 +62,7 @@ def test_shear_closed_form_and_clamp():
         assert steady_wind_north_m_s(h, wind) == pytest.approx(at_1m, rel=EXACT)
     hs = np.array([0.0, 1.0, 10.0, 550.0])
     np.testing.assert_allclose(
-        steady_wind_north_m_s(hs, wind, NUMPY_WIND_OPS),
+        steady_wind_north_m_s(hs, wind, NUMPY_OPS),
         [steady_wind_north_m_s(float(h), wind) for h in hs],
         rtol=EXACT,
     )
@@ -74,7 +73,7 @@ def test_shear_closed_form_and_clamp():
 def test_shear_traces_in_casadi_and_matches_floats():
     wind = Wind(speed_m_s=8.0, shear_exponent=0.2)
     h = ca.SX.sym("h")
-    f = ca.Function("w", [h], [steady_wind_north_m_s(h, wind, casadi_wind_ops())])
+    f = ca.Function("w", [h], [steady_wind_north_m_s(h, wind, casadi_ops())])
     for hv in (0.2, 1.0, 20.0, 550.0):
         assert float(f(hv)) == pytest.approx(steady_wind_north_m_s(hv, wind), rel=EXACT)
     # d w / d h = a w / h above the clamp.

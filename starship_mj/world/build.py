@@ -12,13 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from starship_mj.layout import R_UP, V_NORTH, V_UP
 from starship_mj.scenario import Scenario
 from starship_mj.world.actuators import ActuatorModel
 from starship_mj.world.sensors import SensorModel
 from starship_mj.world.wind import AirspeedProfile, WindField
-
-# Columns of the reference state the turbulence profile reads (the physics' seed order).
-_R_UP, _V_UP, _V_NORTH = 0, 2, 3
 
 
 @dataclass(frozen=True)
@@ -65,15 +63,15 @@ def build_world(
         Its ``[wind] [actuators] [sensors]`` sections (the flight's, e.g. after ``--world``).
     reference_time_s : np.ndarray, shape (n,)
         Times of the reference path (s).
-    reference_state : np.ndarray, shape (n, 6)
-        States on it, seed order: the turbulence's frozen field is generated along it.
+    reference_state : np.ndarray, shape (n, n_states)
+        States on it (:mod:`starship_mj.layout`): the turbulence's frozen field follows it.
     """
     state = np.asarray(reference_state, dtype=float)
     profile = AirspeedProfile.from_path(
         np.asarray(reference_time_s, dtype=float),
-        state[:, _R_UP],
-        state[:, _V_UP],
-        state[:, _V_NORTH],
+        state[:, R_UP],
+        state[:, V_UP],
+        state[:, V_NORTH],
         scenario.wind,
     )
     return World(

@@ -20,6 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.world.sensors import N_CHANNELS, PITCH_RATE, SensorModel
 
 
@@ -77,7 +78,8 @@ def white_acceleration_noise(
     n = N_CHANNELS + (0 if bias_psd is None else 1)
     q = np.zeros((n, n))
     block = np.array([[dt_s**3 / 3.0, dt_s**2 / 2.0], [dt_s**2 / 2.0, dt_s]])
-    for psd, (i, j) in zip(accel_psd, ((0, 2), (1, 3), (4, 5)), strict=True):
+    pairs = ((R_UP, V_UP), (R_NORTH, V_NORTH), (PHI, OMEGA))
+    for psd, (i, j) in zip(accel_psd, pairs, strict=True):
         q[np.ix_((i, j), (i, j))] = psd * block
     if bias_psd is not None:
         q[-1, -1] = bias_psd * dt_s

@@ -18,12 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from starship_mj.layout import BASE_LAYOUT, BASE_SLICE, OMEGA
 from starship_mj.scenario import Sensors
 
-# Measured channels, in the physics' state order, and the leg-height reading after them.
-CHANNELS = ("r_up", "r_north", "v_up", "v_north", "phi", "omega")
-N_CHANNELS = len(CHANNELS)
-PITCH_RATE = CHANNELS.index("omega")
+# Measured channels: the rigid-body states, in the layout's order; the leg height comes after them.
+CHANNELS = BASE_LAYOUT.names
+N_CHANNELS = BASE_LAYOUT.size
+PITCH_RATE = OMEGA
 NOISE_BLOCK = 1024  # samples per seeded block of noise
 # Distinguishes the sensor noise stream from other seeded streams drawn from the same run seed.
 _STREAM = 0x5E_45
@@ -125,5 +126,5 @@ class SensorSuite:
     def measure(self, k: int, state: np.ndarray, leg_height_m: float = math.nan) -> Measurement:
         """Sample ``k`` of the true ``state`` (shape (6,), :data:`CHANNELS`) and leg height (m)."""
         e = self._sigma * self.noise(k)
-        z = np.asarray(state, dtype=float)[:N_CHANNELS] + self._bias + e[:N_CHANNELS]
+        z = np.asarray(state, dtype=float)[BASE_SLICE] + self._bias + e[:N_CHANNELS]
         return Measurement(k, k * self.model.period_s, z, float(leg_height_m) + float(e[-1]))

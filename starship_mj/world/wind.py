@@ -5,7 +5,8 @@ The aerodynamics sees the air velocity ``w = (w_up, w_north)`` (m/s) as a *value
 Models, equations and sources: ``docs/world.md``.
 
 - Steady shear, ``w_north(h) = speed (max(h, 1 m) / h_ref)^a``: :func:`steady_wind_north_m_s`,
-  written against a tiny backend (:class:`WindOps`) so CasADi can trace it for the plan.
+  written against the physics' backend (:class:`~starship_mj.physics.Ops`) so CasADi can trace it
+  for the plan.
 - Dryden turbulence, MIL-F-8785C / MIL-HDBK-1797 (:func:`dryden_scales`), longitudinal
   component along north and vertical component along up. A realisation is a deterministic function
   of ``(seed, t)`` for a given airspeed profile (:class:`AirspeedProfile`, the frozen-field time
@@ -18,13 +19,13 @@ Models, equations and sources: ``docs/world.md``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from starship_mj.physics import FLOAT_OPS, NUMPY_OPS, Ops
 from starship_mj.scenario import Wind
 
 FT_M = 0.3048  # one foot (m)
@@ -58,33 +59,14 @@ TURBULENCE_MARGIN_S = 30.0
 SHEAR_MIN_ALTITUDE_M = 1.0
 
 
-@dataclass(frozen=True)
-class WindOps:
-    """The two math functions the steady shear needs, for one backend."""
-
-    fmax: Callable[[Any, Any], Any]
-    pow: Callable[[Any, Any], Any]
-
-
-FLOAT_WIND_OPS = WindOps(max, math.pow)
-NUMPY_WIND_OPS = WindOps(np.maximum, np.power)
-
-
-def casadi_wind_ops() -> WindOps:
-    """The CasADi backend (imports CasADi on first use)."""
-    import casadi as ca
-
-    return WindOps(ca.fmax, ca.power)
-
-
-def steady_wind_north_m_s(r_up_m: Any, wind: Wind, ops: WindOps = FLOAT_WIND_OPS) -> Any:
+def steady_wind_north_m_s(r_up_m: Any, wind: Wind, ops: Ops = FLOAT_OPS) -> Any:
     """Steady power-law wind (m/s, + toward north) at CM altitude ``r_up_m`` (m).
 
-    ``w = speed (max(h, 1 m) / h_ref)^a``. Floats, arrays (with :data:`NUMPY_WIND_OPS`) and CasADi
-    symbols (with :func:`casadi_wind_ops`) alike; no branch on the state.
+    ``w = speed (max(h, 1 m) / h_ref)^a``, written against the physics' backend: floats, arrays
+    (``NUMPY_OPS``) and CasADi symbols (``casadi_ops()``) alike; no branch on the state.
     """
     h = ops.fmax(r_up_m, SHEAR_MIN_ALTITUDE_M)
-    return wind.speed_m_s * ops.pow(h / wind.reference_height_m, wind.shear_exponent)
+    return wind.speed_m_s * (h / wind.reference_height_m) ** wind.shear_exponent
 
 
 def gust_north_m_s(t_s: float, wind: Wind) -> float:
@@ -179,7 +161,7 @@ class AirspeedProfile:
         wind: Wind,
     ) -> AirspeedProfile:
         """The profile of a reference path (e.g. the plan): airspeed relative to the steady wind."""
-        w_north = steady_wind_north_m_s(np.asarray(r_up_m), wind, NUMPY_WIND_OPS)
+        w_north = steady_wind_north_m_s(np.asarray(r_up_m), wind, NUMPY_OPS)
         airspeed = np.hypot(np.asarray(v_up_m_s), np.asarray(v_north_m_s) - w_north)
         return cls(np.asarray(time_s, float), np.asarray(r_up_m, float), airspeed)
 
@@ -335,7 +317,7 @@ class WindField:
             self._u = UniformSpline(TURBULENCE_DT_S, u)
             self._w = UniformSpline(TURBULENCE_DT_S, w)
 
-    def steady_north(self, r_up_m: Any, ops: WindOps = FLOAT_WIND_OPS) -> Any:
+    def steady_north(self, r_up_m: Any, ops: Ops = FLOAT_OPS) -> Any:
         """The steady shear alone (m/s) at ``r_up_m``: traceable (see :func:`steady_wind_north_m_s`)."""
         return steady_wind_north_m_s(r_up_m, self.wind, ops)
 
