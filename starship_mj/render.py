@@ -34,6 +34,7 @@ from starship_mj.geometry import VehicleGeometry
 from starship_mj.gl_backend import select_backend
 from starship_mj.hud import Hud, HudState
 from starship_mj.results import atomic_path
+from starship_mj.scenario import Vehicle
 
 CAMERAS: tuple[str, ...] = ("tracking", "wide", "pad", "split")
 """Camera choices: the three MJCF cameras, and ``split`` (tracking left, wide right)."""
@@ -114,8 +115,9 @@ class FlightRecord:
         Time the first leg touched the ground, if it did.
     qvel : numpy.ndarray, shape (n, 3), optional
         ``[v_north, v_up, pitch_rate]``; when absent the HUD differentiates ``qpos``.
-    geometry : VehicleGeometry
-        The flown vehicle's shape (default the seed's): the scene shows this vehicle.
+    vehicle : starship_mj.scenario.Vehicle
+        The flown vehicle (default the seed's): the scene shows its geometry, the HUD its throttle
+        floor and gimbal range.
     """
 
     time_s: np.ndarray
@@ -126,7 +128,7 @@ class FlightRecord:
     reference_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     touchdown_time_s: float | None = None
     qvel: np.ndarray | None = None
-    geometry: VehicleGeometry = field(default_factory=VehicleGeometry)
+    vehicle: Vehicle = field(default_factory=Vehicle)
 
     def __post_init__(self) -> None:
         def arr(name: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -255,9 +257,9 @@ class _SceneDecor:
     def __init__(self, mujoco: Any, model: Any, record: FlightRecord) -> None:
         self.mj = mujoco
         self.model = model
-        self.geometry = record.geometry
+        self.geometry = record.vehicle.geometry
         # The plume's size follows the engines, which scale with the diameter.
-        self.plume_scale = record.geometry.radial_scale
+        self.plume_scale = self.geometry.radial_scale
         self.gimbal_site = model.site("gimbal_site").id
         self.mat_eye = np.eye(3).ravel()
         ref = record.reference_qpos
@@ -700,6 +702,8 @@ def _huds(flight: FlightRecord, settings: RenderSettings) -> tuple[Hud, Hud | No
             h,
             altitude_max_m=float(max(np.max(flight.qpos[:, 1]), 1.0)),
             speed_max_m_s=float(max(np.max(np.abs(flight.velocities()[:, :2])), 1.0)),
+            throttle_min=flight.vehicle.throttle_min,
+            gimbal_max_rad=math.radians(flight.vehicle.gimbal_max_deg),
             title=title,
         )
 
@@ -857,7 +861,7 @@ def render_flight(
     Parameters
     ----------
     flight : FlightRecord
-        The trajectory and controls to show, and the vehicle's geometry.
+        The trajectory and controls to show, and the vehicle.
     out_mp4 : path
         Output video. Written to a temporary file in the same folder, renamed on success.
     settings : RenderSettings, optional
@@ -885,7 +889,7 @@ def render_flight(
     backend = select_backend(settings.gl)  # sets MUJOCO_GL / PYOPENGL_PLATFORM before mujoco
     import mujoco
 
-    model = _scene_model(mujoco, flight.geometry, settings)
+    model = _scene_model(mujoco, flight.vehicle.geometry, settings)
     plan = _plan_frames(flight, settings, float(model.opt.timestep))
     # Both files are rendered into temporary files beside them and renamed only if all succeeds.
     with atomic_path(out_mp4) as tmp_mp4, atomic_path(poster) as tmp_poster:

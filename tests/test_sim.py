@@ -300,12 +300,12 @@ def test_no_touchdown_within_the_time_limit_is_reported(reference, scenario):
     assert r.outcome == "no_touchdown" and not r.touchdown and not r.landed
 
 
-def test_flight_record_conversion(flights, reference):
+def test_flight_record_conversion(flights, reference, scenario):
     from starship_mj.commands.render import flight_record
 
-    record = flight_record(flights["tracking", "nominal"], reference, SEED_GEOMETRY)
+    record = flight_record(flights["tracking", "nominal"], reference, scenario.vehicle)
     assert record.qpos.shape[1] == 3 and record.reference_qpos.shape[1] == 3
-    assert record.geometry == SEED_GEOMETRY
+    assert record.vehicle.geometry == SEED_GEOMETRY
     assert record.touchdown_time_s == flights["tracking", "nominal"].touchdown_time_s
 
 

@@ -13,8 +13,8 @@ from starship_mj.errors import ScenarioError
 from starship_mj.results import load_solution, write_json
 
 if TYPE_CHECKING:
-    from starship_mj.geometry import VehicleGeometry
     from starship_mj.render import FlightRecord
+    from starship_mj.scenario import Vehicle
     from starship_mj.sim.replay import FlightResult
     from starship_mj.trajectory import Trajectory
 
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
     flight = fly(folder.trajectory, folder.scenario, args.mode)
-    record = flight_record(flight, folder.trajectory, folder.scenario.vehicle.geometry)
+    record = flight_record(flight, folder.trajectory, folder.scenario.vehicle)
     settings = RenderSettings(
         camera=args.camera, width=args.width, height=args.height, fps=args.fps,
         quality=args.quality, gl=backend, title=f"{folder.scenario.name}: {args.mode}",
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
 def flight_record(
     flight: FlightResult,
     reference: Trajectory,
-    geometry: VehicleGeometry,
+    vehicle: Vehicle,
     n_reference: int = 400,
 ) -> FlightRecord:
     """What the renderer needs from a MuJoCo flight of this vehicle, with the reference as a trail."""
@@ -104,7 +104,7 @@ def flight_record(
         reference_qpos=np.stack([ref_x[:, 1], ref_x[:, 0], ref_x[:, 4]], -1),
         reference_time_s=ref_t,
         touchdown_time_s=flight.touchdown_time_s,
-        geometry=geometry,
+        vehicle=vehicle,
     )
 
 
