@@ -3,6 +3,7 @@ failure path gives one line naming every backend tried."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
@@ -107,6 +108,27 @@ def test_a_failed_render_leaves_nothing_and_keeps_the_previous_video(
         render_flight(_short_flight(), out, settings)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.mp4"]
     assert out.read_bytes() == b"previous video"
+
+
+def test_the_picture_shows_the_flown_vehicle(backend: str, tmp_path) -> None:
+    """The same record flown by a 60 m vehicle renders another poster than the seed's 50 m one
+    (the scene is built from FlightRecord.vehicle), while rendering the seed's again gives the
+    same poster bit for bit (the difference is not noise)."""
+    from PIL import Image
+
+    from starship_mj.scenario import Vehicle
+
+    settings = RenderSettings(
+        width=WIDTH, height=HEIGHT, fps=FPS, quality="fast", progress=False, hold_s=0.0
+    )
+    seed = _short_flight()
+    longer = dataclasses.replace(seed, vehicle=Vehicle(length_m=60.0, cm_to_gimbal_m=24.0))
+    posters = {}
+    for name, flight in (("seed", seed), ("seed_again", seed), ("long", longer)):
+        path = render_flight(flight, tmp_path / f"{name}.mp4", settings).poster_path
+        posters[name] = np.asarray(Image.open(path))
+    np.testing.assert_array_equal(posters["seed_again"], posters["seed"])
+    assert not np.array_equal(posters["long"], posters["seed"])
 
 
 def test_render_rejects_odd_size(tmp_path) -> None:
