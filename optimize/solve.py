@@ -24,7 +24,18 @@ from optimize.transcription import (
     scaling_for,
 )
 from starship_mj.errors import SolveError
-from starship_mj.physics import VehicleParams, params_from_scenario, rhs_array
+from starship_mj.physics import (
+    N_STATES,
+    OMEGA,
+    PHI,
+    R_NORTH,
+    R_UP,
+    V_NORTH,
+    V_UP,
+    VehicleParams,
+    params_from_scenario,
+    rhs_array,
+)
 from starship_mj.scenario import Scenario
 from starship_mj.trajectory import Trajectory
 
@@ -43,6 +54,9 @@ WARM_IPOPT_OPTIONS: dict[str, Any] = {
     "warm_start_mult_bound_push": 1e-6,
     "mu_init": 1e-4,
 }
+# The (up, north) components of the state's position and velocity.
+_POSITION = [R_UP, R_NORTH]
+_VELOCITY = [V_UP, V_NORTH]
 # If the first guess fails, retry with the guessed final time scaled by these factors.
 RETRY_TIME_FACTORS = (1.6, 0.7)
 # Mesh refinement (optimize.refine): at most this many re-solves, stopping once no segment
@@ -75,8 +89,8 @@ def time_guess_s(scenario: Scenario) -> float:
     """A final-time guess: constant deceleration over the distance, or a fall-and-brake time."""
     x0 = np.array(scenario.initial_state())
     xf = np.array(scenario.final_state())
-    dist = float(np.hypot(*(x0[:2] - xf[:2])))
-    speeds = float(np.hypot(*x0[2:4]) + np.hypot(*xf[2:4]))
+    dist = float(np.hypot(*(x0[_POSITION] - xf[_POSITION])))
+    speeds = float(np.hypot(*x0[_VELOCITY]) + np.hypot(*xf[_VELOCITY]))
     g = scenario.environment.gravity_m_s2
     candidates = [math.sqrt(4.0 * dist / g)]
     if speeds > 1e-6:
@@ -87,7 +101,7 @@ def time_guess_s(scenario: Scenario) -> float:
 def initial_guess(
     scenario: Scenario, p: VehicleParams, mesh: Mesh, t_final_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """States (N+1, 6) and controls (N, 2) of a kinematically consistent guess.
+    """States (N+1, N_STATES) and controls (N, 2) of a kinematically consistent guess.
 
     Each of position and pitch is the cubic Hermite polynomial matching both boundary values and
     rates over ``t_final_s``; velocities and pitch rate are its derivatives. The throttle supplies
@@ -96,14 +110,14 @@ def initial_guess(
     x0 = np.array(scenario.initial_state())
     xf = np.array(scenario.final_state())
     t = mesh.s * t_final_s
-    pos, rate = [0, 1, 4], [2, 3, 5]  # (r_up, r_north, phi) and their rates
+    pos, rate = [R_UP, R_NORTH, PHI], [V_UP, V_NORTH, OMEGA]  # positions/pitch and their rates
     hermite = CubicHermiteSpline(
         [0.0, t_final_s], np.stack([x0[pos], xf[pos]]), np.stack([x0[rate], xf[rate]])
     )
-    x = np.empty((len(t), 6))
+    x = np.empty((len(t), N_STATES))
     x[:, pos] = hermite(t)
     x[:, rate] = hermite(t, 1)
-    acc = hermite(t, 2)[:, :2]  # (up, north)
+    acc = hermite(t, 2)[:, :2]  # (up, north): the first two of pos
     v = scenario.vehicle
     need = np.hypot(acc[:, 0] + p.gravity_m_s2, acc[:, 1]) * p.mass_kg / p.max_thrust_n
     u = np.column_stack(
@@ -159,6 +173,10 @@ def solve(
         ``iterations`` and ``solve_time_s`` add up every IPOPT run of this call.
     """
     p = params if params is not None else params_from_scenario(scenario)
+    if p.layout.size != N_STATES:
+        raise SolveError(
+            f"planning with the states {p.layout.names} is not supported yet (constant mass only)"
+        )
     n = int(nodes if nodes is not None else scenario.solver.nodes)
     if n < 4:
         raise SolveError(f"nodes must be >= 4, got {n}")
@@ -171,9 +189,11 @@ def solve(
     mesh = make_mesh(n, degree)
     x0 = np.array(scenario.initial_state())
     xf = np.array(scenario.final_state())
-    dist = float(np.hypot(*(x0[:2] - xf[:2])))
+    dist = float(np.hypot(*(x0[_POSITION] - xf[_POSITION])))
     speed = max(
-        float(np.hypot(*x0[2:4])), float(np.hypot(*xf[2:4])), math.sqrt(p.gravity_m_s2 * dist)
+        float(np.hypot(*x0[_VELOCITY])),
+        float(np.hypot(*xf[_VELOCITY])),
+        math.sqrt(p.gravity_m_s2 * dist),
     )
     scaling = scaling_for(dist, speed, math.radians(scenario.vehicle.gimbal_max_deg))
     warm = warm_start is not None
@@ -370,11 +390,11 @@ def _variable_bounds(
 ) -> tuple[np.ndarray, np.ndarray]:
     lay, sc, n = nlp.layout, nlp.scaling, nlp.layout.n_nodes
     xs = np.array(sc.state)
-    xl = np.full((n + 1, 6), -np.inf)
-    xu = np.full((n + 1, 6), np.inf)
+    xl = np.full((n + 1, N_STATES), -np.inf)
+    xu = np.full((n + 1, N_STATES), np.inf)
     # The CM never goes below the ground (always on; [constraints] ground_clearance adds the
     # whole hull). Without it a too-fast start "lands" by diving underground and back.
-    xl[:, 0] = 0.0
+    xl[:, R_UP] = 0.0
     xl[0] = xu[0] = x0 / xs
     xl[-1] = xu[-1] = xf / xs
     v = scenario.vehicle
@@ -448,7 +468,7 @@ def _extract(
     tf = tfs * sc.time_s
     # Covector mapping (docs/optimize.md): Lagrangian term lam . (D X - h/2 f) / scale gives
     # lambda_i = -lam_i / (scale * w_i) with w_i the LGR weight on [-1, 1) of point i.
-    lam_def = lam_g[: lay.n_defects].reshape(n, 6)
+    lam_def = lam_g[: lay.n_defects].reshape(n, N_STATES)
     costate = -lam_def / (xs[None, :] * mesh.lgr_weights[:, None])
     _, lam_u, _ = lay.split(lam_x)
     mu = lam_u / (us[None, :] * (tf * mesh.quad_weights)[:, None])

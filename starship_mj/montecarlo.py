@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from starship_mj.errors import ScenarioError
-from starship_mj.physics import VehicleParams, params_from_scenario
+from starship_mj.physics import STATE_NAMES, VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
 from starship_mj.stats import run_table_prefix, wilson_interval
 from starship_mj.trajectory import Trajectory
@@ -163,16 +163,15 @@ def dispersed_case(
         factor. ``cm_offset_m`` (towards the nose) goes to the flight, which moves the geometry.
     """
     d = dict(zip(DRAW_NAMES, (float(v) for v in draw), strict=True))
-    x0 = np.asarray(nominal_state, dtype=float) + np.array(
-        [
-            d["altitude_m"],
-            d["north_m"],
-            d["v_up_m_s"],
-            d["v_north_m_s"],
-            math.radians(d["pitch_deg"]),
-            math.radians(d["pitch_rate_deg_s"]),
-        ]
-    )
+    offsets = {
+        "r_up": d["altitude_m"],
+        "r_north": d["north_m"],
+        "v_up": d["v_up_m_s"],
+        "v_north": d["v_north_m_s"],
+        "phi": math.radians(d["pitch_deg"]),
+        "omega": math.radians(d["pitch_rate_deg_s"]),
+    }
+    x0 = np.asarray(nominal_state, dtype=float) + np.array([offsets[n] for n in STATE_NAMES])
     mass_scale = 1.0 + d["mass_fraction"]
     flown = dataclasses.replace(
         params,
@@ -249,12 +248,11 @@ def mujoco_flight(
     """Fly one dispersed case with :func:`starship_mj.sim.fly`; reduce it to a :class:`Touchdown`.
 
     The adapter between this module and the MuJoCo harness: the only function that knows its API.
-    The tracking gains are designed once per (reference, scenario) on the *nominal* vehicle and
-    reused for every dispersed case. ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
+    The tracking gains are designed on the *nominal* vehicle once per (reference, scenario)
+    content and reused for every dispersed case (``fly`` caches them). ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
     """
     from starship_mj.sim import fly
 
-    gains = _nominal_gains(reference, scenario) if mode == "tracking" else None
     with _FLIGHT_LOCK:
         result = fly(
             reference,
@@ -263,7 +261,6 @@ def mujoco_flight(
             initial_state=initial_state,
             flown_params=flown_params,
             cm_offset_m=cm_offset_m,
-            gains=gains,
             record=False,
             **options,
         )
@@ -281,25 +278,6 @@ def mujoco_flight(
         pitch_deg=float(td.pitch_deg),
         pitch_rate_deg_s=float(td.pitch_rate_deg_s),
     )
-
-
-# id(reference) -> (reference, scenario, gains); the reference is kept so its id stays unique.
-_GAINS: dict[int, tuple[Trajectory, Scenario, Any]] = {}
-
-
-def _nominal_gains(reference: Trajectory, scenario: Scenario) -> Any:
-    hit = _GAINS.get(id(reference))
-    if hit is not None and hit[0] is reference and hit[1] == scenario:
-        return hit[2]
-    from starship_mj.sim import design_tracking
-    from starship_mj.sim.replay import nominal_params
-
-    with _FLIGHT_LOCK:
-        gains = design_tracking(reference, scenario, nominal_params(scenario))
-    if len(_GAINS) >= _MAX_CONTEXTS:
-        _GAINS.clear()
-    _GAINS[id(reference)] = (reference, scenario, gains)
-    return gains
 
 
 FlightFunction = Callable[..., Touchdown]

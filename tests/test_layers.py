@@ -19,6 +19,8 @@ LAYERS = {
     "starship_mj.scenario": 0,
     "starship_mj.aero": 0,
     "starship_mj.physics": 0,
+    "starship_mj.fingerprint": 0,  # content hashes for caches
+    "starship_mj.layout": 0,  # the named state layout
     "starship_mj.geometry": 0,
     "starship_mj.trajectory": 0,
     "starship_mj.codegen": 0,
