@@ -5,7 +5,9 @@ Run: ``python bench/physics_speed.py [--quick]``. Prints medians over repeats:
 * one wrench (us per call): the generic float physics; the traced straight-line Python the force
   callback uses (``starship_mj.codegen``), in still air and with the wind as arguments; a CasADi
   ``Function`` of the same terms called per stage; the same CasADi function generated as C,
-  compiled with ``gcc -O2`` and called through ``ctypes``;
+  compiled with ``gcc -O2`` and called through ``ctypes``; ``sympy.lambdify`` of the same terms
+  when sympy happens to be installed (it is not a dependency);
+* the cost of specialising each option to one vehicle (every dispersed flight has its own);
 * one RK4 step of MuJoCo (us per ``mj_step``: four callback calls) with the generated callback,
   still air / wind / wind and a mass state;
 * one flight (CPU s per ``fly``) of the seed plan, open loop and tracking.
@@ -93,11 +95,33 @@ def compiled_c_wrench(fn: Any, folder: Path) -> Any | None:
     call = lib.wrench
 
     def evaluate(*z: float) -> tuple[float, float, float]:
-        inp[:] = z
+        inp[:] = list(z)
         call(arg, res, iw, w, 0)
         return out[0], out[1], out[2]
 
     return evaluate
+
+
+def sympy_wrench(p: ph.VehicleParams) -> Any | None:
+    """``sympy.lambdify(modules="math", cse=True)`` of the same terms (sympy is not a dependency:
+    None when it is not installed)."""
+    try:
+        import sympy as sp
+    except ImportError:
+        return None
+    syms = sp.symbols("v_up v_north phi throttle gimbal w_up w_north")
+    ops = ph.Ops(
+        sp.sin, sp.cos, sp.sqrt, sp.exp, sp.log, sp.Min, sp.Max,
+        lambda c, a, b: sp.Piecewise((a, c), (b, True)),
+    )  # fmt: skip
+    v_up, v_north, phi, thr, gim, w_up, w_north = syms
+    x = (0, 0, v_up, v_north, phi, 0)
+    expr = ph.wrench(x, (thr, gim), p, ops, wind_m_s=(w_up, w_north))
+    return sp.lambdify(syms, expr, modules="math", cse=True)
+
+
+def _max_relative_difference(got: Any, expected: Any) -> float:
+    return max(abs(a - b) / max(abs(b), 1.0) for a, b in zip(got, expected, strict=True))
 
 
 def wrench_costs(p: ph.VehicleParams, calls: int) -> dict[str, float]:
@@ -111,15 +135,44 @@ def wrench_costs(p: ph.VehicleParams, calls: int) -> dict[str, float]:
         "traced Python (the fast path), wind args": median_us(lambda: traced_wind(*z), calls),
         "CasADi Function per call": median_us(lambda: cas(z), max(1, calls // 10)),
     }
+    expected = ph.wrench(X, U, p, wind_m_s=W)
     with tempfile.TemporaryDirectory() as tmp:
         c_fn = compiled_c_wrench(cas, Path(tmp))
         if c_fn is not None:
-            expected = ph.wrench(X, U, p, wind_m_s=W)
-            err = max(
-                abs(a - b) / max(abs(b), 1.0) for a, b in zip(c_fn(*z), expected, strict=True)
-            )
+            err = _max_relative_difference(c_fn(*z), expected)
             out["CasADi C (gcc -O2) via ctypes"] = median_us(lambda: c_fn(*z), calls)
             print(f"  (generated C vs float physics: max relative difference {err:.1e})")
+    lam = sympy_wrench(p)
+    if lam is None:
+        print("  (sympy.lambdify: skipped, sympy is not installed)")
+    else:
+        err = _max_relative_difference(lam(*z), expected)
+        out["sympy.lambdify(math, cse=True)"] = median_us(lambda: lam(*z), calls)
+        print(f"  (sympy.lambdify vs float physics: max relative difference {err:.1e})")
+    return out
+
+
+def build_costs(p: ph.VehicleParams) -> dict[str, float]:
+    """ms to specialise each option to one vehicle (Monte Carlo does it for every flight)."""
+
+    def ms(make: Any) -> float:
+        t0 = time.perf_counter()
+        make()
+        return (time.perf_counter() - t0) * 1e3
+
+    out = {
+        "traced Python, wind args": min(ms(lambda: float_wrench(p, wind=True)) for _ in range(5))
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        if shutil.which("gcc") is not None:
+            out["CasADi C: generate + gcc + load"] = ms(
+                lambda: compiled_c_wrench(casadi_wrench(p), Path(tmp))
+            )
+    try:
+        import sympy  # noqa: F401
+    except ImportError:
+        return out
+    out["sympy: expression + lambdify"] = min(ms(lambda: sympy_wrench(p)) for _ in range(3))
     return out
 
 
@@ -195,6 +248,9 @@ def main() -> None:
     us_ = np.tile(np.array(U), (10000, 1))
     batch = median_us(lambda: ph.rhs_array(xs, us_, p), 5) / 10000
     print(f"  {'rhs, NumPy batch of 1e4 (per state)':44s} {batch:8.3f}")
+    print("specialising to one vehicle (ms; once per flight)")
+    for name, build_ms in build_costs(p).items():
+        print(f"  {name:44s} {build_ms:8.2f}")
     print("one MuJoCo RK4 step with the generated callback (median of 5, us/step)")
     for name, us in step_costs(p, steps).items():
         print(f"  {name:44s} {us:8.2f}")
