@@ -23,6 +23,11 @@ import numpy as np
 from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.world.sensors import N_CHANNELS, PITCH_RATE, SensorModel
 
+# Process noise (q_up, q_north in (m/s^2)^2/Hz, q_pitch in (rad/s^2)^2/Hz) for which the filter
+# is consistent on the seed plan flown through the realistic world (mean NEES 6.8 for 7 states;
+# 10x less is overconfident, NEES 65): bench/ekf_tuning.py, docs/world.md.
+DEFAULT_ACCEL_PSD = (1.0, 1.0, 1e-4)
+
 
 def rk4_map(rhs: Any, dt_s: float, substeps: int = 1) -> Any:
     """``ca.Function('f_d', [x, u], [x_next, F])``: RK4 over ``dt_s`` and its state Jacobian."""
@@ -180,7 +185,7 @@ def navigation_filter(
     sensors: SensorModel,
     x0: Sequence[float] | np.ndarray,
     initial_sigma: Sequence[float],
-    accel_psd: Sequence[float],
+    accel_psd: Sequence[float] = DEFAULT_ACCEL_PSD,
     gyro_bias_sigma_rad_s: float = 0.0,
 ) -> ExtendedKalmanFilter:
     """The vehicle's navigation EKF at the sensor rate, with a gyro-bias state when it is uncertain.
@@ -196,7 +201,7 @@ def navigation_filter(
     initial_sigma : sequence of 6 floats
         1-sigma of the initial estimate, SI units and radians.
     accel_psd : sequence of 3 floats
-        Process noise, see :func:`white_acceleration_noise`.
+        Process noise, see :func:`white_acceleration_noise`; default :data:`DEFAULT_ACCEL_PSD`.
     gyro_bias_sigma_rad_s : float
         Prior 1-sigma of the gyro bias; > 0 adds the bias as a 7th (constant) state estimated
         from the pitch and pitch-rate channels.
