@@ -30,7 +30,7 @@ from starship_mj.scenario import Wind
 
 FT_M = 0.3048  # one foot (m)
 KNOT_M_S = 1852.0 / 3600.0  # one knot (m/s)
-# Wind speed at 20 ft (kt) of each turbulence level, MIL-F-8785C section 3.7.2.2 / MIL-HDBK-1797.
+# Wind speed at 20 ft (kt) of each turbulence level, MIL-F-8785C section 3.7.2 / MIL-HDBK-1797.
 W20_KT = {"light": 15.0, "moderate": 30.0, "severe": 45.0}
 # The low-altitude model holds for 10 ft <= h <= 1000 ft (held at 10 ft below); from 2000 ft up the
 # medium/high-altitude model; linear interpolation between the two models' values in between
@@ -50,8 +50,9 @@ HIGH_ALTITUDE_SIGMA_FT_S = {
 # Floor on the frozen-field airspeed (m/s): as the vehicle comes to rest the time scale L / V would
 # grow without bound; below this speed the field drifts past at the floor (docs/world.md).
 AIRSPEED_FLOOR_M_S = 5.0
-# Grid of the turbulence realisation (s): 100 Hz, 50x finer than the shortest time scale flown
-# (L_w / V at the lowest altitude and the highest airspeed) and twice the control rate.
+# Grid of the turbulence realisation (s): 100 Hz, twice the control rate and ~180x finer than the
+# shortest filter time scale L_w / V along the seed plan (1.8 s); the spectrum it resolves reaches
+# 50 Hz.
 TURBULENCE_DT_S = 0.01
 # How long past the profile's end the realisation runs (s): flights may outlast the plan.
 TURBULENCE_MARGIN_S = 30.0
