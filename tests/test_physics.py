@@ -229,3 +229,19 @@ def test_wind_is_the_air_moving_past_the_vehicle(seed_params):
     assert all(abs(c) < 1e-9 for c in drifting)
     shifted = ph.aero_wrench((300.0, 0.0, -50.0, 2.0, -1.2, 0.0), seed_params)
     assert ph.aero_wrench(x, seed_params, wind_m_s=(-10.0, 10.0)) == pytest.approx(shifted)
+
+
+def test_every_backend_agrees_with_wind_and_a_mass_state(seed_params):
+    """Floats, NumPy and CasADi (with the wind as an input) give the same 7-state rhs."""
+    p = dataclasses.replace(seed_params, isp_s=330.0)
+    x6, u = random_states(40, seed=11)
+    rng = np.random.default_rng(12)
+    x = np.column_stack([x6, rng.uniform(0.6, 1.0, len(x6)) * p.mass_kg])
+    w = rng.normal(size=(len(x6), 2)) * [3.0, 12.0]
+    cases = list(zip(x, u, w, strict=True))
+    floats = np.array([ph.rhs(tuple(xi), tuple(ui), p, wind_m_s=tuple(wi)) for xi, ui, wi in cases])
+    np.testing.assert_allclose(ph.rhs_array(x, u, p, w), floats, rtol=0, atol=1e-12)
+    f = ph.casadi_rhs_function(p, with_wind=True)
+    symbolic = np.array([np.array(f(xi, ui, wi)).ravel() for xi, ui, wi in cases])
+    scale = np.maximum(1.0, np.abs(floats))
+    assert np.max(np.abs(symbolic - floats) / scale) <= SYMBOLIC_NUMERIC_TOL
