@@ -131,8 +131,9 @@ def test_open_loop_flight_matches_solve_ivp_with_wind_and_mass(
         mass = flight.mass_kg[sel]
         assert np.max(np.abs(mass - ivp[:, MASS])) <= AGREEMENT_MASS_KG
         assert mass[-1] < flown.mass_kg  # propellant was burned
-    else:
-        assert flight.mass_kg is None
+    else:  # constant mass, recorded all the same
+        assert flight.mass_kg is not None
+        assert np.all(flight.mass_kg == flown.mass_kg)
 
 
 def test_wind_changes_the_flight(reference, seed_scenario):

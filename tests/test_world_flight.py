@@ -35,7 +35,7 @@ def test_open_loop_mujoco_and_solve_ivp_fly_the_same_realistic_wind(
     world = build_world(
         dataclasses.replace(seed_scenario, wind=wind), reference.time_s, reference.state
     )
-    flight = fly(reference, seed_scenario, "open-loop", wind=world.wind.value)
+    flight = fly(reference, seed_scenario, "open-loop", world=world)
     calm = fly(reference, seed_scenario, "open-loop")
     t_end = reference.t_final_s
     if flight.touchdown_time_s is not None:

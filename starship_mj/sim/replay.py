@@ -52,6 +52,16 @@ from starship_mj.physics import (
 )
 from starship_mj.scenario import Scenario
 from starship_mj.sim.callback import StageControl, WindAt, force_callback
+from starship_mj.sim.flight_world import (
+    ActuatorControl,
+    FlightWorld,
+    Navigation,
+    command_feedforward,
+    estimation_summary,
+    steps_per_period,
+    wind_function,
+    with_propellant,
+)
 from starship_mj.sim.model import (
     DEFAULT_TIMESTEP_S,
     VehicleOutline,
@@ -65,9 +75,11 @@ from starship_mj.sim.model import (
 )
 from starship_mj.sim.tracking import TrackingController, TrackingGains, design_tracking
 from starship_mj.trajectory import Trajectory
+from starship_mj.world.actuators import FlownActuators
+from starship_mj.world.build import World, build_world
 
 MODES = ("open-loop", "tracking")
-OUTCOMES = ("landed", "hard_landing", "tipped_over", "hull_strike", "no_touchdown")
+OUTCOMES = ("landed", "hard_landing", "tipped_over", "hull_strike", "no_touchdown", "engine_out")
 # Seconds simulated after touchdown with the engine off.
 SETTLE_S = 3.0
 # Flight time allowed after the reference's t_f before "no touchdown" (s).
@@ -134,7 +146,11 @@ class FlightResult:
 
     Arrays are sampled at every MuJoCo step, from t = 0 to the end of settling:
     ``time_s`` (n,), ``qpos``/``qvel`` (n, 3) as (north, up, pitch), ``throttle``/``gimbal_rad``
-    (n,) the command applied at the start of each step (the last row repeats).
+    (n,) the flown engine values of each step (with ideal actuators the command; the last row
+    repeats), ``command`` (n, 2) the controller's throttle and gimbal before the actuators,
+    ``wind_m_s`` (n, 2) the air velocity (up, north) at the CM at each sample, ``mass_kg`` (n,)
+    the flown mass, and with sensors ``estimate`` / ``estimate_sigma`` (n, 6) what the
+    controller saw and the filter's 1-sigma (seed order, SI/rad).
     ``touchdown_index`` is the row of the touchdown state: the last contact-free sample before
     the first ground contact (None if there was none).
     """
@@ -161,8 +177,19 @@ class FlightResult:
     qvel: np.ndarray | None = field(default=None, repr=False)
     throttle: np.ndarray | None = field(default=None, repr=False)
     gimbal_rad: np.ndarray | None = field(default=None, repr=False)
-    # (n,) the flown mass at each sample when it is a state (isp_s > 0), else None.
     mass_kg: np.ndarray | None = field(default=None, repr=False)
+    command: np.ndarray | None = field(default=None, repr=False)
+    wind_m_s: np.ndarray | None = field(default=None, repr=False)
+    estimate: np.ndarray | None = field(default=None, repr=False)
+    estimate_sigma: np.ndarray | None = field(default=None, repr=False)
+    # What the world did to the flight (also for unrecorded flights).
+    propellant_used_kg: float = 0.0
+    max_gimbal_rate_deg_s: float = 0.0  # of the flown gimbal, over the powered flight
+    engine_out_s: float | None = None  # when the flown mass reached the dry mass
+    gyro_bias_estimate_rad_s: float | None = None
+    # With sensors: estimate - true per channel at the sensor instants of the powered flight
+    # (:func:`~starship_mj.sim.flight_world.estimation_summary`).
+    estimation: dict[str, Any] | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Recorded arrays by name: time_s, qpos, qvel, throttle, gimbal_rad.
@@ -201,7 +228,23 @@ class FlightResult:
             "steps": self.n_steps,
             "wall_s": self.wall_s,
             "powered_wall_s": self.powered_wall_s,
+            "propellant_used_kg": self.propellant_used_kg,
+            "max_gimbal_rate_deg_s": self.max_gimbal_rate_deg_s,
+            "engine_out_s": self.engine_out_s,
+            "estimation": self.estimation,
         }
+
+    def world_arrays(self) -> dict[str, np.ndarray]:
+        """The world's recorded arrays by name: command, wind_m_s, mass_kg (and with sensors
+        estimate, estimate_sigma). Raises ValueError for an unrecorded flight."""
+        out = {n: getattr(self, n) for n in ("command", "wind_m_s", "mass_kg")}
+        if any(v is None for v in out.values()):
+            raise ValueError("flight was not recorded (record=False)")
+        for name in ("estimate", "estimate_sigma"):
+            value = getattr(self, name)
+            if value is not None:
+                out[name] = value
+        return out
 
 
 def stage_feedforward(reference: Trajectory, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -271,6 +314,17 @@ def _stage_feedforward_lists(reference: Trajectory, dt: float) -> tuple[list[flo
     return _FEEDFORWARD.get(content_hash(reference, dt), make)
 
 
+_COMMANDS: ContentCache[tuple[list[float], list[float]]] = ContentCache(8)
+
+
+def _command_feedforward_lists(
+    reference: Trajectory, period_s: float
+) -> tuple[list[float], list[float]]:
+    """:func:`~starship_mj.sim.flight_world.command_feedforward`, cached by content."""
+    key = ("commands", content_hash(reference, period_s))
+    return _COMMANDS.get(key, lambda: command_feedforward(reference, period_s))
+
+
 def tracking_gains(
     reference: Trajectory, scenario: Scenario, nominal: VehicleParams
 ) -> TrackingGains:
@@ -329,12 +383,16 @@ class _Vehicle:
 
 @dataclass
 class _Record:
-    """Samples ``(north, up, phi, v_north, v_up, omega)`` at every step, the command of each step
-    and, with a mass state, the mass at each sample."""
+    """Samples ``(north, up, phi, v_north, v_up, omega)`` at every step, the flown controls of
+    each step, and the world's values: with a mass state the mass at each sample, the
+    controller's command of each step, and with sensors the estimate it saw and its 1-sigma."""
 
     states: list[tuple[float, ...]] = field(default_factory=list)
     commands: list[tuple[float, float]] = field(default_factory=list)
     mass_kg: list[float] = field(default_factory=list)
+    issued: list[tuple[float, float]] = field(default_factory=list)
+    estimates: list[tuple[float, ...]] = field(default_factory=list)
+    sigmas: list[tuple[float, ...]] = field(default_factory=list)
 
     def sample(self, vehicle: _Vehicle, extra: Any) -> None:
         self.states.append((*vehicle.data.qpos.tolist(), *vehicle.data.qvel.tolist()))
@@ -353,6 +411,7 @@ class _Flight:
     t_limit_s: float
     n_sub: int  # RK4 steps per control period
     wall0: float  # perf_counter at the start
+    world: FlightWorld
 
 
 @dataclass
@@ -363,6 +422,7 @@ class _Powered:
     contact_kind: str | None
     k_contact: int | None
     wall_s: float
+    engine_out_s: float | None = None
 
 
 def fly(
@@ -379,6 +439,7 @@ def fly(
     time_limit_s: float | None = None,
     record: bool = True,
     stop_when_decided: bool | None = None,
+    world: World | None = None,
     wind: WindAt | None = None,
 ) -> FlightResult:
     """Fly ``reference`` in MuJoCo and judge the touchdown.
@@ -420,9 +481,15 @@ def fly(
         :data:`SETTLED_ENERGY_FRACTION`).
         Default: ``not record`` (campaign runs stop early; recorded replays keep the full settling
         for the video).
+    world : World, optional
+        The world the flight meets (wind, actuators, propellant, sensors and filter;
+        :mod:`starship_mj.sim.flight_world`). Default: :func:`~starship_mj.world.build.build_world`
+        of the scenario's own sections along the reference (the seed's is calm and ideal, and
+        flies exactly as the first stage). A Monte Carlo run passes its dispersed world. Its
+        ``isp_s > 0`` replaces the flown vehicle's.
     wind : callable, optional
-        ``wind(time_s, r_up_m) -> (w_up, w_north)`` (m/s): the air velocity at the CM, evaluated
-        at every RK4 stage; None is still air.
+        ``wind(time_s, r_up_m) -> (w_up, w_north)`` (m/s), evaluated at every RK4 stage, in place
+        of the world's wind field (for studies of a wind the world models do not make).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -431,14 +498,20 @@ def fly(
     period = 1.0 / scenario.tracking.control_rate_hz
     if mode == "tracking" and not timestep_divides(period, dt):
         raise ValueError(f"timestep {dt} s does not divide the control period {period} s")
-    nominal = nominal_params(scenario) if flown_params is None or mode == "tracking" else None
+    world = flight_world_of(reference, scenario) if world is None else world
+    navigating = world.navigating and mode == "tracking"
+    need_nominal = flown_params is None or mode == "tracking" or navigating
+    nominal = nominal_params(scenario) if need_nominal else None
     flown = flown_params if flown_params is not None else nominal
     assert flown is not None
     controller = _design_controller(reference, scenario, mode, gains, nominal)
-    vehicle = _build_vehicle(scenario, flown, dt, cm_offset_m)
+    vehicle = _build_vehicle(scenario, with_propellant(flown, world), dt, cm_offset_m)
     x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
     vehicle.data.qpos[:], vehicle.data.qvel[:] = state_to_qpos_qvel(x0.tolist())
     control = _stage_control(reference, scenario, dt, saturate=mode == "tracking")
+    flight_world = _build_flight_world(
+        world, reference, scenario, vehicle, x0, nominal if navigating else None, wind
+    )
     flight = _Flight(
         reference=reference,
         scenario=scenario,
@@ -447,19 +520,71 @@ def fly(
         t_limit_s=reference.t_final_s + EXTRA_TIME_S if time_limit_s is None else time_limit_s,
         n_sub=max(1, round(period / dt)),
         wall0=wall0,
+        world=flight_world,
     )
     rec = _Record()
     upright: bool | None = None
+    callback_control = control if flight_world.actuators is None else flight_world.actuators
     with force_callback(
-        vehicle.model, vehicle.data, vehicle.flown, control, cm_offset_m, wind
-    ) as sim:
+        vehicle.model, vehicle.data, vehicle.flown, callback_control, cm_offset_m,
+        flight_world.wind,
+    ) as sim:  # fmt: skip
         powered = _fly_powered(flight, vehicle, sim, control, controller, rec)
         k = powered.steps
         if powered.k_contact is not None:
             decided = not record if stop_when_decided is None else stop_when_decided
-            k, upright = _settle(vehicle, sim, control, powered, settle_s, decided, rec)
+            k, upright = _settle(flight, vehicle, sim, control, powered, settle_s, decided, rec)
     rec.commands.append(rec.commands[-1] if rec.commands else (0.0, 0.0))
+    rec.issued.append(rec.issued[-1] if rec.issued else (0.0, 0.0))
     return _classify(flight, vehicle, controller, rec, powered, k, upright)
+
+
+# Worlds of (reference, scenario) pairs: a campaign flies one reference thousands of times.
+_WORLDS: ContentCache[World] = ContentCache(8)
+
+
+def flight_world_of(reference: Trajectory, scenario: Scenario) -> World:
+    """:func:`~starship_mj.world.build.build_world` of the scenario's sections along the
+    reference, cached by content."""
+    key = (content_hash(reference), scenario)
+    return _WORLDS.get(key, lambda: build_world(scenario, reference.time_s, reference.state))
+
+
+def _build_flight_world(
+    world: World,
+    reference: Trajectory,
+    scenario: Scenario,
+    vehicle: _Vehicle,
+    x0: np.ndarray,
+    nominal: VehicleParams | None,
+    wind: WindAt | None,
+) -> FlightWorld:
+    """Stage 1 (the world half): the world's models wired for this flight's loop.
+
+    ``nominal`` (the filter's vehicle) is given when the controller navigates on measurements.
+    """
+    actuators = commands = None
+    if not world.actuators.ideal:
+        period = 1.0 / scenario.tracking.control_rate_hz
+        steps_per_period(period, vehicle.dt, "control")
+        thr, gim = _command_feedforward_lists(reference, period)
+        v = scenario.vehicle
+        commands = StageControl(thr, gim, period, (v.throttle_min, v.throttle_max,
+                                                   math.radians(v.gimbal_max_deg)))  # fmt: skip
+        actuators = ActuatorControl(FlownActuators(world.actuators, (thr[0], gim[0])))
+    navigation = None
+    if nominal is not None:
+        outline = vehicle.outline
+        navigation = Navigation(world, nominal, x0, vehicle.dt, outline.foot_points)
+    isp = vehicle.flown.isp_s
+    return FlightWorld(
+        world=world,
+        wind=wind if wind is not None else wind_function(world),
+        actuators=actuators,
+        commands=commands,
+        navigation=navigation,
+        dry_mass_kg=world.propellant.dry_mass_kg if isp > 0 else 0.0,
+    )
 
 
 def _design_controller(
@@ -532,6 +657,10 @@ def _fly_powered(
     k_contact: int | None = None
     contact_off = True
     model.opt.disableflags = _DISABLE_CONTACT
+    world = flight.world
+    nav, actuators, dry_mass = world.navigation, world.actuators, world.dry_mass_kg
+    issued = control.last if actuators is None else actuators.last
+    engine_out_s: float | None = None
     k = 0
     while k < n_powered:
         t = k * dt
@@ -540,10 +669,19 @@ def _fly_powered(
         rec.states.append((north, up, phi, v_north, v_up, omega))
         if sim.extra is not None:
             rec.mass_kg.append(sim.extra.z[0])
-        if controller is not None and k % n_sub == 0:
-            height = lowest_point_m(up, phi, outline.foot_points)  # radar altimeter
-            w, c_thr, c_gim = controller.update(t, (up, north, v_up, v_north, phi, omega), height)
-            control.w, control.c_thr, control.c_gim = w, c_thr, c_gim
+        if nav is not None and k % nav.period_steps == 0:
+            x_true = (up, north, v_up, v_north, phi, omega)
+            nav.sample(k, x_true, lowest_point_m(up, phi, outline.foot_points), issued)
+        if k % n_sub == 0 and engine_out_s is None:
+            if controller is not None:
+                _track(t, (up, north, v_up, v_north, phi, omega), outline, nav, controller, control)
+            if actuators is not None:
+                issued = _issue_command(t, k // n_sub, control, world)
+        if nav is not None:
+            rec.estimates.append(nav.estimate)
+            rec.sigmas.append(nav.sigma)
+        if actuators is not None:
+            actuators.begin_step(t)
         reach = (abs(v_up) + abs(omega) * contact_radius_m) * dt + CONTACT_MARGIN_M
         far = up - contact_radius_m > reach or lowest_point_m(up, phi, outline.hull_points) > reach
         if far != contact_off:
@@ -553,7 +691,15 @@ def _fly_powered(
         sim.step()
         data.time = (k + 1) * dt  # no drift of the accumulated time
         k += 1
-        rec.commands.append(control.last)
+        if actuators is None:
+            rec.commands.append(control.last)
+            rec.issued.append(control.last)
+        else:
+            rec.commands.append(actuators.last)
+            rec.issued.append(issued)
+        if dry_mass and engine_out_s is None and sim.extra.z[0] <= dry_mass:
+            engine_out_s = k * dt  # the propellant ran out during the step just flown
+            _cut_engine(control, actuators)
         if data.ncon:
             _check_stable(data)
             contact_kind = _contact_kind(data, vehicle.geoms)
@@ -563,10 +709,61 @@ def _fly_powered(
     wall = time.perf_counter() - flight.wall0
     rec.sample(vehicle, sim.extra)
     _check_stable(data)
-    return _Powered(steps=k, contact_kind=contact_kind, k_contact=k_contact, wall_s=wall)
+    return _Powered(
+        steps=k, contact_kind=contact_kind, k_contact=k_contact, wall_s=wall,
+        engine_out_s=engine_out_s,
+    )  # fmt: skip
+
+
+def _track(
+    t: float,
+    x_true: tuple[float, ...],
+    outline: VehicleOutline,
+    nav: Navigation | None,
+    controller: TrackingController,
+    control: StageControl,
+) -> None:
+    """A control instant of the tracking layer: its correction from what it sees of the state.
+
+    Without sensors it sees the true state and the radar altimeter's exact leg height;
+    otherwise the navigation's estimate (raw measurements or the filter's) and its leg height.
+    """
+    height: float | None
+    if nav is None:
+        x_seen = x_true
+        height = lowest_point_m(x_true[R_UP], x_true[PHI], outline.foot_points)
+    else:
+        x_seen, height = nav.estimate, nav.leg_height_m
+    control.w, control.c_thr, control.c_gim = controller.update(t, x_seen, height)
+
+
+def _issue_command(
+    t: float, j: int, control: StageControl, world: FlightWorld
+) -> tuple[float, float]:
+    """The controller's command at control instant ``j`` (time ``t``) into the actuators.
+
+    The command is the plan's control at ``t`` weighted as the stage control weights it, plus
+    the correction, saturated as it saturates (the same arithmetic, at the control instant).
+    """
+    commands, actuators = world.commands, world.actuators
+    assert commands is not None and actuators is not None
+    commands.w, commands.c_thr, commands.c_gim = control.w, control.c_thr, control.c_gim
+    commands.sat = control.sat
+    commands.base, commands.t0 = j, t  # row j of the tables: the plan at the control instant
+    command = commands(t, None)
+    actuators.flown.command(t, command)
+    return command
+
+
+def _cut_engine(control: StageControl, actuators: ActuatorControl | None) -> None:
+    """Engine off from now on (engine out, touchdown): no thrust whatever was commanded."""
+    control.w, control.c_thr, control.c_gim, control.sat = 0.0, 0.0, 0.0, False
+    if actuators is not None:
+        actuators.cut = True
 
 
 def _settle(
+    flight: _Flight,
     vehicle: _Vehicle,
     sim: Any,
     control: StageControl,
@@ -584,7 +781,7 @@ def _settle(
     qpos, qvel = data.qpos, data.qvel
     model.opt.disableflags = _DISABLE_ALWAYS
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    control.w, control.c_thr, control.c_gim, control.sat = 0.0, 0.0, 0.0, False
+    _cut_engine(control, flight.world.actuators)
     max_pitch = 0.0
     is_hull = np.zeros(model.ngeom, dtype=bool)
     is_hull[list(vehicle.geoms.hull)] = True
@@ -610,7 +807,9 @@ def _settle(
         data.time = (k + 1) * dt
         k += 1
         rec.sample(vehicle, sim.extra)
-        rec.commands.append(control.last)
+        actuators = flight.world.actuators
+        rec.commands.append(control.last if actuators is None else actuators.last)
+        rec.issued.append(rec.commands[-1])
         max_pitch = max(max_pitch, abs(float(qpos[2])))
         if data.ncon and not hull_hit:
             hull_hit = bool(is_hull[data.contact.geom[: data.ncon]].any())
@@ -665,6 +864,14 @@ def _classify(
     outcome, detail = _verdict(
         contact_kind, td_state, criteria, upright, scenario, flight.t_limit_s
     )
+    if powered.engine_out_s is not None:
+        outcome, detail = (
+            "engine_out",
+            (
+                f"the propellant ran out at t = {powered.engine_out_s:.3f} s "
+                f"(dry mass {flight.world.dry_mass_kg:g} kg), then {detail}"
+            ),
+        )
     return FlightResult(
         mode=flight.mode,
         outcome=outcome,
@@ -688,8 +895,61 @@ def _classify(
         qvel=samples[:, 3:].copy() if record else None,
         throttle=controls[:, 0].copy() if record else None,
         gimbal_rad=controls[:, 1].copy() if record else None,
-        mass_kg=np.array(rec.mass_kg) if record and rec.mass_kg else None,
+        **_world_outputs(flight, vehicle, rec, powered, times[:end], controls[:end]),
     )
+
+
+def _world_outputs(
+    flight: _Flight,
+    vehicle: _Vehicle,
+    rec: _Record,
+    powered: _Powered,
+    powered_times: np.ndarray,
+    powered_controls: np.ndarray,
+) -> dict[str, Any]:
+    """Stage 5's world part: the recorded world arrays and what the world did to the flight.
+
+    ``max_gimbal_rate_deg_s`` is the largest step-to-step rate of the flown gimbal over the
+    powered flight while the engine burns (with ideal actuators, a jump of the commanded
+    control shows as a jump / timestep); ``propellant_used_kg`` the initial minus the last mass.
+    """
+    mass = np.array(rec.mass_kg) if rec.mass_kg else np.full(len(rec.states), vehicle.flown.mass_kg)
+    # While the engine burns: the gimbal's return to 0 at engine cutoff is not a slew.
+    burning = (powered_controls[1:, 0] > 0.0) & (powered_controls[:-1, 0] > 0.0)
+    rate = np.abs(np.diff(powered_controls[:, 1]))[burning] / vehicle.dt
+    rate = rate if rate.size else np.zeros(1)
+    nav = flight.world.navigation
+    out: dict[str, Any] = {
+        "propellant_used_kg": float(mass[0] - mass[-1]),
+        "max_gimbal_rate_deg_s": float(np.degrees(np.max(rate))),
+        "engine_out_s": powered.engine_out_s,
+        "gyro_bias_estimate_rad_s": None if nav is None else nav.gyro_bias_estimate_rad_s,
+    }
+    if nav is not None:
+        # At the sensor instants, where the estimate is fresh (it is held between them).
+        rows = slice(0, len(rec.estimates), nav.period_steps)
+        true = qpos_qvel_to_state(*np.hsplit(np.array(rec.states[rows]), 2))
+        out["estimation"] = estimation_summary(
+            true, np.array(rec.estimates[rows]), np.array(rec.sigmas[rows])
+        )
+    if not flight.record:
+        return out
+    wind = flight.world.wind
+    times = np.arange(len(rec.states)) * vehicle.dt
+    out["mass_kg"] = mass
+    out["command"] = np.array(rec.issued)
+    out["wind_m_s"] = (
+        np.zeros((times.size, 2))
+        if wind is None
+        else np.array([wind(float(t), s[1]) for t, s in zip(times, rec.states, strict=True)])
+    )
+    if rec.estimates:
+        n = len(rec.estimates)
+        est, sig = np.array(rec.estimates), np.array(rec.sigmas)
+        # Settling is not navigated: the estimate holds its last value (the engine is off).
+        out["estimate"] = np.vstack([est, np.repeat(est[-1:], times.size - n, axis=0)])
+        out["estimate_sigma"] = np.vstack([sig, np.repeat(sig[-1:], times.size - n, axis=0)])
+    return out
 
 
 def _contact_kind(data: mujoco.MjData, geoms: Any) -> str | None:

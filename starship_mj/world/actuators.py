@@ -224,6 +224,19 @@ class FlownActuators:
         dt = max(t_s - self._start_s[k], 0.0)
         return self.model.advance(self._flown[k], self._command[k], dt)
 
+    def segment_at(self, t_s: float) -> tuple[float, tuple[float, float], tuple[float, float]]:
+        """The piece in effect at ``t_s``: ``(start_s, flown at start, command)``.
+
+        Until the next command takes effect the flown value is
+        ``model.advance(flown, command, t - start_s)``.
+        """
+        k = max(bisect.bisect_right(self._start_s, t_s + TIME_EPS_S) - 1, 0)
+        return self._start_s[k], self._flown[k], self._command[k]
+
+    def segments(self) -> list[tuple[float, tuple[float, float], tuple[float, float]]]:
+        """Every piece so far, as :meth:`segment_at` gives them, in time order."""
+        return list(zip(self._start_s, self._flown, self._command, strict=True))
+
     def commanded(self, t_s: float) -> tuple[float, float]:
         """The delayed command the actuators are moving toward at ``t_s``."""
         k = max(bisect.bisect_right(self._start_s, t_s + TIME_EPS_S) - 1, 0)

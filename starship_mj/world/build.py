@@ -8,12 +8,13 @@ builds its world.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from starship_mj.layout import R_UP, V_NORTH, V_UP
-from starship_mj.scenario import Scenario
+from starship_mj.scenario import Propellant, Scenario
 from starship_mj.world.actuators import ActuatorModel
 from starship_mj.world.sensors import SensorModel
 from starship_mj.world.wind import AirspeedProfile, WindField
@@ -33,12 +34,24 @@ class World:
         Draw measurements with :class:`~starship_mj.world.sensors.SensorSuite`.
     filter : str
         ``"none"`` (the controller sees the measurements) or ``"ekf"``.
+    propellant : Propellant
+        ``isp_s > 0`` makes the flown mass a state; ``dry_mass_kg > 0`` ends a flight that
+        reaches it with the engine out.
+    sensor_seed : int
+        Seed of the sensor noise (:class:`~starship_mj.world.sensors.SensorSuite`); Monte Carlo
+        gives each run its own.
+    gyro_bias_prior_rad_s : float
+        The navigation filter's prior 1-sigma of the gyro bias (rad/s); > 0 makes the bias a
+        filter state.
     """
 
     wind: WindField
     actuators: ActuatorModel
     sensors: SensorModel
     filter: str
+    propellant: Propellant = Propellant()
+    sensor_seed: int = 0
+    gyro_bias_prior_rad_s: float = 0.0
 
     @property
     def calm(self) -> bool:
@@ -49,11 +62,25 @@ class World:
     @property
     def ideal(self) -> bool:
         """True when nothing differs from the first stage: calm, ideal actuators, exact state."""
-        return self.calm and self.actuators.ideal and self.sensors.perfect and self.filter == "none"
+        return (
+            self.calm
+            and self.actuators.ideal
+            and self.sensors.perfect
+            and self.filter == "none"
+            and self.propellant.isp_s == 0.0
+        )
+
+    @property
+    def navigating(self) -> bool:
+        """True when the controller sees measurements or an estimate rather than the true state."""
+        return not self.sensors.perfect or self.filter != "none"
 
 
 def build_world(
-    scenario: Scenario, reference_time_s: np.ndarray, reference_state: np.ndarray
+    scenario: Scenario,
+    reference_time_s: np.ndarray,
+    reference_state: np.ndarray,
+    sensor_seed: int | None = None,
 ) -> World:
     """The world of a flight of ``scenario`` along a reference path (usually the plan).
 
@@ -65,6 +92,11 @@ def build_world(
         Times of the reference path (s).
     reference_state : np.ndarray, shape (n, n_states)
         States on it (:mod:`starship_mj.layout`): the turbulence's frozen field follows it.
+    sensor_seed : int, optional
+        Seed of the sensor noise; default the scenario's only seed, ``[wind] seed``.
+
+    The filter's gyro-bias prior is the scenario's gyro-bias dispersion (``[dispersions]
+    gyro_bias_deg_s``) or, without one, the size of the fixed bias ``[sensors] gyro_bias_deg_s``.
     """
     state = np.asarray(reference_state, dtype=float)
     profile = AirspeedProfile.from_path(
@@ -79,4 +111,9 @@ def build_world(
         actuators=ActuatorModel.from_section(scenario.actuators),
         sensors=SensorModel.from_section(scenario.sensors),
         filter=scenario.sensors.filter,
+        propellant=scenario.propellant,
+        sensor_seed=scenario.wind.seed if sensor_seed is None else int(sensor_seed),
+        gyro_bias_prior_rad_s=math.radians(
+            scenario.dispersions.gyro_bias_deg_s or abs(scenario.sensors.gyro_bias_deg_s)
+        ),
     )
