@@ -39,6 +39,7 @@ from starship_mj.physics import (
     rhs,
 )
 from starship_mj.trajectory import Trajectory
+from starship_mj.world.actuators import ActuatorModel, FlownActuators
 
 INTERPOLATIONS = ("consistent", "linear", "zoh")
 # wind(t_s, r_up_m) -> (w_up, w_north) in m/s: the air velocity at the CM.
@@ -137,12 +138,29 @@ def propagate(
     breaks = breaks[breaks < t_end]
     breaks = np.append(breaks, t_end)
     x = np.array(trajectory.state[0] if x0 is None else x0, dtype=float)
+    controls = [
+        _control_function(trajectory, interpolation, j, breaks) for j in range(len(breaks) - 1)
+    ]
+    return _integrate_pieces(interpolation, breaks, controls, params, x, rtol, atol, wind)
+
+
+def _integrate_pieces(
+    label: str,
+    breaks: np.ndarray,
+    controls: Sequence[Any],
+    params: VehicleParams,
+    x0: np.ndarray,
+    rtol: float,
+    atol: np.ndarray | float | None,
+    wind: WindAt | None,
+) -> Propagation:
+    """DOP853 piece by piece: ``controls[j](t)`` on ``[breaks[j], breaks[j + 1]]``."""
     if atol is None:
         atol = np.array([_ATOL_BY_UNIT[unit] for unit in params.layout.units])
+    x = np.asarray(x0, dtype=float)
     pieces = []
     n_eval = 0
-    for j in range(len(breaks) - 1):
-        control = _control_function(trajectory, interpolation, j, breaks)
+    for j, control in enumerate(controls):
 
         def f(t: float, y: np.ndarray, control: Any = control) -> tuple[float, ...]:
             if wind is None:
@@ -154,11 +172,52 @@ def propagate(
             dense_output=True,
         )  # fmt: skip
         if not sol.success:
-            raise RuntimeError(f"solve_ivp failed on piece {j} ({interpolation}): {sol.message}")
+            raise RuntimeError(f"solve_ivp failed on piece {j} ({label}): {sol.message}")
         n_eval += sol.nfev
         pieces.append(sol.sol)
         x = sol.y[:, -1]
-    return Propagation(interpolation, breaks, tuple(pieces), n_eval)
+    return Propagation(label, breaks, tuple(pieces), n_eval)
+
+
+def propagate_commands(
+    command_time_s: np.ndarray,
+    commands: np.ndarray,
+    actuators: ActuatorModel,
+    params: VehicleParams,
+    x0: Sequence[float],
+    t_end: float,
+    initial: Sequence[float] | None = None,
+    wind: WindAt | None = None,
+    rtol: float = RTOL,
+    atol: np.ndarray | float | None = None,
+) -> Propagation:
+    """Integrate the physics under a controller's recorded commands through the actuators.
+
+    The commands ``(throttle, gimbal_rad)`` (m, 2), issued at ``command_time_s`` (m,), go through
+    :class:`~starship_mj.world.actuators.FlownActuators` (delay, rate limits, lags) exactly as a
+    flight issued them; the integration breaks where each delayed command takes effect and
+    flies the actuators' closed form in between. ``initial`` is the flown value before the first
+    command takes effect (default: the first command). ``x0`` in ``params.layout`` (the mass
+    too when ``isp_s > 0``).
+    """
+    start = commands[0] if initial is None else initial
+    flown = FlownActuators(actuators, (float(start[0]), float(start[1])), float(command_time_s[0]))
+    for t, u in zip(command_time_s, commands, strict=True):
+        flown.command(float(t), u)
+    segments = [seg for seg in flown.segments() if seg[0] < t_end]
+    breaks = np.array([seg[0] for seg in segments] + [t_end])
+    keep = np.append(np.diff(breaks) > 0.0, True)  # a piece of zero length flies nothing
+    segments = [seg for seg, k in zip(segments, keep[:-1], strict=True) if k]
+    breaks = breaks[keep]
+    breaks[0] = min(breaks[0], 0.0)
+
+    def piece(start_s: float, at_start: Any, target: Any) -> Any:
+        return lambda t: actuators.advance(at_start, target, max(t - start_s, 0.0))
+
+    controls = [piece(*seg) for seg in segments]
+    return _integrate_pieces(
+        "actuators", breaks, controls, params, np.asarray(x0), rtol, atol, wind
+    )
 
 
 def difference_maxima(difference: np.ndarray) -> dict[str, float]:
@@ -199,13 +258,22 @@ def agreement_with_propagation(
     trajectory: Trajectory,
     params: VehicleParams,
     x0: Sequence[float],
+    propagation: Propagation | None = None,
 ) -> dict[str, Any]:
     """Another engine's flight (e.g. MuJoCo) vs ``solve_ivp`` under the same consistent controls.
 
     ``states`` (n, n_states) at ``time_s`` (n,), flown from ``x0``; compared at those samples.
+    ``propagation`` replaces the plain propagation (e.g. :func:`propagate_commands`, or one
+    through the wind).
     """
-    propagation = propagate(trajectory, params, x0=x0, t_end=float(time_s[-1]))
-    cmp = compare_timeseries((time_s, states), propagation, names=STATE_NAMES)
+    if propagation is None:
+        propagation = propagate(trajectory, params, x0=x0, t_end=float(time_s[-1]))
+    prop = propagation
+
+    def rigid_body(t: np.ndarray) -> np.ndarray:
+        return prop(t)[:, : BASE_LAYOUT.size]  # the mass, if a state, is not compared here
+
+    cmp = compare_timeseries((time_s, states), rigid_body, names=STATE_NAMES)
     return {"up_to_s": float(time_s[-1]), "samples": int(time_s.size)} | difference_maxima(
         cmp.difference
     )

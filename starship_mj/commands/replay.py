@@ -1,10 +1,14 @@
 """``starship-mj replay DIR --mode open-loop|tracking [--perturb KEY=OFFSET ...]``.
 
-Flies the solution in MuJoCo (:func:`starship_mj.sim.fly`) and writes, beside the solution:
-``replay_<mode>.json`` (the verdict, SPEC section 3 keys), ``replay_<mode>.npz`` (the sampled
-flight: ``time_s``, ``qpos``, ``qvel``, ``throttle``, ``gimbal_rad``) and ``replay_<mode>.png``
-(MuJoCo vs the optimal trajectory vs ``solve_ivp``). The open-loop replay is cross-checked
-against ``solve_ivp`` integrating the same controls from the same initial state.
+Flies the solution in MuJoCo (:func:`starship_mj.sim.fly`) through the scenario's world (or
+``--world FILE``'s) and writes, beside the solution: ``replay_<mode>.json`` (the verdict, SPEC
+section 3 and 4 keys: the resolved ``world``, ``propellant_used_kg``, ``max_gimbal_rate_deg_s``,
+``estimation``), ``replay_<mode>.npz`` (the sampled flight: ``time_s``, ``qpos``, ``qvel``,
+``state``, the flown ``throttle`` and ``gimbal_rad``, ``command``, ``wind_m_s``, ``mass_kg``, and
+with sensors ``estimate`` and ``estimate_sigma``) and ``replay_<mode>.png`` (MuJoCo vs the optimal
+trajectory vs ``solve_ivp``). The open-loop replay is cross-checked against ``solve_ivp`` flying
+the same world (wind, the recorded commands through the actuators, propellant) from the same
+initial state.
 """
 
 from __future__ import annotations
@@ -51,6 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--timestep", type=float, default=None, metavar="S",
         help="MuJoCo RK4 timestep in seconds (default 1/150; must divide the control period)",
     )  # fmt: skip
+    parser.add_argument(
+        "--world", metavar="FILE", default=None,
+        help="a TOML holding any of [wind] [actuators] [propellant] [sensors]: replaces those "
+        "sections for this flight (the plan stays the folder's)",
+    )  # fmt: skip
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG")
 
 
@@ -86,30 +95,82 @@ def perturbed_state(x0: np.ndarray, offsets: dict[str, float]) -> np.ndarray:
     return x
 
 
-def solve_ivp_agreement(result: Any, reference: Any, params: Any, x0: np.ndarray) -> dict[str, Any]:
-    """Max position (m) / pitch (deg) difference, MuJoCo vs ``solve_ivp`` with the same controls.
+def world_propagation(
+    result: Any,
+    reference: Any,
+    params: Any,
+    x0: np.ndarray,
+    world: Any = None,
+    control_period_s: float | None = None,
+) -> tuple[Any, np.ndarray]:
+    """``solve_ivp`` flying a recorded MuJoCo flight's world; returns it and the compared rows.
 
-    Compared at every MuJoCo sample of contact-free flight: up to the touchdown state (the last
-    sample before the first contact) and at most up to ``t_f``, where the plan ends with engine
-    cutoff.
+    It flies the same controls (the plan's, or with non-ideal actuators the flight's recorded
+    commands at its control instants, every ``control_period_s``, through the same actuator
+    model), the same wind and, with ``isp_s > 0`` in ``params``, the mass. The rows are the
+    MuJoCo samples of contact-free, engine-on flight: up to the touchdown state (the last sample
+    before the first contact), the engine-out time, and at most ``t_f``, where the plan ends
+    with engine cutoff.
     """
-    from starship_mj.verify import agreement_with_propagation
+    from starship_mj.physics import extended_state
+    from starship_mj.verify import propagate, propagate_commands
 
     t_end = reference.t_final_s
-    if result.touchdown_time_s is not None:
-        t_end = min(t_end, result.touchdown_time_s)
+    for t in (result.touchdown_time_s, result.engine_out_s):
+        if t is not None:
+            t_end = min(t_end, t)
     sel = result.time_s <= t_end + 1e-12
-    return agreement_with_propagation(
-        result.time_s[sel], result.states[sel], reference, params, x0.tolist()
+    time_s = result.time_s[sel]
+    t_last = float(time_s[-1])
+    x_start = extended_state(x0[:6].tolist(), params)
+    wind = None if world is None or world.calm else world.wind.value
+    if world is None or world.actuators.ideal:
+        return propagate(reference, params, x0=x_start, t_end=t_last, wind=wind), sel
+    if control_period_s is None:
+        raise ValueError("control_period_s is required with non-ideal actuators")
+    rows = np.arange(0, time_s.size, round(control_period_s / float(result.timestep_s)))
+    propagation = propagate_commands(
+        time_s[rows], result.command[rows], world.actuators, params, x_start, t_last,
+        initial=reference.control_at(0.0), wind=wind,
+    )  # fmt: skip
+    return propagation, sel
+
+
+def solve_ivp_agreement(
+    result: Any,
+    reference: Any,
+    params: Any,
+    x0: np.ndarray,
+    world: Any = None,
+    control_period_s: float | None = None,
+) -> dict[str, Any]:
+    """Max position (m) / pitch (deg) (and mass, kg) difference, MuJoCo vs ``solve_ivp`` in the
+    same world (:func:`world_propagation`), at every compared MuJoCo sample."""
+    from starship_mj.physics import extended_state
+    from starship_mj.verify import agreement_with_propagation
+
+    propagation, sel = world_propagation(result, reference, params, x0, world, control_period_s)
+    time_s = result.time_s[sel]
+    x_start = extended_state(x0[:6].tolist(), params)
+    agreement = agreement_with_propagation(
+        time_s, result.states[sel], reference, params, x_start, propagation
     )
+    if params.isp_s > 0:
+        mass = propagation(time_s)[:, -1]
+        agreement["max_mass_difference_kg"] = float(np.max(np.abs(result.mass_kg[sel] - mass)))
+    return agreement
 
 
 def run(args: argparse.Namespace) -> int:
     from starship_mj.physics import hull_corner_heights
     from starship_mj.results import library_versions, load_solution, write_json, write_npz
+    from starship_mj.scenario import with_world, world_to_dict
     from starship_mj.sim import fly
+    from starship_mj.sim.flight_world import timing_problem, with_propellant
     from starship_mj.sim.model import DEFAULT_TIMESTEP_S
     from starship_mj.sim.replay import nominal_params
+    from starship_mj.world.actuators import ActuatorModel
+    from starship_mj.world.build import build_world
 
     offsets = parse_perturbations(args.perturb)
     timestep = DEFAULT_TIMESTEP_S if args.timestep is None else args.timestep
@@ -117,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--timestep: must be in (0, 0.02] s, got {args.timestep}")
     folder = load_solution(args.solution)
     reference, scenario = folder.trajectory, folder.scenario
+    flown_scenario = scenario if args.world is None else with_world(scenario, args.world)
     period = 1.0 / scenario.tracking.control_rate_hz
     ratio = period / timestep
     if args.mode == "tracking" and abs(ratio - round(ratio)) > 1e-9 * ratio:
@@ -130,13 +192,22 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(
             f"--perturb: the flown start puts the hull {-lowest:.3g} m below the ground"
         )
+    world = build_world(flown_scenario, reference.time_s, reference.state)
+    problem = timing_problem(world, timestep, period)
+    if problem is not None:
+        raise ScenarioError(f"--timestep: {problem}")
     print(f"replay: flying {folder.path} ({args.mode}, timestep {timestep:.6g} s)", flush=True)
-    result = fly(reference, scenario, args.mode, initial_state=x0, timestep_s=timestep)
+    result = fly(reference, scenario, args.mode, initial_state=x0, timestep_s=timestep, world=world)
 
-    params = nominal_params(scenario)
+    params = with_propellant(nominal_params(scenario), world)
     agreement = None
     if args.mode == "open-loop":
-        agreement = solve_ivp_agreement(result, reference, params, x0)
+        agreement = solve_ivp_agreement(result, reference, params, x0, world, period)
+    # The plot's solve_ivp line: in open loop the cross-check's flight; tracked, the plan's
+    # controls in the same wind (and propellant).
+    plot_world = (
+        world if args.mode == "open-loop" else dataclasses.replace(world, actuators=ActuatorModel())
+    )
 
     out = Path(folder.path)
     stem = f"replay_{args.mode}"
@@ -148,14 +219,18 @@ def run(args: argparse.Namespace) -> int:
         "initial_state": {
             n: float(v) for n, v in zip(_PERTURB_KEYS, _state_to_keys(x0), strict=True)
         },
+        "world": world_to_dict(flown_scenario),
+        "world_file": None if args.world is None else str(args.world),
         "criteria_limits": dataclasses.asdict(scenario.touchdown),
         "control_rate_hz": scenario.tracking.control_rate_hz,
         "solution": str(out),
         "versions": library_versions(),
     }
-    write_npz(out / f"{stem}.npz", **result.arrays(), state=result.states)
+    write_npz(out / f"{stem}.npz", **result.arrays(), state=result.states, **result.world_arrays())
     if not args.no_plots:
-        _plot(out / f"{stem}.png", result, reference, params, x0, args.mode)
+        ivp, sel = world_propagation(result, reference, params, x0, plot_world, period)
+        t_ivp_end = float(result.arrays()["time_s"][sel][-1])
+        _plot(out / f"{stem}.png", result, reference, (ivp, t_ivp_end), args.mode)
     write_json(out / f"{stem}.json", doc)
     print(f"replay: {result.outcome}: {result.detail}")
     if agreement is not None:
@@ -173,22 +248,20 @@ def _state_to_keys(x: np.ndarray) -> list[float]:
     return [math.degrees(x[i]) if f != 1.0 else x[i] for i, f in _PERTURB_KEYS.values()]
 
 
-def _plot(path: Path, result: Any, reference: Any, params: Any, x0: np.ndarray, mode: str) -> None:
+def _plot(path: Path, result: Any, reference: Any, ivp: Any, mode: str) -> None:
+    """MuJoCo, solve_ivp (``ivp = (propagation, end time)``) and the plan, per state."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from starship_mj.results import atomic_path
-    from starship_mj.verify import propagate
 
     t = result.time_s
     x = result.states
-    t_ivp_end = reference.t_final_s
-    if result.touchdown_time_s is not None:
-        t_ivp_end = min(t_ivp_end, result.touchdown_time_s)
+    propagation, t_ivp_end = ivp
     t_ivp = np.linspace(0.0, t_ivp_end, 600)
-    x_ivp = propagate(reference, params, x0=x0.tolist(), t_end=t_ivp_end)(t_ivp)
+    x_ivp = propagation(t_ivp)
     t_ref, x_ref = reference.time_s, reference.state
 
     fig, axes = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
@@ -201,7 +274,7 @@ def _plot(path: Path, result: Any, reference: Any, params: Any, x0: np.ndarray, 
     ]
     for ax, (label, i, f) in zip(axes.flat, panels, strict=False):
         ax.plot(t, x[:, i] * f, "-", lw=1.6, label=f"MuJoCo ({mode})")
-        ax.plot(t_ivp, x_ivp[:, i] * f, "--", lw=1.2, label="solve_ivp (same open-loop controls)")
+        ax.plot(t_ivp, x_ivp[:, i] * f, "--", lw=1.2, label="solve_ivp (same controls, same world)")
         ax.plot(t_ref, x_ref[:, i] * f, "o", ms=2.5, label="optimal (collocation nodes)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

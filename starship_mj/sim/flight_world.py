@@ -54,6 +54,28 @@ def steps_per_period(period_s: float, dt_s: float, what: str) -> int:
     return n
 
 
+def timing_problem(world: World, dt_s: float, control_period_s: float) -> str | None:
+    """What in the world's timing a flight at RK4 step ``dt_s`` cannot fly, or None.
+
+    Commands must take effect at step boundaries (:class:`ActuatorControl`): with non-ideal
+    actuators the step must divide the control period and the latency; with sensors it must
+    divide the sensor period.
+    """
+    checks = []
+    if not world.actuators.ideal:
+        checks.append((control_period_s, "control"))
+        if world.actuators.latency_s > 0.0:
+            checks.append((world.actuators.latency_s, "actuators.latency_s"))
+    if world.navigating:
+        checks.append((world.sensors.period_s, "sensor (1 / sensors.rate_hz)"))
+    for period, what in checks:
+        try:
+            steps_per_period(period, dt_s, what)
+        except ValueError as exc:
+            return str(exc)
+    return None
+
+
 class ActuatorControl:
     """``control(t, x)`` for the force callback: the flown ``(throttle, gimbal_rad)`` at ``t``.
 

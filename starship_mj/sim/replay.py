@@ -58,7 +58,7 @@ from starship_mj.sim.flight_world import (
     Navigation,
     command_feedforward,
     estimation_summary,
-    steps_per_period,
+    timing_problem,
     wind_function,
     with_propellant,
 )
@@ -563,10 +563,12 @@ def _build_flight_world(
 
     ``nominal`` (the filter's vehicle) is given when the controller navigates on measurements.
     """
+    period = 1.0 / scenario.tracking.control_rate_hz
+    problem = timing_problem(world, vehicle.dt, period)
+    if problem is not None:
+        raise ValueError(problem)
     actuators = commands = None
     if not world.actuators.ideal:
-        period = 1.0 / scenario.tracking.control_rate_hz
-        steps_per_period(period, vehicle.dt, "control")
         thr, gim = _command_feedforward_lists(reference, period)
         v = scenario.vehicle
         commands = StageControl(thr, gim, period, (v.throttle_min, v.throttle_max,
