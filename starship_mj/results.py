@@ -144,11 +144,14 @@ def _finite_or_none(obj: Any) -> Any:
     return obj
 
 
+def json_ready(document: Any) -> Any:
+    """``document`` with NumPy values as plain Python and NaN/inf as None (strict JSON)."""
+    return _finite_or_none(json.loads(json.dumps(document, default=_json_default)))
+
+
 def write_json(path: str | Path, document: Mapping[str, Any]) -> None:
     """Write a JSON document atomically (NaN/inf become null)."""
-    text = json.dumps(
-        _finite_or_none(json.loads(json.dumps(document, default=_json_default))), indent=2
-    )
+    text = json.dumps(json_ready(document), indent=2)
     with atomic_path(path) as tmp:
         tmp.write_text(text + "\n", encoding="utf-8")
 

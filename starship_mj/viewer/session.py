@@ -1,0 +1,369 @@
+"""What the viewer's API does, without HTTP: validate a request, solve, fly, answer a document.
+
+:class:`ViewerSession` holds the server's state: the solutions it has computed (by content, so the
+page's ``/api/fly`` after its ``/api/solve`` flies the plan it was shown without solving again),
+the previous answer that the next solve is warm-started from, the one job lock, and a private
+folder for aero tables sent as CSV text. Every input goes through the library's own validation
+(:func:`~starship_mj.scenario.scenario_from_dict`, the aero table reader), so a request is refused
+with the same one line the command line prints for the same scenario in a TOML file
+(``docs/viewer.md``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import shutil
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import optimize
+from starship_mj.errors import ScenarioError, SolveError, StarshipError
+from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.physics import scenario_params
+from starship_mj.results import json_ready
+from starship_mj.scenario import Scenario, scenario_from_dict, scenario_to_dict
+from starship_mj.sim import MODES, fly
+from starship_mj.verify import agreement_with_propagation
+
+# The request key that carries an aero table's CSV text (the browser never names a server file).
+TABLE_TEXT_KEY = "table_csv"
+# What a response shows for a table that came as text, instead of the server's private copy.
+TABLE_FROM_REQUEST = "request"
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Bounds on what one request may ask of the server (``docs/viewer.md``).
+
+    Attributes
+    ----------
+    max_body_bytes : int
+        Largest request body (bytes); larger ones are refused (413) unread.
+    max_table_bytes : int
+        Largest aero table CSV text (bytes); the default table is 4 KiB.
+    max_nodes : int
+        Largest ``[solver] nodes`` (400 is 4x the seed's and solves in about a second).
+    max_cpu_s : float
+        Cap on ``[solver] max_cpu_s`` (s): a request asking for more gets this.
+    queue_wait_s : float
+        How long a request waits for the running job before it is answered 503 (s).
+    """
+
+    max_body_bytes: int = 1 << 20
+    max_table_bytes: int = 256 << 10
+    max_nodes: int = 400
+    max_cpu_s: float = 5.0
+    queue_wait_s: float = 5.0
+
+
+class RequestError(Exception):
+    """A request the server refuses: HTTP ``status`` and the one-line ``message``.
+
+    ``extra`` holds more keys for the JSON answer (the elastic diagnosis of a 422).
+    """
+
+    def __init__(self, status: int, message: str, extra: dict[str, Any] | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+        self.extra = extra or {}
+
+
+def cli_line(command: str, exc: BaseException) -> str:
+    """The one line ``starship-mj COMMAND`` prints on stderr for a library error."""
+    return f"starship-mj {command}: error: {' '.join(str(exc).split())}"
+
+
+def elastic_diagnosis(scenario: Scenario) -> dict[str, Any] | None:
+    """The least-violation diagnosis of an infeasible scenario, or None where none exists.
+
+    The hook of the 422 answer: the optimizer has no least-violation (elastic) solve yet (SPEC
+    section 4, ``solve --elastic``); when it has, this returns its ``diagnosis.json`` document.
+    """
+    return None
+
+
+class ViewerSession:
+    """The viewer's state and its two jobs, :meth:`solve` and :meth:`fly` (thread-safe).
+
+    Parameters
+    ----------
+    limits : Limits
+    diagnose : callable, optional
+        ``scenario -> dict | None``, the 422 answer's diagnosis (default :func:`elastic_diagnosis`).
+    """
+
+    def __init__(
+        self,
+        limits: Limits | None = None,
+        diagnose: Callable[[Scenario], dict[str, Any] | None] = elastic_diagnosis,
+    ) -> None:
+        self.limits = limits or Limits()
+        self.diagnose = diagnose
+        self._job = threading.Lock()
+        self._solutions: ContentCache[optimize.Solution] = ContentCache(32)
+        self._previous: optimize.Solution | None = None
+        self._tables = Path(tempfile.mkdtemp(prefix="starship-mj-serve-"))
+        # Diagnostics for tests and the benchmark: jobs run, and the most that ever overlapped.
+        self.jobs_run = 0
+        self.max_concurrent_jobs = 0
+        self._running = 0
+
+    def close(self) -> None:
+        """Remove the private table folder."""
+        shutil.rmtree(self._tables, ignore_errors=True)
+
+    # -- requests -----------------------------------------------------------------------------
+
+    def solve(self, body: Any) -> dict[str, Any]:
+        """``POST /api/solve``: the ``solution.json`` document plus the trajectory's arrays."""
+        scenario = self.scenario_from_request(body, "solve")
+        with self._one_job():
+            sol, timing = self._solution(scenario)
+        return json_ready(solution_document(sol, timing))
+
+    def fly(self, body: Any) -> dict[str, Any]:
+        """``POST /api/fly``: the ``replay_<mode>.json`` document plus the flown arrays.
+
+        The body is ``{"scenario": {...}, "mode": ..., "world": {...}}``; the plan is the
+        scenario's solution (computed here if the session has not solved it yet).
+        """
+        if not isinstance(body, dict):
+            raise RequestError(400, "starship-mj replay: error: request: must be a JSON object")
+        unknown = sorted(set(body) - {"scenario", "mode", "world"})
+        if unknown:
+            raise RequestError(
+                400,
+                f"starship-mj replay: error: {unknown[0]}: unknown key "
+                "(known: scenario, mode, world)",
+            )
+        mode = body.get("mode", "tracking")
+        if mode not in MODES:
+            raise RequestError(
+                400,
+                f"starship-mj replay: error: mode: must be one of {', '.join(MODES)}, got {mode!r}",
+            )
+        scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
+        flown = self.world_from_request(scenario, body.get("world", {}))
+        with self._one_job():
+            sol, timing = self._solution(scenario)
+            t0 = time.perf_counter()
+            result = fly(sol.trajectory, flown, mode, stop_when_decided=True)
+            timing["fly_s"] = time.perf_counter() - t0
+        return flight_document(result, sol, flown, mode, timing)
+
+    # -- validation -----------------------------------------------------------------------------
+
+    def scenario_from_request(self, raw: Any, command: str) -> Scenario:
+        """The validated scenario of a request's JSON (the TOML structure as JSON).
+
+        An aero table may come as CSV text in ``aero.table_csv``; ``aero.table`` names no file
+        (only ``"default"``). ``[solver] nodes`` is bounded and ``max_cpu_s`` capped
+        (:class:`Limits`).
+        """
+        if not isinstance(raw, dict):
+            raise RequestError(400, f"starship-mj {command}: error: scenario: must be a JSON object")
+        raw = dict(raw)
+        aero = raw.get("aero", {})
+        text = None
+        if isinstance(aero, dict):
+            aero = dict(aero)
+            text = aero.pop(TABLE_TEXT_KEY, None)
+            table = aero.get("table", "default")
+            if table != "default":
+                raise RequestError(
+                    400,
+                    f"starship-mj {command}: error: aero.table: the viewer reads no file on the "
+                    f"server (got {table!r}); send the CSV text as aero.{TABLE_TEXT_KEY}",
+                )
+            if text is not None:
+                aero["table"] = str(self._table_file(text, command))
+            raw["aero"] = aero
+        try:
+            scenario = scenario_from_dict(raw)
+            if scenario.solver.nodes > self.limits.max_nodes:
+                raise ScenarioError(
+                    f"solver.nodes: the viewer solves at most {self.limits.max_nodes} nodes "
+                    f"(bounded compute time), got {scenario.solver.nodes}"
+                )
+            scenario_params(scenario)  # a bad table fails here, by the TOML path's own reader
+        except ScenarioError as exc:
+            message = cli_line(command, exc)
+            if text is not None:  # name the request's key, not the server's private copy
+                message = message.replace(f"aero.table {aero['table']}", f"aero.{TABLE_TEXT_KEY}")
+            raise RequestError(400, message) from None
+        cpu_s = min(scenario.solver.max_cpu_s, self.limits.max_cpu_s)
+        return dataclasses.replace(
+            scenario, solver=dataclasses.replace(scenario.solver, max_cpu_s=cpu_s)
+        )
+
+    def world_from_request(self, scenario: Scenario, world: Any) -> Scenario:
+        """The flown scenario: ``scenario`` with a request's world sections replacing its own."""
+        if world in ({}, None):
+            return scenario
+        raise RequestError(
+            400,
+            "starship-mj replay: error: world: this build has no world sections to replace "
+            "(send {})",
+        )
+
+    def _table_file(self, text: Any, command: str) -> Path:
+        if not isinstance(text, str):
+            raise RequestError(
+                400, f"starship-mj {command}: error: aero.{TABLE_TEXT_KEY}: must be CSV text"
+            )
+        data = text.encode("utf-8")
+        if len(data) > self.limits.max_table_bytes:
+            raise RequestError(
+                413,
+                f"starship-mj {command}: error: aero.{TABLE_TEXT_KEY}: {len(data)} bytes, larger "
+                f"than the limit of {self.limits.max_table_bytes} bytes",
+            )
+        path = self._tables / f"aero_{hashlib.sha256(data).hexdigest()[:16]}.csv"
+        if not path.exists():
+            path.write_bytes(data)
+        return path
+
+    # -- jobs -----------------------------------------------------------------------------------
+
+    @contextmanager
+    def _one_job(self) -> Iterator[None]:
+        """Hold the one job slot, or answer 503 after :attr:`Limits.queue_wait_s`."""
+        if not self._job.acquire(timeout=self.limits.queue_wait_s):
+            raise RequestError(
+                503,
+                "starship-mj serve: error: busy: another solve or flight is running "
+                f"(waited {self.limits.queue_wait_s:g} s); retry",
+            )
+        try:
+            self._running += 1
+            self.max_concurrent_jobs = max(self.max_concurrent_jobs, self._running)
+            self.jobs_run += 1
+            yield
+        finally:
+            self._running -= 1
+            self._job.release()
+
+    def _solution(self, scenario: Scenario) -> tuple[optimize.Solution, dict[str, Any]]:
+        """The scenario's solution: cached, or warm-started from the previous answer, or cold."""
+        key = content_hash(scenario_to_dict(scenario), _table_digest(scenario))
+        timing: dict[str, Any] = {"cached": True, "warm_started": False, "solve_s": 0.0}
+        t0 = time.perf_counter()
+
+        def make() -> optimize.Solution:
+            timing["cached"] = False
+            return self._solve(scenario, timing)
+
+        sol = self._solutions.get(key, make)
+        timing["solve_s"] = time.perf_counter() - t0
+        self._previous = sol
+        return sol, timing
+
+    def _solve(self, scenario: Scenario, timing: dict[str, Any]) -> optimize.Solution:
+        params = scenario_params(scenario)
+        previous = self._previous
+        if previous is not None:
+            try:
+                sol = optimize.solve(scenario, warm_start=previous, params=params)
+                timing["warm_started"] = True
+                return sol
+            except SolveError:
+                pass  # a neighbour too far away: solve from the scenario's own guess
+        try:
+            return optimize.solve(scenario, params=params)
+        except SolveError as exc:
+            extra = {"diagnosis": self.diagnose(scenario)}
+            raise RequestError(422, cli_line("solve", exc), extra) from None
+        except StarshipError as exc:  # anything else the library refuses is the input's fault
+            raise RequestError(400, cli_line("solve", exc)) from None
+
+
+def _table_digest(scenario: Scenario) -> str | None:
+    path = scenario.aero_table_path()
+    return None if path is None else hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _public_scenario(scenario: Scenario) -> dict[str, Any]:
+    """The resolved scenario for an answer: a table sent as text shows as ``"request"``."""
+    doc = scenario_to_dict(scenario)
+    if scenario.aero_table_path() is not None:
+        doc["aero"]["table"] = TABLE_FROM_REQUEST
+    return doc
+
+
+def solution_document(sol: optimize.Solution, timing: dict[str, Any]) -> dict[str, Any]:
+    """The ``solution.json`` document (audit included) plus ``time_s``, ``state``, ``control``.
+
+    ``state`` (N+1, 6) at ``time_s`` (N+1,); ``control`` (N, 2) at ``control_time_s`` (N,), the
+    collocation points. ``viewer`` holds this request's timings (``solve_s``; ``cached``,
+    ``warm_started``).
+    """
+    from optimize.audit import audit
+
+    doc = sol.summary()
+    doc["scenario"] = _public_scenario(sol.scenario)
+    doc["audit"] = audit(sol).to_dict()
+    tr = sol.trajectory
+    doc.update(
+        time_s=tr.time_s,
+        state=tr.state,
+        control=tr.control,
+        control_time_s=tr.collocation_time_s,
+        viewer=timing,
+    )
+    return doc
+
+
+def flight_document(
+    result: Any, sol: optimize.Solution, flown: Scenario, mode: str, timing: dict[str, Any]
+) -> dict[str, Any]:
+    """The ``replay_<mode>.json`` document plus the flown arrays (``time_s``, ``state`` (n, 6),
+    ``throttle``, ``gimbal_rad``), ``plan`` (the plan's ``t_final_s`` and ``cost``) and this
+    request's timings under ``viewer``."""
+    reference = sol.trajectory
+    x0 = reference.state[0]
+    states = result.states
+    agreement = None
+    if mode == "open-loop":  # as `replay`: MuJoCo vs solve_ivp over the contact-free flight
+        t_end = reference.t_final_s
+        if result.touchdown_time_s is not None:
+            t_end = min(t_end, result.touchdown_time_s)
+        sel = result.time_s <= t_end + 1e-12
+        agreement = agreement_with_propagation(
+            result.time_s[sel], states[sel], reference, scenario_params(flown), x0.tolist()
+        )
+    doc = json_ready(
+        {
+            "schema_version": 1,
+            **result.summary(),
+            "agreement_with_solve_ivp": agreement,
+            "initial_state": dict(zip(_INITIAL_KEYS, _state_to_keys(x0), strict=True)),
+            "criteria_limits": dataclasses.asdict(flown.touchdown),
+            "control_rate_hz": flown.tracking.control_rate_hz,
+            "plan": {"t_final_s": sol.t_final_s, "cost": sol.cost},
+            "viewer": timing,
+        }
+    )
+    # The arrays are finite (a diverging flight raises), so tolist() is strict JSON already.
+    arrays = {"time_s": result.time_s, "state": states}
+    arrays.update(throttle=result.throttle, gimbal_rad=result.gimbal_rad)
+    for name, values in arrays.items():
+        doc[name] = values.tolist() if np.all(np.isfinite(values)) else json_ready(values)
+    return doc
+
+
+_INITIAL_KEYS = ("altitude_m", "north_m", "v_up_m_s", "v_north_m_s", "pitch_deg", "pitch_rate_deg_s")
+
+
+def _state_to_keys(x: np.ndarray) -> list[float]:
+    return [x[0], x[1], x[2], x[3], math.degrees(x[4]), math.degrees(x[5])]
