@@ -358,6 +358,14 @@ def with_world(scenario: Scenario, path: str | Path) -> Scenario:
         raise ScenarioError(f"world file {path}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"world file {path}: not valid TOML ({exc})") from None
+    return with_world_sections(scenario, raw)
+
+
+def with_world_sections(scenario: Scenario, raw: dict[str, Any]) -> Scenario:
+    """``scenario`` with the world sections of a TOML-shaped dict replacing its own.
+
+    The dict form of :func:`with_world` (the viewer's ``"world"`` object), validated the same way.
+    """
     sections: dict[str, Any] = {}
     for key, value in raw.items():
         if key not in WORLD_SECTIONS:

@@ -41,6 +41,7 @@ LAYERS = {
     "starship_mj.render": 3,  # consumers of engines' results
     "starship_mj.montecarlo": 3,
     "starship_mj.report": 3,
+    "starship_mj.viewer": 3,  # the local viewer's server: a consumer of the engines, like report
     "starship_mj.commands": 4,
     "starship_mj.cli": 5,
     "starship_mj.__main__": 5,

@@ -21,6 +21,7 @@ COMMANDS = {
     "render": "render a replay to an MP4 (off-screen, EGL or OSMesa) plus a poster PNG",
     "montecarlo": "dispersed MuJoCo landings, locally or on a Dask cluster",
     "run": "the whole study in one folder: solve, verify, replay, Monte Carlo, video, report",
+    "serve": "the live local viewer: change the start, vehicle or world and watch it re-solved",
 }
 
 

@@ -31,12 +31,25 @@ from starship_mj.errors import ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.physics import scenario_params
 from starship_mj.results import json_ready
-from starship_mj.scenario import Scenario, scenario_from_dict, scenario_to_dict
+from starship_mj.scenario import (
+    FILTERS,
+    PRESETS,
+    TURBULENCE_LEVELS,
+    Scenario,
+    resolve_scenario_arg,
+    scenario_from_dict,
+    scenario_to_dict,
+    with_world_sections,
+    world_to_dict,
+)
 from starship_mj.sim import MODES, fly
 from starship_mj.verify import agreement_with_propagation
+from starship_mj.world.build import build_world
 
 # The request key that carries an aero table's CSV text (the browser never names a server file).
 TABLE_TEXT_KEY = "table_csv"
+# The keys whose value is one of a few names (the page shows a menu).
+CHOICES = {"wind.turbulence": list(TURBULENCE_LEVELS), "sensors.filter": list(FILTERS)}
 # What a response shows for a table that came as text, instead of the server's private copy.
 TABLE_FROM_REQUEST = "request"
 
@@ -125,6 +138,16 @@ class ViewerSession:
 
     # -- requests -----------------------------------------------------------------------------
 
+    def presets(self) -> dict[str, Any]:
+        """``GET /api/presets``: the preset names, each one's resolved scenario, the modes."""
+        scenarios = {name: _public_scenario(resolve_scenario_arg(name)) for name in PRESETS}
+        return {
+            "presets": list(PRESETS),
+            "scenarios": scenarios,
+            "modes": list(MODES),
+            "choices": CHOICES,
+        }
+
     def solve(self, body: Any) -> dict[str, Any]:
         """``POST /api/solve``: the ``solution.json`` document plus the trajectory's arrays."""
         scenario = self.scenario_from_request(body, "solve")
@@ -158,7 +181,7 @@ class ViewerSession:
         with self._one_job():
             sol, timing = self._solution(scenario)
             t0 = time.perf_counter()
-            result = fly(sol.trajectory, flown, mode, stop_when_decided=True)
+            result = fly_plan(sol, flown, mode)
             timing["fly_s"] = time.perf_counter() - t0
         return flight_document(result, sol, flown, mode, timing)
 
@@ -208,14 +231,16 @@ class ViewerSession:
         )
 
     def world_from_request(self, scenario: Scenario, world: Any) -> Scenario:
-        """The flown scenario: ``scenario`` with a request's world sections replacing its own."""
-        if world in ({}, None):
+        """The flown scenario: ``scenario`` with a request's world sections replacing its own
+        (``replay --world``'s rule, :func:`~starship_mj.scenario.with_world_sections`)."""
+        if world is None:
             return scenario
-        raise RequestError(
-            400,
-            "starship-mj replay: error: world: this build has no world sections to replace "
-            "(send {})",
-        )
+        if not isinstance(world, dict):
+            raise RequestError(400, "starship-mj replay: error: world: must be a JSON object")
+        try:
+            return with_world_sections(scenario, world)
+        except ScenarioError as exc:
+            raise RequestError(400, cli_line("replay", exc)) from None
 
     def _table_file(self, text: Any, command: str) -> Path:
         if not isinstance(text, str):
@@ -288,6 +313,18 @@ class ViewerSession:
             raise RequestError(400, cli_line("solve", exc)) from None
 
 
+def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Any:
+    """One MuJoCo flight of the plan through the flown scenario's world.
+
+    As ``replay`` flies it, except that settling ends once its verdict is decided
+    (``stop_when_decided``: the touchdown state and the verdict are the same, the flight is
+    shorter). The wind is the world's; in calm air none is passed, as ``replay`` passes none.
+    """
+    world = build_world(flown, sol.trajectory.time_s, sol.trajectory.state)
+    wind = None if world.calm else world.wind.value
+    return fly(sol.trajectory, flown, mode, stop_when_decided=True, wind=wind)
+
+
 def _table_digest(scenario: Scenario) -> str | None:
     path = scenario.aero_table_path()
     return None if path is None else hashlib.sha256(path.read_bytes()).hexdigest()
@@ -350,6 +387,7 @@ def flight_document(
             "initial_state": dict(zip(_INITIAL_KEYS, _state_to_keys(x0), strict=True)),
             "criteria_limits": dataclasses.asdict(flown.touchdown),
             "control_rate_hz": flown.tracking.control_rate_hz,
+            "world": world_to_dict(flown),
             "plan": {"t_final_s": sol.t_final_s, "cost": sol.cost},
             "viewer": timing,
         }

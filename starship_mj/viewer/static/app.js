@@ -1,0 +1,318 @@
+// starship-mj viewer: edit the scenario, see the plan re-solved and re-flown (docs/viewer.md).
+// No libraries: the form is built from the scenario the server sends, the plots are <canvas>.
+"use strict";
+
+// Keys that get a slider: [min, max, step]. Every other key of the scenario gets a plain field,
+// so sections and keys the library adds appear without a change here.
+const SLIDERS = {
+  "initial.altitude_m": [150, 1500, 5], "initial.north_m": [-300, 300, 1],
+  "initial.v_up_m_s": [-200, 0, 1], "initial.v_north_m_s": [-40, 40, 0.5],
+  "initial.pitch_deg": [-135, -45, 0.5], "initial.pitch_rate_deg_s": [-20, 20, 0.5],
+  "vehicle.mass_kg": [100000, 300000, 1000], "vehicle.max_thrust_n": [4e6, 1.2e7, 1e5],
+  "vehicle.gimbal_max_deg": [4, 25, 0.5], "vehicle.throttle_min": [0, 0.6, 0.01],
+  "wind.speed_m_s": [-25, 25, 0.5], "wind.gust_m_s": [-15, 15, 0.5],
+  "wind.gust_start_s": [0, 10, 0.1], "actuators.gimbal_rate_max_deg_s": [0, 40, 0.5],
+  "actuators.latency_s": [0, 0.15, 0.005], "sensors.altitude_m": [0, 3, 0.05],
+  "sensors.pitch_deg": [0, 1, 0.01],
+};
+// Sections shown open; the others are folded.
+const OPEN = ["initial", "vehicle", "wind", "actuators", "sensors"];
+const STATE_LABELS = ["altitude (CM), m", "north, m", "v_up, m/s", "v_north, m/s", "pitch, deg",
+  "pitch rate, deg/s"];
+const DEG = 180 / Math.PI;
+const PLAN = "#2864c8", FLIGHT = "#e0701b";
+
+const $ = (id) => document.getElementById(id);
+const app = { options: null, scenario: null, table: null, plan: null, flight: null,
+  busy: false, pending: false, cycleMs: [] };
+window.viewer = app; // for the browser test and the latency benchmark
+
+async function main() {
+  app.options = await (await fetch("/api/presets")).json();
+  for (const name of app.options.presets) $("preset").add(new Option(name, name));
+  for (const mode of app.options.modes) $("mode").add(new Option(mode, mode));
+  $("mode").value = app.options.modes.includes("tracking") ? "tracking" : app.options.modes[0];
+  $("preset").onchange = () => loadPreset($("preset").value);
+  $("reset").onclick = () => loadPreset($("preset").value);
+  $("mode").onchange = changed;
+  loadPreset(app.options.presets[0]);
+}
+
+function loadPreset(name) {
+  app.scenario = structuredClone(app.options.scenarios[name]);
+  app.table = null;
+  buildForm();
+  changed();
+}
+
+// -- the form ---------------------------------------------------------------------------------
+
+function buildForm() {
+  const root = $("controls");
+  root.replaceChildren();
+  for (const [section, values] of Object.entries(app.scenario)) {
+    if (typeof values !== "object") continue; // the name
+    const box = document.createElement("details");
+    box.open = OPEN.includes(section);
+    box.innerHTML = `<summary><b>${section}</b></summary>`;
+    const keys = Object.keys(values).sort((a, b) =>
+      (`${section}.${b}` in SLIDERS) - (`${section}.${a}` in SLIDERS));
+    for (const key of keys) box.append(field(section, key, values[key]));
+    if (section === "aero") box.append(tableField());
+    root.append(box);
+  }
+}
+
+function field(section, key, value) {
+  const id = `${section}.${key}`;
+  const div = document.createElement("div");
+  div.className = "field";
+  div.innerHTML = `<label for="f-${id}">${key}</label>`;
+  const set = (v) => { app.scenario[section][key] = v; changed(); };
+  const choices = app.options.choices[id];
+  let input;
+  if (choices) {
+    input = document.createElement("select");
+    for (const c of choices) input.add(new Option(c, c));
+    input.value = value;
+    input.onchange = () => set(input.value);
+  } else if (typeof value === "boolean") {
+    input = Object.assign(document.createElement("input"), { type: "checkbox", checked: value });
+    input.onchange = () => set(input.checked);
+  } else if (typeof value === "number" || value === null) {
+    input = numberInput(id, value, set, div);
+  } else {
+    input = Object.assign(document.createElement("input"), { type: "text", value });
+    input.disabled = id === "aero.table"; // the server reads no file: see the table field
+    input.onchange = () => set(input.value);
+  }
+  input.id = input.id || `f-${id}`;
+  div.append(input);
+  return div;
+}
+
+function numberInput(id, value, set, div) {
+  const box = Object.assign(document.createElement("input"),
+    { type: "number", step: "any", value: value ?? "" });
+  box.onchange = () => set(box.value === "" ? null : Number(box.value));
+  const range = SLIDERS[id];
+  if (!range) return box;
+  const [lo, hi, step] = range;
+  const slider = Object.assign(document.createElement("input"), { type: "range", id: `f-${id}`,
+    min: Math.min(lo, value), max: Math.max(hi, value), step, value });
+  slider.oninput = () => { box.value = slider.value; set(Number(slider.value)); };
+  box.onchange = () => { slider.value = box.value; set(Number(box.value)); };
+  box.id = `n-${id}`;
+  div.append(slider);
+  return box;
+}
+
+function tableField() {
+  const div = document.createElement("div");
+  div.className = "field";
+  div.innerHTML = `<label for="f-aero.table_csv">own table (CSV alpha_deg,cx,cz,cm)</label>`;
+  const input = Object.assign(document.createElement("input"),
+    { type: "file", id: "f-aero.table_csv", accept: ".csv,text/csv" });
+  input.onchange = async () => {
+    app.table = input.files.length ? await input.files[0].text() : null;
+    changed();
+  };
+  div.append(input);
+  return div;
+}
+
+// -- requests: one cycle (solve, then fly) at a time; changes meanwhile coalesce into one -------
+
+function changed() {
+  if (app.busy) { app.pending = true; return; }
+  cycle();
+}
+
+function requestScenario() {
+  const s = structuredClone(app.scenario);
+  if (app.table !== null) s.aero = { ...s.aero, table_csv: app.table };
+  return s;
+}
+
+async function post(route, body) {
+  const r = await fetch(route, { method: "POST", headers: { "Content-Type": "application/json" },
+    body: JSON.stringify(body) });
+  const doc = await r.json();
+  if (!r.ok) throw Object.assign(new Error(doc.error), { status: r.status, doc });
+  return doc;
+}
+
+async function cycle() {
+  app.busy = true;
+  app.pending = false;
+  const t0 = performance.now();
+  const scenario = requestScenario();
+  status("solving…");
+  try {
+    app.plan = await post("/api/solve", scenario);
+    app.flight = null;
+    draw();
+    status("flying…");
+    app.flight = await post("/api/fly", { scenario, mode: $("mode").value, world: {} });
+    draw();
+    const ms = performance.now() - t0;
+    app.cycleMs.push(ms);
+    status(`solve ${fmt(app.plan.viewer.server_s * 1e3, 0)} ms${app.plan.viewer.cached ? " (cached)" :
+      app.plan.viewer.warm_started ? " (warm)" : ""} · fly ${fmt(app.flight.viewer.fly_s * 1e3, 0)} ms ·
+      round trip ${fmt(ms, 0)} ms`);
+  } catch (err) {
+    if (err.status === 422) { app.plan = null; app.flight = null; draw(); }
+    status(err.message, true);
+  }
+  document.body.dataset.cycles = String(Number(document.body.dataset.cycles) + 1);
+  document.body.dataset.state = "ready";
+  app.busy = false;
+  if (app.pending) cycle();
+}
+
+function status(text, error = false) {
+  $("status").textContent = text.replace(/\s+/g, " ");
+  $("status").className = error ? "error" : "";
+}
+
+const fmt = (v, digits = 2) => (v === null || v === undefined ? "–" : Number(v).toFixed(digits));
+
+// -- drawing ----------------------------------------------------------------------------------
+
+function draw() {
+  drawVerdict();
+  drawPath($("path"));
+  drawSeries($("series"));
+}
+
+function drawVerdict() {
+  const p = app.plan, f = app.flight, box = $("verdict");
+  if (!p) { box.innerHTML = `<span class="outcome bad">no plan</span>`; return; }
+  const items = [`<span>t<sub>f</sub> <b id="tf">${fmt(p.t_final_s, 4)}</b> s</span>`,
+    `<span>cost <b id="cost">${fmt(p.cost, 5)}</b></span>`,
+    `<span>IPOPT ${p.iterations} it, ${fmt(p.solve_time_s * 1e3, 0)} ms</span>`];
+  if (f) {
+    const td = f.touchdown_state || {}, c = f.criteria || {};
+    const mark = (k) => (c[k] === false ? "bad" : "ok");
+    items.unshift(`<span class="outcome ${f.landed ? "ok" : "bad"}" id="outcome">${f.outcome}</span>`);
+    items.push(`<span>touchdown ${fmt(f.touchdown_time_s)} s:</span>`,
+      `<span class="${mark("v_up")}">v_up ${fmt(td.v_up_m_s)} m/s</span>`,
+      `<span class="${mark("v_north")}">v_north ${fmt(td.v_north_m_s)} m/s</span>`,
+      `<span class="${mark("pitch")}">pitch ${fmt(td.pitch_deg)}°</span>`,
+      `<span class="${mark("pitch_rate")}">rate ${fmt(td.pitch_rate_deg_s)}°/s</span>`,
+      `<span class="${mark("north_miss")}">north ${fmt(td.north_m)} m</span>`,
+      `<span>flight ${fmt(f.viewer.fly_s * 1e3, 0)} ms (${f.mode})</span>`);
+  }
+  box.innerHTML = items.join("");
+}
+
+// A linear map of [lo, hi] onto [a, b].
+const lin = (lo, hi, a, b) => (v) => a + ((v - lo) / (hi - lo || 1)) * (b - a);
+
+function extent(arrays, pad = 0.05) {
+  let lo = Infinity, hi = -Infinity;
+  for (const a of arrays) for (const v of a) { if (v < lo) lo = v; if (v > hi) hi = v; }
+  if (!isFinite(lo)) return [0, 1];
+  const d = (hi - lo || Math.abs(hi) || 1) * pad;
+  return [lo - d, hi + d];
+}
+
+function line(ctx, xs, ys, color, width = 1.6) {
+  ctx.strokeStyle = color;
+  ctx.lineWidth = width;
+  ctx.beginPath();
+  xs.forEach((x, i) => (i ? ctx.lineTo(x, ys[i]) : ctx.moveTo(x, ys[i])));
+  ctx.stroke();
+}
+
+function dots(ctx, xs, ys, color) {
+  ctx.fillStyle = color;
+  xs.forEach((x, i) => ctx.fillRect(x - 1.5, ys[i] - 1.5, 3, 3));
+}
+
+// States of the plan and of the flight (powered part and settling), as columns.
+const column = (rows, i) => rows.map((r) => r[i]);
+
+function drawPath(canvas) {
+  const ctx = canvas.getContext("2d"), W = canvas.width, H = canvas.height, m = 40;
+  ctx.clearRect(0, 0, W, H);
+  const v = app.scenario.vehicle, runs = [];
+  if (app.plan) runs.push([app.plan.time_s, app.plan.state, PLAN]);
+  if (app.flight) runs.push([app.flight.time_s, app.flight.state, FLIGHT]);
+  let [n0, n1] = extent(runs.map((r) => column(r[1], 1)).concat([[-v.length_m, v.length_m]]));
+  let [u0, u1] = extent(runs.map((r) => column(r[1], 0)).concat([[0]]));
+  // Equal scales: widen whichever range is short for the canvas's aspect.
+  const k = Math.max((n1 - n0) / (W - 2 * m), (u1 - u0) / (H - 2 * m));
+  const nc = (n0 + n1) / 2, uc = (u0 + u1) / 2;
+  [n0, n1] = [nc - (k * (W - 2 * m)) / 2, nc + (k * (W - 2 * m)) / 2];
+  [u0, u1] = [uc - (k * (H - 2 * m)) / 2, uc + (k * (H - 2 * m)) / 2];
+  const X = lin(n0, n1, m, W - m), Y = lin(u0, u1, H - m, m);
+  axes(ctx, X, Y, [n0, n1], [u0, u1], "north, m", "altitude, m", W, H, m);
+  ctx.fillStyle = "#8a6d3b";
+  ctx.fillRect(m, Y(0), W - 2 * m, 2); // the ground
+  for (const [t, x, color] of runs) {
+    line(ctx, column(x, 1).map(X), column(x, 0).map(Y), color);
+    // The hull at every 0.8 s of the path: its attitude along it.
+    let next = 0;
+    t.forEach((ti, i) => {
+      if (ti + 1e-9 < next) return;
+      next = ti + 0.8;
+      hull(ctx, X, Y, x[i], v, color);
+    });
+  }
+  if (app.plan) dots(ctx, column(app.plan.state, 1).map(X), column(app.plan.state, 0).map(Y), PLAN);
+}
+
+// The hull as a rectangle: from the gimbal (cm_to_gimbal_m aft of the CM) to the nose.
+function hull(ctx, X, Y, s, v, color) {
+  const [up, north, , , phi] = s, ax = [Math.sin(phi), Math.cos(phi)], side = [ax[1], -ax[0]];
+  const aft = -v.cm_to_gimbal_m, fore = v.length_m - v.cm_to_gimbal_m, r = v.diameter_m / 2;
+  const pts = [[aft, -r], [fore, -r], [fore, r], [aft, r]].map(([a, b]) =>
+    [X(north + a * ax[0] + b * side[0]), Y(up + a * ax[1] + b * side[1])]);
+  ctx.strokeStyle = color;
+  ctx.lineWidth = 1;
+  ctx.beginPath();
+  pts.forEach(([px, py], i) => (i ? ctx.lineTo(px, py) : ctx.moveTo(px, py)));
+  ctx.closePath();
+  ctx.stroke();
+}
+
+function axes(ctx, X, Y, xr, yr, xl, yl, W, H, m) {
+  ctx.strokeStyle = "#cfd5dc";
+  ctx.fillStyle = "#556";
+  ctx.lineWidth = 1;
+  ctx.font = "11px system-ui";
+  ctx.strokeRect(X(xr[0]), Y(yr[1]), X(xr[1]) - X(xr[0]), Y(yr[0]) - Y(yr[1]));
+  ctx.fillText(`${xl}: ${fmt(xr[0], 0)} … ${fmt(xr[1], 0)}`, X(xr[0]), Y(yr[0]) + 14);
+  ctx.fillText(`${yl}: ${fmt(yr[0], 0)} … ${fmt(yr[1], 0)}`, X(xr[0]), Y(yr[1]) - 5);
+}
+
+function drawSeries(canvas) {
+  const ctx = canvas.getContext("2d"), W = canvas.width, H = canvas.height;
+  ctx.clearRect(0, 0, W, H);
+  const panels = [0, 2, 3, 4, 5].map((i) => ({ label: STATE_LABELS[i],
+    plan: app.plan && [app.plan.time_s, column(app.plan.state, i).map((y) => (i >= 4 ? y * DEG : y))],
+    flight: app.flight && [app.flight.time_s,
+      column(app.flight.state, i).map((y) => (i >= 4 ? y * DEG : y))] }));
+  panels.push({ label: "throttle", plan: app.plan && [app.plan.control_time_s,
+    column(app.plan.control, 0)], flight: app.flight && [app.flight.time_s, app.flight.throttle] });
+  panels.push({ label: "gimbal, deg", plan: app.plan && [app.plan.control_time_s,
+    column(app.plan.control, 1).map((y) => y * DEG)],
+    flight: app.flight && [app.flight.time_s, app.flight.gimbal_rad.map((y) => y * DEG)] });
+  const cols = 2, rows = Math.ceil(panels.length / cols), pw = W / cols, ph = H / rows;
+  const tEnd = Math.max(app.plan ? app.plan.t_final_s : 1,
+    app.flight && app.flight.touchdown_time_s ? app.flight.touchdown_time_s + 0.5 : 0);
+  panels.forEach((p, j) => {
+    const x0 = (j % cols) * pw + 36, y0 = Math.floor(j / cols) * ph + 14;
+    const w = pw - 48, h = ph - 30;
+    const sel = (s) => s && [s[0].filter((t) => t <= tEnd), s[1].filter((_, i) => s[0][i] <= tEnd)];
+    const plan = sel(p.plan), flight = sel(p.flight);
+    const [lo, hi] = extent([plan, flight].filter(Boolean).map((s) => s[1]));
+    const X = lin(0, tEnd, x0, x0 + w), Y = lin(lo, hi, y0 + h, y0);
+    axes(ctx, X, Y, [0, tEnd], [lo, hi], "t, s", p.label, W, H, 0);
+    if (flight) line(ctx, flight[0].map(X), flight[1].map(Y), FLIGHT, 1.3);
+    if (plan) { line(ctx, plan[0].map(X), plan[1].map(Y), PLAN, 1); dots(ctx, plan[0].map(X), plan[1].map(Y), PLAN); }
+  });
+}
+
+main().catch((err) => status(`cannot start: ${err.message}`, true));
