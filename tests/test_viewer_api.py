@@ -1,0 +1,319 @@
+"""The viewer's API (``starship-mj serve``, SPEC section 5) against the command line it mirrors.
+
+A real server on a free port in a thread; requests with urllib. Every comparison names both sides:
+the API's answer and the CLI's ``solution.json`` / ``replay_<mode>.json`` / stderr line for the same
+scenario.
+"""
+
+from __future__ import annotations
+
+import http.client
+import json
+import threading
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from starship_mj import cli
+from starship_mj.aero import default_table_path
+from starship_mj.scenario import PRESETS, default_scenario, scenario_to_dict, with_world
+from starship_mj.sim import MODES
+from starship_mj.viewer.server import ViewerServer
+from starship_mj.viewer.session import Limits, ViewerSession
+
+# SPEC section 5 target: the API's seed t_final_s equals the CLI's to 1e-9 (same cold solve).
+T_FINAL_AGREEMENT_S = 1e-9
+# A warm-started answer is the optimum on the previous answer's (switch-aligned) mesh; a cold
+# solve aligns the mesh to its own switches. They differ by the discretisation error: 8e-4 s in
+# t_f measured for a 20 m shift of the start (docs/viewer.md), bounded here with margin.
+WARM_VS_COLD_T_FINAL_S = 5e-3
+WARM_VS_COLD_COST = 1e-3
+
+
+class Server:
+    """A viewer server in a thread, and requests to it."""
+
+    def __init__(self, limits: Limits | None = None) -> None:
+        self.session = ViewerSession(limits)
+        self.httpd = ViewerServer(("127.0.0.1", 0), self.session, log=None)
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+        self.thread.start()
+        self.url = self.httpd.url.rstrip("/")
+
+    def close(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        self.session.close()
+
+    def request(
+        self, method: str, route: str, body: Any = None, headers: dict[str, str] | None = None
+    ) -> tuple[int, dict[str, str], bytes]:
+        data = None if body is None else (body if isinstance(body, bytes) else json.dumps(body))
+        req = urllib.request.Request(
+            self.url + route,
+            data=data.encode() if isinstance(data, str) else data,
+            method=method,
+            headers={"Content-Type": "application/json", **(headers or {})},
+        )
+        try:
+            with urllib.request.urlopen(req, timeout=60) as r:
+                return r.status, dict(r.headers), r.read()
+        except urllib.error.HTTPError as exc:
+            return exc.code, dict(exc.headers), exc.read()
+
+    def post(self, route: str, body: Any) -> tuple[int, dict[str, Any]]:
+        status, _, data = self.request("POST", route, body)
+        return status, json.loads(data)
+
+
+@pytest.fixture
+def server() -> Iterator[Server]:
+    s = Server()
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def cli_seed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The seed solved and replayed (both modes) by the command line."""
+    out = tmp_path_factory.mktemp("cli_seed")
+    assert cli.main(["solve", "--out", str(out), "--no-plots"]) == 0
+    for mode in ("open-loop", "tracking"):
+        assert cli.main(["replay", str(out), "--mode", mode, "--no-plots"]) == 0
+    return out
+
+
+def _cli_error(tmp_path: Path, toml: str, capsys: pytest.CaptureFixture[str]) -> str:
+    """The one line ``starship-mj solve --scenario`` prints for a scenario file."""
+    path = tmp_path / "bad.toml"
+    path.write_text(toml, encoding="utf-8")
+    capsys.readouterr()
+    assert cli.main(["solve", "--scenario", str(path), "--out", str(tmp_path / "o")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1
+    return lines[0]
+
+
+# -- the routes -------------------------------------------------------------------------------
+
+
+def test_page_and_static_files(server: Server):
+    status, headers, body = server.request("GET", "/")
+    assert status == 200 and headers["Content-Type"].startswith("text/html")
+    assert b'src="/static/app.js"' in body
+    for name, kind in (("app.js", "text/javascript"), ("style.css", "text/css")):
+        status, headers, _ = server.request("GET", f"/static/{name}")
+        assert status == 200 and headers["Content-Type"].startswith(kind)
+
+
+@pytest.mark.parametrize("route", ["/static/../session.py", "/static/session.py", "/nothing"])
+def test_no_other_file_is_served(server: Server, route: str):
+    status, _, body = server.request("GET", route)
+    assert status == 404 and "error" in json.loads(body)
+
+
+def test_presets_come_from_the_library(server: Server):
+    status, _, body = server.request("GET", "/api/presets")
+    doc = json.loads(body)
+    assert status == 200
+    assert doc["presets"] == list(PRESETS) and doc["modes"] == list(MODES)
+    assert doc["scenarios"]["seed"] == scenario_to_dict(default_scenario())
+
+
+def test_seed_solve_equals_the_cli(server: Server, cli_seed: Path):
+    status, doc = server.post("/api/solve", scenario_to_dict(default_scenario()))
+    cli_doc = json.loads((cli_seed / "solution.json").read_text())
+    assert status == 200 and doc["status"] == "optimal"
+    assert abs(doc["t_final_s"] - cli_doc["t_final_s"]) <= T_FINAL_AGREEMENT_S
+    assert doc["cost"] == pytest.approx(cli_doc["cost"], rel=1e-12, abs=0)
+    for key in ("nodes", "iterations", "hamiltonian_max_abs", "audit"):
+        assert doc[key] == cli_doc[key], key
+    # The resolved scenario is the CLI's but for the server's cap on the solver's CPU time.
+    assert doc["scenario"]["solver"].pop("max_cpu_s") == Limits().max_cpu_s
+    cli_doc["scenario"]["solver"].pop("max_cpu_s")
+    assert doc["scenario"] == cli_doc["scenario"]
+    n = doc["nodes"]
+    assert len(doc["time_s"]) == n + 1 and len(doc["state"]) == n + 1 and len(doc["control"]) == n
+
+
+@pytest.mark.parametrize("mode", ["open-loop", "tracking"])
+def test_flight_touchdown_equals_replay_bit_for_bit(server: Server, cli_seed: Path, mode: str):
+    status, doc = server.post("/api/fly", {"scenario": {}, "mode": mode, "world": {}})
+    replay = json.loads((cli_seed / f"replay_{mode}.json").read_text())
+    assert status == 200
+    assert doc["touchdown_state"] == replay["touchdown_state"]  # JSON floats round-trip exactly
+    for key in ("touchdown_time_s", "outcome", "landed", "criteria", "first_contact"):
+        assert doc[key] == replay[key], key
+    if mode == "open-loop":
+        assert doc["agreement_with_solve_ivp"] == replay["agreement_with_solve_ivp"]
+    n = len(doc["time_s"])
+    assert len(doc["state"]) == n and len(doc["throttle"]) == n and len(doc["gimbal_rad"]) == n
+
+
+def test_fly_reuses_the_plan_it_solved(server: Server):
+    body = scenario_to_dict(default_scenario())
+    _, plan = server.post("/api/solve", body)
+    _, flight = server.post("/api/fly", {"scenario": body, "mode": "tracking"})
+    assert flight["viewer"]["cached"] is True
+    assert flight["plan"] == {"t_final_s": plan["t_final_s"], "cost": plan["cost"]}
+
+
+def test_neighbouring_solve_is_warm_started(server: Server):
+    seed = scenario_to_dict(default_scenario())
+    server.post("/api/solve", seed)
+    shifted = {**seed, "initial": {**seed["initial"], "north_m": 20.0}}
+    status, warm = server.post("/api/solve", shifted)
+    assert status == 200 and warm["viewer"]["warm_started"] is True
+    cold = Server()
+    try:
+        _, reference = cold.post("/api/solve", shifted)
+    finally:
+        cold.close()
+    assert reference["viewer"]["warm_started"] is False
+    assert abs(warm["t_final_s"] - reference["t_final_s"]) <= WARM_VS_COLD_T_FINAL_S
+    assert warm["cost"] == pytest.approx(reference["cost"], rel=WARM_VS_COLD_COST)
+
+
+def test_world_changes_the_flight_not_the_plan(server: Server):
+    _, calm = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
+    world = {"wind": {"speed_m_s": 12.0}}
+    status, windy = server.post("/api/fly", {"scenario": {}, "mode": "tracking", "world": world})
+    assert status == 200 and windy["viewer"]["cached"] is True
+    assert windy["plan"] == calm["plan"]
+    assert windy["world"]["wind"]["speed_m_s"] == 12.0
+    assert windy["touchdown_state"] != calm["touchdown_state"]
+
+
+# -- refused requests -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("raw", "toml"),
+    [
+        ({"vehicle": {"mass_kg": -1}}, "[vehicle]\nmass_kg = -1\n"),
+        ({"vehicle": {"throttle_min": 0.9, "throttle_max": 0.5}},
+         "[vehicle]\nthrottle_min = 0.9\nthrottle_max = 0.5\n"),
+        ({"initial": {"altitud_m": 5}}, "[initial]\naltitud_m = 5\n"),
+        ({"initial": {"north_m": "far"}}, '[initial]\nnorth_m = "far"\n'),
+        ({"bogus": {}}, "[bogus]\n"),
+        ({"wind": {"turbulence": "gale"}}, '[wind]\nturbulence = "gale"\n'),
+    ],
+)  # fmt: skip
+def test_bad_scenario_is_400_with_the_cli_line(
+    server: Server, raw: dict[str, Any], toml: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    status, doc = server.post("/api/solve", raw)
+    assert status == 400
+    assert doc["error"] == _cli_error(tmp_path, toml, capsys)
+    status, doc_fly = server.post("/api/fly", {"scenario": raw})
+    assert status == 400 and doc_fly["error"] == doc["error"]
+
+
+def test_bad_world_is_400_with_the_world_file_line(server: Server, tmp_path: Path):
+    path = tmp_path / "world.toml"
+    path.write_text("[wind]\nspeed_m_s = 1\n[vehicle]\nmass_kg = 1\n", encoding="utf-8")
+    with pytest.raises(Exception) as exc:  # noqa: PT011 (the library's own message is the point)
+        with_world(default_scenario(), path)
+    world = {"wind": {"speed_m_s": 1}, "vehicle": {"mass_kg": 1}}
+    status, doc = server.post("/api/fly", {"scenario": {}, "world": world})
+    assert status == 400
+    assert doc["error"] == f"starship-mj replay: error: {exc.value}"
+
+
+def test_bad_mode_and_unknown_key_are_400(server: Server):
+    status, doc = server.post("/api/fly", {"scenario": {}, "mode": "autopilot"})
+    assert status == 400 and "mode: must be one of" in doc["error"]
+    status, doc = server.post("/api/fly", {"scenario": {}, "speed": 1})
+    assert status == 400 and "speed: unknown key" in doc["error"]
+
+
+def test_infeasible_start_is_422(server: Server):
+    # Less thrust than weight (1.5 MN < 181 t * 9.81 m/s^2 = 1.78 MN): no landing exists.
+    status, doc = server.post("/api/solve", {"vehicle": {"max_thrust_n": 1.5e6}})
+    assert status == 422
+    assert doc["error"].startswith("starship-mj solve: error: IPOPT did not converge")
+    assert "diagnosis" in doc  # the elastic diagnosis' place (None until the optimizer has one)
+
+
+@pytest.mark.parametrize("table", ["/etc/passwd", "my_table.csv", str(default_table_path())])
+def test_table_path_is_refused(server: Server, table: str):
+    status, doc = server.post("/api/solve", {"aero": {"table": table}})
+    assert status == 400 and "aero.table: the viewer reads no file on the server" in doc["error"]
+
+
+def test_table_as_text(server: Server):
+    text = default_table_path().read_text(encoding="utf-8")
+    status, doc = server.post("/api/solve", {"aero": {"table_csv": text}})
+    status_seed, seed = server.post("/api/solve", {})
+    assert status == 200 and status_seed == 200
+    assert doc["scenario"]["aero"]["table"] == "request"  # no server path in the answer
+    # The same coefficients as the default table: the same optimum (the first solve was cold).
+    assert abs(doc["t_final_s"] - seed["t_final_s"]) <= WARM_VS_COLD_T_FINAL_S
+    bad = text.replace("alpha_deg", "alpha")
+    status, doc = server.post("/api/solve", {"aero": {"table_csv": bad}})
+    assert status == 400
+    assert doc["error"].startswith("starship-mj solve: error: aero.table_csv: missing column")
+
+
+def test_oversized_body_is_413_unread():
+    s = Server(Limits(max_body_bytes=1000, max_table_bytes=500))
+    try:
+        status, _, body = s.request("POST", "/api/solve", b"{" + b" " * 2000 + b"}")
+        assert status == 413 and "larger than the limit of 1000 bytes" in json.loads(body)["error"]
+        status, doc = s.post("/api/solve", {"aero": {"table_csv": "x" * 600}})
+        assert status == 413 and "aero.table_csv: 600 bytes" in doc["error"]
+        assert s.session.jobs_run == 0
+    finally:
+        s.close()
+
+
+def test_malformed_requests(server: Server):
+    status, _, body = server.request("POST", "/api/solve", b"{not json")
+    assert status == 400 and "not valid JSON" in json.loads(body)["error"]
+    status, _, body = server.request("POST", "/api/solve", b"{}", {"Content-Type": "text/plain"})
+    assert status == 415
+    status, _, _ = server.request("GET", "/", headers={"Host": "attacker.example:80"})
+    assert status == 421
+    conn = http.client.HTTPConnection(server.url.removeprefix("http://"), timeout=10)
+    conn.putrequest("POST", "/api/solve")  # no Content-Length
+    conn.putheader("Content-Type", "application/json")
+    conn.endheaders()
+    assert conn.getresponse().status == 411
+    conn.close()
+
+
+# -- one job at a time ------------------------------------------------------------------------
+
+
+def test_busy_server_answers_503_after_the_wait():
+    s = Server(Limits(queue_wait_s=0.2))
+    try:
+        with s.session._one_job():  # a job holds the slot (the same lock the requests take)
+            status, headers, body = s.request("POST", "/api/solve", {})
+        assert status == 503 and headers["Retry-After"] == "1"
+        assert "busy" in json.loads(body)["error"]
+        assert s.post("/api/solve", {})[0] == 200  # free again
+    finally:
+        s.close()
+
+
+def test_concurrent_requests_run_one_at_a_time(server: Server):
+    bodies = [{"initial": {"north_m": float(d)}} for d in (0, 10, 20, -10)]
+    results: list[tuple[int, dict[str, Any]]] = [(0, {})] * len(bodies)
+
+    def post(i: int) -> None:
+        results[i] = server.post("/api/fly", {"scenario": bodies[i], "mode": "open-loop"})
+
+    threads = [threading.Thread(target=post, args=(i,)) for i in range(len(bodies))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert [r[0] for r in results] == [200] * len(bodies)
+    assert server.session.max_concurrent_jobs == 1 and server.session.jobs_run == len(bodies)
+    # Each answer is its own request's: the flown start is the request's north.
+    assert [r[1]["initial_state"]["north_m"] for r in results] == [0.0, 10.0, 20.0, -10.0]
