@@ -22,8 +22,8 @@ from starship_mj import cli
 from starship_mj.aero import default_table_path
 from starship_mj.scenario import PRESETS, default_scenario, scenario_to_dict, with_world
 from starship_mj.sim import MODES
-from starship_mj.viewer.server import ViewerServer
-from starship_mj.viewer.session import Limits, ViewerSession
+from starship_mj.viewer.session import Limits
+from viewer_helpers import ViewerThread
 
 # SPEC section 5 target: the API's seed t_final_s equals the CLI's to 1e-9 (same cold solve).
 T_FINAL_AGREEMENT_S = 1e-9
@@ -34,20 +34,8 @@ WARM_VS_COLD_T_FINAL_S = 5e-3
 WARM_VS_COLD_COST = 1e-3
 
 
-class Server:
+class Server(ViewerThread):
     """A viewer server in a thread, and requests to it."""
-
-    def __init__(self, limits: Limits | None = None) -> None:
-        self.session = ViewerSession(limits)
-        self.httpd = ViewerServer(("127.0.0.1", 0), self.session, log=None)
-        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
-        self.thread.start()
-        self.url = self.httpd.url.rstrip("/")
-
-    def close(self) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
-        self.session.close()
 
     def request(
         self, method: str, route: str, body: Any = None, headers: dict[str, str] | None = None

@@ -50,8 +50,10 @@ function loadPreset(name) {
 function buildForm() {
   const root = $("controls");
   root.replaceChildren();
-  for (const [section, values] of Object.entries(app.scenario)) {
-    if (typeof values !== "object") continue; // the name
+  const sections = Object.keys(app.scenario).filter((k) => typeof app.scenario[k] === "object");
+  const rank = (k) => (OPEN.includes(k) ? OPEN.indexOf(k) : OPEN.length);
+  for (const section of sections.sort((a, b) => rank(a) - rank(b))) {
+    const values = app.scenario[section];
     const box = document.createElement("details");
     box.open = OPEN.includes(section);
     box.innerHTML = `<summary><b>${section}</b></summary>`;

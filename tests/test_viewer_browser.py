@@ -1,0 +1,76 @@
+"""The viewer's page in a real browser (headless Chromium): it loads, draws a solved and flown
+landing, and redraws a new one when a slider is dragged.
+
+Skipped with a reason when Chromium or chromedriver is missing, unless
+``STARSHIP_MJ_REQUIRE_BROWSER=1`` (CI, ``.ci/run``), where that is a failure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+
+from viewer_helpers import Browser, ViewerThread, browser_binaries, browser_required
+
+# The page's state, read in the browser: cycles completed, the drawn t_f, the slider's value, the
+# flight's start, and a fingerprint of the path canvas's pixels.
+PAGE_STATE = """
+const v = window.viewer, tf = document.getElementById("tf");
+const slider = document.getElementById("f-initial.north_m");
+return {cycles: Number(document.body.dataset.cycles), busy: v.busy, pending: v.pending,
+        tf: tf ? tf.textContent : null, status: document.getElementById("status").textContent,
+        error: document.getElementById("status").className === "error",
+        slider: slider ? Number(slider.value) : null,
+        flown_north: v.flight ? v.flight.initial_state.north_m : null,
+        outcome: document.getElementById("outcome") ? document.getElementById("outcome").textContent : null,
+        canvas: document.getElementById("path").toDataURL()};
+"""
+# The page has drawn the answer to its latest change: nothing in flight or waiting, a flight drawn.
+SETTLED = "window.viewer && !viewer.busy && !viewer.pending && viewer.flight !== null"
+# Seconds for the first cycle (a cold solve and the NLP build on a busy 2-core machine) and later.
+FIRST_DRAW_TIMEOUT_S = 120.0
+
+
+@pytest.fixture
+def browser() -> Iterator[Browser]:
+    found = browser_binaries()
+    if isinstance(found, str):
+        if browser_required():
+            pytest.fail(f"browser test required (STARSHIP_MJ_REQUIRE_BROWSER=1): {found}")
+        pytest.skip(found)
+    b = Browser(*found)
+    yield b
+    b.close()
+
+
+@pytest.fixture
+def viewer() -> Iterator[ViewerThread]:
+    v = ViewerThread()
+    yield v
+    v.close()
+
+
+def test_slider_drag_redraws_the_landing(browser: Browser, viewer: ViewerThread):
+    browser.get(viewer.url + "/")
+    browser.wait_for(f"return {SETTLED};", FIRST_DRAW_TIMEOUT_S)
+    before = browser.execute(PAGE_STATE)
+    assert not before["error"], before["status"]
+    assert before["outcome"] == "landed" and before["flown_north"] == 0.0
+    assert before["tf"] == "8.8465"  # the seed's t_f (8.84650 s), as drawn
+
+    browser.drag(browser.element('[id="f-initial.north_m"]'), 12)
+    browser.wait_for(
+        f"return {SETTLED} && Number(document.body.dataset.cycles) > arguments[0] && "
+        "viewer.flight.initial_state.north_m === "
+        "Number(document.getElementById('f-initial.north_m').value);",
+        FIRST_DRAW_TIMEOUT_S,
+        before["cycles"],
+    )
+    after = browser.execute(PAGE_STATE)
+    assert not after["error"], after["status"]
+    assert after["slider"] > 0.0  # dragged to the right: the pad is now south of the start
+    assert after["flown_north"] == after["slider"]
+    assert after["tf"] != before["tf"] and after["canvas"] != before["canvas"]
+    png = browser.screenshot_png()
+    assert png.startswith(b"\x89PNG") and len(png) > 10_000
