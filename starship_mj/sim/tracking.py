@@ -25,10 +25,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg
 
+from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.physics import (
     BASE_SLICE,
     CONTROL_NAMES,
@@ -100,17 +102,31 @@ class TrackingGains:
     nominal: VehicleParams
 
 
+# The Jacobian functions by vehicle: building one costs ~20 ms, which a design for a new reference
+# on the same vehicle (the viewer's slider, re-plans) need not pay again. Same function, same gains.
+_JACOBIANS: ContentCache[Any] = ContentCache(8)
+
+
+def _jacobian_function(params: VehicleParams) -> Any:
+    """``ca.Function`` of ``(x, u) -> (df/dx, df/du)`` of the one rhs, cached by content."""
+
+    def make() -> Any:
+        import casadi as ca
+
+        f = casadi_rhs_function(params)
+        xs = ca.SX.sym("x", params.layout.size)
+        us = ca.SX.sym("u", N_CONTROLS)
+        xdot = f(xs, us)
+        outputs = [ca.jacobian(xdot, xs), ca.jacobian(xdot, us)]
+        return ca.Function("rhs_jacobians", [xs, us], outputs)
+
+    return _JACOBIANS.get(content_hash(params), make)
+
+
 def _jacobians(params: VehicleParams, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, ...]:
     """Exact ``df/dx`` (n, n_x, n_x) and ``df/du`` (n, n_x, 2) of the one rhs at n points."""
-    import casadi as ca
-
     n_x = params.layout.size
-    f = casadi_rhs_function(params)
-    xs = ca.SX.sym("x", n_x)
-    us = ca.SX.sym("u", N_CONTROLS)
-    xdot = f(xs, us)
-    jac = ca.Function("rhs_jacobians", [xs, us], [ca.jacobian(xdot, xs), ca.jacobian(xdot, us)])
-    jm = jac.map(x.shape[0])
+    jm = _jacobian_function(params).map(x.shape[0])
     a, b = jm(x.T, u.T)
     a = np.asarray(a).reshape(n_x, x.shape[0], n_x).transpose(1, 0, 2)
     b = np.asarray(b).reshape(n_x, x.shape[0], N_CONTROLS).transpose(1, 0, 2)

@@ -69,14 +69,16 @@ class Limits:
     max_cpu_s : float
         Cap on ``[solver] max_cpu_s`` (s): a request asking for more gets this.
     queue_wait_s : float
-        How long a request waits for the running job before it is answered 503 (s).
+        How long a request waits for the running job before it is answered 503 (s): longer than
+        one job may take (a warm and a cold solve of at most ``max_cpu_s`` each, and a flight),
+        so the page's own two requests never see it.
     """
 
     max_body_bytes: int = 1 << 20
     max_table_bytes: int = 256 << 10
     max_nodes: int = 400
     max_cpu_s: float = 5.0
-    queue_wait_s: float = 5.0
+    queue_wait_s: float = 20.0
 
 
 class RequestError(Exception):

@@ -150,12 +150,17 @@ async function cycle() {
   const t0 = performance.now();
   const scenario = requestScenario();
   status("solving…");
+  // Both requests at once: the server runs one job at a time, and the flight waits for the plan
+  // (then finds it solved), so the plan's answer travels and is drawn while the flight runs.
+  const solving = post("/api/solve", scenario);
+  const flying = post("/api/fly", { scenario, mode: $("mode").value, world: {} });
+  flying.catch(() => {}); // its error, if any, is reported below, after the plan's
   try {
-    app.plan = await post("/api/solve", scenario);
+    app.plan = await solving;
     app.flight = null;
     draw();
     status("flying…");
-    app.flight = await post("/api/fly", { scenario, mode: $("mode").value, world: {} });
+    app.flight = await flying;
     draw();
     const ms = performance.now() - t0;
     app.cycleMs.push(ms);

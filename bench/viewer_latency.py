@@ -1,0 +1,110 @@
+"""Slider change -> redrawn plan + flight in the viewer, measured in a real browser.
+
+Run: ``python bench/viewer_latency.py [--changes N] [--mode MODE] [--screenshot PNG]``. Starts a
+viewer server in this process and headless Chromium (W3C WebDriver, ``tests/viewer_helpers.py``),
+loads the seed, then makes N slider changes one after another, like a slow drag: the start's north
+offset in 2 m steps, then its altitude in 5 m steps. For each change the page itself measures
+``performance.now()`` from the change (the slider's ``input`` event) to the flight drawn (two
+requests, ``/api/solve`` and ``/api/fly``, sent together, and both drawings); the server's
+compute time (the solve, by whichever request came first, and the flight) is read from their
+answers. Prints medians and the 90th percentile; the target is a
+median of at most 0.3 s (SPEC section 5). ``--screenshot`` writes the page as a PNG at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+from viewer_helpers import Browser, ViewerThread, browser_binaries  # noqa: E402
+
+TARGET_MEDIAN_S = 0.3
+SETTLED = "window.viewer && !viewer.busy && !viewer.pending && viewer.flight !== null"
+# One change: set a slider's value as a drag does, and fire its input event.
+MOVE = """
+const el = document.getElementById(arguments[0]);
+el.value = String(arguments[1]);
+el.dispatchEvent(new Event("input", {bubbles: true}));
+"""
+TIMINGS = """
+const v = window.viewer;
+const p = v.plan.viewer, f = v.flight.viewer;
+return {browser_ms: v.cycleMs[v.cycleMs.length - 1], solve_s: p.solve_s + f.solve_s,
+        fly_s: f.fly_s, warm: p.warm_started || f.warm_started, outcome: v.flight.outcome};
+"""
+
+
+def changes(n: int) -> list[tuple[str, float]]:
+    """N slider moves: north +2 m steps for the first half, then altitude +5 m steps."""
+    half = n // 2
+    out = [("f-initial.north_m", 2.0 * (i + 1)) for i in range(half)]
+    out += [("f-initial.altitude_m", 550.0 + 5.0 * (i + 1)) for i in range(n - half)]
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--changes", type=int, default=20)
+    parser.add_argument("--mode", default="tracking")
+    parser.add_argument("--screenshot", type=Path, default=None, metavar="PNG")
+    args = parser.parse_args()
+    found = browser_binaries()
+    if isinstance(found, str):
+        print(f"viewer_latency: {found}", file=sys.stderr)
+        return 2
+    viewer = ViewerThread()
+    browser = Browser(*found, width_px=1400, height_px=800)
+    try:
+        browser.get(viewer.url + "/")
+        browser.wait_for(f"return {SETTLED};", 120)
+        browser.execute(
+            "const m = document.getElementById('mode'); m.value = arguments[0];"
+            "m.dispatchEvent(new Event('change'));",
+            args.mode,
+        )
+        browser.wait_for(f"return {SETTLED} && viewer.flight.mode === arguments[0];", 60, args.mode)
+        rows = []
+        for element, value in changes(args.changes):
+            count = browser.execute("return viewer.cycleMs.length;")
+            browser.execute(MOVE, element, value)
+            browser.wait_for(f"return {SETTLED} && viewer.cycleMs.length > arguments[0];", 60, count)
+            rows.append(browser.execute(TIMINGS))
+        if args.screenshot is not None:
+            browser.execute(MOVE, "f-initial.north_m", 60.0)
+            browser.wait_for(f"return {SETTLED} && viewer.flight.initial_state.north_m === 60;", 60)
+            args.screenshot.write_bytes(browser.screenshot_png())
+            print(f"viewer_latency: wrote {args.screenshot}")
+    finally:
+        browser.close()
+        viewer.close()
+    report(rows, args.mode)
+    return 0
+
+
+def report(rows: list[dict], mode: str) -> None:
+    browser_s = [r["browser_ms"] / 1e3 for r in rows]
+    server_s = [r["solve_s"] + r["fly_s"] for r in rows]
+    q90 = statistics.quantiles(browser_s, n=10)[-1]
+    print(f"viewer_latency: {len(rows)} slider changes, mode {mode}, seed scenario")
+    print(
+        f"  browser (change -> plan + flight drawn): median {statistics.median(browser_s):.3f} s, "
+        f"p90 {q90:.3f} s, max {max(browser_s):.3f} s"
+    )
+    print(
+        f"  server compute: solve median {statistics.median(r['solve_s'] for r in rows):.3f} s, "
+        f"fly median {statistics.median(r['fly_s'] for r in rows):.3f} s, "
+        f"both {statistics.median(server_s):.3f} s"
+    )
+    warm = sum(bool(r["warm"]) for r in rows)
+    landed = sum(r["outcome"] == "landed" for r in rows)
+    print(f"  {warm}/{len(rows)} solves warm-started, {landed}/{len(rows)} flights landed")
+    verdict = "meets" if statistics.median(browser_s) <= TARGET_MEDIAN_S else "misses"
+    print(f"  target: median <= {TARGET_MEDIAN_S} s: {verdict}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
