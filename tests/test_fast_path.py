@@ -17,6 +17,7 @@ from starship_mj.physics import (
     FLOAT_OPS,
     MASS,
     MASS_LAYOUT,
+    extended_state,
     rhs,
     shifted_cm_wrench,
 )
@@ -118,7 +119,7 @@ def test_open_loop_flight_matches_solve_ivp_with_wind_and_mass(
         t_end = min(t_end, flight.touchdown_time_s)
     sel = flight.time_s <= t_end + 1e-12
     t = flight.time_s[sel]
-    x0 = list(reference.state[0]) + ([flown.mass_kg] if isp_s else [])
+    x0 = extended_state(reference.state[0], flown)
     ivp = propagate(reference, flown, x0=x0, t_end=float(t[-1]), wind=wind)(t)
     mj = flight.states[sel]
     position = np.hypot(mj[:, 0] - ivp[:, 0], mj[:, 1] - ivp[:, 1])
@@ -140,3 +141,13 @@ def test_wind_changes_the_flight(reference, seed_scenario):
     assert windy.touchdown_state is not None and calm.touchdown_state is not None
     # +north air pushes a belly-first vehicle north: the miss grows that way.
     assert windy.touchdown_state.north_m > calm.touchdown_state.north_m + 1.0
+
+
+def test_trace_keeps_only_what_the_outputs_need():
+    def fn(a, b, ops):
+        _unused = ops.exp(a) * b  # noqa: F841 -- traced, then dropped
+        return (ops.sqrt(a) + b,)
+
+    lines = trace(fn, ("a", "b"), ("out",))
+    assert not any("exp" in line for line in lines)
+    assert compile_function("f", ("a", "b"), lines, "out")(4.0, 1.0) == 3.0
