@@ -71,7 +71,9 @@ def main() -> int:
         for element, value in changes(args.changes):
             count = browser.execute("return viewer.cycleMs.length;")
             browser.execute(MOVE, element, value)
-            browser.wait_for(f"return {SETTLED} && viewer.cycleMs.length > arguments[0];", 60, count)
+            browser.wait_for(
+                f"return {SETTLED} && viewer.cycleMs.length > arguments[0];", 60, count
+            )
             rows.append(browser.execute(TIMINGS))
         if args.screenshot is not None:
             browser.execute(MOVE, "f-initial.north_m", 60.0)

@@ -252,6 +252,13 @@ def _state_tuple(s: InitialState | FinalState, altitude_m: float) -> tuple[float
     )
 
 
+def state_to_initial_keys(x: Any) -> dict[str, float]:
+    """A seed-ordered state ``(r_up, r_north, v_up, v_north, phi, omega)`` (SI/rad) by its
+    ``[initial]`` keys (angles in degrees): the inverse of :meth:`Scenario.initial_state`."""
+    values = (x[0], x[1], x[2], x[3], math.degrees(x[4]), math.degrees(x[5]))
+    return {f.name: float(v) for f, v in zip(dataclasses.fields(InitialState), values, strict=True)}
+
+
 # The TOML tables and the dataclass behind each.
 _SECTIONS: dict[str, type] = {
     "vehicle": Vehicle,

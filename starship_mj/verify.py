@@ -211,6 +211,25 @@ def agreement_with_propagation(
     )
 
 
+def agreement_with_flight(
+    flight: Any, trajectory: Trajectory, params: VehicleParams, x0: Sequence[float]
+) -> dict[str, Any]:
+    """A MuJoCo flight of ``trajectory``'s open-loop controls vs ``solve_ivp`` under the same.
+
+    ``flight`` has ``time_s`` (n,), ``states`` (n, n_states) and ``touchdown_time_s`` (a
+    :class:`~starship_mj.sim.FlightResult`). Compared at every sample of contact-free flight: up
+    to the touchdown state (the last sample before the first contact) and at most up to ``t_f``,
+    where the plan ends with engine cutoff.
+    """
+    t_end = trajectory.t_final_s
+    if flight.touchdown_time_s is not None:
+        t_end = min(t_end, flight.touchdown_time_s)
+    sel = flight.time_s <= t_end + 1e-12
+    return agreement_with_propagation(
+        flight.time_s[sel], flight.states[sel], trajectory, params, list(x0)
+    )
+
+
 def verify_solution(
     trajectory: Trajectory,
     params: VehicleParams,

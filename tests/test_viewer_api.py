@@ -17,13 +17,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from viewer_helpers import ViewerThread
 
 from starship_mj import cli
 from starship_mj.aero import default_table_path
 from starship_mj.scenario import PRESETS, default_scenario, scenario_to_dict, with_world
 from starship_mj.sim import MODES
 from starship_mj.viewer.session import Limits
-from viewer_helpers import ViewerThread
 
 # SPEC section 5 target: the API's seed t_final_s equals the CLI's to 1e-9 (same cold solve).
 T_FINAL_AGREEMENT_S = 1e-9
@@ -192,7 +192,11 @@ def test_world_changes_the_flight_not_the_plan(server: Server):
     ],
 )  # fmt: skip
 def test_bad_scenario_is_400_with_the_cli_line(
-    server: Server, raw: dict[str, Any], toml: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    server: Server,
+    raw: dict[str, Any],
+    toml: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ):
     status, doc = server.post("/api/solve", raw)
     assert status == 400

@@ -10,7 +10,6 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-
 from viewer_helpers import Browser, ViewerThread, browser_binaries, browser_required
 
 # The page's state, read in the browser: cycles completed, the drawn t_f, the slider's value, the

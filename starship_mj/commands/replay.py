@@ -19,7 +19,7 @@ import numpy as np
 
 from starship_mj.errors import ScenarioError
 from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
-from starship_mj.scenario import InitialState
+from starship_mj.scenario import InitialState, state_to_initial_keys
 
 # --perturb keys are the scenario's [initial] keys; value index in the seed-ordered state and the
 # factor to SI/radians.
@@ -87,21 +87,11 @@ def perturbed_state(x0: np.ndarray, offsets: dict[str, float]) -> np.ndarray:
 
 
 def solve_ivp_agreement(result: Any, reference: Any, params: Any, x0: np.ndarray) -> dict[str, Any]:
-    """Max position (m) / pitch (deg) difference, MuJoCo vs ``solve_ivp`` with the same controls.
+    """Max position (m) / pitch (deg) difference, MuJoCo vs ``solve_ivp`` with the same controls
+    (:func:`starship_mj.verify.agreement_with_flight`)."""
+    from starship_mj.verify import agreement_with_flight
 
-    Compared at every MuJoCo sample of contact-free flight: up to the touchdown state (the last
-    sample before the first contact) and at most up to ``t_f``, where the plan ends with engine
-    cutoff.
-    """
-    from starship_mj.verify import agreement_with_propagation
-
-    t_end = reference.t_final_s
-    if result.touchdown_time_s is not None:
-        t_end = min(t_end, result.touchdown_time_s)
-    sel = result.time_s <= t_end + 1e-12
-    return agreement_with_propagation(
-        result.time_s[sel], result.states[sel], reference, params, x0.tolist()
-    )
+    return agreement_with_flight(result, reference, params, x0.tolist())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -145,9 +135,7 @@ def run(args: argparse.Namespace) -> int:
         **result.summary(),
         "agreement_with_solve_ivp": agreement,
         "perturbation": offsets,
-        "initial_state": {
-            n: float(v) for n, v in zip(_PERTURB_KEYS, _state_to_keys(x0), strict=True)
-        },
+        "initial_state": state_to_initial_keys(x0),
         "criteria_limits": dataclasses.asdict(scenario.touchdown),
         "control_rate_hz": scenario.tracking.control_rate_hz,
         "solution": str(out),
@@ -166,11 +154,6 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"replay: wrote {out / (stem + '.json')}")
     return 0
-
-
-def _state_to_keys(x: np.ndarray) -> list[float]:
-    """A state as the ``[initial]`` keys' values, in :data:`_PERTURB_KEYS` order (degrees)."""
-    return [math.degrees(x[i]) if f != 1.0 else x[i] for i, f in _PERTURB_KEYS.values()]
 
 
 def _plot(path: Path, result: Any, reference: Any, params: Any, x0: np.ndarray, mode: str) -> None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 import shutil
 import tempfile
 import threading
@@ -39,11 +38,12 @@ from starship_mj.scenario import (
     resolve_scenario_arg,
     scenario_from_dict,
     scenario_to_dict,
+    state_to_initial_keys,
     with_world_sections,
     world_to_dict,
 )
 from starship_mj.sim import MODES, fly
-from starship_mj.verify import agreement_with_propagation
+from starship_mj.verify import agreement_with_flight
 from starship_mj.world.build import build_world
 
 # The request key that carries an aero table's CSV text (the browser never names a server file).
@@ -197,7 +197,9 @@ class ViewerSession:
         (:class:`Limits`).
         """
         if not isinstance(raw, dict):
-            raise RequestError(400, f"starship-mj {command}: error: scenario: must be a JSON object")
+            raise RequestError(
+                400, f"starship-mj {command}: error: scenario: must be a JSON object"
+            )
         raw = dict(raw)
         aero = raw.get("aero", {})
         text = None
@@ -374,19 +376,13 @@ def flight_document(
     states = result.states
     agreement = None
     if mode == "open-loop":  # as `replay`: MuJoCo vs solve_ivp over the contact-free flight
-        t_end = reference.t_final_s
-        if result.touchdown_time_s is not None:
-            t_end = min(t_end, result.touchdown_time_s)
-        sel = result.time_s <= t_end + 1e-12
-        agreement = agreement_with_propagation(
-            result.time_s[sel], states[sel], reference, scenario_params(flown), x0.tolist()
-        )
+        agreement = agreement_with_flight(result, reference, scenario_params(flown), x0.tolist())
     doc = json_ready(
         {
             "schema_version": 1,
             **result.summary(),
             "agreement_with_solve_ivp": agreement,
-            "initial_state": dict(zip(_INITIAL_KEYS, _state_to_keys(x0), strict=True)),
+            "initial_state": state_to_initial_keys(x0),
             "criteria_limits": dataclasses.asdict(flown.touchdown),
             "control_rate_hz": flown.tracking.control_rate_hz,
             "world": world_to_dict(flown),
@@ -400,10 +396,3 @@ def flight_document(
     for name, values in arrays.items():
         doc[name] = values.tolist() if np.all(np.isfinite(values)) else json_ready(values)
     return doc
-
-
-_INITIAL_KEYS = ("altitude_m", "north_m", "v_up_m_s", "v_north_m_s", "pitch_deg", "pitch_rate_deg_s")
-
-
-def _state_to_keys(x: np.ndarray) -> list[float]:
-    return [x[0], x[1], x[2], x[3], math.degrees(x[4]), math.degrees(x[5])]
