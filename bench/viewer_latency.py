@@ -57,7 +57,7 @@ def main() -> int:
         print(f"viewer_latency: {found}", file=sys.stderr)
         return 2
     viewer = ViewerThread()
-    browser = Browser(*found, width_px=1400, height_px=800)
+    browser = Browser(*found, width_px=1400, height_px=900)
     try:
         browser.get(viewer.url + "/")
         browser.wait_for(f"return {SETTLED};", 120)

@@ -81,6 +81,9 @@ class ViewerHandler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     server_version = "starship-mj"
     timeout = SOCKET_TIMEOUT_S
+    # Headers and body go out as two writes: with Nagle's algorithm the second waits for the
+    # client's delayed ACK, 40 ms per answer (measured: a 400 answer took 44 ms, 1 ms without).
+    disable_nagle_algorithm = True
 
     def do_GET(self) -> None:  # noqa: N802 (http.server's name)
         if not self._host_ok():

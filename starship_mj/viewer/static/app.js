@@ -164,9 +164,11 @@ async function cycle() {
     draw();
     const ms = performance.now() - t0;
     app.cycleMs.push(ms);
-    status(`solve ${fmt(app.plan.viewer.server_s * 1e3, 0)} ms${app.plan.viewer.cached ? " (cached)" :
-      app.plan.viewer.warm_started ? " (warm)" : ""} · fly ${fmt(app.flight.viewer.fly_s * 1e3, 0)} ms ·
-      round trip ${fmt(ms, 0)} ms`);
+    // The plan was solved by whichever request the server took first: report that one's time.
+    const pv = app.plan.viewer, fv = app.flight.viewer, cached = pv.cached && fv.cached;
+    const how = cached ? " (cached)" : pv.warm_started || fv.warm_started ? " (warm)" : " (cold)";
+    status(`solve ${fmt((pv.solve_s + fv.solve_s) * 1e3, 0)} ms${how} · ` +
+      `fly ${fmt(fv.fly_s * 1e3, 0)} ms · change to drawn ${fmt(ms, 0)} ms`);
   } catch (err) {
     if (err.status === 422) { app.plan = null; app.flight = null; draw(); }
     status(err.message, true);
