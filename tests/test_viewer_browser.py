@@ -73,3 +73,10 @@ def test_slider_drag_redraws_the_landing(browser: Browser, viewer: ViewerThread)
     assert after["tf"] != before["tf"] and after["canvas"] != before["canvas"]
     png = browser.screenshot_png()
     assert png.startswith(b"\x89PNG") and len(png) > 10_000
+
+    # The controller selector (its options are the library's modes) flies the same plan again.
+    browser.click(browser.element("#mode"))
+    browser.click(browser.element('#mode option[value="open-loop"]'))
+    browser.wait_for(f"return {SETTLED} && viewer.flight.mode === 'open-loop';", 60)
+    flown = browser.execute(PAGE_STATE)
+    assert flown["tf"] == after["tf"] and flown["canvas"] != after["canvas"]

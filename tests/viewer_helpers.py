@@ -36,7 +36,7 @@ CHROMIUM_FLAGS = (
     "--disable-dev-shm-usage",
 )
 # W3C WebDriver's key for an element reference in a JSON answer.
-ELEMENT_KEY = "element-6066-11e4-a52e-4f735b4d1d9b"
+ELEMENT_KEY = "element-6066-11e4-a52e-4f735466cecf"
 # The environment variable that turns a missing browser from a skip into a failure (CI).
 REQUIRE_BROWSER_ENV = "STARSHIP_MJ_REQUIRE_BROWSER"
 
@@ -147,6 +147,9 @@ class Browser:
     def element(self, css: str) -> dict[str, str]:
         """A reference to the first element matching ``css`` (usable as an ``execute`` arg)."""
         return self._call("POST", "/element", {"using": "css selector", "value": css})
+
+    def click(self, element: dict[str, str]) -> None:
+        self._call("POST", f"/element/{element[ELEMENT_KEY]}/click", {})
 
     def drag(self, element: dict[str, str], dx_px: int) -> None:
         """Press the mouse on the element's centre, move ``dx_px`` to the right, release."""
