@@ -223,6 +223,14 @@ def test_bad_mode_and_unknown_key_are_400(server: Server):
     assert status == 400 and "speed: unknown key" in doc["error"]
 
 
+def test_control_rate_off_the_step_grid_is_400(server: Server):
+    # 7 Hz: a control period of 150/7 MuJoCo steps, which the tracking layer cannot hold to.
+    status, doc = server.post("/api/fly", {"scenario": {"tracking": {"control_rate_hz": 7.0}}})
+    assert status == 400
+    assert doc["error"].startswith("starship-mj replay: error: tracking.control_rate_hz:")
+    assert server.session.jobs_run == 0
+
+
 def test_infeasible_start_is_422(server: Server):
     # Less thrust than weight (1.5 MN < 181 t * 9.81 m/s^2 = 1.78 MN): no landing exists.
     status, doc = server.post("/api/solve", {"vehicle": {"max_thrust_n": 1.5e6}})
@@ -276,6 +284,16 @@ def test_malformed_requests(server: Server):
     conn.endheaders()
     assert conn.getresponse().status == 411
     conn.close()
+
+
+def test_a_bug_is_500_with_one_line(server: Server, monkeypatch: pytest.MonkeyPatch):
+    def broken(body: Any) -> dict[str, Any]:
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(server.session, "solve", broken)
+    status, doc = server.post("/api/solve", {})
+    assert status == 500
+    assert doc["error"] == "internal error (a bug): ZeroDivisionError: division by zero"
 
 
 # -- one job at a time ------------------------------------------------------------------------

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+import traceback
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
@@ -180,6 +181,11 @@ class ViewerHandler(BaseHTTPRequestHandler):
             doc = job()
         except RequestError as exc:
             self._error(HTTPStatus(exc.status), exc.message, exc.extra, t0)
+            return
+        except Exception as exc:  # a bug: the traceback goes to the log, the page gets one line
+            traceback.print_exc(file=self.server.log or sys.stderr)
+            message = f"internal error (a bug): {type(exc).__name__}: {' '.join(str(exc).split())}"
+            self._error(HTTPStatus.INTERNAL_SERVER_ERROR, message, None, t0)
             return
         doc.setdefault("viewer", {})["server_s"] = time.perf_counter() - t0
         self._send_json(HTTPStatus.OK, doc, t0)

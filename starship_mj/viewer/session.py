@@ -43,6 +43,7 @@ from starship_mj.scenario import (
     world_to_dict,
 )
 from starship_mj.sim import MODES, fly
+from starship_mj.sim.model import DEFAULT_TIMESTEP_S, timestep_divides
 from starship_mj.verify import agreement_with_flight
 from starship_mj.world.build import build_world
 
@@ -180,6 +181,14 @@ class ViewerSession:
             )
         scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
         flown = self.world_from_request(scenario, body.get("world", {}))
+        period_s = 1.0 / flown.tracking.control_rate_hz
+        if mode == "tracking" and not timestep_divides(period_s, DEFAULT_TIMESTEP_S):
+            raise RequestError(
+                400,
+                f"starship-mj replay: error: tracking.control_rate_hz: the control period "
+                f"{period_s:.6g} s must be a whole number of MuJoCo steps of "
+                f"{DEFAULT_TIMESTEP_S:.6g} s, got {flown.tracking.control_rate_hz:g} Hz",
+            )
         with self._one_job():
             sol, timing = self._solution(scenario)
             t0 = time.perf_counter()
