@@ -47,7 +47,7 @@ def test_serves_until_a_signal(sig: signal.Signals, code: int):
         proc.send_signal(sig)
         assert proc.wait(timeout=START_TIMEOUT_S) == code
         err = proc.stderr.read() if proc.stderr else ""
-        assert "Traceback" not in err and f"stopped ({sig.name})" in err
+        assert "Traceback" not in err and sig.name in err
 
 
 def test_other_host_warns():

@@ -54,11 +54,11 @@ def _sigterm_stops() -> Iterator[None]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not 0 <= args.port <= 65535:  # before the heavy imports: a typo answers at once
+        raise ScenarioError(f"--port: must be in [0, 65535], got {args.port}")
     from starship_mj.viewer.server import LOOPBACK_HOSTS, ViewerServer
     from starship_mj.viewer.session import ViewerSession
 
-    if not 0 <= args.port <= 65535:
-        raise ScenarioError(f"--port: must be in [0, 65535], got {args.port}")
     if args.host not in LOOPBACK_HOSTS:
         print(
             f"serve: warning: listening on {args.host}, not only this machine: anyone who can "
