@@ -26,16 +26,18 @@ from typing import Any
 import numpy as np
 
 import optimize
+from starship_mj.aero import load_aero_model
 from starship_mj.errors import ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.physics import scenario_params
-from starship_mj.results import json_ready
+from starship_mj.results import atomic_path, json_ready
 from starship_mj.scenario import (
     FILTERS,
     PRESETS,
     TURBULENCE_LEVELS,
     Scenario,
-    resolve_scenario_arg,
+    load_scenario,
+    preset_path,
     scenario_from_dict,
     scenario_to_dict,
     state_to_initial_keys,
@@ -143,7 +145,7 @@ class ViewerSession:
 
     def presets(self) -> dict[str, Any]:
         """``GET /api/presets``: the preset names, each one's resolved scenario, the modes."""
-        scenarios = {name: _public_scenario(resolve_scenario_arg(name)) for name in PRESETS}
+        scenarios = {name: _public_scenario(load_scenario(preset_path(name))) for name in PRESETS}
         return {
             "presets": list(PRESETS),
             "scenarios": scenarios,
@@ -232,7 +234,8 @@ class ViewerSession:
                     f"solver.nodes: the viewer solves at most {self.limits.max_nodes} nodes "
                     f"(bounded compute time), got {scenario.solver.nodes}"
                 )
-            scenario_params(scenario)  # a bad table fails here, by the TOML path's own reader
+            if text is not None:  # a bad table fails here, by the TOML path's own reader
+                load_aero_model(scenario.aero_table_path())
         except ScenarioError as exc:
             message = cli_line(command, exc)
             if text is not None:  # name the request's key, not the server's private copy
@@ -268,8 +271,9 @@ class ViewerSession:
                 f"than the limit of {self.limits.max_table_bytes} bytes",
             )
         path = self._tables / f"aero_{hashlib.sha256(data).hexdigest()[:16]}.csv"
-        if not path.exists():
-            path.write_bytes(data)
+        if not path.exists():  # named by content: a file that exists holds these bytes
+            with atomic_path(path) as tmp:
+                tmp.write_bytes(data)
         return path
 
     # -- jobs -----------------------------------------------------------------------------------
