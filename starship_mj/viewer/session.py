@@ -47,7 +47,6 @@ from starship_mj.scenario import (
 from starship_mj.sim import MODES, fly
 from starship_mj.sim.model import DEFAULT_TIMESTEP_S, timestep_divides
 from starship_mj.verify import agreement_with_flight
-from starship_mj.world.build import build_world
 
 # The request key that carries an aero table's CSV text (the browser never names a server file).
 TABLE_TEXT_KEY = "table_csv"
@@ -333,13 +332,11 @@ class ViewerSession:
 def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Any:
     """One MuJoCo flight of the plan through the flown scenario's world.
 
-    As ``replay`` flies it, except that settling ends once its verdict is decided
-    (``stop_when_decided``: the touchdown state and the verdict are the same, the flight is
-    shorter). The wind is the world's; in calm air none is passed, as ``replay`` passes none.
+    As ``replay`` flies it (``sim.fly`` builds the world of the scenario's sections along the
+    plan), except that settling ends once its verdict is decided (``stop_when_decided``: the
+    touchdown state and the verdict are the same, the flight is shorter).
     """
-    world = build_world(flown, sol.trajectory.time_s, sol.trajectory.state)
-    wind = None if world.calm else world.wind.value
-    return fly(sol.trajectory, flown, mode, stop_when_decided=True, wind=wind)
+    return fly(sol.trajectory, flown, mode, stop_when_decided=True)
 
 
 def _table_digest(scenario: Scenario) -> str | None:
@@ -382,8 +379,9 @@ def flight_document(
     result: Any, sol: optimize.Solution, flown: Scenario, mode: str, timing: dict[str, Any]
 ) -> dict[str, Any]:
     """The ``replay_<mode>.json`` document plus the flown arrays (``time_s``, ``state`` (n, 6),
-    ``throttle``, ``gimbal_rad``), ``plan`` (the plan's ``t_final_s`` and ``cost``) and this
-    request's timings under ``viewer``."""
+    ``throttle``, ``gimbal_rad``, and the world's: ``command`` (n, 2), ``wind_m_s`` (n, 2),
+    ``mass_kg`` (n,), with sensors ``estimate``), ``plan`` (the plan's ``t_final_s`` and
+    ``cost``) and this request's timings under ``viewer``."""
     reference = sol.trajectory
     x0 = reference.state[0]
     states = result.states
@@ -406,6 +404,7 @@ def flight_document(
     # The arrays are finite (a diverging flight raises), so tolist() is strict JSON already.
     arrays = {"time_s": result.time_s, "state": states}
     arrays.update(throttle=result.throttle, gimbal_rad=result.gimbal_rad)
+    arrays.update(result.world_arrays())  # command, wind_m_s, mass_kg (, estimate, ...)
     for name, values in arrays.items():
         doc[name] = values.tolist() if np.all(np.isfinite(values)) else json_ready(values)
     return doc

@@ -308,6 +308,10 @@ function drawSeries(canvas) {
   panels.push({ label: "gimbal, deg", plan: app.plan && [app.plan.control_time_s,
     column(app.plan.control, 1).map((y) => y * DEG)],
     flight: app.flight && [app.flight.time_s, app.flight.gimbal_rad.map((y) => y * DEG)] });
+  if (app.flight && app.flight.wind_m_s) {
+    panels.push({ label: "wind (air toward north), m/s", plan: null,
+      flight: [app.flight.time_s, column(app.flight.wind_m_s, 1)] });
+  }
   const cols = 2, rows = Math.ceil(panels.length / cols), pw = W / cols, ph = H / rows;
   const tEnd = Math.max(app.plan ? app.plan.t_final_s : 1,
     app.flight && app.flight.touchdown_time_s ? app.flight.touchdown_time_s + 0.5 : 0);
