@@ -36,6 +36,7 @@ from starship_mj.physics import (
     V_NORTH,
     V_UP,
     VehicleParams,
+    extended_state,
     rhs,
 )
 from starship_mj.trajectory import Trajectory
@@ -277,6 +278,73 @@ def agreement_with_propagation(
     return {"up_to_s": float(time_s[-1]), "samples": int(time_s.size)} | difference_maxima(
         cmp.difference
     )
+
+
+def flight_propagation(
+    flight: Any,
+    trajectory: Trajectory,
+    params: VehicleParams,
+    x0: Sequence[float],
+    world: Any = None,
+    control_period_s: float | None = None,
+) -> tuple[Propagation, np.ndarray]:
+    """``solve_ivp`` flying a recorded MuJoCo flight's world; returns it and the compared rows.
+
+    ``flight`` is a :class:`~starship_mj.sim.FlightResult` (``time_s``, ``command``,
+    ``timestep_s``, ``touchdown_time_s``, ``engine_out_s``), ``world`` its
+    :class:`~starship_mj.world.build.World` (None: still air, ideal actuators). The propagation
+    flies the same controls (the plan's, or with non-ideal actuators the flight's recorded
+    commands at its control instants, every ``control_period_s``, through the same actuator
+    model: :func:`propagate_commands`), the same wind and, with ``isp_s > 0`` in ``params``, the
+    mass, from ``x0`` (the base state; the mass is appended). The rows (a boolean mask of
+    ``time_s``) are the samples of contact-free, engine-on flight: up to the touchdown state
+    (the last sample before the first contact), the engine-out time, and at most ``t_f``, where
+    the plan ends with engine cutoff.
+    """
+    t_end = trajectory.t_final_s
+    for t in (flight.touchdown_time_s, getattr(flight, "engine_out_s", None)):
+        if t is not None:
+            t_end = min(t_end, t)
+    sel = flight.time_s <= t_end + 1e-12
+    time_s = flight.time_s[sel]
+    t_last = float(time_s[-1])
+    x_start = extended_state(list(x0)[: BASE_LAYOUT.size], params)
+    wind = None if world is None or world.calm else world.wind.value
+    if world is None or world.actuators.ideal:
+        return propagate(trajectory, params, x0=x_start, t_end=t_last, wind=wind), sel
+    if control_period_s is None:
+        raise ValueError("control_period_s is required with non-ideal actuators")
+    rows = np.arange(0, time_s.size, round(control_period_s / float(flight.timestep_s)))
+    propagation = propagate_commands(
+        time_s[rows], flight.command[rows], world.actuators, params, x_start, t_last,
+        initial=trajectory.control_at(0.0).tolist(), wind=wind,
+    )  # fmt: skip
+    return propagation, sel
+
+
+def agreement_with_flight(
+    flight: Any,
+    trajectory: Trajectory,
+    params: VehicleParams,
+    x0: Sequence[float],
+    world: Any = None,
+    control_period_s: float | None = None,
+) -> dict[str, Any]:
+    """A MuJoCo flight of ``trajectory``'s open-loop controls vs ``solve_ivp`` in the same world.
+
+    :func:`flight_propagation` (its arguments) compared at every selected sample: the largest
+    position, velocity and pitch differences, and with a mass state the mass difference (kg).
+    """
+    propagation, sel = flight_propagation(flight, trajectory, params, x0, world, control_period_s)
+    time_s = flight.time_s[sel]
+    x_start = extended_state(list(x0)[: BASE_LAYOUT.size], params)
+    agreement = agreement_with_propagation(
+        time_s, flight.states[sel], trajectory, params, x_start, propagation
+    )
+    if params.isp_s > 0:
+        mass = propagation(time_s)[:, -1]
+        agreement["max_mass_difference_kg"] = float(np.max(np.abs(flight.mass_kg[sel] - mass)))
+    return agreement
 
 
 def verify_solution(

@@ -23,7 +23,7 @@ import numpy as np
 
 from starship_mj.errors import ScenarioError
 from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
-from starship_mj.scenario import InitialState
+from starship_mj.scenario import InitialState, state_to_initial_keys
 
 # --perturb keys are the scenario's [initial] keys; value index in the seed-ordered state and the
 # factor to SI/radians.
@@ -95,47 +95,6 @@ def perturbed_state(x0: np.ndarray, offsets: dict[str, float]) -> np.ndarray:
     return x
 
 
-def world_propagation(
-    result: Any,
-    reference: Any,
-    params: Any,
-    x0: np.ndarray,
-    world: Any = None,
-    control_period_s: float | None = None,
-) -> tuple[Any, np.ndarray]:
-    """``solve_ivp`` flying a recorded MuJoCo flight's world; returns it and the compared rows.
-
-    It flies the same controls (the plan's, or with non-ideal actuators the flight's recorded
-    commands at its control instants, every ``control_period_s``, through the same actuator
-    model), the same wind and, with ``isp_s > 0`` in ``params``, the mass. The rows are the
-    MuJoCo samples of contact-free, engine-on flight: up to the touchdown state (the last sample
-    before the first contact), the engine-out time, and at most ``t_f``, where the plan ends
-    with engine cutoff.
-    """
-    from starship_mj.physics import extended_state
-    from starship_mj.verify import propagate, propagate_commands
-
-    t_end = reference.t_final_s
-    for t in (result.touchdown_time_s, result.engine_out_s):
-        if t is not None:
-            t_end = min(t_end, t)
-    sel = result.time_s <= t_end + 1e-12
-    time_s = result.time_s[sel]
-    t_last = float(time_s[-1])
-    x_start = extended_state(x0[:6].tolist(), params)
-    wind = None if world is None or world.calm else world.wind.value
-    if world is None or world.actuators.ideal:
-        return propagate(reference, params, x0=x_start, t_end=t_last, wind=wind), sel
-    if control_period_s is None:
-        raise ValueError("control_period_s is required with non-ideal actuators")
-    rows = np.arange(0, time_s.size, round(control_period_s / float(result.timestep_s)))
-    propagation = propagate_commands(
-        time_s[rows], result.command[rows], world.actuators, params, x_start, t_last,
-        initial=reference.control_at(0.0), wind=wind,
-    )  # fmt: skip
-    return propagation, sel
-
-
 def solve_ivp_agreement(
     result: Any,
     reference: Any,
@@ -145,20 +104,10 @@ def solve_ivp_agreement(
     control_period_s: float | None = None,
 ) -> dict[str, Any]:
     """Max position (m) / pitch (deg) (and mass, kg) difference, MuJoCo vs ``solve_ivp`` in the
-    same world (:func:`world_propagation`), at every compared MuJoCo sample."""
-    from starship_mj.physics import extended_state
-    from starship_mj.verify import agreement_with_propagation
+    same world (:func:`starship_mj.verify.agreement_with_flight`)."""
+    from starship_mj.verify import agreement_with_flight
 
-    propagation, sel = world_propagation(result, reference, params, x0, world, control_period_s)
-    time_s = result.time_s[sel]
-    x_start = extended_state(x0[:6].tolist(), params)
-    agreement = agreement_with_propagation(
-        time_s, result.states[sel], reference, params, x_start, propagation
-    )
-    if params.isp_s > 0:
-        mass = propagation(time_s)[:, -1]
-        agreement["max_mass_difference_kg"] = float(np.max(np.abs(result.mass_kg[sel] - mass)))
-    return agreement
+    return agreement_with_flight(result, reference, params, x0.tolist(), world, control_period_s)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -169,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
     from starship_mj.sim.flight_world import timing_problem, with_propellant
     from starship_mj.sim.model import DEFAULT_TIMESTEP_S
     from starship_mj.sim.replay import nominal_params
+    from starship_mj.verify import flight_propagation
     from starship_mj.world.actuators import ActuatorModel
     from starship_mj.world.build import build_world
 
@@ -216,9 +166,7 @@ def run(args: argparse.Namespace) -> int:
         **result.summary(),
         "agreement_with_solve_ivp": agreement,
         "perturbation": offsets,
-        "initial_state": {
-            n: float(v) for n, v in zip(_PERTURB_KEYS, _state_to_keys(x0), strict=True)
-        },
+        "initial_state": state_to_initial_keys(x0),
         "world": world_to_dict(flown_scenario),
         "world_file": None if args.world is None else str(args.world),
         "criteria_limits": dataclasses.asdict(scenario.touchdown),
@@ -228,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
     }
     write_npz(out / f"{stem}.npz", **result.arrays(), state=result.states, **result.world_arrays())
     if not args.no_plots:
-        ivp, sel = world_propagation(result, reference, params, x0, plot_world, period)
+        ivp, sel = flight_propagation(result, reference, params, x0.tolist(), plot_world, period)
         t_ivp_end = float(result.arrays()["time_s"][sel][-1])
         _plot(out / f"{stem}.png", result, reference, (ivp, t_ivp_end), args.mode)
     write_json(out / f"{stem}.json", doc)
@@ -241,11 +189,6 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"replay: wrote {out / (stem + '.json')}")
     return 0
-
-
-def _state_to_keys(x: np.ndarray) -> list[float]:
-    """A state as the ``[initial]`` keys' values, in :data:`_PERTURB_KEYS` order (degrees)."""
-    return [math.degrees(x[i]) if f != 1.0 else x[i] for i, f in _PERTURB_KEYS.values()]
 
 
 def _plot(path: Path, result: Any, reference: Any, ivp: Any, mode: str) -> None:
