@@ -8,7 +8,8 @@ offset in 2 m steps, then its altitude in 5 m steps. For each change the page it
 requests, ``/api/solve`` and ``/api/fly``, sent together, and both drawings); the server's
 compute time (the solve, by whichever request came first, and the flight) is read from their
 answers. Prints medians and the 90th percentile; the target is a
-median of at most 0.3 s (SPEC section 5). ``--screenshot`` writes the page as a PNG at the end.
+median of at most 0.3 s (SPEC section 5). ``--screenshot`` writes the page as a PNG at the end,
+showing the realistic preset (the README's picture).
 """
 
 from __future__ import annotations
@@ -75,9 +76,12 @@ def main() -> int:
                 f"return {SETTLED} && viewer.cycleMs.length > arguments[0];", 60, count
             )
             rows.append(browser.execute(TIMINGS))
-        if args.screenshot is not None:
-            browser.execute(MOVE, "f-initial.north_m", 60.0)
-            browser.wait_for(f"return {SETTLED} && viewer.flight.initial_state.north_m === 60;", 60)
+        if args.screenshot is not None:  # the realistic preset: wind, turbulence, sensors, lags
+            browser.execute(
+                "const p = document.getElementById('preset'); p.value = 'realistic';"
+                "p.dispatchEvent(new Event('change'));"
+            )
+            browser.wait_for(f"return {SETTLED} && viewer.scenario.name === 'realistic';", 60)
             args.screenshot.write_bytes(browser.screenshot_png())
             print(f"viewer_latency: wrote {args.screenshot}")
     finally:
