@@ -1,5 +1,6 @@
 """Head-up display drawn with Pillow onto rendered frames: time, altitude, speeds, pitch, throttle,
-gimbal, each as a bar (or dial) with its number.
+gimbal, each as a bar (or dial) with its number; in a world beyond the plan also the wind (a row
+and an arrow on the attitude dial), the propellant and the commanded gimbal beside the flown one.
 
 The static part of the panel (background, labels, bar frames) is drawn once; each frame only the
 bar fills and numbers are drawn, on the panel's own small crop of the frame, so the HUD costs about
@@ -23,6 +24,8 @@ _DIM = (160, 168, 180, 255)
 _FILL = (70, 190, 255, 255)
 _WARN = (255, 150, 60, 255)
 _GOOD = (90, 220, 120, 255)
+_COMMAND = (255, 90, 200, 255)  # the controller's gimbal command, beside the flown gimbal
+_WIND = (150, 230, 255, 255)
 
 
 @functools.lru_cache(maxsize=1)
@@ -68,6 +71,14 @@ class HudState:
         Gimbal angle.
     touched_down : bool
         True from the touchdown time on.
+    wind_up_m_s, wind_north_m_s : float
+        The air velocity at the CM (0 in still air).
+    gimbal_command_rad : float or None
+        The controller's gimbal command before the actuators (None: the flown one is it).
+    propellant_used_kg : float or None
+        Propellant burned so far (None: constant mass).
+    propellant_fraction : float or None
+        Propellant left, as a fraction of what was above the dry mass (None: no dry mass).
     """
 
     time_s: float
@@ -78,6 +89,11 @@ class HudState:
     throttle: float
     gimbal_rad: float
     touched_down: bool = False
+    wind_up_m_s: float = 0.0
+    wind_north_m_s: float = 0.0
+    gimbal_command_rad: float | None = None
+    propellant_used_kg: float | None = None
+    propellant_fraction: float | None = None
 
 
 class Hud:
@@ -97,6 +113,11 @@ class Hud:
         Full scale of the gimbal bar.
     title : str
         Small caption in the top-right corner ("" for none).
+    world : bool
+        Add the world's rows (wind and propellant) and the wind arrow; the first stage's HUD
+        (False) is unchanged.
+    wind_max_m_s : float
+        Full scale of the wind bar and arrow.
     """
 
     def __init__(
@@ -109,6 +130,8 @@ class Hud:
         throttle_min: float = 0.15,
         gimbal_max_rad: float = math.radians(12.0),
         title: str = "",
+        world: bool = False,
+        wind_max_m_s: float = 20.0,
     ) -> None:
         self.scale = s = max(height / 720.0, 0.25)
         self.altitude_max_m = max(float(altitude_max_m), 1.0)
@@ -126,7 +149,18 @@ class Hud:
         self.bar_h = max(int(12 * s), 2)
         self.value_w = int(112 * s)
         self.dial_r = int(34 * s)
-        rows = 6
+        self.world = world
+        self.wind_max_m_s = max(float(wind_max_m_s), 1.0)
+        self._rows = (
+            "ALT",
+            "V/S",
+            "H/S",
+            "PITCH",
+            "THR",
+            "GIMB",
+            *(("WIND", "PROP") if world else ()),
+        )
+        rows = len(self._rows)
         self.panel_w = self.pad * 3 + self.label_w + self.bar_w + self.value_w
         self.panel_h = self.pad * 2 + int(34 * s) + rows * self.row_h
         self.origin = (int(16 * s), int(16 * s))
@@ -134,7 +168,6 @@ class Hud:
         self.panel_h = min(self.panel_h, height - self.origin[1])
         self.width, self.height = width, height
         self.title = title
-        self._rows = ("ALT", "V/S", "H/S", "PITCH", "THR", "GIMB")
         self._static = self._draw_static()
         self._title_img = self._draw_title() if title else None
 
@@ -154,7 +187,7 @@ class Hud:
             x0, y0, x1, y1 = self._bar_box(row)
             d.text((self.pad, (y0 + y1) // 2), label, font=self.font, fill=_DIM, anchor="lm")
             d.rectangle((x0, y0, x1, y1), outline=_FRAME, width=1)
-            if label in ("V/S", "H/S", "PITCH", "GIMB"):  # signed bars: centre tick
+            if label in ("V/S", "H/S", "PITCH", "GIMB", "WIND"):  # signed bars: centre tick
                 xc = (x0 + x1) // 2
                 d.line((xc, y0 - 3, xc, y1 + 3), fill=_FRAME, width=1)
             if label == "THR":  # throttle floor
@@ -232,6 +265,10 @@ class Hud:
         self._value(d, 4, f"{100.0 * state.throttle:6.0f} %")
         self._signed(d, 5, state.gimbal_rad / self.gimbal_max_rad, _FILL)
         self._value(d, 5, f"{math.degrees(state.gimbal_rad):+7.1f} deg")
+        if state.gimbal_command_rad is not None:
+            self._command_tick(d, 5, state.gimbal_command_rad / self.gimbal_max_rad)
+        if self.world:
+            self._draw_world_rows(d, state)
         crop[...] = np.asarray(img)[..., :3]
         self._draw_attitude(frame, state)
         if self._title_img is not None:
@@ -241,6 +278,24 @@ class Hud:
             timg = Image.fromarray(region).convert("RGBA")
             timg.alpha_composite(self._title_img)
             region[...] = np.asarray(timg)[..., :3]
+
+    def _command_tick(self, d: ImageDraw.ImageDraw, row: int, frac: float) -> None:
+        """A tick on a signed bar where the command is (the fill is the flown value)."""
+        x0, y0, x1, y1 = self._bar_box(row)
+        x = (x0 + x1) / 2 + max(-1.0, min(1.0, frac)) * (x1 - x0) / 2
+        w = max(int(3 * self.scale), 2)
+        d.rectangle((x - w / 2, y0 - 4, x + w / 2, y1 + 4), fill=_COMMAND)
+
+    def _draw_world_rows(self, d: ImageDraw.ImageDraw, state: HudState) -> None:
+        """WIND: the north component (bar) and the speed; PROP: what is left and what burned."""
+        speed = math.hypot(state.wind_up_m_s, state.wind_north_m_s)
+        self._signed(d, 6, state.wind_north_m_s / self.wind_max_m_s, _WIND)
+        self._value(d, 6, f"{speed:5.1f} m/s")
+        if state.propellant_fraction is not None:
+            low = state.propellant_fraction < 0.1
+            self._unsigned(d, 7, state.propellant_fraction, _WARN if low else _FILL)
+        used = state.propellant_used_kg
+        self._value(d, 7, "const. mass" if used is None else f"{used / 1000.0:.2f} t used")
 
     def _draw_attitude(self, frame: np.ndarray, state: HudState) -> None:
         """Small dial under the panel: the vehicle's long axis and the thrust line, to scale."""
@@ -267,4 +322,24 @@ class Hud:
             ln = r * (0.3 + 0.7 * state.throttle)
             bx, by = c - sx * r, c - sy * r
             d.line((bx, by, bx + px * ln, by + py * ln), fill=_WARN, width=max(w - 1, 1))
+        if self.world:
+            self._wind_arrow(d, c, r, state)
         region[...] = np.asarray(img)[..., :3]
+
+    def _wind_arrow(self, d: ImageDraw.ImageDraw, c: float, r: float, state: HudState) -> None:
+        """The air's motion on the dial's lower half, to scale (full scale: the arrow spans
+        the dial's width), clear of the horizon line."""
+        wx, wy = state.wind_north_m_s / self.wind_max_m_s, -state.wind_up_m_s / self.wind_max_m_s
+        length = math.hypot(wx, wy)
+        if length < 1e-3:
+            return
+        k = min(length, 1.0) / length * 0.7 * r
+        cy = c + 0.55 * r
+        tx, ty = c + wx * k, cy + wy * k
+        bx, by = c - wx * k, cy - wy * k
+        d.line((bx, by, tx, ty), fill=_WIND, width=max(int(3 * self.scale), 2))
+        ux, uy = (tx - bx) / (2 * k), (ty - by) / (2 * k)  # unit vector along the arrow
+        head = max(6 * self.scale, 3)
+        left = (tx - head * (ux - 0.5 * uy), ty - head * (uy + 0.5 * ux))
+        right = (tx - head * (ux + 0.5 * uy), ty - head * (uy - 0.5 * ux))
+        d.polygon([(tx, ty), left, right], fill=_WIND)

@@ -94,6 +94,45 @@ QUALITY: dict[str, QualityPreset] = {
 
 
 @dataclass(frozen=True)
+class FlightWorldRecord:
+    """The world's side of a flown trajectory, per sample of its :class:`FlightRecord`.
+
+    ``wind_m_s`` (n, 2) the air velocity (up, north) at the CM, ``gimbal_command_rad`` (n,) the
+    controller's gimbal before the actuators, ``mass_kg`` (n,) the flown mass (constant without
+    propellant flow), ``dry_mass_kg`` the engine-out mass (0: none).
+    """
+
+    wind_m_s: np.ndarray
+    gimbal_command_rad: np.ndarray
+    mass_kg: np.ndarray
+    dry_mass_kg: float = 0.0
+
+    def at(self, times: np.ndarray, time_s: np.ndarray) -> FlightWorldRecord:
+        """The record interpolated (linearly) at ``times`` from its sample times ``time_s``."""
+        return FlightWorldRecord(
+            wind_m_s=_interp_rows(times, time_s, self.wind_m_s),
+            gimbal_command_rad=np.interp(times, time_s, self.gimbal_command_rad),
+            mass_kg=np.interp(times, time_s, self.mass_kg),
+            dry_mass_kg=self.dry_mass_kg,
+        )
+
+    def hud_values(self, k: int) -> dict[str, float | None]:
+        """The :class:`~starship_mj.hud.HudState` world fields at row ``k``."""
+        m0, m = float(self.mass_kg[0]), float(self.mass_kg[k])
+        burning = bool(np.any(self.mass_kg != m0))
+        fraction = None
+        if self.dry_mass_kg > 0.0 and burning:
+            fraction = (m - self.dry_mass_kg) / (m0 - self.dry_mass_kg)
+        return {
+            "wind_up_m_s": float(self.wind_m_s[k, 0]),
+            "wind_north_m_s": float(self.wind_m_s[k, 1]),
+            "gimbal_command_rad": float(self.gimbal_command_rad[k]),
+            "propellant_used_kg": m0 - m if burning else None,
+            "propellant_fraction": fraction,
+        }
+
+
+@dataclass(frozen=True)
 class FlightRecord:
     """A flown trajectory to animate (what the replay records), plus the optimal reference.
 
@@ -118,6 +157,9 @@ class FlightRecord:
     vehicle : starship_mj.scenario.Vehicle
         The flown vehicle (default the seed's): the scene shows its geometry, the HUD its throttle
         floor and gimbal range.
+    world : FlightWorldRecord, optional
+        What the world did (wind, commanded gimbal, mass); the HUD shows it. None: the first
+        stage's HUD.
     """
 
     time_s: np.ndarray
@@ -129,6 +171,7 @@ class FlightRecord:
     touchdown_time_s: float | None = None
     qvel: np.ndarray | None = None
     vehicle: Vehicle = field(default_factory=Vehicle)
+    world: FlightWorldRecord | None = None
 
     def __post_init__(self) -> None:
         def arr(name: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -158,6 +201,8 @@ class FlightRecord:
         arr("reference_qpos", (m, 3))
         if self.qvel is not None:
             arr("qvel", (n, 3))
+        if self.world is not None and self.world.wind_m_s.shape[0] != n:
+            raise ValueError(f"FlightRecord.world: expected {n} samples")
         if self.touchdown_time_s is not None:
             object.__setattr__(self, "touchdown_time_s", float(self.touchdown_time_s))
 
@@ -626,6 +671,7 @@ class _FramePlan:
     gimbal_rad: np.ndarray
     poster_k: int
     touchdown_time_s: float | None
+    world: FlightWorldRecord | None = None
 
     @property
     def fps(self) -> float:
@@ -649,6 +695,7 @@ class _FramePlan:
             throttle=float(self.throttle[k]),
             gimbal_rad=float(self.gimbal_rad[k]),
             touched_down=td is not None and t >= td,
+            **({} if self.world is None else self.world.hud_values(k)),  # type: ignore[arg-type]
         )
 
 
@@ -667,6 +714,7 @@ def _plan_frames(flight: FlightRecord, settings: RenderSettings, dt: float) -> _
         gimbal_rad=np.interp(times, flight.time_s, flight.gimbal_rad),
         poster_k=_poster_index(times, qpos_f, thr_f),
         touchdown_time_s=flight.touchdown_time_s,
+        world=None if flight.world is None else flight.world.at(times, flight.time_s),
     )
 
 
@@ -705,6 +753,10 @@ def _huds(flight: FlightRecord, settings: RenderSettings) -> tuple[Hud, Hud | No
             throttle_min=flight.vehicle.throttle_min,
             gimbal_max_rad=math.radians(flight.vehicle.gimbal_max_deg),
             title=title,
+            world=flight.world is not None,
+            wind_max_m_s=20.0
+            if flight.world is None
+            else float(max(np.max(np.abs(flight.world.wind_m_s)), 1.0)),
         )
 
     if settings.encoder_scales:

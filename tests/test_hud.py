@@ -46,3 +46,26 @@ def test_the_panel_is_drawn_with_text() -> None:
     panel = frame[: painter.panel_h, : painter.panel_w]
     # Bright glyph pixels on the dark panel: the text was rendered.
     assert np.count_nonzero(panel.max(axis=2) > 200) > 200
+
+
+def test_the_world_rows_show_wind_propellant_and_the_commanded_gimbal() -> None:
+    plain = Hud(640, 360, altitude_max_m=550.0, speed_max_m_s=123.0)
+    painter = Hud(640, 360, altitude_max_m=550.0, speed_max_m_s=123.0, world=True,
+                  wind_max_m_s=12.0)  # fmt: skip
+    assert painter.panel_h == plain.panel_h + 2 * plain.row_h  # WIND and PROP, nothing else
+    state = HudState(
+        time_s=3.2, altitude_m=300.0, v_up_m_s=-60.0, v_north_m_s=4.0, pitch_rad=-0.8,
+        throttle=0.7, gimbal_rad=0.05, wind_up_m_s=1.0, wind_north_m_s=9.0,
+        gimbal_command_rad=-0.1, propellant_used_kg=2500.0, propellant_fraction=0.6,
+    )  # fmt: skip
+    frame = np.zeros((360, 640, 3), dtype=np.uint8)
+    painter.draw(frame, state)
+
+    def count(colour: tuple[int, ...], region: np.ndarray) -> int:
+        return int(np.count_nonzero(np.all(region == colour[:3], axis=2)))
+
+    panel = frame[: painter.origin[1] + painter.panel_h, : painter.origin[0] + painter.panel_w]
+    assert count(hud._COMMAND, panel) > 20  # the command's tick on the gimbal bar
+    assert count(hud._WIND, panel) > 20  # the wind bar
+    dial = frame[painter.origin[1] + painter.panel_h :]
+    assert count(hud._WIND, dial) > 20  # the wind arrow on the attitude dial

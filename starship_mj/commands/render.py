@@ -64,7 +64,9 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
     flight = fly(folder.trajectory, folder.scenario, args.mode)
-    record = flight_record(flight, folder.trajectory, folder.scenario.vehicle)
+    record = flight_record(
+        flight, folder.trajectory, folder.scenario.vehicle, folder.scenario.propellant.dry_mass_kg
+    )
     settings = RenderSettings(
         camera=args.camera, width=args.width, height=args.height, fps=args.fps,
         quality=args.quality, gl=backend, title=f"{folder.scenario.name}: {args.mode}",
@@ -87,12 +89,26 @@ def flight_record(
     flight: FlightResult,
     reference: Trajectory,
     vehicle: Vehicle,
+    dry_mass_kg: float = 0.0,
     n_reference: int = 400,
 ) -> FlightRecord:
-    """What the renderer needs from a MuJoCo flight of this vehicle, with the reference as a trail."""
-    from starship_mj.render import FlightRecord
+    """What the renderer needs from a MuJoCo flight of this vehicle, with the reference as a trail.
+
+    The world's side (wind, commanded gimbal, mass) comes along when the flight met anything of
+    it, so the HUD shows it; a first-stage flight keeps the first stage's HUD.
+    """
+    from starship_mj.render import FlightRecord, FlightWorldRecord
 
     a = flight.arrays()
+    w = flight.world_arrays()
+    world = None
+    met_world = (
+        np.any(w["wind_m_s"] != 0.0)
+        or np.any(w["mass_kg"] != w["mass_kg"][0])
+        or np.any(w["command"][:, 1] != a["gimbal_rad"])
+    )
+    if met_world:
+        world = FlightWorldRecord(w["wind_m_s"], w["command"][:, 1], w["mass_kg"], dry_mass_kg)
     ref_t = np.linspace(0.0, reference.t_final_s, n_reference)
     ref_x = reference.state_at(ref_t)
     return FlightRecord(
@@ -105,6 +121,7 @@ def flight_record(
         reference_time_s=ref_t,
         touchdown_time_s=flight.touchdown_time_s,
         vehicle=vehicle,
+        world=world,
     )
 
 
@@ -120,4 +137,12 @@ def _until(record: FlightRecord, after_touchdown_s: float) -> FlightRecord:
         throttle=record.throttle[keep],
         gimbal_rad=record.gimbal_rad[keep],
         qvel=None if record.qvel is None else record.qvel[keep],
+        world=None
+        if record.world is None
+        else dataclasses.replace(
+            record.world,
+            wind_m_s=record.world.wind_m_s[keep],
+            gimbal_command_rad=record.world.gimbal_command_rad[keep],
+            mass_kg=record.world.mass_kg[keep],
+        ),
     )
