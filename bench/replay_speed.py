@@ -6,6 +6,8 @@ real-time factor is simulated seconds (powered flight + settling) per wall secon
 cost is the flight's wall time over its MuJoCo steps (RK4: four force-callback calls per step).
 The tracking gain design is timed separately (done once per reference, reused by Monte Carlo).
 Wall times are the best of the repeats; the CPU time (``time.process_time``) is printed too.
+``--world NAME|FILE`` flies a world beyond the plan: a preset's sections (``realistic``) or a world
+TOML (``[wind] [actuators] [propellant] [sensors]``); the world is built once, outside the timing.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ def main() -> None:
     parser.add_argument("--solution", help="solution folder (default: solve the seed scenario)")
     parser.add_argument("--timestep", type=float, default=DEFAULT_TIMESTEP_S)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--world", help="a preset name or a world TOML to fly in")
     args = parser.parse_args()
 
     if args.solution:
@@ -38,6 +41,9 @@ def main() -> None:
         scenario = default_scenario()
         reference = optimize.solve(scenario).trajectory
     params = nominal_params(scenario)
+    world_kw = {}
+    if args.world:
+        world_kw["world"] = _world(args.world, scenario, reference)
 
     t0 = time.perf_counter()
     gains = design_tracking(reference, scenario, params)
@@ -47,13 +53,14 @@ def main() -> None:
         f"tracking design {design_s * 1e3:.1f} ms"
     )
     for mode in ("open-loop", "tracking"):
-        fly(reference, scenario, mode, gains=gains, timestep_s=args.timestep)  # warm caches
+        fly(reference, scenario, mode, gains=gains, timestep_s=args.timestep, **world_kw)  # warm
         walls, cpus, powered, result = [], [], [], None
         for _ in range(args.repeats):
             t0, c0 = time.perf_counter(), time.process_time()
             result = fly(
-                reference, scenario, mode, gains=gains, timestep_s=args.timestep, record=False
-            )
+                reference, scenario, mode, gains=gains, timestep_s=args.timestep, record=False,
+                **world_kw,
+            )  # fmt: skip
             walls.append(time.perf_counter() - t0)
             cpus.append(time.process_time() - c0)
             powered.append(result.powered_wall_s)
@@ -71,6 +78,23 @@ def main() -> None:
             f"{powered_wall / n_powered * 1e6:.1f} us/step (best of {args.repeats}; "
             f"median CPU time of a whole run {cpu * 1e3:.1f} ms)"
         )
+
+
+def _world(text: str, scenario, reference):  # type: ignore[no-untyped-def]
+    """The world of ``text`` (a preset name or a world TOML) around the scenario's plan."""
+    import dataclasses
+    from pathlib import Path
+
+    from starship_mj.scenario import WORLD_SECTIONS, resolve_scenario_arg, with_world
+    from starship_mj.world.build import build_world
+
+    if Path(text).is_file():
+        flown = with_world(scenario, text)
+    else:
+        preset = resolve_scenario_arg(text)
+        sections = {s: getattr(preset, s) for s in WORLD_SECTIONS}
+        flown = dataclasses.replace(scenario, **sections, dispersions=preset.dispersions)
+    return build_world(flown, reference.time_s, reference.state)
 
 
 if __name__ == "__main__":
