@@ -287,6 +287,7 @@ def flight_propagation(
     x0: Sequence[float],
     world: Any = None,
     control_period_s: float | None = None,
+    until_plan_end: bool = True,
 ) -> tuple[Propagation, np.ndarray]:
     """``solve_ivp`` flying a recorded MuJoCo flight's world; returns it and the compared rows.
 
@@ -298,10 +299,11 @@ def flight_propagation(
     model: :func:`propagate_commands`), the same wind and, with ``isp_s > 0`` in ``params``, the
     mass, from ``x0`` (the base state; the mass is appended). The rows (a boolean mask of
     ``time_s``) are the samples of contact-free, engine-on flight: up to the touchdown state
-    (the last sample before the first contact), the engine-out time, and at most ``t_f``, where
-    the plan ends with engine cutoff.
+    (the last sample before the first contact), the engine-out time, and (``until_plan_end``:
+    an open-loop flight) at most ``t_f``, where the plan ends with engine cutoff. A tracked
+    flight's recorded commands (non-ideal actuators) are flown to touchdown.
     """
-    t_end = trajectory.t_final_s
+    t_end = trajectory.t_final_s if until_plan_end else math.inf
     for t in (flight.touchdown_time_s, getattr(flight, "engine_out_s", None)):
         if t is not None:
             t_end = min(t_end, t)
@@ -311,6 +313,8 @@ def flight_propagation(
     x_start = extended_state(list(x0)[: BASE_LAYOUT.size], params)
     wind = None if world is None or world.calm else world.wind.value
     if world is None or world.actuators.ideal:
+        if not until_plan_end:
+            raise ValueError("only commands through actuators are recorded past the plan's end")
         return propagate(trajectory, params, x0=x_start, t_end=t_last, wind=wind), sel
     if control_period_s is None:
         raise ValueError("control_period_s is required with non-ideal actuators")
@@ -329,13 +333,16 @@ def agreement_with_flight(
     x0: Sequence[float],
     world: Any = None,
     control_period_s: float | None = None,
+    until_plan_end: bool = True,
 ) -> dict[str, Any]:
-    """A MuJoCo flight of ``trajectory``'s open-loop controls vs ``solve_ivp`` in the same world.
+    """A MuJoCo flight vs ``solve_ivp`` flying the same controls in the same world.
 
     :func:`flight_propagation` (its arguments) compared at every selected sample: the largest
     position, velocity and pitch differences, and with a mass state the mass difference (kg).
     """
-    propagation, sel = flight_propagation(flight, trajectory, params, x0, world, control_period_s)
+    propagation, sel = flight_propagation(
+        flight, trajectory, params, x0, world, control_period_s, until_plan_end
+    )
     time_s = flight.time_s[sel]
     x_start = extended_state(list(x0)[: BASE_LAYOUT.size], params)
     agreement = agreement_with_propagation(

@@ -183,6 +183,25 @@ def test_tracking_on_the_ekf_lands_in_the_realistic_world_and_open_loop_does_not
     assert np.all(tracked.estimate[k[1:], R_UP] != tracked.states[k[1:], R_UP])
 
 
+def test_solve_ivp_re_flies_a_tracked_flight_from_its_recorded_commands(
+    reference, seed_scenario, seed_params, realistic
+):
+    from starship_mj.commands.replay import solve_ivp_agreement
+    from starship_mj.sim.flight_world import with_propellant
+
+    sections = {s: getattr(realistic, s) for s in ("wind", "actuators", "propellant", "sensors")}
+    world = _world(seed_scenario, reference, **sections)
+    tracked = fly(reference, seed_scenario, "tracking", world=world)
+    params = with_propellant(seed_params, world)
+    period = 1.0 / seed_scenario.tracking.control_rate_hz
+    agreement = solve_ivp_agreement(
+        tracked, reference, params, tracked.states[0], world, period, until_plan_end=False
+    )
+    assert agreement["up_to_s"] == pytest.approx(tracked.touchdown_time_s)  # past t_f
+    assert agreement["max_position_difference_m"] <= AGREEMENT_POSITION_M
+    assert agreement["max_pitch_difference_deg"] <= AGREEMENT_PITCH_DEG
+
+
 def test_a_timestep_that_splits_the_latency_is_refused(reference, seed_scenario):
     world = _world(seed_scenario, reference, actuators=Actuators(latency_s=0.015))
     with pytest.raises(ValueError, match="latency"):

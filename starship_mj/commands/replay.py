@@ -102,12 +102,15 @@ def solve_ivp_agreement(
     x0: np.ndarray,
     world: Any = None,
     control_period_s: float | None = None,
+    until_plan_end: bool = True,
 ) -> dict[str, Any]:
     """Max position (m) / pitch (deg) (and mass, kg) difference, MuJoCo vs ``solve_ivp`` in the
     same world (:func:`starship_mj.verify.agreement_with_flight`)."""
     from starship_mj.verify import agreement_with_flight
 
-    return agreement_with_flight(result, reference, params, x0.tolist(), world, control_period_s)
+    return agreement_with_flight(
+        result, reference, params, x0.tolist(), world, control_period_s, until_plan_end
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -150,14 +153,18 @@ def run(args: argparse.Namespace) -> int:
     result = fly(reference, scenario, args.mode, initial_state=x0, timestep_s=timestep, world=world)
 
     params = with_propellant(nominal_params(scenario), world)
+    # solve_ivp re-flies what the engine was given: the plan's controls in open loop, and a
+    # tracked flight's recorded commands when they went through actuators (with ideal actuators
+    # the tracked command is formed per RK4 stage and is not recorded: no cross-check).
+    replayable = args.mode == "open-loop" or not world.actuators.ideal
     agreement = None
-    if args.mode == "open-loop":
-        agreement = solve_ivp_agreement(result, reference, params, x0, world, period)
-    # The plot's solve_ivp line: in open loop the cross-check's flight; tracked, the plan's
-    # controls in the same wind (and propellant).
-    plot_world = (
-        world if args.mode == "open-loop" else dataclasses.replace(world, actuators=ActuatorModel())
-    )
+    if replayable:
+        agreement = solve_ivp_agreement(
+            result, reference, params, x0, world, period, until_plan_end=args.mode == "open-loop"
+        )
+    # The plot's solve_ivp line: the cross-check's flight, else the plan's controls in the same
+    # wind (and propellant).
+    plot_world = world if replayable else dataclasses.replace(world, actuators=ActuatorModel())
 
     out = Path(folder.path)
     stem = f"replay_{args.mode}"
@@ -176,7 +183,10 @@ def run(args: argparse.Namespace) -> int:
     }
     write_npz(out / f"{stem}.npz", **result.arrays(), state=result.states, **result.world_arrays())
     if not args.no_plots:
-        ivp, sel = flight_propagation(result, reference, params, x0.tolist(), plot_world, period)
+        ivp, sel = flight_propagation(
+            result, reference, params, x0.tolist(), plot_world, period,
+            until_plan_end=args.mode == "open-loop" or world.actuators.ideal,
+        )  # fmt: skip
         t_ivp_end = float(result.arrays()["time_s"][sel][-1])
         _plot(out / f"{stem}.png", result, reference, (ivp, t_ivp_end), args.mode)
     write_json(out / f"{stem}.json", doc)
