@@ -21,7 +21,16 @@ from viewer_helpers import ViewerThread
 
 from starship_mj import cli
 from starship_mj.aero import default_table_path
-from starship_mj.scenario import PRESETS, default_scenario, scenario_to_dict, with_world
+from starship_mj.scenario import (
+    FILTERS,
+    PRESETS,
+    TURBULENCE_LEVELS,
+    default_scenario,
+    resolve_scenario_arg,
+    scenario_to_dict,
+    with_world,
+    world_to_dict,
+)
 from starship_mj.sim import MODES
 from starship_mj.viewer.session import Limits
 
@@ -110,6 +119,11 @@ def test_presets_come_from_the_library(server: Server):
     assert status == 200
     assert doc["presets"] == list(PRESETS) and doc["modes"] == list(MODES)
     assert doc["scenarios"]["seed"] == scenario_to_dict(default_scenario())
+    assert doc["scenarios"]["realistic"] == scenario_to_dict(resolve_scenario_arg("realistic"))
+    assert doc["choices"] == {
+        "wind.turbulence": list(TURBULENCE_LEVELS),
+        "sensors.filter": list(FILTERS),
+    }
 
 
 def test_seed_solve_equals_the_cli(server: Server, cli_seed: Path):
@@ -174,6 +188,16 @@ def test_world_changes_the_flight_not_the_plan(server: Server):
     assert windy["plan"] == calm["plan"]
     assert windy["world"]["wind"]["speed_m_s"] == 12.0
     assert windy["touchdown_state"] != calm["touchdown_state"]
+
+
+def test_realistic_preset_flies_its_world(server: Server):
+    realistic = json.loads(server.request("GET", "/api/presets")[2])["scenarios"]["realistic"]
+    status, doc = server.post("/api/fly", {"scenario": realistic, "mode": "tracking"})
+    assert status == 200
+    assert doc["world"] == world_to_dict(resolve_scenario_arg("realistic"))
+    n = len(doc["time_s"])
+    assert len(doc["wind_m_s"]) == n and len(doc["estimate"]) == n  # sensors on: an EKF estimate
+    assert len({round(w[1], 6) for w in doc["wind_m_s"]}) > 100  # turbulent, not a steady wind
 
 
 # -- refused requests -------------------------------------------------------------------------
