@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import http.client
 import json
+import shutil
 import threading
+import tomllib
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
@@ -154,6 +156,63 @@ def test_flight_touchdown_equals_replay_bit_for_bit(server: Server, cli_seed: Pa
         assert doc["agreement_with_solve_ivp"] == replay["agreement_with_solve_ivp"]
     n = len(doc["time_s"])
     assert len(doc["state"]) == n and len(doc["throttle"]) == n and len(doc["gimbal_rad"]) == n
+
+
+# A world with wind, actuator lags and rate limits, and noisy sensors with the EKF.
+WORLD_TOML = """
+[wind]
+speed_m_s = 8.0
+gust_m_s = 3.0
+gust_start_s = 4.0
+[actuators]
+gimbal_rate_max_deg_s = 15.0
+gimbal_time_constant_s = 0.05
+latency_s = 0.02
+[sensors]
+altitude_m = 0.5
+north_m = 1.0
+velocity_m_s = 0.1
+pitch_deg = 0.2
+pitch_rate_deg_s = 0.1
+filter = "ekf"
+"""
+
+
+@pytest.mark.parametrize("mode", ["open-loop", "tracking"])
+def test_flight_in_a_world_equals_replay_with_that_world(
+    server: Server, cli_seed: Path, tmp_path: Path, mode: str
+):
+    world_file = tmp_path / "world.toml"
+    world_file.write_text(WORLD_TOML, encoding="utf-8")
+    folder = tmp_path / "seed"
+    shutil.copytree(cli_seed, folder)
+    args = ["replay", str(folder), "--mode", mode, "--world", str(world_file), "--no-plots"]
+    assert cli.main(args) == 0
+    replay = json.loads((folder / f"replay_{mode}.json").read_text())
+    world = tomllib.loads(WORLD_TOML)
+    status, doc = server.post("/api/fly", {"scenario": {}, "mode": mode, "world": world})
+    assert status == 200
+    assert doc["touchdown_state"] == replay["touchdown_state"]
+    assert doc["world"] == replay["world"]
+    for key in ("outcome", "landed", "propellant_used_kg", "max_gimbal_rate_deg_s"):
+        assert doc[key] == replay[key], key
+    if mode == "open-loop":
+        assert doc["agreement_with_solve_ivp"] == replay["agreement_with_solve_ivp"]
+
+
+def test_world_timing_off_the_step_grid_is_400_with_the_cli_line(
+    server: Server, cli_seed: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    world_file = tmp_path / "world.toml"
+    world_file.write_text("[actuators]\nlatency_s = 0.005\n", encoding="utf-8")
+    folder = tmp_path / "seed"
+    shutil.copytree(cli_seed, folder)
+    capsys.readouterr()
+    assert cli.main(["replay", str(folder), "--world", str(world_file), "--no-plots"]) == 2
+    line = capsys.readouterr().err.strip()
+    world = {"actuators": {"latency_s": 0.005}}
+    status, doc = server.post("/api/fly", {"scenario": {}, "mode": "tracking", "world": world})
+    assert status == 400 and doc["error"] == line
 
 
 def test_fly_reuses_the_plan_it_solved(server: Server):

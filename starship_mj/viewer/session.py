@@ -29,7 +29,7 @@ import optimize
 from starship_mj.aero import load_aero_model
 from starship_mj.errors import ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
-from starship_mj.physics import scenario_params
+from starship_mj.physics import VehicleParams, scenario_params
 from starship_mj.results import atomic_path, json_ready
 from starship_mj.scenario import (
     FILTERS,
@@ -45,8 +45,10 @@ from starship_mj.scenario import (
     world_to_dict,
 )
 from starship_mj.sim import MODES, fly
+from starship_mj.sim.flight_world import timing_problem, with_propellant
 from starship_mj.sim.model import DEFAULT_TIMESTEP_S, timestep_divides
 from starship_mj.verify import agreement_with_flight
+from starship_mj.world.build import World, build_world
 
 # The request key that carries an aero table's CSV text (the browser never names a server file).
 TABLE_TEXT_KEY = "table_csv"
@@ -182,20 +184,20 @@ class ViewerSession:
             )
         scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
         flown = self.world_from_request(scenario, body.get("world", {}))
-        period_s = 1.0 / flown.tracking.control_rate_hz
+        period_s = 1.0 / scenario.tracking.control_rate_hz
         if mode == "tracking" and not timestep_divides(period_s, DEFAULT_TIMESTEP_S):
             raise RequestError(
                 400,
                 f"starship-mj replay: error: tracking.control_rate_hz: the control period "
                 f"{period_s:.6g} s must be a whole number of MuJoCo steps of "
-                f"{DEFAULT_TIMESTEP_S:.6g} s, got {flown.tracking.control_rate_hz:g} Hz",
+                f"{DEFAULT_TIMESTEP_S:.6g} s, got {scenario.tracking.control_rate_hz:g} Hz",
             )
         with self._one_job():
             sol, timing = self._solution(scenario)
             t0 = time.perf_counter()
-            result = fly_plan(sol, flown, mode)
+            flight = fly_plan(sol, flown, mode)
             timing["fly_s"] = time.perf_counter() - t0
-        return flight_document(result, sol, flown, mode, timing)
+        return flight_document(flight, sol, flown, timing)
 
     # -- validation -----------------------------------------------------------------------------
 
@@ -329,14 +331,37 @@ class ViewerSession:
             raise RequestError(400, cli_line("solve", exc)) from None
 
 
-def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Any:
-    """One MuJoCo flight of the plan through the flown scenario's world.
+@dataclass(frozen=True)
+class Flight:
+    """One flight of a plan: the result, the world it met, the flown vehicle, its mode."""
 
-    As ``replay`` flies it (``sim.fly`` builds the world of the scenario's sections along the
-    plan), except that settling ends once its verdict is decided (``stop_when_decided``: the
-    touchdown state and the verdict are the same, the flight is shorter).
+    result: Any  # sim.FlightResult
+    world: World
+    params: VehicleParams
+    mode: str
+    control_period_s: float
+
+
+def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Flight:
+    """One MuJoCo flight of the plan through the world of ``flown`` (the plan's scenario with
+    the flight's world sections), as ``replay --world`` flies it, except that settling ends once
+    its verdict is decided (``stop_when_decided``: the touchdown state and the verdict are the
+    same, the flight is shorter).
+
+    Raises
+    ------
+    RequestError
+        400 when the world's timing does not fit the MuJoCo step (actuator latency, sensor rate).
     """
-    return fly(sol.trajectory, flown, mode, stop_when_decided=True)
+    reference, scenario = sol.trajectory, sol.scenario
+    world = build_world(flown, reference.time_s, reference.state)
+    period_s = 1.0 / scenario.tracking.control_rate_hz
+    problem = timing_problem(world, DEFAULT_TIMESTEP_S, period_s)
+    if problem is not None:  # the line `replay --world` prints at its default timestep
+        raise RequestError(400, f"starship-mj replay: error: --timestep: {problem}")
+    result = fly(reference, scenario, mode, world=world, stop_when_decided=True)
+    params = with_propellant(scenario_params(scenario), world)
+    return Flight(result, world, params, mode, period_s)
 
 
 def _table_digest(scenario: Scenario) -> str | None:
@@ -376,26 +401,28 @@ def solution_document(sol: optimize.Solution, timing: dict[str, Any]) -> dict[st
 
 
 def flight_document(
-    result: Any, sol: optimize.Solution, flown: Scenario, mode: str, timing: dict[str, Any]
+    flight: Flight, sol: optimize.Solution, flown: Scenario, timing: dict[str, Any]
 ) -> dict[str, Any]:
     """The ``replay_<mode>.json`` document plus the flown arrays (``time_s``, ``state`` (n, 6),
     ``throttle``, ``gimbal_rad``, and the world's: ``command`` (n, 2), ``wind_m_s`` (n, 2),
     ``mass_kg`` (n,), with sensors ``estimate``), ``plan`` (the plan's ``t_final_s`` and
     ``cost``) and this request's timings under ``viewer``."""
-    reference = sol.trajectory
+    result, reference = flight.result, sol.trajectory
     x0 = reference.state[0]
     states = result.states
     agreement = None
-    if mode == "open-loop":  # as `replay`: MuJoCo vs solve_ivp over the contact-free flight
-        agreement = agreement_with_flight(result, reference, scenario_params(flown), x0.tolist())
+    if flight.mode == "open-loop":  # as `replay`: MuJoCo vs solve_ivp in the same world
+        agreement = agreement_with_flight(
+            result, reference, flight.params, x0.tolist(), flight.world, flight.control_period_s
+        )
     doc = json_ready(
         {
             "schema_version": 1,
             **result.summary(),
             "agreement_with_solve_ivp": agreement,
             "initial_state": state_to_initial_keys(x0),
-            "criteria_limits": dataclasses.asdict(flown.touchdown),
-            "control_rate_hz": flown.tracking.control_rate_hz,
+            "criteria_limits": dataclasses.asdict(sol.scenario.touchdown),
+            "control_rate_hz": sol.scenario.tracking.control_rate_hz,
             "world": world_to_dict(flown),
             "plan": {"t_final_s": sol.t_final_s, "cost": sol.cost},
             "viewer": timing,

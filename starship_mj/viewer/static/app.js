@@ -12,7 +12,8 @@ const SLIDERS = {
   "vehicle.gimbal_max_deg": [4, 25, 0.5], "vehicle.throttle_min": [0, 0.6, 0.01],
   "wind.speed_m_s": [-25, 25, 0.5], "wind.gust_m_s": [-15, 15, 0.5],
   "wind.gust_start_s": [0, 10, 0.1], "actuators.gimbal_rate_max_deg_s": [0, 40, 0.5],
-  "actuators.latency_s": [0, 0.15, 0.005], "sensors.altitude_m": [0, 3, 0.05],
+  // Latency in whole MuJoCo steps (1/150 s): commands take effect at step boundaries.
+  "actuators.latency_s": [0, 0.1, 1 / 150], "sensors.altitude_m": [0, 3, 0.05],
   "sensors.pitch_deg": [0, 1, 0.01],
 };
 // Sections shown open; the others are folded.
