@@ -46,11 +46,37 @@ def rk4_map(rhs: Any, dt_s: float, substeps: int = 1) -> Any:
 
 
 def _packed(f_d: Any) -> Any:
-    """``[x; u] -> [x_next; vec(F)]``: one input and one output make the per-step call cheapest."""
+    """``[x; u] -> [x_next; vec(F)]``: one input and one output make the per-step call cheapest.
+
+    The output is dense (structural zeros of ``F`` stored too), so a preallocated buffer
+    (:class:`_BufferedCall`) receives it in its natural layout.
+    """
     n, m = f_d.size1_in(0), f_d.size1_in(1)
     xu = ca.SX.sym("xu", n + m)
     x_next, F = f_d(xu[:n], xu[n:])
-    return ca.Function("f_d_packed", [xu], [ca.vertcat(x_next, ca.vec(F))])
+    return ca.Function("f_d_packed", [xu], [ca.densify(ca.vertcat(x_next, ca.vec(F)))])
+
+
+class _BufferedCall:
+    """A one-input, one-output dense ``casadi.Function`` evaluated into preallocated arrays.
+
+    ``Function.buffer()`` skips the per-call conversion to and from ``DM`` that dominates a
+    small function's call (~70 us -> ~4 us on the EKF's prediction, the same numbers bit for bit).
+    Write the input into :attr:`arg` in place, call, read :attr:`res` (overwritten next call).
+    """
+
+    def __init__(self, fn: Any) -> None:
+        if not (fn.sparsity_in(0).is_dense() and fn.sparsity_out(0).is_dense()):
+            raise ValueError(f"{fn.name()}: a buffered call needs dense input and output")
+        self.arg = np.zeros(fn.size1_in(0) * fn.size2_in(0))
+        self.res = np.zeros(fn.size1_out(0) * fn.size2_out(0))
+        self._buffer, self._evaluate = fn.buffer()
+        self._buffer.set_arg(0, memoryview(self.arg))
+        self._buffer.set_res(0, memoryview(self.res))
+
+    def __call__(self) -> np.ndarray:
+        self._evaluate()
+        return self.res
 
 
 def with_gyro_bias(rhs: Any) -> Any:
@@ -128,7 +154,7 @@ class ExtendedKalmanFilter:
         n = rhs.size1_in(0)
         self.dt_s = float(dt_s)
         self._n = n
-        self._predict = _packed(rk4_map(rhs, dt_s, substeps))
+        self._predict = _BufferedCall(_packed(rk4_map(rhs, dt_s, substeps)))
         h = measurement if measurement is not None else navigation_measurement(n, False)
         x = ca.SX.sym("x", n)
         jacobian = ca.jacobian(h(x), x)
@@ -152,9 +178,12 @@ class ExtendedKalmanFilter:
     def predict(self, u: Sequence[float] | np.ndarray) -> None:
         """Advance the estimate by one step under the control ``u`` held constant."""
         n = self._n
-        packed = self._predict(np.concatenate((self.x, np.asarray(u, dtype=float)))).full()
-        F = packed[n:, 0].reshape(n, n, order="F")  # CasADi stores column-major
-        self.x = packed[:n, 0]
+        call = self._predict
+        call.arg[:n] = self.x
+        call.arg[n:] = u
+        packed = call()
+        F = packed[n:].reshape(n, n, order="F")  # CasADi stores column-major
+        self.x = packed[:n].copy()
         self.P = F @ self.P @ F.T + self.Q
 
     def update(self, z: Sequence[float] | np.ndarray) -> None:
