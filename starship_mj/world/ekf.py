@@ -71,8 +71,8 @@ class _BufferedCall:
         self.arg = np.zeros(fn.size1_in(0) * fn.size2_in(0))
         self.res = np.zeros(fn.size1_out(0) * fn.size2_out(0))
         self._buffer, self._evaluate = fn.buffer()
-        self._buffer.set_arg(0, memoryview(self.arg))
-        self._buffer.set_res(0, memoryview(self.res))
+        self._buffer.set_arg(0, self.arg.data)
+        self._buffer.set_res(0, self.res.data)
 
     def __call__(self) -> np.ndarray:
         self._evaluate()
