@@ -30,6 +30,8 @@ def test_every_module_and_data_file_is_importable_outside_the_source_tree(tmp_pa
         "assert mjcf.scene_path().is_file() and mjcf.vehicle_path().is_file()\n"
         "assert default_table_path().is_file()\n"
         "load_aero_model()\n"
+        "from starship_mj.viewer.server import static_files\n"
+        "assert {'index.html', 'app.js', 'style.css'} <= set(static_files())\n"
         "print(starship_mj.__file__)\n"
     )
     # cwd elsewhere: only the installed distribution can satisfy the imports.
@@ -42,6 +44,6 @@ def test_help_lists_every_subcommand():
     proc = subprocess.run([sys.executable, "-m", "starship_mj", "--help"], capture_output=True,
                           text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 0
-    for command in ("solve", "verify", "replay", "render", "montecarlo", "run"):
+    for command in ("solve", "verify", "replay", "render", "montecarlo", "run", "serve"):
         assert command in proc.stdout
     assert "not built yet" not in proc.stdout
