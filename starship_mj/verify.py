@@ -326,6 +326,13 @@ def flight_propagation(
     return propagation, sel
 
 
+def cross_checkable(mode: str, world: Any) -> bool:
+    """Whether ``solve_ivp`` can re-fly what a flight's engine was given: the plan's controls in
+    open loop, and a tracked flight's recorded commands when they went through actuators (with
+    ideal actuators the tracked command is formed per RK4 stage and is not recorded)."""
+    return mode == "open-loop" or not world.actuators.ideal
+
+
 def agreement_with_flight(
     flight: Any,
     trajectory: Trajectory,

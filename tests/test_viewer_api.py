@@ -152,8 +152,7 @@ def test_flight_touchdown_equals_replay_bit_for_bit(server: Server, cli_seed: Pa
     assert doc["touchdown_state"] == replay["touchdown_state"]  # JSON floats round-trip exactly
     for key in ("touchdown_time_s", "outcome", "landed", "criteria", "first_contact"):
         assert doc[key] == replay[key], key
-    if mode == "open-loop":
-        assert doc["agreement_with_solve_ivp"] == replay["agreement_with_solve_ivp"]
+    assert doc["agreement_with_solve_ivp"] == replay["agreement_with_solve_ivp"]
     n = len(doc["time_s"])
     assert len(doc["state"]) == n and len(doc["throttle"]) == n and len(doc["gimbal_rad"]) == n
 
@@ -196,8 +195,9 @@ def test_flight_in_a_world_equals_replay_with_that_world(
     assert doc["world"] == replay["world"]
     for key in ("outcome", "landed", "propellant_used_kg", "max_gimbal_rate_deg_s"):
         assert doc[key] == replay[key], key
-    if mode == "open-loop":
-        assert doc["agreement_with_solve_ivp"] == replay["agreement_with_solve_ivp"]
+    # Both modes are cross-checked here: open loop, and tracked through non-ideal actuators.
+    assert doc["agreement_with_solve_ivp"] is not None
+    assert doc["agreement_with_solve_ivp"] == replay["agreement_with_solve_ivp"]
 
 
 def test_world_timing_off_the_step_grid_is_400_with_the_cli_line(

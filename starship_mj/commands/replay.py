@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     from starship_mj.sim.flight_world import timing_problem, with_propellant
     from starship_mj.sim.model import DEFAULT_TIMESTEP_S
     from starship_mj.sim.replay import nominal_params
-    from starship_mj.verify import flight_propagation
+    from starship_mj.verify import cross_checkable, flight_propagation
     from starship_mj.world.actuators import ActuatorModel
     from starship_mj.world.build import build_world
 
@@ -153,10 +153,8 @@ def run(args: argparse.Namespace) -> int:
     result = fly(reference, scenario, args.mode, initial_state=x0, timestep_s=timestep, world=world)
 
     params = with_propellant(nominal_params(scenario), world)
-    # solve_ivp re-flies what the engine was given: the plan's controls in open loop, and a
-    # tracked flight's recorded commands when they went through actuators (with ideal actuators
-    # the tracked command is formed per RK4 stage and is not recorded: no cross-check).
-    replayable = args.mode == "open-loop" or not world.actuators.ideal
+    # solve_ivp re-flies what the engine was given (the plan's controls, or recorded commands).
+    replayable = cross_checkable(args.mode, world)
     agreement = None
     if replayable:
         agreement = solve_ivp_agreement(

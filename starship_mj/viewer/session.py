@@ -47,7 +47,7 @@ from starship_mj.scenario import (
 from starship_mj.sim import MODES, fly
 from starship_mj.sim.flight_world import timing_problem, with_propellant
 from starship_mj.sim.model import DEFAULT_TIMESTEP_S, timestep_divides
-from starship_mj.verify import agreement_with_flight
+from starship_mj.verify import agreement_with_flight, cross_checkable
 from starship_mj.world.build import World, build_world
 
 # The request key that carries an aero table's CSV text (the browser never names a server file).
@@ -411,9 +411,15 @@ def flight_document(
     x0 = reference.state[0]
     states = result.states
     agreement = None
-    if flight.mode == "open-loop":  # as `replay`: MuJoCo vs solve_ivp in the same world
+    if cross_checkable(flight.mode, flight.world):  # as `replay`: solve_ivp in the same world
         agreement = agreement_with_flight(
-            result, reference, flight.params, x0.tolist(), flight.world, flight.control_period_s
+            result,
+            reference,
+            flight.params,
+            x0.tolist(),
+            flight.world,
+            flight.control_period_s,
+            until_plan_end=flight.mode == "open-loop",
         )
     doc = json_ready(
         {
