@@ -22,6 +22,7 @@ from optimize.transcription import (
     mesh_with_lengths,
     scaling_for,
 )
+from starship_mj import interrupts
 from starship_mj.errors import SolveError
 from starship_mj.physics import VehicleParams, params_from_scenario, rhs_array
 from starship_mj.scenario import Scenario
@@ -330,6 +331,9 @@ class _Runs:
         par = np.concatenate([fixed_par, mesh.segment_lengths])
         t0 = time.perf_counter()
         result = nlp.solver(p=par, **bounds, **args)
+        # CasADi swallows an interrupt raised while IPOPT runs (the run ends as
+        # NonIpopt_Exception_Thrown): re-raise it here, so it is never retried as a failure.
+        interrupts.check()
         elapsed = time.perf_counter() - t0
         stats = nlp.solver.stats()
         self.cpu_s += float(stats.get("t_proc_total", 0.0))

@@ -1,7 +1,9 @@
 """The ``starship-mj`` command line: subcommands dispatched to :mod:`starship_mj.commands`.
 
 Errors the library raises on purpose (:class:`~starship_mj.errors.StarshipError`) become one line on
-stderr and their exit code (SPEC section 3); anything else is a bug and keeps its traceback.
+stderr and their exit code (SPEC section 3; docs/reliability.md); SIGINT / SIGTERM end the command
+with 130 / 143 after the cleanup the exception unwinds through; an OS error the machine caused (disk
+full, read-only folder) is exit 6. Anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -9,22 +11,50 @@ from __future__ import annotations
 import sys
 import warnings
 from collections.abc import Sequence
+from typing import Any
 
+from starship_mj import interrupts
 from starship_mj.commands import build_parser
-from starship_mj.errors import StarshipError
+from starship_mj.errors import Interrupted, StarshipError
+from starship_mj.outputs import environment_failure, is_environment_error
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     args = build_parser().parse_args(argv)
+    name = args.command_name
+    interrupts.install()
     with warnings.catch_warnings():
         warnings.simplefilter("default")
+        warnings.showwarning = _one_line_warning(name)
         try:
-            return int(args.handler(args))
+            code = int(args.handler(args))
+            interrupts.check()  # a signal a C library swallowed still ends the command as one
+            return code
         except StarshipError as exc:
-            message = " ".join(str(exc).split())  # exactly one line
-            print(f"starship-mj {args.command_name}: error: {message}", file=sys.stderr)
-            return exc.exit_code
-        except KeyboardInterrupt:
-            print(f"starship-mj {args.command_name}: interrupted", file=sys.stderr)
-            return 130
+            return _fail(name, exc, exc.exit_code)
+        except OSError as exc:
+            if not is_environment_error(exc):
+                raise
+            failure = environment_failure(exc, "the environment failed")
+            return _fail(name, failure, failure.exit_code)
+        except (Interrupted, KeyboardInterrupt) as exc:
+            signum = exc.signum if isinstance(exc, Interrupted) else 2
+            print(f"starship-mj {name}: interrupted ({Interrupted(signum)})", file=sys.stderr)
+            return 128 + signum
+
+
+def _fail(name: str, exc: BaseException, code: int) -> int:
+    message = " ".join(str(exc).split())  # exactly one line
+    print(f"starship-mj {name}: error: {message}", file=sys.stderr)
+    return code
+
+
+def _one_line_warning(name: str) -> Any:
+    """A ``warnings.showwarning`` that prints one line: no file name, no source line."""
+
+    def show(message: Warning | str, category: type[Warning], *_: Any, **__: Any) -> None:
+        text = " ".join(str(message).split())
+        print(f"starship-mj {name}: warning: {text} ({category.__name__})", file=sys.stderr)
+
+    return show

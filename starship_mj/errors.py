@@ -1,10 +1,14 @@
 """Typed errors. The library raises them; the CLI turns each into one line and an exit code.
 
-Exit codes follow SPEC section 3: 2 invalid input, 3 optimizer failure, 4 verification tolerance
-exceeded, 5 no off-screen GL backend, 1 anything unexpected (a bug).
+Exit codes follow SPEC section 3 and its reliability contract (docs/reliability.md): 2 invalid
+input, 3 optimizer failure, 4 verification tolerance exceeded, 5 no off-screen GL backend, 6 the
+environment failed the computation, 130 / 143 interrupted by SIGINT / SIGTERM, 1 anything
+unexpected (a bug).
 """
 
 from __future__ import annotations
+
+import signal
 
 
 class StarshipError(Exception):
@@ -20,7 +24,7 @@ class ScenarioError(StarshipError, ValueError):
 
 
 class SolutionFolderError(StarshipError):
-    """A solution folder is missing, incomplete or corrupt."""
+    """A solution folder is missing, incomplete, corrupt or mixes outputs of two solutions."""
 
     exit_code = 2
 
@@ -41,3 +45,28 @@ class RenderBackendError(StarshipError):
     """No working off-screen OpenGL backend (EGL, OSMesa)."""
 
     exit_code = 5
+
+
+class EnvironmentFailure(StarshipError):
+    """The environment failed the computation: disk full, read-only output, workers lost."""
+
+    exit_code = 6
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived: stop at once (a ``BaseException``, like ``KeyboardInterrupt``,
+    so that no ``except Exception`` recording a run's failure can swallow it).
+
+    Parameters
+    ----------
+    signum : int
+        The signal number; the exit code is ``128 + signum`` (130 for SIGINT, 143 for SIGTERM).
+    """
+
+    def __init__(self, signum: int) -> None:
+        self.signum = int(signum)
+        super().__init__(signal.Signals(self.signum).name)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum

@@ -23,6 +23,7 @@ Public API: :func:`draw_dispersions`, :func:`dispersed_case`, :func:`run_campaig
 
 from __future__ import annotations
 
+import asyncio
 import concurrent.futures as cf
 import dataclasses
 import importlib
@@ -40,7 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from starship_mj.errors import ScenarioError
+from starship_mj import interrupts
+from starship_mj.errors import EnvironmentFailure, ScenarioError
 from starship_mj.physics import VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
 from starship_mj.trajectory import Trajectory
@@ -83,6 +85,13 @@ CRITERIA = (
 Z_95 = 1.959963984540054
 # Default flight adapter (``module:function``), resolved inside each worker.
 DEFAULT_FLIGHT = "starship_mj.montecarlo:mujoco_flight"
+# Environment variable of the worker-loss fault injection (tests only; see _injected_worker_loss).
+FAULT_EXIT_ONCE_ENV = "STARSHIP_MJ_FAULT_EXIT_ONCE"
+# Lost chunks (a worker process or Dask worker gone) are re-run at most this many rounds; per-run
+# seeds make a re-run exact. Beyond that the environment has failed (exit 6).
+MAX_LOST_RETRIES = 2
+# A Dask scheduler must answer within this time (s), before any work.
+SCHEDULER_TIMEOUT_S = 10.0
 # Largest campaign accepted: its per-run tables (draws, touchdowns) stay below ~1 GB.
 MAX_RUNS = 1_000_000
 # A chunk holds at most this many runs (a few seconds of work): small enough for a live progress
@@ -391,6 +400,7 @@ def fly_case(ctx: _WorkerContext, draw: Sequence[float] | np.ndarray, mode: str)
             )
         )
     except Exception as exc:  # a failure inside one run is recorded, never fatal
+        interrupts.check()  # unless it was an interrupt that a callback turned into an error
         return Touchdown.error(exc)
 
 
@@ -402,10 +412,26 @@ def run_chunk(
     Returns the indices, one ``{mode: Touchdown}`` per run, and the CPU time this chunk took (s,
     the worker thread's own: a throughput figure that other load on the machine does not skew).
     """
+    _injected_worker_loss()
     start = time.thread_time()
     ctx = _context(payload)
     out = [{mode: fly_case(ctx, draw, mode) for mode in MODES} for draw in draws]
     return list(indices), out, time.thread_time() - start
+
+
+def _injected_worker_loss() -> None:
+    """Fault injection for the tests: with :data:`FAULT_EXIT_ONCE_ENV` naming a file that does not
+    exist yet, the first chunk to create it ends its worker process abruptly (as a crash or an OOM
+    kill would). Off unless the variable is set."""
+    marker = os.environ.get(FAULT_EXIT_ONCE_ENV)
+    if not marker:
+        return
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except OSError:
+        return
+    os.close(fd)
+    os._exit(70)
 
 
 # --------------------------------------------------------------------------------------------
@@ -421,23 +447,98 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+@dataclass
+class ExecutorHandle:
+    """The executor of a campaign, its parallel slots, and how to replace it when it breaks.
+
+    ``factory`` is set for a local process pool: a pool that lost a worker refuses all further
+    work, so lost chunks go to a fresh one. A Dask cluster (and an executor handed in) reschedules
+    by itself: ``factory`` is None and :meth:`renew` keeps it.
+    """
+
+    executor: cf.Executor
+    slots: int
+    description: str
+    factory: Callable[[], cf.Executor] | None = None
+
+    def renew(self) -> None:
+        """Replace a broken local pool (its workers reaped first); a no-op otherwise."""
+        if self.factory is not None:
+            stop_pool(self.executor)
+            self.executor = self.factory()
+
+
+def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
+    # The workers leave SIGINT to this process and die on SIGTERM (interrupts.worker_init).
+    return cf.ProcessPoolExecutor(max_workers=workers, initializer=interrupts.worker_init)
+
+
+def stop_pool(pool: cf.Executor) -> None:
+    """Stop a local process pool now: drop queued work, end its workers, reap them.
+
+    ``ProcessPoolExecutor.shutdown`` waits for running chunks (seconds each); an interrupt must not.
+    The workers get SIGTERM (then SIGKILL if one lingers) and are joined, so none is left behind.
+    """
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+
 @contextmanager
-def open_executor(
-    workers: int | None = None, scheduler: Any = None
-) -> Iterator[tuple[cf.Executor, int, str]]:
-    """An executor for a campaign: ``(executor, parallel slots, description)``.
+def open_executor(workers: int | None = None, scheduler: Any = None) -> Iterator[ExecutorHandle]:
+    """An executor for a campaign, as an :class:`ExecutorHandle`.
 
     ``scheduler`` None: a local :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers``
-    (default: CPU count). Else a Dask scheduler address (``"tcp://host:8786"``) or cluster object,
-    through ``distributed.Client(scheduler).get_executor()`` (needs the ``cluster`` extra).
+    (default: CPU count), stopped at once (workers reaped) if the block raises or is interrupted.
+    Else a Dask scheduler address (``"tcp://host:8786"``) or cluster object, through
+    ``distributed.Client(scheduler).get_executor()`` (needs the ``cluster`` extra); it must answer
+    within :data:`SCHEDULER_TIMEOUT_S`, and its pending futures are cancelled on the way out.
     """
     if scheduler is None:
         n = default_workers() if workers is None else int(workers)
         if n < 1:
             raise ScenarioError(f"--workers: must be >= 1, got {n}")
-        with cf.ProcessPoolExecutor(max_workers=n) as pool:
-            yield pool, n, f"local process pool, {n} worker(s)"
+        handle = ExecutorHandle(
+            _new_pool(n), n, f"local process pool, {n} worker(s)", lambda: _new_pool(n)
+        )
+        try:
+            yield handle
+        except BaseException:
+            stop_pool(handle.executor)
+            raise
+        handle.executor.shutdown(wait=True)
         return
+    client = connect_scheduler(scheduler)
+    executor = client.get_executor()
+    try:
+        info = client.scheduler_info()
+        slots = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()) or 1
+        address = getattr(client.scheduler, "address", scheduler)
+        yield ExecutorHandle(executor, slots, f"Dask cluster at {address}, {slots} thread(s)")
+    except BaseException:
+        executor.shutdown(wait=False)  # cancels the campaign's futures on the cluster
+        raise
+    finally:
+        client.close(timeout=SCHEDULER_TIMEOUT_S)
+
+
+def connect_scheduler(scheduler: Any) -> Any:
+    """A ``distributed.Client`` for ``scheduler``, or one line within :data:`SCHEDULER_TIMEOUT_S`.
+
+    Raises
+    ------
+    ScenarioError
+        Dask is not installed, or the address is malformed (exit 2).
+    EnvironmentFailure
+        Nothing answers at the address in time (exit 6).
+    """
     try:
         import distributed
     except ImportError:
@@ -445,17 +546,16 @@ def open_executor(
             "--scheduler needs Dask distributed, which is not installed: "
             "pip install 'starship-mj[cluster]'"
         ) from None
+    timeout = f"{SCHEDULER_TIMEOUT_S:g}s"
     try:
-        client = distributed.Client(scheduler, timeout="20s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise ScenarioError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-    try:
-        info = client.scheduler_info()
-        slots = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()) or 1
-        address = getattr(client.scheduler, "address", scheduler)
-        yield client.get_executor(), slots, f"Dask cluster at {address}, {slots} thread(s)"
-    finally:
-        client.close()
+        return distributed.Client(scheduler, timeout=timeout, set_as_default=False)
+    except (ValueError, TypeError) as exc:
+        raise ScenarioError(f"--scheduler {scheduler}: not a scheduler address ({exc})") from None
+    except (OSError, TimeoutError) as exc:
+        raise EnvironmentFailure(
+            f"--scheduler {scheduler}: no scheduler answered within {timeout} "
+            f"({' '.join(str(exc).split())[:160]})"
+        ) from None
 
 
 def chunk_size_for(runs: int, slots: int) -> int:
@@ -588,12 +688,13 @@ def run_campaign(
 
     start = time.perf_counter()
     if executor is not None:
-        slots = workers or default_workers()
-        results, busy, size = _dispatch(executor, payload, draws, slots, chunk_size, progress)
-        description = f"{type(executor).__name__}"
+        given = ExecutorHandle(executor, workers or default_workers(), type(executor).__name__)
+        results, busy, size = _dispatch(given, payload, draws, chunk_size, progress)
+        slots, description = given.slots, given.description
     else:
-        with open_executor(workers, scheduler) as (ex, slots, description):
-            results, busy, size = _dispatch(ex, payload, draws, slots, chunk_size, progress)
+        with open_executor(workers, scheduler) as handle:
+            results, busy, size = _dispatch(handle, payload, draws, chunk_size, progress)
+            slots, description = handle.slots, handle.description
     wall = time.perf_counter() - start
     return CampaignResult(
         runs=runs,
@@ -611,39 +712,95 @@ def run_campaign(
 
 
 def _dispatch(
-    executor: cf.Executor,
+    handle: ExecutorHandle,
     payload: CampaignPayload,
     draws: np.ndarray,
-    slots: int,
     chunk_size: int | None,
     progress: bool,
 ) -> tuple[list[dict[str, Touchdown]], float, int]:
+    """Fly every chunk; re-run the chunks an executor lost, at most :data:`MAX_LOST_RETRIES` times.
+
+    A flight's own failure is a recorded outcome (:func:`fly_case`); anything a *future* raises is
+    the executor's (a worker process killed, a Dask worker or scheduler gone): those runs are not
+    results. They are flown again -- per-run seeds make that exact -- and if they keep getting
+    lost the campaign stops with :class:`EnvironmentFailure` (exit 6).
+    """
     from tqdm.auto import tqdm
 
     runs = len(draws)
-    size = chunk_size or chunk_size_for(runs, slots)
+    size = chunk_size or chunk_size_for(runs, handle.slots)
     results: list[dict[str, Touchdown] | None] = [None] * runs
-    futures: dict[cf.Future[Any], list[int]] = {}
-    for lo in range(0, runs, size):
-        idx = list(range(lo, min(runs, lo + size)))
-        futures[executor.submit(run_chunk, payload, idx, draws[idx])] = idx
+    pending = [list(range(lo, min(runs, lo + size))) for lo in range(0, runs, size)]
     busy = 0.0
     with tqdm(total=runs, desc="montecarlo", unit="run", disable=not progress) as bar:
+        for attempt in range(MAX_LOST_RETRIES + 1):
+            lost, reason, round_busy = _run_round(
+                handle.executor, payload, draws, pending, results, bar
+            )
+            busy += round_busy
+            if not lost:
+                break
+            n_lost = sum(len(idx) for idx in lost)
+            if attempt == MAX_LOST_RETRIES:
+                raise EnvironmentFailure(
+                    f"{n_lost} run(s) lost with their worker {attempt + 1} times, giving up "
+                    f"(last: {reason})"
+                )
+            bar.write(
+                f"montecarlo: {n_lost} run(s) lost with a worker ({reason}); flying them again"
+            )
+            handle.renew()
+            pending = lost
+    assert all(r is not None for r in results)
+    return results, busy, size  # type: ignore[return-value]
+
+
+def _run_round(
+    executor: cf.Executor,
+    payload: CampaignPayload,
+    draws: np.ndarray,
+    chunks: list[list[int]],
+    results: list[dict[str, Touchdown] | None],
+    bar: Any,
+) -> tuple[list[list[int]], str, float]:
+    """Submit ``chunks``, store what comes back in ``results``; returns the lost chunks, the last
+    executor error and the worker CPU time. On an interrupt the outstanding futures are
+    cancelled."""
+    futures: dict[cf.Future[Any], list[int]] = {}
+    lost: list[list[int]] = []
+    reason = ""
+    busy = 0.0
+    try:
+        for idx in chunks:
+            try:
+                futures[executor.submit(run_chunk, payload, idx, draws[idx])] = idx
+            except Exception as exc:  # a broken pool refuses new work
+                lost.append(idx)
+                reason = _one_line(exc)
         for fut in cf.as_completed(futures):
             idx = futures[fut]
             try:
                 got_idx, got, chunk_busy = fut.result()
-                busy += chunk_busy
-            except Exception as exc:  # a lost worker / unpicklable result: those runs failed
-                got_idx, got = idx, [dict.fromkeys(MODES, Touchdown.error(exc))] * len(idx)
+            except (Exception, asyncio.CancelledError) as exc:  # the executor's failure
+                lost.append(idx)
+                reason = _one_line(exc)
+                continue
+            busy += chunk_busy
             for i, r in zip(got_idx, got, strict=True):
                 results[i] = r
             bar.update(len(idx))
             landed = sum(1 for r in results if r is not None and r["tracking"].landed)
             done = sum(1 for r in results if r is not None)
             bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
-    assert all(r is not None for r in results)
-    return results, busy, size  # type: ignore[return-value]
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
+    return lost, reason, busy
+
+
+def _one_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:200]
 
 
 # --------------------------------------------------------------------------------------------
@@ -803,19 +960,22 @@ OUTPUT_FILES = (
 
 
 def write_campaign(
-    result: CampaignResult, folder: str | Path, plots: bool = True
+    result: CampaignResult, folder: str | Path, plots: bool = True, solution_id: str | None = None
 ) -> dict[str, Any]:
-    """Write the run table (npz + CSV), the plots and ``montecarlo.json`` (last) into ``folder``."""
+    """Publish the run table (npz + CSV), the plots and ``montecarlo.json`` into ``folder`` as one
+    set (:func:`starship_mj.outputs.publish`); ``solution_id`` names the solution flown."""
+    from starship_mj.outputs import publish
     from starship_mj.results import write_json, write_npz
 
-    folder = Path(folder)
     cols = run_table(result)
-    write_npz(folder / "montecarlo_runs.npz", **cols)
-    _write_csv(folder / "montecarlo_runs.csv", cols)
     doc = campaign_summary(result)
-    if plots:
-        from starship_mj.montecarlo_plots import write_plots
+    doc["solution_id"] = solution_id
+    with publish(folder, "montecarlo") as staging:
+        write_npz(staging / "montecarlo_runs.npz", **cols)
+        _write_csv(staging / "montecarlo_runs.csv", cols)
+        if plots:
+            from starship_mj.montecarlo_plots import write_plots
 
-        doc["plots"] = [p.name for p in write_plots(result, folder)]
-    write_json(folder / "montecarlo.json", doc)
+            doc["plots"] = [p.name for p in write_plots(result, staging)]
+        write_json(staging / "montecarlo.json", doc)
     return doc

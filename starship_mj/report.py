@@ -8,11 +8,12 @@ files cannot disagree (a test parses both).
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
-from starship_mj.results import atomic_path, library_versions
+from starship_mj.outputs import publish
+from starship_mj.results import check_derived, library_versions, read_json
 
 # The seed report's figures (its section VII), quoted beside ours.
 SEED_DIDO_SOLVE_S = 50.5
@@ -47,11 +48,16 @@ def fmt(value: Any, digits: int = 4) -> str:
     return str(value)
 
 
-def _read(folder: Path, name: str) -> dict[str, Any]:
+def _read(folder: Path, name: str, solution_id: str | None = None) -> dict[str, Any]:
+    """A summary of the folder ({} if absent); with ``solution_id``, refuse one derived from
+    another solution (a folder that mixes two runs; exit 2)."""
     path = folder / name
     if not path.exists():
         return {}
-    return json.loads(path.read_text(encoding="utf-8"))
+    doc = read_json(path)
+    if solution_id is not None:
+        check_derived(doc, name, solution_id)
+    return doc
 
 
 def _row(*cells: Any) -> str:
@@ -105,13 +111,19 @@ def _confidence(mode_doc: dict[str, Any]) -> str:
     return "n/a"
 
 
-def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = None) -> str:
-    """The markdown text of the report for a run folder."""
+def build_report(
+    folder: str | Path,
+    stage_times: Mapping[str, float] | None = None,
+    also_present: Collection[str] = (),
+) -> str:
+    """The markdown text of the report for a run folder (``also_present``: plots about to be
+    published beside it)."""
     folder = Path(folder)
     sol = _read(folder, "solution.json")
-    ver = _read(folder, "verify.json")
-    replays = {m: _read(folder, f"replay_{m}.json") for m in ("open-loop", "tracking")}
-    mc = _read(folder, "montecarlo.json")
+    sid = sol.get("solution_id")
+    ver = _read(folder, "verify.json", sid)
+    replays = {m: _read(folder, f"replay_{m}.json", sid) for m in ("open-loop", "tracking")}
+    mc = _read(folder, "montecarlo.json", sid)
     scenario = sol.get("scenario", {})
     lines = [f"# starship-mj study: {scenario.get('name', folder.name)}", ""]
 
@@ -206,7 +218,7 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
 
     lines += ["## Plots", ""]
     for name, caption in PLOTS:
-        if (folder / name).exists():
+        if (folder / name).exists() or name in also_present:
             lines += [f"### {caption}", f"![{caption}]({name})", ""]
     known = {n for n, _ in PLOTS}
     for extra in sorted(folder.glob("*.png")):
@@ -228,15 +240,15 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
 def write_report(folder: str | Path, stage_times: Mapping[str, float] | None = None) -> Path:
     """Write ``report.md`` (atomically) into the run folder and a copy of the aero plot."""
     folder = Path(folder)
-    if not (folder / "aero_table.png").exists() and (folder / "solution.json").exists():
-        from starship_mj.aero import default_table_path, load_aero_model, read_table
-        from starship_mj.plots import plot_aero_table
-        from starship_mj.results import load_solution
+    with publish(folder, "report") as staging:
+        if (folder / "solution.json").exists():
+            from starship_mj.aero import default_table_path, load_aero_model, read_table
+            from starship_mj.plots import plot_aero_table
+            from starship_mj.results import load_solution
 
-        user_table = load_solution(folder).scenario.aero_table_path()
-        table = read_table(user_table or default_table_path())
-        plot_aero_table(load_aero_model(user_table), folder / "aero_table.png", table)
-    out = folder / "report.md"
-    with atomic_path(out) as tmp:
-        tmp.write_text(build_report(folder, stage_times), encoding="utf-8")
-    return out
+            user_table = load_solution(folder).scenario.aero_table_path()
+            table = read_table(user_table or default_table_path())
+            plot_aero_table(load_aero_model(user_table), staging / "aero_table.png", table)
+        text = build_report(folder, stage_times, [p.name for p in staging.iterdir()])
+        (staging / "report.md").write_text(text, encoding="utf-8")
+    return folder / "report.md"

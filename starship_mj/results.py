@@ -8,6 +8,7 @@ file that claims success.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -22,62 +23,23 @@ from typing import Any, cast
 import numpy as np
 
 from starship_mj.errors import ScenarioError, SolutionFolderError
+from starship_mj.inputs import read_regular_file
+from starship_mj.outputs import SOLUTION_NPZ, solution_id_of
 from starship_mj.scenario import Scenario, scenario_from_dict
 from starship_mj.trajectory import Trajectory
 
 SCHEMA_VERSION = 1
 SOLUTION_JSON = "solution.json"
-SOLUTION_NPZ = "solution.npz"
 # Arrays every solution.npz holds (the Trajectory); costates etc. are optional extras.
 TRAJECTORY_ARRAYS = ("time_s", "state", "control", "segment_sizes")
 
 
-# What the later stages write into a solution folder; a new solution makes them stale.
-DOWNSTREAM_OUTPUTS = (
-    "verify.json",
-    "verify_states.png",
-    "replay_*.json",
-    "replay_*.npz",
-    "replay_*.png",
-    "montecarlo.json",
-    "montecarlo_*",
-    "landing_*.mp4",
-    "landing_*_poster.png",
-    "landing_*_render.json",
-    "report.md",
-    "aero_table.png",
-)
 # A user aero table is copied into the solution folder under this name, so the folder stands alone.
 AERO_TABLE_COPY = "aero_table.csv"
-
-
-def prepare_output_folder(folder: str | Path) -> Path:
-    """Create ``folder`` if needed and check it is a writable directory, before any work.
-
-    Raises
-    ------
-    ScenarioError
-        The folder cannot be created or written.
-    """
-    folder = Path(folder)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ScenarioError(f"--out: cannot create {folder} ({exc.strerror})") from None
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise ScenarioError(f"--out: {folder} is not writable")
-    return folder
-
-
-def remove_stale_outputs(folder: str | Path) -> list[Path]:
-    """Delete what later stages wrote for an earlier solution in ``folder``; returns the paths."""
-    removed = []
-    for pattern in DOWNSTREAM_OUTPUTS:
-        for path in Path(folder).glob(pattern):
-            if path.is_file():
-                path.unlink()
-                removed.append(path)
-    return removed
+# The largest JSON summary read back (a resolved scenario and statistics are a few tens of kB).
+MAX_JSON_BYTES = 16 << 20
+# The largest solution.npz read back (20000 nodes with costates are a few MB).
+MAX_NPZ_BYTES = 512 << 20
 
 
 def library_versions() -> dict[str, str]:
@@ -163,12 +125,16 @@ def write_npz(path: str | Path, **arrays: np.ndarray) -> None:
 def read_json(path: str | Path) -> dict[str, Any]:
     """Read a JSON document; a missing or corrupt file is a :class:`SolutionFolderError`."""
     path = Path(path)
+    if not path.exists():
+        raise SolutionFolderError(f"{path}: missing")
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SolutionFolderError(f"{path}: missing") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SolutionFolderError(f"{path}: not a readable JSON document ({exc})") from None
+        data = read_regular_file(path, MAX_JSON_BYTES, str(path))
+        doc = json.loads(data.decode("utf-8"))
+    except ScenarioError as exc:
+        raise SolutionFolderError(str(exc)) from None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        why = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
+        raise SolutionFolderError(f"{path}: not a readable JSON document ({why})") from None
     if not isinstance(doc, dict):
         raise SolutionFolderError(f"{path}: expected a JSON object")
     return doc
@@ -176,13 +142,14 @@ def read_json(path: str | Path) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class SolutionFolder:
-    """A solution read back from disk."""
+    """A solution read back from disk; ``solution_id`` is the content hash of its npz."""
 
     path: Path
     trajectory: Trajectory
     summary: dict[str, Any]
     scenario: Scenario
     arrays: dict[str, np.ndarray]
+    solution_id: str = ""
 
 
 def save_solution(
@@ -190,8 +157,12 @@ def save_solution(
     trajectory: Trajectory,
     summary: Mapping[str, Any],
     extra_arrays: Mapping[str, np.ndarray] | None = None,
-) -> None:
-    """Write ``solution.npz`` then ``solution.json`` (the JSON last: it is the success marker)."""
+) -> str:
+    """Write ``solution.npz`` then ``solution.json`` (the JSON last: it is the success marker).
+
+    The JSON records the npz's ``solution_id`` (content hash), which every reader checks.
+    Returns the ``solution_id``.
+    """
     folder = Path(folder)
     # The JSON is the success marker: remove an old one first, so a crash while the new arrays
     # are written cannot leave an "optimal" summary beside them.
@@ -199,8 +170,15 @@ def save_solution(
     arrays = {name: getattr(trajectory, name) for name in TRAJECTORY_ARRAYS}
     arrays.update(extra_arrays or {})
     write_npz(folder / SOLUTION_NPZ, **arrays)
-    doc = {"schema_version": SCHEMA_VERSION, **summary, "versions": library_versions()}
+    solution_id = solution_id_of((folder / SOLUTION_NPZ).read_bytes())
+    doc = {
+        "schema_version": SCHEMA_VERSION,
+        **summary,
+        "solution_id": solution_id,
+        "versions": library_versions(),
+    }
     write_json(folder / SOLUTION_JSON, doc)
+    return solution_id
 
 
 def load_solution(folder: str | Path, require_optimal: bool = True) -> SolutionFolder:
@@ -220,11 +198,22 @@ def load_solution(folder: str | Path, require_optimal: bool = True) -> SolutionF
             f"{folder / SOLUTION_JSON}: status is {summary.get('status')!r}, not 'optimal'"
         )
     npz_path = folder / SOLUTION_NPZ
+    if not npz_path.exists():
+        raise SolutionFolderError(f"{npz_path}: missing")
     try:
-        with np.load(npz_path, allow_pickle=False) as data:
+        raw = read_regular_file(npz_path, MAX_NPZ_BYTES, str(npz_path))
+    except ScenarioError as exc:
+        raise SolutionFolderError(str(exc)) from None
+    solution_id = solution_id_of(raw)
+    if summary.get("solution_id") != solution_id:
+        raise SolutionFolderError(
+            f"{npz_path}: does not match {SOLUTION_JSON} (solution_id "
+            f"{summary.get('solution_id')!r} recorded, {solution_id!r} found): the folder mixes "
+            "two solutions; run solve again"
+        )
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise SolutionFolderError(f"{npz_path}: missing") from None
     except Exception as exc:  # zipfile/pickle/ValueError: any unreadable npz
         raise SolutionFolderError(f"{npz_path}: corrupt ({type(exc).__name__}: {exc})") from None
     missing = [k for k in TRAJECTORY_ARRAYS if k not in arrays]
@@ -242,4 +231,13 @@ def load_solution(folder: str | Path, require_optimal: bool = True) -> SolutionF
         scenario = scenario_from_dict(summary["scenario"], base_dir=folder)
     except ScenarioError as exc:
         raise SolutionFolderError(f"{folder / SOLUTION_JSON}: scenario invalid ({exc})") from None
-    return SolutionFolder(folder, trajectory, summary, scenario, arrays)
+    return SolutionFolder(folder, trajectory, summary, scenario, arrays, solution_id)
+
+
+def check_derived(doc: Mapping[str, Any], name: str, solution_id: str) -> None:
+    """Refuse a summary ``name`` derived from another solution than ``solution_id`` (exit 2)."""
+    if doc.get("solution_id") != solution_id:
+        raise SolutionFolderError(
+            f"{name}: derived from solution {doc.get('solution_id')!r}, not from this folder's "
+            f"{solution_id!r}; run that stage again"
+        )

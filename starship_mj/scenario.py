@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from starship_mj.errors import ScenarioError
+from starship_mj.inputs import MAX_SCENARIO_BYTES, read_regular_file
 
 
 @dataclass(frozen=True)
@@ -204,15 +205,18 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     if path is None:
         return default_scenario()
     path = Path(path)
+    data = read_regular_file(path, MAX_SCENARIO_BYTES, f"scenario file {path}")
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"scenario file {path}: cannot read ({exc.strerror})") from None
+        text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise ScenarioError(f"scenario file {path}: not UTF-8 text") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario file {path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ScenarioError(f"scenario file {path}: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer beyond Python's int-string conversion limit
         raise ScenarioError(f"scenario file {path}: not valid TOML ({exc})") from None
     return scenario_from_dict(raw, base_dir=path.parent)
 
@@ -260,6 +264,8 @@ def _coerce(key: str, hint: Any, value: Any) -> Any:
         raise ScenarioError(f"{key}: must be true or false, got {value!r}")
     if isinstance(value, bool):
         raise ScenarioError(f"{key}: must be a number, got a boolean")
+    if isinstance(value, int) and not -(2**63) <= value < 2**63:  # TOML integers are 64-bit
+        raise ScenarioError(f"{key}: integer outside the 64-bit range TOML allows")
     if int in allowed:
         if isinstance(value, int):
             return value

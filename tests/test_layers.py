@@ -14,6 +14,9 @@ ROOT = Path(__file__).resolve().parent.parent
 LAYERS = {
     "starship_mj": 0,  # package __init__ (version)
     "starship_mj.errors": 0,
+    "starship_mj.interrupts": 0,
+    "starship_mj.inputs": 0,
+    "starship_mj.outputs": 0,
     "starship_mj.scenario": 0,
     "starship_mj.aero": 0,
     "starship_mj.physics": 0,

@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
 from starship_mj.montecarlo import (
     MAX_RUNS,
@@ -14,6 +15,7 @@ from starship_mj.montecarlo import (
     run_campaign,
     write_campaign,
 )
+from starship_mj.outputs import check_writable
 from starship_mj.results import load_solution
 from starship_mj.scenario import load_scenario
 
@@ -67,6 +69,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
+
     if args.runs < 1:
         raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
     if args.runs > MAX_RUNS:
@@ -88,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(
             scenario, dispersions=user.dispersions, touchdown=user.touchdown, tracking=user.tracking
         )
+    check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
+    check_writable(folder.path, "DIR")  # before the campaign, not after it
     result = run_campaign(
         folder.trajectory,
         scenario,
@@ -98,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
         chunk_size=args.chunk_size,
         progress=not args.no_progress,
     )
-    doc = write_campaign(result, args.folder, plots=not args.no_plot)
+    doc = write_campaign(
+        result, args.folder, plots=not args.no_plot, solution_id=folder.solution_id
+    )
     for mode in MODES:
         m = doc[mode]
         lo, hi = m["landed_fraction_ci95"]

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from contextlib import nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
+from starship_mj.outputs import check_writable, publish
 from starship_mj.results import load_solution, write_json
 
 if TYPE_CHECKING:
@@ -52,32 +55,47 @@ def run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else args.folder / f"landing_{args.mode}.mp4"
     if out.suffix.lower() != ".mp4":
         raise ScenarioError(f"--out: must end in .mp4, got {out}")
+    if out.is_dir():
+        raise ScenarioError(f"--out: {out} is a folder, not a file")
     folder = load_solution(args.folder)
+    if not out.parent.is_dir():
+        raise ScenarioError(f"--out: {out.parent} is not an existing folder")
+    in_folder = out.parent.resolve() == folder.path.resolve()
+    check_writable(out.parent, "--out")
 
     # Choose the GL backend before anything imports mujoco (the replay does).
     from starship_mj.gl_backend import select_backend
 
     backend = select_backend(args.gl)
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
+
+    if args.mode == "tracking":
+        check_control_period(folder.scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
     from starship_mj.render import render_flight
     from starship_mj.sim.replay import fly
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
     flight = fly(folder.trajectory, folder.scenario, args.mode)
     record = _until(flight_record(flight, folder.trajectory), AFTER_TOUCHDOWN_S)
-    result = render_flight(
-        record, out, camera=args.camera, width=args.width, height=args.height, fps=args.fps,
-        quality=args.quality, gl=backend, title=f"{folder.scenario.name}: {args.mode}",
-    )  # fmt: skip
-    summary = {
-        "mode": args.mode, "mp4": result.mp4_path.name, "poster": result.poster_path.name,
-        "frames": result.frames, "fps": result.fps, "frame_period_s": result.frame_period_s,
-        "width": result.width, "height": result.height, "camera": result.camera,
-        "quality": result.quality, "gl_backend": result.backend, "wall_s": result.wall_s,
-        "render_fps": result.render_fps,
-    }  # fmt: skip
-    write_json(out.with_name(out.stem + "_render.json"), summary)
+    # Inside the solution folder the video, poster and summary are published as one set; a
+    # user-named file elsewhere is written in place (each file atomically).
+    with publish(out.parent, f"render-{args.mode}") if in_folder else nullcontext() as staging:
+        where = out if staging is None else staging / out.name
+        result = render_flight(
+            record, where, camera=args.camera, width=args.width, height=args.height,
+            fps=args.fps, quality=args.quality, gl=backend,
+            title=f"{folder.scenario.name}: {args.mode}",
+        )  # fmt: skip
+        summary = {
+            "mode": args.mode, "mp4": result.mp4_path.name, "poster": result.poster_path.name,
+            "frames": result.frames, "fps": result.fps, "frame_period_s": result.frame_period_s,
+            "width": result.width, "height": result.height, "camera": result.camera,
+            "quality": result.quality, "gl_backend": result.backend, "wall_s": result.wall_s,
+            "render_fps": result.render_fps, "solution_id": folder.solution_id,
+        }  # fmt: skip
+        write_json(where.with_name(out.stem + "_render.json"), summary)
     print(f"render: {result.frames} frames at {result.render_fps:.1f} frames/s; wrote {out} "
-          f"and {result.poster_path}")  # fmt: skip
+          f"and {out.with_name(result.poster_path.name)}")  # fmt: skip
     return 0
 
 

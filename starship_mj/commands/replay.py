@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
 from starship_mj.scenario import InitialState
 
@@ -31,6 +32,20 @@ _PERTURB_KEYS = {
     "pitch_rate_deg_s": (5, math.pi / 180.0),
 }
 assert set(_PERTURB_KEYS) == {f.name for f in dataclasses.fields(InitialState)}
+# The largest |offset| --perturb accepts per key: beyond it the flown start leaves the range the
+# vehicle and the harness are built for (a 10 km shift, Mach 3, a half turn, a turn per second).
+PERTURB_LIMITS = {
+    "altitude_m": 10_000.0,
+    "north_m": 10_000.0,
+    "v_up_m_s": 1_000.0,
+    "v_north_m_s": 1_000.0,
+    "pitch_deg": 180.0,
+    "pitch_rate_deg_s": 360.0,
+}
+assert set(PERTURB_LIMITS) == set(_PERTURB_KEYS)
+# MuJoCo timesteps --timestep accepts (s): above, RK4 misses the contact dynamics; below, a flight
+# takes hours (10 kHz is 100x the default rate).
+TIMESTEP_RANGE_S = (1e-4, 0.02)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,6 +88,11 @@ def parse_perturbations(items: list[str]) -> dict[str, float]:
         if not math.isfinite(offset):
             raise ScenarioError(f"--perturb {key}: offset must be finite, got {value!r}")
         out[key] = out.get(key, 0.0) + offset
+    for key, offset in out.items():
+        if abs(offset) > PERTURB_LIMITS[key]:
+            raise ScenarioError(
+                f"--perturb {key}: |offset| must be <= {PERTURB_LIMITS[key]:g}, got {offset:g}"
+            )
     return out
 
 
@@ -104,6 +124,7 @@ def solve_ivp_agreement(result: Any, reference: Any, params: Any, x0: np.ndarray
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.outputs import check_writable, publish
     from starship_mj.physics import hull_corner_heights
     from starship_mj.results import library_versions, load_solution, write_json, write_npz
     from starship_mj.sim import fly
@@ -112,17 +133,14 @@ def run(args: argparse.Namespace) -> int:
 
     offsets = parse_perturbations(args.perturb)
     timestep = DEFAULT_TIMESTEP_S if args.timestep is None else args.timestep
-    if not (math.isfinite(timestep) and 0 < timestep <= 0.02):
-        raise ScenarioError(f"--timestep: must be in (0, 0.02] s, got {args.timestep}")
+    lo, hi = TIMESTEP_RANGE_S
+    if not (math.isfinite(timestep) and lo <= timestep <= hi):
+        raise ScenarioError(f"--timestep: must be in [{lo:g}, {hi:g}] s, got {args.timestep}")
     folder = load_solution(args.solution)
     reference, scenario = folder.trajectory, folder.scenario
-    period = 1.0 / scenario.tracking.control_rate_hz
-    ratio = period / timestep
-    if args.mode == "tracking" and abs(ratio - round(ratio)) > 1e-9 * ratio:
-        raise ScenarioError(
-            f"--timestep: {timestep} s does not divide the control period {period} s "
-            "(tracking.control_rate_hz)"
-        )
+    if args.mode == "tracking":
+        check_control_period(scenario, timestep, "--timestep")
+    check_writable(folder.path, "DIR")
     x0 = perturbed_state(reference.state[0], offsets)
     lowest = min(hull_corner_heights(x0, nominal_params(scenario)))
     if lowest < 0.0:
@@ -150,12 +168,14 @@ def run(args: argparse.Namespace) -> int:
         "criteria_limits": dataclasses.asdict(scenario.touchdown),
         "control_rate_hz": scenario.tracking.control_rate_hz,
         "solution": str(out),
+        "solution_id": folder.solution_id,
         "versions": library_versions(),
     }
-    write_npz(out / f"{stem}.npz", **result.arrays(), state=result.states)
-    if not args.no_plots:
-        _plot(out / f"{stem}.png", result, reference, params, x0, args.mode)
-    write_json(out / f"{stem}.json", doc)
+    with publish(out, stem.replace("_", "-")) as staging:
+        write_npz(staging / f"{stem}.npz", **result.arrays(), state=result.states)
+        if not args.no_plots:
+            _plot(staging / f"{stem}.png", result, reference, params, x0, args.mode)
+        write_json(staging / f"{stem}.json", doc)
     print(f"replay: {result.outcome}: {result.detail}")
     if agreement is not None:
         print(

@@ -13,8 +13,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError, StarshipError
-from starship_mj.results import atomic_path, prepare_output_folder
+from starship_mj.montecarlo import MAX_RUNS
+from starship_mj.outputs import claim_output_folder, publish
 from starship_mj.scenario import load_scenario, scenario_to_toml
 
 # Monte Carlo campaign sizes: the full study and the --quick first look.
@@ -33,9 +35,7 @@ class StageResult:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", type=Path, metavar="FILE", help="scenario TOML (default: seed)")
-    p.add_argument(
-        "--out", type=Path, metavar="DIR", help="output folder (default: renders/<scenario name>)"
-    )
+    p.add_argument("--out", metavar="DIR", help="output folder (default: renders/<scenario name>)")
     p.add_argument(
         "--quick",
         action="store_true",
@@ -78,15 +78,18 @@ def _stages(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
 def run(args: argparse.Namespace) -> int:
     from starship_mj.commands import build_parser
     from starship_mj.report import write_report
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
 
-    if args.runs is not None and args.runs < 1:
-        raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
-    # Validate the scenario before any work (one line, exit 2 on a bad file).
+    if args.runs is not None and not 1 <= args.runs <= MAX_RUNS:
+        raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {args.runs}")
+    if args.workers is not None and args.workers < 1:
+        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    # Validate the scenario and the folder before any work (one line, exit 2 on a bad file).
     scenario = load_scenario(args.scenario)
-    out = args.out if args.out is not None else Path("renders") / scenario.name
-    prepare_output_folder(out)
-    with atomic_path(out / "scenario.toml") as tmp:
-        tmp.write_text(scenario_to_toml(scenario), encoding="utf-8")
+    check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
+    out = claim_output_folder(args.out if args.out is not None else Path("renders") / scenario.name)
+    with publish(out, "scenario") as staging:
+        (staging / "scenario.toml").write_text(scenario_to_toml(scenario), encoding="utf-8")
 
     parser = build_parser()
     results: list[StageResult] = []

@@ -5,20 +5,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import shutil
-import sys
 import time
-from pathlib import Path
 
 from starship_mj.errors import ScenarioError, SolveError
+from starship_mj.outputs import claim_output_folder, publish, read_manifest, remove_outputs
 from starship_mj.physics import params_from_scenario
-from starship_mj.results import (
-    AERO_TABLE_COPY,
-    SOLUTION_JSON,
-    SOLUTION_NPZ,
-    prepare_output_folder,
-    remove_stale_outputs,
-    save_solution,
-)
+from starship_mj.results import AERO_TABLE_COPY, SOLUTION_JSON, SOLUTION_NPZ, save_solution
 from starship_mj.scenario import load_scenario
 
 
@@ -57,17 +49,16 @@ def run(args: argparse.Namespace) -> int:
     if degree < 1:
         raise ScenarioError(f"--degree: must be >= 1, got {degree}")
     params = params_from_scenario(scenario)  # a bad aero table fails here, before any work
-    out = prepare_output_folder(Path(args.out))
+    out = claim_output_folder(args.out)
     n = scenario.solver.nodes
     print(f"solve: scenario {scenario.name!r}, {n} nodes (LGR segments of {degree}); building NLP")
     t0 = time.perf_counter()
     try:
         sol = optimize.solve(scenario, degree=degree, verbose=args.verbose, params=params)
     except SolveError:
-        # Leave no file that claims success: a stale solution from an earlier run goes away.
-        for name in (SOLUTION_JSON, SOLUTION_NPZ):
-            (out / name).unlink(missing_ok=True)
-        remove_stale_outputs(out)
+        # Leave no file that claims success: a stale solution from an earlier run goes away (an
+        # interrupt is not a failure and leaves the folder as it was).
+        remove_outputs(out)
         raise
     print(
         f"solve: {sol.status} in {sol.iterations} iterations; "
@@ -84,18 +75,21 @@ def run(args: argparse.Namespace) -> int:
             "solve: warning: max|H| is above the audit's target; the mesh may be too coarse "
             "(try more --nodes)"
         )
-    stale = remove_stale_outputs(out)
+    summary = sol.summary()
+    summary["audit"] = report.to_dict()
+    table = scenario.aero_table_path()
+    before = set((read_manifest(out) or {"files": {}})["files"])
+    # Everything derived from an earlier solution goes with it (only files the manifest lists).
+    with publish(out, "solve", invalidates=("*",)) as staging:
+        if table is not None:  # the folder keeps its own copy: moving it or editing the CSV is safe
+            shutil.copyfile(table, staging / AERO_TABLE_COPY)
+            summary["scenario"]["aero"]["table"] = AERO_TABLE_COPY
+        summary["wall_time_s"] = time.perf_counter() - t0
+        if not args.no_plots:
+            summary["plots"] = [p.name for p in write_plots(sol, staging)]
+        solution_id = save_solution(staging, sol.trajectory, summary, sol.extra_arrays())
+    stale = before - set((read_manifest(out) or {"files": {}})["files"])
     if stale:
         print(f"solve: removed {len(stale)} output(s) of an earlier solution in {out}")
-    summary = sol.summary()
-    table = scenario.aero_table_path()
-    if table is not None:  # the folder keeps its own copy: moving it or editing the CSV is safe
-        shutil.copyfile(table, out / AERO_TABLE_COPY)
-        summary["scenario"]["aero"]["table"] = AERO_TABLE_COPY
-    summary["audit"] = report.to_dict()
-    summary["wall_time_s"] = time.perf_counter() - t0
-    if not args.no_plots:
-        summary["plots"] = [p.name for p in write_plots(sol, out)]
-    save_solution(out, sol.trajectory, summary, sol.extra_arrays())
-    print(f"solve: wrote {out / SOLUTION_NPZ} and {out / SOLUTION_JSON}", file=sys.stdout)
+    print(f"solve: wrote {out / SOLUTION_NPZ} and {out / SOLUTION_JSON} ({solution_id[:19]})")
     return 0

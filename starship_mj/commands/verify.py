@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from starship_mj.errors import ScenarioError, VerificationError
+from starship_mj.outputs import check_writable, publish
 from starship_mj.physics import params_from_scenario
 from starship_mj.plots import plot_verification
 from starship_mj.results import load_solution, write_json
@@ -50,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         if not (math.isfinite(value) and value > 0):
             raise ScenarioError(f"--{name.replace('_', '-')}: must be finite and > 0, got {value}")
     folder = load_solution(args.folder)
+    check_writable(folder.path, "DIR")
     interpolations = tuple(dict.fromkeys(args.interpolation or INTERPOLATIONS))
     params = params_from_scenario(folder.scenario)
     doc, props = verify_solution(folder.trajectory, params, interpolations)
@@ -59,9 +61,11 @@ def run(args: argparse.Namespace) -> int:
         and doc["max_pitch_error_deg"] <= args.pitch_tolerance
     )
     doc["passed"] = passed
-    write_json(args.folder / "verify.json", doc)
-    if not args.no_plot:
-        plot_verification(folder.trajectory, props, args.folder / "verify_states.png")
+    doc["solution_id"] = folder.solution_id
+    with publish(folder.path, "verify") as staging:
+        write_json(staging / "verify.json", doc)
+        if not args.no_plot:
+            plot_verification(folder.trajectory, props, staging / "verify_states.png")
     for name, figs in doc["by_interpolation"].items():
         print(
             f"{name:>10}: max position error {figs['max_position_error_m']:.3e} m, "

@@ -1,0 +1,25 @@
+"""Consistency checks shared by subcommands, run before any work (docs/reliability.md)."""
+
+from __future__ import annotations
+
+from starship_mj.errors import ScenarioError
+from starship_mj.scenario import Scenario
+
+# Relative slack on "the timestep divides the control period" (floating-point division).
+DIVIDES_RTOL = 1e-9
+
+
+def check_control_period(scenario: Scenario, timestep_s: float, flag: str) -> None:
+    """Raise :class:`ScenarioError` unless ``timestep_s`` divides the tracking control period.
+
+    The tracking layer updates its command every ``1 / tracking.control_rate_hz`` seconds, on a
+    MuJoCo step boundary; a period that is not a whole number of steps cannot be flown.
+    """
+    rate_hz = scenario.tracking.control_rate_hz
+    period_s = 1.0 / rate_hz
+    ratio = period_s / timestep_s
+    if round(ratio) < 1 or abs(ratio - round(ratio)) > DIVIDES_RTOL * ratio:
+        raise ScenarioError(
+            f"{flag}: the timestep {timestep_s:g} s does not divide the control period "
+            f"{period_s:g} s (tracking.control_rate_hz = {rate_hz:g})"
+        )

@@ -1,0 +1,75 @@
+"""SIGINT and SIGTERM as one typed exception, :class:`~starship_mj.errors.Interrupted`.
+
+Why a handler of our own for both signals (docs/reliability.md): CasADi polls Python's signal
+handlers while IPOPT runs and *swallows* the exception a handler raises -- the solve returns
+``NonIpopt_Exception_Thrown`` as if it had failed, and a caller would try the next initial guess.
+The handler therefore also records the signal, and :func:`check` (called after every solver run
+and every flight) re-raises it. SIGTERM gets the same path as SIGINT, so the same cleanup runs
+(pool workers reaped, staging folders removed). Only the first signal raises: a second one during
+that cleanup must not cut it short.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from types import FrameType
+
+from starship_mj.errors import Interrupted
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_received: int | None = None
+
+
+def _handler(signum: int, frame: FrameType | None) -> None:
+    global _received
+    first = _received is None
+    _received = signum
+    if first:
+        raise Interrupted(signum)
+
+
+def install() -> None:
+    """Route SIGINT and SIGTERM to :class:`Interrupted` (main thread only; else a no-op)."""
+    global _received
+    if threading.current_thread() is not threading.main_thread():
+        return
+    _received = None
+    for sig in SIGNALS:
+        signal.signal(sig, _handler)
+
+
+def received() -> int | None:
+    """The signal number received since :func:`install`, or None."""
+    return _received
+
+
+def check() -> None:
+    """Raise :class:`Interrupted` if a signal arrived (even one a C library swallowed)."""
+    if _received is not None:
+        raise Interrupted(_received)
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM back for a short block that must finish (publishing a file set); a
+    signal that arrived meanwhile is delivered, and raises, when the block ends."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def worker_init() -> None:
+    """Initializer of local pool workers: the parent owns interrupts.
+
+    SIGINT (a Ctrl-C reaches the whole process group) is ignored: the parent stops the pool.
+    SIGTERM is the default (die at once), which is how the parent reaps its workers.
+    """
+    global _received
+    _received = None
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)

@@ -1,0 +1,241 @@
+"""An output folder as a set: the manifest, claiming a folder, publishing a stage's files.
+
+Every folder the tool writes holds a manifest, :data:`MANIFEST`: which file each stage wrote and
+the ``solution_id`` (a content hash of ``solution.npz``) of the solution they derive from. A stage
+writes its files into a hidden staging folder beside their final place, then
+:func:`publish` moves them in together, deletes the files of that stage (and of the stages it
+invalidates) that the new set no longer has, and renames the updated manifest into place last;
+signals are held back for those few renames. The tool deletes only files its manifest lists, and
+refuses a non-empty folder that has none. See docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from starship_mj import interrupts
+from starship_mj.errors import EnvironmentFailure, ScenarioError, SolutionFolderError
+
+MANIFEST = ".starship-mj.json"
+# The file whose content hash is the folder's solution_id.
+SOLUTION_NPZ = "solution.npz"
+MANIFEST_SCHEMA = 1
+STAGING_PREFIX = ".starship-mj-staging-"
+# The largest manifest read back (a few hundred entries are a few kB).
+MAX_MANIFEST_BYTES = 1 << 20
+# Stages whose files are inputs of a solution, not derived from it: a new solution keeps them.
+INDEPENDENT_STAGES = ("scenario",)
+# OS errors that are the environment's failure (exit 6), not a wrong path or a bug.
+ENVIRONMENT_ERRNOS = frozenset(
+    {errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EIO, errno.EFBIG}
+)
+
+
+def is_environment_error(exc: BaseException) -> bool:
+    """True for an :class:`OSError` the machine caused (disk full, read-only, permissions)."""
+    return isinstance(exc, OSError) and exc.errno in ENVIRONMENT_ERRNOS
+
+
+def environment_failure(exc: OSError, doing: str) -> EnvironmentFailure:
+    """The one-line exit-6 error for an OS error met while ``doing`` something."""
+    where = f" ({exc.filename})" if exc.filename else ""
+    return EnvironmentFailure(f"{doing}: {exc.strerror or exc}{where}")
+
+
+def solution_id_of(data: bytes) -> str:
+    """The content hash that names a solution: ``sha256:`` + hex digest of ``solution.npz``."""
+    return "sha256:" + hashlib.sha256(data).hexdigest()
+
+
+def read_manifest(folder: str | Path) -> dict[str, Any] | None:
+    """The folder's manifest, or None when it has none; a corrupt one is a SolutionFolderError."""
+    path = Path(folder) / MANIFEST
+    try:
+        with path.open("rb") as fh:
+            data = fh.read(MAX_MANIFEST_BYTES + 1)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise SolutionFolderError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        if len(data) > MAX_MANIFEST_BYTES:
+            raise ValueError(f"larger than {MAX_MANIFEST_BYTES} bytes")
+        doc = json.loads(data.decode("utf-8"))
+        files = doc["files"]
+        if doc.get("tool") != "starship-mj" or not isinstance(files, dict):
+            raise ValueError("not a starship-mj manifest")
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in files.items()):
+            raise ValueError("bad file entries")
+        if any(Path(k).name != k or k.startswith(".") for k in files):
+            raise ValueError("a file entry is not a plain name in the folder")
+    except (ValueError, KeyError, TypeError, RecursionError) as exc:
+        raise SolutionFolderError(f"{path}: corrupt manifest ({exc})") from None
+    return dict(doc)
+
+
+def claim_output_folder(folder: str | Path, flag: str = "--out") -> Path:
+    """Create ``folder`` or accept it as ours, and prove it writable, before any work.
+
+    Raises
+    ------
+    ScenarioError
+        Empty name, a file where the folder should be, or a non-empty folder without a manifest
+        (exit 2: the user named a wrong path).
+    EnvironmentFailure
+        The folder cannot be created or written (read-only, disk full, no permission; exit 6).
+    """
+    if str(folder).strip() == "":
+        raise ScenarioError(f"{flag}: must name a folder, got an empty string")
+    path = Path(folder)
+    if path.exists() and not path.is_dir():
+        raise ScenarioError(f"{flag}: {path} exists and is not a folder")
+    if path.is_dir() and read_manifest(path) is None:
+        foreign = [p.name for p in path.iterdir() if not p.name.startswith(STAGING_PREFIX)]
+        if foreign:
+            raise ScenarioError(
+                f"{flag}: {path} is not empty and is not a starship-mj folder (no {MANIFEST}); "
+                "name a new or empty folder"
+            )
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (NotADirectoryError, FileExistsError):
+        raise ScenarioError(f"{flag}: a parent of {path} is not a folder") from None
+    except OSError as exc:
+        if is_environment_error(exc):
+            raise environment_failure(exc, f"{flag}: cannot create {path}") from None
+        raise ScenarioError(f"{flag}: cannot create {path} ({exc.strerror})") from None
+    check_writable(path, flag)
+    return path
+
+
+def check_writable(folder: str | Path, flag: str) -> None:
+    """Prove ``folder`` writable by staging a small file in it (then removed), before any work.
+
+    ``os.access`` is not enough: it says yes to root on most read-only mounts' files, and nothing
+    about free space.
+
+    Raises
+    ------
+    EnvironmentFailure
+        Read-only, full, or not permitted (exit 6).
+    """
+    try:
+        probe = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=folder))
+        try:
+            (probe / "probe").write_bytes(b"\0" * 4096)
+        finally:
+            shutil.rmtree(probe, ignore_errors=True)
+    except OSError as exc:
+        if is_environment_error(exc):
+            raise environment_failure(exc, f"{flag}: cannot write {folder}") from None
+        raise
+
+
+def _new_manifest() -> dict[str, Any]:
+    return {"tool": "starship-mj", "schema_version": MANIFEST_SCHEMA, "files": {}}
+
+
+@contextmanager
+def publish(
+    folder: str | Path,
+    stage: str,
+    *,
+    invalidates: Iterable[str] = (),
+) -> Iterator[Path]:
+    """Yield a staging folder; on success move its files into ``folder`` as one set.
+
+    Parameters
+    ----------
+    folder : path
+        The output folder (it exists; see :func:`claim_output_folder`).
+    stage : str
+        The stage's name in the manifest (``"solve"``, ``"verify"``, ``"replay-tracking"``...).
+        Files this stage wrote before and does not write now are deleted.
+    invalidates : iterable of str
+        Stages whose files the new set makes stale (deleted: a new solution invalidates everything
+        derived from the old one). ``"*"`` means every other stage but
+        :data:`INDEPENDENT_STAGES`.
+    A staged :data:`SOLUTION_NPZ` sets the manifest's ``solution_id``.
+
+    On any exception (an interrupt included) the staging folder is removed and the folder is left
+    as it was. An environment :class:`OSError` becomes :class:`EnvironmentFailure` (exit 6).
+    """
+    folder = Path(folder)
+    try:
+        staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=folder))
+    except OSError as exc:
+        if is_environment_error(exc):
+            raise environment_failure(exc, f"cannot write {folder}") from None
+        raise
+    try:
+        yield staging
+        interrupts.check()  # a signal a C library swallowed: publish nothing
+        _commit(folder, staging, stage, set(invalidates))
+    except OSError as exc:
+        if is_environment_error(exc):
+            raise environment_failure(exc, f"cannot write {folder}") from None
+        raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _commit(folder: Path, staging: Path, stage: str, invalidates: set[str]) -> None:
+    names = sorted(p.name for p in staging.iterdir() if not p.name.startswith("."))
+    everything = "*" in invalidates
+    manifest = read_manifest(folder) or _new_manifest()
+    files: dict[str, str] = manifest["files"]
+    stale = [
+        name
+        for name, owner in files.items()
+        if name not in names
+        and (
+            owner == stage
+            or owner in invalidates
+            or (everything and owner != stage and owner not in INDEPENDENT_STAGES)
+        )
+    ]
+    for name in [*stale, *names]:
+        files.pop(name, None)
+    files.update(dict.fromkeys(names, stage))
+    manifest["files"] = dict(sorted(files.items()))
+    if SOLUTION_NPZ in names:
+        manifest["solution_id"] = solution_id_of((staging / SOLUTION_NPZ).read_bytes())
+    elif everything:
+        manifest.pop("solution_id", None)
+    # The manifest is written in the staging folder first (it needs disk space; renames do not).
+    (staging / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    _make_readable(staging)
+    with interrupts.deferred():
+        for name in names:
+            os.replace(staging / name, folder / name)
+        for name in stale:
+            (folder / name).unlink(missing_ok=True)
+        os.replace(staging / MANIFEST, folder / MANIFEST)
+
+
+def _make_readable(staging: Path) -> None:
+    """Staged files get a plain ``open()``'s permissions (``mkstemp`` makes them 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    for p in staging.iterdir():
+        if p.is_file():
+            os.chmod(p, 0o666 & ~umask)
+
+
+def remove_outputs(folder: str | Path, stages: Iterable[str] = ("*",)) -> list[str]:
+    """Delete the manifest-listed files of ``stages`` (``"*"``: all) from ``folder``; returns
+    their names. Files the manifest does not list are never touched."""
+    folder = Path(folder)
+    with publish(folder, "", invalidates=stages):
+        before = set((read_manifest(folder) or _new_manifest())["files"])
+    after = set((read_manifest(folder) or _new_manifest())["files"])
+    return sorted(before - after)
