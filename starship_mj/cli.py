@@ -23,8 +23,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     args = build_parser().parse_args(argv)
     name = args.command_name
-    interrupts.install()
-    with warnings.catch_warnings():
+    with interrupts.handled(), warnings.catch_warnings():
         warnings.simplefilter("default")
         warnings.showwarning = _one_line_warning(name)
         try:

@@ -32,14 +32,16 @@ def read_regular_file(path: str | Path, max_bytes: int, what: str) -> bytes:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except OSError as exc:
         raise ScenarioError(f"{what}: cannot read ({exc.strerror})") from None
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode):
+        os.close(fd)
+        raise ScenarioError(f"{what}: not a regular file")
+    if info.st_size > max_bytes:
+        os.close(fd)
+        raise ScenarioError(
+            f"{what}: {info.st_size} bytes, larger than the limit of {max_bytes} bytes"
+        )
     with os.fdopen(fd, "rb") as fh:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise ScenarioError(f"{what}: not a regular file")
-        if info.st_size > max_bytes:
-            raise ScenarioError(
-                f"{what}: {info.st_size} bytes, larger than the limit of {max_bytes} bytes"
-            )
         try:
             data = fh.read(max_bytes + 1)
         except OSError as exc:

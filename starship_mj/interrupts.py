@@ -31,18 +31,25 @@ def _handler(signum: int, frame: FrameType | None) -> None:
         raise Interrupted(signum)
 
 
-def install() -> None:
-    """Route SIGINT and SIGTERM to :class:`Interrupted` (main thread only; else a no-op)."""
+@contextmanager
+def handled() -> Iterator[None]:
+    """Within the block, SIGINT and SIGTERM raise :class:`Interrupted`; the handlers in place
+    before come back afterwards (main thread only; elsewhere the block runs unchanged)."""
     global _received
     if threading.current_thread() is not threading.main_thread():
+        yield
         return
     _received = None
-    for sig in SIGNALS:
-        signal.signal(sig, _handler)
+    previous = {sig: signal.signal(sig, _handler) for sig in SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def received() -> int | None:
-    """The signal number received since :func:`install`, or None."""
+    """The signal number received in the current :func:`handled` block, or None."""
     return _received
 
 

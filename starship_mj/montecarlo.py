@@ -29,11 +29,12 @@ import dataclasses
 import importlib
 import math
 import os
+import socket
 import threading
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -90,6 +91,10 @@ FAULT_EXIT_ONCE_ENV = "STARSHIP_MJ_FAULT_EXIT_ONCE"
 # Lost chunks (a worker process or Dask worker gone) are re-run at most this many rounds; per-run
 # seeds make a re-run exact. Beyond that the environment has failed (exit 6).
 MAX_LOST_RETRIES = 2
+# A round with nothing finished for STALL_LIMIT_S (s; polled every STALL_POLL_S) on an executor
+# that cannot run work (a Dask cluster left without workers) has lost what is outstanding.
+STALL_POLL_S = 1.0
+STALL_LIMIT_S = 30.0
 # A Dask scheduler must answer within this time (s), before any work.
 SCHEDULER_TIMEOUT_S = 10.0
 # Largest campaign accepted: its per-run tables (draws, touchdowns) stay below ~1 GB.
@@ -460,12 +465,30 @@ class ExecutorHandle:
     slots: int
     description: str
     factory: Callable[[], cf.Executor] | None = None
+    # Whether the executor can run work now (a Dask client still connected, with workers) and
+    # whether it is connected at all (then its futures can be cancelled).
+    healthy: Callable[[], bool] = lambda: True
+    connected: Callable[[], bool] = lambda: True
 
     def renew(self) -> None:
-        """Replace a broken local pool (its workers reaped first); a no-op otherwise."""
+        """Replace a broken local pool (its workers reaped first); a no-op otherwise.
+
+        Raises
+        ------
+        EnvironmentFailure
+            The executor is beyond recovery (its Dask scheduler is gone).
+        """
+        if not self.connected():
+            raise EnvironmentFailure(f"{self.description}: lost (the scheduler is gone)")
         if self.factory is not None:
             stop_pool(self.executor)
             self.executor = self.factory()
+
+    def cancel(self, futures: Iterable[cf.Future[Any]]) -> None:
+        """Cancel outstanding futures (best effort: a lost cluster has nothing to cancel)."""
+        if self.connected():
+            for fut in futures:
+                fut.cancel()
 
 
 def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
@@ -517,13 +540,25 @@ def open_executor(workers: int | None = None, scheduler: Any = None) -> Iterator
         return
     client = connect_scheduler(scheduler)
     executor = client.get_executor()
+
+    def running() -> bool:
+        return bool(client.status == "running")
+
+    def has_workers() -> bool:
+        try:
+            return running() and bool(client.scheduler_info().get("workers"))
+        except Exception:  # the scheduler went away between the two questions
+            return False
+
     try:
         info = client.scheduler_info()
         slots = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()) or 1
         address = getattr(client.scheduler, "address", scheduler)
-        yield ExecutorHandle(executor, slots, f"Dask cluster at {address}, {slots} thread(s)")
+        description = f"Dask cluster at {address}, {slots} thread(s)"
+        yield ExecutorHandle(executor, slots, description, healthy=has_workers, connected=running)
     except BaseException:
-        executor.shutdown(wait=False)  # cancels the campaign's futures on the cluster
+        if running():
+            executor.shutdown(wait=False)  # cancels the campaign's futures on the cluster
         raise
     finally:
         client.close(timeout=SCHEDULER_TIMEOUT_S)
@@ -546,16 +581,67 @@ def connect_scheduler(scheduler: Any) -> Any:
             "--scheduler needs Dask distributed, which is not installed: "
             "pip install 'starship-mj[cluster]'"
         ) from None
-    timeout = f"{SCHEDULER_TIMEOUT_S:g}s"
+    if isinstance(scheduler, str):
+        _probe_scheduler(scheduler)
     try:
-        return distributed.Client(scheduler, timeout=timeout, set_as_default=False)
+        return distributed.Client(
+            scheduler, timeout=f"{SCHEDULER_TIMEOUT_S:g}s", set_as_default=False
+        )
     except (ValueError, TypeError) as exc:
         raise ScenarioError(f"--scheduler {scheduler}: not a scheduler address ({exc})") from None
     except (OSError, TimeoutError) as exc:
         raise EnvironmentFailure(
-            f"--scheduler {scheduler}: no scheduler answered within {timeout} "
-            f"({' '.join(str(exc).split())[:160]})"
+            f"--scheduler {scheduler}: no scheduler answered within {SCHEDULER_TIMEOUT_S:g} s "
+            f"({_one_line(exc)})"
         ) from None
+
+
+def _probe_scheduler(address: str) -> None:
+    """Ask ``address`` who it is, within :data:`SCHEDULER_TIMEOUT_S`, before making a Client.
+
+    A ``distributed.Client`` that fails to start hangs in its destructor and prints a traceback
+    (and an address where something else listens can make it fail in any way), so the address is
+    checked first with one raw request: a malformed one is exit 2, silence or a stranger exit 6.
+    """
+    from distributed.comm import connect
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+
+    try:
+        scheme, location = parse_address(address)
+        get_backend(scheme)
+        host, port = parse_host_port(location) if scheme in ("tcp", "tls") else (None, None)
+    except (ValueError, TypeError) as exc:
+        raise ScenarioError(f"--scheduler {address}: not a scheduler address ({exc})") from None
+    if host is not None:  # a refused TCP port answers at once (Dask would retry for the timeout)
+        try:
+            socket.create_connection((host, port), timeout=SCHEDULER_TIMEOUT_S).close()
+        except OSError as exc:
+            raise EnvironmentFailure(
+                f"--scheduler {address}: cannot connect ({exc.strerror or _one_line(exc)})"
+            ) from None
+
+    async def identity() -> Any:
+        comm = await connect(address, timeout=SCHEDULER_TIMEOUT_S)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    async def bounded() -> Any:
+        return await asyncio.wait_for(identity(), SCHEDULER_TIMEOUT_S)
+
+    try:
+        reply = asyncio.run(bounded())
+    except (Exception, asyncio.CancelledError) as exc:  # refused, timed out, or garbage
+        raise EnvironmentFailure(
+            f"--scheduler {address}: no Dask scheduler answered within "
+            f"{SCHEDULER_TIMEOUT_S:g} s ({_one_line(exc)})"
+        ) from None
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        kind = reply.get("type") if isinstance(reply, dict) else type(reply).__name__
+        raise EnvironmentFailure(f"--scheduler {address}: answered as {kind!r}, not a scheduler")
 
 
 def chunk_size_for(runs: int, slots: int) -> int:
@@ -734,9 +820,7 @@ def _dispatch(
     busy = 0.0
     with tqdm(total=runs, desc="montecarlo", unit="run", disable=not progress) as bar:
         for attempt in range(MAX_LOST_RETRIES + 1):
-            lost, reason, round_busy = _run_round(
-                handle.executor, payload, draws, pending, results, bar
-            )
+            lost, reason, round_busy = _run_round(handle, payload, draws, pending, results, bar)
             busy += round_busy
             if not lost:
                 break
@@ -756,7 +840,7 @@ def _dispatch(
 
 
 def _run_round(
-    executor: cf.Executor,
+    handle: ExecutorHandle,
     payload: CampaignPayload,
     draws: np.ndarray,
     chunks: list[list[int]],
@@ -773,30 +857,48 @@ def _run_round(
     try:
         for idx in chunks:
             try:
-                futures[executor.submit(run_chunk, payload, idx, draws[idx])] = idx
+                futures[handle.executor.submit(run_chunk, payload, idx, draws[idx])] = idx
             except Exception as exc:  # a broken pool refuses new work
                 lost.append(idx)
                 reason = _one_line(exc)
-        for fut in cf.as_completed(futures):
-            idx = futures[fut]
-            try:
-                got_idx, got, chunk_busy = fut.result()
-            except (Exception, asyncio.CancelledError) as exc:  # the executor's failure
-                lost.append(idx)
-                reason = _one_line(exc)
-                continue
-            busy += chunk_busy
-            for i, r in zip(got_idx, got, strict=True):
-                results[i] = r
-            bar.update(len(idx))
-            landed = sum(1 for r in results if r is not None and r["tracking"].landed)
-            done = sum(1 for r in results if r is not None)
-            bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
+        waiting, idle_s = set(futures), 0.0
+        while waiting:
+            done, waiting = cf.wait(waiting, timeout=STALL_POLL_S, return_when="FIRST_COMPLETED")
+            idle_s = 0.0 if done else idle_s + STALL_POLL_S
+            if idle_s >= STALL_LIMIT_S and not handle.healthy():
+                # Nothing finished for a while and the cluster cannot run anything: what is
+                # still out there is lost (renew() then says whether the executor can recover).
+                handle.cancel(waiting)
+                lost.extend(futures[f] for f in waiting)
+                reason = f"no progress in {idle_s:g} s and {handle.description} cannot run work"
+                break
+            for fut in done:
+                try:
+                    got_idx, got, chunk_busy = fut.result()
+                except (Exception, asyncio.CancelledError) as exc:  # the executor's failure
+                    lost.append(futures[fut])
+                    reason = _one_line(exc)
+                    continue
+                busy += chunk_busy
+                _store(results, got_idx, got, bar)
     except BaseException:
-        for fut in futures:
-            fut.cancel()
+        handle.cancel(futures)
         raise
     return lost, reason, busy
+
+
+def _store(
+    results: list[dict[str, Touchdown] | None],
+    indices: list[int],
+    got: list[dict[str, Touchdown]],
+    bar: Any,
+) -> None:
+    for i, r in zip(indices, got, strict=True):
+        results[i] = r
+    bar.update(len(indices))
+    landed = sum(1 for r in results if r is not None and r["tracking"].landed)
+    done = sum(1 for r in results if r is not None)
+    bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
 
 
 def _one_line(exc: BaseException) -> str:

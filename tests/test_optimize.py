@@ -240,6 +240,7 @@ def test_cli_infeasible_exits_3_without_success_file(tmp_path, capsys) -> None:
     out = tmp_path / "sol"
     out.mkdir()
     (out / "solution.json").write_text('{"status": "optimal"}')  # stale success from before
+    _manifest(out, {"solution.json": "solve"})
     assert main(["solve", "--scenario", str(scen), "--out", str(out), "--no-plots"]) == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "IPOPT did not converge" in err[0]
@@ -277,6 +278,19 @@ def test_cli_resolve_removes_outputs_of_the_earlier_solution(tmp_path) -> None:
     (out / "verify.json").write_text("{}")
     (out / "replay_tracking.json").write_text("{}")
     (out / "notes.txt").write_text("mine")
+    (out / "replay_mine.json").write_text("{}")  # matches a stage's name pattern, not ours
+    _manifest(out, {"verify.json": "verify", "replay_tracking.json": "replay-tracking"})
     assert main(["solve", "--out", str(out), "--no-plots"]) == 0
     assert not (out / "verify.json").exists() and not (out / "replay_tracking.json").exists()
-    assert (out / "notes.txt").exists()  # only known stage outputs are touched
+    # Only files the manifest lists are touched.
+    assert (out / "notes.txt").exists() and (out / "replay_mine.json").exists()
+
+
+def _manifest(folder, files: dict[str, str]) -> None:
+    """A starship-mj folder manifest listing ``files`` (name -> stage), as earlier runs leave."""
+    import json
+
+    from starship_mj.outputs import MANIFEST
+
+    doc = {"tool": "starship-mj", "schema_version": 1, "files": files}
+    (folder / MANIFEST).write_text(json.dumps(doc))

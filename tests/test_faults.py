@@ -1,0 +1,460 @@
+"""Fault injection: the CLI in subprocesses under signals, lost workers, full and read-only disks,
+foreign folders and hostile inputs (docs/reliability.md). Each test states the contract it checks:
+the exit code, previous outputs byte-identical, no worker process left, no temporary file."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from starship_mj.outputs import MANIFEST
+
+# A command that has been sent a signal must be gone within this time (s): it stops "at once",
+# i.e. after the solver iteration or flight step in progress, never after the remaining work.
+STOP_WITHIN_S = 15.0
+# Limit for any one subprocess here (s): a hang is a failure, not a stuck test suite.
+SUBPROCESS_TIMEOUT_S = 120.0
+# Collocation points of the interrupted solve: long enough (seconds of IPOPT) to be caught mid-run.
+SLOW_SOLVE_NODES = "2000"
+# Monte Carlo runs of the interrupted campaign: many seconds of work on 2 workers.
+SLOW_CAMPAIGN_RUNS = "400"
+# An IPOPT iteration line in --verbose output (iteration number, then the objective).
+IPOPT_ITERATION = re.compile(r"^\s*\d+r?\s+[-+]?\d")
+# The header of IPOPT's iteration table, printed once per IPOPT run.
+IPOPT_HEADER = re.compile(r"^iter\s+objective")
+
+
+def _env(**extra: str) -> dict[str, str]:
+    return {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1", **extra}
+
+
+def cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """Run ``starship-mj ARGS`` in a subprocess to completion."""
+    return subprocess.run(
+        [sys.executable, "-m", "starship_mj", *args],
+        capture_output=True,
+        text=True,
+        env=env or _env(),
+        timeout=SUBPROCESS_TIMEOUT_S,
+    )
+
+
+@pytest.fixture
+def main_cli(capsys):
+    """Run ``starship-mj ARGS`` in this process (the fast path for checks made before any work);
+    returns what :func:`cli` returns."""
+    from starship_mj.cli import main
+
+    def run(*args: str) -> subprocess.CompletedProcess[str]:
+        code = main(list(args))
+        out, err = capsys.readouterr()
+        return subprocess.CompletedProcess(list(args), code, out, err)
+
+    return run
+
+
+def start(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    """Start ``starship-mj ARGS`` in its own process group (a Ctrl-C can be sent to the group)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "starship_mj", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env or _env(),
+        start_new_session=True,
+    )
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` (hidden ones included) -> its bytes; folders as b"<dir>"."""
+    return {
+        str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else b"<dir>")
+        for p in sorted(folder.rglob("*"))
+    }
+
+
+def descendants(pid: int) -> list[int]:
+    """Process ids below ``pid``, read from /proc (no new dependency)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            ppid = int(stat.rpartition(")")[2].split()[1])
+            children.setdefault(ppid, []).append(int(entry))
+    out, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def alive(pids: list[int]) -> list[int]:
+    """Those of ``pids`` still running (a zombie awaiting its reaper counts as gone)."""
+    running = []
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            running.append(pid)
+    return running
+
+
+def error_lines(stderr: str) -> list[str]:
+    return [line for line in stderr.splitlines() if line.startswith("starship-mj ")]
+
+
+@pytest.fixture(scope="module")
+def template(tmp_path_factory) -> Path:
+    """A solution folder with earlier verify and Monte Carlo outputs (no plots: fast)."""
+    folder = tmp_path_factory.mktemp("faults") / "sol"
+    assert cli("solve", "--out", str(folder), "--no-plots").returncode == 0
+    assert cli("verify", str(folder), "--no-plot").returncode == 0
+    mc = cli("montecarlo", str(folder), "--runs", "2", "--workers", "1", "--no-plot",
+             "--no-progress")  # fmt: skip
+    assert mc.returncode == 0, mc.stderr
+    return folder
+
+
+@pytest.fixture
+def folder(template, tmp_path) -> Path:
+    """A private copy of the template folder."""
+    copy = tmp_path / "sol"
+    shutil.copytree(template, copy)
+    return copy
+
+
+# --------------------------------------------------------------------------------------------
+# Signals
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_mid_solve_stops_it_at_once_and_keeps_the_previous_solution(folder, sig):
+    before = snapshot(folder)
+    proc = start("solve", "--out", str(folder), "--nodes", SLOW_SOLVE_NODES, "--no-plots",
+                 "--verbose")  # fmt: skip
+    assert proc.stdout is not None
+    seen = []
+    for line in proc.stdout:  # wait until IPOPT iterates
+        seen.append(line)
+        if IPOPT_ITERATION.match(line):
+            break
+    proc.send_signal(sig)
+    sent = time.monotonic()
+    out, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    assert proc.returncode == 128 + sig
+    # CasADi swallows the interrupt (the run ends as if IPOPT failed): no other IPOPT run may
+    # follow it (the next initial guess, a refinement pass).
+    assert sum(1 for line in [*seen, *out.splitlines()] if IPOPT_HEADER.match(line)) == 1
+    assert time.monotonic() - sent < STOP_WITHIN_S
+    assert error_lines(err) == [f"starship-mj solve: interrupted ({signal.Signals(sig).name})"]
+    assert snapshot(folder) == before  # untouched, and no staging folder left
+
+
+@pytest.mark.parametrize(
+    ("sig", "to_group"),
+    [(signal.SIGINT, True), (signal.SIGTERM, False)],
+    ids=["SIGINT-to-group (Ctrl-C)", "SIGTERM-to-process (kill)"],
+)
+def test_a_signal_mid_campaign_stops_it_reaps_the_workers_and_keeps_outputs(folder, sig, to_group):
+    before = snapshot(folder)
+    proc = start("montecarlo", str(folder), "--runs", SLOW_CAMPAIGN_RUNS, "--workers", "2",
+                 "--chunk-size", "1", "--no-plot")  # fmt: skip
+    assert proc.stderr is not None
+    for line in proc.stderr:  # the progress bar: wait until runs come back from the workers
+        if "tracking landed" in line:
+            break
+    workers = descendants(proc.pid)
+    assert len(workers) >= 2
+    if to_group:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
+    sent = time.monotonic()
+    _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    assert proc.returncode == 128 + sig
+    assert time.monotonic() - sent < STOP_WITHIN_S
+    assert error_lines(err) == [f"starship-mj montecarlo: interrupted ({signal.Signals(sig).name})"]
+    assert "Traceback" not in err  # workers ignore SIGINT: the parent stops them
+    assert alive(workers) == []
+    assert snapshot(folder) == before
+
+
+# --------------------------------------------------------------------------------------------
+# Lost workers
+# --------------------------------------------------------------------------------------------
+
+
+def _campaign(folder: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    return cli("montecarlo", str(folder), "--runs", "6", "--workers", "2", "--chunk-size", "1",
+               "--no-plot", "--no-progress", env=env)  # fmt: skip
+
+
+def _runs_table(folder: Path) -> dict[str, np.ndarray]:
+    with np.load(folder / "montecarlo_runs.npz", allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def test_a_killed_worker_is_flown_again_and_the_campaign_is_bit_identical(folder, tmp_path):
+    assert _campaign(folder).returncode == 0
+    undisturbed = _runs_table(folder)
+    csv = (folder / "montecarlo_runs.csv").read_bytes()
+    marker = tmp_path / "killed-one-worker"
+    result = _campaign(folder, _env(STARSHIP_MJ_FAULT_EXIT_ONCE=str(marker)))
+    assert marker.exists()  # the fault did happen
+    assert result.returncode == 0, result.stderr
+    assert "lost with a worker" in result.stdout + result.stderr
+    retried = _runs_table(folder)
+    assert retried.keys() == undisturbed.keys()
+    for name, column in undisturbed.items():
+        np.testing.assert_array_equal(retried[name], column, err_msg=name)
+    assert (folder / "montecarlo_runs.csv").read_bytes() == csv
+    doc = json.loads((folder / "montecarlo.json").read_text())
+    assert doc["tracking"]["errors"] == 0 and doc["open-loop"]["errors"] == 0
+
+
+def test_workers_lost_beyond_recovery_exit_6_and_publish_nothing(folder, tmp_path):
+    before = snapshot(folder)
+    # Every chunk kills its worker: the marker is removed again as soon as it appears.
+    marker = tmp_path / "kill-every-worker"
+    proc = start("montecarlo", str(folder), "--runs", "4", "--workers", "2", "--no-plot",
+                 "--no-progress", env=_env(STARSHIP_MJ_FAULT_EXIT_ONCE=str(marker)))  # fmt: skip
+    deadline = time.monotonic() + SUBPROCESS_TIMEOUT_S
+    while proc.poll() is None and time.monotonic() < deadline:
+        marker.unlink(missing_ok=True)
+        time.sleep(0.005)
+    _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    assert proc.returncode == 6, err
+    lines = error_lines(err)
+    assert len(lines) == 1 and "lost with their worker" in lines[0]
+    assert "Traceback" not in err
+    assert snapshot(folder) == before
+
+
+# --------------------------------------------------------------------------------------------
+# Output folders
+# --------------------------------------------------------------------------------------------
+
+
+def test_a_foreign_out_folder_is_refused_and_its_files_survive(main_cli, tmp_path):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.md").write_text("my own report")
+    (mine / "replay_notes.json").write_text("{}")
+    before = snapshot(mine)
+    for command in (["solve", "--out", str(mine)], ["run", "--out", str(mine), "--quick"]):
+        result = main_cli(*command)
+        assert result.returncode == 2
+        assert "not a starship-mj folder" in result.stderr
+    assert snapshot(mine) == before
+
+
+@pytest.mark.parametrize("command", ["solve", "run"])
+def test_an_empty_out_is_refused(main_cli, tmp_path, command):
+    result = main_cli(command, "--out", "")
+    assert result.returncode == 2 and "--out: must name a folder" in result.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_out_that_is_a_file_is_refused(main_cli, tmp_path):
+    (tmp_path / "f").write_text("x")
+    result = main_cli("solve", "--out", str(tmp_path / "f"))
+    assert result.returncode == 2 and "is not a folder" in result.stderr
+
+
+def test_a_folder_mixing_two_solutions_is_refused(main_cli, folder, tmp_path):
+    other = tmp_path / "other"
+    assert main_cli("solve", "--out", str(other), "--nodes", "40", "--no-plots").returncode == 0
+    shutil.copyfile(other / "solution.npz", folder / "solution.npz")
+    result = main_cli("verify", str(folder), "--no-plot")
+    assert result.returncode == 2 and "mixes two solutions" in result.stderr
+
+
+def test_the_report_refuses_a_summary_of_another_solution(folder):
+    from starship_mj.errors import SolutionFolderError
+    from starship_mj.report import write_report
+
+    doc = json.loads((folder / "verify.json").read_text())
+    doc["solution_id"] = "sha256:" + "0" * 64
+    (folder / "verify.json").write_text(json.dumps(doc))
+    with pytest.raises(SolutionFolderError, match="verify.json: derived from solution"):
+        write_report(folder)
+    assert not (folder / "report.md").exists()
+
+
+def test_every_summary_records_the_solution_id_and_the_manifest_lists_the_files(folder):
+    manifest = json.loads((folder / MANIFEST).read_text())
+    solution = json.loads((folder / "solution.json").read_text())
+    assert manifest["solution_id"] == solution["solution_id"]
+    for name in ("verify.json", "montecarlo.json"):
+        assert json.loads((folder / name).read_text())["solution_id"] == solution["solution_id"]
+    listed = set(manifest["files"])
+    assert listed == {p.name for p in folder.iterdir() if p.name != MANIFEST}
+
+
+# --------------------------------------------------------------------------------------------
+# The environment: full and read-only disks
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 64 kB tmpfs (root only; skipped where mounting is not permitted)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    try:
+        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mount)],
+                       check=True, capture_output=True, timeout=30)  # fmt: skip
+    except (OSError, subprocess.CalledProcessError) as exc:
+        pytest.skip(f"cannot mount a tmpfs here ({exc}); needs root")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], capture_output=True, timeout=30)
+
+
+def _remount_read_only(mount: Path) -> None:
+    subprocess.run(["mount", "-o", "remount,ro", str(mount)], check=True, capture_output=True,
+                   timeout=30)  # fmt: skip
+
+
+def test_a_full_disk_is_exit_6_and_leaves_the_previous_outputs(template, small_disk):
+    folder = small_disk / "sol"
+    shutil.copytree(template, folder)  # about 40 kB of the 64 kB
+    before = snapshot(folder)
+    result = cli("verify", str(folder))  # the PNG does not fit
+    assert result.returncode == 6, result.stderr
+    lines = error_lines(result.stderr)
+    assert len(lines) == 1 and "No space left on device" in lines[0]
+    assert snapshot(folder) == before
+
+
+def test_a_full_disk_during_solve_leaves_no_file(small_disk):
+    result = cli("solve", "--out", str(small_disk / "sol"))  # plots included: above 64 kB
+    assert result.returncode == 6, result.stderr
+    assert "No space left on device" in result.stderr and "Traceback" not in result.stderr
+    assert snapshot(small_disk / "sol") == {}
+
+
+def test_a_read_only_folder_is_exit_6_before_any_work(template, small_disk):
+    folder = small_disk / "sol"
+    shutil.copytree(template, folder, ignore=shutil.ignore_patterns("montecarlo*"))
+    before = snapshot(folder)
+    _remount_read_only(small_disk)
+    for command in (
+        ["montecarlo", str(folder), "--runs", "1000", "--no-plot"],
+        ["replay", str(folder), "--mode", "open-loop"],
+        ["solve", "--out", str(folder)],
+    ):
+        t0 = time.monotonic()
+        result = cli(*command)
+        assert result.returncode == 6, result.stderr
+        assert "Read-only file system" in result.stderr and "Traceback" not in result.stderr
+        assert time.monotonic() - t0 < STOP_WITHIN_S  # refused up front, not after the work
+    assert snapshot(folder) == before
+
+
+# --------------------------------------------------------------------------------------------
+# Validation gaps: one line, exit 2, before any work
+# --------------------------------------------------------------------------------------------
+
+
+def _refused(result: subprocess.CompletedProcess[str], fragment: str) -> None:
+    assert result.returncode == 2, result.stderr
+    lines = error_lines(result.stderr)
+    assert len(lines) == 1 and fragment in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_a_control_rate_that_does_not_divide_the_timestep_is_refused_up_front(
+    main_cli, folder, tmp_path
+):
+    scenario = tmp_path / "rate.toml"
+    scenario.write_text("[tracking]\ncontrol_rate_hz = 7.0\n")
+    _refused(main_cli("montecarlo", str(folder), "--runs", "4", "--scenario", str(scenario)),
+             "does not divide the control period")  # fmt: skip
+    _refused(main_cli("run", "--scenario", str(scenario), "--out", str(tmp_path / "r")),
+             "does not divide the control period")  # fmt: skip
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    ("perturb", "fragment"),
+    [
+        ("pitch_deg=1000", "--perturb pitch_deg: |offset| must be <= 180"),
+        ("v_up_m_s=-1e9", "--perturb v_up_m_s: |offset| must be <= 1000"),
+        ("altitude_m=1e300", "--perturb altitude_m: |offset| must be <= 10000"),
+        ("north_m=inf", "--perturb north_m: offset must be finite"),
+    ],
+)
+def test_perturbations_outside_the_physical_range_are_refused(main_cli, folder, perturb, fragment):
+    _refused(main_cli("replay", str(folder), "--perturb", perturb), fragment)
+
+
+@pytest.mark.parametrize("timestep", ["1e-9", "0.5", "nan"])
+def test_timesteps_outside_a_sane_range_are_refused(main_cli, folder, timestep):
+    _refused(main_cli("replay", str(folder), "--timestep", timestep), "--timestep: must be in")
+
+
+def test_special_and_oversized_input_files_are_refused_without_reading_them(main_cli, tmp_path):
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    big = tmp_path / "big.toml"
+    big.write_text("# padding\n" * 200_000)  # 2 MB of comments
+    for path in (fifo, Path("/dev/zero"), tmp_path):
+        _refused(main_cli("solve", "--scenario", str(path), "--out", "x"), "not a regular file")
+    _refused(main_cli("solve", "--scenario", str(big), "--out", "x"), "larger than the limit")
+    table = tmp_path / "t.toml"
+    table.write_text('[aero]\ntable = "/dev/zero"\n')
+    _refused(main_cli("solve", "--scenario", str(table), "--out", "x"), "not a regular file")
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("a = " + "[" * 5000 + "]" * 5000 + "\n", "nested too deeply"),
+        ("[solver]\nnodes = 1" + "0" * 30 + "\n", "solver.nodes: integer outside the 64-bit"),
+        ("[vehicle]\nmass_kg = " + "9" * 5000 + "\n", "not valid TOML"),
+    ],
+    ids=["deep nesting", "huge integer", "5000-digit integer"],
+)
+def test_over_deep_nesting_and_huge_integers_are_refused(main_cli, tmp_path, text, fragment):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    _refused(main_cli("solve", "--scenario", str(path), "--out", "x"), fragment)
+
+
+@pytest.mark.parametrize("runs", ["0", "10000000"])
+def test_run_refuses_runs_out_of_bounds_before_any_work(main_cli, tmp_path, runs):
+    _refused(main_cli("run", "--runs", runs, "--out", str(tmp_path / "r")), "--runs: must be in")
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_warning_reaches_the_user_as_one_line(tmp_path):
+    from starship_mj import aero
+
+    table = aero.cylinder_table()
+    table[10, 3] += 0.5  # a spike the smooth fit cannot follow: the aero module warns
+    aero.write_table(table, tmp_path / "spiky.csv")
+    (tmp_path / "s.toml").write_text('[aero]\ntable = "spiky.csv"\n[solver]\nnodes = 20\n')
+    result = cli("solve", "--scenario", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"),
+                 "--no-plots")  # fmt: skip
+    warned = [line for line in result.stderr.splitlines() if "deviates from the table" in line]
+    assert len(warned) == 1 and warned[0].startswith("starship-mj solve: warning: ")
+    assert "warnings.warn" not in result.stderr  # no source line under it
