@@ -190,6 +190,9 @@ def publish(
 
 def _commit(folder: Path, staging: Path, stage: str, invalidates: set[str]) -> None:
     names = sorted(p.name for p in staging.iterdir() if not p.name.startswith("."))
+    blocked = [name for name in names if (folder / name).is_dir()]
+    if blocked:  # os.replace cannot put a file onto a folder: refuse before moving anything
+        raise ScenarioError(f"{folder / blocked[0]}: is a folder, where this stage writes a file")
     everything = "*" in invalidates
     manifest = read_manifest(folder) or _new_manifest()
     files: dict[str, str] = manifest["files"]

@@ -278,6 +278,16 @@ def test_an_out_that_is_a_file_is_refused(main_cli, tmp_path):
     assert result.returncode == 2 and "is not a folder" in result.stderr
 
 
+def test_an_output_file_name_taken_by_a_folder_is_refused_before_anything_moves(main_cli, folder):
+    (folder / "verify_states.png").mkdir()
+    before = snapshot(folder)
+    result = main_cli("verify", str(folder))
+    _refused(result, "verify_states.png: is a folder, where this stage writes a file")
+    assert snapshot(folder) == before
+    (folder / "clip.mp4").mkdir()
+    _refused(main_cli("render", str(folder), "--out", str(folder / "clip.mp4")), "is a folder")
+
+
 def test_a_folder_mixing_two_solutions_is_refused(main_cli, folder, tmp_path):
     other = tmp_path / "other"
     assert main_cli("solve", "--out", str(other), "--nodes", "40", "--no-plots").returncode == 0

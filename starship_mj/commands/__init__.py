@@ -31,7 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Solve, verify and fly the optimal belly-flop landing of a Starship-like "
         "vehicle.",
         epilog="Exit codes: 0 ok, 2 invalid input, 3 optimizer failed, 4 verification tolerance "
-        "exceeded, 5 no off-screen GL backend, 1 unexpected error (a bug).",
+        "exceeded, 5 no off-screen GL backend, 6 the environment failed (disk full, read-only "
+        "output, workers lost), 130/143 interrupted (SIGINT/SIGTERM), 1 unexpected error (a bug).",
     )
     parser.add_argument("--version", action="version", version=f"starship-mj {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
