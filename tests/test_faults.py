@@ -196,6 +196,48 @@ def test_a_signal_mid_campaign_stops_it_reaps_the_workers_and_keeps_outputs(fold
     assert snapshot(folder) == before
 
 
+def _interrupt_after(proc: subprocess.Popen[str], marker: str, sig: int) -> tuple[str, list[int]]:
+    """Send ``sig`` once ``marker`` appears on stdout; returns stderr and the children it had."""
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if marker in line:
+            break
+    time.sleep(1.0)  # well inside the work
+    children = descendants(proc.pid)
+    proc.send_signal(sig)
+    sent = time.monotonic()
+    _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    assert time.monotonic() - sent < STOP_WITHIN_S
+    return err, children
+
+
+def test_a_signal_mid_flight_stops_the_replay_and_keeps_outputs(folder):
+    before = snapshot(folder)
+    # A 10 kHz flight: several seconds of MuJoCo steps.
+    proc = start("replay", str(folder), "--mode", "tracking", "--timestep", "1e-4")
+    err, _ = _interrupt_after(proc, "replay: flying", signal.SIGTERM)
+    assert proc.returncode == 143, err
+    assert error_lines(err) == ["starship-mj replay: interrupted (SIGTERM)"]
+    assert snapshot(folder) == before
+
+
+def test_a_signal_mid_render_stops_the_encoder_and_keeps_outputs(folder):
+    from starship_mj import gl_backend
+    from starship_mj.errors import RenderBackendError
+
+    try:
+        gl_backend.select_backend()
+    except RenderBackendError as exc:
+        pytest.skip(f"no off-screen GL backend: {exc}")
+    before = snapshot(folder)
+    proc = start("render", str(folder), "--width", "640", "--height", "360")
+    err, children = _interrupt_after(proc, "render: flying", signal.SIGTERM)
+    assert proc.returncode == 143, err
+    assert error_lines(err)[-1] == "starship-mj render: interrupted (SIGTERM)"
+    assert alive(children) == []  # the ffmpeg encoder too
+    assert snapshot(folder) == before
+
+
 # --------------------------------------------------------------------------------------------
 # Lost workers
 # --------------------------------------------------------------------------------------------
@@ -245,6 +287,60 @@ def test_workers_lost_beyond_recovery_exit_6_and_publish_nothing(folder, tmp_pat
     assert len(lines) == 1 and "lost with their worker" in lines[0]
     assert "Traceback" not in err
     assert snapshot(folder) == before
+
+
+@pytest.mark.parametrize(
+    ("address", "code", "fragment"),
+    [
+        ("tcp://127.0.0.1:1", 6, "cannot connect (Connection refused)"),
+        ("bogus://host:1", 2, "not a scheduler address"),
+        ("tcp://127.0.0.1", 2, "missing port number"),
+    ],
+)
+def test_a_bad_scheduler_address_is_one_line_without_a_hang(folder, address, code, fragment):
+    t0 = time.monotonic()
+    result = cli("montecarlo", str(folder), "--runs", "2", "--scheduler", address)
+    assert result.returncode == code
+    lines = error_lines(result.stderr)
+    assert len(lines) == 1 and fragment in lines[0]
+    assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr
+    assert time.monotonic() - t0 < STOP_WITHIN_S
+
+
+@pytest.mark.slow
+def test_a_lost_dask_scheduler_is_exit_6_not_a_result(folder):
+    pytest.importorskip("distributed")
+    import socket
+
+    with socket.socket() as sock:  # a free port for the scheduler
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    scheduler = subprocess.Popen([*dask, "--port", str(port), "--no-dashboard"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    worker = None
+    try:
+        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
+                                   "--nthreads", "1", "--no-dashboard"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        before = snapshot(folder)
+        proc = start("montecarlo", str(folder), "--runs", SLOW_CAMPAIGN_RUNS, "--chunk-size",
+                     "2", "--scheduler", address, "--no-plot")  # fmt: skip
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "tracking landed" in line:
+                break
+        scheduler.kill()
+        _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+        assert proc.returncode == 6, err
+        assert "scheduler is gone" in error_lines(err)[-1]
+        assert snapshot(folder) == before
+    finally:
+        for p in (worker, scheduler):
+            if p is not None:
+                p.kill()
+                p.wait(timeout=30)
 
 
 # --------------------------------------------------------------------------------------------
