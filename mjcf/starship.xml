@@ -14,8 +14,12 @@
   collide, so a contact with the ground is classified by the vehicle geom's name prefix.
   Everything else (legs, flaps, engine bells, heat shield) is visual only (class `visual`).
 
-  Mass and inertia below are the seed's values; the MuJoCo harness overrides them from the
-  scenario at load time. The project applies its own aerodynamics, hence density = viscosity = 0.
+  This file is the seed vehicle written out by hand. The harness builds every vehicle, this one
+  included, from the scenario's length, diameter and CM position (starship_mj/vehicle_spec.py,
+  docs/vehicle.md); tests/test_vehicle_spec.py checks that the seed's build compiles to exactly
+  this file's model. Mass and inertia below are the seed's (roll: the solid cylinder's
+  m r^2 / 2); the harness takes them from the scenario. The project applies its own
+  aerodynamics, hence density = viscosity = 0.
 -->
 <mujoco model="starship">
   <compiler angle="radian" autolimits="true"/>
@@ -116,7 +120,7 @@
 
   <worldbody>
     <body name="vehicle" pos="0 0 0" childclass="starship">
-      <inertial pos="0 0 0" mass="181000" diaginertia="3.7708e7 3.7708e7 1.8326e6"/>
+      <inertial pos="0 0 0" mass="181000" diaginertia="3.7708e7 3.7708e7 1832625"/>
       <joint name="slide_x" type="slide" axis="1 0 0" damping="0" armature="0"/>
       <joint name="slide_z" type="slide" axis="0 0 1" damping="0" armature="0"/>
       <joint name="pitch" type="hinge" axis="0 1 0" damping="0" armature="0"/>

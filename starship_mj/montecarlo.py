@@ -18,7 +18,7 @@ size.
 
 Public API: :func:`draw_dispersions`, :func:`dispersed_case`, :func:`run_campaign`
 (-> :class:`CampaignResult`), :func:`campaign_summary`, :func:`write_campaign`,
-:func:`wilson_interval`.
+:func:`wilson_interval` (from :mod:`starship_mj.stats`).
 """
 
 from __future__ import annotations
@@ -44,8 +44,9 @@ import numpy as np
 
 from starship_mj import interrupts
 from starship_mj.errors import EnvironmentFailure, ScenarioError
-from starship_mj.physics import VehicleParams, params_from_scenario
+from starship_mj.physics import STATE_NAMES, VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
+from starship_mj.stats import run_table_prefix, wilson_interval
 from starship_mj.trajectory import Trajectory
 
 MODES = ("open-loop", "tracking")
@@ -82,8 +83,6 @@ CRITERIA = (
     ("pitch", "pitch_deg", "max_pitch_deg"),
     ("pitch_rate", "pitch_rate_deg_s", "max_pitch_rate_deg_s"),
 )
-# Two-sided 95 % normal quantile for the Wilson interval.
-Z_95 = 1.959963984540054
 # Default flight adapter (``module:function``), resolved inside each worker.
 DEFAULT_FLIGHT = "starship_mj.montecarlo:mujoco_flight"
 # Environment variable of the worker-loss fault injection (tests only; see _injected_worker_loss).
@@ -115,7 +114,13 @@ def sigma_vector(dispersions: Dispersions) -> np.ndarray:
 
 
 def _truncated_normal(rng: np.random.Generator, n: int) -> np.ndarray:
-    """``n`` standard normal draws truncated at :data:`TRUNCATION_SIGMA` (rejection, per entry)."""
+    """``n`` standard normal draws truncated at :data:`TRUNCATION_SIGMA` (rejection, per entry).
+
+    Kept instead of ``scipy.stats.truncnorm.rvs`` (measured, one run = 12 draws: 7 us here
+    against 660 us; 470 us frozen): truncnorm samples by inverse CDF, so it would also change
+    every published campaign's draws for the same seed. The test suite checks these draws
+    against ``scipy.stats.truncnorm`` (Kolmogorov-Smirnov and moments).
+    """
     z = rng.standard_normal(n)
     bad = np.abs(z) > TRUNCATION_SIGMA
     while bad.any():
@@ -172,16 +177,15 @@ def dispersed_case(
         factor. ``cm_offset_m`` (towards the nose) goes to the flight, which moves the geometry.
     """
     d = dict(zip(DRAW_NAMES, (float(v) for v in draw), strict=True))
-    x0 = np.asarray(nominal_state, dtype=float) + np.array(
-        [
-            d["altitude_m"],
-            d["north_m"],
-            d["v_up_m_s"],
-            d["v_north_m_s"],
-            math.radians(d["pitch_deg"]),
-            math.radians(d["pitch_rate_deg_s"]),
-        ]
-    )
+    offsets = {
+        "r_up": d["altitude_m"],
+        "r_north": d["north_m"],
+        "v_up": d["v_up_m_s"],
+        "v_north": d["v_north_m_s"],
+        "phi": math.radians(d["pitch_deg"]),
+        "omega": math.radians(d["pitch_rate_deg_s"]),
+    }
+    x0 = np.asarray(nominal_state, dtype=float) + np.array([offsets[n] for n in STATE_NAMES])
     mass_scale = 1.0 + d["mass_fraction"]
     flown = dataclasses.replace(
         params,
@@ -258,12 +262,11 @@ def mujoco_flight(
     """Fly one dispersed case with :func:`starship_mj.sim.fly`; reduce it to a :class:`Touchdown`.
 
     The adapter between this module and the MuJoCo harness: the only function that knows its API.
-    The tracking gains are designed once per (reference, scenario) on the *nominal* vehicle and
-    reused for every dispersed case. ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
+    The tracking gains are designed on the *nominal* vehicle once per (reference, scenario)
+    content and reused for every dispersed case (``fly`` caches them). ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
     """
     from starship_mj.sim import fly
 
-    gains = _nominal_gains(reference, scenario) if mode == "tracking" else None
     with _FLIGHT_LOCK:
         result = fly(
             reference,
@@ -272,7 +275,6 @@ def mujoco_flight(
             initial_state=initial_state,
             flown_params=flown_params,
             cm_offset_m=cm_offset_m,
-            gains=gains,
             record=False,
             **options,
         )
@@ -290,25 +292,6 @@ def mujoco_flight(
         pitch_deg=float(td.pitch_deg),
         pitch_rate_deg_s=float(td.pitch_rate_deg_s),
     )
-
-
-# id(reference) -> (reference, scenario, gains); the reference is kept so its id stays unique.
-_GAINS: dict[int, tuple[Trajectory, Scenario, Any]] = {}
-
-
-def _nominal_gains(reference: Trajectory, scenario: Scenario) -> Any:
-    hit = _GAINS.get(id(reference))
-    if hit is not None and hit[0] is reference and hit[1] == scenario:
-        return hit[2]
-    from starship_mj.sim import design_tracking
-    from starship_mj.sim.replay import nominal_params
-
-    with _FLIGHT_LOCK:
-        gains = design_tracking(reference, scenario, nominal_params(scenario))
-    if len(_GAINS) >= _MAX_CONTEXTS:
-        _GAINS.clear()
-    _GAINS[id(reference)] = (reference, scenario, gains)
-    return gains
 
 
 FlightFunction = Callable[..., Touchdown]
@@ -910,20 +893,6 @@ def _one_line(exc: BaseException) -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95 % by default); ``(lo, hi)``."""
-    if n <= 0:
-        return (0.0, 1.0)
-    p = successes / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    # At 0 or n successes the bound is exactly 0 or 1; the formula leaves round-off there.
-    lo = 0.0 if successes == 0 else max(0.0, centre - half)
-    hi = 1.0 if successes == n else min(1.0, centre + half)
-    return (lo, hi)
-
-
 def _stats(values: np.ndarray) -> dict[str, Any]:
     v = np.abs(values[np.isfinite(values)])
     if v.size == 0:
@@ -1020,7 +989,7 @@ def run_table(result: CampaignResult) -> dict[str, np.ndarray]:
     for j, name in enumerate(DRAW_NAMES):
         cols[f"draw_{name}"] = result.draws[:, j]
     for mode in MODES:
-        prefix = mode.replace("-", "_") + "_"
+        prefix = run_table_prefix(mode)
         cols[prefix + "landed"] = result.column(mode, "landed").astype(bool)
         cols[prefix + "touchdown"] = result.column(mode, "touchdown").astype(bool)
         cols[prefix + "outcome"] = result.column(mode, "outcome").astype(str)
@@ -1076,8 +1045,9 @@ def write_campaign(
         write_npz(staging / "montecarlo_runs.npz", **cols)
         _write_csv(staging / "montecarlo_runs.csv", cols)
         if plots:
+            # The plots read the result data (run table and summary), never this module.
             from starship_mj.montecarlo_plots import write_plots
 
-            doc["plots"] = [p.name for p in write_plots(result, staging)]
+            doc["plots"] = [p.name for p in write_plots(cols, doc, staging)]
         write_json(staging / "montecarlo.json", doc)
     return doc
