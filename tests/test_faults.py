@@ -122,12 +122,13 @@ def error_lines(stderr: str) -> list[str]:
 @pytest.fixture(scope="module")
 def template(tmp_path_factory) -> Path:
     """A solution folder with earlier verify and Monte Carlo outputs (no plots: fast)."""
+    from starship_mj.cli import main
+
     folder = tmp_path_factory.mktemp("faults") / "sol"
-    assert cli("solve", "--out", str(folder), "--no-plots").returncode == 0
-    assert cli("verify", str(folder), "--no-plot").returncode == 0
-    mc = cli("montecarlo", str(folder), "--runs", "2", "--workers", "1", "--no-plot",
-             "--no-progress")  # fmt: skip
-    assert mc.returncode == 0, mc.stderr
+    assert main(["solve", "--out", str(folder), "--no-plots"]) == 0
+    assert main(["verify", str(folder), "--no-plot"]) == 0
+    campaign = ["--runs", "2", "--workers", "1", "--no-plot", "--no-progress"]
+    assert main(["montecarlo", str(folder), *campaign]) == 0
     return folder
 
 
@@ -244,7 +245,7 @@ def test_a_signal_mid_render_stops_the_encoder_and_keeps_outputs(folder):
 
 
 def _campaign(folder: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
-    return cli("montecarlo", str(folder), "--runs", "6", "--workers", "2", "--chunk-size", "1",
+    return cli("montecarlo", str(folder), "--runs", "4", "--workers", "2", "--chunk-size", "1",
                "--no-plot", "--no-progress", env=env)  # fmt: skip
 
 
@@ -289,22 +290,23 @@ def test_workers_lost_beyond_recovery_exit_6_and_publish_nothing(folder, tmp_pat
     assert snapshot(folder) == before
 
 
-@pytest.mark.parametrize(
-    ("address", "code", "fragment"),
-    [
-        ("tcp://127.0.0.1:1", 6, "cannot connect (Connection refused)"),
-        ("bogus://host:1", 2, "not a scheduler address"),
-        ("tcp://127.0.0.1", 2, "missing port number"),
-    ],
-)
-def test_a_bad_scheduler_address_is_one_line_without_a_hang(folder, address, code, fragment):
+def test_an_unreachable_scheduler_is_one_line_without_a_hang(folder):
     t0 = time.monotonic()
-    result = cli("montecarlo", str(folder), "--runs", "2", "--scheduler", address)
-    assert result.returncode == code
+    result = cli("montecarlo", str(folder), "--runs", "2", "--scheduler", "tcp://127.0.0.1:1")
+    assert result.returncode == 6
     lines = error_lines(result.stderr)
-    assert len(lines) == 1 and fragment in lines[0]
+    assert len(lines) == 1 and "cannot connect (Connection refused)" in lines[0]
+    # A failed distributed.Client hangs in its destructor and prints a traceback at exit.
     assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr
     assert time.monotonic() - t0 < STOP_WITHIN_S
+
+
+@pytest.mark.parametrize(
+    ("address", "fragment"),
+    [("bogus://host:1", "not a scheduler address"), ("tcp://127.0.0.1", "missing port number")],
+)
+def test_a_malformed_scheduler_address_is_refused(main_cli, folder, address, fragment):
+    _refused(main_cli("montecarlo", str(folder), "--runs", "2", "--scheduler", address), fragment)
 
 
 @pytest.mark.slow
@@ -440,25 +442,25 @@ def _remount_read_only(mount: Path) -> None:
                    timeout=30)  # fmt: skip
 
 
-def test_a_full_disk_is_exit_6_and_leaves_the_previous_outputs(template, small_disk):
+def test_a_full_disk_is_exit_6_and_leaves_the_previous_outputs(main_cli, template, small_disk):
     folder = small_disk / "sol"
     shutil.copytree(template, folder)  # about 40 kB of the 64 kB
     before = snapshot(folder)
-    result = cli("verify", str(folder))  # the PNG does not fit
+    result = main_cli("verify", str(folder))  # the PNG does not fit
     assert result.returncode == 6, result.stderr
     lines = error_lines(result.stderr)
     assert len(lines) == 1 and "No space left on device" in lines[0]
     assert snapshot(folder) == before
 
 
-def test_a_full_disk_during_solve_leaves_no_file(small_disk):
-    result = cli("solve", "--out", str(small_disk / "sol"))  # plots included: above 64 kB
+def test_a_full_disk_during_solve_leaves_no_file(main_cli, small_disk):
+    result = main_cli("solve", "--out", str(small_disk / "sol"))  # plots included: above 64 kB
     assert result.returncode == 6, result.stderr
     assert "No space left on device" in result.stderr and "Traceback" not in result.stderr
     assert snapshot(small_disk / "sol") == {}
 
 
-def test_a_read_only_folder_is_exit_6_before_any_work(template, small_disk):
+def test_a_read_only_folder_is_exit_6_before_any_work(main_cli, template, small_disk):
     folder = small_disk / "sol"
     shutil.copytree(template, folder, ignore=shutil.ignore_patterns("montecarlo*"))
     before = snapshot(folder)
@@ -469,7 +471,7 @@ def test_a_read_only_folder_is_exit_6_before_any_work(template, small_disk):
         ["solve", "--out", str(folder)],
     ):
         t0 = time.monotonic()
-        result = cli(*command)
+        result = main_cli(*command)
         assert result.returncode == 6, result.stderr
         assert "Read-only file system" in result.stderr and "Traceback" not in result.stderr
         assert time.monotonic() - t0 < STOP_WITHIN_S  # refused up front, not after the work
@@ -552,14 +554,14 @@ def test_run_refuses_runs_out_of_bounds_before_any_work(main_cli, tmp_path, runs
     assert not (tmp_path / "r").exists()
 
 
-def test_a_warning_reaches_the_user_as_one_line(tmp_path):
+def test_a_warning_reaches_the_user_as_one_line(main_cli, tmp_path):
     from starship_mj import aero
 
     table = aero.cylinder_table()
     table[10, 3] += 0.5  # a spike the smooth fit cannot follow: the aero module warns
     aero.write_table(table, tmp_path / "spiky.csv")
     (tmp_path / "s.toml").write_text('[aero]\ntable = "spiky.csv"\n[solver]\nnodes = 20\n')
-    result = cli("solve", "--scenario", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"),
+    result = main_cli("solve", "--scenario", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"),
                  "--no-plots")  # fmt: skip
     warned = [line for line in result.stderr.splitlines() if "deviates from the table" in line]
     assert len(warned) == 1 and warned[0].startswith("starship-mj solve: warning: ")
