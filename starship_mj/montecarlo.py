@@ -96,6 +96,9 @@ STALL_POLL_S = 1.0
 STALL_LIMIT_S = 30.0
 # A Dask scheduler must answer within this time (s), before any work.
 SCHEDULER_TIMEOUT_S = 10.0
+# Largest local pool accepted: each worker is a whole Python process with NumPy, SciPy and MuJoCo
+# loaded (~125 MB resident, measured), so 256 of them already need ~32 GB.
+MAX_WORKERS = 256
 # Largest campaign accepted: its per-run tables (draws, touchdowns) stay below ~1 GB.
 MAX_RUNS = 1_000_000
 # A chunk holds at most this many runs (a few seconds of work): small enough for a live progress
@@ -427,6 +430,12 @@ def _injected_worker_loss() -> None:
 # --------------------------------------------------------------------------------------------
 
 
+def check_workers(workers: int) -> None:
+    """Raise :class:`ScenarioError` unless ``workers`` is in [1, :data:`MAX_WORKERS`]."""
+    if not 1 <= workers <= MAX_WORKERS:
+        raise ScenarioError(f"--workers: must be in [1, {MAX_WORKERS}], got {workers}")
+
+
 def default_workers() -> int:
     """CPU count available to this process."""
     try:
@@ -509,8 +518,7 @@ def open_executor(workers: int | None = None, scheduler: Any = None) -> Iterator
     """
     if scheduler is None:
         n = default_workers() if workers is None else int(workers)
-        if n < 1:
-            raise ScenarioError(f"--workers: must be >= 1, got {n}")
+        check_workers(n)
         handle = ExecutorHandle(
             _new_pool(n), n, f"local process pool, {n} worker(s)", lambda: _new_pool(n)
         )
@@ -739,8 +747,8 @@ def run_campaign(
     """
     if not 1 <= runs <= MAX_RUNS:
         raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {runs}")
-    if workers is not None and workers < 1:
-        raise ScenarioError(f"--workers: must be >= 1, got {workers}")
+    if workers is not None:
+        check_workers(workers)
     if chunk_size is not None and chunk_size < 1:
         raise ScenarioError(f"chunk_size: must be >= 1, got {chunk_size}")
     if seed < 0:

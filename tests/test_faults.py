@@ -548,6 +548,12 @@ def test_over_deep_nesting_and_huge_integers_are_refused(main_cli, tmp_path, tex
     _refused(main_cli("solve", "--scenario", str(path), "--out", "x"), fragment)
 
 
+@pytest.mark.parametrize("workers", ["0", "100000"])
+def test_a_worker_count_out_of_bounds_is_refused(main_cli, folder, workers):
+    _refused(main_cli("montecarlo", str(folder), "--runs", "2", "--workers", workers),
+             "--workers: must be in [1, 256]")  # fmt: skip
+
+
 @pytest.mark.parametrize("runs", ["0", "10000000"])
 def test_run_refuses_runs_out_of_bounds_before_any_work(main_cli, tmp_path, runs):
     _refused(main_cli("run", "--runs", runs, "--out", str(tmp_path / "r")), "--runs: must be in")

@@ -243,7 +243,7 @@ def test_cli_small_campaign_writes_every_file(solution_dir, capsys) -> None:
     ("extra", "message"),
     [
         (["--runs", "0"], "--runs: must be >= 1"),
-        (["--runs", "5", "--workers", "0"], "--workers: must be >= 1"),
+        (["--runs", "5", "--workers", "0"], "--workers: must be in [1, 256]"),
         (["--runs", "5", "--seed", "-1"], "--seed: must be >= 0"),
     ],
 )

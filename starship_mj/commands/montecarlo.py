@@ -11,6 +11,7 @@ from starship_mj.errors import ScenarioError
 from starship_mj.montecarlo import (
     MAX_RUNS,
     MODES,
+    check_workers,
     default_workers,
     run_campaign,
     write_campaign,
@@ -75,8 +76,8 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
     if args.runs > MAX_RUNS:
         raise ScenarioError(f"--runs: must be <= {MAX_RUNS}, got {args.runs}")
-    if args.workers is not None and args.workers < 1:
-        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    if args.workers is not None:
+        check_workers(args.workers)
     if args.chunk_size is not None and args.chunk_size < 1:
         raise ScenarioError(f"--chunk-size: must be >= 1, got {args.chunk_size}")
     if args.seed < 0:

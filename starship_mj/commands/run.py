@@ -15,7 +15,7 @@ from pathlib import Path
 
 from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError, StarshipError
-from starship_mj.montecarlo import MAX_RUNS
+from starship_mj.montecarlo import MAX_RUNS, check_workers
 from starship_mj.outputs import claim_output_folder, publish
 from starship_mj.scenario import load_scenario, scenario_to_toml
 
@@ -82,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.runs is not None and not 1 <= args.runs <= MAX_RUNS:
         raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {args.runs}")
-    if args.workers is not None and args.workers < 1:
-        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    if args.workers is not None:
+        check_workers(args.workers)
     # Validate the scenario and the folder before any work (one line, exit 2 on a bad file).
     scenario = load_scenario(args.scenario)
     check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
