@@ -125,9 +125,12 @@ def check_writable(folder: str | Path, flag: str) -> None:
 
     Raises
     ------
+    SolutionFolderError
+        The folder's manifest is corrupt (exit 2; found now, not when publishing after the work).
     EnvironmentFailure
         Read-only, full, or not permitted (exit 6).
     """
+    read_manifest(folder)
     try:
         probe = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=folder))
         try:

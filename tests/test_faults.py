@@ -384,6 +384,18 @@ def test_an_output_file_name_taken_by_a_folder_is_refused_before_anything_moves(
     assert snapshot(folder) == before
     (folder / "clip.mp4").mkdir()
     _refused(main_cli("render", str(folder), "--out", str(folder / "clip.mp4")), "is a folder")
+    _refused(main_cli("render", str(folder), "--out", "new.mp4/"), "--out: must name a file")
+
+
+def test_a_manifest_naming_files_outside_the_folder_is_refused_and_they_survive(main_cli, folder):
+    outside = folder.parent / "precious.txt"
+    outside.write_text("keep me")
+    manifest = json.loads((folder / MANIFEST).read_text())
+    manifest["files"]["../precious.txt"] = "verify"
+    (folder / MANIFEST).write_text(json.dumps(manifest))
+    for command in (["solve", "--out", str(folder)], ["verify", str(folder)]):
+        _refused(main_cli(*command), "corrupt manifest")
+    assert outside.read_text() == "keep me"
 
 
 def test_a_folder_mixing_two_solutions_is_refused(main_cli, folder, tmp_path):
@@ -500,6 +512,9 @@ def test_a_control_rate_that_does_not_divide_the_timestep_is_refused_up_front(
     _refused(main_cli("run", "--scenario", str(scenario), "--out", str(tmp_path / "r")),
              "does not divide the control period")  # fmt: skip
     assert not (tmp_path / "r").exists()
+    scenario.write_text("[tracking]\ncontrol_rate_hz = 1e-300\n")  # "divides" a 1e300 s period
+    _refused(main_cli("montecarlo", str(folder), "--runs", "4", "--scenario", str(scenario)),
+             "tracking.control_rate_hz: must be >= 1 Hz")  # fmt: skip
 
 
 @pytest.mark.parametrize(

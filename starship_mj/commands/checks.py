@@ -7,6 +7,9 @@ from starship_mj.scenario import Scenario
 
 # Relative slack on "the timestep divides the control period" (floating-point division).
 DIVIDES_RTOL = 1e-9
+# The slowest tracking update accepted (Hz): a layer that corrects less than once a second cannot
+# follow a landing that lasts about 20 s (the default is 50 Hz).
+MIN_CONTROL_RATE_HZ = 1.0
 
 
 def check_control_period(scenario: Scenario, timestep_s: float, flag: str) -> None:
@@ -16,6 +19,10 @@ def check_control_period(scenario: Scenario, timestep_s: float, flag: str) -> No
     MuJoCo step boundary; a period that is not a whole number of steps cannot be flown.
     """
     rate_hz = scenario.tracking.control_rate_hz
+    if rate_hz < MIN_CONTROL_RATE_HZ:
+        raise ScenarioError(
+            f"tracking.control_rate_hz: must be >= {MIN_CONTROL_RATE_HZ:g} Hz, got {rate_hz:g}"
+        )
     period_s = 1.0 / rate_hz
     ratio = period_s / timestep_s
     if round(ratio) < 1 or abs(ratio - round(ratio)) > DIVIDES_RTOL * ratio:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 from contextlib import nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -39,9 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="frames per second of video")
     p.add_argument("--quality", choices=QUALITIES, default="default", help="MSAA/shadow preset")
     p.add_argument("--gl", choices=("egl", "osmesa"), help="force an off-screen GL backend")
-    p.add_argument(
-        "--out", type=Path, metavar="FILE", help="MP4 path (default DIR/landing_<mode>.mp4)"
-    )
+    p.add_argument("--out", metavar="FILE", help="MP4 path (default DIR/landing_<mode>.mp4)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,7 +52,9 @@ def run(args: argparse.Namespace) -> int:
             )
     if not 1 <= args.fps <= 240:
         raise ScenarioError(f"--fps: must be in [1, 240], got {args.fps}")
-    out = args.out if args.out is not None else args.folder / f"landing_{args.mode}.mp4"
+    if args.out is not None and args.out.endswith(("/", os.sep)):
+        raise ScenarioError(f"--out: must name a file, got the folder {args.out}")
+    out = Path(args.out) if args.out is not None else args.folder / f"landing_{args.mode}.mp4"
     if out.suffix.lower() != ".mp4":
         raise ScenarioError(f"--out: must end in .mp4, got {out}")
     if out.is_dir():
