@@ -8,6 +8,7 @@ full, read-only folder) is exit 6. Anything else is a bug and keeps its tracebac
 
 from __future__ import annotations
 
+import signal
 import sys
 import warnings
 from collections.abc import Sequence
@@ -21,9 +22,18 @@ from starship_mj.outputs import environment_failure, is_environment_error
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
-    args = build_parser().parse_args(argv)
+    # Signals are ours from the start: building the parser imports the heavy libraries (seconds).
+    with interrupts.handled():
+        try:
+            args = build_parser().parse_args(argv)
+        except (Interrupted, KeyboardInterrupt) as exc:
+            return _interrupted("starship-mj", exc)
+        return _run(args)
+
+
+def _run(args: Any) -> int:
     name = args.command_name
-    with interrupts.handled(), warnings.catch_warnings():
+    with warnings.catch_warnings():
         warnings.simplefilter("default")
         warnings.showwarning = _one_line_warning(name)
         try:
@@ -38,9 +48,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             failure = environment_failure(exc, "the environment failed")
             return _fail(name, failure, failure.exit_code)
         except (Interrupted, KeyboardInterrupt) as exc:
-            signum = exc.signum if isinstance(exc, Interrupted) else 2
-            print(f"starship-mj {name}: interrupted ({Interrupted(signum)})", file=sys.stderr)
-            return 128 + signum
+            return _interrupted(f"starship-mj {name}", exc)
+
+
+def _interrupted(who: str, exc: BaseException) -> int:
+    signum = exc.signum if isinstance(exc, Interrupted) else int(signal.SIGINT)
+    print(f"{who}: interrupted ({Interrupted(signum)})", file=sys.stderr)
+    return 128 + signum
 
 
 def _fail(name: str, exc: BaseException, code: int) -> int:
