@@ -668,6 +668,7 @@ class CampaignResult:
     chunk_size: int
     cpu_s: float  # worker CPU time over all chunks
     nominal: dict[str, Touchdown] = field(default_factory=dict)
+    reflown_runs: int = 0  # runs flown again because the executor lost them (same results)
 
     @property
     def cases_per_s(self) -> float:
@@ -766,11 +767,11 @@ def run_campaign(
     start = time.perf_counter()
     if executor is not None:
         given = ExecutorHandle(executor, workers or default_workers(), type(executor).__name__)
-        results, busy, size = _dispatch(given, payload, draws, chunk_size, progress)
+        results, busy, size, reflown = _dispatch(given, payload, draws, chunk_size, progress)
         slots, description = given.slots, given.description
     else:
         with open_executor(workers, scheduler) as handle:
-            results, busy, size = _dispatch(handle, payload, draws, chunk_size, progress)
+            results, busy, size, reflown = _dispatch(handle, payload, draws, chunk_size, progress)
             slots, description = handle.slots, handle.description
     wall = time.perf_counter() - start
     return CampaignResult(
@@ -784,6 +785,7 @@ def run_campaign(
         slots=slots,
         chunk_size=size,
         cpu_s=busy,
+        reflown_runs=reflown,
         nominal=nominal_result,
     )
 
@@ -794,13 +796,14 @@ def _dispatch(
     draws: np.ndarray,
     chunk_size: int | None,
     progress: bool,
-) -> tuple[list[dict[str, Touchdown]], float, int]:
+) -> tuple[list[dict[str, Touchdown]], float, int, int]:
     """Fly every chunk; re-run the chunks an executor lost, at most :data:`MAX_LOST_RETRIES` times.
 
     A flight's own failure is a recorded outcome (:func:`fly_case`); anything a *future* raises is
     the executor's (a worker process killed, a Dask worker or scheduler gone): those runs are not
     results. They are flown again -- per-run seeds make that exact -- and if they keep getting
-    lost the campaign stops with :class:`EnvironmentFailure` (exit 6).
+    lost the campaign stops with :class:`EnvironmentFailure` (exit 6). Returns the results in run
+    order, the worker CPU time (s), the chunk size and how many runs were flown again.
     """
     from tqdm.auto import tqdm
 
@@ -808,7 +811,7 @@ def _dispatch(
     size = chunk_size or chunk_size_for(runs, handle.slots)
     results: list[dict[str, Touchdown] | None] = [None] * runs
     pending = [list(range(lo, min(runs, lo + size))) for lo in range(0, runs, size)]
-    busy = 0.0
+    busy, reflown = 0.0, 0
     with tqdm(total=runs, desc="montecarlo", unit="run", disable=not progress) as bar:
         for attempt in range(MAX_LOST_RETRIES + 1):
             lost, reason, round_busy = _run_round(handle, payload, draws, pending, results, bar)
@@ -816,9 +819,11 @@ def _dispatch(
             if not lost:
                 break
             n_lost = sum(len(idx) for idx in lost)
+            reflown += n_lost
             if attempt == MAX_LOST_RETRIES:
                 raise EnvironmentFailure(
-                    f"{n_lost} run(s) lost with their worker {attempt + 1} times, giving up "
+                    f"{n_lost} run(s) lost with their worker in each of {attempt + 1} attempts, "
+                    "giving up "
                     f"(last: {reason})"
                 )
             bar.write(
@@ -827,7 +832,7 @@ def _dispatch(
             handle.renew()
             pending = lost
     assert all(r is not None for r in results)
-    return results, busy, size  # type: ignore[return-value]
+    return results, busy, size, reflown  # type: ignore[return-value]
 
 
 def _run_round(
@@ -982,6 +987,7 @@ def campaign_summary(result: CampaignResult) -> dict[str, Any]:
         "cases_per_s": result.cases_per_s,
         "worker_cpu_s": result.cpu_s,
         "cpu_s_per_case": result.cpu_s / result.runs,
+        "reflown_runs": result.reflown_runs,
     }
     doc["scenario"] = scenario_to_dict(s)
     doc["versions"] = library_versions()

@@ -270,6 +270,7 @@ def test_a_killed_worker_is_flown_again_and_the_campaign_is_bit_identical(folder
     assert (folder / "montecarlo_runs.csv").read_bytes() == csv
     doc = json.loads((folder / "montecarlo.json").read_text())
     assert doc["tracking"]["errors"] == 0 and doc["open-loop"]["errors"] == 0
+    assert doc["execution"]["reflown_runs"] > 0
 
 
 def test_workers_lost_beyond_recovery_exit_6_and_publish_nothing(folder, tmp_path):
