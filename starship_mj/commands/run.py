@@ -17,7 +17,7 @@ from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError, StarshipError
 from starship_mj.montecarlo import MAX_RUNS, check_workers
 from starship_mj.outputs import claim_output_folder, publish
-from starship_mj.scenario import load_scenario, scenario_to_toml
+from starship_mj.scenario import resolve_scenario_arg, scenario_to_toml
 
 # Monte Carlo campaign sizes: the full study and the --quick first look.
 DEFAULT_RUNS = 200
@@ -34,7 +34,12 @@ class StageResult:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", type=Path, metavar="FILE", help="scenario TOML (default: seed)")
+    p.add_argument(
+        "--scenario",
+        type=Path,
+        metavar="FILE|PRESET",
+        help="scenario TOML or preset (seed, realistic; default: seed)",
+    )
     p.add_argument("--out", metavar="DIR", help="output folder (default: renders/<scenario name>)")
     p.add_argument(
         "--quick",
@@ -85,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None:
         check_workers(args.workers)
     # Validate the scenario and the folder before any work (one line, exit 2 on a bad file).
-    scenario = load_scenario(args.scenario)
+    scenario = resolve_scenario_arg(args.scenario)
     check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
     out = claim_output_folder(args.out if args.out is not None else Path("renders") / scenario.name)
     with publish(out, "scenario") as staging:
