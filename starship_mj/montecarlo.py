@@ -23,16 +23,18 @@ Public API: :func:`draw_dispersions`, :func:`dispersed_case`, :func:`run_campaig
 
 from __future__ import annotations
 
+import asyncio
 import concurrent.futures as cf
 import dataclasses
 import importlib
 import math
 import os
+import socket
 import threading
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from starship_mj.errors import ScenarioError
+from starship_mj import interrupts
+from starship_mj.errors import EnvironmentFailure, ScenarioError
 from starship_mj.physics import STATE_NAMES, VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
 from starship_mj.stats import run_table_prefix, wilson_interval
@@ -82,6 +85,20 @@ CRITERIA = (
 )
 # Default flight adapter (``module:function``), resolved inside each worker.
 DEFAULT_FLIGHT = "starship_mj.montecarlo:mujoco_flight"
+# Environment variable of the worker-loss fault injection (tests only; see _injected_worker_loss).
+FAULT_EXIT_ONCE_ENV = "STARSHIP_MJ_FAULT_EXIT_ONCE"
+# Lost chunks (a worker process or Dask worker gone) are re-run at most this many rounds; per-run
+# seeds make a re-run exact. Beyond that the environment has failed (exit 6).
+MAX_LOST_RETRIES = 2
+# A round with nothing finished for STALL_LIMIT_S (s; polled every STALL_POLL_S) on an executor
+# that cannot run work (a Dask cluster left without workers) has lost what is outstanding.
+STALL_POLL_S = 1.0
+STALL_LIMIT_S = 30.0
+# A Dask scheduler must answer within this time (s), before any work.
+SCHEDULER_TIMEOUT_S = 10.0
+# Largest local pool accepted: each worker is a whole Python process with NumPy, SciPy and MuJoCo
+# loaded (~125 MB resident, measured), so 256 of them already need ~32 GB.
+MAX_WORKERS = 256
 # Largest campaign accepted: its per-run tables (draws, touchdowns) stay below ~1 GB.
 MAX_RUNS = 1_000_000
 # A chunk holds at most this many runs (a few seconds of work): small enough for a live progress
@@ -374,6 +391,7 @@ def fly_case(ctx: _WorkerContext, draw: Sequence[float] | np.ndarray, mode: str)
             )
         )
     except Exception as exc:  # a failure inside one run is recorded, never fatal
+        interrupts.check()  # unless it was an interrupt that a callback turned into an error
         return Touchdown.error(exc)
 
 
@@ -385,15 +403,37 @@ def run_chunk(
     Returns the indices, one ``{mode: Touchdown}`` per run, and the CPU time this chunk took (s,
     the worker thread's own: a throughput figure that other load on the machine does not skew).
     """
+    _injected_worker_loss()
     start = time.thread_time()
     ctx = _context(payload)
     out = [{mode: fly_case(ctx, draw, mode) for mode in MODES} for draw in draws]
     return list(indices), out, time.thread_time() - start
 
 
+def _injected_worker_loss() -> None:
+    """Fault injection for the tests: with :data:`FAULT_EXIT_ONCE_ENV` naming a file that does not
+    exist yet, the first chunk to create it ends its worker process abruptly (as a crash or an OOM
+    kill would). Off unless the variable is set."""
+    marker = os.environ.get(FAULT_EXIT_ONCE_ENV)
+    if not marker:
+        return
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except OSError:
+        return
+    os.close(fd)
+    os._exit(70)
+
+
 # --------------------------------------------------------------------------------------------
 # Executors
 # --------------------------------------------------------------------------------------------
+
+
+def check_workers(workers: int) -> None:
+    """Raise :class:`ScenarioError` unless ``workers`` is in [1, :data:`MAX_WORKERS`]."""
+    if not 1 <= workers <= MAX_WORKERS:
+        raise ScenarioError(f"--workers: must be in [1, {MAX_WORKERS}], got {workers}")
 
 
 def default_workers() -> int:
@@ -404,23 +444,127 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+@dataclass
+class ExecutorHandle:
+    """The executor of a campaign, its parallel slots, and how to replace it when it breaks.
+
+    ``factory`` is set for a local process pool: a pool that lost a worker refuses all further
+    work, so lost chunks go to a fresh one. A Dask cluster (and an executor handed in) reschedules
+    by itself: ``factory`` is None and :meth:`renew` keeps it.
+    """
+
+    executor: cf.Executor
+    slots: int
+    description: str
+    factory: Callable[[], cf.Executor] | None = None
+    # Whether the executor can run work now (a Dask client still connected, with workers) and
+    # whether it is connected at all (then its futures can be cancelled).
+    healthy: Callable[[], bool] = lambda: True
+    connected: Callable[[], bool] = lambda: True
+
+    def renew(self) -> None:
+        """Replace a broken local pool (its workers reaped first); a no-op otherwise.
+
+        Raises
+        ------
+        EnvironmentFailure
+            The executor is beyond recovery (its Dask scheduler is gone).
+        """
+        if not self.connected():
+            raise EnvironmentFailure(f"{self.description}: lost (the scheduler is gone)")
+        if self.factory is not None:
+            stop_pool(self.executor)
+            self.executor = self.factory()
+
+    def cancel(self, futures: Iterable[cf.Future[Any]]) -> None:
+        """Cancel outstanding futures (best effort: a lost cluster has nothing to cancel)."""
+        if self.connected():
+            for fut in futures:
+                fut.cancel()
+
+
+def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
+    # The workers leave SIGINT to this process and die on SIGTERM (interrupts.worker_init).
+    return cf.ProcessPoolExecutor(max_workers=workers, initializer=interrupts.worker_init)
+
+
+def stop_pool(pool: cf.Executor) -> None:
+    """Stop a local process pool now: drop queued work, end its workers, reap them.
+
+    ``ProcessPoolExecutor.shutdown`` waits for running chunks (seconds each); an interrupt must not.
+    The workers get SIGTERM (then SIGKILL if one lingers) and are joined, so none is left behind.
+    """
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+
 @contextmanager
-def open_executor(
-    workers: int | None = None, scheduler: Any = None
-) -> Iterator[tuple[cf.Executor, int, str]]:
-    """An executor for a campaign: ``(executor, parallel slots, description)``.
+def open_executor(workers: int | None = None, scheduler: Any = None) -> Iterator[ExecutorHandle]:
+    """An executor for a campaign, as an :class:`ExecutorHandle`.
 
     ``scheduler`` None: a local :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers``
-    (default: CPU count). Else a Dask scheduler address (``"tcp://host:8786"``) or cluster object,
-    through ``distributed.Client(scheduler).get_executor()`` (needs the ``cluster`` extra).
+    (default: CPU count), stopped at once (workers reaped) if the block raises or is interrupted.
+    Else a Dask scheduler address (``"tcp://host:8786"``) or cluster object, through
+    ``distributed.Client(scheduler).get_executor()`` (needs the ``cluster`` extra); it must answer
+    within :data:`SCHEDULER_TIMEOUT_S`, and its pending futures are cancelled on the way out.
     """
     if scheduler is None:
         n = default_workers() if workers is None else int(workers)
-        if n < 1:
-            raise ScenarioError(f"--workers: must be >= 1, got {n}")
-        with cf.ProcessPoolExecutor(max_workers=n) as pool:
-            yield pool, n, f"local process pool, {n} worker(s)"
+        check_workers(n)
+        handle = ExecutorHandle(
+            _new_pool(n), n, f"local process pool, {n} worker(s)", lambda: _new_pool(n)
+        )
+        try:
+            yield handle
+        except BaseException:
+            stop_pool(handle.executor)
+            raise
+        handle.executor.shutdown(wait=True)
         return
+    client = connect_scheduler(scheduler)
+    executor = client.get_executor()
+
+    def running() -> bool:
+        return bool(client.status == "running")
+
+    def has_workers() -> bool:
+        try:
+            return running() and bool(client.scheduler_info().get("workers"))
+        except Exception:  # the scheduler went away between the two questions
+            return False
+
+    try:
+        info = client.scheduler_info()
+        slots = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()) or 1
+        address = getattr(client.scheduler, "address", scheduler)
+        description = f"Dask cluster at {address}, {slots} thread(s)"
+        yield ExecutorHandle(executor, slots, description, healthy=has_workers, connected=running)
+    except BaseException:
+        if running():
+            executor.shutdown(wait=False)  # cancels the campaign's futures on the cluster
+        raise
+    finally:
+        client.close(timeout=SCHEDULER_TIMEOUT_S)
+
+
+def connect_scheduler(scheduler: Any) -> Any:
+    """A ``distributed.Client`` for ``scheduler``, or one line within :data:`SCHEDULER_TIMEOUT_S`.
+
+    Raises
+    ------
+    ScenarioError
+        Dask is not installed, or the address is malformed (exit 2).
+    EnvironmentFailure
+        Nothing answers at the address in time (exit 6).
+    """
     try:
         import distributed
     except ImportError:
@@ -428,17 +572,67 @@ def open_executor(
             "--scheduler needs Dask distributed, which is not installed: "
             "pip install 'starship-mj[cluster]'"
         ) from None
+    if isinstance(scheduler, str):
+        _probe_scheduler(scheduler)
     try:
-        client = distributed.Client(scheduler, timeout="20s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise ScenarioError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        return distributed.Client(
+            scheduler, timeout=f"{SCHEDULER_TIMEOUT_S:g}s", set_as_default=False
+        )
+    except (ValueError, TypeError) as exc:
+        raise ScenarioError(f"--scheduler {scheduler}: not a scheduler address ({exc})") from None
+    except (OSError, TimeoutError) as exc:
+        raise EnvironmentFailure(
+            f"--scheduler {scheduler}: no scheduler answered within {SCHEDULER_TIMEOUT_S:g} s "
+            f"({_one_line(exc)})"
+        ) from None
+
+
+def _probe_scheduler(address: str) -> None:
+    """Ask ``address`` who it is, within :data:`SCHEDULER_TIMEOUT_S`, before making a Client.
+
+    A ``distributed.Client`` that fails to start hangs in its destructor and prints a traceback
+    (and an address where something else listens can make it fail in any way), so the address is
+    checked first with one raw request: a malformed one is exit 2, silence or a stranger exit 6.
+    """
+    from distributed.comm import connect
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+
     try:
-        info = client.scheduler_info()
-        slots = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values()) or 1
-        address = getattr(client.scheduler, "address", scheduler)
-        yield client.get_executor(), slots, f"Dask cluster at {address}, {slots} thread(s)"
-    finally:
-        client.close()
+        scheme, location = parse_address(address)
+        get_backend(scheme)
+        host, port = parse_host_port(location) if scheme in ("tcp", "tls") else (None, None)
+    except (ValueError, TypeError) as exc:
+        raise ScenarioError(f"--scheduler {address}: not a scheduler address ({exc})") from None
+    if host is not None:  # a refused TCP port answers at once (Dask would retry for the timeout)
+        try:
+            socket.create_connection((host, port), timeout=SCHEDULER_TIMEOUT_S).close()
+        except OSError as exc:
+            raise EnvironmentFailure(
+                f"--scheduler {address}: cannot connect ({exc.strerror or _one_line(exc)})"
+            ) from None
+
+    async def identity() -> Any:
+        comm = await connect(address, timeout=SCHEDULER_TIMEOUT_S)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    async def bounded() -> Any:
+        return await asyncio.wait_for(identity(), SCHEDULER_TIMEOUT_S)
+
+    try:
+        reply = asyncio.run(bounded())
+    except (Exception, asyncio.CancelledError) as exc:  # refused, timed out, or garbage
+        raise EnvironmentFailure(
+            f"--scheduler {address}: no Dask scheduler answered within "
+            f"{SCHEDULER_TIMEOUT_S:g} s ({_one_line(exc)})"
+        ) from None
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        kind = reply.get("type") if isinstance(reply, dict) else type(reply).__name__
+        raise EnvironmentFailure(f"--scheduler {address}: answered as {kind!r}, not a scheduler")
 
 
 def chunk_size_for(runs: int, slots: int) -> int:
@@ -474,6 +668,7 @@ class CampaignResult:
     chunk_size: int
     cpu_s: float  # worker CPU time over all chunks
     nominal: dict[str, Touchdown] = field(default_factory=dict)
+    reflown_runs: int = 0  # runs flown again because the executor lost them (same results)
 
     @property
     def cases_per_s(self) -> float:
@@ -553,8 +748,8 @@ def run_campaign(
     """
     if not 1 <= runs <= MAX_RUNS:
         raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {runs}")
-    if workers is not None and workers < 1:
-        raise ScenarioError(f"--workers: must be >= 1, got {workers}")
+    if workers is not None:
+        check_workers(workers)
     if chunk_size is not None and chunk_size < 1:
         raise ScenarioError(f"chunk_size: must be >= 1, got {chunk_size}")
     if seed < 0:
@@ -571,12 +766,13 @@ def run_campaign(
 
     start = time.perf_counter()
     if executor is not None:
-        slots = workers or default_workers()
-        results, busy, size = _dispatch(executor, payload, draws, slots, chunk_size, progress)
-        description = f"{type(executor).__name__}"
+        given = ExecutorHandle(executor, workers or default_workers(), type(executor).__name__)
+        results, busy, size, reflown = _dispatch(given, payload, draws, chunk_size, progress)
+        slots, description = given.slots, given.description
     else:
-        with open_executor(workers, scheduler) as (ex, slots, description):
-            results, busy, size = _dispatch(ex, payload, draws, slots, chunk_size, progress)
+        with open_executor(workers, scheduler) as handle:
+            results, busy, size, reflown = _dispatch(handle, payload, draws, chunk_size, progress)
+            slots, description = handle.slots, handle.description
     wall = time.perf_counter() - start
     return CampaignResult(
         runs=runs,
@@ -589,44 +785,120 @@ def run_campaign(
         slots=slots,
         chunk_size=size,
         cpu_s=busy,
+        reflown_runs=reflown,
         nominal=nominal_result,
     )
 
 
 def _dispatch(
-    executor: cf.Executor,
+    handle: ExecutorHandle,
     payload: CampaignPayload,
     draws: np.ndarray,
-    slots: int,
     chunk_size: int | None,
     progress: bool,
-) -> tuple[list[dict[str, Touchdown]], float, int]:
+) -> tuple[list[dict[str, Touchdown]], float, int, int]:
+    """Fly every chunk; re-run the chunks an executor lost, at most :data:`MAX_LOST_RETRIES` times.
+
+    A flight's own failure is a recorded outcome (:func:`fly_case`); anything a *future* raises is
+    the executor's (a worker process killed, a Dask worker or scheduler gone): those runs are not
+    results. They are flown again -- per-run seeds make that exact -- and if they keep getting
+    lost the campaign stops with :class:`EnvironmentFailure` (exit 6). Returns the results in run
+    order, the worker CPU time (s), the chunk size and how many runs were flown again.
+    """
     from tqdm.auto import tqdm
 
     runs = len(draws)
-    size = chunk_size or chunk_size_for(runs, slots)
+    size = chunk_size or chunk_size_for(runs, handle.slots)
     results: list[dict[str, Touchdown] | None] = [None] * runs
-    futures: dict[cf.Future[Any], list[int]] = {}
-    for lo in range(0, runs, size):
-        idx = list(range(lo, min(runs, lo + size)))
-        futures[executor.submit(run_chunk, payload, idx, draws[idx])] = idx
-    busy = 0.0
+    pending = [list(range(lo, min(runs, lo + size))) for lo in range(0, runs, size)]
+    busy, reflown = 0.0, 0
     with tqdm(total=runs, desc="montecarlo", unit="run", disable=not progress) as bar:
-        for fut in cf.as_completed(futures):
-            idx = futures[fut]
-            try:
-                got_idx, got, chunk_busy = fut.result()
-                busy += chunk_busy
-            except Exception as exc:  # a lost worker / unpicklable result: those runs failed
-                got_idx, got = idx, [dict.fromkeys(MODES, Touchdown.error(exc))] * len(idx)
-            for i, r in zip(got_idx, got, strict=True):
-                results[i] = r
-            bar.update(len(idx))
-            landed = sum(1 for r in results if r is not None and r["tracking"].landed)
-            done = sum(1 for r in results if r is not None)
-            bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
+        for attempt in range(MAX_LOST_RETRIES + 1):
+            lost, reason, round_busy = _run_round(handle, payload, draws, pending, results, bar)
+            busy += round_busy
+            if not lost:
+                break
+            n_lost = sum(len(idx) for idx in lost)
+            reflown += n_lost
+            if attempt == MAX_LOST_RETRIES:
+                raise EnvironmentFailure(
+                    f"{n_lost} run(s) lost with their worker in each of {attempt + 1} attempts, "
+                    "giving up "
+                    f"(last: {reason})"
+                )
+            bar.write(
+                f"montecarlo: {n_lost} run(s) lost with a worker ({reason}); flying them again"
+            )
+            handle.renew()
+            pending = lost
     assert all(r is not None for r in results)
-    return results, busy, size  # type: ignore[return-value]
+    return results, busy, size, reflown  # type: ignore[return-value]
+
+
+def _run_round(
+    handle: ExecutorHandle,
+    payload: CampaignPayload,
+    draws: np.ndarray,
+    chunks: list[list[int]],
+    results: list[dict[str, Touchdown] | None],
+    bar: Any,
+) -> tuple[list[list[int]], str, float]:
+    """Submit ``chunks``, store what comes back in ``results``; returns the lost chunks, the last
+    executor error and the worker CPU time. On an interrupt the outstanding futures are
+    cancelled."""
+    futures: dict[cf.Future[Any], list[int]] = {}
+    lost: list[list[int]] = []
+    reason = ""
+    busy = 0.0
+    try:
+        for idx in chunks:
+            try:
+                futures[handle.executor.submit(run_chunk, payload, idx, draws[idx])] = idx
+            except Exception as exc:  # a broken pool refuses new work
+                lost.append(idx)
+                reason = _one_line(exc)
+        waiting, idle_s = set(futures), 0.0
+        while waiting:
+            done, waiting = cf.wait(waiting, timeout=STALL_POLL_S, return_when="FIRST_COMPLETED")
+            idle_s = 0.0 if done else idle_s + STALL_POLL_S
+            if idle_s >= STALL_LIMIT_S and not handle.healthy():
+                # Nothing finished for a while and the cluster cannot run anything: what is
+                # still out there is lost (renew() then says whether the executor can recover).
+                handle.cancel(waiting)
+                lost.extend(futures[f] for f in waiting)
+                reason = f"no progress in {idle_s:g} s and {handle.description} cannot run work"
+                break
+            for fut in done:
+                try:
+                    got_idx, got, chunk_busy = fut.result()
+                except (Exception, asyncio.CancelledError) as exc:  # the executor's failure
+                    lost.append(futures[fut])
+                    reason = _one_line(exc)
+                    continue
+                busy += chunk_busy
+                _store(results, got_idx, got, bar)
+    except BaseException:
+        handle.cancel(futures)
+        raise
+    return lost, reason, busy
+
+
+def _store(
+    results: list[dict[str, Touchdown] | None],
+    indices: list[int],
+    got: list[dict[str, Touchdown]],
+    bar: Any,
+) -> None:
+    for i, r in zip(indices, got, strict=True):
+        results[i] = r
+    bar.update(len(indices))
+    landed = sum(1 for r in results if r is not None and r["tracking"].landed)
+    done = sum(1 for r in results if r is not None)
+    bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
+
+
+def _one_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:200]
 
 
 # --------------------------------------------------------------------------------------------
@@ -715,6 +987,7 @@ def campaign_summary(result: CampaignResult) -> dict[str, Any]:
         "cases_per_s": result.cases_per_s,
         "worker_cpu_s": result.cpu_s,
         "cpu_s_per_case": result.cpu_s / result.runs,
+        "reflown_runs": result.reflown_runs,
     }
     doc["scenario"] = scenario_to_dict(s)
     doc["versions"] = library_versions()
@@ -772,20 +1045,23 @@ OUTPUT_FILES = (
 
 
 def write_campaign(
-    result: CampaignResult, folder: str | Path, plots: bool = True
+    result: CampaignResult, folder: str | Path, plots: bool = True, solution_id: str | None = None
 ) -> dict[str, Any]:
-    """Write the run table (npz + CSV), the plots and ``montecarlo.json`` (last) into ``folder``."""
+    """Publish the run table (npz + CSV), the plots and ``montecarlo.json`` into ``folder`` as one
+    set (:func:`starship_mj.outputs.publish`); ``solution_id`` names the solution flown."""
+    from starship_mj.outputs import publish
     from starship_mj.results import write_json, write_npz
 
-    folder = Path(folder)
     cols = run_table(result)
-    write_npz(folder / "montecarlo_runs.npz", **cols)
-    _write_csv(folder / "montecarlo_runs.csv", cols)
     doc = campaign_summary(result)
-    if plots:
-        # The plots read the result data (run table and summary), never this module.
-        from starship_mj.montecarlo_plots import write_plots
+    doc["solution_id"] = solution_id
+    with publish(folder, "montecarlo") as staging:
+        write_npz(staging / "montecarlo_runs.npz", **cols)
+        _write_csv(staging / "montecarlo_runs.csv", cols)
+        if plots:
+            # The plots read the result data (run table and summary), never this module.
+            from starship_mj.montecarlo_plots import write_plots
 
-        doc["plots"] = [p.name for p in write_plots(cols, doc, folder)]
-    write_json(folder / "montecarlo.json", doc)
+            doc["plots"] = [p.name for p in write_plots(cols, doc, staging)]
+        write_json(staging / "montecarlo.json", doc)
     return doc

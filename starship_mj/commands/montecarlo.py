@@ -6,14 +6,17 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
 from starship_mj.montecarlo import (
     MAX_RUNS,
     MODES,
+    check_workers,
     default_workers,
     run_campaign,
     write_campaign,
 )
+from starship_mj.outputs import check_writable
 from starship_mj.results import load_solution
 from starship_mj.scenario import resolve_scenario_arg
 
@@ -67,12 +70,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
+
     if args.runs < 1:
         raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
     if args.runs > MAX_RUNS:
         raise ScenarioError(f"--runs: must be <= {MAX_RUNS}, got {args.runs}")
-    if args.workers is not None and args.workers < 1:
-        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    if args.workers is not None:
+        check_workers(args.workers)
     if args.chunk_size is not None and args.chunk_size < 1:
         raise ScenarioError(f"--chunk-size: must be >= 1, got {args.chunk_size}")
     if args.seed < 0:
@@ -88,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(
             scenario, dispersions=user.dispersions, touchdown=user.touchdown, tracking=user.tracking
         )
+    check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
+    check_writable(folder.path, "DIR")  # before the campaign, not after it
     result = run_campaign(
         folder.trajectory,
         scenario,
@@ -98,7 +105,9 @@ def run(args: argparse.Namespace) -> int:
         chunk_size=args.chunk_size,
         progress=not args.no_progress,
     )
-    doc = write_campaign(result, args.folder, plots=not args.no_plot)
+    doc = write_campaign(
+        result, args.folder, plots=not args.no_plot, solution_id=folder.solution_id
+    )
     for mode in MODES:
         m = doc[mode]
         lo, hi = m["landed_fraction_ci95"]

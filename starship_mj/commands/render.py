@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+from contextlib import nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
+from starship_mj.outputs import check_writable, publish
 from starship_mj.results import load_solution, write_json
 
 if TYPE_CHECKING:
@@ -36,9 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="frames per second of video")
     p.add_argument("--quality", choices=QUALITIES, default="default", help="MSAA/shadow preset")
     p.add_argument("--gl", choices=("egl", "osmesa"), help="force an off-screen GL backend")
-    p.add_argument(
-        "--out", type=Path, metavar="FILE", help="MP4 path (default DIR/landing_<mode>.mp4)"
-    )
+    p.add_argument("--out", metavar="FILE", help="MP4 path (default DIR/landing_<mode>.mp4)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,15 +52,27 @@ def run(args: argparse.Namespace) -> int:
             )
     if not 1 <= args.fps <= 240:
         raise ScenarioError(f"--fps: must be in [1, 240], got {args.fps}")
-    out = args.out if args.out is not None else args.folder / f"landing_{args.mode}.mp4"
+    if args.out is not None and args.out.endswith(("/", os.sep)):
+        raise ScenarioError(f"--out: must name a file, got the folder {args.out}")
+    out = Path(args.out) if args.out is not None else args.folder / f"landing_{args.mode}.mp4"
     if out.suffix.lower() != ".mp4":
         raise ScenarioError(f"--out: must end in .mp4, got {out}")
+    if out.is_dir():
+        raise ScenarioError(f"--out: {out} is a folder, not a file")
     folder = load_solution(args.folder)
+    if not out.parent.is_dir():
+        raise ScenarioError(f"--out: {out.parent} is not an existing folder")
+    in_folder = out.parent.resolve() == folder.path.resolve()
+    check_writable(out.parent, "--out")
 
     # Choose the GL backend before anything imports mujoco (the replay does).
     from starship_mj.gl_backend import select_backend
 
     backend = select_backend(args.gl)
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
+
+    if args.mode == "tracking":
+        check_control_period(folder.scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
     from starship_mj.render import RenderSettings, render_flight
     from starship_mj.sim.replay import fly
 
@@ -71,17 +85,21 @@ def run(args: argparse.Namespace) -> int:
         camera=args.camera, width=args.width, height=args.height, fps=args.fps,
         quality=args.quality, gl=backend, title=f"{folder.scenario.name}: {args.mode}",
     )  # fmt: skip
-    result = render_flight(_until(record, AFTER_TOUCHDOWN_S), out, settings)
-    summary = {
-        "mode": args.mode, "mp4": result.mp4_path.name, "poster": result.poster_path.name,
-        "frames": result.frames, "fps": result.fps, "frame_period_s": result.frame_period_s,
-        "width": result.width, "height": result.height, "camera": result.camera,
-        "quality": result.quality, "gl_backend": result.backend, "wall_s": result.wall_s,
-        "render_fps": result.render_fps,
-    }  # fmt: skip
-    write_json(out.with_name(out.stem + "_render.json"), summary)
+    # Inside the solution folder the video, poster and summary are published as one set; a
+    # user-named file elsewhere is written in place (each file atomically).
+    with publish(out.parent, f"render-{args.mode}") if in_folder else nullcontext() as staging:
+        where = out if staging is None else staging / out.name
+        result = render_flight(_until(record, AFTER_TOUCHDOWN_S), where, settings)
+        summary = {
+            "mode": args.mode, "mp4": result.mp4_path.name, "poster": result.poster_path.name,
+            "frames": result.frames, "fps": result.fps, "frame_period_s": result.frame_period_s,
+            "width": result.width, "height": result.height, "camera": result.camera,
+            "quality": result.quality, "gl_backend": result.backend, "wall_s": result.wall_s,
+            "render_fps": result.render_fps, "solution_id": folder.solution_id,
+        }  # fmt: skip
+        write_json(where.with_name(out.stem + "_render.json"), summary)
     print(f"render: {result.frames} frames at {result.render_fps:.1f} frames/s; wrote {out} "
-          f"and {result.poster_path}")  # fmt: skip
+          f"and {out.with_name(result.poster_path.name)}")  # fmt: skip
     return 0
 
 

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
 from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.scenario import InitialState, state_to_initial_keys
@@ -36,6 +37,20 @@ _PERTURB_KEYS = {
     "pitch_rate_deg_s": (OMEGA, math.pi / 180.0),
 }
 assert set(_PERTURB_KEYS) == {f.name for f in dataclasses.fields(InitialState)}
+# The largest |offset| --perturb accepts per key: beyond it the flown start leaves the range the
+# vehicle and the harness are built for (a 10 km shift, Mach 3, a half turn, a turn per second).
+PERTURB_LIMITS = {
+    "altitude_m": 10_000.0,
+    "north_m": 10_000.0,
+    "v_up_m_s": 1_000.0,
+    "v_north_m_s": 1_000.0,
+    "pitch_deg": 180.0,
+    "pitch_rate_deg_s": 360.0,
+}
+assert set(PERTURB_LIMITS) == set(_PERTURB_KEYS)
+# MuJoCo timesteps --timestep accepts (s): above, RK4 misses the contact dynamics; below, a flight
+# takes hours (10 kHz is 100x the default rate).
+TIMESTEP_RANGE_S = (1e-4, 0.02)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,6 +98,11 @@ def parse_perturbations(items: list[str]) -> dict[str, float]:
         if not math.isfinite(offset):
             raise ScenarioError(f"--perturb {key}: offset must be finite, got {value!r}")
         out[key] = out.get(key, 0.0) + offset
+    for key, offset in out.items():
+        if abs(offset) > PERTURB_LIMITS[key]:
+            raise ScenarioError(
+                f"--perturb {key}: |offset| must be <= {PERTURB_LIMITS[key]:g}, got {offset:g}"
+            )
     return out
 
 
@@ -114,6 +134,7 @@ def solve_ivp_agreement(
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.outputs import check_writable, publish
     from starship_mj.physics import hull_corner_heights
     from starship_mj.results import library_versions, load_solution, write_json, write_npz
     from starship_mj.scenario import with_world, world_to_dict
@@ -121,24 +142,22 @@ def run(args: argparse.Namespace) -> int:
     from starship_mj.sim.flight_world import timing_problem, with_propellant
     from starship_mj.sim.model import DEFAULT_TIMESTEP_S
     from starship_mj.sim.replay import nominal_params
-    from starship_mj.verify import flight_propagation
+    from starship_mj.verify import cross_checkable, flight_propagation
     from starship_mj.world.actuators import ActuatorModel
     from starship_mj.world.build import build_world
 
     offsets = parse_perturbations(args.perturb)
     timestep = DEFAULT_TIMESTEP_S if args.timestep is None else args.timestep
-    if not (math.isfinite(timestep) and 0 < timestep <= 0.02):
-        raise ScenarioError(f"--timestep: must be in (0, 0.02] s, got {args.timestep}")
+    lo, hi = TIMESTEP_RANGE_S
+    if not (math.isfinite(timestep) and lo <= timestep <= hi):
+        raise ScenarioError(f"--timestep: must be in [{lo:g}, {hi:g}] s, got {args.timestep}")
     folder = load_solution(args.solution)
     reference, scenario = folder.trajectory, folder.scenario
     flown_scenario = scenario if args.world is None else with_world(scenario, args.world)
     period = 1.0 / scenario.tracking.control_rate_hz
-    ratio = period / timestep
-    if args.mode == "tracking" and abs(ratio - round(ratio)) > 1e-9 * ratio:
-        raise ScenarioError(
-            f"--timestep: {timestep} s does not divide the control period {period} s "
-            "(tracking.control_rate_hz)"
-        )
+    if args.mode == "tracking":
+        check_control_period(scenario, timestep, "--timestep")
+    check_writable(folder.path, "DIR")
     x0 = perturbed_state(reference.state[0], offsets)
     lowest = min(hull_corner_heights(x0, nominal_params(scenario)))
     if lowest < 0.0:
@@ -153,10 +172,8 @@ def run(args: argparse.Namespace) -> int:
     result = fly(reference, scenario, args.mode, initial_state=x0, timestep_s=timestep, world=world)
 
     params = with_propellant(nominal_params(scenario), world)
-    # solve_ivp re-flies what the engine was given: the plan's controls in open loop, and a
-    # tracked flight's recorded commands when they went through actuators (with ideal actuators
-    # the tracked command is formed per RK4 stage and is not recorded: no cross-check).
-    replayable = args.mode == "open-loop" or not world.actuators.ideal
+    # solve_ivp re-flies what the engine was given (the plan's controls, or recorded commands).
+    replayable = cross_checkable(args.mode, world)
     agreement = None
     if replayable:
         agreement = solve_ivp_agreement(
@@ -179,17 +196,21 @@ def run(args: argparse.Namespace) -> int:
         "criteria_limits": dataclasses.asdict(scenario.touchdown),
         "control_rate_hz": scenario.tracking.control_rate_hz,
         "solution": str(out),
+        "solution_id": folder.solution_id,
         "versions": library_versions(),
     }
-    write_npz(out / f"{stem}.npz", **result.arrays(), state=result.states, **result.world_arrays())
-    if not args.no_plots:
-        ivp, sel = flight_propagation(
-            result, reference, params, x0.tolist(), plot_world, period,
-            until_plan_end=args.mode == "open-loop" or world.actuators.ideal,
-        )  # fmt: skip
-        t_ivp_end = float(result.arrays()["time_s"][sel][-1])
-        _plot(out / f"{stem}.png", result, reference, (ivp, t_ivp_end), args.mode)
-    write_json(out / f"{stem}.json", doc)
+    with publish(out, stem.replace("_", "-")) as staging:
+        write_npz(
+            staging / f"{stem}.npz", **result.arrays(), state=result.states, **result.world_arrays()
+        )
+        if not args.no_plots:
+            ivp, sel = flight_propagation(
+                result, reference, params, x0.tolist(), plot_world, period,
+                until_plan_end=args.mode == "open-loop" or world.actuators.ideal,
+            )  # fmt: skip
+            t_ivp_end = float(result.arrays()["time_s"][sel][-1])
+            _plot(staging / f"{stem}.png", result, reference, (ivp, t_ivp_end), args.mode)
+        write_json(staging / f"{stem}.json", doc)
     print(f"replay: {result.outcome}: {result.detail}")
     if agreement is not None:
         print(
