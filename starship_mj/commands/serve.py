@@ -7,11 +7,7 @@ Only 127.0.0.1 unless ``--host`` says otherwise, which warns: the API has no aut
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
-from types import FrameType
 
 from starship_mj.errors import ScenarioError
 
@@ -28,29 +24,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="address to listen on (default 127.0.0.1; anything else warns: no authentication)",
     )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no line per API request")
-
-
-class _Stop(BaseException):
-    """SIGTERM while serving (SIGINT arrives as KeyboardInterrupt)."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
-
-
-@contextmanager
-def _sigterm_stops() -> Iterator[None]:
-    """Within the block SIGTERM raises :class:`_Stop` in the main thread (default: die at once,
-    leaving the table folder behind)."""
-
-    def handler(signum: int, frame: FrameType | None) -> None:
-        raise _Stop(signum)
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,15 +47,10 @@ def run(args: argparse.Namespace) -> int:
             f"--host/--port: cannot listen on {args.host}:{args.port} ({exc.strerror})"
         ) from None
     print(f"serve: {server.url} (Ctrl-C stops)", flush=True)
+    # SIGINT / SIGTERM raise Interrupted here, in the main thread (the CLI's handlers,
+    # starship_mj.interrupts): the socket and the table folder go, the CLI exits 130 / 143.
     try:
-        with _sigterm_stops():
-            server.serve_forever()
-    except KeyboardInterrupt:
-        print("serve: stopped (SIGINT)", file=sys.stderr)
-        return 130
-    except _Stop as stop:
-        print(f"serve: stopped ({signal.Signals(stop.signum).name})", file=sys.stderr)
-        return 128 + stop.signum
+        server.serve_forever()
     finally:
         server.server_close()
         session.close()

@@ -22,6 +22,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from typing import Any
 
+from starship_mj.errors import Interrupted
 from starship_mj.viewer.session import RequestError, ViewerSession
 
 # Static files of the page, by name, and their content types.
@@ -181,6 +182,10 @@ class ViewerHandler(BaseHTTPRequestHandler):
             doc = job()
         except RequestError as exc:
             self._error(HTTPStatus(exc.status), exc.message, exc.extra, t0)
+            return
+        except Interrupted:  # the server is stopping (a signal reached a solve in this thread)
+            self.close_connection = True
+            self._error(HTTPStatus.SERVICE_UNAVAILABLE, "starship-mj serve: stopping", None, t0)
             return
         except Exception as exc:  # a bug: the traceback goes to the log, the page gets one line
             traceback.print_exc(file=self.server.log or sys.stderr)
