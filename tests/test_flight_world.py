@@ -25,7 +25,7 @@ AGREEMENT_PITCH_DEG = 1e-3
 AGREEMENT_MASS_KG = 1e-3
 # Propellant burned vs the plan's throttle integrated by Gauss-Legendre: RK4's stage feedforward
 # reproduces the control's moments over each step (tests/test_sim.py), so only rounding is left.
-PROPELLANT_REL = 1e-6
+PROPELLANT_REL = 1e-12  # measured 5e-15
 ISP_S = 330.0
 
 
