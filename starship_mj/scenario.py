@@ -28,6 +28,11 @@ from starship_mj.inputs import MAX_SCENARIO_BYTES, read_regular_file
 
 # Scenarios shipped inside the package (``starship_mj/data/presets/<name>.toml``).
 PRESETS = ("seed", "realistic")
+# Largest |value| of any real-valued key (SI units). Finite is not enough: 1e300 overflows a
+# float in the geometry check (an inertia bound is mass * length^2) and 1e308 in the solver's
+# scaling (a power of two above the altitude), a traceback instead of one line. No quantity of
+# this problem comes near it: the largest default, the pitch inertia, is 3.8e7 kg m^2.
+MAX_MAGNITUDE = 1e12
 
 
 @dataclass(frozen=True)
@@ -475,6 +480,10 @@ def validate_scenario(s: Scenario) -> None:
             val = getattr(obj, f.name)
             if isinstance(val, float) and not math.isfinite(val):
                 raise ScenarioError(f"{section}.{f.name}: must be finite, got {val}")
+            if isinstance(val, float) and abs(val) > MAX_MAGNITUDE:
+                raise ScenarioError(
+                    f"{section}.{f.name}: |value| must be <= {MAX_MAGNITUDE:g}, got {val:g}"
+                )
 
     require(v.mass_kg > 0, "vehicle.mass_kg", f"must be > 0, got {v.mass_kg}")
     require(

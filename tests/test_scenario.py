@@ -92,6 +92,10 @@ def test_round_trip_through_toml_and_dict(tmp_path: Path):
         ("[vehicle]\nmass_kg = -5.0", "vehicle.mass_kg"),
         ("[vehicle]\nmass_kg = nan", "vehicle.mass_kg"),
         ("[vehicle]\nmax_thrust_n = inf", "vehicle.max_thrust_n"),
+        # Finite but absurd: these overflowed floats (tracebacks) before any bound on magnitude.
+        ("[initial]\naltitude_m = 1e308", "initial.altitude_m"),
+        ("[vehicle]\nlength_m = 1e300\ndiameter_m = 1e299", "vehicle.length_m"),
+        ("[initial]\nv_up_m_s = -1e200", "initial.v_up_m_s"),
         ('[vehicle]\nmass_kg = "heavy"', "vehicle.mass_kg"),
         ("[vehicle]\nthrottle_min = 0.9\nthrottle_max = 0.5", "vehicle.throttle_min"),
         ("[vehicle]\nthrottle_min = -0.1", "vehicle.throttle_min"),
