@@ -3,7 +3,7 @@
 CasADi's generic AD of the mapped dynamics either builds slowly (SX: one big expression graph,
 coloured Jacobian/Hessian) or evaluates slowly (MX: one directional sweep of the whole map per
 colour). The structure is known, though: each collocation defect depends on its own point's
-state and control through ``f`` (an N_STATES x (N_STATES + N_CONTROLS) block), on the segment's states through the constant
+state and control through ``f`` (an n_states x (n_states + N_CONTROLS) block), on the segment's states through the constant
 LGR matrix D, and on t_f (one column). So one small SX function gives, per point, ``f``, its
 Jacobian nonzeros and the nonzeros of the Hessian of ``lambda . f``; it is mapped over the points
 and the nonzeros are placed into fixed sparsity patterns computed once with NumPy. The cost and
@@ -20,19 +20,20 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from starship_mj.physics import N_CONTROLS, N_STATES
+from starship_mj.physics import N_CONTROLS
 
 
 def point_function(f_point: Any, xs: np.ndarray, us: np.ndarray) -> tuple[Any, Any, Any]:
-    """SX function ``(x_s(N_STATES), u_s(2), lam(N_STATES)) -> (F, dF nz, grad(lam.F), triu hess(lam.F) nz)``.
+    """SX function ``(x_s(n), u_s(2), lam(n)) -> (F, dF nz, grad(lam.F), triu hess(lam.F) nz)``.
 
-    ``F = f(xs * x_s, us * u_s) / xs`` is the scaled dynamics. Returns the function and the
-    sparsity patterns of ``dF/dz`` (N_STATES x n_z) and of ``triu(d2(lam.F)/dz2)`` (n_z x n_z), n_z = N_STATES + 2, with
-    ``z = (x_s, u_s)``.
+    ``F = f(xs * x_s, us * u_s) / xs`` is the scaled dynamics, n = ``len(xs)`` states. Returns
+    the function and the sparsity patterns of ``dF/dz`` (n x n_z) and of ``triu(d2(lam.F)/dz2)``
+    (n_z x n_z), n_z = n + 2, with ``z = (x_s, u_s)``.
     """
-    xsym = ca.SX.sym("x", N_STATES)
+    n_st = len(xs)
+    xsym = ca.SX.sym("x", n_st)
     usym = ca.SX.sym("u", N_CONTROLS)
-    lam = ca.SX.sym("lam", N_STATES)
+    lam = ca.SX.sym("lam", n_st)
     z = ca.vertcat(xsym, usym)
     f_scaled: Any = f_point(xsym * ca.DM(xs), usym * ca.DM(us)) / ca.DM(xs)
     jac: Any = ca.jacobian(f_scaled, z)
@@ -76,24 +77,26 @@ def dynamics_blocks(
     """Mapped per-point values placed into the NLP's Jacobian (and Hessian, given ``lam_def``).
 
     ``c`` (1 x N) is ``t_f * half_length_i`` (the defect's factor on F), ``dc_dtf`` (1 x N) its
-    derivative with respect to the scaled t_f variable. Returns ``F`` (N_STATES x N), the dynamics part of
-    the constraint Jacobian (n_g x n_w) and, with multipliers, of the Lagrangian Hessian (triu).
+    derivative with respect to the scaled t_f variable. Returns ``F`` (n_states x N), the
+    dynamics part of the constraint Jacobian (n_g x n_w) and, with multipliers, of the Lagrangian
+    Hessian (triu); n_states is ``x_scaled``'s row count.
     """
-    lam_in = lam_def if lam_def is not None else ca.MX.zeros(N_STATES, n)
+    n_st = int(x_scaled.shape[0])
+    lam_in = lam_def if lam_def is not None else ca.MX.zeros(n_st, n)
     f_all, jnz, grad, hnz = fun.map(n)(x_scaled[:, :n], u_scaled, lam_in)
     # Columns of z = (x_s, u_s) of point i in the NLP vector.
     point = np.arange(n)[:, None]
     zcols = np.hstack(
-        [N_STATES * point + np.arange(N_STATES), n_x + N_CONTROLS * point + np.arange(N_CONTROLS)]
+        [n_st * point + np.arange(n_st), n_x + N_CONTROLS * point + np.arange(N_CONTROLS)]
     )
     jr, jc = _triplets(jac_sp)
-    rows = (N_STATES * point + jr[None, :]).ravel()
+    rows = (n_st * point + jr[None, :]).ravel()
     cols = zcols[point, jc[None, :]].ravel()
     jac_f = place(n_g, n_w, rows, cols, ca.vec(-jnz * ca.repmat(c, jnz.shape[0], 1)))
     # t_f column: d(-c_i F_i)/d tf_s.
-    trow = np.arange(N_STATES * n)
+    trow = np.arange(n_st * n)
     tcol = np.full(len(trow), n_w - 1)
-    jac_t = place(n_g, n_w, trow, tcol, ca.vec(-f_all * ca.repmat(dc_dtf, N_STATES, 1)))
+    jac_t = place(n_g, n_w, trow, tcol, ca.vec(-f_all * ca.repmat(dc_dtf, n_st, 1)))
     out: dict[str, Any] = {"f": f_all, "jac": jac_f + jac_t}
     if lam_def is not None:
         hr, hc = _triplets(hess_sp)
@@ -105,7 +108,7 @@ def dynamics_blocks(
             n_w,
             zcols.ravel(),
             np.full(zcols.size, n_w - 1),
-            ca.vec(-grad * ca.repmat(dc_dtf, N_STATES + N_CONTROLS, 1)),
+            ca.vec(-grad * ca.repmat(dc_dtf, n_st + N_CONTROLS, 1)),
         )
         out["hess"] = hess_z + hess_t
     return out

@@ -7,9 +7,40 @@ from typing import Any
 
 import numpy as np
 
-from starship_mj.physics import VehicleParams
+from starship_mj.physics import MASS, VehicleParams
+from starship_mj.planning import PlanModel
 from starship_mj.scenario import Scenario, scenario_to_dict
-from starship_mj.trajectory import Trajectory, lagrange_matrix
+from starship_mj.trajectory import Trajectory, differentiation_matrix, lagrange_matrix
+
+# Samples per segment at which the control polynomials' rates are measured (their maxima lie
+# between the nodes; the rate of a degree-3 control is a quadratic, resolved to ~1e-4 relative).
+RATE_SAMPLES_PER_SEGMENT = 64
+
+
+def control_rates(trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Max ``|du/dt|`` inside the segments and max ``|jump|`` at their boundaries, per control.
+
+    The control is the transcription's: each segment's polynomial through its collocation points
+    (:meth:`Trajectory.control_at_segment`). Returns two arrays of shape (2,): rates (control
+    unit per second) and jumps (control unit) between one segment's end and the next one's start.
+    """
+    tr = trajectory
+    bounds = tr.segment_bounds_s
+    starts = np.concatenate([[0], np.cumsum(tr.segment_sizes)]).astype(int)
+    rate = np.zeros(2)
+    jump = np.zeros(2)
+    for j in range(len(tr.segment_sizes)):
+        nodes = tr.time_s[starts[j] : starts[j + 1]]
+        u = tr.control[starts[j] : starts[j + 1]]
+        probe = np.linspace(bounds[j], bounds[j + 1], RATE_SAMPLES_PER_SEGMENT)
+        if len(nodes) > 1:
+            # The derivative (degree d - 2) is exact through the d nodes' derivative values.
+            du = lagrange_matrix(nodes, probe) @ (differentiation_matrix(nodes) @ u)
+            rate = np.maximum(rate, np.max(np.abs(du), axis=0))
+        if j + 1 < len(tr.segment_sizes):
+            end = lagrange_matrix(nodes, np.array([bounds[j + 1]]))[0] @ u
+            jump = np.maximum(jump, np.abs(end - tr.control[starts[j + 1]]))
+    return rate, jump
 
 
 @dataclass(frozen=True)
@@ -62,6 +93,9 @@ class Solution:
     refined: bool = False
     # IPOPT's process (CPU) time over all runs: steadier than wall time on a shared machine.
     solve_cpu_s: float = 0.0
+    # What the plan modelled of the world (mass state, steady wind, rate limits).
+    model: PlanModel | None = None
+    solver: str = "ipopt"
 
     @property
     def success(self) -> bool:
@@ -78,6 +112,43 @@ class Solution:
     @property
     def hamiltonian_max_abs(self) -> float:
         return float(np.max(np.abs(self.hamiltonian)))
+
+    @property
+    def plan(self) -> PlanModel:
+        """The plan's model of the world (the rigid vehicle in still air if none was recorded)."""
+        return self.model if self.model is not None else PlanModel(self.params)
+
+    @property
+    def propellant_used_kg(self) -> float:
+        """Initial minus final mass (kg); 0 with constant mass."""
+        if not self.plan.has_mass:
+            return 0.0
+        mass = self.trajectory.state[:, MASS]
+        return float(mass[0] - mass[-1])
+
+    def world_summary(self) -> dict[str, Any]:
+        """The ``solution.json`` keys of what the plan modelled (SPEC section 4)."""
+        rate, jump = control_rates(self.trajectory)
+        plan = self.plan
+        return {
+            "solver": self.solver,
+            "propellant_used_kg": self.propellant_used_kg,
+            "final_mass_kg": float(self.trajectory.state[-1, MASS])
+            if plan.has_mass
+            else self.params.mass_kg,
+            "max_gimbal_rate_deg_s": float(np.degrees(rate[1])),
+            "max_throttle_rate_per_s": float(rate[0]),
+            # A jump between segments is an infinite rate; 0 whenever a rate is limited.
+            "max_gimbal_jump_deg": float(np.degrees(jump[1])),
+            "max_throttle_jump": float(jump[0]),
+            "plan": {
+                "states": list(plan.layout.names),
+                "wind_speed_m_s": 0.0 if plan.wind is None else plan.wind.speed_m_s,
+                "gimbal_rate_max_deg_s": float(np.degrees(plan.gimbal_rate_max_rad_s)),
+                "throttle_rate_max_per_s": plan.throttle_rate_max_per_s,
+                "dry_mass_kg": plan.dry_mass_kg,
+            },
+        }
 
     def state_at(self, t: float | np.ndarray) -> np.ndarray:
         """State polynomial of the transcription at times t (s); see :class:`Trajectory`."""
@@ -135,4 +206,5 @@ class Solution:
             "mesh_refined": self.refined,
             "segment_bounds_s": self.trajectory.segment_bounds_s.tolist(),
             "solver_settings": self.solver_settings,
+            **self.world_summary(),
         }

@@ -25,7 +25,9 @@ from optimize.transcription import (
 )
 from starship_mj.errors import SolveError
 from starship_mj.physics import (
-    N_STATES,
+    BASE_SLICE,
+    G0_M_S2,
+    MASS,
     OMEGA,
     PHI,
     R_NORTH,
@@ -33,9 +35,9 @@ from starship_mj.physics import (
     V_NORTH,
     V_UP,
     VehicleParams,
-    params_from_scenario,
-    rhs_array,
+    extended_state,
 )
+from starship_mj.planning import PlanModel, plan_model
 from starship_mj.scenario import Scenario
 from starship_mj.trajectory import Trajectory
 
@@ -68,6 +70,8 @@ PRESOLVE_TOL = 1e-5
 REFINE_SHIFT_TOL = 1e-3
 # IPOPT statuses after which another initial guess cannot help (limits, user errors).
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
+# The NLP solvers `solve --solver` accepts.
+SOLVERS = ("ipopt", "fatrop")
 
 
 def ipopt_options(scenario: Scenario, verbose: bool = False, warm: bool = False) -> dict[str, Any]:
@@ -101,11 +105,12 @@ def time_guess_s(scenario: Scenario) -> float:
 def initial_guess(
     scenario: Scenario, p: VehicleParams, mesh: Mesh, t_final_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """States (N+1, N_STATES) and controls (N, 2) of a kinematically consistent guess.
+    """States (N+1, n_states) and controls (N, 2) of a kinematically consistent guess.
 
     Each of position and pitch is the cubic Hermite polynomial matching both boundary values and
     rates over ``t_final_s``; velocities and pitch rate are its derivatives. The throttle supplies
-    the acceleration the guess needs (clipped to the bounds); the gimbal is zero.
+    the acceleration the guess needs (clipped to the bounds); the gimbal is zero. A mass state
+    burns that throttle (trapezoidal integral of the mass flow).
     """
     x0 = np.array(scenario.initial_state())
     xf = np.array(scenario.final_state())
@@ -114,7 +119,7 @@ def initial_guess(
     hermite = CubicHermiteSpline(
         [0.0, t_final_s], np.stack([x0[pos], xf[pos]]), np.stack([x0[rate], xf[rate]])
     )
-    x = np.empty((len(t), N_STATES))
+    x = np.empty((len(t), p.layout.size))
     x[:, pos] = hermite(t)
     x[:, rate] = hermite(t, 1)
     acc = hermite(t, 2)[:, :2]  # (up, north): the first two of pos
@@ -123,6 +128,10 @@ def initial_guess(
     u = np.column_stack(
         [np.clip(need[:-1], v.throttle_min, v.throttle_max), np.zeros(mesh.n_nodes)]
     )
+    if p.isp_s > 0:
+        flow = p.max_thrust_n * np.append(u[:, 0], u[-1, 0]) / (p.isp_s * G0_M_S2)
+        burnt = np.concatenate([[0.0], np.cumsum(0.5 * (flow[1:] + flow[:-1]) * np.diff(t))])
+        x[:, MASS] = p.mass_kg - burnt
     return x, u
 
 
@@ -142,6 +151,7 @@ def solve(
     verbose: bool = False,
     raise_on_failure: bool = True,
     params: VehicleParams | None = None,
+    solver: str = "ipopt",
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -165,18 +175,22 @@ def solve(
         Raise :class:`SolveError` (one line with IPOPT's status) unless the solve is optimal; with
         False the non-optimal :class:`Solution` is returned.
     params : VehicleParams, optional
-        Physics to use instead of the scenario's (e.g. a pre-loaded aero model).
+        Rigid-vehicle physics to use instead of the scenario's (e.g. a pre-loaded aero model);
+        the ``[plan]`` flags then add what the plan knows (:func:`starship_mj.planning.plan_model`).
+    solver : str
+        The NLP solver, one of :data:`SOLVERS` (``"fatrop"``: see ``docs/optimize.md``).
 
     Returns
     -------
     Solution
         ``iterations`` and ``solve_time_s`` add up every IPOPT run of this call.
     """
-    p = params if params is not None else params_from_scenario(scenario)
-    if p.layout.size != N_STATES:
-        raise SolveError(
-            f"planning with the states {p.layout.names} is not supported yet (constant mass only)"
-        )
+    if solver not in SOLVERS:
+        raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if solver != "ipopt":
+        raise SolveError(f"the {solver} solver is not wired to this transcription yet (use ipopt)")
+    model = plan_model(scenario, params)
+    p = model.params
     n = int(nodes if nodes is not None else scenario.solver.nodes)
     if n < 4:
         raise SolveError(f"nodes must be >= 4, got {n}")
@@ -187,15 +201,17 @@ def solve(
             scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
         )
     mesh = make_mesh(n, degree)
-    x0 = np.array(scenario.initial_state())
-    xf = np.array(scenario.final_state())
+    x0 = np.array(extended_state(scenario.initial_state(), p))
+    xf = np.array(extended_state(scenario.final_state(), p))  # a final mass is not imposed
     dist = float(np.hypot(*(x0[_POSITION] - xf[_POSITION])))
     speed = max(
         float(np.hypot(*x0[_VELOCITY])),
         float(np.hypot(*xf[_VELOCITY])),
         math.sqrt(p.gravity_m_s2 * dist),
     )
-    scaling = scaling_for(dist, speed, math.radians(scenario.vehicle.gimbal_max_deg))
+    scaling = scaling_for(
+        dist, speed, math.radians(scenario.vehicle.gimbal_max_deg), p.layout, p.mass_kg
+    )
     warm = warm_start is not None
 
     def built(warm_options: bool, tol: float | None = None) -> BuiltNLP:
@@ -203,7 +219,7 @@ def solve(
         if tol is not None:
             opts["tol"] = max(tol, opts["tol"])
         return build_nlp(
-            p,
+            model,
             mesh,
             scaling,
             hull_length_m=scenario.vehicle.length_m,
@@ -216,16 +232,8 @@ def solve(
     nlp = built(warm, None if (warm or not refine) else PRESOLVE_TOL)
     build_time = nlp.build_time_s if _fresh(nlp) else 0.0
     lbx, ubx = _variable_bounds(nlp, scenario, x0, xf)
-    lbg = np.zeros(nlp.layout.n_defects + nlp.layout.n_path * (n + 1))
-    ubg = lbg.copy()
-    ubg[nlp.layout.n_defects :] = np.inf
-    fixed_par = [
-        scenario.cost.throttle_weight,
-        scenario.cost.gimbal_weight,
-        scenario.final.north_m,
-        math.tan(math.radians(scenario.constraints.glide_slope_deg)),
-    ]
-    bounds = {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+    fixed_par = problem_parameters(scenario, model)
+    bounds = {"lbx": lbx, "ubx": ubx, "lbg": nlp.lbg, "ubg": nlp.ubg}
 
     attempts: list[tuple[str, Mesh, dict[str, Any]]] = []
     if warm_start is not None:
@@ -241,14 +249,14 @@ def solve(
     runs = _Runs()
     solution: Solution | None = None
     for label, run_mesh, args in attempts:
-        solution = runs.run(nlp, run_mesh, bounds, fixed_par, args, scenario, p, degree, label)
+        solution = runs.run(nlp, run_mesh, bounds, fixed_par, args, scenario, degree, label)
         if solution.success or solution.return_status in NO_RETRY_STATUSES:
             break
         if runs.time_s >= scenario.solver.max_cpu_s:  # [solver] max_cpu_s bounds the whole call
             break
     assert solution is not None
     if refine and not warm and solution.success:
-        solution = _refine(solution, runs, built, bounds, fixed_par, scenario, p, degree, mesh)
+        solution = _refine(solution, runs, built, bounds, fixed_par, scenario, degree, mesh)
         build_time += runs.build_time_s
     solution = dataclasses.replace(
         solution,
@@ -274,7 +282,6 @@ def _refine(
     bounds: dict[str, np.ndarray],
     fixed_par: list[float],
     scenario: Scenario,
-    p: VehicleParams,
     degree: int,
     mesh: Mesh,
 ) -> Solution:
@@ -299,7 +306,7 @@ def _refine(
         runs.build_time_s += wnlp.build_time_s if _fresh(wnlp) else 0.0
         args = _warm_args(wnlp, solution, new_mesh)[1]
         label = first.initial_guess
-        attempt = runs.run(wnlp, new_mesh, bounds, fixed_par, args, scenario, p, degree, label)
+        attempt = runs.run(wnlp, new_mesh, bounds, fixed_par, args, scenario, degree, label)
         if not attempt.success:
             break
         solution = attempt
@@ -312,7 +319,7 @@ def _refine(
     runs.build_time_s += cnlp.build_time_s if _fresh(cnlp) else 0.0
     first_mesh = mesh_with_lengths(mesh.segment_sizes, solution_mesh_lengths(first))
     args = {"x0": first.nlp_vectors["w"]}
-    return runs.run(cnlp, first_mesh, bounds, fixed_par, args, scenario, p, degree, "fallback")
+    return runs.run(cnlp, first_mesh, bounds, fixed_par, args, scenario, degree, "fallback")
 
 
 def solution_mesh_lengths(sol: Solution) -> np.ndarray:
@@ -338,7 +345,6 @@ class _Runs:
         fixed_par: list[float],
         args: dict[str, Any],
         scenario: Scenario,
-        p: VehicleParams,
         degree: int,
         label: str,
     ) -> Solution:
@@ -358,7 +364,6 @@ class _Runs:
             nlp,
             mesh,
             scenario,
-            p,
             degree,
             result,
             par,
@@ -390,13 +395,18 @@ def _variable_bounds(
 ) -> tuple[np.ndarray, np.ndarray]:
     lay, sc, n = nlp.layout, nlp.scaling, nlp.layout.n_nodes
     xs = np.array(sc.state)
-    xl = np.full((n + 1, N_STATES), -np.inf)
-    xu = np.full((n + 1, N_STATES), np.inf)
+    xl = np.full((n + 1, lay.n_states), -np.inf)
+    xu = np.full((n + 1, lay.n_states), np.inf)
     # The CM never goes below the ground (always on; [constraints] ground_clearance adds the
     # whole hull). Without it a too-fast start "lands" by diving underground and back.
     xl[:, R_UP] = 0.0
     xl[0] = xu[0] = x0 / xs
-    xl[-1] = xu[-1] = xf / xs
+    xl[-1, BASE_SLICE] = xu[-1, BASE_SLICE] = xf[BASE_SLICE] / xs[BASE_SLICE]
+    if nlp.model.has_mass:
+        # Burnt, never refilled: between the dry mass (or empty) and the initial mass; the
+        # final mass is free (its costate ends at 0 unless the dry mass binds).
+        xl[1:, MASS] = nlp.model.dry_mass_kg / xs[MASS]
+        xu[1:, MASS] = x0[MASS] / xs[MASS]
     v = scenario.vehicle
     g = math.radians(v.gimbal_max_deg)
     ul = np.tile([v.throttle_min / sc.control[0], -g / sc.control[1]], (n, 1))
@@ -422,7 +432,7 @@ def _warm_args(nlp: BuiltNLP, prev: Solution, mesh: Mesh) -> tuple[Mesh, dict[st
         and tuple(vec["scaling_state"]) == nlp.scaling.state
         and tuple(vec["scaling_control"]) == nlp.scaling.control
         and float(vec["scaling_time"][0]) == nlp.scaling.time_s
-        and vec["lam_g"].size == nlp.layout.n_defects + nlp.layout.n_path * (mesh.n_nodes + 1)
+        and vec["lam_g"].size == nlp.lbg.size
     )
     if same and np.allclose(mesh.segment_lengths, solution_mesh_lengths(prev), atol=1e-12):
         return mesh, {"x0": vec["w"], "lam_g0": vec["lam_g"], "lam_x0": vec["lam_x"]}
@@ -445,11 +455,22 @@ def _is_uniform(mesh: Mesh) -> bool:
     return bool(np.allclose(mesh.segment_lengths, sizes / sizes.sum(), atol=1e-12))
 
 
+def problem_parameters(scenario: Scenario, model: PlanModel) -> list[float]:
+    """Values of :data:`optimize.transcription.PARAM_NAMES` for a scenario and its plan."""
+    return [
+        scenario.cost.throttle_weight,
+        scenario.cost.gimbal_weight,
+        scenario.final.north_m,
+        math.tan(math.radians(scenario.constraints.glide_slope_deg)),
+        model.throttle_rate_max_per_s,
+        model.gimbal_rate_max_rad_s,
+    ]
+
+
 def _extract(
     nlp: BuiltNLP,
     mesh: Mesh,
     scenario: Scenario,
-    p: VehicleParams,
     degree: int,
     result: dict[str, Any],
     par: np.ndarray,
@@ -468,11 +489,11 @@ def _extract(
     tf = tfs * sc.time_s
     # Covector mapping (docs/optimize.md): Lagrangian term lam . (D X - h/2 f) / scale gives
     # lambda_i = -lam_i / (scale * w_i) with w_i the LGR weight on [-1, 1) of point i.
-    lam_def = lam_g[: lay.n_defects].reshape(n, N_STATES)
+    lam_def = lam_g[: lay.n_defects].reshape(n, lay.n_states)
     costate = -lam_def / (xs[None, :] * mesh.lgr_weights[:, None])
     _, lam_u, _ = lay.split(lam_x)
     mu = lam_u / (us[None, :] * (tf * mesh.quad_weights)[:, None])
-    f = rhs_array(x[:-1], u, p)
+    f = nlp.model.rhs_array(x[:-1], u)
     running = 0.5 * (par[0] * u[:, 0] ** 2 + par[1] * u[:, 1] ** 2)
     ham = running + np.sum(costate * f, axis=1)
     t = mesh.s * tf
@@ -486,6 +507,7 @@ def _extract(
         "ipopt": {k: v for k, v in nlp.options.items()},
         "ground_clearance": nlp.ground_clearance,
         "glide_slope": nlp.glide_slope,
+        "rate_limited": {"throttle": nlp.rate_limited[0], "gimbal": nlp.rate_limited[1]},
     }
     return Solution(
         status=info["status"],
@@ -499,7 +521,8 @@ def _extract(
         hamiltonian=ham,
         control_bound_multipliers=mu,
         scenario=scenario,
-        params=p,
+        params=nlp.model.params,
+        model=nlp.model,
         degree=degree,
         solver_settings=settings,
         nlp_vectors={

@@ -39,23 +39,32 @@ from optimize import derivatives
 from starship_mj.physics import (
     BASE_LAYOUT,
     N_CONTROLS,
-    N_STATES,
     PHI,
     R_NORTH,
     R_UP,
+    StateLayout,
     VehicleParams,
     casadi_ops,
     hull_corner_heights,
     params_key,
-    rhs,
 )
-from starship_mj.trajectory import differentiation_matrix, lgr_points
+from starship_mj.planning import PlanModel
+from starship_mj.trajectory import differentiation_matrix, lagrange_matrix, lgr_points
 
 # Collocation points per segment. Measured (docs/optimize.md): 4 is the fastest at 100 and 800
 # nodes with max |H| ~2e-5 at 100 nodes (3 reaches only 1e-4; 5-10 are 1.3-2x slower).
 DEFAULT_DEGREE = 4
 # Parameters of the NLP (values passed at solve time, not baked into the built solver).
-PARAM_NAMES = ("throttle_weight", "gimbal_weight", "landing_north_m", "tan_glide_slope")
+PARAM_NAMES = (
+    "throttle_weight",
+    "gimbal_weight",
+    "landing_north_m",
+    "tan_glide_slope",
+    "throttle_rate_max_per_s",
+    "gimbal_rate_max_rad_s",
+)
+# Positions of the rate limits in PARAM_NAMES, in control order (throttle, gimbal).
+RATE_PARAMS = (4, 5)
 # Final-time bounds (s): wide, only there to keep t_f positive and finite.
 T_FINAL_MIN_S = 0.1
 T_FINAL_MAX_S = 1000.0
@@ -197,16 +206,28 @@ class Scaling:
     time_s: float
 
 
-def scaling_for(distance_m: float, speed_m_s: float, gimbal_max_rad: float) -> Scaling:
+def _power_of_two(value: float) -> float:
+    return float(2.0 ** math.ceil(math.log2(max(value, 1.0))))
+
+
+def scaling_for(
+    distance_m: float,
+    speed_m_s: float,
+    gimbal_max_rad: float,
+    layout: StateLayout = BASE_LAYOUT,
+    mass_kg: float = 1.0,
+) -> Scaling:
     """Scales from the problem's size, rounded to powers of two.
 
     Rounding keeps neighbouring scenarios (a start moved by a few metres) on the same cached NLP.
+    ``mass_kg`` scales the mass state when ``layout`` has one.
     """
-    pos = 2.0 ** math.ceil(math.log2(max(distance_m, 1.0)))
-    vel = 2.0 ** math.ceil(math.log2(max(speed_m_s, 1.0)))
+    pos = _power_of_two(distance_m)
+    vel = _power_of_two(speed_m_s)
     by_name = {"r_up": pos, "r_north": pos, "v_up": vel, "v_north": vel, "phi": 1.0, "omega": 1.0}
+    by_name["mass"] = _power_of_two(mass_kg)
     return Scaling(
-        state=tuple(by_name[name] for name in BASE_LAYOUT.names),
+        state=tuple(by_name[name] for name in layout.names),
         control=(1.0, 2.0 ** math.ceil(math.log2(gimbal_max_rad))),
         time_s=pos / vel,
     )
@@ -218,10 +239,11 @@ class Layout:
 
     n_nodes: int
     n_path: int  # path constraints per state point
+    n_states: int = BASE_LAYOUT.size
 
     @property
     def n_x(self) -> int:
-        return N_STATES * (self.n_nodes + 1)
+        return self.n_states * (self.n_nodes + 1)
 
     @property
     def n_u(self) -> int:
@@ -233,12 +255,12 @@ class Layout:
 
     @property
     def n_defects(self) -> int:
-        return N_STATES * self.n_nodes
+        return self.n_states * self.n_nodes
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """Scaled NLP vector -> (X (N+1, N_STATES), U (N, 2), t_f) still scaled (column-major blocks)."""
+        """Scaled NLP vector -> (X (N+1, n_states), U (N, 2), t_f), still scaled."""
         w = np.asarray(w, dtype=float).ravel()
-        x = w[: self.n_x].reshape(self.n_nodes + 1, N_STATES)
+        x = w[: self.n_x].reshape(self.n_nodes + 1, self.n_states)
         u = w[self.n_x : self.n_x + self.n_u].reshape(self.n_nodes, N_CONTROLS)
         return x, u, float(w[-1])
 
@@ -258,6 +280,12 @@ class BuiltNLP:
     glide_slope: bool
     build_time_s: float
     options: dict[str, Any]
+    model: PlanModel
+    # Bounds of the constraint vector g (defects, path constraints, control-rate constraints).
+    lbg: np.ndarray
+    ubg: np.ndarray
+    # Which controls (throttle, gimbal) carry a rate limit.
+    rate_limited: tuple[bool, bool] = (False, False)
 
 
 _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
@@ -269,7 +297,7 @@ def clear_cache() -> None:
 
 
 def build_nlp(
-    p: VehicleParams,
+    model: PlanModel | VehicleParams,
     mesh: Mesh,
     scaling: Scaling,
     *,
@@ -278,17 +306,27 @@ def build_nlp(
     ground_clearance: bool,
     glide_slope: bool,
     ipopt_options: dict[str, Any],
+    rate_limited: tuple[bool, bool] | None = None,
 ) -> BuiltNLP:
     """The cached IPOPT solver of the transcription (see module docstring).
 
-    Decision vector (scaled): ``X`` (N+1, N_STATES) row by row, ``U`` (N, 2) row by row, then ``t_f``.
-    Constraints: the N_STATES * N collocation defects (state units / scale), then per state point the path
+    Decision vector (scaled): ``X`` (N+1, n_states) row by row, ``U`` (N, 2) row by row, then
+    ``t_f``; n_states from ``model.layout`` (the mass is a 7th state when planned). Constraints:
+    the n_states * N collocation defects (state units / scale), then per state point the path
     constraints (``>= 0``, length / position scale): 4 hull corners' heights if
-    ``ground_clearance``, 2 glide-slope half-planes if ``glide_slope``.
+    ``ground_clearance``, 2 glide-slope half-planes if ``glide_slope``; then the control-rate
+    constraints of the controls flagged in ``rate_limited`` (default: those ``model`` limits;
+    :func:`rate_constraints`). The steady wind of ``model`` enters the dynamics.
     """
+    if isinstance(model, VehicleParams):
+        model = PlanModel(model)
+    if rate_limited is None:
+        rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
     # The key holds the segment sizes but not their lengths (those are parameters).
     key = (
-        params_key(p),
+        params_key(model.params),
+        model.wind,
+        rate_limited,
         tuple(mesh.segment_sizes.tolist()),
         scaling,
         float(hull_length_m),
@@ -303,30 +341,24 @@ def build_nlp(
         return cached
     t0 = time.perf_counter()
     n = mesh.n_nodes
+    n_st = model.layout.size
     n_path = (4 if ground_clearance else 0) + (2 if glide_slope else 0)
-    layout = Layout(n, n_path)
+    layout = Layout(n, n_path, n_st)
 
     xs = ca.DM(scaling.state)
     us = ca.DM(scaling.control)
     sym: Any = ca.SX if SYMBOLICS == "sx" else ca.MX  # Any: the graph type is chosen at run time
     w: Any = sym.sym("w", layout.n_w)
     par: Any = sym.sym("p", len(PARAM_NAMES) + len(mesh.segment_sizes))
-    # N_STATES x (N+1) and 2 x N matrices (column k = point k), physical units.
-    x_scaled = ca.reshape(w[: layout.n_x], N_STATES, n + 1)
+    # n_states x (N+1) and 2 x N matrices (column k = point k), physical units.
+    x_scaled = ca.reshape(w[: layout.n_x], n_st, n + 1)
     u_scaled = ca.reshape(w[layout.n_x : layout.n_x + layout.n_u], N_CONTROLS, n)
     tf = w[-1] * scaling.time_s
     x_phys = x_scaled * ca.repmat(xs, 1, n + 1)
     u_phys = u_scaled * ca.repmat(us, 1, n)
 
-    # One point's dynamics, mapped over all collocation points.
-    xi = ca.SX.sym("x", N_STATES)
-    ui = ca.SX.sym("u", N_CONTROLS)
-    f_point = ca.Function(
-        "f",
-        [xi, ui],
-        [ca.vertcat(*rhs([xi[i] for i in range(N_STATES)], [ui[0], ui[1]], p, casadi_ops()))],
-    )
-    f_all = f_point.map(n)(x_phys[:, :n], u_phys)  # N_STATES x N
+    f_point = point_dynamics(model)
+    f_all = f_point.map(n)(x_phys[:, :n], u_phys)  # n_states x N
 
     d_big = sparse_dm(n, n + 1, *mesh.differentiation_triplets())
     # Segment lengths (in s, summing to 1) are NLP parameters, so a refined mesh with the same
@@ -337,16 +369,18 @@ def build_nlp(
     pick = sparse_dm(n_seg, n, owner, np.arange(n), np.ones(n))
     half = 0.5 * ca.mtimes(seg_len.T, pick)
     defects = ca.mtimes(x_scaled, d_big.T) - (f_all / ca.repmat(xs, 1, n)) * (
-        tf * ca.repmat(half, N_STATES, 1)
+        tf * ca.repmat(half, n_st, 1)
     )
 
     g_parts = [ca.vec(defects)]
     r_up, r_north, phi = x_phys[R_UP, :], x_phys[R_NORTH, :], x_phys[PHI, :]
     if ground_clearance:
         # Hull = L x D rectangle, aft end l_cm behind the CM: the 4 corners' heights >= 0.
-        hull = dataclasses.replace(p, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m)
+        hull = dataclasses.replace(
+            model.params, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m
+        )
         at = {R_UP: r_up, R_NORTH: r_north, PHI: phi}
-        hull_x = [at.get(i) for i in range(N_STATES)]
+        hull_x = [at.get(i) for i in range(n_st)]
         corners = hull_corner_heights(hull_x, hull, casadi_ops())
         g_parts.append(ca.vec(ca.vertcat(*corners)) / scaling.state[R_UP])
     if glide_slope:
@@ -355,7 +389,15 @@ def build_nlp(
         dn = r_north - par[2]
         cone = ca.vertcat(r_up - par[3] * dn, r_up + par[3] * dn)
         g_parts.append(ca.vec(cone) / scaling.state[R_UP])
+    n_before_rates = sum(int(part.shape[0]) for part in g_parts)
+    rates, rate_equal = rate_constraints(mesh, u_phys, tf, seg_len, par, scaling, rate_limited)
+    if rates.shape[0]:
+        g_parts.append(rates)
     g = ca.vertcat(*g_parts)
+    lbg = np.zeros(int(g.shape[0]))
+    ubg = np.full(lbg.size, np.inf)
+    ubg[: layout.n_defects] = 0.0
+    ubg[n_before_rates:][rate_equal] = 0.0
 
     # Cost: 1/2 integral (w_thr thr^2 + w_g delta^2) dt = t_f * sum(qw * ...) / 2.
     qw = half * ca.DM(mesh.lgr_weights).T
@@ -396,11 +438,115 @@ def build_nlp(
         glide_slope=glide_slope,
         build_time_s=time.perf_counter() - t0,
         options=dict(ipopt_options),
+        model=model,
+        lbg=lbg,
+        ubg=ubg,
+        rate_limited=rate_limited,
     )
     _CACHE[key] = built
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
     return built
+
+
+def point_dynamics(model: PlanModel) -> Any:
+    """``ca.Function("f", [x(n_states), u(2)], [x'])``: the planned physics at one point (SX)."""
+    n_st = model.layout.size
+    xi = ca.SX.sym("x", n_st)
+    ui = ca.SX.sym("u", N_CONTROLS)
+    xdot = model.rhs([xi[i] for i in range(n_st)], [ui[0], ui[1]], casadi_ops())
+    return ca.Function("f", [xi, ui], [ca.vertcat(*xdot)])
+
+
+@lru_cache(maxsize=64)
+def bernstein_derivative_matrix(d: int) -> np.ndarray:
+    """(max(d - 1, 0), d): nodal controls -> Bernstein coefficients of the derivative ``du/dtau``.
+
+    A segment's control is the degree ``d - 1`` polynomial through its ``d`` collocation points
+    (LGR points on ``tau`` in [-1, 1)); its derivative has degree ``d - 2`` and lies, on the whole
+    segment, inside the range of its Bernstein coefficients on [-1, 1] (the convex-hull property).
+    Bounding these coefficients therefore bounds the rate everywhere between the nodes, not only
+    at them; the bound is conservative by O(segment length^2), which vanishes with refinement
+    (``docs/optimize.md``, "Rate limits").
+    """
+    if d < 2:
+        return np.zeros((0, d))
+    tau = lgr_points(d)
+    deg = d - 2
+    # Derivative of the Lagrange basis at deg + 1 Chebyshev points (exact: it has degree deg),
+    # then the Bernstein coefficients that interpolate it there.
+    probe = np.cos(np.pi * (np.arange(deg + 1) + 0.5) / (deg + 1))
+    dlag = lagrange_matrix(tau, probe) @ differentiation_matrix(tau)
+    b = (probe + 1.0) / 2.0
+    k = np.arange(deg + 1)
+    binom = np.array([math.comb(deg, int(i)) for i in k], dtype=float)
+    basis = binom * b[:, None] ** k * (1.0 - b[:, None]) ** (deg - k)
+    return np.linalg.solve(basis, dlag)
+
+
+@lru_cache(maxsize=64)
+def end_extrapolation_row(d: int) -> np.ndarray:
+    """(d,): nodal controls -> the segment's control polynomial at its end, ``tau = 1``."""
+    return lagrange_matrix(lgr_points(d), np.array([1.0]))[0]
+
+
+def rate_constraints(
+    mesh: Mesh,
+    u_phys: Any,
+    tf: Any,
+    seg_len: Any,
+    par: Any,
+    scaling: Scaling,
+    rate_limited: tuple[bool, bool],
+) -> tuple[Any, np.ndarray]:
+    """Constraints ``g`` on the controls' rates and a mask of those that are equalities.
+
+    For each limited control: continuity at every inner segment boundary (the left segment's
+    polynomial at its end equals the right one's first node, ``g = 0``; a jump is an infinite
+    rate), and ``r t_f -/+ c_i / h_j >= 0`` for every Bernstein coefficient ``c_i`` of
+    ``du/dtau`` on segment ``j`` of half-length ``h_j`` (:func:`bernstein_derivative_matrix`), so
+    ``|du/dt| <= r`` on the whole of every segment. Scaled by the control's scale.
+    """
+    starts = mesh.starts
+    parts: list[Any] = []
+    equal: list[np.ndarray] = []
+    for k, limited in enumerate(rate_limited):
+        if not limited:
+            continue
+        limit = par[RATE_PARAMS[k]]
+        scale = scaling.control[k]
+        rows_c, cols_c, vals_c = [], [], []
+        rows_b, cols_b, vals_b, seg_b = [], [], [], []
+        n_b = 0
+        for j, d in enumerate(mesh.segment_sizes):
+            a = int(starts[j])
+            if j + 1 < len(mesh.segment_sizes):
+                row = end_extrapolation_row(int(d))
+                rows_c += [j] * (int(d) + 1)
+                cols_c += [*range(a, a + int(d)), a + int(d)]
+                vals_c += [*row.tolist(), -1.0]
+            bern = bernstein_derivative_matrix(int(d))
+            for i in range(bern.shape[0]):
+                rows_b += [n_b] * int(d)
+                cols_b += list(range(a, a + int(d)))
+                vals_b += bern[i].tolist()
+                seg_b.append(j)
+                n_b += 1
+        u_k = u_phys[k, :].T
+        n = mesh.n_nodes
+        if rows_c:
+            jump = ca.mtimes(sparse_dm(len(mesh.segment_sizes) - 1, n, rows_c, cols_c, vals_c), u_k)
+            parts.append(jump / scale)
+            equal.append(np.ones(int(jump.shape[0]), dtype=bool))
+        if n_b:
+            coeff = ca.mtimes(sparse_dm(n_b, n, rows_b, cols_b, vals_b), u_k)
+            half_b = 0.5 * seg_len[seg_b]
+            rate_tf = coeff / half_b  # du/dtau / h = t_f du/dt
+            parts.append(ca.vertcat(limit * tf - rate_tf, limit * tf + rate_tf) / scale)
+            equal.append(np.zeros(2 * n_b, dtype=bool))
+    if not parts:
+        return ca.MX(0, 1), np.zeros(0, dtype=bool)
+    return ca.vertcat(*parts), np.concatenate(equal)
 
 
 def _custom_derivatives(
@@ -419,7 +565,7 @@ def _custom_derivatives(
     cost: Any,
 ) -> tuple[Any, dict[str, Any]]:
     """Constraints and the ``jac_g``/``hess_lag`` functions from per-point blocks (derivatives)."""
-    n, n_w, n_def = layout.n_nodes, layout.n_w, layout.n_defects
+    n, n_w, n_def, n_st = layout.n_nodes, layout.n_w, layout.n_defects, layout.n_states
     xs, us = np.array(scaling.state), np.array(scaling.control)
     fun, jac_sp, hess_sp = derivatives.point_function(f_point, xs, us)
     c = tf * half
@@ -427,20 +573,20 @@ def _custom_derivatives(
     dyn = derivatives.dynamics_blocks(
         fun, jac_sp, hess_sp, n, layout.n_x, n_w, n_def, x_scaled, u_scaled, c, dc_dtf, None
     )
-    g_def = ca.vec(ca.mtimes(x_scaled, d_big.T) - dyn["f"] * ca.repmat(c, N_STATES, 1))
-    # Constant part: d(D X)/dX, rows N_STATES i + k, columns N_STATES m + k.
+    g_def = ca.vec(ca.mtimes(x_scaled, d_big.T) - dyn["f"] * ca.repmat(c, n_st, 1))
+    # Constant part: d(D X)/dX, rows n_st i + k, columns n_st m + k.
     pi, pm, pv = mesh.differentiation_triplets()
-    k = np.arange(N_STATES)
-    rows = (N_STATES * pi[:, None] + k).ravel()
-    cols = (N_STATES * pm[:, None] + k).ravel()
-    jac_d = sparse_dm(n_def, n_w, rows, cols, np.repeat(pv, N_STATES))
+    k = np.arange(n_st)
+    rows = (n_st * pi[:, None] + k).ravel()
+    cols = (n_st * pm[:, None] + k).ravel()
+    jac_d = sparse_dm(n_def, n_w, rows, cols, np.repeat(pv, n_st))
     jac_def = dyn["jac"] + jac_d
     g_path = ca.vertcat(*path_parts) if path_parts else ca.MX(0, 1)
     g = ca.vertcat(g_def, g_path)
     jac = ca.vertcat(jac_def, ca.jacobian(g_path, w)) if path_parts else jac_def
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", g.shape[0])
-    lam_def = ca.reshape(lam_g[:n_def], N_STATES, n)
+    lam_def = ca.reshape(lam_g[:n_def], n_st, n)
     hdyn = derivatives.dynamics_blocks(
         fun, jac_sp, hess_sp, n, layout.n_x, n_w, n_def, x_scaled, u_scaled, c, dc_dtf, lam_def
     )

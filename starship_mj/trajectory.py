@@ -89,8 +89,9 @@ class Trajectory:
     ----------
     time_s : ndarray, shape (N + 1,)
         The N collocation times followed by the final time.
-    state : ndarray, shape (N + 1, N_STATES)
-        States at ``time_s`` (``layout.BASE_LAYOUT`` order, SI units, radians).
+    state : ndarray, shape (N + 1, n_states)
+        States at ``time_s`` (``layout.BASE_LAYOUT`` order, then any extra states such as the
+        mass; SI units, radians).
     control : ndarray, shape (N, 2)
         ``(throttle, gimbal_rad)`` at the N collocation points.
     segment_sizes : ndarray of int, shape (n_segments,)
@@ -104,7 +105,10 @@ class Trajectory:
 
     def __post_init__(self) -> None:
         n = int(np.sum(self.segment_sizes))
-        if self.control.shape != (n, N_CONTROLS) or self.state.shape != (n + 1, N_STATES):
+        # Any layout that starts with the base one (layout.StateLayout.extended): a mass state
+        # or others follow the rigid body's six.
+        rows_ok = self.state.ndim == 2 and self.state.shape[0] == n + 1
+        if self.control.shape != (n, N_CONTROLS) or not rows_ok or self.state.shape[1] < N_STATES:
             raise ValueError(
                 f"inconsistent trajectory: {n} collocation points, state {self.state.shape}, "
                 f"control {self.control.shape}"
