@@ -3,7 +3,12 @@
 Every derivative of the physics here is exact (CasADi AD of :func:`starship_mj.physics.rhs`); the
 seed's hand-derived adjoint equations (seed section V.b.3, which treat ``C(alpha)`` as constants)
 are
-evaluated beside them to say how far they are from the exact ones on our solution (SPEC erratum 2).
+evaluated beside them to say how far they are from the exact ones on our solution (SPEC erratum 2);
+they belong to the seed's problem, so a plan with a mass state or a steady wind reports them empty.
+The Hamiltonian and costates follow the plan's model (:class:`starship_mj.planning.PlanModel`):
+the mass costate comes with the mass state. With a binding control-rate limit ``H = 0`` no longer
+holds for ``L + lambda . f`` alone (the rate constraints scale with ``t_f``, so their multipliers
+enter the final-time condition; ``docs/optimize.md``).
 
 Conventions: ``H = L + lambda . f`` with ``L = 1/2 (w_thr throttle^2 + w_g delta^2)``; the augmented
 ``H_bar = H + mu . u``. Necessary conditions checked (the problem is autonomous, t_f free):
@@ -26,13 +31,13 @@ import numpy as np
 
 from optimize.solution import Solution
 from starship_mj.physics import (
+    BASE_LAYOUT,
     N_CONTROLS,
     N_STATES,
     OMEGA,
     PHI,
     R_NORTH,
     R_UP,
-    STATE_NAMES,
     V_EPS_M_S,
     V_NORTH,
     V_UP,
@@ -40,8 +45,8 @@ from starship_mj.physics import (
     aero_coefficients,
     casadi_ops,
     params_key,
-    rhs,
 )
+from starship_mj.planning import PlanModel
 from starship_mj.trajectory import differentiation_matrix
 
 # A control is "at a bound" when within this distance of it (throttle units / rad); IPOPT's
@@ -91,22 +96,23 @@ class AuditReport:
         return asdict(self)
 
 
-_H_CACHE: dict[str, ca.Function] = {}
+_H_CACHE: dict[tuple[Any, ...], ca.Function] = {}
 
 
-def _hamiltonian_functions(p: VehicleParams) -> ca.Function:
-    key = params_key(p)
+def _hamiltonian_functions(model: PlanModel) -> ca.Function:
+    key = (params_key(model.params), model.wind)
     if key not in _H_CACHE:
-        _H_CACHE[key] = _build_hamiltonian_function(p)
+        _H_CACHE[key] = _build_hamiltonian_function(model)
     return _H_CACHE[key]
 
 
-def _build_hamiltonian_function(p: VehicleParams) -> ca.Function:
-    x = ca.SX.sym("x", N_STATES)
+def _build_hamiltonian_function(model: PlanModel) -> ca.Function:
+    n_st = model.layout.size
+    x = ca.SX.sym("x", n_st)
     u = ca.SX.sym("u", N_CONTROLS)
-    lam = ca.SX.sym("lam", N_STATES)
+    lam = ca.SX.sym("lam", n_st)
     wts = ca.SX.sym("w", 2)
-    f = ca.vertcat(*rhs([x[i] for i in range(N_STATES)], [u[0], u[1]], p, casadi_ops()))
+    f = ca.vertcat(*model.rhs([x[i] for i in range(n_st)], [u[0], u[1]], casadi_ops()))
     h = 0.5 * (wts[0] * u[0] ** 2 + wts[1] * u[1] ** 2) + ca.dot(lam, f)
     return ca.Function(
         "hamiltonian",
@@ -120,8 +126,8 @@ def _build_hamiltonian_function(p: VehicleParams) -> ca.Function:
 def hamiltonian_derivatives(
     sol: Solution, x: np.ndarray, u: np.ndarray, lam: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact (AD) ``H`` (n,), ``dH/dx`` (n, N_STATES), ``dH/du`` (n, 2) at n points."""
-    fun = _hamiltonian_functions(sol.params).map(len(x))
+    """Exact (AD) ``H`` (n,), ``dH/dx`` (n, n_states), ``dH/du`` (n, 2) at n points."""
+    fun = _hamiltonian_functions(sol.plan).map(len(x))
     wts = np.tile([sol.scenario.cost.throttle_weight, sol.scenario.cost.gimbal_weight], (len(x), 1))
     h, hx, hu = fun(x.T, u.T, lam.T, wts.T)
     return np.asarray(h).ravel(), np.asarray(hx).T, np.asarray(hu).T
@@ -174,7 +180,7 @@ def seed_adjoint_rhs(
 
 
 def costate_derivative(sol: Solution) -> np.ndarray:
-    """``lambda'`` at the collocation points from each segment's costate polynomial; (N, N_STATES)."""
+    """``lambda'`` at the collocation points from each segment's costate polynomial; (N, n_states)."""
     tr = sol.trajectory
     starts = np.concatenate([[0], np.cumsum(tr.segment_sizes)]).astype(int)
     out = np.empty_like(sol.costate)
@@ -184,8 +190,8 @@ def costate_derivative(sol: Solution) -> np.ndarray:
     return out
 
 
-def _per_state(values: np.ndarray) -> dict[str, float]:
-    return {name: float(v) for name, v in zip(STATE_NAMES, values, strict=True)}
+def _per_state(values: np.ndarray, names: tuple[str, ...]) -> dict[str, float]:
+    return {name: float(v) for name, v in zip(names, values, strict=True)}
 
 
 def audit(sol: Solution) -> AuditReport:
@@ -230,10 +236,16 @@ def audit(sol: Solution) -> AuditReport:
     smooth = _smooth_segments_mask(sol, lower, upper)
     resid_in = np.where(smooth[:, None], resid, 0.0)
 
-    seed = seed_adjoint_rhs(x, u, lam, sol.params, literal=True)
-    frozen = seed_adjoint_rhs(x, u, lam, sol.params, literal=False)
-    seed_diff = np.max(np.abs(seed - hx), axis=0)
-    frozen_diff = np.max(np.abs(frozen - hx), axis=0)
+    names = sol.plan.layout.names
+    # The seed's adjoint equations are those of its own problem: constant mass, still air.
+    seed_problem = sol.plan.layout == BASE_LAYOUT and sol.plan.wind is None
+    seed_diff = frozen_diff = np.zeros(0)
+    if seed_problem:
+        seed = seed_adjoint_rhs(x, u, lam, sol.params, literal=True)
+        frozen = seed_adjoint_rhs(x, u, lam, sol.params, literal=False)
+        seed_diff = np.max(np.abs(seed - hx), axis=0)
+        frozen_diff = np.max(np.abs(frozen - hx), axis=0)
+    seed_names = BASE_LAYOUT.names if seed_problem else ()
 
     lr_up, lr_n = lam[:, R_UP], lam[:, R_NORTH]
     h_max = float(np.max(np.abs(h)))
@@ -250,12 +262,16 @@ def audit(sol: Solution) -> AuditReport:
         stationarity_max_abs={"throttle": float(stationarity[0]), "gimbal": float(stationarity[1])},
         kkt_sign_violations=violations,
         kkt_counts=counts,
-        costate_residual_max_abs=_per_state(np.max(np.abs(resid), axis=0)),
-        costate_residual_relative=_per_state(np.max(np.abs(resid), axis=0) / scale),
-        costate_residual_relative_interior=_per_state(np.max(np.abs(resid_in), axis=0) / scale),
-        seed_adjoint_discrepancy_max_abs=_per_state(seed_diff),
-        seed_adjoint_discrepancy_relative=_per_state(seed_diff / scale),
-        frozen_coefficient_discrepancy_relative=_per_state(frozen_diff / scale),
+        costate_residual_max_abs=_per_state(np.max(np.abs(resid), axis=0), names),
+        costate_residual_relative=_per_state(np.max(np.abs(resid), axis=0) / scale, names),
+        costate_residual_relative_interior=_per_state(
+            np.max(np.abs(resid_in), axis=0) / scale, names
+        ),
+        seed_adjoint_discrepancy_max_abs=_per_state(seed_diff, seed_names),
+        seed_adjoint_discrepancy_relative=_per_state(seed_diff / scale[: seed_diff.size], seed_names),
+        frozen_coefficient_discrepancy_relative=_per_state(
+            frozen_diff / scale[: frozen_diff.size], seed_names
+        ),
     )
 
 

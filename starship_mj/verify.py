@@ -29,6 +29,8 @@ from scipy.integrate import solve_ivp
 from starship_mj.compare import compare_timeseries
 from starship_mj.physics import (
     BASE_LAYOUT,
+    MASS,
+    MASS_LAYOUT,
     PHI,
     R_NORTH,
     R_UP,
@@ -176,19 +178,24 @@ def state_errors(trajectory: Trajectory, propagation: Propagation) -> dict[str, 
 
     Returns the ``verify.json`` figures for one interpolation: ``final_state_error`` (keyed by
     state name, propagated minus collocated, SI/rad), ``max_position_error_m``,
-    ``max_velocity_error_m_s``, ``max_pitch_error_deg`` (maxima over every node).
+    ``max_velocity_error_m_s``, ``max_pitch_error_deg`` (maxima over every node), and with a mass
+    state ``max_mass_error_kg``.
     """
-    cmp = compare_timeseries((trajectory.time_s, trajectory.state), propagation, names=STATE_NAMES)
+    names = MASS_LAYOUT.names if trajectory.state.shape[1] == MASS_LAYOUT.size else STATE_NAMES
+    cmp = compare_timeseries((trajectory.time_s, trajectory.state), propagation, names=names)
     final = propagation(trajectory.t_final_s) - trajectory.state[-1]
     maxima = difference_maxima(cmp.difference)
+    if len(names) > MASS:
+        maxima["max_mass_error_kg"] = float(np.max(np.abs(cmp.difference[:, MASS])))
     return {
         "interpolation": propagation.interpolation,
-        "final_state_error": {n: float(final[i]) for i, n in enumerate(STATE_NAMES)},
+        "final_state_error": {n: float(final[i]) for i, n in enumerate(names)},
         "final_position_error_m": float(math.hypot(final[R_UP], final[R_NORTH])),
         "final_pitch_error_deg": float(abs(math.degrees(final[PHI]))),
         "max_position_error_m": maxima["max_position_difference_m"],
         "max_velocity_error_m_s": maxima["max_velocity_difference_m_s"],
         "max_pitch_error_deg": maxima["max_pitch_difference_deg"],
+        **({"max_mass_error_kg": maxima["max_mass_error_kg"]} if "max_mass_error_kg" in maxima else {}),
         "rhs_evaluations": propagation.n_rhs_evaluations,
     }
 
@@ -215,8 +222,12 @@ def verify_solution(
     trajectory: Trajectory,
     params: VehicleParams,
     interpolations: Sequence[str] = INTERPOLATIONS,
+    wind: WindAt | None = None,
 ) -> tuple[dict[str, Any], dict[str, Propagation]]:
     """Propagate under each requested interpolation; the first one is the primary.
+
+    ``params`` and ``wind`` are the plan's (``starship_mj.planning.PlanModel``): every state,
+    the mass too, is re-propagated in the world the plan was solved in.
 
     Returns
     -------
@@ -231,7 +242,7 @@ def verify_solution(
     propagations = {}
     by_interp = {}
     for name in interpolations:
-        propagations[name] = propagate(trajectory, params, interpolation=name)
+        propagations[name] = propagate(trajectory, params, interpolation=name, wind=wind)
         by_interp[name] = state_errors(trajectory, propagations[name])
     primary = by_interp[interpolations[0]]
     document = {**primary, "by_interpolation": by_interp, "nodes": trajectory.n_nodes}

@@ -8,6 +8,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from starship_mj.errors import ScenarioError, SolveError
 from starship_mj.physics import params_from_scenario
@@ -18,6 +19,8 @@ from starship_mj.results import (
     prepare_output_folder,
     remove_stale_outputs,
     save_solution,
+    write_json,
+    write_npz,
 )
 from starship_mj.scenario import resolve_scenario_arg
 
@@ -41,6 +44,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="solution folder to write")
     parser.add_argument("--verbose", action="store_true", help="show IPOPT's iteration lines")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    parser.add_argument(
+        "--solver",
+        choices=("ipopt", "fatrop"),
+        default="ipopt",
+        help="NLP solver (default ipopt; fatrop is not wired to this transcription yet)",
+    )
+    parser.add_argument(
+        "--elastic",
+        action="store_true",
+        help="if the start cannot land, also solve the least-violation problem and write "
+        "diagnosis.json/.npz/.png (the exit code stays 3)",
+    )
+
+
+# The elastic diagnosis' outputs (never beside a solution.json).
+DIAGNOSIS_FILES = ("diagnosis.json", "diagnosis.npz", "diagnosis.png")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,18 +79,26 @@ def run(args: argparse.Namespace) -> int:
     degree = DEFAULT_DEGREE if args.degree is None else args.degree
     if degree < 1:
         raise ScenarioError(f"--degree: must be >= 1, got {degree}")
+    if args.solver != "ipopt":
+        raise ScenarioError(f"--solver: {args.solver} is not wired to this transcription yet")
     params = params_from_scenario(scenario)  # a bad aero table fails here, before any work
     out = prepare_output_folder(Path(args.out))
     n = scenario.solver.nodes
     print(f"solve: scenario {scenario.name!r}, {n} nodes (LGR segments of {degree}); building NLP")
     t0 = time.perf_counter()
+    for name in DIAGNOSIS_FILES:  # a diagnosis describes the last failed solve only
+        (out / name).unlink(missing_ok=True)
     try:
-        sol = optimize.solve(scenario, degree=degree, verbose=args.verbose, params=params)
+        sol = optimize.solve(
+            scenario, degree=degree, verbose=args.verbose, params=params, solver=args.solver
+        )
     except SolveError:
         # Leave no file that claims success: a stale solution from an earlier run goes away.
         for name in (SOLUTION_JSON, SOLUTION_NPZ):
             (out / name).unlink(missing_ok=True)
         remove_stale_outputs(out)
+        if args.elastic:
+            _write_diagnosis(scenario, degree, params, out, plots=not args.no_plots)
         raise
     print(
         f"solve: {sol.status} in {sol.iterations} iterations; "
@@ -103,3 +130,19 @@ def run(args: argparse.Namespace) -> int:
     save_solution(out, sol.trajectory, summary, sol.extra_arrays())
     print(f"solve: wrote {out / SOLUTION_NPZ} and {out / SOLUTION_JSON}", file=sys.stdout)
     return 0
+
+
+def _write_diagnosis(scenario: Any, degree: int, params: Any, out: Path, plots: bool) -> None:
+    """The elastic solve's diagnosis.json/.npz (and .png) in ``out``, and one line per violation."""
+    from optimize.elastic import diagnose
+    from optimize.plots import plot_diagnosis
+
+    print("solve: no feasible landing; solving the least-violation (elastic) problem")
+    diag = diagnose(scenario, degree=degree, params=params)
+    write_npz(out / DIAGNOSIS_FILES[1], **diag.arrays())
+    if plots:
+        plot_diagnosis(diag.trajectory, diag.violations, out / DIAGNOSIS_FILES[2])
+    write_json(out / DIAGNOSIS_FILES[0], diag.to_dict())
+    for name, v in diag.violations.items():
+        print(f"solve: violated {name}: {v['amount']:.4g} {v['unit']}")
+    print(f"solve: diagnosis {diag.status}; wrote {out / DIAGNOSIS_FILES[0]}")

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from starship_mj.errors import ScenarioError, VerificationError
-from starship_mj.physics import params_from_scenario
+from starship_mj.planning import plan_model
 from starship_mj.plots import plot_verification
 from starship_mj.results import load_solution, write_json
 from starship_mj.verify import (
@@ -51,8 +51,9 @@ def run(args: argparse.Namespace) -> int:
             raise ScenarioError(f"--{name.replace('_', '-')}: must be finite and > 0, got {value}")
     folder = load_solution(args.folder)
     interpolations = tuple(dict.fromkeys(args.interpolation or INTERPOLATIONS))
-    params = params_from_scenario(folder.scenario)
-    doc, props = verify_solution(folder.trajectory, params, interpolations)
+    plan = plan_model(folder.scenario)  # the world the plan was solved in (its [plan] flags)
+    wind = plan.wind_at if plan.wind is not None else None
+    doc, props = verify_solution(folder.trajectory, plan.params, interpolations, wind)
     doc["tolerance"] = {"position_m": args.tolerance, "pitch_deg": args.pitch_tolerance}
     passed = (
         doc["max_position_error_m"] <= args.tolerance

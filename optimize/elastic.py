@@ -1,0 +1,340 @@
+"""``diagnose(scenario) -> Diagnosis``: the least-violation landing of a start that cannot land.
+
+When :func:`optimize.solve` finds no feasible landing, this second solve says which constraint
+fails and by how much (``docs/optimize.md``, "Infeasible starts"). It is the same transcription
+(LGR segments, the plan's physics, control bounds and rate limits kept hard: they are the
+vehicle's) with the *requirements* made elastic: the final state, the CM above the ground, the
+hull clearance, the glide slope and the dry mass each get a nonnegative slack ``s``, and the cost
+becomes ``ELASTIC_PENALTY * sum(s) + J``. An L1 penalty is exact: with a large enough weight
+every slack that can be zero is zero, so what remains is the violation that cannot be avoided.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from optimize.solve import (
+    BASE_IPOPT_OPTIONS,
+    initial_guess,
+    problem_parameters,
+    time_guess_s,
+)
+from optimize.transcription import (
+    DEFAULT_DEGREE,
+    PARAM_NAMES,
+    T_FINAL_MAX_S,
+    T_FINAL_MIN_S,
+    Scaling,
+    make_mesh,
+    point_dynamics,
+    rate_constraints,
+    scaling_for,
+    sparse_dm,
+)
+from starship_mj.errors import SolveError
+from starship_mj.physics import (
+    BASE_LAYOUT,
+    MASS,
+    PHI,
+    R_NORTH,
+    R_UP,
+    V_NORTH,
+    V_UP,
+    VehicleParams,
+    extended_state,
+    hull_corner_heights,
+    casadi_ops,
+)
+from starship_mj.planning import PlanModel, plan_model
+from starship_mj.scenario import Scenario
+from starship_mj.trajectory import Trajectory
+
+# Weight of the scaled slacks against the landing cost (~1.5 for the seed): large enough that
+# the penalty is exact (it exceeds every constraint multiplier seen on seed-like starts).
+ELASTIC_PENALTY = 1e4
+# A slack above this (in scaled units: 1e-6 of the position, velocity or mass scale) is a
+# violation; below it is the interior-point solver's distance to zero.
+VIOLATION_TOL = 1e-6
+# The NLP solver's settings for the diagnosis.
+ELASTIC_MAX_ITER = 3000
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """The least-violation solve of a landing problem.
+
+    Attributes
+    ----------
+    status : str
+        ``"infeasible"`` (some requirement is violated at the least-violation optimum),
+        ``"feasible"`` (none is: the start can land, the first solve failed from its guess) or,
+        if the elastic solve itself did not converge, IPOPT's return status.
+    violations : dict
+        Constraint name -> ``{"amount": float, "unit": str}`` for each violated requirement
+        (final-state components as ``final.<state>``, path constraints by their name: the
+        largest violation along the flight).
+    trajectory : Trajectory
+        The least-violation trajectory (the plan's states, controls, time grid).
+    cost : float
+        The landing cost ``J`` of that trajectory (penalty not included).
+    """
+
+    status: str
+    violations: dict[str, dict[str, Any]]
+    trajectory: Trajectory
+    cost: float
+    iterations: int
+    solve_time_s: float
+    return_status: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``diagnosis.json`` document."""
+        return {
+            "status": self.status,
+            "violations": self.violations,
+            "t_final_s": self.trajectory.t_final_s,
+            "cost": self.cost,
+            "iterations": self.iterations,
+            "solve_time_s": self.solve_time_s,
+            "ipopt_return_status": self.return_status,
+            "final_state": {
+                name: float(self.trajectory.state[-1, i])
+                for i, name in enumerate(_names(self.trajectory))
+            },
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The ``diagnosis.npz`` arrays (the trajectory's, as in ``solution.npz``)."""
+        tr = self.trajectory
+        return {
+            "time_s": tr.time_s,
+            "state": tr.state,
+            "control": tr.control,
+            "segment_sizes": tr.segment_sizes,
+        }
+
+
+def _names(tr: Trajectory) -> tuple[str, ...]:
+    extra = ("mass",) if tr.state.shape[1] > BASE_LAYOUT.size else ()
+    return (*BASE_LAYOUT.names, *extra)
+
+
+@dataclass(frozen=True)
+class _Requirement:
+    """A group of elastic constraints ``g(w) + s >= 0`` (``s`` its slacks)."""
+
+    name: str
+    unit: str
+    scale: float
+    expr: Any  # (k, 1) scaled expression that must be >= 0
+
+
+def diagnose(
+    scenario: Scenario,
+    *,
+    nodes: int | None = None,
+    degree: int = DEFAULT_DEGREE,
+    params: VehicleParams | None = None,
+    verbose: bool = False,
+) -> Diagnosis:
+    """Solve the least-violation problem of ``scenario`` (module docstring).
+
+    Same arguments as :func:`optimize.solve`. Raises :class:`SolveError` only for bad arguments;
+    a non-converged elastic solve is reported in :attr:`Diagnosis.status`.
+    """
+    model = plan_model(scenario, params)
+    p = model.params
+    n = int(nodes if nodes is not None else scenario.solver.nodes)
+    if n < 4 or degree < 1:
+        raise SolveError(f"nodes must be >= 4 and degree >= 1, got {n} and {degree}")
+    mesh = make_mesh(n, degree)
+    x0 = np.array(extended_state(scenario.initial_state(), p))
+    xf = np.array(extended_state(scenario.final_state(), p))
+    dist = float(np.hypot(x0[R_UP] - xf[R_UP], x0[R_NORTH] - xf[R_NORTH]))
+    speed = max(float(np.hypot(x0[V_UP], x0[V_NORTH])), math.sqrt(p.gravity_m_s2 * dist), 1.0)
+    v = scenario.vehicle
+    scaling = scaling_for(dist, speed, math.radians(v.gimbal_max_deg), p.layout, p.mass_kg)
+    nlp, n_core, reqs, shapes = _elastic_nlp(scenario, model, mesh, scaling, xf)
+    opts = dict(BASE_IPOPT_OPTIONS)
+    opts.update(
+        tol=float(scenario.solver.tolerance),
+        max_iter=ELASTIC_MAX_ITER,
+        max_cpu_time=float(scenario.solver.max_cpu_s),
+        print_level=5 if verbose else 0,
+    )
+    solver = ca.nlpsol("elastic", "ipopt", nlp, {"ipopt": opts, "print_time": False, "expand": True})
+    lbx, ubx, w0 = _elastic_bounds_and_guess(scenario, model, mesh, scaling, x0, n_core, nlp)
+    par = np.concatenate([problem_parameters(scenario, model), mesh.segment_lengths])
+    lbg = np.zeros(nlp["g"].shape[0])
+    ubg = np.full(lbg.size, np.inf)
+    ubg[: shapes["n_equal"]] = 0.0
+    t0 = time.perf_counter()
+    result = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=par)
+    elapsed = time.perf_counter() - t0
+    stats = solver.stats()
+    w = np.asarray(result["x"]).ravel()
+    trajectory, cost = _trajectory(w, mesh, scaling, p.layout.size, scenario)
+    slacks = w[n_core:]
+    violations: dict[str, dict[str, Any]] = {}
+    offset = 0
+    for req in reqs:
+        k = int(req.expr.shape[0])
+        s = slacks[offset : offset + k]
+        offset += k
+        if s.size and float(np.max(s)) > VIOLATION_TOL:
+            violations[req.name] = {"amount": float(np.max(s)) * req.scale, "unit": req.unit}
+    return_status = str(stats.get("return_status", "unknown"))
+    if return_status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+        status = return_status
+    else:
+        status = "infeasible" if violations else "feasible"
+    return Diagnosis(
+        status=status,
+        violations=violations,
+        trajectory=trajectory,
+        cost=cost,
+        iterations=int(stats.get("iter_count", 0)),
+        solve_time_s=elapsed,
+        return_status=return_status,
+    )
+
+
+def _elastic_nlp(
+    scenario: Scenario, model: PlanModel, mesh: Any, scaling: Scaling, xf: np.ndarray
+) -> tuple[dict[str, Any], int, list[_Requirement], dict[str, int]]:
+    """The elastic NLP: variables (X, U, t_f, slacks), equalities first, then inequalities."""
+    n, n_st = mesh.n_nodes, model.layout.size
+    n_core = n_st * (n + 1) + 2 * n + 1
+    w_core = ca.MX.sym("w", n_core)
+    par = ca.MX.sym("p", len(PARAM_NAMES) + len(mesh.segment_sizes))
+    xs, us = np.array(scaling.state), np.array(scaling.control)
+    x_scaled = ca.reshape(w_core[: n_st * (n + 1)], n_st, n + 1)
+    u_scaled = ca.reshape(w_core[n_st * (n + 1) : n_core - 1], 2, n)
+    tf = w_core[-1] * scaling.time_s
+    x_phys = x_scaled * ca.repmat(ca.DM(xs), 1, n + 1)
+    u_phys = u_scaled * ca.repmat(ca.DM(us), 1, n)
+    seg_len = par[len(PARAM_NAMES) :]
+    n_seg = len(mesh.segment_sizes)
+    owner = np.repeat(np.arange(n_seg), mesh.segment_sizes)
+    half = 0.5 * ca.mtimes(seg_len.T, sparse_dm(n_seg, n, owner, np.arange(n), np.ones(n)))
+    f_all = point_dynamics(model).map(n)(x_phys[:, :n], u_phys)
+    d_big = sparse_dm(n, n + 1, *mesh.differentiation_triplets())
+    defects = ca.mtimes(x_scaled, d_big.T) - (f_all / ca.repmat(ca.DM(xs), 1, n)) * (
+        tf * ca.repmat(half, n_st, 1)
+    )
+    rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
+    rates, rate_equal = rate_constraints(mesh, u_phys, tf, seg_len, par, scaling, rate_limited)
+    reqs = _requirements(scenario, model, x_phys, xs, xf, par)
+    n_slack = sum(int(r.expr.shape[0]) for r in reqs)
+    slack = ca.MX.sym("s", n_slack)
+    elastic, offset = [], 0
+    for r in reqs:
+        k = int(r.expr.shape[0])
+        elastic.append(r.expr + slack[offset : offset + k])
+        offset += k
+    equal = [ca.vec(defects), rates[np.nonzero(rate_equal)[0].tolist()]]
+    inequal = [rates[np.nonzero(~rate_equal)[0].tolist()], *elastic]
+    g = ca.vertcat(*equal, *inequal)
+    qw = half * ca.DM(mesh.lgr_weights).T
+    running = par[0] * u_phys[0, :] ** 2 + par[1] * u_phys[1, :] ** 2
+    cost = 0.5 * tf * ca.dot(qw, running)
+    nlp = {
+        "x": ca.vertcat(w_core, slack),
+        "p": par,
+        "f": cost + ELASTIC_PENALTY * ca.sum1(slack),
+        "g": g,
+    }
+    n_equal = int(sum(int(e.shape[0]) for e in equal))
+    return nlp, n_core, reqs, {"n_equal": n_equal}
+
+
+def _requirements(
+    scenario: Scenario, model: PlanModel, x_phys: Any, xs: np.ndarray, xf: np.ndarray, par: Any
+) -> list[_Requirement]:
+    """The elastic requirements, each ``expr >= 0`` in scaled units (one-sided pairs for =)."""
+    reqs = []
+    end = x_phys[:, -1]
+    for i, (name, unit) in enumerate(zip(BASE_LAYOUT.names, BASE_LAYOUT.units, strict=True)):
+        scale = float(xs[i])
+        unit_shown, shown = ("deg", math.degrees(scale)) if unit.startswith("rad") else (unit, scale)
+        if unit == "rad/s":
+            unit_shown = "deg/s"
+        gap = (end[i] - float(xf[i])) / scale
+        reqs.append(_Requirement(f"final.{name}", unit_shown, shown, ca.vertcat(gap, -gap)))
+    r_up = x_phys[R_UP, :]
+    reqs.append(_Requirement("cm_above_ground", "m", float(xs[R_UP]), (r_up / xs[R_UP]).T))
+    if scenario.constraints.ground_clearance:
+        hull = dataclasses.replace(
+            model.params,
+            ref_length_m=scenario.vehicle.length_m,
+            ref_diameter_m=scenario.vehicle.diameter_m,
+        )
+        at = {R_UP: r_up, R_NORTH: x_phys[R_NORTH, :], PHI: x_phys[PHI, :]}
+        corners = hull_corner_heights([at.get(i) for i in range(6)], hull, casadi_ops())
+        expr = ca.vec(ca.vertcat(*corners)) / xs[R_UP]
+        reqs.append(_Requirement("ground_clearance", "m", float(xs[R_UP]), expr))
+    if scenario.constraints.glide_slope_deg > 0:
+        dn = x_phys[R_NORTH, :] - par[2]
+        cone = ca.vertcat(r_up - par[3] * dn, r_up + par[3] * dn)
+        reqs.append(_Requirement("glide_slope", "m", float(xs[R_UP]), ca.vec(cone) / xs[R_UP]))
+    if model.has_mass and model.dry_mass_kg > 0:
+        above = (end[MASS] - model.dry_mass_kg) / xs[MASS]
+        reqs.append(_Requirement("dry_mass", "kg", float(xs[MASS]), above))
+    return reqs
+
+
+def _elastic_bounds_and_guess(
+    scenario: Scenario,
+    model: PlanModel,
+    mesh: Any,
+    scaling: Scaling,
+    x0: np.ndarray,
+    n_core: int,
+    nlp: dict[str, Any],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Variable bounds (start fixed, controls and t_f bounded, slacks >= 0) and a Hermite guess."""
+    n, n_st = mesh.n_nodes, model.layout.size
+    xs, us = np.array(scaling.state), np.array(scaling.control)
+    xl = np.full((n + 1, n_st), -np.inf)
+    xu = np.full((n + 1, n_st), np.inf)
+    xl[0] = xu[0] = x0 / xs
+    if model.has_mass:
+        xl[1:, MASS] = 0.0
+        xu[1:, MASS] = x0[MASS] / xs[MASS]
+    v = scenario.vehicle
+    g = math.radians(v.gimbal_max_deg)
+    ul = np.tile([v.throttle_min / us[0], -g / us[1]], (n, 1))
+    uu = np.tile([v.throttle_max / us[0], g / us[1]], (n, 1))
+    n_slack = int(nlp["x"].shape[0]) - n_core
+    lbx = np.concatenate([xl.ravel(), ul.ravel(), [T_FINAL_MIN_S / scaling.time_s], np.zeros(n_slack)])
+    ubx = np.concatenate(
+        [xu.ravel(), uu.ravel(), [T_FINAL_MAX_S / scaling.time_s], np.full(n_slack, np.inf)]
+    )
+    t_guess = time_guess_s(scenario)
+    xg, ug = initial_guess(scenario, model.params, mesh, t_guess)
+    w0 = np.concatenate(
+        [(xg / xs).ravel(), (ug / us).ravel(), [t_guess / scaling.time_s], np.zeros(n_slack)]
+    )
+    return lbx, ubx, np.clip(w0, lbx, ubx)
+
+
+def _trajectory(
+    w: np.ndarray, mesh: Any, scaling: Scaling, n_st: int, scenario: Scenario
+) -> tuple[Trajectory, float]:
+    n = mesh.n_nodes
+    x = w[: n_st * (n + 1)].reshape(n + 1, n_st) * np.array(scaling.state)
+    u = w[n_st * (n + 1) : n_st * (n + 1) + 2 * n].reshape(n, 2) * np.array(scaling.control)
+    tf = max(float(w[n_st * (n + 1) + 2 * n]) * scaling.time_s, T_FINAL_MIN_S)
+    c = scenario.cost
+    cost = 0.5 * tf * float(
+        np.dot(mesh.quad_weights, c.throttle_weight * u[:, 0] ** 2 + c.gimbal_weight * u[:, 1] ** 2)
+    )
+    tr = Trajectory(time_s=mesh.s * tf, state=x, control=u, segment_sizes=mesh.segment_sizes.copy())
+    return tr, cost
