@@ -1,0 +1,72 @@
+"""Solve time of the plan that knows the world against the plain problem, and convergence.
+
+Prints, at the same node count, the median IPOPT wall time (and iterations) of the seed problem
+and of the seed with each extension and all three (mass state at Isp 330 s, gimbal 15 deg/s and
+throttle 1 /s rate limits, 8 m/s steady wind); target: all three <= 2x the plain problem. Then
+the independent trapezoidal reference (tests/plan_reference.py) at 100-400 intervals beside the
+LGR solution, the relative differences in t_f, cost and propellant.
+
+    python bench/plan_world.py [--nodes 100] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+import optimize  # noqa: E402
+from plan_reference import solve_reference  # noqa: E402
+from starship_mj.scenario import Actuators, Propellant, Scenario, Wind  # noqa: E402
+
+SEED = Scenario()
+CASES = {
+    "plain": SEED,
+    "mass": dataclasses.replace(SEED, propellant=Propellant(isp_s=330.0)),
+    "rate": dataclasses.replace(
+        SEED, actuators=Actuators(gimbal_rate_max_deg_s=15.0, throttle_rate_max_per_s=1.0)
+    ),
+    "wind": dataclasses.replace(SEED, wind=Wind(speed_m_s=8.0)),
+}
+CASES["all"] = dataclasses.replace(
+    CASES["mass"], actuators=CASES["rate"].actuators, wind=CASES["wind"].wind
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--nodes", type=int, default=100)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    print(f"solve time at {args.nodes} nodes, median of {args.repeats} (cached NLP, cold start)")
+    medians = {}
+    for name, scen in CASES.items():
+        optimize.solve(scen, nodes=args.nodes)  # build and cache the NLP
+        times, iters = [], []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            sol = optimize.solve(scen, nodes=args.nodes)
+            times.append(time.perf_counter() - t0)
+            iters.append(sol.iterations)
+        medians[name] = statistics.median(times)
+        print(f"  {name:6s} {medians[name] * 1e3:8.1f} ms  {statistics.median(iters):5.0f} iterations"
+              f"  ratio {medians[name] / medians['plain']:.2f}  t_f {sol.t_final_s:.5f} s"
+              f"  cost {sol.cost:.6f}")  # fmt: skip
+    print("convergence against the trapezoidal reference (relative differences ref/LGR - 1)")
+    for name in ("mass", "rate", "wind", "all"):
+        sol = optimize.solve(CASES[name], nodes=args.nodes)
+        tr = sol.trajectory
+        for n in (100, 200, 400):
+            ref = solve_reference(CASES[name], sol.plan, n, (tr.time_s, tr.state, tr.control))
+            dprop = ref.propellant_kg / sol.propellant_used_kg - 1 if sol.propellant_used_kg else 0.0
+            print(f"  {name:5s} trapezoid {n:4d}: t_f {ref.t_final_s / sol.t_final_s - 1:+.2e}"
+                  f"  cost {ref.cost / sol.cost - 1:+.2e}  propellant {dprop:+.2e}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

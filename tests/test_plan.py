@@ -1,0 +1,197 @@
+"""The plan knows the world: mass state, control-rate limits, steady wind, elastic diagnosis.
+
+Each extension is checked against an independent transcription (``tests/plan_reference.py``:
+trapezoidal collocation in plain CasADi Opti, piecewise-linear controls) and against closed
+forms where there are some (the Bernstein rate bound, the sign of the wind's effect).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+from plan_reference import solve_reference
+
+import optimize
+from optimize.audit import audit
+from optimize.elastic import diagnose
+from optimize.solution import control_rates
+from optimize.transcription import bernstein_derivative_matrix
+from starship_mj.cli import main
+from starship_mj.physics import BASE_LAYOUT, MASS, MASS_LAYOUT, params_key
+from starship_mj.planning import plan_model
+from starship_mj.scenario import Actuators, Plan, Propellant, Scenario, Wind
+from starship_mj.trajectory import lgr_points
+from starship_mj.verify import verify_solution
+
+# Issue targets: t_f and cost within 0.3 % of the reference (0.5 % with a binding rate limit),
+# propellant within 0.5 %.
+TF_COST_REL_TOL = 3e-3
+RATE_TF_COST_REL_TOL = 5e-3
+PROPELLANT_REL_TOL = 5e-3
+# Trapezoidal intervals of the reference (its error is ~1e-4 relative here, bench/plan_reference.py).
+REFERENCE_INTERVALS = 200
+# Issue targets on the mass-varying plan at 100 nodes.
+HAMILTONIAN_TARGET = 1e-4
+VERIFY_POSITION_TARGET_M = 1e-3
+# The measured rate of the control polynomials is sampled (optimize.solution): relative error.
+RATE_SAMPLING_REL_TOL = 1e-5
+# Realistic-preset values (docs/world.md).
+ISP_S = 330.0
+GIMBAL_RATE_DEG_S = 15.0
+THROTTLE_RATE_PER_S = 1.0
+WIND_M_S = 8.0
+
+SEED = Scenario()
+MASS_CASE = dataclasses.replace(SEED, propellant=Propellant(isp_s=ISP_S))
+RATE_CASE = dataclasses.replace(
+    SEED,
+    actuators=Actuators(
+        gimbal_rate_max_deg_s=GIMBAL_RATE_DEG_S, throttle_rate_max_per_s=THROTTLE_RATE_PER_S
+    ),
+)
+WIND_CASE = dataclasses.replace(SEED, wind=Wind(speed_m_s=WIND_M_S))
+ALL_CASE = dataclasses.replace(
+    MASS_CASE, actuators=RATE_CASE.actuators, wind=WIND_CASE.wind
+)
+
+
+def _reference(scenario: Scenario, sol: optimize.Solution):
+    tr = sol.trajectory
+    return solve_reference(
+        scenario, sol.plan, REFERENCE_INTERVALS, (tr.time_s, tr.state, tr.control)
+    )
+
+
+def test_seed_plan_is_the_first_stage() -> None:
+    model = plan_model(SEED)
+    assert model.layout == BASE_LAYOUT
+    assert model.wind is None and not model.rate_limited and not model.has_mass
+
+
+def test_plan_flags_switch_each_extension_off() -> None:
+    blind = dataclasses.replace(
+        ALL_CASE, plan=Plan(knows_wind=False, knows_propellant=False, knows_rate_limits=False)
+    )
+    a, b = plan_model(blind), plan_model(SEED)
+    assert params_key(a.params) == params_key(b.params)
+    assert dataclasses.replace(a, params=b.params) == b
+    full = plan_model(ALL_CASE)
+    assert full.layout == MASS_LAYOUT and full.wind is not None and full.rate_limited
+    assert full.wind.turbulence == "none" and full.wind.gust_m_s == 0.0
+
+
+def test_bernstein_coefficients_bound_the_rate_between_nodes() -> None:
+    """Closed form: the Bernstein coefficients of p' enclose p' on [-1, 1] and match its ends."""
+    rng = np.random.default_rng(3)
+    for d in (2, 3, 4, 6):
+        tau = lgr_points(d)
+        mat = bernstein_derivative_matrix(d)
+        for _ in range(20):
+            coeffs = rng.normal(size=d)  # a random degree d-1 polynomial
+            poly = np.polynomial.Polynomial(coeffs)
+            bern = mat @ poly(tau)
+            probe = np.linspace(-1.0, 1.0, 401)
+            slope = poly.deriv()(probe)
+            assert np.all(slope <= bern.max() + 1e-9) and np.all(slope >= bern.min() - 1e-9)
+            assert bern[0] == pytest.approx(slope[0], abs=1e-9)
+            assert bern[-1] == pytest.approx(slope[-1], abs=1e-9)
+
+
+def test_mass_plan_matches_reference_and_audits() -> None:
+    sol = optimize.solve(MASS_CASE)
+    ref = _reference(MASS_CASE, sol)
+    print(f"mass: t_f {sol.t_final_s:.6f} vs {ref.t_final_s:.6f}, cost {sol.cost:.7f} vs "
+          f"{ref.cost:.7f}, propellant {sol.propellant_used_kg:.2f} vs {ref.propellant_kg:.2f}")  # fmt: skip
+    assert sol.t_final_s == pytest.approx(ref.t_final_s, rel=TF_COST_REL_TOL)
+    assert sol.cost == pytest.approx(ref.cost, rel=TF_COST_REL_TOL)
+    assert sol.propellant_used_kg == pytest.approx(ref.propellant_kg, rel=PROPELLANT_REL_TOL)
+    assert sol.summary()["propellant_used_kg"] == sol.propellant_used_kg > 0
+    assert audit(sol).hamiltonian_max_abs <= HAMILTONIAN_TARGET
+    # Free final mass: its costate ends at zero (transversality), relative to its start.
+    lam_m = sol.costate[:, MASS]
+    assert abs(lam_m[-1]) < 0.05 * abs(lam_m[0])
+    doc, _ = verify_solution(sol.trajectory, sol.params, ("consistent",))
+    assert doc["max_position_error_m"] <= VERIFY_POSITION_TARGET_M
+    assert "mass" in doc["final_state_error"]
+
+
+def test_all_extensions_verify_in_the_planned_wind() -> None:
+    sol = optimize.solve(ALL_CASE)
+    plan = sol.plan
+    doc, _ = verify_solution(sol.trajectory, plan.params, ("consistent",), plan.wind_at)
+    assert doc["max_position_error_m"] <= VERIFY_POSITION_TARGET_M
+    still, _ = verify_solution(sol.trajectory, plan.params, ("consistent",))
+    assert still["max_position_error_m"] > 100 * VERIFY_POSITION_TARGET_M  # the wind matters
+
+
+def test_rate_limited_plan_matches_reference() -> None:
+    sol = optimize.solve(RATE_CASE)
+    ref = _reference(RATE_CASE, sol)
+    print(f"rate: t_f {sol.t_final_s:.6f} vs {ref.t_final_s:.6f}, cost {sol.cost:.7f} vs "
+          f"{ref.cost:.7f}")  # fmt: skip
+    assert sol.t_final_s == pytest.approx(ref.t_final_s, rel=RATE_TF_COST_REL_TOL)
+    assert sol.cost == pytest.approx(ref.cost, rel=RATE_TF_COST_REL_TOL)
+    rate, jump = control_rates(sol.trajectory)
+    limit = math.radians(GIMBAL_RATE_DEG_S)
+    assert rate[1] <= limit * (1 + RATE_SAMPLING_REL_TOL)
+    assert rate[1] >= limit * (1 - 1e-3)  # binding (the seed's plan reaches ~27 deg/s)
+    assert rate[0] <= THROTTLE_RATE_PER_S * (1 + RATE_SAMPLING_REL_TOL)
+    assert np.all(jump < 1e-9)  # continuous controls: no infinite rate at segment boundaries
+    assert sol.summary()["max_gimbal_rate_deg_s"] == pytest.approx(math.degrees(rate[1]))
+
+
+def test_seed_reports_its_unlimited_gimbal_rate() -> None:
+    summary = optimize.solve(SEED).summary()
+    assert summary["solver"] == "ipopt" and summary["propellant_used_kg"] == 0.0
+    assert summary["max_gimbal_rate_deg_s"] > GIMBAL_RATE_DEG_S  # the limit above binds
+
+
+def test_steady_wind_matches_reference_and_sign() -> None:
+    """SPEC sign check: a +north steady wind lowers the seed's cost, a -north one raises it."""
+    seed = optimize.solve(SEED)
+    tail = optimize.solve(WIND_CASE)
+    head = optimize.solve(dataclasses.replace(SEED, wind=Wind(speed_m_s=-WIND_M_S)))
+    assert tail.cost < seed.cost < head.cost
+    ref = _reference(WIND_CASE, tail)
+    assert tail.t_final_s == pytest.approx(ref.t_final_s, rel=TF_COST_REL_TOL)
+    assert tail.cost == pytest.approx(ref.cost, rel=TF_COST_REL_TOL)
+    blind = dataclasses.replace(WIND_CASE, plan=Plan(knows_wind=False))
+    assert optimize.solve(blind).cost == pytest.approx(seed.cost, rel=1e-12)
+
+
+def _infeasible() -> Scenario:
+    return dataclasses.replace(SEED, initial=dataclasses.replace(SEED.initial, altitude_m=150.0))
+
+
+def test_elastic_names_what_cannot_be_met() -> None:
+    diag = diagnose(_infeasible())
+    assert diag.status == "infeasible"
+    assert diag.violations["final.v_up"]["unit"] == "m/s"
+    assert diag.violations["final.v_up"]["amount"] > 1.0
+    # Its trajectory does miss the final state by the amounts reported.
+    final_v_up = diag.trajectory.state[-1, 2] - SEED.final.v_up_m_s
+    assert abs(final_v_up) == pytest.approx(diag.violations["final.v_up"]["amount"], rel=1e-6)
+    feasible = diagnose(SEED)
+    assert feasible.status == "feasible" and feasible.violations == {}
+    assert feasible.cost == pytest.approx(optimize.solve(SEED).cost, rel=1e-4)
+
+
+def test_cli_elastic_writes_diagnosis_not_solution(tmp_path) -> None:
+    scen = tmp_path / "low.toml"
+    scen.write_text("[initial]\naltitude_m = 150.0\n")
+    out = tmp_path / "out"
+    args = ["solve", "--scenario", str(scen), "--nodes", "40", "--out", str(out), "--elastic"]
+    assert main(args) == 3
+    assert not (out / "solution.json").exists()
+    doc = json.loads((out / "diagnosis.json").read_text())
+    assert doc["status"] == "infeasible" and "final.v_up" in doc["violations"]
+    assert (out / "diagnosis.npz").exists() and (out / "diagnosis.png").exists()
+
+
+def test_cli_solver_flag(tmp_path, capsys) -> None:
+    assert main(["solve", "--solver", "fatrop", "--out", str(tmp_path / "f")]) == 2
+    assert "--solver" in capsys.readouterr().err
