@@ -20,8 +20,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
-import optimize  # noqa: E402
 from plan_reference import solve_reference  # noqa: E402
+
+import optimize  # noqa: E402
 from starship_mj.scenario import Actuators, Propellant, Scenario, Wind  # noqa: E402
 
 SEED = Scenario()
@@ -63,7 +64,9 @@ def main() -> None:
         tr = sol.trajectory
         for n in (100, 200, 400):
             ref = solve_reference(CASES[name], sol.plan, n, (tr.time_s, tr.state, tr.control))
-            dprop = ref.propellant_kg / sol.propellant_used_kg - 1 if sol.propellant_used_kg else 0.0
+            dprop = (
+                ref.propellant_kg / sol.propellant_used_kg - 1 if sol.propellant_used_kg else 0.0
+            )
             print(f"  {name:5s} trapezoid {n:4d}: t_f {ref.t_final_s / sol.t_final_s - 1:+.2e}"
                   f"  cost {ref.cost / sol.cost - 1:+.2e}  propellant {dprop:+.2e}")  # fmt: skip
 

@@ -268,7 +268,9 @@ def audit(sol: Solution) -> AuditReport:
             np.max(np.abs(resid_in), axis=0) / scale, names
         ),
         seed_adjoint_discrepancy_max_abs=_per_state(seed_diff, seed_names),
-        seed_adjoint_discrepancy_relative=_per_state(seed_diff / scale[: seed_diff.size], seed_names),
+        seed_adjoint_discrepancy_relative=_per_state(
+            seed_diff / scale[: seed_diff.size], seed_names
+        ),
         frozen_coefficient_discrepancy_relative=_per_state(
             frozen_diff / scale[: frozen_diff.size], seed_names
         ),

@@ -48,9 +48,9 @@ from starship_mj.physics import (
     V_NORTH,
     V_UP,
     VehicleParams,
+    casadi_ops,
     extended_state,
     hull_corner_heights,
-    casadi_ops,
 )
 from starship_mj.planning import PlanModel, plan_model
 from starship_mj.scenario import Scenario
@@ -169,7 +169,9 @@ def diagnose(
         max_cpu_time=float(scenario.solver.max_cpu_s),
         print_level=5 if verbose else 0,
     )
-    solver = ca.nlpsol("elastic", "ipopt", nlp, {"ipopt": opts, "print_time": False, "expand": True})
+    solver = ca.nlpsol(
+        "elastic", "ipopt", nlp, {"ipopt": opts, "print_time": False, "expand": True}
+    )
     lbx, ubx, w0 = _elastic_bounds_and_guess(scenario, model, mesh, scaling, x0, n_core, nlp)
     par = np.concatenate([problem_parameters(scenario, model), mesh.segment_lengths])
     lbg = np.zeros(nlp["g"].shape[0])
@@ -263,7 +265,9 @@ def _requirements(
     end = x_phys[:, -1]
     for i, (name, unit) in enumerate(zip(BASE_LAYOUT.names, BASE_LAYOUT.units, strict=True)):
         scale = float(xs[i])
-        unit_shown, shown = ("deg", math.degrees(scale)) if unit.startswith("rad") else (unit, scale)
+        unit_shown, shown = (
+            ("deg", math.degrees(scale)) if unit.startswith("rad") else (unit, scale)
+        )
         if unit == "rad/s":
             unit_shown = "deg/s"
         gap = (end[i] - float(xf[i])) / scale
@@ -313,7 +317,9 @@ def _elastic_bounds_and_guess(
     ul = np.tile([v.throttle_min / us[0], -g / us[1]], (n, 1))
     uu = np.tile([v.throttle_max / us[0], g / us[1]], (n, 1))
     n_slack = int(nlp["x"].shape[0]) - n_core
-    lbx = np.concatenate([xl.ravel(), ul.ravel(), [T_FINAL_MIN_S / scaling.time_s], np.zeros(n_slack)])
+    lbx = np.concatenate(
+        [xl.ravel(), ul.ravel(), [T_FINAL_MIN_S / scaling.time_s], np.zeros(n_slack)]
+    )
     ubx = np.concatenate(
         [xu.ravel(), uu.ravel(), [T_FINAL_MAX_S / scaling.time_s], np.full(n_slack, np.inf)]
     )
@@ -333,8 +339,14 @@ def _trajectory(
     u = w[n_st * (n + 1) : n_st * (n + 1) + 2 * n].reshape(n, 2) * np.array(scaling.control)
     tf = max(float(w[n_st * (n + 1) + 2 * n]) * scaling.time_s, T_FINAL_MIN_S)
     c = scenario.cost
-    cost = 0.5 * tf * float(
-        np.dot(mesh.quad_weights, c.throttle_weight * u[:, 0] ** 2 + c.gimbal_weight * u[:, 1] ** 2)
+    cost = (
+        0.5
+        * tf
+        * float(
+            np.dot(
+                mesh.quad_weights, c.throttle_weight * u[:, 0] ** 2 + c.gimbal_weight * u[:, 1] ** 2
+            )
+        )
     )
     tr = Trajectory(time_s=mesh.s * tf, state=x, control=u, segment_sizes=mesh.segment_sizes.copy())
     return tr, cost

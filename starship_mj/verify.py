@@ -195,7 +195,11 @@ def state_errors(trajectory: Trajectory, propagation: Propagation) -> dict[str, 
         "max_position_error_m": maxima["max_position_difference_m"],
         "max_velocity_error_m_s": maxima["max_velocity_difference_m_s"],
         "max_pitch_error_deg": maxima["max_pitch_difference_deg"],
-        **({"max_mass_error_kg": maxima["max_mass_error_kg"]} if "max_mass_error_kg" in maxima else {}),
+        **(
+            {"max_mass_error_kg": maxima["max_mass_error_kg"]}
+            if "max_mass_error_kg" in maxima
+            else {}
+        ),
         "rhs_evaluations": propagation.n_rhs_evaluations,
     }
 

@@ -70,10 +70,16 @@ def solve_reference(
     opti.minimize(cost)
     t_g, x_g, u_g, tf_g = guess[0], guess[1], guess[2], guess[0][-1]
     s = np.linspace(0.0, 1.0, n + 1) * tf_g
-    opti.set_initial(xs, np.array([np.interp(s, t_g, x_g[:, i]) for i in range(n_st)]) / x_scale[:, None])
+    opti.set_initial(
+        xs, np.array([np.interp(s, t_g, x_g[:, i]) for i in range(n_st)]) / x_scale[:, None]
+    )
     opti.set_initial(us, np.array([np.interp(s, t_g[:-1], u_g[:, k]) for k in range(2)]))
     opti.set_initial(tf, tf_g)
-    opti.solver("ipopt", {"expand": True, "print_time": False}, {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 3000})
+    opti.solver(
+        "ipopt",
+        {"expand": True, "print_time": False},
+        {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 3000},
+    )
     sol = opti.solve()
     xv = np.asarray(sol.value(x))
     prop = float(xv[MASS, 0] - xv[MASS, -1]) if model.has_mass else 0.0

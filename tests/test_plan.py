@@ -54,9 +54,7 @@ RATE_CASE = dataclasses.replace(
     ),
 )
 WIND_CASE = dataclasses.replace(SEED, wind=Wind(speed_m_s=WIND_M_S))
-ALL_CASE = dataclasses.replace(
-    MASS_CASE, actuators=RATE_CASE.actuators, wind=WIND_CASE.wind
-)
+ALL_CASE = dataclasses.replace(MASS_CASE, actuators=RATE_CASE.actuators, wind=WIND_CASE.wind)
 
 
 def _reference(scenario: Scenario, sol: optimize.Solution):
