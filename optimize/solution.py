@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -115,8 +116,16 @@ class Solution:
 
     @property
     def plan(self) -> PlanModel:
-        """The plan's model of the world (the rigid vehicle in still air if none was recorded)."""
-        return self.model if self.model is not None else PlanModel(self.params)
+        """The plan's model of the world (the rigid vehicle in still air if none was recorded).
+
+        ``params`` is the one source of the vehicle: a copy made with other ``params`` plans with
+        them, in the recorded wind and rate limits.
+        """
+        if self.model is None:
+            return PlanModel(self.params)
+        if self.model.params is self.params:
+            return self.model
+        return dataclasses.replace(self.model, params=self.params)
 
     @property
     def propellant_used_kg(self) -> float:
