@@ -43,21 +43,29 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--nodes", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--no-reference", action="store_true", help="timings only")
     args = ap.parse_args()
-    print(f"solve time at {args.nodes} nodes, median of {args.repeats} (cached NLP, cold start)")
-    medians = {}
+    print(f"solve time at {args.nodes} nodes, median of {args.repeats} (cached NLP, cold start);")
+    print("IPOPT CPU is its process time, steadier than wall time on a shared machine")
+    medians: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     for name, scen in CASES.items():
         optimize.solve(scen, nodes=args.nodes)  # build and cache the NLP
-        times, iters = [], []
+        times, cpus, iters = [], [], []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
             sol = optimize.solve(scen, nodes=args.nodes)
             times.append(time.perf_counter() - t0)
+            cpus.append(sol.solve_cpu_s)
             iters.append(sol.iterations)
         medians[name] = statistics.median(times)
-        print(f"  {name:6s} {medians[name] * 1e3:8.1f} ms  {statistics.median(iters):5.0f} iterations"
-              f"  ratio {medians[name] / medians['plain']:.2f}  t_f {sol.t_final_s:.5f} s"
+        cpu[name] = statistics.median(cpus)
+        print(f"  {name:6s} wall {medians[name] * 1e3:7.1f} ms (x{medians[name] / medians['plain']:.2f})"
+              f"  IPOPT CPU {cpu[name] * 1e3:7.1f} ms (x{cpu[name] / cpu['plain']:.2f})"
+              f"  {statistics.median(iters):3.0f} iterations  t_f {sol.t_final_s:.5f} s"
               f"  cost {sol.cost:.6f}")  # fmt: skip
+    if args.no_reference:
+        return
     print("convergence against the trapezoidal reference (relative differences ref/LGR - 1)")
     for name in ("mass", "rate", "wind", "all"):
         sol = optimize.solve(CASES[name], nodes=args.nodes)

@@ -391,9 +391,7 @@ def build_nlp(
         g_parts.append(ca.vec(cone) / scaling.state[R_UP])
     n_before_rates = sum(int(part.shape[0]) for part in g_parts)
     rates, rate_equal = rate_constraints(mesh, u_phys, tf, seg_len, par, scaling, rate_limited)
-    if rates.shape[0]:
-        g_parts.append(rates)
-    g = ca.vertcat(*g_parts)
+    g = ca.vertcat(*g_parts, rates)
     lbg = np.zeros(int(g.shape[0]))
     ubg = np.full(lbg.size, np.inf)
     ubg[: layout.n_defects] = 0.0
@@ -424,6 +422,7 @@ def build_nlp(
             half,
             d_big,
             g_parts[1:],
+            rates,
             cost,
         )
         solver_options.update(custom)
@@ -562,9 +561,14 @@ def _custom_derivatives(
     half: Any,
     d_big: Any,
     path_parts: list[Any],
+    linear: Any,
     cost: Any,
 ) -> tuple[Any, dict[str, Any]]:
-    """Constraints and the ``jac_g``/``hess_lag`` functions from per-point blocks (derivatives)."""
+    """Constraints and the ``jac_g``/``hess_lag`` functions from per-point blocks (derivatives).
+
+    ``linear`` (k x 1, the rate constraints) is linear in ``w``: its Jacobian depends on the
+    parameters only and it adds nothing to the Lagrangian's Hessian, so it is kept out of it.
+    """
     n, n_w, n_def, n_st = layout.n_nodes, layout.n_w, layout.n_defects, layout.n_states
     xs, us = np.array(scaling.state), np.array(scaling.control)
     fun, jac_sp, hess_sp = derivatives.point_function(f_point, xs, us)
@@ -582,8 +586,10 @@ def _custom_derivatives(
     jac_d = sparse_dm(n_def, n_w, rows, cols, np.repeat(pv, n_st))
     jac_def = dyn["jac"] + jac_d
     g_path = ca.vertcat(*path_parts) if path_parts else ca.MX(0, 1)
-    g = ca.vertcat(g_def, g_path)
+    g = ca.vertcat(g_def, g_path, linear)
     jac = ca.vertcat(jac_def, ca.jacobian(g_path, w)) if path_parts else jac_def
+    if linear.shape[0]:
+        jac = ca.vertcat(jac, ca.jacobian(linear, w))
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", g.shape[0])
     lam_def = ca.reshape(lam_g[:n_def], n_st, n)
@@ -592,7 +598,7 @@ def _custom_derivatives(
     )
     rest = lam_f * cost
     if path_parts:
-        rest = rest + ca.dot(lam_g[n_def:], g_path)
+        rest = rest + ca.dot(lam_g[n_def : n_def + g_path.shape[0]], g_path)
     hess = hdyn["hess"] + ca.triu(ca.hessian(rest, w)[0])
     return g, {
         "jac_g": ca.Function("jac_g", [w, par], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
