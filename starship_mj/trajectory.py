@@ -17,6 +17,7 @@ verification and the MuJoCo replay consume one.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -157,6 +158,18 @@ class Trajectory:
             nodes = self.time_s[starts[j] : hi]
             out[sel] = lagrange_matrix(nodes, t[sel]) @ values[starts[j] : hi]
         return out[0] if scalar else out
+
+    @property
+    def n_states(self) -> int:
+        """States per point (6, or more when the plan carries extra states such as the mass)."""
+        return int(self.state.shape[1])
+
+    def base(self) -> Trajectory:
+        """This trajectory with only the rigid-body states (``layout.BASE_LAYOUT``): what a
+        flight follows, the flown world adding its own mass state (itself if already so)."""
+        if self.n_states == N_STATES:
+            return self
+        return dataclasses.replace(self, state=self.state[:, :N_STATES].copy())
 
     def state_at(self, t: float | np.ndarray) -> np.ndarray:
         """State polynomial at times t (s); shape (6,) for a scalar, else (len(t), 6).

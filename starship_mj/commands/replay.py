@@ -106,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(timestep) and 0 < timestep <= 0.02):
         raise ScenarioError(f"--timestep: must be in (0, 0.02] s, got {args.timestep}")
     folder = load_solution(args.solution)
-    reference, scenario = folder.trajectory, folder.scenario
+    # The flight follows the plan's rigid-body states; the world adds the mass if it burns.
+    reference, scenario = folder.trajectory.base(), folder.scenario
     period = 1.0 / scenario.tracking.control_rate_hz
     ratio = period / timestep
     if args.mode == "tracking" and abs(ratio - round(ratio)) > 1e-9 * ratio:

@@ -493,6 +493,8 @@ def fly(
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    # A plan's extra states (its mass) are the plan's: the flown world brings its own.
+    reference = reference.base()
     wall0 = time.perf_counter()
     dt = float(timestep_s)
     period = 1.0 / scenario.tracking.control_rate_hz
