@@ -37,6 +37,8 @@ REFERENCE_INTERVALS = 200
 # Issue targets on the mass-varying plan at 100 nodes.
 HAMILTONIAN_TARGET = 1e-4
 VERIFY_POSITION_TARGET_M = 1e-3
+# MuJoCo integrates the same mass flow under the same throttle (RK4, 1 ms): ~1e-11 measured.
+FLOWN_PROPELLANT_REL_TOL = 1e-6
 # The measured rate of the control polynomials is sampled (optimize.solution): relative error.
 RATE_SAMPLING_REL_TOL = 1e-5
 # Realistic-preset values (docs/world.md).
@@ -193,3 +195,18 @@ def test_cli_elastic_writes_diagnosis_not_solution(tmp_path) -> None:
 def test_cli_solver_flag(tmp_path, capsys) -> None:
     assert main(["solve", "--solver", "fatrop", "--out", str(tmp_path / "f")]) == 2
     assert "--solver" in capsys.readouterr().err
+
+
+def test_mass_planned_folder_flies_open_loop_in_its_world(tmp_path) -> None:
+    """Downstream takes the longer state: the plan that knows its burn lands open loop in
+    MuJoCo in a world that burns the same propellant."""
+    scen = tmp_path / "mass.toml"
+    scen.write_text(f"[propellant]\nisp_s = {ISP_S}\n")
+    out = tmp_path / "mass"
+    assert main(["solve", "--scenario", str(scen), "--out", str(out), "--no-plots"]) == 0
+    assert main(["verify", str(out), "--no-plot", "--tolerance", "1e-3"]) == 0
+    assert main(["replay", str(out), "--mode", "open-loop"]) == 0
+    doc = json.loads((out / "replay_open-loop.json").read_text())
+    assert doc["landed"] is True
+    planned = json.loads((out / "solution.json").read_text())["propellant_used_kg"]
+    assert doc["propellant_used_kg"] == pytest.approx(planned, rel=FLOWN_PROPELLANT_REL_TOL)

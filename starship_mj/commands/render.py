@@ -63,8 +63,9 @@ def run(args: argparse.Namespace) -> int:
     from starship_mj.sim.replay import fly
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
-    flight = fly(folder.trajectory, folder.scenario, args.mode)
-    record = flight_record(flight, folder.trajectory, folder.scenario.vehicle)
+    reference = folder.trajectory.base()  # the flight's rigid-body states (the world adds mass)
+    flight = fly(reference, folder.scenario, args.mode)
+    record = flight_record(flight, reference, folder.scenario.vehicle)
     settings = RenderSettings(
         camera=args.camera, width=args.width, height=args.height, fps=args.fps,
         quality=args.quality, gl=backend, title=f"{folder.scenario.name}: {args.mode}",

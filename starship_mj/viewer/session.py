@@ -382,7 +382,7 @@ def flight_document(
     ``throttle``, ``gimbal_rad``, and the world's: ``command`` (n, 2), ``wind_m_s`` (n, 2),
     ``mass_kg`` (n,), with sensors ``estimate``), ``plan`` (the plan's ``t_final_s`` and
     ``cost``) and this request's timings under ``viewer``."""
-    reference = sol.trajectory
+    reference = sol.trajectory.base()  # the flight's rigid-body states (the world adds mass)
     x0 = reference.state[0]
     states = result.states
     agreement = None
