@@ -22,6 +22,7 @@ import numpy as np
 
 from optimize.solve import (
     BASE_IPOPT_OPTIONS,
+    boundary_and_scaling,
     initial_guess,
     problem_parameters,
     time_guess_s,
@@ -35,7 +36,6 @@ from optimize.transcription import (
     make_mesh,
     point_dynamics,
     rate_constraints,
-    scaling_for,
     sparse_dm,
 )
 from starship_mj.errors import SolveError
@@ -45,11 +45,8 @@ from starship_mj.physics import (
     PHI,
     R_NORTH,
     R_UP,
-    V_NORTH,
-    V_UP,
     VehicleParams,
     casadi_ops,
-    extended_state,
     hull_corner_heights,
 )
 from starship_mj.planning import PlanModel, plan_model
@@ -155,12 +152,7 @@ def diagnose(
     if n < 4 or degree < 1:
         raise SolveError(f"nodes must be >= 4 and degree >= 1, got {n} and {degree}")
     mesh = make_mesh(n, degree)
-    x0 = np.array(extended_state(scenario.initial_state(), p))
-    xf = np.array(extended_state(scenario.final_state(), p))
-    dist = float(np.hypot(x0[R_UP] - xf[R_UP], x0[R_NORTH] - xf[R_NORTH]))
-    speed = max(float(np.hypot(x0[V_UP], x0[V_NORTH])), math.sqrt(p.gravity_m_s2 * dist), 1.0)
-    v = scenario.vehicle
-    scaling = scaling_for(dist, speed, math.radians(v.gimbal_max_deg), p.layout, p.mass_kg)
+    x0, xf, scaling = boundary_and_scaling(scenario, p)
     nlp, n_core, reqs, shapes = _elastic_nlp(scenario, model, mesh, scaling, xf)
     opts = dict(BASE_IPOPT_OPTIONS)
     opts.update(

@@ -18,6 +18,7 @@ from optimize.transcription import (
     T_FINAL_MIN_S,
     BuiltNLP,
     Mesh,
+    Scaling,
     build_nlp,
     make_mesh,
     mesh_with_lengths,
@@ -135,6 +136,25 @@ def initial_guess(
     return x, u
 
 
+def boundary_and_scaling(
+    scenario: Scenario, p: VehicleParams
+) -> tuple[np.ndarray, np.ndarray, Scaling]:
+    """Initial and final states in ``p.layout`` (a final mass is not imposed: the initial one
+    fills its slot) and the NLP's scaling from the problem's size."""
+    x0 = np.array(extended_state(scenario.initial_state(), p))
+    xf = np.array(extended_state(scenario.final_state(), p))
+    dist = float(np.hypot(*(x0[_POSITION] - xf[_POSITION])))
+    speed = max(
+        float(np.hypot(*x0[_VELOCITY])),
+        float(np.hypot(*xf[_VELOCITY])),
+        math.sqrt(p.gravity_m_s2 * dist),
+    )
+    scaling = scaling_for(
+        dist, speed, math.radians(scenario.vehicle.gimbal_max_deg), p.layout, p.mass_kg
+    )
+    return x0, xf, scaling
+
+
 def _resample(previous: Solution, mesh: Mesh) -> tuple[np.ndarray, np.ndarray, float]:
     tf = previous.t_final_s
     t = mesh.s * tf
@@ -201,17 +221,7 @@ def solve(
             scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
         )
     mesh = make_mesh(n, degree)
-    x0 = np.array(extended_state(scenario.initial_state(), p))
-    xf = np.array(extended_state(scenario.final_state(), p))  # a final mass is not imposed
-    dist = float(np.hypot(*(x0[_POSITION] - xf[_POSITION])))
-    speed = max(
-        float(np.hypot(*x0[_VELOCITY])),
-        float(np.hypot(*xf[_VELOCITY])),
-        math.sqrt(p.gravity_m_s2 * dist),
-    )
-    scaling = scaling_for(
-        dist, speed, math.radians(scenario.vehicle.gimbal_max_deg), p.layout, p.mass_kg
-    )
+    x0, xf, scaling = boundary_and_scaling(scenario, p)
     warm = warm_start is not None
 
     def built(warm_options: bool, tol: float | None = None) -> BuiltNLP:

@@ -37,6 +37,21 @@ REFERENCE_INTERVALS = 200
 # Issue targets on the mass-varying plan at 100 nodes.
 HAMILTONIAN_TARGET = 1e-4
 VERIFY_POSITION_TARGET_M = 1e-3
+# Transversality of the free final mass: lambda_m(t_f) = 0; the last collocation point sits
+# one LGR spacing before t_f, where the measured value is 0.2 % of the start's.
+MASS_COSTATE_END_FRACTION = 0.05
+# The rate limit binds when the plan reaches it to within the IPOPT tolerance's effect (~1e-6).
+BINDING_REL_TOL = 1e-3
+# A continuity constraint holds to IPOPT's constraint tolerance (1e-8 scaled): ~1e-14 measured.
+JUMP_TOL = 1e-9
+# Float round-off of the 6x6 Bernstein/Lagrange solves.
+ROUNDOFF_TOL = 1e-9
+# Still air vs the 8 m/s wind: hundreds of metres apart; the factor only says "not the same".
+WIND_EFFECT_FACTOR = 100
+# The elastic solve of a feasible start: no mesh refinement and slacks at ~1e-8: 5e-6 measured.
+ELASTIC_COST_REL_TOL = 1e-4
+# A slack equals the violation it measures up to IPOPT's tolerance.
+SLACK_REL_TOL = 1e-6
 # MuJoCo integrates the same mass flow under the same throttle (RK4, 1 ms): ~1e-11 measured.
 FLOWN_PROPELLANT_REL_TOL = 1e-6
 # The measured rate of the control polynomials is sampled (optimize.solution): relative error.
@@ -59,11 +74,21 @@ WIND_CASE = dataclasses.replace(SEED, wind=Wind(speed_m_s=WIND_M_S))
 ALL_CASE = dataclasses.replace(MASS_CASE, actuators=RATE_CASE.actuators, wind=WIND_CASE.wind)
 
 
-def _reference(scenario: Scenario, sol: optimize.Solution):
+def _solve_matching_reference(name: str, scenario: Scenario, rel: float) -> optimize.Solution:
+    """LGR solve of ``scenario``, its t_f and cost checked against the trapezoidal reference
+    (and its propellant when it burns any)."""
+    sol = optimize.solve(scenario)
     tr = sol.trajectory
-    return solve_reference(
+    ref = solve_reference(
         scenario, sol.plan, REFERENCE_INTERVALS, (tr.time_s, tr.state, tr.control)
     )
+    print(f"{name}: t_f {sol.t_final_s:.6f} vs {ref.t_final_s:.6f}, cost {sol.cost:.7f} vs "
+          f"{ref.cost:.7f}, propellant {sol.propellant_used_kg:.2f} vs {ref.propellant_kg:.2f}")  # fmt: skip
+    assert sol.t_final_s == pytest.approx(ref.t_final_s, rel=rel)
+    assert sol.cost == pytest.approx(ref.cost, rel=rel)
+    if sol.plan.has_mass:
+        assert sol.propellant_used_kg == pytest.approx(ref.propellant_kg, rel=PROPELLANT_REL_TOL)
+    return sol
 
 
 def test_seed_plan_is_the_first_stage() -> None:
@@ -96,24 +121,19 @@ def test_bernstein_coefficients_bound_the_rate_between_nodes() -> None:
             bern = mat @ poly(tau)
             probe = np.linspace(-1.0, 1.0, 401)
             slope = poly.deriv()(probe)
-            assert np.all(slope <= bern.max() + 1e-9) and np.all(slope >= bern.min() - 1e-9)
-            assert bern[0] == pytest.approx(slope[0], abs=1e-9)
-            assert bern[-1] == pytest.approx(slope[-1], abs=1e-9)
+            top, bottom = bern.max() + ROUNDOFF_TOL, bern.min() - ROUNDOFF_TOL
+            assert np.all(slope <= top) and np.all(slope >= bottom)
+            assert bern[0] == pytest.approx(slope[0], abs=ROUNDOFF_TOL)
+            assert bern[-1] == pytest.approx(slope[-1], abs=ROUNDOFF_TOL)
 
 
 def test_mass_plan_matches_reference_and_audits() -> None:
-    sol = optimize.solve(MASS_CASE)
-    ref = _reference(MASS_CASE, sol)
-    print(f"mass: t_f {sol.t_final_s:.6f} vs {ref.t_final_s:.6f}, cost {sol.cost:.7f} vs "
-          f"{ref.cost:.7f}, propellant {sol.propellant_used_kg:.2f} vs {ref.propellant_kg:.2f}")  # fmt: skip
-    assert sol.t_final_s == pytest.approx(ref.t_final_s, rel=TF_COST_REL_TOL)
-    assert sol.cost == pytest.approx(ref.cost, rel=TF_COST_REL_TOL)
-    assert sol.propellant_used_kg == pytest.approx(ref.propellant_kg, rel=PROPELLANT_REL_TOL)
+    sol = _solve_matching_reference("mass", MASS_CASE, TF_COST_REL_TOL)
     assert sol.summary()["propellant_used_kg"] == sol.propellant_used_kg > 0
     assert audit(sol).hamiltonian_max_abs <= HAMILTONIAN_TARGET
     # Free final mass: its costate ends at zero (transversality), relative to its start.
     lam_m = sol.costate[:, MASS]
-    assert abs(lam_m[-1]) < 0.05 * abs(lam_m[0])
+    assert abs(lam_m[-1]) < MASS_COSTATE_END_FRACTION * abs(lam_m[0])
     doc, _ = verify_solution(sol.trajectory, sol.params, ("consistent",))
     assert doc["max_position_error_m"] <= VERIFY_POSITION_TARGET_M
     assert "mass" in doc["final_state_error"]
@@ -125,22 +145,18 @@ def test_all_extensions_verify_in_the_planned_wind() -> None:
     doc, _ = verify_solution(sol.trajectory, plan.params, ("consistent",), plan.wind_at)
     assert doc["max_position_error_m"] <= VERIFY_POSITION_TARGET_M
     still, _ = verify_solution(sol.trajectory, plan.params, ("consistent",))
-    assert still["max_position_error_m"] > 100 * VERIFY_POSITION_TARGET_M  # the wind matters
+    # The wind matters: re-propagated in still air, the plan misses by far more than the target.
+    assert still["max_position_error_m"] > WIND_EFFECT_FACTOR * VERIFY_POSITION_TARGET_M
 
 
 def test_rate_limited_plan_matches_reference() -> None:
-    sol = optimize.solve(RATE_CASE)
-    ref = _reference(RATE_CASE, sol)
-    print(f"rate: t_f {sol.t_final_s:.6f} vs {ref.t_final_s:.6f}, cost {sol.cost:.7f} vs "
-          f"{ref.cost:.7f}")  # fmt: skip
-    assert sol.t_final_s == pytest.approx(ref.t_final_s, rel=RATE_TF_COST_REL_TOL)
-    assert sol.cost == pytest.approx(ref.cost, rel=RATE_TF_COST_REL_TOL)
+    sol = _solve_matching_reference("rate", RATE_CASE, RATE_TF_COST_REL_TOL)
     rate, jump = control_rates(sol.trajectory)
     limit = math.radians(GIMBAL_RATE_DEG_S)
     assert rate[1] <= limit * (1 + RATE_SAMPLING_REL_TOL)
-    assert rate[1] >= limit * (1 - 1e-3)  # binding (the seed's plan reaches ~27 deg/s)
+    assert rate[1] >= limit * (1 - BINDING_REL_TOL)  # binding (the seed's plan reaches ~27 deg/s)
     assert rate[0] <= THROTTLE_RATE_PER_S * (1 + RATE_SAMPLING_REL_TOL)
-    assert np.all(jump < 1e-9)  # continuous controls: no infinite rate at segment boundaries
+    assert np.all(jump < JUMP_TOL)  # continuous controls: no infinite rate at segment boundaries
     assert sol.summary()["max_gimbal_rate_deg_s"] == pytest.approx(math.degrees(rate[1]))
 
 
@@ -153,14 +169,11 @@ def test_seed_reports_its_unlimited_gimbal_rate() -> None:
 def test_steady_wind_matches_reference_and_sign() -> None:
     """SPEC sign check: a +north steady wind lowers the seed's cost, a -north one raises it."""
     seed = optimize.solve(SEED)
-    tail = optimize.solve(WIND_CASE)
+    tail = _solve_matching_reference("wind", WIND_CASE, TF_COST_REL_TOL)
     head = optimize.solve(dataclasses.replace(SEED, wind=Wind(speed_m_s=-WIND_M_S)))
     assert tail.cost < seed.cost < head.cost
-    ref = _reference(WIND_CASE, tail)
-    assert tail.t_final_s == pytest.approx(ref.t_final_s, rel=TF_COST_REL_TOL)
-    assert tail.cost == pytest.approx(ref.cost, rel=TF_COST_REL_TOL)
     blind = dataclasses.replace(WIND_CASE, plan=Plan(knows_wind=False))
-    assert optimize.solve(blind).cost == pytest.approx(seed.cost, rel=1e-12)
+    assert optimize.solve(blind).cost == seed.cost  # the same problem, bit for bit
 
 
 def _infeasible() -> Scenario:
@@ -174,10 +187,11 @@ def test_elastic_names_what_cannot_be_met() -> None:
     assert diag.violations["final.v_up"]["amount"] > 1.0
     # Its trajectory does miss the final state by the amounts reported.
     final_v_up = diag.trajectory.state[-1, 2] - SEED.final.v_up_m_s
-    assert abs(final_v_up) == pytest.approx(diag.violations["final.v_up"]["amount"], rel=1e-6)
+    amount = diag.violations["final.v_up"]["amount"]
+    assert abs(final_v_up) == pytest.approx(amount, rel=SLACK_REL_TOL)
     feasible = diagnose(SEED)
     assert feasible.status == "feasible" and feasible.violations == {}
-    assert feasible.cost == pytest.approx(optimize.solve(SEED).cost, rel=1e-4)
+    assert feasible.cost == pytest.approx(optimize.solve(SEED).cost, rel=ELASTIC_COST_REL_TOL)
 
 
 def test_cli_elastic_writes_diagnosis_not_solution(tmp_path) -> None:
