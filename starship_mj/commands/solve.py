@@ -110,7 +110,12 @@ def run(args: argparse.Namespace) -> int:
         f"solve: audit max|H| = {report.hamiltonian_max_abs:.2e} (target "
         f"{report.hamiltonian_target:g}), KKT sign violations {report.kkt_sign_violations}"
     )
-    if not report.hamiltonian_ok:
+    if not report.hamiltonian_ok and sol.plan.rate_limited:
+        print(
+            "solve: note: with control-rate limits H = L + lambda . f need not vanish (the limits "
+            "scale with t_f; docs/optimize.md), so max|H| is reported, not judged"
+        )
+    elif not report.hamiltonian_ok:
         print(
             "solve: warning: max|H| is above the audit's target; the mesh may be too coarse "
             "(try more --nodes)"
