@@ -204,6 +204,9 @@ def test_cli_elastic_writes_diagnosis_not_solution(tmp_path) -> None:
     doc = json.loads((out / "diagnosis.json").read_text())
     assert doc["status"] == "infeasible" and "final.v_up" in doc["violations"]
     assert (out / "diagnosis.npz").exists() and (out / "diagnosis.png").exists()
+    # A later solution in the same folder makes the diagnosis stale: it goes.
+    assert main(["solve", "--nodes", "40", "--out", str(out), "--no-plots"]) == 0
+    assert not any((out / name).exists() for name in ("diagnosis.json", "diagnosis.npz"))
 
 
 def test_cli_solver_flag(tmp_path, capsys) -> None:
