@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from types import FrameType
 
-from starship_mj.errors import ScenarioError
+from starship_mj.errors import Interrupted, ScenarioError
 
 DEFAULT_PORT = 8765
 
@@ -80,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("serve: stopped (SIGINT)", file=sys.stderr)
         return 130
+    except Interrupted as stop:  # the CLI's own handlers (starship_mj.interrupts)
+        print(f"serve: stopped ({signal.Signals(stop.signum).name})", file=sys.stderr)
+        return stop.exit_code
     except _Stop as stop:
         print(f"serve: stopped ({signal.Signals(stop.signum).name})", file=sys.stderr)
         return 128 + stop.signum
