@@ -196,3 +196,27 @@ def test_nonlinear_measurement_update_uses_its_jacobian():
     np.testing.assert_allclose(ekf.x, np.array([1.5, -0.5]) + K[:, 0] * (2.0 - 1.75), atol=ALGEBRA)
     J = np.eye(2) - K @ H
     np.testing.assert_allclose(ekf.P, J @ p0 @ J.T + K @ R @ K.T, atol=ALGEBRA)
+
+
+def test_perfect_channels_of_an_exact_start_do_not_break_the_update():
+    """Only the altitude is noisy; the other channels are perfect and the start state is exact.
+
+    The first update's innovation covariance is then singular in the perfect channels (zero prior
+    and zero noise). The filter must not fail: it keeps the exact channels exact and corrects the
+    altitude by the scalar Kalman closed form ``K = P0 / (P0 + R)``.
+    """
+    sensors = Sensors(altitude_m=0.5, filter="ekf")
+    model = SensorModel.from_section(sensors)
+    p = params_from_scenario(default_scenario())
+    x0 = [550.0, 0.0, -123.0, 0.0, -math.pi / 2, 0.0]
+    ekf = navigation_filter(casadi_rhs_function(p, with_wind=False), model, x0, model.sigma)
+    z = np.array(x0)
+    z[0] += 0.3  # an altitude reading 0.3 m high
+    ekf.update(z)
+    # Prior sigma = sensor sigma (0.5 m), so the estimate moves half way: 0.3 / 2.
+    assert ekf.x[0] == pytest.approx(x0[0] + 0.15, abs=ALGEBRA)
+    np.testing.assert_allclose(ekf.x[1:], x0[1:], atol=ALGEBRA)
+    assert np.all(np.isfinite(ekf.P))
+    ekf.predict([0.6, 0.0])
+    ekf.update(z)  # after a prediction the covariance is regular again
+    assert np.all(np.isfinite(ekf.x))

@@ -196,7 +196,13 @@ class ExtendedKalmanFilter:
             z_hat, H = np.asarray(z_sym).reshape(-1), np.asarray(H_dm)
         innovation = np.asarray(z, dtype=float) - z_hat
         S = H @ self.P @ H.T + self.R
-        K = np.linalg.solve(S, H @ self.P).T  # P H^T S^-1, S and P symmetric
+        try:
+            K = np.linalg.solve(S, H @ self.P).T  # P H^T S^-1, S and P symmetric
+        except np.linalg.LinAlgError:
+            # A channel measured perfectly (sigma 0) of a state known exactly (the start state,
+            # sigma 0): S is singular there and that direction carries no information; the
+            # pseudo-inverse ignores it and corrects the rest (docs/world.md, "EKF").
+            K = (np.linalg.pinv(S, hermitian=True) @ (H @ self.P)).T
         self.x = self.x + K @ innovation
         joseph = np.eye(self.x.size) - K @ H
         self.P = joseph @ self.P @ joseph.T + K @ self.R @ K.T
