@@ -353,7 +353,7 @@ def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Flight:
     RequestError
         400 when the world's timing does not fit the MuJoCo step (actuator latency, sensor rate).
     """
-    reference, scenario = sol.trajectory, sol.scenario
+    reference, scenario = sol.trajectory.base(), sol.scenario  # the world adds its own mass
     world = build_world(flown, reference.time_s, reference.state)
     period_s = 1.0 / scenario.tracking.control_rate_hz
     problem = timing_problem(world, DEFAULT_TIMESTEP_S, period_s)
@@ -407,7 +407,8 @@ def flight_document(
     ``throttle``, ``gimbal_rad``, and the world's: ``command`` (n, 2), ``wind_m_s`` (n, 2),
     ``mass_kg`` (n,), with sensors ``estimate``), ``plan`` (the plan's ``t_final_s`` and
     ``cost``) and this request's timings under ``viewer``."""
-    result, reference = flight.result, sol.trajectory
+    # The flight's rigid-body states (the world adds the mass if it burns).
+    result, reference = flight.result, sol.trajectory.base()
     x0 = reference.state[0]
     states = result.states
     agreement = None
