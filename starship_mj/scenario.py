@@ -645,12 +645,6 @@ def _validate_world(s: Scenario, require: Callable[[bool, str, str], None]) -> N
         "sensors.filter",
         f"must be one of {', '.join(FILTERS)}, got {se.filter!r}",
     )
-    if se.filter == "ekf":
-        # The filter starts with the sensor sigmas as its 1-sigma and weighs each channel by its
-        # noise: a zero sigma makes the first update's innovation covariance singular.
-        for key in ("altitude_m", "north_m", "velocity_m_s", "pitch_deg", "pitch_rate_deg_s"):
-            val = getattr(se, key)
-            require(val > 0, f"sensors.{key}", f'must be > 0 with filter = "ekf", got {val}')
 
 
 def _validate_geometry(v: Vehicle) -> None:

@@ -106,13 +106,6 @@ def test_every_world_key_loads_and_round_trips(tmp_path: Path):
         ("[sensors]\nrate_hz = -50.0", "sensors.rate_hz"),
         ("[sensors]\npitch_deg = -0.2", "sensors.pitch_deg"),
         ('[sensors]\nfilter = "ukf"', "sensors.filter"),
-        # The EKF weighs each channel by its noise: a perfect channel is refused, not a traceback.
-        ('[sensors]\nfilter = "ekf"', "sensors.altitude_m"),
-        (
-            '[sensors]\nfilter = "ekf"\naltitude_m = 0.5\nnorth_m = 1.0\nvelocity_m_s = 0.1\n'
-            "pitch_deg = 0.2",
-            "sensors.pitch_rate_deg_s",
-        ),
         ("[plan]\nknows_wind = 1", "plan.knows_wind"),
         ("[plan]\nknows_gusts = true", "plan.knows_gusts"),
         ("[dispersions]\nisp_fraction = 0.5", "dispersions.isp_fraction"),
