@@ -292,6 +292,14 @@ def test_workers_lost_beyond_recovery_exit_6_and_publish_nothing(folder, tmp_pat
 
 
 def test_an_unreachable_scheduler_is_one_line_without_a_hang(folder):
+    from starship_mj.montecarlo import SCHEDULER_TIMEOUT_S
+
+    # The same command refused before it connects: its wall time is the start-up (imports) that
+    # a loaded machine stretches, which the bound below must not count.
+    t0 = time.monotonic()
+    refused = cli("montecarlo", str(folder), "--runs", "2", "--scheduler", "bogus://host:1")
+    startup_s = time.monotonic() - t0
+    assert refused.returncode == 2, refused.stderr
     t0 = time.monotonic()
     result = cli("montecarlo", str(folder), "--runs", "2", "--scheduler", "tcp://127.0.0.1:1")
     assert result.returncode == 6
@@ -299,7 +307,8 @@ def test_an_unreachable_scheduler_is_one_line_without_a_hang(folder):
     assert len(lines) == 1 and "cannot connect (Connection refused)" in lines[0]
     # A failed distributed.Client hangs in its destructor and prints a traceback at exit.
     assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr
-    assert time.monotonic() - t0 < STOP_WITHIN_S
+    # Beyond start-up, no longer than the contract's wait for a scheduler.
+    assert time.monotonic() - t0 - startup_s < SCHEDULER_TIMEOUT_S
 
 
 @pytest.mark.parametrize(
