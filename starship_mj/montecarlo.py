@@ -40,10 +40,20 @@ from typing import Any
 
 import numpy as np
 
+from starship_mj.campaign_world import (
+    EFFECTS,
+    WORLD_DRAW_NAMES,
+    WORLD_STREAM,
+    draw_world,
+    effect_scenario,
+    effects_present,
+    run_world_scenario,
+    scaled_dispersions,
+)
 from starship_mj.errors import ScenarioError
 from starship_mj.physics import STATE_NAMES, VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
-from starship_mj.stats import run_table_prefix, wilson_interval
+from starship_mj.stats import run_table_prefix, truncated_standard_normal, wilson_interval
 from starship_mj.trajectory import Trajectory
 
 MODES = ("open-loop", "tracking")
@@ -100,19 +110,9 @@ def sigma_vector(dispersions: Dispersions) -> np.ndarray:
 
 
 def _truncated_normal(rng: np.random.Generator, n: int) -> np.ndarray:
-    """``n`` standard normal draws truncated at :data:`TRUNCATION_SIGMA` (rejection, per entry).
-
-    Kept instead of ``scipy.stats.truncnorm.rvs`` (measured, one run = 12 draws: 7 us here
-    against 660 us; 470 us frozen): truncnorm samples by inverse CDF, so it would also change
-    every published campaign's draws for the same seed. The test suite checks these draws
-    against ``scipy.stats.truncnorm`` (Kolmogorov-Smirnov and moments).
-    """
-    z = rng.standard_normal(n)
-    bad = np.abs(z) > TRUNCATION_SIGMA
-    while bad.any():
-        z[bad] = rng.standard_normal(int(bad.sum()))
-        bad = np.abs(z) > TRUNCATION_SIGMA
-    return z
+    """``n`` standard normal draws truncated at :data:`TRUNCATION_SIGMA`
+    (:func:`~starship_mj.stats.truncated_standard_normal`)."""
+    return truncated_standard_normal(rng, n, TRUNCATION_SIGMA)
 
 
 def draw_dispersions(
@@ -243,13 +243,16 @@ def mujoco_flight(
     initial_state: np.ndarray,
     flown_params: VehicleParams,
     cm_offset_m: float,
+    world: Any = None,
     **options: Any,
 ) -> Touchdown:
     """Fly one dispersed case with :func:`starship_mj.sim.fly`; reduce it to a :class:`Touchdown`.
 
     The adapter between this module and the MuJoCo harness: the only function that knows its API.
     The tracking gains are designed on the *nominal* vehicle once per (reference, scenario)
-    content and reused for every dispersed case (``fly`` caches them). ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
+    content and reused for every dispersed case (``fly`` caches them). ``world`` is the run's
+    built (dispersed) :class:`~starship_mj.world.build.World`, None for the scenario's own.
+    ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
     """
     from starship_mj.sim import fly
 
@@ -261,6 +264,7 @@ def mujoco_flight(
             initial_state=initial_state,
             flown_params=flown_params,
             cm_offset_m=cm_offset_m,
+            world=world,
             record=False,
             **options,
         )
@@ -327,6 +331,20 @@ class _WorkerContext:
     nominal_state: np.ndarray
     flight: FlightFunction
     flight_options: dict[str, Any]
+    # The last run's world (both modes of a run fly the same one): (row bytes, World).
+    last_world: tuple[bytes, Any] | None = None
+
+    def world_for(self, world_draw: np.ndarray) -> Any:
+        """The built world of one row of world draws (:mod:`starship_mj.campaign_world`)."""
+        key = np.asarray(world_draw, dtype=float).tobytes()
+        if self.last_world is None or self.last_world[0] != key:
+            from starship_mj.world.build import build_world
+
+            run, sensor_seed = run_world_scenario(self.scenario, world_draw)
+            ref = self.reference
+            world = build_world(run, ref.time_s, ref.state, sensor_seed=sensor_seed)
+            self.last_world = (key, world)
+        return self.last_world[1]
 
 
 _CONTEXTS: dict[str, _WorkerContext] = {}
@@ -359,9 +377,17 @@ def _context(payload: CampaignPayload) -> _WorkerContext:
 
 
 def fly_case(ctx: _WorkerContext, draw: Sequence[float] | np.ndarray, mode: str) -> Touchdown:
-    """One dispersed case in one mode; any exception becomes that run's ``error`` outcome."""
+    """One dispersed case in one mode; any exception becomes that run's ``error`` outcome.
+
+    ``draw`` is the run's row: the 12 vehicle draws (:data:`DRAW_NAMES`), then its world draws
+    (:data:`~starship_mj.campaign_world.WORLD_DRAW_NAMES`); a row of the vehicle draws alone flies
+    the scenario's own world (the nominal case).
+    """
     try:
-        x0, flown, cm_offset = dispersed_case(ctx.nominal_state, ctx.params, draw)
+        row = np.asarray(draw, dtype=float)
+        n = len(DRAW_NAMES)
+        x0, flown, cm_offset = dispersed_case(ctx.nominal_state, ctx.params, row[:n])
+        world = ctx.world_for(row[n:]) if row.size > n else None
         return _checked(
             ctx.flight(
                 ctx.reference,
@@ -370,6 +396,7 @@ def fly_case(ctx: _WorkerContext, draw: Sequence[float] | np.ndarray, mode: str)
                 initial_state=x0,
                 flown_params=flown,
                 cm_offset_m=cm_offset,
+                world=world,
                 **ctx.flight_options,
             )
         )
@@ -459,6 +486,9 @@ class CampaignResult:
     ----------
     draws : ndarray, shape (runs, 12)
         Dispersion draws, :data:`DRAW_NAMES`, physical units.
+    world_draws : ndarray, shape (runs, 6)
+        World draws, :data:`~starship_mj.campaign_world.WORLD_DRAW_NAMES` (physical units; the
+        seeds as integers: the scenario's own when ``world_seeds_dispersed`` is False).
     touchdowns : dict mode -> list of Touchdown
         One per run, for each of :data:`MODES`.
     """
@@ -474,6 +504,11 @@ class CampaignResult:
     chunk_size: int
     cpu_s: float  # worker CPU time over all chunks
     nominal: dict[str, Touchdown] = field(default_factory=dict)
+    world_draws: np.ndarray = field(default_factory=lambda: np.zeros((0, len(WORLD_DRAW_NAMES))))
+    dispersion_scale: float = 1.0
+    world_seeds_dispersed: bool = True
+    # The by-effect table (:func:`by_effect`), when it was flown.
+    by_effect: dict[str, Any] | None = None
 
     @property
     def cases_per_s(self) -> float:
@@ -523,6 +558,7 @@ def run_campaign(
     flight: str | FlightFunction = DEFAULT_FLIGHT,
     flight_options: Mapping[str, Any] | None = None,
     nominal: bool = True,
+    dispersion_scale: float = 1.0,
 ) -> CampaignResult:
     """Fly ``runs`` dispersed cases of ``reference`` in both modes; see the module docstring.
 
@@ -550,6 +586,9 @@ def run_campaign(
         Extra keywords for the flight function (MuJoCo: ``timestep_s``, ``settle_s``).
     nominal : bool
         Also fly the undispersed case (in this process) and report it.
+    dispersion_scale : float
+        Every 1-sigma value of ``[dispersions]`` times this (>= 0; 0 flies the nominal case in
+        every run, the world's seeds included; :func:`~starship_mj.campaign_world.scaled_dispersions`).
     """
     if not 1 <= runs <= MAX_RUNS:
         raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {runs}")
@@ -559,7 +598,14 @@ def run_campaign(
         raise ScenarioError(f"chunk_size: must be >= 1, got {chunk_size}")
     if seed < 0:
         raise ScenarioError(f"--seed: must be >= 0, got {seed}")
-    draws = draw_dispersions(scenario.dispersions, seed, runs, overrides)
+    if dispersion_scale != 1.0:
+        scenario = scaled_dispersions(scenario, dispersion_scale)
+    seeds_dispersed = dispersion_scale > 0
+    vehicle_draws = draw_dispersions(scenario.dispersions, seed, runs, overrides)
+    # Not dispersed, every run keeps the scenario's own seed (as the nominal flight does).
+    fixed_seed = None if seeds_dispersed else scenario.wind.seed
+    world_draws = draw_world(scenario.dispersions, seed, runs, TRUNCATION_SIGMA, fixed_seed)
+    draws = np.hstack([vehicle_draws, world_draws])  # a run's row: what its worker flies
     payload = make_payload(reference, scenario, flight, flight_options)
 
     nominal_result: dict[str, Touchdown] = {}
@@ -582,7 +628,7 @@ def run_campaign(
         runs=runs,
         seed=seed,
         scenario=scenario,
-        draws=draws,
+        draws=vehicle_draws,
         touchdowns={m: [r[m] for r in results] for m in MODES},
         wall_s=wall,
         executor=description,
@@ -590,6 +636,9 @@ def run_campaign(
         chunk_size=size,
         cpu_s=busy,
         nominal=nominal_result,
+        world_draws=world_draws,
+        dispersion_scale=dispersion_scale,
+        world_seeds_dispersed=seeds_dispersed,
     )
 
 
@@ -627,6 +676,65 @@ def _dispatch(
             bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
     assert all(r is not None for r in results)
     return results, busy, size  # type: ignore[return-value]
+
+
+# --------------------------------------------------------------------------------------------
+# World effects, one at a time
+# --------------------------------------------------------------------------------------------
+
+# The by-effect rows: the first stage's world, each effect alone, then every effect together.
+EFFECT_ROWS = ("none", *EFFECTS, "all")
+
+
+def by_effect(
+    reference: Trajectory,
+    scenario: Scenario,
+    runs: int,
+    main: CampaignResult | None = None,
+    **campaign: Any,
+) -> dict[str, Any]:
+    """The ``by_effect`` document: landed fraction per mode with each world effect alone.
+
+    Every row flies the same runs (same ``seed``: the same vehicle and world draws) with the
+    scenario's world reduced to one effect at its scenario level
+    (:func:`~starship_mj.campaign_world.effect_scenario`): ``none`` is the first stage's ideal
+    world, ``all`` the whole world (``main``, the campaign already flown with these settings,
+    when given). An effect the scenario does not have is not flown (``present`` false).
+
+    Parameters
+    ----------
+    campaign : keywords
+        For :func:`run_campaign` (``seed``, ``workers``, ``dispersion_scale``, ...); ``nominal``
+        and ``progress`` are set here.
+    """
+    present = effects_present(scenario)
+    campaign = {**campaign, "nominal": False}
+    rows: dict[str, Any] = {}
+    for name in EFFECT_ROWS:
+        active = EFFECTS if name == "all" else () if name == "none" else (name,)
+        if name in present and not present[name]:
+            rows[name] = {"present": False, "effects": list(active)}
+            continue
+        if name == "all" and main is not None:
+            result = main
+        else:
+            result = run_campaign(reference, effect_scenario(scenario, active), runs, **campaign)
+        rows[name] = {"present": True, "effects": list(active), "wall_s": result.wall_s} | {
+            mode: _landed_only(mode_summary(result, mode)) for mode in MODES
+        }
+    return {
+        "rule": "the same runs (vehicle and world draws) with the world reduced to one effect at "
+        "its scenario level, its own dispersion included; none = the first stage's world, "
+        "all = every effect (the campaign above)",
+        "effects": list(EFFECT_ROWS),
+        "runs": runs,
+        "rows": rows,
+    }
+
+
+def _landed_only(summary: dict[str, Any]) -> dict[str, Any]:
+    keys = ("landed", "landed_fraction", "landed_fraction_ci95", "outcomes", "errors")
+    return {k: summary[k] for k in keys}
 
 
 # --------------------------------------------------------------------------------------------
@@ -701,12 +809,19 @@ def campaign_summary(result: CampaignResult) -> dict[str, Any]:
             "distribution": f"Gaussian, 1-sigma values, truncated at {TRUNCATION_SIGMA:g} sigma",
             "draws": list(DRAW_NAMES),
             "seeding": "numpy.random.SeedSequence(seed).spawn(runs)[i] for run i",
+            "world_draws": list(WORLD_DRAW_NAMES),
+            "world_seeding": f"numpy.random.SeedSequence(seed, spawn_key=(i, {WORLD_STREAM}))"
+            " for run i (apart from the vehicle draws)",
+            "world_seeds_dispersed": result.world_seeds_dispersed,
+            "dispersion_scale": result.dispersion_scale,
         },
         "criteria": dataclasses.asdict(s.touchdown),
         "wall_s": result.wall_s,
     }
     for mode in MODES:
         doc[mode] = mode_summary(result, mode)
+    if result.by_effect is not None:
+        doc["by_effect"] = result.by_effect
     doc["nominal"] = {m: dataclasses.asdict(td) for m, td in result.nominal.items()}
     doc["execution"] = {
         "executor": result.executor,
@@ -729,6 +844,8 @@ def run_table(result: CampaignResult) -> dict[str, np.ndarray]:
     cols: dict[str, np.ndarray] = {"run": np.arange(result.runs)}
     for j, name in enumerate(DRAW_NAMES):
         cols[f"draw_{name}"] = result.draws[:, j]
+    for j, name in enumerate(WORLD_DRAW_NAMES):
+        cols[f"world_{name}"] = result.world_draws[:, j]
     for mode in MODES:
         prefix = run_table_prefix(mode)
         cols[prefix + "landed"] = result.column(mode, "landed").astype(bool)

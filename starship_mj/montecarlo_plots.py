@@ -24,6 +24,8 @@ MODE_STYLE = {"open-loop": ("C3", "s"), "tracking": ("C0", "o")}
 # scipy's Wilson interval costs ~0.5 ms a call, so one per run would take ~1 s per 1000 runs,
 # and the band looks the same.
 RUNNING_POINTS = 200
+# The by-effect figure's file (written only for a campaign flown with --by-effect).
+BY_EFFECT_PLOT = "montecarlo_by_effect.png"
 
 
 @dataclass(frozen=True)
@@ -227,10 +229,45 @@ def plot_landed_fraction(result: CampaignData, path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
+def plot_by_effect(by_effect: Mapping[str, Any], path: str | Path) -> Path:
+    """Landed fraction per mode with each world effect alone (``montecarlo.json`` ``by_effect``).
+
+    Bars with their Wilson 95 % interval, one group per row (``none``, each effect, ``all``);
+    an effect the scenario does not have is marked, not drawn.
+    """
+    names = list(by_effect["effects"])
+    rows = by_effect["rows"]
+    modes = [m for m in MODE_STYLE if any(m in rows[n] for n in names)]
+    fig, ax = plt.subplots(figsize=(10, 4.2), constrained_layout=True)
+    width = 0.8 / max(1, len(modes))
+    for j, mode in enumerate(modes):
+        color, _ = _style(mode, j)
+        for k, name in enumerate(names):
+            x = k + (j - (len(modes) - 1) / 2) * width
+            entry = rows[name].get(mode)
+            if entry is None:
+                if j == 0:
+                    ax.text(k, 0.02, "not in\nthis world", ha="center", va="bottom", fontsize=8)
+                continue
+            p = float(entry["landed_fraction"])
+            lo, hi = entry["landed_fraction_ci95"]
+            ax.bar(x, p, width * 0.9, color=color, label=mode if k == 0 else None)
+            ax.errorbar(x, p, yerr=[[p - lo], [hi - p]], color="k", capsize=3, lw=1)
+            ax.text(x, min(1.08, hi + 0.01), f"{p:.0%}", ha="center", va="bottom", fontsize=8)
+    ax.axhline(0.95, color="0.4", ls=":", lw=1, label="95 % target")
+    ax.set_xticks(range(len(names)), names)
+    ax.set_ylim(0, 1.15)
+    ax.set_ylabel("landed fraction")
+    ax.set_title(f"each world effect alone ({by_effect['runs']} runs each; Wilson 95 % interval)")
+    ax.legend(fontsize=8, loc="upper right")
+    return save_figure(fig, path)
+
+
 def write_plots(
     table: Mapping[str, np.ndarray], summary: Mapping[str, Any], folder: str | Path
 ) -> list[Path]:
-    """The three campaign figures into ``folder``, from the run table and its summary document.
+    """The campaign figures into ``folder``, from the run table and its summary document: three,
+    and ``montecarlo_by_effect.png`` when the summary has a ``by_effect`` table.
 
     Parameters
     ----------
@@ -243,8 +280,11 @@ def write_plots(
     """
     folder = Path(folder)
     result = CampaignData.from_results(table, summary)
-    return [
+    paths = [
         plot_touchdown_scatter(result, folder / "montecarlo_scatter.png"),
         plot_histograms(result, folder / "montecarlo_histograms.png"),
         plot_landed_fraction(result, folder / "montecarlo_landed.png"),
     ]
+    if "by_effect" in summary:
+        paths.append(plot_by_effect(summary["by_effect"], folder / BY_EFFECT_PLOT))
+    return paths

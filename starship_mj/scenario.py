@@ -129,6 +129,7 @@ class Dispersions:
     wind_speed_m_s: float = 0.0
     gyro_bias_deg_s: float = 0.0
     isp_fraction: float = 0.0
+    gust_start_s: float = 0.0  # timing of the discrete gust (s): added to [wind] gust_start_s
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ data), so neither imports the other.
 
 from __future__ import annotations
 
+import numpy as np
 from scipy.stats import binomtest
 
 # The confidence level of every landed-fraction interval the project reports.
@@ -42,3 +43,19 @@ def wilson_interval(
 def run_table_prefix(mode: str) -> str:
     """Prefix of a mode's columns in the run table (``montecarlo_runs.npz/.csv``): ``open_loop_``."""
     return mode.replace("-", "_") + "_"
+
+
+def truncated_standard_normal(rng: np.random.Generator, n: int, limit: float) -> np.ndarray:
+    """``n`` standard normal draws truncated at ``limit`` sigma: rejection, per entry; shape (n,).
+
+    Kept instead of ``scipy.stats.truncnorm.rvs`` (measured, one run = 12 draws: 7 us here
+    against 660 us; 470 us frozen): truncnorm samples by inverse CDF, so it would also change
+    every published campaign's draws for the same seed. The test suite checks these draws
+    against ``scipy.stats.truncnorm`` (Kolmogorov-Smirnov and moments).
+    """
+    z = rng.standard_normal(n)
+    bad = np.abs(z) > limit
+    while bad.any():
+        z[bad] = rng.standard_normal(int(bad.sum()))
+        bad = np.abs(z) > limit
+    return z

@@ -31,7 +31,9 @@ LAYERS = {
     "starship_mj.plots": 1,
     "starship_mj.gl_backend": 1,
     "starship_mj.hud": 1,
-    "starship_mj.world": 1,  # pure world models (wind, actuators, sensors, EKF) the engines call
+    "starship_mj.world": 1,
+    # A campaign's world draws and one-effect worlds: pure functions of the scenario.
+    "starship_mj.campaign_world": 1,  # pure world models (wind, actuators, sensors, EKF) the engines call
     "starship_mj.vehicle_spec": 1,  # the MuJoCo vehicle (MjSpec), shared by sim and render
     # The campaign plots read result data (run table + montecarlo.json), never the engine.
     "starship_mj.montecarlo_plots": 1,

@@ -5,17 +5,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
+from typing import Any
 
+from starship_mj.campaign_world import scaled_dispersions
 from starship_mj.errors import ScenarioError
 from starship_mj.montecarlo import (
     MAX_RUNS,
     MODES,
+    by_effect,
     default_workers,
     run_campaign,
     write_campaign,
 )
 from starship_mj.results import load_solution
-from starship_mj.scenario import resolve_scenario_arg
+from starship_mj.scenario import resolve_scenario_arg, with_world
 
 DEFAULT_RUNS = 1000
 
@@ -62,6 +65,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="take [dispersions], [touchdown] and [tracking] from this scenario file or preset "
         "(the vehicle and the reference stay the solution's)",
     )
+    p.add_argument(
+        "--world",
+        type=Path,
+        metavar="FILE",
+        help="TOML holding any of [wind] [actuators] [propellant] [sensors]: replaces those "
+        "sections for the flights (the plan stays the folder's)",
+    )
+    p.add_argument(
+        "--dispersion-scale",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="multiply every [dispersions] 1-sigma value by K >= 0 (0: the nominal flight in "
+        "every run; default 1)",
+    )
+    p.add_argument(
+        "--by-effect",
+        action="store_true",
+        help="also fly the same runs with each world effect alone (wind, turbulence, gust, "
+        "actuators, propellant, sensors) and with none: by_effect in montecarlo.json",
+    )
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -88,6 +112,9 @@ def run(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(
             scenario, dispersions=user.dispersions, touchdown=user.touchdown, tracking=user.tracking
         )
+    if args.world is not None:
+        scenario = with_world(scenario, args.world)
+    scaled_dispersions(scenario, args.dispersion_scale)  # checked before any work
     result = run_campaign(
         folder.trajectory,
         scenario,
@@ -97,7 +124,23 @@ def run(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         chunk_size=args.chunk_size,
         progress=not args.no_progress,
+        dispersion_scale=args.dispersion_scale,
     )
+    if args.by_effect:
+        table = by_effect(
+            folder.trajectory,
+            scenario,
+            args.runs,
+            main=result,
+            seed=args.seed,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            chunk_size=args.chunk_size,
+            progress=not args.no_progress,
+            dispersion_scale=args.dispersion_scale,
+        )
+        result = dataclasses.replace(result, by_effect=table)
+        _print_by_effect(table)
     doc = write_campaign(result, args.folder, plots=not args.no_plot)
     for mode in MODES:
         m = doc[mode]
@@ -113,3 +156,14 @@ def run(args: argparse.Namespace) -> int:
         f"wrote {args.folder / 'montecarlo.json'}"
     )
     return 0
+
+
+def _print_by_effect(table: dict[str, Any]) -> None:
+    """One line per by-effect row: the landed fraction of each mode."""
+    for name in table["effects"]:
+        row = table["rows"][name]
+        if not row["present"]:
+            print(f"  effect {name:>10}: not in this world")
+            continue
+        cells = ", ".join(f"{m} {row[m]['landed_fraction']:.1%}" for m in MODES)
+        print(f"  effect {name:>10}: landed {cells}")

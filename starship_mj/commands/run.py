@@ -13,9 +13,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from starship_mj.campaign_world import effects_present
 from starship_mj.errors import ScenarioError, StarshipError
 from starship_mj.results import atomic_path, prepare_output_folder
-from starship_mj.scenario import resolve_scenario_arg, scenario_to_toml
+from starship_mj.scenario import Scenario, resolve_scenario_arg, scenario_to_toml
 
 # Monte Carlo campaign sizes: the full study and the --quick first look.
 DEFAULT_RUNS = 200
@@ -56,7 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-video", action="store_true", help="skip the MP4 (no GL needed)")
 
 
-def _stages(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
+def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tuple[str, list[str]]]:
     folder = str(out)
     solve = ["solve", "--out", folder]
     if args.scenario is not None:
@@ -65,12 +66,16 @@ def _stages(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
     montecarlo = ["montecarlo", folder, "--runs", str(runs)]
     if args.workers is not None:
         montecarlo += ["--workers", str(args.workers)]
+    # A scenario with a world beyond the plan also gets the per-effect table.
+    by_effect = any(effects_present(scenario).values())
+    if by_effect:
+        montecarlo.append("--by-effect")
     stages = [
         ("solve + Pontryagin audit", solve),
         ("verify (solve_ivp)", ["verify", folder]),
         ("replay open loop (MuJoCo)", ["replay", folder, "--mode", "open-loop"]),
         ("replay tracking (MuJoCo)", ["replay", folder, "--mode", "tracking"]),
-        (f"Monte Carlo ({runs} runs x 2 modes)", montecarlo),
+        (f"Monte Carlo ({runs} runs x 2 modes{', by effect' if by_effect else ''})", montecarlo),
     ]
     if not args.no_video:
         render = ["render", folder, "--mode", "tracking"]
@@ -95,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
 
     parser = build_parser()
     results: list[StageResult] = []
-    stages = _stages(args, out)
+    stages = _stages(args, out, scenario)
     total_t0 = time.perf_counter()
     for i, (name, argv) in enumerate(stages, start=1):
         print(f"\n[{i}/{len(stages)}] {name}: starship-mj {' '.join(argv)}", flush=True)
