@@ -1,13 +1,16 @@
 """Monte Carlo throughput: dispersed cases (each flown open loop AND with tracking) per second.
 
-Solves the default scenario once, then runs the same seeded campaign on a local process pool of
-1 and 2 workers (and, with ``--dask``, on a 2-worker Dask LocalCluster), and prints cases/s, the
-speed-up over 1 worker, and the time of one flight per mode in this process. Results are checked to
-be identical across executors (same seed -> same per-run outcomes).
+Solves the scenario (default: the seed; ``--scenario realistic`` for the world beyond the plan)
+once, then runs the same seeded campaign on a local process pool of 1 and 2 workers (and, with
+``--dask``, on a 2-worker Dask LocalCluster), and prints cases/s, the speed-up over 1 worker, and
+the time of one flight per mode in this process (with each run's world built, as the workers do).
+Results are checked to be identical across executors (same seed -> same per-run outcomes, world
+draws included).
 
-    python bench/montecarlo_speed.py [--runs 100] [--seed 0] [--dask]
+    python bench/montecarlo_speed.py [--runs 100] [--seed 0] [--dask] [--scenario realistic]
 
-Target (issue 6): >= 20 cases/s on a 2-core machine, near-linear speed-up from 1 to 2 workers.
+Targets: >= 20 cases/s on a 2-core machine in the seed's world (issue 6), >= 15 in the realistic
+world (issue 13); near-linear speed-up from 1 to 2 workers.
 """
 
 from __future__ import annotations
@@ -21,20 +24,25 @@ import numpy as np
 
 from optimize import solve
 from starship_mj import montecarlo as mc
-from starship_mj.scenario import default_scenario
+from starship_mj.campaign_world import draw_world, effects_present
+from starship_mj.scenario import resolve_scenario_arg
 
-TARGET_CASES_PER_S = 20.0
+TARGET_CASES_PER_S = 20.0  # the seed's calm, ideal world
+WORLD_TARGET_CASES_PER_S = 15.0  # a world beyond the plan (wind, actuators, sensors + EKF)
 
 
 def _flight_times(reference, scenario, repeats: int = 5) -> dict[str, float]:  # type: ignore[no-untyped-def]
     payload = mc.make_payload(reference, scenario)
     ctx = mc._context(payload)
-    draws = mc.draw_dispersions(scenario.dispersions, 12345, repeats)
+    vehicle = mc.draw_dispersions(scenario.dispersions, 12345, repeats)
+    world = draw_world(scenario.dispersions, 12345, repeats, mc.TRUNCATION_SIGMA)
+    draws = np.hstack([vehicle, world])  # the rows a campaign's workers fly
     out = {}
     for mode in mc.MODES:
         mc.fly_case(ctx, draws[0], mode)  # warm: gains, model compile
         times, cpus = [], []
         for d in draws:
+            ctx.last_world = None  # each run builds its world (once for both modes)
             t0, c0 = time.perf_counter(), time.process_time()
             mc.fly_case(ctx, d, mode)
             times.append(time.perf_counter() - t0)
@@ -48,14 +56,15 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dask", action="store_true", help="also a 2-worker Dask LocalCluster")
+    ap.add_argument("--scenario", default=None, help="scenario file or preset (default: seed)")
     args = ap.parse_args()
 
-    sol = solve(default_scenario())
+    sol = solve(resolve_scenario_arg(args.scenario))
     assert sol.success, sol.status
     reference, scenario = sol.trajectory, sol.scenario
     print(
         f"machine: {mc.default_workers()} CPU(s), load average {os.getloadavg()[0]:.2f} before "
-        f"the benchmark; {args.runs} dispersed cases x 2 modes"
+        f"the benchmark; {args.runs} dispersed cases x 2 modes, scenario {scenario.name}"
     )
     for mode, (t, c) in _flight_times(reference, scenario, repeats=11).items():
         print(
@@ -101,9 +110,11 @@ def main() -> None:
         s = mc.mode_summary(base, mode)
         lo, hi = s["landed_fraction_ci95"]
         print(f"  {mode:>9}: landed {s['landed_fraction']:.1%} (95% CI {lo:.1%}..{hi:.1%})")
-    verdict = "meets" if best >= TARGET_CASES_PER_S else "MISSES"
+    worldly = any(effects_present(scenario).values())
+    target = WORLD_TARGET_CASES_PER_S if worldly else TARGET_CASES_PER_S
+    verdict = "meets" if best >= target else "MISSES"
     print(
-        f"best throughput {best:.2f} cases/s: {verdict} the {TARGET_CASES_PER_S:g} cases/s target; "
+        f"best throughput {best:.2f} cases/s: {verdict} the {target:g} cases/s target; "
         f"results identical across executors"
     )
 

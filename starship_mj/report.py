@@ -30,6 +30,7 @@ PLOTS = (
     ("montecarlo_scatter.png", "Monte Carlo touchdown scatter (criteria box drawn)"),
     ("montecarlo_histograms.png", "Monte Carlo touchdown histograms"),
     ("montecarlo_landed.png", "Landed fraction with 95% confidence intervals"),
+    ("montecarlo_by_effect.png", "Landed fraction with each world effect alone"),
     ("aero_table.png", "The aerodynamic table used (seed Figure 3)"),
 )
 
@@ -93,6 +94,49 @@ def _touchdown_rows(replays: Mapping[str, dict[str, Any]]) -> list[str]:
             )  # fmt: skip
         )
     return rows
+
+
+# The world sections (SPEC section 4) as the report lists them.
+WORLD_SECTIONS = ("wind", "actuators", "propellant", "sensors")
+
+
+def _world_rows(scenario: Mapping[str, Any]) -> list[str]:
+    """The resolved world sections, one row each (every key and value), or nothing if absent."""
+    rows = []
+    for section in WORLD_SECTIONS:
+        values = scenario.get(section)
+        if isinstance(values, Mapping):
+            cells = ", ".join(f"{k} = {fmt(v)}" for k, v in values.items())
+            rows.append(_row(f"[{section}]", cells))
+    if not rows:
+        return []
+    return ["## The world flown", _row("section", "resolved values"), _row("---", "---"), *rows, ""]
+
+
+def _by_effect_rows(mc: Mapping[str, Any]) -> list[str]:
+    """The per-effect table of ``montecarlo.json`` (``by_effect``), or nothing without one."""
+    table = mc.get("by_effect")
+    if not isinstance(table, Mapping):
+        return []
+    modes = [m for m in ("open-loop", "tracking") if m in mc]
+    rows = [
+        "## Each world effect alone (Monte Carlo)",
+        f"The same {fmt(table.get('runs'))} runs flown with only one effect of the world, at "
+        "the scenario's level (its own dispersion included); none = the first stage's world, "
+        "all = the whole world.",
+        "",
+        _row("effect", *(f"{m} landed (95% CI)" for m in modes)),
+        _row("---", *["---"] * len(modes)),
+    ]
+    for name in table.get("effects", []):
+        row = table["rows"][name]
+        if not row.get("present"):
+            rows.append(_row(name, *["not in this world"] * len(modes)))
+            continue
+        rows.append(
+            _row(name, *(f"{fmt(row[m]['landed_fraction'])} {_confidence(row[m])}" for m in modes))
+        )
+    return [*rows, ""]
 
 
 def _confidence(mode_doc: dict[str, Any]) -> str:
@@ -203,6 +247,8 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
                 )  # fmt: skip
             )
     lines += ["", "## Touchdown in MuJoCo (first leg contact)", *_touchdown_rows(replays), ""]
+    lines += _world_rows(mc.get("scenario") or scenario)
+    lines += _by_effect_rows(mc)
 
     lines += ["## Plots", ""]
     for name, caption in PLOTS:
