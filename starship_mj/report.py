@@ -139,6 +139,34 @@ def _by_effect_rows(mc: Mapping[str, Any]) -> list[str]:
     return [*rows, ""]
 
 
+def _estimation_rows(replays: Mapping[str, dict[str, Any]]) -> list[str]:
+    """Navigation error of each replay that had sensors (``replay_<mode>.json`` ``estimation``):
+    RMS and max |estimate - true| per channel, and the filter's own mean 1-sigma."""
+    rows = []
+    for mode, doc in replays.items():
+        est = (doc or {}).get("estimation")
+        if not isinstance(est, Mapping) or not isinstance(est.get("channels"), Mapping):
+            continue
+        for name, ch in est["channels"].items():
+            rows.append(
+                _row(
+                    f"{name} [{ch.get('unit', '')}], {mode}",
+                    fmt(ch.get("rms_error")),
+                    fmt(ch.get("max_abs_error")),
+                    fmt(ch.get("mean_sigma")),
+                )  # fmt: skip
+            )
+    if not rows:
+        return []
+    return [
+        "## Navigation: estimation error in the replays",
+        _row("channel, mode", "RMS error", "max abs error", "filter's mean 1-sigma"),
+        _row(*["---"] * 4),
+        *rows,
+        "",
+    ]
+
+
 def _confidence(mode_doc: dict[str, Any]) -> str:
     for key in ("landed_fraction_ci95", "confidence_interval_95", "landed_ci95"):
         ci = mode_doc.get(key)
@@ -248,6 +276,7 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
             )
     lines += ["", "## Touchdown in MuJoCo (first leg contact)", *_touchdown_rows(replays), ""]
     lines += _world_rows(mc.get("scenario") or scenario)
+    lines += _estimation_rows(replays)
     lines += _by_effect_rows(mc)
 
     lines += ["## Plots", ""]

@@ -157,3 +157,44 @@ def test_bad_world_flags_exit_2_with_one_line(solution_dir, capsys, extra, messa
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err, err
     assert (solution_dir / "solution.json").stat().st_mtime_ns == before
+
+
+def test_report_shows_the_world_the_effects_and_the_estimation(tmp_path, realistic) -> None:
+    from starship_mj.report import build_report, fmt
+    from starship_mj.scenario import scenario_to_dict
+
+    scenario = scenario_to_dict(realistic)
+    mode_doc = {"landed": 9, "landed_fraction": 0.9, "landed_fraction_ci95": [0.6, 0.98]}
+    rows = {
+        "none": {"present": True, "effects": [], "open-loop": mode_doc, "tracking": mode_doc},
+        "gust": {"present": False, "effects": ["gust"]},
+        "sensors": {
+            "present": True,
+            "effects": ["sensors"],
+            "open-loop": {**mode_doc, "landed_fraction": 0.0, "landed_fraction_ci95": [0, 0.3]},
+            "tracking": {**mode_doc, "landed_fraction": 0.7, "landed_fraction_ci95": [0.4, 0.9]},
+        },
+    }
+    mc_doc = {
+        "runs": 10,
+        "open-loop": mode_doc,
+        "tracking": mode_doc,
+        "scenario": scenario,
+        "by_effect": {"effects": ["none", "gust", "sensors"], "runs": 10, "rows": rows},
+    }
+    channels = {"r_up": {"unit": "m", "rms_error": 0.05, "max_abs_error": 0.2, "mean_sigma": 0.07}}
+    replay = {"mode": "tracking", "estimation": {"samples": 500, "channels": channels}}
+    for name, doc in (("montecarlo.json", mc_doc), ("replay_tracking.json", replay)):
+        (tmp_path / name).write_text(json.dumps(doc))
+    (tmp_path / "solution.json").write_text(json.dumps({"scenario": scenario}))
+    report = build_report(tmp_path)
+    cells = {}
+    for line in report.splitlines():
+        if line.startswith("| ") and not line.startswith("| ---"):
+            c = [x.strip() for x in line.strip("|").split("|")]
+            cells[c[0]] = c[1:]
+    assert cells["[wind]"][0].startswith("speed_m_s = 8, reference_height_m = 10,")
+    assert "filter = ekf" in cells["[sensors]"][0]
+    assert cells["sensors"] == ["0 [0, 0.3]", "0.7 [0.4, 0.9]"]
+    assert cells["gust"] == ["not in this world"] * 2
+    assert cells["r_up [m], tracking"] == [fmt(0.05), fmt(0.2), fmt(0.07)]
