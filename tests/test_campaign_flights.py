@@ -198,3 +198,25 @@ def test_report_shows_the_world_the_effects_and_the_estimation(tmp_path, realist
     assert cells["sensors"] == ["0 [0, 0.3]", "0.7 [0.4, 0.9]"]
     assert cells["gust"] == ["not in this world"] * 2
     assert cells["r_up [m], tracking"] == [fmt(0.05), fmt(0.2), fmt(0.07)]
+
+
+@pytest.mark.slow
+def test_run_realistic_end_to_end(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    out = tmp_path / "study"
+    cmd = [sys.executable, "-m", "starship_mj", "run", "--scenario", "realistic", "--quick"]
+    proc = subprocess.run(
+        [*cmd, "--no-video", "--out", str(out)], capture_output=True, text=True, timeout=900
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads((out / "montecarlo.json").read_text())
+    assert doc["scenario"]["sensors"]["filter"] == "ekf"
+    assert doc["by_effect"]["rows"]["all"]["tracking"]["landed"] == doc["tracking"]["landed"]
+    replay = json.loads((out / "replay_tracking.json").read_text())
+    assert replay["estimation"]["channels"]
+    report = (out / "report.md").read_text()
+    for heading in ("## The world flown", "## Each world effect alone", "## Navigation"):
+        assert heading in report, heading
+    assert (out / BY_EFFECT_PLOT).stat().st_size > 0

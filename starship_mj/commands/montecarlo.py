@@ -140,7 +140,6 @@ def run(args: argparse.Namespace) -> int:
             dispersion_scale=args.dispersion_scale,
         )
         result = dataclasses.replace(result, by_effect=table)
-        _print_by_effect(table)
     doc = write_campaign(result, args.folder, plots=not args.no_plot)
     for mode in MODES:
         m = doc[mode]
@@ -150,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
             f"{mode:>9}: landed {m['landed']}/{result.runs} = {m['landed_fraction']:.1%} "
             f"(95% CI {lo:.1%}..{hi:.1%}); failures: {fails}"
         )
+    if result.by_effect is not None:
+        _print_by_effect(result.by_effect)
     print(
         f"montecarlo: {result.runs} cases x {len(MODES)} modes in {result.wall_s:.1f} s "
         f"({result.cases_per_s:.1f} cases/s, {result.executor}); "
