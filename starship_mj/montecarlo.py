@@ -321,7 +321,6 @@ class CampaignPayload:
     aero_table: str | None  # CSV path of a user table (must exist on the workers), None = default
     flight: str | FlightFunction = DEFAULT_FLIGHT
     flight_options: dict[str, Any] = field(default_factory=dict)
-    modes: tuple[str, ...] = MODES  # the modes every run is flown in
 
 
 @dataclass
@@ -415,7 +414,7 @@ def run_chunk(
     """
     start = time.thread_time()
     ctx = _context(payload)
-    out = [{mode: fly_case(ctx, draw, mode) for mode in payload.modes} for draw in draws]
+    out = [{mode: fly_case(ctx, draw, mode) for mode in MODES} for draw in draws]
     return list(indices), out, time.thread_time() - start
 
 
@@ -491,7 +490,7 @@ class CampaignResult:
         World draws, :data:`~starship_mj.campaign_world.WORLD_DRAW_NAMES` (physical units; the
         seeds as integers: the scenario's own when ``world_seeds_dispersed`` is False).
     touchdowns : dict mode -> list of Touchdown
-        One per run, for each flown mode (:data:`MODES` by default; ``--modes``).
+        One per run, for each of :data:`MODES`.
     """
 
     runs: int
@@ -513,29 +512,12 @@ class CampaignResult:
 
     @property
     def cases_per_s(self) -> float:
-        """Dispersed cases (each flown in every mode) completed per wall-clock second."""
+        """Dispersed cases (each flown in both modes) completed per wall-clock second."""
         return self.runs / self.wall_s if self.wall_s > 0 else math.inf
-
-    @property
-    def modes(self) -> tuple[str, ...]:
-        """The flown modes, in flight order."""
-        return tuple(self.touchdowns)
 
     def column(self, mode: str, name: str) -> np.ndarray:
         """One field of every run's touchdown in ``mode``; shape (runs,)."""
         return np.array([getattr(td, name) for td in self.touchdowns[mode]])
-
-
-def check_modes(modes: Sequence[str]) -> tuple[str, ...]:
-    """``modes`` as a tuple in :data:`MODES` order; :class:`ScenarioError` for an unknown, repeated
-    or missing mode (``--modes``)."""
-    chosen = [str(m).strip() for m in modes]
-    for m in chosen:
-        if m not in MODES:
-            raise ScenarioError(f"--modes: unknown mode {m!r} (known: {', '.join(MODES)})")
-    if not chosen or len(set(chosen)) != len(chosen):
-        raise ScenarioError(f"--modes: give each of {', '.join(MODES)} at most once, got {modes}")
-    return tuple(m for m in MODES if m in chosen)
 
 
 def make_payload(
@@ -577,9 +559,8 @@ def run_campaign(
     flight_options: Mapping[str, Any] | None = None,
     nominal: bool = True,
     dispersion_scale: float = 1.0,
-    modes: Sequence[str] = MODES,
 ) -> CampaignResult:
-    """Fly ``runs`` dispersed cases of ``reference`` in each of ``modes``; see the module docstring.
+    """Fly ``runs`` dispersed cases of ``reference`` in both modes; see the module docstring.
 
     Parameters
     ----------
@@ -608,8 +589,6 @@ def run_campaign(
     dispersion_scale : float
         Every 1-sigma value of ``[dispersions]`` times this (>= 0; 0 flies the nominal case in
         every run, the world's seeds included; :func:`~starship_mj.campaign_world.scaled_dispersions`).
-    modes : sequence of str
-        The modes every run is flown in (a non-empty subset of :data:`MODES`, in that order).
     """
     if not 1 <= runs <= MAX_RUNS:
         raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {runs}")
@@ -619,7 +598,6 @@ def run_campaign(
         raise ScenarioError(f"chunk_size: must be >= 1, got {chunk_size}")
     if seed < 0:
         raise ScenarioError(f"--seed: must be >= 0, got {seed}")
-    modes = check_modes(modes)
     if dispersion_scale != 1.0:
         scenario = scaled_dispersions(scenario, dispersion_scale)
     seeds_dispersed = dispersion_scale > 0
@@ -628,16 +606,14 @@ def run_campaign(
     fixed_seed = None if seeds_dispersed else scenario.wind.seed
     world_draws = draw_world(scenario.dispersions, seed, runs, TRUNCATION_SIGMA, fixed_seed)
     draws = np.hstack([vehicle_draws, world_draws])  # a run's row: what its worker flies
-    payload = dataclasses.replace(
-        make_payload(reference, scenario, flight, flight_options), modes=modes
-    )
+    payload = make_payload(reference, scenario, flight, flight_options)
 
     nominal_result: dict[str, Touchdown] = {}
     if nominal:
         # Also a smoke test of the context in this process: a broken setup fails here, loudly,
         # instead of as N identical "error" runs.
         ctx = _context(payload)
-        nominal_result = {m: fly_case(ctx, np.zeros(len(DRAW_NAMES)), m) for m in modes}
+        nominal_result = {m: fly_case(ctx, np.zeros(len(DRAW_NAMES)), m) for m in MODES}
 
     start = time.perf_counter()
     if executor is not None:
@@ -653,7 +629,7 @@ def run_campaign(
         seed=seed,
         scenario=scenario,
         draws=vehicle_draws,
-        touchdowns={m: [r[m] for r in results] for m in modes},
+        touchdowns={m: [r[m] for r in results] for m in MODES},
         wall_s=wall,
         executor=description,
         slots=slots,
@@ -691,14 +667,13 @@ def _dispatch(
                 got_idx, got, chunk_busy = fut.result()
                 busy += chunk_busy
             except Exception as exc:  # a lost worker / unpicklable result: those runs failed
-                got_idx, got = idx, [dict.fromkeys(payload.modes, Touchdown.error(exc))] * len(idx)
+                got_idx, got = idx, [dict.fromkeys(MODES, Touchdown.error(exc))] * len(idx)
             for i, r in zip(got_idx, got, strict=True):
                 results[i] = r
             bar.update(len(idx))
-            shown = payload.modes[-1]  # the last mode flown: tracking by default
-            landed = sum(1 for r in results if r is not None and r[shown].landed)
+            landed = sum(1 for r in results if r is not None and r["tracking"].landed)
             done = sum(1 for r in results if r is not None)
-            bar.set_postfix_str(f"{shown} landed {landed}/{done}", refresh=False)
+            bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
     assert all(r is not None for r in results)
     return results, busy, size  # type: ignore[return-value]
 
@@ -745,7 +720,7 @@ def by_effect(
         else:
             result = run_campaign(reference, effect_scenario(scenario, active), runs, **campaign)
         rows[name] = {"present": True, "effects": list(active), "wall_s": result.wall_s} | {
-            mode: _landed_only(mode_summary(result, mode)) for mode in result.modes
+            mode: _landed_only(mode_summary(result, mode)) for mode in MODES
         }
     return {
         "rule": "the same runs (vehicle and world draws) with the world reduced to one effect at "
@@ -843,7 +818,7 @@ def campaign_summary(result: CampaignResult) -> dict[str, Any]:
         "criteria": dataclasses.asdict(s.touchdown),
         "wall_s": result.wall_s,
     }
-    for mode in result.modes:
+    for mode in MODES:
         doc[mode] = mode_summary(result, mode)
     if result.by_effect is not None:
         doc["by_effect"] = result.by_effect
@@ -871,7 +846,7 @@ def run_table(result: CampaignResult) -> dict[str, np.ndarray]:
         cols[f"draw_{name}"] = result.draws[:, j]
     for j, name in enumerate(WORLD_DRAW_NAMES):
         cols[f"world_{name}"] = result.world_draws[:, j]
-    for mode in result.modes:
+    for mode in MODES:
         prefix = run_table_prefix(mode)
         cols[prefix + "landed"] = result.column(mode, "landed").astype(bool)
         cols[prefix + "touchdown"] = result.column(mode, "touchdown").astype(bool)

@@ -136,20 +136,6 @@ def test_cli_by_effect_with_a_world_file(solution_dir, tmp_path, capsys) -> None
     assert BY_EFFECT_PLOT in doc.get("plots", [])
 
 
-def test_cli_modes_flies_only_the_modes_asked(solution_dir, tmp_path, capsys) -> None:
-    out = tmp_path / "copy"
-    out.mkdir()
-    for name in ("solution.json", "solution.npz"):
-        (out / name).write_bytes((solution_dir / name).read_bytes())
-    argv = ["montecarlo", str(out), "--runs", "2", "--workers", "1", "--no-progress"]
-    assert main([*argv, "--modes", "tracking", "--no-plot"]) == 0
-    assert "x 1 modes" in capsys.readouterr().out
-    doc = json.loads((out / "montecarlo.json").read_text())
-    assert "tracking" in doc and "open-loop" not in doc and set(doc["nominal"]) == {"tracking"}
-    with np.load(out / "montecarlo_runs.npz") as npz:
-        assert "tracking_landed" in npz.files and "open_loop_landed" not in npz.files
-
-
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
@@ -160,8 +146,6 @@ def test_cli_modes_flies_only_the_modes_asked(solution_dir, tmp_path, capsys) ->
         (["--world", "missing.toml"], "world file missing.toml: cannot read"),
         (["--world", "vehicle.toml"], "vehicle: not a world section"),
         (["--world", "negative.toml"], "actuators.latency_s: must be >= 0"),
-        (["--modes", "pd"], "--modes: unknown mode 'pd' (known: open-loop, tracking)"),
-        (["--modes", "tracking,tracking"], "--modes: give each of open-loop, tracking at most"),
     ],
 )
 def test_bad_world_flags_exit_2_with_one_line(solution_dir, capsys, extra, message) -> None:

@@ -13,7 +13,6 @@ from starship_mj.montecarlo import (
     MAX_RUNS,
     MODES,
     by_effect,
-    check_modes,
     default_workers,
     run_campaign,
     write_campaign,
@@ -67,12 +66,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(the vehicle and the reference stay the solution's)",
     )
     p.add_argument(
-        "--modes",
-        default=",".join(MODES),
-        metavar="LIST",
-        help=f"comma-separated modes to fly every run in (default {','.join(MODES)})",
-    )
-    p.add_argument(
         "--world",
         type=Path,
         metavar="FILE",
@@ -122,7 +115,6 @@ def run(args: argparse.Namespace) -> int:
     if args.world is not None:
         scenario = with_world(scenario, args.world)
     scaled_dispersions(scenario, args.dispersion_scale)  # checked before any work
-    modes = check_modes(args.modes.split(","))
     result = run_campaign(
         folder.trajectory,
         scenario,
@@ -133,7 +125,6 @@ def run(args: argparse.Namespace) -> int:
         chunk_size=args.chunk_size,
         progress=not args.no_progress,
         dispersion_scale=args.dispersion_scale,
-        modes=modes,
     )
     if args.by_effect:
         table = by_effect(
@@ -147,11 +138,10 @@ def run(args: argparse.Namespace) -> int:
             chunk_size=args.chunk_size,
             progress=not args.no_progress,
             dispersion_scale=args.dispersion_scale,
-            modes=modes,
         )
         result = dataclasses.replace(result, by_effect=table)
     doc = write_campaign(result, args.folder, plots=not args.no_plot)
-    for mode in result.modes:
+    for mode in MODES:
         m = doc[mode]
         lo, hi = m["landed_fraction_ci95"]
         fails = ", ".join(f"{k} {v}" for k, v in m["outcomes"].items() if k != "landed") or "none"
@@ -162,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     if result.by_effect is not None:
         _print_by_effect(result.by_effect)
     print(
-        f"montecarlo: {result.runs} cases x {len(result.modes)} modes in {result.wall_s:.1f} s "
+        f"montecarlo: {result.runs} cases x {len(MODES)} modes in {result.wall_s:.1f} s "
         f"({result.cases_per_s:.1f} cases/s, {result.executor}); "
         f"wrote {args.folder / 'montecarlo.json'}"
     )
@@ -176,5 +166,5 @@ def _print_by_effect(table: dict[str, Any]) -> None:
         if not row["present"]:
             print(f"  effect {name:>10}: not in this world")
             continue
-        cells = ", ".join(f"{m} {row[m]['landed_fraction']:.1%}" for m in MODES if m in row)
+        cells = ", ".join(f"{m} {row[m]['landed_fraction']:.1%}" for m in MODES)
         print(f"  effect {name:>10}: landed {cells}")
