@@ -720,7 +720,7 @@ def by_effect(
         else:
             result = run_campaign(reference, effect_scenario(scenario, active), runs, **campaign)
         rows[name] = {"present": True, "effects": list(active), "wall_s": result.wall_s} | {
-            mode: _landed_only(mode_summary(result, mode)) for mode in MODES
+            mode: _landed_only(mode_summary(result, mode)) for mode in result.touchdowns
         }
     return {
         "rule": "the same runs (vehicle and world draws) with the world reduced to one effect at "

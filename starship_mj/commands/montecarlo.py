@@ -166,5 +166,6 @@ def _print_by_effect(table: dict[str, Any]) -> None:
         if not row["present"]:
             print(f"  effect {name:>10}: not in this world")
             continue
-        cells = ", ".join(f"{m} {row[m]['landed_fraction']:.1%}" for m in MODES)
+        modes = [m for m, v in row.items() if isinstance(v, dict)]  # the flown modes
+        cells = ", ".join(f"{m} {row[m]['landed_fraction']:.1%}" for m in modes)
         print(f"  effect {name:>10}: landed {cells}")
