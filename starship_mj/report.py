@@ -118,7 +118,8 @@ def _by_effect_rows(mc: Mapping[str, Any]) -> list[str]:
     table = mc.get("by_effect")
     if not isinstance(table, Mapping):
         return []
-    modes = [m for m in ("open-loop", "tracking") if m in mc]
+    # The flown modes: the summary's entries that carry a landed fraction.
+    modes = [k for k, v in mc.items() if isinstance(v, Mapping) and "landed_fraction" in v]
     rows = [
         "## Each world effect alone (Monte Carlo)",
         f"The same {fmt(table.get('runs'))} runs flown with only one effect of the world, at "
