@@ -25,7 +25,7 @@ AGREEMENT_PITCH_DEG = 1e-3
 AGREEMENT_MASS_KG = 1e-3
 # Propellant burned vs the plan's throttle integrated by Gauss-Legendre: RK4's stage feedforward
 # reproduces the control's moments over each step (tests/test_sim.py), so only rounding is left.
-PROPELLANT_REL = 1e-6
+PROPELLANT_REL = 1e-12  # measured 5e-15
 ISP_S = 330.0
 
 
@@ -181,6 +181,25 @@ def test_tracking_on_the_ekf_lands_in_the_realistic_world_and_open_loop_does_not
     # The controller flew on the estimate: the navigated altitude is not the true one.
     k = np.arange(0, tracked.touchdown_index, 3)
     assert np.all(tracked.estimate[k[1:], R_UP] != tracked.states[k[1:], R_UP])
+
+
+def test_solve_ivp_re_flies_a_tracked_flight_from_its_recorded_commands(
+    reference, seed_scenario, seed_params, realistic
+):
+    from starship_mj.commands.replay import solve_ivp_agreement
+    from starship_mj.sim.flight_world import with_propellant
+
+    sections = {s: getattr(realistic, s) for s in ("wind", "actuators", "propellant", "sensors")}
+    world = _world(seed_scenario, reference, **sections)
+    tracked = fly(reference, seed_scenario, "tracking", world=world)
+    params = with_propellant(seed_params, world)
+    period = 1.0 / seed_scenario.tracking.control_rate_hz
+    agreement = solve_ivp_agreement(
+        tracked, reference, params, tracked.states[0], world, period, until_plan_end=False
+    )
+    assert agreement["up_to_s"] == pytest.approx(tracked.touchdown_time_s)  # past t_f
+    assert agreement["max_position_difference_m"] <= AGREEMENT_POSITION_M
+    assert agreement["max_pitch_difference_deg"] <= AGREEMENT_PITCH_DEG
 
 
 def test_a_timestep_that_splits_the_latency_is_refused(reference, seed_scenario):

@@ -8,15 +8,18 @@ from pathlib import Path
 from typing import Any
 
 from starship_mj.campaign_world import scaled_dispersions
+from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
 from starship_mj.montecarlo import (
     MAX_RUNS,
     MODES,
     by_effect,
+    check_workers,
     default_workers,
     run_campaign,
     write_campaign,
 )
+from starship_mj.outputs import check_writable
 from starship_mj.results import load_solution
 from starship_mj.scenario import resolve_scenario_arg, with_world
 
@@ -91,12 +94,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
+
     if args.runs < 1:
         raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
     if args.runs > MAX_RUNS:
         raise ScenarioError(f"--runs: must be <= {MAX_RUNS}, got {args.runs}")
-    if args.workers is not None and args.workers < 1:
-        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    if args.workers is not None:
+        check_workers(args.workers)
     if args.chunk_size is not None and args.chunk_size < 1:
         raise ScenarioError(f"--chunk-size: must be >= 1, got {args.chunk_size}")
     if args.seed < 0:
@@ -115,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
     if args.world is not None:
         scenario = with_world(scenario, args.world)
     scaled_dispersions(scenario, args.dispersion_scale)  # checked before any work
+    check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
+    check_writable(folder.path, "DIR")  # before the campaign, not after it
     result = run_campaign(
         folder.trajectory,
         scenario,
@@ -140,7 +147,9 @@ def run(args: argparse.Namespace) -> int:
             dispersion_scale=args.dispersion_scale,
         )
         result = dataclasses.replace(result, by_effect=table)
-    doc = write_campaign(result, args.folder, plots=not args.no_plot)
+    doc = write_campaign(
+        result, args.folder, plots=not args.no_plot, solution_id=folder.solution_id
+    )
     for mode in MODES:
         m = doc[mode]
         lo, hi = m["landed_fraction_ci95"]
