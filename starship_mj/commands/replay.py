@@ -152,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(timestep) and lo <= timestep <= hi):
         raise ScenarioError(f"--timestep: must be in [{lo:g}, {hi:g}] s, got {args.timestep}")
     folder = load_solution(args.solution)
-    reference, scenario = folder.trajectory, folder.scenario
+    # The flight follows the plan's rigid-body states; the world adds the mass if it burns.
+    reference, scenario = folder.trajectory.base(), folder.scenario
     flown_scenario = scenario if args.world is None else with_world(scenario, args.world)
     period = 1.0 / scenario.tracking.control_rate_hz
     if args.mode == "tracking":
