@@ -199,6 +199,13 @@ def _commit(folder: Path, staging: Path, stage: str, invalidates: set[str]) -> N
     everything = "*" in invalidates
     manifest = read_manifest(folder) or _new_manifest()
     files: dict[str, str] = manifest["files"]
+    # The user's own file under an output's name: replacing it would touch a file we did not write.
+    foreign = [name for name in names if name not in files and os.path.lexists(folder / name)]
+    if foreign:
+        raise ScenarioError(
+            f"{folder / foreign[0]}: exists and starship-mj did not write it (not in {MANIFEST}); "
+            "move it away: the tool never overwrites a file it did not write"
+        )
     stale = [
         name
         for name, owner in files.items()

@@ -397,6 +397,13 @@ def test_an_output_file_name_taken_by_a_folder_is_refused_before_anything_moves(
     _refused(main_cli("render", str(folder), "--out", "new.mp4/"), "--out: must name a file")
 
 
+def test_a_users_file_under_an_output_name_is_refused_and_survives(main_cli, folder):
+    (folder / "verify_states.png").write_bytes(b"my own picture")  # not in the manifest
+    before = snapshot(folder)
+    _refused(main_cli("verify", str(folder)), "verify_states.png: exists and starship-mj did not")
+    assert snapshot(folder) == before
+
+
 def test_a_manifest_naming_files_outside_the_folder_is_refused_and_they_survive(main_cli, folder):
     outside = folder.parent / "precious.txt"
     outside.write_text("keep me")
