@@ -145,6 +145,10 @@ class Tracking:
 
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
 FILTERS = ("none", "ekf")
+# Largest |steady wind| and |gust| (m/s): above the strongest surface gust ever measured
+# (113 m/s). A wind of 1e6 m/s made MuJoCo flag an unstable flight, a traceback for user input;
+# flights stay stable to 1000 m/s (measured), so the bound is physical, not numerical.
+MAX_WIND_M_S = 150.0
 
 
 @dataclass(frozen=True)
@@ -610,6 +614,13 @@ def validate_scenario(s: Scenario) -> None:
 def _validate_world(s: Scenario, require: Callable[[bool, str, str], None]) -> None:
     """The world sections (SPEC section 4): signs, ranges and names, one key per message."""
     w, a, pr, se = s.wind, s.actuators, s.propellant, s.sensors
+    for key in ("speed_m_s", "gust_m_s"):
+        val = getattr(w, key)
+        require(
+            abs(val) <= MAX_WIND_M_S,
+            f"wind.{key}",
+            f"|value| must be <= {MAX_WIND_M_S:g} m/s, got {val}",
+        )
     require(
         w.reference_height_m > 0,
         "wind.reference_height_m",

@@ -96,6 +96,9 @@ def test_every_world_key_loads_and_round_trips(tmp_path: Path):
         ("[wind]\nshear_exponent = -0.1", "wind.shear_exponent"),
         ("[wind]\nseed = -1", "wind.seed"),
         ("[wind]\nspeed_m_s = nan", "wind.speed_m_s"),
+        # Beyond any wind on Earth (1e6 m/s blew the MuJoCo flight up: a traceback).
+        ("[wind]\nspeed_m_s = 1e6", "wind.speed_m_s"),
+        ("[wind]\ngust_m_s = -200.0", "wind.gust_m_s"),
         ("[actuators]\ngimbal_time_constant_s = -0.05", "actuators.gimbal_time_constant_s"),
         ("[actuators]\nthrottle_rate_max_per_s = -1.0", "actuators.throttle_rate_max_per_s"),
         ("[actuators]\nlatency_s = -0.01", "actuators.latency_s"),
