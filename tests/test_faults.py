@@ -535,6 +535,32 @@ def test_a_control_rate_that_does_not_divide_the_timestep_is_refused_up_front(
 
 
 @pytest.mark.parametrize(
+    ("world", "fragment"),
+    [
+        ("[sensors]\nrate_hz = 7.0\naltitude_m = 1.0\n", "sensors.rate_hz"),
+        ("[actuators]\nlatency_s = 0.005\n", "actuators.latency_s"),
+    ],
+)
+def test_a_world_timing_that_does_not_fit_the_timestep_is_refused_up_front(
+    main_cli, folder, tmp_path, world, fragment
+):
+    # Before, every run failed alike after the work and montecarlo.json reported 0 % landed.
+    path = tmp_path / "world.toml"
+    path.write_text(world)
+    before = snapshot(folder)
+    _refused(main_cli("montecarlo", str(folder), "--runs", "2", "--world", str(path)), fragment)
+    assert snapshot(folder) == before
+    _refused(main_cli("run", "--scenario", str(path), "--out", str(tmp_path / "r")), fragment)
+    assert not (tmp_path / "r").exists()
+    # A gyro-bias dispersion makes every run measure (at the sensors' rate), perfect sensors too.
+    path.write_text("[sensors]\nrate_hz = 7.0\n")
+    dispersed = tmp_path / "dispersed.toml"
+    dispersed.write_text("[dispersions]\ngyro_bias_deg_s = 0.02\n")
+    args = ("montecarlo", str(folder), "--runs", "2", "--world", str(path))
+    _refused(main_cli(*args, "--scenario", str(dispersed)), "sensors.rate_hz")
+
+
+@pytest.mark.parametrize(
     ("perturb", "fragment"),
     [
         ("pitch_deg=1000", "--perturb pitch_deg: |offset| must be <= 180"),

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from starship_mj.campaign_world import scaled_dispersions
-from starship_mj.commands.checks import check_control_period
+from starship_mj.commands.checks import check_control_period, check_world_timing
 from starship_mj.errors import ScenarioError
 from starship_mj.montecarlo import (
     MAX_RUNS,
@@ -121,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         scenario = with_world(scenario, args.world)
     scaled_dispersions(scenario, args.dispersion_scale)  # checked before any work
     check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
+    check_world_timing(scenario, DEFAULT_TIMESTEP_S)
     check_writable(folder.path, "DIR")  # before the campaign, not after it
     result = run_campaign(
         folder.trajectory,

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from starship_mj.campaign_world import effects_present
-from starship_mj.commands.checks import check_control_period
+from starship_mj.commands.checks import check_control_period, check_world_timing
 from starship_mj.errors import ScenarioError, StarshipError
 from starship_mj.montecarlo import MAX_RUNS, check_workers
 from starship_mj.outputs import claim_output_folder, publish
@@ -97,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
     # Validate the scenario and the folder before any work (one line, exit 2 on a bad file).
     scenario = resolve_scenario_arg(args.scenario)
     check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
+    check_world_timing(scenario, DEFAULT_TIMESTEP_S)
     out = claim_output_folder(args.out if args.out is not None else Path("renders") / scenario.name)
     with publish(out, "scenario") as staging:
         (staging / "scenario.toml").write_text(scenario_to_toml(scenario), encoding="utf-8")
