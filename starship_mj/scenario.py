@@ -136,6 +136,35 @@ class Tracking:
     control_rate_hz: float = 50.0
 
 
+@dataclass(frozen=True)
+class PD:
+    """The ``pd`` mode's gains as loop bandwidths and damping ratios (``docs/guidance.md``)."""
+
+    attitude_bandwidth_rad_s: float = 2.0  # pitch loop on the gimbal
+    attitude_damping: float = 0.8
+    lateral_bandwidth_rad_s: float = 0.4  # north loop on the pitch command (outer loop)
+    lateral_damping: float = 0.9
+    vertical_bandwidth_rad_s: float = 0.8  # altitude loop on the throttle
+    vertical_damping: float = 0.9
+    max_pitch_command_deg: float = 10.0  # bound of the lateral loop's pitch offset
+
+
+MPC_LATENCY = ("auto", "measured", "budget")
+
+
+@dataclass(frozen=True)
+class MPC:
+    """The ``mpc`` mode's re-planning (``docs/guidance.md``)."""
+
+    replan_hz: float = 10.0
+    # "measured": a plan takes effect after the re-solve's wall time; "budget": after budget_ms,
+    # whatever the wall time (bit-identical campaigns); "auto": measured in replay, budget in
+    # montecarlo and envelope.
+    latency: str = "auto"
+    budget_ms: float = 50.0
+    nodes: int = 30  # collocation points of each re-plan (one fixed mesh: one built solver)
+
+
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
 FILTERS = ("none", "ekf")
 
@@ -210,6 +239,8 @@ class Scenario:
     touchdown: Touchdown = field(default_factory=Touchdown)
     dispersions: Dispersions = field(default_factory=Dispersions)
     tracking: Tracking = field(default_factory=Tracking)
+    pd: PD = field(default_factory=PD)
+    mpc: MPC = field(default_factory=MPC)
     wind: Wind = field(default_factory=Wind)
     actuators: Actuators = field(default_factory=Actuators)
     propellant: Propellant = field(default_factory=Propellant)
@@ -265,6 +296,8 @@ _SECTIONS: dict[str, type] = {
     "touchdown": Touchdown,
     "dispersions": Dispersions,
     "tracking": Tracking,
+    "pd": PD,
+    "mpc": MPC,
     "wind": Wind,
     "actuators": Actuators,
     "propellant": Propellant,
@@ -573,7 +606,35 @@ def validate_scenario(s: Scenario) -> None:
         "tracking.control_rate_hz",
         f"must be > 0, got {s.tracking.control_rate_hz}",
     )
+    _validate_controllers(s, require)
     _validate_world(s, require)
+
+
+def _validate_controllers(s: Scenario, require: Callable[[bool, str, str], None]) -> None:
+    """``[pd]`` and ``[mpc]``: positive rates and gains, one key per message."""
+    for f in dataclasses.fields(s.pd):
+        val = getattr(s.pd, f.name)
+        require(val > 0, f"pd.{f.name}", f"must be > 0, got {val}")
+    require(
+        s.pd.max_pitch_command_deg < 90,
+        "pd.max_pitch_command_deg",
+        f"must be < 90, got {s.pd.max_pitch_command_deg}",
+    )
+    m = s.mpc
+    require(m.replan_hz > 0, "mpc.replan_hz", f"must be > 0, got {m.replan_hz}")
+    require(
+        m.replan_hz <= s.tracking.control_rate_hz,
+        "mpc.replan_hz",
+        f"must be <= tracking.control_rate_hz = {s.tracking.control_rate_hz}, got {m.replan_hz}",
+    )
+    require(
+        m.latency in MPC_LATENCY,
+        "mpc.latency",
+        f"must be one of {', '.join(MPC_LATENCY)}, got {m.latency!r}",
+    )
+    require(m.budget_ms > 0, "mpc.budget_ms", f"must be > 0, got {m.budget_ms}")
+    require(m.nodes >= 4, "mpc.nodes", f"must be >= 4, got {m.nodes}")
+    require(m.nodes <= 400, "mpc.nodes", f"must be <= 400, got {m.nodes}")
 
 
 def _validate_world(s: Scenario, require: Callable[[bool, str, str], None]) -> None:

@@ -52,6 +52,7 @@ from starship_mj.physics import (
 )
 from starship_mj.scenario import Scenario
 from starship_mj.sim.callback import StageControl, WindAt, force_callback
+from starship_mj.sim.controller import SIM_MODES, Controller, needs_gains, sim_controller
 from starship_mj.sim.model import (
     DEFAULT_TIMESTEP_S,
     VehicleOutline,
@@ -63,10 +64,11 @@ from starship_mj.sim.model import (
     timestep_divides,
     vehicle_outline,
 )
-from starship_mj.sim.tracking import TrackingController, TrackingGains, design_tracking
+from starship_mj.sim.tracking import TrackingGains, design_tracking
 from starship_mj.trajectory import Trajectory
 
-MODES = ("open-loop", "tracking")
+# The modes fly builds itself; ``mpc`` comes as a controller from starship_mj.guidance.
+MODES = SIM_MODES
 OUTCOMES = ("landed", "hard_landing", "tipped_over", "hull_strike", "no_touchdown")
 # Seconds simulated after touchdown with the engine off.
 SETTLE_S = 3.0
@@ -163,6 +165,8 @@ class FlightResult:
     gimbal_rad: np.ndarray | None = field(default=None, repr=False)
     # (n,) the flown mass at each sample when it is a state (isp_s > 0), else None.
     mass_kg: np.ndarray | None = field(default=None, repr=False)
+    # The controller's own summary keys (Controller.summary(): e.g. the MPC's "replan").
+    controller_summary: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Recorded arrays by name: time_s, qpos, qvel, throttle, gimbal_rad.
@@ -201,6 +205,7 @@ class FlightResult:
             "steps": self.n_steps,
             "wall_s": self.wall_s,
             "powered_wall_s": self.powered_wall_s,
+            **self.controller_summary,
         }
 
 
@@ -380,6 +385,7 @@ def fly(
     record: bool = True,
     stop_when_decided: bool | None = None,
     wind: WindAt | None = None,
+    controller: Controller | None = None,
 ) -> FlightResult:
     """Fly ``reference`` in MuJoCo and judge the touchdown.
 
@@ -394,7 +400,8 @@ def fly(
         The optimal trajectory (its controls are the feedforward, its states the tracking target).
     scenario : Scenario
         Nominal scenario: bounds, touchdown criteria, control rate, nominal vehicle.
-    mode : {"open-loop", "tracking"}
+    mode : str
+        The mode's name (:data:`MODES` when ``controller`` is None; any label otherwise).
     initial_state : sequence of 6, optional
         Flown initial state (seed order, SI/rad); default the reference's first state.
     flown_params : VehicleParams, optional
@@ -423,22 +430,28 @@ def fly(
     wind : callable, optional
         ``wind(time_s, r_up_m) -> (w_up, w_north)`` (m/s): the air velocity at the CM, evaluated
         at every RK4 stage; None is still air.
+    controller : Controller, optional
+        The control law (:mod:`starship_mj.sim.controller`; a fresh object per flight: it is
+        reset here). Default: the :data:`MODES` law of ``mode`` on the nominal design.
     """
-    if mode not in MODES:
+    if controller is None and mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     wall0 = time.perf_counter()
     dt = float(timestep_s)
     period = 1.0 / scenario.tracking.control_rate_hz
-    if mode == "tracking" and not timestep_divides(period, dt):
+    if mode != "open-loop" and not timestep_divides(period, dt):
         raise ValueError(f"timestep {dt} s does not divide the control period {period} s")
-    nominal = nominal_params(scenario) if flown_params is None or mode == "tracking" else None
+    designed = controller is None and needs_gains(mode)
+    nominal = nominal_params(scenario) if flown_params is None or designed else None
     flown = flown_params if flown_params is not None else nominal
     assert flown is not None
-    controller = _design_controller(reference, scenario, mode, gains, nominal)
+    if controller is None:
+        controller = _design_controller(reference, scenario, mode, gains, nominal)
+    controller.reset(reference)
     vehicle = _build_vehicle(scenario, flown, dt, cm_offset_m)
     x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
     vehicle.data.qpos[:], vehicle.data.qvel[:] = state_to_qpos_qvel(x0.tolist())
-    control = _stage_control(reference, scenario, dt, saturate=mode == "tracking")
+    control = _stage_control(reference, scenario, dt, saturate=controller.saturate)
     flight = _Flight(
         reference=reference,
         scenario=scenario,
@@ -468,14 +481,13 @@ def _design_controller(
     mode: str,
     gains: TrackingGains | None,
     nominal: VehicleParams | None,
-) -> TrackingController | None:
-    """Stage 2: the tracking layer (gains on the nominal vehicle), or None in open loop."""
-    if mode != "tracking":
-        return None
-    assert nominal is not None
-    return TrackingController(
-        gains if gains is not None else tracking_gains(reference, scenario, nominal)
-    )
+) -> Controller:
+    """Stage 2: the mode's law (:func:`~starship_mj.sim.controller.sim_controller`), its gains
+    designed on the nominal vehicle."""
+    if needs_gains(mode) and gains is None:
+        assert nominal is not None
+        gains = tracking_gains(reference, scenario, nominal)
+    return sim_controller(mode, reference, scenario, gains)
 
 
 def _build_vehicle(
@@ -514,7 +526,7 @@ def _fly_powered(
     vehicle: _Vehicle,
     sim: Any,
     control: StageControl,
-    controller: TrackingController | None,
+    controller: Controller,
     rec: _Record,
 ) -> _Powered:
     """Stage 3: RK4 steps until the first ground contact or the time limit.
@@ -540,7 +552,7 @@ def _fly_powered(
         rec.states.append((north, up, phi, v_north, v_up, omega))
         if sim.extra is not None:
             rec.mass_kg.append(sim.extra.z[0])
-        if controller is not None and k % n_sub == 0:
+        if k % n_sub == 0:
             height = lowest_point_m(up, phi, outline.foot_points)  # radar altimeter
             w, c_thr, c_gim = controller.update(t, (up, north, v_up, v_north, phi, omega), height)
             control.w, control.c_thr, control.c_gim = w, c_thr, c_gim
@@ -638,7 +650,7 @@ def _touchdown_state(time_s: float, s: np.ndarray) -> TouchdownState:
 def _classify(
     flight: _Flight,
     vehicle: _Vehicle,
-    controller: TrackingController | None,
+    controller: Controller,
     rec: _Record,
     powered: _Powered,
     k: int,
@@ -677,7 +689,7 @@ def _classify(
         landed=outcome == "landed",
         upright_after_settling=upright,
         max_position_deviation_m=deviation,
-        terminal_phase_start_s=None if controller is None else controller.terminal_since_s,
+        terminal_phase_start_s=controller.terminal_since_s,
         timestep_s=vehicle.dt,
         n_steps=k,
         wall_s=time.perf_counter() - flight.wall0,
@@ -689,6 +701,7 @@ def _classify(
         throttle=controls[:, 0].copy() if record else None,
         gimbal_rad=controls[:, 1].copy() if record else None,
         mass_kg=np.array(rec.mass_kg) if record and rec.mass_kg else None,
+        controller_summary=controller.summary(),
     )
 
 

@@ -264,7 +264,7 @@ def _hover_lqr(params: VehicleParams, period: float) -> np.ndarray:
     return k[0]
 
 
-def _correction(
+def correction(
     k_thr: list[float], k_gim: list[float], x_ref: list[float], x: tuple[float, ...]
 ) -> tuple[float, float]:
     """``-K (x - x_ref)`` for the two rows of K, summed left to right in plain floats."""
@@ -277,51 +277,41 @@ def _correction(
     return -d_thr, -d_gim
 
 
-class TrackingController:
-    """The online law: call :meth:`update` at each control instant with the measured state.
+class TerminalDescent:
+    """The terminal descent law, shared by every closed-loop mode (``docs/tracking.md``, phase 2).
 
-    :meth:`update` returns ``(feedforward_weight, throttle, gimbal_rad)``: with weight 1 the
-    command is the reference's control plus this correction; with weight 0 (terminal phase) it is
-    the command itself. Saturation to the scenario's bounds happens where the sum is formed.
+    Below the switch height (or from the last control instant before the plan's end, whichever
+    comes first) it flies, for good, a descent-rate profile of the measured leg height through
+    the nominal vertical dynamics and a hover LQR on ``(north, v_north, phi, omega)``.
+    :meth:`due` latches the switch; :meth:`command` is the law itself.
     """
 
     def __init__(self, gains: TrackingGains):
         self.g = gains
-        self.terminal_since_s: float | None = None
-        self._n = gains.sample_time_s.size
-        # Plain-float copies: a 2 x n_x product in Python is ~5x cheaper than through NumPy.
-        self._gain_thr = gains.gain[:, 0, :].tolist()
-        self._gain_gim = gains.gain[:, 1, :].tolist()
-        self._ref = gains.reference_state.tolist()
+        self.since_s: float | None = None
         # The nominal wrench, specialised (bit-identical to physics.wrench, ~4x cheaper).
         from starship_mj.sim.callback import float_wrench
 
         self._wrench = float_wrench(gains.nominal)
 
-    def _terminal_due(self, t: float, height: float) -> bool:
-        g = self.g
-        return height <= g.switch_height_m or t > g.t_final_s - g.control_period_s - 1e-9
+    def reset(self) -> None:
+        """Back to the phase before the switch."""
+        self.since_s = None
 
-    def update(
-        self, t: float, x: tuple[float, ...], height_m: float | None = None
-    ) -> tuple[float, float, float]:
-        """The command at control instant ``t`` for the measured state ``x``.
+    def due(self, t: float, height: float, t_end_s: float | None = None) -> bool:
+        """True from the first control instant at which the law takes over (latched).
 
-        ``height_m`` is the measured height of the legs above the ground (m: the radar
-        altimeter, the lowest foot of the *flown* vehicle; ``starship_mj.sim.fly`` passes it).
-        Without it the height is estimated as ``r_up - ground_altitude_m``, which assumes the
-        nominal CM-to-feet distance and an upright vehicle.
+        ``t_end_s`` is the end of the plan being flown (default: the design reference's t_f).
         """
-        g = self.g
-        height = x[R_UP] - g.ground_altitude_m if height_m is None else height_m
-        if self.terminal_since_s is None and self._terminal_due(t, height):
-            self.terminal_since_s = t
-        if self.terminal_since_s is None:
-            i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
-            return 1.0, *_correction(self._gain_thr[i], self._gain_gim[i], self._ref[i], x)
-        return (0.0, *self._terminal(x, height))
+        if self.since_s is None:
+            g = self.g
+            end = g.t_final_s if t_end_s is None else t_end_s
+            if height <= g.switch_height_m or t > end - g.control_period_s - 1e-9:
+                self.since_s = t
+        return self.since_s is not None
 
-    def _terminal(self, x: tuple[float, ...], height: float) -> tuple[float, float]:
+    def command(self, x: tuple[float, ...], height: float) -> tuple[float, float]:
+        """``(throttle, gimbal_rad)`` for the measured state ``x`` and leg height (m)."""
         g = self.g
         p = g.nominal
         up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
@@ -348,3 +338,60 @@ class TrackingController:
         throttle = need / (p.max_thrust_n * cos_t)
         lo, hi = g.throttle_bounds
         return min(max(throttle, lo), hi), gimbal
+
+
+def leg_height_m(gains: TrackingGains, x: tuple[float, ...], height_m: float | None) -> float:
+    """The measured leg height, or (without one) ``r_up - ground_altitude_m``: the nominal
+    CM-to-feet distance of an upright vehicle."""
+    return x[R_UP] - gains.ground_altitude_m if height_m is None else height_m
+
+
+class TrackingController:
+    """The online law: call :meth:`update` at each control instant with the measured state.
+
+    :meth:`update` returns ``(feedforward_weight, throttle, gimbal_rad)``: with weight 1 the
+    command is the reference's control plus this correction; with weight 0 (terminal phase) it is
+    the command itself. Saturation to the scenario's bounds happens where the sum is formed
+    (:attr:`saturate`). It is a :class:`starship_mj.sim.controller.Controller`.
+    """
+
+    saturate = True
+
+    def __init__(self, gains: TrackingGains):
+        self.g = gains
+        self.terminal = TerminalDescent(gains)
+        self._n = gains.sample_time_s.size
+        # Plain-float copies: a 2 x n_x product in Python is ~5x cheaper than through NumPy.
+        self._gain_thr = gains.gain[:, 0, :].tolist()
+        self._gain_gim = gains.gain[:, 1, :].tolist()
+        self._ref = gains.reference_state.tolist()
+
+    @property
+    def terminal_since_s(self) -> float | None:
+        """Time (s) the terminal law took over, or None."""
+        return self.terminal.since_s
+
+    def reset(self, reference: Trajectory | None = None) -> None:
+        """Ready for a new flight of the designed reference (the gains hold it)."""
+        self.terminal.reset()
+
+    def summary(self) -> dict[str, object]:
+        """No extra summary keys."""
+        return {}
+
+    def update(
+        self, t: float, x: tuple[float, ...], height_m: float | None = None
+    ) -> tuple[float, float, float]:
+        """The command at control instant ``t`` for the measured state ``x``.
+
+        ``height_m`` is the measured height of the legs above the ground (m: the radar
+        altimeter, the lowest foot of the *flown* vehicle; ``starship_mj.sim.fly`` passes it).
+        Without it the height is estimated as ``r_up - ground_altitude_m``, which assumes the
+        nominal CM-to-feet distance and an upright vehicle.
+        """
+        g = self.g
+        height = leg_height_m(g, x, height_m)
+        if not self.terminal.due(t, height):
+            i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
+            return 1.0, *correction(self._gain_thr[i], self._gain_gim[i], self._ref[i], x)
+        return (0.0, *self.terminal.command(x, height))
