@@ -18,6 +18,7 @@ from optimize.transcription import (
     T_FINAL_MIN_S,
     BuiltNLP,
     Mesh,
+    Scaling,
     build_nlp,
     make_mesh,
     mesh_with_lengths,
@@ -142,6 +143,7 @@ def solve(
     verbose: bool = False,
     raise_on_failure: bool = True,
     params: VehicleParams | None = None,
+    scaling: Scaling | None = None,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -166,6 +168,10 @@ def solve(
         False the non-optimal :class:`Solution` is returned.
     params : VehicleParams, optional
         Physics to use instead of the scenario's (e.g. a pre-loaded aero model).
+    scaling : Scaling, optional
+        Variable scaling instead of the one derived from the start and end states. A series of
+        re-plans from moving starts passes one scaling: the built solver (cached by its
+        scaling) and the warm start's multipliers are then reused.
 
     Returns
     -------
@@ -195,7 +201,8 @@ def solve(
         float(np.hypot(*xf[_VELOCITY])),
         math.sqrt(p.gravity_m_s2 * dist),
     )
-    scaling = scaling_for(dist, speed, math.radians(scenario.vehicle.gimbal_max_deg))
+    if scaling is None:
+        scaling = scaling_for(dist, speed, math.radians(scenario.vehicle.gimbal_max_deg))
     warm = warm_start is not None
 
     def built(warm_options: bool, tol: float | None = None) -> BuiltNLP:

@@ -140,8 +140,8 @@ class Tracking:
 class PD:
     """The ``pd`` mode's gains as loop bandwidths and damping ratios (``docs/guidance.md``)."""
 
-    attitude_bandwidth_rad_s: float = 2.0  # pitch loop on the gimbal
-    attitude_damping: float = 0.8
+    attitude_bandwidth_rad_s: float = 1.8  # pitch loop on the gimbal
+    attitude_damping: float = 1.0
     lateral_bandwidth_rad_s: float = 0.4  # north loop on the pitch command (outer loop)
     lateral_damping: float = 0.9
     vertical_bandwidth_rad_s: float = 0.8  # altitude loop on the throttle

@@ -38,6 +38,8 @@ LAYERS = {
     "optimize": 2,  # engines
     "starship_mj.verify": 2,
     "starship_mj.sim": 2,
+    # Flight modes by name; the MPC re-plans with the optimizer, so it sits above both engines.
+    "starship_mj.guidance": 3,
     "starship_mj.render": 3,  # consumers of engines' results
     "starship_mj.montecarlo": 3,
     "starship_mj.report": 3,

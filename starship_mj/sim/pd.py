@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from starship_mj.physics import PHI
 from starship_mj.scenario import Scenario
 from starship_mj.sim.tracking import TerminalDescent, TrackingGains, leg_height_m
 from starship_mj.trajectory import Trajectory
@@ -52,6 +53,9 @@ class PDGains:
     kp_pitch: float
     kd_pitch: float
     max_pitch_offset_rad: float
+    # cos^2 of the reference pitch at each control instant: the share of the translational loops
+    # (thrust steers the vehicle only once it points down; in the belly flop the aero does).
+    authority: list[float]
     mass_kg: float
     max_thrust_n: float
     gravity_m_s2: float
@@ -83,6 +87,7 @@ def design_pd(scenario: Scenario, gains: TrackingGains, reference: Trajectory) -
         kp_pitch=kp_a,
         kd_pitch=kd_a,
         max_pitch_offset_rad=math.radians(c.max_pitch_command_deg),
+        authority=(np.cos(gains.reference_state[:, PHI]) ** 2).tolist(),
         mass_kg=p.mass_kg,
         max_thrust_n=p.max_thrust_n,
         gravity_m_s2=p.gravity_m_s2,
@@ -133,9 +138,10 @@ class PDController:
         up_r, north_r, v_up_r, v_north_r, phi_r, omega_r = g.reference[i]
         up, north, v_up, v_north, phi, omega = x[:6]
         a_up = -g.kp_up * (up - up_r) - g.kd_up * (v_up - v_up_r)
-        d_thr = g.mass_kg * a_up / (g.max_thrust_n * max(math.cos(phi), COS_FLOOR))
+        share = g.authority[i]
+        d_thr = share * g.mass_kg * a_up / (g.max_thrust_n * max(math.cos(phi), COS_FLOOR))
         a_north = -g.kp_north * (north - north_r) - g.kd_north * (v_north - v_north_r)
-        offset = a_north / g.gravity_m_s2
+        offset = share * a_north / g.gravity_m_s2
         offset = min(max(offset, -g.max_pitch_offset_rad), g.max_pitch_offset_rad)
         b = g.arm_over_inertia * g.thrust_n[i]  # phi'' per radian of gimbal (1/s^2)
         d_gim = (g.kp_pitch * (phi - phi_r - offset) + g.kd_pitch * (omega - omega_r)) / b

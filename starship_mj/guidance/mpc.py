@@ -1,0 +1,238 @@
+"""The ``mpc`` mode: re-plan the rest of the flight with the optimizer, on board, as it flies.
+
+Every ``1 / [mpc] replan_hz`` seconds the controller solves the landing problem again from the
+state it sees (free final time: the horizon is the rest of the flight and shrinks with it),
+warm-started from its current plan, on ``[mpc] nodes`` collocation points: one mesh and one
+variable scaling for the whole flight, so the built IPOPT solver and the previous plan's
+multipliers are reused. A new plan takes effect only after its compute time (the latency is
+part of the simulation):
+
+* ``measured``: the re-solve's wall time; a re-solve slower than ``budget_ms`` is discarded;
+* ``budget``: exactly ``budget_ms``, whatever the wall time, so a campaign is bit-identical
+  whatever the machine, executor or worker count (the re-solve's iterations are bounded by
+  :data:`MAX_REPLAN_ITERATIONS`, not by a clock; re-solves that took longer than the budget are
+  counted in ``over_budget``).
+
+A failed re-solve keeps the previous plan. Between re-plans the time-varying LQR of the reference
+(:mod:`starship_mj.sim.tracking`) flies the current plan: the plan's control plus ``-K (x -
+x_plan)``, ``K`` taken at the same time-to-go on the reference. Below the switch height the shared
+terminal descent law takes over (and no more re-plans are made); ``fly`` cuts the engine at
+touchdown. ``docs/guidance.md`` has the choices and the measurements.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from optimize.solution import Solution
+from optimize.solve import solve
+from optimize.transcription import Scaling
+from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.physics import VehicleParams, params_key
+from starship_mj.scenario import Scenario
+from starship_mj.sim.tracking import TerminalDescent, TrackingGains, correction, leg_height_m
+from starship_mj.trajectory import Trajectory
+
+# IPOPT iterations allowed per re-plan (warm re-solves take 3-8): bounds a re-solve without a
+# clock, so "budget" campaigns stay deterministic.
+MAX_REPLAN_ITERATIONS = 60
+# CPU limit of one re-plan (s): only a runaway is stopped by it, far beyond any budget.
+MAX_REPLAN_CPU_S = 5.0
+# No re-plan when less than this much of the plan is left (s): the terminal law flies the end.
+MIN_HORIZON_S = 1.0
+
+_PLANS: ContentCache[Solution] = ContentCache(4)
+
+
+@dataclass(frozen=True)
+class MPCDesign:
+    """What every MPC flight of one reference shares (picklable).
+
+    ``plan0`` is the on-board plan at t = 0: the scenario's problem solved on ``[mpc] nodes``
+    points; ``latency`` is "measured" or "budget" (resolved from the scenario's "auto").
+    """
+
+    scenario: Scenario
+    params: VehicleParams
+    plan0: Solution
+    scaling: Scaling
+    gains: TrackingGains
+    latency: str
+    replan_period_s: float
+    budget_s: float
+
+
+def initial_plan(scenario: Scenario, params: VehicleParams) -> Solution:
+    """The scenario's problem on ``[mpc] nodes`` points (cached by content)."""
+    nodes = scenario.mpc.nodes
+    key = (content_hash(scenario), params_key(params), nodes)
+    return _PLANS.get(key, lambda: solve(scenario, nodes=nodes, params=params))
+
+
+def design_mpc(
+    scenario: Scenario, params: VehicleParams, gains: TrackingGains, latency_default: str
+) -> MPCDesign:
+    """The MPC's shared part; ``latency_default`` replaces the scenario's ``"auto"``."""
+    plan0 = initial_plan(scenario, params)
+    vec = plan0.nlp_vectors
+    scaling = Scaling(
+        tuple(float(v) for v in vec["scaling_state"]),
+        tuple(float(v) for v in vec["scaling_control"]),
+        float(vec["scaling_time"][0]),
+    )
+    m = scenario.mpc
+    return MPCDesign(
+        scenario=scenario,
+        params=params,
+        plan0=plan0,
+        scaling=scaling,
+        gains=gains,
+        latency=latency_default if m.latency == "auto" else m.latency,
+        replan_period_s=1.0 / m.replan_hz,
+        budget_s=m.budget_ms / 1000.0,
+    )
+
+
+@dataclass
+class _Plan:
+    solution: Solution
+    start_s: float  # flight time of the plan's t = 0 (the state it was solved from)
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.solution.trajectory.t_final_s
+
+
+class MPCController:
+    """The re-planning law (a :class:`starship_mj.sim.controller.Controller`)."""
+
+    saturate = True
+
+    def __init__(self, design: MPCDesign):
+        self.d = design
+        self.terminal = TerminalDescent(design.gains)
+        self._gain_thr = design.gains.gain[:, 0, :].tolist()
+        self._gain_gim = design.gains.gain[:, 1, :].tolist()
+        self.reset()
+
+    @property
+    def terminal_since_s(self) -> float | None:
+        """Time (s) the terminal law took over, or None."""
+        return self.terminal.since_s
+
+    def reset(self, reference: Trajectory | None = None) -> None:
+        """Back to the on-board plan at t = 0, no re-plan made."""
+        self.terminal.reset()
+        self.plan = _Plan(self.d.plan0, 0.0)
+        self.pending: tuple[float, _Plan] | None = None  # (takes effect at, plan)
+        self.next_replan_s = self.d.replan_period_s
+        self.solve_ms: list[float] = []
+        self.failures = 0
+        self.over_budget = 0
+        self.adopted: list[tuple[float, float]] = []  # (flight time, plan start) of each switch
+
+    def update(
+        self, t: float, x: tuple[float, ...], height_m: float | None = None
+    ) -> tuple[float, float, float]:
+        """Weight 0 and the command: the current plan tracked, or the terminal law."""
+        height = leg_height_m(self.d.gains, x, height_m)
+        if self.pending is not None and t >= self.pending[0] - 1e-9:
+            self.plan = self.pending[1]
+            self.adopted.append((t, self.plan.start_s))
+            self.pending = None
+        if self.terminal.due(t, height, self.plan.end_s):
+            return (0.0, *self.terminal.command(x, height))
+        if t >= self.next_replan_s - 1e-9:
+            self.next_replan_s += self.d.replan_period_s
+            if self.plan.end_s - t > MIN_HORIZON_S:
+                self._replan(t, x)
+        return (0.0, *self._track(t, x))
+
+    def _track(self, t: float, x: tuple[float, ...]) -> tuple[float, float]:
+        """The current plan's control at ``t`` plus the reference's LQR correction."""
+        traj = self.plan.solution.trajectory
+        tau = min(t - self.plan.start_s, traj.t_final_s)
+        x_plan = traj.state_at(tau)
+        u_plan = traj.control_at(tau)
+        g = self.d.gains
+        to_go = traj.t_final_s - tau
+        i = round((g.t_final_s - to_go) / g.control_period_s)
+        i = min(max(i, 0), len(self._gain_thr) - 1)
+        d_thr, d_gim = correction(self._gain_thr[i], self._gain_gim[i], x_plan.tolist(), x[:6])
+        return float(u_plan[0]) + d_thr, float(u_plan[1]) + d_gim
+
+    def _replan(self, t: float, x: tuple[float, ...]) -> None:
+        """Solve from ``x`` at ``t``; schedule the plan after its latency, or count a failure."""
+        d = self.d
+        warm = self.pending[1] if self.pending is not None else self.plan
+        problem = replan_scenario(d.scenario, x)
+        wall0 = time.perf_counter()
+        try:
+            new = solve(
+                problem,
+                nodes=d.scenario.mpc.nodes,
+                warm_start=warm.solution,
+                refine=False,
+                raise_on_failure=False,
+                params=d.params,
+                scaling=d.scaling,
+            )
+            ok = new.success
+        except Exception:  # a re-plan that raises is a failed re-plan: keep flying the old one
+            ok = False
+        wall_s = time.perf_counter() - wall0
+        self.solve_ms.append(wall_s * 1000.0)
+        late = wall_s > d.budget_s
+        self.over_budget += late
+        if not ok or (late and d.latency == "measured"):
+            self.failures += 1
+            return
+        latency_s = wall_s if d.latency == "measured" else d.budget_s
+        self.pending = (t + latency_s, _Plan(new, t))
+
+    def summary(self) -> dict[str, Any]:
+        """``replan``: count, failures, solve time percentiles (ms), the latency model."""
+        ms = np.array(self.solve_ms)
+
+        def pct(q: float) -> float | None:
+            return float(np.percentile(ms, q)) if ms.size else None
+
+        return {
+            "replan": {
+                "count": int(ms.size),
+                "failures": int(self.failures),
+                "over_budget": int(self.over_budget),
+                "adopted": len(self.adopted),
+                "solve_ms_p50": pct(50),
+                "solve_ms_p99": pct(99),
+                "solve_ms_max": float(ms.max()) if ms.size else None,
+                "latency": self.d.latency,
+                "budget_ms": self.d.budget_s * 1000.0,
+                "replan_hz": 1.0 / self.d.replan_period_s,
+                "nodes": self.d.scenario.mpc.nodes,
+            }
+        }
+
+
+def replan_scenario(scenario: Scenario, x: tuple[float, ...]) -> Scenario:
+    """``scenario`` starting from the seed-ordered state ``x`` (SI/rad), iteration-bounded."""
+    up, north, v_up, v_north, phi, omega = x[:6]
+    initial = dataclasses.replace(
+        scenario.initial,
+        altitude_m=float(up),
+        north_m=float(north),
+        v_up_m_s=float(v_up),
+        v_north_m_s=float(v_north),
+        pitch_deg=math.degrees(phi),
+        pitch_rate_deg_s=math.degrees(omega),
+    )
+    solver = dataclasses.replace(
+        scenario.solver, max_iterations=MAX_REPLAN_ITERATIONS, max_cpu_s=MAX_REPLAN_CPU_S
+    )
+    return dataclasses.replace(scenario, initial=initial, solver=solver)
