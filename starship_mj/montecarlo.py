@@ -41,11 +41,14 @@ from typing import Any
 import numpy as np
 
 from starship_mj.errors import ScenarioError
+from starship_mj.guidance import MODES as ALL_MODES
 from starship_mj.physics import STATE_NAMES, VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
 from starship_mj.stats import run_table_prefix, wilson_interval
 from starship_mj.trajectory import Trajectory
 
+# The modes a campaign flies unless told otherwise (``--modes``; every mode name:
+# starship_mj.guidance.MODES).
 MODES = ("open-loop", "tracking")
 # Dispersion draws of one run, in this order (columns of the draws table). The aero_fraction sigma
 # applies to each coefficient column independently: a table error is not a uniform scale.
@@ -248,12 +251,17 @@ def mujoco_flight(
     """Fly one dispersed case with :func:`starship_mj.sim.fly`; reduce it to a :class:`Touchdown`.
 
     The adapter between this module and the MuJoCo harness: the only function that knows its API.
-    The tracking gains are designed on the *nominal* vehicle once per (reference, scenario)
-    content and reused for every dispersed case (``fly`` caches them). ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
+    The controller comes from :func:`starship_mj.guidance.make_controller`, designed on the
+    *nominal* vehicle once per (reference, scenario) content and reused for every dispersed case
+    (the designs are cached); an MPC's latency is its fixed budget unless the scenario says
+    otherwise (``[mpc] latency``), so campaigns are bit-identical whatever the executor.
+    ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
     """
+    from starship_mj.guidance import CAMPAIGN_LATENCY, make_controller
     from starship_mj.sim import fly
 
     with _FLIGHT_LOCK:
+        controller = make_controller(mode, reference, scenario, latency_default=CAMPAIGN_LATENCY)
         result = fly(
             reference,
             scenario,
@@ -262,6 +270,7 @@ def mujoco_flight(
             flown_params=flown_params,
             cm_offset_m=cm_offset_m,
             record=False,
+            controller=controller,
             **options,
         )
     td = result.touchdown_state
@@ -317,6 +326,7 @@ class CampaignPayload:
     aero_table: str | None  # CSV path of a user table (must exist on the workers), None = default
     flight: str | FlightFunction = DEFAULT_FLIGHT
     flight_options: dict[str, Any] = field(default_factory=dict)
+    modes: tuple[str, ...] = MODES
 
 
 @dataclass
@@ -387,7 +397,7 @@ def run_chunk(
     """
     start = time.thread_time()
     ctx = _context(payload)
-    out = [{mode: fly_case(ctx, draw, mode) for mode in MODES} for draw in draws]
+    out = [{mode: fly_case(ctx, draw, mode) for mode in payload.modes} for draw in draws]
     return list(indices), out, time.thread_time() - start
 
 
@@ -460,7 +470,7 @@ class CampaignResult:
     draws : ndarray, shape (runs, 12)
         Dispersion draws, :data:`DRAW_NAMES`, physical units.
     touchdowns : dict mode -> list of Touchdown
-        One per run, for each of :data:`MODES`.
+        One per run, for each flown mode (:attr:`modes`, in the order flown).
     """
 
     runs: int
@@ -474,6 +484,11 @@ class CampaignResult:
     chunk_size: int
     cpu_s: float  # worker CPU time over all chunks
     nominal: dict[str, Touchdown] = field(default_factory=dict)
+
+    @property
+    def modes(self) -> tuple[str, ...]:
+        """The flown modes, in order."""
+        return tuple(self.touchdowns)
 
     @property
     def cases_per_s(self) -> float:
@@ -490,6 +505,7 @@ def make_payload(
     scenario: Scenario,
     flight: str | FlightFunction = DEFAULT_FLIGHT,
     flight_options: Mapping[str, Any] | None = None,
+    modes: Sequence[str] = MODES,
 ) -> CampaignPayload:
     """The plain-data campaign context shipped to workers."""
     table = scenario.aero_table_path()
@@ -505,6 +521,7 @@ def make_payload(
         aero_table=None if table is None else str(table.resolve()),
         flight=flight,
         flight_options=dict(flight_options or {}),
+        modes=tuple(modes),
     )
 
 
@@ -523,8 +540,10 @@ def run_campaign(
     flight: str | FlightFunction = DEFAULT_FLIGHT,
     flight_options: Mapping[str, Any] | None = None,
     nominal: bool = True,
+    modes: Sequence[str] = MODES,
 ) -> CampaignResult:
-    """Fly ``runs`` dispersed cases of ``reference`` in both modes; see the module docstring.
+    """Fly ``runs`` dispersed cases of ``reference`` in every mode of ``modes``; see the module
+    docstring.
 
     Parameters
     ----------
@@ -550,6 +569,8 @@ def run_campaign(
         Extra keywords for the flight function (MuJoCo: ``timestep_s``, ``settle_s``).
     nominal : bool
         Also fly the undispersed case (in this process) and report it.
+    modes : sequence of str
+        The modes to fly (names of :data:`starship_mj.guidance.MODES`), each case in each.
     """
     if not 1 <= runs <= MAX_RUNS:
         raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {runs}")
@@ -559,15 +580,21 @@ def run_campaign(
         raise ScenarioError(f"chunk_size: must be >= 1, got {chunk_size}")
     if seed < 0:
         raise ScenarioError(f"--seed: must be >= 0, got {seed}")
+    unknown = [m for m in modes if m not in ALL_MODES]
+    if unknown or not modes:
+        raise ScenarioError(
+            f"--modes: unknown mode {unknown[0] if unknown else ''!r} "
+            f"(modes: {', '.join(ALL_MODES)})"
+        )
     draws = draw_dispersions(scenario.dispersions, seed, runs, overrides)
-    payload = make_payload(reference, scenario, flight, flight_options)
+    payload = make_payload(reference, scenario, flight, flight_options, modes)
 
     nominal_result: dict[str, Touchdown] = {}
     if nominal:
         # Also a smoke test of the context in this process: a broken setup fails here, loudly,
         # instead of as N identical "error" runs.
         ctx = _context(payload)
-        nominal_result = {m: fly_case(ctx, np.zeros(len(DRAW_NAMES)), m) for m in MODES}
+        nominal_result = {m: fly_case(ctx, np.zeros(len(DRAW_NAMES)), m) for m in modes}
 
     start = time.perf_counter()
     if executor is not None:
@@ -583,7 +610,7 @@ def run_campaign(
         seed=seed,
         scenario=scenario,
         draws=draws,
-        touchdowns={m: [r[m] for r in results] for m in MODES},
+        touchdowns={m: [r[m] for r in results] for m in modes},
         wall_s=wall,
         executor=description,
         slots=slots,
@@ -603,6 +630,7 @@ def _dispatch(
 ) -> tuple[list[dict[str, Touchdown]], float, int]:
     from tqdm.auto import tqdm
 
+    shown = "tracking" if "tracking" in payload.modes else payload.modes[0]  # the progress bar's
     runs = len(draws)
     size = chunk_size or chunk_size_for(runs, slots)
     results: list[dict[str, Touchdown] | None] = [None] * runs
@@ -618,13 +646,13 @@ def _dispatch(
                 got_idx, got, chunk_busy = fut.result()
                 busy += chunk_busy
             except Exception as exc:  # a lost worker / unpicklable result: those runs failed
-                got_idx, got = idx, [dict.fromkeys(MODES, Touchdown.error(exc))] * len(idx)
+                got_idx, got = idx, [dict.fromkeys(payload.modes, Touchdown.error(exc))] * len(idx)
             for i, r in zip(got_idx, got, strict=True):
                 results[i] = r
             bar.update(len(idx))
-            landed = sum(1 for r in results if r is not None and r["tracking"].landed)
+            landed = sum(1 for r in results if r is not None and r[shown].landed)
             done = sum(1 for r in results if r is not None)
-            bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
+            bar.set_postfix_str(f"{shown} landed {landed}/{done}", refresh=False)
     assert all(r is not None for r in results)
     return results, busy, size  # type: ignore[return-value]
 
@@ -705,7 +733,7 @@ def campaign_summary(result: CampaignResult) -> dict[str, Any]:
         "criteria": dataclasses.asdict(s.touchdown),
         "wall_s": result.wall_s,
     }
-    for mode in MODES:
+    for mode in result.modes:
         doc[mode] = mode_summary(result, mode)
     doc["nominal"] = {m: dataclasses.asdict(td) for m, td in result.nominal.items()}
     doc["execution"] = {
@@ -729,7 +757,7 @@ def run_table(result: CampaignResult) -> dict[str, np.ndarray]:
     cols: dict[str, np.ndarray] = {"run": np.arange(result.runs)}
     for j, name in enumerate(DRAW_NAMES):
         cols[f"draw_{name}"] = result.draws[:, j]
-    for mode in MODES:
+    for mode in result.modes:
         prefix = run_table_prefix(mode)
         cols[prefix + "landed"] = result.column(mode, "landed").astype(bool)
         cols[prefix + "touchdown"] = result.column(mode, "touchdown").astype(bool)

@@ -19,7 +19,12 @@ import numpy as np
 from starship_mj.plots import plt, save_figure
 from starship_mj.stats import run_table_prefix, wilson_interval
 
-MODE_STYLE = {"open-loop": ("C3", "s"), "tracking": ("C0", "o")}
+MODE_STYLE = {
+    "open-loop": ("C3", "s"),
+    "tracking": ("C0", "o"),
+    "pd": ("C1", "^"),
+    "mpc": ("C2", "D"),
+}
 # The running landed-fraction band is evaluated at most at this many run counts (log-spaced):
 # scipy's Wilson interval costs ~0.5 ms a call, so one per run would take ~1 s per 1000 runs,
 # and the band looks the same.

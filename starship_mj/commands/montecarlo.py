@@ -7,6 +7,8 @@ import dataclasses
 from pathlib import Path
 
 from starship_mj.errors import ScenarioError
+from starship_mj.guidance import MODES as ALL_MODES
+from starship_mj.guidance import check_modes
 from starship_mj.montecarlo import (
     MAX_RUNS,
     MODES,
@@ -27,7 +29,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=DEFAULT_RUNS,
         metavar="N",
-        help=f"number of dispersed cases, each flown in both modes (default {DEFAULT_RUNS})",
+        help=f"number of dispersed cases, each flown in every mode (default {DEFAULT_RUNS})",
+    )
+    p.add_argument(
+        "--modes",
+        default=",".join(MODES),
+        metavar="LIST",
+        help=f"comma-separated modes to fly, of {', '.join(ALL_MODES)} (default {','.join(MODES)})",
     )
     p.add_argument(
         "--seed",
@@ -81,6 +89,10 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(
             "--workers and --scheduler exclude each other (the cluster has its own)"
         )
+    try:
+        modes = check_modes(args.modes)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
     folder = load_solution(args.folder)
     scenario = folder.scenario
     if args.scenario is not None:
@@ -97,9 +109,10 @@ def run(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         chunk_size=args.chunk_size,
         progress=not args.no_progress,
+        modes=modes,
     )
     doc = write_campaign(result, args.folder, plots=not args.no_plot)
-    for mode in MODES:
+    for mode in result.modes:
         m = doc[mode]
         lo, hi = m["landed_fraction_ci95"]
         fails = ", ".join(f"{k} {v}" for k, v in m["outcomes"].items() if k != "landed") or "none"
@@ -108,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
             f"(95% CI {lo:.1%}..{hi:.1%}); failures: {fails}"
         )
     print(
-        f"montecarlo: {result.runs} cases x {len(MODES)} modes in {result.wall_s:.1f} s "
+        f"montecarlo: {result.runs} cases x {len(result.modes)} modes in {result.wall_s:.1f} s "
         f"({result.cases_per_s:.1f} cases/s, {result.executor}); "
         f"wrote {args.folder / 'montecarlo.json'}"
     )

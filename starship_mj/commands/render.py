@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from starship_mj.errors import ScenarioError
+from starship_mj.guidance import MODES
 from starship_mj.results import load_solution, write_json
 
 if TYPE_CHECKING:
@@ -18,7 +19,6 @@ if TYPE_CHECKING:
     from starship_mj.sim.replay import FlightResult
     from starship_mj.trajectory import Trajectory
 
-MODES = ("tracking", "open-loop")
 CAMERAS = ("tracking", "wide", "pad", "split")
 QUALITIES = ("fast", "default", "high")
 # The video ends this long after the first leg contact (the replay itself settles for longer).
@@ -59,11 +59,14 @@ def run(args: argparse.Namespace) -> int:
     from starship_mj.gl_backend import select_backend
 
     backend = select_backend(args.gl)
+    from starship_mj.guidance import make_controller
     from starship_mj.render import RenderSettings, render_flight
     from starship_mj.sim.replay import fly
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
-    flight = fly(folder.trajectory, folder.scenario, args.mode)
+    reference, scenario = folder.trajectory, folder.scenario
+    controller = make_controller(args.mode, reference, scenario)
+    flight = fly(reference, scenario, args.mode, controller=controller)
     record = flight_record(flight, folder.trajectory, folder.scenario.vehicle)
     settings = RenderSettings(
         camera=args.camera, width=args.width, height=args.height, fps=args.fps,

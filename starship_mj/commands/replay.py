@@ -1,4 +1,4 @@
-"""``starship-mj replay DIR --mode open-loop|tracking [--perturb KEY=OFFSET ...]``.
+"""``starship-mj replay DIR --mode open-loop|tracking|pd|mpc [--perturb KEY=OFFSET ...]``.
 
 Flies the solution in MuJoCo (:func:`starship_mj.sim.fly`) and writes, beside the solution:
 ``replay_<mode>.json`` (the verdict, SPEC section 3 keys), ``replay_<mode>.npz`` (the sampled
@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from starship_mj.errors import ScenarioError
+from starship_mj.guidance import MODES
 from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.scenario import InitialState
 
@@ -39,8 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "solution", metavar="DIR", help="solution folder (from `starship-mj solve`)"
     )
     parser.add_argument(
-        "--mode", choices=("open-loop", "tracking"), default="tracking",
-        help="fly the optimal controls as they are, or with the tracking layer (default)",
+        "--mode", choices=MODES, default="tracking",
+        help="open-loop: the optimal controls as they are; tracking: with the tracking layer "
+        "(default); pd: a classic PD law; mpc: re-planning with the optimizer (docs/guidance.md)",
     )  # fmt: skip
     parser.add_argument(
         "--perturb", nargs="+", default=[], metavar="KEY=OFFSET",
@@ -105,6 +107,7 @@ def solve_ivp_agreement(result: Any, reference: Any, params: Any, x0: np.ndarray
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.guidance import make_controller
     from starship_mj.physics import hull_corner_heights
     from starship_mj.results import library_versions, load_solution, write_json, write_npz
     from starship_mj.sim import fly
@@ -119,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     reference, scenario = folder.trajectory, folder.scenario
     period = 1.0 / scenario.tracking.control_rate_hz
     ratio = period / timestep
-    if args.mode == "tracking" and abs(ratio - round(ratio)) > 1e-9 * ratio:
+    if args.mode != "open-loop" and abs(ratio - round(ratio)) > 1e-9 * ratio:
         raise ScenarioError(
             f"--timestep: {timestep} s does not divide the control period {period} s "
             "(tracking.control_rate_hz)"
@@ -131,7 +134,15 @@ def run(args: argparse.Namespace) -> int:
             f"--perturb: the flown start puts the hull {-lowest:.3g} m below the ground"
         )
     print(f"replay: flying {folder.path} ({args.mode}, timestep {timestep:.6g} s)", flush=True)
-    result = fly(reference, scenario, args.mode, initial_state=x0, timestep_s=timestep)
+    controller = make_controller(args.mode, reference, scenario)
+    result = fly(
+        reference,
+        scenario,
+        args.mode,
+        initial_state=x0,
+        timestep_s=timestep,
+        controller=controller,
+    )
 
     params = nominal_params(scenario)
     agreement = None

@@ -10,13 +10,16 @@ sits above both engines. ``docs/guidance.md`` compares them.
 
 from __future__ import annotations
 
-from starship_mj.physics import VehicleParams
-from starship_mj.scenario import Scenario
-from starship_mj.sim.controller import SIM_MODES, Controller, needs_gains, sim_controller
-from starship_mj.sim.replay import nominal_params, tracking_gains
-from starship_mj.trajectory import Trajectory
+from typing import TYPE_CHECKING
 
-MODES = (*SIM_MODES, "mpc")
+if TYPE_CHECKING:  # the engines load lazily: the CLI reads MODES before it parses arguments
+    from starship_mj.physics import VehicleParams
+    from starship_mj.scenario import Scenario
+    from starship_mj.sim.controller import Controller
+    from starship_mj.trajectory import Trajectory
+
+# Every flight mode; the first three are the simulator's own (sim.controller.SIM_MODES).
+MODES = ("open-loop", "tracking", "pd", "mpc")
 # The MPC's latency model where the scenario says "auto" (SPEC: measured for a replay, a fixed
 # budget for campaigns, which must be bit-identical whatever the executor).
 REPLAY_LATENCY = "measured"
@@ -46,6 +49,9 @@ def make_controller(
 ) -> Controller:
     """A fresh controller of ``mode`` for one flight of ``reference`` (designs are cached by
     content: a campaign designs once per process)."""
+    from starship_mj.sim.controller import SIM_MODES, needs_gains, sim_controller
+    from starship_mj.sim.replay import nominal_params, tracking_gains
+
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     nominal = nominal_params(scenario) if nominal is None else nominal

@@ -81,9 +81,10 @@ def design_mpc(
     """The MPC's shared part; ``latency_default`` replaces the scenario's ``"auto"``."""
     plan0 = initial_plan(scenario, params)
     vec = plan0.nlp_vectors
-    scaling = Scaling(
+    thr_scale, gimbal_scale = (float(v) for v in vec["scaling_control"])
+    scaling = Scaling(  # the plan's own: every re-plan reuses its built solver
         tuple(float(v) for v in vec["scaling_state"]),
-        tuple(float(v) for v in vec["scaling_control"]),
+        (thr_scale, gimbal_scale),
         float(vec["scaling_time"][0]),
     )
     m = scenario.mpc

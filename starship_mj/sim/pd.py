@@ -4,10 +4,15 @@ Three loops (``docs/guidance.md`` has the tuning rationale), each a second-order
 bandwidth ``w`` and damping ``z`` (``kp = w^2``, ``kd = 2 z w``) on the nominal vehicle:
 
 * **vertical** (throttle): ``a_up = -kp (up - up_ref) - kd (v_up - v_up_ref)``, as a throttle
-  correction ``m a_up / (F_max cos(phi))`` (the thrust's vertical share; ``cos`` floored at 0.2);
+  correction ``cos^2(phi_ref) m a_up / (F_max cos(phi))`` (the thrust's vertical share; ``cos``
+  floored at 0.2);
 * **lateral** (outer loop, pitch command): ``a_north = -kp (north - north_ref) - kd (v_north -
-  v_north_ref)`` becomes a pitch offset ``a_north / g`` (thrust tilted by ``phi`` accelerates
-  ``g phi`` north at hover), bounded by ``[pd] max_pitch_command_deg``;
+  v_north_ref)`` becomes a pitch offset ``a_north m / T`` (thrust ``T`` tilted by ``phi``
+  accelerates ``(T / m) phi`` north; ``T`` is the reference's thrust, up to 3 g in the braking
+  burn, where a fixed ``a_north / g`` triples the outer loop's gain and makes it ring against
+  the attitude loop), weighted by ``cos^2(phi_ref)`` like the vertical loop (in the belly flop
+  the aerodynamics, not the thrust, move the vehicle) and bounded by
+  ``[pd] max_pitch_command_deg``;
 * **attitude** (inner loop, gimbal): ``phi'' = -b delta`` with ``b = l_cm T / I``, gain-scheduled
   on the reference's thrust ``T = throttle_ref F_max`` (floored at the minimum throttle):
   ``delta = (kp (phi - phi_ref - offset) + kd (omega - omega_ref)) / b``.
@@ -141,7 +146,8 @@ class PDController:
         share = g.authority[i]
         d_thr = share * g.mass_kg * a_up / (g.max_thrust_n * max(math.cos(phi), COS_FLOOR))
         a_north = -g.kp_north * (north - north_r) - g.kd_north * (v_north - v_north_r)
-        offset = share * a_north / g.gravity_m_s2
+        # Thrust tilted by phi accelerates (T / m) phi north: T is the reference's thrust here.
+        offset = share * a_north * g.mass_kg / g.thrust_n[i]
         offset = min(max(offset, -g.max_pitch_offset_rad), g.max_pitch_offset_rad)
         b = g.arm_over_inertia * g.thrust_n[i]  # phi'' per radian of gimbal (1/s^2)
         d_gim = (g.kp_pitch * (phi - phi_r - offset) + g.kd_pitch * (omega - omega_r)) / b

@@ -1,0 +1,205 @@
+"""The controller interface and the laws behind it: open loop, tracking, PD and the re-planning MPC.
+
+The PD law is checked against the ONE physics' Jacobian at hover (an independent reference for
+its sign and scale), the MPC against its own contract (re-plan rate, latency, failures keep the
+plan, budget latency is deterministic).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from starship_mj import guidance
+from starship_mj.guidance import mpc as mpc_module
+from starship_mj.scenario import PD
+from starship_mj.sim import fly
+from starship_mj.sim.controller import SIM_MODES, OpenLoopController
+from starship_mj.sim.pd import PDController, design_pd
+from starship_mj.sim.replay import tracking_gains
+from starship_mj.sim.tracking import hover_linearisation
+
+# Round-off of a handful of float products and sums (the PD law vs the Jacobian prediction).
+ROUND_OFF = 1e-9
+
+
+def test_mode_registry_holds_the_simulator_modes_first():
+    assert guidance.MODES[: len(SIM_MODES)] == SIM_MODES
+    assert "mpc" in guidance.MODES
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("pd,warp", "--modes: unknown mode 'warp'"),
+        (",", "--modes: no mode given"),
+        ("pd,pd", "--modes: a mode is listed twice"),
+    ],
+)
+def test_bad_modes_lists_name_the_problem(text: str, message: str):
+    with pytest.raises(ValueError, match=message):
+        guidance.check_modes(text)
+    assert guidance.check_modes(" open-loop, mpc ") == ("open-loop", "mpc")
+
+
+@pytest.mark.parametrize("mode", ["open-loop", "tracking"])
+def test_a_registry_controller_flies_as_the_built_in_mode(seed_solution, seed_scenario, mode):
+    """Passing the controller (what the commands do) changes nothing, bit for bit."""
+    ref = seed_solution.trajectory
+    x0 = ref.state[0] + np.array([0.0, 5.0, -1.0, 0.0, 0.02, 0.0])
+    built_in = fly(ref, seed_scenario, mode, initial_state=x0)
+    controller = guidance.make_controller(mode, ref, seed_scenario)
+    injected = fly(ref, seed_scenario, mode, initial_state=x0, controller=controller)
+    for name, values in built_in.arrays().items():
+        assert np.array_equal(values, injected.arrays()[name]), name
+    assert injected.outcome == built_in.outcome
+
+
+def test_open_loop_is_the_trivial_controller():
+    c = OpenLoopController()
+    assert c.update(1.0, (0.0,) * 6, 3.0) == (1.0, 0.0, 0.0)
+    assert not c.saturate and c.terminal_since_s is None and c.summary() == {}
+
+
+def _pd_at_hover(seed_solution, seed_scenario, pd: PD) -> tuple[PDController, np.ndarray]:
+    """A PD controller whose reference is hover (upright, at rest, thrust = weight)."""
+    ref = seed_solution.trajectory
+    gains = tracking_gains(ref, seed_scenario, seed_params_of(seed_scenario))
+    scenario = dataclasses.replace(seed_scenario, pd=pd)
+    design = design_pd(scenario, gains, ref)
+    p = gains.nominal
+    n = len(design.reference)
+    hover = dataclasses.replace(
+        design,
+        reference=[[100.0, 0.0, 0.0, 0.0, 0.0, 0.0]] * n,
+        thrust_n=[p.mass_kg * p.gravity_m_s2] * n,
+        authority=[1.0] * n,
+    )
+    return PDController(hover), np.array([100.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+def seed_params_of(scenario):
+    from starship_mj.sim.replay import nominal_params
+
+    return nominal_params(scenario)
+
+
+def test_pd_attitude_loop_has_its_bandwidth_on_the_physics(seed_solution, seed_scenario):
+    """At hover the physics' Jacobian d(omega')/d(gimbal) turns the PD's gimbal command into
+    the closed loop phi'' = -kp phi - kd omega, kp = w^2, kd = 2 z w."""
+    pd = PD(attitude_bandwidth_rad_s=1.7, attitude_damping=0.9)
+    controller, x = _pd_at_hover(seed_solution, seed_scenario, pd)
+    _, b = hover_linearisation(seed_params_of(seed_scenario))
+    b_omega = b[3, 0]  # rad/s^2 per rad of gimbal, from CasADi
+    assert b_omega < 0
+    for state, expected in (
+        ((0.0, 0.01, 0.0), -(1.7**2) * 0.01),  # a pitch error
+        ((0.0, 0.0, 0.01), -(2 * 0.9 * 1.7) * 0.01),  # a pitch-rate error
+    ):
+        xs = x.copy()
+        xs[3], xs[4], xs[5] = state
+        _, _, gimbal = controller.update(0.0, tuple(xs), 50.0)
+        assert b_omega * gimbal == pytest.approx(expected, rel=ROUND_OFF)
+
+
+def test_pd_lateral_loop_tilts_toward_the_reference(seed_solution, seed_scenario):
+    """A vehicle south of the reference is tilted north (positive pitch) by its outer loop,
+    by kp * error / g, which the attitude loop then follows."""
+    pd = PD(lateral_bandwidth_rad_s=0.3, max_pitch_command_deg=20.0)
+    controller, x = _pd_at_hover(seed_solution, seed_scenario, pd)
+    xs = x.copy()
+    xs[1] = -10.0  # 10 m south of the reference
+    _, _, gimbal = controller.update(0.0, tuple(xs), 50.0)
+    offset = 0.3**2 * 10.0 / seed_scenario.environment.gravity_m_s2
+    _, b = hover_linearisation(seed_params_of(seed_scenario))
+    # The gimbal command makes phi'' = kp_attitude * offset (toward the commanded tilt).
+    kp_att = pd.attitude_bandwidth_rad_s**2
+    assert b[3, 0] * gimbal == pytest.approx(kp_att * offset, rel=ROUND_OFF)
+
+
+def test_pd_lands_the_nominal_and_a_perturbed_flight(seed_solution, seed_scenario):
+    ref = seed_solution.trajectory
+    for dx in (np.zeros(6), np.array([0.0, 5.0, -1.0, 0.5, math.radians(1.0), 0.0])):
+        controller = guidance.make_controller("pd", ref, seed_scenario)
+        result = fly(
+            ref,
+            seed_scenario,
+            "pd",
+            initial_state=ref.state[0] + dx,
+            record=False,
+            controller=controller,
+        )
+        assert result.landed, result.detail
+        assert controller.terminal_since_s == result.terminal_phase_start_s is not None
+
+
+@pytest.fixture(scope="module")
+def budget_flights(seed_solution, seed_scenario):
+    """Two MPC flights with the fixed-budget latency, from the same perturbed start."""
+    ref = seed_solution.trajectory
+    x0 = ref.state[0] + np.array([0.0, 8.0, -2.0, 0.0, math.radians(2.0), 0.0])
+    out = []
+    for _ in range(2):
+        c = guidance.make_controller("mpc", ref, seed_scenario, latency_default="budget")
+        out.append((fly(ref, seed_scenario, "mpc", initial_state=x0, controller=c), c))
+    return out
+
+
+def test_mpc_replans_at_its_rate_and_lands(budget_flights, seed_scenario):
+    result, controller = budget_flights[0]
+    assert result.landed, result.detail
+    replan = result.summary()["replan"]
+    assert replan["latency"] == "budget" and replan["nodes"] == seed_scenario.mpc.nodes
+    # One re-plan every 1/replan_hz from t = 1/replan_hz until the terminal law takes over.
+    t_terminal = result.terminal_phase_start_s
+    expected = math.floor(t_terminal * seed_scenario.mpc.replan_hz + 1e-9)
+    assert abs(replan["count"] - expected) <= 1
+    assert replan["failures"] == 0
+    assert replan["solve_ms_p50"] <= replan["solve_ms_p99"] <= replan["solve_ms_max"]
+
+
+def test_mpc_plans_take_effect_after_the_budget(budget_flights, seed_scenario):
+    _, controller = budget_flights[0]
+    budget_s = seed_scenario.mpc.budget_ms / 1000.0
+    period = 1.0 / seed_scenario.tracking.control_rate_hz
+    assert controller.adopted
+    for t_adopted, t_solved in controller.adopted:
+        # Adopted at the first control instant at or after t_solved + budget.
+        assert t_solved + budget_s - 1e-9 <= t_adopted < t_solved + budget_s + period
+
+
+def test_mpc_budget_latency_is_deterministic(budget_flights):
+    (a, _), (b, _) = budget_flights
+    for name, values in a.arrays().items():
+        assert np.array_equal(values, b.arrays()[name]), name
+
+
+def test_failed_replans_keep_the_previous_plan(seed_solution, seed_scenario, monkeypatch):
+    def failing_solve(*args, **kwargs):
+        raise RuntimeError("solver lost")
+
+    ref = seed_solution.trajectory
+    c = guidance.make_controller("mpc", ref, seed_scenario, latency_default="budget")
+    monkeypatch.setattr(mpc_module, "solve", failing_solve)
+    result = fly(ref, seed_scenario, "mpc", controller=c, record=False)
+    replan = result.summary()["replan"]
+    assert replan["count"] > 0 and replan["failures"] == replan["count"]
+    assert c.adopted == [] and c.plan.solution is c.d.plan0
+    assert result.landed, result.detail  # the on-board plan, tracked, still lands
+
+
+def test_measured_latency_discards_a_late_replan(seed_solution, seed_scenario, monkeypatch):
+    """A re-solve slower than budget_ms counts as a failure under the measured latency."""
+    ref = seed_solution.trajectory
+    tiny = dataclasses.replace(
+        seed_scenario, mpc=dataclasses.replace(seed_scenario.mpc, budget_ms=1e-6)
+    )
+    c = guidance.make_controller("mpc", ref, tiny, latency_default="measured")
+    result = fly(ref, tiny, "mpc", controller=c, record=False, time_limit_s=1.05)
+    replan = result.summary()["replan"]
+    assert replan["count"] >= 1
+    assert replan["failures"] == replan["count"] == replan["over_budget"]
+    assert c.adopted == []
