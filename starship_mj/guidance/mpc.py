@@ -133,7 +133,8 @@ class MPCController:
         self.plan = _Plan(self.d.plan0, 0.0)
         self.pending: tuple[float, _Plan] | None = None  # (takes effect at, plan)
         self.next_replan_s = self.d.replan_period_s
-        self.solve_ms: list[float] = []
+        self.solve_ms: list[float] = []  # wall time of each re-solve
+        self.solve_cpu_ms: list[float] = []  # this thread's CPU time of each re-solve
         self.failures = 0
         self.over_budget = 0
         self.adopted: list[tuple[float, float]] = []  # (flight time, plan start) of each switch
@@ -173,7 +174,7 @@ class MPCController:
         d = self.d
         warm = self.pending[1] if self.pending is not None else self.plan
         problem = replan_scenario(d.scenario, x)
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.thread_time()
         try:
             new = solve(
                 problem,
@@ -189,6 +190,7 @@ class MPCController:
             ok = False
         wall_s = time.perf_counter() - wall0
         self.solve_ms.append(wall_s * 1000.0)
+        self.solve_cpu_ms.append((time.thread_time() - cpu0) * 1000.0)
         late = wall_s > d.budget_s
         self.over_budget += late
         if not ok or (late and d.latency == "measured"):
@@ -198,11 +200,13 @@ class MPCController:
         self.pending = (t + latency_s, _Plan(new, t))
 
     def summary(self) -> dict[str, Any]:
-        """``replan``: count, failures, solve time percentiles (ms), the latency model."""
+        """``replan``: count, failures, solve time percentiles (ms: wall, and this thread's CPU
+        time, which other load on the machine does not inflate), the latency model."""
         ms = np.array(self.solve_ms)
+        cpu = np.array(self.solve_cpu_ms)
 
-        def pct(q: float) -> float | None:
-            return float(np.percentile(ms, q)) if ms.size else None
+        def pct(q: float, v: np.ndarray = ms) -> float | None:
+            return float(np.percentile(v, q)) if v.size else None
 
         return {
             "replan": {
@@ -213,6 +217,8 @@ class MPCController:
                 "solve_ms_p50": pct(50),
                 "solve_ms_p99": pct(99),
                 "solve_ms_max": float(ms.max()) if ms.size else None,
+                "solve_cpu_ms_p50": pct(50, cpu),
+                "solve_cpu_ms_p99": pct(99, cpu),
                 "latency": self.d.latency,
                 "budget_ms": self.d.budget_s * 1000.0,
                 "replan_hz": 1.0 / self.d.replan_period_s,
