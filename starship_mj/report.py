@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from starship_mj.guidance import MODES
 from starship_mj.results import atomic_path, library_versions
 
 # The seed report's figures (its section VII), quoted beside ours.
@@ -105,6 +106,62 @@ def _confidence(mode_doc: dict[str, Any]) -> str:
     return "n/a"
 
 
+def _guidance_rows(mc: Mapping[str, Any], mpc_replay: Mapping[str, Any]) -> list[str]:
+    """The controllers compared: one row per mode flown in the Monte Carlo campaign, and the
+    MPC's re-planning figures from its replay (``docs/guidance.md``)."""
+    flown = [m for m in MODES if "landed_fraction" in mc.get(m, {})]
+    lines: list[str] = []
+    if len(flown) > 1:
+        lines += [
+            f"## Guidance compared (Monte Carlo, {fmt(mc.get('runs'))} runs, same draws)",
+            _row(
+                "mode",
+                "landed",
+                "95% CI",
+                "failures",
+                "p99 abs v_up [m/s]",
+                "p99 abs v_north [m/s]",
+                "p99 abs pitch [deg]",
+            ),  # fmt: skip
+            _row(*["---"] * 7),
+        ]
+        for mode in flown:
+            m = mc[mode]
+            fails = ", ".join(
+                f"{k} {v}" for k, v in (m.get("outcomes") or {}).items() if k != "landed"
+            )
+            lines.append(
+                _row(
+                    mode,
+                    fmt(m["landed_fraction"]),
+                    _confidence(m),
+                    fails or "none",
+                    *(
+                        fmt((m.get(k) or {}).get("p99"))
+                        for k in ("abs_v_up_m_s", "abs_v_north_m_s", "abs_pitch_deg")
+                    ),
+                )  # fmt: skip
+            )
+        lines.append("")
+    replan = mpc_replay.get("replan")
+    if isinstance(replan, Mapping):
+        lines += [
+            "## MPC re-planning (replay)",
+            _row("re-plans", "failures", "median [ms]", "p99 [ms]", "max [ms]", "latency"),
+            _row(*["---"] * 6),
+            _row(
+                fmt(replan.get("count")),
+                fmt(replan.get("failures")),
+                fmt(replan.get("solve_ms_p50")),
+                fmt(replan.get("solve_ms_p99")),
+                fmt(replan.get("solve_ms_max")),
+                fmt(replan.get("latency")),
+            ),  # fmt: skip
+            "",
+        ]
+    return lines
+
+
 def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = None) -> str:
     """The markdown text of the report for a run folder."""
     folder = Path(folder)
@@ -192,7 +249,7 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
                         "n/a",
                     )  # fmt: skip
                 )
-    for mode in ("open-loop", "tracking"):
+    for mode in MODES:
         m = mc.get(mode, {})
         if "landed_fraction" in m:
             lines.append(
@@ -203,6 +260,7 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
                 )  # fmt: skip
             )
     lines += ["", "## Touchdown in MuJoCo (first leg contact)", *_touchdown_rows(replays), ""]
+    lines += _guidance_rows(mc, _read(folder, "replay_mpc.json"))
 
     lines += ["## Plots", ""]
     for name, caption in PLOTS:

@@ -203,3 +203,35 @@ def test_measured_latency_discards_a_late_replan(seed_solution, seed_scenario, m
     assert replan["count"] >= 1
     assert replan["failures"] == replan["count"] == replan["over_budget"]
     assert c.adopted == []
+
+
+def test_report_compares_the_flown_modes(tmp_path):
+    """The report's comparison table comes from montecarlo.json, one row per flown mode, and
+    the MPC's re-planning figures from replay_mpc.json."""
+    import json
+
+    from starship_mj.report import build_report
+
+    def mode_doc(fraction: float, lo: float, fails: dict[str, int]) -> dict:
+        return {
+            "landed_fraction": fraction,
+            "landed_fraction_ci95": [lo, 1.0],
+            "outcomes": {"landed": 9, **fails},
+            "abs_v_up_m_s": {"p99": 0.81},
+        }
+
+    (tmp_path / "solution.json").write_text(json.dumps({"scenario": {"name": "t"}}))
+    mc_doc = {
+        "runs": 10,
+        "pd": mode_doc(0.9, 0.6, {"hard_landing": 1}),
+        "mpc": mode_doc(1.0, 0.7, {}),
+    }
+    (tmp_path / "montecarlo.json").write_text(json.dumps(mc_doc))
+    replan = {"count": 71, "failures": 2, "solve_ms_p50": 9.5, "solve_ms_p99": 30.25,
+              "solve_ms_max": 41.0, "latency": "measured"}  # fmt: skip
+    (tmp_path / "replay_mpc.json").write_text(json.dumps({"replan": replan}))
+    text = build_report(tmp_path)
+    assert "## Guidance compared (Monte Carlo, 10 runs, same draws)" in text
+    assert "| pd | 0.9 | [0.6, 1] | hard_landing 1 | 0.81 |" in text
+    assert "| mpc | 1 | [0.7, 1] | none | 0.81 |" in text
+    assert "| 71 | 2 | 9.5 | 30.25 | 41 | measured |" in text
