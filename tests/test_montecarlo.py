@@ -245,6 +245,7 @@ def test_cli_small_campaign_writes_every_file(solution_dir, capsys) -> None:
         (["--runs", "0"], "--runs: must be >= 1"),
         (["--runs", "5", "--workers", "0"], "--workers: must be >= 1"),
         (["--runs", "5", "--seed", "-1"], "--seed: must be >= 0"),
+        (["--runs", "5", "--modes", "tracking,hover"], "--modes: unknown mode 'hover'"),
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(solution_dir, capsys, extra, message) -> None:
@@ -293,3 +294,16 @@ def test_scenario_file_replaces_the_dispersions(solution_dir, tmp_path, capsys) 
     assert doc["dispersions"]["altitude_m"] == 0.0 and doc["dispersions"]["north_m"] == 5.0
     with np.load(out / "montecarlo_runs.npz") as npz:
         assert np.all(npz["draw_altitude_m"] == 0.0)
+
+
+@pytest.mark.slow  # ~45 s on the loaded 2-core machine (MPC flights in worker processes)
+def test_mpc_campaigns_are_identical_across_worker_counts(solution) -> None:
+    """With the budget latency (the campaign default) an MPC campaign does not depend on the
+    machine's speed: 1 worker and 2 workers in chunks of 1 give the same touchdowns."""
+    kw = {"seed": 3, "progress": False, "nominal": False, "modes": ("pd", "mpc")}
+    one = mc.run_campaign(solution.trajectory, solution.scenario, 2, workers=1, **kw)
+    two = mc.run_campaign(solution.trajectory, solution.scenario, 2, workers=2, chunk_size=1, **kw)
+    assert one.modes == two.modes == ("pd", "mpc")
+    assert one.touchdowns == two.touchdowns
+    doc = mc.campaign_summary(one)
+    assert {"pd", "mpc"} <= set(doc) and "tracking" not in doc
