@@ -102,12 +102,27 @@ def design_mpc(
 
 @dataclass
 class _Plan:
+    """A plan and, once adopted, its state and control at the control instants it will fly
+    (one vectorised evaluation instead of one per instant)."""
+
     solution: Solution
     start_s: float  # flight time of the plan's t = 0 (the state it was solved from)
+    grid_t0_s: float = 0.0
+    states: list[list[float]] = dataclasses.field(default_factory=list)
+    controls: list[list[float]] = dataclasses.field(default_factory=list)
 
     @property
     def end_s(self) -> float:
         return self.start_s + self.solution.trajectory.t_final_s
+
+    def sample(self, t0_s: float, period_s: float) -> None:
+        """Evaluate the plan at ``t0_s + j * period_s`` up to its end."""
+        traj = self.solution.trajectory
+        n = max(1, math.ceil((self.end_s - t0_s) / period_s) + 1)
+        tau = np.minimum(t0_s + np.arange(n) * period_s - self.start_s, traj.t_final_s)
+        self.grid_t0_s = t0_s
+        self.states = traj.state_at(tau).tolist()
+        self.controls = traj.control_at(tau).tolist()
 
 
 class MPCController:
@@ -131,6 +146,7 @@ class MPCController:
         """Back to the on-board plan at t = 0, no re-plan made."""
         self.terminal.reset()
         self.plan = _Plan(self.d.plan0, 0.0)
+        self.plan.sample(0.0, self.d.gains.control_period_s)
         self.pending: tuple[float, _Plan] | None = None  # (takes effect at, plan)
         self.next_replan_s = self.d.replan_period_s
         self.solve_ms: list[float] = []  # wall time of each re-solve
@@ -146,6 +162,7 @@ class MPCController:
         height = leg_height_m(self.d.gains, x, height_m)
         if self.pending is not None and t >= self.pending[0] - 1e-9:
             self.plan = self.pending[1]
+            self.plan.sample(t, self.d.gains.control_period_s)
             self.adopted.append((t, self.plan.start_s))
             self.pending = None
         if self.terminal.due(t, height, self.plan.end_s):
@@ -158,16 +175,15 @@ class MPCController:
 
     def _track(self, t: float, x: tuple[float, ...]) -> tuple[float, float]:
         """The current plan's control at ``t`` plus the reference's LQR correction."""
-        traj = self.plan.solution.trajectory
-        tau = min(t - self.plan.start_s, traj.t_final_s)
-        x_plan = traj.state_at(tau)
-        u_plan = traj.control_at(tau)
-        g = self.d.gains
-        to_go = traj.t_final_s - tau
+        plan, g = self.plan, self.d.gains
+        j = round((t - plan.grid_t0_s) / g.control_period_s)
+        j = min(max(j, 0), len(plan.states) - 1)
+        to_go = plan.end_s - t
         i = round((g.t_final_s - to_go) / g.control_period_s)
         i = min(max(i, 0), len(self._gain_thr) - 1)
-        d_thr, d_gim = correction(self._gain_thr[i], self._gain_gim[i], x_plan.tolist(), x[:6])
-        return float(u_plan[0]) + d_thr, float(u_plan[1]) + d_gim
+        d_thr, d_gim = correction(self._gain_thr[i], self._gain_gim[i], plan.states[j], x[:6])
+        u_plan = plan.controls[j]
+        return u_plan[0] + d_thr, u_plan[1] + d_gim
 
     def _replan(self, t: float, x: tuple[float, ...]) -> None:
         """Solve from ``x`` at ``t``; schedule the plan after its latency, or count a failure."""
