@@ -143,8 +143,8 @@ class PD:
     attitude_bandwidth_rad_s: float = 1.8  # pitch loop on the gimbal
     attitude_damping: float = 1.0
     lateral_bandwidth_rad_s: float = 0.4  # north loop on the pitch command (outer loop)
-    lateral_damping: float = 0.9
-    vertical_bandwidth_rad_s: float = 0.8  # altitude loop on the throttle
+    lateral_damping: float = 1.2
+    vertical_bandwidth_rad_s: float = 0.5  # altitude loop on the throttle
     vertical_damping: float = 0.9
     max_pitch_command_deg: float = 10.0  # bound of the lateral loop's pitch offset
 
