@@ -115,7 +115,7 @@ def _guidance_rows(mc: Mapping[str, Any], mpc_replay: Mapping[str, Any]) -> list
         lines += [
             f"## Guidance compared (Monte Carlo, {fmt(mc.get('runs'))} runs, same draws)",
             _row(
-                "mode",
+                "controller",
                 "landed",
                 "95% CI",
                 "failures",
@@ -132,7 +132,7 @@ def _guidance_rows(mc: Mapping[str, Any], mpc_replay: Mapping[str, Any]) -> list
             )
             lines.append(
                 _row(
-                    mode,
+                    f"{mode} (campaign)",  # distinct from the touchdown table's mode rows
                     fmt(m["landed_fraction"]),
                     _confidence(m),
                     fails or "none",

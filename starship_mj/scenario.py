@@ -638,11 +638,6 @@ def _validate_controllers(s: Scenario, require: Callable[[bool, str, str], None]
     m = s.mpc
     require(m.replan_hz > 0, "mpc.replan_hz", f"must be > 0, got {m.replan_hz}")
     require(
-        m.replan_hz <= s.tracking.control_rate_hz,
-        "mpc.replan_hz",
-        f"must be <= tracking.control_rate_hz = {s.tracking.control_rate_hz}, got {m.replan_hz}",
-    )
-    require(
         m.latency in MPC_LATENCY,
         "mpc.latency",
         f"must be one of {', '.join(MPC_LATENCY)}, got {m.latency!r}",

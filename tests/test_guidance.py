@@ -232,6 +232,6 @@ def test_report_compares_the_flown_modes(tmp_path):
     (tmp_path / "replay_mpc.json").write_text(json.dumps({"replan": replan}))
     text = build_report(tmp_path)
     assert "## Guidance compared (Monte Carlo, 10 runs, same draws)" in text
-    assert "| pd | 0.9 | [0.6, 1] | hard_landing 1 | 0.81 |" in text
-    assert "| mpc | 1 | [0.7, 1] | none | 0.81 |" in text
+    assert "| pd (campaign) | 0.9 | [0.6, 1] | hard_landing 1 | 0.81 |" in text
+    assert "| mpc (campaign) | 1 | [0.7, 1] | none | 0.81 |" in text
     assert "| 71 | 2 | 9.5 | 30.25 | 41 | measured |" in text

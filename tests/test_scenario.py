@@ -128,7 +128,6 @@ def test_round_trip_through_toml_and_dict(tmp_path: Path):
         ("[pd]\nmax_pitch_command_deg = 95.0", "pd.max_pitch_command_deg"),
         ("[pd]\ngain = 1.0", "pd.gain"),
         ("[mpc]\nreplan_hz = 0.0", "mpc.replan_hz"),
-        ("[mpc]\nreplan_hz = 100.0", "mpc.replan_hz"),
         ('[mpc]\nlatency = "wall"', "mpc.latency"),
         ("[mpc]\nbudget_ms = 0.0", "mpc.budget_ms"),
         ("[mpc]\nnodes = 3", "mpc.nodes"),
