@@ -32,6 +32,7 @@ PLOTS = (
     ("montecarlo_scatter.png", "Monte Carlo touchdown scatter (criteria box drawn)"),
     ("montecarlo_histograms.png", "Monte Carlo touchdown histograms"),
     ("montecarlo_landed.png", "Landed fraction with 95% confidence intervals"),
+    ("montecarlo_by_effect.png", "Landed fraction with each world effect alone"),
     ("aero_table.png", "The aerodynamic table used (seed Figure 3)"),
 )
 
@@ -100,6 +101,78 @@ def _touchdown_rows(replays: Mapping[str, dict[str, Any]]) -> list[str]:
             )  # fmt: skip
         )
     return rows
+
+
+# The world sections (SPEC section 4) as the report lists them.
+WORLD_SECTIONS = ("wind", "actuators", "propellant", "sensors")
+
+
+def _world_rows(scenario: Mapping[str, Any]) -> list[str]:
+    """The resolved world sections, one row each (every key and value), or nothing if absent."""
+    rows = []
+    for section in WORLD_SECTIONS:
+        values = scenario.get(section)
+        if isinstance(values, Mapping):
+            cells = ", ".join(f"{k} = {fmt(v)}" for k, v in values.items())
+            rows.append(_row(f"[{section}]", cells))
+    if not rows:
+        return []
+    return ["## The world flown", _row("section", "resolved values"), _row("---", "---"), *rows, ""]
+
+
+def _by_effect_rows(mc: Mapping[str, Any]) -> list[str]:
+    """The per-effect table of ``montecarlo.json`` (``by_effect``), or nothing without one."""
+    table = mc.get("by_effect")
+    if not isinstance(table, Mapping):
+        return []
+    # The flown modes: the summary's entries that carry a landed fraction.
+    modes = [k for k, v in mc.items() if isinstance(v, Mapping) and "landed_fraction" in v]
+    rows = [
+        "## Each world effect alone (Monte Carlo)",
+        f"The same {fmt(table.get('runs'))} runs flown with only one effect of the world, at "
+        "the scenario's level (its own dispersion included); none = the first stage's world, "
+        "all = the whole world.",
+        "",
+        _row("effect", *(f"{m} landed (95% CI)" for m in modes)),
+        _row("---", *["---"] * len(modes)),
+    ]
+    for name in table.get("effects", []):
+        row = table["rows"][name]
+        if not row.get("present"):
+            rows.append(_row(name, *["not in this world"] * len(modes)))
+            continue
+        rows.append(
+            _row(name, *(f"{fmt(row[m]['landed_fraction'])} {_confidence(row[m])}" for m in modes))
+        )
+    return [*rows, ""]
+
+
+def _estimation_rows(replays: Mapping[str, dict[str, Any]]) -> list[str]:
+    """Navigation error of each replay that had sensors (``replay_<mode>.json`` ``estimation``):
+    RMS and max |estimate - true| per channel, and the filter's own mean 1-sigma."""
+    rows = []
+    for mode, doc in replays.items():
+        est = (doc or {}).get("estimation")
+        if not isinstance(est, Mapping) or not isinstance(est.get("channels"), Mapping):
+            continue
+        for name, ch in est["channels"].items():
+            rows.append(
+                _row(
+                    f"{name} [{ch.get('unit', '')}], {mode}",
+                    fmt(ch.get("rms_error")),
+                    fmt(ch.get("max_abs_error")),
+                    fmt(ch.get("mean_sigma")),
+                )  # fmt: skip
+            )
+    if not rows:
+        return []
+    return [
+        "## Navigation: estimation error in the replays",
+        _row("channel, mode", "RMS error", "max abs error", "filter's mean 1-sigma"),
+        _row(*["---"] * 4),
+        *rows,
+        "",
+    ]
 
 
 def _confidence(mode_doc: dict[str, Any]) -> str:
@@ -273,6 +346,9 @@ def build_report(
             )
     lines += ["", "## Touchdown in MuJoCo (first leg contact)", *_touchdown_rows(replays), ""]
     lines += _guidance_rows(mc, _read(folder, "replay_mpc.json", sid))
+    lines += _world_rows(mc.get("scenario") or scenario)
+    lines += _estimation_rows(replays)
+    lines += _by_effect_rows(mc)
 
     lines += ["## Plots", ""]
     for name, caption in PLOTS:

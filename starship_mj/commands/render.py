@@ -78,11 +78,11 @@ def run(args: argparse.Namespace) -> int:
     from starship_mj.sim.replay import fly
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
-    reference, scenario = folder.trajectory, folder.scenario
-    controller = make_controller(args.mode, reference, scenario)
-    flight = fly(reference, scenario, args.mode, controller=controller)
+    reference = folder.trajectory.base()  # the flight's rigid-body states (the world adds mass)
+    controller = make_controller(args.mode, reference, folder.scenario)
+    flight = fly(reference, folder.scenario, args.mode, controller=controller)
     record = flight_record(
-        flight, folder.trajectory, folder.scenario.vehicle, folder.scenario.propellant.dry_mass_kg
+        flight, reference, folder.scenario.vehicle, folder.scenario.propellant.dry_mass_kg
     )
     settings = RenderSettings(
         camera=args.camera, width=args.width, height=args.height, fps=args.fps,

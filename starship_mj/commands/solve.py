@@ -6,11 +6,20 @@ import argparse
 import dataclasses
 import shutil
 import time
+from pathlib import Path
+from typing import Any
 
 from starship_mj.errors import ScenarioError, SolveError
 from starship_mj.outputs import claim_output_folder, publish, read_manifest, remove_outputs
 from starship_mj.physics import params_from_scenario
-from starship_mj.results import AERO_TABLE_COPY, SOLUTION_JSON, SOLUTION_NPZ, save_solution
+from starship_mj.results import (
+    AERO_TABLE_COPY,
+    SOLUTION_JSON,
+    SOLUTION_NPZ,
+    save_solution,
+    write_json,
+    write_npz,
+)
 from starship_mj.scenario import resolve_scenario_arg
 
 
@@ -33,6 +42,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="solution folder to write")
     parser.add_argument("--verbose", action="store_true", help="show IPOPT's iteration lines")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    parser.add_argument(
+        "--solver",
+        choices=("ipopt", "fatrop"),
+        default="ipopt",
+        help="NLP solver (default ipopt; fatrop is not wired to this transcription yet)",
+    )
+    parser.add_argument(
+        "--elastic",
+        action="store_true",
+        help="if the start cannot land, also solve the least-violation problem and write "
+        "diagnosis.json/.npz/.png (the exit code stays 3)",
+    )
+
+
+# The elastic diagnosis' outputs (never beside a solution.json: a new solution removes them).
+DIAGNOSIS_FILES = ("diagnosis.json", "diagnosis.npz", "diagnosis.png")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,17 +77,23 @@ def run(args: argparse.Namespace) -> int:
     degree = DEFAULT_DEGREE if args.degree is None else args.degree
     if degree < 1:
         raise ScenarioError(f"--degree: must be >= 1, got {degree}")
+    if args.solver != "ipopt":
+        raise ScenarioError(f"--solver: {args.solver} is not wired to this transcription yet")
     params = params_from_scenario(scenario)  # a bad aero table fails here, before any work
     out = claim_output_folder(args.out)
     n = scenario.solver.nodes
     print(f"solve: scenario {scenario.name!r}, {n} nodes (LGR segments of {degree}); building NLP")
     t0 = time.perf_counter()
     try:
-        sol = optimize.solve(scenario, degree=degree, verbose=args.verbose, params=params)
+        sol = optimize.solve(
+            scenario, degree=degree, verbose=args.verbose, params=params, solver=args.solver
+        )
     except SolveError:
         # Leave no file that claims success: a stale solution from an earlier run goes away (an
         # interrupt is not a failure and leaves the folder as it was).
         remove_outputs(out)
+        if args.elastic:
+            _write_diagnosis(scenario, degree, params, out, plots=not args.no_plots)
         raise
     print(
         f"solve: {sol.status} in {sol.iterations} iterations; "
@@ -74,7 +105,12 @@ def run(args: argparse.Namespace) -> int:
         f"solve: audit max|H| = {report.hamiltonian_max_abs:.2e} (target "
         f"{report.hamiltonian_target:g}), KKT sign violations {report.kkt_sign_violations}"
     )
-    if not report.hamiltonian_ok:
+    if not report.hamiltonian_ok and sol.plan.rate_limited:
+        print(
+            "solve: note: with control-rate limits H = L + lambda . f need not vanish (the limits "
+            "scale with t_f; docs/optimize.md), so max|H| is reported, not judged"
+        )
+    elif not report.hamiltonian_ok:
         print(
             "solve: warning: max|H| is above the audit's target; the mesh may be too coarse "
             "(try more --nodes)"
@@ -97,3 +133,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"solve: removed {len(stale)} output(s) of an earlier solution in {out}")
     print(f"solve: wrote {out / SOLUTION_NPZ} and {out / SOLUTION_JSON} ({solution_id[:19]})")
     return 0
+
+
+def _write_diagnosis(scenario: Any, degree: int, params: Any, out: Path, plots: bool) -> None:
+    """The elastic solve's diagnosis.json/.npz (and .png) in ``out``, and one line per violation."""
+    from optimize.elastic import diagnose
+    from optimize.plots import plot_diagnosis
+
+    print("solve: no feasible landing; solving the least-violation (elastic) problem")
+    diag = diagnose(scenario, degree=degree, params=params)
+    with publish(out, "diagnose") as staging:
+        write_npz(staging / DIAGNOSIS_FILES[1], **diag.arrays())
+        if plots:
+            plot_diagnosis(diag.trajectory, diag.violations, staging / DIAGNOSIS_FILES[2])
+        write_json(staging / DIAGNOSIS_FILES[0], diag.to_dict())
+    for name, v in diag.violations.items():
+        print(f"solve: violated {name}: {v['amount']:.4g} {v['unit']}")
+    print(f"solve: diagnosis {diag.status}; wrote {out / DIAGNOSIS_FILES[0]}")
