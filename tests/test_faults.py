@@ -436,11 +436,12 @@ def test_every_summary_records_the_solution_id_and_the_manifest_lists_the_files(
 
 @pytest.fixture
 def small_disk(tmp_path):
-    """A 64 kB tmpfs (root only; skipped where mounting is not permitted)."""
+    """A 128 kB tmpfs (root only; skipped where mounting is not permitted): room for the
+    template folder (~17 pages of 4 kB today), none for a plot (the verify PNG is ~250 kB)."""
     mount = tmp_path / "disk"
     mount.mkdir()
     try:
-        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mount)],
+        subprocess.run(["mount", "-t", "tmpfs", "-o", "size=128k", "tmpfs", str(mount)],
                        check=True, capture_output=True, timeout=30)  # fmt: skip
     except (OSError, subprocess.CalledProcessError) as exc:
         pytest.skip(f"cannot mount a tmpfs here ({exc}); needs root")
@@ -457,7 +458,7 @@ def _remount_read_only(mount: Path) -> None:
 
 def test_a_full_disk_is_exit_6_and_leaves_the_previous_outputs(main_cli, template, small_disk):
     folder = small_disk / "sol"
-    shutil.copytree(template, folder)  # about 40 kB of the 64 kB
+    shutil.copytree(template, folder)  # about 68 kB of the 128 kB
     before = snapshot(folder)
     result = main_cli("verify", str(folder))  # the PNG does not fit
     assert result.returncode == 6, result.stderr
@@ -467,7 +468,7 @@ def test_a_full_disk_is_exit_6_and_leaves_the_previous_outputs(main_cli, templat
 
 
 def test_a_full_disk_during_solve_leaves_no_file(main_cli, small_disk):
-    result = main_cli("solve", "--out", str(small_disk / "sol"))  # plots included: above 64 kB
+    result = main_cli("solve", "--out", str(small_disk / "sol"))  # plots included: above 128 kB
     assert result.returncode == 6, result.stderr
     assert "No space left on device" in result.stderr and "Traceback" not in result.stderr
     assert snapshot(small_disk / "sol") == {}
