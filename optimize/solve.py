@@ -142,6 +142,7 @@ def solve(
     verbose: bool = False,
     raise_on_failure: bool = True,
     params: VehicleParams | None = None,
+    cold_fallback: bool = True,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -158,7 +159,7 @@ def solve(
     refine : bool
         After a cold solve, move segment boundaries onto the control switch times
         (:mod:`optimize.refine`) and re-solve from the first solution (same points, same built
-        solver). Not done after a warm start, whose mesh is already refined.
+        solver). Not done after a successful warm start, whose mesh is already refined.
     verbose : bool
         Print IPOPT's iteration lines.
     raise_on_failure : bool
@@ -166,6 +167,9 @@ def solve(
         False the non-optimal :class:`Solution` is returned.
     params : VehicleParams, optional
         Physics to use instead of the scenario's (e.g. a pre-loaded aero model).
+    cold_fallback : bool
+        When the warm start fails, try the cold initial guesses too (and refine their solution):
+        a failed continuation step is not a proof of infeasibility.
 
     Returns
     -------
@@ -227,27 +231,27 @@ def solve(
     ]
     bounds = {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
 
-    attempts: list[tuple[str, Mesh, dict[str, Any]]] = []
-    if warm_start is not None:
-        wmesh, args = _warm_args(nlp, warm_start, mesh)
-        attempts.append(("warm start", wmesh, args))
-    else:
-        t_guess = time_guess_s(scenario)
-        for factor in (1.0, *RETRY_TIME_FACTORS):
-            xg, ug = initial_guess(scenario, p, mesh, t_guess * factor)
-            w0 = _scaled_vector(nlp, xg, ug, t_guess * factor)
-            attempts.append((f"hermite t_f={t_guess * factor:.3g} s", mesh, {"x0": w0}))
-
     runs = _Runs()
     solution: Solution | None = None
-    for label, run_mesh, args in attempts:
-        solution = runs.run(nlp, run_mesh, bounds, fixed_par, args, scenario, p, degree, label)
-        if solution.success or solution.return_status in NO_RETRY_STATUSES:
-            break
-        if runs.time_s >= scenario.solver.max_cpu_s:  # [solver] max_cpu_s bounds the whole call
-            break
+    n_guesses = 0
+    if warm_start is not None:
+        wmesh, args = _warm_args(nlp, warm_start, mesh)
+        solution = runs.run(nlp, wmesh, bounds, fixed_par, args, scenario, p, degree, "warm start")
+        n_guesses += 1
+    if solution is None or (cold_fallback and _may_retry(solution, runs, scenario)):
+        # No warm start, or it failed: the cold initial guesses, on a cold-started solver (the
+        # warm options' small barrier parameter suits a start near the optimum only).
+        cold = nlp if not warm else built(False, None if not refine else PRESOLVE_TOL)
+        if warm:
+            build_time += cold.build_time_s if _fresh(cold) else 0.0
+        attempts = _cold_guesses(cold, scenario, p, mesh)
+        n_guesses += len(attempts)
+        for label, args in attempts:
+            solution = runs.run(cold, mesh, bounds, fixed_par, args, scenario, p, degree, label)
+            if not _may_retry(solution, runs, scenario):
+                break
     assert solution is not None
-    if refine and not warm and solution.success:
+    if refine and solution.initial_guess != "warm start" and solution.success:
         solution = _refine(solution, runs, built, bounds, fixed_par, scenario, p, degree, mesh)
         build_time += runs.build_time_s
     solution = dataclasses.replace(
@@ -261,10 +265,35 @@ def solve(
     if raise_on_failure and not solution.success:
         raise SolveError(
             f"IPOPT did not converge: {solution.return_status} after {runs.iterations} iterations "
-            f"in {runs.time_s:.2f} s ({runs.count} run(s) from {len(attempts)} initial guess(es); "
+            f"in {runs.time_s:.2f} s ({runs.count} run(s) from {n_guesses} initial guess(es); "
             f"{n} nodes)"
         )
     return solution
+
+
+def _cold_guesses(
+    nlp: BuiltNLP, scenario: Scenario, p: VehicleParams, mesh: Mesh
+) -> list[tuple[str, dict[str, Any]]]:
+    """The cold initial guesses, in order: Hermite paths over the guessed t_f times each factor."""
+    t_guess = time_guess_s(scenario)
+    out = []
+    for factor in (1.0, *RETRY_TIME_FACTORS):
+        xg, ug = initial_guess(scenario, p, mesh, t_guess * factor)
+        w0 = _scaled_vector(nlp, xg, ug, t_guess * factor)
+        out.append((f"hermite t_f={t_guess * factor:.3g} s", {"x0": w0}))
+    return out
+
+
+def _may_retry(solution: Solution, runs: _Runs, scenario: Scenario) -> bool:
+    """Whether another initial guess may help: not converged, not a hard stop, time left.
+
+    [solver] max_cpu_s bounds the whole call, not each run.
+    """
+    return (
+        not solution.success
+        and solution.return_status not in NO_RETRY_STATUSES
+        and runs.time_s < scenario.solver.max_cpu_s
+    )
 
 
 def _refine(

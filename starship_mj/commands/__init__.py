@@ -20,6 +20,7 @@ COMMANDS = {
     "replay": "fly a solution in MuJoCo, open loop or with the tracking layer",
     "render": "render a replay to an MP4 (off-screen, EGL or OSMesa) plus a poster PNG",
     "montecarlo": "dispersed MuJoCo landings, locally or on a Dask cluster",
+    "envelope": "where a landing plan exists over a grid of starts, and which mode lands it",
     "run": "the whole study in one folder: solve, verify, replay, Monte Carlo, video, report",
 }
 

@@ -1,0 +1,126 @@
+"""``starship-mj envelope DIR --x KEY=LO:HI:N --y KEY=LO:HI:N``: where a landing exists, and lands."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from optimize import solve
+from starship_mj.envelope import (
+    INITIAL_KEYS,
+    landed_fraction,
+    parse_axis,
+    run_envelope,
+    validate_grid,
+    write_envelope,
+)
+from starship_mj.errors import ScenarioError
+from starship_mj.montecarlo import default_workers
+from starship_mj.results import load_solution
+from starship_mj.scenario import with_world
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from starship_mj.sim import MODES
+
+    keys = ", ".join(INITIAL_KEYS)
+    p.add_argument("folder", type=Path, metavar="DIR", help="solution folder (from solve)")
+    p.add_argument(
+        "--x",
+        required=True,
+        metavar="KEY=LO:HI:N",
+        help=f"columns: N values of the [initial] key KEY from LO to HI ({keys})",
+    )
+    p.add_argument("--y", required=True, metavar="KEY=LO:HI:N", help="rows, as --x")
+    p.add_argument(
+        "--modes",
+        default=",".join(MODES),
+        metavar="LIST",
+        help=f"comma-separated modes to fly at each feasible point (default {','.join(MODES)}; "
+        "'none' for plans only)",
+    )
+    p.add_argument(
+        "--world",
+        type=Path,
+        metavar="FILE",
+        help="fly in this world (a TOML of [wind] [actuators] [propellant] [sensors] sections)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="W",
+        help=f"local worker processes (default: CPU count, {default_workers()} here)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on a Dask distributed cluster at ADDRESS instead of local processes",
+    )
+    p.add_argument("--no-plot", action="store_true", help="skip envelope.png")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def parse_modes(text: str) -> tuple[str, ...]:
+    """``--modes`` -> mode names (each of the library's modes, no repeats; ``none``: no flights)."""
+    from starship_mj.sim import MODES
+
+    if text.strip() == "none":
+        return ()
+    modes = tuple(m.strip() for m in text.split(","))
+    for m in modes:
+        if m not in MODES:
+            raise ScenarioError(f"--modes: unknown mode {m!r} (modes: {', '.join(MODES)}, none)")
+    if len(set(modes)) != len(modes):
+        raise ScenarioError(f"--modes: a mode is named twice in {text!r}")
+    return modes
+
+
+def run(args: argparse.Namespace) -> int:
+    x = parse_axis(args.x, "--x")
+    y = parse_axis(args.y, "--y")
+    modes = parse_modes(args.modes)
+    if args.workers is not None and args.workers < 1:
+        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    if args.scheduler is not None and args.workers is not None:
+        raise ScenarioError(
+            "--workers and --scheduler exclude each other (the cluster has its own)"
+        )
+    folder = load_solution(args.folder)
+    scenario = folder.scenario
+    if args.world is not None:
+        scenario = with_world(scenario, args.world)
+    validate_grid(scenario, x, y)
+    # The folder keeps the plan, not the solver's vectors a warm start needs: solve its scenario
+    # again (deterministic: the same plan) as the seed point's warm start.
+    base = solve(folder.scenario)
+    result = run_envelope(
+        base,
+        x,
+        y,
+        modes,
+        scenario=scenario,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=not args.no_progress,
+    )
+    doc = write_envelope(
+        result, args.folder, plots=not args.no_plot, solution_id=folder_solution_id(folder)
+    )
+    counts = doc["counts"]
+    verdicts = ", ".join(f"{k} {v}" for k, v in counts["verdicts"].items())
+    print(f"envelope: {counts['feasible']}/{counts['points']} points with a plan ({verdicts})")
+    for mode in modes:
+        frac = landed_fraction(doc, mode)
+        shown = "n/a" if frac is None else f"{frac:.1%}"
+        print(f"{mode:>9}: landed {counts['landed'][mode]}/{counts['feasible']} feasible = {shown}")
+    print(
+        f"envelope: {counts['points']} points in {result.wall_s:.1f} s ({result.executor}); "
+        f"wrote {args.folder / 'envelope.json'}"
+    )
+    return 0
+
+
+def folder_solution_id(folder: object) -> str | None:
+    """The folder's ``solution_id`` where the results layer records one."""
+    value = getattr(folder, "solution_id", None)
+    return str(value) if value else None

@@ -1,0 +1,625 @@
+"""The landing envelope: over a grid of initial states, where a plan exists and which mode lands it.
+
+At every point of an ``nx x ny`` grid over two ``[initial]`` keys the landing is solved -- each
+solve warm-started from a solved neighbour (continuation) -- and each solved plan is flown in
+MuJoCo in every requested mode (``docs/envelope.md``).
+
+Continuation order (fixed by the grid alone, so results do not depend on scheduling):
+
+1. The *seed column* ``i0`` (the x value nearest the solution's own start) is solved serially in
+   this process, outward from the seed row ``j0``, each point warm-started from the last solved
+   point of its chain (the seed point from the solution itself).
+2. Every row ``j`` is one task: outward from its seed-column point, left and right, each point
+   warm-started from the last solved point of its half-row; a task also flies its points. Tasks
+   run in parallel through the Monte Carlo executors (process pool or Dask).
+3. Repair passes: a point left unsolved that has a solved 4-neighbour it was not started from is
+   solved again from each such neighbour (fixed order) until one converges; repeated while a pass
+   solves something, at most :data:`MAX_REPAIR_PASSES` times.
+
+Every solve falls back to the cold initial guesses when its warm start fails
+(:func:`optimize.solve`), so "infeasible" is only recorded after continuation from every solved
+neighbour *and* the cold guesses have failed.
+
+Public API: :func:`parse_axis`, :func:`validate_grid`, :func:`run_envelope`
+(-> :class:`EnvelopeResult`), :func:`envelope_document`, :func:`write_envelope`.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import math
+import time
+import uuid
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from starship_mj.errors import ScenarioError
+from starship_mj.scenario import InitialState, Scenario, scenario_from_dict, scenario_to_dict
+
+# The keys an axis may sweep: the fields of the scenario's [initial] section.
+INITIAL_KEYS = tuple(f.name for f in dataclasses.fields(InitialState))
+# Largest axis: a 101 x 101 grid is ~10^4 solves and flights (minutes on a cluster).
+MAX_AXIS_POINTS = 101
+# Repair passes after the row sweep (each only re-solves points next to newly solved ones).
+MAX_REPAIR_PASSES = 3
+# IPOPT statuses that say the problem itself has no solution (not that the solver gave up).
+INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected",)
+# A flight that is not flown (no plan at the point).
+NO_PLAN = "no_plan"
+
+
+# --------------------------------------------------------------------------------------------
+# The grid
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One axis of the grid: an ``[initial]`` key and its values (the key's unit)."""
+
+    key: str
+    values: tuple[float, ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The ``envelope.json`` axis object: ``{"key": ..., "values": [...]}``."""
+        return {"key": self.key, "values": list(self.values)}
+
+
+def parse_axis(text: str, flag: str = "--x") -> Axis:
+    """``KEY=LO:HI:N`` -> :class:`Axis` of ``N`` evenly spaced values from LO to HI.
+
+    ``KEY`` is an ``[initial]`` key (``altitude_m`` or ``initial.altitude_m``); ``N`` in
+    [1, :data:`MAX_AXIS_POINTS`]; ``LO < HI`` unless ``N`` is 1 (then ``LO == HI``).
+
+    Raises
+    ------
+    ScenarioError
+        One line naming ``flag`` and what is wrong.
+    """
+    key, sep, spec = str(text).partition("=")
+    key = key.strip().removeprefix("initial.")
+    if not sep:
+        raise ScenarioError(f"{flag}: expected KEY=LO:HI:N, got {text!r}")
+    if key not in INITIAL_KEYS:
+        raise ScenarioError(
+            f"{flag}: {key!r} is not an [initial] key (keys: {', '.join(INITIAL_KEYS)})"
+        )
+    parts = spec.split(":")
+    if len(parts) != 3:
+        raise ScenarioError(f"{flag}: expected KEY=LO:HI:N, got {text!r}")
+    try:
+        lo, hi = float(parts[0]), float(parts[1])
+        n = int(parts[2])
+    except ValueError:
+        raise ScenarioError(
+            f"{flag}: LO and HI must be numbers and N an integer, got {spec!r}"
+        ) from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ScenarioError(f"{flag}: LO and HI must be finite, got {spec!r}")
+    if not 1 <= n <= MAX_AXIS_POINTS:
+        raise ScenarioError(f"{flag}: N must be in [1, {MAX_AXIS_POINTS}], got {n}")
+    if n == 1 and lo != hi:
+        raise ScenarioError(f"{flag}: one point (N = 1) needs LO == HI, got {lo:g}:{hi:g}")
+    if n > 1 and not lo < hi:
+        raise ScenarioError(f"{flag}: LO must be < HI, got {lo:g}:{hi:g}")
+    return Axis(key, tuple(float(v) for v in np.linspace(lo, hi, n)))
+
+
+def point_scenario(base: Scenario, x: Axis, y: Axis, i: int, j: int) -> Scenario:
+    """``base`` with its start moved to grid point (column ``i``, row ``j``)."""
+    initial = dataclasses.replace(base.initial, **{x.key: x.values[i], y.key: y.values[j]})
+    return dataclasses.replace(base, initial=initial)
+
+
+def validate_grid(base: Scenario, x: Axis, y: Axis) -> None:
+    """Every grid point is a valid scenario (checked before any work).
+
+    Raises
+    ------
+    ScenarioError
+        The axes share a key, or a point's start is invalid (one line naming the point).
+    """
+    if x.key == y.key:
+        raise ScenarioError(f"--x and --y: both sweep {x.key!r}; choose two different keys")
+    doc = scenario_to_dict(base)
+    for j, yv in enumerate(y.values):
+        for i, xv in enumerate(x.values):
+            point = dict(doc)
+            point["initial"] = dict(doc["initial"], **{x.key: xv, y.key: yv})
+            try:
+                scenario_from_dict(point, base.base_dir)
+            except ScenarioError as exc:
+                raise ScenarioError(
+                    f"grid point {x.key}={xv:g}, {y.key}={yv:g} (column {i}, row {j}): {exc}"
+                ) from None
+
+
+def seed_indices(base: Scenario, x: Axis, y: Axis) -> tuple[int, int]:
+    """(column, row) of the grid point nearest the base start on each axis."""
+    xi = int(np.argmin(np.abs(np.array(x.values) - getattr(base.initial, x.key))))
+    yj = int(np.argmin(np.abs(np.array(y.values) - getattr(base.initial, y.key))))
+    return xi, yj
+
+
+def outward(n: int, start: int) -> tuple[list[int], list[int]]:
+    """The two half-lines of ``range(n)`` leaving ``start``: (``start+1 ... n-1``, ``start-1 ... 0``)."""
+    return list(range(start + 1, n)), list(range(start - 1, -1, -1))
+
+
+# --------------------------------------------------------------------------------------------
+# One point: solve (warm, then cold) and fly
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """What one grid point came to (plain values; what workers send back).
+
+    ``verdict`` is ``"feasible"`` (a converged plan), ``"infeasible"`` (IPOPT proved it locally, or
+    the elastic diagnosis found a positive violation) or ``"unsolved"`` (every start failed without
+    such a proof). ``warm_from`` is the (column, row) the converged solve started from, None for a
+    cold start. ``outcome``/``landed`` per mode; :data:`NO_PLAN` where nothing was flown.
+    """
+
+    verdict: str
+    status: str
+    t_final_s: float | None = None
+    cost: float | None = None
+    peak_throttle: float | None = None
+    peak_gimbal_deg: float | None = None
+    iterations: int = 0
+    solve_s: float = 0.0
+    initial_guess: str | None = None
+    warm_from: tuple[int, int] | None = None
+    outcome: dict[str, str] = field(default_factory=dict)
+    diagnosis: dict[str, Any] | None = None
+
+    @property
+    def feasible(self) -> bool:
+        return self.verdict == "feasible"
+
+    def landed(self, mode: str) -> bool:
+        return self.outcome.get(mode) == "landed"
+
+
+def solve_point(
+    scenario: Scenario, warm: Any | None, warm_from: tuple[int, int] | None, params: Any = None
+) -> tuple[PointResult, Any | None]:
+    """Solve one point: warm from ``warm`` (a neighbour's Solution) when given, else cold.
+
+    Returns the point's result (flights not yet flown) and its Solution (None unless converged).
+    A solver exception is recorded as that point's status, never raised.
+    """
+    from optimize import solve
+
+    try:
+        sol = solve(scenario, warm_start=warm, raise_on_failure=False, params=params)
+    except Exception as exc:  # a failing point is recorded, never fatal
+        _reraise_interrupt()
+        return PointResult("unsolved", f"error: {type(exc).__name__}: {exc}"[:200]), None
+    if not sol.success:
+        verdict = "infeasible" if sol.return_status in INFEASIBLE_STATUSES else "unsolved"
+        return (
+            PointResult(
+                verdict, sol.return_status, iterations=sol.iterations, solve_s=sol.solve_time_s
+            ),
+            None,
+        )
+    u = sol.trajectory.control
+    return (
+        PointResult(
+            "feasible",
+            sol.return_status,
+            t_final_s=float(sol.t_final_s),
+            cost=float(sol.cost),
+            peak_throttle=float(np.max(u[:, 0])),
+            peak_gimbal_deg=float(np.degrees(np.max(np.abs(u[:, 1])))),
+            iterations=sol.iterations,
+            solve_s=sol.solve_time_s,
+            initial_guess=sol.initial_guess,
+            warm_from=warm_from if sol.initial_guess == "warm start" else None,
+        ),
+        sol,
+    )
+
+
+def _reraise_interrupt() -> None:
+    """A Ctrl-C that CasADi turned into an error is an interrupt, not a failed point."""
+    try:
+        from starship_mj import interrupts  # type: ignore[attr-defined]
+    except ImportError:  # the typed interrupts are not there: KeyboardInterrupt passes anyway
+        return
+    interrupts.check()
+
+
+def fly_point(solution: Any, scenario: Scenario, modes: Sequence[str]) -> dict[str, str]:
+    """Fly a point's own plan from its start in every mode; ``{mode: outcome}``.
+
+    The flight sees the scenario's world (its wind, when ``--world`` gave one). A flight that
+    raises is that mode's ``error: ...`` outcome.
+    """
+    from starship_mj.sim import fly
+    from starship_mj.world.build import build_world
+
+    traj = solution.trajectory
+    world = build_world(scenario, traj.time_s, traj.state)
+    wind = None if world.calm else world.wind.value
+    out = {}
+    for mode in modes:
+        try:
+            out[mode] = str(fly(traj, scenario, mode, record=False, wind=wind).outcome)
+        except Exception as exc:  # a failing flight is recorded, never fatal
+            _reraise_interrupt()
+            out[mode] = f"error: {type(exc).__name__}: {exc}"[:200]
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Tasks: chains of points, run where the executor puts them
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SweepPayload:
+    """Plain data every task needs (no shared filesystem needed on a cluster)."""
+
+    token: str
+    scenario: dict[str, Any]
+    base_dir: str
+    x: Axis
+    y: Axis
+    modes: tuple[str, ...]
+
+
+_SCENARIOS: dict[str, Scenario] = {}
+
+
+def _base(payload: SweepPayload) -> Scenario:
+    """The base scenario of a sweep, built once per process."""
+    got = _SCENARIOS.get(payload.token)
+    if got is None:
+        got = scenario_from_dict(payload.scenario, payload.base_dir)
+        _SCENARIOS.clear()
+        _SCENARIOS[payload.token] = got
+    return got
+
+
+# One task's answer: (column, row) -> (result with its flights, converged Solution or None).
+Solved = dict[tuple[int, int], tuple[PointResult, Any | None]]
+
+
+def solve_chain(
+    payload: SweepPayload,
+    chain: Sequence[tuple[int, int]],
+    start: Any | None,
+    start_at: tuple[int, int] | None,
+) -> Solved:
+    """Solve ``chain`` in order, each point warm from the last solved one (first: ``start``)."""
+    base = _base(payload)
+    out: Solved = {}
+    warm, warm_at = start, start_at
+    for i, j in chain:
+        result, sol = solve_point(point_scenario(base, payload.x, payload.y, i, j), warm, warm_at)
+        out[(i, j)] = (result, sol)
+        if sol is not None:
+            warm, warm_at = sol, (i, j)
+    return out
+
+
+def row_task(
+    payload: SweepPayload, j: int, i0: int, seed: tuple[PointResult, Any | None]
+) -> tuple[Solved, float]:
+    """Row ``j``: both half-rows outward from its seed-column point, then every point flown.
+
+    Returns the row's points and the CPU time the task took (s, this thread's own).
+    """
+    t0 = time.thread_time()
+    nx = len(payload.x.values)
+    right, left = outward(nx, i0)
+    sol0 = seed[1]
+    out: Solved = {(i0, j): seed}
+    for half in (right, left):
+        out.update(solve_chain(payload, [(i, j) for i in half], sol0, (i0, j) if sol0 else None))
+    return _flown(payload, out), time.thread_time() - t0
+
+
+def repair_task(
+    payload: SweepPayload, point: tuple[int, int], neighbours: Sequence[tuple[tuple[int, int], Any]]
+) -> tuple[Solved, float]:
+    """Re-solve one unsolved point from each solved neighbour in turn until one converges."""
+    t0 = time.thread_time()
+    base = _base(payload)
+    scenario = point_scenario(base, payload.x, payload.y, *point)
+    result, sol = PointResult("unsolved", "no neighbour"), None
+    for at, neighbour in neighbours:
+        result, sol = solve_point(scenario, neighbour, at)
+        if sol is not None:
+            break
+    return _flown(payload, {point: (result, sol)}), time.thread_time() - t0
+
+
+def _flown(payload: SweepPayload, solved: Solved) -> Solved:
+    """Every converged point of ``solved`` flown in the payload's modes."""
+    base = _base(payload)
+    out: Solved = {}
+    for (i, j), (result, sol) in solved.items():
+        if sol is None:
+            outcome = dict.fromkeys(payload.modes, NO_PLAN)
+        else:
+            outcome = fly_point(
+                sol, point_scenario(base, payload.x, payload.y, i, j), payload.modes
+            )
+        out[(i, j)] = (dataclasses.replace(result, outcome=outcome), sol)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The sweep
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EnvelopeResult:
+    """Every grid point of a sweep; ``points[j][i]`` is column ``i`` of row ``j``."""
+
+    x: Axis
+    y: Axis
+    modes: tuple[str, ...]
+    seed_index: tuple[int, int]
+    scenario: Scenario
+    points: list[list[PointResult]]
+    wall_s: float
+    cpu_s: float
+    executor: str
+    repair_passes: int
+    repaired: int
+
+    def grid(self, fn: Any) -> list[list[Any]]:
+        """``fn(point)`` at every point; ny lists of nx."""
+        return [[fn(p) for p in row] for row in self.points]
+
+
+def run_envelope(
+    solution: Any,
+    x: Axis,
+    y: Axis,
+    modes: Sequence[str],
+    *,
+    scenario: Scenario | None = None,
+    workers: int | None = None,
+    scheduler: Any = None,
+    executor: cf.Executor | None = None,
+    progress: bool = True,
+) -> EnvelopeResult:
+    """Sweep the grid ``x`` x ``y`` around ``solution``'s start (see the module docstring).
+
+    Parameters
+    ----------
+    solution : Solution
+        The solved base problem: the seed point's warm start.
+    x, y : Axis
+        The grid (``x`` columns, ``y`` rows).
+    modes : sequence of str
+        Flight modes (of :data:`starship_mj.sim.MODES`); may be empty (plans only).
+    scenario : Scenario, optional
+        The base scenario (default the solution's): e.g. with a ``--world``.
+    workers, scheduler, executor
+        As :func:`starship_mj.montecarlo.run_campaign`.
+    progress : bool
+        tqdm progress bar on stderr.
+    """
+    from starship_mj.montecarlo import open_executor
+    from starship_mj.sim import MODES
+
+    base = scenario if scenario is not None else solution.scenario
+    for mode in modes:
+        if mode not in MODES:
+            raise ScenarioError(f"--modes: unknown mode {mode!r} (modes: {', '.join(MODES)})")
+    validate_grid(base, x, y)
+    payload = SweepPayload(
+        uuid.uuid4().hex, scenario_to_dict(base), base.base_dir, x, y, tuple(modes)
+    )
+    i0, j0 = seed_indices(base, x, y)
+    start = time.perf_counter()
+    with _progress(len(x.values) * len(y.values), progress) as bar:
+        cpu0 = time.thread_time()
+        column = _seed_column(payload, solution, i0, j0)
+        cpu = time.thread_time() - cpu0
+        if executor is not None:
+            solved, busy, passes, repaired = _sweep(executor, payload, column, i0, bar)
+            description = type(executor).__name__
+        else:
+            with open_executor(workers, scheduler) as (ex, _, description):
+                solved, busy, passes, repaired = _sweep(ex, payload, column, i0, bar)
+    points = [[solved[(i, j)][0] for i in range(len(x.values))] for j in range(len(y.values))]
+    return EnvelopeResult(
+        x=x,
+        y=y,
+        modes=tuple(modes),
+        seed_index=(i0, j0),
+        scenario=base,
+        points=points,
+        wall_s=time.perf_counter() - start,
+        cpu_s=cpu + busy,
+        executor=description,
+        repair_passes=passes,
+        repaired=repaired,
+    )
+
+
+def _seed_column(payload: SweepPayload, solution: Any, i0: int, j0: int) -> Solved:
+    """The seed column, serially here: outward from the seed point, warm from the solution."""
+    ny = len(payload.y.values)
+    up, down = outward(ny, j0)
+    out = solve_chain(payload, [(i0, j0)], solution, None)
+    sol0 = out[(i0, j0)][1]
+    for half in (up, down):
+        out.update(solve_chain(payload, [(i0, j) for j in half], sol0, (i0, j0) if sol0 else None))
+    return out
+
+
+def _sweep(
+    executor: cf.Executor, payload: SweepPayload, column: Solved, i0: int, bar: Any
+) -> tuple[Solved, float, int, int]:
+    """Rows in parallel, then the repair passes; returns every point, worker CPU s, passes, repaired."""
+    ny = len(payload.y.values)
+    tasks = [(row_task, (payload, j, i0, column[(i0, j)])) for j in range(ny)]
+    solved, busy = _run_tasks(executor, tasks, bar, count=len(payload.x.values))
+    passes = repaired = 0
+    tried: set[tuple[tuple[int, int], tuple[int, int]]] = set()
+    for _ in range(MAX_REPAIR_PASSES):
+        jobs = _repair_jobs(solved, payload, tried)
+        if not jobs:
+            break
+        passes += 1
+        got, more = _run_tasks(executor, [(repair_task, (payload, *job)) for job in jobs], None)
+        busy += more
+        fixed = {k: v for k, v in got.items() if v[1] is not None}
+        repaired += len(fixed)
+        solved.update(got)
+        if not fixed:
+            break
+    return solved, busy, passes, repaired
+
+
+def _repair_jobs(
+    solved: Solved, payload: SweepPayload, tried: set[tuple[tuple[int, int], tuple[int, int]]]
+) -> list[tuple[tuple[int, int], list[tuple[tuple[int, int], Any]]]]:
+    """Unsolved points with solved 4-neighbours not tried yet; neighbours in a fixed order."""
+    nx, ny = len(payload.x.values), len(payload.y.values)
+    jobs = []
+    for j in range(ny):
+        for i in range(nx):
+            result, sol = solved[(i, j)]
+            if sol is not None:
+                continue
+            neighbours = []
+            for at in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
+                if at not in solved or solved[at][1] is None or ((i, j), at) in tried:
+                    continue
+                tried.add(((i, j), at))
+                neighbours.append((at, solved[at][1]))
+            if neighbours:
+                jobs.append(((i, j), neighbours))
+    return jobs
+
+
+def _run_tasks(
+    executor: cf.Executor, tasks: list[tuple[Any, tuple[Any, ...]]], bar: Any, count: int = 1
+) -> tuple[Solved, float]:
+    """Submit every task, gather their points (any order: each task's answer is its own)."""
+    futures = [executor.submit(fn, *args) for fn, args in tasks]
+    solved: Solved = {}
+    busy = 0.0
+    try:
+        for fut in cf.as_completed(futures):
+            got, task_busy = fut.result()
+            solved.update(got)
+            busy += task_busy
+            if bar is not None:
+                bar.update(count)
+                feasible = sum(1 for r, _ in solved.values() if r.feasible)
+                bar.set_postfix_str(f"feasible {feasible}/{len(solved)}", refresh=False)
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
+    return solved, busy
+
+
+def _progress(total: int, enabled: bool) -> Any:
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="envelope", unit="point", disable=not enabled)
+
+
+# --------------------------------------------------------------------------------------------
+# envelope.json and the plots
+# --------------------------------------------------------------------------------------------
+
+
+def envelope_document(result: EnvelopeResult, solution_id: str | None = None) -> dict[str, Any]:
+    """The ``envelope.json`` document (SPEC keys first, then the extras)."""
+    from starship_mj.results import SCHEMA_VERSION, library_versions
+
+    points = [p for row in result.points for p in row]
+    i0, j0 = result.seed_index
+    base = result.scenario.initial
+    doc: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
+        "x": result.x.as_dict(),
+        "y": result.y.as_dict(),
+        "feasible": result.grid(lambda p: p.feasible),
+        "t_final_s": result.grid(lambda p: p.t_final_s),
+        "landed": {m: result.grid(lambda p, m=m: p.landed(m)) for m in result.modes},
+        "solution_id": solution_id,
+        "seed_start": {
+            result.x.key: getattr(base, result.x.key),
+            result.y.key: getattr(base, result.y.key),
+        },
+        "seed_index": {"column": i0, "row": j0},
+        "verdict": result.grid(lambda p: p.verdict),
+        "status": result.grid(lambda p: p.status),
+        "cost": result.grid(lambda p: p.cost),
+        "peak_throttle": result.grid(lambda p: p.peak_throttle),
+        "peak_gimbal_deg": result.grid(lambda p: p.peak_gimbal_deg),
+        "iterations": result.grid(lambda p: p.iterations),
+        "solve_s": result.grid(lambda p: p.solve_s),
+        "initial_guess": result.grid(lambda p: p.initial_guess),
+        "warm_from": result.grid(lambda p: None if p.warm_from is None else list(p.warm_from)),
+        "outcome": {m: result.grid(lambda p, m=m: p.outcome.get(m, NO_PLAN)) for m in result.modes},
+        "diagnosis": result.grid(lambda p: p.diagnosis),
+        "counts": {
+            "points": len(points),
+            "feasible": sum(p.feasible for p in points),
+            "verdicts": dict(Counter(p.verdict for p in points).most_common()),
+            "landed": {m: sum(p.landed(m) for p in points) for m in result.modes},
+            "repaired": result.repaired,
+        },
+        "continuation": {
+            "order": "seed column serially outward from the seed point, then each row outward "
+            "from its seed-column point; each point warm from the last solved point of its "
+            "chain, cold guesses when that fails; repair passes from solved 4-neighbours",
+            "repair_passes": result.repair_passes,
+        },
+        "execution": {"executor": result.executor, "wall_s": result.wall_s, "cpu_s": result.cpu_s},
+        "scenario": scenario_to_dict(result.scenario),
+        "versions": library_versions(),
+    }
+    return doc
+
+
+OUTPUT_FILES = ("envelope.json", "envelope.png")
+
+
+def write_envelope(
+    result: EnvelopeResult,
+    folder: str | Path,
+    plots: bool = True,
+    solution_id: str | None = None,
+) -> dict[str, Any]:
+    """Write ``envelope.png`` (from the document) and ``envelope.json`` (last) into ``folder``."""
+    from starship_mj.results import write_json
+
+    folder = Path(folder)
+    doc = envelope_document(result, solution_id)
+    if plots:
+        from starship_mj.envelope_plots import write_envelope_plot
+
+        doc["plots"] = [write_envelope_plot(doc, folder / "envelope.png").name]
+    write_json(folder / "envelope.json", doc)
+    return doc
+
+
+def landed_fraction(doc: Mapping[str, Any], mode: str) -> float | None:
+    """Landed points over feasible points of an ``envelope.json`` document (None: none feasible)."""
+    feasible = [f for row in doc["feasible"] for f in row]
+    landed = [lv for row in doc["landed"][mode] for lv in row]
+    n = sum(feasible)
+    return None if n == 0 else sum(lv and f for lv, f in zip(landed, feasible, strict=True)) / n
