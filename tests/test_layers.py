@@ -35,11 +35,14 @@ LAYERS = {
     "starship_mj.vehicle_spec": 1,  # the MuJoCo vehicle (MjSpec), shared by sim and render
     # The campaign plots read result data (run table + montecarlo.json), never the engine.
     "starship_mj.montecarlo_plots": 1,
+    # The envelope plot reads envelope.json's document, never the sweep.
+    "starship_mj.envelope_plots": 1,
     "optimize": 2,  # engines
     "starship_mj.verify": 2,
     "starship_mj.sim": 2,
     "starship_mj.render": 3,  # consumers of engines' results
     "starship_mj.montecarlo": 3,
+    "starship_mj.envelope": 3,  # solves (optimize) and flies (sim) through montecarlo's executors
     "starship_mj.report": 3,
     "starship_mj.commands": 4,
     "starship_mj.cli": 5,
@@ -163,3 +166,8 @@ def test_no_import_cycles():
 def test_montecarlo_plots_do_not_import_the_engine():
     graph = _import_graph()
     assert "starship_mj.montecarlo" not in graph["starship_mj.montecarlo_plots"]
+
+
+def test_envelope_plots_do_not_import_the_sweep():
+    graph = _import_graph()
+    assert "starship_mj.envelope" not in graph["starship_mj.envelope_plots"]

@@ -1,0 +1,214 @@
+"""The envelope: axis parsing, continuation determinism, the document, the command's errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import optimize
+from starship_mj.cli import main
+from starship_mj.envelope import (
+    NO_PLAN,
+    envelope_document,
+    outward,
+    parse_axis,
+    run_envelope,
+    seed_indices,
+    validate_grid,
+    write_envelope,
+)
+from starship_mj.errors import ScenarioError
+from starship_mj.scenario import default_scenario
+
+# A coarser plan than the seed's 100 nodes keeps each grid solve cheap; the envelope's logic
+# does not depend on the node count.
+TEST_NODES = 40
+# Timing fields differ between runs; everything else must be bit-identical.
+TIMING_KEYS = ("solve_s", "execution", "versions")
+
+
+def _scenario(nodes: int = TEST_NODES, max_iterations: int | None = None):
+    s = default_scenario()
+    solver = dataclasses.replace(s.solver, nodes=nodes)
+    if max_iterations is not None:
+        solver = dataclasses.replace(solver, max_iterations=max_iterations)
+    return dataclasses.replace(s, solver=solver)
+
+
+@pytest.fixture(scope="module")
+def base() -> optimize.Solution:
+    return optimize.solve(_scenario())
+
+
+def _comparable(doc: dict) -> dict:
+    return {k: v for k, v in doc.items() if k not in TIMING_KEYS}
+
+
+# ------------------------------------------------------------------------------------------------
+# The grid
+# ------------------------------------------------------------------------------------------------
+
+
+def test_parse_axis_values_and_prefix():
+    a = parse_axis("initial.altitude_m=300:800:6")
+    assert a.key == "altitude_m"
+    assert a.values == (300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
+    assert parse_axis("v_up_m_s=-120:-120:1").values == (-120.0,)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("altitude_m", "expected KEY=LO:HI:N"),
+        ("mass_kg=1:2:3", "not an [initial] key"),
+        ("altitude_m=1:2", "expected KEY=LO:HI:N"),
+        ("altitude_m=a:2:3", "must be numbers"),
+        ("altitude_m=1:2:0", "N must be in"),
+        ("altitude_m=1:2:1", "needs LO == HI"),
+        ("altitude_m=3:2:4", "LO must be < HI"),
+        ("altitude_m=nan:2:4", "finite"),
+    ],
+)
+def test_parse_axis_refuses(text: str, needle: str):
+    with pytest.raises(ScenarioError, match=r"^--x: ") as err:
+        parse_axis(text, "--x")
+    assert needle in str(err.value)
+
+
+def test_validate_grid_names_the_bad_point():
+    s = default_scenario()
+    with pytest.raises(ScenarioError, match="both sweep"):
+        validate_grid(s, parse_axis("altitude_m=300:500:2"), parse_axis("altitude_m=300:500:2"))
+    # A start at 1 m is below the hull's lowest corner for a belly-first vehicle.
+    with pytest.raises(ScenarioError, match=r"grid point altitude_m=1, v_up_m_s=-100"):
+        validate_grid(s, parse_axis("altitude_m=1:500:2"), parse_axis("v_up_m_s=-100:-50:2"))
+
+
+def test_seed_indices_and_outward_order():
+    s = default_scenario()  # 550 m, -123 m/s
+    x, y = parse_axis("altitude_m=300:800:6"), parse_axis("v_up_m_s=-150:-90:5")
+    assert seed_indices(s, x, y) == (2, 2)  # 500 m is nearer 550 than 600 (ties: the first)
+    assert outward(5, 2) == ([3, 4], [1, 0])
+    assert outward(1, 0) == ([], [])
+
+
+# ------------------------------------------------------------------------------------------------
+# The sweep
+# ------------------------------------------------------------------------------------------------
+
+
+def test_sweep_is_deterministic_across_worker_counts(base: optimize.Solution):
+    x = parse_axis("altitude_m=500:600:3")
+    y = parse_axis("v_up_m_s=-135:-115:3")
+    docs = [
+        envelope_document(run_envelope(base, x, y, ("tracking",), workers=w, progress=False))
+        for w in (1, 2)
+    ]
+    assert _comparable(docs[0]) == _comparable(docs[1])
+    # Continuation really happened: every point but the seed started from a neighbour.
+    warm = [w for row in docs[0]["warm_from"] for w in row]
+    assert warm.count(None) <= 1
+    assert all(docs[0]["feasible"][j][i] for j in range(3) for i in range(3))
+
+
+def test_seed_inside_low_fast_corner_outside(base: optimize.Solution, tmp_path: Path):
+    x = parse_axis("altitude_m=150:550:2")
+    y = parse_axis("v_up_m_s=-200:-123:2")
+    result = run_envelope(base, x, y, (), workers=1, progress=False)
+    doc = write_envelope(result, tmp_path, solution_id="abc")
+    assert doc["feasible"][1][1]  # (550 m, -123 m/s): the seed's own start
+    # Same plan as the seed's own solve (within the solver's tolerance, which warm and cold
+    # starts reach from different sides).
+    assert doc["t_final_s"][1][1] == pytest.approx(base.t_final_s, rel=1e-6)
+    # 150 m at 200 m/s down would need ~13 g of braking: no plan.
+    assert not doc["feasible"][0][0]
+    assert doc["t_final_s"][0][0] is None
+    assert doc["verdict"][0][0] in ("infeasible", "unsolved")
+    # The file is the document, JSON-clean (null, not NaN).
+    on_disk = json.loads((tmp_path / "envelope.json").read_text())
+    assert on_disk["solution_id"] == "abc"
+    assert (tmp_path / "envelope.png").stat().st_size > 10_000
+
+
+def test_document_schema(base: optimize.Solution):
+    x = parse_axis("altitude_m=540:560:2")
+    y = parse_axis("v_up_m_s=-123:-123:1")
+    doc = envelope_document(run_envelope(base, x, y, ("open-loop",), workers=1, progress=False))
+    assert doc["x"] == {"key": "altitude_m", "values": [540.0, 560.0]}
+    assert doc["y"] == {"key": "v_up_m_s", "values": [-123.0]}
+    for key in ("feasible", "t_final_s", "cost", "peak_throttle", "peak_gimbal_deg", "verdict"):
+        assert np.shape(doc[key]) == (1, 2), key
+    assert set(doc["landed"]) == {"open-loop"}
+    assert np.shape(doc["landed"]["open-loop"]) == (1, 2)
+    assert all(isinstance(v, bool) for v in doc["feasible"][0])
+    for i in range(2):
+        assert 0.0 < doc["peak_throttle"][0][i] <= 1.0
+        assert (
+            0.0 <= doc["peak_gimbal_deg"][0][i] <= default_scenario().vehicle.gimbal_max_deg + 1e-9
+        )
+        assert math.isfinite(doc["t_final_s"][0][i])
+        assert doc["outcome"]["open-loop"][0][i] != NO_PLAN
+    assert doc["counts"]["points"] == 2
+    assert doc["seed_start"] == {"altitude_m": 550.0, "v_up_m_s": -123.0}
+
+
+# ------------------------------------------------------------------------------------------------
+# The solver's fallback
+# ------------------------------------------------------------------------------------------------
+
+
+def test_failed_warm_start_falls_back_to_the_cold_solution():
+    s = _scenario(max_iterations=60)
+    cold = optimize.solve(s)
+    # A warm start twenty times off does not converge within the iteration limit ...
+    vec = cold.nlp_vectors
+    bad = dataclasses.replace(cold, nlp_vectors={**vec, "w": vec["w"] * 20.0})
+    failed = optimize.solve(s, warm_start=bad, raise_on_failure=False, cold_fallback=False)
+    assert not failed.success
+    # ... and the fallback then runs exactly the cold solve (same guesses, same refinement).
+    got = optimize.solve(s, warm_start=bad)
+    assert got.initial_guess.startswith("hermite")
+    assert got.t_final_s == cold.t_final_s
+    assert got.cost == cold.cost
+    assert got.attempts == cold.attempts + 1
+
+
+# ------------------------------------------------------------------------------------------------
+# The command
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--x", "altitude_m=1:2", "--y", "v_up_m_s=-1:0:2"], "--x: expected KEY=LO:HI:N"),
+        (["--x", "altitude_m=300:500:2", "--y", "foo=1:2:2"], "--y: 'foo' is not an [initial]"),
+        (
+            ["--x", "altitude_m=300:500:2", "--y", "v_up_m_s=-1:0:2", "--modes", "hover"],
+            "--modes: unknown mode 'hover'",
+        ),
+        (
+            ["--x", "altitude_m=300:500:2", "--y", "v_up_m_s=-1:0:2", "--workers", "0"],
+            "--workers: must be >= 1",
+        ),
+    ],
+)
+def test_cli_errors_are_one_line(tmp_path: Path, capsys, argv: list[str], needle: str):
+    code = main(["envelope", str(tmp_path), *argv])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert needle in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_cli_refuses_a_missing_folder(tmp_path: Path, capsys):
+    code = main(
+        ["envelope", str(tmp_path / "nope"), "--x", "altitude_m=3:5:2", "--y", "v_up_m_s=-1:0:2"]
+    )
+    assert code == 2
+    assert "no such solution folder" in capsys.readouterr().err
