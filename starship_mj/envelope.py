@@ -111,6 +111,36 @@ def parse_axis(text: str, flag: str = "--x") -> Axis:
     return Axis(key, tuple(float(v) for v in np.linspace(lo, hi, n)))
 
 
+# The coarse envelope of ``run``: points per axis, and the half-width of each axis as a fraction
+# of the start's altitude and vertical speed (vertical speed: at least COARSE_MIN_V_UP_M_S).
+COARSE_POINTS = 5
+QUICK_POINTS = 3
+COARSE_HALF_WIDTH = 0.3
+QUICK_HALF_WIDTH = 0.15
+COARSE_MIN_V_UP_M_S = 20.0
+
+
+def coarse_axes(scenario: Scenario, quick: bool = False) -> tuple[str, str]:
+    """``--x`` and ``--y`` of ``run``'s coarse envelope: altitude x vertical speed around the start.
+
+    The altitude axis never goes below the start itself where its lower part would be an invalid
+    start (e.g. the hull below the ground).
+    """
+    n = QUICK_POINTS if quick else COARSE_POINTS
+    half = QUICK_HALF_WIDTH if quick else COARSE_HALF_WIDTH
+    h0, v0 = scenario.initial.altitude_m, scenario.initial.v_up_m_s
+    dv = max(half * abs(v0), COARSE_MIN_V_UP_M_S)
+    y = f"v_up_m_s={v0 - dv:.6g}:{v0 + dv:.6g}:{n}"
+    for lo in ((1.0 - half) * h0, h0):
+        x = f"altitude_m={lo:.6g}:{(1.0 + half) * h0:.6g}:{n}"
+        try:
+            validate_grid(scenario, parse_axis(x, "--x"), parse_axis(y, "--y"))
+        except ScenarioError:
+            continue
+        return x, y
+    return x, y  # the command will say which point is invalid
+
+
 def point_scenario(base: Scenario, x: Axis, y: Axis, i: int, j: int) -> Scenario:
     """``base`` with its start moved to grid point (column ``i``, row ``j``)."""
     initial = dataclasses.replace(base.initial, **{x.key: x.values[i], y.key: y.values[j]})

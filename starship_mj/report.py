@@ -30,6 +30,7 @@ PLOTS = (
     ("montecarlo_scatter.png", "Monte Carlo touchdown scatter (criteria box drawn)"),
     ("montecarlo_histograms.png", "Monte Carlo touchdown histograms"),
     ("montecarlo_landed.png", "Landed fraction with 95% confidence intervals"),
+    ("envelope.png", "Envelope: where a plan exists, its t_f and cost, and where each mode lands"),
     ("aero_table.png", "The aerodynamic table used (seed Figure 3)"),
 )
 
@@ -103,6 +104,33 @@ def _confidence(mode_doc: dict[str, Any]) -> str:
         if isinstance(ci, dict) and {"low", "high"} <= set(ci):
             return f"[{fmt(ci['low'])}, {fmt(ci['high'])}]"
     return "n/a"
+
+
+def _envelope_lines(env: Mapping[str, Any]) -> list[str]:
+    """The envelope section: the grid, how much of it has a plan, and the landed share per mode."""
+    if not env:
+        return []
+    x, y, counts = env["x"], env["y"], env.get("counts", {})
+    feasible = counts.get("feasible", 0)
+    lines = [
+        "## Envelope (grid of starts)",
+        f"{len(x['values'])} x {len(y['values'])} starts over {x['key']} "
+        f"{fmt(min(x['values']))}..{fmt(max(x['values']))} and {y['key']} "
+        f"{fmt(min(y['values']))}..{fmt(max(y['values']))}, each solved warm from a solved "
+        "neighbour and flown in MuJoCo.",
+        "",
+        _row("figure", "value"),
+        _row("---", "---"),
+        _row("starts with a plan", f"{fmt(feasible)}/{fmt(counts.get('points'))}"),
+    ]
+    for verdict, n in (counts.get("verdicts") or {}).items():
+        lines.append(_row(f"verdict {verdict}", fmt(n)))
+    for mode, n in (counts.get("landed") or {}).items():
+        share = f" = {fmt(n / feasible)}" if feasible else ""
+        lines.append(
+            _row(f"{mode}: landed / starts with a plan", f"{fmt(n)}/{fmt(feasible)}{share}")
+        )
+    return [*lines, ""]
 
 
 def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = None) -> str:
@@ -203,6 +231,7 @@ def build_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
                 )  # fmt: skip
             )
     lines += ["", "## Touchdown in MuJoCo (first leg contact)", *_touchdown_rows(replays), ""]
+    lines += _envelope_lines(_read(folder, "envelope.json"))
 
     lines += ["## Plots", ""]
     for name, caption in PLOTS:

@@ -41,6 +41,8 @@ DOWNSTREAM_OUTPUTS = (
     "replay_*.png",
     "montecarlo.json",
     "montecarlo_*",
+    "envelope.json",
+    "envelope.png",
     "landing_*.mp4",
     "landing_*_poster.png",
     "landing_*_render.json",

@@ -14,7 +14,7 @@ import pytest
 from starship_mj.report import fmt
 
 JSON_FILES = ("solution.json", "verify.json", "replay_open-loop.json", "replay_tracking.json",
-              "montecarlo.json")  # fmt: skip
+              "montecarlo.json", "envelope.json")  # fmt: skip
 NPZ_FILES = ("solution.npz", "replay_open-loop.npz", "replay_tracking.npz", "montecarlo_runs.npz")
 PLOTS = (
     "states_controls.png",
@@ -24,6 +24,7 @@ PLOTS = (
     "replay_open-loop.png",
     "replay_tracking.png",
     "montecarlo_scatter.png",
+    "envelope.png",
     "aero_table.png",
 )
 VIDEO = ("landing_tracking.mp4", "landing_tracking_poster.png")
@@ -99,6 +100,12 @@ def test_report_numbers_equal_the_json_files(quick_run):
     for mode in ("open-loop", "tracking"):
         label = f"Monte Carlo landed fraction, {mode} ({fmt(mc['runs'])} runs)"
         assert rows[label][0].startswith(fmt(mc[mode]["landed_fraction"]) + " ")
+    env = json.loads((out / "envelope.json").read_text())
+    n_feasible = sum(f for row in env["feasible"] for f in row)
+    assert rows["starts with a plan"][0] == f"{n_feasible}/{len(env['x']['values']) ** 2}"
+    landed = sum(lv for row in env["landed"]["tracking"] for lv in row)
+    assert rows["tracking: landed / starts with a plan"][0].startswith(f"{landed}/{n_feasible}")
+    assert "![Envelope" in (out / "report.md").read_text()
 
 
 def test_bad_scenario_stops_run_before_any_work(tmp_path: Path):

@@ -1,7 +1,7 @@
 """``starship-mj run``: the whole study in one folder, from one command.
 
 Each stage is the corresponding subcommand run in-process with the same arguments a user would type
-(``solve``, ``verify``, ``replay`` x2, ``montecarlo``, ``render``), so ``run`` behaves exactly like the
+(``solve``, ``verify``, ``replay`` x2, ``montecarlo``, ``envelope``, ``render``), so ``run`` behaves exactly like the
 individual commands: a failing stage stops the pipeline with its one-line error and exit code, and
 what earlier stages wrote stays valid. ``report.md`` is written last, from the JSON files.
 """
@@ -13,9 +13,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from starship_mj.envelope import coarse_axes
 from starship_mj.errors import ScenarioError, StarshipError
 from starship_mj.results import atomic_path, prepare_output_folder
-from starship_mj.scenario import resolve_scenario_arg, scenario_to_toml
+from starship_mj.scenario import Scenario, resolve_scenario_arg, scenario_to_toml
 
 # Monte Carlo campaign sizes: the full study and the --quick first look.
 DEFAULT_RUNS = 200
@@ -56,7 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-video", action="store_true", help="skip the MP4 (no GL needed)")
 
 
-def _stages(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
+def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tuple[str, list[str]]]:
     folder = str(out)
     solve = ["solve", "--out", folder]
     if args.scenario is not None:
@@ -72,6 +73,13 @@ def _stages(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
         ("replay tracking (MuJoCo)", ["replay", folder, "--mode", "tracking"]),
         (f"Monte Carlo ({runs} runs x 2 modes)", montecarlo),
     ]
+    envelope_x, envelope_y = coarse_axes(scenario, args.quick)
+    envelope = ["envelope", folder, "--x", envelope_x, "--y", envelope_y, "--no-progress"]
+    if args.quick:
+        envelope += ["--modes", "tracking"]
+    if args.workers is not None:
+        envelope += ["--workers", str(args.workers)]
+    stages.append(("envelope (coarse grid, MuJoCo)", envelope))
     if not args.no_video:
         render = ["render", folder, "--mode", "tracking"]
         if args.quick:
@@ -95,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
 
     parser = build_parser()
     results: list[StageResult] = []
-    stages = _stages(args, out)
+    stages = _stages(args, out, scenario)
     total_t0 = time.perf_counter()
     for i, (name, argv) in enumerate(stages, start=1):
         print(f"\n[{i}/{len(stages)}] {name}: starship-mj {' '.join(argv)}", flush=True)
