@@ -143,6 +143,7 @@ def solve(
     raise_on_failure: bool = True,
     params: VehicleParams | None = None,
     cold_fallback: bool = True,
+    warm_max_iterations: int | None = None,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -170,6 +171,10 @@ def solve(
     cold_fallback : bool
         When the warm start fails, try the cold initial guesses too (and refine their solution):
         a failed continuation step is not a proof of infeasibility.
+    warm_max_iterations : int, optional
+        Iteration limit of the warm-start run alone (default ``[solver] max_iterations``): a
+        continuation step from a close neighbour converges in tens of iterations, and one that
+        does not is better restarted from the cold guesses (which keep the full limit).
 
     Returns
     -------
@@ -202,10 +207,14 @@ def solve(
     scaling = scaling_for(dist, speed, math.radians(scenario.vehicle.gimbal_max_deg))
     warm = warm_start is not None
 
-    def built(warm_options: bool, tol: float | None = None) -> BuiltNLP:
+    def built(
+        warm_options: bool, tol: float | None = None, max_iter: int | None = None
+    ) -> BuiltNLP:
         opts = ipopt_options(scenario, verbose=verbose, warm=warm_options)
         if tol is not None:
             opts["tol"] = max(tol, opts["tol"])
+        if max_iter is not None:
+            opts["max_iter"] = min(int(max_iter), opts["max_iter"])
         return build_nlp(
             p,
             mesh,
@@ -217,7 +226,11 @@ def solve(
             ipopt_options=opts,
         )
 
-    nlp = built(warm, None if (warm or not refine) else PRESOLVE_TOL)
+    nlp = built(
+        warm,
+        None if (warm or not refine) else PRESOLVE_TOL,
+        warm_max_iterations if warm else None,
+    )
     build_time = nlp.build_time_s if _fresh(nlp) else 0.0
     lbx, ubx = _variable_bounds(nlp, scenario, x0, xf)
     lbg = np.zeros(nlp.layout.n_defects + nlp.layout.n_path * (n + 1))

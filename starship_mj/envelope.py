@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from starship_mj.errors import ScenarioError
+from starship_mj.layout import R_UP
 from starship_mj.scenario import InitialState, Scenario, scenario_from_dict, scenario_to_dict
 
 # The keys an axis may sweep: the fields of the scenario's [initial] section.
@@ -50,6 +51,10 @@ MAX_AXIS_POINTS = 101
 MAX_REPAIR_PASSES = 3
 # IPOPT statuses that say the problem itself has no solution (not that the solver gave up).
 INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected",)
+# Iteration limit of a warm start from a grid neighbour (the cold guesses that follow a failure
+# keep [solver] max_iterations). Continuation steps of the seed box converge in 2-100 iterations
+# (bench/envelope_speed.py); a failing one otherwise runs ~300 to IPOPT's infeasibility verdict.
+WARM_MAX_ITERATIONS = 150
 # A flight that is not flown (no plan at the point).
 NO_PLAN = "no_plan"
 
@@ -203,6 +208,9 @@ class PointResult:
     cost: float | None = None
     peak_throttle: float | None = None
     peak_gimbal_deg: float | None = None
+    # The plan's lowest CM altitude (m): 0 where the CM-above-ground bound is active, i.e. the plan
+    # dives to the ground and back (the hull would strike: [constraints] ground_clearance).
+    min_altitude_m: float | None = None
     iterations: int = 0
     solve_s: float = 0.0
     initial_guess: str | None = None
@@ -219,17 +227,28 @@ class PointResult:
 
 
 def solve_point(
-    scenario: Scenario, warm: Any | None, warm_from: tuple[int, int] | None, params: Any = None
+    scenario: Scenario,
+    warm: Any | None,
+    warm_from: tuple[int, int] | None,
+    cold_fallback: bool = True,
 ) -> tuple[PointResult, Any | None]:
-    """Solve one point: warm from ``warm`` (a neighbour's Solution) when given, else cold.
+    """Solve one point: warm from ``warm`` (a neighbour's Solution) when given, then cold.
 
+    ``cold_fallback`` False: the warm start alone (a repair pass, after the point's cold guesses
+    have failed once already: they are deterministic, so trying them again cannot help).
     Returns the point's result (flights not yet flown) and its Solution (None unless converged).
     A solver exception is recorded as that point's status, never raised.
     """
     from optimize import solve
 
     try:
-        sol = solve(scenario, warm_start=warm, raise_on_failure=False, params=params)
+        sol = solve(
+            scenario,
+            warm_start=warm,
+            raise_on_failure=False,
+            cold_fallback=cold_fallback,
+            warm_max_iterations=WARM_MAX_ITERATIONS,
+        )
     except Exception as exc:  # a failing point is recorded, never fatal
         _reraise_interrupt()
         return PointResult("unsolved", f"error: {type(exc).__name__}: {exc}"[:200]), None
@@ -250,6 +269,7 @@ def solve_point(
             cost=float(sol.cost),
             peak_throttle=float(np.max(u[:, 0])),
             peak_gimbal_deg=float(np.degrees(np.max(np.abs(u[:, 1])))),
+            min_altitude_m=float(np.min(sol.trajectory.state[:, R_UP])),
             iterations=sol.iterations,
             solve_s=sol.solve_time_s,
             initial_guess=sol.initial_guess,
@@ -368,7 +388,7 @@ def repair_task(
     scenario = point_scenario(base, payload.x, payload.y, *point)
     result, sol = PointResult("unsolved", "no neighbour"), None
     for at, neighbour in neighbours:
-        result, sol = solve_point(scenario, neighbour, at)
+        result, sol = solve_point(scenario, neighbour, at, cold_fallback=False)
         if sol is not None:
             break
     return _flown(payload, {point: (result, sol)}), time.thread_time() - t0
@@ -510,9 +530,10 @@ def _sweep(
         passes += 1
         got, more = _run_tasks(executor, [(repair_task, (payload, *job)) for job in jobs], None)
         busy += more
+        # A repair that fails keeps the point's first verdict (its cold guesses' status).
         fixed = {k: v for k, v in got.items() if v[1] is not None}
         repaired += len(fixed)
-        solved.update(got)
+        solved.update(fixed)
         if not fixed:
             break
     return solved, busy, passes, repaired
@@ -599,6 +620,7 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
         "cost": result.grid(lambda p: p.cost),
         "peak_throttle": result.grid(lambda p: p.peak_throttle),
         "peak_gimbal_deg": result.grid(lambda p: p.peak_gimbal_deg),
+        "min_altitude_m": result.grid(lambda p: p.min_altitude_m),
         "iterations": result.grid(lambda p: p.iterations),
         "solve_s": result.grid(lambda p: p.solve_s),
         "initial_guess": result.grid(lambda p: p.initial_guess),

@@ -1,0 +1,124 @@
+"""Envelope speed and coverage: altitude x vertical-speed grids, solved by continuation, flown tracked.
+
+Solves the seed once, then sweeps a 7 x 7 and a 21 x 21 grid over the same box (altitude
+300..800 m, vertical speed -160..-80 m/s; the seed's 550 m, -123 m/s inside) on a local pool of
+``--workers`` processes, flying the tracking mode at every feasible point. Prints, per grid: wall
+and CPU time, how the CPU time splits between feasible and failed points, the verdicts, whether the
+seed's start is inside and the low-fast corner outside, and the tracking landed share of the
+feasible points with the outcome of every point that did not land.
+
+    python bench/envelope_speed.py [--workers 2] [--sizes 7,21] [--modes tracking] [--json FILE]
+
+Targets (issue 17): 21 x 21 <= 60 s and 7 x 7 <= 20 s on 2 cores; seed inside, low-fast corner
+outside; tracking lands >= 90 % of the feasible points of a moderate grid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from collections import Counter
+
+from optimize import solve
+from starship_mj.envelope import envelope_document, parse_axis, run_envelope
+from starship_mj.scenario import default_scenario
+
+TARGET_S = {7: 20.0, 21: 60.0}
+TARGET_LANDED = 0.90
+BOX = ("altitude_m", 300.0, 800.0, "v_up_m_s", -160.0, -80.0)
+
+
+def sweep(n: int, workers: int, modes: tuple[str, ...]) -> dict:  # type: ignore[type-arg]
+    base = solve(default_scenario())
+    kx, x0, x1, ky, y0, y1 = BOX
+    x = parse_axis(f"{kx}={x0}:{x1}:{n}", "--x")
+    y = parse_axis(f"{ky}={y0}:{y1}:{n}", "--y")
+    result = run_envelope(base, x, y, modes, workers=workers, progress=False)
+    return envelope_document(result)
+
+
+def report(n: int, doc: dict, modes: tuple[str, ...]) -> None:  # type: ignore[type-arg]
+    ex, counts = doc["execution"], doc["counts"]
+    xs, ys = doc["x"]["values"], doc["y"]["values"]
+    flat = [
+        (i, j, doc["verdict"][j][i], doc["solve_s"][j][i])
+        for j in range(len(ys))
+        for i in range(len(xs))
+    ]
+    solve_ok = sum(s for *_, v, s in flat if v == "feasible")
+    solve_bad = sum(s for *_, v, s in flat if v != "feasible")
+    target = TARGET_S.get(n)
+    verdict = (
+        "" if target is None else (" <= " if ex["wall_s"] <= target else " > ") + f"{target:g} s"
+    )
+    print(
+        f"\n{n} x {n}: wall {ex['wall_s']:.1f} s{verdict}, CPU {ex['cpu_s']:.1f} s ({ex['executor']})"
+    )
+    print(
+        f"  solve wall inside the tasks: feasible points {solve_ok:.1f} s, "
+        f"failed points {solve_bad:.1f} s; verdicts {counts['verdicts']}; "
+        f"repaired {counts['repaired']} in {doc['continuation']['repair_passes']} pass(es)"
+    )
+    for j, row in enumerate(doc["verdict"]):
+        for i, v in enumerate(row):
+            if v != "feasible":
+                print(
+                    f"  no plan at {doc['x']['key']}={xs[i]:g}, {doc['y']['key']}={ys[j]:g}: {v} "
+                    f"({doc['status'][j][i]}, {doc['iterations'][j][i]} iterations, "
+                    f"{doc['solve_s'][j][i]:.1f} s)"
+                )
+    seed = doc["seed_start"]
+    i0, j0 = doc["seed_index"]["column"], doc["seed_index"]["row"]
+    print(
+        f"  seed's start ({seed}) at grid ({xs[i0]:g}, {ys[j0]:g}): "
+        f"{'inside' if doc['feasible'][j0][i0] else 'OUTSIDE'}; low-fast corner "
+        f"({xs[0]:g} m, {ys[0]:g} m/s): {'outside' if not doc['feasible'][0][0] else 'INSIDE'}"
+    )
+    for mode in modes:
+        n_ok = counts["feasible"]
+        landed = counts["landed"][mode]
+        share = landed / n_ok if n_ok else float("nan")
+        print(
+            f"  {mode}: landed {landed}/{n_ok} feasible = {share:.1%} "
+            f"({'>=' if share >= TARGET_LANDED else '<'} {TARGET_LANDED:.0%})"
+        )
+        misses = Counter()
+        for j, row in enumerate(doc["outcome"][mode]):
+            for i, outcome in enumerate(row):
+                if doc["feasible"][j][i] and outcome != "landed":
+                    misses[outcome] += 1
+                    print(
+                        f"    not landed at {doc['x']['key']}={xs[i]:g}, {doc['y']['key']}={ys[j]:g}: "
+                        f"{outcome} (t_f {doc['t_final_s'][j][i]:.2f} s, peak throttle "
+                        f"{doc['peak_throttle'][j][i]:.2f}, peak gimbal {doc['peak_gimbal_deg'][j][i]:.1f} deg, "
+                        f"plan's lowest CM {doc['min_altitude_m'][j][i]:.2f} m)"
+                    )
+        if misses:
+            print(f"    outcomes of the misses: {dict(misses)}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--sizes", default="7,21", help="grid sizes, comma-separated")
+    ap.add_argument("--modes", default="tracking")
+    ap.add_argument("--json", help="write the documents here (size -> envelope.json document)")
+    args = ap.parse_args()
+    modes = tuple(m for m in args.modes.split(",") if m)
+    print(
+        f"machine: {os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} before the "
+        f"benchmark; {args.workers} worker(s); modes {modes}"
+    )
+    docs = {}
+    for n in (int(s) for s in args.sizes.split(",")):
+        docs[n] = sweep(n, args.workers, modes)
+        report(n, docs[n], modes)
+    print(f"\nload average after: {os.getloadavg()[0]:.2f}")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({str(k): v for k, v in docs.items()}, f)
+
+
+if __name__ == "__main__":
+    main()
