@@ -16,6 +16,7 @@ outside; tracking lands >= 90 % of the feasible points of a moderate grid.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 from collections import Counter
@@ -29,8 +30,12 @@ TARGET_LANDED = 0.90
 BOX = ("altitude_m", 300.0, 800.0, "v_up_m_s", -160.0, -80.0)
 
 
-def sweep(n: int, workers: int, modes: tuple[str, ...]) -> dict:  # type: ignore[type-arg]
-    base = solve(default_scenario())
+def sweep(n: int, workers: int, modes: tuple[str, ...], clearance: bool) -> dict:  # type: ignore[type-arg]
+    scenario = default_scenario()
+    if clearance:
+        constraints = dataclasses.replace(scenario.constraints, ground_clearance=True)
+        scenario = dataclasses.replace(scenario, constraints=constraints)
+    base = solve(scenario)
     kx, x0, x1, ky, y0, y1 = BOX
     x = parse_axis(f"{kx}={x0}:{x1}:{n}", "--x")
     y = parse_axis(f"{ky}={y0}:{y1}:{n}", "--y")
@@ -103,16 +108,22 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--sizes", default="7,21", help="grid sizes, comma-separated")
     ap.add_argument("--modes", default="tracking")
+    ap.add_argument(
+        "--ground-clearance",
+        action="store_true",
+        help="plan with [constraints] ground_clearance = true (the whole hull above the ground)",
+    )
     ap.add_argument("--json", help="write the documents here (size -> envelope.json document)")
     args = ap.parse_args()
     modes = tuple(m for m in args.modes.split(",") if m)
     print(
         f"machine: {os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} before the "
-        f"benchmark; {args.workers} worker(s); modes {modes}"
+        f"benchmark; {args.workers} worker(s); modes {modes}; "
+        f"ground clearance {'on' if args.ground_clearance else 'off (the seed)'}"
     )
     docs = {}
     for n in (int(s) for s in args.sizes.split(",")):
-        docs[n] = sweep(n, args.workers, modes)
+        docs[n] = sweep(n, args.workers, modes, args.ground_clearance)
         report(n, docs[n], modes)
     print(f"\nload average after: {os.getloadavg()[0]:.2f}")
     if args.json:

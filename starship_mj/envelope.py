@@ -55,6 +55,8 @@ INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected",)
 # keep [solver] max_iterations). Continuation steps of the seed box converge in 2-100 iterations
 # (bench/envelope_speed.py); a failing one otherwise runs ~300 to IPOPT's infeasibility verdict.
 WARM_MAX_ITERATIONS = 150
+# A plan's CM this far below its final (landing) altitude has met the ground on the way (m).
+BELOW_LANDING_TOL_M = 0.01
 # A flight that is not flown (no plan at the point).
 NO_PLAN = "no_plan"
 
@@ -633,6 +635,13 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
             "verdicts": dict(Counter(p.verdict for p in points).most_common()),
             "landed": {m: sum(p.landed(m) for p in points) for m in result.modes},
             "repaired": result.repaired,
+            # Plans whose CM goes below its landing height: the legs (or the hull) meet the
+            # ground before t_f, so no flight can follow them ([constraints] ground_clearance).
+            "plans_below_landing_height": sum(
+                p.min_altitude_m is not None
+                and p.min_altitude_m < result.scenario.final_altitude_m - BELOW_LANDING_TOL_M
+                for p in points
+            ),
         },
         "continuation": {
             "order": "seed column serially outward from the seed point, then each row outward "
