@@ -44,6 +44,7 @@ LAYERS = {
     "starship_mj.montecarlo": 3,
     "starship_mj.envelope": 3,  # solves (optimize) and flies (sim) through montecarlo's executors
     "starship_mj.report": 3,
+    "starship_mj.viewer": 3,  # the local viewer's server: a consumer of the engines, like report
     "starship_mj.commands": 4,
     "starship_mj.cli": 5,
     "starship_mj.__main__": 5,

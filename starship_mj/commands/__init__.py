@@ -22,6 +22,7 @@ COMMANDS = {
     "montecarlo": "dispersed MuJoCo landings, locally or on a Dask cluster",
     "envelope": "where a landing plan exists over a grid of starts, and which mode lands it",
     "run": "the whole study in one folder: solve, verify, replay, Monte Carlo, video, report",
+    "serve": "the live local viewer: change the start, vehicle or world and watch it re-solved",
 }
 
 
