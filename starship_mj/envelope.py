@@ -293,19 +293,15 @@ def _reraise_interrupt() -> None:
 def fly_point(solution: Any, scenario: Scenario, modes: Sequence[str]) -> dict[str, str]:
     """Fly a point's own plan from its start in every mode; ``{mode: outcome}``.
 
-    The flight sees the scenario's world (its wind, when ``--world`` gave one). A flight that
-    raises is that mode's ``error: ...`` outcome.
+    The flight meets the scenario's world (``fly`` builds it from the scenario's sections: the
+    ``--world`` ones when given). A flight that raises is that mode's ``error: ...`` outcome.
     """
     from starship_mj.sim import fly
-    from starship_mj.world.build import build_world
 
-    traj = solution.trajectory
-    world = build_world(scenario, traj.time_s, traj.state)
-    wind = None if world.calm else world.wind.value
     out = {}
     for mode in modes:
         try:
-            out[mode] = str(fly(traj, scenario, mode, record=False, wind=wind).outcome)
+            out[mode] = str(fly(solution.trajectory, scenario, mode, record=False).outcome)
         except Exception as exc:  # a failing flight is recorded, never fatal
             _reraise_interrupt()
             out[mode] = f"error: {type(exc).__name__}: {exc}"[:200]
