@@ -323,6 +323,8 @@ class SweepPayload:
     x: Axis
     y: Axis
     modes: tuple[str, ...]
+    # The first verdicts of the points sent to diagnose_task (its answer amends them).
+    prior: dict[tuple[int, int], PointResult] = field(default_factory=dict)
 
 
 _SCENARIOS: dict[str, Scenario] = {}
@@ -390,6 +392,44 @@ def repair_task(
         if sol is not None:
             break
     return _flown(payload, {point: (result, sol)}), time.thread_time() - t0
+
+
+def diagnose_task(payload: SweepPayload, point: tuple[int, int]) -> tuple[Solved, float]:
+    """The elastic diagnosis of a point left without a plan (when the library has one).
+
+    The verdict becomes ``infeasible`` only if the least-violation solve finds a positive
+    violation; a diagnosis that finds none (or fails) leaves the point ``unsolved``.
+    """
+    t0 = time.thread_time()
+    scenario = point_scenario(_base(payload), payload.x, payload.y, *point)
+    diagnosis = elastic_diagnosis(scenario)
+    return {point: (_with_diagnosis(payload.prior[point], diagnosis), None)}, (
+        time.thread_time() - t0
+    )
+
+
+def elastic_diagnosis(scenario: Scenario) -> dict[str, Any] | None:
+    """``optimize.elastic.diagnose(scenario)`` as its ``diagnosis.json`` document; None when the
+    optimizer has no elastic diagnosis. A diagnosis that raises is recorded as its status."""
+    try:
+        from optimize.elastic import diagnose  # type: ignore[import-not-found,unused-ignore]
+    except ImportError:
+        return None
+    try:
+        doc = dict(diagnose(scenario).to_dict())
+    except Exception as exc:  # a failing diagnosis is recorded, never fatal
+        _reraise_interrupt()
+        return {"status": f"error: {type(exc).__name__}: {exc}"[:200], "violations": {}}
+    doc.pop("final_state", None)
+    return doc
+
+
+def _with_diagnosis(result: PointResult, diagnosis: dict[str, Any] | None) -> PointResult:
+    if diagnosis is None:
+        return result
+    confirmed = diagnosis.get("status") == "infeasible" and bool(diagnosis.get("violations"))
+    verdict = "infeasible" if confirmed else "unsolved"
+    return dataclasses.replace(result, verdict=verdict, diagnosis=diagnosis)
 
 
 def _flown(payload: SweepPayload, solved: Solved) -> Solved:
@@ -534,7 +574,23 @@ def _sweep(
         solved.update(fixed)
         if not fixed:
             break
+    busy += _diagnose(executor, payload, solved)
     return solved, busy, passes, repaired
+
+
+def _diagnose(executor: cf.Executor, payload: SweepPayload, solved: Solved) -> float:
+    """Elastic diagnoses of the points left without a plan, in place; returns worker CPU s."""
+    unsolved = sorted((k for k, (_, sol) in solved.items() if sol is None), key=lambda k: k[::-1])
+    if not unsolved:
+        return 0.0
+    try:
+        import optimize.elastic  # type: ignore[import-not-found,unused-ignore]  # noqa: F401
+    except ImportError:
+        return 0.0
+    prior = dataclasses.replace(payload, prior={k: solved[k][0] for k in unsolved})
+    got, busy = _run_tasks(executor, [(diagnose_task, (prior, k)) for k in unsolved], None)
+    solved.update(got)
+    return busy
 
 
 def _repair_jobs(

@@ -30,6 +30,8 @@ from starship_mj.scenario import default_scenario
 TEST_NODES = 40
 # Timing fields differ between runs; everything else must be bit-identical.
 TIMING_KEYS = ("solve_s", "execution", "versions")
+# Enough for the seed's own solve (18 iterations) and a warm re-solve of it, not for a hopeless one.
+FEW_ITERATIONS = 40
 
 
 def _scenario(nodes: int = TEST_NODES, max_iterations: int | None = None):
@@ -155,6 +157,41 @@ def test_document_schema(base: optimize.Solution):
         assert doc["outcome"]["open-loop"][0][i] != NO_PLAN
     assert doc["counts"]["points"] == 2
     assert doc["seed_start"] == {"altitude_m": 550.0, "v_up_m_s": -123.0}
+
+
+def test_elastic_diagnosis_decides_the_verdict(monkeypatch):
+    """Where the optimizer has an elastic diagnosis, "infeasible" needs its positive violation."""
+    import concurrent.futures as cf
+    import sys
+    import types
+
+    calls = []
+
+    class _Diagnosis:
+        def __init__(self, scenario):
+            self.low = scenario.initial.altitude_m < 300.0
+            calls.append(scenario.initial.altitude_m)
+
+        def to_dict(self):
+            if self.low:  # a stand-in: the real one solves the least-violation problem
+                return {"status": "infeasible", "violations": {"final.v_up": {"amount": 9.0}}}
+            return {"status": "feasible", "violations": {}}
+
+    fake = types.ModuleType("optimize.elastic")
+    fake.diagnose = _Diagnosis  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "optimize.elastic", fake)
+    # Few iterations: the point without a plan gives up quickly (its verdict is the test's).
+    base = optimize.solve(_scenario(max_iterations=FEW_ITERATIONS))
+    x = parse_axis("altitude_m=150:550:2")
+    y = parse_axis("v_up_m_s=-123:-123:1")
+    # Threads: the stand-in module exists in this process only (no flights: modes empty).
+    with cf.ThreadPoolExecutor(1) as pool:
+        doc = envelope_document(run_envelope(base, x, y, (), executor=pool, progress=False))
+    assert doc["feasible"] == [[False, True]]
+    assert calls == [150.0]  # only the point without a plan is diagnosed
+    assert doc["verdict"][0][0] == "infeasible"
+    assert doc["diagnosis"][0][0]["violations"] == {"final.v_up": {"amount": 9.0}}
+    assert doc["diagnosis"][0][1] is None
 
 
 # ------------------------------------------------------------------------------------------------
