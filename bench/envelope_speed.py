@@ -20,6 +20,7 @@ import dataclasses
 import json
 import os
 from collections import Counter
+from typing import Any
 
 from optimize import solve
 from starship_mj.envelope import envelope_document, parse_axis, run_envelope
@@ -30,7 +31,7 @@ TARGET_LANDED = 0.90
 BOX = ("altitude_m", 300.0, 800.0, "v_up_m_s", -160.0, -80.0)
 
 
-def sweep(n: int, workers: int, modes: tuple[str, ...], clearance: bool) -> dict:  # type: ignore[type-arg]
+def sweep(n: int, workers: int, modes: tuple[str, ...], clearance: bool) -> dict[str, Any]:
     scenario = default_scenario()
     if clearance:
         constraints = dataclasses.replace(scenario.constraints, ground_clearance=True)
@@ -43,7 +44,7 @@ def sweep(n: int, workers: int, modes: tuple[str, ...], clearance: bool) -> dict
     return envelope_document(result)
 
 
-def report(n: int, doc: dict, modes: tuple[str, ...]) -> None:  # type: ignore[type-arg]
+def report(n: int, doc: dict[str, Any], modes: tuple[str, ...]) -> None:
     ex, counts = doc["execution"], doc["counts"]
     xs, ys = doc["x"]["values"], doc["y"]["values"]
     flat = [
@@ -88,7 +89,7 @@ def report(n: int, doc: dict, modes: tuple[str, ...]) -> None:  # type: ignore[t
             f"  {mode}: landed {landed}/{n_ok} feasible = {share:.1%} "
             f"({'>=' if share >= TARGET_LANDED else '<'} {TARGET_LANDED:.0%})"
         )
-        misses = Counter()
+        misses: Counter[str] = Counter()
         for j, row in enumerate(doc["outcome"][mode]):
             for i, outcome in enumerate(row):
                 if doc["feasible"][j][i] and outcome != "landed":

@@ -112,7 +112,7 @@ def plan_starts(
         )
         if sol.success:
             plans.append(sol.trajectory)
-    out = []
+    out: list[np.ndarray] = []
     while len(out) < n:
         traj = plans[int(rng.integers(0, len(plans)))]
         t = rng.uniform(0.0, PLAN_TIME_FRACTION * traj.t_final_s)

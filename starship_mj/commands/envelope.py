@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from optimize import solve
+from starship_mj.commands.montecarlo import add_executor_arguments, check_executor_arguments
 from starship_mj.envelope import (
     INITIAL_KEYS,
     landed_fraction,
@@ -15,7 +16,6 @@ from starship_mj.envelope import (
     write_envelope,
 )
 from starship_mj.errors import ScenarioError
-from starship_mj.montecarlo import default_workers
 from starship_mj.results import load_solution
 from starship_mj.scenario import with_world
 
@@ -45,17 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="fly in this world (a TOML of [wind] [actuators] [propellant] [sensors] sections)",
     )
-    p.add_argument(
-        "--workers",
-        type=int,
-        metavar="W",
-        help=f"local worker processes (default: CPU count, {default_workers()} here)",
-    )
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="run on a Dask distributed cluster at ADDRESS instead of local processes",
-    )
+    add_executor_arguments(p)
     p.add_argument("--no-plot", action="store_true", help="skip envelope.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -79,12 +69,7 @@ def run(args: argparse.Namespace) -> int:
     x = parse_axis(args.x, "--x")
     y = parse_axis(args.y, "--y")
     modes = parse_modes(args.modes)
-    if args.workers is not None and args.workers < 1:
-        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
-    if args.scheduler is not None and args.workers is not None:
-        raise ScenarioError(
-            "--workers and --scheduler exclude each other (the cluster has its own)"
-        )
+    check_executor_arguments(args)
     folder = load_solution(args.folder)
     scenario = folder.scenario
     if args.world is not None:

@@ -20,6 +20,32 @@ from starship_mj.scenario import resolve_scenario_arg
 DEFAULT_RUNS = 1000
 
 
+def add_executor_arguments(p: argparse.ArgumentParser) -> None:
+    """``--workers`` and ``--scheduler``: where the work runs (Monte Carlo, envelope)."""
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="W",
+        help=f"local worker processes (default: CPU count, {default_workers()} here)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on a Dask distributed cluster at ADDRESS (e.g. tcp://host:8786) "
+        "instead of local processes; needs pip install 'starship-mj[cluster]'",
+    )
+
+
+def check_executor_arguments(args: argparse.Namespace) -> None:
+    """One line (exit 2) for a bad ``--workers`` or both flags given, before any work."""
+    if args.workers is not None and args.workers < 1:
+        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    if args.scheduler is not None and args.workers is not None:
+        raise ScenarioError(
+            "--workers and --scheduler exclude each other (the cluster has its own)"
+        )
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("folder", type=Path, metavar="DIR", help="solution folder (from solve)")
     p.add_argument(
@@ -36,18 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="campaign seed; run i uses SeedSequence(S).spawn(N)[i] (default 0)",
     )
-    p.add_argument(
-        "--workers",
-        type=int,
-        metavar="W",
-        help=f"local worker processes (default: CPU count, {default_workers()} here)",
-    )
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="run on a Dask distributed cluster at ADDRESS (e.g. tcp://host:8786) "
-        "instead of local processes; needs pip install 'starship-mj[cluster]'",
-    )
+    add_executor_arguments(p)
     p.add_argument(
         "--chunk-size",
         type=int,
@@ -71,16 +86,11 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
     if args.runs > MAX_RUNS:
         raise ScenarioError(f"--runs: must be <= {MAX_RUNS}, got {args.runs}")
-    if args.workers is not None and args.workers < 1:
-        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
     if args.chunk_size is not None and args.chunk_size < 1:
         raise ScenarioError(f"--chunk-size: must be >= 1, got {args.chunk_size}")
     if args.seed < 0:
         raise ScenarioError(f"--seed: must be >= 0, got {args.seed}")
-    if args.scheduler is not None and args.workers is not None:
-        raise ScenarioError(
-            "--workers and --scheduler exclude each other (the cluster has its own)"
-        )
+    check_executor_arguments(args)
     folder = load_solution(args.folder)
     scenario = folder.scenario
     if args.scenario is not None:
