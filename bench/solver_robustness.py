@@ -139,6 +139,13 @@ def main() -> None:
         f"region envelope {args.grid} x {args.grid}: {env['counts']['verdicts']} in "
         f"{time.perf_counter() - t0:.1f} s"
     )
+    for j, row in enumerate(env["verdict"]):
+        for i, verdict in enumerate(row):
+            if verdict != "feasible":
+                print(
+                    f"  region point without a plan: altitude {x.values[i]:g} m, v_up "
+                    f"{y.values[j]:g} m/s: {verdict} ({env['status'][j][i]})"
+                )
     rng = np.random.default_rng(args.seed)
     n_cell = args.starts // 2
     scenarios: list[tuple[str, Scenario]] = []
