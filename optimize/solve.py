@@ -66,6 +66,10 @@ MAX_REFINE_PASSES = 2
 # this tolerance; the refined solve(s) converge to [solver] tolerance.
 PRESOLVE_TOL = 1e-5
 REFINE_SHIFT_TOL = 1e-3
+# Last fallback of a failed cold solve (_altitude_homotopy): the same start this many times
+# higher, walked back down to the real altitude in this many warm-started steps.
+HOMOTOPY_ALTITUDE_FACTOR = 2.0
+HOMOTOPY_STEPS = 4
 # IPOPT statuses after which another initial guess cannot help (limits, user errors).
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
 
@@ -144,6 +148,7 @@ def solve(
     params: VehicleParams | None = None,
     cold_fallback: bool = True,
     warm_max_iterations: int | None = None,
+    homotopy: bool = True,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -175,6 +180,10 @@ def solve(
         Iteration limit of the warm-start run alone (default ``[solver] max_iterations``): a
         continuation step from a close neighbour converges in tens of iterations, and one that
         does not is better restarted from the cold guesses (which keep the full limit).
+    homotopy : bool
+        When the cold guesses were tried and every one failed, solve an easier start (the same one
+        :data:`HOMOTOPY_ALTITUDE_FACTOR` times higher) and walk it back down to the real start
+        in :data:`HOMOTOPY_STEPS` warm-started solves (:func:`_altitude_homotopy`).
 
     Returns
     -------
@@ -251,7 +260,8 @@ def solve(
         wmesh, args = _warm_args(nlp, warm_start, mesh)
         solution = runs.run(nlp, wmesh, bounds, fixed_par, args, scenario, p, degree, "warm start")
         n_guesses += 1
-    if solution is None or (cold_fallback and _may_retry(solution, runs, scenario)):
+    tried_cold = solution is None or (cold_fallback and _may_retry(solution, runs, scenario))
+    if tried_cold:
         # No warm start, or it failed: the cold initial guesses, on a cold-started solver (the
         # warm options' small barrier parameter suits a start near the optimum only).
         cold = nlp if not warm else built(False, None if not refine else PRESOLVE_TOL)
@@ -275,6 +285,8 @@ def solve(
         build_time_s=build_time,
         attempts=runs.count,
     )
+    if homotopy and tried_cold and _may_retry(solution, runs, scenario):
+        solution = _altitude_homotopy(solution, scenario, nodes=n, degree=degree, params=params)
     if raise_on_failure and not solution.success:
         raise SolveError(
             f"IPOPT did not converge: {solution.return_status} after {runs.iterations} iterations "
@@ -282,6 +294,57 @@ def solve(
             f"{n} nodes)"
         )
     return solution
+
+
+def _altitude_homotopy(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
+    """Continuation in the start's altitude: the last fallback of a cold solve that failed.
+
+    Low starts are the hard ones for the Hermite guesses (the optimum may dive to the ground
+    first, far from any guess), while the same start higher up solves from them. So: solve the
+    start :data:`HOMOTOPY_ALTITUDE_FACTOR` times higher, then the altitudes in between, each warm
+    from the previous, ending at the real start (whose solution is then the optimum of the real
+    problem, to the same tolerance). Returns ``failed`` if any step fails; iterations and times
+    add up every step.
+    """
+    h0 = scenario.initial.altitude_m
+    spent = [failed]
+    last: Solution | None = None
+    for k in range(HOMOTOPY_STEPS, -1, -1):
+        h = h0 * (1.0 + (HOMOTOPY_ALTITUDE_FACTOR - 1.0) * k / HOMOTOPY_STEPS)
+        step = dataclasses.replace(
+            scenario, initial=dataclasses.replace(scenario.initial, altitude_m=h)
+        )
+        # A failing step ends the walk (its own cold guesses would start from nowhere better).
+        last = solve(
+            step,
+            warm_start=last,
+            raise_on_failure=False,
+            cold_fallback=False,
+            homotopy=False,
+            **options,
+        )
+        spent.append(last)
+        if not last.success:
+            return _summed(failed, spent)
+    assert last is not None
+    return _summed(
+        dataclasses.replace(
+            last, initial_guess=f"altitude homotopy from {HOMOTOPY_ALTITUDE_FACTOR * h0:.4g} m"
+        ),
+        spent,
+    )
+
+
+def _summed(solution: Solution, runs: list[Solution]) -> Solution:
+    """``solution`` with the iterations, times and attempts of all ``runs`` added up."""
+    return dataclasses.replace(
+        solution,
+        iterations=sum(r.iterations for r in runs),
+        solve_time_s=sum(r.solve_time_s for r in runs),
+        solve_cpu_s=sum(r.solve_cpu_s for r in runs),
+        build_time_s=sum(r.build_time_s for r in runs),
+        attempts=sum(r.attempts for r in runs),
+    )
 
 
 def _cold_guesses(

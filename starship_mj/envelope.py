@@ -250,6 +250,8 @@ def solve_point(
             raise_on_failure=False,
             cold_fallback=cold_fallback,
             warm_max_iterations=WARM_MAX_ITERATIONS,
+            # The grid's continuation from its neighbours is this sweep's homotopy already.
+            homotopy=False,
         )
     except Exception as exc:  # a failing point is recorded, never fatal
         _reraise_interrupt()

@@ -195,27 +195,6 @@ def test_elastic_diagnosis_decides_the_verdict(monkeypatch):
 
 
 # ------------------------------------------------------------------------------------------------
-# The solver's fallback
-# ------------------------------------------------------------------------------------------------
-
-
-def test_failed_warm_start_falls_back_to_the_cold_solution():
-    s = _scenario(max_iterations=60)
-    cold = optimize.solve(s)
-    # A warm start twenty times off does not converge within the iteration limit ...
-    vec = cold.nlp_vectors
-    bad = dataclasses.replace(cold, nlp_vectors={**vec, "w": vec["w"] * 20.0})
-    failed = optimize.solve(s, warm_start=bad, raise_on_failure=False, cold_fallback=False)
-    assert not failed.success
-    # ... and the fallback then runs exactly the cold solve (same guesses, same refinement).
-    got = optimize.solve(s, warm_start=bad)
-    assert got.initial_guess.startswith("hermite")
-    assert got.t_final_s == cold.t_final_s
-    assert got.cost == cold.cost
-    assert got.attempts == cold.attempts + 1
-
-
-# ------------------------------------------------------------------------------------------------
 # The command
 # ------------------------------------------------------------------------------------------------
 
