@@ -284,11 +284,10 @@ def solve_point(
 
 
 def _reraise_interrupt() -> None:
-    """A Ctrl-C that CasADi turned into an error is an interrupt, not a failed point."""
-    try:
-        from starship_mj import interrupts  # type: ignore[attr-defined]
-    except ImportError:  # the typed interrupts are not there: KeyboardInterrupt passes anyway
-        return
+    """A signal that CasADi or a callback turned into an error is an interrupt, not a failed
+    point: never recorded, never retried (docs/reliability.md)."""
+    from starship_mj import interrupts
+
     interrupts.check()
 
 
@@ -525,8 +524,9 @@ def run_envelope(
             solved, busy, passes, repaired = _sweep(executor, payload, column, i0, bar)
             description = type(executor).__name__
         else:
-            with open_executor(workers, scheduler) as (ex, _, description):
-                solved, busy, passes, repaired = _sweep(ex, payload, column, i0, bar)
+            with open_executor(workers, scheduler) as handle:
+                solved, busy, passes, repaired = _sweep(handle.executor, payload, column, i0, bar)
+                description = handle.description
     points = [[solved[(i, j)][0] for i in range(len(x.values))] for j in range(len(y.values))]
     return EnvelopeResult(
         x=x,
@@ -719,16 +719,18 @@ def write_envelope(
     plots: bool = True,
     solution_id: str | None = None,
 ) -> dict[str, Any]:
-    """Write ``envelope.png`` (from the document) and ``envelope.json`` (last) into ``folder``."""
+    """Publish ``envelope.json`` and ``envelope.png`` (drawn from the document) into ``folder`` as
+    one set (:func:`starship_mj.outputs.publish`); ``solution_id`` names the solution swept."""
+    from starship_mj.outputs import publish
     from starship_mj.results import write_json
 
-    folder = Path(folder)
     doc = envelope_document(result, solution_id)
-    if plots:
-        from starship_mj.envelope_plots import write_envelope_plot
+    with publish(folder, "envelope") as staging:
+        if plots:
+            from starship_mj.envelope_plots import write_envelope_plot
 
-        doc["plots"] = [write_envelope_plot(doc, folder / "envelope.png").name]
-    write_json(folder / "envelope.json", doc)
+            doc["plots"] = [write_envelope_plot(doc, staging / "envelope.png").name]
+        write_json(staging / "envelope.json", doc)
     return doc
 
 

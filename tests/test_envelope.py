@@ -210,7 +210,7 @@ def test_elastic_diagnosis_decides_the_verdict(monkeypatch):
         ),
         (
             ["--x", "altitude_m=300:500:2", "--y", "v_up_m_s=-1:0:2", "--workers", "0"],
-            "--workers: must be >= 1",
+            "--workers: must be in [1, ",
         ),
     ],
 )

@@ -16,6 +16,7 @@ from starship_mj.envelope import (
     write_envelope,
 )
 from starship_mj.errors import ScenarioError
+from starship_mj.outputs import check_writable
 from starship_mj.results import load_solution
 from starship_mj.scenario import with_world
 
@@ -75,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
     if args.world is not None:
         scenario = with_world(scenario, args.world)
     validate_grid(scenario, x, y)
+    check_writable(folder.path, "DIR")  # before the sweep, not after it
     # The folder keeps the plan, not the solver's vectors a warm start needs: solve its scenario
     # again (deterministic: the same plan) as the seed point's warm start.
     base = solve(folder.scenario)
@@ -89,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     doc = write_envelope(
-        result, args.folder, plots=not args.no_plot, solution_id=folder_solution_id(folder)
+        result, args.folder, plots=not args.no_plot, solution_id=folder.solution_id
     )
     counts = doc["counts"]
     verdicts = ", ".join(f"{k} {v}" for k, v in counts["verdicts"].items())
@@ -103,9 +105,3 @@ def run(args: argparse.Namespace) -> int:
         f"wrote {args.folder / 'envelope.json'}"
     )
     return 0
-
-
-def folder_solution_id(folder: object) -> str | None:
-    """The folder's ``solution_id`` where the results layer records one."""
-    value = getattr(folder, "solution_id", None)
-    return str(value) if value else None
