@@ -197,6 +197,27 @@ def test_a_signal_mid_campaign_stops_it_reaps_the_workers_and_keeps_outputs(fold
     assert snapshot(folder) == before
 
 
+def test_a_signal_mid_envelope_stops_it_reaps_the_workers_and_keeps_outputs(folder):
+    before = snapshot(folder)
+    proc = start("envelope", str(folder), "--x", "altitude_m=500:600:3", "--y",
+                 "v_up_m_s=-135:-110:6", "--workers", "2", "--no-plot")  # fmt: skip
+    assert proc.stderr is not None
+    for line in proc.stderr:  # the progress bar: wait until rows come back from the workers
+        if "feasible" in line:
+            break
+    workers = descendants(proc.pid)
+    assert len(workers) >= 2
+    os.killpg(proc.pid, signal.SIGINT)
+    sent = time.monotonic()
+    _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    assert proc.returncode == 130
+    assert time.monotonic() - sent < STOP_WITHIN_S
+    assert error_lines(err) == ["starship-mj envelope: interrupted (SIGINT)"]
+    assert "Traceback" not in err
+    assert alive(workers) == []
+    assert snapshot(folder) == before
+
+
 def _interrupt_after(proc: subprocess.Popen[str], marker: str, sig: int) -> tuple[str, list[int]]:
     """Send ``sig`` once ``marker`` appears on stdout; returns stderr and the children it had."""
     assert proc.stdout is not None
