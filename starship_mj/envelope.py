@@ -119,10 +119,12 @@ def parse_axis(text: str, flag: str = "--x") -> Axis:
 
 
 # The coarse envelope of ``run``: points per axis, and the half-width of each axis as a fraction
-# of the start's altitude and vertical speed (vertical speed: at least COARSE_MIN_V_UP_M_S).
+# of the start's altitude and vertical speed (vertical speed: at least COARSE_MIN_V_UP_M_S). +-20 %
+# keeps the seed's box clear of its low-fast corner, whose infeasible points cost 10-30x a
+# feasible one (docs/envelope.md): run's time budget.
 COARSE_POINTS = 5
 QUICK_POINTS = 3
-COARSE_HALF_WIDTH = 0.3
+COARSE_HALF_WIDTH = 0.2
 QUICK_HALF_WIDTH = 0.15
 COARSE_MIN_V_UP_M_S = 20.0
 
