@@ -17,6 +17,7 @@ verification and the MuJoCo replay consume one.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -89,8 +90,9 @@ class Trajectory:
     ----------
     time_s : ndarray, shape (N + 1,)
         The N collocation times followed by the final time.
-    state : ndarray, shape (N + 1, N_STATES)
-        States at ``time_s`` (``layout.BASE_LAYOUT`` order, SI units, radians).
+    state : ndarray, shape (N + 1, n_states)
+        States at ``time_s`` (``layout.BASE_LAYOUT`` order, then any extra states such as the
+        mass; SI units, radians).
     control : ndarray, shape (N, 2)
         ``(throttle, gimbal_rad)`` at the N collocation points.
     segment_sizes : ndarray of int, shape (n_segments,)
@@ -104,7 +106,10 @@ class Trajectory:
 
     def __post_init__(self) -> None:
         n = int(np.sum(self.segment_sizes))
-        if self.control.shape != (n, N_CONTROLS) or self.state.shape != (n + 1, N_STATES):
+        # Any layout that starts with the base one (layout.StateLayout.extended): a mass state
+        # or others follow the rigid body's six.
+        rows_ok = self.state.ndim == 2 and self.state.shape[0] == n + 1
+        if self.control.shape != (n, N_CONTROLS) or not rows_ok or self.state.shape[1] < N_STATES:
             raise ValueError(
                 f"inconsistent trajectory: {n} collocation points, state {self.state.shape}, "
                 f"control {self.control.shape}"
@@ -153,6 +158,18 @@ class Trajectory:
             nodes = self.time_s[starts[j] : hi]
             out[sel] = lagrange_matrix(nodes, t[sel]) @ values[starts[j] : hi]
         return out[0] if scalar else out
+
+    @property
+    def n_states(self) -> int:
+        """States per point (6, or more when the plan carries extra states such as the mass)."""
+        return int(self.state.shape[1])
+
+    def base(self) -> Trajectory:
+        """This trajectory with only the rigid-body states (``layout.BASE_LAYOUT``): what a
+        flight follows, the flown world adding its own mass state (itself if already so)."""
+        if self.n_states == N_STATES:
+            return self
+        return dataclasses.replace(self, state=self.state[:, :N_STATES].copy())
 
     def state_at(self, t: float | np.ndarray) -> np.ndarray:
         """State polynomial at times t (s); shape (6,) for a scalar, else (len(t), 6).

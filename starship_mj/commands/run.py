@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from starship_mj.campaign_world import effects_present
 from starship_mj.commands.checks import check_control_period
 from starship_mj.envelope import coarse_axes
 from starship_mj.errors import ScenarioError, StarshipError
@@ -66,12 +67,16 @@ def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tup
     montecarlo = ["montecarlo", folder, "--runs", str(runs)]
     if args.workers is not None:
         montecarlo += ["--workers", str(args.workers)]
+    # A scenario with a world beyond the plan also gets the per-effect table.
+    by_effect = any(effects_present(scenario).values())
+    if by_effect:
+        montecarlo.append("--by-effect")
     stages = [
         ("solve + Pontryagin audit", solve),
         ("verify (solve_ivp)", ["verify", folder]),
         ("replay open loop (MuJoCo)", ["replay", folder, "--mode", "open-loop"]),
         ("replay tracking (MuJoCo)", ["replay", folder, "--mode", "tracking"]),
-        (f"Monte Carlo ({runs} runs x 2 modes)", montecarlo),
+        (f"Monte Carlo ({runs} runs x 2 modes{', by effect' if by_effect else ''})", montecarlo),
     ]
     envelope_x, envelope_y = coarse_axes(scenario, args.quick)
     envelope = ["envelope", folder, "--x", envelope_x, "--y", envelope_y, "--no-progress"]
