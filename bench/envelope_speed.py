@@ -23,7 +23,7 @@ from collections import Counter
 from typing import Any
 
 from optimize import solve
-from starship_mj.envelope import envelope_document, parse_axis, run_envelope
+from starship_mj.envelope import envelope_document, parse_axis, points_without_plan, run_envelope
 from starship_mj.scenario import default_scenario
 
 TARGET_S = {7: 20.0, 21: 60.0}
@@ -66,14 +66,11 @@ def report(n: int, doc: dict[str, Any], modes: tuple[str, ...]) -> None:
         f"failed points {solve_bad:.1f} s; verdicts {counts['verdicts']}; "
         f"repaired {counts['repaired']} in {doc['continuation']['repair_passes']} pass(es)"
     )
-    for j, row in enumerate(doc["verdict"]):
-        for i, v in enumerate(row):
-            if v != "feasible":
-                print(
-                    f"  no plan at {doc['x']['key']}={xs[i]:g}, {doc['y']['key']}={ys[j]:g}: {v} "
-                    f"({doc['status'][j][i]}, {doc['iterations'][j][i]} iterations, "
-                    f"{doc['solve_s'][j][i]:.1f} s)"
-                )
+    for pt in points_without_plan(doc):
+        print(
+            f"  no plan at {doc['x']['key']}={pt['x']:g}, {doc['y']['key']}={pt['y']:g}: "
+            f"{pt['verdict']} ({pt['status']}, {pt['iterations']} iterations, {pt['solve_s']:.1f} s)"
+        )
     seed = doc["seed_start"]
     i0, j0 = doc["seed_index"]["column"], doc["seed_index"]["row"]
     print(

@@ -32,7 +32,13 @@ from typing import Any
 import numpy as np
 
 from optimize import solve
-from starship_mj.envelope import envelope_document, parse_axis, point_scenario, run_envelope
+from starship_mj.envelope import (
+    envelope_document,
+    parse_axis,
+    point_scenario,
+    points_without_plan,
+    run_envelope,
+)
 from starship_mj.errors import ScenarioError
 from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.scenario import Scenario, default_scenario, scenario_from_dict, scenario_to_dict
@@ -139,13 +145,11 @@ def main() -> None:
         f"region envelope {args.grid} x {args.grid}: {env['counts']['verdicts']} in "
         f"{time.perf_counter() - t0:.1f} s"
     )
-    for j, row in enumerate(env["verdict"]):
-        for i, verdict in enumerate(row):
-            if verdict != "feasible":
-                print(
-                    f"  region point without a plan: altitude {x.values[i]:g} m, v_up "
-                    f"{y.values[j]:g} m/s: {verdict} ({env['status'][j][i]})"
-                )
+    for pt in points_without_plan(env):
+        print(
+            f"  region point without a plan: altitude {pt['x']:g} m, v_up {pt['y']:g} m/s: "
+            f"{pt['verdict']} ({pt['status']})"
+        )
     rng = np.random.default_rng(args.seed)
     n_cell = args.starts // 2
     scenarios: list[tuple[str, Scenario]] = []

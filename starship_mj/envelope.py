@@ -736,6 +736,25 @@ def write_envelope(
     return doc
 
 
+def points_without_plan(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The points of an ``envelope.json`` document that have no plan, row by row: x and y value,
+    verdict, IPOPT status, iterations and solver wall time."""
+    xs, ys = doc["x"]["values"], doc["y"]["values"]
+    return [
+        {
+            "x": xs[i],
+            "y": ys[j],
+            "verdict": verdict,
+            "status": doc["status"][j][i],
+            "iterations": doc["iterations"][j][i],
+            "solve_s": doc["solve_s"][j][i],
+        }
+        for j, row in enumerate(doc["verdict"])
+        for i, verdict in enumerate(row)
+        if verdict != "feasible"
+    ]
+
+
 def landed_fraction(doc: Mapping[str, Any], mode: str) -> float | None:
     """Landed points over feasible points of an ``envelope.json`` document (None: none feasible)."""
     feasible = [f for row in doc["feasible"] for f in row]

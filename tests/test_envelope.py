@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from solver_helpers import coarse_scenario
 
 import optimize
 from starship_mj.cli import main
@@ -25,26 +25,15 @@ from starship_mj.envelope import (
 from starship_mj.errors import ScenarioError
 from starship_mj.scenario import default_scenario
 
-# A coarser plan than the seed's 100 nodes keeps each grid solve cheap; the envelope's logic
-# does not depend on the node count.
-TEST_NODES = 40
 # Timing fields differ between runs; everything else must be bit-identical.
 TIMING_KEYS = ("solve_s", "execution", "versions")
 # Enough for the seed's own solve (18 iterations) and a warm re-solve of it, not for a hopeless one.
 FEW_ITERATIONS = 40
 
 
-def _scenario(nodes: int = TEST_NODES, max_iterations: int | None = None):
-    s = default_scenario()
-    solver = dataclasses.replace(s.solver, nodes=nodes)
-    if max_iterations is not None:
-        solver = dataclasses.replace(solver, max_iterations=max_iterations)
-    return dataclasses.replace(s, solver=solver)
-
-
 @pytest.fixture(scope="module")
 def base() -> optimize.Solution:
-    return optimize.solve(_scenario())
+    return optimize.solve(coarse_scenario())
 
 
 def _comparable(doc: dict) -> dict:
@@ -181,7 +170,7 @@ def test_elastic_diagnosis_decides_the_verdict(monkeypatch):
     fake.diagnose = _Diagnosis  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "optimize.elastic", fake)
     # Few iterations: the point without a plan gives up quickly (its verdict is the test's).
-    base = optimize.solve(_scenario(max_iterations=FEW_ITERATIONS))
+    base = optimize.solve(coarse_scenario(max_iterations=FEW_ITERATIONS))
     x = parse_axis("altitude_m=150:550:2")
     y = parse_axis("v_up_m_s=-123:-123:1")
     # Threads: the stand-in module exists in this process only (no flights: modes empty).

@@ -6,12 +6,11 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
+from solver_helpers import coarse_scenario
 
 import optimize
 from starship_mj.scenario import default_scenario
 
-# A coarser plan than the seed's 100 nodes keeps the fallback test cheap.
-TEST_NODES = 40
 # The two solves of one start end on meshes refined for different paths (a warm start keeps its
 # neighbour's switch-aligned mesh): the same optimum to the discretisation's resolution.
 SAME_OPTIMUM_REL = 1e-3
@@ -20,16 +19,8 @@ SAME_OPTIMUM_REL = 1e-3
 HARD_START = {"altitude_m": 256.5, "v_up_m_s": -91.5}
 
 
-def _scenario(nodes: int = TEST_NODES, max_iterations: int | None = None):
-    s = default_scenario()
-    solver = dataclasses.replace(s.solver, nodes=nodes)
-    if max_iterations is not None:
-        solver = dataclasses.replace(solver, max_iterations=max_iterations)
-    return dataclasses.replace(s, solver=solver)
-
-
 def test_failed_warm_start_falls_back_to_the_cold_solution():
-    s = _scenario(max_iterations=60)
+    s = coarse_scenario(max_iterations=60)
     cold = optimize.solve(s)
     # A warm start twenty times off does not converge within the iteration limit ...
     vec = cold.nlp_vectors
