@@ -70,6 +70,10 @@ MAX_REFINE_PASSES = 2
 # this tolerance; the refined solve(s) converge to [solver] tolerance.
 PRESOLVE_TOL = 1e-5
 REFINE_SHIFT_TOL = 1e-3
+# Last fallback of a failed cold solve (_altitude_homotopy): the same start this many times
+# higher, walked back down to the real altitude in this many warm-started steps.
+HOMOTOPY_ALTITUDE_FACTOR = 2.0
+HOMOTOPY_STEPS = 4
 # IPOPT statuses after which another initial guess cannot help (limits, user errors).
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
 # The NLP solvers `solve --solver` accepts.
@@ -174,6 +178,9 @@ def solve(
     params: VehicleParams | None = None,
     scaling: Scaling | None = None,
     solver: str = "ipopt",
+    cold_fallback: bool = True,
+    warm_max_iterations: int | None = None,
+    homotopy: bool = True,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -190,7 +197,7 @@ def solve(
     refine : bool
         After a cold solve, move segment boundaries onto the control switch times
         (:mod:`optimize.refine`) and re-solve from the first solution (same points, same built
-        solver). Not done after a warm start, whose mesh is already refined.
+        solver). Not done after a successful warm start, whose mesh is already refined.
     verbose : bool
         Print IPOPT's iteration lines.
     raise_on_failure : bool
@@ -205,6 +212,17 @@ def solve(
         Variable scaling instead of the one derived from the start and end states. A series of
         re-plans from moving starts passes one scaling: the built solver (cached by its
         scaling) and the warm start's multipliers are then reused.
+    cold_fallback : bool
+        When the warm start fails, try the cold initial guesses too (and refine their solution):
+        a failed continuation step is not a proof of infeasibility.
+    warm_max_iterations : int, optional
+        Iteration limit of the warm-start run alone (default ``[solver] max_iterations``): a
+        continuation step from a close neighbour converges in tens of iterations, and one that
+        does not is better restarted from the cold guesses (which keep the full limit).
+    homotopy : bool
+        When the cold guesses were tried and every one failed, solve an easier start (the same one
+        :data:`HOMOTOPY_ALTITUDE_FACTOR` times higher) and walk it back down to the real start
+        in :data:`HOMOTOPY_STEPS` warm-started solves (:func:`_altitude_homotopy`).
 
     Returns
     -------
@@ -231,10 +249,14 @@ def solve(
     scaling = derived if scaling is None else scaling
     warm = warm_start is not None
 
-    def built(warm_options: bool, tol: float | None = None) -> BuiltNLP:
+    def built(
+        warm_options: bool, tol: float | None = None, max_iter: int | None = None
+    ) -> BuiltNLP:
         opts = ipopt_options(scenario, verbose=verbose, warm=warm_options)
         if tol is not None:
             opts["tol"] = max(tol, opts["tol"])
+        if max_iter is not None:
+            opts["max_iter"] = min(int(max_iter), opts["max_iter"])
         return build_nlp(
             model,
             mesh,
@@ -246,33 +268,38 @@ def solve(
             ipopt_options=opts,
         )
 
-    nlp = built(warm, None if (warm or not refine) else PRESOLVE_TOL)
+    nlp = built(
+        warm,
+        None if (warm or not refine) else PRESOLVE_TOL,
+        warm_max_iterations if warm else None,
+    )
     build_time = nlp.build_time_s if _fresh(nlp) else 0.0
     lbx, ubx = _variable_bounds(nlp, scenario, x0, xf)
     fixed_par = problem_parameters(scenario, model)
     bounds = {"lbx": lbx, "ubx": ubx, "lbg": nlp.lbg, "ubg": nlp.ubg}
 
-    attempts: list[tuple[str, Mesh, dict[str, Any]]] = []
-    if warm_start is not None:
-        wmesh, args = _warm_args(nlp, warm_start, mesh)
-        attempts.append(("warm start", wmesh, args))
-    else:
-        t_guess = time_guess_s(scenario)
-        for factor in (1.0, *RETRY_TIME_FACTORS):
-            xg, ug = initial_guess(scenario, p, mesh, t_guess * factor)
-            w0 = _scaled_vector(nlp, xg, ug, t_guess * factor)
-            attempts.append((f"hermite t_f={t_guess * factor:.3g} s", mesh, {"x0": w0}))
-
     runs = _Runs()
     solution: Solution | None = None
-    for label, run_mesh, args in attempts:
-        solution = runs.run(nlp, run_mesh, bounds, fixed_par, args, scenario, degree, label)
-        if solution.success or solution.return_status in NO_RETRY_STATUSES:
-            break
-        if runs.time_s >= scenario.solver.max_cpu_s:  # [solver] max_cpu_s bounds the whole call
-            break
+    n_guesses = 0
+    if warm_start is not None:
+        wmesh, args = _warm_args(nlp, warm_start, mesh)
+        solution = runs.run(nlp, wmesh, bounds, fixed_par, args, scenario, degree, "warm start")
+        n_guesses += 1
+    tried_cold = solution is None or (cold_fallback and _may_retry(solution, runs, scenario))
+    if tried_cold:
+        # No warm start, or it failed: the cold initial guesses, on a cold-started solver (the
+        # warm options' small barrier parameter suits a start near the optimum only).
+        cold = nlp if not warm else built(False, None if not refine else PRESOLVE_TOL)
+        if warm:
+            build_time += cold.build_time_s if _fresh(cold) else 0.0
+        attempts = _cold_guesses(cold, scenario, p, mesh)
+        n_guesses += len(attempts)
+        for label, args in attempts:
+            solution = runs.run(cold, mesh, bounds, fixed_par, args, scenario, degree, label)
+            if not _may_retry(solution, runs, scenario):
+                break
     assert solution is not None
-    if refine and not warm and solution.success:
+    if refine and solution.initial_guess != "warm start" and solution.success:
         solution = _refine(solution, runs, built, bounds, fixed_par, scenario, degree, mesh)
         build_time += runs.build_time_s
     solution = dataclasses.replace(
@@ -283,13 +310,93 @@ def solve(
         build_time_s=build_time,
         attempts=runs.count,
     )
+    if homotopy and tried_cold and _may_retry(solution, runs, scenario):
+        solution = _altitude_homotopy(
+            solution, scenario, nodes=n, degree=degree, params=params, solver=solver
+        )
     if raise_on_failure and not solution.success:
         raise SolveError(
             f"IPOPT did not converge: {solution.return_status} after {runs.iterations} iterations "
-            f"in {runs.time_s:.2f} s ({runs.count} run(s) from {len(attempts)} initial guess(es); "
+            f"in {runs.time_s:.2f} s ({runs.count} run(s) from {n_guesses} initial guess(es); "
             f"{n} nodes)"
         )
     return solution
+
+
+def _altitude_homotopy(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
+    """Continuation in the start's altitude: the last fallback of a cold solve that failed.
+
+    Low starts are the hard ones for the Hermite guesses (the optimum may dive to the ground
+    first, far from any guess), while the same start higher up solves from them. So: solve the
+    start :data:`HOMOTOPY_ALTITUDE_FACTOR` times higher, then the altitudes in between, each warm
+    from the previous, ending at the real start (whose solution is then the optimum of the real
+    problem, to the same tolerance). Returns ``failed`` if any step fails; iterations and times
+    add up every step.
+    """
+    h0 = scenario.initial.altitude_m
+    spent = [failed]
+    last: Solution | None = None
+    for k in range(HOMOTOPY_STEPS, -1, -1):
+        h = h0 * (1.0 + (HOMOTOPY_ALTITUDE_FACTOR - 1.0) * k / HOMOTOPY_STEPS)
+        step = dataclasses.replace(
+            scenario, initial=dataclasses.replace(scenario.initial, altitude_m=h)
+        )
+        # A failing step ends the walk (its own cold guesses would start from nowhere better).
+        last = solve(
+            step,
+            warm_start=last,
+            raise_on_failure=False,
+            cold_fallback=False,
+            homotopy=False,
+            **options,
+        )
+        spent.append(last)
+        if not last.success:
+            return _summed(failed, spent)
+    assert last is not None
+    return _summed(
+        dataclasses.replace(
+            last, initial_guess=f"altitude homotopy from {HOMOTOPY_ALTITUDE_FACTOR * h0:.4g} m"
+        ),
+        spent,
+    )
+
+
+def _summed(solution: Solution, runs: list[Solution]) -> Solution:
+    """``solution`` with the iterations, times and attempts of all ``runs`` added up."""
+    return dataclasses.replace(
+        solution,
+        iterations=sum(r.iterations for r in runs),
+        solve_time_s=sum(r.solve_time_s for r in runs),
+        solve_cpu_s=sum(r.solve_cpu_s for r in runs),
+        build_time_s=sum(r.build_time_s for r in runs),
+        attempts=sum(r.attempts for r in runs),
+    )
+
+
+def _cold_guesses(
+    nlp: BuiltNLP, scenario: Scenario, p: VehicleParams, mesh: Mesh
+) -> list[tuple[str, dict[str, Any]]]:
+    """The cold initial guesses, in order: Hermite paths over the guessed t_f times each factor."""
+    t_guess = time_guess_s(scenario)
+    out = []
+    for factor in (1.0, *RETRY_TIME_FACTORS):
+        xg, ug = initial_guess(scenario, p, mesh, t_guess * factor)
+        w0 = _scaled_vector(nlp, xg, ug, t_guess * factor)
+        out.append((f"hermite t_f={t_guess * factor:.3g} s", {"x0": w0}))
+    return out
+
+
+def _may_retry(solution: Solution, runs: _Runs, scenario: Scenario) -> bool:
+    """Whether another initial guess may help: not converged, not a hard stop, time left.
+
+    [solver] max_cpu_s bounds the whole call, not each run.
+    """
+    return (
+        not solution.success
+        and solution.return_status not in NO_RETRY_STATUSES
+        and runs.time_s < scenario.solver.max_cpu_s
+    )
 
 
 def _refine(

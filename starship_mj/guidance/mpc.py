@@ -200,6 +200,8 @@ class MPCController:
                 raise_on_failure=False,
                 params=d.params,
                 scaling=d.scaling,
+                cold_fallback=False,  # a failed re-plan keeps the old plan; no slow rescue
+                homotopy=False,
             )
             ok = new.success
         except Exception:  # a re-plan that raises is a failed re-plan: keep flying the old one
