@@ -197,6 +197,27 @@ def test_a_signal_mid_campaign_stops_it_reaps_the_workers_and_keeps_outputs(fold
     assert snapshot(folder) == before
 
 
+def test_a_signal_mid_envelope_stops_it_reaps_the_workers_and_keeps_outputs(folder):
+    before = snapshot(folder)
+    proc = start("envelope", str(folder), "--x", "altitude_m=500:600:3", "--y",
+                 "v_up_m_s=-135:-110:6", "--workers", "2", "--no-plot")  # fmt: skip
+    assert proc.stderr is not None
+    for line in proc.stderr:  # the progress bar: wait until rows come back from the workers
+        if "feasible" in line:
+            break
+    workers = descendants(proc.pid)
+    assert len(workers) >= 2
+    os.killpg(proc.pid, signal.SIGINT)
+    sent = time.monotonic()
+    _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    assert proc.returncode == 130
+    assert time.monotonic() - sent < STOP_WITHIN_S
+    assert error_lines(err) == ["starship-mj envelope: interrupted (SIGINT)"]
+    assert "Traceback" not in err
+    assert alive(workers) == []
+    assert snapshot(folder) == before
+
+
 def _interrupt_after(proc: subprocess.Popen[str], marker: str, sig: int) -> tuple[str, list[int]]:
     """Send ``sig`` once ``marker`` appears on stdout; returns stderr and the children it had."""
     assert proc.stdout is not None
@@ -395,6 +416,13 @@ def test_an_output_file_name_taken_by_a_folder_is_refused_before_anything_moves(
     (folder / "clip.mp4").mkdir()
     _refused(main_cli("render", str(folder), "--out", str(folder / "clip.mp4")), "is a folder")
     _refused(main_cli("render", str(folder), "--out", "new.mp4/"), "--out: must name a file")
+
+
+def test_a_users_file_under_an_output_name_is_refused_and_survives(main_cli, folder):
+    (folder / "verify_states.png").write_bytes(b"my own picture")  # not in the manifest
+    before = snapshot(folder)
+    _refused(main_cli("verify", str(folder)), "verify_states.png: exists and starship-mj did not")
+    assert snapshot(folder) == before
 
 
 def test_a_manifest_naming_files_outside_the_folder_is_refused_and_they_survive(main_cli, folder):
