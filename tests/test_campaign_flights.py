@@ -206,7 +206,9 @@ def test_run_realistic_end_to_end(tmp_path) -> None:
     import sys
 
     out = tmp_path / "study"
+    # 4 runs: the by-effect table flies them in 7 worlds (each present effect, none, all).
     cmd = [sys.executable, "-m", "starship_mj", "run", "--scenario", "realistic", "--quick"]
+    cmd += ["--runs", "4"]
     proc = subprocess.run(
         [*cmd, "--no-video", "--out", str(out)], capture_output=True, text=True, timeout=900
     )
