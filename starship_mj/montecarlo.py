@@ -54,11 +54,14 @@ from starship_mj.campaign_world import (
     scaled_dispersions,
 )
 from starship_mj.errors import EnvironmentFailure, ScenarioError
+from starship_mj.guidance import MODES as ALL_MODES
 from starship_mj.physics import STATE_NAMES, VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
 from starship_mj.stats import run_table_prefix, truncated_standard_normal, wilson_interval
 from starship_mj.trajectory import Trajectory
 
+# The modes a campaign flies unless told otherwise (``--modes``; every mode name:
+# starship_mj.guidance.MODES).
 MODES = ("open-loop", "tracking")
 # Dispersion draws of one run, in this order (columns of the draws table). The aero_fraction sigma
 # applies to each coefficient column independently: a table error is not a uniform scale.
@@ -266,14 +269,19 @@ def mujoco_flight(
     """Fly one dispersed case with :func:`starship_mj.sim.fly`; reduce it to a :class:`Touchdown`.
 
     The adapter between this module and the MuJoCo harness: the only function that knows its API.
-    The tracking gains are designed on the *nominal* vehicle once per (reference, scenario)
-    content and reused for every dispersed case (``fly`` caches them). ``world`` is the run's
-    built (dispersed) :class:`~starship_mj.world.build.World`, None for the scenario's own.
+    The controller comes from :func:`starship_mj.guidance.make_controller`, designed on the
+    *nominal* vehicle once per (reference, scenario) content and reused for every dispersed case
+    (the designs are cached); an MPC's latency is its fixed budget unless the scenario says
+    otherwise (``[mpc] latency``), so campaigns are bit-identical whatever the executor.
+    ``world`` is the run's built (dispersed) :class:`~starship_mj.world.build.World`, None for
+    the scenario's own.
     ``options`` (e.g. ``timestep_s``, ``settle_s``) go to ``fly``.
     """
+    from starship_mj.guidance import CAMPAIGN_LATENCY, make_controller
     from starship_mj.sim import fly
 
     with _FLIGHT_LOCK:
+        controller = make_controller(mode, reference, scenario, latency_default=CAMPAIGN_LATENCY)
         result = fly(
             reference,
             scenario,
@@ -283,6 +291,7 @@ def mujoco_flight(
             cm_offset_m=cm_offset_m,
             world=world,
             record=False,
+            controller=controller,
             **options,
         )
     td = result.touchdown_state
@@ -338,6 +347,7 @@ class CampaignPayload:
     aero_table: str | None  # CSV path of a user table (must exist on the workers), None = default
     flight: str | FlightFunction = DEFAULT_FLIGHT
     flight_options: dict[str, Any] = field(default_factory=dict)
+    modes: tuple[str, ...] = MODES
 
 
 @dataclass
@@ -433,7 +443,7 @@ def run_chunk(
     _injected_worker_loss()
     start = time.thread_time()
     ctx = _context(payload)
-    out = [{mode: fly_case(ctx, draw, mode) for mode in MODES} for draw in draws]
+    out = [{mode: fly_case(ctx, draw, mode) for mode in payload.modes} for draw in draws]
     return list(indices), out, time.thread_time() - start
 
 
@@ -684,7 +694,7 @@ class CampaignResult:
         World draws, :data:`~starship_mj.campaign_world.WORLD_DRAW_NAMES` (physical units; the
         seeds as integers: the scenario's own when ``world_seeds_dispersed`` is False).
     touchdowns : dict mode -> list of Touchdown
-        One per run, for each of :data:`MODES`.
+        One per run, for each flown mode (:attr:`modes`, in the order flown).
     """
 
     runs: int
@@ -706,6 +716,11 @@ class CampaignResult:
     by_effect: dict[str, Any] | None = None
 
     @property
+    def modes(self) -> tuple[str, ...]:
+        """The flown modes, in order."""
+        return tuple(self.touchdowns)
+
+    @property
     def cases_per_s(self) -> float:
         """Dispersed cases (each flown in both modes) completed per wall-clock second."""
         return self.runs / self.wall_s if self.wall_s > 0 else math.inf
@@ -720,6 +735,7 @@ def make_payload(
     scenario: Scenario,
     flight: str | FlightFunction = DEFAULT_FLIGHT,
     flight_options: Mapping[str, Any] | None = None,
+    modes: Sequence[str] = MODES,
 ) -> CampaignPayload:
     """The plain-data campaign context shipped to workers."""
     table = scenario.aero_table_path()
@@ -735,6 +751,7 @@ def make_payload(
         aero_table=None if table is None else str(table.resolve()),
         flight=flight,
         flight_options=dict(flight_options or {}),
+        modes=tuple(modes),
     )
 
 
@@ -753,9 +770,11 @@ def run_campaign(
     flight: str | FlightFunction = DEFAULT_FLIGHT,
     flight_options: Mapping[str, Any] | None = None,
     nominal: bool = True,
+    modes: Sequence[str] = MODES,
     dispersion_scale: float = 1.0,
 ) -> CampaignResult:
-    """Fly ``runs`` dispersed cases of ``reference`` in both modes; see the module docstring.
+    """Fly ``runs`` dispersed cases of ``reference`` in every mode of ``modes``; see the module
+    docstring.
 
     Parameters
     ----------
@@ -781,6 +800,8 @@ def run_campaign(
         Extra keywords for the flight function (MuJoCo: ``timestep_s``, ``settle_s``).
     nominal : bool
         Also fly the undispersed case (in this process) and report it.
+    modes : sequence of str
+        The modes to fly (names of :data:`starship_mj.guidance.MODES`), each case in each.
     dispersion_scale : float
         Every 1-sigma value of ``[dispersions]`` times this (>= 0; 0 flies the nominal case in
         every run, the world's seeds included; :func:`~starship_mj.campaign_world.scaled_dispersions`).
@@ -793,6 +814,12 @@ def run_campaign(
         raise ScenarioError(f"chunk_size: must be >= 1, got {chunk_size}")
     if seed < 0:
         raise ScenarioError(f"--seed: must be >= 0, got {seed}")
+    unknown = [m for m in modes if m not in ALL_MODES]
+    if unknown or not modes:
+        raise ScenarioError(
+            f"--modes: unknown mode {unknown[0] if unknown else ''!r} "
+            f"(modes: {', '.join(ALL_MODES)})"
+        )
     if dispersion_scale != 1.0:
         scenario = scaled_dispersions(scenario, dispersion_scale)
     seeds_dispersed = dispersion_scale > 0
@@ -801,14 +828,14 @@ def run_campaign(
     fixed_seed = None if seeds_dispersed else scenario.wind.seed
     world_draws = draw_world(scenario.dispersions, seed, runs, TRUNCATION_SIGMA, fixed_seed)
     draws = np.hstack([vehicle_draws, world_draws])  # a run's row: what its worker flies
-    payload = make_payload(reference, scenario, flight, flight_options)
+    payload = make_payload(reference, scenario, flight, flight_options, modes)
 
     nominal_result: dict[str, Touchdown] = {}
     if nominal:
         # Also a smoke test of the context in this process: a broken setup fails here, loudly,
         # instead of as N identical "error" runs.
         ctx = _context(payload)
-        nominal_result = {m: fly_case(ctx, np.zeros(len(DRAW_NAMES)), m) for m in MODES}
+        nominal_result = {m: fly_case(ctx, np.zeros(len(DRAW_NAMES)), m) for m in modes}
 
     start = time.perf_counter()
     if executor is not None:
@@ -825,7 +852,7 @@ def run_campaign(
         seed=seed,
         scenario=scenario,
         draws=vehicle_draws,
-        touchdowns={m: [r[m] for r in results] for m in MODES},
+        touchdowns={m: [r[m] for r in results] for m in modes},
         wall_s=wall,
         executor=description,
         slots=slots,
@@ -941,9 +968,10 @@ def _store(
     for i, r in zip(indices, got, strict=True):
         results[i] = r
     bar.update(len(indices))
-    landed = sum(1 for r in results if r is not None and r["tracking"].landed)
+    shown = "tracking" if "tracking" in got[0] else next(iter(got[0]))  # the progress bar's mode
+    landed = sum(1 for r in results if r is not None and r[shown].landed)
     done = sum(1 for r in results if r is not None)
-    bar.set_postfix_str(f"tracking landed {landed}/{done}", refresh=False)
+    bar.set_postfix_str(f"{shown} landed {landed}/{done}", refresh=False)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -1090,7 +1118,7 @@ def campaign_summary(result: CampaignResult) -> dict[str, Any]:
         "criteria": dataclasses.asdict(s.touchdown),
         "wall_s": result.wall_s,
     }
-    for mode in MODES:
+    for mode in result.modes:
         doc[mode] = mode_summary(result, mode)
     if result.by_effect is not None:
         doc["by_effect"] = result.by_effect
@@ -1119,7 +1147,7 @@ def run_table(result: CampaignResult) -> dict[str, np.ndarray]:
         cols[f"draw_{name}"] = result.draws[:, j]
     for j, name in enumerate(WORLD_DRAW_NAMES):
         cols[f"world_{name}"] = result.world_draws[:, j]
-    for mode in MODES:
+    for mode in result.modes:
         prefix = run_table_prefix(mode)
         cols[prefix + "landed"] = result.column(mode, "landed").astype(bool)
         cols[prefix + "touchdown"] = result.column(mode, "touchdown").astype(bool)

@@ -1,4 +1,4 @@
-"""``starship-mj replay DIR --mode open-loop|tracking [--perturb KEY=OFFSET ...]``.
+"""``starship-mj replay DIR --mode open-loop|tracking|pd|mpc [--perturb KEY=OFFSET ...]``.
 
 Flies the solution in MuJoCo (:func:`starship_mj.sim.fly`) through the scenario's world (or
 ``--world FILE``'s) and writes, beside the solution: ``replay_<mode>.json`` (the verdict, SPEC
@@ -23,6 +23,7 @@ import numpy as np
 
 from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
+from starship_mj.guidance import MODES
 from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.scenario import InitialState, state_to_initial_keys
 
@@ -58,8 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "solution", metavar="DIR", help="solution folder (from `starship-mj solve`)"
     )
     parser.add_argument(
-        "--mode", choices=("open-loop", "tracking"), default="tracking",
-        help="fly the optimal controls as they are, or with the tracking layer (default)",
+        "--mode", choices=MODES, default="tracking",
+        help="open-loop: the optimal controls as they are; tracking: with the tracking layer "
+        "(default); pd: a classic PD law; mpc: re-planning with the optimizer (docs/guidance.md)",
     )  # fmt: skip
     parser.add_argument(
         "--perturb", nargs="+", default=[], metavar="KEY=OFFSET",
@@ -134,6 +136,7 @@ def solve_ivp_agreement(
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.guidance import make_controller
     from starship_mj.outputs import check_writable, publish
     from starship_mj.physics import hull_corner_heights
     from starship_mj.results import library_versions, load_solution, write_json, write_npz
@@ -156,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     reference, scenario = folder.trajectory.base(), folder.scenario
     flown_scenario = scenario if args.world is None else with_world(scenario, args.world)
     period = 1.0 / scenario.tracking.control_rate_hz
-    if args.mode == "tracking":
+    if args.mode != "open-loop":
         check_control_period(scenario, timestep, "--timestep")
     check_writable(folder.path, "DIR")
     x0 = perturbed_state(reference.state[0], offsets)
@@ -170,7 +173,16 @@ def run(args: argparse.Namespace) -> int:
     if problem is not None:
         raise ScenarioError(f"--timestep: {problem}")
     print(f"replay: flying {folder.path} ({args.mode}, timestep {timestep:.6g} s)", flush=True)
-    result = fly(reference, scenario, args.mode, initial_state=x0, timestep_s=timestep, world=world)
+    controller = make_controller(args.mode, reference, scenario)
+    result = fly(
+        reference,
+        scenario,
+        args.mode,
+        initial_state=x0,
+        timestep_s=timestep,
+        world=world,
+        controller=controller,
+    )
 
     params = with_propellant(nominal_params(scenario), world)
     # solve_ivp re-flies what the engine was given (the plan's controls, or recorded commands).
