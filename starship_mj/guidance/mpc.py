@@ -34,6 +34,7 @@ from optimize.solution import Solution
 from optimize.solve import solve
 from optimize.transcription import Scaling
 from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.layout import BASE_LAYOUT
 from starship_mj.physics import VehicleParams, params_key
 from starship_mj.scenario import Scenario
 from starship_mj.sim.tracking import TerminalDescent, TrackingGains, correction, leg_height_m
@@ -48,6 +49,7 @@ MAX_REPLAN_CPU_S = 5.0
 MIN_HORIZON_S = 1.0
 
 _PLANS: ContentCache[Solution] = ContentCache(4)
+N_BASE = BASE_LAYOUT.size  # the rigid-body states
 
 
 @dataclass(frozen=True)
@@ -121,7 +123,10 @@ class _Plan:
         n = max(1, math.ceil((self.end_s - t0_s) / period_s) + 1)
         tau = np.minimum(t0_s + np.arange(n) * period_s - self.start_s, traj.t_final_s)
         self.grid_t0_s = t0_s
-        self.states = traj.state_at(tau).tolist()
+        # The rigid-body states: a plan that knows the propellant carries the mass as a 7th
+        # (the tracking gains and the estimate have the 6; re-plans start from the scenario's
+        # initial mass, as the estimate has no mass: docs/guidance.md).
+        self.states = traj.state_at(tau)[:, :N_BASE].tolist()
         self.controls = traj.control_at(tau).tolist()
 
 
