@@ -319,7 +319,11 @@ def test_infeasible_start_is_422(server: Server):
     status, doc = server.post("/api/solve", {"vehicle": {"max_thrust_n": 1.5e6}})
     assert status == 422
     assert doc["error"].startswith("starship-mj solve: error: IPOPT did not converge")
-    assert "diagnosis" in doc  # the elastic diagnosis' place (None until the optimizer has one)
+    # The elastic diagnosis names what cannot be met, with its amount and unit (solve --elastic).
+    diagnosis = doc["diagnosis"]
+    assert diagnosis["status"] == "infeasible"
+    assert diagnosis["violations"], diagnosis
+    assert all(v["amount"] > 0 and v["unit"] for v in diagnosis["violations"].values())
 
 
 @pytest.mark.parametrize("table", ["/etc/passwd", "my_table.csv", str(default_table_path())])

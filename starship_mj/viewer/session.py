@@ -106,10 +106,16 @@ def cli_line(command: str, exc: BaseException) -> str:
 def elastic_diagnosis(scenario: Scenario) -> dict[str, Any] | None:
     """The least-violation diagnosis of an infeasible scenario, or None where none exists.
 
-    The hook of the 422 answer: the optimizer has no least-violation (elastic) solve yet (SPEC
-    section 4, ``solve --elastic``); when it has, this returns its ``diagnosis.json`` document.
+    The 422 answer's ``diagnosis``: the ``diagnosis.json`` document of ``solve --elastic``
+    (:func:`optimize.diagnose`, bounded by the same ``[solver] max_cpu_s`` as the solve). None
+    when the elastic solve itself does not converge or finds no violation (then the start may be
+    feasible after all, and the answer says only that the solve failed).
     """
-    return None
+    try:
+        diagnosis = optimize.diagnose(scenario)
+    except StarshipError:
+        return None
+    return diagnosis.to_dict() if diagnosis.status == "infeasible" else None
 
 
 class ViewerSession:
@@ -315,20 +321,16 @@ class ViewerSession:
     def _solve(self, scenario: Scenario, timing: dict[str, Any]) -> optimize.Solution:
         params = scenario_params(scenario)
         previous = self._previous
-        if previous is not None:
-            try:
-                sol = optimize.solve(scenario, warm_start=previous, params=params)
-                timing["warm_started"] = True
-                return sol
-            except SolveError:
-                pass  # a neighbour too far away: solve from the scenario's own guess
         try:
-            return optimize.solve(scenario, params=params)
+            # A failed warm start goes on from the scenario's own guesses inside solve.
+            sol = optimize.solve(scenario, warm_start=previous, params=params)
         except SolveError as exc:
             extra = {"diagnosis": self.diagnose(scenario)}
             raise RequestError(422, cli_line("solve", exc), extra) from None
         except StarshipError as exc:  # anything else the library refuses is the input's fault
             raise RequestError(400, cli_line("solve", exc)) from None
+        timing["warm_started"] = sol.initial_guess == "warm start"
+        return sol
 
 
 @dataclass(frozen=True)
