@@ -176,6 +176,7 @@ def solve(
     verbose: bool = False,
     raise_on_failure: bool = True,
     params: VehicleParams | None = None,
+    scaling: Scaling | None = None,
     solver: str = "ipopt",
     cold_fallback: bool = True,
     warm_max_iterations: int | None = None,
@@ -207,6 +208,10 @@ def solve(
         the ``[plan]`` flags then add what the plan knows (:func:`starship_mj.planning.plan_model`).
     solver : str
         The NLP solver, one of :data:`SOLVERS` (``"fatrop"``: see ``docs/optimize.md``).
+    scaling : Scaling, optional
+        Variable scaling instead of the one derived from the start and end states. A series of
+        re-plans from moving starts passes one scaling: the built solver (cached by its
+        scaling) and the warm start's multipliers are then reused.
     cold_fallback : bool
         When the warm start fails, try the cold initial guesses too (and refine their solution):
         a failed continuation step is not a proof of infeasibility.
@@ -240,7 +245,8 @@ def solve(
             scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
         )
     mesh = make_mesh(n, degree)
-    x0, xf, scaling = boundary_and_scaling(scenario, p)
+    x0, xf, derived = boundary_and_scaling(scenario, p)
+    scaling = derived if scaling is None else scaling
     warm = warm_start is not None
 
     def built(

@@ -12,6 +12,7 @@ from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
+from starship_mj.guidance import MODES
 from starship_mj.outputs import publish
 from starship_mj.results import check_derived, library_versions, read_json
 
@@ -185,6 +186,62 @@ def _confidence(mode_doc: dict[str, Any]) -> str:
     return "n/a"
 
 
+def _guidance_rows(mc: Mapping[str, Any], mpc_replay: Mapping[str, Any]) -> list[str]:
+    """The controllers compared: one row per mode flown in the Monte Carlo campaign, and the
+    MPC's re-planning figures from its replay (``docs/guidance.md``)."""
+    flown = [m for m in MODES if "landed_fraction" in mc.get(m, {})]
+    lines: list[str] = []
+    if len(flown) > 1:
+        lines += [
+            f"## Guidance compared (Monte Carlo, {fmt(mc.get('runs'))} runs, same draws)",
+            _row(
+                "controller",
+                "landed",
+                "95% CI",
+                "failures",
+                "p99 abs v_up [m/s]",
+                "p99 abs v_north [m/s]",
+                "p99 abs pitch [deg]",
+            ),  # fmt: skip
+            _row(*["---"] * 7),
+        ]
+        for mode in flown:
+            m = mc[mode]
+            fails = ", ".join(
+                f"{k} {v}" for k, v in (m.get("outcomes") or {}).items() if k != "landed"
+            )
+            lines.append(
+                _row(
+                    f"{mode} (campaign)",  # distinct from the touchdown table's mode rows
+                    fmt(m["landed_fraction"]),
+                    _confidence(m),
+                    fails or "none",
+                    *(
+                        fmt((m.get(k) or {}).get("p99"))
+                        for k in ("abs_v_up_m_s", "abs_v_north_m_s", "abs_pitch_deg")
+                    ),
+                )  # fmt: skip
+            )
+        lines.append("")
+    replan = mpc_replay.get("replan")
+    if isinstance(replan, Mapping):
+        lines += [
+            "## MPC re-planning (replay)",
+            _row("re-plans", "failures", "median [ms]", "p99 [ms]", "max [ms]", "latency"),
+            _row(*["---"] * 6),
+            _row(
+                fmt(replan.get("count")),
+                fmt(replan.get("failures")),
+                fmt(replan.get("solve_ms_p50")),
+                fmt(replan.get("solve_ms_p99")),
+                fmt(replan.get("solve_ms_max")),
+                fmt(replan.get("latency")),
+            ),  # fmt: skip
+            "",
+        ]
+    return lines
+
+
 def _envelope_lines(env: Mapping[str, Any]) -> list[str]:
     """The envelope section: the grid, how much of it has a plan, and the landed share per mode."""
     if not env:
@@ -305,7 +362,7 @@ def build_report(
                         "n/a",
                     )  # fmt: skip
                 )
-    for mode in ("open-loop", "tracking"):
+    for mode in MODES:
         m = mc.get(mode, {})
         if "landed_fraction" in m:
             lines.append(
@@ -316,6 +373,7 @@ def build_report(
                 )  # fmt: skip
             )
     lines += ["", "## Touchdown in MuJoCo (first leg contact)", *_touchdown_rows(replays), ""]
+    lines += _guidance_rows(mc, _read(folder, "replay_mpc.json", sid))
     lines += _world_rows(mc.get("scenario") or scenario)
     lines += _estimation_rows(replays)
     lines += _by_effect_rows(mc)

@@ -10,6 +10,8 @@ from typing import Any
 from starship_mj.campaign_world import scaled_dispersions
 from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
+from starship_mj.guidance import MODES as ALL_MODES
+from starship_mj.guidance import check_modes
 from starship_mj.montecarlo import (
     MAX_RUNS,
     MODES,
@@ -59,7 +61,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=DEFAULT_RUNS,
         metavar="N",
-        help=f"number of dispersed cases, each flown in both modes (default {DEFAULT_RUNS})",
+        help=f"number of dispersed cases, each flown in every mode (default {DEFAULT_RUNS})",
+    )
+    p.add_argument(
+        "--modes",
+        default=",".join(MODES),
+        metavar="LIST",
+        help=f"comma-separated modes to fly, of {', '.join(ALL_MODES)} (default {','.join(MODES)})",
     )
     p.add_argument(
         "--seed",
@@ -120,6 +128,10 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise ScenarioError(f"--seed: must be >= 0, got {args.seed}")
     check_executor_arguments(args)
+    try:
+        modes = check_modes(args.modes)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
     folder = load_solution(args.folder)
     scenario = folder.scenario
     if args.scenario is not None:
@@ -141,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         chunk_size=args.chunk_size,
         progress=not args.no_progress,
+        modes=modes,
         dispersion_scale=args.dispersion_scale,
     )
     if args.by_effect:
@@ -155,12 +168,13 @@ def run(args: argparse.Namespace) -> int:
             chunk_size=args.chunk_size,
             progress=not args.no_progress,
             dispersion_scale=args.dispersion_scale,
+            modes=modes,
         )
         result = dataclasses.replace(result, by_effect=table)
     doc = write_campaign(
         result, args.folder, plots=not args.no_plot, solution_id=folder.solution_id
     )
-    for mode in MODES:
+    for mode in result.modes:
         m = doc[mode]
         lo, hi = m["landed_fraction_ci95"]
         fails = ", ".join(f"{k} {v}" for k, v in m["outcomes"].items() if k != "landed") or "none"
@@ -171,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
     if result.by_effect is not None:
         _print_by_effect(result.by_effect)
     print(
-        f"montecarlo: {result.runs} cases x {len(MODES)} modes in {result.wall_s:.1f} s "
+        f"montecarlo: {result.runs} cases x {len(result.modes)} modes in {result.wall_s:.1f} s "
         f"({result.cases_per_s:.1f} cases/s, {result.executor}); "
         f"wrote {args.folder / 'montecarlo.json'}"
     )

@@ -13,6 +13,7 @@ import numpy as np
 
 from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
+from starship_mj.guidance import MODES
 from starship_mj.outputs import check_writable, publish
 from starship_mj.results import load_solution, write_json
 
@@ -22,7 +23,6 @@ if TYPE_CHECKING:
     from starship_mj.sim.replay import FlightResult
     from starship_mj.trajectory import Trajectory
 
-MODES = ("tracking", "open-loop")
 CAMERAS = ("tracking", "wide", "pad", "split")
 QUALITIES = ("fast", "default", "high")
 # The video ends this long after the first leg contact (the replay itself settles for longer).
@@ -69,16 +69,18 @@ def run(args: argparse.Namespace) -> int:
     from starship_mj.gl_backend import select_backend
 
     backend = select_backend(args.gl)
+    from starship_mj.guidance import make_controller
     from starship_mj.sim.model import DEFAULT_TIMESTEP_S
 
-    if args.mode == "tracking":
+    if args.mode != "open-loop":
         check_control_period(folder.scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
     from starship_mj.render import RenderSettings, render_flight
     from starship_mj.sim.replay import fly
 
     print(f"render: flying the {args.mode} replay in MuJoCo", flush=True)
     reference = folder.trajectory.base()  # the flight's rigid-body states (the world adds mass)
-    flight = fly(reference, folder.scenario, args.mode)
+    controller = make_controller(args.mode, reference, folder.scenario)
+    flight = fly(reference, folder.scenario, args.mode, controller=controller)
     record = flight_record(
         flight, reference, folder.scenario.vehicle, folder.scenario.propellant.dry_mass_kg
     )

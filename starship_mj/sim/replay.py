@@ -52,6 +52,7 @@ from starship_mj.physics import (
 )
 from starship_mj.scenario import Scenario
 from starship_mj.sim.callback import StageControl, WindAt, force_callback
+from starship_mj.sim.controller import SIM_MODES, Controller, needs_gains, sim_controller
 from starship_mj.sim.flight_world import (
     ActuatorControl,
     FlightWorld,
@@ -73,12 +74,13 @@ from starship_mj.sim.model import (
     timestep_divides,
     vehicle_outline,
 )
-from starship_mj.sim.tracking import TrackingController, TrackingGains, design_tracking
+from starship_mj.sim.tracking import TrackingGains, design_tracking
 from starship_mj.trajectory import Trajectory
 from starship_mj.world.actuators import FlownActuators
 from starship_mj.world.build import World, build_world
 
-MODES = ("open-loop", "tracking")
+# The modes fly builds itself; ``mpc`` comes as a controller from starship_mj.guidance.
+MODES = SIM_MODES
 OUTCOMES = ("landed", "hard_landing", "tipped_over", "hull_strike", "no_touchdown", "engine_out")
 # Seconds simulated after touchdown with the engine off.
 SETTLE_S = 3.0
@@ -190,6 +192,8 @@ class FlightResult:
     # With sensors: estimate - true per channel at the sensor instants of the powered flight
     # (:func:`~starship_mj.sim.flight_world.estimation_summary`).
     estimation: dict[str, Any] | None = None
+    # The controller's own summary keys (Controller.summary(): e.g. the MPC's "replan").
+    controller_summary: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Recorded arrays by name: time_s, qpos, qvel, throttle, gimbal_rad.
@@ -232,6 +236,7 @@ class FlightResult:
             "max_gimbal_rate_deg_s": self.max_gimbal_rate_deg_s,
             "engine_out_s": self.engine_out_s,
             "estimation": self.estimation,
+            **self.controller_summary,
         }
 
     def world_arrays(self) -> dict[str, np.ndarray]:
@@ -441,6 +446,7 @@ def fly(
     stop_when_decided: bool | None = None,
     world: World | None = None,
     wind: WindAt | None = None,
+    controller: Controller | None = None,
 ) -> FlightResult:
     """Fly ``reference`` in MuJoCo and judge the touchdown.
 
@@ -455,7 +461,8 @@ def fly(
         The optimal trajectory (its controls are the feedforward, its states the tracking target).
     scenario : Scenario
         Nominal scenario: bounds, touchdown criteria, control rate, nominal vehicle.
-    mode : {"open-loop", "tracking"}
+    mode : str
+        The mode's name (:data:`MODES` when ``controller`` is None; any label otherwise).
     initial_state : sequence of 6, optional
         Flown initial state (seed order, SI/rad); default the reference's first state.
     flown_params : VehicleParams, optional
@@ -490,27 +497,34 @@ def fly(
     wind : callable, optional
         ``wind(time_s, r_up_m) -> (w_up, w_north)`` (m/s), evaluated at every RK4 stage, in place
         of the world's wind field (for studies of a wind the world models do not make).
+    controller : Controller, optional
+        The control law (:mod:`starship_mj.sim.controller`; a fresh object per flight: it is
+        reset here). Default: the :data:`MODES` law of ``mode`` on the nominal design.
     """
-    if mode not in MODES:
+    if controller is None and mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     # A plan's extra states (its mass) are the plan's: the flown world brings its own.
     reference = reference.base()
     wall0 = time.perf_counter()
     dt = float(timestep_s)
     period = 1.0 / scenario.tracking.control_rate_hz
-    if mode == "tracking" and not timestep_divides(period, dt):
+    if mode != "open-loop" and not timestep_divides(period, dt):
         raise ValueError(f"timestep {dt} s does not divide the control period {period} s")
     world = flight_world_of(reference, scenario) if world is None else world
-    navigating = world.navigating and mode == "tracking"
-    need_nominal = flown_params is None or mode == "tracking" or navigating
+    # Every closed-loop law sees what the navigation makes of the sensors; open loop sees nothing.
+    navigating = world.navigating and mode != "open-loop"
+    designed = controller is None and needs_gains(mode)
+    need_nominal = flown_params is None or designed or navigating
     nominal = nominal_params(scenario) if need_nominal else None
     flown = flown_params if flown_params is not None else nominal
     assert flown is not None
-    controller = _design_controller(reference, scenario, mode, gains, nominal)
+    if controller is None:
+        controller = _design_controller(reference, scenario, mode, gains, nominal)
+    controller.reset(reference)
     vehicle = _build_vehicle(scenario, with_propellant(flown, world), dt, cm_offset_m)
     x0 = np.asarray(reference.state[0] if initial_state is None else initial_state, dtype=float)
     vehicle.data.qpos[:], vehicle.data.qvel[:] = state_to_qpos_qvel(x0.tolist())
-    control = _stage_control(reference, scenario, dt, saturate=mode == "tracking")
+    control = _stage_control(reference, scenario, dt, saturate=controller.saturate)
     flight_world = _build_flight_world(
         world, reference, scenario, vehicle, x0, nominal if navigating else None, wind
     )
@@ -597,14 +611,13 @@ def _design_controller(
     mode: str,
     gains: TrackingGains | None,
     nominal: VehicleParams | None,
-) -> TrackingController | None:
-    """Stage 2: the tracking layer (gains on the nominal vehicle), or None in open loop."""
-    if mode != "tracking":
-        return None
-    assert nominal is not None
-    return TrackingController(
-        gains if gains is not None else tracking_gains(reference, scenario, nominal)
-    )
+) -> Controller:
+    """Stage 2: the mode's law (:func:`~starship_mj.sim.controller.sim_controller`), its gains
+    designed on the nominal vehicle."""
+    if needs_gains(mode) and gains is None:
+        assert nominal is not None
+        gains = tracking_gains(reference, scenario, nominal)
+    return sim_controller(mode, reference, scenario, gains)
 
 
 def _build_vehicle(
@@ -643,7 +656,7 @@ def _fly_powered(
     vehicle: _Vehicle,
     sim: Any,
     control: StageControl,
-    controller: TrackingController | None,
+    controller: Controller,
     rec: _Record,
 ) -> _Powered:
     """Stage 3: RK4 steps until the first ground contact or the time limit.
@@ -677,8 +690,7 @@ def _fly_powered(
             x_true = (up, north, v_up, v_north, phi, omega)
             nav.sample(k, x_true, lowest_point_m(up, phi, outline.foot_points), issued)
         if k % n_sub == 0 and engine_out_s is None:
-            if controller is not None:
-                _track(t, (up, north, v_up, v_north, phi, omega), outline, nav, controller, control)
+            _track(t, (up, north, v_up, v_north, phi, omega), outline, nav, controller, control)
             if actuators is not None:
                 issued = _issue_command(t, k // n_sub, control, world)
         if nav is not None:
@@ -724,10 +736,10 @@ def _track(
     x_true: tuple[float, ...],
     outline: VehicleOutline,
     nav: Navigation | None,
-    controller: TrackingController,
+    controller: Controller,
     control: StageControl,
 ) -> None:
-    """A control instant of the tracking layer: its correction from what it sees of the state.
+    """A control instant of the controller: its command from what it sees of the state.
 
     Without sensors it sees the true state and the radar altimeter's exact leg height;
     otherwise the navigation's estimate (raw measurements or the filter's) and its leg height.
@@ -841,7 +853,7 @@ def _touchdown_state(time_s: float, s: np.ndarray) -> TouchdownState:
 def _classify(
     flight: _Flight,
     vehicle: _Vehicle,
-    controller: TrackingController | None,
+    controller: Controller,
     rec: _Record,
     powered: _Powered,
     k: int,
@@ -888,7 +900,7 @@ def _classify(
         landed=outcome == "landed",
         upright_after_settling=upright,
         max_position_deviation_m=deviation,
-        terminal_phase_start_s=None if controller is None else controller.terminal_since_s,
+        terminal_phase_start_s=controller.terminal_since_s,
         timestep_s=vehicle.dt,
         n_steps=k,
         wall_s=time.perf_counter() - flight.wall0,
@@ -900,6 +912,7 @@ def _classify(
         throttle=controls[:, 0].copy() if record else None,
         gimbal_rad=controls[:, 1].copy() if record else None,
         **_world_outputs(flight, vehicle, rec, powered, times[:end], controls[:end]),
+        controller_summary=controller.summary(),
     )
 
 
