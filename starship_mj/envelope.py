@@ -297,14 +297,23 @@ def fly_point(solution: Any, scenario: Scenario, modes: Sequence[str]) -> dict[s
     """Fly a point's own plan from its start in every mode; ``{mode: outcome}``.
 
     The flight meets the scenario's world (``fly`` builds it from the scenario's sections: the
-    ``--world`` ones when given). A flight that raises is that mode's ``error: ...`` outcome.
+    ``--world`` ones when given). The controller is a campaign's
+    (:func:`starship_mj.guidance.make_controller`; an MPC's latency is its fixed budget,
+    ``CAMPAIGN_LATENCY``, unless the scenario says otherwise, so the sweep is bit-identical
+    whatever the executor). A flight that raises is that mode's ``error: ...`` outcome.
     """
+    from starship_mj.guidance import CAMPAIGN_LATENCY, make_controller
     from starship_mj.sim import fly
 
+    reference = solution.trajectory.base()  # the flown world brings its own mass state
     out = {}
     for mode in modes:
         try:
-            out[mode] = str(fly(solution.trajectory, scenario, mode, record=False).outcome)
+            controller = make_controller(
+                mode, reference, scenario, latency_default=CAMPAIGN_LATENCY
+            )
+            flight = fly(reference, scenario, mode, record=False, controller=controller)
+            out[mode] = str(flight.outcome)
         except Exception as exc:  # a failing flight is recorded, never fatal
             _reraise_interrupt()
             out[mode] = f"error: {type(exc).__name__}: {exc}"[:200]
@@ -497,7 +506,7 @@ def run_envelope(
     x, y : Axis
         The grid (``x`` columns, ``y`` rows).
     modes : sequence of str
-        Flight modes (of :data:`starship_mj.sim.MODES`); may be empty (plans only).
+        Flight modes (of :data:`starship_mj.guidance.MODES`); may be empty (plans only).
     scenario : Scenario, optional
         The base scenario (default the solution's): e.g. with a ``--world``.
     workers, scheduler, executor
@@ -505,8 +514,8 @@ def run_envelope(
     progress : bool
         tqdm progress bar on stderr.
     """
+    from starship_mj.guidance import MODES
     from starship_mj.montecarlo import open_executor
-    from starship_mj.sim import MODES
 
     base = scenario if scenario is not None else solution.scenario
     for mode in modes:

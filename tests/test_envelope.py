@@ -12,6 +12,7 @@ from solver_helpers import coarse_scenario
 
 import optimize
 from starship_mj.cli import main
+from starship_mj.commands.envelope import parse_modes
 from starship_mj.envelope import (
     NO_PLAN,
     envelope_document,
@@ -181,6 +182,23 @@ def test_elastic_diagnosis_decides_the_verdict(monkeypatch):
     assert doc["verdict"][0][0] == "infeasible"
     assert doc["diagnosis"][0][0]["violations"] == {"final.v_up": {"amount": 9.0}}
     assert doc["diagnosis"][0][1] is None
+
+
+def test_mpc_is_flown_through_the_guidance_registry(base: optimize.Solution):
+    # The MPC (about a CPU-second a flight) on a 2 x 1 grid: its latency is the campaign's fixed
+    # budget, so the outcomes are the same on one worker or two.
+    x = parse_axis("altitude_m=540:560:2")
+    y = parse_axis("v_up_m_s=-123:-123:1")
+    docs = [
+        envelope_document(run_envelope(base, x, y, ("mpc",), workers=w, progress=False))
+        for w in (1, 2)
+    ]
+    assert _comparable(docs[0]) == _comparable(docs[1])
+    outcomes = docs[0]["outcome"]["mpc"][0]
+    assert all(o != NO_PLAN and not o.startswith("error") for o in outcomes), outcomes
+    assert docs[0]["counts"]["landed"]["mpc"] == 2  # both starts are within 10 m of the seed's
+    assert parse_modes("mpc,tracking") == ("mpc", "tracking")
+    assert parse_modes("none") == ()
 
 
 # ------------------------------------------------------------------------------------------------

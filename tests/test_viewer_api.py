@@ -33,7 +33,7 @@ from starship_mj.scenario import (
     with_world,
     world_to_dict,
 )
-from starship_mj.sim import MODES
+from starship_mj.guidance import MODES, REPLAY_LATENCY
 from starship_mj.viewer.session import Limits
 
 # SPEC section 5 target: the API's seed t_final_s equals the CLI's to 1e-9 (same cold solve).
@@ -120,6 +120,7 @@ def test_presets_come_from_the_library(server: Server):
     doc = json.loads(body)
     assert status == 200
     assert doc["presets"] == list(PRESETS) and doc["modes"] == list(MODES)
+    assert "mpc" in doc["modes"]  # the guidance registry, not only the simulator's own laws
     assert doc["scenarios"]["seed"] == scenario_to_dict(default_scenario())
     assert doc["scenarios"]["realistic"] == scenario_to_dict(resolve_scenario_arg("realistic"))
     assert doc["choices"] == {
@@ -297,6 +298,25 @@ def test_bad_world_is_400_with_the_world_file_line(server: Server, tmp_path: Pat
     status, doc = server.post("/api/fly", {"scenario": {}, "world": world})
     assert status == 400
     assert doc["error"] == f"starship-mj replay: error: {exc.value}"
+
+
+def test_mpc_flies_through_the_guidance_registry(server: Server):
+    # As `replay --mode mpc`: the MPC re-plans in flight, with the replay's latency model where
+    # the scenario says "auto"; a scenario that names one gets it.
+    status, doc = server.post("/api/fly", {"scenario": {}, "mode": "mpc"})
+    assert status == 200, doc
+    assert doc["mode"] == "mpc"
+    replan = doc["replan"]
+    assert replan["latency"] == REPLAY_LATENCY
+    assert replan["count"] >= 1 and replan["solve_ms_p50"] > 0.0
+    status, doc = server.post(
+        "/api/fly", {"scenario": {"mpc": {"latency": "budget"}}, "mode": "mpc"}
+    )
+    assert status == 200, doc
+    assert doc["replan"]["latency"] == "budget"
+    # Tracking answers carry no replan object: it is the MPC controller's own summary.
+    status, doc = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
+    assert status == 200 and "replan" not in doc
 
 
 def test_bad_mode_and_unknown_key_are_400(server: Server):

@@ -22,7 +22,8 @@ from starship_mj.scenario import with_world
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from starship_mj.sim import MODES
+    from starship_mj.guidance import MODES
+    from starship_mj.sim import MODES as SIM_MODES
 
     keys = ", ".join(INITIAL_KEYS)
     p.add_argument("folder", type=Path, metavar="DIR", help="solution folder (from solve)")
@@ -35,10 +36,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--y", required=True, metavar="KEY=LO:HI:N", help="rows, as --x")
     p.add_argument(
         "--modes",
-        default=",".join(MODES),
+        # The default stays the simulator's own laws: an MPC flight costs about a CPU-second.
+        default=",".join(SIM_MODES),
         metavar="LIST",
-        help=f"comma-separated modes to fly at each feasible point (default {','.join(MODES)}; "
-        "'none' for plans only)",
+        help=f"comma-separated modes to fly at each feasible point, of {', '.join(MODES)} "
+        f"(default {','.join(SIM_MODES)}; 'none' for plans only)",
     )
     p.add_argument(
         "--world",
@@ -52,8 +54,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_modes(text: str) -> tuple[str, ...]:
-    """``--modes`` -> mode names (each of the library's modes, no repeats; ``none``: no flights)."""
-    from starship_mj.sim import MODES
+    """``--modes`` -> mode names (each of :data:`starship_mj.guidance.MODES`, no repeats;
+    ``none``: no flights)."""
+    from starship_mj.guidance import MODES
 
     if text.strip() == "none":
         return ()

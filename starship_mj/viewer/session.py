@@ -29,6 +29,7 @@ import optimize
 from starship_mj.aero import load_aero_model
 from starship_mj.errors import ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.guidance import MODES, REPLAY_LATENCY, make_controller
 from starship_mj.physics import VehicleParams, scenario_params
 from starship_mj.results import atomic_path, json_ready
 from starship_mj.scenario import (
@@ -44,7 +45,7 @@ from starship_mj.scenario import (
     with_world_sections,
     world_to_dict,
 )
-from starship_mj.sim import MODES, fly
+from starship_mj.sim import fly
 from starship_mj.sim.flight_world import timing_problem, with_propellant
 from starship_mj.sim.model import DEFAULT_TIMESTEP_S, timestep_divides
 from starship_mj.verify import agreement_with_flight, cross_checkable
@@ -191,7 +192,7 @@ class ViewerSession:
         scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
         flown = self.world_from_request(scenario, body.get("world", {}))
         period_s = 1.0 / scenario.tracking.control_rate_hz
-        if mode == "tracking" and not timestep_divides(period_s, DEFAULT_TIMESTEP_S):
+        if mode != "open-loop" and not timestep_divides(period_s, DEFAULT_TIMESTEP_S):
             raise RequestError(
                 400,
                 f"starship-mj replay: error: tracking.control_rate_hz: the control period "
@@ -348,7 +349,9 @@ def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Flight:
     """One MuJoCo flight of the plan through the world of ``flown`` (the plan's scenario with
     the flight's world sections), as ``replay --world`` flies it, except that settling ends once
     its verdict is decided (``stop_when_decided``: the touchdown state and the verdict are the
-    same, the flight is shorter).
+    same, the flight is shorter). The controller is ``replay``'s
+    (:func:`starship_mj.guidance.make_controller`; an MPC's latency model is the replay's,
+    ``REPLAY_LATENCY``, where the scenario says ``auto``).
 
     Raises
     ------
@@ -361,7 +364,10 @@ def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Flight:
     problem = timing_problem(world, DEFAULT_TIMESTEP_S, period_s)
     if problem is not None:  # the line `replay --world` prints at its default timestep
         raise RequestError(400, f"starship-mj replay: error: --timestep: {problem}")
-    result = fly(reference, scenario, mode, world=world, stop_when_decided=True)
+    controller = make_controller(mode, reference, scenario, latency_default=REPLAY_LATENCY)
+    result = fly(
+        reference, scenario, mode, world=world, stop_when_decided=True, controller=controller
+    )
     params = with_propellant(scenario_params(scenario), world)
     return Flight(result, world, params, mode, period_s)
 
