@@ -23,6 +23,7 @@ from viewer_helpers import ViewerThread
 
 from starship_mj import cli
 from starship_mj.aero import default_table_path
+from starship_mj.guidance import MODES, REPLAY_LATENCY
 from starship_mj.scenario import (
     FILTERS,
     PRESETS,
@@ -33,7 +34,6 @@ from starship_mj.scenario import (
     with_world,
     world_to_dict,
 )
-from starship_mj.guidance import MODES, REPLAY_LATENCY
 from starship_mj.viewer.session import Limits
 
 # SPEC section 5 target: the API's seed t_final_s equals the CLI's to 1e-9 (same cold solve).
