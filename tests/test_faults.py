@@ -571,6 +571,8 @@ def test_a_world_timing_that_does_not_fit_the_timestep_is_refused_up_front(
     path.write_text(world)
     before = snapshot(folder)
     _refused(main_cli("montecarlo", str(folder), "--runs", "2", "--world", str(path)), fragment)
+    grid = ("--x", "altitude_m=500:600:2", "--y", "v_up_m_s=-130:-120:2")
+    _refused(main_cli("envelope", str(folder), *grid, "--world", str(path)), fragment)
     assert snapshot(folder) == before
     _refused(main_cli("run", "--scenario", str(path), "--out", str(tmp_path / "r")), fragment)
     assert not (tmp_path / "r").exists()

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from optimize import solve
+from starship_mj.commands.checks import check_control_period, check_world_timing
 from starship_mj.commands.montecarlo import add_executor_arguments, check_executor_arguments
 from starship_mj.envelope import (
     INITIAL_KEYS,
@@ -67,6 +68,8 @@ def parse_modes(text: str) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
+
     x = parse_axis(args.x, "--x")
     y = parse_axis(args.y, "--y")
     modes = parse_modes(args.modes)
@@ -76,6 +79,9 @@ def run(args: argparse.Namespace) -> int:
     if args.world is not None:
         scenario = with_world(scenario, args.world)
     validate_grid(scenario, x, y)
+    if modes:  # the flights' timing, before the sweep (docs/reliability.md)
+        check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
+        check_world_timing(scenario, DEFAULT_TIMESTEP_S)
     check_writable(folder.path, "DIR")  # before the sweep, not after it
     # The folder keeps the plan, not the solver's vectors a warm start needs: solve its scenario
     # again (deterministic: the same plan) as the seed point's warm start.
