@@ -45,25 +45,28 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-reference", action="store_true", help="timings only")
     args = ap.parse_args()
-    print(f"solve time at {args.nodes} nodes, median of {args.repeats} (cached NLP, cold start);")
+    print(f"solve time at {args.nodes} nodes, median of {args.repeats} round-robin repeats"
+          " (cached NLP, cold start);")
     print("IPOPT CPU is its process time, steadier than wall time on a shared machine")
-    medians: dict[str, float] = {}
-    cpu: dict[str, float] = {}
-    for name, scen in CASES.items():
+    # Round robin over the cases, so the load of a shared machine falls on all of them alike.
+    samples: dict[str, list[tuple[float, float, int]]] = {name: [] for name in CASES}
+    for scen in CASES.values():
         optimize.solve(scen, nodes=args.nodes)  # build and cache the NLP
-        times, cpus, iters = [], [], []
-        for _ in range(args.repeats):
+    last = {}
+    for _ in range(args.repeats):
+        for name, scen in CASES.items():
             t0 = time.perf_counter()
-            sol = optimize.solve(scen, nodes=args.nodes)
-            times.append(time.perf_counter() - t0)
-            cpus.append(sol.solve_cpu_s)
-            iters.append(sol.iterations)
-        medians[name] = statistics.median(times)
-        cpu[name] = statistics.median(cpus)
-        print(f"  {name:6s} wall {medians[name] * 1e3:7.1f} ms (x{medians[name] / medians['plain']:.2f})"
+            last[name] = optimize.solve(scen, nodes=args.nodes)
+            samples[name].append(
+                (time.perf_counter() - t0, last[name].solve_cpu_s, last[name].iterations)
+            )
+    wall = {name: statistics.median(s[0] for s in runs) for name, runs in samples.items()}
+    cpu = {name: statistics.median(s[1] for s in runs) for name, runs in samples.items()}
+    for name, sol in last.items():
+        iters = statistics.median(s[2] for s in samples[name])
+        print(f"  {name:6s} wall {wall[name] * 1e3:7.1f} ms (x{wall[name] / wall['plain']:.2f})"
               f"  IPOPT CPU {cpu[name] * 1e3:7.1f} ms (x{cpu[name] / cpu['plain']:.2f})"
-              f"  {statistics.median(iters):3.0f} iterations  t_f {sol.t_final_s:.5f} s"
-              f"  cost {sol.cost:.6f}")  # fmt: skip
+              f"  {iters:3.0f} iterations  t_f {sol.t_final_s:.5f} s  cost {sol.cost:.6f}")  # fmt: skip
     if args.no_reference:
         return
     print("convergence against the trapezoidal reference (relative differences ref/LGR - 1)")

@@ -49,6 +49,10 @@ BASE_IPOPT_OPTIONS: dict[str, Any] = {
     "sb": "yes",
     "print_timing_statistics": "no",
     "mu_strategy": "adaptive",
+    # MUMPS fill-reducing ordering: QAMD. The automatic choice (7) factors the KKT matrix of the
+    # plan with mass, rate limits and wind ~1.3x slower and the plain problem no faster
+    # (docs/optimize.md, "Solve time of the plan").
+    "mumps_pivot_order": 6,
 }
 # Warm start from a neighbouring solution: start close to the boundary with its multipliers.
 WARM_IPOPT_OPTIONS: dict[str, Any] = {
@@ -66,6 +70,11 @@ RETRY_TIME_FACTORS = (1.6, 0.7)
 # Mesh refinement (optimize.refine): at most this many re-solves, stopping once no segment
 # boundary moves by more than REFINE_SHIFT_TOL (fraction of t_f).
 MAX_REFINE_PASSES = 2
+# With a rate-limited control, one pass: the switch detector's unclipped control ignores the rate
+# multipliers, so a second pass chases that bias instead of a switch (measured at 100 nodes: it
+# moves boundaries by > REFINE_SHIFT_TOL again, costs 6 more iterations and brings t_f no closer
+# to the trapezoidal reference; docs/optimize.md, "Solve time of the plan").
+RATE_LIMITED_REFINE_PASSES = 1
 # With refinement on, the first (uniform-mesh) solve only has to locate the switches: it stops at
 # this tolerance; the refined solve(s) converge to [solver] tolerance.
 PRESOLVE_TOL = 1e-5
@@ -298,13 +307,15 @@ def _refine(
 ) -> Solution:
     """Switch-aligned re-solves from the loose first solve, ending at [solver] tolerance.
 
-    Each pass moves the segment boundaries onto the switch times of the previous solution and
+    Each pass (at most :data:`MAX_REFINE_PASSES`, :data:`RATE_LIMITED_REFINE_PASSES` when a
+    control's rate is limited) moves the segment boundaries onto the switch times of the previous solution and
     re-solves warm (same built solver, new segment-length parameters). If the boundaries no
     longer move, one warm pass on the same mesh still brings the loose first solve to full
     tolerance. A failed warm pass falls back to a cold full-tolerance solve on the first mesh.
     """
     solution, converged = first, False
-    for _ in range(MAX_REFINE_PASSES):
+    passes = RATE_LIMITED_REFINE_PASSES if first.plan.rate_limited else MAX_REFINE_PASSES
+    for _ in range(passes):
         lengths = aligned_lengths(mesh.segment_sizes, switch_times(solution) / solution.t_final_s)
         current = solution_mesh_lengths(solution)
         moved = np.max(np.abs(np.cumsum(lengths) - np.cumsum(current))) > REFINE_SHIFT_TOL
