@@ -45,8 +45,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-reference", action="store_true", help="timings only")
     args = ap.parse_args()
-    print(f"solve time at {args.nodes} nodes, median of {args.repeats} round-robin repeats"
-          " (cached NLP, cold start);")
+    print(
+        f"solve time at {args.nodes} nodes, median of {args.repeats} round-robin repeats"
+        " (cached NLP, cold start);"
+    )
     print("IPOPT CPU is its process time, steadier than wall time on a shared machine")
     # Round robin over the cases, so the load of a shared machine falls on all of them alike.
     samples: dict[str, list[tuple[float, float, int]]] = {name: [] for name in CASES}
