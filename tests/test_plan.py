@@ -19,6 +19,7 @@ import optimize
 from optimize.audit import audit
 from optimize.elastic import diagnose
 from optimize.solution import control_rates
+from optimize.solve import RATE_LIMITED_REFINE_PASSES
 from optimize.transcription import bernstein_derivative_matrix
 from starship_mj.cli import main
 from starship_mj.physics import BASE_LAYOUT, MASS, MASS_LAYOUT, params_key
@@ -158,6 +159,9 @@ def test_rate_limited_plan_matches_reference() -> None:
     assert rate[0] <= THROTTLE_RATE_PER_S * (1 + RATE_SAMPLING_REL_TOL)
     assert np.all(jump < JUMP_TOL)  # continuous controls: no infinite rate at segment boundaries
     assert sol.summary()["max_gimbal_rate_deg_s"] == pytest.approx(math.degrees(rate[1]))
+    # The loose first solve and one refinement pass (a second one chased the switch detector's
+    # bias and moved t_f away from the reference: docs/optimize.md, "Solve time of the plan").
+    assert sol.attempts == 1 + RATE_LIMITED_REFINE_PASSES
 
 
 def test_seed_reports_its_unlimited_gimbal_rate() -> None:
