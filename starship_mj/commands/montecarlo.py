@@ -10,6 +10,8 @@ from typing import Any
 from starship_mj.campaign_world import scaled_dispersions
 from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
+from starship_mj.guidance import MODES as ALL_MODES
+from starship_mj.guidance import check_modes
 from starship_mj.montecarlo import (
     MAX_RUNS,
     MODES,
@@ -26,22 +28,8 @@ from starship_mj.scenario import resolve_scenario_arg, with_world
 DEFAULT_RUNS = 1000
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("folder", type=Path, metavar="DIR", help="solution folder (from solve)")
-    p.add_argument(
-        "--runs",
-        type=int,
-        default=DEFAULT_RUNS,
-        metavar="N",
-        help=f"number of dispersed cases, each flown in both modes (default {DEFAULT_RUNS})",
-    )
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        metavar="S",
-        help="campaign seed; run i uses SeedSequence(S).spawn(N)[i] (default 0)",
-    )
+def add_executor_arguments(p: argparse.ArgumentParser) -> None:
+    """``--workers`` and ``--scheduler``: where the work runs (Monte Carlo, envelope)."""
     p.add_argument(
         "--workers",
         type=int,
@@ -54,6 +42,41 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="run on a Dask distributed cluster at ADDRESS (e.g. tcp://host:8786) "
         "instead of local processes; needs pip install 'starship-mj[cluster]'",
     )
+
+
+def check_executor_arguments(args: argparse.Namespace) -> None:
+    """One line (exit 2) for a bad ``--workers`` or both flags given, before any work."""
+    if args.workers is not None:
+        check_workers(args.workers)
+    if args.scheduler is not None and args.workers is not None:
+        raise ScenarioError(
+            "--workers and --scheduler exclude each other (the cluster has its own)"
+        )
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("folder", type=Path, metavar="DIR", help="solution folder (from solve)")
+    p.add_argument(
+        "--runs",
+        type=int,
+        default=DEFAULT_RUNS,
+        metavar="N",
+        help=f"number of dispersed cases, each flown in every mode (default {DEFAULT_RUNS})",
+    )
+    p.add_argument(
+        "--modes",
+        default=",".join(MODES),
+        metavar="LIST",
+        help=f"comma-separated modes to fly, of {', '.join(ALL_MODES)} (default {','.join(MODES)})",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="campaign seed; run i uses SeedSequence(S).spawn(N)[i] (default 0)",
+    )
+    add_executor_arguments(p)
     p.add_argument(
         "--chunk-size",
         type=int,
@@ -100,16 +123,15 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
     if args.runs > MAX_RUNS:
         raise ScenarioError(f"--runs: must be <= {MAX_RUNS}, got {args.runs}")
-    if args.workers is not None:
-        check_workers(args.workers)
     if args.chunk_size is not None and args.chunk_size < 1:
         raise ScenarioError(f"--chunk-size: must be >= 1, got {args.chunk_size}")
     if args.seed < 0:
         raise ScenarioError(f"--seed: must be >= 0, got {args.seed}")
-    if args.scheduler is not None and args.workers is not None:
-        raise ScenarioError(
-            "--workers and --scheduler exclude each other (the cluster has its own)"
-        )
+    check_executor_arguments(args)
+    try:
+        modes = check_modes(args.modes)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
     folder = load_solution(args.folder)
     scenario = folder.scenario
     if args.scenario is not None:
@@ -131,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         chunk_size=args.chunk_size,
         progress=not args.no_progress,
+        modes=modes,
         dispersion_scale=args.dispersion_scale,
     )
     if args.by_effect:
@@ -145,12 +168,13 @@ def run(args: argparse.Namespace) -> int:
             chunk_size=args.chunk_size,
             progress=not args.no_progress,
             dispersion_scale=args.dispersion_scale,
+            modes=modes,
         )
         result = dataclasses.replace(result, by_effect=table)
     doc = write_campaign(
         result, args.folder, plots=not args.no_plot, solution_id=folder.solution_id
     )
-    for mode in MODES:
+    for mode in result.modes:
         m = doc[mode]
         lo, hi = m["landed_fraction_ci95"]
         fails = ", ".join(f"{k} {v}" for k, v in m["outcomes"].items() if k != "landed") or "none"
@@ -161,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
     if result.by_effect is not None:
         _print_by_effect(result.by_effect)
     print(
-        f"montecarlo: {result.runs} cases x {len(MODES)} modes in {result.wall_s:.1f} s "
+        f"montecarlo: {result.runs} cases x {len(result.modes)} modes in {result.wall_s:.1f} s "
         f"({result.cases_per_s:.1f} cases/s, {result.executor}); "
         f"wrote {args.folder / 'montecarlo.json'}"
     )

@@ -1,7 +1,7 @@
 """``starship-mj run``: the whole study in one folder, from one command.
 
 Each stage is the corresponding subcommand run in-process with the same arguments a user would type
-(``solve``, ``verify``, ``replay`` x2, ``montecarlo``, ``render``), so ``run`` behaves exactly like the
+(``solve``, ``verify``, ``replay`` x2, ``montecarlo``, ``envelope``, ``render``), so ``run`` behaves exactly like the
 individual commands: a failing stage stops the pipeline with its one-line error and exit code, and
 what earlier stages wrote stays valid. ``report.md`` is written last, from the JSON files.
 """
@@ -15,6 +15,7 @@ from pathlib import Path
 
 from starship_mj.campaign_world import effects_present
 from starship_mj.commands.checks import check_control_period
+from starship_mj.envelope import coarse_axes
 from starship_mj.errors import ScenarioError, StarshipError
 from starship_mj.montecarlo import MAX_RUNS, check_workers
 from starship_mj.outputs import claim_output_folder, publish
@@ -77,6 +78,13 @@ def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tup
         ("replay tracking (MuJoCo)", ["replay", folder, "--mode", "tracking"]),
         (f"Monte Carlo ({runs} runs x 2 modes{', by effect' if by_effect else ''})", montecarlo),
     ]
+    envelope_x, envelope_y = coarse_axes(scenario, args.quick)
+    envelope = ["envelope", folder, "--x", envelope_x, "--y", envelope_y, "--no-progress"]
+    if args.quick:
+        envelope += ["--modes", "tracking"]
+    if args.workers is not None:
+        envelope += ["--workers", str(args.workers)]
+    stages.append(("envelope (coarse grid, MuJoCo)", envelope))
     if not args.no_video:
         render = ["render", folder, "--mode", "tracking"]
         if args.quick:
