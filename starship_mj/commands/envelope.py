@@ -57,17 +57,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def parse_modes(text: str) -> tuple[str, ...]:
     """``--modes`` -> mode names (each of :data:`starship_mj.guidance.MODES`, no repeats;
     ``none``: no flights)."""
-    from starship_mj.guidance import MODES
+    from starship_mj.guidance import check_modes
 
     if text.strip() == "none":
         return ()
-    modes = tuple(m.strip() for m in text.split(","))
-    for m in modes:
-        if m not in MODES:
-            raise ScenarioError(f"--modes: unknown mode {m!r} (modes: {', '.join(MODES)}, none)")
-    if len(set(modes)) != len(modes):
-        raise ScenarioError(f"--modes: a mode is named twice in {text!r}")
-    return modes
+    try:
+        return check_modes(text)  # the same rule and lines as montecarlo --modes
+    except ValueError as exc:
+        raise ScenarioError(f"{exc}; or none to fly nothing") from None
 
 
 def run(args: argparse.Namespace) -> int:
