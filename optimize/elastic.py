@@ -14,6 +14,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -48,6 +50,7 @@ from starship_mj.physics import (
     VehicleParams,
     casadi_ops,
     hull_corner_heights,
+    params_key,
 )
 from starship_mj.planning import PlanModel, plan_model
 from starship_mj.scenario import Scenario
@@ -90,6 +93,9 @@ class Diagnosis:
     iterations: int
     solve_time_s: float
     return_status: str
+    # One summary per start tried (:func:`diagnose`'s ``starts``), in order: label, status,
+    # largest violation (its constraint's unit), iterations.
+    starts: tuple[dict[str, Any], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """The ``diagnosis.json`` document."""
@@ -101,6 +107,7 @@ class Diagnosis:
             "iterations": self.iterations,
             "solve_time_s": self.solve_time_s,
             "ipopt_return_status": self.return_status,
+            "starts": [dict(st) for st in self.starts],
             "final_state": {
                 name: float(self.trajectory.state[-1, i])
                 for i, name in enumerate(_names(self.trajectory))
@@ -140,11 +147,30 @@ def diagnose(
     degree: int = DEFAULT_DEGREE,
     params: VehicleParams | None = None,
     verbose: bool = False,
+    starts: Sequence[float | Trajectory] = (1.0,),
+    max_iterations: int = ELASTIC_MAX_ITER,
+    accept: Callable[[Trajectory], bool] | None = None,
 ) -> Diagnosis:
     """Solve the least-violation problem of ``scenario`` (module docstring).
 
-    Same arguments as :func:`optimize.solve`. Raises :class:`SolveError` only for bad arguments;
-    a non-converged elastic solve is reported in :attr:`Diagnosis.status`.
+    Same arguments as :func:`optimize.solve`, and:
+
+    starts : sequence of float or Trajectory
+        Where the least-violation solve starts, tried in order on one built solver until one
+        finds no violation: a float is the Hermite guess of :func:`optimize.solve` over that
+        multiple of its guessed final time, a Trajectory (e.g. a neighbouring start's plan) is
+        resampled onto the mesh. The problem is not convex, so a violation found from one start
+        may vanish from another (``docs/envelope.md``). The answer is the start with no
+        violation, else the one whose largest violation is smallest; ``starts`` lists them all.
+    max_iterations : int
+        IPOPT's iteration limit per start.
+    accept : callable, optional
+        A check of a violation-free trajectory (e.g. that it stays above the ground between the
+        collocation points too): one it refuses is recorded as ``"rejected"`` and the next start
+        is tried; a rejected start never beats one that converged.
+
+    Raises :class:`SolveError` only for bad arguments; a non-converged elastic solve is reported
+    in :attr:`Diagnosis.status`.
     """
     model = plan_model(scenario, params)
     p = model.params
@@ -153,28 +179,76 @@ def diagnose(
         raise SolveError(f"nodes must be >= 4 and degree >= 1, got {n} and {degree}")
     mesh = make_mesh(n, degree)
     x0, xf, scaling = boundary_and_scaling(scenario, p)
-    nlp, n_core, reqs, shapes = _elastic_nlp(scenario, model, mesh, scaling, xf)
     opts = dict(BASE_IPOPT_OPTIONS)
     opts.update(
         tol=float(scenario.solver.tolerance),
-        max_iter=ELASTIC_MAX_ITER,
+        max_iter=int(max_iterations),
         max_cpu_time=float(scenario.solver.max_cpu_s),
         print_level=5 if verbose else 0,
     )
-    solver = ca.nlpsol(
-        "elastic", "ipopt", nlp, {"ipopt": opts, "print_time": False, "expand": True}
-    )
-    lbx, ubx, w0 = _elastic_bounds_and_guess(scenario, model, mesh, scaling, x0, n_core, nlp)
+    solver, nlp, n_core, reqs, shapes = _built(scenario, model, mesh, scaling, xf, opts)
+    lbx, ubx = _elastic_bounds(scenario, model, mesh, scaling, x0, n_core, nlp)
     par = np.concatenate([problem_parameters(scenario, model), mesh.segment_lengths])
     lbg = np.zeros(nlp["g"].shape[0])
     ubg = np.full(lbg.size, np.inf)
     ubg[: shapes["n_equal"]] = 0.0
-    t0 = time.perf_counter()
-    result = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=par)
-    elapsed = time.perf_counter() - t0
-    stats = solver.stats()
+    best: Diagnosis | None = None
+    tried: list[dict[str, Any]] = []
+    iterations, elapsed = 0, 0.0
+    for start in starts:
+        label, w0 = _start_vector(start, scenario, model, mesh, scaling, lbx, ubx)
+        t0 = time.perf_counter()
+        result = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=par)
+        elapsed += time.perf_counter() - t0
+        stats = solver.stats()
+        iterations += int(stats.get("iter_count", 0))
+        got = _diagnosis(result, stats, mesh, scaling, p.layout.size, scenario, n_core, reqs)
+        if got.status == "feasible" and accept is not None and not accept(got.trajectory):
+            got = dataclasses.replace(got, status="rejected")
+        tried.append(
+            {
+                "start": label,
+                "status": got.status,
+                "largest_violation": largest_violation(got),
+                "iterations": int(stats.get("iter_count", 0)),
+            }
+        )
+        if best is None or _better(got, best):
+            best = got
+        if best.status == "feasible":
+            break
+    if best is None:
+        raise SolveError("diagnose needs at least one start")
+    return dataclasses.replace(
+        best, iterations=iterations, solve_time_s=elapsed, starts=tuple(tried)
+    )
+
+
+def largest_violation(diagnosis: Diagnosis) -> float:
+    """The largest violation amount of a diagnosis (each in its constraint's unit; 0 if none)."""
+    return max((float(v["amount"]) for v in diagnosis.violations.values()), default=0.0)
+
+
+def _better(a: Diagnosis, b: Diagnosis) -> bool:
+    """Whether diagnosis ``a`` beats ``b``: converged first, then the smaller largest violation."""
+    rank = {"feasible": 0, "infeasible": 1, "rejected": 3}
+    ka, kb = rank.get(a.status, 2), rank.get(b.status, 2)
+    return ka < kb or (ka == kb and largest_violation(a) < largest_violation(b))
+
+
+def _diagnosis(
+    result: dict[str, Any],
+    stats: dict[str, Any],
+    mesh: Any,
+    scaling: Scaling,
+    n_st: int,
+    scenario: Scenario,
+    n_core: int,
+    reqs: list[_Requirement],
+) -> Diagnosis:
+    """One elastic run's answer: its trajectory, cost and the violations its slacks show."""
     w = np.asarray(result["x"]).ravel()
-    trajectory, cost = _trajectory(w, mesh, scaling, p.layout.size, scenario)
+    trajectory, cost = _trajectory(w, mesh, scaling, n_st, scenario)
     slacks = w[n_core:]
     violations: dict[str, dict[str, Any]] = {}
     offset = 0
@@ -195,9 +269,58 @@ def diagnose(
         trajectory=trajectory,
         cost=cost,
         iterations=int(stats.get("iter_count", 0)),
-        solve_time_s=elapsed,
+        solve_time_s=0.0,
         return_status=return_status,
     )
+
+
+# Built elastic solvers, most recent last: a sweep diagnoses many starts of one structure.
+_BUILT: OrderedDict[tuple[Any, ...], tuple[Any, ...]] = OrderedDict()
+_BUILT_SIZE = 8
+
+
+def _built(
+    scenario: Scenario,
+    model: PlanModel,
+    mesh: Any,
+    scaling: Scaling,
+    xf: np.ndarray,
+    opts: dict[str, Any],
+) -> tuple[Any, dict[str, Any], int, list[_Requirement], dict[str, int]]:
+    """The elastic solver and its NLP, cached on everything they are built from.
+
+    The start is not part of the NLP (it is fixed by the variable bounds), so neighbouring
+    starts share one built solver.
+    """
+    c = scenario.constraints
+    key = (
+        params_key(model.params),
+        model.wind,
+        model.has_mass,
+        model.dry_mass_kg,
+        model.throttle_rate_max_per_s > 0,
+        model.gimbal_rate_max_rad_s > 0,
+        tuple(mesh.segment_sizes.tolist()),
+        scaling,
+        tuple(float(v) for v in xf),
+        c.ground_clearance,
+        c.glide_slope_deg > 0,
+        float(scenario.vehicle.length_m),
+        float(scenario.vehicle.diameter_m),
+        tuple(sorted((k, repr(v)) for k, v in opts.items())),
+    )
+    got = _BUILT.get(key)
+    if got is None:
+        nlp, n_core, reqs, shapes = _elastic_nlp(scenario, model, mesh, scaling, xf)
+        solver = ca.nlpsol(
+            "elastic", "ipopt", nlp, {"ipopt": opts, "print_time": False, "expand": True}
+        )
+        got = (solver, nlp, n_core, reqs, shapes)
+        _BUILT[key] = got
+        while len(_BUILT) > _BUILT_SIZE:
+            _BUILT.popitem(last=False)
+    _BUILT.move_to_end(key)
+    return got
 
 
 def _elastic_nlp(
@@ -286,7 +409,7 @@ def _requirements(
     return reqs
 
 
-def _elastic_bounds_and_guess(
+def _elastic_bounds(
     scenario: Scenario,
     model: PlanModel,
     mesh: Any,
@@ -294,8 +417,8 @@ def _elastic_bounds_and_guess(
     x0: np.ndarray,
     n_core: int,
     nlp: dict[str, Any],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Variable bounds (start fixed, controls and t_f bounded, slacks >= 0) and a Hermite guess."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Variable bounds: start fixed, controls and t_f bounded, slacks >= 0."""
     n, n_st = mesh.n_nodes, model.layout.size
     xs, us = np.array(scaling.state), np.array(scaling.control)
     xl = np.full((n + 1, n_st), -np.inf)
@@ -315,12 +438,38 @@ def _elastic_bounds_and_guess(
     ubx = np.concatenate(
         [xu.ravel(), uu.ravel(), [T_FINAL_MAX_S / scaling.time_s], np.full(n_slack, np.inf)]
     )
-    t_guess = time_guess_s(scenario)
-    xg, ug = initial_guess(scenario, model.params, mesh, t_guess)
+    return lbx, ubx
+
+
+def _start_vector(
+    start: float | Trajectory,
+    scenario: Scenario,
+    model: PlanModel,
+    mesh: Any,
+    scaling: Scaling,
+    lbx: np.ndarray,
+    ubx: np.ndarray,
+) -> tuple[str, np.ndarray]:
+    """A start's label and its scaled variable vector (slacks 0, clipped to the bounds)."""
+    if isinstance(start, Trajectory):
+        t_f = start.t_final_s
+        t = mesh.s * t_f
+        xg, ug = start.state_at(t), start.control_at(t[:-1])
+        label = f"plan t_f={t_f:.3g} s"
+    else:
+        t_f = time_guess_s(scenario) * float(start)
+        xg, ug = initial_guess(scenario, model.params, mesh, t_f)
+        label = f"hermite t_f={t_f:.3g} s"
+    if xg.shape[1] != model.layout.size:
+        raise SolveError(
+            f"diagnose: a start with {xg.shape[1]} states for a plan of {model.layout.size}"
+        )
+    xs, us = np.array(scaling.state), np.array(scaling.control)
+    n_slack = lbx.size - (xg.size + ug.size + 1)
     w0 = np.concatenate(
-        [(xg / xs).ravel(), (ug / us).ravel(), [t_guess / scaling.time_s], np.zeros(n_slack)]
+        [(xg / xs).ravel(), (ug / us).ravel(), [t_f / scaling.time_s], np.zeros(n_slack)]
     )
-    return lbx, ubx, np.clip(w0, lbx, ubx)
+    return label, np.clip(w0, lbx, ubx)
 
 
 def _trajectory(

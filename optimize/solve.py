@@ -190,6 +190,7 @@ def solve(
     cold_fallback: bool = True,
     warm_max_iterations: int | None = None,
     homotopy: bool = True,
+    guess: Trajectory | None = None,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -232,6 +233,11 @@ def solve(
         When the cold guesses were tried and every one failed, solve an easier start (the same one
         :data:`HOMOTOPY_ALTITUDE_FACTOR` times higher) and walk it back down to the real start
         in :data:`HOMOTOPY_STEPS` warm-started solves (:func:`_altitude_homotopy`).
+    guess : Trajectory, optional
+        A trajectory of this problem's states and controls (e.g. the least-violation one of
+        :func:`optimize.elastic.diagnose`), tried as the first cold initial guess (primal values
+        only, resampled onto the mesh). With ``cold_fallback`` False and no warm start, the
+        Hermite guesses are not tried after it.
 
     Returns
     -------
@@ -301,7 +307,9 @@ def solve(
         cold = nlp if not warm else built(False, None if not refine else PRESOLVE_TOL)
         if warm:
             build_time += cold.build_time_s if _fresh(cold) else 0.0
-        attempts = _cold_guesses(cold, scenario, p, mesh)
+        attempts = [] if guess is None else [("given trajectory", _guess_args(cold, guess, mesh))]
+        if guess is None or cold_fallback or warm:
+            attempts += _cold_guesses(cold, scenario, p, mesh)
         n_guesses += len(attempts)
         for label, args in attempts:
             solution = runs.run(cold, mesh, bounds, fixed_par, args, scenario, degree, label)
@@ -396,15 +404,27 @@ def _cold_guesses(
     return out
 
 
+def _guess_args(nlp: BuiltNLP, guess: Trajectory, mesh: Mesh) -> dict[str, Any]:
+    """A given trajectory as the scaled start vector (its interpolant resampled onto ``mesh``)."""
+    if guess.state.shape[1] != nlp.layout.n_states:
+        raise SolveError(
+            f"guess has {guess.state.shape[1]} states, the problem {nlp.layout.n_states}"
+        )
+    tf = guess.t_final_s
+    t = mesh.s * tf
+    return {"x0": _scaled_vector(nlp, guess.state_at(t), guess.control_at(t[:-1]), tf)}
+
+
 def _may_retry(solution: Solution, runs: _Runs, scenario: Scenario) -> bool:
     """Whether another initial guess may help: not converged, not a hard stop, time left.
 
-    [solver] max_cpu_s bounds the whole call, not each run.
+    [solver] max_cpu_s bounds the whole call, not each run, in *CPU* seconds of this process
+    (as IPOPT's own ``max_cpu_time``): a loaded machine stretches the wall time, never a verdict.
     """
     return (
         not solution.success
         and solution.return_status not in NO_RETRY_STATUSES
-        and runs.time_s < scenario.solver.max_cpu_s
+        and runs.cpu_s < scenario.solver.max_cpu_s
     )
 
 
@@ -484,14 +504,15 @@ class _Runs:
         label: str,
     ) -> Solution:
         par = np.concatenate([fixed_par, mesh.segment_lengths])
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         result = nlp.solver(p=par, **bounds, **args)
         # CasADi swallows an interrupt raised while IPOPT runs (the run ends as
         # NonIpopt_Exception_Thrown): re-raise it here, so it is never retried as a failure.
         interrupts.check()
         elapsed = time.perf_counter() - t0
+        # Process CPU time: what [solver] max_cpu_s bounds (_may_retry), whatever the load.
+        self.cpu_s += time.process_time() - cpu0
         stats = nlp.solver.stats()
-        self.cpu_s += float(stats.get("t_proc_total", 0.0))
         iters = int(stats.get("iter_count", 0))
         self.iterations += iters
         self.time_s += elapsed

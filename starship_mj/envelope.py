@@ -55,6 +55,19 @@ INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected",)
 # keep [solver] max_iterations). Continuation steps of the seed box converge in 2-100 iterations
 # (bench/envelope_speed.py); a failing one otherwise runs ~300 to IPOPT's infeasibility verdict.
 WARM_MAX_ITERATIONS = 150
+# Iteration limit of each start of the elastic diagnosis: its starts converge in 15-130
+# iterations on the seed's boxes (docs/envelope.md); one that does not is not a confirmation.
+ELASTIC_MAX_ITERATIONS = 300
+# The smallest violation, per unit, that confirms a start cannot land (confirmed_violation):
+# 100x above the elastic solve's own floor (optimize.elastic.VIOLATION_TOL of the scales: ~5e-4 m,
+# ~1e-4 m/s on the seed) and far below what a landing tolerates (docs/envelope.md).
+CONFIRMED_VIOLATION = {"m": 0.1, "m/s": 0.1, "deg": 0.1, "deg/s": 0.1, "kg": 1.0}
+# above_ground: a converged plan whose interpolated CM goes more than this below the ground
+# between its collocation points is no plan (m), checked at this many instants over [0, t_f].
+TUNNEL_TOL_M = 1.0
+TUNNEL_SAMPLES = 2001
+# The status of such a plan.
+TUNNELS = "plan tunnels below the ground between collocation points"
 # A plan's CM this far below its final (landing) altitude has met the ground on the way (m).
 BELOW_LANDING_TOL_M = 0.01
 # A flight that is not flown (no plan at the point).
@@ -221,6 +234,10 @@ class PointResult:
     warm_from: tuple[int, int] | None = None
     outcome: dict[str, str] = field(default_factory=dict)
     diagnosis: dict[str, Any] | None = None
+    # This process's CPU seconds for the point's solves and diagnosis (docs/envelope.md).
+    solve_cpu_s: float = 0.0
+    # One line per rung of the fallback ladder the point went down (solve_point).
+    ladder: tuple[str, ...] = ()
 
     @property
     def feasible(self) -> bool:
@@ -230,39 +247,139 @@ class PointResult:
         return self.outcome.get(mode) == "landed"
 
 
+class _Ladder:
+    """One point's way down the fallback ladder (docs/envelope.md, "No false infeasible").
+
+    Each rung is one call (a solve or the elastic diagnosis); the ladder adds up their
+    iterations and times and keeps a line per rung (``PointResult.ladder``).
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.rungs: list[str] = []
+        self.iterations = 0
+        self.solve_s = 0.0
+        self.last_status = "not solved"
+        self.diagnosis: dict[str, Any] | None = None
+        self.guess: Any | None = None  # the least-violation trajectory, when not confirmed
+
+    def solve(self, rung: str, **options: Any) -> Any | None:
+        """``optimize.solve`` with ``options``; its Solution if it converged, else None."""
+        from optimize import solve
+
+        sol = solve(self.scenario, raise_on_failure=False, **options)
+        self.iterations += sol.iterations
+        self.solve_s += sol.solve_time_s
+        self.last_status = sol.return_status
+        line = f"{rung}: {sol.return_status} ({sol.iterations} iterations)"
+        if sol.success and not above_ground(sol.trajectory):
+            self.last_status = TUNNELS
+            line += f", {TUNNELS}"
+        self.rungs.append(line)
+        return sol if sol.success and self.last_status != TUNNELS else None
+
+    def diagnose(self, warm: Any | None) -> bool:
+        """The elastic diagnosis from ``warm``'s plan and the cold guesses; True if it confirms
+        a violation (:func:`confirmed_violation`)."""
+        from optimize.elastic import diagnose
+        from optimize.solve import RETRY_TIME_FACTORS
+
+        # The neighbour's plan (continuation), then the cold guesses' final times.
+        hermite = (1.0, *RETRY_TIME_FACTORS)
+        starts = ((warm.trajectory,) if warm is not None else ()) + hermite
+        found = diagnose(
+            self.scenario,
+            starts=starts,
+            max_iterations=ELASTIC_MAX_ITERATIONS,
+            accept=above_ground,
+        )
+        self.iterations += found.iterations
+        self.solve_s += found.solve_time_s
+        doc = dict(found.to_dict())
+        doc.pop("final_state", None)
+        self.diagnosis = doc
+        confirmed = confirmed_violation(doc)
+        if found.status in ("feasible", "infeasible") and not confirmed:
+            self.guess = found.trajectory
+        largest = max(doc["violations"].items(), key=lambda kv: kv[1]["amount"], default=None)
+        shown = "none" if largest is None else f"{largest[0]} {largest[1]['amount']:.3g}"
+        self.rungs.append(
+            f"elastic from {len(doc['starts'])} start(s): {found.status}, largest violation "
+            f"{shown}{' (confirmed)' if confirmed else ''}"
+        )
+        return confirmed
+
+
+def above_ground(trajectory: Any) -> bool:
+    """Whether a plan's CM stays above the ground *between* its collocation points as well.
+
+    The transcription bounds the CM at the points only; with few points over a long ``t_f`` a
+    converged plan can tunnel through the ground between them (a 150 m start at 200 m/s down
+    "lands" so in 376 s on 40 points). Checked on :data:`TUNNEL_SAMPLES` instants of the
+    plan's own interpolant, to :data:`TUNNEL_TOL_M`.
+    """
+    t = np.linspace(0.0, trajectory.t_final_s, TUNNEL_SAMPLES)
+    return bool(np.min(trajectory.state_at(t)[:, R_UP]) >= -TUNNEL_TOL_M)
+
+
+def confirmed_violation(diagnosis: Mapping[str, Any]) -> bool:
+    """Whether an elastic diagnosis document confirms that the start cannot land.
+
+    It must have converged to a least-violation trajectory (``status`` "infeasible") whose
+    violations include one at least :data:`CONFIRMED_VIOLATION` in its unit; a smaller one is
+    ambiguous (the solver's floor, or a start just outside the boundary), an unknown unit never
+    confirms.
+    """
+    if diagnosis.get("status") != "infeasible":
+        return False
+    return any(
+        v.get("unit") in CONFIRMED_VIOLATION
+        and float(v.get("amount", 0.0)) >= CONFIRMED_VIOLATION[v["unit"]]
+        for v in diagnosis.get("violations", {}).values()
+    )
+
+
 def solve_point(
     scenario: Scenario,
     warm: Any | None,
     warm_from: tuple[int, int] | None,
-    cold_fallback: bool = True,
+    *,
+    full: bool = True,
 ) -> tuple[PointResult, Any | None]:
-    """Solve one point: warm from ``warm`` (a neighbour's Solution) when given, then cold.
+    """Solve one point down the fallback ladder, cheapest rung first (docs/envelope.md).
 
-    ``cold_fallback`` False: the warm start alone (a repair pass, after the point's cold guesses
-    have failed once already: they are deterministic, so trying them again cannot help).
-    Returns the point's result (flights not yet flown) and its Solution (None unless converged).
-    A solver exception is recorded as that point's status, never raised.
+    1. warm from ``warm`` (a neighbour's Solution), at most :data:`WARM_MAX_ITERATIONS`;
+    2. the elastic diagnosis from ``warm``'s plan and from the cold guesses' Hermite paths: a
+       confirmed violation (:func:`confirmed_violation`) ends the ladder, ``infeasible``;
+    3. otherwise the cold guesses (the least-violation trajectory first) and the altitude
+       homotopy of :func:`optimize.solve`; if they fail too, ``unsolved``.
+
+    ``full`` False: the warm rung alone (a repair pass). Returns the point's result (flights not
+    yet flown) and its Solution (None unless converged). A solver exception is recorded as that
+    point's status, never raised.
     """
-    from optimize import solve
-
+    c0 = time.process_time()
+    ladder = _Ladder(scenario)
     try:
-        sol = solve(
-            scenario,
-            warm_start=warm,
-            raise_on_failure=False,
-            cold_fallback=cold_fallback,
-            warm_max_iterations=WARM_MAX_ITERATIONS,
-            # The grid's continuation from its neighbours is this sweep's homotopy already.
-            homotopy=False,
-        )
+        sol = _climb(ladder, warm, warm_from, full)
     except Exception as exc:  # a failing point is recorded, never fatal
         _reraise_interrupt()
-        return PointResult("unsolved", f"error: {type(exc).__name__}: {exc}"[:200]), None
-    if not sol.success:
-        verdict = "infeasible" if sol.return_status in INFEASIBLE_STATUSES else "unsolved"
+        ladder.rungs.append(f"error: {type(exc).__name__}: {exc}"[:200])
+        return PointResult(
+            "unsolved", ladder.rungs[-1], ladder=tuple(ladder.rungs), diagnosis=ladder.diagnosis
+        ), None
+    cpu_s = time.process_time() - c0
+    if sol is None:
+        confirmed = ladder.diagnosis is not None and confirmed_violation(ladder.diagnosis)
         return (
             PointResult(
-                verdict, sol.return_status, iterations=sol.iterations, solve_s=sol.solve_time_s
+                "infeasible" if confirmed else "unsolved",
+                ladder.last_status,
+                iterations=ladder.iterations,
+                solve_s=ladder.solve_s,
+                solve_cpu_s=cpu_s,
+                diagnosis=ladder.diagnosis,
+                ladder=tuple(ladder.rungs),
             ),
             None,
         )
@@ -276,13 +393,37 @@ def solve_point(
             peak_throttle=float(np.max(u[:, 0])),
             peak_gimbal_deg=float(np.degrees(np.max(np.abs(u[:, 1])))),
             min_altitude_m=float(np.min(sol.trajectory.state[:, R_UP])),
-            iterations=sol.iterations,
-            solve_s=sol.solve_time_s,
+            iterations=ladder.iterations,
+            solve_s=ladder.solve_s,
+            solve_cpu_s=cpu_s,
             initial_guess=sol.initial_guess,
             warm_from=warm_from if sol.initial_guess == "warm start" else None,
+            diagnosis=ladder.diagnosis,
+            ladder=tuple(ladder.rungs),
         ),
         sol,
     )
+
+
+def _climb(
+    ladder: _Ladder, warm: Any | None, warm_from: tuple[int, int] | None, full: bool
+) -> Any | None:
+    """The rungs of :func:`solve_point`; the converged Solution, or None."""
+    if warm is not None:
+        sol = ladder.solve(
+            f"warm from {list(warm_from) if warm_from else 'the base solution'}",
+            warm_start=warm,
+            cold_fallback=False,
+            homotopy=False,
+            warm_max_iterations=WARM_MAX_ITERATIONS,
+        )
+        if sol is not None or not full:
+            return sol
+    if ladder.diagnose(warm):
+        return None
+    # Not confirmed: the least-violation trajectory (when the diagnosis converged), the Hermite
+    # guesses, then the altitude homotopy.
+    return ladder.solve("cold guesses, homotopy", guess=ladder.guess)
 
 
 def _reraise_interrupt() -> None:
@@ -335,8 +476,6 @@ class SweepPayload:
     x: Axis
     y: Axis
     modes: tuple[str, ...]
-    # The first verdicts of the points sent to diagnose_task (its answer amends them).
-    prior: dict[tuple[int, int], PointResult] = field(default_factory=dict)
 
 
 _SCENARIOS: dict[str, Scenario] = {}
@@ -400,48 +539,10 @@ def repair_task(
     scenario = point_scenario(base, payload.x, payload.y, *point)
     result, sol = PointResult("unsolved", "no neighbour"), None
     for at, neighbour in neighbours:
-        result, sol = solve_point(scenario, neighbour, at, cold_fallback=False)
+        result, sol = solve_point(scenario, neighbour, at, full=False)
         if sol is not None:
             break
     return _flown(payload, {point: (result, sol)}), time.thread_time() - t0
-
-
-def diagnose_task(payload: SweepPayload, point: tuple[int, int]) -> tuple[Solved, float]:
-    """The elastic diagnosis of a point left without a plan (when the library has one).
-
-    The verdict becomes ``infeasible`` only if the least-violation solve finds a positive
-    violation; a diagnosis that finds none (or fails) leaves the point ``unsolved``.
-    """
-    t0 = time.thread_time()
-    scenario = point_scenario(_base(payload), payload.x, payload.y, *point)
-    diagnosis = elastic_diagnosis(scenario)
-    return {point: (_with_diagnosis(payload.prior[point], diagnosis), None)}, (
-        time.thread_time() - t0
-    )
-
-
-def elastic_diagnosis(scenario: Scenario) -> dict[str, Any] | None:
-    """``optimize.elastic.diagnose(scenario)`` as its ``diagnosis.json`` document; None when the
-    optimizer has no elastic diagnosis. A diagnosis that raises is recorded as its status."""
-    try:
-        from optimize.elastic import diagnose  # type: ignore[import-not-found,unused-ignore]
-    except ImportError:
-        return None
-    try:
-        doc = dict(diagnose(scenario).to_dict())
-    except Exception as exc:  # a failing diagnosis is recorded, never fatal
-        _reraise_interrupt()
-        return {"status": f"error: {type(exc).__name__}: {exc}"[:200], "violations": {}}
-    doc.pop("final_state", None)
-    return doc
-
-
-def _with_diagnosis(result: PointResult, diagnosis: dict[str, Any] | None) -> PointResult:
-    if diagnosis is None:
-        return result
-    confirmed = diagnosis.get("status") == "infeasible" and bool(diagnosis.get("violations"))
-    verdict = "infeasible" if confirmed else "unsolved"
-    return dataclasses.replace(result, verdict=verdict, diagnosis=diagnosis)
 
 
 def _flown(payload: SweepPayload, solved: Solved) -> Solved:
@@ -587,23 +688,7 @@ def _sweep(
         solved.update(fixed)
         if not fixed:
             break
-    busy += _diagnose(executor, payload, solved)
     return solved, busy, passes, repaired
-
-
-def _diagnose(executor: cf.Executor, payload: SweepPayload, solved: Solved) -> float:
-    """Elastic diagnoses of the points left without a plan, in place; returns worker CPU s."""
-    unsolved = sorted((k for k, (_, sol) in solved.items() if sol is None), key=lambda k: k[::-1])
-    if not unsolved:
-        return 0.0
-    try:
-        import optimize.elastic  # type: ignore[import-not-found,unused-ignore]  # noqa: F401
-    except ImportError:
-        return 0.0
-    prior = dataclasses.replace(payload, prior={k: solved[k][0] for k in unsolved})
-    got, busy = _run_tasks(executor, [(diagnose_task, (prior, k)) for k in unsolved], None)
-    solved.update(got)
-    return busy
 
 
 def _repair_jobs(
@@ -615,7 +700,8 @@ def _repair_jobs(
     for j in range(ny):
         for i in range(nx):
             result, sol = solved[(i, j)]
-            if sol is not None:
+            # A confirmed violation is a verdict (docs/envelope.md); only "unsolved" is repaired.
+            if sol is not None or result.verdict == "infeasible":
                 continue
             neighbours = []
             for at in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
@@ -690,6 +776,8 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
         "min_altitude_m": result.grid(lambda p: p.min_altitude_m),
         "iterations": result.grid(lambda p: p.iterations),
         "solve_s": result.grid(lambda p: p.solve_s),
+        "solve_cpu_s": result.grid(lambda p: p.solve_cpu_s),
+        "ladder": result.grid(lambda p: list(p.ladder)),
         "initial_guess": result.grid(lambda p: p.initial_guess),
         "warm_from": result.grid(lambda p: None if p.warm_from is None else list(p.warm_from)),
         "outcome": {m: result.grid(lambda p, m=m: p.outcome.get(m, NO_PLAN)) for m in result.modes},
@@ -711,7 +799,10 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
         "continuation": {
             "order": "seed column serially outward from the seed point, then each row outward "
             "from its seed-column point; each point warm from the last solved point of its "
-            "chain, cold guesses when that fails; repair passes from solved 4-neighbours",
+            "chain; when that fails the elastic diagnosis, then (no confirmed violation) the "
+            "cold guesses and the altitude homotopy; repair passes of the unsolved points from "
+            "solved 4-neighbours",
+            "confirmed_violation": dict(CONFIRMED_VIOLATION),
             "repair_passes": result.repair_passes,
         },
         "execution": {"executor": result.executor, "wall_s": result.wall_s, "cpu_s": result.cpu_s},

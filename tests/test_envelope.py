@@ -14,7 +14,9 @@ import optimize
 from starship_mj.cli import main
 from starship_mj.commands.envelope import parse_modes
 from starship_mj.envelope import (
+    CONFIRMED_VIOLATION,
     NO_PLAN,
+    confirmed_violation,
     envelope_document,
     outward,
     parse_axis,
@@ -27,7 +29,7 @@ from starship_mj.errors import ScenarioError
 from starship_mj.scenario import default_scenario
 
 # Timing fields differ between runs; everything else must be bit-identical.
-TIMING_KEYS = ("solve_s", "execution", "versions")
+TIMING_KEYS = ("solve_s", "solve_cpu_s", "execution", "versions")
 # Enough for the seed's own solve (18 iterations) and a warm re-solve of it, not for a hopeless one.
 FEW_ITERATIONS = 40
 
@@ -120,7 +122,11 @@ def test_seed_inside_low_fast_corner_outside(base: optimize.Solution, tmp_path: 
     # 150 m at 200 m/s down would need ~13 g of braking: no plan.
     assert not doc["feasible"][0][0]
     assert doc["t_final_s"][0][0] is None
-    assert doc["verdict"][0][0] in ("infeasible", "unsolved")
+    # Confirmed by the elastic diagnosis right after the failed continuation step: the cold
+    # guesses (hundreds of iterations to fail) are not needed for it.
+    assert doc["verdict"][0][0] == "infeasible"
+    assert confirmed_violation(doc["diagnosis"][0][0])
+    assert [rung.split(":")[0] for rung in doc["ladder"][0][0]][1:] == ["elastic from 4 start(s)"]
     # The file is the document, JSON-clean (null, not NaN).
     on_disk = json.loads((tmp_path / "envelope.json").read_text())
     assert on_disk["solution_id"] == "abc"
@@ -149,26 +155,39 @@ def test_document_schema(base: optimize.Solution):
     assert doc["seed_start"] == {"altitude_m": 550.0, "v_up_m_s": -123.0}
 
 
-def test_elastic_diagnosis_decides_the_verdict(monkeypatch):
-    """Where the optimizer has an elastic diagnosis, "infeasible" needs its positive violation."""
+@pytest.mark.parametrize(
+    ("amount_m_s", "verdict", "cold_tried"),
+    [
+        (9.0, "infeasible", False),  # confirmed: the ladder stops at the diagnosis
+        (0.01, "unsolved", True),  # ambiguous: the cold guesses and homotopy get their turn
+    ],
+)
+def test_elastic_diagnosis_decides_the_verdict(
+    monkeypatch, amount_m_s: float, verdict: str, cold_tried: bool
+):
+    """ "infeasible" needs a confirmed violation; a smaller one sends the point down the ladder."""
     import concurrent.futures as cf
     import sys
     import types
 
     calls = []
 
-    class _Diagnosis:
-        def __init__(self, scenario):
-            self.low = scenario.initial.altitude_m < 300.0
-            calls.append(scenario.initial.altitude_m)
+    class _Diagnosis:  # a stand-in: the real one solves the least-violation problem
+        status = "infeasible"
+        iterations = 3
+        solve_time_s = 0.0
+        trajectory = None
 
         def to_dict(self):
-            if self.low:  # a stand-in: the real one solves the least-violation problem
-                return {"status": "infeasible", "violations": {"final.v_up": {"amount": 9.0}}}
-            return {"status": "feasible", "violations": {}}
+            violation = {"amount": amount_m_s, "unit": "m/s"}
+            return {"status": "infeasible", "violations": {"final.v_up": violation}}
+
+    def diagnose(scenario, starts, max_iterations):
+        calls.append((scenario.initial.altitude_m, len(starts)))
+        return _Diagnosis()
 
     fake = types.ModuleType("optimize.elastic")
-    fake.diagnose = _Diagnosis  # type: ignore[attr-defined]
+    fake.diagnose = diagnose  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "optimize.elastic", fake)
     # Few iterations: the point without a plan gives up quickly (its verdict is the test's).
     base = optimize.solve(coarse_scenario(max_iterations=FEW_ITERATIONS))
@@ -178,10 +197,28 @@ def test_elastic_diagnosis_decides_the_verdict(monkeypatch):
     with cf.ThreadPoolExecutor(1) as pool:
         doc = envelope_document(run_envelope(base, x, y, (), executor=pool, progress=False))
     assert doc["feasible"] == [[False, True]]
-    assert calls == [150.0]  # only the point without a plan is diagnosed
-    assert doc["verdict"][0][0] == "infeasible"
-    assert doc["diagnosis"][0][0]["violations"] == {"final.v_up": {"amount": 9.0}}
+    # Only the point without a plan is diagnosed, from its neighbour's plan and 3 cold guesses.
+    assert calls == [(150.0, 4)]
+    assert doc["verdict"][0][0] == verdict
+    assert doc["diagnosis"][0][0]["violations"]["final.v_up"]["amount"] == amount_m_s
     assert doc["diagnosis"][0][1] is None
+    assert any("cold guesses" in rung for rung in doc["ladder"][0][0]) == cold_tried
+
+
+def test_confirmed_violation_thresholds():
+    at = CONFIRMED_VIOLATION["m"]
+    assert confirmed_violation(
+        {"status": "infeasible", "violations": {"a": {"amount": at, "unit": "m"}}}
+    )
+    assert not confirmed_violation(
+        {"status": "infeasible", "violations": {"a": {"amount": 0.5 * at, "unit": "m"}}}
+    )
+    # A diagnosis that did not converge, or a unit without a threshold, confirms nothing.
+    big = {"a": {"amount": 1e3, "unit": "m"}}
+    assert not confirmed_violation({"status": "Maximum_Iterations_Exceeded", "violations": big})
+    assert not confirmed_violation(
+        {"status": "infeasible", "violations": {"a": {"amount": 1e3, "unit": "furlong"}}}
+    )
 
 
 def test_mpc_is_flown_through_the_guidance_registry(base: optimize.Solution):
