@@ -304,7 +304,7 @@ class _Ladder:
         largest = max(doc["violations"].items(), key=lambda kv: kv[1]["amount"], default=None)
         shown = "none" if largest is None else f"{largest[0]} {largest[1]['amount']:.3g}"
         self.rungs.append(
-            f"elastic from {len(doc['starts'])} start(s): {found.status}, largest violation "
+            f"elastic from {len(starts)} start(s): {found.status}, largest violation "
             f"{shown}{' (confirmed)' if confirmed else ''}"
         )
         return confirmed

@@ -182,7 +182,7 @@ def test_elastic_diagnosis_decides_the_verdict(
             violation = {"amount": amount_m_s, "unit": "m/s"}
             return {"status": "infeasible", "violations": {"final.v_up": violation}}
 
-    def diagnose(scenario, starts, max_iterations):
+    def diagnose(scenario, starts, max_iterations, accept):
         calls.append((scenario.initial.altitude_m, len(starts)))
         return _Diagnosis()
 
