@@ -48,12 +48,19 @@ def report(n: int, doc: dict[str, Any], modes: tuple[str, ...]) -> None:
     ex, counts = doc["execution"], doc["counts"]
     xs, ys = doc["x"]["values"], doc["y"]["values"]
     flat = [
-        (i, j, doc["verdict"][j][i], doc["solve_s"][j][i])
+        (i, j, doc["verdict"][j][i], doc["solve_cpu_s"][j][i])
         for j in range(len(ys))
         for i in range(len(xs))
     ]
     solve_ok = sum(s for *_, v, s in flat if v == "feasible")
     solve_bad = sum(s for *_, v, s in flat if v != "feasible")
+    warm_its = sorted(
+        int(rung.rsplit("(", 1)[1].split()[0])
+        for row in doc["ladder"]
+        for ladder in row
+        for rung in ladder[:1]
+        if rung.startswith("warm") and "Solve_Succeeded" in rung
+    )
     target = TARGET_S.get(n)
     verdict = (
         "" if target is None else (" <= " if ex["wall_s"] <= target else " > ") + f"{target:g} s"
@@ -62,15 +69,28 @@ def report(n: int, doc: dict[str, Any], modes: tuple[str, ...]) -> None:
         f"\n{n} x {n}: wall {ex['wall_s']:.1f} s{verdict}, CPU {ex['cpu_s']:.1f} s ({ex['executor']})"
     )
     print(
-        f"  solve wall inside the tasks: feasible points {solve_ok:.1f} s, "
-        f"failed points {solve_bad:.1f} s; verdicts {counts['verdicts']}; "
+        f"  solver CPU inside the tasks: feasible points {solve_ok:.1f} s, "
+        f"points without a plan {solve_bad:.1f} s; verdicts {counts['verdicts']}; "
         f"repaired {counts['repaired']} in {doc['continuation']['repair_passes']} pass(es)"
     )
+    if warm_its:
+        print(
+            f"  converged warm steps: {len(warm_its)}, iterations median "
+            f"{warm_its[len(warm_its) // 2]}, max {warm_its[-1]}"
+        )
     for pt in points_without_plan(doc):
+        i = doc["x"]["values"].index(pt["x"])
+        j = doc["y"]["values"].index(pt["y"])
         print(
             f"  no plan at {doc['x']['key']}={pt['x']:g}, {doc['y']['key']}={pt['y']:g}: "
-            f"{pt['verdict']} ({pt['status']}, {pt['iterations']} iterations, {pt['solve_s']:.1f} s)"
+            f"{pt['verdict']} ({doc['solve_cpu_s'][j][i]:.2f} CPU s): {' -> '.join(doc['ladder'][j][i])}"
         )
+    ladders = [lad for row in doc["ladder"] for lad in row]
+    print(
+        "  rungs reached: elastic at "
+        f"{sum(any(r.startswith('elastic') for r in lad) for lad in ladders)} points, cold "
+        f"guesses at {sum(any(r.startswith('cold') for r in lad) for lad in ladders)}"
+    )
     seed = doc["seed_start"]
     i0, j0 = doc["seed_index"]["column"], doc["seed_index"]["row"]
     print(

@@ -49,3 +49,65 @@ def test_altitude_homotopy_solves_a_start_the_cold_guesses_miss():
     ref = optimize.solve(hard, warm_start=optimize.solve(seed))
     assert got.cost == pytest.approx(ref.cost, rel=SAME_OPTIMUM_REL)
     assert got.t_final_s == pytest.approx(ref.t_final_s, rel=10 * SAME_OPTIMUM_REL)
+
+
+# Busy processes sharing the solver's one core: its wall time stretches ~(1 + BUSY) times.
+BUSY_PROCESSES = 4
+# [solver] max_cpu_s as a multiple of the CPU seconds the three failing guesses take (room
+# for the CPU-time jitter of one process; far below the load's stretch of the wall time).
+CPU_LIMIT_FACTOR = 1.5
+
+
+def _solve_on_one_core(scenario, cpu: int, busy: int):
+    """optimize.solve pinned to CPU ``cpu`` while ``busy`` busy loops run on it; (solution,
+    wall seconds of the solve)."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    loop = f"import os\nos.sched_setaffinity(0, {{{cpu}}})\nwhile True:\n    pass\n"
+    hogs = [subprocess.Popen([sys.executable, "-c", loop]) for _ in range(busy)]
+    before = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {cpu})
+        time.sleep(0.2 if busy else 0.0)  # the loops are running
+        t0 = time.perf_counter()
+        sol = optimize.solve(scenario, raise_on_failure=False, homotopy=False)
+        return sol, time.perf_counter() - t0
+    finally:
+        os.sched_setaffinity(0, before)
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+
+
+def test_max_cpu_s_bounds_cpu_time_so_load_does_not_change_the_verdict():
+    import os
+
+    if not hasattr(os, "sched_setaffinity"):
+        pytest.skip("needs os.sched_setaffinity to share one core with busy loops")
+    cpu = min(os.sched_getaffinity(0))
+    # 10 iterations: every cold guess of the seed stops at the limit, so all three are tried.
+    quick = coarse_scenario(max_iterations=10)
+    idle, _ = _solve_on_one_core(quick, cpu, busy=0)
+    assert idle.attempts == 3 and idle.return_status == "Maximum_Iterations_Exceeded"
+    limit = CPU_LIMIT_FACTOR * idle.solve_cpu_s
+    bounded = dataclasses.replace(quick, solver=dataclasses.replace(quick.solver, max_cpu_s=limit))
+    loaded, wall = _solve_on_one_core(bounded, cpu, busy=BUSY_PROCESSES)
+    if wall <= limit:
+        pytest.skip(f"the busy loops did not stretch the solve ({wall:.3f} s <= {limit:.3f} s)")
+    # Wall time past the limit, CPU time within it: the same three guesses, the same verdict.
+    assert loaded.attempts == idle.attempts
+    assert loaded.return_status == idle.return_status
+    assert loaded.solve_cpu_s < limit < wall
+
+
+def test_a_given_trajectory_is_the_first_cold_guess():
+    s = coarse_scenario()
+    cold = optimize.solve(s)
+    got = optimize.solve(s, guess=cold.trajectory, cold_fallback=False, homotopy=False)
+    assert got.success and got.initial_guess == "given trajectory"
+    # From the optimum itself: a few iterations, the same optimum.
+    assert got.iterations < cold.iterations
+    assert got.cost == pytest.approx(cold.cost, rel=SAME_OPTIMUM_REL)
