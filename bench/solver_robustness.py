@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from optimize import solve
+from optimize.solve import TUNNELS, plan_above_ground
 from starship_mj.envelope import (
     envelope_document,
     parse_axis,
@@ -63,19 +64,16 @@ def with_start(base: Scenario, state: np.ndarray) -> Scenario:
     return dataclasses.replace(base, initial=initial)
 
 
-def cold_solve(doc: dict[str, Any]) -> tuple[bool, str, int, float, float | None]:
-    """Worker: one cold solve; (converged, IPOPT status, iterations, wall s, t_f)."""
+def cold_solve(doc: dict[str, Any]) -> tuple[bool, str, int, float, float | None, str]:
+    """Worker: one cold solve; (converged to a plan that stays above the ground, IPOPT status,
+    iterations, CPU s, t_f, the guess it converged from)."""
     scenario = scenario_from_dict(doc)
-    t0 = time.perf_counter()
+    c0 = time.process_time()
     sol = solve(scenario, raise_on_failure=False)
-    dt = time.perf_counter() - t0
-    return (
-        sol.success,
-        sol.return_status,
-        sol.iterations,
-        dt,
-        sol.t_final_s if sol.success else None,
-    )
+    dt = time.process_time() - c0
+    ok = sol.success and plan_above_ground(sol.trajectory)
+    status = sol.return_status if ok or not sol.success else TUNNELS
+    return (ok, status, sol.iterations, dt, sol.t_final_s if ok else None, sol.initial_guess)
 
 
 def cell_starts(env: dict[str, Any], rng: np.random.Generator, n: int) -> list[dict[str, float]]:
@@ -184,6 +182,16 @@ def main() -> None:
     for kind in ("cell", "plan"):
         sel = [r for (k, _), r in zip(scenarios, results, strict=True) if k == kind]
         print(f"  {kind}: {sum(r[0] for r in sel)}/{len(sel)}")
+    guesses: dict[str, int] = {}
+    for r in results:
+        if r[0]:
+            label = r[5].split(" t_f=")[0].split(" from ")[0]
+            guesses[label] = guesses.get(label, 0) + 1
+    cpu = np.array([r[3] for r in results])
+    print(
+        f"  converged from: {guesses}; CPU s per solve median {np.median(cpu):.2f}, "
+        f"p95 {np.percentile(cpu, 95):.2f}, max {cpu.max():.2f}"
+    )
     for (kind, s), r in zip(scenarios, results, strict=True):
         if not r[0]:
             i = s.initial

@@ -83,6 +83,15 @@ REFINE_SHIFT_TOL = 1e-3
 # higher, walked back down to the real altitude in this many warm-started steps.
 HOMOTOPY_ALTITUDE_FACTOR = 2.0
 HOMOTOPY_STEPS = 4
+# _elastic_rescue: iteration limit of each of its least-violation starts (they converge in
+# 15-230 iterations on the seed's boxes, docs/envelope.md).
+ELASTIC_RESCUE_MAX_ITERATIONS = 300
+# plan_above_ground: a converged plan whose interpolated CM goes more than this below the ground
+# between its collocation points is no plan (m), checked at this many instants over [0, t_f].
+TUNNEL_TOL_M = 1.0
+TUNNEL_SAMPLES = 2001
+# The return status of such a plan.
+TUNNELS = "Plan_Tunnels_Below_Ground"
 # IPOPT statuses after which another initial guess cannot help (limits, user errors).
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
 # The NLP solvers `solve --solver` accepts.
@@ -191,6 +200,7 @@ def solve(
     warm_max_iterations: int | None = None,
     homotopy: bool = True,
     guess: Trajectory | None = None,
+    elastic_guess: bool = True,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -238,6 +248,12 @@ def solve(
         :func:`optimize.elastic.diagnose`), tried as the first cold initial guess (primal values
         only, resampled onto the mesh). With ``cold_fallback`` False and no warm start, the
         Hermite guesses are not tried after it.
+    elastic_guess : bool
+        When the cold guesses were tried and every one failed, before the homotopy: the
+        least-violation problem (:func:`optimize.elastic.diagnose`) from the same Hermite paths;
+        where it finds a trajectory with no violation that stays above the ground between the
+        collocation points (:func:`plan_above_ground`), solve again from it
+        (:func:`_elastic_rescue`).
 
     Returns
     -------
@@ -327,10 +343,11 @@ def solve(
         build_time_s=build_time,
         attempts=runs.count,
     )
+    options = {"nodes": n, "degree": degree, "params": params, "solver": solver}
+    if elastic_guess and tried_cold and _may_retry(solution, runs, scenario):
+        solution = _elastic_rescue(solution, scenario, **options)
     if homotopy and tried_cold and _may_retry(solution, runs, scenario):
-        solution = _altitude_homotopy(
-            solution, scenario, nodes=n, degree=degree, params=params, solver=solver
-        )
+        solution = _altitude_homotopy(solution, scenario, **options)
     if raise_on_failure and not solution.success:
         raise SolveError(
             f"IPOPT did not converge: {solution.return_status} after {runs.iterations} iterations "
@@ -338,6 +355,59 @@ def solve(
             f"{n} nodes)"
         )
     return solution
+
+
+def _elastic_rescue(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
+    """The least-violation trajectory as a last guess of a cold solve that failed.
+
+    The elastic problem always has a solution, so its interior-point iterations do not end in
+    a restoration failure as the landing problem's may from the same Hermite path. A trajectory
+    it finds with no violation is a landing (to its tolerance); the landing problem is solved
+    again from it. Returns ``failed`` (its iterations and times plus the rescue's) otherwise.
+    """
+    from optimize.elastic import diagnose
+
+    found = diagnose(
+        scenario,
+        nodes=options["nodes"],
+        degree=options["degree"],
+        params=options["params"],
+        starts=(1.0, *RETRY_TIME_FACTORS),
+        max_iterations=ELASTIC_RESCUE_MAX_ITERATIONS,
+        accept=plan_above_ground,
+    )
+    spent = dataclasses.replace(
+        failed,
+        iterations=failed.iterations + found.iterations,
+        solve_time_s=failed.solve_time_s + found.solve_time_s,
+    )
+    if found.status != "feasible":
+        return spent
+    again = solve(
+        scenario,
+        guess=found.trajectory,
+        raise_on_failure=False,
+        cold_fallback=False,
+        homotopy=False,
+        elastic_guess=False,
+        **options,
+    )
+    if not plan_above_ground(again.trajectory):
+        again = dataclasses.replace(again, status="tunnels", return_status=TUNNELS)
+    best = again if again.success else spent
+    return _summed(dataclasses.replace(best, initial_guess="elastic guess"), [spent, again])
+
+
+def plan_above_ground(trajectory: Trajectory) -> bool:
+    """Whether a plan's CM stays above the ground *between* its collocation points as well.
+
+    The transcription bounds the CM at the points only; with few points over a long ``t_f`` a
+    converged plan can tunnel through the ground between them (a 150 m start at 200 m/s down
+    "lands" so in 376 s on 40 points). Checked on :data:`TUNNEL_SAMPLES` instants of the
+    plan's own interpolant, to :data:`TUNNEL_TOL_M`.
+    """
+    t = np.linspace(0.0, trajectory.t_final_s, TUNNEL_SAMPLES)
+    return bool(np.min(trajectory.state_at(t)[:, R_UP]) >= -TUNNEL_TOL_M)
 
 
 def _altitude_homotopy(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
@@ -365,6 +435,7 @@ def _altitude_homotopy(failed: Solution, scenario: Scenario, **options: Any) -> 
             raise_on_failure=False,
             cold_fallback=False,
             homotopy=False,
+            elastic_guess=False,
             **options,
         )
         spent.append(last)

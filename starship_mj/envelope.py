@@ -51,10 +51,11 @@ MAX_AXIS_POINTS = 101
 MAX_REPAIR_PASSES = 3
 # IPOPT statuses that say the problem itself has no solution (not that the solver gave up).
 INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected",)
-# Iteration limit of a warm start from a grid neighbour (the cold guesses that follow a failure
-# keep [solver] max_iterations). Continuation steps of the seed box converge in 2-100 iterations
-# (bench/envelope_speed.py); a failing one otherwise runs ~300 to IPOPT's infeasibility verdict.
-WARM_MAX_ITERATIONS = 150
+# Iteration limit of a warm start from a grid neighbour (the ladder's first rung). Converging
+# steps of the seed's box take a median of 6-9 and at most 78 iterations (7 x 7) and 51
+# (21 x 21; bench/envelope_speed.py); a failing one otherwise runs 300-1000. A step stopped here
+# is not a verdict: the point goes on down the ladder.
+WARM_MAX_ITERATIONS = 100
 # Iteration limit of each start of the elastic diagnosis: its starts converge in 15-130
 # iterations on the seed's boxes (docs/envelope.md); one that does not is not a confirmation.
 ELASTIC_MAX_ITERATIONS = 300
@@ -62,12 +63,6 @@ ELASTIC_MAX_ITERATIONS = 300
 # 100x above the elastic solve's own floor (optimize.elastic.VIOLATION_TOL of the scales: ~5e-4 m,
 # ~1e-4 m/s on the seed) and far below what a landing tolerates (docs/envelope.md).
 CONFIRMED_VIOLATION = {"m": 0.1, "m/s": 0.1, "deg": 0.1, "deg/s": 0.1, "kg": 1.0}
-# above_ground: a converged plan whose interpolated CM goes more than this below the ground
-# between its collocation points is no plan (m), checked at this many instants over [0, t_f].
-TUNNEL_TOL_M = 1.0
-TUNNEL_SAMPLES = 2001
-# The status of such a plan.
-TUNNELS = "plan tunnels below the ground between collocation points"
 # A plan's CM this far below its final (landing) altitude has met the ground on the way (m).
 BELOW_LANDING_TOL_M = 0.01
 # A flight that is not flown (no plan at the point).
@@ -266,23 +261,21 @@ class _Ladder:
     def solve(self, rung: str, **options: Any) -> Any | None:
         """``optimize.solve`` with ``options``; its Solution if it converged, else None."""
         from optimize import solve
+        from optimize.solve import TUNNELS, plan_above_ground
 
         sol = solve(self.scenario, raise_on_failure=False, **options)
         self.iterations += sol.iterations
         self.solve_s += sol.solve_time_s
-        self.last_status = sol.return_status
-        line = f"{rung}: {sol.return_status} ({sol.iterations} iterations)"
-        if sol.success and not above_ground(sol.trajectory):
-            self.last_status = TUNNELS
-            line += f", {TUNNELS}"
-        self.rungs.append(line)
-        return sol if sol.success and self.last_status != TUNNELS else None
+        ok = sol.success and plan_above_ground(sol.trajectory)
+        self.last_status = sol.return_status if ok or not sol.success else TUNNELS
+        self.rungs.append(f"{rung}: {self.last_status} ({sol.iterations} iterations)")
+        return sol if ok else None
 
     def diagnose(self, warm: Any | None) -> bool:
         """The elastic diagnosis from ``warm``'s plan and the cold guesses; True if it confirms
         a violation (:func:`confirmed_violation`)."""
         from optimize.elastic import diagnose
-        from optimize.solve import RETRY_TIME_FACTORS
+        from optimize.solve import RETRY_TIME_FACTORS, plan_above_ground
 
         # The neighbour's plan (continuation), then the cold guesses' final times.
         hermite = (1.0, *RETRY_TIME_FACTORS)
@@ -291,7 +284,7 @@ class _Ladder:
             self.scenario,
             starts=starts,
             max_iterations=ELASTIC_MAX_ITERATIONS,
-            accept=above_ground,
+            accept=plan_above_ground,
         )
         self.iterations += found.iterations
         self.solve_s += found.solve_time_s
@@ -308,18 +301,6 @@ class _Ladder:
             f"{shown}{' (confirmed)' if confirmed else ''}"
         )
         return confirmed
-
-
-def above_ground(trajectory: Any) -> bool:
-    """Whether a plan's CM stays above the ground *between* its collocation points as well.
-
-    The transcription bounds the CM at the points only; with few points over a long ``t_f`` a
-    converged plan can tunnel through the ground between them (a 150 m start at 200 m/s down
-    "lands" so in 376 s on 40 points). Checked on :data:`TUNNEL_SAMPLES` instants of the
-    plan's own interpolant, to :data:`TUNNEL_TOL_M`.
-    """
-    t = np.linspace(0.0, trajectory.t_final_s, TUNNEL_SAMPLES)
-    return bool(np.min(trajectory.state_at(t)[:, R_UP]) >= -TUNNEL_TOL_M)
 
 
 def confirmed_violation(diagnosis: Mapping[str, Any]) -> bool:
@@ -423,7 +404,7 @@ def _climb(
         return None
     # Not confirmed: the least-violation trajectory (when the diagnosis converged), the Hermite
     # guesses, then the altitude homotopy.
-    return ladder.solve("cold guesses, homotopy", guess=ladder.guess)
+    return ladder.solve("cold guesses, homotopy", guess=ladder.guess, elastic_guess=False)
 
 
 def _reraise_interrupt() -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 from solver_helpers import coarse_scenario
 
@@ -38,9 +39,9 @@ def test_failed_warm_start_falls_back_to_the_cold_solution():
 def test_altitude_homotopy_solves_a_start_the_cold_guesses_miss():
     seed = default_scenario()
     hard = dataclasses.replace(seed, initial=dataclasses.replace(seed.initial, **HARD_START))
-    cold = optimize.solve(hard, raise_on_failure=False, homotopy=False)
+    cold = optimize.solve(hard, raise_on_failure=False, homotopy=False, elastic_guess=False)
     assert not cold.success  # the false "infeasible" this fallback exists for
-    got = optimize.solve(hard)
+    got = optimize.solve(hard, elastic_guess=False)
     assert got.success
     assert got.initial_guess.startswith("altitude homotopy")
     assert got.scenario.initial.altitude_m == HARD_START["altitude_m"]
@@ -73,7 +74,7 @@ def _solve_on_one_core(scenario, cpu: int, busy: int):
         os.sched_setaffinity(0, {cpu})
         time.sleep(0.2 if busy else 0.0)  # the loops are running
         t0 = time.perf_counter()
-        sol = optimize.solve(scenario, raise_on_failure=False, homotopy=False)
+        sol = optimize.solve(scenario, raise_on_failure=False, homotopy=False, elastic_guess=False)
         return sol, time.perf_counter() - t0
     finally:
         os.sched_setaffinity(0, before)
@@ -111,3 +112,31 @@ def test_a_given_trajectory_is_the_first_cold_guess():
     # From the optimum itself: a few iterations, the same optimum.
     assert got.iterations < cold.iterations
     assert got.cost == pytest.approx(cold.cost, rel=SAME_OPTIMUM_REL)
+
+
+def test_elastic_guess_solves_a_start_the_cold_guesses_miss():
+    seed = default_scenario()
+    hard = dataclasses.replace(seed, initial=dataclasses.replace(seed.initial, **HARD_START))
+    got = optimize.solve(hard, homotopy=False)  # the cold guesses fail, as above
+    assert got.success and got.initial_guess == "elastic guess"
+    # The same optimum as continuation from the seed's own solution reaches.
+    ref = optimize.solve(hard, warm_start=optimize.solve(seed))
+    assert got.cost == pytest.approx(ref.cost, rel=SAME_OPTIMUM_REL)
+    assert got.t_final_s == pytest.approx(ref.t_final_s, rel=10 * SAME_OPTIMUM_REL)
+
+
+def test_plan_above_ground_between_the_collocation_points():
+    from optimize.solve import TUNNEL_TOL_M, plan_above_ground
+    from starship_mj.layout import R_UP
+
+    traj = optimize.solve(coarse_scenario()).trajectory
+    assert plan_above_ground(traj)
+    lowest = float(np.min(traj.state_at(np.linspace(0.0, traj.t_final_s, 5001))[:, R_UP]))
+
+    def lowered(depth_m: float):
+        state = traj.state.copy()
+        state[:, R_UP] -= lowest + depth_m  # the lowest point ends depth_m underground
+        return dataclasses.replace(traj, state=state)
+
+    assert plan_above_ground(lowered(0.5 * TUNNEL_TOL_M))
+    assert not plan_above_ground(lowered(2.0 * TUNNEL_TOL_M))
