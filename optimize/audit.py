@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from optimize.solution import Solution
+from optimize.transcription import running_cost
 from starship_mj.physics import (
     BASE_LAYOUT,
     N_CONTROLS,
@@ -111,9 +112,11 @@ def _build_hamiltonian_function(model: PlanModel) -> ca.Function:
     x = ca.SX.sym("x", n_st)
     u = ca.SX.sym("u", N_CONTROLS)
     lam = ca.SX.sym("lam", n_st)
-    wts = ca.SX.sym("w", 2)
+    # Weights: throttle, gimbal, pad distance (1/m^2), and the pad's north (m).
+    wts = ca.SX.sym("w", 4)
     f = ca.vertcat(*model.rhs([x[i] for i in range(n_st)], [u[0], u[1]], casadi_ops()))
-    h = 0.5 * (wts[0] * u[0] ** 2 + wts[1] * u[1] ** 2) + ca.dot(lam, f)
+    running = running_cost(x[R_NORTH], u[0], u[1], wts[0], wts[1], wts[2], wts[3])
+    h = 0.5 * running + ca.dot(lam, f)
     return ca.Function(
         "hamiltonian",
         [x, u, lam, wts],
@@ -128,7 +131,9 @@ def hamiltonian_derivatives(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact (AD) ``H`` (n,), ``dH/dx`` (n, n_states), ``dH/du`` (n, 2) at n points."""
     fun = _hamiltonian_functions(sol.plan).map(len(x))
-    wts = np.tile([sol.scenario.cost.throttle_weight, sol.scenario.cost.gimbal_weight], (len(x), 1))
+    c, pad_north = sol.scenario.cost, sol.scenario.final.north_m
+    weights = [c.throttle_weight, c.gimbal_weight, c.pad_distance_weight_per_m2, pad_north]
+    wts = np.tile(weights, (len(x), 1))
     h, hx, hu = fun(x.T, u.T, lam.T, wts.T)
     return np.asarray(h).ravel(), np.asarray(hx).T, np.asarray(hu).T
 

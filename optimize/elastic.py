@@ -28,12 +28,16 @@ from optimize.solve import (
     time_guess_s,
 )
 from optimize.transcription import (
+    APPROACH_PARAM,
     DEFAULT_DEGREE,
     PARAM_NAMES,
     T_FINAL_MAX_S,
     T_FINAL_MIN_S,
     Scaling,
+    clearance_constraints,
     make_mesh,
+    node_s,
+    plan_running_cost,
     point_dynamics,
     rate_constraints,
     sparse_dm,
@@ -42,12 +46,9 @@ from starship_mj.errors import SolveError
 from starship_mj.physics import (
     BASE_LAYOUT,
     MASS,
-    PHI,
     R_NORTH,
     R_UP,
     VehicleParams,
-    casadi_ops,
-    hull_corner_heights,
 )
 from starship_mj.planning import PlanModel, plan_model
 from starship_mj.scenario import Scenario
@@ -174,7 +175,7 @@ def diagnose(
     elapsed = time.perf_counter() - t0
     stats = solver.stats()
     w = np.asarray(result["x"]).ravel()
-    trajectory, cost = _trajectory(w, mesh, scaling, p.layout.size, scenario)
+    trajectory, cost = _trajectory(w, mesh, scaling, p.layout.size, scenario, par)
     slacks = w[n_core:]
     violations: dict[str, dict[str, Any]] = {}
     offset = 0
@@ -225,7 +226,8 @@ def _elastic_nlp(
     )
     rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
     rates, rate_equal = rate_constraints(mesh, u_phys, tf, seg_len, par, scaling, rate_limited)
-    reqs = _requirements(scenario, model, x_phys, xs, xf, par)
+    time_to_go = ((1.0 - node_s(mesh, seg_len)) * tf).T
+    reqs = _requirements(scenario, model, x_phys, xs, xf, par, time_to_go)
     n_slack = sum(int(r.expr.shape[0]) for r in reqs)
     slack = ca.MX.sym("s", n_slack)
     elastic, offset = [], 0
@@ -237,7 +239,8 @@ def _elastic_nlp(
     inequal = [rates[np.nonzero(~rate_equal)[0].tolist()], *elastic]
     g = ca.vertcat(*equal, *inequal)
     qw = half * ca.DM(mesh.lgr_weights).T
-    running = par[0] * u_phys[0, :] ** 2 + par[1] * u_phys[1, :] ** 2
+    pad_cost = scenario.cost.pad_distance_weight_per_m2 > 0
+    running = plan_running_cost(x_phys[R_NORTH, :n], u_phys[0, :], u_phys[1, :], par, pad_cost)
     cost = 0.5 * tf * ca.dot(qw, running)
     nlp = {
         "x": ca.vertcat(w_core, slack),
@@ -250,9 +253,19 @@ def _elastic_nlp(
 
 
 def _requirements(
-    scenario: Scenario, model: PlanModel, x_phys: Any, xs: np.ndarray, xf: np.ndarray, par: Any
+    scenario: Scenario,
+    model: PlanModel,
+    x_phys: Any,
+    xs: np.ndarray,
+    xf: np.ndarray,
+    par: Any,
+    time_to_go_s: Any,
 ) -> list[_Requirement]:
-    """The elastic requirements, each ``expr >= 0`` in scaled units (one-sided pairs for =)."""
+    """The elastic requirements, each ``expr >= 0`` in scaled units (one-sided pairs for =).
+
+    ``time_to_go_s`` (1, N + 1): shapes the ground clearance when
+    ``[constraints] approach_accel_m_s2 > 0`` (:func:`optimize.transcription.clearance_constraints`).
+    """
     reqs = []
     end = x_phys[:, -1]
     for i, (name, unit) in enumerate(zip(BASE_LAYOUT.names, BASE_LAYOUT.units, strict=True)):
@@ -272,9 +285,9 @@ def _requirements(
             ref_length_m=scenario.vehicle.length_m,
             ref_diameter_m=scenario.vehicle.diameter_m,
         )
-        at = {R_UP: r_up, R_NORTH: x_phys[R_NORTH, :], PHI: x_phys[PHI, :]}
-        corners = hull_corner_heights([at.get(i) for i in range(6)], hull, casadi_ops())
-        expr = ca.vec(ca.vertcat(*corners)) / xs[R_UP]
+        shaped = time_to_go_s if scenario.constraints.approach_accel_m_s2 > 0 else None
+        corners = clearance_constraints(hull, x_phys, shaped, par[APPROACH_PARAM])
+        expr = ca.vec(corners) / xs[R_UP]
         reqs.append(_Requirement("ground_clearance", "m", float(xs[R_UP]), expr))
     if scenario.constraints.glide_slope_deg > 0:
         dn = x_phys[R_NORTH, :] - par[2]
@@ -324,21 +337,14 @@ def _elastic_bounds_and_guess(
 
 
 def _trajectory(
-    w: np.ndarray, mesh: Any, scaling: Scaling, n_st: int, scenario: Scenario
+    w: np.ndarray, mesh: Any, scaling: Scaling, n_st: int, scenario: Scenario, par: np.ndarray
 ) -> tuple[Trajectory, float]:
     n = mesh.n_nodes
     x = w[: n_st * (n + 1)].reshape(n + 1, n_st) * np.array(scaling.state)
     u = w[n_st * (n + 1) : n_st * (n + 1) + 2 * n].reshape(n, 2) * np.array(scaling.control)
     tf = max(float(w[n_st * (n + 1) + 2 * n]) * scaling.time_s, T_FINAL_MIN_S)
-    c = scenario.cost
-    cost = (
-        0.5
-        * tf
-        * float(
-            np.dot(
-                mesh.quad_weights, c.throttle_weight * u[:, 0] ** 2 + c.gimbal_weight * u[:, 1] ** 2
-            )
-        )
-    )
+    pad_cost = scenario.cost.pad_distance_weight_per_m2 > 0
+    running = plan_running_cost(x[:-1, R_NORTH], u[:, 0], u[:, 1], par, pad_cost)
+    cost = 0.5 * tf * float(np.dot(mesh.quad_weights, running))
     tr = Trajectory(time_s=mesh.s * tf, state=x, control=u, segment_sizes=mesh.segment_sizes.copy())
     return tr, cost

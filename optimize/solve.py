@@ -22,6 +22,7 @@ from optimize.transcription import (
     build_nlp,
     make_mesh,
     mesh_with_lengths,
+    plan_running_cost,
     scaling_for,
 )
 from starship_mj import interrupts
@@ -275,6 +276,8 @@ def solve(
             ground_clearance=scenario.constraints.ground_clearance,
             glide_slope=scenario.constraints.glide_slope_deg > 0,
             ipopt_options=opts,
+            approach=scenario.constraints.approach_accel_m_s2 > 0,
+            pad_cost=scenario.cost.pad_distance_weight_per_m2 > 0,
         )
 
     nlp = built(
@@ -602,6 +605,8 @@ def problem_parameters(scenario: Scenario, model: PlanModel) -> list[float]:
         math.tan(math.radians(scenario.constraints.glide_slope_deg)),
         model.throttle_rate_max_per_s,
         model.gimbal_rate_max_rad_s,
+        scenario.constraints.approach_accel_m_s2,
+        scenario.cost.pad_distance_weight_per_m2,
     ]
 
 
@@ -632,7 +637,7 @@ def _extract(
     _, lam_u, _ = lay.split(lam_x)
     mu = lam_u / (us[None, :] * (tf * mesh.quad_weights)[:, None])
     f = nlp.model.rhs_array(x[:-1], u)
-    running = 0.5 * (par[0] * u[:, 0] ** 2 + par[1] * u[:, 1] ** 2)
+    running = 0.5 * plan_running_cost(x[:-1, R_NORTH], u[:, 0], u[:, 1], par, nlp.pad_cost)
     ham = running + np.sum(costate * f, axis=1)
     t = mesh.s * tf
     if not np.all(np.diff(t) > 0):  # a failed solve can end at a degenerate t_f
@@ -645,6 +650,8 @@ def _extract(
         "ipopt": {k: v for k, v in nlp.options.items()},
         "ground_clearance": nlp.ground_clearance,
         "glide_slope": nlp.glide_slope,
+        "approach": nlp.approach,
+        "pad_cost": nlp.pad_cost,
         "rate_limited": {"throttle": nlp.rate_limited[0], "gimbal": nlp.rate_limited[1]},
     }
     return Solution(

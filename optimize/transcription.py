@@ -62,9 +62,13 @@ PARAM_NAMES = (
     "tan_glide_slope",
     "throttle_rate_max_per_s",
     "gimbal_rate_max_rad_s",
+    "approach_accel_m_s2",
+    "pad_distance_weight_per_m2",
 )
 # Positions of the rate limits in PARAM_NAMES, in control order (throttle, gimbal).
 RATE_PARAMS = (4, 5)
+# Positions of the terminal-approach shape and of the pad-distance weight in PARAM_NAMES.
+APPROACH_PARAM, PAD_PARAM = 6, 7
 # Final-time bounds (s): wide, only there to keep t_f positive and finite.
 T_FINAL_MIN_S = 0.1
 T_FINAL_MAX_S = 1000.0
@@ -286,6 +290,9 @@ class BuiltNLP:
     ubg: np.ndarray
     # Which controls (throttle, gimbal) carry a rate limit.
     rate_limited: tuple[bool, bool] = (False, False)
+    # The ground clearance shaped by 1/2 k tau^2 (time-to-go tau); the pad-distance cost term.
+    approach: bool = False
+    pad_cost: bool = False
 
 
 _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
@@ -307,16 +314,20 @@ def build_nlp(
     glide_slope: bool,
     ipopt_options: dict[str, Any],
     rate_limited: tuple[bool, bool] | None = None,
+    approach: bool = False,
+    pad_cost: bool = False,
 ) -> BuiltNLP:
     """The cached IPOPT solver of the transcription (see module docstring).
 
     Decision vector (scaled): ``X`` (N+1, n_states) row by row, ``U`` (N, 2) row by row, then
     ``t_f``; n_states from ``model.layout`` (the mass is a 7th state when planned). Constraints:
     the n_states * N collocation defects (state units / scale), then per state point the path
-    constraints (``>= 0``, length / position scale): 4 hull corners' heights if
-    ``ground_clearance``, 2 glide-slope half-planes if ``glide_slope``; then the control-rate
-    constraints of the controls flagged in ``rate_limited`` (default: those ``model`` limits;
-    :func:`rate_constraints`). The steady wind of ``model`` enters the dynamics.
+    constraints (``>= 0``, length / position scale): 4 outline corners' heights if
+    ``ground_clearance`` (less ``1/2 k tau^2`` at time-to-go ``tau`` if ``approach``:
+    :func:`clearance_constraints`), 2 glide-slope half-planes if ``glide_slope``; then the
+    control-rate constraints of the controls flagged in ``rate_limited`` (default: those
+    ``model`` limits; :func:`rate_constraints`). The steady wind of ``model`` enters the dynamics.
+    ``pad_cost`` adds ``1/2 w integral (r_north - north_f)^2 dt`` to the cost (:func:`running_cost`).
     """
     if isinstance(model, VehicleParams):
         model = PlanModel(model)
@@ -334,6 +345,8 @@ def build_nlp(
         ground_clearance,
         glide_slope,
         tuple(sorted((k, repr(v)) for k, v in ipopt_options.items())),
+        approach,
+        pad_cost,
     )
     cached = _CACHE.get(key)
     if cached is not None:
@@ -373,16 +386,14 @@ def build_nlp(
     )
 
     g_parts = [ca.vec(defects)]
-    r_up, r_north, phi = x_phys[R_UP, :], x_phys[R_NORTH, :], x_phys[PHI, :]
+    r_up, r_north = x_phys[R_UP, :], x_phys[R_NORTH, :]
     if ground_clearance:
-        # Hull = L x D rectangle, aft end l_cm behind the CM: the 4 corners' heights >= 0.
         hull = dataclasses.replace(
             model.params, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m
         )
-        at = {R_UP: r_up, R_NORTH: r_north, PHI: phi}
-        hull_x = [at.get(i) for i in range(n_st)]
-        corners = hull_corner_heights(hull_x, hull, casadi_ops())
-        g_parts.append(ca.vec(ca.vertcat(*corners)) / scaling.state[R_UP])
+        time_to_go = ((1.0 - node_s(mesh, seg_len)) * tf).T if approach else None
+        clearance = clearance_constraints(hull, x_phys, time_to_go, par[APPROACH_PARAM])
+        g_parts.append(ca.vec(clearance) / scaling.state[R_UP])
     if glide_slope:
         # Cone with its apex on the ground at the landing point: r_up >= tan(g) |north - n_f|,
         # written as two smooth half-planes. The final CM sits l_cm inside it, not on its apex.
@@ -399,7 +410,7 @@ def build_nlp(
 
     # Cost: 1/2 integral (w_thr thr^2 + w_g delta^2) dt = t_f * sum(qw * ...) / 2.
     qw = half * ca.DM(mesh.lgr_weights).T
-    running = par[0] * u_phys[0, :] ** 2 + par[1] * u_phys[1, :] ** 2
+    running = plan_running_cost(x_phys[R_NORTH, :n], u_phys[0, :], u_phys[1, :], par, pad_cost)
     cost = 0.5 * tf * ca.dot(qw, running)
 
     solver_options: dict[str, Any] = {
@@ -441,11 +452,75 @@ def build_nlp(
         lbg=lbg,
         ubg=ubg,
         rate_limited=rate_limited,
+        approach=approach,
+        pad_cost=pad_cost,
     )
     _CACHE[key] = built
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
     return built
+
+
+def running_cost(
+    north_m: Any,
+    throttle: Any,
+    gimbal_rad: Any,
+    throttle_weight: Any,
+    gimbal_weight: Any,
+    pad_weight_per_m2: Any = None,
+    pad_north_m: Any = 0.0,
+) -> Any:
+    """Twice the running cost at each point: ``w_thr T^2 + w_g delta^2 (+ w_pad dn^2)``.
+
+    Same-shaped CasADi rows or NumPy arrays, physical units; ``dn = north_m - pad_north_m``
+    (m) enters unless ``pad_weight_per_m2`` is None: the plan then pays for its distance from
+    the pad, not only for its effort (``[cost] pad_distance_weight_per_m2``).
+    """
+    out = throttle_weight * throttle**2 + gimbal_weight * gimbal_rad**2
+    if pad_weight_per_m2 is not None:
+        out = out + pad_weight_per_m2 * (north_m - pad_north_m) ** 2
+    return out
+
+
+def plan_running_cost(
+    north_m: Any, throttle: Any, gimbal_rad: Any, par: Any, pad_cost: bool
+) -> Any:
+    """:func:`running_cost` with its weights from the NLP parameters ``par`` (PARAM_NAMES)."""
+    pad = par[PAD_PARAM] if pad_cost else None
+    return running_cost(north_m, throttle, gimbal_rad, par[0], par[1], pad, par[2])
+
+
+def node_s(mesh: Mesh, seg_len: Any) -> Any:
+    """Normalised times ``s`` (N + 1, 1) of the state points from the segment lengths.
+
+    Segment ``j`` starts at the sum of the lengths before it, and its point at LGR ``tau`` sits
+    ``(tau + 1) / 2`` of its length in; the end is 1. Linear in ``seg_len`` (an NLP parameter,
+    so a refined mesh with the same sizes keeps this solver).
+    """
+    n, n_seg = mesh.n_nodes, len(mesh.segment_sizes)
+    big = np.zeros((n + 1, n_seg))
+    for j, d in enumerate(mesh.segment_sizes):
+        a = int(mesh.starts[j])
+        big[a : a + int(d), :j] = 1.0
+        big[a : a + int(d), j] = (lgr_points(int(d)) + 1.0) / 2.0
+    big[n, :] = 1.0
+    return ca.mtimes(ca.DM(big), seg_len)
+
+
+def clearance_constraints(hull: VehicleParams, x_phys: Any, time_to_go_s: Any, accel: Any) -> Any:
+    """The outline's corner heights (4, N + 1) in m, each ``>= 0`` (``docs/optimize.md``).
+
+    ``hull`` carries the vehicle's length and diameter (:func:`hull_corner_heights`: the feet
+    plane out to the feet's edge, the nose one radius out). With ``time_to_go_s`` (1, N + 1)
+    each height is lowered by ``1/2 accel tau^2``: the plan must come down onto the pad at least
+    as steeply as a uniform deceleration ``accel`` from rest, so it cannot skim the ground.
+    """
+    n_st = int(x_phys.shape[0])
+    at = {R_UP: x_phys[R_UP, :], R_NORTH: x_phys[R_NORTH, :], PHI: x_phys[PHI, :]}
+    corners = ca.vertcat(*hull_corner_heights([at.get(i) for i in range(n_st)], hull, casadi_ops()))
+    if time_to_go_s is None:
+        return corners
+    return corners - ca.repmat(0.5 * accel * time_to_go_s**2, 4, 1)
 
 
 def point_dynamics(model: PlanModel) -> Any:

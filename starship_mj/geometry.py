@@ -25,8 +25,11 @@ NOSE_LENGTHS_PER_DIAMETER = 1.0
 # The seed's cylindrical tube begins 1.7 m above the feet plane: the aft skirt, the engines (their
 # bells end 0.3 m above the soles) and the feet fit in this engine section.
 SEED_ENGINE_SECTION_M = 1.7
-# The seed's feet: centres 5.0 m from the axis (0.5 m outside the hull), soles 0.9 m square.
+# The seed's feet: centres 5.0 m from the axis (0.5 m outside the hull), soles 0.9 m square
+# (half side 0.45 m) and turned with their leg, on six legs at these azimuths from the body +x axis.
 SEED_FOOTPRINT_RADIUS_M = 5.0
+SEED_FOOT_HALF_M = 0.45
+LEG_AZIMUTHS_DEG = (30.0, 90.0, 150.0, 210.0, 270.0, 330.0)
 # A hull needs some tube between its engine section and its nose: at least this many diameters
 # (the seed has 39.3 / 9 = 4.4). Shorter "vehicles" are a nose on a skirt, not this design.
 MIN_TUBE_DIAMETERS = 0.5
@@ -96,12 +99,25 @@ class VehicleGeometry:
         return SEED_FOOTPRINT_RADIUS_M * self.radial_scale
 
     @property
+    def feet_half_span_m(self) -> float:
+        """Farthest sole point from the axis in the pitch plane (m): 4.945 m for the seed.
+
+        :func:`feet_half_span_m` of the diameter (the feet stick out of the hull's radius).
+        """
+        return feet_half_span_m(self.diameter_m)
+
+    @property
     def hull_corners_m(self) -> tuple[tuple[float, float], ...]:
-        """Body ``(x, z)`` corners of the hull's pitch-plane rectangle (m): the feet plane and the
-        nose tip, one radius either side of the axis (the rectangle of
+        """Body ``(x, z)`` corners of the vehicle's pitch-plane outline (m): the feet plane out to
+        the feet's edge and the nose tip one radius either side of the axis (the outline of
         ``physics.hull_corner_heights``)."""
-        r = self.radius_m
-        return tuple((x, z) for z in (self.feet_z_m, self.nose_z_m) for x in (-r, r))
+        aft, nose = self.feet_half_span_m, self.radius_m
+        return (
+            (-aft, self.feet_z_m),
+            (aft, self.feet_z_m),
+            (-nose, self.nose_z_m),
+            (nose, self.nose_z_m),
+        )
 
     def lowest_corner_m(self, altitude_m: float, pitch_rad: float) -> float:
         """World altitude (m) of the rectangle's lowest corner with the CM at ``altitude_m``."""
@@ -113,6 +129,22 @@ class VehicleGeometry:
         return VehicleGeometry(
             self.length_m, self.diameter_m, self.cm_to_gimbal_m + float(cm_offset_m)
         )
+
+
+def feet_half_span_m(diameter_m: float) -> float:
+    """Farthest sole point from the long axis in the pitch plane (body x-z) (m).
+
+    A square foot of half side ``h`` whose centre sits at radius ``R`` and azimuth ``a`` (turned
+    with its leg) reaches ``|R cos a| + h (|cos a| + |sin a|)`` along body x; the widest of the
+    six. Sizes across the hull follow the diameter (``docs/vehicle.md``).
+    """
+    scale = diameter_m / SEED_DIAMETER_M
+    radius, half = SEED_FOOTPRINT_RADIUS_M * scale, SEED_FOOT_HALF_M * scale
+    reach = []
+    for azimuth in LEG_AZIMUTHS_DEG:
+        c, s = abs(math.cos(math.radians(azimuth))), abs(math.sin(math.radians(azimuth)))
+        reach.append(radius * c + half * (c + s))
+    return max(reach)
 
 
 def min_length_m(diameter_m: float) -> float:

@@ -29,6 +29,7 @@ import numpy as np
 
 from starship_mj.aero import AeroModel, load_aero_model
 from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.geometry import feet_half_span_m
 
 # The state layout (its own module: the trajectory needs it without the physics), re-exported.
 from starship_mj.layout import BASE_LAYOUT as BASE_LAYOUT
@@ -406,18 +407,22 @@ def rhs(
 def hull_corner_heights(
     x: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS
 ) -> tuple[Any, Any, Any, Any]:
-    """Heights above ground (m) of the hull's four corners in the pitch plane.
+    """Heights above ground (m) of the vehicle outline's four corners in the pitch plane.
 
-    The hull is the ``length x diameter`` rectangle whose aft end (the leg plane) sits
-    ``cm_to_gimbal_m`` behind the CM along ``-e_x``.
+    The outline is the quadrilateral whose aft side (the feet plane) sits ``cm_to_gimbal_m``
+    behind the CM along ``-e_x`` and reaches out to the feet's edge
+    (:func:`starship_mj.geometry.feet_half_span_m`, wider than the hull), and whose forward side
+    is the nose tip, one radius either side of the axis (``docs/optimize.md``, "Path
+    constraints"). A corner at body ``(b, a)`` (across, along the axis) is at height
+    ``r_up + a cos(phi) + b sin(phi)``.
     """
     r_up, phi = x[R_UP], x[PHI]
     cos_phi, sin_phi = ops.cos(phi), ops.sin(phi)
     aft, nose = -p.cm_to_gimbal_m, p.ref_length_m - p.cm_to_gimbal_m
-    half = p.ref_diameter_m / 2.0
+    feet, half = feet_half_span_m(p.ref_diameter_m), p.ref_diameter_m / 2.0
     return (
-        r_up + aft * cos_phi + half * sin_phi,
-        r_up + aft * cos_phi - half * sin_phi,
+        r_up + aft * cos_phi + feet * sin_phi,
+        r_up + aft * cos_phi - feet * sin_phi,
         r_up + nose * cos_phi + half * sin_phi,
         r_up + nose * cos_phi - half * sin_phi,
     )

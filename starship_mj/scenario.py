@@ -90,6 +90,8 @@ class FinalState:
 class Cost:
     throttle_weight: float = 1.0
     gimbal_weight: float = 1.0
+    # 0 = off; else J adds 1/2 w integral (north - final north)^2 dt: plans stay near the pad.
+    pad_distance_weight_per_m2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,9 @@ class Solver:
 class Constraints:
     ground_clearance: bool = False
     glide_slope_deg: float = 0.0
+    # 0 = off; else (with ground_clearance) the outline's corners stay 1/2 k tau^2 above the
+    # ground at time-to-go tau: the plan comes down onto the pad instead of skimming the ground.
+    approach_accel_m_s2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -608,6 +613,11 @@ def validate_scenario(s: Scenario) -> None:
         "cost.throttle_weight",
         "throttle_weight and gimbal_weight cannot both be 0",
     )
+    require(
+        s.cost.pad_distance_weight_per_m2 >= 0,
+        "cost.pad_distance_weight_per_m2",
+        f"must be >= 0, got {s.cost.pad_distance_weight_per_m2}",
+    )
     require(s.solver.nodes >= 4, "solver.nodes", f"must be >= 4, got {s.solver.nodes}")
     require(s.solver.nodes <= 20000, "solver.nodes", f"must be <= 20000, got {s.solver.nodes}")
     require(
@@ -625,6 +635,16 @@ def validate_scenario(s: Scenario) -> None:
         0 <= s.constraints.glide_slope_deg < 90,
         "constraints.glide_slope_deg",
         f"must be in [0, 90), got {s.constraints.glide_slope_deg}",
+    )
+    require(
+        s.constraints.approach_accel_m_s2 >= 0,
+        "constraints.approach_accel_m_s2",
+        f"must be >= 0, got {s.constraints.approach_accel_m_s2}",
+    )
+    require(
+        s.constraints.approach_accel_m_s2 == 0 or s.constraints.ground_clearance,
+        "constraints.approach_accel_m_s2",
+        "shapes the ground clearance: needs constraints.ground_clearance = true",
     )
     for f in dataclasses.fields(s.touchdown):
         val = getattr(s.touchdown, f.name)

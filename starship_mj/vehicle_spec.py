@@ -25,7 +25,7 @@ from typing import Any
 
 import mujoco
 
-from starship_mj.geometry import VehicleGeometry
+from starship_mj.geometry import LEG_AZIMUTHS_DEG, SEED_FOOT_HALF_M, VehicleGeometry
 
 # 1/600 s as in mjcf/starship.xml; the flights choose their own step (starship_mj.sim.model).
 XML_TIMESTEP_S = 1.0 / 600.0
@@ -72,10 +72,9 @@ _FLAPS = (
 )
 # Legs (seed, m): six struts from the skirt (radius 3.9 m, 4.5 m above the soles) to the feet
 # (radius 5.0 m); strut radius 0.22 m; feet 0.9 m square, 0.2 m thick, soles on the feet plane.
-_LEG_AZIMUTHS_DEG = (30.0, 90.0, 150.0, 210.0, 270.0, 330.0)
 _STRUT_TOP_RADIUS_M, _STRUT_TOP_ABOVE_FEET_M, _STRUT_RADIUS_M = 3.9, 4.5, 0.22
 _STRUT_FOOT_ABOVE_FEET_M = 0.3
-_FOOT_HALF_M, _FOOT_HALF_THICKNESS_M = 0.45, 0.1
+_FOOT_HALF_THICKNESS_M = 0.1  # the feet's half side and azimuths: geometry.py
 # Aft skirt: 0.2 m inside the hull radius, 0.3 m tall, its base 1.5 m above the soles.
 _SKIRT_INSET_M, _SKIRT_HALF_M, _SKIRT_CENTRE_ABOVE_FEET_M = 0.2, 0.15, 1.65
 _NOSE_TIP_RADIUS_M, _NOSE_TIP_INSET_M = 0.35, 0.3  # a black sphere just inside the tip
@@ -289,8 +288,10 @@ def _add_legs(body: Any, g: VehicleGeometry) -> None:
     top_z = _um(feet + _STRUT_TOP_ABOVE_FEET_M * s)
     low_z = _um(feet + _STRUT_FOOT_ABOVE_FEET_M * s)
     foot_z = _um(feet + _FOOT_HALF_THICKNESS_M * s)
-    foot_half = _size(_mm(_FOOT_HALF_M * s), _mm(_FOOT_HALF_M * s), _um(_FOOT_HALF_THICKNESS_M * s))
-    for i, azimuth in enumerate(_LEG_AZIMUTHS_DEG):
+    foot_half = _size(
+        _mm(SEED_FOOT_HALF_M * s), _mm(SEED_FOOT_HALF_M * s), _um(_FOOT_HALF_THICKNESS_M * s)
+    )
+    for i, azimuth in enumerate(LEG_AZIMUTHS_DEG):
         top = _polar(_STRUT_TOP_RADIUS_M * s, azimuth)
         foot = _polar(g.footprint_radius_m, azimuth)
         _geom(body, f"leg_strut_{i}", "capsule", _VISUAL, material="leg_steel",
