@@ -8,8 +8,14 @@ import time
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline
 
+from optimize.problem import (
+    BASE_IPOPT_OPTIONS,
+    boundary_and_scaling,
+    initial_guess,
+    problem_parameters,
+    time_guess_s,
+)
 from optimize.refine import aligned_lengths, switch_times
 from optimize.solution import Solution
 from optimize.transcription import (
@@ -22,38 +28,21 @@ from optimize.transcription import (
     build_nlp,
     make_mesh,
     mesh_with_lengths,
-    scaling_for,
+    plan_running_cost,
 )
 from starship_mj import interrupts
 from starship_mj.errors import SolveError
 from starship_mj.physics import (
     BASE_SLICE,
-    G0_M_S2,
     MASS,
-    OMEGA,
-    PHI,
     R_NORTH,
     R_UP,
-    V_NORTH,
-    V_UP,
     VehicleParams,
-    extended_state,
 )
-from starship_mj.planning import PlanModel, plan_model
+from starship_mj.planning import plan_model
 from starship_mj.scenario import Scenario
 from starship_mj.trajectory import Trajectory
 
-# IPOPT settings common to every solve; tolerance and limits come from [solver].
-BASE_IPOPT_OPTIONS: dict[str, Any] = {
-    "linear_solver": "mumps",
-    "sb": "yes",
-    "print_timing_statistics": "no",
-    "mu_strategy": "adaptive",
-    # MUMPS fill-reducing ordering: QAMD. The automatic choice (7) factors the KKT matrix of the
-    # plan with mass, rate limits and wind ~1.3x slower and the plain problem no faster
-    # (docs/optimize.md, "Solve time of the plan").
-    "mumps_pivot_order": 6,
-}
 # Warm start from a neighbouring solution: start close to the boundary with its multipliers.
 WARM_IPOPT_OPTIONS: dict[str, Any] = {
     "warm_start_init_point": "yes",
@@ -62,9 +51,6 @@ WARM_IPOPT_OPTIONS: dict[str, Any] = {
     "warm_start_mult_bound_push": 1e-6,
     "mu_init": 1e-4,
 }
-# The (up, north) components of the state's position and velocity.
-_POSITION = [R_UP, R_NORTH]
-_VELOCITY = [V_UP, V_NORTH]
 # If the first guess fails, retry with the guessed final time scaled by these factors.
 RETRY_TIME_FACTORS = (1.6, 0.7)
 # Mesh refinement (optimize.refine): at most this many re-solves, stopping once no segment
@@ -111,71 +97,6 @@ def ipopt_options(scenario: Scenario, verbose: bool = False, warm: bool = False)
     if warm:
         opts.update(WARM_IPOPT_OPTIONS)
     return opts
-
-
-def time_guess_s(scenario: Scenario) -> float:
-    """A final-time guess: constant deceleration over the distance, or a fall-and-brake time."""
-    x0 = np.array(scenario.initial_state())
-    xf = np.array(scenario.final_state())
-    dist = float(np.hypot(*(x0[_POSITION] - xf[_POSITION])))
-    speeds = float(np.hypot(*x0[_VELOCITY]) + np.hypot(*xf[_VELOCITY]))
-    g = scenario.environment.gravity_m_s2
-    candidates = [math.sqrt(4.0 * dist / g)]
-    if speeds > 1e-6:
-        candidates.append(2.0 * dist / speeds)
-    return max(1.0, min(candidates))
-
-
-def initial_guess(
-    scenario: Scenario, p: VehicleParams, mesh: Mesh, t_final_s: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """States (N+1, n_states) and controls (N, 2) of a kinematically consistent guess.
-
-    Each of position and pitch is the cubic Hermite polynomial matching both boundary values and
-    rates over ``t_final_s``; velocities and pitch rate are its derivatives. The throttle supplies
-    the acceleration the guess needs (clipped to the bounds); the gimbal is zero. A mass state
-    burns that throttle (trapezoidal integral of the mass flow).
-    """
-    x0 = np.array(scenario.initial_state())
-    xf = np.array(scenario.final_state())
-    t = mesh.s * t_final_s
-    pos, rate = [R_UP, R_NORTH, PHI], [V_UP, V_NORTH, OMEGA]  # positions/pitch and their rates
-    hermite = CubicHermiteSpline(
-        [0.0, t_final_s], np.stack([x0[pos], xf[pos]]), np.stack([x0[rate], xf[rate]])
-    )
-    x = np.empty((len(t), p.layout.size))
-    x[:, pos] = hermite(t)
-    x[:, rate] = hermite(t, 1)
-    acc = hermite(t, 2)[:, :2]  # (up, north): the first two of pos
-    v = scenario.vehicle
-    need = np.hypot(acc[:, 0] + p.gravity_m_s2, acc[:, 1]) * p.mass_kg / p.max_thrust_n
-    u = np.column_stack(
-        [np.clip(need[:-1], v.throttle_min, v.throttle_max), np.zeros(mesh.n_nodes)]
-    )
-    if p.isp_s > 0:
-        flow = p.max_thrust_n * np.append(u[:, 0], u[-1, 0]) / (p.isp_s * G0_M_S2)
-        burnt = np.concatenate([[0.0], np.cumsum(0.5 * (flow[1:] + flow[:-1]) * np.diff(t))])
-        x[:, MASS] = p.mass_kg - burnt
-    return x, u
-
-
-def boundary_and_scaling(
-    scenario: Scenario, p: VehicleParams
-) -> tuple[np.ndarray, np.ndarray, Scaling]:
-    """Initial and final states in ``p.layout`` (a final mass is not imposed: the initial one
-    fills its slot) and the NLP's scaling from the problem's size."""
-    x0 = np.array(extended_state(scenario.initial_state(), p))
-    xf = np.array(extended_state(scenario.final_state(), p))
-    dist = float(np.hypot(*(x0[_POSITION] - xf[_POSITION])))
-    speed = max(
-        float(np.hypot(*x0[_VELOCITY])),
-        float(np.hypot(*xf[_VELOCITY])),
-        math.sqrt(p.gravity_m_s2 * dist),
-    )
-    scaling = scaling_for(
-        dist, speed, math.radians(scenario.vehicle.gimbal_max_deg), p.layout, p.mass_kg
-    )
-    return x0, xf, scaling
 
 
 def _resample(previous: Solution, mesh: Mesh) -> tuple[np.ndarray, np.ndarray, float]:
@@ -297,6 +218,8 @@ def solve(
             ground_clearance=scenario.constraints.ground_clearance,
             glide_slope=scenario.constraints.glide_slope_deg > 0,
             ipopt_options=opts,
+            approach=scenario.constraints.approach_accel_m_s2 > 0,
+            pad_cost=scenario.cost.pad_distance_weight_per_m2 > 0,
         )
 
     nlp = built(
@@ -316,7 +239,9 @@ def solve(
         wmesh, args = _warm_args(nlp, warm_start, mesh)
         solution = runs.run(nlp, wmesh, bounds, fixed_par, args, scenario, degree, "warm start")
         n_guesses += 1
-    tried_cold = solution is None or (cold_fallback and _may_retry(solution, runs, scenario))
+    tried_cold = solution is None or (
+        cold_fallback and _may_retry(solution, scenario.solver.max_cpu_s - runs.cpu_s)
+    )
     if tried_cold:
         # No warm start, or it failed: the cold initial guesses, on a cold-started solver (the
         # warm options' small barrier parameter suits a start near the optimum only).
@@ -329,7 +254,7 @@ def solve(
         n_guesses += len(attempts)
         for label, args in attempts:
             solution = runs.run(cold, mesh, bounds, fixed_par, args, scenario, degree, label)
-            if not _may_retry(solution, runs, scenario):
+            if not _may_retry(solution, scenario.solver.max_cpu_s - runs.cpu_s):
                 break
     assert solution is not None
     if refine and solution.initial_guess != "warm start" and solution.success:
@@ -344,10 +269,11 @@ def solve(
         attempts=runs.count,
     )
     options = {"nodes": n, "degree": degree, "params": params, "solver": solver}
-    if elastic_guess and tried_cold and _may_retry(solution, runs, scenario):
-        solution = _elastic_rescue(solution, scenario, **options)
-    if homotopy and tried_cold and _may_retry(solution, runs, scenario):
-        solution = _altitude_homotopy(solution, scenario, **options)
+    for fallback, wanted in ((_elastic_rescue, elastic_guess), (_altitude_homotopy, homotopy)):
+        # [solver] max_cpu_s bounds these too: each gets what the call has left.
+        left_s = scenario.solver.max_cpu_s - solution.solve_cpu_s
+        if wanted and tried_cold and _may_retry(solution, left_s):
+            solution = fallback(solution, scenario, left_s, **options)
     if raise_on_failure and not solution.success:
         raise SolveError(
             f"IPOPT did not converge: {solution.return_status} after {runs.iterations} iterations "
@@ -357,7 +283,9 @@ def solve(
     return solution
 
 
-def _elastic_rescue(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
+def _elastic_rescue(
+    failed: Solution, scenario: Scenario, left_s: float, **options: Any
+) -> Solution:
     """The least-violation trajectory as a last guess of a cold solve that failed.
 
     The elastic problem always has a solution, so its interior-point iterations do not end in
@@ -367,8 +295,9 @@ def _elastic_rescue(failed: Solution, scenario: Scenario, **options: Any) -> Sol
     """
     from optimize.elastic import diagnose
 
+    cpu0 = time.process_time()
     found = diagnose(
-        scenario,
+        _with_cpu_limit(scenario, left_s),
         nodes=options["nodes"],
         degree=options["degree"],
         params=options["params"],
@@ -380,11 +309,14 @@ def _elastic_rescue(failed: Solution, scenario: Scenario, **options: Any) -> Sol
         failed,
         iterations=failed.iterations + found.iterations,
         solve_time_s=failed.solve_time_s + found.solve_time_s,
+        solve_cpu_s=failed.solve_cpu_s + time.process_time() - cpu0,
     )
     if found.status != "feasible":
         return spent
+    if left_s - spent.solve_cpu_s + failed.solve_cpu_s <= 0:
+        return spent
     again = solve(
-        scenario,
+        _with_cpu_limit(scenario, left_s - spent.solve_cpu_s + failed.solve_cpu_s),
         guess=found.trajectory,
         raise_on_failure=False,
         cold_fallback=False,
@@ -395,7 +327,9 @@ def _elastic_rescue(failed: Solution, scenario: Scenario, **options: Any) -> Sol
     if not plan_above_ground(again.trajectory):
         again = dataclasses.replace(again, status="tunnels", return_status=TUNNELS)
     best = again if again.success else spent
-    return _summed(dataclasses.replace(best, initial_guess="elastic guess"), [spent, again])
+    # The solution records the scenario asked for (its own [solver] limits).
+    best = dataclasses.replace(best, scenario=scenario, initial_guess="elastic guess")
+    return _summed(best, [spent, again])
 
 
 def plan_above_ground(trajectory: Trajectory) -> bool:
@@ -410,23 +344,29 @@ def plan_above_ground(trajectory: Trajectory) -> bool:
     return bool(np.min(trajectory.state_at(t)[:, R_UP]) >= -TUNNEL_TOL_M)
 
 
-def _altitude_homotopy(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
+def _altitude_homotopy(
+    failed: Solution, scenario: Scenario, left_s: float, **options: Any
+) -> Solution:
     """Continuation in the start's altitude: the last fallback of a cold solve that failed.
 
     Low starts are the hard ones for the Hermite guesses (the optimum may dive to the ground
     first, far from any guess), while the same start higher up solves from them. So: solve the
     start :data:`HOMOTOPY_ALTITUDE_FACTOR` times higher, then the altitudes in between, each warm
     from the previous, ending at the real start (whose solution is then the optimum of the real
-    problem, to the same tolerance). Returns ``failed`` if any step fails; iterations and times
-    add up every step.
+    problem, to the same tolerance). Returns ``failed`` if any step fails or the steps use up
+    ``left_s`` CPU seconds; iterations and times add up every step.
     """
     h0 = scenario.initial.altitude_m
     spent = [failed]
     last: Solution | None = None
     for k in range(HOMOTOPY_STEPS, -1, -1):
         h = h0 * (1.0 + (HOMOTOPY_ALTITUDE_FACTOR - 1.0) * k / HOMOTOPY_STEPS)
+        budget_s = left_s - sum(r.solve_cpu_s for r in spent[1:])
+        if budget_s <= 0:
+            return _summed(failed, spent)
         step = dataclasses.replace(
-            scenario, initial=dataclasses.replace(scenario.initial, altitude_m=h)
+            _with_cpu_limit(scenario, budget_s),
+            initial=dataclasses.replace(scenario.initial, altitude_m=h),
         )
         # A failing step ends the walk (its own cold guesses would start from nowhere better).
         last = solve(
@@ -444,7 +384,9 @@ def _altitude_homotopy(failed: Solution, scenario: Scenario, **options: Any) -> 
     assert last is not None
     return _summed(
         dataclasses.replace(
-            last, initial_guess=f"altitude homotopy from {HOMOTOPY_ALTITUDE_FACTOR * h0:.4g} m"
+            last,
+            scenario=scenario,  # the scenario asked for (its own [solver] limits)
+            initial_guess=f"altitude homotopy from {HOMOTOPY_ALTITUDE_FACTOR * h0:.4g} m",
         ),
         spent,
     )
@@ -486,16 +428,20 @@ def _guess_args(nlp: BuiltNLP, guess: Trajectory, mesh: Mesh) -> dict[str, Any]:
     return {"x0": _scaled_vector(nlp, guess.state_at(t), guess.control_at(t[:-1]), tf)}
 
 
-def _may_retry(solution: Solution, runs: _Runs, scenario: Scenario) -> bool:
+def _may_retry(solution: Solution, left_s: float) -> bool:
     """Whether another initial guess may help: not converged, not a hard stop, time left.
 
     [solver] max_cpu_s bounds the whole call, not each run, in *CPU* seconds of this process
-    (as IPOPT's own ``max_cpu_time``): a loaded machine stretches the wall time, never a verdict.
+    (as IPOPT's own ``max_cpu_time``): a loaded machine stretches the wall time, never a
+    verdict. ``left_s``: what the call has left of it.
     """
-    return (
-        not solution.success
-        and solution.return_status not in NO_RETRY_STATUSES
-        and runs.cpu_s < scenario.solver.max_cpu_s
+    return not solution.success and solution.return_status not in NO_RETRY_STATUSES and left_s > 0
+
+
+def _with_cpu_limit(scenario: Scenario, cpu_s: float) -> Scenario:
+    """``scenario`` with ``[solver] max_cpu_s`` = ``cpu_s`` (a fallback's share of the call)."""
+    return dataclasses.replace(
+        scenario, solver=dataclasses.replace(scenario.solver, max_cpu_s=cpu_s)
     )
 
 
@@ -685,18 +631,6 @@ def _is_uniform(mesh: Mesh) -> bool:
     return bool(np.allclose(mesh.segment_lengths, sizes / sizes.sum(), atol=1e-12))
 
 
-def problem_parameters(scenario: Scenario, model: PlanModel) -> list[float]:
-    """Values of :data:`optimize.transcription.PARAM_NAMES` for a scenario and its plan."""
-    return [
-        scenario.cost.throttle_weight,
-        scenario.cost.gimbal_weight,
-        scenario.final.north_m,
-        math.tan(math.radians(scenario.constraints.glide_slope_deg)),
-        model.throttle_rate_max_per_s,
-        model.gimbal_rate_max_rad_s,
-    ]
-
-
 def _extract(
     nlp: BuiltNLP,
     mesh: Mesh,
@@ -724,7 +658,7 @@ def _extract(
     _, lam_u, _ = lay.split(lam_x)
     mu = lam_u / (us[None, :] * (tf * mesh.quad_weights)[:, None])
     f = nlp.model.rhs_array(x[:-1], u)
-    running = 0.5 * (par[0] * u[:, 0] ** 2 + par[1] * u[:, 1] ** 2)
+    running = 0.5 * plan_running_cost(x[:-1, R_NORTH], u[:, 0], u[:, 1], par, nlp.pad_cost)
     ham = running + np.sum(costate * f, axis=1)
     t = mesh.s * tf
     if not np.all(np.diff(t) > 0):  # a failed solve can end at a degenerate t_f
@@ -737,6 +671,8 @@ def _extract(
         "ipopt": {k: v for k, v in nlp.options.items()},
         "ground_clearance": nlp.ground_clearance,
         "glide_slope": nlp.glide_slope,
+        "approach": nlp.approach,
+        "pad_cost": nlp.pad_cost,
         "rate_limited": {"throttle": nlp.rate_limited[0], "gimbal": nlp.rate_limited[1]},
     }
     return Solution(
