@@ -16,14 +16,19 @@ outside; tracking lands >= 90 % of the feasible points of a moderate grid.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 from collections import Counter
 from typing import Any
 
 from optimize import solve
-from starship_mj.envelope import envelope_document, parse_axis, points_without_plan, run_envelope
+from starship_mj.envelope import (
+    envelope_document,
+    parse_axis,
+    points_without_plan,
+    run_envelope,
+    with_plan_clearance,
+)
 from starship_mj.scenario import default_scenario
 
 TARGET_S = {7: 20.0, 21: 60.0}
@@ -33,9 +38,8 @@ BOX = ("altitude_m", 300.0, 800.0, "v_up_m_s", -160.0, -80.0)
 
 def sweep(n: int, workers: int, modes: tuple[str, ...], clearance: bool) -> dict[str, Any]:
     scenario = default_scenario()
-    if clearance:
-        constraints = dataclasses.replace(scenario.constraints, ground_clearance=True)
-        scenario = dataclasses.replace(scenario, constraints=constraints)
+    if clearance:  # as `starship-mj envelope --clearance on` (its default)
+        scenario = with_plan_clearance(scenario)
     base = solve(scenario)
     kx, x0, x1, ky, y0, y1 = BOX
     x = parse_axis(f"{kx}={x0}:{x1}:{n}", "--x")
@@ -127,9 +131,11 @@ def main() -> None:
     ap.add_argument("--sizes", default="7,21", help="grid sizes, comma-separated")
     ap.add_argument("--modes", default="tracking")
     ap.add_argument(
-        "--ground-clearance",
-        action="store_true",
-        help="plan with [constraints] ground_clearance = true (the whole hull above the ground)",
+        "--clearance",
+        choices=("on", "off"),
+        default="on",
+        help="as envelope --clearance: on (default) plans with the outline above the ground and "
+        "the approach shape, off with the seed's constraints",
     )
     ap.add_argument("--json", help="write the documents here (size -> envelope.json document)")
     args = ap.parse_args()
@@ -137,11 +143,11 @@ def main() -> None:
     print(
         f"machine: {os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} before the "
         f"benchmark; {args.workers} worker(s); modes {modes}; "
-        f"ground clearance {'on' if args.ground_clearance else 'off (the seed)'}"
+        f"clearance {args.clearance}"
     )
     docs = {}
     for n in (int(s) for s in args.sizes.split(",")):
-        docs[n] = sweep(n, args.workers, modes, args.ground_clearance)
+        docs[n] = sweep(n, args.workers, modes, args.clearance == "on")
         report(n, docs[n], modes)
     print(f"\nload average after: {os.getloadavg()[0]:.2f}")
     if args.json:

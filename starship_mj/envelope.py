@@ -158,6 +158,22 @@ def coarse_axes(scenario: Scenario, quick: bool = False) -> tuple[str, str]:
     return x, y  # the command will say which point is invalid
 
 
+# The envelope plans with the whole outline above the ground and the terminal-approach shape
+# (docs/envelope.md, "Plan constraints"): without them a low start's plan dives the CM to the
+# ground and climbs back, which no flight can follow. 1 m/s^2 is the mild shape of
+# docs/optimize.md (a plan ends at ~9 m/s^2 of net deceleration on the seed).
+CLEARANCE_APPROACH_ACCEL_M_S2 = 1.0
+
+
+def with_plan_clearance(scenario: Scenario) -> Scenario:
+    """``scenario`` with ``[constraints] ground_clearance = true`` and, unless it sets its own,
+    ``approach_accel_m_s2`` = :data:`CLEARANCE_APPROACH_ACCEL_M_S2` (the envelope's default)."""
+    c = scenario.constraints
+    k = c.approach_accel_m_s2 if c.approach_accel_m_s2 > 0 else CLEARANCE_APPROACH_ACCEL_M_S2
+    constraints = dataclasses.replace(c, ground_clearance=True, approach_accel_m_s2=k)
+    return dataclasses.replace(scenario, constraints=constraints)
+
+
 def point_scenario(base: Scenario, x: Axis, y: Axis, i: int, j: int) -> Scenario:
     """``base`` with its start moved to grid point (column ``i``, row ``j``)."""
     initial = dataclasses.replace(base.initial, **{x.key: x.values[i], y.key: y.values[j]})

@@ -9,11 +9,13 @@ from optimize import solve
 from starship_mj.commands.checks import check_control_period, check_world_timing
 from starship_mj.commands.montecarlo import add_executor_arguments, check_executor_arguments
 from starship_mj.envelope import (
+    CLEARANCE_APPROACH_ACCEL_M_S2,
     INITIAL_KEYS,
     landed_fraction,
     parse_axis,
     run_envelope,
     validate_grid,
+    with_plan_clearance,
     write_envelope,
 )
 from starship_mj.errors import ScenarioError
@@ -49,6 +51,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="fly in this world (a TOML of [wind] [actuators] [propellant] [sensors] sections)",
     )
+    p.add_argument(
+        "--clearance",
+        choices=("on", "off"),
+        default="on",
+        help="on (default): plan with the whole outline above the ground and the approach shape "
+        "([constraints] ground_clearance = true, approach_accel_m_s2 = "
+        f"{CLEARANCE_APPROACH_ACCEL_M_S2:g} unless the folder sets its own); "
+        "off: the folder's constraints as they are",
+    )
     add_executor_arguments(p)
     p.add_argument("--no-plot", action="store_true", help="skip envelope.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -75,7 +86,10 @@ def run(args: argparse.Namespace) -> int:
     modes = parse_modes(args.modes)
     check_executor_arguments(args)
     folder = load_solution(args.folder)
-    scenario = folder.scenario
+    planned = folder.scenario
+    if args.clearance == "on":
+        planned = with_plan_clearance(planned)
+    scenario = planned
     if args.world is not None:
         scenario = with_world(scenario, args.world)
     validate_grid(scenario, x, y)
@@ -84,8 +98,9 @@ def run(args: argparse.Namespace) -> int:
         check_world_timing(scenario, DEFAULT_TIMESTEP_S)
     check_writable(folder.path, "DIR")  # before the sweep, not after it
     # The folder keeps the plan, not the solver's vectors a warm start needs: solve its scenario
-    # again (deterministic: the same plan) as the seed point's warm start.
-    base = solve(folder.scenario)
+    # again (deterministic: the same plan; with the envelope's constraints when --clearance on)
+    # as the seed point's warm start.
+    base = solve(planned)
     result = run_envelope(
         base,
         x,
