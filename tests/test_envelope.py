@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -14,6 +15,7 @@ import optimize
 from starship_mj.cli import main
 from starship_mj.commands.envelope import parse_modes
 from starship_mj.envelope import (
+    CLEARANCE_APPROACH_ACCEL_M_S2,
     CONFIRMED_VIOLATION,
     NO_PLAN,
     confirmed_violation,
@@ -23,6 +25,7 @@ from starship_mj.envelope import (
     run_envelope,
     seed_indices,
     validate_grid,
+    with_plan_clearance,
     write_envelope,
 )
 from starship_mj.errors import ScenarioError
@@ -272,3 +275,17 @@ def test_cli_refuses_a_missing_folder(tmp_path: Path, capsys):
     )
     assert code == 2
     assert "no such solution folder" in capsys.readouterr().err
+
+
+def test_plan_clearance_sets_the_outline_and_approach_constraints():
+    s = default_scenario()
+    assert not s.constraints.ground_clearance  # the seed problem keeps only the CM above ground
+    on = with_plan_clearance(s)
+    assert on.constraints.ground_clearance
+    assert on.constraints.approach_accel_m_s2 == CLEARANCE_APPROACH_ACCEL_M_S2
+    # A folder that sets its own approach shape keeps it.
+    own = dataclasses.replace(
+        s, constraints=dataclasses.replace(on.constraints, approach_accel_m_s2=2.5)
+    )
+    assert with_plan_clearance(own).constraints.approach_accel_m_s2 == 2.5
+    assert with_plan_clearance(on) == on
