@@ -125,6 +125,33 @@ def report(n: int, doc: dict[str, Any], modes: tuple[str, ...]) -> None:
             print(f"    outcomes of the misses: {dict(misses)}")
 
 
+def check_infeasible(doc: dict[str, Any], clearance: bool) -> None:
+    """Run what the ladder skipped at every point it called infeasible: the full cold
+    ``optimize.solve`` (the Hermite guesses, the elastic guess, the altitude homotopy). A plan
+    that converges and stays above the ground there would be a false "infeasible"."""
+    from optimize.solve import plan_above_ground
+    from starship_mj.envelope import Axis, point_scenario
+
+    base = default_scenario()
+    if clearance:
+        base = with_plan_clearance(base)
+    x = Axis(doc["x"]["key"], tuple(doc["x"]["values"]))
+    y = Axis(doc["y"]["key"], tuple(doc["y"]["values"]))
+    false, n = [], 0
+    for j, row in enumerate(doc["verdict"]):
+        for i, verdict in enumerate(row):
+            if verdict != "infeasible":
+                continue
+            n += 1
+            sol = solve(point_scenario(base, x, y, i, j), raise_on_failure=False)
+            if sol.success and plan_above_ground(sol.trajectory):
+                false.append((x.values[i], y.values[j], sol.initial_guess))
+    print(
+        f"  check: the full cold solve at the {n} infeasible points converged at {len(false)}"
+        + "".join(f"\n    FALSE INFEASIBLE at {a:g}, {b:g} (from {g})" for a, b, g in false)
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
@@ -138,6 +165,11 @@ def main() -> None:
         "the approach shape, off with the seed's constraints",
     )
     ap.add_argument("--json", help="write the documents here (size -> envelope.json document)")
+    ap.add_argument(
+        "--check-infeasible",
+        action="store_true",
+        help="afterwards, solve every infeasible point with the full cold solve the ladder skipped",
+    )
     args = ap.parse_args()
     modes = tuple(m for m in args.modes.split(",") if m)
     print(
@@ -149,6 +181,8 @@ def main() -> None:
     for n in (int(s) for s in args.sizes.split(",")):
         docs[n] = sweep(n, args.workers, modes, args.clearance == "on")
         report(n, docs[n], modes)
+        if args.check_infeasible:
+            check_infeasible(docs[n], args.clearance == "on")
     print(f"\nload average after: {os.getloadavg()[0]:.2f}")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
