@@ -108,10 +108,14 @@ def main() -> None:
     envelope.fly_point = timed(  # type: ignore[assignment]
         flights, envelope.fly_point, lambda out, a, k: f"flights ({','.join(a[2])})"
     )
-    if hasattr(envelope, "elastic_diagnosis"):
-        envelope.elastic_diagnosis = timed(  # type: ignore[assignment]
-            solves, envelope.elastic_diagnosis, lambda out, a, k: "elastic diagnosis"
-        )
+    rungs = Tally()
+    ladder = envelope._Ladder  # the rungs inside the solves above
+    ladder.diagnose = timed(  # type: ignore[method-assign]
+        rungs, ladder.diagnose, lambda out, a, k: "elastic diagnosis"
+    )
+    ladder.solve = timed(  # type: ignore[method-assign]
+        rungs, ladder.solve, lambda out, a, k: a[1].split(" from")[0]
+    )
     kx, x0, x1, ky, y0, y1 = BOX
     x = parse_axis(f"{kx}={x0}:{x1}:{args.size}", "--x")
     y = parse_axis(f"{ky}={y0}:{y1}:{args.size}", "--y")
@@ -122,6 +126,7 @@ def main() -> None:
     points = [p for row in result.points for p in row]
     print(f"\n{args.size} x {args.size} in one thread: CPU {cpu:.2f} s, wall {wall:.2f} s")
     solves.show("solves (by the point's verdict after that call):")
+    rungs.show("their rungs:")
     flights.show("flights:")
     by: dict[str, list[int]] = defaultdict(list)
     for p in points:

@@ -12,13 +12,14 @@ Continuation order (fixed by the grid alone, so results do not depend on schedul
 2. Every row ``j`` is one task: outward from its seed-column point, left and right, each point
    warm-started from the last solved point of its half-row; a task also flies its points. Tasks
    run in parallel through the Monte Carlo executors (process pool or Dask).
-3. Repair passes: a point left unsolved that has a solved 4-neighbour it was not started from is
-   solved again from each such neighbour (fixed order) until one converges; repeated while a pass
-   solves something, at most :data:`MAX_REPAIR_PASSES` times.
+3. Repair passes: a point left ``unsolved`` that has a solved 4-neighbour it was not started
+   from is solved again from each such neighbour (fixed order) until one converges; repeated
+   while a pass solves something, at most :data:`MAX_REPAIR_PASSES` times.
 
-Every solve falls back to the cold initial guesses when its warm start fails
-(:func:`optimize.solve`), so "infeasible" is only recorded after continuation from every solved
-neighbour *and* the cold guesses have failed.
+Each point goes down a fallback ladder ordered by cost (:func:`solve_point`): the warm start,
+then the elastic diagnosis from the neighbour's plan and the cold guesses' paths, then -- only
+where that confirmed no violation -- the cold guesses and the altitude homotopy. "infeasible"
+needs a confirmed violation (:func:`confirmed_violation`; docs/envelope.md states the rule).
 
 Public API: :func:`parse_axis`, :func:`validate_grid`, :func:`run_envelope`
 (-> :class:`EnvelopeResult`), :func:`envelope_document`, :func:`write_envelope`.
@@ -49,8 +50,6 @@ INITIAL_KEYS = tuple(f.name for f in dataclasses.fields(InitialState))
 MAX_AXIS_POINTS = 101
 # Repair passes after the row sweep (each only re-solves points next to newly solved ones).
 MAX_REPAIR_PASSES = 3
-# IPOPT statuses that say the problem itself has no solution (not that the solver gave up).
-INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected",)
 # Iteration limit of a warm start from a grid neighbour (the ladder's first rung). Converging
 # steps of the seed's box take a median of 6-9 and at most 78 iterations (7 x 7) and 51
 # (21 x 21; bench/envelope_speed.py); a failing one otherwise runs 300-1000. A step stopped here
@@ -224,10 +223,11 @@ def outward(n: int, start: int) -> tuple[list[int], list[int]]:
 class PointResult:
     """What one grid point came to (plain values; what workers send back).
 
-    ``verdict`` is ``"feasible"`` (a converged plan), ``"infeasible"`` (IPOPT proved it locally, or
-    the elastic diagnosis found a positive violation) or ``"unsolved"`` (every start failed without
-    such a proof). ``warm_from`` is the (column, row) the converged solve started from, None for a
-    cold start. ``outcome``/``landed`` per mode; :data:`NO_PLAN` where nothing was flown.
+    ``verdict`` is ``"feasible"`` (a converged plan that stays above the ground), ``"infeasible"``
+    (the elastic diagnosis confirmed a violation, :func:`confirmed_violation`) or ``"unsolved"``
+    (every rung failed without such a confirmation). ``warm_from`` is the (column, row) the
+    converged solve started from, None for a cold start. ``outcome``/``landed`` per mode;
+    :data:`NO_PLAN` where nothing was flown.
     """
 
     verdict: str
