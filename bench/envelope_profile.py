@@ -102,10 +102,10 @@ def main() -> None:
         f"seed solve: CPU {time.process_time() - c0:.2f} s, wall {time.perf_counter() - w0:.2f} s"
     )
     solves, flights = Tally(), Tally()
-    envelope.solve_point = timed(  # type: ignore[assignment]
+    envelope.solve_point = timed(
         solves, envelope.solve_point, lambda out, a, k: f"solve -> {out[0].verdict}"
     )
-    envelope.fly_point = timed(  # type: ignore[assignment]
+    envelope.fly_point = timed(
         flights, envelope.fly_point, lambda out, a, k: f"flights ({','.join(a[2])})"
     )
     rungs = Tally()
