@@ -17,9 +17,10 @@ Continuation order (fixed by the grid alone, so results do not depend on schedul
    while a pass solves something, at most :data:`MAX_REPAIR_PASSES` times.
 
 Each point goes down a fallback ladder ordered by cost (:func:`solve_point`): the warm start,
-then the elastic diagnosis from the neighbour's plan and the cold guesses' paths, then -- only
-where that confirmed no violation -- the cold guesses and the altitude homotopy. "infeasible"
-needs a confirmed violation (:func:`confirmed_violation`; docs/envelope.md states the rule).
+the elastic diagnosis from the neighbour's plan and the cold guesses' paths, the cold guesses,
+and -- only where the diagnosis confirmed no violation -- the altitude homotopy. "infeasible"
+needs a confirmed violation *and* the failure of every solve (:func:`confirmed_violation`;
+docs/envelope.md states the rule).
 
 Public API: :func:`parse_axis`, :func:`validate_grid`, :func:`run_envelope`
 (-> :class:`EnvelopeResult`), :func:`envelope_document`, :func:`write_envelope`.
@@ -346,10 +347,11 @@ def solve_point(
     """Solve one point down the fallback ladder, cheapest rung first (docs/envelope.md).
 
     1. warm from ``warm`` (a neighbour's Solution), at most :data:`WARM_MAX_ITERATIONS`;
-    2. the elastic diagnosis from ``warm``'s plan and from the cold guesses' Hermite paths: a
-       confirmed violation (:func:`confirmed_violation`) ends the ladder, ``infeasible``;
-    3. otherwise the cold guesses (the least-violation trajectory first) and the altitude
-       homotopy of :func:`optimize.solve`; if they fail too, ``unsolved``.
+    2. the elastic diagnosis from ``warm``'s plan and from the cold guesses' Hermite paths;
+    3. the cold guesses of :func:`optimize.solve` -- after the least-violation trajectory and
+       followed by the altitude homotopy where the diagnosis confirmed no violation. If they
+       fail: ``infeasible`` with a confirmed violation (:func:`confirmed_violation`), else
+       ``unsolved``.
 
     ``full`` False: the warm rung alone (a repair pass). Returns the point's result (flights not
     yet flown) and its Solution (None unless converged). A solver exception is recorded as that
@@ -416,10 +418,13 @@ def _climb(
         )
         if sol is not None or not full:
             return sol
-    if ladder.diagnose(warm):
-        return None
-    # Not confirmed: the least-violation trajectory (when the diagnosis converged), the Hermite
-    # guesses, then the altitude homotopy.
+    confirmed = ladder.diagnose(warm)
+    # The cold guesses always get their turn (a confirmed violation is a local answer: from the
+    # seed's box, 2 of 9 confirmed points of a 7 x 7 with --clearance on have a plan a Hermite
+    # guess finds); without a confirmation the least-violation trajectory goes first and the
+    # altitude homotopy last.
+    if confirmed:
+        return ladder.solve("cold guesses", elastic_guess=False, homotopy=False)
     return ladder.solve("cold guesses, homotopy", guess=ladder.guess, elastic_guess=False)
 
 

@@ -125,11 +125,11 @@ def test_seed_inside_low_fast_corner_outside(base: optimize.Solution, tmp_path: 
     # 150 m at 200 m/s down would need ~13 g of braking: no plan.
     assert not doc["feasible"][0][0]
     assert doc["t_final_s"][0][0] is None
-    # Confirmed by the elastic diagnosis right after the failed continuation step: the cold
-    # guesses (hundreds of iterations to fail) are not needed for it.
+    # A violation the diagnosis confirmed, and the cold guesses failed as well.
     assert doc["verdict"][0][0] == "infeasible"
     assert confirmed_violation(doc["diagnosis"][0][0])
-    assert [rung.split(":")[0] for rung in doc["ladder"][0][0]][1:] == ["elastic from 4 start(s)"]
+    rungs = [rung.split(":")[0] for rung in doc["ladder"][0][0]][1:]
+    assert rungs == ["elastic from 4 start(s)", "cold guesses"]
     # The file is the document, JSON-clean (null, not NaN).
     on_disk = json.loads((tmp_path / "envelope.json").read_text())
     assert on_disk["solution_id"] == "abc"
@@ -159,16 +159,17 @@ def test_document_schema(base: optimize.Solution):
 
 
 @pytest.mark.parametrize(
-    ("amount_m_s", "verdict", "cold_tried"),
+    ("amount_m_s", "verdict", "last_rung"),
     [
-        (9.0, "infeasible", False),  # confirmed: the ladder stops at the diagnosis
-        (0.01, "unsolved", True),  # ambiguous: the cold guesses and homotopy get their turn
+        (9.0, "infeasible", "cold guesses"),  # confirmed: no homotopy
+        (0.01, "unsolved", "cold guesses, homotopy"),  # ambiguous: the homotopy too
     ],
 )
 def test_elastic_diagnosis_decides_the_verdict(
-    monkeypatch, amount_m_s: float, verdict: str, cold_tried: bool
+    monkeypatch, amount_m_s: float, verdict: str, last_rung: str
 ):
-    """ "infeasible" needs a confirmed violation; a smaller one sends the point down the ladder."""
+    """A confirmed violation and failed cold guesses: "infeasible"; a smaller violation is
+    "unsolved" once the homotopy failed too."""
     import concurrent.futures as cf
     import sys
     import types
@@ -205,7 +206,8 @@ def test_elastic_diagnosis_decides_the_verdict(
     assert doc["verdict"][0][0] == verdict
     assert doc["diagnosis"][0][0]["violations"]["final.v_up"]["amount"] == amount_m_s
     assert doc["diagnosis"][0][1] is None
-    assert any("cold guesses" in rung for rung in doc["ladder"][0][0]) == cold_tried
+    rungs = [rung.split(":")[0] for rung in doc["ladder"][0][0]]
+    assert rungs == ["warm from [1, 0]", "elastic from 4 start(s)", last_rung]
 
 
 def test_confirmed_violation_thresholds():
