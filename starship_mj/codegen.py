@@ -14,6 +14,7 @@ order as the float backend, so it returns bit-identical values (tested), ~3x fas
 
 from __future__ import annotations
 
+import ast
 import math
 import re
 from collections.abc import Callable, Sequence
@@ -116,6 +117,56 @@ class Expr:
         raise TypeError("the physics must not branch on the state (a traced value was tested)")
 
 
+class ParamExpr(Expr):
+    """A traced *parameter*: a value read at run time (``P[i]`` in generated C) whose number is
+    known while tracing.
+
+    Arithmetic among parameters and constants stays a parameter (its value computed alongside);
+    with a state it becomes an ordinary :class:`Expr`. Tests of a parameter (``if p.isp_s > 0``,
+    ``if coefficient:``) are decided now, on the value: they choose the structure of the code,
+    so the generated text (the compile cache's key) carries every such decision.
+    """
+
+    __slots__ = ("value",)
+
+    def __init__(self, name: str, recorder: _Recorder, value: float) -> None:
+        super().__init__(name, recorder)
+        self.value = float(value)
+
+    def _binary(self, op: str, other: Any, reflected: bool = False) -> Any:
+        if isinstance(other, Expr) and not isinstance(other, ParamExpr):
+            return Expr._binary(self, op, other, reflected)
+        b = other.value if isinstance(other, ParamExpr) else float(other)
+        a = self.value
+        if op in _COMPARE:
+            return _COMPARE[op](b, a) if reflected else _COMPARE[op](a, b)
+        value = _ARITHMETIC[op](b, a) if reflected else _ARITHMETIC[op](a, b)
+        out = Expr._binary(self, op, other, reflected)
+        return ParamExpr(out.name, self.recorder, value) if out is not self else self
+
+    def __neg__(self) -> Expr:
+        out = super().__neg__()
+        return ParamExpr(out.name, self.recorder, -self.value)
+
+    def __bool__(self) -> bool:
+        return bool(self.value)
+
+
+_ARITHMETIC: dict[str, Callable[[float, float], float]] = {
+    "+": lambda a, b: a + b,
+    "-": lambda a, b: a - b,
+    "*": lambda a, b: a * b,
+    "/": lambda a, b: a / b,
+    "**": lambda a, b: a**b,
+}
+_COMPARE: dict[str, Callable[[float, float], bool]] = {
+    "<": lambda a, b: a < b,
+    "<=": lambda a, b: a <= b,
+    ">": lambda a, b: a > b,
+    ">=": lambda a, b: a >= b,
+}
+
+
 def _is_zero(value: Any) -> bool:
     """``value`` is +0.0 (x - (-0.0) is x + 0.0, which turns -0.0 into +0.0: not an identity)."""
     return (
@@ -143,7 +194,11 @@ def _trace_ops(recorder: _Recorder) -> Ops:
         def apply(*args: Any) -> Any:
             if not any(isinstance(a, Expr) for a in args):  # constants: evaluate now, as floats
                 return _NAMESPACE[fname](*args)
-            return recorder.emit(f"{fname}({', '.join(_operand(a) for a in args)})")
+            out = recorder.emit(f"{fname}({', '.join(_operand(a) for a in args)})")
+            if all(isinstance(a, ParamExpr) or not isinstance(a, Expr) for a in args):
+                values = [a.value if isinstance(a, ParamExpr) else a for a in args]
+                return ParamExpr(out.name, recorder, _NAMESPACE[fname](*values))
+            return out
 
         return apply
 
@@ -174,9 +229,25 @@ def trace(
     its arguments. The lines call the float backend's functions by name (``sin``, ``fmin``, ...;
     :func:`compile_source` provides them).
     """
+    return trace_with_params(lambda *a: fn(*a[:-2], a[-1]), arg_names, out_names, ())
+
+
+def trace_with_params(
+    fn: Callable[..., Sequence[Any]],
+    arg_names: Sequence[str],
+    out_names: Sequence[str],
+    param_values: Sequence[float],
+) -> list[str]:
+    """:func:`trace` of ``fn(*args, P, ops)`` where ``P[i]`` are run-time parameters.
+
+    ``P`` is a list of :class:`ParamExpr` named ``P[i]`` with the given values: the lines read
+    them (the C backend's parameter vector) instead of carrying them as literals, so one compiled
+    function serves every vehicle whose parameter tests decide the same way.
+    """
     recorder = _Recorder()
     args = [Expr(name, recorder) for name in arg_names]
-    outputs = fn(*args, _trace_ops(recorder))
+    params = [ParamExpr(f"P[{i}]", recorder, v) for i, v in enumerate(param_values)]
+    outputs = fn(*args, params, _trace_ops(recorder))
     if len(outputs) != len(out_names):
         raise ValueError(f"{len(outputs)} outputs for {len(out_names)} names")
     tail = [f"{name} = {_operand(value)}" for name, value in zip(out_names, outputs, strict=True)]
@@ -217,3 +288,58 @@ def compile_function(
     """Compile ``def name(*arg_names): <lines>; return <returns>``."""
     source = f"def {name}({', '.join(arg_names)}):\n{indent(lines, 1)}    return {returns}\n"
     return compile_source(source, name)
+
+
+# -- C --------------------------------------------------------------------------------------------
+# The traced lines as C99 (the native force callback, ``starship_mj/sim/native.py``). Every line is
+# one operation of the float backend, so the translation is one C operation each: IEEE doubles in
+# the same order (compiled without contraction or fast-math), libm's sin/cos/sqrt/exp/log/pow
+# (which Python's math module and float ``**`` call), and Python's ``min``/``max`` as
+# ``sm_min``/``sm_max`` (first argument unless the second compares less/greater: NaN included).
+_C_BINARY = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
+_C_COMPARE = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">="}
+_C_CALLS = {"sin": "sin", "cos": "cos", "sqrt": "sqrt", "exp": "exp", "log": "log",
+            "fmin": "sm_min", "fmax": "sm_max"}  # fmt: skip
+_C_SPECIAL = {"inf": "INFINITY", "-inf": "(-INFINITY)", "nan": "NAN"}
+
+
+def _c_expression(node: ast.expr) -> str:
+    if isinstance(node, ast.Name):
+        return node.id
+    if isinstance(node, ast.Constant) and isinstance(node.value, float):
+        return repr(node.value)
+    if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name):
+        return f"{node.value.id}[{_c_expression(node.slice)}]"
+    if isinstance(node, ast.Constant) and isinstance(node.value, int):
+        return str(node.value)
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        return f"(-{_c_expression(node.operand)})"
+    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
+        return f"pow({_c_expression(node.left)}, {_c_expression(node.right)})"
+    if isinstance(node, ast.BinOp) and type(node.op) in _C_BINARY:
+        op = _C_BINARY[type(node.op)]
+        return f"({_c_expression(node.left)} {op} {_c_expression(node.right)})"
+    if isinstance(node, ast.Compare) and len(node.ops) == 1 and type(node.ops[0]) in _C_COMPARE:
+        op = _C_COMPARE[type(node.ops[0])]
+        return f"(double)({_c_expression(node.left)} {op} {_c_expression(node.comparators[0])})"
+    if isinstance(node, ast.IfExp):
+        cond, yes, no = (_c_expression(n) for n in (node.test, node.body, node.orelse))
+        return f"({cond} != 0.0 ? {yes} : {no})"
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+        name = node.func.id
+        if name == "float" and isinstance(node.args[0], ast.Constant):
+            return _C_SPECIAL[str(node.args[0].value)]
+        if name in _C_CALLS:
+            return f"{_C_CALLS[name]}({', '.join(_c_expression(a) for a in node.args)})"
+    raise ValueError(f"no C for the traced expression {ast.unparse(node)!r}")
+
+
+def c_statements(lines: Sequence[str]) -> list[str]:
+    """Traced lines (``name = expression``) as C declarations ``const double name = ...;``."""
+    out = []
+    for line in lines:
+        target, _, expression = line.partition(" = ")
+        out.append(
+            f"const double {target} = {_c_expression(ast.parse(expression, mode='eval').body)};"
+        )
+    return out

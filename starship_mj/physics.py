@@ -195,26 +195,26 @@ def aero_coefficients(cos_a: Any, sin_a: Any, aero: AeroModel) -> tuple[Any, Any
     ``cos(k a) + i sin(k a) = (cos a + i sin a)^k`` is built by recursion, so the only operations
     are products and sums: valid for floats, arrays and CasADi symbols alike.
     """
-    cc, sc = aero.cos_coeffs, aero.sin_coeffs
-    cx = float(cc[0, 0])
-    cz = float(cc[1, 0])
-    cm = float(cc[2, 0])
+    # Python floats from the tables (tolist; no NumPy scalars enter CasADi), or the tracer's
+    # run-time parameters when the tables hold them (starship_mj/sim/native.py).
+    cc, sc = aero.cos_coeffs.tolist(), aero.sin_coeffs.tolist()
+    cx, cz, cm = cc[0][0], cc[1][0], cc[2][0]
     ck, sk = 1.0, 0.0
     for k in range(1, aero.harmonics + 1):
         ck, sk = ck * cos_a - sk * sin_a, sk * cos_a + ck * sin_a
         # Skip exact zeros: the default table has a single harmonic per column.
-        if cc[0, k]:
-            cx = cx + float(cc[0, k]) * ck
-        if sc[0, k]:
-            cx = cx + float(sc[0, k]) * sk
-        if cc[1, k]:
-            cz = cz + float(cc[1, k]) * ck
-        if sc[1, k]:
-            cz = cz + float(sc[1, k]) * sk
-        if cc[2, k]:
-            cm = cm + float(cc[2, k]) * ck
-        if sc[2, k]:
-            cm = cm + float(sc[2, k]) * sk
+        if cc[0][k]:
+            cx = cx + cc[0][k] * ck
+        if sc[0][k]:
+            cx = cx + sc[0][k] * sk
+        if cc[1][k]:
+            cz = cz + cc[1][k] * ck
+        if sc[1][k]:
+            cz = cz + sc[1][k] * sk
+        if cc[2][k]:
+            cm = cm + cc[2][k] * ck
+        if sc[2][k]:
+            cm = cm + sc[2][k] * sk
     return cx, cz, cm
 
 

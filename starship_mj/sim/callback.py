@@ -22,13 +22,16 @@ measured.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import mujoco
+import numpy as np
 
-from starship_mj.codegen import compile_function, compile_source, indent, trace
+from starship_mj.codegen import compile_function, compile_source, indent, trace_with_params
 from starship_mj.physics import (
     BASE_LAYOUT,
     CALM_WIND_M_S,
@@ -41,6 +44,7 @@ from starship_mj.physics import (
     rhs,
     shifted_cm_wrench,
 )
+from starship_mj.sim.model import lowest_point_m
 
 # control(time_s, x) -> (throttle, gimbal_rad); x is the seed-ordered state tuple of the stage.
 ControlLaw = Callable[[float, tuple[float, ...]], tuple[float, float]]
@@ -113,6 +117,39 @@ class ExtraStates:
         self.stage = 0
 
 
+# What :meth:`CallbackHandle.run` stopped on: the last step asked for, the dry mass, a contact.
+STEP_DONE, STEP_DRY, STEP_CONTACT = 0, 1, 2
+
+
+@dataclass
+class StepLoop:
+    """The powered flight's per-step work between two Python events (:meth:`CallbackHandle.run`).
+
+    ``stage`` is the stage control (its row base and time set per step); ``actuators`` the
+    :class:`~starship_mj.sim.flight_world.ActuatorControl` flown instead, or None. Collision
+    detection uses ``flags_near`` (else ``flags_far``) when the vehicle's outline
+    (``hull_points``, bounding radius ``contact_radius_m``) may reach the ground within the step
+    plus ``margin_m``. Rows ``k`` of ``states`` (n, 6: north, up, phi, v_north, v_up, omega) and
+    ``mass_kg`` (n,) are the state at the start of step ``k``; ``commands`` (n, 2) row ``k`` is
+    the flown ``(throttle, gimbal)`` of step ``k`` (its last stage's).
+    """
+
+    stage: StageControl
+    actuators: Any
+    dt_s: float
+    contact_radius_m: float
+    margin_m: float
+    hull_points: tuple[tuple[float, float], ...]
+    flags_far: int
+    flags_near: int
+    dry_mass_kg: float
+    states: np.ndarray
+    commands: np.ndarray
+    mass_kg: np.ndarray
+    contact_off: bool = True
+    engine_out: bool = False
+
+
 class CallbackHandle:
     """What :func:`force_callback` yields: stepping that re-raises the callback's exceptions."""
 
@@ -122,11 +159,53 @@ class CallbackHandle:
         data: mujoco.MjData,
         errors: list[BaseException],
         extra: ExtraStates | None = None,
+        loop: StepLoop | None = None,
     ):
         self.model = model
         self.data = data
         self.extra = extra
+        self.loop = loop
         self._errors = errors
+
+    def run(self, k: int, k_stop: int) -> tuple[int, int]:
+        """Powered steps ``k .. k_stop - 1`` as :class:`StepLoop` says; ``(status, next k)``.
+
+        Stops early after a step that reaches the dry mass (:data:`STEP_DRY`, unless
+        ``loop.engine_out``) or ends with a contact (:data:`STEP_CONTACT`). The reference of the
+        native loop (``starship_mj/sim/native.py``).
+        """
+        loop = self.loop
+        assert loop is not None
+        model, data, extra = self.model, self.data, self.extra
+        qpos, qvel, dt, radius = data.qpos, data.qvel, loop.dt_s, loop.contact_radius_m
+        control, actuators = loop.stage, loop.actuators
+        status = STEP_DONE
+        while k < k_stop:
+            t = k * dt
+            north, up, phi = qpos.tolist()
+            v_north, v_up, omega = qvel.tolist()
+            loop.states[k] = (north, up, phi, v_north, v_up, omega)
+            if extra is not None:
+                loop.mass_kg[k] = extra.z[0]
+            if actuators is not None:
+                actuators.begin_step(t)
+            reach = (abs(v_up) + abs(omega) * radius) * dt + loop.margin_m
+            far = up - radius > reach or lowest_point_m(up, phi, loop.hull_points) > reach
+            if far != loop.contact_off:
+                model.opt.disableflags = loop.flags_far if far else loop.flags_near
+                loop.contact_off = far
+            control.base, control.t0 = 3 * k, t
+            self.step()
+            data.time = (k + 1) * dt  # no drift of the accumulated time
+            loop.commands[k] = control.last if actuators is None else actuators.last
+            k += 1
+            if loop.dry_mass_kg and not loop.engine_out and extra.z[0] <= loop.dry_mass_kg:
+                status = STEP_DRY
+                break
+            if data.ncon:
+                status = STEP_CONTACT
+                break
+        return status, k
 
     def check(self) -> None:
         """Re-raise the first exception the callback captured (and forget it)."""
@@ -163,8 +242,43 @@ def _extra_names(params: VehicleParams) -> tuple[str, ...]:
     return params.layout.names[BASE_LAYOUT.size :]
 
 
+def parameter_vector(params: VehicleParams, cm_offset_m: float) -> list[float]:
+    """The vehicle's numbers in the order :func:`symbolic_params` reads them (``P[i]``)."""
+    aero = params.aero
+    return [
+        *(float(getattr(params, name)) for name in _SCALAR_PARAMS),
+        *aero.cos_coeffs.ravel().tolist(),
+        *aero.sin_coeffs.ravel().tolist(),
+        float(cm_offset_m),
+    ]
+
+
+# The VehicleParams fields the physics reads as numbers (the rest: the aero model).
+_SCALAR_PARAMS = ("mass_kg", "pitch_inertia_kg_m2", "cm_to_gimbal_m", "max_thrust_n",
+                  "ref_length_m", "ref_diameter_m", "gravity_m_s2", "air_density_kg_m3", "isp_s")  # fmt: skip
+
+
+def symbolic_params(params: VehicleParams, p: Sequence[Any]) -> tuple[VehicleParams, Any]:
+    """``params`` and the CM offset with every number replaced by the traced parameters ``p``
+    (:func:`starship_mj.codegen.trace_with_params`, values from :func:`parameter_vector`)."""
+    n = len(_SCALAR_PARAMS)
+    shape = params.aero.cos_coeffs.shape
+    size = params.aero.cos_coeffs.size
+    table = np.empty(2 * size, dtype=object)
+    table[:] = list(p[n : n + 2 * size])
+    aero = dataclasses.replace(
+        params.aero, cos_coeffs=table[:size].reshape(shape), sin_coeffs=table[size:].reshape(shape)
+    )
+    scalars = dict(zip(_SCALAR_PARAMS, p[:n], strict=True))
+    return dataclasses.replace(params, aero=aero, **scalars), p[n + 2 * size]
+
+
 def _generalised_force_lines(
-    params: VehicleParams, cm_offset_m: float, wind: bool, extra: bool
+    params: VehicleParams,
+    cm_offset_m: float,
+    wind: bool,
+    extra: bool,
+    run_time_params: bool = False,
 ) -> tuple[list[str], tuple[str, ...], tuple[str, ...]]:
     """Lines computing MuJoCo's applied force and the extra states' derivatives, traced.
 
@@ -172,6 +286,8 @@ def _generalised_force_lines(
     (the states after the base layout) if ``extra``. Outputs ``f_up, f_north, moment`` and
     ``zdot_0, ...``. With a mass state the MuJoCo body keeps the initial mass and inertia, so the
     wrench is scaled by ``m0 / m`` and ``I0 / I``: MuJoCo then integrates ``f / m(t)``.
+    ``run_time_params``: the vehicle's numbers are read from ``P[i]`` (:func:`parameter_vector`)
+    instead of written as literals (the native callback: one compile serves every vehicle).
     """
     layout = params.layout
     names = _extra_names(params) if extra else ()
@@ -179,7 +295,8 @@ def _generalised_force_lines(
     outs = _WRENCH_OUTS + tuple(f"zdot_{j}" for j in range(len(names)))
 
     def forces(*a: Any) -> Any:
-        *values, ops = a
+        *values, p_run, ops = a
+        params, cm_offset = symbolic_params(vehicle, p_run) if p_run else (vehicle, cm_offset_m)
         v_up, v_north, phi, throttle, gimbal = values[:5]
         w = (values[5], values[6]) if wind else CALM_WIND_M_S
         # The wrench does not depend on position or pitch rate (tests/test_sim.py checks it).
@@ -188,7 +305,7 @@ def _generalised_force_lines(
         for j, name in enumerate(names):
             x[layout.index(name)] = values[len(values) - len(names) + j]
         u = (throttle, gimbal)
-        f_up, f_north, moment = shifted_cm_wrench(x, u, params, cm_offset_m, ops, wind_m_s=w)
+        f_up, f_north, moment = shifted_cm_wrench(x, u, params, cm_offset, ops, wind_m_s=w)
         if not names:
             return f_up, f_north, moment
         mass, inertia = mass_and_inertia(x, params)
@@ -197,7 +314,9 @@ def _generalised_force_lines(
         derivatives = rhs(x, u, params, ops, wind_m_s=w)
         return (f_up, f_north, moment, *derivatives[BASE_LAYOUT.size :])
 
-    return trace(forces, args, outs), args, outs
+    vehicle = params
+    p_values = parameter_vector(params, cm_offset_m) if run_time_params else []
+    return trace_with_params(forces, args, outs, p_values), args, outs
 
 
 def float_wrench(
@@ -299,6 +418,7 @@ def force_callback(
     control: ControlLaw,
     cm_offset_m: float = 0.0,
     wind: WindAt | None = None,
+    loop: StepLoop | None = None,
 ) -> Iterator[CallbackHandle]:
     """Install the force callback for ``data`` for the duration of the block.
 
@@ -320,6 +440,8 @@ def force_callback(
     wind : callable, optional
         ``wind(time_s, r_up_m) -> (w_up, w_north)`` (m/s), evaluated at every stage; None is
         still air (and costs nothing).
+    loop : StepLoop, optional
+        What :meth:`CallbackHandle.run` does per powered step.
     """
     errors: list[BaseException] = []
     previous = mujoco.get_mjcb_control()
@@ -335,6 +457,6 @@ def force_callback(
     )  # fmt: skip
     mujoco.set_mjcb_control(callback)
     try:
-        yield CallbackHandle(model, data, errors, extra)
+        yield CallbackHandle(model, data, errors, extra, loop)
     finally:
         mujoco.set_mjcb_control(previous)

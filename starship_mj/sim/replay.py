@@ -51,7 +51,7 @@ from starship_mj.physics import (
     scenario_params,
 )
 from starship_mj.scenario import Scenario
-from starship_mj.sim.callback import StageControl, WindAt, force_callback
+from starship_mj.sim.callback import STEP_CONTACT, STEP_DRY, StageControl, StepLoop, WindAt
 from starship_mj.sim.controller import SIM_MODES, Controller, needs_gains, sim_controller
 from starship_mj.sim.flight_world import (
     ActuatorControl,
@@ -74,6 +74,7 @@ from starship_mj.sim.model import (
     timestep_divides,
     vehicle_outline,
 )
+from starship_mj.sim.native import flight_callback
 from starship_mj.sim.tracking import TrackingGains, design_tracking
 from starship_mj.trajectory import Trajectory
 from starship_mj.world.actuators import FlownActuators
@@ -388,21 +389,47 @@ class _Vehicle:
 
 @dataclass
 class _Record:
-    """Samples ``(north, up, phi, v_north, v_up, omega)`` at every step, the flown controls of
-    each step, and the world's values: with a mass state the mass at each sample, the
-    controller's command of each step, and with sensors the estimate it saw and its 1-sigma."""
+    """Samples ``(north, up, phi, v_north, v_up, omega)`` at every step (rows of ``states``, the
+    first ``n_states``), the flown controls of each step (rows of ``commands``, the first
+    ``n_commands``), and the world's values: with a mass state the mass at each sample, the
+    controller's command of each step, and with sensors the estimate it saw and its 1-sigma.
+    The arrays are allocated for the longest flight (:meth:`allocate`) and filled by the
+    stepping loop (:class:`~starship_mj.sim.callback.StepLoop`) and the settling phase."""
 
-    states: list[tuple[float, ...]] = field(default_factory=list)
-    commands: list[tuple[float, float]] = field(default_factory=list)
-    mass_kg: list[float] = field(default_factory=list)
-    issued: list[tuple[float, float]] = field(default_factory=list)
+    states: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    commands: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    mass_kg: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    n_states: int = 0
+    n_commands: int = 0
+    has_mass: bool = False
+    issued: list[tuple[float, float]] = field(default_factory=list)  # with actuators only
     estimates: list[tuple[float, ...]] = field(default_factory=list)
     sigmas: list[tuple[float, ...]] = field(default_factory=list)
 
+    @classmethod
+    def allocate(cls, n_steps: int, has_mass: bool) -> _Record:
+        """Room for ``n_steps`` steps (and the final sample)."""
+        n = n_steps + 2
+        return cls(np.zeros((n, 6)), np.zeros((n, 2)), np.zeros(n), has_mass=has_mass)
+
     def sample(self, vehicle: _Vehicle, extra: Any) -> None:
-        self.states.append((*vehicle.data.qpos.tolist(), *vehicle.data.qvel.tolist()))
+        self.states[self.n_states] = (*vehicle.data.qpos.tolist(), *vehicle.data.qvel.tolist())
         if extra is not None:
-            self.mass_kg.append(extra.z[0])
+            self.mass_kg[self.n_states] = extra.z[0]
+        self.n_states += 1
+
+    def command(self, flown: tuple[float, float]) -> None:
+        self.commands[self.n_commands] = flown
+        self.n_commands += 1
+
+    def state_rows(self) -> np.ndarray:
+        return self.states[: self.n_states]
+
+    def command_rows(self) -> np.ndarray:
+        return self.commands[: self.n_commands]
+
+    def mass_rows(self) -> np.ndarray | None:
+        return self.mass_kg[: self.n_states] if self.has_mass else None
 
 
 @dataclass(frozen=True)
@@ -447,6 +474,7 @@ def fly(
     world: World | None = None,
     wind: WindAt | None = None,
     controller: Controller | None = None,
+    native: bool | None = None,
 ) -> FlightResult:
     """Fly ``reference`` in MuJoCo and judge the touchdown.
 
@@ -500,6 +528,10 @@ def fly(
     controller : Controller, optional
         The control law (:mod:`starship_mj.sim.controller`; a fresh object per flight: it is
         reset here). Default: the :data:`MODES` law of ``mode`` on the nominal design.
+    native : bool, optional
+        Fly the C force callback and stepping loop (:mod:`starship_mj.sim.native`; the same
+        results as the Python path, bit for bit). None: where a C compiler is available; False:
+        the Python reference.
     """
     if controller is None and mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -538,20 +570,22 @@ def fly(
         wall0=wall0,
         world=flight_world,
     )
-    rec = _Record()
+    n_steps = _steps_in(flight.t_limit_s, dt) + _steps_in(settle_s, dt)
+    rec = _Record.allocate(n_steps, has_mass=vehicle.flown.isp_s > 0)
     upright: bool | None = None
     callback_control = control if flight_world.actuators is None else flight_world.actuators
-    with force_callback(
+    with flight_callback(
         vehicle.model, vehicle.data, vehicle.flown, callback_control, cm_offset_m,
-        flight_world.wind,
+        flight_world.wind, _step_loop(vehicle, control, flight_world, rec), native,
     ) as sim:  # fmt: skip
         powered = _fly_powered(flight, vehicle, sim, control, controller, rec)
         k = powered.steps
         if powered.k_contact is not None:
             decided = not record if stop_when_decided is None else stop_when_decided
             k, upright = _settle(flight, vehicle, sim, control, powered, settle_s, decided, rec)
-    rec.commands.append(rec.commands[-1] if rec.commands else (0.0, 0.0))
-    rec.issued.append(rec.issued[-1] if rec.issued else (0.0, 0.0))
+    rec.command(tuple(rec.commands[rec.n_commands - 1]) if rec.n_commands else (0.0, 0.0))
+    if flight_world.actuators is not None:
+        rec.issued.append(rec.issued[-1] if rec.issued else (0.0, 0.0))
     return _classify(flight, vehicle, controller, rec, powered, k, upright)
 
 
@@ -651,6 +685,31 @@ def _stage_control(
     return control
 
 
+def _steps_in(duration_s: float, dt: float) -> int:
+    return int(math.ceil(duration_s / dt - 1e-9))
+
+
+def _step_loop(
+    vehicle: _Vehicle, control: StageControl, world: FlightWorld, rec: _Record
+) -> StepLoop:
+    """What the stepping loop does per powered step, recording into ``rec``'s arrays."""
+    outline = vehicle.outline
+    return StepLoop(
+        stage=control,
+        actuators=world.actuators,
+        dt_s=vehicle.dt,
+        contact_radius_m=outline.contact_radius_m,
+        margin_m=CONTACT_MARGIN_M,
+        hull_points=outline.hull_points,
+        flags_far=_DISABLE_CONTACT,
+        flags_near=_DISABLE_ALWAYS,
+        dry_mass_kg=world.dry_mass_kg,
+        states=rec.states,
+        commands=rec.commands,
+        mass_kg=rec.mass_kg,
+    )
+
+
 def _fly_powered(
     flight: _Flight,
     vehicle: _Vehicle,
@@ -661,21 +720,22 @@ def _fly_powered(
 ) -> _Powered:
     """Stage 3: RK4 steps until the first ground contact or the time limit.
 
-    Collision detection is on only where a contact is possible within the step: first the
-    vehicle's bounding sphere, then its outline at the current pitch.
+    Python runs at the events (sensor samples, control instants); the steps between them are
+    the handle's stepping loop (:meth:`~starship_mj.sim.callback.CallbackHandle.run`: in C on
+    the native path). Collision detection is on only where a contact is possible within the
+    step: first the vehicle's bounding sphere, then its outline at the current pitch.
     """
     model, data, dt = vehicle.model, vehicle.data, vehicle.dt
     qpos, qvel = data.qpos, data.qvel
-    n_powered = int(math.ceil(flight.t_limit_s / dt - 1e-9))
+    n_powered = _steps_in(flight.t_limit_s, dt)
     n_sub = flight.n_sub
     outline = vehicle.outline
-    contact_radius_m = outline.contact_radius_m
     contact_kind: str | None = None
     k_contact: int | None = None
-    contact_off = True
     model.opt.disableflags = _DISABLE_CONTACT
     world = flight.world
-    nav, actuators, dry_mass = world.navigation, world.actuators, world.dry_mass_kg
+    nav, actuators = world.navigation, world.actuators
+    loop = sim.loop
     issued = control.last if actuators is None else actuators.last
     engine_out_s: float | None = None
     k = 0
@@ -683,40 +743,29 @@ def _fly_powered(
         t = k * dt
         north, up, phi = qpos.tolist()
         v_north, v_up, omega = qvel.tolist()
-        rec.states.append((north, up, phi, v_north, v_up, omega))
-        if sim.extra is not None:
-            rec.mass_kg.append(sim.extra.z[0])
+        x_true = (up, north, v_up, v_north, phi, omega)
         if nav is not None and k % nav.period_steps == 0:
-            x_true = (up, north, v_up, v_north, phi, omega)
             nav.sample(k, x_true, lowest_point_m(up, phi, outline.foot_points), issued)
         if k % n_sub == 0 and engine_out_s is None:
-            _track(t, (up, north, v_up, v_north, phi, omega), outline, nav, controller, control)
+            _track(t, x_true, outline, nav, controller, control)
             if actuators is not None:
                 issued = _issue_command(t, k // n_sub, control, world)
+        k_next = min(n_powered, (k // n_sub + 1) * n_sub)
         if nav is not None:
-            rec.estimates.append(nav.estimate)
-            rec.sigmas.append(nav.sigma)
-        if actuators is not None:
-            actuators.begin_step(t)
-        reach = (abs(v_up) + abs(omega) * contact_radius_m) * dt + CONTACT_MARGIN_M
-        far = up - contact_radius_m > reach or lowest_point_m(up, phi, outline.hull_points) > reach
-        if far != contact_off:
-            model.opt.disableflags = _DISABLE_CONTACT if far else _DISABLE_ALWAYS
-            contact_off = far
-        control.base, control.t0 = 3 * k, t
-        sim.step()
-        data.time = (k + 1) * dt  # no drift of the accumulated time
-        k += 1
-        if actuators is None:
-            rec.commands.append(control.last)
-            rec.issued.append(control.last)
-        else:
-            rec.commands.append(actuators.last)
-            rec.issued.append(issued)
-        if dry_mass and engine_out_s is None and sim.extra.z[0] <= dry_mass:
+            k_next = min(k_next, (k // nav.period_steps + 1) * nav.period_steps)
+        status, k_end = sim.run(k, k_next)
+        done = k_end - k
+        if nav is not None:
+            rec.estimates.extend([nav.estimate] * done)
+            rec.sigmas.extend([nav.sigma] * done)
+        if actuators is not None:  # else the command is the flown value (rec.commands)
+            rec.issued.extend([issued] * done)
+        rec.n_states = rec.n_commands = k = k_end
+        if status == STEP_DRY:
             engine_out_s = k * dt  # the propellant ran out during the step just flown
+            loop.engine_out = True
             _cut_engine(control, actuators)
-        if data.ncon:
+        elif status == STEP_CONTACT:
             _check_stable(data)
             contact_kind = _contact_kind(data, vehicle.geoms)
             if contact_kind is not None:
@@ -824,8 +873,10 @@ def _settle(
         k += 1
         rec.sample(vehicle, sim.extra)
         actuators = flight.world.actuators
-        rec.commands.append(control.last if actuators is None else actuators.last)
-        rec.issued.append(rec.commands[-1])
+        flown = control.last if actuators is None else actuators.last
+        rec.command(flown)
+        if actuators is not None:
+            rec.issued.append(flown)
         max_pitch = max(max_pitch, abs(float(qpos[2])))
         if data.ncon and not hull_hit:
             hull_hit = bool(is_hull[data.contact.geom[: data.ncon]].any())
@@ -863,8 +914,8 @@ def _classify(
     reference, scenario, record = flight.reference, flight.scenario, flight.record
     n = k + 1
     times = np.arange(n) * vehicle.dt
-    samples = np.array(rec.states)
-    controls = np.array(rec.commands)
+    samples = rec.state_rows()
+    controls = rec.command_rows()
     states = qpos_qvel_to_state(samples[:, :3], samples[:, 3:])
     k_contact = powered.k_contact
     end = n if k_contact is None else k_contact
@@ -930,7 +981,8 @@ def _world_outputs(
     powered flight while the engine burns (with ideal actuators, a jump of the commanded
     control shows as a jump / timestep); ``propellant_used_kg`` the initial minus the last mass.
     """
-    mass = np.array(rec.mass_kg) if rec.mass_kg else np.full(len(rec.states), vehicle.flown.mass_kg)
+    recorded = rec.mass_rows()
+    mass = np.full(rec.n_states, vehicle.flown.mass_kg) if recorded is None else recorded.copy()
     # While the engine burns: the gimbal's return to 0 at engine cutoff is not a slew.
     burning = (powered_controls[1:, 0] > 0.0) & (powered_controls[:-1, 0] > 0.0)
     rate = np.abs(np.diff(powered_controls[:, 1]))[burning] / vehicle.dt
@@ -945,20 +997,23 @@ def _world_outputs(
     if nav is not None:
         # At the sensor instants, where the estimate is fresh (it is held between them).
         rows = slice(0, len(rec.estimates), nav.period_steps)
-        true = qpos_qvel_to_state(*np.hsplit(np.array(rec.states[rows]), 2))
+        true = qpos_qvel_to_state(*np.hsplit(rec.state_rows()[rows], 2))
         out["estimation"] = estimation_summary(
             true, np.array(rec.estimates[rows]), np.array(rec.sigmas[rows])
         )
     if not flight.record:
         return out
     wind = flight.world.wind
-    times = np.arange(len(rec.states)) * vehicle.dt
+    times = np.arange(rec.n_states) * vehicle.dt
     out["mass_kg"] = mass
-    out["command"] = np.array(rec.issued)
+    ideal = flight.world.actuators is None
+    out["command"] = rec.command_rows().copy() if ideal else np.array(rec.issued)
     out["wind_m_s"] = (
         np.zeros((times.size, 2))
         if wind is None
-        else np.array([wind(float(t), s[1]) for t, s in zip(times, rec.states, strict=True)])
+        else np.array(
+            [wind(float(t), float(s[1])) for t, s in zip(times, rec.state_rows(), strict=True)]
+        )
     )
     if rec.estimates:
         n = len(rec.estimates)

@@ -237,6 +237,14 @@ class FlownActuators:
         """Every piece so far, as :meth:`segment_at` gives them, in time order."""
         return list(zip(self._start_s, self._flown, self._command, strict=True))
 
+    def segments_since(
+        self, first: int
+    ) -> list[tuple[float, tuple[float, float], tuple[float, float]]]:
+        """The pieces from index ``first`` on (:meth:`segments` without copying the older ones)."""
+        return list(
+            zip(self._start_s[first:], self._flown[first:], self._command[first:], strict=True)
+        )
+
     def commanded(self, t_s: float) -> tuple[float, float]:
         """The delayed command the actuators are moving toward at ``t_s``."""
         k = max(bisect.bisect_right(self._start_s, t_s + TIME_EPS_S) - 1, 0)

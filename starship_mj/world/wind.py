@@ -270,6 +270,21 @@ class UniformSpline:
         self._first = float(values[0])
         self._n = len(self._coeffs)
 
+    @property
+    def coefficients(self) -> list[tuple[float, float, float, float]]:
+        """Rows ``(c3, c2, c1, c0)`` of each interval (the native callback's copy of them)."""
+        return self._coeffs
+
+    @property
+    def first(self) -> float:
+        """The value held before the grid."""
+        return self._first
+
+    @property
+    def last(self) -> float:
+        """The value held past the grid."""
+        return self._last
+
     def __call__(self, t_s: float) -> float:
         if t_s <= 0.0:
             return self._first
@@ -321,6 +336,10 @@ class WindField:
     def steady_north(self, r_up_m: Any, ops: Ops = FLOAT_OPS) -> Any:
         """The steady shear alone (m/s) at ``r_up_m``: traceable (see :func:`steady_wind_north_m_s`)."""
         return steady_wind_north_m_s(r_up_m, self.wind, ops)
+
+    def splines(self) -> tuple[UniformSpline | None, UniformSpline | None]:
+        """The turbulence splines ``(u_north, w_up)``; None without turbulence."""
+        return self._u, self._w
 
     def turbulence(self, t_s: float) -> tuple[float, float]:
         """Turbulence ``(w_up, u_north)`` (m/s) at time ``t_s``; zeros when there is none."""

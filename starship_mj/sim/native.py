@@ -1,0 +1,702 @@
+"""The force callback and the stepping loop in C: the same flight as the Python path, at C speed.
+
+The Python path (:func:`starship_mj.sim.callback.force_callback` with its generated Python
+callback, and :meth:`~starship_mj.sim.callback.CallbackHandle.run`) is the reference. This module
+writes the same computations as C and hands MuJoCo a C function pointer
+(``mujoco.set_mjcb_control`` calls it natively, with no Python per RK4 stage):
+
+- the ONE physics, traced by :mod:`starship_mj.codegen` with the vehicle's numbers as run-time
+  parameters (``P[i]``, :func:`~starship_mj.sim.callback.parameter_vector`), so one compiled
+  library serves every dispersed vehicle whose parameter tests decide alike (the generated text
+  is the cache key);
+- the stage control (:class:`~starship_mj.sim.callback.StageControl`), the actuators' closed form
+  (:class:`~starship_mj.world.actuators.ActuatorChannel.advance` on the piece in effect), the
+  wind (:meth:`~starship_mj.world.wind.WindField.value`: shear, spline turbulence, 1-cos gust)
+  and the extra states' RK4 (:class:`~starship_mj.sim.callback.ExtraStates`), each line for line
+  the Python arithmetic, in the same order;
+- the powered-flight steps between two Python events (control or sensor instants):
+  record, collision switch, ``mj_step``, clock, stop at a ground contact or at the dry mass.
+
+The C is compiled once per text with the system C compiler (``cc``; ``-O2``, no FMA
+contraction, no fast-math: IEEE operations in source order) against the MuJoCo wheel's headers
+and library, and cached on disk by the sha256 of source, flags and MuJoCo version
+(:data:`CACHE_ENV`, default ``~/.cache/starship-mj/native``). Python's ``math`` functions and
+float ``**`` call the same libm, so the native path is bit-identical to the Python one
+(``tests/test_native.py``). Without a compiler (or with :data:`DISABLE_ENV` set) flights fall
+back to the Python path. Where the two could differ: a division by zero raises in Python
+(the run's ``error`` outcome) and gives inf/NaN in C (MuJoCo's instability check then fails it).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from starship_mj.codegen import c_statements
+from starship_mj.physics import VehicleParams, initial_extra_states
+from starship_mj.sim.callback import (
+    _RK4_WEIGHTS,
+    STEP_CONTACT,
+    STEP_DONE,
+    STEP_DRY,
+    ControlLaw,
+    StageControl,
+    StepLoop,
+    WindAt,
+    _extra_names,
+    _generalised_force_lines,
+    force_callback,
+    parameter_vector,
+)
+from starship_mj.sim.flight_world import ActuatorControl
+from starship_mj.world.actuators import TIME_EPS_S
+from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
+
+# Set (to anything) to fly the Python path only.
+DISABLE_ENV = "STARSHIP_MJ_NO_NATIVE"
+# Folder of the compiled libraries (default ~/.cache/starship-mj/native).
+CACHE_ENV = "STARSHIP_MJ_NATIVE_CACHE"
+_CFLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-fno-fast-math")
+_MAX_EXTRA = 4  # extra states the struct holds (the mass: 1)
+_MAX_HULL = 64  # outline points
+
+_D, _L, _P = ctypes.c_double, ctypes.c_long, ctypes.c_void_p
+# The flight's shared state: ONE definition, read by ctypes and written out as the C struct.
+_FIELDS: tuple[tuple[str, Any], ...] = (
+    ("data", _P),  # the MjData this flight flies
+    ("P", _P),  # the vehicle's parameters (parameter_vector)
+    # stage control (StageControl)
+    ("thr", _P), ("gim", _P), ("n", _L), ("base", _L), ("t0", _D), ("inv_half", _D),
+    ("w", _D), ("c_thr", _D), ("c_gim", _D), ("sat", _L), ("lo", _D), ("hi", _D), ("gmax", _D),
+    ("last", _D * 2),
+    # actuators (ActuatorControl on FlownActuators' pieces); act = 0: the stage control flies
+    ("act", _L), ("cut", _L), ("start_s", _D), ("at_start", _D * 2), ("target", _D * 2),
+    ("ideal", _L * 2), ("rate_max", _D * 2), ("lag_s", _D * 2),
+    ("seg_start", _P), ("seg_flown", _P), ("seg_cmd", _P), ("seg_n", _L), ("seg_k", _L),
+    # wind (WindField.value); wind = 0: still air
+    ("wind", _L), ("speed", _D), ("h_ref", _D), ("exponent", _D), ("turbulent", _L),
+    ("turb_dt", _D), ("turb_n", _L), ("cu", _P), ("cw", _P),
+    ("u_first", _D), ("u_last", _D), ("w_first", _D), ("w_last", _D),
+    ("gust", _D), ("gust_start", _D), ("gust_length", _D),
+    # extra states (ExtraStates)
+    ("n_extra", _L), ("stage", _L), ("dt", _D), ("coef", _D * 4),
+    ("z", _D * _MAX_EXTRA), ("k", _D * (4 * _MAX_EXTRA)), ("k_prev", _D * _MAX_EXTRA),
+    # the stepping loop (StepLoop)
+    ("states", _P), ("commands", _P), ("mass", _P), ("contact_radius", _D), ("margin", _D),
+    ("n_hull", _L), ("hull", _D * (2 * _MAX_HULL)), ("flags_far", _L), ("flags_near", _L),
+    ("contact_off", _L), ("dry_mass", _D), ("engine_out", _L), ("k_now", _L),
+)  # fmt: skip
+
+
+class _Flight(ctypes.Structure):
+    _fields_ = list(_FIELDS)
+
+
+def _c_struct() -> str:
+    names = {_D: "double", _L: "long", _P: "void*"}
+    lines = []
+    for name, kind in _FIELDS:
+        if kind in names:
+            lines.append(f"    {names[kind]} {name};")
+        else:
+            lines.append(f"    {names[kind._type_]} {name}[{kind._length_}];")
+    return "typedef struct {\n" + "\n".join(lines) + "\n} SmFlight;\n"
+
+
+# The hand-written part. Each block mirrors one Python function, operation for operation
+# (its name in the comment); tests/test_native.py flies both and compares every sample.
+_C_BODY = r"""
+static SmFlight* sm_flight = 0;
+static inline double sm_min(double a, double b) { return b < a ? b : a; }  /* Python min */
+static inline double sm_max(double a, double b) { return b > a ? b : a; }  /* Python max */
+
+void sm_install(SmFlight* f) { sm_flight = f; }
+
+/* callback._STAGE_CONTROL_LINES */
+static void sm_stage_control(SmFlight* f, double t, double* thr, double* gim) {
+    long i = f->base + (long)((t - f->t0) * f->inv_half + 0.5);
+    double throttle, gimbal;
+    if (i < f->n) {
+        throttle = f->w * ((const double*)f->thr)[i] + f->c_thr;
+        gimbal = f->w * ((const double*)f->gim)[i] + f->c_gim;
+    } else {
+        throttle = f->c_thr;
+        gimbal = f->c_gim;
+    }
+    if (f->sat) {
+        if (throttle < f->lo) throttle = f->lo;
+        else if (throttle > f->hi) throttle = f->hi;
+        if (gimbal < -f->gmax) gimbal = -f->gmax;
+        else if (gimbal > f->gmax) gimbal = f->gmax;
+    }
+    *thr = throttle;
+    *gim = gimbal;
+}
+
+/* actuators.ActuatorChannel.advance */
+static double sm_channel(SmFlight* f, int c, double flown, double command, double dt) {
+    if (f->ideal[c]) return command;
+    double tau = f->lag_s[c], rate = f->rate_max[c];
+    double error = command - flown;
+    double direction = error > 0.0 ? 1.0 : -1.0;
+    double band = rate * tau;
+    if (fabs(error) > band) {
+        double slew = (fabs(error) - band) / rate;
+        if (dt <= slew) return flown + direction * rate * dt;
+        dt -= slew;
+        error = direction * band;
+    }
+    return command - error * exp(-dt / tau);
+}
+
+/* flight_world.ActuatorControl.__call__ */
+static void sm_actuator_control(SmFlight* f, double t, double* thr, double* gim) {
+    if (f->cut) { *thr = 0.0; *gim = 0.0; return; }
+    double dt = sm_max(t - f->start_s, 0.0);
+    *thr = sm_channel(f, 0, f->at_start[0], f->target[0], dt);
+    *gim = sm_channel(f, 1, f->at_start[1], f->target[1], dt);
+}
+
+/* ActuatorControl.begin_step -> FlownActuators.segment_at (bisect_right over the pieces) */
+static void sm_begin_step(SmFlight* f, double t) {
+    const double* start = (const double*)f->seg_start;
+    double x = t + TIME_EPS;
+    long k = f->seg_k;
+    while (k + 1 < f->seg_n && start[k + 1] <= x) k++;
+    while (k > 0 && start[k] > x) k--;
+    f->seg_k = k;
+    f->start_s = start[k];
+    f->at_start[0] = ((const double*)f->seg_flown)[2 * k];
+    f->at_start[1] = ((const double*)f->seg_flown)[2 * k + 1];
+    f->target[0] = ((const double*)f->seg_cmd)[2 * k];
+    f->target[1] = ((const double*)f->seg_cmd)[2 * k + 1];
+}
+
+/* wind.UniformSpline.__call__ (rows c3, c2, c1, c0) */
+static double sm_spline(const double* c, long n, double dt, double first, double last, double t) {
+    if (t <= 0.0) return first;
+    long k = (long)(t / dt);
+    if (k >= n) return last;
+    double s = t - (double)k * dt;
+    const double* r = c + 4 * k;
+    return ((r[0] * s + r[1]) * s + r[2]) * s + r[3];
+}
+
+/* wind.WindField.value and wind.gust_north_m_s */
+static void sm_wind(SmFlight* f, double t, double up, double* w_up, double* w_north) {
+    double h = up > SHEAR_MIN ? up : SHEAR_MIN;
+    double north = f->speed != 0.0 ? f->speed * pow(h / f->h_ref, f->exponent) : 0.0;
+    double vertical = 0.0;
+    if (f->turbulent) {
+        vertical = sm_spline((const double*)f->cw, f->turb_n, f->turb_dt, f->w_first, f->w_last, t);
+        north += sm_spline((const double*)f->cu, f->turb_n, f->turb_dt, f->u_first, f->u_last, t);
+    }
+    double tau = (t - f->gust_start) / f->gust_length;
+    double gust = 0.0;
+    if (!(f->gust == 0.0 || tau <= 0.0 || tau >= 1.0))
+        gust = 0.5 * f->gust * (1.0 - cos(TWO_PI * tau));
+    *w_up = vertical;
+    *w_north = north + gust;
+}
+
+/* callback._callback_source: the generated callback */
+void sm_callback(const mjModel* m, mjData* d) {
+    SmFlight* f = sm_flight;
+    if (f == 0 || (const void*)d != f->data) return;
+    double north = d->qpos[0], up = d->qpos[1], phi = d->qpos[2];
+    double v_north = d->qvel[0], v_up = d->qvel[1];
+    double t = d->time;
+    double throttle, gimbal, w_up = 0.0, w_north = 0.0;
+    (void)north;
+    if (f->act) sm_actuator_control(f, t, &throttle, &gimbal);
+    else sm_stage_control(f, t, &throttle, &gimbal);
+    f->last[0] = throttle;
+    f->last[1] = gimbal;
+    if (f->wind) sm_wind(f, t, up, &w_up, &w_north);
+    double z[MAX_EXTRA], out[3 + MAX_EXTRA];
+    long s = f->stage;
+    if (f->n_extra) {
+        double c = f->coef[s];
+        for (long j = 0; j < f->n_extra; j++) z[j] = f->z[j] + c * f->k_prev[j];
+    }
+    sm_physics((const double*)f->P, v_up, v_north, phi, throttle, gimbal, w_up, w_north, z, out);
+    if (f->n_extra) {
+        for (long j = 0; j < f->n_extra; j++) {
+            f->k[MAX_EXTRA * s + j] = out[3 + j];
+            f->k_prev[j] = out[3 + j];
+        }
+        f->stage = s + 1;
+    }
+    d->qfrc_applied[0] = out[1];
+    d->qfrc_applied[1] = out[0];
+    d->qfrc_applied[2] = out[2];
+}
+
+/* callback.ExtraStates.advance; returns 0, or the bad stage count */
+static long sm_advance(SmFlight* f) {
+    long s = f->stage;
+    if (s == 4) {
+        for (long j = 0; j < f->n_extra; j++) {
+            double incr = 0.0;
+            incr += W0 * f->k[j];
+            incr += W1 * f->k[MAX_EXTRA + j];
+            incr += W2 * f->k[2 * MAX_EXTRA + j];
+            incr += W3 * f->k[3 * MAX_EXTRA + j];
+            f->z[j] = f->z[j] + f->dt * incr;
+        }
+    } else if (s == 1) {
+        for (long j = 0; j < f->n_extra; j++) f->z[j] = f->z[j] + f->dt * f->k[j];
+    } else if (s) {
+        f->stage = 0;
+        return s;
+    }
+    f->stage = 0;
+    return 0;
+}
+
+long sm_step(const mjModel* m, mjData* d, SmFlight* f) {
+    mj_step(m, d);
+    return f->n_extra ? sm_advance(f) : 0;
+}
+
+void sm_forward(const mjModel* m, mjData* d, SmFlight* f) {
+    mj_forward(m, d);
+    f->stage = 0;
+}
+
+/* model.lowest_point_m */
+static double sm_lowest(SmFlight* f, double up, double phi) {
+    double s = sin(phi), c = cos(phi);
+    double low = f->hull[1] * c - f->hull[0] * s;
+    for (long i = 1; i < f->n_hull; i++) low = sm_min(low, f->hull[2 * i + 1] * c - f->hull[2 * i] * s);
+    return up + low;
+}
+
+/* callback.CallbackHandle.run: steps k .. k_stop - 1 */
+long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
+    double dt = f->dt, radius = f->contact_radius;
+    double* states = (double*)f->states;
+    double* commands = (double*)f->commands;
+    long status = STEP_DONE;
+    while (k < k_stop) {
+        double t = (double)k * dt;
+        double up = d->qpos[1], phi = d->qpos[2], v_up = d->qvel[1], omega = d->qvel[2];
+        double* row = states + 6 * k;
+        row[0] = d->qpos[0]; row[1] = up; row[2] = phi;
+        row[3] = d->qvel[0]; row[4] = v_up; row[5] = omega;
+        if (f->n_extra) ((double*)f->mass)[k] = f->z[0];
+        if (f->act) sm_begin_step(f, t);
+        double reach = (fabs(v_up) + fabs(omega) * radius) * dt + f->margin;
+        long far = (up - radius > reach) || (sm_lowest(f, up, phi) > reach);
+        if (far != f->contact_off) {
+            m->opt.disableflags = (int)(far ? f->flags_far : f->flags_near);
+            f->contact_off = far;
+        }
+        f->base = 3 * k;
+        f->t0 = t;
+        mj_step(m, d);
+        if (f->n_extra && sm_advance(f)) { status = STEP_BAD_STAGES; k++; break; }
+        d->time = (double)(k + 1) * dt;
+        commands[2 * k] = f->last[0];
+        commands[2 * k + 1] = f->last[1];
+        k++;
+        if (f->dry_mass != 0.0 && !f->engine_out && f->z[0] <= f->dry_mass) { status = STEP_DRY; break; }
+        if (d->ncon) { status = STEP_CONTACT; break; }
+    }
+    f->k_now = k;
+    return status;
+}
+"""
+_STEP_BAD_STAGES = 9  # a step that did not call the callback 1 or 4 times
+
+
+def _physics_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
+    """``sm_physics``: the traced wrench (and extra-state derivatives) with run-time parameters.
+
+    The text depends on the vehicle only through its parameter tests (mass state or not, CM
+    offset zero or not, the aero table's zero coefficients).
+    """
+    n_extra = len(_extra_names(params))
+    lines, _, outs = _generalised_force_lines(
+        params, cm_offset_m, wind, n_extra > 0, run_time_params=True
+    )
+    head = [f"const double z_{j} = z[{j}];" for j in range(n_extra)]
+    body = head + c_statements(lines) + [f"out[{i}] = {name};" for i, name in enumerate(outs)]
+    unused = "(void)w_up; (void)w_north; (void)z; (void)P;"
+    return (
+        "static void sm_physics(const double* P, double v_up, double v_north, double phi, "
+        "double throttle, double gimbal, double w_up, double w_north, const double* z, "
+        "double* out) {\n    " + unused + "\n    " + "\n    ".join(body) + "\n}\n"
+    )
+
+
+def _source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
+    """The whole C file of one flight's structure."""
+    defines = {
+        "MAX_EXTRA": _MAX_EXTRA,
+        "TIME_EPS": repr(TIME_EPS_S),
+        "SHEAR_MIN": repr(float(SHEAR_MIN_ALTITUDE_M)),
+        "TWO_PI": repr(2.0 * math.pi),
+        "W0": repr(_RK4_WEIGHTS[0]),
+        "W1": repr(_RK4_WEIGHTS[1]),
+        "W2": repr(_RK4_WEIGHTS[2]),
+        "W3": repr(_RK4_WEIGHTS[3]),
+        "STEP_DONE": STEP_DONE,
+        "STEP_DRY": STEP_DRY,
+        "STEP_CONTACT": STEP_CONTACT,
+        "STEP_BAD_STAGES": _STEP_BAD_STAGES,
+    }
+    head = "#include <math.h>\n#include <mujoco/mujoco.h>\n"
+    head += "".join(f"#define {k} {v}\n" for k, v in defines.items())
+    return head + _c_struct() + _physics_source(params, cm_offset_m, wind) + _C_BODY
+
+
+# -- Compile once per text, cache by content ------------------------------------------------------
+
+_LIBS: dict[str, ctypes.CDLL] = {}
+_LIBS_LOCK = threading.Lock()
+_UNAVAILABLE: list[str] = []  # why there is no native path in this process (first reason)
+
+
+def _mujoco_paths() -> tuple[Path, Path]:
+    """The MuJoCo wheel's include folder and shared library (the one the bindings loaded)."""
+    root = Path(mujoco.__file__).resolve().parent
+    libraries = sorted(root.glob("libmujoco.so*"))
+    if not libraries:
+        raise FileNotFoundError(f"no libmujoco.so* beside {root}")
+    return root / "include", libraries[0]
+
+
+def _cache_dir() -> Path:
+    env = os.environ.get(CACHE_ENV)
+    return Path(env) if env else Path.home() / ".cache" / "starship-mj" / "native"
+
+
+def _compile(source: str, target: Path, compiler: str) -> None:
+    """Build ``source`` into ``target`` (atomically: a temporary file, then a rename)."""
+    include, library = _mujoco_paths()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        c_file, so_file = Path(tmp) / "flight.c", Path(tmp) / "flight.so"
+        c_file.write_text(source)
+        command = [compiler, *_CFLAGS, f"-I{include}", str(c_file), "-o", str(so_file),
+                   str(library), f"-Wl,-rpath,{library.parent}", "-lm"]  # fmt: skip
+        done = subprocess.run(command, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise RuntimeError(f"native flight: {compiler} failed: {done.stderr.strip()[:2000]}")
+        os.replace(so_file, target)
+
+
+def _prototypes(lib: ctypes.CDLL) -> ctypes.CDLL:
+    flight = ctypes.POINTER(_Flight)
+    lib.sm_install.argtypes, lib.sm_install.restype = [flight], None
+    lib.sm_step.argtypes, lib.sm_step.restype = [_P, _P, flight], _L
+    lib.sm_forward.argtypes, lib.sm_forward.restype = [_P, _P, flight], None
+    lib.sm_run.argtypes, lib.sm_run.restype = [_P, _P, flight, _L, _L], _L
+    return lib
+
+
+def library(source: str) -> ctypes.CDLL:
+    """The compiled ``source`` (from this process's table, the disk cache, or the compiler)."""
+    compiler = shutil.which("cc") or shutil.which("gcc")
+    if compiler is None:
+        raise RuntimeError("native flight: no C compiler (cc or gcc) on PATH")
+    key = hashlib.sha256(
+        "\0".join((source, *_CFLAGS, mujoco.__version__, compiler)).encode()
+    ).hexdigest()
+    with _LIBS_LOCK:
+        lib = _LIBS.get(key)
+        if lib is None:
+            path = _cache_dir() / f"flight-{key[:32]}.so"
+            if not path.exists():
+                _compile(source, path, compiler)
+            lib = _LIBS[key] = _prototypes(ctypes.CDLL(str(path)))
+        return lib
+
+
+def available() -> bool:
+    """True unless :data:`DISABLE_ENV` is set or compiling failed earlier in this process."""
+    return not os.environ.get(DISABLE_ENV) and not _UNAVAILABLE
+
+
+# -- One flight's native state --------------------------------------------------------------------
+
+
+class _NativeExtra:
+    """The extra states as :class:`~starship_mj.sim.callback.ExtraStates` shows them (read-only)."""
+
+    def __init__(self, flight: _Flight, names: tuple[str, ...]) -> None:
+        self._flight = flight
+        self.names = names
+
+    @property
+    def z(self) -> list[float]:
+        return [self._flight.z[j] for j in range(len(self.names))]
+
+
+def _array(values: Any, keep: list[np.ndarray]) -> int:
+    """A C-contiguous float64 copy of ``values``, kept alive by ``keep``; its address."""
+    a = np.ascontiguousarray(np.asarray(values, dtype=float))
+    keep.append(a)
+    return int(a.ctypes.data)
+
+
+class NativeHandle:
+    """:class:`~starship_mj.sim.callback.CallbackHandle`'s interface on the C flight.
+
+    The Python control objects stay the controller's interface: :meth:`step` and :meth:`run` copy
+    their correction (``w``, ``c_thr``, ``c_gim``, ``sat``, the engine cut, new actuator pieces)
+    into C before stepping, and the flown value back into their ``last`` after.
+    """
+
+    def __init__(
+        self,
+        lib: ctypes.CDLL,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        params: VehicleParams,
+        control: Any,
+        cm_offset_m: float,
+        wind: WindField | None,
+        loop: StepLoop | None,
+    ) -> None:
+        self.lib, self.model, self.data, self.loop = lib, model, data, loop
+        self._m, self._d = model._address, data._address
+        f = self.flight = _Flight()
+        self._keep: list[np.ndarray] = []
+        f.data = data._address
+        f.P = _array(parameter_vector(params, cm_offset_m), self._keep)
+        self.actuators = control if isinstance(control, ActuatorControl) else None
+        self.stage = control if isinstance(control, StageControl) else loop.stage if loop else None
+        self._set_stage(self.stage)
+        if self.actuators is not None:
+            self._set_actuators(self.actuators)
+        if wind is not None:
+            self._set_wind(wind)
+        names = _extra_names(params)
+        self.extra = _NativeExtra(f, names) if names else None
+        f.n_extra, f.dt = len(names), float(model.opt.timestep)
+        for j, a in enumerate((0.0, 0.5, 0.5, 1.0)):
+            f.coef[j] = a * f.dt
+        for j, v in enumerate(initial_extra_states(params)):
+            f.z[j] = v
+        if loop is not None:
+            self._set_loop(loop)
+
+    def _set_stage(self, c: StageControl | None) -> None:
+        if c is None:
+            return
+        f = self.flight
+        f.thr, f.gim = _array(c.thr, self._keep), _array(c.gim, self._keep)
+        f.n, f.inv_half, f.lo, f.hi, f.gmax = c.n, c.inv_half, c.lo, c.hi, c.gmax
+
+    def _set_actuators(self, a: ActuatorControl) -> None:
+        f = self.flight
+        f.act = 1
+        for j, channel in enumerate((a.model.throttle, a.model.gimbal)):
+            f.ideal[j] = int(channel.ideal)
+            f.rate_max[j], f.lag_s[j] = channel.rate_max, channel.lag_s
+        capacity = 16
+        self._segments = np.zeros((capacity, 5))
+        self._n_segments = 0
+
+    def _set_wind(self, wind: WindField) -> None:
+        f = self.flight
+        w = wind.wind
+        f.wind, f.speed, f.h_ref, f.exponent = (
+            1,
+            w.speed_m_s,
+            w.reference_height_m,
+            w.shear_exponent,
+        )
+        f.gust, f.gust_start, f.gust_length = w.gust_m_s, w.gust_start_s, w.gust_length_s
+        u, v = wind.splines()
+        if u is not None and v is not None:
+            f.turbulent, f.turb_dt, f.turb_n = 1, u.dt_s, len(u.coefficients)
+            f.cu, f.cw = _array(u.coefficients, self._keep), _array(v.coefficients, self._keep)
+            f.u_first, f.u_last, f.w_first, f.w_last = u.first, u.last, v.first, v.last
+
+    def _set_loop(self, loop: StepLoop) -> None:
+        f = self.flight
+        for name in ("states", "commands", "mass_kg"):
+            a = getattr(loop, name)
+            if not (a.dtype == np.float64 and a.flags.c_contiguous):
+                raise ValueError(f"StepLoop.{name} must be a C-contiguous float64 array")
+        f.states, f.commands = loop.states.ctypes.data, loop.commands.ctypes.data
+        f.mass = loop.mass_kg.ctypes.data
+        f.contact_radius, f.margin, f.dry_mass = (
+            loop.contact_radius_m,
+            loop.margin_m,
+            loop.dry_mass_kg,
+        )
+        if len(loop.hull_points) > _MAX_HULL:
+            raise ValueError(f"native flight: more than {_MAX_HULL} outline points")
+        f.n_hull = len(loop.hull_points)
+        for i, (x, z) in enumerate(loop.hull_points):
+            f.hull[2 * i], f.hull[2 * i + 1] = x, z
+        f.flags_far, f.flags_near = loop.flags_far, loop.flags_near
+
+    def _push(self) -> None:
+        """The Python objects' settings into C (before stepping)."""
+        f, c = self.flight, self.stage
+        if c is not None:
+            f.base, f.t0, f.w, f.c_thr, f.c_gim, f.sat = c.base, c.t0, c.w, c.c_thr, c.c_gim, c.sat
+        a = self.actuators
+        if a is not None:
+            f.cut = a.cut
+            pieces = a.flown.segments_since(self._n_segments)
+            if pieces:
+                self._add_segments(pieces)
+        if self.loop is not None:
+            f.contact_off, f.engine_out = self.loop.contact_off, self.loop.engine_out
+
+    def _add_segments(
+        self, pieces: Sequence[tuple[float, Sequence[float], Sequence[float]]]
+    ) -> None:
+        n = self._n_segments + len(pieces)
+        if n > self._segments.shape[0]:
+            grown = np.zeros((2 * n, 5))
+            grown[: self._n_segments] = self._segments[: self._n_segments]
+            self._segments = grown
+        for i, (start, flown, command) in enumerate(pieces, self._n_segments):
+            self._segments[i] = (start, flown[0], flown[1], command[0], command[1])
+        self._n_segments = n
+        seg = self._segments
+        # Column views as separate contiguous arrays (the C side reads pairs).
+        self._seg_start = np.ascontiguousarray(seg[:n, 0])
+        self._seg_flown = np.ascontiguousarray(seg[:n, 1:3])
+        self._seg_cmd = np.ascontiguousarray(seg[:n, 3:5])
+        f = self.flight
+        f.seg_start, f.seg_n = self._seg_start.ctypes.data, n
+        f.seg_flown, f.seg_cmd = self._seg_flown.ctypes.data, self._seg_cmd.ctypes.data
+
+    def _pull(self) -> None:
+        """C's results into the Python objects (after stepping)."""
+        f = self.flight
+        last = (f.last[0], f.last[1])
+        if self.actuators is not None:
+            self.actuators.last = last
+        elif self.stage is not None:
+            self.stage.last = last
+        if self.stage is not None:
+            self.stage.base, self.stage.t0 = f.base, f.t0
+        if self.loop is not None:
+            self.loop.contact_off = bool(f.contact_off)
+
+    def check(self) -> None:
+        """Nothing to re-raise: the C callback raises nothing."""
+
+    def step(self) -> None:
+        """``mj_step`` once (and the extra states' RK4)."""
+        self._push()
+        bad = self.lib.sm_step(self._m, self._d, ctypes.byref(self.flight))
+        self._pull()
+        if bad:
+            raise RuntimeError(f"{bad} force-callback calls in one step (expected 1 or 4)")
+
+    def forward(self) -> None:
+        """``mj_forward`` (accelerations at the current state)."""
+        self._push()
+        self.lib.sm_forward(self._m, self._d, ctypes.byref(self.flight))
+        self._pull()
+
+    def run(self, k: int, k_stop: int) -> tuple[int, int]:
+        """:meth:`~starship_mj.sim.callback.CallbackHandle.run`, in C."""
+        assert self.loop is not None
+        self._push()
+        status = int(self.lib.sm_run(self._m, self._d, ctypes.byref(self.flight), k, k_stop))
+        self._pull()
+        if status == _STEP_BAD_STAGES:
+            raise RuntimeError("force-callback calls in one step were not 1 or 4")
+        return status, int(self.flight.k_now)
+
+
+def native_wind(wind: WindAt | None) -> tuple[bool, WindField | None]:
+    """``(supported, field)``: the C callback flies still air and :meth:`WindField.value`."""
+    if wind is None:
+        return True, None
+    field = getattr(wind, "__self__", None)
+    if isinstance(field, WindField) and getattr(wind, "__func__", None) is WindField.value:
+        return True, field
+    return False, None
+
+
+@contextmanager
+def native_callback(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    params: VehicleParams,
+    control: StageControl | ActuatorControl,
+    cm_offset_m: float = 0.0,
+    wind: WindAt | None = None,
+    loop: StepLoop | None = None,
+) -> Iterator[NativeHandle]:
+    """:func:`~starship_mj.sim.callback.force_callback` in C (same arguments; the control must be
+    a :class:`StageControl` or an :class:`ActuatorControl`, the wind None or a
+    :meth:`WindField.value`). Raises RuntimeError when it cannot (no compiler, another callback
+    installed)."""
+    supported, field = native_wind(wind)
+    if not supported or not isinstance(control, StageControl | ActuatorControl):
+        raise RuntimeError("native flight: only the stage or actuator control and a WindField")
+    previous = mujoco.get_mjcb_control()
+    if previous is not None:
+        raise RuntimeError("native flight: another control callback is installed")
+    lib = library(_source(params, cm_offset_m, field is not None))
+    handle = NativeHandle(lib, model, data, params, control, cm_offset_m, field, loop)
+    lib.sm_install(ctypes.byref(handle.flight))
+    c_function = ctypes.cast(lib.sm_callback, _CALLBACK)
+    mujoco.set_mjcb_control(c_function)
+    try:
+        yield handle
+    finally:
+        mujoco.set_mjcb_control(previous)
+        lib.sm_install(None)
+
+
+_CALLBACK = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)
+
+
+@contextmanager
+def flight_callback(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    params: VehicleParams,
+    control: ControlLaw,
+    cm_offset_m: float = 0.0,
+    wind: WindAt | None = None,
+    loop: StepLoop | None = None,
+    native: bool | None = None,
+) -> Iterator[Any]:
+    """The force callback a flight uses: native where it can be (``native`` None: when
+    :func:`available`), else the Python reference (:func:`force_callback`)."""
+    use = available() if native is None else native
+    supported = isinstance(control, StageControl | ActuatorControl) and native_wind(wind)[0]
+    if use and supported and mujoco.get_mjcb_control() is None:
+        try:
+            source = _source(params, cm_offset_m, wind is not None)
+            library(source)
+        except (OSError, RuntimeError) as exc:
+            if native:
+                raise
+            _UNAVAILABLE.append(str(exc))
+        else:
+            with native_callback(model, data, params, control, cm_offset_m, wind, loop) as h:  # type: ignore[arg-type]
+                yield h
+            return
+    elif native:
+        raise RuntimeError("native flight: not available for this flight")
+    with force_callback(model, data, params, control, cm_offset_m, wind, loop) as handle:
+        yield handle
