@@ -209,7 +209,11 @@ def test_a_replay_that_raises_leaves_no_callback(reference, scenario, monkeypatc
     # The stage control is evaluated inside the (generated) callback: feed it a bad table.
     monkeypatch.setattr(replay_module, "_stage_feedforward_lists", lambda ref, dt: (["x"], ["x"]))
     with pytest.raises(TypeError, match="can't multiply"):
-        fly(reference, scenario, "tracking", record=False)
+        fly(reference, scenario, "tracking", record=False, native=False)
+    assert mujoco.get_mjcb_control() is None
+    # The native path copies the table into C before it installs anything.
+    with pytest.raises(ValueError, match="could not convert"):
+        fly(reference, scenario, "tracking", record=False, native=True)
     assert mujoco.get_mjcb_control() is None
 
 

@@ -343,8 +343,37 @@ def _physics_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> st
     )
 
 
+# Generated sources by structure key (tracing and translating costs milliseconds per flight).
+_SOURCES: dict[tuple[Any, ...], str] = {}
+
+
+def _sign(value: float) -> str:
+    if value == 0.0:
+        return "0"
+    if value > 0.0:
+        return "+"
+    return "-" if value < 0.0 else "nan"
+
+
+def structure_key(params: VehicleParams, cm_offset_m: float, wind: bool) -> tuple[Any, ...]:
+    """What the generated text depends on: the parameter tests the physics makes (``isp_s > 0``,
+    a non-zero CM offset, non-zero aero coefficients), all of them tests of a parameter's sign;
+    so the key is every parameter's sign (``tests/test_native.py`` checks that vehicles of equal
+    signs trace to one text)."""
+    values = parameter_vector(params, cm_offset_m)
+    return (wind, params.aero.cos_coeffs.shape, "".join(_sign(v) for v in values))
+
+
 def _source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
-    """The whole C file of one flight's structure."""
+    """The whole C file of one flight's structure (cached by :func:`structure_key`)."""
+    key = structure_key(params, cm_offset_m, wind)
+    text = _SOURCES.get(key)
+    if text is None:
+        text = _SOURCES[key] = _build_source(params, cm_offset_m, wind)
+    return text
+
+
+def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     defines = {
         "MAX_EXTRA": _MAX_EXTRA,
         "TIME_EPS": repr(TIME_EPS_S),
@@ -366,7 +395,7 @@ def _source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
 
 # -- Compile once per text, cache by content ------------------------------------------------------
 
-_LIBS: dict[str, ctypes.CDLL] = {}
+_LIBS: dict[str, ctypes.CDLL] = {}  # by content hash and by source text
 _LIBS_LOCK = threading.Lock()
 _UNAVAILABLE: list[str] = []  # why there is no native path in this process (first reason)
 
@@ -411,6 +440,9 @@ def _prototypes(lib: ctypes.CDLL) -> ctypes.CDLL:
 
 def library(source: str) -> ctypes.CDLL:
     """The compiled ``source`` (from this process's table, the disk cache, or the compiler)."""
+    lib = _LIBS.get(source)  # the text itself: str caches its hash, the lookup is O(1)
+    if lib is not None:
+        return lib
     compiler = shutil.which("cc") or shutil.which("gcc")
     if compiler is None:
         raise RuntimeError("native flight: no C compiler (cc or gcc) on PATH")
@@ -424,6 +456,7 @@ def library(source: str) -> ctypes.CDLL:
             if not path.exists():
                 _compile(source, path, compiler)
             lib = _LIBS[key] = _prototypes(ctypes.CDLL(str(path)))
+        _LIBS[source] = lib
         return lib
 
 

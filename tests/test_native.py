@@ -1,0 +1,156 @@
+"""The native (C) flight against the Python reference: the same flights, sample for sample.
+
+Both paths perform the same IEEE operations in the same order (``starship_mj/sim/native.py``),
+so the comparison is exact; the issue's limit is 1e-12.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+
+import mujoco
+import numpy as np
+import pytest
+
+import optimize
+from starship_mj import montecarlo as mc
+from starship_mj.campaign_world import draw_world
+from starship_mj.scenario import resolve_scenario_arg
+from starship_mj.sim import fly
+from starship_mj.sim import native as native_module
+from starship_mj.sim.callback import CallbackHandle
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
+)
+
+ARRAYS = ("time_s", "qpos", "qvel", "throttle", "gimbal_rad")
+WORLD_ARRAYS = ("command", "wind_m_s", "mass_kg", "estimate", "estimate_sigma")
+
+
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv(native_module.CACHE_ENV, str(tmp_path / "native-cache"))
+
+
+@pytest.fixture(scope="module")
+def realistic_solution():
+    solution = optimize.solve(resolve_scenario_arg("realistic"))
+    assert solution.success, solution.status
+    return solution
+
+
+def _assert_same_flight(python, native):
+    assert native.outcome == python.outcome
+    assert native.n_steps == python.n_steps
+    assert native.touchdown_state == python.touchdown_state
+    assert native.summary() | {"wall_s": 0, "powered_wall_s": 0} == python.summary() | {
+        "wall_s": 0,
+        "powered_wall_s": 0,
+    }
+    for name in ARRAYS:
+        np.testing.assert_array_equal(getattr(native, name), getattr(python, name), err_msg=name)
+    python_world, native_world = python.world_arrays(), native.world_arrays()
+    assert python_world.keys() == native_world.keys()
+    for name in python_world:
+        np.testing.assert_array_equal(native_world[name], python_world[name], err_msg=name)
+
+
+@pytest.mark.parametrize("mode", ["open-loop", "tracking"])
+def test_the_seed_flies_the_same_in_c_and_in_python(seed_solution, mode):
+    ref, scenario = seed_solution.trajectory, seed_solution.scenario
+    python = fly(ref, scenario, mode, native=False)
+    native = fly(ref, scenario, mode, native=True)
+    _assert_same_flight(python, native)
+    assert python.landed
+
+
+def test_a_dispersed_realistic_world_flies_the_same_in_c_and_in_python(realistic_solution):
+    """Wind (shear, turbulence, gust), actuators (lag, rate limit, delay), propellant and the
+    EKF; a dispersed vehicle (mass, thrust, aero columns, CM offset) and world."""
+    ref, scenario = realistic_solution.trajectory, realistic_solution.scenario
+    ctx = mc._context(mc.make_payload(ref, scenario))
+    vehicle = mc.draw_dispersions(scenario.dispersions, 7, 3)
+    world_draws = draw_world(scenario.dispersions, 7, 3, mc.TRUNCATION_SIGMA)
+    for row, world_row in zip(vehicle, world_draws, strict=True):
+        x0, flown, offset = mc.dispersed_case(ctx.nominal_state, ctx.params, row)
+        world = ctx.world_for(world_row)
+        kw = {"initial_state": x0, "flown_params": flown, "cm_offset_m": offset, "world": world}
+        for mode in ("open-loop", "tracking"):
+            python = fly(ref, scenario, mode, native=False, **kw)
+            native = fly(ref, scenario, mode, native=True, **kw)
+            _assert_same_flight(python, native)
+
+
+def test_engine_out_is_the_same_step_in_c_and_in_python(realistic_solution):
+    ref, scenario = realistic_solution.trajectory, realistic_solution.scenario
+    ctx = mc._context(mc.make_payload(ref, scenario))
+    world = ctx.world_for(draw_world(scenario.dispersions, 3, 1, mc.TRUNCATION_SIGMA)[0])
+    # Little propellant: the engine cuts out mid-flight.
+    mass_kg = ctx.params.mass_kg
+    propellant = dataclasses.replace(world.propellant, dry_mass_kg=0.97 * mass_kg)
+    world = dataclasses.replace(world, propellant=propellant)
+    python = fly(ref, scenario, "tracking", world=world, native=False)
+    native = fly(ref, scenario, "tracking", world=world, native=True)
+    assert python.outcome == "engine_out"
+    _assert_same_flight(python, native)
+
+
+def test_a_campaign_is_the_same_in_c_and_in_python(seed_solution):
+    ref, scenario = seed_solution.trajectory, seed_solution.scenario
+    runs = {}
+    for native in (False, True):
+        runs[native] = mc.run_campaign(
+            ref, scenario, 6, seed=0, workers=1, progress=False,
+            flight_options={"native": native},
+        )  # fmt: skip
+    assert runs[True].touchdowns == runs[False].touchdowns
+
+
+def test_vehicles_of_equal_signs_share_one_compiled_text(seed_params):
+    # The generated text is cached by the parameters' signs; the physics' parameter tests must
+    # decide alike for every vehicle of equal signs, else the cache would fly a wrong structure.
+    rng = np.random.default_rng(1)
+    texts = set()
+    for _ in range(4):
+        k = 1.0 + 0.2 * rng.random(4)
+        vehicle = dataclasses.replace(
+            seed_params,
+            mass_kg=seed_params.mass_kg * k[0],
+            max_thrust_n=seed_params.max_thrust_n * k[1],
+            aero=seed_params.aero.scaled(k[2], k[3], k[2]),
+        )
+        texts.add(native_module._build_source(vehicle, 0.1 + rng.random(), wind=True))
+    assert len(texts) == 1
+    assert native_module._build_source(seed_params, 0.0, wind=True) not in texts
+
+
+def test_without_a_compiler_flights_fall_back_to_python(seed_solution, monkeypatch):
+    ref, scenario = seed_solution.trajectory, seed_solution.scenario
+    monkeypatch.setattr(native_module, "_LIBS", {})
+    monkeypatch.setattr(native_module, "_UNAVAILABLE", [])
+    monkeypatch.setattr(native_module.shutil, "which", lambda name: None)
+    seen = []
+    original = native_module.force_callback
+
+    def spy(*args, **kwargs):
+        seen.append("python")
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(native_module, "force_callback", spy)
+    result = fly(ref, scenario, "tracking", record=False)
+    assert seen == ["python"] and result.landed
+    assert not native_module.available()
+    with pytest.raises(RuntimeError, match="no C compiler"):
+        fly(ref, scenario, "tracking", record=False, native=True)
+    assert mujoco.get_mjcb_control() is None
+
+
+def test_the_switch_off_variable_flies_python(seed_params, monkeypatch):
+    monkeypatch.setenv(native_module.DISABLE_ENV, "1")
+    model = mujoco.MjModel.from_xml_string("<mujoco/>")
+    data = mujoco.MjData(model)
+    control = native_module.StageControl([0.0], [0.0], 0.01, (0.0, 1.0, 0.1))
+    with native_module.flight_callback(model, data, seed_params, control) as handle:
+        assert isinstance(handle, CallbackHandle)
