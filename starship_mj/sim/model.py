@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -143,10 +144,36 @@ def dispersed_copy(
         model.cam_pos[model.cam_bodyid == bid, 2] -= cm_offset_m
         adr, num = int(model.body_bvhadr[bid]), int(model.body_bvhnum[bid])
         model.bvh_aabb[adr : adr + num, 2] -= cm_offset_m  # node centres, body frame
-    mujoco.mj_setConst(model, mujoco.MjData(model))
+    mujoco.mj_setConst(model, fresh_data(model))
     model.stat.meanmass = float(np.mean(model.body_mass[1:]))
     model.stat.meaninertia = float(np.mean(model.dof_M0))
     return model
+
+
+_SCRATCH = threading.local()
+
+
+def fresh_data(model: mujoco.MjModel) -> mujoco.MjData:
+    """``mujoco.MjData(model)``, reusing this thread's previous one for a model of equal sizes.
+
+    A new MjData costs ~2 ms (its 13 MB arena), a flight ~10 ms; ``mj_resetData`` (what the
+    constructor itself runs after allocating) costs ~4 us and leaves the reused one equal to a
+    new one. The data's layout depends on the model's sizes only, which are the key. Valid until
+    the next call on this thread.
+    """
+    names = getattr(_SCRATCH, "size_names", None)
+    if names is None:
+        names = _SCRATCH.size_names = tuple(
+            n for n in dir(model) if n.startswith("n") and isinstance(getattr(model, n), int)
+        )
+    key = tuple(getattr(model, n) for n in names)
+    data = getattr(_SCRATCH, "data", None)
+    if data is None or _SCRATCH.key != key:
+        data = _SCRATCH.data = mujoco.MjData(model)
+        _SCRATCH.key = key
+        return data
+    mujoco.mj_resetData(model, data)
+    return data
 
 
 def compile_model(

@@ -66,6 +66,7 @@ from starship_mj.sim.flight_world import (
 from starship_mj.sim.model import (
     DEFAULT_TIMESTEP_S,
     VehicleOutline,
+    fresh_data,
     geom_index,
     load_model,
     lowest_point_m,
@@ -664,7 +665,7 @@ def _build_vehicle(
     model = load_model(scenario.vehicle.geometry, flown, dt, cm_offset_m)
     return _Vehicle(
         model=model,
-        data=mujoco.MjData(model),
+        data=fresh_data(model),
         geoms=geom_index(model),
         flown=flown,
         cm_offset_m=cm_offset_m,
