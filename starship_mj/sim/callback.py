@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from starship_mj.codegen import compile_function, compile_source, indent, trace_with_params
+from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.physics import (
     BASE_LAYOUT,
     CALM_WIND_M_S,
@@ -329,9 +330,17 @@ def float_wrench(
     (:mod:`starship_mj.codegen`): the same operations in the same order, so bit-identical
     values, ~3x cheaper per call.
     """
-    lines, args, outs = _generalised_force_lines(params, cm_offset_m, wind, extra=False)
-    fn: FloatWrench = compile_function("float_wrench", args, lines, ", ".join(outs))
-    return fn
+
+    def make() -> FloatWrench:
+        lines, args, outs = _generalised_force_lines(params, cm_offset_m, wind, extra=False)
+        fn: FloatWrench = compile_function("float_wrench", args, lines, ", ".join(outs))
+        return fn
+
+    # The tracking law builds one per flight for the same nominal vehicle: ~1 ms of tracing.
+    return _FLOAT_WRENCHES.get(content_hash(params, float(cm_offset_m), bool(wind)), make)
+
+
+_FLOAT_WRENCHES: ContentCache[FloatWrench] = ContentCache(8)
 
 
 # The stage control, from ``c`` (a StageControl) and ``t`` (the stage time) to ``throttle, gimbal``.
