@@ -336,7 +336,10 @@ def tracking_gains(
     reference: Trajectory, scenario: Scenario, nominal: VehicleParams
 ) -> TrackingGains:
     """:func:`design_tracking` on the nominal vehicle, cached by content (the scenario by value:
-    its folder matters only through the aero table, which ``nominal`` carries)."""
+    its folder matters only through the aero table, which ``nominal`` carries). A plan's extra
+    states (its mass) are left out, as :func:`fly` leaves them out: the gains are the base
+    layout's."""
+    reference = reference.base()
     key = (content_hash(reference), scenario, params_key(nominal))
     return _GAINS.get(key, lambda: design_tracking(reference, scenario, nominal))
 
