@@ -173,6 +173,7 @@ static void sm_actuator_control(SmFlight* f, double t, double* thr, double* gim)
 /* ActuatorControl.begin_step -> FlownActuators.segment_at (bisect_right over the pieces) */
 static void sm_begin_step(SmFlight* f, double t) {
     const double* start = (const double*)f->seg_start;
+    if (f->seg_n == 0) return;
     double x = t + TIME_EPS;
     long k = f->seg_k;
     while (k + 1 < f->seg_n && start[k + 1] <= x) k++;
@@ -542,9 +543,9 @@ class NativeHandle:
         for j, channel in enumerate((a.model.throttle, a.model.gimbal)):
             f.ideal[j] = int(channel.ideal)
             f.rate_max[j], f.lag_s[j] = channel.rate_max, channel.lag_s
-        capacity = 16
-        self._segments = np.zeros((capacity, 5))
+        self._seg_start, self._seg_flown, self._seg_cmd = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2))  # fmt: skip
         self._n_segments = 0
+        self._add_segments(a.flown.segments_since(0))  # the piece in effect from the start
 
     def _set_wind(self, wind: WindField) -> None:
         f = self.flight
@@ -599,22 +600,26 @@ class NativeHandle:
     def _add_segments(
         self, pieces: Sequence[tuple[float, Sequence[float], Sequence[float]]]
     ) -> None:
+        """Append actuator pieces to the C-visible arrays (grown by doubling)."""
         n = self._n_segments + len(pieces)
-        if n > self._segments.shape[0]:
-            grown = np.zeros((2 * n, 5))
-            grown[: self._n_segments] = self._segments[: self._n_segments]
-            self._segments = grown
-        for i, (start, flown, command) in enumerate(pieces, self._n_segments):
-            self._segments[i] = (start, flown[0], flown[1], command[0], command[1])
-        self._n_segments = n
-        seg = self._segments
-        # Column views as separate contiguous arrays (the C side reads pairs).
-        self._seg_start = np.ascontiguousarray(seg[:n, 0])
-        self._seg_flown = np.ascontiguousarray(seg[:n, 1:3])
-        self._seg_cmd = np.ascontiguousarray(seg[:n, 3:5])
-        f = self.flight
-        f.seg_start, f.seg_n = self._seg_start.ctypes.data, n
-        f.seg_flown, f.seg_cmd = self._seg_flown.ctypes.data, self._seg_cmd.ctypes.data
+        if n > self._seg_start.size:
+            size = 2 * n
+            start, flown, cmd = np.zeros(size), np.zeros((size, 2)), np.zeros((size, 2))
+            start[: self._n_segments] = self._seg_start[: self._n_segments]
+            flown[: self._n_segments] = self._seg_flown[: self._n_segments]
+            cmd[: self._n_segments] = self._seg_cmd[: self._n_segments]
+            self._seg_start, self._seg_flown, self._seg_cmd = start, flown, cmd
+            f = self.flight
+            f.seg_start, f.seg_flown, f.seg_cmd = (
+                start.ctypes.data,
+                flown.ctypes.data,
+                cmd.ctypes.data,
+            )
+        for i, (start_s, flown_value, command) in enumerate(pieces, self._n_segments):
+            self._seg_start[i] = start_s
+            self._seg_flown[i] = flown_value
+            self._seg_cmd[i] = command
+        self._n_segments = self.flight.seg_n = n
 
     def _pull(self) -> None:
         """C's results into the Python objects (after stepping)."""

@@ -264,16 +264,18 @@ class UniformSpline:
         self.dt_s = float(dt_s)
         t = np.arange(values.shape[0]) * dt_s
         spline = CubicSpline(t, values, bc_type="natural")
-        # Rows (c3, c2, c1, c0) of each interval as Python floats: no NumPy scalar overhead.
-        self._coeffs = [tuple(float(c) for c in row) for row in spline.c.T]
+        # Rows (c3, c2, c1, c0) of each interval as Python floats: no NumPy scalar overhead
+        # (tolist: the same floats, ~50x faster than converting them one by one).
+        self._array = np.ascontiguousarray(spline.c.T)
+        self._coeffs = self._array.tolist()
         self._last = float(values[-1])
         self._first = float(values[0])
         self._n = len(self._coeffs)
 
     @property
-    def coefficients(self) -> list[tuple[float, float, float, float]]:
-        """Rows ``(c3, c2, c1, c0)`` of each interval (the native callback's copy of them)."""
-        return self._coeffs
+    def coefficients(self) -> np.ndarray:
+        """Rows ``(c3, c2, c1, c0)`` of each interval, shape (n, 4) (the native callback's)."""
+        return self._array
 
     @property
     def first(self) -> float:
