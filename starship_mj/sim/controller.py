@@ -60,6 +60,9 @@ class OpenLoopController:
 
     saturate = False
     terminal_since_s = None
+    # Its update is the same at every instant: a flight that navigates on nothing and issues no
+    # actuator commands need not stop at the control instants to call it again.
+    constant_command = True
 
     def reset(self, reference: Trajectory) -> None:
         """Nothing to reset."""

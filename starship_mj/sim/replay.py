@@ -742,6 +742,8 @@ def _fly_powered(
     loop = sim.loop
     issued = control.last if actuators is None else actuators.last
     engine_out_s: float | None = None
+    # Nothing for Python to do between control instants (the law answers the same at each).
+    constant = getattr(controller, "constant_command", False) and nav is None and actuators is None
     k = 0
     while k < n_powered:
         t = k * dt
@@ -755,6 +757,8 @@ def _fly_powered(
             if actuators is not None:
                 issued = _issue_command(t, k // n_sub, control, world)
         k_next = min(n_powered, (k // n_sub + 1) * n_sub)
+        if constant:
+            k_next = n_powered
         if nav is not None:
             k_next = min(k_next, (k // nav.period_steps + 1) * nav.period_steps)
         status, k_end = sim.run(k, k_next)
