@@ -23,6 +23,7 @@ measured.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -151,6 +152,28 @@ class StepLoop:
     engine_out: bool = False
 
 
+@dataclass
+class SettleLoop:
+    """The settling phase's per-step work (:meth:`CallbackHandle.settle`): up to ``n_steps``
+    steps, each recorded as the powered ones are (the state after it, its flown command); it
+    tracks the largest |pitch| and whether a geom with ``is_hull[g]`` touched. With
+    ``stop_when_decided`` it stops once the verdict cannot change: a hull contact, the pitch past
+    ``tip_over_deg``, or ``n_rest`` steps in a row with the energy per unit mass
+    ``(v^2 + radius_sq omega^2) / 2 + g_acc (up - feet_depth_m)`` below ``e_max``."""
+
+    n_steps: int
+    stop_when_decided: bool
+    is_hull: np.ndarray  # (ngeom,) int64, 1 for a hull geom
+    n_rest: int
+    tip_over_deg: float
+    e_max: float
+    g_acc: float
+    feet_depth_m: float
+    radius_sq: float
+    hull_hit: bool
+    max_pitch: float = 0.0
+
+
 class CallbackHandle:
     """What :func:`force_callback` yields: stepping that re-raises the callback's exceptions."""
 
@@ -207,6 +230,40 @@ class CallbackHandle:
                 status = STEP_CONTACT
                 break
         return status, k
+
+    def settle(self, k: int, s: SettleLoop) -> int:
+        """The settling steps from step ``k`` (:class:`SettleLoop`); the next step's index.
+
+        ``s.hull_hit`` and ``s.max_pitch`` are updated. The reference of the native loop.
+        """
+        loop = self.loop
+        assert loop is not None
+        data, extra, dt = self.data, self.extra, loop.dt_s
+        qpos, qvel = data.qpos, data.qvel
+        control, actuators = loop.stage, loop.actuators
+        rest = 0
+        for _ in range(s.n_steps):
+            if s.stop_when_decided and (
+                s.hull_hit or math.degrees(s.max_pitch) >= s.tip_over_deg or rest >= s.n_rest
+            ):
+                break
+            control.base, control.t0 = 3 * k, k * dt
+            self.step()
+            data.time = (k + 1) * dt
+            loop.commands[k] = control.last if actuators is None else actuators.last
+            k += 1
+            loop.states[k] = (*qpos.tolist(), *qvel.tolist())
+            if extra is not None:
+                loop.mass_kg[k] = extra.z[0]
+            s.max_pitch = max(s.max_pitch, abs(float(qpos[2])))
+            if data.ncon and not s.hull_hit:
+                s.hull_hit = bool(s.is_hull[data.contact.geom[: data.ncon]].any())
+            if s.stop_when_decided:
+                v_north, v_up, omega = qvel.tolist()
+                energy = 0.5 * (v_north * v_north + v_up * v_up + s.radius_sq * omega * omega)
+                energy += s.g_acc * (float(qpos[1]) - s.feet_depth_m)
+                rest = rest + 1 if energy < s.e_max else 0
+        return k
 
     def check(self) -> None:
         """Re-raise the first exception the callback captured (and forget it)."""

@@ -53,6 +53,7 @@ from starship_mj.sim.callback import (
     STEP_DONE,
     STEP_DRY,
     ControlLaw,
+    SettleLoop,
     StageControl,
     StepLoop,
     WindAt,
@@ -98,6 +99,10 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("states", _P), ("commands", _P), ("mass", _P), ("contact_radius", _D), ("margin", _D),
     ("n_hull", _L), ("hull", _D * (2 * _MAX_HULL)), ("flags_far", _L), ("flags_near", _L),
     ("contact_off", _L), ("dry_mass", _D), ("engine_out", _L), ("k_now", _L),
+    # the settling loop (SettleLoop)
+    ("is_hull", _P), ("settle_steps", _L), ("stop_decided", _L), ("n_rest", _L),
+    ("tip_over_deg", _D), ("e_max", _D), ("g_acc", _D), ("feet_l", _D), ("radius_sq", _D),
+    ("hull_hit", _L), ("max_pitch", _D),
 )  # fmt: skip
 
 
@@ -320,6 +325,45 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
     f->k_now = k;
     return status;
 }
+
+/* callback.CallbackHandle.settle: up to settle_steps steps from k */
+long sm_settle(mjModel* m, mjData* d, SmFlight* f, long k) {
+    double dt = f->dt;
+    double* states = (double*)f->states;
+    double* commands = (double*)f->commands;
+    const long* is_hull = (const long*)f->is_hull;
+    long rest = 0, status = STEP_DONE;
+    for (long i = 0; i < f->settle_steps; i++) {
+        if (f->stop_decided && (f->hull_hit || f->max_pitch * RAD_TO_DEG >= f->tip_over_deg
+                                || rest >= f->n_rest))
+            break;
+        f->base = 3 * k;
+        f->t0 = (double)k * dt;
+        mj_step(m, d);
+        if (f->n_extra && sm_advance(f)) { status = STEP_BAD_STAGES; break; }
+        d->time = (double)(k + 1) * dt;
+        commands[2 * k] = f->last[0];
+        commands[2 * k + 1] = f->last[1];
+        k++;
+        double* row = states + 6 * k;
+        row[0] = d->qpos[0]; row[1] = d->qpos[1]; row[2] = d->qpos[2];
+        row[3] = d->qvel[0]; row[4] = d->qvel[1]; row[5] = d->qvel[2];
+        if (f->n_extra) ((double*)f->mass)[k] = f->z[0];
+        f->max_pitch = sm_max(f->max_pitch, fabs(d->qpos[2]));
+        if (d->ncon && !f->hull_hit) {
+            for (int c = 0; c < d->ncon; c++)
+                if (is_hull[d->contact[c].geom[0]] || is_hull[d->contact[c].geom[1]]) f->hull_hit = 1;
+        }
+        if (f->stop_decided) {
+            double v_north = d->qvel[0], v_up = d->qvel[1], omega = d->qvel[2];
+            double energy = 0.5 * (v_north * v_north + v_up * v_up + f->radius_sq * omega * omega);
+            energy += f->g_acc * (d->qpos[1] - f->feet_l);
+            rest = energy < f->e_max ? rest + 1 : 0;
+        }
+    }
+    f->k_now = k;
+    return status;
+}
 """
 _STEP_BAD_STAGES = 9  # a step that did not call the callback 1 or 4 times
 
@@ -380,6 +424,7 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
         "TIME_EPS": repr(TIME_EPS_S),
         "SHEAR_MIN": repr(float(SHEAR_MIN_ALTITUDE_M)),
         "TWO_PI": repr(2.0 * math.pi),
+        "RAD_TO_DEG": repr(180.0 / math.pi),  # math.degrees multiplies by it
         "W0": repr(_RK4_WEIGHTS[0]),
         "W1": repr(_RK4_WEIGHTS[1]),
         "W2": repr(_RK4_WEIGHTS[2]),
@@ -436,6 +481,7 @@ def _prototypes(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.sm_step.argtypes, lib.sm_step.restype = [_P, _P, flight], _L
     lib.sm_forward.argtypes, lib.sm_forward.restype = [_P, _P, flight], None
     lib.sm_run.argtypes, lib.sm_run.restype = [_P, _P, flight, _L, _L], _L
+    lib.sm_settle.argtypes, lib.sm_settle.restype = [_P, _P, flight, _L], _L
     return lib
 
 
@@ -660,6 +706,31 @@ class NativeHandle:
         if status == _STEP_BAD_STAGES:
             raise RuntimeError("force-callback calls in one step were not 1 or 4")
         return status, int(self.flight.k_now)
+
+    def settle(self, k: int, s: SettleLoop) -> int:
+        """:meth:`~starship_mj.sim.callback.CallbackHandle.settle`, in C."""
+        assert self.loop is not None
+        f = self.flight
+        is_hull = np.ascontiguousarray(s.is_hull, dtype=np.int64)
+        f.is_hull, f.settle_steps, f.stop_decided = (
+            is_hull.ctypes.data,
+            s.n_steps,
+            s.stop_when_decided,
+        )
+        f.n_rest, f.tip_over_deg, f.e_max, f.g_acc = s.n_rest, s.tip_over_deg, s.e_max, s.g_acc
+        f.feet_l, f.radius_sq, f.hull_hit, f.max_pitch = (
+            s.feet_depth_m,
+            s.radius_sq,
+            s.hull_hit,
+            s.max_pitch,
+        )
+        self._push()
+        status = int(self.lib.sm_settle(self._m, self._d, ctypes.byref(f), k))
+        self._pull()
+        if status == _STEP_BAD_STAGES:
+            raise RuntimeError("force-callback calls in one step were not 1 or 4")
+        s.hull_hit, s.max_pitch = bool(f.hull_hit), float(f.max_pitch)
+        return int(f.k_now)
 
 
 def native_wind(wind: WindAt | None) -> tuple[bool, WindField | None]:

@@ -51,7 +51,14 @@ from starship_mj.physics import (
     scenario_params,
 )
 from starship_mj.scenario import Scenario
-from starship_mj.sim.callback import STEP_CONTACT, STEP_DRY, StageControl, StepLoop, WindAt
+from starship_mj.sim.callback import (
+    STEP_CONTACT,
+    STEP_DRY,
+    SettleLoop,
+    StageControl,
+    StepLoop,
+    WindAt,
+)
 from starship_mj.sim.controller import SIM_MODES, Controller, needs_gains, sim_controller
 from starship_mj.sim.flight_world import (
     ActuatorControl,
@@ -851,48 +858,32 @@ def _settle(
     with MuJoCo's implicitfast integrator.
     """
     model, data, dt = vehicle.model, vehicle.data, vehicle.dt
-    qpos, qvel = data.qpos, data.qvel
     model.opt.disableflags = _DISABLE_ALWAYS
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     _cut_engine(control, flight.world.actuators)
-    max_pitch = 0.0
-    is_hull = np.zeros(model.ngeom, dtype=bool)
-    is_hull[list(vehicle.geoms.hull)] = True
-    hull_hit = powered.contact_kind == "hull"
-    n_rest = int(math.ceil(SETTLED_HOLD_S / dt - 1e-9))
-    n_settle = int(math.ceil(settle_s / dt - 1e-9))
-    rest = 0
+    is_hull = np.zeros(model.ngeom, dtype=np.int64)
+    is_hull[list(vehicle.geoms.hull)] = 1
     # Tipping onto the pivot edge lifts the CM from the feet depth l to sqrt(l^2 + r^2).
     outline = vehicle.outline
-    feet_l = outline.feet_depth_m
     g_acc = float(-model.opt.gravity[2])
-    barrier = g_acc * outline.tip_over_lift_m
-    e_max = SETTLED_ENERGY_FRACTION * barrier
-    radius_sq = vehicle.flown.pitch_inertia_kg_m2 / vehicle.flown.mass_kg
-    k = powered.steps
-    for _ in range(n_settle):
-        if stop_when_decided and (
-            hull_hit or math.degrees(max_pitch) >= outline.tip_over_deg or rest >= n_rest
-        ):
-            break
-        control.base, control.t0 = 3 * k, k * dt
-        sim.step()
-        data.time = (k + 1) * dt
-        k += 1
-        rec.sample(vehicle, sim.extra)
-        actuators = flight.world.actuators
-        flown = control.last if actuators is None else actuators.last
-        rec.command(flown)
-        if actuators is not None:
-            rec.issued.append(flown)
-        max_pitch = max(max_pitch, abs(float(qpos[2])))
-        if data.ncon and not hull_hit:
-            hull_hit = bool(is_hull[data.contact.geom[: data.ncon]].any())
-        if stop_when_decided:
-            v_north, v_up, omega = qvel.tolist()
-            energy = 0.5 * (v_north * v_north + v_up * v_up + radius_sq * omega * omega)
-            energy += g_acc * (float(qpos[1]) - feet_l)
-            rest = rest + 1 if energy < e_max else 0
+    state = SettleLoop(
+        n_steps=_steps_in(settle_s, dt),
+        stop_when_decided=stop_when_decided,
+        is_hull=is_hull,
+        n_rest=_steps_in(SETTLED_HOLD_S, dt),
+        tip_over_deg=outline.tip_over_deg,
+        e_max=SETTLED_ENERGY_FRACTION * (g_acc * outline.tip_over_lift_m),
+        g_acc=g_acc,
+        feet_depth_m=outline.feet_depth_m,
+        radius_sq=vehicle.flown.pitch_inertia_kg_m2 / vehicle.flown.mass_kg,
+        hull_hit=powered.contact_kind == "hull",
+    )
+    k0 = powered.steps
+    k = sim.settle(k0, state)
+    rec.n_states, rec.n_commands = k + 1, k
+    if flight.world.actuators is not None:
+        rec.issued.extend(map(tuple, rec.commands[k0:k].tolist()))
+    hull_hit, max_pitch = state.hull_hit, state.max_pitch
     _check_stable(data)
     return k, (not hull_hit) and math.degrees(max_pitch) < outline.tip_over_deg
 
