@@ -207,7 +207,9 @@ def test_a_replay_that_raises_leaves_no_callback(reference, scenario, monkeypatc
     import starship_mj.sim.replay as replay_module
 
     # The stage control is evaluated inside the (generated) callback: feed it a bad table.
-    monkeypatch.setattr(replay_module, "_stage_feedforward_lists", lambda ref, dt: (["x"], ["x"]))
+    monkeypatch.setattr(
+        replay_module, "_stage_feedforward_tables", lambda ref, dt: (["x"], ["x"], None, None)
+    )
     with pytest.raises(TypeError, match="can't multiply"):
         fly(reference, scenario, "tracking", record=False, native=False)
     assert mujoco.get_mjcb_control() is None

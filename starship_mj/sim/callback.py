@@ -63,7 +63,7 @@ class StageControl:
     """
 
     __slots__ = ("thr", "gim", "n", "base", "t0", "inv_half", "w", "c_thr", "c_gim", "sat",
-                 "lo", "hi", "gmax", "last")  # fmt: skip
+                 "lo", "hi", "gmax", "last", "arrays")  # fmt: skip
 
     def __init__(self, thr: list[float], gim: list[float], dt: float, bounds: tuple[float, ...]):
         self.thr, self.gim, self.n = thr, gim, len(thr)
@@ -71,6 +71,8 @@ class StageControl:
         self.w, self.c_thr, self.c_gim, self.sat = 1.0, 0.0, 0.0, False
         self.lo, self.hi, self.gmax = bounds
         self.last = (0.0, 0.0)
+        # The tables as float64 arrays, when the caller has them (the native path reads them).
+        self.arrays: tuple[np.ndarray, np.ndarray] | None = None
 
     def __call__(self, t: float, x: Any) -> tuple[float, float]:
         return _stage_control(self, t)

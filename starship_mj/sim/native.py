@@ -580,7 +580,8 @@ class NativeHandle:
         if c is None:
             return
         f = self.flight
-        f.thr, f.gim = _array(c.thr, self._keep), _array(c.gim, self._keep)
+        thr, gim = c.arrays if c.arrays is not None else (c.thr, c.gim)
+        f.thr, f.gim = _array(thr, self._keep), _array(gim, self._keep)
         f.n, f.inv_half, f.lo, f.hi, f.gmax = c.n, c.inv_half, c.lo, c.hi, c.gmax
 
     def _set_actuators(self, a: ActuatorControl) -> None:

@@ -314,16 +314,17 @@ def stage_feedforward(reference: Trajectory, dt: float) -> tuple[np.ndarray, np.
 
 # Monte Carlo flies one reference thousands of times: build its tables and gains once. Keyed by
 # content (the reference's arrays, the scenario, the nominal vehicle), never by identity.
-_FEEDFORWARD: ContentCache[tuple[list[float], list[float]]] = ContentCache(8)
+_FEEDFORWARD: ContentCache[tuple[Any, Any, Any, Any]] = ContentCache(8)
 _GAINS: ContentCache[TrackingGains] = ContentCache(8)
 
 
-def _stage_feedforward_lists(reference: Trajectory, dt: float) -> tuple[list[float], list[float]]:
-    """:func:`stage_feedforward` as float lists, cached by the reference's content and ``dt``."""
+def _stage_feedforward_tables(reference: Trajectory, dt: float) -> tuple[Any, Any, Any, Any]:
+    """:func:`stage_feedforward` as float lists and as read-only arrays, cached by content."""
 
-    def make() -> tuple[list[float], list[float]]:
+    def make() -> tuple[Any, Any, Any, Any]:
         thr, gim = stage_feedforward(reference, dt)
-        return thr.tolist(), gim.tolist()
+        thr.flags.writeable = gim.flags.writeable = False
+        return thr.tolist(), gim.tolist(), thr, gim
 
     return _FEEDFORWARD.get(content_hash(reference, dt), make)
 
@@ -688,11 +689,12 @@ def _stage_control(
     reference: Trajectory, scenario: Scenario, dt: float, saturate: bool
 ) -> StageControl:
     """The feedforward at every RK4 stage, with the scenario's bounds (applied if ``saturate``)."""
-    thr_ff, gim_ff = _stage_feedforward_lists(reference, dt)
+    thr_ff, gim_ff, thr_array, gim_array = _stage_feedforward_tables(reference, dt)
     v = scenario.vehicle
     bounds = (v.throttle_min, v.throttle_max, math.radians(v.gimbal_max_deg))
     control = StageControl(thr_ff, gim_ff, dt, bounds)
     control.sat = saturate
+    control.arrays = None if thr_array is None else (thr_array, gim_array)
     return control
 
 
@@ -918,7 +920,7 @@ def _classify(
     states = qpos_qvel_to_state(samples[:, :3], samples[:, 3:])
     k_contact = powered.k_contact
     end = n if k_contact is None else k_contact
-    deviation = _max_position_deviation(reference, times[:end], states[:end])
+    deviation = _max_position_deviation(reference, vehicle.dt, states[:end])
 
     td_state = None
     criteria: dict[str, bool] = {}
@@ -1037,13 +1039,28 @@ def _contact_kind(data: mujoco.MjData, geoms: Any) -> str | None:
     return "leg" if kinds else None
 
 
-def _max_position_deviation(reference: Trajectory, t: np.ndarray, x: np.ndarray) -> float:
-    """Largest distance (m) between the flown CM and the reference's at equal times.
-
-    Past ``t_f`` the reference is its final state.
-    """
-    ref = reference.state_at(np.minimum(t, reference.t_final_s))
+def _max_position_deviation(reference: Trajectory, dt: float, x: np.ndarray) -> float:
+    """Largest distance (m) between the flown CM and the reference's at equal times: rows of
+    ``x`` are the samples ``k dt``. Past ``t_f`` the reference is its final state."""
+    ref = _reference_on_grid(reference, dt, x.shape[0])
     return float(np.max(np.hypot(x[:, 0] - ref[:, 0], x[:, 1] - ref[:, 1])))
+
+
+_GRIDS: ContentCache[np.ndarray] = ContentCache(8)
+
+
+def _reference_on_grid(reference: Trajectory, dt: float, n: int) -> np.ndarray:
+    """The reference's ``(r_up, r_north)`` at ``k dt``, ``k < n`` (held past ``t_f``), cached by
+    content: every flight of a campaign samples the same grid (each point is evaluated on its
+    own, so a longer grid's first rows are the shorter grid's)."""
+
+    def make(rows: int) -> np.ndarray:
+        t = np.arange(rows) * dt
+        return reference.state_at(np.minimum(t, reference.t_final_s))[:, :2].copy()
+
+    default_rows = _steps_in(reference.t_final_s + EXTRA_TIME_S + SETTLE_S, dt) + 2
+    grid = _GRIDS.get(content_hash(reference, dt), lambda: make(default_rows))
+    return grid[:n] if grid.shape[0] >= n else make(n)  # a longer time limit than the default
 
 
 def _verdict(
