@@ -9,8 +9,9 @@ Run: ``python bench/physics_speed.py [--quick]``. Prints medians over repeats:
   when sympy happens to be installed (it is not a dependency);
 * the cost of specialising each option to one vehicle (every dispersed flight has its own);
 * one RK4 step of MuJoCo (us per ``mj_step``: four callback calls) with the generated callback,
-  still air / wind / wind and a mass state;
-* one flight (CPU s per ``fly``) of the seed plan, open loop and tracking.
+  still air / wind / wind and a mass state, on the Python path and on the native one (the C
+  callback of ``starship_mj.sim.native``, stepped through its handle);
+* one flight (CPU s per ``fly``) of the seed plan, open loop and tracking, on both paths.
 
 docs/architecture.md quotes these figures and the choice they led to.
 """
@@ -23,6 +24,7 @@ import ctypes
 import dataclasses
 import functools
 import math
+import os
 import shutil
 import statistics
 import subprocess
@@ -37,9 +39,11 @@ import numpy as np
 from starship_mj import physics as ph
 from starship_mj.geometry import VehicleGeometry
 from starship_mj.scenario import default_scenario
-from starship_mj.sim import fly
+from starship_mj.sim import fly, native
 from starship_mj.sim.callback import StageControl, float_wrench, force_callback
 from starship_mj.sim.model import DEFAULT_TIMESTEP_S, load_model, state_to_qpos_qvel
+from starship_mj.sim.native import native_callback
+from starship_mj.world.wind import WindField
 
 X = (300.0, 5.0, -80.0, 3.0, -0.8, 0.1)
 U = (0.6, 0.05)
@@ -160,9 +164,29 @@ def build_costs(p: ph.VehicleParams) -> dict[str, float]:
         make()
         return (time.perf_counter() - t0) * 1e3
 
+    def traced() -> Any:
+        # A vehicle never seen (float_wrench caches by content): the tracing itself is timed.
+        fresh = dataclasses.replace(p, mass_kg=p.mass_kg * (1.0 + 1e-9 * time.perf_counter()))
+        return float_wrench(fresh, wind=True)
+
+    def native_text() -> Any:
+        # A sign pattern never seen (the C text is cached by it): tracing + translating to C.
+        native_module._SOURCES.clear()
+        return native_module._source(p, 0.5, True)
+
     out = {
-        "traced Python, wind args": min(ms(lambda: float_wrench(p, wind=True)) for _ in range(5))
+        "traced Python, wind args": min(ms(traced) for _ in range(5)),
+        "native C text (once per sign pattern)": min(ms(native_text) for _ in range(3)),
     }
+    cache = Path(tempfile.mkdtemp())
+    os.environ[native_module.CACHE_ENV] = str(cache)
+    native_module._LIBS.clear()
+    out["native: cc + load (once per text, cached on disk)"] = ms(
+        lambda: native_module.library(native_module._source(p, 0.5, True))
+    )
+    shutil.rmtree(cache, ignore_errors=True)
+    del os.environ[native_module.CACHE_ENV]
+    native_module._LIBS.clear()
     with tempfile.TemporaryDirectory() as tmp:
         if shutil.which("gcc") is not None:
             out["CasADi C: generate + gcc + load"] = ms(
@@ -176,12 +200,17 @@ def build_costs(p: ph.VehicleParams) -> dict[str, float]:
     return out
 
 
-def _shear(t: float, h: float) -> tuple[float, float]:
-    """A 1/7 power-law shear, 6 m/s at 10 m (m/s)."""
-    return 0.0, 6.0 * (max(h, 1.0) / 10.0) ** (1 / 7)
+# A 1/7 power-law shear, 6 m/s at 10 m: the world's wind field (both paths can fly it).
+_SHEAR = WindField(
+    dataclasses.replace(
+        default_scenario().wind, speed_m_s=6.0, reference_height_m=10.0, shear_exponent=1 / 7
+    )
+).value
 
 
-def _step_us(params: ph.VehicleParams, steps: int, wind: Any, callback: bool) -> float:
+def _step_us(
+    params: ph.VehicleParams, steps: int, wind: Any, callback: bool, native: bool = False
+) -> float:
     """Median us per RK4 step (5 repeats after a warm-up) of a constant-feedforward segment,
     contacts off."""
     dt = DEFAULT_TIMESTEP_S
@@ -196,9 +225,8 @@ def _step_us(params: ph.VehicleParams, steps: int, wind: Any, callback: bool) ->
         with contextlib.ExitStack() as stack:
             step: Any = functools.partial(mujoco.mj_step, model, data)
             if callback:
-                step = stack.enter_context(
-                    force_callback(model, data, params, control, wind=wind)
-                ).step
+                install = native_callback if native else force_callback
+                step = stack.enter_context(install(model, data, params, control, wind=wind)).step
             t0 = time.perf_counter()
             for k in range(steps):
                 control.base, control.t0 = 3 * k, k * dt
@@ -210,12 +238,12 @@ def _step_us(params: ph.VehicleParams, steps: int, wind: Any, callback: bool) ->
 def step_costs(p: ph.VehicleParams, steps: int) -> dict[str, float]:
     """us per RK4 step for MuJoCo alone and each fast-path variant."""
     massive = dataclasses.replace(p, isp_s=330.0)
-    return {
-        "no callback (MuJoCo's own cost)": _step_us(p, steps, None, callback=False),
-        "still air": _step_us(p, steps, None, callback=True),
-        "wind": _step_us(p, steps, _shear, callback=True),
-        "wind + mass state": _step_us(massive, steps, _shear, callback=True),
-    }
+    out = {"no callback (MuJoCo's own cost)": _step_us(p, steps, None, callback=False)}
+    for path, native in (("Python", False), ("native", True)):
+        out[f"{path}: still air"] = _step_us(p, steps, None, True, native)
+        out[f"{path}: wind"] = _step_us(p, steps, _SHEAR, True, native)
+        out[f"{path}: wind + mass state"] = _step_us(massive, steps, _SHEAR, True, native)
+    return out
 
 
 def flight_costs(repeats: int) -> dict[str, float]:
@@ -225,13 +253,14 @@ def flight_costs(repeats: int) -> dict[str, float]:
     reference = optimize.solve(scenario).trajectory
     out = {}
     for mode in ("open-loop", "tracking"):
-        fly(reference, scenario, mode, record=False)  # warm the caches (gains, tables)
-        samples = []
-        for _ in range(repeats):
-            c0 = time.process_time()
-            fly(reference, scenario, mode, record=False)
-            samples.append(time.process_time() - c0)
-        out[mode] = statistics.median(samples)
+        for path, native in (("Python", False), ("native", True)):
+            fly(reference, scenario, mode, record=False, native=native)  # warm the caches
+            samples = []
+            for _ in range(repeats):
+                c0 = time.process_time()
+                fly(reference, scenario, mode, record=False, native=native)
+                samples.append(time.process_time() - c0)
+            out[f"{mode}, {path}"] = statistics.median(samples)
     return out
 
 
@@ -251,7 +280,7 @@ def main() -> None:
     print("specialising to one vehicle (ms; once per flight)")
     for name, build_ms in build_costs(p).items():
         print(f"  {name:44s} {build_ms:8.2f}")
-    print("one MuJoCo RK4 step with the generated callback (median of 5, us/step)")
+    print("one MuJoCo RK4 step with the force callback (median of 5, us/step)")
     for name, us in step_costs(p, steps).items():
         print(f"  {name:44s} {us:8.2f}")
     print(f"one seed flight, record=False (median of {repeats}, CPU s)")
