@@ -39,7 +39,8 @@ import numpy as np
 from starship_mj import physics as ph
 from starship_mj.geometry import VehicleGeometry
 from starship_mj.scenario import default_scenario
-from starship_mj.sim import fly, native
+from starship_mj.sim import fly
+from starship_mj.sim import native as native_module
 from starship_mj.sim.callback import StageControl, float_wrench, force_callback
 from starship_mj.sim.model import DEFAULT_TIMESTEP_S, load_model, state_to_qpos_qvel
 from starship_mj.sim.native import native_callback
