@@ -2,15 +2,18 @@
 
 Solves the scenario (default: the seed; ``--scenario realistic`` for the world beyond the plan)
 once, then runs the same seeded campaign on a local process pool of 1 and 2 workers (and, with
-``--dask``, on a 2-worker Dask LocalCluster), and prints cases/s, the speed-up over 1 worker, and
-the time of one flight per mode in this process (with each run's world built, as the workers do).
-Results are checked to be identical across executors (same seed -> same per-run outcomes, world
-draws included).
+``--dask``, on a 2-worker Dask LocalCluster), all on the native flight path
+(``starship_mj.sim.native``), plus 2 workers on the Python reference path for the ratio; and
+prints cases/s, the speed-up over 1 worker, and the time of one flight per mode and path in this
+process (with each run's world built, as the workers do). Results are checked to be identical
+across executors and paths (same seed -> same per-run outcomes, world draws included).
 
     python bench/montecarlo_speed.py [--runs 100] [--seed 0] [--dask] [--scenario realistic]
 
-Targets: >= 20 cases/s on a 2-core machine in the seed's world (issue 6), >= 15 in the realistic
-world (issue 13); near-linear speed-up from 1 to 2 workers.
+Targets (issue 16): >= 60 cases/s on a 2-core machine in the seed's world (stretch 100), >= 30
+in the realistic world; near-linear speed-up from 1 to 2 workers. On a shared machine the
+wall-clock columns absorb the other load: the "idle-machine" column (slots / CPU per case) is
+the figure to compare.
 """
 
 from __future__ import annotations
@@ -27,12 +30,12 @@ from starship_mj import montecarlo as mc
 from starship_mj.campaign_world import draw_world, effects_present
 from starship_mj.scenario import resolve_scenario_arg
 
-TARGET_CASES_PER_S = 20.0  # the seed's calm, ideal world
-WORLD_TARGET_CASES_PER_S = 15.0  # a world beyond the plan (wind, actuators, sensors + EKF)
+TARGET_CASES_PER_S = 60.0  # the seed's calm, ideal world
+WORLD_TARGET_CASES_PER_S = 30.0  # a world beyond the plan (wind, actuators, sensors + EKF)
 
 
-def _flight_times(reference, scenario, repeats: int = 5) -> dict[str, float]:  # type: ignore[no-untyped-def]
-    payload = mc.make_payload(reference, scenario)
+def _flight_times(reference, scenario, repeats: int = 5, native: bool = True) -> dict[str, float]:  # type: ignore[no-untyped-def]
+    payload = mc.make_payload(reference, scenario, flight_options={"native": native})
     ctx = mc._context(payload)
     vehicle = mc.draw_dispersions(scenario.dispersions, 12345, repeats)
     world = draw_world(scenario.dispersions, 12345, repeats, mc.TRUNCATION_SIGMA)
@@ -66,10 +69,12 @@ def main() -> None:
         f"machine: {mc.default_workers()} CPU(s), load average {os.getloadavg()[0]:.2f} before "
         f"the benchmark; {args.runs} dispersed cases x 2 modes, scenario {scenario.name}"
     )
-    for mode, (t, c) in _flight_times(reference, scenario, repeats=11).items():
-        print(
-            f"  one {mode:>9} flight (median, in-process): {t * 1e3:6.1f} ms wall, {c * 1e3:6.1f} ms CPU"
-        )
+    for native, path in ((True, "native"), (False, "Python")):
+        for mode, (t, c) in _flight_times(reference, scenario, 11, native).items():
+            print(
+                f"  one {mode:>9} flight, {path:>6} path (median, in-process): "
+                f"{t * 1e3:6.1f} ms wall, {c * 1e3:6.1f} ms CPU"
+            )
 
     kw = {"seed": args.seed, "progress": False, "nominal": False}
     results = {}
@@ -78,6 +83,11 @@ def main() -> None:
         r = mc.run_campaign(reference, scenario, args.runs, workers=workers, **kw)
         results[f"pool-{workers}"] = r
         loads[f"pool-{workers}"] = os.getloadavg()[0]
+    python_path = {"native": False}
+    results["py-pool-2"] = mc.run_campaign(
+        reference, scenario, args.runs, workers=2, flight_options=python_path, **kw
+    )
+    loads["py-pool-2"] = os.getloadavg()[0]
     if args.dask:
         import distributed
 
@@ -105,7 +115,16 @@ def main() -> None:
         )
         same = r.touchdowns == base.touchdowns and np.array_equal(r.draws, base.draws)
         assert same, f"{name}: per-run results differ from pool-1"
-    best = max(r.cases_per_s for r in results.values())
+    native_cpu = results["pool-2"].cpu_s / results["pool-2"].runs
+    python_cpu = results["py-pool-2"].cpu_s / results["py-pool-2"].runs
+    print(
+        f"  CPU per case, native / Python path (2 workers, one run): "
+        f"{native_cpu * 1e3:.1f} / {python_cpu * 1e3:.1f} ms = {native_cpu / python_cpu:.2f}"
+    )
+    best = max(r.cases_per_s for name, r in results.items() if not name.startswith("py-"))
+    idle = max(
+        r.slots * r.runs / r.cpu_s for name, r in results.items() if not name.startswith("py-")
+    )
     for mode in mc.MODES:
         s = mc.mode_summary(base, mode)
         lo, hi = s["landed_fraction_ci95"]
@@ -113,9 +132,11 @@ def main() -> None:
     worldly = any(effects_present(scenario).values())
     target = WORLD_TARGET_CASES_PER_S if worldly else TARGET_CASES_PER_S
     verdict = "meets" if best >= target else "MISSES"
+    idle_verdict = "meets" if idle >= target else "MISSES"
     print(
-        f"best throughput {best:.2f} cases/s: {verdict} the {target:g} cases/s target; "
-        f"results identical across executors"
+        f"best throughput {best:.2f} cases/s (wall): {verdict} the {target:g} cases/s target; "
+        f"idle-machine estimate {idle:.2f} cases/s: {idle_verdict} it; results identical across "
+        f"executors and paths"
     )
 
 
