@@ -264,13 +264,13 @@ class UniformSpline:
         self.dt_s = float(dt_s)
         t = np.arange(values.shape[0]) * dt_s
         spline = CubicSpline(t, values, bc_type="natural")
-        # Rows (c3, c2, c1, c0) of each interval as Python floats: no NumPy scalar overhead
-        # (tolist: the same floats, ~50x faster than converting them one by one).
+        # Rows (c3, c2, c1, c0) of each interval; as Python floats (no NumPy scalar overhead)
+        # on the first Python evaluation: the native flight reads the array.
         self._array = np.ascontiguousarray(spline.c.T)
-        self._coeffs = self._array.tolist()
+        self._coeffs: list[list[float]] | None = None
         self._last = float(values[-1])
         self._first = float(values[0])
-        self._n = len(self._coeffs)
+        self._n = self._array.shape[0]
 
     @property
     def coefficients(self) -> np.ndarray:
@@ -294,6 +294,8 @@ class UniformSpline:
         if k >= self._n:
             return self._last
         s = t_s - k * self.dt_s
+        if self._coeffs is None:
+            self._coeffs = self._array.tolist()
         c3, c2, c1, c0 = self._coeffs[k]
         return ((c3 * s + c2) * s + c1) * s + c0
 
