@@ -26,6 +26,7 @@ Two forms of the same model:
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -56,12 +57,13 @@ class ActuatorChannel:
     rate_max: float = math.inf
     time_constant_s: float = 0.0
 
-    @property
+    # Cached: evaluated at every actuator evaluation (the fields are frozen).
+    @functools.cached_property
     def ideal(self) -> bool:
         """True when the flown value is the (delayed) command itself."""
         return math.isinf(self.rate_max) and self.time_constant_s == 0.0
 
-    @property
+    @functools.cached_property
     def lag_s(self) -> float:
         """Effective lag (s): the time constant, or :data:`RATE_LIMIT_LAG_S` for a pure rate limit."""
         if self.time_constant_s > 0.0 or math.isinf(self.rate_max):
