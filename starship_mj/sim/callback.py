@@ -225,7 +225,8 @@ class CallbackHandle:
             data.time = (k + 1) * dt  # no drift of the accumulated time
             loop.commands[k] = control.last if actuators is None else actuators.last
             k += 1
-            if loop.dry_mass_kg and not loop.engine_out and extra.z[0] <= loop.dry_mass_kg:
+            burning = loop.dry_mass_kg and not loop.engine_out
+            if burning and extra is not None and extra.z[0] <= loop.dry_mass_kg:
                 status = STEP_DRY
                 break
             if data.ncon:
