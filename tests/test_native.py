@@ -154,3 +154,19 @@ def test_the_switch_off_variable_flies_python(seed_params, monkeypatch):
     control = native_module.StageControl([0.0], [0.0], 0.01, (0.0, 1.0, 0.1))
     with native_module.flight_callback(model, data, seed_params, control) as handle:
         assert isinstance(handle, CallbackHandle)
+
+
+def test_a_compiled_text_is_loaded_from_the_disk_cache(seed_params, monkeypatch, tmp_path):
+    source = native_module._build_source(seed_params, 0.25, wind=False)
+    monkeypatch.setattr(native_module, "_LIBS", {})
+    native_module.library(source)  # compiles into this test's cache folder
+    files = list((tmp_path / "native-cache").glob("flight-*.so"))
+    assert len(files) == 1
+
+    def no_compiler(*args, **kwargs):
+        raise AssertionError("compiled again")
+
+    monkeypatch.setattr(native_module, "_LIBS", {})  # a new process: only the disk remains
+    monkeypatch.setattr(native_module, "_compile", no_compiler)
+    lib = native_module.library(source)
+    assert hasattr(lib, "sm_run")
