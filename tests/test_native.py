@@ -29,9 +29,15 @@ ARRAYS = ("time_s", "qpos", "qvel", "throttle", "gimbal_rad")
 WORLD_ARRAYS = ("command", "wind_m_s", "mass_kg", "estimate", "estimate_sigma")
 
 
+@pytest.fixture(scope="module")
+def _module_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("native-cache")
+
+
 @pytest.fixture(autouse=True)
-def _own_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv(native_module.CACHE_ENV, str(tmp_path / "native-cache"))
+def _own_cache(_module_cache, monkeypatch):
+    # One compile cache for the module (not the user's): each text compiles once here.
+    monkeypatch.setenv(native_module.CACHE_ENV, str(_module_cache))
 
 
 @pytest.fixture(scope="module")
@@ -157,9 +163,10 @@ def test_the_switch_off_variable_flies_python(seed_params, monkeypatch):
 
 
 def test_a_compiled_text_is_loaded_from_the_disk_cache(seed_params, monkeypatch, tmp_path):
+    monkeypatch.setenv(native_module.CACHE_ENV, str(tmp_path / "native-cache"))
     source = native_module._build_source(seed_params, 0.25, wind=False)
     monkeypatch.setattr(native_module, "_LIBS", {})
-    native_module.library(source)  # compiles into this test's cache folder
+    native_module.library(source)  # compiles into this test's empty cache folder
     files = list((tmp_path / "native-cache").glob("flight-*.so"))
     assert len(files) == 1
 
