@@ -12,6 +12,7 @@ from scipy.interpolate import CubicHermiteSpline
 
 from optimize.refine import aligned_lengths, switch_times
 from optimize.solution import Solution
+from optimize.stages import build_fatrop_nlp
 from optimize.transcription import (
     DEFAULT_DEGREE,
     T_FINAL_MAX_S,
@@ -104,6 +105,20 @@ def ipopt_options(scenario: Scenario, verbose: bool = False, warm: bool = False)
     return opts
 
 
+def fatrop_options(ipopt: dict[str, Any]) -> dict[str, Any]:
+    """FATROP's options from the IPOPT ones: the same tolerance, iteration limit and verbosity;
+    a warm start keeps IPOPT's small initial barrier parameter and bound push (FATROP has no
+    warm-start switch nor a CPU-time limit; [solver] max_cpu_s still bounds the retries)."""
+    opts: dict[str, Any] = {
+        "tol": float(ipopt["tol"]),
+        "max_iter": int(ipopt["max_iter"]),
+        "print_level": 5 if ipopt.get("print_level", 0) else 0,
+    }
+    if ipopt.get("warm_start_init_point") == "yes":
+        opts.update(mu_init=float(ipopt["mu_init"]), bound_push=float(ipopt["warm_start_bound_push"]))
+    return opts
+
+
 def time_guess_s(scenario: Scenario) -> float:
     """A final-time guess: constant deceleration over the distance, or a fall-and-brake time."""
     x0 = np.array(scenario.initial_state())
@@ -190,6 +205,7 @@ def solve(
     cold_fallback: bool = True,
     warm_max_iterations: int | None = None,
     homotopy: bool = True,
+    fatrop_fallback: bool = True,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -233,15 +249,18 @@ def solve(
         :data:`HOMOTOPY_ALTITUDE_FACTOR` times higher) and walk it back down to the real start
         in :data:`HOMOTOPY_STEPS` warm-started solves (:func:`_altitude_homotopy`).
 
+    fatrop_fallback : bool
+        With ``solver="fatrop"``: when FATROP (and its own fallbacks) fail, solve again with IPOPT
+        (:func:`_ipopt_fallback`).
+
     Returns
     -------
     Solution
-        ``iterations`` and ``solve_time_s`` add up every IPOPT run of this call.
+        ``iterations`` and ``solve_time_s`` add up every solver run of this call; ``solver``
+        says which solver produced it.
     """
     if solver not in SOLVERS:
         raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    if solver != "ipopt":
-        raise SolveError(f"the {solver} solver is not wired to this transcription yet (use ipopt)")
     model = plan_model(scenario, params)
     p = model.params
     n = int(nodes if nodes is not None else scenario.solver.nodes)
@@ -266,16 +285,16 @@ def solve(
             opts["tol"] = max(tol, opts["tol"])
         if max_iter is not None:
             opts["max_iter"] = min(int(max_iter), opts["max_iter"])
-        return build_nlp(
-            model,
-            mesh,
-            scaling,
-            hull_length_m=scenario.vehicle.length_m,
-            hull_diameter_m=scenario.vehicle.diameter_m,
-            ground_clearance=scenario.constraints.ground_clearance,
-            glide_slope=scenario.constraints.glide_slope_deg > 0,
-            ipopt_options=opts,
-        )
+        problem: dict[str, Any] = {
+            "hull_length_m": scenario.vehicle.length_m,
+            "hull_diameter_m": scenario.vehicle.diameter_m,
+            "ground_clearance": scenario.constraints.ground_clearance,
+            "glide_slope": scenario.constraints.glide_slope_deg > 0,
+        }
+        if solver == "fatrop":
+            fopts = fatrop_options(opts)
+            return build_fatrop_nlp(model, mesh, scaling, fatrop_options=fopts, **problem)
+        return build_nlp(model, mesh, scaling, ipopt_options=opts, **problem)
 
     nlp = built(
         warm,
@@ -321,15 +340,34 @@ def solve(
     )
     if homotopy and tried_cold and _may_retry(solution, runs, scenario):
         solution = _altitude_homotopy(
-            solution, scenario, nodes=n, degree=degree, params=params, solver=solver
+            solution,
+            scenario,
+            nodes=n,
+            degree=degree,
+            params=params,
+            solver=solver,
+            fatrop_fallback=False,
         )
+    if solver == "fatrop" and not solution.success and fatrop_fallback:
+        solution = _ipopt_fallback(solution, scenario, nodes=n, degree=degree, params=params)
     if raise_on_failure and not solution.success:
         raise SolveError(
-            f"IPOPT did not converge: {solution.return_status} after {runs.iterations} iterations "
+            f"{solution.solver.upper()} did not converge: {solution.return_status} after {runs.iterations} iterations "
             f"in {runs.time_s:.2f} s ({runs.count} run(s) from {n_guesses} initial guess(es); "
             f"{n} nodes)"
         )
     return solution
+
+
+def _ipopt_fallback(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
+    """FATROP failed: the same solve with IPOPT (whatever solved before FATROP still solves).
+
+    The result records ``solver: ipopt`` and, in its settings, what FATROP ended with; the
+    iterations and times add up both solvers' runs.
+    """
+    retry = solve(scenario, raise_on_failure=False, solver="ipopt", **options)
+    settings = dict(retry.solver_settings, fallback_from=f"fatrop: {failed.return_status}")
+    return dataclasses.replace(_summed(retry, [failed, retry]), solver_settings=settings)
 
 
 def _altitude_homotopy(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
@@ -485,7 +523,14 @@ class _Runs:
     ) -> Solution:
         par = np.concatenate([fixed_par, mesh.segment_lengths])
         t0 = time.perf_counter()
-        result = nlp.solver(p=par, **bounds, **args)
+        raised = False
+        if nlp.stages is not None:  # FATROP: primal start only (it takes no dual warm start)
+            try:
+                result = nlp.stages.call(nlp.solver, par, bounds, args["x0"])
+            except RuntimeError:  # FATROP raises on a numerical breakdown: a failed run
+                result, raised = nlp.stages.unsolved(args["x0"], nlp.lbg.size), True
+        else:
+            result = nlp.solver(p=par, **bounds, **args)
         # CasADi swallows an interrupt raised while IPOPT runs (the run ends as
         # NonIpopt_Exception_Thrown): re-raise it here, so it is never retried as a failure.
         interrupts.check()
@@ -497,6 +542,9 @@ class _Runs:
         self.time_s += elapsed
         self.count += 1
         return_status = str(stats.get("return_status", "unknown"))
+        if nlp.solver_name == "fatrop":  # FATROP reports a return flag; 0 is converged
+            ok = stats.get("success") and not raised
+            return_status = "Solve_Succeeded" if ok else f"FATROP_flag_{return_status}"
         status = "optimal" if return_status == "Solve_Succeeded" else return_status
         solution = _extract(
             nlp,
@@ -642,7 +690,7 @@ def _extract(
         "transcription": "LGR segments",
         "degree": degree,
         "scaling": {"state": list(sc.state), "control": list(sc.control), "time_s": sc.time_s},
-        "ipopt": {k: v for k, v in nlp.options.items()},
+        nlp.solver_name: {k: v for k, v in nlp.options.items()},
         "ground_clearance": nlp.ground_clearance,
         "glide_slope": nlp.glide_slope,
         "rate_limited": {"throttle": nlp.rate_limited[0], "gimbal": nlp.rate_limited[1]},
@@ -673,4 +721,5 @@ def _extract(
         },
         initial_guess=info["guess"],
         attempts=info["attempts"],
+        solver=nlp.solver_name,
     )

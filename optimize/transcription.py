@@ -117,7 +117,7 @@ class Mesh:
         rows, cols, vals = [], [], []
         for j, d in enumerate(self.segment_sizes):
             a = int(self.starts[j])
-            block = _segment_d(int(d))
+            block = segment_d(int(d))
             r, c = np.nonzero(np.ones_like(block))
             rows.append(a + r)
             cols.append(a + c)
@@ -157,7 +157,8 @@ def sparse_dm(n_rows: int, n_cols: int, rows: Any, cols: Any, vals: Any) -> ca.D
 
 
 @lru_cache(maxsize=64)
-def _segment_d(d: int) -> np.ndarray:
+def segment_d(d: int) -> np.ndarray:
+    """(d, d + 1): the LGR differentiation matrix of a segment of ``d`` points and its end."""
     nodes = np.concatenate([lgr_points(d), [1.0]])
     return differentiation_matrix(nodes)[:d, :]
 
@@ -286,6 +287,10 @@ class BuiltNLP:
     ubg: np.ndarray
     # Which controls (throttle, gimbal) carry a rate limit.
     rate_limited: tuple[bool, bool] = (False, False)
+    # "ipopt", or "fatrop": then ``solver`` runs the stage-ordered NLP of optimize.stages and
+    # ``stages`` maps its vectors to this layout (which ``lbg``/``ubg`` still describe).
+    solver_name: str = "ipopt"
+    stages: Any = None
 
 
 _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
@@ -373,22 +378,13 @@ def build_nlp(
     )
 
     g_parts = [ca.vec(defects)]
-    r_up, r_north, phi = x_phys[R_UP, :], x_phys[R_NORTH, :], x_phys[PHI, :]
+    at = {R_UP: x_phys[R_UP, :], R_NORTH: x_phys[R_NORTH, :], PHI: x_phys[PHI, :]}
+    rows_x = [at.get(i) for i in range(n_st)]
     if ground_clearance:
-        # Hull = L x D rectangle, aft end l_cm behind the CM: the 4 corners' heights >= 0.
-        hull = dataclasses.replace(
-            model.params, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m
-        )
-        at = {R_UP: r_up, R_NORTH: r_north, PHI: phi}
-        hull_x = [at.get(i) for i in range(n_st)]
-        corners = hull_corner_heights(hull_x, hull, casadi_ops())
+        corners = hull_heights(model, hull_length_m, hull_diameter_m, rows_x)
         g_parts.append(ca.vec(ca.vertcat(*corners)) / scaling.state[R_UP])
     if glide_slope:
-        # Cone with its apex on the ground at the landing point: r_up >= tan(g) |north - n_f|,
-        # written as two smooth half-planes. The final CM sits l_cm inside it, not on its apex.
-        dn = r_north - par[2]
-        cone = ca.vertcat(r_up - par[3] * dn, r_up + par[3] * dn)
-        g_parts.append(ca.vec(cone) / scaling.state[R_UP])
+        g_parts.append(ca.vec(glide_cone(rows_x, par)) / scaling.state[R_UP])
     n_before_rates = sum(int(part.shape[0]) for part in g_parts)
     rates, rate_equal = rate_constraints(mesh, u_phys, tf, seg_len, par, scaling, rate_limited)
     g = ca.vertcat(*g_parts, rates)
@@ -446,6 +442,28 @@ def build_nlp(
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
     return built
+
+
+def hull_heights(model: PlanModel, hull_length_m: float, hull_diameter_m: float, x: Any) -> Any:
+    """The 4 hull corners' heights (m) at states ``x`` (indexable by state, any CasADi shape).
+
+    Hull = L x D rectangle, aft end l_cm behind the CM; the path constraint is heights >= 0.
+    """
+    hull = dataclasses.replace(
+        model.params, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m
+    )
+    return hull_corner_heights(x, hull, casadi_ops())
+
+
+def glide_cone(x: Any, par: Any) -> Any:
+    """The glide-slope cone's two half-planes (m, ``>= 0`` inside) at states ``x``.
+
+    The apex is on the ground at the landing point: r_up >= tan(g) |north - n_f|, written as two
+    smooth half-planes. The final CM sits l_cm inside it, not on its apex. ``par[2]`` is the
+    landing north (m), ``par[3]`` the slope's tangent (:data:`PARAM_NAMES`).
+    """
+    dn = x[R_NORTH] - par[2]
+    return ca.vertcat(x[R_UP] - par[3] * dn, x[R_UP] + par[3] * dn)
 
 
 def point_dynamics(model: PlanModel) -> Any:

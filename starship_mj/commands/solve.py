@@ -46,7 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--solver",
         choices=("ipopt", "fatrop"),
         default="ipopt",
-        help="NLP solver (default ipopt; fatrop is not wired to this transcription yet)",
+        help="NLP solver (default ipopt; fatrop: the stage-structured solver, with an IPOPT "
+        "fallback; docs/optimize.md)",
     )
     parser.add_argument(
         "--elastic",
@@ -77,8 +78,6 @@ def run(args: argparse.Namespace) -> int:
     degree = DEFAULT_DEGREE if args.degree is None else args.degree
     if degree < 1:
         raise ScenarioError(f"--degree: must be >= 1, got {degree}")
-    if args.solver != "ipopt":
-        raise ScenarioError(f"--solver: {args.solver} is not wired to this transcription yet")
     params = params_from_scenario(scenario)  # a bad aero table fails here, before any work
     out = claim_output_folder(args.out)
     n = scenario.solver.nodes
@@ -97,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
         raise
     print(
         f"solve: {sol.status} in {sol.iterations} iterations; "
-        f"build {sol.build_time_s * 1e3:.0f} ms, IPOPT {sol.solve_time_s * 1e3:.0f} ms; "
+        f"build {sol.build_time_s * 1e3:.0f} ms, {sol.solver.upper()} "
+        f"{sol.solve_time_s * 1e3:.0f} ms; "
         f"t_f = {sol.t_final_s:.4f} s, cost = {sol.cost:.6g}"
     )
     report = audit(sol)

@@ -1,0 +1,470 @@
+"""The same LGR transcription, stage-ordered for FATROP's Riccati recursion.
+
+FATROP solves optimal-control NLPs of the form ``x_{k+1} - F_k(x_k, u_k) = 0`` plus per-stage path
+constraints, exploiting the banded KKT matrix (``docs/optimize.md``, "FATROP"). CasADi detects the
+stages from the sparsity of the constraint Jacobian when the variables are ordered stage by stage
+and each stage's gap-closing rows come first. Here one stage is one LGR segment:
+
+* stage state ``x_j``: the segment's first state point, a copy of ``t_f`` (``t_f' = 0``), and for
+  each rate-limited control the previous segment's control polynomial at its end;
+* stage "control" ``u_j``: the segment's controls at its ``d`` points, then its ``d - 1`` interior
+  state points;
+* gap rows: the segment's end state by the Radau quadrature (the integral form of the collocation
+  equations: ``X_i = X_0 + h/2 (A F)_i`` with ``A = D[:, 1:]^-1``, the last row closing the gap),
+  ``t_f`` carried, and the end value of each limited control's polynomial;
+* path rows: the interior integral-form rows, the control continuity, the path and rate
+  constraints of the segment's points.
+
+The integral form is ``A`` times the differential form of :mod:`optimize.transcription`, so the
+primal solution is the same; the multipliers map back through ``A^T`` (:class:`StageMaps`), and a
+solution from either solver warm-starts the other.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sps
+
+from optimize.transcription import (
+    CACHE_SIZE,
+    PARAM_NAMES,
+    RATE_PARAMS,
+    BuiltNLP,
+    Layout,
+    Mesh,
+    Scaling,
+    bernstein_derivative_matrix,
+    end_extrapolation_row,
+    glide_cone,
+    hull_heights,
+    lgr_weights,
+    point_dynamics,
+    segment_d,
+)
+from starship_mj.fingerprint import ContentCache
+from starship_mj.physics import N_CONTROLS, R_UP, params_key
+from starship_mj.planning import PlanModel
+
+
+# How the stage NLP is traced: "sx" (the stage functions inlined into one SX graph), "mx" (an MX
+# graph of stage-function calls, derivatives by MX AD) or "mx-expand" (that graph expanded to SX).
+STAGE_SYMBOLICS = "sx"
+
+
+@lru_cache(maxsize=64)
+def integration_matrix(d: int) -> np.ndarray:
+    """(d, d): ``A = D[:, 1:]^-1`` of a segment's LGR differentiation matrix ``D`` (d, d + 1).
+
+    The rows of ``D`` sum to zero, so ``D X = c F`` is ``X[1:] = X[0] + c A F``; the last row of
+    ``A`` holds the LGR quadrature weights.
+    """
+    return np.linalg.inv(segment_d(d)[:, 1:])
+
+
+@dataclass(frozen=True)
+class StageMaps:
+    """Linear maps between the IPOPT layout (:class:`Layout`) and the stage-ordered one.
+
+    ``to_stages`` maps a scaled IPOPT vector ``w`` to the stage vector (``t_f`` copied into every
+    stage, the carried control end values computed); ``from_stages`` picks ``w`` back. Multipliers:
+    ``lam_x`` (IPOPT) ``= to_stages.T @ lam_x`` (stages) since the copies share one bound each;
+    ``lam_g`` (IPOPT) ``= g_from_stages @ lam_g`` (stages): ``A^T`` on the defects, a permutation
+    on the path and rate rows.
+    """
+
+    to_stages: Any  # sparse (n_w stages, n_w IPOPT)
+    bound_of: np.ndarray  # (n_w stages,): the IPOPT variable whose bounds apply, -1 for none
+    from_stages: Any  # sparse (n_w IPOPT, n_w stages)
+    g_from_stages: Any  # sparse (n_g IPOPT, n_g stages)
+    n_stages: int
+    lbg: np.ndarray  # bounds of the stage-ordered constraints
+    ubg: np.ndarray
+
+    def bounds(self, lbx: np.ndarray, ubx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """IPOPT-layout variable bounds -> stage-layout ones (carried end values free)."""
+        has = self.bound_of >= 0
+        lo = np.full(self.bound_of.size, -np.inf)
+        hi = np.full(self.bound_of.size, np.inf)
+        lo[has], hi[has] = lbx[self.bound_of[has]], ubx[self.bound_of[has]]
+        return lo, hi
+
+    def unsolved(self, x0: np.ndarray, n_g: int) -> dict:
+        """What a run that raised leaves: its start, no cost, zero multipliers."""
+        return {"x": x0, "f": np.nan, "lam_g": np.zeros(n_g), "lam_x": np.zeros(x0.size)}
+
+    def call(self, solver: Any, par: np.ndarray, bounds: dict, x0: np.ndarray) -> dict:
+        """Run the stage solver from an IPOPT-layout start; the result in the IPOPT layout."""
+        lbx, ubx = self.bounds(bounds["lbx"], bounds["ubx"])
+        res = solver(p=par, x0=self.to_stages @ x0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
+        return {
+            "x": self.from_stages @ np.asarray(res["x"]).ravel(),
+            "f": res["f"],
+            "lam_g": self.g_from_stages @ np.asarray(res["lam_g"]).ravel(),
+            "lam_x": self.to_stages.T @ np.asarray(res["lam_x"]).ravel(),
+        }
+
+
+class _Rows:
+    """Collects constraint rows as (IPOPT row, coefficient) lists, one entry per stage row."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.eq: list[bool] = []
+        self.rows: list[int] = []  # stage row index
+        self.cols: list[int] = []  # IPOPT row index
+        self.vals: list[float] = []
+
+    def add(self, count: int, equality: bool, ipopt_rows: Any = None, sign: float = 1.0) -> None:
+        if ipopt_rows is not None:
+            self.rows += list(range(self.n, self.n + count))
+            self.cols += [int(r) for r in ipopt_rows]
+            self.vals += [sign] * count
+        self.eq += [equality] * count
+        self.n += count
+
+
+def _ipopt_row_offsets(mesh: Mesh, layout: Layout, n_hull: int, n_cone: int, limited: Any) -> dict:
+    """Where the path and rate rows of each kind start in the IPOPT constraint vector."""
+    n, n_seg = mesh.n_nodes, len(mesh.segment_sizes)
+    hull0 = layout.n_defects
+    cone0 = hull0 + n_hull * (n + 1)
+    rate0 = cone0 + n_cone * (n + 1)
+    n_b = int(sum(max(int(d) - 1, 0) for d in mesh.segment_sizes))
+    rates = {}
+    for k, on in enumerate(limited):
+        if on:
+            n_jump = n_seg - 1
+            rates[k] = (rate0, rate0 + n_jump, rate0 + n_jump + n_b)  # jumps, minus, plus
+            rate0 += n_jump + 2 * n_b
+    return {"hull": hull0, "cone": cone0, "rates": rates, "n_g": rate0}
+
+
+def build_stage_nlp(
+    model: PlanModel,
+    mesh: Mesh,
+    scaling: Scaling,
+    layout: Layout,
+    *,
+    hull_length_m: float,
+    hull_diameter_m: float,
+    ground_clearance: bool,
+    glide_slope: bool,
+    rate_limited: tuple[bool, bool],
+    fatrop_options: dict[str, Any],
+) -> tuple[Any, StageMaps, float]:
+    """The FATROP solver of the stage-ordered transcription (module docstring), its maps and
+    its build time (s).
+
+    Same NLP as :func:`optimize.transcription.build_nlp` with the same scaling, parameters
+    (``PARAM_NAMES`` then segment lengths) and bounds (mapped by :class:`StageMaps`).
+    """
+    t0 = time.perf_counter()
+    n_st = model.layout.size
+    limited = [k for k in range(N_CONTROLS) if rate_limited[k]]
+    n_r = len(limited)
+    n_x = n_st + 1 + n_r
+    sizes = [int(d) for d in mesh.segment_sizes]
+    starts = mesh.starts
+    n_seg = len(sizes)
+    n_hull = 4 if ground_clearance else 0
+    n_cone = 2 if glide_slope else 0
+    offs = _ipopt_row_offsets(mesh, layout, n_hull, n_cone, rate_limited)
+
+    xs, us = np.array(scaling.state), np.array(scaling.control)
+    f_point = point_dynamics(model)
+    hull = (model, hull_length_m, hull_diameter_m)
+    sym: Any = ca.SX if STAGE_SYMBOLICS == "sx" else ca.MX
+    par = sym.sym("p", len(PARAM_NAMES) + n_seg)
+    fixed = par[: len(PARAM_NAMES)]
+    point = _PointTerms(f_point, xs, us, scaling, hull, ground_clearance, glide_slope)
+    stage_funs = {d: _stage_function(d, point, n_x, limited) for d in set(sizes)}
+    end_fun = _end_function(point, n_x)
+
+    # Variable offsets and the IPOPT <-> stage maps of the primal vector.
+    n_u = [N_CONTROLS * d + n_st * (d - 1) for d in sizes]
+    offset = np.concatenate([[0], np.cumsum([n_x + m for m in n_u])]).astype(int)
+    n_w = int(offset[-1]) + n_x
+    to_r, to_c, to_v, direct = [], [], [], []
+
+    def put(stage_idx: int, ipopt_idx: int, value: float = 1.0, source: bool = True) -> None:
+        to_r.append(stage_idx)
+        to_c.append(ipopt_idx)
+        to_v.append(value)
+        direct.append(source)  # where from_stages reads the IPOPT variable back
+
+    n = mesh.n_nodes
+    x_at = lambda p, k: n_st * p + k  # noqa: E731 (IPOPT layout: X row-major, U, t_f)
+    u_at = lambda p, c: layout.n_x + N_CONTROLS * p + c  # noqa: E731
+    for j, d in enumerate([*sizes, 0]):
+        o, a = int(offset[j]), int(starts[j])
+        for k in range(n_st):
+            put(o + k, x_at(a, k))
+        put(o + n_st, layout.n_w - 1, source=j == 0)
+        for r, c in enumerate(limited):
+            if j == 0:
+                put(o + n_st + 1 + r, u_at(0, c), source=False)
+            else:  # the previous segment's polynomial at its end
+                dp, ap = sizes[j - 1], int(starts[j - 1])
+                for i, v in enumerate(end_extrapolation_row(dp)):
+                    put(o + n_st + 1 + r, u_at(ap + i, c), float(v), source=False)
+        for i in range(d):
+            for c in range(N_CONTROLS):
+                put(o + n_x + N_CONTROLS * i + c, u_at(a + i, c))
+        for i in range(1, d):
+            for k in range(n_st):
+                put(o + n_x + N_CONTROLS * d + n_st * (i - 1) + k, x_at(a + i, k))
+    to_stages = sps.csr_matrix((to_v, (to_r, to_c)), shape=(n_w, layout.n_w))
+    pick = np.array(direct)
+    from_stages = sps.csr_matrix(
+        (np.ones(int(pick.sum())), (np.array(to_c)[pick], np.array(to_r)[pick])),
+        shape=(layout.n_w, n_w),
+    )
+
+    # The NLP: stage by stage, gap rows first, then the stage's path rows.
+    w = sym.sym("w", n_w)
+    g_parts, cost = [], 0
+    rows = _Rows()
+    g_back_r, g_back_c, g_back_v = [], [], []  # lam_g IPOPT = G @ lam_g stages (defects)
+    for j, d in enumerate(sizes):
+        o, a = int(offset[j]), int(starts[j])
+        xk = w[o : o + n_x]
+        uk = w[o + n_x : o + n_x + n_u[j]]
+        xn = w[int(offset[j + 1]) : int(offset[j + 1]) + n_x]
+        gap, path, c = stage_funs[d](xk, uk, xn, fixed, par[len(PARAM_NAMES) + j])
+        g_parts += [gap, path]
+        cost = cost + c
+        # lam_Delta (d rows x n_st) = A^T lam_E, E rows 1..d: interior rows in path, the last
+        # one the gap row.
+        amat = integration_matrix(d)
+        gap0 = rows.n
+        rows.add(n_st, True)
+        rows.add(1, True)  # t_f carried: no IPOPT row
+        rows.add(n_r, True)  # end values carried (multiplier: minus the continuity one's)
+        interior0 = rows.n
+        rows.add(n_st * (d - 1), True)
+        for i in range(1, d + 1):  # E row i
+            base = gap0 if i == d else interior0 + n_st * (i - 1)
+            for r_delta in range(d):
+                if amat[i - 1, r_delta] != 0.0:
+                    for k in range(n_st):
+                        g_back_r.append(x_at(a + r_delta, k))
+                        g_back_c.append(base + k)
+                        g_back_v.append(float(amat[i - 1, r_delta]))
+        for c_k in limited:
+            jump0 = offs["rates"][c_k][0]
+            rows.add(1, True, [jump0 + j - 1] if j > 0 else None, -1.0)
+        _path_rows(rows, offs, a, d, n_hull, n_cone)
+        for c_k in limited:
+            _, minus0, plus0 = offs["rates"][c_k]
+            b0 = int(sum(max(s - 1, 0) for s in sizes[:j]))
+            rows.add(d - 1, False, range(minus0 + b0, minus0 + b0 + d - 1))
+            rows.add(d - 1, False, range(plus0 + b0, plus0 + b0 + d - 1))
+    x_end = w[int(offset[-1]) : n_w]
+    g_parts.append(end_fun(x_end, fixed))
+    _path_rows(rows, offs, n, 1, n_hull, n_cone)
+    g = ca.vertcat(*g_parts)
+    assert rows.n == int(g.shape[0])
+    n_g_ip = offs["n_g"]
+    g_back = sps.csr_matrix(
+        (
+            np.concatenate([g_back_v, rows.vals]),
+            (np.concatenate([g_back_r, rows.cols]), np.concatenate([g_back_c, rows.rows])),
+        ),
+        shape=(n_g_ip, rows.n),
+    )
+    solver = ca.nlpsol(
+        "landing_stages",
+        "fatrop",
+        {"x": w, "p": par, "f": cost, "g": g},
+        {
+            "structure_detection": "auto",
+            "equality": list(rows.eq),
+            "expand": STAGE_SYMBOLICS == "mx-expand",
+            "print_time": False,
+            "record_time": True,
+            "fatrop": fatrop_options,
+        },
+    )
+    bound_of = np.full(n_w, -1)
+    bound_of[np.array(to_r)[pick]] = np.array(to_c)[pick]
+    bound_of[offset + n_st] = layout.n_w - 1  # every copy of t_f has t_f's bounds
+    maps = StageMaps(
+        to_stages=to_stages,
+        bound_of=bound_of,
+        from_stages=from_stages,
+        g_from_stages=g_back,
+        n_stages=n_seg,
+        lbg=np.zeros(rows.n),
+        ubg=np.where(rows.eq, 0.0, np.inf),
+    )
+    return solver, maps, time.perf_counter() - t0
+
+def _path_rows(rows: _Rows, offs: dict, a: int, d: int, n_hull: int, n_cone: int) -> None:
+    """Book the path rows of points ``a .. a + d - 1``: per point its hull rows, then its cone."""
+    for p in range(a, a + d):
+        rows.add(n_hull, False, range(offs["hull"] + n_hull * p, offs["hull"] + n_hull * (p + 1)))
+        rows.add(n_cone, False, range(offs["cone"] + n_cone * p, offs["cone"] + n_cone * (p + 1)))
+
+
+@dataclass(frozen=True)
+class _PointTerms:
+    """What the stage functions evaluate at one point (scaled in, scaled out)."""
+
+    f_point: Any
+    xs: np.ndarray
+    us: np.ndarray
+    scaling: Scaling
+    hull: tuple[PlanModel, float, float]
+    ground_clearance: bool
+    glide_slope: bool
+
+    @property
+    def n_st(self) -> int:
+        return len(self.xs)
+
+    def path(self, x_scaled: Any, fixed: Any) -> Any:
+        """Path rows at one state point: hull corners' heights, then the glide-slope cone."""
+        x = x_scaled * ca.DM(self.xs)
+        scale_up = self.scaling.state[R_UP]
+        parts = []
+        if self.ground_clearance:
+            parts.append(ca.vertcat(*hull_heights(*self.hull, x)) / scale_up)
+        if self.glide_slope:
+            parts.append(glide_cone(x, fixed) / scale_up)
+        return ca.vertcat(*parts) if parts else ca.SX(0, 1)
+
+
+def _stage_function(d: int, point: _PointTerms, n_x: int, limited: list[int]) -> Any:
+    """SX ``(x_j, u_j, x_{j+1}, fixed parameters, segment length) -> (gap, path, cost)``."""
+    n_st = point.n_st
+    xk = ca.SX.sym("xk", n_x)
+    uk = ca.SX.sym("uk", N_CONTROLS * d + n_st * (d - 1))
+    xn = ca.SX.sym("xn", n_x)
+    fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
+    seg_len = ca.SX.sym("seg_len")
+    x0, tf_s, uprev = xk[:n_st], xk[n_st], xk[n_st + 1 :]
+    u = ca.reshape(uk[: N_CONTROLS * d], N_CONTROLS, d)  # column i = control at point i
+    x_in = ca.reshape(uk[N_CONTROLS * d :], n_st, d - 1)
+    x_pts = ca.horzcat(x0, x_in)  # the d collocation points
+    tf = tf_s * point.scaling.time_s
+    half = 0.5 * seg_len
+    u_phys = u * ca.repmat(ca.DM(point.us), 1, d)
+    f = point.f_point.map(d)(x_pts * ca.repmat(ca.DM(point.xs), 1, d), u_phys)
+    f = f / ca.repmat(ca.DM(point.xs), 1, d)
+    quad = ca.mtimes(f, ca.DM(integration_matrix(d)).T) * (tf * half)  # n_st x d
+    x_next = ca.horzcat(x_in, xn[:n_st])
+    e = x_next - ca.repmat(x0, 1, d) - quad  # column i - 1: integral row i
+    end_row = ca.DM(end_extrapolation_row(d)).T
+    gap = ca.vertcat(
+        e[:, d - 1],
+        xn[n_st] - tf_s,
+        *[xn[n_st + 1 + r] - ca.mtimes(u[c, :], end_row.T) for r, c in enumerate(limited)],
+    )
+    path = [ca.vec(e[:, : d - 1])]
+    path += [u[c, 0] - uprev[r] for r, c in enumerate(limited)]
+    path += [point.path(x_pts[:, i], fixed) for i in range(d)]
+    bern = ca.DM(bernstein_derivative_matrix(d))
+    for c in limited:
+        scale = point.scaling.control[c]
+        rate_tf = ca.mtimes(bern, u_phys[c, :].T) / half  # du/dtau / h = t_f du/dt
+        limit = fixed[RATE_PARAMS[c]]
+        path += [(limit * tf - rate_tf) / scale, (limit * tf + rate_tf) / scale]
+    running = fixed[0] * u_phys[0, :] ** 2 + fixed[1] * u_phys[1, :] ** 2
+    cost = 0.5 * tf * half * ca.dot(ca.DM(lgr_weights(d)), running.T)
+    return ca.Function(
+        f"stage{d}", [xk, uk, xn, fixed, seg_len], [gap, ca.vertcat(*path), cost]
+    )
+
+
+def _end_function(point: _PointTerms, n_x: int) -> Any:
+    """SX ``(x_N, fixed parameters) -> path rows`` of the final state point."""
+    xe = ca.SX.sym("xe", n_x)
+    fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
+    return ca.Function("end", [xe, fixed], [point.path(xe[: point.n_st], fixed)])
+
+
+_CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
+
+
+def clear_cache() -> None:
+    """Forget every built stage solver (benchmarks time cold builds with this)."""
+    _CACHE.clear()
+
+
+def build_fatrop_nlp(
+    model: PlanModel,
+    mesh: Mesh,
+    scaling: Scaling,
+    *,
+    hull_length_m: float,
+    hull_diameter_m: float,
+    ground_clearance: bool,
+    glide_slope: bool,
+    fatrop_options: dict[str, Any],
+    rate_limited: tuple[bool, bool] | None = None,
+) -> BuiltNLP:
+    """The cached FATROP counterpart of :func:`optimize.transcription.build_nlp`.
+
+    The returned :class:`BuiltNLP` describes the IPOPT layout (``layout``, ``lbg``, ``ubg``), so
+    bounds, guesses and solutions are shared with IPOPT; ``stages`` runs the stage solver on it.
+    """
+    if rate_limited is None:
+        rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
+    key = (
+        params_key(model.params),
+        model.wind,
+        rate_limited,
+        tuple(mesh.segment_sizes.tolist()),
+        scaling,
+        float(hull_length_m),
+        float(hull_diameter_m),
+        ground_clearance,
+        glide_slope,
+        tuple(sorted((k, repr(v)) for k, v in fatrop_options.items())),
+    )
+
+    def make() -> BuiltNLP:
+        n_path = (4 if ground_clearance else 0) + (2 if glide_slope else 0)
+        layout = Layout(mesh.n_nodes, n_path, model.layout.size)
+        solver, maps, build_s = build_stage_nlp(
+            model,
+            mesh,
+            scaling,
+            layout,
+            hull_length_m=hull_length_m,
+            hull_diameter_m=hull_diameter_m,
+            ground_clearance=ground_clearance,
+            glide_slope=glide_slope,
+            rate_limited=rate_limited,
+            fatrop_options=fatrop_options,
+        )
+        offs = _ipopt_row_offsets(mesh, layout, n_path - (2 if glide_slope else 0),
+                                  2 if glide_slope else 0, rate_limited)
+        ubg = np.full(offs["n_g"], np.inf)
+        ubg[: layout.n_defects] = 0.0
+        for jump0, minus0, _ in offs["rates"].values():
+            ubg[jump0:minus0] = 0.0
+        return BuiltNLP(
+            solver=solver,
+            mesh=mesh,
+            layout=layout,
+            scaling=scaling,
+            ground_clearance=ground_clearance,
+            glide_slope=glide_slope,
+            build_time_s=build_s,
+            options=dict(fatrop_options),
+            model=model,
+            lbg=np.zeros(offs["n_g"]),
+            ubg=ubg,
+            rate_limited=rate_limited,
+            solver_name="fatrop",
+            stages=maps,
+        )
+
+    return _CACHE.get(key, make)
