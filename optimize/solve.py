@@ -535,7 +535,7 @@ class _Runs:
         # NonIpopt_Exception_Thrown): re-raise it here, so it is never retried as a failure.
         interrupts.check()
         elapsed = time.perf_counter() - t0
-        stats = nlp.solver.stats()
+        stats = {} if raised else nlp.solver.stats()
         self.cpu_s += float(stats.get("t_proc_total", 0.0))
         iters = int(stats.get("iter_count", 0))
         self.iterations += iters
@@ -543,8 +543,8 @@ class _Runs:
         self.count += 1
         return_status = str(stats.get("return_status", "unknown"))
         if nlp.solver_name == "fatrop":  # FATROP reports a return flag; 0 is converged
-            ok = stats.get("success") and not raised
-            return_status = "Solve_Succeeded" if ok else f"FATROP_flag_{return_status}"
+            flag = "exception" if raised else return_status
+            return_status = "Solve_Succeeded" if stats.get("success") else f"FATROP_flag_{flag}"
         status = "optimal" if return_status == "Solve_Succeeded" else return_status
         solution = _extract(
             nlp,

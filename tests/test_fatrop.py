@@ -1,0 +1,126 @@
+"""FATROP on the stage-ordered transcription, cross-checked against IPOPT on the same mesh.
+
+Both solvers solve the same NLP (optimize/stages.py writes the collocation equations in their
+integral form, ``A`` times IPOPT's differential form), so on one mesh their optima agree to the
+solvers' tolerance, and the multipliers mapped back give the same costates and audit figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from test_plan import ALL_CASE, SEED
+
+import optimize
+from optimize import stages
+from optimize.audit import audit
+from optimize.solve import boundary_and_scaling
+from optimize.transcription import make_mesh
+from starship_mj.planning import plan_model
+
+# Both stop at tol 1e-8 (scaled KKT error); t_f is the flattest direction of the problem: on
+# one mesh the two optima differ by <= 6e-7 relative in t_f (measured on 5 cases), 1e-6 is the
+# cross-check the solver choice promises (docs/optimize.md, "FATROP").
+SAME_MESH_TF_REL_TOL = 1e-6
+# The cost is flat at the optimum: measured <= 6e-8 relative.
+SAME_MESH_COST_REL_TOL = 1e-6
+# Costates from mapped multipliers: measured <= 1e-5 of max |lambda| on the same mesh.
+COSTATE_REL_TOL = 1e-4
+# max |H| of both solutions: the same discretisation error, measured within 1 %.
+HAMILTONIAN_REL_TOL = 0.05
+NODES = 100
+GROUND_AND_GLIDE = dataclasses.replace(
+    SEED,
+    constraints=dataclasses.replace(SEED.constraints, ground_clearance=True, glide_slope_deg=10.0),
+)
+HIGHER = dataclasses.replace(
+    SEED,
+    initial=dataclasses.replace(
+        SEED.initial, altitude_m=1.3 * SEED.initial.altitude_m, north_m=SEED.initial.north_m + 20
+    ),
+)
+
+
+def test_stage_maps_invert_and_fatrop_detects_one_stage_per_segment() -> None:
+    sol = optimize.solve(ALL_CASE, solver="fatrop", nodes=NODES, refine=False)
+    nlp = next(iter(stages._CACHE._items.values()))
+    maps = nlp.stages
+    n_w = nlp.layout.n_w
+    assert np.array_equal((maps.from_stages @ maps.to_stages).toarray(), np.eye(n_w))
+    stats = nlp.solver.stats()
+    assert stats["N"] == len(make_mesh(NODES).segment_sizes) == maps.n_stages
+    # Stage state: 7 states, t_f, the two rate-limited controls' end values.
+    assert stats["nx"][0] == plan_model(ALL_CASE).layout.size + 1 + 2
+    assert sol.solver == "fatrop" and sol.success
+
+
+@pytest.mark.parametrize(
+    "name", ["seed", "mass+rate+wind", "ground+glide", "higher start"], ids=str
+)
+def test_fatrop_matches_ipopt_on_the_same_mesh(name: str) -> None:
+    scenario = {
+        "seed": SEED,
+        "mass+rate+wind": ALL_CASE,
+        "ground+glide": GROUND_AND_GLIDE,
+        "higher start": HIGHER,
+    }[name]
+    a = optimize.solve(scenario, nodes=NODES, refine=False)
+    b = optimize.solve(scenario, nodes=NODES, refine=False, solver="fatrop")
+    assert (a.solver, b.solver) == ("ipopt", "fatrop") and b.success
+    print(f"{name}: t_f {a.t_final_s:.9f} vs {b.t_final_s:.9f}, cost {a.cost:.9f} vs {b.cost:.9f}")
+    assert b.t_final_s == pytest.approx(a.t_final_s, rel=SAME_MESH_TF_REL_TOL)
+    assert b.cost == pytest.approx(a.cost, rel=SAME_MESH_COST_REL_TOL)
+    scale = np.abs(a.costate).max()
+    assert np.abs(b.costate - a.costate).max() <= COSTATE_REL_TOL * scale
+    ra, rb = audit(a), audit(b)
+    assert rb.kkt_sign_violations == ra.kkt_sign_violations == 0
+    assert rb.hamiltonian_max_abs == pytest.approx(ra.hamiltonian_max_abs, rel=HAMILTONIAN_REL_TOL)
+    assert rb.hamiltonian_ok == ra.hamiltonian_ok
+
+
+def test_refined_fatrop_solve_passes_the_audit() -> None:
+    """The default pipeline (loose first solve, switch-aligned mesh, full-tolerance re-solve)
+    with FATROP: its mesh follows its own first solve, so t_f is compared at the mesh level."""
+    a = optimize.solve(SEED)
+    b = optimize.solve(SEED, solver="fatrop")
+    assert b.solver == "fatrop" and b.refined
+    # The refined meshes differ (each follows its own loose first solve): 100 vs 200 nodes move
+    # t_f by ~1e-6, and the two refined optima are measured 1.4e-6 apart.
+    assert b.t_final_s == pytest.approx(a.t_final_s, rel=1e-5)
+    assert audit(b).hamiltonian_ok and audit(b).kkt_sign_violations == 0
+
+
+def test_ipopt_takes_over_when_fatrop_fails(monkeypatch) -> None:
+    def breaks(self, *args, **kwargs):
+        raise RuntimeError("simulated FATROP breakdown")
+
+    monkeypatch.setattr(stages.StageMaps, "call", breaks)
+    sol = optimize.solve(SEED, nodes=40, solver="fatrop")
+    ref = optimize.solve(SEED, nodes=40)
+    assert sol.solver == "ipopt" and sol.success
+    assert sol.solver_settings["fallback_from"].startswith("fatrop: FATROP_flag")
+    assert sol.t_final_s == ref.t_final_s and sol.cost == ref.cost
+    assert sol.iterations == ref.iterations  # the failed runs took none
+
+
+def test_stage_bounds_follow_the_ipopt_bounds() -> None:
+    model = plan_model(ALL_CASE)
+    x0, xf, scaling = boundary_and_scaling(ALL_CASE, model.params)
+    nlp = stages.build_fatrop_nlp(
+        model,
+        make_mesh(20),
+        scaling,
+        hull_length_m=ALL_CASE.vehicle.length_m,
+        hull_diameter_m=ALL_CASE.vehicle.diameter_m,
+        ground_clearance=False,
+        glide_slope=False,
+        fatrop_options={"print_level": 0},
+    )
+    lbx = np.arange(nlp.layout.n_w, dtype=float)
+    lo, hi = nlp.stages.bounds(lbx, lbx + 1.0)
+    copies = nlp.stages.bound_of >= 0
+    assert np.array_equal(lo[copies], nlp.stages.bound_of[copies])
+    assert np.all(np.isinf(lo[~copies])) and np.all(np.isinf(hi[~copies]))
+    assert int((~copies).sum()) == 2 * (nlp.stages.n_stages + 1)  # carried end values
