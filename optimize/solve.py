@@ -115,7 +115,9 @@ def fatrop_options(ipopt: dict[str, Any]) -> dict[str, Any]:
         "print_level": 5 if ipopt.get("print_level", 0) else 0,
     }
     if ipopt.get("warm_start_init_point") == "yes":
-        opts.update(mu_init=float(ipopt["mu_init"]), bound_push=float(ipopt["warm_start_bound_push"]))
+        opts.update(
+            mu_init=float(ipopt["mu_init"]), bound_push=float(ipopt["warm_start_bound_push"])
+        )
     return opts
 
 

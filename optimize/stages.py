@@ -51,7 +51,6 @@ from starship_mj.fingerprint import ContentCache
 from starship_mj.physics import N_CONTROLS, R_UP, params_key
 from starship_mj.planning import PlanModel
 
-
 # How the stage NLP is traced: "sx" (the stage functions inlined into one SX graph), "mx" (an MX
 # graph of stage-function calls, derivatives by MX AD) or "mx-expand" (that graph expanded to SX).
 STAGE_SYMBOLICS = "sx"
@@ -305,6 +304,7 @@ def build_stage_nlp(
     )
     return solver, maps, time.perf_counter() - t0
 
+
 def _path_rows(rows: _Rows, offs: dict, a: int, d: int, n_hull: int, n_cone: int) -> None:
     """Book the path rows of points ``a .. a + d - 1``: per point its hull rows, then its cone."""
     for p in range(a, a + d):
@@ -377,9 +377,7 @@ def _stage_function(d: int, point: _PointTerms, n_x: int, limited: list[int]) ->
         path += [(limit * tf - rate_tf) / scale, (limit * tf + rate_tf) / scale]
     running = fixed[0] * u_phys[0, :] ** 2 + fixed[1] * u_phys[1, :] ** 2
     cost = 0.5 * tf * half * ca.dot(ca.DM(lgr_weights(d)), running.T)
-    return ca.Function(
-        f"stage{d}", [xk, uk, xn, fixed, seg_len], [gap, ca.vertcat(*path), cost]
-    )
+    return ca.Function(f"stage{d}", [xk, uk, xn, fixed, seg_len], [gap, ca.vertcat(*path), cost])
 
 
 def _end_function(point: _PointTerms, n_x: int) -> Any:
@@ -444,8 +442,9 @@ def build_fatrop_nlp(
             rate_limited=rate_limited,
             fatrop_options=fatrop_options,
         )
-        offs = _ipopt_row_offsets(mesh, layout, n_path - (2 if glide_slope else 0),
-                                  2 if glide_slope else 0, rate_limited)
+        offs = _ipopt_row_offsets(
+            mesh, layout, n_path - (2 if glide_slope else 0), 2 if glide_slope else 0, rate_limited
+        )
         ubg = np.full(offs["n_g"], np.inf)
         ubg[: layout.n_defects] = 0.0
         for jump0, minus0, _ in offs["rates"].values():

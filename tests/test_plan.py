@@ -214,8 +214,8 @@ def test_cli_elastic_writes_diagnosis_not_solution(tmp_path) -> None:
 
 
 def test_cli_solver_flag(tmp_path, capsys) -> None:
-    assert main(["solve", "--solver", "fatrop", "--nodes", "40", "--out", str(tmp_path / "f"),
-                 "--no-plots"]) == 0
+    args = ["solve", "--solver", "fatrop", "--nodes", "40", "--no-plots"]
+    assert main([*args, "--out", str(tmp_path / "f")]) == 0
     assert json.loads((tmp_path / "f" / "solution.json").read_text())["solver"] == "fatrop"
     assert "FATROP" in capsys.readouterr().out
 
