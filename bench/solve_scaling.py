@@ -1,13 +1,16 @@
-"""How build and solve time grow with the node count (issue 3, item 7).
+"""How build and solve time grow with the node count, per NLP solver, against the targets.
 
-For each N: the median wall time of building the NLP (cache cleared each time) and of the IPOPT
-solve(s) of ``optimize.solve`` (cached NLP), IPOPT iterations, IPOPT CPU time, and solve time per
-node; then build + solve at 1000 nodes, the ratio to the seed's DIDO figure (50.5 s at 100
-nodes, seed section VII), and a warm-started re-solve from a neighbouring solution.
+For each solver (``--solver ipopt fatrop``) and N: the median wall time of building the NLP
+(cache cleared each time) and of the solve(s) of ``optimize.solve`` (cached NLP), iterations,
+the solver's CPU time, and solve time per node; then build + solve at 1000 nodes, the ratio to
+the seed's DIDO figure (50.5 s at 100 nodes, seed section VII), and a warm-started re-solve from
+a neighbouring solution. Last, the speed targets (docs/optimize.md, "Solve time") beside the
+figures of this run, the 100-node solve also against a plain SX + IPOPT transcription
+(bench/peers.py) timed in the same run.
 
-    python bench/solve_scaling.py [--nodes 50 100 ...] [--repeats 5] [--degree 6] [--json F]
+    python bench/solve_scaling.py [--nodes 50 100 ...] [--repeats 5] [--solver ipopt fatrop]
 
-Wall times on a shared machine are noisy: the CPU column (IPOPT's process time) is steadier.
+Wall times on a shared machine are noisy: the CPU column (the solver's process time) is steadier.
 """
 
 from __future__ import annotations
@@ -22,27 +25,46 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from peers import plain_sx_ipopt  # noqa: E402
 
 import optimize  # noqa: E402
-from optimize import transcription  # noqa: E402
+from optimize import stages, transcription  # noqa: E402
 from starship_mj.scenario import default_scenario, scenario_from_dict, scenario_to_dict  # noqa: E402
 
 SEED_DIDO_S = 50.5  # seed section VII: "on average ~50.5 seconds", 100 nodes
 _solve_module = sys.modules["optimize.solve"]
 
 
-def _cold_build(scenario, n: int, degree: int) -> float:
+# Targets (docs/optimize.md, "Solve time").
+TARGETS = {
+    "solve_100_s": 0.010,
+    "solve_100_vs_plain": 0.3,
+    "warm_100_s": 0.005,
+    "build_100_s": 0.030,
+    "cold_1000_s": 0.2,
+    "per_node_growth": 1.3,
+}
+
+
+def _clear() -> None:
     transcription.clear_cache()
+    stages.clear_cache()
     _solve_module._SEEN.clear()
-    sol = optimize.solve(scenario, nodes=n, degree=degree)
+
+
+def _cold_build(scenario, n: int, degree: int, solver: str) -> float:
+    _clear()
+    sol = optimize.solve(scenario, nodes=n, degree=degree, solver=solver)
     return sol.build_time_s
 
 
-def measure(scenario, n: int, degree: int, repeats: int) -> dict:
-    builds = [_cold_build(scenario, n, degree) for _ in range(max(1, repeats // 2))]
+def measure(scenario, n: int, degree: int, repeats: int, solver: str = "ipopt") -> dict:
+    builds = [_cold_build(scenario, n, degree, solver) for _ in range(max(1, repeats // 2))]
     walls, cpus, iters = [], [], []
     for _ in range(repeats):
-        sol = optimize.solve(scenario, nodes=n, degree=degree)
+        sol = optimize.solve(scenario, nodes=n, degree=degree, solver=solver)
         walls.append(sol.solve_time_s)
         cpus.append(sol.solve_cpu_s)
         iters.append(sol.iterations)
@@ -67,29 +89,14 @@ def neighbour(scenario, dz: float = 3.0, dn: float = 2.0):
     return scenario_from_dict(d)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--nodes", type=int, nargs="+", default=[50, 100, 200, 400, 800, 1600])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--degree", type=int, default=transcription.DEFAULT_DEGREE)
-    ap.add_argument("--symbolics", choices=("mx", "sx", "mx-expand"), default=None)
-    ap.add_argument("--json", type=Path, help="also write the figures here")
-    args = ap.parse_args()
-    if args.symbolics:
-        transcription.SYMBOLICS = args.symbolics
-    scenario = default_scenario()
-    optimize.solve(scenario, nodes=20)  # load the IPOPT plugin once, outside the timings
-    print(
-        f"# starship-mj solve scaling: {transcription.SYMBOLICS} graph, LGR segments of "
-        f"{args.degree}, {os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}"
-    )
+def scaling_rows(scenario, nodes: list[int], degree: int, repeats: int, solver: str) -> list:
     print(
         f"{'nodes':>6} {'build ms':>9} {'solve ms':>9} {'cpu ms':>8} {'iter':>5} "
         f"{'ms/node':>8} {'t_f s':>9} {'cost':>10} {'max|H|':>8}"
     )
     rows = []
-    for n in args.nodes:
-        r = measure(scenario, n, args.degree, args.repeats)
+    for n in nodes:
+        r = measure(scenario, n, degree, repeats, solver)
         rows.append(r)
         print(
             f"{n:6d} {r['build_s'] * 1e3:9.1f} {r['solve_s'] * 1e3:9.1f} "
@@ -97,7 +104,41 @@ def main() -> int:
             f"{r['t_final_s']:9.5f} {r['cost']:10.7f} {r['hamiltonian_max_abs']:8.1e}",
             flush=True,
         )
-    out: dict = {"rows": rows, "degree": args.degree, "symbolics": transcription.SYMBOLICS}
+    return rows
+
+
+def warm_resolve(scenario, degree: int, repeats: int, solver: str) -> dict:
+    base = optimize.solve(scenario, nodes=100, degree=degree, solver=solver)
+    near = neighbour(scenario)
+    optimize.solve(near, nodes=100, degree=degree, warm_start=base, solver=solver)  # build
+    warm_t, warm_c, warm_it, cold_t, cold_it = [], [], [], [], []
+    for _ in range(repeats):
+        w = optimize.solve(near, nodes=100, degree=degree, warm_start=base, solver=solver)
+        c = optimize.solve(near, nodes=100, degree=degree, solver=solver)
+        warm_t.append(w.solve_time_s)
+        warm_c.append(w.solve_cpu_s)
+        warm_it.append(w.iterations)
+        cold_t.append(c.solve_time_s)
+        cold_it.append(c.iterations)
+    return {
+        "solve_s": statistics.median(warm_t),
+        "solve_cpu_s": statistics.median(warm_c),
+        "iterations": int(statistics.median(warm_it)),
+        "cold_solve_s": statistics.median(cold_t),
+        "cold_iterations": int(statistics.median(cold_it)),
+        "t_final_warm_s": w.t_final_s,
+        "t_final_cold_s": c.t_final_s,
+    }
+
+
+def one_solver(scenario, args, solver: str) -> dict:
+    print(
+        f"# {solver}: {transcription.SYMBOLICS if solver == 'ipopt' else stages.STAGE_SYMBOLICS} "
+        f"graph, LGR segments of {args.degree}, {os.cpu_count()} CPUs, "
+        f"load avg {os.getloadavg()[0]:.1f}"
+    )
+    rows = scaling_rows(scenario, args.nodes, args.degree, args.repeats, solver)
+    out: dict = {"rows": rows}
     by_n = {r["nodes"]: r for r in rows}
     if 100 in by_n:
         total = by_n[100]["build_s"] + by_n[100]["solve_s"]
@@ -110,44 +151,105 @@ def main() -> int:
         growth = by_n[1600]["solve_per_node_ms"] / by_n[100]["solve_per_node_ms"]
         out["per_node_growth_100_to_1600"] = growth
         print(f"solve time per node, 1600 vs 100 nodes: x{growth:.2f}")
-    t0 = time.perf_counter()
-    transcription.clear_cache()
-    _solve_module._SEEN.clear()
-    sol = optimize.solve(scenario, nodes=1000, degree=args.degree)
-    out["build_plus_solve_1000_s"] = time.perf_counter() - t0
-    print(
-        f"1000 nodes, cold build + solve: {out['build_plus_solve_1000_s']:.2f} s "
-        f"(build {sol.build_time_s:.2f} s, solve {sol.solve_time_s:.2f} s)"
-    )
-    base = optimize.solve(scenario, nodes=100, degree=args.degree)
-    near = neighbour(scenario)
-    optimize.solve(near, nodes=100, degree=args.degree, warm_start=base)  # build warm solver
-    warm_t, warm_it, cold_t, cold_it = [], [], [], []
-    for _ in range(args.repeats):
-        w = optimize.solve(near, nodes=100, degree=args.degree, warm_start=base)
-        c = optimize.solve(near, nodes=100, degree=args.degree)
-        warm_t.append(w.solve_time_s)
-        warm_it.append(w.iterations)
-        cold_t.append(c.solve_time_s)
-        cold_it.append(c.iterations)
-    out["warm_start_100"] = {
-        "solve_s": statistics.median(warm_t),
-        "iterations": int(statistics.median(warm_it)),
-        "cold_solve_s": statistics.median(cold_t),
-        "cold_iterations": int(statistics.median(cold_it)),
-        "t_final_warm_s": w.t_final_s,
-        "t_final_cold_s": c.t_final_s,
-    }
-    ws = out["warm_start_100"]
+    if not args.skip_1000:
+        t0 = time.perf_counter()
+        _clear()
+        sol = optimize.solve(scenario, nodes=1000, degree=args.degree, solver=solver)
+        out["build_plus_solve_1000_s"] = time.perf_counter() - t0
+        print(
+            f"1000 nodes, cold build + solve: {out['build_plus_solve_1000_s']:.2f} s "
+            f"(build {sol.build_time_s:.2f} s, solve {sol.solve_time_s:.2f} s)"
+        )
+    ws = out["warm_start_100"] = warm_resolve(scenario, args.degree, args.repeats, solver)
     print(
         f"warm re-solve (start +3 m up, +2 m north), 100 nodes: {ws['solve_s'] * 1e3:.1f} ms, "
-        f"{ws['iterations']} iterations (cold: {ws['cold_solve_s'] * 1e3:.1f} ms, "
-        f"{ws['cold_iterations']} iterations)"
+        f"CPU {ws['solve_cpu_s'] * 1e3:.1f} ms, {ws['iterations']} iterations (cold: "
+        f"{ws['cold_solve_s'] * 1e3:.1f} ms, {ws['cold_iterations']} iterations)"
     )
-    out["machine"] = {
-        "cpus": os.cpu_count(),
-        "load_avg_1min": os.getloadavg()[0],
-        "python": platform.python_version(),
+    return out
+
+
+def plain_100(scenario, degree: int, repeats: int) -> dict:
+    build, run = plain_sx_ipopt(scenario, 100, degree)
+    samples = [run() for _ in range(repeats)]
+    return {
+        "build_s": build,
+        "solve_s": statistics.median(r[0] for r in samples),
+        "solve_cpu_s": statistics.median(r[1] for r in samples),
+    }
+
+
+def print_targets(results: dict, plain: dict) -> None:
+    print(
+        f"# targets (plain SX + IPOPT, 100 nodes, this run: solve {plain['solve_s'] * 1e3:.1f} ms,"
+        f" CPU {plain['solve_cpu_s'] * 1e3:.1f} ms, build {plain['build_s'] * 1e3:.0f} ms)"
+    )
+    for solver, out in results.items():
+        r100 = next((r for r in out["rows"] if r["nodes"] == 100), None)
+        lines = []
+        if r100 is not None:
+            lines += [
+                ("100-node solve CPU", r100["solve_cpu_s"], TARGETS["solve_100_s"], "s"),
+                (
+                    "  vs plain SX+IPOPT (CPU)",
+                    r100["solve_cpu_s"] / plain["solve_cpu_s"],
+                    TARGETS["solve_100_vs_plain"],
+                    "x",
+                ),
+                ("100-node build", r100["build_s"], TARGETS["build_100_s"], "s"),
+            ]
+        lines.append(
+            ("warm re-solve CPU", out["warm_start_100"]["solve_cpu_s"], TARGETS["warm_100_s"], "s")
+        )
+        if "build_plus_solve_1000_s" in out:
+            lines.append(
+                ("1000 nodes cold", out["build_plus_solve_1000_s"], TARGETS["cold_1000_s"], "s")
+            )
+        if "per_node_growth_100_to_1600" in out:
+            lines.append(
+                (
+                    "per-node cost 1600/100",
+                    out["per_node_growth_100_to_1600"],
+                    TARGETS["per_node_growth"],
+                    "x",
+                )
+            )
+        for label, value, target, unit in lines:
+            shown = f"{value * 1e3:9.1f} ms" if unit == "s" else f"{value:9.2f} x "
+            goal = f"{target * 1e3:g} ms" if unit == "s" else f"{target:g} x"
+            verdict = "met" if value <= target else "NOT met"
+            print(f"{solver:7s} {label:26s} {shown}  target <= {goal:8s} {verdict}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--nodes", type=int, nargs="+", default=[50, 100, 200, 400, 800, 1600])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--degree", type=int, default=transcription.DEFAULT_DEGREE)
+    ap.add_argument("--symbolics", choices=("mx", "sx", "mx-expand"), default=None)
+    ap.add_argument("--solver", nargs="+", choices=("ipopt", "fatrop"), default=["ipopt"])
+    ap.add_argument("--skip-1000", action="store_true", help="leave out the cold 1000-node solve")
+    ap.add_argument("--json", type=Path, help="also write the figures here")
+    args = ap.parse_args()
+    if args.symbolics:
+        transcription.SYMBOLICS = args.symbolics
+    scenario = default_scenario()
+    for solver in args.solver:  # load the plugins once, outside the timings
+        optimize.solve(scenario, nodes=20, solver=solver)
+    results = {solver: one_solver(scenario, args, solver) for solver in args.solver}
+    plain = plain_100(scenario, args.degree, args.repeats)
+    print_targets(results, plain)
+    out: dict = {
+        "solvers": results,
+        "plain_sx_ipopt_100": plain,
+        "degree": args.degree,
+        "symbolics": transcription.SYMBOLICS,
+        "targets": TARGETS,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "load_avg_1min": os.getloadavg()[0],
+            "python": platform.python_version(),
+        },
     }
     if args.json:
         args.json.write_text(json.dumps(out, indent=2) + "\n")

@@ -179,6 +179,8 @@ def build_stage_nlp(
     f_point = point_dynamics(model)
     hull = (model, hull_length_m, hull_diameter_m)
     sym: Any = ca.SX if STAGE_SYMBOLICS == "sx" else ca.MX
+    g_parts: list[Any] = []
+    cost: Any = 0
     par = sym.sym("p", len(PARAM_NAMES) + n_seg)
     fixed = par[: len(PARAM_NAMES)]
     point = _PointTerms(f_point, xs, us, scaling, hull, ground_clearance, glide_slope)
@@ -227,17 +229,19 @@ def build_stage_nlp(
 
     # The NLP: stage by stage, gap rows first, then the stage's path rows.
     w = sym.sym("w", n_w)
-    g_parts, cost = [], 0
     rows = _Rows()
     g_back_r, g_back_c, g_back_v = [], [], []  # lam_g IPOPT = G @ lam_g stages (defects)
+    if STAGE_SYMBOLICS == "mx-map":
+        g_parts, cost = _mapped_stages(stage_funs, sizes, offset, n_x, w, fixed, par)
     for j, d in enumerate(sizes):
         o, a = int(offset[j]), int(starts[j])
-        xk = w[o : o + n_x]
-        uk = w[o + n_x : o + n_x + n_u[j]]
-        xn = w[int(offset[j + 1]) : int(offset[j + 1]) + n_x]
-        gap, path, c = stage_funs[d](xk, uk, xn, fixed, par[len(PARAM_NAMES) + j])
-        g_parts += [gap, path]
-        cost = cost + c
+        if STAGE_SYMBOLICS != "mx-map":
+            xk = w[o : o + n_x]
+            uk = w[o + n_x : o + n_x + n_u[j]]
+            xn = w[int(offset[j + 1]) : int(offset[j + 1]) + n_x]
+            gap, path, c = stage_funs[d](xk, uk, xn, fixed, par[len(PARAM_NAMES) + j])
+            g_parts += [gap, path]
+            cost = cost + c
         # lam_Delta (d rows x n_st) = A^T lam_E, E rows 1..d: interior rows in path, the last
         # one the gap row.
         amat = integration_matrix(d)
@@ -303,6 +307,40 @@ def build_stage_nlp(
         ubg=np.where(rows.eq, 0.0, np.inf),
     )
     return solver, maps, time.perf_counter() - t0
+
+
+def _mapped_stages(
+    stage_funs: dict[int, Any],
+    sizes: list[int],
+    offset: np.ndarray,
+    n_x: int,
+    w: Any,
+    fixed: Any,
+    par: Any,
+) -> tuple[list[Any], Any]:
+    """Constraint parts (stage by stage) and cost from one mapped call per run of equal segments.
+
+    Stage ``j``'s variables are the contiguous block ``w[offset[j] : offset[j + 1]]``, so a run of
+    equal segments is one (block length, stages) matrix; the next stage's state is the next
+    column's head. ``map`` keeps the MX graph (and its derivatives) a few nodes at any N.
+    """
+    parts, cost = [], 0
+    j0 = 0
+    while j0 < len(sizes):
+        j1 = j0
+        while j1 < len(sizes) and sizes[j1] == sizes[j0]:
+            j1 += 1
+        count, length = j1 - j0, int(offset[j0 + 1] - offset[j0])
+        block = ca.reshape(w[int(offset[j0]) : int(offset[j1])], length, count)
+        nxt = w[int(offset[j1]) : int(offset[j1]) + n_x]
+        xn = ca.horzcat(block[:n_x, 1:], nxt) if count > 1 else nxt
+        seg = par[len(PARAM_NAMES) + j0 : len(PARAM_NAMES) + j1].T
+        mapped = stage_funs[sizes[j0]].map(f"stages{j0}", "serial", count, [3], [2])
+        gap, path, c = mapped(block[:n_x, :], block[n_x:, :], xn, fixed, seg)
+        parts.append(ca.vec(ca.vertcat(gap, path)))
+        cost = cost + c
+        j0 = j1
+    return parts, cost
 
 
 def _path_rows(rows: _Rows, offs: dict, a: int, d: int, n_hull: int, n_cone: int) -> None:
