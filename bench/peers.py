@@ -3,7 +3,9 @@
 Rows (100 collocation points unless ``--nodes``):
 
 * ``ours ipopt`` / ``ours fatrop``: :func:`optimize.solve` (cached NLP, switch-aligned mesh
-  refinement included: what ``starship-mj solve`` runs);
+  refinement included: what ``starship-mj solve`` runs); ``ours ipopt+C``: the same with the
+  derivatives compiled to C (:mod:`optimize.compiled`; its build time includes the compile
+  when the library is not cached yet);
 * ``plain SX+IPOPT``: the textbook transcription written here from the CasADi examples: Radau
   collocation, ``d`` points per interval with the control at each point (as ours), one SX graph,
   ``expand``-style AD by ``nlpsol``, IPOPT/MUMPS defaults, the same scaling and Hermite guess, no
@@ -39,6 +41,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 import optimize  # noqa: E402
+from optimize import transcription  # noqa: E402
 from optimize.solve import boundary_and_scaling, initial_guess, time_guess_s  # noqa: E402
 from optimize.transcription import DEFAULT_DEGREE, lgr_points, make_mesh  # noqa: E402
 from starship_mj.physics import R_UP, casadi_ops  # noqa: E402
@@ -48,13 +51,23 @@ from starship_mj.scenario import Scenario, default_scenario  # noqa: E402
 Run = Callable[[], tuple[float, float, int, float, float]]  # -> wall, cpu, iterations, t_f, cost
 
 
-def ours(scenario: Scenario, n: int, solver: str) -> tuple[float, Run]:
+def ours(scenario: Scenario, n: int, solver: str, compiled: bool = False) -> tuple[float, Run]:
+    """``compiled``: IPOPT with compiled derivatives (the build time includes the C compile
+    unless the library is already in the cache)."""
+
+    def solve() -> optimize.Solution:
+        transcription.COMPILED = compiled
+        try:
+            return optimize.solve(scenario, nodes=n, solver=solver)
+        finally:
+            transcription.COMPILED = False
+
     t0 = time.perf_counter()
-    optimize.solve(scenario, nodes=n, solver=solver)
+    solve()
     build = time.perf_counter() - t0
 
     def run() -> tuple[float, float, int, float, float]:
-        s = optimize.solve(scenario, nodes=n, solver=solver)
+        s = solve()
         return s.solve_time_s, s.solve_cpu_s, s.iterations, s.t_final_s, s.cost
 
     return build, run
@@ -217,6 +230,7 @@ def main() -> int:
     optimize.solve(scenario, nodes=20, solver="fatrop")
     makers: dict[str, Callable[[], tuple[float, Run]]] = {
         "ours ipopt": lambda: ours(scenario, n, "ipopt"),
+        "ours ipopt+C": lambda: ours(scenario, n, "ipopt", compiled=True),
         "ours fatrop": lambda: ours(scenario, n, "fatrop"),
         "plain SX+IPOPT": lambda: plain_sx_ipopt(scenario, n, d),
     }

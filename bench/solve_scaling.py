@@ -131,9 +131,21 @@ def warm_resolve(scenario, degree: int, repeats: int, solver: str) -> dict:
     }
 
 
-def one_solver(scenario, args, solver: str) -> dict:
+def one_solver(scenario, args, name: str) -> dict:
+    """The rows of one solver; ``ipopt-compiled``: IPOPT with compiled derivatives (builds
+    then load the libraries cached on disk; the first compile of each size is printed)."""
+    solver = "fatrop" if name == "fatrop" else "ipopt"
+    transcription.COMPILED = name == "ipopt-compiled"
+    if transcription.COMPILED:
+        for n in args.nodes[:2]:
+            _clear()
+            t0 = time.perf_counter()
+            optimize.solve(scenario, nodes=n, degree=args.degree)
+            print(
+                f"# compiled, {n} nodes: first solve incl. C compile {time.perf_counter() - t0:.2f} s"
+            )
     print(
-        f"# {solver}: {transcription.SYMBOLICS if solver == 'ipopt' else stages.STAGE_SYMBOLICS} "
+        f"# {name}: {transcription.SYMBOLICS if solver == 'ipopt' else stages.STAGE_SYMBOLICS} "
         f"graph, LGR segments of {args.degree}, {os.cpu_count()} CPUs, "
         f"load avg {os.getloadavg()[0]:.1f}"
     )
@@ -218,7 +230,7 @@ def print_targets(results: dict, plain: dict) -> None:
             shown = f"{value * 1e3:9.1f} ms" if unit == "s" else f"{value:9.2f} x "
             goal = f"{target * 1e3:g} ms" if unit == "s" else f"{target:g} x"
             verdict = "met" if value <= target else "NOT met"
-            print(f"{solver:7s} {label:26s} {shown}  target <= {goal:8s} {verdict}")
+            print(f"{solver:14s} {label:26s} {shown}  target <= {goal:8s} {verdict}")
 
 
 def main() -> int:
@@ -227,16 +239,19 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--degree", type=int, default=transcription.DEFAULT_DEGREE)
     ap.add_argument("--symbolics", choices=("mx", "sx", "mx-expand"), default=None)
-    ap.add_argument("--solver", nargs="+", choices=("ipopt", "fatrop"), default=["ipopt"])
+    ap.add_argument(
+        "--solver", nargs="+", choices=("ipopt", "fatrop", "ipopt-compiled"), default=["ipopt"]
+    )
     ap.add_argument("--skip-1000", action="store_true", help="leave out the cold 1000-node solve")
     ap.add_argument("--json", type=Path, help="also write the figures here")
     args = ap.parse_args()
     if args.symbolics:
         transcription.SYMBOLICS = args.symbolics
     scenario = default_scenario()
-    for solver in args.solver:  # load the plugins once, outside the timings
+    for solver in ("ipopt", "fatrop"):  # load the plugins once, outside the timings
         optimize.solve(scenario, nodes=20, solver=solver)
     results = {solver: one_solver(scenario, args, solver) for solver in args.solver}
+    transcription.COMPILED = False
     plain = plain_100(scenario, args.degree, args.repeats)
     print_targets(results, plain)
     out: dict = {

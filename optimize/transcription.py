@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from optimize import derivatives
+from optimize.compiled import compiled
 from starship_mj.physics import (
     BASE_LAYOUT,
     N_CONTROLS,
@@ -73,6 +74,10 @@ T_FINAL_MAX_S = 1000.0
 # iterations but ~8x slower to build (docs/optimize.md has the measurements); "mx-expand": the
 # MX graph expanded to SX by nlpsol (same as "sx").
 SYMBOLICS = "custom"
+# Compile the "custom" jac_g and hess_lag functions to C (optimize.compiled: built once per
+# content, cached on disk). Off: measured ~2 s of compiling per new structure for ~10 % less
+# solve time at 100 nodes (docs/optimize.md, "Compiled derivatives").
+COMPILED = False
 # How many built solvers to keep (each ~ a few MB at 1600 nodes).
 CACHE_SIZE = 16
 
@@ -329,6 +334,7 @@ def build_nlp(
         rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
     # The key holds the segment sizes but not their lengths (those are parameters).
     key = (
+        COMPILED and SYMBOLICS == "custom",
         params_key(model.params),
         model.wind,
         rate_limited,
@@ -421,6 +427,8 @@ def build_nlp(
             rates,
             cost,
         )
+        if COMPILED:
+            custom = {key: compiled(fun) for key, fun in custom.items()}
         solver_options.update(custom)
     nlp = {"x": w, "p": par, "f": cost, "g": g}
     solver = ca.nlpsol("landing", "ipopt", nlp, solver_options)

@@ -124,3 +124,28 @@ def test_stage_bounds_follow_the_ipopt_bounds() -> None:
     assert np.array_equal(lo[copies], nlp.stages.bound_of[copies])
     assert np.all(np.isinf(lo[~copies])) and np.all(np.isinf(hi[~copies]))
     assert int((~copies).sum()) == 2 * (nlp.stages.n_stages + 1)  # carried end values
+
+
+# Compiled C evaluates the same operations in the same order as CasADi's virtual machine (no
+# fast-math): only round-off may differ, and IPOPT's path then stays the same to well within this.
+COMPILED_REL_TOL = 1e-10
+
+
+def test_compiled_derivatives_give_the_same_solve(tmp_path, monkeypatch) -> None:
+    import shutil
+
+    from optimize import compiled, transcription
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("STARSHIP_MJ_CACHE", str(tmp_path))
+    ref = optimize.solve(SEED, nodes=20)
+    monkeypatch.setattr(transcription, "COMPILED", True)
+    sol = optimize.solve(SEED, nodes=20)
+    assert sol.t_final_s == pytest.approx(ref.t_final_s, rel=COMPILED_REL_TOL)
+    assert sol.cost == pytest.approx(ref.cost, rel=COMPILED_REL_TOL)
+    libraries = sorted(p.name for p in compiled.cache_dir().glob("*.so"))
+    assert len(libraries) == 2  # jac_g and hess_lag, named by their content's hash
+    transcription.clear_cache()
+    optimize.solve(SEED, nodes=20)  # rebuilt: the same content loads the cached libraries
+    assert sorted(p.name for p in compiled.cache_dir().glob("*.so")) == libraries

@@ -1,0 +1,63 @@
+"""CasADi functions compiled to C once and cached on disk by the content of their C source.
+
+``compiled(f)`` writes ``f``'s C code (``ca.CodeGenerator``), hashes it, and loads the shared
+library of that hash from the cache folder, building it with the system C compiler the first
+time. Equal functions (same graph, same constants) share one library across processes and
+sessions; any change of the graph changes the source and so the hash. Measured in
+``docs/optimize.md`` ("Compiled derivatives"); off by default (``transcription.COMPILED``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+
+from starship_mj.errors import SolveError
+
+# The compiler call: optimisation without fast-math keeps IEEE arithmetic (results equal the
+# virtual machine's to round-off).
+CFLAGS = ("-O2", "-fPIC", "-shared")
+
+
+def cache_dir() -> Path:
+    """Where the libraries live: ``$STARSHIP_MJ_CACHE/nlp`` or ``~/.cache/starship-mj/nlp``."""
+    root = os.environ.get("STARSHIP_MJ_CACHE") or Path.home() / ".cache" / "starship-mj"
+    return Path(root) / "nlp"
+
+
+def compiled(function: Any) -> Any:
+    """``function`` as a compiled external with the same name, inputs and outputs."""
+    name = function.name()
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    generator.add(function)
+    text = generator.dump()
+    digest = hashlib.sha256((text + " ".join(CFLAGS)).encode()).hexdigest()[:24]
+    library = cache_dir() / f"{name}_{digest}.so"
+    if not library.exists():
+        with tempfile.TemporaryDirectory() as tmp:
+            source = Path(tmp) / f"{name}.c"
+            source.write_text(text)
+            _build(source, library)
+    return ca.external(name, str(library))
+
+
+def _build(source: Path, library: Path) -> None:
+    compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if compiler is None:
+        raise SolveError("compiled NLP functions need a C compiler (cc or gcc) on PATH")
+    library.parent.mkdir(parents=True, exist_ok=True)
+    partial = library.with_suffix(f".{os.getpid()}.tmp")
+    try:
+        subprocess.run([compiler, *CFLAGS, str(source), "-o", str(partial)], check=True)
+        os.replace(partial, library)  # atomic: a concurrent build never leaves half a library
+    except subprocess.CalledProcessError as exc:
+        raise SolveError(f"compiling {source.name} failed (exit {exc.returncode})") from exc
+    finally:
+        partial.unlink(missing_ok=True)
