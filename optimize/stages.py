@@ -46,9 +46,10 @@ from optimize.transcription import (
     lgr_weights,
     point_dynamics,
     segment_d,
+    structure_key,
 )
 from starship_mj.fingerprint import ContentCache
-from starship_mj.physics import N_CONTROLS, R_UP, params_key
+from starship_mj.physics import N_CONTROLS, R_UP
 from starship_mj.planning import PlanModel
 
 # How the stage NLP is traced: "sx" (the stage functions inlined into one SX graph), "mx" (an MX
@@ -453,16 +454,15 @@ def build_fatrop_nlp(
     if rate_limited is None:
         rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
     key = (
-        params_key(model.params),
-        model.wind,
-        rate_limited,
-        tuple(mesh.segment_sizes.tolist()),
-        scaling,
-        float(hull_length_m),
-        float(hull_diameter_m),
-        ground_clearance,
-        glide_slope,
-        tuple(sorted((k, repr(v)) for k, v in fatrop_options.items())),
+        STAGE_SYMBOLICS,
+        *structure_key(
+            model,
+            rate_limited,
+            mesh,
+            scaling,
+            (hull_length_m, hull_diameter_m, ground_clearance, glide_slope),
+            fatrop_options,
+        ),
     )
 
     def make() -> BuiltNLP:

@@ -306,6 +306,31 @@ def clear_cache() -> None:
     _CACHE.clear()
 
 
+def structure_key(
+    model: PlanModel,
+    rate_limited: tuple[bool, bool],
+    mesh: Mesh,
+    scaling: Scaling,
+    constraints: tuple[float, float, bool, bool],
+    options: dict[str, Any],
+) -> tuple[Any, ...]:
+    """What a built solver depends on: physics, mesh sizes (not lengths: those are parameters),
+    scaling, the hull and constraint flags ``(length_m, diameter_m, ground, glide)``, options."""
+    hull_length_m, hull_diameter_m, ground_clearance, glide_slope = constraints
+    return (
+        params_key(model.params),
+        model.wind,
+        rate_limited,
+        tuple(mesh.segment_sizes.tolist()),
+        scaling,
+        float(hull_length_m),
+        float(hull_diameter_m),
+        ground_clearance,
+        glide_slope,
+        tuple(sorted((k, repr(v)) for k, v in options.items())),
+    )
+
+
 def build_nlp(
     model: PlanModel | VehicleParams,
     mesh: Mesh,
@@ -332,19 +357,16 @@ def build_nlp(
         model = PlanModel(model)
     if rate_limited is None:
         rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
-    # The key holds the segment sizes but not their lengths (those are parameters).
     key = (
         COMPILED and SYMBOLICS == "custom",
-        params_key(model.params),
-        model.wind,
-        rate_limited,
-        tuple(mesh.segment_sizes.tolist()),
-        scaling,
-        float(hull_length_m),
-        float(hull_diameter_m),
-        ground_clearance,
-        glide_slope,
-        tuple(sorted((k, repr(v)) for k, v in ipopt_options.items())),
+        *structure_key(
+            model,
+            rate_limited,
+            mesh,
+            scaling,
+            (hull_length_m, hull_diameter_m, ground_clearance, glide_slope),
+            ipopt_options,
+        ),
     )
     cached = _CACHE.get(key)
     if cached is not None:
