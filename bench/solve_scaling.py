@@ -160,9 +160,11 @@ def one_solver(scenario, args, name: str) -> dict:
             f"than the seed's DIDO ({SEED_DIDO_S} s)"
         )
     if 100 in by_n and 1600 in by_n:
-        growth = by_n[1600]["solve_per_node_ms"] / by_n[100]["solve_per_node_ms"]
+        # On CPU time: wall time on a shared machine carries the load of the moment.
+        per_node = {n: by_n[n]["solve_cpu_s"] / n for n in (100, 1600)}
+        growth = per_node[1600] / per_node[100]
         out["per_node_growth_100_to_1600"] = growth
-        print(f"solve time per node, 1600 vs 100 nodes: x{growth:.2f}")
+        print(f"solve CPU time per node, 1600 vs 100 nodes: x{growth:.2f}")
     if not args.skip_1000:
         t0 = time.perf_counter()
         _clear()
@@ -220,7 +222,7 @@ def print_targets(results: dict, plain: dict) -> None:
         if "per_node_growth_100_to_1600" in out:
             lines.append(
                 (
-                    "per-node cost 1600/100",
+                    "per-node CPU 1600/100",
                     out["per_node_growth_100_to_1600"],
                     TARGETS["per_node_growth"],
                     "x",
