@@ -44,8 +44,9 @@ HIGHER = dataclasses.replace(
 
 
 def test_stage_maps_invert_and_fatrop_detects_one_stage_per_segment() -> None:
+    stages.clear_cache()
     sol = optimize.solve(ALL_CASE, solver="fatrop", nodes=NODES, refine=False)
-    nlp = next(iter(stages._CACHE._items.values()))
+    (nlp,) = stages._CACHE._items.values()  # the one solver this solve built
     maps = nlp.stages
     n_w = nlp.layout.n_w
     assert np.array_equal((maps.from_stages @ maps.to_stages).toarray(), np.eye(n_w))
