@@ -22,6 +22,7 @@ solution from either solver warm-starts the other.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -32,6 +33,7 @@ import numpy as np
 import scipy.sparse as sps
 
 from optimize.transcription import (
+    APPROACH_PARAM,
     CACHE_SIZE,
     PARAM_NAMES,
     RATE_PARAMS,
@@ -40,16 +42,18 @@ from optimize.transcription import (
     Mesh,
     Scaling,
     bernstein_derivative_matrix,
+    clearance_constraints,
     end_extrapolation_row,
     glide_cone,
-    hull_heights,
+    lgr_points,
     lgr_weights,
+    plan_running_cost,
     point_dynamics,
     segment_d,
     structure_key,
 )
 from starship_mj.fingerprint import ContentCache
-from starship_mj.physics import N_CONTROLS, R_UP
+from starship_mj.physics import N_CONTROLS, R_NORTH, R_UP, VehicleParams
 from starship_mj.planning import PlanModel
 
 # How the stage NLP is traced: "sx" (the stage functions inlined into one SX graph), "mx" (an MX
@@ -157,6 +161,8 @@ def build_stage_nlp(
     glide_slope: bool,
     rate_limited: tuple[bool, bool],
     fatrop_options: dict[str, Any],
+    approach: bool = False,
+    pad_cost: bool = False,
 ) -> tuple[Any, StageMaps, float]:
     """The FATROP solver of the stage-ordered transcription (module docstring), its maps and
     its build time (s).
@@ -178,13 +184,17 @@ def build_stage_nlp(
 
     xs, us = np.array(scaling.state), np.array(scaling.control)
     f_point = point_dynamics(model)
-    hull = (model, hull_length_m, hull_diameter_m)
+    hull = dataclasses.replace(
+        model.params, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m
+    )
     sym: Any = ca.SX if STAGE_SYMBOLICS == "sx" else ca.MX
     g_parts: list[Any] = []
     cost: Any = 0
     par = sym.sym("p", len(PARAM_NAMES) + n_seg)
     fixed = par[: len(PARAM_NAMES)]
-    point = _PointTerms(f_point, xs, us, scaling, hull, ground_clearance, glide_slope)
+    point = _PointTerms(
+        f_point, xs, us, scaling, hull, ground_clearance, glide_slope, approach, pad_cost
+    )
     stage_funs = {d: _stage_function(d, point, n_x, limited) for d in set(sizes)}
     end_fun = _end_function(point, n_x)
 
@@ -232,15 +242,18 @@ def build_stage_nlp(
     w = sym.sym("w", n_w)
     rows = _Rows()
     g_back_r, g_back_c, g_back_v = [], [], []  # lam_g IPOPT = G @ lam_g stages (defects)
+    seg_start = [ca.sum1(par[len(PARAM_NAMES) : len(PARAM_NAMES) + j]) for j in range(n_seg)]
     if STAGE_SYMBOLICS == "mx-map":
-        g_parts, cost = _mapped_stages(stage_funs, sizes, offset, n_x, w, fixed, par)
+        starts_row = ca.horzcat(*seg_start)
+        g_parts, cost = _mapped_stages(stage_funs, sizes, offset, n_x, w, fixed, par, starts_row)
     for j, d in enumerate(sizes):
         o, a = int(offset[j]), int(starts[j])
         if STAGE_SYMBOLICS != "mx-map":
             xk = w[o : o + n_x]
             uk = w[o + n_x : o + n_x + n_u[j]]
             xn = w[int(offset[j + 1]) : int(offset[j + 1]) + n_x]
-            gap, path, c = stage_funs[d](xk, uk, xn, fixed, par[len(PARAM_NAMES) + j])
+            seg_j = par[len(PARAM_NAMES) + j]
+            gap, path, c = stage_funs[d](xk, uk, xn, fixed, seg_j, seg_start[j])
             g_parts += [gap, path]
             cost = cost + c
         # lam_Delta (d rows x n_st) = A^T lam_E, E rows 1..d: interior rows in path, the last
@@ -318,6 +331,7 @@ def _mapped_stages(
     w: Any,
     fixed: Any,
     par: Any,
+    seg_start: Any,
 ) -> tuple[list[Any], Any]:
     """Constraint parts (stage by stage) and cost from one mapped call per run of equal segments.
 
@@ -337,7 +351,8 @@ def _mapped_stages(
         xn = ca.horzcat(block[:n_x, 1:], nxt) if count > 1 else nxt
         seg = par[len(PARAM_NAMES) + j0 : len(PARAM_NAMES) + j1].T
         mapped = stage_funs[sizes[j0]].map(f"stages{j0}", "serial", count, [3], [2])
-        gap, path, c = mapped(block[:n_x, :], block[n_x:, :], xn, fixed, seg)
+        s0 = seg_start[:, j0:j1]
+        gap, path, c = mapped(block[:n_x, :], block[n_x:, :], xn, fixed, seg, s0)
         parts.append(ca.vec(ca.vertcat(gap, path)))
         cost = cost + c
         j0 = j1
@@ -359,34 +374,41 @@ class _PointTerms:
     xs: np.ndarray
     us: np.ndarray
     scaling: Scaling
-    hull: tuple[PlanModel, float, float]
+    hull: VehicleParams  # the physics with the hull's length and diameter
     ground_clearance: bool
     glide_slope: bool
+    approach: bool
+    pad_cost: bool
 
     @property
     def n_st(self) -> int:
         return len(self.xs)
 
-    def path(self, x_scaled: Any, fixed: Any) -> Any:
-        """Path rows at one state point: hull corners' heights, then the glide-slope cone."""
+    def path(self, x_scaled: Any, fixed: Any, time_to_go_s: Any = None) -> Any:
+        """Path rows at one state point: the outline's corner heights (less the approach
+        shape's ``1/2 k tau^2`` with ``approach``), then the glide-slope cone."""
         x = x_scaled * ca.DM(self.xs)
         scale_up = self.scaling.state[R_UP]
         parts = []
         if self.ground_clearance:
-            parts.append(ca.vertcat(*hull_heights(*self.hull, x)) / scale_up)
+            ttg = time_to_go_s if self.approach else None
+            corners = clearance_constraints(self.hull, x, ttg, fixed[APPROACH_PARAM])
+            parts.append(corners / scale_up)
         if self.glide_slope:
             parts.append(glide_cone(x, fixed) / scale_up)
         return ca.vertcat(*parts) if parts else ca.SX(0, 1)
 
 
 def _stage_function(d: int, point: _PointTerms, n_x: int, limited: list[int]) -> Any:
-    """SX ``(x_j, u_j, x_{j+1}, fixed parameters, segment length) -> (gap, path, cost)``."""
+    """SX ``(x_j, u_j, x_{j+1}, fixed parameters, segment length, segment start) -> (gap,
+    path, cost)``; the segment's length and start are in normalised time."""
     n_st = point.n_st
     xk = ca.SX.sym("xk", n_x)
     uk = ca.SX.sym("uk", N_CONTROLS * d + n_st * (d - 1))
     xn = ca.SX.sym("xn", n_x)
     fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
     seg_len = ca.SX.sym("seg_len")
+    seg_start = ca.SX.sym("seg_start")
     x0, tf_s, uprev = xk[:n_st], xk[n_st], xk[n_st + 1 :]
     u = ca.reshape(uk[: N_CONTROLS * d], N_CONTROLS, d)  # column i = control at point i
     x_in = ca.reshape(uk[N_CONTROLS * d :], n_st, d - 1)
@@ -407,16 +429,19 @@ def _stage_function(d: int, point: _PointTerms, n_x: int, limited: list[int]) ->
     )
     path = [ca.vec(e[:, : d - 1])]
     path += [u[c, 0] - uprev[r] for r, c in enumerate(limited)]
-    path += [point.path(x_pts[:, i], fixed) for i in range(d)]
+    s_pts = seg_start + ca.DM((lgr_points(d) + 1.0) / 2.0) * seg_len
+    path += [point.path(x_pts[:, i], fixed, (1.0 - s_pts[i]) * tf) for i in range(d)]
     bern = ca.DM(bernstein_derivative_matrix(d))
     for c in limited:
         scale = point.scaling.control[c]
         rate_tf = ca.mtimes(bern, u_phys[c, :].T) / half  # du/dtau / h = t_f du/dt
         limit = fixed[RATE_PARAMS[c]]
         path += [(limit * tf - rate_tf) / scale, (limit * tf + rate_tf) / scale]
-    running = fixed[0] * u_phys[0, :] ** 2 + fixed[1] * u_phys[1, :] ** 2
+    north = x_pts[R_NORTH, :] * point.xs[R_NORTH]
+    running = plan_running_cost(north, u_phys[0, :], u_phys[1, :], fixed, point.pad_cost)
     cost = 0.5 * tf * half * ca.dot(ca.DM(lgr_weights(d)), running.T)
-    return ca.Function(f"stage{d}", [xk, uk, xn, fixed, seg_len], [gap, ca.vertcat(*path), cost])
+    inputs = [xk, uk, xn, fixed, seg_len, seg_start]
+    return ca.Function(f"stage{d}", inputs, [gap, ca.vertcat(*path), cost])
 
 
 def _end_function(point: _PointTerms, n_x: int) -> Any:
@@ -445,6 +470,8 @@ def build_fatrop_nlp(
     glide_slope: bool,
     fatrop_options: dict[str, Any],
     rate_limited: tuple[bool, bool] | None = None,
+    approach: bool = False,
+    pad_cost: bool = False,
 ) -> BuiltNLP:
     """The cached FATROP counterpart of :func:`optimize.transcription.build_nlp`.
 
@@ -460,7 +487,7 @@ def build_fatrop_nlp(
             rate_limited,
             mesh,
             scaling,
-            (hull_length_m, hull_diameter_m, ground_clearance, glide_slope),
+            (hull_length_m, hull_diameter_m, ground_clearance, glide_slope, approach, pad_cost),
             fatrop_options,
         ),
     )
@@ -479,6 +506,8 @@ def build_fatrop_nlp(
             glide_slope=glide_slope,
             rate_limited=rate_limited,
             fatrop_options=fatrop_options,
+            approach=approach,
+            pad_cost=pad_cost,
         )
         offs = _ipopt_row_offsets(
             mesh, layout, n_path - (2 if glide_slope else 0), 2 if glide_slope else 0, rate_limited
@@ -500,6 +529,8 @@ def build_fatrop_nlp(
             lbg=np.zeros(offs["n_g"]),
             ubg=ubg,
             rate_limited=rate_limited,
+            approach=approach,
+            pad_cost=pad_cost,
             solver_name="fatrop",
             stages=maps,
         )

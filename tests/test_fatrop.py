@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from test_clearance import scenario_with
 from test_plan import ALL_CASE, SEED
 
 import optimize
@@ -21,7 +22,7 @@ from optimize.transcription import make_mesh
 from starship_mj.planning import plan_model
 
 # Both stop at tol 1e-8 (scaled KKT error); t_f is the flattest direction of the problem: on
-# one mesh the two optima differ by <= 6e-7 relative in t_f (measured on 5 cases), 1e-6 is the
+# one mesh the two optima differ by <= 6e-7 relative in t_f (measured on 7 cases), 1e-6 is the
 # cross-check the solver choice promises (docs/optimize.md, "FATROP").
 SAME_MESH_TF_REL_TOL = 1e-6
 # The cost is flat at the optimum: measured <= 6e-8 relative.
@@ -57,16 +58,21 @@ def test_stage_maps_invert_and_fatrop_detects_one_stage_per_segment() -> None:
     assert sol.solver == "fatrop" and sol.success
 
 
-@pytest.mark.parametrize(
-    "name", ["seed", "mass+rate+wind", "ground+glide", "higher start"], ids=str
-)
+CASES = {
+    "seed": SEED,
+    "mass+rate+wind": ALL_CASE,
+    "ground+glide": GROUND_AND_GLIDE,
+    "higher start": HIGHER,
+    "approach+pad cost": scenario_with(
+        constraints={"ground_clearance": True, "approach_accel_m_s2": 1.0},
+        cost={"pad_distance_weight_per_m2": 1e-3},
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES), ids=str)
 def test_fatrop_matches_ipopt_on_the_same_mesh(name: str) -> None:
-    scenario = {
-        "seed": SEED,
-        "mass+rate+wind": ALL_CASE,
-        "ground+glide": GROUND_AND_GLIDE,
-        "higher start": HIGHER,
-    }[name]
+    scenario = CASES[name]
     a = optimize.solve(scenario, nodes=NODES, refine=False)
     b = optimize.solve(scenario, nodes=NODES, refine=False, solver="fatrop")
     assert (a.solver, b.solver) == ("ipopt", "fatrop") and b.success
