@@ -297,7 +297,9 @@ def solve(
         "solver": solver,
         "fatrop_fallback": False,
     }
-    for fallback, wanted in ((_elastic_rescue, elastic_guess), (_altitude_homotopy, homotopy)):
+    # With FATROP and its IPOPT fallback, the elastic guess is that fallback's (one IPOPT rescue).
+    rescue = elastic_guess and not (solver == "fatrop" and fatrop_fallback)
+    for fallback, wanted in ((_elastic_rescue, rescue), (_altitude_homotopy, homotopy)):
         # [solver] max_cpu_s bounds these too: each gets what the call has left.
         left_s = scenario.solver.max_cpu_s - solution.solve_cpu_s
         if wanted and tried_cold and _may_retry(solution, left_s):

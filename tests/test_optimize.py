@@ -41,9 +41,11 @@ MESH_COST_REL_TOL = 1e-6
 PATH_TOL_M = 1e-5
 # lambda_r_up/north constant: IPOPT's barrier terms of inactive bounds perturb them ~1e-8.
 LAMBDA_R_REL_TOL = 1e-6
-# Issue 3 requires the infeasible case to fail "within a bounded time (seconds, not minutes)": a
-# behaviour bound far above the ~2 s it takes, not a speed target (the caps below do the work).
-INFEASIBLE_MAX_WALL_S = 20.0
+# The infeasible case must fail "within a bounded time (seconds, not minutes)": a behaviour bound
+# far above the ~7 CPU s it takes (cold guesses, elastic guess, homotopy, all within
+# [solver] max_cpu_s = 5 CPU s plus one run's overshoot), not a speed target. CPU seconds: the
+# limit bounds CPU time, so a loaded machine does not change the verdict or this bound.
+INFEASIBLE_MAX_CPU_S = 20.0
 # Issue 3's Hamiltonian target at 100 nodes.
 HAMILTONIAN_TARGET = 1e-4
 # dH/du + mu = 0 holds to IPOPT's dual infeasibility tolerance (scaled), ~1e-8 in practice.
@@ -193,10 +195,10 @@ def _infeasible() -> Scenario:
 
 
 def test_infeasible_fails_cleanly() -> None:
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     with pytest.raises(SolveError, match="IPOPT did not converge: "):
         optimize.solve(_infeasible())
-    assert time.perf_counter() - t0 < INFEASIBLE_MAX_WALL_S
+    assert time.process_time() - t0 < INFEASIBLE_MAX_CPU_S
     sol = optimize.solve(_infeasible(), raise_on_failure=False)
     assert sol.status != "optimal" and not sol.success
 
