@@ -21,15 +21,18 @@ import casadi as ca
 
 from starship_mj.errors import SolveError
 
-# The compiler call: optimisation without fast-math keeps IEEE arithmetic (results equal the
-# virtual machine's to round-off).
-CFLAGS = ("-O2", "-fPIC", "-shared")
+# Folder of the compiled libraries (default ~/.cache/starship-mj/nlp; the flights' native
+# callback keeps its own beside it, starship_mj/sim/native.py).
+CACHE_ENV = "STARSHIP_MJ_NLP_CACHE"
+# The compiler call: no fast-math and no FMA contraction keep the virtual machine's IEEE
+# operations and their order (the seed's solve is bit-identical, tested at 20 nodes).
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 
 
 def cache_dir() -> Path:
-    """Where the libraries live: ``$STARSHIP_MJ_CACHE/nlp`` or ``~/.cache/starship-mj/nlp``."""
-    root = os.environ.get("STARSHIP_MJ_CACHE") or Path.home() / ".cache" / "starship-mj"
-    return Path(root) / "nlp"
+    """Where the libraries live: ``$STARSHIP_MJ_NLP_CACHE`` or ``~/.cache/starship-mj/nlp``."""
+    env = os.environ.get(CACHE_ENV)
+    return Path(env) if env else Path.home() / ".cache" / "starship-mj" / "nlp"
 
 
 def compiled(function: Any) -> Any:
@@ -38,20 +41,20 @@ def compiled(function: Any) -> Any:
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     generator.add(function)
     text = generator.dump()
-    digest = hashlib.sha256((text + " ".join(CFLAGS)).encode()).hexdigest()[:24]
+    compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if compiler is None:
+        raise SolveError("compiled NLP functions need a C compiler (cc or gcc) on PATH")
+    digest = hashlib.sha256("\0".join((text, *CFLAGS, compiler)).encode()).hexdigest()[:24]
     library = cache_dir() / f"{name}_{digest}.so"
     if not library.exists():
         with tempfile.TemporaryDirectory() as tmp:
             source = Path(tmp) / f"{name}.c"
             source.write_text(text)
-            _build(source, library)
+            _build(source, library, compiler)
     return ca.external(name, str(library))
 
 
-def _build(source: Path, library: Path) -> None:
-    compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    if compiler is None:
-        raise SolveError("compiled NLP functions need a C compiler (cc or gcc) on PATH")
+def _build(source: Path, library: Path, compiler: str) -> None:
     library.parent.mkdir(parents=True, exist_ok=True)
     partial = library.with_suffix(f".{os.getpid()}.tmp")
     try:

@@ -145,7 +145,7 @@ def test_compiled_derivatives_give_the_same_solve(tmp_path, monkeypatch) -> None
 
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
-    monkeypatch.setenv("STARSHIP_MJ_CACHE", str(tmp_path))
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
     ref = optimize.solve(SEED, nodes=20)
     monkeypatch.setattr(transcription, "COMPILED", True)
     sol = optimize.solve(SEED, nodes=20)
