@@ -253,8 +253,9 @@ def solve(
         in :data:`HOMOTOPY_STEPS` warm-started solves (:func:`_altitude_homotopy`).
 
     fatrop_fallback : bool
-        With ``solver="fatrop"``: when FATROP (and its own fallbacks) fail, solve again with IPOPT
-        (:func:`_ipopt_fallback`).
+        With ``solver="fatrop"``: when FATROP fails (warm start, cold guesses, refinement), solve
+        again with IPOPT and all of IPOPT's fallbacks (:func:`_ipopt_fallback`); FATROP then
+        skips the altitude homotopy. Without it FATROP runs the homotopy itself.
 
     Returns
     -------
@@ -343,7 +344,10 @@ def solve(
         build_time_s=build_time,
         attempts=runs.count,
     )
-    if homotopy and tried_cold and _may_retry(solution, runs, scenario):
+    # With the IPOPT fallback to come, FATROP skips the homotopy: IPOPT runs its own, from the
+    # cold guesses up, and is the more robust of the two on hard starts (docs/optimize.md).
+    fatrop_first = solver == "fatrop" and fatrop_fallback
+    if homotopy and not fatrop_first and tried_cold and _may_retry(solution, runs, scenario):
         solution = _altitude_homotopy(
             solution,
             scenario,
@@ -353,7 +357,7 @@ def solve(
             solver=solver,
             fatrop_fallback=False,
         )
-    if solver == "fatrop" and not solution.success and fatrop_fallback:
+    if fatrop_first and not solution.success:
         solution = _ipopt_fallback(
             solution,
             scenario,
