@@ -10,6 +10,10 @@ The pieces, one concept per module:
     The force callback (``mujoco.set_mjcb_control``) that writes the ONE physics' wrench into
     ``qfrc_applied`` at every RK4 stage, installed by a context manager that always restores the
     previous callback and re-raises what the callback raised.
+:mod:`~starship_mj.sim.native`
+    The same force callback, stepping loop and settling loop in C (generated from the traced
+    physics, compiled once and cached), installed as a C function pointer: bit-identical to the
+    Python path, which stays the reference and the fallback (``docs/architecture.md``).
 :mod:`~starship_mj.sim.tracking`
     The tracking layer's gain design: time-varying discrete LQR along the reference, then a
     terminal descent-rate law tied to height above the ground (``docs/tracking.md``).
