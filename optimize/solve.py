@@ -195,8 +195,9 @@ def solve(
         (:func:`_elastic_rescue`).
 
     fatrop_fallback : bool
-        With ``solver="fatrop"``: when FATROP (and its own fallbacks) fail, solve again with IPOPT
-        (:func:`_ipopt_fallback`).
+        With ``solver="fatrop"``: when FATROP fails (warm start, cold guesses, refinement), solve
+        again with IPOPT and all of IPOPT's fallbacks (:func:`_ipopt_fallback`); FATROP then
+        skips the altitude homotopy. Without it FATROP runs the homotopy itself.
 
     Returns
     -------
@@ -297,14 +298,16 @@ def solve(
         "solver": solver,
         "fatrop_fallback": False,
     }
-    # With FATROP and its IPOPT fallback, the elastic guess is that fallback's (one IPOPT rescue).
-    rescue = elastic_guess and not (solver == "fatrop" and fatrop_fallback)
-    for fallback, wanted in ((_elastic_rescue, rescue), (_altitude_homotopy, homotopy)):
+    # With the IPOPT fallback to come, FATROP skips the elastic guess and the homotopy: IPOPT runs
+    # its own, from the cold guesses up, and is the more robust of the two on hard starts
+    # (docs/optimize.md).
+    fatrop_first = solver == "fatrop" and fatrop_fallback
+    for fallback, wanted in ((_elastic_rescue, elastic_guess), (_altitude_homotopy, homotopy)):
         # [solver] max_cpu_s bounds these too: each gets what the call has left.
         left_s = scenario.solver.max_cpu_s - solution.solve_cpu_s
-        if wanted and tried_cold and _may_retry(solution, left_s):
+        if wanted and not fatrop_first and tried_cold and _may_retry(solution, left_s):
             solution = fallback(solution, scenario, left_s, **options)
-    if solver == "fatrop" and not solution.success and fatrop_fallback:
+    if fatrop_first and not solution.success:
         solution = _ipopt_fallback(
             solution,
             scenario,
