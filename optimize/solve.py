@@ -191,6 +191,7 @@ def solve(
     cold_fallback: bool = True,
     warm_max_iterations: int | None = None,
     homotopy: bool = True,
+    initial_mass_kg: float | None = None,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -233,6 +234,9 @@ def solve(
         When the cold guesses were tried and every one failed, solve an easier start (the same one
         :data:`HOMOTOPY_ALTITUDE_FACTOR` times higher) and walk it back down to the real start
         in :data:`HOMOTOPY_STEPS` warm-started solves (:func:`_altitude_homotopy`).
+    initial_mass_kg : float, optional
+        The mass state's start (kg) when the plan carries the mass (an on-board estimate, as the
+        MPC's re-plans use); default the vehicle's mass. Ignored without a mass state.
 
     Returns
     -------
@@ -256,6 +260,8 @@ def solve(
         )
     mesh = make_mesh(n, degree)
     x0, xf, derived = boundary_and_scaling(scenario, p)
+    if initial_mass_kg is not None and model.has_mass:
+        x0[MASS] = float(initial_mass_kg)
     scaling = derived if scaling is None else scaling
     warm = warm_start is not None
 

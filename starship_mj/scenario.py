@@ -175,6 +175,11 @@ class MPC:
     latency: str = "auto"
     budget_ms: float = 50.0
     nodes: int = 30  # collocation points of each re-plan (one fixed mesh: one built solver)
+    # The on-board problem's own plan constraints and cost (docs/optimize.md "Path constraints"):
+    # the feet and hull above the ground, the terminal-approach shape, the pad-distance cost.
+    ground_clearance: bool = True
+    approach_accel_m_s2: float = 1.0
+    pad_distance_weight_per_m2: float = 1e-3
 
 
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
@@ -685,6 +690,13 @@ def _validate_controllers(s: Scenario, require: Callable[[bool, str, str], None]
     require(m.budget_ms > 0, "mpc.budget_ms", f"must be > 0, got {m.budget_ms}")
     require(m.nodes >= 4, "mpc.nodes", f"must be >= 4, got {m.nodes}")
     require(m.nodes <= 400, "mpc.nodes", f"must be <= 400, got {m.nodes}")
+    for key in ("approach_accel_m_s2", "pad_distance_weight_per_m2"):
+        require(getattr(m, key) >= 0, f"mpc.{key}", f"must be >= 0, got {getattr(m, key)}")
+    require(
+        m.approach_accel_m_s2 == 0 or m.ground_clearance,
+        "mpc.approach_accel_m_s2",
+        "shapes the ground clearance: needs mpc.ground_clearance = true",
+    )
 
 
 def _validate_world(s: Scenario, require: Callable[[bool, str, str], None]) -> None:

@@ -24,6 +24,8 @@ from starship_mj.sim.tracking import hover_linearisation
 
 # Round-off of a handful of float products and sums (the PD law vs the Jacobian prediction).
 ROUND_OFF = 1e-9
+# The fast re-plan passes the pitch in radians; solve() reads it back from degrees (round-off).
+REPLAN_MATCH_REL = 1e-7
 
 
 def test_mode_registry_holds_the_simulator_modes_first():
@@ -183,12 +185,101 @@ def test_failed_replans_keep_the_previous_plan(seed_solution, seed_scenario, mon
 
     ref = seed_solution.trajectory
     c = guidance.make_controller("mpc", ref, seed_scenario, latency_default="budget")
-    monkeypatch.setattr(mpc_module, "solve", failing_solve)
+    monkeypatch.setattr(c.replanner, "solve", failing_solve)
     result = fly(ref, seed_scenario, "mpc", controller=c, record=False)
     replan = result.summary()["replan"]
     assert replan["count"] > 0 and replan["failures"] == replan["count"]
     assert c.adopted == [] and c.plan.solution is c.d.plan0
     assert result.landed, result.detail  # the on-board plan, tracked, still lands
+
+
+def test_mpc_plan_history_records_each_adopted_plan(budget_flights, seed_scenario):
+    """What ``render --mode mpc`` draws: each adopted plan, from the state it was solved from."""
+    result, controller = budget_flights[0]
+    history = controller.plan_history
+    assert [(r.effect_s, r.solved_at_s) for r in history] == controller.adopted
+    for record in history:
+        nodes = record.nodes()
+        assert nodes["time_s"][0] == record.solved_at_s
+        assert nodes["state"].shape == (seed_scenario.mpc.nodes + 1, 6)
+        assert nodes["time_s"][-1] > record.effect_s
+
+
+def test_mpc_replans_on_its_own_problem(budget_flights, seed_scenario):
+    """The on-board problem carries the [mpc] plan constraints and cost; the seed's does not."""
+    _, controller = budget_flights[0]
+    problem = controller.d.scenario
+    m = seed_scenario.mpc
+    assert problem.constraints.ground_clearance == m.ground_clearance
+    assert problem.constraints.approach_accel_m_s2 == m.approach_accel_m_s2
+    assert problem.cost.pad_distance_weight_per_m2 == m.pad_distance_weight_per_m2
+    settings = controller.d.plan0.solver_settings
+    assert settings["ground_clearance"] and settings["approach"] and settings["pad_cost"]
+    assert not seed_scenario.constraints.ground_clearance
+
+
+def test_replanner_is_the_general_solve(seed_solution, seed_scenario):
+    """One re-plan by the fast path equals optimize.solve warm-started on the same mesh."""
+    from optimize import solve
+    from optimize.replan import Replanner
+
+    c = guidance.make_controller("mpc", seed_solution.trajectory, seed_scenario)
+    d = c.d
+    start = d.plan0.trajectory.state_at(np.array([1.0]))[0] + [2.0, 3.0, 1.0, -1.0, 0.01, 0.0]
+    fast = c.replanner.solve(start, d.plan0)
+    assert isinstance(c.replanner, Replanner) and fast.success
+    up, north, v_up, v_north, phi, omega = (float(v) for v in start)
+    initial = dataclasses.replace(
+        d.scenario.initial, altitude_m=up, north_m=north, v_up_m_s=v_up,
+        v_north_m_s=v_north, pitch_deg=math.degrees(phi), pitch_rate_deg_s=math.degrees(omega),
+    )  # fmt: skip
+    general = solve(
+        dataclasses.replace(mpc_module.bounded(d.scenario), initial=initial),
+        nodes=d.scenario.mpc.nodes, warm_start=d.plan0, refine=False, params=d.params,
+        scaling=d.scaling, cold_fallback=False, homotopy=False,
+    )  # fmt: skip
+    assert fast.iterations == general.iterations
+    assert fast.t_final_s == pytest.approx(general.t_final_s, rel=REPLAN_MATCH_REL)
+    np.testing.assert_allclose(
+        fast.trajectory.state, general.trajectory.state, rtol=REPLAN_MATCH_REL, atol=1e-9
+    )
+
+
+def test_mpc_knows_the_mass_it_burnt(seed_solution, seed_scenario):
+    """With a propellant-aware plan the controller's mass is m0 minus the flow of the commands it
+    issued (clipped to the throttle range), integrated over its own update instants, and each
+    re-plan starts from it."""
+    from starship_mj.physics import G0_M_S2
+
+    scenario = dataclasses.replace(
+        seed_scenario,
+        propellant=dataclasses.replace(seed_scenario.propellant, isp_s=330.0),
+        plan=dataclasses.replace(seed_scenario.plan, knows_propellant=True),
+    )
+    ref = seed_solution.trajectory
+    c = guidance.make_controller("mpc", ref, scenario, latency_default="budget")
+    log, starts = [], []
+    update, solve = c.update, c.replanner.solve
+
+    def logged(t, x, height_m=None):
+        out = update(t, x, height_m)
+        log.append((t, out[1]))
+        return out
+
+    def spied(start, warm, mass_kg=None):
+        starts.append(mass_kg)
+        return solve(start, warm, mass_kg)
+
+    c.update, c.replanner.solve = logged, spied
+    fly(ref, scenario, "mpc", controller=c, record=False, time_limit_s=2.0)
+    v, p = scenario.vehicle, c.d.params
+    burnt = sum(
+        p.max_thrust_n * min(max(thr, v.throttle_min), v.throttle_max) / (330.0 * G0_M_S2)
+        * (t_next - t)
+        for (t, thr), (t_next, _) in zip(log[:-1], log[1:], strict=True)
+    )  # fmt: skip
+    assert c.mass_kg == pytest.approx(p.mass_kg - burnt, rel=ROUND_OFF)
+    assert starts and starts[0] < p.mass_kg and starts == sorted(starts, reverse=True)
 
 
 def test_measured_latency_discards_a_late_replan(seed_solution, seed_scenario, monkeypatch):

@@ -30,12 +30,13 @@ from typing import Any
 
 import numpy as np
 
+from optimize.replan import Replan, Replanner
 from optimize.solution import Solution
 from optimize.solve import solve
 from optimize.transcription import Scaling
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.layout import BASE_LAYOUT
-from starship_mj.physics import VehicleParams, params_key
+from starship_mj.physics import VehicleParams, mass_flow_kg_s, params_key
 from starship_mj.scenario import Scenario
 from starship_mj.sim.tracking import TerminalDescent, TrackingGains, correction, leg_height_m
 from starship_mj.trajectory import Trajectory
@@ -47,8 +48,11 @@ MAX_REPLAN_ITERATIONS = 60
 MAX_REPLAN_CPU_S = 5.0
 # No re-plan when less than this much of the plan is left (s): the terminal law flies the end.
 MIN_HORIZON_S = 1.0
+# Plan samples evaluated at a time (s of flight): a plan usually flies one re-plan period.
+SAMPLE_AHEAD_S = 0.25
 
 _PLANS: ContentCache[Solution] = ContentCache(4)
+_REPLANNERS: ContentCache[Replanner] = ContentCache(4)
 N_BASE = BASE_LAYOUT.size  # the rigid-body states
 
 
@@ -56,8 +60,10 @@ N_BASE = BASE_LAYOUT.size  # the rigid-body states
 class MPCDesign:
     """What every MPC flight of one reference shares (picklable).
 
-    ``plan0`` is the on-board plan at t = 0: the scenario's problem solved on ``[mpc] nodes``
-    points; ``latency`` is "measured" or "budget" (resolved from the scenario's "auto").
+    ``scenario`` is the on-board problem (:func:`onboard_problem`: the flight's scenario with the
+    ``[mpc]`` plan constraints and cost); ``plan0`` is the on-board plan at t = 0, that problem
+    solved on ``[mpc] nodes`` points; ``latency`` is "measured" or "budget" (resolved from the
+    scenario's "auto").
     """
 
     scenario: Scenario
@@ -81,6 +87,7 @@ def design_mpc(
     scenario: Scenario, params: VehicleParams, gains: TrackingGains, latency_default: str
 ) -> MPCDesign:
     """The MPC's shared part; ``latency_default`` replaces the scenario's ``"auto"``."""
+    scenario = onboard_problem(scenario)
     plan0 = initial_plan(scenario, params)
     vec = plan0.nlp_vectors
     thr_scale, gimbal_scale = (float(v) for v in vec["scaling_control"])
@@ -104,12 +111,17 @@ def design_mpc(
 
 @dataclass
 class _Plan:
-    """A plan and, once adopted, its state and control at the control instants it will fly
-    (one vectorised evaluation instead of one per instant)."""
+    """A plan and, once adopted, its state and control at the control instants it flies.
 
-    solution: Solution
+    The instants are evaluated in vectorised chunks of :data:`SAMPLE_AHEAD_S` as the flight
+    reaches them: a plan is usually replaced after one re-plan period, so evaluating its whole
+    horizon at once (seconds of instants) was most of the work beside the re-solves.
+    """
+
+    solution: Solution | Replan
     start_s: float  # flight time of the plan's t = 0 (the state it was solved from)
     grid_t0_s: float = 0.0
+    period_s: float = 1.0
     states: list[list[float]] = dataclasses.field(default_factory=list)
     controls: list[list[float]] = dataclasses.field(default_factory=list)
 
@@ -117,17 +129,34 @@ class _Plan:
     def end_s(self) -> float:
         return self.start_s + self.solution.trajectory.t_final_s
 
+    @property
+    def n_instants(self) -> int:
+        """Control instants from ``grid_t0_s`` to the plan's end (the last at or after it)."""
+        return max(1, math.ceil((self.end_s - self.grid_t0_s) / self.period_s) + 1)
+
     def sample(self, t0_s: float, period_s: float) -> None:
-        """Evaluate the plan at ``t0_s + j * period_s`` up to its end."""
+        """Evaluate the plan from ``t0_s`` on, every ``period_s`` (the first chunk)."""
+        self.grid_t0_s, self.period_s = t0_s, period_s
+        self.states, self.controls = [], []
+        self._extend()
+
+    def index(self, j: int) -> int:
+        """Instant ``j`` (clamped to the plan), evaluating further chunks as needed."""
+        while j >= len(self.states) and len(self.states) < self.n_instants:
+            self._extend()
+        return min(max(j, 0), len(self.states) - 1)
+
+    def _extend(self) -> None:
         traj = self.solution.trajectory
-        n = max(1, math.ceil((self.end_s - t0_s) / period_s) + 1)
-        tau = np.minimum(t0_s + np.arange(n) * period_s - self.start_s, traj.t_final_s)
-        self.grid_t0_s = t0_s
+        j0 = len(self.states)
+        n = min(self.n_instants - j0, max(1, math.ceil(SAMPLE_AHEAD_S / self.period_s)))
+        t = self.grid_t0_s + np.arange(j0, j0 + n) * self.period_s
+        tau = np.minimum(t - self.start_s, traj.t_final_s)
         # The rigid-body states: a plan that knows the propellant carries the mass as a 7th
-        # (the tracking gains and the estimate have the 6; re-plans start from the scenario's
-        # initial mass, as the estimate has no mass: docs/guidance.md).
-        self.states = traj.state_at(tau)[:, :N_BASE].tolist()
-        self.controls = traj.control_at(tau).tolist()
+        # (the tracking gains and the estimate have the 6; re-plans start from the mass the
+        # controller integrates from its own commands: docs/guidance.md).
+        self.states += traj.state_at(tau)[:, :N_BASE].tolist()
+        self.controls += traj.control_at(tau).tolist()
 
 
 class MPCController:
@@ -140,6 +169,8 @@ class MPCController:
         self.terminal = TerminalDescent(design.gains)
         self._gain_thr = design.gains.gain[:, 0, :].tolist()
         self._gain_gim = design.gains.gain[:, 1, :].tolist()
+        self._model = design.plan0.plan
+        self.replanner = replanner(design)
         self.reset()
 
     @property
@@ -148,8 +179,11 @@ class MPCController:
         return self.terminal.since_s
 
     def reset(self, reference: Trajectory | None = None) -> None:
-        """Back to the on-board plan at t = 0, no re-plan made."""
+        """Back to the on-board plan at t = 0, no re-plan made, the full initial mass."""
         self.terminal.reset()
+        self.mass_kg = float(self.d.params.mass_kg)
+        self._issued: tuple[float, float, float] | None = None  # (t, throttle, gimbal) last sent
+        self.plan_history: list[PlanRecord] = []
         self.plan = _Plan(self.d.plan0, 0.0)
         self.plan.sample(0.0, self.d.gains.control_period_s)
         self.pending: tuple[float, _Plan] | None = None  # (takes effect at, plan)
@@ -159,16 +193,43 @@ class MPCController:
         self.failures = 0
         self.over_budget = 0
         self.adopted: list[tuple[float, float]] = []  # (flight time, plan start) of each switch
+        self.iterations: list[int] = []  # IPOPT iterations of each successful re-solve
 
     def update(
         self, t: float, x: tuple[float, ...], height_m: float | None = None
     ) -> tuple[float, float, float]:
         """Weight 0 and the command: the current plan tracked, or the terminal law."""
+        self._burn(t)
+        cmd = self._command(t, x, height_m)
+        self._issued = (t, cmd[1], cmd[2])
+        return cmd
+
+    def _burn(self, t: float) -> None:
+        """The known mass: the last command's propellant flow over the time since it was sent.
+
+        Only the plan's own model burns (``[plan] knows_propellant``, ``isp_s > 0``): the
+        controller knows what it commanded, not what the engine delivered.
+        """
+        model = self._model
+        if self._issued is None or not model.has_mass:
+            return
+        t_sent, thr, gim = self._issued
+        v = self.d.scenario.vehicle
+        thr = min(max(thr, v.throttle_min), v.throttle_max)
+        flow = mass_flow_kg_s((thr, gim), model.params)
+        self.mass_kg = max(self.mass_kg + float(flow) * (t - t_sent), model.dry_mass_kg)
+
+    def _command(
+        self, t: float, x: tuple[float, ...], height_m: float | None
+    ) -> tuple[float, float, float]:
         height = leg_height_m(self.d.gains, x, height_m)
         if self.pending is not None and t >= self.pending[0] - 1e-9:
             self.plan = self.pending[1]
             self.plan.sample(t, self.d.gains.control_period_s)
             self.adopted.append((t, self.plan.start_s))
+            self.plan_history.append(
+                PlanRecord(self.plan.start_s, t, self.plan.solution.trajectory)
+            )
             self.pending = None
         if self.terminal.due(t, height, self.plan.end_s):
             return (0.0, *self.terminal.command(x, height))
@@ -181,8 +242,7 @@ class MPCController:
     def _track(self, t: float, x: tuple[float, ...]) -> tuple[float, float]:
         """The current plan's control at ``t`` plus the reference's LQR correction."""
         plan, g = self.plan, self.d.gains
-        j = round((t - plan.grid_t0_s) / g.control_period_s)
-        j = min(max(j, 0), len(plan.states) - 1)
+        j = plan.index(round((t - plan.grid_t0_s) / g.control_period_s))
         to_go = plan.end_s - t
         i = round((g.t_final_s - to_go) / g.control_period_s)
         i = min(max(i, 0), len(self._gain_thr) - 1)
@@ -194,20 +254,9 @@ class MPCController:
         """Solve from ``x`` at ``t``; schedule the plan after its latency, or count a failure."""
         d = self.d
         warm = self.pending[1] if self.pending is not None else self.plan
-        problem = replan_scenario(d.scenario, x)
         wall0, cpu0 = time.perf_counter(), time.thread_time()
         try:
-            new = solve(
-                problem,
-                nodes=d.scenario.mpc.nodes,
-                warm_start=warm.solution,
-                refine=False,
-                raise_on_failure=False,
-                params=d.params,
-                scaling=d.scaling,
-                cold_fallback=False,  # a failed re-plan keeps the old plan; no slow rescue
-                homotopy=False,
-            )
+            new = self.replanner.solve(x, warm.solution, self.mass_kg)
             ok = new.success
         except Exception:  # a re-plan that raises is a failed re-plan: keep flying the old one
             ok = False
@@ -219,6 +268,7 @@ class MPCController:
         if not ok or (late and d.latency == "measured"):
             self.failures += 1
             return
+        self.iterations.append(new.iterations)
         latency_s = wall_s if d.latency == "measured" else d.budget_s
         self.pending = (t + latency_s, _Plan(new, t))
 
@@ -242,6 +292,8 @@ class MPCController:
                 "solve_ms_max": float(ms.max()) if ms.size else None,
                 "solve_cpu_ms_p50": pct(50, cpu),
                 "solve_cpu_ms_p99": pct(99, cpu),
+                "iterations_p50": pct(50, np.array(self.iterations)),
+                "iterations_max": max(self.iterations) if self.iterations else None,
                 "latency": self.d.latency,
                 "budget_ms": self.d.budget_s * 1000.0,
                 "replan_hz": 1.0 / self.d.replan_period_s,
@@ -250,19 +302,61 @@ class MPCController:
         }
 
 
-def replan_scenario(scenario: Scenario, x: tuple[float, ...]) -> Scenario:
-    """``scenario`` starting from the seed-ordered state ``x`` (SI/rad), iteration-bounded."""
-    up, north, v_up, v_north, phi, omega = x[:6]
-    initial = dataclasses.replace(
-        scenario.initial,
-        altitude_m=float(up),
-        north_m=float(north),
-        v_up_m_s=float(v_up),
-        v_north_m_s=float(v_north),
-        pitch_deg=math.degrees(phi),
-        pitch_rate_deg_s=math.degrees(omega),
+@dataclass(frozen=True)
+class PlanRecord:
+    """One adopted re-plan, for drawing the plan as it changes (``render --mode mpc``).
+
+    Attributes
+    ----------
+    solved_at_s : float
+        Flight time (s) of the state the plan was solved from (its own t = 0).
+    effect_s : float
+        Flight time (s) the plan took over (``solved_at_s`` + latency, on the control grid).
+    trajectory : Trajectory
+        The plan from its own t = 0 (``trajectory.time_s + solved_at_s`` are flight times).
+    """
+
+    solved_at_s: float
+    effect_s: float
+    trajectory: Trajectory
+
+    def nodes(self) -> dict[str, np.ndarray]:
+        """``time_s`` (N + 1,) flight times and ``state`` (N + 1, 6) rigid-body states."""
+        tr = self.trajectory
+        return {"time_s": tr.time_s + self.solved_at_s, "state": tr.state[:, :N_BASE]}
+
+
+def onboard_problem(scenario: Scenario) -> Scenario:
+    """The problem the MPC re-solves: ``scenario`` with the ``[mpc]`` plan constraints and cost.
+
+    ``[mpc] ground_clearance``, ``approach_accel_m_s2`` and ``pad_distance_weight_per_m2`` replace
+    the ``[constraints]`` and ``[cost]`` keys of the same names (``docs/guidance.md``: without them
+    minimum-effort re-plans drift off the pad and dive the CM below its landing height).
+    """
+    m = scenario.mpc
+    constraints = dataclasses.replace(
+        scenario.constraints,
+        ground_clearance=m.ground_clearance,
+        approach_accel_m_s2=m.approach_accel_m_s2,
     )
+    cost = dataclasses.replace(
+        scenario.cost, pad_distance_weight_per_m2=m.pad_distance_weight_per_m2
+    )
+    return dataclasses.replace(scenario, constraints=constraints, cost=cost)
+
+
+def bounded(problem: Scenario) -> Scenario:
+    """``problem`` with the re-plans' iteration and CPU bounds."""
     solver = dataclasses.replace(
-        scenario.solver, max_iterations=MAX_REPLAN_ITERATIONS, max_cpu_s=MAX_REPLAN_CPU_S
+        problem.solver, max_iterations=MAX_REPLAN_ITERATIONS, max_cpu_s=MAX_REPLAN_CPU_S
     )
-    return dataclasses.replace(scenario, initial=initial, solver=solver)
+    return dataclasses.replace(problem, solver=solver)
+
+
+def replanner(design: MPCDesign) -> Replanner:
+    """The re-solver of ``design``'s on-board problem (cached by content: one per process)."""
+    key = (content_hash(design.scenario), params_key(design.params), content_hash(design.scaling))
+    return _REPLANNERS.get(
+        key,
+        lambda: Replanner(bounded(design.scenario), design.plan0, design.params, design.scaling),
+    )

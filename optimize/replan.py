@@ -1,0 +1,167 @@
+"""Fast warm re-solves of one landing problem from new start states (the MPC's re-plans).
+
+:func:`optimize.solve` is general: it picks a mesh, builds or finds the NLP, chooses a warm or
+cold start, refines, falls back, and extracts costates, Hamiltonian and multipliers for the
+audit. A re-plan needs none of that: the mesh, the scaling and the built solver are fixed for a
+whole flight, only the start state (and the known mass) changes, and the previous plan's primal
+and dual values start IPOPT. :class:`Replanner` prepares all of it once from a solved plan and
+then runs IPOPT alone per re-plan; its result is the same as ``solve(problem, warm_start=...,
+refine=False, cold_fallback=False, homotopy=False)`` on the same mesh (tested), about 3 ms of
+set-up and extraction cheaper (``docs/guidance.md``, "Speed").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from optimize.solution import Solution
+from optimize.solve import (
+    _variable_bounds,
+    boundary_and_scaling,
+    ipopt_options,
+    problem_parameters,
+    solution_mesh_lengths,
+)
+from optimize.transcription import BuiltNLP, Scaling, build_nlp, mesh_with_lengths
+from starship_mj import interrupts
+from starship_mj.physics import MASS, VehicleParams, extended_state
+from starship_mj.planning import plan_model
+from starship_mj.scenario import Scenario
+from starship_mj.trajectory import Trajectory
+
+
+@dataclass(frozen=True)
+class Replan:
+    """One re-solve: the plan (``trajectory``, from its own t = 0) and its NLP vectors.
+
+    Attributes
+    ----------
+    trajectory : Trajectory
+        States (N + 1, n_states) and controls (N, 2) at the nodes, physical units.
+    success : bool
+        IPOPT converged (``Solve_Succeeded``).
+    return_status : str
+        IPOPT's status.
+    iterations : int
+        IPOPT iterations.
+    cpu_s : float
+        IPOPT's own CPU time (s).
+    w, lam_g, lam_x : ndarray
+        Scaled primal vector and multipliers: the next re-plan's warm start.
+    """
+
+    trajectory: Trajectory
+    success: bool
+    return_status: str
+    iterations: int
+    cpu_s: float
+    w: np.ndarray
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+
+    @property
+    def t_final_s(self) -> float:
+        return self.trajectory.t_final_s
+
+
+class Replanner:
+    """Re-solves ``problem`` from new start states on the mesh and scaling of ``plan``.
+
+    Parameters
+    ----------
+    problem : Scenario
+        The problem (its ``[initial]`` is replaced by each re-plan's start).
+    plan : Solution
+        A solution of ``problem`` (its refined mesh and scaling are kept for every re-plan).
+    params : VehicleParams
+        The rigid vehicle the plan was solved with.
+    scaling : Scaling
+        The NLP's scaling (the plan's own: one built solver for the flight).
+    """
+
+    def __init__(
+        self, problem: Scenario, plan: Solution, params: VehicleParams, scaling: Scaling
+    ) -> None:
+        self.model = plan_model(problem, params)
+        sizes = plan.trajectory.segment_sizes
+        self.mesh = mesh_with_lengths(sizes, solution_mesh_lengths(plan))
+        opts = ipopt_options(problem, warm=True)
+        self.nlp: BuiltNLP = build_nlp(
+            self.model,
+            self.mesh,
+            scaling,
+            hull_length_m=problem.vehicle.length_m,
+            hull_diameter_m=problem.vehicle.diameter_m,
+            ground_clearance=problem.constraints.ground_clearance,
+            glide_slope=problem.constraints.glide_slope_deg > 0,
+            ipopt_options=opts,
+            approach=problem.constraints.approach_accel_m_s2 > 0,
+            pad_cost=problem.cost.pad_distance_weight_per_m2 > 0,
+        )
+        x0, xf, _ = boundary_and_scaling(problem, self.model.params)
+        self.lbx, self.ubx = _variable_bounds(self.nlp, problem, x0, xf)
+        self.par = np.concatenate(
+            [problem_parameters(problem, self.model), self.mesh.segment_lengths]
+        )
+        self._state_scale = np.array(scaling.state)
+        self._control_scale = np.array(scaling.control)
+
+    def warm_vectors(self, plan: Solution | Replan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The (w, lam_g, lam_x) of a solution or a re-plan."""
+        if isinstance(plan, Replan):
+            return plan.w, plan.lam_g, plan.lam_x
+        vec = plan.nlp_vectors
+        return vec["w"], vec["lam_g"], vec["lam_x"]
+
+    def solve(
+        self, start: Sequence[float], warm: Solution | Replan, mass_kg: float | None = None
+    ) -> Replan:
+        """Re-solve from the rigid-body ``start`` (6, SI/rad), warm-started from ``warm``.
+
+        ``mass_kg`` starts the mass state when the plan carries one (default the vehicle's).
+        """
+        lay, n_st = self.nlp.layout, self.nlp.layout.n_states
+        x0 = np.array(extended_state(tuple(float(v) for v in start[:6]), self.model.params))
+        if mass_kg is not None and self.model.has_mass:
+            x0[MASS] = float(mass_kg)
+        lbx, ubx = self.lbx.copy(), self.ubx.copy()
+        lbx[:n_st] = ubx[:n_st] = x0 / self._state_scale
+        if self.model.has_mass:  # burnt, never refilled: at most the start mass
+            ubx[MASS : lay.n_x : n_st] = x0[MASS] / self._state_scale[MASS]
+        w0, lam_g0, lam_x0 = self.warm_vectors(warm)
+        solver = self.nlp.solver
+        result = solver(
+            x0=w0,
+            lam_g0=lam_g0,
+            lam_x0=lam_x0,
+            lbx=lbx,
+            ubx=ubx,
+            lbg=self.nlp.lbg,
+            ubg=self.nlp.ubg,
+            p=self.par,
+        )
+        interrupts.check()  # CasADi swallows an interrupt raised while IPOPT runs
+        stats = solver.stats()
+        w = np.asarray(result["x"]).ravel()
+        xs_, us_, tfs = lay.split(w)
+        tf = tfs * self.nlp.scaling.time_s
+        status = str(stats.get("return_status", "unknown"))
+        trajectory = Trajectory(
+            time_s=self.mesh.s * tf,
+            state=xs_ * self._state_scale,
+            control=us_ * self._control_scale,
+            segment_sizes=self.mesh.segment_sizes.copy(),
+        )
+        return Replan(
+            trajectory=trajectory,
+            success=status == "Solve_Succeeded",
+            return_status=status,
+            iterations=int(stats.get("iter_count", 0)),
+            cpu_s=float(stats.get("t_proc_total", 0.0)),
+            w=w,
+            lam_g=np.asarray(result["lam_g"]).ravel(),
+            lam_x=np.asarray(result["lam_x"]).ravel(),
+        )
