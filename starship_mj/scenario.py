@@ -174,7 +174,10 @@ class MPC:
     # montecarlo and envelope.
     latency: str = "auto"
     budget_ms: float = 50.0
-    nodes: int = 30  # collocation points of each re-plan (one fixed mesh: one built solver)
+    nodes: int = 20  # collocation points of each re-plan (one fixed mesh: one built solver)
+    # IPOPT iterations per re-plan (warm re-solves take 3-12): bounds a re-solve without a
+    # clock, so "budget" campaigns stay deterministic; a re-plan that needs more keeps the old plan.
+    max_iterations: int = 20
     # The on-board problem's own plan constraints and cost (docs/optimize.md "Path constraints"):
     # the feet and hull above the ground, the terminal-approach shape, the pad-distance cost.
     ground_clearance: bool = True
@@ -690,6 +693,7 @@ def _validate_controllers(s: Scenario, require: Callable[[bool, str, str], None]
     require(m.budget_ms > 0, "mpc.budget_ms", f"must be > 0, got {m.budget_ms}")
     require(m.nodes >= 4, "mpc.nodes", f"must be >= 4, got {m.nodes}")
     require(m.nodes <= 400, "mpc.nodes", f"must be <= 400, got {m.nodes}")
+    require(m.max_iterations >= 1, "mpc.max_iterations", f"must be >= 1, got {m.max_iterations}")
     for key in ("approach_accel_m_s2", "pad_distance_weight_per_m2"):
         require(getattr(m, key) >= 0, f"mpc.{key}", f"must be >= 0, got {getattr(m, key)}")
     require(

@@ -10,7 +10,7 @@ part of the simulation):
 * ``measured``: the re-solve's wall time; a re-solve slower than ``budget_ms`` is discarded;
 * ``budget``: exactly ``budget_ms``, whatever the wall time, so a campaign is bit-identical
   whatever the machine, executor or worker count (the re-solve's iterations are bounded by
-  :data:`MAX_REPLAN_ITERATIONS`, not by a clock; re-solves that took longer than the budget are
+  ``[mpc] max_iterations``, not by a clock; re-solves that took longer than the budget are
   counted in ``over_budget``).
 
 A failed re-solve keeps the previous plan. Between re-plans the time-varying LQR of the reference
@@ -41,9 +41,6 @@ from starship_mj.scenario import Scenario
 from starship_mj.sim.tracking import TerminalDescent, TrackingGains, correction, leg_height_m
 from starship_mj.trajectory import Trajectory
 
-# IPOPT iterations allowed per re-plan (warm re-solves take 3-8): bounds a re-solve without a
-# clock, so "budget" campaigns stay deterministic.
-MAX_REPLAN_ITERATIONS = 60
 # CPU limit of one re-plan (s): only a runaway is stopped by it, far beyond any budget.
 MAX_REPLAN_CPU_S = 5.0
 # No re-plan when less than this much of the plan is left (s): the terminal law flies the end.
@@ -348,7 +345,7 @@ def onboard_problem(scenario: Scenario) -> Scenario:
 def bounded(problem: Scenario) -> Scenario:
     """``problem`` with the re-plans' iteration and CPU bounds."""
     solver = dataclasses.replace(
-        problem.solver, max_iterations=MAX_REPLAN_ITERATIONS, max_cpu_s=MAX_REPLAN_CPU_S
+        problem.solver, max_iterations=problem.mpc.max_iterations, max_cpu_s=MAX_REPLAN_CPU_S
     )
     return dataclasses.replace(problem, solver=solver)
 
