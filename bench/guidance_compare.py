@@ -6,10 +6,13 @@ Solves the default scenario (or ``--scenario PRESET|FILE``), then
    latency) in this process and prints the re-solve time distribution: wall time (what the
    ``measured`` latency uses; inflated by other load on the machine) and this thread's CPU time;
 2. runs one seeded campaign of ``--runs`` dispersed cases per mode (``budget`` latency for the
-   MPC, as ``montecarlo`` does) and prints each mode's landed fraction with its Wilson 95 %
-   interval, failures by outcome, cases/s and worker CPU seconds per case.
+   MPC, as ``montecarlo`` does; every dispersion times ``--dispersion-scale``) and prints each
+   mode's landed fraction with its Wilson 95 % interval, failures by outcome, the touchdown
+   scatter (median and p95 of |north miss|, |v_up|, |v_north|, |pitch| over touched-down runs),
+   cases/s and worker CPU seconds per case.
 
     python bench/guidance_compare.py [--runs 100] [--workers 2] [--modes open-loop,tracking,pd,mpc]
+        [--scenario seed|realistic|FILE] [--dispersion-scale 2] [--replan-flights 5]
 
 Targets (``docs/guidance.md``): re-solve median <= 20 ms and p99 <= 50 ms; MPC campaigns >= 2
 cases/s on 2 cores; PD lands >= 90 % of the default dispersions.
@@ -61,6 +64,23 @@ def replan_times(reference, scenario, flights: int, seed: int) -> dict[str, np.n
     return {"wall": np.array(wall), "cpu": np.array(cpu), "failures": failures, "count": count}
 
 
+def scatter(touchdowns) -> str:  # type: ignore[no-untyped-def]
+    """Median and p95 of the touchdown errors over the runs that touched down."""
+    down = [td for td in touchdowns if td.touchdown]
+    if not down:
+        return "no touchdown"
+    cols = {
+        "|north| m": [abs(td.north_m) for td in down],
+        "|v_up| m/s": [abs(td.v_up_m_s) for td in down],
+        "|v_north| m/s": [abs(td.v_north_m_s) for td in down],
+        "|pitch| deg": [abs(td.pitch_deg) for td in down],
+    }
+    return (
+        ", ".join(f"{k} {np.median(v):.2f} / {np.percentile(v, 95):.2f}" for k, v in cols.items())
+        + " (median / p95)"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=100)
@@ -69,12 +89,13 @@ def main() -> None:
     ap.add_argument("--modes", default=",".join(guidance.MODES))
     ap.add_argument("--scenario", default=None, help="preset or scenario file (default seed)")
     ap.add_argument("--replan-flights", type=int, default=5)
+    ap.add_argument("--dispersion-scale", type=float, default=1.0)
     args = ap.parse_args()
     modes = guidance.check_modes(args.modes)
 
     scenario = resolve_scenario_arg(args.scenario)
     sol = solve(scenario)
-    reference, scenario = sol.trajectory, sol.scenario
+    reference, scenario = sol.trajectory.base(), sol.scenario
     print(
         f"machine: {os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} before the "
         f"benchmark (other work shares it: wall times include its contention)"
@@ -91,12 +112,15 @@ def main() -> None:
         print(f"mpc re-solves failed or over budget (measured latency): {r['failures']}")
         print(f"load average after the re-solve timing: {os.getloadavg()[0]:.2f}")
 
-    print(f"campaign: {args.runs} dispersed cases, seed {args.seed}, {args.workers} worker(s)")
+    print(
+        f"campaign: {args.runs} dispersed cases, seed {args.seed}, {args.workers} worker(s), "
+        f"dispersions x{args.dispersion_scale:g}, scenario {scenario.name}"
+    )
     for mode in modes:
         t0 = time.perf_counter()
         res = mc.run_campaign(
             reference, scenario, args.runs, seed=args.seed, workers=args.workers,
-            progress=False, modes=(mode,), nominal=False,
+            progress=False, modes=(mode,), nominal=False, dispersion_scale=args.dispersion_scale,
         )  # fmt: skip
         wall = time.perf_counter() - t0
         tds = res.touchdowns[mode]
@@ -113,6 +137,8 @@ def main() -> None:
             f"{res.cpu_s / res.runs:.3f} worker CPU s/case "
             f"(load {os.getloadavg()[0]:.1f})"
         )
+        print(f"{'':>9}  touchdown scatter: {scatter(tds)}")
+        print(f"{'':>9}  failed runs: {[i for i, td in enumerate(tds) if not td.landed]}")
 
 
 if __name__ == "__main__":
