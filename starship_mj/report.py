@@ -22,6 +22,9 @@ SEED_T_FINAL_S = 8.85
 SEED_H_FINAL = -1e-4
 
 # Plots, in reading order: (file name, caption). Files a stage did not write are left out.
+# Where ``run`` flies its comparison of every mode (a solution folder of its own) and its figure.
+GUIDANCE_FOLDER = "guidance"
+GUIDANCE_PLOT = f"{GUIDANCE_FOLDER}/montecarlo_landed.png"
 PLOTS = (
     ("states_controls.png", "Optimal states and controls (seed Figure 8)"),
     ("costates.png", "Costates from the NLP multipliers (seed Figure 9)"),
@@ -186,9 +189,12 @@ def _confidence(mode_doc: dict[str, Any]) -> str:
     return "n/a"
 
 
-def _guidance_rows(mc: Mapping[str, Any], mpc_replay: Mapping[str, Any]) -> list[str]:
-    """The controllers compared: one row per mode flown in the Monte Carlo campaign, and the
-    MPC's re-planning figures from its replay (``docs/guidance.md``)."""
+def _guidance_rows(
+    mc: Mapping[str, Any], mpc_replay: Mapping[str, Any], figure: str | None = None
+) -> list[str]:
+    """The controllers compared: one row per mode flown in the Monte Carlo campaign (and its
+    landed-fraction ``figure``), and the MPC's re-planning figures from its replay
+    (``docs/guidance.md``)."""
     flown = [m for m in MODES if "landed_fraction" in mc.get(m, {})]
     lines: list[str] = []
     if len(flown) > 1:
@@ -223,6 +229,8 @@ def _guidance_rows(mc: Mapping[str, Any], mpc_replay: Mapping[str, Any]) -> list
                 )  # fmt: skip
             )
         lines.append("")
+        if figure is not None:
+            lines += [f"![landed fraction per controller, 95% intervals]({figure})", ""]
     replan = mpc_replay.get("replan")
     if isinstance(replan, Mapping):
         lines += [
@@ -240,6 +248,14 @@ def _guidance_rows(mc: Mapping[str, Any], mpc_replay: Mapping[str, Any]) -> list
             "",
         ]
     return lines
+
+
+def _guidance_campaign(folder: Path) -> dict[str, Any]:
+    """``guidance/montecarlo.json`` (``run``'s comparison of every mode), checked against its
+    own solution; {} when absent."""
+    sub = folder / GUIDANCE_FOLDER
+    sid = _read(sub, "solution.json").get("solution_id")
+    return _read(sub, "montecarlo.json", sid) if sid is not None else {}
 
 
 def _envelope_lines(env: Mapping[str, Any]) -> list[str]:
@@ -282,6 +298,7 @@ def build_report(
     ver = _read(folder, "verify.json", sid)
     replays = {m: _read(folder, f"replay_{m}.json", sid) for m in ("open-loop", "tracking")}
     mc = _read(folder, "montecarlo.json", sid)
+    guidance = _guidance_campaign(folder)
     scenario = sol.get("scenario", {})
     lines = [f"# starship-mj study: {scenario.get('name', folder.name)}", ""]
 
@@ -373,7 +390,8 @@ def build_report(
                 )  # fmt: skip
             )
     lines += ["", "## Touchdown in MuJoCo (first leg contact)", *_touchdown_rows(replays), ""]
-    lines += _guidance_rows(mc, _read(folder, "replay_mpc.json", sid))
+    figure = GUIDANCE_PLOT if guidance and (folder / GUIDANCE_PLOT).exists() else None
+    lines += _guidance_rows(guidance or mc, _read(folder, "replay_mpc.json", sid), figure)
     lines += _world_rows(mc.get("scenario") or scenario)
     lines += _estimation_rows(replays)
     lines += _by_effect_rows(mc)

@@ -14,7 +14,8 @@ import pytest
 from starship_mj.report import fmt
 
 JSON_FILES = ("solution.json", "verify.json", "replay_open-loop.json", "replay_tracking.json",
-              "montecarlo.json", "envelope.json")  # fmt: skip
+              "replay_mpc.json", "montecarlo.json", "envelope.json",
+              "guidance/solution.json", "guidance/montecarlo.json")  # fmt: skip
 NPZ_FILES = ("solution.npz", "replay_open-loop.npz", "replay_tracking.npz", "montecarlo_runs.npz")
 PLOTS = (
     "states_controls.png",
@@ -106,6 +107,22 @@ def test_report_numbers_equal_the_json_files(quick_run):
     landed = sum(lv for row in env["landed"]["tracking"] for lv in row)
     assert rows["tracking: landed / starts with a plan"][0].startswith(f"{landed}/{n_feasible}")
     assert "![Envelope" in (out / "report.md").read_text()
+
+
+def test_report_compares_every_mode_from_the_guidance_campaign(quick_run):
+    from starship_mj.guidance import MODES
+
+    out, proc, _ = quick_run
+    assert proc.returncode == 0
+    report = (out / "report.md").read_text()
+    rows = _report_cells(report)
+    guide = json.loads((out / "guidance" / "montecarlo.json").read_text())
+    assert f"## Guidance compared (Monte Carlo, {fmt(guide['runs'])} runs, same draws)" in report
+    for mode in MODES:
+        assert rows[f"{mode} (campaign)"][0] == fmt(guide[mode]["landed_fraction"])
+    assert "(guidance/montecarlo_landed.png)" in report
+    replan = json.loads((out / "replay_mpc.json").read_text())["replan"]
+    assert rows[fmt(replan["count"])][:2] == [fmt(replan["failures"]), fmt(replan["solve_ms_p50"])]
 
 
 def test_bad_scenario_stops_run_before_any_work(tmp_path: Path):

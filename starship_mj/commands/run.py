@@ -1,7 +1,8 @@
 """``starship-mj run``: the whole study in one folder, from one command.
 
 Each stage is the corresponding subcommand run in-process with the same arguments a user would type
-(``solve``, ``verify``, ``replay`` x2, ``montecarlo``, ``envelope``, ``render``), so ``run`` behaves exactly like the
+(``solve``, ``verify``, ``replay`` x3, ``montecarlo``, the guidance comparison's ``solve`` and
+``montecarlo`` in ``guidance/``, ``envelope``, ``render``), so ``run`` behaves exactly like the
 individual commands: a failing stage stops the pipeline with its one-line error and exit code, and
 what earlier stages wrote stays valid. ``report.md`` is written last, from the JSON files.
 """
@@ -17,6 +18,7 @@ from starship_mj.campaign_world import effects_present
 from starship_mj.commands.checks import check_control_period, check_world_timing
 from starship_mj.envelope import coarse_axes
 from starship_mj.errors import ScenarioError, StarshipError
+from starship_mj.guidance import MODES
 from starship_mj.montecarlo import MAX_RUNS, check_workers
 from starship_mj.outputs import claim_output_folder, publish
 from starship_mj.scenario import Scenario, resolve_scenario_arg, scenario_to_toml
@@ -24,6 +26,11 @@ from starship_mj.scenario import Scenario, resolve_scenario_arg, scenario_to_tom
 # Monte Carlo campaign sizes: the full study and the --quick first look.
 DEFAULT_RUNS = 200
 QUICK_RUNS = 12
+# The guidance comparison (every mode on the same draws, report "Guidance compared"): its own
+# campaign in GUIDANCE_FOLDER, smaller than the main one because an MPC flight re-solves ~70
+# times (~0.5 CPU-s against ~0.05 for the others: docs/guidance.md).
+GUIDANCE_RUNS = 40
+QUICK_GUIDANCE_RUNS = 8
 # Video settings of --quick (a first look; the full run renders 1280x720 at 30 fps).
 QUICK_VIDEO = ("--width", "640", "--height", "360", "--fps", "30", "--quality", "fast")
 
@@ -76,7 +83,9 @@ def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tup
         ("verify (solve_ivp)", ["verify", folder]),
         ("replay open loop (MuJoCo)", ["replay", folder, "--mode", "open-loop"]),
         ("replay tracking (MuJoCo)", ["replay", folder, "--mode", "tracking"]),
+        ("replay mpc (MuJoCo, re-planning)", ["replay", folder, "--mode", "mpc"]),
         (f"Monte Carlo ({runs} runs x 2 modes{', by effect' if by_effect else ''})", montecarlo),
+        *_guidance_stages(args, out),
     ]
     envelope_x, envelope_y = coarse_axes(scenario, args.quick)
     envelope = ["envelope", folder, "--x", envelope_x, "--y", envelope_y, "--no-progress"]
@@ -91,6 +100,28 @@ def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tup
             render += list(QUICK_VIDEO)
         stages.append(("render MP4 + poster", render))
     return stages
+
+
+def _guidance_stages(args: argparse.Namespace, out: Path) -> list[tuple[str, list[str]]]:
+    """The comparison of every mode: the same plan solved into ``guidance/``, then one campaign
+    of every mode on the same draws there."""
+    from starship_mj.report import GUIDANCE_FOLDER
+
+    folder = str(out / GUIDANCE_FOLDER)
+    solve = ["solve", "--out", folder]
+    if args.scenario is not None:
+        solve += ["--scenario", str(args.scenario)]
+    runs = QUICK_GUIDANCE_RUNS if args.quick else GUIDANCE_RUNS
+    if args.runs is not None:
+        runs = min(runs, args.runs)
+    campaign = ["montecarlo", folder, "--runs", str(runs), "--modes", ",".join(MODES)]
+    campaign += ["--no-progress"]
+    if args.workers is not None:
+        campaign += ["--workers", str(args.workers)]
+    return [
+        ("solve for the guidance comparison", solve),
+        (f"guidance compared ({runs} runs x {len(MODES)} modes)", campaign),
+    ]
 
 
 def run(args: argparse.Namespace) -> int:
