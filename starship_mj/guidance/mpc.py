@@ -1,10 +1,12 @@
 """The ``mpc`` mode: re-plan the rest of the flight with the optimizer, on board, as it flies.
 
-Every ``1 / [mpc] replan_hz`` seconds the controller solves the landing problem again from the
-state it sees (free final time: the horizon is the rest of the flight and shrinks with it),
-warm-started from its current plan, on ``[mpc] nodes`` collocation points: one mesh and one
-variable scaling for the whole flight, so the built IPOPT solver and the previous plan's
-multipliers are reused. A new plan takes effect only after its compute time (the latency is
+Every ``1 / [mpc] replan_hz`` seconds the controller solves its on-board problem again from the
+state it sees (free final time: the horizon is the rest of the flight and shrinks with it; the
+scenario's problem with the ``[mpc]`` ground clearance, approach shape and pad-distance cost:
+:func:`onboard_problem`), from the mass it knows it burnt, warm-started from its current plan, on
+``[mpc] nodes`` collocation points: one mesh and one variable scaling for the whole flight, so
+the built IPOPT solver and the previous plan's multipliers are reused
+(:class:`optimize.replan.Replanner`). A new plan takes effect only after its compute time (the latency is
 part of the simulation):
 
 * ``measured``: the re-solve's wall time; a re-solve slower than ``budget_ms`` is discarded;
