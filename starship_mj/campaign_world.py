@@ -123,13 +123,44 @@ def effects_present(scenario: Scenario) -> dict[str, bool]:
     }
 
 
-def effect_scenario(scenario: Scenario, active: Iterable[str]) -> Scenario:
-    """``scenario`` with only the world effects in ``active`` kept at its level, the others off.
+def planned_world(scenario: Scenario) -> Scenario:
+    """``scenario`` with its world reduced to the one its plan assumed (``[plan]`` flags).
 
-    "wind" is the steady shear (speed and profile), "turbulence" the Dryden field (level and
-    seed), "gust" the discrete gust; "actuators", "propellant" and "sensors" their whole
-    sections. An effect that is off also loses its own dispersion. The vehicle, its dispersions
-    and the criteria stay. ``active = EFFECTS`` gives ``scenario`` back unchanged.
+    The steady shear at its nominal speed when the plan knows the wind, the propellant at its
+    nominal Isp when it knows the propellant, the rate limits (no lags, no latency) when it
+    knows them; no turbulence, gust or sensors, and none of the world's own dispersions. With
+    a plan that knows nothing (or a world without effects) this is the first stage's world.
+    """
+    plan, w, a = scenario.plan, scenario.wind, scenario.actuators
+    wind = Wind(reference_height_m=w.reference_height_m, shear_exponent=w.shear_exponent)
+    if plan.knows_wind:
+        wind = dataclasses.replace(wind, speed_m_s=w.speed_m_s)
+    actuators = Actuators()
+    if plan.knows_rate_limits:
+        actuators = Actuators(
+            gimbal_rate_max_deg_s=a.gimbal_rate_max_deg_s,
+            throttle_rate_max_per_s=a.throttle_rate_max_per_s,
+        )
+    return dataclasses.replace(
+        scenario,
+        wind=wind,
+        actuators=actuators,
+        propellant=scenario.propellant if plan.knows_propellant else Propellant(),
+        sensors=Sensors(),
+        dispersions=dataclasses.replace(
+            scenario.dispersions, **{field: 0.0 for field in _EFFECT_DISPERSION.values()}
+        ),
+    )
+
+
+def effect_scenario(scenario: Scenario, active: Iterable[str]) -> Scenario:
+    """``scenario``'s planned world (:func:`planned_world`) plus the effects in ``active``.
+
+    "wind" is the steady shear (speed and profile) with its speed dispersion, "turbulence" the
+    Dryden field (level and seed), "gust" the discrete gust with its timing dispersion;
+    "actuators", "propellant" and "sensors" their whole sections, with the Isp and gyro-bias
+    dispersions. The vehicle, its dispersions and the criteria stay. ``active = EFFECTS`` gives
+    ``scenario`` back unchanged; ``active = ()`` is the planned world itself.
     """
     on = set(active)
     unknown = on - set(EFFECTS)
@@ -137,8 +168,9 @@ def effect_scenario(scenario: Scenario, active: Iterable[str]) -> Scenario:
         raise ScenarioError(f"unknown world effect(s) {sorted(unknown)} (known: {EFFECTS})")
     if on == set(EFFECTS):
         return scenario
+    base = planned_world(scenario)
     w = scenario.wind
-    wind = Wind(reference_height_m=w.reference_height_m, shear_exponent=w.shear_exponent)
+    wind = base.wind
     if "wind" in on:
         wind = dataclasses.replace(wind, speed_m_s=w.speed_m_s)
     if "turbulence" in on:
@@ -152,11 +184,11 @@ def effect_scenario(scenario: Scenario, active: Iterable[str]) -> Scenario:
         **{field: 0.0 for effect, field in _EFFECT_DISPERSION.items() if effect not in on},
     )
     return dataclasses.replace(
-        scenario,
+        base,
         wind=wind,
-        actuators=scenario.actuators if "actuators" in on else Actuators(),
-        propellant=scenario.propellant if "propellant" in on else Propellant(),
-        sensors=scenario.sensors if "sensors" in on else Sensors(),
+        actuators=scenario.actuators if "actuators" in on else base.actuators,
+        propellant=scenario.propellant if "propellant" in on else base.propellant,
+        sensors=scenario.sensors if "sensors" in on else base.sensors,
         dispersions=dispersions,
     )
 

@@ -110,6 +110,9 @@ def plan_model(scenario: Scenario, params: VehicleParams | None = None) -> PlanM
     act = world.actuators
     limits = act.gimbal_rate_max_deg_s, act.throttle_rate_max_per_s
     gimbal_rate, throttle_rate = limits if plan.knows_rate_limits else (0.0, 0.0)
+    if plan.rate_limit_fraction != 1.0:  # margin for the feedback (docs/world.md)
+        gimbal_rate *= plan.rate_limit_fraction
+        throttle_rate *= plan.rate_limit_fraction
     return PlanModel(
         params=p,
         wind=wind,

@@ -234,6 +234,9 @@ class Plan:
     knows_wind: bool = True  # the steady profile only; turbulence and gusts are never planned
     knows_propellant: bool = True
     knows_rate_limits: bool = True  # lags and latency are never planned
+    # The share of each actuator rate limit the plan may use (the rest is the feedback's margin;
+    # docs/world.md); 1 = all of it.
+    rate_limit_fraction: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -698,6 +701,8 @@ def _validate_world(s: Scenario, require: Callable[[bool, str, str], None]) -> N
     for f in dataclasses.fields(a):
         val = getattr(a, f.name)
         require(val >= 0, f"actuators.{f.name}", f"must be >= 0 (0 = ideal), got {val}")
+    rf = s.plan.rate_limit_fraction
+    require(0 < rf <= 1, "plan.rate_limit_fraction", f"must be in (0, 1], got {rf}")
     require(pr.isp_s >= 0, "propellant.isp_s", f"must be >= 0 (0 = constant mass), got {pr.isp_s}")
     require(
         0 <= pr.dry_mass_kg < s.vehicle.mass_kg,

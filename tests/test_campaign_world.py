@@ -14,7 +14,14 @@ import pytest
 from starship_mj import campaign_world as cw
 from starship_mj import montecarlo as mc
 from starship_mj.errors import ScenarioError
-from starship_mj.scenario import Actuators, Propellant, Sensors, Wind, resolve_scenario_arg
+from starship_mj.scenario import (
+    Actuators,
+    Plan,
+    Propellant,
+    Sensors,
+    Wind,
+    resolve_scenario_arg,
+)
 
 # Draws for the statistical checks: the sample std of 4000 truncated normals is within ~2.5 % of
 # its expectation (0.9866 sigma for 3-sigma truncation) at 99.9 % confidence.
@@ -110,28 +117,58 @@ def test_bad_dispersion_scales_are_one_line(realistic, scale, message) -> None:
     assert str(info.value).startswith(message) and "\n" not in str(info.value)
 
 
-def test_each_effect_alone_keeps_its_part_of_the_world_only(realistic) -> None:
-    assert all(cw.effects_present(realistic).values())
+def test_the_planned_world_is_what_the_plan_flags_know(realistic) -> None:
+    none = cw.effect_scenario(realistic, ())
+    assert none == cw.planned_world(realistic)
+    a = realistic.actuators
+    # The realistic plan knows the steady wind, the propellant and the rate limits, no more.
+    assert none.wind.speed_m_s == realistic.wind.speed_m_s
+    assert none.wind.turbulence == "none" and none.wind.gust_m_s == 0
+    assert none.actuators == Actuators(
+        gimbal_rate_max_deg_s=a.gimbal_rate_max_deg_s,
+        throttle_rate_max_per_s=a.throttle_rate_max_per_s,
+    )
+    assert none.propellant == realistic.propellant and none.sensors == Sensors()
+    d = none.dispersions
+    assert d.wind_speed_m_s == d.isp_fraction == d.gyro_bias_deg_s == d.gust_start_s == 0
+    # A plan that knows nothing assumed the first stage's world.
+    blind = dataclasses.replace(
+        realistic,
+        plan=Plan(knows_wind=False, knows_propellant=False, knows_rate_limits=False),
+    )
+    first = cw.effect_scenario(blind, ())
+    assert not any(cw.effects_present(first).values())
+    assert (first.actuators, first.propellant, first.sensors) == (
+        Actuators(),
+        Propellant(),
+        Sensors(),
+    )
+    assert first.wind.speed_m_s == 0 and first.wind.turbulence == "none"
+
+
+def test_each_effect_alone_adds_its_part_to_the_planned_world(realistic) -> None:
     assert cw.effect_scenario(realistic, cw.EFFECTS) is realistic
     none = cw.effect_scenario(realistic, ())
-    assert not any(cw.effects_present(none).values())
-    assert (none.actuators, none.propellant, none.sensors) == (Actuators(), Propellant(), Sensors())
-    assert none.wind.speed_m_s == 0 and none.wind.turbulence == "none" and none.wind.gust_m_s == 0
+    parts = {
+        "wind": lambda s: (s.wind.speed_m_s, s.dispersions.wind_speed_m_s),
+        "turbulence": lambda s: (s.wind.turbulence, s.wind.seed),
+        "gust": lambda s: (s.wind.gust_m_s, s.dispersions.gust_start_s),
+        "actuators": lambda s: s.actuators,
+        "propellant": lambda s: (s.propellant, s.dispersions.isp_fraction),
+        "sensors": lambda s: (s.sensors, s.dispersions.gyro_bias_deg_s),
+    }
     for effect in cw.EFFECTS:
         alone = cw.effect_scenario(realistic, (effect,))
-        present = cw.effects_present(alone)
-        assert present == {e: e == effect for e in cw.EFFECTS}, effect
-        # The vehicle and its dispersions stay; the other effects' own dispersions go.
+        for other, part in parts.items():
+            expected = realistic if other == effect else none
+            assert part(alone) == part(expected), (effect, other)
+        # The vehicle and its dispersions stay.
         assert alone.vehicle == realistic.vehicle and alone.touchdown == realistic.touchdown
         assert alone.dispersions.altitude_m == realistic.dispersions.altitude_m
-        d = alone.dispersions
-        assert (d.wind_speed_m_s > 0) == (effect == "wind"), effect
-        assert (d.isp_fraction > 0) == (effect == "propellant"), effect
-        assert (d.gyro_bias_deg_s > 0) == (effect == "sensors"), effect
-        assert (d.gust_start_s > 0) == (effect == "gust"), effect
     w = realistic.wind
     turb = cw.effect_scenario(realistic, ("turbulence",)).wind
     assert turb == Wind(
+        speed_m_s=w.speed_m_s,  # the plan's steady wind
         turbulence=w.turbulence,
         seed=w.seed,
         reference_height_m=w.reference_height_m,

@@ -43,7 +43,15 @@ from starship_mj.physics import (
     params_from_scenario,
 )
 from starship_mj.scenario import Scenario
+from starship_mj.sim.actuator_aware import (
+    ActuatorMemory,
+    ActuatorPlant,
+    augmented_discrete,
+    command_reference,
+)
+from starship_mj.sim.actuator_aware import zoh as _zoh
 from starship_mj.trajectory import Trajectory
+from starship_mj.world.actuators import ActuatorModel
 
 # Bryson's rule: the largest acceptable excursion of each state / control sets its weight 1/max^2.
 # Positions to 2 m, velocities to 1 m/s, pitch to 2 deg, pitch rate to 4 deg/s.
@@ -100,6 +108,44 @@ class TrackingGains:
     speed_loop_gain_1_s: float
     lateral_gain: np.ndarray  # shape (4,): gimbal = -K (north - north_f, v_north, phi, omega)
     nominal: VehicleParams
+    # The design on the plant behind the scenario's actuators; None with ideal actuators.
+    actuator_aware: ActuatorAwareGains | None = None
+
+
+@dataclass(frozen=True)
+class ActuatorAwareGains:
+    """The tracking law on the plant augmented with the actuators (``docs/tracking.md``).
+
+    Attributes
+    ----------
+    model : ActuatorModel
+        The scenario's actuators, replayed by the controller's :class:`ActuatorMemory`.
+    plant : ActuatorPlant
+        Its lags, rate limits and delay at the control period.
+    initial_command : tuple of float
+        The plan's first control: the actuators' rest value before the flight.
+    gain : ndarray, shape (n, 2, n_z)
+        ``K_i`` on ``z = [x, y_lagged, c_{k-1}, ..., c_{k-m}]`` minus its reference.
+    command_reference : ndarray, shape (n, 2)
+        Commands that make the flown controls follow the plan's
+        (:func:`~starship_mj.sim.actuator_aware.command_reference`).
+    augmentation_reference : ndarray, shape (n, n_z - n_x)
+        Reference of the actuator part of ``z``: the plan's control for the flown values, the
+        reference commands for the history.
+    lateral_gain : ndarray, shape (4 + n_lat,)
+        The hover LQR on ``(north, v_north, phi, omega, y_gimbal?, gimbal history...)``.
+    rate_window : bool
+        Clip each command to what the rate-limited lag follows linearly.
+    """
+
+    model: ActuatorModel
+    plant: ActuatorPlant
+    initial_command: tuple[float, float]
+    gain: np.ndarray
+    command_reference: np.ndarray
+    augmentation_reference: np.ndarray
+    lateral_gain: np.ndarray
+    rate_window: bool = True
 
 
 # The Jacobian functions by vehicle: building one costs ~20 ms, which a design for a new reference
@@ -131,21 +177,6 @@ def _jacobians(params: VehicleParams, x: np.ndarray, u: np.ndarray) -> tuple[np.
     a = np.asarray(a).reshape(n_x, x.shape[0], n_x).transpose(1, 0, 2)
     b = np.asarray(b).reshape(n_x, x.shape[0], N_CONTROLS).transpose(1, 0, 2)
     return a, b
-
-
-def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretisation of (a, b), batched over leading axes.
-
-    ``Ad, Bd`` are blocks of ``expm([[A, B], [0, 0]] dt)`` (:func:`scipy.linalg.expm`, which takes
-    the whole stack at once: ~5 ms for a 9 s reference at 50 Hz, against ~1 ms for the 12-term
-    Taylor series this replaced; immaterial beside the ~20 ms design).
-    """
-    n, m = b.shape[-2:]
-    aug = np.zeros((*a.shape[:-2], n + m, n + m))
-    aug[..., :n, :n] = a
-    aug[..., :n, n:] = b
-    e = scipy.linalg.expm(aug * dt)
-    return e[..., :n, :n], e[..., :n, n:]
 
 
 def riccati_gains(
@@ -234,6 +265,55 @@ def design_tracking(
         speed_loop_gain_1_s=SPEED_LOOP_GAIN_1_S,
         lateral_gain=_hover_lqr(params, period),
         nominal=params,
+        actuator_aware=_actuator_aware_design(
+            scenario, reference, params, (a_all, b_all, times), (q, r)
+        ),
+    )
+
+
+def _actuator_aware_design(
+    scenario: Scenario,
+    reference: Trajectory,
+    params: VehicleParams,
+    linearisation: tuple[np.ndarray, np.ndarray, np.ndarray],
+    weights: tuple[np.ndarray, np.ndarray],
+) -> ActuatorAwareGains | None:
+    """The TVLQR and the hover LQR on the plant behind the scenario's actuators; None if ideal.
+
+    Same weights as the ideal design on the plant state, none on the actuator states (they are
+    the controller's own), the same terminal weight.
+    """
+    model = ActuatorModel.from_section(scenario.actuators)
+    if model.ideal:
+        return None
+    a_all, b_all, times = linearisation
+    q, r = weights
+    period = 1.0 / scenario.tracking.control_rate_hz
+    plant = ActuatorPlant.from_model(model, period)
+    ad, bd = augmented_discrete(a_all, b_all, plant)
+    n_x, n_z = q.shape[0], ad.shape[-1]
+    q_z = np.zeros((n_z, n_z))
+    q_z[:n_x, :n_x] = q
+    gains = riccati_gains(ad, bd, q_z, r, TERMINAL_WEIGHT * q_z)
+    t_f = reference.t_final_s
+    c_ref = command_reference(reference.control_at, times, plant, t_f)
+    u0 = reference.control_at(np.array([0.0]))[0]
+    aug_ref = np.zeros((times.size, n_z - n_x))
+    u_ref = reference.control_at(times)
+    for col, j in enumerate(plant.lagged):
+        aug_ref[:, col] = u_ref[:, j]
+    base = len(plant.lagged)
+    for slot in range(plant.history):  # slot l holds c_{k-1-l}
+        past = np.vstack([np.tile(u0, (slot + 1, 1)), c_ref])[: times.size]
+        aug_ref[:, base + 2 * slot : base + 2 * slot + 2] = past
+    return ActuatorAwareGains(
+        model=model,
+        plant=plant,
+        initial_command=(float(u0[0]), float(u0[1])),
+        gain=gains,
+        command_reference=c_ref,
+        augmentation_reference=aug_ref,
+        lateral_gain=_hover_lqr_behind(params, plant.channel(_GIMBAL)),
     )
 
 
@@ -280,6 +360,19 @@ def _hover_lqr(params: VehicleParams, period: float) -> np.ndarray:
     return k[0]
 
 
+def _hover_lqr_behind(params: VehicleParams, plant: ActuatorPlant) -> np.ndarray:
+    """The hover LQR (:func:`_hover_lqr`'s weights) on the lateral states behind the gimbal's
+    lag and delay: gain (4 + n_extra,) on ``(north, v_north, phi, omega, y?, history...)``."""
+    a, b = hover_linearisation(params)
+    ad, bd = augmented_discrete(a, b, plant)
+    q = np.zeros(ad.shape)
+    q[:4, :4] = np.diag(1.0 / LATERAL_STATE_SCALE**2)
+    r = np.array([[1.0 / LATERAL_CONTROL_SCALE**2]])
+    p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
+    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+    return k[0]
+
+
 def correction(
     k_thr: list[float], k_gim: list[float], x_ref: list[float], x: tuple[float, ...]
 ) -> tuple[float, float]:
@@ -309,6 +402,9 @@ class TerminalDescent:
         from starship_mj.sim.callback import float_wrench
 
         self._wrench = float_wrench(gains.nominal)
+        # The controller's replay of its own commands (set by a law designed behind the
+        # actuators); with it the gimbal comes from the hover LQR on the augmented plant.
+        self.memory: ActuatorMemory | None = None
 
     def reset(self) -> None:
         """Back to the phase before the switch."""
@@ -326,18 +422,30 @@ class TerminalDescent:
                 self.since_s = t
         return self.since_s is not None
 
-    def command(self, x: tuple[float, ...], height: float) -> tuple[float, float]:
-        """``(throttle, gimbal_rad)`` for the measured state ``x`` and leg height (m)."""
+    def command(
+        self, x: tuple[float, ...], height: float, t_s: float | None = None
+    ) -> tuple[float, float]:
+        """``(throttle, gimbal_rad)`` for the measured state ``x`` and leg height (m).
+
+        With :attr:`memory` set and the control instant ``t_s`` (s) given, the gimbal is the
+        hover LQR behind the actuators and the command is recorded in the memory.
+        """
         g = self.g
         p = g.nominal
         up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
-        k_lat = g.lateral_gain
-        gimbal = -(
-            k_lat[0] * (north - g.final_north_m)
-            + k_lat[1] * v_north
-            + k_lat[2] * phi
-            + k_lat[3] * omega
-        )
+        memory, aware = self.memory, g.actuator_aware
+        lateral = [north - g.final_north_m, v_north, phi, omega]
+        if memory is not None and aware is not None and t_s is not None:
+            lateral.extend(memory.channel_augmentation(t_s, _GIMBAL))
+            k_lat = aware.lateral_gain
+        else:
+            memory, k_lat = None, g.lateral_gain
+        gimbal = -k_lat[0] * lateral[0]
+        for j in range(1, len(lateral)):
+            gimbal = gimbal - k_lat[j] * lateral[j]
+        if memory is not None and aware is not None and aware.rate_window:
+            lo_rate, hi_rate = memory.rate_window(t_s, _GIMBAL)  # type: ignore[arg-type]
+            gimbal = min(max(gimbal, lo_rate), hi_rate)
         gimbal = min(max(gimbal, -g.gimbal_max_rad), g.gimbal_max_rad)
         h = max(height, 0.0)
         profile = g.descent_gain_1_s * h
@@ -353,7 +461,10 @@ class TerminalDescent:
         cos_t = max(math.cos(phi + gimbal), 0.2)
         throttle = need / (p.max_thrust_n * cos_t)
         lo, hi = g.throttle_bounds
-        return min(max(throttle, lo), hi), gimbal
+        throttle = min(max(throttle, lo), hi)
+        if memory is not None:
+            memory.issue(t_s, (throttle, gimbal))  # type: ignore[arg-type]
+        return throttle, gimbal
 
 
 def leg_height_m(gains: TrackingGains, x: tuple[float, ...], height_m: float | None) -> float:
@@ -381,6 +492,17 @@ class TrackingController:
         self._gain_thr = gains.gain[:, 0, :].tolist()
         self._gain_gim = gains.gain[:, 1, :].tolist()
         self._ref = gains.reference_state.tolist()
+        aware = gains.actuator_aware
+        self.memory: ActuatorMemory | None = None
+        if aware is not None:
+            self.memory = ActuatorMemory(aware.model, aware.plant, aware.initial_command)
+            self.terminal.memory = self.memory
+            self._aware_thr = aware.gain[:, 0, :].tolist()
+            self._aware_gim = aware.gain[:, 1, :].tolist()
+            self._aware_ref = np.hstack(
+                [gains.reference_state, aware.augmentation_reference]
+            ).tolist()
+            self._command_ref = aware.command_reference.tolist()
 
     @property
     def terminal_since_s(self) -> float | None:
@@ -390,6 +512,8 @@ class TrackingController:
     def reset(self, reference: Trajectory | None = None) -> None:
         """Ready for a new flight of the designed reference (the gains hold it)."""
         self.terminal.reset()
+        if self.memory is not None:
+            self.memory.reset()
 
     def summary(self) -> dict[str, object]:
         """No extra summary keys."""
@@ -409,5 +533,28 @@ class TrackingController:
         height = leg_height_m(g, x, height_m)
         if not self.terminal.due(t, height):
             i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
+            if self.memory is not None:
+                return 0.0, *self._behind_actuators(t, i, x)
             return 1.0, *correction(self._gain_thr[i], self._gain_gim[i], self._ref[i], x)
-        return (0.0, *self.terminal.command(x, height))
+        return (0.0, *self.terminal.command(x, height, t))
+
+    def _behind_actuators(self, t: float, i: int, x: tuple[float, ...]) -> tuple[float, float]:
+        """The whole command at instant ``i``: the reference command minus ``K_i (z - z_ref)``,
+        kept where the actuators follow it, saturated, and recorded in the memory."""
+        memory, g = self.memory, self.g
+        assert memory is not None and g.actuator_aware is not None
+        z = (*x[: len(self._ref[i])], *memory.augmentation(t))
+        d_thr, d_gim = correction(self._aware_thr[i], self._aware_gim[i], self._aware_ref[i], z)
+        c_thr, c_gim = self._command_ref[i]
+        command = [c_thr + d_thr, c_gim + d_gim]
+        if g.actuator_aware.rate_window:
+            for j in range(2):
+                lo_rate, hi_rate = memory.rate_window(t, j)
+                command[j] = min(max(command[j], lo_rate), hi_rate)
+        lo, hi = g.throttle_bounds
+        out = (
+            min(max(command[0], lo), hi),
+            min(max(command[1], -g.gimbal_max_rad), g.gimbal_max_rad),
+        )
+        memory.issue(t, out)
+        return out
