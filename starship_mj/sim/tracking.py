@@ -34,6 +34,7 @@ from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.physics import (
     BASE_SLICE,
     CONTROL_NAMES,
+    G0_M_S2,
     N_CONTROLS,
     R_NORTH,
     R_UP,
@@ -42,7 +43,8 @@ from starship_mj.physics import (
     casadi_rhs_function,
     params_from_scenario,
 )
-from starship_mj.scenario import Scenario
+from starship_mj.planning import PlanModel, plan_model
+from starship_mj.scenario import Scenario, Wind
 from starship_mj.sim.actuator_aware import (
     ActuatorMemory,
     ActuatorPlant,
@@ -52,6 +54,7 @@ from starship_mj.sim.actuator_aware import (
 from starship_mj.sim.actuator_aware import zoh as _zoh
 from starship_mj.trajectory import Trajectory
 from starship_mj.world.actuators import ActuatorModel
+from starship_mj.world.wind import steady_wind_north_m_s
 
 # Bryson's rule: the largest acceptable excursion of each state / control sets its weight 1/max^2.
 # Positions to 2 m, velocities to 1 m/s, pitch to 2 deg, pitch rate to 4 deg/s.
@@ -60,6 +63,8 @@ STATE_SCALE = np.array([2.0, 2.0, 1.0, 1.0, math.radians(2.0), math.radians(4.0)
 CONTROL_SCALE = np.array([0.1, math.radians(3.0)])
 # Terminal weight of the finite-horizon Riccati recursion (times Q).
 TERMINAL_WEIGHT = 10.0
+# Points of the trapezoidal integral of the plan's throttle that predicts its mass.
+MASS_GRID_POINTS = 4001
 
 # Terminal phase. Switch when the legs are this high above the ground (m): low enough that the
 # reference has done the flip and most of the braking, high enough to leave ~2 s for the profile.
@@ -110,6 +115,12 @@ class TrackingGains:
     nominal: VehicleParams
     # The design on the plant behind the scenario's actuators; None with ideal actuators.
     actuator_aware: ActuatorAwareGains | None = None
+    # What the plan knows (docs/tracking.md, "The planned world"): the mass it predicts at each
+    # control instant (None: constant nominal mass), the propellant flow per unit throttle
+    # (kg/s) that the terminal law integrates its own commands with, the steady wind.
+    planned_mass_kg: np.ndarray | None = None
+    mass_flow_kg_s: float = 0.0
+    wind: Wind | None = None
 
 
 @dataclass(frozen=True)
@@ -228,7 +239,12 @@ def design_tracking(
         raise ValueError(
             f"the reference has {x_ref.shape[1]} states, the vehicle's layout {params.layout.names}"
         )
-    a_all, b_all = _jacobians(params, x_ref, u_ref)
+    planned = plan_model(scenario, params)
+    mass = planned_mass_kg(reference, planned, times)
+    if mass is None and planned.wind is None:
+        a_all, b_all = _jacobians(params, x_ref, u_ref)
+    else:
+        a_all, b_all = _planned_jacobians(planned, x_ref, u_ref, mass)
 
     q = np.diag(1.0 / STATE_SCALE**2)
     r = np.diag(1.0 / CONTROL_SCALE**2)
@@ -268,7 +284,63 @@ def design_tracking(
         actuator_aware=_actuator_aware_design(
             scenario, reference, params, (a_all, b_all, times), (q, r)
         ),
+        planned_mass_kg=mass,
+        mass_flow_kg_s=params.max_thrust_n / (planned.params.isp_s * G0_M_S2)
+        if mass is not None
+        else 0.0,
+        wind=planned.wind,
     )
+
+
+def planned_mass_kg(
+    reference: Trajectory, planned: PlanModel, times_s: np.ndarray
+) -> np.ndarray | None:
+    """The mass the plan predicts at ``times_s`` (kg), from its thrust; None at constant mass.
+
+    ``m(t) = m0 - F_max / (isp g0) * integral of the plan's throttle`` (the trapezoidal rule on
+    :data:`MASS_GRID_POINTS` points: the plan's own mass state agrees to ~1e-6 relative).
+    """
+    if not planned.has_mass:
+        return None
+    p = planned.params
+    grid = np.linspace(0.0, reference.t_final_s, MASS_GRID_POINTS)
+    thr = reference.control_at(grid)[:, 0]
+    burned = np.concatenate([[0.0], np.cumsum(0.5 * (thr[1:] + thr[:-1]) * np.diff(grid))])
+    flow = p.max_thrust_n / (p.isp_s * G0_M_S2)
+    return p.mass_kg - flow * np.interp(np.asarray(times_s, dtype=float), grid, burned)
+
+
+_PLANNED_JACOBIANS: ContentCache[Any] = ContentCache(8)
+
+
+def _planned_jacobians(
+    planned: PlanModel, x: np.ndarray, u: np.ndarray, mass_kg: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``df/dx`` (n, 6, 6) and ``df/du`` (n, 6, 2) of the rigid-body states in the plan's
+    world: at the planned mass and in the planned steady wind (exact CasADi Jacobians)."""
+    p = planned.params
+
+    def make() -> Any:
+        import casadi as ca
+
+        f = casadi_rhs_function(p, with_wind=True)
+        xs = ca.SX.sym("x", p.layout.size)
+        us = ca.SX.sym("u", N_CONTROLS)
+        ws = ca.SX.sym("w", 2)
+        xdot = f(xs, us, ws)
+        return ca.Function(
+            "planned_jacobians", [xs, us, ws], [ca.jacobian(xdot, xs), ca.jacobian(xdot, us)]
+        )
+
+    fn = _PLANNED_JACOBIANS.get(content_hash(p), make)
+    n, n_b = x.shape[0], x.shape[1]
+    x_full = x if mass_kg is None else np.column_stack([x, mass_kg])
+    wind = np.array([planned.wind_at(0.0, float(h)) for h in x[:, R_UP]])
+    a, b = fn.map(n)(x_full.T, u.T, wind.T)
+    n_full = x_full.shape[1]
+    a = np.asarray(a).reshape(n_full, n, n_full).transpose(1, 0, 2)[:, :n_b, :n_b]
+    b = np.asarray(b).reshape(n_full, n, N_CONTROLS).transpose(1, 0, 2)[:, :n_b, :]
+    return np.ascontiguousarray(a), np.ascontiguousarray(b)
 
 
 def _actuator_aware_design(
@@ -402,6 +474,10 @@ class TerminalDescent:
         from starship_mj.sim.callback import float_wrench
 
         self._wrench = float_wrench(gains.nominal)
+        self._wind_wrench = float_wrench(gains.nominal, wind=True) if gains.wind else None
+        # The mass the law flies with (kg): the plan's at the switch, then less what its own
+        # commands burn (None: the nominal mass).
+        self.mass_kg: float | None = None
         # The controller's replay of its own commands (set by a law designed behind the
         # actuators); with it the gimbal comes from the hover LQR on the augmented plant.
         self.memory: ActuatorMemory | None = None
@@ -409,6 +485,7 @@ class TerminalDescent:
     def reset(self) -> None:
         """Back to the phase before the switch."""
         self.since_s = None
+        self.mass_kg = None
 
     def due(self, t: float, height: float, t_end_s: float | None = None) -> bool:
         """True from the first control instant at which the law takes over (latched).
@@ -420,6 +497,9 @@ class TerminalDescent:
             end = g.t_final_s if t_end_s is None else t_end_s
             if height <= g.switch_height_m or t > end - g.control_period_s - 1e-9:
                 self.since_s = t
+                if g.planned_mass_kg is not None:
+                    i = min(int(t / g.control_period_s + 1e-6), g.planned_mass_kg.size - 1)
+                    self.mass_kg = float(g.planned_mass_kg[i])
         return self.since_s is not None
 
     def command(
@@ -456,12 +536,19 @@ class TerminalDescent:
             v_cmd = -g.touchdown_speed_m_s
             a_ff = 0.0
         a_cmd = a_ff + g.speed_loop_gain_1_s * (v_cmd - v_up)
-        aero_up = self._wrench(v_up, v_north, phi, 0.0, 0.0)[0]  # = wrench(x, (0, 0), p)[0]
-        need = p.mass_kg * (p.gravity_m_s2 + a_cmd) - aero_up
+        if self._wind_wrench is not None and g.wind is not None:
+            w_north = steady_wind_north_m_s(up, g.wind)
+            aero_up = self._wind_wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_north)[0]
+        else:
+            aero_up = self._wrench(v_up, v_north, phi, 0.0, 0.0)[0]  # = wrench(x, (0, 0), p)[0]
+        mass = p.mass_kg if self.mass_kg is None else self.mass_kg
+        need = mass * (p.gravity_m_s2 + a_cmd) - aero_up
         cos_t = max(math.cos(phi + gimbal), 0.2)
         throttle = need / (p.max_thrust_n * cos_t)
         lo, hi = g.throttle_bounds
         throttle = min(max(throttle, lo), hi)
+        if self.mass_kg is not None:
+            self.mass_kg -= g.mass_flow_kg_s * throttle * g.control_period_s
         if memory is not None:
             memory.issue(t_s, (throttle, gimbal))  # type: ignore[arg-type]
         return throttle, gimbal
