@@ -58,6 +58,39 @@ def zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     return e[..., :n, :n], e[..., :n, n:]
 
 
+def riccati_gains(
+    ad: np.ndarray, bd: np.ndarray, q: np.ndarray, r: np.ndarray, p_final: np.ndarray
+) -> np.ndarray:
+    """Finite-horizon discrete LQR gains by the backward Riccati recursion.
+
+    For ``x_{i+1} = Ad_i x_i + Bd_i u_i`` and cost ``sum(x'Qx + u'Ru) + x_n' P_n x_n``:
+    ``K_i = (R + B'P B)^-1 B'P A`` and ``P <- Q + A'P (A - B K_i)``, from ``P_n = p_final`` back.
+
+    Parameters
+    ----------
+    ad : ndarray, shape (n, nx, nx)
+    bd : ndarray, shape (n, nx, nu)
+    q : ndarray, shape (nx, nx)
+    r : ndarray, shape (nu, nu)
+    p_final : ndarray, shape (nx, nx)
+
+    Returns
+    -------
+    ndarray, shape (n, nu, nx)
+        ``K_i``: the optimal input is ``u_i = -K_i x_i``.
+    """
+    n, nx, nu = bd.shape
+    gains = np.empty((n, nu, nx))
+    p = p_final
+    for i in range(n - 1, -1, -1):
+        bt_p = bd[i].T @ p
+        k = np.linalg.solve(r + bt_p @ bd[i], bt_p @ ad[i])
+        gains[i] = k
+        p = q + ad[i].T @ p @ (ad[i] - bd[i] @ k)
+        p = 0.5 * (p + p.T)
+    return gains
+
+
 @dataclass(frozen=True)
 class ActuatorPlant:
     """The known actuator dynamics of some input channels, at the control period.
@@ -113,9 +146,22 @@ class ActuatorPlant:
 
     @property
     def history(self) -> int:
-        """``m``: past commands the augmented state holds."""
+        """``m``: past commands the augmented state holds (the delay's, and at least the last
+        one when a rate is limited: the rate cost needs it)."""
         n, f = self.delay_split
-        return n + 1 if f > 0.0 else n
+        m = n + 1 if f > 0.0 else n
+        return max(m, 1) if self.rate_limited else m
+
+    @property
+    def rate_limited(self) -> bool:
+        return any(math.isfinite(r) for r in self.rate_max)
+
+    def rate_weight(self) -> np.ndarray:
+        """Diagonal weight (n_u,) of the command change per period: Bryson's rule with the
+        largest change the rate limit allows, ``1 / (r T)^2`` (0 where unlimited)."""
+        return np.array(
+            [0.0 if math.isinf(r) else 1.0 / (r * self.period_s) ** 2 for r in self.rate_max]
+        )
 
     def size(self, n_x: int) -> int:
         """Augmented state size for a plant of ``n_x`` states."""
@@ -275,3 +321,39 @@ class ActuatorMemory:
         self.flown.command(t_s, c)
         if self.history:
             self.history = [c, *self.history[:-1]]
+
+
+def rate_cost(
+    n_z: int, plant: ActuatorPlant, scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cost ``(c_k - c_{k-1})' W (c_k - c_{k-1})`` as ``(z' Qw z, c' Rw c, 2 z' N c)`` terms.
+
+    ``W = scale * diag(plant.rate_weight())``; ``c_{k-1}`` is the first history slot of ``z``
+    (columns ``n_z - m n_u`` onward). Returns ``(Qw, Rw, N)``, shapes (n_z, n_z), (n_u, n_u),
+    (n_z, n_u).
+    """
+    n_u = plant.n_inputs
+    w = scale * np.diag(plant.rate_weight())
+    e = np.zeros((n_u, n_z))
+    first = n_z - plant.history * n_u
+    e[:, first : first + n_u] = np.eye(n_u)
+    return e.T @ w @ e, w, -e.T @ w
+
+
+def riccati_gains_cross(
+    ad: np.ndarray,
+    bd: np.ndarray,
+    q: np.ndarray,
+    r: np.ndarray,
+    n_cross: np.ndarray,
+    p_final: np.ndarray,
+) -> np.ndarray:
+    """Finite-horizon LQR gains with a cross term ``2 x' N u`` in the stage cost.
+
+    The substitution ``u = v - R^-1 N' x`` removes it: the plain recursion
+    (:func:`riccati_gains`) on ``A - B R^-1 N'`` and
+    ``Q - N R^-1 N'`` gives ``K_v``, and ``K = K_v + R^-1 N'``.
+    """
+    shift = np.linalg.solve(r, n_cross.T)  # R^-1 N', (n_u, n_z)
+    k_v = riccati_gains(ad - bd @ shift, bd, q - n_cross @ shift, r, p_final)
+    return k_v + shift

@@ -32,6 +32,7 @@ import numpy as np
 
 from starship_mj.physics import PHI
 from starship_mj.scenario import Scenario
+from starship_mj.sim.actuator_aware import ActuatorMemory
 from starship_mj.sim.tracking import TerminalDescent, TrackingGains, leg_height_m
 from starship_mj.trajectory import Trajectory
 
@@ -117,6 +118,14 @@ class PDController:
         self.g = gains
         self.terminal = TerminalDescent(gains.terminal)
         self._n = len(gains.reference)
+        # Behind known actuators: the lag-inverse feedforward, and the terminal law's hover LQR
+        # on the augmented plant (docs/guidance.md, "pd").
+        aware = gains.terminal.actuator_aware
+        self.memory: ActuatorMemory | None = None
+        if aware is not None:
+            self.memory = ActuatorMemory(aware.model, aware.plant, aware.initial_command)
+            self.terminal.memory = self.memory
+            self._command_ref = aware.command_reference.tolist()
 
     @property
     def terminal_since_s(self) -> float | None:
@@ -126,6 +135,8 @@ class PDController:
     def reset(self, reference: Trajectory | None = None) -> None:
         """Ready for a new flight of the designed reference."""
         self.terminal.reset()
+        if self.memory is not None:
+            self.memory.reset()
 
     def summary(self) -> dict[str, Any]:
         """No extra keys."""
@@ -138,7 +149,7 @@ class PDController:
         g = self.g
         height = leg_height_m(g.terminal, x, height_m)
         if self.terminal.due(t, height):
-            return (0.0, *self.terminal.command(x, height))
+            return (0.0, *self.terminal.command(x, height, t))
         i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
         up_r, north_r, v_up_r, v_north_r, phi_r, omega_r = g.reference[i]
         up, north, v_up, v_north, phi, omega = x[:6]
@@ -151,4 +162,18 @@ class PDController:
         offset = min(max(offset, -g.max_pitch_offset_rad), g.max_pitch_offset_rad)
         b = g.arm_over_inertia * g.thrust_n[i]  # phi'' per radian of gimbal (1/s^2)
         d_gim = (g.kp_pitch * (phi - phi_r - offset) + g.kd_pitch * (omega - omega_r)) / b
+        if self.memory is not None:
+            return 0.0, *self._behind_actuators(t, i, d_thr, d_gim)
         return 1.0, d_thr, d_gim
+
+    def _behind_actuators(
+        self, t: float, i: int, d_thr: float, d_gim: float
+    ) -> tuple[float, float]:
+        """The whole command: the lag-inverse feedforward plus the PD correction, saturated and
+        recorded in the memory."""
+        memory, g = self.memory, self.g.terminal
+        assert memory is not None
+        c_thr, c_gim = self._command_ref[i]
+        out = g.saturated(c_thr + d_thr, c_gim + d_gim)
+        memory.issue(t, out)
+        return out

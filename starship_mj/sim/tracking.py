@@ -50,6 +50,9 @@ from starship_mj.sim.actuator_aware import (
     ActuatorPlant,
     augmented_discrete,
     command_reference,
+    rate_cost,
+    riccati_gains,
+    riccati_gains_cross,
 )
 from starship_mj.sim.actuator_aware import zoh as _zoh
 from starship_mj.trajectory import Trajectory
@@ -63,6 +66,9 @@ STATE_SCALE = np.array([2.0, 2.0, 1.0, 1.0, math.radians(2.0), math.radians(4.0)
 CONTROL_SCALE = np.array([0.1, math.radians(3.0)])
 # Terminal weight of the finite-horizon Riccati recursion (times Q).
 TERMINAL_WEIGHT = 10.0
+# Weight of the command change per period behind rate-limited actuators, times Bryson's
+# 1 / (rate_max T)^2 (docs/tracking.md, "Actuator-aware tracking").
+RATE_COST_SCALE = 1.0
 # Points of the trapezoidal integral of the plan's throttle that predicts its mass.
 MASS_GRID_POINTS = 4001
 
@@ -113,6 +119,13 @@ class TrackingGains:
     speed_loop_gain_1_s: float
     lateral_gain: np.ndarray  # shape (4,): gimbal = -K (north - north_f, v_north, phi, omega)
     nominal: VehicleParams
+
+    def saturated(self, throttle: float, gimbal_rad: float) -> tuple[float, float]:
+        """The command clamped to the scenario's throttle and gimbal bounds."""
+        lo, hi = self.throttle_bounds
+        g_max = self.gimbal_max_rad
+        return min(max(throttle, lo), hi), min(max(gimbal_rad, -g_max), g_max)
+
     # The design on the plant behind the scenario's actuators; None with ideal actuators.
     actuator_aware: ActuatorAwareGains | None = None
     # What the plan knows (docs/tracking.md, "The planned world"): the mass it predicts at each
@@ -188,39 +201,6 @@ def _jacobians(params: VehicleParams, x: np.ndarray, u: np.ndarray) -> tuple[np.
     a = np.asarray(a).reshape(n_x, x.shape[0], n_x).transpose(1, 0, 2)
     b = np.asarray(b).reshape(n_x, x.shape[0], N_CONTROLS).transpose(1, 0, 2)
     return a, b
-
-
-def riccati_gains(
-    ad: np.ndarray, bd: np.ndarray, q: np.ndarray, r: np.ndarray, p_final: np.ndarray
-) -> np.ndarray:
-    """Finite-horizon discrete LQR gains by the backward Riccati recursion.
-
-    For ``x_{i+1} = Ad_i x_i + Bd_i u_i`` and cost ``sum(x'Qx + u'Ru) + x_n' P_n x_n``:
-    ``K_i = (R + B'P B)^-1 B'P A`` and ``P <- Q + A'P (A - B K_i)``, from ``P_n = p_final`` back.
-
-    Parameters
-    ----------
-    ad : ndarray, shape (n, nx, nx)
-    bd : ndarray, shape (n, nx, nu)
-    q : ndarray, shape (nx, nx)
-    r : ndarray, shape (nu, nu)
-    p_final : ndarray, shape (nx, nx)
-
-    Returns
-    -------
-    ndarray, shape (n, nu, nx)
-        ``K_i``: the optimal input is ``u_i = -K_i x_i``.
-    """
-    n, nx, nu = bd.shape
-    gains = np.empty((n, nu, nx))
-    p = p_final
-    for i in range(n - 1, -1, -1):
-        bt_p = bd[i].T @ p
-        k = np.linalg.solve(r + bt_p @ bd[i], bt_p @ ad[i])
-        gains[i] = k
-        p = q + ad[i].T @ p @ (ad[i] - bd[i] @ k)
-        p = 0.5 * (p + p.T)
-    return gains
 
 
 def design_tracking(
@@ -366,7 +346,12 @@ def _actuator_aware_design(
     n_x, n_z = q.shape[0], ad.shape[-1]
     q_z = np.zeros((n_z, n_z))
     q_z[:n_x, :n_x] = q
-    gains = riccati_gains(ad, bd, q_z, r, TERMINAL_WEIGHT * q_z)
+    if plant.rate_limited:
+        q_w, r_w, cross = rate_cost(n_z, plant, RATE_COST_SCALE)
+        r_all = r + r_w
+        gains = riccati_gains_cross(ad, bd, q_z + q_w, r_all, cross, TERMINAL_WEIGHT * q_z)
+    else:
+        gains = riccati_gains(ad, bd, q_z, r, TERMINAL_WEIGHT * q_z)
     t_f = reference.t_final_s
     c_ref = command_reference(reference.control_at, times, plant, t_f)
     u0 = reference.control_at(np.array([0.0]))[0]
@@ -385,7 +370,7 @@ def _actuator_aware_design(
         gain=gains,
         command_reference=c_ref,
         augmentation_reference=aug_ref,
-        lateral_gain=_hover_lqr_behind(params, plant.channel(_GIMBAL)),
+        lateral_gain=_hover_lqr(params, period, plant.channel(_GIMBAL)),
     )
 
 
@@ -421,27 +406,29 @@ def hover_linearisation(params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
     return a_full[0][np.ix_(rows, rows)], b_full[0][rows][:, [_GIMBAL]]
 
 
-def _hover_lqr(params: VehicleParams, period: float) -> np.ndarray:
-    """Discrete LQR gain (4,) of the hover linearisation (:func:`hover_linearisation`)."""
+def _hover_lqr(
+    params: VehicleParams, period: float, plant: ActuatorPlant | None = None
+) -> np.ndarray:
+    """Discrete LQR gain of the hover linearisation (:func:`hover_linearisation`): shape (4,),
+    or with ``plant`` (the gimbal's lag and delay) on the augmented lateral state
+    ``(north, v_north, phi, omega, y?, history...)``, the actuator part unweighted."""
     a, b = hover_linearisation(params)
-    ad, bd = _zoh(a, b, period)
     q = np.diag(1.0 / LATERAL_STATE_SCALE**2)
     r = np.array([[1.0 / LATERAL_CONTROL_SCALE**2]])
-    p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
-    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
-    return k[0]
-
-
-def _hover_lqr_behind(params: VehicleParams, plant: ActuatorPlant) -> np.ndarray:
-    """The hover LQR (:func:`_hover_lqr`'s weights) on the lateral states behind the gimbal's
-    lag and delay: gain (4 + n_extra,) on ``(north, v_north, phi, omega, y?, history...)``."""
-    a, b = hover_linearisation(params)
+    if plant is None:
+        ad, bd = _zoh(a, b, period)
+        p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
+        k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+        return k[0]
     ad, bd = augmented_discrete(a, b, plant)
-    q = np.zeros(ad.shape)
-    q[:4, :4] = np.diag(1.0 / LATERAL_STATE_SCALE**2)
-    r = np.array([[1.0 / LATERAL_CONTROL_SCALE**2]])
-    p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
-    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+    n_z = ad.shape[0]
+    q = scipy.linalg.block_diag(q, np.zeros((n_z - 4, n_z - 4)))
+    cross = np.zeros((n_z, 1))
+    if plant.rate_limited:
+        q_w, r_w, cross = rate_cost(n_z, plant, RATE_COST_SCALE)
+        q, r = q + q_w, r + r_w
+    p = scipy.linalg.solve_discrete_are(ad, bd, q, r, s=cross)
+    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad + cross.T)
     return k[0]
 
 
@@ -638,10 +625,6 @@ class TrackingController:
             for j in range(2):
                 lo_rate, hi_rate = memory.rate_window(t, j)
                 command[j] = min(max(command[j], lo_rate), hi_rate)
-        lo, hi = g.throttle_bounds
-        out = (
-            min(max(command[0], lo), hi),
-            min(max(command[1], -g.gimbal_max_rad), g.gimbal_max_rad),
-        )
+        out = g.saturated(command[0], command[1])
         memory.issue(t, out)
         return out
