@@ -134,6 +134,9 @@ class TrackingGains:
     planned_mass_kg: np.ndarray | None = None
     mass_flow_kg_s: float = 0.0
     wind: Wind | None = None
+    # (phi_eq, delta_eq) = -lateral_trim @ (dv_north', domega') cancels a steady lateral
+    # disturbance at hover (2 x 2, from the hover linearisation); None in still air.
+    lateral_trim: tuple[tuple[float, float], tuple[float, float]] | None = None
 
 
 @dataclass(frozen=True)
@@ -269,7 +272,18 @@ def design_tracking(
         if mass is not None
         else 0.0,
         wind=planned.wind,
+        lateral_trim=_lateral_trim(params) if planned.wind is not None else None,
     )
+
+
+def _lateral_trim(params: VehicleParams) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The inverse of ``d(v_north', omega') / d(phi, gimbal)`` at hover (hover linearisation)."""
+    a, b = hover_linearisation(params)
+    v_n, om = LATERAL_STATES.index("v_north"), LATERAL_STATES.index("omega")
+    ph = LATERAL_STATES.index("phi")
+    m = np.array([[a[v_n, ph], b[v_n, 0]], [a[om, ph], b[om, 0]]])
+    inv = np.linalg.inv(m)
+    return (float(inv[0, 0]), float(inv[0, 1])), (float(inv[1, 0]), float(inv[1, 1]))
 
 
 def planned_mass_kg(
@@ -500,20 +514,8 @@ class TerminalDescent:
         g = self.g
         p = g.nominal
         up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
-        memory, aware = self.memory, g.actuator_aware
-        lateral = [north - g.final_north_m, v_north, phi, omega]
-        if memory is not None and aware is not None and t_s is not None:
-            lateral.extend(memory.channel_augmentation(t_s, _GIMBAL))
-            k_lat = aware.lateral_gain
-        else:
-            memory, k_lat = None, g.lateral_gain
-        gimbal = -k_lat[0] * lateral[0]
-        for j in range(1, len(lateral)):
-            gimbal = gimbal - k_lat[j] * lateral[j]
-        if memory is not None and aware is not None and aware.rate_window:
-            lo_rate, hi_rate = memory.rate_window(t_s, _GIMBAL)  # type: ignore[arg-type]
-            gimbal = min(max(gimbal, lo_rate), hi_rate)
-        gimbal = min(max(gimbal, -g.gimbal_max_rad), g.gimbal_max_rad)
+        memory = self.memory if g.actuator_aware is not None and t_s is not None else None
+        aero_up, gimbal = self._gimbal(x, memory, t_s)
         h = max(height, 0.0)
         profile = g.descent_gain_1_s * h
         if profile > g.touchdown_speed_m_s:
@@ -523,11 +525,6 @@ class TerminalDescent:
             v_cmd = -g.touchdown_speed_m_s
             a_ff = 0.0
         a_cmd = a_ff + g.speed_loop_gain_1_s * (v_cmd - v_up)
-        if self._wind_wrench is not None and g.wind is not None:
-            w_north = steady_wind_north_m_s(up, g.wind)
-            aero_up = self._wind_wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_north)[0]
-        else:
-            aero_up = self._wrench(v_up, v_north, phi, 0.0, 0.0)[0]  # = wrench(x, (0, 0), p)[0]
         mass = p.mass_kg if self.mass_kg is None else self.mass_kg
         need = mass * (p.gravity_m_s2 + a_cmd) - aero_up
         cos_t = max(math.cos(phi + gimbal), 0.2)
@@ -539,6 +536,48 @@ class TerminalDescent:
         if memory is not None:
             memory.issue(t_s, (throttle, gimbal))  # type: ignore[arg-type]
         return throttle, gimbal
+
+    def _gimbal(
+        self, x: tuple[float, ...], memory: ActuatorMemory | None, t_s: float | None
+    ) -> tuple[float, float]:
+        """``(aero f_up (N), gimbal_rad)``: the hover LQR about the steady-wind trim.
+
+        Without wind the trim is upright with the gimbal centred. In the plan's steady wind the
+        aero force and moment it adds are cancelled by a pitch ``phi_eq`` and a gimbal
+        ``delta_eq`` (:attr:`TrackingGains.lateral_trim` on the hover linearisation), and the
+        LQR acts on the deviations from them. With ``memory`` (behind the actuators) the gain is
+        the augmented one and the actuator states are measured from ``delta_eq`` too.
+        """
+        g = self.g
+        up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
+        phi_eq = delta_eq = 0.0
+        if self._wind_wrench is not None and g.wind is not None and g.lateral_trim is not None:
+            w_north = steady_wind_north_m_s(up, g.wind)
+            f_up, f_north, moment = self._wind_wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_north)
+            _, f_north0, moment0 = self._wrench(v_up, v_north, phi, 0.0, 0.0)
+            p = g.nominal
+            mass = p.mass_kg if self.mass_kg is None else self.mass_kg
+            inertia = p.pitch_inertia_kg_m2 * mass / p.mass_kg
+            d_vn, d_om = (f_north - f_north0) / mass, (moment - moment0) / inertia
+            trim = g.lateral_trim
+            phi_eq = -(trim[0][0] * d_vn + trim[0][1] * d_om)
+            delta_eq = -(trim[1][0] * d_vn + trim[1][1] * d_om)
+        else:
+            f_up = self._wrench(v_up, v_north, phi, 0.0, 0.0)[0]  # = wrench(x, (0, 0), p)[0]
+        lateral = [north - g.final_north_m, v_north, phi - phi_eq, omega]
+        aware = g.actuator_aware
+        if memory is not None and aware is not None:
+            lateral.extend(v - delta_eq for v in memory.channel_augmentation(t_s, _GIMBAL))  # type: ignore[arg-type]
+            k_lat = aware.lateral_gain
+        else:
+            k_lat = g.lateral_gain
+        gimbal = delta_eq - k_lat[0] * lateral[0]
+        for j in range(1, len(lateral)):
+            gimbal = gimbal - k_lat[j] * lateral[j]
+        if memory is not None and aware is not None and aware.rate_window:
+            lo_rate, hi_rate = memory.rate_window(t_s, _GIMBAL)  # type: ignore[arg-type]
+            gimbal = min(max(gimbal, lo_rate), hi_rate)
+        return f_up, min(max(gimbal, -g.gimbal_max_rad), g.gimbal_max_rad)
 
 
 def leg_height_m(gains: TrackingGains, x: tuple[float, ...], height_m: float | None) -> float:
