@@ -995,10 +995,11 @@ def by_effect(
 ) -> dict[str, Any]:
     """The ``by_effect`` document: landed fraction per mode with each world effect alone.
 
-    Every row flies the same runs (same ``seed``: the same vehicle and world draws) with the
-    scenario's world reduced to one effect at its scenario level
-    (:func:`~starship_mj.campaign_world.effect_scenario`): ``none`` is the first stage's ideal
-    world, ``all`` the whole world (``main``, the campaign already flown with these settings,
+    Every row flies the same runs (same ``seed``: the same vehicle and world draws) in the
+    world the plan assumed plus one effect at its scenario level
+    (:func:`~starship_mj.campaign_world.effect_scenario`): ``none`` is the planned world itself
+    (:func:`~starship_mj.campaign_world.planned_world`; the first stage's for a plan that knows
+    nothing), ``all`` the whole world (``main``, the campaign already flown with these settings,
     when given). An effect the scenario does not have is not flown (``present`` false).
 
     Parameters
@@ -1023,9 +1024,10 @@ def by_effect(
             mode: _landed_only(mode_summary(result, mode)) for mode in result.touchdowns
         }
     return {
-        "rule": "the same runs (vehicle and world draws) with the world reduced to one effect at "
-        "its scenario level, its own dispersion included; none = the first stage's world, "
-        "all = every effect (the campaign above)",
+        "rule": "the same runs (vehicle and world draws) in the world the plan assumed plus one "
+        "effect at its scenario level, its own dispersion included; none = the planned world "
+        "(the first stage's for a plan that knows nothing), all = every effect (the campaign "
+        "above)",
         "effects": list(EFFECT_ROWS),
         "runs": runs,
         "rows": rows,

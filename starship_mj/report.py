@@ -130,9 +130,9 @@ def _by_effect_rows(mc: Mapping[str, Any]) -> list[str]:
     modes = [k for k, v in mc.items() if isinstance(v, Mapping) and "landed_fraction" in v]
     rows = [
         "## Each world effect alone (Monte Carlo)",
-        f"The same {fmt(table.get('runs'))} runs flown with only one effect of the world, at "
-        "the scenario's level (its own dispersion included); none = the first stage's world, "
-        "all = the whole world.",
+        f"The same {fmt(table.get('runs'))} runs flown in the world the plan assumed plus one "
+        "effect, at the scenario's level (its own dispersion included); none = the planned "
+        "world, all = the whole world.",
         "",
         _row("effect", *(f"{m} landed (95% CI)" for m in modes)),
         _row("---", *["---"] * len(modes)),

@@ -149,6 +149,10 @@ def test_the_planned_mass_is_the_plans_own_mass_state() -> None:
     # The plan's collocated mass against the trapezoidal integral of its throttle: both
     # approximate the same integral (observed 7e-9 relative).
     np.testing.assert_allclose(mass, planned, rtol=1e-6)
+    # The design takes the plan as saved (with its mass state), as a campaign hands it over.
+    gains = design_tracking(traj, realistic)
+    assert gains.reference_state.shape[1] == 6 and gains.actuator_aware is not None
+    assert gains.planned_mass_kg is not None and gains.wind is not None
 
 
 def test_tracking_behind_realistic_actuators_follows_the_plan_closer(

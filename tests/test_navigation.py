@@ -220,3 +220,30 @@ def test_perfect_channels_of_an_exact_start_do_not_break_the_update():
     ekf.predict([0.6, 0.0])
     ekf.update(z)  # after a prediction the covariance is regular again
     assert np.all(np.isfinite(ekf.x))
+
+
+def test_the_planned_filter_model_is_the_plans_physics() -> None:
+    # The filter's dynamics in the world the plan knows (mass as a known input, the steady shear
+    # traced at the state's altitude) against the plan's own rhs (planning.PlanModel), which
+    # the optimizer flies: the same physics, so equal to round-off.
+    import dataclasses
+
+    from starship_mj.planning import plan_model
+    from starship_mj.scenario import resolve_scenario_arg
+    from starship_mj.world.ekf import planned_navigation_rhs
+
+    realistic = resolve_scenario_arg("realistic")
+    planned = plan_model(realistic)
+    assert planned.has_mass and planned.wind is not None
+    f = planned_navigation_rhs(planned.params, planned.wind)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = np.array([300.0, 5.0, -60.0, 3.0, -0.8, 0.1]) + rng.normal(size=6)
+        m = 175_000.0 + 1000.0 * rng.normal()
+        u = np.array([0.6, 0.05]) + 0.05 * rng.normal(size=2)
+        got = np.asarray(f(x, [*u, m])).ravel()
+        want = np.asarray(planned.rhs([*x, m], u), dtype=float)[:6]
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    calm = dataclasses.replace(planned.params, isp_s=0.0)
+    f0 = planned_navigation_rhs(calm, None)
+    assert f0.size1_in(1) == 2  # constant mass: the controls only

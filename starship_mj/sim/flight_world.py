@@ -33,12 +33,17 @@ from typing import Any
 import numpy as np
 
 from starship_mj.layout import BASE_LAYOUT, BASE_SLICE, PHI, R_UP
-from starship_mj.physics import VehicleParams, casadi_rhs_function
+from starship_mj.physics import G0_M_S2, VehicleParams, casadi_rhs_function
+from starship_mj.planning import PlanModel
 from starship_mj.sim.callback import StageControl, WindAt
 from starship_mj.sim.model import lowest_point_m
 from starship_mj.world.actuators import FlownActuators
 from starship_mj.world.build import World
-from starship_mj.world.ekf import ExtendedKalmanFilter, navigation_filter
+from starship_mj.world.ekf import (
+    ExtendedKalmanFilter,
+    navigation_filter,
+    planned_navigation_rhs,
+)
 from starship_mj.world.sensors import SensorSuite
 
 # Two rates "divide" when their ratio is an integer to this relative precision.
@@ -124,6 +129,12 @@ class Navigation:
         The flight's RK4 step (s); it must divide the sensor period.
     foot_points : sequence of (x, z)
         The flown vehicle's feet (body frame), for the leg height of the estimated pose.
+    planned : PlanModel, optional
+        What the plan knows of the world: with its mass state the filter flies the mass the
+        issued thrust leaves (``m' = -F_max throttle / (isp g0)``, integrated over each sensor
+        period with the command held), and with its wind the steady shear
+        (:func:`~starship_mj.world.ekf.planned_navigation_rhs`). None, or a plan that knows
+        neither: ``nominal`` in still air.
     """
 
     def __init__(
@@ -133,6 +144,7 @@ class Navigation:
         x0: Any,
         dt_s: float,
         foot_points: Any,
+        planned: PlanModel | None = None,
     ) -> None:
         model = world.sensors
         self.period_steps = steps_per_period(model.period_s, dt_s, "sensor")
@@ -140,9 +152,19 @@ class Navigation:
         self.foot_points = foot_points
         x_start = [float(v) for v in np.asarray(x0, dtype=float)[BASE_SLICE]]
         self.ekf: ExtendedKalmanFilter | None = None
+        # The mass the filter flies (kg) and its flow per unit throttle (kg/s); None: constant.
+        self.mass_kg: float | None = None
+        self._mass_flow_kg_s = 0.0
         if world.filter == "ekf":
+            rhs = casadi_rhs_function(nominal)
+            if planned is not None and (planned.has_mass or planned.wind is not None):
+                rhs = planned_navigation_rhs(planned.params, planned.wind)
+                if planned.has_mass:
+                    p = planned.params
+                    self.mass_kg = p.mass_kg
+                    self._mass_flow_kg_s = p.max_thrust_n / (p.isp_s * G0_M_S2)
             self.ekf = navigation_filter(
-                casadi_rhs_function(nominal),
+                rhs,
                 model,
                 x_start,
                 model.sigma,
@@ -168,7 +190,11 @@ class Navigation:
             self.leg_height_m = m.leg_height_m
             return
         if j > 0:
-            ekf.predict(command)
+            if self.mass_kg is None:
+                ekf.predict(command)
+            else:
+                ekf.predict((command[0], command[1], self.mass_kg))
+                self.mass_kg -= self._mass_flow_kg_s * command[0] * self.suite.model.period_s
         ekf.update(m.z)
         x = ekf.x.tolist()[BASE_SLICE]
         self.estimate = tuple(x)

@@ -50,6 +50,7 @@ from starship_mj.physics import (
     params_key,
     scenario_params,
 )
+from starship_mj.planning import plan_model
 from starship_mj.scenario import Scenario
 from starship_mj.sim.callback import StageControl, WindAt, force_callback
 from starship_mj.sim.controller import SIM_MODES, Controller, needs_gains, sim_controller
@@ -593,7 +594,8 @@ def _build_flight_world(
     navigation = None
     if nominal is not None:
         outline = vehicle.outline
-        navigation = Navigation(world, nominal, x0, vehicle.dt, outline.foot_points)
+        planned = plan_model(scenario, nominal)
+        navigation = Navigation(world, nominal, x0, vehicle.dt, outline.foot_points, planned)
     isp = vehicle.flown.isp_s
     return FlightWorld(
         world=world,

@@ -209,8 +209,13 @@ def _jacobians(params: VehicleParams, x: np.ndarray, u: np.ndarray) -> tuple[np.
 def design_tracking(
     reference: Trajectory, scenario: Scenario, params: VehicleParams | None = None
 ) -> TrackingGains:
-    """Design the tracking layer for a reference trajectory on the scenario's nominal vehicle."""
+    """Design the tracking layer for a reference trajectory on the scenario's nominal vehicle.
+
+    The law tracks the rigid-body states: a plan's mass state is dropped (the mass the plan
+    predicts comes from its thrust, :func:`planned_mass_kg`).
+    """
     params = params_from_scenario(scenario) if params is None else params
+    reference = reference.base()
     period = 1.0 / scenario.tracking.control_rate_hz
     t_f = reference.t_final_s
     n = max(1, math.ceil(t_f / period - 1e-9))

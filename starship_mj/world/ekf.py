@@ -20,8 +20,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
+from starship_mj.layout import N_STATES, OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
+from starship_mj.physics import CALM_WIND_M_S, VehicleParams, casadi_ops, rhs
+from starship_mj.scenario import Wind
 from starship_mj.world.sensors import N_CHANNELS, PITCH_RATE, SensorModel
+from starship_mj.world.wind import steady_wind_north_m_s
 
 # Process noise (q_up, q_north in (m/s^2)^2/Hz, q_pitch in (rad/s^2)^2/Hz) for which the filter
 # is consistent on the seed plan flown through the realistic world (mean NEES 6.8 for 7 states;
@@ -77,6 +80,24 @@ class _BufferedCall:
     def __call__(self) -> np.ndarray:
         self._evaluate()
         return self.res
+
+
+def planned_navigation_rhs(params: VehicleParams, wind: Wind | None) -> Any:
+    """The filter's dynamics in the world the plan knows: ``(x (6,), u) -> xdot (6,)``.
+
+    With ``params.isp_s > 0`` the mass is known, not estimated: ``u = (throttle, gimbal,
+    mass_kg)`` (the caller integrates the mass from the thrust it issued), else ``u =
+    (throttle, gimbal)`` at the constant mass. ``wind`` is the steady shear, traced at the
+    state's altitude (no turbulence, no gust: those stay process noise).
+    """
+    ops = casadi_ops()
+    has_mass = params.isp_s > 0
+    x = ca.SX.sym("x", N_STATES)
+    u = ca.SX.sym("u", 3 if has_mass else 2)
+    xs = [x[i] for i in range(N_STATES)] + ([u[2]] if has_mass else [])
+    w = CALM_WIND_M_S if wind is None else (0.0, steady_wind_north_m_s(x[R_UP], wind, ops))
+    xdot = rhs(xs, [u[0], u[1]], params, ops, wind_m_s=w)[:N_STATES]
+    return ca.Function("planned_rhs", [x, u], [ca.vertcat(*xdot)], ["x", "u"], ["xdot"])
 
 
 def with_gyro_bias(rhs: Any) -> Any:
