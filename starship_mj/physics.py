@@ -29,6 +29,7 @@ import numpy as np
 
 from starship_mj.aero import AeroModel, load_aero_model
 from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.geometry import feet_half_span_m
 
 # The state layout (its own module: the trajectory needs it without the physics), re-exported.
 from starship_mj.layout import BASE_LAYOUT as BASE_LAYOUT
@@ -195,26 +196,26 @@ def aero_coefficients(cos_a: Any, sin_a: Any, aero: AeroModel) -> tuple[Any, Any
     ``cos(k a) + i sin(k a) = (cos a + i sin a)^k`` is built by recursion, so the only operations
     are products and sums: valid for floats, arrays and CasADi symbols alike.
     """
-    cc, sc = aero.cos_coeffs, aero.sin_coeffs
-    cx = float(cc[0, 0])
-    cz = float(cc[1, 0])
-    cm = float(cc[2, 0])
+    # Python floats from the tables (tolist; no NumPy scalars enter CasADi), or the tracer's
+    # run-time parameters when the tables hold them (starship_mj/sim/native.py).
+    cc, sc = aero.cos_coeffs.tolist(), aero.sin_coeffs.tolist()
+    cx, cz, cm = cc[0][0], cc[1][0], cc[2][0]
     ck, sk = 1.0, 0.0
     for k in range(1, aero.harmonics + 1):
         ck, sk = ck * cos_a - sk * sin_a, sk * cos_a + ck * sin_a
         # Skip exact zeros: the default table has a single harmonic per column.
-        if cc[0, k]:
-            cx = cx + float(cc[0, k]) * ck
-        if sc[0, k]:
-            cx = cx + float(sc[0, k]) * sk
-        if cc[1, k]:
-            cz = cz + float(cc[1, k]) * ck
-        if sc[1, k]:
-            cz = cz + float(sc[1, k]) * sk
-        if cc[2, k]:
-            cm = cm + float(cc[2, k]) * ck
-        if sc[2, k]:
-            cm = cm + float(sc[2, k]) * sk
+        if cc[0][k]:
+            cx = cx + cc[0][k] * ck
+        if sc[0][k]:
+            cx = cx + sc[0][k] * sk
+        if cc[1][k]:
+            cz = cz + cc[1][k] * ck
+        if sc[1][k]:
+            cz = cz + sc[1][k] * sk
+        if cc[2][k]:
+            cm = cm + cc[2][k] * ck
+        if sc[2][k]:
+            cm = cm + sc[2][k] * sk
     return cx, cz, cm
 
 
@@ -406,18 +407,22 @@ def rhs(
 def hull_corner_heights(
     x: Vector, p: VehicleParams, ops: Ops = FLOAT_OPS
 ) -> tuple[Any, Any, Any, Any]:
-    """Heights above ground (m) of the hull's four corners in the pitch plane.
+    """Heights above ground (m) of the vehicle outline's four corners in the pitch plane.
 
-    The hull is the ``length x diameter`` rectangle whose aft end (the leg plane) sits
-    ``cm_to_gimbal_m`` behind the CM along ``-e_x``.
+    The outline is the quadrilateral whose aft side (the feet plane) sits ``cm_to_gimbal_m``
+    behind the CM along ``-e_x`` and reaches out to the feet's edge
+    (:func:`starship_mj.geometry.feet_half_span_m`, wider than the hull), and whose forward side
+    is the nose tip, one radius either side of the axis (``docs/optimize.md``, "Path
+    constraints"). A corner at body ``(b, a)`` (across, along the axis) is at height
+    ``r_up + a cos(phi) + b sin(phi)``.
     """
     r_up, phi = x[R_UP], x[PHI]
     cos_phi, sin_phi = ops.cos(phi), ops.sin(phi)
     aft, nose = -p.cm_to_gimbal_m, p.ref_length_m - p.cm_to_gimbal_m
-    half = p.ref_diameter_m / 2.0
+    feet, half = feet_half_span_m(p.ref_diameter_m), p.ref_diameter_m / 2.0
     return (
-        r_up + aft * cos_phi + half * sin_phi,
-        r_up + aft * cos_phi - half * sin_phi,
+        r_up + aft * cos_phi + feet * sin_phi,
+        r_up + aft * cos_phi - feet * sin_phi,
         r_up + nose * cos_phi + half * sin_phi,
         r_up + nose * cos_phi - half * sin_phi,
     )

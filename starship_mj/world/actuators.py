@@ -26,6 +26,7 @@ Two forms of the same model:
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -56,12 +57,13 @@ class ActuatorChannel:
     rate_max: float = math.inf
     time_constant_s: float = 0.0
 
-    @property
+    # Cached: evaluated at every actuator evaluation (the fields are frozen).
+    @functools.cached_property
     def ideal(self) -> bool:
         """True when the flown value is the (delayed) command itself."""
         return math.isinf(self.rate_max) and self.time_constant_s == 0.0
 
-    @property
+    @functools.cached_property
     def lag_s(self) -> float:
         """Effective lag (s): the time constant, or :data:`RATE_LIMIT_LAG_S` for a pure rate limit."""
         if self.time_constant_s > 0.0 or math.isinf(self.rate_max):
@@ -236,6 +238,14 @@ class FlownActuators:
     def segments(self) -> list[tuple[float, tuple[float, float], tuple[float, float]]]:
         """Every piece so far, as :meth:`segment_at` gives them, in time order."""
         return list(zip(self._start_s, self._flown, self._command, strict=True))
+
+    def segments_since(
+        self, first: int
+    ) -> list[tuple[float, tuple[float, float], tuple[float, float]]]:
+        """The pieces from index ``first`` on (:meth:`segments` without copying the older ones)."""
+        return list(
+            zip(self._start_s[first:], self._flown[first:], self._command[first:], strict=True)
+        )
 
     def commanded(self, t_s: float) -> tuple[float, float]:
         """The delayed command the actuators are moving toward at ``t_s``."""

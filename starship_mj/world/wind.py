@@ -264,11 +264,28 @@ class UniformSpline:
         self.dt_s = float(dt_s)
         t = np.arange(values.shape[0]) * dt_s
         spline = CubicSpline(t, values, bc_type="natural")
-        # Rows (c3, c2, c1, c0) of each interval as Python floats: no NumPy scalar overhead.
-        self._coeffs = [tuple(float(c) for c in row) for row in spline.c.T]
+        # Rows (c3, c2, c1, c0) of each interval; as Python floats (no NumPy scalar overhead)
+        # on the first Python evaluation: the native flight reads the array.
+        self._array = np.ascontiguousarray(spline.c.T)
+        self._coeffs: list[list[float]] | None = None
         self._last = float(values[-1])
         self._first = float(values[0])
-        self._n = len(self._coeffs)
+        self._n = self._array.shape[0]
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        """Rows ``(c3, c2, c1, c0)`` of each interval, shape (n, 4) (the native callback's)."""
+        return self._array
+
+    @property
+    def first(self) -> float:
+        """The value held before the grid."""
+        return self._first
+
+    @property
+    def last(self) -> float:
+        """The value held past the grid."""
+        return self._last
 
     def __call__(self, t_s: float) -> float:
         if t_s <= 0.0:
@@ -277,6 +294,8 @@ class UniformSpline:
         if k >= self._n:
             return self._last
         s = t_s - k * self.dt_s
+        if self._coeffs is None:
+            self._coeffs = self._array.tolist()
         c3, c2, c1, c0 = self._coeffs[k]
         return ((c3 * s + c2) * s + c1) * s + c0
 
@@ -321,6 +340,10 @@ class WindField:
     def steady_north(self, r_up_m: Any, ops: Ops = FLOAT_OPS) -> Any:
         """The steady shear alone (m/s) at ``r_up_m``: traceable (see :func:`steady_wind_north_m_s`)."""
         return steady_wind_north_m_s(r_up_m, self.wind, ops)
+
+    def splines(self) -> tuple[UniformSpline | None, UniformSpline | None]:
+        """The turbulence splines ``(u_north, w_up)``; None without turbulence."""
+        return self._u, self._w
 
     def turbulence(self, t_s: float) -> tuple[float, float]:
         """Turbulence ``(w_up, u_north)`` (m/s) at time ``t_s``; zeros when there is none."""
