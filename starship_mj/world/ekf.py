@@ -15,11 +15,13 @@ omega + bias)`` of :mod:`starship_mj.world.sensors`.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from starship_mj.fingerprint import ContentCache
 from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.world.sensors import N_CHANNELS, PITCH_RATE, SensorModel
 
@@ -63,12 +65,13 @@ class _BufferedCall:
     ``Function.buffer()`` skips the per-call conversion to and from ``DM`` that dominates a
     small function's call (~70 us -> ~4 us on the EKF's prediction, the same numbers bit for bit).
     Write the input into :attr:`arg` in place, call, read :attr:`res` (overwritten next call).
+    ``arg`` may be given: several functions of one input layout then share it.
     """
 
-    def __init__(self, fn: Any) -> None:
+    def __init__(self, fn: Any, arg: np.ndarray | None = None) -> None:
         if not (fn.sparsity_in(0).is_dense() and fn.sparsity_out(0).is_dense()):
             raise ValueError(f"{fn.name()}: a buffered call needs dense input and output")
-        self.arg = np.zeros(fn.size1_in(0) * fn.size2_in(0))
+        self.arg = np.zeros(fn.size1_in(0) * fn.size2_in(0)) if arg is None else arg
         self.res = np.zeros(fn.size1_out(0) * fn.size2_out(0))
         self._buffer, self._evaluate = fn.buffer()
         self._buffer.set_arg(0, self.arg.data)
@@ -77,6 +80,78 @@ class _BufferedCall:
     def __call__(self) -> np.ndarray:
         self._evaluate()
         return self.res
+
+
+@dataclass(frozen=True)
+class _FilterModel:
+    """The compiled functions of one (dynamics, step, measurement): shared by every filter of them.
+
+    ``step`` and ``update`` share the input layout ``[x (n); vec P (n*n); u (m); z (p); vec Q;
+    vec R]`` and the output layout ``[x (n); vec P; vec K (n*p); sigma (n)]`` (its head is the
+    next call's: the filter's state lives in the input buffer): ``step`` predicts
+    under ``u`` then updates with ``z`` in one call, ``update`` only updates (it ignores ``u`` and
+    ``Q``). ``vec`` is column-major (CasADi's). The algebra is the reference's
+    (:meth:`ExtendedKalmanFilter.predict` / ``update`` with ``fused = False``), so the two agree
+    to round-off.
+    """
+
+    n: int
+    m: int
+    p: int
+    predict: Any  # [x; u] -> [x_next; vec F] (_packed)
+    step: Any
+    update: Any
+    measure: Any  # x -> (h(x), H(x))
+    linear_h: tuple[np.ndarray, np.ndarray] | None  # (H, h(0)) when h is affine
+
+
+def _symbolic_update(h_H: Any, x: Any, P: Any, z: Any, R: Any) -> Any:
+    """The EKF update (Joseph form) in SX: ``[x; vec P; vec K; sigma]`` after measuring ``z``."""
+    z_hat, H = h_H(x)
+    S = H @ P @ H.T + R
+    K = ca.solve(S, H @ P).T  # P H^T S^-1 (S singular: NaN, and the caller falls back)
+    x_new = x + K @ (z - z_hat)
+    joseph = ca.SX.eye(x.numel()) - K @ H
+    P_new = joseph @ P @ joseph.T + K @ R @ K.T
+    sigma = ca.sqrt(ca.diag(P_new))
+    return ca.densify(ca.vertcat(x_new, ca.vec(P_new), ca.vec(K), sigma))
+
+
+def _filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _FilterModel:
+    """Build the filter's CasADi functions (:class:`_FilterModel`); see :func:`filter_model`."""
+    n, m = rhs.size1_in(0), rhs.size1_in(1)
+    f_d = rk4_map(rhs, dt_s, substeps)
+    x = ca.SX.sym("x", n)
+    z_of_x = measurement(x)
+    jacobian = ca.jacobian(z_of_x, x)
+    h_H = ca.Function("h_H", [x], [z_of_x, jacobian])
+    p = z_of_x.numel()
+    linear_h = None
+    if jacobian.is_constant():  # a linear measurement (the navigation channels)
+        h0 = np.asarray(ca.DM(ca.substitute(z_of_x, x, ca.DM.zeros(n)))).reshape(-1)
+        linear_h = (np.asarray(ca.DM(jacobian)), h0)
+    packed = ca.SX.sym("arg", n + m + n * n + p + n * n + p * p)
+    parts = ca.vertsplit(packed, np.cumsum([0, n, n * n, m, p, n * n, p * p]).tolist())
+    xs, Ps, us, zs, Qs, Rs = parts
+    P = ca.reshape(Ps, n, n)
+    Q, R = ca.reshape(Qs, n, n), ca.reshape(Rs, p, p)
+    x_pred, F = f_d(xs, us)
+    step = ca.Function(
+        "ekf_step", [packed], [_symbolic_update(h_H, x_pred, F @ P @ F.T + Q, zs, R)]
+    )
+    update = ca.Function("ekf_update", [packed], [_symbolic_update(h_H, xs, P, zs, R)])
+    return _FilterModel(n, m, p, _packed(f_d), step, update, h_H, linear_h)
+
+
+# One build per (dynamics, step, measurement) per process: a campaign's flights share the
+# filter's model, and building it (RK4 map, Jacobians, the fused step) costs milliseconds.
+_FILTER_MODELS: ContentCache[_FilterModel] = ContentCache(8)
+
+
+def filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _FilterModel:
+    """:class:`_FilterModel` of the dynamics, cached by the functions' content (serialised)."""
+    key = (rhs.serialize(), float(dt_s), int(substeps), measurement.serialize())
+    return _FILTER_MODELS.get(key, lambda: _filter_model(rhs, dt_s, substeps, measurement))
 
 
 def with_gyro_bias(rhs: Any) -> Any:
@@ -140,6 +215,10 @@ class ExtendedKalmanFilter:
         RK4 steps per prediction.
     """
 
+    # False: predict and update in NumPy around the packed prediction (the reference the fused
+    # CasADi step is tested against, tests/test_navigation.py).
+    fused = True
+
     def __init__(
         self,
         rhs: Any,
@@ -154,59 +233,154 @@ class ExtendedKalmanFilter:
         n = rhs.size1_in(0)
         self.dt_s = float(dt_s)
         self._n = n
-        self._predict = _BufferedCall(_packed(rk4_map(rhs, dt_s, substeps)))
         h = measurement if measurement is not None else navigation_measurement(n, False)
-        x = ca.SX.sym("x", n)
-        jacobian = ca.jacobian(h(x), x)
-        # A linear measurement (the navigation channels) needs no CasADi call per update.
-        self._linear_h: tuple[np.ndarray, np.ndarray] | None = None
-        if jacobian.is_constant():
-            h0 = np.asarray(ca.DM(ca.substitute(h(x), x, ca.DM.zeros(n)))).reshape(-1)
-            self._linear_h = (np.asarray(ca.DM(jacobian)), h0)
-        self._measure = ca.Function("h_H", [x], [h(x), jacobian])
+        model = filter_model(rhs, dt_s, substeps, h)
+        self._model = model
+        self._predict = _BufferedCall(model.predict)
+        # The fused calls' shared input [x; vec P; u; z; vec Q; vec R]: the state lives in its
+        # head, Q and R are written once.
+        self._step = _BufferedCall(model.step)
+        self._update = _BufferedCall(model.update, self._step.arg)
+        arg = self._step.arg
+        n_state = n + n * n
+        self._n_state = n_state
+        self._u_slice = slice(n_state, n_state + model.m)
+        self._z_slice = slice(self._u_slice.stop, self._u_slice.stop + model.p)
         self.Q = np.array(process_noise, dtype=float)
         self.R = np.array(measurement_noise, dtype=float)
-        self.x = np.array(x0, dtype=float).reshape(n)
-        self.P = np.array(p0, dtype=float)
-        self.gain: np.ndarray | None = None  # the last update's Kalman gain, shape (n, p)
+        arg[self._z_slice.stop : self._z_slice.stop + n * n] = self.Q.reshape(-1, order="F")
+        arg[self._z_slice.stop + n * n :] = self.R.reshape(-1, order="F")
+        arg[:n] = np.asarray(x0, dtype=float).reshape(n)
+        arg[n:n_state] = np.asarray(p0, dtype=float).reshape(-1, order="F")
+        self._pending = False  # a fused prediction not yet applied (its u is in the buffer)
+        # The last fused call's result (its K, and its sigma while the state is unchanged).
+        self._last_result: np.ndarray | None = None
+        self._sigma_valid = False
+        self._gain: np.ndarray | None = None
+
+    @property
+    def x(self) -> np.ndarray:
+        """The estimate, shape (n,) (a copy)."""
+        self._flush()
+        return self._step.arg[: self._n].copy()
+
+    @x.setter
+    def x(self, value: Sequence[float] | np.ndarray) -> None:
+        self._flush()
+        self._sigma_valid = False
+        self._step.arg[: self._n] = value
+
+    @property
+    def P(self) -> np.ndarray:
+        """The estimate's covariance, shape (n, n) (a copy)."""
+        self._flush()
+        n = self._n
+        return self._step.arg[n : self._n_state].reshape(n, n, order="F").copy()
+
+    @P.setter
+    def P(self, value: np.ndarray) -> None:
+        self._flush()
+        self._sigma_valid = False
+        self._step.arg[self._n : self._n_state] = np.asarray(value, dtype=float).reshape(
+            -1, order="F"
+        )
+
+    @property
+    def gain(self) -> np.ndarray | None:
+        """The last update's Kalman gain, shape (n, p); None before the first update."""
+        res = self._last_result
+        if self._gain is None and res is not None:
+            n, p = self._n, self._model.p
+            start = self._n_state
+            return res[start : start + n * p].reshape(n, p, order="F").copy()
+        return self._gain
 
     @property
     def sigma(self) -> np.ndarray:
         """1-sigma uncertainty of each state, ``sqrt(diag(P))``, shape (n,)."""
+        res = self._last_result
+        if self._sigma_valid and not self._pending and res is not None:
+            return res[-self._n :].copy()
         return np.sqrt(np.diag(self.P))
 
     def predict(self, u: Sequence[float] | np.ndarray) -> None:
-        """Advance the estimate by one step under the control ``u`` held constant."""
+        """Advance the estimate by one step under the control ``u`` held constant.
+
+        Fused: the prediction is applied with the next :meth:`update` (one CasADi call for
+        both), or when :attr:`x` or :attr:`P` is read before it.
+        """
+        self._flush()
+        if self.fused:
+            self._step.arg[self._u_slice] = u
+            self._pending = True
+        else:
+            self._predict_now(u)
+
+    def _flush(self) -> None:
+        """Apply a pending prediction on its own."""
+        if self._pending:
+            self._pending = False
+            self._predict_now(self._step.arg[self._u_slice])
+
+    def _predict_now(self, u: Sequence[float] | np.ndarray) -> None:
         n = self._n
+        state = self._step.arg
         call = self._predict
-        call.arg[:n] = self.x
+        call.arg[:n] = state[:n]
         call.arg[n:] = u
         packed = call()
         F = packed[n:].reshape(n, n, order="F")  # CasADi stores column-major
-        self.x = packed[:n].copy()
-        self.P = F @ self.P @ F.T + self.Q
+        P = state[n : self._n_state].reshape(n, n, order="F")
+        state[:n] = packed[:n]
+        state[n : self._n_state] = (F @ P @ F.T + self.Q).reshape(-1, order="F")
+        self._sigma_valid = False
 
     def update(self, z: Sequence[float] | np.ndarray) -> None:
         """Correct the estimate with the measurement ``z`` (shape (p,))."""
-        if self._linear_h is not None:
-            H, h0 = self._linear_h
-            z_hat = H @ self.x + h0
+        if self.fused and self._update_fused(z):
+            return
+        self._flush()
+        self._update_reference(z)
+
+    def _update_fused(self, z: Sequence[float] | np.ndarray) -> bool:
+        """One CasADi call: the pending prediction (if any) and the update; False if ``S`` is
+        singular (the state is then untouched and the reference update decides)."""
+        arg = self._step.arg
+        call = self._step if self._pending else self._update
+        arg[self._z_slice] = z
+        res = call()
+        if not np.isfinite(res).all():  # the solve of a singular S gives NaN or inf
+            return False
+        self._pending = False
+        arg[: self._n_state] = res[: self._n_state]
+        self._last_result = res  # each fused call has its own result buffer
+        self._gain = None
+        self._sigma_valid = True
+        return True
+
+    def _update_reference(self, z: Sequence[float] | np.ndarray) -> None:
+        x, P = self.x, self.P
+        linear_h = self._model.linear_h
+        if linear_h is not None:
+            H, h0 = linear_h
+            z_hat = H @ x + h0
         else:
-            z_sym, H_dm = self._measure(self.x)
+            z_sym, H_dm = self._model.measure(x)
             z_hat, H = np.asarray(z_sym).reshape(-1), np.asarray(H_dm)
         innovation = np.asarray(z, dtype=float) - z_hat
-        S = H @ self.P @ H.T + self.R
+        S = H @ P @ H.T + self.R
         try:
-            K = np.linalg.solve(S, H @ self.P).T  # P H^T S^-1, S and P symmetric
+            K = np.linalg.solve(S, H @ P).T  # P H^T S^-1, S and P symmetric
         except np.linalg.LinAlgError:
             # A channel measured perfectly (sigma 0) of a state known exactly (the start state,
             # sigma 0): S is singular there and that direction carries no information; the
             # pseudo-inverse ignores it and corrects the rest (docs/world.md, "EKF").
-            K = (np.linalg.pinv(S, hermitian=True) @ (H @ self.P)).T
-        self.x = self.x + K @ innovation
-        joseph = np.eye(self.x.size) - K @ H
-        self.P = joseph @ self.P @ joseph.T + K @ self.R @ K.T
-        self.gain = K
+            K = (np.linalg.pinv(S, hermitian=True) @ (H @ P)).T
+        joseph = np.eye(x.size) - K @ H
+        self.x = x + K @ innovation
+        self.P = joseph @ P @ joseph.T + K @ self.R @ K.T
+        self._gain = K
+        self._last_result = None
 
     def step(self, u: Sequence[float] | np.ndarray, z: Sequence[float] | np.ndarray) -> np.ndarray:
         """Predict under ``u``, update with ``z``; returns the new estimate (shape (n,))."""
