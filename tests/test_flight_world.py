@@ -271,3 +271,26 @@ def test_bad_world_file_is_one_line_exit_2(solution_dir, tmp_path, capsys, text,
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and key in err, err
     assert sorted(p.name for p in solution_dir.iterdir()) == before  # before any work
+
+
+def test_the_fused_filter_flies_the_reference_filters_estimates(
+    reference, seed_scenario, realistic, monkeypatch
+):
+    """A tracked flight on the EKF through the realistic world (gyro bias estimated): the fused
+    CasADi step against the NumPy reference, estimate and sigma arrays over the whole flight."""
+    from starship_mj.world.ekf import ExtendedKalmanFilter
+
+    sections = {s: getattr(realistic, s) for s in ("wind", "actuators", "propellant", "sensors")}
+    sensors = dataclasses.replace(realistic.sensors, gyro_bias_deg_s=0.02)
+    world = _world(seed_scenario, reference, **(sections | {"sensors": sensors}))
+    assert world.gyro_bias_prior_rad_s > 0.0
+    fused = fly(reference, seed_scenario, "tracking", world=world)
+    monkeypatch.setattr(ExtendedKalmanFilter, "fused", False)
+    numpy_filter = fly(reference, seed_scenario, "tracking", world=world)
+    # Round-off of the filter's algebra, carried through the closed loop for a whole flight.
+    limit = 1e-12
+    for name in ("estimate", "estimate_sigma"):
+        a, b = getattr(fused, name), getattr(numpy_filter, name)
+        scale = np.abs(b).max(axis=0)
+        assert np.all(np.abs(a - b).max(axis=0) <= limit * scale), name
+    assert fused.outcome == numpy_filter.outcome

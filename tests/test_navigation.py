@@ -220,3 +220,62 @@ def test_perfect_channels_of_an_exact_start_do_not_break_the_update():
     ekf.predict([0.6, 0.0])
     ekf.update(z)  # after a prediction the covariance is regular again
     assert np.all(np.isfinite(ekf.x))
+
+
+# The fused CasADi step and the NumPy reference perform the same algebra in another order (a QR
+# solve against LAPACK's LU): they agree to round-off, amplified at most by S's conditioning.
+FUSED_ROUND_OFF = 1e-12
+
+
+def _fused_and_reference(monkeypatch, make):
+    fused = make()
+    monkeypatch.setattr(ExtendedKalmanFilter, "fused", False)
+    reference = make()
+    monkeypatch.undo()
+    assert fused.fused and not reference.fused
+    return fused, reference
+
+
+def _assert_close(a, b):
+    scale = np.maximum(np.abs(b), 1e-300).max()
+    assert np.max(np.abs(a - b)) <= FUSED_ROUND_OFF * scale
+
+
+def test_the_fused_step_is_the_reference_filter_to_round_off(monkeypatch):
+    """The seed dynamics with a gyro-bias state and realistic noise, 200 steps: every estimate,
+    covariance, gain and sigma of the fused filter against the NumPy reference."""
+    model = SensorModel.from_section(REALISTIC)
+    p = params_from_scenario(default_scenario())
+    x0 = [550.0, 0.0, -123.0, 0.0, -math.pi / 2, 0.0]
+    rhs = casadi_rhs_function(p)
+
+    def make():
+        return navigation_filter(rhs, model, x0, model.sigma, gyro_bias_sigma_rad_s=3e-4)
+
+    fused, reference = _fused_and_reference(monkeypatch, make)
+    suite = SensorSuite(model, 11)
+    truth = np.array(x0)
+    for k in range(200):
+        z = suite.measure(k, truth).z
+        u = [0.4 + 0.002 * k, 0.01 * math.sin(0.1 * k)]
+        for ekf in (fused, reference):
+            if k:
+                ekf.predict(u)
+            ekf.update(z)
+        truth = truth + model.period_s * np.array([truth[2], truth[3], -9.8, 0.0, 0.0, 0.0])
+        for name in ("x", "P", "gain", "sigma"):
+            _assert_close(getattr(fused, name), getattr(reference, name))
+
+
+def test_a_pending_prediction_is_applied_when_the_estimate_is_read():
+    _, _, _, f, h = _linear_system()
+    ekf = ExtendedKalmanFilter(f, 0.1, 0.01 * np.eye(2), np.eye(1), [1.0, 0.0], np.eye(2), h)
+    x_d, F = (np.asarray(v) for v in rk4_map(f, 0.1)([1.0, 0.0], [0.5]))
+    ekf.predict([0.5])
+    np.testing.assert_allclose(ekf.x, x_d.reshape(-1), atol=ALGEBRA)
+    np.testing.assert_allclose(ekf.P, F @ F.T + 0.01 * np.eye(2), atol=ALGEBRA)
+    np.testing.assert_allclose(
+        ekf.sigma, np.sqrt(np.diag(F @ F.T + 0.01 * np.eye(2))), atol=ALGEBRA
+    )
+    ekf.update([1.2])  # the update after a read starts from the applied prediction
+    assert np.all(np.isfinite(ekf.x)) and ekf.gain is not None

@@ -236,6 +236,7 @@ class ExtendedKalmanFilter:
         h = measurement if measurement is not None else navigation_measurement(n, False)
         model = filter_model(rhs, dt_s, substeps, h)
         self._model = model
+        self.fused = type(self).fused  # the class default when the filter is made
         self._predict = _BufferedCall(model.predict)
         # The fused calls' shared input [x; vec P; u; z; vec Q; vec R]: the state lives in its
         # head, Q and R are written once.
