@@ -447,11 +447,22 @@ def casadi_ops() -> Ops:
     return _casadi_ops()
 
 
+# Traced rhs functions by content: every navigating flight of a campaign asks for the nominal
+# vehicle's (~2 ms to trace); a casadi.Function is immutable, so one can be shared.
+_RHS_FUNCTIONS: ContentCache[Any] = ContentCache(16)
+
+
 def casadi_rhs_function(p: VehicleParams, name: str = "rhs", with_wind: bool = False) -> Any:
     """``ca.Function(name, [x(n), u(2)(, w(2))], [xdot(n)])`` from SX symbols, n = p.layout.size.
 
     With ``with_wind`` the air velocity ``w = (w_up, w_north)`` is a third input; without, still air.
+    Cached by the parameters' content.
     """
+    key = (params_key(p), name, with_wind)
+    return _RHS_FUNCTIONS.get(key, lambda: _traced_rhs_function(p, name, with_wind))
+
+
+def _traced_rhs_function(p: VehicleParams, name: str, with_wind: bool) -> Any:
     import casadi as ca
 
     n = p.layout.size
