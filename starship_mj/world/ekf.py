@@ -21,9 +21,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from starship_mj.fingerprint import ContentCache
-from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
+from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.layout import N_STATES, OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
+from starship_mj.physics import CALM_WIND_M_S, VehicleParams, casadi_ops, rhs
+from starship_mj.scenario import Wind
 from starship_mj.world.sensors import N_CHANNELS, PITCH_RATE, SensorModel
+from starship_mj.world.wind import steady_wind_north_m_s
 
 # Process noise (q_up, q_north in (m/s^2)^2/Hz, q_pitch in (rad/s^2)^2/Hz) for which the filter
 # is consistent on the seed plan flown through the realistic world (mean NEES 6.8 for 7 states;
@@ -152,6 +155,34 @@ def filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _Fil
     """:class:`_FilterModel` of the dynamics, cached by the functions' content (serialised)."""
     key = (rhs.serialize(), float(dt_s), int(substeps), measurement.serialize())
     return _FILTER_MODELS.get(key, lambda: _filter_model(rhs, dt_s, substeps, measurement))
+
+
+def planned_navigation_rhs(params: VehicleParams, wind: Wind | None) -> Any:
+    """The filter's dynamics in the world the plan knows: ``(x (6,), u) -> xdot (6,)``.
+
+    With ``params.isp_s > 0`` the mass is known, not estimated: ``u = (throttle, gimbal,
+    mass_kg)`` (the caller integrates the mass from the thrust it issued), else ``u =
+    (throttle, gimbal)`` at the constant mass. ``wind`` is the steady shear, traced at the
+    state's altitude (no turbulence, no gust: those stay process noise). Cached by content.
+    """
+    key = content_hash(params, wind)
+    return _PLANNED_RHS.get(key, lambda: _planned_navigation_rhs(params, wind))
+
+
+# Every navigating flight of a campaign asks for the plan's filter dynamics (~2 ms to trace);
+# a casadi.Function is immutable, so one can be shared.
+_PLANNED_RHS: ContentCache[Any] = ContentCache(8)
+
+
+def _planned_navigation_rhs(params: VehicleParams, wind: Wind | None) -> Any:
+    ops = casadi_ops()
+    has_mass = params.isp_s > 0
+    x = ca.SX.sym("x", N_STATES)
+    u = ca.SX.sym("u", 3 if has_mass else 2)
+    xs = [x[i] for i in range(N_STATES)] + ([u[2]] if has_mass else [])
+    w = CALM_WIND_M_S if wind is None else (0.0, steady_wind_north_m_s(x[R_UP], wind, ops))
+    xdot = rhs(xs, [u[0], u[1]], params, ops, wind_m_s=w)[:N_STATES]
+    return ca.Function("planned_rhs", [x, u], [ca.vertcat(*xdot)], ["x", "u"], ["xdot"])
 
 
 def with_gyro_bias(rhs: Any) -> Any:
