@@ -3,7 +3,7 @@
 Errors the library raises on purpose (:class:`~starship_mj.errors.StarshipError`) become one line on
 stderr and their exit code (SPEC section 3; docs/reliability.md); SIGINT / SIGTERM end the command
 with 130 / 143 after the cleanup the exception unwinds through; an OS error the machine caused (disk
-full, read-only folder) is exit 6. Anything else is a bug and keeps its traceback.
+full, read-only folder) and memory running out are exit 6. Anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 
 from starship_mj import interrupts
 from starship_mj.commands import build_parser
-from starship_mj.errors import Interrupted, StarshipError
+from starship_mj.errors import Interrupted, StarshipError, environment_fault
 from starship_mj.outputs import environment_failure, is_environment_error
 
 
@@ -46,6 +46,10 @@ def _run(args: Any) -> int:
             if not is_environment_error(exc):
                 raise
             failure = environment_failure(exc, "the environment failed")
+            return _fail(name, failure, failure.exit_code)
+        except MemoryError as exc:  # the machine ran out: its failure, not a bug's traceback
+            failure = environment_fault(exc, "the command")
+            assert failure is not None
             return _fail(name, failure, failure.exit_code)
         except (Interrupted, KeyboardInterrupt) as exc:
             return _interrupted(f"starship-mj {name}", exc)

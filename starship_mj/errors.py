@@ -53,6 +53,26 @@ class EnvironmentFailure(StarshipError):
     exit_code = 6
 
 
+# Exceptions that are the machine's failure, never an outcome of the computation (docs/reliability.md
+# "Flights and the environment"): memory exhausted, or the operating system refusing a file, a pipe,
+# a socket or a process. Everything else a flight raises is what its physics produced.
+ENVIRONMENT_FAULTS: tuple[type[BaseException], ...] = (MemoryError, OSError, EnvironmentFailure)
+
+
+def environment_fault(exc: BaseException, doing: str) -> EnvironmentFailure | None:
+    """The exit-6 error for ``exc`` when it is one of :data:`ENVIRONMENT_FAULTS`, else None.
+
+    ``doing`` names what failed (``"a tracking flight"``); the message is one line.
+    """
+    if isinstance(exc, EnvironmentFailure):
+        return exc
+    if not isinstance(exc, ENVIRONMENT_FAULTS):
+        return None
+    detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+    text = " ".join(f"{type(exc).__name__}: {detail}".split()).rstrip(": ")
+    return EnvironmentFailure(f"the environment failed {doing} ({text})")
+
+
 class Interrupted(BaseException):
     """SIGINT or SIGTERM arrived: stop at once (a ``BaseException``, like ``KeyboardInterrupt``,
     so that no ``except Exception`` recording a run's failure can swallow it).

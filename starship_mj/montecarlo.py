@@ -53,7 +53,7 @@ from starship_mj.campaign_world import (
     run_world_scenario,
     scaled_dispersions,
 )
-from starship_mj.errors import EnvironmentFailure, ScenarioError
+from starship_mj.errors import EnvironmentFailure, ScenarioError, environment_fault
 from starship_mj.guidance import MODES as ALL_MODES
 from starship_mj.physics import STATE_NAMES, VehicleParams, params_from_scenario
 from starship_mj.scenario import Dispersions, Scenario, scenario_from_dict, scenario_to_dict
@@ -404,11 +404,18 @@ def _context(payload: CampaignPayload) -> _WorkerContext:
 
 
 def fly_case(ctx: _WorkerContext, draw: Sequence[float] | np.ndarray, mode: str) -> Touchdown:
-    """One dispersed case in one mode; any exception becomes that run's ``error`` outcome.
+    """One dispersed case in one mode; an exception the flight raises becomes that run's ``error``
+    outcome, unless it is the environment's (:data:`~starship_mj.errors.ENVIRONMENT_FAULTS`).
 
     ``draw`` is the run's row: the 12 vehicle draws (:data:`DRAW_NAMES`), then its world draws
     (:data:`~starship_mj.campaign_world.WORLD_DRAW_NAMES`); a row of the vehicle draws alone flies
     the scenario's own world (the nominal case).
+
+    Raises
+    ------
+    EnvironmentFailure
+        Memory ran out, or the operating system failed the flight (an ``OSError``): never a
+        result; the campaign stops with exit 6 (docs/reliability.md).
     """
     try:
         row = np.asarray(draw, dtype=float)
@@ -427,8 +434,11 @@ def fly_case(ctx: _WorkerContext, draw: Sequence[float] | np.ndarray, mode: str)
                 **ctx.flight_options,
             )
         )
-    except Exception as exc:  # a failure inside one run is recorded, never fatal
-        interrupts.check()  # unless it was an interrupt that a callback turned into an error
+    except Exception as exc:  # the flight's own failure is recorded, never fatal ...
+        interrupts.check()  # ... unless it was an interrupt that a callback turned into an error
+        fault = environment_fault(exc, f"a flight in mode {mode}")
+        if fault is not None:  # ... or the machine's, which no run may report as its outcome
+            raise fault from exc
         return Touchdown.error(exc)
 
 
@@ -875,9 +885,10 @@ def _dispatch(
 ) -> tuple[list[dict[str, Touchdown]], float, int, int]:
     """Fly every chunk; re-run the chunks an executor lost, at most :data:`MAX_LOST_RETRIES` times.
 
-    A flight's own failure is a recorded outcome (:func:`fly_case`); anything a *future* raises is
-    the executor's (a worker process killed, a Dask worker or scheduler gone): those runs are not
-    results. They are flown again -- per-run seeds make that exact -- and if they keep getting
+    A flight's own failure is a recorded outcome (:func:`fly_case`); the environment failing a
+    flight ends the campaign at once (:class:`EnvironmentFailure`); anything else a *future*
+    raises is the executor's (a worker process killed, a Dask worker or scheduler gone): those runs
+    are not results. They are flown again -- per-run seeds make that exact -- and if they keep getting
     lost the campaign stops with :class:`EnvironmentFailure` (exit 6). Returns the results in run
     order, the worker CPU time (s), the chunk size and how many runs were flown again.
     """
@@ -947,6 +958,8 @@ def _run_round(
             for fut in done:
                 try:
                     got_idx, got, chunk_busy = fut.result()
+                except EnvironmentFailure:
+                    raise  # the machine failed a flight (fly_case): exit 6, not a lost chunk
                 except (Exception, asyncio.CancelledError) as exc:  # the executor's failure
                     lost.append(futures[fut])
                     reason = _one_line(exc)

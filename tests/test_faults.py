@@ -312,6 +312,49 @@ def test_workers_lost_beyond_recovery_exit_6_and_publish_nothing(folder, tmp_pat
     assert snapshot(folder) == before
 
 
+# The process that imported this file: the test's CLI runs here, its pool workers are forks of it.
+_TEST_PROCESS = os.getpid()
+
+
+def _out_of_memory_in_workers(*args, **kwargs):
+    """A flight that the machine fails in every worker process (the nominal one here flies)."""
+    from starship_mj.montecarlo import mujoco_flight
+
+    if os.getpid() != _TEST_PROCESS:
+        raise MemoryError("injected: cannot allocate 1 GiB")
+    return mujoco_flight(*args, **kwargs)
+
+
+def test_memory_running_out_in_a_worker_is_exit_6_not_a_result(main_cli, folder, monkeypatch):
+    from starship_mj import montecarlo
+
+    # The workers are forked from this process and look the flight up by name: they fly this one.
+    monkeypatch.setattr(montecarlo, "mujoco_flight", _out_of_memory_in_workers)
+    before = snapshot(folder)
+    result = main_cli("montecarlo", str(folder), "--runs", "4", "--workers", "2", "--no-plot",
+                      "--no-progress")  # fmt: skip
+    assert result.returncode == 6, result.stderr
+    lines = error_lines(result.stderr)
+    assert len(lines) == 1, result.stderr
+    assert "the environment failed a flight in mode open-loop (MemoryError: injected" in lines[0]
+    assert "lost with" not in result.stderr  # exit 6 at once, not flown again as a lost chunk
+    assert snapshot(folder) == before  # nothing half-written, no staging folder left
+
+
+def test_memory_running_out_in_a_command_is_exit_6_in_one_line(main_cli, folder, monkeypatch):
+    from starship_mj.commands import verify
+
+    def out_of_memory(args):
+        raise MemoryError
+
+    monkeypatch.setattr(verify, "run", out_of_memory)
+    result = main_cli("verify", str(folder))
+    assert result.returncode == 6
+    assert error_lines(result.stderr) == [
+        "starship-mj verify: error: the environment failed the command (MemoryError)"
+    ]
+
+
 def test_an_unreachable_scheduler_is_one_line_without_a_hang(folder):
     from starship_mj.montecarlo import SCHEDULER_TIMEOUT_S
 

@@ -7,6 +7,7 @@ stays well under a minute.
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import math
 import sys
@@ -17,7 +18,7 @@ import pytest
 
 from starship_mj import montecarlo as mc
 from starship_mj.cli import main
-from starship_mj.errors import ScenarioError
+from starship_mj.errors import EnvironmentFailure, ScenarioError, environment_fault
 from starship_mj.physics import params_from_scenario
 from starship_mj.results import load_solution, save_solution
 
@@ -183,6 +184,56 @@ def test_an_exception_in_the_flight_becomes_that_runs_outcome(solution) -> None:
     )
     assert all(result.touchdowns[m][0].outcome.startswith("error: ") for m in mc.MODES)
     assert all(result.touchdowns[m][1].touchdown for m in mc.MODES)
+
+
+# The machine's failures injected into the workers' flights (module level: a worker process finds
+# a flight function by its module and name).
+ENVIRONMENT_FAULTS = {
+    "MemoryError": MemoryError("injected: cannot allocate"),
+    "OSError": OSError(errno.EMFILE, "Too many open files"),
+}
+
+
+def _flight_failed_by_the_machine(*_: object, fault: str, **__: object) -> mc.Touchdown:
+    raise ENVIRONMENT_FAULTS[fault]
+
+
+@pytest.mark.parametrize("fault", sorted(ENVIRONMENT_FAULTS))
+def test_the_environment_failing_a_flight_stops_the_campaign_instead_of_a_result(
+    solution, fault
+) -> None:
+    with pytest.raises(
+        EnvironmentFailure, match=f"the environment failed a flight in mode .* \\({fault}"
+    ):
+        mc.run_campaign(
+            solution.trajectory,
+            solution.scenario,
+            2,
+            workers=2,
+            progress=False,
+            nominal=False,
+            flight=_flight_failed_by_the_machine,
+            flight_options={"fault": fault},
+        )
+
+
+def test_environment_faults_and_flight_outcomes_are_told_apart() -> None:
+    # The rule (docs/reliability.md): memory and the operating system are the machine's; MuJoCo's
+    # instability check, arithmetic, a singular filter matrix are the flight's own outcomes.
+    for exc in (MemoryError(), OSError(errno.ENOSPC, "No space left"), ConnectionResetError()):
+        assert isinstance(environment_fault(exc, "a flight"), EnvironmentFailure), exc
+    flight_outcomes = (
+        RuntimeError("MuJoCo flagged an unstable simulation at t = 1.0 s"),
+        FloatingPointError("overflow"),
+        ZeroDivisionError(),
+        np.linalg.LinAlgError("Singular matrix"),
+        ValueError("mass must be positive"),
+    )
+    for exc in flight_outcomes:
+        assert environment_fault(exc, "a flight") is None, exc
+    assert str(environment_fault(MemoryError(), "a flight")) == (
+        "the environment failed a flight (MemoryError)"
+    )
 
 
 # ---------------------------------------------------------------- the CLI
