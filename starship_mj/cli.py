@@ -48,9 +48,9 @@ def _run(args: Any) -> int:
             failure = environment_failure(exc, "the environment failed")
             return _fail(name, failure, failure.exit_code)
         except MemoryError as exc:  # the machine ran out: its failure, not a bug's traceback
-            failure = environment_fault(exc, "the command")
-            assert failure is not None
-            return _fail(name, failure, failure.exit_code)
+            out_of_memory = environment_fault(exc, "the command")
+            assert out_of_memory is not None
+            return _fail(name, out_of_memory, out_of_memory.exit_code)
         except (Interrupted, KeyboardInterrupt) as exc:
             return _interrupted(f"starship-mj {name}", exc)
 
