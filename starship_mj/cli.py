@@ -15,17 +15,20 @@ from collections.abc import Sequence
 from typing import Any
 
 from starship_mj import interrupts
-from starship_mj.commands import build_parser
+from starship_mj.commands import build_parser, command_of
 from starship_mj.errors import Interrupted, StarshipError, environment_fault
 from starship_mj.outputs import environment_failure, is_environment_error
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
-    # Signals are ours from the start: building the parser imports the heavy libraries (seconds).
+    # Signals are ours from the start: a command's work begins by importing the engines (seconds).
+    argv = sys.argv[1:] if argv is None else list(argv)
     with interrupts.handled():
         try:
-            args = build_parser().parse_args(argv)
+            command = command_of(argv)
+            parser = build_parser(define=() if command is None else (command,))
+            args = parser.parse_args(argv)
         except (Interrupted, KeyboardInterrupt) as exc:
             return _interrupted("starship-mj", exc)
         return _run(args)

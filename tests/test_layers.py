@@ -180,3 +180,46 @@ def test_montecarlo_plots_do_not_import_the_engine():
 def test_envelope_plots_do_not_import_the_sweep():
     graph = _import_graph()
     assert "starship_mj.envelope" not in graph["starship_mj.envelope_plots"]
+
+
+# The engines and plotting libraries a command loads when it does its work, never before: asking
+# for help or refusing an argument must not cost their import (about a second; docs/architecture.md).
+HEAVY_PACKAGES = ("numpy", "scipy", "casadi", "mujoco", "matplotlib", "dask", "distributed", "tqdm")
+# Command lines that must answer without them.
+LIGHT_COMMAND_LINES = (
+    (),  # importing the CLI module alone
+    ("--help",),
+    ("--version",),
+    ("solve", "--help"),
+    ("replay", "--help"),
+    ("run", "--help"),
+    ("serve", "--help"),
+    ("solve", "--nodes", "3", "--out", "x"),  # refused (exit 2) before any work
+)
+_PROBE = """
+import contextlib, io, json, sys
+from starship_mj.cli import main
+argv = json.loads(sys.argv[1])
+if argv:
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        try:
+            main(argv)
+        except SystemExit:
+            pass
+print(json.dumps(sorted({name.split(".")[0] for name in sys.modules})))
+"""
+
+
+@pytest.mark.parametrize("argv", LIGHT_COMMAND_LINES, ids=lambda a: " ".join(a) or "import")
+def test_the_cli_loads_no_engine_before_the_work(argv, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-c", _PROBE, json.dumps(list(argv))],
+        capture_output=True, text=True, cwd=tmp_path, check=True, timeout=60,
+    )  # fmt: skip
+    loaded = set(json.loads(proc.stdout))
+    assert "starship_mj.cli".split(".")[0] in loaded  # the probe did import the CLI
+    assert sorted(loaded.intersection(HEAVY_PACKAGES)) == []

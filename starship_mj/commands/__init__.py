@@ -4,12 +4,17 @@ Each is a thin layer over library functions; the library raises typed errors
 (:mod:`starship_mj.errors`) and :func:`starship_mj.cli.main` turns them into one line + exit code.
 :func:`build_parser` lives here (not in :mod:`starship_mj.cli`) because ``run`` reuses it to run
 the other subcommands in-process.
+
+Start-up cost: a command imports only its own module (:func:`command_of`), and each module imports
+the engines (NumPy, SciPy, CasADi, MuJoCo, matplotlib) inside ``run``, so ``--help`` and a
+refused argument answer without loading them (docs/architecture.md, "Start-up").
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+from collections.abc import Collection, Sequence
 
 from starship_mj import __version__
 
@@ -26,8 +31,26 @@ COMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``starship-mj`` argument parser; each subcommand's ``handler`` is its ``run``."""
+def command_of(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names (its first positional word), None if it names none.
+
+    The top-level parser has no positional argument and no option taking a value, so the first
+    word not starting with ``-`` is the subcommand.
+    """
+    word = next((a for a in argv if not a.startswith("-")), None)
+    return word if word in COMMANDS else None
+
+
+def build_parser(define: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The ``starship-mj`` argument parser; each subcommand's ``handler`` is its ``run``.
+
+    Parameters
+    ----------
+    define : collection of str, optional
+        The subcommands whose modules are imported and whose arguments are defined (the one the
+        command line names; none for ``starship-mj --help``); the others are listed by name and
+        description only. None: all of them (``run`` parses every stage's arguments).
+    """
     parser = argparse.ArgumentParser(
         prog="starship-mj",
         description="Solve, verify and fly the optimal belly-flop landing of a Starship-like "
@@ -39,8 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"starship-mj {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, description in COMMANDS.items():
-        module = importlib.import_module(f"starship_mj.commands.{name}")
         p = sub.add_parser(name, help=description, description=description)
-        module.add_arguments(p)
-        p.set_defaults(handler=module.run, command_name=name)
+        if define is None or name in define:
+            module = importlib.import_module(f"starship_mj.commands.{name}")
+            module.add_arguments(p)
+            p.set_defaults(handler=module.run, command_name=name)
     return parser

@@ -17,15 +17,16 @@ import argparse
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from starship_mj.commands.checks import check_control_period
 from starship_mj.errors import ScenarioError
 from starship_mj.guidance import MODES
 from starship_mj.layout import OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.scenario import InitialState, state_to_initial_keys
+
+if TYPE_CHECKING:  # NumPy loads in run(): --help and refused arguments answer without it
+    import numpy as np
 
 # --perturb keys are the scenario's [initial] keys; value index in the seed-ordered state and the
 # factor to SI/radians.
@@ -110,6 +111,8 @@ def parse_perturbations(items: list[str]) -> dict[str, float]:
 
 def perturbed_state(x0: np.ndarray, offsets: dict[str, float]) -> np.ndarray:
     """The seed-ordered state ``x0`` plus the ``[initial]``-keyed offsets (degrees converted)."""
+    import numpy as np
+
     x = np.array(x0, dtype=float)
     for key, offset in offsets.items():
         index, factor = _PERTURB_KEYS[key]
@@ -241,6 +244,7 @@ def _plot(path: Path, result: Any, reference: Any, ivp: Any, mode: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
 
     from starship_mj.results import atomic_path
 

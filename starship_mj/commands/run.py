@@ -13,11 +13,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from starship_mj.campaign_world import effects_present
 from starship_mj.commands.checks import check_control_period, check_world_timing
-from starship_mj.envelope import coarse_axes
 from starship_mj.errors import ScenarioError, StarshipError
-from starship_mj.montecarlo import MAX_RUNS, check_workers
 from starship_mj.outputs import claim_output_folder, publish
 from starship_mj.scenario import Scenario, resolve_scenario_arg, scenario_to_toml
 
@@ -59,6 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tuple[str, list[str]]]:
+    from starship_mj.campaign_world import effects_present
+    from starship_mj.envelope import coarse_axes
+
     folder = str(out)
     solve = ["solve", "--out", folder]
     if args.scenario is not None:
@@ -95,6 +95,7 @@ def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tup
 
 def run(args: argparse.Namespace) -> int:
     from starship_mj.commands import build_parser
+    from starship_mj.montecarlo import MAX_RUNS, check_workers
     from starship_mj.report import write_report
     from starship_mj.sim.model import DEFAULT_TIMESTEP_S
 

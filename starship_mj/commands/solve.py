@@ -11,15 +11,6 @@ from typing import Any
 
 from starship_mj.errors import ScenarioError, SolveError
 from starship_mj.outputs import claim_output_folder, publish, read_manifest, remove_outputs
-from starship_mj.physics import params_from_scenario
-from starship_mj.results import (
-    AERO_TABLE_COPY,
-    SOLUTION_JSON,
-    SOLUTION_NPZ,
-    save_solution,
-    write_json,
-    write_npz,
-)
 from starship_mj.scenario import resolve_scenario_arg
 
 
@@ -61,12 +52,6 @@ DIAGNOSIS_FILES = ("diagnosis.json", "diagnosis.npz", "diagnosis.png")
 
 
 def run(args: argparse.Namespace) -> int:
-    # Heavy imports after argument parsing keep `--help` fast.
-    import optimize
-    from optimize.audit import audit
-    from optimize.plots import write_plots
-    from optimize.transcription import DEFAULT_DEGREE
-
     scenario = resolve_scenario_arg(args.scenario)
     if args.nodes is not None:
         if not 4 <= args.nodes <= 20000:
@@ -74,11 +59,18 @@ def run(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(
             scenario, solver=dataclasses.replace(scenario.solver, nodes=args.nodes)
         )
-    degree = DEFAULT_DEGREE if args.degree is None else args.degree
-    if degree < 1:
-        raise ScenarioError(f"--degree: must be >= 1, got {degree}")
+    if args.degree is not None and args.degree < 1:
+        raise ScenarioError(f"--degree: must be >= 1, got {args.degree}")
     if args.solver != "ipopt":
         raise ScenarioError(f"--solver: {args.solver} is not wired to this transcription yet")
+    # The engines load once the arguments are known good (docs/architecture.md, "Start-up").
+    import optimize
+    from optimize.audit import audit
+    from optimize.transcription import DEFAULT_DEGREE
+    from starship_mj.physics import params_from_scenario
+    from starship_mj.results import AERO_TABLE_COPY, SOLUTION_JSON, SOLUTION_NPZ, save_solution
+
+    degree = DEFAULT_DEGREE if args.degree is None else args.degree
     params = params_from_scenario(scenario)  # a bad aero table fails here, before any work
     out = claim_output_folder(args.out)
     n = scenario.solver.nodes
@@ -126,6 +118,8 @@ def run(args: argparse.Namespace) -> int:
             summary["scenario"]["aero"]["table"] = AERO_TABLE_COPY
         summary["wall_time_s"] = time.perf_counter() - t0
         if not args.no_plots:
+            from optimize.plots import write_plots  # matplotlib: only when plotting
+
             summary["plots"] = [p.name for p in write_plots(sol, staging)]
         solution_id = save_solution(staging, sol.trajectory, summary, sol.extra_arrays())
     stale = before - set((read_manifest(out) or {"files": {}})["files"])
@@ -139,6 +133,7 @@ def _write_diagnosis(scenario: Any, degree: int, params: Any, out: Path, plots: 
     """The elastic solve's diagnosis.json/.npz (and .png) in ``out``, and one line per violation."""
     from optimize.elastic import diagnose
     from optimize.plots import plot_diagnosis
+    from starship_mj.results import write_json, write_npz
 
     print("solve: no feasible landing; solving the least-violation (elastic) problem")
     diag = diagnose(scenario, degree=degree, params=params)
