@@ -12,10 +12,13 @@ refuses a non-empty folder that has none. See docs/reliability.md.
 from __future__ import annotations
 
 import errno
+import functools
 import hashlib
 import json
 import os
+import re
 import shutil
+import socket
 import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -30,6 +33,10 @@ MANIFEST = ".starship-mj.json"
 SOLUTION_NPZ = "solution.npz"
 MANIFEST_SCHEMA = 1
 STAGING_PREFIX = ".starship-mj-staging-"
+# A staging folder's name after the prefix: its owner, then mkdtemp's random part. The owner is
+# <machine>.<pid>.<start>: a hash naming this host, kernel boot and PID namespace, the process id,
+# and the process's start time (clock ticks after boot), so a reused PID is not the owner.
+STAGING_OWNER = re.compile(r"([0-9a-f]{12})\.(\d+)\.(\d+)-[^/]*")
 # The largest manifest read back (a few hundred entries are a few kB).
 MAX_MANIFEST_BYTES = 1 << 20
 # Stages whose files are inputs of a solution, not derived from it: a new solution keeps them.
@@ -49,6 +56,72 @@ def environment_failure(exc: OSError, doing: str) -> EnvironmentFailure:
     """The one-line exit-6 error for an OS error met while ``doing`` something."""
     where = f" ({exc.filename})" if exc.filename else ""
     return EnvironmentFailure(f"{doing}: {exc.strerror or exc}{where}")
+
+
+@functools.cache
+def _machine() -> str | None:
+    """12 hex digits naming this host, boot and PID namespace; None where Linux's /proc is not
+    there to tell (then no staging folder is ever provably stale)."""
+    try:
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+        namespace = os.stat("/proc/self/ns/pid").st_ino
+    except OSError:
+        return None
+    key = f"{socket.gethostname()}\0{boot}\0{namespace}"
+    return hashlib.sha256(key.encode()).hexdigest()[:12]
+
+
+def _started(pid: int) -> int | None:
+    """The start time of process ``pid`` (clock ticks after boot); None if it is gone (a zombie
+    is gone: it can write nothing more)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat.rpartition(")")[2].split()  # the name in parentheses may hold spaces
+    return None if fields[0] in ("Z", "X") else int(fields[19])
+
+
+def _staging_prefix() -> str:
+    """The prefix of this process's staging folders: :data:`STAGING_PREFIX` plus its owner."""
+    machine, pid = _machine(), os.getpid()
+    started = _started(pid)
+    if machine is None or started is None:
+        return STAGING_PREFIX  # no owner recorded: never removed by remove_stale_staging
+    return f"{STAGING_PREFIX}{machine}.{pid}.{started}-"
+
+
+def _new_staging(folder: Path) -> Path:
+    return Path(tempfile.mkdtemp(prefix=_staging_prefix(), dir=folder))
+
+
+def remove_stale_staging(folder: str | Path) -> list[str]:
+    """Delete the staging folders in ``folder`` whose owner provably died; returns their names.
+
+    A process killed outright (SIGKILL, an OOM kill, a power cut of the process alone) cannot
+    remove its staging folder. One is stale only when all of this holds: its name records an
+    owner on this machine (same host, boot and PID namespace), that process is gone (no such PID,
+    or a PID reused by a process started at another time), and it holds only regular files.
+    Another live run's folder, another machine's, one without an owner in its name (an older
+    version's) and anything not shaped like ours stay untouched.
+    """
+    machine = _machine()
+    if machine is None:
+        return []
+    removed = []
+    for entry in sorted(Path(folder).iterdir()):
+        if not entry.name.startswith(STAGING_PREFIX):
+            continue
+        owner = STAGING_OWNER.fullmatch(entry.name[len(STAGING_PREFIX) :])
+        if owner is None or owner.group(1) != machine:
+            continue
+        pid, started = int(owner.group(2)), int(owner.group(3))
+        if _started(pid) == started or entry.is_symlink() or not entry.is_dir():
+            continue
+        if all(p.is_file() and not p.is_symlink() for p in entry.iterdir()):
+            shutil.rmtree(entry, ignore_errors=True)
+            removed.append(entry.name)
+    return removed
 
 
 def solution_id_of(data: bytes) -> str:
@@ -118,7 +191,8 @@ def claim_output_folder(folder: str | Path, flag: str = "--out") -> Path:
 
 
 def check_writable(folder: str | Path, flag: str) -> None:
-    """Prove ``folder`` writable by staging a small file in it (then removed), before any work.
+    """Prove ``folder`` writable by staging a small file in it (then removed), before any work;
+    first remove the staging folders a killed run left there (:func:`remove_stale_staging`).
 
     ``os.access`` is not enough: it says yes to root on most read-only mounts' files, and nothing
     about free space.
@@ -132,7 +206,8 @@ def check_writable(folder: str | Path, flag: str) -> None:
     """
     read_manifest(folder)
     try:
-        probe = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=folder))
+        remove_stale_staging(folder)  # what a killed run left behind, and only that
+        probe = _new_staging(Path(folder))
         try:
             (probe / "probe").write_bytes(b"\0" * 4096)
         finally:
@@ -174,7 +249,7 @@ def publish(
     """
     folder = Path(folder)
     try:
-        staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=folder))
+        staging = _new_staging(folder)
     except OSError as exc:
         if is_environment_error(exc):
             raise environment_failure(exc, f"cannot write {folder}") from None

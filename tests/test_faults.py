@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starship_mj.outputs import MANIFEST
+from starship_mj.outputs import MANIFEST, STAGING_PREFIX
 
 # A command that has been sent a signal must be gone within this time (s): it stops "at once",
 # i.e. after the solver iteration or flight step in progress, never after the remaining work.
@@ -507,6 +507,56 @@ def test_every_summary_records_the_solution_id_and_the_manifest_lists_the_files(
         assert json.loads((folder / name).read_text())["solution_id"] == solution["solution_id"]
     listed = set(manifest["files"])
     assert listed == {p.name for p in folder.iterdir() if p.name != MANIFEST}
+
+
+# A process that stages an output and is then killed outright, as an OOM kill would: it leaves
+# its staging folder behind (argv: the output folder).
+_KILLED_MID_PUBLISH = """
+import os, signal, sys
+from starship_mj.outputs import publish
+with publish(sys.argv[1], "verify") as staging:
+    (staging / "verify.json").write_text("{}")
+    os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def _staging_folders(folder: Path) -> set[str]:
+    return {p.name for p in folder.iterdir() if p.name.startswith(STAGING_PREFIX)}
+
+
+def test_the_next_run_removes_a_killed_runs_staging_folder_and_no_other(main_cli, folder):
+    from starship_mj.outputs import _new_staging, _staging_prefix
+
+    killed = subprocess.run([sys.executable, "-c", _KILLED_MID_PUBLISH, str(folder)], timeout=60)
+    assert killed.returncode == -signal.SIGKILL
+    leftover = _staging_folders(folder)
+    assert len(leftover) == 1  # what SIGKILL leaves: nothing could remove it
+    ours = _staging_prefix()[len(STAGING_PREFIX) :]
+    machine, pid, started = ours.rstrip("-").split(".")
+    # Not provably stale, so kept: a live run's (this process's), another machine's, an older
+    # version's (no owner in the name), a dead owner's holding a folder (not shaped like ours).
+    live = _new_staging(folder).name
+    other_machine = f"{STAGING_PREFIX}{'0' * 12}.1.1-x"
+    no_owner = f"{STAGING_PREFIX}abc123"
+    not_ours = f"{STAGING_PREFIX}{machine}.{_dead_pid()}.1-y"
+    for name in (other_machine, no_owner, not_ours):
+        (folder / name).mkdir()
+    (folder / not_ours / "sub").mkdir()
+    # Stale, so removed: this PID reused by a process started at another time.
+    reused = f"{STAGING_PREFIX}{machine}.{pid}.{int(started) - 1}-z"
+    (folder / reused).mkdir()
+    (folder / reused / "verify.json").write_text("{}")
+    result = main_cli("verify", str(folder), "--no-plot")
+    assert result.returncode == 0, result.stderr
+    assert _staging_folders(folder) == {live, other_machine, no_owner, not_ours}
+    assert json.loads((folder / "verify.json").read_text())["passed"] is True
+
+
+def _dead_pid() -> int:
+    """The PID of a process that has ended (and been reaped)."""
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait(timeout=60)
+    return child.pid
 
 
 # --------------------------------------------------------------------------------------------
