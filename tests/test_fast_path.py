@@ -10,6 +10,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from flight_tolerances import AGREEMENT_MASS_KG, AGREEMENT_PITCH_DEG, AGREEMENT_POSITION_M, ISP_S
 
 from starship_mj.codegen import compile_function, trace
 from starship_mj.geometry import VehicleGeometry
@@ -29,14 +30,6 @@ from starship_mj.verify import propagate
 # mj_forward's qacc vs physics.rhs: the same formula; MuJoCo divides by its own (initial) mass
 # after the callback scaled by m0 / m: a few ulps (~1e-15 relative).
 ACCELERATION_RTOL = 1e-12
-# MuJoCo RK4 at 1/150 s vs DOP853 at rtol 1e-11 with the same controls: 2.3e-4 m on the seed
-# flight in still air (tests/test_sim.py); the issue's limits are 1 mm and 1e-3 deg.
-AGREEMENT_POSITION_M = 1e-3
-AGREEMENT_PITCH_DEG = 1e-3
-# Mass: RK4's error on m(t) = m0 - int F/(Isp g0) dt; the flow varies with the throttle (~1e3
-# kg/s at full thrust), so 1e-3 kg over 9 s is the same relative accuracy as the positions.
-AGREEMENT_MASS_KG = 1e-3
-ISP_S = 330.0
 
 
 def shear_and_gust(t: float, r_up: float) -> tuple[float, float]:

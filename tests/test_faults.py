@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gl_helpers import gl_backend_or_skip
 
 from starship_mj.outputs import MANIFEST, STAGING_PREFIX
 
@@ -244,13 +245,7 @@ def test_a_signal_mid_flight_stops_the_replay_and_keeps_outputs(folder):
 
 
 def test_a_signal_mid_render_stops_the_encoder_and_keeps_outputs(folder):
-    from starship_mj import gl_backend
-    from starship_mj.errors import RenderBackendError
-
-    try:
-        gl_backend.select_backend()
-    except RenderBackendError as exc:
-        pytest.skip(f"no off-screen GL backend: {exc}")
+    gl_backend_or_skip()  # CI (STARSHIP_MJ_REQUIRE_GL=1) fails here instead of skipping
     before = snapshot(folder)
     proc = start("render", str(folder), "--width", "640", "--height", "360")
     err, children = _interrupt_after(proc, "render: flying", signal.SIGTERM)

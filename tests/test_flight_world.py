@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from flight_tolerances import AGREEMENT_MASS_KG, AGREEMENT_PITCH_DEG, AGREEMENT_POSITION_M, ISP_S
 
 from starship_mj.layout import OMEGA, R_UP
 from starship_mj.physics import G0_M_S2
@@ -18,15 +19,9 @@ from starship_mj.sim.replay import OUTCOMES
 from starship_mj.world.build import build_world
 from starship_mj.world.sensors import SensorSuite
 
-# MuJoCo RK4 at 1/150 s vs DOP853 at rtol 1e-11, the same world: the issue's limits.
-AGREEMENT_POSITION_M = 1e-3
-AGREEMENT_PITCH_DEG = 1e-3
-# The mass beside MuJoCo's RK4 vs DOP853's: the same tableau on a smooth rate, far below 1 kg.
-AGREEMENT_MASS_KG = 1e-3
 # Propellant burned vs the plan's throttle integrated by Gauss-Legendre: RK4's stage feedforward
 # reproduces the control's moments over each step (tests/test_sim.py), so only rounding is left.
 PROPELLANT_REL = 1e-12  # measured 5e-15
-ISP_S = 330.0
 
 
 @pytest.fixture(scope="module")

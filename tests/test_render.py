@@ -4,10 +4,10 @@ failure path gives one line naming every backend tried."""
 from __future__ import annotations
 
 import dataclasses
-import os
 
 import numpy as np
 import pytest
+from gl_helpers import gl_backend_or_skip
 
 from starship_mj import gl_backend
 from starship_mj.errors import RenderBackendError
@@ -27,12 +27,7 @@ WIDTH, HEIGHT, FPS = 160, 90, 30.0
 @pytest.fixture(scope="module")
 def backend() -> str:
     """The working GL backend, or skip (fail when STARSHIP_MJ_REQUIRE_GL=1, as in CI)."""
-    try:
-        return gl_backend.select_backend()
-    except RenderBackendError as exc:
-        if os.environ.get("STARSHIP_MJ_REQUIRE_GL") == "1":
-            pytest.fail(f"STARSHIP_MJ_REQUIRE_GL=1 but no GL backend: {exc}")
-        pytest.skip(f"no off-screen GL backend: {exc}")
+    return gl_backend_or_skip()
 
 
 def _short_flight() -> FlightRecord:

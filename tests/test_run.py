@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from gl_helpers import gl_available
 
 from starship_mj.report import fmt
 
@@ -30,23 +30,10 @@ PLOTS = (
 VIDEO = ("landing_tracking.mp4", "landing_tracking_poster.png")
 
 
-def _gl_available() -> bool:
-    from starship_mj.errors import RenderBackendError
-    from starship_mj.gl_backend import select_backend
-
-    try:
-        select_backend()
-    except RenderBackendError:
-        if os.environ.get("STARSHIP_MJ_REQUIRE_GL") == "1":
-            raise
-        return False
-    return True
-
-
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess, bool]:
     out = tmp_path_factory.mktemp("run") / "study"
-    video = _gl_available()
+    video = gl_available()
     cmd = [sys.executable, "-m", "starship_mj", "run", "--quick", "--out", str(out)]
     if not video:
         cmd.append("--no-video")

@@ -13,6 +13,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from flight_tolerances import AGREEMENT_PITCH_DEG, AGREEMENT_POSITION_M
 
 from starship_mj.geometry import VehicleGeometry
 from starship_mj.physics import params_from_scenario, rhs
@@ -28,10 +29,6 @@ from starship_mj.sim.model import (
 )
 from starship_mj.sim.replay import stage_feedforward
 
-# MuJoCo RK4 at 1/150 s vs DOP853 at rtol 1e-11 with the same controls: measured 2.3e-4 m and
-# 6e-5 deg on the seed flight; the acceptance limits are 1 mm and 1e-3 deg.
-AGREEMENT_POSITION_M = 1e-3
-AGREEMENT_PITCH_DEG = 1e-3
 # mj_forward's qacc vs physics.rhs: the same floating-point formula, divided by the same mass;
 # only summation order differs (~1e-15 relative).
 ACCELERATION_RTOL = 1e-9
