@@ -12,6 +12,7 @@ refuses a non-empty folder that has none. See docs/reliability.md.
 from __future__ import annotations
 
 import errno
+import fcntl
 import functools
 import hashlib
 import json
@@ -266,7 +267,35 @@ def publish(
         shutil.rmtree(staging, ignore_errors=True)
 
 
+@contextmanager
+def folder_lock(folder: str | Path) -> Iterator[None]:
+    """Hold the folder's exclusive lock: manifest updates of stages that run at once (``run``'s
+    child processes) take turns. An advisory ``flock`` on the folder itself, so no lock file is
+    left behind; released when the block ends, or when its process dies."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def can_lock(folder: str | Path) -> bool:
+    """Whether :func:`folder_lock` works on this folder's file system (some network ones refuse
+    ``flock``): stages may run at once only where it does."""
+    try:
+        with folder_lock(folder):
+            return True
+    except OSError:
+        return False
+
+
 def _commit(folder: Path, staging: Path, stage: str, invalidates: set[str]) -> None:
+    with folder_lock(folder):  # read, update and replace the manifest as one step
+        _commit_locked(folder, staging, stage, invalidates)
+
+
+def _commit_locked(folder: Path, staging: Path, stage: str, invalidates: set[str]) -> None:
     names = sorted(p.name for p in staging.iterdir() if not p.name.startswith("."))
     blocked = [name for name in names if (folder / name).is_dir()]
     if blocked:  # os.replace cannot put a file onto a folder: refuse before moving anything

@@ -273,9 +273,10 @@ def build_report(
     folder: str | Path,
     stage_times: Mapping[str, float] | None = None,
     also_present: Collection[str] = (),
+    wall_s: float | None = None,
 ) -> str:
     """The markdown text of the report for a run folder (``also_present``: plots about to be
-    published beside it)."""
+    published beside it; ``wall_s``: the run's wall time, where stages ran at once)."""
     folder = Path(folder)
     sol = _read(folder, "solution.json")
     sid = sol.get("solution_id")
@@ -391,7 +392,8 @@ def build_report(
     if stage_times:
         lines += ["## Stage times", _row("stage", "seconds"), _row("---", "---")]
         lines += [_row(k, fmt(v, 3)) for k, v in stage_times.items()]
-        lines += [_row("total", fmt(sum(stage_times.values()), 3)), ""]
+        total = sum(stage_times.values()) if wall_s is None else wall_s  # stages may overlap
+        lines += [_row("total (wall)", fmt(total, 3)), ""]
 
     lines += ["## Resolved scenario", "```json", json.dumps(scenario, indent=2), "```", ""]
     versions = sol.get("versions") or library_versions()
@@ -400,7 +402,11 @@ def build_report(
     return "\n".join(lines) + "\n"
 
 
-def write_report(folder: str | Path, stage_times: Mapping[str, float] | None = None) -> Path:
+def write_report(
+    folder: str | Path,
+    stage_times: Mapping[str, float] | None = None,
+    wall_s: float | None = None,
+) -> Path:
     """Write ``report.md`` (atomically) into the run folder and a copy of the aero plot."""
     folder = Path(folder)
     with publish(folder, "report") as staging:
@@ -412,6 +418,6 @@ def write_report(folder: str | Path, stage_times: Mapping[str, float] | None = N
             user_table = load_solution(folder).scenario.aero_table_path()
             table = read_table(user_table or default_table_path())
             plot_aero_table(load_aero_model(user_table), staging / "aero_table.png", table)
-        text = build_report(folder, stage_times, [p.name for p in staging.iterdir()])
+        text = build_report(folder, stage_times, [p.name for p in staging.iterdir()], wall_s)
         (staging / "report.md").write_text(text, encoding="utf-8")
     return folder / "report.md"

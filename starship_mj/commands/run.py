@@ -10,26 +10,22 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from starship_mj.commands.checks import check_control_period, check_world_timing
 from starship_mj.errors import ScenarioError, StarshipError
-from starship_mj.outputs import claim_output_folder, publish
+from starship_mj.outputs import can_lock, claim_output_folder, publish
 from starship_mj.scenario import Scenario, resolve_scenario_arg, scenario_to_toml
 
+# Stages run at once after the solve (commands/stages.py): two, the cores of a small machine; the
+# Monte Carlo and envelope stages start their own worker pools besides.
+STAGES_AT_ONCE = 2
 # Monte Carlo campaign sizes: the full study and the --quick first look.
 DEFAULT_RUNS = 200
 QUICK_RUNS = 12
 # Video settings of --quick (a first look; the full run renders 1280x720 at 30 fps).
 QUICK_VIDEO = ("--width", "640", "--height", "360", "--fps", "30", "--quality", "fast")
-
-
-@dataclass
-class StageResult:
-    name: str
-    seconds: float
-    status: str
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,6 +49,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--workers", type=int, metavar="W", help="Monte Carlo worker processes")
     p.add_argument("--no-video", action="store_true", help="skip the MP4 (no GL needed)")
+    p.add_argument(
+        "--serial",
+        action="store_true",
+        help="run the stages one after another (default: after the solve, two at a time where "
+        "two CPUs are available; the same files either way)",
+    )
 
 
 def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tuple[str, list[str]]]:
@@ -94,8 +96,10 @@ def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tup
 
 
 def run(args: argparse.Namespace) -> int:
+    run_t0 = time.perf_counter()
     from starship_mj.commands import build_parser
-    from starship_mj.montecarlo import MAX_RUNS, check_workers
+    from starship_mj.commands.stages import StageResult, run_in_order, run_two_at_a_time
+    from starship_mj.montecarlo import MAX_RUNS, check_workers, default_workers
     from starship_mj.report import write_report
     from starship_mj.sim.model import DEFAULT_TIMESTEP_S
 
@@ -112,36 +116,36 @@ def run(args: argparse.Namespace) -> int:
         (staging / "scenario.toml").write_text(scenario_to_toml(scenario), encoding="utf-8")
 
     parser = build_parser()
-    results: list[StageResult] = []
     stages = _stages(args, out, scenario)
-    total_t0 = time.perf_counter()
-    for i, (name, argv) in enumerate(stages, start=1):
-        print(f"\n[{i}/{len(stages)}] {name}: starship-mj {' '.join(argv)}", flush=True)
-        stage_args = parser.parse_args(argv)
-        t0 = time.perf_counter()
-        try:
-            code = int(stage_args.handler(stage_args))
-        except StarshipError as exc:
-            results.append(StageResult(name, time.perf_counter() - t0, f"FAILED: {exc}"))
-            _print_summary(results, time.perf_counter() - total_t0)
-            raise
-        results.append(
-            StageResult(name, time.perf_counter() - t0, "ok" if code == 0 else str(code))
-        )
-        if code != 0:
-            _print_summary(results, time.perf_counter() - total_t0)
-            return code
+    # The solve first; every later stage reads only its folder (two at a time, commands/stages.py).
+    at_once = 1 if args.serial or not can_lock(out) else min(STAGES_AT_ONCE, default_workers())
+    # The engines' imports and the checks above, before the first stage.
+    results = [StageResult("start-up (imports, checks)", time.perf_counter() - run_t0, "ok")]
+    total_t0 = run_t0
+    try:
+        code = run_in_order(stages[:1], parser, 1, len(stages), results)
+        if code == 0 and at_once > 1:
+            code = run_two_at_a_time(stages[1:], parser, 2, len(stages), results, at_once)
+        elif code == 0:
+            code = run_in_order(stages[1:], parser, 2, len(stages), results)
+    except StarshipError:
+        _print_summary(results, time.perf_counter() - total_t0)
+        raise
+    if code != 0:
+        _print_summary(results, time.perf_counter() - total_t0)
+        return code
     t0 = time.perf_counter()
-    report = write_report(out, stage_times={r.name: r.seconds for r in results})
+    wall_s = t0 - total_t0
+    report = write_report(out, {r.name: r.seconds for r in results}, wall_s)
     results.append(StageResult("report.md", time.perf_counter() - t0, "ok"))
     _print_summary(results, time.perf_counter() - total_t0)
     print(f"\nreport: {report}")
     return 0
 
 
-def _print_summary(results: list[StageResult], total_s: float) -> None:
+def _print_summary(results: list[Any], total_s: float) -> None:
     width = max(len(r.name) for r in results)
     print("\n" + "stage".ljust(width) + "   time [s]  status")
     for r in results:
         print(f"{r.name.ljust(width)} {r.seconds:10.2f}  {r.status}")
-    print(f"{'total'.ljust(width)} {total_s:10.2f}")
+    print(f"{'total (wall)'.ljust(width)} {total_s:10.2f}")

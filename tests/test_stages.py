@@ -1,0 +1,132 @@
+"""``run``'s stages two at a time (starship_mj/commands/stages.py): they overlap, publish into one
+folder without losing a manifest entry, report in their own order, stop at a failure and are
+reaped on an interrupt. Tiny stand-in stages, so the file takes seconds."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from starship_mj import interrupts
+from starship_mj.commands.stages import StageResult, run_in_order, run_two_at_a_time
+from starship_mj.errors import Interrupted, ScenarioError
+from starship_mj.outputs import MANIFEST, STAGING_PREFIX, publish, read_manifest
+
+# How long a stand-in stage works (s): long enough that two started together overlap.
+STAGE_S = 0.5
+# Publishes per stand-in stage in the manifest race: each one a read-modify-write of the manifest.
+PUBLISHES = 15
+
+
+def _write(args: argparse.Namespace) -> int:
+    """A stage that publishes ``args.count`` files, one set at a time, and records when it ran."""
+    start = time.time()
+    for k in range(args.count):
+        with publish(args.folder, f"{args.name}-{k}") as staging:
+            (staging / f"{args.name}-{k}.txt").write_text("x")
+    time.sleep(args.sleep)
+    with publish(args.folder, args.name) as staging:
+        (staging / f"{args.name}.json").write_text(json.dumps([start, time.time()]))
+    print(f"{args.name}: wrote")
+    return args.code
+
+
+def _fail(args: argparse.Namespace) -> int:
+    raise ScenarioError(f"{args.name}: refused")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(required=True)
+    for name, handler in (("write", _write), ("fail", _fail)):
+        p = sub.add_parser(name)
+        p.add_argument("folder", type=Path)
+        p.add_argument("name")
+        p.add_argument("--sleep", type=float, default=STAGE_S)
+        p.add_argument("--count", type=int, default=0)
+        p.add_argument("--code", type=int, default=0)
+        p.set_defaults(handler=handler)
+    return parser
+
+
+def _span(folder: Path, name: str) -> tuple[float, float]:
+    start, end = json.loads((folder / f"{name}.json").read_text())
+    return start, end
+
+
+def _stage(command: str, folder: Path, name: str, *extra: str) -> tuple[str, list[str]]:
+    return name, [command, str(folder), name, *extra]
+
+
+def test_two_stages_run_at_once_and_report_in_their_order(tmp_path):
+    stages = [_stage("write", tmp_path, n) for n in ("a", "b", "c")]
+    results: list[StageResult] = []
+    t0 = time.perf_counter()
+    assert run_two_at_a_time(stages, _parser(), 2, 4, results) == 0
+    wall = time.perf_counter() - t0
+    assert [r.name for r in results] == ["a", "b", "c"]
+    assert all(r.status == "ok" and r.seconds >= STAGE_S for r in results)
+    (a0, a1), (b0, b1) = _span(tmp_path, "a"), _span(tmp_path, "b")
+    assert a0 < b1 and b0 < a1  # a and b ran at the same time
+    assert wall < sum(r.seconds for r in results)  # which is the point
+    files = read_manifest(tmp_path)["files"]  # type: ignore[index]
+    assert {"a.json", "b.json", "c.json"} <= set(files)
+
+
+def test_concurrent_publishes_lose_no_manifest_entry(tmp_path):
+    stages = [_stage("write", tmp_path, n, "--sleep", "0", "--count", str(PUBLISHES)) for n in "pq"]
+    assert run_two_at_a_time(stages, _parser(), 1, 2, []) == 0
+    files = read_manifest(tmp_path)["files"]  # type: ignore[index]
+    expected = {f"{n}-{k}.txt" for n in "pq" for k in range(PUBLISHES)} | {"p.json", "q.json"}
+    assert set(files) == expected
+    assert {p.name for p in tmp_path.iterdir()} == expected | {MANIFEST}
+
+
+def test_a_failing_stage_stops_the_later_ones_and_keeps_what_the_others_wrote(tmp_path):
+    stages = [
+        _stage("fail", tmp_path, "bad"),
+        _stage("write", tmp_path, "running"),
+        _stage("write", tmp_path, "never"),
+    ]
+    results: list[StageResult] = []
+    with pytest.raises(ScenarioError, match="bad: refused"):
+        run_two_at_a_time(stages, _parser(), 2, 4, results)
+    assert [(r.name, r.status) for r in results] == [
+        ("bad", "FAILED: bad: refused"),
+        ("running", "ok"),
+    ]
+    assert (tmp_path / "running.json").exists() and not (tmp_path / "never.json").exists()
+
+
+def test_an_exit_code_stops_the_later_stages_as_in_order_does(tmp_path):
+    for runner in (run_in_order, run_two_at_a_time):
+        folder = tmp_path / runner.__name__
+        folder.mkdir()
+        stages = [_stage("write", folder, "three", "--code", "3", "--sleep", "0"),
+                  _stage("write", folder, "later", "--sleep", "1")]  # fmt: skip
+        if runner is run_two_at_a_time:
+            stages.append(_stage("write", folder, "never"))
+        assert runner(stages, _parser(), 1, 3, []) == 3
+        assert not (folder / "never.json").exists()
+
+
+def test_an_interrupt_stops_and_reaps_the_children_and_leaves_no_staging(tmp_path):
+    stages = [_stage("write", tmp_path, n, "--sleep", "30") for n in ("x", "y", "z")]
+    results: list[StageResult] = []
+    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
+    t0 = time.perf_counter()
+    with interrupts.handled():
+        timer.start()
+        with pytest.raises(Interrupted):
+            run_two_at_a_time(stages, _parser(), 1, 3, results)
+    assert time.perf_counter() - t0 < 20.0  # stopped, not waited for
+    assert results == []  # neither running stage finished
+    assert not any(p.name.startswith(STAGING_PREFIX) for p in tmp_path.iterdir())
+    assert not any(p.suffix == ".json" and p.name != MANIFEST for p in tmp_path.iterdir())
