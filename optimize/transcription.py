@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from optimize import derivatives
+from optimize.compiled import compiled
 from starship_mj.physics import (
     BASE_LAYOUT,
     N_CONTROLS,
@@ -62,9 +63,13 @@ PARAM_NAMES = (
     "tan_glide_slope",
     "throttle_rate_max_per_s",
     "gimbal_rate_max_rad_s",
+    "approach_accel_m_s2",
+    "pad_distance_weight_per_m2",
 )
 # Positions of the rate limits in PARAM_NAMES, in control order (throttle, gimbal).
 RATE_PARAMS = (4, 5)
+# Positions of the terminal-approach shape and of the pad-distance weight in PARAM_NAMES.
+APPROACH_PARAM, PAD_PARAM = 6, 7
 # Final-time bounds (s): wide, only there to keep t_f positive and finite.
 T_FINAL_MIN_S = 0.1
 T_FINAL_MAX_S = 1000.0
@@ -73,6 +78,10 @@ T_FINAL_MAX_S = 1000.0
 # iterations but ~8x slower to build (docs/optimize.md has the measurements); "mx-expand": the
 # MX graph expanded to SX by nlpsol (same as "sx").
 SYMBOLICS = "custom"
+# Compile the "custom" jac_g and hess_lag functions to C (optimize.compiled: built once per
+# content, cached on disk). Off: measured ~2 s of compiling per new structure for ~10 % less
+# solve time at 100 nodes (docs/optimize.md, "Compiled derivatives").
+COMPILED = False
 # How many built solvers to keep (each ~ a few MB at 1600 nodes).
 CACHE_SIZE = 16
 
@@ -117,7 +126,7 @@ class Mesh:
         rows, cols, vals = [], [], []
         for j, d in enumerate(self.segment_sizes):
             a = int(self.starts[j])
-            block = _segment_d(int(d))
+            block = segment_d(int(d))
             r, c = np.nonzero(np.ones_like(block))
             rows.append(a + r)
             cols.append(a + c)
@@ -157,7 +166,8 @@ def sparse_dm(n_rows: int, n_cols: int, rows: Any, cols: Any, vals: Any) -> ca.D
 
 
 @lru_cache(maxsize=64)
-def _segment_d(d: int) -> np.ndarray:
+def segment_d(d: int) -> np.ndarray:
+    """(d, d + 1): the LGR differentiation matrix of a segment of ``d`` points and its end."""
     nodes = np.concatenate([lgr_points(d), [1.0]])
     return differentiation_matrix(nodes)[:d, :]
 
@@ -286,6 +296,13 @@ class BuiltNLP:
     ubg: np.ndarray
     # Which controls (throttle, gimbal) carry a rate limit.
     rate_limited: tuple[bool, bool] = (False, False)
+    # "ipopt", or "fatrop": then ``solver`` runs the stage-ordered NLP of optimize.stages and
+    # ``stages`` maps its vectors to this layout (which ``lbg``/``ubg`` still describe).
+    solver_name: str = "ipopt"
+    stages: Any = None
+    # The ground clearance shaped by 1/2 k tau^2 (time-to-go tau); the pad-distance cost term.
+    approach: bool = False
+    pad_cost: bool = False
 
 
 _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
@@ -294,6 +311,33 @@ _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
 def clear_cache() -> None:
     """Forget every built solver (benchmarks time cold builds with this)."""
     _CACHE.clear()
+
+
+def structure_key(
+    model: PlanModel,
+    rate_limited: tuple[bool, bool],
+    mesh: Mesh,
+    scaling: Scaling,
+    constraints: tuple[float, float, bool, bool, bool, bool],
+    options: dict[str, Any],
+) -> tuple[Any, ...]:
+    """What a built solver depends on: physics, mesh sizes (not lengths: those are parameters),
+    scaling, the hull and the constraint and cost flags ``(length_m, diameter_m, ground, glide,
+    approach, pad_cost)``, options."""
+    hull_length_m, hull_diameter_m, ground_clearance, glide_slope, *flags = constraints
+    return (
+        params_key(model.params),
+        model.wind,
+        rate_limited,
+        tuple(mesh.segment_sizes.tolist()),
+        scaling,
+        float(hull_length_m),
+        float(hull_diameter_m),
+        ground_clearance,
+        glide_slope,
+        *flags,
+        tuple(sorted((k, repr(v)) for k, v in options.items())),
+    )
 
 
 def build_nlp(
@@ -307,33 +351,35 @@ def build_nlp(
     glide_slope: bool,
     ipopt_options: dict[str, Any],
     rate_limited: tuple[bool, bool] | None = None,
+    approach: bool = False,
+    pad_cost: bool = False,
 ) -> BuiltNLP:
     """The cached IPOPT solver of the transcription (see module docstring).
 
     Decision vector (scaled): ``X`` (N+1, n_states) row by row, ``U`` (N, 2) row by row, then
     ``t_f``; n_states from ``model.layout`` (the mass is a 7th state when planned). Constraints:
     the n_states * N collocation defects (state units / scale), then per state point the path
-    constraints (``>= 0``, length / position scale): 4 hull corners' heights if
-    ``ground_clearance``, 2 glide-slope half-planes if ``glide_slope``; then the control-rate
-    constraints of the controls flagged in ``rate_limited`` (default: those ``model`` limits;
-    :func:`rate_constraints`). The steady wind of ``model`` enters the dynamics.
+    constraints (``>= 0``, length / position scale): 4 outline corners' heights if
+    ``ground_clearance`` (less ``1/2 k tau^2`` at time-to-go ``tau`` if ``approach``:
+    :func:`clearance_constraints`), 2 glide-slope half-planes if ``glide_slope``; then the
+    control-rate constraints of the controls flagged in ``rate_limited`` (default: those
+    ``model`` limits; :func:`rate_constraints`). The steady wind of ``model`` enters the dynamics.
+    ``pad_cost`` adds ``1/2 w integral (r_north - north_f)^2 dt`` to the cost (:func:`running_cost`).
     """
     if isinstance(model, VehicleParams):
         model = PlanModel(model)
     if rate_limited is None:
         rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
-    # The key holds the segment sizes but not their lengths (those are parameters).
     key = (
-        params_key(model.params),
-        model.wind,
-        rate_limited,
-        tuple(mesh.segment_sizes.tolist()),
-        scaling,
-        float(hull_length_m),
-        float(hull_diameter_m),
-        ground_clearance,
-        glide_slope,
-        tuple(sorted((k, repr(v)) for k, v in ipopt_options.items())),
+        COMPILED and SYMBOLICS == "custom",
+        *structure_key(
+            model,
+            rate_limited,
+            mesh,
+            scaling,
+            (hull_length_m, hull_diameter_m, ground_clearance, glide_slope, approach, pad_cost),
+            ipopt_options,
+        ),
     )
     cached = _CACHE.get(key)
     if cached is not None:
@@ -373,22 +419,17 @@ def build_nlp(
     )
 
     g_parts = [ca.vec(defects)]
-    r_up, r_north, phi = x_phys[R_UP, :], x_phys[R_NORTH, :], x_phys[PHI, :]
+    at = {R_UP: x_phys[R_UP, :], R_NORTH: x_phys[R_NORTH, :], PHI: x_phys[PHI, :]}
+    rows_x = [at.get(i) for i in range(n_st)]
     if ground_clearance:
-        # Hull = L x D rectangle, aft end l_cm behind the CM: the 4 corners' heights >= 0.
         hull = dataclasses.replace(
             model.params, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m
         )
-        at = {R_UP: r_up, R_NORTH: r_north, PHI: phi}
-        hull_x = [at.get(i) for i in range(n_st)]
-        corners = hull_corner_heights(hull_x, hull, casadi_ops())
-        g_parts.append(ca.vec(ca.vertcat(*corners)) / scaling.state[R_UP])
+        time_to_go = ((1.0 - node_s(mesh, seg_len)) * tf).T if approach else None
+        clearance = clearance_constraints(hull, x_phys, time_to_go, par[APPROACH_PARAM])
+        g_parts.append(ca.vec(clearance) / scaling.state[R_UP])
     if glide_slope:
-        # Cone with its apex on the ground at the landing point: r_up >= tan(g) |north - n_f|,
-        # written as two smooth half-planes. The final CM sits l_cm inside it, not on its apex.
-        dn = r_north - par[2]
-        cone = ca.vertcat(r_up - par[3] * dn, r_up + par[3] * dn)
-        g_parts.append(ca.vec(cone) / scaling.state[R_UP])
+        g_parts.append(ca.vec(glide_cone(rows_x, par)) / scaling.state[R_UP])
     n_before_rates = sum(int(part.shape[0]) for part in g_parts)
     rates, rate_equal = rate_constraints(mesh, u_phys, tf, seg_len, par, scaling, rate_limited)
     g = ca.vertcat(*g_parts, rates)
@@ -399,7 +440,7 @@ def build_nlp(
 
     # Cost: 1/2 integral (w_thr thr^2 + w_g delta^2) dt = t_f * sum(qw * ...) / 2.
     qw = half * ca.DM(mesh.lgr_weights).T
-    running = par[0] * u_phys[0, :] ** 2 + par[1] * u_phys[1, :] ** 2
+    running = plan_running_cost(x_phys[R_NORTH, :n], u_phys[0, :], u_phys[1, :], par, pad_cost)
     cost = 0.5 * tf * ca.dot(qw, running)
 
     solver_options: dict[str, Any] = {
@@ -425,6 +466,8 @@ def build_nlp(
             rates,
             cost,
         )
+        if COMPILED:
+            custom = {key: compiled(fun) for key, fun in custom.items()}
         solver_options.update(custom)
     nlp = {"x": w, "p": par, "f": cost, "g": g}
     solver = ca.nlpsol("landing", "ipopt", nlp, solver_options)
@@ -441,11 +484,86 @@ def build_nlp(
         lbg=lbg,
         ubg=ubg,
         rate_limited=rate_limited,
+        approach=approach,
+        pad_cost=pad_cost,
     )
     _CACHE[key] = built
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
     return built
+
+
+def glide_cone(x: Any, par: Any) -> Any:
+    """The glide-slope cone's two half-planes (m, ``>= 0`` inside) at states ``x``.
+
+    The apex is on the ground at the landing point: r_up >= tan(g) |north - n_f|, written as two
+    smooth half-planes. The final CM sits l_cm inside it, not on its apex. ``par[2]`` is the
+    landing north (m), ``par[3]`` the slope's tangent (:data:`PARAM_NAMES`).
+    """
+    dn = x[R_NORTH] - par[2]
+    return ca.vertcat(x[R_UP] - par[3] * dn, x[R_UP] + par[3] * dn)
+
+
+def running_cost(
+    north_m: Any,
+    throttle: Any,
+    gimbal_rad: Any,
+    throttle_weight: Any,
+    gimbal_weight: Any,
+    pad_weight_per_m2: Any = None,
+    pad_north_m: Any = 0.0,
+) -> Any:
+    """Twice the running cost at each point: ``w_thr T^2 + w_g delta^2 (+ w_pad dn^2)``.
+
+    Same-shaped CasADi rows or NumPy arrays, physical units; ``dn = north_m - pad_north_m``
+    (m) enters unless ``pad_weight_per_m2`` is None: the plan then pays for its distance from
+    the pad, not only for its effort (``[cost] pad_distance_weight_per_m2``).
+    """
+    out = throttle_weight * throttle**2 + gimbal_weight * gimbal_rad**2
+    if pad_weight_per_m2 is not None:
+        out = out + pad_weight_per_m2 * (north_m - pad_north_m) ** 2
+    return out
+
+
+def plan_running_cost(
+    north_m: Any, throttle: Any, gimbal_rad: Any, par: Any, pad_cost: bool
+) -> Any:
+    """:func:`running_cost` with its weights from the NLP parameters ``par`` (PARAM_NAMES)."""
+    pad = par[PAD_PARAM] if pad_cost else None
+    return running_cost(north_m, throttle, gimbal_rad, par[0], par[1], pad, par[2])
+
+
+def node_s(mesh: Mesh, seg_len: Any) -> Any:
+    """Normalised times ``s`` (N + 1, 1) of the state points from the segment lengths.
+
+    Segment ``j`` starts at the sum of the lengths before it, and its point at LGR ``tau`` sits
+    ``(tau + 1) / 2`` of its length in; the end is 1. Linear in ``seg_len`` (an NLP parameter,
+    so a refined mesh with the same sizes keeps this solver).
+    """
+    n, n_seg = mesh.n_nodes, len(mesh.segment_sizes)
+    big = np.zeros((n + 1, n_seg))
+    for j, d in enumerate(mesh.segment_sizes):
+        a = int(mesh.starts[j])
+        big[a : a + int(d), :j] = 1.0
+        big[a : a + int(d), j] = (lgr_points(int(d)) + 1.0) / 2.0
+    big[n, :] = 1.0
+    return ca.mtimes(ca.DM(big), seg_len)
+
+
+def clearance_constraints(hull: VehicleParams, x_phys: Any, time_to_go_s: Any, accel: Any) -> Any:
+    """The outline's corner heights (4, N + 1) in m, each ``>= 0`` (``docs/optimize.md``).
+
+    ``hull`` carries the vehicle's length and diameter (:func:`hull_corner_heights`: the feet
+    plane out to the feet's edge, the nose one radius out). With ``time_to_go_s`` (1, N + 1)
+    each height is lowered by ``1/2 accel tau^2``: the plan must come down onto the pad at least
+    as steeply as a uniform deceleration ``accel`` from rest, so it cannot skim the ground.
+    """
+    n_st = int(x_phys.shape[0])
+    at = {R_UP: x_phys[R_UP, :], R_NORTH: x_phys[R_NORTH, :], PHI: x_phys[PHI, :]}
+    corners = ca.vertcat(*hull_corner_heights([at.get(i) for i in range(n_st)], hull, casadi_ops()))
+    if time_to_go_s is None:
+        return corners
+    return corners - ca.repmat(0.5 * accel * time_to_go_s**2, 4, 1)
 
 
 def point_dynamics(model: PlanModel) -> Any:

@@ -37,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--solver",
         choices=("ipopt", "fatrop"),
         default="ipopt",
-        help="NLP solver (default ipopt; fatrop is not wired to this transcription yet)",
+        help="NLP solver (default ipopt; fatrop: the stage-structured solver, with an IPOPT "
+        "fallback; docs/optimize.md)",
     )
     parser.add_argument(
         "--elastic",
@@ -61,8 +62,6 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.degree is not None and args.degree < 1:
         raise ScenarioError(f"--degree: must be >= 1, got {args.degree}")
-    if args.solver != "ipopt":
-        raise ScenarioError(f"--solver: {args.solver} is not wired to this transcription yet")
     # The engines load once the arguments are known good (docs/architecture.md, "Start-up").
     import optimize
     from optimize.audit import audit
@@ -89,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
         raise
     print(
         f"solve: {sol.status} in {sol.iterations} iterations; "
-        f"build {sol.build_time_s * 1e3:.0f} ms, IPOPT {sol.solve_time_s * 1e3:.0f} ms; "
+        f"build {sol.build_time_s * 1e3:.0f} ms, {sol.solver.upper()} "
+        f"{sol.solve_time_s * 1e3:.0f} ms; "
         f"t_f = {sol.t_final_s:.4f} s, cost = {sol.cost:.6g}"
     )
     report = audit(sol)
