@@ -260,9 +260,8 @@ def test_a_signal_mid_render_stops_the_encoder_and_keeps_outputs(folder):
 # --------------------------------------------------------------------------------------------
 
 
-def _campaign(folder: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
-    return cli("montecarlo", str(folder), "--runs", "4", "--workers", "2", "--chunk-size", "1",
-               "--no-plot", "--no-progress", env=env)  # fmt: skip
+# A small campaign, one run per chunk on two workers: a lost worker loses whole runs.
+CAMPAIGN = ("--runs", "4", "--workers", "2", "--chunk-size", "1", "--no-plot", "--no-progress")
 
 
 def _runs_table(folder: Path) -> dict[str, np.ndarray]:
@@ -270,12 +269,17 @@ def _runs_table(folder: Path) -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files}
 
 
-def test_a_killed_worker_is_flown_again_and_the_campaign_is_bit_identical(folder, tmp_path):
-    assert _campaign(folder).returncode == 0
+def test_a_killed_worker_is_flown_again_and_the_campaign_is_bit_identical(
+    main_cli, folder, tmp_path, monkeypatch
+):
+    # In this process (the workers are its forks): the same code as the CLI's, without paying
+    # twice for a fresh interpreter and its engines.
+    assert main_cli("montecarlo", str(folder), *CAMPAIGN).returncode == 0
     undisturbed = _runs_table(folder)
     csv = (folder / "montecarlo_runs.csv").read_bytes()
     marker = tmp_path / "killed-one-worker"
-    result = _campaign(folder, _env(STARSHIP_MJ_FAULT_EXIT_ONCE=str(marker)))
+    monkeypatch.setenv("STARSHIP_MJ_FAULT_EXIT_ONCE", str(marker))
+    result = main_cli("montecarlo", str(folder), *CAMPAIGN)
     assert marker.exists()  # the fault did happen
     assert result.returncode == 0, result.stderr
     assert "lost with a worker" in result.stdout + result.stderr

@@ -107,42 +107,70 @@ def _outcomes(result: mc.CampaignResult) -> dict[str, list[mc.Touchdown]]:
     return result.touchdowns
 
 
-def test_identical_results_across_worker_counts_and_executors(solution) -> None:
-    distributed = pytest.importorskip("distributed")
-    runs, seed = 6, 11
-    # Run 0 with twice the thrust never comes down under tracking: NaN fields must compare equal
-    # after a round trip through pickling.
-    kw = {
-        "seed": seed,
-        "progress": False,
-        "nominal": False,
-        "overrides": {0: {"max_thrust_fraction": 1.0}},
-    }
-    ref = mc.run_campaign(solution.trajectory, solution.scenario, runs, workers=1, **kw)
+# A campaign flown on every executor: run 0 with twice the thrust never comes down under tracking,
+# so NaN fields must compare equal after a round trip through pickling.
+EXECUTOR_RUNS, EXECUTOR_SEED = 6, 11
+EXECUTOR_KW = {
+    "seed": EXECUTOR_SEED,
+    "progress": False,
+    "nominal": False,
+    "overrides": {0: {"max_thrust_fraction": 1.0}},
+}
+
+
+@pytest.fixture(scope="module")
+def one_worker_campaign(solution) -> mc.CampaignResult:
+    """The reference the executors are compared with: one local worker."""
+    ref = mc.run_campaign(
+        solution.trajectory, solution.scenario, EXECUTOR_RUNS, workers=1, **EXECUTOR_KW
+    )
     assert ref.executor.startswith("local process pool, 1")
-    others = {
-        "pool-2": mc.run_campaign(
-            solution.trajectory, solution.scenario, runs, workers=2, chunk_size=2, **kw
-        )
-    }
-    for processes in (False, True):
-        with distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=processes, dashboard_address=None
-        ) as cluster:
-            others[f"dask-processes={processes}"] = mc.run_campaign(
-                solution.trajectory,
-                solution.scenario,
-                runs,
-                scheduler=cluster,
-                chunk_size=2,
-                **kw,
-            )
     assert ref.touchdowns["tracking"][0].outcome == "no_touchdown"
     assert all(td.touchdown for m in mc.MODES for td in ref.touchdowns[m][1:])
-    for name, other in others.items():
-        np.testing.assert_array_equal(other.draws, ref.draws, err_msg=name)
-        assert _outcomes(other) == _outcomes(ref), name  # bit-identical per-run results
-    assert others["dask-processes=True"].executor.startswith("Dask cluster")
+    return ref
+
+
+def _dask_campaign(solution, processes: bool) -> mc.CampaignResult:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=processes, dashboard_address=None
+    ) as cluster:
+        return mc.run_campaign(
+            solution.trajectory,
+            solution.scenario,
+            EXECUTOR_RUNS,
+            scheduler=cluster,
+            chunk_size=2,
+            **EXECUTOR_KW,
+        )
+
+
+def _assert_identical(other: mc.CampaignResult, ref: mc.CampaignResult, name: str) -> None:
+    np.testing.assert_array_equal(other.draws, ref.draws, err_msg=name)
+    assert _outcomes(other) == _outcomes(ref), name  # bit-identical per-run results
+
+
+def test_identical_results_across_worker_counts_and_executors(
+    solution, one_worker_campaign
+) -> None:
+    # Two pool processes (the results pickled back) and Dask's threads in this process (the
+    # flights serialised by the MuJoCo callback lock); Dask's worker processes: the slow test.
+    pool = mc.run_campaign(
+        solution.trajectory, solution.scenario, EXECUTOR_RUNS, workers=2, chunk_size=2,
+        **EXECUTOR_KW,
+    )  # fmt: skip
+    _assert_identical(pool, one_worker_campaign, "pool-2")
+    threads = _dask_campaign(solution, processes=False)
+    assert threads.executor.startswith("Dask cluster")
+    _assert_identical(threads, one_worker_campaign, "dask-threads")
+
+
+@pytest.mark.slow
+def test_identical_results_on_dask_worker_processes(solution, one_worker_campaign) -> None:
+    # Each Dask worker process starts Python and its engines afresh: seconds, hence slow.
+    _assert_identical(
+        _dask_campaign(solution, processes=True), one_worker_campaign, "dask-processes"
+    )
 
 
 # ---------------------------------------------------------------- failures

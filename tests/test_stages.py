@@ -45,7 +45,8 @@ def _fail(args: argparse.Namespace) -> int:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(required=True)
-    for name, handler in (("write", _write), ("fail", _fail)):
+    # "montecarlo" stands for a stage with a worker pool of its own (it runs alone).
+    for name, handler in (("write", _write), ("fail", _fail), ("montecarlo", _write)):
         p = sub.add_parser(name)
         p.add_argument("folder", type=Path)
         p.add_argument("name")
@@ -78,6 +79,17 @@ def test_two_stages_run_at_once_and_report_in_their_order(tmp_path):
     assert wall < sum(r.seconds for r in results)  # which is the point
     files = read_manifest(tmp_path)["files"]  # type: ignore[index]
     assert {"a.json", "b.json", "c.json"} <= set(files)
+
+
+def test_a_stage_with_its_own_worker_pool_runs_alone(tmp_path):
+    stages = [_stage("write", tmp_path, "a"), _stage("montecarlo", tmp_path, "pool"),
+              _stage("write", tmp_path, "b")]  # fmt: skip
+    results: list[StageResult] = []
+    assert run_two_at_a_time(stages, _parser(), 1, 3, results) == 0
+    assert [r.name for r in results] == ["a", "pool", "b"]  # reported in the stages' order
+    (a0, a1), (p0, p1), (b0, b1) = (_span(tmp_path, n) for n in ("a", "pool", "b"))
+    assert a0 < b1 and b0 < a1  # b went ahead beside a while the pool stage waited ...
+    assert p0 >= max(a1, b1)  # ... for both slots
 
 
 def test_concurrent_publishes_lose_no_manifest_entry(tmp_path):

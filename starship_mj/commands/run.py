@@ -97,6 +97,8 @@ def _stages(args: argparse.Namespace, out: Path, scenario: Scenario) -> list[tup
 
 def run(args: argparse.Namespace) -> int:
     run_t0 = time.perf_counter()
+    # A bad scenario file is refused before the engines load (one line, exit 2).
+    scenario = resolve_scenario_arg(args.scenario)
     from starship_mj.commands import build_parser
     from starship_mj.commands.stages import StageResult, run_in_order, run_two_at_a_time
     from starship_mj.montecarlo import MAX_RUNS, check_workers, default_workers
@@ -107,8 +109,7 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--runs: must be in [1, {MAX_RUNS}], got {args.runs}")
     if args.workers is not None:
         check_workers(args.workers)
-    # Validate the scenario and the folder before any work (one line, exit 2 on a bad file).
-    scenario = resolve_scenario_arg(args.scenario)
+    # Validate the scenario's timing and the folder before any work.
     check_control_period(scenario, DEFAULT_TIMESTEP_S, "tracking.control_rate_hz")
     check_world_timing(scenario, DEFAULT_TIMESTEP_S)
     out = claim_output_folder(args.out if args.out is not None else Path("renders") / scenario.name)

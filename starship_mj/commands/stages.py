@@ -28,6 +28,9 @@ from starship_mj.errors import Interrupted, StarshipError
 # A stopped child (SIGTERM: it cleans up like an interrupted command) must be gone within this
 # time (s), else it is killed.
 STOP_WITHIN_S = 15.0
+# Subcommands that start a worker pool of their own (one process per core): such a stage runs
+# alone, so that it does not compete with another for the cores it already fills.
+POOLED_COMMANDS = ("montecarlo", "envelope")
 
 
 @dataclass
@@ -78,7 +81,8 @@ def run_two_at_a_time(
     stages: list[Stage], parser: argparse.ArgumentParser, first: int, total: int,
     results: list[StageResult], slots: int = 2,
 ) -> int:  # fmt: skip
-    """Run ``stages`` in child processes, at most ``slots`` at once, started in list order.
+    """Run ``stages`` in child processes, at most ``slots`` at once: whenever slots are free, the
+    first waiting stage that fits starts (one of :data:`POOLED_COMMANDS` needs them all).
 
     Returns and raises as :func:`run_in_order`; after a failure no further stage starts and the
     running ones finish (what they write is valid). An interrupt stops the children (SIGTERM:
@@ -91,8 +95,14 @@ def run_two_at_a_time(
     code, failure = 0, None
     try:
         while running or (pending and failure is None and code == 0):
-            while pending and len(running) < slots and failure is None and code == 0:
-                i, (name, argv) = pending.pop(0)
+            while failure is None and code == 0:
+                free = slots - sum(_needs(c.argv, slots) for c in running.values())
+                fits = [
+                    k for k, (_, (_, argv)) in enumerate(pending) if _needs(argv, slots) <= free
+                ]
+                if not fits:
+                    break
+                i, (name, argv) = pending.pop(fits[0])
                 print(f"\n[{i}/{total}] {name}: starship-mj {' '.join(argv)} (started)", flush=True)
                 child = _start(context, parser, i, name, argv)
                 running[child.process.sentinel] = child
@@ -114,6 +124,11 @@ def run_two_at_a_time(
     if failure is not None:
         raise failure
     return code
+
+
+def _needs(argv: list[str], slots: int) -> int:
+    """The slots a stage takes: all of them for a stage with its own worker pool, else one."""
+    return slots if argv[0] in POOLED_COMMANDS else 1
 
 
 def _status(code: int) -> str:
