@@ -129,7 +129,10 @@ def test_an_exit_code_stops_the_later_stages_as_in_order_does(tmp_path):
         assert not (folder / "never.json").exists()
 
 
-def test_an_interrupt_stops_and_reaps_the_children_and_leaves_no_staging(tmp_path):
+def test_an_interrupt_stops_and_reaps_the_children_and_leaves_no_staging(tmp_path, monkeypatch):
+    # The signal stays recorded after the block (a command ends there); the tests after this one
+    # must not inherit it: monkeypatch puts the "no signal" state back at teardown.
+    monkeypatch.setattr(interrupts, "_received", None)
     stages = [_stage("write", tmp_path, n, "--sleep", "30") for n in ("x", "y", "z")]
     results: list[StageResult] = []
     timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
