@@ -434,3 +434,95 @@ def test_concurrent_requests_run_one_at_a_time(server: Server):
     assert server.session.max_concurrent_jobs == 1 and server.session.jobs_run == len(bodies)
     # Each answer is its own request's: the flown start is the request's north.
     assert [r[1]["initial_state"]["north_m"] for r in results] == [0.0, 10.0, 20.0, -10.0]
+
+
+# -- the envelope (POST /api/envelope) ----------------------------------------------------------
+
+# A 2 x 1 grid next to the seed, flown in one mode: small, the sweep's cost is the test's.
+ENVELOPE_X = "altitude_m=540:560:2"
+ENVELOPE_Y = "v_up_m_s=-123:-123:1"
+
+
+def test_envelope_equals_the_cli(server: Server, cli_seed: Path, tmp_path: Path):
+    folder = tmp_path / "seed"
+    shutil.copytree(cli_seed, folder)
+    args = ["envelope", str(folder), "--x", ENVELOPE_X, "--y", ENVELOPE_Y]
+    assert cli.main([*args, "--modes", "tracking", "--no-plot", "--no-progress"]) == 0
+    cli_doc = json.loads((folder / "envelope.json").read_text())
+    body = {"scenario": {}, "x": ENVELOPE_X, "y": ENVELOPE_Y, "modes": ["tracking"]}
+    status, doc = server.post("/api/envelope", body)
+    assert status == 200, doc
+    # The same sweep (the scenario solved cold, the same continuation): the same verdicts,
+    # plans and flights, bit for bit.
+    for key in ("x", "y", "feasible", "t_final_s", "cost", "landed", "outcome", "verdict"):
+        assert doc[key] == cli_doc[key], key
+    assert doc["viewer"]["worker_was_running"] is False
+    # The worker stays up: the next envelope (the coarse grid, by default) starts at once.
+    status, doc = server.post("/api/envelope", {"scenario": {}, "modes": []})
+    assert status == 200 and doc["viewer"]["worker_was_running"] is True
+    assert len(doc["x"]["values"]) == len(doc["y"]["values"]) == 5  # run's coarse 5 x 5
+    assert doc["landed"] == {} and doc["counts"]["feasible"] >= 1
+
+
+@pytest.mark.parametrize(
+    ("body", "cli_args"),
+    [
+        ({"x": "bogus_m=1:2:3"}, ["--x", "bogus_m=1:2:3", "--y", ENVELOPE_Y]),
+        ({"x": ENVELOPE_X, "y": "v_up_m_s=1:0:3"}, ["--x", ENVELOPE_X, "--y", "v_up_m_s=1:0:3"]),
+        ({"x": ENVELOPE_X, "y": ENVELOPE_Y, "modes": ["warp"]},
+         ["--x", ENVELOPE_X, "--y", ENVELOPE_Y, "--modes", "warp"]),
+        ({"x": "altitude_m=-50:100:3", "y": ENVELOPE_Y},
+         ["--x", "altitude_m=-50:100:3", "--y", ENVELOPE_Y]),
+    ],
+)  # fmt: skip
+def test_bad_envelope_request_is_400_with_the_cli_line(
+    server: Server,
+    cli_seed: Path,
+    body: dict[str, Any],
+    cli_args: list[str],
+    capsys: pytest.CaptureFixture[str],
+):
+    capsys.readouterr()
+    assert cli.main(["envelope", str(cli_seed), *cli_args, "--no-progress"]) == 2
+    # The CLI's --modes also takes "none"; the API's plans-only is an empty list instead.
+    line = capsys.readouterr().err.strip().removesuffix("; or none to fly nothing")
+    status, doc = server.post("/api/envelope", {"scenario": {}, **body})
+    assert status == 400 and doc["error"] == line
+    assert not server.session._envelopes.running  # refused before any work
+
+
+def test_envelope_bounds(server: Server):
+    status, doc = server.post(
+        "/api/envelope", {"x": "altitude_m=500:600:8", "y": "v_up_m_s=-130:-115:8"}
+    )
+    assert status == 400 and "at most 49 points" in doc["error"] and "8 x 8" in doc["error"]
+    status, doc = server.post("/api/envelope", {"scenario": {}, "speed": 1})
+    assert status == 400 and "speed: unknown key" in doc["error"]
+    # One envelope at a time: a second one while the slot is held is answered 503 at once.
+    assert server.session._envelopes.try_acquire()
+    try:
+        status, doc = server.post("/api/envelope", {"x": ENVELOPE_X, "y": ENVELOPE_Y})
+    finally:
+        server.session._envelopes.release()
+    assert status == 503 and "another envelope" in doc["error"]
+
+
+def test_envelope_over_its_deadline_is_503_and_the_worker_stopped():
+    s = Server(Limits(envelope_s=0.2))  # far less than the worker's start alone
+    try:
+        body = {"x": ENVELOPE_X, "y": ENVELOPE_Y, "modes": ["tracking"]}
+        status, doc = s.post("/api/envelope", body)
+        assert status == 503 and "did not finish within 0.2 s" in doc["error"]
+        assert not s.session._envelopes.running
+    finally:
+        s.close()
+
+
+def test_envelope_of_an_infeasible_start_is_422(server: Server):
+    # Less thrust than weight (as test_infeasible_start_is_422), few iterations: quick to fail.
+    scenario = {"vehicle": {"max_thrust_n": 1.5e6}, "solver": {"max_iterations": 30}}
+    status, doc = server.post(
+        "/api/envelope", {"scenario": scenario, "x": ENVELOPE_X, "y": ENVELOPE_Y, "modes": []}
+    )
+    assert status == 422
+    assert doc["error"].startswith("starship-mj envelope: error: the scenario's own start has no")

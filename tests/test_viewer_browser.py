@@ -80,3 +80,52 @@ def test_slider_drag_redraws_the_landing(browser: Browser, viewer: ViewerThread)
     browser.wait_for(f"return {SETTLED} && viewer.flight.mode === 'open-loop';", 60)
     flown = browser.execute(PAGE_STATE)
     assert flown["tf"] == after["tf"] and flown["canvas"] != after["canvas"]
+
+
+# The centre of envelope cell (column, row) of the first (plan) panel, from the canvas's centre
+# in CSS pixels: the page's own layout function, so the test clicks where the page drew.
+CELL_OFFSET = """
+const canvas = document.getElementById("env"), r = canvas.getBoundingClientRect();
+const p = envelopeLayout(canvas)[0], i = arguments[0], j = arguments[1];
+const px = p.x0 + (i + 0.5) * p.cw, py = p.y0 + (p.ny - 1 - j + 0.5) * p.ch;
+const k = r.width / canvas.width;
+return [(px - canvas.width / 2) * k, (py - canvas.height / 2) * k];
+"""
+
+
+def test_envelope_is_drawn_and_a_click_moves_the_start(browser: Browser, viewer: ViewerThread):
+    browser.get(viewer.url + "/")
+    browser.wait_for(f"return {SETTLED};", FIRST_DRAW_TIMEOUT_S)
+    # A 3 x 2 grid flown in one mode (small: the sweep's cost is the test's).
+    browser.execute(
+        "document.getElementById('env-x').value = 'altitude_m=500:600:3';"
+        "document.getElementById('env-y').value = 'v_up_m_s=-130:-115:2';"
+        "document.getElementById('env-modes').value = 'tracking';"
+    )
+    before = browser.execute("return document.getElementById('env').toDataURL();")
+    browser.click(browser.element("#envelope"))
+    browser.wait_for("return Number(document.body.dataset.envelopes) > 0;", FIRST_DRAW_TIMEOUT_S)
+    env = browser.execute(
+        "return {doc: viewer.envelope, status: document.getElementById('env-status').textContent,"
+        " error: document.getElementById('env-status').className === 'error',"
+        " canvas: document.getElementById('env').toDataURL()};"
+    )
+    assert not env["error"], env["status"]
+    doc = env["doc"]
+    assert doc["x"]["values"] == [500.0, 550.0, 600.0] and doc["y"]["values"] == [-130.0, -115.0]
+    assert list(doc["landed"]) == ["tracking"] and env["canvas"] != before
+    assert all(all(row) for row in doc["feasible"])  # within 50 m and 8 m/s of the seed
+
+    # Clicking cell (column 2, row 0) sets the start there, and the landing is solved again.
+    cycles = browser.execute("return Number(document.body.dataset.cycles);")
+    dx, dy = browser.execute(CELL_OFFSET, 2, 0)
+    browser.click_at(browser.element("#env"), dx, dy)
+    browser.wait_for(
+        f"return {SETTLED} && Number(document.body.dataset.cycles) > arguments[0];",
+        FIRST_DRAW_TIMEOUT_S,
+        cycles,
+    )
+    flown = browser.execute("return viewer.flight.initial_state;")
+    assert flown["altitude_m"] == 600.0 and flown["v_up_m_s"] == -130.0
+    shown = browser.execute("return document.getElementById('f-initial.altitude_m').value;")
+    assert float(shown) == 600.0

@@ -166,6 +166,20 @@ class Browser:
         }
         self._call("POST", "/actions", {"actions": [pointer]})
 
+    def click_at(self, element: dict[str, str], dx_px: float, dy_px: float) -> None:
+        """Click ``(dx_px, dy_px)`` from the element's centre (CSS pixels)."""
+        pointer = {
+            "type": "pointer",
+            "id": "mouse",
+            "parameters": {"pointerType": "mouse"},
+            "actions": [
+                {"type": "pointerMove", "origin": element, "x": round(dx_px), "y": round(dy_px)},
+                {"type": "pointerDown", "button": 0},
+                {"type": "pointerUp", "button": 0},
+            ],
+        }
+        self._call("POST", "/actions", {"actions": [pointer]})
+
     def screenshot_png(self) -> bytes:
         return base64.b64decode(self._call("GET", "/screenshot"))
 

@@ -1,8 +1,8 @@
-"""The viewer's HTTP server: the standard library's ``ThreadingHTTPServer`` and four routes.
+"""The viewer's HTTP server: the standard library's ``ThreadingHTTPServer`` and five routes.
 
 ``GET /`` the page, ``GET /static/<name>`` its files (only the names shipped in the package),
-``GET /api/presets``, ``POST /api/solve`` and ``POST /api/fly`` (SPEC section 5,
-``docs/viewer.md``). Every answer of the API is JSON; errors are ``{"error": <one line>}``.
+``GET /api/presets``, ``POST /api/solve`` and ``POST /api/fly`` (SPEC section 5), and
+``POST /api/envelope`` (``docs/viewer.md``). Every answer of the API is JSON; errors are ``{"error": <one line>}``.
 
 Requests are bounded before any work: a body needs a ``Content-Length`` (411) of at most
 :attr:`~starship_mj.viewer.session.Limits.max_body_bytes` (413, not read) and the type
@@ -104,7 +104,12 @@ class ViewerHandler(BaseHTTPRequestHandler):
     def do_POST(self) -> None:  # noqa: N802
         if not self._host_ok():
             return
-        routes = {"/api/solve": self.server.session.solve, "/api/fly": self.server.session.fly}
+        session = self.server.session
+        routes = {
+            "/api/solve": session.solve,
+            "/api/fly": session.fly,
+            "/api/envelope": session.envelope,
+        }
         job = routes.get(self.path)
         if job is None:
             self._discard_body()

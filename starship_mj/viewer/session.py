@@ -29,7 +29,8 @@ import optimize
 from starship_mj.aero import load_aero_model
 from starship_mj.errors import ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
-from starship_mj.guidance import MODES, REPLAY_LATENCY, make_controller
+from starship_mj.envelope import Axis, coarse_axes, parse_axis, validate_grid
+from starship_mj.guidance import MODES, REPLAY_LATENCY, check_modes, make_controller
 from starship_mj.physics import VehicleParams, scenario_params
 from starship_mj.results import atomic_path, json_ready
 from starship_mj.scenario import (
@@ -45,10 +46,12 @@ from starship_mj.scenario import (
     with_world_sections,
     world_to_dict,
 )
+from starship_mj.sim import MODES as SIM_MODES
 from starship_mj.sim import fly
 from starship_mj.sim.flight_world import timing_problem, with_propellant
 from starship_mj.sim.model import DEFAULT_TIMESTEP_S, timestep_divides
 from starship_mj.verify import agreement_with_flight, cross_checkable
+from starship_mj.viewer.envelope_job import NO_SEED_PLAN, EnvelopeWorker
 from starship_mj.world.build import World, build_world
 
 # The request key that carries an aero table's CSV text (the browser never names a server file).
@@ -77,6 +80,12 @@ class Limits:
         How long a request waits for the running job before it is answered 503 (s): longer than
         one job may take (a warm and a cold solve of at most ``max_cpu_s`` each, and a flight),
         so the page's own two requests never see it.
+    max_envelope_points : int
+        Largest envelope grid (points): 7 x 7; ``run``'s coarse grid is 5 x 5.
+    envelope_s : float
+        Wall time an envelope may take (s), the worker's start included; then it is stopped
+        and answered 503. The 5 x 5 grid in three modes takes about 10-20 s on a busy 2-core
+        machine (``docs/viewer.md``).
     """
 
     max_body_bytes: int = 1 << 20
@@ -84,6 +93,8 @@ class Limits:
     max_nodes: int = 400
     max_cpu_s: float = 5.0
     queue_wait_s: float = 20.0
+    max_envelope_points: int = 49
+    envelope_s: float = 90.0
 
 
 class RequestError(Exception):
@@ -140,13 +151,15 @@ class ViewerSession:
         self._solutions: ContentCache[optimize.Solution] = ContentCache(32)
         self._previous: optimize.Solution | None = None
         self._tables = Path(tempfile.mkdtemp(prefix="starship-mj-serve-"))
+        self._envelopes = EnvelopeWorker()
         # Diagnostics for tests and the benchmark: jobs run, and the most that ever overlapped.
         self.jobs_run = 0
         self.max_concurrent_jobs = 0
         self._running = 0
 
     def close(self) -> None:
-        """Remove the private table folder."""
+        """Stop the envelope worker, remove the private table folder."""
+        self._envelopes.stop()
         shutil.rmtree(self._tables, ignore_errors=True)
 
     # -- requests -----------------------------------------------------------------------------
@@ -191,14 +204,7 @@ class ViewerSession:
             )
         scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
         flown = self.world_from_request(scenario, body.get("world", {}))
-        period_s = 1.0 / scenario.tracking.control_rate_hz
-        if mode != "open-loop" and not timestep_divides(period_s, DEFAULT_TIMESTEP_S):
-            raise RequestError(
-                400,
-                f"starship-mj replay: error: tracking.control_rate_hz: the control period "
-                f"{period_s:.6g} s must be a whole number of MuJoCo steps of "
-                f"{DEFAULT_TIMESTEP_S:.6g} s, got {scenario.tracking.control_rate_hz:g} Hz",
-            )
+        check_control_period(scenario, (mode,), "replay")
         with self._one_job():
             sol, timing = self._solution(scenario)
             t0 = time.perf_counter()
@@ -206,7 +212,83 @@ class ViewerSession:
             timing["fly_s"] = time.perf_counter() - t0
         return flight_document(flight, sol, flown, timing)
 
+    def envelope(self, body: Any) -> dict[str, Any]:
+        """``POST /api/envelope``: the ``envelope.json`` document of a coarse grid of starts.
+
+        The body is ``{"scenario": {...}, "x": "KEY=LO:HI:N", "y": ..., "modes": [...]}``, the
+        axes as ``starship-mj envelope --x/--y`` takes them (default: ``run``'s coarse grid around
+        the scenario's start, :func:`~starship_mj.envelope.coarse_axes`), ``modes`` default the
+        simulator's own laws. At most :attr:`Limits.max_envelope_points` points; the sweep runs
+        in the envelope worker (:mod:`starship_mj.viewer.envelope_job`), one at a time, within
+        :attr:`Limits.envelope_s`.
+        """
+        scenario, x, y, modes = self.envelope_request(body)
+        if not self._envelopes.try_acquire():
+            raise RequestError(
+                503, "starship-mj serve: error: busy: another envelope is being computed; retry"
+            )
+        try:
+            started = self._envelopes.running
+            t0 = time.perf_counter()
+            doc = self._envelopes.run(scenario, x, y, modes, self.limits.envelope_s)
+            wall_s = time.perf_counter() - t0
+        finally:
+            self._envelopes.release()
+        if doc is None:
+            raise RequestError(
+                503,
+                f"starship-mj serve: error: the envelope did not finish within "
+                f"{self.limits.envelope_s:g} s; ask for fewer points or modes",
+            )
+        if doc.get("error") == NO_SEED_PLAN:
+            raise RequestError(
+                422, f"starship-mj envelope: error: the scenario's own start has no plan: "
+                f"{doc['message']}",
+            )  # fmt: skip
+        doc["scenario"] = _public_scenario(scenario)
+        doc["viewer"] = {"envelope_s": wall_s, "worker_was_running": started}
+        return doc
+
     # -- validation -----------------------------------------------------------------------------
+
+    def envelope_request(self, body: Any) -> tuple[Scenario, Axis, Axis, tuple[str, ...]]:
+        """The validated scenario, axes and modes of an envelope request (400 with the line
+        ``starship-mj envelope`` prints for the same axes or modes)."""
+        command = "envelope"
+        if not isinstance(body, dict):
+            raise RequestError(400, f"starship-mj {command}: error: request: must be a JSON object")
+        unknown = sorted(set(body) - {"scenario", "x", "y", "modes"})
+        if unknown:
+            raise RequestError(
+                400,
+                f"starship-mj {command}: error: {unknown[0]}: unknown key "
+                "(known: scenario, x, y, modes)",
+            )
+        scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
+        modes_raw = body.get("modes", list(SIM_MODES))
+        try:
+            if not isinstance(modes_raw, list) or not all(isinstance(m, str) for m in modes_raw):
+                raise ScenarioError("--modes: must be a list of mode names")
+            modes = check_modes(",".join(modes_raw)) if modes_raw else ()
+            auto_x, auto_y = coarse_axes(scenario)
+            axes = []
+            for name, auto in (("x", auto_x), ("y", auto_y)):
+                text = body.get(name) or auto
+                if not isinstance(text, str):
+                    raise ScenarioError(f"--{name}: must be KEY=LO:HI:N text")
+                axes.append(parse_axis(text, f"--{name}"))
+            x, y = axes
+            points = len(x.values) * len(y.values)
+            if points > self.limits.max_envelope_points:
+                raise ScenarioError(
+                    f"--x and --y: the viewer sweeps at most {self.limits.max_envelope_points} "
+                    f"points (bounded compute time), got {len(x.values)} x {len(y.values)}"
+                )
+            validate_grid(scenario, x, y)
+        except (ScenarioError, ValueError) as exc:
+            raise RequestError(400, cli_line(command, exc)) from None
+        check_control_period(scenario, modes, command)
+        return scenario, x, y, modes
 
     def scenario_from_request(self, raw: Any, command: str) -> Scenario:
         """The validated scenario of a request's JSON (the TOML structure as JSON).
@@ -370,6 +452,20 @@ def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Flight:
     )
     params = with_propellant(scenario_params(scenario), world)
     return Flight(result, world, params, mode, period_s)
+
+
+def check_control_period(scenario: Scenario, modes: tuple[str, ...], command: str) -> None:
+    """400 unless every closed-loop mode of ``modes`` can hold the control period to the MuJoCo
+    step (``replay``'s rule)."""
+    period_s = 1.0 / scenario.tracking.control_rate_hz
+    closed_loop = any(m != "open-loop" for m in modes)
+    if closed_loop and not timestep_divides(period_s, DEFAULT_TIMESTEP_S):
+        raise RequestError(
+            400,
+            f"starship-mj {command}: error: tracking.control_rate_hz: the control period "
+            f"{period_s:.6g} s must be a whole number of MuJoCo steps of "
+            f"{DEFAULT_TIMESTEP_S:.6g} s, got {scenario.tracking.control_rate_hz:g} Hz",
+        )
 
 
 def _table_digest(scenario: Scenario) -> str | None:

@@ -25,7 +25,7 @@ const PLAN = "#2864c8", FLIGHT = "#e0701b";
 
 const $ = (id) => document.getElementById(id);
 const app = { options: null, scenario: null, table: null, plan: null, flight: null,
-  busy: false, pending: false, cycleMs: [] };
+  envelope: null, busy: false, pending: false, cycleMs: [] };
 window.viewer = app; // for the browser test and the latency benchmark
 
 async function main() {
@@ -36,12 +36,15 @@ async function main() {
   $("preset").onchange = () => loadPreset($("preset").value);
   $("reset").onclick = () => loadPreset($("preset").value);
   $("mode").onchange = changed;
+  $("envelope").onclick = computeEnvelope;
+  $("env").onclick = envelopeClick;
   loadPreset(app.options.presets[0]);
 }
 
 function loadPreset(name) {
   app.scenario = structuredClone(app.options.scenarios[name]);
   app.table = null;
+  app.envelope = null; // another scenario: its envelope is another one
   buildForm();
   changed();
 }
@@ -193,6 +196,7 @@ function draw() {
   drawVerdict();
   drawPath($("path"));
   drawSeries($("series"));
+  drawEnvelope(); // the start's mark follows the fields
 }
 
 function drawVerdict() {
@@ -327,6 +331,137 @@ function drawSeries(canvas) {
     if (flight) line(ctx, flight[0].map(X), flight[1].map(Y), FLIGHT, 1.3);
     if (plan) { line(ctx, plan[0].map(X), plan[1].map(Y), PLAN, 1); dots(ctx, plan[0].map(X), plan[1].map(Y), PLAN); }
   });
+}
+
+// -- the envelope: a coarse grid of starts solved and flown on demand (POST /api/envelope) ------
+
+// Cell colours: the plan panel by verdict, a mode's panel by its flight's outcome.
+const CELL = { feasible: "#9fc3ea", infeasible: "#c9cdd2", unsolved: "#f1c8c4",
+  landed: "#3fa66b", crashed: "#f0a35a", noplan: "#e6e8eb" };
+
+async function computeEnvelope() {
+  const text = (id) => $(id).value.trim();
+  const body = { scenario: requestScenario(),
+    modes: text("env-modes").split(",").map((m) => m.trim()).filter(Boolean) };
+  if (text("env-x")) body.x = text("env-x");
+  if (text("env-y")) body.y = text("env-y");
+  $("envelope").disabled = true;
+  envStatus("computing… (a solve and a flight per point and mode)");
+  try {
+    app.envelope = await post("/api/envelope", body);
+    const e = app.envelope, c = e.counts;
+    const landed = e.x && Object.entries(c.landed).map(([m, n]) => `${m} ${n}`).join(", ");
+    envStatus(`${c.feasible}/${c.points} starts with a plan; landed: ${landed || "–"} · ` +
+      `${fmt(e.viewer.envelope_s, 1)} s · click a cell to start there`);
+  } catch (err) {
+    envStatus(err.message, true);
+  }
+  $("envelope").disabled = false;
+  document.body.dataset.envelopes = String(Number(document.body.dataset.envelopes || 0) + 1);
+  drawEnvelope();
+}
+
+function envStatus(text, error = false) {
+  $("env-status").textContent = text.replace(/\s+/g, " ");
+  $("env-status").className = error ? "error" : "";
+}
+
+// The panels (plan, then one per mode) and their cells, in canvas pixels.
+function envelopeLayout(canvas) {
+  const e = app.envelope, W = canvas.width, H = canvas.height;
+  const names = ["plan", ...Object.keys(e.landed)];
+  const nx = e.x.values.length, ny = e.y.values.length, gap = 14, top = 16, bottom = 30;
+  const left = 54, pw = (W - left - gap * (names.length - 1)) / names.length;
+  const cw = Math.min(pw / nx, (H - top - bottom) / ny), ch = cw;
+  return names.map((name, k) => ({ name, x0: left + k * (pw + gap), y0: top, cw, ch, nx, ny }));
+}
+
+function cellColour(name, i, j) {
+  const e = app.envelope;
+  if (name === "plan") return CELL[e.verdict[j][i]] || CELL.unsolved;
+  if (!e.feasible[j][i]) return CELL.noplan;
+  return e.landed[name][j][i] ? CELL.landed : CELL.crashed;
+}
+
+function drawEnvelope() {
+  const canvas = $("env"), ctx = canvas.getContext("2d");
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  const e = app.envelope;
+  if (!e || !e.x) return;
+  const xs = e.x.values, ys = e.y.values;
+  ctx.font = "11px system-ui";
+  for (const p of envelopeLayout(canvas)) {
+    ctx.fillStyle = "#1d232a";
+    ctx.fillText(p.name === "plan" ? "plan (blue: solved)" : `${p.name} (green: landed)`,
+      p.x0, p.y0 - 4);
+    for (let j = 0; j < p.ny; j++) {
+      for (let i = 0; i < p.nx; i++) {
+        // Row 0 (the lowest y) at the bottom.
+        const cx = p.x0 + i * p.cw, cy = p.y0 + (p.ny - 1 - j) * p.ch;
+        ctx.fillStyle = cellColour(p.name, i, j);
+        ctx.fillRect(cx + 1, cy + 1, p.cw - 2, p.ch - 2);
+      }
+    }
+    ctx.fillStyle = "#556";
+    ctx.fillText(`${e.x.key}: ${fmt(xs[0], 0)} … ${fmt(xs[xs.length - 1], 0)}`,
+      p.x0, p.y0 + p.ny * p.ch + 13);
+    if (p.name === "plan") {
+      ctx.save();
+      ctx.translate(p.x0 - 6, p.y0 + p.ny * p.ch);
+      ctx.rotate(-Math.PI / 2);
+      ctx.fillText(`${e.y.key}: ${fmt(ys[0], 0)} … ${fmt(ys[ys.length - 1], 0)}`, 0, 0);
+      ctx.restore();
+    }
+    startMark(ctx, p, xs, ys);
+  }
+}
+
+// Where a value falls on an axis, in cells (the centre of cell k is k + 0.5).
+function cellCoord(values, v) {
+  const n = values.length;
+  if (n === 1) return 0.5;
+  return 0.5 + ((v - values[0]) / (values[n - 1] - values[0])) * (n - 1);
+}
+
+// The page's current start, as a ring on every panel.
+function startMark(ctx, p, xs, ys) {
+  const s = app.scenario.initial, e = app.envelope;
+  const u = cellCoord(xs, s[e.x.key]), w = cellCoord(ys, s[e.y.key]);
+  const px = p.x0 + u * p.cw, py = p.y0 + (p.ny - w) * p.ch;
+  ctx.strokeStyle = "#1d232a";
+  ctx.lineWidth = 2;
+  ctx.beginPath();
+  ctx.arc(px, py, Math.max(4, p.cw * 0.18), 0, 2 * Math.PI);
+  ctx.stroke();
+}
+
+// A click on a cell of any panel moves the start there (and re-solves, as a slider would).
+function envelopeClick(event) {
+  const e = app.envelope, canvas = $("env");
+  if (!e || !e.x) return;
+  const r = canvas.getBoundingClientRect();
+  const mx = ((event.clientX - r.left) * canvas.width) / r.width;
+  const my = ((event.clientY - r.top) * canvas.height) / r.height;
+  for (const p of envelopeLayout(canvas)) {
+    const i = Math.floor((mx - p.x0) / p.cw), row = Math.floor((my - p.y0) / p.ch);
+    if (i < 0 || i >= p.nx || row < 0 || row >= p.ny) continue;
+    const j = p.ny - 1 - row;
+    setField("initial", e.x.key, e.x.values[i]);
+    setField("initial", e.y.key, e.y.values[j]);
+    changed();
+    return;
+  }
+}
+
+// Set a scenario value and show it in its field (and slider) without firing their events.
+function setField(section, key, value) {
+  app.scenario[section][key] = value;
+  const slider = $(`f-${section}.${key}`), box = $(`n-${section}.${key}`);
+  if (slider && slider.type === "range") {
+    slider.min = Math.min(Number(slider.min), value);
+    slider.max = Math.max(Number(slider.max), value);
+  }
+  for (const el of [slider, box]) if (el) el.value = value;
 }
 
 main().catch((err) => status(`cannot start: ${err.message}`, true));
