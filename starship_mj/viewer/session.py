@@ -27,9 +27,9 @@ import numpy as np
 
 import optimize
 from starship_mj.aero import load_aero_model
+from starship_mj.envelope import Axis, coarse_axes, parse_axis, validate_grid
 from starship_mj.errors import ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
-from starship_mj.envelope import Axis, coarse_axes, parse_axis, validate_grid
 from starship_mj.guidance import MODES, REPLAY_LATENCY, check_modes, make_controller
 from starship_mj.physics import VehicleParams, scenario_params
 from starship_mj.results import atomic_path, json_ready
