@@ -35,8 +35,20 @@ TIMINGS = """
 const v = window.viewer;
 const p = v.plan.viewer, f = v.flight.viewer;
 return {browser_ms: v.cycleMs[v.cycleMs.length - 1], solve_s: p.solve_s + f.solve_s,
-        fly_s: f.fly_s, warm: p.warm_started || f.warm_started, outcome: v.flight.outcome};
+        fly_s: f.fly_s, warm: p.warm_started || f.warm_started, outcome: v.flight.outcome,
+        parts: v.cycleParts[v.cycleParts.length - 1]};
 """
+# The page's breakdown of one cycle (ms, page clock; app.js `cycleParts`), as printed.
+PARTS = {
+    "plan_answer_ms": "plan answer arrived (solve + its document + transfer)",
+    "plan_draw_ms": "plan drawn",
+    "flight_answer_ms": "flight answer arrived (+ fly + its document + transfer)",
+    "encode_ms": "server JSON encoding (both answers)",
+    "read_ms": "body read (both answers)",
+    "parse_ms": "JSON.parse (both answers)",
+    "flight_draw_ms": "flight drawn",
+    "total_ms": "change -> flight drawn",
+}
 
 
 def changes(n: int) -> list[tuple[str, float]]:
@@ -105,6 +117,11 @@ def report(rows: list[dict], mode: str) -> None:
         f"fly median {statistics.median(r['fly_s'] for r in rows):.3f} s, "
         f"both {statistics.median(server_s):.3f} s"
     )
+    print("  where the time goes (medians, ms; the page's clock from the change):")
+    for key, label in PARTS.items():
+        print(f"    {statistics.median(r['parts'][key] for r in rows):7.1f}  {label}")
+    kb = statistics.median(r["parts"]["flight_bytes"] for r in rows) / 1e3
+    print(f"    flight answer: {kb:.0f} kB")
     warm = sum(bool(r["warm"]) for r in rows)
     landed = sum(r["outcome"] == "landed" for r in rows)
     print(f"  {warm}/{len(rows)} solves warm-started, {landed}/{len(rows)} flights landed")

@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from viewer_helpers import ViewerThread
 
@@ -34,7 +35,13 @@ from starship_mj.scenario import (
     with_world,
     world_to_dict,
 )
-from starship_mj.viewer.session import Limits
+from starship_mj.viewer.session import (
+    DRAWING_DIGITS,
+    MAX_DRAWN_SAMPLES,
+    Limits,
+    drawing_list,
+    drawn_rows,
+)
 
 # SPEC section 5 target: the API's seed t_final_s equals the CLI's to 1e-9 (same cold solve).
 T_FINAL_AGREEMENT_S = 1e-9
@@ -526,3 +533,25 @@ def test_envelope_of_an_infeasible_start_is_422(server: Server):
     )
     assert status == 422
     assert doc["error"].startswith("starship-mj envelope: error: the scenario's own start has no")
+
+
+# -- what an answer carries for drawing ---------------------------------------------------------
+
+
+def test_drawn_samples_keep_the_ends_and_the_bound():
+    for n in (1, 2, 599, 600, 601, 1700, 5000):
+        rows = drawn_rows(n)
+        assert rows[0] == 0 and rows[-1] == n - 1 and len(rows) <= MAX_DRAWN_SAMPLES + 1
+        assert np.all(np.diff(rows) > 0)
+
+
+def test_drawing_lists_round_each_column_to_its_digits():
+    rng = np.random.default_rng(0)
+    values = np.column_stack([rng.uniform(0, 600, 50), rng.uniform(-1.7, 1.7, 50), np.zeros(50)])
+    drawn = np.array(drawing_list(values))
+    # Per column: within half a unit of the 7th significant digit of its largest magnitude.
+    largest = np.max(np.abs(values), axis=0)
+    unit = 10.0 ** (np.floor(np.log10(np.where(largest > 0, largest, 1.0))) - (DRAWING_DIGITS - 1))
+    assert np.all(np.abs(drawn - values) <= 0.5 * unit + 1e-12)
+    assert np.all(drawn[:, 2] == 0.0)
+    assert drawing_list(np.array([1.0, np.nan])) == [1.0, None]

@@ -217,8 +217,11 @@ class ViewerHandler(BaseHTTPRequestHandler):
         t0: float | None = None,
         headers: dict[str, str] | None = None,
     ) -> None:
+        t_encode = time.perf_counter()
         body = json.dumps(doc, allow_nan=False, separators=(",", ":")).encode("utf-8")
-        self._send(status, body, "application/json", headers)
+        # The page reads the encoding time (a document cannot hold its own encoding's time).
+        timing = {"Server-Timing": f"encode;dur={(time.perf_counter() - t_encode) * 1e3:.2f}"}
+        self._send(status, body, "application/json", {**(headers or {}), **timing})
         if t0 is not None:
             self._log(f"{self.command} {self.path} {int(status)} {time.perf_counter() - t0:.3f} s")
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import shutil
 import tempfile
 import threading
@@ -58,6 +59,15 @@ from starship_mj.world.build import World, build_world
 TABLE_TEXT_KEY = "table_csv"
 # The keys whose value is one of a few names (the page shows a menu).
 CHOICES = {"wind.turbulence": list(TURBULENCE_LEVELS), "sensors.filter": list(FILTERS)}
+# Significant digits of the flown arrays an answer carries for drawing: 0.1 mm in altitude,
+# 1e-6 rad in pitch, 0.1 ms in time, far below a pixel; full precision would triple the answer
+# (~370 kB for the seed's flight) and its encoding time (docs/viewer.md, "Speed"). The scalars
+# of the replay document (touchdown state, criteria) are exact.
+DRAWING_DIGITS = 7
+# Most flown samples an answer carries: the plots are at most ~310 px wide, so 600 is two a
+# pixel; the seed's flight has ~1700 MuJoCo steps (every third goes). The touchdown state and
+# the criteria are the replay document's own, from every step.
+MAX_DRAWN_SAMPLES = 600
 # What a response shows for a table that came as text, instead of the server's private copy.
 TABLE_FROM_REQUEST = "request"
 
@@ -507,10 +517,11 @@ def solution_document(sol: optimize.Solution, timing: dict[str, Any]) -> dict[st
 def flight_document(
     flight: Flight, sol: optimize.Solution, flown: Scenario, timing: dict[str, Any]
 ) -> dict[str, Any]:
-    """The ``replay_<mode>.json`` document plus the flown arrays (``time_s``, ``state`` (n, 6),
-    ``throttle``, ``gimbal_rad``, and the world's: ``command`` (n, 2), ``wind_m_s`` (n, 2),
-    ``mass_kg`` (n,), with sensors ``estimate``), ``plan`` (the plan's ``t_final_s`` and
-    ``cost``) and this request's timings under ``viewer``."""
+    """The ``replay_<mode>.json`` document plus the flown arrays for drawing (``time_s``,
+    ``state`` (n, 6), ``throttle``, ``gimbal_rad``, and the world's: ``command`` (n, 2),
+    ``wind_m_s`` (n, 2), ``mass_kg`` (n,), with sensors ``estimate``; every ``drawn_every``-th
+    MuJoCo step and the last, :func:`drawn_rows`, rounded by :func:`drawing_list`), ``plan``
+    (the plan's ``t_final_s`` and ``cost``) and this request's timings under ``viewer``."""
     # The flight's rigid-body states (the world adds the mass if it burns).
     result, reference = flight.result, sol.trajectory.base()
     x0 = reference.state[0]
@@ -539,10 +550,33 @@ def flight_document(
             "viewer": timing,
         }
     )
-    # The arrays are finite (a diverging flight raises), so tolist() is strict JSON already.
     arrays = {"time_s": result.time_s, "state": states}
     arrays.update(throttle=result.throttle, gimbal_rad=result.gimbal_rad)
     arrays.update(result.world_arrays())  # command, wind_m_s, mass_kg (, estimate, ...)
+    rows = drawn_rows(len(result.time_s))
+    doc["drawn_every"] = int(rows[1] - rows[0]) if len(rows) > 1 else 1
     for name, values in arrays.items():
-        doc[name] = values.tolist() if np.all(np.isfinite(values)) else json_ready(values)
+        doc[name] = drawing_list(values[rows])
     return doc
+
+
+def drawn_rows(n: int, most: int = MAX_DRAWN_SAMPLES) -> np.ndarray:
+    """Indices of the samples an answer carries: every k-th of ``n`` (the smallest k that keeps
+    at most ``most``), and the last one."""
+    step = max(1, math.ceil(n / most))
+    rows = np.arange(0, n, step)
+    return rows if rows[-1] == n - 1 else np.append(rows, n - 1)
+
+
+def drawing_list(values: np.ndarray, digits: int = DRAWING_DIGITS) -> Any:
+    """An array as JSON lists for drawing: each column rounded to ``digits`` significant digits
+    of its largest magnitude (``docs/viewer.md``, "Speed"). Non-finite values become None."""
+    a = np.array(values, dtype=float)
+    columns = a.reshape(len(a), -1) if a.ndim > 1 else a.reshape(-1, 1)
+    for k in range(columns.shape[1]):
+        finite = columns[np.isfinite(columns[:, k]), k]
+        largest = float(np.max(np.abs(finite))) if finite.size else 0.0
+        if largest > 0.0:
+            decimals = digits - 1 - math.floor(math.log10(largest))
+            columns[:, k] = np.round(columns[:, k], decimals)
+    return a.tolist() if np.all(np.isfinite(a)) else json_ready(a)

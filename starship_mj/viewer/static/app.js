@@ -25,7 +25,7 @@ const PLAN = "#2864c8", FLIGHT = "#e0701b";
 
 const $ = (id) => document.getElementById(id);
 const app = { options: null, scenario: null, table: null, plan: null, flight: null,
-  envelope: null, busy: false, pending: false, cycleMs: [] };
+  envelope: null, busy: false, pending: false, cycleMs: [], cycleParts: [] };
 window.viewer = app; // for the browser test and the latency benchmark
 
 async function main() {
@@ -140,10 +140,16 @@ function requestScenario() {
   return s;
 }
 
+// One API call; the answer gets `timing`: when its headers arrived and how long parsing took
+// (ms, page clock), and the server's encoding time (its Server-Timing header).
 async function post(route, body) {
   const r = await fetch(route, { method: "POST", headers: { "Content-Type": "application/json" },
     body: JSON.stringify(body) });
-  const doc = await r.json();
+  const t0 = performance.now(), text = await r.text(), t1 = performance.now();
+  const doc = JSON.parse(text), t2 = performance.now();
+  const encode = /encode;dur=([0-9.]+)/.exec(r.headers.get("Server-Timing") || "");
+  doc.timing = { arrived: t0, read_ms: t1 - t0, parse_ms: t2 - t1, bytes: text.length,
+    encode_ms: encode ? Number(encode[1]) : null };
   if (!r.ok) throw Object.assign(new Error(doc.error), { status: r.status, doc });
   return doc;
 }
@@ -162,12 +168,21 @@ async function cycle() {
   try {
     app.plan = await solving;
     app.flight = null;
+    const tPlan = performance.now();
     draw();
+    const planDrawMs = performance.now() - tPlan;
     status("flying…");
     app.flight = await flying;
+    const tFlight = performance.now();
     draw();
     const ms = performance.now() - t0;
     app.cycleMs.push(ms);
+    // Where the cycle's time went (bench/viewer_latency.py prints the medians).
+    const pt = app.plan.timing, ft = app.flight.timing;
+    app.cycleParts.push({ plan_answer_ms: pt.arrived - t0, plan_draw_ms: planDrawMs,
+      flight_answer_ms: ft.arrived - t0, read_ms: pt.read_ms + ft.read_ms,
+      parse_ms: pt.parse_ms + ft.parse_ms, encode_ms: (pt.encode_ms || 0) + (ft.encode_ms || 0),
+      flight_draw_ms: performance.now() - tFlight, flight_bytes: ft.bytes, total_ms: ms });
     // The plan was solved by whichever request the server took first: report that one's time.
     const pv = app.plan.viewer, fv = app.flight.viewer, cached = pv.cached && fv.cached;
     const how = cached ? " (cached)" : pv.warm_started || fv.warm_started ? " (warm)" : " (cold)";
