@@ -247,6 +247,18 @@ def test_neighbouring_solve_is_warm_started(server: Server):
     assert warm["cost"] == pytest.approx(reference["cost"], rel=WARM_VS_COLD_COST)
 
 
+def test_another_state_layout_is_solved_cold(server: Server):
+    # The page switches from the seed to the realistic preset, whose plan burns propellant (a
+    # 7th state): the seed's answer cannot warm-start it, so it is solved from its own guesses.
+    realistic = scenario_to_dict(resolve_scenario_arg("realistic"))
+    assert realistic["plan"]["knows_propellant"] is True
+    assert server.post("/api/solve", {})[0] == 200
+    status, doc = server.post("/api/solve", realistic)
+    assert status == 200 and doc["viewer"]["warm_started"] is False
+    status, doc = server.post("/api/solve", {"initial": {"north_m": 5.0}})  # and back
+    assert status == 200 and doc["viewer"]["warm_started"] is False
+
+
 def test_world_changes_the_flight_not_the_plan(server: Server):
     _, calm = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
     world = {"wind": {"speed_m_s": 12.0}}

@@ -33,6 +33,7 @@ from starship_mj.errors import ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.guidance import MODES, REPLAY_LATENCY, check_modes, make_controller
 from starship_mj.physics import VehicleParams, scenario_params
+from starship_mj.planning import plan_model
 from starship_mj.results import atomic_path, json_ready
 from starship_mj.scenario import (
     FILTERS,
@@ -414,6 +415,8 @@ class ViewerSession:
     def _solve(self, scenario: Scenario, timing: dict[str, Any]) -> optimize.Solution:
         params = scenario_params(scenario)
         previous = self._previous
+        if previous is not None and not warm_startable(previous, scenario, params):
+            previous = None  # another state layout (a plan that burns propellant, or not)
         try:
             # A failed warm start goes on from the scenario's own guesses inside solve.
             sol = optimize.solve(scenario, warm_start=previous, params=params)
@@ -435,6 +438,7 @@ class Flight:
     params: VehicleParams
     mode: str
     control_period_s: float
+    controller: Any = None  # the flight's Controller (an MPC's keeps its plan history)
 
 
 def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Flight:
@@ -461,7 +465,13 @@ def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Flight:
         reference, scenario, mode, world=world, stop_when_decided=True, controller=controller
     )
     params = with_propellant(scenario_params(scenario), world)
-    return Flight(result, world, params, mode, period_s)
+    return Flight(result, world, params, mode, period_s, controller)
+
+
+def warm_startable(previous: optimize.Solution, scenario: Scenario, params: VehicleParams) -> bool:
+    """Whether ``previous`` can warm-start ``scenario``'s solve: the same planned state layout
+    (the warm start's vectors are the previous NLP's, state by state)."""
+    return previous.plan.layout == plan_model(scenario, params).layout
 
 
 def check_control_period(scenario: Scenario, modes: tuple[str, ...], command: str) -> None:
@@ -553,11 +563,32 @@ def flight_document(
     arrays = {"time_s": result.time_s, "state": states}
     arrays.update(throttle=result.throttle, gimbal_rad=result.gimbal_rad)
     arrays.update(result.world_arrays())  # command, wind_m_s, mass_kg (, estimate, ...)
+    if flight.mode == "mpc":
+        doc["replans"] = replan_records(flight.controller)
     rows = drawn_rows(len(result.time_s))
     doc["drawn_every"] = int(rows[1] - rows[0]) if len(rows) > 1 else 1
     for name, values in arrays.items():
         doc[name] = drawing_list(values[rows])
     return doc
+
+
+def replan_records(controller: Any) -> list[dict[str, Any]]:
+    """An MPC flight's adopted re-plans, in order: ``solved_at_s`` (the flight time of the state
+    it was solved from), ``effect_s`` (when it took over), and its nodes' flight times
+    ``time_s`` (N + 1,) and rigid-body ``state`` (N + 1, 6), for drawing
+    (:class:`starship_mj.guidance.mpc.PlanRecord`)."""
+    out = []
+    for record in controller.plan_history:
+        nodes = record.nodes()
+        out.append(
+            {
+                "solved_at_s": float(record.solved_at_s),
+                "effect_s": float(record.effect_s),
+                "time_s": drawing_list(nodes["time_s"]),
+                "state": drawing_list(nodes["state"]),
+            }
+        )
+    return out
 
 
 def drawn_rows(n: int, most: int = MAX_DRAWN_SAMPLES) -> np.ndarray:

@@ -21,11 +21,15 @@ const OPEN = ["initial", "vehicle", "wind", "actuators", "sensors"];
 const STATE_LABELS = ["altitude (CM), m", "north, m", "v_up, m/s", "v_north, m/s", "pitch, deg",
   "pitch rate, deg/s"];
 const DEG = 180 / Math.PI;
-const PLAN = "#2864c8", FLIGHT = "#e0701b";
+const PLAN = "#2864c8", FLIGHT = "#e0701b", ESTIMATE = "#2a9d8f";
+// An MPC's re-plans: older ones fainter; the one in effect during playback in full.
+const replanColour = (k, n) => `rgba(40, 100, 200, ${(0.12 + 0.5 * (k + 1) / n).toFixed(3)})`;
+// Playback: the flight's time runs this much faster than real time.
+const PLAYBACK_SPEEDUP = 2;
 
 const $ = (id) => document.getElementById(id);
 const app = { options: null, scenario: null, table: null, plan: null, flight: null,
-  envelope: null, busy: false, pending: false, cycleMs: [], cycleParts: [] };
+  envelope: null, playT: null, busy: false, pending: false, cycleMs: [], cycleParts: [] };
 window.viewer = app; // for the browser test and the latency benchmark
 
 async function main() {
@@ -37,6 +41,7 @@ async function main() {
   $("reset").onclick = () => loadPreset($("preset").value);
   $("mode").onchange = changed;
   $("envelope").onclick = computeEnvelope;
+  $("play").onclick = play;
   $("env").onclick = envelopeClick;
   loadPreset(app.options.presets[0]);
 }
@@ -231,6 +236,11 @@ function drawVerdict() {
       `<span class="${mark("pitch_rate")}">rate ${fmt(td.pitch_rate_deg_s)}°/s</span>`,
       `<span class="${mark("north_miss")}">north ${fmt(td.north_m)} m</span>`,
       `<span>flight ${fmt(f.viewer.fly_s * 1e3, 0)} ms (${f.mode})</span>`);
+    if (f.replan) {
+      const r = f.replan;
+      items.push(`<span id="replans">${r.adopted}/${r.count} re-plans adopted, ` +
+        `solve p50 ${fmt(r.solve_ms_p50, 0)} ms, max ${fmt(r.solve_ms_max, 0)} ms</span>`);
+    }
   }
   box.innerHTML = items.join("");
 }
@@ -279,8 +289,16 @@ function drawPath(canvas) {
   axes(ctx, X, Y, [n0, n1], [u0, u1], "north, m", "altitude, m", W, H, m);
   ctx.fillStyle = "#8a6d3b";
   ctx.fillRect(m, Y(0), W - 2 * m, 2); // the ground
+  const replans = inEffect(), now = app.playT;
+  replans.forEach((r, k) =>
+    line(ctx, column(r.state, 1).map(X), column(r.state, 0).map(Y),
+      now !== null && k === replans.length - 1 ? PLAN : replanColour(k, replans.length), 1));
   for (const [t, x, color] of runs) {
-    line(ctx, column(x, 1).map(X), column(x, 0).map(Y), color);
+    // During playback the flight is drawn up to the playback time.
+    const n = now === null || color !== FLIGHT ? t.length : t.findIndex((ti) => ti > now);
+    const shown = n < 0 ? x : x.slice(0, Math.max(n, 1));
+    line(ctx, column(shown, 1).map(X), column(shown, 0).map(Y), color);
+    if (now !== null && color === FLIGHT) { hull(ctx, X, Y, shown[shown.length - 1], v, color); continue; }
     // The hull at every 0.8 s of the path: its attitude along it.
     let next = 0;
     t.forEach((ti, i) => {
@@ -290,6 +308,25 @@ function drawPath(canvas) {
     });
   }
   if (app.plan) dots(ctx, column(app.plan.state, 1).map(X), column(app.plan.state, 0).map(Y), PLAN);
+}
+
+// The MPC's re-plans that took effect by the playback time (all of them when not playing).
+function inEffect() {
+  const all = (app.flight && app.flight.replans) || [];
+  return app.playT === null ? all : all.filter((r) => r.effect_s <= app.playT);
+}
+
+// Playback: the flight and, for an MPC, the plan in effect, drawn as time runs.
+function play() {
+  if (!app.flight) return;
+  const t0 = performance.now(), tEnd = app.flight.time_s[app.flight.time_s.length - 1];
+  const frame = () => {
+    app.playT = ((performance.now() - t0) / 1e3) * PLAYBACK_SPEEDUP;
+    if (app.playT >= tEnd || !app.flight) app.playT = null;
+    drawPath($("path"));
+    if (app.playT !== null) requestAnimationFrame(frame);
+  };
+  requestAnimationFrame(frame);
 }
 
 // The hull as a rectangle: from the gimbal (cm_to_gimbal_m aft of the CM) to the nose.
@@ -319,10 +356,13 @@ function axes(ctx, X, Y, xr, yr, xl, yl, W, H, m) {
 function drawSeries(canvas) {
   const ctx = canvas.getContext("2d"), W = canvas.width, H = canvas.height;
   ctx.clearRect(0, 0, W, H);
+  const unit = (i) => (y) => (i >= 4 ? y * DEG : y);
+  const est = app.flight && app.flight.estimate;
   const panels = [0, 2, 3, 4, 5].map((i) => ({ label: STATE_LABELS[i],
-    plan: app.plan && [app.plan.time_s, column(app.plan.state, i).map((y) => (i >= 4 ? y * DEG : y))],
-    flight: app.flight && [app.flight.time_s,
-      column(app.flight.state, i).map((y) => (i >= 4 ? y * DEG : y))] }));
+    plan: app.plan && [app.plan.time_s, column(app.plan.state, i).map(unit(i))],
+    flight: app.flight && [app.flight.time_s, column(app.flight.state, i).map(unit(i))],
+    estimate: est && [app.flight.time_s, column(est, i).map(unit(i))],
+    replans: inEffect().map((r) => [r.time_s, column(r.state, i).map(unit(i))]) }));
   panels.push({ label: "throttle", plan: app.plan && [app.plan.control_time_s,
     column(app.plan.control, 0)], flight: app.flight && [app.flight.time_s, app.flight.throttle] });
   panels.push({ label: "gimbal, deg", plan: app.plan && [app.plan.control_time_s,
@@ -332,6 +372,11 @@ function drawSeries(canvas) {
     panels.push({ label: "wind (air toward north), m/s", plan: null,
       flight: [app.flight.time_s, column(app.flight.wind_m_s, 1)] });
   }
+  if (est) { // what the filter believed, against the truth
+    const err = (i) => est.map((e, j) => e[i] - app.flight.state[j][i]);
+    panels.push({ label: "estimate − truth, m: altitude (orange), north (teal)", plan: null,
+      flight: [app.flight.time_s, err(0)], estimate: [app.flight.time_s, err(1)] });
+  }
   const cols = 2, rows = Math.ceil(panels.length / cols), pw = W / cols, ph = H / rows;
   const tEnd = Math.max(app.plan ? app.plan.t_final_s : 1,
     app.flight && app.flight.touchdown_time_s ? app.flight.touchdown_time_s + 0.5 : 0);
@@ -339,11 +384,15 @@ function drawSeries(canvas) {
     const x0 = (j % cols) * pw + 36, y0 = Math.floor(j / cols) * ph + 14;
     const w = pw - 48, h = ph - 30;
     const sel = (s) => s && [s[0].filter((t) => t <= tEnd), s[1].filter((_, i) => s[0][i] <= tEnd)];
-    const plan = sel(p.plan), flight = sel(p.flight);
-    const [lo, hi] = extent([plan, flight].filter(Boolean).map((s) => s[1]));
+    const plan = sel(p.plan), flight = sel(p.flight), estimate = sel(p.estimate);
+    const [lo, hi] = extent([plan, flight, estimate].filter(Boolean).map((s) => s[1]));
     const X = lin(0, tEnd, x0, x0 + w), Y = lin(lo, hi, y0 + h, y0);
     axes(ctx, X, Y, [0, tEnd], [lo, hi], "t, s", p.label, W, H, 0);
+    const clip = (yv) => Math.min(y0 + h, Math.max(y0, yv)); // re-plans may leave the range
+    (p.replans || []).forEach((r, k, all) =>
+      line(ctx, r[0].map(X), r[1].map((y) => clip(Y(y))), replanColour(k, all.length), 0.8));
     if (flight) line(ctx, flight[0].map(X), flight[1].map(Y), FLIGHT, 1.3);
+    if (estimate) line(ctx, estimate[0].map(X), estimate[1].map(Y), ESTIMATE, 0.9);
     if (plan) { line(ctx, plan[0].map(X), plan[1].map(Y), PLAN, 1); dots(ctx, plan[0].map(X), plan[1].map(Y), PLAN); }
   });
 }
