@@ -42,6 +42,11 @@ CAMERAS: tuple[str, ...] = ("tracking", "wide", "pad", "split")
 RENDER_GRAVITY_M_S2 = 9.81
 # Trails are drawn this far outside the hull radius, behind the vehicle as the cameras see it (m).
 TRAIL_CLEARANCE_M = 1.5
+# Trail colours (RGBA): the reference; once a re-plan is in effect, that plan and the reference
+# it replaced (faint).
+REFERENCE_RGBA = (0.2, 0.85, 1.0, 1.0)
+PLAN_IN_EFFECT_RGBA = (0.45, 1.0, 0.35, 1.0)
+REFERENCE_REPLACED_RGBA = (0.2, 0.85, 1.0, 0.35)
 
 
 @dataclass(frozen=True)
@@ -133,6 +138,19 @@ class FlightWorldRecord:
 
 
 @dataclass(frozen=True)
+class PlanTrail:
+    """A plan that took over in flight (an MPC's re-plan): drawn from ``effect_s`` until the
+    next one takes over.
+
+    ``effect_s`` the flight time it took effect (s); ``qpos`` (m, 3) the plan's path as
+    ``[north_m, altitude_m (CM), pitch_rad]``, in flight order.
+    """
+
+    effect_s: float
+    qpos: np.ndarray
+
+
+@dataclass(frozen=True)
 class FlightRecord:
     """A flown trajectory to animate (what the replay records), plus the optimal reference.
 
@@ -160,6 +178,9 @@ class FlightRecord:
     world : FlightWorldRecord, optional
         What the world did (wind, commanded gimbal, mass); the HUD shows it. None: the first
         stage's HUD.
+    plans : tuple of PlanTrail
+        The plans that took over in flight, by ``effect_s`` (an MPC's re-plans; empty for the
+        other modes): each frame draws the one in effect beside the reference.
     """
 
     time_s: np.ndarray
@@ -172,6 +193,7 @@ class FlightRecord:
     qvel: np.ndarray | None = None
     vehicle: Vehicle = field(default_factory=Vehicle)
     world: FlightWorldRecord | None = None
+    plans: tuple[PlanTrail, ...] = ()
 
     def __post_init__(self) -> None:
         def arr(name: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -205,6 +227,13 @@ class FlightRecord:
             raise ValueError(f"FlightRecord.world: expected {n} samples")
         if self.touchdown_time_s is not None:
             object.__setattr__(self, "touchdown_time_s", float(self.touchdown_time_s))
+        effects = [p.effect_s for p in self.plans]
+        if any(b < a for a, b in zip(effects, effects[1:], strict=False)):
+            raise ValueError("FlightRecord.plans: must be in order of effect_s")
+        for p in self.plans:
+            q = np.asarray(p.qpos, dtype=float)
+            if q.ndim != 2 or q.shape[1] != 3 or not np.all(np.isfinite(q)):
+                raise ValueError(f"FlightRecord.plans: qpos must be finite (m, 3), got {q.shape}")
 
     def velocities(self) -> np.ndarray:
         """Return ``qvel`` (n, 3), differentiated from ``qpos`` when not recorded."""
@@ -316,6 +345,8 @@ class _SceneDecor:
         self.flown_t = record.time_s
         self.flown_pts = self._to_world(record.qpos)
         self.flown_step = max(1, len(record.time_s) // 200)
+        self.plan_t = np.array([p.effect_s for p in record.plans])
+        self.plan_pts = [self._to_world(np.asarray(p.qpos, dtype=float)) for p in record.plans]
 
     def _to_world(self, q: np.ndarray) -> np.ndarray:
         """qpos rows [north, up, pitch] -> world points (x = north, y behind the hull, z = up)."""
@@ -356,8 +387,16 @@ class _SceneDecor:
     def add(
         self, scene: Any, data: Any, t: float, throttle: float, gimbal: float, line_px: float
     ) -> None:
-        """Append trail and plume geoms for time ``t`` (data must hold the pose at ``t``)."""
-        self._polyline(scene, self.ref_pts, line_px, (0.2, 0.85, 1.0, 1.0))
+        """Append trail and plume geoms for time ``t`` (data must hold the pose at ``t``).
+
+        With plans that took over in flight, the one in effect at ``t`` is drawn bright and the
+        reference it replaced faint."""
+        current = int(np.searchsorted(self.plan_t, t, side="right")) - 1
+        if current >= 0:
+            self._polyline(scene, self.ref_pts, line_px, REFERENCE_REPLACED_RGBA)
+            self._polyline(scene, self.plan_pts[current], line_px, PLAN_IN_EFFECT_RGBA)
+        else:
+            self._polyline(scene, self.ref_pts, line_px, REFERENCE_RGBA)
         k = int(np.searchsorted(self.flown_t, t, side="right"))
         if k >= 2:
             pts = self.flown_pts[: k : self.flown_step]

@@ -22,6 +22,10 @@ from starship_mj.render import (
 NOT_BLANK_STD = 5.0  # grey levels; a blank (single-colour) frame has std ~0, ours ~40
 FRAMES_DIFFER_MEAN = 1.0  # mean |difference| between first and last frame, grey levels
 WIDTH, HEIGHT, FPS = 160, 90, 30.0
+# Mean |difference| (grey levels) a re-plan's trail 30 m off the reference makes at 320 x 180
+# (measured 0.83-1.07: two lines change in 57600 pixels); before it takes effect the frames are
+# identical (0).
+REPLAN_VISIBLE_MEAN = 0.3
 
 
 @pytest.fixture(scope="module")
@@ -169,3 +173,50 @@ def test_flight_record_validates_shapes() -> None:
         FlightRecord(
             time_s=np.zeros(3), qpos=np.zeros((3, 3)), throttle=np.zeros(3), gimbal_rad=np.zeros(3)
         )
+
+
+def test_a_replan_is_drawn_from_when_it_took_effect(backend: str, tmp_path) -> None:
+    """An MPC's re-plan (a PlanTrail) changes the frames from its effect time on and no frame
+    before it: the same record rendered with and without it, frame by frame."""
+    import imageio.v2 as imageio
+
+    from starship_mj.render import PlanTrail
+
+    flight = _short_flight()
+    effect_s = 0.2  # frame 6 of 12 at 30 fps
+    moved = flight.reference_qpos + np.array([30.0, 0.0, 0.0])  # 30 m north of the reference
+    replanned = dataclasses.replace(flight, plans=(PlanTrail(effect_s, moved),))
+    settings = RenderSettings(
+        width=320, height=180, fps=FPS, quality="fast", progress=False, hold_s=0.0
+    )
+    frames = {}
+    for name, record in (("reference", flight), ("replanned", replanned)):
+        out = tmp_path / f"{name}.mp4"
+        render_flight(record, out, settings)
+        reader = imageio.get_reader(str(out))
+        try:
+            frames[name] = [np.asarray(f).astype(float) for f in reader]
+        finally:
+            reader.close()
+    times = np.arange(len(frames["reference"])) / FPS
+    before = [k for k, t in enumerate(times) if t < effect_s - 1e-9]
+    after = [k for k, t in enumerate(times) if t >= effect_s - 1e-9]
+    assert before and after
+    # Frames before the re-plan: identical pixels up to the codec (the encoder's P-frames see
+    # only earlier frames, so they are bit for bit the same too).
+    for k in before:
+        np.testing.assert_array_equal(frames["replanned"][k], frames["reference"][k])
+    for k in after:
+        diff = np.abs(frames["replanned"][k] - frames["reference"][k]).mean()
+        assert diff > REPLAN_VISIBLE_MEAN
+
+
+def test_plans_must_be_in_order_and_shaped() -> None:
+    from starship_mj.render import PlanTrail
+
+    flight = _short_flight()
+    trail = PlanTrail(0.1, flight.reference_qpos)
+    with pytest.raises(ValueError, match="order of effect_s"):
+        dataclasses.replace(flight, plans=(PlanTrail(0.2, trail.qpos), trail))
+    with pytest.raises(ValueError, match=r"finite \(m, 3\)"):
+        dataclasses.replace(flight, plans=(PlanTrail(0.1, np.zeros((4, 2))),))

@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+from collections.abc import Sequence
 from contextlib import nullcontext
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from starship_mj.outputs import check_writable, publish
 from starship_mj.results import load_solution, write_json
 
 if TYPE_CHECKING:
-    from starship_mj.render import FlightRecord
+    from starship_mj.render import FlightRecord, PlanTrail
     from starship_mj.scenario import Vehicle
     from starship_mj.sim.replay import FlightResult
     from starship_mj.trajectory import Trajectory
@@ -27,6 +28,8 @@ CAMERAS = ("tracking", "wide", "pad", "split")
 QUALITIES = ("fast", "default", "high")
 # The video ends this long after the first leg contact (the replay itself settles for longer).
 AFTER_TOUCHDOWN_S = 2.0
+# Points along each re-plan's trail (a smooth curve at video size; ~120 line geoms a frame).
+PLAN_TRAIL_SAMPLES = 120
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -82,7 +85,11 @@ def run(args: argparse.Namespace) -> int:
     controller = make_controller(args.mode, reference, folder.scenario)
     flight = fly(reference, folder.scenario, args.mode, controller=controller)
     record = flight_record(
-        flight, reference, folder.scenario.vehicle, folder.scenario.propellant.dry_mass_kg
+        flight,
+        reference,
+        folder.scenario.vehicle,
+        folder.scenario.propellant.dry_mass_kg,
+        plans=plan_trails(getattr(controller, "plan_history", ())),
     )
     settings = RenderSettings(
         camera=args.camera, width=args.width, height=args.height, fps=args.fps,
@@ -106,14 +113,31 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def plan_trails(
+    history: Sequence[Any], n_samples: int = PLAN_TRAIL_SAMPLES
+) -> tuple[PlanTrail, ...]:
+    """An MPC's adopted re-plans (``plan_history``: :class:`starship_mj.guidance.mpc.PlanRecord`)
+    as trails for the video: each plan's path at ``n_samples`` times, in flight order."""
+    from starship_mj.render import PlanTrail
+
+    trails = []
+    for record in history:
+        tr = record.solution.trajectory
+        x = tr.state_at(np.linspace(0.0, tr.t_final_s, n_samples))
+        trails.append(PlanTrail(float(record.effect_s), np.stack([x[:, 1], x[:, 0], x[:, 4]], -1)))
+    return tuple(trails)
+
+
 def flight_record(
     flight: FlightResult,
     reference: Trajectory,
     vehicle: Vehicle,
     dry_mass_kg: float = 0.0,
     n_reference: int = 400,
+    plans: tuple[PlanTrail, ...] = (),
 ) -> FlightRecord:
-    """What the renderer needs from a MuJoCo flight of this vehicle, with the reference as a trail.
+    """What the renderer needs from a MuJoCo flight of this vehicle, with the reference as a trail
+    and, for an MPC, the ``plans`` that took over in flight (:func:`plan_trails`).
 
     The world's side (wind, commanded gimbal, mass) comes along when the flight met anything of
     it, so the HUD shows it; a first-stage flight keeps the first stage's HUD.
@@ -143,6 +167,7 @@ def flight_record(
         touchdown_time_s=flight.touchdown_time_s,
         vehicle=vehicle,
         world=world,
+        plans=plans,
     )
 
 
