@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from starship_mj.scenario import Touchdown, Vehicle
+
 # Colours (RGBA).
 _PANEL = (12, 16, 24, 165)
 _FRAME = (210, 215, 225, 255)
@@ -118,6 +120,11 @@ class Hud:
         (False) is unchanged.
     wind_max_m_s : float
         Full scale of the wind bar and arrow.
+    landing_altitude_m : float
+        The CM's altitude at touchdown (m; default the seed's, its ``cm_to_gimbal_m``).
+    max_touchdown_v_up_m_s : float
+        The touchdown criterion on sink speed (m/s; default the scenario default's): faster than
+        this near the ground turns the vertical-speed bar orange (:meth:`sinking_too_fast`).
     """
 
     def __init__(
@@ -132,6 +139,8 @@ class Hud:
         title: str = "",
         world: bool = False,
         wind_max_m_s: float = 20.0,
+        landing_altitude_m: float = Vehicle().cm_to_gimbal_m,
+        max_touchdown_v_up_m_s: float = Touchdown().max_v_up_m_s,
     ) -> None:
         self.scale = s = max(height / 720.0, 0.25)
         self.altitude_max_m = max(float(altitude_max_m), 1.0)
@@ -151,6 +160,8 @@ class Hud:
         self.dial_r = int(34 * s)
         self.world = world
         self.wind_max_m_s = max(float(wind_max_m_s), 1.0)
+        self.landing_altitude_m = float(landing_altitude_m)
+        self.max_touchdown_v_up_m_s = float(max_touchdown_v_up_m_s)
         self._rows = (
             "ALT",
             "V/S",
@@ -226,6 +237,13 @@ class Hud:
         d.text((x1 + self.pad, (y0 + y1) // 2), text, font=self.font, fill=_TEXT, anchor="lm")
 
     # -- per frame ---------------------------------------------------------------------------
+    def sinking_too_fast(self, state: HudState) -> bool:
+        """Whether the vertical-speed bar warns: sinking faster than the touchdown limit with
+        the CM within one landing height of its landing altitude (below twice that altitude:
+        40 m for the seed's 20 m), where too little height is left to brake."""
+        near = state.altitude_m < 2.0 * self.landing_altitude_m
+        return state.v_up_m_s < -self.max_touchdown_v_up_m_s and near
+
     def draw(self, frame: np.ndarray, state: HudState) -> None:
         """Paint the HUD onto ``frame`` in place.
 
@@ -252,7 +270,7 @@ class Hud:
             )
         self._unsigned(d, 0, state.altitude_m / self.altitude_max_m, _FILL)
         self._value(d, 0, f"{state.altitude_m:7.1f} m")
-        vs_col = _WARN if state.v_up_m_s < -2.0 and state.altitude_m < 40.0 else _FILL
+        vs_col = _WARN if self.sinking_too_fast(state) else _FILL
         self._signed(d, 1, state.v_up_m_s / self.speed_max_m_s, vs_col)
         self._value(d, 1, f"{state.v_up_m_s:+7.1f} m/s")
         self._signed(d, 2, state.v_north_m_s / self.speed_max_m_s, _FILL)

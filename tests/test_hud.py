@@ -69,3 +69,20 @@ def test_the_world_rows_show_wind_propellant_and_the_commanded_gimbal() -> None:
     assert count(hud._WIND, panel) > 20  # the wind bar
     dial = frame[painter.origin[1] + painter.panel_h :]
     assert count(hud._WIND, dial) > 20  # the wind arrow on the attitude dial
+
+
+def test_the_sink_warning_follows_the_vehicle_and_the_touchdown_limit() -> None:
+    def state(altitude_m: float, v_up_m_s: float) -> HudState:
+        return HudState(time_s=8.0, altitude_m=altitude_m, v_up_m_s=v_up_m_s, v_north_m_s=0.0,
+                        pitch_rad=0.0, throttle=0.5, gimbal_rad=0.0)  # fmt: skip
+
+    seed = Hud(640, 360, altitude_max_m=550.0, speed_max_m_s=123.0)
+    # The seed: CM at 20 m on touchdown, 2 m/s limit: warns below 40 m sinking faster than 2 m/s.
+    assert seed.sinking_too_fast(state(39.0, -3.0))
+    assert not seed.sinking_too_fast(state(41.0, -3.0))
+    assert not seed.sinking_too_fast(state(39.0, -1.5))
+    # A taller vehicle lands with its CM at 24 m (twice: 48 m); a stricter limit warns sooner.
+    tall = Hud(640, 360, altitude_max_m=550.0, speed_max_m_s=123.0, landing_altitude_m=24.0,
+               max_touchdown_v_up_m_s=1.0)  # fmt: skip
+    assert tall.sinking_too_fast(state(45.0, -1.5))
+    assert not tall.sinking_too_fast(state(49.0, -1.5))

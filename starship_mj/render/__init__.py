@@ -116,6 +116,7 @@ def _huds(flight: FlightRecord, settings: RenderSettings) -> tuple[Hud, Hud | No
             wind_max_m_s=20.0
             if flight.world is None
             else float(max(np.max(np.abs(flight.world.wind_m_s)), 1.0)),
+            landing_altitude_m=flight.vehicle.cm_to_gimbal_m,
         )
 
     if settings.encoder_scales:
