@@ -8,8 +8,9 @@ offset in 2 m steps, then its altitude in 5 m steps. For each change the page it
 requests, ``/api/solve`` and ``/api/fly``, sent together, and both drawings); the server's
 compute time (the solve, by whichever request came first, and the flight) is read from their
 answers. Prints medians and the 90th percentile; the target is a
-median of at most 0.3 s (SPEC section 5). ``--screenshot`` writes the page as a PNG at the end,
-showing the realistic preset (the README's picture).
+median of at most 0.3 s (SPEC section 5), and the page's breakdown of where a cycle's time goes.
+``--screenshot`` writes the page as a PNG at the end, showing the realistic preset and its
+envelope (the README's picture).
 """
 
 from __future__ import annotations
@@ -70,7 +71,8 @@ def main() -> int:
         print(f"viewer_latency: {found}", file=sys.stderr)
         return 2
     viewer = ViewerThread()
-    browser = Browser(*found, width_px=1400, height_px=900)
+    # Tall enough for the envelope under the plots (the screenshot).
+    browser = Browser(*found, width_px=1400, height_px=1060)
     try:
         browser.get(viewer.url + "/")
         browser.wait_for(f"return {SETTLED};", 120)
@@ -88,19 +90,30 @@ def main() -> int:
                 f"return {SETTLED} && viewer.cycleMs.length > arguments[0];", 60, count
             )
             rows.append(browser.execute(TIMINGS))
-        if args.screenshot is not None:  # the realistic preset: wind, turbulence, sensors, lags
-            browser.execute(
-                "const p = document.getElementById('preset'); p.value = 'realistic';"
-                "p.dispatchEvent(new Event('change'));"
-            )
-            browser.wait_for(f"return {SETTLED} && viewer.scenario.name === 'realistic';", 60)
-            args.screenshot.write_bytes(browser.screenshot_png())
-            print(f"viewer_latency: wrote {args.screenshot}")
+        if args.screenshot is not None:
+            screenshot(browser, args.screenshot)
     finally:
         browser.close()
         viewer.close()
     report(rows, args.mode)
     return 0
+
+
+def screenshot(browser: Browser, path: Path) -> None:
+    """The README's picture: the realistic preset (wind, turbulence, sensors, lags) flown with
+    tracking, and its coarse envelope in the tracking and pd modes."""
+    browser.execute(
+        "const p = document.getElementById('preset'); p.value = 'realistic';"
+        "p.dispatchEvent(new Event('change'));"
+    )
+    browser.wait_for(f"return {SETTLED} && viewer.scenario.name === 'realistic';", 60)
+    browser.execute(
+        "document.getElementById('env-modes').value = 'tracking,pd';"
+        "document.getElementById('envelope').click();"
+    )
+    browser.wait_for("return Number(document.body.dataset.envelopes) > 0;", 300)
+    path.write_bytes(browser.screenshot_png())
+    print(f"viewer_latency: wrote {path}")
 
 
 def report(rows: list[dict], mode: str) -> None:

@@ -220,3 +220,32 @@ def test_plans_must_be_in_order_and_shaped() -> None:
         dataclasses.replace(flight, plans=(PlanTrail(0.2, trail.qpos), trail))
     with pytest.raises(ValueError, match=r"finite \(m, 3\)"):
         dataclasses.replace(flight, plans=(PlanTrail(0.1, np.zeros((4, 2))),))
+
+
+# A re-plan's trail starts where the vehicle was when it was solved: the flown pose at that
+# control instant (no sensors: the controller saw the true state), up to float printing.
+TRAIL_START_M = 1e-9
+
+
+def test_render_mode_mpc_draws_each_adopted_replan(seed_solution) -> None:
+    """``render --mode mpc``'s trails (commands/render.plan_trails) come from the controller's
+    plan history: one per adopted re-plan, in flight order, each starting at the flown pose of
+    the instant it was solved from."""
+    from starship_mj.commands.render import flight_record, plan_trails
+    from starship_mj.guidance import make_controller
+    from starship_mj.sim.replay import fly
+
+    reference, scenario = seed_solution.trajectory.base(), seed_solution.scenario
+    controller = make_controller("mpc", reference, scenario)
+    flight = fly(reference, scenario, "mpc", controller=controller)
+    history = controller.plan_history
+    trails = plan_trails(history)
+    assert len(trails) == controller.summary()["replan"]["adopted"] > 0
+    assert [t.effect_s for t in trails] == sorted(t.effect_s for t in trails)
+    record = flight_record(flight, reference, scenario.vehicle, plans=trails)
+    assert record.plans == trails
+    for plan, trail in zip(history, trails, strict=True):
+        assert trail.effect_s >= plan.solved_at_s
+        k = int(np.argmin(np.abs(record.time_s - plan.solved_at_s)))
+        assert abs(record.time_s[k] - plan.solved_at_s) < 1e-9  # a control instant is a step
+        np.testing.assert_allclose(trail.qpos[0], record.qpos[k], rtol=0, atol=TRAIL_START_M)

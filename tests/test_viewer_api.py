@@ -35,13 +35,8 @@ from starship_mj.scenario import (
     with_world,
     world_to_dict,
 )
-from starship_mj.viewer.session import (
-    DRAWING_DIGITS,
-    MAX_DRAWN_SAMPLES,
-    Limits,
-    drawing_list,
-    drawn_rows,
-)
+from starship_mj.viewer.documents import DRAWING_DIGITS, MAX_DRAWN_SAMPLES, drawing_list, drawn_rows
+from starship_mj.viewer.session import Limits
 
 # SPEC section 5 target: the API's seed t_final_s equals the CLI's to 1e-9 (same cold solve).
 T_FINAL_AGREEMENT_S = 1e-9
@@ -50,6 +45,12 @@ T_FINAL_AGREEMENT_S = 1e-9
 # t_f measured for a 20 m shift of the start (docs/viewer.md), bounded here with margin.
 WARM_VS_COLD_T_FINAL_S = 5e-3
 WARM_VS_COLD_COST = 1e-3
+# Drawn arrays carry 7 significant digits: 1e-5 s of a 10 s time axis (docs/viewer.md).
+DRAWN_TIME_S = 1e-5
+# A re-plan starts from the flown state at its instant (no sensors); the drawn flight is every
+# third MuJoCo step, and the control instants (every third step at 50 Hz) are among them, so the
+# comparison is exact up to the drawn rounding (7 digits: 1e-4 m of 550 m, 1e-5 m/s of 123 m/s).
+REPLAN_START_ATOL = 1e-3
 
 
 class Server(ViewerThread):
@@ -328,6 +329,18 @@ def test_mpc_flies_through_the_guidance_registry(server: Server):
     replan = doc["replan"]
     assert replan["latency"] == REPLAY_LATENCY
     assert replan["count"] >= 1 and replan["solve_ms_p50"] > 0.0
+    # Every adopted re-plan, for drawing: in order, each taking effect after it was solved, its
+    # nodes from that flight time on, starting at the flown state of that instant.
+    replans = doc["replans"]
+    assert len(replans) == replan["adopted"] > 0
+    assert [r["effect_s"] for r in replans] == sorted(r["effect_s"] for r in replans)
+    flown_t, flown_x = np.array(doc["time_s"]), np.array(doc["state"])
+    for r in replans:
+        t, x = np.array(r["time_s"]), np.array(r["state"])
+        assert r["effect_s"] >= r["solved_at_s"] and x.shape == (len(t), 6)
+        assert abs(t[0] - r["solved_at_s"]) <= DRAWN_TIME_S
+        start = np.array([np.interp(r["solved_at_s"], flown_t, flown_x[:, i]) for i in range(6)])
+        np.testing.assert_allclose(x[0], start, rtol=0, atol=REPLAN_START_ATOL)
     status, doc = server.post(
         "/api/fly", {"scenario": {"mpc": {"latency": "budget"}}, "mode": "mpc"}
     )

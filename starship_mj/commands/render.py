@@ -122,7 +122,7 @@ def plan_trails(
 
     trails = []
     for record in history:
-        tr = record.solution.trajectory
+        tr = record.trajectory
         x = tr.state_at(np.linspace(0.0, tr.t_final_s, n_samples))
         trails.append(PlanTrail(float(record.effect_s), np.stack([x[:, 1], x[:, 0], x[:, 4]], -1)))
     return tuple(trails)

@@ -20,11 +20,42 @@ import multiprocessing
 import threading
 from typing import Any
 
+from starship_mj.envelope import Axis, coarse_axes, parse_axis, validate_grid
+from starship_mj.errors import ScenarioError
 from starship_mj.interrupts import worker_init
 from starship_mj.scenario import Scenario
 
 # What the worker answers instead of a document when the scenario itself cannot be solved.
 NO_SEED_PLAN = "no_seed_plan"
+
+
+def grid_axes(scenario: Scenario, x: Any, y: Any, max_points: int) -> tuple[Axis, Axis]:
+    """A request's grid: ``x`` and ``y`` as ``starship-mj envelope --x/--y`` takes them
+    (``KEY=LO:HI:N``; None or empty: ``run``'s coarse grid around the scenario's start,
+    :func:`~starship_mj.envelope.coarse_axes`), at most ``max_points`` points, every point a
+    valid start.
+
+    Raises
+    ------
+    ScenarioError
+        The command's own line for the same axes (:func:`~starship_mj.envelope.parse_axis`,
+        :func:`~starship_mj.envelope.validate_grid`), or the bound.
+    """
+    auto = coarse_axes(scenario)
+    axes = []
+    for flag, text, default in (("--x", x, auto[0]), ("--y", y, auto[1])):
+        text = text or default
+        if not isinstance(text, str):
+            raise ScenarioError(f"{flag}: must be KEY=LO:HI:N text")
+        axes.append(parse_axis(text, flag))
+    gx, gy = axes
+    if len(gx.values) * len(gy.values) > max_points:
+        raise ScenarioError(
+            f"--x and --y: the viewer sweeps at most {max_points} points (bounded compute "
+            f"time), got {len(gx.values)} x {len(gy.values)}"
+        )
+    validate_grid(scenario, gx, gy)
+    return gx, gy
 
 
 def sweep(scenario: Scenario, x: Any, y: Any, modes: tuple[str, ...]) -> dict[str, Any]:
