@@ -72,7 +72,7 @@ def main() -> int:
         return 2
     viewer = ViewerThread()
     # Tall enough for the envelope under the plots (the screenshot).
-    browser = Browser(*found, width_px=1400, height_px=1060)
+    browser = Browser(*found, width_px=1400, height_px=1250)
     try:
         browser.get(viewer.url + "/")
         browser.wait_for(f"return {SETTLED};", 120)

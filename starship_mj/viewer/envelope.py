@@ -124,3 +124,16 @@ class EnvelopeWorker:
         pool, self._pool = self._pool, None
         if pool is not None:
             stop_pool(pool)
+
+    def close(self) -> None:
+        """End the worker: let an idle one exit by itself (its queues closed cleanly), stop a
+        busy one (the server is stopping)."""
+        if not self.try_acquire():
+            self.stop()
+            return
+        try:
+            pool, self._pool = self._pool, None
+            if pool is not None:
+                pool.shutdown(wait=True)
+        finally:
+            self.release()

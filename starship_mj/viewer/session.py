@@ -159,7 +159,7 @@ class ViewerSession:
 
     def close(self) -> None:
         """Stop the envelope worker, remove the private table folder."""
-        self._envelopes.stop()
+        self._envelopes.close()
         shutil.rmtree(self._tables, ignore_errors=True)
 
     # -- requests -----------------------------------------------------------------------------
