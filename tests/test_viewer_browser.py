@@ -129,3 +129,28 @@ def test_envelope_is_drawn_and_a_click_moves_the_start(browser: Browser, viewer:
     assert flown["altitude_m"] == 600.0 and flown["v_up_m_s"] == -130.0
     shown = browser.execute("return document.getElementById('f-initial.altitude_m').value;")
     assert float(shown) == 600.0
+
+
+def test_mpc_replans_are_drawn_and_played(browser: Browser, viewer: ViewerThread):
+    browser.get(viewer.url + "/")
+    browser.wait_for(f"return {SETTLED};", FIRST_DRAW_TIMEOUT_S)
+    tracked = browser.execute(PAGE_STATE)
+    browser.click(browser.element("#mode"))
+    browser.click(browser.element('#mode option[value="mpc"]'))
+    browser.wait_for(f"return {SETTLED} && viewer.flight.mode === 'mpc';", FIRST_DRAW_TIMEOUT_S)
+    flown = browser.execute(
+        PAGE_STATE.replace(
+            "return {",
+            "return {replans: viewer.flight.replans.length, adopted: viewer.flight.replan.adopted,"
+            " shown: document.getElementById('replans') ? "
+            "document.getElementById('replans').textContent : null,",
+        )
+    )
+    assert not flown["error"], flown["status"]
+    assert flown["replans"] == flown["adopted"] > 0
+    assert flown["shown"].startswith(f"{flown['adopted']}/")  # "k/n re-plans adopted, ..."
+    assert flown["canvas"] != tracked["canvas"]
+    # Playback runs the flight's time forward and ends by itself.
+    browser.click(browser.element("#play"))
+    browser.wait_for("return viewer.playT !== null && viewer.playT > 0;", 10)
+    browser.wait_for("return viewer.playT === null;", 60)

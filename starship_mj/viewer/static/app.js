@@ -290,9 +290,9 @@ function drawPath(canvas) {
   ctx.fillStyle = "#8a6d3b";
   ctx.fillRect(m, Y(0), W - 2 * m, 2); // the ground
   const replans = inEffect(), now = app.playT;
-  replans.forEach((r, k) =>
+  replans.forEach((r, j) =>
     line(ctx, column(r.state, 1).map(X), column(r.state, 0).map(Y),
-      now !== null && k === replans.length - 1 ? PLAN : replanColour(k, replans.length), 1));
+      now !== null && j === replans.length - 1 ? PLAN : replanColour(j, replans.length), 1));
   for (const [t, x, color] of runs) {
     // During playback the flight is drawn up to the playback time.
     const n = now === null || color !== FLIGHT ? t.length : t.findIndex((ti) => ti > now);
@@ -318,7 +318,7 @@ function inEffect() {
 
 // Playback: the flight and, for an MPC, the plan in effect, drawn as time runs.
 function play() {
-  if (!app.flight) return;
+  if (!app.flight || app.playT !== null) return; // nothing to play, or playing already
   const t0 = performance.now(), tEnd = app.flight.time_s[app.flight.time_s.length - 1];
   const frame = () => {
     app.playT = ((performance.now() - t0) / 1e3) * PLAYBACK_SPEEDUP;
@@ -414,7 +414,7 @@ async function computeEnvelope() {
   try {
     app.envelope = await post("/api/envelope", body);
     const e = app.envelope, c = e.counts;
-    const landed = e.x && Object.entries(c.landed).map(([m, n]) => `${m} ${n}`).join(", ");
+    const landed = Object.entries(c.landed).map(([m, n]) => `${m} ${n}`).join(", ");
     envStatus(`${c.feasible}/${c.points} starts with a plan; landed: ${landed || "–"} · ` +
       `${fmt(e.viewer.envelope_s, 1)} s · click a cell to start there`);
   } catch (err) {
