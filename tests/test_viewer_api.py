@@ -11,6 +11,7 @@ import http.client
 import json
 import shutil
 import threading
+import time
 import tomllib
 import urllib.error
 import urllib.request
@@ -426,7 +427,7 @@ def test_malformed_requests(server: Server):
 
 
 def test_a_bug_is_500_with_one_line(server: Server, monkeypatch: pytest.MonkeyPatch):
-    def broken(body: Any) -> dict[str, Any]:
+    def broken(body: Any, gone: Any = None) -> dict[str, Any]:
         raise ZeroDivisionError("division by zero")
 
     monkeypatch.setattr(server.session, "solve", broken)
@@ -580,3 +581,21 @@ def test_drawing_lists_round_each_column_to_its_digits():
     assert np.all(np.abs(drawn - values) <= 0.5 * unit + 1e-12)
     assert np.all(drawn[:, 2] == 0.0)
     assert drawing_list(np.array([1.0, np.nan])) == [1.0, None]
+
+
+def test_a_request_whose_client_hung_up_is_not_run(server: Server):
+    # The page drops a stale flight by aborting its request; one that waited for the job slot
+    # meanwhile must not then run (it would delay the next change's solve by a whole flight).
+    body = json.dumps({"scenario": {}, "mode": "tracking"}).encode()
+    with server.session._one_job():  # a job holds the slot while the client hangs up
+        conn = http.client.HTTPConnection(server.url.removeprefix("http://"), timeout=10)
+        conn.request("POST", "/api/fly", body, {"Content-Type": "application/json"})
+        conn.close()
+        time.sleep(0.3)  # the server has read the request and waits for the slot
+    deadline = time.monotonic() + 10.0
+    while server.session.jobs_dropped == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert server.session.jobs_dropped == 1
+    assert server.session.jobs_run == 1  # only the test's own hold of the slot
+    status, doc = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
+    assert status == 200 and server.session.jobs_run == 2  # a live client's request runs

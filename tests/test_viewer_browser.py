@@ -74,6 +74,24 @@ def test_slider_drag_redraws_the_landing(browser: Browser, viewer: ViewerThread)
     png = browser.screenshot_png()
     assert png.startswith(b"\x89PNG") and len(png) > 10_000
 
+    # Two changes at once (as a fast drag): the first cycle's flight is dropped before it runs,
+    # so three jobs run (two solves, one flight) instead of four, and the second change is flown.
+    jobs, cycles = viewer.session.jobs_run, browser.execute(PAGE_STATE)["cycles"]
+    browser.execute(
+        "const el = document.getElementById('f-initial.north_m');"
+        "for (const v of [el.value - 4, el.value - 8]) {"
+        "  el.value = String(v); el.dispatchEvent(new Event('input', {bubbles: true})); }"
+    )
+    browser.wait_for(
+        f"return {SETTLED} && Number(document.body.dataset.cycles) >= arguments[0] + 2;",
+        FIRST_DRAW_TIMEOUT_S,
+        cycles,
+    )
+    moved = browser.execute(PAGE_STATE)
+    assert moved["flown_north"] == moved["slider"] == after["slider"] - 8
+    assert viewer.session.jobs_run - jobs == 3 and viewer.session.jobs_dropped >= 1
+    after = moved
+
     # The controller selector (its options are the library's modes) flies the same plan again.
     browser.click(browser.element("#mode"))
     browser.click(browser.element('#mode option[value="open-loop"]'))

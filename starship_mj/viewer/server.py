@@ -14,6 +14,8 @@ whose ``Host`` is a loopback name (421), so a DNS-rebinding page cannot reach it
 from __future__ import annotations
 
 import json
+import select
+import socket
 import sys
 import time
 import traceback
@@ -23,7 +25,7 @@ from importlib import resources
 from typing import Any
 
 from starship_mj.errors import Interrupted
-from starship_mj.viewer.session import RequestError, ViewerSession
+from starship_mj.viewer.session import ClientGone, RequestError, ViewerSession
 
 # Static files of the page, by name, and their content types.
 _CONTENT_TYPES = {
@@ -105,9 +107,9 @@ class ViewerHandler(BaseHTTPRequestHandler):
         if not self._host_ok():
             return
         session = self.server.session
-        routes = {
-            "/api/solve": session.solve,
-            "/api/fly": session.fly,
+        routes: dict[str, Any] = {
+            "/api/solve": lambda body: session.solve(body, self._client_gone),
+            "/api/fly": lambda body: session.fly(body, self._client_gone),
             "/api/envelope": session.envelope,
         }
         job = routes.get(self.path)
@@ -132,6 +134,15 @@ class ViewerHandler(BaseHTTPRequestHandler):
         self.close_connection = True
         self._error(HTTPStatus.MISDIRECTED_REQUEST, f"Host {host!r} is not this local server")
         return False
+
+    def _client_gone(self) -> bool:
+        """Whether the client has closed the connection (end of stream waiting to be read): the
+        page's fetch, aborted, hangs up; a request it pipelined next would be data, not EOF."""
+        try:
+            readable, _, _ = select.select([self.connection], [], [], 0.0)
+            return bool(readable) and self.connection.recv(1, socket.MSG_PEEK) == b""
+        except OSError:  # reset by the peer: gone too
+            return True
 
     def _json_body(self) -> tuple[Any] | None:
         """The request's JSON value (in a 1-tuple), or None after an error answer was sent."""
@@ -187,6 +198,10 @@ class ViewerHandler(BaseHTTPRequestHandler):
             doc = job()
         except RequestError as exc:
             self._error(HTTPStatus(exc.status), exc.message, exc.extra, t0)
+            return
+        except ClientGone:  # nobody to answer
+            self.close_connection = True
+            self._log(f"{self.command} {self.path} dropped: the client hung up before it ran")
             return
         except Interrupted:  # the server is stopping (a signal reached a solve in this thread)
             self.close_connection = True

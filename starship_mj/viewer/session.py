@@ -110,6 +110,14 @@ class RequestError(Exception):
         self.extra = extra or {}
 
 
+class ClientGone(Exception):
+    """The request's client hung up before its job could start: nothing is run or answered."""
+
+
+# Whether a request's client has hung up (asked just before its job would start).
+Gone = Callable[[], bool]
+
+
 def cli_line(command: str, exc: BaseException) -> str:
     """The one line ``starship-mj COMMAND`` prints on stderr for a library error."""
     return f"starship-mj {command}: error: {' '.join(str(exc).split())}"
@@ -154,6 +162,7 @@ class ViewerSession:
         self._envelopes = EnvelopeWorker()
         # Diagnostics for tests and the benchmark: jobs run, and the most that ever overlapped.
         self.jobs_run = 0
+        self.jobs_dropped = 0  # not run: the client had hung up
         self.max_concurrent_jobs = 0
         self._running = 0
 
@@ -174,14 +183,18 @@ class ViewerSession:
             "choices": CHOICES,
         }
 
-    def solve(self, body: Any) -> dict[str, Any]:
-        """``POST /api/solve``: the ``solution.json`` document plus the trajectory's arrays."""
+    def solve(self, body: Any, gone: Gone | None = None) -> dict[str, Any]:
+        """``POST /api/solve``: the ``solution.json`` document plus the trajectory's arrays.
+
+        ``gone``: whether the request's client has hung up (then the job is not run once the
+        slot is free: :class:`ClientGone`); likewise for :meth:`fly`.
+        """
         scenario = self.scenario_from_request(body, "solve")
-        with self._one_job():
+        with self._one_job(gone):
             sol, timing = self._solution(scenario)
         return json_ready(solution_document(sol, timing))
 
-    def fly(self, body: Any) -> dict[str, Any]:
+    def fly(self, body: Any, gone: Gone | None = None) -> dict[str, Any]:
         """``POST /api/fly``: the ``replay_<mode>.json`` document plus the flown arrays.
 
         The body is ``{"scenario": {...}, "mode": ..., "world": {...}}``; the plan is the
@@ -205,7 +218,7 @@ class ViewerSession:
         scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
         flown = self.world_from_request(scenario, body.get("world", {}))
         check_control_period(scenario, (mode,), "replay")
-        with self._one_job():
+        with self._one_job(gone):
             sol, timing = self._solution(scenario)
             t0 = time.perf_counter()
             flight = fly_plan(sol, flown, mode)
@@ -357,14 +370,20 @@ class ViewerSession:
     # -- jobs -----------------------------------------------------------------------------------
 
     @contextmanager
-    def _one_job(self) -> Iterator[None]:
-        """Hold the one job slot, or answer 503 after :attr:`Limits.queue_wait_s`."""
+    def _one_job(self, gone: Gone | None = None) -> Iterator[None]:
+        """Hold the one job slot, or answer 503 after :attr:`Limits.queue_wait_s`; raise
+        :class:`ClientGone` instead of running a job whose client hung up while it waited (the
+        page drops a stale flight when the start changes again: ``docs/viewer.md``)."""
         if not self._job.acquire(timeout=self.limits.queue_wait_s):
             raise RequestError(
                 503,
                 "starship-mj serve: error: busy: another solve or flight is running "
                 f"(waited {self.limits.queue_wait_s:g} s); retry",
             )
+        if gone is not None and gone():
+            self.jobs_dropped += 1
+            self._job.release()
+            raise ClientGone
         try:
             self._running += 1
             self.max_concurrent_jobs = max(self.max_concurrent_jobs, self._running)

@@ -29,7 +29,8 @@ const PLAYBACK_SPEEDUP = 2;
 
 const $ = (id) => document.getElementById(id);
 const app = { options: null, scenario: null, table: null, plan: null, flight: null,
-  envelope: null, playT: null, busy: false, pending: false, cycleMs: [], cycleParts: [] };
+  envelope: null, playT: null, busy: false, pending: false, dropFlight: null, cycleMs: [],
+  cycleParts: [] };
 window.viewer = app; // for the browser test and the latency benchmark
 
 async function main() {
@@ -134,8 +135,11 @@ function tableField() {
 
 // -- requests: one cycle (solve, then fly) at a time; changes meanwhile coalesce into one -------
 
+// A change during a cycle waits for it to end, then one more cycle runs with the latest values;
+// if the plan has not arrived yet, the cycle's flight is dropped (the server skips a request
+// whose client hung up before it ran), so a drag redraws plans and flies only where it rests.
 function changed() {
-  if (app.busy) { app.pending = true; return; }
+  if (app.busy) { app.pending = true; if (app.dropFlight) app.dropFlight(); return; }
   cycle();
 }
 
@@ -147,9 +151,9 @@ function requestScenario() {
 
 // One API call; the answer gets `timing`: when its headers arrived and how long parsing took
 // (ms, page clock), and the server's encoding time (its Server-Timing header).
-async function post(route, body) {
+async function post(route, body, signal = undefined) {
   const r = await fetch(route, { method: "POST", headers: { "Content-Type": "application/json" },
-    body: JSON.stringify(body) });
+    body: JSON.stringify(body), signal });
   const t0 = performance.now(), text = await r.text(), t1 = performance.now();
   const doc = JSON.parse(text), t2 = performance.now();
   const encode = /encode;dur=([0-9.]+)/.exec(r.headers.get("Server-Timing") || "");
@@ -168,14 +172,18 @@ async function cycle() {
   // Both requests at once: the server runs one job at a time, and the flight waits for the plan
   // (then finds it solved), so the plan's answer travels and is drawn while the flight runs.
   const solving = post("/api/solve", scenario);
-  const flying = post("/api/fly", { scenario, mode: $("mode").value, world: {} });
+  const stale = new AbortController();
+  app.dropFlight = () => stale.abort();
+  const flying = post("/api/fly", { scenario, mode: $("mode").value, world: {} }, stale.signal);
   flying.catch(() => {}); // its error, if any, is reported below, after the plan's
   try {
     app.plan = await solving;
+    app.dropFlight = null; // from here on the flight is drawn, whatever changes meanwhile
     app.flight = null;
     const tPlan = performance.now();
     draw();
     const planDrawMs = performance.now() - tPlan;
+    if (stale.signal.aborted) throw Object.assign(new Error("flight dropped"), { dropped: true });
     status("flying…");
     app.flight = await flying;
     const tFlight = performance.now();
@@ -195,8 +203,10 @@ async function cycle() {
       `fly ${fmt(fv.fly_s * 1e3, 0)} ms · change to drawn ${fmt(ms, 0)} ms`);
   } catch (err) {
     if (err.status === 422) { app.plan = null; app.flight = null; draw(); }
-    status(err.message, true);
+    if (err.dropped) status("plan drawn; its flight dropped: the start changed");
+    else status(err.message, true);
   }
+  app.dropFlight = null;
   document.body.dataset.cycles = String(Number(document.body.dataset.cycles) + 1);
   document.body.dataset.state = "ready";
   app.busy = false;
