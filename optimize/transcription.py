@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from optimize import derivatives
+from optimize.compiled import compiled
 from starship_mj.physics import (
     BASE_LAYOUT,
     N_CONTROLS,
@@ -77,6 +78,10 @@ T_FINAL_MAX_S = 1000.0
 # iterations but ~8x slower to build (docs/optimize.md has the measurements); "mx-expand": the
 # MX graph expanded to SX by nlpsol (same as "sx").
 SYMBOLICS = "custom"
+# Compile the "custom" jac_g and hess_lag functions to C (optimize.compiled: built once per
+# content, cached on disk). Off: measured ~2 s of compiling per new structure for ~10 % less
+# solve time at 100 nodes (docs/optimize.md, "Compiled derivatives").
+COMPILED = False
 # How many built solvers to keep (each ~ a few MB at 1600 nodes).
 CACHE_SIZE = 16
 
@@ -121,7 +126,7 @@ class Mesh:
         rows, cols, vals = [], [], []
         for j, d in enumerate(self.segment_sizes):
             a = int(self.starts[j])
-            block = _segment_d(int(d))
+            block = segment_d(int(d))
             r, c = np.nonzero(np.ones_like(block))
             rows.append(a + r)
             cols.append(a + c)
@@ -161,7 +166,8 @@ def sparse_dm(n_rows: int, n_cols: int, rows: Any, cols: Any, vals: Any) -> ca.D
 
 
 @lru_cache(maxsize=64)
-def _segment_d(d: int) -> np.ndarray:
+def segment_d(d: int) -> np.ndarray:
+    """(d, d + 1): the LGR differentiation matrix of a segment of ``d`` points and its end."""
     nodes = np.concatenate([lgr_points(d), [1.0]])
     return differentiation_matrix(nodes)[:d, :]
 
@@ -290,6 +296,10 @@ class BuiltNLP:
     ubg: np.ndarray
     # Which controls (throttle, gimbal) carry a rate limit.
     rate_limited: tuple[bool, bool] = (False, False)
+    # "ipopt", or "fatrop": then ``solver`` runs the stage-ordered NLP of optimize.stages and
+    # ``stages`` maps its vectors to this layout (which ``lbg``/``ubg`` still describe).
+    solver_name: str = "ipopt"
+    stages: Any = None
     # The ground clearance shaped by 1/2 k tau^2 (time-to-go tau); the pad-distance cost term.
     approach: bool = False
     pad_cost: bool = False
@@ -301,6 +311,33 @@ _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
 def clear_cache() -> None:
     """Forget every built solver (benchmarks time cold builds with this)."""
     _CACHE.clear()
+
+
+def structure_key(
+    model: PlanModel,
+    rate_limited: tuple[bool, bool],
+    mesh: Mesh,
+    scaling: Scaling,
+    constraints: tuple[float, float, bool, bool, bool, bool],
+    options: dict[str, Any],
+) -> tuple[Any, ...]:
+    """What a built solver depends on: physics, mesh sizes (not lengths: those are parameters),
+    scaling, the hull and the constraint and cost flags ``(length_m, diameter_m, ground, glide,
+    approach, pad_cost)``, options."""
+    hull_length_m, hull_diameter_m, ground_clearance, glide_slope, *flags = constraints
+    return (
+        params_key(model.params),
+        model.wind,
+        rate_limited,
+        tuple(mesh.segment_sizes.tolist()),
+        scaling,
+        float(hull_length_m),
+        float(hull_diameter_m),
+        ground_clearance,
+        glide_slope,
+        *flags,
+        tuple(sorted((k, repr(v)) for k, v in options.items())),
+    )
 
 
 def build_nlp(
@@ -333,20 +370,16 @@ def build_nlp(
         model = PlanModel(model)
     if rate_limited is None:
         rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
-    # The key holds the segment sizes but not their lengths (those are parameters).
     key = (
-        params_key(model.params),
-        model.wind,
-        rate_limited,
-        tuple(mesh.segment_sizes.tolist()),
-        scaling,
-        float(hull_length_m),
-        float(hull_diameter_m),
-        ground_clearance,
-        glide_slope,
-        tuple(sorted((k, repr(v)) for k, v in ipopt_options.items())),
-        approach,
-        pad_cost,
+        COMPILED and SYMBOLICS == "custom",
+        *structure_key(
+            model,
+            rate_limited,
+            mesh,
+            scaling,
+            (hull_length_m, hull_diameter_m, ground_clearance, glide_slope, approach, pad_cost),
+            ipopt_options,
+        ),
     )
     cached = _CACHE.get(key)
     if cached is not None:
@@ -386,7 +419,8 @@ def build_nlp(
     )
 
     g_parts = [ca.vec(defects)]
-    r_up, r_north = x_phys[R_UP, :], x_phys[R_NORTH, :]
+    at = {R_UP: x_phys[R_UP, :], R_NORTH: x_phys[R_NORTH, :], PHI: x_phys[PHI, :]}
+    rows_x = [at.get(i) for i in range(n_st)]
     if ground_clearance:
         hull = dataclasses.replace(
             model.params, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m
@@ -395,11 +429,7 @@ def build_nlp(
         clearance = clearance_constraints(hull, x_phys, time_to_go, par[APPROACH_PARAM])
         g_parts.append(ca.vec(clearance) / scaling.state[R_UP])
     if glide_slope:
-        # Cone with its apex on the ground at the landing point: r_up >= tan(g) |north - n_f|,
-        # written as two smooth half-planes. The final CM sits l_cm inside it, not on its apex.
-        dn = r_north - par[2]
-        cone = ca.vertcat(r_up - par[3] * dn, r_up + par[3] * dn)
-        g_parts.append(ca.vec(cone) / scaling.state[R_UP])
+        g_parts.append(ca.vec(glide_cone(rows_x, par)) / scaling.state[R_UP])
     n_before_rates = sum(int(part.shape[0]) for part in g_parts)
     rates, rate_equal = rate_constraints(mesh, u_phys, tf, seg_len, par, scaling, rate_limited)
     g = ca.vertcat(*g_parts, rates)
@@ -436,6 +466,8 @@ def build_nlp(
             rates,
             cost,
         )
+        if COMPILED:
+            custom = {key: compiled(fun) for key, fun in custom.items()}
         solver_options.update(custom)
     nlp = {"x": w, "p": par, "f": cost, "g": g}
     solver = ca.nlpsol("landing", "ipopt", nlp, solver_options)
@@ -459,6 +491,17 @@ def build_nlp(
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
     return built
+
+
+def glide_cone(x: Any, par: Any) -> Any:
+    """The glide-slope cone's two half-planes (m, ``>= 0`` inside) at states ``x``.
+
+    The apex is on the ground at the landing point: r_up >= tan(g) |north - n_f|, written as two
+    smooth half-planes. The final CM sits l_cm inside it, not on its apex. ``par[2]`` is the
+    landing north (m), ``par[3]`` the slope's tangent (:data:`PARAM_NAMES`).
+    """
+    dn = x[R_NORTH] - par[2]
+    return ca.vertcat(x[R_UP] - par[3] * dn, x[R_UP] + par[3] * dn)
 
 
 def running_cost(
