@@ -150,6 +150,7 @@ class MPCController:
     def reset(self, reference: Trajectory | None = None) -> None:
         """Back to the on-board plan at t = 0, no re-plan made."""
         self.terminal.reset()
+        self.plan_history: list[PlanRecord] = []
         self.plan = _Plan(self.d.plan0, 0.0)
         self.plan.sample(0.0, self.d.gains.control_period_s)
         self.pending: tuple[float, _Plan] | None = None  # (takes effect at, plan)
@@ -169,6 +170,9 @@ class MPCController:
             self.plan = self.pending[1]
             self.plan.sample(t, self.d.gains.control_period_s)
             self.adopted.append((t, self.plan.start_s))
+            self.plan_history.append(
+                PlanRecord(self.plan.start_s, t, self.plan.solution.trajectory)
+            )
             self.pending = None
         if self.terminal.due(t, height, self.plan.end_s):
             return (0.0, *self.terminal.command(x, height))
@@ -248,6 +252,30 @@ class MPCController:
                 "nodes": self.d.scenario.mpc.nodes,
             }
         }
+
+
+@dataclass(frozen=True)
+class PlanRecord:
+    """One adopted re-plan, for drawing the plan as it changes (``render --mode mpc``).
+
+    Attributes
+    ----------
+    solved_at_s : float
+        Flight time (s) of the state the plan was solved from (its own t = 0).
+    effect_s : float
+        Flight time (s) the plan took over (``solved_at_s`` + latency, on the control grid).
+    trajectory : Trajectory
+        The plan from its own t = 0 (``trajectory.time_s + solved_at_s`` are flight times).
+    """
+
+    solved_at_s: float
+    effect_s: float
+    trajectory: Trajectory
+
+    def nodes(self) -> dict[str, np.ndarray]:
+        """``time_s`` (N + 1,) flight times and ``state`` (N + 1, 6) rigid-body states."""
+        tr = self.trajectory
+        return {"time_s": tr.time_s + self.solved_at_s, "state": tr.state[:, :N_BASE]}
 
 
 def replan_scenario(scenario: Scenario, x: tuple[float, ...]) -> Scenario:
