@@ -15,6 +15,11 @@ const SLIDERS = {
   // Latency in whole MuJoCo steps (1/150 s): commands take effect at step boundaries.
   "actuators.latency_s": [0, 0.1, 1 / 150], "sensors.altitude_m": [0, 3, 0.05],
   "sensors.pitch_deg": [0, 1, 0.01],
+  "wind.gust_length_s": [0.5, 10, 0.1], "actuators.gimbal_time_constant_s": [0, 0.3, 0.01],
+  "actuators.throttle_rate_max_per_s": [0, 3, 0.05],
+  "actuators.throttle_time_constant_s": [0, 0.5, 0.01], "sensors.north_m": [0, 3, 0.05],
+  "sensors.velocity_m_s": [0, 1, 0.01], "sensors.pitch_rate_deg_s": [0, 1, 0.01],
+  "mpc.replan_hz": [2, 25, 1], "mpc.budget_ms": [5, 200, 5],
 };
 // Sections shown open; the others are folded.
 const OPEN = ["initial", "vehicle", "wind", "actuators", "sensors"];
