@@ -45,8 +45,10 @@ def _fail(args: argparse.Namespace) -> int:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(required=True)
-    # "montecarlo" stands for a stage with a worker pool of its own (it runs alone).
-    for name, handler in (("write", _write), ("fail", _fail), ("montecarlo", _write)):
+    # "montecarlo" stands for a stage with a worker pool of its own (it runs alone), "solve" for
+    # one whose folder the later stages read.
+    commands = (("write", _write), ("fail", _fail), ("montecarlo", _write), ("solve", _write))
+    for name, handler in commands:
         p = sub.add_parser(name)
         p.add_argument("folder", type=Path)
         p.add_argument("name")
@@ -90,6 +92,16 @@ def test_a_stage_with_its_own_worker_pool_runs_alone(tmp_path):
     (a0, a1), (p0, p1), (b0, b1) = (_span(tmp_path, n) for n in ("a", "pool", "b"))
     assert a0 < b1 and b0 < a1  # b went ahead beside a while the pool stage waited ...
     assert p0 >= max(a1, b1)  # ... for both slots
+
+
+def test_the_stages_after_a_solve_wait_for_it(tmp_path):
+    stages = [_stage("write", tmp_path, "a", "--sleep", "0.2"),
+              _stage("solve", tmp_path, "s", "--sleep", "1.5"),
+              _stage("write", tmp_path, "after", "--sleep", "0")]  # fmt: skip
+    assert run_two_at_a_time(stages, _parser(), 1, 3, []) == 0
+    (a0, a1), (s0, s1), (t0, _) = (_span(tmp_path, n) for n in ("a", "s", "after"))
+    assert s0 < a1  # the solve went beside the stage before it ...
+    assert t0 >= s1  # ... and the one after waited for it, though a slot was free from a1 on
 
 
 def test_concurrent_publishes_lose_no_manifest_entry(tmp_path):

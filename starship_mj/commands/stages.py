@@ -82,7 +82,8 @@ def run_two_at_a_time(
     results: list[StageResult], slots: int = 2,
 ) -> int:  # fmt: skip
     """Run ``stages`` in child processes, at most ``slots`` at once: whenever slots are free, the
-    first waiting stage that fits starts (one of :data:`POOLED_COMMANDS` needs them all).
+    first waiting stage that fits starts (one of :data:`POOLED_COMMANDS` needs them all), but
+    never before a ``solve`` listed before it has finished.
 
     Returns and raises as :func:`run_in_order`; after a failure no further stage starts and the
     running ones finish (what they write is valid). An interrupt stops the children (SIGTERM:
@@ -96,13 +97,10 @@ def run_two_at_a_time(
     try:
         while running or (pending and failure is None and code == 0):
             while failure is None and code == 0:
-                free = slots - sum(_needs(c.argv, slots) for c in running.values())
-                fits = [
-                    k for k, (_, (_, argv)) in enumerate(pending) if _needs(argv, slots) <= free
-                ]
-                if not fits:
+                k = _next_to_start(pending, list(running.values()), slots)
+                if k is None:
                     break
-                i, (name, argv) = pending.pop(fits[0])
+                i, (name, argv) = pending.pop(k)
                 print(f"\n[{i}/{total}] {name}: starship-mj {' '.join(argv)} (started)", flush=True)
                 child = _start(context, parser, i, name, argv)
                 running[child.process.sentinel] = child
@@ -124,6 +122,25 @@ def run_two_at_a_time(
     if failure is not None:
         raise failure
     return code
+
+
+def _next_to_start(
+    pending: list[tuple[int, Stage]], running: list[_Child], slots: int
+) -> int | None:
+    """The index in ``pending`` of the first stage that may start now, None if none may.
+
+    It must fit in the free slots, and no ``solve`` before it may be unfinished: what follows a
+    solve reads the folder it writes (``run``'s guidance comparison solves a second folder).
+    """
+    free = slots - sum(_needs(c.argv, slots) for c in running)
+    solving = any(c.argv[0] == "solve" for c in running)
+    for k, (_, (_, argv)) in enumerate(pending):
+        if solving:
+            return None
+        if _needs(argv, slots) <= free:
+            return k
+        solving = argv[0] == "solve"
+    return None
 
 
 def _needs(argv: list[str], slots: int) -> int:
