@@ -7,6 +7,7 @@ so the comparison is exact; the issue's limit is 1e-12.
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 
 import mujoco
@@ -21,9 +22,17 @@ from starship_mj.sim import fly
 from starship_mj.sim import native as native_module
 from starship_mj.sim.callback import CallbackHandle
 
-pytestmark = pytest.mark.skipif(
-    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
-)
+# CI (.ci/run) installs a compiler and sets this: there a missing compiler fails these tests
+# instead of skipping them, so the native path is always checked against the Python one.
+REQUIRE_CC_ENV = "STARSHIP_MJ_REQUIRE_CC"
+
+
+@pytest.fixture(autouse=True)
+def _compiler():
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        if os.environ.get(REQUIRE_CC_ENV) == "1":
+            pytest.fail(f"{REQUIRE_CC_ENV}=1 but no C compiler (cc or gcc) on PATH")
+        pytest.skip("no C compiler")
 
 ARRAYS = ("time_s", "qpos", "qvel", "throttle", "gimbal_rad")
 WORLD_ARRAYS = ("command", "wind_m_s", "mass_kg", "estimate", "estimate_sigma")
