@@ -34,6 +34,7 @@ from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.physics import (
     BASE_SLICE,
     CONTROL_NAMES,
+    G0_M_S2,
     N_CONTROLS,
     R_NORTH,
     R_UP,
@@ -42,8 +43,21 @@ from starship_mj.physics import (
     casadi_rhs_function,
     params_from_scenario,
 )
-from starship_mj.scenario import Scenario
+from starship_mj.planning import PlanModel, plan_model
+from starship_mj.scenario import Scenario, Wind
+from starship_mj.sim.actuator_aware import (
+    ActuatorMemory,
+    ActuatorPlant,
+    augmented_discrete,
+    command_reference,
+    rate_cost,
+    riccati_gains,
+    riccati_gains_cross,
+)
+from starship_mj.sim.actuator_aware import zoh as _zoh
 from starship_mj.trajectory import Trajectory
+from starship_mj.world.actuators import ActuatorModel
+from starship_mj.world.wind import steady_wind_north_m_s
 
 # Bryson's rule: the largest acceptable excursion of each state / control sets its weight 1/max^2.
 # Positions to 2 m, velocities to 1 m/s, pitch to 2 deg, pitch rate to 4 deg/s.
@@ -52,6 +66,11 @@ STATE_SCALE = np.array([2.0, 2.0, 1.0, 1.0, math.radians(2.0), math.radians(4.0)
 CONTROL_SCALE = np.array([0.1, math.radians(3.0)])
 # Terminal weight of the finite-horizon Riccati recursion (times Q).
 TERMINAL_WEIGHT = 10.0
+# Weight of the command change per period behind rate-limited actuators, times Bryson's
+# 1 / (rate_max T)^2 (docs/tracking.md, "Actuator-aware tracking").
+RATE_COST_SCALE = 1.0
+# Points of the trapezoidal integral of the plan's throttle that predicts its mass.
+MASS_GRID_POINTS = 4001
 
 # Terminal phase. Switch when the legs are this high above the ground (m): low enough that the
 # reference has done the flip and most of the braking, high enough to leave ~2 s for the profile.
@@ -101,6 +120,60 @@ class TrackingGains:
     lateral_gain: np.ndarray  # shape (4,): gimbal = -K (north - north_f, v_north, phi, omega)
     nominal: VehicleParams
 
+    def saturated(self, throttle: float, gimbal_rad: float) -> tuple[float, float]:
+        """The command clamped to the scenario's throttle and gimbal bounds."""
+        lo, hi = self.throttle_bounds
+        g_max = self.gimbal_max_rad
+        return min(max(throttle, lo), hi), min(max(gimbal_rad, -g_max), g_max)
+
+    # The design on the plant behind the scenario's actuators; None with ideal actuators.
+    actuator_aware: ActuatorAwareGains | None = None
+    # What the plan knows (docs/tracking.md, "The planned world"): the mass it predicts at each
+    # control instant (None: constant nominal mass), the propellant flow per unit throttle
+    # (kg/s) that the terminal law integrates its own commands with, the steady wind.
+    planned_mass_kg: np.ndarray | None = None
+    mass_flow_kg_s: float = 0.0
+    wind: Wind | None = None
+    # (phi_eq, delta_eq) = -lateral_trim @ (dv_north', domega') cancels a steady lateral
+    # disturbance at hover (2 x 2, from the hover linearisation); None in still air.
+    lateral_trim: tuple[tuple[float, float], tuple[float, float]] | None = None
+
+
+@dataclass(frozen=True)
+class ActuatorAwareGains:
+    """The tracking law on the plant augmented with the actuators (``docs/tracking.md``).
+
+    Attributes
+    ----------
+    model : ActuatorModel
+        The scenario's actuators, replayed by the controller's :class:`ActuatorMemory`.
+    plant : ActuatorPlant
+        Its lags, rate limits and delay at the control period.
+    initial_command : tuple of float
+        The plan's first control: the actuators' rest value before the flight.
+    gain : ndarray, shape (n, 2, n_z)
+        ``K_i`` on ``z = [x, y_lagged, c_{k-1}, ..., c_{k-m}]`` minus its reference.
+    command_reference : ndarray, shape (n, 2)
+        Commands that make the flown controls follow the plan's
+        (:func:`~starship_mj.sim.actuator_aware.command_reference`).
+    augmentation_reference : ndarray, shape (n, n_z - n_x)
+        Reference of the actuator part of ``z``: the plan's control for the flown values, the
+        reference commands for the history.
+    lateral_gain : ndarray, shape (4 + n_lat,)
+        The hover LQR on ``(north, v_north, phi, omega, y_gimbal?, gimbal history...)``.
+    rate_window : bool
+        Clip each command to what the rate-limited lag follows linearly.
+    """
+
+    model: ActuatorModel
+    plant: ActuatorPlant
+    initial_command: tuple[float, float]
+    gain: np.ndarray
+    command_reference: np.ndarray
+    augmentation_reference: np.ndarray
+    lateral_gain: np.ndarray
+    rate_window: bool = True
+
 
 # The Jacobian functions by vehicle: building one costs ~20 ms, which a design for a new reference
 # on the same vehicle (the viewer's slider, re-plans) need not pay again. Same function, same gains.
@@ -133,59 +206,16 @@ def _jacobians(params: VehicleParams, x: np.ndarray, u: np.ndarray) -> tuple[np.
     return a, b
 
 
-def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretisation of (a, b), batched over leading axes.
-
-    ``Ad, Bd`` are blocks of ``expm([[A, B], [0, 0]] dt)`` (:func:`scipy.linalg.expm`, which takes
-    the whole stack at once: ~5 ms for a 9 s reference at 50 Hz, against ~1 ms for the 12-term
-    Taylor series this replaced; immaterial beside the ~20 ms design).
-    """
-    n, m = b.shape[-2:]
-    aug = np.zeros((*a.shape[:-2], n + m, n + m))
-    aug[..., :n, :n] = a
-    aug[..., :n, n:] = b
-    e = scipy.linalg.expm(aug * dt)
-    return e[..., :n, :n], e[..., :n, n:]
-
-
-def riccati_gains(
-    ad: np.ndarray, bd: np.ndarray, q: np.ndarray, r: np.ndarray, p_final: np.ndarray
-) -> np.ndarray:
-    """Finite-horizon discrete LQR gains by the backward Riccati recursion.
-
-    For ``x_{i+1} = Ad_i x_i + Bd_i u_i`` and cost ``sum(x'Qx + u'Ru) + x_n' P_n x_n``:
-    ``K_i = (R + B'P B)^-1 B'P A`` and ``P <- Q + A'P (A - B K_i)``, from ``P_n = p_final`` back.
-
-    Parameters
-    ----------
-    ad : ndarray, shape (n, nx, nx)
-    bd : ndarray, shape (n, nx, nu)
-    q : ndarray, shape (nx, nx)
-    r : ndarray, shape (nu, nu)
-    p_final : ndarray, shape (nx, nx)
-
-    Returns
-    -------
-    ndarray, shape (n, nu, nx)
-        ``K_i``: the optimal input is ``u_i = -K_i x_i``.
-    """
-    n, nx, nu = bd.shape
-    gains = np.empty((n, nu, nx))
-    p = p_final
-    for i in range(n - 1, -1, -1):
-        bt_p = bd[i].T @ p
-        k = np.linalg.solve(r + bt_p @ bd[i], bt_p @ ad[i])
-        gains[i] = k
-        p = q + ad[i].T @ p @ (ad[i] - bd[i] @ k)
-        p = 0.5 * (p + p.T)
-    return gains
-
-
 def design_tracking(
     reference: Trajectory, scenario: Scenario, params: VehicleParams | None = None
 ) -> TrackingGains:
-    """Design the tracking layer for a reference trajectory on the scenario's nominal vehicle."""
+    """Design the tracking layer for a reference trajectory on the scenario's nominal vehicle.
+
+    The law tracks the rigid-body states: a plan's mass state is dropped (the mass the plan
+    predicts comes from its thrust, :func:`planned_mass_kg`).
+    """
     params = params_from_scenario(scenario) if params is None else params
+    reference = reference.base()
     period = 1.0 / scenario.tracking.control_rate_hz
     t_f = reference.t_final_s
     n = max(1, math.ceil(t_f / period - 1e-9))
@@ -197,7 +227,12 @@ def design_tracking(
         raise ValueError(
             f"the reference has {x_ref.shape[1]} states, the vehicle's layout {params.layout.names}"
         )
-    a_all, b_all = _jacobians(params, x_ref, u_ref)
+    planned = plan_model(scenario, params)
+    mass = planned_mass_kg(reference, planned, times)
+    if mass is None and planned.wind is None:
+        a_all, b_all = _jacobians(params, x_ref, u_ref)
+    else:
+        a_all, b_all = _planned_jacobians(planned, x_ref, u_ref, mass)
 
     q = np.diag(1.0 / STATE_SCALE**2)
     r = np.diag(1.0 / CONTROL_SCALE**2)
@@ -234,6 +269,127 @@ def design_tracking(
         speed_loop_gain_1_s=SPEED_LOOP_GAIN_1_S,
         lateral_gain=_hover_lqr(params, period),
         nominal=params,
+        actuator_aware=_actuator_aware_design(
+            scenario, reference, params, (a_all, b_all, times), (q, r)
+        ),
+        planned_mass_kg=mass,
+        mass_flow_kg_s=params.max_thrust_n / (planned.params.isp_s * G0_M_S2)
+        if mass is not None
+        else 0.0,
+        wind=planned.wind,
+        lateral_trim=_lateral_trim(params) if planned.wind is not None else None,
+    )
+
+
+def _lateral_trim(params: VehicleParams) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The inverse of ``d(v_north', omega') / d(phi, gimbal)`` at hover (hover linearisation)."""
+    a, b = hover_linearisation(params)
+    v_n, om = LATERAL_STATES.index("v_north"), LATERAL_STATES.index("omega")
+    ph = LATERAL_STATES.index("phi")
+    m = np.array([[a[v_n, ph], b[v_n, 0]], [a[om, ph], b[om, 0]]])
+    inv = np.linalg.inv(m)
+    return (float(inv[0, 0]), float(inv[0, 1])), (float(inv[1, 0]), float(inv[1, 1]))
+
+
+def planned_mass_kg(
+    reference: Trajectory, planned: PlanModel, times_s: np.ndarray
+) -> np.ndarray | None:
+    """The mass the plan predicts at ``times_s`` (kg), from its thrust; None at constant mass.
+
+    ``m(t) = m0 - F_max / (isp g0) * integral of the plan's throttle`` (the trapezoidal rule on
+    :data:`MASS_GRID_POINTS` points: the plan's own mass state agrees to ~1e-6 relative).
+    """
+    if not planned.has_mass:
+        return None
+    p = planned.params
+    grid = np.linspace(0.0, reference.t_final_s, MASS_GRID_POINTS)
+    thr = reference.control_at(grid)[:, 0]
+    burned = np.concatenate([[0.0], np.cumsum(0.5 * (thr[1:] + thr[:-1]) * np.diff(grid))])
+    flow = p.max_thrust_n / (p.isp_s * G0_M_S2)
+    return p.mass_kg - flow * np.interp(np.asarray(times_s, dtype=float), grid, burned)
+
+
+_PLANNED_JACOBIANS: ContentCache[Any] = ContentCache(8)
+
+
+def _planned_jacobians(
+    planned: PlanModel, x: np.ndarray, u: np.ndarray, mass_kg: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``df/dx`` (n, 6, 6) and ``df/du`` (n, 6, 2) of the rigid-body states in the plan's
+    world: at the planned mass and in the planned steady wind (exact CasADi Jacobians)."""
+    p = planned.params
+
+    def make() -> Any:
+        import casadi as ca
+
+        f = casadi_rhs_function(p, with_wind=True)
+        xs = ca.SX.sym("x", p.layout.size)
+        us = ca.SX.sym("u", N_CONTROLS)
+        ws = ca.SX.sym("w", 2)
+        xdot = f(xs, us, ws)
+        return ca.Function(
+            "planned_jacobians", [xs, us, ws], [ca.jacobian(xdot, xs), ca.jacobian(xdot, us)]
+        )
+
+    fn = _PLANNED_JACOBIANS.get(content_hash(p), make)
+    n, n_b = x.shape[0], x.shape[1]
+    x_full = x if mass_kg is None else np.column_stack([x, mass_kg])
+    wind = np.array([planned.wind_at(0.0, float(h)) for h in x[:, R_UP]])
+    a, b = fn.map(n)(x_full.T, u.T, wind.T)
+    n_full = x_full.shape[1]
+    a = np.asarray(a).reshape(n_full, n, n_full).transpose(1, 0, 2)[:, :n_b, :n_b]
+    b = np.asarray(b).reshape(n_full, n, N_CONTROLS).transpose(1, 0, 2)[:, :n_b, :]
+    return np.ascontiguousarray(a), np.ascontiguousarray(b)
+
+
+def _actuator_aware_design(
+    scenario: Scenario,
+    reference: Trajectory,
+    params: VehicleParams,
+    linearisation: tuple[np.ndarray, np.ndarray, np.ndarray],
+    weights: tuple[np.ndarray, np.ndarray],
+) -> ActuatorAwareGains | None:
+    """The TVLQR and the hover LQR on the plant behind the scenario's actuators; None if ideal.
+
+    Same weights as the ideal design on the plant state, none on the actuator states (they are
+    the controller's own), the same terminal weight.
+    """
+    model = ActuatorModel.from_section(scenario.actuators)
+    if model.ideal:
+        return None
+    a_all, b_all, times = linearisation
+    q, r = weights
+    period = 1.0 / scenario.tracking.control_rate_hz
+    plant = ActuatorPlant.from_model(model, period)
+    ad, bd = augmented_discrete(a_all, b_all, plant)
+    n_x, n_z = q.shape[0], ad.shape[-1]
+    q_z = np.zeros((n_z, n_z))
+    q_z[:n_x, :n_x] = q
+    if plant.rate_limited:
+        q_w, r_w, cross = rate_cost(n_z, plant, RATE_COST_SCALE)
+        r_all = r + r_w
+        gains = riccati_gains_cross(ad, bd, q_z + q_w, r_all, cross, TERMINAL_WEIGHT * q_z)
+    else:
+        gains = riccati_gains(ad, bd, q_z, r, TERMINAL_WEIGHT * q_z)
+    t_f = reference.t_final_s
+    c_ref = command_reference(reference.control_at, times, plant, t_f)
+    u0 = reference.control_at(np.array([0.0]))[0]
+    aug_ref = np.zeros((times.size, n_z - n_x))
+    u_ref = reference.control_at(times)
+    for col, j in enumerate(plant.lagged):
+        aug_ref[:, col] = u_ref[:, j]
+    base = len(plant.lagged)
+    for slot in range(plant.history):  # slot l holds c_{k-1-l}
+        past = np.vstack([np.tile(u0, (slot + 1, 1)), c_ref])[: times.size]
+        aug_ref[:, base + 2 * slot : base + 2 * slot + 2] = past
+    return ActuatorAwareGains(
+        model=model,
+        plant=plant,
+        initial_command=(float(u0[0]), float(u0[1])),
+        gain=gains,
+        command_reference=c_ref,
+        augmentation_reference=aug_ref,
+        lateral_gain=_hover_lqr(params, period, plant.channel(_GIMBAL)),
     )
 
 
@@ -269,14 +425,29 @@ def hover_linearisation(params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
     return a_full[0][np.ix_(rows, rows)], b_full[0][rows][:, [_GIMBAL]]
 
 
-def _hover_lqr(params: VehicleParams, period: float) -> np.ndarray:
-    """Discrete LQR gain (4,) of the hover linearisation (:func:`hover_linearisation`)."""
+def _hover_lqr(
+    params: VehicleParams, period: float, plant: ActuatorPlant | None = None
+) -> np.ndarray:
+    """Discrete LQR gain of the hover linearisation (:func:`hover_linearisation`): shape (4,),
+    or with ``plant`` (the gimbal's lag and delay) on the augmented lateral state
+    ``(north, v_north, phi, omega, y?, history...)``, the actuator part unweighted."""
     a, b = hover_linearisation(params)
-    ad, bd = _zoh(a, b, period)
     q = np.diag(1.0 / LATERAL_STATE_SCALE**2)
     r = np.array([[1.0 / LATERAL_CONTROL_SCALE**2]])
-    p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
-    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+    if plant is None:
+        ad, bd = _zoh(a, b, period)
+        p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
+        k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+        return k[0]
+    ad, bd = augmented_discrete(a, b, plant)
+    n_z = ad.shape[0]
+    q = scipy.linalg.block_diag(q, np.zeros((n_z - 4, n_z - 4)))
+    cross = np.zeros((n_z, 1))
+    if plant.rate_limited:
+        q_w, r_w, cross = rate_cost(n_z, plant, RATE_COST_SCALE)
+        q, r = q + q_w, r + r_w
+    p = scipy.linalg.solve_discrete_are(ad, bd, q, r, s=cross)
+    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad + cross.T)
     return k[0]
 
 
@@ -309,10 +480,18 @@ class TerminalDescent:
         from starship_mj.sim.callback import float_wrench
 
         self._wrench = float_wrench(gains.nominal)
+        self._wind_wrench = float_wrench(gains.nominal, wind=True) if gains.wind else None
+        # The mass the law flies with (kg): the plan's at the switch, then less what its own
+        # commands burn (None: the nominal mass).
+        self.mass_kg: float | None = None
+        # The controller's replay of its own commands (set by a law designed behind the
+        # actuators); with it the gimbal comes from the hover LQR on the augmented plant.
+        self.memory: ActuatorMemory | None = None
 
     def reset(self) -> None:
         """Back to the phase before the switch."""
         self.since_s = None
+        self.mass_kg = None
 
     def due(self, t: float, height: float, t_end_s: float | None = None) -> bool:
         """True from the first control instant at which the law takes over (latched).
@@ -324,21 +503,24 @@ class TerminalDescent:
             end = g.t_final_s if t_end_s is None else t_end_s
             if height <= g.switch_height_m or t > end - g.control_period_s - 1e-9:
                 self.since_s = t
+                if g.planned_mass_kg is not None:
+                    i = min(int(t / g.control_period_s + 1e-6), g.planned_mass_kg.size - 1)
+                    self.mass_kg = float(g.planned_mass_kg[i])
         return self.since_s is not None
 
-    def command(self, x: tuple[float, ...], height: float) -> tuple[float, float]:
-        """``(throttle, gimbal_rad)`` for the measured state ``x`` and leg height (m)."""
+    def command(
+        self, x: tuple[float, ...], height: float, t_s: float | None = None
+    ) -> tuple[float, float]:
+        """``(throttle, gimbal_rad)`` for the measured state ``x`` and leg height (m).
+
+        With :attr:`memory` set and the control instant ``t_s`` (s) given, the gimbal is the
+        hover LQR behind the actuators and the command is recorded in the memory.
+        """
         g = self.g
         p = g.nominal
         up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
-        k_lat = g.lateral_gain
-        gimbal = -(
-            k_lat[0] * (north - g.final_north_m)
-            + k_lat[1] * v_north
-            + k_lat[2] * phi
-            + k_lat[3] * omega
-        )
-        gimbal = min(max(gimbal, -g.gimbal_max_rad), g.gimbal_max_rad)
+        memory = self.memory if g.actuator_aware is not None and t_s is not None else None
+        aero_up, gimbal = self._gimbal(x, memory, t_s)
         h = max(height, 0.0)
         profile = g.descent_gain_1_s * h
         if profile > g.touchdown_speed_m_s:
@@ -348,12 +530,59 @@ class TerminalDescent:
             v_cmd = -g.touchdown_speed_m_s
             a_ff = 0.0
         a_cmd = a_ff + g.speed_loop_gain_1_s * (v_cmd - v_up)
-        aero_up = self._wrench(v_up, v_north, phi, 0.0, 0.0)[0]  # = wrench(x, (0, 0), p)[0]
-        need = p.mass_kg * (p.gravity_m_s2 + a_cmd) - aero_up
+        mass = p.mass_kg if self.mass_kg is None else self.mass_kg
+        need = mass * (p.gravity_m_s2 + a_cmd) - aero_up
         cos_t = max(math.cos(phi + gimbal), 0.2)
         throttle = need / (p.max_thrust_n * cos_t)
         lo, hi = g.throttle_bounds
-        return min(max(throttle, lo), hi), gimbal
+        throttle = min(max(throttle, lo), hi)
+        if self.mass_kg is not None:
+            self.mass_kg -= g.mass_flow_kg_s * throttle * g.control_period_s
+        if memory is not None:
+            memory.issue(t_s, (throttle, gimbal))  # type: ignore[arg-type]
+        return throttle, gimbal
+
+    def _gimbal(
+        self, x: tuple[float, ...], memory: ActuatorMemory | None, t_s: float | None
+    ) -> tuple[float, float]:
+        """``(aero f_up (N), gimbal_rad)``: the hover LQR about the steady-wind trim.
+
+        Without wind the trim is upright with the gimbal centred. In the plan's steady wind the
+        aero force and moment it adds are cancelled by a pitch ``phi_eq`` and a gimbal
+        ``delta_eq`` (:attr:`TrackingGains.lateral_trim` on the hover linearisation), and the
+        LQR acts on the deviations from them. With ``memory`` (behind the actuators) the gain is
+        the augmented one and the actuator states are measured from ``delta_eq`` too.
+        """
+        g = self.g
+        up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
+        phi_eq = delta_eq = 0.0
+        if self._wind_wrench is not None and g.wind is not None and g.lateral_trim is not None:
+            w_north = steady_wind_north_m_s(up, g.wind)
+            f_up, f_north, moment = self._wind_wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_north)
+            _, f_north0, moment0 = self._wrench(v_up, v_north, phi, 0.0, 0.0)
+            p = g.nominal
+            mass = p.mass_kg if self.mass_kg is None else self.mass_kg
+            inertia = p.pitch_inertia_kg_m2 * mass / p.mass_kg
+            d_vn, d_om = (f_north - f_north0) / mass, (moment - moment0) / inertia
+            trim = g.lateral_trim
+            phi_eq = -(trim[0][0] * d_vn + trim[0][1] * d_om)
+            delta_eq = -(trim[1][0] * d_vn + trim[1][1] * d_om)
+        else:
+            f_up = self._wrench(v_up, v_north, phi, 0.0, 0.0)[0]  # = wrench(x, (0, 0), p)[0]
+        lateral = [north - g.final_north_m, v_north, phi - phi_eq, omega]
+        aware = g.actuator_aware
+        if memory is not None and aware is not None:
+            lateral.extend(v - delta_eq for v in memory.channel_augmentation(t_s, _GIMBAL))  # type: ignore[arg-type]
+            k_lat = aware.lateral_gain
+        else:
+            k_lat = g.lateral_gain
+        gimbal = delta_eq - k_lat[0] * lateral[0]
+        for j in range(1, len(lateral)):
+            gimbal = gimbal - k_lat[j] * lateral[j]
+        if memory is not None and aware is not None and aware.rate_window:
+            lo_rate, hi_rate = memory.rate_window(t_s, _GIMBAL)  # type: ignore[arg-type]
+            gimbal = min(max(gimbal, lo_rate), hi_rate)
+        return f_up, min(max(gimbal, -g.gimbal_max_rad), g.gimbal_max_rad)
 
 
 def leg_height_m(gains: TrackingGains, x: tuple[float, ...], height_m: float | None) -> float:
@@ -381,6 +610,17 @@ class TrackingController:
         self._gain_thr = gains.gain[:, 0, :].tolist()
         self._gain_gim = gains.gain[:, 1, :].tolist()
         self._ref = gains.reference_state.tolist()
+        aware = gains.actuator_aware
+        self.memory: ActuatorMemory | None = None
+        if aware is not None:
+            self.memory = ActuatorMemory(aware.model, aware.plant, aware.initial_command)
+            self.terminal.memory = self.memory
+            self._aware_thr = aware.gain[:, 0, :].tolist()
+            self._aware_gim = aware.gain[:, 1, :].tolist()
+            self._aware_ref = np.hstack(
+                [gains.reference_state, aware.augmentation_reference]
+            ).tolist()
+            self._command_ref = aware.command_reference.tolist()
 
     @property
     def terminal_since_s(self) -> float | None:
@@ -390,6 +630,8 @@ class TrackingController:
     def reset(self, reference: Trajectory | None = None) -> None:
         """Ready for a new flight of the designed reference (the gains hold it)."""
         self.terminal.reset()
+        if self.memory is not None:
+            self.memory.reset()
 
     def summary(self) -> dict[str, object]:
         """No extra summary keys."""
@@ -409,5 +651,24 @@ class TrackingController:
         height = leg_height_m(g, x, height_m)
         if not self.terminal.due(t, height):
             i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
+            if self.memory is not None:
+                return 0.0, *self._behind_actuators(t, i, x)
             return 1.0, *correction(self._gain_thr[i], self._gain_gim[i], self._ref[i], x)
-        return (0.0, *self.terminal.command(x, height))
+        return (0.0, *self.terminal.command(x, height, t))
+
+    def _behind_actuators(self, t: float, i: int, x: tuple[float, ...]) -> tuple[float, float]:
+        """The whole command at instant ``i``: the reference command minus ``K_i (z - z_ref)``,
+        kept where the actuators follow it, saturated, and recorded in the memory."""
+        memory, g = self.memory, self.g
+        assert memory is not None and g.actuator_aware is not None
+        z = (*x[: len(self._ref[i])], *memory.augmentation(t))
+        d_thr, d_gim = correction(self._aware_thr[i], self._aware_gim[i], self._aware_ref[i], z)
+        c_thr, c_gim = self._command_ref[i]
+        command = [c_thr + d_thr, c_gim + d_gim]
+        if g.actuator_aware.rate_window:
+            for j in range(2):
+                lo_rate, hi_rate = memory.rate_window(t, j)
+                command[j] = min(max(command[j], lo_rate), hi_rate)
+        out = g.saturated(command[0], command[1])
+        memory.issue(t, out)
+        return out
