@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -66,6 +68,34 @@ def test_quick_run_succeeds_and_writes_every_file(quick_run):
     for name in PLOTS + (("report.md", "scenario.toml") + (VIDEO if video else ())):
         assert (out / name).stat().st_size > 0, name
     assert "total" in proc.stdout  # the closing summary table
+
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _readme_file_patterns() -> list[str]:
+    """The names (globs; a folder ends with /) in the first column of the README's
+    "What you get" table."""
+    text = README.read_text()
+    section = text.split("## What you get", 1)[1].split("\n## ", 1)[0]
+    patterns = []
+    for line in section.splitlines():
+        if line.startswith("| `"):
+            first = line.strip("|").split("|")[0]
+            patterns += re.findall(r"`([^`]+)`", first)
+    return patterns
+
+
+def test_every_file_run_writes_is_in_the_readme_table(quick_run):
+    out, proc, _ = quick_run
+    assert proc.returncode == 0
+    patterns = _readme_file_patterns()
+    undocumented = [
+        p.name + ("/" if p.is_dir() else "")
+        for p in sorted(out.iterdir())
+        if not any(fnmatch.fnmatchcase(p.name + ("/" if p.is_dir() else ""), g) for g in patterns)
+    ]
+    assert not undocumented, f"README.md's file table misses {undocumented}"
 
 
 def _report_cells(report: str) -> dict[str, list[str]]:
