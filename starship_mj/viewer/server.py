@@ -1,8 +1,8 @@
-"""The viewer's HTTP server: the standard library's ``ThreadingHTTPServer`` and four routes.
+"""The viewer's HTTP server: the standard library's ``ThreadingHTTPServer`` and five routes.
 
 ``GET /`` the page, ``GET /static/<name>`` its files (only the names shipped in the package),
-``GET /api/presets``, ``POST /api/solve`` and ``POST /api/fly`` (SPEC section 5,
-``docs/viewer.md``). Every answer of the API is JSON; errors are ``{"error": <one line>}``.
+``GET /api/presets``, ``POST /api/solve`` and ``POST /api/fly`` (SPEC section 5), and
+``POST /api/envelope`` (``docs/viewer.md``). Every answer of the API is JSON; errors are ``{"error": <one line>}``.
 
 Requests are bounded before any work: a body needs a ``Content-Length`` (411) of at most
 :attr:`~starship_mj.viewer.session.Limits.max_body_bytes` (413, not read) and the type
@@ -14,6 +14,8 @@ whose ``Host`` is a loopback name (421), so a DNS-rebinding page cannot reach it
 from __future__ import annotations
 
 import json
+import select
+import socket
 import sys
 import time
 import traceback
@@ -23,7 +25,7 @@ from importlib import resources
 from typing import Any
 
 from starship_mj.errors import Interrupted
-from starship_mj.viewer.session import RequestError, ViewerSession
+from starship_mj.viewer.session import ClientGone, RequestError, ViewerSession
 
 # Static files of the page, by name, and their content types.
 _CONTENT_TYPES = {
@@ -104,7 +106,12 @@ class ViewerHandler(BaseHTTPRequestHandler):
     def do_POST(self) -> None:  # noqa: N802
         if not self._host_ok():
             return
-        routes = {"/api/solve": self.server.session.solve, "/api/fly": self.server.session.fly}
+        session = self.server.session
+        routes: dict[str, Any] = {
+            "/api/solve": lambda body: session.solve(body, self._client_gone),
+            "/api/fly": lambda body: session.fly(body, self._client_gone),
+            "/api/envelope": session.envelope,
+        }
         job = routes.get(self.path)
         if job is None:
             self._discard_body()
@@ -127,6 +134,15 @@ class ViewerHandler(BaseHTTPRequestHandler):
         self.close_connection = True
         self._error(HTTPStatus.MISDIRECTED_REQUEST, f"Host {host!r} is not this local server")
         return False
+
+    def _client_gone(self) -> bool:
+        """Whether the client has closed the connection (end of stream waiting to be read): the
+        page's fetch, aborted, hangs up; a request it pipelined next would be data, not EOF."""
+        try:
+            readable, _, _ = select.select([self.connection], [], [], 0.0)
+            return bool(readable) and self.connection.recv(1, socket.MSG_PEEK) == b""
+        except OSError:  # reset by the peer: gone too
+            return True
 
     def _json_body(self) -> tuple[Any] | None:
         """The request's JSON value (in a 1-tuple), or None after an error answer was sent."""
@@ -183,6 +199,10 @@ class ViewerHandler(BaseHTTPRequestHandler):
         except RequestError as exc:
             self._error(HTTPStatus(exc.status), exc.message, exc.extra, t0)
             return
+        except ClientGone:  # nobody to answer
+            self.close_connection = True
+            self._log(f"{self.command} {self.path} dropped: the client hung up before it ran")
+            return
         except Interrupted:  # the server is stopping (a signal reached a solve in this thread)
             self.close_connection = True
             self._error(HTTPStatus.SERVICE_UNAVAILABLE, "starship-mj serve: stopping", None, t0)
@@ -212,8 +232,11 @@ class ViewerHandler(BaseHTTPRequestHandler):
         t0: float | None = None,
         headers: dict[str, str] | None = None,
     ) -> None:
+        t_encode = time.perf_counter()
         body = json.dumps(doc, allow_nan=False, separators=(",", ":")).encode("utf-8")
-        self._send(status, body, "application/json", headers)
+        # The page reads the encoding time (a document cannot hold its own encoding's time).
+        timing = {"Server-Timing": f"encode;dur={(time.perf_counter() - t_encode) * 1e3:.2f}"}
+        self._send(status, body, "application/json", {**(headers or {}), **timing})
         if t0 is not None:
             self._log(f"{self.command} {self.path} {int(status)} {time.perf_counter() - t0:.3f} s")
 
