@@ -34,6 +34,7 @@ def _compiler():
             pytest.fail(f"{REQUIRE_CC_ENV}=1 but no C compiler (cc or gcc) on PATH")
         pytest.skip("no C compiler")
 
+
 ARRAYS = ("time_s", "qpos", "qvel", "throttle", "gimbal_rad")
 WORLD_ARRAYS = ("command", "wind_m_s", "mass_kg", "estimate", "estimate_sigma")
 
