@@ -193,6 +193,21 @@ def test_failed_replans_keep_the_previous_plan(seed_solution, seed_scenario, mon
     assert result.landed, result.detail  # the on-board plan, tracked, still lands
 
 
+@pytest.mark.parametrize("fault", [MemoryError, OSError])
+def test_a_machine_fault_in_a_replan_is_not_a_failed_replan(
+    seed_solution, seed_scenario, monkeypatch, fault
+):
+    def out_of_memory(*args, **kwargs):
+        raise fault("the machine, not the solver")
+
+    ref = seed_solution.trajectory
+    c = guidance.make_controller("mpc", ref, seed_scenario, latency_default="budget")
+    monkeypatch.setattr(c.replanner, "solve", out_of_memory)
+    with pytest.raises(fault, match="the machine"):
+        fly(ref, seed_scenario, "mpc", controller=c, record=False)
+    assert c.failures == 0
+
+
 def test_mpc_plan_history_records_each_adopted_plan(budget_flights, seed_scenario):
     """What ``render --mode mpc`` draws: each adopted plan, from the state it was solved from."""
     result, controller = budget_flights[0]
