@@ -10,7 +10,7 @@ across executors and paths (same seed -> same per-run outcomes, world draws incl
 
     python bench/montecarlo_speed.py [--runs 100] [--seed 0] [--dask] [--scenario realistic]
 
-Targets (issue 16): >= 60 cases/s on a 2-core machine in the seed's world (stretch 100), >= 30
+Targets: >= 60 cases/s on a 2-core machine in the seed's world (stretch 100), >= 30
 in the realistic world; near-linear speed-up from 1 to 2 workers. On a shared machine the
 wall-clock columns absorb the other load: the "idle-machine" column (slots / CPU per case) is
 the figure to compare.
