@@ -11,6 +11,7 @@ import http.client
 import json
 import shutil
 import threading
+import time
 import tomllib
 import urllib.error
 import urllib.request
@@ -18,6 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from viewer_helpers import ViewerThread
 
@@ -34,6 +36,7 @@ from starship_mj.scenario import (
     with_world,
     world_to_dict,
 )
+from starship_mj.viewer.documents import DRAWING_DIGITS, MAX_DRAWN_SAMPLES, drawing_list, drawn_rows
 from starship_mj.viewer.session import Limits
 
 # SPEC section 5 target: the API's seed t_final_s equals the CLI's to 1e-9 (same cold solve).
@@ -43,6 +46,12 @@ T_FINAL_AGREEMENT_S = 1e-9
 # t_f measured for a 20 m shift of the start (docs/viewer.md), bounded here with margin.
 WARM_VS_COLD_T_FINAL_S = 5e-3
 WARM_VS_COLD_COST = 1e-3
+# Drawn arrays carry 7 significant digits: 1e-5 s of a 10 s time axis (docs/viewer.md).
+DRAWN_TIME_S = 1e-5
+# A re-plan starts from the flown state at its instant (no sensors); the drawn flight is every
+# third MuJoCo step, and the control instants (every third step at 50 Hz) are among them, so the
+# comparison is exact up to the drawn rounding (7 digits: 1e-4 m of 550 m, 1e-5 m/s of 123 m/s).
+REPLAN_START_ATOL = 1e-3
 
 
 class Server(ViewerThread):
@@ -240,6 +249,18 @@ def test_neighbouring_solve_is_warm_started(server: Server):
     assert warm["cost"] == pytest.approx(reference["cost"], rel=WARM_VS_COLD_COST)
 
 
+def test_another_state_layout_is_solved_cold(server: Server):
+    # The page switches from the seed to the realistic preset, whose plan burns propellant (a
+    # 7th state): the seed's answer cannot warm-start it, so it is solved from its own guesses.
+    realistic = scenario_to_dict(resolve_scenario_arg("realistic"))
+    assert realistic["plan"]["knows_propellant"] is True
+    assert server.post("/api/solve", {})[0] == 200
+    status, doc = server.post("/api/solve", realistic)
+    assert status == 200 and doc["viewer"]["warm_started"] is False
+    status, doc = server.post("/api/solve", {"initial": {"north_m": 5.0}})  # and back
+    assert status == 200 and doc["viewer"]["warm_started"] is False
+
+
 def test_world_changes_the_flight_not_the_plan(server: Server):
     _, calm = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
     world = {"wind": {"speed_m_s": 12.0}}
@@ -309,6 +330,18 @@ def test_mpc_flies_through_the_guidance_registry(server: Server):
     replan = doc["replan"]
     assert replan["latency"] == REPLAY_LATENCY
     assert replan["count"] >= 1 and replan["solve_ms_p50"] > 0.0
+    # Every adopted re-plan, for drawing: in order, each taking effect after it was solved, its
+    # nodes from that flight time on, starting at the flown state of that instant.
+    replans = doc["replans"]
+    assert len(replans) == replan["adopted"] > 0
+    assert [r["effect_s"] for r in replans] == sorted(r["effect_s"] for r in replans)
+    flown_t, flown_x = np.array(doc["time_s"]), np.array(doc["state"])
+    for r in replans:
+        t, x = np.array(r["time_s"]), np.array(r["state"])
+        assert r["effect_s"] >= r["solved_at_s"] and x.shape == (len(t), 6)
+        assert abs(t[0] - r["solved_at_s"]) <= DRAWN_TIME_S
+        start = np.array([np.interp(r["solved_at_s"], flown_t, flown_x[:, i]) for i in range(6)])
+        np.testing.assert_allclose(x[0], start, rtol=0, atol=REPLAN_START_ATOL)
     status, doc = server.post(
         "/api/fly", {"scenario": {"mpc": {"latency": "budget"}}, "mode": "mpc"}
     )
@@ -394,7 +427,7 @@ def test_malformed_requests(server: Server):
 
 
 def test_a_bug_is_500_with_one_line(server: Server, monkeypatch: pytest.MonkeyPatch):
-    def broken(body: Any) -> dict[str, Any]:
+    def broken(body: Any, gone: Any = None) -> dict[str, Any]:
         raise ZeroDivisionError("division by zero")
 
     monkeypatch.setattr(server.session, "solve", broken)
@@ -434,3 +467,135 @@ def test_concurrent_requests_run_one_at_a_time(server: Server):
     assert server.session.max_concurrent_jobs == 1 and server.session.jobs_run == len(bodies)
     # Each answer is its own request's: the flown start is the request's north.
     assert [r[1]["initial_state"]["north_m"] for r in results] == [0.0, 10.0, 20.0, -10.0]
+
+
+# -- the envelope (POST /api/envelope) ----------------------------------------------------------
+
+# A 2 x 1 grid next to the seed, flown in one mode: small, the sweep's cost is the test's.
+ENVELOPE_X = "altitude_m=540:560:2"
+ENVELOPE_Y = "v_up_m_s=-123:-123:1"
+
+
+def test_envelope_equals_the_cli(server: Server, cli_seed: Path, tmp_path: Path):
+    folder = tmp_path / "seed"
+    shutil.copytree(cli_seed, folder)
+    args = ["envelope", str(folder), "--x", ENVELOPE_X, "--y", ENVELOPE_Y]
+    assert cli.main([*args, "--modes", "tracking", "--no-plot", "--no-progress"]) == 0
+    cli_doc = json.loads((folder / "envelope.json").read_text())
+    body = {"scenario": {}, "x": ENVELOPE_X, "y": ENVELOPE_Y, "modes": ["tracking"]}
+    status, doc = server.post("/api/envelope", body)
+    assert status == 200, doc
+    # The same sweep (the scenario solved cold, the same continuation): the same verdicts,
+    # plans and flights, bit for bit.
+    for key in ("x", "y", "feasible", "t_final_s", "cost", "landed", "outcome", "verdict"):
+        assert doc[key] == cli_doc[key], key
+    assert doc["viewer"]["worker_was_running"] is False
+    # The worker stays up: the next envelope (the coarse grid, by default) starts at once.
+    status, doc = server.post("/api/envelope", {"scenario": {}, "modes": []})
+    assert status == 200 and doc["viewer"]["worker_was_running"] is True
+    assert len(doc["x"]["values"]) == len(doc["y"]["values"]) == 5  # run's coarse 5 x 5
+    assert doc["landed"] == {} and doc["counts"]["feasible"] >= 1
+
+
+@pytest.mark.parametrize(
+    ("body", "cli_args"),
+    [
+        ({"x": "bogus_m=1:2:3"}, ["--x", "bogus_m=1:2:3", "--y", ENVELOPE_Y]),
+        ({"x": ENVELOPE_X, "y": "v_up_m_s=1:0:3"}, ["--x", ENVELOPE_X, "--y", "v_up_m_s=1:0:3"]),
+        ({"x": ENVELOPE_X, "y": ENVELOPE_Y, "modes": ["warp"]},
+         ["--x", ENVELOPE_X, "--y", ENVELOPE_Y, "--modes", "warp"]),
+        ({"x": "altitude_m=-50:100:3", "y": ENVELOPE_Y},
+         ["--x", "altitude_m=-50:100:3", "--y", ENVELOPE_Y]),
+    ],
+)  # fmt: skip
+def test_bad_envelope_request_is_400_with_the_cli_line(
+    server: Server,
+    cli_seed: Path,
+    body: dict[str, Any],
+    cli_args: list[str],
+    capsys: pytest.CaptureFixture[str],
+):
+    capsys.readouterr()
+    assert cli.main(["envelope", str(cli_seed), *cli_args, "--no-progress"]) == 2
+    # The CLI's --modes also takes "none"; the API's plans-only is an empty list instead.
+    line = capsys.readouterr().err.strip().removesuffix("; or none to fly nothing")
+    status, doc = server.post("/api/envelope", {"scenario": {}, **body})
+    assert status == 400 and doc["error"] == line
+    assert not server.session._envelopes.running  # refused before any work
+
+
+def test_envelope_bounds(server: Server):
+    status, doc = server.post(
+        "/api/envelope", {"x": "altitude_m=500:600:8", "y": "v_up_m_s=-130:-115:8"}
+    )
+    assert status == 400 and "at most 49 points" in doc["error"] and "8 x 8" in doc["error"]
+    status, doc = server.post("/api/envelope", {"scenario": {}, "speed": 1})
+    assert status == 400 and "speed: unknown key" in doc["error"]
+    # One envelope at a time: a second one while the slot is held is answered 503 at once.
+    assert server.session._envelopes.try_acquire()
+    try:
+        status, doc = server.post("/api/envelope", {"x": ENVELOPE_X, "y": ENVELOPE_Y})
+    finally:
+        server.session._envelopes.release()
+    assert status == 503 and "another envelope" in doc["error"]
+
+
+def test_envelope_over_its_deadline_is_503_and_the_worker_stopped():
+    s = Server(Limits(envelope_s=0.2))  # far less than the worker's start alone
+    try:
+        body = {"x": ENVELOPE_X, "y": ENVELOPE_Y, "modes": ["tracking"]}
+        status, doc = s.post("/api/envelope", body)
+        assert status == 503 and "did not finish within 0.2 s" in doc["error"]
+        assert not s.session._envelopes.running
+    finally:
+        s.close()
+
+
+def test_envelope_of_an_infeasible_start_is_422(server: Server):
+    # Less thrust than weight (as test_infeasible_start_is_422), few iterations: quick to fail.
+    scenario = {"vehicle": {"max_thrust_n": 1.5e6}, "solver": {"max_iterations": 30}}
+    status, doc = server.post(
+        "/api/envelope", {"scenario": scenario, "x": ENVELOPE_X, "y": ENVELOPE_Y, "modes": []}
+    )
+    assert status == 422
+    assert doc["error"].startswith("starship-mj envelope: error: the scenario's own start has no")
+
+
+# -- what an answer carries for drawing ---------------------------------------------------------
+
+
+def test_drawn_samples_keep_the_ends_and_the_bound():
+    for n in (1, 2, 599, 600, 601, 1700, 5000):
+        rows = drawn_rows(n)
+        assert rows[0] == 0 and rows[-1] == n - 1 and len(rows) <= MAX_DRAWN_SAMPLES + 1
+        assert np.all(np.diff(rows) > 0)
+
+
+def test_drawing_lists_round_each_column_to_its_digits():
+    rng = np.random.default_rng(0)
+    values = np.column_stack([rng.uniform(0, 600, 50), rng.uniform(-1.7, 1.7, 50), np.zeros(50)])
+    drawn = np.array(drawing_list(values))
+    # Per column: within half a unit of the 7th significant digit of its largest magnitude.
+    largest = np.max(np.abs(values), axis=0)
+    unit = 10.0 ** (np.floor(np.log10(np.where(largest > 0, largest, 1.0))) - (DRAWING_DIGITS - 1))
+    assert np.all(np.abs(drawn - values) <= 0.5 * unit + 1e-12)
+    assert np.all(drawn[:, 2] == 0.0)
+    assert drawing_list(np.array([1.0, np.nan])) == [1.0, None]
+
+
+def test_a_request_whose_client_hung_up_is_not_run(server: Server):
+    # The page drops a stale flight by aborting its request; one that waited for the job slot
+    # meanwhile must not then run (it would delay the next change's solve by a whole flight).
+    body = json.dumps({"scenario": {}, "mode": "tracking"}).encode()
+    with server.session._one_job():  # a job holds the slot while the client hangs up
+        conn = http.client.HTTPConnection(server.url.removeprefix("http://"), timeout=10)
+        conn.request("POST", "/api/fly", body, {"Content-Type": "application/json"})
+        conn.close()
+        time.sleep(0.3)  # the server has read the request and waits for the slot
+    deadline = time.monotonic() + 10.0
+    while server.session.jobs_dropped == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert server.session.jobs_dropped == 1
+    assert server.session.jobs_run == 1  # only the test's own hold of the slot
+    status, doc = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
+    assert status == 200 and server.session.jobs_run == 2  # a live client's request runs

@@ -15,17 +15,27 @@ const SLIDERS = {
   // Latency in whole MuJoCo steps (1/150 s): commands take effect at step boundaries.
   "actuators.latency_s": [0, 0.1, 1 / 150], "sensors.altitude_m": [0, 3, 0.05],
   "sensors.pitch_deg": [0, 1, 0.01],
+  "wind.gust_length_s": [0.5, 10, 0.1], "actuators.gimbal_time_constant_s": [0, 0.3, 0.01],
+  "actuators.throttle_rate_max_per_s": [0, 3, 0.05],
+  "actuators.throttle_time_constant_s": [0, 0.5, 0.01], "sensors.north_m": [0, 3, 0.05],
+  "sensors.velocity_m_s": [0, 1, 0.01], "sensors.pitch_rate_deg_s": [0, 1, 0.01],
+  "mpc.replan_hz": [2, 25, 1], "mpc.budget_ms": [5, 200, 5],
 };
 // Sections shown open; the others are folded.
 const OPEN = ["initial", "vehicle", "wind", "actuators", "sensors"];
 const STATE_LABELS = ["altitude (CM), m", "north, m", "v_up, m/s", "v_north, m/s", "pitch, deg",
   "pitch rate, deg/s"];
 const DEG = 180 / Math.PI;
-const PLAN = "#2864c8", FLIGHT = "#e0701b";
+const PLAN = "#2864c8", FLIGHT = "#e0701b", ESTIMATE = "#2a9d8f";
+// An MPC's re-plans: older ones fainter; the one in effect during playback in full.
+const replanColour = (k, n) => `rgba(40, 100, 200, ${(0.12 + 0.5 * (k + 1) / n).toFixed(3)})`;
+// Playback: the flight's time runs this much faster than real time.
+const PLAYBACK_SPEEDUP = 2;
 
 const $ = (id) => document.getElementById(id);
 const app = { options: null, scenario: null, table: null, plan: null, flight: null,
-  busy: false, pending: false, cycleMs: [] };
+  envelope: null, playT: null, busy: false, pending: false, dropFlight: null, cycleMs: [],
+  cycleParts: [] };
 window.viewer = app; // for the browser test and the latency benchmark
 
 async function main() {
@@ -36,12 +46,16 @@ async function main() {
   $("preset").onchange = () => loadPreset($("preset").value);
   $("reset").onclick = () => loadPreset($("preset").value);
   $("mode").onchange = changed;
+  $("envelope").onclick = computeEnvelope;
+  $("play").onclick = play;
+  $("env").onclick = envelopeClick;
   loadPreset(app.options.presets[0]);
 }
 
 function loadPreset(name) {
   app.scenario = structuredClone(app.options.scenarios[name]);
   app.table = null;
+  app.envelope = null; // another scenario: its envelope is another one
   buildForm();
   changed();
 }
@@ -126,8 +140,11 @@ function tableField() {
 
 // -- requests: one cycle (solve, then fly) at a time; changes meanwhile coalesce into one -------
 
+// A change during a cycle waits for it to end, then one more cycle runs with the latest values;
+// if the plan has not arrived yet, the cycle's flight is dropped (the server skips a request
+// whose client hung up before it ran), so a drag redraws plans and flies only where it rests.
 function changed() {
-  if (app.busy) { app.pending = true; return; }
+  if (app.busy) { app.pending = true; if (app.dropFlight) app.dropFlight(); return; }
   cycle();
 }
 
@@ -137,10 +154,16 @@ function requestScenario() {
   return s;
 }
 
-async function post(route, body) {
+// One API call; the answer gets `timing`: when its headers arrived and how long parsing took
+// (ms, page clock), and the server's encoding time (its Server-Timing header).
+async function post(route, body, signal = undefined) {
   const r = await fetch(route, { method: "POST", headers: { "Content-Type": "application/json" },
-    body: JSON.stringify(body) });
-  const doc = await r.json();
+    body: JSON.stringify(body), signal });
+  const t0 = performance.now(), text = await r.text(), t1 = performance.now();
+  const doc = JSON.parse(text), t2 = performance.now();
+  const encode = /encode;dur=([0-9.]+)/.exec(r.headers.get("Server-Timing") || "");
+  doc.timing = { arrived: t0, read_ms: t1 - t0, parse_ms: t2 - t1, bytes: text.length,
+    encode_ms: encode ? Number(encode[1]) : null };
   if (!r.ok) throw Object.assign(new Error(doc.error), { status: r.status, doc });
   return doc;
 }
@@ -154,17 +177,30 @@ async function cycle() {
   // Both requests at once: the server runs one job at a time, and the flight waits for the plan
   // (then finds it solved), so the plan's answer travels and is drawn while the flight runs.
   const solving = post("/api/solve", scenario);
-  const flying = post("/api/fly", { scenario, mode: $("mode").value, world: {} });
+  const stale = new AbortController();
+  app.dropFlight = () => stale.abort();
+  const flying = post("/api/fly", { scenario, mode: $("mode").value, world: {} }, stale.signal);
   flying.catch(() => {}); // its error, if any, is reported below, after the plan's
   try {
     app.plan = await solving;
+    app.dropFlight = null; // from here on the flight is drawn, whatever changes meanwhile
     app.flight = null;
+    const tPlan = performance.now();
     draw();
+    const planDrawMs = performance.now() - tPlan;
+    if (stale.signal.aborted) throw Object.assign(new Error("flight dropped"), { dropped: true });
     status("flying…");
     app.flight = await flying;
+    const tFlight = performance.now();
     draw();
     const ms = performance.now() - t0;
     app.cycleMs.push(ms);
+    // Where the cycle's time went (bench/viewer_latency.py prints the medians).
+    const pt = app.plan.timing, ft = app.flight.timing;
+    app.cycleParts.push({ plan_answer_ms: pt.arrived - t0, plan_draw_ms: planDrawMs,
+      flight_answer_ms: ft.arrived - t0, read_ms: pt.read_ms + ft.read_ms,
+      parse_ms: pt.parse_ms + ft.parse_ms, encode_ms: (pt.encode_ms || 0) + (ft.encode_ms || 0),
+      flight_draw_ms: performance.now() - tFlight, flight_bytes: ft.bytes, total_ms: ms });
     // The plan was solved by whichever request the server took first: report that one's time.
     const pv = app.plan.viewer, fv = app.flight.viewer, cached = pv.cached && fv.cached;
     const how = cached ? " (cached)" : pv.warm_started || fv.warm_started ? " (warm)" : " (cold)";
@@ -172,8 +208,10 @@ async function cycle() {
       `fly ${fmt(fv.fly_s * 1e3, 0)} ms · change to drawn ${fmt(ms, 0)} ms`);
   } catch (err) {
     if (err.status === 422) { app.plan = null; app.flight = null; draw(); }
-    status(err.message, true);
+    if (err.dropped) status("plan drawn; its flight dropped: the start changed");
+    else status(err.message, true);
   }
+  app.dropFlight = null;
   document.body.dataset.cycles = String(Number(document.body.dataset.cycles) + 1);
   document.body.dataset.state = "ready";
   app.busy = false;
@@ -193,6 +231,7 @@ function draw() {
   drawVerdict();
   drawPath($("path"));
   drawSeries($("series"));
+  drawEnvelope(); // the start's mark follows the fields
 }
 
 function drawVerdict() {
@@ -212,6 +251,11 @@ function drawVerdict() {
       `<span class="${mark("pitch_rate")}">rate ${fmt(td.pitch_rate_deg_s)}°/s</span>`,
       `<span class="${mark("north_miss")}">north ${fmt(td.north_m)} m</span>`,
       `<span>flight ${fmt(f.viewer.fly_s * 1e3, 0)} ms (${f.mode})</span>`);
+    if (f.replan) {
+      const r = f.replan;
+      items.push(`<span id="replans">${r.adopted}/${r.count} re-plans adopted, ` +
+        `solve p50 ${fmt(r.solve_ms_p50, 0)} ms, max ${fmt(r.solve_ms_max, 0)} ms</span>`);
+    }
   }
   box.innerHTML = items.join("");
 }
@@ -260,8 +304,16 @@ function drawPath(canvas) {
   axes(ctx, X, Y, [n0, n1], [u0, u1], "north, m", "altitude, m", W, H, m);
   ctx.fillStyle = "#8a6d3b";
   ctx.fillRect(m, Y(0), W - 2 * m, 2); // the ground
+  const replans = inEffect(), now = app.playT;
+  replans.forEach((r, j) =>
+    line(ctx, column(r.state, 1).map(X), column(r.state, 0).map(Y),
+      now !== null && j === replans.length - 1 ? PLAN : replanColour(j, replans.length), 1));
   for (const [t, x, color] of runs) {
-    line(ctx, column(x, 1).map(X), column(x, 0).map(Y), color);
+    // During playback the flight is drawn up to the playback time.
+    const n = now === null || color !== FLIGHT ? t.length : t.findIndex((ti) => ti > now);
+    const shown = n < 0 ? x : x.slice(0, Math.max(n, 1));
+    line(ctx, column(shown, 1).map(X), column(shown, 0).map(Y), color);
+    if (now !== null && color === FLIGHT) { hull(ctx, X, Y, shown[shown.length - 1], v, color); continue; }
     // The hull at every 0.8 s of the path: its attitude along it.
     let next = 0;
     t.forEach((ti, i) => {
@@ -271,6 +323,25 @@ function drawPath(canvas) {
     });
   }
   if (app.plan) dots(ctx, column(app.plan.state, 1).map(X), column(app.plan.state, 0).map(Y), PLAN);
+}
+
+// The MPC's re-plans that took effect by the playback time (all of them when not playing).
+function inEffect() {
+  const all = (app.flight && app.flight.replans) || [];
+  return app.playT === null ? all : all.filter((r) => r.effect_s <= app.playT);
+}
+
+// Playback: the flight and, for an MPC, the plan in effect, drawn as time runs.
+function play() {
+  if (!app.flight || app.playT !== null) return; // nothing to play, or playing already
+  const t0 = performance.now(), tEnd = app.flight.time_s[app.flight.time_s.length - 1];
+  const frame = () => {
+    app.playT = ((performance.now() - t0) / 1e3) * PLAYBACK_SPEEDUP;
+    if (app.playT >= tEnd || !app.flight) app.playT = null;
+    drawPath($("path"));
+    if (app.playT !== null) requestAnimationFrame(frame);
+  };
+  requestAnimationFrame(frame);
 }
 
 // The hull as a rectangle: from the gimbal (cm_to_gimbal_m aft of the CM) to the nose.
@@ -300,10 +371,13 @@ function axes(ctx, X, Y, xr, yr, xl, yl, W, H, m) {
 function drawSeries(canvas) {
   const ctx = canvas.getContext("2d"), W = canvas.width, H = canvas.height;
   ctx.clearRect(0, 0, W, H);
+  const unit = (i) => (y) => (i >= 4 ? y * DEG : y);
+  const est = app.flight && app.flight.estimate;
   const panels = [0, 2, 3, 4, 5].map((i) => ({ label: STATE_LABELS[i],
-    plan: app.plan && [app.plan.time_s, column(app.plan.state, i).map((y) => (i >= 4 ? y * DEG : y))],
-    flight: app.flight && [app.flight.time_s,
-      column(app.flight.state, i).map((y) => (i >= 4 ? y * DEG : y))] }));
+    plan: app.plan && [app.plan.time_s, column(app.plan.state, i).map(unit(i))],
+    flight: app.flight && [app.flight.time_s, column(app.flight.state, i).map(unit(i))],
+    estimate: est && [app.flight.time_s, column(est, i).map(unit(i))],
+    replans: inEffect().map((r) => [r.time_s, column(r.state, i).map(unit(i))]) }));
   panels.push({ label: "throttle", plan: app.plan && [app.plan.control_time_s,
     column(app.plan.control, 0)], flight: app.flight && [app.flight.time_s, app.flight.throttle] });
   panels.push({ label: "gimbal, deg", plan: app.plan && [app.plan.control_time_s,
@@ -313,6 +387,11 @@ function drawSeries(canvas) {
     panels.push({ label: "wind (air toward north), m/s", plan: null,
       flight: [app.flight.time_s, column(app.flight.wind_m_s, 1)] });
   }
+  if (est) { // what the filter believed, against the truth
+    const err = (i) => est.map((e, j) => e[i] - app.flight.state[j][i]);
+    panels.push({ label: "estimate − truth, m: altitude (orange), north (teal)", plan: null,
+      flight: [app.flight.time_s, err(0)], estimate: [app.flight.time_s, err(1)] });
+  }
   const cols = 2, rows = Math.ceil(panels.length / cols), pw = W / cols, ph = H / rows;
   const tEnd = Math.max(app.plan ? app.plan.t_final_s : 1,
     app.flight && app.flight.touchdown_time_s ? app.flight.touchdown_time_s + 0.5 : 0);
@@ -320,13 +399,148 @@ function drawSeries(canvas) {
     const x0 = (j % cols) * pw + 36, y0 = Math.floor(j / cols) * ph + 14;
     const w = pw - 48, h = ph - 30;
     const sel = (s) => s && [s[0].filter((t) => t <= tEnd), s[1].filter((_, i) => s[0][i] <= tEnd)];
-    const plan = sel(p.plan), flight = sel(p.flight);
-    const [lo, hi] = extent([plan, flight].filter(Boolean).map((s) => s[1]));
+    const plan = sel(p.plan), flight = sel(p.flight), estimate = sel(p.estimate);
+    const [lo, hi] = extent([plan, flight, estimate].filter(Boolean).map((s) => s[1]));
     const X = lin(0, tEnd, x0, x0 + w), Y = lin(lo, hi, y0 + h, y0);
     axes(ctx, X, Y, [0, tEnd], [lo, hi], "t, s", p.label, W, H, 0);
+    const clip = (yv) => Math.min(y0 + h, Math.max(y0, yv)); // re-plans may leave the range
+    (p.replans || []).forEach((r, k, all) =>
+      line(ctx, r[0].map(X), r[1].map((y) => clip(Y(y))), replanColour(k, all.length), 0.8));
     if (flight) line(ctx, flight[0].map(X), flight[1].map(Y), FLIGHT, 1.3);
+    if (estimate) line(ctx, estimate[0].map(X), estimate[1].map(Y), ESTIMATE, 0.9);
     if (plan) { line(ctx, plan[0].map(X), plan[1].map(Y), PLAN, 1); dots(ctx, plan[0].map(X), plan[1].map(Y), PLAN); }
   });
+}
+
+// -- the envelope: a coarse grid of starts solved and flown on demand (POST /api/envelope) ------
+
+// Cell colours: the plan panel by verdict, a mode's panel by its flight's outcome.
+const CELL = { feasible: "#9fc3ea", infeasible: "#c9cdd2", unsolved: "#f1c8c4",
+  landed: "#3fa66b", crashed: "#f0a35a", noplan: "#e6e8eb" };
+
+async function computeEnvelope() {
+  const text = (id) => $(id).value.trim();
+  const body = { scenario: requestScenario(),
+    modes: text("env-modes").split(",").map((m) => m.trim()).filter(Boolean) };
+  if (text("env-x")) body.x = text("env-x");
+  if (text("env-y")) body.y = text("env-y");
+  $("envelope").disabled = true;
+  envStatus("computing… (a solve and a flight per point and mode)");
+  try {
+    app.envelope = await post("/api/envelope", body);
+    const e = app.envelope, c = e.counts;
+    const landed = Object.entries(c.landed).map(([m, n]) => `${m} ${n}`).join(", ");
+    envStatus(`${c.feasible}/${c.points} starts with a plan; landed: ${landed || "–"} · ` +
+      `${fmt(e.viewer.envelope_s, 1)} s · click a cell to start there`);
+  } catch (err) {
+    envStatus(err.message, true);
+  }
+  $("envelope").disabled = false;
+  document.body.dataset.envelopes = String(Number(document.body.dataset.envelopes || 0) + 1);
+  drawEnvelope();
+}
+
+function envStatus(text, error = false) {
+  $("env-status").textContent = text.replace(/\s+/g, " ");
+  $("env-status").className = error ? "error" : "";
+}
+
+// The panels (plan, then one per mode) and their cells, in canvas pixels.
+function envelopeLayout(canvas) {
+  const e = app.envelope, W = canvas.width, H = canvas.height;
+  const names = ["plan", ...Object.keys(e.landed)];
+  const nx = e.x.values.length, ny = e.y.values.length, gap = 14, top = 16, bottom = 30;
+  const left = 54, pw = (W - left - gap * (names.length - 1)) / names.length;
+  const cw = Math.min(pw / nx, (H - top - bottom) / ny), ch = cw;
+  return names.map((name, k) => ({ name, x0: left + k * (pw + gap), y0: top, cw, ch, nx, ny }));
+}
+
+function cellColour(name, i, j) {
+  const e = app.envelope;
+  if (name === "plan") return CELL[e.verdict[j][i]] || CELL.unsolved;
+  if (!e.feasible[j][i]) return CELL.noplan;
+  return e.landed[name][j][i] ? CELL.landed : CELL.crashed;
+}
+
+function drawEnvelope() {
+  const canvas = $("env"), ctx = canvas.getContext("2d");
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  const e = app.envelope;
+  if (!e || !e.x) return;
+  const xs = e.x.values, ys = e.y.values;
+  ctx.font = "11px system-ui";
+  for (const p of envelopeLayout(canvas)) {
+    ctx.fillStyle = "#1d232a";
+    ctx.fillText(p.name === "plan" ? "plan (blue: solved)" : `${p.name} (green: landed)`,
+      p.x0, p.y0 - 4);
+    for (let j = 0; j < p.ny; j++) {
+      for (let i = 0; i < p.nx; i++) {
+        // Row 0 (the lowest y) at the bottom.
+        const cx = p.x0 + i * p.cw, cy = p.y0 + (p.ny - 1 - j) * p.ch;
+        ctx.fillStyle = cellColour(p.name, i, j);
+        ctx.fillRect(cx + 1, cy + 1, p.cw - 2, p.ch - 2);
+      }
+    }
+    ctx.fillStyle = "#556";
+    ctx.fillText(`${e.x.key}: ${fmt(xs[0], 0)} … ${fmt(xs[xs.length - 1], 0)}`,
+      p.x0, p.y0 + p.ny * p.ch + 13);
+    if (p.name === "plan") {
+      ctx.save();
+      ctx.translate(p.x0 - 6, p.y0 + p.ny * p.ch);
+      ctx.rotate(-Math.PI / 2);
+      ctx.fillText(`${e.y.key}: ${fmt(ys[0], 0)} … ${fmt(ys[ys.length - 1], 0)}`, 0, 0);
+      ctx.restore();
+    }
+    startMark(ctx, p, xs, ys);
+  }
+}
+
+// Where a value falls on an axis, in cells (the centre of cell k is k + 0.5).
+function cellCoord(values, v) {
+  const n = values.length;
+  if (n === 1) return 0.5;
+  return 0.5 + ((v - values[0]) / (values[n - 1] - values[0])) * (n - 1);
+}
+
+// The page's current start, as a ring on every panel.
+function startMark(ctx, p, xs, ys) {
+  const s = app.scenario.initial, e = app.envelope;
+  const u = cellCoord(xs, s[e.x.key]), w = cellCoord(ys, s[e.y.key]);
+  const px = p.x0 + u * p.cw, py = p.y0 + (p.ny - w) * p.ch;
+  ctx.strokeStyle = "#1d232a";
+  ctx.lineWidth = 2;
+  ctx.beginPath();
+  ctx.arc(px, py, Math.max(4, p.cw * 0.18), 0, 2 * Math.PI);
+  ctx.stroke();
+}
+
+// A click on a cell of any panel moves the start there (and re-solves, as a slider would).
+function envelopeClick(event) {
+  const e = app.envelope, canvas = $("env");
+  if (!e || !e.x) return;
+  const r = canvas.getBoundingClientRect();
+  const mx = ((event.clientX - r.left) * canvas.width) / r.width;
+  const my = ((event.clientY - r.top) * canvas.height) / r.height;
+  for (const p of envelopeLayout(canvas)) {
+    const i = Math.floor((mx - p.x0) / p.cw), row = Math.floor((my - p.y0) / p.ch);
+    if (i < 0 || i >= p.nx || row < 0 || row >= p.ny) continue;
+    const j = p.ny - 1 - row;
+    setField("initial", e.x.key, e.x.values[i]);
+    setField("initial", e.y.key, e.y.values[j]);
+    changed();
+    return;
+  }
+}
+
+// Set a scenario value and show it in its field (and slider) without firing their events.
+function setField(section, key, value) {
+  app.scenario[section][key] = value;
+  const slider = $(`f-${section}.${key}`), box = $(`n-${section}.${key}`);
+  if (slider && slider.type === "range") {
+    slider.min = Math.min(Number(slider.min), value);
+    slider.max = Math.max(Number(slider.max), value);
+  }
+  for (const el of [slider, box]) if (el) el.value = value;
 }
 
 main().catch((err) => status(`cannot start: ${err.message}`, true));
