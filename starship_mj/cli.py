@@ -3,7 +3,7 @@
 Errors the library raises on purpose (:class:`~starship_mj.errors.StarshipError`) become one line on
 stderr and their exit code (SPEC section 3; docs/reliability.md); SIGINT / SIGTERM end the command
 with 130 / 143 after the cleanup the exception unwinds through; an OS error the machine caused (disk
-full, read-only folder) is exit 6. Anything else is a bug and keeps its traceback.
+full, read-only folder) and memory running out are exit 6. Anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -15,17 +15,20 @@ from collections.abc import Sequence
 from typing import Any
 
 from starship_mj import interrupts
-from starship_mj.commands import build_parser
-from starship_mj.errors import Interrupted, StarshipError
+from starship_mj.commands import build_parser, command_of
+from starship_mj.errors import Interrupted, StarshipError, environment_fault
 from starship_mj.outputs import environment_failure, is_environment_error
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
-    # Signals are ours from the start: building the parser imports the heavy libraries (seconds).
+    # Signals are ours from the start: a command's work begins by importing the engines (seconds).
+    argv = sys.argv[1:] if argv is None else list(argv)
     with interrupts.handled():
         try:
-            args = build_parser().parse_args(argv)
+            command = command_of(argv)
+            parser = build_parser(define=() if command is None else (command,))
+            args = parser.parse_args(argv)
         except (Interrupted, KeyboardInterrupt) as exc:
             return _interrupted("starship-mj", exc)
         return _run(args)
@@ -47,6 +50,10 @@ def _run(args: Any) -> int:
                 raise
             failure = environment_failure(exc, "the environment failed")
             return _fail(name, failure, failure.exit_code)
+        except MemoryError as exc:  # the machine ran out: its failure, not a bug's traceback
+            out_of_memory = environment_fault(exc, "the command")
+            assert out_of_memory is not None
+            return _fail(name, out_of_memory, out_of_memory.exit_code)
         except (Interrupted, KeyboardInterrupt) as exc:
             return _interrupted(f"starship-mj {name}", exc)
 

@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gl_helpers import gl_backend_or_skip
 
-from starship_mj.outputs import MANIFEST
+from starship_mj.outputs import MANIFEST, STAGING_PREFIX
 
 # A command that has been sent a signal must be gone within this time (s): it stops "at once",
 # i.e. after the solver iteration or flight step in progress, never after the remaining work.
@@ -244,13 +245,7 @@ def test_a_signal_mid_flight_stops_the_replay_and_keeps_outputs(folder):
 
 
 def test_a_signal_mid_render_stops_the_encoder_and_keeps_outputs(folder):
-    from starship_mj import gl_backend
-    from starship_mj.errors import RenderBackendError
-
-    try:
-        gl_backend.select_backend()
-    except RenderBackendError as exc:
-        pytest.skip(f"no off-screen GL backend: {exc}")
+    gl_backend_or_skip()  # CI (STARSHIP_MJ_REQUIRE_GL=1) fails here instead of skipping
     before = snapshot(folder)
     proc = start("render", str(folder), "--width", "640", "--height", "360")
     err, children = _interrupt_after(proc, "render: flying", signal.SIGTERM)
@@ -265,9 +260,8 @@ def test_a_signal_mid_render_stops_the_encoder_and_keeps_outputs(folder):
 # --------------------------------------------------------------------------------------------
 
 
-def _campaign(folder: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
-    return cli("montecarlo", str(folder), "--runs", "4", "--workers", "2", "--chunk-size", "1",
-               "--no-plot", "--no-progress", env=env)  # fmt: skip
+# A small campaign, one run per chunk on two workers: a lost worker loses whole runs.
+CAMPAIGN = ("--runs", "4", "--workers", "2", "--chunk-size", "1", "--no-plot", "--no-progress")
 
 
 def _runs_table(folder: Path) -> dict[str, np.ndarray]:
@@ -275,12 +269,17 @@ def _runs_table(folder: Path) -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files}
 
 
-def test_a_killed_worker_is_flown_again_and_the_campaign_is_bit_identical(folder, tmp_path):
-    assert _campaign(folder).returncode == 0
+def test_a_killed_worker_is_flown_again_and_the_campaign_is_bit_identical(
+    main_cli, folder, tmp_path, monkeypatch
+):
+    # In this process (the workers are its forks): the same code as the CLI's, without paying
+    # twice for a fresh interpreter and its engines.
+    assert main_cli("montecarlo", str(folder), *CAMPAIGN).returncode == 0
     undisturbed = _runs_table(folder)
     csv = (folder / "montecarlo_runs.csv").read_bytes()
     marker = tmp_path / "killed-one-worker"
-    result = _campaign(folder, _env(STARSHIP_MJ_FAULT_EXIT_ONCE=str(marker)))
+    monkeypatch.setenv("STARSHIP_MJ_FAULT_EXIT_ONCE", str(marker))
+    result = main_cli("montecarlo", str(folder), *CAMPAIGN)
     assert marker.exists()  # the fault did happen
     assert result.returncode == 0, result.stderr
     assert "lost with a worker" in result.stdout + result.stderr
@@ -310,6 +309,49 @@ def test_workers_lost_beyond_recovery_exit_6_and_publish_nothing(folder, tmp_pat
     assert len(lines) == 1 and "lost with their worker" in lines[0]
     assert "Traceback" not in err
     assert snapshot(folder) == before
+
+
+# The process that imported this file: the test's CLI runs here, its pool workers are forks of it.
+_TEST_PROCESS = os.getpid()
+
+
+def _out_of_memory_in_workers(*args, **kwargs):
+    """A flight that the machine fails in every worker process (the nominal one here flies)."""
+    from starship_mj.montecarlo import mujoco_flight
+
+    if os.getpid() != _TEST_PROCESS:
+        raise MemoryError("injected: cannot allocate 1 GiB")
+    return mujoco_flight(*args, **kwargs)
+
+
+def test_memory_running_out_in_a_worker_is_exit_6_not_a_result(main_cli, folder, monkeypatch):
+    from starship_mj import montecarlo
+
+    # The workers are forked from this process and look the flight up by name: they fly this one.
+    monkeypatch.setattr(montecarlo, "mujoco_flight", _out_of_memory_in_workers)
+    before = snapshot(folder)
+    result = main_cli("montecarlo", str(folder), "--runs", "4", "--workers", "2", "--no-plot",
+                      "--no-progress")  # fmt: skip
+    assert result.returncode == 6, result.stderr
+    lines = error_lines(result.stderr)
+    assert len(lines) == 1, result.stderr
+    assert "the environment failed a flight in mode open-loop (MemoryError: injected" in lines[0]
+    assert "lost with" not in result.stderr  # exit 6 at once, not flown again as a lost chunk
+    assert snapshot(folder) == before  # nothing half-written, no staging folder left
+
+
+def test_memory_running_out_in_a_command_is_exit_6_in_one_line(main_cli, folder, monkeypatch):
+    from starship_mj.commands import verify
+
+    def out_of_memory(args):
+        raise MemoryError
+
+    monkeypatch.setattr(verify, "run", out_of_memory)
+    result = main_cli("verify", str(folder))
+    assert result.returncode == 6
+    assert error_lines(result.stderr) == [
+        "starship-mj verify: error: the environment failed the command (MemoryError)"
+    ]
 
 
 def test_an_unreachable_scheduler_is_one_line_without_a_hang(folder):
@@ -464,6 +506,56 @@ def test_every_summary_records_the_solution_id_and_the_manifest_lists_the_files(
         assert json.loads((folder / name).read_text())["solution_id"] == solution["solution_id"]
     listed = set(manifest["files"])
     assert listed == {p.name for p in folder.iterdir() if p.name != MANIFEST}
+
+
+# A process that stages an output and is then killed outright, as an OOM kill would: it leaves
+# its staging folder behind (argv: the output folder).
+_KILLED_MID_PUBLISH = """
+import os, signal, sys
+from starship_mj.outputs import publish
+with publish(sys.argv[1], "verify") as staging:
+    (staging / "verify.json").write_text("{}")
+    os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def _staging_folders(folder: Path) -> set[str]:
+    return {p.name for p in folder.iterdir() if p.name.startswith(STAGING_PREFIX)}
+
+
+def test_the_next_run_removes_a_killed_runs_staging_folder_and_no_other(main_cli, folder):
+    from starship_mj.outputs import _new_staging, _staging_prefix
+
+    killed = subprocess.run([sys.executable, "-c", _KILLED_MID_PUBLISH, str(folder)], timeout=60)
+    assert killed.returncode == -signal.SIGKILL
+    leftover = _staging_folders(folder)
+    assert len(leftover) == 1  # what SIGKILL leaves: nothing could remove it
+    ours = _staging_prefix()[len(STAGING_PREFIX) :]
+    machine, pid, started = ours.rstrip("-").split(".")
+    # Not provably stale, so kept: a live run's (this process's), another machine's, an older
+    # version's (no owner in the name), a dead owner's holding a folder (not shaped like ours).
+    live = _new_staging(folder).name
+    other_machine = f"{STAGING_PREFIX}{'0' * 12}.1.1-x"
+    no_owner = f"{STAGING_PREFIX}abc123"
+    not_ours = f"{STAGING_PREFIX}{machine}.{_dead_pid()}.1-y"
+    for name in (other_machine, no_owner, not_ours):
+        (folder / name).mkdir()
+    (folder / not_ours / "sub").mkdir()
+    # Stale, so removed: this PID reused by a process started at another time.
+    reused = f"{STAGING_PREFIX}{machine}.{pid}.{int(started) - 1}-z"
+    (folder / reused).mkdir()
+    (folder / reused / "verify.json").write_text("{}")
+    result = main_cli("verify", str(folder), "--no-plot")
+    assert result.returncode == 0, result.stderr
+    assert _staging_folders(folder) == {live, other_machine, no_owner, not_ours}
+    assert json.loads((folder / "verify.json").read_text())["passed"] is True
+
+
+def _dead_pid() -> int:
+    """The PID of a process that has ended (and been reaped)."""
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait(timeout=60)
+    return child.pid
 
 
 # --------------------------------------------------------------------------------------------
