@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from flight_tolerances import AGREEMENT_MASS_KG, AGREEMENT_PITCH_DEG, AGREEMENT_POSITION_M, ISP_S
 
 from starship_mj.layout import OMEGA, R_UP
 from starship_mj.physics import G0_M_S2
@@ -18,15 +19,9 @@ from starship_mj.sim.replay import OUTCOMES
 from starship_mj.world.build import build_world
 from starship_mj.world.sensors import SensorSuite
 
-# MuJoCo RK4 at 1/150 s vs DOP853 at rtol 1e-11, the same world: the issue's limits.
-AGREEMENT_POSITION_M = 1e-3
-AGREEMENT_PITCH_DEG = 1e-3
-# The mass beside MuJoCo's RK4 vs DOP853's: the same tableau on a smooth rate, far below 1 kg.
-AGREEMENT_MASS_KG = 1e-3
 # Propellant burned vs the plan's throttle integrated by Gauss-Legendre: RK4's stage feedforward
 # reproduces the control's moments over each step (tests/test_sim.py), so only rounding is left.
 PROPELLANT_REL = 1e-12  # measured 5e-15
-ISP_S = 330.0
 
 
 @pytest.fixture(scope="module")
@@ -271,3 +266,26 @@ def test_bad_world_file_is_one_line_exit_2(solution_dir, tmp_path, capsys, text,
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and key in err, err
     assert sorted(p.name for p in solution_dir.iterdir()) == before  # before any work
+
+
+def test_the_fused_filter_flies_the_reference_filters_estimates(
+    reference, seed_scenario, realistic, monkeypatch
+):
+    """A tracked flight on the EKF through the realistic world (gyro bias estimated): the fused
+    CasADi step against the NumPy reference, estimate and sigma arrays over the whole flight."""
+    from starship_mj.world.ekf import ExtendedKalmanFilter
+
+    sections = {s: getattr(realistic, s) for s in ("wind", "actuators", "propellant", "sensors")}
+    sensors = dataclasses.replace(realistic.sensors, gyro_bias_deg_s=0.02)
+    world = _world(seed_scenario, reference, **(sections | {"sensors": sensors}))
+    assert world.gyro_bias_prior_rad_s > 0.0
+    fused = fly(reference, seed_scenario, "tracking", world=world)
+    monkeypatch.setattr(ExtendedKalmanFilter, "fused", False)
+    numpy_filter = fly(reference, seed_scenario, "tracking", world=world)
+    # Round-off of the filter's algebra, carried through the closed loop for a whole flight.
+    limit = 1e-12
+    for name in ("estimate", "estimate_sigma"):
+        a, b = getattr(fused, name), getattr(numpy_filter, name)
+        scale = np.abs(b).max(axis=0)
+        assert np.all(np.abs(a - b).max(axis=0) <= limit * scale), name
+    assert fused.outcome == numpy_filter.outcome

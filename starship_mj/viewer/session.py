@@ -23,14 +23,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 import optimize
 from starship_mj.aero import load_aero_model
+from starship_mj.envelope import Axis
 from starship_mj.errors import ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
-from starship_mj.guidance import MODES, REPLAY_LATENCY, make_controller
+from starship_mj.guidance import MODES, REPLAY_LATENCY, check_modes, make_controller
 from starship_mj.physics import VehicleParams, scenario_params
+from starship_mj.planning import plan_model
 from starship_mj.results import atomic_path, json_ready
 from starship_mj.scenario import (
     FILTERS,
@@ -41,22 +41,25 @@ from starship_mj.scenario import (
     preset_path,
     scenario_from_dict,
     scenario_to_dict,
-    state_to_initial_keys,
     with_world_sections,
-    world_to_dict,
 )
+from starship_mj.sim import MODES as SIM_MODES
 from starship_mj.sim import fly
 from starship_mj.sim.flight_world import timing_problem, with_propellant
 from starship_mj.sim.model import DEFAULT_TIMESTEP_S, timestep_divides
-from starship_mj.verify import agreement_with_flight, cross_checkable
-from starship_mj.world.build import World, build_world
+from starship_mj.viewer.documents import (
+    Flight,
+    flight_document,
+    public_scenario,
+    solution_document,
+)
+from starship_mj.viewer.envelope import NO_SEED_PLAN, EnvelopeWorker, grid_axes
+from starship_mj.world.build import build_world
 
 # The request key that carries an aero table's CSV text (the browser never names a server file).
 TABLE_TEXT_KEY = "table_csv"
 # The keys whose value is one of a few names (the page shows a menu).
 CHOICES = {"wind.turbulence": list(TURBULENCE_LEVELS), "sensors.filter": list(FILTERS)}
-# What a response shows for a table that came as text, instead of the server's private copy.
-TABLE_FROM_REQUEST = "request"
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,12 @@ class Limits:
         How long a request waits for the running job before it is answered 503 (s): longer than
         one job may take (a warm and a cold solve of at most ``max_cpu_s`` each, and a flight),
         so the page's own two requests never see it.
+    max_envelope_points : int
+        Largest envelope grid (points): 7 x 7; ``run``'s coarse grid is 5 x 5.
+    envelope_s : float
+        Wall time an envelope may take (s), the worker's start included; then it is stopped
+        and answered 503. The 5 x 5 grid in three modes takes about 10-20 s on a busy 2-core
+        machine (``docs/viewer.md``).
     """
 
     max_body_bytes: int = 1 << 20
@@ -84,6 +93,8 @@ class Limits:
     max_nodes: int = 400
     max_cpu_s: float = 5.0
     queue_wait_s: float = 20.0
+    max_envelope_points: int = 49
+    envelope_s: float = 90.0
 
 
 class RequestError(Exception):
@@ -97,6 +108,14 @@ class RequestError(Exception):
         self.status = status
         self.message = message
         self.extra = extra or {}
+
+
+class ClientGone(Exception):
+    """The request's client hung up before its job could start: nothing is run or answered."""
+
+
+# Whether a request's client has hung up (asked just before its job would start).
+Gone = Callable[[], bool]
 
 
 def cli_line(command: str, exc: BaseException) -> str:
@@ -140,20 +159,23 @@ class ViewerSession:
         self._solutions: ContentCache[optimize.Solution] = ContentCache(32)
         self._previous: optimize.Solution | None = None
         self._tables = Path(tempfile.mkdtemp(prefix="starship-mj-serve-"))
+        self._envelopes = EnvelopeWorker()
         # Diagnostics for tests and the benchmark: jobs run, and the most that ever overlapped.
         self.jobs_run = 0
+        self.jobs_dropped = 0  # not run: the client had hung up
         self.max_concurrent_jobs = 0
         self._running = 0
 
     def close(self) -> None:
-        """Remove the private table folder."""
+        """Stop the envelope worker, remove the private table folder."""
+        self._envelopes.close()
         shutil.rmtree(self._tables, ignore_errors=True)
 
     # -- requests -----------------------------------------------------------------------------
 
     def presets(self) -> dict[str, Any]:
         """``GET /api/presets``: the preset names, each one's resolved scenario, the modes."""
-        scenarios = {name: _public_scenario(load_scenario(preset_path(name))) for name in PRESETS}
+        scenarios = {name: public_scenario(load_scenario(preset_path(name))) for name in PRESETS}
         return {
             "presets": list(PRESETS),
             "scenarios": scenarios,
@@ -161,14 +183,18 @@ class ViewerSession:
             "choices": CHOICES,
         }
 
-    def solve(self, body: Any) -> dict[str, Any]:
-        """``POST /api/solve``: the ``solution.json`` document plus the trajectory's arrays."""
+    def solve(self, body: Any, gone: Gone | None = None) -> dict[str, Any]:
+        """``POST /api/solve``: the ``solution.json`` document plus the trajectory's arrays.
+
+        ``gone``: whether the request's client has hung up (then the job is not run once the
+        slot is free: :class:`ClientGone`); likewise for :meth:`fly`.
+        """
         scenario = self.scenario_from_request(body, "solve")
-        with self._one_job():
+        with self._one_job(gone):
             sol, timing = self._solution(scenario)
         return json_ready(solution_document(sol, timing))
 
-    def fly(self, body: Any) -> dict[str, Any]:
+    def fly(self, body: Any, gone: Gone | None = None) -> dict[str, Any]:
         """``POST /api/fly``: the ``replay_<mode>.json`` document plus the flown arrays.
 
         The body is ``{"scenario": {...}, "mode": ..., "world": {...}}``; the plan is the
@@ -191,22 +217,79 @@ class ViewerSession:
             )
         scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
         flown = self.world_from_request(scenario, body.get("world", {}))
-        period_s = 1.0 / scenario.tracking.control_rate_hz
-        if mode != "open-loop" and not timestep_divides(period_s, DEFAULT_TIMESTEP_S):
-            raise RequestError(
-                400,
-                f"starship-mj replay: error: tracking.control_rate_hz: the control period "
-                f"{period_s:.6g} s must be a whole number of MuJoCo steps of "
-                f"{DEFAULT_TIMESTEP_S:.6g} s, got {scenario.tracking.control_rate_hz:g} Hz",
-            )
-        with self._one_job():
+        check_control_period(scenario, (mode,), "replay")
+        with self._one_job(gone):
             sol, timing = self._solution(scenario)
             t0 = time.perf_counter()
             flight = fly_plan(sol, flown, mode)
             timing["fly_s"] = time.perf_counter() - t0
         return flight_document(flight, sol, flown, timing)
 
+    def envelope(self, body: Any) -> dict[str, Any]:
+        """``POST /api/envelope``: the ``envelope.json`` document of a coarse grid of starts.
+
+        The body is ``{"scenario": {...}, "x": "KEY=LO:HI:N", "y": ..., "modes": [...]}``, the
+        axes as ``starship-mj envelope --x/--y`` takes them (default: ``run``'s coarse grid around
+        the scenario's start, :func:`~starship_mj.envelope.coarse_axes`), ``modes`` default the
+        simulator's own laws. At most :attr:`Limits.max_envelope_points` points; the sweep runs
+        in the envelope worker (:mod:`starship_mj.viewer.envelope`), one at a time, within
+        :attr:`Limits.envelope_s`.
+        """
+        scenario, x, y, modes = self.envelope_request(body)
+        if not self._envelopes.try_acquire():
+            raise RequestError(
+                503, "starship-mj serve: error: busy: another envelope is being computed; retry"
+            )
+        try:
+            started = self._envelopes.running
+            t0 = time.perf_counter()
+            doc = self._envelopes.run(scenario, x, y, modes, self.limits.envelope_s)
+            wall_s = time.perf_counter() - t0
+        finally:
+            self._envelopes.release()
+        if doc is None:
+            raise RequestError(
+                503,
+                f"starship-mj serve: error: the envelope did not finish within "
+                f"{self.limits.envelope_s:g} s; ask for fewer points or modes",
+            )
+        if doc.get("error") == NO_SEED_PLAN:
+            raise RequestError(
+                422, f"starship-mj envelope: error: the scenario's own start has no plan: "
+                f"{doc['message']}",
+            )  # fmt: skip
+        doc["scenario"] = public_scenario(scenario)
+        doc["viewer"] = {"envelope_s": wall_s, "worker_was_running": started}
+        return doc
+
     # -- validation -----------------------------------------------------------------------------
+
+    def envelope_request(self, body: Any) -> tuple[Scenario, Axis, Axis, tuple[str, ...]]:
+        """The validated scenario, axes and modes of an envelope request (400 with the line
+        ``starship-mj envelope`` prints for the same axes or modes)."""
+        command = "envelope"
+        if not isinstance(body, dict):
+            raise RequestError(400, f"starship-mj {command}: error: request: must be a JSON object")
+        unknown = sorted(set(body) - {"scenario", "x", "y", "modes"})
+        if unknown:
+            raise RequestError(
+                400,
+                f"starship-mj {command}: error: {unknown[0]}: unknown key "
+                "(known: scenario, x, y, modes)",
+            )
+        scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
+        modes_raw = body.get("modes", list(SIM_MODES))
+        try:
+            if not isinstance(modes_raw, list) or not all(isinstance(m, str) for m in modes_raw):
+                raise ScenarioError("--modes: must be a list of mode names")
+            modes = check_modes(",".join(modes_raw)) if modes_raw else ()
+            x, y = grid_axes(
+                scenario, body.get("x"), body.get("y"), self.limits.max_envelope_points
+            )
+        except (ScenarioError, ValueError) as exc:
+            raise RequestError(400, cli_line(command, exc)) from None
+        check_control_period(scenario, modes, command)
+        return scenario, x, y, modes
 
     def scenario_from_request(self, raw: Any, command: str) -> Scenario:
         """The validated scenario of a request's JSON (the TOML structure as JSON).
@@ -287,14 +370,20 @@ class ViewerSession:
     # -- jobs -----------------------------------------------------------------------------------
 
     @contextmanager
-    def _one_job(self) -> Iterator[None]:
-        """Hold the one job slot, or answer 503 after :attr:`Limits.queue_wait_s`."""
+    def _one_job(self, gone: Gone | None = None) -> Iterator[None]:
+        """Hold the one job slot, or answer 503 after :attr:`Limits.queue_wait_s`; raise
+        :class:`ClientGone` instead of running a job whose client hung up while it waited (the
+        page drops a stale flight when the start changes again: ``docs/viewer.md``)."""
         if not self._job.acquire(timeout=self.limits.queue_wait_s):
             raise RequestError(
                 503,
                 "starship-mj serve: error: busy: another solve or flight is running "
                 f"(waited {self.limits.queue_wait_s:g} s); retry",
             )
+        if gone is not None and gone():
+            self.jobs_dropped += 1
+            self._job.release()
+            raise ClientGone
         try:
             self._running += 1
             self.max_concurrent_jobs = max(self.max_concurrent_jobs, self._running)
@@ -322,6 +411,8 @@ class ViewerSession:
     def _solve(self, scenario: Scenario, timing: dict[str, Any]) -> optimize.Solution:
         params = scenario_params(scenario)
         previous = self._previous
+        if previous is not None and not warm_startable(previous, scenario, params):
+            previous = None  # another state layout (a plan that burns propellant, or not)
         try:
             # A failed warm start goes on from the scenario's own guesses inside solve.
             sol = optimize.solve(scenario, warm_start=previous, params=params)
@@ -332,17 +423,6 @@ class ViewerSession:
             raise RequestError(400, cli_line("solve", exc)) from None
         timing["warm_started"] = sol.initial_guess == "warm start"
         return sol
-
-
-@dataclass(frozen=True)
-class Flight:
-    """One flight of a plan: the result, the world it met, the flown vehicle, its mode."""
-
-    result: Any  # sim.FlightResult
-    world: World
-    params: VehicleParams
-    mode: str
-    control_period_s: float
 
 
 def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Flight:
@@ -369,84 +449,29 @@ def fly_plan(sol: optimize.Solution, flown: Scenario, mode: str) -> Flight:
         reference, scenario, mode, world=world, stop_when_decided=True, controller=controller
     )
     params = with_propellant(scenario_params(scenario), world)
-    return Flight(result, world, params, mode, period_s)
+    return Flight(result, world, params, mode, period_s, controller)
+
+
+def warm_startable(previous: optimize.Solution, scenario: Scenario, params: VehicleParams) -> bool:
+    """Whether ``previous`` can warm-start ``scenario``'s solve: the same planned state layout
+    (the warm start's vectors are the previous NLP's, state by state)."""
+    return previous.plan.layout == plan_model(scenario, params).layout
+
+
+def check_control_period(scenario: Scenario, modes: tuple[str, ...], command: str) -> None:
+    """400 unless every closed-loop mode of ``modes`` can hold the control period to the MuJoCo
+    step (``replay``'s rule)."""
+    period_s = 1.0 / scenario.tracking.control_rate_hz
+    closed_loop = any(m != "open-loop" for m in modes)
+    if closed_loop and not timestep_divides(period_s, DEFAULT_TIMESTEP_S):
+        raise RequestError(
+            400,
+            f"starship-mj {command}: error: tracking.control_rate_hz: the control period "
+            f"{period_s:.6g} s must be a whole number of MuJoCo steps of "
+            f"{DEFAULT_TIMESTEP_S:.6g} s, got {scenario.tracking.control_rate_hz:g} Hz",
+        )
 
 
 def _table_digest(scenario: Scenario) -> str | None:
     path = scenario.aero_table_path()
     return None if path is None else hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _public_scenario(scenario: Scenario) -> dict[str, Any]:
-    """The resolved scenario for an answer: a table sent as text shows as ``"request"``."""
-    doc = scenario_to_dict(scenario)
-    if scenario.aero_table_path() is not None:
-        doc["aero"]["table"] = TABLE_FROM_REQUEST
-    return doc
-
-
-def solution_document(sol: optimize.Solution, timing: dict[str, Any]) -> dict[str, Any]:
-    """The ``solution.json`` document (audit included) plus ``time_s``, ``state``, ``control``.
-
-    ``state`` (N+1, 6) at ``time_s`` (N+1,); ``control`` (N, 2) at ``control_time_s`` (N,), the
-    collocation points. ``viewer`` holds this request's timings (``solve_s``; ``cached``,
-    ``warm_started``).
-    """
-    from optimize.audit import audit
-
-    doc = sol.summary()
-    doc["scenario"] = _public_scenario(sol.scenario)
-    doc["audit"] = audit(sol).to_dict()
-    tr = sol.trajectory
-    doc.update(
-        time_s=tr.time_s,
-        state=tr.state,
-        control=tr.control,
-        control_time_s=tr.collocation_time_s,
-        viewer=timing,
-    )
-    return doc
-
-
-def flight_document(
-    flight: Flight, sol: optimize.Solution, flown: Scenario, timing: dict[str, Any]
-) -> dict[str, Any]:
-    """The ``replay_<mode>.json`` document plus the flown arrays (``time_s``, ``state`` (n, 6),
-    ``throttle``, ``gimbal_rad``, and the world's: ``command`` (n, 2), ``wind_m_s`` (n, 2),
-    ``mass_kg`` (n,), with sensors ``estimate``), ``plan`` (the plan's ``t_final_s`` and
-    ``cost``) and this request's timings under ``viewer``."""
-    # The flight's rigid-body states (the world adds the mass if it burns).
-    result, reference = flight.result, sol.trajectory.base()
-    x0 = reference.state[0]
-    states = result.states
-    agreement = None
-    if cross_checkable(flight.mode, flight.world):  # as `replay`: solve_ivp in the same world
-        agreement = agreement_with_flight(
-            result,
-            reference,
-            flight.params,
-            x0.tolist(),
-            flight.world,
-            flight.control_period_s,
-            until_plan_end=flight.mode == "open-loop",
-        )
-    doc = json_ready(
-        {
-            "schema_version": 1,
-            **result.summary(),
-            "agreement_with_solve_ivp": agreement,
-            "initial_state": state_to_initial_keys(x0),
-            "criteria_limits": dataclasses.asdict(sol.scenario.touchdown),
-            "control_rate_hz": sol.scenario.tracking.control_rate_hz,
-            "world": world_to_dict(flown),
-            "plan": {"t_final_s": sol.t_final_s, "cost": sol.cost},
-            "viewer": timing,
-        }
-    )
-    # The arrays are finite (a diverging flight raises), so tolist() is strict JSON already.
-    arrays = {"time_s": result.time_s, "state": states}
-    arrays.update(throttle=result.throttle, gimbal_rad=result.gimbal_rad)
-    arrays.update(result.world_arrays())  # command, wind_m_s, mass_kg (, estimate, ...)
-    for name, values in arrays.items():
-        doc[name] = values.tolist() if np.all(np.isfinite(values)) else json_ready(values)
-    return doc
