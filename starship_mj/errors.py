@@ -87,6 +87,11 @@ class Interrupted(BaseException):
         self.signum = int(signum)
         super().__init__(signal.Signals(self.signum).name)
 
+    def __reduce__(self) -> tuple[type[Interrupted], tuple[int]]:
+        # Rebuilt from the signal number (its args hold the name): a stage's child process sends
+        # it back to ``run`` through a pipe (commands/stages.py).
+        return (type(self), (self.signum,))
+
     @property
     def exit_code(self) -> int:
         return 128 + self.signum

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import signal
 import threading
@@ -157,3 +158,30 @@ def test_an_interrupt_stops_and_reaps_the_children_and_leaves_no_staging(tmp_pat
     assert results == []  # neither running stage finished
     assert not any(p.name.startswith(STAGING_PREFIX) for p in tmp_path.iterdir())
     assert not any(p.suffix == ".json" and p.name != MANIFEST for p in tmp_path.iterdir())
+
+
+def test_a_child_interrupted_alone_stops_the_run_with_its_signal(tmp_path, monkeypatch):
+    # A stage's process that gets SIGTERM by itself (a `kill` of that PID) ends as an
+    # interrupted command: its Interrupted crosses the result pipe and the run stops with 143.
+    monkeypatch.setattr(interrupts, "_received", None)
+    stages = [_stage("write", tmp_path, "x", "--sleep", "30")]
+
+    def kill_the_child() -> None:
+        for _ in range(200):
+            children = multiprocessing.active_children()
+            if children:
+                time.sleep(0.5)  # let it reach its stage
+                os.kill(children[0].pid, signal.SIGTERM)
+                return
+            time.sleep(0.05)
+
+    timer = threading.Thread(target=kill_the_child)
+    t0 = time.perf_counter()
+    with interrupts.handled():
+        timer.start()
+        with pytest.raises(Interrupted) as raised:
+            run_two_at_a_time(stages, _parser(), 1, 1, [])
+    timer.join()
+    assert raised.value.exit_code == 128 + signal.SIGTERM
+    assert time.perf_counter() - t0 < 20.0
+    assert not any(p.name.startswith(STAGING_PREFIX) for p in tmp_path.iterdir())
