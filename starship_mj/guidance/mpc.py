@@ -36,6 +36,7 @@ from optimize.replan import Replan, Replanner
 from optimize.solution import Solution
 from optimize.solve import solve
 from optimize.transcription import Scaling
+from starship_mj.errors import ENVIRONMENT_FAULTS
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.layout import BASE_LAYOUT
 from starship_mj.physics import VehicleParams, mass_flow_kg_s, params_key
@@ -47,9 +48,6 @@ from starship_mj.trajectory import Trajectory
 MAX_REPLAN_CPU_S = 5.0
 # No re-plan when less than this much of the plan is left (s): the terminal law flies the end.
 MIN_HORIZON_S = 1.0
-# Out of memory, or the operating system failing a call: the environment's faults, which must
-# reach the command (exit 6) instead of counting as a failed re-plan.
-_MACHINE_FAULTS = (MemoryError, OSError)
 # Plan samples evaluated at a time (s of flight): a plan usually flies one re-plan period.
 SAMPLE_AHEAD_S = 0.25
 
@@ -260,8 +258,8 @@ class MPCController:
         try:
             new = self.replanner.solve(x, warm.solution, self.mass_kg)
             ok = new.success
-        except _MACHINE_FAULTS:
-            raise  # the machine's failure, never a failed re-plan (docs/reliability.md)
+        except ENVIRONMENT_FAULTS:
+            raise  # the machine's failure (exit 6), never a failed re-plan (docs/reliability.md)
         except Exception:  # a re-plan that raises is a failed re-plan: keep flying the old one
             ok = False
         wall_s = time.perf_counter() - wall0
