@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from starship_mj.errors import ScenarioError
+from starship_mj.errors import ScenarioError, environment_fault
 from starship_mj.layout import R_UP
 from starship_mj.scenario import InitialState, Scenario, scenario_from_dict, scenario_to_dict
 
@@ -362,7 +362,7 @@ def solve_point(
     try:
         sol = _climb(ladder, warm, warm_from, full)
     except Exception as exc:  # a failing point is recorded, never fatal
-        _reraise_interrupt()
+        _reraise_unrecordable(exc, "a point's solve")
         ladder.rungs.append(f"error: {type(exc).__name__}: {exc}"[:200])
         return PointResult(
             "unsolved", ladder.rungs[-1], ladder=tuple(ladder.rungs), diagnosis=ladder.diagnosis
@@ -428,12 +428,16 @@ def _climb(
     return ladder.solve("cold guesses, homotopy", guess=ladder.guess, elastic_guess=False)
 
 
-def _reraise_interrupt() -> None:
-    """A signal that CasADi or a callback turned into an error is an interrupt, not a failed
-    point: never recorded, never retried (docs/reliability.md)."""
+def _reraise_unrecordable(exc: Exception, doing: str) -> None:
+    """Raise what no point may record as its result (docs/reliability.md): a signal that CasADi
+    or a callback turned into an error (an interrupt, never retried), and the machine's faults
+    (:data:`~starship_mj.errors.ENVIRONMENT_FAULTS`: exit 6)."""
     from starship_mj import interrupts
 
     interrupts.check()
+    fault = environment_fault(exc, doing)
+    if fault is not None:
+        raise fault from exc
 
 
 def fly_point(solution: Any, scenario: Scenario, modes: Sequence[str]) -> dict[str, str]:
@@ -458,7 +462,7 @@ def fly_point(solution: Any, scenario: Scenario, modes: Sequence[str]) -> dict[s
             flight = fly(reference, scenario, mode, record=False, controller=controller)
             out[mode] = str(flight.outcome)
         except Exception as exc:  # a failing flight is recorded, never fatal
-            _reraise_interrupt()
+            _reraise_unrecordable(exc, f"a flight in mode {mode}")
             out[mode] = f"error: {type(exc).__name__}: {exc}"[:200]
     return out
 

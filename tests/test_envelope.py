@@ -28,7 +28,7 @@ from starship_mj.envelope import (
     with_plan_clearance,
     write_envelope,
 )
-from starship_mj.errors import ScenarioError
+from starship_mj.errors import EnvironmentFailure, ScenarioError
 from starship_mj.scenario import default_scenario
 
 # Timing fields differ between runs; everything else must be bit-identical.
@@ -291,3 +291,30 @@ def test_plan_clearance_sets_the_outline_and_approach_constraints():
     )
     assert with_plan_clearance(own).constraints.approach_accel_m_s2 == 2.5
     assert with_plan_clearance(on) == on
+
+
+@pytest.mark.parametrize("fault", [MemoryError, OSError])
+def test_a_machine_fault_is_no_point_result(base: optimize.Solution, monkeypatch, fault):
+    # Memory running out or the OS failing a call ends the sweep (exit 6); a flight's or a
+    # solve's own exception stays that point's recorded "error: ..." (docs/reliability.md).
+    import starship_mj.envelope as envelope
+    import starship_mj.sim
+
+    def broken(*args, **kwargs):
+        raise fault("the machine")
+
+    scenario = base.scenario
+    monkeypatch.setattr(starship_mj.sim, "fly", broken)
+    with pytest.raises(EnvironmentFailure, match="the machine"):
+        envelope.fly_point(base, scenario, ("tracking",))
+    monkeypatch.setattr(envelope, "_climb", broken)
+    with pytest.raises(EnvironmentFailure, match="the machine"):
+        envelope.solve_point(scenario, None, None)
+
+    def bug(*args, **kwargs):
+        raise RuntimeError("a numerical breakdown")
+
+    monkeypatch.setattr(starship_mj.sim, "fly", bug)
+    assert envelope.fly_point(base, scenario, ("tracking",))["tracking"].startswith("error:")
+    monkeypatch.setattr(envelope, "_climb", bug)
+    assert envelope.solve_point(scenario, None, None)[0].status.startswith("error:")
