@@ -25,7 +25,7 @@ from typing import Any
 
 import optimize
 from starship_mj.aero import load_aero_model
-from starship_mj.envelope import Axis
+from starship_mj.envelope import Axis, with_plan_clearance
 from starship_mj.errors import ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.guidance import MODES, REPLAY_LATENCY, check_modes, make_controller
@@ -277,7 +277,10 @@ class ViewerSession:
                 f"starship-mj {command}: error: {unknown[0]}: unknown key "
                 "(known: scenario, x, y, modes)",
             )
-        scenario = self.scenario_from_request(body.get("scenario", {}), "solve")
+        # Planned with the whole outline above the ground, as `starship-mj envelope` plans by
+        # default (--clearance on; docs/envelope.md), so the page shows the CLI's envelope.
+        requested = self.scenario_from_request(body.get("scenario", {}), "solve")
+        scenario = with_plan_clearance(requested)
         modes_raw = body.get("modes", list(SIM_MODES))
         try:
             if not isinstance(modes_raw, list) or not all(isinstance(m, str) for m in modes_raw):
