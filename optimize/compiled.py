@@ -19,7 +19,7 @@ from typing import Any
 
 import casadi as ca
 
-from starship_mj.errors import SolveError
+from starship_mj.errors import EnvironmentFailure
 
 # Folder of the compiled libraries (default ~/.cache/starship-mj/nlp; the flights' native
 # callback keeps its own beside it, starship_mj/sim/native.py).
@@ -43,7 +43,8 @@ def compiled(function: Any) -> Any:
     text = generator.dump()
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if compiler is None:
-        raise SolveError("compiled NLP functions need a C compiler (cc or gcc) on PATH")
+        # The machine lacks a tool: its failure (exit 6), not a solve that did not converge.
+        raise EnvironmentFailure("compiled NLP functions need a C compiler (cc or gcc) on PATH")
     digest = hashlib.sha256("\0".join((text, *CFLAGS, compiler)).encode()).hexdigest()[:24]
     library = cache_dir() / f"{name}_{digest}.so"
     if not library.exists():
@@ -58,9 +59,18 @@ def _build(source: Path, library: Path, compiler: str) -> None:
     library.parent.mkdir(parents=True, exist_ok=True)
     partial = library.with_suffix(f".{os.getpid()}.tmp")
     try:
-        subprocess.run([compiler, *CFLAGS, str(source), "-o", str(partial)], check=True)
+        subprocess.run(
+            [compiler, *CFLAGS, str(source), "-o", str(partial)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
         os.replace(partial, library)  # atomic: a concurrent build never leaves half a library
     except subprocess.CalledProcessError as exc:
-        raise SolveError(f"compiling {source.name} failed (exit {exc.returncode})") from exc
+        said = (exc.stderr or "").strip().splitlines()
+        detail = f": {said[-1]}" if said else ""
+        raise EnvironmentFailure(
+            f"compiling {source.name} with {compiler} failed (exit {exc.returncode}){detail}"
+        ) from exc
     finally:
         partial.unlink(missing_ok=True)

@@ -156,3 +156,28 @@ def test_compiled_derivatives_give_the_same_solve(tmp_path, monkeypatch) -> None
     transcription.clear_cache()
     optimize.solve(SEED, nodes=20)  # rebuilt: the same content loads the cached libraries
     assert sorted(p.name for p in compiled.cache_dir().glob("*.so")) == libraries
+
+
+def test_a_missing_or_failing_compiler_is_the_environments_failure(tmp_path, monkeypatch) -> None:
+    """No C compiler, or one that fails, is exit 6 (EnvironmentFailure), never a solver's
+    "did not converge" (exit 3)."""
+    import casadi as ca
+
+    from optimize import compiled
+    from starship_mj.errors import EnvironmentFailure
+
+    x = ca.SX.sym("x")
+    f = ca.Function("square", [x], [x * x])
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(compiled.shutil, "which", lambda _name: None)
+    with pytest.raises(EnvironmentFailure, match="need a C compiler"):
+        compiled.compiled(f)
+    monkeypatch.undo()
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
+    monkeypatch.setattr(
+        compiled.shutil, "which", lambda name: "/bin/false" if name == "false" else None
+    )
+    with pytest.raises(EnvironmentFailure, match="failed \\(exit 1\\)"):
+        compiled.compiled(f)
+    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob("*.tmp"))
