@@ -183,6 +183,9 @@ class MPC:
     ground_clearance: bool = True
     approach_accel_m_s2: float = 1.0
     pad_distance_weight_per_m2: float = 1e-3
+    # Re-plan (and end the descent) with the thrust-to-mass ratio the flight measures, not the
+    # model's (docs/guidance.md, "Thrust-to-mass estimate").
+    thrust_estimate: bool = True
 
 
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")

@@ -38,10 +38,18 @@ from optimize.solve import solve
 from optimize.transcription import Scaling
 from starship_mj.errors import ENVIRONMENT_FAULTS
 from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.guidance.thrust_estimate import ThrustToMassEstimate
 from starship_mj.layout import BASE_LAYOUT
 from starship_mj.physics import VehicleParams, mass_flow_kg_s, params_key
 from starship_mj.scenario import Scenario
-from starship_mj.sim.tracking import TerminalDescent, TrackingGains, correction, leg_height_m
+from starship_mj.sim.actuator_aware import ActuatorMemory, ActuatorPlant, plan_reference
+from starship_mj.sim.tracking import (
+    TerminalDescent,
+    TrackingGains,
+    command_behind_actuators,
+    correction,
+    leg_height_m,
+)
 from starship_mj.trajectory import Trajectory
 
 # CPU limit of one re-plan (s): only a runaway is stopped by it, far beyond any budget.
@@ -52,7 +60,10 @@ MIN_HORIZON_S = 1.0
 SAMPLE_AHEAD_S = 0.25
 
 _PLANS: ContentCache[Solution] = ContentCache(4)
-_REPLANNERS: ContentCache[Replanner] = ContentCache(4)
+# Re-planners by (design, thrust-to-mass step): a plan without a mass state re-plans on a vehicle
+# whose mass is the nominal one over the estimate, rounded to ETA_STEP (one solver per step).
+_REPLANNERS: ContentCache[Replanner] = ContentCache(16)
+ETA_STEP = 0.01
 N_BASE = BASE_LAYOUT.size  # the rigid-body states
 
 
@@ -124,6 +135,11 @@ class _Plan:
     period_s: float = 1.0
     states: list[list[float]] = dataclasses.field(default_factory=list)
     controls: list[list[float]] = dataclasses.field(default_factory=list)
+    # Behind non-ideal actuators: the plant, and per instant the reference of the augmented
+    # state z = [x, y_lagged, c_{k-1}, ...] and the command that flies the plan's control.
+    plant: ActuatorPlant | None = None
+    z_refs: list[list[float]] = dataclasses.field(default_factory=list)
+    c_refs: list[list[float]] = dataclasses.field(default_factory=list)
 
     @property
     def end_s(self) -> float:
@@ -137,7 +153,7 @@ class _Plan:
     def sample(self, t0_s: float, period_s: float) -> None:
         """Evaluate the plan from ``t0_s`` on, every ``period_s`` (the first chunk)."""
         self.grid_t0_s, self.period_s = t0_s, period_s
-        self.states, self.controls = [], []
+        self.states, self.controls, self.z_refs, self.c_refs = [], [], [], []
         self._extend()
 
     def index(self, j: int) -> int:
@@ -155,8 +171,13 @@ class _Plan:
         # The rigid-body states: a plan that knows the propellant carries the mass as a 7th
         # (the tracking gains and the estimate have the 6; re-plans start from the mass the
         # controller integrates from its own commands: docs/guidance.md).
-        self.states += traj.state_at(tau)[:, :N_BASE].tolist()
+        states = traj.state_at(tau)[:, :N_BASE]
+        self.states += states.tolist()
         self.controls += traj.control_at(tau).tolist()
+        if self.plant is not None:
+            c_ref, aug_ref = plan_reference(traj.control_at, tau, self.plant, traj.t_final_s)
+            self.z_refs += np.hstack([states, aug_ref]).tolist()
+            self.c_refs += c_ref.tolist()
 
 
 class MPCController:
@@ -166,11 +187,26 @@ class MPCController:
 
     def __init__(self, design: MPCDesign):
         self.d = design
-        self.terminal = TerminalDescent(design.gains)
-        self._gain_thr = design.gains.gain[:, 0, :].tolist()
-        self._gain_gim = design.gains.gain[:, 1, :].tolist()
+        g = design.gains
+        self.terminal = TerminalDescent(g)
+        self._gain_thr = g.gain[:, 0, :].tolist()
+        self._gain_gim = g.gain[:, 1, :].tolist()
         self._model = design.plan0.plan
         self.replanner = replanner(design)
+        # Behind non-ideal actuators the plans are flown by the tracking mode's actuator-aware
+        # law (its gains at the same time-to-go), the terminal law with the same memory.
+        aware = g.actuator_aware
+        self.memory: ActuatorMemory | None = None
+        self._plant: ActuatorPlant | None = None
+        if aware is not None:
+            self.memory = ActuatorMemory(aware.model, aware.plant, aware.initial_command)
+            self.terminal.memory = self.memory
+            self._plant = aware.plant
+            self._aware_thr = aware.gain[:, 0, :].tolist()
+            self._aware_gim = aware.gain[:, 1, :].tolist()
+        self.estimate: ThrustToMassEstimate | None = None
+        if design.scenario.mpc.thrust_estimate:
+            self.estimate = ThrustToMassEstimate(g.nominal, g.wind)
         self.reset()
 
     @property
@@ -181,10 +217,14 @@ class MPCController:
     def reset(self, reference: Trajectory | None = None) -> None:
         """Back to the on-board plan at t = 0, no re-plan made, the full initial mass."""
         self.terminal.reset()
+        if self.memory is not None:
+            self.memory.reset()
+        if self.estimate is not None:
+            self.estimate.reset()
         self.mass_kg = float(self.d.params.mass_kg)
         self._issued: tuple[float, float, float] | None = None  # (t, throttle, gimbal) last sent
         self.plan_history: list[PlanRecord] = []
-        self.plan = _Plan(self.d.plan0, 0.0)
+        self.plan = _Plan(self.d.plan0, 0.0, plant=self._plant)
         self.plan.sample(0.0, self.d.gains.control_period_s)
         self.pending: tuple[float, _Plan] | None = None  # (takes effect at, plan)
         self.next_replan_s = self.d.replan_period_s
@@ -199,10 +239,29 @@ class MPCController:
         self, t: float, x: tuple[float, ...], height_m: float | None = None
     ) -> tuple[float, float, float]:
         """Weight 0 and the command: the current plan tracked, or the terminal law."""
+        flown = self._flown(t)
         self._burn(t)
+        if self.estimate is not None and flown is not None:
+            self.estimate.observe(t, x, flown, self.mass_kg)
         cmd = self._command(t, x, height_m)
         self._issued = (t, cmd[1], cmd[2])
         return cmd
+
+    def _flown(self, t: float) -> tuple[float, float] | None:
+        """The controls the engine flew since the last instant, as the controller knows them:
+        its last command saturated, or behind the actuators their replay at mid-period."""
+        if self._issued is None:
+            return None
+        t_sent, thr, gim = self._issued
+        if self.memory is not None:
+            return self.memory.flown.value(0.5 * (t_sent + t))
+        return self.d.gains.saturated(thr, gim)
+
+    @property
+    def effective_mass_kg(self) -> float:
+        """The mass (kg) that gives the model's engine the measured thrust-to-mass ratio."""
+        eta = 1.0 if self.estimate is None else self.estimate.eta
+        return self.mass_kg / eta
 
     def _burn(self, t: float) -> None:
         """The known mass: the last command's propellant flow over the time since it was sent.
@@ -231,8 +290,11 @@ class MPCController:
                 PlanRecord(self.plan.start_s, t, self.plan.solution.trajectory)
             )
             self.pending = None
+        before = self.terminal.since_s
         if self.terminal.due(t, height, self.plan.end_s):
-            return (0.0, *self.terminal.command(x, height))
+            if before is None and self.estimate is not None:
+                self.terminal.mass_kg = self.effective_mass_kg
+            return (0.0, *self.terminal.command(x, height, t))
         if t >= self.next_replan_s - 1e-9:
             self.next_replan_s += self.d.replan_period_s
             if self.plan.end_s - t > MIN_HORIZON_S:
@@ -246,6 +308,9 @@ class MPCController:
         to_go = plan.end_s - t
         i = round((g.t_final_s - to_go) / g.control_period_s)
         i = min(max(i, 0), len(self._gain_thr) - 1)
+        if self.memory is not None:
+            rows = (self._aware_thr[i], self._aware_gim[i], plan.z_refs[j], plan.c_refs[j])
+            return command_behind_actuators(g, self.memory, rows, t, x)
         d_thr, d_gim = correction(self._gain_thr[i], self._gain_gim[i], plan.states[j], x[:6])
         u_plan = plan.controls[j]
         return u_plan[0] + d_thr, u_plan[1] + d_gim
@@ -256,7 +321,7 @@ class MPCController:
         warm = self.pending[1] if self.pending is not None else self.plan
         wall0, cpu0 = time.perf_counter(), time.thread_time()
         try:
-            new = self.replanner.solve(x, warm.solution, self.mass_kg)
+            new = self._solver().solve(x, warm.solution, self.effective_mass_kg)
             ok = new.success
         except ENVIRONMENT_FAULTS:
             raise  # the machine's failure (exit 6), never a failed re-plan (docs/reliability.md)
@@ -272,7 +337,14 @@ class MPCController:
             return
         self.iterations.append(new.iterations)
         latency_s = wall_s if d.latency == "measured" else d.budget_s
-        self.pending = (t + latency_s, _Plan(new, t))
+        self.pending = (t + latency_s, _Plan(new, t, plant=self._plant))
+
+    def _solver(self) -> Replanner:
+        """The re-planner for the current estimate: the design's own when the plan carries the
+        mass (the effective mass starts its mass state), else one per :data:`ETA_STEP`."""
+        if self.estimate is None or self._model.has_mass:
+            return self.replanner
+        return replanner(self.d, round(self.estimate.eta / ETA_STEP) * ETA_STEP)
 
     def summary(self) -> dict[str, Any]:
         """``replan``: count, failures, solve time percentiles (ms: wall, and this thread's CPU
@@ -300,6 +372,7 @@ class MPCController:
                 "budget_ms": self.d.budget_s * 1000.0,
                 "replan_hz": 1.0 / self.d.replan_period_s,
                 "nodes": self.d.scenario.mpc.nodes,
+                "thrust_to_mass_estimate": None if self.estimate is None else self.estimate.eta,
             }
         }
 
@@ -355,10 +428,18 @@ def bounded(problem: Scenario) -> Scenario:
     return dataclasses.replace(problem, solver=solver)
 
 
-def replanner(design: MPCDesign) -> Replanner:
-    """The re-solver of ``design``'s on-board problem (cached by content: one per process)."""
-    key = (content_hash(design.scenario), params_key(design.params), content_hash(design.scaling))
+def replanner(design: MPCDesign, eta: float = 1.0) -> Replanner:
+    """The re-solver of ``design``'s on-board problem (cached by content: one per process) on
+    the vehicle whose thrust-to-mass ratio is ``eta`` times the design's (its mass and pitch
+    inertia over ``eta``: the same vehicle with more or less propellant)."""
+    params = design.params
+    if eta != 1.0:
+        params = dataclasses.replace(
+            params,
+            mass_kg=params.mass_kg / eta,
+            pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 / eta,
+        )
+    key = (content_hash(design.scenario), params_key(params), content_hash(design.scaling))
     return _REPLANNERS.get(
-        key,
-        lambda: Replanner(bounded(design.scenario), design.plan0, design.params, design.scaling),
+        key, lambda: Replanner(bounded(design.scenario), design.plan0, params, design.scaling)
     )

@@ -357,3 +357,33 @@ def riccati_gains_cross(
     shift = np.linalg.solve(r, n_cross.T)  # R^-1 N', (n_u, n_z)
     k_v = riccati_gains(ad - bd @ shift, bd, q - n_cross @ shift, r, p_final)
     return k_v + shift
+
+
+def plan_reference(
+    control_at: Callable[[np.ndarray], np.ndarray],
+    times_s: np.ndarray,
+    plant: ActuatorPlant,
+    t_final_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The commands and the actuator part of ``z``'s reference that fly a plan from ``times_s``.
+
+    For a plan that starts mid-flight (a re-plan): the reference command at each time
+    (:func:`command_reference`), and the reference of ``[y_lagged..., c_{k-1}, ..., c_{k-m}]``:
+    the plan's control for the flown values, the reference commands one, ..., ``m`` periods
+    earlier for the history (times before the plan's start read its start).
+
+    Returns
+    -------
+    c_ref : ndarray, shape (n, n_u)
+    aug_ref : ndarray, shape (n, len(plant.lagged) + plant.history * n_u)
+    """
+    t = np.asarray(times_s, dtype=float)
+    m, n_u = plant.history, plant.n_inputs
+    back = t[None, :] - plant.period_s * np.arange(m + 1)[:, None]
+    c_all = command_reference(control_at, np.maximum(back, 0.0).ravel(), plant, t_final_s)
+    c_all = c_all.reshape(m + 1, t.size, n_u)
+    u = control_at(np.minimum(t, t_final_s))
+    cols = [u[:, j] for j in plant.lagged]
+    cols += [c_all[slot + 1][:, j] for slot in range(m) for j in range(n_u)]
+    aug = np.column_stack(cols) if cols else np.zeros((t.size, 0))
+    return c_all[0], aug

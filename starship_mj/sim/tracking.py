@@ -659,16 +659,36 @@ class TrackingController:
     def _behind_actuators(self, t: float, i: int, x: tuple[float, ...]) -> tuple[float, float]:
         """The whole command at instant ``i``: the reference command minus ``K_i (z - z_ref)``,
         kept where the actuators follow it, saturated, and recorded in the memory."""
-        memory, g = self.memory, self.g
-        assert memory is not None and g.actuator_aware is not None
-        z = (*x[: len(self._ref[i])], *memory.augmentation(t))
-        d_thr, d_gim = correction(self._aware_thr[i], self._aware_gim[i], self._aware_ref[i], z)
-        c_thr, c_gim = self._command_ref[i]
-        command = [c_thr + d_thr, c_gim + d_gim]
-        if g.actuator_aware.rate_window:
-            for j in range(2):
-                lo_rate, hi_rate = memory.rate_window(t, j)
-                command[j] = min(max(command[j], lo_rate), hi_rate)
-        out = g.saturated(command[0], command[1])
-        memory.issue(t, out)
-        return out
+        assert self.memory is not None
+        rows = (self._aware_thr[i], self._aware_gim[i], self._aware_ref[i], self._command_ref[i])
+        return command_behind_actuators(self.g, self.memory, rows, t, x)
+
+
+def command_behind_actuators(
+    gains: TrackingGains,
+    memory: ActuatorMemory,
+    rows: tuple[list[float], list[float], list[float], list[float]],
+    t: float,
+    x: tuple[float, ...],
+) -> tuple[float, float]:
+    """The actuator-aware law at control instant ``t`` (every mode that tracks a plan uses it).
+
+    ``rows = (K_thr, K_gim, z_ref, c_ref)``: the two gain rows on ``z = [x, y_lagged, c_{k-1},
+    ..., c_{k-m}]``, that state's reference and the reference command at ``t``. The command is
+    ``c_ref - K (z - z_ref)`` (``z``'s actuator part from ``memory``), kept where the actuators
+    follow it (:meth:`ActuatorMemory.rate_window`), saturated and recorded in ``memory``.
+    """
+    k_thr, k_gim, z_ref, c_ref = rows
+    aware = gains.actuator_aware
+    assert aware is not None
+    aug = memory.augmentation(t)
+    z = (*x[: len(z_ref) - len(aug)], *aug)
+    d_thr, d_gim = correction(k_thr, k_gim, z_ref, z)
+    command = [c_ref[0] + d_thr, c_ref[1] + d_gim]
+    if aware.rate_window:
+        for j in range(2):
+            lo_rate, hi_rate = memory.rate_window(t, j)
+            command[j] = min(max(command[j], lo_rate), hi_rate)
+    out = gains.saturated(command[0], command[1])
+    memory.issue(t, out)
+    return out
