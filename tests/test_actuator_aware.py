@@ -5,6 +5,7 @@
 - a pure input delay: the optimal gain is the ideal gain applied to the predicted state
   (the classical predictor result: ``K_aug = K [A^n, A^(n-1) B, ..., B]``);
 - the lag-inverse feedforward: the flown value equals the plan's control at every delayed instant;
+- a plan flown from mid-flight (the MPC's re-plans): its reference rows are the design's own;
 - ideal actuators: the augmented model IS the bare zero-order hold (bit for bit), so the seed's
   design and flights are unchanged;
 - a flight behind the realistic actuators tracks better with the design that knows them.
@@ -26,6 +27,7 @@ from starship_mj.sim.actuator_aware import (
     ActuatorPlant,
     augmented_discrete,
     command_reference,
+    plan_reference,
 )
 from starship_mj.sim.tracking import _zoh, design_tracking, planned_mass_kg
 from starship_mj.world.actuators import ActuatorChannel, ActuatorModel, FlownActuators
@@ -179,3 +181,22 @@ def test_tracking_behind_realistic_actuators_follows_the_plan_closer(
     # Observed 1.2e-3 m against 0.26 m RMS: the bare design acts ~0.13 s late (delay, lag and
     # half a hold period); a tenth leaves room for any change of the seed plan.
     assert errors["aware"] < 0.1 * errors["bare"], errors
+
+
+def test_a_plans_reference_rows_are_the_tracking_designs_own(seed_solution, seed_scenario) -> None:
+    """:func:`plan_reference` (how the MPC flies a re-plan behind the actuators) on the design's
+    reference gives the design's command and augmentation references, from the first instant
+    whose history lies inside the plan (before it the design holds the first control)."""
+    world = dataclasses.replace(
+        seed_scenario, actuators=resolve_scenario_arg("realistic").actuators
+    )
+    reference = seed_solution.trajectory.base()
+    aware = design_tracking(reference, world).actuator_aware
+    assert aware is not None and aware.plant.history >= 1
+    times = np.arange(aware.command_reference.shape[0]) * aware.plant.period_s
+    c_ref, aug_ref = plan_reference(reference.control_at, times, aware.plant, reference.t_final_s)
+    m = aware.plant.history
+    np.testing.assert_allclose(c_ref, aware.command_reference, rtol=0, atol=ROUND_OFF)
+    np.testing.assert_allclose(
+        aug_ref[m:], aware.augmentation_reference[m:], rtol=0, atol=ROUND_OFF
+    )
