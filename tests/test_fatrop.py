@@ -164,20 +164,21 @@ def test_a_missing_or_failing_compiler_is_the_environments_failure(tmp_path, mon
     import casadi as ca
 
     from optimize import compiled
+    from starship_mj import cbuild
     from starship_mj.errors import EnvironmentFailure
 
     x = ca.SX.sym("x")
     f = ca.Function("square", [x], [x * x])
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
-    monkeypatch.setattr(compiled.shutil, "which", lambda _name: None)
-    with pytest.raises(EnvironmentFailure, match="need a C compiler"):
+    monkeypatch.setattr(cbuild.shutil, "which", lambda _name: None)
+    with pytest.raises(EnvironmentFailure, match="needs a C compiler"):
         compiled.compiled(f)
     monkeypatch.undo()
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
     monkeypatch.setattr(
-        compiled.shutil, "which", lambda name: "/bin/false" if name == "false" else None
+        cbuild.shutil, "which", lambda name: "/bin/false" if name == "false" else None
     )
     with pytest.raises(EnvironmentFailure, match="failed \\(exit 1\\)"):
         compiled.compiled(f)
-    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob("*.tmp"))
+    assert not list(tmp_path.iterdir())  # no library, no half-written file

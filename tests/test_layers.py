@@ -27,6 +27,7 @@ LAYERS = {
     "starship_mj.geometry": 0,
     "starship_mj.trajectory": 0,
     "starship_mj.codegen": 0,
+    "starship_mj.cbuild": 0,  # compile C once, cache the library by content (native, EKF, NLP)
     "starship_mj.compare": 0,
     "starship_mj.results": 0,
     "starship_mj.stats": 0,

@@ -15,8 +15,10 @@ import numpy as np
 import pytest
 
 import optimize
+from starship_mj import cbuild
 from starship_mj import montecarlo as mc
 from starship_mj.campaign_world import draw_world
+from starship_mj.errors import EnvironmentFailure
 from starship_mj.scenario import resolve_scenario_arg
 from starship_mj.sim import fly
 from starship_mj.sim import native as native_module
@@ -146,7 +148,7 @@ def test_without_a_compiler_flights_fall_back_to_python(seed_solution, monkeypat
     ref, scenario = seed_solution.trajectory, seed_solution.scenario
     monkeypatch.setattr(native_module, "_LIBS", {})
     monkeypatch.setattr(native_module, "_UNAVAILABLE", [])
-    monkeypatch.setattr(native_module.shutil, "which", lambda name: None)
+    monkeypatch.setattr(cbuild.shutil, "which", lambda name: None)
     seen = []
     original = native_module.force_callback
 
@@ -158,7 +160,7 @@ def test_without_a_compiler_flights_fall_back_to_python(seed_solution, monkeypat
     result = fly(ref, scenario, "tracking", record=False)
     assert seen == ["python"] and result.landed
     assert not native_module.available()
-    with pytest.raises(RuntimeError, match="no C compiler"):
+    with pytest.raises(EnvironmentFailure, match="needs a C compiler"):
         fly(ref, scenario, "tracking", record=False, native=True)
     assert mujoco.get_mjcb_control() is None
 
@@ -184,6 +186,6 @@ def test_a_compiled_text_is_loaded_from_the_disk_cache(seed_params, monkeypatch,
         raise AssertionError("compiled again")
 
     monkeypatch.setattr(native_module, "_LIBS", {})  # a new process: only the disk remains
-    monkeypatch.setattr(native_module, "_compile", no_compiler)
+    monkeypatch.setattr(cbuild, "_compile", no_compiler)
     lib = native_module.library(source)
     assert hasattr(lib, "sm_run")

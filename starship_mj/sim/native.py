@@ -30,12 +30,8 @@ back to the Python path. Where the two could differ: a division by zero raises i
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
 import os
-import shutil
-import subprocess
-import tempfile
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -45,7 +41,9 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from starship_mj.cbuild import build, cache_folder
 from starship_mj.codegen import c_statements
+from starship_mj.errors import EnvironmentFailure
 from starship_mj.physics import VehicleParams, initial_extra_states
 from starship_mj.sim.callback import (
     _RK4_WEIGHTS,
@@ -70,7 +68,6 @@ from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
 DISABLE_ENV = "STARSHIP_MJ_NO_NATIVE"
 # Folder of the compiled libraries (default ~/.cache/starship-mj/native).
 CACHE_ENV = "STARSHIP_MJ_NATIVE_CACHE"
-_CFLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-fno-fast-math")
 _MAX_EXTRA = 4  # extra states the struct holds (the mass: 1)
 _MAX_HULL = 64  # outline points
 
@@ -441,7 +438,7 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
 
 # -- Compile once per text, cache by content ------------------------------------------------------
 
-_LIBS: dict[str, ctypes.CDLL] = {}  # by content hash and by source text
+_LIBS: dict[str, ctypes.CDLL] = {}  # by source text
 _LIBS_LOCK = threading.Lock()
 _UNAVAILABLE: list[str] = []  # why there is no native path in this process (first reason)
 
@@ -455,26 +452,6 @@ def _mujoco_paths() -> tuple[Path, Path]:
     return root / "include", libraries[0]
 
 
-def _cache_dir() -> Path:
-    env = os.environ.get(CACHE_ENV)
-    return Path(env) if env else Path.home() / ".cache" / "starship-mj" / "native"
-
-
-def _compile(source: str, target: Path, compiler: str) -> None:
-    """Build ``source`` into ``target`` (atomically: a temporary file, then a rename)."""
-    include, library = _mujoco_paths()
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        c_file, so_file = Path(tmp) / "flight.c", Path(tmp) / "flight.so"
-        c_file.write_text(source)
-        command = [compiler, *_CFLAGS, f"-I{include}", str(c_file), "-o", str(so_file),
-                   str(library), f"-Wl,-rpath,{library.parent}", "-lm"]  # fmt: skip
-        done = subprocess.run(command, capture_output=True, text=True, check=False)
-        if done.returncode != 0:
-            raise RuntimeError(f"native flight: {compiler} failed: {done.stderr.strip()[:2000]}")
-        os.replace(so_file, target)
-
-
 def _prototypes(lib: ctypes.CDLL) -> ctypes.CDLL:
     flight = ctypes.POINTER(_Flight)
     lib.sm_install.argtypes, lib.sm_install.restype = [flight], None
@@ -486,24 +463,22 @@ def _prototypes(lib: ctypes.CDLL) -> ctypes.CDLL:
 
 
 def library(source: str) -> ctypes.CDLL:
-    """The compiled ``source`` (from this process's table, the disk cache, or the compiler)."""
+    """The compiled ``source`` (from this process's table, the disk cache, or the compiler).
+
+    Raises :class:`~starship_mj.errors.EnvironmentFailure` without a working C compiler.
+    """
     lib = _LIBS.get(source)  # the text itself: str caches its hash, the lookup is O(1)
     if lib is not None:
         return lib
-    compiler = shutil.which("cc") or shutil.which("gcc")
-    if compiler is None:
-        raise RuntimeError("native flight: no C compiler (cc or gcc) on PATH")
-    key = hashlib.sha256(
-        "\0".join((source, *_CFLAGS, mujoco.__version__, compiler)).encode()
-    ).hexdigest()
     with _LIBS_LOCK:
-        lib = _LIBS.get(key)
+        lib = _LIBS.get(source)
         if lib is None:
-            path = _cache_dir() / f"flight-{key[:32]}.so"
-            if not path.exists():
-                _compile(source, path, compiler)
-            lib = _LIBS[key] = _prototypes(ctypes.CDLL(str(path)))
-        _LIBS[source] = lib
+            include, mujoco_library = _mujoco_paths()
+            link = (f"-I{include}", str(mujoco_library), f"-Wl,-rpath,{mujoco_library.parent}",
+                    "-lm")  # fmt: skip
+            path = build(source, "flight", cache_folder(CACHE_ENV, "native"), link,
+                         key=(mujoco.__version__,))  # fmt: skip
+            lib = _LIBS[source] = _prototypes(ctypes.CDLL(str(path)))
         return lib
 
 
@@ -798,7 +773,7 @@ def flight_callback(
         try:
             source = _source(params, cm_offset_m, wind is not None)
             library(source)
-        except (OSError, RuntimeError) as exc:
+        except (OSError, RuntimeError, EnvironmentFailure) as exc:
             if native:
                 raise
             _UNAVAILABLE.append(str(exc))

@@ -1,0 +1,133 @@
+"""Compile C once, cache the shared library on disk by the content of what built it.
+
+The one compile-and-cache core of the project: the flights' native callback
+(``starship_mj/sim/native.py``), the navigation filter's compiled step (``world/ekf.py``) and the
+solver's compiled derivatives (``optimize/compiled.py``) all build through :func:`build`.
+
+- **Content-hashed.** The library's name carries the sha256 of the source, the flags, the link
+  arguments, the compiler's path and the caller's extra key (a library version, say). Equal
+  sources share one library across processes and sessions; any change builds a new one.
+- **Atomic.** The compiler writes a temporary file in the cache folder, then ``os.replace``
+  renames it: a concurrent build in another worker never leaves half a library, and two
+  workers building the same text at once both end with the same complete file.
+- **The environment's failure.** No compiler, or a compiler that fails, raises
+  :class:`~starship_mj.errors.EnvironmentFailure` (exit 6) with the compiler's last line.
+- **IEEE order.** :data:`CFLAGS` forbid fast-math and FMA contraction, so compiled code does
+  each floating-point operation of its source, in order: what makes the C paths bit-identical to
+  their references (``docs/architecture.md``, "The native path").
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from starship_mj.errors import EnvironmentFailure
+
+# -O2 without fast-math and without FMA contraction: IEEE operations in source order.
+CFLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-fno-fast-math")
+DIGEST_CHARS = 32  # of the sha256 in a library's name: collisions need 2^64 texts
+
+
+def cache_folder(env: str, name: str) -> Path:
+    """``$env`` if set, else ``~/.cache/starship-mj/<name>``."""
+    value = os.environ.get(env)
+    return Path(value) if value else Path.home() / ".cache" / "starship-mj" / name
+
+
+def compiler() -> str:
+    """The C compiler's path: ``$CC`` (default ``cc``), else ``gcc``.
+
+    Raises
+    ------
+    EnvironmentFailure
+        When neither is on PATH.
+    """
+    found = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if found is None:
+        # The machine lacks a tool: its failure (exit 6), not the computation's.
+        raise EnvironmentFailure("compiled C code needs a C compiler (cc or gcc) on PATH")
+    return found
+
+
+def build(
+    source: str,
+    stem: str,
+    folder: Path,
+    link: Sequence[str] = (),
+    key: Sequence[str] = (),
+) -> Path:
+    """The shared library of ``source``, compiled on first use and cached in ``folder``.
+
+    Parameters
+    ----------
+    source
+        The whole C file.
+    stem
+        Start of the library's file name (``<stem>-<digest>.so``).
+    folder
+        The cache folder (created when missing).
+    link
+        Arguments after the source file on the compiler's line (include paths, libraries).
+    key
+        Further strings the library depends on (a library's version), hashed with the rest.
+
+    Returns
+    -------
+    Path
+        The library's path (it exists).
+    """
+    cc = compiler()
+    text = "\0".join((source, *CFLAGS, *link, cc, *key))
+    digest = hashlib.sha256(text.encode()).hexdigest()[:DIGEST_CHARS]
+    library = folder / f"{stem}-{digest}.so"
+    if not library.exists():
+        _compile(source, library, cc, link)
+    return library
+
+
+def _compile(source: str, library: Path, cc: str, link: Sequence[str]) -> None:
+    """Build ``source`` into ``library`` through a temporary file in the same folder."""
+    library.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as tmp:
+        c_file, partial = Path(tmp) / f"{library.stem}.c", Path(tmp) / library.name
+        c_file.write_text(source)
+        done = subprocess.run(
+            [cc, *CFLAGS, str(c_file), "-o", str(partial), *link],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if done.returncode != 0:
+            said = (done.stderr or "").strip().splitlines()
+            detail = f": {said[-1]}" if said else ""
+            raise EnvironmentFailure(
+                f"compiling {library.stem} with {cc} failed (exit {done.returncode}){detail}"
+            )
+        os.replace(partial, library)  # atomic: no reader ever sees half a library
+
+
+def casadi_source(function: Any) -> str:
+    """The C text of a ``casadi.Function`` (``casadi.CodeGenerator``, no header)."""
+    import casadi as ca
+
+    generator = ca.CodeGenerator(f"{function.name()}.c", {"with_header": False})
+    generator.add(function)
+    return str(generator.dump())
+
+
+def casadi_external(function: Any, folder: Path) -> Any:
+    """``function`` compiled to C, as a ``casadi.external`` of the same name, inputs and outputs.
+
+    The generated text is the cache key, so equal graphs (same constants) share one library.
+    """
+    import casadi as ca
+
+    library = build(casadi_source(function), function.name(), folder, link=("-lm",))
+    return ca.external(function.name(), str(library))

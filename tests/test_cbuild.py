@@ -1,0 +1,67 @@
+"""The shared compile-and-cache core (starship_mj/cbuild.py): content-hashed, atomic, and the
+environment's failure when the compiler is missing or fails."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from starship_mj import cbuild
+from starship_mj.errors import EnvironmentFailure
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None
+    and not os.environ.get("STARSHIP_MJ_REQUIRE_CC"),
+    reason="no C compiler",
+)  # fmt: skip
+
+SOURCE = "double twice(double x) { return 2.0 * x; }\n"
+
+
+def test_one_text_builds_once_and_another_text_builds_another(tmp_path, monkeypatch):
+    first = cbuild.build(SOURCE, "twice", tmp_path)
+    built = first.stat().st_mtime_ns
+
+    def no_compiler(*args, **kwargs):
+        raise AssertionError("compiled again")
+
+    monkeypatch.setattr(cbuild, "_compile", no_compiler)
+    assert cbuild.build(SOURCE, "twice", tmp_path) == first  # from the disk cache
+    assert first.stat().st_mtime_ns == built
+    monkeypatch.undo()
+    other = cbuild.build(SOURCE.replace("2.0", "3.0"), "twice", tmp_path)
+    keyed = cbuild.build(SOURCE, "twice", tmp_path, key=("another version",))
+    assert len({first, other, keyed}) == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        p.name for p in (first, other, keyed)
+    )  # no temporary left beside the libraries
+
+
+def test_a_failing_compile_names_the_compilers_last_line_and_leaves_nothing(tmp_path):
+    with pytest.raises(EnvironmentFailure, match=r"failed \(exit 1\): .*error"):
+        cbuild.build("this is not C;\n", "broken", tmp_path)
+    assert not list(tmp_path.iterdir())
+
+
+def test_no_compiler_is_the_environments_failure(tmp_path, monkeypatch):
+    monkeypatch.setattr(cbuild.shutil, "which", lambda _name: None)
+    with pytest.raises(EnvironmentFailure, match="needs a C compiler"):
+        cbuild.build(SOURCE, "twice", tmp_path)
+
+
+def test_a_compiled_casadi_function_is_its_virtual_machine_bit_for_bit(tmp_path):
+    """No fast-math, no FMA contraction: the C does the VM's IEEE operations in its order."""
+    x = ca.SX.sym("x", 3)
+    A = ca.SX.sym("A", 3, 3)
+    y = ca.solve(A + 4 * ca.SX.eye(3), ca.sin(x) * ca.exp(-x[0]) + ca.sqrt(x * x + 1))
+    f = ca.Function("mixed", [x, A], [y, ca.mtimes(A, A.T) @ x])
+    compiled = cbuild.casadi_external(f, tmp_path)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        args = (rng.normal(size=3), rng.normal(size=(3, 3)))
+        for want, got in zip(f(*args), compiled(*args), strict=True):
+            assert np.array_equal(np.asarray(want), np.asarray(got))
