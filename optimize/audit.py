@@ -31,6 +31,7 @@ import numpy as np
 
 from optimize.solution import Solution
 from optimize.transcription import running_cost
+from starship_mj.fingerprint import ContentCache
 from starship_mj.physics import (
     BASE_LAYOUT,
     N_CONTROLS,
@@ -58,7 +59,7 @@ MU_ZERO_TOL = 1e-6
 # |mu| * (distance to the bound mu claims) above this breaks complementarity; IPOPT ends with
 # products ~ its barrier parameter (< 1e-8 at tol 1e-8).
 COMPLEMENTARITY_TOL = 1e-6
-# Target of issue 3: max |H| at 100 nodes.
+# The audit's target: max |H| at 100 nodes (docs/optimize.md, "Pontryagin audit").
 HAMILTONIAN_TARGET = 1e-4
 
 
@@ -97,14 +98,15 @@ class AuditReport:
         return asdict(self)
 
 
-_H_CACHE: dict[tuple[Any, ...], ca.Function] = {}
+# Hamiltonian functions by vehicle parameters and wind (contents, not ids); a few suffice: a
+# sweep audits one vehicle at a time.
+H_CACHE_SIZE = 8
+_H_CACHE: ContentCache[ca.Function] = ContentCache(H_CACHE_SIZE)
 
 
 def _hamiltonian_functions(model: PlanModel) -> ca.Function:
     key = (params_key(model.params), model.wind)
-    if key not in _H_CACHE:
-        _H_CACHE[key] = _build_hamiltonian_function(model)
-    return _H_CACHE[key]
+    return _H_CACHE.get(key, lambda: _build_hamiltonian_function(model))
 
 
 def _build_hamiltonian_function(model: PlanModel) -> ca.Function:

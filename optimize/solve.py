@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import weakref
 from typing import Any
 
 import numpy as np
@@ -625,6 +626,9 @@ class _Runs:
         return dataclasses.replace(solution, refined=not _is_uniform(mesh))
 
 
+# The ids of the built NLPs alive and already used. BuiltNLP compares by value (an unhashable
+# dataclass), hence ids; each one leaves the set when its NLP is collected, so a new NLP built
+# later at a recycled address counts as fresh, and the set never outgrows the NLP caches.
 _SEEN: set[int] = set()
 
 
@@ -634,6 +638,7 @@ def _fresh(nlp: BuiltNLP) -> bool:
     if key in _SEEN:
         return False
     _SEEN.add(key)
+    weakref.finalize(nlp, _SEEN.discard, key)
     return True
 
 

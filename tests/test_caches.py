@@ -103,3 +103,43 @@ def test_tracking_gains_follow_the_reference_content(seed_solution, seed_scenari
     other = tracking_gains(copy(moved), seed_scenario, seed_params)
     assert other is not first
     assert other.final_north_m == first.final_north_m + 5.0
+
+
+def test_a_used_nlp_forgets_its_id_when_it_is_collected():
+    """``optimize.solve`` books an NLP's build time on its first use, keyed by id: an id outliving
+    its NLP would make a new NLP built at the recycled address look used (build time 0)."""
+    import gc
+    import importlib
+
+    solve_module = importlib.import_module("optimize.solve")  # the package exports the function
+
+    class StandIn:  # _fresh reads only the object's identity and lifetime
+        pass
+
+    nlp = StandIn()
+    assert solve_module._fresh(nlp)
+    assert not solve_module._fresh(nlp)
+    key = id(nlp)
+    del nlp
+    gc.collect()
+    assert key not in solve_module._SEEN
+
+
+def test_hamiltonian_functions_are_cached_by_content_and_bounded(seed_params, monkeypatch):
+    import importlib
+
+    from starship_mj.planning import PlanModel
+
+    audit = importlib.import_module("optimize.audit")  # the package exports the function
+
+    monkeypatch.setattr(audit, "_build_hamiltonian_function", lambda model: object())
+    audit._H_CACHE.clear()
+    first = audit._hamiltonian_functions(PlanModel(seed_params))
+    twin = dataclasses.replace(seed_params)  # another object, equal contents: a hit
+    assert twin is not seed_params
+    assert audit._hamiltonian_functions(PlanModel(twin)) is first
+    for i in range(audit.H_CACHE_SIZE + 3):
+        other = dataclasses.replace(seed_params, mass_kg=seed_params.mass_kg + i + 1.0)
+        assert audit._hamiltonian_functions(PlanModel(other)) is not first
+    assert len(audit._H_CACHE) == audit.H_CACHE_SIZE
+    audit._H_CACHE.clear()  # the next audit builds the real function again
