@@ -22,7 +22,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from starship_mj.errors import ScenarioError, SolutionFolderError
+from starship_mj.errors import ScenarioError, SolutionFolderError, environment_fault
 from starship_mj.inputs import read_regular_file
 from starship_mj.outputs import SOLUTION_NPZ, solution_id_of
 from starship_mj.scenario import Scenario, scenario_from_dict
@@ -217,6 +217,10 @@ def load_solution(folder: str | Path, require_optimal: bool = True) -> SolutionF
     try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
+    except MemoryError as exc:  # the machine's fault, not the file's (exit 6, docs/reliability.md)
+        fault = environment_fault(exc, f"reading {npz_path}")
+        assert fault is not None
+        raise fault from None
     except Exception as exc:  # zipfile/pickle/ValueError: any unreadable npz
         raise SolutionFolderError(f"{npz_path}: corrupt ({type(exc).__name__}: {exc})") from None
     missing = [k for k in TRAJECTORY_ARRAYS if k not in arrays]

@@ -354,6 +354,24 @@ def test_memory_running_out_in_a_command_is_exit_6_in_one_line(main_cli, folder,
     ]
 
 
+def test_memory_running_out_reading_the_solution_is_exit_6_not_a_corrupt_file(
+    main_cli, folder, monkeypatch
+):
+    from starship_mj import results
+
+    def out_of_memory(*args, **kwargs):
+        raise MemoryError("injected: cannot allocate")
+
+    # Every command reads its solution through results.load_solution: its np.load runs out here.
+    monkeypatch.setattr(results.np, "load", out_of_memory)
+    result = main_cli("verify", str(folder))
+    assert result.returncode == 6, result.stderr
+    lines = error_lines(result.stderr)
+    assert len(lines) == 1 and "corrupt" not in lines[0], result.stderr
+    assert "the environment failed reading" in lines[0] and "solution.npz" in lines[0]
+    assert "MemoryError: injected" in lines[0]
+
+
 def test_an_unreachable_scheduler_is_one_line_without_a_hang(folder):
     from starship_mj.montecarlo import SCHEDULER_TIMEOUT_S
 
