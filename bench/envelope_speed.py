@@ -9,7 +9,7 @@ feasible points with the outcome of every point that did not land.
 
     python bench/envelope_speed.py [--workers 2] [--sizes 7,21] [--modes tracking] [--json FILE]
 
-Targets (issue 17): 21 x 21 <= 60 s and 7 x 7 <= 20 s on 2 cores; seed inside, low-fast corner
+Targets (docs/envelope.md): 21 x 21 <= 60 s and 7 x 7 <= 20 s on 2 cores; seed inside, low-fast corner
 outside; tracking lands >= 90 % of the feasible points of a moderate grid.
 """
 

@@ -16,7 +16,7 @@ every failure with its start and IPOPT's status.
 
     python bench/solver_robustness.py [--starts 500] [--seed 0] [--workers 2] [--grid 11]
 
-Target (issue 17): >= 99.5 % of 500 starts converge.
+Target (docs/envelope.md, "Solver robustness"): >= 99.5 % of 500 starts converge.
 """
 
 from __future__ import annotations

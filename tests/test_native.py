@@ -1,7 +1,7 @@
 """The native (C) flight against the Python reference: the same flights, sample for sample.
 
 Both paths perform the same IEEE operations in the same order (``starship_mj/sim/native.py``),
-so the comparison is exact; the issue's limit is 1e-12.
+so the comparison is exact: equality, not a tolerance.
 """
 
 from __future__ import annotations

@@ -29,7 +29,8 @@ REGRESSION_COST = 1.489312081
 # IPOPT stops at tol 1e-8 (scaled); 1e-7 relative leaves room for platform round-off while a
 # change of the node count (100 -> 200 moves t_f by ~1e-6) still fails.
 REGRESSION_REL_TOL = 1e-7
-# Boundary conditions are variable bounds: met to round-off after unscaling (issue 3: 1e-6).
+# Boundary conditions are variable bounds: met to round-off after unscaling (1e-6 m or m/s is
+# far above it and far below any physical meaning).
 BOUNDARY_TOL = 1e-6
 # IPOPT ends within its bound_relax_factor (1e-8, relative) of a bound.
 BOUND_TOL = 1e-7
@@ -46,7 +47,7 @@ LAMBDA_R_REL_TOL = 1e-6
 # [solver] max_cpu_s = 5 CPU s plus one run's overshoot), not a speed target. CPU seconds: the
 # limit bounds CPU time, so a loaded machine does not change the verdict or this bound.
 INFEASIBLE_MAX_CPU_S = 20.0
-# Issue 3's Hamiltonian target at 100 nodes.
+# The audit's Hamiltonian target at 100 nodes (docs/optimize.md, "Pontryagin audit").
 HAMILTONIAN_TARGET = 1e-4
 # dH/du + mu = 0 holds to IPOPT's dual infeasibility tolerance (scaled), ~1e-8 in practice.
 STATIONARITY_TOL = 1e-6

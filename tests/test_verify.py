@@ -14,7 +14,8 @@ import pytest
 from starship_mj.results import save_solution
 from starship_mj.verify import INTERPOLATIONS, propagate, state_errors, verify_solution
 
-# Issue 4's targets at 100 nodes with the transcription's own control interpolant.
+# Re-propagation targets at 100 nodes with the transcription's own control interpolant: a tenth
+# of `starship-mj verify`'s default tolerances (starship_mj/verify.py).
 FINAL_POSITION_TARGET_M = 1e-3
 FINAL_PITCH_TARGET_DEG = 1e-3
 
