@@ -33,6 +33,9 @@ from starship_mj.errors import EnvironmentFailure
 # -O2 without fast-math and without FMA contraction: IEEE operations in source order.
 CFLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-fno-fast-math")
 DIGEST_CHARS = 32  # of the sha256 in a library's name: collisions need 2^64 texts
+# Set (to anything) to run no compiled code: flights fly the Python path, the filter its
+# CasADi virtual machine (the references the compiled paths are tested against).
+DISABLE_ENV = "STARSHIP_MJ_NO_NATIVE"
 
 
 def cache_folder(env: str, name: str) -> Path:
@@ -83,13 +86,23 @@ def build(
     Path
         The library's path (it exists).
     """
-    cc = compiler()
-    text = "\0".join((source, *CFLAGS, *link, cc, *key))
-    digest = hashlib.sha256(text.encode()).hexdigest()[:DIGEST_CHARS]
-    library = folder / f"{stem}-{digest}.so"
+    library = library_path(source, stem, folder, link, key)
     if not library.exists():
-        _compile(source, library, cc, link)
+        _compile(source, library, compiler(), link)
     return library
+
+
+def library_path(
+    source: str, stem: str, folder: Path, link: Sequence[str] = (), key: Sequence[str] = ()
+) -> Path:
+    """Where :func:`build` keeps (or will keep) the library of these arguments; compiles nothing.
+
+    Raises :class:`~starship_mj.errors.EnvironmentFailure` without a C compiler (its path is
+    part of the key).
+    """
+    text = "\0".join((source, *CFLAGS, *link, compiler(), *key))
+    digest = hashlib.sha256(text.encode()).hexdigest()[:DIGEST_CHARS]
+    return folder / f"{stem}-{digest}.so"
 
 
 def _compile(source: str, library: Path, cc: str, link: Sequence[str]) -> None:

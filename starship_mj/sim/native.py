@@ -41,6 +41,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from starship_mj import cbuild
 from starship_mj.cbuild import build, cache_folder
 from starship_mj.codegen import c_statements
 from starship_mj.errors import EnvironmentFailure
@@ -64,8 +65,7 @@ from starship_mj.sim.flight_world import ActuatorControl
 from starship_mj.world.actuators import TIME_EPS_S
 from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
 
-# Set (to anything) to fly the Python path only.
-DISABLE_ENV = "STARSHIP_MJ_NO_NATIVE"
+DISABLE_ENV = cbuild.DISABLE_ENV  # set (to anything): fly the Python path only
 # Folder of the compiled libraries (default ~/.cache/starship-mj/native).
 CACHE_ENV = "STARSHIP_MJ_NATIVE_CACHE"
 _MAX_EXTRA = 4  # extra states the struct holds (the mass: 1)

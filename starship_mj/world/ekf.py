@@ -14,6 +14,7 @@ omega + bias)`` of :mod:`starship_mj.world.sensors`.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -21,6 +22,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from starship_mj import cbuild
+from starship_mj.errors import EnvironmentFailure
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.layout import N_STATES, OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.physics import CALM_WIND_M_S, VehicleParams, casadi_ops, rhs
@@ -106,6 +109,7 @@ class _FilterModel:
     update: Any
     measure: Any  # x -> (h(x), H(x))
     linear_h: tuple[np.ndarray, np.ndarray] | None  # (H, h(0)) when h is affine
+    native: _NativeStep  # ``step`` compiled to C, when it pays (:data:`COMPILE_AFTER_FILTERS`)
 
 
 def _symbolic_update(h_H: Any, x: Any, P: Any, z: Any, R: Any) -> Any:
@@ -143,12 +147,52 @@ def _filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _Fi
         "ekf_step", [packed], [_symbolic_update(h_H, x_pred, F @ P @ F.T + Q, zs, R)]
     )
     update = ca.Function("ekf_update", [packed], [_symbolic_update(h_H, xs, P, zs, R)])
-    return _FilterModel(n, m, p, _packed(f_d), step, update, h_H, linear_h)
+    return _FilterModel(n, m, p, _packed(f_d), step, update, h_H, linear_h, _NativeStep(step))
 
 
 # One build per (dynamics, step, measurement) per process: a campaign's flights share the
 # filter's model, and building it (RK4 map, Jacobians, the fused step) costs milliseconds.
 _FILTER_MODELS: ContentCache[_FilterModel] = ContentCache(8)
+
+# The fused step compiled to C (starship_mj/cbuild.py): ~17 -> ~2 us a sample, bit for bit the
+# virtual machine's (tests/test_navigation.py), so a filter may switch at any flight. Compiling
+# costs ~1-2 s once per filter model and machine (the library is cached on disk): a process
+# compiles from its COMPILE_AFTER_FILTERS-th filter of one model on (a campaign), and uses a
+# library already on disk from the first (a single flight never waits for the compiler).
+COMPILE_AFTER_FILTERS = 8
+CACHE_ENV = "STARSHIP_MJ_EKF_CACHE"  # default ~/.cache/starship-mj/ekf
+
+
+class _NativeStep:
+    """The fused step's compiled form for one :class:`_FilterModel`, made when it pays."""
+
+    def __init__(self, step: Any) -> None:
+        self._step = step
+        self.filters = 0  # made in this process
+        self._source: str | None = None
+        self.call: Any | None = None  # the casadi.external, once built or found
+        self.failed = False  # no compiler, or it failed: the virtual machine from then on
+
+    def function(self) -> Any:
+        """The step a new filter should call: compiled when it is (or now gets) built."""
+        self.filters += 1
+        if self.call is None and not self.failed and not os.environ.get(cbuild.DISABLE_ENV):
+            self._find_or_build()
+        return self._step if self.call is None else self.call
+
+    def _find_or_build(self) -> None:
+        if self._source is None:
+            self._source = cbuild.casadi_source(self._step)
+        folder = cbuild.cache_folder(CACHE_ENV, "ekf")
+        name = self._step.name()
+        try:
+            path = cbuild.library_path(self._source, name, folder, ("-lm",))
+            if path.exists() or self.filters >= COMPILE_AFTER_FILTERS:
+                self.call = ca.external(
+                    name, str(cbuild.build(self._source, name, folder, ("-lm",)))
+                )
+        except EnvironmentFailure:
+            self.failed = True
 
 
 def filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _FilterModel:
@@ -271,7 +315,7 @@ class ExtendedKalmanFilter:
         self._predict = _BufferedCall(model.predict)
         # The fused calls' shared input [x; vec P; u; z; vec Q; vec R]: the state lives in its
         # head, Q and R are written once.
-        self._step = _BufferedCall(model.step)
+        self._step = _BufferedCall(model.native.function() if self.fused else model.step)
         self._update = _BufferedCall(model.update, self._step.arg)
         arg = self._step.arg
         n_state = n + n * n
