@@ -186,6 +186,10 @@ class MPC:
     # Re-plan (and end the descent) with the thrust-to-mass ratio the flight measures, not the
     # model's (docs/guidance.md, "Thrust-to-mass estimate").
     thrust_estimate: bool = True
+    # Throttle the re-plans leave to the feedback (a share of full throttle): a minimum-effort
+    # plan rides the limit where the braking is hardest. A re-plan that cannot land within it is
+    # made again at full throttle (docs/guidance.md, "Margin and fallback").
+    throttle_margin: float = 0.05
 
 
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
@@ -702,6 +706,11 @@ def _validate_controllers(s: Scenario, require: Callable[[bool, str, str], None]
     require(m.max_iterations >= 1, "mpc.max_iterations", f"must be >= 1, got {m.max_iterations}")
     for key in ("approach_accel_m_s2", "pad_distance_weight_per_m2"):
         require(getattr(m, key) >= 0, f"mpc.{key}", f"must be >= 0, got {getattr(m, key)}")
+    require(
+        0 <= m.throttle_margin < s.vehicle.throttle_max - s.vehicle.throttle_min,
+        "mpc.throttle_margin",
+        f"must be in [0, throttle_max - throttle_min), got {m.throttle_margin}",
+    )
     require(
         m.approach_accel_m_s2 == 0 or m.ground_clearance,
         "mpc.approach_accel_m_s2",

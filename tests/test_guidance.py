@@ -341,3 +341,45 @@ def test_report_compares_the_flown_modes(tmp_path):
     assert "| pd (campaign) | 0.9 | [0.6, 1] | hard_landing 1 | 0.81 |" in text
     assert "| mpc (campaign) | 1 | [0.7, 1] | none | 0.81 |" in text
     assert "| 71 | 2 | 9.5 | 30.25 | 41 | measured |" in text
+
+
+# The thrust-to-mass estimate against the flown vehicle's: the regression integrates the model's
+# accelerations with the trapezoidal rule at the control instants, MuJoCo with RK4 at 1 ms
+# (observed 1e-5 for a 7 % heavier, 3 % weaker vehicle seen without sensor noise).
+ETA_TOL = 1e-3
+
+
+def test_mpc_measures_the_flown_thrust_to_mass_ratio(seed_solution, seed_scenario):
+    """A vehicle 7 % heavier with a 3 % weaker engine: the estimate is 0.97 / 1.07 of the
+    model's, and the re-plans start from the mass that gives the model's engine that ratio."""
+    from starship_mj.sim.replay import nominal_params
+
+    ref = seed_solution.trajectory
+    p = nominal_params(seed_scenario)
+    flown = dataclasses.replace(
+        p,
+        mass_kg=p.mass_kg * 1.07,
+        pitch_inertia_kg_m2=p.pitch_inertia_kg_m2 * 1.07,
+        max_thrust_n=p.max_thrust_n * 0.97,
+    )
+    c = guidance.make_controller("mpc", ref, seed_scenario, latency_default="budget")
+    result = fly(ref, seed_scenario, "mpc", controller=c, flown_params=flown, record=False)
+    assert c.estimate is not None
+    assert c.estimate.eta == pytest.approx(0.97 / 1.07, abs=ETA_TOL)
+    assert result.summary()["replan"]["thrust_to_mass_estimate"] == c.estimate.eta
+    # Without a mass state the re-plans fly a vehicle of mass m0 / eta (one solver per step).
+    solver = c._solver()
+    eta_q = round(c.estimate.eta / mpc_module.ETA_STEP) * mpc_module.ETA_STEP
+    assert solver.model.params.mass_kg == pytest.approx(p.mass_kg / eta_q, rel=ROUND_OFF)
+    assert result.landed, result.detail
+
+
+def test_without_the_estimate_the_mpc_replans_on_the_model(seed_solution, seed_scenario):
+    scenario = dataclasses.replace(
+        seed_scenario, mpc=dataclasses.replace(seed_scenario.mpc, thrust_estimate=False)
+    )
+    c = guidance.make_controller(
+        "mpc", seed_solution.trajectory, scenario, latency_default="budget"
+    )
+    assert c.estimate is None and c._solver() is c.replanner
+    assert c.effective_mass_kg == c.mass_kg

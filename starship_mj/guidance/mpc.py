@@ -85,6 +85,9 @@ class MPCDesign:
     latency: str
     replan_period_s: float
     budget_s: float
+    # The on-board problem at full throttle (no margin): a re-plan that fails within the margin
+    # is made again on it; None without a margin.
+    full_throttle: Scenario | None = None
 
 
 def initial_plan(scenario: Scenario, params: VehicleParams) -> Solution:
@@ -98,6 +101,7 @@ def design_mpc(
     scenario: Scenario, params: VehicleParams, gains: TrackingGains, latency_default: str
 ) -> MPCDesign:
     """The MPC's shared part; ``latency_default`` replaces the scenario's ``"auto"``."""
+    full = onboard_problem(scenario, margin=False)
     scenario = onboard_problem(scenario)
     plan0 = initial_plan(scenario, params)
     vec = plan0.nlp_vectors
@@ -117,6 +121,7 @@ def design_mpc(
         latency=latency_default if m.latency == "auto" else m.latency,
         replan_period_s=1.0 / m.replan_hz,
         budget_s=m.budget_ms / 1000.0,
+        full_throttle=full if m.throttle_margin > 0 else None,
     )
 
 
@@ -232,6 +237,7 @@ class MPCController:
         self.solve_cpu_ms: list[float] = []  # this thread's CPU time of each re-solve
         self.failures = 0
         self.over_budget = 0
+        self.full_throttle = 0  # re-plans adopted from the full-throttle retry
         self.adopted: list[tuple[float, float]] = []  # (flight time, plan start) of each switch
         self.iterations: list[int] = []  # IPOPT iterations of each successful re-solve
 
@@ -273,8 +279,7 @@ class MPCController:
         if self._issued is None or not model.has_mass:
             return
         t_sent, thr, gim = self._issued
-        v = self.d.scenario.vehicle
-        thr = min(max(thr, v.throttle_min), v.throttle_max)
+        thr = self.d.gains.saturated(thr, gim)[0]
         flow = mass_flow_kg_s((thr, gim), model.params)
         self.mass_kg = max(self.mass_kg + float(flow) * (t - t_sent), model.dry_mass_kg)
 
@@ -322,6 +327,9 @@ class MPCController:
         wall0, cpu0 = time.perf_counter(), time.thread_time()
         try:
             new = self._solver().solve(x, warm.solution, self.effective_mass_kg)
+            if not new.success and d.full_throttle is not None:
+                new = self._solver(full=True).solve(x, warm.solution, self.effective_mass_kg)
+                self.full_throttle += new.success
             ok = new.success
         except ENVIRONMENT_FAULTS:
             raise  # the machine's failure (exit 6), never a failed re-plan (docs/reliability.md)
@@ -339,12 +347,16 @@ class MPCController:
         latency_s = wall_s if d.latency == "measured" else d.budget_s
         self.pending = (t + latency_s, _Plan(new, t, plant=self._plant))
 
-    def _solver(self) -> Replanner:
+    def _solver(self, full: bool = False) -> Replanner:
         """The re-planner for the current estimate: the design's own when the plan carries the
-        mass (the effective mass starts its mass state), else one per :data:`ETA_STEP`."""
-        if self.estimate is None or self._model.has_mass:
+        mass (the effective mass starts its mass state), else one per :data:`ETA_STEP`; with
+        ``full``, the same at full throttle."""
+        eta = 1.0
+        if self.estimate is not None and not self._model.has_mass:
+            eta = round(self.estimate.eta / ETA_STEP) * ETA_STEP
+        if not full and eta == 1.0:
             return self.replanner
-        return replanner(self.d, round(self.estimate.eta / ETA_STEP) * ETA_STEP)
+        return replanner(self.d, eta, full)
 
     def summary(self) -> dict[str, Any]:
         """``replan``: count, failures, solve time percentiles (ms: wall, and this thread's CPU
@@ -360,6 +372,7 @@ class MPCController:
                 "count": int(ms.size),
                 "failures": int(self.failures),
                 "over_budget": int(self.over_budget),
+                "full_throttle": int(self.full_throttle),
                 "adopted": len(self.adopted),
                 "solve_ms_p50": pct(50),
                 "solve_ms_p99": pct(99),
@@ -401,14 +414,20 @@ class PlanRecord:
         return {"time_s": tr.time_s + self.solved_at_s, "state": tr.state[:, :N_BASE]}
 
 
-def onboard_problem(scenario: Scenario) -> Scenario:
+def onboard_problem(scenario: Scenario, margin: bool = True) -> Scenario:
     """The problem the MPC re-solves: ``scenario`` with the ``[mpc]`` plan constraints and cost.
 
     ``[mpc] ground_clearance``, ``approach_accel_m_s2`` and ``pad_distance_weight_per_m2`` replace
     the ``[constraints]`` and ``[cost]`` keys of the same names (``docs/guidance.md``: without them
-    minimum-effort re-plans drift off the pad and dive the CM below its landing height).
+    minimum-effort re-plans drift off the pad and dive the CM below its landing height). With
+    ``margin`` the plans' throttle stops ``[mpc] throttle_margin`` below the vehicle's.
     """
     m = scenario.mpc
+    if margin and m.throttle_margin > 0:
+        vehicle = dataclasses.replace(
+            scenario.vehicle, throttle_max=scenario.vehicle.throttle_max - m.throttle_margin
+        )
+        scenario = dataclasses.replace(scenario, vehicle=vehicle)
     constraints = dataclasses.replace(
         scenario.constraints,
         ground_clearance=m.ground_clearance,
@@ -428,10 +447,12 @@ def bounded(problem: Scenario) -> Scenario:
     return dataclasses.replace(problem, solver=solver)
 
 
-def replanner(design: MPCDesign, eta: float = 1.0) -> Replanner:
+def replanner(design: MPCDesign, eta: float = 1.0, full: bool = False) -> Replanner:
     """The re-solver of ``design``'s on-board problem (cached by content: one per process) on
     the vehicle whose thrust-to-mass ratio is ``eta`` times the design's (its mass and pitch
-    inertia over ``eta``: the same vehicle with more or less propellant)."""
+    inertia over ``eta``: the same vehicle with more or less propellant); with ``full`` the
+    problem at full throttle (:attr:`MPCDesign.full_throttle`)."""
+    problem = design.full_throttle if full and design.full_throttle is not None else design.scenario
     params = design.params
     if eta != 1.0:
         params = dataclasses.replace(
@@ -439,7 +460,7 @@ def replanner(design: MPCDesign, eta: float = 1.0) -> Replanner:
             mass_kg=params.mass_kg / eta,
             pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 / eta,
         )
-    key = (content_hash(design.scenario), params_key(params), content_hash(design.scaling))
+    key = (content_hash(problem), params_key(params), content_hash(design.scaling))
     return _REPLANNERS.get(
-        key, lambda: Replanner(bounded(design.scenario), design.plan0, params, design.scaling)
+        key, lambda: Replanner(bounded(problem), design.plan0, params, design.scaling)
     )

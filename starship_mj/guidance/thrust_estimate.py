@@ -6,13 +6,15 @@ could, then turn infeasible (``docs/guidance.md``, "Thrust-to-mass estimate"). T
 knows what it asked the engine for and sees its vertical velocity, so it can measure how much
 the engine actually delivers.
 
-The vertical velocity change since the start, less gravity, is regressed on what the model
-predicts from the engine and from the aerodynamics separately::
+The velocity change since the start, less gravity, is regressed on what the model predicts
+from the engine and from the aerodynamics separately, in both axes (the belly-flop points the
+engine north: only the north axis sees it before the flip)::
 
-    Y(t) = v_up(t) - v_up(0) + g t  =  eta * X_T(t) + alpha * X_A(t)
+    Y(t) = v(t) - v(0) + g t e_up  =  eta * X_T(t) + alpha * X_A(t)
 
-with ``X_T = integral of the model's thrust acceleration (up)`` at the flown controls and the
-known mass, ``X_A`` the same for the aerodynamic force (in the plan's steady wind). ``eta`` is the
+with ``X_T = integral of the model's thrust acceleration`` at the flown controls and the known
+mass, ``X_A`` the same for the aerodynamic force (in the plan's steady wind, plus the navigation's
+wind-error estimate when it has one: :attr:`ThrustToMassEstimate.wind_error_m_s`). ``eta`` is the
 flown thrust-to-mass ratio over the model's; ``alpha`` absorbs the aerodynamic dispersion, which
 would otherwise be read as thrust. Least squares over every control instant with a Gaussian prior
 ``(1, 1)``: cumulative regressors make a constant estimation offset of ``v_up`` fade as ``X_T``
@@ -21,6 +23,7 @@ grows, and the prior keeps the estimate at the model until the data says otherwi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from starship_mj.layout import PHI, R_UP, V_NORTH, V_UP
@@ -56,14 +59,18 @@ class ThrustToMassEstimate:
         self.params = params
         self.wind = wind
         self._wrench = float_wrench(params, wind=wind is not None)
+        self._unit_wind = None if wind is None else dataclasses.replace(wind, speed_m_s=1.0)
         self.reset()
 
     def reset(self) -> None:
         """No observation yet: ``eta`` is the prior's 1."""
         self._prev: tuple[float, tuple[float, ...]] | None = None
-        self._v0_m_s = 0.0
+        self._v0_m_s = (0.0, 0.0)  # (up, north)
         self._t0_s = 0.0
-        self._x_t = self._x_a = 0.0  # the regressors (m/s)
+        self._x_t = [0.0, 0.0]  # the regressors (m/s), (up, north)
+        self._x_a = [0.0, 0.0]
+        # The navigation's estimate of the steady wind's error at its reference height (m/s).
+        self.wind_error_m_s = 0.0
         w_eta, w_alpha = 1.0 / ETA_PRIOR_SIGMA**2, 1.0 / ALPHA_PRIOR_SIGMA**2
         # Normal equations scaled by Y_SIGMA^2: S theta = b, S = sum X X' + prior.
         s2 = Y_SIGMA_M_S**2
@@ -72,19 +79,22 @@ class ThrustToMassEstimate:
         self.eta = 1.0
         self.alpha = 1.0
 
-    def _up_accels(
+    def _accels(
         self, x: tuple[float, ...], control: tuple[float, float], mass_kg: float
-    ) -> tuple[float, float]:
-        """The model's ``(thrust, aero)`` vertical accelerations (m/s^2) at ``x``."""
+    ) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The model's thrust and aero accelerations ``((up, north), (up, north))`` (m/s^2)."""
         v_up, v_north, phi = x[V_UP], x[V_NORTH], x[PHI]
         if self.wind is None:
-            total = self._wrench(v_up, v_north, phi, control[0], control[1])[0]
-            aero = self._wrench(v_up, v_north, phi, 0.0, 0.0)[0]
+            total = self._wrench(v_up, v_north, phi, control[0], control[1])
+            aero = self._wrench(v_up, v_north, phi, 0.0, 0.0)
         else:
             w_n = steady_wind_north_m_s(x[R_UP], self.wind)
-            total = self._wrench(v_up, v_north, phi, control[0], control[1], 0.0, w_n)[0]
-            aero = self._wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_n)[0]
-        return (total - aero) / mass_kg, aero / mass_kg
+            if self.wind_error_m_s and self._unit_wind is not None:  # linear in its speed
+                w_n += self.wind_error_m_s * steady_wind_north_m_s(x[R_UP], self._unit_wind)
+            total = self._wrench(v_up, v_north, phi, control[0], control[1], 0.0, w_n)
+            aero = self._wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_n)
+        thrust = ((total[0] - aero[0]) / mass_kg, (total[1] - aero[1]) / mass_kg)
+        return thrust, (aero[0] / mass_kg, aero[1] / mass_kg)
 
     def observe(
         self, t_s: float, x: tuple[float, ...], control: tuple[float, float], mass_kg: float
@@ -93,23 +103,27 @@ class ThrustToMassEstimate:
         ``(throttle, gimbal_rad)`` since the previous instant) at the known ``mass_kg``."""
         if self._prev is None:
             self._prev = (t_s, x)
-            self._v0_m_s, self._t0_s = x[V_UP], t_s
+            self._v0_m_s, self._t0_s = (x[V_UP], x[V_NORTH]), t_s
             return
         t_prev, x_prev = self._prev
         dt = t_s - t_prev
-        a_t0, a_a0 = self._up_accels(x_prev, control, mass_kg)
-        a_t1, a_a1 = self._up_accels(x, control, mass_kg)
-        self._x_t += 0.5 * (a_t0 + a_t1) * dt
-        self._x_a += 0.5 * (a_a0 + a_a1) * dt
+        a_t0, a_a0 = self._accels(x_prev, control, mass_kg)
+        a_t1, a_a1 = self._accels(x, control, mass_kg)
         self._prev = (t_s, x)
-        y = x[V_UP] - self._v0_m_s + self.params.gravity_m_s2 * (t_s - self._t0_s)
-        xt, xa = self._x_t, self._x_a
+        ys = (
+            x[V_UP] - self._v0_m_s[0] + self.params.gravity_m_s2 * (t_s - self._t0_s),
+            x[V_NORTH] - self._v0_m_s[1],
+        )
         s, b = self._s, self._b
-        s[0] += xt * xt
-        s[1] += xt * xa
-        s[2] += xa * xa
-        b[0] += xt * y
-        b[1] += xa * y
+        for axis in range(2):
+            self._x_t[axis] += 0.5 * (a_t0[axis] + a_t1[axis]) * dt
+            self._x_a[axis] += 0.5 * (a_a0[axis] + a_a1[axis]) * dt
+            xt, xa, y = self._x_t[axis], self._x_a[axis], ys[axis]
+            s[0] += xt * xt
+            s[1] += xt * xa
+            s[2] += xa * xa
+            b[0] += xt * y
+            b[1] += xa * y
         det = s[0] * s[2] - s[1] * s[1]
         if det <= 0.0 or not math.isfinite(det):
             return
