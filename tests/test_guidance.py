@@ -383,3 +383,31 @@ def test_without_the_estimate_the_mpc_replans_on_the_model(seed_solution, seed_s
     )
     assert c.estimate is None and c._solver() is c.replanner
     assert c.effective_mass_kg == c.mass_kg
+
+
+def test_replans_leave_a_throttle_margin_and_retry_at_full_throttle(
+    seed_solution, seed_scenario, monkeypatch
+):
+    """The on-board plans stop ``[mpc] throttle_margin`` below full throttle; a re-plan that fails
+    within the margin is made again at full throttle from the same state and adopted."""
+    ref = seed_solution.trajectory
+    c = guidance.make_controller("mpc", ref, seed_scenario, latency_default="budget")
+    margin = seed_scenario.mpc.throttle_margin
+    assert margin > 0
+    full = c.d.full_throttle
+    assert full is not None and full.vehicle.throttle_max == seed_scenario.vehicle.throttle_max
+    assert c.d.scenario.vehicle.throttle_max == pytest.approx(
+        seed_scenario.vehicle.throttle_max - margin, rel=ROUND_OFF
+    )
+    assert float(np.max(c.d.plan0.trajectory.control[:, 0])) <= c.d.scenario.vehicle.throttle_max
+    solve = c.replanner.solve
+
+    def infeasible(*args, **kwargs):
+        return dataclasses.replace(solve(*args, **kwargs), success=False)
+
+    monkeypatch.setattr(c.replanner, "solve", infeasible)
+    result = fly(ref, seed_scenario, "mpc", controller=c, record=False)
+    replan = result.summary()["replan"]
+    assert replan["count"] > 0 and replan["failures"] == 0
+    assert replan["full_throttle"] == replan["adopted"] == replan["count"]
+    assert result.landed, result.detail

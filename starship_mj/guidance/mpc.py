@@ -62,7 +62,7 @@ SAMPLE_AHEAD_S = 0.25
 _PLANS: ContentCache[Solution] = ContentCache(4)
 # Re-planners by (design, thrust-to-mass step): a plan without a mass state re-plans on a vehicle
 # whose mass is the nominal one over the estimate, rounded to ETA_STEP (one solver per step).
-_REPLANNERS: ContentCache[Replanner] = ContentCache(16)
+_REPLANNERS: ContentCache[Replanner] = ContentCache(32)
 ETA_STEP = 0.01
 N_BASE = BASE_LAYOUT.size  # the rigid-body states
 
