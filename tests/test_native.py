@@ -23,6 +23,7 @@ from starship_mj.scenario import resolve_scenario_arg
 from starship_mj.sim import fly
 from starship_mj.sim import native as native_module
 from starship_mj.sim.callback import CallbackHandle
+from starship_mj.world.build import build_world
 
 # CI (.ci/run) installs a compiler and sets this: there a missing compiler fails these tests
 # instead of skipping them, so the native path is always checked against the Python one.
@@ -111,6 +112,55 @@ def test_engine_out_is_the_same_step_in_c_and_in_python(realistic_solution):
     world = dataclasses.replace(world, propellant=propellant)
     python = fly(ref, scenario, "tracking", world=world, native=False)
     native = fly(ref, scenario, "tracking", world=world, native=True)
+    assert python.outcome == "engine_out"
+    _assert_same_flight(python, native)
+
+
+def _counting_updates(monkeypatch):
+    from starship_mj.sim.tracking import TrackingController
+
+    calls = []
+    original = TrackingController.update
+
+    def update(self, t, x, height_m=None):
+        calls.append(t)
+        return original(self, t, x, height_m)
+
+    monkeypatch.setattr(TrackingController, "update", update)
+    return calls
+
+
+def test_the_tracking_law_before_its_switch_runs_in_c_and_flies_the_same(
+    seed_solution, realistic_solution, monkeypatch
+):
+    """Dispersed seed vehicles on the true state: the native loop runs the TVLQR law itself
+    (Python sees only the first instant and the terminal phase), and every array is the Python
+    path's; so is an engine out in that phase (propellant only, ideal actuators, no sensors)."""
+    ref, scenario = seed_solution.trajectory, seed_solution.scenario
+    ctx = mc._context(mc.make_payload(ref, scenario))
+    calls = _counting_updates(monkeypatch)
+    for row in mc.draw_dispersions(scenario.dispersions, 11, 3):
+        x0, flown, offset = mc.dispersed_case(ctx.nominal_state, ctx.params, row)
+        kw = {"initial_state": x0, "flown_params": flown, "cm_offset_m": offset}
+        python = fly(ref, scenario, "tracking", native=False, **kw)
+        python_instants = list(calls)
+        native = fly(ref, scenario, "tracking", native=True, **kw)
+        native_instants = calls[len(python_instants) :]
+        calls.clear()
+        _assert_same_flight(python, native)
+        switch_s = python.summary()["terminal_phase_start_s"]
+        # Python saw the first instant and those from the switch on; C ran the others.
+        expected = [t for t in python_instants if t == 0.0 or t >= switch_s]
+        assert native_instants == expected and len(expected) < len(python_instants)
+    rref, rscenario = realistic_solution.trajectory, realistic_solution.scenario
+    world = mc._context(mc.make_payload(rref, rscenario)).world_for(
+        draw_world(rscenario.dispersions, 3, 1, mc.TRUNCATION_SIGMA)[0]
+    )
+    propellant = dataclasses.replace(world.propellant, dry_mass_kg=0.97 * ctx.params.mass_kg)
+    ideal = dataclasses.replace(scenario, propellant=propellant)
+    only_propellant = build_world(ideal, ref.time_s, ref.state)
+    python = fly(ref, scenario, "tracking", world=only_propellant, native=False)
+    native = fly(ref, scenario, "tracking", world=only_propellant, native=True)
     assert python.outcome == "engine_out"
     _assert_same_flight(python, native)
 

@@ -121,8 +121,10 @@ class ExtraStates:
         self.stage = 0
 
 
-# What :meth:`CallbackHandle.run` stopped on: the last step asked for, the dry mass, a contact.
-STEP_DONE, STEP_DRY, STEP_CONTACT = 0, 1, 2
+# What :meth:`CallbackHandle.run` stopped on: the last step asked for, the dry mass, a contact,
+# or (a loop that runs the tracking law itself, :meth:`CallbackHandle.take_law`) a control instant
+# at which the law's terminal phase is due: the caller runs the law from there.
+STEP_DONE, STEP_DRY, STEP_CONTACT, STEP_LAW = 0, 1, 2, 3
 
 
 @dataclass
@@ -192,6 +194,14 @@ class CallbackHandle:
         self.extra = extra
         self.loop = loop
         self._errors = errors
+
+    def take_law(self, controller: Any, foot_points: Any, steps_per_control: int) -> bool:
+        """Whether :meth:`run` runs ``controller`` at its control instants itself: never here.
+
+        The reference path: the caller runs the law at each instant (the native loop takes the
+        tracking law before its terminal switch, ``starship_mj/sim/native.py``).
+        """
+        return False
 
     def run(self, k: int, k_stop: int) -> tuple[int, int]:
         """Powered steps ``k .. k_stop - 1`` as :class:`StepLoop` says; ``(status, next k)``.

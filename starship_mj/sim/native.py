@@ -43,14 +43,16 @@ import numpy as np
 
 from starship_mj import cbuild
 from starship_mj.cbuild import build, cache_folder
-from starship_mj.codegen import c_statements
+from starship_mj.codegen import c_statements, trace
 from starship_mj.errors import EnvironmentFailure
+from starship_mj.layout import N_STATES
 from starship_mj.physics import VehicleParams, initial_extra_states
 from starship_mj.sim.callback import (
     _RK4_WEIGHTS,
     STEP_CONTACT,
     STEP_DONE,
     STEP_DRY,
+    STEP_LAW,
     ControlLaw,
     SettleLoop,
     StageControl,
@@ -62,6 +64,7 @@ from starship_mj.sim.callback import (
     parameter_vector,
 )
 from starship_mj.sim.flight_world import ActuatorControl
+from starship_mj.sim.tracking import TrackingController, correction
 from starship_mj.world.actuators import TIME_EPS_S
 from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
 
@@ -96,6 +99,10 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("states", _P), ("commands", _P), ("mass", _P), ("contact_radius", _D), ("margin", _D),
     ("n_hull", _L), ("hull", _D * (2 * _MAX_HULL)), ("flags_far", _L), ("flags_near", _L),
     ("contact_off", _L), ("dry_mass", _D), ("engine_out", _L), ("k_now", _L),
+    # the tracking law before its terminal switch (TrackingController.update); law = 0: Python's
+    ("law", _L), ("law_sub", _L), ("law_n", _L), ("law_kt", _P), ("law_kg", _P), ("law_ref", _P),
+    ("law_period", _D), ("law_switch_h", _D), ("law_t_switch", _D),
+    ("n_foot", _L), ("foot", _D * (2 * _MAX_HULL)),
     # the settling loop (SettleLoop)
     ("is_hull", _P), ("settle_steps", _L), ("stop_decided", _L), ("n_rest", _L),
     ("tip_over_deg", _D), ("e_max", _D), ("g_acc", _D), ("feet_l", _D), ("radius_sq", _D),
@@ -280,12 +287,35 @@ void sm_forward(const mjModel* m, mjData* d, SmFlight* f) {
     f->stage = 0;
 }
 
-/* model.lowest_point_m */
-static double sm_lowest(SmFlight* f, double up, double phi) {
+/* model.lowest_point_m over n (x, z) points */
+static double sm_lowest_of(const double* pts, long n, double up, double phi) {
     double s = sin(phi), c = cos(phi);
-    double low = f->hull[1] * c - f->hull[0] * s;
-    for (long i = 1; i < f->n_hull; i++) low = sm_min(low, f->hull[2 * i + 1] * c - f->hull[2 * i] * s);
+    double low = pts[1] * c - pts[0] * s;
+    for (long i = 1; i < n; i++) low = sm_min(low, pts[2 * i + 1] * c - pts[2 * i] * s);
     return up + low;
+}
+
+static double sm_lowest(SmFlight* f, double up, double phi) {
+    return sm_lowest_of(f->hull, f->n_hull, up, phi);
+}
+
+/* tracking.TrackingController.update before the switch: the leg height the replay measures
+   (replay._track), TerminalDescent.due's test (without its latch: 1 returns to Python at the
+   instant the switch is due), the gain row's index, and the generated sm_correction. */
+static long sm_feedback(SmFlight* f, double t, const mjData* d) {
+    const double x[6] = {d->qpos[1], d->qpos[0], d->qvel[1], d->qvel[0], d->qpos[2], d->qvel[2]};
+    double height = sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
+    if (height <= f->law_switch_h || t > f->law_t_switch) { f->law = 0; return 1; }
+    long i = (long)(t / f->law_period + 1e-6);
+    if (i > f->law_n - 1) i = f->law_n - 1;
+    double out[2];
+    long at = LAW_NX * i;
+    sm_correction((const double*)f->law_kt + at, (const double*)f->law_kg + at,
+                  (const double*)f->law_ref + at, x, out);
+    f->w = 1.0;
+    f->c_thr = out[0];
+    f->c_gim = out[1];
+    return 0;
 }
 
 /* callback.CallbackHandle.run: steps k .. k_stop - 1 */
@@ -293,9 +323,12 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
     double dt = f->dt, radius = f->contact_radius;
     double* states = (double*)f->states;
     double* commands = (double*)f->commands;
-    long status = STEP_DONE;
+    long status = STEP_DONE, k_start = k;
     while (k < k_stop) {
         double t = (double)k * dt;
+        /* the caller ran the law at k_start; an engine out ends it (replay._fly_powered) */
+        if (f->law && k != k_start && !f->engine_out && k % f->law_sub == 0
+            && sm_feedback(f, t, d)) { status = STEP_LAW; break; }
         double up = d->qpos[1], phi = d->qpos[2], v_up = d->qvel[1], omega = d->qvel[2];
         double* row = states + 6 * k;
         row[0] = d->qpos[0]; row[1] = up; row[2] = phi;
@@ -429,11 +462,33 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
         "STEP_DONE": STEP_DONE,
         "STEP_DRY": STEP_DRY,
         "STEP_CONTACT": STEP_CONTACT,
+        "STEP_LAW": STEP_LAW,
+        "LAW_NX": N_STATES,
         "STEP_BAD_STAGES": _STEP_BAD_STAGES,
     }
     head = "#include <math.h>\n#include <mujoco/mujoco.h>\n"
     head += "".join(f"#define {k} {v}\n" for k, v in defines.items())
-    return head + _c_struct() + _physics_source(params, cm_offset_m, wind) + _C_BODY
+    return head + _c_struct() + _physics_source(params, cm_offset_m, wind) + _law_source() + _C_BODY
+
+
+def _law_source() -> str:
+    """``sm_correction``: :func:`~starship_mj.sim.tracking.correction` traced (its arithmetic, in
+    its order) on one gain row ``kt``/``kg``, reference row ``r`` and state ``x``."""
+    n = N_STATES
+    names = [f"{a}{j}" for a in ("kt", "kg", "r", "x") for j in range(n)]
+
+    def law(*args: Any) -> Any:
+        rows = [list(args[i * n : (i + 1) * n]) for i in range(4)]
+        return correction(rows[0], rows[1], rows[2], tuple(rows[3]))
+
+    lines = c_statements(trace(lambda *a: law(*a[:-1]), names, ("d_thr", "d_gim")))
+    reads = [f"const double {a}{j} = {a}[{j}];" for a in ("kt", "kg", "r", "x") for j in range(n)]
+    body = "\n".join(f"    {line}" for line in (*reads, *lines))
+    return (
+        "static void sm_correction(const double* kt, const double* kg, const double* r,\n"
+        "                          const double* x, double* out) {\n"
+        f"{body}\n    out[0] = d_thr;\n    out[1] = d_gim;\n}}\n"
+    )
 
 
 # -- Compile once per text, cache by content ------------------------------------------------------
@@ -652,7 +707,8 @@ class NativeHandle:
         elif self.stage is not None:
             self.stage.last = last
         if self.stage is not None:
-            self.stage.base, self.stage.t0 = f.base, f.t0
+            c = self.stage
+            c.base, c.t0, c.w, c.c_thr, c.c_gim = f.base, f.t0, f.w, f.c_thr, f.c_gim
         if self.loop is not None:
             self.loop.contact_off = bool(f.contact_off)
 
@@ -672,6 +728,33 @@ class NativeHandle:
         self._push()
         self.lib.sm_forward(self._m, self._d, ctypes.byref(self.flight))
         self._pull()
+
+    def take_law(self, controller: Any, foot_points: Any, steps_per_control: int) -> bool:
+        """:meth:`~starship_mj.sim.callback.CallbackHandle.take_law`: True for the tracking law
+        on the true state (no actuator memory), whose instants before its terminal switch
+        :meth:`run` then computes in C (``sm_feedback``) until it returns :data:`STEP_LAW`."""
+        if type(controller) is not TrackingController or controller.memory is not None:
+            return False
+        g, f = controller.g, self.flight
+        if controller.terminal.since_s is not None or len(foot_points) > _MAX_HULL:
+            return False
+        if g.gain.shape[2] != N_STATES or self.stage is None:
+            return False
+        f.law_kt = _array(g.gain[:, 0, :], self._keep)
+        f.law_kg = _array(g.gain[:, 1, :], self._keep)
+        f.law_ref = _array(g.reference_state, self._keep)
+        f.law_n, f.law_sub, f.law_period = (
+            g.sample_time_s.size,
+            steps_per_control,
+            g.control_period_s,
+        )
+        f.law_switch_h = g.switch_height_m
+        f.law_t_switch = g.t_final_s - g.control_period_s - 1e-9  # TerminalDescent.due's bound
+        f.n_foot = len(foot_points)
+        for i, (x, z) in enumerate(foot_points):
+            f.foot[2 * i], f.foot[2 * i + 1] = x, z
+        f.law = 1
+        return True
 
     def run(self, k: int, k_stop: int) -> tuple[int, int]:
         """:meth:`~starship_mj.sim.callback.CallbackHandle.run`, in C."""

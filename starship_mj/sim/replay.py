@@ -55,6 +55,7 @@ from starship_mj.scenario import Scenario
 from starship_mj.sim.callback import (
     STEP_CONTACT,
     STEP_DRY,
+    STEP_LAW,
     SettleLoop,
     StageControl,
     StepLoop,
@@ -755,6 +756,10 @@ def _fly_powered(
     engine_out_s: float | None = None
     # Nothing for Python to do between control instants (the law answers the same at each).
     constant = getattr(controller, "constant_command", False) and nav is None and actuators is None
+    # The stepping loop may run the law itself (native: tracking before its terminal switch).
+    in_loop = (
+        nav is None and actuators is None and sim.take_law(controller, outline.foot_points, n_sub)
+    )
     k = 0
     while k < n_powered:
         t = k * dt
@@ -768,7 +773,7 @@ def _fly_powered(
             if actuators is not None:
                 issued = _issue_command(t, k // n_sub, control, world)
         k_next = min(n_powered, (k // n_sub + 1) * n_sub)
-        if constant:
+        if constant or in_loop:
             k_next = n_powered
         if nav is not None:
             k_next = min(k_next, (k // nav.period_steps + 1) * nav.period_steps)
@@ -780,7 +785,9 @@ def _fly_powered(
         if actuators is not None:  # else the command is the flown value (rec.commands)
             rec.issued.extend([issued] * done)
         rec.n_states = rec.n_commands = k = k_end
-        if status == STEP_DRY:
+        if status == STEP_LAW:
+            in_loop = False  # the terminal law is due at k: Python's from here on
+        elif status == STEP_DRY:
             engine_out_s = k * dt  # the propellant ran out during the step just flown
             loop.engine_out = True
             _cut_engine(control, actuators)
