@@ -8,7 +8,9 @@ prints cases/s, the speed-up over 1 worker, and the time of one flight per mode 
 process (with each run's world built, as the workers do). Results are checked to be identical
 across executors and paths (same seed -> same per-run outcomes, world draws included).
 
-    python bench/montecarlo_speed.py [--runs 100] [--seed 0] [--dask] [--scenario realistic]
+    python bench/montecarlo_speed.py [--runs 100] [--seed 0] [--dask] [--scenario NAME ...]
+
+Without ``--scenario`` it benchmarks the seed, then ``realistic``, in one run.
 
 Targets: >= 60 cases/s on a 2-core machine in the seed's world (stretch 100), >= 30
 in the realistic world; near-linear speed-up from 1 to 2 workers. On a shared machine the
@@ -34,7 +36,9 @@ TARGET_CASES_PER_S = 60.0  # the seed's calm, ideal world
 WORLD_TARGET_CASES_PER_S = 30.0  # a world beyond the plan (wind, actuators, sensors + EKF)
 
 
-def _flight_times(reference, scenario, repeats: int = 5, native: bool = True) -> dict[str, float]:  # type: ignore[no-untyped-def]
+def _flight_times(
+    reference, scenario, repeats: int = 5, native: bool = True
+) -> dict[str, tuple[float, float]]:
     payload = mc.make_payload(reference, scenario, flight_options={"native": native})
     ctx = mc._context(payload)
     vehicle = mc.draw_dispersions(scenario.dispersions, 12345, repeats)
@@ -59,10 +63,21 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dask", action="store_true", help="also a 2-worker Dask LocalCluster")
-    ap.add_argument("--scenario", default=None, help="scenario file or preset (default: seed)")
+    ap.add_argument(
+        "--scenario",
+        action="append",
+        default=None,
+        help="scenario file or preset, repeatable ('seed' for the seed; default: seed and "
+        "realistic, one after the other in this run)",
+    )
     args = ap.parse_args()
+    for name in args.scenario or ["seed", "realistic"]:
+        _bench(None if name == "seed" else name, args)
 
-    sol = solve(resolve_scenario_arg(args.scenario))
+
+def _bench(scenario_arg: str | None, args: argparse.Namespace) -> None:
+    """Every figure of one scenario's campaign (see the module docstring)."""
+    sol = solve(resolve_scenario_arg(scenario_arg))
     assert sol.success, sol.status
     reference, scenario = sol.trajectory, sol.scenario
     print(

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from starship_mj.fingerprint import ContentCache
 from starship_mj.geometry import VehicleGeometry
 from starship_mj.physics import VehicleParams
 from starship_mj.vehicle_spec import (
@@ -92,14 +93,31 @@ def load_model(
         stays at the CM (so ``qpos`` is still the CM), the geometry moves ``-cm_offset_m`` along
         the body axis: feet end up ``cm_to_gimbal_m + cm_offset_m`` below the CM.
     """
-    base = _base_model(geometry, float(params.gravity_m_s2), float(timestep_s))
-    return dispersed_copy(
-        base,
+    dispersed = _dispersed_model(
         geometry,
+        float(params.gravity_m_s2),
+        float(timestep_s),
         float(params.mass_kg),
         float(params.pitch_inertia_kg_m2),
         float(cm_offset_m),
     )
+    return dispersed.__copy__()  # the caller's own (a flight toggles its options)
+
+
+# A campaign case flies one dispersed vehicle in every mode: its model is edited once and copied
+# for each flight (a copy is ~0.5 ms, the edit and mj_setConst as much again).
+@functools.lru_cache(maxsize=4)
+def _dispersed_model(
+    geometry: VehicleGeometry,
+    gravity: float,
+    timestep_s: float,
+    mass_kg: float,
+    inertia_kg_m2: float,
+    cm_offset_m: float,
+) -> mujoco.MjModel:
+    """:func:`dispersed_copy` of the base model (never handed out: copied)."""
+    base = _base_model(geometry, gravity, timestep_s)
+    return dispersed_copy(base, geometry, mass_kg, inertia_kg_m2, cm_offset_m)
 
 
 @functools.lru_cache(maxsize=8)
@@ -303,7 +321,17 @@ class VehicleOutline:
 
 
 def vehicle_outline(model: mujoco.MjModel) -> VehicleOutline:
-    """The :class:`VehicleOutline` of a model from :func:`load_model`."""
+    """The :class:`VehicleOutline` of a model from :func:`load_model` (cached by the content of
+    the geoms it reads: every mode of a campaign case flies the same vehicle)."""
+    arrays = (model.geom_aabb, model.geom_pos, model.geom_quat, model.name_geomadr)
+    key = b"".join(np.ascontiguousarray(a).tobytes() for a in arrays) + bytes(model.names)
+    return _OUTLINES.get(key, lambda: _vehicle_outline(model))
+
+
+_OUTLINES: ContentCache[VehicleOutline] = ContentCache(4)
+
+
+def _vehicle_outline(model: mujoco.MjModel) -> VehicleOutline:
     geoms = geom_index(model)
     feet = profile_points(model, sorted(geoms.feet))
     hull = profile_points(model, sorted(geoms.feet | geoms.hull))
