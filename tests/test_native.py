@@ -130,12 +130,12 @@ def _counting_updates(monkeypatch):
     return calls
 
 
-def test_the_tracking_law_before_its_switch_runs_in_c_and_flies_the_same(
+def test_the_tracking_law_runs_in_c_and_flies_the_same(
     seed_solution, realistic_solution, monkeypatch
 ):
-    """Dispersed seed vehicles on the true state: the native loop runs the TVLQR law itself
-    (Python sees only the first instant and the terminal phase), and every array is the Python
-    path's; so is an engine out in that phase (propellant only, ideal actuators, no sensors)."""
+    """Dispersed seed vehicles on the true state: the native loop runs the tracking law itself
+    (TVLQR, switch, terminal descent), and every array is the Python path's; so is an engine out
+    (propellant only, ideal actuators, no sensors)."""
     ref, scenario = seed_solution.trajectory, seed_solution.scenario
     ctx = mc._context(mc.make_payload(ref, scenario))
     calls = _counting_updates(monkeypatch)
@@ -148,11 +148,27 @@ def test_the_tracking_law_before_its_switch_runs_in_c_and_flies_the_same(
         native_instants = calls[len(python_instants) :]
         calls.clear()
         _assert_same_flight(python, native)
-        switch_s = python.summary()["terminal_phase_start_s"]
-        # Python saw the first instant and those from the switch on; C ran the others.
-        expected = [t for t in python_instants if t == 0.0 or t >= switch_s]
-        assert native_instants == expected and len(expected) < len(python_instants)
+        # Python saw the first instant only: C ran the TVLQR and the terminal descent (the
+        # nominal vehicle's own; its switch instant is the summary's, compared above).
+        assert python.summary()["terminal_phase_start_s"] is not None
+        assert native_instants == [0.0] and len(python_instants) > 100
     rref, rscenario = realistic_solution.trajectory, realistic_solution.scenario
+    # The realistic plan (a mass state, a steady wind) on the true state, ideal actuators: the
+    # TVLQR runs in C, the terminal law (wind trim, planned mass) in Python from its switch on.
+    calm = dataclasses.replace(
+        rscenario, actuators=scenario.actuators, sensors=scenario.sensors
+    )  # fmt: skip
+    on_truth = build_world(calm, rref.time_s, rref.state)
+    assert on_truth.filter != "ekf" and on_truth.actuators.ideal
+    python = fly(rref, calm, "tracking", world=on_truth, native=False)
+    python_instants = list(calls)
+    native = fly(rref, calm, "tracking", world=on_truth, native=True)
+    native_instants = calls[len(python_instants) :]
+    calls.clear()
+    _assert_same_flight(python, native)
+    switch_s = python.summary()["terminal_phase_start_s"]
+    assert native_instants == [t for t in python_instants if t == 0.0 or t >= switch_s]
+    assert len(native_instants) < len(python_instants)
     world = mc._context(mc.make_payload(rref, rscenario)).world_for(
         draw_world(rscenario.dispersions, 3, 1, mc.TRUNCATION_SIGMA)[0]
     )

@@ -277,7 +277,7 @@ def profile_points(
 def lowest_point_m(up_m: float, phi: float, points: Sequence[tuple[float, float]]) -> float:
     """World altitude (m) of the lowest of ``points`` (from :func:`profile_points`)."""
     s, c = math.sin(phi), math.cos(phi)
-    return up_m + min(z * c - x * s for x, z in points)
+    return up_m + min([z * c - x * s for x, z in points])  # a list: ~2x cheaper than a generator
 
 
 @dataclass(frozen=True)

@@ -103,6 +103,10 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("law", _L), ("law_sub", _L), ("law_n", _L), ("law_kt", _P), ("law_kg", _P), ("law_ref", _P),
     ("law_period", _D), ("law_switch_h", _D), ("law_t_switch", _D),
     ("n_foot", _L), ("foot", _D * (2 * _MAX_HULL)),
+    # its terminal descent (TerminalDescent.command on the nominal vehicle); terminal = 0: Python's
+    ("terminal", _L), ("since_k", _L), ("PN", _P), ("final_north", _D), ("k_lat", _D * 4),
+    ("gim_max", _D), ("thr_lo", _D), ("thr_hi", _D), ("descent_gain", _D), ("touchdown_speed", _D),
+    ("speed_gain", _D), ("nom_mass", _D), ("nom_g", _D), ("nom_thrust", _D),
     # the settling loop (SettleLoop)
     ("is_hull", _P), ("settle_steps", _L), ("stop_decided", _L), ("n_rest", _L),
     ("tip_over_deg", _D), ("e_max", _D), ("g_acc", _D), ("feet_l", _D), ("radius_sq", _D),
@@ -302,10 +306,48 @@ static double sm_lowest(SmFlight* f, double up, double phi) {
 /* tracking.TrackingController.update before the switch: the leg height the replay measures
    (replay._track), TerminalDescent.due's test (without its latch: 1 returns to Python at the
    instant the switch is due), the gain row's index, and the generated sm_correction. */
-static long sm_feedback(SmFlight* f, double t, const mjData* d) {
+/* tracking.TerminalDescent.command on the true state, without actuator memory, wind or a planned
+   mass: the hover LQR's gimbal (_gimbal, upright trim) and the descent-rate profile's throttle,
+   each operation of the Python law in its order (tests/test_native.py compares every step). */
+static void sm_terminal(SmFlight* f, double height, const double* x) {
+    double up = x[0], north = x[1], v_up = x[2], v_north = x[3], phi = x[4], omega = x[5];
+    (void)up;
+    double wrench[3 + MAX_EXTRA];
+    sm_nominal_f_up((const double*)f->PN, v_up, v_north, phi, 0.0, 0.0, 0.0, 0.0, 0, wrench);
+    double aero_up = wrench[0]; /* float_wrench(nominal)(v_up, v_north, phi, 0.0, 0.0)[0] */
+    const double lateral[4] = {north - f->final_north, v_north, phi - 0.0, omega};
+    double gimbal = 0.0 - f->k_lat[0] * lateral[0];
+    for (int j = 1; j < 4; j++) gimbal = gimbal - f->k_lat[j] * lateral[j];
+    gimbal = sm_min(sm_max(gimbal, -f->gim_max), f->gim_max);
+    double h = sm_max(height, 0.0);
+    double profile = f->descent_gain * h;
+    double v_cmd, a_ff;
+    if (profile > f->touchdown_speed) {
+        v_cmd = -profile;
+        a_ff = -f->descent_gain * v_up;
+    } else {
+        v_cmd = -f->touchdown_speed;
+        a_ff = 0.0;
+    }
+    double a_cmd = a_ff + f->speed_gain * (v_cmd - v_up);
+    double need = f->nom_mass * (f->nom_g + a_cmd) - aero_up;
+    double cos_t = sm_max(cos(phi + gimbal), 0.2);
+    double throttle = need / (f->nom_thrust * cos_t);
+    throttle = sm_min(sm_max(throttle, f->thr_lo), f->thr_hi);
+    f->w = 0.0;
+    f->c_thr = throttle;
+    f->c_gim = gimbal;
+}
+
+static long sm_feedback(SmFlight* f, long k, double t, const mjData* d) {
     const double x[6] = {d->qpos[1], d->qpos[0], d->qvel[1], d->qvel[0], d->qpos[2], d->qvel[2]};
     double height = sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
-    if (height <= f->law_switch_h || t > f->law_t_switch) { f->law = 0; return 1; }
+    if (f->since_k >= 0) { sm_terminal(f, height, x); return 0; }
+    if (height <= f->law_switch_h || t > f->law_t_switch) {
+        if (f->terminal) { f->since_k = k; sm_terminal(f, height, x); return 0; }
+        f->law = 0;
+        return 1;
+    }
     long i = (long)(t / f->law_period + 1e-6);
     if (i > f->law_n - 1) i = f->law_n - 1;
     double out[2];
@@ -328,7 +370,7 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
         double t = (double)k * dt;
         /* the caller ran the law at k_start; an engine out ends it (replay._fly_powered) */
         if (f->law && k != k_start && !f->engine_out && k % f->law_sub == 0
-            && sm_feedback(f, t, d)) { status = STEP_LAW; break; }
+            && sm_feedback(f, k, t, d)) { status = STEP_LAW; break; }
         double up = d->qpos[1], phi = d->qpos[2], v_up = d->qvel[1], omega = d->qvel[2];
         double* row = states + 6 * k;
         row[0] = d->qpos[0]; row[1] = up; row[2] = phi;
@@ -398,13 +440,21 @@ long sm_settle(mjModel* m, mjData* d, SmFlight* f, long k) {
 _STEP_BAD_STAGES = 9  # a step that did not call the callback 1 or 4 times
 
 
-def _physics_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
+def _physics_source(
+    params: VehicleParams,
+    cm_offset_m: float,
+    wind: bool,
+    extra: bool = True,
+    name: str = "sm_physics",
+) -> str:
     """``sm_physics``: the traced wrench (and extra-state derivatives) with run-time parameters.
 
     The text depends on the vehicle only through its parameter tests (mass state or not, CM
-    offset zero or not, the aero table's zero coefficients).
+    offset zero or not, the aero table's zero coefficients). ``extra=False``: the wrench alone,
+    as :func:`~starship_mj.sim.callback.float_wrench` traces it (the terminal law's nominal
+    vehicle: ``sm_nominal_f_up``).
     """
-    n_extra = len(_extra_names(params))
+    n_extra = len(_extra_names(params)) if extra else 0
     lines, _, outs = _generalised_force_lines(
         params, cm_offset_m, wind, n_extra > 0, run_time_params=True
     )
@@ -412,7 +462,7 @@ def _physics_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> st
     body = head + c_statements(lines) + [f"out[{i}] = {name};" for i, name in enumerate(outs)]
     unused = "(void)w_up; (void)w_north; (void)z; (void)P;"
     return (
-        "static void sm_physics(const double* P, double v_up, double v_north, double phi, "
+        f"static void {name}(const double* P, double v_up, double v_north, double phi, "
         "double throttle, double gimbal, double w_up, double w_north, const double* z, "
         "double* out) {\n    " + unused + "\n    " + "\n    ".join(body) + "\n}\n"
     )
@@ -468,7 +518,9 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     }
     head = "#include <math.h>\n#include <mujoco/mujoco.h>\n"
     head += "".join(f"#define {k} {v}\n" for k, v in defines.items())
-    return head + _c_struct() + _physics_source(params, cm_offset_m, wind) + _law_source() + _C_BODY
+    nominal = _physics_source(params, 0.0, False, extra=False, name="sm_nominal_f_up")
+    physics = _physics_source(params, cm_offset_m, wind)
+    return head + _c_struct() + physics + nominal + _law_source() + _C_BODY
 
 
 def _law_source() -> str:
@@ -584,6 +636,8 @@ class NativeHandle:
         loop: StepLoop | None,
     ) -> None:
         self.lib, self.model, self.data, self.loop = lib, model, data, loop
+        self._params = params
+        self._law: TrackingController | None = None  # the law run() runs (take_law)
         self._m, self._d = model._address, data._address
         f = self.flight = _Flight()
         self._keep: list[np.ndarray] = []
@@ -711,6 +765,9 @@ class NativeHandle:
             c.base, c.t0, c.w, c.c_thr, c.c_gim = f.base, f.t0, f.w, f.c_thr, f.c_gim
         if self.loop is not None:
             self.loop.contact_off = bool(f.contact_off)
+            law = self._law
+            if law is not None and f.since_k >= 0 and law.terminal.since_s is None:
+                law.terminal.since_s = f.since_k * self.loop.dt_s  # the latch of due(), in C
 
     def check(self) -> None:
         """Nothing to re-raise: the C callback raises nothing."""
@@ -753,7 +810,27 @@ class NativeHandle:
         f.n_foot = len(foot_points)
         for i, (x, z) in enumerate(foot_points):
             f.foot[2 * i], f.foot[2 * i + 1] = x, z
-        f.law = 1
+        f.law, f.since_k, f.terminal = 1, -1, int(self._terminal_in_c(controller))
+        self._law = controller
+        return True
+
+    def _terminal_in_c(self, controller: TrackingController) -> bool:
+        """Set up ``sm_terminal`` when the terminal law is the plain one: no wind trim, no
+        planned mass, and a nominal vehicle of the traced one's signs (``sm_nominal_f_up``)."""
+        g, f = controller.g, self.flight
+        plain = (g.wind is None or g.lateral_trim is None) and g.planned_mass_kg is None
+        same = structure_key(g.nominal, 0.0, False) == structure_key(self._params, 0.0, False)
+        if not (plain and same and len(g.lateral_gain) == 4):
+            return False
+        p = g.nominal
+        f.PN = _array(parameter_vector(p, 0.0), self._keep)
+        f.final_north, f.gim_max = g.final_north_m, g.gimbal_max_rad
+        for j, k_j in enumerate(g.lateral_gain.tolist()):
+            f.k_lat[j] = k_j
+        f.thr_lo, f.thr_hi = g.throttle_bounds
+        f.descent_gain, f.touchdown_speed = g.descent_gain_1_s, g.touchdown_speed_m_s
+        f.speed_gain = g.speed_loop_gain_1_s
+        f.nom_mass, f.nom_g, f.nom_thrust = p.mass_kg, p.gravity_m_s2, p.max_thrust_n
         return True
 
     def run(self, k: int, k_stop: int) -> tuple[int, int]:

@@ -208,6 +208,9 @@ class FlownActuators:
         self._start_s: list[float] = [t0_s]
         self._flown: list[tuple[float, float]] = [start]
         self._command: list[tuple[float, float]] = [start]
+        # The last value() asked for: (t_s, pieces then, value). A control instant asks for the
+        # same time two or three times (the law's replay, its rate window, the next command).
+        self._last: tuple[float, int, tuple[float, float]] = (math.nan, 0, start)
 
     def command(self, t_s: float, command: Sequence[float]) -> None:
         """The controller's command ``(throttle, gimbal_rad)`` issued at ``t_s`` (non-decreasing)."""
@@ -221,10 +224,16 @@ class FlownActuators:
 
     def value(self, t_s: float) -> tuple[float, float]:
         """Flown ``(throttle, gimbal_rad)`` at ``t_s`` (s)."""
+        n = len(self._start_s)
+        last_t, last_n, last = self._last
+        if t_s == last_t and n == last_n:  # no piece added since: the same value
+            return last
         k = bisect.bisect_right(self._start_s, t_s + TIME_EPS_S) - 1
         k = max(k, 0)
         dt = max(t_s - self._start_s[k], 0.0)
-        return self.model.advance(self._flown[k], self._command[k], dt)
+        value = self.model.advance(self._flown[k], self._command[k], dt)
+        self._last = (t_s, n, value)
+        return value
 
     def segment_at(self, t_s: float) -> tuple[float, tuple[float, float], tuple[float, float]]:
         """The piece in effect at ``t_s``: ``(start_s, flown at start, command)``.
