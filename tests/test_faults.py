@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from child_processes import end_group, start_group
 from gl_helpers import gl_backend_or_skip
 
 from starship_mj.outputs import MANIFEST, STAGING_PREFIX
@@ -64,16 +65,30 @@ def main_cli(capsys):
     return run
 
 
+# The commands started by this module's test now running; _end_started_groups kills what is left.
+_STARTED: list[subprocess.Popen[str]] = []
+
+
 def start(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
-    """Start ``starship-mj ARGS`` in its own process group (a Ctrl-C can be sent to the group)."""
-    return subprocess.Popen(
+    """Start ``starship-mj ARGS`` in its own process group (a Ctrl-C can be sent to the group),
+    ended with its workers when the test ends or pytest dies (tests/child_processes.py)."""
+    proc = start_group(
         [sys.executable, "-m", "starship_mj", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=env or _env(),
-        start_new_session=True,
     )
+    _STARTED.append(proc)
+    return proc
+
+
+@pytest.fixture(autouse=True)
+def _end_started_groups():
+    """A test that fails or is interrupted before its command ends leaves no process behind."""
+    yield
+    while _STARTED:
+        end_group(_STARTED.pop())
 
 
 def snapshot(folder: Path) -> dict[str, bytes]:
@@ -410,13 +425,13 @@ def test_a_lost_dask_scheduler_is_exit_6_not_a_result(folder):
         port = sock.getsockname()[1]
     address = f"tcp://127.0.0.1:{port}"
     dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
-    scheduler = subprocess.Popen([*dask, "--port", str(port), "--no-dashboard"],
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    scheduler = start_group([*dask, "--port", str(port), "--no-dashboard"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     worker = None
     try:
-        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
-                                   "--nthreads", "1", "--no-dashboard"],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        worker = start_group([sys.executable, "-m", "distributed.cli.dask_worker", address,
+                              "--nthreads", "1", "--no-dashboard"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
         before = snapshot(folder)
         proc = start("montecarlo", str(folder), "--runs", SLOW_CAMPAIGN_RUNS, "--chunk-size",
                      "2", "--scheduler", address, "--no-plot")  # fmt: skip
@@ -432,8 +447,7 @@ def test_a_lost_dask_scheduler_is_exit_6_not_a_result(folder):
     finally:
         for p in (worker, scheduler):
             if p is not None:
-                p.kill()
-                p.wait(timeout=30)
+                end_group(p)
 
 
 # --------------------------------------------------------------------------------------------

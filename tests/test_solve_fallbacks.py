@@ -63,12 +63,14 @@ def _solve_on_one_core(scenario, cpu: int, busy: int):
     """optimize.solve pinned to CPU ``cpu`` while ``busy`` busy loops run on it; (solution,
     wall seconds of the solve)."""
     import os
-    import subprocess
     import sys
     import time
 
+    from child_processes import end_group, start_group
+
     loop = f"import os\nos.sched_setaffinity(0, {{{cpu}}})\nwhile True:\n    pass\n"
-    hogs = [subprocess.Popen([sys.executable, "-c", loop]) for _ in range(busy)]
+    # Endless loops: they must die with the test, even when pytest itself is killed.
+    hogs = [start_group([sys.executable, "-c", loop]) for _ in range(busy)]
     before = os.sched_getaffinity(0)
     try:
         os.sched_setaffinity(0, {cpu})
@@ -79,8 +81,7 @@ def _solve_on_one_core(scenario, cpu: int, busy: int):
     finally:
         os.sched_setaffinity(0, before)
         for hog in hogs:
-            hog.kill()
-            hog.wait()
+            end_group(hog)
 
 
 def test_max_cpu_s_bounds_cpu_time_so_load_does_not_change_the_verdict():

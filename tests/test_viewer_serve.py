@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 import pytest
+from child_processes import end_group, start_group
 
 # Generous: the process imports CasADi and MuJoCo before it listens (about 2 s on 2 busy cores).
 START_TIMEOUT_S = 60.0
@@ -21,7 +22,7 @@ START_TIMEOUT_S = 60.0
 def serving(*args: str) -> Iterator[tuple[subprocess.Popen[str], str]]:
     """A ``serve --port 0`` process and the URL it printed."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
+    proc = start_group(
         [sys.executable, "-m", "starship_mj", "serve", "--port", "0", "--quiet", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -33,9 +34,7 @@ def serving(*args: str) -> Iterator[tuple[subprocess.Popen[str], str]]:
         assert line.startswith("serve: http://"), (line, proc.stderr.read() if proc.stderr else "")
         yield proc, line.split()[1]
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=START_TIMEOUT_S)
+        end_group(proc)  # the server and any envelope workers it started
 
 
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

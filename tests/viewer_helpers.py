@@ -20,6 +20,8 @@ import urllib.error
 import urllib.request
 from typing import Any
 
+from child_processes import end_group, start_group
+
 from starship_mj.viewer.server import ViewerServer
 from starship_mj.viewer.session import Limits, ViewerSession
 
@@ -88,7 +90,8 @@ class Browser:
         self.profile = tempfile.mkdtemp(prefix="starship-mj-chromium-")
         port = _free_port()
         self.base = f"http://127.0.0.1:{port}"
-        self.driver = subprocess.Popen(
+        # Its own group: the Chromium it starts goes with it (tests/child_processes.py).
+        self.driver = start_group(
             [chromedriver, f"--port={port}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )
         try:
@@ -195,7 +198,8 @@ class Browser:
         try:
             self.driver.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            self.driver.kill()
+            pass
+        end_group(self.driver)  # whatever Chromium process is left
         shutil.rmtree(self.profile, ignore_errors=True)
 
 
