@@ -41,12 +41,11 @@ from typing import Any
 
 import numpy as np
 
+from starship_mj.defaults import CLEARANCE_APPROACH_ACCEL_M_S2, INITIAL_KEYS
 from starship_mj.errors import ScenarioError, environment_fault
 from starship_mj.layout import R_UP
-from starship_mj.scenario import InitialState, Scenario, scenario_from_dict, scenario_to_dict
+from starship_mj.scenario import Scenario, scenario_from_dict, scenario_to_dict
 
-# The keys an axis may sweep: the fields of the scenario's [initial] section.
-INITIAL_KEYS = tuple(f.name for f in dataclasses.fields(InitialState))
 # Largest axis: a 101 x 101 grid is ~10^4 solves and flights (minutes on a cluster).
 MAX_AXIS_POINTS = 101
 # Repair passes after the row sweep (each only re-solves points next to newly solved ones).
@@ -156,13 +155,6 @@ def coarse_axes(scenario: Scenario, quick: bool = False) -> tuple[str, str]:
             continue
         return x, y
     return x, y  # the command will say which point is invalid
-
-
-# The envelope plans with the whole outline above the ground and the terminal-approach shape
-# (docs/envelope.md, "Plan constraints"): without them a low start's plan dives the CM to the
-# ground and climbs back, which no flight can follow. 1 m/s^2 is the mild shape of
-# docs/optimize.md (a plan ends at ~9 m/s^2 of net deceleration on the seed).
-CLEARANCE_APPROACH_ACCEL_M_S2 = 1.0
 
 
 def with_plan_clearance(scenario: Scenario) -> Scenario:

@@ -53,6 +53,12 @@ from starship_mj.campaign_world import (
     run_world_scenario,
     scaled_dispersions,
 )
+from starship_mj.defaults import (  # the limits the CLI checks before importing this module
+    CAMPAIGN_MODES,
+    MAX_RUNS,
+    check_workers,
+    default_workers,
+)
 from starship_mj.errors import EnvironmentFailure, ScenarioError, environment_fault
 from starship_mj.guidance import MODES as ALL_MODES
 from starship_mj.physics import STATE_NAMES, VehicleParams, params_from_scenario
@@ -62,7 +68,7 @@ from starship_mj.trajectory import Trajectory
 
 # The modes a campaign flies unless told otherwise (``--modes``; every mode name:
 # starship_mj.guidance.MODES).
-MODES = ("open-loop", "tracking")
+MODES = CAMPAIGN_MODES
 # Dispersion draws of one run, in this order (columns of the draws table). The aero_fraction sigma
 # applies to each coefficient column independently: a table error is not a uniform scale.
 DRAW_NAMES = (
@@ -109,11 +115,6 @@ STALL_POLL_S = 1.0
 STALL_LIMIT_S = 30.0
 # A Dask scheduler must answer within this time (s), before any work.
 SCHEDULER_TIMEOUT_S = 10.0
-# Largest local pool accepted: each worker is a whole Python process with NumPy, SciPy and MuJoCo
-# loaded (~125 MB resident, measured), so 256 of them already need ~32 GB.
-MAX_WORKERS = 256
-# Largest campaign accepted: its per-run tables (draws, touchdowns) stay below ~1 GB.
-MAX_RUNS = 1_000_000
 # A chunk holds at most this many runs (a few seconds of work): small enough for a live progress
 # bar and load balance, large enough that per-future overhead (~ms on Dask) is negligible.
 MAX_CHUNK_RUNS = 25
@@ -475,20 +476,6 @@ def _injected_worker_loss() -> None:
 # --------------------------------------------------------------------------------------------
 # Executors
 # --------------------------------------------------------------------------------------------
-
-
-def check_workers(workers: int) -> None:
-    """Raise :class:`ScenarioError` unless ``workers`` is in [1, :data:`MAX_WORKERS`]."""
-    if not 1 <= workers <= MAX_WORKERS:
-        raise ScenarioError(f"--workers: must be in [1, {MAX_WORKERS}], got {workers}")
-
-
-def default_workers() -> int:
-    """CPU count available to this process."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 @dataclass

@@ -27,6 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from starship_mj.compare import compare_timeseries
+from starship_mj.defaults import INTERPOLATIONS
 from starship_mj.physics import (
     BASE_LAYOUT,
     MASS,
@@ -44,7 +45,6 @@ from starship_mj.physics import (
 from starship_mj.trajectory import Trajectory
 from starship_mj.world.actuators import ActuatorModel, FlownActuators
 
-INTERPOLATIONS = ("consistent", "linear", "zoh")
 # wind(t_s, r_up_m) -> (w_up, w_north) in m/s: the air velocity at the CM.
 WindAt = Callable[[float, float], tuple[float, float]]
 # DOP853 tolerances: relative 1e-11 keeps the integration error (~1e-8 m on 550 m) four orders
@@ -53,9 +53,6 @@ RTOL = 1e-11
 # Absolute tolerances by unit: m, m/s, rad and rad/s (and kg for a mass state).
 _ATOL_BY_UNIT = {"m": 1e-9, "m/s": 1e-10, "rad": 1e-12, "rad/s": 1e-12, "kg": 1e-6}
 ATOL = np.array([_ATOL_BY_UNIT[unit] for unit in BASE_LAYOUT.units])
-# Default pass/fail limits of `starship-mj verify` (collocation at 100 nodes does ~1e-4 m).
-DEFAULT_POSITION_TOLERANCE_M = 1e-2
-DEFAULT_PITCH_TOLERANCE_DEG = 1e-2
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ LAYERS = {
     "starship_mj.physics": 0,
     "starship_mj.fingerprint": 0,  # content hashes for caches
     "starship_mj.layout": 0,  # the named state layout
+    "starship_mj.defaults": 0,  # names, defaults and limits the CLI shows before any work
     "starship_mj.geometry": 0,
     "starship_mj.trajectory": 0,
     "starship_mj.codegen": 0,
@@ -194,6 +195,10 @@ LIGHT_COMMAND_LINES = (
     ("replay", "--help"),
     ("run", "--help"),
     ("serve", "--help"),
+    ("verify", "--help"),
+    ("montecarlo", "--help"),
+    ("envelope", "--help"),
+    ("montecarlo", "DIR", "--runs", "0"),  # refused (exit 2) before any work
     ("solve", "--nodes", "3", "--out", "x"),  # refused (exit 2) before any work
 )
 _PROBE = """

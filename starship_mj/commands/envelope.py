@@ -5,29 +5,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from optimize import solve
 from starship_mj.commands.checks import check_control_period, check_world_timing
 from starship_mj.commands.montecarlo import add_executor_arguments, check_executor_arguments
-from starship_mj.envelope import (
-    CLEARANCE_APPROACH_ACCEL_M_S2,
-    INITIAL_KEYS,
-    landed_fraction,
-    parse_axis,
-    run_envelope,
-    validate_grid,
-    with_plan_clearance,
-    write_envelope,
-)
+from starship_mj.defaults import CLEARANCE_APPROACH_ACCEL_M_S2, INITIAL_KEYS, SIM_MODES
 from starship_mj.errors import ScenarioError
+from starship_mj.guidance import MODES
 from starship_mj.outputs import check_writable
-from starship_mj.results import load_solution
 from starship_mj.scenario import with_world
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from starship_mj.guidance import MODES
-    from starship_mj.sim import MODES as SIM_MODES
-
     keys = ", ".join(INITIAL_KEYS)
     p.add_argument("folder", type=Path, metavar="DIR", help="solution folder (from solve)")
     p.add_argument(
@@ -79,6 +66,16 @@ def parse_modes(text: str) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from optimize import solve
+    from starship_mj.envelope import (
+        landed_fraction,
+        parse_axis,
+        run_envelope,
+        validate_grid,
+        with_plan_clearance,
+        write_envelope,
+    )
+    from starship_mj.results import load_solution
     from starship_mj.sim.model import DEFAULT_TIMESTEP_S
 
     x = parse_axis(args.x, "--x")

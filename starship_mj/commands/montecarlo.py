@@ -7,22 +7,13 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from starship_mj.campaign_world import scaled_dispersions
 from starship_mj.commands.checks import check_control_period, check_world_timing
+from starship_mj.defaults import CAMPAIGN_MODES as MODES
+from starship_mj.defaults import MAX_RUNS, check_workers, default_workers
 from starship_mj.errors import ScenarioError
 from starship_mj.guidance import MODES as ALL_MODES
 from starship_mj.guidance import check_modes
-from starship_mj.montecarlo import (
-    MAX_RUNS,
-    MODES,
-    by_effect,
-    check_workers,
-    default_workers,
-    run_campaign,
-    write_campaign,
-)
 from starship_mj.outputs import check_writable
-from starship_mj.results import load_solution
 from starship_mj.scenario import resolve_scenario_arg, with_world
 
 DEFAULT_RUNS = 1000
@@ -117,8 +108,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
-
     if args.runs < 1:
         raise ScenarioError(f"--runs: must be >= 1, got {args.runs}")
     if args.runs > MAX_RUNS:
@@ -132,6 +121,12 @@ def run(args: argparse.Namespace) -> int:
         modes = check_modes(args.modes)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
+    # The engines load once the arguments are known good (a refused one answers without them).
+    from starship_mj.campaign_world import scaled_dispersions
+    from starship_mj.montecarlo import by_effect, run_campaign, write_campaign
+    from starship_mj.results import load_solution
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S
+
     folder = load_solution(args.folder)
     scenario = folder.scenario
     if args.scenario is not None:

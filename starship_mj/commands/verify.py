@@ -6,17 +6,13 @@ import argparse
 import math
 from pathlib import Path
 
-from starship_mj.errors import ScenarioError, VerificationError
-from starship_mj.outputs import check_writable, publish
-from starship_mj.planning import plan_model
-from starship_mj.plots import plot_verification
-from starship_mj.results import load_solution, write_json
-from starship_mj.verify import (
+from starship_mj.defaults import (
     DEFAULT_PITCH_TOLERANCE_DEG,
     DEFAULT_POSITION_TOLERANCE_M,
     INTERPOLATIONS,
-    verify_solution,
 )
+from starship_mj.errors import ScenarioError, VerificationError
+from starship_mj.outputs import check_writable, publish
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,6 +42,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from starship_mj.planning import plan_model
+    from starship_mj.plots import plot_verification
+    from starship_mj.results import load_solution, write_json
+    from starship_mj.verify import verify_solution
+
     for name in ("tolerance", "pitch_tolerance"):
         value = getattr(args, name)
         if not (math.isfinite(value) and value > 0):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
+from starship_mj.defaults import SIM_MODES  # the modes fly builds without help
 from starship_mj.scenario import Scenario
 from starship_mj.sim.pd import PDController, design_pd
 from starship_mj.sim.tracking import TrackingController, TrackingGains
@@ -76,10 +77,6 @@ class OpenLoopController:
     def summary(self) -> dict[str, Any]:
         """No extra keys."""
         return {}
-
-
-# The modes fly builds without help; guidance.MODES adds the optimizer's.
-SIM_MODES = ("open-loop", "tracking", "pd")
 
 
 def sim_controller(
