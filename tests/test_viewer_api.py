@@ -524,6 +524,22 @@ def test_bad_envelope_request_is_400_with_the_cli_line(
     assert not server.session._envelopes.running  # refused before any work
 
 
+def test_envelope_world_timing_off_the_step_grid_is_400_with_the_cli_line(
+    server: Server, cli_seed: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    world_file = tmp_path / "world.toml"
+    world_file.write_text("[actuators]\nlatency_s = 0.005\n", encoding="utf-8")
+    capsys.readouterr()
+    args = ["--x", ENVELOPE_X, "--y", ENVELOPE_Y, "--world", str(world_file), "--no-progress"]
+    assert cli.main(["envelope", str(cli_seed), *args]) == 2
+    line = capsys.readouterr().err.strip()
+    assert "actuators.latency_s" in line
+    body = {"scenario": {"actuators": {"latency_s": 0.005}}, "x": ENVELOPE_X, "y": ENVELOPE_Y}
+    status, doc = server.post("/api/envelope", body)
+    assert status == 400 and doc["error"] == line
+    assert not server.session._envelopes.running  # refused before the sweep, not flown as errors
+
+
 def test_envelope_bounds(server: Server):
     status, doc = server.post(
         "/api/envelope", {"x": "altitude_m=500:600:8", "y": "v_up_m_s=-130:-115:8"}

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 from starship_mj.errors import ScenarioError
-from starship_mj.scenario import Scenario, Wind
+from starship_mj.scenario import Scenario
 
 # Relative slack on "the timestep divides the control period" (floating-point division).
 DIVIDES_RTOL = 1e-9
@@ -35,29 +33,9 @@ def check_control_period(scenario: Scenario, timestep_s: float, flag: str) -> No
 
 
 def check_world_timing(scenario: Scenario, timestep_s: float) -> None:
-    """Raise :class:`ScenarioError` unless the scenario's world can be flown at ``timestep_s``.
+    """Raise :class:`ScenarioError` unless the scenario's world can be flown at ``timestep_s``
+    (:func:`starship_mj.sim.world_timing.check_world_timing`, imported only when a command
+    checks: the simulator's modules stay out of ``--help``)."""
+    from starship_mj.sim.world_timing import check_world_timing as check
 
-    Commands through non-ideal actuators take effect on step boundaries, and measurements are
-    taken on them (:func:`starship_mj.sim.flight_world.timing_problem`): otherwise every flight
-    of a campaign would fail alike after the work. A gyro-bias dispersion makes the runs measure
-    even when the nominal sensors are perfect, so it counts as sensing here.
-    """
-    from starship_mj.sim.flight_world import timing_problem
-    from starship_mj.world.actuators import ActuatorModel
-    from starship_mj.world.build import World
-    from starship_mj.world.sensors import SensorModel
-    from starship_mj.world.wind import WindField
-
-    sensors = scenario.sensors
-    if scenario.dispersions.gyro_bias_deg_s > 0 and sensors.gyro_bias_deg_s == 0:
-        sensors = dataclasses.replace(sensors, gyro_bias_deg_s=scenario.dispersions.gyro_bias_deg_s)
-    world = World(
-        wind=WindField(Wind()),  # the wind has no timing of its own
-        actuators=ActuatorModel.from_section(scenario.actuators),
-        sensors=SensorModel.from_section(sensors),
-        filter=sensors.filter,
-        propellant=scenario.propellant,
-    )
-    problem = timing_problem(world, timestep_s, 1.0 / scenario.tracking.control_rate_hz)
-    if problem is not None:
-        raise ScenarioError(f"{problem} (the flights' MuJoCo timestep)")
+    check(scenario, timestep_s)

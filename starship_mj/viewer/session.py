@@ -47,6 +47,7 @@ from starship_mj.sim import MODES as SIM_MODES
 from starship_mj.sim import fly
 from starship_mj.sim.flight_world import timing_problem, with_propellant
 from starship_mj.sim.model import DEFAULT_TIMESTEP_S, timestep_divides
+from starship_mj.sim.world_timing import check_world_timing
 from starship_mj.viewer.documents import (
     Flight,
     flight_document,
@@ -292,6 +293,11 @@ class ViewerSession:
         except (ScenarioError, ValueError) as exc:
             raise RequestError(400, cli_line(command, exc)) from None
         check_control_period(scenario, modes, command)
+        if modes:  # the flights' world timing, before the sweep (as the command checks it)
+            try:
+                check_world_timing(scenario, DEFAULT_TIMESTEP_S)
+            except ScenarioError as exc:
+                raise RequestError(400, cli_line(command, exc)) from None
         return scenario, x, y, modes
 
     def scenario_from_request(self, raw: Any, command: str) -> Scenario:
