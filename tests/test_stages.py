@@ -185,3 +185,39 @@ def test_a_child_interrupted_alone_stops_the_run_with_its_signal(tmp_path, monke
     assert raised.value.exit_code == 128 + signal.SIGTERM
     assert time.perf_counter() - t0 < 20.0
     assert not any(p.name.startswith(STAGING_PREFIX) for p in tmp_path.iterdir())
+
+
+# A forked child that has not solved within this time (s) has hung (it takes ~0.5 s).
+FORKED_CHILD_TIMEOUT_S = 60.0
+
+
+def _solve_in_child(scenario, a, send) -> None:  # type: ignore[no-untyped-def]
+    import optimize
+
+    send.send((optimize.solve(scenario).t_final_s, a @ a))
+    send.close()
+
+
+def test_a_stage_forked_after_a_solve_still_solves_and_multiplies(seed_solution, seed_scenario):
+    """``run`` forks its stages after its solve ran in the parent: CasADi, IPOPT and three
+    OpenBLAS thread pools are loaded and started there (no OpenMP runtime: docs/run.md). The
+    forked child must solve and use BLAS again, where a fork hazard would hang or crash it."""
+    import numpy as np
+
+    a = np.random.default_rng(0).normal(size=(300, 300))
+    expected = a @ a  # BLAS busy in this process before the fork
+    context = multiprocessing.get_context("fork")  # as commands/stages.py
+    receive, send = context.Pipe(duplex=False)
+    child = context.Process(target=_solve_in_child, args=(seed_scenario, a, send))
+    child.start()
+    send.close()
+    answered = receive.poll(FORKED_CHILD_TIMEOUT_S)  # read before joining: the pipe is finite
+    if not answered:
+        child.kill()
+        child.join()
+        pytest.fail(f"the forked child did not answer within {FORKED_CHILD_TIMEOUT_S:g} s")
+    t_final_s, product = receive.recv()
+    child.join(timeout=FORKED_CHILD_TIMEOUT_S)
+    assert child.exitcode == 0
+    assert t_final_s == seed_solution.t_final_s  # the same NLP, the same arithmetic
+    np.testing.assert_allclose(product, expected, rtol=1e-12)
