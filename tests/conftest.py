@@ -3,9 +3,23 @@
 from __future__ import annotations
 
 import pytest
+from quick_run import QUICK_RUN_KEY, QuickRun
 
 from starship_mj.physics import VehicleParams, params_from_scenario
 from starship_mj.scenario import Scenario, default_scenario
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Start the session's ``run --quick`` now if a collected test reads it (tests/quick_run.py):
+    it runs on the second core while the suite runs on the first."""
+    if any("quick_run" in getattr(item, "fixturenames", ()) for item in session.items):
+        session.config.stash[QUICK_RUN_KEY] = QuickRun.start()
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    run = session.config.stash.get(QUICK_RUN_KEY, None)
+    if run is not None:
+        run.close()
 
 
 @pytest.fixture(scope="session")

@@ -200,7 +200,8 @@ def test_infeasible_fails_cleanly() -> None:
     with pytest.raises(SolveError, match="IPOPT did not converge: "):
         optimize.solve(_infeasible())
     assert time.process_time() - t0 < INFEASIBLE_MAX_CPU_S
-    sol = optimize.solve(_infeasible(), raise_on_failure=False)
+    # Returned instead of raised: the fallbacks' outcome was seen above, the cold guesses suffice.
+    sol = optimize.solve(_infeasible(), raise_on_failure=False, homotopy=False, elastic_guess=False)
     assert sol.status != "optimal" and not sol.success
 
 
@@ -244,8 +245,10 @@ def test_cli_writes_solution(tmp_path) -> None:
 
 def test_cli_infeasible_exits_3_without_success_file(tmp_path, capsys) -> None:
     scen = tmp_path / "bad.toml"
+    # Few iterations: any failure to converge is exit 3; how long the fallbacks take is
+    # test_infeasible_fails_cleanly's concern.
     scen.write_text(
-        "[initial]\naltitude_m = 60.0\n[solver]\nmax_iterations = 300\nmax_cpu_s = 5.0\n"
+        "[initial]\naltitude_m = 60.0\n[solver]\nmax_iterations = 30\nmax_cpu_s = 5.0\n"
     )
     out = tmp_path / "sol"
     out.mkdir()

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from gl_helpers import gl_available
+from quick_run import QUICK_RUN_KEY, QuickRun
 
 from starship_mj.report import fmt
 
@@ -34,14 +35,15 @@ VIDEO = ("landing_tracking.mp4", "landing_tracking_poster.png")
 
 
 @pytest.fixture(scope="module")
-def quick_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess, bool]:
-    out = tmp_path_factory.mktemp("run") / "study"
-    video = gl_available()
-    cmd = [sys.executable, "-m", "starship_mj", "run", "--quick", "--out", str(out)]
-    if not video:
-        cmd.append("--no-video")
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    return out, proc, video
+def quick_run(request) -> tuple[Path, subprocess.CompletedProcess, bool]:
+    """The session's ``run --quick``, started in the background at collection (conftest.py)."""
+    run = request.config.stash.get(QUICK_RUN_KEY, None)
+    if run is None:  # collected by other means: start it here
+        run = QuickRun.start()
+        request.addfinalizer(run.close)
+    # Without a GL backend the run goes without video; where one is required, that fails here.
+    assert gl_available() == run.video
+    return run.out, run.result(), run.video
 
 
 def test_quick_run_succeeds_and_writes_every_file(quick_run):

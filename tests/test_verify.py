@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from starship_mj.cli import main
 from starship_mj.results import save_solution
 from starship_mj.verify import INTERPOLATIONS, propagate, state_errors, verify_solution
 
@@ -71,10 +71,19 @@ def _write_folder(solution, folder: Path) -> Path:
     return folder
 
 
-def test_cli_writes_verify_json_and_fails_with_exit_4_on_tight_tolerance(seed_solution, tmp_path):
+def _cli(capsys, *args: str) -> subprocess.CompletedProcess[str]:
+    """``starship-mj ARGS`` in this process: the command's own code and exit code, without a
+    fresh interpreter importing the engines again (``python -m starship_mj``: test_packaging)."""
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(list(args), code, out, err)
+
+
+def test_cli_writes_verify_json_and_fails_with_exit_4_on_tight_tolerance(
+    seed_solution, tmp_path, capsys
+):
     folder = _write_folder(seed_solution, tmp_path / "sol")
-    ok = subprocess.run([sys.executable, "-m", "starship_mj", "verify", str(folder)],
-                        capture_output=True, text=True, timeout=300)  # fmt: skip
+    ok = _cli(capsys, "verify", str(folder))
     assert ok.returncode == 0, ok.stderr
     doc = json.loads((folder / "verify.json").read_text())
     for key in ("interpolation", "final_state_error", "max_position_error_m",
@@ -82,21 +91,17 @@ def test_cli_writes_verify_json_and_fails_with_exit_4_on_tight_tolerance(seed_so
         assert key in doc
     assert set(doc["by_interpolation"]) == set(INTERPOLATIONS)
     assert (folder / "verify_states.png").stat().st_size > 10_000
-    strict = subprocess.run(
-        [sys.executable, "-m", "starship_mj", "verify", str(folder), "--tolerance", "1e-9",
-         "--interpolation", "consistent", "--no-plot"],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+    strict = _cli(capsys, "verify", str(folder), "--tolerance", "1e-9",
+                  "--interpolation", "consistent", "--no-plot")  # fmt: skip
     assert strict.returncode == 4
     assert len(strict.stderr.strip().splitlines()) == 1 and "exceeds tolerance" in strict.stderr
     assert json.loads((folder / "verify.json").read_text())["passed"] is False
 
 
-def test_cli_rejects_a_corrupt_solution_folder(seed_solution, tmp_path):
+def test_cli_rejects_a_corrupt_solution_folder(seed_solution, tmp_path, capsys):
     folder = _write_folder(seed_solution, tmp_path / "sol")
     (folder / "solution.npz").write_bytes(b"not a zip")
-    proc = subprocess.run([sys.executable, "-m", "starship_mj", "verify", str(folder)],
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = _cli(capsys, "verify", str(folder))
     assert proc.returncode == 2 and "corrupt" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 
