@@ -32,7 +32,7 @@ from optimize.transcription import (
     plan_running_cost,
 )
 from starship_mj import interrupts
-from starship_mj.errors import SolveError
+from starship_mj.errors import ScenarioError, SolveError
 from starship_mj.physics import (
     BASE_SLICE,
     MASS,
@@ -208,6 +208,8 @@ def solve(
     if solver not in SOLVERS:
         raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
     model = plan_model(scenario, params)
+    if warm_start is not None:
+        _check_warm_layout(warm_start, model.layout.names)
     p = model.params
     n = int(nodes if nodes is not None else scenario.solver.nodes)
     if n < 4:
@@ -331,6 +333,17 @@ def solve(
             f"{n} nodes)"
         )
     return solution
+
+
+def _check_warm_layout(warm_start: Solution, names: tuple[str, ...]) -> None:
+    """Refuse, in one line, a warm start whose states are not this problem's (e.g. a plan without
+    the mass state warm-starting one with it): its vectors cannot be mapped onto the NLP."""
+    warm_names = tuple(warm_start.model.layout.names)
+    if warm_start.trajectory.state.shape[1] != len(names) or warm_names != tuple(names):
+        raise ScenarioError(
+            f"warm_start has the states ({', '.join(warm_names)}), this problem "
+            f"({', '.join(names)}): warm-start from a solution of the same planned model"
+        )
 
 
 def _ipopt_fallback(failed: Solution, scenario: Scenario, **options: Any) -> Solution:

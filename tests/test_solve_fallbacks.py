@@ -10,6 +10,7 @@ import pytest
 from solver_helpers import coarse_scenario
 
 import optimize
+from starship_mj.errors import ScenarioError
 from starship_mj.scenario import default_scenario
 
 # The two solves of one start end on meshes refined for different paths (a warm start keeps its
@@ -140,3 +141,12 @@ def test_plan_above_ground_between_the_collocation_points():
 
     assert plan_above_ground(lowered(0.5 * TUNNEL_TOL_M))
     assert not plan_above_ground(lowered(2.0 * TUNNEL_TOL_M))
+
+
+def test_warm_start_of_another_state_layout_is_one_line_of_bad_input():
+    # A plan without the mass state cannot start one with it: refused before any solve.
+    plain = optimize.solve(default_scenario(), nodes=12)
+    s = default_scenario()
+    with_mass = dataclasses.replace(s, propellant=dataclasses.replace(s.propellant, isp_s=330.0))
+    with pytest.raises(ScenarioError, match=r"warm_start has the states \(r_up.*omega\), this"):
+        optimize.solve(with_mass, nodes=12, warm_start=plain)
