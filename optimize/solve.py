@@ -25,6 +25,7 @@ from optimize.transcription import (
     T_FINAL_MIN_S,
     BuiltNLP,
     Mesh,
+    NLPProblem,
     Scaling,
     build_nlp,
     make_mesh,
@@ -39,6 +40,7 @@ from starship_mj.physics import (
     R_NORTH,
     R_UP,
     VehicleParams,
+    scenario_params,
 )
 from starship_mj.planning import plan_model
 from starship_mj.scenario import Scenario
@@ -207,7 +209,8 @@ def solve(
     """
     if solver not in SOLVERS:
         raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    model = plan_model(scenario, params)
+    # scenario_params: the aero table is read and fitted once per content, not per solve.
+    model = plan_model(scenario, params if params is not None else scenario_params(scenario))
     if warm_start is not None:
         _check_warm_layout(warm_start, model.layout.names)
     p = model.params
@@ -224,6 +227,7 @@ def solve(
     x0, xf, derived = boundary_and_scaling(scenario, p)
     scaling = derived if scaling is None else scaling
     warm = warm_start is not None
+    problem = NLPProblem.of(scenario)
 
     def built(
         warm_options: bool, tol: float | None = None, max_iter: int | None = None
@@ -233,18 +237,10 @@ def solve(
             opts["tol"] = max(tol, opts["tol"])
         if max_iter is not None:
             opts["max_iter"] = min(int(max_iter), opts["max_iter"])
-        problem: dict[str, Any] = {
-            "hull_length_m": scenario.vehicle.length_m,
-            "hull_diameter_m": scenario.vehicle.diameter_m,
-            "ground_clearance": scenario.constraints.ground_clearance,
-            "glide_slope": scenario.constraints.glide_slope_deg > 0,
-            "approach": scenario.constraints.approach_accel_m_s2 > 0,
-            "pad_cost": scenario.cost.pad_distance_weight_per_m2 > 0,
-        }
         if solver == "fatrop":
             fopts = fatrop_options(opts)
-            return build_fatrop_nlp(model, mesh, scaling, fatrop_options=fopts, **problem)
-        return build_nlp(model, mesh, scaling, ipopt_options=opts, **problem)
+            return build_fatrop_nlp(model, mesh, scaling, problem, fatrop_options=fopts)
+        return build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
 
     nlp = built(
         warm,
@@ -338,11 +334,15 @@ def solve(
 def _check_warm_layout(warm_start: Solution, names: tuple[str, ...]) -> None:
     """Refuse, in one line, a warm start whose states are not this problem's (e.g. a plan without
     the mass state warm-starting one with it): its vectors cannot be mapped onto the NLP."""
-    warm_names = tuple(warm_start.model.layout.names)
-    if warm_start.trajectory.state.shape[1] != len(names) or warm_names != tuple(names):
+    n_warm = int(warm_start.trajectory.state.shape[1])
+    # A solution read back from its folder has no model: its state count still tells.
+    known = warm_start.model is not None
+    warm_names = tuple(warm_start.model.layout.names) if warm_start.model is not None else ()
+    if n_warm != len(names) or (known and warm_names != tuple(names)):
+        has = ", ".join(warm_names) if known else f"{n_warm} states"
         raise ScenarioError(
-            f"warm_start has the states ({', '.join(warm_names)}), this problem "
-            f"({', '.join(names)}): warm-start from a solution of the same planned model"
+            f"warm_start has the states ({has}), this problem ({', '.join(names)}): "
+            "warm-start from a solution of the same planned model"
         )
 
 

@@ -40,6 +40,7 @@ from optimize.transcription import (
     BuiltNLP,
     Layout,
     Mesh,
+    NLPProblem,
     Scaling,
     bernstein_derivative_matrix,
     clearance_constraints,
@@ -47,6 +48,7 @@ from optimize.transcription import (
     glide_cone,
     lgr_points,
     lgr_weights,
+    nlp_problem,
     plan_running_cost,
     point_dynamics,
     segment_d,
@@ -154,15 +156,8 @@ def build_stage_nlp(
     mesh: Mesh,
     scaling: Scaling,
     layout: Layout,
-    *,
-    hull_length_m: float,
-    hull_diameter_m: float,
-    ground_clearance: bool,
-    glide_slope: bool,
-    rate_limited: tuple[bool, bool],
+    problem: NLPProblem,
     fatrop_options: dict[str, Any],
-    approach: bool = False,
-    pad_cost: bool = False,
 ) -> tuple[Any, StageMaps, float]:
     """The FATROP solver of the stage-ordered transcription (module docstring), its maps and
     its build time (s).
@@ -171,6 +166,8 @@ def build_stage_nlp(
     (``PARAM_NAMES`` then segment lengths) and bounds (mapped by :class:`StageMaps`).
     """
     t0 = time.perf_counter()
+    rate_limited = problem.limits(model)
+    ground_clearance, glide_slope = problem.ground_clearance, problem.glide_slope
     n_st = model.layout.size
     limited = [k for k in range(N_CONTROLS) if rate_limited[k]]
     n_r = len(limited)
@@ -185,7 +182,7 @@ def build_stage_nlp(
     xs, us = np.array(scaling.state), np.array(scaling.control)
     f_point = point_dynamics(model)
     hull = dataclasses.replace(
-        model.params, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m
+        model.params, ref_length_m=problem.hull_length_m, ref_diameter_m=problem.hull_diameter_m
     )
     sym: Any = ca.SX if STAGE_SYMBOLICS == "sx" else ca.MX
     g_parts: list[Any] = []
@@ -193,7 +190,15 @@ def build_stage_nlp(
     par = sym.sym("p", len(PARAM_NAMES) + n_seg)
     fixed = par[: len(PARAM_NAMES)]
     point = _PointTerms(
-        f_point, xs, us, scaling, hull, ground_clearance, glide_slope, approach, pad_cost
+        f_point,
+        xs,
+        us,
+        scaling,
+        hull,
+        ground_clearance,
+        glide_slope,
+        problem.approach,
+        problem.pad_cost,
     )
     stage_funs = {d: _stage_function(d, point, n_x, limited) for d in set(sizes)}
     end_fun = _end_function(point, n_x)
@@ -463,55 +468,28 @@ def build_fatrop_nlp(
     model: PlanModel,
     mesh: Mesh,
     scaling: Scaling,
+    problem: NLPProblem | None = None,
     *,
-    hull_length_m: float,
-    hull_diameter_m: float,
-    ground_clearance: bool,
-    glide_slope: bool,
     fatrop_options: dict[str, Any],
-    rate_limited: tuple[bool, bool] | None = None,
-    approach: bool = False,
-    pad_cost: bool = False,
+    **fields: Any,
 ) -> BuiltNLP:
-    """The cached FATROP counterpart of :func:`optimize.transcription.build_nlp`.
+    """The cached FATROP counterpart of :func:`optimize.transcription.build_nlp` (the same
+    ``problem``, or its fields as keywords).
 
     The returned :class:`BuiltNLP` describes the IPOPT layout (``layout``, ``lbg``, ``ubg``), so
     bounds, guesses and solutions are shared with IPOPT; ``stages`` runs the stage solver on it.
     """
-    if rate_limited is None:
-        rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
-    key = (
-        STAGE_SYMBOLICS,
-        *structure_key(
-            model,
-            rate_limited,
-            mesh,
-            scaling,
-            (hull_length_m, hull_diameter_m, ground_clearance, glide_slope, approach, pad_cost),
-            fatrop_options,
-        ),
-    )
+    problem = nlp_problem(problem, fields)
+    rate_limited = problem.limits(model)
+    key = (STAGE_SYMBOLICS, *structure_key(model, mesh, scaling, problem, fatrop_options))
 
     def make() -> BuiltNLP:
-        n_path = (4 if ground_clearance else 0) + (2 if glide_slope else 0)
-        layout = Layout(mesh.n_nodes, n_path, model.layout.size)
+        layout = Layout(mesh.n_nodes, problem.n_path, model.layout.size)
         solver, maps, build_s = build_stage_nlp(
-            model,
-            mesh,
-            scaling,
-            layout,
-            hull_length_m=hull_length_m,
-            hull_diameter_m=hull_diameter_m,
-            ground_clearance=ground_clearance,
-            glide_slope=glide_slope,
-            rate_limited=rate_limited,
-            fatrop_options=fatrop_options,
-            approach=approach,
-            pad_cost=pad_cost,
+            model, mesh, scaling, layout, problem, fatrop_options
         )
-        offs = _ipopt_row_offsets(
-            mesh, layout, n_path - (2 if glide_slope else 0), 2 if glide_slope else 0, rate_limited
-        )
+        n_cone = 2 if problem.glide_slope else 0
+        offs = _ipopt_row_offsets(mesh, layout, problem.n_path - n_cone, n_cone, rate_limited)
         ubg = np.full(offs["n_g"], np.inf)
         ubg[: layout.n_defects] = 0.0
         for jump0, minus0, _ in offs["rates"].values():
@@ -521,16 +499,16 @@ def build_fatrop_nlp(
             mesh=mesh,
             layout=layout,
             scaling=scaling,
-            ground_clearance=ground_clearance,
-            glide_slope=glide_slope,
+            ground_clearance=problem.ground_clearance,
+            glide_slope=problem.glide_slope,
             build_time_s=build_s,
             options=dict(fatrop_options),
             model=model,
             lbg=np.zeros(offs["n_g"]),
             ubg=ubg,
             rate_limited=rate_limited,
-            approach=approach,
-            pad_cost=pad_cost,
+            approach=problem.approach,
+            pad_cost=problem.pad_cost,
             solver_name="fatrop",
             stages=maps,
         )

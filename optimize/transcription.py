@@ -305,6 +305,68 @@ class BuiltNLP:
     pad_cost: bool = False
 
 
+@dataclass(frozen=True)
+class NLPProblem:
+    """The constraint and cost set a built NLP is made of (one argument for both builders).
+
+    Attributes
+    ----------
+    hull_length_m, hull_diameter_m : float
+        The outline whose corners the ground clearance keeps above the ground (m).
+    ground_clearance : bool
+        The outline's 4 corner heights ``>= 0`` at every state point.
+    glide_slope : bool
+        The glide-slope cone's 2 half-planes at every state point.
+    approach : bool
+        The clearance lowered by ``1/2 k tau^2`` at time-to-go ``tau`` (needs ``ground_clearance``).
+    pad_cost : bool
+        The pad-distance term in the running cost.
+    rate_limited : tuple of bool, optional
+        Which controls (throttle, gimbal) carry a rate limit; None: those the model limits.
+    """
+
+    hull_length_m: float
+    hull_diameter_m: float
+    ground_clearance: bool = False
+    glide_slope: bool = False
+    approach: bool = False
+    pad_cost: bool = False
+    rate_limited: tuple[bool, bool] | None = None
+
+    @classmethod
+    def of(cls, scenario: Any) -> NLPProblem:
+        """The set a :class:`starship_mj.scenario.Scenario` asks for (rate limits: the model's)."""
+        c = scenario.constraints
+        return cls(
+            hull_length_m=float(scenario.vehicle.length_m),
+            hull_diameter_m=float(scenario.vehicle.diameter_m),
+            ground_clearance=bool(c.ground_clearance),
+            glide_slope=c.glide_slope_deg > 0,
+            approach=c.approach_accel_m_s2 > 0,
+            pad_cost=scenario.cost.pad_distance_weight_per_m2 > 0,
+        )
+
+    def limits(self, model: PlanModel) -> tuple[bool, bool]:
+        """``rate_limited``, or the controls ``model`` limits when it is None."""
+        if self.rate_limited is not None:
+            return self.rate_limited
+        return (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
+
+    @property
+    def n_path(self) -> int:
+        """Path constraints per state point."""
+        return (4 if self.ground_clearance else 0) + (2 if self.glide_slope else 0)
+
+
+def nlp_problem(problem: NLPProblem | None, flags: dict[str, Any]) -> NLPProblem:
+    """``problem``, or one from the builders' keyword form (``hull_length_m=..., ...``)."""
+    if problem is not None:
+        if flags:
+            raise TypeError(f"give the problem or its fields, not both: {sorted(flags)}")
+        return problem
+    return NLPProblem(**flags)
+
+
 _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
 
 
@@ -314,28 +376,16 @@ def clear_cache() -> None:
 
 
 def structure_key(
-    model: PlanModel,
-    rate_limited: tuple[bool, bool],
-    mesh: Mesh,
-    scaling: Scaling,
-    constraints: tuple[float, float, bool, bool, bool, bool],
-    options: dict[str, Any],
+    model: PlanModel, mesh: Mesh, scaling: Scaling, problem: NLPProblem, options: dict[str, Any]
 ) -> tuple[Any, ...]:
     """What a built solver depends on: physics, mesh sizes (not lengths: those are parameters),
-    scaling, the hull and the constraint and cost flags ``(length_m, diameter_m, ground, glide,
-    approach, pad_cost)``, options."""
-    hull_length_m, hull_diameter_m, ground_clearance, glide_slope, *flags = constraints
+    scaling, the constraint and cost set (rate limits resolved against ``model``), options."""
     return (
         params_key(model.params),
         model.wind,
-        rate_limited,
+        dataclasses.replace(problem, rate_limited=problem.limits(model)),
         tuple(mesh.segment_sizes.tolist()),
         scaling,
-        float(hull_length_m),
-        float(hull_diameter_m),
-        ground_clearance,
-        glide_slope,
-        *flags,
         tuple(sorted((k, repr(v)) for k, v in options.items())),
     )
 
@@ -344,17 +394,15 @@ def build_nlp(
     model: PlanModel | VehicleParams,
     mesh: Mesh,
     scaling: Scaling,
+    problem: NLPProblem | None = None,
     *,
-    hull_length_m: float,
-    hull_diameter_m: float,
-    ground_clearance: bool,
-    glide_slope: bool,
     ipopt_options: dict[str, Any],
-    rate_limited: tuple[bool, bool] | None = None,
-    approach: bool = False,
-    pad_cost: bool = False,
+    **fields: Any,
 ) -> BuiltNLP:
     """The cached IPOPT solver of the transcription (see module docstring).
+
+    ``problem`` is the constraint and cost set; its fields may be given as keywords instead
+    (``hull_length_m=..., ground_clearance=..., ...``: :class:`NLPProblem`).
 
     Decision vector (scaled): ``X`` (N+1, n_states) row by row, ``U`` (N, 2) row by row, then
     ``t_f``; n_states from ``model.layout`` (the mass is a 7th state when planned). Constraints:
@@ -368,18 +416,13 @@ def build_nlp(
     """
     if isinstance(model, VehicleParams):
         model = PlanModel(model)
-    if rate_limited is None:
-        rate_limited = (model.throttle_rate_max_per_s > 0, model.gimbal_rate_max_rad_s > 0)
+    problem = nlp_problem(problem, fields)
+    rate_limited = problem.limits(model)
+    ground_clearance, glide_slope = problem.ground_clearance, problem.glide_slope
+    approach, pad_cost = problem.approach, problem.pad_cost
     key = (
         COMPILED and SYMBOLICS == "custom",
-        *structure_key(
-            model,
-            rate_limited,
-            mesh,
-            scaling,
-            (hull_length_m, hull_diameter_m, ground_clearance, glide_slope, approach, pad_cost),
-            ipopt_options,
-        ),
+        *structure_key(model, mesh, scaling, problem, ipopt_options),
     )
     cached = _CACHE.get(key)
     if cached is not None:
@@ -388,8 +431,7 @@ def build_nlp(
     t0 = time.perf_counter()
     n = mesh.n_nodes
     n_st = model.layout.size
-    n_path = (4 if ground_clearance else 0) + (2 if glide_slope else 0)
-    layout = Layout(n, n_path, n_st)
+    layout = Layout(n, problem.n_path, n_st)
 
     xs = ca.DM(scaling.state)
     us = ca.DM(scaling.control)
@@ -423,7 +465,9 @@ def build_nlp(
     rows_x = [at.get(i) for i in range(n_st)]
     if ground_clearance:
         hull = dataclasses.replace(
-            model.params, ref_length_m=hull_length_m, ref_diameter_m=hull_diameter_m
+            model.params,
+            ref_length_m=problem.hull_length_m,
+            ref_diameter_m=problem.hull_diameter_m,
         )
         time_to_go = ((1.0 - node_s(mesh, seg_len)) * tf).T if approach else None
         clearance = clearance_constraints(hull, x_phys, time_to_go, par[APPROACH_PARAM])
