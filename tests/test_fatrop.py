@@ -18,7 +18,7 @@ import optimize
 from optimize import stages
 from optimize.audit import audit
 from optimize.solve import boundary_and_scaling
-from optimize.transcription import make_mesh
+from optimize.transcription import NLPProblem, build_nlp, make_mesh
 from starship_mj.planning import plan_model
 
 # Both stop at tol 1e-8 (scaled KKT error); t_f is the flattest direction of the problem: on
@@ -181,3 +181,21 @@ def test_a_missing_or_failing_compiler_is_the_environments_failure(tmp_path, mon
     with pytest.raises(EnvironmentFailure, match="failed \\(exit 1\\)"):
         compiled.compiled(f)
     assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob("*.tmp"))
+
+
+def test_both_builders_take_one_problem_or_its_fields() -> None:
+    # One NLPProblem for both builders; the keyword form (optimize/replan.py's) is the same
+    # problem, so it finds the same cached solver; giving both is refused.
+    model = plan_model(GROUND_AND_GLIDE)
+    _, _, scaling = boundary_and_scaling(GROUND_AND_GLIDE, model.params)
+    mesh = make_mesh(12)
+    problem = NLPProblem.of(GROUND_AND_GLIDE)
+    fields = {f.name: getattr(problem, f.name) for f in dataclasses.fields(problem)}
+    assert problem.ground_clearance and problem.glide_slope and problem.n_path == 6
+    opts = {"print_level": 0, "sb": "yes"}
+    a = build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
+    assert build_nlp(model, mesh, scaling, ipopt_options=opts, **fields) is a
+    f = stages.build_fatrop_nlp(model, mesh, scaling, problem, fatrop_options={"print_level": 0})
+    assert f.layout == a.layout and np.array_equal(f.ubg, a.ubg)
+    with pytest.raises(TypeError, match="not both"):
+        build_nlp(model, mesh, scaling, problem, ipopt_options=opts, glide_slope=False)
