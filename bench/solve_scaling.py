@@ -4,7 +4,8 @@ For each solver (``--solver ipopt fatrop``) and N: the median wall time of build
 (cache cleared each time) and of the solve(s) of ``optimize.solve`` (cached NLP), iterations,
 the solver's CPU time, and solve time per node; then build + solve at 1000 nodes, the ratio to
 the seed's DIDO figure (50.5 s at 100 nodes, seed section VII), and a warm-started re-solve from
-a neighbouring solution. Last, the speed targets (docs/optimize.md, "Solve time") beside the
+a neighbouring solution (through ``optimize.solve``, and for IPOPT also through the MPC's
+``optimize.replan.Replanner``). Last, the speed targets (docs/optimize.md, "Solve time") beside the
 figures of this run, the 100-node solve also against a plain SX + IPOPT transcription
 (bench/peers.py) timed in the same run.
 
@@ -31,6 +32,10 @@ from peers import plain_sx_ipopt  # noqa: E402
 
 import optimize  # noqa: E402
 from optimize import stages, transcription  # noqa: E402
+from optimize.replan import Replanner  # noqa: E402
+from optimize.solve import boundary_and_scaling  # noqa: E402
+from starship_mj.physics import scenario_params  # noqa: E402
+from starship_mj.planning import plan_model  # noqa: E402
 from starship_mj.scenario import default_scenario, scenario_from_dict, scenario_to_dict  # noqa: E402
 
 SEED_DIDO_S = 50.5  # seed section VII: "on average ~50.5 seconds", 100 nodes
@@ -131,6 +136,24 @@ def warm_resolve(scenario, degree: int, repeats: int, solver: str) -> dict:
     }
 
 
+def replan_resolve(scenario, degree: int, repeats: int) -> dict:
+    """The MPC's warm re-solve of the same moved start: IPOPT alone on the plan's own mesh and
+    built solver (:class:`optimize.replan.Replanner`), CPU of the whole call."""
+    base = optimize.solve(scenario, nodes=100, degree=degree)
+    params = scenario_params(scenario)
+    scaling = boundary_and_scaling(scenario, plan_model(scenario, params).params)[2]
+    replanner = Replanner(scenario, base, params, scaling)
+    start = boundary_and_scaling(neighbour(scenario), replanner.model.params)[0][:6]
+    replanner.solve(start, base)
+    cpus, iters = [], []
+    for _ in range(repeats):
+        c0 = time.process_time()
+        r = replanner.solve(start, base)
+        cpus.append(time.process_time() - c0)
+        iters.append(r.iterations)
+    return {"solve_cpu_s": statistics.median(cpus), "iterations": int(statistics.median(iters))}
+
+
 def one_solver(scenario, args, name: str) -> dict:
     """The rows of one solver; ``ipopt-compiled``: IPOPT with compiled derivatives (builds
     then load the libraries cached on disk; the first compile of each size is printed)."""
@@ -180,6 +203,12 @@ def one_solver(scenario, args, name: str) -> dict:
         f"CPU {ws['solve_cpu_s'] * 1e3:.1f} ms, {ws['iterations']} iterations (cold: "
         f"{ws['cold_solve_s'] * 1e3:.1f} ms, {ws['cold_iterations']} iterations)"
     )
+    if name == "ipopt":
+        rp = out["replan_100"] = replan_resolve(scenario, args.degree, args.repeats)
+        print(
+            f"warm re-plan of that start (Replanner, the MPC's call), 100 nodes: CPU "
+            f"{rp['solve_cpu_s'] * 1e3:.1f} ms, {rp['iterations']} iterations"
+        )
     return out
 
 
@@ -215,6 +244,10 @@ def print_targets(results: dict, plain: dict) -> None:
         lines.append(
             ("warm re-solve CPU", out["warm_start_100"]["solve_cpu_s"], TARGETS["warm_100_s"], "s")
         )
+        if "replan_100" in out:
+            lines.append(
+                ("warm re-plan CPU", out["replan_100"]["solve_cpu_s"], TARGETS["warm_100_s"], "s")
+            )
         if "build_plus_solve_1000_s" in out:
             lines.append(
                 ("1000 nodes cold", out["build_plus_solve_1000_s"], TARGETS["cold_1000_s"], "s")

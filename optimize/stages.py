@@ -166,6 +166,28 @@ def build_stage_nlp(
     (``PARAM_NAMES`` then segment lengths) and bounds (mapped by :class:`StageMaps`).
     """
     t0 = time.perf_counter()
+    nlp, maps = stage_nlp(model, mesh, scaling, layout, problem)
+    solver = ca.nlpsol(
+        "landing_stages",
+        "fatrop",
+        nlp,
+        {
+            "structure_detection": "auto",
+            "equality": [bool(b) for b in maps.ubg == 0.0],
+            "expand": STAGE_SYMBOLICS == "mx-expand",
+            "print_time": False,
+            "record_time": True,
+            "fatrop": fatrop_options,
+        },
+    )
+    return solver, maps, time.perf_counter() - t0
+
+
+def stage_nlp(
+    model: PlanModel, mesh: Mesh, scaling: Scaling, layout: Layout, problem: NLPProblem
+) -> tuple[dict[str, Any], StageMaps]:
+    """The stage-ordered NLP (``{"x", "p", "f", "g"}``, any solver's) and its maps; the
+    equality rows are those with ``maps.ubg == 0`` (their ``lbg`` is 0 too)."""
     rate_limited = problem.limits(model)
     ground_clearance, glide_slope = problem.ground_clearance, problem.glide_slope
     n_st = model.layout.size
@@ -300,19 +322,6 @@ def build_stage_nlp(
         ),
         shape=(n_g_ip, rows.n),
     )
-    solver = ca.nlpsol(
-        "landing_stages",
-        "fatrop",
-        {"x": w, "p": par, "f": cost, "g": g},
-        {
-            "structure_detection": "auto",
-            "equality": list(rows.eq),
-            "expand": STAGE_SYMBOLICS == "mx-expand",
-            "print_time": False,
-            "record_time": True,
-            "fatrop": fatrop_options,
-        },
-    )
     bound_of = np.full(n_w, -1)
     bound_of[np.array(to_r)[pick]] = np.array(to_c)[pick]
     bound_of[offset + n_st] = layout.n_w - 1  # every copy of t_f has t_f's bounds
@@ -325,7 +334,7 @@ def build_stage_nlp(
         lbg=np.zeros(rows.n),
         ubg=np.where(rows.eq, 0.0, np.inf),
     )
-    return solver, maps, time.perf_counter() - t0
+    return {"x": w, "p": par, "f": cost, "g": g}, maps
 
 
 def _mapped_stages(
