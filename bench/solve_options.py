@@ -16,7 +16,8 @@ Three tables, from one run (the machine may be loaded: CPU times, medians, ratio
    (``regularize``, ``eigen-clip``): started from IPOPT's optimum (primal only), then re-solved
    warm (its own primal and dual values) from a start moved 3 m up and 2 m north, the MPC's
    case. Beside them IPOPT's warm re-solve of that start on the same mesh
-   (:class:`optimize.replan.Replanner`, what the MPC runs).
+   (:class:`optimize.replan.Replanner`, what the MPC runs), and before them that re-plan from
+   three moved starts under variants of ``WARM_IPOPT_OPTIONS``.
 
     python bench/solve_options.py [--rounds 4] [--sqp-max-iter 50] [--skip-sqp]
 
@@ -45,6 +46,7 @@ from optimize import problem as problem_module  # noqa: E402
 from optimize import stages  # noqa: E402
 from optimize.replan import Replanner  # noqa: E402
 from optimize.solve import (  # noqa: E402
+    WARM_IPOPT_OPTIONS,
     _variable_bounds,
     boundary_and_scaling,
     problem_parameters,
@@ -145,6 +147,38 @@ def option_rows(scenario: Scenario, rounds: int) -> None:
             f"{name:24s} {ms * 1e3:7.1f} {ms / ref:6.2f} {sol.iterations:5d} {dt:8.1e} "
             f"{dc:8.1e}{flag}"
         )
+
+
+def warm_option_rows(scenario: Scenario, plan: optimize.Solution) -> None:
+    """The MPC's warm re-plan (:class:`Replanner`) from three moved starts under variants of
+    ``WARM_IPOPT_OPTIONS`` (initial barrier parameter, bound pushes): iterations and CPU."""
+    base = dict(WARM_IPOPT_OPTIONS)
+    moves = ((3.0, 2.0), (10.0, -5.0), (-5.0, 8.0))  # (up, north) m
+    print(
+        "warm re-plan variant        "
+        + "  ".join(f"{dz:+.0f} m up {dn:+.0f} m N" for dz, dn in moves)
+    )
+    try:
+        for mu, push in ((1e-4, 1e-6), (1e-6, 1e-6), (1e-8, 1e-6), (1e-4, 1e-9), (1e-6, 1e-9)):
+            WARM_IPOPT_OPTIONS.update(
+                mu_init=mu,
+                warm_start_bound_push=push,
+                warm_start_slack_bound_push=push,
+                warm_start_mult_bound_push=push,
+            )
+            replanner = Replanner(scenario, plan, scenario_params(scenario), _scaling(scenario))
+            cells = []
+            for dz, dn in moves:
+                start = boundary_and_scaling(neighbour(scenario, dz, dn), replanner.model.params)[0]
+                replanner.solve(start[:6], plan)
+                c0 = time.process_time()
+                r = replanner.solve(start[:6], plan)
+                ms = (time.process_time() - c0) * 1e3
+                cells.append(f"{r.iterations:2d} it {ms:5.1f} ms{'' if r.success else ' FAIL'}")
+            print(f"mu_init {mu:.0e}, pushes {push:.0e}  " + "  ".join(f"{c:16s}" for c in cells))
+    finally:
+        WARM_IPOPT_OPTIONS.clear()
+        WARM_IPOPT_OPTIONS.update(base)
 
 
 def _stage_problem(scenario: Scenario, plan: optimize.Solution) -> dict[str, Any]:
@@ -263,8 +297,10 @@ def main() -> int:
     print(f"# seed, 100 nodes, {os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}")
     profile_rows(scenario, args.rounds)
     option_rows(scenario, args.rounds)
+    plan = optimize.solve(scenario)
+    warm_option_rows(scenario, plan)
     if not args.skip_sqp:
-        sqp_rows(scenario, optimize.solve(scenario), args.sqp_max_iter)
+        sqp_rows(scenario, plan, args.sqp_max_iter)
     return 0
 
 

@@ -367,12 +367,25 @@ def nlp_problem(problem: NLPProblem | None, flags: dict[str, Any]) -> NLPProblem
     return NLPProblem(**flags)
 
 
+@dataclass(frozen=True)
+class _Graph:
+    """An NLP's graph without solver options (:func:`_graph`)."""
+
+    nlp: dict[str, Any]
+    functions: dict[str, Any]  # jac_g, hess_lag ("custom" symbolics), else empty
+    layout: Layout
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+
 _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
+_GRAPHS: OrderedDict[tuple[Any, ...], _Graph] = OrderedDict()
 
 
 def clear_cache() -> None:
-    """Forget every built solver (benchmarks time cold builds with this)."""
+    """Forget every built solver and graph (benchmarks time cold builds with this)."""
     _CACHE.clear()
+    _GRAPHS.clear()
 
 
 def structure_key(
@@ -429,6 +442,57 @@ def build_nlp(
         _CACHE.move_to_end(key)
         return cached
     t0 = time.perf_counter()
+    # One graph serves every option set (a presolve's loose tolerance, the warm options of the
+    # refined solve): only IPOPT's own set-up is per option set (docs/optimize.md, "Build").
+    graph_key = (
+        SYMBOLICS,
+        COMPILED and SYMBOLICS == "custom",
+        *structure_key(model, mesh, scaling, problem, {}),
+    )
+    graph = _GRAPHS.get(graph_key)
+    if graph is None:
+        graph = _graph(model, mesh, scaling, problem)
+        _GRAPHS[graph_key] = graph
+        while len(_GRAPHS) > CACHE_SIZE:
+            _GRAPHS.popitem(last=False)
+    else:
+        _GRAPHS.move_to_end(graph_key)
+    solver_options: dict[str, Any] = {
+        "ipopt": ipopt_options,
+        "print_time": False,
+        "record_time": True,
+        "expand": SYMBOLICS == "mx-expand",
+        **graph.functions,
+    }
+    solver = ca.nlpsol("landing", "ipopt", graph.nlp, solver_options)
+    built = BuiltNLP(
+        solver=solver,
+        mesh=mesh,
+        layout=graph.layout,
+        scaling=scaling,
+        ground_clearance=ground_clearance,
+        glide_slope=glide_slope,
+        build_time_s=time.perf_counter() - t0,
+        options=dict(ipopt_options),
+        model=model,
+        lbg=graph.lbg,
+        ubg=graph.ubg,
+        rate_limited=rate_limited,
+        approach=approach,
+        pad_cost=pad_cost,
+    )
+    _CACHE[key] = built
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return built
+
+
+def _graph(model: PlanModel, mesh: Mesh, scaling: Scaling, problem: NLPProblem) -> _Graph:
+    """The NLP's expression graph (and, with ``SYMBOLICS = "custom"``, its ``jac_g`` and
+    ``hess_lag`` functions): everything of a built solver but IPOPT's options."""
+    rate_limited = problem.limits(model)
+    ground_clearance, glide_slope = problem.ground_clearance, problem.glide_slope
+    approach, pad_cost = problem.approach, problem.pad_cost
     n = mesh.n_nodes
     n_st = model.layout.size
     layout = Layout(n, problem.n_path, n_st)
@@ -487,12 +551,7 @@ def build_nlp(
     running = plan_running_cost(x_phys[R_NORTH, :n], u_phys[0, :], u_phys[1, :], par, pad_cost)
     cost = 0.5 * tf * ca.dot(qw, running)
 
-    solver_options: dict[str, Any] = {
-        "ipopt": ipopt_options,
-        "print_time": False,
-        "record_time": True,
-        "expand": SYMBOLICS == "mx-expand",
-    }
+    custom: dict[str, Any] = {}
     if SYMBOLICS == "custom":
         g, custom = _custom_derivatives(
             f_point,
@@ -512,29 +571,8 @@ def build_nlp(
         )
         if COMPILED:
             custom = {key: compiled(fun) for key, fun in custom.items()}
-        solver_options.update(custom)
     nlp = {"x": w, "p": par, "f": cost, "g": g}
-    solver = ca.nlpsol("landing", "ipopt", nlp, solver_options)
-    built = BuiltNLP(
-        solver=solver,
-        mesh=mesh,
-        layout=layout,
-        scaling=scaling,
-        ground_clearance=ground_clearance,
-        glide_slope=glide_slope,
-        build_time_s=time.perf_counter() - t0,
-        options=dict(ipopt_options),
-        model=model,
-        lbg=lbg,
-        ubg=ubg,
-        rate_limited=rate_limited,
-        approach=approach,
-        pad_cost=pad_cost,
-    )
-    _CACHE[key] = built
-    while len(_CACHE) > CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return built
+    return _Graph(nlp, custom, layout, lbg, ubg)
 
 
 def glide_cone(x: Any, par: Any) -> Any:

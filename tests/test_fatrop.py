@@ -15,7 +15,7 @@ from test_clearance import scenario_with
 from test_plan import ALL_CASE, SEED
 
 import optimize
-from optimize import stages
+from optimize import stages, transcription
 from optimize.audit import audit
 from optimize.solve import boundary_and_scaling
 from optimize.transcription import NLPProblem, build_nlp, make_mesh
@@ -200,3 +200,16 @@ def test_both_builders_take_one_problem_or_its_fields() -> None:
     assert f.layout == a.layout and np.array_equal(f.ubg, a.ubg)
     with pytest.raises(TypeError, match="not both"):
         build_nlp(model, mesh, scaling, problem, ipopt_options=opts, glide_slope=False)
+
+
+def test_option_sets_share_one_graph() -> None:
+    # A presolve's loose tolerance and the refined solve's warm options are two IPOPT solvers
+    # of one graph: the second build traces nothing.
+    model = plan_model(SEED)
+    _, _, scaling = boundary_and_scaling(SEED, model.params)
+    mesh, problem = make_mesh(12), NLPProblem.of(SEED)
+    transcription.clear_cache()
+    loose = build_nlp(model, mesh, scaling, problem, ipopt_options={"print_level": 0, "tol": 1e-4})
+    tight = build_nlp(model, mesh, scaling, problem, ipopt_options={"print_level": 0, "tol": 1e-9})
+    assert loose is not tight and len(transcription._GRAPHS) == 1
+    assert loose.lbg is tight.lbg and loose.layout == tight.layout
