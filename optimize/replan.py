@@ -25,7 +25,7 @@ from optimize.solve import (
     problem_parameters,
     solution_mesh_lengths,
 )
-from optimize.transcription import BuiltNLP, Scaling, build_nlp, mesh_with_lengths
+from optimize.transcription import BuiltNLP, NLPProblem, Scaling, build_nlp, mesh_with_lengths
 from starship_mj import interrupts
 from starship_mj.physics import MASS, VehicleParams, extended_state
 from starship_mj.planning import plan_model
@@ -90,16 +90,7 @@ class Replanner:
         self.mesh = mesh_with_lengths(sizes, solution_mesh_lengths(plan))
         opts = ipopt_options(problem, warm=True)
         self.nlp: BuiltNLP = build_nlp(
-            self.model,
-            self.mesh,
-            scaling,
-            hull_length_m=problem.vehicle.length_m,
-            hull_diameter_m=problem.vehicle.diameter_m,
-            ground_clearance=problem.constraints.ground_clearance,
-            glide_slope=problem.constraints.glide_slope_deg > 0,
-            ipopt_options=opts,
-            approach=problem.constraints.approach_accel_m_s2 > 0,
-            pad_cost=problem.cost.pad_distance_weight_per_m2 > 0,
+            self.model, self.mesh, scaling, NLPProblem.of(problem), ipopt_options=opts
         )
         x0, xf, _ = boundary_and_scaling(problem, self.model.params)
         self.lbx, self.ubx = _variable_bounds(self.nlp, problem, x0, xf)

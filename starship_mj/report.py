@@ -235,8 +235,17 @@ def _guidance_rows(
     if isinstance(replan, Mapping):
         lines += [
             "## MPC re-planning (replay)",
-            _row("re-plans", "failures", "median [ms]", "p99 [ms]", "max [ms]", "latency"),
-            _row(*["---"] * 6),
+            _row(
+                "re-plans",
+                "failures",
+                "median [ms]",
+                "p99 [ms]",
+                "max [ms]",
+                "latency",
+                "full-throttle retries adopted",
+                "thrust-to-mass estimate",
+            ),  # fmt: skip
+            _row(*["---"] * 8),
             _row(
                 fmt(replan.get("count")),
                 fmt(replan.get("failures")),
@@ -244,6 +253,8 @@ def _guidance_rows(
                 fmt(replan.get("solve_ms_p99")),
                 fmt(replan.get("solve_ms_max")),
                 fmt(replan.get("latency")),
+                fmt(replan.get("full_throttle")),
+                fmt(replan.get("thrust_to_mass_estimate")),
             ),  # fmt: skip
             "",
         ]
