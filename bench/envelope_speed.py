@@ -82,13 +82,22 @@ def report(n: int, doc: dict[str, Any], modes: tuple[str, ...]) -> None:
             f"  converged warm steps: {len(warm_its)}, iterations median "
             f"{warm_its[len(warm_its) // 2]}, max {warm_its[-1]}"
         )
+    print_rungs(doc)
     for pt in points_without_plan(doc):
         i = doc["x"]["values"].index(pt["x"])
         j = doc["y"]["values"].index(pt["y"])
         print(
             f"  no plan at {doc['x']['key']}={pt['x']:g}, {doc['y']['key']}={pt['y']:g}: "
-            f"{pt['verdict']} ({doc['solve_cpu_s'][j][i]:.2f} CPU s): {' -> '.join(doc['ladder'][j][i])}"
+            f"{pt['verdict']} ({doc['solve_cpu_s'][j][i]:.2f} CPU s): {ladder_line(doc, i, j)}"
         )
+    for j, row in enumerate(doc["ladder"]):
+        for i, ladder in enumerate(row):
+            if doc["feasible"][j][i] and any("(confirmed)" in r for r in ladder):
+                print(
+                    f"  plan after a confirmed violation at {doc['x']['key']}={xs[i]:g}, "
+                    f"{doc['y']['key']}={ys[j]:g}, from {doc['initial_guess'][j][i]}: "
+                    f"{ladder_line(doc, i, j)}"
+                )
     ladders = [lad for row in doc["ladder"] for lad in row]
     print(
         "  rungs reached: elastic at "
@@ -123,6 +132,27 @@ def report(n: int, doc: dict[str, Any], modes: tuple[str, ...]) -> None:
                     )
         if misses:
             print(f"    outcomes of the misses: {dict(misses)}")
+
+
+def ladder_line(doc: dict[str, Any], i: int, j: int) -> str:
+    """A point's ladder, each rung with its CPU seconds."""
+    rungs = zip(doc["ladder"][j][i], doc["rung_cpu_s"][j][i], strict=True)
+    return " -> ".join(f"{rung} [{cpu:.2f} CPU s]" for rung, cpu in rungs)
+
+
+def print_rungs(doc: dict[str, Any]) -> None:
+    """CPU seconds per rung kind (warm, elastic, cold), split by the point's verdict."""
+    total: dict[tuple[str, str], list[float]] = {}
+    for j, row in enumerate(doc["ladder"]):
+        for i, ladder in enumerate(row):
+            for rung, cpu in zip(ladder, doc["rung_cpu_s"][j][i], strict=True):
+                key = (doc["verdict"][j][i], rung.split()[0])
+                total.setdefault(key, []).append(cpu)
+    for (verdict, rung), cpus in sorted(total.items()):
+        print(
+            f"  rung {rung:<8} at {verdict:<10} points: {len(cpus):4d} runs, CPU {sum(cpus):7.2f} s "
+            f"(median {sorted(cpus)[len(cpus) // 2]:.2f}, max {max(cpus):.2f})"
+        )
 
 
 def check_infeasible(doc: dict[str, Any], clearance: bool) -> None:

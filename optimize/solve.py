@@ -140,6 +140,7 @@ def solve(
     guess: Trajectory | None = None,
     elastic_guess: bool = True,
     fatrop_fallback: bool = True,
+    hermite_guesses: int | None = None,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -198,6 +199,9 @@ def solve(
         With ``solver="fatrop"``: when FATROP fails (warm start, cold guesses, refinement), solve
         again with IPOPT and all of IPOPT's fallbacks (:func:`_ipopt_fallback`); FATROP then
         skips the altitude homotopy. Without it FATROP runs the homotopy itself.
+    hermite_guesses : int, optional
+        How many of the cold Hermite guesses to try, in their order (final time times 1, then
+        :data:`RETRY_TIME_FACTORS`); default all of them.
 
     Returns
     -------
@@ -214,6 +218,8 @@ def solve(
         raise SolveError(f"nodes must be >= 4, got {n}")
     if degree < 1:
         raise SolveError(f"degree must be >= 1, got {degree}")
+    if hermite_guesses is not None and hermite_guesses < 1:
+        raise SolveError(f"hermite_guesses must be >= 1, got {hermite_guesses}")
     if n != scenario.solver.nodes:  # the recorded scenario says what was solved
         scenario = dataclasses.replace(
             scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
@@ -272,7 +278,7 @@ def solve(
             build_time += cold.build_time_s if _fresh(cold) else 0.0
         attempts = [] if guess is None else [("given trajectory", _guess_args(cold, guess, mesh))]
         if guess is None or cold_fallback or warm:
-            attempts += _cold_guesses(cold, scenario, p, mesh)
+            attempts += _cold_guesses(cold, scenario, p, mesh)[:hermite_guesses]
         n_guesses += len(attempts)
         for label, args in attempts:
             solution = runs.run(cold, mesh, bounds, fixed_par, args, scenario, degree, label)
@@ -323,6 +329,7 @@ def solve(
             homotopy=homotopy,
             guess=guess,
             elastic_guess=elastic_guess,
+            hermite_guesses=hermite_guesses,
         )
     if raise_on_failure and not solution.success:
         raise SolveError(

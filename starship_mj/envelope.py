@@ -9,9 +9,10 @@ Continuation order (fixed by the grid alone, so results do not depend on schedul
 1. The *seed column* ``i0`` (the x value nearest the solution's own start) is solved serially in
    this process, outward from the seed row ``j0``, each point warm-started from the last solved
    point of its chain (the seed point from the solution itself).
-2. Every row ``j`` is one task: outward from its seed-column point, left and right, each point
-   warm-started from the last solved point of its half-row; a task also flies its points. Tasks
-   run in parallel through the Monte Carlo executors (process pool or Dask).
+2. Every row ``j`` is two tasks, its half-rows: outward from its seed-column point, to the
+   right (this task also flies the seed-column point) and to the left, each point warm-started
+   from the last solved point of its half-row; a task also flies its points. Tasks run in
+   parallel through the Monte Carlo executors (process pool or Dask).
 3. Repair passes: a point left ``unsolved`` that has a solved 4-neighbour it was not started
    from is solved again from each such neighbour (fixed order) until one converges; repeated
    while a pass solves something, at most :data:`MAX_REPAIR_PASSES` times.
@@ -63,6 +64,12 @@ ELASTIC_MAX_ITERATIONS = 300
 # 100x above the elastic solve's own floor (optimize.elastic.VIOLATION_TOL of the scales: ~5e-4 m,
 # ~1e-4 m/s on the seed) and far below what a landing tolerates (docs/envelope.md).
 CONFIRMED_VIOLATION = {"m": 0.1, "m/s": 0.1, "deg": 0.1, "deg/s": 0.1, "kg": 1.0}
+# The cold Hermite guesses a point gets after its diagnosis confirmed a violation (of the three
+# optimize.solve tries, in its order). Where a confirmed point has a plan after all, the first
+# guess found it at every such point measured (bench/envelope_speed.py prints them; figures in
+# docs/envelope.md), while at the points with no plan each guess costs 0.4-6 CPU s of
+# restoration-phase iterations before IPOPT reports local infeasibility.
+CONFIRMED_HERMITE_GUESSES = 1
 # A plan's CM this far below its final (landing) altitude has met the ground on the way (m).
 BELOW_LANDING_TOL_M = 0.01
 # A flight that is not flown (no plan at the point).
@@ -248,8 +255,10 @@ class PointResult:
     diagnosis: dict[str, Any] | None = None
     # This process's CPU seconds for the point's solves and diagnosis (docs/envelope.md).
     solve_cpu_s: float = 0.0
-    # One line per rung of the fallback ladder the point went down (solve_point).
+    # One line per rung of the fallback ladder the point went down (solve_point), and the CPU
+    # seconds of each (this process's).
     ladder: tuple[str, ...] = ()
+    rung_cpu_s: tuple[float, ...] = ()
 
     @property
     def feasible(self) -> bool:
@@ -269,6 +278,7 @@ class _Ladder:
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
         self.rungs: list[str] = []
+        self.rung_cpu_s: list[float] = []  # this process's CPU seconds per rung
         self.iterations = 0
         self.solve_s = 0.0
         self.last_status = "not solved"
@@ -280,12 +290,14 @@ class _Ladder:
         from optimize import solve
         from optimize.solve import TUNNELS, plan_above_ground
 
+        c0 = time.process_time()
         sol = solve(self.scenario, raise_on_failure=False, **options)
         self.iterations += sol.iterations
         self.solve_s += sol.solve_time_s
         ok = sol.success and plan_above_ground(sol.trajectory)
         self.last_status = sol.return_status if ok or not sol.success else TUNNELS
         self.rungs.append(f"{rung}: {self.last_status} ({sol.iterations} iterations)")
+        self.rung_cpu_s.append(time.process_time() - c0)
         return sol if ok else None
 
     def diagnose(self, warm: Any | None) -> bool:
@@ -297,6 +309,7 @@ class _Ladder:
         # The neighbour's plan (continuation), then the cold guesses' final times.
         hermite = (1.0, *RETRY_TIME_FACTORS)
         starts = ((warm.trajectory,) if warm is not None else ()) + hermite
+        c0 = time.process_time()
         found = diagnose(
             self.scenario,
             starts=starts,
@@ -317,6 +330,7 @@ class _Ladder:
             f"elastic from {len(starts)} start(s): {found.status}, largest violation "
             f"{shown}{' (confirmed)' if confirmed else ''}"
         )
+        self.rung_cpu_s.append(time.process_time() - c0)
         return confirmed
 
 
@@ -379,6 +393,7 @@ def solve_point(
                 solve_cpu_s=cpu_s,
                 diagnosis=ladder.diagnosis,
                 ladder=tuple(ladder.rungs),
+                rung_cpu_s=tuple(ladder.rung_cpu_s),
             ),
             None,
         )
@@ -399,6 +414,7 @@ def solve_point(
             warm_from=warm_from if sol.initial_guess == "warm start" else None,
             diagnosis=ladder.diagnosis,
             ladder=tuple(ladder.rungs),
+            rung_cpu_s=tuple(ladder.rung_cpu_s),
         ),
         sol,
     )
@@ -419,12 +435,18 @@ def _climb(
         if sol is not None or not full:
             return sol
     confirmed = ladder.diagnose(warm)
-    # The cold guesses always get their turn (a confirmed violation is a local answer: from the
-    # seed's box, 2 of 9 confirmed points of a 7 x 7 with --clearance on have a plan a Hermite
-    # guess finds); without a confirmation the least-violation trajectory goes first and the
+    # A cold guess always gets its turn (a confirmed violation is a local answer: from the seed's
+    # box, 2 of 9 confirmed points of a 7 x 7 with --clearance on have a plan the first Hermite
+    # guess finds); after a confirmation only the first CONFIRMED_HERMITE_GUESSES of them
+    # (docs/envelope.md), without one the least-violation trajectory first, all of them, and the
     # altitude homotopy last.
     if confirmed:
-        return ladder.solve("cold guesses", elastic_guess=False, homotopy=False)
+        return ladder.solve(
+            "cold guesses",
+            elastic_guess=False,
+            homotopy=False,
+            hermite_guesses=CONFIRMED_HERMITE_GUESSES,
+        )
     return ladder.solve("cold guesses, homotopy", guess=ladder.guess, elastic_guess=False)
 
 
@@ -519,20 +541,26 @@ def solve_chain(
     return out
 
 
-def row_task(
-    payload: SweepPayload, j: int, i0: int, seed: tuple[PointResult, Any | None]
+def half_row_task(
+    payload: SweepPayload,
+    j: int,
+    i0: int,
+    seed: tuple[PointResult, Any | None],
+    right: bool,
 ) -> tuple[Solved, float]:
-    """Row ``j``: both half-rows outward from its seed-column point, then every point flown.
+    """Half of row ``j``, outward from its seed-column point (to the right: the seed point too),
+    each point warm from the last solved one; then every point of it flown.
 
-    Returns the row's points and the CPU time the task took (s, this thread's own).
+    The two halves of a row start from the same seed-column point and share nothing else, so
+    they are separate tasks (twice as many as rows: the workers stay busy while one half-row
+    climbs a long fallback ladder). Returns the points and the CPU time the task took (s, this
+    thread's own).
     """
     t0 = time.thread_time()
-    nx = len(payload.x.values)
-    right, left = outward(nx, i0)
+    half = outward(len(payload.x.values), i0)[0 if right else 1]
     sol0 = seed[1]
-    out: Solved = {(i0, j): seed}
-    for half in (right, left):
-        out.update(solve_chain(payload, [(i, j) for i in half], sol0, (i0, j) if sol0 else None))
+    out: Solved = {(i0, j): seed} if right else {}
+    out.update(solve_chain(payload, [(i, j) for i in half], sol0, (i0, j) if sol0 else None))
     return _flown(payload, out), time.thread_time() - t0
 
 
@@ -675,10 +703,17 @@ def _seed_column(payload: SweepPayload, solution: Any, i0: int, j0: int) -> Solv
 def _sweep(
     executor: cf.Executor, payload: SweepPayload, column: Solved, i0: int, bar: Any
 ) -> tuple[Solved, float, int, int]:
-    """Rows in parallel, then the repair passes; returns every point, worker CPU s, passes, repaired."""
-    ny = len(payload.y.values)
-    tasks = [(row_task, (payload, j, i0, column[(i0, j)])) for j in range(ny)]
-    solved, busy = _run_tasks(executor, tasks, bar, count=len(payload.x.values))
+    """Half-rows in parallel, then the repair passes; returns every point, worker CPU s, passes,
+    repaired."""
+    ny, nx = len(payload.y.values), len(payload.x.values)
+    right, left = outward(nx, i0)
+    tasks, counts = [], []
+    for j in range(ny):
+        for is_right, n in ((True, len(right) + 1), (False, len(left))):
+            if n:
+                tasks.append((half_row_task, (payload, j, i0, column[(i0, j)], is_right)))
+                counts.append(n)
+    solved, busy = _run_tasks(executor, tasks, bar, counts=counts)
     passes = repaired = 0
     tried: set[tuple[tuple[int, int], tuple[int, int]]] = set()
     for _ in range(MAX_REPAIR_PASSES):
@@ -721,10 +756,17 @@ def _repair_jobs(
 
 
 def _run_tasks(
-    executor: cf.Executor, tasks: list[tuple[Any, tuple[Any, ...]]], bar: Any, count: int = 1
+    executor: cf.Executor,
+    tasks: list[tuple[Any, tuple[Any, ...]]],
+    bar: Any,
+    counts: Sequence[int] | None = None,
 ) -> tuple[Solved, float]:
-    """Submit every task, gather their points (any order: each task's answer is its own)."""
+    """Submit every task, gather their points (any order: each task's answer is its own).
+
+    ``counts``: the points each task advances the progress bar by (default 1 each).
+    """
     futures = [executor.submit(fn, *args) for fn, args in tasks]
+    advance = dict(zip(futures, counts if counts is not None else [1] * len(futures), strict=True))
     solved: Solved = {}
     busy = 0.0
     try:
@@ -733,7 +775,7 @@ def _run_tasks(
             solved.update(got)
             busy += task_busy
             if bar is not None:
-                bar.update(count)
+                bar.update(advance[fut])
                 feasible = sum(1 for r, _ in solved.values() if r.feasible)
                 bar.set_postfix_str(f"feasible {feasible}/{len(solved)}", refresh=False)
     except BaseException:
@@ -784,6 +826,7 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
         "solve_s": result.grid(lambda p: p.solve_s),
         "solve_cpu_s": result.grid(lambda p: p.solve_cpu_s),
         "ladder": result.grid(lambda p: list(p.ladder)),
+        "rung_cpu_s": result.grid(lambda p: list(p.rung_cpu_s)),
         "initial_guess": result.grid(lambda p: p.initial_guess),
         "warm_from": result.grid(lambda p: None if p.warm_from is None else list(p.warm_from)),
         "outcome": {m: result.grid(lambda p, m=m: p.outcome.get(m, NO_PLAN)) for m in result.modes},

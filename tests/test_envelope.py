@@ -32,7 +32,7 @@ from starship_mj.errors import EnvironmentFailure, ScenarioError
 from starship_mj.scenario import default_scenario
 
 # Timing fields differ between runs; everything else must be bit-identical.
-TIMING_KEYS = ("solve_s", "solve_cpu_s", "execution", "versions")
+TIMING_KEYS = ("solve_s", "solve_cpu_s", "rung_cpu_s", "execution", "versions")
 # Enough for the seed's own solve (18 iterations) and a warm re-solve of it, not for a hopeless one.
 FEW_ITERATIONS = 40
 
