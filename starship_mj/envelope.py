@@ -334,6 +334,20 @@ class _Ladder:
         return confirmed
 
 
+def merged(earlier: PointResult, later: PointResult) -> PointResult:
+    """``later`` (a point's result after more rungs) with the rungs, iterations and times of
+    ``earlier`` (the same point's rungs before) in front of its own."""
+    return dataclasses.replace(
+        later,
+        iterations=earlier.iterations + later.iterations,
+        solve_s=earlier.solve_s + later.solve_s,
+        solve_cpu_s=earlier.solve_cpu_s + later.solve_cpu_s,
+        ladder=earlier.ladder + later.ladder,
+        rung_cpu_s=earlier.rung_cpu_s + later.rung_cpu_s,
+        diagnosis=later.diagnosis if later.diagnosis is not None else earlier.diagnosis,
+    )
+
+
 def confirmed_violation(diagnosis: Mapping[str, Any]) -> bool:
     """Whether an elastic diagnosis document confirms that the start cannot land.
 
@@ -357,6 +371,7 @@ def solve_point(
     warm_from: tuple[int, int] | None,
     *,
     full: bool = True,
+    warm_rung: bool = True,
 ) -> tuple[PointResult, Any | None]:
     """Solve one point down the fallback ladder, cheapest rung first (docs/envelope.md).
 
@@ -367,14 +382,16 @@ def solve_point(
        fail: ``infeasible`` with a confirmed violation (:func:`confirmed_violation`), else
        ``unsolved``.
 
-    ``full`` False: the warm rung alone (a repair pass). Returns the point's result (flights not
-    yet flown) and its Solution (None unless converged). A solver exception is recorded as that
+    ``full`` False: the warm rung alone (a continuation step or a repair pass; nothing without
+    ``warm``). ``warm_rung`` False: the rungs after it (the warm start from ``warm`` was tried
+    before; its plan still starts the diagnosis). Returns the point's result (flights not yet
+    flown) and its Solution (None unless converged). A solver exception is recorded as that
     point's status, never raised.
     """
     c0 = time.process_time()
     ladder = _Ladder(scenario)
     try:
-        sol = _climb(ladder, warm, warm_from, full)
+        sol = _climb(ladder, warm, warm_from, full, warm_rung)
     except Exception as exc:  # a failing point is recorded, never fatal
         _reraise_unrecordable(exc, "a point's solve")
         ladder.rungs.append(f"error: {type(exc).__name__}: {exc}"[:200])
@@ -421,10 +438,16 @@ def solve_point(
 
 
 def _climb(
-    ladder: _Ladder, warm: Any | None, warm_from: tuple[int, int] | None, full: bool
+    ladder: _Ladder,
+    warm: Any | None,
+    warm_from: tuple[int, int] | None,
+    full: bool,
+    warm_rung: bool,
 ) -> Any | None:
     """The rungs of :func:`solve_point`; the converged Solution, or None."""
-    if warm is not None:
+    if warm is None and not full:
+        return None
+    if warm is not None and warm_rung:
         sol = ladder.solve(
             f"warm from {list(warm_from) if warm_from else 'the base solution'}",
             warm_start=warm,
@@ -528,13 +551,16 @@ def solve_chain(
     chain: Sequence[tuple[int, int]],
     start: Any | None,
     start_at: tuple[int, int] | None,
+    full: bool = True,
 ) -> Solved:
-    """Solve ``chain`` in order, each point warm from the last solved one (first: ``start``)."""
+    """Solve ``chain`` in order, each point warm from the last solved one (first: ``start``);
+    ``full`` False: the warm rung alone (:func:`solve_point`)."""
     base = _base(payload)
     out: Solved = {}
     warm, warm_at = start, start_at
     for i, j in chain:
-        result, sol = solve_point(point_scenario(base, payload.x, payload.y, i, j), warm, warm_at)
+        scenario = point_scenario(base, payload.x, payload.y, i, j)
+        result, sol = solve_point(scenario, warm, warm_at, full=full)
         out[(i, j)] = (result, sol)
         if sol is not None:
             warm, warm_at = sol, (i, j)
@@ -549,7 +575,8 @@ def half_row_task(
     right: bool,
 ) -> tuple[Solved, float]:
     """Half of row ``j``, outward from its seed-column point (to the right: the seed point too),
-    each point warm from the last solved one; then every point of it flown.
+    each point warm from the last solved one (that rung alone: the points it leaves without a
+    plan go on down the ladder later, :func:`_sweep`); then every point of it flown.
 
     The two halves of a row start from the same seed-column point and share nothing else, so
     they are separate tasks (twice as many as rows: the workers stay busy while one half-row
@@ -560,23 +587,60 @@ def half_row_task(
     half = outward(len(payload.x.values), i0)[0 if right else 1]
     sol0 = seed[1]
     out: Solved = {(i0, j): seed} if right else {}
-    out.update(solve_chain(payload, [(i, j) for i in half], sol0, (i0, j) if sol0 else None))
+    chain = [(i, j) for i in half]
+    out.update(solve_chain(payload, chain, sol0, (i0, j) if sol0 else None, full=False))
     return _flown(payload, out), time.thread_time() - t0
 
 
 def repair_task(
-    payload: SweepPayload, point: tuple[int, int], neighbours: Sequence[tuple[tuple[int, int], Any]]
+    payload: SweepPayload,
+    point: tuple[int, int],
+    neighbours: Sequence[tuple[tuple[int, int], Any]],
+    earlier: PointResult,
 ) -> tuple[Solved, float]:
-    """Re-solve one unsolved point from each solved neighbour in turn until one converges."""
+    """Re-solve a point without a plan warm from each solved neighbour in turn until one
+    converges; its result keeps the rungs it went down before (``earlier``)."""
     t0 = time.thread_time()
     base = _base(payload)
     scenario = point_scenario(base, payload.x, payload.y, *point)
-    result, sol = PointResult("unsolved", "no neighbour"), None
+    result, sol = earlier, None
     for at, neighbour in neighbours:
-        result, sol = solve_point(scenario, neighbour, at, full=False)
+        tried, sol = solve_point(scenario, neighbour, at, full=False)
+        # A failed repair keeps the point's verdict so far (a confirmed violation stays one).
+        result = merged(result, tried if sol is not None else _failed_try(earlier, tried))
         if sol is not None:
             break
     return _flown(payload, {point: (result, sol)}), time.thread_time() - t0
+
+
+def _failed_try(earlier: PointResult, tried: PointResult) -> PointResult:
+    """A failed warm try of a point: only its rungs and times count; its verdict, status and
+    diagnosis stay those of ``earlier`` (:func:`merged` adds the times)."""
+    return dataclasses.replace(
+        earlier,
+        iterations=tried.iterations,
+        solve_s=tried.solve_s,
+        solve_cpu_s=tried.solve_cpu_s,
+        ladder=tried.ladder,
+        rung_cpu_s=tried.rung_cpu_s,
+        diagnosis=None,
+    )
+
+
+def ladder_task(
+    payload: SweepPayload,
+    point: tuple[int, int],
+    neighbour: tuple[tuple[int, int], Any] | None,
+    earlier: PointResult,
+) -> tuple[Solved, float]:
+    """The rest of the fallback ladder at a point whose warm starts all failed (the elastic
+    diagnosis, from ``neighbour``'s plan too, and the cold guesses; :func:`solve_point`)."""
+    t0 = time.thread_time()
+    base = _base(payload)
+    scenario = point_scenario(base, payload.x, payload.y, *point)
+    at, warm = neighbour if neighbour is not None else (None, None)
+    result, sol = solve_point(scenario, warm, at, warm_rung=False)
+    return _flown(payload, {point: (merged(earlier, result), sol)}), time.thread_time() - t0
 
 
 def _flown(payload: SweepPayload, solved: Solved) -> Solved:
@@ -667,11 +731,13 @@ def run_envelope(
         column = _seed_column(payload, solution, i0, j0)
         cpu = time.thread_time() - cpu0
         if executor is not None:
-            solved, busy, passes, repaired = _sweep(executor, payload, column, i0, bar)
+            solved, busy, passes, repaired = _sweep(executor, payload, column, (i0, j0), bar)
             description = type(executor).__name__
         else:
             with open_executor(workers, scheduler) as handle:
-                solved, busy, passes, repaired = _sweep(handle.executor, payload, column, i0, bar)
+                solved, busy, passes, repaired = _sweep(
+                    handle.executor, payload, column, (i0, j0), bar
+                )
                 description = handle.description
     points = [[solved[(i, j)][0] for i in range(len(x.values))] for j in range(len(y.values))]
     return EnvelopeResult(
@@ -701,11 +767,23 @@ def _seed_column(payload: SweepPayload, solution: Any, i0: int, j0: int) -> Solv
 
 
 def _sweep(
-    executor: cf.Executor, payload: SweepPayload, column: Solved, i0: int, bar: Any
+    executor: cf.Executor,
+    payload: SweepPayload,
+    column: Solved,
+    seed_at: tuple[int, int],
+    bar: Any,
 ) -> tuple[Solved, float, int, int]:
-    """Half-rows in parallel, then the repair passes; returns every point, worker CPU s, passes,
-    repaired."""
+    """The phases after the seed column (docs/envelope.md, "Continuation"); returns every point,
+    worker CPU s, repair passes, repaired points.
+
+    1. half-rows in parallel, each point warm from the last solved one of its chain;
+    2. repair passes: a point without a plan, warm from each solved 4-neighbour not tried yet;
+    3. the rest of the ladder (diagnosis, cold guesses) at each point still without a plan that
+       has not been down it, one task per point;
+    4. repair passes again, from the plans phase 3 found.
+    """
     ny, nx = len(payload.y.values), len(payload.x.values)
+    i0 = seed_at[0]
     right, left = outward(nx, i0)
     tasks, counts = [], []
     for j in range(ny):
@@ -714,8 +792,49 @@ def _sweep(
                 tasks.append((half_row_task, (payload, j, i0, column[(i0, j)], is_right)))
                 counts.append(n)
     solved, busy = _run_tasks(executor, tasks, bar, counts=counts)
+    tried = _chain_tries(solved, payload, seed_at)
+    passes, repaired, more = _repair(executor, payload, solved, tried)
+    busy += more
+    jobs = _ladder_jobs(solved, payload)
+    if jobs:
+        got, more = _run_tasks(executor, [(ladder_task, (payload, *job)) for job in jobs], None)
+        solved.update(got)
+        busy += more
+        again, fixed, more = _repair(executor, payload, solved, tried)
+        passes, repaired, busy = passes + again, repaired + fixed, busy + more
+    return solved, busy, passes, repaired
+
+
+def _chain_tries(
+    solved: Solved, payload: SweepPayload, seed_at: tuple[int, int]
+) -> set[tuple[tuple[int, int], tuple[int, int]]]:
+    """The (point, neighbour) warm starts the chains tried: each point's predecessor on its
+    half-row or on the seed column, where that one has a plan (a chain starts each point from its
+    last solved point, which is the predecessor exactly when the predecessor was solved)."""
+    i0, j0 = seed_at
+    tried = set()
+    for i, j in solved:
+        if (i, j) == seed_at:
+            continue
+        if i == i0:
+            pred = (i, j - 1) if j > j0 else (i, j + 1)
+        else:
+            pred = (i - 1, j) if i > i0 else (i + 1, j)
+        if solved[pred][1] is not None:
+            tried.add(((i, j), pred))
+    return tried
+
+
+def _repair(
+    executor: cf.Executor,
+    payload: SweepPayload,
+    solved: Solved,
+    tried: set[tuple[tuple[int, int], tuple[int, int]]],
+) -> tuple[int, int, float]:
+    """Repair passes (at most :data:`MAX_REPAIR_PASSES`, while one solves something), updating
+    ``solved`` and ``tried``; returns the passes, the points repaired and the workers' CPU s."""
     passes = repaired = 0
-    tried: set[tuple[tuple[int, int], tuple[int, int]]] = set()
+    busy = 0.0
     for _ in range(MAX_REPAIR_PASSES):
         jobs = _repair_jobs(solved, payload, tried)
         if not jobs:
@@ -723,36 +842,57 @@ def _sweep(
         passes += 1
         got, more = _run_tasks(executor, [(repair_task, (payload, *job)) for job in jobs], None)
         busy += more
-        # A repair that fails keeps the point's first verdict (its cold guesses' status).
-        fixed = {k: v for k, v in got.items() if v[1] is not None}
-        repaired += len(fixed)
-        solved.update(fixed)
+        solved.update(got)  # a failed repair keeps the point's verdict, its rungs recorded
+        fixed = sum(1 for _, sol in got.values() if sol is not None)
+        repaired += fixed
         if not fixed:
             break
-    return solved, busy, passes, repaired
+    return passes, repaired, busy
 
 
 def _repair_jobs(
     solved: Solved, payload: SweepPayload, tried: set[tuple[tuple[int, int], tuple[int, int]]]
-) -> list[tuple[tuple[int, int], list[tuple[tuple[int, int], Any]]]]:
-    """Unsolved points with solved 4-neighbours not tried yet; neighbours in a fixed order."""
-    nx, ny = len(payload.x.values), len(payload.y.values)
+) -> list[tuple[tuple[int, int], list[tuple[tuple[int, int], Any]], PointResult]]:
+    """Points without a plan with solved 4-neighbours not tried yet (neighbours in the order of
+    :func:`_around`), each with its result so far. A point with a confirmed violation too: a
+    warm start that converges is a plan all the same."""
     jobs = []
-    for j in range(ny):
-        for i in range(nx):
+    for j in range(len(payload.y.values)):
+        for i in range(len(payload.x.values)):
             result, sol = solved[(i, j)]
-            # A confirmed violation is a verdict (docs/envelope.md); only "unsolved" is repaired.
-            if sol is not None or result.verdict == "infeasible":
+            if sol is not None:
                 continue
             neighbours = []
-            for at in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
+            for at in _around(i, j):
                 if at not in solved or solved[at][1] is None or ((i, j), at) in tried:
                     continue
                 tried.add(((i, j), at))
                 neighbours.append((at, solved[at][1]))
             if neighbours:
-                jobs.append(((i, j), neighbours))
+                jobs.append(((i, j), neighbours, result))
     return jobs
+
+
+def _ladder_jobs(
+    solved: Solved, payload: SweepPayload
+) -> list[tuple[tuple[int, int], tuple[tuple[int, int], Any] | None, PointResult]]:
+    """Points without a plan that have not been down the rest of the ladder: each with its first
+    solved 4-neighbour in the order of :func:`_around` (None if none) and its result so far."""
+    jobs = []
+    for j in range(len(payload.y.values)):
+        for i in range(len(payload.x.values)):
+            result, sol = solved[(i, j)]
+            if sol is not None or any(r.startswith("elastic") for r in result.ladder):
+                continue
+            near = [at for at in _around(i, j) if at in solved and solved[at][1] is not None]
+            neighbour = (near[0], solved[near[0]][1]) if near else None
+            jobs.append(((i, j), neighbour, result))
+    return jobs
+
+
+def _around(i: int, j: int) -> tuple[tuple[int, int], ...]:
+    """The 4-neighbours of (i, j) in the fixed order left, right, below, above."""
+    return ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1))
 
 
 def _run_tasks(

@@ -210,6 +210,82 @@ def test_elastic_diagnosis_decides_the_verdict(
     assert rungs == ["warm from [1, 0]", "elastic from 4 start(s)", last_rung]
 
 
+class _FakePlan:
+    """A stand-in Solution: what the sweep reads of one (flights need none: modes empty)."""
+
+    def __init__(self, at: tuple[int, int]) -> None:
+        self.at = at
+
+
+def _scripted_sweep(monkeypatch, refuse: dict[tuple[int, int], set[tuple[int, int]]]):
+    """A 3 x 2 sweep (seed column 1, seed row 1) with a stand-in solve_point: a warm start of
+    point P from neighbour N converges unless N is in ``refuse[P]``; the rest of the ladder
+    (warm_rung False) never converges. Returns the document and the calls made."""
+    import concurrent.futures as cf
+
+    from starship_mj import envelope
+
+    x = parse_axis("altitude_m=450:650:3")
+    y = parse_axis("v_up_m_s=-143:-123:2")
+    index = {(xv, yv): (i, j) for i, xv in enumerate(x.values) for j, yv in enumerate(y.values)}
+    calls = []
+
+    def solve_point(scenario, warm, warm_from, *, full=True, warm_rung=True):
+        at = index[(scenario.initial.altitude_m, scenario.initial.v_up_m_s)]
+        source = warm.at if warm is not None else None
+        rungs: tuple[str, ...] = ()
+        if warm is not None and warm_rung:
+            calls.append((at, source, "warm"))
+            if source not in refuse.get(at, set()):
+                rung = (f"warm from {list(source)}: Solve_Succeeded",)
+                plan = _FakePlan(at)
+                return envelope.PointResult("feasible", "ok", warm_from=source, ladder=rung), plan
+            rungs = (f"warm from {source}: no",)
+            if not full:
+                return envelope.PointResult("unsolved", "no", ladder=rungs), None
+        calls.append((at, source, "rest of the ladder"))
+        rungs += ("elastic from 4 start(s): confirmed", "cold guesses: no")
+        return envelope.PointResult("infeasible", "no", ladder=rungs), None
+
+    monkeypatch.setattr(envelope, "solve_point", solve_point)
+    monkeypatch.setattr(envelope, "fly_point", lambda solution, scenario, modes: {})
+    with cf.ThreadPoolExecutor(1) as pool:
+        result = run_envelope(
+            _FakePlan((1, 1)), x, y, (), scenario=default_scenario(), executor=pool, progress=False
+        )
+    return envelope_document(result), calls
+
+
+def test_a_failed_continuation_step_tries_the_other_neighbours_before_the_ladder(monkeypatch):
+    # (0, 0)'s chain starts it from (1, 0), which fails; (0, 1) above it has a plan.
+    doc, calls = _scripted_sweep(monkeypatch, {(0, 0): {(1, 0)}})
+    assert doc["verdict"] == [["feasible"] * 3] * 2
+    assert doc["warm_from"][0][0] == [0, 1]
+    assert doc["ladder"][0][0] == ["warm from (1, 0): no", "warm from [0, 1]: Solve_Succeeded"]
+    assert doc["counts"]["repaired"] == 1
+    # No point went further down the ladder, and no warm start was tried twice.
+    assert all(kind == "warm" for *_, kind in calls)
+    assert len(calls) == len(set(calls))
+
+
+def test_a_point_no_neighbour_starts_goes_down_the_ladder_once(monkeypatch):
+    doc, calls = _scripted_sweep(monkeypatch, {(0, 0): {(1, 0), (0, 1)}})
+    assert doc["verdict"][0][0] == "infeasible"
+    # Each solved neighbour tried once, then the ladder's rest once, from the first of them in
+    # the fixed order (left, right, below, above).
+    assert [c for c in calls if c[0] == (0, 0)] == [
+        ((0, 0), (1, 0), "warm"),
+        ((0, 0), (0, 1), "warm"),
+        ((0, 0), (1, 0), "rest of the ladder"),
+    ]
+    assert [r.split(":")[0] for r in doc["ladder"][0][0]] == [
+        "warm from (1, 0)",
+        "warm from (0, 1)",
+        "elastic from 4 start(s)",
+        "cold guesses",
+    ]
+
+
 def test_confirmed_violation_thresholds():
     at = CONFIRMED_VIOLATION["m"]
     assert confirmed_violation(

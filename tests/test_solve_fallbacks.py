@@ -10,6 +10,7 @@ import pytest
 from solver_helpers import coarse_scenario
 
 import optimize
+from starship_mj.errors import SolveError
 from starship_mj.scenario import default_scenario
 
 # The two solves of one start end on meshes refined for different paths (a warm start keeps its
@@ -140,3 +141,15 @@ def test_plan_above_ground_between_the_collocation_points():
 
     assert plan_above_ground(lowered(0.5 * TUNNEL_TOL_M))
     assert not plan_above_ground(lowered(2.0 * TUNNEL_TOL_M))
+
+
+@pytest.mark.parametrize("count", [1, 2])
+def test_hermite_guesses_limits_the_cold_guesses_tried(count: int):
+    # 10 iterations: every cold guess of the seed stops at the limit, so each one allowed runs.
+    quick = coarse_scenario(max_iterations=10)
+    got = optimize.solve(
+        quick, raise_on_failure=False, homotopy=False, elastic_guess=False, hermite_guesses=count
+    )
+    assert got.attempts == count and got.return_status == "Maximum_Iterations_Exceeded"
+    with pytest.raises(SolveError, match="hermite_guesses"):
+        optimize.solve(quick, hermite_guesses=0)
