@@ -4,24 +4,27 @@ At every point of an ``nx x ny`` grid over two ``[initial]`` keys the landing is
 solve warm-started from a solved neighbour (continuation) -- and each solved plan is flown in
 MuJoCo in every requested mode (``docs/envelope.md``).
 
-Continuation order (fixed by the grid alone, so results do not depend on scheduling):
+Continuation order (fixed by the grid alone, so results do not depend on scheduling; each phase
+starts when the one before has finished):
 
 1. The *seed column* ``i0`` (the x value nearest the solution's own start) is solved serially in
    this process, outward from the seed row ``j0``, each point warm-started from the last solved
-   point of its chain (the seed point from the solution itself).
+   point of its chain (the seed point from the solution itself), down the whole ladder.
 2. Every row ``j`` is two tasks, its half-rows: outward from its seed-column point, to the
    right (this task also flies the seed-column point) and to the left, each point warm-started
-   from the last solved point of its half-row; a task also flies its points. Tasks run in
-   parallel through the Monte Carlo executors (process pool or Dask).
-3. Repair passes: a point left ``unsolved`` that has a solved 4-neighbour it was not started
-   from is solved again from each such neighbour (fixed order) until one converges; repeated
-   while a pass solves something, at most :data:`MAX_REPAIR_PASSES` times.
+   from the last solved point of its half-row (that rung alone); a task also flies its points.
+   Tasks run in parallel through the Monte Carlo executors (process pool or Dask).
+3. Repair passes: a point without a plan that has a solved 4-neighbour it was not started from
+   is solved again from each such neighbour (fixed order) until one converges; repeated while a
+   pass solves something, at most :data:`MAX_REPAIR_PASSES` times.
+4. The rest of the ladder at each point still without a plan, one task per point.
+5. Repair passes again, from the plans phase 4 found.
 
-Each point goes down a fallback ladder ordered by cost (:func:`solve_point`): the warm start,
-the elastic diagnosis from the neighbour's plan and the cold guesses' paths, the cold guesses,
-and -- only where the diagnosis confirmed no violation -- the altitude homotopy. "infeasible"
-needs a confirmed violation *and* the failure of every solve (:func:`confirmed_violation`;
-docs/envelope.md states the rule).
+Each point goes down a fallback ladder ordered by cost (:func:`solve_point`): the warm starts,
+the elastic diagnosis from a neighbour's plan and the cold guesses' paths, the cold guesses
+(only the first after a confirmed violation), and -- only where the diagnosis confirmed no
+violation -- the altitude homotopy. "infeasible" needs a confirmed violation *and* the failure
+of every solve (:func:`confirmed_violation`; docs/envelope.md states the rule).
 
 Public API: :func:`parse_axis`, :func:`validate_grid`, :func:`run_envelope`
 (-> :class:`EnvelopeResult`), :func:`envelope_document`, :func:`write_envelope`.
@@ -986,11 +989,14 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
             ),
         },
         "continuation": {
-            "order": "seed column serially outward from the seed point, then each row outward "
-            "from its seed-column point; each point warm from the last solved point of its "
-            "chain; when that fails the elastic diagnosis, then (no confirmed violation) the "
-            "cold guesses and the altitude homotopy; repair passes of the unsolved points from "
-            "solved 4-neighbours",
+            "order": "seed column serially outward from the seed point (whole ladder), then "
+            "each half-row outward from its seed-column point, each point warm from the last "
+            "solved point of its chain; repair passes of the points without a plan from solved "
+            "4-neighbours; then at each point still without one the elastic diagnosis and the "
+            "cold guesses (after a confirmed violation the first only; without one the "
+            "least-violation trajectory first and the altitude homotopy last), one task per "
+            "point; repair passes again",
+            "confirmed_hermite_guesses": CONFIRMED_HERMITE_GUESSES,
             "confirmed_violation": dict(CONFIRMED_VIOLATION),
             "repair_passes": result.repair_passes,
         },
