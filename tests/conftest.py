@@ -12,6 +12,8 @@ from starship_mj.scenario import Scenario, default_scenario
 def pytest_collection_finish(session: pytest.Session) -> None:
     """Start the session's ``run --quick`` now if a collected test reads it (tests/quick_run.py):
     it runs on the second core while the suite runs on the first."""
+    if session.config.option.collectonly:
+        return
     if any("quick_run" in getattr(item, "fixturenames", ()) for item in session.items):
         session.config.stash[QUICK_RUN_KEY] = QuickRun.start()
 
