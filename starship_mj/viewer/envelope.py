@@ -9,8 +9,10 @@ Why a worker process: a sweep takes seconds to a minute, and it must neither hol
 slot that long (sliders stay live) nor run unbounded. A process can be stopped at its deadline,
 which a solve in a thread cannot; MuJoCo's force callback is global per process, so the sweep's
 flights never meet the page's. One envelope runs at a time, in its own slot: with the page's one
-job that is at most two busy cores. The worker (spawned, not forked: the server has threads)
-stays up between envelopes, so only the first pays the imports and the NLP build.
+job that is at most two busy cores. The worker stays up between envelopes, so only the first pays
+the NLP build. It is not forked from the server, which has threads, but from a forkserver: a
+fresh single-threaded process that imports the sweep's modules once (:data:`PRELOAD`), so a
+worker started again after a deadline is a fork, not a new interpreter importing the engines.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from starship_mj.scenario import Scenario
 
 # What the worker answers instead of a document when the scenario itself cannot be solved.
 NO_SEED_PLAN = "no_seed_plan"
+# The modules the forkserver imports before it forks any worker: what sweep() runs.
+PRELOAD = ["starship_mj.viewer.envelope", "optimize", "starship_mj.envelope", "starship_mj.sim"]
 
 
 def grid_axes(scenario: Scenario, x: Any, y: Any, max_points: int) -> tuple[Axis, Axis]:
@@ -105,7 +109,8 @@ class EnvelopeWorker:
         within ``deadline_s`` (s, wall), after which the worker is stopped and a new one is
         started by the next call."""
         if self._pool is None:
-            context = multiprocessing.get_context("spawn")
+            context = multiprocessing.get_context("forkserver")
+            context.set_forkserver_preload(PRELOAD)  # read when the forkserver starts (once)
             self._pool = cf.ProcessPoolExecutor(1, mp_context=context, initializer=worker_init)
         future = self._pool.submit(sweep, scenario, x, y, modes)
         try:
