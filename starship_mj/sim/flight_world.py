@@ -35,11 +35,13 @@ import numpy as np
 from starship_mj.layout import BASE_LAYOUT, BASE_SLICE, PHI, R_UP
 from starship_mj.physics import G0_M_S2, VehicleParams, casadi_rhs_function
 from starship_mj.planning import PlanModel
+from starship_mj.scenario import Wind
 from starship_mj.sim.callback import StageControl, WindAt
 from starship_mj.sim.model import lowest_point_m
 from starship_mj.world.actuators import FlownActuators
 from starship_mj.world.build import World
 from starship_mj.world.ekf import (
+    WIND_STATE,
     ExtendedKalmanFilter,
     navigation_filter,
     planned_navigation_rhs,
@@ -155,21 +157,34 @@ class Navigation:
         # The mass the filter flies (kg) and its flow per unit throttle (kg/s); None: constant.
         self.mass_kg: float | None = None
         self._mass_flow_kg_s = 0.0
+        # The filter's wind speed error (m/s at the shear's reference height) and its 1-sigma,
+        # when it estimates the wind (world.wind_estimate); None otherwise.
+        self.wind_error_m_s: float | None = None
+        self.wind_error_sigma_m_s: float | None = None
         if world.filter == "ekf":
             rhs = casadi_rhs_function(nominal)
-            if planned is not None and (planned.has_mass or planned.wind is not None):
-                rhs = planned_navigation_rhs(planned.params, planned.wind)
-                if planned.has_mass:
-                    p = planned.params
-                    self.mass_kg = p.mass_kg
-                    self._mass_flow_kg_s = p.max_thrust_n / (p.isp_s * G0_M_S2)
+            estimate_wind = world.wind_estimate is not None
+            if estimate_wind or (
+                planned is not None and (planned.has_mass or planned.wind is not None)
+            ):
+                params = nominal if planned is None else planned.params
+                rhs = planned_navigation_rhs(
+                    params, _filter_wind(world, planned, estimate_wind), estimate_wind
+                )
+                if params.isp_s > 0:
+                    self.mass_kg = params.mass_kg
+                    self._mass_flow_kg_s = params.max_thrust_n / (params.isp_s * G0_M_S2)
             self.ekf = navigation_filter(
                 rhs,
                 model,
                 x_start,
                 model.sigma,
                 gyro_bias_sigma_rad_s=world.gyro_bias_prior_rad_s,
+                wind=world.wind_estimate,
             )
+            if estimate_wind:
+                self.wind_error_m_s = 0.0
+                self.wind_error_sigma_m_s = world.wind_estimate.prior_sigma_m_s  # type: ignore[union-attr]
         self.estimate: tuple[float, ...] = tuple(x_start)
         self.sigma: tuple[float, ...] = tuple(model.sigma)
         self.leg_height_m: float | None = None
@@ -196,18 +211,34 @@ class Navigation:
                 ekf.predict((command[0], command[1], self.mass_kg))
                 self.mass_kg -= self._mass_flow_kg_s * command[0] * self.suite.model.period_s
         ekf.update(m.z)
-        x = ekf.x.tolist()[BASE_SLICE]
+        full = ekf.x.tolist()
+        x = full[BASE_SLICE]
         self.estimate = tuple(x)
-        self.sigma = tuple(ekf.sigma.tolist()[BASE_SLICE])
+        sigma = ekf.sigma.tolist()
+        self.sigma = tuple(sigma[BASE_SLICE])
+        if self.wind_error_m_s is not None:
+            self.wind_error_m_s = full[WIND_STATE]
+            self.wind_error_sigma_m_s = sigma[WIND_STATE]
         self.leg_height_m = lowest_point_m(x[R_UP], x[PHI], self.foot_points)
 
     @property
     def gyro_bias_estimate_rad_s(self) -> float | None:
         """The filter's gyro-bias estimate (rad/s), when the bias is one of its states."""
         ekf = self.ekf
-        if ekf is None or ekf.x.size <= len(self.estimate):
+        extra = 0 if self.wind_error_m_s is None else 1
+        if ekf is None or ekf.x.size <= len(self.estimate) + extra:
             return None
         return float(ekf.x[-1])
+
+
+def _filter_wind(world: World, planned: PlanModel | None, estimate_wind: bool) -> Wind | None:
+    """The steady shear the filter flies: the plan's, or (estimating the wind of a plan that
+    assumes still air) the world's profile at speed 0."""
+    if planned is not None and planned.wind is not None:
+        return planned.wind
+    if not estimate_wind:
+        return None
+    return dataclasses.replace(world.wind.wind, speed_m_s=0.0, turbulence="none", gust_m_s=0.0)
 
 
 @dataclass

@@ -16,8 +16,9 @@ import numpy as np
 from starship_mj.layout import R_UP, V_NORTH, V_UP
 from starship_mj.scenario import Propellant, Scenario
 from starship_mj.world.actuators import ActuatorModel
+from starship_mj.world.ekf import WindEstimate
 from starship_mj.world.sensors import SensorModel
-from starship_mj.world.wind import AirspeedProfile, WindField
+from starship_mj.world.wind import AirspeedProfile, WindField, turbulence_walk_psd_m2_s3
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,9 @@ class World:
     gyro_bias_prior_rad_s : float
         The navigation filter's prior 1-sigma of the gyro bias (rad/s); > 0 makes the bias a
         filter state.
+    wind_estimate : WindEstimate or None
+        How the navigation filter estimates the wind (its speed error a filter state); None:
+        the filter flies the plan's wind as exact.
     """
 
     wind: WindField
@@ -52,6 +56,7 @@ class World:
     propellant: Propellant = Propellant()
     sensor_seed: int = 0
     gyro_bias_prior_rad_s: float = 0.0
+    wind_estimate: WindEstimate | None = None
 
     @property
     def calm(self) -> bool:
@@ -97,6 +102,7 @@ def build_world(
 
     The filter's gyro-bias prior is the scenario's gyro-bias dispersion (``[dispersions]
     gyro_bias_deg_s``) or, without one, the size of the fixed bias ``[sensors] gyro_bias_deg_s``.
+    The EKF estimates the wind when it is uncertain (:func:`wind_estimate`).
     """
     state = np.asarray(reference_state, dtype=float)
     profile = AirspeedProfile.from_path(
@@ -116,4 +122,21 @@ def build_world(
         gyro_bias_prior_rad_s=math.radians(
             scenario.dispersions.gyro_bias_deg_s or abs(scenario.sensors.gyro_bias_deg_s)
         ),
+        wind_estimate=wind_estimate(scenario),
     )
+
+
+def wind_estimate(scenario: Scenario) -> WindEstimate | None:
+    """How the EKF estimates the wind; None without an EKF or when the wind is certain.
+
+    The prior 1-sigma of the steady speed is the speed dispersion (``[dispersions]
+    wind_speed_m_s``), with the whole speed added in quadrature when the plan assumes still
+    air; the random walk stands for the turbulence (:func:`turbulence_walk_psd_m2_s3`).
+    """
+    w = scenario.wind
+    unknown = 0.0 if scenario.plan.knows_wind else w.speed_m_s
+    prior = math.hypot(scenario.dispersions.wind_speed_m_s, unknown)
+    walk = turbulence_walk_psd_m2_s3(w.turbulence)
+    if scenario.sensors.filter != "ekf" or (prior == 0.0 and walk == 0.0):
+        return None
+    return WindEstimate(prior_sigma_m_s=prior, walk_psd_m2_s3=walk)

@@ -26,12 +26,33 @@ from starship_mj.layout import N_STATES, OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_U
 from starship_mj.physics import CALM_WIND_M_S, VehicleParams, casadi_ops, rhs
 from starship_mj.scenario import Wind
 from starship_mj.world.sensors import N_CHANNELS, PITCH_RATE, SensorModel
-from starship_mj.world.wind import steady_wind_north_m_s
+from starship_mj.world.wind import shear_factor, steady_wind_north_m_s
+
+# Index of the wind state (the shear's speed error, m/s) in a filter that estimates it: right
+# after the rigid-body states, before the gyro bias (planned_navigation_rhs).
+WIND_STATE = N_STATES
 
 # Process noise (q_up, q_north in (m/s^2)^2/Hz, q_pitch in (rad/s^2)^2/Hz) for which the filter
 # is consistent on the seed plan flown through the realistic world (mean NEES 6.8 for 7 states;
 # 10x less is overconfident, NEES 65): bench/ekf_tuning.py, docs/world.md.
 DEFAULT_ACCEL_PSD = (1.0, 1.0, 1e-4)
+
+
+@dataclass(frozen=True)
+class WindEstimate:
+    """How the navigation filter estimates the wind (``docs/world.md``, "Wind estimate").
+
+    Attributes
+    ----------
+    prior_sigma_m_s : float
+        1-sigma of the steady shear's speed about the plan's (m/s, at the reference height).
+    walk_psd_m2_s3 : float
+        Density of the random walk of the speed error ((m/s)^2/s): the turbulence the filter
+        follows as a slowly varying wind.
+    """
+
+    prior_sigma_m_s: float
+    walk_psd_m2_s3: float
 
 
 def rk4_map(rhs: Any, dt_s: float, substeps: int = 1) -> Any:
@@ -157,16 +178,25 @@ def filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _Fil
     return _FILTER_MODELS.get(key, lambda: _filter_model(rhs, dt_s, substeps, measurement))
 
 
-def planned_navigation_rhs(params: VehicleParams, wind: Wind | None) -> Any:
+def planned_navigation_rhs(
+    params: VehicleParams, wind: Wind | None, estimate_wind: bool = False
+) -> Any:
     """The filter's dynamics in the world the plan knows: ``(x (6,), u) -> xdot (6,)``.
 
     With ``params.isp_s > 0`` the mass is known, not estimated: ``u = (throttle, gimbal,
     mass_kg)`` (the caller integrates the mass from the thrust it issued), else ``u =
     (throttle, gimbal)`` at the constant mass. ``wind`` is the steady shear, traced at the
     state's altitude (no turbulence, no gust: those stay process noise). Cached by content.
+
+    ``estimate_wind`` appends a 7th state, :data:`WIND_STATE`: the error ``dW`` (m/s) of the
+    shear's speed at its reference height, a random walk (``dW' = 0``); the filter then flies
+    the shear of speed ``wind.speed_m_s + dW`` (``wind`` is required: its profile, speed 0 for
+    a plan that assumes still air). ``docs/world.md``, "Wind estimate".
     """
-    key = content_hash(params, wind)
-    return _PLANNED_RHS.get(key, lambda: _planned_navigation_rhs(params, wind))
+    if estimate_wind and wind is None:
+        raise ValueError("a wind estimate needs the shear's profile (wind)")
+    key = content_hash(params, wind, estimate_wind)
+    return _PLANNED_RHS.get(key, lambda: _planned_navigation_rhs(params, wind, estimate_wind))
 
 
 # Every navigating flight of a campaign asks for the plan's filter dynamics (~2 ms to trace);
@@ -174,14 +204,21 @@ def planned_navigation_rhs(params: VehicleParams, wind: Wind | None) -> Any:
 _PLANNED_RHS: ContentCache[Any] = ContentCache(8)
 
 
-def _planned_navigation_rhs(params: VehicleParams, wind: Wind | None) -> Any:
+def _planned_navigation_rhs(params: VehicleParams, wind: Wind | None, estimate_wind: bool) -> Any:
     ops = casadi_ops()
     has_mass = params.isp_s > 0
-    x = ca.SX.sym("x", N_STATES)
+    x = ca.SX.sym("x", N_STATES + (1 if estimate_wind else 0))
     u = ca.SX.sym("u", 3 if has_mass else 2)
     xs = [x[i] for i in range(N_STATES)] + ([u[2]] if has_mass else [])
-    w = CALM_WIND_M_S if wind is None else (0.0, steady_wind_north_m_s(x[R_UP], wind, ops))
+    w = CALM_WIND_M_S
+    if wind is not None:
+        w_north = steady_wind_north_m_s(x[R_UP], wind, ops)
+        if estimate_wind:  # the same profile at the speed error dW
+            w_north = w_north + shear_factor(x[R_UP], wind, ops) * x[WIND_STATE]
+        w = (0.0, w_north)
     xdot = rhs(xs, [u[0], u[1]], params, ops, wind_m_s=w)[:N_STATES]
+    if estimate_wind:
+        xdot = [*xdot, 0]
     return ca.Function("planned_rhs", [x, u], [ca.vertcat(*xdot)], ["x", "u"], ["xdot"])
 
 
@@ -204,20 +241,26 @@ def navigation_measurement(n_states: int, gyro_bias: bool) -> Any:
 
 
 def white_acceleration_noise(
-    dt_s: float, accel_psd: Sequence[float], bias_psd: float | None = None
+    dt_s: float,
+    accel_psd: Sequence[float],
+    bias_psd: float | None = None,
+    wind_psd: float | None = None,
 ) -> np.ndarray:
     """Per-step process covariance of white accelerations on ``(r_up, r_north, v_up, v_north, phi, omega)``.
 
     ``accel_psd = (q_up, q_north, q_pitch)``: spectral densities ((m/s^2)^2/Hz, (rad/s^2)^2/Hz)
     of unmodelled accelerations (wind, lags) on each position-rate pair; each pair gets
-    ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``. ``bias_psd`` adds a random-walk bias state (last).
+    ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``. ``wind_psd`` ((m/s)^2/s) adds the random-walk wind
+    state (:data:`WIND_STATE`), ``bias_psd`` a random-walk bias state (last).
     """
-    n = N_CHANNELS + (0 if bias_psd is None else 1)
+    n = N_CHANNELS + (0 if wind_psd is None else 1) + (0 if bias_psd is None else 1)
     q = np.zeros((n, n))
     block = np.array([[dt_s**3 / 3.0, dt_s**2 / 2.0], [dt_s**2 / 2.0, dt_s]])
     pairs = ((R_UP, V_UP), (R_NORTH, V_NORTH), (PHI, OMEGA))
     for psd, (i, j) in zip(accel_psd, pairs, strict=True):
         q[np.ix_((i, j), (i, j))] = psd * block
+    if wind_psd is not None:
+        q[WIND_STATE, WIND_STATE] = wind_psd * dt_s
     if bias_psd is not None:
         q[-1, -1] = bias_psd * dt_s
     return q
@@ -428,6 +471,7 @@ def navigation_filter(
     initial_sigma: Sequence[float],
     accel_psd: Sequence[float] = DEFAULT_ACCEL_PSD,
     gyro_bias_sigma_rad_s: float = 0.0,
+    wind: WindEstimate | None = None,
 ) -> ExtendedKalmanFilter:
     """The vehicle's navigation EKF at the sensor rate, with a gyro-bias state when it is uncertain.
 
@@ -444,18 +488,33 @@ def navigation_filter(
     accel_psd : sequence of 3 floats
         Process noise, see :func:`white_acceleration_noise`; default :data:`DEFAULT_ACCEL_PSD`.
     gyro_bias_sigma_rad_s : float
-        Prior 1-sigma of the gyro bias; > 0 adds the bias as a 7th (constant) state estimated
-        from the pitch and pitch-rate channels.
+        Prior 1-sigma of the gyro bias; > 0 adds the bias as a (constant) state estimated
+        from the pitch and pitch-rate channels, the last one.
+    wind : WindEstimate, optional
+        When ``rhs`` carries the wind state (:func:`planned_navigation_rhs` with
+        ``estimate_wind``): its prior 1-sigma and random-walk density.
     """
     dt = sensors.period_s
     estimate_bias = gyro_bias_sigma_rad_s > 0.0
-    sigma0 = [*initial_sigma, gyro_bias_sigma_rad_s] if estimate_bias else list(initial_sigma)
-    x_init = [*x0, 0.0] if estimate_bias else list(x0)
+    sigma0, x_init = list(initial_sigma), list(x0)
+    if (wind is not None) != (rhs.size1_in(0) == WIND_STATE + 1):
+        raise ValueError("the wind estimate's settings and the dynamics' wind state go together")
+    if wind is not None:
+        sigma0.append(wind.prior_sigma_m_s)
+        x_init.append(0.0)
+    if estimate_bias:
+        sigma0.append(gyro_bias_sigma_rad_s)
+        x_init.append(0.0)
     model = with_gyro_bias(rhs) if estimate_bias else rhs
     return ExtendedKalmanFilter(
         model,
         dt,
-        white_acceleration_noise(dt, accel_psd, 0.0 if estimate_bias else None),
+        white_acceleration_noise(
+            dt,
+            accel_psd,
+            0.0 if estimate_bias else None,
+            None if wind is None else wind.walk_psd_m2_s3,
+        ),
         sensors.covariance(),
         x_init,
         np.diag(np.square(sigma0)),
