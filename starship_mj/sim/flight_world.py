@@ -35,13 +35,12 @@ import numpy as np
 from starship_mj.layout import BASE_LAYOUT, BASE_SLICE, PHI, R_UP
 from starship_mj.physics import G0_M_S2, VehicleParams, casadi_rhs_function
 from starship_mj.planning import PlanModel
-from starship_mj.scenario import Wind
 from starship_mj.sim.callback import StageControl, WindAt
 from starship_mj.sim.model import lowest_point_m
 from starship_mj.world.actuators import FlownActuators
 from starship_mj.world.build import World
 from starship_mj.world.ekf import (
-    WIND_STATE,
+    NORTH_BIAS_STATE,
     ExtendedKalmanFilter,
     navigation_filter,
     planned_navigation_rhs,
@@ -157,20 +156,19 @@ class Navigation:
         # The mass the filter flies (kg) and its flow per unit throttle (kg/s); None: constant.
         self.mass_kg: float | None = None
         self._mass_flow_kg_s = 0.0
-        # The filter's wind speed error (m/s at the shear's reference height) and its 1-sigma,
-        # when it estimates the wind (world.wind_estimate); None otherwise.
-        self.wind_error_m_s: float | None = None
-        self.wind_error_sigma_m_s: float | None = None
+        # The filter's north-acceleration bias (m/s^2) and its 1-sigma when it estimates one
+        # (world.north_bias); None otherwise.
+        self.north_bias_m_s2: float | None = None
+        self.north_bias_sigma_m_s2: float | None = None
         if world.filter == "ekf":
             rhs = casadi_rhs_function(nominal)
-            estimate_wind = world.wind_estimate is not None
-            if estimate_wind or (
+            bias = world.north_bias
+            if bias is not None or (
                 planned is not None and (planned.has_mass or planned.wind is not None)
             ):
                 params = nominal if planned is None else planned.params
-                rhs = planned_navigation_rhs(
-                    params, _filter_wind(world, planned, estimate_wind), estimate_wind
-                )
+                wind = None if planned is None else planned.wind
+                rhs = planned_navigation_rhs(params, wind, bias is not None)
                 if params.isp_s > 0:
                     self.mass_kg = params.mass_kg
                     self._mass_flow_kg_s = params.max_thrust_n / (params.isp_s * G0_M_S2)
@@ -180,11 +178,11 @@ class Navigation:
                 x_start,
                 model.sigma,
                 gyro_bias_sigma_rad_s=world.gyro_bias_prior_rad_s,
-                wind=world.wind_estimate,
+                north_bias=bias,
             )
-            if estimate_wind:
-                self.wind_error_m_s = 0.0
-                self.wind_error_sigma_m_s = world.wind_estimate.prior_sigma_m_s  # type: ignore[union-attr]
+            if bias is not None:
+                self.north_bias_m_s2 = 0.0
+                self.north_bias_sigma_m_s2 = bias.prior_sigma_m_s2
         self.estimate: tuple[float, ...] = tuple(x_start)
         self.sigma: tuple[float, ...] = tuple(model.sigma)
         self.leg_height_m: float | None = None
@@ -216,29 +214,19 @@ class Navigation:
         self.estimate = tuple(x)
         sigma = ekf.sigma.tolist()
         self.sigma = tuple(sigma[BASE_SLICE])
-        if self.wind_error_m_s is not None:
-            self.wind_error_m_s = full[WIND_STATE]
-            self.wind_error_sigma_m_s = sigma[WIND_STATE]
+        if self.north_bias_m_s2 is not None:
+            self.north_bias_m_s2 = full[NORTH_BIAS_STATE]
+            self.north_bias_sigma_m_s2 = sigma[NORTH_BIAS_STATE]
         self.leg_height_m = lowest_point_m(x[R_UP], x[PHI], self.foot_points)
 
     @property
     def gyro_bias_estimate_rad_s(self) -> float | None:
         """The filter's gyro-bias estimate (rad/s), when the bias is one of its states."""
         ekf = self.ekf
-        extra = 0 if self.wind_error_m_s is None else 1
+        extra = 0 if self.north_bias_m_s2 is None else 1
         if ekf is None or ekf.x.size <= len(self.estimate) + extra:
             return None
         return float(ekf.x[-1])
-
-
-def _filter_wind(world: World, planned: PlanModel | None, estimate_wind: bool) -> Wind | None:
-    """The steady shear the filter flies: the plan's, or (estimating the wind of a plan that
-    assumes still air) the world's profile at speed 0."""
-    if planned is not None and planned.wind is not None:
-        return planned.wind
-    if not estimate_wind:
-        return None
-    return dataclasses.replace(world.wind.wind, speed_m_s=0.0, turbulence="none", gust_m_s=0.0)
 
 
 @dataclass

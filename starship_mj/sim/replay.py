@@ -199,10 +199,10 @@ class FlightResult:
     max_gimbal_rate_deg_s: float = 0.0  # of the flown gimbal, over the powered flight
     engine_out_s: float | None = None  # when the flown mass reached the dry mass
     gyro_bias_estimate_rad_s: float | None = None
-    # The filter's last estimate of the wind speed error and its 1-sigma (m/s, at the shear's
-    # reference height), when it estimates the wind (Navigation.wind_error_m_s).
-    wind_error_estimate_m_s: float | None = None
-    wind_error_sigma_m_s: float | None = None
+    # The filter's last north-acceleration bias and its 1-sigma (m/s^2), when it estimates one
+    # (Navigation.north_bias_m_s2).
+    north_bias_estimate_m_s2: float | None = None
+    north_bias_sigma_m_s2: float | None = None
     # With sensors: estimate - true per channel at the sensor instants of the powered flight
     # (:func:`~starship_mj.sim.flight_world.estimation_summary`).
     estimation: dict[str, Any] | None = None
@@ -822,10 +822,10 @@ def _track(
         height = lowest_point_m(x_true[R_UP], x_true[PHI], outline.foot_points)
     else:
         x_seen, height = nav.estimate, nav.leg_height_m
-        if nav.wind_error_m_s is not None:
-            observe = getattr(controller, "observe_wind", None)
-            if observe is not None:  # a law that uses the wind estimate (Controller)
-                observe(nav.wind_error_m_s)
+        if nav.north_bias_m_s2 is not None:
+            observe = getattr(controller, "observe_north_bias", None)
+            if observe is not None:  # a law that uses the bias estimate (Controller)
+                observe(nav.north_bias_m_s2)
     control.w, control.c_thr, control.c_gim = controller.update(t, x_seen, height)
 
 
@@ -1004,8 +1004,8 @@ def _world_outputs(
         "max_gimbal_rate_deg_s": float(np.degrees(np.max(rate))),
         "engine_out_s": powered.engine_out_s,
         "gyro_bias_estimate_rad_s": None if nav is None else nav.gyro_bias_estimate_rad_s,
-        "wind_error_estimate_m_s": None if nav is None else nav.wind_error_m_s,
-        "wind_error_sigma_m_s": None if nav is None else nav.wind_error_sigma_m_s,
+        "north_bias_estimate_m_s2": None if nav is None else nav.north_bias_m_s2,
+        "north_bias_sigma_m_s2": None if nav is None else nav.north_bias_sigma_m_s2,
     }
     if nav is not None:
         # At the sensor instants, where the estimate is fresh (it is held between them).

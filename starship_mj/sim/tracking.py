@@ -39,6 +39,7 @@ from starship_mj.physics import (
     N_STATES,
     R_NORTH,
     R_UP,
+    V_NORTH,
     V_UP,
     VehicleParams,
     casadi_rhs_function,
@@ -58,8 +59,8 @@ from starship_mj.sim.actuator_aware import (
 from starship_mj.sim.actuator_aware import zoh as _zoh
 from starship_mj.trajectory import Trajectory
 from starship_mj.world.actuators import ActuatorModel
-from starship_mj.world.build import wind_estimate
-from starship_mj.world.wind import shear_factor, steady_wind_north_m_s
+from starship_mj.world.build import north_bias
+from starship_mj.world.wind import steady_wind_north_m_s
 
 # Bryson's rule: the largest acceptable excursion of each state / control sets its weight 1/max^2.
 # Positions to 2 m, velocities to 1 m/s, pitch to 2 deg, pitch rate to 4 deg/s.
@@ -139,11 +140,10 @@ class TrackingGains:
     # (phi_eq, delta_eq) = -lateral_trim @ (dv_north', domega') cancels a steady lateral
     # disturbance at hover (2 x 2, from the hover linearisation); None in still air.
     lateral_trim: tuple[tuple[float, float], tuple[float, float]] | None = None
-    # With a navigation filter that estimates the wind (docs/tracking.md, "The estimated
-    # wind"): the shear's profile its speed error scales, and the TVLQR's gain on that error,
-    # shape (n, 2): the correction adds -wind_gain[i] * dW. None: no wind estimate.
-    wind_profile: Wind | None = None
-    wind_gain: np.ndarray | None = None
+    # With a navigation filter that estimates a north-acceleration bias b (m/s^2; docs/
+    # tracking.md, "The estimated lateral push"): the TVLQR's gain on it, shape (n, 2); the
+    # correction adds -bias_gain[i] * b. None: no bias estimate.
+    bias_gain: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -170,8 +170,8 @@ class ActuatorAwareGains:
         The hover LQR on ``(north, v_north, phi, omega, y_gimbal?, gimbal history...)``.
     rate_window : bool
         Clip each command to what the rate-limited lag follows linearly.
-    wind_gain : ndarray, shape (n, 2), optional
-        The gain on the estimated wind speed error (:attr:`TrackingGains.wind_gain`).
+    bias_gain : ndarray, shape (n, 2), optional
+        The gain on the estimated north-acceleration bias (:attr:`TrackingGains.bias_gain`).
     """
 
     model: ActuatorModel
@@ -182,7 +182,7 @@ class ActuatorAwareGains:
     augmentation_reference: np.ndarray
     lateral_gain: np.ndarray
     rate_window: bool = True
-    wind_gain: np.ndarray | None = None
+    bias_gain: np.ndarray | None = None
 
 
 # The Jacobian functions by vehicle: building one costs ~20 ms, which a design for a new reference
@@ -243,17 +243,15 @@ def design_tracking(
         a_all, b_all = _jacobians(params, x_ref, u_ref)
     else:
         a_all, b_all = _planned_jacobians(planned, x_ref, u_ref, mass)
-    profile = estimated_wind_profile(scenario)
-    wind_column = None
-    if profile is not None:
-        wind_column = _wind_column(planned, profile, x_ref, u_ref, mass)
+
+    bias = north_bias(scenario) is not None
 
     q = np.diag(1.0 / STATE_SCALE**2)
     r = np.diag(1.0 / CONTROL_SCALE**2)
-    a_w, b_w, q_w = with_wind_state(a_all, b_all, q, wind_column)
-    ad_all, bd_all = _zoh(a_w, b_w, period)
-    gains, wind_gain = split_wind_gain(
-        riccati_gains(ad_all, bd_all, q_w, r, TERMINAL_WEIGHT * q_w), wind_column is not None
+    a_b, b_b, q_b = with_north_bias(a_all, b_all, q, bias)
+    ad_all, bd_all = _zoh(a_b, b_b, period)
+    gains, bias_gain = split_bias_gain(
+        riccati_gains(ad_all, bd_all, q_b, r, TERMINAL_WEIGHT * q_b), bias
     )
 
     # Terminal descent gain k matched to the reference where its legs pass SWITCH_HEIGHT_M.
@@ -287,95 +285,48 @@ def design_tracking(
         lateral_gain=_hover_lqr(params, period),
         nominal=params,
         actuator_aware=_actuator_aware_design(
-            scenario, reference, params, (a_all, b_all, times, wind_column), (q, r)
+            scenario, reference, params, (a_all, b_all, times, bias), (q, r)
         ),
         planned_mass_kg=mass,
         mass_flow_kg_s=params.max_thrust_n / (planned.params.isp_s * G0_M_S2)
         if mass is not None
         else 0.0,
         wind=planned.wind,
-        lateral_trim=_lateral_trim(params)
-        if planned.wind is not None or profile is not None
-        else None,
-        wind_profile=profile,
-        wind_gain=wind_gain,
+        lateral_trim=_lateral_trim(params) if planned.wind is not None else None,
+        bias_gain=bias_gain,
     )
 
 
-def estimated_wind_profile(scenario: Scenario) -> Wind | None:
-    """The shear whose speed error the scenario's navigation filter estimates, or None.
-
-    The filter estimates it when the wind is uncertain (:func:`~starship_mj.world.build.
-    wind_estimate`); the profile is the scenario's (its speed is irrelevant: the error scales
-    :func:`~starship_mj.world.wind.shear_factor`).
-    """
-    if wind_estimate(scenario) is None:
-        return None
-    return scenario.wind
-
-
-def with_wind_state(
-    a: np.ndarray, b: np.ndarray, q: np.ndarray, wind_column: np.ndarray | None
+def with_north_bias(
+    a: np.ndarray, b: np.ndarray, q: np.ndarray, bias: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The plant with the wind speed error as a constant, unweighted last state.
+    """The plant with a north-acceleration bias as a constant, unweighted last state.
 
-    ``a`` (n, n_x, n_x), ``b`` (n, n_x, n_u), ``q`` (n_x, n_x), ``wind_column`` (n, n_x) =
-    ``df/dW``; returns them unchanged when it is None. The finite-horizon Riccati recursion
-    then gives the optimal response to a constant wind error over the remaining flight (the
-    state is uncontrollable, so it needs no weight and leaves the other gains as they were).
+    ``a`` (n, n_x, n_x), ``b`` (n, n_x, n_u), ``q`` (n_x, n_x); unchanged when ``bias`` is
+    False. The bias enters ``v_north'`` with unit weight. The state is uncontrollable, so it
+    needs no weight and leaves the other states' gains as they were (to round-off); the
+    finite-horizon recursion gives the optimal answer to a bias held over the remaining flight.
     """
-    if wind_column is None:
+    if not bias:
         return a, b, q
     n, n_x, n_u = b.shape
-    a_w = np.zeros((n, n_x + 1, n_x + 1))
-    a_w[:, :n_x, :n_x] = a
-    a_w[:, :n_x, n_x] = wind_column
-    b_w = np.zeros((n, n_x + 1, n_u))
-    b_w[:, :n_x, :] = b
-    q_w = np.zeros((n_x + 1, n_x + 1))
-    q_w[:n_x, :n_x] = q
-    return a_w, b_w, q_w
+    a_b = np.zeros((n, n_x + 1, n_x + 1))
+    a_b[:, :n_x, :n_x] = a
+    a_b[:, V_NORTH, n_x] = 1.0
+    b_b = np.zeros((n, n_x + 1, n_u))
+    b_b[:, :n_x, :] = b
+    q_b = np.zeros((n_x + 1, n_x + 1))
+    q_b[:n_x, :n_x] = q
+    return a_b, b_b, q_b
 
 
-def split_wind_gain(gains: np.ndarray, has_wind: bool) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(K on the plant states, K on the wind error (n, n_u))`` of gains on ``[x, W, ...]``."""
-    if not has_wind:
+def split_bias_gain(gains: np.ndarray, bias: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(K without the bias column, K's bias column (n, n_u))`` of gains on ``[x, b, ...]``
+    (the bias right after the :data:`N_STATES` plant states); ``(gains, None)`` without it."""
+    if not bias:
         return gains, None
-    n_x = N_STATES
-    rest = np.concatenate([gains[:, :, :n_x], gains[:, :, n_x + 1 :]], axis=2)
-    return np.ascontiguousarray(rest), np.ascontiguousarray(gains[:, :, n_x])
-
-
-_WIND_JACOBIANS: ContentCache[Any] = ContentCache(8)
-
-
-def _wind_column(
-    planned: PlanModel,
-    profile: Wind,
-    x: np.ndarray,
-    u: np.ndarray,
-    mass_kg: np.ndarray | None,
-) -> np.ndarray:
-    """``df/dW`` (n, 6) of the rigid-body states per m/s of speed error of the shear ``profile``:
-    ``df/dw_north`` at the plan's point (mass, steady wind) times the shear factor."""
-    p = planned.params
-
-    def make() -> Any:
-        import casadi as ca
-
-        f = casadi_rhs_function(p, with_wind=True)
-        xs = ca.SX.sym("x", p.layout.size)
-        us = ca.SX.sym("u", N_CONTROLS)
-        ws = ca.SX.sym("w", 2)
-        return ca.Function("wind_jacobian", [xs, us, ws], [ca.jacobian(f(xs, us, ws), ws[1])])
-
-    fn = _WIND_JACOBIANS.get(content_hash(p), make)
-    n, n_b = x.shape[0], x.shape[1]
-    x_full = x if mass_kg is None else np.column_stack([x, mass_kg])
-    wind = np.array([planned.wind_at(0.0, float(h)) for h in x[:, R_UP]])
-    col = np.asarray(fn.map(n)(x_full.T, u.T, wind.T)).T[:, :n_b]
-    factor = np.array([shear_factor(float(h), profile) for h in x[:, R_UP]])
-    return np.ascontiguousarray(col * factor[:, None])
+    rest = np.concatenate([gains[:, :, :N_STATES], gains[:, :, N_STATES + 1 :]], axis=2)
+    return np.ascontiguousarray(rest), np.ascontiguousarray(gains[:, :, N_STATES])
 
 
 def _lateral_trim(params: VehicleParams) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -443,20 +394,20 @@ def _actuator_aware_design(
     scenario: Scenario,
     reference: Trajectory,
     params: VehicleParams,
-    linearisation: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None],
+    linearisation: tuple[np.ndarray, np.ndarray, np.ndarray, bool],
     weights: tuple[np.ndarray, np.ndarray],
 ) -> ActuatorAwareGains | None:
     """The TVLQR and the hover LQR on the plant behind the scenario's actuators; None if ideal.
 
     Same weights as the ideal design on the plant state, none on the actuator states (they are
     the controller's own), the same terminal weight. ``linearisation`` is ``(A, B, times,
-    df/dW or None)`` (:func:`with_wind_state`).
+    bias)``: ``bias`` adds the north-acceleration bias state (:func:`with_north_bias`).
     """
     model = ActuatorModel.from_section(scenario.actuators)
     if model.ideal:
         return None
-    a_all, b_all, times, wind_column = linearisation
-    a_all, b_all, q = with_wind_state(a_all, b_all, weights[0], wind_column)
+    a_all, b_all, times, bias = linearisation
+    a_all, b_all, q = with_north_bias(a_all, b_all, weights[0], bias)
     r = weights[1]
     period = 1.0 / scenario.tracking.control_rate_hz
     plant = ActuatorPlant.from_model(model, period)
@@ -470,8 +421,9 @@ def _actuator_aware_design(
         gains = riccati_gains_cross(ad, bd, q_z + q_w, r_all, cross, TERMINAL_WEIGHT * q_z)
     else:
         gains = riccati_gains(ad, bd, q_z, r, TERMINAL_WEIGHT * q_z)
-    gains, wind_gain = split_wind_gain(gains, wind_column is not None)
-    n_x, n_z = N_STATES, n_z - (0 if wind_column is None else 1)
+    gains, bias_gain = split_bias_gain(gains, bias)
+    if bias:  # the actuator part of z, as the online law forms it (without the bias)
+        n_x, n_z = n_x - 1, n_z - 1
     t_f = reference.t_final_s
     c_ref = command_reference(reference.control_at, times, plant, t_f)
     u0 = reference.control_at(np.array([0.0]))[0]
@@ -491,7 +443,7 @@ def _actuator_aware_design(
         command_reference=c_ref,
         augmentation_reference=aug_ref,
         lateral_gain=_hover_lqr(params, period, plant.channel(_GIMBAL)),
-        wind_gain=wind_gain,
+        bias_gain=bias_gain,
     )
 
 
@@ -582,10 +534,7 @@ class TerminalDescent:
         from starship_mj.sim.callback import float_wrench
 
         self._wrench = float_wrench(gains.nominal)
-        windy = gains.wind is not None or gains.wind_profile is not None
-        self._wind_wrench = float_wrench(gains.nominal, wind=True) if windy else None
-        # The navigation's estimate of the wind speed error (m/s, :meth:`observe_wind`).
-        self.wind_error_m_s = 0.0
+        self._wind_wrench = float_wrench(gains.nominal, wind=True) if gains.wind else None
         # The mass the law flies with (kg): the plan's at the switch, then less what its own
         # commands burn (None: the nominal mass).
         self.mass_kg: float | None = None
@@ -597,19 +546,6 @@ class TerminalDescent:
         """Back to the phase before the switch."""
         self.since_s = None
         self.mass_kg = None
-        self.wind_error_m_s = 0.0
-
-    def trim_wind_north_m_s(self, r_up_m: float) -> float | None:
-        """The steady wind (m/s) the law trims for at CM altitude ``r_up_m``: the plan's, plus
-        the estimated speed error along the shear; None when the law trims for still air."""
-        g = self.g
-        if g.lateral_trim is None or self._wind_wrench is None:
-            return None
-        w_north = None if g.wind is None else steady_wind_north_m_s(r_up_m, g.wind)
-        if self.wind_error_m_s != 0.0 and g.wind_profile is not None:
-            extra = self.wind_error_m_s * shear_factor(r_up_m, g.wind_profile)
-            w_north = extra if w_north is None else w_north + extra
-        return w_north
 
     def due(self, t: float, height: float, t_end_s: float | None = None) -> bool:
         """True from the first control instant at which the law takes over (latched).
@@ -674,8 +610,8 @@ class TerminalDescent:
         g = self.g
         up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
         phi_eq = delta_eq = 0.0
-        w_north = self.trim_wind_north_m_s(up)
-        if w_north is not None and self._wind_wrench is not None and g.lateral_trim is not None:
+        if self._wind_wrench is not None and g.wind is not None and g.lateral_trim is not None:
+            w_north = steady_wind_north_m_s(up, g.wind)
             f_up, f_north, moment = self._wind_wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_north)
             _, f_north0, moment0 = self._wrench(v_up, v_north, phi, 0.0, 0.0)
             p = g.nominal
@@ -739,14 +675,16 @@ class TrackingController:
                 [gains.reference_state, aware.augmentation_reference]
             ).tolist()
             self._command_ref = aware.command_reference.tolist()
-        wind_gain = gains.wind_gain if aware is None else aware.wind_gain
-        self._wind_gain = None if wind_gain is None else wind_gain.tolist()
+        bias_gain = gains.bias_gain if aware is None else aware.bias_gain
+        self._bias_gain = None if bias_gain is None else bias_gain.tolist()
+        # The navigation's latest north-acceleration bias (m/s^2, :meth:`observe_north_bias`).
+        self.north_bias_m_s2 = 0.0
 
-    def observe_wind(self, speed_error_m_s: float) -> None:
-        """The navigation's latest estimate of the wind speed error (m/s at the shear's
-        reference height, :attr:`~starship_mj.sim.flight_world.Navigation.wind_error_m_s`):
-        the TVLQR's wind gain and the terminal law's trim act on it."""
-        self.terminal.wind_error_m_s = float(speed_error_m_s)
+    def observe_north_bias(self, bias_m_s2: float) -> None:
+        """The navigation filter's latest north-acceleration bias (m/s^2,
+        :attr:`~starship_mj.sim.flight_world.Navigation.north_bias_m_s2`): the TVLQR adds
+        ``-bias_gain[i] * b``. The terminal law ignores it (``docs/tracking.md``)."""
+        self.north_bias_m_s2 = float(bias_m_s2)
 
     @property
     def terminal_since_s(self) -> float | None:
@@ -756,6 +694,7 @@ class TrackingController:
     def reset(self, reference: Trajectory | None = None) -> None:
         """Ready for a new flight of the designed reference (the gains hold it)."""
         self.terminal.reset()
+        self.north_bias_m_s2 = 0.0
         if self.memory is not None:
             self.memory.reset()
 
@@ -780,18 +719,17 @@ class TrackingController:
             if self.memory is not None:
                 return 0.0, *self._behind_actuators(t, i, x)
             d_thr, d_gim = correction(self._gain_thr[i], self._gain_gim[i], self._ref[i], x)
-            if self._wind_gain is not None:
-                w_thr, w_gim = self._wind_correction(i)
-                d_thr, d_gim = d_thr + w_thr, d_gim + w_gim
+            if self._bias_gain is not None:
+                d_thr, d_gim = self._with_bias(i, d_thr, d_gim)
             return 1.0, d_thr, d_gim
         return (0.0, *self.terminal.command(x, height, t))
 
-    def _wind_correction(self, i: int) -> tuple[float, float]:
-        """``-wind_gain[i] * dW``: the answer to the estimated wind speed error (0 without)."""
-        dw = self.terminal.wind_error_m_s
-        assert self._wind_gain is not None
-        k_thr, k_gim = self._wind_gain[i]
-        return -k_thr * dw, -k_gim * dw
+    def _with_bias(self, i: int, d_thr: float, d_gim: float) -> tuple[float, float]:
+        """The correction plus ``-bias_gain[i] * b``, the answer to the estimated bias."""
+        assert self._bias_gain is not None
+        k_thr, k_gim = self._bias_gain[i]
+        b = self.north_bias_m_s2
+        return d_thr - k_thr * b, d_gim - k_gim * b
 
     def _behind_actuators(self, t: float, i: int, x: tuple[float, ...]) -> tuple[float, float]:
         """The whole command at instant ``i``: the reference command minus ``K_i (z - z_ref)``,
@@ -800,10 +738,9 @@ class TrackingController:
         assert memory is not None and g.actuator_aware is not None
         z = (*x[: len(self._ref[i])], *memory.augmentation(t))
         d_thr, d_gim = correction(self._aware_thr[i], self._aware_gim[i], self._aware_ref[i], z)
+        if self._bias_gain is not None:
+            d_thr, d_gim = self._with_bias(i, d_thr, d_gim)
         c_thr, c_gim = self._command_ref[i]
-        if self._wind_gain is not None:
-            w_thr, w_gim = self._wind_correction(i)
-            d_thr, d_gim = d_thr + w_thr, d_gim + w_gim
         command = [c_thr + d_thr, c_gim + d_gim]
         if g.actuator_aware.rate_window:
             for j in range(2):

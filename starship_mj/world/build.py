@@ -16,9 +16,14 @@ import numpy as np
 from starship_mj.layout import R_UP, V_NORTH, V_UP
 from starship_mj.scenario import Propellant, Scenario
 from starship_mj.world.actuators import ActuatorModel
-from starship_mj.world.ekf import WindEstimate
+from starship_mj.world.ekf import NorthBias
 from starship_mj.world.sensors import SensorModel
-from starship_mj.world.wind import AirspeedProfile, WindField, turbulence_walk_psd_m2_s3
+from starship_mj.world.wind import AirspeedProfile, WindField
+
+# The north-acceleration bias's prior 1-sigma (m/s^2) and random-walk density ((m/s^2)^2/s),
+# tuned on realistic campaigns (seeds 11 and 12, 200 runs each; density 1.0 landed the same as
+# 0.2): docs/world.md, "North-acceleration bias".
+NORTH_BIAS = NorthBias(prior_sigma_m_s2=0.5, walk_psd_m4_s5=0.2)
 
 
 @dataclass(frozen=True)
@@ -44,9 +49,9 @@ class World:
     gyro_bias_prior_rad_s : float
         The navigation filter's prior 1-sigma of the gyro bias (rad/s); > 0 makes the bias a
         filter state.
-    wind_estimate : WindEstimate or None
-        How the navigation filter estimates the wind (its speed error a filter state); None:
-        the filter flies the plan's wind as exact.
+    north_bias : NorthBias or None
+        How the navigation filter estimates a north-acceleration bias (a filter state); None:
+        it does not.
     """
 
     wind: WindField
@@ -56,7 +61,7 @@ class World:
     propellant: Propellant = Propellant()
     sensor_seed: int = 0
     gyro_bias_prior_rad_s: float = 0.0
-    wind_estimate: WindEstimate | None = None
+    north_bias: NorthBias | None = None
 
     @property
     def calm(self) -> bool:
@@ -102,7 +107,7 @@ def build_world(
 
     The filter's gyro-bias prior is the scenario's gyro-bias dispersion (``[dispersions]
     gyro_bias_deg_s``) or, without one, the size of the fixed bias ``[sensors] gyro_bias_deg_s``.
-    The EKF estimates the wind when it is uncertain (:func:`wind_estimate`).
+    The EKF estimates a north-acceleration bias when the wind is uncertain (:func:`north_bias`).
     """
     state = np.asarray(reference_state, dtype=float)
     profile = AirspeedProfile.from_path(
@@ -122,21 +127,18 @@ def build_world(
         gyro_bias_prior_rad_s=math.radians(
             scenario.dispersions.gyro_bias_deg_s or abs(scenario.sensors.gyro_bias_deg_s)
         ),
-        wind_estimate=wind_estimate(scenario),
+        north_bias=north_bias(scenario),
     )
 
 
-def wind_estimate(scenario: Scenario) -> WindEstimate | None:
-    """How the EKF estimates the wind; None without an EKF or when the wind is certain.
+def north_bias(scenario: Scenario) -> NorthBias | None:
+    """The EKF's north-acceleration bias (:data:`NORTH_BIAS`) when the wind is uncertain, else None.
 
-    The prior 1-sigma of the steady speed is the speed dispersion (``[dispersions]
-    wind_speed_m_s``), with the whole speed added in quadrature when the plan assumes still
-    air; the random walk stands for the turbulence (:func:`turbulence_walk_psd_m2_s3`).
+    Uncertain: a filter ``"ekf"`` and a dispersed wind speed, turbulence, or a wind the plan does
+    not know. The bias stands for every unmodelled sideways push (the wind error, the aero
+    scatter it cannot be told apart from: ``docs/world.md``, "North-acceleration bias").
     """
     w = scenario.wind
-    unknown = 0.0 if scenario.plan.knows_wind else w.speed_m_s
-    prior = math.hypot(scenario.dispersions.wind_speed_m_s, unknown)
-    walk = turbulence_walk_psd_m2_s3(w.turbulence)
-    if scenario.sensors.filter != "ekf" or (prior == 0.0 and walk == 0.0):
-        return None
-    return WindEstimate(prior_sigma_m_s=prior, walk_psd_m2_s3=walk)
+    unknown_wind = w.speed_m_s != 0.0 and not scenario.plan.knows_wind
+    uncertain = scenario.dispersions.wind_speed_m_s > 0 or w.turbulence != "none" or unknown_wind
+    return NORTH_BIAS if scenario.sensors.filter == "ekf" and uncertain else None

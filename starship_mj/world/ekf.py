@@ -26,11 +26,11 @@ from starship_mj.layout import N_STATES, OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_U
 from starship_mj.physics import CALM_WIND_M_S, VehicleParams, casadi_ops, rhs
 from starship_mj.scenario import Wind
 from starship_mj.world.sensors import N_CHANNELS, PITCH_RATE, SensorModel
-from starship_mj.world.wind import shear_factor, steady_wind_north_m_s
+from starship_mj.world.wind import steady_wind_north_m_s
 
-# Index of the wind state (the shear's speed error, m/s) in a filter that estimates it: right
-# after the rigid-body states, before the gyro bias (planned_navigation_rhs).
-WIND_STATE = N_STATES
+# Index of the north-acceleration bias state (m/s^2) in a filter that estimates it: right after
+# the rigid-body states, before the gyro bias (planned_navigation_rhs).
+NORTH_BIAS_STATE = N_STATES
 
 # Process noise (q_up, q_north in (m/s^2)^2/Hz, q_pitch in (rad/s^2)^2/Hz) for which the filter
 # is consistent on the seed plan flown through the realistic world (mean NEES 6.8 for 7 states;
@@ -39,20 +39,21 @@ DEFAULT_ACCEL_PSD = (1.0, 1.0, 1e-4)
 
 
 @dataclass(frozen=True)
-class WindEstimate:
-    """How the navigation filter estimates the wind (``docs/world.md``, "Wind estimate").
+class NorthBias:
+    """How the navigation filter estimates the north-acceleration bias (``docs/world.md``,
+    "North-acceleration bias").
 
     Attributes
     ----------
-    prior_sigma_m_s : float
-        1-sigma of the steady shear's speed about the plan's (m/s, at the reference height).
-    walk_psd_m2_s3 : float
-        Density of the random walk of the speed error ((m/s)^2/s): the turbulence the filter
-        follows as a slowly varying wind.
+    prior_sigma_m_s2 : float
+        1-sigma of the bias at the start (m/s^2).
+    walk_psd_m4_s5 : float
+        Density of its random walk ((m/s^2)^2/s): how fast the unmodelled lateral force (a wind
+        the plan did not know, turbulence, aero scatter) may change along the flight.
     """
 
-    prior_sigma_m_s: float
-    walk_psd_m2_s3: float
+    prior_sigma_m_s2: float
+    walk_psd_m4_s5: float
 
 
 def rk4_map(rhs: Any, dt_s: float, substeps: int = 1) -> Any:
@@ -179,7 +180,7 @@ def filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _Fil
 
 
 def planned_navigation_rhs(
-    params: VehicleParams, wind: Wind | None, estimate_wind: bool = False
+    params: VehicleParams, wind: Wind | None, north_bias: bool = False
 ) -> Any:
     """The filter's dynamics in the world the plan knows: ``(x (6,), u) -> xdot (6,)``.
 
@@ -188,15 +189,12 @@ def planned_navigation_rhs(
     (throttle, gimbal)`` at the constant mass. ``wind`` is the steady shear, traced at the
     state's altitude (no turbulence, no gust: those stay process noise). Cached by content.
 
-    ``estimate_wind`` appends a 7th state, :data:`WIND_STATE`: the error ``dW`` (m/s) of the
-    shear's speed at its reference height, a random walk (``dW' = 0``); the filter then flies
-    the shear of speed ``wind.speed_m_s + dW`` (``wind`` is required: its profile, speed 0 for
-    a plan that assumes still air). ``docs/world.md``, "Wind estimate".
+    ``north_bias`` appends a 7th state, :data:`NORTH_BIAS_STATE`: a north-acceleration bias
+    ``b`` (m/s^2) added to ``v_north'``, a random walk (``b' = 0``): whatever pushes the vehicle
+    sideways that the model does not know (``docs/world.md``, "North-acceleration bias").
     """
-    if estimate_wind and wind is None:
-        raise ValueError("a wind estimate needs the shear's profile (wind)")
-    key = content_hash(params, wind, estimate_wind)
-    return _PLANNED_RHS.get(key, lambda: _planned_navigation_rhs(params, wind, estimate_wind))
+    key = content_hash(params, wind, north_bias)
+    return _PLANNED_RHS.get(key, lambda: _planned_navigation_rhs(params, wind, north_bias))
 
 
 # Every navigating flight of a campaign asks for the plan's filter dynamics (~2 ms to trace);
@@ -204,21 +202,17 @@ def planned_navigation_rhs(
 _PLANNED_RHS: ContentCache[Any] = ContentCache(8)
 
 
-def _planned_navigation_rhs(params: VehicleParams, wind: Wind | None, estimate_wind: bool) -> Any:
+def _planned_navigation_rhs(params: VehicleParams, wind: Wind | None, north_bias: bool) -> Any:
     ops = casadi_ops()
     has_mass = params.isp_s > 0
-    x = ca.SX.sym("x", N_STATES + (1 if estimate_wind else 0))
+    x = ca.SX.sym("x", N_STATES + (1 if north_bias else 0))
     u = ca.SX.sym("u", 3 if has_mass else 2)
     xs = [x[i] for i in range(N_STATES)] + ([u[2]] if has_mass else [])
-    w = CALM_WIND_M_S
-    if wind is not None:
-        w_north = steady_wind_north_m_s(x[R_UP], wind, ops)
-        if estimate_wind:  # the same profile at the speed error dW
-            w_north = w_north + shear_factor(x[R_UP], wind, ops) * x[WIND_STATE]
-        w = (0.0, w_north)
-    xdot = rhs(xs, [u[0], u[1]], params, ops, wind_m_s=w)[:N_STATES]
-    if estimate_wind:
-        xdot = [*xdot, 0]
+    w = CALM_WIND_M_S if wind is None else (0.0, steady_wind_north_m_s(x[R_UP], wind, ops))
+    xdot = list(rhs(xs, [u[0], u[1]], params, ops, wind_m_s=w)[:N_STATES])
+    if north_bias:
+        xdot[V_NORTH] = xdot[V_NORTH] + x[NORTH_BIAS_STATE]
+        xdot.append(0)
     return ca.Function("planned_rhs", [x, u], [ca.vertcat(*xdot)], ["x", "u"], ["xdot"])
 
 
@@ -244,23 +238,24 @@ def white_acceleration_noise(
     dt_s: float,
     accel_psd: Sequence[float],
     bias_psd: float | None = None,
-    wind_psd: float | None = None,
+    north_bias_psd: float | None = None,
 ) -> np.ndarray:
     """Per-step process covariance of white accelerations on ``(r_up, r_north, v_up, v_north, phi, omega)``.
 
     ``accel_psd = (q_up, q_north, q_pitch)``: spectral densities ((m/s^2)^2/Hz, (rad/s^2)^2/Hz)
     of unmodelled accelerations (wind, lags) on each position-rate pair; each pair gets
-    ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``. ``wind_psd`` ((m/s)^2/s) adds the random-walk wind
-    state (:data:`WIND_STATE`), ``bias_psd`` a random-walk bias state (last).
+    ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``. ``north_bias_psd`` ((m/s^2)^2/s) adds the random-walk
+    north-acceleration bias (:data:`NORTH_BIAS_STATE`), ``bias_psd`` a random-walk bias state
+    (last).
     """
-    n = N_CHANNELS + (0 if wind_psd is None else 1) + (0 if bias_psd is None else 1)
+    n = N_CHANNELS + (0 if north_bias_psd is None else 1) + (0 if bias_psd is None else 1)
     q = np.zeros((n, n))
     block = np.array([[dt_s**3 / 3.0, dt_s**2 / 2.0], [dt_s**2 / 2.0, dt_s]])
     pairs = ((R_UP, V_UP), (R_NORTH, V_NORTH), (PHI, OMEGA))
     for psd, (i, j) in zip(accel_psd, pairs, strict=True):
         q[np.ix_((i, j), (i, j))] = psd * block
-    if wind_psd is not None:
-        q[WIND_STATE, WIND_STATE] = wind_psd * dt_s
+    if north_bias_psd is not None:
+        q[NORTH_BIAS_STATE, NORTH_BIAS_STATE] = north_bias_psd * dt_s
     if bias_psd is not None:
         q[-1, -1] = bias_psd * dt_s
     return q
@@ -471,7 +466,7 @@ def navigation_filter(
     initial_sigma: Sequence[float],
     accel_psd: Sequence[float] = DEFAULT_ACCEL_PSD,
     gyro_bias_sigma_rad_s: float = 0.0,
-    wind: WindEstimate | None = None,
+    north_bias: NorthBias | None = None,
 ) -> ExtendedKalmanFilter:
     """The vehicle's navigation EKF at the sensor rate, with a gyro-bias state when it is uncertain.
 
@@ -490,17 +485,17 @@ def navigation_filter(
     gyro_bias_sigma_rad_s : float
         Prior 1-sigma of the gyro bias; > 0 adds the bias as a (constant) state estimated
         from the pitch and pitch-rate channels, the last one.
-    wind : WindEstimate, optional
-        When ``rhs`` carries the wind state (:func:`planned_navigation_rhs` with
-        ``estimate_wind``): its prior 1-sigma and random-walk density.
+    north_bias : NorthBias, optional
+        When ``rhs`` carries the north-acceleration bias (:func:`planned_navigation_rhs` with
+        ``north_bias``): its prior 1-sigma and random-walk density.
     """
     dt = sensors.period_s
     estimate_bias = gyro_bias_sigma_rad_s > 0.0
     sigma0, x_init = list(initial_sigma), list(x0)
-    if (wind is not None) != (rhs.size1_in(0) == WIND_STATE + 1):
-        raise ValueError("the wind estimate's settings and the dynamics' wind state go together")
-    if wind is not None:
-        sigma0.append(wind.prior_sigma_m_s)
+    if (north_bias is not None) != (rhs.size1_in(0) == NORTH_BIAS_STATE + 1):
+        raise ValueError("the north bias's settings and the dynamics' bias state go together")
+    if north_bias is not None:
+        sigma0.append(north_bias.prior_sigma_m_s2)
         x_init.append(0.0)
     if estimate_bias:
         sigma0.append(gyro_bias_sigma_rad_s)
@@ -513,7 +508,7 @@ def navigation_filter(
             dt,
             accel_psd,
             0.0 if estimate_bias else None,
-            None if wind is None else wind.walk_psd_m2_s3,
+            None if north_bias is None else north_bias.walk_psd_m4_s5,
         ),
         sensors.covariance(),
         x_init,

@@ -56,10 +56,6 @@ AIRSPEED_FLOOR_M_S = 5.0
 TURBULENCE_DT_S = 0.01
 # How long past the profile's end the realisation runs (s): flights may outlast the plan.
 TURBULENCE_MARGIN_S = 30.0
-# Where the filter's wind random walk is matched to the turbulence (turbulence_walk_psd_m2_s3):
-# the CM altitude of the terminal hand-over (m) and a typical airspeed over the last ~5 s (m/s).
-WALK_ALTITUDE_M = 30.0
-WALK_AIRSPEED_M_S = 20.0
 # The steady shear's altitude clamp (m): the power law is singular at h = 0.
 SHEAR_MIN_ALTITUDE_M = 1.0
 
@@ -70,13 +66,8 @@ def steady_wind_north_m_s(r_up_m: Any, wind: Wind, ops: Ops = FLOAT_OPS) -> Any:
     ``w = speed (max(h, 1 m) / h_ref)^a``, written against the physics' backend: floats, arrays
     (``NUMPY_OPS``) and CasADi symbols (``casadi_ops()``) alike; no branch on the state.
     """
-    return wind.speed_m_s * shear_factor(r_up_m, wind, ops)
-
-
-def shear_factor(r_up_m: Any, wind: Wind, ops: Ops = FLOAT_OPS) -> Any:
-    """``(max(h, 1 m) / h_ref)^a``: the steady wind at CM altitude ``r_up_m`` (m) per m/s of speed."""
     h = ops.fmax(r_up_m, SHEAR_MIN_ALTITUDE_M)
-    return (h / wind.reference_height_m) ** wind.shear_exponent
+    return wind.speed_m_s * (h / wind.reference_height_m) ** wind.shear_exponent
 
 
 def gust_north_m_s(t_s: float, wind: Wind) -> float:
@@ -131,18 +122,6 @@ def dryden_scales(altitude_m: Any, level: str) -> DrydenScales:
         length_u_m=blend(low_lu, HIGH_ALTITUDE_LENGTH_FT) * FT_M,
         length_w_m=blend(low_lw, HIGH_ALTITUDE_LENGTH_FT) * FT_M,
     )
-
-
-def turbulence_walk_psd_m2_s3(level: str) -> float:
-    """Random-walk density ((m/s)^2/s) that stands for the longitudinal turbulence in a filter.
-
-    A first-order Gauss-Markov wind of intensity ``sigma_u`` and time scale ``T = L_u / V`` grows
-    like a random walk of density ``2 sigma_u^2 / T`` over times short against ``T``: evaluated
-    at :data:`WALK_ALTITUDE_M` and :data:`WALK_AIRSPEED_M_S`, where the landing is decided
-    (``docs/world.md``, "Wind estimate"). 0 for ``level = "none"``.
-    """
-    scales = dryden_scales(WALK_ALTITUDE_M, level)
-    return float(2.0 * scales.sigma_u_m_s**2 * WALK_AIRSPEED_M_S / scales.length_u_m)
 
 
 def dryden_psd_u(omega_rad_s: np.ndarray, sigma_m_s: float, time_scale_s: float) -> np.ndarray:
