@@ -132,6 +132,7 @@ def test_ideal_actuators_are_the_bare_zero_order_hold_bit_for_bit() -> None:
 def test_the_seed_design_knows_no_actuators_mass_or_wind(seed_solution, seed_scenario) -> None:
     gains = design_tracking(seed_solution.trajectory, seed_scenario)
     assert gains.actuator_aware is None and gains.planned_mass_kg is None and gains.wind is None
+    assert gains.bias_gain is None
 
 
 def test_the_planned_mass_is_the_plans_own_mass_state() -> None:
@@ -153,6 +154,14 @@ def test_the_planned_mass_is_the_plans_own_mass_state() -> None:
     gains = design_tracking(traj, realistic)
     assert gains.reference_state.shape[1] == 6 and gains.actuator_aware is not None
     assert gains.planned_mass_kg is not None and gains.wind is not None
+    # Its EKF estimates a north-acceleration bias: the TVLQR behind the actuators has its gain.
+    n = gains.sample_time_s.size
+    assert gains.actuator_aware.bias_gain is not None
+    assert gains.actuator_aware.bias_gain.shape == (n, 2)
+    assert (
+        gains.actuator_aware.gain.shape[-1]
+        == gains.actuator_aware.augmentation_reference.shape[1] + 6
+    )
 
 
 def test_tracking_behind_realistic_actuators_follows_the_plan_closer(

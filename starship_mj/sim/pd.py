@@ -26,14 +26,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from starship_mj.physics import PHI
 from starship_mj.scenario import Scenario
-from starship_mj.sim.actuator_aware import ActuatorMemory
-from starship_mj.sim.tracking import TerminalDescent, TrackingGains, leg_height_m
+from starship_mj.sim.tracking import HandoverController, TrackingGains, leg_height_m
 from starship_mj.trajectory import Trajectory
 
 # cos(phi) floor of the throttle correction: near horizontal the thrust has no vertical share and
@@ -109,38 +107,18 @@ def _reference_thrust_n(
     return (thr * gains.nominal.max_thrust_n).tolist()
 
 
-class PDController:
+class PDController(HandoverController):
     """The online PD law (a :class:`starship_mj.sim.controller.Controller`)."""
 
-    saturate = True
-
     def __init__(self, gains: PDGains):
-        self.g = gains
-        self.terminal = TerminalDescent(gains.terminal)
-        self._n = len(gains.reference)
         # Behind known actuators: the lag-inverse feedforward, and the terminal law's hover LQR
         # on the augmented plant (docs/guidance.md, "pd").
+        super().__init__(gains.terminal)
+        self.g = gains
+        self._n = len(gains.reference)
         aware = gains.terminal.actuator_aware
-        self.memory: ActuatorMemory | None = None
         if aware is not None:
-            self.memory = ActuatorMemory(aware.model, aware.plant, aware.initial_command)
-            self.terminal.memory = self.memory
             self._command_ref = aware.command_reference.tolist()
-
-    @property
-    def terminal_since_s(self) -> float | None:
-        """Time (s) the terminal law took over, or None."""
-        return self.terminal.since_s
-
-    def reset(self, reference: Trajectory | None = None) -> None:
-        """Ready for a new flight of the designed reference."""
-        self.terminal.reset()
-        if self.memory is not None:
-            self.memory.reset()
-
-    def summary(self) -> dict[str, Any]:
-        """No extra keys."""
-        return {}
 
     def update(
         self, t: float, x: tuple[float, ...], height_m: float | None = None

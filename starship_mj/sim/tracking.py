@@ -645,7 +645,41 @@ def leg_height_m(gains: TrackingGains, x: tuple[float, ...], height_m: float | N
     return x[R_UP] - gains.ground_altitude_m if height_m is None else height_m
 
 
-class TrackingController:
+class HandoverController:
+    """What every closed-loop law of :mod:`starship_mj.sim` shares: the hand-over to the
+    terminal descent law and, behind known actuators, the replay of its own commands.
+
+    Subclasses set :attr:`g` and implement ``update`` (:class:`~starship_mj.sim.controller.
+    Controller`); ``gains`` here is the nominal tracking design the terminal law flies.
+    """
+
+    saturate = True
+
+    def __init__(self, gains: TrackingGains):
+        self.terminal = TerminalDescent(gains)
+        aware = gains.actuator_aware
+        self.memory: ActuatorMemory | None = None
+        if aware is not None:
+            self.memory = ActuatorMemory(aware.model, aware.plant, aware.initial_command)
+            self.terminal.memory = self.memory
+
+    @property
+    def terminal_since_s(self) -> float | None:
+        """Time (s) the terminal law took over, or None."""
+        return self.terminal.since_s
+
+    def reset(self, reference: Trajectory | None = None) -> None:
+        """Ready for a new flight of the designed reference (the gains hold it)."""
+        self.terminal.reset()
+        if self.memory is not None:
+            self.memory.reset()
+
+    def summary(self) -> dict[str, object]:
+        """No extra summary keys."""
+        return {}
+
+
+class TrackingController(HandoverController):
     """The online law: call :meth:`update` at each control instant with the measured state.
 
     :meth:`update` returns ``(feedforward_weight, throttle, gimbal_rad)``: with weight 1 the
@@ -654,21 +688,16 @@ class TrackingController:
     (:attr:`saturate`). It is a :class:`starship_mj.sim.controller.Controller`.
     """
 
-    saturate = True
-
     def __init__(self, gains: TrackingGains):
+        super().__init__(gains)
         self.g = gains
-        self.terminal = TerminalDescent(gains)
         self._n = gains.sample_time_s.size
         # Plain-float copies: a 2 x n_x product in Python is ~5x cheaper than through NumPy.
         self._gain_thr = gains.gain[:, 0, :].tolist()
         self._gain_gim = gains.gain[:, 1, :].tolist()
         self._ref = gains.reference_state.tolist()
         aware = gains.actuator_aware
-        self.memory: ActuatorMemory | None = None
         if aware is not None:
-            self.memory = ActuatorMemory(aware.model, aware.plant, aware.initial_command)
-            self.terminal.memory = self.memory
             self._aware_thr = aware.gain[:, 0, :].tolist()
             self._aware_gim = aware.gain[:, 1, :].tolist()
             self._aware_ref = np.hstack(
@@ -686,21 +715,10 @@ class TrackingController:
         ``-bias_gain[i] * b``. The terminal law ignores it (``docs/tracking.md``)."""
         self.north_bias_m_s2 = float(bias_m_s2)
 
-    @property
-    def terminal_since_s(self) -> float | None:
-        """Time (s) the terminal law took over, or None."""
-        return self.terminal.since_s
-
     def reset(self, reference: Trajectory | None = None) -> None:
         """Ready for a new flight of the designed reference (the gains hold it)."""
-        self.terminal.reset()
+        super().reset(reference)
         self.north_bias_m_s2 = 0.0
-        if self.memory is not None:
-            self.memory.reset()
-
-    def summary(self) -> dict[str, object]:
-        """No extra summary keys."""
-        return {}
 
     def update(
         self, t: float, x: tuple[float, ...], height_m: float | None = None
