@@ -15,10 +15,10 @@ from test_clearance import scenario_with
 from test_plan import ALL_CASE, SEED
 
 import optimize
-from optimize import stages
+from optimize import stages, transcription
 from optimize.audit import audit
 from optimize.solve import boundary_and_scaling
-from optimize.transcription import make_mesh
+from optimize.transcription import NLPProblem, build_nlp, make_mesh
 from starship_mj.planning import plan_model
 
 # Both stop at tol 1e-8 (scaled KKT error); t_f is the flattest direction of the problem: on
@@ -164,20 +164,52 @@ def test_a_missing_or_failing_compiler_is_the_environments_failure(tmp_path, mon
     import casadi as ca
 
     from optimize import compiled
+    from starship_mj import cbuild
     from starship_mj.errors import EnvironmentFailure
 
     x = ca.SX.sym("x")
     f = ca.Function("square", [x], [x * x])
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
-    monkeypatch.setattr(compiled.shutil, "which", lambda _name: None)
-    with pytest.raises(EnvironmentFailure, match="need a C compiler"):
+    monkeypatch.setattr(cbuild.shutil, "which", lambda _name: None)
+    with pytest.raises(EnvironmentFailure, match="needs a C compiler"):
         compiled.compiled(f)
     monkeypatch.undo()
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
     monkeypatch.setattr(
-        compiled.shutil, "which", lambda name: "/bin/false" if name == "false" else None
+        cbuild.shutil, "which", lambda name: "/bin/false" if name == "false" else None
     )
     with pytest.raises(EnvironmentFailure, match="failed \\(exit 1\\)"):
         compiled.compiled(f)
-    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob("*.tmp"))
+    assert not list(tmp_path.iterdir())  # no library, no half-written file
+
+
+def test_both_builders_take_one_problem_or_its_fields() -> None:
+    # One NLPProblem for both builders; the keyword form (optimize/replan.py's) is the same
+    # problem, so it finds the same cached solver; giving both is refused.
+    model = plan_model(GROUND_AND_GLIDE)
+    _, _, scaling = boundary_and_scaling(GROUND_AND_GLIDE, model.params)
+    mesh = make_mesh(12)
+    problem = NLPProblem.of(GROUND_AND_GLIDE)
+    fields = {f.name: getattr(problem, f.name) for f in dataclasses.fields(problem)}
+    assert problem.ground_clearance and problem.glide_slope and problem.n_path == 6
+    opts = {"print_level": 0, "sb": "yes"}
+    a = build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
+    assert build_nlp(model, mesh, scaling, ipopt_options=opts, **fields) is a
+    f = stages.build_fatrop_nlp(model, mesh, scaling, problem, fatrop_options={"print_level": 0})
+    assert f.layout == a.layout and np.array_equal(f.ubg, a.ubg)
+    with pytest.raises(TypeError, match="not both"):
+        build_nlp(model, mesh, scaling, problem, ipopt_options=opts, glide_slope=False)
+
+
+def test_option_sets_share_one_graph() -> None:
+    # A presolve's loose tolerance and the refined solve's warm options are two IPOPT solvers
+    # of one graph: the second build traces nothing.
+    model = plan_model(SEED)
+    _, _, scaling = boundary_and_scaling(SEED, model.params)
+    mesh, problem = make_mesh(12), NLPProblem.of(SEED)
+    transcription.clear_cache()
+    loose = build_nlp(model, mesh, scaling, problem, ipopt_options={"print_level": 0, "tol": 1e-4})
+    tight = build_nlp(model, mesh, scaling, problem, ipopt_options={"print_level": 0, "tol": 1e-9})
+    assert loose is not tight and len(transcription._GRAPHS) == 1
+    assert loose.lbg is tight.lbg and loose.layout == tight.layout

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from child_processes import end_group, start_group
 from gl_helpers import gl_backend_or_skip
 
 from starship_mj.outputs import MANIFEST, STAGING_PREFIX
@@ -64,16 +65,30 @@ def main_cli(capsys):
     return run
 
 
+# The commands started by this module's test now running; _end_started_groups kills what is left.
+_STARTED: list[subprocess.Popen[str]] = []
+
+
 def start(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
-    """Start ``starship-mj ARGS`` in its own process group (a Ctrl-C can be sent to the group)."""
-    return subprocess.Popen(
+    """Start ``starship-mj ARGS`` in its own process group (a Ctrl-C can be sent to the group),
+    ended with its workers when the test ends or pytest dies (tests/child_processes.py)."""
+    proc = start_group(
         [sys.executable, "-m", "starship_mj", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=env or _env(),
-        start_new_session=True,
     )
+    _STARTED.append(proc)
+    return proc
+
+
+@pytest.fixture(autouse=True)
+def _end_started_groups():
+    """A test that fails or is interrupted before its command ends leaves no process behind."""
+    yield
+    while _STARTED:
+        end_group(_STARTED.pop())
 
 
 def snapshot(folder: Path) -> dict[str, bytes]:
@@ -354,6 +369,24 @@ def test_memory_running_out_in_a_command_is_exit_6_in_one_line(main_cli, folder,
     ]
 
 
+def test_memory_running_out_reading_the_solution_is_exit_6_not_a_corrupt_file(
+    main_cli, folder, monkeypatch
+):
+    from starship_mj import results
+
+    def out_of_memory(*args, **kwargs):
+        raise MemoryError("injected: cannot allocate")
+
+    # Every command reads its solution through results.load_solution: its np.load runs out here.
+    monkeypatch.setattr(results.np, "load", out_of_memory)
+    result = main_cli("verify", str(folder))
+    assert result.returncode == 6, result.stderr
+    lines = error_lines(result.stderr)
+    assert len(lines) == 1 and "corrupt" not in lines[0], result.stderr
+    assert "the environment failed reading" in lines[0] and "solution.npz" in lines[0]
+    assert "MemoryError: injected" in lines[0]
+
+
 def test_an_unreachable_scheduler_is_one_line_without_a_hang(folder):
     from starship_mj.montecarlo import SCHEDULER_TIMEOUT_S
 
@@ -392,13 +425,13 @@ def test_a_lost_dask_scheduler_is_exit_6_not_a_result(folder):
         port = sock.getsockname()[1]
     address = f"tcp://127.0.0.1:{port}"
     dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
-    scheduler = subprocess.Popen([*dask, "--port", str(port), "--no-dashboard"],
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    scheduler = start_group([*dask, "--port", str(port), "--no-dashboard"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     worker = None
     try:
-        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
-                                   "--nthreads", "1", "--no-dashboard"],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        worker = start_group([sys.executable, "-m", "distributed.cli.dask_worker", address,
+                              "--nthreads", "1", "--no-dashboard"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
         before = snapshot(folder)
         proc = start("montecarlo", str(folder), "--runs", SLOW_CAMPAIGN_RUNS, "--chunk-size",
                      "2", "--scheduler", address, "--no-plot")  # fmt: skip
@@ -414,8 +447,7 @@ def test_a_lost_dask_scheduler_is_exit_6_not_a_result(folder):
     finally:
         for p in (worker, scheduler):
             if p is not None:
-                p.kill()
-                p.wait(timeout=30)
+                end_group(p)
 
 
 # --------------------------------------------------------------------------------------------

@@ -29,7 +29,8 @@ REGRESSION_COST = 1.489312081
 # IPOPT stops at tol 1e-8 (scaled); 1e-7 relative leaves room for platform round-off while a
 # change of the node count (100 -> 200 moves t_f by ~1e-6) still fails.
 REGRESSION_REL_TOL = 1e-7
-# Boundary conditions are variable bounds: met to round-off after unscaling (issue 3: 1e-6).
+# Boundary conditions are variable bounds: met to round-off after unscaling (1e-6 m or m/s is
+# far above it and far below any physical meaning).
 BOUNDARY_TOL = 1e-6
 # IPOPT ends within its bound_relax_factor (1e-8, relative) of a bound.
 BOUND_TOL = 1e-7
@@ -46,7 +47,7 @@ LAMBDA_R_REL_TOL = 1e-6
 # [solver] max_cpu_s = 5 CPU s plus one run's overshoot), not a speed target. CPU seconds: the
 # limit bounds CPU time, so a loaded machine does not change the verdict or this bound.
 INFEASIBLE_MAX_CPU_S = 20.0
-# Issue 3's Hamiltonian target at 100 nodes.
+# The audit's Hamiltonian target at 100 nodes (docs/optimize.md, "Pontryagin audit").
 HAMILTONIAN_TARGET = 1e-4
 # dH/du + mu = 0 holds to IPOPT's dual infeasibility tolerance (scaled), ~1e-8 in practice.
 STATIONARITY_TOL = 1e-6
@@ -199,7 +200,8 @@ def test_infeasible_fails_cleanly() -> None:
     with pytest.raises(SolveError, match="IPOPT did not converge: "):
         optimize.solve(_infeasible())
     assert time.process_time() - t0 < INFEASIBLE_MAX_CPU_S
-    sol = optimize.solve(_infeasible(), raise_on_failure=False)
+    # Returned instead of raised: the fallbacks' outcome was seen above, the cold guesses suffice.
+    sol = optimize.solve(_infeasible(), raise_on_failure=False, homotopy=False, elastic_guess=False)
     assert sol.status != "optimal" and not sol.success
 
 
@@ -243,8 +245,10 @@ def test_cli_writes_solution(tmp_path) -> None:
 
 def test_cli_infeasible_exits_3_without_success_file(tmp_path, capsys) -> None:
     scen = tmp_path / "bad.toml"
+    # Few iterations: any failure to converge is exit 3; how long the fallbacks take is
+    # test_infeasible_fails_cleanly's concern.
     scen.write_text(
-        "[initial]\naltitude_m = 60.0\n[solver]\nmax_iterations = 300\nmax_cpu_s = 5.0\n"
+        "[initial]\naltitude_m = 60.0\n[solver]\nmax_iterations = 30\nmax_cpu_s = 5.0\n"
     )
     out = tmp_path / "sol"
     out.mkdir()

@@ -10,6 +10,7 @@ import pytest
 from solver_helpers import coarse_scenario
 
 import optimize
+from starship_mj.errors import ScenarioError
 from starship_mj.scenario import default_scenario
 
 # The two solves of one start end on meshes refined for different paths (a warm start keeps its
@@ -63,12 +64,14 @@ def _solve_on_one_core(scenario, cpu: int, busy: int):
     """optimize.solve pinned to CPU ``cpu`` while ``busy`` busy loops run on it; (solution,
     wall seconds of the solve)."""
     import os
-    import subprocess
     import sys
     import time
 
+    from child_processes import end_group, start_group
+
     loop = f"import os\nos.sched_setaffinity(0, {{{cpu}}})\nwhile True:\n    pass\n"
-    hogs = [subprocess.Popen([sys.executable, "-c", loop]) for _ in range(busy)]
+    # Endless loops: they must die with the test, even when pytest itself is killed.
+    hogs = [start_group([sys.executable, "-c", loop]) for _ in range(busy)]
     before = os.sched_getaffinity(0)
     try:
         os.sched_setaffinity(0, {cpu})
@@ -79,8 +82,7 @@ def _solve_on_one_core(scenario, cpu: int, busy: int):
     finally:
         os.sched_setaffinity(0, before)
         for hog in hogs:
-            hog.kill()
-            hog.wait()
+            end_group(hog)
 
 
 def test_max_cpu_s_bounds_cpu_time_so_load_does_not_change_the_verdict():
@@ -140,3 +142,12 @@ def test_plan_above_ground_between_the_collocation_points():
 
     assert plan_above_ground(lowered(0.5 * TUNNEL_TOL_M))
     assert not plan_above_ground(lowered(2.0 * TUNNEL_TOL_M))
+
+
+def test_warm_start_of_another_state_layout_is_one_line_of_bad_input():
+    # A plan without the mass state cannot start one with it: refused before any solve.
+    plain = optimize.solve(default_scenario(), nodes=12)
+    s = default_scenario()
+    with_mass = dataclasses.replace(s, propellant=dataclasses.replace(s.propellant, isp_s=330.0))
+    with pytest.raises(ScenarioError, match=r"warm_start has the states \(r_up.*omega\), this"):
+        optimize.solve(with_mass, nodes=12, warm_start=plain)

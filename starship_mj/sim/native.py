@@ -30,12 +30,8 @@ back to the Python path. Where the two could differ: a division by zero raises i
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
 import os
-import shutil
-import subprocess
-import tempfile
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -45,13 +41,18 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from starship_mj.codegen import c_statements
+from starship_mj import cbuild
+from starship_mj.cbuild import build, cache_folder
+from starship_mj.codegen import c_statements, trace
+from starship_mj.errors import EnvironmentFailure
+from starship_mj.layout import N_STATES
 from starship_mj.physics import VehicleParams, initial_extra_states
 from starship_mj.sim.callback import (
     _RK4_WEIGHTS,
     STEP_CONTACT,
     STEP_DONE,
     STEP_DRY,
+    STEP_LAW,
     ControlLaw,
     SettleLoop,
     StageControl,
@@ -63,14 +64,13 @@ from starship_mj.sim.callback import (
     parameter_vector,
 )
 from starship_mj.sim.flight_world import ActuatorControl
+from starship_mj.sim.tracking import TrackingController, correction
 from starship_mj.world.actuators import TIME_EPS_S
 from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
 
-# Set (to anything) to fly the Python path only.
-DISABLE_ENV = "STARSHIP_MJ_NO_NATIVE"
+DISABLE_ENV = cbuild.DISABLE_ENV  # set (to anything): fly the Python path only
 # Folder of the compiled libraries (default ~/.cache/starship-mj/native).
 CACHE_ENV = "STARSHIP_MJ_NATIVE_CACHE"
-_CFLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-fno-fast-math")
 _MAX_EXTRA = 4  # extra states the struct holds (the mass: 1)
 _MAX_HULL = 64  # outline points
 
@@ -99,6 +99,14 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("states", _P), ("commands", _P), ("mass", _P), ("contact_radius", _D), ("margin", _D),
     ("n_hull", _L), ("hull", _D * (2 * _MAX_HULL)), ("flags_far", _L), ("flags_near", _L),
     ("contact_off", _L), ("dry_mass", _D), ("engine_out", _L), ("k_now", _L),
+    # the tracking law before its terminal switch (TrackingController.update); law = 0: Python's
+    ("law", _L), ("law_sub", _L), ("law_n", _L), ("law_kt", _P), ("law_kg", _P), ("law_ref", _P),
+    ("law_period", _D), ("law_switch_h", _D), ("law_t_switch", _D),
+    ("n_foot", _L), ("foot", _D * (2 * _MAX_HULL)),
+    # its terminal descent (TerminalDescent.command on the nominal vehicle); terminal = 0: Python's
+    ("terminal", _L), ("since_k", _L), ("PN", _P), ("final_north", _D), ("k_lat", _D * 4),
+    ("gim_max", _D), ("thr_lo", _D), ("thr_hi", _D), ("descent_gain", _D), ("touchdown_speed", _D),
+    ("speed_gain", _D), ("nom_mass", _D), ("nom_g", _D), ("nom_thrust", _D),
     # the settling loop (SettleLoop)
     ("is_hull", _P), ("settle_steps", _L), ("stop_decided", _L), ("n_rest", _L),
     ("tip_over_deg", _D), ("e_max", _D), ("g_acc", _D), ("feet_l", _D), ("radius_sq", _D),
@@ -283,12 +291,73 @@ void sm_forward(const mjModel* m, mjData* d, SmFlight* f) {
     f->stage = 0;
 }
 
-/* model.lowest_point_m */
-static double sm_lowest(SmFlight* f, double up, double phi) {
+/* model.lowest_point_m over n (x, z) points */
+static double sm_lowest_of(const double* pts, long n, double up, double phi) {
     double s = sin(phi), c = cos(phi);
-    double low = f->hull[1] * c - f->hull[0] * s;
-    for (long i = 1; i < f->n_hull; i++) low = sm_min(low, f->hull[2 * i + 1] * c - f->hull[2 * i] * s);
+    double low = pts[1] * c - pts[0] * s;
+    for (long i = 1; i < n; i++) low = sm_min(low, pts[2 * i + 1] * c - pts[2 * i] * s);
     return up + low;
+}
+
+static double sm_lowest(SmFlight* f, double up, double phi) {
+    return sm_lowest_of(f->hull, f->n_hull, up, phi);
+}
+
+/* tracking.TrackingController.update before the switch: the leg height the replay measures
+   (replay._track), TerminalDescent.due's test (without its latch: 1 returns to Python at the
+   instant the switch is due), the gain row's index, and the generated sm_correction. */
+/* tracking.TerminalDescent.command on the true state, without actuator memory, wind or a planned
+   mass: the hover LQR's gimbal (_gimbal, upright trim) and the descent-rate profile's throttle,
+   each operation of the Python law in its order (tests/test_native.py compares every step). */
+static void sm_terminal(SmFlight* f, double height, const double* x) {
+    double up = x[0], north = x[1], v_up = x[2], v_north = x[3], phi = x[4], omega = x[5];
+    (void)up;
+    double wrench[3 + MAX_EXTRA];
+    sm_nominal_f_up((const double*)f->PN, v_up, v_north, phi, 0.0, 0.0, 0.0, 0.0, 0, wrench);
+    double aero_up = wrench[0]; /* float_wrench(nominal)(v_up, v_north, phi, 0.0, 0.0)[0] */
+    const double lateral[4] = {north - f->final_north, v_north, phi - 0.0, omega};
+    double gimbal = 0.0 - f->k_lat[0] * lateral[0];
+    for (int j = 1; j < 4; j++) gimbal = gimbal - f->k_lat[j] * lateral[j];
+    gimbal = sm_min(sm_max(gimbal, -f->gim_max), f->gim_max);
+    double h = sm_max(height, 0.0);
+    double profile = f->descent_gain * h;
+    double v_cmd, a_ff;
+    if (profile > f->touchdown_speed) {
+        v_cmd = -profile;
+        a_ff = -f->descent_gain * v_up;
+    } else {
+        v_cmd = -f->touchdown_speed;
+        a_ff = 0.0;
+    }
+    double a_cmd = a_ff + f->speed_gain * (v_cmd - v_up);
+    double need = f->nom_mass * (f->nom_g + a_cmd) - aero_up;
+    double cos_t = sm_max(cos(phi + gimbal), 0.2);
+    double throttle = need / (f->nom_thrust * cos_t);
+    throttle = sm_min(sm_max(throttle, f->thr_lo), f->thr_hi);
+    f->w = 0.0;
+    f->c_thr = throttle;
+    f->c_gim = gimbal;
+}
+
+static long sm_feedback(SmFlight* f, long k, double t, const mjData* d) {
+    const double x[6] = {d->qpos[1], d->qpos[0], d->qvel[1], d->qvel[0], d->qpos[2], d->qvel[2]};
+    double height = sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
+    if (f->since_k >= 0) { sm_terminal(f, height, x); return 0; }
+    if (height <= f->law_switch_h || t > f->law_t_switch) {
+        if (f->terminal) { f->since_k = k; sm_terminal(f, height, x); return 0; }
+        f->law = 0;
+        return 1;
+    }
+    long i = (long)(t / f->law_period + 1e-6);
+    if (i > f->law_n - 1) i = f->law_n - 1;
+    double out[2];
+    long at = LAW_NX * i;
+    sm_correction((const double*)f->law_kt + at, (const double*)f->law_kg + at,
+                  (const double*)f->law_ref + at, x, out);
+    f->w = 1.0;
+    f->c_thr = out[0];
+    f->c_gim = out[1];
+    return 0;
 }
 
 /* callback.CallbackHandle.run: steps k .. k_stop - 1 */
@@ -296,9 +365,12 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
     double dt = f->dt, radius = f->contact_radius;
     double* states = (double*)f->states;
     double* commands = (double*)f->commands;
-    long status = STEP_DONE;
+    long status = STEP_DONE, k_start = k;
     while (k < k_stop) {
         double t = (double)k * dt;
+        /* the caller ran the law at k_start; an engine out ends it (replay._fly_powered) */
+        if (f->law && k != k_start && !f->engine_out && k % f->law_sub == 0
+            && sm_feedback(f, k, t, d)) { status = STEP_LAW; break; }
         double up = d->qpos[1], phi = d->qpos[2], v_up = d->qvel[1], omega = d->qvel[2];
         double* row = states + 6 * k;
         row[0] = d->qpos[0]; row[1] = up; row[2] = phi;
@@ -368,13 +440,21 @@ long sm_settle(mjModel* m, mjData* d, SmFlight* f, long k) {
 _STEP_BAD_STAGES = 9  # a step that did not call the callback 1 or 4 times
 
 
-def _physics_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
+def _physics_source(
+    params: VehicleParams,
+    cm_offset_m: float,
+    wind: bool,
+    extra: bool = True,
+    name: str = "sm_physics",
+) -> str:
     """``sm_physics``: the traced wrench (and extra-state derivatives) with run-time parameters.
 
     The text depends on the vehicle only through its parameter tests (mass state or not, CM
-    offset zero or not, the aero table's zero coefficients).
+    offset zero or not, the aero table's zero coefficients). ``extra=False``: the wrench alone,
+    as :func:`~starship_mj.sim.callback.float_wrench` traces it (the terminal law's nominal
+    vehicle: ``sm_nominal_f_up``).
     """
-    n_extra = len(_extra_names(params))
+    n_extra = len(_extra_names(params)) if extra else 0
     lines, _, outs = _generalised_force_lines(
         params, cm_offset_m, wind, n_extra > 0, run_time_params=True
     )
@@ -382,7 +462,7 @@ def _physics_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> st
     body = head + c_statements(lines) + [f"out[{i}] = {name};" for i, name in enumerate(outs)]
     unused = "(void)w_up; (void)w_north; (void)z; (void)P;"
     return (
-        "static void sm_physics(const double* P, double v_up, double v_north, double phi, "
+        f"static void {name}(const double* P, double v_up, double v_north, double phi, "
         "double throttle, double gimbal, double w_up, double w_north, const double* z, "
         "double* out) {\n    " + unused + "\n    " + "\n    ".join(body) + "\n}\n"
     )
@@ -432,16 +512,40 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
         "STEP_DONE": STEP_DONE,
         "STEP_DRY": STEP_DRY,
         "STEP_CONTACT": STEP_CONTACT,
+        "STEP_LAW": STEP_LAW,
+        "LAW_NX": N_STATES,
         "STEP_BAD_STAGES": _STEP_BAD_STAGES,
     }
     head = "#include <math.h>\n#include <mujoco/mujoco.h>\n"
     head += "".join(f"#define {k} {v}\n" for k, v in defines.items())
-    return head + _c_struct() + _physics_source(params, cm_offset_m, wind) + _C_BODY
+    nominal = _physics_source(params, 0.0, False, extra=False, name="sm_nominal_f_up")
+    physics = _physics_source(params, cm_offset_m, wind)
+    return head + _c_struct() + physics + nominal + _law_source() + _C_BODY
+
+
+def _law_source() -> str:
+    """``sm_correction``: :func:`~starship_mj.sim.tracking.correction` traced (its arithmetic, in
+    its order) on one gain row ``kt``/``kg``, reference row ``r`` and state ``x``."""
+    n = N_STATES
+    names = [f"{a}{j}" for a in ("kt", "kg", "r", "x") for j in range(n)]
+
+    def law(*args: Any) -> Any:
+        rows = [list(args[i * n : (i + 1) * n]) for i in range(4)]
+        return correction(rows[0], rows[1], rows[2], tuple(rows[3]))
+
+    lines = c_statements(trace(lambda *a: law(*a[:-1]), names, ("d_thr", "d_gim")))
+    reads = [f"const double {a}{j} = {a}[{j}];" for a in ("kt", "kg", "r", "x") for j in range(n)]
+    body = "\n".join(f"    {line}" for line in (*reads, *lines))
+    return (
+        "static void sm_correction(const double* kt, const double* kg, const double* r,\n"
+        "                          const double* x, double* out) {\n"
+        f"{body}\n    out[0] = d_thr;\n    out[1] = d_gim;\n}}\n"
+    )
 
 
 # -- Compile once per text, cache by content ------------------------------------------------------
 
-_LIBS: dict[str, ctypes.CDLL] = {}  # by content hash and by source text
+_LIBS: dict[str, ctypes.CDLL] = {}  # by source text
 _LIBS_LOCK = threading.Lock()
 _UNAVAILABLE: list[str] = []  # why there is no native path in this process (first reason)
 
@@ -455,26 +559,6 @@ def _mujoco_paths() -> tuple[Path, Path]:
     return root / "include", libraries[0]
 
 
-def _cache_dir() -> Path:
-    env = os.environ.get(CACHE_ENV)
-    return Path(env) if env else Path.home() / ".cache" / "starship-mj" / "native"
-
-
-def _compile(source: str, target: Path, compiler: str) -> None:
-    """Build ``source`` into ``target`` (atomically: a temporary file, then a rename)."""
-    include, library = _mujoco_paths()
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        c_file, so_file = Path(tmp) / "flight.c", Path(tmp) / "flight.so"
-        c_file.write_text(source)
-        command = [compiler, *_CFLAGS, f"-I{include}", str(c_file), "-o", str(so_file),
-                   str(library), f"-Wl,-rpath,{library.parent}", "-lm"]  # fmt: skip
-        done = subprocess.run(command, capture_output=True, text=True, check=False)
-        if done.returncode != 0:
-            raise RuntimeError(f"native flight: {compiler} failed: {done.stderr.strip()[:2000]}")
-        os.replace(so_file, target)
-
-
 def _prototypes(lib: ctypes.CDLL) -> ctypes.CDLL:
     flight = ctypes.POINTER(_Flight)
     lib.sm_install.argtypes, lib.sm_install.restype = [flight], None
@@ -486,24 +570,22 @@ def _prototypes(lib: ctypes.CDLL) -> ctypes.CDLL:
 
 
 def library(source: str) -> ctypes.CDLL:
-    """The compiled ``source`` (from this process's table, the disk cache, or the compiler)."""
+    """The compiled ``source`` (from this process's table, the disk cache, or the compiler).
+
+    Raises :class:`~starship_mj.errors.EnvironmentFailure` without a working C compiler.
+    """
     lib = _LIBS.get(source)  # the text itself: str caches its hash, the lookup is O(1)
     if lib is not None:
         return lib
-    compiler = shutil.which("cc") or shutil.which("gcc")
-    if compiler is None:
-        raise RuntimeError("native flight: no C compiler (cc or gcc) on PATH")
-    key = hashlib.sha256(
-        "\0".join((source, *_CFLAGS, mujoco.__version__, compiler)).encode()
-    ).hexdigest()
     with _LIBS_LOCK:
-        lib = _LIBS.get(key)
+        lib = _LIBS.get(source)
         if lib is None:
-            path = _cache_dir() / f"flight-{key[:32]}.so"
-            if not path.exists():
-                _compile(source, path, compiler)
-            lib = _LIBS[key] = _prototypes(ctypes.CDLL(str(path)))
-        _LIBS[source] = lib
+            include, mujoco_library = _mujoco_paths()
+            link = (f"-I{include}", str(mujoco_library), f"-Wl,-rpath,{mujoco_library.parent}",
+                    "-lm")  # fmt: skip
+            path = build(source, "flight", cache_folder(CACHE_ENV, "native"), link,
+                         key=(mujoco.__version__,))  # fmt: skip
+            lib = _LIBS[source] = _prototypes(ctypes.CDLL(str(path)))
         return lib
 
 
@@ -554,6 +636,8 @@ class NativeHandle:
         loop: StepLoop | None,
     ) -> None:
         self.lib, self.model, self.data, self.loop = lib, model, data, loop
+        self._params = params
+        self._law: TrackingController | None = None  # the law run() runs (take_law)
         self._m, self._d = model._address, data._address
         f = self.flight = _Flight()
         self._keep: list[np.ndarray] = []
@@ -677,9 +761,13 @@ class NativeHandle:
         elif self.stage is not None:
             self.stage.last = last
         if self.stage is not None:
-            self.stage.base, self.stage.t0 = f.base, f.t0
+            c = self.stage
+            c.base, c.t0, c.w, c.c_thr, c.c_gim = f.base, f.t0, f.w, f.c_thr, f.c_gim
         if self.loop is not None:
             self.loop.contact_off = bool(f.contact_off)
+            law = self._law
+            if law is not None and f.since_k >= 0 and law.terminal.since_s is None:
+                law.terminal.since_s = f.since_k * self.loop.dt_s  # the latch of due(), in C
 
     def check(self) -> None:
         """Nothing to re-raise: the C callback raises nothing."""
@@ -697,6 +785,53 @@ class NativeHandle:
         self._push()
         self.lib.sm_forward(self._m, self._d, ctypes.byref(self.flight))
         self._pull()
+
+    def take_law(self, controller: Any, foot_points: Any, steps_per_control: int) -> bool:
+        """:meth:`~starship_mj.sim.callback.CallbackHandle.take_law`: True for the tracking law
+        on the true state (no actuator memory), whose instants before its terminal switch
+        :meth:`run` then computes in C (``sm_feedback``) until it returns :data:`STEP_LAW`."""
+        if type(controller) is not TrackingController or controller.memory is not None:
+            return False
+        g, f = controller.g, self.flight
+        if controller.terminal.since_s is not None or len(foot_points) > _MAX_HULL:
+            return False
+        if g.gain.shape[2] != N_STATES or self.stage is None:
+            return False
+        f.law_kt = _array(g.gain[:, 0, :], self._keep)
+        f.law_kg = _array(g.gain[:, 1, :], self._keep)
+        f.law_ref = _array(g.reference_state, self._keep)
+        f.law_n, f.law_sub, f.law_period = (
+            g.sample_time_s.size,
+            steps_per_control,
+            g.control_period_s,
+        )
+        f.law_switch_h = g.switch_height_m
+        f.law_t_switch = g.t_final_s - g.control_period_s - 1e-9  # TerminalDescent.due's bound
+        f.n_foot = len(foot_points)
+        for i, (x, z) in enumerate(foot_points):
+            f.foot[2 * i], f.foot[2 * i + 1] = x, z
+        f.law, f.since_k, f.terminal = 1, -1, int(self._terminal_in_c(controller))
+        self._law = controller
+        return True
+
+    def _terminal_in_c(self, controller: TrackingController) -> bool:
+        """Set up ``sm_terminal`` when the terminal law is the plain one: no wind trim, no
+        planned mass, and a nominal vehicle of the traced one's signs (``sm_nominal_f_up``)."""
+        g, f = controller.g, self.flight
+        plain = (g.wind is None or g.lateral_trim is None) and g.planned_mass_kg is None
+        same = structure_key(g.nominal, 0.0, False) == structure_key(self._params, 0.0, False)
+        if not (plain and same and len(g.lateral_gain) == 4):
+            return False
+        p = g.nominal
+        f.PN = _array(parameter_vector(p, 0.0), self._keep)
+        f.final_north, f.gim_max = g.final_north_m, g.gimbal_max_rad
+        for j, k_j in enumerate(g.lateral_gain.tolist()):
+            f.k_lat[j] = k_j
+        f.thr_lo, f.thr_hi = g.throttle_bounds
+        f.descent_gain, f.touchdown_speed = g.descent_gain_1_s, g.touchdown_speed_m_s
+        f.speed_gain = g.speed_loop_gain_1_s
+        f.nom_mass, f.nom_g, f.nom_thrust = p.mass_kg, p.gravity_m_s2, p.max_thrust_n
+        return True
 
     def run(self, k: int, k_stop: int) -> tuple[int, int]:
         """:meth:`~starship_mj.sim.callback.CallbackHandle.run`, in C."""
@@ -798,7 +933,7 @@ def flight_callback(
         try:
             source = _source(params, cm_offset_m, wind is not None)
             library(source)
-        except (OSError, RuntimeError) as exc:
+        except (OSError, RuntimeError, EnvironmentFailure) as exc:
             if native:
                 raise
             _UNAVAILABLE.append(str(exc))
