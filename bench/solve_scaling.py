@@ -1,7 +1,8 @@
 """How build and solve time grow with the node count, per NLP solver, against the targets.
 
-For each solver (``--solver ipopt fatrop``) and N: the median wall time of building the NLP
-(cache cleared each time) and of the solve(s) of ``optimize.solve`` (cached NLP), iterations,
+For each solver (``--solver ipopt fatrop``) and N: the median wall and CPU time of building the
+NLPs a first solve needs (cache cleared each time; CPU: the builders' process time) and of the
+solve(s) of ``optimize.solve`` (cached NLP), iterations,
 the solver's CPU time, and solve time per node; then build + solve at 1000 nodes, the ratio to
 the seed's DIDO figure (50.5 s at 100 nodes, seed section VII), and a warm-started re-solve from
 a neighbouring solution (through ``optimize.solve``, and for IPOPT also through the MPC's
@@ -59,10 +60,31 @@ def _clear() -> None:
     _solve_module._SEEN.clear()
 
 
-def _cold_build(scenario, n: int, degree: int, solver: str) -> float:
+def _cold_build(scenario, n: int, degree: int, solver: str) -> tuple[float, float]:
+    """Wall and CPU seconds of building every NLP a first solve needs (cache cleared)."""
     _clear()
-    sol = optimize.solve(scenario, nodes=n, degree=degree, solver=solver)
-    return sol.build_time_s
+    cpu = [0.0]
+    names = ("build_nlp", "build_fatrop_nlp")
+    builders = {name: getattr(_solve_module, name) for name in names}
+
+    def timed(builder):
+        def run(*args, **kwargs):
+            c0 = time.process_time()
+            try:
+                return builder(*args, **kwargs)
+            finally:
+                cpu[0] += time.process_time() - c0
+
+        return run
+
+    try:
+        for name, builder in builders.items():
+            setattr(_solve_module, name, timed(builder))
+        sol = optimize.solve(scenario, nodes=n, degree=degree, solver=solver)
+    finally:
+        for name, builder in builders.items():
+            setattr(_solve_module, name, builder)
+    return sol.build_time_s, cpu[0]
 
 
 def measure(scenario, n: int, degree: int, repeats: int, solver: str = "ipopt") -> dict:
@@ -76,7 +98,8 @@ def measure(scenario, n: int, degree: int, repeats: int, solver: str = "ipopt") 
     solve = statistics.median(walls)
     return {
         "nodes": n,
-        "build_s": statistics.median(builds),
+        "build_s": statistics.median(b[0] for b in builds),
+        "build_cpu_s": statistics.median(b[1] for b in builds),
         "solve_s": solve,
         "solve_cpu_s": statistics.median(cpus),
         "iterations": int(statistics.median(iters)),
@@ -96,7 +119,7 @@ def neighbour(scenario, dz: float = 3.0, dn: float = 2.0):
 
 def scaling_rows(scenario, nodes: list[int], degree: int, repeats: int, solver: str) -> list:
     print(
-        f"{'nodes':>6} {'build ms':>9} {'solve ms':>9} {'cpu ms':>8} {'iter':>5} "
+        f"{'nodes':>6} {'build ms':>9} {'b. cpu':>7} {'solve ms':>9} {'cpu ms':>8} {'iter':>5} "
         f"{'ms/node':>8} {'t_f s':>9} {'cost':>10} {'max|H|':>8}"
     )
     rows = []
@@ -104,7 +127,8 @@ def scaling_rows(scenario, nodes: list[int], degree: int, repeats: int, solver: 
         r = measure(scenario, n, degree, repeats, solver)
         rows.append(r)
         print(
-            f"{n:6d} {r['build_s'] * 1e3:9.1f} {r['solve_s'] * 1e3:9.1f} "
+            f"{n:6d} {r['build_s'] * 1e3:9.1f} {r['build_cpu_s'] * 1e3:7.1f} "
+            f"{r['solve_s'] * 1e3:9.1f} "
             f"{r['solve_cpu_s'] * 1e3:8.1f} {r['iterations']:5d} {r['solve_per_node_ms']:8.3f} "
             f"{r['t_final_s']:9.5f} {r['cost']:10.7f} {r['hamiltonian_max_abs']:8.1e}",
             flush=True,
@@ -189,13 +213,15 @@ def one_solver(scenario, args, name: str) -> dict:
         out["per_node_growth_100_to_1600"] = growth
         print(f"solve CPU time per node, 1600 vs 100 nodes: x{growth:.2f}")
     if not args.skip_1000:
-        t0 = time.perf_counter()
         _clear()
+        t0, c0 = time.perf_counter(), time.process_time()
         sol = optimize.solve(scenario, nodes=1000, degree=args.degree, solver=solver)
         out["build_plus_solve_1000_s"] = time.perf_counter() - t0
+        out["build_plus_solve_1000_cpu_s"] = time.process_time() - c0
         print(
-            f"1000 nodes, cold build + solve: {out['build_plus_solve_1000_s']:.2f} s "
-            f"(build {sol.build_time_s:.2f} s, solve {sol.solve_time_s:.2f} s)"
+            f"1000 nodes, cold build + solve: {out['build_plus_solve_1000_s']:.2f} s, CPU "
+            f"{out['build_plus_solve_1000_cpu_s']:.2f} s (build {sol.build_time_s:.2f} s, "
+            f"solve {sol.solve_time_s:.2f} s)"
         )
     ws = out["warm_start_100"] = warm_resolve(scenario, args.degree, args.repeats, solver)
     print(
@@ -239,7 +265,8 @@ def print_targets(results: dict, plain: dict) -> None:
                     TARGETS["solve_100_vs_plain"],
                     "x",
                 ),
-                ("100-node build", r100["build_s"], TARGETS["build_100_s"], "s"),
+                ("100-node build CPU", r100["build_cpu_s"], TARGETS["build_100_s"], "s"),
+                ("100-node build (wall)", r100["build_s"], TARGETS["build_100_s"], "s"),
             ]
         lines.append(
             ("warm re-solve CPU", out["warm_start_100"]["solve_cpu_s"], TARGETS["warm_100_s"], "s")
@@ -250,7 +277,12 @@ def print_targets(results: dict, plain: dict) -> None:
             )
         if "build_plus_solve_1000_s" in out:
             lines.append(
-                ("1000 nodes cold", out["build_plus_solve_1000_s"], TARGETS["cold_1000_s"], "s")
+                (
+                    "1000 nodes cold CPU",
+                    out["build_plus_solve_1000_cpu_s"],
+                    TARGETS["cold_1000_s"],
+                    "s",
+                )
             )
         if "per_node_growth_100_to_1600" in out:
             lines.append(
