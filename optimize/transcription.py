@@ -18,8 +18,9 @@ sparse, so one IPOPT iteration costs O(N).
 
 Everything that changes between neighbouring problems (boundary states, control bounds, cost
 weights, the landing point's north coordinate) enters through bounds or NLP parameters, so the
-built solver is reused: :func:`build_nlp` caches on the physics, the mesh, the constraint set,
-the scaling and the IPOPT options.
+built solver is reused: :func:`build_nlp` caches on the physics, the mesh, the constraint set
+(:class:`NLPProblem`), the scaling and the IPOPT options, and solvers that differ only in their
+options share one expression graph.
 """
 
 from __future__ import annotations
