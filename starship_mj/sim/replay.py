@@ -200,6 +200,10 @@ class FlightResult:
     max_gimbal_rate_deg_s: float = 0.0  # of the flown gimbal, over the powered flight
     engine_out_s: float | None = None  # when the flown mass reached the dry mass
     gyro_bias_estimate_rad_s: float | None = None
+    # The filter's last north-acceleration bias and its 1-sigma (m/s^2), when it estimates one
+    # (Navigation.north_bias_m_s2).
+    north_bias_estimate_m_s2: float | None = None
+    north_bias_sigma_m_s2: float | None = None
     # With sensors: estimate - true per channel at the sensor instants of the powered flight
     # (:func:`~starship_mj.sim.flight_world.estimation_summary`).
     estimation: dict[str, Any] | None = None
@@ -825,6 +829,10 @@ def _track(
         height = lowest_point_m(x_true[R_UP], x_true[PHI], outline.foot_points)
     else:
         x_seen, height = nav.estimate, nav.leg_height_m
+        if nav.north_bias_m_s2 is not None:
+            observe = getattr(controller, "observe_north_bias", None)
+            if observe is not None:  # a law that uses the bias estimate (Controller)
+                observe(nav.north_bias_m_s2)
     control.w, control.c_thr, control.c_gim = controller.update(t, x_seen, height)
 
 
@@ -1003,6 +1011,8 @@ def _world_outputs(
         "max_gimbal_rate_deg_s": float(np.degrees(np.max(rate))),
         "engine_out_s": powered.engine_out_s,
         "gyro_bias_estimate_rad_s": None if nav is None else nav.gyro_bias_estimate_rad_s,
+        "north_bias_estimate_m_s2": None if nav is None else nav.north_bias_m_s2,
+        "north_bias_sigma_m_s2": None if nav is None else nav.north_bias_sigma_m_s2,
     }
     if nav is not None:
         # At the sensor instants, where the estimate is fresh (it is held between them).

@@ -36,8 +36,10 @@ from starship_mj.physics import (
     CONTROL_NAMES,
     G0_M_S2,
     N_CONTROLS,
+    N_STATES,
     R_NORTH,
     R_UP,
+    V_NORTH,
     V_UP,
     VehicleParams,
     casadi_rhs_function,
@@ -57,6 +59,7 @@ from starship_mj.sim.actuator_aware import (
 from starship_mj.sim.actuator_aware import zoh as _zoh
 from starship_mj.trajectory import Trajectory
 from starship_mj.world.actuators import ActuatorModel
+from starship_mj.world.build import north_bias
 from starship_mj.world.wind import steady_wind_north_m_s
 
 # Bryson's rule: the largest acceptable excursion of each state / control sets its weight 1/max^2.
@@ -137,6 +140,10 @@ class TrackingGains:
     # (phi_eq, delta_eq) = -lateral_trim @ (dv_north', domega') cancels a steady lateral
     # disturbance at hover (2 x 2, from the hover linearisation); None in still air.
     lateral_trim: tuple[tuple[float, float], tuple[float, float]] | None = None
+    # With a navigation filter that estimates a north-acceleration bias b (m/s^2; docs/
+    # tracking.md, "The estimated lateral push"): the TVLQR's gain on it, shape (n, 2); the
+    # correction adds -bias_gain[i] * b. None: no bias estimate.
+    bias_gain: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -163,6 +170,8 @@ class ActuatorAwareGains:
         The hover LQR on ``(north, v_north, phi, omega, y_gimbal?, gimbal history...)``.
     rate_window : bool
         Clip each command to what the rate-limited lag follows linearly.
+    bias_gain : ndarray, shape (n, 2), optional
+        The gain on the estimated north-acceleration bias (:attr:`TrackingGains.bias_gain`).
     """
 
     model: ActuatorModel
@@ -173,6 +182,7 @@ class ActuatorAwareGains:
     augmentation_reference: np.ndarray
     lateral_gain: np.ndarray
     rate_window: bool = True
+    bias_gain: np.ndarray | None = None
 
 
 # The Jacobian functions by vehicle: building one costs ~20 ms, which a design for a new reference
@@ -234,10 +244,15 @@ def design_tracking(
     else:
         a_all, b_all = _planned_jacobians(planned, x_ref, u_ref, mass)
 
+    bias = north_bias(scenario) is not None
+
     q = np.diag(1.0 / STATE_SCALE**2)
     r = np.diag(1.0 / CONTROL_SCALE**2)
-    ad_all, bd_all = _zoh(a_all, b_all, period)
-    gains = riccati_gains(ad_all, bd_all, q, r, TERMINAL_WEIGHT * q)
+    a_b, b_b, q_b = with_north_bias(a_all, b_all, q, bias)
+    ad_all, bd_all = _zoh(a_b, b_b, period)
+    gains, bias_gain = split_bias_gain(
+        riccati_gains(ad_all, bd_all, q_b, r, TERMINAL_WEIGHT * q_b), bias
+    )
 
     # Terminal descent gain k matched to the reference where its legs pass SWITCH_HEIGHT_M.
     ground = float(reference.state[-1, R_UP])
@@ -270,7 +285,7 @@ def design_tracking(
         lateral_gain=_hover_lqr(params, period),
         nominal=params,
         actuator_aware=_actuator_aware_design(
-            scenario, reference, params, (a_all, b_all, times), (q, r)
+            scenario, reference, params, (a_all, b_all, times, bias), (q, r)
         ),
         planned_mass_kg=mass,
         mass_flow_kg_s=params.max_thrust_n / (planned.params.isp_s * G0_M_S2)
@@ -278,7 +293,40 @@ def design_tracking(
         else 0.0,
         wind=planned.wind,
         lateral_trim=_lateral_trim(params) if planned.wind is not None else None,
+        bias_gain=bias_gain,
     )
+
+
+def with_north_bias(
+    a: np.ndarray, b: np.ndarray, q: np.ndarray, bias: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plant with a north-acceleration bias as a constant, unweighted last state.
+
+    ``a`` (n, n_x, n_x), ``b`` (n, n_x, n_u), ``q`` (n_x, n_x); unchanged when ``bias`` is
+    False. The bias enters ``v_north'`` with unit weight. The state is uncontrollable, so it
+    needs no weight and leaves the other states' gains as they were (to round-off); the
+    finite-horizon recursion gives the optimal answer to a bias held over the remaining flight.
+    """
+    if not bias:
+        return a, b, q
+    n, n_x, n_u = b.shape
+    a_b = np.zeros((n, n_x + 1, n_x + 1))
+    a_b[:, :n_x, :n_x] = a
+    a_b[:, V_NORTH, n_x] = 1.0
+    b_b = np.zeros((n, n_x + 1, n_u))
+    b_b[:, :n_x, :] = b
+    q_b = np.zeros((n_x + 1, n_x + 1))
+    q_b[:n_x, :n_x] = q
+    return a_b, b_b, q_b
+
+
+def split_bias_gain(gains: np.ndarray, bias: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(K without the bias column, K's bias column (n, n_u))`` of gains on ``[x, b, ...]``
+    (the bias right after the :data:`N_STATES` plant states); ``(gains, None)`` without it."""
+    if not bias:
+        return gains, None
+    rest = np.concatenate([gains[:, :, :N_STATES], gains[:, :, N_STATES + 1 :]], axis=2)
+    return np.ascontiguousarray(rest), np.ascontiguousarray(gains[:, :, N_STATES])
 
 
 def _lateral_trim(params: VehicleParams) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -346,19 +394,21 @@ def _actuator_aware_design(
     scenario: Scenario,
     reference: Trajectory,
     params: VehicleParams,
-    linearisation: tuple[np.ndarray, np.ndarray, np.ndarray],
+    linearisation: tuple[np.ndarray, np.ndarray, np.ndarray, bool],
     weights: tuple[np.ndarray, np.ndarray],
 ) -> ActuatorAwareGains | None:
     """The TVLQR and the hover LQR on the plant behind the scenario's actuators; None if ideal.
 
     Same weights as the ideal design on the plant state, none on the actuator states (they are
-    the controller's own), the same terminal weight.
+    the controller's own), the same terminal weight. ``linearisation`` is ``(A, B, times,
+    bias)``: ``bias`` adds the north-acceleration bias state (:func:`with_north_bias`).
     """
     model = ActuatorModel.from_section(scenario.actuators)
     if model.ideal:
         return None
-    a_all, b_all, times = linearisation
-    q, r = weights
+    a_all, b_all, times, bias = linearisation
+    a_all, b_all, q = with_north_bias(a_all, b_all, weights[0], bias)
+    r = weights[1]
     period = 1.0 / scenario.tracking.control_rate_hz
     plant = ActuatorPlant.from_model(model, period)
     ad, bd = augmented_discrete(a_all, b_all, plant)
@@ -371,6 +421,9 @@ def _actuator_aware_design(
         gains = riccati_gains_cross(ad, bd, q_z + q_w, r_all, cross, TERMINAL_WEIGHT * q_z)
     else:
         gains = riccati_gains(ad, bd, q_z, r, TERMINAL_WEIGHT * q_z)
+    gains, bias_gain = split_bias_gain(gains, bias)
+    if bias:  # the actuator part of z, as the online law forms it (without the bias)
+        n_x, n_z = n_x - 1, n_z - 1
     t_f = reference.t_final_s
     c_ref = command_reference(reference.control_at, times, plant, t_f)
     u0 = reference.control_at(np.array([0.0]))[0]
@@ -390,6 +443,7 @@ def _actuator_aware_design(
         command_reference=c_ref,
         augmentation_reference=aug_ref,
         lateral_gain=_hover_lqr(params, period, plant.channel(_GIMBAL)),
+        bias_gain=bias_gain,
     )
 
 
@@ -591,36 +645,23 @@ def leg_height_m(gains: TrackingGains, x: tuple[float, ...], height_m: float | N
     return x[R_UP] - gains.ground_altitude_m if height_m is None else height_m
 
 
-class TrackingController:
-    """The online law: call :meth:`update` at each control instant with the measured state.
+class HandoverController:
+    """What every closed-loop law of :mod:`starship_mj.sim` shares: the hand-over to the
+    terminal descent law and, behind known actuators, the replay of its own commands.
 
-    :meth:`update` returns ``(feedforward_weight, throttle, gimbal_rad)``: with weight 1 the
-    command is the reference's control plus this correction; with weight 0 (terminal phase) it is
-    the command itself. Saturation to the scenario's bounds happens where the sum is formed
-    (:attr:`saturate`). It is a :class:`starship_mj.sim.controller.Controller`.
+    Subclasses set :attr:`g` and implement ``update`` (:class:`~starship_mj.sim.controller.
+    Controller`); ``gains`` here is the nominal tracking design the terminal law flies.
     """
 
     saturate = True
 
     def __init__(self, gains: TrackingGains):
-        self.g = gains
         self.terminal = TerminalDescent(gains)
-        self._n = gains.sample_time_s.size
-        # Plain-float copies: a 2 x n_x product in Python is ~5x cheaper than through NumPy.
-        self._gain_thr = gains.gain[:, 0, :].tolist()
-        self._gain_gim = gains.gain[:, 1, :].tolist()
-        self._ref = gains.reference_state.tolist()
         aware = gains.actuator_aware
         self.memory: ActuatorMemory | None = None
         if aware is not None:
             self.memory = ActuatorMemory(aware.model, aware.plant, aware.initial_command)
             self.terminal.memory = self.memory
-            self._aware_thr = aware.gain[:, 0, :].tolist()
-            self._aware_gim = aware.gain[:, 1, :].tolist()
-            self._aware_ref = np.hstack(
-                [gains.reference_state, aware.augmentation_reference]
-            ).tolist()
-            self._command_ref = aware.command_reference.tolist()
 
     @property
     def terminal_since_s(self) -> float | None:
@@ -636,6 +677,48 @@ class TrackingController:
     def summary(self) -> dict[str, object]:
         """No extra summary keys."""
         return {}
+
+
+class TrackingController(HandoverController):
+    """The online law: call :meth:`update` at each control instant with the measured state.
+
+    :meth:`update` returns ``(feedforward_weight, throttle, gimbal_rad)``: with weight 1 the
+    command is the reference's control plus this correction; with weight 0 (terminal phase) it is
+    the command itself. Saturation to the scenario's bounds happens where the sum is formed
+    (:attr:`saturate`). It is a :class:`starship_mj.sim.controller.Controller`.
+    """
+
+    def __init__(self, gains: TrackingGains):
+        super().__init__(gains)
+        self.g = gains
+        self._n = gains.sample_time_s.size
+        # Plain-float copies: a 2 x n_x product in Python is ~5x cheaper than through NumPy.
+        self._gain_thr = gains.gain[:, 0, :].tolist()
+        self._gain_gim = gains.gain[:, 1, :].tolist()
+        self._ref = gains.reference_state.tolist()
+        aware = gains.actuator_aware
+        if aware is not None:
+            self._aware_thr = aware.gain[:, 0, :].tolist()
+            self._aware_gim = aware.gain[:, 1, :].tolist()
+            self._aware_ref = np.hstack(
+                [gains.reference_state, aware.augmentation_reference]
+            ).tolist()
+            self._command_ref = aware.command_reference.tolist()
+        bias_gain = gains.bias_gain if aware is None else aware.bias_gain
+        self._bias_gain = None if bias_gain is None else bias_gain.tolist()
+        # The navigation's latest north-acceleration bias (m/s^2, :meth:`observe_north_bias`).
+        self.north_bias_m_s2 = 0.0
+
+    def observe_north_bias(self, bias_m_s2: float) -> None:
+        """The navigation filter's latest north-acceleration bias (m/s^2,
+        :attr:`~starship_mj.sim.flight_world.Navigation.north_bias_m_s2`): the TVLQR adds
+        ``-bias_gain[i] * b``. The terminal law ignores it (``docs/tracking.md``)."""
+        self.north_bias_m_s2 = float(bias_m_s2)
+
+    def reset(self, reference: Trajectory | None = None) -> None:
+        """Ready for a new flight of the designed reference (the gains hold it)."""
+        super().reset(reference)
+        self.north_bias_m_s2 = 0.0
 
     def update(
         self, t: float, x: tuple[float, ...], height_m: float | None = None
@@ -653,15 +736,28 @@ class TrackingController:
             i = min(int(t / g.control_period_s + 1e-6), self._n - 1)
             if self.memory is not None:
                 return 0.0, *self._behind_actuators(t, i, x)
-            return 1.0, *correction(self._gain_thr[i], self._gain_gim[i], self._ref[i], x)
+            d_thr, d_gim = correction(self._gain_thr[i], self._gain_gim[i], self._ref[i], x)
+            if self._bias_gain is not None:
+                d_thr, d_gim = self._with_bias(i, d_thr, d_gim)
+            return 1.0, d_thr, d_gim
         return (0.0, *self.terminal.command(x, height, t))
+
+    def _with_bias(self, i: int, d_thr: float, d_gim: float) -> tuple[float, float]:
+        """The correction plus ``-bias_gain[i] * b``, the answer to the estimated bias."""
+        assert self._bias_gain is not None
+        k_thr, k_gim = self._bias_gain[i]
+        b = self.north_bias_m_s2
+        return d_thr - k_thr * b, d_gim - k_gim * b
 
     def _behind_actuators(self, t: float, i: int, x: tuple[float, ...]) -> tuple[float, float]:
         """The whole command at instant ``i``: the reference command minus ``K_i (z - z_ref)``,
         kept where the actuators follow it, saturated, and recorded in the memory."""
         assert self.memory is not None
         rows = (self._aware_thr[i], self._aware_gim[i], self._aware_ref[i], self._command_ref[i])
-        return command_behind_actuators(self.g, self.memory, rows, t, x)
+        extra = None
+        if self._bias_gain is not None:
+            extra = self._with_bias(i, 0.0, 0.0)
+        return command_behind_actuators(self.g, self.memory, rows, t, x, extra)
 
 
 def command_behind_actuators(
@@ -670,6 +766,7 @@ def command_behind_actuators(
     rows: tuple[list[float], list[float], list[float], list[float]],
     t: float,
     x: tuple[float, ...],
+    extra: tuple[float, float] | None = None,
 ) -> tuple[float, float]:
     """The actuator-aware law at control instant ``t`` (every mode that tracks a plan uses it).
 
@@ -677,6 +774,8 @@ def command_behind_actuators(
     ..., c_{k-m}]``, that state's reference and the reference command at ``t``. The command is
     ``c_ref - K (z - z_ref)`` (``z``'s actuator part from ``memory``), kept where the actuators
     follow it (:meth:`ActuatorMemory.rate_window`), saturated and recorded in ``memory``.
+    ``extra`` ``(throttle, gimbal_rad)`` is added to the correction: the answer to the estimated
+    north-acceleration bias, ``-bias_gain[i] * b`` (:attr:`TrackingGains.bias_gain`).
     """
     k_thr, k_gim, z_ref, c_ref = rows
     aware = gains.actuator_aware
@@ -684,6 +783,8 @@ def command_behind_actuators(
     aug = memory.augmentation(t)
     z = (*x[: len(z_ref) - len(aug)], *aug)
     d_thr, d_gim = correction(k_thr, k_gim, z_ref, z)
+    if extra is not None:
+        d_thr, d_gim = d_thr + extra[0], d_gim + extra[1]
     command = [c_ref[0] + d_thr, c_ref[1] + d_gim]
     if aware.rate_window:
         for j in range(2):
