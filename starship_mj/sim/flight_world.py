@@ -40,6 +40,7 @@ from starship_mj.sim.model import lowest_point_m
 from starship_mj.world.actuators import FlownActuators
 from starship_mj.world.build import World
 from starship_mj.world.ekf import (
+    NORTH_BIAS_STATE,
     ExtendedKalmanFilter,
     navigation_filter,
     planned_navigation_rhs,
@@ -155,21 +156,33 @@ class Navigation:
         # The mass the filter flies (kg) and its flow per unit throttle (kg/s); None: constant.
         self.mass_kg: float | None = None
         self._mass_flow_kg_s = 0.0
+        # The filter's north-acceleration bias (m/s^2) and its 1-sigma when it estimates one
+        # (world.north_bias); None otherwise.
+        self.north_bias_m_s2: float | None = None
+        self.north_bias_sigma_m_s2: float | None = None
         if world.filter == "ekf":
             rhs = casadi_rhs_function(nominal)
-            if planned is not None and (planned.has_mass or planned.wind is not None):
-                rhs = planned_navigation_rhs(planned.params, planned.wind)
-                if planned.has_mass:
-                    p = planned.params
-                    self.mass_kg = p.mass_kg
-                    self._mass_flow_kg_s = p.max_thrust_n / (p.isp_s * G0_M_S2)
+            bias = world.north_bias
+            if bias is not None or (
+                planned is not None and (planned.has_mass or planned.wind is not None)
+            ):
+                params = nominal if planned is None else planned.params
+                wind = None if planned is None else planned.wind
+                rhs = planned_navigation_rhs(params, wind, bias is not None)
+                if params.isp_s > 0:
+                    self.mass_kg = params.mass_kg
+                    self._mass_flow_kg_s = params.max_thrust_n / (params.isp_s * G0_M_S2)
             self.ekf = navigation_filter(
                 rhs,
                 model,
                 x_start,
                 model.sigma,
                 gyro_bias_sigma_rad_s=world.gyro_bias_prior_rad_s,
+                north_bias=bias,
             )
+            if bias is not None:
+                self.north_bias_m_s2 = 0.0
+                self.north_bias_sigma_m_s2 = bias.prior_sigma_m_s2
         self.estimate: tuple[float, ...] = tuple(x_start)
         self.sigma: tuple[float, ...] = tuple(model.sigma)
         self.leg_height_m: float | None = None
@@ -196,16 +209,22 @@ class Navigation:
                 ekf.predict((command[0], command[1], self.mass_kg))
                 self.mass_kg -= self._mass_flow_kg_s * command[0] * self.suite.model.period_s
         ekf.update(m.z)
-        x = ekf.x.tolist()[BASE_SLICE]
+        full = ekf.x.tolist()
+        x = full[BASE_SLICE]
         self.estimate = tuple(x)
-        self.sigma = tuple(ekf.sigma.tolist()[BASE_SLICE])
+        sigma = ekf.sigma.tolist()
+        self.sigma = tuple(sigma[BASE_SLICE])
+        if self.north_bias_m_s2 is not None:
+            self.north_bias_m_s2 = full[NORTH_BIAS_STATE]
+            self.north_bias_sigma_m_s2 = sigma[NORTH_BIAS_STATE]
         self.leg_height_m = lowest_point_m(x[R_UP], x[PHI], self.foot_points)
 
     @property
     def gyro_bias_estimate_rad_s(self) -> float | None:
         """The filter's gyro-bias estimate (rad/s), when the bias is one of its states."""
         ekf = self.ekf
-        if ekf is None or ekf.x.size <= len(self.estimate):
+        extra = 0 if self.north_bias_m_s2 is None else 1
+        if ekf is None or ekf.x.size <= len(self.estimate) + extra:
             return None
         return float(ekf.x[-1])
 
