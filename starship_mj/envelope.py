@@ -792,7 +792,11 @@ def _sweep(
     busy += more
     jobs = _ladder_jobs(solved, payload)
     if jobs:
-        got, more = _run_tasks(executor, [(ladder_task, (payload, *job)) for job in jobs], None)
+        if bar is not None:  # the bar goes on: one step per point down the rest of the ladder
+            bar.total += len(jobs)
+            bar.refresh()
+        ladder_tasks = [(ladder_task, (payload, *job)) for job in jobs]
+        got, more = _run_tasks(executor, ladder_tasks, bar, postfix=False)
         solved.update(got)
         busy += more
         again, fixed, more = _repair(executor, payload, solved, tried)
@@ -895,10 +899,12 @@ def _run_tasks(
     tasks: list[tuple[Any, tuple[Any, ...]]],
     bar: Any,
     counts: Sequence[int] | None = None,
+    postfix: bool = True,
 ) -> tuple[Solved, float]:
     """Submit every task, gather their points (any order: each task's answer is its own).
 
-    ``counts``: the points each task advances the progress bar by (default 1 each).
+    ``counts``: the points each task advances the progress bar by (default 1 each);
+    ``postfix``: the bar shows the feasible share of these tasks' points.
     """
     futures = [executor.submit(fn, *args) for fn, args in tasks]
     advance = dict(zip(futures, counts if counts is not None else [1] * len(futures), strict=True))
@@ -911,6 +917,7 @@ def _run_tasks(
             busy += task_busy
             if bar is not None:
                 bar.update(advance[fut])
+            if bar is not None and postfix:
                 feasible = sum(1 for r, _ in solved.values() if r.feasible)
                 bar.set_postfix_str(f"feasible {feasible}/{len(solved)}", refresh=False)
     except BaseException:

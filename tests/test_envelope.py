@@ -217,7 +217,9 @@ class _FakePlan:
         self.at = at
 
 
-def _scripted_sweep(monkeypatch, refuse: dict[tuple[int, int], set[tuple[int, int]]]):
+def _scripted_sweep(
+    monkeypatch, refuse: dict[tuple[int, int], set[tuple[int, int]]], progress: bool = False
+):
     """A 3 x 2 sweep (seed column 1, seed row 1) with a stand-in solve_point: a warm start of
     point P from neighbour N converges unless N is in ``refuse[P]``; the rest of the ladder
     (warm_rung False) never converges. Returns the document and the calls made."""
@@ -251,7 +253,13 @@ def _scripted_sweep(monkeypatch, refuse: dict[tuple[int, int], set[tuple[int, in
     monkeypatch.setattr(envelope, "fly_point", lambda solution, scenario, modes: {})
     with cf.ThreadPoolExecutor(1) as pool:
         result = run_envelope(
-            _FakePlan((1, 1)), x, y, (), scenario=default_scenario(), executor=pool, progress=False
+            _FakePlan((1, 1)),
+            x,
+            y,
+            (),
+            scenario=default_scenario(),
+            executor=pool,
+            progress=progress,
         )
     return envelope_document(result), calls
 
@@ -268,8 +276,10 @@ def test_a_failed_continuation_step_tries_the_other_neighbours_before_the_ladder
     assert len(calls) == len(set(calls))
 
 
-def test_a_point_no_neighbour_starts_goes_down_the_ladder_once(monkeypatch):
-    doc, calls = _scripted_sweep(monkeypatch, {(0, 0): {(1, 0), (0, 1)}})
+def test_a_point_no_neighbour_starts_goes_down_the_ladder_once(monkeypatch, capsys):
+    doc, calls = _scripted_sweep(monkeypatch, {(0, 0): {(1, 0), (0, 1)}}, progress=True)
+    # The progress bar counts the 6 points, then the one point down the rest of the ladder.
+    assert "7/7" in capsys.readouterr().err
     assert doc["verdict"][0][0] == "infeasible"
     # Each solved neighbour tried once, then the ladder's rest once, from the first of them in
     # the fixed order (left, right, below, above).
