@@ -21,15 +21,18 @@ the figure to compare.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import statistics
 import time
+from collections.abc import Iterator
 
 import numpy as np
 
 from optimize import solve
 from starship_mj import montecarlo as mc
 from starship_mj.campaign_world import draw_world, effects_present
+from starship_mj.cbuild import DISABLE_ENV
 from starship_mj.scenario import resolve_scenario_arg
 
 TARGET_CASES_PER_S = 60.0  # the seed's calm, ideal world
@@ -56,6 +59,22 @@ def _flight_times(
             cpus.append(time.process_time() - c0)
         out[mode] = (statistics.median(times), statistics.median(cpus))
     return out
+
+
+@contextlib.contextmanager
+def _reference_path(on: bool) -> Iterator[None]:
+    """With ``on``, no compiled code at all (``STARSHIP_MJ_NO_NATIVE``): the flights' Python
+    callback AND the navigation filter's CasADi virtual machine, the references."""
+    before = os.environ.get(DISABLE_ENV)
+    if on:
+        os.environ[DISABLE_ENV] = "1"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(DISABLE_ENV, None)
+        else:
+            os.environ[DISABLE_ENV] = before
 
 
 def main() -> None:
@@ -85,7 +104,9 @@ def _bench(scenario_arg: str | None, args: argparse.Namespace) -> None:
         f"the benchmark; {args.runs} dispersed cases x 2 modes, scenario {scenario.name}"
     )
     for native, path in ((True, "native"), (False, "Python")):
-        for mode, (t, c) in _flight_times(reference, scenario, 11, native).items():
+        with _reference_path(not native):
+            times = _flight_times(reference, scenario, 11, native)
+        for mode, (t, c) in times.items():
             print(
                 f"  one {mode:>9} flight, {path:>6} path (median, in-process): "
                 f"{t * 1e3:6.1f} ms wall, {c * 1e3:6.1f} ms CPU"
@@ -99,9 +120,10 @@ def _bench(scenario_arg: str | None, args: argparse.Namespace) -> None:
         results[f"pool-{workers}"] = r
         loads[f"pool-{workers}"] = os.getloadavg()[0]
     python_path = {"native": False}
-    results["py-pool-2"] = mc.run_campaign(
-        reference, scenario, args.runs, workers=2, flight_options=python_path, **kw
-    )
+    with _reference_path(True):  # the workers start inside: they inherit the switch
+        results["py-pool-2"] = mc.run_campaign(
+            reference, scenario, args.runs, workers=2, flight_options=python_path, **kw
+        )
     loads["py-pool-2"] = os.getloadavg()[0]
     if args.dask:
         import distributed

@@ -176,7 +176,9 @@ class _NativeStep:
     def function(self) -> Any:
         """The step a new filter should call: compiled when it is (or now gets) built."""
         self.filters += 1
-        if self.call is None and not self.failed and not os.environ.get(cbuild.DISABLE_ENV):
+        if os.environ.get(cbuild.DISABLE_ENV):
+            return self._step
+        if self.call is None and not self.failed:
             self._find_or_build()
         return self._step if self.call is None else self.call
 
