@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+
 import pytest
 from quick_run import QUICK_RUN_KEY, QuickRun
 
@@ -20,6 +23,20 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
     run = session.config.stash.get(QUICK_RUN_KEY, None)
     if run is not None:
         run.close()
+
+
+# CI (.ci/run) installs a compiler and sets this: there a missing compiler fails the tests of the
+# compiled paths instead of skipping them, so they are always checked against their references.
+REQUIRE_CC_ENV = "STARSHIP_MJ_REQUIRE_CC"
+
+
+@pytest.fixture
+def c_compiler() -> None:
+    """Skip (or, with ``STARSHIP_MJ_REQUIRE_CC=1``, fail) a test of compiled code without cc/gcc."""
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        if os.environ.get(REQUIRE_CC_ENV) == "1":
+            pytest.fail(f"{REQUIRE_CC_ENV}=1 but no C compiler (cc or gcc) on PATH")
+        pytest.skip("no C compiler")
 
 
 @pytest.fixture(scope="session")

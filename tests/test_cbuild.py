@@ -3,9 +3,6 @@ environment's failure when the compiler is missing or fails."""
 
 from __future__ import annotations
 
-import os
-import shutil
-
 import casadi as ca
 import numpy as np
 import pytest
@@ -13,11 +10,7 @@ import pytest
 from starship_mj import cbuild
 from starship_mj.errors import EnvironmentFailure
 
-pytestmark = pytest.mark.skipif(
-    shutil.which("cc") is None and shutil.which("gcc") is None
-    and not os.environ.get("STARSHIP_MJ_REQUIRE_CC"),
-    reason="no C compiler",
-)  # fmt: skip
+pytestmark = pytest.mark.usefixtures("c_compiler")  # conftest: skip, or fail in CI
 
 SOURCE = "double twice(double x) { return 2.0 * x; }\n"
 

@@ -4,8 +4,6 @@ bit for bit the CasADi virtual machine's, over a whole tracked flight, and only 
 from __future__ import annotations
 
 import dataclasses
-import os
-import shutil
 
 import numpy as np
 import pytest
@@ -15,15 +13,7 @@ from starship_mj.sim import fly
 from starship_mj.world import ekf
 from starship_mj.world.build import build_world
 
-REQUIRE_CC_ENV = "STARSHIP_MJ_REQUIRE_CC"  # CI: a missing compiler fails instead of skipping
-
-
-@pytest.fixture(autouse=True)
-def _compiler():
-    if shutil.which("cc") is None and shutil.which("gcc") is None:
-        if os.environ.get(REQUIRE_CC_ENV) == "1":
-            pytest.fail(f"{REQUIRE_CC_ENV}=1 but no C compiler (cc or gcc) on PATH")
-        pytest.skip("no C compiler")
+pytestmark = pytest.mark.usefixtures("c_compiler")  # conftest: skip, or fail in CI
 
 
 @pytest.fixture(scope="module")

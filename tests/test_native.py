@@ -7,8 +7,6 @@ so the comparison is exact: equality, not a tolerance.
 from __future__ import annotations
 
 import dataclasses
-import os
-import shutil
 
 import mujoco
 import numpy as np
@@ -25,17 +23,7 @@ from starship_mj.sim import native as native_module
 from starship_mj.sim.callback import CallbackHandle
 from starship_mj.world.build import build_world
 
-# CI (.ci/run) installs a compiler and sets this: there a missing compiler fails these tests
-# instead of skipping them, so the native path is always checked against the Python one.
-REQUIRE_CC_ENV = "STARSHIP_MJ_REQUIRE_CC"
-
-
-@pytest.fixture(autouse=True)
-def _compiler():
-    if shutil.which("cc") is None and shutil.which("gcc") is None:
-        if os.environ.get(REQUIRE_CC_ENV) == "1":
-            pytest.fail(f"{REQUIRE_CC_ENV}=1 but no C compiler (cc or gcc) on PATH")
-        pytest.skip("no C compiler")
+pytestmark = pytest.mark.usefixtures("c_compiler")  # conftest: skip, or fail in CI
 
 
 ARRAYS = ("time_s", "qpos", "qvel", "throttle", "gimbal_rad")
