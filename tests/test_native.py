@@ -140,6 +140,13 @@ def test_the_tracking_law_runs_in_c_and_flies_the_same(
         # nominal vehicle's own; its switch instant is the summary's, compared above).
         assert python.summary()["terminal_phase_start_s"] is not None
         assert native_instants == [0.0] and len(python_instants) > 100
+    # A flight that starts below the switch height: Python's first instant latches it.
+    low = ref.state[int(0.93 * len(ref.time_s))]
+    python = fly(ref, scenario, "tracking", native=False, initial_state=low)
+    native = fly(ref, scenario, "tracking", native=True, initial_state=low)
+    calls.clear()
+    assert python.summary()["terminal_phase_start_s"] == 0.0
+    _assert_same_flight(python, native)
     rref, rscenario = realistic_solution.trajectory, realistic_solution.scenario
     # The realistic plan (a mass state, a steady wind) on the true state, ideal actuators: the
     # TVLQR runs in C, the terminal law (wind trim, planned mass) in Python from its switch on.

@@ -343,6 +343,7 @@ static long sm_feedback(SmFlight* f, long k, double t, const mjData* d) {
     const double x[6] = {d->qpos[1], d->qpos[0], d->qvel[1], d->qvel[0], d->qpos[2], d->qvel[2]};
     double height = sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
     if (f->since_k >= 0) { sm_terminal(f, height, x); return 0; }
+    if (f->since_k == LATCHED_IN_PYTHON) { f->law = 0; return 1; }
     if (height <= f->law_switch_h || t > f->law_t_switch) {
         if (f->terminal) { f->since_k = k; sm_terminal(f, height, x); return 0; }
         f->law = 0;
@@ -438,6 +439,9 @@ long sm_settle(mjModel* m, mjData* d, SmFlight* f, long k) {
 }
 """
 _STEP_BAD_STAGES = 9  # a step that did not call the callback 1 or 4 times
+# ``since_k`` when the controller latched its terminal phase before C ran the law (at the first
+# instant) and C cannot fly that law: C hands the next instant back to Python (STEP_LAW).
+_LATCHED_IN_PYTHON = -2
 
 
 def _physics_source(
@@ -514,6 +518,7 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
         "STEP_CONTACT": STEP_CONTACT,
         "STEP_LAW": STEP_LAW,
         "LAW_NX": N_STATES,
+        "LATCHED_IN_PYTHON": _LATCHED_IN_PYTHON,
         "STEP_BAD_STAGES": _STEP_BAD_STAGES,
     }
     head = "#include <math.h>\n#include <mujoco/mujoco.h>\n"
@@ -727,6 +732,10 @@ class NativeHandle:
                 self._add_segments(pieces)
         if self.loop is not None:
             f.contact_off, f.engine_out = self.loop.contact_off, self.loop.engine_out
+        law = self._law
+        if law is not None and f.since_k == -1 and law.terminal.since_s is not None:
+            # Python's own instant latched the switch (the first one): the terminal law from now
+            f.since_k = 0 if f.terminal else _LATCHED_IN_PYTHON
 
     def _add_segments(
         self, pieces: Sequence[tuple[float, Sequence[float], Sequence[float]]]
@@ -788,8 +797,9 @@ class NativeHandle:
 
     def take_law(self, controller: Any, foot_points: Any, steps_per_control: int) -> bool:
         """:meth:`~starship_mj.sim.callback.CallbackHandle.take_law`: True for the tracking law
-        on the true state (no actuator memory), whose instants before its terminal switch
-        :meth:`run` then computes in C (``sm_feedback``) until it returns :data:`STEP_LAW`."""
+        on the true state (no actuator memory), whose instants :meth:`run` then computes in C
+        (``sm_feedback``): the TVLQR phase, and the terminal descent when it is the plain law
+        (:meth:`_terminal_in_c`); otherwise :meth:`run` returns :data:`STEP_LAW` at the switch."""
         if type(controller) is not TrackingController or controller.memory is not None:
             return False
         g, f = controller.g, self.flight
