@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -154,8 +155,8 @@ def _filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _Fi
 # filter's model, and building it (RK4 map, Jacobians, the fused step) costs milliseconds.
 _FILTER_MODELS: ContentCache[_FilterModel] = ContentCache(8)
 
-# The fused step compiled to C (starship_mj/cbuild.py): ~17 -> ~2 us a sample, bit for bit the
-# virtual machine's (tests/test_navigation.py), so a filter may switch at any flight. Compiling
+# The fused step compiled to C (starship_mj/cbuild.py): ~10x cheaper a sample, bit for bit the
+# virtual machine's (tests/test_ekf_native.py), so a filter may switch at any flight. Compiling
 # costs ~1-2 s once per filter model and machine (the library is cached on disk): a process
 # compiles from its COMPILE_AFTER_FILTERS-th filter of one model on (a campaign), and uses a
 # library already on disk from the first (a single flight never waits for the compiler).
@@ -170,6 +171,7 @@ class _NativeStep:
         self._step = step
         self.filters = 0  # made in this process
         self._source: str | None = None
+        self._path: Path | None = None  # where cbuild keeps (or will keep) the library
         self.call: Any | None = None  # the casadi.external, once built or found
         self.failed = False  # no compiler, or it failed: the virtual machine from then on
 
@@ -183,13 +185,13 @@ class _NativeStep:
         return self._step if self.call is None else self.call
 
     def _find_or_build(self) -> None:
-        if self._source is None:
-            self._source = cbuild.casadi_source(self._step)
         folder = cbuild.cache_folder(CACHE_ENV, "ekf")
         name = self._step.name()
         try:
-            path = cbuild.library_path(self._source, name, folder, ("-lm",))
-            if path.exists() or self.filters >= COMPILE_AFTER_FILTERS:
+            if self._source is None or self._path is None or self._path.parent != folder:
+                self._source = cbuild.casadi_source(self._step)
+                self._path = cbuild.library_path(self._source, name, folder, ("-lm",))
+            if self._path.exists() or self.filters >= COMPILE_AFTER_FILTERS:
                 self.call = ca.external(
                     name, str(cbuild.build(self._source, name, folder, ("-lm",)))
                 )
