@@ -27,6 +27,8 @@ ROUND_OFF = 1e-12
 # The Riccati recursion of the plant block does not see the uncontrollable bias state; the two
 # recursions differ only by round-off of the larger matrix products.
 GAIN_ROUND_OFF = 1e-8
+# 100 predictions, each adding the round-off of F P F' + Q to the bias's variance.
+VARIANCE_ROUND_OFF = 1e-10
 # Fraction of a constant push still unlearnt after 5 s (observed ~0.1-0.2 over five noise seeds).
 BIAS_LEARNT = 0.3
 
@@ -140,3 +142,21 @@ def test_the_bias_is_estimated_only_where_the_wind_is_uncertain():
         realistic, sensors=dataclasses.replace(realistic.sensors, filter="none")
     )
     assert north_bias(raw) is None
+
+
+def test_the_bias_variance_grows_by_the_walk_density_times_time():
+    """Unobserved, a random walk's variance is ``prior^2 + q t`` (q in (m/s^2)^2/s, t in s): the
+    filter's prediction alone grows the bias's variance exactly so (its row of the RK4 map's
+    Jacobian is the identity's)."""
+    params = params_from_scenario(default_scenario())
+    model = SensorModel.from_section(resolve_scenario_arg("realistic").sensors)
+    fb = planned_navigation_rhs(params, None, north_bias=True)
+    x0 = np.array(default_scenario().initial_state())
+    ekf = navigation_filter(fb, model, x0, model.sigma, north_bias=NORTH_BIAS)
+    steps = 100
+    for _ in range(steps):
+        ekf.predict([0.6, 0.0])
+    elapsed_s = steps * model.period_s
+    want = NORTH_BIAS.prior_sigma_m_s2**2 + NORTH_BIAS.walk_psd_m2_s5 * elapsed_s
+    got = ekf.P[NORTH_BIAS_STATE, NORTH_BIAS_STATE]
+    assert abs(got - want) < VARIANCE_ROUND_OFF * want, (got, want)

@@ -23,7 +23,7 @@ from starship_mj.world.wind import AirspeedProfile, WindField
 # The north-acceleration bias's prior 1-sigma (m/s^2) and random-walk density ((m/s^2)^2/s),
 # tuned on realistic campaigns (seeds 11 and 12, 200 runs each; density 1.0 landed the same as
 # 0.2): docs/world.md, "North-acceleration bias".
-NORTH_BIAS = NorthBias(prior_sigma_m_s2=0.5, walk_psd_m4_s5=0.2)
+NORTH_BIAS = NorthBias(prior_sigma_m_s2=0.5, walk_psd_m2_s5=0.2)
 
 
 @dataclass(frozen=True)

@@ -51,13 +51,13 @@ class NorthBias:
     ----------
     prior_sigma_m_s2 : float
         1-sigma of the bias at the start (m/s^2).
-    walk_psd_m4_s5 : float
+    walk_psd_m2_s5 : float
         Density of its random walk ((m/s^2)^2/s): how fast the unmodelled lateral force (a wind
         the plan did not know, turbulence, aero scatter) may change along the flight.
     """
 
     prior_sigma_m_s2: float
-    walk_psd_m4_s5: float
+    walk_psd_m2_s5: float
 
 
 def rk4_map(rhs: Any, dt_s: float, substeps: int = 1) -> Any:
@@ -556,7 +556,7 @@ def navigation_filter(
             dt,
             accel_psd,
             0.0 if estimate_bias else None,
-            None if north_bias is None else north_bias.walk_psd_m4_s5,
+            None if north_bias is None else north_bias.walk_psd_m2_s5,
         ),
         sensors.covariance(),
         x_init,
