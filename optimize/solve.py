@@ -43,7 +43,7 @@ from starship_mj.physics import (
     VehicleParams,
     scenario_params,
 )
-from starship_mj.planning import plan_model
+from starship_mj.planning import PlanModel, plan_model
 from starship_mj.scenario import Scenario
 from starship_mj.trajectory import Trajectory
 
@@ -212,24 +212,10 @@ def solve(
         ``iterations`` and ``solve_time_s`` add up every solver run of this call; ``solver``
         says which solver produced it.
     """
-    if solver not in SOLVERS:
-        raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    # scenario_params: the aero table is read and fitted once per content, not per solve.
-    model = plan_model(scenario, params if params is not None else scenario_params(scenario))
-    if warm_start is not None:
-        _check_warm_layout(warm_start, model.layout.names)
+    scenario, model, n = _checked_call(
+        scenario, params, solver, nodes, degree, warm_start, hermite_guesses
+    )
     p = model.params
-    n = int(nodes if nodes is not None else scenario.solver.nodes)
-    if n < 4:
-        raise SolveError(f"nodes must be >= 4, got {n}")
-    if degree < 1:
-        raise SolveError(f"degree must be >= 1, got {degree}")
-    if hermite_guesses is not None and hermite_guesses < 1:
-        raise SolveError(f"hermite_guesses must be >= 1, got {hermite_guesses}")
-    if n != scenario.solver.nodes:  # the recorded scenario says what was solved
-        scenario = dataclasses.replace(
-            scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
-        )
     mesh = make_mesh(n, degree)
     x0, xf, derived = boundary_and_scaling(scenario, p)
     scaling = derived if scaling is None else scaling
@@ -337,6 +323,37 @@ def solve(
             f"{n} nodes)"
         )
     return solution
+
+
+def _checked_call(
+    scenario: Scenario,
+    params: VehicleParams | None,
+    solver: str,
+    nodes: int | None,
+    degree: int,
+    warm_start: Solution | None,
+    hermite_guesses: int | None,
+) -> tuple[Scenario, PlanModel, int]:
+    """:func:`solve`'s arguments checked before any work: ``(scenario as solved, its planned
+    model, nodes)``; the scenario records the node count actually solved."""
+    if solver not in SOLVERS:
+        raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    # scenario_params: the aero table is read and fitted once per content, not per solve.
+    model = plan_model(scenario, params if params is not None else scenario_params(scenario))
+    if warm_start is not None:
+        _check_warm_layout(warm_start, model.layout.names)
+    n = int(nodes if nodes is not None else scenario.solver.nodes)
+    if n < 4:
+        raise SolveError(f"nodes must be >= 4, got {n}")
+    if degree < 1:
+        raise SolveError(f"degree must be >= 1, got {degree}")
+    if hermite_guesses is not None and hermite_guesses < 1:
+        raise SolveError(f"hermite_guesses must be >= 1, got {hermite_guesses}")
+    if n != scenario.solver.nodes:  # the recorded scenario says what was solved
+        scenario = dataclasses.replace(
+            scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
+        )
+    return scenario, model, n
 
 
 def _check_warm_layout(warm_start: Solution, names: tuple[str, ...]) -> None:

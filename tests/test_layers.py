@@ -184,6 +184,22 @@ def test_envelope_plots_do_not_import_the_sweep():
     assert "starship_mj.envelope" not in graph["starship_mj.envelope_plots"]
 
 
+# STYLE.md: functions that do one named thing. A function this long (docstring included) is
+# several, whatever it is named.
+MAX_FUNCTION_LINES = 200
+
+
+def test_no_function_is_200_lines_long():
+    long = []
+    for module, path in MODULES:
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = (node.end_lineno or node.lineno) - node.lineno + 1
+                if lines >= MAX_FUNCTION_LINES:
+                    long.append(f"{module}.{node.name}: {lines} lines")
+    assert long == []
+
+
 # The engines and plotting libraries a command loads when it does its work, never before: asking
 # for help or refusing an argument must not cost their import (about a second; docs/architecture.md).
 HEAVY_PACKAGES = ("numpy", "scipy", "casadi", "mujoco", "matplotlib", "dask", "distributed", "tqdm")
