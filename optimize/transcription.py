@@ -435,6 +435,7 @@ def build_nlp(
     ground_clearance, glide_slope = problem.ground_clearance, problem.glide_slope
     approach, pad_cost = problem.approach, problem.pad_cost
     key = (
+        SYMBOLICS,  # as the graph's key: a solver of one graph kind never answers for another
         COMPILED and SYMBOLICS == "custom",
         *structure_key(model, mesh, scaling, problem, ipopt_options),
     )
@@ -745,7 +746,8 @@ def rate_constraints(
             parts.append(ca.vertcat(limit * tf - rate_tf, limit * tf + rate_tf) / scale)
             equal.append(np.zeros(2 * n_b, dtype=bool))
     if not parts:
-        return ca.MX(0, 1), np.zeros(0, dtype=bool)
+        # Empty, of the graph's own kind (SX or MX: SYMBOLICS), so the caller can stack it.
+        return type(u_phys)(0, 1), np.zeros(0, dtype=bool)
     return ca.vertcat(*parts), np.concatenate(equal)
 
 

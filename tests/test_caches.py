@@ -143,3 +143,24 @@ def test_hamiltonian_functions_are_cached_by_content_and_bounded(seed_params, mo
         assert audit._hamiltonian_functions(PlanModel(other)) is not first
     assert len(audit._H_CACHE) == audit.H_CACHE_SIZE
     audit._H_CACHE.clear()  # the next audit builds the real function again
+
+
+def test_a_built_solver_is_keyed_by_its_graph_kind(monkeypatch):
+    """``transcription.SYMBOLICS`` (how the NLP graph is built; bench/solve_scaling.py sets it)
+    is part of the graph cache's key, so it must be part of the solver cache's too: else a
+    solver of the other kind's graph answers."""
+    from optimize import transcription
+    from optimize.solve import boundary_and_scaling
+    from optimize.transcription import NLPProblem, build_nlp, make_mesh
+    from starship_mj.planning import plan_model
+    from starship_mj.scenario import default_scenario
+
+    seed = default_scenario()
+    model = plan_model(seed)
+    _, _, scaling = boundary_and_scaling(seed, model.params)
+    mesh, problem, opts = make_mesh(12), NLPProblem.of(seed), {"print_level": 0, "sb": "yes"}
+    custom = build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
+    monkeypatch.setattr(transcription, "SYMBOLICS", "sx")
+    sx = build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
+    assert sx is not custom
+    assert build_nlp(model, mesh, scaling, problem, ipopt_options=opts) is sx
