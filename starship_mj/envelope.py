@@ -4,23 +4,27 @@ At every point of an ``nx x ny`` grid over two ``[initial]`` keys the landing is
 solve warm-started from a solved neighbour (continuation) -- and each solved plan is flown in
 MuJoCo in every requested mode (``docs/envelope.md``).
 
-Continuation order (fixed by the grid alone, so results do not depend on scheduling):
+Continuation order (fixed by the grid alone, so results do not depend on scheduling; each phase
+starts when the one before has finished):
 
 1. The *seed column* ``i0`` (the x value nearest the solution's own start) is solved serially in
    this process, outward from the seed row ``j0``, each point warm-started from the last solved
-   point of its chain (the seed point from the solution itself).
-2. Every row ``j`` is one task: outward from its seed-column point, left and right, each point
-   warm-started from the last solved point of its half-row; a task also flies its points. Tasks
-   run in parallel through the Monte Carlo executors (process pool or Dask).
-3. Repair passes: a point left ``unsolved`` that has a solved 4-neighbour it was not started
-   from is solved again from each such neighbour (fixed order) until one converges; repeated
-   while a pass solves something, at most :data:`MAX_REPAIR_PASSES` times.
+   point of its chain (the seed point from the solution itself), down the whole ladder.
+2. Every row ``j`` is two tasks, its half-rows: outward from its seed-column point, to the
+   right (this task also flies the seed-column point) and to the left, each point warm-started
+   from the last solved point of its half-row (that rung alone); a task also flies its points.
+   Tasks run in parallel through the Monte Carlo executors (process pool or Dask).
+3. Repair passes: a point without a plan that has a solved 4-neighbour it was not started from
+   is solved again from each such neighbour (fixed order) until one converges; repeated while a
+   pass solves something, at most :data:`MAX_REPAIR_PASSES` times.
+4. The rest of the ladder at each point still without a plan, one task per point.
+5. Repair passes again, from the plans phase 4 found.
 
-Each point goes down a fallback ladder ordered by cost (:func:`solve_point`): the warm start,
-the elastic diagnosis from the neighbour's plan and the cold guesses' paths, the cold guesses,
-and -- only where the diagnosis confirmed no violation -- the altitude homotopy. "infeasible"
-needs a confirmed violation *and* the failure of every solve (:func:`confirmed_violation`;
-docs/envelope.md states the rule).
+Each point goes down a fallback ladder ordered by cost (:func:`solve_point`): the warm starts,
+the elastic diagnosis from a neighbour's plan and the cold guesses' paths, the cold guesses
+(only the first after a confirmed violation), and -- only where the diagnosis confirmed no
+violation -- the altitude homotopy. "infeasible" needs a confirmed violation *and* the failure
+of every solve (:func:`confirmed_violation`; docs/envelope.md states the rule).
 
 Public API: :func:`parse_axis`, :func:`validate_grid`, :func:`run_envelope`
 (-> :class:`EnvelopeResult`), :func:`envelope_document`, :func:`write_envelope`.
@@ -62,6 +66,12 @@ ELASTIC_MAX_ITERATIONS = 300
 # 100x above the elastic solve's own floor (optimize.elastic.VIOLATION_TOL of the scales: ~5e-4 m,
 # ~1e-4 m/s on the seed) and far below what a landing tolerates (docs/envelope.md).
 CONFIRMED_VIOLATION = {"m": 0.1, "m/s": 0.1, "deg": 0.1, "deg/s": 0.1, "kg": 1.0}
+# The cold Hermite guesses a point gets after its diagnosis confirmed a violation (of the three
+# optimize.solve tries, in its order). Where a confirmed point has a plan after all, the first
+# guess found it at every such point measured (bench/envelope_speed.py prints them; figures in
+# docs/envelope.md), while at the points with no plan each guess costs 0.4-6 CPU s of
+# restoration-phase iterations before IPOPT reports local infeasibility.
+CONFIRMED_HERMITE_GUESSES = 1
 # A plan's CM this far below its final (landing) altitude has met the ground on the way (m).
 BELOW_LANDING_TOL_M = 0.01
 # A flight that is not flown (no plan at the point).
@@ -240,8 +250,10 @@ class PointResult:
     diagnosis: dict[str, Any] | None = None
     # This process's CPU seconds for the point's solves and diagnosis (docs/envelope.md).
     solve_cpu_s: float = 0.0
-    # One line per rung of the fallback ladder the point went down (solve_point).
+    # One line per rung of the fallback ladder the point went down (solve_point), and the CPU
+    # seconds of each (this process's).
     ladder: tuple[str, ...] = ()
+    rung_cpu_s: tuple[float, ...] = ()
 
     @property
     def feasible(self) -> bool:
@@ -261,6 +273,7 @@ class _Ladder:
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
         self.rungs: list[str] = []
+        self.rung_cpu_s: list[float] = []  # this process's CPU seconds per rung
         self.iterations = 0
         self.solve_s = 0.0
         self.last_status = "not solved"
@@ -272,12 +285,14 @@ class _Ladder:
         from optimize import solve
         from optimize.solve import TUNNELS, plan_above_ground
 
+        c0 = time.process_time()
         sol = solve(self.scenario, raise_on_failure=False, **options)
         self.iterations += sol.iterations
         self.solve_s += sol.solve_time_s
         ok = sol.success and plan_above_ground(sol.trajectory)
         self.last_status = sol.return_status if ok or not sol.success else TUNNELS
         self.rungs.append(f"{rung}: {self.last_status} ({sol.iterations} iterations)")
+        self.rung_cpu_s.append(time.process_time() - c0)
         return sol if ok else None
 
     def diagnose(self, warm: Any | None) -> bool:
@@ -289,6 +304,7 @@ class _Ladder:
         # The neighbour's plan (continuation), then the cold guesses' final times.
         hermite = (1.0, *RETRY_TIME_FACTORS)
         starts = ((warm.trajectory,) if warm is not None else ()) + hermite
+        c0 = time.process_time()
         found = diagnose(
             self.scenario,
             starts=starts,
@@ -309,7 +325,22 @@ class _Ladder:
             f"elastic from {len(starts)} start(s): {found.status}, largest violation "
             f"{shown}{' (confirmed)' if confirmed else ''}"
         )
+        self.rung_cpu_s.append(time.process_time() - c0)
         return confirmed
+
+
+def merged(earlier: PointResult, later: PointResult) -> PointResult:
+    """``later`` (a point's result after more rungs) with the rungs, iterations and times of
+    ``earlier`` (the same point's rungs before) in front of its own."""
+    return dataclasses.replace(
+        later,
+        iterations=earlier.iterations + later.iterations,
+        solve_s=earlier.solve_s + later.solve_s,
+        solve_cpu_s=earlier.solve_cpu_s + later.solve_cpu_s,
+        ladder=earlier.ladder + later.ladder,
+        rung_cpu_s=earlier.rung_cpu_s + later.rung_cpu_s,
+        diagnosis=later.diagnosis if later.diagnosis is not None else earlier.diagnosis,
+    )
 
 
 def confirmed_violation(diagnosis: Mapping[str, Any]) -> bool:
@@ -335,6 +366,7 @@ def solve_point(
     warm_from: tuple[int, int] | None,
     *,
     full: bool = True,
+    warm_rung: bool = True,
 ) -> tuple[PointResult, Any | None]:
     """Solve one point down the fallback ladder, cheapest rung first (docs/envelope.md).
 
@@ -345,14 +377,16 @@ def solve_point(
        fail: ``infeasible`` with a confirmed violation (:func:`confirmed_violation`), else
        ``unsolved``.
 
-    ``full`` False: the warm rung alone (a repair pass). Returns the point's result (flights not
-    yet flown) and its Solution (None unless converged). A solver exception is recorded as that
+    ``full`` False: the warm rung alone (a continuation step or a repair pass; nothing without
+    ``warm``). ``warm_rung`` False: the rungs after it (the warm start from ``warm`` was tried
+    before; its plan still starts the diagnosis). Returns the point's result (flights not yet
+    flown) and its Solution (None unless converged). A solver exception is recorded as that
     point's status, never raised.
     """
     c0 = time.process_time()
     ladder = _Ladder(scenario)
     try:
-        sol = _climb(ladder, warm, warm_from, full)
+        sol = _climb(ladder, warm, warm_from, full, warm_rung)
     except Exception as exc:  # a failing point is recorded, never fatal
         _reraise_unrecordable(exc, "a point's solve")
         ladder.rungs.append(f"error: {type(exc).__name__}: {exc}"[:200])
@@ -371,6 +405,7 @@ def solve_point(
                 solve_cpu_s=cpu_s,
                 diagnosis=ladder.diagnosis,
                 ladder=tuple(ladder.rungs),
+                rung_cpu_s=tuple(ladder.rung_cpu_s),
             ),
             None,
         )
@@ -391,16 +426,23 @@ def solve_point(
             warm_from=warm_from if sol.initial_guess == "warm start" else None,
             diagnosis=ladder.diagnosis,
             ladder=tuple(ladder.rungs),
+            rung_cpu_s=tuple(ladder.rung_cpu_s),
         ),
         sol,
     )
 
 
 def _climb(
-    ladder: _Ladder, warm: Any | None, warm_from: tuple[int, int] | None, full: bool
+    ladder: _Ladder,
+    warm: Any | None,
+    warm_from: tuple[int, int] | None,
+    full: bool,
+    warm_rung: bool,
 ) -> Any | None:
     """The rungs of :func:`solve_point`; the converged Solution, or None."""
-    if warm is not None:
+    if warm is None and not full:
+        return None
+    if warm is not None and warm_rung:
         sol = ladder.solve(
             f"warm from {list(warm_from) if warm_from else 'the base solution'}",
             warm_start=warm,
@@ -411,12 +453,18 @@ def _climb(
         if sol is not None or not full:
             return sol
     confirmed = ladder.diagnose(warm)
-    # The cold guesses always get their turn (a confirmed violation is a local answer: from the
-    # seed's box, 2 of 9 confirmed points of a 7 x 7 with --clearance on have a plan a Hermite
-    # guess finds); without a confirmation the least-violation trajectory goes first and the
+    # A cold guess always gets its turn (a confirmed violation is a local answer: from the seed's
+    # box, 2 of 9 confirmed points of a 7 x 7 with --clearance on have a plan the first Hermite
+    # guess finds); after a confirmation only the first CONFIRMED_HERMITE_GUESSES of them
+    # (docs/envelope.md), without one the least-violation trajectory first, all of them, and the
     # altitude homotopy last.
     if confirmed:
-        return ladder.solve("cold guesses", elastic_guess=False, homotopy=False)
+        return ladder.solve(
+            "cold guesses",
+            elastic_guess=False,
+            homotopy=False,
+            hermite_guesses=CONFIRMED_HERMITE_GUESSES,
+        )
     return ladder.solve("cold guesses, homotopy", guess=ladder.guess, elastic_guess=False)
 
 
@@ -498,49 +546,96 @@ def solve_chain(
     chain: Sequence[tuple[int, int]],
     start: Any | None,
     start_at: tuple[int, int] | None,
+    full: bool = True,
 ) -> Solved:
-    """Solve ``chain`` in order, each point warm from the last solved one (first: ``start``)."""
+    """Solve ``chain`` in order, each point warm from the last solved one (first: ``start``);
+    ``full`` False: the warm rung alone (:func:`solve_point`)."""
     base = _base(payload)
     out: Solved = {}
     warm, warm_at = start, start_at
     for i, j in chain:
-        result, sol = solve_point(point_scenario(base, payload.x, payload.y, i, j), warm, warm_at)
+        scenario = point_scenario(base, payload.x, payload.y, i, j)
+        result, sol = solve_point(scenario, warm, warm_at, full=full)
         out[(i, j)] = (result, sol)
         if sol is not None:
             warm, warm_at = sol, (i, j)
     return out
 
 
-def row_task(
-    payload: SweepPayload, j: int, i0: int, seed: tuple[PointResult, Any | None]
+def half_row_task(
+    payload: SweepPayload,
+    j: int,
+    i0: int,
+    seed: tuple[PointResult, Any | None],
+    right: bool,
 ) -> tuple[Solved, float]:
-    """Row ``j``: both half-rows outward from its seed-column point, then every point flown.
+    """Half of row ``j``, outward from its seed-column point (to the right: the seed point too),
+    each point warm from the last solved one (that rung alone: the points it leaves without a
+    plan go on down the ladder later, :func:`_sweep`); then every point of it flown.
 
-    Returns the row's points and the CPU time the task took (s, this thread's own).
+    The two halves of a row start from the same seed-column point and share nothing else, so
+    they are separate tasks (twice as many as rows: the workers stay busy while one half-row
+    climbs a long fallback ladder). Returns the points and the CPU time the task took (s, this
+    thread's own).
     """
     t0 = time.thread_time()
-    nx = len(payload.x.values)
-    right, left = outward(nx, i0)
+    half = outward(len(payload.x.values), i0)[0 if right else 1]
     sol0 = seed[1]
-    out: Solved = {(i0, j): seed}
-    for half in (right, left):
-        out.update(solve_chain(payload, [(i, j) for i in half], sol0, (i0, j) if sol0 else None))
+    out: Solved = {(i0, j): seed} if right else {}
+    chain = [(i, j) for i in half]
+    out.update(solve_chain(payload, chain, sol0, (i0, j) if sol0 else None, full=False))
     return _flown(payload, out), time.thread_time() - t0
 
 
 def repair_task(
-    payload: SweepPayload, point: tuple[int, int], neighbours: Sequence[tuple[tuple[int, int], Any]]
+    payload: SweepPayload,
+    point: tuple[int, int],
+    neighbours: Sequence[tuple[tuple[int, int], Any]],
+    earlier: PointResult,
 ) -> tuple[Solved, float]:
-    """Re-solve one unsolved point from each solved neighbour in turn until one converges."""
+    """Re-solve a point without a plan warm from each solved neighbour in turn until one
+    converges; its result keeps the rungs it went down before (``earlier``)."""
     t0 = time.thread_time()
     base = _base(payload)
     scenario = point_scenario(base, payload.x, payload.y, *point)
-    result, sol = PointResult("unsolved", "no neighbour"), None
+    result, sol = earlier, None
     for at, neighbour in neighbours:
-        result, sol = solve_point(scenario, neighbour, at, full=False)
+        tried, sol = solve_point(scenario, neighbour, at, full=False)
+        # A failed repair keeps the point's verdict so far (a confirmed violation stays one).
+        result = merged(result, tried if sol is not None else _failed_try(earlier, tried))
         if sol is not None:
             break
     return _flown(payload, {point: (result, sol)}), time.thread_time() - t0
+
+
+def _failed_try(earlier: PointResult, tried: PointResult) -> PointResult:
+    """A failed warm try of a point: only its rungs and times count; its verdict, status and
+    diagnosis stay those of ``earlier`` (:func:`merged` adds the times)."""
+    return dataclasses.replace(
+        earlier,
+        iterations=tried.iterations,
+        solve_s=tried.solve_s,
+        solve_cpu_s=tried.solve_cpu_s,
+        ladder=tried.ladder,
+        rung_cpu_s=tried.rung_cpu_s,
+        diagnosis=None,
+    )
+
+
+def ladder_task(
+    payload: SweepPayload,
+    point: tuple[int, int],
+    neighbour: tuple[tuple[int, int], Any] | None,
+    earlier: PointResult,
+) -> tuple[Solved, float]:
+    """The rest of the fallback ladder at a point whose warm starts all failed (the elastic
+    diagnosis, from ``neighbour``'s plan too, and the cold guesses; :func:`solve_point`)."""
+    t0 = time.thread_time()
+    base = _base(payload)
+    scenario = point_scenario(base, payload.x, payload.y, *point)
+    at, warm = neighbour if neighbour is not None else (None, None)
+    result, sol = solve_point(scenario, warm, at, warm_rung=False)
+    return _flown(payload, {point: (merged(earlier, result), sol)}), time.thread_time() - t0
 
 
 def _flown(payload: SweepPayload, solved: Solved) -> Solved:
@@ -631,11 +726,13 @@ def run_envelope(
         column = _seed_column(payload, solution, i0, j0)
         cpu = time.thread_time() - cpu0
         if executor is not None:
-            solved, busy, passes, repaired = _sweep(executor, payload, column, i0, bar)
+            solved, busy, passes, repaired = _sweep(executor, payload, column, (i0, j0), bar)
             description = type(executor).__name__
         else:
             with open_executor(workers, scheduler) as handle:
-                solved, busy, passes, repaired = _sweep(handle.executor, payload, column, i0, bar)
+                solved, busy, passes, repaired = _sweep(
+                    handle.executor, payload, column, (i0, j0), bar
+                )
                 description = handle.description
     points = [[solved[(i, j)][0] for i in range(len(x.values))] for j in range(len(y.values))]
     return EnvelopeResult(
@@ -665,14 +762,74 @@ def _seed_column(payload: SweepPayload, solution: Any, i0: int, j0: int) -> Solv
 
 
 def _sweep(
-    executor: cf.Executor, payload: SweepPayload, column: Solved, i0: int, bar: Any
+    executor: cf.Executor,
+    payload: SweepPayload,
+    column: Solved,
+    seed_at: tuple[int, int],
+    bar: Any,
 ) -> tuple[Solved, float, int, int]:
-    """Rows in parallel, then the repair passes; returns every point, worker CPU s, passes, repaired."""
-    ny = len(payload.y.values)
-    tasks = [(row_task, (payload, j, i0, column[(i0, j)])) for j in range(ny)]
-    solved, busy = _run_tasks(executor, tasks, bar, count=len(payload.x.values))
+    """The phases after the seed column (docs/envelope.md, "Continuation"); returns every point,
+    worker CPU s, repair passes, repaired points.
+
+    1. half-rows in parallel, each point warm from the last solved one of its chain;
+    2. repair passes: a point without a plan, warm from each solved 4-neighbour not tried yet;
+    3. the rest of the ladder (diagnosis, cold guesses) at each point still without a plan that
+       has not been down it, one task per point;
+    4. repair passes again, from the plans phase 3 found.
+    """
+    ny, nx = len(payload.y.values), len(payload.x.values)
+    i0 = seed_at[0]
+    right, left = outward(nx, i0)
+    tasks, counts = [], []
+    for j in range(ny):
+        for is_right, n in ((True, len(right) + 1), (False, len(left))):
+            if n:
+                tasks.append((half_row_task, (payload, j, i0, column[(i0, j)], is_right)))
+                counts.append(n)
+    solved, busy = _run_tasks(executor, tasks, bar, counts=counts)
+    tried = _chain_tries(solved, payload, seed_at)
+    passes, repaired, more = _repair(executor, payload, solved, tried)
+    busy += more
+    jobs = _ladder_jobs(solved, payload)
+    if jobs:
+        got, more = _run_tasks(executor, [(ladder_task, (payload, *job)) for job in jobs], None)
+        solved.update(got)
+        busy += more
+        again, fixed, more = _repair(executor, payload, solved, tried)
+        passes, repaired, busy = passes + again, repaired + fixed, busy + more
+    return solved, busy, passes, repaired
+
+
+def _chain_tries(
+    solved: Solved, payload: SweepPayload, seed_at: tuple[int, int]
+) -> set[tuple[tuple[int, int], tuple[int, int]]]:
+    """The (point, neighbour) warm starts the chains tried: each point's predecessor on its
+    half-row or on the seed column, where that one has a plan (a chain starts each point from its
+    last solved point, which is the predecessor exactly when the predecessor was solved)."""
+    i0, j0 = seed_at
+    tried = set()
+    for i, j in solved:
+        if (i, j) == seed_at:
+            continue
+        if i == i0:
+            pred = (i, j - 1) if j > j0 else (i, j + 1)
+        else:
+            pred = (i - 1, j) if i > i0 else (i + 1, j)
+        if solved[pred][1] is not None:
+            tried.add(((i, j), pred))
+    return tried
+
+
+def _repair(
+    executor: cf.Executor,
+    payload: SweepPayload,
+    solved: Solved,
+    tried: set[tuple[tuple[int, int], tuple[int, int]]],
+) -> tuple[int, int, float]:
+    """Repair passes (at most :data:`MAX_REPAIR_PASSES`, while one solves something), updating
+    ``solved`` and ``tried``; returns the passes, the points repaired and the workers' CPU s."""
     passes = repaired = 0
-    tried: set[tuple[tuple[int, int], tuple[int, int]]] = set()
+    busy = 0.0
     for _ in range(MAX_REPAIR_PASSES):
         jobs = _repair_jobs(solved, payload, tried)
         if not jobs:
@@ -680,43 +837,71 @@ def _sweep(
         passes += 1
         got, more = _run_tasks(executor, [(repair_task, (payload, *job)) for job in jobs], None)
         busy += more
-        # A repair that fails keeps the point's first verdict (its cold guesses' status).
-        fixed = {k: v for k, v in got.items() if v[1] is not None}
-        repaired += len(fixed)
-        solved.update(fixed)
+        solved.update(got)  # a failed repair keeps the point's verdict, its rungs recorded
+        fixed = sum(1 for _, sol in got.values() if sol is not None)
+        repaired += fixed
         if not fixed:
             break
-    return solved, busy, passes, repaired
+    return passes, repaired, busy
 
 
 def _repair_jobs(
     solved: Solved, payload: SweepPayload, tried: set[tuple[tuple[int, int], tuple[int, int]]]
-) -> list[tuple[tuple[int, int], list[tuple[tuple[int, int], Any]]]]:
-    """Unsolved points with solved 4-neighbours not tried yet; neighbours in a fixed order."""
-    nx, ny = len(payload.x.values), len(payload.y.values)
+) -> list[tuple[tuple[int, int], list[tuple[tuple[int, int], Any]], PointResult]]:
+    """Points without a plan with solved 4-neighbours not tried yet (neighbours in the order of
+    :func:`_around`), each with its result so far. A point with a confirmed violation too: a
+    warm start that converges is a plan all the same."""
     jobs = []
-    for j in range(ny):
-        for i in range(nx):
+    for j in range(len(payload.y.values)):
+        for i in range(len(payload.x.values)):
             result, sol = solved[(i, j)]
-            # A confirmed violation is a verdict (docs/envelope.md); only "unsolved" is repaired.
-            if sol is not None or result.verdict == "infeasible":
+            if sol is not None:
                 continue
             neighbours = []
-            for at in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
+            for at in _around(i, j):
                 if at not in solved or solved[at][1] is None or ((i, j), at) in tried:
                     continue
                 tried.add(((i, j), at))
                 neighbours.append((at, solved[at][1]))
             if neighbours:
-                jobs.append(((i, j), neighbours))
+                jobs.append(((i, j), neighbours, result))
     return jobs
 
 
+def _ladder_jobs(
+    solved: Solved, payload: SweepPayload
+) -> list[tuple[tuple[int, int], tuple[tuple[int, int], Any] | None, PointResult]]:
+    """Points without a plan that have not been down the rest of the ladder: each with its first
+    solved 4-neighbour in the order of :func:`_around` (None if none) and its result so far."""
+    jobs = []
+    for j in range(len(payload.y.values)):
+        for i in range(len(payload.x.values)):
+            result, sol = solved[(i, j)]
+            if sol is not None or any(r.startswith("elastic") for r in result.ladder):
+                continue
+            near = [at for at in _around(i, j) if at in solved and solved[at][1] is not None]
+            neighbour = (near[0], solved[near[0]][1]) if near else None
+            jobs.append(((i, j), neighbour, result))
+    return jobs
+
+
+def _around(i: int, j: int) -> tuple[tuple[int, int], ...]:
+    """The 4-neighbours of (i, j) in the fixed order left, right, below, above."""
+    return ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1))
+
+
 def _run_tasks(
-    executor: cf.Executor, tasks: list[tuple[Any, tuple[Any, ...]]], bar: Any, count: int = 1
+    executor: cf.Executor,
+    tasks: list[tuple[Any, tuple[Any, ...]]],
+    bar: Any,
+    counts: Sequence[int] | None = None,
 ) -> tuple[Solved, float]:
-    """Submit every task, gather their points (any order: each task's answer is its own)."""
+    """Submit every task, gather their points (any order: each task's answer is its own).
+
+    ``counts``: the points each task advances the progress bar by (default 1 each).
+    """
     futures = [executor.submit(fn, *args) for fn, args in tasks]
+    advance = dict(zip(futures, counts if counts is not None else [1] * len(futures), strict=True))
     solved: Solved = {}
     busy = 0.0
     try:
@@ -725,7 +910,7 @@ def _run_tasks(
             solved.update(got)
             busy += task_busy
             if bar is not None:
-                bar.update(count)
+                bar.update(advance[fut])
                 feasible = sum(1 for r, _ in solved.values() if r.feasible)
                 bar.set_postfix_str(f"feasible {feasible}/{len(solved)}", refresh=False)
     except BaseException:
@@ -776,6 +961,7 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
         "solve_s": result.grid(lambda p: p.solve_s),
         "solve_cpu_s": result.grid(lambda p: p.solve_cpu_s),
         "ladder": result.grid(lambda p: list(p.ladder)),
+        "rung_cpu_s": result.grid(lambda p: list(p.rung_cpu_s)),
         "initial_guess": result.grid(lambda p: p.initial_guess),
         "warm_from": result.grid(lambda p: None if p.warm_from is None else list(p.warm_from)),
         "outcome": {m: result.grid(lambda p, m=m: p.outcome.get(m, NO_PLAN)) for m in result.modes},
@@ -795,11 +981,14 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
             ),
         },
         "continuation": {
-            "order": "seed column serially outward from the seed point, then each row outward "
-            "from its seed-column point; each point warm from the last solved point of its "
-            "chain; when that fails the elastic diagnosis, then (no confirmed violation) the "
-            "cold guesses and the altitude homotopy; repair passes of the unsolved points from "
-            "solved 4-neighbours",
+            "order": "seed column serially outward from the seed point (whole ladder), then "
+            "each half-row outward from its seed-column point, each point warm from the last "
+            "solved point of its chain; repair passes of the points without a plan from solved "
+            "4-neighbours; then at each point still without one the elastic diagnosis and the "
+            "cold guesses (after a confirmed violation the first only; without one the "
+            "least-violation trajectory first and the altitude homotopy last), one task per "
+            "point; repair passes again",
+            "confirmed_hermite_guesses": CONFIRMED_HERMITE_GUESSES,
             "confirmed_violation": dict(CONFIRMED_VIOLATION),
             "repair_passes": result.repair_passes,
         },
