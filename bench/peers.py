@@ -18,7 +18,8 @@ Rows (100 collocation points unless ``--nodes``):
 
 Each row: median wall and CPU time (solver-reported process time where the solver reports one)
 of a solve with the NLP already built, the build time, iterations, t_f and cost, and the CPU
-ratio against ``ours ipopt``. The machine may be loaded: the CPU column is the steadier one.
+ratio against ``ours ipopt``; then each of our rows against the plain one and the 0.3x target
+("met" / "NOT met"). The machine may be loaded: the CPU column is the steadier one.
 
     python bench/peers.py [--nodes 100] [--repeats 7]
 """
@@ -48,6 +49,8 @@ from starship_mj.physics import R_UP, casadi_ops  # noqa: E402
 from starship_mj.planning import plan_model  # noqa: E402
 from starship_mj.scenario import Scenario, default_scenario  # noqa: E402
 
+# The speed target: our 100-node solve in at most this share of the plain SX + IPOPT CPU time.
+PLAIN_RATIO_TARGET = 0.3
 Run = Callable[[], tuple[float, float, int, float, float]]  # -> wall, cpu, iterations, t_f, cost
 
 
@@ -265,6 +268,16 @@ def main() -> int:
             f"{name:16s} {wall * 1e3:8.1f} {cpu * 1e3:8.1f} {cpu / ref_cpu:8.2f} "
             f"{builds[name] * 1e3:9.0f} {it:5d} {tf:11.7f} {cost:11.8f}"
         )
+    if "plain SX+IPOPT" in samples:
+        # The target (docs/optimize.md, "Solve time against the targets"): ours at most 0.3x
+        # the plain transcription's CPU time, in the same run.
+        plain_cpu = statistics.median(s[1] for s in samples["plain SX+IPOPT"])
+        for name in (k for k in samples if k.startswith("ours")):
+            ratio = statistics.median(s[1] for s in samples[name]) / plain_cpu
+            verdict = "met" if ratio <= PLAIN_RATIO_TARGET else "NOT met"
+            print(
+                f"{name:16s} CPU vs plain SX+IPOPT {ratio:5.2f}x  target <= {PLAIN_RATIO_TARGET}x  {verdict}"
+            )
     return 0
 
 
