@@ -20,7 +20,6 @@ import pytest
 from child_processes import end_group, start_group
 
 from starship_mj import gl_backend
-from starship_mj.errors import RenderBackendError
 
 # Limit for the whole quick run (s): a hang is a failure, not a stuck test suite.
 QUICK_RUN_TIMEOUT_S = 600.0
@@ -41,11 +40,10 @@ class QuickRun:
         pipe can fill up while nobody reads it)."""
         root = Path(tempfile.mkdtemp(prefix="starship-mj-quick-run-"))
         out = root / "study"
-        try:
-            gl_backend.select_backend()
-            video = True
-        except RenderBackendError:  # the test itself fails where GL is required (gl_helpers)
-            video = False
+        # Probed in subprocesses only: selecting a backend here would set MUJOCO_GL for every
+        # test collected after this. Without one the run goes without video (and the test
+        # fails where GL is required: gl_helpers).
+        video = any(gl_backend.probe_backend(name) is None for name in gl_backend.BACKENDS)
         cmd = [sys.executable, "-m", "starship_mj", "run", "--quick", "--out", str(out)]
         if not video:
             cmd.append("--no-video")
