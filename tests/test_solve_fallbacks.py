@@ -10,7 +10,7 @@ import pytest
 from solver_helpers import coarse_scenario
 
 import optimize
-from starship_mj.errors import ScenarioError
+from starship_mj.errors import ScenarioError, SolveError
 from starship_mj.scenario import default_scenario
 
 # The two solves of one start end on meshes refined for different paths (a warm start keeps its
@@ -151,3 +151,15 @@ def test_warm_start_of_another_state_layout_is_one_line_of_bad_input():
     with_mass = dataclasses.replace(s, propellant=dataclasses.replace(s.propellant, isp_s=330.0))
     with pytest.raises(ScenarioError, match=r"warm_start has the states \(r_up.*omega\), this"):
         optimize.solve(with_mass, nodes=12, warm_start=plain)
+
+
+@pytest.mark.parametrize("count", [1, 2])
+def test_hermite_guesses_limits_the_cold_guesses_tried(count: int):
+    # 10 iterations: every cold guess of the seed stops at the limit, so each one allowed runs.
+    quick = coarse_scenario(max_iterations=10)
+    got = optimize.solve(
+        quick, raise_on_failure=False, homotopy=False, elastic_guess=False, hermite_guesses=count
+    )
+    assert got.attempts == count and got.return_status == "Maximum_Iterations_Exceeded"
+    with pytest.raises(SolveError, match="hermite_guesses"):
+        optimize.solve(quick, hermite_guesses=0)
