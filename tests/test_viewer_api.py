@@ -368,8 +368,10 @@ def test_control_rate_off_the_step_grid_is_400(server: Server):
 
 
 def test_infeasible_start_is_422(server: Server):
-    # Less thrust than weight (1.5 MN < 181 t * 9.81 m/s^2 = 1.78 MN): no landing exists.
-    status, doc = server.post("/api/solve", {"vehicle": {"max_thrust_n": 1.5e6}})
+    # Less thrust than weight (1.5 MN < 181 t * 9.81 m/s^2 = 1.78 MN): no landing exists. Few
+    # iterations: quick to fail, and the diagnosis names the same violations.
+    scenario = {"vehicle": {"max_thrust_n": 1.5e6}, "solver": {"max_iterations": 30}}
+    status, doc = server.post("/api/solve", scenario)
     assert status == 422
     assert doc["error"].startswith("starship-mj solve: error: IPOPT did not converge")
     # The elastic diagnosis names what cannot be met, with its amount and unit (solve --elastic).
