@@ -231,6 +231,10 @@ def test_render_mode_mpc_draws_each_adopted_replan(seed_solution) -> None:
     from starship_mj.sim.replay import fly
 
     reference, scenario = seed_solution.trajectory.base(), seed_solution.scenario
+    # The budget's latency: with the measured one a loaded machine may adopt no re-plan at all.
+    scenario = dataclasses.replace(
+        scenario, mpc=dataclasses.replace(scenario.mpc, latency="budget")
+    )
     controller = make_controller("mpc", reference, scenario)
     flight = fly(reference, scenario, "mpc", controller=controller)
     history = controller.plan_history

@@ -323,13 +323,21 @@ def test_bad_world_is_400_with_the_world_file_line(server: Server, tmp_path: Pat
 
 def test_mpc_flies_through_the_guidance_registry(server: Server):
     # As `replay --mode mpc`: the MPC re-plans in flight, with the replay's latency model where
-    # the scenario says "auto"; a scenario that names one gets it.
+    # the scenario says "auto"; a scenario that names one gets it. Whether a measured re-plan is
+    # adopted depends on the machine's load (a slow one is discarded), so only the checks that
+    # do not read the clock fly the measured latency; the drawing checks fly the budget's.
     status, doc = server.post("/api/fly", {"scenario": {}, "mode": "mpc"})
     assert status == 200, doc
     assert doc["mode"] == "mpc"
     replan = doc["replan"]
     assert replan["latency"] == REPLAY_LATENCY
     assert replan["count"] >= 1 and replan["solve_ms_p50"] > 0.0
+    status, doc = server.post(
+        "/api/fly", {"scenario": {"mpc": {"latency": "budget"}}, "mode": "mpc"}
+    )
+    assert status == 200, doc
+    replan = doc["replan"]
+    assert replan["latency"] == "budget"
     # Every adopted re-plan, for drawing: in order, each taking effect after it was solved, its
     # nodes from that flight time on, starting at the flown state of that instant.
     replans = doc["replans"]
@@ -342,11 +350,6 @@ def test_mpc_flies_through_the_guidance_registry(server: Server):
         assert abs(t[0] - r["solved_at_s"]) <= DRAWN_TIME_S
         start = np.array([np.interp(r["solved_at_s"], flown_t, flown_x[:, i]) for i in range(6)])
         np.testing.assert_allclose(x[0], start, rtol=0, atol=REPLAN_START_ATOL)
-    status, doc = server.post(
-        "/api/fly", {"scenario": {"mpc": {"latency": "budget"}}, "mode": "mpc"}
-    )
-    assert status == 200, doc
-    assert doc["replan"]["latency"] == "budget"
     # Tracking answers carry no replan object: it is the MPC controller's own summary.
     status, doc = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
     assert status == 200 and "replan" not in doc
