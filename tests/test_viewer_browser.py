@@ -153,6 +153,9 @@ def test_mpc_replans_are_drawn_and_played(browser: Browser, viewer: ViewerThread
     browser.get(viewer.url + "/")
     browser.wait_for(f"return {SETTLED};", FIRST_DRAW_TIMEOUT_S)
     tracked = browser.execute(PAGE_STATE)
+    # The budget's latency (as the form's mpc.latency field would set it): with the measured
+    # one a loaded machine may adopt no re-plan at all, and there would be nothing to draw.
+    browser.execute("viewer.scenario.mpc.latency = 'budget';")
     browser.click(browser.element("#mode"))
     browser.click(browser.element('#mode option[value="mpc"]'))
     browser.wait_for(f"return {SETTLED} && viewer.flight.mode === 'mpc';", FIRST_DRAW_TIMEOUT_S)
@@ -166,6 +169,7 @@ def test_mpc_replans_are_drawn_and_played(browser: Browser, viewer: ViewerThread
     )
     assert not flown["error"], flown["status"]
     assert flown["replans"] == flown["adopted"] > 0
+    assert browser.execute("return viewer.flight.replan.latency;") == "budget"
     assert flown["shown"].startswith(f"{flown['adopted']}/")  # "k/n re-plans adopted, ..."
     assert flown["canvas"] != tracked["canvas"]
     # Playback runs the flight's time forward and ends by itself.
