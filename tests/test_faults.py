@@ -4,6 +4,7 @@ the exit code, previous outputs byte-identical, no worker process left, no tempo
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -778,3 +779,62 @@ def test_a_warning_reaches_the_user_as_one_line(main_cli, tmp_path):
     warned = [line for line in result.stderr.splitlines() if "deviates from the table" in line]
     assert len(warned) == 1 and warned[0].startswith("starship-mj solve: warning: ")
     assert "warnings.warn" not in result.stderr  # no source line under it
+
+
+@pytest.mark.parametrize(
+    ("err", "code", "fragment"),
+    [
+        (errno.ENOENT, 2, "cannot read (No such file or directory)"),
+        (errno.EACCES, 2, "cannot read (Permission denied)"),
+        (errno.EIO, 6, "the environment failed reading scenario file"),
+        (errno.EMFILE, 6, "the environment failed reading scenario file"),
+    ],
+)
+def test_an_input_the_machine_cannot_read_is_exit_6_a_wrong_path_exit_2(
+    main_cli, tmp_path, monkeypatch, err, code, fragment
+):
+    """Only a path that is wrong (missing, not ours to read) is the user's mistake; an I/O error
+    or file descriptors running out while opening or reading it is the machine's."""
+    from starship_mj import inputs
+
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('name = "x"\n')
+    real_open = inputs.os.open
+
+    def failing_open(path, *args, **kwargs):
+        if Path(path) == scenario:
+            raise OSError(err, os.strerror(err), str(path))
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(inputs.os, "open", failing_open)
+    result = main_cli("solve", "--scenario", str(scenario), "--out", str(tmp_path / "out"))
+    assert result.returncode == code, result.stderr
+    lines = error_lines(result.stderr)
+    assert len(lines) == 1 and fragment in lines[0], result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_io_error_while_reading_an_input_is_exit_6(main_cli, tmp_path, monkeypatch):
+    from starship_mj import inputs
+
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('name = "x"\n')
+    real_fdopen = inputs.os.fdopen
+
+    class FailingRead:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+        def read(self, n):
+            raise OSError(errno.EIO, os.strerror(errno.EIO))
+
+    monkeypatch.setattr(inputs.os, "fdopen", lambda fd, mode: FailingRead(real_fdopen(fd, mode)))
+    result = main_cli("solve", "--scenario", str(scenario), "--out", str(tmp_path / "out"))
+    assert result.returncode == 6, result.stderr
+    assert "the environment failed reading scenario file" in error_lines(result.stderr)[0]

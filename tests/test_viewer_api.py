@@ -25,6 +25,7 @@ from viewer_helpers import ViewerThread
 
 from starship_mj import cli
 from starship_mj.aero import default_table_path
+from starship_mj.errors import EnvironmentFailure
 from starship_mj.guidance import MODES, REPLAY_LATENCY
 from starship_mj.scenario import (
     FILTERS,
@@ -620,3 +621,25 @@ def test_a_request_whose_client_hung_up_is_not_run(server: Server):
     assert server.session.jobs_run == 1  # only the test's own hold of the slot
     status, doc = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
     assert status == 200 and server.session.jobs_run == 2  # a live client's request runs
+
+
+@pytest.mark.parametrize(
+    ("fault", "line"),
+    [
+        (EnvironmentFailure("compiling ekf_step with cc failed (exit 1)"), "starship-mj solve:"),
+        (MemoryError(), "starship-mj serve: error: the environment failed POST /api/solve"),
+    ],
+)
+def test_the_machine_failing_a_solve_is_503_not_the_requests_fault(
+    server: Server, monkeypatch: pytest.MonkeyPatch, fault: BaseException, line: str
+):
+    # What the command line exits 6 for is not a bad request (400) nor a bug (500).
+    import optimize
+
+    def failing(*args: Any, **kwargs: Any) -> Any:
+        raise fault
+
+    monkeypatch.setattr(optimize, "solve", failing)
+    status, doc = server.post("/api/solve", {"initial": {"altitude_m": 577.0}})
+    assert status == 503, doc
+    assert doc["error"].startswith(line), doc

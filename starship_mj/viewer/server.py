@@ -24,7 +24,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from typing import Any
 
-from starship_mj.errors import Interrupted
+from starship_mj.errors import ENVIRONMENT_FAULTS, Interrupted, environment_fault
 from starship_mj.viewer.session import ClientGone, RequestError, ViewerSession
 
 # Static files of the page, by name, and their content types.
@@ -206,6 +206,13 @@ class ViewerHandler(BaseHTTPRequestHandler):
         except Interrupted:  # the server is stopping (a signal reached a solve in this thread)
             self.close_connection = True
             self._error(HTTPStatus.SERVICE_UNAVAILABLE, "starship-mj serve: stopping", None, t0)
+            return
+        except ENVIRONMENT_FAULTS as exc:  # the machine's failure (exit 6 on the command line)
+            fault = environment_fault(exc, f"{self.command} {self.path}")
+            assert fault is not None
+            self._error(
+                HTTPStatus.SERVICE_UNAVAILABLE, f"starship-mj serve: error: {fault}", None, t0
+            )
             return
         except Exception as exc:  # a bug: the traceback goes to the log, the page gets one line
             traceback.print_exc(file=self.server.log or sys.stderr)

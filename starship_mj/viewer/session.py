@@ -26,7 +26,7 @@ from typing import Any
 import optimize
 from starship_mj.aero import load_aero_model
 from starship_mj.envelope import Axis, with_plan_clearance
-from starship_mj.errors import ScenarioError, SolveError, StarshipError
+from starship_mj.errors import EnvironmentFailure, ScenarioError, SolveError, StarshipError
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.guidance import MODES, REPLAY_LATENCY, check_modes, make_controller
 from starship_mj.physics import VehicleParams, scenario_params
@@ -134,6 +134,8 @@ def elastic_diagnosis(scenario: Scenario) -> dict[str, Any] | None:
     """
     try:
         diagnosis = optimize.diagnose(scenario)
+    except EnvironmentFailure:
+        raise  # the machine failed the diagnosis: not "no diagnosis exists" (answered 503)
     except StarshipError:
         return None
     return diagnosis.to_dict() if diagnosis.status == "infeasible" else None
@@ -428,6 +430,8 @@ class ViewerSession:
         except SolveError as exc:
             extra = {"diagnosis": self.diagnose(scenario)}
             raise RequestError(422, cli_line("solve", exc), extra) from None
+        except EnvironmentFailure as exc:  # the machine's failure (exit 6), not the request's
+            raise RequestError(503, cli_line("solve", exc)) from None
         except StarshipError as exc:  # anything else the library refuses is the input's fault
             raise RequestError(400, cli_line("solve", exc)) from None
         timing["warm_started"] = sol.initial_guess == "warm start"
