@@ -25,6 +25,7 @@ from viewer_helpers import ViewerThread
 
 from starship_mj import cli
 from starship_mj.aero import default_table_path
+from starship_mj.errors import EnvironmentFailure
 from starship_mj.guidance import MODES, REPLAY_LATENCY
 from starship_mj.scenario import (
     FILTERS,
@@ -323,13 +324,21 @@ def test_bad_world_is_400_with_the_world_file_line(server: Server, tmp_path: Pat
 
 def test_mpc_flies_through_the_guidance_registry(server: Server):
     # As `replay --mode mpc`: the MPC re-plans in flight, with the replay's latency model where
-    # the scenario says "auto"; a scenario that names one gets it.
+    # the scenario says "auto"; a scenario that names one gets it. Whether a measured re-plan is
+    # adopted depends on the machine's load (a slow one is discarded), so only the checks that
+    # do not read the clock fly the measured latency; the drawing checks fly the budget's.
     status, doc = server.post("/api/fly", {"scenario": {}, "mode": "mpc"})
     assert status == 200, doc
     assert doc["mode"] == "mpc"
     replan = doc["replan"]
     assert replan["latency"] == REPLAY_LATENCY
     assert replan["count"] >= 1 and replan["solve_ms_p50"] > 0.0
+    status, doc = server.post(
+        "/api/fly", {"scenario": {"mpc": {"latency": "budget"}}, "mode": "mpc"}
+    )
+    assert status == 200, doc
+    replan = doc["replan"]
+    assert replan["latency"] == "budget"
     # Every adopted re-plan, for drawing: in order, each taking effect after it was solved, its
     # nodes from that flight time on, starting at the flown state of that instant.
     replans = doc["replans"]
@@ -342,11 +351,6 @@ def test_mpc_flies_through_the_guidance_registry(server: Server):
         assert abs(t[0] - r["solved_at_s"]) <= DRAWN_TIME_S
         start = np.array([np.interp(r["solved_at_s"], flown_t, flown_x[:, i]) for i in range(6)])
         np.testing.assert_allclose(x[0], start, rtol=0, atol=REPLAN_START_ATOL)
-    status, doc = server.post(
-        "/api/fly", {"scenario": {"mpc": {"latency": "budget"}}, "mode": "mpc"}
-    )
-    assert status == 200, doc
-    assert doc["replan"]["latency"] == "budget"
     # Tracking answers carry no replan object: it is the MPC controller's own summary.
     status, doc = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
     assert status == 200 and "replan" not in doc
@@ -368,8 +372,10 @@ def test_control_rate_off_the_step_grid_is_400(server: Server):
 
 
 def test_infeasible_start_is_422(server: Server):
-    # Less thrust than weight (1.5 MN < 181 t * 9.81 m/s^2 = 1.78 MN): no landing exists.
-    status, doc = server.post("/api/solve", {"vehicle": {"max_thrust_n": 1.5e6}})
+    # Less thrust than weight (1.5 MN < 181 t * 9.81 m/s^2 = 1.78 MN): no landing exists. Few
+    # iterations: quick to fail, and the diagnosis names the same violations.
+    scenario = {"vehicle": {"max_thrust_n": 1.5e6}, "solver": {"max_iterations": 30}}
+    status, doc = server.post("/api/solve", scenario)
     assert status == 422
     assert doc["error"].startswith("starship-mj solve: error: IPOPT did not converge")
     # The elastic diagnosis names what cannot be met, with its amount and unit (solve --elastic).
@@ -615,3 +621,25 @@ def test_a_request_whose_client_hung_up_is_not_run(server: Server):
     assert server.session.jobs_run == 1  # only the test's own hold of the slot
     status, doc = server.post("/api/fly", {"scenario": {}, "mode": "tracking"})
     assert status == 200 and server.session.jobs_run == 2  # a live client's request runs
+
+
+@pytest.mark.parametrize(
+    ("fault", "line"),
+    [
+        (EnvironmentFailure("compiling ekf_step with cc failed (exit 1)"), "starship-mj solve:"),
+        (MemoryError(), "starship-mj serve: error: the environment failed POST /api/solve"),
+    ],
+)
+def test_the_machine_failing_a_solve_is_503_not_the_requests_fault(
+    server: Server, monkeypatch: pytest.MonkeyPatch, fault: BaseException, line: str
+):
+    # What the command line exits 6 for is not a bad request (400) nor a bug (500).
+    import optimize
+
+    def failing(*args: Any, **kwargs: Any) -> Any:
+        raise fault
+
+    monkeypatch.setattr(optimize, "solve", failing)
+    status, doc = server.post("/api/solve", {"initial": {"altitude_m": 577.0}})
+    assert status == 503, doc
+    assert doc["error"].startswith(line), doc
