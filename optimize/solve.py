@@ -43,7 +43,7 @@ from starship_mj.physics import (
     VehicleParams,
     scenario_params,
 )
-from starship_mj.planning import plan_model
+from starship_mj.planning import PlanModel, plan_model
 from starship_mj.scenario import Scenario
 from starship_mj.trajectory import Trajectory
 
@@ -143,6 +143,7 @@ def solve(
     guess: Trajectory | None = None,
     elastic_guess: bool = True,
     fatrop_fallback: bool = True,
+    hermite_guesses: int | None = None,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -201,6 +202,9 @@ def solve(
         With ``solver="fatrop"``: when FATROP fails (warm start, cold guesses, refinement), solve
         again with IPOPT and all of IPOPT's fallbacks (:func:`_ipopt_fallback`); FATROP then
         skips the altitude homotopy. Without it FATROP runs the homotopy itself.
+    hermite_guesses : int, optional
+        How many of the cold Hermite guesses to try, in their order (final time times 1, then
+        :data:`RETRY_TIME_FACTORS`); default all of them.
 
     Returns
     -------
@@ -208,22 +212,10 @@ def solve(
         ``iterations`` and ``solve_time_s`` add up every solver run of this call; ``solver``
         says which solver produced it.
     """
-    if solver not in SOLVERS:
-        raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    # scenario_params: the aero table is read and fitted once per content, not per solve.
-    model = plan_model(scenario, params if params is not None else scenario_params(scenario))
-    if warm_start is not None:
-        _check_warm_layout(warm_start, model.layout.names)
+    scenario, model, n = _checked_call(
+        scenario, params, solver, nodes, degree, warm_start, hermite_guesses
+    )
     p = model.params
-    n = int(nodes if nodes is not None else scenario.solver.nodes)
-    if n < 4:
-        raise SolveError(f"nodes must be >= 4, got {n}")
-    if degree < 1:
-        raise SolveError(f"degree must be >= 1, got {degree}")
-    if n != scenario.solver.nodes:  # the recorded scenario says what was solved
-        scenario = dataclasses.replace(
-            scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
-        )
     mesh = make_mesh(n, degree)
     x0, xf, derived = boundary_and_scaling(scenario, p)
     scaling = derived if scaling is None else scaling
@@ -271,7 +263,7 @@ def solve(
             build_time += cold.build_time_s if _fresh(cold) else 0.0
         attempts = [] if guess is None else [("given trajectory", _guess_args(cold, guess, mesh))]
         if guess is None or cold_fallback or warm:
-            attempts += _cold_guesses(cold, scenario, p, mesh)
+            attempts += _cold_guesses(cold, scenario, p, mesh)[:hermite_guesses]
         n_guesses += len(attempts)
         for label, args in attempts:
             solution = runs.run(cold, mesh, bounds, fixed_par, args, scenario, degree, label)
@@ -322,6 +314,7 @@ def solve(
             homotopy=homotopy,
             guess=guess,
             elastic_guess=elastic_guess,
+            hermite_guesses=hermite_guesses,
         )
     if raise_on_failure and not solution.success:
         raise SolveError(
@@ -330,6 +323,37 @@ def solve(
             f"{n} nodes)"
         )
     return solution
+
+
+def _checked_call(
+    scenario: Scenario,
+    params: VehicleParams | None,
+    solver: str,
+    nodes: int | None,
+    degree: int,
+    warm_start: Solution | None,
+    hermite_guesses: int | None,
+) -> tuple[Scenario, PlanModel, int]:
+    """:func:`solve`'s arguments checked before any work: ``(scenario as solved, its planned
+    model, nodes)``; the scenario records the node count actually solved."""
+    if solver not in SOLVERS:
+        raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    # scenario_params: the aero table is read and fitted once per content, not per solve.
+    model = plan_model(scenario, params if params is not None else scenario_params(scenario))
+    if warm_start is not None:
+        _check_warm_layout(warm_start, model.layout.names)
+    n = int(nodes if nodes is not None else scenario.solver.nodes)
+    if n < 4:
+        raise SolveError(f"nodes must be >= 4, got {n}")
+    if degree < 1:
+        raise SolveError(f"degree must be >= 1, got {degree}")
+    if hermite_guesses is not None and hermite_guesses < 1:
+        raise SolveError(f"hermite_guesses must be >= 1, got {hermite_guesses}")
+    if n != scenario.solver.nodes:  # the recorded scenario says what was solved
+        scenario = dataclasses.replace(
+            scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
+        )
+    return scenario, model, n
 
 
 def _check_warm_layout(warm_start: Solution, names: tuple[str, ...]) -> None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -31,10 +32,32 @@ from starship_mj.scenario import Wind
 from starship_mj.world.sensors import N_CHANNELS, PITCH_RATE, SensorModel
 from starship_mj.world.wind import steady_wind_north_m_s
 
+# Index of the north-acceleration bias state (m/s^2) in a filter that estimates it: right after
+# the rigid-body states, before the gyro bias (planned_navigation_rhs).
+NORTH_BIAS_STATE = N_STATES
+
 # Process noise (q_up, q_north in (m/s^2)^2/Hz, q_pitch in (rad/s^2)^2/Hz) for which the filter
 # is consistent on the seed plan flown through the realistic world (mean NEES 6.8 for 7 states;
 # 10x less is overconfident, NEES 65): bench/ekf_tuning.py, docs/world.md.
 DEFAULT_ACCEL_PSD = (1.0, 1.0, 1e-4)
+
+
+@dataclass(frozen=True)
+class NorthBias:
+    """How the navigation filter estimates the north-acceleration bias (``docs/world.md``,
+    "North-acceleration bias").
+
+    Attributes
+    ----------
+    prior_sigma_m_s2 : float
+        1-sigma of the bias at the start (m/s^2).
+    walk_psd_m2_s5 : float
+        Density of its random walk ((m/s^2)^2/s): how fast the unmodelled lateral force (a wind
+        the plan did not know, turbulence, aero scatter) may change along the flight.
+    """
+
+    prior_sigma_m_s2: float
+    walk_psd_m2_s5: float
 
 
 def rk4_map(rhs: Any, dt_s: float, substeps: int = 1) -> Any:
@@ -154,8 +177,8 @@ def _filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _Fi
 # filter's model, and building it (RK4 map, Jacobians, the fused step) costs milliseconds.
 _FILTER_MODELS: ContentCache[_FilterModel] = ContentCache(8)
 
-# The fused step compiled to C (starship_mj/cbuild.py): ~17 -> ~2 us a sample, bit for bit the
-# virtual machine's (tests/test_navigation.py), so a filter may switch at any flight. Compiling
+# The fused step compiled to C (starship_mj/cbuild.py): ~10x cheaper a sample, bit for bit the
+# virtual machine's (tests/test_ekf_native.py), so a filter may switch at any flight. Compiling
 # costs ~1-2 s once per filter model and machine (the library is cached on disk): a process
 # compiles from its COMPILE_AFTER_FILTERS-th filter of one model on (a campaign), and uses a
 # library already on disk from the first (a single flight never waits for the compiler).
@@ -170,24 +193,27 @@ class _NativeStep:
         self._step = step
         self.filters = 0  # made in this process
         self._source: str | None = None
+        self._path: Path | None = None  # where cbuild keeps (or will keep) the library
         self.call: Any | None = None  # the casadi.external, once built or found
         self.failed = False  # no compiler, or it failed: the virtual machine from then on
 
     def function(self) -> Any:
         """The step a new filter should call: compiled when it is (or now gets) built."""
         self.filters += 1
-        if self.call is None and not self.failed and not os.environ.get(cbuild.DISABLE_ENV):
+        if os.environ.get(cbuild.DISABLE_ENV):
+            return self._step
+        if self.call is None and not self.failed:
             self._find_or_build()
         return self._step if self.call is None else self.call
 
     def _find_or_build(self) -> None:
-        if self._source is None:
-            self._source = cbuild.casadi_source(self._step)
         folder = cbuild.cache_folder(CACHE_ENV, "ekf")
         name = self._step.name()
         try:
-            path = cbuild.library_path(self._source, name, folder, ("-lm",))
-            if path.exists() or self.filters >= COMPILE_AFTER_FILTERS:
+            if self._source is None or self._path is None or self._path.parent != folder:
+                self._source = cbuild.casadi_source(self._step)
+                self._path = cbuild.library_path(self._source, name, folder, ("-lm",))
+            if self._path.exists() or self.filters >= COMPILE_AFTER_FILTERS:
                 self.call = ca.external(
                     name, str(cbuild.build(self._source, name, folder, ("-lm",)))
                 )
@@ -201,16 +227,22 @@ def filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _Fil
     return _FILTER_MODELS.get(key, lambda: _filter_model(rhs, dt_s, substeps, measurement))
 
 
-def planned_navigation_rhs(params: VehicleParams, wind: Wind | None) -> Any:
+def planned_navigation_rhs(
+    params: VehicleParams, wind: Wind | None, north_bias: bool = False
+) -> Any:
     """The filter's dynamics in the world the plan knows: ``(x (6,), u) -> xdot (6,)``.
 
     With ``params.isp_s > 0`` the mass is known, not estimated: ``u = (throttle, gimbal,
     mass_kg)`` (the caller integrates the mass from the thrust it issued), else ``u =
     (throttle, gimbal)`` at the constant mass. ``wind`` is the steady shear, traced at the
     state's altitude (no turbulence, no gust: those stay process noise). Cached by content.
+
+    ``north_bias`` appends a 7th state, :data:`NORTH_BIAS_STATE`: a north-acceleration bias
+    ``b`` (m/s^2) added to ``v_north'``, a random walk (``b' = 0``): whatever pushes the vehicle
+    sideways that the model does not know (``docs/world.md``, "North-acceleration bias").
     """
-    key = content_hash(params, wind)
-    return _PLANNED_RHS.get(key, lambda: _planned_navigation_rhs(params, wind))
+    key = content_hash(params, wind, north_bias)
+    return _PLANNED_RHS.get(key, lambda: _planned_navigation_rhs(params, wind, north_bias))
 
 
 # Every navigating flight of a campaign asks for the plan's filter dynamics (~2 ms to trace);
@@ -218,14 +250,17 @@ def planned_navigation_rhs(params: VehicleParams, wind: Wind | None) -> Any:
 _PLANNED_RHS: ContentCache[Any] = ContentCache(8)
 
 
-def _planned_navigation_rhs(params: VehicleParams, wind: Wind | None) -> Any:
+def _planned_navigation_rhs(params: VehicleParams, wind: Wind | None, north_bias: bool) -> Any:
     ops = casadi_ops()
     has_mass = params.isp_s > 0
-    x = ca.SX.sym("x", N_STATES)
+    x = ca.SX.sym("x", N_STATES + (1 if north_bias else 0))
     u = ca.SX.sym("u", 3 if has_mass else 2)
     xs = [x[i] for i in range(N_STATES)] + ([u[2]] if has_mass else [])
     w = CALM_WIND_M_S if wind is None else (0.0, steady_wind_north_m_s(x[R_UP], wind, ops))
-    xdot = rhs(xs, [u[0], u[1]], params, ops, wind_m_s=w)[:N_STATES]
+    xdot = list(rhs(xs, [u[0], u[1]], params, ops, wind_m_s=w)[:N_STATES])
+    if north_bias:
+        xdot[V_NORTH] = xdot[V_NORTH] + x[NORTH_BIAS_STATE]
+        xdot.append(0)
     return ca.Function("planned_rhs", [x, u], [ca.vertcat(*xdot)], ["x", "u"], ["xdot"])
 
 
@@ -248,20 +283,27 @@ def navigation_measurement(n_states: int, gyro_bias: bool) -> Any:
 
 
 def white_acceleration_noise(
-    dt_s: float, accel_psd: Sequence[float], bias_psd: float | None = None
+    dt_s: float,
+    accel_psd: Sequence[float],
+    bias_psd: float | None = None,
+    north_bias_psd: float | None = None,
 ) -> np.ndarray:
     """Per-step process covariance of white accelerations on ``(r_up, r_north, v_up, v_north, phi, omega)``.
 
     ``accel_psd = (q_up, q_north, q_pitch)``: spectral densities ((m/s^2)^2/Hz, (rad/s^2)^2/Hz)
     of unmodelled accelerations (wind, lags) on each position-rate pair; each pair gets
-    ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``. ``bias_psd`` adds a random-walk bias state (last).
+    ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``. ``north_bias_psd`` ((m/s^2)^2/s) adds the random-walk
+    north-acceleration bias (:data:`NORTH_BIAS_STATE`), ``bias_psd`` a random-walk bias state
+    (last).
     """
-    n = N_CHANNELS + (0 if bias_psd is None else 1)
+    n = N_CHANNELS + (0 if north_bias_psd is None else 1) + (0 if bias_psd is None else 1)
     q = np.zeros((n, n))
     block = np.array([[dt_s**3 / 3.0, dt_s**2 / 2.0], [dt_s**2 / 2.0, dt_s]])
     pairs = ((R_UP, V_UP), (R_NORTH, V_NORTH), (PHI, OMEGA))
     for psd, (i, j) in zip(accel_psd, pairs, strict=True):
         q[np.ix_((i, j), (i, j))] = psd * block
+    if north_bias_psd is not None:
+        q[NORTH_BIAS_STATE, NORTH_BIAS_STATE] = north_bias_psd * dt_s
     if bias_psd is not None:
         q[-1, -1] = bias_psd * dt_s
     return q
@@ -472,6 +514,7 @@ def navigation_filter(
     initial_sigma: Sequence[float],
     accel_psd: Sequence[float] = DEFAULT_ACCEL_PSD,
     gyro_bias_sigma_rad_s: float = 0.0,
+    north_bias: NorthBias | None = None,
 ) -> ExtendedKalmanFilter:
     """The vehicle's navigation EKF at the sensor rate, with a gyro-bias state when it is uncertain.
 
@@ -488,18 +531,33 @@ def navigation_filter(
     accel_psd : sequence of 3 floats
         Process noise, see :func:`white_acceleration_noise`; default :data:`DEFAULT_ACCEL_PSD`.
     gyro_bias_sigma_rad_s : float
-        Prior 1-sigma of the gyro bias; > 0 adds the bias as a 7th (constant) state estimated
-        from the pitch and pitch-rate channels.
+        Prior 1-sigma of the gyro bias; > 0 adds the bias as a (constant) state estimated
+        from the pitch and pitch-rate channels, the last one.
+    north_bias : NorthBias, optional
+        When ``rhs`` carries the north-acceleration bias (:func:`planned_navigation_rhs` with
+        ``north_bias``): its prior 1-sigma and random-walk density.
     """
     dt = sensors.period_s
     estimate_bias = gyro_bias_sigma_rad_s > 0.0
-    sigma0 = [*initial_sigma, gyro_bias_sigma_rad_s] if estimate_bias else list(initial_sigma)
-    x_init = [*x0, 0.0] if estimate_bias else list(x0)
+    sigma0, x_init = list(initial_sigma), list(x0)
+    if (north_bias is not None) != (rhs.size1_in(0) == NORTH_BIAS_STATE + 1):
+        raise ValueError("the north bias's settings and the dynamics' bias state go together")
+    if north_bias is not None:
+        sigma0.append(north_bias.prior_sigma_m_s2)
+        x_init.append(0.0)
+    if estimate_bias:
+        sigma0.append(gyro_bias_sigma_rad_s)
+        x_init.append(0.0)
     model = with_gyro_bias(rhs) if estimate_bias else rhs
     return ExtendedKalmanFilter(
         model,
         dt,
-        white_acceleration_noise(dt, accel_psd, 0.0 if estimate_bias else None),
+        white_acceleration_noise(
+            dt,
+            accel_psd,
+            0.0 if estimate_bias else None,
+            None if north_bias is None else north_bias.walk_psd_m2_s5,
+        ),
         sensors.covariance(),
         x_init,
         np.diag(np.square(sigma0)),
