@@ -13,8 +13,10 @@ engine north: only the north axis sees it before the flip)::
     Y(t) = v(t) - v(0) + g t e_up  =  eta * X_T(t) + alpha * X_A(t)
 
 with ``X_T = integral of the model's thrust acceleration`` at the flown controls and the known
-mass, ``X_A`` the same for the aerodynamic force (in the plan's steady wind, plus the navigation's
-wind-error estimate when it has one: :attr:`ThrustToMassEstimate.wind_error_m_s`). ``eta`` is the
+mass, ``X_A`` the same for the aerodynamic force (in the plan's steady wind). The navigation
+filter's north-acceleration bias is not subtracted: that bias absorbs every unmodelled north
+acceleration, the engine's shortfall during the belly-flop included, which is this regression's
+signal. ``eta`` is the
 flown thrust-to-mass ratio over the model's; ``alpha`` absorbs the aerodynamic dispersion, which
 would otherwise be read as thrust. Least squares over every control instant with a Gaussian prior
 ``(1, 1)``: cumulative regressors make a constant estimation offset of ``v_up`` fade as ``X_T``
@@ -23,7 +25,6 @@ grows, and the prior keeps the estimate at the model until the data says otherwi
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 from starship_mj.layout import PHI, R_UP, V_NORTH, V_UP
@@ -59,7 +60,6 @@ class ThrustToMassEstimate:
         self.params = params
         self.wind = wind
         self._wrench = float_wrench(params, wind=wind is not None)
-        self._unit_wind = None if wind is None else dataclasses.replace(wind, speed_m_s=1.0)
         self.reset()
 
     def reset(self) -> None:
@@ -69,8 +69,7 @@ class ThrustToMassEstimate:
         self._t0_s = 0.0
         self._x_t = [0.0, 0.0]  # the regressors (m/s), (up, north)
         self._x_a = [0.0, 0.0]
-        # The navigation's estimate of the steady wind's error at its reference height (m/s).
-        self.wind_error_m_s = 0.0
+
         w_eta, w_alpha = 1.0 / ETA_PRIOR_SIGMA**2, 1.0 / ALPHA_PRIOR_SIGMA**2
         # Normal equations scaled by Y_SIGMA^2: S theta = b, S = sum X X' + prior.
         s2 = Y_SIGMA_M_S**2
@@ -89,8 +88,6 @@ class ThrustToMassEstimate:
             aero = self._wrench(v_up, v_north, phi, 0.0, 0.0)
         else:
             w_n = steady_wind_north_m_s(x[R_UP], self.wind)
-            if self.wind_error_m_s and self._unit_wind is not None:  # linear in its speed
-                w_n += self.wind_error_m_s * steady_wind_north_m_s(x[R_UP], self._unit_wind)
             total = self._wrench(v_up, v_north, phi, control[0], control[1], 0.0, w_n)
             aero = self._wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_n)
         thrust = ((total[0] - aero[0]) / mass_kg, (total[1] - aero[1]) / mass_kg)
