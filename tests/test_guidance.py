@@ -411,34 +411,3 @@ def test_replans_leave_a_throttle_margin_and_retry_at_full_throttle(
     assert replan["count"] > 0 and replan["failures"] == 0
     assert replan["full_throttle"] == replan["adopted"] == replan["count"]
     assert result.landed, result.detail
-
-
-@pytest.fixture(scope="module")
-def realistic_mpc():
-    """The realistic preset's plan and scenario (a world with actuators and a bias estimate)."""
-    import optimize
-    from starship_mj.scenario import resolve_scenario_arg
-
-    solution = optimize.solve(resolve_scenario_arg("realistic"))
-    assert solution.success
-    return solution.trajectory.base(), solution.scenario
-
-
-def test_mpc_answers_the_north_bias_as_the_tracking_mode(realistic_mpc):
-    """Between re-plans the MPC adds ``-bias_gain[i] * b`` to its correction: two controllers at
-    the same instant and state, one told a bias, differ by exactly that (before saturation)."""
-    reference, scenario = realistic_mpc
-    a = guidance.make_controller("mpc", reference, scenario, latency_default="budget")
-    b = guidance.make_controller("mpc", reference, scenario, latency_default="budget")
-    assert a._bias_gain is not None and a.memory is not None
-    bias = 0.05  # m/s^2: small, so no rate window or bound clips either command
-    b.observe_north_bias(bias)
-    x = tuple(float(v) for v in a.plan.states[0])
-    _, thr_a, gim_a = a.update(0.0, x, None)
-    _, thr_b, gim_b = b.update(0.0, x, None)
-    g = a.d.gains  # the gains at the plan's time-to-go on the reference
-    i = round((g.t_final_s - a.plan.end_s) / g.control_period_s)
-    k_thr, k_gim = a._bias_gain[min(max(i, 0), len(a._bias_gain) - 1)]
-    assert thr_b - thr_a == pytest.approx(-k_thr * bias, abs=ROUND_OFF)
-    assert gim_b - gim_a == pytest.approx(-k_gim * bias, abs=ROUND_OFF)
-    assert (thr_b, gim_b) != (thr_a, gim_a)

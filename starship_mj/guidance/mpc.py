@@ -209,10 +209,6 @@ class MPCController:
             self._plant = aware.plant
             self._aware_thr = aware.gain[:, 0, :].tolist()
             self._aware_gim = aware.gain[:, 1, :].tolist()
-        # The TV-LQR's answer to the navigation's north-acceleration bias (docs/tracking.md),
-        # at the same time-to-go as the state gains; None without a bias estimate.
-        bias_gain = g.bias_gain if aware is None else aware.bias_gain
-        self._bias_gain = None if bias_gain is None else bias_gain.tolist()
         self.estimate: ThrustToMassEstimate | None = None
         if design.scenario.mpc.thrust_estimate:
             self.estimate = ThrustToMassEstimate(g.nominal, g.wind)
@@ -231,7 +227,6 @@ class MPCController:
         if self.estimate is not None:
             self.estimate.reset()
         self.mass_kg = float(self.d.params.mass_kg)
-        self.north_bias_m_s2 = 0.0
         self._issued: tuple[float, float, float] | None = None  # (t, throttle, gimbal) last sent
         self.plan_history: list[PlanRecord] = []
         self.plan = _Plan(self.d.plan0, 0.0, plant=self._plant)
@@ -257,19 +252,6 @@ class MPCController:
         cmd = self._command(t, x, height_m)
         self._issued = (t, cmd[1], cmd[2])
         return cmd
-
-    def observe_north_bias(self, bias_m_s2: float) -> None:
-        """The navigation filter's latest north-acceleration bias (m/s^2): between re-plans the
-        tracking adds ``-bias_gain[i] * b``, as the ``tracking`` mode does."""
-        self.north_bias_m_s2 = float(bias_m_s2)
-
-    def _bias_answer(self, i: int) -> tuple[float, float] | None:
-        """``-bias_gain[i] * b`` (throttle, gimbal_rad), or None without a bias estimate."""
-        if self._bias_gain is None:
-            return None
-        k_thr, k_gim = self._bias_gain[i]
-        b = self.north_bias_m_s2
-        return -k_thr * b, -k_gim * b
 
     def _flown(self, t: float) -> tuple[float, float] | None:
         """The controls the engine flew since the last instant, as the controller knows them:
@@ -333,11 +315,8 @@ class MPCController:
         i = min(max(i, 0), len(self._gain_thr) - 1)
         if self.memory is not None:
             rows = (self._aware_thr[i], self._aware_gim[i], plan.z_refs[j], plan.c_refs[j])
-            return command_behind_actuators(g, self.memory, rows, t, x, self._bias_answer(i))
+            return command_behind_actuators(g, self.memory, rows, t, x)
         d_thr, d_gim = correction(self._gain_thr[i], self._gain_gim[i], plan.states[j], x[:6])
-        extra = self._bias_answer(i)
-        if extra is not None:
-            d_thr, d_gim = d_thr + extra[0], d_gim + extra[1]
         u_plan = plan.controls[j]
         return u_plan[0] + d_thr, u_plan[1] + d_gim
 
