@@ -517,6 +517,11 @@ class ExecutorHandle:
                 fut.cancel()
 
 
+# How long stop_pool waits for a stopped pool's manager thread (s): it ends within milliseconds
+# once the workers are reaped; the bound only keeps a wedged one from holding an interrupt.
+MANAGER_JOIN_S = 5.0
+
+
 def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
     # The workers leave SIGINT to this process and die on SIGTERM (interrupts.worker_init).
     return cf.ProcessPoolExecutor(max_workers=workers, initializer=interrupts.worker_init)
@@ -529,6 +534,7 @@ def stop_pool(pool: cf.Executor) -> None:
     The workers get SIGTERM (then SIGKILL if one lingers) and are joined, so none is left behind.
     """
     processes = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
         if proc.is_alive():
@@ -538,6 +544,11 @@ def stop_pool(pool: cf.Executor) -> None:
         if proc.is_alive():
             proc.kill()
             proc.join()
+    if manager is not None:
+        # Its last act closes the pool's wake-up pipe, which the interpreter's exit hook
+        # (concurrent.futures' _python_exit) writes to without the pool's lock: exiting while
+        # it runs printed "OSError: Bad file descriptor" with a traceback after an interrupt.
+        manager.join(timeout=MANAGER_JOIN_S)
 
 
 @contextmanager

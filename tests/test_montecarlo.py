@@ -386,3 +386,25 @@ def test_mpc_campaigns_are_identical_across_worker_counts(solution) -> None:
     assert one.touchdowns == two.touchdowns
     doc = mc.campaign_summary(one)
     assert {"pd", "mpc"} <= set(doc) and "tracking" not in doc
+
+
+# Pools a test stops: the pool's manager thread finishes only a few milliseconds after the
+# workers are reaped (without the wait, half of the stopped pools still had it running).
+STOPPED_POOLS = 5
+
+
+def test_a_stopped_pool_leaves_no_manager_thread_for_the_exit_hook() -> None:
+    """After :func:`montecarlo.stop_pool` (an interrupt's path) the pool's manager thread has
+    ended: the interpreter's exit hook then finds its wake-up pipe closed, instead of writing to
+    it while the thread closes it (an ``OSError: Bad file descriptor`` traceback at exit)."""
+    import time
+
+    for _ in range(STOPPED_POOLS):
+        pool = mc._new_pool(2)
+        running = [pool.submit(time.sleep, 30.0) for _ in range(2)]
+        time.sleep(0.2)  # the workers have started and are busy
+        manager = pool._executor_manager_thread
+        assert manager is not None and manager.is_alive()
+        mc.stop_pool(pool)
+        assert not manager.is_alive()
+        assert all(f.done() for f in running)
