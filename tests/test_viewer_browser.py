@@ -76,12 +76,19 @@ def test_slider_drag_redraws_the_landing(browser: Browser, viewer: ViewerThread)
 
     # Two changes at once (as a fast drag): the first cycle's flight is dropped before it runs,
     # so three jobs run (two solves, one flight) instead of four, and the second change is flown.
+    # The test holds the server's job slot until the page has dropped that flight: else, on a
+    # loaded machine, the server may start the flight before the hang-up reaches it.
     jobs, cycles = viewer.session.jobs_run, browser.execute(PAGE_STATE)["cycles"]
-    browser.execute(
-        "const el = document.getElementById('f-initial.north_m');"
-        "for (const v of [el.value - 4, el.value - 8]) {"
-        "  el.value = String(v); el.dispatchEvent(new Event('input', {bubbles: true})); }"
-    )
+    assert viewer.session._job.acquire(timeout=FIRST_DRAW_TIMEOUT_S)
+    try:
+        browser.execute(
+            "const el = document.getElementById('f-initial.north_m');"
+            "for (const v of [el.value - 4, el.value - 8]) {"
+            "  el.value = String(v); el.dispatchEvent(new Event('input', {bubbles: true})); }"
+        )
+        browser.wait_for("return viewer.busy && viewer.pending;", FIRST_DRAW_TIMEOUT_S)
+    finally:
+        viewer.session._job.release()
     browser.wait_for(
         f"return {SETTLED} && Number(document.body.dataset.cycles) >= arguments[0] + 2;",
         FIRST_DRAW_TIMEOUT_S,
