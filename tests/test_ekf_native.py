@@ -72,3 +72,16 @@ def test_without_a_compiler_or_switched_off_the_filter_keeps_the_virtual_machine
     monkeypatch.setenv(cbuild.DISABLE_ENV, "1")
     _, native = _fly_with(seed_solution, world, 1, monkeypatch, tmp_path / "ekf")
     assert native.call is None and not (tmp_path / "ekf").exists()
+
+
+def test_a_cache_folder_that_cannot_be_written_keeps_the_virtual_machine(
+    seed_solution, world, monkeypatch, tmp_path
+):
+    """The compiled step is only a faster equal: a cache path that is a file (mkdir fails, an
+    OSError) must not stop the flight; the virtual machine flies it, and flies it the same."""
+    reference, _ = _fly_with(seed_solution, world, 10**9, monkeypatch, tmp_path / "none")
+    taken = tmp_path / "a-file"
+    taken.write_text("not a folder")
+    flown, native = _fly_with(seed_solution, world, 1, monkeypatch, taken / "ekf")
+    assert native.call is None and native.failed
+    assert np.array_equal(flown.estimate, reference.estimate)

@@ -217,7 +217,10 @@ class _NativeStep:
                 self.call = ca.external(
                     name, str(cbuild.build(self._source, name, folder, ("-lm",)))
                 )
-        except EnvironmentFailure:
+        except (EnvironmentFailure, OSError, RuntimeError):
+            # No compiler, a cache folder that cannot be written, a library that does not load
+            # (casadi.external's RuntimeError): the virtual machine, bit for bit the same, flies
+            # on (as the native flights fall back to the Python path, sim/native.py).
             self.failed = True
 
 
