@@ -189,6 +189,8 @@ def test_a_child_interrupted_alone_stops_the_run_with_its_signal(tmp_path, monke
 
 # A forked child that has not solved within this time (s) has hung (it takes ~0.5 s).
 FORKED_CHILD_TIMEOUT_S = 60.0
+# The same BLAS product in the child: threads may split the sums differently, so round-off only.
+BLAS_ROUND_OFF = 1e-12
 
 
 def _solve_in_child(scenario, a, send) -> None:  # type: ignore[no-untyped-def]
@@ -220,4 +222,4 @@ def test_a_stage_forked_after_a_solve_still_solves_and_multiplies(seed_solution,
     child.join(timeout=FORKED_CHILD_TIMEOUT_S)
     assert child.exitcode == 0
     assert t_final_s == seed_solution.t_final_s  # the same NLP, the same arithmetic
-    np.testing.assert_allclose(product, expected, rtol=1e-12)
+    np.testing.assert_allclose(product, expected, rtol=BLAS_ROUND_OFF)
