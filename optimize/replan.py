@@ -6,8 +6,9 @@ audit. A re-plan needs none of that: the mesh, the scaling and the built solver 
 whole flight, only the start state (and the known mass) changes, and the previous plan's primal
 and dual values start IPOPT. :class:`Replanner` prepares all of it once from a solved plan and
 then runs IPOPT alone per re-plan; its result is the same as ``solve(problem, warm_start=...,
-refine=False, cold_fallback=False, homotopy=False)`` on the same mesh (tested), about 3 ms of
-set-up and extraction cheaper (``docs/guidance.md``, "Speed").
+refine=False, cold_fallback=False, homotopy=False)`` on the same mesh (tested), without
+``solve``'s per-call set-up and costate extraction (``docs/guidance.md``, "`mpc`: re-planning on
+board").
 """
 
 from __future__ import annotations
