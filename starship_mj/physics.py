@@ -199,24 +199,17 @@ def aero_coefficients(cos_a: Any, sin_a: Any, aero: AeroModel) -> tuple[Any, Any
     # Python floats from the tables (tolist; no NumPy scalars enter CasADi), or the tracer's
     # run-time parameters when the tables hold them (starship_mj/sim/native.py).
     cc, sc = aero.cos_coeffs.tolist(), aero.sin_coeffs.tolist()
-    cx, cz, cm = cc[0][0], cc[1][0], cc[2][0]
+    coeffs = [cc[j][0] for j in range(3)]  # cx, cz, cm
     ck, sk = 1.0, 0.0
     for k in range(1, aero.harmonics + 1):
         ck, sk = ck * cos_a - sk * sin_a, sk * cos_a + ck * sin_a
         # Skip exact zeros: the default table has a single harmonic per column.
-        if cc[0][k]:
-            cx = cx + cc[0][k] * ck
-        if sc[0][k]:
-            cx = cx + sc[0][k] * sk
-        if cc[1][k]:
-            cz = cz + cc[1][k] * ck
-        if sc[1][k]:
-            cz = cz + sc[1][k] * sk
-        if cc[2][k]:
-            cm = cm + cc[2][k] * ck
-        if sc[2][k]:
-            cm = cm + sc[2][k] * sk
-    return cx, cz, cm
+        for j in range(3):
+            if cc[j][k]:
+                coeffs[j] = coeffs[j] + cc[j][k] * ck
+            if sc[j][k]:
+                coeffs[j] = coeffs[j] + sc[j][k] * sk
+    return coeffs[0], coeffs[1], coeffs[2]
 
 
 # -- Force terms --------------------------------------------------------------------------------
