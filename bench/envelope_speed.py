@@ -8,6 +8,7 @@ seed's start is inside and the low-fast corner outside, and the tracking landed 
 feasible points with the outcome of every point that did not land.
 
     python bench/envelope_speed.py [--workers 2] [--sizes 7,21] [--modes tracking] [--json FILE]
+                                   [--check-infeasible] [--from-json FILE]
 
 Targets (docs/envelope.md): 21 x 21 <= 60 s and 7 x 7 <= 20 s on 2 cores; seed inside, low-fast corner
 outside; tracking lands >= 90 % of the feasible points of a moderate grid.
@@ -155,31 +156,54 @@ def print_rungs(doc: dict[str, Any]) -> None:
         )
 
 
-def check_infeasible(doc: dict[str, Any], clearance: bool) -> None:
+def check_infeasible(doc: dict[str, Any], clearance: bool, workers: int) -> None:
     """Run what the ladder skipped at every point it called infeasible: the full cold
-    ``optimize.solve`` (the Hermite guesses, the elastic guess, the altitude homotopy). A plan
-    that converges and stays above the ground there would be a false "infeasible"."""
+    ``optimize.solve`` (the Hermite guesses, the elastic guess, the altitude homotopy), in a pool
+    of ``workers`` processes. A plan that converges and stays above the ground there would be a
+    false "infeasible"."""
+    import concurrent.futures as cf
+
+    points = [
+        (i, j)
+        for j, row in enumerate(doc["verdict"])
+        for i, verdict in enumerate(row)
+        if verdict == "infeasible"
+    ]
+    jobs = [(doc["x"], doc["y"], i, j, clearance) for i, j in points]
+    with cf.ProcessPoolExecutor(workers) as pool:
+        got = list(pool.map(_full_cold_solve, jobs))
+    false = [g for g in got if g["converged"]]
+    cpu = sorted(g["cpu_s"] for g in got)
+    print(
+        f"  check: the full cold solve at the {len(points)} infeasible points converged at "
+        f"{len(false)} (CPU {sum(cpu):.1f} s, median {cpu[len(cpu) // 2] if cpu else 0:.2f} s)"
+        + "".join(
+            f"\n    FALSE INFEASIBLE at {g['x']:g}, {g['y']:g} (from {g['guess']})" for g in false
+        )
+    )
+
+
+def _full_cold_solve(job: tuple[dict[str, Any], dict[str, Any], int, int, bool]) -> dict[str, Any]:
+    """The default cold ``solve`` at one grid point (a worker of :func:`check_infeasible`)."""
+    import time
+
     from optimize.solve import plan_above_ground
     from starship_mj.envelope import Axis, point_scenario
 
+    xd, yd, i, j, clearance = job
     base = default_scenario()
     if clearance:
         base = with_plan_clearance(base)
-    x = Axis(doc["x"]["key"], tuple(doc["x"]["values"]))
-    y = Axis(doc["y"]["key"], tuple(doc["y"]["values"]))
-    false, n = [], 0
-    for j, row in enumerate(doc["verdict"]):
-        for i, verdict in enumerate(row):
-            if verdict != "infeasible":
-                continue
-            n += 1
-            sol = solve(point_scenario(base, x, y, i, j), raise_on_failure=False)
-            if sol.success and plan_above_ground(sol.trajectory):
-                false.append((x.values[i], y.values[j], sol.initial_guess))
-    print(
-        f"  check: the full cold solve at the {n} infeasible points converged at {len(false)}"
-        + "".join(f"\n    FALSE INFEASIBLE at {a:g}, {b:g} (from {g})" for a, b, g in false)
-    )
+    x, y = Axis(xd["key"], tuple(xd["values"])), Axis(yd["key"], tuple(yd["values"]))
+    c0 = time.process_time()
+    sol = solve(point_scenario(base, x, y, i, j), raise_on_failure=False)
+    return {
+        "x": x.values[i],
+        "y": y.values[j],
+        "converged": bool(sol.success and plan_above_ground(sol.trajectory)),
+        "guess": sol.initial_guess,
+        "cpu_s": time.process_time() - c0,
+    }
 
 
 def main() -> None:
@@ -200,6 +224,10 @@ def main() -> None:
         action="store_true",
         help="afterwards, solve every infeasible point with the full cold solve the ladder skipped",
     )
+    ap.add_argument(
+        "--from-json",
+        help="report (and check) the documents of an earlier --json instead of sweeping again",
+    )
     args = ap.parse_args()
     modes = tuple(m for m in args.modes.split(",") if m)
     print(
@@ -207,16 +235,23 @@ def main() -> None:
         f"benchmark; {args.workers} worker(s); modes {modes}; "
         f"clearance {args.clearance}"
     )
+    earlier: dict[str, Any] = {}
+    if args.from_json:
+        with open(args.from_json, encoding="utf-8") as f:
+            earlier = json.load(f)
     docs = {}
     for n in (int(s) for s in args.sizes.split(",")):
-        docs[n] = sweep(n, args.workers, modes, args.clearance == "on")
+        if args.from_json:
+            docs[n] = earlier[str(n)]
+        else:
+            docs[n] = sweep(n, args.workers, modes, args.clearance == "on")
         report(n, docs[n], modes)
+        if args.json:  # written after every grid, before the (long) check
+            with open(args.json, "w", encoding="utf-8") as f:
+                json.dump({str(k): v for k, v in docs.items()}, f)
         if args.check_infeasible:
-            check_infeasible(docs[n], args.clearance == "on")
+            check_infeasible(docs[n], args.clearance == "on", args.workers)
     print(f"\nload average after: {os.getloadavg()[0]:.2f}")
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump({str(k): v for k, v in docs.items()}, f)
 
 
 if __name__ == "__main__":

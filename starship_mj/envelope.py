@@ -549,7 +549,10 @@ def solve_chain(
     full: bool = True,
 ) -> Solved:
     """Solve ``chain`` in order, each point warm from the last solved one (first: ``start``);
-    ``full`` False: the warm rung alone (:func:`solve_point`)."""
+    ``full`` False: the warm rung alone (:func:`solve_point`), and only from the point's
+    predecessor: after the first point that fails, the rest of the chain is left unsolved (the
+    repair passes start those points from their own solved 4-neighbours, and the ladder then
+    takes the rest; docs/envelope.md, "Continuation")."""
     base = _base(payload)
     out: Solved = {}
     warm, warm_at = start, start_at
@@ -559,6 +562,8 @@ def solve_chain(
         out[(i, j)] = (result, sol)
         if sol is not None:
             warm, warm_at = sol, (i, j)
+        elif not full:
+            warm, warm_at = None, None
     return out
 
 

@@ -218,16 +218,19 @@ class _FakePlan:
 
 
 def _scripted_sweep(
-    monkeypatch, refuse: dict[tuple[int, int], set[tuple[int, int]]], progress: bool = False
+    monkeypatch,
+    refuse: dict[tuple[int, int], set[tuple[int, int]]],
+    progress: bool = False,
+    nx: int = 3,
 ):
-    """A 3 x 2 sweep (seed column 1, seed row 1) with a stand-in solve_point: a warm start of
-    point P from neighbour N converges unless N is in ``refuse[P]``; the rest of the ladder
-    (warm_rung False) never converges. Returns the document and the calls made."""
+    """An ``nx`` x 2 sweep (seed column nx // 2, seed row 1) with a stand-in solve_point: a warm
+    start of point P from neighbour N converges unless N is in ``refuse[P]``; the rest of the
+    ladder (warm_rung False) never converges. Returns the document and the calls made."""
     import concurrent.futures as cf
 
     from starship_mj import envelope
 
-    x = parse_axis("altitude_m=450:650:3")
+    x = parse_axis(f"altitude_m=450:650:{nx}")
     y = parse_axis("v_up_m_s=-143:-123:2")
     index = {(xv, yv): (i, j) for i, xv in enumerate(x.values) for j, yv in enumerate(y.values)}
     calls = []
@@ -236,6 +239,8 @@ def _scripted_sweep(
         at = index[(scenario.initial.altitude_m, scenario.initial.v_up_m_s)]
         source = warm.at if warm is not None else None
         rungs: tuple[str, ...] = ()
+        if warm is None and not full:  # as solve_point: nothing to continue from
+            return envelope.PointResult("unsolved", "not solved"), None
         if warm is not None and warm_rung:
             calls.append((at, source, "warm"))
             if source not in refuse.get(at, set()):
@@ -294,6 +299,17 @@ def test_a_point_no_neighbour_starts_goes_down_the_ladder_once(monkeypatch, caps
         "elastic from 4 start(s)",
         "cold guesses",
     ]
+
+
+def test_a_half_row_stops_at_its_first_failed_step(monkeypatch):
+    # Row 0 of a 5 x 2 grid, leftward from the seed column 2: (1, 0) fails from (2, 0). Its
+    # chain does not start (0, 0) from (2, 0), two columns away (no such step converged on the
+    # seed's box, bench/envelope_speed.py): the repair pass starts it from (0, 1) above.
+    doc, calls = _scripted_sweep(monkeypatch, {(1, 0): {(2, 0), (0, 0), (1, 1)}}, nx=5)
+    assert ((0, 0), (2, 0), "warm") not in calls
+    assert [c for c in calls if c[0] == (0, 0)] == [((0, 0), (0, 1), "warm")]
+    assert doc["ladder"][0][0] == ["warm from [0, 1]: Solve_Succeeded"]
+    assert doc["verdict"][0] == ["feasible", "infeasible", "feasible", "feasible", "feasible"]
 
 
 def test_confirmed_violation_thresholds():
