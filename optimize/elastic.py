@@ -65,6 +65,10 @@ ELASTIC_PENALTY = 1e4
 VIOLATION_TOL = 1e-6
 # The NLP solver's settings for the diagnosis.
 ELASTIC_MAX_ITER = 3000
+# Two starts agree (diagnose's stop_when_agreed) when they violate the same requirements by
+# amounts this close (relative): the same least-violation point reached twice. On the seed's
+# 21 x 21 box the starts that agree do so to the printed digit (docs/envelope.md).
+AGREE_REL_TOL = 1e-3
 
 
 @dataclass(frozen=True)
@@ -151,6 +155,7 @@ def diagnose(
     starts: Sequence[float | Trajectory] = (1.0,),
     max_iterations: int = ELASTIC_MAX_ITER,
     accept: Callable[[Trajectory], bool] | None = None,
+    stop_when_agreed: bool = False,
 ) -> Diagnosis:
     """Solve the least-violation problem of ``scenario`` (module docstring).
 
@@ -169,6 +174,9 @@ def diagnose(
         A check of a violation-free trajectory (e.g. that it stays above the ground between the
         collocation points too): one it refuses is recorded as ``"rejected"`` and the next start
         is tried; a rejected start never beats one that converged.
+    stop_when_agreed : bool
+        Also stop at the first start whose violations agree with an earlier start's
+        (:func:`agree`): two starts that reach the same least-violation point.
 
     Raises :class:`SolveError` only for bad arguments; a non-converged elastic solve is reported
     in :attr:`Diagnosis.status`.
@@ -194,6 +202,7 @@ def diagnose(
     ubg = np.full(lbg.size, np.inf)
     ubg[: shapes["n_equal"]] = 0.0
     best: Diagnosis | None = None
+    answers: list[Diagnosis] = []
     tried: list[dict[str, Any]] = []
     iterations, elapsed = 0, 0.0
     for start in starts:
@@ -214,14 +223,29 @@ def diagnose(
                 "iterations": int(stats.get("iter_count", 0)),
             }
         )
+        seen = best is not None and stop_when_agreed and any(agree(got, d) for d in answers)
+        answers.append(got)
         if best is None or _better(got, best):
             best = got
-        if best.status == "feasible":
+        if best.status == "feasible" or seen:
             break
     if best is None:
         raise SolveError("diagnose needs at least one start")
     return dataclasses.replace(
         best, iterations=iterations, solve_time_s=elapsed, starts=tuple(tried)
+    )
+
+
+def agree(a: Diagnosis, b: Diagnosis) -> bool:
+    """Whether two converged diagnoses found the same violation: both ``"infeasible"``, the same
+    violated requirements, each amount within :data:`AGREE_REL_TOL` (relative)."""
+    if a.status != "infeasible" or b.status != "infeasible":
+        return False
+    if a.violations.keys() != b.violations.keys():
+        return False
+    return all(
+        math.isclose(v["amount"], b.violations[k]["amount"], rel_tol=AGREE_REL_TOL)
+        for k, v in a.violations.items()
     )
 
 

@@ -144,6 +144,7 @@ def solve(
     elastic_guess: bool = True,
     fatrop_fallback: bool = True,
     hermite_guesses: int | None = None,
+    ipopt_extra: dict[str, Any] | None = None,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -205,6 +206,11 @@ def solve(
     hermite_guesses : int, optional
         How many of the cold Hermite guesses to try, in their order (final time times 1, then
         :data:`RETRY_TIME_FACTORS`); default all of them.
+    ipopt_extra : dict, optional
+        IPOPT options added to every IPOPT run of this call (its fallbacks' own solves
+        excepted), over the ``[solver]`` ones: e.g. the envelope's options that let a cold guess
+        fail sooner where a violation is confirmed (``docs/envelope.md``). Default none: the
+        results do not change.
 
     Returns
     -------
@@ -226,6 +232,7 @@ def solve(
         warm_options: bool, tol: float | None = None, max_iter: int | None = None
     ) -> BuiltNLP:
         opts = ipopt_options(scenario, verbose=verbose, warm=warm_options)
+        opts.update(ipopt_extra or {})
         if tol is not None:
             opts["tol"] = max(tol, opts["tol"])
         if max_iter is not None:
@@ -315,6 +322,7 @@ def solve(
             guess=guess,
             elastic_guess=elastic_guess,
             hermite_guesses=hermite_guesses,
+            ipopt_extra=ipopt_extra,
         )
     if raise_on_failure and not solution.success:
         raise SolveError(

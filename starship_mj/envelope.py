@@ -72,6 +72,12 @@ CONFIRMED_VIOLATION = {"m": 0.1, "m/s": 0.1, "deg": 0.1, "deg/s": 0.1, "kg": 1.0
 # docs/envelope.md), while at the points with no plan each guess costs 0.4-6 CPU s of
 # restoration-phase iterations before IPOPT reports local infeasibility.
 CONFIRMED_HERMITE_GUESSES = 1
+# IPOPT options of that cold guess: the heuristics for a problem expected to be infeasible
+# (restoration sooner, left only after a larger reduction of the violation). On the seed's
+# 21 x 21 box they end the failing guesses several times sooner, and every plan a cold guess
+# found there after a confirmed violation, they find too, sooner (bench/cold_rung_options.py;
+# figures in docs/envelope.md). Elsewhere (solve's own defaults) the options stay IPOPT's.
+CONFIRMED_IPOPT_OPTIONS: dict[str, Any] = {"expect_infeasible_problem": "yes"}
 # A plan's CM this far below its final (landing) altitude has met the ground on the way (m).
 BELOW_LANDING_TOL_M = 0.01
 # A flight that is not flown (no plan at the point).
@@ -310,6 +316,7 @@ class _Ladder:
             starts=starts,
             max_iterations=ELASTIC_MAX_ITERATIONS,
             accept=plan_above_ground,
+            stop_when_agreed=True,
         )
         self.iterations += found.iterations
         self.solve_s += found.solve_time_s
@@ -464,6 +471,7 @@ def _climb(
             elastic_guess=False,
             homotopy=False,
             hermite_guesses=CONFIRMED_HERMITE_GUESSES,
+            ipopt_extra=CONFIRMED_IPOPT_OPTIONS,
         )
     return ladder.solve("cold guesses, homotopy", guess=ladder.guess, elastic_guess=False)
 
@@ -1001,6 +1009,7 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
             "least-violation trajectory first and the altitude homotopy last), one task per "
             "point; repair passes again",
             "confirmed_hermite_guesses": CONFIRMED_HERMITE_GUESSES,
+            "confirmed_ipopt_options": dict(CONFIRMED_IPOPT_OPTIONS),
             "confirmed_violation": dict(CONFIRMED_VIOLATION),
             "repair_passes": result.repair_passes,
         },

@@ -17,7 +17,7 @@ from plan_reference import solve_reference
 
 import optimize
 from optimize.audit import audit
-from optimize.elastic import diagnose
+from optimize.elastic import agree, diagnose
 from optimize.solution import control_rates
 from optimize.solve import RATE_LIMITED_REFINE_PASSES
 from optimize.transcription import bernstein_derivative_matrix
@@ -196,6 +196,19 @@ def test_elastic_names_what_cannot_be_met() -> None:
     feasible = diagnose(SEED)
     assert feasible.status == "feasible" and feasible.violations == {}
     assert feasible.cost == pytest.approx(optimize.solve(SEED).cost, rel=ELASTIC_COST_REL_TOL)
+
+
+def test_elastic_stops_once_two_starts_agree() -> None:
+    # The same start three times reaches the same least-violation point: with stop_when_agreed
+    # the second one ends the diagnosis, without it all three run.
+    low = dataclasses.replace(_infeasible(), solver=dataclasses.replace(SEED.solver, nodes=20))
+    every = diagnose(low, starts=(1.0, 1.0, 1.0))
+    agreed = diagnose(low, starts=(1.0, 1.0, 1.0), stop_when_agreed=True)
+    assert len(every.starts) == 3 and len(agreed.starts) == 2
+    assert agree(every, agreed) and agreed.violations == every.violations
+    # A start that violates the same requirements by other amounts does not agree.
+    doubled = {k: dict(v, amount=2.0 * v["amount"]) for k, v in agreed.violations.items()}
+    assert not agree(dataclasses.replace(agreed, violations=doubled), agreed)
 
 
 def test_cli_elastic_writes_diagnosis_not_solution(tmp_path) -> None:

@@ -163,3 +163,19 @@ def test_hermite_guesses_limits_the_cold_guesses_tried(count: int):
     assert got.attempts == count and got.return_status == "Maximum_Iterations_Exceeded"
     with pytest.raises(SolveError, match="hermite_guesses"):
         optimize.solve(quick, hermite_guesses=0)
+
+
+def test_ipopt_extra_reaches_every_ipopt_run_of_the_call():
+    # The seed converges in 18 iterations; an extra option of 5 stops its cold guess there, and
+    # the same solve without extras still converges (the default changes nothing).
+    s = coarse_scenario()
+    capped = optimize.solve(
+        s,
+        raise_on_failure=False,
+        homotopy=False,
+        elastic_guess=False,
+        hermite_guesses=1,
+        ipopt_extra={"max_iter": 5},
+    )
+    assert capped.return_status == "Maximum_Iterations_Exceeded" and capped.iterations == 5
+    assert optimize.solve(s, hermite_guesses=1).success
