@@ -186,8 +186,8 @@ def test_elastic_diagnosis_decides_the_verdict(
             violation = {"amount": amount_m_s, "unit": "m/s"}
             return {"status": "infeasible", "violations": {"final.v_up": violation}}
 
-    def diagnose(scenario, starts, max_iterations, accept):
-        calls.append((scenario.initial.altitude_m, len(starts)))
+    def diagnose(scenario, starts, max_iterations, accept, stop_when_agreed):
+        calls.append((scenario.initial.altitude_m, len(starts), stop_when_agreed))
         return _Diagnosis()
 
     fake = types.ModuleType("optimize.elastic")
@@ -201,8 +201,9 @@ def test_elastic_diagnosis_decides_the_verdict(
     with cf.ThreadPoolExecutor(1) as pool:
         doc = envelope_document(run_envelope(base, x, y, (), executor=pool, progress=False))
     assert doc["feasible"] == [[False, True]]
-    # Only the point without a plan is diagnosed, from its neighbour's plan and 3 cold guesses.
-    assert calls == [(150.0, 4)]
+    # Only the point without a plan is diagnosed, from its neighbour's plan and 3 cold guesses,
+    # stopping once two of them agree.
+    assert calls == [(150.0, 4, True)]
     assert doc["verdict"][0][0] == verdict
     assert doc["diagnosis"][0][0]["violations"]["final.v_up"]["amount"] == amount_m_s
     assert doc["diagnosis"][0][1] is None
