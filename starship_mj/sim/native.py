@@ -64,7 +64,7 @@ from starship_mj.sim.callback import (
     parameter_vector,
 )
 from starship_mj.sim.flight_world import ActuatorControl
-from starship_mj.sim.tracking import TrackingController, correction
+from starship_mj.sim.tracking import DescentLaw, TrackingController, correction, terminal_law
 from starship_mj.world.actuators import TIME_EPS_S
 from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
 
@@ -129,12 +129,17 @@ def _c_struct() -> str:
     return "typedef struct {\n" + "\n".join(lines) + "\n} SmFlight;\n"
 
 
+# Python's min and max (first argument unless the second compares less/greater: NaN included),
+# before every generated function that saturates (codegen's fmin/fmax).
+_C_MIN_MAX = r"""
+static inline double sm_min(double a, double b) { return b < a ? b : a; }  /* Python min */
+static inline double sm_max(double a, double b) { return b > a ? b : a; }  /* Python max */
+"""
+
 # The hand-written part. Each block mirrors one Python function, operation for operation
 # (its name in the comment); tests/test_native.py flies both and compares every sample.
 _C_BODY = r"""
 static SmFlight* sm_flight = 0;
-static inline double sm_min(double a, double b) { return b < a ? b : a; }  /* Python min */
-static inline double sm_max(double a, double b) { return b > a ? b : a; }  /* Python max */
 
 void sm_install(SmFlight* f) { sm_flight = f; }
 
@@ -307,36 +312,20 @@ static double sm_lowest(SmFlight* f, double up, double phi) {
    (replay._track), TerminalDescent.due's test (without its latch: 1 returns to Python at the
    instant the switch is due), the gain row's index, and the generated sm_correction. */
 /* tracking.TerminalDescent.command on the true state, without actuator memory, wind or a planned
-   mass: the hover LQR's gimbal (_gimbal, upright trim) and the descent-rate profile's throttle,
-   each operation of the Python law in its order (tests/test_native.py compares every step). */
+   mass: the nominal aero f_up (float_wrench), then the generated sm_terminal_law (tracking.
+   terminal_law traced, upright trim, the nominal mass; _terminal_source). */
 static void sm_terminal(SmFlight* f, double height, const double* x) {
-    double up = x[0], north = x[1], v_up = x[2], v_north = x[3], phi = x[4], omega = x[5];
-    (void)up;
     double wrench[3 + MAX_EXTRA];
-    sm_nominal_f_up((const double*)f->PN, v_up, v_north, phi, 0.0, 0.0, 0.0, 0.0, 0, wrench);
-    double aero_up = wrench[0]; /* float_wrench(nominal)(v_up, v_north, phi, 0.0, 0.0)[0] */
-    const double lateral[4] = {north - f->final_north, v_north, phi - 0.0, omega};
-    double gimbal = 0.0 - f->k_lat[0] * lateral[0];
-    for (int j = 1; j < 4; j++) gimbal = gimbal - f->k_lat[j] * lateral[j];
-    gimbal = sm_min(sm_max(gimbal, -f->gim_max), f->gim_max);
-    double h = sm_max(height, 0.0);
-    double profile = f->descent_gain * h;
-    double v_cmd, a_ff;
-    if (profile > f->touchdown_speed) {
-        v_cmd = -profile;
-        a_ff = -f->descent_gain * v_up;
-    } else {
-        v_cmd = -f->touchdown_speed;
-        a_ff = 0.0;
-    }
-    double a_cmd = a_ff + f->speed_gain * (v_cmd - v_up);
-    double need = f->nom_mass * (f->nom_g + a_cmd) - aero_up;
-    double cos_t = sm_max(cos(phi + gimbal), 0.2);
-    double throttle = need / (f->nom_thrust * cos_t);
-    throttle = sm_min(sm_max(throttle, f->thr_lo), f->thr_hi);
+    sm_nominal_f_up((const double*)f->PN, x[2], x[3], x[4], 0.0, 0.0, 0.0, 0.0, 0, wrench);
+    const double in[] = {x[1], f->final_north, x[2], x[3], x[4], x[5], height, wrench[0],
+                         f->nom_mass, f->k_lat[0], f->k_lat[1], f->k_lat[2], f->k_lat[3],
+                         f->gim_max, f->descent_gain, f->touchdown_speed, f->speed_gain,
+                         f->nom_g, f->nom_thrust, f->thr_lo, f->thr_hi};
+    double out[2];
+    sm_terminal_law(in, out);
     f->w = 0.0;
-    f->c_thr = throttle;
-    f->c_gim = gimbal;
+    f->c_thr = out[0];
+    f->c_gim = out[1];
 }
 
 static long sm_feedback(SmFlight* f, long k, double t, const mjData* d) {
@@ -525,7 +514,8 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     head += "".join(f"#define {k} {v}\n" for k, v in defines.items())
     nominal = _physics_source(params, 0.0, False, extra=False, name="sm_nominal_f_up")
     physics = _physics_source(params, cm_offset_m, wind)
-    return head + _c_struct() + physics + nominal + _law_source() + _C_BODY
+    laws = _law_source() + _terminal_source()
+    return head + _c_struct() + _C_MIN_MAX + physics + nominal + laws + _C_BODY
 
 
 def _law_source() -> str:
@@ -545,6 +535,42 @@ def _law_source() -> str:
         "static void sm_correction(const double* kt, const double* kg, const double* r,\n"
         "                          const double* x, double* out) {\n"
         f"{body}\n    out[0] = d_thr;\n    out[1] = d_gim;\n}}\n"
+    )
+
+
+# The inputs of the generated sm_terminal_law, in the order sm_terminal fills them.
+TERMINAL_INPUTS = (
+    "north", "final_north", "v_up", "v_north", "phi", "omega", "height", "aero_up", "mass",
+    "kl0", "kl1", "kl2", "kl3", *DescentLaw._fields,
+)  # fmt: skip
+
+
+def terminal_lines() -> list[str]:
+    """:func:`~starship_mj.sim.tracking.terminal_law` traced on the plain law's inputs (upright
+    trim, no rate window): lines computing ``throttle``, ``gimbal`` from
+    :data:`TERMINAL_INPUTS`."""
+    n_law = len(DescentLaw._fields)
+
+    def law(*args: Any) -> Any:
+        *values, ops = args
+        north, final_north, v_up, v_north, phi, omega, height, aero_up, mass = values[:9]
+        k_lat, constants = values[9:13], DescentLaw(*values[13 : 13 + n_law])
+        lateral = [north - final_north, v_north, phi - 0.0, omega]
+        return terminal_law(
+            lateral, k_lat, 0.0, None, v_up, phi, height, aero_up, mass, constants, ops
+        )
+
+    return trace(law, TERMINAL_INPUTS, ("throttle", "gimbal"))
+
+
+def _terminal_source() -> str:
+    """``sm_terminal_law``: :func:`terminal_lines` in C, ``in`` in :data:`TERMINAL_INPUTS`'
+    order (``sm_terminal`` fills it)."""
+    reads = [f"const double {name} = in[{i}];" for i, name in enumerate(TERMINAL_INPUTS)]
+    body = "\n".join(f"    {line}" for line in (*reads, *c_statements(terminal_lines())))
+    return (
+        "static void sm_terminal_law(const double* in, double* out) {\n"
+        f"{body}\n    out[0] = throttle;\n    out[1] = gimbal;\n}}\n"
     )
 
 

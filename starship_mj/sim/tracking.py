@@ -24,8 +24,9 @@ Gains are designed on the nominal vehicle (the reference's scenario); the flown 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -34,13 +35,16 @@ from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.physics import (
     BASE_SLICE,
     CONTROL_NAMES,
+    FLOAT_OPS,
     G0_M_S2,
     N_CONTROLS,
     N_STATES,
+    PHI,
     R_NORTH,
     R_UP,
     V_NORTH,
     V_UP,
+    Ops,
     VehicleParams,
     casadi_rhs_function,
     params_from_scenario,
@@ -541,6 +545,11 @@ class TerminalDescent:
         # The controller's replay of its own commands (set by a law designed behind the
         # actuators); with it the gimbal comes from the hover LQR on the augmented plant.
         self.memory: ActuatorMemory | None = None
+        self.law = DescentLaw.from_gains(gains)
+        # Plain-float gains of the hover LQR (ideal and behind the actuators).
+        self._k_lat = gains.lateral_gain.tolist()
+        aware = gains.actuator_aware
+        self._k_aware = None if aware is None else aware.lateral_gain.tolist()
 
     def reset(self) -> None:
         """Back to the phase before the switch."""
@@ -571,41 +580,30 @@ class TerminalDescent:
         hover LQR behind the actuators and the command is recorded in the memory.
         """
         g = self.g
-        p = g.nominal
-        up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
         memory = self.memory if g.actuator_aware is not None and t_s is not None else None
-        aero_up, gimbal = self._gimbal(x, memory, t_s)
-        h = max(height, 0.0)
-        profile = g.descent_gain_1_s * h
-        if profile > g.touchdown_speed_m_s:
-            v_cmd = -profile
-            a_ff = -g.descent_gain_1_s * v_up  # d/dt(-k h) = -k v_up
-        else:
-            v_cmd = -g.touchdown_speed_m_s
-            a_ff = 0.0
-        a_cmd = a_ff + g.speed_loop_gain_1_s * (v_cmd - v_up)
-        mass = p.mass_kg if self.mass_kg is None else self.mass_kg
-        need = mass * (p.gravity_m_s2 + a_cmd) - aero_up
-        cos_t = max(math.cos(phi + gimbal), 0.2)
-        throttle = need / (p.max_thrust_n * cos_t)
-        lo, hi = g.throttle_bounds
-        throttle = min(max(throttle, lo), hi)
+        aero_up, lateral, k_lat, delta_eq, window = self._lateral(x, memory, t_s)
+        mass = g.nominal.mass_kg if self.mass_kg is None else self.mass_kg
+        throttle, gimbal = terminal_law(
+            lateral, k_lat, delta_eq, window, x[V_UP], x[PHI], height, aero_up, mass, self.law
+        )
         if self.mass_kg is not None:
             self.mass_kg -= g.mass_flow_kg_s * throttle * g.control_period_s
         if memory is not None:
             memory.issue(t_s, (throttle, gimbal))  # type: ignore[arg-type]
         return throttle, gimbal
 
-    def _gimbal(
+    def _lateral(
         self, x: tuple[float, ...], memory: ActuatorMemory | None, t_s: float | None
-    ) -> tuple[float, float]:
-        """``(aero f_up (N), gimbal_rad)``: the hover LQR about the steady-wind trim.
+    ) -> tuple[float, list[float], Any, float, tuple[float, float] | None]:
+        """``(aero f_up (N), lateral state, its gain, delta_eq, rate window)`` of the hover LQR
+        about the steady-wind trim (the inputs of :func:`terminal_law`).
 
         Without wind the trim is upright with the gimbal centred. In the plan's steady wind the
         aero force and moment it adds are cancelled by a pitch ``phi_eq`` and a gimbal
         ``delta_eq`` (:attr:`TrackingGains.lateral_trim` on the hover linearisation), and the
         LQR acts on the deviations from them. With ``memory`` (behind the actuators) the gain is
-        the augmented one and the actuator states are measured from ``delta_eq`` too.
+        the augmented one, the actuator states are measured from ``delta_eq`` too, and the
+        gimbal is kept inside what the rate-limited lag follows (the window; None without).
         """
         g = self.g
         up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
@@ -625,18 +623,84 @@ class TerminalDescent:
             f_up = self._wrench(v_up, v_north, phi, 0.0, 0.0)[0]  # = wrench(x, (0, 0), p)[0]
         lateral = [north - g.final_north_m, v_north, phi - phi_eq, omega]
         aware = g.actuator_aware
+        window = None
         if memory is not None and aware is not None:
             lateral.extend(v - delta_eq for v in memory.channel_augmentation(t_s, _GIMBAL))  # type: ignore[arg-type]
-            k_lat = aware.lateral_gain
-        else:
-            k_lat = g.lateral_gain
-        gimbal = delta_eq - k_lat[0] * lateral[0]
-        for j in range(1, len(lateral)):
-            gimbal = gimbal - k_lat[j] * lateral[j]
-        if memory is not None and aware is not None and aware.rate_window:
-            lo_rate, hi_rate = memory.rate_window(t_s, _GIMBAL)  # type: ignore[arg-type]
-            gimbal = min(max(gimbal, lo_rate), hi_rate)
-        return f_up, min(max(gimbal, -g.gimbal_max_rad), g.gimbal_max_rad)
+            if aware.rate_window:
+                window = memory.rate_window(t_s, _GIMBAL)  # type: ignore[arg-type]
+            return f_up, lateral, self._k_aware, delta_eq, window
+        return f_up, lateral, self._k_lat, delta_eq, window
+
+
+class DescentLaw(NamedTuple):
+    """The terminal law's constants (:func:`terminal_law`; the nominal vehicle's numbers)."""
+
+    gimbal_max_rad: float
+    descent_gain_1_s: float
+    touchdown_speed_m_s: float
+    speed_loop_gain_1_s: float
+    gravity_m_s2: float
+    max_thrust_n: float
+    throttle_min: float
+    throttle_max: float
+
+    @classmethod
+    def from_gains(cls, g: TrackingGains) -> DescentLaw:
+        """The constants of the design ``g``."""
+        p = g.nominal
+        lo, hi = g.throttle_bounds
+        return cls(
+            g.gimbal_max_rad,
+            g.descent_gain_1_s,
+            g.touchdown_speed_m_s,
+            g.speed_loop_gain_1_s,
+            p.gravity_m_s2,
+            p.max_thrust_n,
+            lo,
+            hi,
+        )
+
+
+def terminal_law(
+    lateral: Sequence[Any],
+    k_lat: Sequence[Any],
+    delta_eq: Any,
+    window: tuple[Any, Any] | None,
+    v_up: Any,
+    phi: Any,
+    height_m: Any,
+    aero_up_n: Any,
+    mass_kg: Any,
+    law: DescentLaw,
+    ops: Ops = FLOAT_OPS,
+) -> tuple[Any, Any]:
+    """``(throttle, gimbal_rad)`` of the terminal descent (``docs/tracking.md``, phase 2).
+
+    The gimbal is the hover LQR ``delta_eq - k_lat . lateral``, kept inside the rate ``window``
+    (None: none) and the gimbal bound. The throttle flies the descent-rate profile
+    ``v_up_cmd = -max(v_td, k h)`` (``h`` the leg height, m) with the loop gain
+    ``speed_loop_gain_1_s`` through the nominal vertical dynamics: the thrust that gives the
+    commanded acceleration at ``mass_kg`` against gravity and the aero force ``aero_up_n`` (N),
+    saturated. Written with ``ops`` only (arithmetic, ``fmin``/``fmax``/``where``), so
+    :mod:`starship_mj.codegen` traces it: the native C law is generated from it.
+    """
+    gimbal = delta_eq - k_lat[0] * lateral[0]
+    for j in range(1, len(lateral)):
+        gimbal = gimbal - k_lat[j] * lateral[j]
+    if window is not None:
+        gimbal = ops.fmin(ops.fmax(gimbal, window[0]), window[1])
+    gimbal = ops.fmin(ops.fmax(gimbal, -law.gimbal_max_rad), law.gimbal_max_rad)
+    h = ops.fmax(height_m, 0.0)
+    k = law.descent_gain_1_s
+    profile = k * h
+    above = profile > law.touchdown_speed_m_s
+    v_cmd = ops.where(above, -profile, -law.touchdown_speed_m_s)
+    a_ff = ops.where(above, -k * v_up, 0.0)  # d/dt(-k h) = -k v_up on the profile
+    a_cmd = a_ff + law.speed_loop_gain_1_s * (v_cmd - v_up)
+    need = mass_kg * (law.gravity_m_s2 + a_cmd) - aero_up_n
+    cos_t = ops.fmax(ops.cos(phi + gimbal), 0.2)
+    throttle = need / (law.max_thrust_n * cos_t)
+    return ops.fmin(ops.fmax(throttle, law.throttle_min), law.throttle_max), gimbal
 
 
 def leg_height_m(gains: TrackingGains, x: tuple[float, ...], height_m: float | None) -> float:
