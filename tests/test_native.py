@@ -21,6 +21,7 @@ from starship_mj.scenario import resolve_scenario_arg
 from starship_mj.sim import fly
 from starship_mj.sim import native as native_module
 from starship_mj.sim.callback import CallbackHandle
+from starship_mj.world import ekf as ekf_module
 from starship_mj.world.build import build_world
 
 pytestmark = pytest.mark.usefixtures("c_compiler")  # conftest: skip, or fail in CI
@@ -250,3 +251,100 @@ def test_a_compiled_text_is_loaded_from_the_disk_cache(seed_params, monkeypatch,
     monkeypatch.setattr(cbuild, "_compile", no_compiler)
     lib = native_module.library(source)
     assert hasattr(lib, "sm_run")
+
+
+@pytest.fixture
+def compiled_filter(monkeypatch, tmp_path):
+    """The navigation filter's fused step compiled from the first filter on (own cache), so the
+    native loop can run the sensors and the filter itself (``NativeHandle.take_world``)."""
+    monkeypatch.setattr(ekf_module, "COMPILE_AFTER_FILTERS", 1)
+    monkeypatch.setenv(ekf_module.CACHE_ENV, str(tmp_path / "ekf"))
+    ekf_module._FILTER_MODELS.clear()
+    yield
+    ekf_module._FILTER_MODELS.clear()
+
+
+def _counting(monkeypatch, owner, name):
+    calls = []
+    original = getattr(owner, name)
+
+    def counted(*args, **kwargs):
+        calls.append(args)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, counted)
+    return calls
+
+
+def test_the_worlds_events_run_in_c_and_fly_the_same(
+    realistic_solution, compiled_filter, monkeypatch
+):
+    """Dispersed realistic cases: the native loop samples the sensors, runs the compiled EKF
+    step, the tracking law behind the actuators with its memory and the commands into the
+    actuators (open loop: the commands alone) until the terminal switch; every array and the
+    summary are the Python path's, and Python saw only the first instant and the terminal
+    phase."""
+    from starship_mj.sim import replay
+    from starship_mj.sim.flight_world import Navigation
+
+    ref, scenario = realistic_solution.trajectory, realistic_solution.scenario
+    ctx = mc._context(mc.make_payload(ref, scenario))
+    updates = _counting_updates(monkeypatch)
+    issues = _counting(monkeypatch, replay, "_issue_command")
+    samples = _counting(monkeypatch, Navigation, "sample")
+    vehicle = mc.draw_dispersions(scenario.dispersions, 5, 2)
+    world_draws = draw_world(scenario.dispersions, 5, 2, mc.TRUNCATION_SIGMA)
+    for row, world_row in zip(vehicle, world_draws, strict=True):
+        x0, flown, offset = mc.dispersed_case(ctx.nominal_state, ctx.params, row)
+        kw = {"initial_state": x0, "flown_params": flown, "cm_offset_m": offset}
+        kw["world"] = ctx.world_for(world_row)
+        python = fly(ref, scenario, "open-loop", native=False, **kw)
+        issues.clear()
+        native = fly(ref, scenario, "open-loop", native=True, **kw)
+        _assert_same_flight(python, native)
+        assert len(issues) == 1  # t = 0; C issued every later command
+        python = fly(ref, scenario, "tracking", native=False, **kw)
+        python_instants, python_samples = list(updates), len(samples)
+        updates.clear()
+        native = fly(ref, scenario, "tracking", native=True, **kw)
+        native_samples = len(samples) - python_samples
+        _assert_same_flight(python, native)
+        switch_s = python.summary()["terminal_phase_start_s"]
+        assert switch_s is not None and python_instants[0] == 0.0
+        assert updates == [t for t in python_instants if t == 0.0 or t >= switch_s]
+        # Python sampled at t = 0 and after the switch instant (C sampled at it).
+        assert native_samples == 1 + sum(t > switch_s for t in python_instants)
+        updates.clear()
+        samples.clear()
+
+
+def test_the_loop_hands_the_worlds_events_back_where_it_cannot_go_on(
+    realistic_solution, compiled_filter, monkeypatch
+):
+    """The C loop stops running the world's events at an engine out and where the pre-drawn
+    sensor noise ends; Python carries on from the same state: the same flights."""
+    from starship_mj.world import sensors
+
+    ref, scenario = realistic_solution.trajectory, realistic_solution.scenario
+    ctx = mc._context(mc.make_payload(ref, scenario))
+    world = ctx.world_for(draw_world(scenario.dispersions, 3, 1, mc.TRUNCATION_SIGMA)[0])
+    propellant = dataclasses.replace(world.propellant, dry_mass_kg=0.97 * ctx.params.mass_kg)
+    engine_out = dataclasses.replace(world, propellant=propellant)
+    updates = _counting_updates(monkeypatch)
+    python = fly(ref, scenario, "tracking", world=engine_out, native=False)
+    python_instants = list(updates)
+    updates.clear()
+    native = fly(ref, scenario, "tracking", world=engine_out, native=True)
+    assert python.outcome == "engine_out"
+    # Out of propellant before the terminal switch: the law ran in C up to it, none after.
+    assert python_instants[-1] < python.engine_out_s and len(python_instants) > 100
+    assert updates == [0.0]
+    _assert_same_flight(python, native)
+    # Blocks of 64 samples (1.28 s at 50 Hz): C has the first block only and hands back there.
+    monkeypatch.setattr(sensors, "NOISE_BLOCK", 64)
+    python = fly(ref, scenario, "tracking", world=world, native=False)
+    updates.clear()
+    native = fly(ref, scenario, "tracking", world=world, native=True)
+    _assert_same_flight(python, native)
+    period = 1.0 / scenario.tracking.control_rate_hz
+    assert updates[0] == 0.0 and updates[1] == pytest.approx(64 * period)

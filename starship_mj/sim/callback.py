@@ -137,7 +137,9 @@ class StepLoop:
     (``hull_points``, bounding radius ``contact_radius_m``) may reach the ground within the step
     plus ``margin_m``. Rows ``k`` of ``states`` (n, 6: north, up, phi, v_north, v_up, omega) and
     ``mass_kg`` (n,) are the state at the start of step ``k``; ``commands`` (n, 2) row ``k`` is
-    the flown ``(throttle, gimbal)`` of step ``k`` (its last stage's).
+    the flown ``(throttle, gimbal)`` of step ``k`` (its last stage's). A loop that runs the
+    world's events itself (:meth:`CallbackHandle.take_world`) records row ``k`` of ``issued``
+    (n, 2: the controller's command in effect), ``estimates`` and ``sigmas`` (n, 6: what it saw).
     """
 
     stage: StageControl
@@ -154,6 +156,9 @@ class StepLoop:
     mass_kg: np.ndarray
     contact_off: bool = True
     engine_out: bool = False
+    issued: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    estimates: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
+    sigmas: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
 
 
 @dataclass
@@ -201,6 +206,18 @@ class CallbackHandle:
         The reference path: the caller runs the law at each instant (the native loop takes the
         tracking law before its terminal switch, ``starship_mj/sim/native.py``).
         """
+        return False
+
+    # The last step at which the loop sampled the sensors itself (take_world); -1: never.
+    navigated_k = -1
+
+    def take_world(
+        self, controller: Any, foot_points: Any, steps_per_control: int, world: Any
+    ) -> bool:
+        """Whether :meth:`run` runs the world's events itself (the sensor samples, the filter, the
+        law and the commands into the actuators of ``world``, a
+        :class:`~starship_mj.sim.flight_world.FlightWorld`): never here (the native loop does,
+        for the laws it can, ``starship_mj/sim/native.py``)."""
         return False
 
     def run(self, k: int, k_stop: int) -> tuple[int, int]:

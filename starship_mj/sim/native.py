@@ -63,9 +63,9 @@ from starship_mj.sim.callback import (
     force_callback,
     parameter_vector,
 )
-from starship_mj.sim.flight_world import ActuatorControl
+from starship_mj.sim.flight_world import ActuatorControl, Navigation
 from starship_mj.sim.tracking import DescentLaw, TrackingController, correction, terminal_law
-from starship_mj.world.actuators import TIME_EPS_S
+from starship_mj.world.actuators import TIME_EPS_S, FlownActuators
 from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
 
 DISABLE_ENV = cbuild.DISABLE_ENV  # set (to anything): fly the Python path only
@@ -73,6 +73,8 @@ DISABLE_ENV = cbuild.DISABLE_ENV  # set (to anything): fly the Python path only
 CACHE_ENV = "STARSHIP_MJ_NATIVE_CACHE"
 _MAX_EXTRA = 4  # extra states the struct holds (the mass: 1)
 _MAX_HULL = 64  # outline points
+_MAX_HISTORY = 8  # commands the actuator memory holds (the delay's)
+_MAX_Z = 32  # the actuator-aware law's augmented state
 
 _D, _L, _P = ctypes.c_double, ctypes.c_long, ctypes.c_void_p
 # The flight's shared state: ONE definition, read by ctypes and written out as the C struct.
@@ -107,6 +109,27 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("terminal", _L), ("since_k", _L), ("PN", _P), ("final_north", _D), ("k_lat", _D * 4),
     ("gim_max", _D), ("thr_lo", _D), ("thr_hi", _D), ("descent_gain", _D), ("touchdown_speed", _D),
     ("speed_gain", _D), ("nom_mass", _D), ("nom_g", _D), ("nom_thrust", _D),
+    # the world's events in C (_WorldInC): commands into the world's actuators at the control
+    # instants (replay._issue_command), the actuator-aware law (law = 2) and the navigation
+    ("world_c", _L), ("ev_k", _L), ("latency", _D), ("cmd_thr", _P),
+    ("cmd_gim", _P), ("cmd_n", _L), ("cmd_lo", _D), ("cmd_hi", _D), ("cmd_gmax", _D),
+    ("issued", _D * 2), ("issued_rows", _P), ("seg_cap", _L),
+    # the law behind the actuators (TrackingController._behind_actuators) and its memory
+    ("aw_nz", _L), ("aw_fn", _P), ("aw_kt", _P), ("aw_kg", _P), ("aw_ref", _P), ("aw_cref", _P), ("aw_kb", _P),
+    ("aw_b", _D), ("aw_window", _L), ("aw_lagged", _L * 2), ("aw_n_lagged", _L),
+    ("aw_m", _L), ("aw_hist", _D * (2 * _MAX_HISTORY)), ("sat_lo", _D), ("sat_hi", _D),
+    ("sat_gmax", _D), ("mem_ideal", _L * 2), ("mem_rate", _D * 2), ("mem_lag", _D * 2),
+    ("mem_latency", _D), ("pl_rate", _D * 2), ("pl_lag", _D * 2), ("pl_latency", _D),
+    ("pl_period", _D), ("mem_start", _P), ("mem_flown", _P), ("mem_cmd", _P), ("mem_n", _L),
+    ("mem_cap", _L),
+    # the navigation (Navigation.sample with the compiled EKF step)
+    ("nav", _L), ("nav_steps", _L), ("nav_k", _L), ("noise", _P), ("noise_n", _L),
+    ("sens_scale", _D * 7), ("sens_bias", _D * 6), ("ekf_fn", _P), ("ekf_args", _P),
+    ("ekf_ress", _P), ("ekf_iw", _P), ("ekf_w", _P), ("ekf_arg", _P), ("ekf_res", _P),
+    ("ekf_n", _L), ("ekf_nstate", _L), ("ekf_u0", _L), ("ekf_z0", _L), ("ekf_nres", _L),
+    ("nav_mass_on", _L), ("nav_mass", _D), ("nav_flow", _D), ("nav_period", _D),
+    ("nav_bias_on", _L), ("est", _D * 6), ("est_sigma", _D * 6), ("est_bias", _D),
+    ("est_bias_sigma", _D), ("est_leg", _D), ("est_rows", _P), ("sig_rows", _P),
     # the settling loop (SettleLoop)
     ("is_hull", _P), ("settle_steps", _L), ("stop_decided", _L), ("n_rest", _L),
     ("tip_over_deg", _D), ("e_max", _D), ("g_acc", _D), ("feet_l", _D), ("radius_sq", _D),
@@ -164,10 +187,10 @@ static void sm_stage_control(SmFlight* f, double t, double* thr, double* gim) {
     *gim = gimbal;
 }
 
-/* actuators.ActuatorChannel.advance */
-static double sm_channel(SmFlight* f, int c, double flown, double command, double dt) {
-    if (f->ideal[c]) return command;
-    double tau = f->lag_s[c], rate = f->rate_max[c];
+/* actuators.ActuatorChannel.advance on one channel's numbers */
+static double sm_advance_channel(long ideal, double rate, double tau, double flown,
+                                 double command, double dt) {
+    if (ideal) return command;
     double error = command - flown;
     double direction = error > 0.0 ? 1.0 : -1.0;
     double band = rate * tau;
@@ -178,6 +201,11 @@ static double sm_channel(SmFlight* f, int c, double flown, double command, doubl
         error = direction * band;
     }
     return command - error * exp(-dt / tau);
+}
+
+/* actuators.ActuatorChannel.advance of the flown channel c */
+static double sm_channel(SmFlight* f, int c, double flown, double command, double dt) {
+    return sm_advance_channel(f->ideal[c], f->rate_max[c], f->lag_s[c], flown, command, dt);
 }
 
 /* flight_world.ActuatorControl.__call__ */
@@ -350,6 +378,191 @@ static long sm_feedback(SmFlight* f, long k, double t, const mjData* d) {
     return 0;
 }
 
+/* actuators.FlownActuators.value over pieces (start, flown, command; n of them) of a model
+   (per channel: ideal, rate limit, lag) */
+static void sm_pieces_value(const double* start, const double* flown, const double* cmd, long n,
+                            const long* ideal, const double* rate, const double* lag, double t,
+                            double* out) {
+    double x = t + TIME_EPS;
+    long lo = 0, hi = n;
+    while (lo < hi) {  /* bisect_right */
+        long mid = (lo + hi) / 2;
+        if (x < start[mid]) hi = mid; else lo = mid + 1;
+    }
+    long k = lo - 1;
+    if (k < 0) k = 0;
+    double dt = sm_max(t - start[k], 0.0);
+    out[0] = sm_advance_channel(ideal[0], rate[0], lag[0], flown[2 * k], cmd[2 * k], dt);
+    out[1] = sm_advance_channel(ideal[1], rate[1], lag[1], flown[2 * k + 1], cmd[2 * k + 1], dt);
+}
+
+/* actuators.FlownActuators.command: the piece of a command issued at t (room: the caller's) */
+static void sm_pieces_command(double* start, double* flown, double* cmd, long* n,
+                              const long* ideal, const double* rate, const double* lag,
+                              double latency, double t, const double* c) {
+    double effect = t + latency;
+    double value[2];
+    sm_pieces_value(start, flown, cmd, *n, ideal, rate, lag, effect, value);
+    long i = *n;
+    start[i] = effect;
+    flown[2 * i] = value[0];
+    flown[2 * i + 1] = value[1];
+    cmd[2 * i] = c[0];
+    cmd[2 * i + 1] = c[1];
+    *n = i + 1;
+}
+
+/* the controller's ActuatorMemory: value(t) and issue(t, c) */
+static void sm_memory_value(SmFlight* f, double t, double* out) {
+    sm_pieces_value((const double*)f->mem_start, (const double*)f->mem_flown,
+                    (const double*)f->mem_cmd, f->mem_n, f->mem_ideal, f->mem_rate, f->mem_lag,
+                    t, out);
+}
+
+static void sm_memory_issue(SmFlight* f, double t, const double* c) {
+    sm_pieces_command((double*)f->mem_start, (double*)f->mem_flown, (double*)f->mem_cmd,
+                      &f->mem_n, f->mem_ideal, f->mem_rate, f->mem_lag, f->mem_latency, t, c);
+    for (long h = f->aw_m - 1; h > 0; h--) {
+        f->aw_hist[2 * h] = f->aw_hist[2 * h - 2];
+        f->aw_hist[2 * h + 1] = f->aw_hist[2 * h - 1];
+    }
+    if (f->aw_m) { f->aw_hist[0] = c[0]; f->aw_hist[1] = c[1]; }
+}
+
+typedef void (*sm_correction_fn)(const double*, const double*, const double*, const double*,
+                                 double*);
+
+/* tracking.TrackingController.update behind the actuators before the switch: TerminalDescent.due's
+   test (1: the terminal law is due, Python's from here), the gain row, and
+   tracking.command_behind_actuators (aw_fn: tracking.correction generated for z = [x, memory],
+   _correction_function) */
+static long sm_aware(SmFlight* f, double t, const double* x, double height) {
+    if (height <= f->law_switch_h || t > f->law_t_switch) return 1;
+    long i = (long)(t / f->law_period + 1e-6);
+    if (i > f->law_n - 1) i = f->law_n - 1;
+    double z[MAX_Z], y[2], d[2], c[2];
+    long nz = f->aw_nz, p = 0;
+    for (; p < 6; p++) z[p] = x[p];
+    sm_memory_value(f, t, y);
+    for (long j = 0; j < f->aw_n_lagged; j++) z[p++] = y[f->aw_lagged[j]];
+    for (long h = 0; h < f->aw_m; h++) { z[p++] = f->aw_hist[2 * h]; z[p++] = f->aw_hist[2 * h + 1]; }
+    ((sm_correction_fn)f->aw_fn)((const double*)f->aw_kt + nz * i,
+                                 (const double*)f->aw_kg + nz * i,
+                                 (const double*)f->aw_ref + nz * i, z, d);
+    if (f->aw_kb) {
+        const double* kb = (const double*)f->aw_kb + 2 * i;
+        double e0 = 0.0 - kb[0] * f->aw_b, e1 = 0.0 - kb[1] * f->aw_b;
+        d[0] = d[0] + e0;
+        d[1] = d[1] + e1;
+    }
+    const double* cref = (const double*)f->aw_cref + 2 * i;
+    c[0] = cref[0] + d[0];
+    c[1] = cref[1] + d[1];
+    if (f->aw_window) {
+        for (int j = 0; j < 2; j++) {
+            if (isinf(f->pl_rate[j]) || f->pl_lag[j] == 0.0) continue;
+            double ahead[2];
+            sm_memory_value(f, t + f->pl_latency, ahead);
+            double span = f->pl_rate[j] * (f->pl_lag[j] + f->pl_period);
+            c[j] = sm_min(sm_max(c[j], ahead[j] - span), ahead[j] + span);
+        }
+    }
+    double out[2];
+    out[0] = sm_min(sm_max(c[0], f->sat_lo), f->sat_hi);
+    out[1] = sm_min(sm_max(c[1], -f->sat_gmax), f->sat_gmax);
+    sm_memory_issue(f, t, out);
+    f->w = 0.0;
+    f->c_thr = out[0];
+    f->c_gim = out[1];
+    return 0;
+}
+
+/* replay._issue_command: the command at control instant j (row j of the command tables, as the
+   stage control forms it) into the world's actuators */
+static void sm_issue(SmFlight* f, long j, double t) {
+    double c[2];
+    if (j < f->cmd_n) {
+        c[0] = f->w * ((const double*)f->cmd_thr)[j] + f->c_thr;
+        c[1] = f->w * ((const double*)f->cmd_gim)[j] + f->c_gim;
+    } else {
+        c[0] = f->c_thr;
+        c[1] = f->c_gim;
+    }
+    if (f->sat) {
+        if (c[0] < f->cmd_lo) c[0] = f->cmd_lo;
+        else if (c[0] > f->cmd_hi) c[0] = f->cmd_hi;
+        if (c[1] < -f->cmd_gmax) c[1] = -f->cmd_gmax;
+        else if (c[1] > f->cmd_gmax) c[1] = f->cmd_gmax;
+    }
+    sm_pieces_command((double*)f->seg_start, (double*)f->seg_flown, (double*)f->seg_cmd,
+                      &f->seg_n, f->ideal, f->rate_max, f->lag_s, f->latency, t, c);
+    f->issued[0] = c[0];
+    f->issued[1] = c[1];
+}
+
+typedef int (*sm_casadi_fn)(const double**, double**, long long*, double*, int);
+
+/* flight_world.Navigation.sample (the EKF, a sample after the first): the sensors' reading of
+   the true state x (pre-drawn unit noise), the fused step under the last issued command; 1: not
+   here (no noise drawn so far, a non-finite step: Python's sample decides) */
+static long sm_navigate(SmFlight* f, long k, const double* x) {
+    long j = k / f->nav_steps;
+    if (j >= f->noise_n) return 1;
+    const double* e = (const double*)f->noise + 7 * j;
+    double* arg = (double*)f->ekf_arg;
+    const double* res = (const double*)f->ekf_res;
+    long u0 = f->ekf_u0, z0 = f->ekf_z0;
+    arg[u0] = f->issued[0];
+    arg[u0 + 1] = f->issued[1];
+    if (f->nav_mass_on) arg[u0 + 2] = f->nav_mass;
+    for (int i = 0; i < 6; i++) arg[z0 + i] = (x[i] + f->sens_bias[i]) + f->sens_scale[i] * e[i];
+    ((sm_casadi_fn)f->ekf_fn)((const double**)f->ekf_args, (double**)f->ekf_ress,
+                              (long long*)f->ekf_iw, (double*)f->ekf_w, 0);
+    for (long i = 0; i < f->ekf_nres; i++)
+        if (!isfinite(res[i])) return 1;
+    for (long i = 0; i < f->ekf_nstate; i++) arg[i] = res[i];
+    if (f->nav_mass_on) f->nav_mass -= f->nav_flow * f->issued[0] * f->nav_period;
+    const double* sigma = res + f->ekf_nres - f->ekf_n;
+    for (int i = 0; i < 6; i++) { f->est[i] = arg[i]; f->est_sigma[i] = sigma[i]; }
+    if (f->nav_bias_on) { f->est_bias = arg[6]; f->est_bias_sigma = sigma[6]; f->aw_b = arg[6]; }
+    f->est_leg = sm_lowest_of(f->foot, f->n_foot, f->est[0], f->est[4]);
+    f->nav_k = k;
+    return 0;
+}
+
+/* replay._fly_powered's events at step k (the sensor sample, the law, the command) in C;
+   1: Python's from here (what was done at k is marked in nav_k) */
+static long sm_world_events(SmFlight* f, long k, double t, const mjData* d) {
+    const double x[6] = {d->qpos[1], d->qpos[0], d->qvel[1], d->qvel[0], d->qpos[2], d->qvel[2]};
+    if (f->nav && k % f->nav_steps == 0 && f->nav_k != k && sm_navigate(f, k, x)) return 1;
+    if (k % f->law_sub != 0 || f->engine_out) return 0;
+    if (f->seg_n >= f->seg_cap || (f->law == 2 && f->mem_n >= f->mem_cap)) return 1;
+    if (f->law == 2) {
+        const double* seen = f->nav ? f->est : x;
+        double height = f->nav ? f->est_leg : sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
+        if (sm_aware(f, t, seen, height)) return 1;
+    }
+    sm_issue(f, k / f->law_sub, t);
+    return 0;
+}
+
+static void sm_world_rows(SmFlight* f, long k) {
+    double* issued = (double*)f->issued_rows + 2 * k;
+    issued[0] = f->issued[0];
+    issued[1] = f->issued[1];
+    if (f->nav) {
+        double* est = (double*)f->est_rows + 6 * k;
+        double* sig = (double*)f->sig_rows + 6 * k;
+        for (int i = 0; i < 6; i++) { est[i] = f->est[i]; sig[i] = f->est_sigma[i]; }
+    }
+}
+
+static void sm_world_off(SmFlight* f) {
+    f->world_c = 0;
+    f->nav = 0;
+    if (f->law == 2) f->law = 0;
+}
+
 /* callback.CallbackHandle.run: steps k .. k_stop - 1 */
 long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
     double dt = f->dt, radius = f->contact_radius;
@@ -359,8 +572,17 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
     while (k < k_stop) {
         double t = (double)k * dt;
         /* the caller ran the law at k_start; an engine out ends it (replay._fly_powered) */
-        if (f->law && k != k_start && !f->engine_out && k % f->law_sub == 0
+        if (f->law == 1 && k != k_start && !f->engine_out && k % f->law_sub == 0
             && sm_feedback(f, k, t, d)) { status = STEP_LAW; break; }
+        if (f->world_c) {
+            if (k != f->ev_k && sm_world_events(f, k, t, d)) {
+                sm_world_off(f);
+                status = STEP_LAW;
+                break;
+            }
+            f->ev_k = k;
+            sm_world_rows(f, k);
+        }
         double up = d->qpos[1], phi = d->qpos[2], v_up = d->qvel[1], omega = d->qvel[2];
         double* row = states + 6 * k;
         row[0] = d->qpos[0]; row[1] = up; row[2] = phi;
@@ -384,6 +606,7 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
         if (f->dry_mass != 0.0 && !f->engine_out && f->z[0] <= f->dry_mass) { status = STEP_DRY; break; }
         if (d->ncon) { status = STEP_CONTACT; break; }
     }
+    if (status != STEP_DONE && f->world_c) sm_world_off(f);  /* Python's from the next event on */
     f->k_now = k;
     return status;
 }
@@ -494,6 +717,7 @@ def _source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
 def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     defines = {
         "MAX_EXTRA": _MAX_EXTRA,
+        "MAX_Z": _MAX_Z,
         "TIME_EPS": repr(TIME_EPS_S),
         "SHEAR_MIN": repr(float(SHEAR_MIN_ALTITUDE_M)),
         "TWO_PI": repr(2.0 * math.pi),
@@ -518,10 +742,10 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     return head + _c_struct() + _C_MIN_MAX + physics + nominal + laws + _C_BODY
 
 
-def _law_source() -> str:
+def _law_source(n: int = N_STATES, name: str = "sm_correction", storage: str = "static ") -> str:
     """``sm_correction``: :func:`~starship_mj.sim.tracking.correction` traced (its arithmetic, in
-    its order) on one gain row ``kt``/``kg``, reference row ``r`` and state ``x``."""
-    n = N_STATES
+    its order) on one gain row ``kt``/``kg``, reference row ``r`` and state ``x`` of ``n``
+    entries (the actuator-aware law's ``sm_correction_aware``: its augmented state's)."""
     names = [f"{a}{j}" for a in ("kt", "kg", "r", "x") for j in range(n)]
 
     def law(*args: Any) -> Any:
@@ -532,7 +756,7 @@ def _law_source() -> str:
     reads = [f"const double {a}{j} = {a}[{j}];" for a in ("kt", "kg", "r", "x") for j in range(n)]
     body = "\n".join(f"    {line}" for line in (*reads, *lines))
     return (
-        "static void sm_correction(const double* kt, const double* kg, const double* r,\n"
+        f"{storage}void {name}(const double* kt, const double* kg, const double* r,\n"
         "                          const double* x, double* out) {\n"
         f"{body}\n    out[0] = d_thr;\n    out[1] = d_gim;\n}}\n"
     )
@@ -575,6 +799,23 @@ def _terminal_source() -> str:
 
 
 # -- Compile once per text, cache by content ------------------------------------------------------
+
+_CORRECTIONS: dict[int, tuple[ctypes.CDLL, int]] = {}  # by state size: the library, the address
+
+
+def _correction_function(n: int) -> int:
+    """The address of :func:`~starship_mj.sim.tracking.correction` generated in C for ``n``
+    states (``sm_aware`` calls it: the actuator-aware law's augmented state), compiled once per
+    ``n`` into its own library."""
+    known = _CORRECTIONS.get(n)
+    if known is None:
+        with _LIBS_LOCK:
+            text = _law_source(n, "sm_correction_n", storage="")
+            path = build(text, "correction", cache_folder(CACHE_ENV, "native"), ("-lm",))
+            lib = ctypes.CDLL(str(path))
+            known = _CORRECTIONS[n] = (lib, int(ctypes.cast(lib.sm_correction_n, _P).value or 0))
+    return known[1]
+
 
 _LIBS: dict[str, ctypes.CDLL] = {}  # by source text
 _LIBS_LOCK = threading.Lock()
@@ -640,11 +881,159 @@ class _NativeExtra:
         return [self._flight.z[j] for j in range(len(self.names))]
 
 
-def _array(values: Any, keep: list[np.ndarray]) -> int:
+_SYMBOLS: dict[tuple[str, str], tuple[int, tuple[int, ...]]] = {}
+
+
+def _casadi_symbol(path: Path, symbol: str) -> tuple[int, tuple[int, ...]]:
+    """The address of a CasADi-generated function in its compiled library and its work sizes
+    ``(n_arg, n_res, n_iw, n_w)`` (CasADi's calling convention: ``symbol_work``)."""
+    key = (str(path), symbol)
+    known = _SYMBOLS.get(key)
+    if known is None:
+        lib = ctypes.CDLL(str(path))
+        sizes = [ctypes.c_longlong() for _ in range(4)]
+        work = getattr(lib, f"{symbol}_work")
+        work.restype = ctypes.c_int
+        work(*(ctypes.byref(v) for v in sizes))
+        address = int(ctypes.cast(getattr(lib, symbol), _P).value or 0)
+        known = _SYMBOLS[key] = (address, tuple(max(int(v.value), 1) for v in sizes))
+        _LOADED.append(lib)
+    return known
+
+
+_LOADED: list[ctypes.CDLL] = []  # the libraries _SYMBOLS' addresses live in (never unloaded)
+
+
+def _array(values: Any, keep: list[Any]) -> int:
     """A C-contiguous float64 copy of ``values``, kept alive by ``keep``; its address."""
     a = np.ascontiguousarray(np.asarray(values, dtype=float))
     keep.append(a)
     return int(a.ctypes.data)
+
+
+class _Pieces:
+    """Actuator pieces (:class:`~starship_mj.world.actuators.FlownActuators`' start times, flown
+    values at the start, commands) in C-visible arrays: the struct's ``<prefix>_start``,
+    ``_flown``, ``_cmd``, ``_n`` and ``_cap`` fields (``seg``: the world's, ``mem``: the
+    controller's memory)."""
+
+    def __init__(self, flight: _Flight, prefix: str) -> None:
+        self._flight, self._prefix = flight, prefix
+        self.start, self.flown, self.cmd = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2))
+        self.n = 0  # pieces the Python object holds too
+
+    def reserve(self, size: int) -> None:
+        """Room for ``size`` pieces (C appends up to the capacity)."""
+        if size <= self.start.size:
+            return
+        start, flown, cmd = np.zeros(size), np.zeros((size, 2)), np.zeros((size, 2))
+        start[: self.n], flown[: self.n], cmd[: self.n] = (
+            self.start[: self.n],
+            self.flown[: self.n],
+            self.cmd[: self.n],
+        )
+        self.start, self.flown, self.cmd = start, flown, cmd
+        f, p = self._flight, self._prefix
+        setattr(f, f"{p}_start", start.ctypes.data)
+        setattr(f, f"{p}_flown", flown.ctypes.data)
+        setattr(f, f"{p}_cmd", cmd.ctypes.data)
+        setattr(f, f"{p}_cap", size)
+
+    def extend(self, pieces: Sequence[tuple[float, Sequence[float], Sequence[float]]]) -> None:
+        """Append pieces of the Python object (grown by doubling)."""
+        n = self.n + len(pieces)
+        if n > self.start.size:
+            self.reserve(2 * n)
+        for i, (start_s, flown_value, command) in enumerate(pieces, self.n):
+            self.start[i] = start_s
+            self.flown[i] = flown_value
+            self.cmd[i] = command
+        self.n = n
+        setattr(self._flight, f"{self._prefix}_n", n)
+
+    def adopt_into(self, flown: FlownActuators) -> None:
+        """The pieces C appended into the Python object (the same floats)."""
+        n = int(getattr(self._flight, f"{self._prefix}_n"))
+        if n > self.n:
+            rows = slice(self.n, n)
+            flown.adopt(
+                self.start[rows].tolist(), self.flown[rows].tolist(), self.cmd[rows].tolist()
+            )
+            self.n = n
+
+
+class _WorldInC:
+    """The world's events of one flight in the C loop (``sm_world_events``): the sensor samples
+    with the compiled EKF step, the law behind the actuators (or a constant command) and the
+    commands into the world's actuators, at the same instants and in the same order as
+    :func:`~starship_mj.sim.replay._fly_powered` runs them in Python.
+
+    :meth:`begin` copies the Python objects' state into C after Python's own events at the first
+    instant; :meth:`pull` copies C's back (pieces, memory, estimate, filter) after each run, so
+    Python carries on exactly where C handed back (a terminal switch, an engine out, no noise
+    drawn that far, a non-finite filter step).
+    """
+
+    def __init__(self, handle: NativeHandle, controller: Any, world: Any, aware: bool) -> None:
+        self.handle, self.controller, self.world = handle, controller, world
+        f = handle.flight
+        self.memory_pieces = _Pieces(f, "mem") if aware else None
+        self.nav: Navigation | None = world.navigation
+        self.pending = True
+        self.samples = 0  # EKF steps C ran (after begin)
+
+    def begin(self, k: int) -> None:
+        """C takes the events from step ``k`` on (Python ran those at ``k``)."""
+        h, f = self.handle, self.handle.flight
+        a = self.world.actuators
+        pending = a.flown.segments_since(h._segments.n)
+        if pending:
+            h._segments.extend(pending)
+        last_command = a.flown.segments_since(h._segments.n - 1)[0][2]
+        f.issued[0], f.issued[1] = last_command
+        f.ev_k = f.nav_k = k
+        self.samples = k
+        memory = getattr(self.controller, "memory", None)
+        if self.memory_pieces is not None and memory is not None:
+            self.memory_pieces.extend(memory.flown.segments_since(0))
+            for h_i, (thr, gim) in enumerate(memory.history):
+                f.aw_hist[2 * h_i], f.aw_hist[2 * h_i + 1] = thr, gim
+            f.aw_b = self.controller.north_bias_m_s2
+            f.law = 2
+        nav = self.nav
+        if nav is not None:
+            f.nav_mass_on = int(nav.mass_kg is not None)
+            f.nav_mass = 0.0 if nav.mass_kg is None else nav.mass_kg
+            f.nav_bias_on = int(nav.north_bias_m_s2 is not None)
+            for i in range(6):
+                f.est[i], f.est_sigma[i] = nav.estimate[i], nav.sigma[i]
+            assert nav.leg_height_m is not None
+            f.est_leg = nav.leg_height_m
+            f.nav = 1
+        f.world_c = 1
+        self.pending = False
+
+    def pull(self) -> None:
+        """C's pieces, memory, bias and navigation into the Python objects."""
+        h, f = self.handle, self.handle.flight
+        h._segments.adopt_into(self.world.actuators.flown)
+        memory = getattr(self.controller, "memory", None)
+        if self.memory_pieces is not None and memory is not None:
+            self.memory_pieces.adopt_into(memory.flown)
+            memory.history = [(f.aw_hist[2 * i], f.aw_hist[2 * i + 1]) for i in range(f.aw_m)]
+        nav = self.nav
+        if nav is not None and f.nav_k > 0 and f.nav_k != self.samples:
+            self.samples = f.nav_k
+            nav.estimate = tuple(f.est)
+            nav.sigma = tuple(f.est_sigma)
+            nav.leg_height_m = f.est_leg
+            if nav.mass_kg is not None:
+                nav.mass_kg = f.nav_mass
+            if nav.north_bias_m_s2 is not None:
+                nav.north_bias_m_s2, nav.north_bias_sigma_m_s2 = f.est_bias, f.est_bias_sigma
+                self.controller.observe_north_bias(f.est_bias)
+            assert nav.ekf is not None
+            nav.ekf.adopt_external_steps()
 
 
 class NativeHandle:
@@ -671,7 +1060,10 @@ class NativeHandle:
         self._law: TrackingController | None = None  # the law run() runs (take_law)
         self._m, self._d = model._address, data._address
         f = self.flight = _Flight()
-        self._keep: list[np.ndarray] = []
+        self._keep: list[Any] = []
+        self._segments = _Pieces(f, "seg")  # the world's actuator pieces
+        self._world: _WorldInC | None = None  # the world's events the loop runs (take_world)
+        self._took_world = False
         f.data = data._address
         f.P = _array(parameter_vector(params, cm_offset_m), self._keep)
         self.actuators = control if isinstance(control, ActuatorControl) else None
@@ -705,9 +1097,7 @@ class NativeHandle:
         for j, channel in enumerate((a.model.throttle, a.model.gimbal)):
             f.ideal[j] = int(channel.ideal)
             f.rate_max[j], f.lag_s[j] = channel.rate_max, channel.lag_s
-        self._seg_start, self._seg_flown, self._seg_cmd = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2))  # fmt: skip
-        self._n_segments = 0
-        self._add_segments(a.flown.segments_since(0))  # the piece in effect from the start
+        self._segments.extend(a.flown.segments_since(0))  # the piece in effect from the start
 
     def _set_wind(self, wind: WindField) -> None:
         f = self.flight
@@ -753,39 +1143,15 @@ class NativeHandle:
         a = self.actuators
         if a is not None:
             f.cut = a.cut
-            pieces = a.flown.segments_since(self._n_segments)
+            pieces = a.flown.segments_since(self._segments.n)
             if pieces:
-                self._add_segments(pieces)
+                self._segments.extend(pieces)
         if self.loop is not None:
             f.contact_off, f.engine_out = self.loop.contact_off, self.loop.engine_out
         law = self._law
         if law is not None and f.since_k == -1 and law.terminal.since_s is not None:
             # Python's own instant latched the switch (the first one): the terminal law from now
             f.since_k = 0 if f.terminal else _LATCHED_IN_PYTHON
-
-    def _add_segments(
-        self, pieces: Sequence[tuple[float, Sequence[float], Sequence[float]]]
-    ) -> None:
-        """Append actuator pieces to the C-visible arrays (grown by doubling)."""
-        n = self._n_segments + len(pieces)
-        if n > self._seg_start.size:
-            size = 2 * n
-            start, flown, cmd = np.zeros(size), np.zeros((size, 2)), np.zeros((size, 2))
-            start[: self._n_segments] = self._seg_start[: self._n_segments]
-            flown[: self._n_segments] = self._seg_flown[: self._n_segments]
-            cmd[: self._n_segments] = self._seg_cmd[: self._n_segments]
-            self._seg_start, self._seg_flown, self._seg_cmd = start, flown, cmd
-            f = self.flight
-            f.seg_start, f.seg_flown, f.seg_cmd = (
-                start.ctypes.data,
-                flown.ctypes.data,
-                cmd.ctypes.data,
-            )
-        for i, (start_s, flown_value, command) in enumerate(pieces, self._n_segments):
-            self._seg_start[i] = start_s
-            self._seg_flown[i] = flown_value
-            self._seg_cmd[i] = command
-        self._n_segments = self.flight.seg_n = n
 
     def _pull(self) -> None:
         """C's results into the Python objects (after stepping)."""
@@ -798,6 +1164,10 @@ class NativeHandle:
         if self.stage is not None:
             c = self.stage
             c.base, c.t0, c.w, c.c_thr, c.c_gim = f.base, f.t0, f.w, f.c_thr, f.c_gim
+        if self._world is not None:
+            self._world.pull()
+            if not f.world_c:
+                self._world = None  # handed back: Python's from here on
         if self.loop is not None:
             self.loop.contact_off = bool(f.contact_off)
             law = self._law
@@ -869,9 +1239,159 @@ class NativeHandle:
         f.nom_mass, f.nom_g, f.nom_thrust = p.mass_kg, p.gravity_m_s2, p.max_thrust_n
         return True
 
+    @property
+    def navigated_k(self) -> int:
+        """:attr:`~starship_mj.sim.callback.CallbackHandle.navigated_k`: the step of the C loop's
+        last sensor sample (-1: none)."""
+        return int(self.flight.nav_k) if self._took_world else -1
+
+    @property
+    def issued_command(self) -> tuple[float, float]:
+        """The last command the C loop issued into the world's actuators."""
+        f = self.flight
+        return (f.issued[0], f.issued[1])
+
+    def take_world(
+        self, controller: Any, foot_points: Any, steps_per_control: int, world: Any
+    ) -> bool:
+        """:meth:`~starship_mj.sim.callback.CallbackHandle.take_world`: True for a constant
+        command (open loop) without sensors, and for the tracking law behind the actuators
+        (:attr:`TrackingController.memory`) on the true state or on the EKF whose fused step is
+        compiled (:meth:`~starship_mj.world.ekf.ExtendedKalmanFilter.external_step`); the
+        loop then runs every event until the terminal switch (:data:`STEP_LAW`) or any other
+        stop, and Python carries on from there."""
+        nav, commands, loop, actuators = world.navigation, world.commands, self.loop, self.actuators
+        if (
+            actuators is None
+            or world.actuators is not actuators
+            or commands is None
+            or loop is None
+        ):
+            return False
+        constant = getattr(controller, "constant_command", False) and nav is None
+        aware = (
+            type(controller) is TrackingController
+            and controller.memory is not None
+            and controller.terminal.since_s is None
+            and self._aware_fits(controller)
+        )
+        if not (constant or aware) or len(foot_points) > _MAX_HULL:
+            return False
+        step = None
+        if nav is not None:
+            step = self._navigation_fits(nav)
+            if step is None:
+                return False
+        f = self.flight
+        n_events = loop.states.shape[0] // steps_per_control + 2
+        self._segments.reserve(len(actuators.flown.segments()) + n_events)
+        f.latency = actuators.model.latency_s
+        f.cmd_thr = _array(commands.thr, self._keep)
+        f.cmd_gim = _array(commands.gim, self._keep)
+        f.cmd_n, f.cmd_lo, f.cmd_hi, f.cmd_gmax = (
+            commands.n,
+            commands.lo,
+            commands.hi,
+            commands.gmax,
+        )
+        f.issued_rows = loop.issued.ctypes.data
+        f.law_sub = steps_per_control
+        f.nav_k = f.ev_k = -1  # Python runs the first instant's events
+        f.n_foot = len(foot_points)
+        for i, (x, z) in enumerate(foot_points):
+            f.foot[2 * i], f.foot[2 * i + 1] = x, z
+        self._world = _WorldInC(self, controller, world, aware)
+        if aware:
+            self._set_aware(controller, n_events)
+        if nav is not None and step is not None:
+            self._set_navigation(nav, step, loop)
+        self._took_world = True
+        return True
+
+    def _aware_fits(self, controller: TrackingController) -> bool:
+        """Whether ``sm_aware`` can run this actuator-aware design (sizes within the struct's)."""
+        aware = controller.g.actuator_aware
+        if aware is None:
+            return False
+        plant = aware.plant
+        n_z = aware.gain.shape[2]
+        return (
+            controller.g.reference_state.shape[1] == N_STATES
+            and n_z == N_STATES + len(plant.lagged) + plant.history * plant.n_inputs
+            and n_z <= _MAX_Z
+            and plant.n_inputs == 2
+            and plant.history <= _MAX_HISTORY
+        )
+
+    def _set_aware(self, controller: TrackingController, n_events: int) -> None:
+        g, f = controller.g, self.flight
+        aware = g.actuator_aware
+        assert aware is not None and self._world is not None and controller.memory is not None
+        plant, model = aware.plant, controller.memory.model
+        n_z = aware.gain.shape[2]
+        f.aw_nz, f.aw_fn = n_z, _correction_function(n_z)
+        f.aw_kt = _array(aware.gain[:, 0, :], self._keep)
+        f.aw_kg = _array(aware.gain[:, 1, :], self._keep)
+        f.aw_ref = _array(np.hstack([g.reference_state, aware.augmentation_reference]), self._keep)
+        f.aw_cref = _array(aware.command_reference, self._keep)
+        f.aw_kb = 0 if aware.bias_gain is None else _array(aware.bias_gain, self._keep)
+        f.aw_window = int(aware.rate_window)
+        f.aw_n_lagged = len(plant.lagged)
+        for j, lagged in enumerate(plant.lagged):
+            f.aw_lagged[j] = lagged
+        f.aw_m = plant.history
+        f.sat_lo, f.sat_hi = g.throttle_bounds
+        f.sat_gmax = g.gimbal_max_rad
+        for j, channel in enumerate((model.throttle, model.gimbal)):
+            f.mem_ideal[j] = int(channel.ideal)
+            f.mem_rate[j], f.mem_lag[j] = channel.rate_max, channel.lag_s
+            f.pl_rate[j], f.pl_lag[j] = plant.rate_max[j], plant.lag_s[j]
+        f.mem_latency, f.pl_latency, f.pl_period = model.latency_s, plant.latency_s, plant.period_s
+        f.law_n, f.law_period = g.sample_time_s.size, g.control_period_s
+        f.law_switch_h = g.switch_height_m
+        f.law_t_switch = g.t_final_s - g.control_period_s - 1e-9  # TerminalDescent.due's bound
+        pieces = self._world.memory_pieces
+        assert pieces is not None
+        pieces.reserve(len(controller.memory.flown.segments()) + n_events)
+
+    @staticmethod
+    def _navigation_fits(nav: Navigation) -> Any:
+        """The EKF's compiled step (:meth:`~starship_mj.world.ekf.ExtendedKalmanFilter.
+        external_step`) when ``sm_navigate`` can fly this navigation, else None."""
+        return None if nav.ekf is None else nav.ekf.external_step()
+
+    def _set_navigation(self, nav: Navigation, step: Any, loop: StepLoop) -> None:
+        path, symbol, arg, res, u_slice, z_slice = step
+        f, keep = self.flight, self._keep
+        address, (n_arg, n_res, n_iw, n_w) = _casadi_symbol(path, symbol)
+        args = (ctypes.c_void_p * n_arg)(arg.ctypes.data)
+        ress = (ctypes.c_void_p * n_res)(res.ctypes.data)
+        iw, w = np.zeros(n_iw, dtype=np.int64), np.zeros(n_w)
+        keep.extend([args, ress, iw, w, arg, res])
+        f.ekf_fn = address
+        f.ekf_args, f.ekf_ress = ctypes.addressof(args), ctypes.addressof(ress)
+        f.ekf_iw, f.ekf_w = iw.ctypes.data, w.ctypes.data
+        f.ekf_arg, f.ekf_res = arg.ctypes.data, res.ctypes.data
+        assert nav.ekf is not None
+        f.ekf_n = nav.ekf.state_size
+        f.ekf_nstate = f.ekf_n + f.ekf_n * f.ekf_n
+        f.ekf_u0, f.ekf_z0, f.ekf_nres = u_slice.start, z_slice.start, res.size
+        noise = nav.suite.noise_block(0)
+        keep.append(noise)
+        f.noise, f.noise_n = noise.ctypes.data, noise.shape[0]
+        for i, v in enumerate(nav.suite.scale.tolist()):
+            f.sens_scale[i] = v
+        for i, v in enumerate(nav.suite.bias.tolist()):
+            f.sens_bias[i] = v
+        f.nav_steps, f.nav_period = nav.period_steps, nav.suite.model.period_s
+        f.nav_flow = nav._mass_flow_kg_s
+        f.est_rows, f.sig_rows = loop.estimates.ctypes.data, loop.sigmas.ctypes.data
+
     def run(self, k: int, k_stop: int) -> tuple[int, int]:
         """:meth:`~starship_mj.sim.callback.CallbackHandle.run`, in C."""
         assert self.loop is not None
+        if self._world is not None and self._world.pending:
+            self._world.begin(k)
         self._push()
         status = int(self.lib.sm_run(self._m, self._d, ctypes.byref(self.flight), k, k_stop))
         self._pull()

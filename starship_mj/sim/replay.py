@@ -54,6 +54,7 @@ from starship_mj.planning import plan_model
 from starship_mj.scenario import Scenario
 from starship_mj.sim.callback import (
     STEP_CONTACT,
+    STEP_DONE,
     STEP_DRY,
     STEP_LAW,
     SettleLoop,
@@ -420,15 +421,27 @@ class _Record:
     n_states: int = 0
     n_commands: int = 0
     has_mass: bool = False
-    issued: list[tuple[float, float]] = field(default_factory=list)  # with actuators only
-    estimates: list[tuple[float, ...]] = field(default_factory=list)
-    sigmas: list[tuple[float, ...]] = field(default_factory=list)
+    # With actuators: the controller's command of each step (the first n_issued rows); with
+    # sensors: the estimate it saw and its 1-sigma (the first n_estimates rows).
+    issued: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    estimates: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    sigmas: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    n_issued: int = 0
+    n_estimates: int = 0
 
     @classmethod
     def allocate(cls, n_steps: int, has_mass: bool) -> _Record:
         """Room for ``n_steps`` steps (and the final sample)."""
         n = n_steps + 2
-        return cls(np.zeros((n, 6)), np.zeros((n, 2)), np.zeros(n), has_mass=has_mass)
+        zeros = np.zeros
+        return cls(zeros((n, 6)), zeros((n, 2)), zeros(n), has_mass=has_mass,
+                   issued=zeros((n, 2)), estimates=zeros((n, 6)), sigmas=zeros((n, 6)))  # fmt: skip
+
+    def issue_rows(self) -> np.ndarray:
+        return self.issued[: self.n_issued]
+
+    def estimate_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.estimates[: self.n_estimates], self.sigmas[: self.n_estimates]
 
     def sample(self, vehicle: _Vehicle, extra: Any) -> None:
         self.states[self.n_states] = (*vehicle.data.qpos.tolist(), *vehicle.data.qvel.tolist())
@@ -603,7 +616,9 @@ def fly(
             k, upright = _settle(flight, vehicle, sim, control, powered, settle_s, decided, rec)
     rec.command(tuple(rec.commands[rec.n_commands - 1]) if rec.n_commands else (0.0, 0.0))
     if flight_world.actuators is not None:
-        rec.issued.append(rec.issued[-1] if rec.issued else (0.0, 0.0))
+        n = rec.n_issued
+        rec.issued[n] = rec.issued[n - 1] if n else (0.0, 0.0)
+        rec.n_issued = n + 1
     return _classify(flight, vehicle, controller, rec, powered, k, upright)
 
 
@@ -727,6 +742,9 @@ def _step_loop(
         states=rec.states,
         commands=rec.commands,
         mass_kg=rec.mass_kg,
+        issued=rec.issued,
+        estimates=rec.estimates,
+        sigmas=rec.sigmas,
     )
 
 
@@ -760,17 +778,21 @@ def _fly_powered(
     engine_out_s: float | None = None
     # Nothing for Python to do between control instants (the law answers the same at each).
     constant = getattr(controller, "constant_command", False) and nav is None and actuators is None
-    # The stepping loop may run the law itself (native: tracking before its terminal switch).
-    in_loop = (
-        nav is None and actuators is None and sim.take_law(controller, outline.foot_points, n_sub)
-    )
+    # The stepping loop may run the law itself (native: tracking before its terminal switch),
+    # and in a world the sensors, the filter and the commands into the actuators too: from the
+    # first instant on, until it hands the events back (status other than STEP_DONE).
+    if nav is None and actuators is None:
+        in_loop, world_in_c = sim.take_law(controller, outline.foot_points, n_sub), False
+    else:
+        world_in_c = sim.take_world(controller, outline.foot_points, n_sub, world)
+        in_loop = world_in_c
     k = 0
     while k < n_powered:
         t = k * dt
         north, up, phi = qpos.tolist()
         v_north, v_up, omega = qvel.tolist()
         x_true = (up, north, v_up, v_north, phi, omega)
-        if nav is not None and k % nav.period_steps == 0:
+        if nav is not None and k % nav.period_steps == 0 and k != sim.navigated_k:
             nav.sample(k, x_true, lowest_point_m(up, phi, outline.foot_points), issued)
         if k % n_sub == 0 and engine_out_s is None:
             _track(t, x_true, outline, nav, controller, control)
@@ -779,16 +801,24 @@ def _fly_powered(
         k_next = min(n_powered, (k // n_sub + 1) * n_sub)
         if constant or in_loop:
             k_next = n_powered
-        if nav is not None:
+        if nav is not None and not world_in_c:
             k_next = min(k_next, (k // nav.period_steps + 1) * nav.period_steps)
         status, k_end = sim.run(k, k_next)
-        done = k_end - k
+        if world_in_c:  # the loop recorded the rows, and issued commands
+            issued = sim.issued_command
+        else:
+            if nav is not None:
+                rec.estimates[k:k_end] = nav.estimate
+                rec.sigmas[k:k_end] = nav.sigma
+            if actuators is not None:  # else the command is the flown value (rec.commands)
+                rec.issued[k:k_end] = issued
         if nav is not None:
-            rec.estimates.extend([nav.estimate] * done)
-            rec.sigmas.extend([nav.sigma] * done)
-        if actuators is not None:  # else the command is the flown value (rec.commands)
-            rec.issued.extend([issued] * done)
+            rec.n_estimates = k_end
+        if actuators is not None:
+            rec.n_issued = k_end
         rec.n_states = rec.n_commands = k = k_end
+        if world_in_c and status != STEP_DONE:
+            in_loop = world_in_c = False  # the loop handed every event at k back
         if status == STEP_LAW:
             in_loop = False  # the terminal law is due at k: Python's from here on
         elif status == STEP_DRY:
@@ -901,7 +931,8 @@ def _settle(
     k = sim.settle(k0, state)
     rec.n_states, rec.n_commands = k + 1, k
     if flight.world.actuators is not None:
-        rec.issued.extend(map(tuple, rec.commands[k0:k].tolist()))
+        rec.issued[k0:k] = rec.commands[k0:k]
+        rec.n_issued = k
     hull_hit, max_pitch = state.hull_hit, state.max_pitch
     _check_stable(data)
     return k, (not hull_hit) and math.degrees(max_pitch) < outline.tip_over_deg
@@ -1016,18 +1047,17 @@ def _world_outputs(
     }
     if nav is not None:
         # At the sensor instants, where the estimate is fresh (it is held between them).
-        rows = slice(0, len(rec.estimates), nav.period_steps)
+        rows = slice(0, rec.n_estimates, nav.period_steps)
         true = qpos_qvel_to_state(*np.hsplit(rec.state_rows()[rows], 2))
-        out["estimation"] = estimation_summary(
-            true, np.array(rec.estimates[rows]), np.array(rec.sigmas[rows])
-        )
+        est, sig = rec.estimate_rows()
+        out["estimation"] = estimation_summary(true, est[rows], sig[rows])
     if not flight.record:
         return out
     wind = flight.world.wind
     times = np.arange(rec.n_states) * vehicle.dt
     out["mass_kg"] = mass
     ideal = flight.world.actuators is None
-    out["command"] = rec.command_rows().copy() if ideal else np.array(rec.issued)
+    out["command"] = (rec.command_rows() if ideal else rec.issue_rows()).copy()
     out["wind_m_s"] = (
         np.zeros((times.size, 2))
         if wind is None
@@ -1035,9 +1065,9 @@ def _world_outputs(
             [wind(float(t), float(s[1])) for t, s in zip(times, rec.state_rows(), strict=True)]
         )
     )
-    if rec.estimates:
-        n = len(rec.estimates)
-        est, sig = np.array(rec.estimates), np.array(rec.sigmas)
+    if rec.n_estimates:
+        n = rec.n_estimates
+        est, sig = rec.estimate_rows()
         # Settling is not navigated: the estimate holds its last value (the engine is off).
         out["estimate"] = np.vstack([est, np.repeat(est[-1:], times.size - n, axis=0)])
         out["estimate_sigma"] = np.vstack([sig, np.repeat(sig[-1:], times.size - n, axis=0)])

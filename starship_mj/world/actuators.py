@@ -256,6 +256,19 @@ class FlownActuators:
             zip(self._start_s[first:], self._flown[first:], self._command[first:], strict=True)
         )
 
+    def adopt(
+        self,
+        starts_s: Sequence[float],
+        flown: Sequence[Sequence[float]],
+        commands: Sequence[Sequence[float]],
+    ) -> None:
+        """Append pieces that another engine computed with :meth:`command`'s arithmetic (the C
+        stepping loop, ``starship_mj/sim/native.py``): their start times, flown values at the
+        start and commands, in time order after the last piece."""
+        self._start_s.extend(float(t) for t in starts_s)
+        self._flown.extend((float(a), float(b)) for a, b in flown)
+        self._command.extend((float(a), float(b)) for a, b in commands)
+
     def commanded(self, t_s: float) -> tuple[float, float]:
         """The delayed command the actuators are moving toward at ``t_s``."""
         k = max(bisect.bisect_right(self._start_s, t_s + TIME_EPS_S) - 1, 0)

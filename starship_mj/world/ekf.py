@@ -195,6 +195,7 @@ class _NativeStep:
         self._source: str | None = None
         self._path: Path | None = None  # where cbuild keeps (or will keep) the library
         self.call: Any | None = None  # the casadi.external, once built or found
+        self.library: Path | None = None  # the compiled library of ``call``
         self.failed = False  # no compiler, or it failed: the virtual machine from then on
 
     def function(self) -> Any:
@@ -214,9 +215,9 @@ class _NativeStep:
                 self._source = cbuild.casadi_source(self._step)
                 self._path = cbuild.library_path(self._source, name, folder, ("-lm",))
             if self._path.exists() or self.filters >= COMPILE_AFTER_FILTERS:
-                self.call = ca.external(
-                    name, str(cbuild.build(self._source, name, folder, ("-lm",)))
-                )
+                library = cbuild.build(self._source, name, folder, ("-lm",))
+                self.call = ca.external(name, str(library))
+                self.library = library
         except (EnvironmentFailure, OSError, RuntimeError):
             # No compiler, a cache folder that cannot be written, a library that does not load
             # (casadi.external's RuntimeError): the virtual machine, bit for bit the same, flies
@@ -360,7 +361,10 @@ class ExtendedKalmanFilter:
         self._predict = _BufferedCall(model.predict)
         # The fused calls' shared input [x; vec P; u; z; vec Q; vec R]: the state lives in its
         # head, Q and R are written once.
-        self._step = _BufferedCall(model.native.function() if self.fused else model.step)
+        step = model.native.function() if self.fused else model.step
+        self._step = _BufferedCall(step)
+        # The compiled step's library when the fused step is compiled (external_step).
+        self._library = model.native.library if step is model.native.call else None
         self._update = _BufferedCall(model.update, self._step.arg)
         arg = self._step.arg
         n_state = n + n * n
@@ -502,6 +506,40 @@ class ExtendedKalmanFilter:
         self.P = joseph @ P @ joseph.T + K @ self.R @ K.T
         self._gain = K
         self._last_result = None
+
+    def external_step(self) -> tuple[Path, str, np.ndarray, np.ndarray, slice, slice] | None:
+        """What another engine needs to run :meth:`predict` + :meth:`update` with the same
+        compiled code on this filter's own buffers (``starship_mj/sim/native.py``): ``(library,
+        symbol, input buffer, output buffer, u slice, z slice)``; None when the fused step is
+        not compiled (the virtual machine flies) or a prediction is pending.
+
+        The engine writes ``u`` and ``z`` into the input, calls the symbol (CasADi's calling
+        convention), and, when every output is finite, copies the output's head over the
+        input's (the state); then :meth:`adopt_external_steps`.
+        """
+        if self._library is None or self._pending or not self.fused:
+            return None
+        return (
+            self._library,
+            self._model.step.name(),
+            self._step.arg,
+            self._step.res,
+            self._u_slice,
+            self._z_slice,
+        )
+
+    def adopt_external_steps(self) -> None:
+        """After fused steps run elsewhere (:meth:`external_step`): the output buffer holds the
+        last result, as after :meth:`update`."""
+        self._pending = False
+        self._last_result = self._step.res
+        self._gain = None
+        self._sigma_valid = True
+
+    @property
+    def state_size(self) -> int:
+        """``n``: the filter's state size."""
+        return self._n
 
     def step(self, u: Sequence[float] | np.ndarray, z: Sequence[float] | np.ndarray) -> np.ndarray:
         """Predict under ``u``, update with ``z``; returns the new estimate (shape (n,))."""

@@ -123,6 +123,24 @@ class SensorSuite:
             self._blocks[block] = rng.standard_normal((NOISE_BLOCK, N_CHANNELS + 1))
         return self._blocks[block][row]
 
+    def noise_block(self, block: int) -> np.ndarray:
+        """Unit-variance noise of samples ``block * NOISE_BLOCK`` onward, shape
+        (:data:`NOISE_BLOCK`, 7) (read-only: the rows :meth:`noise` returns)."""
+        self.noise(block * NOISE_BLOCK)
+        rows = self._blocks[block]
+        rows.flags.writeable = False
+        return rows
+
+    @property
+    def scale(self) -> np.ndarray:
+        """The noise scale of each reading (7,): the channels' sigmas, then the leg height's."""
+        return self._sigma
+
+    @property
+    def bias(self) -> np.ndarray:
+        """The constant bias of each channel (6,): the gyro bias on the pitch rate."""
+        return self._bias
+
     def measure(self, k: int, state: np.ndarray, leg_height_m: float = math.nan) -> Measurement:
         """Sample ``k`` of the true ``state`` (shape (6,), :data:`CHANNELS`) and leg height (m)."""
         e = self._sigma * self.noise(k)
