@@ -23,6 +23,7 @@ Gains are designed on the nominal vehicle (the reference's scenario); the flown 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -756,22 +757,39 @@ class TrackingController(HandoverController):
         super().__init__(gains)
         self.g = gains
         self._n = gains.sample_time_s.size
-        # Plain-float copies: a 2 x n_x product in Python is ~5x cheaper than through NumPy.
-        self._gain_thr = gains.gain[:, 0, :].tolist()
-        self._gain_gim = gains.gain[:, 1, :].tolist()
-        self._ref = gains.reference_state.tolist()
         aware = gains.actuator_aware
-        if aware is not None:
-            self._aware_thr = aware.gain[:, 0, :].tolist()
-            self._aware_gim = aware.gain[:, 1, :].tolist()
-            self._aware_ref = np.hstack(
-                [gains.reference_state, aware.augmentation_reference]
-            ).tolist()
-            self._command_ref = aware.command_reference.tolist()
         bias_gain = gains.bias_gain if aware is None else aware.bias_gain
         self._bias_gain = None if bias_gain is None else bias_gain.tolist()
         # The navigation's latest north-acceleration bias (m/s^2, :meth:`observe_north_bias`).
         self.north_bias_m_s2 = 0.0
+
+    # Plain-float copies of the gain tables (a 2 x n_x product in Python is ~5x cheaper than
+    # through NumPy), made when Python first runs the TVLQR: the native loop may run it all
+    # (starship_mj/sim/native.py), and then no flight pays for them.
+    @functools.cached_property
+    def _gain_thr(self) -> list[list[float]]:
+        return self.g.gain[:, 0, :].tolist()
+
+    @functools.cached_property
+    def _gain_gim(self) -> list[list[float]]:
+        return self.g.gain[:, 1, :].tolist()
+
+    @functools.cached_property
+    def _ref(self) -> list[list[float]]:
+        return self.g.reference_state.tolist()
+
+    @functools.cached_property
+    def _aware_rows(self) -> tuple[list[Any], list[Any], list[Any], list[Any]]:
+        """``(K_thr, K_gim, z_ref, c_ref)`` rows of the design behind the actuators."""
+        aware = self.g.actuator_aware
+        assert aware is not None
+        z_ref = np.hstack([self.g.reference_state, aware.augmentation_reference])
+        return (
+            aware.gain[:, 0, :].tolist(),
+            aware.gain[:, 1, :].tolist(),
+            z_ref.tolist(),
+            aware.command_reference.tolist(),
+        )
 
     def observe_north_bias(self, bias_m_s2: float) -> None:
         """The navigation filter's latest north-acceleration bias (m/s^2,
@@ -817,7 +835,8 @@ class TrackingController(HandoverController):
         """The whole command at instant ``i``: the reference command minus ``K_i (z - z_ref)``,
         kept where the actuators follow it, saturated, and recorded in the memory."""
         assert self.memory is not None
-        rows = (self._aware_thr[i], self._aware_gim[i], self._aware_ref[i], self._command_ref[i])
+        k_thr, k_gim, z_ref, c_ref = self._aware_rows
+        rows = (k_thr[i], k_gim[i], z_ref[i], c_ref[i])
         extra = None
         if self._bias_gain is not None:
             extra = self._with_bias(i, 0.0, 0.0)
