@@ -3,9 +3,10 @@
 Rows (100 collocation points unless ``--nodes``):
 
 * ``ours ipopt`` / ``ours fatrop``: :func:`optimize.solve` (cached NLP, switch-aligned mesh
-  refinement included: what ``starship-mj solve`` runs); ``ours ipopt+C``: the same with the
-  derivatives compiled to C (:mod:`optimize.compiled`; its build time includes the compile
-  when the library is not cached yet);
+  refinement included: what ``starship-mj solve`` runs); ``ours ipopt+C`` (and with
+  ``--fatrop-compiled`` ``ours fatrop+C``): the same with every function the solver evaluates
+  compiled to C (:func:`optimize.compiled.compiled_nlpsol`; its build time includes the compile
+  when the library is not cached yet: FATROP's takes minutes);
 * ``plain SX+IPOPT``: the textbook transcription written here from the CasADi examples: Radau
   collocation, ``d`` points per interval with the control at each point (as ours), one SX graph,
   ``expand``-style AD by ``nlpsol``, IPOPT/MUMPS defaults, the same scaling and Hermite guess, no
@@ -21,7 +22,7 @@ of a solve with the NLP already built, the build time, iterations, t_f and cost,
 ratio against ``ours ipopt``; then each of our rows against the plain one and the 0.3x target
 ("met" / "NOT met"). The machine may be loaded: the CPU column is the steadier one.
 
-    python bench/peers.py [--nodes 100] [--repeats 7]
+    python bench/peers.py [--nodes 100] [--repeats 7] [--fatrop-compiled]
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 import optimize  # noqa: E402
-from optimize import transcription  # noqa: E402
+from optimize import stages, transcription  # noqa: E402
 from optimize.solve import boundary_and_scaling, initial_guess, time_guess_s  # noqa: E402
 from optimize.transcription import DEFAULT_DEGREE, lgr_points, make_mesh  # noqa: E402
 from starship_mj.physics import R_UP, casadi_ops  # noqa: E402
@@ -55,15 +56,16 @@ Run = Callable[[], tuple[float, float, int, float, float]]  # -> wall, cpu, iter
 
 
 def ours(scenario: Scenario, n: int, solver: str, compiled: bool = False) -> tuple[float, Run]:
-    """``compiled``: IPOPT with compiled derivatives (the build time includes the C compile
-    unless the library is already in the cache)."""
+    """``compiled``: every function the solver evaluates compiled to C (the build time
+    includes the C compile unless the library is already in the cache)."""
 
     def solve() -> optimize.Solution:
-        transcription.COMPILED = compiled
+        transcription.COMPILED = compiled and solver == "ipopt"
+        stages.STAGE_COMPILED = compiled and solver == "fatrop"
         try:
             return optimize.solve(scenario, nodes=n, solver=solver)
         finally:
-            transcription.COMPILED = False
+            transcription.COMPILED = stages.STAGE_COMPILED = False
 
     t0 = time.perf_counter()
     solve()
@@ -226,6 +228,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--nodes", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument(
+        "--fatrop-compiled", action="store_true", help="add FATROP all in C (~3 min compile once)"
+    )
     args = ap.parse_args()
     n, d = args.nodes, DEFAULT_DEGREE
     scenario = default_scenario()
@@ -235,6 +240,11 @@ def main() -> int:
         "ours ipopt": lambda: ours(scenario, n, "ipopt"),
         "ours ipopt+C": lambda: ours(scenario, n, "ipopt", compiled=True),
         "ours fatrop": lambda: ours(scenario, n, "fatrop"),
+        **(
+            {"ours fatrop+C": lambda: ours(scenario, n, "fatrop", compiled=True)}
+            if args.fatrop_compiled
+            else {}
+        ),
         "plain SX+IPOPT": lambda: plain_sx_ipopt(scenario, n, d),
     }
     try:

@@ -2,10 +2,13 @@
 
 Three tables, from one run (the machine may be loaded: CPU times, medians, ratios):
 
-0. **Where the seed solve goes**: per solver run of ``optimize.solve`` (the presolve, then the
-   refined solve), its iterations, CPU, the NLP function evaluations' CPU (IPOPT's
-   ``t_proc_nlp_*``) and the rest (IPOPT and MUMPS); then what ``solve`` spends outside the runs
-   (guesses, refinement, extraction of costates and Hamiltonian).
+0. **Where the seed solve goes**, for IPOPT and FATROP, each on CasADi's virtual machine and
+   with every function compiled to C (``--profile``; :func:`optimize.compiled.compiled_nlpsol`):
+   per solver run of ``optimize.solve`` (the presolve, then the refined solve), its iterations,
+   CPU, the NLP function evaluations' CPU (the solver's ``t_proc_nlp_*``) and the rest (the
+   solver and its linear algebra: IPOPT + MUMPS, or FATROP's Riccati recursion), in all and per
+   iteration; then what ``solve`` spends outside the runs (guesses, refinement, extraction of
+   costates and Hamiltonian).
 1. **IPOPT options** that should keep the answer: each variant of ``BASE_IPOPT_OPTIONS``
    solves the seed (``optimize.solve``: presolve + refined solve, NLP cached), round robin;
    printed: CPU median, iterations, and ``t_f`` / cost against the seed's pins (relative).
@@ -20,6 +23,7 @@ Three tables, from one run (the machine may be loaded: CPU times, medians, ratio
    three moved starts under variants of ``WARM_IPOPT_OPTIONS``.
 
     python bench/solve_options.py [--rounds 4] [--sqp-max-iter 50] [--skip-sqp]
+        [--profile ipopt "ipopt, all C" fatrop "fatrop, all C"] [--only-profile]
 
 docs/optimize.md, "Solve time against the targets", quotes a run of this script.
 """
@@ -43,7 +47,7 @@ from solve_scaling import neighbour  # noqa: E402
 
 import optimize  # noqa: E402
 from optimize import problem as problem_module  # noqa: E402
-from optimize import stages  # noqa: E402
+from optimize import stages, transcription  # noqa: E402
 from optimize.replan import Replanner  # noqa: E402
 from optimize.solve import (  # noqa: E402
     WARM_IPOPT_OPTIONS,
@@ -74,7 +78,49 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
-def profile_rows(scenario: Scenario, rounds: int) -> None:
+# The solver runs profiled in table 0: (solver, every function compiled to C).
+PROFILED = {
+    "ipopt": ("ipopt", False),
+    "ipopt, all C": ("ipopt", True),
+    "fatrop": ("fatrop", False),
+    "fatrop, all C": ("fatrop", True),
+}
+
+
+def profile_rows(scenario: Scenario, rounds: int, kinds: list[str]) -> None:
+    """Table 0: per solver run of the seed solve, where its CPU goes, in all and per iteration."""
+    print(
+        f"{'seed solve':24s} {'iter':>5s} {'CPU ms':>7s} {'solver':>7s} {'f evals':>8s} "
+        f"{'solver-f':>9s} {'extract':>8s} {'f/iter':>7s} {'rest/iter':>9s}"
+    )
+    for kind in kinds:
+        solver, in_c = PROFILED[kind]
+        transcription.COMPILED = in_c and solver == "ipopt"
+        stages.STAGE_COMPILED = in_c and solver == "fatrop"
+        try:
+            per_round, totals = _profiled(scenario, rounds, solver)
+        finally:
+            transcription.COMPILED = stages.STAGE_COMPILED = False
+        for k, first in enumerate(per_round[0]):
+            cpu, solver_s, ev = (statistics.median(r[k][i] for r in per_round) for i in (1, 2, 3))
+            name = f"{kind}: {'presolve' if k == 0 else f'refined {k}'}"
+            it = max(first[0], 1)
+            print(
+                f"{name:24s} {first[0]:5d} {cpu * 1e3:7.1f} {solver_s * 1e3:7.1f} "
+                f"{ev * 1e3:8.1f} {(solver_s - ev) * 1e3:9.1f} {(cpu - solver_s) * 1e3:8.1f} "
+                f"{ev / it * 1e3:7.2f} {(solver_s - ev) / it * 1e3:9.2f}"
+            )
+        inside = statistics.median(sum(x[1] for x in r) for r in per_round)
+        total = statistics.median(totals)
+        print(
+            f"{kind}: solve() in all {total * 1e3:.1f} ms CPU, outside the runs "
+            f"{(total - inside) * 1e3:.1f} ms"
+        )
+
+
+def _profiled(scenario: Scenario, rounds: int, solver: str) -> tuple[list, list]:
+    """Per round, (iterations, CPU s, solver's t_proc_total s, its function evaluations s) of
+    each run of ``optimize.solve``; and each round's whole CPU (NLPs built first)."""
     solve_module = sys.modules["optimize.solve"]
     runs: list[tuple[int, float, float, float]] = []
     run = solve_module._Runs.run
@@ -88,34 +134,19 @@ def profile_rows(scenario: Scenario, rounds: int) -> None:
         runs.append((out.iterations, cpu, float(stats["t_proc_total"]), evals))
         return out
 
-    optimize.solve(scenario)  # built
+    optimize.solve(scenario, solver=solver)  # built (and compiled, the first time)
     totals, per_round = [], []
     solve_module._Runs.run = timed
     try:
         for _ in range(rounds):
             runs.clear()
             c0 = time.process_time()
-            optimize.solve(scenario)
+            optimize.solve(scenario, solver=solver)
             totals.append(time.process_time() - c0)
             per_round.append(list(runs))
     finally:
         solve_module._Runs.run = run
-    print(
-        f"{'seed solve':12s} {'iter':>5s} {'CPU ms':>7s} {'solver':>7s} {'f evals':>8s} "
-        f"{'IPOPT+MUMPS':>12s} {'extract':>8s}"
-    )
-    for k, first in enumerate(per_round[0]):
-        cpu, solver_s, ev = (statistics.median(r[k][i] for r in per_round) for i in (1, 2, 3))
-        name = "presolve" if k == 0 else f"refined {k}"
-        print(
-            f"{name:12s} {first[0]:5d} {cpu * 1e3:7.1f} {solver_s * 1e3:7.1f} {ev * 1e3:8.1f} "
-            f"{(solver_s - ev) * 1e3:12.1f} {(cpu - solver_s) * 1e3:8.1f}"
-        )
-    inside = statistics.median(sum(x[1] for x in r) for r in per_round)
-    total = statistics.median(totals)
-    print(
-        f"solve() in all {total * 1e3:.1f} ms CPU, outside the runs {(total - inside) * 1e3:.1f} ms"
-    )
+    return per_round, totals
 
 
 def option_rows(scenario: Scenario, rounds: int) -> None:
@@ -292,10 +323,20 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--sqp-max-iter", type=int, default=50)
     ap.add_argument("--skip-sqp", action="store_true")
+    ap.add_argument(
+        "--profile",
+        nargs="+",
+        choices=tuple(PROFILED),
+        default=["ipopt", "ipopt, all C", "fatrop"],
+        help="solver runs of table 0 ('fatrop, all C' compiles ~3 min the first time)",
+    )
+    ap.add_argument("--only-profile", action="store_true", help="table 0 alone")
     args = ap.parse_args()
     scenario = default_scenario()
     print(f"# seed, 100 nodes, {os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}")
-    profile_rows(scenario, args.rounds)
+    profile_rows(scenario, args.rounds, args.profile)
+    if args.only_profile:
+        return 0
     option_rows(scenario, args.rounds)
     plan = optimize.solve(scenario)
     warm_option_rows(scenario, plan)

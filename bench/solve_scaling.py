@@ -179,17 +179,20 @@ def replan_resolve(scenario, degree: int, repeats: int) -> dict:
 
 
 def one_solver(scenario, args, name: str) -> dict:
-    """The rows of one solver; ``ipopt-compiled``: IPOPT with compiled derivatives (builds
-    then load the libraries cached on disk; the first compile of each size is printed)."""
-    solver = "fatrop" if name == "fatrop" else "ipopt"
+    """The rows of one solver; ``*-compiled``: every function the solver evaluates compiled to
+    C (builds then load the libraries cached on disk; the first solve of each size, which
+    compiles when the cache has no library of that graph yet, is printed)."""
+    solver = "fatrop" if name.startswith("fatrop") else "ipopt"
     transcription.COMPILED = name == "ipopt-compiled"
-    if transcription.COMPILED:
-        for n in args.nodes[:2]:
+    stages.STAGE_COMPILED = name == "fatrop-compiled"
+    if name.endswith("-compiled"):
+        for n in args.nodes:
             _clear()
             t0 = time.perf_counter()
-            optimize.solve(scenario, nodes=n, degree=args.degree)
+            optimize.solve(scenario, nodes=n, degree=args.degree, solver=solver)
             print(
-                f"# compiled, {n} nodes: first solve incl. C compile {time.perf_counter() - t0:.2f} s"
+                f"# {name}, {n} nodes: first solve incl. any C compile "
+                f"{time.perf_counter() - t0:.2f} s"
             )
     print(
         f"# {name}: {transcription.SYMBOLICS if solver == 'ipopt' else stages.STAGE_SYMBOLICS} "
@@ -229,7 +232,7 @@ def one_solver(scenario, args, name: str) -> dict:
         f"CPU {ws['solve_cpu_s'] * 1e3:.1f} ms, {ws['iterations']} iterations (cold: "
         f"{ws['cold_solve_s'] * 1e3:.1f} ms, {ws['cold_iterations']} iterations)"
     )
-    if name == "ipopt":
+    if solver == "ipopt":  # the Replanner builds with transcription.COMPILED
         rp = out["replan_100"] = replan_resolve(scenario, args.degree, args.repeats)
         print(
             f"warm re-plan of that start (Replanner, the MPC's call), 100 nodes: CPU "
@@ -307,7 +310,10 @@ def main() -> int:
     ap.add_argument("--degree", type=int, default=transcription.DEFAULT_DEGREE)
     ap.add_argument("--symbolics", choices=("mx", "sx", "mx-expand"), default=None)
     ap.add_argument(
-        "--solver", nargs="+", choices=("ipopt", "fatrop", "ipopt-compiled"), default=["ipopt"]
+        "--solver",
+        nargs="+",
+        choices=("ipopt", "fatrop", "ipopt-compiled", "fatrop-compiled"),
+        default=["ipopt"],
     )
     ap.add_argument("--skip-1000", action="store_true", help="leave out the cold 1000-node solve")
     ap.add_argument("--json", type=Path, help="also write the figures here")
@@ -318,7 +324,7 @@ def main() -> int:
     for solver in ("ipopt", "fatrop"):  # load the plugins once, outside the timings
         optimize.solve(scenario, nodes=20, solver=solver)
     results = {solver: one_solver(scenario, args, solver) for solver in args.solver}
-    transcription.COMPILED = False
+    transcription.COMPILED = stages.STAGE_COMPILED = False
     plain = plain_100(scenario, args.degree, args.repeats)
     print_targets(results, plain)
     out: dict = {

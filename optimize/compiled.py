@@ -1,11 +1,13 @@
-"""CasADi functions compiled to C once and cached on disk by the content of their C source.
+"""CasADi functions and whole NLP solvers compiled to C once, cached on disk by the C source.
 
 ``compiled(f)`` writes ``f``'s C code (``ca.CodeGenerator``) and loads the shared library of
 that text's hash from the cache folder, building it with the system C compiler the first time
-(:func:`starship_mj.cbuild.casadi_external`, the project's one compile-and-cache core). Equal
-functions (same graph, same constants) share one library across processes and sessions; any
-change of the graph changes the source and so the hash. Measured in ``docs/optimize.md``
-("Compiled derivatives"); off by default (``transcription.COMPILED``).
+(:func:`starship_mj.cbuild.casadi_external`, the project's one compile-and-cache core).
+:func:`compiled_nlpsol` does the same for every function a solver evaluates (the NLP, its
+gradient, the constraint Jacobian, the Lagrangian Hessian, given or derived by CasADi). Equal
+graphs (same constants) share one library across processes and sessions; any change of the
+graph changes the source and so the hash. Measured in ``docs/optimize.md`` ("Compiled
+derivatives"); off by default (``transcription.COMPILED``, ``stages.STAGE_COMPILED``).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from starship_mj.cbuild import cache_folder, casadi_external
+from starship_mj.cbuild import build, cache_folder, casadi_external
 
 # Folder of the compiled libraries (default ~/.cache/starship-mj/nlp).
 CACHE_ENV = "STARSHIP_MJ_NLP_CACHE"
@@ -31,3 +33,29 @@ def compiled(function: Any) -> Any:
     compiler: the machine's failure, not a solve that did not converge.
     """
     return casadi_external(function, cache_dir())
+
+
+def compiled_nlpsol(name: str, plugin: str, nlp: dict[str, Any], options: dict[str, Any]) -> Any:
+    """``ca.nlpsol(name, plugin, nlp, options)`` with every function it evaluates in C.
+
+    The solver is first made on CasADi's virtual machine, which derives its functions
+    (``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``, ``nlp_hess_l``, ``nlp_grad``, or the
+    ``jac_g`` / ``hess_lag`` given in ``options``); their C code and the NLP's, in one file, is
+    the library's cache key. The returned solver loads them all from that library, so the
+    solver runs the same operations in the same order (:data:`starship_mj.cbuild.CFLAGS`).
+    Raises :class:`~starship_mj.errors.EnvironmentFailure` without a working C compiler.
+    """
+    import casadi as ca
+
+    virtual = ca.nlpsol(name, plugin, nlp, options)
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    generator.add(virtual.oracle())
+    for function in virtual.get_function():
+        generator.add(virtual.get_function(function))
+    library = str(build(str(generator.dump()), name, cache_dir(), link=("-lm",)))
+    given = {
+        key: ca.external(value.name(), library)
+        for key, value in options.items()
+        if isinstance(value, ca.Function)
+    }
+    return ca.nlpsol(name, plugin, library, {**options, **given})

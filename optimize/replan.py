@@ -81,17 +81,31 @@ class Replanner:
         The rigid vehicle the plan was solved with.
     scaling : Scaling
         The NLP's scaling (the plan's own: one built solver for the flight).
+    compiled : bool, optional
+        Every function IPOPT evaluates compiled to C (the same re-plans, ~0.8x their CPU; the
+        first use of a structure on a machine compiles it, ~3 s at 100 nodes:
+        ``docs/optimize.md``, "Compiled derivatives"); None: ``transcription.COMPILED`` (off).
     """
 
     def __init__(
-        self, problem: Scenario, plan: Solution, params: VehicleParams, scaling: Scaling
+        self,
+        problem: Scenario,
+        plan: Solution,
+        params: VehicleParams,
+        scaling: Scaling,
+        compiled: bool | None = None,
     ) -> None:
         self.model = plan_model(problem, params)
         sizes = plan.trajectory.segment_sizes
         self.mesh = mesh_with_lengths(sizes, solution_mesh_lengths(plan))
         opts = ipopt_options(problem, warm=True)
         self.nlp: BuiltNLP = build_nlp(
-            self.model, self.mesh, scaling, NLPProblem.of(problem), ipopt_options=opts
+            self.model,
+            self.mesh,
+            scaling,
+            NLPProblem.of(problem),
+            ipopt_options=opts,
+            compiled=compiled,
         )
         x0, xf, _ = boundary_and_scaling(problem, self.model.params)
         self.lbx, self.ubx = _variable_bounds(self.nlp, problem, x0, xf)

@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sps
 
+from optimize.compiled import compiled_nlpsol
 from optimize.transcription import (
     APPROACH_PARAM,
     CACHE_SIZE,
@@ -61,6 +62,10 @@ from starship_mj.planning import PlanModel
 # How the stage NLP is traced: "sx" (the stage functions inlined into one SX graph), "mx" (an MX
 # graph of stage-function calls, derivatives by MX AD) or "mx-expand" (that graph expanded to SX).
 STAGE_SYMBOLICS = "sx"
+# Compile every function FATROP evaluates to C (optimize.compiled.compiled_nlpsol). Off: the
+# stage graph's C is ~5 MB at 100 nodes, ~3 min to compile at -O2 for ~20 % less solve CPU
+# (docs/optimize.md, "Compiled derivatives").
+STAGE_COMPILED = False
 
 
 @lru_cache(maxsize=64)
@@ -167,7 +172,8 @@ def build_stage_nlp(
     """
     t0 = time.perf_counter()
     nlp, maps = stage_nlp(model, mesh, scaling, layout, problem)
-    solver = ca.nlpsol(
+    make = compiled_nlpsol if STAGE_COMPILED else ca.nlpsol
+    solver = make(
         "landing_stages",
         "fatrop",
         nlp,
@@ -490,7 +496,11 @@ def build_fatrop_nlp(
     """
     problem = nlp_problem(problem, fields)
     rate_limited = problem.limits(model)
-    key = (STAGE_SYMBOLICS, *structure_key(model, mesh, scaling, problem, fatrop_options))
+    key = (
+        STAGE_SYMBOLICS,
+        STAGE_COMPILED,
+        *structure_key(model, mesh, scaling, problem, fatrop_options),
+    )
 
     def make() -> BuiltNLP:
         layout = Layout(mesh.n_nodes, problem.n_path, model.layout.size)

@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from optimize import derivatives
-from optimize.compiled import compiled
+from optimize.compiled import compiled_nlpsol
 from starship_mj.physics import (
     BASE_LAYOUT,
     N_CONTROLS,
@@ -79,9 +79,9 @@ T_FINAL_MAX_S = 1000.0
 # iterations but ~8x slower to build (docs/optimize.md has the measurements); "mx-expand": the
 # MX graph expanded to SX by nlpsol (same as "sx").
 SYMBOLICS = "custom"
-# Compile the "custom" jac_g and hess_lag functions to C (optimize.compiled: built once per
-# content, cached on disk). Off: measured ~2 s of compiling per new structure for ~10 % less
-# solve time at 100 nodes (docs/optimize.md, "Compiled derivatives").
+# Compile every function IPOPT evaluates to C (optimize.compiled: built once per content,
+# cached on disk). Off: ~3-5 s of compiling per new structure, once per machine, for ~20 % less
+# solve CPU at 100 nodes (docs/optimize.md, "Compiled derivatives").
 COMPILED = False
 # How many built solvers to keep (each ~ a few MB at 1600 nodes).
 CACHE_SIZE = 16
@@ -411,9 +411,13 @@ def build_nlp(
     problem: NLPProblem | None = None,
     *,
     ipopt_options: dict[str, Any],
+    compiled: bool | None = None,
     **fields: Any,
 ) -> BuiltNLP:
     """The cached IPOPT solver of the transcription (see module docstring).
+
+    ``compiled`` runs every function IPOPT evaluates as C (:func:`optimize.compiled.compiled_nlpsol`:
+    the same operations, compiled once per graph and machine); None takes :data:`COMPILED`.
 
     ``problem`` is the constraint and cost set; its fields may be given as keywords instead
     (``hull_length_m=..., ground_clearance=..., ...``: :class:`NLPProblem`).
@@ -434,9 +438,10 @@ def build_nlp(
     rate_limited = problem.limits(model)
     ground_clearance, glide_slope = problem.ground_clearance, problem.glide_slope
     approach, pad_cost = problem.approach, problem.pad_cost
+    in_c = COMPILED if compiled is None else compiled
     key = (
         SYMBOLICS,  # as the graph's key: a solver of one graph kind never answers for another
-        COMPILED and SYMBOLICS == "custom",
+        in_c,
         *structure_key(model, mesh, scaling, problem, ipopt_options),
     )
     cached = _CACHE.get(key)
@@ -446,11 +451,7 @@ def build_nlp(
     t0 = time.perf_counter()
     # One graph serves every option set (a presolve's loose tolerance, the warm options of the
     # refined solve): only IPOPT's own set-up is per option set (docs/optimize.md, "Build").
-    graph_key = (
-        SYMBOLICS,
-        COMPILED and SYMBOLICS == "custom",
-        *structure_key(model, mesh, scaling, problem, {}),
-    )
+    graph_key = (SYMBOLICS, *structure_key(model, mesh, scaling, problem, {}))
     graph = _GRAPHS.get(graph_key)
     if graph is None:
         graph = _graph(model, mesh, scaling, problem)
@@ -466,7 +467,8 @@ def build_nlp(
         "expand": SYMBOLICS == "mx-expand",
         **graph.functions,
     }
-    solver = ca.nlpsol("landing", "ipopt", graph.nlp, solver_options)
+    make = compiled_nlpsol if in_c else ca.nlpsol
+    solver = make("landing", "ipopt", graph.nlp, solver_options)
     built = BuiltNLP(
         solver=solver,
         mesh=mesh,
@@ -571,8 +573,6 @@ def _graph(model: PlanModel, mesh: Mesh, scaling: Scaling, problem: NLPProblem) 
             rates,
             cost,
         )
-        if COMPILED:
-            custom = {key: compiled(fun) for key, fun in custom.items()}
     nlp = {"x": w, "p": par, "f": cost, "g": g}
     return _Graph(nlp, custom, layout, lbg, ubg)
 

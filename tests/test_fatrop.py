@@ -151,8 +151,18 @@ def test_compiled_derivatives_give_the_same_solve(tmp_path, monkeypatch) -> None
     sol = optimize.solve(SEED, nodes=20)
     assert sol.t_final_s == pytest.approx(ref.t_final_s, rel=COMPILED_REL_TOL)
     assert sol.cost == pytest.approx(ref.cost, rel=COMPILED_REL_TOL)
+    assert sol.iterations == ref.iterations
     libraries = sorted(p.name for p in compiled.cache_dir().glob("*.so"))
-    assert len(libraries) == 2  # jac_g and hess_lag, named by their content's hash
+    # One library, named by its content's hash, holds every function of the graph: the presolve
+    # and the refined solve (other options, same graph) share it.
+    assert len(libraries) == 1
+    in_c = [built for key, built in transcription._CACHE.items() if key[1]]  # (symbolics, C, ..)
+    assert len(in_c) == 2  # the presolve's and the refined solve's
+    for built in in_c:
+        evaluated = built.solver.get_function()
+        assert {"nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l"} <= set(evaluated)
+        kinds = {built.solver.get_function(name).class_name() for name in evaluated}
+        assert kinds == {"External"}  # nothing left on the virtual machine
     transcription.clear_cache()
     optimize.solve(SEED, nodes=20)  # rebuilt: the same content loads the cached libraries
     assert sorted(p.name for p in compiled.cache_dir().glob("*.so")) == libraries
@@ -213,3 +223,33 @@ def test_option_sets_share_one_graph() -> None:
     tight = build_nlp(model, mesh, scaling, problem, ipopt_options={"print_level": 0, "tol": 1e-9})
     assert loose is not tight and len(transcription._GRAPHS) == 1
     assert loose.lbg is tight.lbg and loose.layout == tight.layout
+
+
+def test_compiled_replanner_gives_the_same_replan(tmp_path, monkeypatch) -> None:
+    # The MPC's re-plan with every IPOPT function in C is the virtual machine's re-plan: the same
+    # iterations and the same plan to COMPILED_REL_TOL.
+    import shutil
+
+    from optimize import compiled
+    from optimize.replan import Replanner
+    from starship_mj.physics import scenario_params
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    plan = optimize.solve(SEED, nodes=20)
+    params = scenario_params(SEED)
+    _, _, scaling = boundary_and_scaling(SEED, plan_model(SEED, params).params)
+    start = np.asarray(plan.trajectory.state[0, :6], dtype=float) + [3.0, 2.0, 0, 0, 0, 0]
+    ref = Replanner(SEED, plan, params, scaling).solve(start, plan)
+    replanner = Replanner(SEED, plan, params, scaling, compiled=True)
+    kinds = {
+        replanner.nlp.solver.get_function(n).class_name()
+        for n in replanner.nlp.solver.get_function()
+    }
+    assert kinds == {"External"}
+    out = replanner.solve(start, plan)
+    assert out.success and ref.success and out.iterations == ref.iterations
+    assert out.t_final_s == pytest.approx(ref.t_final_s, rel=COMPILED_REL_TOL)
+    scale = np.max(np.abs(ref.trajectory.state), axis=0)
+    assert np.max(np.abs(out.trajectory.state - ref.trajectory.state) / scale) < COMPILED_REL_TOL
