@@ -86,6 +86,11 @@ TUNNELS = "Plan_Tunnels_Below_Ground"
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
 # The NLP solvers `solve --solver` accepts.
 SOLVERS = ("ipopt", "fatrop")
+# FATROP's initial barrier parameter from a warm start. Its barrier update is monotone only, so
+# a start near the optimum pays for every decade above the final one: measured on the seed's
+# refined solve and four moved warm starts, 1e-7 takes 24 / 10, 9, 10, 15 iterations against
+# IPOPT's 1e-4's 28 / 14, 12, 10, 16 (docs/optimize.md, "Solver choice").
+FATROP_WARM_MU_INIT = 1e-7
 
 
 def ipopt_options(scenario: Scenario, verbose: bool = False, warm: bool = False) -> dict[str, Any]:
@@ -105,7 +110,7 @@ def ipopt_options(scenario: Scenario, verbose: bool = False, warm: bool = False)
 
 def fatrop_options(ipopt: dict[str, Any]) -> dict[str, Any]:
     """FATROP's options from the IPOPT ones: the same tolerance, iteration limit and verbosity;
-    a warm start keeps IPOPT's small initial barrier parameter and bound push (FATROP has no
+    a warm start starts at :data:`FATROP_WARM_MU_INIT` with IPOPT's bound push (FATROP has no
     warm-start switch nor a CPU-time limit; [solver] max_cpu_s still bounds the retries)."""
     opts: dict[str, Any] = {
         "tol": float(ipopt["tol"]),
@@ -113,9 +118,7 @@ def fatrop_options(ipopt: dict[str, Any]) -> dict[str, Any]:
         "print_level": 5 if ipopt.get("print_level", 0) else 0,
     }
     if ipopt.get("warm_start_init_point") == "yes":
-        opts.update(
-            mu_init=float(ipopt["mu_init"]), bound_push=float(ipopt["warm_start_bound_push"])
-        )
+        opts.update(mu_init=FATROP_WARM_MU_INIT, bound_push=float(ipopt["warm_start_bound_push"]))
     return opts
 
 
