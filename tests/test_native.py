@@ -277,13 +277,13 @@ def _counting(monkeypatch, owner, name):
 
 
 def test_the_worlds_events_run_in_c_and_fly_the_same(
-    realistic_solution, compiled_filter, monkeypatch
+    seed_solution, realistic_solution, compiled_filter, monkeypatch
 ):
     """Dispersed realistic cases: the native loop samples the sensors, runs the compiled EKF
-    step, the tracking law behind the actuators with its memory and the commands into the
-    actuators (open loop: the commands alone) until the terminal switch; every array and the
-    summary are the Python path's, and Python saw only the first instant and the terminal
-    phase."""
+    step, the tracking law behind the actuators with its memory, its terminal descent (wind
+    trim, planned mass, rate window) and the commands into the actuators (open loop: the
+    commands alone) to touchdown; every array and the summary are the Python path's, and
+    Python saw only the first instant."""
     from starship_mj.sim import replay
     from starship_mj.sim.flight_world import Navigation
 
@@ -309,13 +309,20 @@ def test_the_worlds_events_run_in_c_and_fly_the_same(
         native = fly(ref, scenario, "tracking", native=True, **kw)
         native_samples = len(samples) - python_samples
         _assert_same_flight(python, native)
-        switch_s = python.summary()["terminal_phase_start_s"]
-        assert switch_s is not None and python_instants[0] == 0.0
-        assert updates == [t for t in python_instants if t == 0.0 or t >= switch_s]
-        # Python sampled at t = 0 and after the switch instant (C sampled at it).
-        assert native_samples == 1 + sum(t > switch_s for t in python_instants)
+        assert python.summary()["terminal_phase_start_s"] is not None
+        assert python_instants[0] == 0.0 and len(python_instants) > 100
+        assert updates == [0.0] and native_samples == 1
         updates.clear()
         samples.clear()
+    # Behind the same actuators on the true state (no sensors): the law sees the truth in C too.
+    on_truth = dataclasses.replace(scenario, sensors=seed_solution.scenario.sensors)
+    world = build_world(on_truth, ref.time_s, ref.state)
+    assert not world.navigating and not world.actuators.ideal
+    python = fly(ref, on_truth, "tracking", world=world, native=False)
+    updates.clear()
+    native = fly(ref, on_truth, "tracking", world=world, native=True)
+    _assert_same_flight(python, native)
+    assert updates == [0.0] and python.summary()["terminal_phase_start_s"] is not None
 
 
 def test_the_loop_hands_the_worlds_events_back_where_it_cannot_go_on(

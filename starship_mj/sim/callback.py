@@ -377,6 +377,17 @@ def _generalised_force_lines(
     ``run_time_params``: the vehicle's numbers are read from ``P[i]`` (:func:`parameter_vector`)
     instead of written as literals (the native callback: one compile serves every vehicle).
     """
+    forces, args, outs = force_function(params, cm_offset_m, wind, extra)
+    p_values = parameter_vector(params, cm_offset_m) if run_time_params else []
+    return trace_with_params(forces, args, outs, p_values), args, outs
+
+
+def force_function(
+    params: VehicleParams, cm_offset_m: float, wind: bool, extra: bool
+) -> tuple[Callable[..., Any], tuple[str, ...], tuple[str, ...]]:
+    """``(forces, argument names, output names)``: what :func:`_generalised_force_lines` traces,
+    ``forces(*args, P, ops)`` (``P``: run-time parameters, or empty for the literal vehicle), for
+    a caller that traces it inside a larger function."""
     layout = params.layout
     names = _extra_names(params) if extra else ()
     args = _WRENCH_ARGS + (_WIND_ARGS if wind else ()) + tuple(f"z_{j}" for j in range(len(names)))
@@ -403,8 +414,7 @@ def _generalised_force_lines(
         return (f_up, f_north, moment, *derivatives[BASE_LAYOUT.size :])
 
     vehicle = params
-    p_values = parameter_vector(params, cm_offset_m) if run_time_params else []
-    return trace_with_params(forces, args, outs, p_values), args, outs
+    return forces, args, outs
 
 
 def float_wrench(

@@ -29,6 +29,7 @@ back to the Python path. Where the two could differ: a division by zero raises i
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import math
 import os
@@ -61,10 +62,17 @@ from starship_mj.sim.callback import (
     _extra_names,
     _generalised_force_lines,
     force_callback,
+    force_function,
     parameter_vector,
 )
 from starship_mj.sim.flight_world import ActuatorControl, Navigation
-from starship_mj.sim.tracking import DescentLaw, TrackingController, correction, terminal_law
+from starship_mj.sim.tracking import (
+    DescentLaw,
+    TerminalDescent,
+    TrackingController,
+    correction,
+    terminal_law,
+)
 from starship_mj.world.actuators import TIME_EPS_S, FlownActuators
 from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
 
@@ -122,6 +130,10 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("mem_latency", _D), ("pl_rate", _D * 2), ("pl_lag", _D * 2), ("pl_latency", _D),
     ("pl_period", _D), ("mem_start", _P), ("mem_flown", _P), ("mem_cmd", _P), ("mem_n", _L),
     ("mem_cap", _L),
+    # its terminal descent (TerminalDescent.command behind the actuators, traced: tm_fn);
+    # tm_fn = 0: Python's from the switch on
+    ("tm_fn", _P), ("tm_since_k", _L), ("tm_planned", _L), ("tm_mass", _D), ("tm_nominal_mass", _D),
+    ("tm_masses", _P), ("tm_n_masses", _L), ("tm_lagged", _L),
     # the navigation (Navigation.sample with the compiled EKF step)
     ("nav", _L), ("nav_steps", _L), ("nav_k", _L), ("noise", _P), ("noise_n", _L),
     ("sens_scale", _D * 7), ("sens_bias", _D * 6), ("ekf_fn", _P), ("ekf_args", _P),
@@ -436,8 +448,56 @@ typedef void (*sm_correction_fn)(const double*, const double*, const double*, co
    test (1: the terminal law is due, Python's from here), the gain row, and
    tracking.command_behind_actuators (aw_fn: tracking.correction generated for z = [x, memory],
    _correction_function) */
-static long sm_aware(SmFlight* f, double t, const double* x, double height) {
-    if (height <= f->law_switch_h || t > f->law_t_switch) return 1;
+typedef void (*sm_terminal_fn)(const double*, double*);
+
+/* TerminalDescent.due's latch (the plan's mass at the switch) */
+static void sm_terminal_latch(SmFlight* f, long k, double t) {
+    f->tm_since_k = k;
+    if (f->tm_planned) {
+        long i = (long)(t / f->law_period + 1e-6);
+        if (i > f->tm_n_masses - 1) i = f->tm_n_masses - 1;
+        f->tm_mass = ((const double*)f->tm_masses)[i];
+    }
+}
+
+/* TerminalDescent.command behind the actuators: the memory's gimbal augmentation and rate
+   window into the traced law (tm_fn), its mass update, the command into the memory */
+static void sm_terminal_world(SmFlight* f, double t, const double* x, double height) {
+    double in[9 + 1 + MAX_HISTORY + 2], out[3], y[2];
+    int p = 0;
+    for (int i = 0; i < 6; i++) in[p++] = x[i];
+    in[p++] = height;
+    in[p++] = f->tm_planned ? f->tm_mass : f->tm_nominal_mass;
+    in[p++] = 0.0;
+    if (f->tm_lagged) { sm_memory_value(f, t, y); in[p++] = y[1]; }
+    for (long h = 0; h < f->aw_m; h++) in[p++] = f->aw_hist[2 * h + 1];
+    if (f->aw_window) {  /* ActuatorMemory.rate_window of the gimbal */
+        if (isinf(f->pl_rate[1]) || f->pl_lag[1] == 0.0) {
+            in[p++] = -INFINITY;
+            in[p++] = INFINITY;
+        } else {
+            double ahead[2];
+            sm_memory_value(f, t + f->pl_latency, ahead);
+            double span = f->pl_rate[1] * (f->pl_lag[1] + f->pl_period);
+            in[p++] = ahead[1] - span;
+            in[p++] = ahead[1] + span;
+        }
+    }
+    ((sm_terminal_fn)f->tm_fn)(in, out);
+    if (f->tm_planned) f->tm_mass = out[2];
+    sm_memory_issue(f, t, out);
+    f->w = 0.0;
+    f->c_thr = out[0];
+    f->c_gim = out[1];
+}
+
+static long sm_aware(SmFlight* f, long k, double t, const double* x, double height) {
+    if (f->tm_since_k >= 0 || height <= f->law_switch_h || t > f->law_t_switch) {
+        if (!f->tm_fn) return 1;
+        if (f->tm_since_k < 0) sm_terminal_latch(f, k, t);
+        sm_terminal_world(f, t, x, height);
+        return 0;
+    }
     long i = (long)(t / f->law_period + 1e-6);
     if (i > f->law_n - 1) i = f->law_n - 1;
     double z[MAX_Z], y[2], d[2], c[2];
@@ -540,7 +600,7 @@ static long sm_world_events(SmFlight* f, long k, double t, const mjData* d) {
     if (f->law == 2) {
         const double* seen = f->nav ? f->est : x;
         double height = f->nav ? f->est_leg : sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
-        if (sm_aware(f, t, seen, height)) return 1;
+        if (sm_aware(f, k, t, seen, height)) return 1;
     }
     sm_issue(f, k / f->law_sub, t);
     return 0;
@@ -718,6 +778,7 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     defines = {
         "MAX_EXTRA": _MAX_EXTRA,
         "MAX_Z": _MAX_Z,
+        "MAX_HISTORY": _MAX_HISTORY,
         "TIME_EPS": repr(TIME_EPS_S),
         "SHEAR_MIN": repr(float(SHEAR_MIN_ALTITUDE_M)),
         "TWO_PI": repr(2.0 * math.pi),
@@ -800,21 +861,107 @@ def _terminal_source() -> str:
 
 # -- Compile once per text, cache by content ------------------------------------------------------
 
-_CORRECTIONS: dict[int, tuple[ctypes.CDLL, int]] = {}  # by state size: the library, the address
+_GENERATED: dict[str, tuple[ctypes.CDLL, int]] = {}  # by text: the library, the address
+
+
+def _generated_function(text: str, symbol: str, stem: str) -> int:
+    """The address of ``symbol`` in ``text`` (a C file of generated code, no MuJoCo), compiled
+    once per text into its own library (the flight's library calls it through a pointer)."""
+    known = _GENERATED.get(text)
+    if known is None:
+        with _LIBS_LOCK:
+            path = build(text, stem, cache_folder(CACHE_ENV, "native"), ("-lm",))
+            lib = ctypes.CDLL(str(path))
+            known = _GENERATED[text] = (lib, int(ctypes.cast(getattr(lib, symbol), _P).value or 0))
+    return known[1]
 
 
 def _correction_function(n: int) -> int:
     """The address of :func:`~starship_mj.sim.tracking.correction` generated in C for ``n``
-    states (``sm_aware`` calls it: the actuator-aware law's augmented state), compiled once per
-    ``n`` into its own library."""
-    known = _CORRECTIONS.get(n)
-    if known is None:
-        with _LIBS_LOCK:
-            text = _law_source(n, "sm_correction_n", storage="")
-            path = build(text, "correction", cache_folder(CACHE_ENV, "native"), ("-lm",))
-            lib = ctypes.CDLL(str(path))
-            known = _CORRECTIONS[n] = (lib, int(ctypes.cast(lib.sm_correction_n, _P).value or 0))
-    return known[1]
+    states (``sm_aware`` calls it: the actuator-aware law's augmented state)."""
+    text = _law_source(n, "sm_correction_n", storage="")
+    return _generated_function(text, "sm_correction_n", "correction")
+
+
+class _TracedMemory:
+    """The :class:`~starship_mj.sim.actuator_aware.ActuatorMemory` that
+    :meth:`TerminalDescent.command` reads while it is traced: its gimbal augmentation and rate
+    window are the traced function's inputs (``sm_terminal_world`` computes their values from
+    the C loop's memory, as the memory does), and the command is recorded by the C loop."""
+
+    def __init__(self, augmentation: Sequence[Any], window: tuple[Any, Any] | None) -> None:
+        self._augmentation, self._window = list(augmentation), window
+
+    def channel_augmentation(self, t_s: float, j: int) -> list[Any]:
+        return list(self._augmentation)
+
+    def rate_window(self, t_s: float, j: int) -> tuple[Any, Any] | None:
+        return self._window
+
+    def issue(self, t_s: float, command: Sequence[Any]) -> None:
+        """Recorded by ``sm_memory_issue``."""
+
+
+def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str], list[str]]:
+    """``(input names, lines)``: :meth:`TerminalDescent.command` behind the actuators traced on
+    a copy of ``terminal`` whose wrenches are the physics traced in place (as
+    :func:`~starship_mj.sim.callback.float_wrench` traces them; their zero throttle, gimbal and
+    vertical wind are the input ``zero``) and whose memory answers traced inputs
+    (:class:`_TracedMemory`). Outputs ``throttle``, ``gimbal`` and ``mass_next`` (the law's
+    mass after the command). Inputs, in ``sm_terminal_world``'s order: the state, ``height``,
+    ``mass``, ``zero``, the gimbal's augmentation (its lagged value, then its history), and
+    with a rate window its bounds."""
+    g = terminal.g
+    aware = g.actuator_aware
+    assert aware is not None
+    plant = aware.plant
+    gimbal = 1
+    n_aug = int(gimbal in plant.lagged) + plant.history
+    window = aware.rate_window
+    names = ["up", "north", "v_up", "v_north", "phi", "omega", "height", "mass", "zero"]
+    names += [f"aug{j}" for j in range(n_aug)] + (["win_lo", "win_hi"] if window else [])
+    calm = force_function(g.nominal, 0.0, False, extra=False)[0]
+    windy = force_function(g.nominal, 0.0, True, extra=False)[0]
+
+    def law(*args: Any) -> Any:
+        *values, ops = args
+        zero = values[8]
+        shadow = copy.copy(terminal)
+
+        def wrench(v_up: Any, v_north: Any, phi: Any, *rest: float) -> Any:
+            if any(v != 0.0 for v in rest):
+                raise ValueError("the terminal law's wrench is traced at zero controls")
+            return calm(v_up, v_north, phi, zero, zero, (), ops)
+
+        def wind_wrench(v_up: Any, v_north: Any, phi: Any, *rest: Any) -> Any:
+            if any(v != 0.0 for v in rest[:-1]):
+                raise ValueError("the terminal law's wrench is traced at zero controls")
+            return windy(v_up, v_north, phi, zero, zero, zero, rest[-1], (), ops)
+
+        shadow._wrench = wrench
+        shadow._wind_wrench = None if terminal._wind_wrench is None else wind_wrench
+        bounds = (values[-2], values[-1]) if window else None
+        shadow.memory = _TracedMemory(values[9 : 9 + n_aug], bounds)  # type: ignore[assignment]
+        shadow.mass_kg = values[7]
+        throttle, gimbal_rad = shadow.command(tuple(values[:6]), values[6], 0.0, ops)
+        return throttle, gimbal_rad, shadow.mass_kg
+
+    return names, trace(law, names, ("throttle", "gimbal", "mass_next"))
+
+
+def _terminal_function(terminal: TerminalDescent) -> int:
+    """The address of ``sm_terminal_aware`` (:func:`terminal_behind_actuators_lines` in C) for
+    this design, compiled once per generated text."""
+    names, lines = terminal_behind_actuators_lines(terminal)
+    reads = [f"const double {name} = in[{i}];" for i, name in enumerate(names)]
+    body = "\n".join(f"    {line}" for line in (*reads, *c_statements(lines)))
+    text = (
+        "#include <math.h>\n"
+        + _C_MIN_MAX
+        + "void sm_terminal_aware(const double* in, double* out) {\n"
+        f"{body}\n    out[0] = throttle;\n    out[1] = gimbal;\n    out[2] = mass_next;\n}}\n"
+    )
+    return _generated_function(text, "sm_terminal_aware", "terminal")
 
 
 _LIBS: dict[str, ctypes.CDLL] = {}  # by source text
@@ -976,6 +1123,8 @@ class _WorldInC:
 
     def __init__(self, handle: NativeHandle, controller: Any, world: Any, aware: bool) -> None:
         self.handle, self.controller, self.world = handle, controller, world
+        assert handle.loop is not None
+        self.dt_s = handle.loop.dt_s
         f = handle.flight
         self.memory_pieces = _Pieces(f, "mem") if aware else None
         self.nav: Navigation | None = world.navigation
@@ -1021,6 +1170,12 @@ class _WorldInC:
         if self.memory_pieces is not None and memory is not None:
             self.memory_pieces.adopt_into(memory.flown)
             memory.history = [(f.aw_hist[2 * i], f.aw_hist[2 * i + 1]) for i in range(f.aw_m)]
+        terminal = getattr(self.controller, "terminal", None)
+        if self.memory_pieces is not None and f.tm_since_k >= 0 and terminal is not None:
+            if terminal.since_s is None:
+                terminal.since_s = f.tm_since_k * self.dt_s  # due()'s latch, in C
+            if f.tm_planned:
+                terminal.mass_kg = f.tm_mass
         nav = self.nav
         if nav is not None and f.nav_k > 0 and f.nav_k != self.samples:
             self.samples = f.nav_k
@@ -1353,6 +1508,21 @@ class NativeHandle:
         pieces = self._world.memory_pieces
         assert pieces is not None
         pieces.reserve(len(controller.memory.flown.segments()) + n_events)
+        self._set_terminal(controller.terminal)
+
+    def _set_terminal(self, terminal: TerminalDescent) -> None:
+        """``sm_terminal_world``: the terminal descent behind the actuators, generated."""
+        g, f = terminal.g, self.flight
+        aware = g.actuator_aware
+        assert aware is not None
+        f.tm_fn = _terminal_function(terminal)
+        f.tm_since_k = -1
+        f.tm_lagged = int(1 in aware.plant.lagged)
+        f.tm_nominal_mass = g.nominal.mass_kg
+        masses = g.planned_mass_kg
+        f.tm_planned = int(masses is not None)
+        if masses is not None:
+            f.tm_masses, f.tm_n_masses = _array(masses, self._keep), masses.size
 
     @staticmethod
     def _navigation_fits(nav: Navigation) -> Any:

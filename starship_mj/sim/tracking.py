@@ -573,20 +573,22 @@ class TerminalDescent:
         return self.since_s is not None
 
     def command(
-        self, x: tuple[float, ...], height: float, t_s: float | None = None
+        self, x: tuple[float, ...], height: float, t_s: float | None = None, ops: Ops = FLOAT_OPS
     ) -> tuple[float, float]:
         """``(throttle, gimbal_rad)`` for the measured state ``x`` and leg height (m).
 
         With :attr:`memory` set and the control instant ``t_s`` (s) given, the gimbal is the
-        hover LQR behind the actuators and the command is recorded in the memory.
+        hover LQR behind the actuators and the command is recorded in the memory. ``ops``: the
+        arithmetic backend (the native loop traces this method, ``starship_mj/sim/native.py``).
         """
         g = self.g
         memory = self.memory if g.actuator_aware is not None and t_s is not None else None
-        aero_up, lateral, k_lat, delta_eq, window = self._lateral(x, memory, t_s)
+        aero_up, lateral, k_lat, delta_eq, window = self._lateral(x, memory, t_s, ops)
         mass = g.nominal.mass_kg if self.mass_kg is None else self.mass_kg
         throttle, gimbal = terminal_law(
-            lateral, k_lat, delta_eq, window, x[V_UP], x[PHI], height, aero_up, mass, self.law
-        )
+            lateral, k_lat, delta_eq, window, x[V_UP], x[PHI], height, aero_up, mass, self.law,
+            ops,
+        )  # fmt: skip
         if self.mass_kg is not None:
             self.mass_kg -= g.mass_flow_kg_s * throttle * g.control_period_s
         if memory is not None:
@@ -594,7 +596,11 @@ class TerminalDescent:
         return throttle, gimbal
 
     def _lateral(
-        self, x: tuple[float, ...], memory: ActuatorMemory | None, t_s: float | None
+        self,
+        x: tuple[float, ...],
+        memory: ActuatorMemory | None,
+        t_s: float | None,
+        ops: Ops = FLOAT_OPS,
     ) -> tuple[float, list[float], Any, float, tuple[float, float] | None]:
         """``(aero f_up (N), lateral state, its gain, delta_eq, rate window)`` of the hover LQR
         about the steady-wind trim (the inputs of :func:`terminal_law`).
@@ -610,7 +616,7 @@ class TerminalDescent:
         up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
         phi_eq = delta_eq = 0.0
         if self._wind_wrench is not None and g.wind is not None and g.lateral_trim is not None:
-            w_north = steady_wind_north_m_s(up, g.wind)
+            w_north = steady_wind_north_m_s(up, g.wind, ops)
             f_up, f_north, moment = self._wind_wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_north)
             _, f_north0, moment0 = self._wrench(v_up, v_north, phi, 0.0, 0.0)
             p = g.nominal
