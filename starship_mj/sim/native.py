@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import ctypes
+import functools
 import math
 import os
 import threading
@@ -70,6 +71,7 @@ from starship_mj.sim.tracking import (
     DescentLaw,
     TerminalDescent,
     TrackingController,
+    TrackingGains,
     correction,
     terminal_law,
 )
@@ -119,7 +121,7 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("speed_gain", _D), ("nom_mass", _D), ("nom_g", _D), ("nom_thrust", _D),
     # the world's events in C (_WorldInC): commands into the world's actuators at the control
     # instants (replay._issue_command), the actuator-aware law (law = 2) and the navigation
-    ("world_c", _L), ("ev_k", _L), ("latency", _D), ("cmd_thr", _P),
+    ("world_c", _L), ("ev_k", _L), ("run_status", _L), ("latency", _D), ("cmd_thr", _P),
     ("cmd_gim", _P), ("cmd_n", _L), ("cmd_lo", _D), ("cmd_hi", _D), ("cmd_gmax", _D),
     ("issued", _D * 2), ("issued_rows", _P), ("seg_cap", _L),
     # the law behind the actuators (TrackingController._behind_actuators) and its memory
@@ -667,6 +669,7 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
         if (d->ncon) { status = STEP_CONTACT; break; }
     }
     if (status != STEP_DONE && f->world_c) sm_world_off(f);  /* Python's from the next event on */
+    f->run_status = status;
     f->k_now = k;
     return status;
 }
@@ -876,6 +879,7 @@ def _generated_function(text: str, symbol: str, stem: str) -> int:
     return known[1]
 
 
+@functools.lru_cache(maxsize=8)
 def _correction_function(n: int) -> int:
     """The address of :func:`~starship_mj.sim.tracking.correction` generated in C for ``n``
     states (``sm_aware`` calls it: the actuator-aware law's augmented state)."""
@@ -949,9 +953,27 @@ def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str
     return names, trace(law, names, ("throttle", "gimbal", "mass_next"))
 
 
+# Designs whose terminal law is compiled: a campaign flies one design thousands of times, and
+# tracing it costs milliseconds. By identity (the law is a function of the design alone), the
+# design kept alive with its address so that its id stays its own.
+_TERMINALS: dict[int, tuple[TrackingGains, int]] = {}
+_MAX_TERMINALS = 8
+
+
 def _terminal_function(terminal: TerminalDescent) -> int:
     """The address of ``sm_terminal_aware`` (:func:`terminal_behind_actuators_lines` in C) for
-    this design, compiled once per generated text."""
+    this design, compiled once per generated text (traced once per design object)."""
+    known = _TERMINALS.get(id(terminal.g))
+    if known is not None and known[0] is terminal.g:
+        return known[1]
+    address = _compile_terminal(terminal)
+    if len(_TERMINALS) >= _MAX_TERMINALS:
+        _TERMINALS.pop(next(iter(_TERMINALS)))
+    _TERMINALS[id(terminal.g)] = (terminal.g, address)
+    return address
+
+
+def _compile_terminal(terminal: TerminalDescent) -> int:
     names, lines = terminal_behind_actuators_lines(terminal)
     reads = [f"const double {name} = in[{i}];" for i, name in enumerate(names)]
     body = "\n".join(f"    {line}" for line in (*reads, *c_statements(lines)))
@@ -1162,20 +1184,26 @@ class _WorldInC:
         f.world_c = 1
         self.pending = False
 
-    def pull(self) -> None:
-        """C's pieces, memory, bias and navigation into the Python objects."""
-        h, f = self.handle, self.handle.flight
-        h._segments.adopt_into(self.world.actuators.flown)
+    def pull(self, status: int) -> None:
+        """C's pieces, memory, latch, bias and navigation into the Python objects (the pieces
+        only when Python carries on flying: not after the ground contact that ends it)."""
+        f = self.handle.flight
         memory = getattr(self.controller, "memory", None)
-        if self.memory_pieces is not None and memory is not None:
-            self.memory_pieces.adopt_into(memory.flown)
-            memory.history = [(f.aw_hist[2 * i], f.aw_hist[2 * i + 1]) for i in range(f.aw_m)]
+        if status != STEP_CONTACT:
+            self.handle._segments.adopt_into(self.world.actuators.flown)
+            if self.memory_pieces is not None and memory is not None:
+                self.memory_pieces.adopt_into(memory.flown)
+                memory.history = [(f.aw_hist[2 * i], f.aw_hist[2 * i + 1]) for i in range(f.aw_m)]
         terminal = getattr(self.controller, "terminal", None)
         if self.memory_pieces is not None and f.tm_since_k >= 0 and terminal is not None:
             if terminal.since_s is None:
                 terminal.since_s = f.tm_since_k * self.dt_s  # due()'s latch, in C
             if f.tm_planned:
                 terminal.mass_kg = f.tm_mass
+        self._pull_navigation()
+
+    def _pull_navigation(self) -> None:
+        f = self.handle.flight
         nav = self.nav
         if nav is not None and f.nav_k > 0 and f.nav_k != self.samples:
             self.samples = f.nav_k
@@ -1320,7 +1348,7 @@ class NativeHandle:
             c = self.stage
             c.base, c.t0, c.w, c.c_thr, c.c_gim = f.base, f.t0, f.w, f.c_thr, f.c_gim
         if self._world is not None:
-            self._world.pull()
+            self._world.pull(int(f.run_status))
             if not f.world_c:
                 self._world = None  # handed back: Python's from here on
         if self.loop is not None:
