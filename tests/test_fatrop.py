@@ -253,3 +253,25 @@ def test_compiled_replanner_gives_the_same_replan(tmp_path, monkeypatch) -> None
     assert out.t_final_s == pytest.approx(ref.t_final_s, rel=COMPILED_REL_TOL)
     scale = np.max(np.abs(ref.trajectory.state), axis=0)
     assert np.max(np.abs(out.trajectory.state - ref.trajectory.state) / scale) < COMPILED_REL_TOL
+
+
+@pytest.mark.slow  # the stage graph's C takes ~15 s to compile even at 8 nodes
+def test_compiled_fatrop_gives_the_same_solve(tmp_path, monkeypatch) -> None:
+    import shutil
+
+    from optimize import compiled
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    ref = optimize.solve(SEED, nodes=8, solver="fatrop", fatrop_fallback=False)
+    monkeypatch.setattr(stages, "STAGE_COMPILED", True)
+    sol = optimize.solve(SEED, nodes=8, solver="fatrop", fatrop_fallback=False)
+    assert sol.solver == "fatrop" and sol.iterations == ref.iterations
+    assert sol.t_final_s == pytest.approx(ref.t_final_s, rel=COMPILED_REL_TOL)
+    assert sol.cost == pytest.approx(ref.cost, rel=COMPILED_REL_TOL)
+    built = [b for key, b in stages._CACHE._items.items() if key[1]]  # (symbolics, C, ...)
+    assert built
+    for nlp in built:
+        names = nlp.solver.get_function()
+        assert {nlp.solver.get_function(n).class_name() for n in names} == {"External"}
