@@ -10,7 +10,12 @@ a neighbouring solution (through ``optimize.solve``, and for IPOPT also through 
 figures of this run, the 100-node solve also against a plain SX + IPOPT transcription
 (bench/peers.py) timed in the same run.
 
-    python bench/solve_scaling.py [--nodes 50 100 ...] [--repeats 5] [--solver ipopt fatrop]
+    python bench/solve_scaling.py [--nodes 50 100 ...] [--repeats 5]
+        [--solver ipopt fatrop ipopt-compiled fatrop-compiled]
+
+``*-compiled``: every function the solver evaluates compiled to C
+(:func:`optimize.compiled.compiled_nlpsol`); the first solve of each size is printed with its
+compile (FATROP's takes minutes per size: docs/optimize.md, "Compiled solvers").
 
 Wall times on a shared machine are noisy: the CPU column (the solver's process time) is steadier.
 """

@@ -7,7 +7,7 @@ that text's hash from the cache folder, building it with the system C compiler t
 gradient, the constraint Jacobian, the Lagrangian Hessian, given or derived by CasADi). Equal
 graphs (same constants) share one library across processes and sessions; any change of the
 graph changes the source and so the hash. Measured in ``docs/optimize.md`` ("Compiled
-derivatives"); off by default (``transcription.COMPILED``, ``stages.STAGE_COMPILED``).
+solvers"); off by default (``transcription.COMPILED``, ``stages.STAGE_COMPILED``).
 """
 
 from __future__ import annotations

@@ -84,7 +84,7 @@ class Replanner:
     compiled : bool, optional
         Every function IPOPT evaluates compiled to C (the same re-plans, ~0.8x their CPU; the
         first use of a structure on a machine compiles it, ~3 s at 100 nodes:
-        ``docs/optimize.md``, "Compiled derivatives"); None: ``transcription.COMPILED`` (off).
+        ``docs/optimize.md``, "Compiled solvers"); None: ``transcription.COMPILED`` (off).
     """
 
     def __init__(

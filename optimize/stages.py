@@ -64,7 +64,7 @@ from starship_mj.planning import PlanModel
 STAGE_SYMBOLICS = "sx"
 # Compile every function FATROP evaluates to C (optimize.compiled.compiled_nlpsol). Off: the
 # stage graph's C is ~5 MB at 100 nodes, ~3 min to compile at -O2 for ~20 % less solve CPU
-# (docs/optimize.md, "Compiled derivatives").
+# (docs/optimize.md, "Compiled solvers").
 STAGE_COMPILED = False
 
 

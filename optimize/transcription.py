@@ -81,7 +81,7 @@ T_FINAL_MAX_S = 1000.0
 SYMBOLICS = "custom"
 # Compile every function IPOPT evaluates to C (optimize.compiled: built once per content,
 # cached on disk). Off: ~3-5 s of compiling per new structure, once per machine, for ~20 % less
-# solve CPU at 100 nodes (docs/optimize.md, "Compiled derivatives").
+# solve CPU at 100 nodes (docs/optimize.md, "Compiled solvers").
 COMPILED = False
 # How many built solvers to keep (each ~ a few MB at 1600 nodes).
 CACHE_SIZE = 16
