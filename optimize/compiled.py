@@ -35,15 +35,36 @@ def compiled(function: Any) -> Any:
     return casadi_external(function, cache_dir())
 
 
-def compiled_nlpsol(name: str, plugin: str, nlp: dict[str, Any], options: dict[str, Any]) -> Any:
+def compiled_nlpsol(
+    name: str, plugin: str, nlp: dict[str, Any], options: dict[str, Any], library: str | None = None
+) -> Any:
     """``ca.nlpsol(name, plugin, nlp, options)`` with every function it evaluates in C.
+
+    ``library``: the :func:`nlp_library` of this ``nlp`` already made (with any options of the
+    same solver: they do not change the functions); None makes it.
+    Raises :class:`~starship_mj.errors.EnvironmentFailure` without a working C compiler.
+    """
+    import casadi as ca
+
+    if library is None or not Path(library).exists():
+        library = nlp_library(name, plugin, nlp, options)
+    given = {
+        key: ca.external(value.name(), library)
+        for key, value in options.items()
+        if isinstance(value, ca.Function)
+    }
+    return ca.nlpsol(name, plugin, library, {**options, **given})
+
+
+def nlp_library(name: str, plugin: str, nlp: dict[str, Any], options: dict[str, Any]) -> str:
+    """The path of the compiled library of every function ``ca.nlpsol(name, plugin, nlp,
+    options)`` evaluates.
 
     The solver is first made on CasADi's virtual machine, which derives its functions
     (``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``, ``nlp_hess_l``, ``nlp_grad``, or the
     ``jac_g`` / ``hess_lag`` given in ``options``); their C code and the NLP's, in one file, is
-    the library's cache key. The returned solver loads them all from that library, so the
-    solver runs the same operations in the same order (:data:`starship_mj.cbuild.CFLAGS`).
-    Raises :class:`~starship_mj.errors.EnvironmentFailure` without a working C compiler.
+    the library's cache key, so a solver of it runs the same operations in the same order
+    (:data:`starship_mj.cbuild.CFLAGS`).
     """
     import casadi as ca
 
@@ -52,10 +73,4 @@ def compiled_nlpsol(name: str, plugin: str, nlp: dict[str, Any], options: dict[s
     generator.add(virtual.oracle())
     for function in virtual.get_function():
         generator.add(virtual.get_function(function))
-    library = str(build(str(generator.dump()), name, cache_dir(), link=("-lm",)))
-    given = {
-        key: ca.external(value.name(), library)
-        for key, value in options.items()
-        if isinstance(value, ca.Function)
-    }
-    return ca.nlpsol(name, plugin, library, {**options, **given})
+    return str(build(str(generator.dump()), name, cache_dir(), link=("-lm",)))

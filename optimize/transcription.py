@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from optimize import derivatives
-from optimize.compiled import compiled_nlpsol
+from optimize.compiled import compiled_nlpsol, nlp_library
 from starship_mj.physics import (
     BASE_LAYOUT,
     N_CONTROLS,
@@ -381,12 +381,14 @@ class _Graph:
 
 _CACHE: OrderedDict[tuple[Any, ...], BuiltNLP] = OrderedDict()
 _GRAPHS: OrderedDict[tuple[Any, ...], _Graph] = OrderedDict()
+_LIBRARIES: OrderedDict[tuple[Any, ...], str] = OrderedDict()  # graph -> its compiled library
 
 
 def clear_cache() -> None:
     """Forget every built solver and graph (benchmarks time cold builds with this)."""
     _CACHE.clear()
     _GRAPHS.clear()
+    _LIBRARIES.clear()
 
 
 def structure_key(
@@ -467,8 +469,17 @@ def build_nlp(
         "expand": SYMBOLICS == "mx-expand",
         **graph.functions,
     }
-    make = compiled_nlpsol if in_c else ca.nlpsol
-    solver = make("landing", "ipopt", graph.nlp, solver_options)
+    if in_c:
+        # One library per graph: a structure's second option set skips writing the C again.
+        library = _LIBRARIES.pop(graph_key, None)
+        if library is None:
+            library = nlp_library("landing", "ipopt", graph.nlp, solver_options)
+        _LIBRARIES[graph_key] = library
+        while len(_LIBRARIES) > CACHE_SIZE:
+            _LIBRARIES.popitem(last=False)
+        solver = compiled_nlpsol("landing", "ipopt", graph.nlp, solver_options, library)
+    else:
+        solver = ca.nlpsol("landing", "ipopt", graph.nlp, solver_options)
     built = BuiltNLP(
         solver=solver,
         mesh=mesh,
