@@ -23,6 +23,7 @@ Gains are designed on the nominal vehicle (the reference's scenario); the flown 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -572,20 +573,22 @@ class TerminalDescent:
         return self.since_s is not None
 
     def command(
-        self, x: tuple[float, ...], height: float, t_s: float | None = None
+        self, x: tuple[float, ...], height: float, t_s: float | None = None, ops: Ops = FLOAT_OPS
     ) -> tuple[float, float]:
         """``(throttle, gimbal_rad)`` for the measured state ``x`` and leg height (m).
 
         With :attr:`memory` set and the control instant ``t_s`` (s) given, the gimbal is the
-        hover LQR behind the actuators and the command is recorded in the memory.
+        hover LQR behind the actuators and the command is recorded in the memory. ``ops``: the
+        arithmetic backend (the native loop traces this method, ``starship_mj/sim/native.py``).
         """
         g = self.g
         memory = self.memory if g.actuator_aware is not None and t_s is not None else None
-        aero_up, lateral, k_lat, delta_eq, window = self._lateral(x, memory, t_s)
+        aero_up, lateral, k_lat, delta_eq, window = self._lateral(x, memory, t_s, ops)
         mass = g.nominal.mass_kg if self.mass_kg is None else self.mass_kg
         throttle, gimbal = terminal_law(
-            lateral, k_lat, delta_eq, window, x[V_UP], x[PHI], height, aero_up, mass, self.law
-        )
+            lateral, k_lat, delta_eq, window, x[V_UP], x[PHI], height, aero_up, mass, self.law,
+            ops,
+        )  # fmt: skip
         if self.mass_kg is not None:
             self.mass_kg -= g.mass_flow_kg_s * throttle * g.control_period_s
         if memory is not None:
@@ -593,7 +596,11 @@ class TerminalDescent:
         return throttle, gimbal
 
     def _lateral(
-        self, x: tuple[float, ...], memory: ActuatorMemory | None, t_s: float | None
+        self,
+        x: tuple[float, ...],
+        memory: ActuatorMemory | None,
+        t_s: float | None,
+        ops: Ops = FLOAT_OPS,
     ) -> tuple[float, list[float], Any, float, tuple[float, float] | None]:
         """``(aero f_up (N), lateral state, its gain, delta_eq, rate window)`` of the hover LQR
         about the steady-wind trim (the inputs of :func:`terminal_law`).
@@ -609,7 +616,7 @@ class TerminalDescent:
         up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
         phi_eq = delta_eq = 0.0
         if self._wind_wrench is not None and g.wind is not None and g.lateral_trim is not None:
-            w_north = steady_wind_north_m_s(up, g.wind)
+            w_north = steady_wind_north_m_s(up, g.wind, ops)
             f_up, f_north, moment = self._wind_wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_north)
             _, f_north0, moment0 = self._wrench(v_up, v_north, phi, 0.0, 0.0)
             p = g.nominal
@@ -756,22 +763,39 @@ class TrackingController(HandoverController):
         super().__init__(gains)
         self.g = gains
         self._n = gains.sample_time_s.size
-        # Plain-float copies: a 2 x n_x product in Python is ~5x cheaper than through NumPy.
-        self._gain_thr = gains.gain[:, 0, :].tolist()
-        self._gain_gim = gains.gain[:, 1, :].tolist()
-        self._ref = gains.reference_state.tolist()
         aware = gains.actuator_aware
-        if aware is not None:
-            self._aware_thr = aware.gain[:, 0, :].tolist()
-            self._aware_gim = aware.gain[:, 1, :].tolist()
-            self._aware_ref = np.hstack(
-                [gains.reference_state, aware.augmentation_reference]
-            ).tolist()
-            self._command_ref = aware.command_reference.tolist()
         bias_gain = gains.bias_gain if aware is None else aware.bias_gain
         self._bias_gain = None if bias_gain is None else bias_gain.tolist()
         # The navigation's latest north-acceleration bias (m/s^2, :meth:`observe_north_bias`).
         self.north_bias_m_s2 = 0.0
+
+    # Plain-float copies of the gain tables (a 2 x n_x product in Python is ~5x cheaper than
+    # through NumPy), made when Python first runs the TVLQR: the native loop may run it all
+    # (starship_mj/sim/native.py), and then no flight pays for them.
+    @functools.cached_property
+    def _gain_thr(self) -> list[list[float]]:
+        return self.g.gain[:, 0, :].tolist()
+
+    @functools.cached_property
+    def _gain_gim(self) -> list[list[float]]:
+        return self.g.gain[:, 1, :].tolist()
+
+    @functools.cached_property
+    def _ref(self) -> list[list[float]]:
+        return self.g.reference_state.tolist()
+
+    @functools.cached_property
+    def _aware_rows(self) -> tuple[list[Any], list[Any], list[Any], list[Any]]:
+        """``(K_thr, K_gim, z_ref, c_ref)`` rows of the design behind the actuators."""
+        aware = self.g.actuator_aware
+        assert aware is not None
+        z_ref = np.hstack([self.g.reference_state, aware.augmentation_reference])
+        return (
+            aware.gain[:, 0, :].tolist(),
+            aware.gain[:, 1, :].tolist(),
+            z_ref.tolist(),
+            aware.command_reference.tolist(),
+        )
 
     def observe_north_bias(self, bias_m_s2: float) -> None:
         """The navigation filter's latest north-acceleration bias (m/s^2,
@@ -817,7 +841,8 @@ class TrackingController(HandoverController):
         """The whole command at instant ``i``: the reference command minus ``K_i (z - z_ref)``,
         kept where the actuators follow it, saturated, and recorded in the memory."""
         assert self.memory is not None
-        rows = (self._aware_thr[i], self._aware_gim[i], self._aware_ref[i], self._command_ref[i])
+        k_thr, k_gim, z_ref, c_ref = self._aware_rows
+        rows = (k_thr[i], k_gim[i], z_ref[i], c_ref[i])
         extra = None
         if self._bias_gain is not None:
             extra = self._with_bias(i, 0.0, 0.0)
