@@ -770,32 +770,26 @@ class TrackingController(HandoverController):
         self.north_bias_m_s2 = 0.0
 
     # Plain-float copies of the gain tables (a 2 x n_x product in Python is ~5x cheaper than
-    # through NumPy), made when Python first runs the TVLQR: the native loop may run it all
-    # (starship_mj/sim/native.py), and then no flight pays for them.
+    # through NumPy), made when Python first runs the TVLQR and shared by the flights of one
+    # design (_float_tables): the native loop may run it all (starship_mj/sim/native.py).
     @functools.cached_property
     def _gain_thr(self) -> list[list[float]]:
-        return self.g.gain[:, 0, :].tolist()
+        return _float_tables(self.g)[0]
 
     @functools.cached_property
     def _gain_gim(self) -> list[list[float]]:
-        return self.g.gain[:, 1, :].tolist()
+        return _float_tables(self.g)[1]
 
     @functools.cached_property
     def _ref(self) -> list[list[float]]:
-        return self.g.reference_state.tolist()
+        return _float_tables(self.g)[2]
 
     @functools.cached_property
     def _aware_rows(self) -> tuple[list[Any], list[Any], list[Any], list[Any]]:
         """``(K_thr, K_gim, z_ref, c_ref)`` rows of the design behind the actuators."""
-        aware = self.g.actuator_aware
-        assert aware is not None
-        z_ref = np.hstack([self.g.reference_state, aware.augmentation_reference])
-        return (
-            aware.gain[:, 0, :].tolist(),
-            aware.gain[:, 1, :].tolist(),
-            z_ref.tolist(),
-            aware.command_reference.tolist(),
-        )
+        rows = _float_tables(self.g)[3]
+        assert rows is not None
+        return rows
 
     def observe_north_bias(self, bias_m_s2: float) -> None:
         """The navigation filter's latest north-acceleration bias (m/s^2,
@@ -847,6 +841,39 @@ class TrackingController(HandoverController):
         if self._bias_gain is not None:
             extra = self._with_bias(i, 0.0, 0.0)
         return command_behind_actuators(self.g, self.memory, rows, t, x, extra)
+
+
+# The float tables of the designs flown last (by identity: a campaign flies one design object
+# thousands of times; the design is kept with them, so its id stays its own). Read-only lists.
+_TABLES: dict[int, tuple[TrackingGains, tuple[Any, ...]]] = {}
+_MAX_TABLES = 8
+
+
+def _float_tables(g: TrackingGains) -> tuple[Any, ...]:
+    """``(K_thr, K_gim, x_ref, aware rows or None)`` of design ``g`` as nested float lists."""
+    known = _TABLES.get(id(g))
+    if known is not None and known[0] is g:
+        return known[1]
+    aware = g.actuator_aware
+    aware_rows = None
+    if aware is not None:
+        z_ref = np.hstack([g.reference_state, aware.augmentation_reference])
+        aware_rows = (
+            aware.gain[:, 0, :].tolist(),
+            aware.gain[:, 1, :].tolist(),
+            z_ref.tolist(),
+            aware.command_reference.tolist(),
+        )
+    tables = (
+        g.gain[:, 0, :].tolist(),
+        g.gain[:, 1, :].tolist(),
+        g.reference_state.tolist(),
+        aware_rows,
+    )
+    if len(_TABLES) >= _MAX_TABLES:
+        _TABLES.pop(next(iter(_TABLES)))
+    _TABLES[id(g)] = (g, tables)
+    return tables
 
 
 def command_behind_actuators(
