@@ -11,8 +11,10 @@ that cleanup must not cut it short.
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import FrameType
@@ -70,13 +72,52 @@ def deferred() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
-def worker_init() -> None:
-    """Initializer of local pool workers: the parent owns interrupts.
+# How often a child checks that its parent lives (s): one whose parent was SIGKILLed (no clean-up
+# ran, nothing reaps it) ends within about this time.
+PARENT_POLL_S = 0.2
+# After its SIGTERM to itself, the time an orphan has for its own clean-up (s) before it exits.
+ORPHAN_GRACE_S = 15.0
+
+
+def watch_parent(parent_pid: int | None = None) -> None:
+    """End this process once its parent is gone: SIGTERM to itself, as if the parent had stopped it.
+
+    A thread polls ``os.getppid()`` every :data:`PARENT_POLL_S` and, once the process has been
+    re-parented (the parent died, even by SIGKILL), sends this process SIGTERM, so it takes its own
+    SIGTERM path: a pool worker dies at once, a ``run`` stage cleans up like an interrupted
+    command. If that has not ended it within :data:`ORPHAN_GRACE_S`, it exits. Not the kernel's
+    ``PR_SET_PDEATHSIG``, which fires when the *thread* that forked the child ends: the viewer
+    starts its pools from request threads (docs/reliability.md, "Orphans").
+
+    Parameters
+    ----------
+    parent_pid : int, optional
+        The process that started this one, when it is the parent (a fork or spawn start):
+        compared at once, so a parent that died before the watch started is seen. None: the
+        current parent (a forkserver's child, whose forkserver ends with the process that
+        started it).
+    """
+    parent = os.getppid() if parent_pid is None else int(parent_pid)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(ORPHAN_GRACE_S)
+        os._exit(128 + signal.SIGTERM)
+
+    threading.Thread(target=watch, name="starship-mj-parent-watch", daemon=True).start()
+
+
+def worker_init(parent_pid: int | None = None) -> None:
+    """Initializer of local pool workers: the parent owns interrupts, and its death ends them.
 
     SIGINT (a Ctrl-C reaches the whole process group) is ignored: the parent stops the pool.
-    SIGTERM is the default (die at once), which is how the parent reaps its workers.
+    SIGTERM is the default (die at once), which is how the parent reaps its workers, and how a
+    worker whose parent was killed ends (:func:`watch_parent`, given ``parent_pid``).
     """
     global _received
     _received = None
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    watch_parent(parent_pid)

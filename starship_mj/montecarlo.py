@@ -523,8 +523,11 @@ MANAGER_JOIN_S = 5.0
 
 
 def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
-    # The workers leave SIGINT to this process and die on SIGTERM (interrupts.worker_init).
-    return cf.ProcessPoolExecutor(max_workers=workers, initializer=interrupts.worker_init)
+    # The workers leave SIGINT to this process, die on SIGTERM and end when this process dies,
+    # even by SIGKILL (interrupts.worker_init).
+    return cf.ProcessPoolExecutor(
+        max_workers=workers, initializer=interrupts.worker_init, initargs=(os.getpid(),)
+    )
 
 
 def stop_pool(pool: cf.Executor) -> None:

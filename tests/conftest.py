@@ -1,10 +1,13 @@
-"""Shared fixtures."""
+"""Shared fixtures, and the BLAS threads of the whole test session (tests/blas_threads.py)."""
 
 from __future__ import annotations
 
 import os
 import shutil
 
+import blas_threads  # noqa: F401  (first: it sets the BLAS threads before anything loads NumPy)
+
+# isort: split
 import pytest
 from quick_run import QUICK_RUN_KEY, QuickRun
 

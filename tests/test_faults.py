@@ -4,6 +4,7 @@ the exit code, previous outputs byte-identical, no worker process left, no tempo
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -233,6 +234,57 @@ def test_a_signal_mid_envelope_stops_it_reaps_the_workers_and_keeps_outputs(fold
     assert "Traceback" not in err
     assert alive(workers) == []
     assert snapshot(folder) == before
+
+
+# A command SIGKILLed mid-work (no cleanup runs) must leave no worker after this time (s): each
+# worker polls its parent every interrupts.PARENT_POLL_S = 0.2 s; the rest is slack for a loaded
+# machine.
+ORPHAN_GONE_S = 10.0
+# The commands SIGKILLed mid-work, and the progress-bar text that shows their workers answering.
+KILLED_MID_WORK = {
+    "montecarlo": (("--runs", SLOW_CAMPAIGN_RUNS, "--chunk-size", "1"), "tracking landed"),
+    "envelope": (("--x", "altitude_m=500:600:3", "--y", "v_up_m_s=-135:-110:6"), "feasible"),
+}
+
+
+@pytest.mark.parametrize("command", sorted(KILLED_MID_WORK))
+def test_a_sigkilled_command_leaves_no_worker_behind(folder, command):
+    args, marker = KILLED_MID_WORK[command]
+    proc = start(command, str(folder), *args, "--workers", "2", "--no-plot")
+    assert proc.stderr is not None
+    for line in proc.stderr:  # the progress bar: wait until the workers answer
+        if marker in line:
+            break
+    workers = descendants(proc.pid)
+    assert len(workers) >= 2
+    proc.kill()  # SIGKILL: no handler, no cleanup; the workers are re-parented
+    proc.wait(timeout=SUBPROCESS_TIMEOUT_S)
+    try:
+        deadline = time.monotonic() + ORPHAN_GONE_S
+        while alive(workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert alive(workers) == []
+    finally:  # orphans of a failure: the group id stays theirs while one of them lives
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+def test_pool_workers_outlive_the_thread_that_started_them():
+    # The parent watch follows the parent process, not the thread that forked the workers (the
+    # kernel's PR_SET_PDEATHSIG would end them with that thread): the viewer's requests start
+    # pools from threads that end long before the pool does.
+    import concurrent.futures as cf
+
+    from starship_mj import interrupts, montecarlo
+
+    pool = montecarlo._new_pool(1)
+    try:
+        with cf.ThreadPoolExecutor(1) as starter:  # its thread forks the worker, then ends
+            first = starter.submit(lambda: pool.submit(os.getpid).result()).result()
+        time.sleep(3 * interrupts.PARENT_POLL_S)  # several polls of the watch
+        assert pool.submit(os.getpid).result(timeout=SUBPROCESS_TIMEOUT_S) == first
+    finally:
+        montecarlo.stop_pool(pool)
 
 
 def _interrupt_after(proc: subprocess.Popen[str], marker: str, sig: int) -> tuple[str, list[int]]:

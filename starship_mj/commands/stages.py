@@ -159,15 +159,21 @@ def _start(
     receive, send = context.Pipe(duplex=False)
     sys.stdout.flush()
     sys.stderr.flush()
-    process = context.Process(target=_child_main, args=(parser, argv, log.fileno(), send))
+    process = context.Process(
+        target=_child_main, args=(parser, argv, log.fileno(), send, os.getpid())
+    )
     process.start()
     send.close()
     return _Child(i, name, argv, process, receive, log)
 
 
-def _child_main(parser: argparse.ArgumentParser, argv: list[str], log_fd: int, send: Any) -> None:
+def _child_main(
+    parser: argparse.ArgumentParser, argv: list[str], log_fd: int, send: Any, parent_pid: int
+) -> None:
     """A child's whole life: the stage with its output in ``log_fd``, the outcome sent back as
-    ``(exit code, seconds, error or None)``."""
+    ``(exit code, seconds, error or None)``. It stops as if interrupted (SIGTERM) when the run
+    that started it dies (:func:`~starship_mj.interrupts.watch_parent`)."""
+    interrupts.watch_parent(parent_pid)
     os.dup2(log_fd, 1)
     os.dup2(log_fd, 2)
     t0 = time.perf_counter()
