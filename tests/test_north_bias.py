@@ -137,6 +137,10 @@ def test_the_bias_is_estimated_only_where_the_wind_is_uncertain():
         dispersions=dataclasses.replace(realistic.dispersions, wind_speed_m_s=0.0),
     )
     assert north_bias(certain) is None
+    # A discrete gust is no uncertainty of the wind for it: a 2 s gust is gone before the filter
+    # has learnt it, and the bias then costs landings (docs/world.md, bench/north_bias_gust.py).
+    gust = dataclasses.replace(certain.wind, gust_m_s=8.0, gust_start_s=2.0)
+    assert north_bias(dataclasses.replace(certain, wind=gust)) is None
     # Without the EKF there is no filter to carry it.
     raw = dataclasses.replace(
         realistic, sensors=dataclasses.replace(realistic.sensors, filter="none")

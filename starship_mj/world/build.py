@@ -136,7 +136,9 @@ def north_bias(scenario: Scenario) -> NorthBias | None:
 
     Uncertain: a filter ``"ekf"`` and a dispersed wind speed, turbulence, or a wind the plan does
     not know. The bias stands for every unmodelled sideways push (the wind error, the aero
-    scatter it cannot be told apart from: ``docs/world.md``, "North-acceleration bias").
+    scatter it cannot be told apart from: ``docs/world.md``, "North-acceleration bias"). A
+    discrete gust alone does not switch it on: measured, the bias then loses landings
+    (``docs/world.md``, "A gust alone").
     """
     w = scenario.wind
     unknown_wind = w.speed_m_s != 0.0 and not scenario.plan.knows_wind
