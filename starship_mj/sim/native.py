@@ -31,11 +31,10 @@ from __future__ import annotations
 
 import copy
 import ctypes
-import functools
 import math
 import os
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -443,14 +442,26 @@ static void sm_memory_issue(SmFlight* f, double t, const double* c) {
     if (f->aw_m) { f->aw_hist[0] = c[0]; f->aw_hist[1] = c[1]; }
 }
 
-typedef void (*sm_correction_fn)(const double*, const double*, const double*, const double*,
-                                 double*);
+typedef void (*sm_law_fn)(const double*, double*);
+
+/* ActuatorMemory.rate_window of channel j: the bounds into out[0], out[1] */
+static void sm_rate_window(SmFlight* f, double t, int j, double* out) {
+    if (isinf(f->pl_rate[j]) || f->pl_lag[j] == 0.0) {
+        out[0] = -INFINITY;
+        out[1] = INFINITY;
+        return;
+    }
+    double ahead[2];
+    sm_memory_value(f, t + f->pl_latency, ahead);
+    double span = f->pl_rate[j] * (f->pl_lag[j] + f->pl_period);
+    out[0] = ahead[j] - span;
+    out[1] = ahead[j] + span;
+}
 
 /* tracking.TrackingController.update behind the actuators before the switch: TerminalDescent.due's
    test (1: the terminal law is due, Python's from here), the gain row, and
    tracking.command_behind_actuators (aw_fn: tracking.correction generated for z = [x, memory],
    _correction_function) */
-typedef void (*sm_terminal_fn)(const double*, double*);
 
 /* TerminalDescent.due's latch (the plan's mass at the switch) */
 static void sm_terminal_latch(SmFlight* f, long k, double t) {
@@ -473,19 +484,8 @@ static void sm_terminal_world(SmFlight* f, double t, const double* x, double hei
     in[p++] = 0.0;
     if (f->tm_lagged) { sm_memory_value(f, t, y); in[p++] = y[1]; }
     for (long h = 0; h < f->aw_m; h++) in[p++] = f->aw_hist[2 * h + 1];
-    if (f->aw_window) {  /* ActuatorMemory.rate_window of the gimbal */
-        if (isinf(f->pl_rate[1]) || f->pl_lag[1] == 0.0) {
-            in[p++] = -INFINITY;
-            in[p++] = INFINITY;
-        } else {
-            double ahead[2];
-            sm_memory_value(f, t + f->pl_latency, ahead);
-            double span = f->pl_rate[1] * (f->pl_lag[1] + f->pl_period);
-            in[p++] = ahead[1] - span;
-            in[p++] = ahead[1] + span;
-        }
-    }
-    ((sm_terminal_fn)f->tm_fn)(in, out);
+    if (f->aw_window) { sm_rate_window(f, t, 1, in + p); p += 2; }  /* the gimbal's */
+    ((sm_law_fn)f->tm_fn)(in, out);
     if (f->tm_planned) f->tm_mass = out[2];
     sm_memory_issue(f, t, out);
     f->w = 0.0;
@@ -502,36 +502,26 @@ static long sm_aware(SmFlight* f, long k, double t, const double* x, double heig
     }
     long i = (long)(t / f->law_period + 1e-6);
     if (i > f->law_n - 1) i = f->law_n - 1;
-    double z[MAX_Z], y[2], d[2], c[2];
+    double in[4 * MAX_Z + 16], y[2], out[2];
     long nz = f->aw_nz, p = 0;
-    for (; p < 6; p++) z[p] = x[p];
-    sm_memory_value(f, t, y);
-    for (long j = 0; j < f->aw_n_lagged; j++) z[p++] = y[f->aw_lagged[j]];
-    for (long h = 0; h < f->aw_m; h++) { z[p++] = f->aw_hist[2 * h]; z[p++] = f->aw_hist[2 * h + 1]; }
-    ((sm_correction_fn)f->aw_fn)((const double*)f->aw_kt + nz * i,
-                                 (const double*)f->aw_kg + nz * i,
-                                 (const double*)f->aw_ref + nz * i, z, d);
+    for (int j = 0; j < 6; j++) in[p++] = x[j];
+    const double* rows[3] = {(const double*)f->aw_kt, (const double*)f->aw_kg,
+                             (const double*)f->aw_ref};
+    for (int r = 0; r < 3; r++)
+        for (long j = 0; j < nz; j++) in[p++] = rows[r][nz * i + j];
+    in[p++] = ((const double*)f->aw_cref)[2 * i];
+    in[p++] = ((const double*)f->aw_cref)[2 * i + 1];
     if (f->aw_kb) {
-        const double* kb = (const double*)f->aw_kb + 2 * i;
-        double e0 = 0.0 - kb[0] * f->aw_b, e1 = 0.0 - kb[1] * f->aw_b;
-        d[0] = d[0] + e0;
-        d[1] = d[1] + e1;
+        in[p++] = ((const double*)f->aw_kb)[2 * i];
+        in[p++] = ((const double*)f->aw_kb)[2 * i + 1];
+        in[p++] = f->aw_b;
     }
-    const double* cref = (const double*)f->aw_cref + 2 * i;
-    c[0] = cref[0] + d[0];
-    c[1] = cref[1] + d[1];
-    if (f->aw_window) {
-        for (int j = 0; j < 2; j++) {
-            if (isinf(f->pl_rate[j]) || f->pl_lag[j] == 0.0) continue;
-            double ahead[2];
-            sm_memory_value(f, t + f->pl_latency, ahead);
-            double span = f->pl_rate[j] * (f->pl_lag[j] + f->pl_period);
-            c[j] = sm_min(sm_max(c[j], ahead[j] - span), ahead[j] + span);
-        }
-    }
-    double out[2];
-    out[0] = sm_min(sm_max(c[0], f->sat_lo), f->sat_hi);
-    out[1] = sm_min(sm_max(c[1], -f->sat_gmax), f->sat_gmax);
+    sm_memory_value(f, t, y);  /* ActuatorMemory.augmentation */
+    for (long j = 0; j < f->aw_n_lagged; j++) in[p++] = y[f->aw_lagged[j]];
+    for (long h = 0; h < f->aw_m; h++) { in[p++] = f->aw_hist[2 * h]; in[p++] = f->aw_hist[2 * h + 1]; }
+    if (f->aw_window)
+        for (int j = 0; j < 2; j++) { sm_rate_window(f, t, j, in + p); p += 2; }
+    ((sm_law_fn)f->aw_fn)(in, out);
     sm_memory_issue(f, t, out);
     f->w = 0.0;
     f->c_thr = out[0];
@@ -806,10 +796,10 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     return head + _c_struct() + _C_MIN_MAX + physics + nominal + laws + _C_BODY
 
 
-def _law_source(n: int = N_STATES, name: str = "sm_correction", storage: str = "static ") -> str:
+def _law_source() -> str:
     """``sm_correction``: :func:`~starship_mj.sim.tracking.correction` traced (its arithmetic, in
-    its order) on one gain row ``kt``/``kg``, reference row ``r`` and state ``x`` of ``n``
-    entries (the actuator-aware law's ``sm_correction_aware``: its augmented state's)."""
+    its order) on one gain row ``kt``/``kg``, reference row ``r`` and state ``x``."""
+    n = N_STATES
     names = [f"{a}{j}" for a in ("kt", "kg", "r", "x") for j in range(n)]
 
     def law(*args: Any) -> Any:
@@ -820,7 +810,7 @@ def _law_source(n: int = N_STATES, name: str = "sm_correction", storage: str = "
     reads = [f"const double {a}{j} = {a}[{j}];" for a in ("kt", "kg", "r", "x") for j in range(n)]
     body = "\n".join(f"    {line}" for line in (*reads, *lines))
     return (
-        f"{storage}void {name}(const double* kt, const double* kg, const double* r,\n"
+        "static void sm_correction(const double* kt, const double* kg, const double* r,\n"
         "                          const double* x, double* out) {\n"
         f"{body}\n    out[0] = d_thr;\n    out[1] = d_gim;\n}}\n"
     )
@@ -879,31 +869,87 @@ def _generated_function(text: str, symbol: str, stem: str) -> int:
     return known[1]
 
 
-@functools.lru_cache(maxsize=8)
-def _correction_function(n: int) -> int:
-    """The address of :func:`~starship_mj.sim.tracking.correction` generated in C for ``n``
-    states (``sm_aware`` calls it: the actuator-aware law's augmented state)."""
-    text = _law_source(n, "sm_correction_n", storage="")
-    return _generated_function(text, "sm_correction_n", "correction")
-
-
 class _TracedMemory:
-    """The :class:`~starship_mj.sim.actuator_aware.ActuatorMemory` that
-    :meth:`TerminalDescent.command` reads while it is traced: its gimbal augmentation and rate
-    window are the traced function's inputs (``sm_terminal_world`` computes their values from
-    the C loop's memory, as the memory does), and the command is recorded by the C loop."""
+    """The :class:`~starship_mj.sim.actuator_aware.ActuatorMemory` a law reads while it is
+    traced: its augmentation (all of it, or the one channel the caller asks for) and its rate
+    windows by channel are the traced function's inputs (``sm_aware`` and ``sm_terminal_world``
+    compute their values from the C loop's memory, as the memory does), and the command is
+    recorded by the C loop (``sm_memory_issue``)."""
 
-    def __init__(self, augmentation: Sequence[Any], window: tuple[Any, Any] | None) -> None:
-        self._augmentation, self._window = list(augmentation), window
+    def __init__(self, augmentation: Sequence[Any], windows: dict[int, tuple[Any, Any]]) -> None:
+        self._augmentation, self._windows = list(augmentation), windows
+
+    def augmentation(self, t_s: float) -> list[Any]:
+        return list(self._augmentation)
 
     def channel_augmentation(self, t_s: float, j: int) -> list[Any]:
         return list(self._augmentation)
 
-    def rate_window(self, t_s: float, j: int) -> tuple[Any, Any] | None:
-        return self._window
+    def rate_window(self, t_s: float, j: int) -> tuple[Any, Any]:
+        return self._windows[j]
 
     def issue(self, t_s: float, command: Sequence[Any]) -> None:
         """Recorded by ``sm_memory_issue``."""
+
+
+def aware_law_lines(controller: TrackingController) -> tuple[list[str], list[str]]:
+    """``(input names, lines)``: :meth:`TrackingController._behind_actuators` (the TVLQR behind
+    the actuators: ``command_behind_actuators`` with the bias term) traced on a copy of
+    ``controller`` whose gain row, bias and memory are the inputs, in ``sm_aware``'s order: the
+    seen state, the gain rows on ``z`` (throttle, gimbal), ``z``'s reference, the reference
+    command, with a bias gain its row and the bias, the memory's augmentation, and with rate
+    windows their bounds per channel. Outputs ``throttle``, ``gimbal``."""
+    g = controller.g
+    aware = g.actuator_aware
+    assert aware is not None
+    n_z = aware.gain.shape[2]
+    bias = controller._bias_gain is not None
+    names = [f"x{j}" for j in range(N_STATES)]
+    names += [f"{row}{j}" for row in ("kt", "kg", "zr") for j in range(n_z)] + ["cr0", "cr1"]
+    names += ["kb0", "kb1", "b"] if bias else []
+    names += [f"aug{j}" for j in range(n_z - N_STATES)]
+    names += ["lo0", "hi0", "lo1", "hi1"] if aware.rate_window else []
+
+    def law(*args: Any) -> Any:
+        *values, ops = args
+        it = iter(values)
+
+        def take(n: int) -> list[Any]:
+            return [next(it) for _ in range(n)]
+
+        shadow = copy.copy(controller)
+        x = tuple(take(N_STATES))
+        shadow.__dict__["_aware_rows"] = ([take(n_z)], [take(n_z)], [take(n_z)], [take(2)])
+        if bias:
+            shadow._bias_gain = [take(2)]
+            shadow.north_bias_m_s2 = next(it)
+        augmentation = take(n_z - N_STATES)
+        windows = {j: (next(it), next(it)) for j in range(2)} if aware.rate_window else {}
+        shadow.memory = _TracedMemory(augmentation, windows)  # type: ignore[assignment]
+        return shadow._behind_actuators(0.0, 0, x, ops)
+
+    return names, trace(law, names, ("throttle", "gimbal"))
+
+
+def _compile_aware(controller: TrackingController) -> int:
+    names, lines = aware_law_lines(controller)
+    return _compile_law(names, lines, "sm_aware_law", ("throttle", "gimbal"), "aware")
+
+
+def _compile_law(
+    names: Sequence[str], lines: Sequence[str], symbol: str, outs: Sequence[str], stem: str
+) -> int:
+    """``void symbol(const double* in, double* out)`` of traced ``lines`` reading ``names`` from
+    ``in`` and writing ``outs``, compiled once per text; its address."""
+    reads = [f"const double {name} = in[{i}];" for i, name in enumerate(names)]
+    writes = [f"out[{i}] = {name};" for i, name in enumerate(outs)]
+    body = "\n".join(f"    {line}" for line in (*reads, *c_statements(lines), *writes))
+    text = (
+        "#include <math.h>\n"
+        + _C_MIN_MAX
+        + f"void {symbol}(const double* in, double* out) {{\n{body}\n}}\n"
+    )
+    return _generated_function(text, symbol, stem)
 
 
 def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str], list[str]]:
@@ -944,8 +990,8 @@ def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str
 
         shadow._wrench = wrench
         shadow._wind_wrench = None if terminal._wind_wrench is None else wind_wrench
-        bounds = (values[-2], values[-1]) if window else None
-        shadow.memory = _TracedMemory(values[9 : 9 + n_aug], bounds)  # type: ignore[assignment]
+        windows = {gimbal: (values[-2], values[-1])} if window else {}
+        shadow.memory = _TracedMemory(values[9 : 9 + n_aug], windows)  # type: ignore[assignment]
         shadow.mass_kg = values[7]
         throttle, gimbal_rad = shadow.command(tuple(values[:6]), values[6], 0.0, ops)
         return throttle, gimbal_rad, shadow.mass_kg
@@ -953,37 +999,35 @@ def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str
     return names, trace(law, names, ("throttle", "gimbal", "mass_next"))
 
 
-# Designs whose terminal law is compiled: a campaign flies one design thousands of times, and
-# tracing it costs milliseconds. By identity (the law is a function of the design alone), the
-# design kept alive with its address so that its id stays its own.
-_TERMINALS: dict[int, tuple[TrackingGains, int]] = {}
-_MAX_TERMINALS = 8
+# Designs whose laws are compiled: a campaign flies one design thousands of times, and tracing
+# a law costs milliseconds. By identity (each law is a function of the design alone), the design
+# kept alive with the address so that its id stays its own.
+_BY_DESIGN: dict[tuple[str, int], tuple[TrackingGains, int]] = {}
+_MAX_DESIGNS = 16
+
+
+def _by_design(kind: str, g: TrackingGains, make: Callable[[], int]) -> int:
+    """``make()`` (a compiled law's address) once per design object ``g`` and ``kind``."""
+    key = (kind, id(g))
+    known = _BY_DESIGN.get(key)
+    if known is not None and known[0] is g:
+        return known[1]
+    address = make()
+    if len(_BY_DESIGN) >= _MAX_DESIGNS:
+        _BY_DESIGN.pop(next(iter(_BY_DESIGN)))
+    _BY_DESIGN[key] = (g, address)
+    return address
 
 
 def _terminal_function(terminal: TerminalDescent) -> int:
-    """The address of ``sm_terminal_aware`` (:func:`terminal_behind_actuators_lines` in C) for
-    this design, compiled once per generated text (traced once per design object)."""
-    known = _TERMINALS.get(id(terminal.g))
-    if known is not None and known[0] is terminal.g:
-        return known[1]
-    address = _compile_terminal(terminal)
-    if len(_TERMINALS) >= _MAX_TERMINALS:
-        _TERMINALS.pop(next(iter(_TERMINALS)))
-    _TERMINALS[id(terminal.g)] = (terminal.g, address)
-    return address
+    """The address of ``sm_terminal_aware`` (:func:`terminal_behind_actuators_lines` in C)."""
+    return _by_design("terminal", terminal.g, lambda: _compile_terminal(terminal))
 
 
 def _compile_terminal(terminal: TerminalDescent) -> int:
     names, lines = terminal_behind_actuators_lines(terminal)
-    reads = [f"const double {name} = in[{i}];" for i, name in enumerate(names)]
-    body = "\n".join(f"    {line}" for line in (*reads, *c_statements(lines)))
-    text = (
-        "#include <math.h>\n"
-        + _C_MIN_MAX
-        + "void sm_terminal_aware(const double* in, double* out) {\n"
-        f"{body}\n    out[0] = throttle;\n    out[1] = gimbal;\n    out[2] = mass_next;\n}}\n"
-    )
-    return _generated_function(text, "sm_terminal_aware", "terminal")
+    outs = ("throttle", "gimbal", "mass_next")
+    return _compile_law(names, lines, "sm_terminal_aware", outs, "terminal")
 
 
 _LIBS: dict[str, ctypes.CDLL] = {}  # by source text
@@ -1512,7 +1556,8 @@ class NativeHandle:
         assert aware is not None and self._world is not None and controller.memory is not None
         plant, model = aware.plant, controller.memory.model
         n_z = aware.gain.shape[2]
-        f.aw_nz, f.aw_fn = n_z, _correction_function(n_z)
+        f.aw_nz = n_z
+        f.aw_fn = _by_design("aware", g, lambda: _compile_aware(controller))
         f.aw_kt = _array(aware.gain[:, 0, :], self._keep)
         f.aw_kg = _array(aware.gain[:, 1, :], self._keep)
         f.aw_ref = _array(np.hstack([g.reference_state, aware.augmentation_reference]), self._keep)

@@ -128,11 +128,14 @@ class TrackingGains:
     lateral_gain: np.ndarray  # shape (4,): gimbal = -K (north - north_f, v_north, phi, omega)
     nominal: VehicleParams
 
-    def saturated(self, throttle: float, gimbal_rad: float) -> tuple[float, float]:
-        """The command clamped to the scenario's throttle and gimbal bounds."""
+    def saturated(
+        self, throttle: float, gimbal_rad: float, ops: Ops = FLOAT_OPS
+    ) -> tuple[float, float]:
+        """The command clamped to the scenario's throttle and gimbal bounds (``ops``: the
+        arithmetic backend; floats: Python's ``min``/``max``)."""
         lo, hi = self.throttle_bounds
         g_max = self.gimbal_max_rad
-        return min(max(throttle, lo), hi), min(max(gimbal_rad, -g_max), g_max)
+        return ops.fmin(ops.fmax(throttle, lo), hi), ops.fmin(ops.fmax(gimbal_rad, -g_max), g_max)
 
     # The design on the plant behind the scenario's actuators; None with ideal actuators.
     actuator_aware: ActuatorAwareGains | None = None
@@ -831,16 +834,19 @@ class TrackingController(HandoverController):
         b = self.north_bias_m_s2
         return d_thr - k_thr * b, d_gim - k_gim * b
 
-    def _behind_actuators(self, t: float, i: int, x: tuple[float, ...]) -> tuple[float, float]:
+    def _behind_actuators(
+        self, t: float, i: int, x: tuple[float, ...], ops: Ops = FLOAT_OPS
+    ) -> tuple[float, float]:
         """The whole command at instant ``i``: the reference command minus ``K_i (z - z_ref)``,
-        kept where the actuators follow it, saturated, and recorded in the memory."""
+        kept where the actuators follow it, saturated, and recorded in the memory (``ops``: the
+        arithmetic backend; the native loop traces this method, ``starship_mj/sim/native.py``)."""
         assert self.memory is not None
         k_thr, k_gim, z_ref, c_ref = self._aware_rows
         rows = (k_thr[i], k_gim[i], z_ref[i], c_ref[i])
         extra = None
         if self._bias_gain is not None:
             extra = self._with_bias(i, 0.0, 0.0)
-        return command_behind_actuators(self.g, self.memory, rows, t, x, extra)
+        return command_behind_actuators(self.g, self.memory, rows, t, x, extra, ops)
 
 
 # The float tables of the designs flown last (by identity: a campaign flies one design object
@@ -883,6 +889,7 @@ def command_behind_actuators(
     t: float,
     x: tuple[float, ...],
     extra: tuple[float, float] | None = None,
+    ops: Ops = FLOAT_OPS,
 ) -> tuple[float, float]:
     """The actuator-aware law at control instant ``t`` (every mode that tracks a plan uses it).
 
@@ -905,7 +912,7 @@ def command_behind_actuators(
     if aware.rate_window:
         for j in range(2):
             lo_rate, hi_rate = memory.rate_window(t, j)
-            command[j] = min(max(command[j], lo_rate), hi_rate)
-    out = gains.saturated(command[0], command[1])
+            command[j] = ops.fmin(ops.fmax(command[j], lo_rate), hi_rate)
+    out = gains.saturated(command[0], command[1], ops)
     memory.issue(t, out)
     return out
