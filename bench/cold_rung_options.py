@@ -29,6 +29,8 @@ from optimize.solve import plan_above_ground
 from starship_mj.envelope import Axis, point_scenario, with_plan_clearance
 from starship_mj.scenario import default_scenario
 
+# A variant key that is no IPOPT option: build the solvers compiled.
+COMPILED = "_compiled"
 VARIANTS: dict[str, dict[str, Any]] = {
     "default": {},
     "expect": {"expect_infeasible_problem": "yes"},
@@ -38,12 +40,19 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "max_hess_pert1e8": {"max_hessian_perturbation": 1e8},
     "perturb_fast": {"perturb_inc_fact_first": 1e3, "perturb_inc_fact": 100.0},
     "soft_resto_0.5": {"soft_resto_pderror_reduction_factor": 0.5},
+    # The solver's derivatives compiled to C (optimize.transcription.COMPILED; docs/optimize.md).
+    "compiled": {COMPILED: True},
+    "expect_compiled": {"expect_infeasible_problem": "yes", COMPILED: True},
 }
 
 
 def run_point(args: tuple[dict[str, Any], str, int, int, bool]) -> dict[str, Any]:
     """The cold rung at one point under one variant."""
+    from optimize import transcription
+
     doc, variant, i, j, clearance = args
+    options = dict(VARIANTS[variant])
+    transcription.COMPILED = bool(options.pop(COMPILED, False))
     base = default_scenario()
     if clearance:
         base = with_plan_clearance(base)
@@ -56,7 +65,7 @@ def run_point(args: tuple[dict[str, Any], str, int, int, bool]) -> dict[str, Any
         elastic_guess=False,
         homotopy=False,
         hermite_guesses=1,
-        ipopt_extra=VARIANTS[variant],
+        ipopt_extra=options,
     )
     cpu = time.process_time() - c0
     ok = sol.success and plan_above_ground(sol.trajectory)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 import weakref
@@ -231,20 +232,9 @@ def solve(
     warm = warm_start is not None
     problem = NLPProblem.of(scenario)
 
-    def built(
-        warm_options: bool, tol: float | None = None, max_iter: int | None = None
-    ) -> BuiltNLP:
-        opts = ipopt_options(scenario, verbose=verbose, warm=warm_options)
-        opts.update(ipopt_extra or {})
-        if tol is not None:
-            opts["tol"] = max(tol, opts["tol"])
-        if max_iter is not None:
-            opts["max_iter"] = min(int(max_iter), opts["max_iter"])
-        if solver == "fatrop":
-            fopts = fatrop_options(opts)
-            return build_fatrop_nlp(model, mesh, scaling, problem, fatrop_options=fopts)
-        return build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
-
+    built = functools.partial(
+        _built, model, mesh, scaling, problem, scenario, verbose, solver, ipopt_extra or {}
+    )
     nlp = built(
         warm,
         None if (warm or not refine) else PRESOLVE_TOL,
@@ -334,6 +324,34 @@ def solve(
             f"{n} nodes)"
         )
     return solution
+
+
+def _built(
+    model: PlanModel,
+    mesh: Mesh,
+    scaling: Scaling,
+    problem: NLPProblem,
+    scenario: Scenario,
+    verbose: bool,
+    solver: str,
+    ipopt_extra: dict[str, Any],
+    warm_options: bool,
+    tol: float | None = None,
+    max_iter: int | None = None,
+) -> BuiltNLP:
+    """:func:`solve`'s built NLP (cached by its structure and options): the scenario's IPOPT
+    options (``warm_options``: a warm start's), ``ipopt_extra`` over them, then a looser ``tol``
+    and a smaller ``max_iter`` where given; FATROP's from those where ``solver`` is fatrop."""
+    opts = ipopt_options(scenario, verbose=verbose, warm=warm_options)
+    opts.update(ipopt_extra)
+    if tol is not None:
+        opts["tol"] = max(tol, opts["tol"])
+    if max_iter is not None:
+        opts["max_iter"] = min(int(max_iter), opts["max_iter"])
+    if solver == "fatrop":
+        fopts = fatrop_options(opts)
+        return build_fatrop_nlp(model, mesh, scaling, problem, fatrop_options=fopts)
+    return build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
 
 
 def _checked_call(
