@@ -12,7 +12,8 @@ starts when the one before has finished):
    point of its chain (the seed point from the solution itself), down the whole ladder.
 2. Every row ``j`` is two tasks, its half-rows: outward from its seed-column point, to the
    right (this task also flies the seed-column point) and to the left, each point warm-started
-   from the last solved point of its half-row (that rung alone); a task also flies its points.
+   from its predecessor (that rung alone), stopping at the first point that fails; a task also
+   flies its points.
    Tasks run in parallel through the Monte Carlo executors (process pool or Dask).
 3. Repair passes: a point without a plan that has a solved 4-neighbour it was not started from
    is solved again from each such neighbour (fixed order) until one converges; repeated while a
@@ -21,8 +22,9 @@ starts when the one before has finished):
 5. Repair passes again, from the plans phase 4 found.
 
 Each point goes down a fallback ladder ordered by cost (:func:`solve_point`): the warm starts,
-the elastic diagnosis from a neighbour's plan and the cold guesses' paths, the cold guesses
-(only the first after a confirmed violation), and -- only where the diagnosis confirmed no
+the elastic diagnosis from a neighbour's plan and the cold guesses' paths (until two starts
+agree), the cold guesses (only the first after a confirmed violation, with IPOPT's options for a
+problem expected to be infeasible), and -- only where the diagnosis confirmed no
 violation -- the altitude homotopy. "infeasible" needs a confirmed violation *and* the failure
 of every solve (:func:`confirmed_violation`; docs/envelope.md states the rule).
 
@@ -1002,8 +1004,8 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
         },
         "continuation": {
             "order": "seed column serially outward from the seed point (whole ladder), then "
-            "each half-row outward from its seed-column point, each point warm from the last "
-            "solved point of its chain; repair passes of the points without a plan from solved "
+            "each half-row outward from its seed-column point, each point warm from its "
+            "predecessor, to the first point that fails; repair passes of the points without a plan from solved "
             "4-neighbours; then at each point still without one the elastic diagnosis and the "
             "cold guesses (after a confirmed violation the first only; without one the "
             "least-violation trajectory first and the altitude homotopy last), one task per "
