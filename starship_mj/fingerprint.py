@@ -86,3 +86,30 @@ class ContentCache(Generic[T]):
 
     def __len__(self) -> int:
         return len(self._items)
+
+
+class IdentityCache(Generic[T]):
+    """A small cache of values made from objects, keyed by the objects' identity: for objects
+    that are immutable in use and costly to hash by content (a tracking design flown thousands
+    of times, a ``casadi.Function``).
+
+    It keeps the objects alive beside the value and checks them with ``is``, so an object
+    rebuilt at a freed address never aliases a stored one (the hazard of plain id keys, see the
+    module docstring). Oldest entry out first. Not locked (as :class:`ContentCache`).
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: dict[tuple[Hashable, ...], tuple[tuple[Any, ...], T]] = {}
+
+    def get(self, objects: tuple[Any, ...], make: Callable[[], T], extra: Hashable = None) -> T:
+        """The value made by ``make()`` from ``objects`` (and the hashable ``extra``)."""
+        key = (*(id(o) for o in objects), extra)
+        hit = self._items.get(key)
+        if hit is not None and all(a is b for a, b in zip(hit[0], objects, strict=True)):
+            return hit[1]
+        value = make()
+        self._items[key] = (objects, value)
+        while len(self._items) > self.size:
+            self._items.pop(next(iter(self._items)))
+        return value

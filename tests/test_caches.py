@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from starship_mj import aero
-from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.fingerprint import ContentCache, IdentityCache, content_hash
 from starship_mj.physics import params_key, scenario_params, wrench
 from starship_mj.scenario import scenario_from_dict, scenario_to_dict
 
@@ -164,3 +164,21 @@ def test_a_built_solver_is_keyed_by_its_graph_kind(monkeypatch):
     sx = build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
     assert sx is not custom
     assert build_nlp(model, mesh, scaling, problem, ipopt_options=opts) is sx
+
+
+def test_an_identity_cache_never_aliases_a_rebuilt_object():
+    cache: IdentityCache[int] = IdentityCache(2)
+    made = []
+
+    def make(value):
+        made.append(value)
+        return value
+
+    a = [1.0]
+    assert cache.get((a,), lambda: make(1)) == 1
+    assert cache.get((a,), lambda: make(99)) == 1  # a hit: the same object
+    assert cache.get((a,), lambda: make(2), extra="other") == 2  # another kind of value
+    # The cache keeps its objects alive: a new equal object is another key, never the old value.
+    assert cache.get(([1.0],), lambda: make(3)) == 3
+    assert made == [1, 2, 3]
+    assert len(cache._items) == 2  # the oldest went out

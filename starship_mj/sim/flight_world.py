@@ -161,7 +161,6 @@ class Navigation:
         self.north_bias_m_s2: float | None = None
         self.north_bias_sigma_m_s2: float | None = None
         if world.filter == "ekf":
-            rhs = casadi_rhs_function(nominal)
             bias = world.north_bias
             if bias is not None or (
                 planned is not None and (planned.has_mass or planned.wind is not None)
@@ -172,6 +171,8 @@ class Navigation:
                 if params.isp_s > 0:
                     self.mass_kg = params.mass_kg
                     self._mass_flow_kg_s = params.max_thrust_n / (params.isp_s * G0_M_S2)
+            else:
+                rhs = casadi_rhs_function(nominal)
             self.ekf = navigation_filter(
                 rhs,
                 model,

@@ -46,6 +46,7 @@ from starship_mj import cbuild
 from starship_mj.cbuild import build, cache_folder
 from starship_mj.codegen import c_statements, trace
 from starship_mj.errors import EnvironmentFailure
+from starship_mj.fingerprint import IdentityCache
 from starship_mj.layout import N_STATES
 from starship_mj.physics import VehicleParams, initial_extra_states
 from starship_mj.sim.callback import (
@@ -999,24 +1000,14 @@ def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str
     return names, trace(law, names, ("throttle", "gimbal", "mass_next"))
 
 
-# Designs whose laws are compiled: a campaign flies one design thousands of times, and tracing
-# a law costs milliseconds. By identity (each law is a function of the design alone), the design
-# kept alive with the address so that its id stays its own.
-_BY_DESIGN: dict[tuple[str, int], tuple[TrackingGains, int]] = {}
-_MAX_DESIGNS = 16
+# The compiled laws of the designs flown last: a campaign flies one design object thousands of
+# times, and tracing a law costs milliseconds (each law is a function of the design alone).
+_BY_DESIGN: IdentityCache[int] = IdentityCache(16)
 
 
 def _by_design(kind: str, g: TrackingGains, make: Callable[[], int]) -> int:
     """``make()`` (a compiled law's address) once per design object ``g`` and ``kind``."""
-    key = (kind, id(g))
-    known = _BY_DESIGN.get(key)
-    if known is not None and known[0] is g:
-        return known[1]
-    address = make()
-    if len(_BY_DESIGN) >= _MAX_DESIGNS:
-        _BY_DESIGN.pop(next(iter(_BY_DESIGN)))
-    _BY_DESIGN[key] = (g, address)
-    return address
+    return _BY_DESIGN.get((g,), make, kind)
 
 
 def _terminal_function(terminal: TerminalDescent) -> int:

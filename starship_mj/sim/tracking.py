@@ -32,7 +32,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import scipy.linalg
 
-from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.fingerprint import ContentCache, IdentityCache, content_hash
 from starship_mj.physics import (
     BASE_SLICE,
     CONTROL_NAMES,
@@ -849,37 +849,33 @@ class TrackingController(HandoverController):
         return command_behind_actuators(self.g, self.memory, rows, t, x, extra, ops)
 
 
-# The float tables of the designs flown last (by identity: a campaign flies one design object
-# thousands of times; the design is kept with them, so its id stays its own). Read-only lists.
-_TABLES: dict[int, tuple[TrackingGains, tuple[Any, ...]]] = {}
-_MAX_TABLES = 8
+# The float tables of the designs flown last: a campaign flies one design object thousands of
+# times (read-only lists).
+_TABLES: IdentityCache[tuple[Any, ...]] = IdentityCache(8)
 
 
 def _float_tables(g: TrackingGains) -> tuple[Any, ...]:
     """``(K_thr, K_gim, x_ref, aware rows or None)`` of design ``g`` as nested float lists."""
-    known = _TABLES.get(id(g))
-    if known is not None and known[0] is g:
-        return known[1]
-    aware = g.actuator_aware
-    aware_rows = None
-    if aware is not None:
-        z_ref = np.hstack([g.reference_state, aware.augmentation_reference])
-        aware_rows = (
-            aware.gain[:, 0, :].tolist(),
-            aware.gain[:, 1, :].tolist(),
-            z_ref.tolist(),
-            aware.command_reference.tolist(),
+
+    def make() -> tuple[Any, ...]:
+        aware = g.actuator_aware
+        aware_rows = None
+        if aware is not None:
+            z_ref = np.hstack([g.reference_state, aware.augmentation_reference])
+            aware_rows = (
+                aware.gain[:, 0, :].tolist(),
+                aware.gain[:, 1, :].tolist(),
+                z_ref.tolist(),
+                aware.command_reference.tolist(),
+            )
+        return (
+            g.gain[:, 0, :].tolist(),
+            g.gain[:, 1, :].tolist(),
+            g.reference_state.tolist(),
+            aware_rows,
         )
-    tables = (
-        g.gain[:, 0, :].tolist(),
-        g.gain[:, 1, :].tolist(),
-        g.reference_state.tolist(),
-        aware_rows,
-    )
-    if len(_TABLES) >= _MAX_TABLES:
-        _TABLES.pop(next(iter(_TABLES)))
-    _TABLES[id(g)] = (g, tables)
-    return tables
+
+    return _TABLES.get((g,), make)
 
 
 def command_behind_actuators(

@@ -14,6 +14,7 @@ omega + bias)`` of :mod:`starship_mj.world.sensors`.
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ import numpy as np
 
 from starship_mj import cbuild
 from starship_mj.errors import EnvironmentFailure
-from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.fingerprint import ContentCache, IdentityCache, content_hash
 from starship_mj.layout import N_STATES, OMEGA, PHI, R_NORTH, R_UP, V_NORTH, V_UP
 from starship_mj.physics import CALM_WIND_M_S, VehicleParams, casadi_ops, rhs
 from starship_mj.scenario import Wind
@@ -227,8 +228,17 @@ class _NativeStep:
 
 def filter_model(rhs: Any, dt_s: float, substeps: int, measurement: Any) -> _FilterModel:
     """:class:`_FilterModel` of the dynamics, cached by the functions' content (serialised)."""
-    key = (rhs.serialize(), float(dt_s), int(substeps), measurement.serialize())
+    key = (_serialized(rhs), float(dt_s), int(substeps), _serialized(measurement))
     return _FILTER_MODELS.get(key, lambda: _filter_model(rhs, dt_s, substeps, measurement))
+
+
+# A function's serialised text by the function object (immutable): a campaign's filters share
+# their functions, and serialising one costs ~0.1 ms.
+_SERIALIZED: IdentityCache[str] = IdentityCache(16)
+
+
+def _serialized(function: Any) -> str:
+    return _SERIALIZED.get((function,), function.serialize)
 
 
 def planned_navigation_rhs(
@@ -269,7 +279,15 @@ def _planned_navigation_rhs(params: VehicleParams, wind: Wind | None, north_bias
 
 
 def with_gyro_bias(rhs: Any) -> Any:
-    """The dynamics ``(x, u) -> xdot`` augmented by a constant gyro bias state (rad/s, last)."""
+    """The dynamics ``(x, u) -> xdot`` augmented by a constant gyro bias state (rad/s, last);
+    one function per ``rhs`` object (a ``casadi.Function`` is immutable)."""
+    return _WITH_GYRO_BIAS.get((rhs,), lambda: _with_gyro_bias(rhs))
+
+
+_WITH_GYRO_BIAS: IdentityCache[Any] = IdentityCache(8)
+
+
+def _with_gyro_bias(rhs: Any) -> Any:
     n, m = rhs.size1_in(0), rhs.size1_in(1)
     x = ca.SX.sym("x", n + 1)
     u = ca.SX.sym("u", m)
@@ -277,8 +295,10 @@ def with_gyro_bias(rhs: Any) -> Any:
     return ca.Function("rhs_with_gyro_bias", [x, u], [xdot], ["x", "u"], ["xdot"])
 
 
+@functools.lru_cache(maxsize=16)
 def navigation_measurement(n_states: int, gyro_bias: bool) -> Any:
-    """``h(x)``: the 6 sensor channels of the first 6 states, plus the bias (last state) on omega."""
+    """``h(x)``: the 6 sensor channels of the first 6 states, plus the bias (last state) on omega
+    (one function per arguments: a ``casadi.Function`` is immutable)."""
     x = ca.SX.sym("x", n_states)
     z = [x[i] for i in range(N_CHANNELS)]
     if gyro_bias:
