@@ -418,8 +418,9 @@ def build_nlp(
 ) -> BuiltNLP:
     """The cached IPOPT solver of the transcription (see module docstring).
 
-    ``compiled`` runs every function IPOPT evaluates as C (:func:`optimize.compiled.compiled_nlpsol`:
-    the same operations, compiled once per graph and machine); None takes :data:`COMPILED`.
+    ``compiled`` runs every function IPOPT evaluates as C (the same operations, compiled once
+    per graph and machine: :func:`optimize.compiled.compiled_nlpsol`); None takes
+    :data:`COMPILED`.
 
     ``problem`` is the constraint and cost set; its fields may be given as keywords instead
     (``hull_length_m=..., ground_clearance=..., ...``: :class:`NLPProblem`).
@@ -470,14 +471,7 @@ def build_nlp(
         **graph.functions,
     }
     if in_c:
-        # One library per graph: a structure's second option set skips writing the C again.
-        library = _LIBRARIES.pop(graph_key, None)
-        if library is None:
-            library = nlp_library("landing", "ipopt", graph.nlp, solver_options)
-        _LIBRARIES[graph_key] = library
-        while len(_LIBRARIES) > CACHE_SIZE:
-            _LIBRARIES.popitem(last=False)
-        solver = compiled_nlpsol("landing", "ipopt", graph.nlp, solver_options, library)
+        solver = _compiled_solver(graph_key, graph, solver_options)
     else:
         solver = ca.nlpsol("landing", "ipopt", graph.nlp, solver_options)
     built = BuiltNLP(
@@ -500,6 +494,18 @@ def build_nlp(
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
     return built
+
+
+def _compiled_solver(graph_key: tuple[Any, ...], graph: _Graph, options: dict[str, Any]) -> Any:
+    """IPOPT on ``graph`` with every function in C, from the graph's library when this process
+    has made it already (a structure's second option set then skips writing the C)."""
+    library = _LIBRARIES.pop(graph_key, None)
+    if library is None:
+        library = nlp_library("landing", "ipopt", graph.nlp, options)
+    _LIBRARIES[graph_key] = library
+    while len(_LIBRARIES) > CACHE_SIZE:
+        _LIBRARIES.popitem(last=False)
+    return compiled_nlpsol("landing", "ipopt", graph.nlp, options, library)
 
 
 def _graph(model: PlanModel, mesh: Mesh, scaling: Scaling, problem: NLPProblem) -> _Graph:
