@@ -92,21 +92,40 @@ def watch_parent(parent_pid: int | None = None) -> None:
     Parameters
     ----------
     parent_pid : int, optional
-        The process that started this one, when it is the parent (a fork or spawn start):
-        compared at once, so a parent that died before the watch started is seen. None: the
-        current parent (a forkserver's child, whose forkserver ends with the process that
-        started it).
+        The process that started this one. When it is the parent (a fork or spawn start) it is
+        compared at once, so a parent that died before the watch started is seen. When it lives
+        but is not the parent, this process was started through a forkserver (Python 3.14's
+        default start method on Linux): it then ends when either the forkserver (which exits
+        with the process that started it) or ``parent_pid`` is gone. None: the current parent
+        (the viewer's forkserver worker).
     """
-    parent = os.getppid() if parent_pid is None else int(parent_pid)
+    first = os.getppid()
+    parent = first if parent_pid is None else int(parent_pid)
+
+    def parent_lives() -> bool:
+        if os.getppid() != first:  # re-parented: whoever started this process is gone
+            return False
+        return parent == first or _exists(parent)
 
     def watch() -> None:
-        while os.getppid() == parent:
+        while parent_lives():
             time.sleep(PARENT_POLL_S)
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(ORPHAN_GRACE_S)
         os._exit(128 + signal.SIGTERM)
 
     threading.Thread(target=watch, name="starship-mj-parent-watch", daemon=True).start()
+
+
+def _exists(pid: int) -> bool:
+    """Whether process ``pid`` exists (signal 0 checks without sending anything)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: it exists
+        return True
+    return True
 
 
 def worker_init(parent_pid: int | None = None) -> None:

@@ -1,0 +1,96 @@
+"""Local pool workers under each multiprocessing start method (docs/reliability.md, "Orphans").
+
+The campaign's pool takes the platform's default start method: ``fork`` on Linux up to Python
+3.13, ``forkserver`` from 3.14, ``spawn`` on macOS. Under a forkserver the worker's parent is the
+forkserver, not the process that made the pool: its parent watch must still let it work, and
+still end it when that process is SIGKILLed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from starship_mj import interrupts
+
+# Limit for the child script (s): interpreter start, imports, a forkserver, two answers.
+SCRIPT_TIMEOUT_S = 120.0
+# A SIGKILLed parent's worker must be gone after this (s): each worker polls every
+# interrupts.PARENT_POLL_S = 0.2 s; the rest is slack for a loaded machine.
+ORPHAN_GONE_S = 10.0
+
+# Makes a pool under the start method argv[1], prints the worker's pid twice, several parent
+# polls apart (a worker whose watch misreads its parent has SIGTERMed itself by the second),
+# then waits to be killed.
+_SCRIPT = textwrap.dedent(
+    f"""
+    import multiprocessing, os, sys, time
+
+    def main():
+        multiprocessing.set_start_method(sys.argv[1], force=True)
+        from starship_mj import montecarlo
+
+        pool = montecarlo._new_pool(1)
+        print(pool.submit(os.getpid).result(timeout=60), flush=True)
+        time.sleep({5 * interrupts.PARENT_POLL_S})
+        print(pool.submit(os.getpid).result(timeout=60), flush=True)
+        time.sleep(600)
+
+    if __name__ == "__main__":
+        main()
+    """
+)
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie awaiting its reaper counts as gone)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("method", ["fork", "forkserver"])
+def test_pool_workers_work_and_end_with_their_parent_under_each_start_method(tmp_path, method):
+    script = tmp_path / "pool.py"
+    script.write_text(_SCRIPT)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, str(script), method],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + SCRIPT_TIMEOUT_S
+        answers = []
+        while len(answers) < 2 and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            answers.append(int(line))
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        assert len(answers) == 2 and answers[0] == answers[1]  # the same worker, still alive
+        proc.kill()  # SIGKILL: no clean-up runs
+        proc.wait(timeout=SCRIPT_TIMEOUT_S)
+        gone_by = time.monotonic() + ORPHAN_GONE_S
+        while _running(answers[0]) and time.monotonic() < gone_by:
+            time.sleep(0.05)
+        assert not _running(answers[0])
+    finally:  # a failure's orphans (and the forkserver) keep the session's group id
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=SCRIPT_TIMEOUT_S)
