@@ -1206,6 +1206,13 @@ class _WorldInC:
                 f.aw_hist[2 * h_i], f.aw_hist[2 * h_i + 1] = thr, gim
             f.aw_b = self.controller.north_bias_m_s2
             f.law = 2
+            terminal = self.controller.terminal
+            if terminal.since_s is not None:
+                # Python's instant at k latched the switch (a start below the switch height):
+                # C flies on from that latch and the mass it left, not a latch of its own.
+                f.tm_since_k = k
+                if f.tm_planned and terminal.mass_kg is not None:
+                    f.tm_mass = terminal.mass_kg
         nav = self.nav
         if nav is not None:
             f.nav_mass_on = int(nav.mass_kg is not None)
