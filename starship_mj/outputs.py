@@ -42,9 +42,14 @@ STAGING_OWNER = re.compile(r"([0-9a-f]{12})\.(\d+)\.(\d+)-[^/]*")
 MAX_MANIFEST_BYTES = 1 << 20
 # Stages whose files are inputs of a solution, not derived from it: a new solution keeps them.
 INDEPENDENT_STAGES = ("scenario",)
-# OS errors that are the environment's failure (exit 6), not a wrong path or a bug.
+# OS errors that are the environment's failure (exit 6), not a wrong path or a bug: the disk, its
+# permissions, and the machine's limits (file descriptors, memory, processes: a pool that cannot
+# fork its workers gets EAGAIN).
 ENVIRONMENT_ERRNOS = frozenset(
-    {errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EIO, errno.EFBIG}
+    {
+        *(errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EIO),
+        *(errno.EFBIG, errno.EMFILE, errno.ENFILE, errno.ENOMEM, errno.EAGAIN),
+    }
 )
 
 

@@ -259,14 +259,14 @@ def test_a_sigkilled_command_leaves_no_worker_behind(folder, command):
     assert len(workers) >= 2
     proc.kill()  # SIGKILL: no handler, no cleanup; the workers are re-parented
     proc.wait(timeout=SUBPROCESS_TIMEOUT_S)
-    try:
-        deadline = time.monotonic() + ORPHAN_GONE_S
-        while alive(workers) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert alive(workers) == []
-    finally:  # orphans of a failure: the group id stays theirs while one of them lives
+    deadline = time.monotonic() + ORPHAN_GONE_S
+    while alive(workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    left = alive(workers)
+    if left:  # a failure's orphans: the group id stays theirs while one of them lives
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
+    assert left == []
 
 
 def test_pool_workers_outlive_the_thread_that_started_them():
@@ -419,6 +419,26 @@ def test_memory_running_out_in_a_command_is_exit_6_in_one_line(main_cli, folder,
     assert result.returncode == 6
     assert error_lines(result.stderr) == [
         "starship-mj verify: error: the environment failed the command (MemoryError)"
+    ]
+
+
+@pytest.mark.parametrize(
+    "code", [errno.EMFILE, errno.ENFILE, errno.ENOMEM, errno.EAGAIN], ids=errno.errorcode.get
+)
+def test_the_machine_running_out_in_a_command_is_exit_6_in_one_line(
+    main_cli, folder, monkeypatch, code
+):
+    # File descriptors, memory or processes (a pool's fork) run out: the machine's failure.
+    from starship_mj.commands import verify
+
+    def out_of_resources(args):
+        raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(verify, "run", out_of_resources)
+    result = main_cli("verify", str(folder))
+    assert result.returncode == 6
+    assert error_lines(result.stderr) == [
+        f"starship-mj verify: error: the environment failed: {os.strerror(code)}"
     ]
 
 
