@@ -8,6 +8,7 @@ full, read-only folder) and memory running out are exit 6. Anything else is a bu
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import warnings
@@ -19,9 +20,26 @@ from starship_mj.commands import build_parser, command_of
 from starship_mj.errors import Interrupted, StarshipError, environment_fault
 from starship_mj.outputs import environment_failure, is_environment_error
 
+# The BLAS thread counts (OpenBLAS, NumPy's, SciPy's and CasADi's copies; OpenMP) a command runs
+# with unless the user set them: see :func:`one_blas_thread`.
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def one_blas_thread() -> None:
+    """One BLAS thread per process, unless the user chose otherwise (docs/reliability.md, "BLAS
+    threads"). The tool's matrices are small, and its parallel work (``run``'s two stages at a
+    time, the worker pools) already fills the cores with processes: a BLAS thread per core in
+    each of them spins against the others. Only while NumPy is not loaded yet: OpenBLAS reads the
+    variables once, when it is loaded (the children inherit them)."""
+    if "numpy" in sys.modules:
+        return
+    for variable in BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(variable, "1")
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
+    one_blas_thread()
     # Signals are ours from the start: a command's work begins by importing the engines (seconds).
     argv = sys.argv[1:] if argv is None else list(argv)
     with interrupts.handled():
