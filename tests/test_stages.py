@@ -9,6 +9,8 @@ import json
 import multiprocessing
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -200,17 +202,19 @@ def _solve_in_child(scenario, a, send) -> None:  # type: ignore[no-untyped-def]
     send.close()
 
 
-def test_a_stage_forked_after_a_solve_still_solves_and_multiplies(seed_solution, seed_scenario):
-    """``run`` forks its stages after its solve ran in the parent: CasADi, IPOPT and three
-    OpenBLAS thread pools are loaded and started there (no OpenMP runtime: docs/run.md). The
-    forked child must solve and use BLAS again, where a fork hazard would hang or crash it."""
+def forked_child_solves_and_multiplies(scenario, t_final_s: float) -> None:  # type: ignore[no-untyped-def]
+    """Solve here, then fork a child (as commands/stages.py) that must solve to the same t_f and
+    use BLAS again, where a fork hazard would hang or crash it."""
     import numpy as np
 
+    import optimize
+
+    assert optimize.solve(scenario).t_final_s == t_final_s  # CasADi and IPOPT run here first
     a = np.random.default_rng(0).normal(size=(300, 300))
     expected = a @ a  # BLAS busy in this process before the fork
     context = multiprocessing.get_context("fork")  # as commands/stages.py
     receive, send = context.Pipe(duplex=False)
-    child = context.Process(target=_solve_in_child, args=(seed_scenario, a, send))
+    child = context.Process(target=_solve_in_child, args=(scenario, a, send))
     child.start()
     send.close()
     answered = receive.poll(FORKED_CHILD_TIMEOUT_S)  # read before joining: the pipe is finite
@@ -218,8 +222,34 @@ def test_a_stage_forked_after_a_solve_still_solves_and_multiplies(seed_solution,
         child.kill()
         child.join()
         pytest.fail(f"the forked child did not answer within {FORKED_CHILD_TIMEOUT_S:g} s")
-    t_final_s, product = receive.recv()
+    child_t_final_s, product = receive.recv()
     child.join(timeout=FORKED_CHILD_TIMEOUT_S)
     assert child.exitcode == 0
-    assert t_final_s == seed_solution.t_final_s  # the same NLP, the same arithmetic
+    assert child_t_final_s == t_final_s  # the same NLP, the same arithmetic
     np.testing.assert_allclose(product, expected, rtol=BLAS_ROUND_OFF)
+
+
+def test_a_stage_forked_after_a_solve_still_solves_and_multiplies(seed_solution, seed_scenario):
+    """``run`` forks its stages after its solve ran in the parent, with CasADi and IPOPT loaded
+    and one BLAS thread per process (the CLI's rule; no OpenMP runtime: docs/run.md)."""
+    forked_child_solves_and_multiplies(seed_scenario, seed_solution.t_final_s)
+
+
+# The same check in a fresh interpreter whose OpenBLAS copies start worker threads (a user who
+# set OPENBLAS_NUM_THREADS): those pools are alive at the fork.
+FORK_WITH_BLAS_THREADS = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from test_stages import forked_child_solves_and_multiplies
+from starship_mj.scenario import default_scenario
+forked_child_solves_and_multiplies(default_scenario(), float(sys.argv[2]))
+"""
+
+
+def test_a_stage_forked_after_a_solve_with_blas_threads_still_solves(seed_solution):
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "2"}
+    argv = [sys.executable, "-c", FORK_WITH_BLAS_THREADS, str(Path(__file__).parent),
+            repr(seed_solution.t_final_s)]  # fmt: skip
+    done = subprocess.run(argv, env=env, capture_output=True, text=True,
+                          timeout=3 * FORKED_CHILD_TIMEOUT_S)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
