@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from child_processes import end_group, start_group
+from child_processes import alive, descendants, end_group, start_group
 from gl_helpers import gl_backend_or_skip
 
 from starship_mj.outputs import MANIFEST, STAGING_PREFIX
@@ -99,38 +99,6 @@ def snapshot(folder: Path) -> dict[str, bytes]:
         str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else b"<dir>")
         for p in sorted(folder.rglob("*"))
     }
-
-
-def descendants(pid: int) -> list[int]:
-    """Process ids below ``pid``, read from /proc (no new dependency)."""
-    children: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                stat = Path(f"/proc/{entry}/stat").read_text()
-            except OSError:
-                continue
-            ppid = int(stat.rpartition(")")[2].split()[1])
-            children.setdefault(ppid, []).append(int(entry))
-    out, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            out.append(child)
-            todo.append(child)
-    return out
-
-
-def alive(pids: list[int]) -> list[int]:
-    """Those of ``pids`` still running (a zombie awaiting its reaper counts as gone)."""
-    running = []
-    for pid in pids:
-        try:
-            state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
-        except OSError:
-            continue
-        if state != "Z":
-            running.append(pid)
-    return running
 
 
 def error_lines(stderr: str) -> list[str]:

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from child_processes import alive, descendants
 
 from starship_mj import interrupts
 from starship_mj.commands.stages import StageResult, run_in_order, run_two_at_a_time
@@ -187,6 +188,36 @@ def test_a_child_interrupted_alone_stops_the_run_with_its_signal(tmp_path, monke
     assert raised.value.exit_code == 128 + signal.SIGTERM
     assert time.perf_counter() - t0 < 20.0
     assert not any(p.name.startswith(STAGING_PREFIX) for p in tmp_path.iterdir())
+
+
+# A stage whose run was SIGKILLed must be gone within this time (s): it polls its parent every
+# interrupts.PARENT_POLL_S = 0.2 s; the rest is slack for a loaded machine.
+ORPHAN_GONE_S = 10.0
+
+
+def _run_one_long_stage(folder: Path) -> None:
+    """``run``'s part in a forked process: one stage that works for a minute."""
+    with interrupts.handled():
+        run_two_at_a_time([_stage("write", folder, "long", "--sleep", "60")], _parser(), 1, 1, [])
+
+
+def test_a_stage_ends_when_its_run_is_killed(tmp_path):
+    context = multiprocessing.get_context("fork")
+    runner = context.Process(target=_run_one_long_stage, args=(tmp_path,))
+    runner.start()
+    deadline = time.monotonic() + ORPHAN_GONE_S
+    while not (stages := alive(descendants(runner.pid))) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert len(stages) == 1
+    runner.kill()  # SIGKILL: run's own clean-up never runs
+    runner.join()
+    deadline = time.monotonic() + ORPHAN_GONE_S
+    while alive(stages) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    left = alive(stages)
+    for pid in left:  # a failure's orphan
+        os.kill(pid, signal.SIGKILL)
+    assert left == []
 
 
 # A forked child that has not solved within this time (s) has hung (it takes ~0.5 s).
