@@ -15,9 +15,9 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import pytest
+from child_processes import alive
 
 from starship_mj import interrupts
 
@@ -50,15 +50,6 @@ _SCRIPT = textwrap.dedent(
 )
 
 
-def _running(pid: int) -> bool:
-    """Whether ``pid`` runs (a zombie awaiting its reaper counts as gone)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("method", ["fork", "forkserver"])
 def test_pool_workers_work_and_end_with_their_parent_under_each_start_method(tmp_path, method):
@@ -87,9 +78,9 @@ def test_pool_workers_work_and_end_with_their_parent_under_each_start_method(tmp
         proc.kill()  # SIGKILL: no clean-up runs
         proc.wait(timeout=SCRIPT_TIMEOUT_S)
         gone_by = time.monotonic() + ORPHAN_GONE_S
-        while _running(answers[0]) and time.monotonic() < gone_by:
+        while alive(answers[:1]) and time.monotonic() < gone_by:
             time.sleep(0.05)
-        assert not _running(answers[0])
+        assert alive(answers[:1]) == []
     finally:  # a failure's orphans (and the forkserver) keep the session's group id
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
