@@ -7,13 +7,12 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
-from test_native import _assert_same_flight, _counting_updates
+from test_native import _assert_same_flight, _counting_updates, compiled_filter  # noqa: F401
 
 import optimize
 from starship_mj.scenario import resolve_scenario_arg
 from starship_mj.sim import fly
 from starship_mj.sim.tracking import SWITCH_HEIGHT_M
-from starship_mj.world import ekf as ekf_module
 
 pytestmark = pytest.mark.usefixtures("c_compiler")  # conftest: skip, or fail in CI
 
@@ -22,10 +21,8 @@ pytestmark = pytest.mark.usefixtures("c_compiler")  # conftest: skip, or fail in
 LOW_START = {"altitude_m": 30.0, "v_up_m_s": -4.0, "pitch_deg": 0.0}
 
 
-def test_a_flight_that_starts_in_the_terminal_phase_flies_the_same_in_c(monkeypatch, tmp_path):
-    monkeypatch.setattr(ekf_module, "COMPILE_AFTER_FILTERS", 1)  # the loop may run the filter
-    monkeypatch.setenv(ekf_module.CACHE_ENV, str(tmp_path / "ekf"))
-    ekf_module._FILTER_MODELS.clear()
+@pytest.mark.usefixtures("compiled_filter")  # the loop may run the filter from the first flight
+def test_a_flight_that_starts_in_the_terminal_phase_flies_the_same_in_c(monkeypatch):
     realistic = resolve_scenario_arg("realistic")
     scenario = dataclasses.replace(
         realistic, initial=dataclasses.replace(realistic.initial, **LOW_START)
@@ -39,4 +36,3 @@ def test_a_flight_that_starts_in_the_terminal_phase_flies_the_same_in_c(monkeypa
     assert python.summary()["terminal_phase_start_s"] == 0.0
     assert updates == [0.0]  # Python's first instant; C flew the rest of the terminal phase
     _assert_same_flight(python, native)
-    ekf_module._FILTER_MODELS.clear()
