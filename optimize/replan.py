@@ -13,8 +13,9 @@ board").
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from starship_mj.physics import MASS, VehicleParams, extended_state
 from starship_mj.planning import plan_model
 from starship_mj.scenario import Scenario
 from starship_mj.trajectory import Trajectory
+
+# Shortest horizon (s) of a shifted warm start: a plan at its end still has a positive t_f.
+MIN_SHIFTED_HORIZON_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -81,15 +85,23 @@ class Replanner:
         The rigid vehicle the plan was solved with.
     scaling : Scaling
         The NLP's scaling (the plan's own: one built solver for the flight).
+    options : mapping, optional
+        IPOPT options over the warm-start ones of :func:`optimize.solve.ipopt_options`.
     """
 
     def __init__(
-        self, problem: Scenario, plan: Solution, params: VehicleParams, scaling: Scaling
+        self,
+        problem: Scenario,
+        plan: Solution,
+        params: VehicleParams,
+        scaling: Scaling,
+        options: Mapping[str, Any] | None = None,
     ) -> None:
         self.model = plan_model(problem, params)
         sizes = plan.trajectory.segment_sizes
         self.mesh = mesh_with_lengths(sizes, solution_mesh_lengths(plan))
         opts = ipopt_options(problem, warm=True)
+        opts.update(options or {})
         self.nlp: BuiltNLP = build_nlp(
             self.model, self.mesh, scaling, NLPProblem.of(problem), ipopt_options=opts
         )
@@ -108,12 +120,32 @@ class Replanner:
         vec = plan.nlp_vectors
         return vec["w"], vec["lam_g"], vec["lam_x"]
 
+    def shifted_primal(self, plan: Solution | Replan, elapsed_s: float) -> np.ndarray:
+        """The scaled primal vector of ``plan`` flown from ``elapsed_s`` (s) after its own t = 0:
+        its states and controls on this mesh over the ``t_f - elapsed_s`` left (at least
+        :data:`MIN_SHIFTED_HORIZON_S`). Without the shift, every node of the warm start lies
+        ``elapsed_s`` of motion behind the state the re-plan starts from
+        (``docs/guidance.md``, "Re-plan speed")."""
+        traj = plan.trajectory
+        t_f = max(traj.t_final_s - elapsed_s, MIN_SHIFTED_HORIZON_S)
+        t = elapsed_s + self.mesh.s * t_f
+        states = traj.state_at(t) / self._state_scale
+        controls = traj.control_at(t[:-1]) / self._control_scale
+        return self.nlp.layout.join(states, controls, t_f / self.nlp.scaling.time_s)
+
     def solve(
-        self, start: Sequence[float], warm: Solution | Replan, mass_kg: float | None = None
+        self,
+        start: Sequence[float],
+        warm: Solution | Replan,
+        mass_kg: float | None = None,
+        elapsed_s: float = 0.0,
     ) -> Replan:
         """Re-solve from the rigid-body ``start`` (6, SI/rad), warm-started from ``warm``.
 
         ``mass_kg`` starts the mass state when the plan carries one (default the vehicle's).
+        ``elapsed_s`` (s) is the time from ``warm``'s own t = 0 to ``start``: with it > 0 the
+        primal warm start is ``warm`` shifted by it (:meth:`shifted_primal`); the multipliers
+        are ``warm``'s as they are.
         """
         lay, n_st = self.nlp.layout, self.nlp.layout.n_states
         x0 = np.array(extended_state(tuple(float(v) for v in start[:6]), self.model.params))
@@ -124,6 +156,8 @@ class Replanner:
         if self.model.has_mass:  # burnt, never refilled: at most the start mass
             ubx[MASS : lay.n_x : n_st] = x0[MASS] / self._state_scale[MASS]
         w0, lam_g0, lam_x0 = self.warm_vectors(warm)
+        if elapsed_s > 0.0:
+            w0 = np.clip(self.shifted_primal(warm, elapsed_s), lbx, ubx)
         solver = self.nlp.solver
         result = solver(
             x0=w0,

@@ -178,6 +178,10 @@ class MPC:
     # IPOPT iterations per re-plan (warm re-solves take 3-12): bounds a re-solve without a
     # clock, so "budget" campaigns stay deterministic; a re-plan that needs more keeps the old plan.
     max_iterations: int = 20
+    # IPOPT's tolerance for a re-plan (the first plan keeps [solver] tolerance): a plan is
+    # replaced 0.1 s later, and 1e-8 took twice the iterations of 1e-6 in the realistic world
+    # (docs/guidance.md, "Re-plan speed").
+    tolerance: float = 1e-6
     # The on-board problem's own plan constraints and cost (docs/optimize.md "Path constraints"):
     # the feet and hull above the ground, the terminal-approach shape, the pad-distance cost.
     ground_clearance: bool = True
@@ -704,6 +708,7 @@ def _validate_controllers(s: Scenario, require: Callable[[bool, str, str], None]
     require(m.nodes >= 4, "mpc.nodes", f"must be >= 4, got {m.nodes}")
     require(m.nodes <= 400, "mpc.nodes", f"must be <= 400, got {m.nodes}")
     require(m.max_iterations >= 1, "mpc.max_iterations", f"must be >= 1, got {m.max_iterations}")
+    require(0 < m.tolerance < 1, "mpc.tolerance", f"must be in (0, 1), got {m.tolerance}")
     for key in ("approach_accel_m_s2", "pad_distance_weight_per_m2"):
         require(getattr(m, key) >= 0, f"mpc.{key}", f"must be >= 0, got {getattr(m, key)}")
     require(

@@ -59,6 +59,12 @@ MIN_HORIZON_S = 1.0
 # Plan samples evaluated at a time (s of flight): a plan usually flies one re-plan period.
 SAMPLE_AHEAD_S = 0.25
 
+# IPOPT options of a re-plan over the warm-start ones: a warm start from the previous plan is
+# already near the solution, so the barrier starts small and decreases monotonically (the
+# adaptive rule ignores mu_init and wandered between 1e-5 and 1e-11 in the first iterations:
+# docs/guidance.md, "Re-plan speed").
+REPLAN_IPOPT_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-7}
+
 _PLANS: ContentCache[Solution] = ContentCache(4)
 # Re-planners by (design, thrust-to-mass step): a plan without a mass state re-plans on a vehicle
 # whose mass is the nominal one over the estimate, rounded to ETA_STEP (one solver per step).
@@ -198,6 +204,7 @@ class MPCController:
         self._gain_gim = g.gain[:, 1, :].tolist()
         self._model = design.plan0.plan
         self.replanner = replanner(design)
+        self._solvers: dict[tuple[float, bool], Replanner] = {}
         # Behind non-ideal actuators the plans are flown by the tracking mode's actuator-aware
         # law (its gains at the same time-to-go), the terminal law with the same memory.
         aware = g.actuator_aware
@@ -331,9 +338,10 @@ class MPCController:
             solver = self._solver()
             full = None if d.full_throttle is None else self._solver(full=True)
             wall0, cpu0 = time.perf_counter(), time.thread_time()
-            new = solver.solve(x, warm.solution, self.effective_mass_kg)
+            elapsed = t - warm.start_s
+            new = solver.solve(x, warm.solution, self.effective_mass_kg, elapsed)
             if not new.success and full is not None:
-                new = full.solve(x, warm.solution, self.effective_mass_kg)
+                new = full.solve(x, warm.solution, self.effective_mass_kg, elapsed)
                 self.full_throttle += new.success
             ok = new.success
         except ENVIRONMENT_FAULTS:
@@ -361,7 +369,12 @@ class MPCController:
             eta = round(self.estimate.eta / ETA_STEP) * ETA_STEP
         if not full and eta == 1.0:
             return self.replanner
-        return replanner(self.d, eta, full)
+        # Looked up once per flight: the process cache hashes the problem by content (~1 ms).
+        key = (eta, full)
+        found = self._solvers.get(key)
+        if found is None:
+            found = self._solvers[key] = replanner(self.d, eta, full)
+        return found
 
     def summary(self) -> dict[str, Any]:
         """``replan``: count, failures, solve time percentiles (ms: wall, and this thread's CPU
@@ -445,9 +458,13 @@ def onboard_problem(scenario: Scenario, margin: bool = True) -> Scenario:
 
 
 def bounded(problem: Scenario) -> Scenario:
-    """``problem`` with the re-plans' iteration and CPU bounds."""
+    """``problem`` with the re-plans' iteration and CPU bounds and their tolerance."""
+    m = problem.mpc
     solver = dataclasses.replace(
-        problem.solver, max_iterations=problem.mpc.max_iterations, max_cpu_s=MAX_REPLAN_CPU_S
+        problem.solver,
+        max_iterations=m.max_iterations,
+        max_cpu_s=MAX_REPLAN_CPU_S,
+        tolerance=m.tolerance,
     )
     return dataclasses.replace(problem, solver=solver)
 
@@ -467,5 +484,8 @@ def replanner(design: MPCDesign, eta: float = 1.0, full: bool = False) -> Replan
         )
     key = (content_hash(problem), params_key(params), content_hash(design.scaling))
     return _REPLANNERS.get(
-        key, lambda: Replanner(bounded(problem), design.plan0, params, design.scaling)
+        key,
+        lambda: Replanner(
+            bounded(problem), design.plan0, params, design.scaling, REPLAN_IPOPT_OPTIONS
+        ),
     )
