@@ -26,6 +26,9 @@ from starship_mj.sim.tracking import hover_linearisation
 ROUND_OFF = 1e-9
 # The fast re-plan passes the pitch in radians; solve() reads it back from degrees (round-off).
 REPLAN_MATCH_REL = 1e-7
+# Two IPOPT runs to [mpc] tolerance 1e-6 (a KKT error, scaled) from different starting points:
+# their plans differ by up to 9e-5 of each state's range (measured; 3e-5 from the shifted start).
+REPLAN_TOLERANCE_REL = 2e-4
 
 
 def test_mode_registry_holds_the_simulator_modes_first():
@@ -241,7 +244,10 @@ def test_replanner_is_the_general_solve(seed_solution, seed_scenario):
     c = guidance.make_controller("mpc", seed_solution.trajectory, seed_scenario)
     d = c.d
     start = d.plan0.trajectory.state_at(np.array([1.0]))[0] + [2.0, 3.0, 1.0, -1.0, 0.01, 0.0]
-    fast = c.replanner.solve(start, d.plan0)
+    # The fast path with solve()'s own warm-start options (the MPC adds its barrier options:
+    # test_the_mpcs_replan_options_reach_the_same_plan).
+    plain = Replanner(mpc_module.bounded(d.scenario), d.plan0, d.params, d.scaling)
+    fast = plain.solve(start, d.plan0)
     assert isinstance(c.replanner, Replanner) and fast.success
     up, north, v_up, v_north, phi, omega = (float(v) for v in start)
     initial = dataclasses.replace(
@@ -258,6 +264,49 @@ def test_replanner_is_the_general_solve(seed_solution, seed_scenario):
     np.testing.assert_allclose(
         fast.trajectory.state, general.trajectory.state, rtol=REPLAN_MATCH_REL, atol=1e-9
     )
+
+
+def _replan_start(plan, elapsed_s: float) -> np.ndarray:
+    """The plan's state ``elapsed_s`` after its start, pushed off it (as a flight would be)."""
+    return plan.trajectory.state_at(np.array([elapsed_s]))[0] + [2.0, 3.0, 1.0, -1.0, 0.01, 0.0]
+
+
+def test_the_mpcs_replan_options_reach_the_same_plan(seed_solution, seed_scenario):
+    """The MPC's barrier options and its shifted warm start change the path to the optimum, not
+    the optimum: the same plan as solve()'s options from the unshifted plan, to the re-plans'
+    tolerance."""
+    from optimize.replan import Replanner
+
+    c = guidance.make_controller("mpc", seed_solution.trajectory, seed_scenario)
+    d = c.d
+    start = _replan_start(d.plan0, 1.0)
+    plain = Replanner(mpc_module.bounded(d.scenario), d.plan0, d.params, d.scaling)
+    reference = plain.solve(start, d.plan0)
+    for elapsed_s in (0.0, 1.0):
+        own = c.replanner.solve(start, d.plan0, elapsed_s=elapsed_s)
+        assert own.success and reference.success
+        assert own.t_final_s == pytest.approx(reference.t_final_s, rel=REPLAN_TOLERANCE_REL)
+        scale = np.abs(reference.trajectory.state).max(axis=0)
+        np.testing.assert_allclose(
+            own.trajectory.state / scale, reference.trajectory.state / scale,
+            atol=REPLAN_TOLERANCE_REL,
+        )  # fmt: skip
+
+
+def test_a_shifted_warm_start_is_the_plan_from_where_the_flight_is(seed_solution, seed_scenario):
+    """The warm start of a re-plan made ``elapsed`` after its plan's start: at 0 the plan's own
+    primal vector (Lagrange interpolation through its nodes), later its first state is the
+    plan's state at ``elapsed`` and its final time what is left."""
+    c = guidance.make_controller("mpc", seed_solution.trajectory, seed_scenario)
+    d, rp = c.d, c.replanner
+    w = d.plan0.nlp_vectors["w"]
+    np.testing.assert_allclose(rp.shifted_primal(d.plan0, 0.0), w, rtol=ROUND_OFF, atol=ROUND_OFF)
+    elapsed_s = 2.0
+    x, _, t_f = rp.nlp.layout.split(rp.shifted_primal(d.plan0, elapsed_s))
+    expected = d.plan0.trajectory.state_at(np.array([elapsed_s]))[0]
+    np.testing.assert_allclose(x[0] * rp._state_scale, expected, rtol=ROUND_OFF, atol=ROUND_OFF)
+    t_left = d.plan0.trajectory.t_final_s - elapsed_s
+    assert t_f * rp.nlp.scaling.time_s == pytest.approx(t_left, rel=ROUND_OFF)
 
 
 def test_mpc_knows_the_mass_it_burnt(seed_solution, seed_scenario):
