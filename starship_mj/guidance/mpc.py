@@ -486,6 +486,6 @@ def replanner(design: MPCDesign, eta: float = 1.0, full: bool = False) -> Replan
     return _REPLANNERS.get(
         key,
         lambda: Replanner(
-            bounded(problem), design.plan0, params, design.scaling, REPLAN_IPOPT_OPTIONS
+            bounded(problem), design.plan0, params, design.scaling, options=REPLAN_IPOPT_OPTIONS
         ),
     )
