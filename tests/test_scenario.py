@@ -135,6 +135,7 @@ def test_round_trip_through_toml_and_dict(tmp_path: Path):
         ('[mpc]\nlatency = "wall"', "mpc.latency"),
         ("[mpc]\nbudget_ms = 0.0", "mpc.budget_ms"),
         ("[mpc]\nnodes = 3", "mpc.nodes"),
+        ("[mpc]\ntolerance = 0.0", "mpc.tolerance"),
         ("[final]\nv_up_m_s = 1.0", "final.v_up_m_s"),
         ("[weather]\nwind = 3.0", "weather"),
         ("vehicle = 3", "vehicle"),
