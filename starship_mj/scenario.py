@@ -190,6 +190,10 @@ class MPC:
     # Re-plan (and end the descent) with the thrust-to-mass ratio the flight measures, not the
     # model's (docs/guidance.md, "Thrust-to-mass estimate").
     thrust_estimate: bool = True
+    # Re-plan with every NLP function compiled to C (0.77x the CPU of a realistic re-plan) where
+    # a flight design has one re-planner: plans with a mass state (the others have one per
+    # thrust-to-mass step, each a new library to compile). docs/guidance.md, "Re-plan speed".
+    compiled: bool = True
     # Throttle the re-plans leave to the feedback (a share of full throttle): a minimum-effort
     # plan rides the limit where the braking is hardest. A re-plan that cannot land within it is
     # made again at full throttle (docs/guidance.md, "Margin and fallback").

@@ -482,10 +482,23 @@ def replanner(design: MPCDesign, eta: float = 1.0, full: bool = False) -> Replan
             mass_kg=params.mass_kg / eta,
             pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 / eta,
         )
-    key = (content_hash(problem), params_key(params), content_hash(design.scaling))
+    compiled = compiled_replans(design)
+    key = (content_hash(problem), params_key(params), content_hash(design.scaling), compiled)
     return _REPLANNERS.get(
         key,
         lambda: Replanner(
-            bounded(problem), design.plan0, params, design.scaling, options=REPLAN_IPOPT_OPTIONS
+            bounded(problem),
+            design.plan0,
+            params,
+            design.scaling,
+            compiled,
+            options=REPLAN_IPOPT_OPTIONS,
         ),
     )
+
+
+def compiled_replans(design: MPCDesign) -> bool:
+    """Whether ``design``'s re-planners run compiled C: with ``[mpc] compiled`` and a plan that
+    carries the mass (one re-planner per design, two with the full-throttle retry; a plan
+    without it has one per thrust-to-mass step, each a library of its own to compile)."""
+    return design.scenario.mpc.compiled and design.plan0.plan.has_mass
