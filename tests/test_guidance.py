@@ -330,9 +330,9 @@ def test_mpc_knows_the_mass_it_burnt(seed_solution, seed_scenario):
         log.append((t, out[1]))
         return out
 
-    def spied(start, warm, mass_kg=None):
+    def spied(start, warm, mass_kg=None, elapsed_s=0.0):
         starts.append(mass_kg)
-        return solve(start, warm, mass_kg)
+        return solve(start, warm, mass_kg, elapsed_s)
 
     c.update, c.replanner.solve = logged, spied
     fly(ref, scenario, "mpc", controller=c, record=False, time_limit_s=2.0)
