@@ -11,8 +11,10 @@ that cleanup must not cut it short.
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import FrameType
@@ -70,13 +72,71 @@ def deferred() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
-def worker_init() -> None:
-    """Initializer of local pool workers: the parent owns interrupts.
+# How often a child checks that its parent lives (s): one whose parent was SIGKILLed (no clean-up
+# ran, nothing reaps it) ends within about this time.
+PARENT_POLL_S = 0.2
+# After its SIGTERM to itself, the time an orphan has for its own clean-up (s) before it exits.
+ORPHAN_GRACE_S = 15.0
+
+
+def watch_parent(parent_pid: int | None = None) -> None:
+    """End this process once its parent is gone: SIGTERM to itself, as if the parent had stopped it.
+
+    A thread polls ``os.getppid()`` every :data:`PARENT_POLL_S` and, once the process has been
+    re-parented (the parent died, even by SIGKILL), sends this process SIGTERM, so it takes its own
+    SIGTERM path: a pool worker dies at once, a ``run`` stage cleans up like an interrupted
+    command. If that has not ended it within :data:`ORPHAN_GRACE_S`, it exits. Not the kernel's
+    ``PR_SET_PDEATHSIG``, which fires when the *thread* that forked the child ends: the viewer
+    starts its pools from request threads (docs/reliability.md, "Orphans").
+
+    Parameters
+    ----------
+    parent_pid : int, optional
+        The process that started this one. When it is the parent (a fork or spawn start) it is
+        compared at once, so a parent that died before the watch started is seen. When it lives
+        but is not the parent, this process was started through a forkserver (Python 3.14's
+        default start method on Linux): it then ends when either the forkserver (which exits
+        with the process that started it) or ``parent_pid`` is gone. None: the current parent
+        (the viewer's forkserver worker).
+    """
+    first = os.getppid()
+    parent = first if parent_pid is None else int(parent_pid)
+
+    def parent_lives() -> bool:
+        if os.getppid() != first:  # re-parented: whoever started this process is gone
+            return False
+        return parent == first or _exists(parent)
+
+    def watch() -> None:
+        while parent_lives():
+            time.sleep(PARENT_POLL_S)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(ORPHAN_GRACE_S)
+        os._exit(128 + signal.SIGTERM)
+
+    threading.Thread(target=watch, name="starship-mj-parent-watch", daemon=True).start()
+
+
+def _exists(pid: int) -> bool:
+    """Whether process ``pid`` exists (signal 0 checks without sending anything)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: it exists
+        return True
+    return True
+
+
+def worker_init(parent_pid: int | None = None) -> None:
+    """Initializer of local pool workers: the parent owns interrupts, and its death ends them.
 
     SIGINT (a Ctrl-C reaches the whole process group) is ignored: the parent stops the pool.
-    SIGTERM is the default (die at once), which is how the parent reaps its workers.
+    SIGTERM is the default (die at once), which is how the parent reaps its workers, and how a
+    worker whose parent was killed ends (:func:`watch_parent`, given ``parent_pid``).
     """
     global _received
     _received = None
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    watch_parent(parent_pid)

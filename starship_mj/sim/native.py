@@ -29,11 +29,12 @@ back to the Python path. Where the two could differ: a division by zero raises i
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import math
 import os
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,7 @@ from starship_mj import cbuild
 from starship_mj.cbuild import build, cache_folder
 from starship_mj.codegen import c_statements, trace
 from starship_mj.errors import EnvironmentFailure
+from starship_mj.fingerprint import IdentityCache
 from starship_mj.layout import N_STATES
 from starship_mj.physics import VehicleParams, initial_extra_states
 from starship_mj.sim.callback import (
@@ -61,10 +63,18 @@ from starship_mj.sim.callback import (
     _extra_names,
     _generalised_force_lines,
     force_callback,
+    force_function,
     parameter_vector,
 )
 from starship_mj.sim.flight_world import ActuatorControl, Navigation
-from starship_mj.sim.tracking import DescentLaw, TrackingController, correction, terminal_law
+from starship_mj.sim.tracking import (
+    DescentLaw,
+    TerminalDescent,
+    TrackingController,
+    TrackingGains,
+    correction,
+    terminal_law,
+)
 from starship_mj.world.actuators import TIME_EPS_S, FlownActuators
 from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
 
@@ -111,7 +121,7 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("speed_gain", _D), ("nom_mass", _D), ("nom_g", _D), ("nom_thrust", _D),
     # the world's events in C (_WorldInC): commands into the world's actuators at the control
     # instants (replay._issue_command), the actuator-aware law (law = 2) and the navigation
-    ("world_c", _L), ("ev_k", _L), ("latency", _D), ("cmd_thr", _P),
+    ("world_c", _L), ("ev_k", _L), ("run_status", _L), ("latency", _D), ("cmd_thr", _P),
     ("cmd_gim", _P), ("cmd_n", _L), ("cmd_lo", _D), ("cmd_hi", _D), ("cmd_gmax", _D),
     ("issued", _D * 2), ("issued_rows", _P), ("seg_cap", _L),
     # the law behind the actuators (TrackingController._behind_actuators) and its memory
@@ -122,6 +132,10 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("mem_latency", _D), ("pl_rate", _D * 2), ("pl_lag", _D * 2), ("pl_latency", _D),
     ("pl_period", _D), ("mem_start", _P), ("mem_flown", _P), ("mem_cmd", _P), ("mem_n", _L),
     ("mem_cap", _L),
+    # its terminal descent (TerminalDescent.command behind the actuators, traced: tm_fn);
+    # tm_fn = 0: Python's from the switch on
+    ("tm_fn", _P), ("tm_since_k", _L), ("tm_planned", _L), ("tm_mass", _D), ("tm_nominal_mass", _D),
+    ("tm_masses", _P), ("tm_n_masses", _L), ("tm_lagged", _L),
     # the navigation (Navigation.sample with the compiled EKF step)
     ("nav", _L), ("nav_steps", _L), ("nav_k", _L), ("noise", _P), ("noise_n", _L),
     ("sens_scale", _D * 7), ("sens_bias", _D * 6), ("ekf_fn", _P), ("ekf_args", _P),
@@ -429,47 +443,86 @@ static void sm_memory_issue(SmFlight* f, double t, const double* c) {
     if (f->aw_m) { f->aw_hist[0] = c[0]; f->aw_hist[1] = c[1]; }
 }
 
-typedef void (*sm_correction_fn)(const double*, const double*, const double*, const double*,
-                                 double*);
+typedef void (*sm_law_fn)(const double*, double*);
+
+/* ActuatorMemory.rate_window of channel j: the bounds into out[0], out[1] */
+static void sm_rate_window(SmFlight* f, double t, int j, double* out) {
+    if (isinf(f->pl_rate[j]) || f->pl_lag[j] == 0.0) {
+        out[0] = -INFINITY;
+        out[1] = INFINITY;
+        return;
+    }
+    double ahead[2];
+    sm_memory_value(f, t + f->pl_latency, ahead);
+    double span = f->pl_rate[j] * (f->pl_lag[j] + f->pl_period);
+    out[0] = ahead[j] - span;
+    out[1] = ahead[j] + span;
+}
 
 /* tracking.TrackingController.update behind the actuators before the switch: TerminalDescent.due's
    test (1: the terminal law is due, Python's from here), the gain row, and
    tracking.command_behind_actuators (aw_fn: tracking.correction generated for z = [x, memory],
    _correction_function) */
-static long sm_aware(SmFlight* f, double t, const double* x, double height) {
-    if (height <= f->law_switch_h || t > f->law_t_switch) return 1;
+
+/* TerminalDescent.due's latch (the plan's mass at the switch) */
+static void sm_terminal_latch(SmFlight* f, long k, double t) {
+    f->tm_since_k = k;
+    if (f->tm_planned) {
+        long i = (long)(t / f->law_period + 1e-6);
+        if (i > f->tm_n_masses - 1) i = f->tm_n_masses - 1;
+        f->tm_mass = ((const double*)f->tm_masses)[i];
+    }
+}
+
+/* TerminalDescent.command behind the actuators: the memory's gimbal augmentation and rate
+   window into the traced law (tm_fn), its mass update, the command into the memory */
+static void sm_terminal_world(SmFlight* f, double t, const double* x, double height) {
+    double in[9 + 1 + MAX_HISTORY + 2], out[3], y[2];
+    int p = 0;
+    for (int i = 0; i < 6; i++) in[p++] = x[i];
+    in[p++] = height;
+    in[p++] = f->tm_planned ? f->tm_mass : f->tm_nominal_mass;
+    in[p++] = 0.0;
+    if (f->tm_lagged) { sm_memory_value(f, t, y); in[p++] = y[1]; }
+    for (long h = 0; h < f->aw_m; h++) in[p++] = f->aw_hist[2 * h + 1];
+    if (f->aw_window) { sm_rate_window(f, t, 1, in + p); p += 2; }  /* the gimbal's */
+    ((sm_law_fn)f->tm_fn)(in, out);
+    if (f->tm_planned) f->tm_mass = out[2];
+    sm_memory_issue(f, t, out);
+    f->w = 0.0;
+    f->c_thr = out[0];
+    f->c_gim = out[1];
+}
+
+static long sm_aware(SmFlight* f, long k, double t, const double* x, double height) {
+    if (f->tm_since_k >= 0 || height <= f->law_switch_h || t > f->law_t_switch) {
+        if (!f->tm_fn) return 1;
+        if (f->tm_since_k < 0) sm_terminal_latch(f, k, t);
+        sm_terminal_world(f, t, x, height);
+        return 0;
+    }
     long i = (long)(t / f->law_period + 1e-6);
     if (i > f->law_n - 1) i = f->law_n - 1;
-    double z[MAX_Z], y[2], d[2], c[2];
+    double in[4 * MAX_Z + 16], y[2], out[2];
     long nz = f->aw_nz, p = 0;
-    for (; p < 6; p++) z[p] = x[p];
-    sm_memory_value(f, t, y);
-    for (long j = 0; j < f->aw_n_lagged; j++) z[p++] = y[f->aw_lagged[j]];
-    for (long h = 0; h < f->aw_m; h++) { z[p++] = f->aw_hist[2 * h]; z[p++] = f->aw_hist[2 * h + 1]; }
-    ((sm_correction_fn)f->aw_fn)((const double*)f->aw_kt + nz * i,
-                                 (const double*)f->aw_kg + nz * i,
-                                 (const double*)f->aw_ref + nz * i, z, d);
+    for (int j = 0; j < 6; j++) in[p++] = x[j];
+    const double* rows[3] = {(const double*)f->aw_kt, (const double*)f->aw_kg,
+                             (const double*)f->aw_ref};
+    for (int r = 0; r < 3; r++)
+        for (long j = 0; j < nz; j++) in[p++] = rows[r][nz * i + j];
+    in[p++] = ((const double*)f->aw_cref)[2 * i];
+    in[p++] = ((const double*)f->aw_cref)[2 * i + 1];
     if (f->aw_kb) {
-        const double* kb = (const double*)f->aw_kb + 2 * i;
-        double e0 = 0.0 - kb[0] * f->aw_b, e1 = 0.0 - kb[1] * f->aw_b;
-        d[0] = d[0] + e0;
-        d[1] = d[1] + e1;
+        in[p++] = ((const double*)f->aw_kb)[2 * i];
+        in[p++] = ((const double*)f->aw_kb)[2 * i + 1];
+        in[p++] = f->aw_b;
     }
-    const double* cref = (const double*)f->aw_cref + 2 * i;
-    c[0] = cref[0] + d[0];
-    c[1] = cref[1] + d[1];
-    if (f->aw_window) {
-        for (int j = 0; j < 2; j++) {
-            if (isinf(f->pl_rate[j]) || f->pl_lag[j] == 0.0) continue;
-            double ahead[2];
-            sm_memory_value(f, t + f->pl_latency, ahead);
-            double span = f->pl_rate[j] * (f->pl_lag[j] + f->pl_period);
-            c[j] = sm_min(sm_max(c[j], ahead[j] - span), ahead[j] + span);
-        }
-    }
-    double out[2];
-    out[0] = sm_min(sm_max(c[0], f->sat_lo), f->sat_hi);
-    out[1] = sm_min(sm_max(c[1], -f->sat_gmax), f->sat_gmax);
+    sm_memory_value(f, t, y);  /* ActuatorMemory.augmentation */
+    for (long j = 0; j < f->aw_n_lagged; j++) in[p++] = y[f->aw_lagged[j]];
+    for (long h = 0; h < f->aw_m; h++) { in[p++] = f->aw_hist[2 * h]; in[p++] = f->aw_hist[2 * h + 1]; }
+    if (f->aw_window)
+        for (int j = 0; j < 2; j++) { sm_rate_window(f, t, j, in + p); p += 2; }
+    ((sm_law_fn)f->aw_fn)(in, out);
     sm_memory_issue(f, t, out);
     f->w = 0.0;
     f->c_thr = out[0];
@@ -540,7 +593,7 @@ static long sm_world_events(SmFlight* f, long k, double t, const mjData* d) {
     if (f->law == 2) {
         const double* seen = f->nav ? f->est : x;
         double height = f->nav ? f->est_leg : sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
-        if (sm_aware(f, t, seen, height)) return 1;
+        if (sm_aware(f, k, t, seen, height)) return 1;
     }
     sm_issue(f, k / f->law_sub, t);
     return 0;
@@ -607,6 +660,7 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
         if (d->ncon) { status = STEP_CONTACT; break; }
     }
     if (status != STEP_DONE && f->world_c) sm_world_off(f);  /* Python's from the next event on */
+    f->run_status = status;
     f->k_now = k;
     return status;
 }
@@ -718,6 +772,7 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     defines = {
         "MAX_EXTRA": _MAX_EXTRA,
         "MAX_Z": _MAX_Z,
+        "MAX_HISTORY": _MAX_HISTORY,
         "TIME_EPS": repr(TIME_EPS_S),
         "SHEAR_MIN": repr(float(SHEAR_MIN_ALTITUDE_M)),
         "TWO_PI": repr(2.0 * math.pi),
@@ -742,10 +797,10 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     return head + _c_struct() + _C_MIN_MAX + physics + nominal + laws + _C_BODY
 
 
-def _law_source(n: int = N_STATES, name: str = "sm_correction", storage: str = "static ") -> str:
+def _law_source() -> str:
     """``sm_correction``: :func:`~starship_mj.sim.tracking.correction` traced (its arithmetic, in
-    its order) on one gain row ``kt``/``kg``, reference row ``r`` and state ``x`` of ``n``
-    entries (the actuator-aware law's ``sm_correction_aware``: its augmented state's)."""
+    its order) on one gain row ``kt``/``kg``, reference row ``r`` and state ``x``."""
+    n = N_STATES
     names = [f"{a}{j}" for a in ("kt", "kg", "r", "x") for j in range(n)]
 
     def law(*args: Any) -> Any:
@@ -756,7 +811,7 @@ def _law_source(n: int = N_STATES, name: str = "sm_correction", storage: str = "
     reads = [f"const double {a}{j} = {a}[{j}];" for a in ("kt", "kg", "r", "x") for j in range(n)]
     body = "\n".join(f"    {line}" for line in (*reads, *lines))
     return (
-        f"{storage}void {name}(const double* kt, const double* kg, const double* r,\n"
+        "static void sm_correction(const double* kt, const double* kg, const double* r,\n"
         "                          const double* x, double* out) {\n"
         f"{body}\n    out[0] = d_thr;\n    out[1] = d_gim;\n}}\n"
     )
@@ -800,21 +855,170 @@ def _terminal_source() -> str:
 
 # -- Compile once per text, cache by content ------------------------------------------------------
 
-_CORRECTIONS: dict[int, tuple[ctypes.CDLL, int]] = {}  # by state size: the library, the address
+_GENERATED: dict[str, tuple[ctypes.CDLL, int]] = {}  # by text: the library, the address
 
 
-def _correction_function(n: int) -> int:
-    """The address of :func:`~starship_mj.sim.tracking.correction` generated in C for ``n``
-    states (``sm_aware`` calls it: the actuator-aware law's augmented state), compiled once per
-    ``n`` into its own library."""
-    known = _CORRECTIONS.get(n)
+def _generated_function(text: str, symbol: str, stem: str) -> int:
+    """The address of ``symbol`` in ``text`` (a C file of generated code, no MuJoCo), compiled
+    once per text into its own library (the flight's library calls it through a pointer)."""
+    known = _GENERATED.get(text)
     if known is None:
         with _LIBS_LOCK:
-            text = _law_source(n, "sm_correction_n", storage="")
-            path = build(text, "correction", cache_folder(CACHE_ENV, "native"), ("-lm",))
+            path = build(text, stem, cache_folder(CACHE_ENV, "native"), ("-lm",))
             lib = ctypes.CDLL(str(path))
-            known = _CORRECTIONS[n] = (lib, int(ctypes.cast(lib.sm_correction_n, _P).value or 0))
+            known = _GENERATED[text] = (lib, int(ctypes.cast(getattr(lib, symbol), _P).value or 0))
     return known[1]
+
+
+class _TracedMemory:
+    """The :class:`~starship_mj.sim.actuator_aware.ActuatorMemory` a law reads while it is
+    traced: its augmentation (all of it, or the one channel the caller asks for) and its rate
+    windows by channel are the traced function's inputs (``sm_aware`` and ``sm_terminal_world``
+    compute their values from the C loop's memory, as the memory does), and the command is
+    recorded by the C loop (``sm_memory_issue``)."""
+
+    def __init__(self, augmentation: Sequence[Any], windows: dict[int, tuple[Any, Any]]) -> None:
+        self._augmentation, self._windows = list(augmentation), windows
+
+    def augmentation(self, t_s: float) -> list[Any]:
+        return list(self._augmentation)
+
+    def channel_augmentation(self, t_s: float, j: int) -> list[Any]:
+        return list(self._augmentation)
+
+    def rate_window(self, t_s: float, j: int) -> tuple[Any, Any]:
+        return self._windows[j]
+
+    def issue(self, t_s: float, command: Sequence[Any]) -> None:
+        """Recorded by ``sm_memory_issue``."""
+
+
+def aware_law_lines(controller: TrackingController) -> tuple[list[str], list[str]]:
+    """``(input names, lines)``: :meth:`TrackingController._behind_actuators` (the TVLQR behind
+    the actuators: ``command_behind_actuators`` with the bias term) traced on a copy of
+    ``controller`` whose gain row, bias and memory are the inputs, in ``sm_aware``'s order: the
+    seen state, the gain rows on ``z`` (throttle, gimbal), ``z``'s reference, the reference
+    command, with a bias gain its row and the bias, the memory's augmentation, and with rate
+    windows their bounds per channel. Outputs ``throttle``, ``gimbal``."""
+    g = controller.g
+    aware = g.actuator_aware
+    assert aware is not None
+    n_z = aware.gain.shape[2]
+    bias = controller._bias_gain is not None
+    names = [f"x{j}" for j in range(N_STATES)]
+    names += [f"{row}{j}" for row in ("kt", "kg", "zr") for j in range(n_z)] + ["cr0", "cr1"]
+    names += ["kb0", "kb1", "b"] if bias else []
+    names += [f"aug{j}" for j in range(n_z - N_STATES)]
+    names += ["lo0", "hi0", "lo1", "hi1"] if aware.rate_window else []
+
+    def law(*args: Any) -> Any:
+        *values, ops = args
+        it = iter(values)
+
+        def take(n: int) -> list[Any]:
+            return [next(it) for _ in range(n)]
+
+        shadow = copy.copy(controller)
+        x = tuple(take(N_STATES))
+        shadow.__dict__["_aware_rows"] = ([take(n_z)], [take(n_z)], [take(n_z)], [take(2)])
+        if bias:
+            shadow._bias_gain = [take(2)]
+            shadow.north_bias_m_s2 = next(it)
+        augmentation = take(n_z - N_STATES)
+        windows = {j: (next(it), next(it)) for j in range(2)} if aware.rate_window else {}
+        shadow.memory = _TracedMemory(augmentation, windows)  # type: ignore[assignment]
+        return shadow._behind_actuators(0.0, 0, x, ops)
+
+    return names, trace(law, names, ("throttle", "gimbal"))
+
+
+def _compile_aware(controller: TrackingController) -> int:
+    names, lines = aware_law_lines(controller)
+    return _compile_law(names, lines, "sm_aware_law", ("throttle", "gimbal"), "aware")
+
+
+def _compile_law(
+    names: Sequence[str], lines: Sequence[str], symbol: str, outs: Sequence[str], stem: str
+) -> int:
+    """``void symbol(const double* in, double* out)`` of traced ``lines`` reading ``names`` from
+    ``in`` and writing ``outs``, compiled once per text; its address."""
+    reads = [f"const double {name} = in[{i}];" for i, name in enumerate(names)]
+    writes = [f"out[{i}] = {name};" for i, name in enumerate(outs)]
+    body = "\n".join(f"    {line}" for line in (*reads, *c_statements(lines), *writes))
+    text = (
+        "#include <math.h>\n"
+        + _C_MIN_MAX
+        + f"void {symbol}(const double* in, double* out) {{\n{body}\n}}\n"
+    )
+    return _generated_function(text, symbol, stem)
+
+
+def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str], list[str]]:
+    """``(input names, lines)``: :meth:`TerminalDescent.command` behind the actuators traced on
+    a copy of ``terminal`` whose wrenches are the physics traced in place (as
+    :func:`~starship_mj.sim.callback.float_wrench` traces them; their zero throttle, gimbal and
+    vertical wind are the input ``zero``) and whose memory answers traced inputs
+    (:class:`_TracedMemory`). Outputs ``throttle``, ``gimbal`` and ``mass_next`` (the law's
+    mass after the command). Inputs, in ``sm_terminal_world``'s order: the state, ``height``,
+    ``mass``, ``zero``, the gimbal's augmentation (its lagged value, then its history), and
+    with a rate window its bounds."""
+    g = terminal.g
+    aware = g.actuator_aware
+    assert aware is not None
+    plant = aware.plant
+    gimbal = 1
+    n_aug = int(gimbal in plant.lagged) + plant.history
+    window = aware.rate_window
+    names = ["up", "north", "v_up", "v_north", "phi", "omega", "height", "mass", "zero"]
+    names += [f"aug{j}" for j in range(n_aug)] + (["win_lo", "win_hi"] if window else [])
+    calm = force_function(g.nominal, 0.0, False, extra=False)[0]
+    windy = force_function(g.nominal, 0.0, True, extra=False)[0]
+
+    def law(*args: Any) -> Any:
+        *values, ops = args
+        zero = values[8]
+        shadow = copy.copy(terminal)
+
+        def wrench(v_up: Any, v_north: Any, phi: Any, *rest: float) -> Any:
+            if any(v != 0.0 for v in rest):
+                raise ValueError("the terminal law's wrench is traced at zero controls")
+            return calm(v_up, v_north, phi, zero, zero, (), ops)
+
+        def wind_wrench(v_up: Any, v_north: Any, phi: Any, *rest: Any) -> Any:
+            if any(v != 0.0 for v in rest[:-1]):
+                raise ValueError("the terminal law's wrench is traced at zero controls")
+            return windy(v_up, v_north, phi, zero, zero, zero, rest[-1], (), ops)
+
+        shadow._wrench = wrench
+        shadow._wind_wrench = None if terminal._wind_wrench is None else wind_wrench
+        windows = {gimbal: (values[-2], values[-1])} if window else {}
+        shadow.memory = _TracedMemory(values[9 : 9 + n_aug], windows)  # type: ignore[assignment]
+        shadow.mass_kg = values[7]
+        throttle, gimbal_rad = shadow.command(tuple(values[:6]), values[6], 0.0, ops)
+        return throttle, gimbal_rad, shadow.mass_kg
+
+    return names, trace(law, names, ("throttle", "gimbal", "mass_next"))
+
+
+# The compiled laws of the designs flown last: a campaign flies one design object thousands of
+# times, and tracing a law costs milliseconds (each law is a function of the design alone).
+_BY_DESIGN: IdentityCache[int] = IdentityCache(16)
+
+
+def _by_design(kind: str, g: TrackingGains, make: Callable[[], int]) -> int:
+    """``make()`` (a compiled law's address) once per design object ``g`` and ``kind``."""
+    return _BY_DESIGN.get((g,), make, kind)
+
+
+def _terminal_function(terminal: TerminalDescent) -> int:
+    """The address of ``sm_terminal_aware`` (:func:`terminal_behind_actuators_lines` in C)."""
+    return _by_design("terminal", terminal.g, lambda: _compile_terminal(terminal))
+
+
+def _compile_terminal(terminal: TerminalDescent) -> int:
+    names, lines = terminal_behind_actuators_lines(terminal)
+    outs = ("throttle", "gimbal", "mass_next")
+    return _compile_law(names, lines, "sm_terminal_aware", outs, "terminal")
 
 
 _LIBS: dict[str, ctypes.CDLL] = {}  # by source text
@@ -976,6 +1180,8 @@ class _WorldInC:
 
     def __init__(self, handle: NativeHandle, controller: Any, world: Any, aware: bool) -> None:
         self.handle, self.controller, self.world = handle, controller, world
+        assert handle.loop is not None
+        self.dt_s = handle.loop.dt_s
         f = handle.flight
         self.memory_pieces = _Pieces(f, "mem") if aware else None
         self.nav: Navigation | None = world.navigation
@@ -1013,14 +1219,26 @@ class _WorldInC:
         f.world_c = 1
         self.pending = False
 
-    def pull(self) -> None:
-        """C's pieces, memory, bias and navigation into the Python objects."""
-        h, f = self.handle, self.handle.flight
-        h._segments.adopt_into(self.world.actuators.flown)
+    def pull(self, status: int) -> None:
+        """C's pieces, memory, latch, bias and navigation into the Python objects (the pieces
+        only when Python carries on flying: not after the ground contact that ends it)."""
+        f = self.handle.flight
         memory = getattr(self.controller, "memory", None)
-        if self.memory_pieces is not None and memory is not None:
-            self.memory_pieces.adopt_into(memory.flown)
-            memory.history = [(f.aw_hist[2 * i], f.aw_hist[2 * i + 1]) for i in range(f.aw_m)]
+        if status != STEP_CONTACT:
+            self.handle._segments.adopt_into(self.world.actuators.flown)
+            if self.memory_pieces is not None and memory is not None:
+                self.memory_pieces.adopt_into(memory.flown)
+                memory.history = [(f.aw_hist[2 * i], f.aw_hist[2 * i + 1]) for i in range(f.aw_m)]
+        terminal = getattr(self.controller, "terminal", None)
+        if self.memory_pieces is not None and f.tm_since_k >= 0 and terminal is not None:
+            if terminal.since_s is None:
+                terminal.since_s = f.tm_since_k * self.dt_s  # due()'s latch, in C
+            if f.tm_planned:
+                terminal.mass_kg = f.tm_mass
+        self._pull_navigation()
+
+    def _pull_navigation(self) -> None:
+        f = self.handle.flight
         nav = self.nav
         if nav is not None and f.nav_k > 0 and f.nav_k != self.samples:
             self.samples = f.nav_k
@@ -1165,7 +1383,7 @@ class NativeHandle:
             c = self.stage
             c.base, c.t0, c.w, c.c_thr, c.c_gim = f.base, f.t0, f.w, f.c_thr, f.c_gim
         if self._world is not None:
-            self._world.pull()
+            self._world.pull(int(f.run_status))
             if not f.world_c:
                 self._world = None  # handed back: Python's from here on
         if self.loop is not None:
@@ -1329,7 +1547,8 @@ class NativeHandle:
         assert aware is not None and self._world is not None and controller.memory is not None
         plant, model = aware.plant, controller.memory.model
         n_z = aware.gain.shape[2]
-        f.aw_nz, f.aw_fn = n_z, _correction_function(n_z)
+        f.aw_nz = n_z
+        f.aw_fn = _by_design("aware", g, lambda: _compile_aware(controller))
         f.aw_kt = _array(aware.gain[:, 0, :], self._keep)
         f.aw_kg = _array(aware.gain[:, 1, :], self._keep)
         f.aw_ref = _array(np.hstack([g.reference_state, aware.augmentation_reference]), self._keep)
@@ -1353,6 +1572,21 @@ class NativeHandle:
         pieces = self._world.memory_pieces
         assert pieces is not None
         pieces.reserve(len(controller.memory.flown.segments()) + n_events)
+        self._set_terminal(controller.terminal)
+
+    def _set_terminal(self, terminal: TerminalDescent) -> None:
+        """``sm_terminal_world``: the terminal descent behind the actuators, generated."""
+        g, f = terminal.g, self.flight
+        aware = g.actuator_aware
+        assert aware is not None
+        f.tm_fn = _terminal_function(terminal)
+        f.tm_since_k = -1
+        f.tm_lagged = int(1 in aware.plant.lagged)
+        f.tm_nominal_mass = g.nominal.mass_kg
+        masses = g.planned_mass_kg
+        f.tm_planned = int(masses is not None)
+        if masses is not None:
+            f.tm_masses, f.tm_n_masses = _array(masses, self._keep), masses.size
 
     @staticmethod
     def _navigation_fits(nav: Navigation) -> Any:
