@@ -36,7 +36,8 @@ from optimize.replan import Replan, Replanner
 from optimize.solution import Solution
 from optimize.solve import solve
 from optimize.transcription import Scaling
-from starship_mj.errors import ENVIRONMENT_FAULTS
+from starship_mj import cbuild
+from starship_mj.errors import ENVIRONMENT_FAULTS, EnvironmentFailure
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.guidance.thrust_estimate import ThrustToMassEstimate
 from starship_mj.layout import BASE_LAYOUT
@@ -498,7 +499,16 @@ def replanner(design: MPCDesign, eta: float = 1.0, full: bool = False) -> Replan
 
 
 def compiled_replans(design: MPCDesign) -> bool:
-    """Whether ``design``'s re-planners run compiled C: with ``[mpc] compiled`` and a plan that
+    """Whether ``design``'s re-planners run compiled C: with ``[mpc] compiled``, a plan that
     carries the mass (one re-planner per design, two with the full-throttle retry; a plan
-    without it has one per thrust-to-mass step, each a library of its own to compile)."""
-    return design.scenario.mpc.compiled and design.plan0.plan.has_mass
+    without it has one per thrust-to-mass step, each a library of its own to compile) and a C
+    compiler on the machine. Without one the re-plans run on CasADi's virtual machine: the same
+    re-plans, as the native flight and the filter fall back to their references, rather than
+    an environment failure (exit 6) for a speed-up."""
+    if not (design.scenario.mpc.compiled and design.plan0.plan.has_mass):
+        return False
+    try:
+        cbuild.compiler()
+    except EnvironmentFailure:
+        return False
+    return True
