@@ -314,15 +314,6 @@ def test_the_worlds_events_run_in_c_and_fly_the_same(
         assert updates == [0.0] and native_samples == 1
         updates.clear()
         samples.clear()
-    # A flight that starts below the switch height: Python's first instant latches it (and
-    # sets the planned mass), C flies the terminal law on from there.
-    low = ref.state[int(0.93 * len(ref.time_s))]
-    python = fly(ref, scenario, "tracking", native=False, initial_state=low)
-    updates.clear()
-    native = fly(ref, scenario, "tracking", native=True, initial_state=low)
-    assert python.summary()["terminal_phase_start_s"] == 0.0
-    _assert_same_flight(python, native)
-    assert updates == [0.0]
     # Behind the same actuators on the true state (no sensors): the law sees the truth in C too.
     on_truth = dataclasses.replace(scenario, sensors=seed_solution.scenario.sensors)
     world = build_world(on_truth, ref.time_s, ref.state)

@@ -1205,11 +1205,6 @@ class _WorldInC:
             for h_i, (thr, gim) in enumerate(memory.history):
                 f.aw_hist[2 * h_i], f.aw_hist[2 * h_i + 1] = thr, gim
             f.aw_b = self.controller.north_bias_m_s2
-            terminal = self.controller.terminal
-            if terminal.since_s is not None:  # Python's first instant latched the switch
-                f.tm_since_k = k
-                if f.tm_planned:
-                    f.tm_mass = terminal.mass_kg
             f.law = 2
             terminal = self.controller.terminal
             if terminal.since_s is not None:
