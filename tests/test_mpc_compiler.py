@@ -4,22 +4,17 @@ as the native flight and the navigation filter fall back to their references."""
 
 from __future__ import annotations
 
-import pytest
+from test_native import realistic_solution  # noqa: F401  (the realistic preset's plan)
 
-import optimize
 from starship_mj import cbuild, guidance
 from starship_mj.errors import EnvironmentFailure
-from starship_mj.scenario import resolve_scenario_arg
 
 
-@pytest.fixture(scope="module")
-def realistic_plan():
-    plan = optimize.solve(resolve_scenario_arg("realistic"))
-    assert plan.success, plan.status
-    return plan
-
-
-def test_without_a_c_compiler_the_mpc_replans_on_the_virtual_machine(realistic_plan, monkeypatch):
+def test_without_a_c_compiler_the_mpc_replans_on_the_virtual_machine(
+    realistic_solution,  # noqa: F811
+    monkeypatch,
+):
+    realistic_plan = realistic_solution
     assert realistic_plan.scenario.mpc.compiled  # the default asks for compiled re-plans
 
     def no_compiler() -> str:
