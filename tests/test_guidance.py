@@ -423,6 +423,41 @@ def test_mpc_measures_the_flown_thrust_to_mass_ratio(seed_solution, seed_scenari
     assert result.landed, result.detail
 
 
+def test_an_aero_step_scales_the_replans_aerodynamic_acceleration(seed_solution, seed_scenario):
+    """The re-planner of thrust-to-mass step ``eta`` and aerodynamic step ``aero`` flies the
+    mass ``m0 / eta`` and force coefficients ``aero / eta`` times the model's: an aerodynamic
+    acceleration ``aero`` times the model's (closed form); the moment column is the model's."""
+    c = guidance.make_controller("mpc", seed_solution.trajectory, seed_scenario)
+    nominal = c.d.params
+    eta, aero = 1.04, 0.7
+    params = mpc_module.replanner(c.d, eta, aero=aero).model.params
+    assert params.mass_kg == pytest.approx(nominal.mass_kg / eta, rel=ROUND_OFF)
+    for name in ("cos_coeffs", "sin_coeffs"):
+        flown, model = getattr(params.aero, name), getattr(nominal.aero, name)
+        per_mass = flown[:2] / params.mass_kg
+        np.testing.assert_allclose(per_mass, aero * model[:2] / nominal.mass_kg, rtol=ROUND_OFF)
+        np.testing.assert_array_equal(flown[2], model[2])
+
+
+def test_the_aero_estimate_replans_on_the_aerodynamics_it_reads(seed_solution, seed_scenario):
+    """A vehicle whose force coefficients are 30 % low: with ``[mpc] aero_estimate`` the
+    re-plans fly the aerodynamic step the estimate reads (below 1), and the flight lands."""
+    from starship_mj.sim.replay import nominal_params
+
+    scenario = dataclasses.replace(
+        seed_scenario, mpc=dataclasses.replace(seed_scenario.mpc, aero_estimate=True)
+    )
+    p = nominal_params(scenario)
+    flown = dataclasses.replace(p, aero=p.aero.scaled(0.7, 0.7, 1.0))
+    ref = seed_solution.trajectory
+    c = guidance.make_controller("mpc", ref, scenario, latency_default="budget")
+    result = fly(ref, scenario, "mpc", controller=c, flown_params=flown, record=False)
+    assert c.estimate is not None and c.estimate.alpha < 1.0 - mpc_module.AERO_STEP
+    step = round(c.estimate.alpha / mpc_module.AERO_STEP) * mpc_module.AERO_STEP
+    assert any(aero == step for _, aero, _ in c._solvers)
+    assert result.landed, result.detail
+
+
 def test_without_the_estimate_the_mpc_replans_on_the_model(seed_solution, seed_scenario):
     scenario = dataclasses.replace(
         seed_scenario, mpc=dataclasses.replace(seed_scenario.mpc, thrust_estimate=False)

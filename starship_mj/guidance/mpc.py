@@ -70,6 +70,8 @@ _PLANS: ContentCache[Solution] = ContentCache(4)
 # whose mass is the nominal one over the estimate, rounded to ETA_STEP (one solver per step).
 _REPLANNERS: ContentCache[Replanner] = ContentCache(32)
 ETA_STEP = 0.01
+# With [mpc] aero_estimate, the same for the aerodynamic scale the estimate reads (its alpha).
+AERO_STEP = 0.05
 N_BASE = BASE_LAYOUT.size  # the rigid-body states
 
 
@@ -204,7 +206,7 @@ class MPCController:
         self._gain_gim = g.gain[:, 1, :].tolist()
         self._model = design.plan0.plan
         self.replanner = replanner(design)
-        self._solvers: dict[tuple[float, bool], Replanner] = {}
+        self._solvers: dict[tuple[float, float, bool], Replanner] = {}
         # Behind non-ideal actuators the plans are flown by the tracking mode's actuator-aware
         # law (its gains at the same time-to-go), the terminal law with the same memory.
         aware = g.actuator_aware
@@ -364,16 +366,18 @@ class MPCController:
         """The re-planner for the current estimate: the design's own when the plan carries the
         mass (the effective mass starts its mass state), else one per :data:`ETA_STEP`; with
         ``full``, the same at full throttle."""
-        eta = 1.0
+        eta = aero = 1.0
         if self.estimate is not None and not self._model.has_mass:
             eta = round(self.estimate.eta / ETA_STEP) * ETA_STEP
-        if not full and eta == 1.0:
+            if self.d.scenario.mpc.aero_estimate:
+                aero = round(self.estimate.alpha / AERO_STEP) * AERO_STEP
+        if not full and eta == 1.0 and aero == 1.0:
             return self.replanner
         # Looked up once per flight: the process cache hashes the problem by content (~1 ms).
-        key = (eta, full)
+        key = (eta, aero, full)
         found = self._solvers.get(key)
         if found is None:
-            found = self._solvers[key] = replanner(self.d, eta, full)
+            found = self._solvers[key] = replanner(self.d, eta, full, aero)
         return found
 
     def summary(self) -> dict[str, Any]:
@@ -469,11 +473,15 @@ def bounded(problem: Scenario) -> Scenario:
     return dataclasses.replace(problem, solver=solver)
 
 
-def replanner(design: MPCDesign, eta: float = 1.0, full: bool = False) -> Replanner:
+def replanner(
+    design: MPCDesign, eta: float = 1.0, full: bool = False, aero: float = 1.0
+) -> Replanner:
     """The re-solver of ``design``'s on-board problem (cached by content: one per process) on
     the vehicle whose thrust-to-mass ratio is ``eta`` times the design's (its mass and pitch
-    inertia over ``eta``: the same vehicle with more or less propellant); with ``full`` the
-    problem at full throttle (:attr:`MPCDesign.full_throttle`)."""
+    inertia over ``eta``: the same vehicle with more or less propellant) and whose aerodynamic
+    acceleration is ``aero`` times the design's (its force coefficients times ``aero / eta``,
+    since the mass divides them too); with ``full`` the problem at full throttle
+    (:attr:`MPCDesign.full_throttle`)."""
     problem = design.full_throttle if full and design.full_throttle is not None else design.scenario
     params = design.params
     if eta != 1.0:
@@ -482,6 +490,9 @@ def replanner(design: MPCDesign, eta: float = 1.0, full: bool = False) -> Replan
             mass_kg=params.mass_kg / eta,
             pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 / eta,
         )
+    if aero != 1.0:
+        force = aero / eta
+        params = dataclasses.replace(params, aero=params.aero.scaled(force, force, 1.0))
     compiled = compiled_replans(design)
     key = (content_hash(problem), params_key(params), content_hash(design.scaling), compiled)
     return _REPLANNERS.get(
