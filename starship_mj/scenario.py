@@ -192,7 +192,7 @@ class MPC:
     thrust_estimate: bool = True
     # Plans without a mass state also re-plan with the aerodynamic scale the estimate reads
     # (docs/guidance.md, "Thrust-to-mass estimate").
-    aero_estimate: bool = False
+    aero_estimate: bool = True
     # Re-plan with every NLP function compiled to C (0.77x the CPU of a realistic re-plan) where
     # a flight design has one re-planner: plans with a mass state (the others have one per
     # thrust-to-mass step, each a new library to compile). docs/guidance.md, "Re-plan speed".
