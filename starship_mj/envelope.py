@@ -12,7 +12,8 @@ starts when the one before has finished):
    point of its chain (the seed point from the solution itself), down the whole ladder.
 2. Every row ``j`` is two tasks, its half-rows: outward from its seed-column point, to the
    right (this task also flies the seed-column point) and to the left, each point warm-started
-   from the last solved point of its half-row (that rung alone); a task also flies its points.
+   from its predecessor (that rung alone), stopping at the first point that fails; a task also
+   flies its points.
    Tasks run in parallel through the Monte Carlo executors (process pool or Dask).
 3. Repair passes: a point without a plan that has a solved 4-neighbour it was not started from
    is solved again from each such neighbour (fixed order) until one converges; repeated while a
@@ -21,8 +22,9 @@ starts when the one before has finished):
 5. Repair passes again, from the plans phase 4 found.
 
 Each point goes down a fallback ladder ordered by cost (:func:`solve_point`): the warm starts,
-the elastic diagnosis from a neighbour's plan and the cold guesses' paths, the cold guesses
-(only the first after a confirmed violation), and -- only where the diagnosis confirmed no
+the elastic diagnosis from a neighbour's plan and the cold guesses' paths (until two starts
+agree), the cold guesses (only the first after a confirmed violation, with IPOPT's options for a
+problem expected to be infeasible), and -- only where the diagnosis confirmed no
 violation -- the altitude homotopy. "infeasible" needs a confirmed violation *and* the failure
 of every solve (:func:`confirmed_violation`; docs/envelope.md states the rule).
 
@@ -72,6 +74,12 @@ CONFIRMED_VIOLATION = {"m": 0.1, "m/s": 0.1, "deg": 0.1, "deg/s": 0.1, "kg": 1.0
 # docs/envelope.md), while at the points with no plan each guess costs 0.4-6 CPU s of
 # restoration-phase iterations before IPOPT reports local infeasibility.
 CONFIRMED_HERMITE_GUESSES = 1
+# IPOPT options of that cold guess: the heuristics for a problem expected to be infeasible
+# (restoration sooner, left only after a larger reduction of the violation). On the seed's
+# 21 x 21 box they end the failing guesses several times sooner, and every plan a cold guess
+# found there after a confirmed violation, they find too, sooner (bench/cold_rung_options.py;
+# figures in docs/envelope.md). Elsewhere (solve's own defaults) the options stay IPOPT's.
+CONFIRMED_IPOPT_OPTIONS: dict[str, Any] = {"expect_infeasible_problem": "yes"}
 # A plan's CM this far below its final (landing) altitude has met the ground on the way (m).
 BELOW_LANDING_TOL_M = 0.01
 # A flight that is not flown (no plan at the point).
@@ -310,6 +318,7 @@ class _Ladder:
             starts=starts,
             max_iterations=ELASTIC_MAX_ITERATIONS,
             accept=plan_above_ground,
+            stop_when_agreed=True,
         )
         self.iterations += found.iterations
         self.solve_s += found.solve_time_s
@@ -464,6 +473,7 @@ def _climb(
             elastic_guess=False,
             homotopy=False,
             hermite_guesses=CONFIRMED_HERMITE_GUESSES,
+            ipopt_extra=CONFIRMED_IPOPT_OPTIONS,
         )
     return ladder.solve("cold guesses, homotopy", guess=ladder.guess, elastic_guess=False)
 
@@ -549,7 +559,10 @@ def solve_chain(
     full: bool = True,
 ) -> Solved:
     """Solve ``chain`` in order, each point warm from the last solved one (first: ``start``);
-    ``full`` False: the warm rung alone (:func:`solve_point`)."""
+    ``full`` False: the warm rung alone (:func:`solve_point`), and only from the point's
+    predecessor: after the first point that fails, the rest of the chain is left unsolved (the
+    repair passes start those points from their own solved 4-neighbours, and the ladder then
+    takes the rest; docs/envelope.md, "Continuation")."""
     base = _base(payload)
     out: Solved = {}
     warm, warm_at = start, start_at
@@ -559,6 +572,8 @@ def solve_chain(
         out[(i, j)] = (result, sol)
         if sol is not None:
             warm, warm_at = sol, (i, j)
+        elif not full:
+            warm, warm_at = None, None
     return out
 
 
@@ -989,13 +1004,14 @@ def envelope_document(result: EnvelopeResult, solution_id: str | None = None) ->
         },
         "continuation": {
             "order": "seed column serially outward from the seed point (whole ladder), then "
-            "each half-row outward from its seed-column point, each point warm from the last "
-            "solved point of its chain; repair passes of the points without a plan from solved "
+            "each half-row outward from its seed-column point, each point warm from its "
+            "predecessor, to the first point that fails; repair passes of the points without a plan from solved "
             "4-neighbours; then at each point still without one the elastic diagnosis and the "
             "cold guesses (after a confirmed violation the first only; without one the "
             "least-violation trajectory first and the altitude homotopy last), one task per "
             "point; repair passes again",
             "confirmed_hermite_guesses": CONFIRMED_HERMITE_GUESSES,
+            "confirmed_ipopt_options": dict(CONFIRMED_IPOPT_OPTIONS),
             "confirmed_violation": dict(CONFIRMED_VIOLATION),
             "repair_passes": result.repair_passes,
         },
