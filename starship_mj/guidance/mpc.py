@@ -3,7 +3,8 @@
 Every ``1 / [mpc] replan_hz`` seconds the controller solves its on-board problem again from the
 state it sees (free final time: the horizon is the rest of the flight and shrinks with it; the
 scenario's problem with the ``[mpc]`` ground clearance, approach shape and pad-distance cost:
-:func:`onboard_problem`), from the mass it knows it burnt, warm-started from its current plan, on
+:func:`onboard_problem`), from the mass it knows it burnt, warm-started from its current plan
+shifted to the present (and solved to ``[mpc] tolerance`` with a monotone barrier), on
 ``[mpc] nodes`` collocation points: one mesh and one variable scaling for the whole flight, so
 the built IPOPT solver and the previous plan's multipliers are reused
 (:class:`optimize.replan.Replanner`). A new plan takes effect only after its compute time (the latency is
