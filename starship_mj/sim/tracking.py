@@ -76,6 +76,10 @@ TERMINAL_WEIGHT = 10.0
 # Weight of the command change per period behind rate-limited actuators, times Bryson's
 # 1 / (rate_max T)^2 (docs/tracking.md, "Actuator-aware tracking").
 RATE_COST_SCALE = 1.0
+# Throttle for authority behind the actuators: a gimbal command beyond its bound raises the
+# throttle by |delta| / delta_max, the moment it asks for, up to this factor (the TV-LQR's
+# commands in lost flips reach 2-4 times the bound; docs/tracking.md).
+AUTHORITY_MAX_FACTOR = 4.0
 # Points of the trapezoidal integral of the plan's throttle that predicts its mass.
 MASS_GRID_POINTS = 4001
 
@@ -850,6 +854,7 @@ def command_behind_actuators(
     if extra is not None:
         d_thr, d_gim = d_thr + extra[0], d_gim + extra[1]
     command = [c_ref[0] + d_thr, c_ref[1] + d_gim]
+    command[0] = throttle_for_authority(command[0], command[1], gains.gimbal_max_rad)
     if aware.rate_window:
         for j in range(2):
             lo_rate, hi_rate = memory.rate_window(t, j)
@@ -857,3 +862,17 @@ def command_behind_actuators(
     out = gains.saturated(command[0], command[1])
     memory.issue(t, out)
     return out
+
+
+def throttle_for_authority(throttle: float, gimbal_rad: float, gimbal_max_rad: float) -> float:
+    """The throttle command raised by the pitch moment a gimbal command beyond its bound asks for.
+
+    The gimbal's moment is ``T l sin(delta)``: where the law commands ``|delta| > delta_max``,
+    the moment it asks for comes, at the bound, from the thrust ``T |delta| / delta_max``
+    (small angles), up to :data:`AUTHORITY_MAX_FACTOR` times the commanded thrust. A command
+    inside the bound is returned as it is (``docs/tracking.md``, "Throttle for authority").
+    """
+    ratio = abs(gimbal_rad) / gimbal_max_rad
+    if ratio <= 1.0:
+        return throttle
+    return throttle * min(ratio, AUTHORITY_MAX_FACTOR)
