@@ -8,6 +8,7 @@ import math
 
 import pytest
 
+from starship_mj import codegen
 from starship_mj.scenario import resolve_scenario_arg
 from starship_mj.sim.actuator_aware import ActuatorMemory
 from starship_mj.sim.tracking import (
@@ -75,3 +76,18 @@ def test_the_law_behind_the_actuators_raises_its_throttle_when_the_gimbal_satura
     lo, hi = gains.throttle_bounds
     assert lo < out[0] < hi and abs(out[1]) == gains.gimbal_max_rad
     assert out[0] * gains.gimbal_max_rad == pytest.approx(throttle * abs(gimbal), rel=ROUND_OFF)
+
+
+def test_the_traced_rule_is_the_float_rule_bit_for_bit() -> None:
+    """The native loop runs the law traced (``codegen``): the traced lines of the rule give the
+    float rule's every bit, inside and beyond the bound and at the cap."""
+    lines = codegen.trace(
+        lambda thr, gim, ops: (throttle_for_authority(thr, gim, G_MAX, ops),),
+        ("thr", "gim"),
+        ("out",),
+    )
+    traced = codegen.compile_function("rule", ("thr", "gim"), lines, "out")
+    for thr in (-0.1, 0.15, 0.4, 1.0):
+        for ratio in (-5.0, -1.5, -1.0, -0.3, 0.0, 0.7, 1.0, 1.0001, 2.5, 4.0, 9.0):
+            gim = ratio * G_MAX
+            assert traced(thr, gim) == throttle_for_authority(thr, gim, G_MAX)

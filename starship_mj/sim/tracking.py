@@ -913,7 +913,7 @@ def command_behind_actuators(
     if extra is not None:
         d_thr, d_gim = d_thr + extra[0], d_gim + extra[1]
     command = [c_ref[0] + d_thr, c_ref[1] + d_gim]
-    command[0] = throttle_for_authority(command[0], command[1], gains.gimbal_max_rad)
+    command[0] = throttle_for_authority(command[0], command[1], gains.gimbal_max_rad, ops)
     if aware.rate_window:
         for j in range(2):
             lo_rate, hi_rate = memory.rate_window(t, j)
@@ -923,15 +923,17 @@ def command_behind_actuators(
     return out
 
 
-def throttle_for_authority(throttle: float, gimbal_rad: float, gimbal_max_rad: float) -> float:
+def throttle_for_authority(
+    throttle: Any, gimbal_rad: Any, gimbal_max_rad: float, ops: Ops = FLOAT_OPS
+) -> Any:
     """The throttle command raised by the pitch moment a gimbal command beyond its bound asks for.
 
     The gimbal's moment is ``T l sin(delta)``: where the law commands ``|delta| > delta_max``,
     the moment it asks for comes, at the bound, from the thrust ``T |delta| / delta_max``
     (small angles), up to :data:`AUTHORITY_MAX_FACTOR` times the commanded thrust. A command
     inside the bound is returned as it is (``docs/tracking.md``, "Throttle for authority").
+    Written with ``ops`` (the native loop traces it with the rest of the law).
     """
-    ratio = abs(gimbal_rad) / gimbal_max_rad
-    if ratio <= 1.0:
-        return throttle
-    return throttle * min(ratio, AUTHORITY_MAX_FACTOR)
+    ratio = ops.fmax(gimbal_rad, -gimbal_rad) / gimbal_max_rad
+    raised = throttle * ops.fmin(ratio, AUTHORITY_MAX_FACTOR)
+    return ops.where(ratio > 1.0, raised, throttle)
