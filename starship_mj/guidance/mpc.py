@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -502,10 +503,13 @@ def compiled_replans(design: MPCDesign) -> bool:
     """Whether ``design``'s re-planners run compiled C: with ``[mpc] compiled``, a plan that
     carries the mass (one re-planner per design, two with the full-throttle retry; a plan
     without it has one per thrust-to-mass step, each a library of its own to compile) and a C
-    compiler on the machine. Without one the re-plans run on CasADi's virtual machine: the same
-    re-plans, as the native flight and the filter fall back to their references, rather than
-    an environment failure (exit 6) for a speed-up."""
+    compiler on the machine, unless ``STARSHIP_MJ_NO_NATIVE`` asks for no compiled code at all.
+    Otherwise the re-plans run on CasADi's virtual machine: the same re-plans, as the native
+    flight and the filter fall back to their references, rather than an environment failure
+    (exit 6) for a speed-up."""
     if not (design.scenario.mpc.compiled and design.plan0.plan.has_mass):
+        return False
+    if os.environ.get(cbuild.DISABLE_ENV):
         return False
     try:
         cbuild.compiler()
