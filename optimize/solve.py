@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 import weakref
@@ -147,6 +148,7 @@ def solve(
     elastic_guess: bool = True,
     fatrop_fallback: bool = True,
     hermite_guesses: int | None = None,
+    ipopt_extra: dict[str, Any] | None = None,
 ) -> Solution:
     """Solve the optimal landing of ``scenario`` by LGR-segment collocation and IPOPT.
 
@@ -208,6 +210,11 @@ def solve(
     hermite_guesses : int, optional
         How many of the cold Hermite guesses to try, in their order (final time times 1, then
         :data:`RETRY_TIME_FACTORS`); default all of them.
+    ipopt_extra : dict, optional
+        IPOPT options added to every IPOPT run of this call (its fallbacks' own solves
+        excepted), over the ``[solver]`` ones: e.g. the envelope's options that let a cold guess
+        fail sooner where a violation is confirmed (``docs/envelope.md``). Default none: the
+        results do not change.
 
     Returns
     -------
@@ -225,19 +232,9 @@ def solve(
     warm = warm_start is not None
     problem = NLPProblem.of(scenario)
 
-    def built(
-        warm_options: bool, tol: float | None = None, max_iter: int | None = None
-    ) -> BuiltNLP:
-        opts = ipopt_options(scenario, verbose=verbose, warm=warm_options)
-        if tol is not None:
-            opts["tol"] = max(tol, opts["tol"])
-        if max_iter is not None:
-            opts["max_iter"] = min(int(max_iter), opts["max_iter"])
-        if solver == "fatrop":
-            fopts = fatrop_options(opts)
-            return build_fatrop_nlp(model, mesh, scaling, problem, fatrop_options=fopts)
-        return build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
-
+    built = functools.partial(
+        _built, model, mesh, scaling, problem, scenario, verbose, solver, ipopt_extra or {}
+    )
     nlp = built(
         warm,
         None if (warm or not refine) else PRESOLVE_TOL,
@@ -318,6 +315,7 @@ def solve(
             guess=guess,
             elastic_guess=elastic_guess,
             hermite_guesses=hermite_guesses,
+            ipopt_extra=ipopt_extra,
         )
     if raise_on_failure and not solution.success:
         raise SolveError(
@@ -326,6 +324,34 @@ def solve(
             f"{n} nodes)"
         )
     return solution
+
+
+def _built(
+    model: PlanModel,
+    mesh: Mesh,
+    scaling: Scaling,
+    problem: NLPProblem,
+    scenario: Scenario,
+    verbose: bool,
+    solver: str,
+    ipopt_extra: dict[str, Any],
+    warm_options: bool,
+    tol: float | None = None,
+    max_iter: int | None = None,
+) -> BuiltNLP:
+    """:func:`solve`'s built NLP (cached by its structure and options): the scenario's IPOPT
+    options (``warm_options``: a warm start's), ``ipopt_extra`` over them, then a looser ``tol``
+    and a smaller ``max_iter`` where given; FATROP's from those where ``solver`` is fatrop."""
+    opts = ipopt_options(scenario, verbose=verbose, warm=warm_options)
+    opts.update(ipopt_extra)
+    if tol is not None:
+        opts["tol"] = max(tol, opts["tol"])
+    if max_iter is not None:
+        opts["max_iter"] = min(int(max_iter), opts["max_iter"])
+    if solver == "fatrop":
+        fopts = fatrop_options(opts)
+        return build_fatrop_nlp(model, mesh, scaling, problem, fatrop_options=fopts)
+    return build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
 
 
 def _checked_call(
