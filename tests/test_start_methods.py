@@ -51,8 +51,9 @@ _SCRIPT = textwrap.dedent(
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-@pytest.mark.parametrize("method", ["fork", "forkserver"])
-def test_pool_workers_work_and_end_with_their_parent_under_each_start_method(tmp_path, method):
+def test_pool_workers_work_and_end_with_their_parent_under_a_forkserver(tmp_path):
+    # (fork, today's default on Linux: tests/test_faults.py, the SIGKILLed commands)
+    method = "forkserver"
     script = tmp_path / "pool.py"
     script.write_text(_SCRIPT)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
