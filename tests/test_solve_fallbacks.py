@@ -165,9 +165,9 @@ def test_hermite_guesses_limits_the_cold_guesses_tried(count: int):
         optimize.solve(quick, hermite_guesses=0)
 
 
-def test_ipopt_extra_reaches_every_ipopt_run_of_the_call():
+def test_ipopt_extra_reaches_ipopt():
     # The seed converges in 18 iterations; an extra option of 5 stops its cold guess there, and
-    # the same solve without extras still converges (the default changes nothing).
+    # the same solve without extras still converges.
     s = coarse_scenario()
     capped = optimize.solve(
         s,
