@@ -23,25 +23,53 @@ from starship_mj.errors import Interrupted
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _received: int | None = None
+# The process whose signals the handler turns into Interrupted (set by handled() and adopt()).
+_owner_pid: int | None = None
 
 
 def _handler(signum: int, frame: FrameType | None) -> None:
     global _received
+    if os.getpid() != _owner_pid:
+        _default_action(signum)
+        return
     first = _received is None
     _received = signum
     if first:
         raise Interrupted(signum)
 
 
+def _default_action(signum: int) -> None:
+    """What a forked child that has not taken the command's signals over does with one.
+
+    A fork inherits the handler: a pool worker between its fork and its initializer (where
+    :func:`worker_init` sets its own dispositions) is not the command, and the SIGTERM a broken
+    pool sends all its workers must end it as the default would, not raise the command's
+    :class:`Interrupted` inside the initializer (a traceback on the command's stderr). SIGINT is
+    ignored there, as :func:`worker_init` does: the parent stops the pool.
+    """
+    if signum == signal.SIGTERM:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def adopt() -> None:
+    """Make this forked child's inherited handler its own: SIGINT/SIGTERM raise
+    :class:`Interrupted` here too (a ``run`` stage, which cleans up like the command it is)."""
+    global _owner_pid, _received
+    _owner_pid = os.getpid()
+    _received = None
+
+
 @contextmanager
 def handled() -> Iterator[None]:
     """Within the block, SIGINT and SIGTERM raise :class:`Interrupted`; the handlers in place
     before come back afterwards (main thread only; elsewhere the block runs unchanged)."""
-    global _received
+    global _received, _owner_pid
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     _received = None
+    _owner_pid = os.getpid()
     previous = {sig: signal.signal(sig, _handler) for sig in SIGNALS}
     try:
         yield

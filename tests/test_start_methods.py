@@ -86,3 +86,46 @@ def test_pool_workers_work_and_end_with_their_parent_under_a_forkserver(tmp_path
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=SCRIPT_TIMEOUT_S)
+
+
+# A forked child that has not ended within this time (s) after its SIGTERM has hung.
+CHILD_END_S = 10.0
+
+_EARLY_SIGTERM = textwrap.dedent(
+    """
+    import os, signal, sys, time
+    from starship_mj import interrupts
+
+    with interrupts.handled():
+        pid = os.fork()
+        if pid == 0:  # a pool worker before its initializer: SIGTERM arrives now
+            if sys.argv[1] == "adopt":
+                interrupts.adopt()
+            try:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep({wait})
+            except BaseException as exc:
+                print(type(exc).__name__, flush=True)
+            os._exit(3)
+        _, status = os.waitpid(pid, 0)
+        print(os.waitstatus_to_exitcode(status), flush=True)
+    """
+)
+
+
+@pytest.mark.parametrize("claim", ["fork", "adopt"])
+def test_a_signal_before_a_fork_takes_it_over_is_the_default_action(claim):
+    """The command's handler, inherited by a fork that has not adopted it (a pool worker before
+    its initializer), ends the child as SIGTERM's default would: no Interrupted raised in it (the
+    'Exception in initializer' traceback of a broken pool). A child that adopted it raises."""
+    script = _EARLY_SIGTERM.format(wait=CHILD_END_S)
+    out = subprocess.run(
+        [sys.executable, "-c", script, claim],
+        capture_output=True, text=True, timeout=CHILD_END_S + 30,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    if claim == "fork":
+        assert out.stdout.split() == [str(-signal.SIGTERM)]
+    else:
+        assert out.stdout.split() == ["Interrupted", "3"]
+    assert "Traceback" not in out.stderr

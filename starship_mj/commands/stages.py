@@ -173,6 +173,7 @@ def _child_main(
     """A child's whole life: the stage with its output in ``log_fd``, the outcome sent back as
     ``(exit code, seconds, error or None)``. It stops as if interrupted (SIGTERM) when the run
     that started it dies (:func:`~starship_mj.interrupts.watch_parent`)."""
+    interrupts.adopt()
     interrupts.watch_parent(parent_pid)
     os.dup2(log_fd, 1)
     os.dup2(log_fd, 2)
