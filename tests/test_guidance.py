@@ -191,7 +191,7 @@ def test_failed_replans_keep_the_previous_plan(seed_solution, seed_scenario, mon
     monkeypatch.setattr(c.replanner, "solve", failing_solve)
     result = fly(ref, seed_scenario, "mpc", controller=c, record=False)
     replan = result.summary()["replan"]
-    assert replan["count"] > 0 and replan["failures"] == replan["count"]
+    assert replan["count"] > 0 and replan["failures"] == replan["count"] == replan["raised"]
     assert c.adopted == [] and c.plan.solution is c.d.plan0
     assert result.landed, result.detail  # the on-board plan, tracked, still lands
 
@@ -357,6 +357,7 @@ def test_measured_latency_discards_a_late_replan(seed_solution, seed_scenario, m
     replan = result.summary()["replan"]
     assert replan["count"] >= 1
     assert replan["failures"] == replan["count"] == replan["over_budget"]
+    assert replan["raised"] == 0  # late re-plans, not exceptions
     assert c.adopted == []
 
 

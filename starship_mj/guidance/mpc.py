@@ -248,6 +248,7 @@ class MPCController:
         self.solve_ms: list[float] = []  # wall time of each re-solve
         self.solve_cpu_ms: list[float] = []  # this thread's CPU time of each re-solve
         self.failures = 0
+        self.raised = 0  # failed re-plans that raised instead of returning a solver status
         self.over_budget = 0
         self.full_throttle = 0  # re-plans adopted from the full-throttle retry
         self.adopted: list[tuple[float, float]] = []  # (flight time, plan start) of each switch
@@ -351,8 +352,9 @@ class MPCController:
             ok = new.success
         except ENVIRONMENT_FAULTS:
             raise  # the machine's failure (exit 6), never a failed re-plan (docs/reliability.md)
-        except Exception:  # a re-plan that raises is a failed re-plan: keep flying the old one
-            ok = False
+        except Exception:  # a re-plan that raises is a failed re-plan: keep flying the old one,
+            ok = False  # but count it apart (summary "raised"), so a bug there shows
+            self.raised += 1
         wall_s = time.perf_counter() - wall0
         self.solve_ms.append(wall_s * 1000.0)
         self.solve_cpu_ms.append((time.thread_time() - cpu0) * 1000.0)
@@ -384,7 +386,8 @@ class MPCController:
         return found
 
     def summary(self) -> dict[str, Any]:
-        """``replan``: count, failures, solve time percentiles (ms: wall, and this thread's CPU
+        """``replan``: count, failures (of which ``raised``: an exception, not a solver status),
+        solve time percentiles (ms: wall, and this thread's CPU
         time, which other load on the machine does not inflate), the latency model."""
         ms = np.array(self.solve_ms)
         cpu = np.array(self.solve_cpu_ms)
@@ -396,6 +399,7 @@ class MPCController:
             "replan": {
                 "count": int(ms.size),
                 "failures": int(self.failures),
+                "raised": int(self.raised),
                 "over_budget": int(self.over_budget),
                 "full_throttle": int(self.full_throttle),
                 "adopted": len(self.adopted),
