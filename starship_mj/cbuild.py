@@ -38,6 +38,23 @@ DIGEST_CHARS = 32  # of the sha256 in a library's name: collisions need 2^64 tex
 DISABLE_ENV = "STARSHIP_MJ_NO_NATIVE"
 
 
+def disabled() -> bool:
+    """True when :data:`DISABLE_ENV` asks this process to run no compiled code."""
+    return bool(os.environ.get(DISABLE_ENV))
+
+
+def can_compile() -> bool:
+    """Whether compiled code may be built here: not :func:`disabled` and a compiler on PATH.
+    For callers that prefer their reference to an environment failure (exit 6) for a speed-up."""
+    if disabled():
+        return False
+    try:
+        compiler()
+    except EnvironmentFailure:
+        return False
+    return True
+
+
 def cache_folder(env: str, name: str) -> Path:
     """``$env`` if set, else ``~/.cache/starship-mj/<name>``."""
     value = os.environ.get(env)

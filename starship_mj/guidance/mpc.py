@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -39,7 +38,7 @@ from optimize.solution import Solution
 from optimize.solve import solve
 from optimize.transcription import Scaling
 from starship_mj import cbuild
-from starship_mj.errors import ENVIRONMENT_FAULTS, EnvironmentFailure
+from starship_mj.errors import ENVIRONMENT_FAULTS
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.guidance.thrust_estimate import ThrustToMassEstimate
 from starship_mj.layout import BASE_LAYOUT
@@ -523,12 +522,6 @@ def compiled_replans(design: MPCDesign) -> bool:
     Otherwise the re-plans run on CasADi's virtual machine: the same re-plans, as the native
     flight and the filter fall back to their references, rather than an environment failure
     (exit 6) for a speed-up."""
-    if not (design.scenario.mpc.compiled and design.plan0.plan.has_mass):
-        return False
-    if os.environ.get(cbuild.DISABLE_ENV):
-        return False
-    try:
-        cbuild.compiler()
-    except EnvironmentFailure:
-        return False
-    return True
+    return (
+        bool(design.scenario.mpc.compiled and design.plan0.plan.has_mass) and cbuild.can_compile()
+    )

@@ -32,7 +32,6 @@ from __future__ import annotations
 import copy
 import ctypes
 import math
-import os
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -1067,7 +1066,7 @@ def library(source: str) -> ctypes.CDLL:
 
 def available() -> bool:
     """True unless :data:`DISABLE_ENV` is set or compiling failed earlier in this process."""
-    return not os.environ.get(DISABLE_ENV) and not _UNAVAILABLE
+    return not cbuild.disabled() and not _UNAVAILABLE
 
 
 # -- One flight's native state --------------------------------------------------------------------

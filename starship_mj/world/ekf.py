@@ -15,7 +15,6 @@ omega + bias)`` of :mod:`starship_mj.world.sensors`.
 from __future__ import annotations
 
 import functools
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -202,7 +201,7 @@ class _NativeStep:
     def function(self) -> Any:
         """The step a new filter should call: compiled when it is (or now gets) built."""
         self.filters += 1
-        if os.environ.get(cbuild.DISABLE_ENV):
+        if cbuild.disabled():
             return self._step
         if self.call is None and not self.failed:
             self._find_or_build()
