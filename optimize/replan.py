@@ -13,6 +13,7 @@ board").
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -27,7 +28,14 @@ from optimize.solve import (
     problem_parameters,
     solution_mesh_lengths,
 )
-from optimize.transcription import BuiltNLP, NLPProblem, Scaling, build_nlp, mesh_with_lengths
+from optimize.transcription import (
+    BuiltNLP,
+    Handover,
+    NLPProblem,
+    Scaling,
+    build_nlp,
+    mesh_with_lengths,
+)
 from starship_mj import interrupts
 from starship_mj.physics import MASS, VehicleParams, extended_state
 from starship_mj.planning import plan_model
@@ -91,6 +99,9 @@ class Replanner:
         ``docs/optimize.md``, "Compiled solvers"); None: ``transcription.COMPILED`` (off).
     options : mapping, optional
         IPOPT options over the warm-start ones of :func:`optimize.solve.ipopt_options`.
+    handover : Handover, optional
+        A hand-over term in the re-plans' running cost (:class:`optimize.transcription.Handover`);
+        ``plan`` need not have it (its values only start the first re-plan).
     """
 
     def __init__(
@@ -101,6 +112,7 @@ class Replanner:
         scaling: Scaling,
         compiled: bool | None = None,
         options: Mapping[str, Any] | None = None,
+        handover: Handover | None = None,
     ) -> None:
         self.model = plan_model(problem, params)
         sizes = plan.trajectory.segment_sizes
@@ -111,7 +123,7 @@ class Replanner:
             self.model,
             self.mesh,
             scaling,
-            NLPProblem.of(problem),
+            dataclasses.replace(NLPProblem.of(problem), handover=handover),
             ipopt_options=opts,
             compiled=compiled,
         )

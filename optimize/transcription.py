@@ -44,6 +44,8 @@ from starship_mj.physics import (
     PHI,
     R_NORTH,
     R_UP,
+    V_NORTH,
+    V_UP,
     StateLayout,
     VehicleParams,
     casadi_ops,
@@ -307,6 +309,51 @@ class BuiltNLP:
 
 
 @dataclass(frozen=True)
+class Handover:
+    """A running-cost term that settles the plan before it reaches the ground (MPC re-plans).
+
+    ``1/2 integral exp(-h / height_m) (w_lat v_north^2 + w_sink e^2) dt``, with ``h = r_up -
+    landing_up_m`` the CM's height over its landing height (m) and ``e = max(0, -v_up - k h -
+    margin)`` the sink rate beyond the descent-rate profile ``v_up = -k h`` that the terminal law
+    flies: near the ground the plan pays for lateral speed and for coming down faster than that
+    profile. Weighted by height, not by time-to-go: a free final time would otherwise lengthen
+    the plan to move its lateral motion away from the end (``docs/guidance.md``, "Hand-over").
+
+    Attributes
+    ----------
+    lateral_weight_s2_per_m2, sink_weight_s2_per_m2 : float
+        ``w_lat``, ``w_sink`` (s^2/m^2, beside the effort cost's weights).
+    height_m : float
+        The e-folding height of the weight (m, > 0).
+    descent_gain_1_s : float
+        ``k`` (1/s).
+    sink_margin_m_s : float
+        ``margin`` (m/s, >= 0).
+    landing_up_m : float
+        The CM's ``r_up`` at landing (m).
+    """
+
+    lateral_weight_s2_per_m2: float
+    sink_weight_s2_per_m2: float
+    height_m: float
+    descent_gain_1_s: float
+    sink_margin_m_s: float
+    landing_up_m: float
+
+
+def handover_cost(v_up: Any, v_north: Any, r_up: Any, handover: Handover) -> Any:
+    """Twice :class:`Handover`'s running cost at each point (same-shaped CasADi rows, or
+    NumPy arrays; SI units)."""
+    h = handover
+    numeric = isinstance(r_up, np.ndarray | float)
+    exp, fmax = (np.exp, np.maximum) if numeric else (ca.exp, ca.fmax)
+    height = r_up - h.landing_up_m
+    sink = fmax(-v_up - h.descent_gain_1_s * height - h.sink_margin_m_s, 0.0)
+    settle = h.lateral_weight_s2_per_m2 * v_north**2 + h.sink_weight_s2_per_m2 * sink**2
+    return exp(-height / h.height_m) * settle
+
+
+@dataclass(frozen=True)
 class NLPProblem:
     """The constraint and cost set a built NLP is made of (one argument for both builders).
 
@@ -322,6 +369,9 @@ class NLPProblem:
         The clearance lowered by ``1/2 k tau^2`` at time-to-go ``tau`` (needs ``ground_clearance``).
     pad_cost : bool
         The pad-distance term in the running cost.
+    handover : Handover, optional
+        The hand-over term in the running cost (the MPC's re-plans; only this module's IPOPT
+        transcription builds it).
     rate_limited : tuple of bool, optional
         Which controls (throttle, gimbal) carry a rate limit; None: those the model limits.
     """
@@ -333,6 +383,7 @@ class NLPProblem:
     approach: bool = False
     pad_cost: bool = False
     rate_limited: tuple[bool, bool] | None = None
+    handover: Handover | None = None
 
     @classmethod
     def of(cls, scenario: Any) -> NLPProblem:
@@ -570,6 +621,9 @@ def _graph(model: PlanModel, mesh: Mesh, scaling: Scaling, problem: NLPProblem) 
     # Cost: 1/2 integral (w_thr thr^2 + w_g delta^2) dt = t_f * sum(qw * ...) / 2.
     qw = half * ca.DM(mesh.lgr_weights).T
     running = plan_running_cost(x_phys[R_NORTH, :n], u_phys[0, :], u_phys[1, :], par, pad_cost)
+    if problem.handover is not None:
+        rows = (x_phys[V_UP, :n], x_phys[V_NORTH, :n], x_phys[R_UP, :n])
+        running = running + handover_cost(*rows, problem.handover)
     cost = 0.5 * tf * ca.dot(qw, running)
 
     custom: dict[str, Any] = {}

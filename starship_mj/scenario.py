@@ -201,6 +201,17 @@ class MPC:
     # plan rides the limit where the braking is hardest. A re-plan that cannot land within it is
     # made again at full throttle (docs/guidance.md, "Margin and fallback").
     throttle_margin: float = 0.05
+    # The re-plans' hand-over cost (docs/guidance.md, "Hand-over"): near the ground a plan pays
+    # for lateral speed and for sinking faster than the terminal law's descent profile (plus
+    # handover_sink_margin_m_s), weighted by exp(-height / handover_height_m); 0 = no term.
+    handover_lateral_weight_s2_per_m2: float = 0.0
+    handover_sink_weight_s2_per_m2: float = 0.0
+    handover_height_m: float = 10.0
+    handover_sink_margin_m_s: float = 2.0
+    # The terminal law takes over at its switch height only once the plan has at most this
+    # much time left (s; 0 = at the switch height, whatever is left), or below handover_floor_m.
+    handover_time_to_go_s: float = 0.0
+    handover_floor_m: float = 3.0
 
 
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
@@ -716,8 +727,19 @@ def _validate_controllers(s: Scenario, require: Callable[[bool, str, str], None]
     require(m.nodes <= 400, "mpc.nodes", f"must be <= 400, got {m.nodes}")
     require(m.max_iterations >= 1, "mpc.max_iterations", f"must be >= 1, got {m.max_iterations}")
     require(0 < m.tolerance < 1, "mpc.tolerance", f"must be in (0, 1), got {m.tolerance}")
-    for key in ("approach_accel_m_s2", "pad_distance_weight_per_m2"):
+    for key in (
+        "approach_accel_m_s2",
+        "pad_distance_weight_per_m2",
+        "handover_lateral_weight_s2_per_m2",
+        "handover_sink_weight_s2_per_m2",
+        "handover_sink_margin_m_s",
+        "handover_time_to_go_s",
+        "handover_floor_m",
+    ):
         require(getattr(m, key) >= 0, f"mpc.{key}", f"must be >= 0, got {getattr(m, key)}")
+    require(
+        m.handover_height_m > 0, "mpc.handover_height_m", f"must be > 0, got {m.handover_height_m}"
+    )
     require(
         0 <= m.throttle_margin < s.vehicle.throttle_max - s.vehicle.throttle_min,
         "mpc.throttle_margin",

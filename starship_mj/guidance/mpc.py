@@ -36,9 +36,9 @@ import numpy as np
 from optimize.replan import Replan, Replanner
 from optimize.solution import Solution
 from optimize.solve import solve
-from optimize.transcription import Scaling
+from optimize.transcription import Handover, Scaling
 from starship_mj import cbuild
-from starship_mj.errors import ENVIRONMENT_FAULTS
+from starship_mj.errors import ENVIRONMENT_FAULTS, SolveError
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.guidance.thrust_estimate import ThrustToMassEstimate
 from starship_mj.layout import BASE_LAYOUT
@@ -68,6 +68,7 @@ SAMPLE_AHEAD_S = 0.25
 REPLAN_IPOPT_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-7}
 
 _PLANS: ContentCache[Solution] = ContentCache(4)
+_FIRST: ContentCache[Replan] = ContentCache(4)  # first plans with the hand-over cost
 # Re-planners by (design, thrust-to-mass step): a plan without a mass state re-plans on a vehicle
 # whose mass is the nominal one over the estimate, rounded to ETA_STEP (one solver per step).
 _REPLANNERS: ContentCache[Replanner] = ContentCache(32)
@@ -98,6 +99,14 @@ class MPCDesign:
     # The on-board problem at full throttle (no margin): a re-plan that fails within the margin
     # is made again on it; None without a margin.
     full_throttle: Scenario | None = None
+    # With a hand-over cost: plan0 re-solved with it from the same start (the first plan flown
+    # and the first warm start; plan0 keeps the mesh and scaling of every re-planner).
+    first: Replan | None = None
+
+    @property
+    def first_plan(self) -> Solution | Replan:
+        """The plan flown from t = 0: :attr:`first`, or ``plan0`` without a hand-over cost."""
+        return self.plan0 if self.first is None else self.first
 
 
 def initial_plan(scenario: Scenario, params: VehicleParams) -> Solution:
@@ -122,7 +131,7 @@ def design_mpc(
         float(vec["scaling_time"][0]),
     )
     m = scenario.mpc
-    return MPCDesign(
+    design = MPCDesign(
         scenario=scenario,
         params=params,
         plan0=plan0,
@@ -133,6 +142,41 @@ def design_mpc(
         budget_s=m.budget_ms / 1000.0,
         full_throttle=full if m.throttle_margin > 0 else None,
     )
+    if handover_term(design) is None:
+        return design
+    return dataclasses.replace(design, first=first_handover_plan(design))
+
+
+def first_handover_plan(design: MPCDesign) -> Replan:
+    """``design.plan0`` re-solved with the hand-over cost from its own start, to the first
+    plan's ``[solver] max_iterations`` (cached by content): a re-plan bounded by ``[mpc]
+    max_iterations`` cannot go that far from a plan without the term in one step.
+
+    Raises
+    ------
+    SolveError
+        The re-solve did not converge (the hand-over keys ask for a problem it cannot solve).
+    """
+    term = handover_term(design)
+    key = (content_hash(design.scenario), params_key(design.params), term)
+
+    def make() -> Replan:
+        solver = Replanner(
+            design.scenario,
+            design.plan0,
+            design.params,
+            design.scaling,
+            options=REPLAN_IPOPT_OPTIONS,
+            handover=term,
+        )
+        out = solver.solve(design.plan0.trajectory.state[0, :N_BASE], design.plan0)
+        if not out.success:
+            raise SolveError(
+                f"mpc: the first plan with the hand-over cost did not converge ({out.return_status})"
+            )
+        return out
+
+    return _FIRST.get(key, make)
 
 
 @dataclass
@@ -240,7 +284,7 @@ class MPCController:
         self.mass_kg = float(self.d.params.mass_kg)
         self._issued: tuple[float, float, float] | None = None  # (t, throttle, gimbal) last sent
         self.plan_history: list[PlanRecord] = []
-        self.plan = _Plan(self.d.plan0, 0.0, plant=self._plant)
+        self.plan = _Plan(self.d.first_plan, 0.0, plant=self._plant)
         self.plan.sample(0.0, self.d.gains.control_period_s)
         self.pending: tuple[float, _Plan] | None = None  # (takes effect at, plan)
         self.next_replan_s = self.d.replan_period_s
@@ -308,7 +352,7 @@ class MPCController:
             )
             self.pending = None
         before = self.terminal.since_s
-        if self.terminal.due(t, height, self.plan.end_s):
+        if self.terminal.due(t, self._switch_height(t, height), self.plan.end_s):
             if before is None and self.estimate is not None:
                 self.terminal.mass_kg = self.effective_mass_kg
             return (0.0, *self.terminal.command(x, height, t))
@@ -317,6 +361,19 @@ class MPCController:
             if self.plan.end_s - t > MIN_HORIZON_S:
                 self._replan(t, x)
         return (0.0, *self._track(t, x))
+
+    def _switch_height(self, t: float, height: float) -> float:
+        """The height the terminal law's switch sees: ``height``, or infinity (no switch yet)
+        while the plan has more than ``[mpc] handover_time_to_go_s`` left and the legs are
+        above ``[mpc] handover_floor_m``. Re-plans go on meanwhile: a plan that reaches the
+        switch height far off the pad is flown on to it instead of leaving the terminal law a
+        lateral correction it cannot make (``docs/guidance.md``, "Hand-over")."""
+        m = self.d.scenario.mpc
+        to_go = self.plan.end_s - t
+        if m.handover_time_to_go_s > 0 and to_go > m.handover_time_to_go_s:
+            if height > m.handover_floor_m:
+                return math.inf
+        return height
 
     def _track(self, t: float, x: tuple[float, ...]) -> tuple[float, float]:
         """The current plan's control at ``t`` plus the reference's LQR correction."""
@@ -510,7 +567,25 @@ def replanner(
             design.scaling,
             compiled,
             options=REPLAN_IPOPT_OPTIONS,
+            handover=handover_term(design),
         ),
+    )
+
+
+def handover_term(design: MPCDesign) -> Handover | None:
+    """The re-plans' hand-over cost from the ``[mpc] handover_*`` keys (None when both weights
+    are 0): its descent profile is the terminal law's (``design.gains``), its height measured
+    from the CM's altitude on its legs (so ``h`` is the terminal law's leg height)."""
+    m = design.scenario.mpc
+    if m.handover_lateral_weight_s2_per_m2 <= 0 and m.handover_sink_weight_s2_per_m2 <= 0:
+        return None
+    return Handover(
+        lateral_weight_s2_per_m2=m.handover_lateral_weight_s2_per_m2,
+        sink_weight_s2_per_m2=m.handover_sink_weight_s2_per_m2,
+        height_m=m.handover_height_m,
+        descent_gain_1_s=design.gains.descent_gain_1_s,
+        sink_margin_m_s=m.handover_sink_margin_m_s,
+        landing_up_m=design.gains.ground_altitude_m,
     )
 
 
