@@ -210,7 +210,7 @@ class MPC:
     handover_sink_margin_m_s: float = 2.0
     # The terminal law takes over at its switch height only once the plan has at most this
     # much time left (s; 0 = at the switch height, whatever is left), or below handover_floor_m.
-    handover_time_to_go_s: float = 0.0
+    handover_time_to_go_s: float = 2.0
     handover_floor_m: float = 3.0
 
 
