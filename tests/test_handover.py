@@ -104,11 +104,12 @@ def test_the_switch_waits_for_the_plans_end(
     seed_solution, seed_scenario, to_go_s, height_m, deferred
 ):
     """``[mpc] handover_time_to_go_s = 2``: at the switch height the terminal law takes over only
-    with at most 2 s of plan left, or below ``handover_floor_m`` (3 m)."""
+    with at most 2 s of plan left, or below ``handover_floor_m`` (3 m); with 0, at once."""
     scenario = _scenario_with(seed_scenario, handover_time_to_go_s=2.0, handover_floor_m=3.0)
     c = guidance.make_controller("mpc", seed_solution.trajectory, scenario)
     t = c.plan.end_s - to_go_s
     seen = c._switch_height(t, height_m)
     assert seen == (math.inf if deferred else height_m)
-    plain = guidance.make_controller("mpc", seed_solution.trajectory, seed_scenario)
-    assert plain._switch_height(t, height_m) == height_m  # the default: no deferral
+    at_once = _scenario_with(seed_scenario, handover_time_to_go_s=0.0)
+    plain = guidance.make_controller("mpc", seed_solution.trajectory, at_once)
+    assert plain._switch_height(t, height_m) == height_m  # 0: at the switch height, always
