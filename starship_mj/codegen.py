@@ -113,6 +113,9 @@ class Expr:
     def __neg__(self) -> Expr:
         return self.recorder.emit(f"-{self.name}")
 
+    def __abs__(self) -> Expr:  # Python's abs and C's fabs both clear the sign bit
+        return self.recorder.emit(f"abs({self.name})")
+
     def __bool__(self) -> bool:
         raise TypeError("the physics must not branch on the state (a traced value was tested)")
 
@@ -147,6 +150,10 @@ class ParamExpr(Expr):
     def __neg__(self) -> Expr:
         out = super().__neg__()
         return ParamExpr(out.name, self.recorder, -self.value)
+
+    def __abs__(self) -> Expr:
+        out = super().__abs__()
+        return ParamExpr(out.name, self.recorder, abs(self.value))
 
     def __bool__(self) -> bool:
         return bool(self.value)
@@ -186,6 +193,7 @@ _NAMESPACE: dict[str, Any] = {
     "log": FLOAT_OPS.log,
     "fmin": FLOAT_OPS.fmin,
     "fmax": FLOAT_OPS.fmax,
+    "abs": abs,
 }
 
 
@@ -299,7 +307,7 @@ def compile_function(
 _C_BINARY = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
 _C_COMPARE = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">="}
 _C_CALLS = {"sin": "sin", "cos": "cos", "sqrt": "sqrt", "exp": "exp", "log": "log",
-            "fmin": "sm_min", "fmax": "sm_max"}  # fmt: skip
+            "fmin": "sm_min", "fmax": "sm_max", "abs": "fabs"}  # fmt: skip
 _C_SPECIAL = {"inf": "INFINITY", "-inf": "(-INFINITY)", "nan": "NAN"}
 
 
@@ -343,3 +351,35 @@ def c_statements(lines: Sequence[str]) -> list[str]:
             f"const double {target} = {_c_expression(ast.parse(expression, mode='eval').body)};"
         )
     return out
+
+
+def c_function(
+    name: str,
+    fn: Callable[..., Any],
+    arg_names: Sequence[str],
+    out_names: Sequence[str],
+) -> str:
+    """``fn(*args, ops)`` traced (:func:`trace`) as a ``static`` C function of scalar arguments.
+
+    One output: ``static double name(double a, ...)`` returns it; several:
+    ``static void name(double a, ..., double* out)`` writes ``out[i]``. The text calls
+    ``sm_min``/``sm_max`` where ``fn`` saturates (``starship_mj/sim/native.py`` defines them
+    before it). So the C of a model written once in Python (``ops.where`` for its switches) is
+    generated from it instead of written a second time.
+    """
+
+    def outputs(*args: Any) -> Sequence[Any]:
+        out = fn(*args)
+        return (out,) if len(out_names) == 1 and not isinstance(out, tuple) else out
+
+    body = c_statements(trace(outputs, arg_names, out_names))
+    used = set(re.findall(r"\b\w+\b", " ".join(body)))
+    unused = [f"(void){a};" for a in arg_names if a not in used]  # no output depends on them
+    args = ", ".join(f"double {a}" for a in arg_names)
+    if len(out_names) == 1:
+        head, tail = f"static double {name}({args})", [f"return {out_names[0]};"]
+    else:
+        head = f"static void {name}({args}, double* out)"
+        tail = [f"out[{i}] = {o};" for i, o in enumerate(out_names)]
+    lines = "".join(f"    {line}\n" for line in (*unused, *body, *tail))
+    return f"{head} {{\n{lines}}}\n"

@@ -17,11 +17,14 @@ from starship_mj import cbuild
 from starship_mj import montecarlo as mc
 from starship_mj.campaign_world import draw_world
 from starship_mj.errors import EnvironmentFailure
+from starship_mj.physics import FLOAT_OPS
 from starship_mj.scenario import resolve_scenario_arg
 from starship_mj.sim import fly
 from starship_mj.sim import native as native_module
 from starship_mj.sim.callback import CallbackHandle
+from starship_mj.world import actuators as actuator_models
 from starship_mj.world import ekf as ekf_module
+from starship_mj.world import wind as wind_models
 from starship_mj.world.build import build_world
 
 pytestmark = pytest.mark.usefixtures("c_compiler")  # conftest: skip, or fail in CI
@@ -103,6 +106,35 @@ def test_engine_out_is_the_same_step_in_c_and_in_python(realistic_solution):
     native = fly(ref, scenario, "tracking", world=world, native=True)
     assert python.outcome == "engine_out"
     _assert_same_flight(python, native)
+
+
+def test_an_edit_of_the_actuator_and_wind_models_reaches_the_native_flight(
+    realistic_solution, monkeypatch
+):
+    """The C of the actuators' lag and of the wind is generated from the Python when the
+    flight's text is made: edited models (here a slower lag, a wind 25 % stronger) fly the same
+    in C as in Python, and differently from the unedited ones."""
+    ref, scenario = realistic_solution.trajectory, realistic_solution.scenario
+    ctx = mc._context(mc.make_payload(ref, scenario))
+    world = ctx.world_for(draw_world(scenario.dispersions, 5, 1, mc.TRUNCATION_SIGMA)[0])
+    unedited = fly(ref, scenario, "open-loop", world=world, native=True)
+    lag, air = actuator_models.lag_advance, wind_models.air_velocity_m_s
+
+    def slower_lag(flown, command, dt_s, rate_max, tau_s, ops=FLOAT_OPS):
+        return lag(flown, command, dt_s, 0.5 * rate_max, 1.5 * tau_s, ops)
+
+    def stronger_wind(t_s, up, speed, h_ref, exponent, gust, start, length, w, u, ops=FLOAT_OPS):
+        w_up, w_north = air(t_s, up, speed, h_ref, exponent, gust, start, length, w, u, ops)
+        return w_up, 1.25 * w_north
+
+    monkeypatch.setattr(actuator_models, "lag_advance", slower_lag)
+    monkeypatch.setattr(wind_models, "air_velocity_m_s", stronger_wind)
+    monkeypatch.setattr(native_module, "_SOURCES", {})  # the texts made before the edit
+    python = fly(ref, scenario, "open-loop", world=world, native=False)
+    native = fly(ref, scenario, "open-loop", world=world, native=True)
+    _assert_same_flight(python, native)
+    assert not np.array_equal(native.throttle, unedited.throttle)
+    assert not np.array_equal(native.world_arrays()["wind_m_s"], unedited.world_arrays()["wind_m_s"])
 
 
 def _counting_updates(monkeypatch):

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -32,14 +33,16 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from starship_mj.codegen import compile_function, compile_source, indent, trace_with_params
+from starship_mj.codegen import compile_function, compile_source, indent, trace, trace_with_params
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.physics import (
     BASE_LAYOUT,
     CALM_WIND_M_S,
+    FLOAT_OPS,
     PHI,
     V_NORTH,
     V_UP,
+    Ops,
     VehicleParams,
     initial_extra_states,
     mass_and_inertia,
@@ -440,25 +443,44 @@ def float_wrench(
 _FLOAT_WRENCHES: ContentCache[FloatWrench] = ContentCache(8)
 
 
+def held_command(w: Any, ff_throttle: Any, ff_gimbal: Any, c_throttle: Any, c_gimbal: Any) -> Any:
+    """The stage control's command before saturation: ``w * feedforward + correction``."""
+    return w * ff_throttle + c_throttle, w * ff_gimbal + c_gimbal
+
+
+def saturated_command(
+    throttle: Any, gimbal: Any, lo: Any, hi: Any, gmax: Any, ops: Ops = FLOAT_OPS
+) -> tuple[Any, Any]:
+    """The command held in the throttle range ``[lo, hi]`` and the gimbal limit ``[-gmax, gmax]``
+    (each bound replaces a value past it: ``min(max(x, lo), hi)``'s result, NaN included)."""
+    throttle = ops.where(throttle < lo, lo, ops.where(throttle > hi, hi, throttle))
+    gimbal = ops.where(gimbal < -gmax, -gmax, ops.where(gimbal > gmax, gmax, gimbal))
+    return throttle, gimbal
+
+
+HELD_ARGS = ("w", "ff_throttle", "ff_gimbal", "c_throttle", "c_gimbal")
+SATURATION_ARGS = ("throttle", "gimbal", "lo", "hi", "gmax")
+
+
+def _stage_lines(fn: Callable[..., Any], args: Sequence[str], prefix: str) -> list[str]:
+    """``throttle, gimbal = fn(*args)`` traced as Python lines (temporaries named ``prefix``)."""
+    lines = trace(fn, args, ("throttle", "gimbal"))
+    return [re.sub(r"\b_t(\d+)\b", rf"{prefix}\1", line) for line in lines]
+
+
 # The stage control, from ``c`` (a StageControl) and ``t`` (the stage time) to ``throttle, gimbal``.
-# Row 3k, 3k+1 or 3k+2 of the tables is stage 0, 1/2 or 1 of step k. Saturation is
-# min(max(x, lo), hi) written out (the same result, NaN included).
+# Row 3k, 3k+1 or 3k+2 of the tables is stage 0, 1/2 or 1 of step k. The arithmetic is
+# held_command and saturated_command traced (the native flight's C traces the same functions).
 _STAGE_CONTROL_LINES = (
     "i = c.base + int((t - c.t0) * c.inv_half + 0.5)",
     "if i < c.n:",
-    "    throttle = c.w * c.thr[i] + c.c_thr",
-    "    gimbal = c.w * c.gim[i] + c.c_gim",
+    "    w, ff_throttle, ff_gimbal, c_throttle, c_gimbal = c.w, c.thr[i], c.gim[i], c.c_thr, c.c_gim",
+    *("    " + line for line in _stage_lines(lambda *a: held_command(*a[:-1]), HELD_ARGS, "_h")),
     "else:",
     "    throttle, gimbal = c.c_thr, c.c_gim",
     "if c.sat:",
-    "    if throttle < c.lo:",
-    "        throttle = c.lo",
-    "    elif throttle > c.hi:",
-    "        throttle = c.hi",
-    "    if gimbal < -c.gmax:",
-    "        gimbal = -c.gmax",
-    "    elif gimbal > c.gmax:",
-    "        gimbal = c.gmax",
+    "    lo, hi, gmax = c.lo, c.hi, c.gmax",
+    *("    " + line for line in _stage_lines(saturated_command, SATURATION_ARGS, "_s")),
     "c.last = (throttle, gimbal)",
 )
 _stage_control = compile_function(

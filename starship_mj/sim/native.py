@@ -43,13 +43,15 @@ import numpy as np
 
 from starship_mj import cbuild
 from starship_mj.cbuild import build, cache_folder
-from starship_mj.codegen import c_statements, trace
+from starship_mj.codegen import c_function, c_statements, trace
 from starship_mj.errors import EnvironmentFailure
 from starship_mj.fingerprint import IdentityCache
 from starship_mj.layout import N_STATES
 from starship_mj.physics import VehicleParams, initial_extra_states
 from starship_mj.sim.callback import (
     _RK4_WEIGHTS,
+    HELD_ARGS,
+    SATURATION_ARGS,
     STEP_CONTACT,
     STEP_DONE,
     STEP_DRY,
@@ -63,7 +65,9 @@ from starship_mj.sim.callback import (
     _generalised_force_lines,
     force_callback,
     force_function,
+    held_command,
     parameter_vector,
+    saturated_command,
 )
 from starship_mj.sim.flight_world import ActuatorControl, Navigation
 from starship_mj.sim.tracking import (
@@ -74,8 +78,10 @@ from starship_mj.sim.tracking import (
     correction,
     terminal_law,
 )
+from starship_mj.world import actuators as actuator_models
+from starship_mj.world import wind as wind_models
 from starship_mj.world.actuators import TIME_EPS_S, FlownActuators
-from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
+from starship_mj.world.wind import WindField
 
 DISABLE_ENV = cbuild.DISABLE_ENV  # set (to anything): fly the Python path only
 # Folder of the compiled libraries (default ~/.cache/starship-mj/native).
@@ -179,41 +185,29 @@ static SmFlight* sm_flight = 0;
 
 void sm_install(SmFlight* f) { sm_flight = f; }
 
-/* callback._STAGE_CONTROL_LINES */
-static void sm_stage_control(SmFlight* f, double t, double* thr, double* gim) {
-    long i = f->base + (long)((t - f->t0) * f->inv_half + 0.5);
-    double throttle, gimbal;
-    if (i < f->n) {
-        throttle = f->w * ((const double*)f->thr)[i] + f->c_thr;
-        gimbal = f->w * ((const double*)f->gim)[i] + f->c_gim;
-    } else {
-        throttle = f->c_thr;
-        gimbal = f->c_gim;
-    }
-    if (f->sat) {
-        if (throttle < f->lo) throttle = f->lo;
-        else if (throttle > f->hi) throttle = f->hi;
-        if (gimbal < -f->gmax) gimbal = -f->gmax;
-        else if (gimbal > f->gmax) gimbal = f->gmax;
-    }
-    *thr = throttle;
-    *gim = gimbal;
+/* callback._STAGE_CONTROL_LINES: the table row of the stage (or the correction alone past the
+   tables), then the generated sm_held_command and sm_saturated_command */
+static void sm_stage_command(SmFlight* f, const double* thr, const double* gim, long n, long i,
+                             double lo, double hi, double gmax, double* out) {
+    if (i < n) sm_held_command(f->w, thr[i], gim[i], f->c_thr, f->c_gim, out);
+    else { out[0] = f->c_thr; out[1] = f->c_gim; }
+    if (f->sat) sm_saturated_command(out[0], out[1], lo, hi, gmax, out);
 }
 
-/* actuators.ActuatorChannel.advance on one channel's numbers */
+static void sm_stage_control(SmFlight* f, double t, double* thr, double* gim) {
+    long i = f->base + (long)((t - f->t0) * f->inv_half + 0.5);
+    double out[2];
+    sm_stage_command(f, (const double*)f->thr, (const double*)f->gim, f->n, i, f->lo, f->hi,
+                     f->gmax, out);
+    *thr = out[0];
+    *gim = out[1];
+}
+
+/* actuators.ActuatorChannel.advance on one channel's numbers: an ideal channel flies the
+   command, the others the generated sm_lag_advance (actuators.lag_advance) */
 static double sm_advance_channel(long ideal, double rate, double tau, double flown,
                                  double command, double dt) {
-    if (ideal) return command;
-    double error = command - flown;
-    double direction = error > 0.0 ? 1.0 : -1.0;
-    double band = rate * tau;
-    if (fabs(error) > band) {
-        double slew = (fabs(error) - band) / rate;
-        if (dt <= slew) return flown + direction * rate * dt;
-        dt -= slew;
-        error = direction * band;
-    }
-    return command - error * exp(-dt / tau);
+    return ideal ? command : sm_lag_advance(flown, command, dt, rate, tau);
 }
 
 /* actuators.ActuatorChannel.advance of the flown channel c */
@@ -245,31 +239,28 @@ static void sm_begin_step(SmFlight* f, double t) {
     f->target[1] = ((const double*)f->seg_cmd)[2 * k + 1];
 }
 
-/* wind.UniformSpline.__call__ (rows c3, c2, c1, c0) */
+/* wind.UniformSpline.__call__ (rows c3, c2, c1, c0): the interval, then the generated
+   sm_cubic_piece (wind.cubic_piece) */
 static double sm_spline(const double* c, long n, double dt, double first, double last, double t) {
     if (t <= 0.0) return first;
     long k = (long)(t / dt);
     if (k >= n) return last;
-    double s = t - (double)k * dt;
     const double* r = c + 4 * k;
-    return ((r[0] * s + r[1]) * s + r[2]) * s + r[3];
+    return sm_cubic_piece(t - (double)k * dt, r[0], r[1], r[2], r[3]);
 }
 
-/* wind.WindField.value and wind.gust_north_m_s */
+/* wind.WindField.value: the turbulence splines, then the generated sm_air_velocity
+   (wind.air_velocity_m_s: shear, turbulence, gust) */
 static void sm_wind(SmFlight* f, double t, double up, double* w_up, double* w_north) {
-    double h = up > SHEAR_MIN ? up : SHEAR_MIN;
-    double north = f->speed != 0.0 ? f->speed * pow(h / f->h_ref, f->exponent) : 0.0;
-    double vertical = 0.0;
+    double turb_up = 0.0, turb_north = 0.0, out[2];
     if (f->turbulent) {
-        vertical = sm_spline((const double*)f->cw, f->turb_n, f->turb_dt, f->w_first, f->w_last, t);
-        north += sm_spline((const double*)f->cu, f->turb_n, f->turb_dt, f->u_first, f->u_last, t);
+        turb_up = sm_spline((const double*)f->cw, f->turb_n, f->turb_dt, f->w_first, f->w_last, t);
+        turb_north = sm_spline((const double*)f->cu, f->turb_n, f->turb_dt, f->u_first, f->u_last, t);
     }
-    double tau = (t - f->gust_start) / f->gust_length;
-    double gust = 0.0;
-    if (!(f->gust == 0.0 || tau <= 0.0 || tau >= 1.0))
-        gust = 0.5 * f->gust * (1.0 - cos(TWO_PI * tau));
-    *w_up = vertical;
-    *w_north = north + gust;
+    sm_air_velocity(t, up, f->speed, f->h_ref, f->exponent, f->gust, f->gust_start,
+                    f->gust_length, turb_up, turb_north, out);
+    *w_up = out[0];
+    *w_north = out[1];
 }
 
 /* callback._callback_source: the generated callback */
@@ -533,19 +524,8 @@ static long sm_aware(SmFlight* f, long k, double t, const double* x, double heig
    stage control forms it) into the world's actuators */
 static void sm_issue(SmFlight* f, long j, double t) {
     double c[2];
-    if (j < f->cmd_n) {
-        c[0] = f->w * ((const double*)f->cmd_thr)[j] + f->c_thr;
-        c[1] = f->w * ((const double*)f->cmd_gim)[j] + f->c_gim;
-    } else {
-        c[0] = f->c_thr;
-        c[1] = f->c_gim;
-    }
-    if (f->sat) {
-        if (c[0] < f->cmd_lo) c[0] = f->cmd_lo;
-        else if (c[0] > f->cmd_hi) c[0] = f->cmd_hi;
-        if (c[1] < -f->cmd_gmax) c[1] = -f->cmd_gmax;
-        else if (c[1] > f->cmd_gmax) c[1] = f->cmd_gmax;
-    }
+    sm_stage_command(f, (const double*)f->cmd_thr, (const double*)f->cmd_gim, f->cmd_n, j,
+                     f->cmd_lo, f->cmd_hi, f->cmd_gmax, c);
     sm_pieces_command((double*)f->seg_start, (double*)f->seg_flown, (double*)f->seg_cmd,
                       &f->seg_n, f->ideal, f->rate_max, f->lag_s, f->latency, t, c);
     f->issued[0] = c[0];
@@ -773,8 +753,6 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
         "MAX_Z": _MAX_Z,
         "MAX_HISTORY": _MAX_HISTORY,
         "TIME_EPS": repr(TIME_EPS_S),
-        "SHEAR_MIN": repr(float(SHEAR_MIN_ALTITUDE_M)),
-        "TWO_PI": repr(2.0 * math.pi),
         "RAD_TO_DEG": repr(180.0 / math.pi),  # math.degrees multiplies by it
         "W0": repr(_RK4_WEIGHTS[0]),
         "W1": repr(_RK4_WEIGHTS[1]),
@@ -793,7 +771,36 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     nominal = _physics_source(params, 0.0, False, extra=False, name="sm_nominal_f_up")
     physics = _physics_source(params, cm_offset_m, wind)
     laws = _law_source() + _terminal_source()
-    return head + _c_struct() + _C_MIN_MAX + physics + nominal + laws + _C_BODY
+    return head + _c_struct() + _C_MIN_MAX + physics + nominal + laws + model_sources() + _C_BODY
+
+
+def model_sources() -> str:
+    """The world's models and the stage control the C loop evaluates, generated from their
+    Python (:func:`~starship_mj.codegen.c_function`): the actuators' lag
+    (:func:`~starship_mj.world.actuators.lag_advance`), the wind
+    (:func:`~starship_mj.world.wind.air_velocity_m_s`, :func:`~starship_mj.world.wind.cubic_piece`)
+    and the stage command (:func:`~starship_mj.sim.callback.held_command`,
+    :func:`~starship_mj.sim.callback.saturated_command`). What stays hand-written around them
+    is bookkeeping (table lookups, pieces, buffers): ``docs/architecture.md``."""
+    pair = ("out_0", "out_1")
+    # Looked up in their modules when the text is made: the text is the Python of the moment.
+    lag, air = actuator_models.lag_advance, wind_models.air_velocity_m_s
+    cubic = wind_models.cubic_piece
+    return "".join(
+        (
+            c_function("sm_lag_advance", lag, _LAG_ARGS, ("flown_next",)),
+            c_function("sm_air_velocity", air, _AIR_ARGS, pair),
+            c_function("sm_cubic_piece", lambda *a: cubic(*a[:-1]), _CUBIC_ARGS, ("value",)),
+            c_function("sm_held_command", lambda *a: held_command(*a[:-1]), HELD_ARGS, pair),
+            c_function("sm_saturated_command", saturated_command, SATURATION_ARGS, pair),
+        )
+    )
+
+
+_LAG_ARGS = ("flown", "command", "dt_s", "rate_max", "tau_s")
+_AIR_ARGS = ("t", "up", "speed", "h_ref", "exponent", "gust", "gust_start", "gust_length",
+             "turb_up", "turb_north")  # fmt: skip
+_CUBIC_ARGS = ("s", "c3", "c2", "c1", "c0")
 
 
 def _law_source() -> str:

@@ -30,7 +30,9 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
+from starship_mj.physics import FLOAT_OPS, Ops
 from starship_mj.scenario import Actuators
 
 # The lag (s) a rate-limited channel without a time constant of its own settles with: 3x the
@@ -78,23 +80,35 @@ class ActuatorChannel:
         return min(max(rate, -self.rate_max), self.rate_max)
 
     def advance(self, flown: float, command: float, dt_s: float) -> float:
-        """The flown value ``dt_s`` (s, >= 0) later under a constant command: exact solution.
-
-        Slew at ``rate_max`` while ``|c - y| > rate_max * tau``, then ``c - e exp(-t / tau)``.
-        """
+        """The flown value ``dt_s`` (s, >= 0) later under a constant command: exact solution
+        (:func:`lag_advance`; an ideal channel flies the command)."""
         if self.ideal:
             return command
-        tau = self.lag_s
-        error = command - flown
-        direction = 1.0 if error > 0.0 else -1.0
-        band = self.rate_max * tau  # inf for an unlimited rate: no slewing phase
-        if abs(error) > band:
-            slew_s = (abs(error) - band) / self.rate_max
-            if dt_s <= slew_s:
-                return flown + direction * self.rate_max * dt_s
-            dt_s -= slew_s
-            error = direction * band
-        return command - error * math.exp(-dt_s / tau)
+        return lag_advance(flown, command, dt_s, self.rate_max, self.lag_s)
+
+
+def lag_advance(
+    flown: Any, command: Any, dt_s: Any, rate_max: Any, tau_s: Any, ops: Ops = FLOAT_OPS
+) -> Any:
+    """The flown value of a rate-limited lag (``rate_max``, ``tau_s`` > 0) ``dt_s`` (s, >= 0)
+    after ``flown``, under a constant ``command``: the exact solution.
+
+    Slew at ``rate_max`` while ``|c - y| > rate_max * tau``, then ``c - e exp(-t / tau)``.
+    Written on the physics' backend (:class:`~starship_mj.physics.Ops`, both branches of each
+    switch evaluated): the native flight's C is this function traced
+    (``starship_mj/sim/native.py``), so the two engines fly one model.
+    """
+    error = command - flown
+    direction = ops.where(error > 0.0, 1.0, -1.0)
+    band = rate_max * tau_s  # inf for an unlimited rate: no slewing phase
+    slewing = abs(error) > band
+    rate = ops.where(slewing, rate_max, 1.0)  # finite where it slews (1.0: any finite value)
+    slew_s = (abs(error) - band) / rate
+    on_slope = flown + direction * rate * dt_s
+    # The lag after the slew; held at 0 s where the slope is flown (so exp cannot overflow).
+    after_s = ops.where(slewing, ops.fmax(dt_s - slew_s, 0.0), dt_s)
+    settled = command - ops.where(slewing, direction * band, error) * ops.exp(-after_s / tau_s)
+    return ops.where(slewing, ops.where(dt_s <= slew_s, on_slope, settled), settled)
 
 
 @dataclass(frozen=True)

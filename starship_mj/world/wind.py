@@ -70,12 +70,53 @@ def steady_wind_north_m_s(r_up_m: Any, wind: Wind, ops: Ops = FLOAT_OPS) -> Any:
     return wind.speed_m_s * (h / wind.reference_height_m) ** wind.shear_exponent
 
 
-def gust_north_m_s(t_s: float, wind: Wind) -> float:
+def gust_north_m_s(t_s: Any, wind: Wind, ops: Ops = FLOAT_OPS) -> Any:
     """Discrete 1-cos gust (m/s, + toward north) at time ``t_s``: C1, zero outside its window."""
-    tau = (t_s - wind.gust_start_s) / wind.gust_length_s
-    if wind.gust_m_s == 0.0 or tau <= 0.0 or tau >= 1.0:
-        return 0.0
-    return 0.5 * wind.gust_m_s * (1.0 - math.cos(2.0 * math.pi * tau))
+    return one_minus_cos_gust_m_s(t_s, wind.gust_m_s, wind.gust_start_s, wind.gust_length_s, ops)
+
+
+def one_minus_cos_gust_m_s(
+    t_s: Any, gust_m_s: Any, start_s: Any, length_s: Any, ops: Ops = FLOAT_OPS
+) -> Any:
+    """``(A / 2)(1 - cos(2 pi (t - t0) / T))`` on ``t0 < t < t0 + T``, else 0 (and 0 for
+    ``A = 0``), on the physics' backend (the native flight's C is this function traced)."""
+    tau = (t_s - start_s) / length_s
+    bump = 0.5 * gust_m_s * (1.0 - ops.cos(2.0 * math.pi * tau))
+    inside = ops.where(tau <= 0.0, 0.0, ops.where(tau >= 1.0, 0.0, bump))
+    return ops.where(abs(gust_m_s) > 0.0, inside, 0.0)
+
+
+def air_velocity_m_s(
+    t_s: Any,
+    r_up_m: Any,
+    speed_m_s: Any,
+    reference_height_m: Any,
+    shear_exponent: Any,
+    gust_m_s: Any,
+    gust_start_s: Any,
+    gust_length_s: Any,
+    turbulence_up_m_s: Any,
+    turbulence_north_m_s: Any,
+    ops: Ops = FLOAT_OPS,
+) -> tuple[Any, Any]:
+    """The air velocity ``(w_up, w_north)`` (m/s) of :meth:`WindField.value` from the field's
+    numbers and the turbulence at ``t_s`` (0 without): the steady shear at ``r_up_m`` (held at
+    :data:`SHEAR_MIN_ALTITUDE_M`; 0 for a zero speed), plus the turbulence, plus the gust.
+
+    On the physics' backend: floats in the Python flight, traced for the native flight's C
+    (``starship_mj/sim/native.py``), so both read this one definition.
+    """
+    h = ops.where(r_up_m > SHEAR_MIN_ALTITUDE_M, r_up_m, SHEAR_MIN_ALTITUDE_M)
+    steady = ops.where(
+        abs(speed_m_s) > 0.0, speed_m_s * (h / reference_height_m) ** shear_exponent, 0.0
+    )
+    gust = one_minus_cos_gust_m_s(t_s, gust_m_s, gust_start_s, gust_length_s, ops)
+    return turbulence_up_m_s, steady + turbulence_north_m_s + gust
+
+
+def cubic_piece(s: Any, c3: Any, c2: Any, c1: Any, c0: Any) -> Any:
+    """One spline piece, ``((c3 s + c2) s + c1) s + c0`` at ``s`` (s) into its interval."""
+    return ((c3 * s + c2) * s + c1) * s + c0
 
 
 @dataclass(frozen=True)
@@ -293,11 +334,9 @@ class UniformSpline:
         k = int(t_s / self.dt_s)
         if k >= self._n:
             return self._last
-        s = t_s - k * self.dt_s
         if self._coeffs is None:
             self._coeffs = self._array.tolist()
-        c3, c2, c1, c0 = self._coeffs[k]
-        return ((c3 * s + c2) * s + c1) * s + c0
+        return cubic_piece(t_s - k * self.dt_s, *self._coeffs[k])
 
 
 class WindField:
@@ -356,10 +395,11 @@ class WindField:
 
         Floats in, floats out: the fast path the force callbacks call at every stage.
         """
-        h = r_up_m if r_up_m > SHEAR_MIN_ALTITUDE_M else SHEAR_MIN_ALTITUDE_M
-        w_north = self._speed * (h / self._h_ref) ** self._exponent if self._speed else 0.0
-        w_up = 0.0
+        w = self.wind
+        w_up = w_north = 0.0
         if self._u is not None and self._w is not None:
-            w_up = self._w(t_s)
-            w_north += self._u(t_s)
-        return w_up, w_north + gust_north_m_s(t_s, self.wind)
+            w_up, w_north = self._w(t_s), self._u(t_s)
+        return air_velocity_m_s(
+            t_s, r_up_m, self._speed, self._h_ref, self._exponent,
+            w.gust_m_s, w.gust_start_s, w.gust_length_s, w_up, w_north,
+        )  # fmt: skip
