@@ -134,7 +134,9 @@ def test_an_edit_of_the_actuator_and_wind_models_reaches_the_native_flight(
     native = fly(ref, scenario, "open-loop", world=world, native=True)
     _assert_same_flight(python, native)
     assert not np.array_equal(native.throttle, unedited.throttle)
-    assert not np.array_equal(native.world_arrays()["wind_m_s"], unedited.world_arrays()["wind_m_s"])
+    assert not np.array_equal(
+        native.world_arrays()["wind_m_s"], unedited.world_arrays()["wind_m_s"]
+    )
 
 
 def _counting_updates(monkeypatch):

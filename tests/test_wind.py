@@ -239,3 +239,22 @@ def test_profile_from_path_is_the_airspeed_against_the_steady_wind():
     np.testing.assert_allclose(profile.airspeed_m_s, [math.hypot(3.0, 8.0), 0.0])
     h, v = profile.at(np.array([1.0]))
     assert v[0] == 5.0  # the floor
+
+
+@pytest.mark.usefixtures("c_compiler")
+def test_the_compiled_turbulence_recursions_are_the_python_loops_bit_for_bit(monkeypatch):
+    """The filters' recursions run in C (their steps traced from the Python) where a compiler is
+    available: the realisation must be the Python loops' to the bit, on a time-varying profile."""
+    from starship_mj.world import wind as wind_module
+
+    monkeypatch.setattr(wind_module, "_COMPILED", [])  # compiled here (if not yet)
+    assert wind_module.turbulence_recursions() is not None
+    profile = AirspeedProfile(
+        np.array([0.0, 4.0, 9.0]), np.array([900.0, 300.0, 20.0]), np.array([90.0, 40.0, 3.0])
+    )
+    compiled = turbulence_samples("moderate", 11, profile, 20.0)
+    monkeypatch.setattr(wind_module, "_COMPILED", [None])  # the Python loops
+    python = turbulence_samples("moderate", 11, profile, 20.0)
+    for c, p in zip(compiled, python, strict=True):
+        assert c.view(np.int64).tolist() == p.view(np.int64).tolist()
+    assert np.std(python[2]) > 0.1  # a realisation, not zeros

@@ -18,6 +18,7 @@ Models, equations and sources: ``docs/world.md``.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -25,6 +26,9 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from starship_mj import cbuild
+from starship_mj.codegen import c_function
+from starship_mj.errors import EnvironmentFailure
 from starship_mj.physics import FLOAT_OPS, NUMPY_OPS, Ops
 from starship_mj.scenario import Wind
 
@@ -214,17 +218,41 @@ class AirspeedProfile:
         return h, np.maximum(v, AIRSPEED_FLOOR_M_S)
 
 
+def first_order_step(y: Any, a: Any, bn: Any) -> Any:
+    """One exact step of the longitudinal filter: ``y' = a y + b n``."""
+    return a * y + bn
+
+
+def second_order_step(
+    x1: Any, x2: Any, a11: Any, a12: Any, a21: Any, a22: Any, n1: Any, n2: Any
+) -> tuple[Any, Any]:
+    """One exact step of the vertical filter's scaled state: ``xi' = Phi xi + w``."""
+    return a11 * x1 + a12 * x2 + n1, a21 * x1 + a22 * x2 + n2
+
+
+def second_order_output(x1: Any, x2: Any) -> Any:
+    """The vertical filter's unit-variance output ``xi_1 / 2 + sqrt(3) xi_2 / 2``."""
+    return 0.5 * x1 + HALF_ROOT3 * x2
+
+
+HALF_ROOT3 = 0.5 * math.sqrt(3.0)
+
+
 def _unit_first_order(time_scale_s: np.ndarray, dt_s: float, noise: np.ndarray) -> np.ndarray:
     """Unit-variance Gauss-Markov samples (the longitudinal filter ``1 / (1 + T s)``), exact steps."""
     a = np.exp(-dt_s / time_scale_s)
     b = np.sqrt(1.0 - a**2)
+    bn = b * noise[:, 1]
+    y0 = float(noise[0, 0])  # start in the stationary distribution
+    compiled = turbulence_recursions()
+    if compiled is not None:
+        return compiled.first_order(a, bn, y0)
     # Python floats in the recursion: indexing NumPy arrays per step costs more than the step.
-    a_list, bn_list = a.tolist(), (b * noise[:, 1]).tolist()
-    out = [0.0] * len(a_list)
-    y = float(noise[0, 0])  # start in the stationary distribution
-    for k, (ak, bnk) in enumerate(zip(a_list, bn_list, strict=True)):
+    out = [0.0] * a.size
+    y = y0
+    for k, (ak, bnk) in enumerate(zip(a.tolist(), bn.tolist(), strict=True)):
         out[k] = y
-        y = ak * y + bnk
+        y = first_order_step(y, ak, bnk)
     return np.array(out)
 
 
@@ -253,17 +281,109 @@ def _unit_second_order(time_scale_s: np.ndarray, dt_s: float, noise: np.ndarray)
     l11 = np.sqrt(q11)
     l21 = q12 / l11
     l22 = np.sqrt(np.maximum(q22 - l21**2, 0.0))
-    # Process noise of each step, precomputed; the recursion runs on Python floats.
-    w1 = (l11 * noise[:, 2]).tolist()
-    w2 = (l21 * noise[:, 2] + l22 * noise[:, 3]).tolist()
-    rows = zip(p11.tolist(), p12.tolist(), p21.tolist(), p22.tolist(), w1, w2, strict=True)
-    half_root3 = 0.5 * math.sqrt(3.0)
-    out = [0.0] * n
+    # Process noise of each step, precomputed; the recursion runs in C or on Python floats.
+    w1 = l11 * noise[:, 2]
+    w2 = l21 * noise[:, 2] + l22 * noise[:, 3]
     x1, x2 = float(noise[0, 0]), float(noise[0, 1])
-    for k, (a11, a12, a21, a22, n1, n2) in enumerate(rows):
-        out[k] = 0.5 * x1 + half_root3 * x2
-        x1, x2 = a11 * x1 + a12 * x2 + n1, a21 * x1 + a22 * x2 + n2
+    compiled = turbulence_recursions()
+    if compiled is not None:
+        return compiled.second_order(np.column_stack([p11, p12, p21, p22, w1, w2]), x1, x2)
+    columns = (p11, p12, p21, p22, w1, w2)
+    rows = zip(*(c.tolist() for c in columns), strict=True)
+    out = [0.0] * n
+    for k, row in enumerate(rows):
+        out[k] = second_order_output(x1, x2)
+        x1, x2 = second_order_step(x1, x2, *row)
     return np.array(out)
+
+
+class _Recursions:
+    """The turbulence filters' recursions compiled: the loops over the steps in C, each step
+    :func:`first_order_step`, :func:`second_order_step` and :func:`second_order_output` traced
+    (:func:`~starship_mj.codegen.c_function`), so the floats are the Python loops' bit for bit
+    (``tests/test_wind.py``) at ~1/50 of their cost."""
+
+    def __init__(self, library: ctypes.CDLL) -> None:
+        double_p = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
+        self._first = library.sm_first_order_run
+        self._first.argtypes = [double_p, double_p, ctypes.c_long, ctypes.c_double, double_p]
+        self._second = library.sm_second_order_run
+        self._second.argtypes = [
+            double_p,
+            ctypes.c_long,
+            ctypes.c_double,
+            ctypes.c_double,
+            double_p,
+        ]
+        self._first.restype = self._second.restype = None
+
+    def first_order(self, a: np.ndarray, bn: np.ndarray, y0: float) -> np.ndarray:
+        a, bn = np.ascontiguousarray(a, float), np.ascontiguousarray(bn, float)
+        out = np.empty(a.size)
+        self._first(a, bn, a.size, y0, out)
+        return out
+
+    def second_order(self, rows: np.ndarray, x1: float, x2: float) -> np.ndarray:
+        rows = np.ascontiguousarray(rows, float)
+        out = np.empty(rows.shape[0])
+        self._second(rows, rows.shape[0], x1, x2, out)
+        return out
+
+
+def recursion_source() -> str:
+    """The C of :class:`_Recursions`: the traced steps and the loops that call them."""
+    steps = (
+        c_function("sm_first_order_step", lambda *a: first_order_step(*a[:-1]),
+                   ("y", "a", "bn"), ("y_next",)),
+        c_function("sm_second_order_step", lambda *a: second_order_step(*a[:-1]),
+                   ("x1", "x2", "a11", "a12", "a21", "a22", "n1", "n2"), ("y1", "y2")),
+        c_function("sm_second_order_output", lambda *a: second_order_output(*a[:-1]),
+                   ("x1", "x2"), ("y",)),
+    )  # fmt: skip
+    return "#include <math.h>\n" + "".join(steps) + _RECURSION_LOOPS
+
+
+# The loops (bookkeeping: which row feeds which step), in the Python loops' order.
+_RECURSION_LOOPS = r"""
+void sm_first_order_run(const double* a, const double* bn, long n, double y, double* out) {
+    for (long k = 0; k < n; k++) {
+        out[k] = y;
+        y = sm_first_order_step(y, a[k], bn[k]);
+    }
+}
+
+void sm_second_order_run(const double* rows, long n, double x1, double x2, double* out) {
+    double next[2];
+    for (long k = 0; k < n; k++) {
+        const double* r = rows + 6 * k;
+        out[k] = sm_second_order_output(x1, x2);
+        sm_second_order_step(x1, x2, r[0], r[1], r[2], r[3], r[4], r[5], next);
+        x1 = next[0];
+        x2 = next[1];
+    }
+}
+"""
+# Where the compiled recursions are cached (default ~/.cache/starship-mj/native: the flights').
+CACHE_ENV = "STARSHIP_MJ_NATIVE_CACHE"
+_COMPILED: list[_Recursions | None] = []
+
+
+def turbulence_recursions() -> _Recursions | None:
+    """The compiled recursions, or None where no compiled code runs (no compiler,
+    ``STARSHIP_MJ_NO_NATIVE``): the Python loops then compute the same floats."""
+    if cbuild.disabled():
+        return None
+    if not _COMPILED:
+        compiled = None
+        if cbuild.can_compile():
+            try:
+                folder = cbuild.cache_folder(CACHE_ENV, "native")
+                path = cbuild.build(recursion_source(), "turbulence", folder, ("-lm",))
+                compiled = _Recursions(ctypes.CDLL(str(path)))
+            except (OSError, EnvironmentFailure):
+                compiled = None
+        _COMPILED.append(compiled)
+    return _COMPILED[0]
 
 
 def turbulence_samples(
