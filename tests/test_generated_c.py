@@ -22,8 +22,10 @@ import pytest
 from starship_mj import cbuild
 from starship_mj.physics import FLOAT_OPS
 from starship_mj.sim import native
+from starship_mj.sim.actuator_aware import window_bounds
 from starship_mj.sim.callback import HELD_ARGS, SATURATION_ARGS, held_command, saturated_command
 from starship_mj.world import actuators as actuator_models
+from starship_mj.world import sensors as sensor_models
 from starship_mj.world import wind as wind_models
 from starship_mj.world.actuators import RATE_LIMIT_LAG_S, ActuatorChannel
 
@@ -36,6 +38,8 @@ GENERATED = {
     "sm_cubic_piece": (len(native._CUBIC_ARGS), 1),
     "sm_held_command": (len(HELD_ARGS), 2),
     "sm_saturated_command": (len(SATURATION_ARGS), 2),
+    "sm_window_bounds": (len(native._WINDOW_ARGS), 2),
+    "sm_reading": (len(native._READING_ARGS), 1),
 }
 N_DRAWS = 2000  # random inputs per function (each branch of each switch is taken many times)
 
@@ -206,3 +210,15 @@ def test_an_edit_of_the_python_models_reaches_the_c(tmp_path, monkeypatch):
     python = wind_models.air_velocity_m_s(*wind)
     assert _bits(after["sm_air_velocity"](*wind)) == _bits(python)
     assert after["sm_air_velocity"](*wind) != before["sm_air_velocity"](*wind)
+
+
+def test_the_window_and_the_reading_in_c_are_the_python_bit_for_bit(tmp_path):
+    models = _callable_models(tmp_path)
+    rng = np.random.default_rng(9)
+    for _ in range(N_DRAWS):
+        window = tuple(float(v) for v in rng.uniform(0.0, 1.0, 4))
+        python = window_bounds(*window)
+        assert _bits(models["sm_window_bounds"](*window)) == _bits(python)
+        reading_args = tuple(float(v) for v in rng.normal(0.0, 3.0, 4))
+        python = sensor_models.reading(*reading_args)
+        assert _bits(models["sm_reading"](*reading_args)) == _bits([python])

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -312,8 +313,7 @@ class ActuatorMemory:
         if math.isinf(rate) or tau == 0.0:
             return -math.inf, math.inf
         y = self.flown.value(t_s + self.plant.latency_s)[j]
-        span = rate * (tau + self.plant.period_s)
-        return y - span, y + span
+        return window_bounds(y, rate, tau, self.plant.period_s)
 
     def issue(self, t_s: float, command: Sequence[float]) -> None:
         """Record the command issued at ``t_s``."""
@@ -321,6 +321,13 @@ class ActuatorMemory:
         self.flown.command(t_s, c)
         if self.history:
             self.history = [c, *self.history[:-1]]
+
+
+def window_bounds(flown_ahead: Any, rate_max: Any, lag_s: Any, period_s: Any) -> tuple[Any, Any]:
+    """The rate window around ``flown_ahead`` (the flown value where the command takes effect):
+    ``y -+ rate_max (tau + T)`` (traced into the native flight's C, ``sm_window_bounds``)."""
+    span = rate_max * (lag_s + period_s)
+    return flown_ahead - span, flown_ahead + span
 
 
 def rate_cost(

@@ -48,6 +48,7 @@ from starship_mj.errors import EnvironmentFailure
 from starship_mj.fingerprint import IdentityCache
 from starship_mj.layout import N_STATES
 from starship_mj.physics import VehicleParams, initial_extra_states
+from starship_mj.sim import actuator_aware
 from starship_mj.sim.callback import (
     _RK4_WEIGHTS,
     HELD_ARGS,
@@ -79,6 +80,7 @@ from starship_mj.sim.tracking import (
     terminal_law,
 )
 from starship_mj.world import actuators as actuator_models
+from starship_mj.world import sensors as sensor_models
 from starship_mj.world import wind as wind_models
 from starship_mj.world.actuators import TIME_EPS_S, FlownActuators
 from starship_mj.world.wind import WindField
@@ -444,9 +446,7 @@ static void sm_rate_window(SmFlight* f, double t, int j, double* out) {
     }
     double ahead[2];
     sm_memory_value(f, t + f->pl_latency, ahead);
-    double span = f->pl_rate[j] * (f->pl_lag[j] + f->pl_period);
-    out[0] = ahead[j] - span;
-    out[1] = ahead[j] + span;
+    sm_window_bounds(ahead[j], f->pl_rate[j], f->pl_lag[j], f->pl_period, out);
 }
 
 /* tracking.TrackingController.update behind the actuators before the switch: TerminalDescent.due's
@@ -547,7 +547,7 @@ static long sm_navigate(SmFlight* f, long k, const double* x) {
     arg[u0] = f->issued[0];
     arg[u0 + 1] = f->issued[1];
     if (f->nav_mass_on) arg[u0 + 2] = f->nav_mass;
-    for (int i = 0; i < 6; i++) arg[z0 + i] = (x[i] + f->sens_bias[i]) + f->sens_scale[i] * e[i];
+    for (int i = 0; i < 6; i++) arg[z0 + i] = sm_reading(x[i], f->sens_bias[i], f->sens_scale[i], e[i]);
     ((sm_casadi_fn)f->ekf_fn)((const double**)f->ekf_args, (double**)f->ekf_ress,
                               (long long*)f->ekf_iw, (double*)f->ekf_w, 0);
     for (long i = 0; i < f->ekf_nres; i++)
@@ -779,13 +779,16 @@ def model_sources() -> str:
     Python (:func:`~starship_mj.codegen.c_function`): the actuators' lag
     (:func:`~starship_mj.world.actuators.lag_advance`), the wind
     (:func:`~starship_mj.world.wind.air_velocity_m_s`, :func:`~starship_mj.world.wind.cubic_piece`)
-    and the stage command (:func:`~starship_mj.sim.callback.held_command`,
-    :func:`~starship_mj.sim.callback.saturated_command`). What stays hand-written around them
+    the stage command (:func:`~starship_mj.sim.callback.held_command`,
+    :func:`~starship_mj.sim.callback.saturated_command`), the rate window
+    (:func:`~starship_mj.sim.actuator_aware.window_bounds`) and the sensors' reading
+    (:func:`~starship_mj.world.sensors.reading`). What stays hand-written around them
     is bookkeeping (table lookups, pieces, buffers): ``docs/architecture.md``."""
     pair = ("out_0", "out_1")
     # Looked up in their modules when the text is made: the text is the Python of the moment.
     lag, air = actuator_models.lag_advance, wind_models.air_velocity_m_s
     cubic = wind_models.cubic_piece
+    window, reading = actuator_aware.window_bounds, sensor_models.reading
     return "".join(
         (
             c_function("sm_lag_advance", lag, _LAG_ARGS, ("flown_next",)),
@@ -793,6 +796,8 @@ def model_sources() -> str:
             c_function("sm_cubic_piece", lambda *a: cubic(*a[:-1]), _CUBIC_ARGS, ("value",)),
             c_function("sm_held_command", lambda *a: held_command(*a[:-1]), HELD_ARGS, pair),
             c_function("sm_saturated_command", saturated_command, SATURATION_ARGS, pair),
+            c_function("sm_window_bounds", lambda *a: window(*a[:-1]), _WINDOW_ARGS, pair),
+            c_function("sm_reading", lambda *a: reading(*a[:-1]), _READING_ARGS, ("z",)),
         )
     )
 
@@ -801,6 +806,8 @@ _LAG_ARGS = ("flown", "command", "dt_s", "rate_max", "tau_s")
 _AIR_ARGS = ("t", "up", "speed", "h_ref", "exponent", "gust", "gust_start", "gust_length",
              "turb_up", "turb_north")  # fmt: skip
 _CUBIC_ARGS = ("s", "c3", "c2", "c1", "c0")
+_WINDOW_ARGS = ("flown_ahead", "rate_max", "lag_s", "period_s")
+_READING_ARGS = ("x", "bias", "sigma", "e")
 
 
 def _law_source() -> str:

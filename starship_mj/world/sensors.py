@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -143,6 +144,14 @@ class SensorSuite:
 
     def measure(self, k: int, state: np.ndarray, leg_height_m: float = math.nan) -> Measurement:
         """Sample ``k`` of the true ``state`` (shape (6,), :data:`CHANNELS`) and leg height (m)."""
-        e = self._sigma * self.noise(k)
-        z = np.asarray(state, dtype=float)[BASE_SLICE] + self._bias + e[:N_CHANNELS]
-        return Measurement(k, k * self.model.period_s, z, float(leg_height_m) + float(e[-1]))
+        e = self.noise(k)
+        x = np.asarray(state, dtype=float)[BASE_SLICE]
+        z = reading(x, self._bias, self._sigma[:N_CHANNELS], e[:N_CHANNELS])
+        leg = float(leg_height_m) + float(self._sigma[-1] * e[-1])
+        return Measurement(k, k * self.model.period_s, z, leg)
+
+
+def reading(true_value: Any, bias: Any, sigma: Any, unit_noise: Any) -> Any:
+    """A sensor's reading of ``true_value``: ``(x + bias) + sigma e`` (floats or arrays alike;
+    traced into the native flight's C, ``sm_reading``)."""
+    return (true_value + bias) + sigma * unit_noise
