@@ -222,3 +222,24 @@ def test_the_window_and_the_reading_in_c_are_the_python_bit_for_bit(tmp_path):
         reading_args = tuple(float(v) for v in rng.normal(0.0, 3.0, 4))
         python = sensor_models.reading(*reading_args)
         assert _bits(models["sm_reading"](*reading_args)) == _bits([python])
+
+
+def test_the_lowest_point_in_c_is_the_python_lowest_point_bit_for_bit(tmp_path, monkeypatch):
+    """The outline's lowest point is generated per number of points; called through its
+    address as the C loop calls it, on outlines of 1 to 12 points and every attitude."""
+    from starship_mj.sim.model import lowest_point_m
+
+    monkeypatch.setenv(native.CACHE_ENV, str(tmp_path))
+    rng = np.random.default_rng(10)
+    lowest = ctypes.CFUNCTYPE(
+        None, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double)
+    )
+    for n in range(1, 13):
+        fn = lowest(native._lowest_function(n))
+        for _ in range(100):
+            points = [tuple(float(v) for v in rng.uniform(-25.0, 25.0, 2)) for _ in range(n)]
+            up, phi = float(rng.uniform(-5.0, 500.0)), float(rng.uniform(-4.0, 4.0))
+            flat = [up, phi, *(v for p in points for v in p)]
+            out = ctypes.c_double()
+            fn((ctypes.c_double * len(flat))(*flat), ctypes.byref(out))
+            assert _bits([out.value]) == _bits([lowest_point_m(up, phi, points)])

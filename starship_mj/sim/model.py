@@ -22,13 +22,14 @@ import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from starship_mj.fingerprint import ContentCache
 from starship_mj.geometry import VehicleGeometry
-from starship_mj.physics import VehicleParams
+from starship_mj.physics import FLOAT_OPS, Ops, VehicleParams
 from starship_mj.vehicle_spec import (
     JOINT_NAMES,
     VEHICLE_BODY,
@@ -274,10 +275,19 @@ def profile_points(
     return tuple((float(x), float(z)) for x, z in pts)
 
 
-def lowest_point_m(up_m: float, phi: float, points: Sequence[tuple[float, float]]) -> float:
-    """World altitude (m) of the lowest of ``points`` (from :func:`profile_points`)."""
-    s, c = math.sin(phi), math.cos(phi)
-    return up_m + min([z * c - x * s for x, z in points])  # a list: ~2x cheaper than a generator
+def lowest_point_m(
+    up_m: Any, phi: Any, points: Sequence[tuple[Any, Any]], ops: Ops = FLOAT_OPS
+) -> Any:
+    """World altitude (m) of the lowest of ``points`` (from :func:`profile_points`).
+
+    On the physics' backend: the native flight's C is this function traced for the outline's
+    number of points (``starship_mj/sim/native.py``).
+    """
+    s, c = ops.sin(phi), ops.cos(phi)
+    heights = [z * c - x * s for x, z in points]  # a list: ~2x cheaper than a generator
+    if ops is FLOAT_OPS:  # min of the list is the fold of Python's min, in one call
+        return up_m + min(heights)
+    return up_m + functools.reduce(ops.fmin, heights)
 
 
 @dataclass(frozen=True)

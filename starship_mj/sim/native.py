@@ -49,6 +49,7 @@ from starship_mj.fingerprint import IdentityCache
 from starship_mj.layout import N_STATES
 from starship_mj.physics import VehicleParams, initial_extra_states
 from starship_mj.sim import actuator_aware
+from starship_mj.sim import model as model_geometry
 from starship_mj.sim.callback import (
     _RK4_WEIGHTS,
     HELD_ARGS,
@@ -116,12 +117,13 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("z", _D * _MAX_EXTRA), ("k", _D * (4 * _MAX_EXTRA)), ("k_prev", _D * _MAX_EXTRA),
     # the stepping loop (StepLoop)
     ("states", _P), ("commands", _P), ("mass", _P), ("contact_radius", _D), ("margin", _D),
-    ("n_hull", _L), ("hull", _D * (2 * _MAX_HULL)), ("flags_far", _L), ("flags_near", _L),
+    ("n_hull", _L), ("hull", _D * (2 * _MAX_HULL)), ("hull_fn", _P), ("flags_far", _L),
+    ("flags_near", _L),
     ("contact_off", _L), ("dry_mass", _D), ("engine_out", _L), ("k_now", _L),
     # the tracking law before its terminal switch (TrackingController.update); law = 0: Python's
     ("law", _L), ("law_sub", _L), ("law_n", _L), ("law_kt", _P), ("law_kg", _P), ("law_ref", _P),
     ("law_period", _D), ("law_switch_h", _D), ("law_t_switch", _D),
-    ("n_foot", _L), ("foot", _D * (2 * _MAX_HULL)),
+    ("n_foot", _L), ("foot", _D * (2 * _MAX_HULL)), ("foot_fn", _P),
     # its terminal descent (TerminalDescent.command on the nominal vehicle); terminal = 0: Python's
     ("terminal", _L), ("since_k", _L), ("PN", _P), ("final_north", _D), ("k_lat", _D * 4),
     ("gim_max", _D), ("thr_lo", _D), ("thr_hi", _D), ("descent_gain", _D), ("touchdown_speed", _D),
@@ -330,16 +332,22 @@ void sm_forward(const mjModel* m, mjData* d, SmFlight* f) {
     f->stage = 0;
 }
 
-/* model.lowest_point_m over n (x, z) points */
-static double sm_lowest_of(const double* pts, long n, double up, double phi) {
-    double s = sin(phi), c = cos(phi);
-    double low = pts[1] * c - pts[0] * s;
-    for (long i = 1; i < n; i++) low = sm_min(low, pts[2 * i + 1] * c - pts[2 * i] * s);
-    return up + low;
+/* model.lowest_point_m over n (x, z) points: the generated function of n points (fn) */
+static double sm_lowest_of(const void* fn, const double* pts, long n, double up, double phi) {
+    double in[2 + 2 * MAX_HULL], low;
+    in[0] = up;
+    in[1] = phi;
+    for (long i = 0; i < 2 * n; i++) in[2 + i] = pts[i];
+    ((void (*)(const double*, double*))fn)(in, &low);
+    return low;
 }
 
 static double sm_lowest(SmFlight* f, double up, double phi) {
-    return sm_lowest_of(f->hull, f->n_hull, up, phi);
+    return sm_lowest_of(f->hull_fn, f->hull, f->n_hull, up, phi);
+}
+
+static double sm_foot_height(SmFlight* f, double up, double phi) {
+    return sm_lowest_of(f->foot_fn, f->foot, f->n_foot, up, phi);
 }
 
 /* tracking.TrackingController.update before the switch: the leg height the replay measures
@@ -364,7 +372,7 @@ static void sm_terminal(SmFlight* f, double height, const double* x) {
 
 static long sm_feedback(SmFlight* f, long k, double t, const mjData* d) {
     const double x[6] = {d->qpos[1], d->qpos[0], d->qvel[1], d->qvel[0], d->qpos[2], d->qvel[2]};
-    double height = sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
+    double height = sm_foot_height(f, x[0], x[4]);
     if (f->since_k >= 0) { sm_terminal(f, height, x); return 0; }
     if (f->since_k == LATCHED_IN_PYTHON) { f->law = 0; return 1; }
     if (height <= f->law_switch_h || t > f->law_t_switch) {
@@ -557,7 +565,7 @@ static long sm_navigate(SmFlight* f, long k, const double* x) {
     const double* sigma = res + f->ekf_nres - f->ekf_n;
     for (int i = 0; i < 6; i++) { f->est[i] = arg[i]; f->est_sigma[i] = sigma[i]; }
     if (f->nav_bias_on) { f->est_bias = arg[6]; f->est_bias_sigma = sigma[6]; f->aw_b = arg[6]; }
-    f->est_leg = sm_lowest_of(f->foot, f->n_foot, f->est[0], f->est[4]);
+    f->est_leg = sm_foot_height(f, f->est[0], f->est[4]);
     f->nav_k = k;
     return 0;
 }
@@ -571,7 +579,7 @@ static long sm_world_events(SmFlight* f, long k, double t, const mjData* d) {
     if (f->seg_n >= f->seg_cap || (f->law == 2 && f->mem_n >= f->mem_cap)) return 1;
     if (f->law == 2) {
         const double* seen = f->nav ? f->est : x;
-        double height = f->nav ? f->est_leg : sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
+        double height = f->nav ? f->est_leg : sm_foot_height(f, x[0], x[4]);
         if (sm_aware(f, k, t, seen, height)) return 1;
     }
     sm_issue(f, k / f->law_sub, t);
@@ -752,6 +760,7 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
         "MAX_EXTRA": _MAX_EXTRA,
         "MAX_Z": _MAX_Z,
         "MAX_HISTORY": _MAX_HISTORY,
+        "MAX_HULL": _MAX_HULL,
         "TIME_EPS": repr(TIME_EPS_S),
         "RAD_TO_DEG": repr(180.0 / math.pi),  # math.degrees multiplies by it
         "W0": repr(_RK4_WEIGHTS[0]),
@@ -1032,6 +1041,33 @@ def _compile_terminal(terminal: TerminalDescent) -> int:
     names, lines = terminal_behind_actuators_lines(terminal)
     outs = ("throttle", "gimbal", "mass_next")
     return _compile_law(names, lines, "sm_terminal_aware", outs, "terminal")
+
+
+def lowest_lines(n_points: int) -> tuple[list[str], list[str]]:
+    """``(input names, lines)``: :func:`~starship_mj.sim.model.lowest_point_m` traced for
+    ``n_points`` points; inputs ``up, phi, x0, z0, x1, ...``, output ``low``."""
+    names = ["up", "phi", *(f"{a}{i}" for i in range(n_points) for a in ("x", "z"))]
+
+    def lowest(up: Any, phi: Any, *rest: Any) -> Any:
+        *flat, ops = rest
+        points = list(zip(flat[0::2], flat[1::2], strict=True))
+        return (model_geometry.lowest_point_m(up, phi, points, ops),)
+
+    return names, trace(lowest, names, ("low",))
+
+
+_LOWEST: dict[int, int] = {}  # by number of points: the compiled function's address
+
+
+def _lowest_function(n_points: int) -> int:
+    """The address of the lowest point of ``n_points`` points (:func:`lowest_lines` in C)."""
+    address = _LOWEST.get(n_points)
+    if address is None:
+        if not 0 < n_points <= _MAX_HULL:
+            raise ValueError(f"native flight: {n_points} outline points (1 to {_MAX_HULL})")
+        names, lines = lowest_lines(n_points)
+        address = _LOWEST[n_points] = _compile_law(names, lines, "sm_lowest", ("low",), "lowest")
+    return address
 
 
 _LIBS: dict[str, ctypes.CDLL] = {}  # by source text
@@ -1371,6 +1407,7 @@ class NativeHandle:
         f.n_hull = len(loop.hull_points)
         for i, (x, z) in enumerate(loop.hull_points):
             f.hull[2 * i], f.hull[2 * i + 1] = x, z
+        f.hull_fn = _lowest_function(f.n_hull)
         f.flags_far, f.flags_near = loop.flags_far, loop.flags_near
 
     def _push(self) -> None:
@@ -1451,12 +1488,17 @@ class NativeHandle:
         )
         f.law_switch_h = g.switch_height_m
         f.law_t_switch = g.t_final_s - g.control_period_s - 1e-9  # TerminalDescent.due's bound
-        f.n_foot = len(foot_points)
-        for i, (x, z) in enumerate(foot_points):
-            f.foot[2 * i], f.foot[2 * i + 1] = x, z
+        self._set_feet(foot_points)
         f.law, f.since_k, f.terminal = 1, -1, int(self._terminal_in_c(controller))
         self._law = controller
         return True
+
+    def _set_feet(self, foot_points: Sequence[tuple[float, float]]) -> None:
+        f = self.flight
+        f.n_foot = len(foot_points)
+        for i, (x, z) in enumerate(foot_points):
+            f.foot[2 * i], f.foot[2 * i + 1] = x, z
+        f.foot_fn = _lowest_function(f.n_foot)
 
     def _terminal_in_c(self, controller: TrackingController) -> bool:
         """Set up ``sm_terminal`` when the terminal law is the plain one: no wind trim, no
@@ -1535,9 +1577,7 @@ class NativeHandle:
         f.issued_rows = loop.issued.ctypes.data
         f.law_sub = steps_per_control
         f.nav_k = f.ev_k = -1  # Python runs the first instant's events
-        f.n_foot = len(foot_points)
-        for i, (x, z) in enumerate(foot_points):
-            f.foot[2 * i], f.foot[2 * i + 1] = x, z
+        self._set_feet(foot_points)
         self._world = _WorldInC(self, controller, world, aware)
         if aware:
             self._set_aware(controller, n_events)
