@@ -23,7 +23,15 @@ from starship_mj import cbuild
 from starship_mj.physics import FLOAT_OPS
 from starship_mj.sim import native
 from starship_mj.sim.actuator_aware import window_bounds
-from starship_mj.sim.callback import HELD_ARGS, SATURATION_ARGS, held_command, saturated_command
+from starship_mj.sim.callback import (
+    HELD_ARGS,
+    SATURATION_ARGS,
+    contact_reach_m,
+    held_command,
+    rk4_increment,
+    saturated_command,
+    settling_energy,
+)
 from starship_mj.world import actuators as actuator_models
 from starship_mj.world import sensors as sensor_models
 from starship_mj.world import wind as wind_models
@@ -40,6 +48,9 @@ GENERATED = {
     "sm_saturated_command": (len(SATURATION_ARGS), 2),
     "sm_window_bounds": (len(native._WINDOW_ARGS), 2),
     "sm_reading": (len(native._READING_ARGS), 1),
+    "sm_rk4_increment": (len(native._RK4_ARGS), 1),
+    "sm_contact_reach": (len(native._REACH_ARGS), 1),
+    "sm_settling_energy": (len(native._ENERGY_ARGS), 1),
 }
 N_DRAWS = 2000  # random inputs per function (each branch of each switch is taken many times)
 
@@ -243,3 +254,17 @@ def test_the_lowest_point_in_c_is_the_python_lowest_point_bit_for_bit(tmp_path, 
             out = ctypes.c_double()
             fn((ctypes.c_double * len(flat))(*flat), ctypes.byref(out))
             assert _bits([out.value]) == _bits([lowest_point_m(up, phi, points)])
+
+
+def test_the_step_loops_arithmetic_in_c_is_the_python_bit_for_bit(tmp_path):
+    """The RK4 combination of the extra states, the collision switch's reach and the settling
+    energy (callback.rk4_increment, contact_reach_m, settling_energy)."""
+    models = _callable_models(tmp_path)
+    rng = np.random.default_rng(11)
+    for _ in range(N_DRAWS):
+        k = tuple(float(v) for v in rng.normal(-300.0, 50.0, 4))
+        assert _bits(models["sm_rk4_increment"](*k)) == _bits([rk4_increment(*k)])
+        reach = tuple(float(v) for v in rng.normal(0.0, 10.0, 5))
+        assert _bits(models["sm_contact_reach"](*reach)) == _bits([contact_reach_m(*reach)])
+        energy = tuple(float(v) for v in rng.normal(0.0, 10.0, 7))
+        assert _bits(models["sm_settling_energy"](*energy)) == _bits([settling_energy(*energy)])

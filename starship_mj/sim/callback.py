@@ -114,7 +114,7 @@ class ExtraStates:
         if self.stage == len(_RK4_NODES):
             dt = self.dt
             for j in range(len(self.z)):
-                incr = sum(w * k[j] for w, k in zip(_RK4_WEIGHTS, self.k, strict=True))
+                incr = rk4_increment(*(k[j] for k in self.k))
                 self.z[j] = self.z[j] + dt * incr
         elif self.stage == 1:
             for j in range(len(self.z)):
@@ -122,6 +122,28 @@ class ExtraStates:
         elif self.stage:
             raise RuntimeError(f"{self.stage} force-callback calls in one step (expected 1 or 4)")
         self.stage = 0
+
+
+def rk4_increment(k0: Any, k1: Any, k2: Any, k3: Any) -> Any:
+    """RK4's weighted slope ``sum(w_s k_s)`` of the four stages' derivatives (the step is
+    ``z + dt * increment``)."""
+    return sum(w * k for w, k in zip(_RK4_WEIGHTS, (k0, k1, k2, k3), strict=True))
+
+
+def contact_reach_m(v_up: Any, omega: Any, radius_m: Any, dt_s: Any, margin_m: Any) -> Any:
+    """How far (m) the outline can move toward the ground within one step: contacts are
+    detected when the vehicle is nearer than that (the collision switch of
+    :meth:`CallbackHandle.run`)."""
+    return (abs(v_up) + abs(omega) * radius_m) * dt_s + margin_m
+
+
+def settling_energy(
+    v_north: Any, v_up: Any, omega: Any, up: Any, radius_sq: Any, g_acc: Any, feet_depth_m: Any
+) -> Any:
+    """Energy per unit mass (J/kg) above rest on the feet while settling (:class:`SettleLoop`):
+    ``(v^2 + radius_sq omega^2) / 2 + g (up - feet_depth)``."""
+    kinetic = 0.5 * (v_north * v_north + v_up * v_up + radius_sq * omega * omega)
+    return kinetic + g_acc * (up - feet_depth_m)
 
 
 # What :meth:`CallbackHandle.run` stopped on: the last step asked for, the dry mass, a contact,
@@ -245,7 +267,7 @@ class CallbackHandle:
                 loop.mass_kg[k] = extra.z[0]
             if actuators is not None:
                 actuators.begin_step(t)
-            reach = (abs(v_up) + abs(omega) * radius) * dt + loop.margin_m
+            reach = contact_reach_m(v_up, omega, radius, dt, loop.margin_m)
             far = up - radius > reach or lowest_point_m(up, phi, loop.hull_points) > reach
             if far != loop.contact_off:
                 model.opt.disableflags = loop.flags_far if far else loop.flags_near
@@ -293,8 +315,9 @@ class CallbackHandle:
                 s.hull_hit = bool(s.is_hull[data.contact.geom[: data.ncon]].any())
             if s.stop_when_decided:
                 v_north, v_up, omega = qvel.tolist()
-                energy = 0.5 * (v_north * v_north + v_up * v_up + s.radius_sq * omega * omega)
-                energy += s.g_acc * (float(qpos[1]) - s.feet_depth_m)
+                energy = settling_energy(
+                    v_north, v_up, omega, float(qpos[1]), s.radius_sq, s.g_acc, s.feet_depth_m
+                )
                 rest = rest + 1 if energy < s.e_max else 0
         return k
 

@@ -51,7 +51,6 @@ from starship_mj.physics import VehicleParams, initial_extra_states
 from starship_mj.sim import actuator_aware
 from starship_mj.sim import model as model_geometry
 from starship_mj.sim.callback import (
-    _RK4_WEIGHTS,
     HELD_ARGS,
     SATURATION_ARGS,
     STEP_CONTACT,
@@ -65,11 +64,14 @@ from starship_mj.sim.callback import (
     WindAt,
     _extra_names,
     _generalised_force_lines,
+    contact_reach_m,
     force_callback,
     force_function,
     held_command,
     parameter_vector,
+    rk4_increment,
     saturated_command,
+    settling_energy,
 )
 from starship_mj.sim.flight_world import ActuatorControl, Navigation
 from starship_mj.sim.tracking import (
@@ -305,11 +307,8 @@ static long sm_advance(SmFlight* f) {
     long s = f->stage;
     if (s == 4) {
         for (long j = 0; j < f->n_extra; j++) {
-            double incr = 0.0;
-            incr += W0 * f->k[j];
-            incr += W1 * f->k[MAX_EXTRA + j];
-            incr += W2 * f->k[2 * MAX_EXTRA + j];
-            incr += W3 * f->k[3 * MAX_EXTRA + j];
+            double incr = sm_rk4_increment(f->k[j], f->k[MAX_EXTRA + j], f->k[2 * MAX_EXTRA + j],
+                                           f->k[3 * MAX_EXTRA + j]);
             f->z[j] = f->z[j] + f->dt * incr;
         }
     } else if (s == 1) {
@@ -629,7 +628,7 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
         row[3] = d->qvel[0]; row[4] = v_up; row[5] = omega;
         if (f->n_extra) ((double*)f->mass)[k] = f->z[0];
         if (f->act) sm_begin_step(f, t);
-        double reach = (fabs(v_up) + fabs(omega) * radius) * dt + f->margin;
+        double reach = sm_contact_reach(v_up, omega, radius, dt, f->margin);
         long far = (up - radius > reach) || (sm_lowest(f, up, phi) > reach);
         if (far != f->contact_off) {
             m->opt.disableflags = (int)(far ? f->flags_far : f->flags_near);
@@ -681,9 +680,8 @@ long sm_settle(mjModel* m, mjData* d, SmFlight* f, long k) {
                 if (is_hull[d->contact[c].geom[0]] || is_hull[d->contact[c].geom[1]]) f->hull_hit = 1;
         }
         if (f->stop_decided) {
-            double v_north = d->qvel[0], v_up = d->qvel[1], omega = d->qvel[2];
-            double energy = 0.5 * (v_north * v_north + v_up * v_up + f->radius_sq * omega * omega);
-            energy += f->g_acc * (d->qpos[1] - f->feet_l);
+            double energy = sm_settling_energy(d->qvel[0], d->qvel[1], d->qvel[2], d->qpos[1],
+                                               f->radius_sq, f->g_acc, f->feet_l);
             rest = energy < f->e_max ? rest + 1 : 0;
         }
     }
@@ -763,10 +761,6 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
         "MAX_HULL": _MAX_HULL,
         "TIME_EPS": repr(TIME_EPS_S),
         "RAD_TO_DEG": repr(180.0 / math.pi),  # math.degrees multiplies by it
-        "W0": repr(_RK4_WEIGHTS[0]),
-        "W1": repr(_RK4_WEIGHTS[1]),
-        "W2": repr(_RK4_WEIGHTS[2]),
-        "W3": repr(_RK4_WEIGHTS[3]),
         "STEP_DONE": STEP_DONE,
         "STEP_DRY": STEP_DRY,
         "STEP_CONTACT": STEP_CONTACT,
@@ -807,6 +801,13 @@ def model_sources() -> str:
             c_function("sm_saturated_command", saturated_command, SATURATION_ARGS, pair),
             c_function("sm_window_bounds", lambda *a: window(*a[:-1]), _WINDOW_ARGS, pair),
             c_function("sm_reading", lambda *a: reading(*a[:-1]), _READING_ARGS, ("z",)),
+            c_function("sm_rk4_increment", lambda *a: rk4_increment(*a[:-1]), _RK4_ARGS, ("i",)),
+            c_function(
+                "sm_contact_reach", lambda *a: contact_reach_m(*a[:-1]), _REACH_ARGS, ("r",)
+            ),
+            c_function(
+                "sm_settling_energy", lambda *a: settling_energy(*a[:-1]), _ENERGY_ARGS, ("e",)
+            ),
         )
     )
 
@@ -817,6 +818,9 @@ _AIR_ARGS = ("t", "up", "speed", "h_ref", "exponent", "gust", "gust_start", "gus
 _CUBIC_ARGS = ("s", "c3", "c2", "c1", "c0")
 _WINDOW_ARGS = ("flown_ahead", "rate_max", "lag_s", "period_s")
 _READING_ARGS = ("x", "bias", "sigma", "e")
+_RK4_ARGS = ("k0", "k1", "k2", "k3")
+_REACH_ARGS = ("v_up", "omega", "radius", "dt", "margin")
+_ENERGY_ARGS = ("v_north", "v_up", "omega", "up", "radius_sq", "g_acc", "feet_depth")
 
 
 def _law_source() -> str:
