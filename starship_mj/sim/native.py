@@ -9,11 +9,13 @@ writes the same computations as C and hands MuJoCo a C function pointer
   parameters (``P[i]``, :func:`~starship_mj.sim.callback.parameter_vector`), so one compiled
   library serves every dispersed vehicle whose parameter tests decide alike (the generated text
   is the cache key);
-- the stage control (:class:`~starship_mj.sim.callback.StageControl`), the actuators' closed form
-  (:class:`~starship_mj.world.actuators.ActuatorChannel.advance` on the piece in effect), the
-  wind (:meth:`~starship_mj.world.wind.WindField.value`: shear, spline turbulence, 1-cos gust)
-  and the extra states' RK4 (:class:`~starship_mj.sim.callback.ExtraStates`), each line for line
-  the Python arithmetic, in the same order;
+- the world's models and the loop's arithmetic, generated from their Python too
+  (:func:`model_sources`: the actuators' lag, the wind, the stage command, the rate window, the
+  sensors' reading, the extra states' RK4, the collision reach, the settling energy; and the
+  outline's lowest point per number of points), each written once on
+  :class:`~starship_mj.physics.Ops` so it traces; the C around them is bookkeeping (table
+  lookups, actuator pieces, buffers: ``docs/architecture.md``, "Generated C, and what stays
+  hand-written");
 - the powered-flight steps between two Python events (control or sensor instants):
   record, collision switch, ``mj_step``, clock, stop at a ground contact or at the dry mass.
 
