@@ -461,3 +461,23 @@ def test_terminal_profile_aims_at_a_requested_touchdown_speed(scenario):
     assert terminal_touchdown_speed_m_s(scenario) == TOUCHDOWN_SPEED_M_S  # [final] v_up = 0
     faster = dataclasses.replace(scenario, final=dataclasses.replace(scenario.final, v_up_m_s=-1.2))
     assert terminal_touchdown_speed_m_s(faster) == 1.2
+
+
+def test_a_lent_flight_model_flies_as_a_fresh_copy(seed_solution):
+    """A case's flights share one model (sim.model.flight_model): the second gets the first's
+    back with its options set again (the settling phase switched the integrator), and flies
+    exactly as on a fresh copy."""
+    from starship_mj.sim import model as model_module
+
+    ref, scenario = seed_solution.trajectory, seed_solution.scenario
+    first = fly(ref, scenario, "tracking")
+    lent = model_module._SCRATCH.lent[1]
+    assert lent.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # left by settling
+    again = fly(ref, scenario, "tracking")
+    assert model_module._SCRATCH.lent[1] is lent
+    model_module._SCRATCH.lent = None  # the next flight copies afresh
+    fresh = fly(ref, scenario, "tracking")
+    assert model_module._SCRATCH.lent[1] is not lent
+    for flight in (again, fresh):
+        for name in ("time_s", "qpos", "qvel", "throttle", "gimbal_rad"):
+            np.testing.assert_array_equal(getattr(flight, name), getattr(first, name), name)

@@ -34,7 +34,7 @@ import mujoco
 import numpy as np
 
 from starship_mj.codegen import compile_function, compile_source, indent, trace, trace_with_params
-from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.fingerprint import ContentCache, IdentityCache, content_hash
 from starship_mj.physics import (
     BASE_LAYOUT,
     CALM_WIND_M_S,
@@ -459,11 +459,16 @@ def float_wrench(
         fn: FloatWrench = compile_function("float_wrench", args, lines, ", ".join(outs))
         return fn
 
-    # The tracking law builds one per flight for the same nominal vehicle: ~1 ms of tracing.
-    return _FLOAT_WRENCHES.get(content_hash(params, float(cm_offset_m), bool(wind)), make)
+    def by_content() -> FloatWrench:
+        return _FLOAT_WRENCHES.get(content_hash(params, float(cm_offset_m), bool(wind)), make)
+
+    # The tracking law builds one per flight for the same nominal vehicle: ~1 ms of tracing,
+    # and ~0.4 ms to hash its content (a campaign's flights share the one params object).
+    return _WRENCHES_BY_OBJECT.get((params,), by_content, (float(cm_offset_m), bool(wind)))
 
 
 _FLOAT_WRENCHES: ContentCache[FloatWrench] = ContentCache(8)
+_WRENCHES_BY_OBJECT: IdentityCache[FloatWrench] = IdentityCache(8)
 
 
 def held_command(w: Any, ff_throttle: Any, ff_gimbal: Any, c_throttle: Any, c_gimbal: Any) -> Any:

@@ -105,6 +105,50 @@ def load_model(
     return dispersed.__copy__()  # the caller's own (a flight toggles its options)
 
 
+def flight_model(
+    geometry: VehicleGeometry,
+    params: VehicleParams,
+    timestep_s: float = DEFAULT_TIMESTEP_S,
+    cm_offset_m: float = 0.0,
+) -> mujoco.MjModel:
+    """:func:`load_model`'s model for one flight on this thread, lent instead of copied.
+
+    A campaign case flies one vehicle in every mode: the second flight gets the first one's
+    model back with every option (``model.opt``, which a flight toggles) set again from the
+    dispersed model, instead of a ~0.5 ms copy. Valid until the next call on this thread; the
+    flight may change ``model.opt`` only (``tests/test_sim.py`` flies both ways).
+    """
+    dispersed = _dispersed_model(
+        geometry,
+        float(params.gravity_m_s2),
+        float(timestep_s),
+        float(params.mass_kg),
+        float(params.pitch_inertia_kg_m2),
+        float(cm_offset_m),
+    )
+    lent = getattr(_SCRATCH, "lent", None)
+    if lent is not None and lent[0] is dispersed:
+        model: mujoco.MjModel = lent[1]
+        for name in _option_names(dispersed.opt):
+            setattr(model.opt, name, getattr(dispersed.opt, name))
+        return model
+    model = dispersed.__copy__()
+    _SCRATCH.lent = (dispersed, model)
+    return model
+
+
+def _option_names(option: mujoco.MjOption) -> tuple[str, ...]:
+    """The settable fields of an ``MjOption`` (every one a flight could change)."""
+    if not _OPTION_NAMES:
+        kind = type(option)
+        names = (n for n in dir(kind) if not n.startswith("_"))
+        _OPTION_NAMES.extend(n for n in names if isinstance(getattr(kind, n, None), property))
+    return tuple(_OPTION_NAMES)
+
+
+_OPTION_NAMES: list[str] = []
+
+
 # A campaign case flies one dispersed vehicle in every mode: its model is edited once and copied
 # for each flight (a copy is ~0.5 ms, the edit and mj_setConst as much again).
 @functools.lru_cache(maxsize=4)

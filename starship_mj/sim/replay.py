@@ -76,9 +76,9 @@ from starship_mj.sim.flight_world import (
 from starship_mj.sim.model import (
     DEFAULT_TIMESTEP_S,
     VehicleOutline,
+    flight_model,
     fresh_data,
     geom_index,
-    load_model,
     lowest_point_m,
     qpos_qvel_to_state,
     state_to_qpos_qvel,
@@ -691,11 +691,11 @@ def _design_controller(
 def _build_vehicle(
     scenario: Scenario, flown: VehicleParams, dt: float, cm_offset_m: float
 ) -> _Vehicle:
-    """Stage 1: the flown vehicle's MuJoCo model, built from the scenario's geometry (a fresh
-    copy: the flight toggles its options)."""
+    """Stage 1: the flown vehicle's MuJoCo model, built from the scenario's geometry (lent to
+    this flight, its options set afresh: the flight toggles them)."""
     if cm_offset_m:
         flown = dataclasses.replace(flown, cm_to_gimbal_m=flown.cm_to_gimbal_m + cm_offset_m)
-    model = load_model(scenario.vehicle.geometry, flown, dt, cm_offset_m)
+    model = flight_model(scenario.vehicle.geometry, flown, dt, cm_offset_m)
     return _Vehicle(
         model=model,
         data=fresh_data(model),
