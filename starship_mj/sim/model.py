@@ -94,7 +94,15 @@ def load_model(
         stays at the CM (so ``qpos`` is still the CM), the geometry moves ``-cm_offset_m`` along
         the body axis: feet end up ``cm_to_gimbal_m + cm_offset_m`` below the CM.
     """
-    dispersed = _dispersed_model(
+    dispersed = _dispersed_for(geometry, params, timestep_s, cm_offset_m)
+    return dispersed.__copy__()  # the caller's own (a flight toggles its options)
+
+
+def _dispersed_for(
+    geometry: VehicleGeometry, params: VehicleParams, timestep_s: float, cm_offset_m: float
+) -> mujoco.MjModel:
+    """:func:`_dispersed_model` of the flown vehicle's numbers."""
+    return _dispersed_model(
         geometry,
         float(params.gravity_m_s2),
         float(timestep_s),
@@ -102,7 +110,6 @@ def load_model(
         float(params.pitch_inertia_kg_m2),
         float(cm_offset_m),
     )
-    return dispersed.__copy__()  # the caller's own (a flight toggles its options)
 
 
 def flight_model(
@@ -118,14 +125,7 @@ def flight_model(
     dispersed model, instead of a ~0.5 ms copy. Valid until the next call on this thread; the
     flight may change ``model.opt`` only (``tests/test_sim.py`` flies both ways).
     """
-    dispersed = _dispersed_model(
-        geometry,
-        float(params.gravity_m_s2),
-        float(timestep_s),
-        float(params.mass_kg),
-        float(params.pitch_inertia_kg_m2),
-        float(cm_offset_m),
-    )
+    dispersed = _dispersed_for(geometry, params, timestep_s, cm_offset_m)
     lent = getattr(_SCRATCH, "lent", None)
     if lent is not None and lent[0] is dispersed:
         model: mujoco.MjModel = lent[1]
