@@ -32,6 +32,7 @@ from starship_mj.sim.callback import (
     saturated_command,
     settling_energy,
 )
+from starship_mj.sim.flight_world import planned_mass_after
 from starship_mj.world import actuators as actuator_models
 from starship_mj.world import sensors as sensor_models
 from starship_mj.world import wind as wind_models
@@ -48,6 +49,7 @@ GENERATED = {
     "sm_saturated_command": (len(SATURATION_ARGS), 2),
     "sm_window_bounds": (len(native._WINDOW_ARGS), 2),
     "sm_reading": (len(native._READING_ARGS), 1),
+    "sm_mass_after": (len(native._MASS_ARGS), 1),
     "sm_rk4_increment": (len(native._RK4_ARGS), 1),
     "sm_contact_reach": (len(native._REACH_ARGS), 1),
     "sm_settling_energy": (len(native._ENERGY_ARGS), 1),
@@ -257,8 +259,9 @@ def test_the_lowest_point_in_c_is_the_python_lowest_point_bit_for_bit(tmp_path, 
 
 
 def test_the_step_loops_arithmetic_in_c_is_the_python_bit_for_bit(tmp_path):
-    """The RK4 combination of the extra states, the collision switch's reach and the settling
-    energy (callback.rk4_increment, contact_reach_m, settling_energy)."""
+    """The RK4 combination of the extra states, the collision switch's reach, the settling
+    energy (callback.rk4_increment, contact_reach_m, settling_energy) and the filter's planned
+    mass (flight_world.planned_mass_after)."""
     models = _callable_models(tmp_path)
     rng = np.random.default_rng(11)
     for _ in range(N_DRAWS):
@@ -268,3 +271,5 @@ def test_the_step_loops_arithmetic_in_c_is_the_python_bit_for_bit(tmp_path):
         assert _bits(models["sm_contact_reach"](*reach)) == _bits([contact_reach_m(*reach)])
         energy = tuple(float(v) for v in rng.normal(0.0, 10.0, 7))
         assert _bits(models["sm_settling_energy"](*energy)) == _bits([settling_energy(*energy)])
+        mass = (float(rng.uniform(5e4, 1e5)), float(rng.uniform(100.0, 600.0)), *rng.random(2))
+        assert _bits(models["sm_mass_after"](*mass)) == _bits([planned_mass_after(*mass)])

@@ -208,7 +208,9 @@ class Navigation:
                 ekf.predict(command)
             else:
                 ekf.predict((command[0], command[1], self.mass_kg))
-                self.mass_kg -= self._mass_flow_kg_s * command[0] * self.suite.model.period_s
+                self.mass_kg = planned_mass_after(
+                    self.mass_kg, self._mass_flow_kg_s, command[0], self.suite.model.period_s
+                )
         ekf.update(m.z)
         full = ekf.x.tolist()
         x = full[BASE_SLICE]
@@ -228,6 +230,12 @@ class Navigation:
         if ekf is None or ekf.x.size <= len(self.estimate) + extra:
             return None
         return float(ekf.x[-1])
+
+
+def planned_mass_after(mass_kg: Any, flow_kg_s: Any, throttle: Any, period_s: Any) -> Any:
+    """The filter's planned mass one sensor period on, the throttle held: ``m - m' T`` (traced
+    into the native flight's C, ``sm_mass_after``)."""
+    return mass_kg - flow_kg_s * throttle * period_s
 
 
 @dataclass

@@ -75,7 +75,7 @@ from starship_mj.sim.callback import (
     saturated_command,
     settling_energy,
 )
-from starship_mj.sim.flight_world import ActuatorControl, Navigation
+from starship_mj.sim.flight_world import ActuatorControl, Navigation, planned_mass_after
 from starship_mj.sim.tracking import (
     DescentLaw,
     TerminalDescent,
@@ -562,7 +562,8 @@ static long sm_navigate(SmFlight* f, long k, const double* x) {
     for (long i = 0; i < f->ekf_nres; i++)
         if (!isfinite(res[i])) return 1;
     for (long i = 0; i < f->ekf_nstate; i++) arg[i] = res[i];
-    if (f->nav_mass_on) f->nav_mass -= f->nav_flow * f->issued[0] * f->nav_period;
+    if (f->nav_mass_on)
+        f->nav_mass = sm_mass_after(f->nav_mass, f->nav_flow, f->issued[0], f->nav_period);
     const double* sigma = res + f->ekf_nres - f->ekf_n;
     for (int i = 0; i < 6; i++) { f->est[i] = arg[i]; f->est_sigma[i] = sigma[i]; }
     if (f->nav_bias_on) { f->est_bias = arg[6]; f->est_bias_sigma = sigma[6]; f->aw_b = arg[6]; }
@@ -787,7 +788,10 @@ def model_sources() -> str:
     the stage command (:func:`~starship_mj.sim.callback.held_command`,
     :func:`~starship_mj.sim.callback.saturated_command`), the rate window
     (:func:`~starship_mj.sim.actuator_aware.window_bounds`) and the sensors' reading
-    (:func:`~starship_mj.world.sensors.reading`). What stays hand-written around them
+    (:func:`~starship_mj.world.sensors.reading`), the filter's planned mass
+    (:func:`~starship_mj.sim.flight_world.planned_mass_after`), the step loop's arithmetic
+    (:func:`~starship_mj.sim.callback.rk4_increment`, ``contact_reach_m``,
+    ``settling_energy``). What stays hand-written around them
     is bookkeeping (table lookups, pieces, buffers): ``docs/architecture.md``."""
     pair = ("out_0", "out_1")
     # Looked up in their modules when the text is made: the text is the Python of the moment.
@@ -803,6 +807,7 @@ def model_sources() -> str:
             c_function("sm_saturated_command", saturated_command, SATURATION_ARGS, pair),
             c_function("sm_window_bounds", lambda *a: window(*a[:-1]), _WINDOW_ARGS, pair),
             c_function("sm_reading", lambda *a: reading(*a[:-1]), _READING_ARGS, ("z",)),
+            c_function("sm_mass_after", lambda *a: planned_mass_after(*a[:-1]), _MASS_ARGS, ("m",)),
             c_function("sm_rk4_increment", lambda *a: rk4_increment(*a[:-1]), _RK4_ARGS, ("i",)),
             c_function(
                 "sm_contact_reach", lambda *a: contact_reach_m(*a[:-1]), _REACH_ARGS, ("r",)
@@ -821,6 +826,7 @@ _CUBIC_ARGS = ("s", "c3", "c2", "c1", "c0")
 _WINDOW_ARGS = ("flown_ahead", "rate_max", "lag_s", "period_s")
 _READING_ARGS = ("x", "bias", "sigma", "e")
 _RK4_ARGS = ("k0", "k1", "k2", "k3")
+_MASS_ARGS = ("mass", "flow", "throttle", "period")
 _REACH_ARGS = ("v_up", "omega", "radius", "dt", "margin")
 _ENERGY_ARGS = ("v_north", "v_up", "omega", "up", "radius_sq", "g_acc", "feet_depth")
 
