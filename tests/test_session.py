@@ -1,11 +1,15 @@
 """The BLAS threads of the CLI and of the test session (starship_mj/cli.py one_blas_thread,
-tests/blas_threads.py; docs/reliability.md, "BLAS threads")."""
+tests/blas_threads.py; docs/reliability.md, "BLAS threads"), and the session's command."""
 
 from __future__ import annotations
 
 import os
+import re
+import shlex
 import subprocess
 import sys
+import tomllib
+from pathlib import Path
 
 import blas_threads
 import pytest
@@ -45,3 +49,23 @@ def test_a_command_runs_one_blas_thread_unless_the_user_chose():
         assert _threads_after_numpy(rule=False) > 1
         # ... and a user's own setting stands.
         assert _threads_after_numpy(rule=True, OPENBLAS_NUM_THREADS="2") > 1
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_ci_runs_the_readmes_test_command():
+    """The README's test command and .ci/run's pytest arguments are the same (docs/reliability.md,
+    "The test suite"): CI checks what a user runs."""
+    readme = (ROOT / "README.md").read_text()
+    commands = re.findall(r"\.venv/bin/python -m pytest([^\n`]*)\n", readme)
+    assert len(commands) == 1, commands
+    ci = re.search(r"^pytest_args=\(([^)]*)\)$", (ROOT / ".ci" / "run").read_text(), re.M)
+    assert ci is not None
+    assert shlex.split(commands[0]) == shlex.split(ci.group(1))
+    # The README's command needs pytest-xdist, which the extra it installs must name.
+    assert "-n" in shlex.split(commands[0])
+    test_extra = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"
+    ]["test"]
+    assert any(req.startswith("pytest-xdist") for req in test_extra)
