@@ -7,6 +7,7 @@ Skipped with a reason when Chromium or chromedriver is missing, unless
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -76,9 +77,11 @@ def test_slider_drag_redraws_the_landing(browser: Browser, viewer: ViewerThread)
 
     # Two changes at once (as a fast drag): the first cycle's flight is dropped before it runs,
     # so three jobs run (two solves, one flight) instead of four, and the second change is flown.
-    # The test holds the server's job slot until the page has dropped that flight: else, on a
-    # loaded machine, the server may start the flight before the hang-up reaches it.
+    # The test holds the server's job slot until the page has dropped that flight and the
+    # hang-up has reached the server's socket: else, on a loaded machine, the server may start
+    # the flight before the browser's network process has closed its connection.
     jobs, cycles = viewer.session.jobs_run, browser.execute(PAGE_STATE)["cycles"]
+    hung_up = viewer.hung_up_connections()
     assert viewer.session._job.acquire(timeout=FIRST_DRAW_TIMEOUT_S)
     try:
         browser.execute(
@@ -87,6 +90,10 @@ def test_slider_drag_redraws_the_landing(browser: Browser, viewer: ViewerThread)
             "  el.value = String(v); el.dispatchEvent(new Event('input', {bubbles: true})); }"
         )
         browser.wait_for("return viewer.busy && viewer.pending;", FIRST_DRAW_TIMEOUT_S)
+        end = time.monotonic() + FIRST_DRAW_TIMEOUT_S
+        while viewer.hung_up_connections() <= hung_up:
+            assert time.monotonic() < end, "the dropped flight's connection never closed"
+            time.sleep(0.02)
     finally:
         viewer.session._job.release()
     browser.wait_for(

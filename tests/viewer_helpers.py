@@ -43,6 +43,10 @@ ELEMENT_KEY = "element-6066-11e4-a52e-4f735466cecf"
 REQUIRE_BROWSER_ENV = "STARSHIP_MJ_REQUIRE_BROWSER"
 
 
+# /proc/net/tcp's state code of a connection whose peer has closed it (the kernel's TCP_CLOSE_WAIT).
+TCP_CLOSE_WAIT = "08"
+
+
 class ViewerThread:
     """A viewer server on a free loopback port, served by a daemon thread."""
 
@@ -52,6 +56,20 @@ class ViewerThread:
         self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
         self.thread.start()
         self.url = self.httpd.url.rstrip("/")
+
+    def hung_up_connections(self) -> int:
+        """How many of the server's connections the client has closed while the server still
+        holds them (TCP CLOSE_WAIT on the server's port): a fetch the page aborted, seen by the
+        server's socket. Read from /proc/net/tcp (Linux; the server listens on IPv4 loopback)."""
+        port = self.httpd.server_address[1]
+        count = 0
+        with open("/proc/net/tcp") as table:
+            next(table)  # header
+            for line in table:
+                local, state = line.split()[1], line.split()[3]
+                if int(local.rpartition(":")[2], 16) == port and state == TCP_CLOSE_WAIT:
+                    count += 1
+        return count
 
     def close(self) -> None:
         self.httpd.shutdown()
