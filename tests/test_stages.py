@@ -75,14 +75,15 @@ def _stage(command: str, folder: Path, name: str, *extra: str) -> tuple[str, lis
 def test_two_stages_run_at_once_and_report_in_their_order(tmp_path):
     stages = [_stage("write", tmp_path, n) for n in ("a", "b", "c")]
     results: list[StageResult] = []
-    t0 = time.perf_counter()
     assert run_two_at_a_time(stages, _parser(), 2, 4, results) == 0
-    wall = time.perf_counter() - t0
     assert [r.name for r in results] == ["a", "b", "c"]
     assert all(r.status == "ok" and r.seconds >= STAGE_S for r in results)
-    (a0, a1), (b0, b1) = _span(tmp_path, "a"), _span(tmp_path, "b")
-    assert a0 < b1 and b0 < a1  # a and b ran at the same time
-    assert wall < sum(r.seconds for r in results)  # which is the point
+    (a0, a1), (b0, b1), (c0, _) = (_span(tmp_path, n) for n in ("a", "b", "c"))
+    # a and b ran at the same time (the point: their overlap is the time saved), and c only once
+    # one of them had ended (two at a time, not three). Read from the stages' own clocks, not
+    # from the wall time of the whole call, which a loaded machine's process starts inflate.
+    assert a0 < b1 and b0 < a1
+    assert c0 >= min(a1, b1)
     files = read_manifest(tmp_path)["files"]  # type: ignore[index]
     assert {"a.json", "b.json", "c.json"} <= set(files)
 
