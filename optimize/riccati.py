@@ -1,0 +1,150 @@
+"""A Riccati solve of stage-structured KKT systems, in C (``optimize/riccati_kkt.c``).
+
+The Newton step of an interior-point method on the stage-ordered transcription
+(:mod:`optimize.stages`) is the equality-constrained QP of ``riccati_kkt.c``'s header: stage
+blocks ``z_k = [x_k; u_k]``, dynamics rows ``x_{k+1} = A_k x_k + B_k u_k + b_k``, per-stage
+equality rows ``C_k x_k + D_k u_k + e_k = 0`` (the interior collocation rows, fixed variables),
+and the barrier terms (bound diagonals, inequality rows ``G_k`` with weights). Its cost is linear
+in the number of stages; the derivation is in ``docs/optimize.md`` ("A solver of our own").
+
+The C source is built once through :func:`starship_mj.cbuild.build` (content-hashed, cached in
+the solvers' folder :func:`optimize.compiled.cache_dir`, atomic).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from optimize.compiled import cache_dir
+from starship_mj.cbuild import build
+
+SOURCE = Path(__file__).with_name("riccati_kkt.c")
+# Rank test of the pivoted QR that splits a stage's rows (relative to its largest column, and
+# absolute): rows whose remaining norm is below it are passed back to the previous stage.
+RANK_RTOL = 1e-11
+RANK_ATOL = 1e-13
+
+
+class NotPositiveDefinite(ArithmeticError):
+    """A stage's reduced Hessian is not positive definite (wrong inertia: regularise more)."""
+
+    def __init__(self, stage: int) -> None:
+        super().__init__(f"reduced Hessian of stage {stage} is not positive definite")
+        self.stage = stage
+
+
+@dataclass(frozen=True)
+class StageShape:
+    """Sizes of stages ``0..N`` (each an int array of length ``N + 1``).
+
+    ``nx``: states, ``nu``: controls, ``ne``: equality rows, ``ni``: inequality rows of the
+    barrier (``G_k``); ``nx[k + 1]`` rows of dynamics leave stage ``k < N``.
+    """
+
+    nx: np.ndarray
+    nu: np.ndarray
+    ne: np.ndarray
+    ni: np.ndarray
+
+    @classmethod
+    def of(cls, nx: Any, nu: Any, ne: Any, ni: Any) -> StageShape:
+        as_int = lambda v: np.ascontiguousarray(v, dtype=np.int32)  # noqa: E731
+        return cls(as_int(nx), as_int(nu), as_int(ne), as_int(ni))
+
+    @property
+    def n_stages(self) -> int:
+        """N + 1."""
+        return int(self.nx.size)
+
+    @property
+    def nz(self) -> np.ndarray:
+        return self.nx + self.nu
+
+    def sizes(self) -> dict[str, int]:
+        """Lengths of the flat arrays :func:`solve_kkt` takes (column-major blocks, stage order)."""
+        nz, nxn = self.nz.astype(int), self.nx[1:].astype(int)
+        return {
+            "H": int(np.sum(nz * nz)),
+            "g": int(np.sum(nz)),
+            "AB": int(np.sum(nxn * nz[:-1])),
+            "b": int(np.sum(nxn)),
+            "CD": int(np.sum(self.ne * nz)),
+            "e": int(np.sum(self.ne)),
+            "GI": int(np.sum(self.ni * nz)),
+            "sig": int(np.sum(self.ni)),
+        }
+
+
+@cache
+def _library() -> Any:
+    lib = ctypes.CDLL(str(build(SOURCE.read_text(), "riccati_kkt", cache_dir(), link=("-lm",))))
+    dp = ctypes.POINTER(ctypes.c_double)
+    ip = ctypes.POINTER(ctypes.c_int)
+    lib.ric_solve.restype = ctypes.c_int
+    lib.ric_solve.argtypes = [ctypes.c_int, ip, ip, ip, ip, *[dp] * 9, *[ctypes.c_double] * 3]
+    lib.ric_solve.argtypes += [dp, dp, dp]
+    return lib
+
+
+def _ptr(a: np.ndarray, ctype: Any) -> Any:
+    return a.ctypes.data_as(ctypes.POINTER(ctype))
+
+
+def solve_kkt(
+    shape: StageShape,
+    blocks: dict[str, np.ndarray],
+    delta: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Solve the stage QP; returns ``(z, pi, mu)``: the stage blocks, the dynamics multipliers
+    (``sum nx[1:]``) and the equality rows' (``sum ne``), signs as in ``riccati_kkt.c``.
+
+    ``blocks``: flat float64 arrays ``H, g, AB, b, CD, e, GI, sig, diag`` of the lengths
+    :meth:`StageShape.sizes` gives (``diag`` as ``g``); ``delta`` is added to every Hessian
+    diagonal. Raises :class:`NotPositiveDefinite` on a wrong inertia.
+    """
+    sizes = shape.sizes()
+    arrays = {}
+    for name in ("H", "g", "AB", "b", "CD", "e", "GI", "sig", "diag"):
+        a = np.ascontiguousarray(blocks[name], dtype=np.float64)
+        want = sizes["g" if name == "diag" else name]
+        if a.size != want:
+            raise ValueError(f"{name} has {a.size} entries, the stage shape needs {want}")
+        arrays[name] = a
+    z = np.empty(sizes["g"])
+    pi = np.empty(sizes["b"])
+    mu = np.empty(sizes["e"])
+    return _call(shape, arrays, delta, z, pi, mu)
+
+
+def _call(
+    shape: StageShape,
+    arrays: dict[str, np.ndarray],
+    delta: float,
+    z: np.ndarray,
+    pi: np.ndarray,
+    mu: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    c_int, c_double = ctypes.c_int, ctypes.c_double
+    status = _library().ric_solve(
+        shape.n_stages - 1,
+        *[_ptr(getattr(shape, n), c_int) for n in ("nx", "nu", "ne", "ni")],
+        *[_ptr(arrays[n], c_double) for n in ("H", "g", "AB", "b", "CD", "e", "GI", "sig")],
+        _ptr(arrays["diag"], c_double),
+        delta,
+        RANK_RTOL,
+        RANK_ATOL,
+        _ptr(z, c_double),
+        _ptr(pi, c_double),
+        _ptr(mu, c_double),
+    )
+    if status == -1:
+        raise MemoryError("the Riccati solve could not allocate its workspace")
+    if status > 0:
+        raise NotPositiveDefinite(status - 1)
+    return z, pi, mu
