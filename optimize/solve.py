@@ -20,6 +20,7 @@ from optimize.problem import (
 )
 from optimize.refine import aligned_lengths, switch_times
 from optimize.solution import Solution
+from optimize.riccati_nlp import build_riccati_nlp, riccati_options
 from optimize.stages import build_fatrop_nlp
 from optimize.transcription import (
     DEFAULT_DEGREE,
@@ -86,7 +87,7 @@ TUNNELS = "Plan_Tunnels_Below_Ground"
 # IPOPT statuses after which another initial guess cannot help (limits, user errors).
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
 # The NLP solvers `solve --solver` accepts.
-SOLVERS = ("ipopt", "fatrop")
+SOLVERS = ("ipopt", "fatrop", "riccati")
 # FATROP's initial barrier parameter from a warm start. Its barrier update is monotone only, so
 # a start near the optimum pays for every decade above the final one: measured on the seed's
 # refined solve and four moved warm starts, 1e-7 takes 24 / 10, 9, 10, 15 iterations against
@@ -292,7 +293,7 @@ def solve(
     # With the IPOPT fallback to come, FATROP skips the elastic guess and the homotopy: IPOPT runs
     # its own, from the cold guesses up, and is the more robust of the two on hard starts
     # (docs/optimize.md).
-    fatrop_first = solver == "fatrop" and fatrop_fallback
+    fatrop_first = solver in ("fatrop", "riccati") and fatrop_fallback
     for fallback, wanted in ((_elastic_rescue, elastic_guess), (_altitude_homotopy, homotopy)):
         # [solver] max_cpu_s bounds these too: each gets what the call has left.
         left_s = scenario.solver.max_cpu_s - solution.solve_cpu_s
@@ -351,6 +352,8 @@ def _built(
     if solver == "fatrop":
         fopts = fatrop_options(opts)
         return build_fatrop_nlp(model, mesh, scaling, problem, fatrop_options=fopts)
+    if solver == "riccati":
+        return build_riccati_nlp(model, mesh, scaling, problem, options=riccati_options(opts))
     return build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
 
 

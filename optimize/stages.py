@@ -207,29 +207,12 @@ def stage_nlp(
     n_cone = 2 if glide_slope else 0
     offs = _ipopt_row_offsets(mesh, layout, n_hull, n_cone, rate_limited)
 
-    xs, us = np.array(scaling.state), np.array(scaling.control)
-    f_point = point_dynamics(model)
-    hull = dataclasses.replace(
-        model.params, ref_length_m=problem.hull_length_m, ref_diameter_m=problem.hull_diameter_m
-    )
     sym: Any = ca.SX if STAGE_SYMBOLICS == "sx" else ca.MX
     g_parts: list[Any] = []
     cost: Any = 0
     par = sym.sym("p", len(PARAM_NAMES) + n_seg)
     fixed = par[: len(PARAM_NAMES)]
-    point = _PointTerms(
-        f_point,
-        xs,
-        us,
-        scaling,
-        hull,
-        ground_clearance,
-        glide_slope,
-        problem.approach,
-        problem.pad_cost,
-    )
-    stage_funs = {d: _stage_function(d, point, n_x, limited) for d in set(sizes)}
-    end_fun = _end_function(point, n_x)
+    stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
 
     # Variable offsets and the IPOPT <-> stage maps of the primal vector.
     n_u = [N_CONTROLS * d + n_st * (d - 1) for d in sizes]
@@ -341,6 +324,33 @@ def stage_nlp(
         ubg=np.where(rows.eq, 0.0, np.inf),
     )
     return {"x": w, "p": par, "f": cost, "g": g}, maps
+
+
+def stage_functions(
+    model: PlanModel, mesh: Mesh, scaling: Scaling, problem: NLPProblem
+) -> tuple[dict[int, Any], Any]:
+    """The SX stage functions of :func:`stage_nlp`, one per segment size ``d``
+    (``(x_j, u_j, x_{j+1}, fixed parameters, segment length, segment start) -> (gap, path,
+    cost)``), and the final state's ``(x_N, fixed parameters) -> path rows``."""
+    rate_limited = problem.limits(model)
+    limited = [k for k in range(N_CONTROLS) if rate_limited[k]]
+    n_x = model.layout.size + 1 + len(limited)
+    hull = dataclasses.replace(
+        model.params, ref_length_m=problem.hull_length_m, ref_diameter_m=problem.hull_diameter_m
+    )
+    point = _PointTerms(
+        point_dynamics(model),
+        np.array(scaling.state),
+        np.array(scaling.control),
+        scaling,
+        hull,
+        problem.ground_clearance,
+        problem.glide_slope,
+        problem.approach,
+        problem.pad_cost,
+    )
+    sizes = {int(d) for d in mesh.segment_sizes}
+    return {d: _stage_function(d, point, n_x, limited) for d in sizes}, _end_function(point, n_x)
 
 
 def _mapped_stages(

@@ -1,0 +1,458 @@
+"""A primal-dual interior-point method whose Newton steps are Riccati solves over the stages.
+
+The NLP is the stage-ordered transcription (:mod:`optimize.stages`) with its rows split into
+equalities ``c_E(w) = 0`` and inequalities ``c_I(w) >= 0`` (slacks ``s``), and variable bounds.
+The method follows IPOPT's (Wächter and Biegler 2006; ``docs/optimize.md``, "A solver of our
+own"): the barrier problem for a monotone sequence of ``mu``, a primal-dual Newton step with the
+bound and slack multipliers eliminated, the fraction-to-the-boundary rule, a filter line search
+on (constraint violation, barrier objective), IPOPT's inertia correction (raise ``delta_w`` until
+every stage's reduced Hessian is positive definite) and its scaled convergence test. Fixed
+variables (``lbx == ubx``) become unit rows of their stage, which the Riccati solve eliminates
+(``x_0``) or passes back through the dynamics (the fixed final state).
+
+:class:`RiccatiSolver` is called like a CasADi ``nlpsol`` on the stage layout
+(``solver(p=, x0=, lbx=, ubx=, lbg=, ubg=)`` then ``solver.stats()``), so
+:meth:`optimize.stages.StageMaps.call` runs it as it runs FATROP.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sps
+
+from optimize.riccati import NotPositiveDefinite, solve_kkt
+from optimize.stage_blocks import StageBlocks
+
+# IPOPT's defaults (its options of the same names).
+KAPPA_EPS = 10.0  # barrier_tol_factor
+KAPPA_MU = 0.2  # mu_linear_decrease_factor
+THETA_MU = 1.5  # mu_superlinear_decrease_power
+TAU_MIN = 0.99  # tau_min (fraction to the boundary)
+S_MAX = 100.0  # s_max (scaling of the optimality error)
+KAPPA_SIGMA = 1e10  # kappa_sigma (bound multipliers kept near mu / slack)
+BOUND_RELAX = 1e-8  # bound_relax_factor
+# Filter line search (Wächter and Biegler 2006, section 2.3).
+GAMMA_THETA, GAMMA_PHI, DELTA_SWITCH = 1e-5, 1e-8, 1.0
+S_THETA, S_PHI, ETA_PHI, GAMMA_ALPHA = 1.1, 2.3, 1e-8, 0.05
+# Inertia correction (first_hessian_perturbation, perturb_dec_fact, perturb_inc_fact(_first)).
+DELTA_W0, KAPPA_W_MINUS, KAPPA_W_PLUS, KAPPA_W_PLUS_FIRST = 1e-4, 1.0 / 3.0, 8.0, 100.0
+DELTA_W_MIN, DELTA_W_MAX = 1e-20, 1e40
+
+
+@dataclass(frozen=True)
+class IPMOptions:
+    """tol: IPOPT's scaled optimality error; mu_init and bound_push: as IPOPT's (a warm start
+    uses small ones, and then starts the bound multipliers on the central path)."""
+
+    tol: float = 1e-8
+    max_iter: int = 3000
+    mu_init: float = 0.1
+    bound_push: float = 1e-2
+    bound_frac: float = 1e-2
+    warm: bool = False
+    max_cpu_s: float = math.inf
+    print_level: int = 0
+
+
+@dataclass
+class _Point:
+    """Primal-dual iterate: variables, slacks, equality multipliers, bound and slack ones."""
+
+    w: np.ndarray
+    s: np.ndarray
+    y: np.ndarray  # (n_g,): equality rows' multipliers (inequality entries unused)
+    zl: np.ndarray
+    zu: np.ndarray
+    v: np.ndarray
+
+
+class _Problem:
+    """One call's data: blocks, parameters, relaxed bounds and their masks, the row gathers."""
+
+    def __init__(self, blocks: StageBlocks, par: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+        self.blocks, self.par = blocks, par
+        self.fixed = np.isfinite(lo) & (lo == hi)
+        self.has_l = np.isfinite(lo) & ~self.fixed
+        self.has_u = np.isfinite(hi) & ~self.fixed
+        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(np.isfinite(lo), lo, 0.0)))
+        self.lo = np.where(self.has_l, lo - relax, lo)
+        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(np.isfinite(hi), hi, 0.0)))
+        self.hi = np.where(self.has_u, hi + relax, hi)
+        self.fixed_value = lo[self.fixed]
+        self.shape, self.gat, self.fixed_vars = blocks.gathers(self.fixed)
+        self.eq, self.ineq = blocks.eq, blocks.ineq_rows
+        self._rows_of_mu(blocks)
+        self._ineq_pattern(blocks)
+
+    def _rows_of_mu(self, blocks: StageBlocks) -> None:
+        """Where each entry of the Riccati's ``mu`` goes: a path equality row, or a fixed
+        variable; and the index of every ``e`` entry in ``[g, 0]``."""
+        to_row, to_var, e_src = [], [], []
+        fixed_at = 0
+        for k in range(self.shape.n_stages):
+            first = blocks.row0[k] + (blocks.n_x if k < self.shape.n_stages - 1 else 0)
+            n_eqp = int(blocks.n_eq_path[k])
+            rows = list(range(first, first + n_eqp))
+            n_fix = int(self.shape.ne[k]) - n_eqp
+            to_row += rows + [-1] * n_fix
+            to_var += [-1] * n_eqp + list(self.fixed_vars[fixed_at : fixed_at + n_fix])
+            e_src += rows + [blocks.n_g] * n_fix
+            fixed_at += n_fix
+        self.mu_row = np.array(to_row, dtype=np.intp)
+        self.mu_var = np.array(to_var, dtype=np.intp)
+        self.e_src = np.array(e_src, dtype=np.intp)
+
+    def _ineq_pattern(self, blocks: StageBlocks) -> None:
+        """CSR pattern of the inequality rows' Jacobian (dense per stage block)."""
+        rows, cols = [], []
+        r0 = 0
+        for k in range(self.shape.n_stages):
+            ni, nz = int(self.shape.ni[k]), int(self.shape.nz[k])
+            for col in range(nz):  # GI's column-major order
+                for r in range(ni):
+                    rows.append(r0 + r)
+                    cols.append(blocks.offset[k] + col)
+            r0 += ni
+        coo = sps.coo_matrix(
+            (np.arange(len(rows), dtype=float), (rows, cols)), shape=(r0, blocks.n_w)
+        )
+        csr = coo.tocsr()
+        self.gi_perm = csr.data.astype(np.intp)  # CSR entry -> GI entry
+        self.gi_csr = csr
+
+    def jac_ineq(self, gi: np.ndarray) -> Any:
+        j = self.gi_csr.copy()
+        j.data = gi[self.gi_perm]
+        return j
+
+
+class RiccatiSolver:
+    """The interior-point method on one :class:`StageBlocks` structure (module docstring)."""
+
+    def __init__(self, blocks: StageBlocks, options: IPMOptions) -> None:
+        self.blocks = blocks
+        self.options = options
+        self._stats: dict[str, Any] = {}
+
+    def stats(self) -> dict[str, Any]:
+        """Of the last call: ``iter_count``, ``return_status``, ``success``, ``kkt_s`` (CPU
+        seconds in the Riccati solves), ``eval_s`` (in the NLP evaluations)."""
+        return dict(self._stats)
+
+    def __call__(
+        self,
+        *,
+        p: Any,
+        x0: Any,
+        lbx: Any,
+        ubx: Any,
+        lbg: Any = None,
+        ubg: Any = None,
+    ) -> dict[str, Any]:
+        del lbg, ubg  # the row bounds are the structure's (equalities, rows >= 0)
+        as_vec = lambda v: np.asarray(v, dtype=float).ravel()  # noqa: E731
+        prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx))
+        run = _Run(prob, self.options)
+        point = run.solve(as_vec(x0))
+        self._stats = run.stats
+        lam_g = point.y.copy()
+        lam_g[prob.ineq] = -point.v
+        lam_x = np.zeros(self.blocks.n_w)
+        lam_x[prob.has_l] -= point.zl
+        lam_x[prob.has_u] += point.zu
+        lam_x[prob.fixed_vars] = run.fixed_multipliers
+        return {"x": point.w, "f": run.f, "lam_g": lam_g, "lam_x": lam_x}
+
+
+class _Run:
+    """One solve: the iteration and its bookkeeping."""
+
+    def __init__(self, prob: _Problem, options: IPMOptions) -> None:
+        self.prob, self.opt = prob, options
+        self.f = math.nan
+        self.fixed_multipliers = np.zeros(prob.fixed_vars.size)
+        self.stats: dict[str, Any] = {}
+        self.delta_last = 0.0
+        self.kkt_s = self.eval_s = 0.0
+
+    # -- the start ------------------------------------------------------------------------------
+
+    def _start(self, w0: np.ndarray) -> _Point:
+        p, o = self.prob, self.opt
+        w = w0.copy()
+        lo, hi = p.lo, p.hi
+        span = np.where(p.has_l & p.has_u, hi - lo, np.inf)
+        push_l = np.minimum(o.bound_push * np.maximum(1.0, np.abs(np.nan_to_num(lo))), o.bound_frac * span)
+        push_u = np.minimum(o.bound_push * np.maximum(1.0, np.abs(np.nan_to_num(hi))), o.bound_frac * span)
+        w = np.where(p.has_l, np.maximum(w, lo + push_l), w)
+        w = np.where(p.has_u, np.minimum(w, hi - push_u), w)
+        w[p.fixed] = p.fixed_value
+        ev = self._values(w)
+        s = np.maximum(ev.g[p.ineq], o.bound_push)
+        mu = o.mu_init
+        if o.warm:  # bound multipliers on the central path of mu_init
+            zl, zu, v = mu / (w - lo)[p.has_l], mu / (hi - w)[p.has_u], mu / s
+        else:
+            zl, zu, v = np.ones(int(p.has_l.sum())), np.ones(int(p.has_u.sum())), np.ones(s.size)
+        return _Point(w, s, np.zeros(p.blocks.n_g), zl, zu, v)
+
+    def _values(self, w: np.ndarray) -> Any:
+        t0 = time.process_time()
+        ev = self.prob.blocks.values(w, self.prob.par)
+        self.eval_s += time.process_time() - t0
+        return ev
+
+    # -- measures -------------------------------------------------------------------------------
+
+    def _theta(self, g: np.ndarray, s: np.ndarray) -> float:
+        p = self.prob
+        return float(np.sum(np.abs(g[p.eq])) + np.sum(np.abs(g[p.ineq] - s)))
+
+    def _phi(self, f: float, w: np.ndarray, s: np.ndarray, mu: float) -> float:
+        p = self.prob
+        dl, du = (w - p.lo)[p.has_l], (p.hi - w)[p.has_u]
+        if np.any(dl <= 0) or np.any(du <= 0) or np.any(s <= 0):
+            return math.inf
+        return f - mu * float(np.sum(np.log(dl)) + np.sum(np.log(du)) + np.sum(np.log(s)))
+
+    def _errors(self, pt: _Point, d: Any, mu: float) -> tuple[float, float]:
+        """(E_mu, E_0): IPOPT's scaled optimality error for the barrier problem and the NLP."""
+        p = self.prob
+        dual = d.grad_f + d.jt_y
+        dual[p.has_l] -= pt.zl
+        dual[p.has_u] += pt.zu
+        dual[p.fixed] = 0.0  # fixed variables are not variables of the problem
+        primal = max(
+            float(np.max(np.abs(d.g[p.eq]), initial=0.0)),
+            float(np.max(np.abs(d.g[p.ineq] - pt.s), initial=0.0)),
+        )
+        dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
+        prods = np.concatenate([dl * pt.zl, du * pt.zu, pt.s * pt.v])
+        z_sum = float(np.sum(pt.zl) + np.sum(pt.zu) + np.sum(pt.v))
+        n_z = prods.size
+        y_sum = float(np.sum(np.abs(pt.y[p.eq])))
+        n_all = p.blocks.n_w + p.blocks.n_g
+        s_d = max(S_MAX, (y_sum + z_sum) / max(n_all, 1)) / S_MAX
+        s_c = max(S_MAX, z_sum / max(n_z, 1)) / S_MAX
+        dual_inf = float(np.max(np.abs(dual), initial=0.0)) / s_d
+        e_mu = max(dual_inf, primal, float(np.max(np.abs(prods - mu), initial=0.0)) / s_c)
+        e_0 = max(dual_inf, primal, float(np.max(np.abs(prods), initial=0.0)) / s_c)
+        return e_mu, e_0
+
+    # -- the Newton step ------------------------------------------------------------------------
+
+    def _step(self, pt: _Point, d: Any, mu: float) -> tuple[np.ndarray, ...]:
+        """(dw, ds, dy, dzl, dzu, dv, grad of the barrier objective) of the primal-dual step."""
+        p = self.prob
+        raw = d.raw
+        gi = raw[p.gat["GI"]]
+        jac_i = p.jac_ineq(gi)
+        dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
+        c_i = d.g[p.ineq]
+        sig_w = np.zeros(p.blocks.n_w)
+        sig_w[p.has_l] += pt.zl / dl
+        sig_w[p.has_u] += pt.zu / du
+        sig_s = pt.v / pt.s
+        grad_b = d.grad_f.copy()
+        grad_b[p.has_l] -= mu / dl
+        grad_b[p.has_u] += mu / du
+        rhs_g = grad_b + jac_i.T @ (sig_s * (c_i - pt.s) - mu / pt.s)
+        blocks = {
+            "H": raw[p.gat["H"]],
+            "g": rhs_g,
+            "AB": raw[p.gat["AB"]],
+            "b": -d.g[p.blocks.gap_rows],
+            "CD": raw[p.gat["CD"]],
+            "e": np.append(d.g, 0.0)[p.e_src],
+            "GI": gi,
+            "sig": sig_s,
+            "diag": sig_w,
+        }
+        dw, pi, mu_rows = self._kkt(blocks)
+        dw[p.fixed] = 0.0
+        y_plus = np.zeros(p.blocks.n_g)
+        y_plus[p.blocks.gap_rows] = pi
+        on_row = p.mu_row >= 0
+        y_plus[p.mu_row[on_row]] = mu_rows[on_row]
+        self.fixed_step = mu_rows[~on_row]
+        ds = jac_i @ dw + c_i - pt.s
+        dv = mu / pt.s - pt.v - sig_s * ds
+        dzl = mu / dl - pt.zl - (pt.zl / dl) * dw[p.has_l]
+        dzu = mu / du - pt.zu + (pt.zu / du) * dw[p.has_u]
+        return dw, ds, y_plus - pt.y, dzl, dzu, dv, grad_b
+
+    def _kkt(self, blocks: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The Riccati solve with IPOPT's inertia correction of delta_w."""
+        t0 = time.process_time()
+        delta = 0.0
+        try:
+            while True:
+                try:
+                    out = solve_kkt(self.prob.shape, blocks, delta)
+                    break
+                except NotPositiveDefinite:
+                    if delta == 0.0:
+                        delta = (
+                            DELTA_W0
+                            if self.delta_last == 0.0
+                            else max(DELTA_W_MIN, KAPPA_W_MINUS * self.delta_last)
+                        )
+                    else:
+                        delta *= KAPPA_W_PLUS_FIRST if self.delta_last == 0.0 else KAPPA_W_PLUS
+                    if delta > DELTA_W_MAX:
+                        raise
+            if delta > 0.0:
+                self.delta_last = delta
+            return out
+        finally:
+            self.kkt_s += time.process_time() - t0
+
+    # -- the iteration --------------------------------------------------------------------------
+
+    def solve(self, w0: np.ndarray) -> _Point:
+        p, o = self.prob, self.opt
+        cpu0 = time.process_time()
+        pt = self._start(w0)
+        mu = o.mu_init
+        ev = self._values(pt.w)
+        theta0 = self._theta(ev.g, pt.s)
+        theta_max, theta_min = 1e4 * max(1.0, theta0), 1e-4 * max(1.0, theta0)
+        filt: list[tuple[float, float]] = []
+        status, it = "Maximum_Iterations_Exceeded", 0
+        while True:
+            lam = pt.y.copy()
+            lam[p.ineq] = -pt.v
+            t0 = time.process_time()
+            d = p.blocks.derivatives(pt.w, p.par, lam)
+            self.eval_s += time.process_time() - t0
+            self.f = d.f
+            e_mu, e_0 = self._errors(pt, d, mu)
+            if o.print_level:
+                print(f"{it:4d} f {d.f:.10e} E0 {e_0:.2e} mu {mu:.1e} delta {self.delta_last:.1e}")
+            if e_0 <= o.tol:
+                status = "Solve_Succeeded"
+                break
+            while mu > o.tol / 10.0 and e_mu <= KAPPA_EPS * mu:
+                mu = max(o.tol / 10.0, min(KAPPA_MU * mu, mu**THETA_MU))
+                filt = []
+                e_mu, _ = self._errors(pt, d, mu)
+            if it >= o.max_iter:
+                break
+            if time.process_time() - cpu0 > o.max_cpu_s:
+                status = "Maximum_CpuTime_Exceeded"
+                break
+            try:
+                dw, ds, dy, dzl, dzu, dv, grad_b = self._step(pt, d, mu)
+            except NotPositiveDefinite:
+                status = "Error_In_Step_Computation"
+                break
+            tau = max(TAU_MIN, 1.0 - mu)
+            dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
+            a_max = min(
+                _to_boundary(dl, dw[p.has_l], tau),
+                _to_boundary(du, -dw[p.has_u], tau),
+                _to_boundary(pt.s, ds, tau),
+            )
+            a_z = min(
+                _to_boundary(pt.zl, dzl, tau),
+                _to_boundary(pt.zu, dzu, tau),
+                _to_boundary(pt.v, dv, tau),
+            )
+            phi0 = self._phi(d.f, pt.w, pt.s, mu)
+            dphi = float(grad_b @ dw - mu * np.sum(ds / pt.s))
+            theta = self._theta(d.g, pt.s)
+            found = self._line_search(
+                pt, dw, ds, a_max, mu, phi0, dphi, theta, theta_max, theta_min, filt
+            )
+            if found is None:
+                status = "Restoration_Failed"
+                break
+            alpha, w_t, s_t = found
+            pt = _Point(
+                w_t,
+                s_t,
+                pt.y + alpha * dy,
+                pt.zl + a_z * dzl,
+                pt.zu + a_z * dzu,
+                pt.v + a_z * dv,
+            )
+            self.fixed_multipliers = self.fixed_multipliers + alpha * (
+                self.fixed_step - self.fixed_multipliers
+            )
+            self._safeguard(pt, mu)
+            it += 1
+        self.stats = {
+            "iter_count": it,
+            "return_status": status,
+            "success": status == "Solve_Succeeded",
+            "kkt_s": self.kkt_s,
+            "eval_s": self.eval_s,
+        }
+        return pt
+
+    def _line_search(
+        self,
+        pt: _Point,
+        dw: np.ndarray,
+        ds: np.ndarray,
+        a_max: float,
+        mu: float,
+        phi0: float,
+        dphi: float,
+        theta: float,
+        theta_max: float,
+        theta_min: float,
+        filt: list[tuple[float, float]],
+    ) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """The filter line search's step: (alpha, w, s), or None below the smallest step."""
+        p = self.prob
+        if dphi < 0.0:
+            a_min = GAMMA_ALPHA * min(
+                GAMMA_THETA,
+                GAMMA_PHI * theta / -dphi,
+                DELTA_SWITCH * theta**S_THETA / (-dphi) ** S_PHI,
+            )
+        else:
+            a_min = GAMMA_ALPHA * GAMMA_THETA
+        alpha = a_max
+        while alpha >= a_min:
+            w_t, s_t = pt.w + alpha * dw, pt.s + alpha * ds
+            w_t[p.fixed] = p.fixed_value
+            ev = self._values(w_t)
+            th, ph = self._theta(ev.g, s_t), self._phi(ev.f, w_t, s_t, mu)
+            if th <= theta_max and math.isfinite(ph):
+                switching = dphi < 0.0 and alpha * (-dphi) ** S_PHI > DELTA_SWITCH * theta**S_THETA
+                f_type = theta <= theta_min and switching
+                if f_type:
+                    ok = ph <= phi0 + ETA_PHI * alpha * dphi
+                else:
+                    ok = th <= (1.0 - GAMMA_THETA) * theta or ph <= phi0 - GAMMA_PHI * theta
+                if ok and all(th < tf or ph < pf for tf, pf in filt):
+                    if not f_type:
+                        filt.append(((1.0 - GAMMA_THETA) * theta, phi0 - GAMMA_PHI * theta))
+                    return alpha, w_t, s_t
+            alpha *= 0.5
+        return None
+
+    def _safeguard(self, pt: _Point, mu: float) -> None:
+        """Keep each bound multiplier within KAPPA_SIGMA of mu / slack (IPOPT's (16))."""
+        p = self.prob
+        for z, gap in (
+            (pt.zl, (pt.w - p.lo)[p.has_l]),
+            (pt.zu, (p.hi - pt.w)[p.has_u]),
+            (pt.v, pt.s),
+        ):
+            np.clip(z, mu / (KAPPA_SIGMA * gap), KAPPA_SIGMA * mu / gap, out=z)
+
+
+def _to_boundary(x: np.ndarray, dx: np.ndarray, tau: float) -> float:
+    """Largest alpha in (0, 1] with x + alpha dx >= (1 - tau) x (x > 0)."""
+    neg = dx < 0.0
+    if not np.any(neg):
+        return 1.0
+    return float(min(1.0, np.min(-tau * x[neg] / dx[neg])))

@@ -1,0 +1,116 @@
+"""The stage-ordered transcription solved by our own interior-point method (``solver="riccati"``).
+
+The counterpart of :func:`optimize.stages.build_fatrop_nlp`: the same stage layout and maps
+(:func:`optimize.stages.stage_nlp`), so bounds, starts and results are shared with IPOPT's
+layout, but the solver is :class:`optimize.ipm.RiccatiSolver` on the stage functions' blocks
+(:class:`optimize.stage_blocks.StageBlocks`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from optimize.ipm import IPMOptions, RiccatiSolver
+from optimize.stage_blocks import StageBlocks
+from optimize.stages import _ipopt_row_offsets, stage_functions, stage_nlp
+from optimize.transcription import (
+    CACHE_SIZE,
+    BuiltNLP,
+    Layout,
+    Mesh,
+    NLPProblem,
+    Scaling,
+    nlp_problem,
+    structure_key,
+)
+from starship_mj.fingerprint import ContentCache
+from starship_mj.planning import PlanModel
+
+# A warm start's barrier parameter and bound push (the duals start on its central path); the
+# cold start's are IPOPT's 0.1 and 1e-2.
+WARM_MU_INIT = 1e-6
+WARM_BOUND_PUSH = 1e-6
+# Compile the stage functions to C (one stage's code per segment size, a few seconds once).
+STAGE_FUNCTIONS_IN_C = False
+
+_CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
+
+
+def clear_cache() -> None:
+    """Forget every built structure (benchmarks time cold builds with this)."""
+    _CACHE.clear()
+
+
+def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
+    """The interior point's options from the IPOPT ones: tolerance, iteration and CPU limits,
+    verbosity; a warm start (``warm_start_init_point``) starts at :data:`WARM_MU_INIT`."""
+    warm = ipopt.get("warm_start_init_point") == "yes"
+    return IPMOptions(
+        tol=float(ipopt["tol"]),
+        max_iter=int(ipopt["max_iter"]),
+        max_cpu_s=float(ipopt.get("max_cpu_time", math.inf)),
+        print_level=1 if ipopt.get("print_level", 0) else 0,
+        warm=warm,
+        mu_init=WARM_MU_INIT if warm else 0.1,
+        bound_push=WARM_BOUND_PUSH if warm else 1e-2,
+        bound_frac=WARM_BOUND_PUSH if warm else 1e-2,
+    )
+
+
+def build_riccati_nlp(
+    model: PlanModel,
+    mesh: Mesh,
+    scaling: Scaling,
+    problem: NLPProblem | None = None,
+    *,
+    options: IPMOptions,
+    **fields: Any,
+) -> BuiltNLP:
+    """The cached interior-point solver of the stage-ordered transcription (the same
+    ``problem``, or its fields as keywords), described in the IPOPT layout like FATROP's."""
+    problem = nlp_problem(problem, fields)
+    rate_limited = problem.limits(model)
+    opts = {k: getattr(options, k) for k in IPMOptions.__dataclass_fields__}
+    key = ("riccati", STAGE_FUNCTIONS_IN_C, *structure_key(model, mesh, scaling, problem, opts))
+
+    def make() -> BuiltNLP:
+        t0 = time.perf_counter()
+        layout = Layout(mesh.n_nodes, problem.n_path, model.layout.size)
+        _, maps = stage_nlp(model, mesh, scaling, layout, problem)
+        stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
+        n_x = int(end_fun.size1_in(0))
+        blocks = StageBlocks(
+            stage_funs, end_fun, list(mesh.segment_sizes), n_x, maps.ubg == 0.0,
+            in_c=STAGE_FUNCTIONS_IN_C,
+        )
+        solver = RiccatiSolver(blocks, options)
+        n_cone = 2 if problem.glide_slope else 0
+        offs = _ipopt_row_offsets(mesh, layout, problem.n_path - n_cone, n_cone, rate_limited)
+        ubg = np.full(offs["n_g"], np.inf)
+        ubg[: layout.n_defects] = 0.0
+        for jump0, minus0, _ in offs["rates"].values():
+            ubg[jump0:minus0] = 0.0
+        return BuiltNLP(
+            solver=solver,
+            mesh=mesh,
+            layout=layout,
+            scaling=scaling,
+            ground_clearance=problem.ground_clearance,
+            glide_slope=problem.glide_slope,
+            build_time_s=time.perf_counter() - t0,
+            options=opts,
+            model=model,
+            lbg=np.zeros(offs["n_g"]),
+            ubg=ubg,
+            rate_limited=rate_limited,
+            approach=problem.approach,
+            pad_cost=problem.pad_cost,
+            solver_name="riccati",
+            stages=maps,
+        )
+
+    return _CACHE.get(key, make)
