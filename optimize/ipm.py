@@ -187,8 +187,12 @@ class _Run:
         w = w0.copy()
         lo, hi = p.lo, p.hi
         span = np.where(p.has_l & p.has_u, hi - lo, np.inf)
-        push_l = np.minimum(o.bound_push * np.maximum(1.0, np.abs(np.nan_to_num(lo))), o.bound_frac * span)
-        push_u = np.minimum(o.bound_push * np.maximum(1.0, np.abs(np.nan_to_num(hi))), o.bound_frac * span)
+        push_l = np.minimum(
+            o.bound_push * np.maximum(1.0, np.abs(np.nan_to_num(lo))), o.bound_frac * span
+        )
+        push_u = np.minimum(
+            o.bound_push * np.maximum(1.0, np.abs(np.nan_to_num(hi))), o.bound_frac * span
+        )
         w = np.where(p.has_l, np.maximum(w, lo + push_l), w)
         w = np.where(p.has_u, np.minimum(w, hi - push_u), w)
         w[p.fixed] = p.fixed_value

@@ -84,7 +84,11 @@ def build_riccati_nlp(
         stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
         n_x = int(end_fun.size1_in(0))
         blocks = StageBlocks(
-            stage_funs, end_fun, list(mesh.segment_sizes), n_x, maps.ubg == 0.0,
+            stage_funs,
+            end_fun,
+            list(mesh.segment_sizes),
+            n_x,
+            maps.ubg == 0.0,
             in_c=STAGE_FUNCTIONS_IN_C,
         )
         solver = RiccatiSolver(blocks, options)

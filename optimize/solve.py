@@ -19,8 +19,8 @@ from optimize.problem import (
     time_guess_s,
 )
 from optimize.refine import aligned_lengths, switch_times
-from optimize.solution import Solution
 from optimize.riccati_nlp import build_riccati_nlp, riccati_options
+from optimize.solution import Solution
 from optimize.stages import build_fatrop_nlp
 from optimize.transcription import (
     DEFAULT_DEGREE,

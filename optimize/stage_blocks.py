@@ -22,17 +22,6 @@ from optimize.transcription import PARAM_NAMES
 
 
 @dataclass
-class _Group:
-    """The stages of one segment size: their mapped functions and where their entries go."""
-
-    stages: np.ndarray  # stage indices
-    nz: int
-    n_path: int
-    values: Any  # mapped (z, xn, fixed, seg_len, seg_start) -> (gap, path, cost)
-    derivs: Any  # mapped (..., lam) -> (gap, path, cost, grad, AB, Jpath, hess)
-
-
-@dataclass
 class Evaluation:
     """One evaluation of the NLP at a point (stage layout)."""
 
@@ -41,6 +30,95 @@ class Evaluation:
     grad_f: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_w,)
     jt_y: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_w,) J' lam
     raw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the gathers' source
+
+
+class _Group:
+    """The stages of one segment size: their mapped functions evaluated into fixed buffers
+    (``casadi.Function.buffer``: no conversion of CasADi matrices), and their gathers."""
+
+    def __init__(self, blocks: StageBlocks, fun: Any, d: int, in_c: bool) -> None:
+        n_x = blocks.n_x
+        self.stages = np.array([j for j, s in enumerate(blocks.sizes) if s == d])
+        c = int(self.stages.size)
+        self.nz = nz = n_x + int(fun.size1_in(1))
+        values, derivs = _stage_derivatives(fun, d, n_x)
+        if in_c:
+            values, derivs = compiled(values), compiled(derivs)
+        values, derivs = values.map(c), derivs.map(c)
+        self.n_path = n_path = int(values.size1_out(1))
+        o, r0 = blocks.offset[self.stages], blocks.row0[self.stages]
+        self.idx_z = o[:, None] + np.arange(nz)[None, :]
+        self.idx_xn = blocks.offset[self.stages + 1][:, None] + np.arange(n_x)[None, :]
+        self.idx_rows = r0[:, None] + np.arange(n_x + n_path)[None, :]
+        n_fixed = len(PARAM_NAMES)
+        self.z, self.xn = np.zeros((c, nz)), np.zeros((c, n_x))
+        self.fixed, self.seg, self.start = np.zeros((c, n_fixed)), np.zeros(c), np.zeros(c)
+        self.lam = np.zeros((c, n_x + n_path))
+        self.gap, self.path, self.cost = np.zeros((c, n_x)), np.zeros((c, n_path)), np.zeros(c)
+        self.grad = np.zeros((c, nz))
+        self.at = {"AB": 0, "J": 0, "H": 0}
+        self.counts = {"AB": n_x * c * nz, "J": n_path * c * nz, "H": nz * c * nz}
+        self.rows = {"AB": n_x, "J": n_path, "H": nz}
+        inputs = [self.z, self.xn, self.fixed, self.seg, self.start]
+        self.values_buffer = _Bound(values, inputs, [self.gap, self.path, self.cost])
+        self.derivs_fun = derivs
+        self.derivs_buffer: _Bound | None = None
+
+    def bind_raw(self, raw: np.ndarray) -> None:
+        """Point the derivative outputs at their parts of ``raw`` (after ``at`` is set)."""
+        parts = [raw[self.at[n] : self.at[n] + self.counts[n]] for n in ("AB", "J", "H")]
+        inputs = [self.z, self.xn, self.fixed, self.seg, self.start, self.lam]
+        outputs = [self.gap, self.path, self.cost, self.grad, *parts]
+        self.derivs_buffer = _Bound(self.derivs_fun, inputs, outputs)
+        self.ab = parts[0].reshape(-1, self.nz, self.rows["AB"])  # (c, nz, n_x): AB' per stage
+        self.jp = parts[1].reshape(-1, self.nz, self.rows["J"])
+
+    def entry(self, name: str, pos: int, row: int, col: int) -> int:
+        """Index in ``raw`` of (row, col) of the output ``name`` of the group's stage ``pos``."""
+        return self.at[name] + row + (pos * self.nz + col) * self.rows[name]
+
+    def load(self, w: np.ndarray, par: np.ndarray, n_x: int) -> None:
+        self.z[:] = w[self.idx_z]
+        self.xn[:] = w[self.idx_xn]
+        self.fixed[:] = par[None, : len(PARAM_NAMES)]
+        seg = par[len(PARAM_NAMES) :]
+        self.seg[:] = seg[self.stages]
+        self.start[:] = np.concatenate([[0.0], np.cumsum(seg)])[self.stages]
+
+
+class _Bound:
+    """A function's evaluation on fixed arrays (``casadi.Function.buffer``), which it keeps."""
+
+    def __init__(self, fun: Any, inputs: list[np.ndarray], outputs: list[np.ndarray]) -> None:
+        self.buffer, self.evaluate = fun.buffer()
+        self.arrays = (inputs, outputs)
+        for i, a in enumerate(inputs):
+            self.buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(outputs):
+            self.buffer.set_res(i, memoryview(a))
+
+    def __call__(self) -> None:
+        self.evaluate()
+
+
+def _stage_derivatives(fun: Any, d: int, n_x: int) -> tuple[Any, Any]:
+    """One stage's ``(z, x_next, fixed, seg_len, seg_start) -> (gap, path, cost)`` and, with the
+    rows' multipliers ``lam`` too, ``-> (gap, path, cost, grad cost, -d gap/dz, d path/dz,
+    Hessian of the Lagrangian)``, dense."""
+    nz = n_x + int(fun.size1_in(1))
+    z = ca.SX.sym("z", nz)
+    xn = ca.SX.sym("xn", n_x)
+    fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
+    seg_len, seg_start = ca.SX.sym("seg_len"), ca.SX.sym("seg_start")
+    gap, path, cost = fun(z[:n_x], z[n_x:], xn, fixed, seg_len, seg_start)
+    lam = ca.SX.sym("lam", n_x + path.shape[0])
+    hess = ca.hessian(cost + ca.dot(lam, ca.vertcat(gap, path)), z)[0]
+    inputs = [z, xn, fixed, seg_len, seg_start]
+    values = ca.Function(f"stage_values{d}", inputs, [gap, path, cost])
+    outputs = [gap, path, cost, ca.gradient(cost, z)]
+    outputs += [ca.densify(-ca.jacobian(gap, z)), ca.densify(ca.jacobian(path, z))]
+    derivs = ca.Function(f"stage_derivs{d}", [*inputs, lam], [*outputs, ca.densify(hess)])
+    return values, derivs
 
 
 class StageBlocks:
@@ -77,8 +155,8 @@ class StageBlocks:
         self.offset = np.concatenate([[0], np.cumsum(self.nz)]).astype(int)
         self.n_w = int(self.offset[-1])
         n_path = [int(stage_funs[d].size1_out(1)) for d in self.sizes]
-        n_end = int(end_fun.size1_out(0))
-        rows = [n_x + p for p in n_path] + [n_end]
+        self.n_end = int(end_fun.size1_out(0))
+        rows = [n_x + p for p in n_path] + [self.n_end]
         self.row0 = np.concatenate([[0], np.cumsum(rows)]).astype(int)
         self.n_g = int(self.row0[-1])
         self.eq = np.asarray(eq, dtype=bool)
@@ -87,58 +165,43 @@ class StageBlocks:
             [np.arange(self.row0[k], self.row0[k] + n_x) for k in range(n_seg)]
         )
         self.ineq_rows = np.flatnonzero(~self.eq)
-        self.eq_path_rows = np.setdiff1d(np.flatnonzero(self.eq), self.gap_rows)
+        first = [int(self.row0[k]) + (n_x if k < n_seg else 0) for k in range(n_seg + 1)]
         self.n_eq_path = np.array(
-            [int(np.sum(self.eq[self.row0[k] + (n_x if k < n_seg else 0) : self.row0[k + 1]]))
-             for k in range(n_seg + 1)]
+            [int(np.sum(self.eq[first[k] : self.row0[k + 1]])) for k in range(n_seg + 1)]
         )
         self.n_ineq = np.array(
             [int(np.sum(~self.eq[self.row0[k] : self.row0[k + 1]])) for k in range(n_seg + 1)]
         )
         for k in range(n_seg + 1):  # stage rows: equalities first, then inequalities
-            first = self.row0[k] + (n_x if k < n_seg else 0)
-            stage_eq = self.eq[first : self.row0[k + 1]]
+            stage_eq = self.eq[first[k] : self.row0[k + 1]]
             assert not np.any(stage_eq[self.n_eq_path[k] :]), "equality after an inequality row"
-        self.groups = [
-            self._group(stage_funs[d], d, n_x, in_c) for d in sorted(set(self.sizes))
+        self.groups = [_Group(self, stage_funs[d], d, in_c) for d in sorted(set(self.sizes))]
+        self._end_functions(end_fun, in_c)
+        at = 0
+        for grp in self.groups:
+            for name in ("AB", "J", "H"):
+                grp.at[name] = at
+                at += grp.counts[name]
+        self._end_at = {"J": at, "H": at + self.n_end * n_x}
+        at += self.n_end * n_x + n_x * n_x
+        self._zero_at, self._one_at = at, at + 1
+        self.raw = np.zeros(at + 2)
+        self.raw[self._one_at] = 1.0
+        for grp in self.groups:
+            grp.bind_raw(self.raw)
+        end_parts = [
+            self.raw[self._end_at["J"] : self._end_at["H"]],
+            self.raw[self._end_at["H"] : at],
         ]
-        self.end = self._end(end_fun, n_x, in_c)
-        self._layout_raw()
+        self._end_derivs = _Bound(
+            self._end_derivs_fun,
+            [self.x_end, self.fixed_end, self.lam_end],
+            [self.path_end, *end_parts],
+        )
         self._gathers: dict[bytes, tuple[StageShape, dict[str, np.ndarray], np.ndarray]] = {}
 
-    def _group(self, fun: Any, d: int, n_x: int, in_c: bool) -> _Group:
-        stages = np.array([j for j, s in enumerate(self.sizes) if s == d])
-        nz = n_x + int(fun.size1_in(1))
-        z = ca.SX.sym("z", nz)
-        xn = ca.SX.sym("xn", n_x)
-        fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
-        seg_len, seg_start = ca.SX.sym("seg_len"), ca.SX.sym("seg_start")
-        gap, path, cost = fun(z[:n_x], z[n_x:], xn, fixed, seg_len, seg_start)
-        lam = ca.SX.sym("lam", n_x + path.shape[0])
-        lagrangian = cost + ca.dot(lam, ca.vertcat(gap, path))
-        hess, grad_l = ca.hessian(lagrangian, z)
-        del grad_l
-        inputs = [z, xn, fixed, seg_len, seg_start]
-        values = ca.Function(f"stage_values{d}", inputs, [gap, path, cost])
-        derivs = ca.Function(
-            f"stage_derivs{d}",
-            [*inputs, lam],
-            [
-                gap,
-                path,
-                cost,
-                ca.gradient(cost, z),
-                ca.densify(-ca.jacobian(gap, z)),
-                ca.densify(ca.jacobian(path, z)),
-                ca.densify(hess),
-            ],
-        )
-        if in_c:
-            values, derivs = compiled(values), compiled(derivs)
-        count = int(stages.size)
-        return _Group(stages, nz, int(path.shape[0]), values.map(count), derivs.map(count))
-
-    def _end(self, fun: Any, n_x: int, in_c: bool) -> tuple[Any, Any]:
+    def _end_functions(self, fun: Any, in_c: bool) -> None:
+        n_x = self.n_x
         x = ca.SX.sym("x", n_x)
         fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
         path = fun(x, fixed)
@@ -152,54 +215,27 @@ class StageBlocks:
         )
         if in_c:
             values, derivs = compiled(values), compiled(derivs)
-        return values, derivs
-
-    # -- where each derivative output lies in the raw vector ------------------------------------
-
-    def _layout_raw(self) -> None:
-        """Offsets of every group's outputs in :attr:`Evaluation.raw` (C order of each matrix)."""
-        at = 0
-        self._raw_at: list[dict[str, int]] = []
-        for grp in self.groups:
-            c = int(grp.stages.size)
-            shapes = {
-                "AB": self.n_x * c * grp.nz,
-                "J": grp.n_path * c * grp.nz,
-                "H": grp.nz * c * grp.nz,
-            }
-            offs = {}
-            for name, count in shapes.items():
-                offs[name] = at
-                at += count
-            self._raw_at.append(offs)
-        n_end = int(self.n_ineq[-1] + self.n_eq_path[-1])
-        self._end_at = {"J": at, "H": at + n_end * self.n_x}
-        at += n_end * self.n_x + self.n_x * self.n_x
-        self._zero_at, self._one_at = at, at + 1
-        self.raw_size = at + 2
-
-    def _stage_index(self, k: int) -> tuple[int, int]:
-        """(group number, position in the group) of stage ``k < N``."""
-        for gi, grp in enumerate(self.groups):
-            hit = np.flatnonzero(grp.stages == k)
-            if hit.size:
-                return gi, int(hit[0])
-        raise IndexError(k)
+        self.x_end, self.fixed_end = np.zeros(n_x), np.zeros(len(PARAM_NAMES))
+        self.lam_end, self.path_end = np.zeros(self.n_end), np.zeros(self.n_end)
+        self._end_values = _Bound(values, [self.x_end, self.fixed_end], [self.path_end])
+        self._end_derivs_fun = derivs
 
     def _entry(self, k: int, name: str, row: int, col: int) -> int:
-        """Raw index of entry (row, col) of stage ``k``'s output ``name`` ("AB", "J", "H")."""
+        """Index in ``raw`` of entry (row, col) of stage ``k``'s output ``name`` ("AB", "J",
+        "H"; column-major as CasADi writes it)."""
         if k == len(self.sizes):
-            ncols = self.n_x
-            return self._end_at[name] + row * ncols + col
-        gi, pos = self._stage_index(k)
-        grp = self.groups[gi]
-        ncols = int(grp.stages.size) * grp.nz
-        return self._raw_at[gi][name] + row * ncols + pos * grp.nz + col
+            n_rows = self.n_end if name == "J" else self.n_x
+            return self._end_at[name] + row + col * n_rows
+        for grp in self.groups:
+            hit = np.flatnonzero(grp.stages == k)
+            if hit.size:
+                return grp.entry(name, int(hit[0]), row, col)
+        raise IndexError(k)
 
     def gathers(self, fixed: np.ndarray) -> tuple[StageShape, dict[str, np.ndarray], np.ndarray]:
-        """The Riccati shape, the raw-vector index of every entry of ``H``, ``AB``, ``CD`` and
-        ``GI``, and the variables of the fixed rows (in ``mu``'s order after each stage's path
-        equalities), for this set of fixed variables (cached by it)."""
+        """The Riccati shape, the index in ``raw`` of every entry of ``H``, ``AB``, ``CD`` and
+        ``GI``, and the variables of the fixed rows (in ``mu``'s order, after each stage's
+        path equalities), for this set of fixed variables (cached by it)."""
         key = np.packbits(fixed).tobytes()
         if key not in self._gathers:
             self._gathers[key] = self._make_gathers(fixed)
@@ -223,10 +259,8 @@ class StageBlocks:
                 idx["H"] += [self._entry(k, "H", r, col) for r in range(m)]
                 if k < n_stages - 1:
                     idx["AB"] += [self._entry(k, "AB", r, col) for r in range(self.n_x)]
-                for r in range(n_eqp):
-                    idx["CD"].append(self._entry(k, "J", r, col))
-                for i in local_fixed:
-                    idx["CD"].append(self._one_at if col == i else self._zero_at)
+                idx["CD"] += [self._entry(k, "J", r, col) for r in range(n_eqp)]
+                idx["CD"] += [self._one_at if col == i else self._zero_at for i in local_fixed]
                 idx["GI"] += [self._entry(k, "J", n_eqp + r, col) for r in range(n_in)]
         shape = StageShape.of([self.n_x] * n_stages, nz - self.n_x, ne, self.n_ineq)
         gathers = {k: np.array(v, dtype=np.intp) for k, v in idx.items()}
@@ -234,69 +268,51 @@ class StageBlocks:
 
     # -- evaluations ------------------------------------------------------------------------------
 
-    def _stage_inputs(self, grp: _Group, w: np.ndarray, par: np.ndarray) -> list[np.ndarray]:
-        o = self.offset
-        z = np.stack([w[o[k] : o[k + 1]] for k in grp.stages], axis=1)
-        xn = np.stack([w[o[k + 1] : o[k + 1] + self.n_x] for k in grp.stages], axis=1)
-        fixed = np.tile(par[: len(PARAM_NAMES)][:, None], (1, grp.stages.size))
-        seg = par[len(PARAM_NAMES) :]
-        starts = np.concatenate([[0.0], np.cumsum(seg)])
-        return [z, xn, fixed, seg[grp.stages][None, :], starts[grp.stages][None, :]]
+    def _load_end(self, w: np.ndarray, par: np.ndarray) -> None:
+        self.x_end[:] = w[self.offset[-2] :]
+        self.fixed_end[:] = par[: len(PARAM_NAMES)]
 
     def values(self, w: np.ndarray, par: np.ndarray) -> Evaluation:
         """f and g at ``w`` (stage layout)."""
         g = np.empty(self.n_g)
         f = 0.0
         for grp in self.groups:
-            gap, path, cost = grp.values(*self._stage_inputs(grp, w, par))
-            f += float(np.sum(cost))
-            self._put_rows(g, grp, np.asarray(gap), np.asarray(path))
-        x_end = w[self.offset[-2] :]
-        g[self.row0[-2] :] = np.asarray(self.end[0](x_end, par[: len(PARAM_NAMES)])).ravel()
+            grp.load(w, par, self.n_x)
+            grp.values_buffer()
+            f += float(np.sum(grp.cost))
+            g[grp.idx_rows[:, : self.n_x]] = grp.gap
+            g[grp.idx_rows[:, self.n_x :]] = grp.path
+        self._load_end(w, par)
+        self._end_values()
+        g[self.row0[-2] :] = self.path_end
         return Evaluation(f, g)
 
-    def _put_rows(self, g: np.ndarray, grp: _Group, gap: np.ndarray, path: np.ndarray) -> None:
-        rows = np.vstack([gap, path])  # (n_x + n_path, count)
-        for pos, k in enumerate(grp.stages):
-            g[self.row0[k] : self.row0[k + 1]] = rows[:, pos]
-
     def derivatives(self, w: np.ndarray, par: np.ndarray, lam: np.ndarray) -> Evaluation:
-        """Values, gradient, ``J' lam`` and the raw derivative entries at ``w`` with the row
-        multipliers ``lam`` (n_g) in the Hessian (objective factor 1)."""
+        """Values, gradient, ``J' lam`` and the derivative entries (:attr:`raw`, overwritten by
+        the next call) at ``w`` with the rows' multipliers ``lam`` (n_g) in the Hessian."""
         g = np.empty(self.n_g)
         grad = np.zeros(self.n_w)
         jt_y = np.zeros(self.n_w)
-        raw = np.empty(self.raw_size)
-        raw[self._zero_at], raw[self._one_at] = 0.0, 1.0
         f = 0.0
-        o, n_x = self.offset, self.n_x
-        for grp, at in zip(self.groups, self._raw_at, strict=True):
-            c, nz = int(grp.stages.size), grp.nz
-            lam_g = np.stack([lam[self.row0[k] : self.row0[k + 1]] for k in grp.stages], axis=1)
-            out = grp.derivs(*self._stage_inputs(grp, w, par), lam_g)
-            gap, path, cost, gr, ab, jp, hs = (np.asarray(v) for v in out)
-            f += float(np.sum(cost))
-            self._put_rows(g, grp, gap, path)
-            raw[at["AB"] : at["AB"] + ab.size] = ab.ravel()
-            raw[at["J"] : at["J"] + jp.size] = jp.ravel()
-            raw[at["H"] : at["H"] + hs.size] = hs.ravel()
+        n_x = self.n_x
+        for grp in self.groups:
+            grp.load(w, par, n_x)
+            grp.lam[:] = lam[grp.idx_rows]
+            assert grp.derivs_buffer is not None
+            grp.derivs_buffer()
+            f += float(np.sum(grp.cost))
+            g[grp.idx_rows[:, :n_x]] = grp.gap
+            g[grp.idx_rows[:, n_x:]] = grp.path
+            grad[grp.idx_z] = grp.grad
             # J' lam per stage: -AB' lam_gap + Jpath' lam_path on z_k, + lam_gap on x_{k+1}.
-            ab3 = ab.reshape(n_x, c, nz)
-            jp3 = jp.reshape(grp.n_path, c, nz)
-            jt = -np.einsum("rcz,rc->cz", ab3, lam_g[:n_x]) + np.einsum(
-                "rcz,rc->cz", jp3, lam_g[n_x:]
-            )
-            for pos, k in enumerate(grp.stages):
-                grad[o[k] : o[k + 1]] = gr[:, pos]
-                jt_y[o[k] : o[k + 1]] += jt[pos]
-                jt_y[o[k + 1] : o[k + 1] + n_x] += lam_g[:n_x, pos]
-        x_end = w[o[-2] :]
-        lam_end = lam[self.row0[-2] :]
-        path, jend, hend = (
-            np.asarray(v) for v in self.end[1](x_end, par[: len(PARAM_NAMES)], lam_end)
-        )
-        g[self.row0[-2] :] = path.ravel()
-        raw[self._end_at["J"] : self._end_at["J"] + jend.size] = jend.ravel()
-        raw[self._end_at["H"] : self._end_at["H"] + hend.size] = hend.ravel()
-        jt_y[o[-2] :] += jend.T @ lam_end
-        return Evaluation(f, g, grad, jt_y, raw)
+            jt = -np.einsum("czr,cr->cz", grp.ab, grp.lam[:, :n_x])
+            jt += np.einsum("czr,cr->cz", grp.jp, grp.lam[:, n_x:])
+            jt_y[grp.idx_z] += jt
+            jt_y[grp.idx_xn] += grp.lam[:, :n_x]
+        self._load_end(w, par)
+        self.lam_end[:] = lam[self.row0[-2] :]
+        self._end_derivs()
+        g[self.row0[-2] :] = self.path_end
+        jend = self.raw[self._end_at["J"] : self._end_at["H"]].reshape(n_x, self.n_end)
+        jt_y[self.offset[-2] :] += jend @ self.lam_end
+        return Evaluation(f, g, grad, jt_y, self.raw)
