@@ -19,6 +19,10 @@
  *
  * All matrices column-major. Built by optimize/riccati.py through starship_mj/cbuild.py.
  */
+#if defined(__GNUC__) && !defined(__clang__)
+/* Vectorised loops do the same IEEE operations per element (no fast-math, no contraction). */
+#pragma GCC optimize("O3")
+#endif
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -30,9 +34,8 @@ typedef struct {
     int nx, nu, m, rank, nr;      /* state, control, stacked rows, their rank, rows passed back */
     double *Ht;                   /* (nz x nz) Hb + [A B]' P [A B] */
     double *gt;                   /* (nz) */
-    double *Q;                    /* (nu x nu) orthogonal factor of the rows' u-part */
-    double *R;                    /* (nu x m) its triangular factor (pivoted columns) */
-    int *perm;                    /* (m) row of the stack in each pivoted column */
+    double *W;                    /* (m x (nz + 1)) the stacked rows' LU factors (in place) */
+    int *perm, *cperm;            /* (m) stack row of each pivot row, (nu) u of each column */
     double *Kt, *kt;              /* u = Kt x + kt */
     double *P, *p;                /* cost-to-go of x_k */
     double *G, *h;                /* (nr x nx), (nr): rows passed back */
@@ -43,74 +46,6 @@ static void *take(double **pool, size_t count) {
     void *at = *pool;
     *pool += count;
     return at;
-}
-
-/* Householder QR with column pivoting of M (nr x nc, leading dimension nr), in place; the rank is
- * where the largest remaining column norm falls below rtol times the first one (or atol). */
-static int qr_pivoted(int nr, int nc, double *M, int *perm, double *tau, double rtol, double atol) {
-    int kmax = nr < nc ? nr : nc, rank = 0;
-    double first = 0.0;
-    for (int j = 0; j < nc; j++) perm[j] = j;
-    for (int k = 0; k < kmax; k++) {
-        int best = k;
-        double best_norm = -1.0;
-        for (int j = k; j < nc; j++) {
-            double s = 0.0;
-            for (int i = k; i < nr; i++) s += AT(M, nr, i, j) * AT(M, nr, i, j);
-            if (s > best_norm) {
-                best_norm = s;
-                best = j;
-            }
-        }
-        best_norm = sqrt(best_norm);
-        if (k == 0) first = best_norm;
-        if (best_norm <= rtol * first || best_norm <= atol) break;
-        if (best != k) {
-            for (int i = 0; i < nr; i++) {
-                double t = AT(M, nr, i, k);
-                AT(M, nr, i, k) = AT(M, nr, i, best);
-                AT(M, nr, i, best) = t;
-            }
-            int t = perm[k];
-            perm[k] = perm[best];
-            perm[best] = t;
-        }
-        double alpha = AT(M, nr, k, k), xnorm = 0.0;
-        for (int i = k + 1; i < nr; i++) xnorm += AT(M, nr, i, k) * AT(M, nr, i, k);
-        if (xnorm == 0.0) {
-            tau[k] = 0.0;
-        } else {
-            double beta = -copysign(sqrt(alpha * alpha + xnorm), alpha);
-            tau[k] = (beta - alpha) / beta;
-            for (int i = k + 1; i < nr; i++) AT(M, nr, i, k) /= (alpha - beta);
-            AT(M, nr, k, k) = beta;
-            for (int j = k + 1; j < nc; j++) {
-                double s = AT(M, nr, k, j);
-                for (int i = k + 1; i < nr; i++) s += AT(M, nr, i, k) * AT(M, nr, i, j);
-                s *= tau[k];
-                AT(M, nr, k, j) -= s;
-                for (int i = k + 1; i < nr; i++) AT(M, nr, i, j) -= s * AT(M, nr, i, k);
-            }
-        }
-        rank++;
-    }
-    return rank;
-}
-
-/* Q (nr x nr) of the first `rank` reflectors stored below M's diagonal. */
-static void form_q(int nr, int rank, const double *M, const double *tau, double *Q) {
-    memset(Q, 0, sizeof(double) * (size_t)nr * (size_t)nr);
-    for (int i = 0; i < nr; i++) AT(Q, nr, i, i) = 1.0;
-    for (int k = rank - 1; k >= 0; k--) {
-        if (tau[k] == 0.0) continue;
-        for (int j = 0; j < nr; j++) {
-            double s = AT(Q, nr, k, j);
-            for (int i = k + 1; i < nr; i++) s += AT(M, nr, i, k) * AT(Q, nr, i, j);
-            s *= tau[k];
-            AT(Q, nr, k, j) -= s;
-            for (int i = k + 1; i < nr; i++) AT(Q, nr, i, j) -= s * AT(M, nr, i, k);
-        }
-    }
 }
 
 /* In-place lower Cholesky of S (n x n); 0 when not positive definite. */
@@ -147,154 +82,201 @@ static void chol_solve(int n, const double *L, int c, double *X) {
     }
 }
 
-/* The backward step of one stage: Ht, gt and the stacked rows [Cs | Ds | es] (m x (nx + nu + 1),
- * leading dimension m) in; its Kt, kt, P, p and rows passed back out. 0, or -1 when the reduced
- * Hessian is not positive definite. */
-static int stage_backward(Stage *st, double *rows, double **pool, double rtol, double atol) {
+/* The backward step of one stage. In: Ht, gt and the stacked rows W = [C | D | e] (m x (nz + 1),
+ * column-major, kept: its LU factors serve the multipliers). Gaussian elimination with complete
+ * pivoting on D splits the rows: `rank` pivot rows fix the basic controls u_B = KB x + kB + M u_N,
+ * the others (D part eliminated) are passed back as G x + h = 0. The reduced quadratic in (x, u_N)
+ * then gives u_N = L x + l (Cholesky of its u_N block). Out: u = Kt x + kt, P, p, G, h; 0, or -1
+ * when the reduced Hessian is not positive definite. */
+static int stage_backward(Stage *st, double *W, double **pool, double rtol, double atol) {
     int nx = st->nx, nu = st->nu, m = st->m, nz = nx + nu;
     double *Ht = st->Ht, *gt = st->gt;
-    double *tau = take(pool, (size_t)(nu > 0 ? nu : 1));
-    /* D^T (nu x m), pivoted QR. */
-    double *R = st->R;
-    for (int i = 0; i < m; i++)
-        for (int c = 0; c < nu; c++) AT(R, nu, c, i) = AT(rows, m, i, nx + c);
-    int rank = nu > 0 && m > 0 ? qr_pivoted(nu, m, R, st->perm, tau, rtol, atol) : 0;
-    if (nu == 0 || m == 0)
-        for (int i = 0; i < m; i++) st->perm[i] = i;
+    int *rp = st->perm, *cp = st->cperm;
+    for (int i = 0; i < m; i++) rp[i] = i;
+    for (int j = 0; j < nu; j++) cp[j] = j;
+    /* Row by row: row k's largest u entry (from column k on) is its pivot; a row whose largest
+     * entry is below the rank test is dependent in u and goes to the end (passed back). */
+    int rank = 0, end = m;
+    double first = 0.0; /* the rank test is relative to D's largest entry */
+    for (int j = 0; j < nu; j++)
+        for (int i = 0; i < m; i++) first = fmax(first, fabs(AT(W, m, i, nx + j)));
+    for (int k = 0; k < nu && k < end;) {
+        int ip = k, jp = k;
+        double best = -1.0;
+        for (int j = k; j < nu; j++) {
+            double a = fabs(AT(W, m, k, nx + j));
+            if (a > best) best = a, jp = j;
+        }
+        if (best <= rtol * first || best <= atol) {
+            end--; /* swap row k with the last undecided row and look again */
+            ip = end;
+            for (int c = 0; c <= nz; c++) {
+                double t = AT(W, m, k, c);
+                AT(W, m, k, c) = AT(W, m, ip, c);
+                AT(W, m, ip, c) = t;
+            }
+            int t = rp[k];
+            rp[k] = rp[ip], rp[ip] = t;
+            continue;
+        }
+        if (jp != k) {
+            for (int i = 0; i < m; i++) {
+                double t = AT(W, m, i, nx + k);
+                AT(W, m, i, nx + k) = AT(W, m, i, nx + jp);
+                AT(W, m, i, nx + jp) = t;
+            }
+            int t = cp[k];
+            cp[k] = cp[jp], cp[jp] = t;
+        }
+        double piv = AT(W, m, k, nx + k);
+        for (int i = k + 1; i < m; i++) AT(W, m, i, nx + k) /= piv;
+        for (int c = 0; c <= nz; c++) {
+            if (c >= nx && c <= nx + k) continue;
+            double wk = AT(W, m, k, c);
+            if (wk == 0.0) continue;
+            for (int i = k + 1; i < m; i++) AT(W, m, i, c) -= AT(W, m, i, nx + k) * wk;
+        }
+        rank++;
+        k++;
+    }
     st->rank = rank;
-    if (nu > 0) form_q(nu, rank, R, tau, st->Q);
-    /* Y = R11^-T [C1 | e1] (rank x (nx + 1)). */
-    double *Y = take(pool, (size_t)(rank * (nx + 1) + 1));
-    for (int c = 0; c <= nx; c++) {
-        int src = c < nx ? c : nx + nu;
-        for (int i = 0; i < rank; i++) {
-            double s = AT(rows, m, st->perm[i], src);
-            for (int l = 0; l < i; l++) s -= AT(R, nu, l, i) * AT(Y, rank, l, c);
-            AT(Y, rank, i, c) = s / AT(R, nu, i, i);
-        }
-    }
-    /* Rows passed back: C2 - R12' Y. */
+    int nv = nu - rank, nt = nx + nv + 1; /* reduced coordinates: x, u_N, affine */
+    /* Rows passed back. */
     st->nr = m - rank;
-    st->G = take(pool, (size_t)(st->nr * nx + 1));
-    st->h = take(pool, (size_t)(st->nr + 1));
+    st->G = take(pool, (size_t)st->nr * nx);
+    st->h = take(pool, (size_t)st->nr);
     for (int i = rank; i < m; i++) {
-        for (int c = 0; c <= nx; c++) {
-            int src = c < nx ? c : nx + nu;
-            double s = AT(rows, m, st->perm[i], src);
-            for (int l = 0; l < rank; l++) s -= AT(R, nu, l, i) * AT(Y, rank, l, c);
-            if (c < nx)
-                AT(st->G, st->nr, i - rank, c) = s;
-            else
-                st->h[i - rank] = s;
+        for (int c = 0; c < nx; c++) AT(st->G, st->nr, i - rank, c) = AT(W, m, i, c);
+        st->h[i - rank] = AT(W, m, i, nz);
+    }
+    /* X = -U11^-1 [C1 | U12 | e1] (rank x nt): u_B = X [x; u_N; 1] (column-oriented). */
+    double *X = take(pool, (size_t)rank * nt);
+    for (int t = 0; t < nt; t++) {
+        int c = t < nx ? t : (t < nx + nv ? nx + rank + (t - nx) : nz);
+        double *xc = X + (size_t)t * rank;
+        for (int i = 0; i < rank; i++) xc[i] = -AT(W, m, i, c);
+        for (int i = rank - 1; i >= 0; i--) {
+            const double *ui = W + (size_t)(nx + i) * m;
+            double xi = xc[i] / ui[i];
+            xc[i] = xi;
+            for (int r = 0; r < i; r++) xc[r] -= ui[r] * xi;
         }
     }
-    /* u = K x + k + Z v with K = -Q1 Y_C, k = -Q1 Y_e, Z = Q2. */
-    double *K = st->Kt, *k = st->kt, *Q = st->Q;
-    for (int c = 0; c <= nx; c++)
-        for (int r = 0; r < nu; r++) {
-            double s = 0.0;
-            for (int l = 0; l < rank; l++) s -= AT(Q, nu, r, l) * AT(Y, rank, l, c);
-            if (c < nx)
-                AT(K, nu, r, c) = s;
-            else
-                k[r] = s;
-        }
-    int nv = nu - rank;
-    if (nv > 0) {
-        /* W = Huu [K k] + [Hux gu] (nu x (nx + 1)); Hvv = Z' Huu Z; [Hvx hv] = Z' W. */
-        double *W = take(pool, (size_t)(nu * (nx + 1)));
-        for (int c = 0; c <= nx; c++)
-            for (int r = 0; r < nu; r++) {
-                double s = c < nx ? AT(Ht, nz, nx + r, c) : gt[nx + r];
-                for (int l = 0; l < nu; l++)
-                    s += AT(Ht, nz, nx + r, nx + l) * (c < nx ? AT(K, nu, l, c) : k[l]);
-                AT(W, nu, r, c) = s;
-            }
-        double *HZ = take(pool, (size_t)(nu * nv));
-        for (int c = 0; c < nv; c++)
-            for (int r = 0; r < nu; r++) {
-                double s = 0.0;
-                for (int l = 0; l < nu; l++) s += AT(Ht, nz, nx + r, nx + l) * AT(Q, nu, l, rank + c);
-                AT(HZ, nu, r, c) = s;
-            }
-        double *S = take(pool, (size_t)(nv * nv));
-        for (int c = 0; c < nv; c++)
-            for (int r = 0; r < nv; r++) {
-                double s = 0.0;
-                for (int l = 0; l < nu; l++) s += AT(Q, nu, l, rank + r) * AT(HZ, nu, l, c);
-                AT(S, nv, r, c) = s;
-            }
-        for (int c = 0; c < nv; c++)
-            for (int r = c + 1; r < nv; r++) AT(S, nv, r, c) = AT(S, nv, c, r);
-        if (!cholesky(nv, S)) return -1;
-        double *V = take(pool, (size_t)(nv * (nx + 1)));
-        for (int c = 0; c <= nx; c++)
-            for (int r = 0; r < nv; r++) {
-                double s = 0.0;
-                for (int l = 0; l < nu; l++) s += AT(Q, nu, l, rank + r) * AT(W, nu, l, c);
-                AT(V, nv, r, c) = -s;
-            }
-        chol_solve(nv, S, nx + 1, V);
-        for (int c = 0; c <= nx; c++)
-            for (int r = 0; r < nu; r++) {
-                double s = 0.0;
-                for (int l = 0; l < nv; l++) s += AT(Q, nu, r, rank + l) * AT(V, nv, l, c);
-                if (c < nx)
-                    AT(K, nu, r, c) += s;
-                else
-                    k[r] += s;
-            }
+    /* Hp, gp: Ht and gt in the order [x, u_B, u_N]. */
+    double *Hp = take(pool, (size_t)nz * nz), *gp = take(pool, (size_t)nz);
+    int *zp = st->cperm + nu; /* z index of each permuted position */
+    for (int i = 0; i < nx; i++) zp[i] = i;
+    for (int j = 0; j < nu; j++) zp[nx + j] = nx + cp[j];
+    for (int c = 0; c < nz; c++) {
+        const double *hc = Ht + (size_t)zp[c] * nz;
+        double *pc = Hp + (size_t)c * nz;
+        for (int r = 0; r < nz; r++) pc[r] = hc[zp[r]];
     }
-    /* P = [I; Kt]' Ht [I; Kt], p = [I; Kt]' (Ht [0; kt] + gt). */
-    double *T = take(pool, (size_t)(nz * (nx + 1)));
-    for (int c = 0; c <= nx; c++)
-        for (int r = 0; r < nz; r++) {
-            double s = c < nx ? AT(Ht, nz, r, c) : gt[r];
-            for (int l = 0; l < nu; l++)
-                s += AT(Ht, nz, r, nx + l) * (c < nx ? AT(K, nu, l, c) : k[l]);
-            AT(T, nz, r, c) = s;
+    for (int r = 0; r < nz; r++) gp[r] = gt[zp[r]];
+    /* Y = Hp T + [0 .. 0 | gp] (nz x nt), T = d[x; u_B; u_N] / d[x; u_N; 1]; Hr = T' Y. */
+    double *Y = take(pool, (size_t)nz * nt);
+    for (int t = 0; t < nt; t++) {
+        double *yc = Y + (size_t)t * nz;
+        int src = t < nx ? t : nx + rank + (t - nx);
+        memcpy(yc, t < nt - 1 ? Hp + (size_t)src * nz : gp, sizeof(double) * (size_t)nz);
+        const double *xc = X + (size_t)t * rank;
+        for (int l = 0; l < rank; l++) {
+            double f = xc[l];
+            const double *hc = Hp + (size_t)(nx + l) * nz;
+            for (int r = 0; r < nz; r++) yc[r] += hc[r] * f;
         }
-    for (int c = 0; c <= nx; c++)
+    }
+    double *Hr = take(pool, (size_t)nt * nt);
+    for (int t = 0; t < nt; t++) {
+        const double *yc = Y + (size_t)t * nz, *yb = yc + nx;
+        for (int a = 0; a < nt - 1; a++) {
+            const double *xa = X + (size_t)a * rank;
+            double sum = yc[a < nx ? a : nx + rank + (a - nx)];
+            for (int l = 0; l < rank; l++) sum += xa[l] * yb[l];
+            AT(Hr, nt, a, t) = sum;
+        }
+    }
+    /* u_N = Lx x + l with S = Hr[uN, uN], [Lx | l] = -S^-1 Hr[uN, x | 1]. */
+    double *S = take(pool, (size_t)nv * nv);
+    double *V = take(pool, (size_t)nv * (nx + 1));
+    for (int c = 0; c < nv; c++)
+        for (int r = 0; r < nv; r++) AT(S, nv, r, c) = 0.5 * (AT(Hr, nt, nx + r, nx + c) + AT(Hr, nt, nx + c, nx + r));
+    if (nv > 0 && !cholesky(nv, S)) return -1;
+    for (int c = 0; c <= nx; c++) {
+        int tc = c < nx ? c : nt - 1;
+        for (int r = 0; r < nv; r++) AT(V, nv, r, c) = -AT(Hr, nt, nx + r, tc);
+    }
+    if (nv > 0) chol_solve(nv, S, nx + 1, V);
+    /* P = Hxx + Hx,uN Lx (symmetrised), p = hx + Hx,uN l. */
+    for (int c = 0; c <= nx; c++) {
+        int tc = c < nx ? c : nt - 1;
         for (int r = 0; r < nx; r++) {
-            double s = AT(T, nz, r, c);
-            for (int l = 0; l < nu; l++) s += AT(K, nu, l, r) * AT(T, nz, nx + l, c);
+            double sum = AT(Hr, nt, r, tc);
+            for (int l = 0; l < nv; l++) sum += AT(Hr, nt, r, nx + l) * AT(V, nv, l, c);
             if (c < nx)
-                AT(st->P, nx, r, c) = s;
+                AT(st->P, nx, r, c) = sum;
             else
-                st->p[r] = s;
+                st->p[r] = sum;
         }
+    }
     for (int c = 0; c < nx; c++)
         for (int r = c + 1; r < nx; r++) {
-            double s = 0.5 * (AT(st->P, nx, r, c) + AT(st->P, nx, c, r));
-            AT(st->P, nx, r, c) = AT(st->P, nx, c, r) = s;
+            double sum = 0.5 * (AT(st->P, nx, r, c) + AT(st->P, nx, c, r));
+            AT(st->P, nx, r, c) = AT(st->P, nx, c, r) = sum;
         }
+    /* Closed loop in the original u order: u_N = V [x; 1], u_B = X [x; V [x; 1]; 1]. */
+    for (int c = 0; c <= nx; c++) {
+        for (int j = 0; j < nv; j++) {
+            double vj = AT(V, nv, j, c);
+            if (c < nx)
+                AT(st->Kt, nu, cp[rank + j], c) = vj;
+            else
+                st->kt[cp[rank + j]] = vj;
+        }
+        int tc = c < nx ? c : nt - 1;
+        for (int i = 0; i < rank; i++) {
+            double sum = AT(X, rank, i, tc);
+            for (int j = 0; j < nv; j++) sum += AT(X, rank, i, nx + j) * AT(V, nv, j, c);
+            if (c < nx)
+                AT(st->Kt, nu, cp[i], c) = sum;
+            else
+                st->kt[cp[i]] = sum;
+        }
+    }
+    st->W = W;
     return 0;
 }
 
-/* Multipliers of a stage's stacked rows from u's stationarity and those of its rows passed back
- * (nu_back, nr of them): y (m) in stack order. */
+/* Multipliers of a stage's stacked rows (m, stack order) from u's stationarity on the basic
+ * controls and those of its rows passed back (nu_back, nr): y = P' L^-T [eta; nu_back] with
+ * U11' eta = -r_uB. */
 static void stage_multipliers(const Stage *st, const double *x, const double *u, const double *nu_back,
                               double *y, double **pool) {
     int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nz = nx + nu;
-    double *t = take(pool, (size_t)(m + 1));
-    double *ru = take(pool, (size_t)(nu + 1));
-    for (int r = 0; r < nu; r++) {
-        double s = st->gt[nx + r];
-        for (int l = 0; l < nx; l++) s += AT(st->Ht, nz, nx + r, l) * x[l];
-        for (int l = 0; l < nu; l++) s += AT(st->Ht, nz, nx + r, nx + l) * u[l];
-        ru[r] = s;
+    const double *W = st->W;
+    double *t = take(pool, (size_t)m + 1);
+    double *ru = take(pool, (size_t)nu + 1);
+    for (int r = 0; r < nu; r++) ru[r] = st->gt[nx + r];
+    for (int l = 0; l < nz; l++) {
+        double zl = l < nx ? x[l] : u[l - nx];
+        if (zl == 0.0) continue;
+        const double *hc = st->Ht + (size_t)l * nz + nx;
+        for (int r = 0; r < nu; r++) ru[r] += hc[r] * zl;
     }
-    /* t1 = -Q1' ru - R12 nu_back, then R11 eta = t1. */
     for (int i = 0; i < rank; i++) {
-        double s = 0.0;
-        for (int l = 0; l < nu; l++) s -= AT(st->Q, nu, l, i) * ru[l];
-        for (int l = 0; l < st->nr; l++) s -= AT(st->R, nu, i, rank + l) * nu_back[l];
-        t[i] = s;
+        double sum = -ru[st->cperm[i]];
+        for (int l = 0; l < i; l++) sum -= AT(W, m, l, nx + i) * t[l];
+        t[i] = sum / AT(W, m, i, nx + i);
+    }
+    for (int i = 0; i < rank; i++) {
+        double sum = 0.0;
+        for (int l = rank; l < m; l++) sum += AT(W, m, l, nx + i) * nu_back[l - rank];
+        t[i] -= sum;
     }
     for (int i = rank - 1; i >= 0; i--) {
-        double s = t[i];
-        for (int l = i + 1; l < rank; l++) s -= AT(st->R, nu, i, l) * t[l];
-        t[i] = s / AT(st->R, nu, i, i);
+        double sum = t[i];
+        for (int l = i + 1; l < rank; l++) sum -= AT(W, m, l, nx + i) * t[l];
+        t[i] = sum;
     }
     for (int i = rank; i < m; i++) t[i] = nu_back[i - rank];
     for (int i = 0; i < m; i++) y[st->perm[i]] = t[i];
@@ -303,12 +285,15 @@ static void stage_multipliers(const Stage *st, const double *x, const double *u,
 /* Each stage's own arena: everything its backward step, its multipliers and its rows take. */
 static int stage_alloc(Stage *s, int nxn) {
     size_t nx = (size_t)s->nx, nu = (size_t)s->nu, m = (size_t)s->m, nz = nx + nu;
-    size_t count = nz * nz + nz + nu * nu + nu * m + nu * nx + nu + nx * nx + nx  /* kept */
-                   + (size_t)nxn * (nz + 1) + m * (nz + 1)                      /* PAB, rows */
-                   + nu + m * (nx + 1) + m * nx + m + 2 * nu * (nx + 1) + 2 * nu * nu
-                   + nz * (nx + 1) + m + nu + 64;
+    size_t count = nz * nz + nz + nu * nx + nu + nx * nx + nx    /* Ht, gt, Kt, kt, P, p */
+                   + (size_t)nxn * (nz + 1) + m * (nz + 1)       /* PAB, rows */
+                   + m * nx + m + m * (nz + 1) + nz * (nz + 1)   /* G, h, X, Y */
+                   + (nz + 1) * (nz + 1) + nu * nu + nu * (nx + 1) /* Hr, S, V */
+                   + nz * nz + nz                                 /* Hp, gp */
+                   + m + nu + 64;                                 /* multipliers */
     s->mem = malloc(sizeof(double) * count);
-    s->perm = malloc(sizeof(int) * (m + 1));
+    s->perm = malloc(sizeof(int) * (m + nu + nz + 1));
+    s->cperm = s->perm + m;
     return s->mem != NULL && s->perm != NULL;
 }
 
@@ -350,8 +335,6 @@ int ric_solve(int N, const int *nx, const int *nu, const int *ne, const int *ni,
         int m = s->m;
         s->Ht = take(&pool, (size_t)nz * nz);
         s->gt = take(&pool, (size_t)nz);
-        s->Q = take(&pool, (size_t)nu[k] * nu[k]);
-        s->R = take(&pool, (size_t)nu[k] * m);
         s->Kt = take(&pool, (size_t)nu[k] * nx[k]);
         s->kt = take(&pool, (size_t)nu[k]);
         s->P = take(&pool, (size_t)nx[k] * nx[k]);
@@ -381,7 +364,7 @@ int ric_solve(int N, const int *nx, const int *nu, const int *ne, const int *ni,
                 for (int r = 0; r < nxn; r++) {
                     double sum = c < nz ? 0.0 : n1->p[r];
                     for (int l = 0; l < nxn; l++)
-                        sum += AT(n1->P, nxn, r, l) * (c < nz ? AT(ABk, nxn, l, c) : bk[l]);
+                        sum += AT(n1->P, nxn, l, r) * (c < nz ? AT(ABk, nxn, l, c) : bk[l]);
                     AT(PAB, nxn, r, c) = sum;
                 }
             for (int c = 0; c <= nz; c++)
@@ -419,8 +402,6 @@ int ric_solve(int N, const int *nx, const int *nu, const int *ne, const int *ni,
         double *pool = v->mem;
         v->Ht = take(&pool, (size_t)n0 * n0);
         v->gt = take(&pool, (size_t)n0);
-        v->Q = take(&pool, (size_t)n0 * n0);
-        v->R = take(&pool, (size_t)n0 * m);
         v->Kt = take(&pool, 0);
         v->kt = take(&pool, (size_t)n0);
         v->P = take(&pool, 0);
