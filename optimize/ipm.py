@@ -84,6 +84,9 @@ class _Problem:
         relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(np.isfinite(hi), hi, 0.0)))
         self.hi = np.where(self.has_u, hi + relax, hi)
         self.fixed_value = lo[self.fixed]
+        # The rows >= 0 relaxed as IPOPT relaxes every bound: a row held at exactly 0 by fixed
+        # variables (the hull's corners at the fixed touchdown state) leaves its slack room.
+        self.row_relax = BOUND_RELAX
         self.shape, self.gat, self.fixed_vars = blocks.gathers(self.fixed)
         self.eq, self.ineq = blocks.eq, blocks.ineq_rows
         self._rows_of_mu(blocks)
@@ -197,7 +200,7 @@ class _Run:
         w = np.where(p.has_u, np.minimum(w, hi - push_u), w)
         w[p.fixed] = p.fixed_value
         ev = self._values(w)
-        s = np.maximum(ev.g[p.ineq], o.bound_push)
+        s = np.maximum(ev.g[p.ineq] + p.row_relax, o.bound_push)
         mu = o.mu_init
         if o.warm:  # bound multipliers on the central path of mu_init
             zl, zu, v = mu / (w - lo)[p.has_l], mu / (hi - w)[p.has_u], mu / s
@@ -215,7 +218,7 @@ class _Run:
 
     def _theta(self, g: np.ndarray, s: np.ndarray) -> float:
         p = self.prob
-        return float(np.sum(np.abs(g[p.eq])) + np.sum(np.abs(g[p.ineq] - s)))
+        return float(np.sum(np.abs(g[p.eq])) + np.sum(np.abs(g[p.ineq] + p.row_relax - s)))
 
     def _phi(self, f: float, w: np.ndarray, s: np.ndarray, mu: float) -> float:
         p = self.prob
@@ -233,7 +236,7 @@ class _Run:
         dual[p.fixed] = 0.0  # fixed variables are not variables of the problem
         primal = max(
             float(np.max(np.abs(d.g[p.eq]), initial=0.0)),
-            float(np.max(np.abs(d.g[p.ineq] - pt.s), initial=0.0)),
+            float(np.max(np.abs(d.g[p.ineq] + p.row_relax - pt.s), initial=0.0)),
         )
         dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
         prods = np.concatenate([dl * pt.zl, du * pt.zu, pt.s * pt.v])
@@ -257,7 +260,7 @@ class _Run:
         gi = raw[p.gat["GI"]]
         jac_i = p.jac_ineq(gi)
         dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
-        c_i = d.g[p.ineq]
+        c_i = d.g[p.ineq] + p.row_relax
         sig_w = np.zeros(p.blocks.n_w)
         sig_w[p.has_l] += pt.zl / dl
         sig_w[p.has_u] += pt.zu / du
