@@ -8,6 +8,7 @@ layout, but the solver is :class:`optimize.ipm.RiccatiSolver` on the stage funct
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any
@@ -74,7 +75,7 @@ def build_riccati_nlp(
     ``problem``, or its fields as keywords), described in the IPOPT layout like FATROP's."""
     problem = nlp_problem(problem, fields)
     rate_limited = problem.limits(model)
-    opts = {k: getattr(options, k) for k in IPMOptions.__dataclass_fields__}
+    opts = dataclasses.asdict(options)
     key = ("riccati", STAGE_FUNCTIONS_IN_C, *structure_key(model, mesh, scaling, problem, opts))
 
     def make() -> BuiltNLP:

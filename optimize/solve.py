@@ -176,7 +176,8 @@ def solve(
         Rigid-vehicle physics to use instead of the scenario's (e.g. a pre-loaded aero model);
         the ``[plan]`` flags then add what the plan knows (:func:`starship_mj.planning.plan_model`).
     solver : str
-        The NLP solver, one of :data:`SOLVERS` (``"fatrop"``: see ``docs/optimize.md``).
+        The NLP solver, one of :data:`SOLVERS` (``"fatrop"``, ``"riccati"``: our own interior
+        point on the stages; see ``docs/optimize.md``).
     scaling : Scaling, optional
         Variable scaling instead of the one derived from the start and end states. A series of
         re-plans from moving starts passes one scaling: the built solver (cached by its
@@ -205,7 +206,8 @@ def solve(
         (:func:`_elastic_rescue`).
 
     fatrop_fallback : bool
-        With ``solver="fatrop"``: when FATROP fails (warm start, cold guesses, refinement), solve
+        With ``solver="fatrop"`` or ``"riccati"``: when it fails (warm start, cold guesses,
+        refinement), solve
         again with IPOPT and all of IPOPT's fallbacks (:func:`_ipopt_fallback`); FATROP then
         skips the altitude homotopy. Without it FATROP runs the homotopy itself.
     hermite_guesses : int, optional
@@ -404,13 +406,14 @@ def _check_warm_layout(warm_start: Solution, names: tuple[str, ...]) -> None:
 
 
 def _ipopt_fallback(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
-    """FATROP failed: the same solve with IPOPT (whatever solved before FATROP still solves).
+    """FATROP (or the Riccati interior point) failed: the same solve with IPOPT (whatever
+    solved before still solves).
 
-    The result records ``solver: ipopt`` and, in its settings, what FATROP ended with; the
-    iterations and times add up both solvers' runs.
+    The result records ``solver: ipopt`` and, in its settings, what the first solver ended
+    with; the iterations and times add up both solvers' runs.
     """
     retry = solve(scenario, raise_on_failure=False, solver="ipopt", **options)
-    settings = dict(retry.solver_settings, fallback_from=f"fatrop: {failed.return_status}")
+    settings = dict(retry.solver_settings, fallback_from=f"{failed.solver}: {failed.return_status}")
     return dataclasses.replace(_summed(retry, [failed, retry]), solver_settings=settings)
 
 

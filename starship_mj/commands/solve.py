@@ -35,10 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     parser.add_argument(
         "--solver",
-        choices=("ipopt", "fatrop"),
+        choices=("ipopt", "fatrop", "riccati"),
         default="ipopt",
-        help="NLP solver (default ipopt; fatrop: the stage-structured solver, with an IPOPT "
-        "fallback; docs/optimize.md)",
+        help="NLP solver (default ipopt; fatrop: the stage-structured solver; riccati: our own "
+        "interior point on the stages; both with an IPOPT fallback; docs/optimize.md)",
     )
     parser.add_argument(
         "--elastic",
