@@ -1,6 +1,6 @@
 """How build and solve time grow with the node count, per NLP solver, against the targets.
 
-For each solver (``--solver ipopt fatrop``) and N: the median wall and CPU time of building the
+For each solver (``--solver ipopt fatrop riccati``) and N: the median wall and CPU time of building the
 NLPs a first solve needs (cache cleared each time; CPU: the builders' process time) and of the
 solve(s) of ``optimize.solve`` (cached NLP), iterations,
 the solver's CPU time, and solve time per node; then build + solve at 1000 nodes, the ratio to
@@ -11,11 +11,14 @@ figures of this run, the 100-node solve also against a plain SX + IPOPT transcri
 (bench/peers.py) timed in the same run.
 
     python bench/solve_scaling.py [--nodes 50 100 ...] [--repeats 5]
-        [--solver ipopt fatrop ipopt-compiled fatrop-compiled]
+        [--solver ipopt fatrop riccati ipopt-compiled fatrop-compiled riccati-compiled]
 
 ``*-compiled``: every function the solver evaluates compiled to C
-(:func:`optimize.compiled.compiled_nlpsol`); the first solve of each size is printed with its
-compile (FATROP's takes minutes per size: docs/optimize.md, "Compiled solvers").
+(:func:`optimize.compiled.compiled_nlpsol`; for ``riccati`` the stage functions,
+``riccati_nlp.STAGE_FUNCTIONS_IN_C``); the first solve of each size is printed with its
+compile (FATROP's takes minutes per size: docs/optimize.md, "Compiled solvers"). ``riccati`` is
+our own interior point on the stages (docs/optimize.md, "A solver of our own"); a row whose
+solve fell back to IPOPT says so.
 
 Wall times on a shared machine are noisy: the CPU column (the solver's process time) is steadier.
 """
@@ -37,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from peers import plain_sx_ipopt  # noqa: E402
 
 import optimize  # noqa: E402
-from optimize import stages, transcription  # noqa: E402
+from optimize import riccati_nlp, stages, transcription  # noqa: E402
 from optimize.replan import Replanner  # noqa: E402
 from optimize.solve import boundary_and_scaling  # noqa: E402
 from starship_mj.physics import scenario_params  # noqa: E402
@@ -62,6 +65,7 @@ TARGETS = {
 def _clear() -> None:
     transcription.clear_cache()
     stages.clear_cache()
+    riccati_nlp.clear_cache()
     _solve_module._SEEN.clear()
 
 
@@ -69,7 +73,7 @@ def _cold_build(scenario, n: int, degree: int, solver: str) -> tuple[float, floa
     """Wall and CPU seconds of building every NLP a first solve needs (cache cleared)."""
     _clear()
     cpu = [0.0]
-    names = ("build_nlp", "build_fatrop_nlp")
+    names = ("build_nlp", "build_fatrop_nlp", "build_riccati_nlp")
     builders = {name: getattr(_solve_module, name) for name in names}
 
     def timed(builder):
@@ -97,6 +101,8 @@ def measure(scenario, n: int, degree: int, repeats: int, solver: str = "ipopt") 
     walls, cpus, iters = [], [], []
     for _ in range(repeats):
         sol = optimize.solve(scenario, nodes=n, degree=degree, solver=solver)
+        if sol.solver != solver:
+            print(f"# {n} nodes: {solver} fell back to {sol.solver}")
         walls.append(sol.solve_time_s)
         cpus.append(sol.solve_cpu_s)
         iters.append(sol.iterations)
@@ -165,13 +171,13 @@ def warm_resolve(scenario, degree: int, repeats: int, solver: str) -> dict:
     }
 
 
-def replan_resolve(scenario, degree: int, repeats: int) -> dict:
-    """The MPC's warm re-solve of the same moved start: IPOPT alone on the plan's own mesh and
-    built solver (:class:`optimize.replan.Replanner`), CPU of the whole call."""
+def replan_resolve(scenario, degree: int, repeats: int, solver: str = "ipopt") -> dict:
+    """The MPC's warm re-solve of the same moved start: the solver alone on the plan's own mesh
+    and built solver (:class:`optimize.replan.Replanner`), CPU of the whole call."""
     base = optimize.solve(scenario, nodes=100, degree=degree)
     params = scenario_params(scenario)
     scaling = boundary_and_scaling(scenario, plan_model(scenario, params).params)[2]
-    replanner = Replanner(scenario, base, params, scaling)
+    replanner = Replanner(scenario, base, params, scaling, solver=solver)
     start = boundary_and_scaling(neighbour(scenario), replanner.model.params)[0][:6]
     replanner.solve(start, base)
     cpus, iters = [], []
@@ -187,9 +193,10 @@ def one_solver(scenario, args, name: str) -> dict:
     """The rows of one solver; ``*-compiled``: every function the solver evaluates compiled to
     C (builds then load the libraries cached on disk; the first solve of each size, which
     compiles when the cache has no library of that graph yet, is printed)."""
-    solver = "fatrop" if name.startswith("fatrop") else "ipopt"
+    solver = name.removesuffix("-compiled")
     transcription.COMPILED = name == "ipopt-compiled"
     stages.STAGE_COMPILED = name == "fatrop-compiled"
+    riccati_nlp.STAGE_FUNCTIONS_IN_C = name == "riccati-compiled"
     if name.endswith("-compiled"):
         for n in args.nodes:
             _clear()
@@ -200,7 +207,7 @@ def one_solver(scenario, args, name: str) -> dict:
                 f"{time.perf_counter() - t0:.2f} s"
             )
     print(
-        f"# {name}: {transcription.SYMBOLICS if solver == 'ipopt' else stages.STAGE_SYMBOLICS} "
+        f"# {name}: {transcription.SYMBOLICS if solver == 'ipopt' else 'sx stage'} "
         f"graph, LGR segments of {args.degree}, {os.cpu_count()} CPUs, "
         f"load avg {os.getloadavg()[0]:.1f}"
     )
@@ -237,8 +244,8 @@ def one_solver(scenario, args, name: str) -> dict:
         f"CPU {ws['solve_cpu_s'] * 1e3:.1f} ms, {ws['iterations']} iterations (cold: "
         f"{ws['cold_solve_s'] * 1e3:.1f} ms, {ws['cold_iterations']} iterations)"
     )
-    if solver == "ipopt":  # the Replanner builds with transcription.COMPILED
-        rp = out["replan_100"] = replan_resolve(scenario, args.degree, args.repeats)
+    if solver in ("ipopt", "riccati"):  # the Replanner builds with transcription.COMPILED
+        rp = out["replan_100"] = replan_resolve(scenario, args.degree, args.repeats, solver)
         print(
             f"warm re-plan of that start (Replanner, the MPC's call), 100 nodes: CPU "
             f"{rp['solve_cpu_s'] * 1e3:.1f} ms, {rp['iterations']} iterations"
@@ -317,7 +324,14 @@ def main() -> int:
     ap.add_argument(
         "--solver",
         nargs="+",
-        choices=("ipopt", "fatrop", "ipopt-compiled", "fatrop-compiled"),
+        choices=(
+            "ipopt",
+            "fatrop",
+            "riccati",
+            "ipopt-compiled",
+            "fatrop-compiled",
+            "riccati-compiled",
+        ),
         default=["ipopt"],
     )
     ap.add_argument("--skip-1000", action="store_true", help="leave out the cold 1000-node solve")
@@ -326,10 +340,10 @@ def main() -> int:
     if args.symbolics:
         transcription.SYMBOLICS = args.symbolics
     scenario = default_scenario()
-    for solver in ("ipopt", "fatrop"):  # load the plugins once, outside the timings
+    for solver in ("ipopt", "fatrop", "riccati"):  # load plugins and libraries once, untimed
         optimize.solve(scenario, nodes=20, solver=solver)
     results = {solver: one_solver(scenario, args, solver) for solver in args.solver}
-    transcription.COMPILED = stages.STAGE_COMPILED = False
+    transcription.COMPILED = stages.STAGE_COMPILED = riccati_nlp.STAGE_FUNCTIONS_IN_C = False
     plain = plain_100(scenario, args.degree, args.repeats)
     print_targets(results, plain)
     out: dict = {

@@ -143,8 +143,9 @@ class RiccatiSolver:
         self._stats: dict[str, Any] = {}
 
     def stats(self) -> dict[str, Any]:
-        """Of the last call: ``iter_count``, ``return_status``, ``success``, ``kkt_s`` (CPU
-        seconds in the Riccati solves), ``eval_s`` (in the NLP evaluations)."""
+        """Of the last call: ``iter_count``, ``return_status``, ``success``, ``t_proc_total``
+        (CPU seconds of the call), ``kkt_s`` (of it in the Riccati solves), ``eval_s`` (in the
+        NLP evaluations)."""
         return dict(self._stats)
 
     def __call__(
@@ -399,6 +400,7 @@ class _Run:
             "success": status == "Solve_Succeeded",
             "kkt_s": self.kkt_s,
             "eval_s": self.eval_s,
+            "t_proc_total": time.process_time() - cpu0,
         }
         return pt
 

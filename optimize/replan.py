@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from optimize.riccati_nlp import build_riccati_nlp, riccati_options
 from optimize.solution import Solution
 from optimize.solve import (
     _variable_bounds,
@@ -91,6 +92,10 @@ class Replanner:
         ``docs/optimize.md``, "Compiled solvers"); None: ``transcription.COMPILED`` (off).
     options : mapping, optional
         IPOPT options over the warm-start ones of :func:`optimize.solve.ipopt_options`.
+    solver : str, optional
+        ``"ipopt"`` (default) or ``"riccati"``: our interior point on the stage-ordered NLP
+        (``docs/optimize.md``, "A solver of our own"), warm-started from the primal vector only
+        (its bound multipliers start on the central path of its small warm barrier parameter).
     """
 
     def __init__(
@@ -101,20 +106,33 @@ class Replanner:
         scaling: Scaling,
         compiled: bool | None = None,
         options: Mapping[str, Any] | None = None,
+        solver: str = "ipopt",
     ) -> None:
         self.model = plan_model(problem, params)
         sizes = plan.trajectory.segment_sizes
         self.mesh = mesh_with_lengths(sizes, solution_mesh_lengths(plan))
         opts = ipopt_options(problem, warm=True)
         opts.update(options or {})
-        self.nlp: BuiltNLP = build_nlp(
-            self.model,
-            self.mesh,
-            scaling,
-            NLPProblem.of(problem),
-            ipopt_options=opts,
-            compiled=compiled,
-        )
+        self.nlp: BuiltNLP
+        if solver == "riccati":
+            self.nlp = build_riccati_nlp(
+                self.model,
+                self.mesh,
+                scaling,
+                NLPProblem.of(problem),
+                options=riccati_options(opts),
+            )
+        elif solver == "ipopt":
+            self.nlp = build_nlp(
+                self.model,
+                self.mesh,
+                scaling,
+                NLPProblem.of(problem),
+                ipopt_options=opts,
+                compiled=compiled,
+            )
+        else:
+            raise ValueError(f"a re-plan's solver is ipopt or riccati, not {solver!r}")
         x0, xf, _ = boundary_and_scaling(problem, self.model.params)
         self.lbx, self.ubx = _variable_bounds(self.nlp, problem, x0, xf)
         self.par = np.concatenate(
@@ -169,16 +187,20 @@ class Replanner:
         if elapsed_s > 0.0:
             w0 = np.clip(self.shifted_primal(warm, elapsed_s), lbx, ubx)
         solver = self.nlp.solver
-        result = solver(
-            x0=w0,
-            lam_g0=lam_g0,
-            lam_x0=lam_x0,
-            lbx=lbx,
-            ubx=ubx,
-            lbg=self.nlp.lbg,
-            ubg=self.nlp.ubg,
-            p=self.par,
-        )
+        if self.nlp.stages is not None:  # the stage solver takes the primal start only
+            bounds = {"lbx": lbx, "ubx": ubx}
+            result = self.nlp.stages.call(solver, self.par, bounds, w0)
+        else:
+            result = solver(
+                x0=w0,
+                lam_g0=lam_g0,
+                lam_x0=lam_x0,
+                lbx=lbx,
+                ubx=ubx,
+                lbg=self.nlp.lbg,
+                ubg=self.nlp.ubg,
+                p=self.par,
+            )
         interrupts.check()  # CasADi swallows an interrupt raised while IPOPT runs
         stats = solver.stats()
         w = np.asarray(result["x"]).ravel()

@@ -84,16 +84,10 @@ class StageShape:
 @cache
 def _library() -> Any:
     lib = ctypes.CDLL(str(build(SOURCE.read_text(), "riccati_kkt", cache_dir(), link=("-lm",))))
-    dp = ctypes.POINTER(ctypes.c_double)
-    ip = ctypes.POINTER(ctypes.c_int)
+    vp = ctypes.c_void_p  # array addresses (int32 for the sizes, float64 for the rest)
     lib.ric_solve.restype = ctypes.c_int
-    lib.ric_solve.argtypes = [ctypes.c_int, ip, ip, ip, ip, *[dp] * 9, *[ctypes.c_double] * 3]
-    lib.ric_solve.argtypes += [dp, dp, dp]
+    lib.ric_solve.argtypes = [ctypes.c_int, *[vp] * 13, *[ctypes.c_double] * 3, vp, vp, vp]
     return lib
-
-
-def _ptr(a: np.ndarray, ctype: Any) -> Any:
-    return a.ctypes.data_as(ctypes.POINTER(ctype))
 
 
 def solve_kkt(
@@ -130,18 +124,16 @@ def _call(
     pi: np.ndarray,
     mu: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    c_int, c_double = ctypes.c_int, ctypes.c_double
     status = _library().ric_solve(
         shape.n_stages - 1,
-        *[_ptr(getattr(shape, n), c_int) for n in ("nx", "nu", "ne", "ni")],
-        *[_ptr(arrays[n], c_double) for n in ("H", "g", "AB", "b", "CD", "e", "GI", "sig")],
-        _ptr(arrays["diag"], c_double),
+        *[getattr(shape, n).ctypes.data for n in ("nx", "nu", "ne", "ni")],
+        *[arrays[n].ctypes.data for n in ("H", "g", "AB", "b", "CD", "e", "GI", "sig", "diag")],
         delta,
         RANK_RTOL,
         RANK_ATOL,
-        _ptr(z, c_double),
-        _ptr(pi, c_double),
-        _ptr(mu, c_double),
+        z.ctypes.data,
+        pi.ctypes.data,
+        mu.ctypes.data,
     )
     if status == -1:
         raise MemoryError("the Riccati solve could not allocate its workspace")
