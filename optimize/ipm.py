@@ -39,6 +39,10 @@ BOUND_RELAX = 1e-8  # bound_relax_factor
 # Filter line search (Wächter and Biegler 2006, section 2.3).
 GAMMA_THETA, GAMMA_PHI, DELTA_SWITCH = 1e-5, 1e-8, 1.0
 S_THETA, S_PHI, ETA_PHI, GAMMA_ALPHA = 1.1, 2.3, 1e-8, 0.05
+# Adaptive barrier (IPOPT's adaptive_mu_*): the KKT error must fall below this factor of the
+# largest of the last ADAPTIVE_REFS accepted ones, else a monotone phase starts at
+# ADAPTIVE_MONOTONE_INIT times the average complementarity; mu never below tol * MU_MIN_FACTOR.
+ADAPTIVE_KAPPA, ADAPTIVE_REFS, ADAPTIVE_MONOTONE_INIT, MU_MIN_FACTOR = 0.9999, 4, 0.8, 0.1
 # Inertia correction (first_hessian_perturbation, perturb_dec_fact, perturb_inc_fact(_first)).
 DELTA_W0, KAPPA_W_MINUS, KAPPA_W_PLUS, KAPPA_W_PLUS_FIRST = 1e-4, 1.0 / 3.0, 8.0, 100.0
 DELTA_W_MIN, DELTA_W_MAX = 1e-20, 1e40
@@ -57,6 +61,11 @@ class IPMOptions:
     warm: bool = False
     max_cpu_s: float = math.inf
     print_level: int = 0
+    # "monotone" (IPOPT's Fiacco-McCormick update), or "adaptive": IPOPT's free mode (mu by
+    # Mehrotra's probing each iteration) with its KKT-error globalisation (a monotone phase when
+    # the error stalls). Adaptive takes 16 iterations on the seed's mesh where monotone takes 24,
+    # but on the mass + rate + wind case it ends in another local optimum (docs/optimize.md).
+    mu_strategy: str = "monotone"
 
 
 @dataclass
@@ -183,6 +192,9 @@ class _Run:
         self.stats: dict[str, Any] = {}
         self.delta_last = 0.0
         self.kkt_s = self.eval_s = 0.0
+        self.free = options.mu_strategy == "adaptive"
+        self.kkt_refs: list[float] = []
+        self.kkt_error = self.compl_avg = 0.0
 
     # -- the start ------------------------------------------------------------------------------
 
@@ -229,7 +241,8 @@ class _Run:
         return f - mu * float(np.sum(np.log(dl)) + np.sum(np.log(du)) + np.sum(np.log(s)))
 
     def _errors(self, pt: _Point, d: Any, mu: float) -> tuple[float, float]:
-        """(E_mu, E_0): IPOPT's scaled optimality error for the barrier problem and the NLP."""
+        """(E_mu, E_0): IPOPT's scaled optimality error for the barrier problem and the NLP;
+        :attr:`kkt_error` and :attr:`compl_avg` are left for the adaptive barrier."""
         p = self.prob
         dual = d.grad_f + d.jt_y
         dual[p.has_l] -= pt.zl
@@ -249,7 +262,10 @@ class _Run:
         s_c = max(S_MAX, z_sum / max(n_z, 1)) / S_MAX
         dual_inf = float(np.max(np.abs(dual), initial=0.0)) / s_d
         e_mu = max(dual_inf, primal, float(np.max(np.abs(prods - mu), initial=0.0)) / s_c)
-        e_0 = max(dual_inf, primal, float(np.max(np.abs(prods), initial=0.0)) / s_c)
+        compl = float(np.max(np.abs(prods), initial=0.0))
+        e_0 = max(dual_inf, primal, compl / s_c)
+        self.kkt_error = dual_inf**2 + primal**2 + compl**2
+        self.compl_avg = float(np.mean(prods)) if prods.size else 0.0
         return e_mu, e_0
 
     # -- the Newton step ------------------------------------------------------------------------
@@ -345,10 +361,9 @@ class _Run:
             if e_0 <= o.tol:
                 status = "Solve_Succeeded"
                 break
-            while mu > o.tol / 10.0 and e_mu <= KAPPA_EPS * mu:
-                mu = max(o.tol / 10.0, min(KAPPA_MU * mu, mu**THETA_MU))
-                filt = []
-                e_mu, _ = self._errors(pt, d, mu)
+            mu_new = self._barrier(pt, d, mu, e_mu)
+            if mu_new != mu:
+                mu, filt = mu_new, []
             if it >= o.max_iter:
                 break
             if time.process_time() - cpu0 > o.max_cpu_s:
@@ -403,6 +418,59 @@ class _Run:
             "t_proc_total": time.process_time() - cpu0,
         }
         return pt
+
+    def _barrier(self, pt: _Point, d: Any, mu: float, e_mu: float) -> float:
+        """The barrier parameter of this iteration (module docstring; IPOPT's monotone update,
+        or its adaptive free mode with the KKT-error globalisation)."""
+        o = self.opt
+        mu_min = o.tol * MU_MIN_FACTOR
+        if self.free:
+            refs = self.kkt_refs
+            if refs and self.kkt_error > ADAPTIVE_KAPPA * max(refs):
+                self.free = False  # stalled: a monotone phase from the average complementarity
+                return max(mu_min, ADAPTIVE_MONOTONE_INIT * self.compl_avg)
+            refs.append(self.kkt_error)
+            del refs[:-ADAPTIVE_REFS]
+            return max(mu_min, self._probing_mu(pt, d))
+        while mu > mu_min and e_mu <= KAPPA_EPS * mu:
+            if o.mu_strategy == "adaptive":  # the barrier problem is solved: free mode again
+                self.free, self.kkt_refs = True, [self.kkt_error]
+                return max(mu_min, self._probing_mu(pt, d))
+            mu = max(mu_min, min(KAPPA_MU * mu, mu**THETA_MU))
+            e_mu, _ = self._errors(pt, d, mu)
+        return mu
+
+    def _probing_mu(self, pt: _Point, d: Any) -> float:
+        """Mehrotra's probing (IPOPT's mu_oracle probing): the affine step's (mu = 0) average
+        complementarity after the fraction to the boundary, sigma = (its ratio to today's)^3."""
+        p = self.prob
+        avg = self.compl_avg
+        if avg <= 0.0:
+            return 0.0
+        try:
+            dw, ds, _, dzl, dzu, dv, _ = self._step(pt, d, 0.0)
+        except NotPositiveDefinite:
+            return avg * 0.1
+        dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
+        a_p = min(
+            _to_boundary(dl, dw[p.has_l], 1.0),
+            _to_boundary(du, -dw[p.has_u], 1.0),
+            _to_boundary(pt.s, ds, 1.0),
+        )
+        a_d = min(
+            _to_boundary(pt.zl, dzl, 1.0),
+            _to_boundary(pt.zu, dzu, 1.0),
+            _to_boundary(pt.v, dv, 1.0),
+        )
+        prods = np.concatenate(
+            [
+                (dl + a_p * dw[p.has_l]) * (pt.zl + a_d * dzl),
+                (du - a_p * dw[p.has_u]) * (pt.zu + a_d * dzu),
+                (pt.s + a_p * ds) * (pt.v + a_d * dv),
+            ]
+        )
+        sigma = min(1.0, max(0.0, float(np.mean(prods)) / avg)) ** 3
+        return sigma * avg
 
     def _line_search(
         self,

@@ -32,8 +32,10 @@ from starship_mj.fingerprint import ContentCache
 from starship_mj.planning import PlanModel
 
 # A warm start's barrier parameter and bound push (the duals start on its central path); the
-# cold start's are IPOPT's 0.1 and 1e-2.
-WARM_MU_INIT = 1e-6
+# cold start's are IPOPT's 0.1 and 1e-2. Measured (iterations of the Replanner's four moved
+# starts; the seed's presolve + warm refined solve): mu 1e-4 12, 11, 11, 15; 31 - 1e-6 11, 10, 8,
+# 16; 28 - 1e-7 10, 9, 8, 14; 28 - 1e-8 12, 13, 9, 13; 29 (push 1e-8 instead: no better).
+WARM_MU_INIT = 1e-7
 WARM_BOUND_PUSH = 1e-6
 # Compile the stage functions to C (one stage's code per segment size, a few seconds once).
 STAGE_FUNCTIONS_IN_C = False

@@ -67,3 +67,20 @@ def test_ipopt_takes_over_when_the_riccati_ipm_fails(monkeypatch) -> None:
     assert sol.solver == "ipopt" and sol.success
     assert sol.solver_settings["fallback_from"] == "riccati: Maximum_Iterations_Exceeded"
     assert sol.t_final_s == ref.t_final_s and sol.cost == ref.cost
+
+
+def test_adaptive_barrier_reaches_the_same_optimum(monkeypatch) -> None:
+    """The adaptive barrier (probing, with the KKT-error globalisation) on the seed's mesh."""
+    monkeypatch.setattr(
+        riccati_nlp,
+        "IPMOptions",
+        lambda **kw: ipm.IPMOptions(**{**kw, "mu_strategy": "adaptive"}),
+    )
+    riccati_nlp.clear_cache()
+    a = optimize.solve(SEED, nodes=NODES, refine=False)
+    b = optimize.solve(SEED, nodes=NODES, refine=False, solver="riccati", fatrop_fallback=False)
+    riccati_nlp.clear_cache()
+    assert b.solver == "riccati" and b.success
+    assert b.solver_settings["riccati"]["mu_strategy"] == "adaptive"
+    assert b.t_final_s == pytest.approx(a.t_final_s, rel=SAME_MESH_TF_REL_TOL)
+    assert b.cost == pytest.approx(a.cost, rel=SAME_MESH_COST_REL_TOL)
