@@ -80,10 +80,57 @@ class _Point:
     v: np.ndarray
 
 
-class _Problem:
-    """One call's data: blocks, parameters, relaxed bounds and their masks, the row gathers."""
+class _Structure:
+    """What one set of fixed variables makes of a structure: the Riccati shape and gathers,
+    where the Riccati's ``mu`` entries go, and the inequality rows' Jacobian pattern."""
 
-    def __init__(self, blocks: StageBlocks, par: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    def __init__(self, blocks: StageBlocks, fixed: np.ndarray) -> None:
+        self.shape, self.gat, self.fixed_vars = blocks.gathers(fixed)
+        self._rows_of_mu(blocks)
+        self._ineq_pattern(blocks)
+
+    def _rows_of_mu(self, blocks: StageBlocks) -> None:
+        """Each ``mu`` entry's path equality row (-1 for a fixed variable's row), and the index
+        of every ``e`` entry in ``[g, 0]``."""
+        to_row, e_src = [], []
+        for k in range(self.shape.n_stages):
+            first = blocks.row0[k] + (blocks.n_x if k < self.shape.n_stages - 1 else 0)
+            n_eqp = int(blocks.n_eq_path[k])
+            rows = np.arange(first, first + n_eqp)
+            n_fix = int(self.shape.ne[k]) - n_eqp
+            to_row += [rows, np.full(n_fix, -1)]
+            e_src += [rows, np.full(n_fix, blocks.n_g)]
+        self.mu_row = np.concatenate(to_row).astype(np.intp)
+        self.e_src = np.concatenate(e_src).astype(np.intp)
+
+    def _ineq_pattern(self, blocks: StageBlocks) -> None:
+        """CSR pattern of the inequality rows' Jacobian (dense per stage block)."""
+        rows, cols = [], []
+        r0 = 0
+        for k in range(self.shape.n_stages):
+            ni, nz = int(self.shape.ni[k]), int(self.shape.nz[k])
+            r, c = np.meshgrid(np.arange(ni), np.arange(nz))  # GI's column-major order
+            rows.append(r0 + r.ravel())
+            cols.append(blocks.offset[k] + c.ravel())
+            r0 += ni
+        rr, cc = np.concatenate(rows), np.concatenate(cols)
+        coo = sps.coo_matrix((np.arange(rr.size, dtype=float), (rr, cc)), shape=(r0, blocks.n_w))
+        csr = coo.tocsr()
+        self.gi_perm = csr.data.astype(np.intp)  # CSR entry -> GI entry
+        self.gi_csr = csr
+
+
+class _Problem:
+    """One call's data: blocks, parameters, relaxed bounds and their masks, the structure."""
+
+    def __init__(
+        self,
+        blocks: StageBlocks,
+        par: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        structures: dict[bytes, _Structure],
+    ) -> None:
         self.blocks, self.par = blocks, par
         self.fixed = np.isfinite(lo) & (lo == hi)
         self.has_l = np.isfinite(lo) & ~self.fixed
@@ -96,46 +143,14 @@ class _Problem:
         # The rows >= 0 relaxed as IPOPT relaxes every bound: a row held at exactly 0 by fixed
         # variables (the hull's corners at the fixed touchdown state) leaves its slack room.
         self.row_relax = BOUND_RELAX
-        self.shape, self.gat, self.fixed_vars = blocks.gathers(self.fixed)
+        key = np.packbits(self.fixed).tobytes()
+        if key not in structures:
+            structures[key] = _Structure(blocks, self.fixed)
+        st = structures[key]
+        self.shape, self.gat, self.fixed_vars = st.shape, st.gat, st.fixed_vars
+        self.mu_row, self.e_src = st.mu_row, st.e_src
+        self.gi_perm, self.gi_csr = st.gi_perm, st.gi_csr
         self.eq, self.ineq = blocks.eq, blocks.ineq_rows
-        self._rows_of_mu(blocks)
-        self._ineq_pattern(blocks)
-
-    def _rows_of_mu(self, blocks: StageBlocks) -> None:
-        """Where each entry of the Riccati's ``mu`` goes: a path equality row, or a fixed
-        variable; and the index of every ``e`` entry in ``[g, 0]``."""
-        to_row, to_var, e_src = [], [], []
-        fixed_at = 0
-        for k in range(self.shape.n_stages):
-            first = blocks.row0[k] + (blocks.n_x if k < self.shape.n_stages - 1 else 0)
-            n_eqp = int(blocks.n_eq_path[k])
-            rows = list(range(first, first + n_eqp))
-            n_fix = int(self.shape.ne[k]) - n_eqp
-            to_row += rows + [-1] * n_fix
-            to_var += [-1] * n_eqp + list(self.fixed_vars[fixed_at : fixed_at + n_fix])
-            e_src += rows + [blocks.n_g] * n_fix
-            fixed_at += n_fix
-        self.mu_row = np.array(to_row, dtype=np.intp)
-        self.mu_var = np.array(to_var, dtype=np.intp)
-        self.e_src = np.array(e_src, dtype=np.intp)
-
-    def _ineq_pattern(self, blocks: StageBlocks) -> None:
-        """CSR pattern of the inequality rows' Jacobian (dense per stage block)."""
-        rows, cols = [], []
-        r0 = 0
-        for k in range(self.shape.n_stages):
-            ni, nz = int(self.shape.ni[k]), int(self.shape.nz[k])
-            for col in range(nz):  # GI's column-major order
-                for r in range(ni):
-                    rows.append(r0 + r)
-                    cols.append(blocks.offset[k] + col)
-            r0 += ni
-        coo = sps.coo_matrix(
-            (np.arange(len(rows), dtype=float), (rows, cols)), shape=(r0, blocks.n_w)
-        )
-        csr = coo.tocsr()
-        self.gi_perm = csr.data.astype(np.intp)  # CSR entry -> GI entry
-        self.gi_csr = csr
 
     def jac_ineq(self, gi: np.ndarray) -> Any:
         j = self.gi_csr.copy()
@@ -150,6 +165,7 @@ class RiccatiSolver:
         self.blocks = blocks
         self.options = options
         self._stats: dict[str, Any] = {}
+        self._structures: dict[bytes, _Structure] = {}
 
     def stats(self) -> dict[str, Any]:
         """Of the last call: ``iter_count``, ``return_status``, ``success``, ``t_proc_total``
@@ -169,7 +185,7 @@ class RiccatiSolver:
     ) -> dict[str, Any]:
         del lbg, ubg  # the row bounds are the structure's (equalities, rows >= 0)
         as_vec = lambda v: np.asarray(v, dtype=float).ravel()  # noqa: E731
-        prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx))
+        prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx), self._structures)
         run = _Run(prob, self.options)
         point = run.solve(as_vec(x0))
         self._stats = run.stats

@@ -83,7 +83,7 @@ def build_riccati_nlp(
     def make() -> BuiltNLP:
         t0 = time.perf_counter()
         layout = Layout(mesh.n_nodes, problem.n_path, model.layout.size)
-        _, maps = stage_nlp(model, mesh, scaling, layout, problem)
+        _, maps = stage_nlp(model, mesh, scaling, layout, problem, graph=False)
         stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
         n_x = int(end_fun.size1_in(0))
         blocks = StageBlocks(

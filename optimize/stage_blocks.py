@@ -93,9 +93,9 @@ class _Bound:
         self.buffer, self.evaluate = fun.buffer()
         self.arrays = (inputs, outputs)
         for i, a in enumerate(inputs):
-            self.buffer.set_arg(i, memoryview(a))
+            self.buffer.set_arg(i, a.data)
         for i, a in enumerate(outputs):
-            self.buffer.set_res(i, memoryview(a))
+            self.buffer.set_res(i, a.data)
 
     def __call__(self) -> None:
         self.evaluate()
@@ -220,16 +220,18 @@ class StageBlocks:
         self._end_values = _Bound(values, [self.x_end, self.fixed_end], [self.path_end])
         self._end_derivs_fun = derivs
 
-    def _entry(self, k: int, name: str, row: int, col: int) -> int:
-        """Index in ``raw`` of entry (row, col) of stage ``k``'s output ``name`` ("AB", "J",
-        "H"; column-major as CasADi writes it)."""
+    def _block(self, k: int, name: str, rows: np.ndarray) -> np.ndarray:
+        """(nz_k, len(rows)): index in ``raw`` of the entries (row, col) of stage ``k``'s output
+        ``name`` ("AB", "J", "H"; column-major as CasADi writes it), one line per column."""
+        cols = np.arange(int(self.nz[k]))[:, None]
         if k == len(self.sizes):
             n_rows = self.n_end if name == "J" else self.n_x
-            return self._end_at[name] + row + col * n_rows
+            return self._end_at[name] + rows[None, :] + cols * n_rows
         for grp in self.groups:
             hit = np.flatnonzero(grp.stages == k)
             if hit.size:
-                return grp.entry(name, int(hit[0]), row, col)
+                pos = int(hit[0])
+                return grp.at[name] + rows[None, :] + (pos * grp.nz + cols) * grp.rows[name]
         raise IndexError(k)
 
     def gathers(self, fixed: np.ndarray) -> tuple[StageShape, dict[str, np.ndarray], np.ndarray]:
@@ -246,25 +248,27 @@ class StageBlocks:
     ) -> tuple[StageShape, dict[str, np.ndarray], np.ndarray]:
         n_stages = len(self.sizes) + 1
         nz = self.nz
-        idx: dict[str, list[int]] = {"H": [], "AB": [], "CD": [], "GI": []}
-        fixed_vars: list[int] = []
+        idx: dict[str, list[np.ndarray]] = {"H": [], "AB": [], "CD": [], "GI": []}
+        fixed_vars: list[np.ndarray] = []
         ne = []
         for k in range(n_stages):
             m = int(nz[k])
             local_fixed = np.flatnonzero(fixed[self.offset[k] : self.offset[k + 1]])
-            fixed_vars += [int(self.offset[k] + i) for i in local_fixed]
+            fixed_vars.append(self.offset[k] + local_fixed)
             n_eqp, n_in = int(self.n_eq_path[k]), int(self.n_ineq[k])
             ne.append(n_eqp + local_fixed.size)
-            for col in range(m):
-                idx["H"] += [self._entry(k, "H", r, col) for r in range(m)]
-                if k < n_stages - 1:
-                    idx["AB"] += [self._entry(k, "AB", r, col) for r in range(self.n_x)]
-                idx["CD"] += [self._entry(k, "J", r, col) for r in range(n_eqp)]
-                idx["CD"] += [self._one_at if col == i else self._zero_at for i in local_fixed]
-                idx["GI"] += [self._entry(k, "J", n_eqp + r, col) for r in range(n_in)]
+            idx["H"].append(self._block(k, "H", np.arange(m)).ravel())
+            if k < n_stages - 1:
+                idx["AB"].append(self._block(k, "AB", np.arange(self.n_x)).ravel())
+            unit = np.where(
+                np.arange(m)[:, None] == local_fixed[None, :], self._one_at, self._zero_at
+            )
+            eq_rows = self._block(k, "J", np.arange(n_eqp))
+            idx["CD"].append(np.hstack([eq_rows, unit]).ravel())
+            idx["GI"].append(self._block(k, "J", n_eqp + np.arange(n_in)).ravel())
         shape = StageShape.of([self.n_x] * n_stages, nz - self.n_x, ne, self.n_ineq)
-        gathers = {k: np.array(v, dtype=np.intp) for k, v in idx.items()}
-        return shape, gathers, np.array(fixed_vars, dtype=np.intp)
+        gathers = {k: np.concatenate(v).astype(np.intp) for k, v in idx.items()}
+        return shape, gathers, np.concatenate(fixed_vars).astype(np.intp)
 
     # -- evaluations ------------------------------------------------------------------------------
 

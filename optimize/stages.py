@@ -172,6 +172,7 @@ def build_stage_nlp(
     """
     t0 = time.perf_counter()
     nlp, maps = stage_nlp(model, mesh, scaling, layout, problem)
+    assert nlp is not None
     make = compiled_nlpsol if STAGE_COMPILED else ca.nlpsol
     solver = make(
         "landing_stages",
@@ -190,10 +191,16 @@ def build_stage_nlp(
 
 
 def stage_nlp(
-    model: PlanModel, mesh: Mesh, scaling: Scaling, layout: Layout, problem: NLPProblem
-) -> tuple[dict[str, Any], StageMaps]:
+    model: PlanModel,
+    mesh: Mesh,
+    scaling: Scaling,
+    layout: Layout,
+    problem: NLPProblem,
+    graph: bool = True,
+) -> tuple[dict[str, Any] | None, StageMaps]:
     """The stage-ordered NLP (``{"x", "p", "f", "g"}``, any solver's) and its maps; the
-    equality rows are those with ``maps.ubg == 0`` (their ``lbg`` is 0 too)."""
+    equality rows are those with ``maps.ubg == 0`` (their ``lbg`` is 0 too). ``graph=False``:
+    the maps only (no expression graph: None in its place)."""
     rate_limited = problem.limits(model)
     ground_clearance, glide_slope = problem.ground_clearance, problem.glide_slope
     n_st = model.layout.size
@@ -212,7 +219,8 @@ def stage_nlp(
     cost: Any = 0
     par = sym.sym("p", len(PARAM_NAMES) + n_seg)
     fixed = par[: len(PARAM_NAMES)]
-    stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
+    if graph:
+        stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
 
     # Variable offsets and the IPOPT <-> stage maps of the primal vector.
     n_u = [N_CONTROLS * d + n_st * (d - 1) for d in sizes]
@@ -259,12 +267,12 @@ def stage_nlp(
     rows = _Rows()
     g_back_r, g_back_c, g_back_v = [], [], []  # lam_g IPOPT = G @ lam_g stages (defects)
     seg_start = [ca.sum1(par[len(PARAM_NAMES) : len(PARAM_NAMES) + j]) for j in range(n_seg)]
-    if STAGE_SYMBOLICS == "mx-map":
+    if graph and STAGE_SYMBOLICS == "mx-map":
         starts_row = ca.horzcat(*seg_start)
         g_parts, cost = _mapped_stages(stage_funs, sizes, offset, n_x, w, fixed, par, starts_row)
     for j, d in enumerate(sizes):
         o, a = int(offset[j]), int(starts[j])
-        if STAGE_SYMBOLICS != "mx-map":
+        if graph and STAGE_SYMBOLICS != "mx-map":
             xk = w[o : o + n_x]
             uk = w[o + n_x : o + n_x + n_u[j]]
             xn = w[int(offset[j + 1]) : int(offset[j + 1]) + n_x]
@@ -299,10 +307,11 @@ def stage_nlp(
             rows.add(d - 1, False, range(minus0 + b0, minus0 + b0 + d - 1))
             rows.add(d - 1, False, range(plus0 + b0, plus0 + b0 + d - 1))
     x_end = w[int(offset[-1]) : n_w]
-    g_parts.append(end_fun(x_end, fixed))
+    if graph:
+        g_parts.append(end_fun(x_end, fixed))
     _path_rows(rows, offs, n, 1, n_hull, n_cone)
-    g = ca.vertcat(*g_parts)
-    assert rows.n == int(g.shape[0])
+    g = ca.vertcat(*g_parts) if graph else None
+    assert g is None or rows.n == int(g.shape[0])
     n_g_ip = offs["n_g"]
     g_back = sps.csr_matrix(
         (
@@ -323,7 +332,7 @@ def stage_nlp(
         lbg=np.zeros(rows.n),
         ubg=np.where(rows.eq, 0.0, np.inf),
     )
-    return {"x": w, "p": par, "f": cost, "g": g}, maps
+    return ({"x": w, "p": par, "f": cost, "g": g} if graph else None), maps
 
 
 def stage_functions(
