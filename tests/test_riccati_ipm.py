@@ -7,6 +7,8 @@ solvers' tolerance (t_f is the flattest direction), and so are the costates and 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_fatrop import CASES, NODES
@@ -15,6 +17,10 @@ from test_plan import SEED
 import optimize
 from optimize import ipm, riccati_nlp
 from optimize.audit import audit
+from optimize.replan import Replanner
+from optimize.solve import boundary_and_scaling
+from starship_mj.physics import scenario_params
+from starship_mj.planning import plan_model
 
 # Both stop at tol 1e-8 (IPOPT's scaled KKT error); on one mesh the five cases' t_f differ by
 # <= 6e-7 relative (measured), 1e-6 is the cross-check the solver choice promises.
@@ -25,6 +31,8 @@ SAME_MESH_COST_REL_TOL = 1e-6
 COSTATE_REL_TOL = 1e-4
 # max |H| of both: the same discretisation error.
 HAMILTONIAN_REL_TOL = 0.05
+# A warm re-plan stops at the same tolerance from another start: 1.3e-6 apart (measured).
+REPLAN_TF_REL_TOL = 1e-5
 
 
 @pytest.mark.parametrize("name", list(CASES), ids=str)
@@ -84,3 +92,27 @@ def test_adaptive_barrier_reaches_the_same_optimum(monkeypatch) -> None:
     assert b.solver_settings["riccati"]["mu_strategy"] == "adaptive"
     assert b.t_final_s == pytest.approx(a.t_final_s, rel=SAME_MESH_TF_REL_TOL)
     assert b.cost == pytest.approx(a.cost, rel=SAME_MESH_COST_REL_TOL)
+
+
+def test_replanner_on_the_riccati_ipm_matches_ipopts_replan() -> None:
+    """The MPC's warm re-plan (Replanner) from a start moved 3 m up and 2 m north."""
+    base = optimize.solve(SEED)
+    params = scenario_params(SEED)
+    scaling = boundary_and_scaling(SEED, plan_model(SEED, params).params)[2]
+    moved = dataclasses.replace(
+        SEED,
+        initial=dataclasses.replace(
+            SEED.initial, altitude_m=SEED.initial.altitude_m + 3, north_m=SEED.initial.north_m + 2
+        ),
+    )
+    plans = {}
+    for solver in ("ipopt", "riccati"):
+        replanner = Replanner(SEED, base, params, scaling, solver=solver)
+        start = boundary_and_scaling(moved, replanner.model.params)[0][:6]
+        plans[solver] = replanner.solve(start, base)
+    assert plans["ipopt"].success and plans["riccati"].success
+    assert plans["riccati"].t_final_s == pytest.approx(
+        plans["ipopt"].t_final_s, rel=REPLAN_TF_REL_TOL
+    )
+    with pytest.raises(ValueError, match="ipopt or riccati"):
+        Replanner(SEED, base, params, scaling, solver="fatrop")
