@@ -19,6 +19,7 @@ from optimize.problem import (
     time_guess_s,
 )
 from optimize.refine import aligned_lengths, switch_times
+from optimize.riccati_nlp import build_riccati_nlp, riccati_options
 from optimize.solution import Solution
 from optimize.stages import build_fatrop_nlp
 from optimize.transcription import (
@@ -86,7 +87,7 @@ TUNNELS = "Plan_Tunnels_Below_Ground"
 # IPOPT statuses after which another initial guess cannot help (limits, user errors).
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
 # The NLP solvers `solve --solver` accepts.
-SOLVERS = ("ipopt", "fatrop")
+SOLVERS = ("ipopt", "fatrop", "riccati")
 # FATROP's initial barrier parameter from a warm start. Its barrier update is monotone only, so
 # a start near the optimum pays for every decade above the final one: measured on the seed's
 # refined solve and four moved warm starts, 1e-7 takes 24 / 10, 9, 10, 15 iterations against
@@ -175,7 +176,8 @@ def solve(
         Rigid-vehicle physics to use instead of the scenario's (e.g. a pre-loaded aero model);
         the ``[plan]`` flags then add what the plan knows (:func:`starship_mj.planning.plan_model`).
     solver : str
-        The NLP solver, one of :data:`SOLVERS` (``"fatrop"``: see ``docs/optimize.md``).
+        The NLP solver, one of :data:`SOLVERS` (``"fatrop"``, ``"riccati"``: our own interior
+        point on the stages; see ``docs/optimize.md``).
     scaling : Scaling, optional
         Variable scaling instead of the one derived from the start and end states. A series of
         re-plans from moving starts passes one scaling: the built solver (cached by its
@@ -204,7 +206,8 @@ def solve(
         (:func:`_elastic_rescue`).
 
     fatrop_fallback : bool
-        With ``solver="fatrop"``: when FATROP fails (warm start, cold guesses, refinement), solve
+        With ``solver="fatrop"`` or ``"riccati"``: when it fails (warm start, cold guesses,
+        refinement), solve
         again with IPOPT and all of IPOPT's fallbacks (:func:`_ipopt_fallback`); FATROP then
         skips the altitude homotopy. Without it FATROP runs the homotopy itself.
     hermite_guesses : int, optional
@@ -292,7 +295,7 @@ def solve(
     # With the IPOPT fallback to come, FATROP skips the elastic guess and the homotopy: IPOPT runs
     # its own, from the cold guesses up, and is the more robust of the two on hard starts
     # (docs/optimize.md).
-    fatrop_first = solver == "fatrop" and fatrop_fallback
+    fatrop_first = solver in ("fatrop", "riccati") and fatrop_fallback
     for fallback, wanted in ((_elastic_rescue, elastic_guess), (_altitude_homotopy, homotopy)):
         # [solver] max_cpu_s bounds these too: each gets what the call has left.
         left_s = scenario.solver.max_cpu_s - solution.solve_cpu_s
@@ -351,6 +354,8 @@ def _built(
     if solver == "fatrop":
         fopts = fatrop_options(opts)
         return build_fatrop_nlp(model, mesh, scaling, problem, fatrop_options=fopts)
+    if solver == "riccati":
+        return build_riccati_nlp(model, mesh, scaling, problem, options=riccati_options(opts))
     return build_nlp(model, mesh, scaling, problem, ipopt_options=opts)
 
 
@@ -401,13 +406,14 @@ def _check_warm_layout(warm_start: Solution, names: tuple[str, ...]) -> None:
 
 
 def _ipopt_fallback(failed: Solution, scenario: Scenario, **options: Any) -> Solution:
-    """FATROP failed: the same solve with IPOPT (whatever solved before FATROP still solves).
+    """FATROP (or the Riccati interior point) failed: the same solve with IPOPT (whatever
+    solved before still solves).
 
-    The result records ``solver: ipopt`` and, in its settings, what FATROP ended with; the
-    iterations and times add up both solvers' runs.
+    The result records ``solver: ipopt`` and, in its settings, what the first solver ended
+    with; the iterations and times add up both solvers' runs.
     """
     retry = solve(scenario, raise_on_failure=False, solver="ipopt", **options)
-    settings = dict(retry.solver_settings, fallback_from=f"fatrop: {failed.return_status}")
+    settings = dict(retry.solver_settings, fallback_from=f"{failed.solver}: {failed.return_status}")
     return dataclasses.replace(_summed(retry, [failed, retry]), solver_settings=settings)
 
 
