@@ -83,6 +83,12 @@ def _callable_models(folder) -> dict:
     return {name: make(name, *sizes) for name, sizes in GENERATED.items()}
 
 
+@pytest.fixture(scope="module")
+def models(tmp_path_factory) -> dict:
+    """The generated functions of the Python as it is, compiled once for the module."""
+    return _callable_models(tmp_path_factory.mktemp("generated-models"))
+
+
 def _bits(values) -> list[int]:
     """The IEEE bits of each float (equality that tells -0.0 from 0.0)."""
     return np.asarray(values, dtype=np.float64).view(np.int64).tolist()
@@ -141,8 +147,7 @@ def _channels(rng):
         yield ActuatorChannel(rate, lag)
 
 
-def test_the_lag_in_c_is_the_python_lag_bit_for_bit(tmp_path):
-    models = _callable_models(tmp_path)
+def test_the_lag_in_c_is_the_python_lag_bit_for_bit(models):
     rng = np.random.default_rng(5)
     kinds = set()
     for channel in _channels(rng):
@@ -159,8 +164,7 @@ def test_the_lag_in_c_is_the_python_lag_bit_for_bit(tmp_path):
     assert ActuatorChannel(2.0).lag_s == RATE_LIMIT_LAG_S  # the rate-only channels' lag
 
 
-def test_the_wind_in_c_is_the_python_wind_bit_for_bit(tmp_path):
-    models = _callable_models(tmp_path)
+def test_the_wind_in_c_is_the_python_wind_bit_for_bit(models):
     rng = np.random.default_rng(6)
     for i in range(N_DRAWS):
         t_s = float(rng.uniform(-1.0, 12.0))
@@ -181,8 +185,7 @@ def test_the_wind_in_c_is_the_python_wind_bit_for_bit(tmp_path):
         assert _bits(models["sm_cubic_piece"](s, *c)) == _bits([python])
 
 
-def test_the_stage_command_in_c_is_the_python_command_bit_for_bit(tmp_path):
-    models = _callable_models(tmp_path)
+def test_the_stage_command_in_c_is_the_python_command_bit_for_bit(models):
     rng = np.random.default_rng(7)
     for _ in range(N_DRAWS):
         w, ff_t, ff_g, c_t, c_g = (float(v) for v in rng.normal(0.5, 0.6, 5))
@@ -195,10 +198,10 @@ def test_the_stage_command_in_c_is_the_python_command_bit_for_bit(tmp_path):
         assert _bits(c) == _bits(saturated)
 
 
-def test_an_edit_of_the_python_models_reaches_the_c(tmp_path, monkeypatch):
+def test_an_edit_of_the_python_models_reaches_the_c(models, tmp_path, monkeypatch):
     """A deliberately changed lag and gust (as an edit of their Python would change them): the
     regenerated C follows, bit for bit, and differs from the C of the unchanged models."""
-    before = _callable_models(tmp_path / "before")
+    before = models
     lag, gust = actuator_models.lag_advance, wind_models.one_minus_cos_gust_m_s
 
     def slower_lag(flown, command, dt_s, rate_max, tau_s, ops=FLOAT_OPS):
@@ -209,7 +212,7 @@ def test_an_edit_of_the_python_models_reaches_the_c(tmp_path, monkeypatch):
 
     monkeypatch.setattr(actuator_models, "lag_advance", slower_lag)
     monkeypatch.setattr(wind_models, "one_minus_cos_gust_m_s", sharper_gust)
-    after = _callable_models(tmp_path / "after")
+    after = _callable_models(tmp_path)
     rng = np.random.default_rng(8)
     moved = 0
     for channel in _channels(rng):
@@ -225,8 +228,7 @@ def test_an_edit_of_the_python_models_reaches_the_c(tmp_path, monkeypatch):
     assert after["sm_air_velocity"](*wind) != before["sm_air_velocity"](*wind)
 
 
-def test_the_window_and_the_reading_in_c_are_the_python_bit_for_bit(tmp_path):
-    models = _callable_models(tmp_path)
+def test_the_window_and_the_reading_in_c_are_the_python_bit_for_bit(models):
     rng = np.random.default_rng(9)
     for _ in range(N_DRAWS):
         window = tuple(float(v) for v in rng.uniform(0.0, 1.0, 4))
@@ -258,11 +260,10 @@ def test_the_lowest_point_in_c_is_the_python_lowest_point_bit_for_bit(tmp_path, 
             assert _bits([out.value]) == _bits([lowest_point_m(up, phi, points)])
 
 
-def test_the_step_loops_arithmetic_in_c_is_the_python_bit_for_bit(tmp_path):
+def test_the_step_loops_arithmetic_in_c_is_the_python_bit_for_bit(models):
     """The RK4 combination of the extra states, the collision switch's reach, the settling
     energy (callback.rk4_increment, contact_reach_m, settling_energy) and the filter's planned
     mass (flight_world.planned_mass_after)."""
-    models = _callable_models(tmp_path)
     rng = np.random.default_rng(11)
     for _ in range(N_DRAWS):
         k = tuple(float(v) for v in rng.normal(-300.0, 50.0, 4))
