@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from optimize.riccati_nlp import build_riccati_nlp, riccati_options
 from optimize.solution import Solution
 from optimize.solve import (
     _variable_bounds,
@@ -101,7 +102,12 @@ class Replanner:
         IPOPT options over the warm-start ones of :func:`optimize.solve.ipopt_options`.
     handover : Handover, optional
         A hand-over term in the re-plans' running cost (:class:`optimize.transcription.Handover`);
-        ``plan`` need not have it (its values only start the first re-plan).
+        ``plan`` need not have it (its values only start the first re-plan). ``"riccati"``'s
+        stage-ordered NLP has no such term: the two together raise ValueError.
+    solver : str, optional
+        ``"ipopt"`` (default) or ``"riccati"``: our interior point on the stage-ordered NLP
+        (``docs/optimize.md``, "A solver of our own"), warm-started from the primal vector only
+        (its bound multipliers start on the central path of its small warm barrier parameter).
     """
 
     def __init__(
@@ -113,20 +119,36 @@ class Replanner:
         compiled: bool | None = None,
         options: Mapping[str, Any] | None = None,
         handover: Handover | None = None,
+        solver: str = "ipopt",
     ) -> None:
         self.model = plan_model(problem, params)
         sizes = plan.trajectory.segment_sizes
         self.mesh = mesh_with_lengths(sizes, solution_mesh_lengths(plan))
         opts = ipopt_options(problem, warm=True)
         opts.update(options or {})
-        self.nlp: BuiltNLP = build_nlp(
-            self.model,
-            self.mesh,
-            scaling,
-            dataclasses.replace(NLPProblem.of(problem), handover=handover),
-            ipopt_options=opts,
-            compiled=compiled,
-        )
+        self.nlp: BuiltNLP
+        nlp_problem = dataclasses.replace(NLPProblem.of(problem), handover=handover)
+        if solver == "riccati" and handover is not None:
+            raise ValueError("the riccati re-plan solver has no hand-over cost: use ipopt")
+        if solver == "riccati":
+            self.nlp = build_riccati_nlp(
+                self.model,
+                self.mesh,
+                scaling,
+                nlp_problem,
+                options=riccati_options(opts),
+            )
+        elif solver == "ipopt":
+            self.nlp = build_nlp(
+                self.model,
+                self.mesh,
+                scaling,
+                nlp_problem,
+                ipopt_options=opts,
+                compiled=compiled,
+            )
+        else:
+            raise ValueError(f"a re-plan's solver is ipopt or riccati, not {solver!r}")
         x0, xf, _ = boundary_and_scaling(problem, self.model.params)
         self.lbx, self.ubx = _variable_bounds(self.nlp, problem, x0, xf)
         self.par = np.concatenate(
@@ -181,16 +203,20 @@ class Replanner:
         if elapsed_s > 0.0:
             w0 = np.clip(self.shifted_primal(warm, elapsed_s), lbx, ubx)
         solver = self.nlp.solver
-        result = solver(
-            x0=w0,
-            lam_g0=lam_g0,
-            lam_x0=lam_x0,
-            lbx=lbx,
-            ubx=ubx,
-            lbg=self.nlp.lbg,
-            ubg=self.nlp.ubg,
-            p=self.par,
-        )
+        if self.nlp.stages is not None:  # the stage solver takes the primal start only
+            bounds = {"lbx": lbx, "ubx": ubx}
+            result = self.nlp.stages.call(solver, self.par, bounds, w0)
+        else:
+            result = solver(
+                x0=w0,
+                lam_g0=lam_g0,
+                lam_x0=lam_x0,
+                lbx=lbx,
+                ubx=ubx,
+                lbg=self.nlp.lbg,
+                ubg=self.nlp.ubg,
+                p=self.par,
+            )
         interrupts.check()  # CasADi swallows an interrupt raised while IPOPT runs
         stats = solver.stats()
         w = np.asarray(result["x"]).ravel()

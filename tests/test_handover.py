@@ -113,3 +113,10 @@ def test_the_switch_waits_for_the_plans_end(
     at_once = _scenario_with(seed_scenario, handover_time_to_go_s=0.0)
     plain = guidance.make_controller("mpc", seed_solution.trajectory, at_once)
     assert plain._switch_height(t, height_m) == height_m  # 0: at the switch height, always
+
+
+def test_the_riccati_replanner_refuses_a_handover_cost(seed_solution, seed_scenario):
+    """Its stage-ordered NLP has no such term: never a re-plan that silently drops it."""
+    d = guidance.make_controller("mpc", seed_solution.trajectory, seed_scenario).d
+    with pytest.raises(ValueError, match="hand-over"):
+        Replanner(d.scenario, d.plan0, d.params, d.scaling, handover=TERM, solver="riccati")

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -32,14 +33,16 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from starship_mj.codegen import compile_function, compile_source, indent, trace_with_params
-from starship_mj.fingerprint import ContentCache, content_hash
+from starship_mj.codegen import compile_function, compile_source, indent, trace, trace_with_params
+from starship_mj.fingerprint import ContentCache, IdentityCache, content_hash
 from starship_mj.physics import (
     BASE_LAYOUT,
     CALM_WIND_M_S,
+    FLOAT_OPS,
     PHI,
     V_NORTH,
     V_UP,
+    Ops,
     VehicleParams,
     initial_extra_states,
     mass_and_inertia,
@@ -111,7 +114,7 @@ class ExtraStates:
         if self.stage == len(_RK4_NODES):
             dt = self.dt
             for j in range(len(self.z)):
-                incr = sum(w * k[j] for w, k in zip(_RK4_WEIGHTS, self.k, strict=True))
+                incr = rk4_increment(*(k[j] for k in self.k))
                 self.z[j] = self.z[j] + dt * incr
         elif self.stage == 1:
             for j in range(len(self.z)):
@@ -119,6 +122,28 @@ class ExtraStates:
         elif self.stage:
             raise RuntimeError(f"{self.stage} force-callback calls in one step (expected 1 or 4)")
         self.stage = 0
+
+
+def rk4_increment(k0: Any, k1: Any, k2: Any, k3: Any) -> Any:
+    """RK4's weighted slope ``sum(w_s k_s)`` of the four stages' derivatives (the step is
+    ``z + dt * increment``)."""
+    return sum(w * k for w, k in zip(_RK4_WEIGHTS, (k0, k1, k2, k3), strict=True))
+
+
+def contact_reach_m(v_up: Any, omega: Any, radius_m: Any, dt_s: Any, margin_m: Any) -> Any:
+    """How far (m) the outline can move toward the ground within one step: contacts are
+    detected when the vehicle is nearer than that (the collision switch of
+    :meth:`CallbackHandle.run`)."""
+    return (abs(v_up) + abs(omega) * radius_m) * dt_s + margin_m
+
+
+def settling_energy(
+    v_north: Any, v_up: Any, omega: Any, up: Any, radius_sq: Any, g_acc: Any, feet_depth_m: Any
+) -> Any:
+    """Energy per unit mass (J/kg) above rest on the feet while settling (:class:`SettleLoop`):
+    ``(v^2 + radius_sq omega^2) / 2 + g (up - feet_depth)``."""
+    kinetic = 0.5 * (v_north * v_north + v_up * v_up + radius_sq * omega * omega)
+    return kinetic + g_acc * (up - feet_depth_m)
 
 
 # What :meth:`CallbackHandle.run` stopped on: the last step asked for, the dry mass, a contact,
@@ -242,7 +267,7 @@ class CallbackHandle:
                 loop.mass_kg[k] = extra.z[0]
             if actuators is not None:
                 actuators.begin_step(t)
-            reach = (abs(v_up) + abs(omega) * radius) * dt + loop.margin_m
+            reach = contact_reach_m(v_up, omega, radius, dt, loop.margin_m)
             far = up - radius > reach or lowest_point_m(up, phi, loop.hull_points) > reach
             if far != loop.contact_off:
                 model.opt.disableflags = loop.flags_far if far else loop.flags_near
@@ -290,8 +315,9 @@ class CallbackHandle:
                 s.hull_hit = bool(s.is_hull[data.contact.geom[: data.ncon]].any())
             if s.stop_when_decided:
                 v_north, v_up, omega = qvel.tolist()
-                energy = 0.5 * (v_north * v_north + v_up * v_up + s.radius_sq * omega * omega)
-                energy += s.g_acc * (float(qpos[1]) - s.feet_depth_m)
+                energy = settling_energy(
+                    v_north, v_up, omega, float(qpos[1]), s.radius_sq, s.g_acc, s.feet_depth_m
+                )
                 rest = rest + 1 if energy < s.e_max else 0
         return k
 
@@ -433,32 +459,56 @@ def float_wrench(
         fn: FloatWrench = compile_function("float_wrench", args, lines, ", ".join(outs))
         return fn
 
-    # The tracking law builds one per flight for the same nominal vehicle: ~1 ms of tracing.
-    return _FLOAT_WRENCHES.get(content_hash(params, float(cm_offset_m), bool(wind)), make)
+    def by_content() -> FloatWrench:
+        return _FLOAT_WRENCHES.get(content_hash(params, float(cm_offset_m), bool(wind)), make)
+
+    # The tracking law builds one per flight for the same nominal vehicle: ~1 ms of tracing,
+    # and ~0.4 ms to hash its content (a campaign's flights share the one params object).
+    return _WRENCHES_BY_OBJECT.get((params,), by_content, (float(cm_offset_m), bool(wind)))
 
 
 _FLOAT_WRENCHES: ContentCache[FloatWrench] = ContentCache(8)
+_WRENCHES_BY_OBJECT: IdentityCache[FloatWrench] = IdentityCache(8)
+
+
+def held_command(w: Any, ff_throttle: Any, ff_gimbal: Any, c_throttle: Any, c_gimbal: Any) -> Any:
+    """The stage control's command before saturation: ``w * feedforward + correction``."""
+    return w * ff_throttle + c_throttle, w * ff_gimbal + c_gimbal
+
+
+def saturated_command(
+    throttle: Any, gimbal: Any, lo: Any, hi: Any, gmax: Any, ops: Ops = FLOAT_OPS
+) -> tuple[Any, Any]:
+    """The command held in the throttle range ``[lo, hi]`` and the gimbal limit ``[-gmax, gmax]``
+    (each bound replaces a value past it: ``min(max(x, lo), hi)``'s result, NaN included)."""
+    throttle = ops.where(throttle < lo, lo, ops.where(throttle > hi, hi, throttle))
+    gimbal = ops.where(gimbal < -gmax, -gmax, ops.where(gimbal > gmax, gmax, gimbal))
+    return throttle, gimbal
+
+
+HELD_ARGS = ("w", "ff_throttle", "ff_gimbal", "c_throttle", "c_gimbal")
+SATURATION_ARGS = ("throttle", "gimbal", "lo", "hi", "gmax")
+
+
+def _stage_lines(fn: Callable[..., Any], args: Sequence[str], prefix: str) -> list[str]:
+    """``throttle, gimbal = fn(*args)`` traced as Python lines (temporaries named ``prefix``)."""
+    lines = trace(fn, args, ("throttle", "gimbal"))
+    return [re.sub(r"\b_t(\d+)\b", rf"{prefix}\1", line) for line in lines]
 
 
 # The stage control, from ``c`` (a StageControl) and ``t`` (the stage time) to ``throttle, gimbal``.
-# Row 3k, 3k+1 or 3k+2 of the tables is stage 0, 1/2 or 1 of step k. Saturation is
-# min(max(x, lo), hi) written out (the same result, NaN included).
+# Row 3k, 3k+1 or 3k+2 of the tables is stage 0, 1/2 or 1 of step k. The arithmetic is
+# held_command and saturated_command traced (the native flight's C traces the same functions).
 _STAGE_CONTROL_LINES = (
     "i = c.base + int((t - c.t0) * c.inv_half + 0.5)",
     "if i < c.n:",
-    "    throttle = c.w * c.thr[i] + c.c_thr",
-    "    gimbal = c.w * c.gim[i] + c.c_gim",
+    "    w, ff_throttle, ff_gimbal, c_throttle, c_gimbal = c.w, c.thr[i], c.gim[i], c.c_thr, c.c_gim",
+    *("    " + line for line in _stage_lines(lambda *a: held_command(*a[:-1]), HELD_ARGS, "_h")),
     "else:",
     "    throttle, gimbal = c.c_thr, c.c_gim",
     "if c.sat:",
-    "    if throttle < c.lo:",
-    "        throttle = c.lo",
-    "    elif throttle > c.hi:",
-    "        throttle = c.hi",
-    "    if gimbal < -c.gmax:",
-    "        gimbal = -c.gmax",
-    "    elif gimbal > c.gmax:",
-    "        gimbal = c.gmax",
+    "    lo, hi, gmax = c.lo, c.hi, c.gmax",
+    *("    " + line for line in _stage_lines(saturated_command, SATURATION_ARGS, "_s")),
     "c.last = (throttle, gimbal)",
 )
 _stage_control = compile_function(
