@@ -209,8 +209,10 @@ class MPC:
     handover_height_m: float = 10.0
     handover_sink_margin_m_s: float = 2.0
     # The terminal law takes over at its switch height only once the plan has at most this
-    # much time left (s; 0 = at the switch height, whatever is left), or below handover_floor_m.
+    # much time left (s; 0 = at the switch height, whatever is left) or the vehicle moves at most
+    # handover_lateral_speed_m_s sideways, or below handover_floor_m.
     handover_time_to_go_s: float = 2.0
+    handover_lateral_speed_m_s: float = 3.0
     handover_floor_m: float = 3.0
 
 
@@ -734,6 +736,7 @@ def _validate_controllers(s: Scenario, require: Callable[[bool, str, str], None]
         "handover_sink_weight_s2_per_m2",
         "handover_sink_margin_m_s",
         "handover_time_to_go_s",
+        "handover_lateral_speed_m_s",
         "handover_floor_m",
     ):
         require(getattr(m, key) >= 0, f"mpc.{key}", f"must be >= 0, got {getattr(m, key)}")

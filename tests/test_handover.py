@@ -97,22 +97,35 @@ def test_a_handover_cost_flies_its_own_first_plan(seed_solution, seed_scenario):
 
 
 @pytest.mark.parametrize(
-    ("to_go_s", "height_m", "deferred"),
-    [(3.0, 11.0, True), (3.0, 2.5, False), (1.5, 11.0, False), (3.0, 20.0, True)],
+    ("to_go_s", "height_m", "v_north_m_s", "deferred"),
+    [
+        (3.0, 11.0, 8.0, True),
+        (3.0, 11.0, -8.0, True),
+        (3.0, 11.0, 2.0, False),
+        (3.0, 2.5, 8.0, False),
+        (1.5, 11.0, 8.0, False),
+        (3.0, 20.0, 8.0, True),
+    ],
 )
 def test_the_switch_waits_for_the_plans_end(
-    seed_solution, seed_scenario, to_go_s, height_m, deferred
+    seed_solution, seed_scenario, to_go_s, height_m, v_north_m_s, deferred
 ):
     """``[mpc] handover_time_to_go_s = 2``: at the switch height the terminal law takes over only
-    with at most 2 s of plan left, or below ``handover_floor_m`` (3 m); with 0, at once."""
-    scenario = _scenario_with(seed_scenario, handover_time_to_go_s=2.0, handover_floor_m=3.0)
+    with at most 2 s of plan left, at most 3 m/s of lateral speed, or below ``handover_floor_m``
+    (3 m); with 0 s, at once."""
+    scenario = _scenario_with(
+        seed_scenario,
+        handover_time_to_go_s=2.0,
+        handover_lateral_speed_m_s=3.0,
+        handover_floor_m=3.0,
+    )
     c = guidance.make_controller("mpc", seed_solution.trajectory, scenario)
     t = c.plan.end_s - to_go_s
-    seen = c._switch_height(t, height_m)
+    seen = c._switch_height(t, height_m, v_north_m_s)
     assert seen == (math.inf if deferred else height_m)
     at_once = _scenario_with(seed_scenario, handover_time_to_go_s=0.0)
     plain = guidance.make_controller("mpc", seed_solution.trajectory, at_once)
-    assert plain._switch_height(t, height_m) == height_m  # 0: at the switch height, always
+    assert plain._switch_height(t, height_m, v_north_m_s) == height_m
 
 
 def test_the_riccati_replanner_refuses_a_handover_cost(seed_solution, seed_scenario):

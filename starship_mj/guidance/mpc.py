@@ -41,7 +41,7 @@ from starship_mj import cbuild
 from starship_mj.errors import ENVIRONMENT_FAULTS, SolveError
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.guidance.thrust_estimate import ThrustToMassEstimate
-from starship_mj.layout import BASE_LAYOUT
+from starship_mj.layout import BASE_LAYOUT, V_NORTH
 from starship_mj.physics import VehicleParams, mass_flow_kg_s, params_key
 from starship_mj.scenario import Scenario
 from starship_mj.sim.actuator_aware import ActuatorMemory, ActuatorPlant, plan_reference
@@ -352,7 +352,7 @@ class MPCController:
             )
             self.pending = None
         before = self.terminal.since_s
-        if self.terminal.due(t, self._switch_height(t, height), self.plan.end_s):
+        if self.terminal.due(t, self._switch_height(t, height, x[V_NORTH]), self.plan.end_s):
             if before is None and self.estimate is not None:
                 self.terminal.mass_kg = self.effective_mass_kg
             return (0.0, *self.terminal.command(x, height, t))
@@ -362,17 +362,18 @@ class MPCController:
                 self._replan(t, x)
         return (0.0, *self._track(t, x))
 
-    def _switch_height(self, t: float, height: float) -> float:
+    def _switch_height(self, t: float, height: float, v_north_m_s: float) -> float:
         """The height the terminal law's switch sees: ``height``, or infinity (no switch yet)
-        while the plan has more than ``[mpc] handover_time_to_go_s`` left and the legs are
-        above ``[mpc] handover_floor_m``. Re-plans go on meanwhile: a plan that reaches the
-        switch height far off the pad is flown on to it instead of leaving the terminal law a
-        lateral correction it cannot make (``docs/guidance.md``, "Hand-over")."""
+        while the plan has more than ``[mpc] handover_time_to_go_s`` left, the vehicle moves
+        faster than ``handover_lateral_speed_m_s`` sideways and its legs are above
+        ``handover_floor_m``. Re-plans go on meanwhile: a plan that reaches the switch height
+        moving sideways is flown on instead of leaving the terminal law a lateral correction it
+        cannot make (``docs/guidance.md``, "Hand-over")."""
         m = self.d.scenario.mpc
-        to_go = self.plan.end_s - t
-        if m.handover_time_to_go_s > 0 and to_go > m.handover_time_to_go_s:
-            if height > m.handover_floor_m:
-                return math.inf
+        unfinished = m.handover_time_to_go_s > 0 and self.plan.end_s - t > m.handover_time_to_go_s
+        sideways = abs(v_north_m_s) > m.handover_lateral_speed_m_s
+        if unfinished and sideways and height > m.handover_floor_m:
+            return math.inf
         return height
 
     def _track(self, t: float, x: tuple[float, ...]) -> tuple[float, float]:
