@@ -169,7 +169,7 @@ def first_handover_plan(design: MPCDesign) -> Replan:
             options=REPLAN_IPOPT_OPTIONS,
             handover=term,
         )
-        out = solver.solve(design.plan0.trajectory.state[0, :N_BASE], design.plan0)
+        out = solver.solve(design.plan0.trajectory.state[0, :N_BASE].tolist(), design.plan0)
         if not out.success:
             raise SolveError(
                 f"mpc: the first plan with the hand-over cost did not converge ({out.return_status})"
