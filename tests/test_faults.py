@@ -131,8 +131,20 @@ def folder(template, tmp_path) -> Path:
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.fixture
+def private_tmpdir(tmp_path, monkeypatch) -> Path:
+    """An empty TMPDIR for the commands the test starts (``start`` passes them this process's
+    environment): an interrupted command leaves no temporary file there either."""
+    folder = tmp_path / "tmpdir"
+    folder.mkdir()
+    monkeypatch.setenv("TMPDIR", str(folder))
+    return folder
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_signal_mid_solve_stops_it_at_once_and_keeps_the_previous_solution(folder, sig):
+def test_a_signal_mid_solve_stops_it_at_once_and_keeps_the_previous_solution(
+    folder, sig, private_tmpdir
+):
     before = snapshot(folder)
     proc = start("solve", "--out", str(folder), "--nodes", SLOW_SOLVE_NODES, "--no-plots",
                  "--verbose")  # fmt: skip
@@ -152,6 +164,7 @@ def test_a_signal_mid_solve_stops_it_at_once_and_keeps_the_previous_solution(fol
     assert time.monotonic() - sent < STOP_WITHIN_S
     assert error_lines(err) == [f"starship-mj solve: interrupted ({signal.Signals(sig).name})"]
     assert snapshot(folder) == before  # untouched, and no staging folder left
+    assert sorted(p.name for p in private_tmpdir.iterdir()) == []
 
 
 @pytest.mark.parametrize(
@@ -159,7 +172,9 @@ def test_a_signal_mid_solve_stops_it_at_once_and_keeps_the_previous_solution(fol
     [(signal.SIGINT, True), (signal.SIGTERM, False)],
     ids=["SIGINT-to-group (Ctrl-C)", "SIGTERM-to-process (kill)"],
 )
-def test_a_signal_mid_campaign_stops_it_reaps_the_workers_and_keeps_outputs(folder, sig, to_group):
+def test_a_signal_mid_campaign_stops_it_reaps_the_workers_and_keeps_outputs(
+    folder, sig, to_group, private_tmpdir
+):
     before = snapshot(folder)
     proc = start("montecarlo", str(folder), "--runs", SLOW_CAMPAIGN_RUNS, "--workers", "2",
                  "--chunk-size", "1", "--no-plot")  # fmt: skip
@@ -181,9 +196,10 @@ def test_a_signal_mid_campaign_stops_it_reaps_the_workers_and_keeps_outputs(fold
     assert "Traceback" not in err  # workers ignore SIGINT: the parent stops them
     assert alive(workers) == []
     assert snapshot(folder) == before
+    assert sorted(p.name for p in private_tmpdir.iterdir()) == []
 
 
-def test_a_signal_mid_envelope_stops_it_reaps_the_workers_and_keeps_outputs(folder):
+def test_a_signal_mid_envelope_stops_it_reaps_the_workers_and_keeps_outputs(folder, private_tmpdir):
     before = snapshot(folder)
     proc = start("envelope", str(folder), "--x", "altitude_m=500:600:3", "--y",
                  "v_up_m_s=-135:-110:6", "--workers", "2", "--no-plot")  # fmt: skip
@@ -202,6 +218,7 @@ def test_a_signal_mid_envelope_stops_it_reaps_the_workers_and_keeps_outputs(fold
     assert "Traceback" not in err
     assert alive(workers) == []
     assert snapshot(folder) == before
+    assert sorted(p.name for p in private_tmpdir.iterdir()) == []
 
 
 # A command SIGKILLed mid-work (no cleanup runs) must leave no worker after this time (s): each
@@ -270,7 +287,7 @@ def _interrupt_after(proc: subprocess.Popen[str], marker: str, sig: int) -> tupl
     return err, children
 
 
-def test_a_signal_mid_flight_stops_the_replay_and_keeps_outputs(folder):
+def test_a_signal_mid_flight_stops_the_replay_and_keeps_outputs(folder, private_tmpdir):
     before = snapshot(folder)
     # A 10 kHz flight: several seconds of MuJoCo steps.
     proc = start("replay", str(folder), "--mode", "tracking", "--timestep", "1e-4")
@@ -278,9 +295,10 @@ def test_a_signal_mid_flight_stops_the_replay_and_keeps_outputs(folder):
     assert proc.returncode == 143, err
     assert error_lines(err) == ["starship-mj replay: interrupted (SIGTERM)"]
     assert snapshot(folder) == before
+    assert sorted(p.name for p in private_tmpdir.iterdir()) == []
 
 
-def test_a_signal_mid_render_stops_the_encoder_and_keeps_outputs(folder):
+def test_a_signal_mid_render_stops_the_encoder_and_keeps_outputs(folder, private_tmpdir):
     gl_backend_or_skip()  # CI (STARSHIP_MJ_REQUIRE_GL=1) fails here instead of skipping
     before = snapshot(folder)
     proc = start("render", str(folder), "--width", "640", "--height", "360")
@@ -289,6 +307,7 @@ def test_a_signal_mid_render_stops_the_encoder_and_keeps_outputs(folder):
     assert error_lines(err)[-1] == "starship-mj render: interrupted (SIGTERM)"
     assert alive(children) == []  # the ffmpeg encoder too
     assert snapshot(folder) == before
+    assert sorted(p.name for p in private_tmpdir.iterdir()) == []
 
 
 # --------------------------------------------------------------------------------------------
