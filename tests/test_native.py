@@ -32,17 +32,6 @@ WORLD_ARRAYS = ("command", "wind_m_s", "mass_kg", "estimate", "estimate_sigma")
 
 
 @pytest.fixture(scope="module")
-def _module_cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("native-cache")
-
-
-@pytest.fixture(autouse=True)
-def _own_cache(_module_cache, monkeypatch):
-    # One compile cache for the module (not the user's): each text compiles once here.
-    monkeypatch.setenv(native_module.CACHE_ENV, str(_module_cache))
-
-
-@pytest.fixture(scope="module")
 def realistic_solution():
     solution = optimize.solve(resolve_scenario_arg("realistic"))
     assert solution.success, solution.status
