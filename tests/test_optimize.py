@@ -69,8 +69,8 @@ def scenario_with(**sections: dict) -> Scenario:
 
 
 @pytest.fixture(scope="module")
-def solution() -> optimize.Solution:
-    return optimize.solve(default_scenario())
+def solution(seed_solution) -> optimize.Solution:
+    return seed_solution  # the default problem, solved once per session (conftest.py)
 
 
 def test_lgr_weights_integrate_polynomials_exactly() -> None:

@@ -50,10 +50,8 @@ def params(scenario):
 
 
 @pytest.fixture(scope="module")
-def reference(scenario):
-    import optimize
-
-    return optimize.solve(scenario).trajectory
+def reference(seed_solution):
+    return seed_solution.trajectory  # the default scenario's plan, solved once per session
 
 
 @pytest.fixture(scope="module")
