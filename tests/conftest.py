@@ -56,7 +56,7 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
 # scheduled alone. The quick run is the suite's largest piece of work; its group is scheduled
 # among the first (xdist sends the largest groups first), so it runs beside the rest of the suite.
 QUICK_RUN_GROUP = "quick_run"
-# Modules whose module-scoped fixture costs about a CPU-second or more (measured with
+# Modules whose module-scoped fixture costs about half a CPU-second or more (measured with
 # ``--setup-only --durations``): split over two workers, each would build it.
 XDIST_GROUPS = {
     "test_clearance.py": "three plans from a diving start, ~6 CPU-s",
