@@ -2,8 +2,9 @@
 
 Rows (100 collocation points unless ``--nodes``):
 
-* ``ours ipopt`` / ``ours fatrop``: :func:`optimize.solve` (cached NLP, switch-aligned mesh
-  refinement included: what ``starship-mj solve`` runs); ``ours ipopt+C`` (and with
+* ``ours ipopt`` / ``ours fatrop`` / ``ours riccati`` (our own interior point on the stages,
+  docs/optimize.md "A solver of our own"): :func:`optimize.solve` (cached NLP, switch-aligned
+  mesh refinement included: what ``starship-mj solve`` runs); ``ours ipopt+C`` (and with
   ``--fatrop-compiled`` ``ours fatrop+C``): the same with every function the solver evaluates
   compiled to C (:func:`optimize.compiled.compiled_nlpsol`; its build time includes the compile
   when the library is not cached yet: FATROP's takes minutes);
@@ -236,10 +237,12 @@ def main() -> int:
     scenario = default_scenario()
     optimize.solve(scenario, nodes=20)  # load the plugins once, outside the timings
     optimize.solve(scenario, nodes=20, solver="fatrop")
+    optimize.solve(scenario, nodes=20, solver="riccati")
     makers: dict[str, Callable[[], tuple[float, Run]]] = {
         "ours ipopt": lambda: ours(scenario, n, "ipopt"),
         "ours ipopt+C": lambda: ours(scenario, n, "ipopt", compiled=True),
         "ours fatrop": lambda: ours(scenario, n, "fatrop"),
+        "ours riccati": lambda: ours(scenario, n, "riccati"),
         **(
             {"ours fatrop+C": lambda: ours(scenario, n, "fatrop", compiled=True)}
             if args.fatrop_compiled

@@ -15,6 +15,10 @@ Every start is solved cold (``optimize.solve``: its Hermite guesses and fallback
 every failure with its start and IPOPT's status.
 
     python bench/solver_robustness.py [--starts 500] [--seed 0] [--workers 2] [--grid 11]
+        [--solver ipopt|fatrop|riccati]
+
+``--solver``: the solver of the cold solves (the region and the plans are IPOPT's); FATROP and
+our interior point (``riccati``) then run without their IPOPT fallback, so the count is theirs.
 
 Target (docs/envelope.md, "Solver robustness"): >= 99.5 % of 500 starts converge.
 """
@@ -24,6 +28,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import dataclasses
+import functools
 import math
 import os
 import time
@@ -64,12 +69,14 @@ def with_start(base: Scenario, state: np.ndarray) -> Scenario:
     return dataclasses.replace(base, initial=initial)
 
 
-def cold_solve(doc: dict[str, Any]) -> tuple[bool, str, int, float, float | None, str]:
-    """Worker: one cold solve; (converged to a plan that stays above the ground, IPOPT status,
-    iterations, CPU s, t_f, the guess it converged from)."""
+def cold_solve(
+    doc: dict[str, Any], solver: str = "ipopt"
+) -> tuple[bool, str, int, float, float | None, str]:
+    """Worker: one cold solve; (converged to a plan that stays above the ground, the solver's
+    status, iterations, CPU s, t_f, the guess it converged from)."""
     scenario = scenario_from_dict(doc)
     c0 = time.process_time()
-    sol = solve(scenario, raise_on_failure=False)
+    sol = solve(scenario, raise_on_failure=False, solver=solver, fatrop_fallback=False)
     dt = time.process_time() - c0
     ok = sol.success and plan_above_ground(sol.trajectory)
     status = sol.return_status if ok or not sol.success else TUNNELS
@@ -131,8 +138,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--grid", type=int, default=11)
+    ap.add_argument("--solver", choices=("ipopt", "fatrop", "riccati"), default="ipopt")
     args = ap.parse_args()
-    print(f"machine: {os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} before")
+    print(
+        f"machine: {os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} before; "
+        f"cold solves by {args.solver}"
+    )
     base = default_scenario()
     base_sol = solve(base)
     x = parse_axis(f"altitude_m=250:850:{args.grid}", "--x")
@@ -169,7 +180,8 @@ def main() -> None:
 
     t0 = time.perf_counter()
     with cf.ProcessPoolExecutor(args.workers) as pool:
-        results = list(pool.map(cold_solve, [scenario_to_dict(s) for _, s in scenarios]))
+        docs = [scenario_to_dict(s) for _, s in scenarios]
+        results = list(pool.map(functools.partial(cold_solve, solver=args.solver), docs))
     wall = time.perf_counter() - t0
     ok = [r[0] for r in results]
     frac = sum(ok) / len(ok)
