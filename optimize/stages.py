@@ -340,7 +340,13 @@ def stage_functions(
 ) -> tuple[dict[int, Any], Any]:
     """The SX stage functions of :func:`stage_nlp`, one per segment size ``d``
     (``(x_j, u_j, x_{j+1}, fixed parameters, segment length, segment start) -> (gap, path,
-    cost)``), and the final state's ``(x_N, fixed parameters) -> path rows``."""
+    cost)``), and the final state's ``(x_N, fixed parameters) -> path rows``.
+
+    Raises ValueError for a cost term the stage functions do not write (a re-plan's hand-over
+    term): a stage solver must refuse it rather than drop it.
+    """
+    if getattr(problem, "handover", None) is not None:
+        raise ValueError("the stage-ordered NLP has no hand-over cost term: solve it with IPOPT")
     rate_limited = problem.limits(model)
     limited = [k for k in range(N_CONTROLS) if rate_limited[k]]
     n_x = model.layout.size + 1 + len(limited)
