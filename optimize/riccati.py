@@ -25,8 +25,9 @@ from optimize.compiled import cache_dir
 from starship_mj.cbuild import build
 
 SOURCE = Path(__file__).with_name("riccati_kkt.c")
-# Rank test of the pivoted QR that splits a stage's rows (relative to its largest column, and
-# absolute): rows whose remaining norm is below it are passed back to the previous stage.
+# Rank test of the elimination that splits a stage's rows (relative to the largest entry of the
+# rows' u part, and absolute): a row whose largest remaining u entry is below it has no u left
+# and is passed back to the previous stage.
 RANK_RTOL = 1e-11
 RANK_ATOL = 1e-13
 

@@ -11,8 +11,9 @@
  *
  * Backward: the cost-to-go V_{k+1}(x) = 1/2 x' P x + p' x holds on G_{k+1} x + h_{k+1} = 0 (rows
  * a later stage could not satisfy with its own u). At stage k those rows, pulled through the
- * dynamics, join the stage's rows; a pivoted QR of their u-part splits them into rank rows that
- * fix part of u (eliminated here) and rows in x only (passed back). The rest of u minimises the
+ * dynamics, join the stage's rows; Gaussian elimination of their u-part (row by row, each row's
+ * largest remaining u entry its pivot) splits them into rank rows that fix part of u (eliminated
+ * here) and rows left with no u (passed back). The rest of u minimises the
  * reduced Hessian, which must be positive definite (else the call returns k + 1: the caller
  * raises delta, as IPOPT does on a wrong inertia). x_0 is solved by the same step as a stage with
  * no state. Forward: x, u, then the multipliers stage by stage.
@@ -83,8 +84,10 @@ static void chol_solve(int n, const double *L, int c, double *X) {
 }
 
 /* The backward step of one stage. In: Ht, gt and the stacked rows W = [C | D | e] (m x (nz + 1),
- * column-major, kept: its LU factors serve the multipliers). Gaussian elimination with complete
- * pivoting on D splits the rows: `rank` pivot rows fix the basic controls u_B = KB x + kB + M u_N,
+ * column-major, kept: its LU factors serve the multipliers). Gaussian elimination on D, row by
+ * row with column pivoting (each row's largest remaining u entry; a row whose largest is below
+ * rtol times D's largest entry, or atol, is set aside) splits the rows: `rank` pivot rows fix the
+ * basic controls u_B = KB x + kB + M u_N,
  * the others (D part eliminated) are passed back as G x + h = 0. The reduced quadratic in (x, u_N)
  * then gives u_N = L x + l (Cholesky of its u_N block). Out: u = Kt x + kt, P, p, G, h; 0, or -1
  * when the reduced Hessian is not positive definite. */

@@ -13,11 +13,9 @@ import math
 import time
 from typing import Any
 
-import numpy as np
-
 from optimize.ipm import IPMOptions, RiccatiSolver
 from optimize.stage_blocks import StageBlocks
-from optimize.stages import _ipopt_row_offsets, stage_functions, stage_nlp
+from optimize.stages import stage_built_nlp, stage_functions, stage_nlp
 from optimize.transcription import (
     CACHE_SIZE,
     BuiltNLP,
@@ -76,7 +74,6 @@ def build_riccati_nlp(
     """The cached interior-point solver of the stage-ordered transcription (the same
     ``problem``, or its fields as keywords), described in the IPOPT layout like FATROP's."""
     problem = nlp_problem(problem, fields)
-    rate_limited = problem.limits(model)
     opts = dataclasses.asdict(options)
     key = ("riccati", STAGE_FUNCTIONS_IN_C, *structure_key(model, mesh, scaling, problem, opts))
 
@@ -95,29 +92,8 @@ def build_riccati_nlp(
             in_c=STAGE_FUNCTIONS_IN_C,
         )
         solver = RiccatiSolver(blocks, options)
-        n_cone = 2 if problem.glide_slope else 0
-        offs = _ipopt_row_offsets(mesh, layout, problem.n_path - n_cone, n_cone, rate_limited)
-        ubg = np.full(offs["n_g"], np.inf)
-        ubg[: layout.n_defects] = 0.0
-        for jump0, minus0, _ in offs["rates"].values():
-            ubg[jump0:minus0] = 0.0
-        return BuiltNLP(
-            solver=solver,
-            mesh=mesh,
-            layout=layout,
-            scaling=scaling,
-            ground_clearance=problem.ground_clearance,
-            glide_slope=problem.glide_slope,
-            build_time_s=time.perf_counter() - t0,
-            options=opts,
-            model=model,
-            lbg=np.zeros(offs["n_g"]),
-            ubg=ubg,
-            rate_limited=rate_limited,
-            approach=problem.approach,
-            pad_cost=problem.pad_cost,
-            solver_name="riccati",
-            stages=maps,
-        )
+        described = (model, mesh, scaling, layout, problem)
+        build_s = time.perf_counter() - t0
+        return stage_built_nlp(solver, maps, described, "riccati", opts, build_s)
 
     return _CACHE.get(key, make)

@@ -504,6 +504,44 @@ def clear_cache() -> None:
     _CACHE.clear()
 
 
+def stage_built_nlp(
+    solver: Any,
+    maps: StageMaps,
+    described: tuple[PlanModel, Mesh, Scaling, Layout, NLPProblem],
+    solver_name: str,
+    options: dict[str, Any],
+    build_time_s: float,
+) -> BuiltNLP:
+    """A stage solver described in the IPOPT layout (``layout``, ``lbg``, ``ubg``), so bounds,
+    guesses and solutions are shared with IPOPT; ``stages`` runs the stage solver on it."""
+    model, mesh, scaling, layout, problem = described
+    rate_limited = problem.limits(model)
+    n_cone = 2 if problem.glide_slope else 0
+    offs = _ipopt_row_offsets(mesh, layout, problem.n_path - n_cone, n_cone, rate_limited)
+    ubg = np.full(offs["n_g"], np.inf)
+    ubg[: layout.n_defects] = 0.0
+    for jump0, minus0, _ in offs["rates"].values():
+        ubg[jump0:minus0] = 0.0
+    return BuiltNLP(
+        solver=solver,
+        mesh=mesh,
+        layout=layout,
+        scaling=scaling,
+        ground_clearance=problem.ground_clearance,
+        glide_slope=problem.glide_slope,
+        build_time_s=build_time_s,
+        options=options,
+        model=model,
+        lbg=np.zeros(offs["n_g"]),
+        ubg=ubg,
+        rate_limited=rate_limited,
+        approach=problem.approach,
+        pad_cost=problem.pad_cost,
+        solver_name=solver_name,
+        stages=maps,
+    )
+
+
 def build_fatrop_nlp(
     model: PlanModel,
     mesh: Mesh,
@@ -520,7 +558,6 @@ def build_fatrop_nlp(
     bounds, guesses and solutions are shared with IPOPT; ``stages`` runs the stage solver on it.
     """
     problem = nlp_problem(problem, fields)
-    rate_limited = problem.limits(model)
     key = (
         STAGE_SYMBOLICS,
         STAGE_COMPILED,
@@ -532,29 +569,7 @@ def build_fatrop_nlp(
         solver, maps, build_s = build_stage_nlp(
             model, mesh, scaling, layout, problem, fatrop_options
         )
-        n_cone = 2 if problem.glide_slope else 0
-        offs = _ipopt_row_offsets(mesh, layout, problem.n_path - n_cone, n_cone, rate_limited)
-        ubg = np.full(offs["n_g"], np.inf)
-        ubg[: layout.n_defects] = 0.0
-        for jump0, minus0, _ in offs["rates"].values():
-            ubg[jump0:minus0] = 0.0
-        return BuiltNLP(
-            solver=solver,
-            mesh=mesh,
-            layout=layout,
-            scaling=scaling,
-            ground_clearance=problem.ground_clearance,
-            glide_slope=problem.glide_slope,
-            build_time_s=build_s,
-            options=dict(fatrop_options),
-            model=model,
-            lbg=np.zeros(offs["n_g"]),
-            ubg=ubg,
-            rate_limited=rate_limited,
-            approach=problem.approach,
-            pad_cost=problem.pad_cost,
-            solver_name="fatrop",
-            stages=maps,
-        )
+        described = (model, mesh, scaling, layout, problem)
+        return stage_built_nlp(solver, maps, described, "fatrop", dict(fatrop_options), build_s)
 
     return _CACHE.get(key, make)

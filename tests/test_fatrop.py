@@ -77,6 +77,12 @@ def test_fatrop_matches_ipopt_on_the_same_mesh(name: str) -> None:
     b = optimize.solve(scenario, nodes=NODES, refine=False, solver="fatrop")
     assert (a.solver, b.solver) == ("ipopt", "fatrop") and b.success
     print(f"{name}: t_f {a.t_final_s:.9f} vs {b.t_final_s:.9f}, cost {a.cost:.9f} vs {b.cost:.9f}")
+    assert_same_mesh_optimum(a, b)
+
+
+def assert_same_mesh_optimum(a: optimize.Solution, b: optimize.Solution) -> None:
+    """``b`` (a stage solver's) is IPOPT's ``a`` on the same mesh: t_f, cost, costates, and
+    the audit's figures."""
     assert b.t_final_s == pytest.approx(a.t_final_s, rel=SAME_MESH_TF_REL_TOL)
     assert b.cost == pytest.approx(a.cost, rel=SAME_MESH_COST_REL_TOL)
     scale = np.abs(a.costate).max()

@@ -8,29 +8,29 @@ solvers' tolerance (t_f is the flattest direction), and so are the costates and 
 from __future__ import annotations
 
 import dataclasses
+import types
 
-import numpy as np
 import pytest
-from test_fatrop import CASES, NODES
+from test_fatrop import (
+    CASES,
+    NODES,
+    SAME_MESH_COST_REL_TOL,
+    SAME_MESH_TF_REL_TOL,
+    assert_same_mesh_optimum,
+)
 from test_plan import SEED
 
 import optimize
-from optimize import ipm, riccati_nlp
+from optimize import ipm, riccati_nlp, stages
 from optimize.audit import audit
 from optimize.replan import Replanner
 from optimize.solve import boundary_and_scaling
 from starship_mj.physics import scenario_params
 from starship_mj.planning import plan_model
 
-# Both stop at tol 1e-8 (IPOPT's scaled KKT error); on one mesh the five cases' t_f differ by
-# <= 6e-7 relative (measured), 1e-6 is the cross-check the solver choice promises.
-SAME_MESH_TF_REL_TOL = 1e-6
-# The cost is flat at the optimum: measured <= 6e-8 relative.
-SAME_MESH_COST_REL_TOL = 1e-6
-# Costates from mapped multipliers, as FATROP's cross-check: 1e-4 of max |lambda|.
-COSTATE_REL_TOL = 1e-4
-# max |H| of both: the same discretisation error.
-HAMILTONIAN_REL_TOL = 0.05
+# The refined meshes differ (each follows its own loose first solve): measured 1.7e-6 apart on
+# the seed, as FATROP's 1.4e-6.
+REFINED_TF_REL_TOL = 1e-5
 # A warm re-plan stops at the same tolerance from another start: 1.3e-6 apart (measured).
 REPLAN_TF_REL_TOL = 1e-5
 
@@ -42,14 +42,7 @@ def test_riccati_ipm_matches_ipopt_on_the_same_mesh(name: str) -> None:
     b = optimize.solve(scenario, nodes=NODES, refine=False, solver="riccati", fatrop_fallback=False)
     assert (a.solver, b.solver) == ("ipopt", "riccati") and b.success
     print(f"{name}: t_f {a.t_final_s:.9f} vs {b.t_final_s:.9f}, {b.iterations} iterations")
-    assert b.t_final_s == pytest.approx(a.t_final_s, rel=SAME_MESH_TF_REL_TOL)
-    assert b.cost == pytest.approx(a.cost, rel=SAME_MESH_COST_REL_TOL)
-    scale = np.abs(a.costate).max()
-    assert np.abs(b.costate - a.costate).max() <= COSTATE_REL_TOL * scale
-    ra, rb = audit(a), audit(b)
-    assert rb.kkt_sign_violations == ra.kkt_sign_violations == 0
-    assert rb.hamiltonian_max_abs == pytest.approx(ra.hamiltonian_max_abs, rel=HAMILTONIAN_REL_TOL)
-    assert rb.hamiltonian_ok == ra.hamiltonian_ok
+    assert_same_mesh_optimum(a, b)
 
 
 def test_refined_riccati_solve_passes_the_audit() -> None:
@@ -59,7 +52,7 @@ def test_refined_riccati_solve_passes_the_audit() -> None:
     a = optimize.solve(SEED)
     b = optimize.solve(SEED, solver="riccati", fatrop_fallback=False)
     assert b.solver == "riccati" and b.refined and b.success
-    assert b.t_final_s == pytest.approx(a.t_final_s, rel=1e-5)
+    assert b.t_final_s == pytest.approx(a.t_final_s, rel=REFINED_TF_REL_TOL)
     assert audit(b).hamiltonian_ok and audit(b).kkt_sign_violations == 0
 
 
@@ -92,6 +85,13 @@ def test_adaptive_barrier_reaches_the_same_optimum(monkeypatch) -> None:
     assert b.solver_settings["riccati"]["mu_strategy"] == "adaptive"
     assert b.t_final_s == pytest.approx(a.t_final_s, rel=SAME_MESH_TF_REL_TOL)
     assert b.cost == pytest.approx(a.cost, rel=SAME_MESH_COST_REL_TOL)
+
+
+def test_stage_solvers_refuse_a_cost_term_they_do_not_write() -> None:
+    """A re-plan's hand-over cost lives in the IPOPT graph only: refused, never dropped."""
+    problem = types.SimpleNamespace(handover=object())
+    with pytest.raises(ValueError, match="hand-over"):
+        stages.stage_functions(None, None, None, problem)  # type: ignore[arg-type]
 
 
 def test_replanner_on_the_riccati_ipm_matches_ipopts_replan() -> None:
