@@ -9,11 +9,13 @@ writes the same computations as C and hands MuJoCo a C function pointer
   parameters (``P[i]``, :func:`~starship_mj.sim.callback.parameter_vector`), so one compiled
   library serves every dispersed vehicle whose parameter tests decide alike (the generated text
   is the cache key);
-- the stage control (:class:`~starship_mj.sim.callback.StageControl`), the actuators' closed form
-  (:class:`~starship_mj.world.actuators.ActuatorChannel.advance` on the piece in effect), the
-  wind (:meth:`~starship_mj.world.wind.WindField.value`: shear, spline turbulence, 1-cos gust)
-  and the extra states' RK4 (:class:`~starship_mj.sim.callback.ExtraStates`), each line for line
-  the Python arithmetic, in the same order;
+- the world's models and the loop's arithmetic, generated from their Python too
+  (:func:`model_sources`: the actuators' lag, the wind, the stage command, the rate window, the
+  sensors' reading, the extra states' RK4, the collision reach, the settling energy; and the
+  outline's lowest point per number of points), each written once on
+  :class:`~starship_mj.physics.Ops` so it traces; the C around them is bookkeeping (table
+  lookups, actuator pieces, buffers: ``docs/architecture.md``, "Generated C, and what stays
+  hand-written");
 - the powered-flight steps between two Python events (control or sensor instants):
   record, collision switch, ``mj_step``, clock, stop at a ground contact or at the dry mass.
 
@@ -43,13 +45,16 @@ import numpy as np
 
 from starship_mj import cbuild
 from starship_mj.cbuild import build, cache_folder
-from starship_mj.codegen import c_statements, trace
+from starship_mj.codegen import c_function, c_statements, trace
 from starship_mj.errors import EnvironmentFailure
 from starship_mj.fingerprint import IdentityCache
 from starship_mj.layout import N_STATES
 from starship_mj.physics import VehicleParams, initial_extra_states
+from starship_mj.sim import actuator_aware
+from starship_mj.sim import model as model_geometry
 from starship_mj.sim.callback import (
-    _RK4_WEIGHTS,
+    HELD_ARGS,
+    SATURATION_ARGS,
     STEP_CONTACT,
     STEP_DONE,
     STEP_DRY,
@@ -61,11 +66,16 @@ from starship_mj.sim.callback import (
     WindAt,
     _extra_names,
     _generalised_force_lines,
+    contact_reach_m,
     force_callback,
     force_function,
+    held_command,
     parameter_vector,
+    rk4_increment,
+    saturated_command,
+    settling_energy,
 )
-from starship_mj.sim.flight_world import ActuatorControl, Navigation
+from starship_mj.sim.flight_world import ActuatorControl, Navigation, planned_mass_after
 from starship_mj.sim.tracking import (
     DescentLaw,
     TerminalDescent,
@@ -74,8 +84,11 @@ from starship_mj.sim.tracking import (
     correction,
     terminal_law,
 )
+from starship_mj.world import actuators as actuator_models
+from starship_mj.world import sensors as sensor_models
+from starship_mj.world import wind as wind_models
 from starship_mj.world.actuators import TIME_EPS_S, FlownActuators
-from starship_mj.world.wind import SHEAR_MIN_ALTITUDE_M, WindField
+from starship_mj.world.wind import WindField
 
 DISABLE_ENV = cbuild.DISABLE_ENV  # set (to anything): fly the Python path only
 # Folder of the compiled libraries (default ~/.cache/starship-mj/native).
@@ -108,12 +121,13 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     ("z", _D * _MAX_EXTRA), ("k", _D * (4 * _MAX_EXTRA)), ("k_prev", _D * _MAX_EXTRA),
     # the stepping loop (StepLoop)
     ("states", _P), ("commands", _P), ("mass", _P), ("contact_radius", _D), ("margin", _D),
-    ("n_hull", _L), ("hull", _D * (2 * _MAX_HULL)), ("flags_far", _L), ("flags_near", _L),
+    ("n_hull", _L), ("hull", _D * (2 * _MAX_HULL)), ("hull_fn", _P), ("flags_far", _L),
+    ("flags_near", _L),
     ("contact_off", _L), ("dry_mass", _D), ("engine_out", _L), ("k_now", _L),
     # the tracking law before its terminal switch (TrackingController.update); law = 0: Python's
     ("law", _L), ("law_sub", _L), ("law_n", _L), ("law_kt", _P), ("law_kg", _P), ("law_ref", _P),
     ("law_period", _D), ("law_switch_h", _D), ("law_t_switch", _D),
-    ("n_foot", _L), ("foot", _D * (2 * _MAX_HULL)),
+    ("n_foot", _L), ("foot", _D * (2 * _MAX_HULL)), ("foot_fn", _P),
     # its terminal descent (TerminalDescent.command on the nominal vehicle); terminal = 0: Python's
     ("terminal", _L), ("since_k", _L), ("PN", _P), ("final_north", _D), ("k_lat", _D * 4),
     ("gim_max", _D), ("thr_lo", _D), ("thr_hi", _D), ("descent_gain", _D), ("touchdown_speed", _D),
@@ -179,41 +193,29 @@ static SmFlight* sm_flight = 0;
 
 void sm_install(SmFlight* f) { sm_flight = f; }
 
-/* callback._STAGE_CONTROL_LINES */
-static void sm_stage_control(SmFlight* f, double t, double* thr, double* gim) {
-    long i = f->base + (long)((t - f->t0) * f->inv_half + 0.5);
-    double throttle, gimbal;
-    if (i < f->n) {
-        throttle = f->w * ((const double*)f->thr)[i] + f->c_thr;
-        gimbal = f->w * ((const double*)f->gim)[i] + f->c_gim;
-    } else {
-        throttle = f->c_thr;
-        gimbal = f->c_gim;
-    }
-    if (f->sat) {
-        if (throttle < f->lo) throttle = f->lo;
-        else if (throttle > f->hi) throttle = f->hi;
-        if (gimbal < -f->gmax) gimbal = -f->gmax;
-        else if (gimbal > f->gmax) gimbal = f->gmax;
-    }
-    *thr = throttle;
-    *gim = gimbal;
+/* callback._STAGE_CONTROL_LINES: the table row of the stage (or the correction alone past the
+   tables), then the generated sm_held_command and sm_saturated_command */
+static void sm_stage_command(SmFlight* f, const double* thr, const double* gim, long n, long i,
+                             double lo, double hi, double gmax, double* out) {
+    if (i < n) sm_held_command(f->w, thr[i], gim[i], f->c_thr, f->c_gim, out);
+    else { out[0] = f->c_thr; out[1] = f->c_gim; }
+    if (f->sat) sm_saturated_command(out[0], out[1], lo, hi, gmax, out);
 }
 
-/* actuators.ActuatorChannel.advance on one channel's numbers */
+static void sm_stage_control(SmFlight* f, double t, double* thr, double* gim) {
+    long i = f->base + (long)((t - f->t0) * f->inv_half + 0.5);
+    double out[2];
+    sm_stage_command(f, (const double*)f->thr, (const double*)f->gim, f->n, i, f->lo, f->hi,
+                     f->gmax, out);
+    *thr = out[0];
+    *gim = out[1];
+}
+
+/* actuators.ActuatorChannel.advance on one channel's numbers: an ideal channel flies the
+   command, the others the generated sm_lag_advance (actuators.lag_advance) */
 static double sm_advance_channel(long ideal, double rate, double tau, double flown,
                                  double command, double dt) {
-    if (ideal) return command;
-    double error = command - flown;
-    double direction = error > 0.0 ? 1.0 : -1.0;
-    double band = rate * tau;
-    if (fabs(error) > band) {
-        double slew = (fabs(error) - band) / rate;
-        if (dt <= slew) return flown + direction * rate * dt;
-        dt -= slew;
-        error = direction * band;
-    }
-    return command - error * exp(-dt / tau);
+    return ideal ? command : sm_lag_advance(flown, command, dt, rate, tau);
 }
 
 /* actuators.ActuatorChannel.advance of the flown channel c */
@@ -245,31 +247,28 @@ static void sm_begin_step(SmFlight* f, double t) {
     f->target[1] = ((const double*)f->seg_cmd)[2 * k + 1];
 }
 
-/* wind.UniformSpline.__call__ (rows c3, c2, c1, c0) */
+/* wind.UniformSpline.__call__ (rows c3, c2, c1, c0): the interval, then the generated
+   sm_cubic_piece (wind.cubic_piece) */
 static double sm_spline(const double* c, long n, double dt, double first, double last, double t) {
     if (t <= 0.0) return first;
     long k = (long)(t / dt);
     if (k >= n) return last;
-    double s = t - (double)k * dt;
     const double* r = c + 4 * k;
-    return ((r[0] * s + r[1]) * s + r[2]) * s + r[3];
+    return sm_cubic_piece(t - (double)k * dt, r[0], r[1], r[2], r[3]);
 }
 
-/* wind.WindField.value and wind.gust_north_m_s */
+/* wind.WindField.value: the turbulence splines, then the generated sm_air_velocity
+   (wind.air_velocity_m_s: shear, turbulence, gust) */
 static void sm_wind(SmFlight* f, double t, double up, double* w_up, double* w_north) {
-    double h = up > SHEAR_MIN ? up : SHEAR_MIN;
-    double north = f->speed != 0.0 ? f->speed * pow(h / f->h_ref, f->exponent) : 0.0;
-    double vertical = 0.0;
+    double turb_up = 0.0, turb_north = 0.0, out[2];
     if (f->turbulent) {
-        vertical = sm_spline((const double*)f->cw, f->turb_n, f->turb_dt, f->w_first, f->w_last, t);
-        north += sm_spline((const double*)f->cu, f->turb_n, f->turb_dt, f->u_first, f->u_last, t);
+        turb_up = sm_spline((const double*)f->cw, f->turb_n, f->turb_dt, f->w_first, f->w_last, t);
+        turb_north = sm_spline((const double*)f->cu, f->turb_n, f->turb_dt, f->u_first, f->u_last, t);
     }
-    double tau = (t - f->gust_start) / f->gust_length;
-    double gust = 0.0;
-    if (!(f->gust == 0.0 || tau <= 0.0 || tau >= 1.0))
-        gust = 0.5 * f->gust * (1.0 - cos(TWO_PI * tau));
-    *w_up = vertical;
-    *w_north = north + gust;
+    sm_air_velocity(t, up, f->speed, f->h_ref, f->exponent, f->gust, f->gust_start,
+                    f->gust_length, turb_up, turb_north, out);
+    *w_up = out[0];
+    *w_north = out[1];
 }
 
 /* callback._callback_source: the generated callback */
@@ -310,11 +309,8 @@ static long sm_advance(SmFlight* f) {
     long s = f->stage;
     if (s == 4) {
         for (long j = 0; j < f->n_extra; j++) {
-            double incr = 0.0;
-            incr += W0 * f->k[j];
-            incr += W1 * f->k[MAX_EXTRA + j];
-            incr += W2 * f->k[2 * MAX_EXTRA + j];
-            incr += W3 * f->k[3 * MAX_EXTRA + j];
+            double incr = sm_rk4_increment(f->k[j], f->k[MAX_EXTRA + j], f->k[2 * MAX_EXTRA + j],
+                                           f->k[3 * MAX_EXTRA + j]);
             f->z[j] = f->z[j] + f->dt * incr;
         }
     } else if (s == 1) {
@@ -337,16 +333,22 @@ void sm_forward(const mjModel* m, mjData* d, SmFlight* f) {
     f->stage = 0;
 }
 
-/* model.lowest_point_m over n (x, z) points */
-static double sm_lowest_of(const double* pts, long n, double up, double phi) {
-    double s = sin(phi), c = cos(phi);
-    double low = pts[1] * c - pts[0] * s;
-    for (long i = 1; i < n; i++) low = sm_min(low, pts[2 * i + 1] * c - pts[2 * i] * s);
-    return up + low;
+/* model.lowest_point_m over n (x, z) points: the generated function of n points (fn) */
+static double sm_lowest_of(const void* fn, const double* pts, long n, double up, double phi) {
+    double in[2 + 2 * MAX_HULL], low;
+    in[0] = up;
+    in[1] = phi;
+    for (long i = 0; i < 2 * n; i++) in[2 + i] = pts[i];
+    ((void (*)(const double*, double*))fn)(in, &low);
+    return low;
 }
 
 static double sm_lowest(SmFlight* f, double up, double phi) {
-    return sm_lowest_of(f->hull, f->n_hull, up, phi);
+    return sm_lowest_of(f->hull_fn, f->hull, f->n_hull, up, phi);
+}
+
+static double sm_foot_height(SmFlight* f, double up, double phi) {
+    return sm_lowest_of(f->foot_fn, f->foot, f->n_foot, up, phi);
 }
 
 /* tracking.TrackingController.update before the switch: the leg height the replay measures
@@ -371,7 +373,7 @@ static void sm_terminal(SmFlight* f, double height, const double* x) {
 
 static long sm_feedback(SmFlight* f, long k, double t, const mjData* d) {
     const double x[6] = {d->qpos[1], d->qpos[0], d->qvel[1], d->qvel[0], d->qpos[2], d->qvel[2]};
-    double height = sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
+    double height = sm_foot_height(f, x[0], x[4]);
     if (f->since_k >= 0) { sm_terminal(f, height, x); return 0; }
     if (f->since_k == LATCHED_IN_PYTHON) { f->law = 0; return 1; }
     if (height <= f->law_switch_h || t > f->law_t_switch) {
@@ -453,9 +455,7 @@ static void sm_rate_window(SmFlight* f, double t, int j, double* out) {
     }
     double ahead[2];
     sm_memory_value(f, t + f->pl_latency, ahead);
-    double span = f->pl_rate[j] * (f->pl_lag[j] + f->pl_period);
-    out[0] = ahead[j] - span;
-    out[1] = ahead[j] + span;
+    sm_window_bounds(ahead[j], f->pl_rate[j], f->pl_lag[j], f->pl_period, out);
 }
 
 /* tracking.TrackingController.update behind the actuators before the switch: TerminalDescent.due's
@@ -533,19 +533,8 @@ static long sm_aware(SmFlight* f, long k, double t, const double* x, double heig
    stage control forms it) into the world's actuators */
 static void sm_issue(SmFlight* f, long j, double t) {
     double c[2];
-    if (j < f->cmd_n) {
-        c[0] = f->w * ((const double*)f->cmd_thr)[j] + f->c_thr;
-        c[1] = f->w * ((const double*)f->cmd_gim)[j] + f->c_gim;
-    } else {
-        c[0] = f->c_thr;
-        c[1] = f->c_gim;
-    }
-    if (f->sat) {
-        if (c[0] < f->cmd_lo) c[0] = f->cmd_lo;
-        else if (c[0] > f->cmd_hi) c[0] = f->cmd_hi;
-        if (c[1] < -f->cmd_gmax) c[1] = -f->cmd_gmax;
-        else if (c[1] > f->cmd_gmax) c[1] = f->cmd_gmax;
-    }
+    sm_stage_command(f, (const double*)f->cmd_thr, (const double*)f->cmd_gim, f->cmd_n, j,
+                     f->cmd_lo, f->cmd_hi, f->cmd_gmax, c);
     sm_pieces_command((double*)f->seg_start, (double*)f->seg_flown, (double*)f->seg_cmd,
                       &f->seg_n, f->ideal, f->rate_max, f->lag_s, f->latency, t, c);
     f->issued[0] = c[0];
@@ -567,17 +556,18 @@ static long sm_navigate(SmFlight* f, long k, const double* x) {
     arg[u0] = f->issued[0];
     arg[u0 + 1] = f->issued[1];
     if (f->nav_mass_on) arg[u0 + 2] = f->nav_mass;
-    for (int i = 0; i < 6; i++) arg[z0 + i] = (x[i] + f->sens_bias[i]) + f->sens_scale[i] * e[i];
+    for (int i = 0; i < 6; i++) arg[z0 + i] = sm_reading(x[i], f->sens_bias[i], f->sens_scale[i], e[i]);
     ((sm_casadi_fn)f->ekf_fn)((const double**)f->ekf_args, (double**)f->ekf_ress,
                               (long long*)f->ekf_iw, (double*)f->ekf_w, 0);
     for (long i = 0; i < f->ekf_nres; i++)
         if (!isfinite(res[i])) return 1;
     for (long i = 0; i < f->ekf_nstate; i++) arg[i] = res[i];
-    if (f->nav_mass_on) f->nav_mass -= f->nav_flow * f->issued[0] * f->nav_period;
+    if (f->nav_mass_on)
+        f->nav_mass = sm_mass_after(f->nav_mass, f->nav_flow, f->issued[0], f->nav_period);
     const double* sigma = res + f->ekf_nres - f->ekf_n;
     for (int i = 0; i < 6; i++) { f->est[i] = arg[i]; f->est_sigma[i] = sigma[i]; }
     if (f->nav_bias_on) { f->est_bias = arg[6]; f->est_bias_sigma = sigma[6]; f->aw_b = arg[6]; }
-    f->est_leg = sm_lowest_of(f->foot, f->n_foot, f->est[0], f->est[4]);
+    f->est_leg = sm_foot_height(f, f->est[0], f->est[4]);
     f->nav_k = k;
     return 0;
 }
@@ -591,7 +581,7 @@ static long sm_world_events(SmFlight* f, long k, double t, const mjData* d) {
     if (f->seg_n >= f->seg_cap || (f->law == 2 && f->mem_n >= f->mem_cap)) return 1;
     if (f->law == 2) {
         const double* seen = f->nav ? f->est : x;
-        double height = f->nav ? f->est_leg : sm_lowest_of(f->foot, f->n_foot, x[0], x[4]);
+        double height = f->nav ? f->est_leg : sm_foot_height(f, x[0], x[4]);
         if (sm_aware(f, k, t, seen, height)) return 1;
     }
     sm_issue(f, k / f->law_sub, t);
@@ -641,7 +631,7 @@ long sm_run(mjModel* m, mjData* d, SmFlight* f, long k, long k_stop) {
         row[3] = d->qvel[0]; row[4] = v_up; row[5] = omega;
         if (f->n_extra) ((double*)f->mass)[k] = f->z[0];
         if (f->act) sm_begin_step(f, t);
-        double reach = (fabs(v_up) + fabs(omega) * radius) * dt + f->margin;
+        double reach = sm_contact_reach(v_up, omega, radius, dt, f->margin);
         long far = (up - radius > reach) || (sm_lowest(f, up, phi) > reach);
         if (far != f->contact_off) {
             m->opt.disableflags = (int)(far ? f->flags_far : f->flags_near);
@@ -693,9 +683,8 @@ long sm_settle(mjModel* m, mjData* d, SmFlight* f, long k) {
                 if (is_hull[d->contact[c].geom[0]] || is_hull[d->contact[c].geom[1]]) f->hull_hit = 1;
         }
         if (f->stop_decided) {
-            double v_north = d->qvel[0], v_up = d->qvel[1], omega = d->qvel[2];
-            double energy = 0.5 * (v_north * v_north + v_up * v_up + f->radius_sq * omega * omega);
-            energy += f->g_acc * (d->qpos[1] - f->feet_l);
+            double energy = sm_settling_energy(d->qvel[0], d->qvel[1], d->qvel[2], d->qpos[1],
+                                               f->radius_sq, f->g_acc, f->feet_l);
             rest = energy < f->e_max ? rest + 1 : 0;
         }
     }
@@ -772,14 +761,9 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
         "MAX_EXTRA": _MAX_EXTRA,
         "MAX_Z": _MAX_Z,
         "MAX_HISTORY": _MAX_HISTORY,
+        "MAX_HULL": _MAX_HULL,
         "TIME_EPS": repr(TIME_EPS_S),
-        "SHEAR_MIN": repr(float(SHEAR_MIN_ALTITUDE_M)),
-        "TWO_PI": repr(2.0 * math.pi),
         "RAD_TO_DEG": repr(180.0 / math.pi),  # math.degrees multiplies by it
-        "W0": repr(_RK4_WEIGHTS[0]),
-        "W1": repr(_RK4_WEIGHTS[1]),
-        "W2": repr(_RK4_WEIGHTS[2]),
-        "W3": repr(_RK4_WEIGHTS[3]),
         "STEP_DONE": STEP_DONE,
         "STEP_DRY": STEP_DRY,
         "STEP_CONTACT": STEP_CONTACT,
@@ -793,7 +777,58 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     nominal = _physics_source(params, 0.0, False, extra=False, name="sm_nominal_f_up")
     physics = _physics_source(params, cm_offset_m, wind)
     laws = _law_source() + _terminal_source()
-    return head + _c_struct() + _C_MIN_MAX + physics + nominal + laws + _C_BODY
+    return head + _c_struct() + _C_MIN_MAX + physics + nominal + laws + model_sources() + _C_BODY
+
+
+def model_sources() -> str:
+    """The world's models and the stage control the C loop evaluates, generated from their
+    Python (:func:`~starship_mj.codegen.c_function`): the actuators' lag
+    (:func:`~starship_mj.world.actuators.lag_advance`), the wind
+    (:func:`~starship_mj.world.wind.air_velocity_m_s`, :func:`~starship_mj.world.wind.cubic_piece`)
+    the stage command (:func:`~starship_mj.sim.callback.held_command`,
+    :func:`~starship_mj.sim.callback.saturated_command`), the rate window
+    (:func:`~starship_mj.sim.actuator_aware.window_bounds`) and the sensors' reading
+    (:func:`~starship_mj.world.sensors.reading`), the filter's planned mass
+    (:func:`~starship_mj.sim.flight_world.planned_mass_after`), the step loop's arithmetic
+    (:func:`~starship_mj.sim.callback.rk4_increment`, ``contact_reach_m``,
+    ``settling_energy``). What stays hand-written around them
+    is bookkeeping (table lookups, pieces, buffers): ``docs/architecture.md``."""
+    pair = ("out_0", "out_1")
+    # Looked up in their modules when the text is made: the text is the Python of the moment.
+    lag, air = actuator_models.lag_advance, wind_models.air_velocity_m_s
+    cubic = wind_models.cubic_piece
+    window, reading = actuator_aware.window_bounds, sensor_models.reading
+    return "".join(
+        (
+            c_function("sm_lag_advance", lag, _LAG_ARGS, ("flown_next",)),
+            c_function("sm_air_velocity", air, _AIR_ARGS, pair),
+            c_function("sm_cubic_piece", lambda *a: cubic(*a[:-1]), _CUBIC_ARGS, ("value",)),
+            c_function("sm_held_command", lambda *a: held_command(*a[:-1]), HELD_ARGS, pair),
+            c_function("sm_saturated_command", saturated_command, SATURATION_ARGS, pair),
+            c_function("sm_window_bounds", lambda *a: window(*a[:-1]), _WINDOW_ARGS, pair),
+            c_function("sm_reading", lambda *a: reading(*a[:-1]), _READING_ARGS, ("z",)),
+            c_function("sm_mass_after", lambda *a: planned_mass_after(*a[:-1]), _MASS_ARGS, ("m",)),
+            c_function("sm_rk4_increment", lambda *a: rk4_increment(*a[:-1]), _RK4_ARGS, ("i",)),
+            c_function(
+                "sm_contact_reach", lambda *a: contact_reach_m(*a[:-1]), _REACH_ARGS, ("r",)
+            ),
+            c_function(
+                "sm_settling_energy", lambda *a: settling_energy(*a[:-1]), _ENERGY_ARGS, ("e",)
+            ),
+        )
+    )
+
+
+_LAG_ARGS = ("flown", "command", "dt_s", "rate_max", "tau_s")
+_AIR_ARGS = ("t", "up", "speed", "h_ref", "exponent", "gust", "gust_start", "gust_length",
+             "turb_up", "turb_north")  # fmt: skip
+_CUBIC_ARGS = ("s", "c3", "c2", "c1", "c0")
+_WINDOW_ARGS = ("flown_ahead", "rate_max", "lag_s", "period_s")
+_READING_ARGS = ("x", "bias", "sigma", "e")
+_RK4_ARGS = ("k0", "k1", "k2", "k3")
+_MASS_ARGS = ("mass", "flow", "throttle", "period")
+_REACH_ARGS = ("v_up", "omega", "radius", "dt", "margin")
+_ENERGY_ARGS = ("v_north", "v_up", "omega", "up", "radius_sq", "g_acc", "feet_depth")
 
 
 def _law_source() -> str:
@@ -1018,6 +1053,33 @@ def _compile_terminal(terminal: TerminalDescent) -> int:
     names, lines = terminal_behind_actuators_lines(terminal)
     outs = ("throttle", "gimbal", "mass_next")
     return _compile_law(names, lines, "sm_terminal_aware", outs, "terminal")
+
+
+def lowest_lines(n_points: int) -> tuple[list[str], list[str]]:
+    """``(input names, lines)``: :func:`~starship_mj.sim.model.lowest_point_m` traced for
+    ``n_points`` points; inputs ``up, phi, x0, z0, x1, ...``, output ``low``."""
+    names = ["up", "phi", *(f"{a}{i}" for i in range(n_points) for a in ("x", "z"))]
+
+    def lowest(up: Any, phi: Any, *rest: Any) -> Any:
+        *flat, ops = rest
+        points = list(zip(flat[0::2], flat[1::2], strict=True))
+        return (model_geometry.lowest_point_m(up, phi, points, ops),)
+
+    return names, trace(lowest, names, ("low",))
+
+
+_LOWEST: dict[int, int] = {}  # by number of points: the compiled function's address
+
+
+def _lowest_function(n_points: int) -> int:
+    """The address of the lowest point of ``n_points`` points (:func:`lowest_lines` in C)."""
+    address = _LOWEST.get(n_points)
+    if address is None:
+        if not 0 < n_points <= _MAX_HULL:
+            raise ValueError(f"native flight: {n_points} outline points (1 to {_MAX_HULL})")
+        names, lines = lowest_lines(n_points)
+        address = _LOWEST[n_points] = _compile_law(names, lines, "sm_lowest", ("low",), "lowest")
+    return address
 
 
 _LIBS: dict[str, ctypes.CDLL] = {}  # by source text
@@ -1357,6 +1419,7 @@ class NativeHandle:
         f.n_hull = len(loop.hull_points)
         for i, (x, z) in enumerate(loop.hull_points):
             f.hull[2 * i], f.hull[2 * i + 1] = x, z
+        f.hull_fn = _lowest_function(f.n_hull)
         f.flags_far, f.flags_near = loop.flags_far, loop.flags_near
 
     def _push(self) -> None:
@@ -1437,12 +1500,17 @@ class NativeHandle:
         )
         f.law_switch_h = g.switch_height_m
         f.law_t_switch = g.t_final_s - g.control_period_s - 1e-9  # TerminalDescent.due's bound
-        f.n_foot = len(foot_points)
-        for i, (x, z) in enumerate(foot_points):
-            f.foot[2 * i], f.foot[2 * i + 1] = x, z
+        self._set_feet(foot_points)
         f.law, f.since_k, f.terminal = 1, -1, int(self._terminal_in_c(controller))
         self._law = controller
         return True
+
+    def _set_feet(self, foot_points: Sequence[tuple[float, float]]) -> None:
+        f = self.flight
+        f.n_foot = len(foot_points)
+        for i, (x, z) in enumerate(foot_points):
+            f.foot[2 * i], f.foot[2 * i + 1] = x, z
+        f.foot_fn = _lowest_function(f.n_foot)
 
     def _terminal_in_c(self, controller: TrackingController) -> bool:
         """Set up ``sm_terminal`` when the terminal law is the plain one: no wind trim, no
@@ -1521,9 +1589,7 @@ class NativeHandle:
         f.issued_rows = loop.issued.ctypes.data
         f.law_sub = steps_per_control
         f.nav_k = f.ev_k = -1  # Python runs the first instant's events
-        f.n_foot = len(foot_points)
-        for i, (x, z) in enumerate(foot_points):
-            f.foot[2 * i], f.foot[2 * i + 1] = x, z
+        self._set_feet(foot_points)
         self._world = _WorldInC(self, controller, world, aware)
         if aware:
             self._set_aware(controller, n_events)
