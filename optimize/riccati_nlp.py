@@ -15,7 +15,7 @@ from typing import Any
 
 from optimize.ipm import IPMOptions, RiccatiSolver
 from optimize.stage_blocks import StageBlocks
-from optimize.stages import stage_built_nlp, stage_functions, stage_nlp
+from optimize.stages import StageMaps, stage_built_nlp, stage_functions, stage_nlp
 from optimize.transcription import (
     CACHE_SIZE,
     BuiltNLP,
@@ -39,11 +39,32 @@ WARM_BOUND_PUSH = 1e-6
 STAGE_FUNCTIONS_IN_C = False
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
+# The stage maps and blocks of a structure, shared by its option sets (the presolve's tolerance,
+# the refined solve's warm options): only the solver object is per option set.
+_STRUCTURES: ContentCache[tuple[StageMaps, StageBlocks]] = ContentCache(CACHE_SIZE)
 
 
 def clear_cache() -> None:
     """Forget every built structure (benchmarks time cold builds with this)."""
     _CACHE.clear()
+    _STRUCTURES.clear()
+
+
+def _structure(
+    model: PlanModel, mesh: Mesh, scaling: Scaling, layout: Layout, problem: NLPProblem
+) -> tuple[StageMaps, StageBlocks]:
+    """The stage maps and blocks of one structure (cached without the solver's options)."""
+    key = (STAGE_FUNCTIONS_IN_C, *structure_key(model, mesh, scaling, problem, {}))
+
+    def make() -> tuple[StageMaps, StageBlocks]:
+        _, maps = stage_nlp(model, mesh, scaling, layout, problem, graph=False)
+        stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
+        n_x = int(end_fun.size1_in(0))
+        eq = maps.ubg == 0.0
+        sizes = list(mesh.segment_sizes)
+        return maps, StageBlocks(stage_funs, end_fun, sizes, n_x, eq, in_c=STAGE_FUNCTIONS_IN_C)
+
+    return _STRUCTURES.get(key, make)
 
 
 def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
@@ -80,17 +101,7 @@ def build_riccati_nlp(
     def make() -> BuiltNLP:
         t0 = time.perf_counter()
         layout = Layout(mesh.n_nodes, problem.n_path, model.layout.size)
-        _, maps = stage_nlp(model, mesh, scaling, layout, problem, graph=False)
-        stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
-        n_x = int(end_fun.size1_in(0))
-        blocks = StageBlocks(
-            stage_funs,
-            end_fun,
-            list(mesh.segment_sizes),
-            n_x,
-            maps.ubg == 0.0,
-            in_c=STAGE_FUNCTIONS_IN_C,
-        )
+        maps, blocks = _structure(model, mesh, scaling, layout, problem)
         solver = RiccatiSolver(blocks, options)
         described = (model, mesh, scaling, layout, problem)
         build_s = time.perf_counter() - t0
