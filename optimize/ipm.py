@@ -129,7 +129,7 @@ class _Problem:
         par: np.ndarray,
         lo: np.ndarray,
         hi: np.ndarray,
-        structures: dict[bytes, _Structure],
+        structures: dict[bytes, Any],
     ) -> None:
         self.blocks, self.par = blocks, par
         self.fixed = np.isfinite(lo) & (lo == hi)
@@ -165,7 +165,6 @@ class RiccatiSolver:
         self.blocks = blocks
         self.options = options
         self._stats: dict[str, Any] = {}
-        self._structures: dict[bytes, _Structure] = {}
 
     def stats(self) -> dict[str, Any]:
         """Of the last call: ``iter_count``, ``return_status``, ``success``, ``t_proc_total``
@@ -185,7 +184,7 @@ class RiccatiSolver:
     ) -> dict[str, Any]:
         del lbg, ubg  # the row bounds are the structure's (equalities, rows >= 0)
         as_vec = lambda v: np.asarray(v, dtype=float).ravel()  # noqa: E731
-        prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx), self._structures)
+        prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx), self.blocks.structures)
         run = _Run(prob, self.options)
         point = run.solve(as_vec(x0))
         self._stats = run.stats

@@ -199,6 +199,8 @@ class StageBlocks:
             [self.path_end, *end_parts],
         )
         self._gathers: dict[bytes, tuple[StageShape, dict[str, np.ndarray], np.ndarray]] = {}
+        # What a solver derives per set of fixed variables (optimize.ipm), shared by its solvers.
+        self.structures: dict[bytes, Any] = {}
 
     def _end_functions(self, fun: Any, in_c: bool) -> None:
         n_x = self.n_x
