@@ -29,9 +29,30 @@ STAGE_S = 0.5
 PUBLISHES = 15
 
 
+# How long a stand-in stage waits to meet another one (s): two stages run at once meet within
+# a process start; run one after the other, the first would wait for ever.
+MEET_TIMEOUT_S = 60.0
+
+
+def _meet(args: argparse.Namespace) -> None:
+    """Mark this stage started (in ``args.marks``) and, with ``--meet NAME``, wait until stage
+    NAME has started too: a stage that returns met the other one while both ran, whatever the
+    machine's load made of their start times."""
+    if args.marks is None:
+        return
+    (args.marks / f"{args.name}.started").touch()
+    if args.meet:
+        end = time.monotonic() + MEET_TIMEOUT_S
+        while not (args.marks / f"{args.meet}.started").exists():
+            if time.monotonic() > end:
+                raise ScenarioError(f"{args.name}: {args.meet} never started beside it")
+            time.sleep(0.01)
+
+
 def _write(args: argparse.Namespace) -> int:
     """A stage that publishes ``args.count`` files, one set at a time, and records when it ran."""
     start = time.time()
+    _meet(args)
     for k in range(args.count):
         with publish(args.folder, f"{args.name}-{k}") as staging:
             (staging / f"{args.name}-{k}.txt").write_text("x")
@@ -59,6 +80,8 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--sleep", type=float, default=STAGE_S)
         p.add_argument("--count", type=int, default=0)
         p.add_argument("--code", type=int, default=0)
+        p.add_argument("--marks", type=Path, default=None)  # folder of the start marks (_meet)
+        p.add_argument("--meet", default="")
         p.set_defaults(handler=handler)
     return parser
 
@@ -72,39 +95,53 @@ def _stage(command: str, folder: Path, name: str, *extra: str) -> tuple[str, lis
     return name, [command, str(folder), name, *extra]
 
 
+def _marks(tmp_path: Path) -> tuple[Path, list[str]]:
+    """The stage folder and the start marks' folder beside it (``--marks``)."""
+    folder, marks = tmp_path / "out", tmp_path / "marks"
+    folder.mkdir()
+    marks.mkdir()
+    return folder, ["--marks", str(marks)]
+
+
 def test_two_stages_run_at_once_and_report_in_their_order(tmp_path):
-    stages = [_stage("write", tmp_path, n) for n in ("a", "b", "c")]
+    folder, marks = _marks(tmp_path)
+    stages = [_stage("write", folder, "a", *marks, "--meet", "b"),
+              _stage("write", folder, "b", *marks, "--meet", "a"),
+              _stage("write", folder, "c", *marks)]  # fmt: skip
     results: list[StageResult] = []
     assert run_two_at_a_time(stages, _parser(), 2, 4, results) == 0
     assert [r.name for r in results] == ["a", "b", "c"]
     assert all(r.status == "ok" and r.seconds >= STAGE_S for r in results)
-    (a0, a1), (b0, b1), (c0, _) = (_span(tmp_path, n) for n in ("a", "b", "c"))
-    # a and b ran at the same time (the point: their overlap is the time saved), and c only once
-    # one of them had ended (two at a time, not three). Read from the stages' own clocks, not
-    # from the wall time of the whole call, which a loaded machine's process starts inflate.
+    (a0, a1), (b0, b1), (c0, _) = (_span(folder, n) for n in ("a", "b", "c"))
+    # a and b ran at the same time (each met the other: the point, their overlap is the time
+    # saved), and c only once one of them had ended (two at a time, not three). Read from the
+    # stages' own clocks and marks: a loaded machine's process starts move the times, not these.
     assert a0 < b1 and b0 < a1
     assert c0 >= min(a1, b1)
-    files = read_manifest(tmp_path)["files"]  # type: ignore[index]
+    files = read_manifest(folder)["files"]  # type: ignore[index]
     assert {"a.json", "b.json", "c.json"} <= set(files)
 
 
 def test_a_stage_with_its_own_worker_pool_runs_alone(tmp_path):
-    stages = [_stage("write", tmp_path, "a"), _stage("montecarlo", tmp_path, "pool"),
-              _stage("write", tmp_path, "b")]  # fmt: skip
+    folder, marks = _marks(tmp_path)
+    stages = [_stage("write", folder, "a", *marks, "--meet", "b"),
+              _stage("montecarlo", folder, "pool"),
+              _stage("write", folder, "b", *marks, "--meet", "a")]  # fmt: skip
     results: list[StageResult] = []
     assert run_two_at_a_time(stages, _parser(), 1, 3, results) == 0
     assert [r.name for r in results] == ["a", "pool", "b"]  # reported in the stages' order
-    (a0, a1), (p0, p1), (b0, b1) = (_span(tmp_path, n) for n in ("a", "pool", "b"))
+    (a0, a1), (p0, p1), (b0, b1) = (_span(folder, n) for n in ("a", "pool", "b"))
     assert a0 < b1 and b0 < a1  # b went ahead beside a while the pool stage waited ...
     assert p0 >= max(a1, b1)  # ... for both slots
 
 
 def test_the_stages_after_a_solve_wait_for_it(tmp_path):
-    stages = [_stage("write", tmp_path, "a", "--sleep", "0.2"),
-              _stage("solve", tmp_path, "s", "--sleep", "1.5"),
-              _stage("write", tmp_path, "after", "--sleep", "0")]  # fmt: skip
+    folder, marks = _marks(tmp_path)
+    stages = [_stage("write", folder, "a", "--sleep", "0.2", *marks, "--meet", "s"),
+              _stage("solve", folder, "s", "--sleep", "1.5", *marks),
+              _stage("write", folder, "after", "--sleep", "0")]  # fmt: skip
     assert run_two_at_a_time(stages, _parser(), 1, 3, []) == 0
-    (a0, a1), (s0, s1), (t0, _) = (_span(tmp_path, n) for n in ("a", "s", "after"))
+    (a0, a1), (s0, s1), (t0, _) = (_span(folder, n) for n in ("a", "s", "after"))
     assert s0 < a1  # the solve went beside the stage before it ...
     assert t0 >= s1  # ... and the one after waited for it, though a slot was free from a1 on
 
