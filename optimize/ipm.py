@@ -43,6 +43,8 @@ S_THETA, S_PHI, ETA_PHI, GAMMA_ALPHA = 1.1, 2.3, 1e-8, 0.05
 # largest of the last ADAPTIVE_REFS accepted ones, else a monotone phase starts at
 # ADAPTIVE_MONOTONE_INIT times the average complementarity; mu never below tol * MU_MIN_FACTOR.
 ADAPTIVE_KAPPA, ADAPTIVE_REFS, ADAPTIVE_MONOTONE_INIT, MU_MIN_FACTOR = 0.9999, 4, 0.8, 0.1
+# Second-order corrections of a rejected full step (IPOPT's max_soc, kappa_soc).
+SOC_MAX, SOC_KAPPA = 4, 0.99
 # Inertia correction (first_hessian_perturbation, perturb_dec_fact, perturb_inc_fact(_first)).
 DELTA_W0, KAPPA_W_MINUS, KAPPA_W_PLUS, KAPPA_W_PLUS_FIRST = 1e-4, 1.0 / 3.0, 8.0, 100.0
 DELTA_W_MIN, DELTA_W_MAX = 1e-20, 1e40
@@ -210,6 +212,7 @@ class _Run:
         self.free = options.mu_strategy == "adaptive"
         self.kkt_refs: list[float] = []
         self.kkt_error = self.compl_avg = 0.0
+        self.step_context: tuple[Any, float] | None = None
 
     # -- the start ------------------------------------------------------------------------------
 
@@ -285,14 +288,24 @@ class _Run:
 
     # -- the Newton step ------------------------------------------------------------------------
 
-    def _step(self, pt: _Point, d: Any, mu: float) -> tuple[np.ndarray, ...]:
-        """(dw, ds, dy, dzl, dzu, dv, grad of the barrier objective) of the primal-dual step."""
+    def residual(self, g: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(n_g,): the rows' residuals, ``c_E`` and ``c_I + relax - s``."""
+        r = g.copy()
+        r[self.prob.ineq] += self.prob.row_relax - s
+        return r
+
+    def _step(
+        self, pt: _Point, d: Any, mu: float, residual: np.ndarray | None = None
+    ) -> tuple[np.ndarray, ...]:
+        """(dw, ds, dy, dzl, dzu, dv, grad of the barrier objective) of the primal-dual step;
+        ``residual`` replaces the rows' residuals at ``pt`` (a second-order correction)."""
         p = self.prob
+        res = self.residual(d.g, pt.s) if residual is None else residual
         raw = d.raw
         gi = raw[p.gat["GI"]]
         jac_i = p.jac_ineq(gi)
         dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
-        c_i = d.g[p.ineq] + p.row_relax
+        r_i = res[p.ineq]
         sig_w = np.zeros(p.blocks.n_w)
         sig_w[p.has_l] += pt.zl / dl
         sig_w[p.has_u] += pt.zu / du
@@ -300,14 +313,14 @@ class _Run:
         grad_b = d.grad_f.copy()
         grad_b[p.has_l] -= mu / dl
         grad_b[p.has_u] += mu / du
-        rhs_g = grad_b + jac_i.T @ (sig_s * (c_i - pt.s) - mu / pt.s)
+        rhs_g = grad_b + jac_i.T @ (sig_s * r_i - mu / pt.s)
         blocks = {
             "H": raw[p.gat["H"]],
             "g": rhs_g,
             "AB": raw[p.gat["AB"]],
-            "b": -d.g[p.blocks.gap_rows],
+            "b": -res[p.blocks.gap_rows],
             "CD": raw[p.gat["CD"]],
-            "e": np.append(d.g, 0.0)[p.e_src],
+            "e": np.append(res, 0.0)[p.e_src],
             "GI": gi,
             "sig": sig_s,
             "diag": sig_w,
@@ -319,7 +332,7 @@ class _Run:
         on_row = p.mu_row >= 0
         y_plus[p.mu_row[on_row]] = mu_rows[on_row]
         self.fixed_step = mu_rows[~on_row]
-        ds = jac_i @ dw + c_i - pt.s
+        ds = jac_i @ dw + r_i
         dv = mu / pt.s - pt.v - sig_s * ds
         dzl = mu / dl - pt.zl - (pt.zl / dl) * dw[p.has_l]
         dzu = mu / du - pt.zu + (pt.zu / du) * dw[p.has_u]
@@ -401,6 +414,7 @@ class _Run:
                 _to_boundary(pt.zu, dzu, tau),
                 _to_boundary(pt.v, dv, tau),
             )
+            self.step_context = (d, tau)
             phi0 = self._phi(d.f, pt.w, pt.s, mu)
             dphi = float(grad_b @ dw - mu * np.sum(ds / pt.s))
             theta = self._theta(d.g, pt.s)
@@ -501,8 +515,10 @@ class _Run:
         theta_min: float,
         filt: list[tuple[float, float]],
     ) -> tuple[float, np.ndarray, np.ndarray] | None:
-        """The filter line search's step: (alpha, w, s), or None below the smallest step."""
+        """The filter line search's step: (alpha, w, s), or None below the smallest step; a
+        rejected full step that raised the violation gets second-order corrections first."""
         p = self.prob
+        bounds = (theta_max, theta_min)
         if dphi < 0.0:
             a_min = GAMMA_ALPHA * min(
                 GAMMA_THETA,
@@ -512,23 +528,93 @@ class _Run:
         else:
             a_min = GAMMA_ALPHA * GAMMA_THETA
         alpha = a_max
+        first = True
         while alpha >= a_min:
             w_t, s_t = pt.w + alpha * dw, pt.s + alpha * ds
             w_t[p.fixed] = p.fixed_value
             ev = self._values(w_t)
             th, ph = self._theta(ev.g, s_t), self._phi(ev.f, w_t, s_t, mu)
-            if th <= theta_max and math.isfinite(ph):
-                switching = dphi < 0.0 and alpha * (-dphi) ** S_PHI > DELTA_SWITCH * theta**S_THETA
-                f_type = theta <= theta_min and switching
-                if f_type:
-                    ok = ph <= phi0 + ETA_PHI * alpha * dphi
-                else:
-                    ok = th <= (1.0 - GAMMA_THETA) * theta or ph <= phi0 - GAMMA_PHI * theta
-                if ok and all(th < tf or ph < pf for tf, pf in filt):
-                    if not f_type:
-                        filt.append(((1.0 - GAMMA_THETA) * theta, phi0 - GAMMA_PHI * theta))
-                    return alpha, w_t, s_t
+            verdict = self._acceptable(th, ph, alpha, phi0, dphi, theta, theta_max, theta_min, filt)
+            if verdict is not None:
+                return alpha, w_t, s_t
+            if first and self.step_context is not None and th >= theta:
+                found = self._second_order(pt, alpha, ev, s_t, phi0, dphi, theta, mu, filt, bounds)
+                if found is not None:
+                    return found
+            first = False
             alpha *= 0.5
+        return None
+
+    def _acceptable(
+        self,
+        th: float,
+        ph: float,
+        alpha: float,
+        phi0: float,
+        dphi: float,
+        theta: float,
+        theta_max: float,
+        theta_min: float,
+        filt: list[tuple[float, float]],
+    ) -> bool | None:
+        """The filter's verdict on a trial point: True (accepted), None (rejected); an
+        accepted h-type step augments the filter."""
+        if not (th <= theta_max and math.isfinite(ph)):
+            return None
+        switching = dphi < 0.0 and alpha * (-dphi) ** S_PHI > DELTA_SWITCH * theta**S_THETA
+        f_type = theta <= theta_min and switching
+        if f_type:
+            ok = ph <= phi0 + ETA_PHI * alpha * dphi
+        else:
+            ok = th <= (1.0 - GAMMA_THETA) * theta or ph <= phi0 - GAMMA_PHI * theta
+        if not (ok and all(th < tf or ph < pf for tf, pf in filt)):
+            return None
+        if not f_type:
+            filt.append(((1.0 - GAMMA_THETA) * theta, phi0 - GAMMA_PHI * theta))
+        return True
+
+    def _second_order(
+        self,
+        pt: _Point,
+        alpha: float,
+        ev: Any,
+        s_t: np.ndarray,
+        phi0: float,
+        dphi: float,
+        theta: float,
+        mu: float,
+        filt: list[tuple[float, float]],
+        bounds: tuple[float, float],
+    ) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """IPOPT's second-order correction of a rejected full step: the same KKT matrix with
+        the rows' residuals ``alpha c(x) + c(x + alpha d)``, up to SOC_MAX times while the
+        violation falls by SOC_KAPPA."""
+        p = self.prob
+        assert self.step_context is not None
+        d, tau = self.step_context
+        res = alpha * self.residual(d.g, pt.s) + self.residual(ev.g, s_t)
+        theta_prev = self._theta(ev.g, s_t)
+        for _ in range(SOC_MAX):
+            try:
+                dw, ds = self._step(pt, d, mu, res)[:2]
+            except NotPositiveDefinite:
+                return None
+            dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
+            a_soc = min(
+                _to_boundary(dl, dw[p.has_l], tau),
+                _to_boundary(du, -dw[p.has_u], tau),
+                _to_boundary(pt.s, ds, tau),
+            )
+            w_t, s_t = pt.w + a_soc * dw, pt.s + a_soc * ds
+            w_t[p.fixed] = p.fixed_value
+            ev = self._values(w_t)
+            th, ph = self._theta(ev.g, s_t), self._phi(ev.f, w_t, s_t, mu)
+            if self._acceptable(th, ph, alpha, phi0, dphi, theta, *bounds, filt) is not None:
+                return a_soc, w_t, s_t
+            if th > SOC_KAPPA * theta_prev:
+                return None
+            theta_prev = th
+            res = a_soc * res + self.residual(ev.g, s_t)
         return None
 
     def _safeguard(self, pt: _Point, mu: float) -> None:
