@@ -28,7 +28,7 @@ from optimize.solve import boundary_and_scaling
 from starship_mj.physics import scenario_params
 from starship_mj.planning import plan_model
 
-# The refined meshes differ (each follows its own loose first solve): measured 1.7e-6 apart on
+# The refined meshes differ (each follows its own loose first solve): measured 3.1e-6 apart on
 # the seed, as FATROP's 1.4e-6.
 REFINED_TF_REL_TOL = 1e-5
 # A warm re-plan stops at the same tolerance from another start: 1.3e-6 apart (measured).
