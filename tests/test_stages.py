@@ -205,13 +205,15 @@ def test_a_child_interrupted_alone_stops_the_run_with_its_signal(tmp_path, monke
     # A stage's process that gets SIGTERM by itself (a `kill` of that PID) ends as an
     # interrupted command: its Interrupted crosses the result pipe and the run stops with 143.
     monkeypatch.setattr(interrupts, "_received", None)
-    stages = [_stage("write", tmp_path, "x", "--sleep", "30")]
+    folder, marks = _marks(tmp_path)
+    stages = [_stage("write", folder, "x", "--sleep", "30", *marks)]
 
     def kill_the_child() -> None:
-        for _ in range(200):
+        started = tmp_path / "marks" / "x.started"  # the stage runs: the command's signals are its
+        end = time.monotonic() + MEET_TIMEOUT_S
+        while time.monotonic() < end:
             children = multiprocessing.active_children()
-            if children:
-                time.sleep(0.5)  # let it reach its stage
+            if children and started.exists():
                 os.kill(children[0].pid, signal.SIGTERM)
                 return
             time.sleep(0.05)
@@ -225,7 +227,7 @@ def test_a_child_interrupted_alone_stops_the_run_with_its_signal(tmp_path, monke
     timer.join()
     assert raised.value.exit_code == 128 + signal.SIGTERM
     assert time.perf_counter() - t0 < 20.0
-    assert not any(p.name.startswith(STAGING_PREFIX) for p in tmp_path.iterdir())
+    assert not any(p.name.startswith(STAGING_PREFIX) for p in folder.iterdir())
 
 
 # A stage whose run was SIGKILLed must be gone within this time (s): it polls its parent every
