@@ -67,7 +67,9 @@ from starship_mj.sim.callback import (
 )
 from starship_mj.sim.flight_world import ActuatorControl, Navigation
 from starship_mj.sim.tracking import (
+    PUSH_START,
     DescentLaw,
+    PushState,
     TerminalDescent,
     TrackingController,
     TrackingGains,
@@ -84,6 +86,7 @@ _MAX_EXTRA = 4  # extra states the struct holds (the mass: 1)
 _MAX_HULL = 64  # outline points
 _MAX_HISTORY = 8  # commands the actuator memory holds (the delay's)
 _MAX_Z = 32  # the actuator-aware law's augmented state
+_PUSH_STATES = len(PushState._fields)  # the terminal law's push filter (tracking.push_update)
 
 _D, _L, _P = ctypes.c_double, ctypes.c_long, ctypes.c_void_p
 # The flight's shared state: ONE definition, read by ctypes and written out as the C struct.
@@ -135,6 +138,7 @@ _FIELDS: tuple[tuple[str, Any], ...] = (
     # tm_fn = 0: Python's from the switch on
     ("tm_fn", _P), ("tm_since_k", _L), ("tm_planned", _L), ("tm_mass", _D), ("tm_nominal_mass", _D),
     ("tm_masses", _P), ("tm_n_masses", _L), ("tm_lagged", _L),
+    ("tm_push_on", _L), ("tm_push", _D * _PUSH_STATES),
     # the navigation (Navigation.sample with the compiled EKF step)
     ("nav", _L), ("nav_steps", _L), ("nav_k", _L), ("noise", _P), ("noise_n", _L),
     ("sens_scale", _D * 7), ("sens_bias", _D * 6), ("ekf_fn", _P), ("ekf_args", _P),
@@ -476,7 +480,7 @@ static void sm_terminal_latch(SmFlight* f, long k, double t) {
 /* TerminalDescent.command behind the actuators: the memory's gimbal augmentation and rate
    window into the traced law (tm_fn), its mass update, the command into the memory */
 static void sm_terminal_world(SmFlight* f, double t, const double* x, double height) {
-    double in[9 + 1 + MAX_HISTORY + 2], out[3], y[2];
+    double in[9 + 1 + MAX_HISTORY + 2 + 2 + PUSH_STATES], out[3 + PUSH_STATES], y[2];
     int p = 0;
     for (int i = 0; i < 6; i++) in[p++] = x[i];
     in[p++] = height;
@@ -485,8 +489,16 @@ static void sm_terminal_world(SmFlight* f, double t, const double* x, double hei
     if (f->tm_lagged) { sm_memory_value(f, t, y); in[p++] = y[1]; }
     for (long h = 0; h < f->aw_m; h++) in[p++] = f->aw_hist[2 * h + 1];
     if (f->aw_window) { sm_rate_window(f, t, 1, in + p); p += 2; }  /* the gimbal's */
+    if (f->tm_push_on) {  /* the flown controls at t, the push filter's state */
+        sm_memory_value(f, t, y);
+        in[p++] = y[0];
+        in[p++] = y[1];
+        for (int i = 0; i < PUSH_STATES; i++) in[p++] = f->tm_push[i];
+    }
     ((sm_law_fn)f->tm_fn)(in, out);
     if (f->tm_planned) f->tm_mass = out[2];
+    if (f->tm_push_on)
+        for (int i = 0; i < PUSH_STATES; i++) f->tm_push[i] = out[3 + i];
     sm_memory_issue(f, t, out);
     f->w = 0.0;
     f->c_thr = out[0];
@@ -772,6 +784,7 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
         "MAX_EXTRA": _MAX_EXTRA,
         "MAX_Z": _MAX_Z,
         "MAX_HISTORY": _MAX_HISTORY,
+        "PUSH_STATES": _PUSH_STATES,
         "TIME_EPS": repr(TIME_EPS_S),
         "SHEAR_MIN": repr(float(SHEAR_MIN_ALTITUDE_M)),
         "TWO_PI": repr(2.0 * math.pi),
@@ -869,6 +882,17 @@ def _generated_function(text: str, symbol: str, stem: str) -> int:
     return known[1]
 
 
+class _TracedFlown:
+    """The memory's flown controls at the law's instant, as traced inputs (``sm_terminal_world``
+    reads them with ``sm_memory_value``)."""
+
+    def __init__(self, values: tuple[Any, ...]) -> None:
+        self._values = values
+
+    def value(self, t_s: float) -> tuple[Any, ...]:
+        return self._values
+
+
 class _TracedMemory:
     """The :class:`~starship_mj.sim.actuator_aware.ActuatorMemory` a law reads while it is
     traced: its augmentation (all of it, or the one channel the caller asks for) and its rate
@@ -876,8 +900,14 @@ class _TracedMemory:
     compute their values from the C loop's memory, as the memory does), and the command is
     recorded by the C loop (``sm_memory_issue``)."""
 
-    def __init__(self, augmentation: Sequence[Any], windows: dict[int, tuple[Any, Any]]) -> None:
+    def __init__(
+        self,
+        augmentation: Sequence[Any],
+        windows: dict[int, tuple[Any, Any]],
+        flown: Sequence[Any] = (),
+    ) -> None:
         self._augmentation, self._windows = list(augmentation), windows
+        self.flown = _TracedFlown(tuple(flown))
 
     def augmentation(self, t_s: float) -> list[Any]:
         return list(self._augmentation)
@@ -955,12 +985,14 @@ def _compile_law(
 def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str], list[str]]:
     """``(input names, lines)``: :meth:`TerminalDescent.command` behind the actuators traced on
     a copy of ``terminal`` whose wrenches are the physics traced in place (as
-    :func:`~starship_mj.sim.callback.float_wrench` traces them; their zero throttle, gimbal and
-    vertical wind are the input ``zero``) and whose memory answers traced inputs
-    (:class:`_TracedMemory`). Outputs ``throttle``, ``gimbal`` and ``mass_next`` (the law's
-    mass after the command). Inputs, in ``sm_terminal_world``'s order: the state, ``height``,
-    ``mass``, ``zero``, the gimbal's augmentation (its lagged value, then its history), and
-    with a rate window its bounds."""
+    :func:`~starship_mj.sim.callback.float_wrench` traces them; their zero vertical wind is the
+    input ``zero``) and whose memory answers traced inputs (:class:`_TracedMemory`). Outputs
+    ``throttle``, ``gimbal`` and ``mass_next`` (the law's mass after the command), with the push
+    filter (:attr:`~starship_mj.sim.tracking.TrackingGains.push_observer`) its next state
+    ``push0...``. Inputs, in ``sm_terminal_world``'s order: the state, ``height``, ``mass``,
+    ``zero``, the gimbal's augmentation (its lagged value, then its history), with a rate
+    window its bounds, and with the push filter the flown controls at the instant and the
+    filter's state."""
     g = terminal.g
     aware = g.actuator_aware
     assert aware is not None
@@ -970,6 +1002,8 @@ def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str
     window = aware.rate_window
     names = ["up", "north", "v_up", "v_north", "phi", "omega", "height", "mass", "zero"]
     names += [f"aug{j}" for j in range(n_aug)] + (["win_lo", "win_hi"] if window else [])
+    push_names = [f"push{j}" for j in range(_PUSH_STATES)] if g.push_observer else []
+    names += ["flown_thr", "flown_gim", *push_names] if g.push_observer else []
     calm = force_function(g.nominal, 0.0, False, extra=False)[0]
     windy = force_function(g.nominal, 0.0, True, extra=False)[0]
 
@@ -978,25 +1012,35 @@ def terminal_behind_actuators_lines(terminal: TerminalDescent) -> tuple[list[str
         zero = values[8]
         shadow = copy.copy(terminal)
 
-        def wrench(v_up: Any, v_north: Any, phi: Any, *rest: float) -> Any:
-            if any(v != 0.0 for v in rest):
-                raise ValueError("the terminal law's wrench is traced at zero controls")
-            return calm(v_up, v_north, phi, zero, zero, (), ops)
+        def traced(v: Any) -> Any:  # the law's literal zeros are the input (as C passes them)
+            return zero if isinstance(v, float) and v == 0.0 else v
 
-        def wind_wrench(v_up: Any, v_north: Any, phi: Any, *rest: Any) -> Any:
-            if any(v != 0.0 for v in rest[:-1]):
-                raise ValueError("the terminal law's wrench is traced at zero controls")
-            return windy(v_up, v_north, phi, zero, zero, zero, rest[-1], (), ops)
+        def wrench(v_up: Any, v_north: Any, phi: Any, thr: Any, gim: Any) -> Any:
+            return calm(v_up, v_north, phi, traced(thr), traced(gim), (), ops)
+
+        def wind_wrench(v_up: Any, v_north: Any, phi: Any, thr: Any, gim: Any, w_up: Any, w_north: Any) -> Any:  # fmt: skip
+            if w_up != 0.0:
+                raise ValueError("the terminal law's wrench is traced in a horizontal wind")
+            return windy(v_up, v_north, phi, traced(thr), traced(gim), zero, w_north, (), ops)
 
         shadow._wrench = wrench
         shadow._wind_wrench = None if terminal._wind_wrench is None else wind_wrench
-        windows = {gimbal: (values[-2], values[-1])} if window else {}
-        shadow.memory = _TracedMemory(values[9 : 9 + n_aug], windows)  # type: ignore[assignment]
+        windows = {gimbal: (values[9 + n_aug], values[10 + n_aug])} if window else {}
+        rest = values[9 + n_aug + (2 if window else 0) :]
+        shadow.memory = _TracedMemory(values[9 : 9 + n_aug], windows, rest[:2])  # type: ignore[assignment]
+        if g.push_observer:
+            shadow.push = PushState(*rest[2:])
         shadow.mass_kg = values[7]
         throttle, gimbal_rad = shadow.command(tuple(values[:6]), values[6], 0.0, ops)
-        return throttle, gimbal_rad, shadow.mass_kg
+        return (throttle, gimbal_rad, shadow.mass_kg, *(shadow.push if g.push_observer else ()))
 
-    return names, trace(law, names, ("throttle", "gimbal", "mass_next"))
+    return names, trace(law, names, terminal_outputs(g))
+
+
+def terminal_outputs(g: TrackingGains) -> tuple[str, ...]:
+    """The outputs of :func:`terminal_behind_actuators_lines` for design ``g``, in order."""
+    push = tuple(f"push{j}_next" for j in range(_PUSH_STATES)) if g.push_observer else ()
+    return ("throttle", "gimbal", "mass_next", *push)
 
 
 # The compiled laws of the designs flown last: a campaign flies one design object thousands of
@@ -1016,7 +1060,7 @@ def _terminal_function(terminal: TerminalDescent) -> int:
 
 def _compile_terminal(terminal: TerminalDescent) -> int:
     names, lines = terminal_behind_actuators_lines(terminal)
-    outs = ("throttle", "gimbal", "mass_next")
+    outs = terminal_outputs(terminal.g)
     return _compile_law(names, lines, "sm_terminal_aware", outs, "terminal")
 
 
@@ -1212,6 +1256,8 @@ class _WorldInC:
                 f.tm_since_k = k
                 if f.tm_planned and terminal.mass_kg is not None:
                     f.tm_mass = terminal.mass_kg
+                for i, value in enumerate(terminal.push):
+                    f.tm_push[i] = value
         nav = self.nav
         if nav is not None:
             f.nav_mass_on = int(nav.mass_kg is not None)
@@ -1241,6 +1287,8 @@ class _WorldInC:
                 terminal.since_s = f.tm_since_k * self.dt_s  # due()'s latch, in C
             if f.tm_planned:
                 terminal.mass_kg = f.tm_mass
+            if f.tm_push_on:
+                terminal.push = PushState(*f.tm_push)
         self._pull_navigation()
 
     def _pull_navigation(self) -> None:
@@ -1449,6 +1497,7 @@ class NativeHandle:
         planned mass, and a nominal vehicle of the traced one's signs (``sm_nominal_f_up``)."""
         g, f = controller.g, self.flight
         plain = (g.wind is None or g.lateral_trim is None) and g.planned_mass_kg is None
+        plain = plain and not g.push_observer
         same = structure_key(g.nominal, 0.0, False) == structure_key(self._params, 0.0, False)
         if not (plain and same and len(g.lateral_gain) == 4):
             return False
@@ -1587,6 +1636,9 @@ class NativeHandle:
         assert aware is not None
         f.tm_fn = _terminal_function(terminal)
         f.tm_since_k = -1
+        f.tm_push_on = int(g.push_observer)
+        for i, value in enumerate(PUSH_START):
+            f.tm_push[i] = value
         f.tm_lagged = int(1 in aware.plant.lagged)
         f.tm_nominal_mass = g.nominal.mass_kg
         masses = g.planned_mass_kg

@@ -99,6 +99,16 @@ SPEED_LOOP_GAIN_1_S = 2.5
 # criteria care about v_north, pitch and pitch rate more than about the miss distance.
 LATERAL_STATE_SCALE = np.array([8.0, 0.4, math.radians(1.5), math.radians(1.5)])
 LATERAL_CONTROL_SCALE = math.radians(4.0)
+# The terminal law's own estimate of the sideways push its model does not know (docs/
+# tracking.md, "The push at touchdown"): a Kalman filter on (v_north, push) started at the
+# switch. Prior 1-sigma of the push (m/s^2): the pushes traced at the switch are 0.1-0.6.
+PUSH_PRIOR_SIGMA_M_S2 = 0.5
+# Its random-walk density ((m/s^2)^2/s): the push fades as the descent slows; 0.01-0.05 track
+# it within ~1 s on traced flights (0.2 follows the sensor noise).
+PUSH_WALK_PSD = 0.01
+# 1-sigma of the seen v_north (m/s): the filter's estimate error measured in the terminal phase
+# of realistic flights (0.067-0.084, nearly white from one control instant to the next).
+PUSH_VELOCITY_SIGMA_M_S = 0.075
 
 
 @dataclass(frozen=True)
@@ -156,6 +166,9 @@ class TrackingGains:
     # tracking.md, "The estimated lateral push"): the TVLQR's gain on it, shape (n, 2); the
     # correction adds -bias_gain[i] * b. None: no bias estimate.
     bias_gain: np.ndarray | None = None
+    # The terminal law estimates and cancels the lateral push its model does not know
+    # (:func:`push_update`): where the filter estimates a north bias behind known actuators.
+    push_observer: bool = False
 
 
 @dataclass(frozen=True)
@@ -280,6 +293,8 @@ def design_tracking(
     k_descent = float(np.clip(k_descent, *DESCENT_GAIN_RANGE_1_S))
 
     v = scenario.vehicle
+    aware = _actuator_aware_design(scenario, reference, params, (a_all, b_all, times, bias), (q, r))
+    push = bias and aware is not None
     return TrackingGains(
         control_period_s=period,
         sample_time_s=times,
@@ -296,16 +311,15 @@ def design_tracking(
         speed_loop_gain_1_s=SPEED_LOOP_GAIN_1_S,
         lateral_gain=_hover_lqr(params, period),
         nominal=params,
-        actuator_aware=_actuator_aware_design(
-            scenario, reference, params, (a_all, b_all, times, bias), (q, r)
-        ),
+        actuator_aware=aware,
         planned_mass_kg=mass,
         mass_flow_kg_s=params.max_thrust_n / (planned.params.isp_s * G0_M_S2)
         if mass is not None
         else 0.0,
         wind=planned.wind,
-        lateral_trim=_lateral_trim(params) if planned.wind is not None else None,
+        lateral_trim=_lateral_trim(params) if planned.wind is not None or push else None,
         bias_gain=bias_gain,
+        push_observer=push,
     )
 
 
@@ -558,11 +572,14 @@ class TerminalDescent:
         self._k_lat = gains.lateral_gain.tolist()
         aware = gains.actuator_aware
         self._k_aware = None if aware is None else aware.lateral_gain.tolist()
+        # The push filter's state (:func:`push_update`; used with gains.push_observer).
+        self.push = PUSH_START
 
     def reset(self) -> None:
         """Back to the phase before the switch."""
         self.since_s = None
         self.mass_kg = None
+        self.push = PUSH_START
 
     def due(self, t: float, height: float, t_end_s: float | None = None) -> bool:
         """True from the first control instant at which the law takes over (latched).
@@ -590,8 +607,14 @@ class TerminalDescent:
         """
         g = self.g
         memory = self.memory if g.actuator_aware is not None and t_s is not None else None
-        aero_up, lateral, k_lat, delta_eq, window = self._lateral(x, memory, t_s, ops)
         mass = g.nominal.mass_kg if self.mass_kg is None else self.mass_kg
+        push = 0.0
+        if g.push_observer and memory is not None:
+            flown = memory.flown.value(t_s)  # type: ignore[arg-type]
+            accel = self._wind_force(x, flown[0], flown[1], ops)[1] / mass
+            self.push = push_update(self.push, x[V_NORTH], accel, g.control_period_s, ops)
+            push = self.push.push_m_s2
+        aero_up, lateral, k_lat, delta_eq, window = self._lateral(x, memory, t_s, ops, push)
         throttle, gimbal = terminal_law(
             lateral, k_lat, delta_eq, window, x[V_UP], x[PHI], height, aero_up, mass, self.law,
             ops,
@@ -602,12 +625,23 @@ class TerminalDescent:
             memory.issue(t_s, (throttle, gimbal))  # type: ignore[arg-type]
         return throttle, gimbal
 
+    def _wind_force(self, x: tuple[float, ...], throttle: Any, gimbal: Any, ops: Ops) -> Any:
+        """The nominal wrench ``(f_up, f_north, moment)`` at ``x`` and the controls, in the
+        plan's steady wind where it has one."""
+        g = self.g
+        up, _, v_up, v_north, phi, _ = x[BASE_SLICE]
+        if self._wind_wrench is not None and g.wind is not None:
+            w_north = steady_wind_north_m_s(up, g.wind, ops)
+            return self._wind_wrench(v_up, v_north, phi, throttle, gimbal, 0.0, w_north)
+        return self._wrench(v_up, v_north, phi, throttle, gimbal)
+
     def _lateral(
         self,
         x: tuple[float, ...],
         memory: ActuatorMemory | None,
         t_s: float | None,
         ops: Ops = FLOAT_OPS,
+        push: Any = 0.0,
     ) -> tuple[float, list[float], Any, float, tuple[float, float] | None]:
         """``(aero f_up (N), lateral state, its gain, delta_eq, rate window)`` of the hover LQR
         about the steady-wind trim (the inputs of :func:`terminal_law`).
@@ -615,21 +649,24 @@ class TerminalDescent:
         Without wind the trim is upright with the gimbal centred. In the plan's steady wind the
         aero force and moment it adds are cancelled by a pitch ``phi_eq`` and a gimbal
         ``delta_eq`` (:attr:`TrackingGains.lateral_trim` on the hover linearisation), and the
-        LQR acts on the deviations from them. With ``memory`` (behind the actuators) the gain is
-        the augmented one, the actuator states are measured from ``delta_eq`` too, and the
-        gimbal is kept inside what the rate-limited lag follows (the window; None without).
+        LQR acts on the deviations from them; with the push filter (``push``, m/s^2, of
+        :func:`push_update`) the trim cancels that north acceleration too. With ``memory``
+        (behind the actuators) the gain is the augmented one, the actuator states are measured
+        from ``delta_eq`` too, and the gimbal is kept inside what the rate-limited lag follows
+        (the window; None without).
         """
         g = self.g
         up, north, v_up, v_north, phi, omega = x[BASE_SLICE]
         phi_eq = delta_eq = 0.0
-        if self._wind_wrench is not None and g.wind is not None and g.lateral_trim is not None:
-            w_north = steady_wind_north_m_s(up, g.wind, ops)
-            f_up, f_north, moment = self._wind_wrench(v_up, v_north, phi, 0.0, 0.0, 0.0, w_north)
+        if g.lateral_trim is not None and (g.push_observer or self._wind_wrench is not None):
+            f_up, f_north, moment = self._wind_force(x, 0.0, 0.0, ops)
             _, f_north0, moment0 = self._wrench(v_up, v_north, phi, 0.0, 0.0)
             p = g.nominal
             mass = p.mass_kg if self.mass_kg is None else self.mass_kg
             inertia = p.pitch_inertia_kg_m2 * mass / p.mass_kg
             d_vn, d_om = (f_north - f_north0) / mass, (moment - moment0) / inertia
+            if g.push_observer:
+                d_vn = d_vn + push
             trim = g.lateral_trim
             phi_eq = -(trim[0][0] * d_vn + trim[0][1] * d_om)
             delta_eq = -(trim[1][0] * d_vn + trim[1][1] * d_om)
@@ -715,6 +752,56 @@ def terminal_law(
     cos_t = ops.fmax(ops.cos(phi + gimbal), 0.2)
     throttle = need / (law.max_thrust_n * cos_t)
     return ops.fmin(ops.fmax(throttle, law.throttle_min), law.throttle_max), gimbal
+
+
+class PushState(NamedTuple):
+    """The terminal law's push filter (:func:`push_update`): 0/1 started, its ``v_north``
+    (m/s), the push (m/s^2), the covariance ``(p_vv, p_vd, p_dd)``, and the model's north
+    acceleration at the last instant (m/s^2)."""
+
+    started: Any
+    v_north_m_s: Any
+    push_m_s2: Any
+    p_vv: Any
+    p_vd: Any
+    p_dd: Any
+    accel_m_s2: Any
+
+
+# Before the switch: nothing seen yet.
+PUSH_START = PushState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def push_update(
+    state: PushState, v_north_m_s: Any, accel_m_s2: Any, dt_s: float, ops: Ops = FLOAT_OPS
+) -> PushState:
+    """One control instant of the push filter (``docs/tracking.md``, "The push at touchdown").
+
+    A Kalman filter on ``(v, d)``: ``v' = a + d`` with ``a`` the model's north acceleration
+    (the trapezoid of its values at the last and this instant, ``accel_m_s2``), ``d`` the push
+    the model does not know (a random walk, :data:`PUSH_WALK_PSD`), measured through the seen
+    ``v_north_m_s`` (1-sigma :data:`PUSH_VELOCITY_SIGMA_M_S`). The first instant only starts it
+    there, with the prior :data:`PUSH_PRIOR_SIGMA_M_S2` on a zero push. Arithmetic and
+    ``ops.where`` only: traced into the native terminal law.
+    """
+    r_vv = PUSH_VELOCITY_SIGMA_M_S**2
+    v = state.v_north_m_s + dt_s * (0.5 * (state.accel_m_s2 + accel_m_s2) + state.push_m_s2)
+    p_vv = state.p_vv + dt_s * (2.0 * state.p_vd + dt_s * state.p_dd)
+    p_vd = state.p_vd + dt_s * state.p_dd
+    p_dd = state.p_dd + PUSH_WALK_PSD * dt_s
+    innovation = v_north_m_s - v
+    k_v = p_vv / (p_vv + r_vv)
+    k_d = p_vd / (p_vv + r_vv)
+    started = state.started > 0.5
+    return PushState(
+        1.0,
+        ops.where(started, v + k_v * innovation, v_north_m_s),
+        ops.where(started, state.push_m_s2 + k_d * innovation, 0.0),
+        ops.where(started, p_vv - k_v * p_vv, r_vv),
+        ops.where(started, p_vd - k_v * p_vd, 0.0),
+        ops.where(started, p_dd - k_d * p_vd, PUSH_PRIOR_SIGMA_M_S2**2),
+        accel_m_s2,
+    )
 
 
 def leg_height_m(gains: TrackingGains, x: tuple[float, ...], height_m: float | None) -> float:
