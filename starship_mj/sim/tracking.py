@@ -101,14 +101,17 @@ LATERAL_STATE_SCALE = np.array([8.0, 0.4, math.radians(1.5), math.radians(1.5)])
 LATERAL_CONTROL_SCALE = math.radians(4.0)
 # The terminal law's own estimate of the sideways push its model does not know (docs/
 # tracking.md, "The push at touchdown"): a Kalman filter on (v_north, push) started at the
-# switch. Prior 1-sigma of the push (m/s^2): the pushes traced at the switch are 0.1-0.6.
-PUSH_PRIOR_SIGMA_M_S2 = 0.5
+# switch. Prior 1-sigma of the push (m/s^2): the RMS of the pushes traced in the terminal
+# phase of realistic flights (0.28; 0.1-0.6).
+PUSH_PRIOR_SIGMA_M_S2 = 0.25
 # Its random-walk density ((m/s^2)^2/s): the push fades as the descent slows; 0.01-0.05 track
 # it within ~1 s on traced flights (0.2 follows the sensor noise).
 PUSH_WALK_PSD = 0.01
-# 1-sigma of the seen v_north (m/s): the filter's estimate error measured in the terminal phase
-# of realistic flights (0.067-0.084, nearly white from one control instant to the next).
-PUSH_VELOCITY_SIGMA_M_S = 0.075
+# 1-sigma of the seen v_north against the model (m/s): twice the filter's estimate error
+# measured in the terminal phase (0.067-0.084, nearly white between control instants), since
+# the model's acceleration errs too in the hand-over's braking transient (at 0.075 the push
+# read 0.2-0.5 m/s^2 there in flights whose true push was under 0.1; docs/tracking.md).
+PUSH_VELOCITY_SIGMA_M_S = 0.15
 
 
 @dataclass(frozen=True)
