@@ -553,7 +553,9 @@ class TerminalDescent:
     Below the switch height (or from the last control instant before the plan's end, whichever
     comes first) it flies, for good, a descent-rate profile of the measured leg height through
     the nominal vertical dynamics and a hover LQR on ``(north, v_north, phi, omega)``.
-    :meth:`due` latches the switch; :meth:`command` is the law itself.
+    :meth:`due` latches the switch; :meth:`command` is the law itself. With
+    :attr:`TrackingGains.push_observer` it also runs the push filter from the switch
+    (:func:`push_update`, state :attr:`push`) and trims on the push it reads.
     """
 
     def __init__(self, gains: TrackingGains):
