@@ -1,0 +1,322 @@
+"""The stage-ordered NLP's values and derivatives as the Riccati KKT solve's blocks.
+
+:func:`optimize.stages.stage_nlp` writes one stage per LGR segment; its variables are contiguous
+per stage (``z_k = [x_k; u_k]``, the last stage ``x_N`` alone), its rows too (gap rows, then the
+stage's path rows: equality rows first, then inequality rows). Here each distinct segment size
+``d`` gets one SX function of a stage's values, gradient, dense Jacobians and Lagrangian
+Hessian, mapped over the stages of that size; gathers (index arrays built once) copy their
+entries into the column-major blocks :func:`optimize.riccati.solve_kkt` takes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from optimize.compiled import compiled
+from optimize.riccati import StageShape
+from optimize.transcription import PARAM_NAMES
+
+
+@dataclass
+class Evaluation:
+    """One evaluation of the NLP at a point (stage layout)."""
+
+    f: float
+    g: np.ndarray  # (n_g,)
+    grad_f: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_w,)
+    jt_y: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_w,) J' lam
+    raw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the gathers' source
+
+
+class _Group:
+    """The stages of one segment size: their mapped functions evaluated into fixed buffers
+    (``casadi.Function.buffer``: no conversion of CasADi matrices), and their gathers."""
+
+    def __init__(self, blocks: StageBlocks, fun: Any, d: int, in_c: bool) -> None:
+        n_x = blocks.n_x
+        self.stages = np.array([j for j, s in enumerate(blocks.sizes) if s == d])
+        c = int(self.stages.size)
+        self.nz = nz = n_x + int(fun.size1_in(1))
+        values, derivs = _stage_derivatives(fun, d, n_x)
+        if in_c:
+            values, derivs = compiled(values), compiled(derivs)
+        values, derivs = values.map(c), derivs.map(c)
+        self.n_path = n_path = int(values.size1_out(1))
+        o, r0 = blocks.offset[self.stages], blocks.row0[self.stages]
+        self.idx_z = o[:, None] + np.arange(nz)[None, :]
+        self.idx_xn = blocks.offset[self.stages + 1][:, None] + np.arange(n_x)[None, :]
+        self.idx_rows = r0[:, None] + np.arange(n_x + n_path)[None, :]
+        n_fixed = len(PARAM_NAMES)
+        self.z, self.xn = np.zeros((c, nz)), np.zeros((c, n_x))
+        self.fixed, self.seg, self.start = np.zeros((c, n_fixed)), np.zeros(c), np.zeros(c)
+        self.lam = np.zeros((c, n_x + n_path))
+        self.gap, self.path, self.cost = np.zeros((c, n_x)), np.zeros((c, n_path)), np.zeros(c)
+        self.grad = np.zeros((c, nz))
+        self.at = {"AB": 0, "J": 0, "H": 0}
+        self.counts = {"AB": n_x * c * nz, "J": n_path * c * nz, "H": nz * c * nz}
+        self.rows = {"AB": n_x, "J": n_path, "H": nz}
+        inputs = [self.z, self.xn, self.fixed, self.seg, self.start]
+        self.values_buffer = _Bound(values, inputs, [self.gap, self.path, self.cost])
+        self.derivs_fun = derivs
+        self.derivs_buffer: _Bound | None = None
+
+    def bind_raw(self, raw: np.ndarray) -> None:
+        """Point the derivative outputs at their parts of ``raw`` (after ``at`` is set)."""
+        parts = [raw[self.at[n] : self.at[n] + self.counts[n]] for n in ("AB", "J", "H")]
+        inputs = [self.z, self.xn, self.fixed, self.seg, self.start, self.lam]
+        outputs = [self.gap, self.path, self.cost, self.grad, *parts]
+        self.derivs_buffer = _Bound(self.derivs_fun, inputs, outputs)
+        self.ab = parts[0].reshape(-1, self.nz, self.rows["AB"])  # (c, nz, n_x): AB' per stage
+        self.jp = parts[1].reshape(-1, self.nz, self.rows["J"])
+
+    def entry(self, name: str, pos: int, row: int, col: int) -> int:
+        """Index in ``raw`` of (row, col) of the output ``name`` of the group's stage ``pos``."""
+        return self.at[name] + row + (pos * self.nz + col) * self.rows[name]
+
+    def load(self, w: np.ndarray, par: np.ndarray, n_x: int) -> None:
+        self.z[:] = w[self.idx_z]
+        self.xn[:] = w[self.idx_xn]
+        self.fixed[:] = par[None, : len(PARAM_NAMES)]
+        seg = par[len(PARAM_NAMES) :]
+        self.seg[:] = seg[self.stages]
+        self.start[:] = np.concatenate([[0.0], np.cumsum(seg)])[self.stages]
+
+
+class _Bound:
+    """A function's evaluation on fixed arrays (``casadi.Function.buffer``), which it keeps."""
+
+    def __init__(self, fun: Any, inputs: list[np.ndarray], outputs: list[np.ndarray]) -> None:
+        self.buffer, self.evaluate = fun.buffer()
+        self.arrays = (inputs, outputs)
+        for i, a in enumerate(inputs):
+            self.buffer.set_arg(i, a.data)
+        for i, a in enumerate(outputs):
+            self.buffer.set_res(i, a.data)
+
+    def __call__(self) -> None:
+        self.evaluate()
+
+
+def _stage_derivatives(fun: Any, d: int, n_x: int) -> tuple[Any, Any]:
+    """One stage's ``(z, x_next, fixed, seg_len, seg_start) -> (gap, path, cost)`` and, with the
+    rows' multipliers ``lam`` too, ``-> (gap, path, cost, grad cost, -d gap/dz, d path/dz,
+    Hessian of the Lagrangian)``, dense."""
+    nz = n_x + int(fun.size1_in(1))
+    z = ca.SX.sym("z", nz)
+    xn = ca.SX.sym("xn", n_x)
+    fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
+    seg_len, seg_start = ca.SX.sym("seg_len"), ca.SX.sym("seg_start")
+    gap, path, cost = fun(z[:n_x], z[n_x:], xn, fixed, seg_len, seg_start)
+    lam = ca.SX.sym("lam", n_x + path.shape[0])
+    hess = ca.hessian(cost + ca.dot(lam, ca.vertcat(gap, path)), z)[0]
+    inputs = [z, xn, fixed, seg_len, seg_start]
+    values = ca.Function(f"stage_values{d}", inputs, [gap, path, cost])
+    outputs = [gap, path, cost, ca.gradient(cost, z)]
+    outputs += [ca.densify(-ca.jacobian(gap, z)), ca.densify(ca.jacobian(path, z))]
+    derivs = ca.Function(f"stage_derivs{d}", [*inputs, lam], [*outputs, ca.densify(hess)])
+    return values, derivs
+
+
+class StageBlocks:
+    """Values, derivatives and KKT blocks of one stage-ordered NLP structure.
+
+    Parameters
+    ----------
+    stage_funs, end_fun
+        :func:`optimize.stages.stage_functions` of the structure.
+    sizes
+        Segment sizes ``d_j`` (stage ``j``).
+    n_x
+        Stage state size.
+    eq
+        (n_g,) bool: which rows are equalities (the rest are ``>= 0`` rows).
+    in_c
+        Compile the stage functions to C (:func:`optimize.compiled.compiled`).
+    """
+
+    def __init__(
+        self,
+        stage_funs: dict[int, Any],
+        end_fun: Any,
+        sizes: list[int],
+        n_x: int,
+        eq: np.ndarray,
+        in_c: bool = False,
+    ) -> None:
+        self.n_x = n_x
+        self.sizes = [int(d) for d in sizes]
+        n_seg = len(self.sizes)
+        n_u = [int(stage_funs[d].size1_in(1)) for d in self.sizes]
+        self.nz = np.array([n_x + m for m in n_u] + [n_x])
+        self.offset = np.concatenate([[0], np.cumsum(self.nz)]).astype(int)
+        self.n_w = int(self.offset[-1])
+        n_path = [int(stage_funs[d].size1_out(1)) for d in self.sizes]
+        self.n_end = int(end_fun.size1_out(0))
+        rows = [n_x + p for p in n_path] + [self.n_end]
+        self.row0 = np.concatenate([[0], np.cumsum(rows)]).astype(int)
+        self.n_g = int(self.row0[-1])
+        self.eq = np.asarray(eq, dtype=bool)
+        assert self.eq.size == self.n_g
+        self.gap_rows = np.concatenate(
+            [np.arange(self.row0[k], self.row0[k] + n_x) for k in range(n_seg)]
+        )
+        self.ineq_rows = np.flatnonzero(~self.eq)
+        first = [int(self.row0[k]) + (n_x if k < n_seg else 0) for k in range(n_seg + 1)]
+        self.n_eq_path = np.array(
+            [int(np.sum(self.eq[first[k] : self.row0[k + 1]])) for k in range(n_seg + 1)]
+        )
+        self.n_ineq = np.array(
+            [int(np.sum(~self.eq[self.row0[k] : self.row0[k + 1]])) for k in range(n_seg + 1)]
+        )
+        for k in range(n_seg + 1):  # stage rows: equalities first, then inequalities
+            stage_eq = self.eq[first[k] : self.row0[k + 1]]
+            assert not np.any(stage_eq[self.n_eq_path[k] :]), "equality after an inequality row"
+        self.groups = [_Group(self, stage_funs[d], d, in_c) for d in sorted(set(self.sizes))]
+        self._end_functions(end_fun, in_c)
+        at = 0
+        for grp in self.groups:
+            for name in ("AB", "J", "H"):
+                grp.at[name] = at
+                at += grp.counts[name]
+        self._end_at = {"J": at, "H": at + self.n_end * n_x}
+        at += self.n_end * n_x + n_x * n_x
+        self._zero_at, self._one_at = at, at + 1
+        self.raw = np.zeros(at + 2)
+        self.raw[self._one_at] = 1.0
+        for grp in self.groups:
+            grp.bind_raw(self.raw)
+        end_parts = [
+            self.raw[self._end_at["J"] : self._end_at["H"]],
+            self.raw[self._end_at["H"] : at],
+        ]
+        self._end_derivs = _Bound(
+            self._end_derivs_fun,
+            [self.x_end, self.fixed_end, self.lam_end],
+            [self.path_end, *end_parts],
+        )
+        self._gathers: dict[bytes, tuple[StageShape, dict[str, np.ndarray], np.ndarray]] = {}
+
+    def _end_functions(self, fun: Any, in_c: bool) -> None:
+        n_x = self.n_x
+        x = ca.SX.sym("x", n_x)
+        fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
+        path = fun(x, fixed)
+        lam = ca.SX.sym("lam", path.shape[0])
+        hess = ca.hessian(ca.dot(lam, path), x)[0]
+        values = ca.Function("end_values", [x, fixed], [path])
+        derivs = ca.Function(
+            "end_derivs",
+            [x, fixed, lam],
+            [path, ca.densify(ca.jacobian(path, x)), ca.densify(hess)],
+        )
+        if in_c:
+            values, derivs = compiled(values), compiled(derivs)
+        self.x_end, self.fixed_end = np.zeros(n_x), np.zeros(len(PARAM_NAMES))
+        self.lam_end, self.path_end = np.zeros(self.n_end), np.zeros(self.n_end)
+        self._end_values = _Bound(values, [self.x_end, self.fixed_end], [self.path_end])
+        self._end_derivs_fun = derivs
+
+    def _block(self, k: int, name: str, rows: np.ndarray) -> np.ndarray:
+        """(nz_k, len(rows)): index in ``raw`` of the entries (row, col) of stage ``k``'s output
+        ``name`` ("AB", "J", "H"; column-major as CasADi writes it), one line per column."""
+        cols = np.arange(int(self.nz[k]))[:, None]
+        if k == len(self.sizes):
+            n_rows = self.n_end if name == "J" else self.n_x
+            return self._end_at[name] + rows[None, :] + cols * n_rows
+        for grp in self.groups:
+            hit = np.flatnonzero(grp.stages == k)
+            if hit.size:
+                pos = int(hit[0])
+                return grp.at[name] + rows[None, :] + (pos * grp.nz + cols) * grp.rows[name]
+        raise IndexError(k)
+
+    def gathers(self, fixed: np.ndarray) -> tuple[StageShape, dict[str, np.ndarray], np.ndarray]:
+        """The Riccati shape, the index in ``raw`` of every entry of ``H``, ``AB``, ``CD`` and
+        ``GI``, and the variables of the fixed rows (in ``mu``'s order, after each stage's
+        path equalities), for this set of fixed variables (cached by it)."""
+        key = np.packbits(fixed).tobytes()
+        if key not in self._gathers:
+            self._gathers[key] = self._make_gathers(fixed)
+        return self._gathers[key]
+
+    def _make_gathers(
+        self, fixed: np.ndarray
+    ) -> tuple[StageShape, dict[str, np.ndarray], np.ndarray]:
+        n_stages = len(self.sizes) + 1
+        nz = self.nz
+        idx: dict[str, list[np.ndarray]] = {"H": [], "AB": [], "CD": [], "GI": []}
+        fixed_vars: list[np.ndarray] = []
+        ne = []
+        for k in range(n_stages):
+            m = int(nz[k])
+            local_fixed = np.flatnonzero(fixed[self.offset[k] : self.offset[k + 1]])
+            fixed_vars.append(self.offset[k] + local_fixed)
+            n_eqp, n_in = int(self.n_eq_path[k]), int(self.n_ineq[k])
+            ne.append(n_eqp + local_fixed.size)
+            idx["H"].append(self._block(k, "H", np.arange(m)).ravel())
+            if k < n_stages - 1:
+                idx["AB"].append(self._block(k, "AB", np.arange(self.n_x)).ravel())
+            unit = np.where(
+                np.arange(m)[:, None] == local_fixed[None, :], self._one_at, self._zero_at
+            )
+            eq_rows = self._block(k, "J", np.arange(n_eqp))
+            idx["CD"].append(np.hstack([eq_rows, unit]).ravel())
+            idx["GI"].append(self._block(k, "J", n_eqp + np.arange(n_in)).ravel())
+        shape = StageShape.of([self.n_x] * n_stages, nz - self.n_x, ne, self.n_ineq)
+        gathers = {k: np.concatenate(v).astype(np.intp) for k, v in idx.items()}
+        return shape, gathers, np.concatenate(fixed_vars).astype(np.intp)
+
+    # -- evaluations ------------------------------------------------------------------------------
+
+    def _load_end(self, w: np.ndarray, par: np.ndarray) -> None:
+        self.x_end[:] = w[self.offset[-2] :]
+        self.fixed_end[:] = par[: len(PARAM_NAMES)]
+
+    def values(self, w: np.ndarray, par: np.ndarray) -> Evaluation:
+        """f and g at ``w`` (stage layout)."""
+        g = np.empty(self.n_g)
+        f = 0.0
+        for grp in self.groups:
+            grp.load(w, par, self.n_x)
+            grp.values_buffer()
+            f += float(np.sum(grp.cost))
+            g[grp.idx_rows[:, : self.n_x]] = grp.gap
+            g[grp.idx_rows[:, self.n_x :]] = grp.path
+        self._load_end(w, par)
+        self._end_values()
+        g[self.row0[-2] :] = self.path_end
+        return Evaluation(f, g)
+
+    def derivatives(self, w: np.ndarray, par: np.ndarray, lam: np.ndarray) -> Evaluation:
+        """Values, gradient, ``J' lam`` and the derivative entries (:attr:`raw`, overwritten by
+        the next call) at ``w`` with the rows' multipliers ``lam`` (n_g) in the Hessian."""
+        g = np.empty(self.n_g)
+        grad = np.zeros(self.n_w)
+        jt_y = np.zeros(self.n_w)
+        f = 0.0
+        n_x = self.n_x
+        for grp in self.groups:
+            grp.load(w, par, n_x)
+            grp.lam[:] = lam[grp.idx_rows]
+            assert grp.derivs_buffer is not None
+            grp.derivs_buffer()
+            f += float(np.sum(grp.cost))
+            g[grp.idx_rows[:, :n_x]] = grp.gap
+            g[grp.idx_rows[:, n_x:]] = grp.path
+            grad[grp.idx_z] = grp.grad
+            # J' lam per stage: -AB' lam_gap + Jpath' lam_path on z_k, + lam_gap on x_{k+1}.
+            jt = -np.einsum("czr,cr->cz", grp.ab, grp.lam[:, :n_x])
+            jt += np.einsum("czr,cr->cz", grp.jp, grp.lam[:, n_x:])
+            jt_y[grp.idx_z] += jt
+            jt_y[grp.idx_xn] += grp.lam[:, :n_x]
+        self._load_end(w, par)
+        self.lam_end[:] = lam[self.row0[-2] :]
+        self._end_derivs()
+        g[self.row0[-2] :] = self.path_end
+        jend = self.raw[self._end_at["J"] : self._end_at["H"]].reshape(n_x, self.n_end)
+        jt_y[self.offset[-2] :] += jend @ self.lam_end
+        return Evaluation(f, g, grad, jt_y, self.raw)
