@@ -64,6 +64,7 @@ XDIST_GROUPS = {
     "test_guidance.py": "two MPC flights, ~1 CPU-s",
     "test_faults.py": "a solution folder with verify and Monte Carlo outputs, ~0.7 CPU-s",
     "test_montecarlo.py": "the one-worker reference campaign, ~0.4 CPU-s",
+    "test_push.py": "the realistic plan and its tracking design, ~1.5 CPU-s",
 }
 
 
