@@ -13,11 +13,9 @@ import math
 import time
 from typing import Any
 
-import numpy as np
-
 from optimize.ipm import IPMOptions, RiccatiSolver
 from optimize.stage_blocks import StageBlocks
-from optimize.stages import _ipopt_row_offsets, stage_functions, stage_nlp
+from optimize.stages import StageMaps, stage_built_nlp, stage_functions, stage_nlp
 from optimize.transcription import (
     CACHE_SIZE,
     BuiltNLP,
@@ -41,11 +39,32 @@ WARM_BOUND_PUSH = 1e-6
 STAGE_FUNCTIONS_IN_C = False
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
+# The stage maps and blocks of a structure, shared by its option sets (the presolve's tolerance,
+# the refined solve's warm options): only the solver object is per option set.
+_STRUCTURES: ContentCache[tuple[StageMaps, StageBlocks]] = ContentCache(CACHE_SIZE)
 
 
 def clear_cache() -> None:
     """Forget every built structure (benchmarks time cold builds with this)."""
     _CACHE.clear()
+    _STRUCTURES.clear()
+
+
+def _structure(
+    model: PlanModel, mesh: Mesh, scaling: Scaling, layout: Layout, problem: NLPProblem
+) -> tuple[StageMaps, StageBlocks]:
+    """The stage maps and blocks of one structure (cached without the solver's options)."""
+    key = (STAGE_FUNCTIONS_IN_C, *structure_key(model, mesh, scaling, problem, {}))
+
+    def make() -> tuple[StageMaps, StageBlocks]:
+        _, maps = stage_nlp(model, mesh, scaling, layout, problem, graph=False)
+        stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
+        n_x = int(end_fun.size1_in(0))
+        eq = maps.ubg == 0.0
+        sizes = list(mesh.segment_sizes)
+        return maps, StageBlocks(stage_funs, end_fun, sizes, n_x, eq, in_c=STAGE_FUNCTIONS_IN_C)
+
+    return _STRUCTURES.get(key, make)
 
 
 def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
@@ -76,48 +95,16 @@ def build_riccati_nlp(
     """The cached interior-point solver of the stage-ordered transcription (the same
     ``problem``, or its fields as keywords), described in the IPOPT layout like FATROP's."""
     problem = nlp_problem(problem, fields)
-    rate_limited = problem.limits(model)
     opts = dataclasses.asdict(options)
     key = ("riccati", STAGE_FUNCTIONS_IN_C, *structure_key(model, mesh, scaling, problem, opts))
 
     def make() -> BuiltNLP:
         t0 = time.perf_counter()
         layout = Layout(mesh.n_nodes, problem.n_path, model.layout.size)
-        _, maps = stage_nlp(model, mesh, scaling, layout, problem, graph=False)
-        stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
-        n_x = int(end_fun.size1_in(0))
-        blocks = StageBlocks(
-            stage_funs,
-            end_fun,
-            list(mesh.segment_sizes),
-            n_x,
-            maps.ubg == 0.0,
-            in_c=STAGE_FUNCTIONS_IN_C,
-        )
+        maps, blocks = _structure(model, mesh, scaling, layout, problem)
         solver = RiccatiSolver(blocks, options)
-        n_cone = 2 if problem.glide_slope else 0
-        offs = _ipopt_row_offsets(mesh, layout, problem.n_path - n_cone, n_cone, rate_limited)
-        ubg = np.full(offs["n_g"], np.inf)
-        ubg[: layout.n_defects] = 0.0
-        for jump0, minus0, _ in offs["rates"].values():
-            ubg[jump0:minus0] = 0.0
-        return BuiltNLP(
-            solver=solver,
-            mesh=mesh,
-            layout=layout,
-            scaling=scaling,
-            ground_clearance=problem.ground_clearance,
-            glide_slope=problem.glide_slope,
-            build_time_s=time.perf_counter() - t0,
-            options=opts,
-            model=model,
-            lbg=np.zeros(offs["n_g"]),
-            ubg=ubg,
-            rate_limited=rate_limited,
-            approach=problem.approach,
-            pad_cost=problem.pad_cost,
-            solver_name="riccati",
-            stages=maps,
-        )
+        described = (model, mesh, scaling, layout, problem)
+        build_s = time.perf_counter() - t0
+        return stage_built_nlp(solver, maps, described, "riccati", opts, build_s)
 
     return _CACHE.get(key, make)

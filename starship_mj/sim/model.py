@@ -22,13 +22,14 @@ import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from starship_mj.fingerprint import ContentCache
 from starship_mj.geometry import VehicleGeometry
-from starship_mj.physics import VehicleParams
+from starship_mj.physics import FLOAT_OPS, Ops, VehicleParams
 from starship_mj.vehicle_spec import (
     JOINT_NAMES,
     VEHICLE_BODY,
@@ -93,7 +94,15 @@ def load_model(
         stays at the CM (so ``qpos`` is still the CM), the geometry moves ``-cm_offset_m`` along
         the body axis: feet end up ``cm_to_gimbal_m + cm_offset_m`` below the CM.
     """
-    dispersed = _dispersed_model(
+    dispersed = _dispersed_for(geometry, params, timestep_s, cm_offset_m)
+    return dispersed.__copy__()  # the caller's own (a flight toggles its options)
+
+
+def _dispersed_for(
+    geometry: VehicleGeometry, params: VehicleParams, timestep_s: float, cm_offset_m: float
+) -> mujoco.MjModel:
+    """:func:`_dispersed_model` of the flown vehicle's numbers."""
+    return _dispersed_model(
         geometry,
         float(params.gravity_m_s2),
         float(timestep_s),
@@ -101,7 +110,43 @@ def load_model(
         float(params.pitch_inertia_kg_m2),
         float(cm_offset_m),
     )
-    return dispersed.__copy__()  # the caller's own (a flight toggles its options)
+
+
+def flight_model(
+    geometry: VehicleGeometry,
+    params: VehicleParams,
+    timestep_s: float = DEFAULT_TIMESTEP_S,
+    cm_offset_m: float = 0.0,
+) -> mujoco.MjModel:
+    """:func:`load_model`'s model for one flight on this thread, lent instead of copied.
+
+    A campaign case flies one vehicle in every mode: the second flight gets the first one's
+    model back with every option (``model.opt``, which a flight toggles) set again from the
+    dispersed model, instead of a ~0.5 ms copy. Valid until the next call on this thread; the
+    flight may change ``model.opt`` only (``tests/test_sim.py`` flies both ways).
+    """
+    dispersed = _dispersed_for(geometry, params, timestep_s, cm_offset_m)
+    lent = getattr(_SCRATCH, "lent", None)
+    if lent is not None and lent[0] is dispersed:
+        model: mujoco.MjModel = lent[1]
+        for name in _option_names(dispersed.opt):
+            setattr(model.opt, name, getattr(dispersed.opt, name))
+        return model
+    model = dispersed.__copy__()
+    _SCRATCH.lent = (dispersed, model)
+    return model
+
+
+def _option_names(option: mujoco.MjOption) -> tuple[str, ...]:
+    """The settable fields of an ``MjOption`` (every one a flight could change)."""
+    if not _OPTION_NAMES:
+        kind = type(option)
+        names = (n for n in dir(kind) if not n.startswith("_"))
+        _OPTION_NAMES.extend(n for n in names if isinstance(getattr(kind, n, None), property))
+    return tuple(_OPTION_NAMES)
+
+
+_OPTION_NAMES: list[str] = []
 
 
 # A campaign case flies one dispersed vehicle in every mode: its model is edited once and copied
@@ -274,10 +319,19 @@ def profile_points(
     return tuple((float(x), float(z)) for x, z in pts)
 
 
-def lowest_point_m(up_m: float, phi: float, points: Sequence[tuple[float, float]]) -> float:
-    """World altitude (m) of the lowest of ``points`` (from :func:`profile_points`)."""
-    s, c = math.sin(phi), math.cos(phi)
-    return up_m + min([z * c - x * s for x, z in points])  # a list: ~2x cheaper than a generator
+def lowest_point_m(
+    up_m: Any, phi: Any, points: Sequence[tuple[Any, Any]], ops: Ops = FLOAT_OPS
+) -> Any:
+    """World altitude (m) of the lowest of ``points`` (from :func:`profile_points`).
+
+    On the physics' backend: the native flight's C is this function traced for the outline's
+    number of points (``starship_mj/sim/native.py``).
+    """
+    s, c = ops.sin(phi), ops.cos(phi)
+    heights = [z * c - x * s for x, z in points]  # a list: ~2x cheaper than a generator
+    if ops is FLOAT_OPS:  # min of the list is the fold of Python's min, in one call
+        return up_m + min(heights)
+    return up_m + functools.reduce(ops.fmin, heights)
 
 
 @dataclass(frozen=True)
