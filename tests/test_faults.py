@@ -39,7 +39,21 @@ IPOPT_HEADER = re.compile(r"^iter\s+objective")
 
 
 def _env(**extra: str) -> dict[str, str]:
-    return {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1", **extra}
+    # PYTHONFAULTHANDLER: a command that hangs prints every thread's stack on SIGABRT (finish).
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1", **extra}
+    return env | {"PYTHONFAULTHANDLER": "1"}
+
+
+def finish(proc: subprocess.Popen[str]) -> tuple[str, str]:
+    """Wait for a started command's stdout and stderr; one that has not ended within
+    SUBPROCESS_TIMEOUT_S fails the test with its threads' stacks (SIGABRT, faulthandler), so a
+    hang says where it waits."""
+    try:
+        return proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        _, err = finish(proc)
+        pytest.fail(f"the command did not end within {SUBPROCESS_TIMEOUT_S:g} s:\n{err[-6000:]}")
 
 
 def cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
@@ -156,7 +170,7 @@ def test_a_signal_mid_solve_stops_it_at_once_and_keeps_the_previous_solution(
             break
     proc.send_signal(sig)
     sent = time.monotonic()
-    out, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    out, err = finish(proc)
     assert proc.returncode == 128 + sig
     # CasADi swallows the interrupt (the run ends as if IPOPT failed): no other IPOPT run may
     # follow it (the next initial guess, a refinement pass).
@@ -189,7 +203,7 @@ def test_a_signal_mid_campaign_stops_it_reaps_the_workers_and_keeps_outputs(
     else:
         proc.send_signal(sig)
     sent = time.monotonic()
-    _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    _, err = finish(proc)
     assert proc.returncode == 128 + sig
     assert time.monotonic() - sent < STOP_WITHIN_S
     assert error_lines(err) == [f"starship-mj montecarlo: interrupted ({signal.Signals(sig).name})"]
@@ -211,7 +225,7 @@ def test_a_signal_mid_envelope_stops_it_reaps_the_workers_and_keeps_outputs(fold
     assert len(workers) >= 2
     os.killpg(proc.pid, signal.SIGINT)
     sent = time.monotonic()
-    _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    _, err = finish(proc)
     assert proc.returncode == 130
     assert time.monotonic() - sent < STOP_WITHIN_S
     assert error_lines(err) == ["starship-mj envelope: interrupted (SIGINT)"]
@@ -282,7 +296,7 @@ def _interrupt_after(proc: subprocess.Popen[str], marker: str, sig: int) -> tupl
     children = descendants(proc.pid)
     proc.send_signal(sig)
     sent = time.monotonic()
-    _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    _, err = finish(proc)
     assert time.monotonic() - sent < STOP_WITHIN_S
     return err, children
 
@@ -358,7 +372,7 @@ def test_workers_lost_beyond_recovery_exit_6_and_publish_nothing(folder, tmp_pat
     while proc.poll() is None and time.monotonic() < deadline:
         marker.unlink(missing_ok=True)
         time.sleep(0.005)
-    _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    _, err = finish(proc)
     assert proc.returncode == 6, err
     lines = error_lines(err)
     assert len(lines) == 1 and "lost with their worker" in lines[0]
@@ -500,7 +514,7 @@ def test_a_lost_dask_scheduler_is_exit_6_not_a_result(folder):
             if "tracking landed" in line:
                 break
         scheduler.kill()
-        _, err = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+        _, err = finish(proc)
         assert proc.returncode == 6, err
         assert "scheduler is gone" in error_lines(err)[-1]
         assert snapshot(folder) == before
