@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 import warnings
 from collections.abc import Sequence
 from typing import Any
@@ -23,6 +24,12 @@ from starship_mj.outputs import environment_failure, is_environment_error
 # The BLAS thread counts (OpenBLAS, NumPy's, SciPy's and CasADi's copies; OpenMP) a command runs
 # with unless the user set them: see :func:`one_blas_thread`.
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
+
+# Seconds an interrupted command's interpreter exit may take before the process ends with its exit
+# code anyway (docs/reliability.md, "An interrupt ends the command"). CPython's exit joins the worker
+# pools' manager threads and every non-daemon child without a timeout: one stuck there would leave a
+# command that has said "interrupted" still running.
+SHUTDOWN_GRACE_S = 10.0
 
 
 def one_blas_thread() -> None:
@@ -79,7 +86,25 @@ def _run(args: Any) -> int:
 def _interrupted(who: str, exc: BaseException) -> int:
     signum = exc.signum if isinstance(exc, Interrupted) else int(signal.SIGINT)
     print(f"{who}: interrupted ({Interrupted(signum)})", file=sys.stderr)
+    _exit_within(128 + signum, SHUTDOWN_GRACE_S)
     return 128 + signum
+
+
+def _exit_within(code: int, grace_s: float) -> None:
+    """End the process with ``code`` if it is still running ``grace_s`` seconds from now (a daemon
+    timer: it runs through the interpreter's exit, where the joins that can hang are)."""
+
+    def exit_now() -> None:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # closed or broken: nothing more can be written there
+                pass
+        os._exit(code)
+
+    timer = threading.Timer(grace_s, exit_now)
+    timer.daemon = True
+    timer.start()
 
 
 def _fail(name: str, exc: BaseException, code: int) -> int:

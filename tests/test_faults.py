@@ -911,3 +911,33 @@ def test_an_io_error_while_reading_an_input_is_exit_6(main_cli, tmp_path, monkey
     result = main_cli("solve", "--scenario", str(scenario), "--out", str(tmp_path / "out"))
     assert result.returncode == 6, result.stderr
     assert "the environment failed reading scenario file" in error_lines(result.stderr)[0]
+
+
+# The grace the test gives the interrupted exit: short, so the test is quick; the timeout it waits
+# is SUBPROCESS_TIMEOUT_S, far beyond it.
+TEST_SHUTDOWN_GRACE_S = 0.5
+
+
+def test_an_interrupted_command_exits_even_if_the_interpreter_exit_would_hang():
+    # A non-daemon thread that never ends stands in for what CPython's exit joins without a
+    # timeout (a pool's manager thread, a non-daemon child): without the grace timer the process
+    # would wait for it forever after printing that it was interrupted.
+    script = (
+        "import signal, sys, threading\n"
+        "from starship_mj import cli\n"
+        "from starship_mj.errors import Interrupted\n"
+        f"cli.SHUTDOWN_GRACE_S = {TEST_SHUTDOWN_GRACE_S}\n"
+        "threading.Thread(target=threading.Event().wait).start()\n"
+        "sys.exit(cli._interrupted('starship-mj test', Interrupted(signal.SIGTERM)))\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+        start_new_session=True,
+    )
+    _, err = finish(proc)
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert error_lines(err) == ["starship-mj test: interrupted (SIGTERM)"]
