@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from optimize import solve
+from optimize import riccati_nlp, solve
 from optimize.solve import TUNNELS, plan_above_ground
 from starship_mj.envelope import (
     envelope_document,
@@ -70,10 +70,14 @@ def with_start(base: Scenario, state: np.ndarray) -> Scenario:
 
 
 def cold_solve(
-    doc: dict[str, Any], solver: str = "ipopt"
+    doc: dict[str, Any], solver: str = "ipopt", mu_strategy: str | None = None
 ) -> tuple[bool, str, int, float, float | None, str]:
     """Worker: one cold solve; (converged to a plan that stays above the ground, the solver's
-    status, iterations, CPU s, t_f, the guess it converged from)."""
+    status, iterations, CPU s, t_f, the guess it converged from); ``mu_strategy``: our
+    interior point's barrier update (default :data:`optimize.riccati_nlp.MU_STRATEGY`)."""
+    if mu_strategy is not None and riccati_nlp.MU_STRATEGY != mu_strategy:
+        riccati_nlp.MU_STRATEGY = mu_strategy
+        riccati_nlp.clear_cache()
     scenario = scenario_from_dict(doc)
     c0 = time.process_time()
     sol = solve(scenario, raise_on_failure=False, solver=solver, fatrop_fallback=False)
@@ -139,10 +143,17 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--grid", type=int, default=11)
     ap.add_argument("--solver", choices=("ipopt", "fatrop", "riccati"), default="ipopt")
+    ap.add_argument(
+        "--mu-strategy",
+        choices=("monotone", "adaptive"),
+        default=None,
+        help="riccati's barrier update (default: optimize.riccati_nlp.MU_STRATEGY)",
+    )
     args = ap.parse_args()
     print(
         f"machine: {os.cpu_count()} CPU(s), load average {os.getloadavg()[0]:.2f} before; "
         f"cold solves by {args.solver}"
+        + (f", mu_strategy {args.mu_strategy}" if args.mu_strategy else "")
     )
     base = default_scenario()
     base_sol = solve(base)
@@ -181,7 +192,12 @@ def main() -> None:
     t0 = time.perf_counter()
     with cf.ProcessPoolExecutor(args.workers) as pool:
         docs = [scenario_to_dict(s) for _, s in scenarios]
-        results = list(pool.map(functools.partial(cold_solve, solver=args.solver), docs))
+        results = list(
+            pool.map(
+                functools.partial(cold_solve, solver=args.solver, mu_strategy=args.mu_strategy),
+                docs,
+            )
+        )
     wall = time.perf_counter() - t0
     ok = [r[0] for r in results]
     frac = sum(ok) / len(ok)

@@ -39,15 +39,26 @@ BOUND_RELAX = 1e-8  # bound_relax_factor
 # Filter line search (Wächter and Biegler 2006, section 2.3).
 GAMMA_THETA, GAMMA_PHI, DELTA_SWITCH = 1e-5, 1e-8, 1.0
 S_THETA, S_PHI, ETA_PHI, GAMMA_ALPHA = 1.1, 2.3, 1e-8, 0.05
-# Adaptive barrier (IPOPT's adaptive_mu_*): the KKT error must fall below this factor of the
-# largest of the last ADAPTIVE_REFS accepted ones, else a monotone phase starts at
-# ADAPTIVE_MONOTONE_INIT times the average complementarity; mu never below tol * MU_MIN_FACTOR.
-ADAPTIVE_KAPPA, ADAPTIVE_REFS, ADAPTIVE_MONOTONE_INIT, MU_MIN_FACTOR = 0.9999, 4, 0.8, 0.1
+# Adaptive barrier (IPOPT's mu_strategy adaptive with its default quality-function oracle and
+# obj-constr-filter globalisation): an iterate is progress when it is acceptable, with the margin
+# FILTER_MARGIN_FACT * min(FILTER_MAX_MARGIN, E_0), to the (f, theta) filter of the earlier
+# accepted ones, else a monotone phase starts at ADAPTIVE_MONOTONE_INIT times the average
+# complementarity (adaptive_mu_monotone_init_factor); mu lies in [tol / (KAPPA_EPS + 1),
+# MU_MAX_FACT times the start's average complementarity] (mu_min's default, mu_max_fact).
+ADAPTIVE_MONOTONE_INIT, MU_MAX_FACT = 0.8, 1e3
+FILTER_MARGIN_FACT, FILTER_MAX_MARGIN = 1e-5, 1.0
+# The quality function's search for sigma (quality_function_sigma_max, _section_sigma_tol,
+# _max_section_steps; the 2-norm-squared measure, no centrality or balancing term).
+SIGMA_MAX, SIGMA_MIN, SIGMA_TOL, SIGMA_STEPS = 100.0, 1e-6, 1e-2, 8
+GOLDEN = (3.0 - math.sqrt(5.0)) / 2.0
 # Second-order corrections of a rejected full step (IPOPT's max_soc, kappa_soc).
 SOC_MAX, SOC_KAPPA = 4, 0.99
 # Inertia correction (first_hessian_perturbation, perturb_dec_fact, perturb_inc_fact(_first)).
 DELTA_W0, KAPPA_W_MINUS, KAPPA_W_PLUS, KAPPA_W_PLUS_FIRST = 1e-4, 1.0 / 3.0, 8.0, 100.0
 DELTA_W_MIN, DELTA_W_MAX = 1e-20, 1e40
+# The start's equality multipliers: the least-squares estimate, dropped (zero) when its largest
+# entry exceeds this (IPOPT's constr_mult_init_max).
+Y_INIT_MAX = 1e3
 
 
 @dataclass(frozen=True)
@@ -63,11 +74,13 @@ class IPMOptions:
     warm: bool = False
     max_cpu_s: float = math.inf
     print_level: int = 0
-    # "monotone" (IPOPT's Fiacco-McCormick update), or "adaptive": IPOPT's free mode (mu by
-    # Mehrotra's probing each iteration) with its KKT-error globalisation (a monotone phase when
-    # the error stalls). Adaptive takes 16 iterations on the seed's mesh where monotone takes 24,
-    # but on the mass + rate + wind case it ends in another local optimum (docs/optimize.md).
+    # "monotone" (IPOPT's Fiacco-McCormick update), or "adaptive": IPOPT's free mode (mu from
+    # its quality-function oracle each iteration) with its obj-constr-filter globalisation (a
+    # monotone phase when an iterate makes no progress in f or theta; docs/optimize.md).
     mu_strategy: str = "monotone"
+    # The equality multipliers start at their least-squares estimate (IPOPT's), else at zero;
+    # a start with bound multipliers (``duals``) always takes the estimate.
+    least_squares_y: bool = False
 
 
 @dataclass
@@ -183,12 +196,18 @@ class RiccatiSolver:
         ubx: Any,
         lbg: Any = None,
         ubg: Any = None,
+        lam_g0: Any = None,
+        lam_x0: Any = None,
     ) -> dict[str, Any]:
+        """Solve from ``x0``; with ``lam_x0`` and ``lam_g0`` (their inequality rows; both or
+        neither) the bound and slack multipliers start from them, else on the central path
+        (warm) or at one (cold)."""
         del lbg, ubg  # the row bounds are the structure's (equalities, rows >= 0)
         as_vec = lambda v: np.asarray(v, dtype=float).ravel()  # noqa: E731
         prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx), self.blocks.structures)
         run = _Run(prob, self.options)
-        point = run.solve(as_vec(x0))
+        duals = None if lam_x0 is None else (as_vec(lam_g0), as_vec(lam_x0))
+        point = run.solve(as_vec(x0), duals)
         self._stats = run.stats
         lam_g = point.y.copy()
         lam_g[prob.ineq] = -point.v
@@ -210,13 +229,20 @@ class _Run:
         self.delta_last = 0.0
         self.kkt_s = self.eval_s = 0.0
         self.free = options.mu_strategy == "adaptive"
-        self.kkt_refs: list[float] = []
-        self.kkt_error = self.compl_avg = 0.0
+        self.progress_filter: list[tuple[float, float]] = []
+        self.compl_avg = self.dual_sq = self.primal_sq = 0.0
+        self.mu_min = options.tol / (KAPPA_EPS + 1.0)
+        self.mu_max = math.inf
+        self.delta_now = 0.0
         self.step_context: tuple[Any, float] | None = None
 
     # -- the start ------------------------------------------------------------------------------
 
-    def _start(self, w0: np.ndarray) -> _Point:
+    def _start(self, w0: np.ndarray, duals: tuple[np.ndarray, np.ndarray] | None) -> _Point:
+        """The first iterate: ``w0`` pushed inside its bounds, the slacks inside theirs, the
+        bound and slack multipliers from ``duals`` (``(lam_g, lam_x)``, pushed to at least
+        ``bound_push``), on the central path of ``mu_init`` (warm) or one, and the equality
+        multipliers by least squares."""
         p, o = self.prob, self.opt
         w = w0.copy()
         lo, hi = p.lo, p.hi
@@ -233,11 +259,61 @@ class _Run:
         ev = self._values(w)
         s = np.maximum(ev.g[p.ineq] + p.row_relax, o.bound_push)
         mu = o.mu_init
-        if o.warm:  # bound multipliers on the central path of mu_init
+        if duals is not None:
+            lam_g, lam_x = duals
+            zl = np.maximum(-lam_x[p.has_l], o.bound_push)
+            zu = np.maximum(lam_x[p.has_u], o.bound_push)
+            v = np.maximum(-lam_g[p.ineq], o.bound_push)
+        elif o.warm:  # bound multipliers on the central path of mu_init
             zl, zu, v = mu / (w - lo)[p.has_l], mu / (hi - w)[p.has_u], mu / s
         else:
             zl, zu, v = np.ones(int(p.has_l.sum())), np.ones(int(p.has_u.sum())), np.ones(s.size)
-        return _Point(w, s, np.zeros(p.blocks.n_g), zl, zu, v)
+        pt = _Point(w, s, np.zeros(p.blocks.n_g), zl, zu, v)
+        if duals is not None or o.least_squares_y:
+            pt.y = self._least_squares_y(pt)
+        return pt
+
+    def _least_squares_y(self, pt: _Point) -> np.ndarray:
+        """(n_g,): IPOPT's start of the equality multipliers: those that minimise the dual
+        infeasibility ``|grad f + J_E' y - J_I' v - z_l + z_u|`` for the start's bound and slack
+        multipliers (the Riccati solve of ``[[I, J_E'], [J_E, 0]]``), or zero where they exceed
+        :data:`Y_INIT_MAX`."""
+        p = self.prob
+        lam = np.zeros(p.blocks.n_g)
+        lam[p.ineq] = -pt.v
+        t0 = time.process_time()
+        d = p.blocks.derivatives(pt.w, p.par, lam)
+        self.eval_s += time.process_time() - t0
+        gi = d.raw[p.gat["GI"]]
+        rhs = d.grad_f - p.jac_ineq(gi).T @ pt.v
+        rhs[p.has_l] -= pt.zl
+        rhs[p.has_u] += pt.zu
+        blocks = {
+            "H": np.zeros(p.gat["H"].size),
+            "g": rhs,
+            "AB": d.raw[p.gat["AB"]],
+            "b": np.zeros(p.blocks.gap_rows.size),
+            "CD": d.raw[p.gat["CD"]],
+            "e": np.zeros(p.e_src.size),
+            "GI": gi,
+            "sig": np.zeros(pt.s.size),
+            "diag": np.ones(p.blocks.n_w),
+        }
+        t0 = time.process_time()
+        try:
+            _, pi, mu_rows = solve_kkt(p.shape, blocks)
+        except NotPositiveDefinite:
+            return np.zeros(p.blocks.n_g)
+        finally:
+            self.kkt_s += time.process_time() - t0
+        y = np.zeros(p.blocks.n_g)
+        y[p.blocks.gap_rows] = pi
+        on_row = p.mu_row >= 0
+        y[p.mu_row[on_row]] = mu_rows[on_row]
+        if not np.all(np.isfinite(y)) or np.max(np.abs(y), initial=0.0) > Y_INIT_MAX:
+            return np.zeros(p.blocks.n_g)
+        self.fixed_multipliers = mu_rows[~on_row]
+        return y
 
     def _values(self, w: np.ndarray) -> Any:
         t0 = time.process_time()
@@ -260,7 +336,8 @@ class _Run:
 
     def _errors(self, pt: _Point, d: Any, mu: float) -> tuple[float, float]:
         """(E_mu, E_0): IPOPT's scaled optimality error for the barrier problem and the NLP;
-        :attr:`kkt_error` and :attr:`compl_avg` are left for the adaptive barrier."""
+        the average complementarity and the squared mean dual and primal infeasibilities are
+        left for the adaptive barrier (:meth:`_quality`)."""
         p = self.prob
         dual = d.grad_f + d.jt_y
         dual[p.has_l] -= pt.zl
@@ -282,8 +359,10 @@ class _Run:
         e_mu = max(dual_inf, primal, float(np.max(np.abs(prods - mu), initial=0.0)) / s_c)
         compl = float(np.max(np.abs(prods), initial=0.0))
         e_0 = max(dual_inf, primal, compl / s_c)
-        self.kkt_error = dual_inf**2 + primal**2 + compl**2
         self.compl_avg = float(np.mean(prods)) if prods.size else 0.0
+        free = ~p.fixed
+        self.dual_sq = float(np.sum(dual[free] ** 2)) / max(int(free.sum()) + pt.s.size, 1)
+        self.primal_sq = float(np.sum(self.residual(d.g, pt.s) ** 2)) / max(p.blocks.n_g, 1)
         return e_mu, e_0
 
     # -- the Newton step ------------------------------------------------------------------------
@@ -295,10 +374,17 @@ class _Run:
         return r
 
     def _step(
-        self, pt: _Point, d: Any, mu: float, residual: np.ndarray | None = None
+        self,
+        pt: _Point,
+        d: Any,
+        mu: float,
+        residual: np.ndarray | None = None,
+        delta: float | None = None,
     ) -> tuple[np.ndarray, ...]:
-        """(dw, ds, dy, dzl, dzu, dv, grad of the barrier objective) of the primal-dual step;
-        ``residual`` replaces the rows' residuals at ``pt`` (a second-order correction)."""
+        """(dw, ds, dy, dzl, dzu, dv, grad of the barrier objective, the fixed variables'
+        multipliers) of the primal-dual step, each linear in ``mu``; ``residual`` replaces the
+        rows' residuals at ``pt`` (a second-order correction); ``delta``: the Hessian's
+        perturbation, else found by the inertia correction."""
         p = self.prob
         res = self.residual(d.g, pt.s) if residual is None else residual
         raw = d.raw
@@ -325,22 +411,30 @@ class _Run:
             "sig": sig_s,
             "diag": sig_w,
         }
-        dw, pi, mu_rows = self._kkt(blocks)
+        dw, pi, mu_rows = self._kkt(blocks, delta)
         dw[p.fixed] = 0.0
         y_plus = np.zeros(p.blocks.n_g)
         y_plus[p.blocks.gap_rows] = pi
         on_row = p.mu_row >= 0
         y_plus[p.mu_row[on_row]] = mu_rows[on_row]
-        self.fixed_step = mu_rows[~on_row]
         ds = jac_i @ dw + r_i
         dv = mu / pt.s - pt.v - sig_s * ds
         dzl = mu / dl - pt.zl - (pt.zl / dl) * dw[p.has_l]
         dzu = mu / du - pt.zu + (pt.zu / du) * dw[p.has_u]
-        return dw, ds, y_plus - pt.y, dzl, dzu, dv, grad_b
+        return dw, ds, y_plus - pt.y, dzl, dzu, dv, grad_b, mu_rows[~on_row]
 
-    def _kkt(self, blocks: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The Riccati solve with IPOPT's inertia correction of delta_w."""
+    def _kkt(
+        self, blocks: dict[str, np.ndarray], fixed_delta: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The Riccati solve with IPOPT's inertia correction of delta_w (``fixed_delta``: one
+        solve with that perturbation, the one found for the same matrix before);
+        :attr:`delta_now` is the perturbation used."""
         t0 = time.process_time()
+        if fixed_delta is not None:
+            try:
+                return solve_kkt(self.prob.shape, blocks, fixed_delta)
+            finally:
+                self.kkt_s += time.process_time() - t0
         delta = 0.0
         try:
             while True:
@@ -360,16 +454,17 @@ class _Run:
                         raise
             if delta > 0.0:
                 self.delta_last = delta
+            self.delta_now = delta
             return out
         finally:
             self.kkt_s += time.process_time() - t0
 
     # -- the iteration --------------------------------------------------------------------------
 
-    def solve(self, w0: np.ndarray) -> _Point:
+    def solve(self, w0: np.ndarray, duals: tuple[np.ndarray, np.ndarray] | None = None) -> _Point:
         p, o = self.prob, self.opt
         cpu0 = time.process_time()
-        pt = self._start(w0)
+        pt = self._start(w0, duals)
         mu = o.mu_init
         ev = self._values(pt.w)
         theta0 = self._theta(ev.g, pt.s)
@@ -389,54 +484,33 @@ class _Run:
             if e_0 <= o.tol:
                 status = "Solve_Succeeded"
                 break
-            mu_new = self._barrier(pt, d, mu, e_mu)
-            if mu_new != mu:
-                mu, filt = mu_new, []
             if it >= o.max_iter:
                 break
             if time.process_time() - cpu0 > o.max_cpu_s:
                 status = "Maximum_CpuTime_Exceeded"
                 break
             try:
-                dw, ds, dy, dzl, dzu, dv, grad_b = self._step(pt, d, mu)
+                mu_new, step = self._barrier(pt, d, mu, e_mu, e_0)
+                if mu_new != mu or self.free:  # IPOPT resets the filter on every new mu
+                    mu, filt = mu_new, []
+                if step is None:
+                    step = self._step(pt, d, mu)
             except NotPositiveDefinite:
                 status = "Error_In_Step_Computation"
                 break
-            tau = max(TAU_MIN, 1.0 - mu)
-            dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
-            a_max = min(
-                _to_boundary(dl, dw[p.has_l], tau),
-                _to_boundary(du, -dw[p.has_u], tau),
-                _to_boundary(pt.s, ds, tau),
-            )
-            a_z = min(
-                _to_boundary(pt.zl, dzl, tau),
-                _to_boundary(pt.zu, dzu, tau),
-                _to_boundary(pt.v, dv, tau),
-            )
-            self.step_context = (d, tau)
-            phi0 = self._phi(d.f, pt.w, pt.s, mu)
-            dphi = float(grad_b @ dw - mu * np.sum(ds / pt.s))
-            theta = self._theta(d.g, pt.s)
-            found = self._line_search(
-                pt, dw, ds, a_max, mu, phi0, dphi, theta, theta_max, theta_min, filt
-            )
-            if found is None:
+            limits = (theta_max, theta_min)
+            moved = self._take_step(pt, d, mu, e_0, step, limits, filt)
+            if moved is None and self.free:  # free mode's step failed: a monotone phase
+                self.free, filt = False, []
+                mu = self._monotone_mu()
+                try:
+                    moved = self._take_step(pt, d, mu, e_0, self._step(pt, d, mu), limits, filt)
+                except NotPositiveDefinite:
+                    moved = None
+            if moved is None:
                 status = "Restoration_Failed"
                 break
-            alpha, w_t, s_t = found
-            pt = _Point(
-                w_t,
-                s_t,
-                pt.y + alpha * dy,
-                pt.zl + a_z * dzl,
-                pt.zu + a_z * dzu,
-                pt.v + a_z * dv,
-            )
-            self.fixed_multipliers = self.fixed_multipliers + alpha * (
-                self.fixed_step - self.fixed_multipliers
-            )
-            self._safeguard(pt, mu)
+            pt = moved
             it += 1
         self.stats = {
             "iter_count": it,
@@ -448,48 +522,138 @@ class _Run:
         }
         return pt
 
-    def _barrier(self, pt: _Point, d: Any, mu: float, e_mu: float) -> float:
-        """The barrier parameter of this iteration (module docstring; IPOPT's monotone update,
-        or its adaptive free mode with the KKT-error globalisation)."""
-        o = self.opt
-        mu_min = o.tol * MU_MIN_FACTOR
-        if self.free:
-            refs = self.kkt_refs
-            if refs and self.kkt_error > ADAPTIVE_KAPPA * max(refs):
-                self.free = False  # stalled: a monotone phase from the average complementarity
-                return max(mu_min, ADAPTIVE_MONOTONE_INIT * self.compl_avg)
-            refs.append(self.kkt_error)
-            del refs[:-ADAPTIVE_REFS]
-            return max(mu_min, self._probing_mu(pt, d))
-        while mu > mu_min and e_mu <= KAPPA_EPS * mu:
-            if o.mu_strategy == "adaptive":  # the barrier problem is solved: free mode again
-                self.free, self.kkt_refs = True, [self.kkt_error]
-                return max(mu_min, self._probing_mu(pt, d))
-            mu = max(mu_min, min(KAPPA_MU * mu, mu**THETA_MU))
-            e_mu, _ = self._errors(pt, d, mu)
-        return mu
-
-    def _probing_mu(self, pt: _Point, d: Any) -> float:
-        """Mehrotra's probing (IPOPT's mu_oracle probing): the affine step's (mu = 0) average
-        complementarity after the fraction to the boundary, sigma = (its ratio to today's)^3."""
+    def _take_step(
+        self,
+        pt: _Point,
+        d: Any,
+        mu: float,
+        e_0: float,
+        step: tuple[np.ndarray, ...],
+        limits: tuple[float, float],
+        filt: list[tuple[float, float]],
+    ) -> _Point | None:
+        """The next iterate along ``step`` (fraction to the boundary, filter line search), or
+        None where the line search finds no acceptable point."""
         p = self.prob
+        dw, ds, dy, dzl, dzu, dv, grad_b, fixed_step = step
+        tau = max(TAU_MIN, 1.0 - (e_0 if self.free else mu))
+        dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
+        a_max = min(
+            _to_boundary(dl, dw[p.has_l], tau),
+            _to_boundary(du, -dw[p.has_u], tau),
+            _to_boundary(pt.s, ds, tau),
+        )
+        a_z = min(
+            _to_boundary(pt.zl, dzl, tau),
+            _to_boundary(pt.zu, dzu, tau),
+            _to_boundary(pt.v, dv, tau),
+        )
+        self.step_context = (d, tau)
+        phi0 = self._phi(d.f, pt.w, pt.s, mu)
+        dphi = float(grad_b @ dw - mu * np.sum(ds / pt.s))
+        theta = self._theta(d.g, pt.s)
+        found = self._line_search(pt, dw, ds, a_max, mu, phi0, dphi, theta, *limits, filt)
+        if found is None:
+            return None
+        alpha, w_t, s_t = found
+        self.fixed_multipliers = self.fixed_multipliers + alpha * (
+            fixed_step - self.fixed_multipliers
+        )
+        moved = _Point(
+            w_t,
+            s_t,
+            pt.y + alpha * dy,
+            pt.zl + a_z * dzl,
+            pt.zu + a_z * dzu,
+            pt.v + a_z * dv,
+        )
+        self._safeguard(moved, mu)
+        return moved
+
+    def _monotone_mu(self) -> float:
+        """The barrier parameter a monotone phase of the adaptive mode starts from."""
+        return min(max(ADAPTIVE_MONOTONE_INIT * self.compl_avg, self.mu_min), self.mu_max)
+
+    def _barrier(
+        self, pt: _Point, d: Any, mu: float, e_mu: float, e_0: float
+    ) -> tuple[float, tuple[np.ndarray, ...] | None]:
+        """This iteration's barrier parameter, and its step where the oracle computed it
+        (module docstring; IPOPT's monotone update, or its adaptive mode)."""
+        if self.opt.mu_strategy != "adaptive":
+            while mu > self.opt.tol * 0.1 and e_mu <= KAPPA_EPS * mu:
+                mu = max(self.opt.tol * 0.1, min(KAPPA_MU * mu, mu**THETA_MU))
+                e_mu, _ = self._errors(pt, d, mu)
+            return mu, None
+        if not math.isfinite(self.mu_max):
+            self.mu_max = MU_MAX_FACT * self.compl_avg
+        progress = self._progress(d.f, self._theta(d.g, pt.s), e_0)
+        if progress:
+            self.free = True
+            self.progress_filter.append((d.f, self._theta(d.g, pt.s)))
+        elif self.free:  # no progress in free mode: a monotone phase
+            self.free = False
+            mu = self._monotone_mu()
+        elif e_mu <= KAPPA_EPS * mu:  # monotone phase, barrier problem solved: one decrease
+            mu = max(min(KAPPA_MU * mu, mu**THETA_MU), self.mu_min)
+        if not self.free or self.compl_avg <= 0.0:
+            return mu, None
+        return self._quality_mu(pt, d, max(TAU_MIN, 1.0 - e_0))
+
+    def _progress(self, f: float, theta: float, e_0: float) -> bool:
+        """Whether (f, theta) is acceptable, with IPOPT's margin, to the adaptive barrier's
+        filter of the earlier accepted iterates."""
+        margin = FILTER_MARGIN_FACT * min(FILTER_MAX_MARGIN, e_0)
+        return all(f + margin < fe or theta + margin < te for fe, te in self.progress_filter)
+
+    def _quality_mu(self, pt: _Point, d: Any, tau: float) -> tuple[float, tuple[np.ndarray, ...]]:
+        """IPOPT's quality-function oracle: the steps of ``mu = sigma * avg`` are the affine
+        step (``mu = 0``) plus ``sigma`` times the centring one; ``sigma`` minimises the
+        predicted KKT error after the fraction to the boundary (:meth:`_quality`), found by
+        golden sections on (sigma_min, 1) or (1, sigma_max). Returns ``(mu, its step)``."""
         avg = self.compl_avg
-        if avg <= 0.0:
-            return 0.0
-        try:
-            dw, ds, _, dzl, dzu, dv, _ = self._step(pt, d, 0.0)
-        except NotPositiveDefinite:
-            return avg * 0.1
+        aff = self._step(pt, d, 0.0)
+        cen = tuple(
+            c - a for a, c in zip(aff, self._step(pt, d, avg, delta=self.delta_now), strict=True)
+        )
+
+        def q(sigma: float) -> float:
+            return self._quality(pt, aff, cen, sigma, tau)
+
+        one_minus = 1.0 - max(1e-4, SIGMA_TOL)
+        q_1, q_1m = q(1.0), q(one_minus)
+        if q_1m > q_1:
+            up, lo = min(SIGMA_MAX, self.mu_max / avg), 1.0
+            sigma = up if lo >= up else _golden(q, up, -1.0, lo, q_1)
+        else:
+            lo = max(SIGMA_MIN, self.mu_min / avg)
+            up = min(max(lo, one_minus), self.mu_max / avg)
+            sigma = lo if lo >= up else _golden(q, up, q_1m, lo, -1.0)
+        mu = min(max(sigma * avg, self.mu_min), self.mu_max)
+        return mu, _combined(aff, cen, mu / avg)
+
+    def _quality(
+        self,
+        pt: _Point,
+        aff: tuple[np.ndarray, ...],
+        cen: tuple[np.ndarray, ...],
+        sigma: float,
+        tau: float,
+    ) -> float:
+        """IPOPT's quality function (2-norm squared, per entry) of the step ``aff + sigma cen``:
+        the dual and primal infeasibilities scaled by ``(1 - alpha)^2``, plus the
+        complementarity after the step to the boundary."""
+        p = self.prob
+        dw, ds, _, dzl, dzu, dv = _combined(aff, cen, sigma)[:6]
         dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
         a_p = min(
-            _to_boundary(dl, dw[p.has_l], 1.0),
-            _to_boundary(du, -dw[p.has_u], 1.0),
-            _to_boundary(pt.s, ds, 1.0),
+            _to_boundary(dl, dw[p.has_l], tau),
+            _to_boundary(du, -dw[p.has_u], tau),
+            _to_boundary(pt.s, ds, tau),
         )
         a_d = min(
-            _to_boundary(pt.zl, dzl, 1.0),
-            _to_boundary(pt.zu, dzu, 1.0),
-            _to_boundary(pt.v, dv, 1.0),
+            _to_boundary(pt.zl, dzl, tau),
+            _to_boundary(pt.zu, dzu, tau),
+            _to_boundary(pt.v, dv, tau),
         )
         prods = np.concatenate(
             [
@@ -498,8 +662,8 @@ class _Run:
                 (pt.s + a_p * ds) * (pt.v + a_d * dv),
             ]
         )
-        sigma = min(1.0, max(0.0, float(np.mean(prods)) / avg)) ** 3
-        return sigma * avg
+        compl = float(np.mean(prods**2)) if prods.size else 0.0
+        return (1.0 - a_d) ** 2 * self.dual_sq + (1.0 - a_p) ** 2 * self.primal_sq + compl
 
     def _line_search(
         self,
@@ -626,6 +790,43 @@ class _Run:
             (pt.v, pt.s),
         ):
             np.clip(z, mu / (KAPPA_SIGMA * gap), KAPPA_SIGMA * mu / gap, out=z)
+
+
+def _combined(
+    aff: tuple[np.ndarray, ...], cen: tuple[np.ndarray, ...], sigma: float
+) -> tuple[np.ndarray, ...]:
+    """The step ``aff + sigma cen`` (every part of a step is linear in ``mu``)."""
+    return tuple(a + sigma * c for a, c in zip(aff, cen, strict=True))
+
+
+def _golden(q: Any, up: float, q_up: float, lo: float, q_lo: float) -> float:
+    """IPOPT's golden-section search for the minimiser of ``q`` on [lo, up] (``q_up``,
+    ``q_lo``: the values at the ends, negative where not evaluated), at most SIGMA_STEPS
+    sections, to SIGMA_TOL relative; an end wins if its value is below the best inside."""
+    up_in, lo_in = up, lo
+    m1, m2 = lo + GOLDEN * (up - lo), lo + (1.0 - GOLDEN) * (up - lo)
+    q1, q2 = q(m1), q(m2)
+    for _ in range(SIGMA_STEPS):
+        if up - lo < SIGMA_TOL * up:
+            break
+        if q1 > q2:
+            lo, q_lo, m1, q1 = m1, q1, m2, q2
+            m2 = lo + (1.0 - GOLDEN) * (up - lo)
+            q2 = q(m2)
+        else:
+            up, q_up, m2, q2 = m2, q2, m1, q1
+            m1 = lo + GOLDEN * (up - lo)
+            q1 = q(m1)
+    sigma, best = (m1, q1) if q1 < q2 else (m2, q2)
+    if up == up_in:
+        end_q = q(up) if q_up < 0.0 else q_up
+        if end_q < best:
+            sigma = up
+    elif lo == lo_in:
+        end_q = q(lo) if q_lo < 0.0 else q_lo
+        if end_q < best:
+            sigma = lo
+    return sigma
 
 
 def _to_boundary(x: np.ndarray, dx: np.ndarray, tau: float) -> float:

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from optimize.riccati_nlp import build_riccati_nlp, riccati_options
+from optimize.riccati_nlp import build_riccati_nlp, riccati_options, warm_duals
 from optimize.solution import Solution
 from optimize.solve import (
     _variable_bounds,
@@ -203,9 +203,10 @@ class Replanner:
         if elapsed_s > 0.0:
             w0 = np.clip(self.shifted_primal(warm, elapsed_s), lbx, ubx)
         solver = self.nlp.solver
-        if self.nlp.stages is not None:  # the stage solver takes the primal start only
+        if self.nlp.stages is not None:  # the bounds' and inequality rows' multipliers
             bounds = {"lbx": lbx, "ubx": ubx}
-            result = self.nlp.stages.call(solver, self.par, bounds, w0)
+            duals = warm_duals(self.nlp, {"lam_g0": lam_g0, "lam_x0": lam_x0})
+            result = self.nlp.stages.call(solver, self.par, bounds, w0, duals)
         else:
             result = solver(
                 x0=w0,

@@ -13,6 +13,8 @@ import math
 import time
 from typing import Any
 
+import numpy as np
+
 from optimize.ipm import IPMOptions, RiccatiSolver
 from optimize.stage_blocks import StageBlocks
 from optimize.stages import StageMaps, stage_built_nlp, stage_functions, stage_nlp
@@ -35,6 +37,10 @@ from starship_mj.planning import PlanModel
 # 16; 28 - 1e-7 10, 9, 8, 14; 28 - 1e-8 12, 13, 9, 13; 29 (push 1e-8 instead: no better).
 WARM_MU_INIT = 1e-7
 WARM_BOUND_PUSH = 1e-6
+# Warm starts take the previous solution's bound and inequality multipliers (warm_duals).
+DUAL_WARM_START = True
+# The barrier update (optimize.ipm.IPMOptions.mu_strategy).
+MU_STRATEGY = "monotone"
 # Compile the stage functions to C (one stage's code per segment size, a few seconds once).
 STAGE_FUNCTIONS_IN_C = False
 
@@ -80,6 +86,8 @@ def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
         mu_init=WARM_MU_INIT if warm else 0.1,
         bound_push=WARM_BOUND_PUSH if warm else 1e-2,
         bound_frac=WARM_BOUND_PUSH if warm else 1e-2,
+        mu_strategy=MU_STRATEGY,
+        least_squares_y=MU_STRATEGY == "adaptive",
     )
 
 
@@ -108,3 +116,15 @@ def build_riccati_nlp(
         return stage_built_nlp(solver, maps, described, "riccati", opts, build_s)
 
     return _CACHE.get(key, make)
+
+
+def warm_duals(nlp: BuiltNLP, args: dict[str, Any]) -> dict[str, np.ndarray] | None:
+    """A warm start's multipliers (IPOPT layout, ``args``' ``lam_g0`` and ``lam_x0``) for our
+    interior point, in the stage layout (:meth:`optimize.stages.StageMaps.bound_duals`); None
+    for another stage solver (FATROP takes a primal start only), for a start without them, and
+    with :data:`DUAL_WARM_START` off."""
+    if nlp.solver_name != "riccati" or args.get("lam_x0") is None or not DUAL_WARM_START:
+        return None
+    assert nlp.stages is not None
+    lam_g, lam_x = np.asarray(args["lam_g0"]).ravel(), np.asarray(args["lam_x0"]).ravel()
+    return nlp.stages.bound_duals(lam_g, lam_x)

@@ -19,7 +19,7 @@ from optimize.problem import (
     time_guess_s,
 )
 from optimize.refine import aligned_lengths, switch_times
-from optimize.riccati_nlp import build_riccati_nlp, riccati_options
+from optimize.riccati_nlp import build_riccati_nlp, riccati_options, warm_duals
 from optimize.solution import Solution
 from optimize.stages import build_fatrop_nlp
 from optimize.transcription import (
@@ -659,7 +659,7 @@ class _Runs:
         raised = False
         if nlp.stages is not None:  # FATROP: primal start only (it takes no dual warm start)
             try:
-                result = nlp.stages.call(nlp.solver, par, bounds, args["x0"])
+                result = nlp.stages.call(nlp.solver, par, bounds, args["x0"], warm_duals(nlp, args))
             except RuntimeError:  # FATROP raises on a numerical breakdown: a failed run
                 result, raised = nlp.stages.unsolved(args["x0"], nlp.lbg.size), True
         else:

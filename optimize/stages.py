@@ -109,10 +109,39 @@ class StageMaps:
         """What a run that raised leaves: its start, no cost, zero multipliers."""
         return {"x": x0, "f": np.nan, "lam_g": np.zeros(n_g), "lam_x": np.zeros(x0.size)}
 
-    def call(self, solver: Any, par: np.ndarray, bounds: dict, x0: np.ndarray) -> dict:
-        """Run the stage solver from an IPOPT-layout start; the result in the IPOPT layout."""
+    def bound_duals(self, lam_g: np.ndarray, lam_x: np.ndarray) -> dict[str, np.ndarray]:
+        """IPOPT-layout multipliers -> the stage layout's of its bounds and inequality rows
+        (``lam_x0``, ``lam_g0``): each bound's multiplier shared among the copies that carry it,
+        the inequality rows' permuted (a one-to-one map, ``g_from_stages``' transpose there).
+        The equality rows' entries are zero: ``A^T`` on the defects has no cheap inverse, and a
+        solver re-estimates them from the bounds' (:func:`optimize.ipm` by least squares)."""
+        has = self.bound_of >= 0
+        copies = np.bincount(self.bound_of[has], minlength=lam_x.size)
+        lam_x_st = np.zeros(self.bound_of.size)
+        lam_x_st[has] = lam_x[self.bound_of[has]] / copies[self.bound_of[has]]
+        lam_g_st = np.where(self.ubg > 0.0, self.g_from_stages.T @ lam_g, 0.0)
+        return {"lam_g0": lam_g_st, "lam_x0": lam_x_st}
+
+    def call(
+        self,
+        solver: Any,
+        par: np.ndarray,
+        bounds: dict,
+        x0: np.ndarray,
+        duals: dict[str, np.ndarray] | None = None,
+    ) -> dict:
+        """Run the stage solver from an IPOPT-layout start (``duals``: stage-layout
+        multipliers too, :meth:`bound_duals`); the result in the IPOPT layout."""
         lbx, ubx = self.bounds(bounds["lbx"], bounds["ubx"])
-        res = solver(p=par, x0=self.to_stages @ x0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
+        res = solver(
+            p=par,
+            x0=self.to_stages @ x0,
+            lbx=lbx,
+            ubx=ubx,
+            lbg=self.lbg,
+            ubg=self.ubg,
+            **(duals or {}),
+        )
         return {
             "x": self.from_stages @ np.asarray(res["x"]).ravel(),
             "f": res["f"],

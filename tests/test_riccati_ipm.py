@@ -10,14 +10,9 @@ from __future__ import annotations
 import dataclasses
 import types
 
+import numpy as np
 import pytest
-from test_fatrop import (
-    CASES,
-    NODES,
-    SAME_MESH_COST_REL_TOL,
-    SAME_MESH_TF_REL_TOL,
-    assert_same_mesh_optimum,
-)
+from test_fatrop import CASES, NODES, assert_same_mesh_optimum
 from test_plan import SEED
 
 import optimize
@@ -33,6 +28,8 @@ from starship_mj.planning import plan_model
 REFINED_TF_REL_TOL = 1e-5
 # A warm re-plan stops at the same tolerance from another start: 1.3e-6 apart (measured).
 REPLAN_TF_REL_TOL = 1e-5
+# The multiplier maps are sums of at most a segment's copies of one value: rounding only.
+MAP_ATOL = 1e-12
 
 
 @pytest.mark.parametrize("name", list(CASES), ids=str)
@@ -70,21 +67,47 @@ def test_ipopt_takes_over_when_the_riccati_ipm_fails(monkeypatch) -> None:
     assert sol.t_final_s == ref.t_final_s and sol.cost == ref.cost
 
 
-def test_adaptive_barrier_reaches_the_same_optimum(monkeypatch) -> None:
-    """The adaptive barrier (probing, with the KKT-error globalisation) on the seed's mesh."""
-    monkeypatch.setattr(
-        riccati_nlp,
-        "IPMOptions",
-        lambda **kw: ipm.IPMOptions(**{**kw, "mu_strategy": "adaptive"}),
-    )
+@pytest.mark.parametrize("name", list(CASES), ids=str)
+def test_adaptive_barrier_reaches_the_same_optimum(monkeypatch, name: str) -> None:
+    """IPOPT's adaptive barrier (quality-function oracle, obj-constr-filter globalisation) on
+    the five cases' meshes: IPOPT's optimum, in no more iterations than the monotone update
+    (measured 15 / 15 / 17 / 13 / 18 against 27 / 49 / 25 / 15 / 21)."""
+    scenario = CASES[name]
+    monkeypatch.setattr(riccati_nlp, "MU_STRATEGY", "monotone")
     riccati_nlp.clear_cache()
-    a = optimize.solve(SEED, nodes=NODES, refine=False)
-    b = optimize.solve(SEED, nodes=NODES, refine=False, solver="riccati", fatrop_fallback=False)
+    mono = optimize.solve(
+        scenario, nodes=NODES, refine=False, solver="riccati", fatrop_fallback=False
+    )
+    monkeypatch.setattr(riccati_nlp, "MU_STRATEGY", "adaptive")
+    riccati_nlp.clear_cache()
+    a = optimize.solve(scenario, nodes=NODES, refine=False)
+    b = optimize.solve(scenario, nodes=NODES, refine=False, solver="riccati", fatrop_fallback=False)
     riccati_nlp.clear_cache()
     assert b.solver == "riccati" and b.success
     assert b.solver_settings["riccati"]["mu_strategy"] == "adaptive"
-    assert b.t_final_s == pytest.approx(a.t_final_s, rel=SAME_MESH_TF_REL_TOL)
-    assert b.cost == pytest.approx(a.cost, rel=SAME_MESH_COST_REL_TOL)
+    print(f"{name}: {b.iterations} iterations (monotone {mono.iterations})")
+    assert b.iterations <= mono.iterations
+    assert_same_mesh_optimum(a, b)
+
+
+def test_bound_duals_map_back_onto_the_ipopt_multipliers() -> None:
+    """IPOPT's multipliers taken to the stage layout (bounds, inequality rows) and mapped back
+    as the stage solver's result is: the same bound multipliers and inequality rows."""
+    scenario = CASES["mass+rate+wind"]
+    sol = optimize.solve(scenario, nodes=NODES, refine=False)
+    riccati_nlp.clear_cache()
+    optimize.solve(scenario, nodes=NODES, refine=False, solver="riccati", fatrop_fallback=False)
+    (nlp,) = riccati_nlp._CACHE._items.values()  # the one solver this solve built
+    maps = nlp.stages
+    lam_g, lam_x = sol.nlp_vectors["lam_g"], sol.nlp_vectors["lam_x"]
+    duals = maps.bound_duals(lam_g, lam_x)
+    assert np.allclose(maps.to_stages.T @ duals["lam_x0"], lam_x, rtol=0.0, atol=MAP_ATOL)
+    ineq = maps.ubg > 0.0
+    assert not np.any(duals["lam_g0"][~ineq])
+    rows = np.flatnonzero(abs(maps.g_from_stages[:, ineq]).sum(axis=1))
+    assert rows.size == int(ineq.sum()) and np.any(lam_g[rows] != 0.0)
+    back = maps.g_from_stages @ duals["lam_g0"]
+    assert np.allclose(back[rows], lam_g[rows], rtol=0.0, atol=MAP_ATOL)
 
 
 def test_stage_solvers_refuse_a_cost_term_they_do_not_write() -> None:
@@ -92,6 +115,41 @@ def test_stage_solvers_refuse_a_cost_term_they_do_not_write() -> None:
     problem = types.SimpleNamespace(handover=object())
     with pytest.raises(ValueError, match="hand-over"):
         stages.stage_functions(None, None, None, problem)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("strategy", ["monotone", "adaptive"])
+def test_a_warm_start_with_the_duals_takes_fewer_iterations(monkeypatch, strategy: str) -> None:
+    """The MPC's re-plans from two moved starts (3 m up and 2 m north; 10 m up and 3 m south),
+    warm-started from the plan's primal only and from its primal and multipliers: the same
+    optima, in fewer iterations with the multipliers (measured, the two starts together:
+    monotone 12 against 19, adaptive 12 against 15)."""
+    base = optimize.solve(SEED)
+    params = scenario_params(SEED)
+    scaling = boundary_and_scaling(SEED, plan_model(SEED, params).params)[2]
+    monkeypatch.setattr(riccati_nlp, "MU_STRATEGY", strategy)
+    riccati_nlp.clear_cache()
+    iterations, t_f = {False: 0, True: 0}, {}
+    for duals in (False, True):
+        monkeypatch.setattr(riccati_nlp, "DUAL_WARM_START", duals)
+        replanner = Replanner(SEED, base, params, scaling, solver="riccati")
+        for up_m, north_m in ((3.0, 2.0), (10.0, -3.0)):
+            moved = dataclasses.replace(
+                SEED.initial,
+                altitude_m=SEED.initial.altitude_m + up_m,
+                north_m=SEED.initial.north_m + north_m,
+            )
+            start = boundary_and_scaling(
+                dataclasses.replace(SEED, initial=moved), replanner.model.params
+            )[0][:6]
+            plan = replanner.solve(start, base)
+            assert plan.success
+            iterations[duals] += plan.iterations
+            t_f[duals, up_m] = plan.t_final_s
+    riccati_nlp.clear_cache()
+    print(f"{strategy}: {iterations[True]} iterations, primal only {iterations[False]}")
+    assert iterations[True] < iterations[False]
+    for up_m in (3.0, 10.0):
+        assert t_f[True, up_m] == pytest.approx(t_f[False, up_m], rel=REPLAN_TF_REL_TOL)
 
 
 def test_replanner_on_the_riccati_ipm_matches_ipopts_replan() -> None:
