@@ -17,6 +17,7 @@ variables (``lbx == ubx``) become unit rows of their stage, which the Riccati so
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -51,6 +52,9 @@ FILTER_MARGIN_FACT, FILTER_MAX_MARGIN = 1e-5, 1.0
 # _max_section_steps; the 2-norm-squared measure, no centrality or balancing term).
 SIGMA_MAX, SIGMA_MIN, SIGMA_TOL, SIGMA_STEPS = 100.0, 1e-6, 1e-2, 8
 GOLDEN = (3.0 - math.sqrt(5.0)) / 2.0
+# A run that ends so, adaptive or from a start with multipliers, is run again from the same
+# primal start, monotone, with the multipliers on the central path (warm) or at one (cold).
+RETRIED = ("Restoration_Failed", "Error_In_Step_Computation")
 # Second-order corrections of a rejected full step (IPOPT's max_soc, kappa_soc).
 SOC_MAX, SOC_KAPPA = 4, 0.99
 # Inertia correction (first_hessian_perturbation, perturb_dec_fact, perturb_inc_fact(_first)).
@@ -205,9 +209,17 @@ class RiccatiSolver:
         del lbg, ubg  # the row bounds are the structure's (equalities, rows >= 0)
         as_vec = lambda v: np.asarray(v, dtype=float).ravel()  # noqa: E731
         prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx), self.blocks.structures)
-        run = _Run(prob, self.options)
         duals = None if lam_x0 is None else (as_vec(lam_g0), as_vec(lam_x0))
+        run = _Run(prob, self.options)
         point = run.solve(as_vec(x0), duals)
+        plain = dataclasses.replace(self.options, mu_strategy="monotone", least_squares_y=False)
+        if run.stats["return_status"] in RETRIED and (duals is not None or self.options != plain):
+            # No restoration phase: the monotone update from the primal start instead.
+            first = run.stats
+            run = _Run(prob, plain)
+            point = run.solve(as_vec(x0), None)
+            for key in ("iter_count", "kkt_s", "eval_s", "t_proc_total"):
+                run.stats[key] += first[key]
         self._stats = run.stats
         lam_g = point.y.copy()
         lam_g[prob.ineq] = -point.v
@@ -616,9 +628,7 @@ class _Run:
             c - a for a, c in zip(aff, self._step(pt, d, avg, delta=self.delta_now), strict=True)
         )
 
-        def q(sigma: float) -> float:
-            return self._quality(pt, aff, cen, sigma, tau)
-
+        q = self._quality(pt, aff, cen, tau)
         one_minus = 1.0 - max(1e-4, SIGMA_TOL)
         q_1, q_1m = q(1.0), q(one_minus)
         if q_1m > q_1:
@@ -636,34 +646,30 @@ class _Run:
         pt: _Point,
         aff: tuple[np.ndarray, ...],
         cen: tuple[np.ndarray, ...],
-        sigma: float,
         tau: float,
-    ) -> float:
-        """IPOPT's quality function (2-norm squared, per entry) of the step ``aff + sigma cen``:
-        the dual and primal infeasibilities scaled by ``(1 - alpha)^2``, plus the
-        complementarity after the step to the boundary."""
+    ) -> Any:
+        """IPOPT's quality function (2-norm squared, per entry) of the step ``aff + sigma cen``
+        as a function of ``sigma``: the dual and primal infeasibilities scaled by
+        ``(1 - alpha)^2``, plus the complementarity after the step to the boundary."""
         p = self.prob
-        dw, ds, _, dzl, dzu, dv = _combined(aff, cen, sigma)[:6]
-        dl, du = (pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u]
-        a_p = min(
-            _to_boundary(dl, dw[p.has_l], tau),
-            _to_boundary(du, -dw[p.has_u], tau),
-            _to_boundary(pt.s, ds, tau),
-        )
-        a_d = min(
-            _to_boundary(pt.zl, dzl, tau),
-            _to_boundary(pt.zu, dzu, tau),
-            _to_boundary(pt.v, dv, tau),
-        )
-        prods = np.concatenate(
-            [
-                (dl + a_p * dw[p.has_l]) * (pt.zl + a_d * dzl),
-                (du - a_p * dw[p.has_u]) * (pt.zu + a_d * dzu),
-                (pt.s + a_p * ds) * (pt.v + a_d * dv),
-            ]
-        )
-        compl = float(np.mean(prods**2)) if prods.size else 0.0
-        return (1.0 - a_d) ** 2 * self.dual_sq + (1.0 - a_p) ** 2 * self.primal_sq + compl
+        gaps = np.concatenate([(pt.w - p.lo)[p.has_l], (p.hi - pt.w)[p.has_u], pt.s])
+        mults = np.concatenate([pt.zl, pt.zu, pt.v])
+
+        def towards(step: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
+            dw, ds, _, dzl, dzu, dv = step[:6]
+            primal = np.concatenate([dw[p.has_l], -dw[p.has_u], ds])
+            return primal, np.concatenate([dzl, dzu, dv])
+
+        (aff_p, aff_d), (cen_p, cen_d) = towards(aff), towards(cen)
+
+        def q(sigma: float) -> float:
+            d_p, d_d = aff_p + sigma * cen_p, aff_d + sigma * cen_d
+            a_p, a_d = _to_boundary(gaps, d_p, tau), _to_boundary(mults, d_d, tau)
+            prods = (gaps + a_p * d_p) * (mults + a_d * d_d)
+            compl = float(np.mean(prods**2)) if prods.size else 0.0
+            return (1.0 - a_d) ** 2 * self.dual_sq + (1.0 - a_p) ** 2 * self.primal_sq + compl
+
+        return q
 
     def _line_search(
         self,
