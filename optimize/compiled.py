@@ -35,6 +35,30 @@ def compiled(function: Any) -> Any:
     return casadi_external(function, cache_dir())
 
 
+def compiled_library(functions: list[Any]) -> Path:
+    """The shared library of ``functions``' C code in one file (one compiler run), compiled on
+    first use and cached by that text; named after the first function."""
+    import casadi as ca
+
+    name = functions[0].name()
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for function in functions:
+        generator.add(function)
+    return build(str(generator.dump()), name, cache_dir(), link=("-lm",))
+
+
+def compiled_together(functions: list[Any]) -> list[Any]:
+    """``functions`` as compiled externals of one library (:func:`compiled_library`).
+
+    Raises :class:`~starship_mj.errors.EnvironmentFailure` (exit 6) without a working C
+    compiler.
+    """
+    import casadi as ca
+
+    library = str(compiled_library(functions))
+    return [ca.external(function.name(), library) for function in functions]
+
+
 def compiled_nlpsol(
     name: str, plugin: str, nlp: dict[str, Any], options: dict[str, Any], library: str | None = None
 ) -> Any:

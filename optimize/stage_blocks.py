@@ -16,9 +16,13 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from optimize.compiled import compiled
+from optimize.compiled import compiled_together
 from optimize.riccati import StageShape
 from optimize.transcription import PARAM_NAMES
+
+# Merge common subexpressions of the stage graphs: fewer operations to evaluate and to compile,
+# the same operations on the same operands (so the same values).
+CSE = {"cse": True}
 
 
 @dataclass
@@ -42,8 +46,9 @@ class _Group:
         c = int(self.stages.size)
         self.nz = nz = n_x + int(fun.size1_in(1))
         values, derivs = _stage_derivatives(fun, d, n_x)
+        self.functions = (values, derivs)  # one stage's, unmapped (the C evaluator's)
         if in_c:
-            values, derivs = compiled(values), compiled(derivs)
+            values, derivs = compiled_together([values, derivs])
         values, derivs = values.map(c), derivs.map(c)
         self.n_path = n_path = int(values.size1_out(1))
         o, r0 = blocks.offset[self.stages], blocks.row0[self.stages]
@@ -55,10 +60,14 @@ class _Group:
         self.fixed, self.seg, self.start = np.zeros((c, n_fixed)), np.zeros(c), np.zeros(c)
         self.lam = np.zeros((c, n_x + n_path))
         self.gap, self.path, self.cost = np.zeros((c, n_x)), np.zeros((c, n_path)), np.zeros(c)
-        self.grad = np.zeros((c, nz))
+        self.grad, self.jt = np.zeros((c, nz)), np.zeros((c, nz))
+        # Each stage's structural nonzeros of AB, J, H (CasADi's column-major order) in raw.
+        self.nonzero = {
+            n: _nonzero_index(self.functions[1].sparsity_out(4 + i))
+            for i, n in enumerate(("AB", "J", "H"))
+        }
         self.at = {"AB": 0, "J": 0, "H": 0}
-        self.counts = {"AB": n_x * c * nz, "J": n_path * c * nz, "H": nz * c * nz}
-        self.rows = {"AB": n_x, "J": n_path, "H": nz}
+        self.counts = {n: c * int(np.sum(m >= 0)) for n, m in self.nonzero.items()}
         inputs = [self.z, self.xn, self.fixed, self.seg, self.start]
         self.values_buffer = _Bound(values, inputs, [self.gap, self.path, self.cost])
         self.derivs_fun = derivs
@@ -68,14 +77,15 @@ class _Group:
         """Point the derivative outputs at their parts of ``raw`` (after ``at`` is set)."""
         parts = [raw[self.at[n] : self.at[n] + self.counts[n]] for n in ("AB", "J", "H")]
         inputs = [self.z, self.xn, self.fixed, self.seg, self.start, self.lam]
-        outputs = [self.gap, self.path, self.cost, self.grad, *parts]
+        outputs = [self.gap, self.path, self.cost, self.grad, *parts, self.jt]
         self.derivs_buffer = _Bound(self.derivs_fun, inputs, outputs)
-        self.ab = parts[0].reshape(-1, self.nz, self.rows["AB"])  # (c, nz, n_x): AB' per stage
-        self.jp = parts[1].reshape(-1, self.nz, self.rows["J"])
 
-    def entry(self, name: str, pos: int, row: int, col: int) -> int:
-        """Index in ``raw`` of (row, col) of the output ``name`` of the group's stage ``pos``."""
-        return self.at[name] + row + (pos * self.nz + col) * self.rows[name]
+    def block(self, name: str, pos: int, rows: np.ndarray, zero_at: int) -> np.ndarray:
+        """(nz, len(rows)): index in ``raw`` of the entries (row, col) of the output ``name`` of
+        the group's stage ``pos``, one line per column; a structural zero reads ``zero_at``."""
+        per_stage = self.counts[name] // self.stages.size
+        nonzero = self.nonzero[name][rows, :].T
+        return np.where(nonzero >= 0, self.at[name] + pos * per_stage + nonzero, zero_at)
 
     def load(self, w: np.ndarray, par: np.ndarray, n_x: int) -> None:
         self.z[:] = w[self.idx_z]
@@ -101,10 +111,19 @@ class _Bound:
         self.evaluate()
 
 
+def _nonzero_index(sparsity: Any) -> np.ndarray:
+    """(rows, cols): each entry's index among the structural nonzeros, -1 where none."""
+    index = np.full((sparsity.size1(), sparsity.size2()), -1, dtype=np.intp)
+    rows, cols = sparsity.get_triplet()
+    index[rows, cols] = np.arange(sparsity.nnz())
+    return index
+
+
 def _stage_derivatives(fun: Any, d: int, n_x: int) -> tuple[Any, Any]:
     """One stage's ``(z, x_next, fixed, seg_len, seg_start) -> (gap, path, cost)`` and, with the
     rows' multipliers ``lam`` too, ``-> (gap, path, cost, grad cost, -d gap/dz, d path/dz,
-    Hessian of the Lagrangian)``, dense."""
+    Hessian of the Lagrangian, J' lam on z)``; the matrices sparse (their structural nonzeros
+    only), both graphs with common subexpressions merged (:data:`CSE`)."""
     nz = n_x + int(fun.size1_in(1))
     z = ca.SX.sym("z", nz)
     xn = ca.SX.sym("xn", n_x)
@@ -112,13 +131,19 @@ def _stage_derivatives(fun: Any, d: int, n_x: int) -> tuple[Any, Any]:
     seg_len, seg_start = ca.SX.sym("seg_len"), ca.SX.sym("seg_start")
     gap, path, cost = fun(z[:n_x], z[n_x:], xn, fixed, seg_len, seg_start)
     lam = ca.SX.sym("lam", n_x + path.shape[0])
-    hess = ca.hessian(cost + ca.dot(lam, ca.vertcat(gap, path)), z)[0]
+    rows = ca.dot(lam, ca.vertcat(gap, path))
+    hess = ca.hessian(cost + rows, z)[0]
     inputs = [z, xn, fixed, seg_len, seg_start]
-    values = ca.Function(f"stage_values{d}", inputs, [gap, path, cost])
-    outputs = [gap, path, cost, ca.gradient(cost, z)]
-    outputs += [ca.densify(-ca.jacobian(gap, z)), ca.densify(ca.jacobian(path, z))]
-    derivs = ca.Function(f"stage_derivs{d}", [*inputs, lam], [*outputs, ca.densify(hess)])
+    values = ca.Function(f"stage_values{d}", inputs, [gap, path, cost], CSE)
+    outputs = [gap, path, cost, ca.gradient(cost, z), -ca.jacobian(gap, z)]
+    outputs += [ca.jacobian(path, z), hess, ca.gradient(rows, z)]
+    derivs = ca.Function(f"stage_derivs{d}", [*inputs, lam], outputs, CSE)
     return values, derivs
+
+
+def _sequential_sum(values: np.ndarray) -> float:
+    """The sum in index order (``np.sum`` sums pairwise): the C evaluator's order."""
+    return float(np.add.accumulate(values)[-1]) if values.size else 0.0
 
 
 class StageBlocks:
@@ -135,7 +160,7 @@ class StageBlocks:
     eq
         (n_g,) bool: which rows are equalities (the rest are ``>= 0`` rows).
     in_c
-        Compile the stage functions to C (:func:`optimize.compiled.compiled`).
+        Compile the stage functions to C (:func:`optimize.compiled.compiled_together`).
     """
 
     def __init__(
@@ -182,8 +207,8 @@ class StageBlocks:
             for name in ("AB", "J", "H"):
                 grp.at[name] = at
                 at += grp.counts[name]
-        self._end_at = {"J": at, "H": at + self.n_end * n_x}
-        at += self.n_end * n_x + n_x * n_x
+        self._end_at = {"J": at, "H": at + self._end_counts["J"]}
+        at += self._end_counts["J"] + self._end_counts["H"]
         self._zero_at, self._one_at = at, at + 1
         self.raw = np.zeros(at + 2)
         self.raw[self._one_at] = 1.0
@@ -196,7 +221,7 @@ class StageBlocks:
         self._end_derivs = _Bound(
             self._end_derivs_fun,
             [self.x_end, self.fixed_end, self.lam_end],
-            [self.path_end, *end_parts],
+            [self.path_end, *end_parts, self.jt_end],
         )
         self._gathers: dict[bytes, tuple[StageShape, dict[str, np.ndarray], np.ndarray]] = {}
         # What a solver derives per set of fixed variables (optimize.ipm), shared by its solvers.
@@ -208,32 +233,36 @@ class StageBlocks:
         fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
         path = fun(x, fixed)
         lam = ca.SX.sym("lam", path.shape[0])
-        hess = ca.hessian(ca.dot(lam, path), x)[0]
-        values = ca.Function("end_values", [x, fixed], [path])
-        derivs = ca.Function(
-            "end_derivs",
-            [x, fixed, lam],
-            [path, ca.densify(ca.jacobian(path, x)), ca.densify(hess)],
-        )
+        rows = ca.dot(lam, path)
+        hess = ca.hessian(rows, x)[0]
+        values = ca.Function("end_values", [x, fixed], [path], CSE)
+        outputs = [path, ca.jacobian(path, x), hess, ca.gradient(rows, x)]
+        derivs = ca.Function("end_derivs", [x, fixed, lam], outputs, CSE)
+        self.end_functions = (values, derivs)  # the C evaluator's
+        self._end_nonzero = {
+            "J": _nonzero_index(derivs.sparsity_out(1)),
+            "H": _nonzero_index(derivs.sparsity_out(2)),
+        }
+        self._end_counts = {n: int(np.sum(m >= 0)) for n, m in self._end_nonzero.items()}
         if in_c:
-            values, derivs = compiled(values), compiled(derivs)
+            values, derivs = compiled_together([values, derivs])
         self.x_end, self.fixed_end = np.zeros(n_x), np.zeros(len(PARAM_NAMES))
         self.lam_end, self.path_end = np.zeros(self.n_end), np.zeros(self.n_end)
+        self.jt_end = np.zeros(n_x)
         self._end_values = _Bound(values, [self.x_end, self.fixed_end], [self.path_end])
         self._end_derivs_fun = derivs
 
     def _block(self, k: int, name: str, rows: np.ndarray) -> np.ndarray:
         """(nz_k, len(rows)): index in ``raw`` of the entries (row, col) of stage ``k``'s output
-        ``name`` ("AB", "J", "H"; column-major as CasADi writes it), one line per column."""
-        cols = np.arange(int(self.nz[k]))[:, None]
+        ``name`` ("AB", "J", "H"; their structural nonzeros in CasADi's column-major order, the
+        zeros read from the zero slot), one line per column."""
         if k == len(self.sizes):
-            n_rows = self.n_end if name == "J" else self.n_x
-            return self._end_at[name] + rows[None, :] + cols * n_rows
+            nonzero = self._end_nonzero[name][rows, :].T
+            return np.where(nonzero >= 0, self._end_at[name] + nonzero, self._zero_at)
         for grp in self.groups:
             hit = np.flatnonzero(grp.stages == k)
             if hit.size:
-                pos = int(hit[0])
-                return grp.at[name] + rows[None, :] + (pos * grp.nz + cols) * grp.rows[name]
+                return grp.block(name, int(hit[0]), rows, self._zero_at)
         raise IndexError(k)
 
     def gathers(self, fixed: np.ndarray) -> tuple[StageShape, dict[str, np.ndarray], np.ndarray]:
@@ -285,7 +314,7 @@ class StageBlocks:
         for grp in self.groups:
             grp.load(w, par, self.n_x)
             grp.values_buffer()
-            f += float(np.sum(grp.cost))
+            f += _sequential_sum(grp.cost)
             g[grp.idx_rows[:, : self.n_x]] = grp.gap
             g[grp.idx_rows[:, self.n_x :]] = grp.path
         self._load_end(w, par)
@@ -306,19 +335,17 @@ class StageBlocks:
             grp.lam[:] = lam[grp.idx_rows]
             assert grp.derivs_buffer is not None
             grp.derivs_buffer()
-            f += float(np.sum(grp.cost))
+            f += _sequential_sum(grp.cost)
             g[grp.idx_rows[:, :n_x]] = grp.gap
             g[grp.idx_rows[:, n_x:]] = grp.path
             grad[grp.idx_z] = grp.grad
-            # J' lam per stage: -AB' lam_gap + Jpath' lam_path on z_k, + lam_gap on x_{k+1}.
-            jt = -np.einsum("czr,cr->cz", grp.ab, grp.lam[:, :n_x])
-            jt += np.einsum("czr,cr->cz", grp.jp, grp.lam[:, n_x:])
-            jt_y[grp.idx_z] += jt
+            # J' lam: each stage's rows on z_k, and its gap rows' lam on x_{k+1} (d gap/dx' = I).
+            # Each entry gets at most two terms, so their order does not matter.
+            jt_y[grp.idx_z] += grp.jt
             jt_y[grp.idx_xn] += grp.lam[:, :n_x]
         self._load_end(w, par)
         self.lam_end[:] = lam[self.row0[-2] :]
         self._end_derivs()
         g[self.row0[-2] :] = self.path_end
-        jend = self.raw[self._end_at["J"] : self._end_at["H"]].reshape(n_x, self.n_end)
-        jt_y[self.offset[-2] :] += jend @ self.lam_end
+        jt_y[self.offset[-2] :] += self.jt_end
         return Evaluation(f, g, grad, jt_y, self.raw)
