@@ -172,6 +172,7 @@ class StageBlocks:
         eq: np.ndarray,
         in_c: bool = False,
     ) -> None:
+        self.stage_funs, self.end_fun = stage_funs, end_fun
         self.n_x = n_x
         self.sizes = [int(d) for d in sizes]
         n_seg = len(self.sizes)
@@ -207,7 +208,7 @@ class StageBlocks:
             for name in ("AB", "J", "H"):
                 grp.at[name] = at
                 at += grp.counts[name]
-        self._end_at = {"J": at, "H": at + self._end_counts["J"]}
+        self.end_at = {"J": at, "H": at + self._end_counts["J"]}
         at += self._end_counts["J"] + self._end_counts["H"]
         self._zero_at, self._one_at = at, at + 1
         self.raw = np.zeros(at + 2)
@@ -215,8 +216,8 @@ class StageBlocks:
         for grp in self.groups:
             grp.bind_raw(self.raw)
         end_parts = [
-            self.raw[self._end_at["J"] : self._end_at["H"]],
-            self.raw[self._end_at["H"] : at],
+            self.raw[self.end_at["J"] : self.end_at["H"]],
+            self.raw[self.end_at["H"] : at],
         ]
         self._end_derivs = _Bound(
             self._end_derivs_fun,
@@ -258,7 +259,7 @@ class StageBlocks:
         zeros read from the zero slot), one line per column."""
         if k == len(self.sizes):
             nonzero = self._end_nonzero[name][rows, :].T
-            return np.where(nonzero >= 0, self._end_at[name] + nonzero, self._zero_at)
+            return np.where(nonzero >= 0, self.end_at[name] + nonzero, self._zero_at)
         for grp in self.groups:
             hit = np.flatnonzero(grp.stages == k)
             if hit.size:

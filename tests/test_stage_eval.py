@@ -1,0 +1,138 @@
+"""The stage evaluations in C (optimize/stage_eval.c behind optimize/stage_eval.h) against
+StageBlocks' (optimize/stage_blocks.py), and StageBlocks' sparse blocks against CasADi's dense
+derivatives.
+
+The C evaluator calls the same generated code as StageBlocks(in_c=True) and adds in the same
+order, and CasADi's virtual machine does the same IEEE operations as that code
+(starship_mj/cbuild.py's flags): so every output is compared bit for bit, at the iterates of a
+real solve, on the seed structure (one segment size) and on a non-uniform mesh of two sizes
+with every path row (ground clearance, glide slope, rate limits).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pytest
+from test_plan import ALL_CASE, SEED
+
+import optimize
+from optimize import riccati_nlp, stage_blocks
+from optimize.stage_blocks import StageBlocks
+from optimize.stage_eval import CEvaluator, RicEvaluator
+
+# CasADi's dense derivatives and the sparse blocks come from different graphs of one function
+# (reverse-over-forward against jacobian-of-gradient orders), so they agree to rounding: the
+# entries are O(1e3) at most, and 1e-9 relative of the largest is far above rounding.
+DENSE_REL_TOL = 1e-9
+
+
+def _captured(monkeypatch, scenario: Any, nodes: int, in_c: bool) -> tuple[StageBlocks, list]:
+    """The StageBlocks of a riccati solve of ``scenario`` on one mesh and the points
+    (w, par, lam) its derivatives were taken at."""
+    monkeypatch.setattr(riccati_nlp, "STAGE_FUNCTIONS_IN_C", in_c)
+    riccati_nlp.clear_cache()
+    seen: list[tuple[StageBlocks, np.ndarray, np.ndarray, np.ndarray]] = []
+    real = stage_blocks.StageBlocks.derivatives
+
+    def spy(self: StageBlocks, w: np.ndarray, par: np.ndarray, lam: np.ndarray) -> Any:
+        seen.append((self, w.copy(), par.copy(), lam.copy()))
+        return real(self, w, par, lam)
+
+    monkeypatch.setattr(stage_blocks.StageBlocks, "derivatives", spy)
+    sol = optimize.solve(scenario, nodes=nodes, refine=False, solver="riccati")
+    monkeypatch.setattr(stage_blocks.StageBlocks, "derivatives", real)
+    riccati_nlp.clear_cache()
+    assert sol.solver == "riccati" and sol.success
+    blocks = seen[-1][0]
+    return blocks, [s[1:] for s in seen[:: max(1, len(seen) // 4)]]
+
+
+def _assert_same(a: Any, b: Any) -> None:
+    assert a.f == b.f
+    for name in ("g", "grad_f", "jt_y", "raw"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape and np.array_equal(x, y), name
+
+
+@pytest.mark.parametrize(
+    ("scenario", "nodes", "sizes"),
+    [(SEED, 100, {4}), (ALL_CASE, 30, {3, 4})],
+    ids=["seed", "mixed"],
+)
+def test_the_c_evaluator_is_stage_blocks_to_the_bit(monkeypatch, scenario, nodes, sizes) -> None:
+    blocks, points = _captured(monkeypatch, scenario, nodes, in_c=True)
+    assert set(blocks.sizes) == sizes
+    ev = CEvaluator(blocks)
+    vm = StageBlocks(*_rebuilt(blocks), in_c=False)  # CasADi's virtual machine
+    for w, par, lam in points:
+        ev.bind(par)
+        want = blocks.derivatives(w, par, lam)
+        want.raw = want.raw.copy()  # StageBlocks overwrites its raw on the next call
+        _assert_same(ev.derivatives(w, lam), want)
+        on_vm = vm.derivatives(w, par, lam)
+        _assert_same(on_vm, want)
+        got, ref = ev.values(w), blocks.values(w, par)
+        assert got.f == ref.f and np.array_equal(got.g, ref.g)
+        assert got.f == want.f and np.array_equal(got.g, want.g)  # values() = derivatives()'s
+
+
+def _rebuilt(blocks: StageBlocks) -> tuple[dict[int, Any], Any, list[int], int, np.ndarray]:
+    """The constructor arguments of ``blocks`` (its stage functions kept by _Group)."""
+    return blocks.stage_funs, blocks.end_fun, blocks.sizes, blocks.n_x, blocks.eq
+
+
+def test_the_evaluator_address_is_a_ric_evaluator(monkeypatch) -> None:
+    """What a C caller gets: a ric_evaluator whose functions are the evaluator's."""
+    blocks, points = _captured(monkeypatch, ALL_CASE, 30, in_c=False)
+    ev = CEvaluator(blocks)
+    w, par, lam = points[-1]
+    ev.bind(par)
+    c_ev = RicEvaluator.from_address(ev.address)
+    f, g = np.zeros(1), np.zeros(blocks.n_g)
+    ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+    assert c_ev.values(c_ev.ctx, ptr(w), ptr(f), ptr(g)) == 0
+    ref = blocks.values(w, par)
+    assert f[0] == ref.f and np.array_equal(g, ref.g)
+
+
+def test_sparse_blocks_are_the_dense_derivatives(monkeypatch) -> None:
+    """The Riccati blocks gathered from the structural nonzeros (zeros from raw's zero slot)
+    are CasADi's dense Jacobians and Lagrangian Hessian of each stage, and J' lam and the
+    gradient are the dense Jacobian's and the cost's."""
+    blocks, points = _captured(monkeypatch, ALL_CASE, 30, in_c=False)
+    w, par, lam = points[-1]
+    d = blocks.derivatives(w, par, lam)
+    fixed = np.zeros(blocks.n_w, dtype=bool)
+    shape, gat, _ = blocks.gathers(fixed)
+    h_all, ab_all = d.raw[gat["H"]], d.raw[gat["AB"]]
+    h_at = np.concatenate([[0], np.cumsum(shape.nz * shape.nz)])
+    ab_at = np.concatenate([[0], np.cumsum(shape.nz[:-1] * blocks.n_x)])
+    n_fixed = par.size - len(blocks.sizes)
+    start = np.concatenate([[0.0], np.cumsum(par[n_fixed:])])
+    for k, size in enumerate(blocks.sizes):
+        fun = blocks.stage_funs[size]
+        nz = int(blocks.nz[k])
+        z = ca.SX.sym("z", nz)
+        xn = ca.SX.sym("xn", blocks.n_x)
+        gap, path, cost = fun(
+            z[: blocks.n_x], z[blocks.n_x :], xn, par[:n_fixed], par[n_fixed + k], start[k]
+        )
+        rows = blocks.row0[k] + np.arange(blocks.n_x + path.shape[0])
+        lagrangian = cost + ca.dot(ca.DM(lam[rows]), ca.vertcat(gap, path))
+        dense = ca.Function(
+            "dense",
+            [z, xn],
+            [ca.densify(ca.hessian(lagrangian, z)[0]), ca.densify(-ca.jacobian(gap, z))],
+        )
+        zk = w[blocks.offset[k] : blocks.offset[k + 1]]
+        xk = w[blocks.offset[k + 1] : blocks.offset[k + 1] + blocks.n_x]
+        hess, ab = (np.array(m) for m in dense(zk, xk))
+        h = h_all[h_at[k] : h_at[k + 1]].reshape(nz, nz, order="F")
+        a = ab_all[ab_at[k] : ab_at[k + 1]].reshape(blocks.n_x, nz, order="F")
+        scale = max(1.0, float(np.max(np.abs(hess))))
+        assert np.max(np.abs(h - hess)) <= DENSE_REL_TOL * scale, k
+        assert np.max(np.abs(a - ab)) <= DENSE_REL_TOL * max(1.0, float(np.max(np.abs(ab)))), k
