@@ -12,10 +12,11 @@ solvers"); off by default (``transcription.COMPILED``, ``stages.STAGE_COMPILED``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from starship_mj.cbuild import build, cache_folder, casadi_external
+from starship_mj.cbuild import CFLAGS, build, cache_folder, casadi_external
 
 # Folder of the compiled libraries (default ~/.cache/starship-mj/nlp).
 CACHE_ENV = "STARSHIP_MJ_NLP_CACHE"
@@ -35,16 +36,16 @@ def compiled(function: Any) -> Any:
     return casadi_external(function, cache_dir())
 
 
-def compiled_library(functions: list[Any]) -> Path:
+def compiled_library(functions: list[Any], cflags: Sequence[str] = CFLAGS) -> Path:
     """The shared library of ``functions``' C code in one file (one compiler run), compiled on
-    first use and cached by that text; named after the first function."""
+    first use (with ``cflags``) and cached by that text; named after the first function."""
     import casadi as ca
 
     name = functions[0].name()
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for function in functions:
         generator.add(function)
-    return build(str(generator.dump()), name, cache_dir(), link=("-lm",))
+    return build(str(generator.dump()), name, cache_dir(), link=("-lm",), cflags=cflags)
 
 
 def compiled_together(functions: list[Any]) -> list[Any]:

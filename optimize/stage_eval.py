@@ -13,6 +13,7 @@ from Python (the tests). docs/optimize.md, "The stage evaluations in C".
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Sequence
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ import numpy as np
 from optimize.compiled import cache_dir, compiled_library
 from optimize.stage_blocks import Evaluation, StageBlocks
 from optimize.transcription import PARAM_NAMES
-from starship_mj.cbuild import build
+from starship_mj.cbuild import CFLAGS, build
 
 SOURCE = Path(__file__).with_name("stage_eval.c")
 HEADER = Path(__file__).with_name("stage_eval.h")
@@ -93,15 +94,17 @@ def _ptr(array: np.ndarray, kind: Any) -> Any:
 class CEvaluator:
     """The C evaluator of one :class:`StageBlocks` structure.
 
-    Raises :class:`~starship_mj.errors.EnvironmentFailure` (exit 6) without a C compiler.
+    ``cflags``: the stage functions' compiler flags (:func:`optimize.compiled.compiled_library`;
+    the default is StageBlocks(in_c=True)'s). Raises
+    :class:`~starship_mj.errors.EnvironmentFailure` (exit 6) without a C compiler.
     """
 
-    def __init__(self, blocks: StageBlocks) -> None:
+    def __init__(self, blocks: StageBlocks, cflags: Sequence[str] = CFLAGS) -> None:
         self.blocks = blocks
         lib = _library()
         functions = [grp.functions for grp in blocks.groups] + [blocks.end_functions]
         # The same libraries as StageBlocks(in_c=True)'s externals: the same generated code.
-        self._libs = [ctypes.CDLL(str(compiled_library(list(f)))) for f in functions]
+        self._libs = [ctypes.CDLL(str(compiled_library(list(f), cflags))) for f in functions]
         entry = [
             tuple(ctypes.cast(getattr(so, fun.name()), ctypes.c_void_p).value for fun in f)
             for so, f in zip(self._libs, functions, strict=True)

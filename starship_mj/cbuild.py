@@ -82,6 +82,7 @@ def build(
     folder: Path,
     link: Sequence[str] = (),
     key: Sequence[str] = (),
+    cflags: Sequence[str] = CFLAGS,
 ) -> Path:
     """The shared library of ``source``, compiled on first use and cached in ``folder``.
 
@@ -97,39 +98,49 @@ def build(
         Arguments after the source file on the compiler's line (include paths, libraries).
     key
         Further strings the library depends on (a library's version), hashed with the rest.
+    cflags
+        The compiler's flags (hashed): :data:`CFLAGS` unless a caller measured better ones
+        (keep ``-ffp-contract=off -fno-fast-math``: the IEEE order).
 
     Returns
     -------
     Path
         The library's path (it exists).
     """
-    library = library_path(source, stem, folder, link, key)
+    library = library_path(source, stem, folder, link, key, cflags)
     if not library.exists():
-        _compile(source, library, compiler(), link)
+        _compile(source, library, compiler(), link, cflags)
     return library
 
 
 def library_path(
-    source: str, stem: str, folder: Path, link: Sequence[str] = (), key: Sequence[str] = ()
+    source: str,
+    stem: str,
+    folder: Path,
+    link: Sequence[str] = (),
+    key: Sequence[str] = (),
+    cflags: Sequence[str] = CFLAGS,
 ) -> Path:
     """Where :func:`build` keeps (or will keep) the library of these arguments; compiles nothing.
 
     Raises :class:`~starship_mj.errors.EnvironmentFailure` without a C compiler (its path is
     part of the key).
     """
-    text = "\0".join((source, *CFLAGS, *link, compiler(), *key))
+    text = "\0".join((source, *cflags, *link, compiler(), *key))
     digest = hashlib.sha256(text.encode()).hexdigest()[:DIGEST_CHARS]
     return folder / f"{stem}-{digest}.so"
 
 
-def _compile(source: str, library: Path, cc: str, link: Sequence[str]) -> None:
+def _compile(
+    source: str, library: Path, cc: str, link: Sequence[str], cflags: Sequence[str]
+) -> None:
     """Build ``source`` into ``library`` through a temporary file in the same folder."""
     library.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as tmp:
         c_file, partial = Path(tmp) / f"{library.stem}.c", Path(tmp) / library.name
         c_file.write_text(source)
         done = subprocess.run(
-            [cc, *CFLAGS, str(c_file), "-o", str(partial), *link],
+            [cc, *cflags, str(c_file), "-o", str(partial), *link],
             capture_output=True,
             text=True,
             check=False,

@@ -58,3 +58,19 @@ def test_a_compiled_casadi_function_is_its_virtual_machine_bit_for_bit(tmp_path)
         args = (rng.normal(size=3), rng.normal(size=(3, 3)))
         for want, got in zip(f(*args), compiled(*args), strict=True):
             assert np.array_equal(np.asarray(want), np.asarray(got))
+
+
+def test_the_flags_reach_the_compiler_and_the_key(tmp_path):
+    """A caller's flags (build's cflags) compile the library and are part of its name."""
+    import ctypes
+
+    source = "double scaled(double x) { return SCALE * x; }\n"
+    libs = [
+        cbuild.build(source, "scaled", tmp_path, cflags=(*cbuild.CFLAGS, f"-DSCALE={s}"))
+        for s in (2.0, 3.0)
+    ]
+    assert libs[0] != libs[1]
+    for lib, scale in zip(libs, (2.0, 3.0), strict=True):
+        fun = ctypes.CDLL(str(lib)).scaled
+        fun.restype, fun.argtypes = ctypes.c_double, [ctypes.c_double]
+        assert fun(1.5) == scale * 1.5
