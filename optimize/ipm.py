@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sps
 
+from optimize import ipm_c
 from optimize.riccati import NotPositiveDefinite, solve_kkt
 from optimize.stage_blocks import StageBlocks
 
@@ -48,6 +49,37 @@ SOC_MAX, SOC_KAPPA = 4, 0.99
 # Inertia correction (first_hessian_perturbation, perturb_dec_fact, perturb_inc_fact(_first)).
 DELTA_W0, KAPPA_W_MINUS, KAPPA_W_PLUS, KAPPA_W_PLUS_FIRST = 1e-4, 1.0 / 3.0, 8.0, 100.0
 DELTA_W_MIN, DELTA_W_MAX = 1e-20, 1e40
+# The filter's bounds on the violation (theta_max, theta_min: these factors of max(1, theta_0))
+# and the line search's step reduction.
+THETA_MAX_FACTOR, THETA_MIN_FACTOR, BACKTRACK = 1e4, 1e-4, 0.5
+# What the iteration in C (optimize/ipm_loop.c, IPMOptions.loop == "c") is given of the above.
+C_CONSTANTS = {
+    "kappa_eps": KAPPA_EPS,
+    "kappa_mu": KAPPA_MU,
+    "theta_mu": THETA_MU,
+    "tau_min": TAU_MIN,
+    "s_max": S_MAX,
+    "kappa_sigma": KAPPA_SIGMA,
+    "gamma_theta": GAMMA_THETA,
+    "gamma_phi": GAMMA_PHI,
+    "delta_switch": DELTA_SWITCH,
+    "s_theta": S_THETA,
+    "s_phi": S_PHI,
+    "eta_phi": ETA_PHI,
+    "gamma_alpha": GAMMA_ALPHA,
+    "mu_min_factor": MU_MIN_FACTOR,
+    "soc_kappa": SOC_KAPPA,
+    "delta_w0": DELTA_W0,
+    "kappa_w_minus": KAPPA_W_MINUS,
+    "kappa_w_plus": KAPPA_W_PLUS,
+    "kappa_w_plus_first": KAPPA_W_PLUS_FIRST,
+    "delta_w_min": DELTA_W_MIN,
+    "delta_w_max": DELTA_W_MAX,
+    "theta_max_factor": THETA_MAX_FACTOR,
+    "theta_min_factor": THETA_MIN_FACTOR,
+    "backtrack": BACKTRACK,
+    "soc_max": SOC_MAX,
+}
 
 
 @dataclass(frozen=True)
@@ -68,6 +100,14 @@ class IPMOptions:
     # the error stalls). Adaptive takes 16 iterations on the seed's mesh where monotone takes 24,
     # but on the mass + rate + wind case it ends in another local optimum (docs/optimize.md).
     mu_strategy: str = "monotone"
+    # Where the iteration runs: "python" (_Run, the reference) or "c" (optimize/ipm_loop.c, one
+    # call per solve, the same algorithm; docs/optimize.md, "The iteration in C"). The adaptive
+    # barrier exists in Python only: with it, "c" runs the Python loop (stats' "loop" says so).
+    loop: str = "python"
+
+    def __post_init__(self) -> None:
+        if self.loop not in ("python", "c"):
+            raise ValueError(f"loop must be 'python' or 'c', not {self.loop!r}")
 
 
 @dataclass
@@ -149,6 +189,7 @@ class _Problem:
         if key not in structures:
             structures[key] = _Structure(blocks, self.fixed)
         st = structures[key]
+        self.structure = st
         self.shape, self.gat, self.fixed_vars = st.shape, st.gat, st.fixed_vars
         self.mu_row, self.e_src = st.mu_row, st.e_src
         self.gi_perm, self.gi_csr = st.gi_perm, st.gi_csr
@@ -171,7 +212,7 @@ class RiccatiSolver:
     def stats(self) -> dict[str, Any]:
         """Of the last call: ``iter_count``, ``return_status``, ``success``, ``t_proc_total``
         (CPU seconds of the call), ``kkt_s`` (of it in the Riccati solves), ``eval_s`` (in the
-        NLP evaluations)."""
+        NLP evaluations), ``loop`` ("python" or "c": where the iteration ran)."""
         return dict(self._stats)
 
     def __call__(
@@ -187,16 +228,23 @@ class RiccatiSolver:
         del lbg, ubg  # the row bounds are the structure's (equalities, rows >= 0)
         as_vec = lambda v: np.asarray(v, dtype=float).ravel()  # noqa: E731
         prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx), self.blocks.structures)
-        run = _Run(prob, self.options)
-        point = run.solve(as_vec(x0))
-        self._stats = run.stats
+        if self.options.loop == "c" and self.options.mu_strategy == "monotone":
+            w, s, y, zl, zu, v, fixed_multipliers, f, self._stats = ipm_c.solve(
+                prob, self.options, C_CONSTANTS, as_vec(x0)
+            )
+            point = _Point(w, s, y, zl, zu, v)
+        else:
+            run = _Run(prob, self.options)
+            point = run.solve(as_vec(x0))
+            self._stats = {**run.stats, "loop": "python"}
+            fixed_multipliers, f = run.fixed_multipliers, run.f
         lam_g = point.y.copy()
         lam_g[prob.ineq] = -point.v
         lam_x = np.zeros(self.blocks.n_w)
         lam_x[prob.has_l] -= point.zl
         lam_x[prob.has_u] += point.zu
-        lam_x[prob.fixed_vars] = run.fixed_multipliers
-        return {"x": point.w, "f": run.f, "lam_g": lam_g, "lam_x": lam_x}
+        lam_x[prob.fixed_vars] = fixed_multipliers
+        return {"x": point.w, "f": f, "lam_g": lam_g, "lam_x": lam_x}
 
 
 class _Run:
@@ -373,7 +421,8 @@ class _Run:
         mu = o.mu_init
         ev = self._values(pt.w)
         theta0 = self._theta(ev.g, pt.s)
-        theta_max, theta_min = 1e4 * max(1.0, theta0), 1e-4 * max(1.0, theta0)
+        theta_max = THETA_MAX_FACTOR * max(1.0, theta0)
+        theta_min = THETA_MIN_FACTOR * max(1.0, theta0)
         filt: list[tuple[float, float]] = []
         status, it = "Maximum_Iterations_Exceeded", 0
         while True:
@@ -542,7 +591,7 @@ class _Run:
                 if found is not None:
                     return found
             first = False
-            alpha *= 0.5
+            alpha *= BACKTRACK
         return None
 
     def _acceptable(

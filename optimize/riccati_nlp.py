@@ -37,6 +37,9 @@ WARM_MU_INIT = 1e-7
 WARM_BOUND_PUSH = 1e-6
 # Compile the stage functions to C (one stage's code per segment size, a few seconds once).
 STAGE_FUNCTIONS_IN_C = False
+# Where the interior point's iteration runs (IPMOptions.loop): "python" (the reference) or "c"
+# (optimize/ipm_loop.c, one call per solve).
+IPM_LOOP = "python"
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
 # The stage maps and blocks of a structure, shared by its option sets (the presolve's tolerance,
@@ -80,6 +83,7 @@ def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
         mu_init=WARM_MU_INIT if warm else 0.1,
         bound_push=WARM_BOUND_PUSH if warm else 1e-2,
         bound_frac=WARM_BOUND_PUSH if warm else 1e-2,
+        loop=IPM_LOOP,
     )
 
 

@@ -1,0 +1,331 @@
+"""The interior point's iteration in C (``optimize/ipm_loop.c``), one call per solve.
+
+:class:`optimize.ipm.RiccatiSolver` runs it when ``IPMOptions.loop == "c"``: the same algorithm
+as :class:`optimize.ipm._Run` (the reference), its constants passed from ``optimize/ipm.py``.
+The C evaluates the NLP through an evaluator of ``optimize/stage_eval.h``:
+:class:`PythonEvaluator` (ctypes callbacks into :class:`~optimize.stage_blocks.StageBlocks`,
+the reference), or the stage functions' own C evaluator where ``StageBlocks`` offers one
+(:func:`evaluator`). The library is ``stage_eval.h``, ``riccati_kkt.c`` (its ``ric_solve``) and
+``ipm_loop.c`` in one source, built once through :func:`starship_mj.cbuild.build`.
+
+**Interrupts.** The library is called with the GIL held (``ctypes.PyDLL``) and polls Python's
+``PyErr_CheckSignals`` before every evaluation and at every iteration: a SIGINT or SIGTERM runs
+its Python handler there, whose exception (``Interrupted``, or ``KeyboardInterrupt``) ends the
+solve and is raised from the call, as from any Python code (docs/reliability.md). An exception
+inside a Python evaluator's callback is kept, fails that evaluation, and is raised when the
+solve returns.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from functools import cache
+from pathlib import Path
+from typing import Any
+from weakref import WeakKeyDictionary
+
+import numpy as np
+
+from optimize.compiled import cache_dir
+from optimize.riccati import RANK_ATOL, RANK_RTOL
+from optimize.stage_blocks import StageBlocks
+from starship_mj.cbuild import build
+
+HERE = Path(__file__).parent
+# One translation unit: the interface, the KKT solve, the loop (its include of the interface is
+# the first file's text).
+SOURCES = ("stage_eval.h", "riccati_kkt.c", "ipm_loop.c")
+INCLUDE = '#include "stage_eval.h"'
+# ipm_loop.c's return statuses, by IPOPT's names.
+STATUS = {
+    0: "Solve_Succeeded",
+    1: "Maximum_Iterations_Exceeded",
+    2: "Maximum_CpuTime_Exceeded",
+    3: "Error_In_Step_Computation",
+    4: "Restoration_Failed",
+    5: "Invalid_Number_Detected",
+    6: "User_Requested_Stop",
+}
+
+_int_p = ctypes.POINTER(ctypes.c_int)
+_dbl_p = ctypes.POINTER(ctypes.c_double)
+VALUES = ctypes.CFUNCTYPE(ctypes.c_int, *[ctypes.c_void_p] * 4)
+DERIVATIVES = ctypes.CFUNCTYPE(ctypes.c_int, *[ctypes.c_void_p] * 8)
+
+
+class RicEvaluator(ctypes.Structure):
+    """``struct ric_evaluator`` (stage_eval.h)."""
+
+    _fields_ = [("ctx", ctypes.c_void_p), ("values", VALUES), ("derivatives", DERIVATIVES)]
+
+
+def _fields(kind: Any, names: str) -> list[tuple[str, Any]]:
+    return [(n, kind) for n in names.split()]
+
+
+class _ProblemC(ctypes.Structure):
+    """``struct ipm_problem`` (ipm_loop.c)."""
+
+    _fields_ = [
+        *_fields(ctypes.c_int, "n_w n_g n_raw N"),
+        *_fields(_int_p, "nx nu ne ni"),
+        *_fields(ctypes.c_int, "n_l n_u n_fix n_eq n_in n_gap n_e"),
+        *_fields(_int_p, "idx_l idx_u idx_fix idx_eq idx_in gap_rows mu_row e_src"),
+        *_fields(ctypes.c_int, "n_H n_AB n_CD n_GI"),
+        *_fields(_int_p, "gat_H gat_AB gat_CD gat_GI"),
+        *_fields(_dbl_p, "lo hi fixed_value"),
+        ("row_relax", ctypes.c_double),
+    ]
+
+
+class _OptionsC(ctypes.Structure):
+    """``struct ipm_options``."""
+
+    _fields_ = [
+        *_fields(ctypes.c_double, "tol mu_init bound_push bound_frac max_cpu_s"),
+        *_fields(ctypes.c_int, "max_iter warm print_level"),
+    ]
+
+
+_CONSTANT_NAMES = (
+    "kappa_eps kappa_mu theta_mu tau_min s_max kappa_sigma gamma_theta gamma_phi delta_switch "
+    "s_theta s_phi eta_phi gamma_alpha mu_min_factor soc_kappa delta_w0 kappa_w_minus "
+    "kappa_w_plus kappa_w_plus_first delta_w_min delta_w_max theta_max_factor theta_min_factor "
+    "backtrack rank_rtol rank_atol"
+)
+
+
+class _ConstantsC(ctypes.Structure):
+    """``struct ipm_constants``."""
+
+    _fields_ = [*_fields(ctypes.c_double, _CONSTANT_NAMES), ("soc_max", ctypes.c_int)]
+
+
+class _ResultC(ctypes.Structure):
+    """``struct ipm_result``."""
+
+    _fields_ = [
+        *_fields(ctypes.c_double, "f kkt_s eval_s cpu_s"),
+        *_fields(ctypes.c_int, "iter_count status n_kkt"),
+    ]
+
+
+def source() -> str:
+    """The library's one source text (what its content hash covers)."""
+    texts = [(HERE / name).read_text() for name in SOURCES]
+    texts[-1] = texts[-1].replace(INCLUDE, "/* stage_eval.h: above */")
+    return "\n".join(texts)
+
+
+@cache
+def _library() -> Any:
+    lib = ctypes.PyDLL(str(build(source(), "ipm_loop", cache_dir(), link=("-lm",))))
+    vp = ctypes.c_void_p
+    lib.ipm_solve.restype = ctypes.c_int
+    lib.ipm_solve.argtypes = [vp] * 13
+    return lib
+
+
+def _poll_address() -> int:
+    """``PyErr_CheckSignals``: runs pending Python signal handlers (GIL held), -1 if one raised."""
+    address = ctypes.cast(ctypes.pythonapi.PyErr_CheckSignals, ctypes.c_void_p).value
+    assert address is not None
+    return address
+
+
+class PythonEvaluator:
+    """stage_eval.h's evaluator as ctypes callbacks into :meth:`StageBlocks.values` and
+    :meth:`StageBlocks.derivatives` (the reference the C evaluator is checked against).
+
+    ``pending`` holds an exception a callback met (an interrupt, say): that evaluation and every
+    later one fail, and :func:`solve` raises it when the C returns.
+    """
+
+    def __init__(self, blocks: StageBlocks, par: np.ndarray) -> None:
+        self.blocks, self.par = blocks, par
+        self.pending: BaseException | None = None
+        self._views: dict[tuple[int, int], np.ndarray] = {}
+        self._struct = RicEvaluator(None, VALUES(self._values), DERIVATIVES(self._derivatives))
+
+    @property
+    def address(self) -> int:
+        """The ``ric_evaluator*`` the C is given."""
+        return ctypes.addressof(self._struct)
+
+    def _view(self, address: int, n: int) -> np.ndarray:
+        """The C's array of ``n`` doubles at ``address`` (its buffers live through one solve)."""
+        key = (address, n)
+        view = self._views.get(key)
+        if view is None:
+            view = np.ctypeslib.as_array((ctypes.c_double * n).from_address(address))
+            self._views[key] = view
+        return view
+
+    def _values(self, ctx: Any, w: int, f: int, g: int) -> int:
+        return self._guarded(self.values, w, f, g)
+
+    def _derivatives(
+        self, ctx: Any, w: int, y: int, f: int, g: int, grad_f: int, jt_y: int, raw: int
+    ) -> int:
+        return self._guarded(self.derivatives, w, y, f, g, grad_f, jt_y, raw)
+
+    def _guarded(self, evaluate: Any, *addresses: int) -> int:
+        """0 after ``evaluate(*addresses)``; 1, keeping the exception, if it (or an earlier
+        call) raised."""
+        if self.pending is not None:
+            return 1
+        try:
+            evaluate(*addresses)
+        except BaseException as exc:  # noqa: BLE001 -- carried to the caller through the C
+            self.pending = exc
+            return 1
+        return 0
+
+    def values(self, w: int, f: int, g: int) -> None:
+        """stage_eval.h's ``values`` on the C's arrays at these addresses."""
+        b = self.blocks
+        ev = b.values(self._view(w, b.n_w), self.par)
+        self._view(f, 1)[0] = ev.f
+        self._view(g, b.n_g)[:] = ev.g
+
+    def derivatives(self, w: int, y: int, f: int, g: int, grad_f: int, jt_y: int, raw: int) -> None:
+        """stage_eval.h's ``derivatives`` on the C's arrays at these addresses."""
+        b = self.blocks
+        d = b.derivatives(self._view(w, b.n_w), self.par, self._view(y, b.n_g))
+        self._view(f, 1)[0] = d.f
+        self._view(g, b.n_g)[:] = d.g
+        self._view(grad_f, b.n_w)[:] = d.grad_f
+        self._view(jt_y, b.n_w)[:] = d.jt_y
+        self._view(raw, b.raw.size)[:] = d.raw
+
+
+def evaluator(blocks: StageBlocks, par: np.ndarray) -> Any:
+    """The evaluator of one solve: ``blocks.c_evaluator(par)`` where the blocks offer one (the
+    compiled stage functions called from C), else :class:`PythonEvaluator`. Either has
+    ``address`` (a ``ric_evaluator*``, valid while the object lives) and ``pending``."""
+    make = getattr(blocks, "c_evaluator", None)
+    return make(par) if make is not None else PythonEvaluator(blocks, par)
+
+
+class _StructureArrays:
+    """What one :class:`optimize.ipm._Structure` gives the C: its sizes and index arrays as
+    int32 (made once per structure)."""
+
+    def __init__(self, prob: Any) -> None:
+        as_i32 = lambda a: np.ascontiguousarray(a, dtype=np.int32)  # noqa: E731
+        shape, gat = prob.shape, prob.gat
+        self.shape = {n: as_i32(getattr(shape, n)) for n in ("nx", "nu", "ne", "ni")}
+        self.index = {
+            "idx_eq": as_i32(np.flatnonzero(prob.eq)),
+            "idx_in": as_i32(prob.ineq),
+            "gap_rows": as_i32(prob.blocks.gap_rows),
+            "mu_row": as_i32(prob.mu_row),
+            "e_src": as_i32(prob.e_src),
+            **{f"gat_{n}": as_i32(gat[n]) for n in ("H", "AB", "CD", "GI")},
+        }
+        self.n_fixed_rows = int(np.sum(prob.mu_row < 0))
+
+
+_ARRAYS: WeakKeyDictionary[Any, _StructureArrays] = WeakKeyDictionary()
+
+
+def _problem(prob: Any) -> tuple[_ProblemC, list[np.ndarray]]:
+    """The C's ``ipm_problem`` of one call, and the arrays it points into (keep them alive)."""
+    st = _ARRAYS.get(prob.structure)
+    if st is None:
+        st = _ARRAYS[prob.structure] = _StructureArrays(prob)
+    as_i32 = lambda a: np.ascontiguousarray(a, dtype=np.int32)  # noqa: E731
+    as_f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    per_call: dict[str, np.ndarray] = {
+        "idx_l": as_i32(np.flatnonzero(prob.has_l)),
+        "idx_u": as_i32(np.flatnonzero(prob.has_u)),
+        "idx_fix": as_i32(np.flatnonzero(prob.fixed)),
+    }
+    reals: dict[str, np.ndarray] = {
+        "lo": as_f64(prob.lo),
+        "hi": as_f64(prob.hi),
+        "fixed_value": as_f64(prob.fixed_value),
+    }
+    n_fix = per_call["idx_fix"].size
+    if n_fix != st.n_fixed_rows:
+        raise ValueError(f"{n_fix} fixed variables but {st.n_fixed_rows} fixed rows")
+    c = _ProblemC()
+    blocks = prob.blocks
+    c.n_w, c.n_g, c.n_raw, c.N = blocks.n_w, blocks.n_g, blocks.raw.size, prob.shape.n_stages - 1
+    sizes = {"n_l": "idx_l", "n_u": "idx_u", "n_fix": "idx_fix", "n_eq": "idx_eq"}
+    sizes |= {"n_in": "idx_in", "n_gap": "gap_rows", "n_e": "e_src"}
+    sizes |= {f"n_{n}": f"gat_{n}" for n in ("H", "AB", "CD", "GI")}
+    ints: dict[str, np.ndarray] = {**st.shape, **st.index, **per_call}
+    for size, name in sizes.items():
+        setattr(c, size, int(ints[name].size))
+    for name, a in ints.items():
+        setattr(c, name, a.ctypes.data_as(_int_p))
+    for name, a in reals.items():
+        setattr(c, name, a.ctypes.data_as(_dbl_p))
+    c.row_relax = prob.row_relax
+    return c, [*ints.values(), *reals.values()]
+
+
+def _options(options: Any) -> _OptionsC:
+    o = _OptionsC()
+    for name in ("tol", "mu_init", "bound_push", "bound_frac", "max_cpu_s"):
+        setattr(o, name, float(getattr(options, name)))
+    o.max_iter, o.warm, o.print_level = options.max_iter, options.warm, options.print_level
+    return o
+
+
+def _constants(constants: dict[str, float]) -> _ConstantsC:
+    c = _ConstantsC()
+    values = {**constants, "rank_rtol": RANK_RTOL, "rank_atol": RANK_ATOL}
+    for name in _CONSTANT_NAMES.split():
+        setattr(c, name, float(values[name]))
+    c.soc_max = int(values["soc_max"])
+    return c
+
+
+def solve(prob: Any, options: Any, constants: dict[str, float], w0: np.ndarray) -> tuple[Any, ...]:
+    """One solve of :class:`optimize.ipm._Problem` ``prob`` from ``w0`` in C.
+
+    Returns ``(w, s, y, zl, zu, v, fixed_multipliers, f, stats)``: the last iterate as
+    :class:`optimize.ipm._Point`'s fields, the fixed variables' multipliers, the cost of the
+    last derivatives, and :meth:`optimize.ipm.RiccatiSolver.stats`. Raises the exception an
+    interrupt (or a Python evaluator) raised during the solve.
+    """
+    problem, keep = _problem(prob)
+    ev = evaluator(prob.blocks, prob.par)
+    n_in = int(problem.n_in)
+    w = np.array(w0, dtype=np.float64)
+    out = {
+        "s": np.zeros(n_in),
+        "y": np.zeros(problem.n_g),
+        "zl": np.zeros(problem.n_l),
+        "zu": np.zeros(problem.n_u),
+        "v": np.zeros(n_in),
+        "fixed": np.zeros(problem.n_fix),
+    }
+    opts, consts, result = _options(options), _constants(constants), _ResultC()
+    ref = ctypes.byref
+    _library().ipm_solve(
+        ref(problem),
+        ref(opts),
+        ref(consts),
+        ev.address,
+        _poll_address(),
+        w.ctypes.data,
+        *[a.ctypes.data for a in out.values()],
+        ref(result),
+    )
+    del keep
+    if ev.pending is not None:
+        raise ev.pending
+    status = STATUS.get(result.status, "Insufficient_Memory")
+    stats = {
+        "iter_count": result.iter_count,
+        "return_status": status,
+        "success": status == "Solve_Succeeded",
+        "kkt_s": result.kkt_s,
+        "eval_s": result.eval_s,
+        "t_proc_total": result.cpu_s,
+        "loop": "c",
+    }
+    return (w, *[out[n] for n in ("s", "y", "zl", "zu", "v", "fixed")], result.f, stats)

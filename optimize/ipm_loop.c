@@ -1,0 +1,676 @@
+/* The interior point's iteration in C, one call per solve (docs/optimize.md, "A solver of our
+ * own", "The iteration in C").
+ *
+ * A port of optimize/ipm.py's _Run, which stays the reference: each function below names the
+ * Python method it mirrors and does its operations in the same order (numpy's pairwise sums
+ * included), so the iterates agree to rounding (the dot products' order is BLAS's in Python).
+ * The algorithm's constants are not repeated here: ipm_constants is filled from ipm.py's module
+ * constants by optimize/ipm_c.py. The NLP is evaluated through a ric_evaluator (stage_eval.h);
+ * the KKT step is riccati_kkt.c's ric_solve, compiled into the same library. The adaptive
+ * barrier is Python-only (ipm.py runs it there).
+ *
+ * An evaluation that returns nonzero is a failed trial point (rejected, as a NaN is in Python);
+ * at the start or at an accepted point it ends the solve (IPM_INVALID_NUMBER). `poll` (Python's
+ * PyErr_CheckSignals, the library being called with the GIL held) runs before every evaluation
+ * and each iteration: nonzero ends the solve with IPM_STOPPED, and no evaluator is called after
+ * it (a signal handler's exception, Interrupted, is then set and ctypes raises it).
+ *
+ * Built by optimize/ipm_c.py through starship_mj/cbuild.py. */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "stage_eval.h"
+
+int ric_solve(int N, const int *nx, const int *nu, const int *ne, const int *ni, const double *H,
+              const double *g, const double *AB, const double *b, const double *CD, const double *e,
+              const double *GI, const double *sig, const double *diag, double delta, double rtol,
+              double atol, double *z, double *pi, double *mu);
+
+/* Return statuses (optimize/ipm_c.py maps them to IPOPT's names). */
+enum {
+    IPM_SUCCEEDED = 0,
+    IPM_MAX_ITER = 1,
+    IPM_MAX_CPU = 2,
+    IPM_STEP_FAILED = 3,
+    IPM_RESTORATION_FAILED = 4,
+    IPM_INVALID_NUMBER = 5,
+    IPM_STOPPED = 6,
+    IPM_OUT_OF_MEMORY = -1
+};
+
+/* One call's problem (ipm._Problem and its _Structure): sizes, index arrays (0-based), relaxed
+ * bounds. Stage k's variables are nx[k] + nu[k] consecutive entries of w; its inequality rows
+ * (ni[k], consecutive in idx_in) have the dense Jacobian block GI_k (ni[k] x nz_k, column-major).
+ */
+typedef struct ipm_problem {
+    int n_w, n_g, n_raw, N;
+    const int *nx, *nu, *ne, *ni;
+    int n_l, n_u, n_fix, n_eq, n_in, n_gap, n_e;
+    const int *idx_l, *idx_u, *idx_fix, *idx_eq, *idx_in, *gap_rows, *mu_row, *e_src;
+    int n_H, n_AB, n_CD, n_GI;
+    const int *gat_H, *gat_AB, *gat_CD, *gat_GI;
+    const double *lo, *hi, *fixed_value;
+    double row_relax;
+} ipm_problem;
+
+/* ipm.IPMOptions (the monotone barrier's). */
+typedef struct ipm_options {
+    double tol, mu_init, bound_push, bound_frac, max_cpu_s;
+    int max_iter, warm, print_level;
+} ipm_options;
+
+/* ipm.py's module constants, and riccati.py's rank test. */
+typedef struct ipm_constants {
+    double kappa_eps, kappa_mu, theta_mu, tau_min, s_max, kappa_sigma;
+    double gamma_theta, gamma_phi, delta_switch, s_theta, s_phi, eta_phi, gamma_alpha;
+    double mu_min_factor, soc_kappa;
+    double delta_w0, kappa_w_minus, kappa_w_plus, kappa_w_plus_first, delta_w_min, delta_w_max;
+    double theta_max_factor, theta_min_factor, backtrack;
+    double rank_rtol, rank_atol;
+    int soc_max;
+} ipm_constants;
+
+/* What RiccatiSolver.stats reports, and the last derivatives' f. */
+typedef struct ipm_result {
+    double f, kkt_s, eval_s, cpu_s;
+    int iter_count, status, n_kkt;
+} ipm_result;
+
+typedef struct {
+    const ipm_problem *p;
+    const ipm_options *o;
+    const ipm_constants *c;
+    const ric_evaluator *ev;
+    /* the iterate (ipm._Point), in the caller's arrays */
+    double *w, *s, *y, *zl, *zu, *v, *fixed_mult;
+    /* the derivatives at it (the `d` of ipm._Run.solve) */
+    double f, *g, *grad_f, *jt_y, *raw;
+    /* a trial point and its values */
+    double *w_t, *s_t, f_t, *g_t;
+    /* the step, and a second-order correction's */
+    double *dw, *ds, *dy, *dzl, *dzu, *dv, *grad_b, *dw_c, *ds_c, *fixed_step;
+    /* scratch */
+    double *res, *res_c, *dl, *du, *lam, *tmp, *xi;
+    /* the KKT blocks and solution */
+    double *H, *rhs, *AB, *b, *CD, *e, *GI, *sig_s, *sig_w, *z, *pi, *mu_rows;
+    int *w_off, *i_off, *gi_off; /* stage k's first variable, inequality row, GI entry */
+    unsigned char *is_l, *is_u;
+    double *filt; /* (theta, phi) pairs */
+    int n_filt, cap_filt;
+    double delta_last, kkt_s, eval_s, tau;
+    int n_kkt, stopped;
+    int (*poll)(void);
+} Run;
+
+static double cpu_now(void) { return (double)clock() / (double)CLOCKS_PER_SEC; }
+
+/* Python's max(a, b) and min(a, b) (the first unless the second is strictly beyond it). */
+static double py_max(double a, double b) { return b > a ? b : a; }
+static double py_min(double a, double b) { return b < a ? b : a; }
+
+/* numpy's np.maximum / np.minimum: NaN propagates. */
+static double np_maximum(double a, double b) { return (isnan(a) || a >= b) ? a : b; }
+static double np_minimum(double a, double b) { return (isnan(a) || a <= b) ? a : b; }
+
+/* numpy's pairwise summation of a contiguous float64 array (np.sum's order). */
+static double psum(const double *a, int n) {
+    if (n < 8) {
+        double r = 0.0;
+        for (int i = 0; i < n; i++) r += a[i];
+        return r;
+    }
+    if (n <= 128) {
+        double r[8];
+        int i;
+        for (int j = 0; j < 8; j++) r[j] = a[j];
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; j++) r[j] += a[i + j];
+        double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; i++) res += a[i];
+        return res;
+    }
+    int n2 = n / 2;
+    n2 -= n2 % 8;
+    return psum(a, n2) + psum(a + n2, n - n2);
+}
+
+/* np.max(a, initial=init): NaN propagates. */
+static double np_max(const double *a, int n, double init) {
+    double r = init;
+    for (int i = 0; i < n; i++) {
+        if (isnan(a[i])) return a[i];
+        if (a[i] > r) r = a[i];
+    }
+    return r;
+}
+
+/* _to_boundary: the largest alpha in (0, 1] with x + alpha sign dx >= (1 - tau) x; dx is read
+ * at idx (all of it when idx is NULL). */
+static double to_boundary(const double *x, const double *dx, const int *idx, double sign, int n,
+                          double tau) {
+    double m = INFINITY;
+    int any = 0;
+    for (int i = 0; i < n; i++) {
+        double d = sign * dx[idx ? idx[i] : i];
+        if (!(d < 0.0)) continue;
+        double a = -tau * x[i] / d;
+        if (!any || isnan(a) || a < m) m = a;
+        any = 1;
+        if (isnan(m)) break;
+    }
+    return any ? py_min(1.0, m) : 1.0;
+}
+
+/* Whether the solve is to stop: the poll said so, now or before (then no evaluator is called
+ * again: with Python's handlers, an exception is set). */
+static int poll(Run *r) {
+    if (!r->stopped && r->poll && r->poll() != 0) r->stopped = 1;
+    return r->stopped;
+}
+
+/* _values: f and g at w through the evaluator (timed); 1 when it failed or the solve stops. */
+static int values(Run *r, const double *w, double *f, double *g) {
+    if (poll(r)) return 1;
+    double t0 = cpu_now();
+    int rc = r->ev->values(r->ev->ctx, w, f, g);
+    r->eval_s += cpu_now() - t0;
+    return rc;
+}
+
+/* The gaps to the relaxed bounds, (w - lo)[has_l] and (hi - w)[has_u]. */
+static void gaps(const Run *r, const double *w, double *dl, double *du) {
+    const ipm_problem *p = r->p;
+    for (int i = 0; i < p->n_l; i++) dl[i] = w[p->idx_l[i]] - p->lo[p->idx_l[i]];
+    for (int i = 0; i < p->n_u; i++) du[i] = p->hi[p->idx_u[i]] - w[p->idx_u[i]];
+}
+
+/* residual: the rows' residuals, c_E and c_I + relax - s. */
+static void residual(const Run *r, const double *g, const double *s, double *out) {
+    const ipm_problem *p = r->p;
+    memcpy(out, g, sizeof(double) * (size_t)p->n_g);
+    for (int i = 0; i < p->n_in; i++) out[p->idx_in[i]] += p->row_relax - s[i];
+}
+
+/* _theta: the constraint violation (1-norm). */
+static double theta_of(Run *r, const double *g, const double *s) {
+    const ipm_problem *p = r->p;
+    for (int i = 0; i < p->n_eq; i++) r->tmp[i] = fabs(g[p->idx_eq[i]]);
+    double a = psum(r->tmp, p->n_eq);
+    for (int i = 0; i < p->n_in; i++) r->tmp[i] = fabs(g[p->idx_in[i]] + p->row_relax - s[i]);
+    return a + psum(r->tmp, p->n_in);
+}
+
+/* _phi: the barrier objective (inf outside the bounds). */
+static double phi_of(Run *r, double f, const double *w, const double *s, double mu) {
+    const ipm_problem *p = r->p;
+    double *dl = r->tmp, *du = r->tmp + p->n_l, *ls = r->tmp + p->n_l + p->n_u;
+    gaps(r, w, dl, du);
+    for (int i = 0; i < p->n_l; i++)
+        if (dl[i] <= 0.0) return INFINITY;
+    for (int i = 0; i < p->n_u; i++)
+        if (du[i] <= 0.0) return INFINITY;
+    for (int i = 0; i < p->n_in; i++)
+        if (s[i] <= 0.0) return INFINITY;
+    for (int i = 0; i < p->n_l; i++) dl[i] = log(dl[i]);
+    for (int i = 0; i < p->n_u; i++) du[i] = log(du[i]);
+    for (int i = 0; i < p->n_in; i++) ls[i] = log(s[i]);
+    return f - mu * (psum(dl, p->n_l) + psum(du, p->n_u) + psum(ls, p->n_in));
+}
+
+/* _errors: (E_mu, E_0), IPOPT's scaled optimality errors of the barrier problem and the NLP. */
+static void errors(Run *r, double mu, double *e_mu, double *e_0) {
+    const ipm_problem *p = r->p;
+    const ipm_constants *c = r->c;
+    double *dual = r->tmp, *prods = r->xi;
+    for (int i = 0; i < p->n_w; i++) dual[i] = r->grad_f[i] + r->jt_y[i];
+    for (int i = 0; i < p->n_l; i++) dual[p->idx_l[i]] -= r->zl[i];
+    for (int i = 0; i < p->n_u; i++) dual[p->idx_u[i]] += r->zu[i];
+    for (int i = 0; i < p->n_fix; i++) dual[p->idx_fix[i]] = 0.0;
+    for (int i = 0; i < p->n_w; i++) dual[i] = fabs(dual[i]);
+    double dual_max = np_max(dual, p->n_w, 0.0);
+    for (int i = 0; i < p->n_eq; i++) dual[i] = fabs(r->g[p->idx_eq[i]]);
+    double primal = np_max(dual, p->n_eq, 0.0);
+    for (int i = 0; i < p->n_in; i++)
+        dual[i] = fabs(r->g[p->idx_in[i]] + p->row_relax - r->s[i]);
+    primal = py_max(primal, np_max(dual, p->n_in, 0.0));
+    gaps(r, r->w, r->dl, r->du);
+    int n_z = p->n_l + p->n_u + p->n_in;
+    for (int i = 0; i < p->n_l; i++) prods[i] = r->dl[i] * r->zl[i];
+    for (int i = 0; i < p->n_u; i++) prods[p->n_l + i] = r->du[i] * r->zu[i];
+    for (int i = 0; i < p->n_in; i++) prods[p->n_l + p->n_u + i] = r->s[i] * r->v[i];
+    double z_sum = psum(r->zl, p->n_l) + psum(r->zu, p->n_u) + psum(r->v, p->n_in);
+    for (int i = 0; i < p->n_eq; i++) dual[i] = fabs(r->y[p->idx_eq[i]]);
+    double y_sum = psum(dual, p->n_eq);
+    int n_all = p->n_w + p->n_g;
+    double s_d = py_max(c->s_max, (y_sum + z_sum) / (n_all > 1 ? n_all : 1)) / c->s_max;
+    double s_c = py_max(c->s_max, z_sum / (n_z > 1 ? n_z : 1)) / c->s_max;
+    double dual_inf = dual_max / s_d;
+    for (int i = 0; i < n_z; i++) dual[i] = fabs(prods[i] - mu);
+    *e_mu = py_max(py_max(dual_inf, primal), np_max(dual, n_z, 0.0) / s_c);
+    for (int i = 0; i < n_z; i++) dual[i] = fabs(prods[i]);
+    double compl = np_max(dual, n_z, 0.0);
+    *e_0 = py_max(py_max(dual_inf, primal), compl / s_c);
+}
+
+/* _barrier (monotone): IPOPT's Fiacco-McCormick update while the barrier problem is solved. */
+static double barrier(Run *r, double mu, double e_mu) {
+    const ipm_constants *c = r->c;
+    double mu_min = r->o->tol * c->mu_min_factor, e_0;
+    while (mu > mu_min && e_mu <= c->kappa_eps * mu) {
+        mu = py_max(mu_min, py_min(c->kappa_mu * mu, pow(mu, c->theta_mu)));
+        errors(r, mu, &e_mu, &e_0);
+    }
+    return mu;
+}
+
+/* _kkt: the Riccati solve with IPOPT's inertia correction of delta_w; 0, 1 (NotPositiveDefinite
+ * beyond DELTA_W_MAX) or IPM_OUT_OF_MEMORY. */
+static int kkt(Run *r) {
+    const ipm_problem *p = r->p;
+    const ipm_constants *c = r->c;
+    double t0 = cpu_now(), delta = 0.0;
+    int rc = 0;
+    for (;;) {
+        r->n_kkt++;
+        int st = ric_solve(p->N, p->nx, p->nu, p->ne, p->ni, r->H, r->rhs, r->AB, r->b, r->CD,
+                           r->e, r->GI, r->sig_s, r->sig_w, delta, c->rank_rtol, c->rank_atol,
+                           r->z, r->pi, r->mu_rows);
+        if (st == 0) break;
+        if (st < 0) {
+            rc = IPM_OUT_OF_MEMORY;
+            break;
+        }
+        if (delta == 0.0)
+            delta = r->delta_last == 0.0 ? c->delta_w0
+                                         : py_max(c->delta_w_min, c->kappa_w_minus * r->delta_last);
+        else
+            delta *= r->delta_last == 0.0 ? c->kappa_w_plus_first : c->kappa_w_plus;
+        if (delta > c->delta_w_max) {
+            rc = 1;
+            break;
+        }
+    }
+    if (rc == 0 && delta > 0.0) r->delta_last = delta;
+    r->kkt_s += cpu_now() - t0;
+    return rc;
+}
+
+/* _step: the primal-dual step (dw, ds; with `full`, also dy, dzl, dzu, dv and grad_b) at the
+ * iterate; `res` is the rows' residuals (residual() at the iterate, or a second-order
+ * correction's). Sets fixed_step (the fixed variables' multipliers), as the Python does. */
+static int step(Run *r, double mu, const double *res, double *dw, double *ds, int full) {
+    const ipm_problem *p = r->p;
+    double *dl = r->dl, *du = r->du;
+    for (int i = 0; i < p->n_GI; i++) r->GI[i] = r->raw[p->gat_GI[i]];
+    gaps(r, r->w, dl, du);
+    memset(r->sig_w, 0, sizeof(double) * (size_t)p->n_w);
+    for (int i = 0; i < p->n_l; i++) r->sig_w[p->idx_l[i]] += r->zl[i] / dl[i];
+    for (int i = 0; i < p->n_u; i++) r->sig_w[p->idx_u[i]] += r->zu[i] / du[i];
+    for (int i = 0; i < p->n_in; i++) r->sig_s[i] = r->v[i] / r->s[i];
+    double *grad_b = r->grad_b;
+    memcpy(grad_b, r->grad_f, sizeof(double) * (size_t)p->n_w);
+    for (int i = 0; i < p->n_l; i++) grad_b[p->idx_l[i]] -= mu / dl[i];
+    for (int i = 0; i < p->n_u; i++) grad_b[p->idx_u[i]] += mu / du[i];
+    for (int i = 0; i < p->n_in; i++)
+        r->xi[i] = r->sig_s[i] * res[p->idx_in[i]] - mu / r->s[i];
+    /* rhs = grad_b + jac_i' xi, stage by stage (the rows in order, as scipy's CSC product). */
+    for (int k = 0; k <= p->N; k++) {
+        int nz = p->nx[k] + p->nu[k], ni = p->ni[k], w0 = r->w_off[k], i0 = r->i_off[k];
+        const double *G = r->GI + r->gi_off[k];
+        for (int col = 0; col < nz; col++) {
+            double t = 0.0;
+            for (int row = 0; row < ni; row++) t += G[row + (size_t)col * ni] * r->xi[i0 + row];
+            r->rhs[w0 + col] = grad_b[w0 + col] + t;
+        }
+    }
+    for (int i = 0; i < p->n_H; i++) r->H[i] = r->raw[p->gat_H[i]];
+    for (int i = 0; i < p->n_AB; i++) r->AB[i] = r->raw[p->gat_AB[i]];
+    for (int i = 0; i < p->n_CD; i++) r->CD[i] = r->raw[p->gat_CD[i]];
+    for (int i = 0; i < p->n_gap; i++) r->b[i] = -res[p->gap_rows[i]];
+    for (int i = 0; i < p->n_e; i++) r->e[i] = p->e_src[i] < p->n_g ? res[p->e_src[i]] : 0.0;
+    int rc = kkt(r);
+    if (rc != 0) return rc;
+    memcpy(dw, r->z, sizeof(double) * (size_t)p->n_w);
+    for (int i = 0; i < p->n_fix; i++) dw[p->idx_fix[i]] = 0.0;
+    for (int i = 0, j = 0; i < p->n_e; i++)
+        if (p->mu_row[i] < 0) r->fixed_step[j++] = r->mu_rows[i];
+    /* ds = jac_i dw + r_i, row by row (scipy's CSR product). */
+    for (int k = 0; k <= p->N; k++) {
+        int nz = p->nx[k] + p->nu[k], ni = p->ni[k], w0 = r->w_off[k], i0 = r->i_off[k];
+        const double *G = r->GI + r->gi_off[k];
+        for (int row = 0; row < ni; row++) {
+            double t = 0.0;
+            for (int col = 0; col < nz; col++) t += G[row + (size_t)col * ni] * dw[w0 + col];
+            ds[i0 + row] = t + res[p->idx_in[i0 + row]];
+        }
+    }
+    if (!full) return 0;
+    memset(r->dy, 0, sizeof(double) * (size_t)p->n_g);
+    for (int i = 0; i < p->n_gap; i++) r->dy[p->gap_rows[i]] = r->pi[i];
+    for (int i = 0; i < p->n_e; i++)
+        if (p->mu_row[i] >= 0) r->dy[p->mu_row[i]] = r->mu_rows[i];
+    for (int i = 0; i < p->n_g; i++) r->dy[i] -= r->y[i];
+    for (int i = 0; i < p->n_in; i++)
+        r->dv[i] = mu / r->s[i] - r->v[i] - r->sig_s[i] * ds[i];
+    for (int i = 0; i < p->n_l; i++)
+        r->dzl[i] = mu / dl[i] - r->zl[i] - (r->zl[i] / dl[i]) * dw[p->idx_l[i]];
+    for (int i = 0; i < p->n_u; i++)
+        r->dzu[i] = mu / du[i] - r->zu[i] + (r->zu[i] / du[i]) * dw[p->idx_u[i]];
+    return 0;
+}
+
+/* The largest primal step to the boundary of a step (dw, ds) at the iterate. */
+static double primal_to_boundary(Run *r, const double *dw, const double *ds, double tau) {
+    const ipm_problem *p = r->p;
+    gaps(r, r->w, r->dl, r->du);
+    double a = to_boundary(r->dl, dw, p->idx_l, 1.0, p->n_l, tau);
+    a = py_min(a, to_boundary(r->du, dw, p->idx_u, -1.0, p->n_u, tau));
+    return py_min(a, to_boundary(r->s, ds, NULL, 1.0, p->n_in, tau));
+}
+
+/* A trial point w + alpha dw, s + alpha ds with the fixed variables at their values. */
+static void trial(Run *r, double alpha, const double *dw, const double *ds) {
+    const ipm_problem *p = r->p;
+    for (int i = 0; i < p->n_w; i++) r->w_t[i] = r->w[i] + alpha * dw[i];
+    for (int i = 0; i < p->n_in; i++) r->s_t[i] = r->s[i] + alpha * ds[i];
+    for (int i = 0; i < p->n_fix; i++) r->w_t[p->idx_fix[i]] = p->fixed_value[i];
+}
+
+/* _acceptable: the filter's verdict on a trial point (1 accepted, 0 rejected); an accepted
+ * h-type step augments the filter. */
+static int acceptable(Run *r, double th, double ph, double alpha, double phi0, double dphi,
+                      double theta, double theta_max, double theta_min) {
+    const ipm_constants *c = r->c;
+    if (!(th <= theta_max && isfinite(ph))) return 0;
+    int switching =
+        dphi < 0.0 && alpha * pow(-dphi, c->s_phi) > c->delta_switch * pow(theta, c->s_theta);
+    int f_type = theta <= theta_min && switching;
+    int ok;
+    if (f_type)
+        ok = ph <= phi0 + c->eta_phi * alpha * dphi;
+    else
+        ok = th <= (1.0 - c->gamma_theta) * theta || ph <= phi0 - c->gamma_phi * theta;
+    if (!ok) return 0;
+    for (int i = 0; i < r->n_filt; i++)
+        if (!(th < r->filt[2 * i] || ph < r->filt[2 * i + 1])) return 0;
+    if (!f_type) {
+        if (r->n_filt == r->cap_filt) {
+            int cap = r->cap_filt ? 2 * r->cap_filt : 16;
+            double *grown = realloc(r->filt, sizeof(double) * 2 * (size_t)cap);
+            if (!grown) return 0; /* out of memory: reject (the line search then fails) */
+            r->filt = grown, r->cap_filt = cap;
+        }
+        r->filt[2 * r->n_filt] = (1.0 - c->gamma_theta) * theta;
+        r->filt[2 * r->n_filt + 1] = phi0 - c->gamma_phi * theta;
+        r->n_filt++;
+    }
+    return 1;
+}
+
+/* _second_order: IPOPT's second-order correction of a rejected full step (the trial point is in
+ * w_t, s_t, g_t); 1 with the accepted point in w_t, s_t and its step length in *a_out. */
+static int second_order(Run *r, double alpha, double phi0, double dphi, double theta, double mu,
+                        double theta_max, double theta_min, double *a_out) {
+    const ipm_problem *p = r->p;
+    const ipm_constants *c = r->c;
+    residual(r, r->g, r->s, r->res);
+    residual(r, r->g_t, r->s_t, r->tmp);
+    for (int i = 0; i < p->n_g; i++) r->res_c[i] = alpha * r->res[i] + r->tmp[i];
+    double theta_prev = theta_of(r, r->g_t, r->s_t);
+    for (int k = 0; k < c->soc_max; k++) {
+        if (step(r, mu, r->res_c, r->dw_c, r->ds_c, 0) != 0) return 0;
+        double a_soc = primal_to_boundary(r, r->dw_c, r->ds_c, r->tau);
+        trial(r, a_soc, r->dw_c, r->ds_c);
+        if (values(r, r->w_t, &r->f_t, r->g_t) != 0) return 0; /* a failed evaluation ends it */
+        double th = theta_of(r, r->g_t, r->s_t), ph = phi_of(r, r->f_t, r->w_t, r->s_t, mu);
+        if (acceptable(r, th, ph, alpha, phi0, dphi, theta, theta_max, theta_min)) {
+            *a_out = a_soc;
+            return 1;
+        }
+        if (th > c->soc_kappa * theta_prev) return 0;
+        theta_prev = th;
+        residual(r, r->g_t, r->s_t, r->tmp);
+        for (int i = 0; i < p->n_g; i++) r->res_c[i] = a_soc * r->res_c[i] + r->tmp[i];
+    }
+    return 0;
+}
+
+/* _line_search: the filter line search; 1 with the accepted point in w_t, s_t and its step
+ * length in *alpha_out, 0 below the smallest step. */
+static int line_search(Run *r, double a_max, double mu, double phi0, double dphi, double theta,
+                       double theta_max, double theta_min, double *alpha_out) {
+    const ipm_constants *c = r->c;
+    double a_min;
+    if (dphi < 0.0) {
+        double m = py_min(c->gamma_theta, c->gamma_phi * theta / -dphi);
+        m = py_min(m, c->delta_switch * pow(theta, c->s_theta) / pow(-dphi, c->s_phi));
+        a_min = c->gamma_alpha * m;
+    } else {
+        a_min = c->gamma_alpha * c->gamma_theta;
+    }
+    double alpha = a_max;
+    int first = 1;
+    while (alpha >= a_min) {
+        trial(r, alpha, r->dw, r->ds);
+        if (values(r, r->w_t, &r->f_t, r->g_t) == 0) {
+            double th = theta_of(r, r->g_t, r->s_t), ph = phi_of(r, r->f_t, r->w_t, r->s_t, mu);
+            if (acceptable(r, th, ph, alpha, phi0, dphi, theta, theta_max, theta_min)) {
+                *alpha_out = alpha;
+                return 1;
+            }
+            if (first && th >= theta &&
+                second_order(r, alpha, phi0, dphi, theta, mu, theta_max, theta_min, alpha_out))
+                return 1;
+        }
+        first = 0;
+        alpha *= c->backtrack;
+    }
+    return 0;
+}
+
+/* _safeguard: each bound multiplier within KAPPA_SIGMA of mu / slack (np.clip). */
+static void clip_to(double *z, const double *gap, int n, double mu, double ks) {
+    for (int i = 0; i < n; i++)
+        z[i] = np_minimum(np_maximum(z[i], mu / (ks * gap[i])), ks * mu / gap[i]);
+}
+
+static void safeguard(Run *r, double mu) {
+    const ipm_problem *p = r->p;
+    gaps(r, r->w, r->dl, r->du);
+    clip_to(r->zl, r->dl, p->n_l, mu, r->c->kappa_sigma);
+    clip_to(r->zu, r->du, p->n_u, mu, r->c->kappa_sigma);
+    clip_to(r->v, r->s, p->n_in, mu, r->c->kappa_sigma);
+}
+
+/* _start: the start point, pushed inside the bounds, and its multipliers. On entry w holds x0;
+ * leaves the start's values in f_t, g_t. */
+static int start(Run *r) {
+    const ipm_problem *p = r->p;
+    const ipm_options *o = r->o;
+    double *w = r->w;
+    for (int i = 0; i < p->n_l; i++) {
+        int j = p->idx_l[i];
+        double span = r->is_u[j] ? p->hi[j] - p->lo[j] : INFINITY;
+        double push =
+            np_minimum(o->bound_push * np_maximum(1.0, fabs(p->lo[j])), o->bound_frac * span);
+        w[j] = np_maximum(w[j], p->lo[j] + push);
+    }
+    for (int i = 0; i < p->n_u; i++) {
+        int j = p->idx_u[i];
+        double span = r->is_l[j] ? p->hi[j] - p->lo[j] : INFINITY;
+        double push =
+            np_minimum(o->bound_push * np_maximum(1.0, fabs(p->hi[j])), o->bound_frac * span);
+        w[j] = np_minimum(w[j], p->hi[j] - push);
+    }
+    for (int i = 0; i < p->n_fix; i++) w[p->idx_fix[i]] = p->fixed_value[i];
+    if (values(r, w, &r->f_t, r->g_t) != 0) return IPM_INVALID_NUMBER;
+    for (int i = 0; i < p->n_in; i++)
+        r->s[i] = np_maximum(r->g_t[p->idx_in[i]] + p->row_relax, o->bound_push);
+    double mu = o->mu_init;
+    gaps(r, w, r->dl, r->du);
+    for (int i = 0; i < p->n_l; i++) r->zl[i] = o->warm ? mu / r->dl[i] : 1.0;
+    for (int i = 0; i < p->n_u; i++) r->zu[i] = o->warm ? mu / r->du[i] : 1.0;
+    for (int i = 0; i < p->n_in; i++) r->v[i] = o->warm ? mu / r->s[i] : 1.0;
+    memset(r->y, 0, sizeof(double) * (size_t)p->n_g);
+    return 0;
+}
+
+/* The iteration after the start (_Run.solve's loop); returns the status. */
+static int iterate(Run *r, double cpu0, int *it_out) {
+    const ipm_problem *p = r->p;
+    const ipm_options *o = r->o;
+    const ipm_constants *c = r->c;
+    double mu = o->mu_init;
+    /* The start's values are the iterate's (ipm.py evaluates them twice). */
+    double theta0 = theta_of(r, r->g_t, r->s);
+    double theta_max = c->theta_max_factor * py_max(1.0, theta0);
+    double theta_min = c->theta_min_factor * py_max(1.0, theta0);
+    int status = IPM_MAX_ITER, it = 0;
+    for (;;) {
+        if (poll(r)) break;
+        memcpy(r->lam, r->y, sizeof(double) * (size_t)p->n_g);
+        for (int i = 0; i < p->n_in; i++) r->lam[p->idx_in[i]] = -r->v[i];
+        if (poll(r)) break;
+        double t0 = cpu_now();
+        int rc = r->ev->derivatives(r->ev->ctx, r->w, r->lam, &r->f, r->g, r->grad_f, r->jt_y,
+                                    r->raw);
+        r->eval_s += cpu_now() - t0;
+        if (rc != 0) {
+            status = IPM_INVALID_NUMBER;
+            break;
+        }
+        r->raw[p->n_raw - 2] = 0.0, r->raw[p->n_raw - 1] = 1.0;
+        double e_mu, e_0;
+        errors(r, mu, &e_mu, &e_0);
+        if (o->print_level) {
+            printf("%4d f %.10e E0 %.2e mu %.1e delta %.1e\n", it, r->f, e_0, mu, r->delta_last);
+            fflush(stdout);
+        }
+        if (e_0 <= o->tol) {
+            status = IPM_SUCCEEDED;
+            break;
+        }
+        double mu_new = barrier(r, mu, e_mu);
+        if (mu_new != mu) mu = mu_new, r->n_filt = 0;
+        if (it >= o->max_iter) break;
+        if (cpu_now() - cpu0 > o->max_cpu_s) {
+            status = IPM_MAX_CPU;
+            break;
+        }
+        residual(r, r->g, r->s, r->res);
+        rc = step(r, mu, r->res, r->dw, r->ds, 1);
+        if (rc != 0) {
+            status = rc == 1 ? IPM_STEP_FAILED : IPM_OUT_OF_MEMORY;
+            break;
+        }
+        double tau = py_max(c->tau_min, 1.0 - mu);
+        double a_max = primal_to_boundary(r, r->dw, r->ds, tau);
+        double a_z = to_boundary(r->zl, r->dzl, NULL, 1.0, p->n_l, tau);
+        a_z = py_min(a_z, to_boundary(r->zu, r->dzu, NULL, 1.0, p->n_u, tau));
+        a_z = py_min(a_z, to_boundary(r->v, r->dv, NULL, 1.0, p->n_in, tau));
+        r->tau = tau;
+        double phi0 = phi_of(r, r->f, r->w, r->s, mu);
+        double gdw = 0.0;
+        for (int i = 0; i < p->n_w; i++) gdw += r->grad_b[i] * r->dw[i];
+        for (int i = 0; i < p->n_in; i++) r->tmp[i] = r->ds[i] / r->s[i];
+        double dphi = gdw - mu * psum(r->tmp, p->n_in);
+        double theta = theta_of(r, r->g, r->s);
+        double alpha;
+        if (!line_search(r, a_max, mu, phi0, dphi, theta, theta_max, theta_min, &alpha)) {
+            status = IPM_RESTORATION_FAILED;
+            break;
+        }
+        memcpy(r->w, r->w_t, sizeof(double) * (size_t)p->n_w);
+        memcpy(r->s, r->s_t, sizeof(double) * (size_t)p->n_in);
+        for (int i = 0; i < p->n_g; i++) r->y[i] += alpha * r->dy[i];
+        for (int i = 0; i < p->n_l; i++) r->zl[i] += a_z * r->dzl[i];
+        for (int i = 0; i < p->n_u; i++) r->zu[i] += a_z * r->dzu[i];
+        for (int i = 0; i < p->n_in; i++) r->v[i] += a_z * r->dv[i];
+        for (int i = 0; i < p->n_fix; i++)
+            r->fixed_mult[i] += alpha * (r->fixed_step[i] - r->fixed_mult[i]);
+        safeguard(r, mu);
+        it++;
+    }
+    *it_out = it;
+    return status;
+}
+
+/* Point the run's scratch arrays into `base` (NULL: only count); returns the doubles needed. */
+static size_t carve(Run *r, double *base) {
+    const ipm_problem *p = r->p;
+    size_t nw = (size_t)p->n_w, ng = (size_t)p->n_g, ni = (size_t)p->n_in;
+    size_t nl = (size_t)p->n_l, nu = (size_t)p->n_u, ngap = (size_t)p->n_gap, ne = (size_t)p->n_e;
+    size_t nmax = nw + ng + ni + nl + nu + 1, at = 0;
+#define TAKE(ptr, n) (ptr = base ? base + at : NULL, at += (n))
+    TAKE(r->g, ng), TAKE(r->grad_f, nw), TAKE(r->jt_y, nw), TAKE(r->raw, (size_t)p->n_raw);
+    TAKE(r->w_t, nw), TAKE(r->g_t, ng), TAKE(r->s_t, ni);
+    TAKE(r->dw, nw), TAKE(r->ds, ni), TAKE(r->dy, ng), TAKE(r->dzl, nl), TAKE(r->dzu, nu);
+    TAKE(r->dv, ni), TAKE(r->grad_b, nw), TAKE(r->dw_c, nw), TAKE(r->ds_c, ni);
+    TAKE(r->fixed_step, (size_t)p->n_fix), TAKE(r->res, ng), TAKE(r->res_c, ng);
+    TAKE(r->tmp, nmax), TAKE(r->xi, nmax), TAKE(r->lam, ng), TAKE(r->dl, nl), TAKE(r->du, nu);
+    TAKE(r->H, (size_t)p->n_H), TAKE(r->rhs, nw), TAKE(r->AB, (size_t)p->n_AB), TAKE(r->b, ngap);
+    TAKE(r->CD, (size_t)p->n_CD), TAKE(r->e, ne), TAKE(r->GI, (size_t)p->n_GI);
+    TAKE(r->sig_s, ni), TAKE(r->sig_w, nw), TAKE(r->z, nw), TAKE(r->pi, ngap);
+    TAKE(r->mu_rows, ne);
+#undef TAKE
+    return at;
+}
+
+/* Allocate the run's scratch (carve) and its index helpers; 0 when out of memory. */
+static int run_alloc(Run *r, void **mem) {
+    const ipm_problem *p = r->p;
+    size_t nw = (size_t)p->n_w;
+    double *m = calloc(carve(r, NULL) + 1, sizeof(double));
+    int *offs = malloc(sizeof(int) * 3 * ((size_t)p->N + 2));
+    unsigned char *masks = calloc(2 * nw + 2, 1);
+    if (!m || !offs || !masks) {
+        free(m), free(offs), free(masks);
+        return 0;
+    }
+    mem[0] = m, mem[1] = offs, mem[2] = masks;
+    carve(r, m);
+    r->w_off = offs, r->i_off = offs + p->N + 2, r->gi_off = offs + 2 * (p->N + 2);
+    r->w_off[0] = r->i_off[0] = r->gi_off[0] = 0;
+    for (int k = 0; k <= p->N; k++) {
+        r->w_off[k + 1] = r->w_off[k] + p->nx[k] + p->nu[k];
+        r->i_off[k + 1] = r->i_off[k] + p->ni[k];
+        r->gi_off[k + 1] = r->gi_off[k] + p->ni[k] * (p->nx[k] + p->nu[k]);
+    }
+    r->is_l = masks, r->is_u = masks + nw + 1;
+    for (int i = 0; i < p->n_l; i++) r->is_l[p->idx_l[i]] = 1;
+    for (int i = 0; i < p->n_u; i++) r->is_u[p->idx_u[i]] = 1;
+    return 1;
+}
+
+/* One solve (ipm._Run.solve). In: x0 in w (n_w). Out: the last iterate in w, s (n_in), y (n_g),
+ * zl (n_l), zu (n_u), v (n_in), the fixed variables' multipliers (n_fix), and *res. */
+int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c,
+              const ric_evaluator *ev, int (*poll)(void), double *w, double *s,
+              double *y, double *zl, double *zu, double *v, double *fixed_mult, ipm_result *res) {
+    double cpu0 = cpu_now();
+    Run run;
+    memset(&run, 0, sizeof run);
+    Run *r = &run;
+    r->p = p, r->o = o, r->c = c, r->ev = ev, r->poll = poll;
+    r->w = w, r->s = s, r->y = y, r->zl = zl, r->zu = zu, r->v = v, r->fixed_mult = fixed_mult;
+    r->f = NAN;
+    memset(fixed_mult, 0, sizeof(double) * (size_t)p->n_fix);
+    void *mem[3] = {NULL, NULL, NULL};
+    int it = 0, status;
+    if (!run_alloc(r, mem)) {
+        status = IPM_OUT_OF_MEMORY;
+    } else {
+        r->raw[p->n_raw - 1] = 1.0;
+        status = start(r);
+        if (status == 0) status = iterate(r, cpu0, &it);
+    }
+    if (r->stopped) status = IPM_STOPPED;
+    res->f = r->f, res->kkt_s = r->kkt_s, res->eval_s = r->eval_s;
+    res->iter_count = it, res->status = status, res->n_kkt = r->n_kkt;
+    res->cpu_s = cpu_now() - cpu0;
+    free(mem[0]), free(mem[1]), free(mem[2]), free(r->filt);
+    return status;
+}

@@ -1,0 +1,216 @@
+"""The interior point's iteration in C (optimize/ipm_loop.c) against the Python reference (ipm._Run).
+
+Each solve the Python loop runs in the pipeline is recorded (solver, arguments, result) and run
+again with ``IPMOptions.loop == "c"`` on the same arguments: the same iteration count and return
+status, and the same iterate. The C does the Python's operations in the same order (numpy's
+pairwise sums too), so the results are expected bit-identical; the tolerance only allows the
+barrier objective's slope, a BLAS dot product in Python, to round differently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+from test_fatrop import CASES, NODES
+from test_plan import SEED
+
+import optimize
+from optimize import ipm, ipm_c, riccati_nlp
+from starship_mj import interrupts
+from starship_mj.errors import Interrupted
+
+# Relative to the largest entry of each result: the same operations in the same order but one
+# dot product (measured: 0, bit-identical, on all five cases).
+SAME_LOOP_REL_TOL = 1e-12
+# The seed's mesh at fewer nodes: a quick problem for the limit and fault tests.
+QUICK_NODES = 40
+# When the interrupt test's SIGINT comes (s), and how much slower its evaluations are made (s).
+INTERRUPT_AFTER_S = 0.05
+SLOW_EVAL_S = 0.02
+
+_ORIGINAL_CALL = ipm.RiccatiSolver.__call__
+
+
+def _record(monkeypatch: pytest.MonkeyPatch, scenario: Any, nodes: int) -> list[tuple]:
+    """The Python loop's solves of one same-mesh pipeline: (solver, arguments, result, stats)."""
+    calls: list[tuple] = []
+
+    def recording(self: ipm.RiccatiSolver, **kw: Any) -> dict:
+        out = _ORIGINAL_CALL(self, **kw)
+        calls.append((self, kw, out, self.stats()))
+        return out
+
+    monkeypatch.setattr(ipm.RiccatiSolver, "__call__", recording)
+    sol = optimize.solve(
+        scenario, nodes=nodes, refine=False, solver="riccati", fatrop_fallback=False
+    )
+    monkeypatch.setattr(ipm.RiccatiSolver, "__call__", _ORIGINAL_CALL)
+    assert sol.success and calls and all(st["loop"] == "python" for *_, st in calls)
+    return calls
+
+
+def _in_c(solver: ipm.RiccatiSolver, **changes: Any) -> ipm.RiccatiSolver:
+    return ipm.RiccatiSolver(
+        solver.blocks, dataclasses.replace(solver.options, loop="c", **changes)
+    )
+
+
+def _assert_same(out_c: dict, out_py: dict) -> None:
+    assert out_c["f"] == pytest.approx(out_py["f"], rel=SAME_LOOP_REL_TOL, abs=0.0)
+    for name in ("x", "lam_g", "lam_x"):
+        a, b = np.asarray(out_c[name], float).ravel(), np.asarray(out_py[name], float).ravel()
+        scale = max(float(np.max(np.abs(b))), 1e-300)
+        assert float(np.max(np.abs(a - b))) <= SAME_LOOP_REL_TOL * scale, name
+
+
+@pytest.mark.parametrize("name", list(CASES), ids=str)
+def test_c_loop_equals_the_python_loop_on_the_same_mesh(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for solver, kw, out, stats in _record(monkeypatch, CASES[name], NODES):
+        c = _in_c(solver)
+        out_c = c(**kw)
+        stats_c = c.stats()
+        assert stats_c["loop"] == "c"
+        assert stats_c["iter_count"] == stats["iter_count"]
+        assert stats_c["return_status"] == stats["return_status"] == "Solve_Succeeded"
+        _assert_same(out_c, out)
+
+
+@pytest.fixture(scope="module")
+def quick_call() -> tuple:
+    """One recorded Python-loop solve of the seed at QUICK_NODES: (solver, arguments)."""
+    with pytest.MonkeyPatch.context() as mp:
+        solver, kw, _, _ = _record(mp, SEED, QUICK_NODES)[0]
+    return solver, kw
+
+
+@pytest.mark.parametrize(
+    ("limits", "status"),
+    [
+        ({"max_iter": 5}, "Maximum_Iterations_Exceeded"),
+        ({"max_cpu_s": 0.0}, "Maximum_CpuTime_Exceeded"),
+    ],
+    ids=["max_iter", "cpu"],
+)
+def test_limits_end_both_loops_alike(quick_call: tuple, limits: dict, status: str) -> None:
+    solver, kw = quick_call
+    py = ipm.RiccatiSolver(solver.blocks, dataclasses.replace(solver.options, **limits))
+    c = _in_c(solver, **limits)
+    out_py, out_c = py(**kw), c(**kw)
+    assert c.stats()["return_status"] == py.stats()["return_status"] == status
+    assert c.stats()["iter_count"] == py.stats()["iter_count"] == limits.get("max_iter", 0)
+    _assert_same(out_c, out_py)
+
+
+class _FailingEvaluator(ipm_c.PythonEvaluator):
+    """The reference evaluator whose ``fail_at``-th values call (0: the start) returns nonzero."""
+
+    def __init__(self, blocks: Any, par: np.ndarray, fail_at: int) -> None:
+        super().__init__(blocks, par)
+        self.calls, self.fail_at = 0, fail_at
+
+    def _values(self, ctx: Any, w: int, f: int, g: int) -> int:
+        self.calls += 1
+        if self.calls - 1 == self.fail_at:
+            return 1  # a failure without an exception (as a C evaluator's)
+        return super()._values(ctx, w, f, g)
+
+
+def test_a_failed_evaluation_is_a_rejected_trial_point(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The first trial point of the first iteration fails in C; in Python the same evaluation
+    returns NaN rows (which the filter rejects, with no second-order correction): the same
+    iterations and result, and not those of the run without the failure."""
+    solver, kw = quick_call
+    plain = solver(**kw)
+    fail_at = 1  # C: 0 is the start; Python evaluates the start twice
+    monkeypatch.setattr(
+        ipm_c, "evaluator", lambda blocks, par: _FailingEvaluator(blocks, par, fail_at)
+    )
+    c = _in_c(solver)
+    out_c = c(**kw)
+    values, count = solver.blocks.values, [0]
+
+    def nan_once(w: np.ndarray, par: np.ndarray) -> Any:
+        ev = values(w, par)
+        count[0] += 1
+        if count[0] - 1 == fail_at + 1:
+            ev.g = np.full_like(ev.g, np.nan)
+        return ev
+
+    monkeypatch.setattr(solver.blocks, "values", nan_once)
+    py = ipm.RiccatiSolver(solver.blocks, solver.options)
+    out_py = py(**kw)
+    assert c.stats()["return_status"] == py.stats()["return_status"] == "Solve_Succeeded"
+    assert c.stats()["iter_count"] == py.stats()["iter_count"]
+    _assert_same(out_c, out_py)
+    assert not np.array_equal(out_c["x"], plain["x"])  # the failure changed the path
+
+
+def test_a_failed_start_evaluation_ends_the_solve(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    solver, kw = quick_call
+    monkeypatch.setattr(ipm_c, "evaluator", lambda blocks, par: _FailingEvaluator(blocks, par, 0))
+    c = _in_c(solver)
+    c(**kw)
+    assert c.stats()["return_status"] == "Invalid_Number_Detected"
+    assert c.stats()["iter_count"] == 0
+
+
+class _SlowEvaluator(ipm_c.PythonEvaluator):
+    """The reference evaluator, each derivatives call SLOW_EVAL_S longer (a signal then lands
+    inside a callback)."""
+
+    def derivatives(self, *addresses: int) -> None:
+        time.sleep(SLOW_EVAL_S)
+        super().derivatives(*addresses)
+
+
+def test_sigint_inside_an_evaluation_ends_the_c_loop_as_an_interrupt(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGINT a moment into a C-loop solve whose evaluations are slow: the handler's
+    Interrupted, raised inside the evaluator's callback, ends the solve and is raised from it."""
+    solver, kw = quick_call
+    monkeypatch.setattr(ipm_c, "evaluator", _SlowEvaluator)
+    c = _in_c(solver)
+    timer = threading.Timer(INTERRUPT_AFTER_S, os.kill, (os.getpid(), signal.SIGINT))
+    t0 = time.perf_counter()
+    with interrupts.handled():
+        timer.start()
+        try:
+            with pytest.raises(Interrupted):
+                c(**kw)
+        finally:
+            timer.cancel()
+        assert interrupts.received() == signal.SIGINT
+    # It stopped at the interrupted evaluation, not after the solve's ~20 of them.
+    assert time.perf_counter() - t0 < INTERRUPT_AFTER_S + 5 * SLOW_EVAL_S
+
+
+def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> None:
+    """The adaptive barrier is the Python loop's only: with it, loop="c" runs Python."""
+    solver, kw = quick_call
+    c = _in_c(solver, mu_strategy="adaptive")
+    c(**kw)
+    assert c.stats()["loop"] == "python"
+    with pytest.raises(ValueError, match="loop must be"):
+        ipm.IPMOptions(loop="fortran")
+
+
+def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
+    """What the content hash covers: stage_eval.h, riccati_kkt.c's ric_solve and the loop."""
+    text = ipm_c.source()
+    assert "typedef struct ric_evaluator" in text and "int ric_solve(" in text
+    assert "int ipm_solve(" in text and ipm_c.INCLUDE not in text
+    assert riccati_nlp.IPM_LOOP in ("python", "c")
