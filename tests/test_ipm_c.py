@@ -183,6 +183,7 @@ def test_sigint_inside_an_evaluation_ends_the_c_loop_as_an_interrupt(
     Interrupted, raised inside the evaluator's callback, ends the solve and is raised from it."""
     solver, kw = quick_call
     monkeypatch.setattr(ipm_c, "evaluator", _SlowEvaluator)
+    monkeypatch.setattr(interrupts, "_received", None)  # restored: later solves' check() passes
     c = _in_c(solver)
     timer = threading.Timer(INTERRUPT_AFTER_S, os.kill, (os.getpid(), signal.SIGINT))
     t0 = time.perf_counter()
