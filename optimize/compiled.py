@@ -48,16 +48,11 @@ def compiled_library(functions: list[Any], cflags: Sequence[str] = CFLAGS) -> Pa
     return build(str(generator.dump()), name, cache_dir(), link=("-lm",), cflags=cflags)
 
 
-def compiled_together(functions: list[Any]) -> list[Any]:
-    """``functions`` as compiled externals of one library (:func:`compiled_library`).
-
-    Raises :class:`~starship_mj.errors.EnvironmentFailure` (exit 6) without a working C
-    compiler.
-    """
+def externals(library: Path, functions: list[Any]) -> list[Any]:
+    """``functions`` as ``casadi.external`` s of their :func:`compiled_library` ``library``."""
     import casadi as ca
 
-    library = str(compiled_library(functions))
-    return [ca.external(function.name(), library) for function in functions]
+    return [ca.external(function.name(), str(library)) for function in functions]
 
 
 def compiled_nlpsol(

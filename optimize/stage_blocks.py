@@ -16,7 +16,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from optimize.compiled import compiled_together
+from optimize.compiled import compiled_library, externals
 from optimize.riccati import StageShape
 from optimize.transcription import PARAM_NAMES
 
@@ -47,8 +47,10 @@ class _Group:
         self.nz = nz = n_x + int(fun.size1_in(1))
         values, derivs = _stage_derivatives(fun, d, n_x)
         self.functions = (values, derivs)  # one stage's, unmapped (the C evaluator's)
-        if in_c:
-            values, derivs = compiled_together([values, derivs])
+        # Their compiled library (the C evaluator's too), when in C.
+        self.library = compiled_library([values, derivs]) if in_c else None
+        if self.library is not None:
+            values, derivs = externals(self.library, [values, derivs])
         values, derivs = values.map(c), derivs.map(c)
         self.n_path = n_path = int(values.size1_out(1))
         o, r0 = blocks.offset[self.stages], blocks.row0[self.stages]
@@ -160,7 +162,7 @@ class StageBlocks:
     eq
         (n_g,) bool: which rows are equalities (the rest are ``>= 0`` rows).
     in_c
-        Compile the stage functions to C (:func:`optimize.compiled.compiled_together`).
+        Compile the stage functions to C (:func:`optimize.compiled.compiled_library`).
     """
 
     def __init__(
@@ -245,13 +247,22 @@ class StageBlocks:
             "H": _nonzero_index(derivs.sparsity_out(2)),
         }
         self._end_counts = {n: int(np.sum(m >= 0)) for n, m in self._end_nonzero.items()}
-        if in_c:
-            values, derivs = compiled_together([values, derivs])
+        self.end_library = compiled_library([values, derivs]) if in_c else None
+        if self.end_library is not None:
+            values, derivs = externals(self.end_library, [values, derivs])
         self.x_end, self.fixed_end = np.zeros(n_x), np.zeros(len(PARAM_NAMES))
         self.lam_end, self.path_end = np.zeros(self.n_end), np.zeros(self.n_end)
         self.jt_end = np.zeros(n_x)
         self._end_values = _Bound(values, [self.x_end, self.fixed_end], [self.path_end])
         self._end_derivs_fun = derivs
+
+    def c_evaluator(self, par: np.ndarray) -> Any:
+        """The C evaluator of these blocks bound to ``par``
+        (:class:`optimize.stage_eval.CEvaluator`: the compiled stage functions called from C,
+        compiled on first use; what the interior point's C loop evaluates through)."""
+        from optimize.stage_eval import CEvaluator  # noqa: PLC0415 -- it builds on this module
+
+        return CEvaluator(self, par)
 
     def _block(self, k: int, name: str, rows: np.ndarray) -> np.ndarray:
         """(nz_k, len(rows)): index in ``raw`` of the entries (row, col) of stage ``k``'s output

@@ -13,6 +13,7 @@ from Python (the tests). docs/optimize.md, "The stage evaluations in C".
 from __future__ import annotations
 
 import ctypes
+import weakref
 from collections.abc import Sequence
 from functools import cache
 from pathlib import Path
@@ -91,55 +92,86 @@ def _ptr(array: np.ndarray, kind: Any) -> Any:
     return array.ctypes.data_as(ctypes.POINTER(kind))
 
 
-class CEvaluator:
-    """The C evaluator of one :class:`StageBlocks` structure.
+class _Libraries:
+    """The stage functions' libraries of one structure, loaded, and what ``ceval_new`` takes
+    of them (entry points, groups, work sizes): made once per blocks and flags."""
 
-    ``cflags``: the stage functions' compiler flags (:func:`optimize.compiled.compiled_library`;
-    the default is StageBlocks(in_c=True)'s). Raises
-    :class:`~starship_mj.errors.EnvironmentFailure` (exit 6) without a C compiler.
-    """
-
-    def __init__(self, blocks: StageBlocks, cflags: Sequence[str] = CFLAGS) -> None:
-        self.blocks = blocks
-        lib = _library()
+    def __init__(self, blocks: StageBlocks, cflags: Sequence[str]) -> None:
         functions = [grp.functions for grp in blocks.groups] + [blocks.end_functions]
-        # The same libraries as StageBlocks(in_c=True)'s externals: the same generated code.
-        self._libs = [ctypes.CDLL(str(compiled_library(list(f), cflags))) for f in functions]
+        made = [grp.library for grp in blocks.groups] + [blocks.end_library]
+        if tuple(cflags) != tuple(CFLAGS) or None in made:  # the same text: the same library
+            made = [compiled_library(list(f), cflags) for f in functions]
+        self.libs = [ctypes.CDLL(str(path)) for path in made]
         entry = [
             tuple(ctypes.cast(getattr(so, fun.name()), ctypes.c_void_p).value for fun in f)
-            for so, f in zip(self._libs, functions, strict=True)
+            for so, f in zip(self.libs, functions, strict=True)
         ]
-        self._stages = [np.ascontiguousarray(grp.stages, dtype=np.int32) for grp in blocks.groups]
-        groups = (_Group * len(blocks.groups))()
+        self.end_entry = entry[-1]
+        self.stages = [np.ascontiguousarray(grp.stages, dtype=np.int32) for grp in blocks.groups]
+        self.groups = (_Group * len(blocks.groups))()
         for i, grp in enumerate(blocks.groups):
             per_stage = [grp.counts[n] // grp.stages.size for n in ("AB", "J", "H")]
-            groups[i] = _Group(
+            self.groups[i] = _Group(
                 entry[i][0],
                 entry[i][1],
                 int(grp.stages.size),
-                _ptr(self._stages[i], ctypes.c_int),
+                _ptr(self.stages[i], ctypes.c_int),
                 (ctypes.c_longlong * 3)(*[grp.at[n] for n in ("AB", "J", "H")]),
                 (ctypes.c_longlong * 3)(*per_stage),
                 int(grp.nz),
             )
         every = [fun for f in functions for fun in f]
-        sizes = _longs([max(int(getattr(f, s)()) for f in every) for s in _WORK])
-        offset, row0 = _longs(blocks.offset), _longs(blocks.row0)
-        end_at = _longs([blocks.end_at["J"], blocks.end_at["H"]])
+        self.sizes = _longs([max(int(getattr(f, s)()) for f in every) for s in _WORK])
+        self.offset, self.row0 = _longs(blocks.offset), _longs(blocks.row0)
+        self.end_at = _longs([blocks.end_at["J"], blocks.end_at["H"]])
+
+
+# Per StageBlocks (while it lives) and flag set.
+_LIBRARIES: weakref.WeakKeyDictionary[StageBlocks, dict[tuple[str, ...], _Libraries]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _libraries(blocks: StageBlocks, cflags: Sequence[str]) -> _Libraries:
+    per_flags = _LIBRARIES.setdefault(blocks, {})
+    key = tuple(cflags)
+    if key not in per_flags:
+        per_flags[key] = _Libraries(blocks, cflags)
+    return per_flags[key]
+
+
+class CEvaluator:
+    """The C evaluator of one :class:`StageBlocks` structure, bound to ``par`` where given
+    (else call :meth:`bind` before evaluating). One per concurrent solve: it keeps scratch.
+
+    ``cflags``: the stage functions' compiler flags (:func:`optimize.compiled.compiled_library`;
+    the default is StageBlocks(in_c=True)'s, whose libraries it then shares). Raises
+    :class:`~starship_mj.errors.EnvironmentFailure` (exit 6) without a C compiler.
+    """
+
+    def __init__(
+        self, blocks: StageBlocks, par: np.ndarray | None = None, cflags: Sequence[str] = CFLAGS
+    ) -> None:
+        self.blocks = blocks
+        #: An exception an evaluation met (never: the C reports failures by its return value);
+        #: the C loop's evaluator protocol (optimize.ipm_c).
+        self.pending: BaseException | None = None
+        lib = _library()
+        self._libs = libs = _libraries(blocks, cflags)
         longs = ctypes.c_longlong
         self._ctx = lib.ceval_new(
             blocks.n_x,
             len(PARAM_NAMES),
             len(blocks.sizes),
-            _ptr(offset, longs),
-            _ptr(row0, longs),
+            _ptr(libs.offset, longs),
+            _ptr(libs.row0, longs),
             len(blocks.groups),
-            groups,
-            entry[-1][0],
-            entry[-1][1],
-            _ptr(end_at, longs),
+            libs.groups,
+            libs.end_entry[0],
+            libs.end_entry[1],
+            _ptr(libs.end_at, longs),
             int(blocks.raw.size),
-            _ptr(sizes, longs),
+            _ptr(libs.sizes, longs),
         )
         if not self._ctx:
             raise MemoryError("the stage evaluator's buffers")
@@ -147,6 +179,8 @@ class CEvaluator:
         #: ``ric_evaluator *`` (an int) for an interior point in C; valid while this lives.
         self.address = int(lib.ceval_evaluator(self._ctx))
         self._ev = RicEvaluator.from_address(self.address)
+        if par is not None:
+            self.bind(par)
 
     def bind(self, par: np.ndarray) -> None:
         """Bind the problem's parameters (fixed parameters, then the segment lengths)."""

@@ -88,9 +88,9 @@ def _rebuilt(blocks: StageBlocks) -> tuple[dict[int, Any], Any, list[int], int, 
 def test_the_evaluator_address_is_a_ric_evaluator(monkeypatch) -> None:
     """What a C caller gets: a ric_evaluator whose functions are the evaluator's."""
     blocks, points = _captured(monkeypatch, ALL_CASE, 30, in_c=False)
-    ev = CEvaluator(blocks)
     w, par, lam = points[-1]
-    ev.bind(par)
+    ev = blocks.c_evaluator(par)  # what the interior point's C loop takes
+    assert isinstance(ev, CEvaluator) and ev.pending is None
     c_ev = RicEvaluator.from_address(ev.address)
     f, g = np.zeros(1), np.zeros(blocks.n_g)
     ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
