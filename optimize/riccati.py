@@ -8,12 +8,15 @@ and the barrier terms (bound diagonals, inequality rows ``G_k`` with weights). I
 in the number of stages; the derivation is in ``docs/optimize.md`` ("A solver of our own").
 
 The C source is built once through :func:`starship_mj.cbuild.build` (content-hashed, cached in
-the solvers' folder :func:`optimize.compiled.cache_dir`, atomic).
+the solvers' folder :func:`optimize.compiled.cache_dir`, atomic). Each thread keeps one C
+workspace per stage shape (``ric_ws_create``), reused by every solve of that shape.
 """
 
 from __future__ import annotations
 
 import ctypes
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -30,6 +33,11 @@ SOURCE = Path(__file__).with_name("riccati_kkt.c")
 # and is passed back to the previous stage.
 RANK_RTOL = 1e-11
 RANK_ATOL = 1e-13
+# Workspaces kept per thread (one per stage shape; an interior point uses one or two shapes).
+WORKSPACES_KEPT = 4
+# ric_ws_solve's return codes beside 0 and a stage's k + 1.
+_OUT_OF_MEMORY = -1
+_NON_FINITE = -2
 
 
 class NotPositiveDefinite(ArithmeticError):
@@ -38,6 +46,13 @@ class NotPositiveDefinite(ArithmeticError):
     def __init__(self, stage: int) -> None:
         super().__init__(f"reduced Hessian of stage {stage} is not positive definite")
         self.stage = stage
+
+
+class NonFiniteKKT(ArithmeticError):
+    """The KKT blocks, or the step solved from them, hold a NaN or an infinity."""
+
+    def __init__(self) -> None:
+        super().__init__("the KKT system has a NaN or an infinity in its blocks or its solution")
 
 
 @dataclass(frozen=True)
@@ -57,6 +72,10 @@ class StageShape:
     def of(cls, nx: Any, nu: Any, ne: Any, ni: Any) -> StageShape:
         as_int = lambda v: np.ascontiguousarray(v, dtype=np.int32)  # noqa: E731
         return cls(as_int(nx), as_int(nu), as_int(ne), as_int(ni))
+
+    def key(self) -> bytes:
+        """The sizes as bytes (a workspace's key)."""
+        return b"".join(v.tobytes() for v in (self.nx, self.nu, self.ne, self.ni))
 
     @property
     def n_stages(self) -> int:
@@ -88,7 +107,50 @@ def _library() -> Any:
     vp = ctypes.c_void_p  # array addresses (int32 for the sizes, float64 for the rest)
     lib.ric_solve.restype = ctypes.c_int
     lib.ric_solve.argtypes = [ctypes.c_int, *[vp] * 13, *[ctypes.c_double] * 3, vp, vp, vp]
+    lib.ric_ws_create.restype = vp
+    lib.ric_ws_create.argtypes = [ctypes.c_int, vp, vp, vp, vp]
+    lib.ric_ws_free.restype = None
+    lib.ric_ws_free.argtypes = [vp]
+    lib.ric_ws_solve.restype = ctypes.c_int
+    lib.ric_ws_solve.argtypes = [vp, *[vp] * 9, *[ctypes.c_double] * 3, vp, vp, vp]
     return lib
+
+
+class _Workspace:
+    """A C workspace for one stage shape, freed with this object."""
+
+    def __init__(self, shape: StageShape) -> None:
+        self.lib = _library()
+        self.shape = shape  # holds the size arrays the C side copied from
+        address = self.lib.ric_ws_create(
+            shape.n_stages - 1, *[getattr(shape, n).ctypes.data for n in ("nx", "nu", "ne", "ni")]
+        )
+        if not address:
+            raise MemoryError("the Riccati solve could not allocate its workspace")
+        self.address = address
+
+    def __del__(self) -> None:
+        address, self.address = getattr(self, "address", None), None
+        if address:
+            self.lib.ric_ws_free(address)
+
+
+_local = threading.local()
+
+
+def _workspace(shape: StageShape) -> _Workspace:
+    """This thread's workspace for ``shape`` (the most recently used :data:`WORKSPACES_KEPT`)."""
+    kept: OrderedDict[bytes, _Workspace] | None = getattr(_local, "workspaces", None)
+    if kept is None:
+        kept = _local.workspaces = OrderedDict()
+    key = shape.key()
+    ws = kept.get(key)
+    if ws is None:
+        ws = kept[key] = _Workspace(shape)
+        while len(kept) > WORKSPACES_KEPT:
+            kept.popitem(last=False)
+    kept.move_to_end(key)
+    return ws
 
 
 def solve_kkt(
@@ -101,7 +163,8 @@ def solve_kkt(
 
     ``blocks``: flat float64 arrays ``H, g, AB, b, CD, e, GI, sig, diag`` of the lengths
     :meth:`StageShape.sizes` gives (``diag`` as ``g``); ``delta`` is added to every Hessian
-    diagonal. Raises :class:`NotPositiveDefinite` on a wrong inertia.
+    diagonal. Raises :class:`NotPositiveDefinite` on a wrong inertia, :class:`NonFiniteKKT`
+    when the blocks or the step hold a NaN or an infinity.
     """
     sizes = shape.sizes()
     arrays = {}
@@ -125,9 +188,9 @@ def _call(
     pi: np.ndarray,
     mu: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    status = _library().ric_solve(
-        shape.n_stages - 1,
-        *[getattr(shape, n).ctypes.data for n in ("nx", "nu", "ne", "ni")],
+    ws = _workspace(shape)
+    status = ws.lib.ric_ws_solve(
+        ws.address,
         *[arrays[n].ctypes.data for n in ("H", "g", "AB", "b", "CD", "e", "GI", "sig", "diag")],
         delta,
         RANK_RTOL,
@@ -136,8 +199,10 @@ def _call(
         pi.ctypes.data,
         mu.ctypes.data,
     )
-    if status == -1:
+    if status == _OUT_OF_MEMORY:
         raise MemoryError("the Riccati solve could not allocate its workspace")
+    if status == _NON_FINITE:
+        raise NonFiniteKKT()
     if status > 0:
         raise NotPositiveDefinite(status - 1)
     return z, pi, mu

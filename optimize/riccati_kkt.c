@@ -18,7 +18,19 @@
  * raises delta, as IPOPT does on a wrong inertia). x_0 is solved by the same step as a stage with
  * no state. Forward: x, u, then the multipliers stage by stage.
  *
- * All matrices column-major. Built by optimize/riccati.py through starship_mj/cbuild.py.
+ * The reduced Hessian is formed without the stage's dense Hessian of the cost-to-go: with T the
+ * map from the reduced coordinates r = [x; u_N; 1] to z, it is T' (Hb T) + (M T)' P (M T) for
+ * M = [A B], so Hb's zeros (the stage Lagrangian's Hessian is ~90 % zeros on the seed) are
+ * skipped and the dynamics enter through the nx x nx matrix P only. Small products run over
+ * contiguous rows of length nt = nx + nu_N + 1 (row-major scratch), which the compiler
+ * vectorises.
+ *
+ * Entry points: ric_solve (one call: workspace made and freed inside) and the workspace API
+ * ric_ws_create / ric_ws_solve / ric_ws_free (a workspace sized once per stage shape, reused by
+ * every solve of that shape; not to be shared by two threads at once).
+ *
+ * All matrices column-major (the scratch noted row-major). Built by optimize/riccati.py through
+ * starship_mj/cbuild.py.
  */
 #if defined(__GNUC__) && !defined(__clang__)
 /* Vectorised loops do the same IEEE operations per element (no fast-math, no contraction). */
@@ -29,31 +41,39 @@
 #include <string.h>
 
 #define AT(M, ld, i, j) ((M)[(size_t)(i) + (size_t)(j) * (size_t)(ld)])
+#define RIC_NONFINITE (-2) /* a NaN or infinity in the blocks or the solution */
 
 /* What the backward pass keeps of one stage (or of the virtual stage of x_0). */
 typedef struct {
-    int nx, nu, m, rank, nr;      /* state, control, stacked rows, their rank, rows passed back */
-    double *Ht;                   /* (nz x nz) Hb + [A B]' P [A B] */
-    double *gt;                   /* (nz) */
-    double *W;                    /* (m x (nz + 1)) the stacked rows' LU factors (in place) */
-    int *perm, *cperm;            /* (m) stack row of each pivot row, (nu) u of each column */
-    double *Kt, *kt;              /* u = Kt x + kt */
-    double *P, *p;                /* cost-to-go of x_k */
-    double *G, *h;                /* (nr x nx), (nr): rows passed back */
-    double *mem, *pool;           /* the stage's arena, and where its free part starts */
+    int nx, nu, m, rank, nr;  /* state, control, stacked rows, their rank, rows passed back */
+    int cap;                  /* rows W, perm and G have room for */
+    double *W;                /* (m x (nz + 1), row-major) the stacked rows [D | C | e], then
+                                 their LU in the D part */
+    int *perm, *cperm, *zpos; /* (m) stack row of each pivot row, (nu) u of each column,
+                                 (nz) position of each z in the order [x, u_B, u_N] */
+    double *K;                /* (row-major nu x (nx + 1)) u = K [x; 1] */
+    double *P, *p;            /* cost-to-go of x_k */
+    double *G, *h;            /* (nr x nx), (nr): rows passed back */
 } Stage;
 
-static void *take(double **pool, size_t count) {
-    void *at = *pool;
-    *pool += count;
-    return at;
-}
+/* Scratch shared by the stages (sized for the largest), and the stage shapes. */
+typedef struct ric_ws {
+    int N;
+    int *nx, *nu, *ne, *ni; /* N + 1 each */
+    size_t *oH, *og, *oAB, *ob, *oCD, *oe, *oGI, *osig; /* offsets of stage k's blocks */
+    Stage *st;                                           /* st[0]: x_0's, st[k + 1]: stage k */
+    double *X, *Y, *Hr, *MT, *PMT, *S, *V, *Hb, *dd, *vec;
+    int *tpos;    /* (nz) the reduced coordinate of each z position, or -1 for u_B */
+    double *ybuf; /* 3 x ystride: the forward pass's multiplier vectors */
+    int ystride;  /* >= the most stacked rows of a stage, + 1 */
+} ric_ws;
 
-/* In-place lower Cholesky of S (n x n); 0 when not positive definite. */
+/* In-place lower Cholesky of S (n x n); 1, 0 when not positive definite, -1 on a NaN. */
 static int cholesky(int n, double *S) {
     for (int j = 0; j < n; j++) {
         double d = AT(S, n, j, j);
         for (int l = 0; l < j; l++) d -= AT(S, n, j, l) * AT(S, n, j, l);
+        if (d != d) return -1;
         if (!(d > 0.0)) return 0;
         d = sqrt(d);
         AT(S, n, j, j) = d;
@@ -66,404 +86,561 @@ static int cholesky(int n, double *S) {
     return 1;
 }
 
-/* X (n x c) <- S^-1 X with S = L L' from cholesky(). */
+/* y[0..n) += a x[0..n) */
+static inline void axpy(int n, double a, const double *restrict x, double *restrict y) {
+    for (int i = 0; i < n; i++) y[i] += a * x[i];
+}
+
+/* X (row-major n x c) <- S^-1 X with S = L L' from cholesky(): a row at a time, so each entry
+ * sees the operations of a column-by-column substitution in the same order. */
 static void chol_solve(int n, const double *L, int c, double *X) {
-    for (int col = 0; col < c; col++) {
-        double *x = X + (size_t)col * (size_t)n;
-        for (int i = 0; i < n; i++) {
-            double s = x[i];
-            for (int l = 0; l < i; l++) s -= AT(L, n, i, l) * x[l];
-            x[i] = s / AT(L, n, i, i);
-        }
-        for (int i = n - 1; i >= 0; i--) {
-            double s = x[i];
-            for (int l = i + 1; l < n; l++) s -= AT(L, n, l, i) * x[l];
-            x[i] = s / AT(L, n, i, i);
-        }
+    for (int i = 0; i < n; i++) {
+        double *xi = X + (size_t)i * c;
+        for (int l = 0; l < i; l++) axpy(c, -AT(L, n, i, l), X + (size_t)l * c, xi);
+        for (int t = 0; t < c; t++) xi[t] /= AT(L, n, i, i);
+    }
+    for (int i = n - 1; i >= 0; i--) {
+        double *xi = X + (size_t)i * c;
+        for (int l = i + 1; l < n; l++) axpy(c, -AT(L, n, l, i), X + (size_t)l * c, xi);
+        for (int t = 0; t < c; t++) xi[t] /= AT(L, n, i, i);
     }
 }
 
-/* The backward step of one stage. In: Ht, gt and the stacked rows W = [C | D | e] (m x (nz + 1),
- * column-major, kept: its LU factors serve the multipliers). Gaussian elimination on D, row by
- * row with column pivoting (each row's largest remaining u entry; a row whose largest is below
- * rtol times D's largest entry, or atol, is set aside) splits the rows: `rank` pivot rows fix the
- * basic controls u_B = KB x + kB + M u_N,
- * the others (D part eliminated) are passed back as G x + h = 0. The reduced quadratic in (x, u_N)
- * then gives u_N = L x + l (Cholesky of its u_N block). Out: u = Kt x + kt, P, p, G, h; 0, or -1
- * when the reduced Hessian is not positive definite. */
-static int stage_backward(Stage *st, double *W, double **pool, double rtol, double atol) {
-    int nx = st->nx, nu = st->nu, m = st->m, nz = nx + nu;
-    double *Ht = st->Ht, *gt = st->gt;
+/* Room for m stacked rows in a stage (grows only for dependent rows beyond the usual count). */
+static int stage_reserve(Stage *s, int m) {
+    if (m <= s->cap) return 1;
+    size_t nz = (size_t)(s->nx + s->nu), cap = (size_t)m;
+    double *W = realloc(s->W, sizeof(double) * (cap * (nz + 1) + cap * ((size_t)s->nx + 1)));
+    int *perm = realloc(s->perm, sizeof(int) * (cap + (size_t)s->nu + nz));
+    if (W) s->W = W;
+    if (perm) s->perm = perm;
+    if (!W || !perm) return 0;
+    s->cperm = s->perm + cap;
+    s->zpos = s->cperm + s->nu;
+    s->G = s->W + cap * (nz + 1);
+    s->h = s->G + cap * (size_t)s->nx;
+    s->cap = m;
+    return 1;
+}
+
+static int stage_init(Stage *s, int nx, int nu, int cap) {
+    s->nx = nx, s->nu = nu, s->cap = 0;
+    s->W = NULL, s->perm = NULL;
+    size_t n = (size_t)nu * ((size_t)nx + 1) + (size_t)nx * ((size_t)nx + 1);
+    s->K = malloc(sizeof(double) * (n + 1));
+    if (!s->K) return 0;
+    s->P = s->K + (size_t)nu * ((size_t)nx + 1);
+    s->p = s->P + (size_t)nx * nx;
+    return stage_reserve(s, cap > 0 ? cap : 1);
+}
+
+void ric_ws_free(ric_ws *ws) {
+    if (!ws) return;
+    if (ws->st)
+        for (int k = 0; k <= ws->N + 1; k++) free(ws->st[k].W), free(ws->st[k].perm), free(ws->st[k].K);
+    free(ws->st), free(ws->nx), free(ws->oH), free(ws->X), free(ws->tpos), free(ws->ybuf);
+    free(ws);
+}
+
+/* A workspace for the stage shape (nx, nu, ne, ni: N + 1 entries each); NULL when out of memory
+ * or for a negative size. */
+ric_ws *ric_ws_create(int N, const int *nx, const int *nu, const int *ne, const int *ni) {
+    if (N < 0) return NULL;
+    ric_ws *ws = calloc(1, sizeof(ric_ws));
+    if (!ws) return NULL;
+    size_t n1 = (size_t)N + 1;
+    ws->N = N;
+    ws->nx = malloc(sizeof(int) * 4 * n1);
+    ws->oH = malloc(sizeof(size_t) * 8 * (n1 + 1));
+    ws->st = calloc(n1 + 1, sizeof(Stage));
+    if (!ws->nx || !ws->oH || !ws->st) goto fail;
+    ws->nu = ws->nx + n1, ws->ne = ws->nu + n1, ws->ni = ws->ne + n1;
+    memcpy(ws->nx, nx, sizeof(int) * n1), memcpy(ws->nu, nu, sizeof(int) * n1);
+    memcpy(ws->ne, ne, sizeof(int) * n1), memcpy(ws->ni, ni, sizeof(int) * n1);
+    size_t *o = ws->oH;
+    ws->og = o + (n1 + 1), ws->oAB = o + 2 * (n1 + 1), ws->ob = o + 3 * (n1 + 1);
+    ws->oCD = o + 4 * (n1 + 1), ws->oe = o + 5 * (n1 + 1), ws->oGI = o + 6 * (n1 + 1);
+    ws->osig = o + 7 * (n1 + 1);
+    ws->oH[0] = ws->og[0] = ws->oAB[0] = ws->ob[0] = ws->oCD[0] = ws->oe[0] = ws->oGI[0] = ws->osig[0] = 0;
+    int nzmax = 1;
+    for (int j = 0; j <= N; j++) {
+        if (nx[j] < 0 || nu[j] < 0 || ne[j] < 0 || ni[j] < 0) goto fail;
+        size_t nzj = (size_t)(nx[j] + nu[j]), nxn = j < N ? (size_t)nx[j + 1] : 0;
+        ws->oH[j + 1] = ws->oH[j] + nzj * nzj, ws->og[j + 1] = ws->og[j] + nzj;
+        ws->oAB[j + 1] = ws->oAB[j] + nxn * nzj, ws->ob[j + 1] = ws->ob[j] + nxn;
+        ws->oCD[j + 1] = ws->oCD[j] + (size_t)ne[j] * nzj, ws->oe[j + 1] = ws->oe[j] + (size_t)ne[j];
+        ws->oGI[j + 1] = ws->oGI[j] + (size_t)ni[j] * nzj, ws->osig[j + 1] = ws->osig[j] + (size_t)ni[j];
+        nzmax = (int)nzj > nzmax ? (int)nzj : nzmax;
+        if (!stage_init(&ws->st[j + 1], nx[j], nu[j], ne[j] + (int)nxn)) goto fail;
+    }
+    if (!stage_init(&ws->st[0], 0, nx[0], nx[0])) goto fail;
+    /* Scratch: X (nu x nt), Y (nz x nt), Hr (nt x nt), MT, PMT (nx x nt), S (nu x nu),
+     * V (nu x nt), Hb (nz x nz), dd and vec (nz); nt <= nz + 1. */
+    size_t nz = (size_t)nzmax, nt = nz + 1;
+    size_t count = nz * nt * 2 + nt * nt + 2 * nz * nt + nz * nz + nz * nt + nz * nz + 2 * nt;
+    ws->X = malloc(sizeof(double) * count);
+    ws->tpos = malloc(sizeof(int) * nt);
+    if (!ws->X || !ws->tpos) goto fail;
+    ws->Y = ws->X + nz * nt, ws->Hr = ws->Y + nz * nt, ws->MT = ws->Hr + nt * nt;
+    ws->PMT = ws->MT + nz * nt, ws->S = ws->PMT + nz * nt, ws->V = ws->S + nz * nz;
+    ws->Hb = ws->V + nz * nt, ws->dd = ws->Hb + nz * nz, ws->vec = ws->dd + nt;
+    return ws;
+fail:
+    ric_ws_free(ws);
+    return NULL;
+}
+
+/* Gaussian elimination of the stacked rows W (row-major m x (nz + 1): [D | C | e]) on their
+ * u part D, row by row with column pivoting (each row's largest remaining u entry; a row whose
+ * largest is below rtol times D's largest entry, or atol, is set aside to the end). Rows with a
+ * zero in the pivot column are skipped (the collocation rows are ~half zeros). Sets rank, perm,
+ * cperm; 0, or RIC_NONFINITE when D holds a NaN or an infinity. */
+static int eliminate(Stage *st, double rtol, double atol) {
+    int nx = st->nx, nu = st->nu, m = st->m, nz = nx + nu, ld = nz + 1;
+    double *W = st->W;
     int *rp = st->perm, *cp = st->cperm;
     for (int i = 0; i < m; i++) rp[i] = i;
     for (int j = 0; j < nu; j++) cp[j] = j;
-    /* Row by row: row k's largest u entry (from column k on) is its pivot; a row whose largest
-     * entry is below the rank test is dependent in u and goes to the end (passed back). */
-    int rank = 0, end = m;
     double first = 0.0; /* the rank test is relative to D's largest entry */
-    for (int j = 0; j < nu; j++)
-        for (int i = 0; i < m; i++) first = fmax(first, fabs(AT(W, m, i, nx + j)));
+    for (int i = 0; i < m; i++) {
+        const double *wi = W + (size_t)i * ld;
+        for (int j = 0; j < nu; j++) {
+            double a = fabs(wi[j]);
+            first = a > first ? a : first;
+            if (a != a) return RIC_NONFINITE;
+        }
+    }
+    if (!(first <= 1.79e308)) return RIC_NONFINITE;
+    int rank = 0, end = m;
     for (int k = 0; k < nu && k < end;) {
-        int ip = k, jp = k;
+        double *wk = W + (size_t)k * ld;
+        int jp = k;
         double best = -1.0;
         for (int j = k; j < nu; j++) {
-            double a = fabs(AT(W, m, k, nx + j));
+            double a = fabs(wk[j]);
             if (a > best) best = a, jp = j;
         }
         if (best <= rtol * first || best <= atol) {
             end--; /* swap row k with the last undecided row and look again */
-            ip = end;
-            for (int c = 0; c <= nz; c++) {
-                double t = AT(W, m, k, c);
-                AT(W, m, k, c) = AT(W, m, ip, c);
-                AT(W, m, ip, c) = t;
+            double *we = W + (size_t)end * ld;
+            for (int c = 0; c < ld; c++) {
+                double t = wk[c];
+                wk[c] = we[c], we[c] = t;
             }
             int t = rp[k];
-            rp[k] = rp[ip], rp[ip] = t;
+            rp[k] = rp[end], rp[end] = t;
             continue;
         }
         if (jp != k) {
             for (int i = 0; i < m; i++) {
-                double t = AT(W, m, i, nx + k);
-                AT(W, m, i, nx + k) = AT(W, m, i, nx + jp);
-                AT(W, m, i, nx + jp) = t;
+                double *wi = W + (size_t)i * ld, t = wi[k];
+                wi[k] = wi[jp], wi[jp] = t;
             }
             int t = cp[k];
             cp[k] = cp[jp], cp[jp] = t;
         }
-        double piv = AT(W, m, k, nx + k);
-        for (int i = k + 1; i < m; i++) AT(W, m, i, nx + k) /= piv;
-        for (int c = 0; c <= nz; c++) {
-            if (c >= nx && c <= nx + k) continue;
-            double wk = AT(W, m, k, c);
-            if (wk == 0.0) continue;
-            for (int i = k + 1; i < m; i++) AT(W, m, i, c) -= AT(W, m, i, nx + k) * wk;
+        double piv = wk[k];
+        for (int i = k + 1; i < m; i++) {
+            double *wi = W + (size_t)i * ld;
+            if (wi[k] == 0.0) continue;
+            double l = wi[k] / piv;
+            wi[k] = l;
+            axpy(nz - k, -l, wk + k + 1, wi + k + 1);
         }
         rank++;
         k++;
     }
     st->rank = rank;
-    int nv = nu - rank, nt = nx + nv + 1; /* reduced coordinates: x, u_N, affine */
-    /* Rows passed back. */
-    st->nr = m - rank;
-    st->G = take(pool, (size_t)st->nr * nx);
-    st->h = take(pool, (size_t)st->nr);
-    for (int i = rank; i < m; i++) {
-        for (int c = 0; c < nx; c++) AT(st->G, st->nr, i - rank, c) = AT(W, m, i, c);
-        st->h[i - rank] = AT(W, m, i, nz);
+    return 0;
+}
+
+/* The stage's reduced coordinates r = [x; u_N; 1] (nt): X = -U11^-1 [C1 | U12 | e1] (row-major
+ * rank x nt) gives u_B = X r; tpos maps each z position [x, u_B, u_N] to its coordinate (-1 for
+ * u_B), zpos each z to its position. */
+static void reduced_map(const Stage *st, ric_ws *ws, int nt) {
+    int nx = st->nx, nu = st->nu, rank = st->rank, nv = nu - rank, nz = nx + nu, ld = nz + 1;
+    double *X = ws->X;
+    for (int i = 0; i < rank; i++) {
+        const double *wi = st->W + (size_t)i * ld;
+        double *xi = X + (size_t)i * nt;
+        for (int t = 0; t < nx; t++) xi[t] = -wi[nu + t];
+        for (int t = 0; t < nv; t++) xi[nx + t] = -wi[rank + t];
+        xi[nt - 1] = -wi[nz];
     }
-    /* X = -U11^-1 [C1 | U12 | e1] (rank x nt): u_B = X [x; u_N; 1] (column-oriented). */
-    double *X = take(pool, (size_t)rank * nt);
-    for (int t = 0; t < nt; t++) {
-        int c = t < nx ? t : (t < nx + nv ? nx + rank + (t - nx) : nz);
-        double *xc = X + (size_t)t * rank;
-        for (int i = 0; i < rank; i++) xc[i] = -AT(W, m, i, c);
-        for (int i = rank - 1; i >= 0; i--) {
-            const double *ui = W + (size_t)(nx + i) * m;
-            double xi = xc[i] / ui[i];
-            xc[i] = xi;
-            for (int r = 0; r < i; r++) xc[r] -= ui[r] * xi;
+    for (int i = rank - 1; i >= 0; i--) { /* back substitution, a row of X at a time */
+        const double *wi = st->W + (size_t)i * ld;
+        double *xi = X + (size_t)i * nt;
+        for (int r = i + 1; r < rank; r++)
+            if (wi[r] != 0.0) axpy(nt, -wi[r], X + (size_t)r * nt, xi);
+        double d = wi[i];
+        for (int t = 0; t < nt; t++) xi[t] /= d;
+    }
+    int *zp = st->zpos, *tp = ws->tpos;
+    for (int i = 0; i < nx; i++) zp[i] = i, tp[i] = i;
+    for (int j = 0; j < nu; j++) zp[nx + st->cperm[j]] = nx + j;
+    for (int j = 0; j < rank; j++) tp[nx + j] = -1;
+    for (int j = 0; j < nv; j++) tp[nx + rank + j] = nx + j;
+}
+
+/* Y (row-major nz x nt, rows in position order) = Hb T + [0 | g], T = dz/dr; Hb = H + diag(dd)
+ * (H dense nz x nz, its zeros skipped). */
+static void hessian_times_map(const Stage *st, ric_ws *ws, const double *H, const double *g, int nt) {
+    int nx = st->nx, nz = nx + st->nu;
+    const int *zp = st->zpos, *tp = ws->tpos;
+    double *Y = ws->Y;
+    const double *X = ws->X, *dd = ws->dd;
+    memset(Y, 0, sizeof(double) * (size_t)nz * nt);
+    for (int j = 0; j < nz; j++) {
+        const double *hj = H + (size_t)j * nz;
+        int pj = zp[j], tj = tp[pj];
+        if (tj >= 0) {
+            for (int i = 0; i < nz; i++)
+                if (hj[i] != 0.0) Y[(size_t)zp[i] * nt + tj] += hj[i];
+            Y[(size_t)pj * nt + tj] += dd[j];
+        } else {
+            const double *xj = X + (size_t)(pj - nx) * nt;
+            for (int i = 0; i < nz; i++)
+                if (hj[i] != 0.0) axpy(nt, hj[i], xj, Y + (size_t)zp[i] * nt);
+            axpy(nt, dd[j], xj, Y + (size_t)pj * nt);
         }
+        Y[(size_t)pj * nt + nt - 1] += g[j];
     }
-    /* Hp, gp: Ht and gt in the order [x, u_B, u_N]. */
-    double *Hp = take(pool, (size_t)nz * nz), *gp = take(pool, (size_t)nz);
-    int *zp = st->cperm + nu; /* z index of each permuted position */
-    for (int i = 0; i < nx; i++) zp[i] = i;
-    for (int j = 0; j < nu; j++) zp[nx + j] = nx + cp[j];
-    for (int c = 0; c < nz; c++) {
-        const double *hc = Ht + (size_t)zp[c] * nz;
-        double *pc = Hp + (size_t)c * nz;
-        for (int r = 0; r < nz; r++) pc[r] = hc[zp[r]];
+}
+
+/* Hr (row-major nt x nt) = T' Y, the stage cost in the reduced coordinates (its last column the
+ * linear term). */
+static void reduce_stage_cost(const Stage *st, ric_ws *ws, int nt) {
+    int nx = st->nx, rank = st->rank, nz = nx + st->nu;
+    double *Hr = ws->Hr;
+    const double *X = ws->X, *Y = ws->Y;
+    const int *tp = ws->tpos;
+    memset(Hr, 0, sizeof(double) * (size_t)nt * nt);
+    for (int q = 0; q < nz; q++)
+        if (tp[q] >= 0) axpy(nt, 1.0, Y + (size_t)q * nt, Hr + (size_t)tp[q] * nt);
+    for (int l = 0; l < rank; l++) {
+        const double *xl = X + (size_t)l * nt, *yl = Y + (size_t)(nx + l) * nt;
+        for (int a = 0; a < nt - 1; a++)
+            if (xl[a] != 0.0) axpy(nt, xl[a], yl, Hr + (size_t)a * nt);
     }
-    for (int r = 0; r < nz; r++) gp[r] = gt[zp[r]];
-    /* Y = Hp T + [0 .. 0 | gp] (nz x nt), T = d[x; u_B; u_N] / d[x; u_N; 1]; Hr = T' Y. */
-    double *Y = take(pool, (size_t)nz * nt);
-    for (int t = 0; t < nt; t++) {
-        double *yc = Y + (size_t)t * nz;
-        int src = t < nx ? t : nx + rank + (t - nx);
-        memcpy(yc, t < nt - 1 ? Hp + (size_t)src * nz : gp, sizeof(double) * (size_t)nz);
-        const double *xc = X + (size_t)t * rank;
-        for (int l = 0; l < rank; l++) {
-            double f = xc[l];
-            const double *hc = Hp + (size_t)(nx + l) * nz;
-            for (int r = 0; r < nz; r++) yc[r] += hc[r] * f;
-        }
+}
+
+/* Hr += (M T + [0 | b])' (P (M T + [0 | b]) + [0 | p]): the cost-to-go of x_{k+1} = M z + b. */
+static void reduce_cost_to_go(const Stage *st, ric_ws *ws, const double *M, const double *b, int nxn,
+                              const double *P, const double *p, int nt) {
+    int nx = st->nx, nz = nx + st->nu;
+    const int *zp = st->zpos, *tp = ws->tpos;
+    double *MT = ws->MT, *PMT = ws->PMT, *Hr = ws->Hr;
+    const double *X = ws->X;
+    memset(MT, 0, sizeof(double) * (size_t)nxn * nt);
+    for (int r = 0; r < nxn; r++) MT[(size_t)r * nt + nt - 1] = b[r];
+    for (int j = 0; j < nz; j++) {
+        const double *mj = M + (size_t)j * nxn;
+        int pj = zp[j], tj = tp[pj];
+        if (tj >= 0)
+            for (int r = 0; r < nxn; r++) MT[(size_t)r * nt + tj] += mj[r];
+        else
+            for (int r = 0; r < nxn; r++)
+                if (mj[r] != 0.0) axpy(nt, mj[r], X + (size_t)(pj - nx) * nt, MT + (size_t)r * nt);
     }
-    double *Hr = take(pool, (size_t)nt * nt);
-    for (int t = 0; t < nt; t++) {
-        const double *yc = Y + (size_t)t * nz, *yb = yc + nx;
-        for (int a = 0; a < nt - 1; a++) {
-            const double *xa = X + (size_t)a * rank;
-            double sum = yc[a < nx ? a : nx + rank + (a - nx)];
-            for (int l = 0; l < rank; l++) sum += xa[l] * yb[l];
-            AT(Hr, nt, a, t) = sum;
-        }
+    for (int r = 0; r < nxn; r++) {
+        double *pr = PMT + (size_t)r * nt;
+        memset(pr, 0, sizeof(double) * (size_t)nt);
+        for (int s = 0; s < nxn; s++) axpy(nt, AT(P, nxn, r, s), MT + (size_t)s * nt, pr);
+        pr[nt - 1] += p[r];
     }
-    /* u_N = Lx x + l with S = Hr[uN, uN], [Lx | l] = -S^-1 Hr[uN, x | 1]. */
-    double *S = take(pool, (size_t)nv * nv);
-    double *V = take(pool, (size_t)nv * (nx + 1));
+    for (int r = 0; r < nxn; r++) {
+        const double *mr = MT + (size_t)r * nt, *pr = PMT + (size_t)r * nt;
+        for (int a = 0; a < nt - 1; a++)
+            if (mr[a] != 0.0) axpy(nt, mr[a], pr, Hr + (size_t)a * nt);
+    }
+}
+
+/* From Hr: u_N = V [x; 1] (row-major nu_N x (nx + 1); Cholesky of Hr's u_N block S), P, p
+ * (the Schur complement) and the closed loop u = K [x; 1] in the original u order. 0, -1 when S
+ * is not positive definite, RIC_NONFINITE on a NaN. */
+static int close_loop(Stage *st, ric_ws *ws, int nt) {
+    int nx = st->nx, nu = st->nu, rank = st->rank, nv = nu - rank, nc = nx + 1;
+    const double *Hr = ws->Hr, *X = ws->X;
+    double *S = ws->S, *V = ws->V, *row = ws->vec;
+    const int *cp = st->cperm;
+#define HR(a, t) Hr[(size_t)(a) * nt + (t)]
     for (int c = 0; c < nv; c++)
-        for (int r = 0; r < nv; r++) AT(S, nv, r, c) = 0.5 * (AT(Hr, nt, nx + r, nx + c) + AT(Hr, nt, nx + c, nx + r));
-    if (nv > 0 && !cholesky(nv, S)) return -1;
-    for (int c = 0; c <= nx; c++) {
-        int tc = c < nx ? c : nt - 1;
-        for (int r = 0; r < nv; r++) AT(V, nv, r, c) = -AT(Hr, nt, nx + r, tc);
+        for (int r = 0; r < nv; r++) AT(S, nv, r, c) = 0.5 * (HR(nx + r, nx + c) + HR(nx + c, nx + r));
+    if (nv > 0) {
+        int ok = cholesky(nv, S);
+        if (ok != 1) return ok < 0 ? RIC_NONFINITE : -1;
     }
-    if (nv > 0) chol_solve(nv, S, nx + 1, V);
-    /* P = Hxx + Hx,uN Lx (symmetrised), p = hx + Hx,uN l. */
-    for (int c = 0; c <= nx; c++) {
-        int tc = c < nx ? c : nt - 1;
-        for (int r = 0; r < nx; r++) {
-            double sum = AT(Hr, nt, r, tc);
-            for (int l = 0; l < nv; l++) sum += AT(Hr, nt, r, nx + l) * AT(V, nv, l, c);
-            if (c < nx)
-                AT(st->P, nx, r, c) = sum;
-            else
-                st->p[r] = sum;
-        }
+    for (int r = 0; r < nv; r++) {
+        double *vr = V + (size_t)r * nc;
+        for (int c = 0; c < nx; c++) vr[c] = -HR(nx + r, c);
+        vr[nx] = -HR(nx + r, nt - 1);
     }
+    if (nv > 0) chol_solve(nv, S, nc, V);
+    for (int r = 0; r < nx; r++) { /* [P | p] row r = Hr[r, x | 1] + Hr[r, u_N] V */
+        for (int c = 0; c < nx; c++) row[c] = HR(r, c);
+        row[nx] = HR(r, nt - 1);
+        for (int l = 0; l < nv; l++) axpy(nc, HR(r, nx + l), V + (size_t)l * nc, row);
+        memcpy(st->P + (size_t)r * nx, row, sizeof(double) * (size_t)nx);
+        st->p[r] = row[nx];
+    }
+#undef HR
     for (int c = 0; c < nx; c++)
         for (int r = c + 1; r < nx; r++) {
             double sum = 0.5 * (AT(st->P, nx, r, c) + AT(st->P, nx, c, r));
             AT(st->P, nx, r, c) = AT(st->P, nx, c, r) = sum;
         }
-    /* Closed loop in the original u order: u_N = V [x; 1], u_B = X [x; V [x; 1]; 1]. */
-    for (int c = 0; c <= nx; c++) {
-        for (int j = 0; j < nv; j++) {
-            double vj = AT(V, nv, j, c);
-            if (c < nx)
-                AT(st->Kt, nu, cp[rank + j], c) = vj;
-            else
-                st->kt[cp[rank + j]] = vj;
-        }
-        int tc = c < nx ? c : nt - 1;
-        for (int i = 0; i < rank; i++) {
-            double sum = AT(X, rank, i, tc);
-            for (int j = 0; j < nv; j++) sum += AT(X, rank, i, nx + j) * AT(V, nv, j, c);
-            if (c < nx)
-                AT(st->Kt, nu, cp[i], c) = sum;
-            else
-                st->kt[cp[i]] = sum;
-        }
+    for (int j = 0; j < nv; j++) memcpy(st->K + (size_t)cp[rank + j] * nc, V + (size_t)j * nc, sizeof(double) * (size_t)nc);
+    for (int i = 0; i < rank; i++) { /* u_B = X [x; V [x; 1]; 1] */
+        const double *xi = X + (size_t)i * nt;
+        double *ki = st->K + (size_t)cp[i] * nc;
+        for (int c = 0; c < nx; c++) ki[c] = xi[c];
+        ki[nx] = xi[nt - 1];
+        for (int j = 0; j < nv; j++) axpy(nc, xi[nx + j], V + (size_t)j * nc, ki);
     }
-    st->W = W;
     return 0;
+}
+
+/* The backward step of one stage whose rows W are stacked (st->m): H (nz x nz), g, ws->dd the
+ * diagonal added to H; M (nxn x nz), b, P, p the dynamics and the next cost-to-go (nxn = 0: none).
+ * Out: u = K [x; 1], P, p, G, h; 0, -1 when the reduced Hessian is not positive definite,
+ * RIC_NONFINITE on a NaN. */
+static int stage_backward(Stage *st, ric_ws *ws, const double *H, const double *g, const double *M,
+                          const double *b, int nxn, const double *P, const double *p, double rtol,
+                          double atol) {
+    int nx = st->nx, nu = st->nu, m = st->m, nz = nx + nu;
+    int status = eliminate(st, rtol, atol);
+    if (status != 0) return status;
+    int rank = st->rank, nt = nx + (nu - rank) + 1;
+    st->nr = m - rank;
+    for (int i = rank; i < m; i++) {
+        const double *wi = st->W + (size_t)i * (nz + 1);
+        for (int c = 0; c < nx; c++) AT(st->G, st->nr, i - rank, c) = wi[nu + c];
+        st->h[i - rank] = wi[nz];
+    }
+    reduced_map(st, ws, nt);
+    hessian_times_map(st, ws, H, g, nt);
+    reduce_stage_cost(st, ws, nt);
+    if (nxn > 0) reduce_cost_to_go(st, ws, M, b, nxn, P, p, nt);
+    return close_loop(st, ws, nt);
 }
 
 /* Multipliers of a stage's stacked rows (m, stack order) from u's stationarity on the basic
  * controls and those of its rows passed back (nu_back, nr): y = P' L^-T [eta; nu_back] with
- * U11' eta = -r_uB. */
-static void stage_multipliers(const Stage *st, const double *x, const double *u, const double *nu_back,
-                              double *y, double **pool) {
-    int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nz = nx + nu;
-    const double *W = st->W;
-    double *t = take(pool, (size_t)m + 1);
-    double *ru = take(pool, (size_t)nu + 1);
-    for (int r = 0; r < nu; r++) ru[r] = st->gt[nx + r];
+ * U11' eta = -r_uB, r_u = g_u + (Hb z)_u + B' w (w = P_{k+1} x_{k+1} + p_{k+1}; NULL: none). */
+static void stage_multipliers(const Stage *st, ric_ws *ws, const double *H, const double *g, const double *z,
+                              const double *M, const double *w, int nxn, const double *nu_back, double *y) {
+    int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nz = nx + nu, ld = nz + 1;
+    const double *W = st->W, *dd = ws->dd;
+    double *t = ws->ybuf, *ru = ws->vec;
+    for (int r = 0; r < nu; r++) ru[r] = g[nx + r] + dd[nx + r] * z[nx + r];
     for (int l = 0; l < nz; l++) {
-        double zl = l < nx ? x[l] : u[l - nx];
+        double zl = z[l];
         if (zl == 0.0) continue;
-        const double *hc = st->Ht + (size_t)l * nz + nx;
-        for (int r = 0; r < nu; r++) ru[r] += hc[r] * zl;
+        axpy(nu, zl, H + (size_t)l * nz + nx, ru);
+    }
+    for (int r = 0; r < nu && w; r++) {
+        const double *br = M + (size_t)(nx + r) * nxn;
+        double sum = 0.0;
+        for (int l = 0; l < nxn; l++) sum += br[l] * w[l];
+        ru[r] += sum;
     }
     for (int i = 0; i < rank; i++) {
         double sum = -ru[st->cperm[i]];
-        for (int l = 0; l < i; l++) sum -= AT(W, m, l, nx + i) * t[l];
-        t[i] = sum / AT(W, m, i, nx + i);
+        for (int l = 0; l < i; l++) sum -= W[(size_t)l * ld + i] * t[l];
+        t[i] = sum / W[(size_t)i * ld + i];
     }
     for (int i = 0; i < rank; i++) {
         double sum = 0.0;
-        for (int l = rank; l < m; l++) sum += AT(W, m, l, nx + i) * nu_back[l - rank];
+        for (int l = rank; l < m; l++) sum += W[(size_t)l * ld + i] * nu_back[l - rank];
         t[i] -= sum;
     }
     for (int i = rank - 1; i >= 0; i--) {
         double sum = t[i];
-        for (int l = i + 1; l < rank; l++) sum -= AT(W, m, l, nx + i) * t[l];
+        for (int l = i + 1; l < rank; l++) sum -= W[(size_t)l * ld + i] * t[l];
         t[i] = sum;
     }
     for (int i = rank; i < m; i++) t[i] = nu_back[i - rank];
     for (int i = 0; i < m; i++) y[st->perm[i]] = t[i];
 }
 
-/* Each stage's own arena: everything its backward step, its multipliers and its rows take. */
-static int stage_alloc(Stage *s, int nxn) {
-    size_t nx = (size_t)s->nx, nu = (size_t)s->nu, m = (size_t)s->m, nz = nx + nu;
-    size_t count = nz * nz + nz + nu * nx + nu + nx * nx + nx    /* Ht, gt, Kt, kt, P, p */
-                   + (size_t)nxn * (nz + 1) + m * (nz + 1)       /* PAB, rows */
-                   + m * nx + m + m * (nz + 1) + nz * (nz + 1)   /* G, h, X, Y */
-                   + (nz + 1) * (nz + 1) + nu * nu + nu * (nx + 1) /* Hr, S, V */
-                   + nz * nz + nz                                 /* Hp, gp */
-                   + m + nu + 64;                                 /* multipliers */
-    s->mem = malloc(sizeof(double) * count);
-    s->perm = malloc(sizeof(int) * (m + nu + nz + 1));
-    s->cperm = s->perm + m;
-    return s->mem != NULL && s->perm != NULL;
+/* Stage k's Hessian with the barrier's inequality rows (Hb less its diagonal; H itself when
+ * there are none) and ws->dd = diag + delta. */
+static const double *stage_hessian(ric_ws *ws, int k, const double *H, const double *GI, const double *sig,
+                                   const double *diag, double delta) {
+    int nz = ws->nx[k] + ws->nu[k], ni = ws->ni[k];
+    for (int i = 0; i < nz; i++) ws->dd[i] = diag[ws->og[k] + i] + delta;
+    const double *Hk = H + ws->oH[k];
+    if (ni == 0) return Hk;
+    double *Hb = ws->Hb;
+    memcpy(Hb, Hk, sizeof(double) * (size_t)nz * nz);
+    const double *Gk = GI + ws->oGI[k];
+    for (int r = 0; r < ni; r++) { /* G' diag(sig) G */
+        double wr = sig[ws->osig[k] + r];
+        for (int c = 0; c < nz; c++) {
+            double gc = wr * AT(Gk, ni, r, c);
+            if (gc == 0.0) continue;
+            for (int i = 0; i < nz; i++) AT(Hb, nz, i, c) += gc * AT(Gk, ni, r, i);
+        }
+    }
+    return Hb;
 }
 
-/* Returns 0; k + 1 when stage k's reduced Hessian is not positive definite (N + 2: x_0's);
- * -1 when out of memory. Shapes: nx, nu, ne, ni have N + 1 entries. */
+/* Stage k's rows (row-major, [D | C | e]): its own, then those passed back by k + 1 pulled
+ * through the dynamics, [G B | G A | G b + h]. 0, or -1 when out of memory. */
+static int stack_rows(ric_ws *ws, int k, const double *AB, const double *b, const double *CD, const double *e) {
+    Stage *s = &ws->st[k + 1];
+    int N = ws->N, ne = ws->ne[k], nx = ws->nx[k], nu = ws->nu[k], nz = nx + nu, ld = nz + 1;
+    int nxn = k < N ? ws->nx[k + 1] : 0;
+    const Stage *n1 = k < N ? &ws->st[k + 2] : NULL;
+    s->m = ne + (n1 ? n1->nr : 0);
+    if (!stage_reserve(s, s->m)) return -1;
+    double *W = s->W;
+    const double *CDk = CD + ws->oCD[k], *ek = e + ws->oe[k];
+    for (int c = 0; c < nz; c++) {
+        const double *col = CDk + (size_t)c * ne;
+        int to = c < nx ? nu + c : c - nx;
+        for (int i = 0; i < ne; i++) W[(size_t)i * ld + to] = col[i];
+    }
+    for (int i = 0; i < ne; i++) W[(size_t)i * ld + nz] = ek[i];
+    if (n1 && n1->nr > 0) {
+        const double *ABk = AB + ws->oAB[k], *bk = b + ws->ob[k];
+        for (int i = 0; i < n1->nr; i++) {
+            double *wi = W + (size_t)(ne + i) * ld;
+            for (int c = 0; c <= nz; c++) {
+                const double *ac = c < nz ? ABk + (size_t)c * nxn : bk;
+                double sum = c < nz ? 0.0 : n1->h[i];
+                for (int l = 0; l < nxn; l++) sum += AT(n1->G, n1->nr, i, l) * ac[l];
+                wi[c < nx ? nu + c : (c < nz ? c - nx : nz)] = sum;
+            }
+        }
+    }
+    return 0;
+}
+
+static int all_finite(size_t n, const double *v) {
+    double acc = 0.0;
+    for (size_t i = 0; i < n; i++) acc += v[i] * 0.0; /* NaN for a NaN or an infinity */
+    return acc == 0.0;
+}
+
+/* Backward over the stages and the virtual stage of x_0. */
+static int backward(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                    const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
+                    double delta, double rtol, double atol) {
+    int N = ws->N;
+    for (int k = N; k >= 0; k--) {
+        Stage *s = &ws->st[k + 1];
+        if (stack_rows(ws, k, AB, b, CD, e) != 0) return -1;
+        const double *Hk = stage_hessian(ws, k, H, GI, sig, diag, delta);
+        int nxn = k < N ? ws->nx[k + 1] : 0;
+        const Stage *n1 = &ws->st[k + 2 <= N + 1 ? k + 2 : 0];
+        int status = stage_backward(s, ws, Hk, g + ws->og[k], AB + ws->oAB[k], b + ws->ob[k], nxn, n1->P, n1->p,
+                                    rtol, atol);
+        if (status == -1) return k + 1;
+        if (status != 0) return status;
+    }
+    /* x_0: a stage with no state, H = P_0, g = p_0, rows = those passed back by stage 0. */
+    Stage *v = &ws->st[0], *s0 = &ws->st[1];
+    int n0 = ws->nx[0];
+    v->m = s0->nr;
+    if (!stage_reserve(v, v->m)) return -1;
+    for (int i = 0; i < v->m; i++) {
+        double *wi = v->W + (size_t)i * (n0 + 1);
+        for (int c = 0; c < n0; c++) wi[c] = AT(s0->G, s0->nr, i, c);
+        wi[n0] = s0->h[i];
+    }
+    memset(ws->dd, 0, sizeof(double) * (size_t)n0);
+    int status = stage_backward(v, ws, s0->P, s0->p, NULL, NULL, 0, NULL, NULL, rtol, atol);
+    if (status == -1) return N + 2;
+    if (status != 0) return status;
+    int mmax = 0; /* room for the forward pass's multiplier vectors */
+    for (int k = 0; k <= N + 1; k++) mmax = ws->st[k].m > mmax ? ws->st[k].m : mmax;
+    if (mmax + 1 > ws->ystride) {
+        double *y = realloc(ws->ybuf, sizeof(double) * 3 * ((size_t)mmax + 1));
+        if (!y) return -1;
+        ws->ybuf = y, ws->ystride = mmax + 1;
+    }
+    return 0;
+}
+
+/* Forward: x_0, u_k = K_k [x_k; 1] and the dynamics; the multipliers stage by stage. */
+static void forward(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                    const double *GI, const double *sig, const double *diag, double delta, double *z, double *pi,
+                    double *mu) {
+    int N = ws->N;
+    Stage *v = &ws->st[0], *s0 = &ws->st[1];
+    double *yv = ws->ybuf + ws->ystride, *ystack = yv + ws->ystride, *wv = ws->Hr;
+    int n0 = ws->nx[0];
+    for (int r = 0; r < n0; r++) z[r] = v->K[r];
+    memset(ws->dd, 0, sizeof(double) * (size_t)n0);
+    memset(ystack, 0, sizeof(double) * (size_t)v->m);
+    stage_multipliers(v, ws, s0->P, s0->p, z, NULL, NULL, 0, ystack, yv); /* x_0's rows */
+    size_t oz = 0, opi = 0, omu = 0;
+    for (int k = 0; k <= N; k++) {
+        Stage *s = &ws->st[k + 1];
+        int nx = ws->nx[k], nu = ws->nu[k], nz = nx + nu, nxn = k < N ? ws->nx[k + 1] : 0;
+        double *xk = z + oz, *uk = z + oz + nx;
+        for (int r = 0; r < nu; r++) {
+            const double *kr = s->K + (size_t)r * (nx + 1);
+            double sum = kr[nx];
+            for (int l = 0; l < nx; l++) sum += kr[l] * xk[l];
+            uk[r] = sum;
+        }
+        const double *ABk = AB + ws->oAB[k], *w = NULL;
+        if (k < N) { /* x_{k+1} = A x + B u + b, w = P x_{k+1} + p */
+            const Stage *n1 = &ws->st[k + 2];
+            double *xn = z + oz + nz;
+            memcpy(xn, b + ws->ob[k], sizeof(double) * (size_t)nxn);
+            for (int l = 0; l < nz; l++) axpy(nxn, z[oz + l], ABk + (size_t)l * nxn, xn);
+            memcpy(wv, n1->p, sizeof(double) * (size_t)nxn);
+            for (int l = 0; l < nxn; l++) axpy(nxn, xn[l], n1->P + (size_t)l * nxn, wv);
+            w = wv;
+        }
+        const double *Hk = stage_hessian(ws, k, H, GI, sig, diag, delta);
+        stage_multipliers(s, ws, Hk, g + ws->og[k], z + oz, ABk, w, nxn, yv, ystack);
+        memcpy(mu + omu, ystack, sizeof(double) * (size_t)ws->ne[k]);
+        omu += (size_t)ws->ne[k];
+        if (k < N) { /* pi_k = -(P x_{k+1} + p + G' nu_{k+1}) */
+            const Stage *n1 = &ws->st[k + 2];
+            const double *nun = ystack + ws->ne[k];
+            for (int r = 0; r < nxn; r++) {
+                double sum = wv[r];
+                for (int l = 0; l < n1->nr; l++) sum += AT(n1->G, n1->nr, l, r) * nun[l];
+                pi[opi + r] = -sum;
+            }
+            memcpy(yv, nun, sizeof(double) * (size_t)n1->nr);
+            opi += (size_t)nxn;
+        }
+        oz += (size_t)nz;
+    }
+}
+
+/* Solve with a workspace made by ric_ws_create for this shape. Returns 0; k + 1 when stage k's
+ * reduced Hessian is not positive definite (N + 2: x_0's); -1 when out of memory;
+ * RIC_NONFINITE (-2) when the blocks or the solution hold a NaN or an infinity. */
+int ric_ws_solve(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                 const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
+                 double delta, double rtol, double atol, double *z, double *pi, double *mu) {
+    if (!ws) return -1;
+    int status = backward(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, rtol, atol);
+    if (status != 0) return status;
+    /* Rows passed back to x_0 and set aside there are dependent: their multipliers are 0. */
+    forward(ws, H, g, AB, b, GI, sig, diag, delta, z, pi, mu);
+    int N = ws->N;
+    if (!all_finite(ws->og[N + 1], z) || !all_finite(ws->ob[N + 1], pi) || !all_finite(ws->oe[N + 1], mu))
+        return RIC_NONFINITE;
+    return 0;
+}
+
+/* One solve (workspace made and freed inside). Shapes: nx, nu, ne, ni have N + 1 entries.
+ * Returns as ric_ws_solve. */
 int ric_solve(int N, const int *nx, const int *nu, const int *ne, const int *ni, const double *H,
               const double *g, const double *AB, const double *b, const double *CD, const double *e,
               const double *GI, const double *sig, const double *diag, double delta, double rtol,
               double atol, double *z, double *pi, double *mu) {
-    Stage *st = calloc((size_t)N + 2, sizeof(Stage));
-    size_t *oH = malloc(sizeof(size_t) * 8 * ((size_t)N + 2));
-    if (!st || !oH) {
-        free(st), free(oH);
-        return -1;
-    }
-    size_t *og = oH + N + 2, *oAB = og + N + 2, *ob = oAB + N + 2, *oCD = ob + N + 2;
-    size_t *oe = oCD + N + 2, *oGI = oe + N + 2, *osig = oGI + N + 2;
-    oH[0] = og[0] = oAB[0] = ob[0] = oCD[0] = oe[0] = oGI[0] = osig[0] = 0;
-    for (int j = 0; j <= N; j++) {
-        size_t nzj = (size_t)(nx[j] + nu[j]), nxn = j < N ? (size_t)nx[j + 1] : 0;
-        oH[j + 1] = oH[j] + nzj * nzj, og[j + 1] = og[j] + nzj;
-        oAB[j + 1] = oAB[j] + nxn * nzj, ob[j + 1] = ob[j] + nxn;
-        oCD[j + 1] = oCD[j] + (size_t)ne[j] * nzj, oe[j + 1] = oe[j] + (size_t)ne[j];
-        oGI[j + 1] = oGI[j] + (size_t)ni[j] * nzj, osig[j + 1] = osig[j] + (size_t)ni[j];
-    }
-    int status = 0, mmax = 1;
-    /* Backward. */
-    for (int k = N; k >= 0 && status == 0; k--) {
-        Stage *s = &st[k + 1];
-        int nz = nx[k] + nu[k], nxn = k < N ? nx[k + 1] : 0;
-        s->nx = nx[k], s->nu = nu[k];
-        s->m = ne[k] + (k < N ? st[k + 2].nr : 0);
-        mmax = s->m > mmax ? s->m : mmax;
-        if (!stage_alloc(s, nxn)) {
-            status = -1;
-            break;
-        }
-        double *pool = s->mem;
-        int m = s->m;
-        s->Ht = take(&pool, (size_t)nz * nz);
-        s->gt = take(&pool, (size_t)nz);
-        s->Kt = take(&pool, (size_t)nu[k] * nx[k]);
-        s->kt = take(&pool, (size_t)nu[k]);
-        s->P = take(&pool, (size_t)nx[k] * nx[k]);
-        s->p = take(&pool, (size_t)nx[k]);
-        double *rows = take(&pool, (size_t)m * (nz + 1));
-        memcpy(s->Ht, H + oH[k], sizeof(double) * (size_t)nz * nz);
-        memcpy(s->gt, g + og[k], sizeof(double) * (size_t)nz);
-        for (int i = 0; i < nz; i++) AT(s->Ht, nz, i, i) += diag[og[k] + i] + delta;
-        const double *Gk = GI + oGI[k];
-        for (int r = 0; r < ni[k]; r++) { /* G' diag(sig) G */
-            double w = sig[osig[k] + r];
-            for (int c = 0; c < nz; c++) {
-                double gc = w * AT(Gk, ni[k], r, c);
-                if (gc == 0.0) continue;
-                for (int i = 0; i < nz; i++) AT(s->Ht, nz, i, c) += gc * AT(Gk, ni[k], r, i);
-            }
-        }
-        for (int c = 0; c < nz; c++)
-            for (int i = 0; i < ne[k]; i++) AT(rows, m, i, c) = AT(CD + oCD[k], ne[k], i, c);
-        for (int i = 0; i < ne[k]; i++) AT(rows, m, i, nz) = e[oe[k] + i];
-        if (k < N) {
-            const Stage *n1 = &st[k + 2];
-            const double *ABk = AB + oAB[k], *bk = b + ob[k];
-            double *PAB = take(&pool, (size_t)nxn * (nz + 1));
-            /* PAB = P [A B | b] + [0 | p]; Ht += [A B]' P [A B]; gt += [A B]' (P b + p). */
-            for (int c = 0; c <= nz; c++)
-                for (int r = 0; r < nxn; r++) {
-                    double sum = c < nz ? 0.0 : n1->p[r];
-                    for (int l = 0; l < nxn; l++)
-                        sum += AT(n1->P, nxn, l, r) * (c < nz ? AT(ABk, nxn, l, c) : bk[l]);
-                    AT(PAB, nxn, r, c) = sum;
-                }
-            for (int c = 0; c <= nz; c++)
-                for (int r = 0; r < nz; r++) {
-                    double sum = 0.0;
-                    for (int l = 0; l < nxn; l++) sum += AT(ABk, nxn, l, r) * AT(PAB, nxn, l, c);
-                    if (c < nz)
-                        AT(s->Ht, nz, r, c) += sum;
-                    else
-                        s->gt[r] += sum;
-                }
-            /* Rows passed back by k + 1: G (A x + B u + b) + h. */
-            for (int i = 0; i < n1->nr; i++)
-                for (int c = 0; c <= nz; c++) {
-                    double sum = c < nz ? 0.0 : n1->h[i];
-                    for (int l = 0; l < nxn; l++)
-                        sum += AT(n1->G, n1->nr, i, l) * (c < nz ? AT(ABk, nxn, l, c) : bk[l]);
-                    AT(rows, m, ne[k] + i, c) = sum;
-                }
-        }
-        s->pool = pool;
-        if (stage_backward(s, rows, &s->pool, rtol, atol) != 0) status = k + 1;
-    }
-    Stage *v = &st[0];
-    if (status == 0) { /* x_0: a stage with no state, H = P_0, rows = those passed back. */
-        Stage *s0 = &st[1];
-        int n0 = nx[0];
-        v->nx = 0, v->nu = n0, v->m = s0->nr;
-        mmax = v->m > mmax ? v->m : mmax;
-        if (!stage_alloc(v, 0)) status = -1;
-    }
-    if (status == 0) {
-        Stage *s0 = &st[1];
-        int n0 = nx[0], m = v->m;
-        double *pool = v->mem;
-        v->Ht = take(&pool, (size_t)n0 * n0);
-        v->gt = take(&pool, (size_t)n0);
-        v->Kt = take(&pool, 0);
-        v->kt = take(&pool, (size_t)n0);
-        v->P = take(&pool, 0);
-        v->p = take(&pool, 0);
-        double *rows = take(&pool, (size_t)m * (n0 + 1));
-        memcpy(v->Ht, s0->P, sizeof(double) * (size_t)n0 * n0);
-        memcpy(v->gt, s0->p, sizeof(double) * (size_t)n0);
-        for (int i = 0; i < m; i++) {
-            for (int c = 0; c < n0; c++) AT(rows, m, i, c) = AT(s0->G, s0->nr, i, c);
-            AT(rows, m, i, n0) = s0->h[i];
-        }
-        v->pool = pool;
-        if (stage_backward(v, rows, &v->pool, rtol, atol) != 0) status = N + 2;
-    }
-    double *buf = status == 0 ? malloc(sizeof(double) * 3 * ((size_t)mmax + 1)) : NULL;
-    if (status == 0 && buf == NULL) status = -1;
-    if (status == 0) { /* Forward: primal, then multipliers. */
-        double *zero = buf, *yv = buf + mmax + 1, *ystack = buf + 2 * (mmax + 1);
-        memset(zero, 0, sizeof(double) * (size_t)(mmax + 1));
-        memcpy(z, v->kt, sizeof(double) * (size_t)nx[0]);
-        stage_multipliers(v, NULL, z, zero, yv, &v->pool); /* yv: multipliers of x_0's rows */
-        size_t oz = 0, opi = 0, omu = 0;
-        for (int k = 0; k <= N; k++) {
-            Stage *s = &st[k + 1];
-            int nz = nx[k] + nu[k];
-            double *xk = z + oz, *uk = z + oz + nx[k];
-            for (int r = 0; r < nu[k]; r++) {
-                double sum = s->kt[r];
-                for (int l = 0; l < nx[k]; l++) sum += AT(s->Kt, nu[k], r, l) * xk[l];
-                uk[r] = sum;
-            }
-            stage_multipliers(s, xk, uk, yv, ystack, &s->pool);
-            memcpy(mu + omu, ystack, sizeof(double) * (size_t)ne[k]);
-            omu += (size_t)ne[k];
-            if (k < N) {
-                const Stage *n1 = &st[k + 2];
-                int nxn = nx[k + 1];
-                double *xn = z + oz + nz;
-                const double *ABk = AB + oAB[k];
-                for (int r = 0; r < nxn; r++) {
-                    double sum = b[ob[k] + r];
-                    for (int l = 0; l < nz; l++) sum += AT(ABk, nxn, r, l) * xk[l];
-                    xn[r] = sum;
-                }
-                /* pi_k = -(P x_{k+1} + p + G' nu_{k+1}). */
-                const double *nun = ystack + ne[k];
-                for (int r = 0; r < nxn; r++) {
-                    double sum = n1->p[r];
-                    for (int l = 0; l < nxn; l++) sum += AT(n1->P, nxn, r, l) * xn[l];
-                    for (int l = 0; l < n1->nr; l++) sum += AT(n1->G, n1->nr, l, r) * nun[l];
-                    pi[opi + r] = -sum;
-                }
-                memcpy(yv, nun, sizeof(double) * (size_t)n1->nr);
-                opi += (size_t)nxn;
-            }
-            oz += (size_t)nz;
-        }
-    }
-    for (int k = 0; k <= N + 1; k++) free(st[k].mem), free(st[k].perm);
-    free(st), free(oH), free(buf);
+    ric_ws *ws = ric_ws_create(N, nx, nu, ne, ni);
+    if (!ws) return -1;
+    int status = ric_ws_solve(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, rtol, atol, z, pi, mu);
+    ric_ws_free(ws);
     return status;
 }
