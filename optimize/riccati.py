@@ -48,11 +48,16 @@ class NotPositiveDefinite(ArithmeticError):
         self.stage = stage
 
 
-class NonFiniteKKT(ArithmeticError):
-    """The KKT blocks, or the step solved from them, hold a NaN or an infinity."""
+class NonFiniteKKT(NotPositiveDefinite):
+    """The KKT blocks, or the step solved from them, hold a NaN or an infinity (no stage: a
+    caller that only knows :class:`NotPositiveDefinite` gives up after raising delta, as it did
+    when a NaN failed the inertia test; one that knows this class can stop at once)."""
 
     def __init__(self) -> None:
-        super().__init__("the KKT system has a NaN or an infinity in its blocks or its solution")
+        ArithmeticError.__init__(
+            self, "the KKT system has a NaN or an infinity in its blocks or its solution"
+        )
+        self.stage = -1
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,7 @@
 /* Vectorised loops do the same IEEE operations per element (no fast-math, no contraction). */
 #pragma GCC optimize("O3")
 #endif
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -68,12 +69,13 @@ typedef struct ric_ws {
     int ystride;  /* >= the most stacked rows of a stage, + 1 */
 } ric_ws;
 
-/* In-place lower Cholesky of S (n x n); 1, 0 when not positive definite, -1 on a NaN. */
+/* In-place lower Cholesky of S (n x n); 1, 0 when not positive definite, -1 on a NaN or an
+ * infinity. */
 static int cholesky(int n, double *S) {
     for (int j = 0; j < n; j++) {
         double d = AT(S, n, j, j);
         for (int l = 0; l < j; l++) d -= AT(S, n, j, l) * AT(S, n, j, l);
-        if (d != d) return -1;
+        if (!(fabs(d) <= DBL_MAX)) return -1;
         if (!(d > 0.0)) return 0;
         d = sqrt(d);
         AT(S, n, j, j) = d;
@@ -106,15 +108,20 @@ static void chol_solve(int n, const double *L, int c, double *X) {
     }
 }
 
-/* Room for m stacked rows in a stage (grows only for dependent rows beyond the usual count). */
+/* Room for m stacked rows in a stage (grows only for dependent rows beyond the usual count;
+ * called before the stage's rows are written, so nothing is copied). 0 when out of memory, the
+ * old room kept. */
 static int stage_reserve(Stage *s, int m) {
     if (m <= s->cap) return 1;
     size_t nz = (size_t)(s->nx + s->nu), cap = (size_t)m;
-    double *W = realloc(s->W, sizeof(double) * (cap * (nz + 1) + cap * ((size_t)s->nx + 1)));
-    int *perm = realloc(s->perm, sizeof(int) * (cap + (size_t)s->nu + nz));
-    if (W) s->W = W;
-    if (perm) s->perm = perm;
-    if (!W || !perm) return 0;
+    double *W = malloc(sizeof(double) * (cap * (nz + 1) + cap * ((size_t)s->nx + 1)));
+    int *perm = malloc(sizeof(int) * (cap + (size_t)s->nu + nz));
+    if (!W || !perm) {
+        free(W), free(perm);
+        return 0;
+    }
+    free(s->W), free(s->perm);
+    s->W = W, s->perm = perm;
     s->cperm = s->perm + cap;
     s->zpos = s->cperm + s->nu;
     s->G = s->W + cap * (nz + 1);
@@ -210,7 +217,7 @@ static int eliminate(Stage *st, double rtol, double atol) {
             if (a != a) return RIC_NONFINITE;
         }
     }
-    if (!(first <= 1.79e308)) return RIC_NONFINITE;
+    if (!(first <= DBL_MAX)) return RIC_NONFINITE;
     int rank = 0, end = m;
     for (int k = 0; k < nu && k < end;) {
         double *wk = W + (size_t)k * ld;

@@ -6,13 +6,17 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from optimize.riccati import NotPositiveDefinite, StageShape, solve_kkt
+from optimize import riccati
+from optimize.riccati import NonFiniteKKT, NotPositiveDefinite, StageShape, solve_kkt
 
 # A dense LU of the same well-conditioned KKT matrix agrees to rounding: 1e-10 leaves room for
 # the condition numbers (~1e4) of these random problems.
 DENSE_TOL = 1e-10
 # The discrete Riccati solution from scipy is itself an iteration converged to ~1e-12.
 DARE_TOL = 1e-9
+# KKT residual of a solve with dependent rows (no unique multipliers, so no dense reference):
+# rounding of O(1) blocks through a few stages.
+RESIDUAL_TOL = 1e-9
 
 
 def _random_problem(rng: np.random.Generator, n_stages: int) -> tuple[StageShape, dict]:
@@ -48,8 +52,9 @@ def _random_problem(rng: np.random.Generator, n_stages: int) -> tuple[StageShape
     return StageShape.of(nx, nu, ne, ni), flat
 
 
-def _dense_solve(shape: StageShape, b: dict, delta: float) -> tuple[np.ndarray, np.ndarray]:
-    """The same KKT system assembled whole and solved by LU: z, then [pi; mu]."""
+def _dense_kkt(shape: StageShape, b: dict, delta: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """The same KKT system assembled whole: the matrix, the right-hand side (unknowns z, then
+    [pi; mu]) and the length of z."""
     nz = shape.nz.astype(int)
     oz = np.concatenate([[0], np.cumsum(nz)])
     n = int(oz[-1])
@@ -86,7 +91,13 @@ def _dense_solve(shape: StageShape, b: dict, delta: float) -> tuple[np.ndarray, 
     jac = np.vstack(rows_dyn + rows_eq)
     c0 = np.concatenate(c_dyn + c_eq)
     kkt = np.block([[hess, jac.T], [jac, np.zeros((jac.shape[0],) * 2)]])
-    sol = np.linalg.solve(kkt, -np.concatenate([b["g"], c0]))
+    return kkt, -np.concatenate([b["g"], c0]), n
+
+
+def _dense_solve(shape: StageShape, b: dict, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """The dense KKT system solved by LU: z, then [pi; mu]."""
+    kkt, rhs, n = _dense_kkt(shape, b, delta)
+    sol = np.linalg.solve(kkt, rhs)
     return sol[:n], sol[n:]
 
 
@@ -157,3 +168,150 @@ def test_riccati_rejects_blocks_of_the_wrong_length() -> None:
     shape, blocks = _random_problem(np.random.default_rng(0), n_stages=3)
     with pytest.raises(ValueError, match="^H has"):
         solve_kkt(shape, dict(blocks, H=blocks["H"][:-1]))
+
+
+def test_workspaces_of_two_shapes_are_reused_without_crosstalk() -> None:
+    """Solves alternating between two stage shapes (each its own cached C workspace) give the
+    same bits as the first solve of each shape and as the one-call entry point ric_solve."""
+    problems = [
+        _random_problem(np.random.default_rng(s), n_stages=n) for s, n in ((11, 5), (12, 8))
+    ]
+    first = [solve_kkt(shape, blocks, 0.1) for shape, blocks in problems]
+    for _ in range(3):
+        for (shape, blocks), ref in zip(problems, first, strict=True):
+            again = solve_kkt(shape, blocks, 0.1)
+            for a, b in zip(again, ref, strict=True):
+                assert np.array_equal(a, b)
+    shape, blocks = problems[1]
+    sizes = shape.sizes()
+    out = [np.empty(sizes[k]) for k in ("g", "b", "e")]
+    status = riccati._library().ric_solve(
+        shape.n_stages - 1,
+        *[getattr(shape, n).ctypes.data for n in ("nx", "nu", "ne", "ni")],
+        *[
+            np.ascontiguousarray(blocks[n]).ctypes.data
+            for n in ("H", "g", "AB", "b", "CD", "e", "GI", "sig", "diag")
+        ],
+        0.1,
+        riccati.RANK_RTOL,
+        riccati.RANK_ATOL,
+        *[a.ctypes.data for a in out],
+    )
+    assert status == 0
+    for a, b in zip(out, first[1], strict=True):
+        assert np.array_equal(a, b)
+
+
+def _with_dependent_terminal_rows(rng: np.random.Generator) -> tuple[StageShape, dict]:
+    """A random problem whose last stage repeats two of its rows (consistently) and adds their
+    sum: five dependent rows beyond the two independent ones, more than the state count of some
+    stages, so the rows passed back outgrow a stage's usual room."""
+    shape, blocks = _random_problem(rng, n_stages=5)
+    nx_n, ne_n = int(shape.nx[-1]), int(shape.ne[-1])
+    cd = blocks["CD"][-ne_n * nx_n :].reshape(ne_n, nx_n, order="F")
+    e = blocks["e"][-ne_n:]
+    extra = [0, 1, 0, 1]
+    cd_new = np.vstack([cd, cd[extra], cd.sum(axis=0)])
+    e_new = np.concatenate([e, e[extra], [e.sum()]])
+    ne = shape.ne.copy()
+    ne[-1] = cd_new.shape[0]
+    blocks = dict(blocks)
+    blocks["CD"] = np.concatenate([blocks["CD"][: -ne_n * nx_n], cd_new.ravel(order="F")])
+    blocks["e"] = np.concatenate([blocks["e"][:-ne_n], e_new])
+    return StageShape.of(shape.nx, shape.nu, ne, shape.ni), blocks
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_dependent_rows_are_passed_back_and_the_kkt_conditions_hold(seed: int) -> None:
+    """Dependent rows have no unique multipliers (the dense matrix is singular): the solve must
+    still satisfy every row and the stationarity, and give the z of the problem without them."""
+    rng = np.random.default_rng(100 + seed)
+    shape, blocks = _with_dependent_terminal_rows(rng)
+    z, pi, mu = solve_kkt(shape, blocks, 0.2)
+    kkt, rhs, _ = _dense_kkt(shape, blocks, 0.2)
+    sol = np.concatenate([z, pi, mu])
+    scale = max(1.0, float(np.max(np.abs(sol))))
+    assert np.max(np.abs(kkt @ sol - rhs)) <= RESIDUAL_TOL * scale
+    rng = np.random.default_rng(100 + seed)
+    z_ref, _ = _dense_solve(*_random_problem(rng, n_stages=5), 0.2)
+    assert np.max(np.abs(z - z_ref)) <= DENSE_TOL * scale
+
+
+@pytest.mark.parametrize("block", ["H", "g", "AB", "CD", "e", "diag"])
+@pytest.mark.parametrize("value", [np.nan, np.inf])
+def test_a_nan_or_infinity_in_the_blocks_is_a_clean_failure(block: str, value: float) -> None:
+    """A NaN or an infinity anywhere in the blocks ends the solve with NonFiniteKKT, not with a
+    step of NaNs or a wrong-inertia report to raise delta on; the same workspace then solves
+    the clean blocks as before."""
+    shape, blocks = _random_problem(np.random.default_rng(21), n_stages=4)
+    ref = solve_kkt(shape, blocks)
+    bad = dict(blocks)
+    bad[block] = blocks[block].copy()
+    bad[block][len(bad[block]) // 2] = value
+    with pytest.raises(NonFiniteKKT):
+        solve_kkt(shape, bad)
+    for a, b in zip(solve_kkt(shape, blocks), ref, strict=True):
+        assert np.array_equal(a, b)
+
+
+def test_one_workspace_follows_a_changing_rank_structure() -> None:
+    """The same shape with and without dependent rows (other rows passed back, other rank at
+    each stage) through one kept workspace: each solve gives the bits of its first solve."""
+    rng = np.random.default_rng(31)
+    shape, dependent = _with_dependent_terminal_rows(rng)
+    plain = dict(dependent)
+    ne_n, nx_n = int(shape.ne[-1]), int(shape.nx[-1])
+    cd = plain["CD"][-ne_n * nx_n :].reshape(ne_n, nx_n, order="F").copy()
+    cd[2:] = rng.normal(size=(ne_n - 2, nx_n))  # independent rows now: more than nx_n of them
+    plain["CD"] = np.concatenate([plain["CD"][: -ne_n * nx_n], cd.ravel(order="F")])
+    cd[2:] = cd[[0, 1, 0, 1, 1]]  # dependent again, other combination
+    other = dict(plain, CD=np.concatenate([plain["CD"][: -ne_n * nx_n], cd.ravel(order="F")]))
+    problems = [dependent, plain, other]
+    first = []
+    for blocks in problems:
+        try:
+            first.append(solve_kkt(shape, blocks, 0.2))
+        except NotPositiveDefinite as err:
+            first.append(err.stage)
+    for blocks, ref in zip(problems * 2, first * 2, strict=True):
+        try:
+            again = solve_kkt(shape, blocks, 0.2)
+        except NotPositiveDefinite as err:
+            assert err.stage == ref
+            continue
+        for a, b in zip(again, ref, strict=True):
+            assert np.array_equal(a, b)
+
+
+def test_the_interior_point_ends_with_a_status_when_its_kkt_blocks_turn_nan(monkeypatch) -> None:
+    """A NaN in the Hessian from the third KKT solve on: the riccati solve reports a failed
+    step (no exception escapes: NonFiniteKKT is a NotPositiveDefinite to ipm.py)."""
+    from test_plan import SEED
+
+    import optimize
+    from optimize import ipm
+
+    solve = ipm.solve_kkt
+    calls = [0]
+
+    def poisoned(shape: StageShape, blocks: dict, delta: float = 0.0) -> tuple:
+        calls[0] += 1
+        if calls[0] >= 3:
+            blocks = dict(blocks, H=blocks["H"].copy())
+            blocks["H"][7] = np.nan
+        return solve(shape, blocks, delta)
+
+    monkeypatch.setattr(ipm, "solve_kkt", poisoned)
+    sol = optimize.solve(
+        SEED,
+        nodes=40,
+        solver="riccati",
+        refine=False,
+        fatrop_fallback=False,
+        raise_on_failure=False,
+        cold_fallback=False,
+        homotopy=False,
+        elastic_guess=False,
+    )
+    assert sol.solver == "riccati" and not sol.success
+    assert sol.return_status == "Error_In_Step_Computation"
