@@ -10,7 +10,6 @@ entries into the column-major blocks :func:`optimize.riccati.solve_kkt` takes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -18,22 +17,12 @@ import numpy as np
 
 from optimize.compiled import compiled_library, externals
 from optimize.riccati import StageShape
+from optimize.stage_eval import CEvaluator, Evaluation
 from optimize.transcription import PARAM_NAMES
 
 # Merge common subexpressions of the stage graphs: fewer operations to evaluate and to compile,
 # the same operations on the same operands (so the same values).
 CSE = {"cse": True}
-
-
-@dataclass
-class Evaluation:
-    """One evaluation of the NLP at a point (stage layout)."""
-
-    f: float
-    g: np.ndarray  # (n_g,)
-    grad_f: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_w,)
-    jt_y: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_w,) J' lam
-    raw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the gathers' source
 
 
 class _Group:
@@ -260,8 +249,6 @@ class StageBlocks:
         """The C evaluator of these blocks bound to ``par``
         (:class:`optimize.stage_eval.CEvaluator`: the compiled stage functions called from C,
         compiled on first use; what the interior point's C loop evaluates through)."""
-        from optimize.stage_eval import CEvaluator  # noqa: PLC0415 -- it builds on this module
-
         return CEvaluator(self, par)
 
     def _block(self, k: int, name: str, rows: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import weakref
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -22,12 +23,23 @@ from typing import Any
 import numpy as np
 
 from optimize.compiled import cache_dir, compiled_library
-from optimize.stage_blocks import Evaluation, StageBlocks
 from optimize.transcription import PARAM_NAMES
 from starship_mj.cbuild import CFLAGS, build
 
 SOURCE = Path(__file__).with_name("stage_eval.c")
 HEADER = Path(__file__).with_name("stage_eval.h")
+
+
+@dataclass
+class Evaluation:
+    """One evaluation of the NLP at a point (stage layout)."""
+
+    f: float
+    g: np.ndarray  # (n_g,)
+    grad_f: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_w,)
+    jt_y: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n_w,) J' lam
+    raw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the gathers' source
+
 
 _DOUBLES = ctypes.POINTER(ctypes.c_double)
 _VALUES = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, _DOUBLES, _DOUBLES, _DOUBLES)
@@ -96,7 +108,7 @@ class _Libraries:
     """The stage functions' libraries of one structure, loaded, and what ``ceval_new`` takes
     of them (entry points, groups, work sizes): made once per blocks and flags."""
 
-    def __init__(self, blocks: StageBlocks, cflags: Sequence[str]) -> None:
+    def __init__(self, blocks: Any, cflags: Sequence[str]) -> None:
         functions = [grp.functions for grp in blocks.groups] + [blocks.end_functions]
         made = [grp.library for grp in blocks.groups] + [blocks.end_library]
         if tuple(cflags) != tuple(CFLAGS) or None in made:  # the same text: the same library
@@ -127,12 +139,12 @@ class _Libraries:
 
 
 # Per StageBlocks (while it lives) and flag set.
-_LIBRARIES: weakref.WeakKeyDictionary[StageBlocks, dict[tuple[str, ...], _Libraries]] = (
+_LIBRARIES: weakref.WeakKeyDictionary[Any, dict[tuple[str, ...], _Libraries]] = (
     weakref.WeakKeyDictionary()
 )
 
 
-def _libraries(blocks: StageBlocks, cflags: Sequence[str]) -> _Libraries:
+def _libraries(blocks: Any, cflags: Sequence[str]) -> _Libraries:
     per_flags = _LIBRARIES.setdefault(blocks, {})
     key = tuple(cflags)
     if key not in per_flags:
@@ -141,8 +153,9 @@ def _libraries(blocks: StageBlocks, cflags: Sequence[str]) -> _Libraries:
 
 
 class CEvaluator:
-    """The C evaluator of one :class:`StageBlocks` structure, bound to ``par`` where given
-    (else call :meth:`bind` before evaluating). One per concurrent solve: it keeps scratch.
+    """The C evaluator of one :class:`~optimize.stage_blocks.StageBlocks` structure (typed
+    ``Any`` here: that module builds on this one), bound to ``par`` where given (else call
+    :meth:`bind` before evaluating). One per concurrent solve: it keeps scratch.
 
     ``cflags``: the stage functions' compiler flags (:func:`optimize.compiled.compiled_library`;
     the default is StageBlocks(in_c=True)'s, whose libraries it then shares). Raises
@@ -150,7 +163,7 @@ class CEvaluator:
     """
 
     def __init__(
-        self, blocks: StageBlocks, par: np.ndarray | None = None, cflags: Sequence[str] = CFLAGS
+        self, blocks: Any, par: np.ndarray | None = None, cflags: Sequence[str] = CFLAGS
     ) -> None:
         self.blocks = blocks
         #: An exception an evaluation met (never: the C reports failures by its return value);
