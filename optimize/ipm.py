@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sps
 
+from optimize import ipm_c
 from optimize.riccati import NotPositiveDefinite, solve_kkt
 from optimize.stage_blocks import StageBlocks
 
@@ -47,6 +48,8 @@ S_THETA, S_PHI, ETA_PHI, GAMMA_ALPHA = 1.1, 2.3, 1e-8, 0.05
 # complementarity (adaptive_mu_monotone_init_factor); mu lies in [tol / (KAPPA_EPS + 1),
 # MU_MAX_FACT times the start's average complementarity] (mu_min's default, mu_max_fact).
 ADAPTIVE_MONOTONE_INIT, MU_MAX_FACT = 0.8, 1e3
+# The monotone update's floor: tol * MU_MIN_FACTOR.
+MU_MIN_FACTOR = 0.1
 FILTER_MARGIN_FACT, FILTER_MAX_MARGIN = 1e-5, 1.0
 # The quality function's search for sigma (quality_function_sigma_max, _section_sigma_tol,
 # _max_section_steps; the 2-norm-squared measure, no centrality or balancing term).
@@ -63,6 +66,37 @@ DELTA_W_MIN, DELTA_W_MAX = 1e-20, 1e40
 # The start's equality multipliers: the least-squares estimate, dropped (zero) when its largest
 # entry exceeds this (IPOPT's constr_mult_init_max).
 Y_INIT_MAX = 1e3
+# The filter's bounds on the violation (theta_max, theta_min: these factors of max(1, theta_0))
+# and the line search's step reduction.
+THETA_MAX_FACTOR, THETA_MIN_FACTOR, BACKTRACK = 1e4, 1e-4, 0.5
+# What the iteration in C (optimize/ipm_loop.c, IPMOptions.loop == "c") is given of the above.
+C_CONSTANTS = {
+    "kappa_eps": KAPPA_EPS,
+    "kappa_mu": KAPPA_MU,
+    "theta_mu": THETA_MU,
+    "tau_min": TAU_MIN,
+    "s_max": S_MAX,
+    "kappa_sigma": KAPPA_SIGMA,
+    "gamma_theta": GAMMA_THETA,
+    "gamma_phi": GAMMA_PHI,
+    "delta_switch": DELTA_SWITCH,
+    "s_theta": S_THETA,
+    "s_phi": S_PHI,
+    "eta_phi": ETA_PHI,
+    "gamma_alpha": GAMMA_ALPHA,
+    "mu_min_factor": MU_MIN_FACTOR,
+    "soc_kappa": SOC_KAPPA,
+    "delta_w0": DELTA_W0,
+    "kappa_w_minus": KAPPA_W_MINUS,
+    "kappa_w_plus": KAPPA_W_PLUS,
+    "kappa_w_plus_first": KAPPA_W_PLUS_FIRST,
+    "delta_w_min": DELTA_W_MIN,
+    "delta_w_max": DELTA_W_MAX,
+    "theta_max_factor": THETA_MAX_FACTOR,
+    "theta_min_factor": THETA_MIN_FACTOR,
+    "backtrack": BACKTRACK,
+    "soc_max": SOC_MAX,
+}
 
 
 @dataclass(frozen=True)
@@ -85,6 +119,14 @@ class IPMOptions:
     # The equality multipliers start at their least-squares estimate (IPOPT's), else at zero;
     # a start with bound multipliers (``duals``) always takes the estimate.
     least_squares_y: bool = False
+    # Where the iteration runs: "python" (_Run, the reference) or "c" (optimize/ipm_loop.c, one
+    # call per solve, the same algorithm; docs/optimize.md, "The iteration in C"). The adaptive
+    # barrier exists in Python only: with it, "c" runs the Python loop (stats' "loop" says so).
+    loop: str = "python"
+
+    def __post_init__(self) -> None:
+        if self.loop not in ("python", "c"):
+            raise ValueError(f"loop must be 'python' or 'c', not {self.loop!r}")
 
 
 @dataclass
@@ -166,6 +208,7 @@ class _Problem:
         if key not in structures:
             structures[key] = _Structure(blocks, self.fixed)
         st = structures[key]
+        self.structure = st
         self.shape, self.gat, self.fixed_vars = st.shape, st.gat, st.fixed_vars
         self.mu_row, self.e_src = st.mu_row, st.e_src
         self.gi_perm, self.gi_csr = st.gi_perm, st.gi_csr
@@ -188,7 +231,7 @@ class RiccatiSolver:
     def stats(self) -> dict[str, Any]:
         """Of the last call: ``iter_count``, ``return_status``, ``success``, ``t_proc_total``
         (CPU seconds of the call), ``kkt_s`` (of it in the Riccati solves), ``eval_s`` (in the
-        NLP evaluations)."""
+        NLP evaluations), ``loop`` ("python" or "c": where the iteration ran)."""
         return dict(self._stats)
 
     def __call__(
@@ -210,24 +253,42 @@ class RiccatiSolver:
         as_vec = lambda v: np.asarray(v, dtype=float).ravel()  # noqa: E731
         prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx), self.blocks.structures)
         duals = None if lam_x0 is None else (as_vec(lam_g0), as_vec(lam_x0))
-        run = _Run(prob, self.options)
-        point = run.solve(as_vec(x0), duals)
+        point, fixed_multipliers, f, stats = self._solve(prob, self.options, as_vec(x0), duals)
         plain = dataclasses.replace(self.options, mu_strategy="monotone", least_squares_y=False)
-        if run.stats["return_status"] in RETRIED and (duals is not None or self.options != plain):
+        if stats["return_status"] in RETRIED and (duals is not None or self.options != plain):
             # No restoration phase: the monotone update from the primal start instead.
-            first = run.stats
-            run = _Run(prob, plain)
-            point = run.solve(as_vec(x0), None)
+            first = stats
+            point, fixed_multipliers, f, stats = self._solve(prob, plain, as_vec(x0), None)
             for key in ("iter_count", "kkt_s", "eval_s", "t_proc_total"):
-                run.stats[key] += first[key]
-        self._stats = run.stats
+                stats[key] += first[key]
+        self._stats = stats
         lam_g = point.y.copy()
         lam_g[prob.ineq] = -point.v
         lam_x = np.zeros(self.blocks.n_w)
         lam_x[prob.has_l] -= point.zl
         lam_x[prob.has_u] += point.zu
-        lam_x[prob.fixed_vars] = run.fixed_multipliers
-        return {"x": point.w, "f": run.f, "lam_g": lam_g, "lam_x": lam_x}
+        lam_x[prob.fixed_vars] = fixed_multipliers
+        return {"x": point.w, "f": f, "lam_g": lam_g, "lam_x": lam_x}
+
+    def _solve(
+        self,
+        prob: _Problem,
+        options: IPMOptions,
+        x0: np.ndarray,
+        duals: tuple[np.ndarray, np.ndarray] | None,
+    ) -> tuple[_Point, np.ndarray, float, dict[str, Any]]:
+        """One run: (last iterate, fixed variables' multipliers, cost, stats), in C where
+        ``options.loop`` says so and the C loop has the algorithm (monotone, zero or
+        primal-started multipliers), else in Python."""
+        in_c = options.mu_strategy == "monotone" and duals is None and not options.least_squares_y
+        if options.loop == "c" and in_c:
+            w, s, y, zl, zu, v, fixed_multipliers, f, stats = ipm_c.solve(
+                prob, options, C_CONSTANTS, x0
+            )
+            return _Point(w, s, y, zl, zu, v), fixed_multipliers, f, stats
+        run = _Run(prob, options)
+        point = run.solve(x0, duals)
+        return point, run.fixed_multipliers, run.f, {**run.stats, "loop": "python"}
 
 
 class _Run:
@@ -480,7 +541,8 @@ class _Run:
         mu = o.mu_init
         ev = self._values(pt.w)
         theta0 = self._theta(ev.g, pt.s)
-        theta_max, theta_min = 1e4 * max(1.0, theta0), 1e-4 * max(1.0, theta0)
+        theta_max = THETA_MAX_FACTOR * max(1.0, theta0)
+        theta_min = THETA_MIN_FACTOR * max(1.0, theta0)
         filt: list[tuple[float, float]] = []
         status, it = "Maximum_Iterations_Exceeded", 0
         while True:
@@ -592,8 +654,9 @@ class _Run:
         """This iteration's barrier parameter, and its step where the oracle computed it
         (module docstring; IPOPT's monotone update, or its adaptive mode)."""
         if self.opt.mu_strategy != "adaptive":
-            while mu > self.opt.tol * 0.1 and e_mu <= KAPPA_EPS * mu:
-                mu = max(self.opt.tol * 0.1, min(KAPPA_MU * mu, mu**THETA_MU))
+            mu_min = self.opt.tol * MU_MIN_FACTOR
+            while mu > mu_min and e_mu <= KAPPA_EPS * mu:
+                mu = max(mu_min, min(KAPPA_MU * mu, mu**THETA_MU))
                 e_mu, _ = self._errors(pt, d, mu)
             return mu, None
         if not math.isfinite(self.mu_max):
@@ -712,7 +775,7 @@ class _Run:
                 if found is not None:
                     return found
             first = False
-            alpha *= 0.5
+            alpha *= BACKTRACK
         return None
 
     def _acceptable(

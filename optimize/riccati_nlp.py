@@ -43,6 +43,9 @@ DUAL_WARM_START = True
 MU_STRATEGY = "monotone"
 # Compile the stage functions to C (one stage's code per segment size, a few seconds once).
 STAGE_FUNCTIONS_IN_C = False
+# Where the interior point's iteration runs (IPMOptions.loop): "python" (the reference) or "c"
+# (optimize/ipm_loop.c, one call per solve).
+IPM_LOOP = "python"
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
 # The stage maps and blocks of a structure, shared by its option sets (the presolve's tolerance,
@@ -88,6 +91,7 @@ def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
         bound_frac=WARM_BOUND_PUSH if warm else 1e-2,
         mu_strategy=MU_STRATEGY,
         least_squares_y=MU_STRATEGY == "adaptive",
+        loop=IPM_LOOP,
     )
 
 
