@@ -101,38 +101,71 @@ def test_the_evaluator_address_is_a_ric_evaluator(monkeypatch) -> None:
 
 def test_sparse_blocks_are_the_dense_derivatives(monkeypatch) -> None:
     """The Riccati blocks gathered from the structural nonzeros (zeros from raw's zero slot)
-    are CasADi's dense Jacobians and Lagrangian Hessian of each stage, and J' lam and the
-    gradient are the dense Jacobian's and the cost's."""
+    are CasADi's dense Jacobians and Lagrangian Hessian of each stage and of the final state
+    (H, AB, and the path rows' CD and GI), and J' lam and the gradient are the dense
+    Jacobian's and the cost's."""
     blocks, points = _captured(monkeypatch, ALL_CASE, 30, in_c=False)
     w, par, lam = points[-1]
     d = blocks.derivatives(w, par, lam)
     fixed = np.zeros(blocks.n_w, dtype=bool)
     shape, gat, _ = blocks.gathers(fixed)
-    h_all, ab_all = d.raw[gat["H"]], d.raw[gat["AB"]]
-    h_at = np.concatenate([[0], np.cumsum(shape.nz * shape.nz)])
-    ab_at = np.concatenate([[0], np.cumsum(shape.nz[:-1] * blocks.n_x)])
+    got = {name: d.raw[gat[name]] for name in ("H", "AB", "CD", "GI")}
+    at = {
+        "H": np.cumsum(np.r_[0, shape.nz * shape.nz]),
+        "AB": np.cumsum(np.r_[0, shape.nz[:-1] * blocks.n_x]),
+        "CD": np.cumsum(np.r_[0, shape.ne * shape.nz]),
+        "GI": np.cumsum(np.r_[0, shape.ni * shape.nz]),
+    }
     n_fixed = par.size - len(blocks.sizes)
     start = np.concatenate([[0.0], np.cumsum(par[n_fixed:])])
-    for k, size in enumerate(blocks.sizes):
-        fun = blocks.stage_funs[size]
-        nz = int(blocks.nz[k])
+    jt_y, grad = np.zeros(blocks.n_w), np.zeros(blocks.n_w)
+    for k in range(len(blocks.sizes) + 1):
+        nz, last = int(blocks.nz[k]), k == len(blocks.sizes)
         z = ca.SX.sym("z", nz)
         xn = ca.SX.sym("xn", blocks.n_x)
-        gap, path, cost = fun(
-            z[: blocks.n_x], z[blocks.n_x :], xn, par[:n_fixed], par[n_fixed + k], start[k]
-        )
-        rows = blocks.row0[k] + np.arange(blocks.n_x + path.shape[0])
+        if last:
+            gap, cost = ca.SX(0, 1), ca.SX(0)
+            path = blocks.end_fun(z, par[:n_fixed])
+        else:
+            gap, path, cost = blocks.stage_funs[blocks.sizes[k]](
+                z[: blocks.n_x], z[blocks.n_x :], xn, par[:n_fixed], par[n_fixed + k], start[k]
+            )
+        rows = blocks.row0[k] + np.arange(gap.shape[0] + path.shape[0])
         lagrangian = cost + ca.dot(ca.DM(lam[rows]), ca.vertcat(gap, path))
         dense = ca.Function(
             "dense",
             [z, xn],
-            [ca.densify(ca.hessian(lagrangian, z)[0]), ca.densify(-ca.jacobian(gap, z))],
+            [
+                ca.densify(m)
+                for m in (
+                    ca.hessian(lagrangian, z)[0],
+                    -ca.jacobian(gap, z),
+                    ca.jacobian(path, z),
+                    ca.gradient(ca.dot(ca.DM(lam[rows]), ca.vertcat(gap, path)), z),
+                    ca.gradient(cost, z),
+                )
+            ],
         )
         zk = w[blocks.offset[k] : blocks.offset[k + 1]]
-        xk = w[blocks.offset[k + 1] : blocks.offset[k + 1] + blocks.n_x]
-        hess, ab = (np.array(m) for m in dense(zk, xk))
-        h = h_all[h_at[k] : h_at[k + 1]].reshape(nz, nz, order="F")
-        a = ab_all[ab_at[k] : ab_at[k + 1]].reshape(blocks.n_x, nz, order="F")
-        scale = max(1.0, float(np.max(np.abs(hess))))
-        assert np.max(np.abs(h - hess)) <= DENSE_REL_TOL * scale, k
-        assert np.max(np.abs(a - ab)) <= DENSE_REL_TOL * max(1.0, float(np.max(np.abs(ab)))), k
+        xk = w[blocks.offset[k + 1] : blocks.offset[k + 1] + blocks.n_x] if not last else zk[:0]
+        hess, ab, jac, jt, gr = (
+            np.array(m) for m in dense(zk, np.zeros(blocks.n_x) if last else xk)
+        )
+        n_eqp = int(blocks.n_eq_path[k])
+        want = {"H": hess, "AB": ab, "CD": jac[:n_eqp], "GI": jac[n_eqp:]}
+        for name, ref in want.items():
+            if name == "AB" and last:
+                continue
+            n_rows = ref.shape[0]
+            mat = got[name][at[name][k] : at[name][k + 1]].reshape(n_rows, nz, order="F")
+            scale = max(1.0, float(np.max(np.abs(ref), initial=0.0)))
+            assert np.max(np.abs(mat - ref), initial=0.0) <= DENSE_REL_TOL * scale, (name, k)
+        jt_y[blocks.offset[k] : blocks.offset[k + 1]] += jt.ravel()
+        grad[blocks.offset[k] : blocks.offset[k + 1]] += gr.ravel()
+        if not last:  # d gap / d x_{k+1} = I
+            jt_y[blocks.offset[k + 1] : blocks.offset[k + 1] + blocks.n_x] += lam[
+                rows[: blocks.n_x]
+            ]
+    for name, ref in (("jt_y", jt_y), ("grad_f", grad)):
+        scale = max(1.0, float(np.max(np.abs(ref))))
+        assert np.max(np.abs(getattr(d, name) - ref)) <= DENSE_REL_TOL * scale, name
