@@ -12,10 +12,11 @@ solvers"); off by default (``transcription.COMPILED``, ``stages.STAGE_COMPILED``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from starship_mj.cbuild import build, cache_folder, casadi_external
+from starship_mj.cbuild import CFLAGS, build, cache_folder, casadi_external
 
 # Folder of the compiled libraries (default ~/.cache/starship-mj/nlp).
 CACHE_ENV = "STARSHIP_MJ_NLP_CACHE"
@@ -35,28 +36,23 @@ def compiled(function: Any) -> Any:
     return casadi_external(function, cache_dir())
 
 
-def compiled_library(functions: list[Any]) -> Path:
+def compiled_library(functions: list[Any], cflags: Sequence[str] = CFLAGS) -> Path:
     """The shared library of ``functions``' C code in one file (one compiler run), compiled on
-    first use and cached by that text; named after the first function."""
+    first use (with ``cflags``) and cached by that text; named after the first function."""
     import casadi as ca
 
     name = functions[0].name()
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for function in functions:
         generator.add(function)
-    return build(str(generator.dump()), name, cache_dir(), link=("-lm",))
+    return build(str(generator.dump()), name, cache_dir(), link=("-lm",), cflags=cflags)
 
 
-def compiled_together(functions: list[Any]) -> list[Any]:
-    """``functions`` as compiled externals of one library (:func:`compiled_library`).
-
-    Raises :class:`~starship_mj.errors.EnvironmentFailure` (exit 6) without a working C
-    compiler.
-    """
+def externals(library: Path, functions: list[Any]) -> list[Any]:
+    """``functions`` as ``casadi.external`` s of their :func:`compiled_library` ``library``."""
     import casadi as ca
 
-    library = str(compiled_library(functions))
-    return [ca.external(function.name(), library) for function in functions]
+    return [ca.external(function.name(), str(library)) for function in functions]
 
 
 def compiled_nlpsol(
