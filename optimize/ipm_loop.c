@@ -266,8 +266,8 @@ static double barrier(Run *r, double mu, double e_mu) {
     return mu;
 }
 
-/* _kkt: the Riccati solve with IPOPT's inertia correction of delta_w; 0, 1 (NotPositiveDefinite
- * beyond DELTA_W_MAX) or IPM_OUT_OF_MEMORY. */
+/* _kkt: the Riccati solve with IPOPT's inertia correction of delta_w; 0, 1 (NotPositiveDefinite,
+ * NonFiniteKKT included, beyond DELTA_W_MAX) or IPM_OUT_OF_MEMORY (ric_solve's -1). */
 static int kkt(Run *r) {
     const ipm_problem *p = r->p;
     const ipm_constants *c = r->c;
@@ -279,10 +279,12 @@ static int kkt(Run *r) {
                            r->e, r->GI, r->sig_s, r->sig_w, delta, c->rank_rtol, c->rank_atol,
                            r->z, r->pi, r->mu_rows);
         if (st == 0) break;
-        if (st < 0) {
+        if (st == -1) {
             rc = IPM_OUT_OF_MEMORY;
             break;
         }
+        /* Not positive definite (k + 1), or a NaN or an infinity (-2: riccati.NonFiniteKKT,
+         * a NotPositiveDefinite in Python): raise delta. */
         if (delta == 0.0)
             delta = r->delta_last == 0.0 ? c->delta_w0
                                          : py_max(c->delta_w_min, c->kappa_w_minus * r->delta_last);

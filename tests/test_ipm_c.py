@@ -215,3 +215,33 @@ def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
     assert "typedef struct ric_evaluator" in text and "int ric_solve(" in text
     assert "int ipm_solve(" in text and ipm_c.INCLUDE not in text
     assert riccati_nlp.IPM_LOOP in ("python", "c")
+
+
+def test_a_nan_in_the_kkt_blocks_ends_both_loops_alike(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The second derivatives evaluation puts a NaN in every derivative entry: the KKT solve's
+    non-finite return (riccati.NonFiniteKKT, a NotPositiveDefinite) ends both loops alike, after
+    the same inertia-correction attempts, with Error_In_Step_Computation (not as the C's
+    out-of-memory)."""
+    solver, kw = quick_call
+    monkeypatch.setattr(ipm_c, "evaluator", ipm_c.PythonEvaluator)
+    derivatives, count = solver.blocks.derivatives, [0]
+
+    def nan_second(w: np.ndarray, par: np.ndarray, lam: np.ndarray) -> Any:
+        d = derivatives(w, par, lam)
+        count[0] += 1
+        if count[0] == 2:
+            d.raw[:-2] = np.nan  # the last two are the gathers' zero and one
+        return d
+
+    monkeypatch.setattr(solver.blocks, "derivatives", nan_second)
+    py = ipm.RiccatiSolver(solver.blocks, solver.options)
+    out_py = py(**kw)
+    count[0] = 0
+    c = _in_c(solver)
+    out_c = c(**kw)
+    assert c.stats()["return_status"] == py.stats()["return_status"]
+    assert py.stats()["return_status"] == "Error_In_Step_Computation"
+    assert c.stats()["iter_count"] == py.stats()["iter_count"] == 1
+    _assert_same(out_c, out_py)
