@@ -96,6 +96,7 @@ C_CONSTANTS = {
     "theta_min_factor": THETA_MIN_FACTOR,
     "backtrack": BACKTRACK,
     "soc_max": SOC_MAX,
+    "y_init_max": Y_INIT_MAX,
 }
 
 
@@ -280,10 +281,10 @@ class RiccatiSolver:
         """One run: (last iterate, fixed variables' multipliers, cost, stats), in C where
         ``options.loop`` says so and the C loop has the algorithm (monotone, zero or
         primal-started multipliers), else in Python."""
-        in_c = options.mu_strategy == "monotone" and duals is None and not options.least_squares_y
-        if options.loop == "c" and in_c:
+        if options.loop == "c" and options.mu_strategy == "monotone":
+            given = None if duals is None else _pushed_multipliers(prob, duals, options.bound_push)
             w, s, y, zl, zu, v, fixed_multipliers, f, stats = ipm_c.solve(
-                prob, options, C_CONSTANTS, x0
+                prob, options, C_CONSTANTS, x0, given
             )
             return _Point(w, s, y, zl, zu, v), fixed_multipliers, f, stats
         run = _Run(prob, options)
@@ -333,10 +334,7 @@ class _Run:
         s = np.maximum(ev.g[p.ineq] + p.row_relax, o.bound_push)
         mu = o.mu_init
         if duals is not None:
-            lam_g, lam_x = duals
-            zl = np.maximum(-lam_x[p.has_l], o.bound_push)
-            zu = np.maximum(lam_x[p.has_u], o.bound_push)
-            v = np.maximum(-lam_g[p.ineq], o.bound_push)
+            zl, zu, v = _pushed_multipliers(p, duals, o.bound_push)
         elif o.warm:  # bound multipliers on the central path of mu_init
             zl, zu, v = mu / (w - lo)[p.has_l], mu / (hi - w)[p.has_u], mu / s
         else:
@@ -859,6 +857,17 @@ class _Run:
             (pt.v, pt.s),
         ):
             np.clip(z, mu / (KAPPA_SIGMA * gap), KAPPA_SIGMA * mu / gap, out=z)
+
+
+def _pushed_multipliers(
+    prob: _Problem, duals: tuple[np.ndarray, np.ndarray], push: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(zl, zu, v): a warm start's bound and slack multipliers from its ``(lam_g, lam_x)``
+    (stage layout, IPOPT's signs), each at least ``push`` (warm_start_mult_bound_push)."""
+    lam_g, lam_x = duals
+    zl = np.maximum(-lam_x[prob.has_l], push)
+    zu = np.maximum(lam_x[prob.has_u], push)
+    return zl, zu, np.maximum(-lam_g[prob.ineq], push)
 
 
 def _combined(

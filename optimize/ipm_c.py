@@ -83,7 +83,7 @@ class _OptionsC(ctypes.Structure):
 
     _fields_ = [
         *_fields(ctypes.c_double, "tol mu_init bound_push bound_frac max_cpu_s"),
-        *_fields(ctypes.c_int, "max_iter warm print_level"),
+        *_fields(ctypes.c_int, "max_iter warm print_level duals least_squares_y"),
     ]
 
 
@@ -91,7 +91,7 @@ _CONSTANT_NAMES = (
     "kappa_eps kappa_mu theta_mu tau_min s_max kappa_sigma gamma_theta gamma_phi delta_switch "
     "s_theta s_phi eta_phi gamma_alpha mu_min_factor soc_kappa delta_w0 kappa_w_minus "
     "kappa_w_plus kappa_w_plus_first delta_w_min delta_w_max theta_max_factor theta_min_factor "
-    "backtrack rank_rtol rank_atol"
+    "backtrack rank_rtol rank_atol y_init_max"
 )
 
 
@@ -266,11 +266,12 @@ def _problem(prob: Any) -> tuple[_ProblemC, list[np.ndarray]]:
     return c, [*ints.values(), *reals.values()]
 
 
-def _options(options: Any) -> _OptionsC:
+def _options(options: Any, duals: bool) -> _OptionsC:
     o = _OptionsC()
     for name in ("tol", "mu_init", "bound_push", "bound_frac", "max_cpu_s"):
         setattr(o, name, float(getattr(options, name)))
     o.max_iter, o.warm, o.print_level = options.max_iter, options.warm, options.print_level
+    o.duals, o.least_squares_y = duals, options.least_squares_y
     return o
 
 
@@ -283,8 +284,16 @@ def _constants(constants: dict[str, float]) -> _ConstantsC:
     return c
 
 
-def solve(prob: Any, options: Any, constants: dict[str, float], w0: np.ndarray) -> tuple[Any, ...]:
-    """One solve of :class:`optimize.ipm._Problem` ``prob`` from ``w0`` in C.
+def solve(
+    prob: Any,
+    options: Any,
+    constants: dict[str, float],
+    w0: np.ndarray,
+    multipliers: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> tuple[Any, ...]:
+    """One solve of :class:`optimize.ipm._Problem` ``prob`` from ``w0`` in C; ``multipliers``:
+    the start's bound and slack multipliers ``(zl, zu, v)`` (:meth:`optimize.ipm._Run._start`'s
+    from a warm start's duals), else the C's central-path or unit ones.
 
     Returns ``(w, s, y, zl, zu, v, fixed_multipliers, f, stats)``: the last iterate as
     :class:`optimize.ipm._Point`'s fields, the fixed variables' multipliers, the cost of the
@@ -303,7 +312,14 @@ def solve(prob: Any, options: Any, constants: dict[str, float], w0: np.ndarray) 
         "v": np.zeros(n_in),
         "fixed": np.zeros(problem.n_fix),
     }
-    opts, consts, result = _options(options), _constants(constants), _ResultC()
+    if multipliers is not None:
+        for name, given in zip(("zl", "zu", "v"), multipliers, strict=True):
+            out[name][:] = given
+    opts, consts, result = (
+        _options(options, multipliers is not None),
+        _constants(constants),
+        _ResultC(),
+    )
     ref = ctypes.byref
     _library().ipm_solve(
         ref(problem),

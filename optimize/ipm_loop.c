@@ -56,10 +56,12 @@ typedef struct ipm_problem {
     double row_relax;
 } ipm_problem;
 
-/* ipm.IPMOptions (the monotone barrier's). */
+/* ipm.IPMOptions (the monotone barrier's); `duals`: the bound and slack multipliers are given
+ * (in zl, zu, v on entry, pushed already); `least_squares_y`: the equality multipliers start at
+ * their least-squares estimate (always with `duals`). */
 typedef struct ipm_options {
     double tol, mu_init, bound_push, bound_frac, max_cpu_s;
-    int max_iter, warm, print_level;
+    int max_iter, warm, print_level, duals, least_squares_y;
 } ipm_options;
 
 /* ipm.py's module constants, and riccati.py's rank test. */
@@ -69,7 +71,7 @@ typedef struct ipm_constants {
     double mu_min_factor, soc_kappa;
     double delta_w0, kappa_w_minus, kappa_w_plus, kappa_w_plus_first, delta_w_min, delta_w_max;
     double theta_max_factor, theta_min_factor, backtrack;
-    double rank_rtol, rank_atol;
+    double rank_rtol, rank_atol, y_init_max;
     int soc_max;
 } ipm_constants;
 
@@ -300,6 +302,20 @@ static int kkt(Run *r) {
     return rc;
 }
 
+/* rhs = base + jac_i' xi, stage by stage (the rows in order, as scipy's CSC product). */
+static void plus_jac_i_t(Run *r, const double *base, const double *xi, double *rhs) {
+    const ipm_problem *p = r->p;
+    for (int k = 0; k <= p->N; k++) {
+        int nz = p->nx[k] + p->nu[k], ni = p->ni[k], w0 = r->w_off[k], i0 = r->i_off[k];
+        const double *G = r->GI + r->gi_off[k];
+        for (int col = 0; col < nz; col++) {
+            double t = 0.0;
+            for (int row = 0; row < ni; row++) t += G[row + (size_t)col * ni] * xi[i0 + row];
+            rhs[w0 + col] = base[w0 + col] + t;
+        }
+    }
+}
+
 /* _step: the primal-dual step (dw, ds; with `full`, also dy, dzl, dzu, dv and grad_b) at the
  * iterate; `res` is the rows' residuals (residual() at the iterate, or a second-order
  * correction's). Sets fixed_step (the fixed variables' multipliers), as the Python does. */
@@ -318,16 +334,7 @@ static int step(Run *r, double mu, const double *res, double *dw, double *ds, in
     for (int i = 0; i < p->n_u; i++) grad_b[p->idx_u[i]] += mu / du[i];
     for (int i = 0; i < p->n_in; i++)
         r->xi[i] = r->sig_s[i] * res[p->idx_in[i]] - mu / r->s[i];
-    /* rhs = grad_b + jac_i' xi, stage by stage (the rows in order, as scipy's CSC product). */
-    for (int k = 0; k <= p->N; k++) {
-        int nz = p->nx[k] + p->nu[k], ni = p->ni[k], w0 = r->w_off[k], i0 = r->i_off[k];
-        const double *G = r->GI + r->gi_off[k];
-        for (int col = 0; col < nz; col++) {
-            double t = 0.0;
-            for (int row = 0; row < ni; row++) t += G[row + (size_t)col * ni] * r->xi[i0 + row];
-            r->rhs[w0 + col] = grad_b[w0 + col] + t;
-        }
-    }
+    plus_jac_i_t(r, grad_b, r->xi, r->rhs);
     for (int i = 0; i < p->n_H; i++) r->H[i] = r->raw[p->gat_H[i]];
     for (int i = 0; i < p->n_AB; i++) r->AB[i] = r->raw[p->gat_AB[i]];
     for (int i = 0; i < p->n_CD; i++) r->CD[i] = r->raw[p->gat_CD[i]];
@@ -487,6 +494,58 @@ static void safeguard(Run *r, double mu) {
     clip_to(r->v, r->s, p->n_in, mu, r->c->kappa_sigma);
 }
 
+/* _least_squares_y: the equality multipliers minimising the dual infeasibility for the start's
+ * bound and slack multipliers (the Riccati solve of [[I, J_E'], [J_E, 0]]), zero where they are
+ * not finite or exceed y_init_max; the fixed variables' multipliers with them. 0, or
+ * IPM_INVALID_NUMBER / IPM_STOPPED-by-poll from the evaluation. */
+static int least_squares_y(Run *r) {
+    const ipm_problem *p = r->p;
+    memset(r->lam, 0, sizeof(double) * (size_t)p->n_g);
+    for (int i = 0; i < p->n_in; i++) r->lam[p->idx_in[i]] = -r->v[i];
+    if (poll(r)) return IPM_STOPPED;
+    double t0 = cpu_now();
+    int rc = r->ev->derivatives(r->ev->ctx, r->w, r->lam, &r->f, r->g, r->grad_f, r->jt_y,
+                                r->raw);
+    r->eval_s += cpu_now() - t0;
+    if (rc != 0) return IPM_INVALID_NUMBER;
+    r->raw[p->n_raw - 2] = 0.0, r->raw[p->n_raw - 1] = 1.0;
+    for (int i = 0; i < p->n_GI; i++) r->GI[i] = r->raw[p->gat_GI[i]];
+    for (int i = 0; i < p->n_in; i++) r->xi[i] = -r->v[i];
+    plus_jac_i_t(r, r->grad_f, r->xi, r->rhs);
+    for (int i = 0; i < p->n_l; i++) r->rhs[p->idx_l[i]] -= r->zl[i];
+    for (int i = 0; i < p->n_u; i++) r->rhs[p->idx_u[i]] += r->zu[i];
+    memset(r->H, 0, sizeof(double) * (size_t)p->n_H);
+    for (int i = 0; i < p->n_AB; i++) r->AB[i] = r->raw[p->gat_AB[i]];
+    for (int i = 0; i < p->n_CD; i++) r->CD[i] = r->raw[p->gat_CD[i]];
+    memset(r->b, 0, sizeof(double) * (size_t)p->n_gap);
+    memset(r->e, 0, sizeof(double) * (size_t)p->n_e);
+    memset(r->sig_s, 0, sizeof(double) * (size_t)p->n_in);
+    for (int i = 0; i < p->n_w; i++) r->sig_w[i] = 1.0;
+    t0 = cpu_now();
+    r->n_kkt++;
+    int st = ric_solve(p->N, p->nx, p->nu, p->ne, p->ni, r->H, r->rhs, r->AB, r->b, r->CD, r->e,
+                       r->GI, r->sig_s, r->sig_w, 0.0, r->c->rank_rtol, r->c->rank_atol, r->z,
+                       r->pi, r->mu_rows);
+    r->kkt_s += cpu_now() - t0;
+    if (st == -1) return IPM_OUT_OF_MEMORY;
+    if (st != 0) return 0; /* y stays zero */
+    double *y = r->dy;
+    memset(y, 0, sizeof(double) * (size_t)p->n_g);
+    for (int i = 0; i < p->n_gap; i++) y[p->gap_rows[i]] = r->pi[i];
+    for (int i = 0; i < p->n_e; i++)
+        if (p->mu_row[i] >= 0) y[p->mu_row[i]] = r->mu_rows[i];
+    double big = 0.0;
+    for (int i = 0; i < p->n_g; i++) {
+        if (!isfinite(y[i])) return 0;
+        if (fabs(y[i]) > big) big = fabs(y[i]);
+    }
+    if (big > r->c->y_init_max) return 0;
+    memcpy(r->y, y, sizeof(double) * (size_t)p->n_g);
+    for (int i = 0, j = 0; i < p->n_e; i++)
+        if (p->mu_row[i] < 0) r->fixed_mult[j++] = r->mu_rows[i];
+    return 0;
+}
+
 /* _start: the start point, pushed inside the bounds, and its multipliers. On entry w holds x0;
  * leaves the start's values in f_t, g_t. */
 static int start(Run *r) {
@@ -513,10 +572,13 @@ static int start(Run *r) {
         r->s[i] = np_maximum(r->g_t[p->idx_in[i]] + p->row_relax, o->bound_push);
     double mu = o->mu_init;
     gaps(r, w, r->dl, r->du);
-    for (int i = 0; i < p->n_l; i++) r->zl[i] = o->warm ? mu / r->dl[i] : 1.0;
-    for (int i = 0; i < p->n_u; i++) r->zu[i] = o->warm ? mu / r->du[i] : 1.0;
-    for (int i = 0; i < p->n_in; i++) r->v[i] = o->warm ? mu / r->s[i] : 1.0;
+    if (!o->duals) {
+        for (int i = 0; i < p->n_l; i++) r->zl[i] = o->warm ? mu / r->dl[i] : 1.0;
+        for (int i = 0; i < p->n_u; i++) r->zu[i] = o->warm ? mu / r->du[i] : 1.0;
+        for (int i = 0; i < p->n_in; i++) r->v[i] = o->warm ? mu / r->s[i] : 1.0;
+    }
     memset(r->y, 0, sizeof(double) * (size_t)p->n_g);
+    if (o->duals || o->least_squares_y) return least_squares_y(r);
     return 0;
 }
 

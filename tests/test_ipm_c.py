@@ -84,6 +84,34 @@ def test_c_loop_equals_the_python_loop_on_the_same_mesh(
         _assert_same(out_c, out)
 
 
+@pytest.mark.parametrize("least_squares_y", [False, True], ids=["zero-y", "least-squares-y"])
+def test_c_loop_equals_the_python_loop_from_starts_with_multipliers(
+    least_squares_y: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The refined pipeline's solves (its refined solve starts from the loose solve's bound and
+    slack multipliers, the equality ones by least squares), with and without the least-squares
+    start of the cold solve: the C's iterates are the Python's."""
+    calls: list[tuple] = []
+
+    def recording(self: ipm.RiccatiSolver, **kw: Any) -> dict:
+        calls.append((self, kw))
+        return _ORIGINAL_CALL(self, **kw)
+
+    monkeypatch.setattr(ipm.RiccatiSolver, "__call__", recording)
+    sol = optimize.solve(SEED, solver="riccati", fatrop_fallback=False)
+    monkeypatch.setattr(ipm.RiccatiSolver, "__call__", _ORIGINAL_CALL)
+    assert sol.success and any("lam_x0" in kw for _, kw in calls)
+    for solver, kw in calls:
+        options = dataclasses.replace(solver.options, least_squares_y=least_squares_y)
+        py = ipm.RiccatiSolver(solver.blocks, options)
+        c = ipm.RiccatiSolver(solver.blocks, dataclasses.replace(options, loop="c"))
+        out_py, out_c = py(**kw), c(**kw)
+        assert c.stats()["loop"] == "c"
+        assert c.stats()["iter_count"] == py.stats()["iter_count"]
+        assert c.stats()["return_status"] == py.stats()["return_status"] == "Solve_Succeeded"
+        _assert_same(out_c, out_py)
+
+
 @pytest.fixture(scope="module")
 def quick_call() -> tuple:
     """One recorded Python-loop solve of the seed at QUICK_NODES: (solver, arguments)."""
