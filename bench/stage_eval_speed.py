@@ -13,7 +13,11 @@ one run (docs/optimize.md, "The stage evaluations in C"):
    in a fresh cache, per flag set, with the C evaluator's speed on each;
 4. the first ``starship-mj solve --solver riccati`` in a fresh cache (``STARSHIP_MJ_NLP_CACHE``)
    against a warm one, with the stage functions on the virtual machine (today's default) and in
-   C.
+   C;
+5. whole solves of the seed's mesh: the Python loop, the C loop (``IPMOptions.loop = "c"``)
+   evaluating through Python callbacks (``ipm_c.PythonEvaluator``), and the C loop with the C
+   evaluator (``StageBlocks.c_evaluator``): the solver's CPU, of it the evaluations and the
+   KKT solves (interleaved rounds).
 
     python bench/stage_eval_speed.py [--repeats 300] [--skip-cli]
 """
@@ -37,7 +41,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 import optimize  # noqa: E402
-from optimize import compiled, riccati_nlp  # noqa: E402
+from optimize import compiled, ipm, ipm_c, riccati_nlp  # noqa: E402
 from optimize.stage_blocks import StageBlocks  # noqa: E402
 from optimize.stage_eval import CEvaluator, RicEvaluator  # noqa: E402
 from optimize.transcription import PARAM_NAMES  # noqa: E402
@@ -129,6 +133,7 @@ class _Direct:
         self.arrays = [np.ascontiguousarray(w), np.ascontiguousarray(y), np.zeros(1)]
         self.arrays += [np.zeros(b.n_g), np.zeros(b.n_w), np.zeros(b.n_w), np.zeros(b.raw.size)]
         self.p = [a.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) for a in self.arrays]
+        self.owner = ev  # the address is valid while the evaluator lives
         self.ev = RicEvaluator.from_address(ev.address)
 
     def values(self) -> None:
@@ -164,7 +169,7 @@ def per_call(blocks: StageBlocks, points: list, calls: dict, iterations: int, re
         f"solve: {iterations} iterations, {n_d} derivative and {n_v} value calls)"
     )
     print(f"   {'':<40} {'values us':>10} {'derivs us':>10} {'per solve ms':>13}")
-    medians = {}
+    medians: dict[str, tuple[list[float], list[float]]] = {}
     for _ in range(3):  # interleaved rounds, the medians of all
         for name, (fv, fd) in rows.items():
             medians.setdefault(name, ([], []))
@@ -185,10 +190,12 @@ def compiles(blocks: StageBlocks, points: list, repeats: int) -> None:
     n_libs = len(blocks.groups) + 1
     print(
         f"\n3. compiling the stage functions ({n_libs} libraries: segment size "
-        f"{sorted(set(blocks.sizes))} and the final state) in a fresh cache"
+        f"{sorted(set(blocks.sizes))} and the final state) in a fresh cache; then the C "
+        "evaluator on each (interleaved rounds)"
     )
     print(f"   {'flags':<16} {'compile CPU s':>13} {'wall s':>8} {'C evaluator derivs us':>22}")
     saved = os.environ.get(compiled.CACHE_ENV)
+    costs, direct = {}, {}
     try:
         for name, flags in FLAG_SETS.items():
             with tempfile.TemporaryDirectory() as tmp:
@@ -196,16 +203,20 @@ def compiles(blocks: StageBlocks, points: list, repeats: int) -> None:
                 c0, t0 = _child_cpu_s(), time.perf_counter()
                 for grp_functions in [g.functions for g in blocks.groups] + [blocks.end_functions]:
                     compiled.compiled_library(list(grp_functions), flags)
-                cpu, wall = _child_cpu_s() - c0, time.perf_counter() - t0
-                ev = CEvaluator(blocks, flags)
-                ev.bind(par)
-                d = _median_us(_Direct(ev, w, lam).derivatives, repeats)
-                print(f"   {name:<16} {cpu:>13.2f} {wall:>8.2f} {d:>22.1f}")
+                costs[name] = (_child_cpu_s() - c0, time.perf_counter() - t0)
+                # Loaded before the folder goes (a loaded library outlives its file).
+                direct[name] = _Direct(CEvaluator(blocks, par, cflags=flags), w, lam)
     finally:
         if saved is None:
             os.environ.pop(compiled.CACHE_ENV, None)
         else:
             os.environ[compiled.CACHE_ENV] = saved
+    times: dict[str, list[float]] = {name: [] for name in FLAG_SETS}
+    for _ in range(5):
+        for name, d in direct.items():
+            times[name].append(_median_us(d.derivatives, repeats // 5))
+    for name, (cpu, wall) in costs.items():
+        print(f"   {name:<16} {cpu:>13.2f} {wall:>8.2f} {statistics.median(times[name]):>22.1f}")
 
 
 _CLI = (
@@ -231,6 +242,55 @@ def first_solves() -> None:
         print(f"   {label:<22} {times[0]:>12.2f} {times[1]:>11.2f}")
 
 
+def _loop_stats(loop: str, evaluator: Any, rounds: int) -> list[dict[str, Any]]:
+    """The solver's stats of ``rounds`` seed solves with this loop and evaluator factory."""
+    stats: list[dict[str, Any]] = []
+    real_call, real_evaluator = ipm.RiccatiSolver.__call__, ipm_c.evaluator
+
+    def recorded(self: ipm.RiccatiSolver, **kw: Any) -> dict[str, Any]:
+        out = real_call(self, **kw)
+        stats.append(self.stats())
+        return out
+
+    ipm.RiccatiSolver.__call__ = recorded  # type: ignore[method-assign]
+    ipm_c.evaluator = evaluator
+    riccati_nlp.IPM_LOOP = loop
+    try:
+        riccati_nlp.clear_cache()
+        for _ in range(rounds + 1):  # the first builds (and compiles): left out
+            optimize.solve(default_scenario(), nodes=NODES, refine=False, solver="riccati")
+    finally:
+        ipm.RiccatiSolver.__call__ = real_call  # type: ignore[method-assign]
+        ipm_c.evaluator = real_evaluator
+        riccati_nlp.IPM_LOOP = "python"
+        riccati_nlp.clear_cache()
+    return stats[1:]
+
+
+_STAT_KEYS = ("t_proc_total", "eval_s", "kkt_s")
+
+
+def whole_solves(rounds: int) -> None:
+    rows = {
+        "Python loop (StageBlocks, VM)": ("python", ipm_c.evaluator),
+        "C loop, Python callbacks (VM)": ("c", ipm_c.PythonEvaluator),
+        "C loop, C evaluator": ("c", ipm_c.evaluator),
+    }
+    print(f"\n5. whole solves, seed mesh ({NODES} nodes), CPU medians of {rounds} x 3 interleaved")
+    print(f"   {'':<32} {'solver ms':>10} {'evals ms':>9} {'KKT ms':>8} {'iterations':>11}")
+    got: dict[str, list[dict[str, Any]]] = {name: [] for name in rows}
+    for _ in range(3):
+        for name, (loop, evaluator) in rows.items():
+            got[name] += _loop_stats(loop, evaluator, rounds)
+    for name, stats in got.items():
+        med = {k: 1e3 * statistics.median(s[k] for s in stats) for k in _STAT_KEYS}
+        its = sorted({s["iter_count"] for s in stats})
+        print(
+            f"   {name:<32} {med['t_proc_total']:>10.1f} {med['eval_s']:>9.2f} "
+            f"{med['kkt_s']:>8.2f} {str(its):>11}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=300)
@@ -244,6 +304,7 @@ def main() -> None:
     compiles(blocks, points, args.repeats)
     if not args.skip_cli:
         first_solves()
+    whole_solves(rounds=5)
 
 
 if __name__ == "__main__":
