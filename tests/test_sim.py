@@ -469,13 +469,60 @@ def test_a_lent_flight_model_flies_as_a_fresh_copy(seed_solution):
 
     ref, scenario = seed_solution.trajectory, seed_solution.scenario
     first = fly(ref, scenario, "tracking")
-    lent = model_module._SCRATCH.lent[1]
+    lent = model_module._SCRATCH.lent.model
     assert lent.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # left by settling
     again = fly(ref, scenario, "tracking")
-    assert model_module._SCRATCH.lent[1] is lent
+    assert model_module._SCRATCH.lent.model is lent
     model_module._SCRATCH.lent = None  # the next flight copies afresh
     fresh = fly(ref, scenario, "tracking")
-    assert model_module._SCRATCH.lent[1] is not lent
+    assert model_module._SCRATCH.lent.model is not lent
     for flight in (again, fresh):
         for name in ("time_s", "qpos", "qvel", "throttle", "gimbal_rad"):
             np.testing.assert_array_equal(getattr(flight, name), getattr(first, name), name)
+
+
+def _model_bytes(model: mujoco.MjModel) -> dict[str, bytes]:
+    """Every array of a model and every field of its options and statistics, as bytes."""
+    out = {}
+    for name in dir(model):
+        value = getattr(model, name, None)
+        if not name.startswith("_") and isinstance(value, np.ndarray):
+            out[name] = value.tobytes()
+    for sub in ("opt", "stat"):
+        for name in dir(getattr(model, sub)):
+            value = getattr(getattr(model, sub), name)
+            if not name.startswith("_") and isinstance(value, float | int | np.ndarray):
+                out[f"{sub}.{name}"] = np.asarray(value).tobytes()
+    return out
+
+
+def test_the_thread_model_edited_in_place_equals_a_fresh_edit_after_any_vehicles(params):
+    """sim.model.flight_model edits one model per thread in place, vehicle after vehicle: after
+    each edit (a CM offset, none, a flight's toggled options) it holds exactly the bytes of
+    dispersed_copy's new model for that vehicle."""
+    from starship_mj.sim import model as model_module
+
+    model_module._SCRATCH.lent = None
+    base = model_module._base_model(SEED_GEOMETRY, params.gravity_m_s2, DEFAULT_TIMESTEP_S)
+    vehicles = [(1.0, 1.0, 0.0), (1.04, 0.97, 1.2), (0.95, 1.02, -1.4), (0.95, 1.02, -1.4),
+                (1.0, 1.0, 0.0), (1.01, 1.03, 0.3)]  # fmt: skip
+    first = None
+    for mass_scale, inertia_scale, offset in vehicles:
+        p = dataclasses.replace(
+            params,
+            mass_kg=params.mass_kg * mass_scale,
+            pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 * inertia_scale,
+        )
+        lent = model_module.flight_model(SEED_GEOMETRY, p, DEFAULT_TIMESTEP_S, offset)
+        first = lent if first is None else first
+        assert lent is first  # one model, edited in place
+        fresh = model_module.dispersed_copy(
+            base, SEED_GEOMETRY, p.mass_kg, p.pitch_inertia_kg_m2, offset
+        )
+        mine, theirs = _model_bytes(lent), _model_bytes(fresh)
+        assert mine.keys() == theirs.keys() and len(mine) > 100
+        differ = [name for name in theirs if mine[name] != theirs[name]]
+        assert not differ, (mass_scale, offset, differ)
+        # What a flight leaves behind: the options it toggles (reset by the next call).
+        lent.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        lent.opt.disableflags = 0

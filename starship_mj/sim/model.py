@@ -118,23 +118,43 @@ def flight_model(
     timestep_s: float = DEFAULT_TIMESTEP_S,
     cm_offset_m: float = 0.0,
 ) -> mujoco.MjModel:
-    """:func:`load_model`'s model for one flight on this thread, lent instead of copied.
+    """:func:`load_model`'s model for one flight on this thread: one model object, lent to
+    every flight and edited in place, instead of copies.
 
-    A campaign case flies one vehicle in every mode: the second flight gets the first one's
-    model back with every option (``model.opt``, which a flight toggles) set again from the
-    dispersed model, instead of a ~0.5 ms copy. Valid until the next call on this thread; the
-    flight may change ``model.opt`` only (``tests/test_sim.py`` flies both ways).
+    A campaign flies thousands of dispersed vehicles of one geometry: the thread's model is
+    brought back to the base model's values in the fields :func:`dispersed_copy` edits, edited
+    for this vehicle and given ``mj_setConst`` again (two ~0.35 ms copies saved per case); a
+    flight of the same vehicle (the case's other modes) only gets every option (``model.opt``,
+    which a flight toggles) set again from the base. ``tests/test_sim.py`` checks that the
+    model equals :func:`dispersed_copy`'s, array by array, after any sequence of vehicles.
+    Valid until the next call on this thread; the flight may change ``model.opt`` only.
     """
-    dispersed = _dispersed_for(geometry, params, timestep_s, cm_offset_m)
-    lent = getattr(_SCRATCH, "lent", None)
-    if lent is not None and lent[0] is dispersed:
-        model: mujoco.MjModel = lent[1]
-        for name in _option_names(dispersed.opt):
-            setattr(model.opt, name, getattr(dispersed.opt, name))
-        return model
-    model = dispersed.__copy__()
-    _SCRATCH.lent = (dispersed, model)
+    gravity, dt = float(params.gravity_m_s2), float(timestep_s)
+    base = _base_model(geometry, gravity, dt)
+    vehicle = (float(params.mass_kg), float(params.pitch_inertia_kg_m2), float(cm_offset_m))
+    lent: _Lent | None = getattr(_SCRATCH, "lent", None)
+    if lent is None or lent.base is not base:
+        model = dispersed_copy(base, geometry, *vehicle)
+    else:
+        model = lent.model
+        for name in _option_names(base.opt):
+            setattr(model.opt, name, getattr(base.opt, name))
+        if lent.vehicle != vehicle:
+            for name in _EDITED_FIELDS:
+                np.copyto(getattr(model, name), getattr(base, name))
+            _edit_vehicle(model, geometry, *vehicle)
+    _SCRATCH.lent = _Lent(base, vehicle, model)
     return model
+
+
+@dataclass(frozen=True)
+class _Lent:
+    """This thread's flight model (:func:`flight_model`): made from ``base`` for ``vehicle``
+    (mass kg, pitch inertia kg m^2, CM offset m)."""
+
+    base: mujoco.MjModel
+    vehicle: tuple[float, float, float]
+    model: mujoco.MjModel
 
 
 def _option_names(option: mujoco.MjOption) -> tuple[str, ...]:
@@ -149,8 +169,8 @@ def _option_names(option: mujoco.MjOption) -> tuple[str, ...]:
 _OPTION_NAMES: list[str] = []
 
 
-# A campaign case flies one dispersed vehicle in every mode: its model is edited once and copied
-# for each flight (a copy is ~0.5 ms, the edit and mj_setConst as much again).
+# load_model's dispersed vehicles, edited once and copied for each caller (a copy is ~0.35 ms,
+# the edit and mj_setConst as much again).
 @functools.lru_cache(maxsize=4)
 def _dispersed_model(
     geometry: VehicleGeometry,
@@ -190,6 +210,24 @@ def dispersed_copy(
     the compiler sets them.
     """
     model = base.__copy__()
+    _edit_vehicle(model, geometry, mass_kg, inertia_kg_m2, cm_offset_m)
+    return model
+
+
+# What :func:`_edit_vehicle` changes in a copy of the base model (besides what ``mj_setConst``
+# and the statistics recompute): :func:`flight_model` restores these from the base.
+_EDITED_FIELDS = ("body_mass", "body_inertia", "geom_pos", "site_pos", "site_sameframe",
+                  "cam_pos", "bvh_aabb")  # fmt: skip
+
+
+def _edit_vehicle(
+    model: mujoco.MjModel,
+    geometry: VehicleGeometry,
+    mass_kg: float,
+    inertia_kg_m2: float,
+    cm_offset_m: float,
+) -> None:
+    """:func:`dispersed_copy`'s edit, in place, of a model holding the base model's values."""
     bid = model.body(VEHICLE_BODY).id
     model.body_mass[bid] = mass_kg
     model.body_inertia[bid] = (
@@ -210,7 +248,6 @@ def dispersed_copy(
     mujoco.mj_setConst(model, fresh_data(model))
     model.stat.meanmass = float(np.mean(model.body_mass[1:]))
     model.stat.meaninertia = float(np.mean(model.dof_M0))
-    return model
 
 
 _SCRATCH = threading.local()
@@ -224,12 +261,16 @@ def fresh_data(model: mujoco.MjModel) -> mujoco.MjData:
     new one. The data's layout depends on the model's sizes only, which are the key. Valid until
     the next call on this thread.
     """
-    names = getattr(_SCRATCH, "size_names", None)
-    if names is None:
-        names = _SCRATCH.size_names = tuple(
-            n for n in dir(model) if n.startswith("n") and isinstance(getattr(model, n), int)
-        )
-    key = tuple(getattr(model, n) for n in names)
+    if getattr(_SCRATCH, "sized", None) is model:  # a model's sizes are fixed when it is made
+        key = _SCRATCH.sized_key
+    else:
+        names = getattr(_SCRATCH, "size_names", None)
+        if names is None:
+            names = _SCRATCH.size_names = tuple(
+                n for n in dir(model) if n.startswith("n") and isinstance(getattr(model, n), int)
+            )
+        key = _SCRATCH.sized_key = tuple(getattr(model, n) for n in names)
+        _SCRATCH.sized = model
     data = getattr(_SCRATCH, "data", None)
     if data is None or _SCRATCH.key != key:
         data = _SCRATCH.data = mujoco.MjData(model)
@@ -270,7 +311,19 @@ def compile_model(
 
 
 def geom_index(model: mujoco.MjModel) -> GeomIndex:
-    """Ground, feet and hull geom ids of a model from :func:`load_model`."""
+    """Ground, feet and hull geom ids of a model from :func:`load_model` (this thread's last
+    answer again for the same model object: its names are fixed when it is compiled, and a
+    campaign flies one lent model, :func:`flight_model`)."""
+    known = getattr(_SCRATCH, "geoms", None)
+    if known is not None and known[0] is model:
+        index: GeomIndex = known[1]
+        return index
+    index = _geom_index(model)
+    _SCRATCH.geoms = (model, index)
+    return index
+
+
+def _geom_index(model: mujoco.MjModel) -> GeomIndex:
     names = [model.geom(i).name for i in range(model.ngeom)]
     return GeomIndex(
         ground=names.index(GROUND_GEOM),
