@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -392,8 +393,9 @@ def test_edited_model_equals_a_freshly_compiled_one(params, geometry, mass_scale
     )
     edited = load_model(geometry, p, DEFAULT_TIMESTEP_S, offset)
     fresh = compile_model(
-        geometry, p.mass_kg, p.pitch_inertia_kg_m2, p.gravity_m_s2, DEFAULT_TIMESTEP_S, offset
-    )
+        geometry, p.mass_kg, p.pitch_inertia_kg_m2, p.gravity_m_s2, DEFAULT_TIMESTEP_S, offset,
+        visual=False,
+    )  # fmt: skip
     body = fresh.body("vehicle").id
     assert edited.body_mass[body] == fresh.body_mass[body] == p.mass_kg
     np.testing.assert_array_equal(edited.body_inertia, fresh.body_inertia)
@@ -526,3 +528,51 @@ def test_the_thread_model_edited_in_place_equals_a_fresh_edit_after_any_vehicles
         # What a flight leaves behind: the options it toggles (reset by the next call).
         lent.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
         lent.opt.disableflags = 0
+
+
+def test_flights_without_the_visual_geoms_equal_flights_with_them(seed_solution, monkeypatch):
+    """Flights use the scene without its visual geoms (sim.model.compile_model, visual=False):
+    every recorded array equals a flight's on the whole scene, bit for bit, through the
+    touchdown and a full settling on contacts (landed, tipped over, CM offsets both ways)."""
+    from starship_mj.sim import model as model_module
+
+    ref, scenario = seed_solution.trajectory, seed_solution.scenario
+    p = params_from_scenario(scenario)
+    cases = [("tracking", None, 0.0), ("open-loop", PERTURBED, 0.9), ("tracking", PERTURBED, -1.1)]
+
+    def flights() -> list[Any]:
+        model_module._SCRATCH.lent = None
+        out = []
+        for mode, start, offset in cases:
+            x0 = None
+            if start is not None:
+                x0 = np.array(ref.state[0], dtype=float)
+                x0[1] += start["north_m"]
+                x0[2] += start["v_up_m_s"]
+                x0[4] += math.radians(start["pitch_deg"])
+            r = fly(ref, scenario, mode, initial_state=x0, flown_params=p, cm_offset_m=offset,
+                    stop_when_decided=False)  # fmt: skip
+            out.append(r)
+        return out
+
+    lean = flights()
+    assert model_module._SCRATCH.lent.model.ngeom < 20  # the collision geoms alone
+    compile_model = model_module.compile_model
+
+    def whole(*args: Any, visual: bool = True) -> Any:  # the base model with every geom
+        return compile_model(*args, visual=True)
+
+    monkeypatch.setattr(model_module, "compile_model", whole)
+    model_module._base_model.cache_clear()
+    try:
+        full = flights()
+        assert model_module._SCRATCH.lent.model.ngeom > 30
+    finally:
+        model_module._base_model.cache_clear()
+        model_module._SCRATCH.lent = None
+    assert {r.outcome for r in lean} >= {"landed", "tipped_over"}
+    for a, b in zip(lean, full, strict=True):
+        assert (a.outcome, a.n_steps, a.upright_after_settling) == (
+            b.outcome, b.n_steps, b.upright_after_settling)  # fmt: skip
+        for name in ("qpos", "qvel", "throttle", "gimbal_rad"):
+            assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name

@@ -73,7 +73,8 @@ def load_model(
     timestep_s: float = DEFAULT_TIMESTEP_S,
     cm_offset_m: float = 0.0,
 ) -> mujoco.MjModel:
-    """The scene with the flown vehicle: a fresh model, owned by the caller.
+    """The scene with the flown vehicle, its collision geoms alone (what a flight needs:
+    :func:`compile_model`'s ``visual=False``): a fresh model, owned by the caller.
 
     Each geometry is built and compiled once per (gravity, timestep) and process
     (:func:`_base_model`); each call edits a copy of that compiled model (:func:`dispersed_copy`:
@@ -187,9 +188,10 @@ def _dispersed_model(
 
 @functools.lru_cache(maxsize=8)
 def _base_model(geometry: VehicleGeometry, gravity: float, timestep_s: float) -> mujoco.MjModel:
-    """The built scene (never handed out: copied). Unit mass and inertia are placeholders:
-    :func:`dispersed_copy` sets the real ones, bit for bit as a build with them would."""
-    return compile_model(geometry, 1.0, 1.0, gravity, timestep_s, 0.0)
+    """The built scene without its visual geoms (never handed out: copied). Unit mass and
+    inertia are placeholders: :func:`dispersed_copy` sets the real ones, bit for bit as a build
+    with them would."""
+    return compile_model(geometry, 1.0, 1.0, gravity, timestep_s, 0.0, visual=False)
 
 
 def dispersed_copy(
@@ -287,13 +289,22 @@ def compile_model(
     gravity: float,
     timestep_s: float,
     cm_offset_m: float,
+    visual: bool = True,
 ) -> mujoco.MjModel:
     """Build and compile the scene with these numbers (the reference for :func:`load_model`).
 
     The CM offset moves every element of the vehicle body ``-cm_offset_m`` along its axis in the
-    spec, before compiling.
+    spec, before compiling. ``visual=False``: without the geoms that collide with nothing
+    (``contype = conaffinity = 0``), as flights use it. They change nothing a flight computes
+    (the body's inertia is explicit, and they make no contact), yet MuJoCo places every geom at
+    each of RK4's four stages: 28 of the seed vehicle's 38 geoms, ~20 % of a step
+    (``tests/test_sim.py`` flies both models: the same arrays, bit for bit, settling included).
     """
     spec = scene_spec(geometry, mass_kg, inertia_kg_m2, gravity, timestep_s)
+    if not visual:
+        for geom in list(spec.geoms):
+            if geom.contype == 0 and geom.conaffinity == 0:
+                spec.delete(geom)
     if cm_offset_m:
         body = spec.body(VEHICLE_BODY)
         for element in (*body.geoms, *body.sites, *body.cameras):
