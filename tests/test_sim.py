@@ -117,7 +117,14 @@ def test_timestep_divides_control_and_video_periods():
 
 
 def test_joint_order_axes_and_dimensions(params):
-    model = load_model(SEED_GEOMETRY, params)
+    from starship_mj.sim.model import compile_model
+
+    # The whole scene: load_model (the flights' scene) has no sites; it is checked against
+    # compile_model(visual=False) array by array, and flies exactly as the whole scene (below).
+    model = compile_model(
+        SEED_GEOMETRY, params.mass_kg, params.pitch_inertia_kg_m2, params.gravity_m_s2,
+        DEFAULT_TIMESTEP_S, 0.0,
+    )  # fmt: skip
     assert model.nq == 3 and model.nv == 3
     assert tuple(model.joint(i).name for i in range(model.njnt)) == JOINT_NAMES
     slide, hinge = mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE
@@ -556,7 +563,8 @@ def test_flights_without_the_visual_geoms_equal_flights_with_them(seed_solution,
         return out
 
     lean = flights()
-    assert model_module._SCRATCH.lent.model.ngeom < 20  # the collision geoms alone
+    lent = model_module._SCRATCH.lent.model
+    assert lent.ngeom < 20 and lent.nsite == lent.ncam == lent.nlight == 0  # collisions alone
     compile_model = model_module.compile_model
 
     def whole(*args: Any, visual: bool = True) -> Any:  # the base model with every geom

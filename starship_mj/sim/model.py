@@ -294,17 +294,18 @@ def compile_model(
     """Build and compile the scene with these numbers (the reference for :func:`load_model`).
 
     The CM offset moves every element of the vehicle body ``-cm_offset_m`` along its axis in the
-    spec, before compiling. ``visual=False``: without the geoms that collide with nothing
-    (``contype = conaffinity = 0``), as flights use it. They change nothing a flight computes
-    (the body's inertia is explicit, and they make no contact), yet MuJoCo places every geom at
-    each of RK4's four stages: 28 of the seed vehicle's 38 geoms, ~20 % of a step
+    spec, before compiling. ``visual=False``: without what only drawing uses, as flights use
+    it: the geoms that collide with nothing (``contype = conaffinity = 0``), the sites, cameras
+    and lights. They change nothing a flight computes (the body's inertia is explicit, they make
+    no contact, a flight has no sensors), yet MuJoCo places every one of them at each of RK4's
+    four stages: 28 of the seed vehicle's 38 geoms and 8 others, ~25 % of a step
     (``tests/test_sim.py`` flies both models: the same arrays, bit for bit, settling included).
     """
     spec = scene_spec(geometry, mass_kg, inertia_kg_m2, gravity, timestep_s)
     if not visual:
-        for geom in list(spec.geoms):
-            if geom.contype == 0 and geom.conaffinity == 0:
-                spec.delete(geom)
+        drawn = [g for g in spec.geoms if g.contype == 0 and g.conaffinity == 0]
+        for element in (*drawn, *spec.sites, *spec.cameras, *spec.lights):
+            spec.delete(element)
     if cm_offset_m:
         body = spec.body(VEHICLE_BODY)
         for element in (*body.geoms, *body.sites, *body.cameras):
