@@ -12,10 +12,11 @@ solvers"); off by default (``transcription.COMPILED``, ``stages.STAGE_COMPILED``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from starship_mj.cbuild import build, cache_folder, casadi_external
+from starship_mj.cbuild import CFLAGS, build, cache_folder, casadi_external
 
 # Folder of the compiled libraries (default ~/.cache/starship-mj/nlp).
 CACHE_ENV = "STARSHIP_MJ_NLP_CACHE"
@@ -33,6 +34,25 @@ def compiled(function: Any) -> Any:
     compiler: the machine's failure, not a solve that did not converge.
     """
     return casadi_external(function, cache_dir())
+
+
+def compiled_library(functions: list[Any], cflags: Sequence[str] = CFLAGS) -> Path:
+    """The shared library of ``functions``' C code in one file (one compiler run), compiled on
+    first use (with ``cflags``) and cached by that text; named after the first function."""
+    import casadi as ca
+
+    name = functions[0].name()
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for function in functions:
+        generator.add(function)
+    return build(str(generator.dump()), name, cache_dir(), link=("-lm",), cflags=cflags)
+
+
+def externals(library: Path, functions: list[Any]) -> list[Any]:
+    """``functions`` as ``casadi.external`` s of their :func:`compiled_library` ``library``."""
+    import casadi as ca
+
+    return [ca.external(function.name(), str(library)) for function in functions]
 
 
 def compiled_nlpsol(
