@@ -48,14 +48,18 @@ typedef struct ceval_ctx {
     double *work;
 } ceval_ctx;
 
-/* One stage's inputs: z_k, x_{k+1}, fixed parameters, segment length and start, lam. */
-static void stage_args(ceval_ctx *c, int k, const double *w, const double *y) {
+/* One stage's inputs (z_k, x_{k+1}, fixed parameters, segment length and start, lam) and its
+ * first outputs, the values (gap and path rows into g, the cost into the scratch). */
+static void stage_io(ceval_ctx *c, int k, const double *w, const double *y, double *g) {
     c->arg[0] = w + c->offset[k];
     c->arg[1] = w + c->offset[k + 1];
     c->arg[2] = c->fixed;
     c->arg[3] = c->seg_len + k;
     c->arg[4] = c->seg_start + k;
     c->arg[5] = y ? y + c->row0[k] : NULL;
+    c->res[0] = g + c->row0[k];
+    c->res[1] = g + c->row0[k] + c->n_x;
+    c->res[2] = c->cost + k;
 }
 
 /* f: each group's stage costs summed in stage order, the groups' sums in group order. */
@@ -77,11 +81,7 @@ static int ceval_values(void *ctx, const double *w, double *f, double *g) {
         const ceval_group *grp = &c->groups[gi];
         ceval_fn fun = (ceval_fn)grp->values;
         for (int j = 0; j < grp->n_stages; j++) {
-            int k = grp->stages[j];
-            stage_args(c, k, w, NULL);
-            c->res[0] = g + c->row0[k];
-            c->res[1] = g + c->row0[k] + c->n_x;
-            c->res[2] = c->cost + k;
+            stage_io(c, grp->stages[j], w, NULL, g);
             if (fun(c->arg, c->res, c->iw, c->work, 0)) return 1;
         }
     }
@@ -104,10 +104,7 @@ static int ceval_derivatives(void *ctx, const double *w, const double *y, double
         ceval_fn fun = (ceval_fn)grp->derivs;
         for (int j = 0; j < grp->n_stages; j++) {
             int k = grp->stages[j];
-            stage_args(c, k, w, y);
-            c->res[0] = g + c->row0[k];
-            c->res[1] = g + c->row0[k] + n_x;
-            c->res[2] = c->cost + k;
+            stage_io(c, k, w, y, g);
             c->res[3] = grad_f + c->offset[k];
             for (int b = 0; b < 3; b++) c->res[4 + b] = raw + grp->at[b] + j * grp->nnz[b];
             c->res[7] = c->jt;
