@@ -104,10 +104,14 @@ class IPMOptions:
     # call per solve, the same algorithm; docs/optimize.md, "The iteration in C"). The adaptive
     # barrier exists in Python only: with it, "c" runs the Python loop (stats' "loop" says so).
     loop: str = "python"
+    # What the C loop evaluates the NLP with (optimize/stage_eval.h): "python" (callbacks into
+    # StageBlocks, the reference) or "c" (optimize/stage_eval.c: the compiled stage functions).
+    evaluator: str = "python"
 
     def __post_init__(self) -> None:
-        if self.loop not in ("python", "c"):
-            raise ValueError(f"loop must be 'python' or 'c', not {self.loop!r}")
+        for name in ("loop", "evaluator"):
+            if getattr(self, name) not in ("python", "c"):
+                raise ValueError(f"{name} must be 'python' or 'c', not {getattr(self, name)!r}")
 
 
 @dataclass

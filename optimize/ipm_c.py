@@ -4,8 +4,8 @@
 as :class:`optimize.ipm._Run` (the reference), its constants passed from ``optimize/ipm.py``.
 The C evaluates the NLP through an evaluator of ``optimize/stage_eval.h``:
 :class:`PythonEvaluator` (ctypes callbacks into :class:`~optimize.stage_blocks.StageBlocks`,
-the reference), or the stage functions' own C evaluator where ``StageBlocks`` offers one
-(:func:`evaluator`). The library is ``stage_eval.h``, ``riccati_kkt.c`` (its ``ric_solve``) and
+the reference), or the stage functions' own C evaluator (:class:`optimize.stage_eval.CEvaluator`,
+``IPMOptions.evaluator == "c"``). The library is ``stage_eval.h``, ``riccati_kkt.c`` (its ``ric_solve``) and
 ``ipm_loop.c`` in one source, built once through :func:`starship_mj.cbuild.build`.
 
 **Interrupts.** The library is called with the GIL held (``ctypes.PyDLL``) and polls Python's
@@ -29,6 +29,7 @@ import numpy as np
 from optimize.compiled import cache_dir
 from optimize.riccati import RANK_ATOL, RANK_RTOL
 from optimize.stage_blocks import StageBlocks
+from optimize.stage_eval import CEvaluator
 from starship_mj.cbuild import build
 
 HERE = Path(__file__).parent
@@ -199,12 +200,28 @@ class PythonEvaluator:
         self._view(raw, b.raw.size)[:] = d.raw
 
 
-def evaluator(blocks: StageBlocks, par: np.ndarray) -> Any:
-    """The evaluator of one solve: ``blocks.c_evaluator(par)`` where the blocks offer one (the
-    compiled stage functions called from C), else :class:`PythonEvaluator`. Either has
-    ``address`` (a ``ric_evaluator*``, valid while the object lives) and ``pending``."""
-    make = getattr(blocks, "c_evaluator", None)
-    return make(par) if make is not None else PythonEvaluator(blocks, par)
+class _Compiled:
+    """The stage functions' C evaluator (:class:`optimize.stage_eval.CEvaluator`, one per
+    structure, kept) bound to one solve's parameters; it raises nothing through the C."""
+
+    pending: BaseException | None = None
+
+    def __init__(self, blocks: StageBlocks, par: np.ndarray) -> None:
+        ev = _COMPILED.get(blocks)
+        if ev is None:
+            ev = _COMPILED[blocks] = CEvaluator(blocks)
+        ev.bind(par)
+        self.evaluator, self.address = ev, ev.address
+
+
+_COMPILED: WeakKeyDictionary[StageBlocks, CEvaluator] = WeakKeyDictionary()
+
+
+def evaluator(blocks: StageBlocks, par: np.ndarray, kind: str) -> Any:
+    """The evaluator of one solve: ``kind`` "python" (:class:`PythonEvaluator`) or "c" (the
+    compiled stage functions called from C). Either has ``address`` (a ``ric_evaluator*``,
+    valid while the object lives) and ``pending`` (an exception to raise after the solve)."""
+    return _Compiled(blocks, par) if kind == "c" else PythonEvaluator(blocks, par)
 
 
 class _StructureArrays:
@@ -292,7 +309,7 @@ def solve(prob: Any, options: Any, constants: dict[str, float], w0: np.ndarray) 
     interrupt (or a Python evaluator) raised during the solve.
     """
     problem, keep = _problem(prob)
-    ev = evaluator(prob.blocks, prob.par)
+    ev = evaluator(prob.blocks, prob.par, options.evaluator)
     n_in = int(problem.n_in)
     w = np.array(w0, dtype=np.float64)
     out = {

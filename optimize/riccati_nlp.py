@@ -39,7 +39,10 @@ WARM_BOUND_PUSH = 1e-6
 STAGE_FUNCTIONS_IN_C = False
 # Where the interior point's iteration runs (IPMOptions.loop): "python" (the reference) or "c"
 # (optimize/ipm_loop.c, one call per solve).
-IPM_LOOP = "python"
+IPM_LOOP = "c"
+# What that C loop evaluates the NLP with (IPMOptions.evaluator): "python" (callbacks into the
+# stage blocks) or "c" (the compiled stage functions called from C, optimize/stage_eval.c).
+IPM_EVALUATOR = "python"
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
 # The stage maps and blocks of a structure, shared by its option sets (the presolve's tolerance,
@@ -84,6 +87,7 @@ def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
         bound_push=WARM_BOUND_PUSH if warm else 1e-2,
         bound_frac=WARM_BOUND_PUSH if warm else 1e-2,
         loop=IPM_LOOP,
+        evaluator=IPM_EVALUATOR,
     )
 
 

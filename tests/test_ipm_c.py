@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import signal
+import subprocess
 import threading
 import time
 from typing import Any
@@ -34,6 +35,9 @@ QUICK_NODES = 40
 # When the interrupt test's SIGINT comes (s), and how much slower its evaluations are made (s).
 INTERRUPT_AFTER_S = 0.05
 SLOW_EVAL_S = 0.02
+# How long the C-evaluator interrupt test solves again and again waiting for its SIGINT (s).
+INTERRUPT_WAIT_S = 20.0
+INTERRUPT_TRIES = 5
 
 _ORIGINAL_CALL = ipm.RiccatiSolver.__call__
 
@@ -48,10 +52,13 @@ def _record(monkeypatch: pytest.MonkeyPatch, scenario: Any, nodes: int) -> list[
         return out
 
     monkeypatch.setattr(ipm.RiccatiSolver, "__call__", recording)
+    monkeypatch.setattr(riccati_nlp, "IPM_LOOP", "python")
+    riccati_nlp.clear_cache()
     sol = optimize.solve(
         scenario, nodes=nodes, refine=False, solver="riccati", fatrop_fallback=False
     )
-    monkeypatch.setattr(ipm.RiccatiSolver, "__call__", _ORIGINAL_CALL)
+    monkeypatch.undo()
+    riccati_nlp.clear_cache()
     assert sol.success and calls and all(st["loop"] == "python" for *_, st in calls)
     return calls
 
@@ -70,12 +77,15 @@ def _assert_same(out_c: dict, out_py: dict) -> None:
         assert float(np.max(np.abs(a - b))) <= SAME_LOOP_REL_TOL * scale, name
 
 
+@pytest.mark.parametrize("evaluator", ["python", "c"])
 @pytest.mark.parametrize("name", list(CASES), ids=str)
 def test_c_loop_equals_the_python_loop_on_the_same_mesh(
-    name: str, monkeypatch: pytest.MonkeyPatch
+    name: str, evaluator: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """With either evaluator: the Python callbacks into StageBlocks, or the compiled stage
+    functions called from C (optimize/stage_eval.c, bit-identical to CasADi's VM here)."""
     for solver, kw, out, stats in _record(monkeypatch, CASES[name], NODES):
-        c = _in_c(solver)
+        c = _in_c(solver, evaluator=evaluator)
         out_c = c(**kw)
         stats_c = c.stats()
         assert stats_c["loop"] == "c"
@@ -134,7 +144,7 @@ def test_a_failed_evaluation_is_a_rejected_trial_point(
     plain = solver(**kw)
     fail_at = 1  # C: 0 is the start; Python evaluates the start twice
     monkeypatch.setattr(
-        ipm_c, "evaluator", lambda blocks, par: _FailingEvaluator(blocks, par, fail_at)
+        ipm_c, "evaluator", lambda blocks, par, kind: _FailingEvaluator(blocks, par, fail_at)
     )
     c = _in_c(solver)
     out_c = c(**kw)
@@ -160,7 +170,9 @@ def test_a_failed_start_evaluation_ends_the_solve(
     quick_call: tuple, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     solver, kw = quick_call
-    monkeypatch.setattr(ipm_c, "evaluator", lambda blocks, par: _FailingEvaluator(blocks, par, 0))
+    monkeypatch.setattr(
+        ipm_c, "evaluator", lambda blocks, par, kind: _FailingEvaluator(blocks, par, 0)
+    )
     c = _in_c(solver)
     c(**kw)
     assert c.stats()["return_status"] == "Invalid_Number_Detected"
@@ -182,7 +194,7 @@ def test_sigint_inside_an_evaluation_ends_the_c_loop_as_an_interrupt(
     """SIGINT a moment into a C-loop solve whose evaluations are slow: the handler's
     Interrupted, raised inside the evaluator's callback, ends the solve and is raised from it."""
     solver, kw = quick_call
-    monkeypatch.setattr(ipm_c, "evaluator", _SlowEvaluator)
+    monkeypatch.setattr(ipm_c, "evaluator", lambda blocks, par, kind: _SlowEvaluator(blocks, par))
     monkeypatch.setattr(interrupts, "_received", None)  # restored: later solves' check() passes
     c = _in_c(solver)
     timer = threading.Timer(INTERRUPT_AFTER_S, os.kill, (os.getpid(), signal.SIGINT))
@@ -199,6 +211,44 @@ def test_sigint_inside_an_evaluation_ends_the_c_loop_as_an_interrupt(
     assert time.perf_counter() - t0 < INTERRUPT_AFTER_S + 5 * SLOW_EVAL_S
 
 
+def _interrupted_solves(solver: ipm.RiccatiSolver, kw: dict) -> Any:
+    """Solve again and again until a SIGINT sent from outside (after INTERRUPT_AFTER_S)
+    raises Interrupted; its traceback."""
+    command = f"sleep {INTERRUPT_AFTER_S}; kill -INT {os.getpid()}"
+    deadline = time.monotonic() + INTERRUPT_WAIT_S
+    with interrupts.handled():
+        killer = subprocess.Popen(["sh", "-c", command])
+        try:
+            with pytest.raises(Interrupted) as info:
+                while time.monotonic() < deadline:
+                    solver(**kw)
+        finally:
+            killer.wait()
+    return info.traceback
+
+
+def test_sigint_inside_the_c_loop_is_raised_from_the_call(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With the C evaluator the whole solve is C (holding the GIL): a SIGINT from outside runs
+    the handler at the loop's next poll, and its Interrupted is raised from the C call itself.
+    A signal can also land in the wrapper's Python between two solves (a few % of the time):
+    then another try, up to INTERRUPT_TRIES."""
+    solver, kw = quick_call
+    c = _in_c(solver, evaluator="c", tol=0.0, max_iter=100_000)
+    monkeypatch.setattr(interrupts, "_received", None)  # restored: later solves' check() passes
+    callers = []
+    for _ in range(INTERRUPT_TRIES):
+        traceback = _interrupted_solves(c, kw)
+        # The handler's frame, and what it was called from.
+        assert traceback[-1].path.name == "interrupts.py"
+        caller = traceback[-2]
+        callers.append(f"{caller.path.name}: {caller.statement}")
+        if caller.path.name == "ipm_c.py" and "ipm_solve(" in str(caller.statement):
+            return
+    pytest.fail(f"no interrupt came from the C call: {callers}")
+
+
 def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> None:
     """The adaptive barrier is the Python loop's only: with it, loop="c" runs Python."""
     solver, kw = quick_call
@@ -207,6 +257,8 @@ def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> No
     assert c.stats()["loop"] == "python"
     with pytest.raises(ValueError, match="loop must be"):
         ipm.IPMOptions(loop="fortran")
+    with pytest.raises(ValueError, match="evaluator must be"):
+        ipm.IPMOptions(evaluator="numba")
 
 
 def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
