@@ -6,7 +6,7 @@
  * included), so the iterates agree to rounding (the dot products' order is BLAS's in Python).
  * The algorithm's constants are not repeated here: ipm_constants is filled from ipm.py's module
  * constants by optimize/ipm_c.py. The NLP is evaluated through a ric_evaluator (stage_eval.h);
- * the KKT step is riccati_kkt.c's ric_solve, compiled into the same library. The adaptive
+ * the KKT step is riccati_kkt.c's (its workspace API), compiled into the same library. The adaptive
  * barrier is Python-only (ipm.py runs it there).
  *
  * An evaluation that returns nonzero is a failed trial point (rejected, as a NaN is in Python);
@@ -24,10 +24,16 @@
 
 #include "stage_eval.h"
 
-int ric_solve(int N, const int *nx, const int *nu, const int *ne, const int *ni, const double *H,
-              const double *g, const double *AB, const double *b, const double *CD, const double *e,
-              const double *GI, const double *sig, const double *diag, double delta, double rtol,
-              double atol, double *z, double *pi, double *mu);
+/* riccati_kkt.c's workspace API (ric_solve's arrays and returns: 0; k + 1 a wrong inertia at
+ * stage k; -1 out of memory; -2 a NaN or an infinity in the blocks or the solution). */
+typedef struct ric_ws ric_ws;
+ric_ws *ric_ws_create(int N, const int *nx, const int *nu, const int *ne, const int *ni);
+int ric_ws_solve(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                 const double *CD, const double *e, const double *GI, const double *sig,
+                 const double *diag, double delta, double rtol, double atol, double *z, double *pi,
+                 double *mu);
+void ric_ws_free(ric_ws *ws);
+#define RIC_OUT_OF_MEMORY (-1)
 
 /* Return statuses (optimize/ipm_c.py maps them to IPOPT's names). */
 enum {
@@ -103,6 +109,7 @@ typedef struct {
     double delta_last, kkt_s, eval_s, tau;
     int n_kkt, stopped;
     int (*poll)(void);
+    ric_ws *ws; /* the KKT solves' workspace, one per solve */
 } Run;
 
 static double cpu_now(void) { return (double)clock() / (double)CLOCKS_PER_SEC; }
@@ -267,7 +274,8 @@ static double barrier(Run *r, double mu, double e_mu) {
 }
 
 /* _kkt: the Riccati solve with IPOPT's inertia correction of delta_w; 0, 1 (NotPositiveDefinite
- * beyond DELTA_W_MAX) or IPM_OUT_OF_MEMORY. */
+ * beyond DELTA_W_MAX, or NonFiniteKKT: a NaN no delta removes, so the same end at once) or
+ * IPM_OUT_OF_MEMORY. */
 static int kkt(Run *r) {
     const ipm_problem *p = r->p;
     const ipm_constants *c = r->c;
@@ -275,12 +283,15 @@ static int kkt(Run *r) {
     int rc = 0;
     for (;;) {
         r->n_kkt++;
-        int st = ric_solve(p->N, p->nx, p->nu, p->ne, p->ni, r->H, r->rhs, r->AB, r->b, r->CD,
-                           r->e, r->GI, r->sig_s, r->sig_w, delta, c->rank_rtol, c->rank_atol,
-                           r->z, r->pi, r->mu_rows);
+        int st = ric_ws_solve(r->ws, r->H, r->rhs, r->AB, r->b, r->CD, r->e, r->GI, r->sig_s,
+                              r->sig_w, delta, c->rank_rtol, c->rank_atol, r->z, r->pi, r->mu_rows);
         if (st == 0) break;
-        if (st < 0) {
+        if (st == RIC_OUT_OF_MEMORY) {
             rc = IPM_OUT_OF_MEMORY;
+            break;
+        }
+        if (st < 0) { /* non-finite */
+            rc = 1;
             break;
         }
         if (delta == 0.0)
@@ -631,6 +642,8 @@ static int run_alloc(Run *r, void **mem) {
         return 0;
     }
     mem[0] = m, mem[1] = offs, mem[2] = masks;
+    r->ws = ric_ws_create(p->N, p->nx, p->nu, p->ne, p->ni);
+    if (!r->ws) return 0;
     carve(r, m);
     r->w_off = offs, r->i_off = offs + p->N + 2, r->gi_off = offs + 2 * (p->N + 2);
     r->w_off[0] = r->i_off[0] = r->gi_off[0] = 0;
@@ -672,5 +685,6 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
     res->iter_count = it, res->status = status, res->n_kkt = r->n_kkt;
     res->cpu_s = cpu_now() - cpu0;
     free(mem[0]), free(mem[1]), free(mem[2]), free(r->filt);
+    if (r->ws) ric_ws_free(r->ws);
     return status;
 }

@@ -38,6 +38,8 @@ SLOW_EVAL_S = 0.02
 # How long the C-evaluator interrupt test solves again and again waiting for its SIGINT (s).
 INTERRUPT_WAIT_S = 20.0
 INTERRUPT_TRIES = 5
+# The derivatives call from which the NaN test's Hessian entry is NaN (1: the start's).
+POISON_FROM = 3
 
 _ORIGINAL_CALL = ipm.RiccatiSolver.__call__
 
@@ -166,6 +168,52 @@ def test_a_failed_evaluation_is_a_rejected_trial_point(
     assert not np.array_equal(out_c["x"], plain["x"])  # the failure changed the path
 
 
+class _PoisonedEvaluator(ipm_c.PythonEvaluator):
+    """The reference evaluator whose derivatives put a NaN into a Hessian entry from the
+    POISON_FROM-th call on (the KKT solve then reports a non-finite system)."""
+
+    def __init__(self, blocks: Any, par: np.ndarray, entry: int) -> None:
+        super().__init__(blocks, par)
+        self.calls, self.entry = 0, entry
+
+    def derivatives(self, w: int, y: int, f: int, g: int, grad_f: int, jt_y: int, raw: int) -> None:
+        super().derivatives(w, y, f, g, grad_f, jt_y, raw)
+        self.calls += 1
+        if self.calls >= POISON_FROM:
+            self._view(raw, self.blocks.raw.size)[self.entry] = np.nan
+
+
+def test_a_nan_in_the_kkt_blocks_ends_both_loops_with_a_failed_step(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    solver, kw = quick_call
+    structure = next(iter(solver.blocks.structures.values()))
+    nz = int(structure.shape.nz[1])
+    control = int(structure.shape.nx[1]) + 1  # a control's Hessian diagonal in stage 1
+    entry = int(structure.gat["H"][int(structure.shape.nz[0]) ** 2 + control * (nz + 1)])
+    assert entry < solver.blocks.raw.size - 2  # not the gathers' shared zero or one
+    monkeypatch.setattr(
+        ipm_c, "evaluator", lambda blocks, par, kind: _PoisonedEvaluator(blocks, par, entry)
+    )
+    c = _in_c(solver)
+    out_c = c(**kw)
+    derivatives, count = solver.blocks.derivatives, [0]
+
+    def poisoned(w: np.ndarray, par: np.ndarray, lam: np.ndarray) -> Any:
+        d = derivatives(w, par, lam)
+        count[0] += 1
+        if count[0] >= POISON_FROM:
+            d.raw[entry] = np.nan
+        return d
+
+    monkeypatch.setattr(solver.blocks, "derivatives", poisoned)
+    py = ipm.RiccatiSolver(solver.blocks, solver.options)
+    out_py = py(**kw)
+    assert c.stats()["return_status"] == py.stats()["return_status"] == "Error_In_Step_Computation"
+    assert c.stats()["iter_count"] == py.stats()["iter_count"] == POISON_FROM - 1
+    _assert_same(out_c, out_py)
+
+
 def test_a_failed_start_evaluation_ends_the_solve(
     quick_call: tuple, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -262,8 +310,8 @@ def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> No
 
 
 def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
-    """What the content hash covers: stage_eval.h, riccati_kkt.c's ric_solve and the loop."""
+    """What the content hash covers: stage_eval.h, riccati_kkt.c's KKT solve and the loop."""
     text = ipm_c.source()
-    assert "typedef struct ric_evaluator" in text and "int ric_solve(" in text
+    assert "typedef struct ric_evaluator" in text and "int ric_ws_solve(" in text
     assert "int ipm_solve(" in text and ipm_c.INCLUDE not in text
     assert riccati_nlp.IPM_LOOP in ("python", "c")

@@ -289,7 +289,7 @@ def test_the_interior_point_ends_with_a_status_when_its_kkt_blocks_turn_nan(monk
     from test_plan import SEED
 
     import optimize
-    from optimize import ipm
+    from optimize import ipm, riccati_nlp
 
     solve = ipm.solve_kkt
     calls = [0]
@@ -302,6 +302,8 @@ def test_the_interior_point_ends_with_a_status_when_its_kkt_blocks_turn_nan(monk
         return solve(shape, blocks, delta)
 
     monkeypatch.setattr(ipm, "solve_kkt", poisoned)
+    monkeypatch.setattr(riccati_nlp, "IPM_LOOP", "python")  # solve_kkt is the Python loop's
+    riccati_nlp.clear_cache()
     sol = optimize.solve(
         SEED,
         nodes=40,
