@@ -29,7 +29,6 @@ import numpy as np
 from optimize.compiled import cache_dir
 from optimize.riccati import RANK_ATOL, RANK_RTOL
 from optimize.stage_blocks import StageBlocks
-from optimize.stage_eval import CEvaluator
 from starship_mj.cbuild import build
 
 HERE = Path(__file__).parent
@@ -200,28 +199,12 @@ class PythonEvaluator:
         self._view(raw, b.raw.size)[:] = d.raw
 
 
-class _Compiled:
-    """The stage functions' C evaluator (:class:`optimize.stage_eval.CEvaluator`, one per
-    structure, kept) bound to one solve's parameters; it raises nothing through the C."""
-
-    pending: BaseException | None = None
-
-    def __init__(self, blocks: StageBlocks, par: np.ndarray) -> None:
-        ev = _COMPILED.get(blocks)
-        if ev is None:
-            ev = _COMPILED[blocks] = CEvaluator(blocks)
-        ev.bind(par)
-        self.evaluator, self.address = ev, ev.address
-
-
-_COMPILED: WeakKeyDictionary[StageBlocks, CEvaluator] = WeakKeyDictionary()
-
-
 def evaluator(blocks: StageBlocks, par: np.ndarray, kind: str) -> Any:
-    """The evaluator of one solve: ``kind`` "python" (:class:`PythonEvaluator`) or "c" (the
-    compiled stage functions called from C). Either has ``address`` (a ``ric_evaluator*``,
+    """The evaluator of one solve: ``kind`` "python" (:class:`PythonEvaluator`) or "c"
+    (``blocks.c_evaluator(par)``: the compiled stage functions called from C,
+    :class:`optimize.stage_eval.CEvaluator`). Either has ``address`` (a ``ric_evaluator*``,
     valid while the object lives) and ``pending`` (an exception to raise after the solve)."""
-    return _Compiled(blocks, par) if kind == "c" else PythonEvaluator(blocks, par)
+    return blocks.c_evaluator(par) if kind == "c" else PythonEvaluator(blocks, par)
 
 
 class _StructureArrays:

@@ -273,9 +273,8 @@ static double barrier(Run *r, double mu, double e_mu) {
     return mu;
 }
 
-/* _kkt: the Riccati solve with IPOPT's inertia correction of delta_w; 0, 1 (NotPositiveDefinite
- * beyond DELTA_W_MAX, or NonFiniteKKT: a NaN no delta removes, so the same end at once) or
- * IPM_OUT_OF_MEMORY. */
+/* _kkt: the Riccati solve with IPOPT's inertia correction of delta_w; 0, 1 (NotPositiveDefinite,
+ * NonFiniteKKT included, beyond DELTA_W_MAX) or IPM_OUT_OF_MEMORY (ric_solve's -1). */
 static int kkt(Run *r) {
     const ipm_problem *p = r->p;
     const ipm_constants *c = r->c;
@@ -290,10 +289,8 @@ static int kkt(Run *r) {
             rc = IPM_OUT_OF_MEMORY;
             break;
         }
-        if (st < 0) { /* non-finite */
-            rc = 1;
-            break;
-        }
+        /* Not positive definite (k + 1), or a NaN or an infinity (-2: riccati.NonFiniteKKT,
+         * a NotPositiveDefinite in Python): raise delta. */
         if (delta == 0.0)
             delta = r->delta_last == 0.0 ? c->delta_w0
                                          : py_max(c->delta_w_min, c->kappa_w_minus * r->delta_last);
