@@ -45,7 +45,10 @@ MU_STRATEGY = "monotone"
 STAGE_FUNCTIONS_IN_C = False
 # Where the interior point's iteration runs (IPMOptions.loop): "python" (the reference) or "c"
 # (optimize/ipm_loop.c, one call per solve).
-IPM_LOOP = "python"
+IPM_LOOP = "c"
+# What that C loop evaluates the NLP with (IPMOptions.evaluator): "python" (callbacks into the
+# stage blocks) or "c" (the compiled stage functions called from C, optimize/stage_eval.c).
+IPM_EVALUATOR = "python"
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
 # The stage maps and blocks of a structure, shared by its option sets (the presolve's tolerance,
@@ -92,6 +95,7 @@ def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
         mu_strategy=MU_STRATEGY,
         least_squares_y=MU_STRATEGY == "adaptive",
         loop=IPM_LOOP,
+        evaluator=IPM_EVALUATOR,
     )
 
 
