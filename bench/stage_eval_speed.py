@@ -12,12 +12,12 @@ one run (docs/optimize.md, "The stage evaluations in C"):
 3. the compile of the stage functions (one library per segment size, one for the final state)
    in a fresh cache, per flag set, with the C evaluator's speed on each;
 4. the first ``starship-mj solve --solver riccati`` in a fresh cache (``STARSHIP_MJ_NLP_CACHE``)
-   against a warm one, with the stage functions on the virtual machine (today's default) and in
-   C;
-5. whole solves of the seed's mesh: the Python loop, the C loop (``IPMOptions.loop = "c"``)
-   evaluating through Python callbacks (``ipm_c.PythonEvaluator``), and the C loop with the C
-   evaluator (``StageBlocks.c_evaluator``): the solver's CPU, of it the evaluations and the
-   KKT solves (interleaved rounds).
+   against a warm one, the C loop evaluating through Python callbacks (the default) and with
+   the C evaluator (``riccati_nlp.IPM_EVALUATOR``);
+5. whole solves of the seed's mesh: the Python loop, the C loop (``riccati_nlp.IPM_LOOP``)
+   evaluating through Python callbacks (``IPM_EVALUATOR = "python"``), and the C loop with the
+   C evaluator (``"c"``, ``StageBlocks.c_evaluator``): the solver's CPU, of it the evaluations
+   and the KKT solves (interleaved rounds).
 
     python bench/stage_eval_speed.py [--repeats 300] [--skip-cli]
 """
@@ -41,7 +41,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 import optimize  # noqa: E402
-from optimize import compiled, ipm, ipm_c, riccati_nlp  # noqa: E402
+from optimize import compiled, ipm, riccati_nlp  # noqa: E402
 from optimize.stage_blocks import StageBlocks  # noqa: E402
 from optimize.stage_eval import CEvaluator, RicEvaluator  # noqa: E402
 from optimize.transcription import PARAM_NAMES  # noqa: E402
@@ -220,32 +220,35 @@ def compiles(blocks: StageBlocks, points: list, repeats: int) -> None:
 
 
 _CLI = (
-    "import sys; from optimize import riccati_nlp; riccati_nlp.STAGE_FUNCTIONS_IN_C = {in_c}; "
+    "import sys; from optimize import riccati_nlp; riccati_nlp.IPM_EVALUATOR = {evaluator!r}; "
     "from starship_mj.cli import main; sys.exit(main(sys.argv[1:]))"
 )
 
 
 def first_solves() -> None:
-    print("\n4. `starship-mj solve --solver riccati --no-plots` (wall s, whole command)")
-    print(f"   {'stage functions':<22} {'fresh cache':>12} {'warm cache':>11}")
-    for in_c in (False, True):
+    print("\n4. `starship-mj solve --solver riccati --no-plots`, the whole command: wall s (CPU s")
+    print("   of the command and its compilers)")
+    print(f"   {'evaluations':<22} {'fresh cache':>16} {'warm cache':>16}")
+    for evaluator in ("python", "c"):
         with tempfile.TemporaryDirectory() as tmp:
             env = {**os.environ, compiled.CACHE_ENV: str(Path(tmp) / "cache")}
-            times = []
+            cells = []
             for run in range(2):
-                cmd = [sys.executable, "-c", _CLI.format(in_c=in_c), "solve", "--solver"]
-                cmd += ["riccati", "--no-plots", "--out", str(Path(tmp) / f"sol{run}")]
-                t0 = time.perf_counter()
+                cmd = [sys.executable, "-c", _CLI.format(evaluator=evaluator), "solve"]
+                cmd += ["--solver", "riccati", "--no-plots", "--out", str(Path(tmp) / f"s{run}")]
+                c0, t0 = _child_cpu_s(), time.perf_counter()
                 subprocess.run(cmd, env=env, check=True, capture_output=True)
-                times.append(time.perf_counter() - t0)
-        label = "in C" if in_c else "virtual machine"
-        print(f"   {label:<22} {times[0]:>12.2f} {times[1]:>11.2f}")
+                cells.append(f"{time.perf_counter() - t0:.2f} ({_child_cpu_s() - c0:.2f})")
+        label = "C evaluator" if evaluator == "c" else "Python callbacks (VM)"
+        print(f"   {label:<22} {cells[0]:>16} {cells[1]:>16}")
 
 
-def _loop_stats(loop: str, evaluator: Any, rounds: int) -> list[dict[str, Any]]:
-    """The solver's stats of ``rounds`` seed solves with this loop and evaluator factory."""
+def _loop_stats(loop: str, evaluator: str, rounds: int) -> list[dict[str, Any]]:
+    """The solver's stats of ``rounds`` seed solves with this loop and evaluator
+    (``riccati_nlp.IPM_LOOP``, ``riccati_nlp.IPM_EVALUATOR``)."""
     stats: list[dict[str, Any]] = []
-    real_call, real_evaluator = ipm.RiccatiSolver.__call__, ipm_c.evaluator
+    real_call = ipm.RiccatiSolver.__call__
+    saved = riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR
 
     def recorded(self: ipm.RiccatiSolver, **kw: Any) -> dict[str, Any]:
         out = real_call(self, **kw)
@@ -253,16 +256,14 @@ def _loop_stats(loop: str, evaluator: Any, rounds: int) -> list[dict[str, Any]]:
         return out
 
     ipm.RiccatiSolver.__call__ = recorded  # type: ignore[method-assign]
-    ipm_c.evaluator = evaluator
-    riccati_nlp.IPM_LOOP = loop
+    riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR = loop, evaluator
     try:
         riccati_nlp.clear_cache()
         for _ in range(rounds + 1):  # the first builds (and compiles): left out
             optimize.solve(default_scenario(), nodes=NODES, refine=False, solver="riccati")
     finally:
         ipm.RiccatiSolver.__call__ = real_call  # type: ignore[method-assign]
-        ipm_c.evaluator = real_evaluator
-        riccati_nlp.IPM_LOOP = "python"
+        riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR = saved
         riccati_nlp.clear_cache()
     return stats[1:]
 
@@ -272,9 +273,9 @@ _STAT_KEYS = ("t_proc_total", "eval_s", "kkt_s")
 
 def whole_solves(rounds: int) -> None:
     rows = {
-        "Python loop (StageBlocks, VM)": ("python", ipm_c.evaluator),
-        "C loop, Python callbacks (VM)": ("c", ipm_c.PythonEvaluator),
-        "C loop, C evaluator": ("c", ipm_c.evaluator),
+        "Python loop (StageBlocks, VM)": ("python", "python"),
+        "C loop, Python callbacks (VM)": ("c", "python"),
+        "C loop, C evaluator": ("c", "c"),
     }
     print(f"\n5. whole solves, seed mesh ({NODES} nodes), CPU medians of {rounds} x 3 interleaved")
     print(f"   {'':<32} {'solver ms':>10} {'evals ms':>9} {'KKT ms':>8} {'iterations':>11}")
