@@ -97,6 +97,15 @@ C_CONSTANTS = {
     "backtrack": BACKTRACK,
     "soc_max": SOC_MAX,
     "y_init_max": Y_INIT_MAX,
+    "adaptive_monotone_init": ADAPTIVE_MONOTONE_INIT,
+    "mu_max_fact": MU_MAX_FACT,
+    "filter_margin_fact": FILTER_MARGIN_FACT,
+    "filter_max_margin": FILTER_MAX_MARGIN,
+    "sigma_max": SIGMA_MAX,
+    "sigma_min": SIGMA_MIN,
+    "sigma_tol": SIGMA_TOL,
+    "golden": GOLDEN,
+    "sigma_steps": SIGMA_STEPS,
 }
 
 
@@ -121,8 +130,8 @@ class IPMOptions:
     # a start with bound multipliers (``duals``) always takes the estimate.
     least_squares_y: bool = False
     # Where the iteration runs: "python" (_Run, the reference) or "c" (optimize/ipm_loop.c, one
-    # call per solve, the same algorithm; docs/optimize.md, "The iteration in C"). The adaptive
-    # barrier exists in Python only: with it, "c" runs the Python loop (stats' "loop" says so).
+    # call per solve, the same algorithm, both barrier updates; docs/optimize.md, "The iteration
+    # in C"; stats' "loop" says where it ran).
     loop: str = "python"
     # What the C loop evaluates the NLP with (optimize/stage_eval.h): "python" (callbacks into
     # StageBlocks, the reference) or "c" (optimize/stage_eval.c: the compiled stage functions).
@@ -283,9 +292,8 @@ class RiccatiSolver:
         duals: tuple[np.ndarray, np.ndarray] | None,
     ) -> tuple[_Point, np.ndarray, float, dict[str, Any]]:
         """One run: (last iterate, fixed variables' multipliers, cost, stats), in C where
-        ``options.loop`` says so and the C loop has the algorithm (monotone, zero or
-        primal-started multipliers), else in Python."""
-        if options.loop == "c" and options.mu_strategy == "monotone":
+        ``options.loop`` says so (both barrier updates, either start), else in Python."""
+        if options.loop == "c":
             given = None if duals is None else _pushed_multipliers(prob, duals, options.bound_push)
             w, s, y, zl, zu, v, fixed_multipliers, f, stats = ipm_c.solve(
                 prob, options, C_CONSTANTS, x0, given

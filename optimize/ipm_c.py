@@ -83,7 +83,7 @@ class _OptionsC(ctypes.Structure):
 
     _fields_ = [
         *_fields(ctypes.c_double, "tol mu_init bound_push bound_frac max_cpu_s"),
-        *_fields(ctypes.c_int, "max_iter warm print_level duals least_squares_y"),
+        *_fields(ctypes.c_int, "max_iter warm print_level duals least_squares_y adaptive"),
     ]
 
 
@@ -91,14 +91,18 @@ _CONSTANT_NAMES = (
     "kappa_eps kappa_mu theta_mu tau_min s_max kappa_sigma gamma_theta gamma_phi delta_switch "
     "s_theta s_phi eta_phi gamma_alpha mu_min_factor soc_kappa delta_w0 kappa_w_minus "
     "kappa_w_plus kappa_w_plus_first delta_w_min delta_w_max theta_max_factor theta_min_factor "
-    "backtrack rank_rtol rank_atol y_init_max"
+    "backtrack rank_rtol rank_atol y_init_max adaptive_monotone_init mu_max_fact "
+    "filter_margin_fact filter_max_margin sigma_max sigma_min sigma_tol golden"
 )
+
+
+_INT_NAMES = "soc_max sigma_steps"
 
 
 class _ConstantsC(ctypes.Structure):
     """``struct ipm_constants``."""
 
-    _fields_ = [*_fields(ctypes.c_double, _CONSTANT_NAMES), ("soc_max", ctypes.c_int)]
+    _fields_ = [*_fields(ctypes.c_double, _CONSTANT_NAMES), *_fields(ctypes.c_int, _INT_NAMES)]
 
 
 class _ResultC(ctypes.Structure):
@@ -272,6 +276,7 @@ def _options(options: Any, duals: bool) -> _OptionsC:
         setattr(o, name, float(getattr(options, name)))
     o.max_iter, o.warm, o.print_level = options.max_iter, options.warm, options.print_level
     o.duals, o.least_squares_y = duals, options.least_squares_y
+    o.adaptive = options.mu_strategy == "adaptive"
     return o
 
 
@@ -280,7 +285,8 @@ def _constants(constants: dict[str, float]) -> _ConstantsC:
     values = {**constants, "rank_rtol": RANK_RTOL, "rank_atol": RANK_ATOL}
     for name in _CONSTANT_NAMES.split():
         setattr(c, name, float(values[name]))
-    c.soc_max = int(values["soc_max"])
+    for name in _INT_NAMES.split():
+        setattr(c, name, int(values[name]))
     return c
 
 

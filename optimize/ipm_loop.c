@@ -6,8 +6,9 @@
  * included), so the iterates agree to rounding (the dot products' order is BLAS's in Python).
  * The algorithm's constants are not repeated here: ipm_constants is filled from ipm.py's module
  * constants by optimize/ipm_c.py. The NLP is evaluated through a ric_evaluator (stage_eval.h);
- * the KKT step is riccati_kkt.c's (its workspace API), compiled into the same library. The adaptive
- * barrier is Python-only (ipm.py runs it there).
+ * the KKT step is riccati_kkt.c's (its workspace API), compiled into the same library. Both
+ * barrier updates are here: the monotone one and the adaptive one (IPOPT's quality-function
+ * oracle with its obj-constr-filter globalisation, ipm._Run._barrier).
  *
  * An evaluation that returns nonzero is a failed trial point (rejected, as a NaN is in Python);
  * at the start or at an accepted point it ends the solve (IPM_INVALID_NUMBER). `poll` (Python's
@@ -67,7 +68,7 @@ typedef struct ipm_problem {
  * their least-squares estimate (always with `duals`). */
 typedef struct ipm_options {
     double tol, mu_init, bound_push, bound_frac, max_cpu_s;
-    int max_iter, warm, print_level, duals, least_squares_y;
+    int max_iter, warm, print_level, duals, least_squares_y, adaptive;
 } ipm_options;
 
 /* ipm.py's module constants, and riccati.py's rank test. */
@@ -78,7 +79,10 @@ typedef struct ipm_constants {
     double delta_w0, kappa_w_minus, kappa_w_plus, kappa_w_plus_first, delta_w_min, delta_w_max;
     double theta_max_factor, theta_min_factor, backtrack;
     double rank_rtol, rank_atol, y_init_max;
-    int soc_max;
+    /* the adaptive barrier's */
+    double adaptive_monotone_init, mu_max_fact, filter_margin_fact, filter_max_margin;
+    double sigma_max, sigma_min, sigma_tol, golden;
+    int soc_max, sigma_steps;
 } ipm_constants;
 
 /* What RiccatiSolver.stats reports, and the last derivatives' f. */
@@ -105,11 +109,17 @@ typedef struct {
     /* the KKT blocks and solution */
     double *H, *rhs, *AB, *b, *CD, *e, *GI, *sig_s, *sig_w, *z, *pi, *mu_rows;
     int *w_off, *i_off, *gi_off; /* stage k's first variable, inequality row, GI entry */
-    unsigned char *is_l, *is_u;
+    unsigned char *is_l, *is_u, *is_fix;
     double *filt; /* (theta, phi) pairs */
     int n_filt, cap_filt;
     double delta_last, kkt_s, eval_s, tau;
     int n_kkt, stopped;
+    /* the adaptive barrier: its mode, progress filter ((f, theta) pairs), mu's bounds, the
+     * errors' by-products, the affine step, and the quality function's stacked arrays */
+    int free_mode, n_prog, cap_prog;
+    double *prog, mu_min_a, mu_max_a, compl_avg, dual_sq, primal_sq, delta_now, q_tau;
+    double *dw_a, *ds_a, *dy_a, *dzl_a, *dzu_a, *dv_a, *grad_b_a, *fixed_a, *sq;
+    double *q_gap, *q_mult, *aff_p, *aff_d, *cen_p, *cen_d, *q_dp, *q_dd;
     int (*poll)(void);
     ric_ws *ws; /* the KKT solves' workspace, one per solve */
 } Run;
@@ -238,6 +248,11 @@ static void errors(Run *r, double mu, double *e_mu, double *e_0) {
     for (int i = 0; i < p->n_l; i++) dual[p->idx_l[i]] -= r->zl[i];
     for (int i = 0; i < p->n_u; i++) dual[p->idx_u[i]] += r->zu[i];
     for (int i = 0; i < p->n_fix; i++) dual[p->idx_fix[i]] = 0.0;
+    int n_free = 0;
+    for (int i = 0; i < p->n_w; i++)
+        if (!r->is_fix[i]) r->sq[n_free++] = dual[i] * dual[i];
+    int n_d = n_free + p->n_in;
+    r->dual_sq = psum(r->sq, n_free) / (double)(n_d > 1 ? n_d : 1);
     for (int i = 0; i < p->n_w; i++) dual[i] = fabs(dual[i]);
     double dual_max = np_max(dual, p->n_w, 0.0);
     for (int i = 0; i < p->n_eq; i++) dual[i] = fabs(r->g[p->idx_eq[i]]);
@@ -262,6 +277,10 @@ static void errors(Run *r, double mu, double *e_mu, double *e_0) {
     for (int i = 0; i < n_z; i++) dual[i] = fabs(prods[i]);
     double compl = np_max(dual, n_z, 0.0);
     *e_0 = py_max(py_max(dual_inf, primal), compl / s_c);
+    r->compl_avg = n_z ? psum(prods, n_z) / (double)n_z : 0.0;
+    residual(r, r->g, r->s, r->sq);
+    for (int i = 0; i < p->n_g; i++) r->sq[i] *= r->sq[i];
+    r->primal_sq = psum(r->sq, p->n_g) / (double)(p->n_g > 1 ? p->n_g : 1);
 }
 
 /* _barrier (monotone): IPOPT's Fiacco-McCormick update while the barrier problem is solved. */
@@ -277,10 +296,9 @@ static double barrier(Run *r, double mu, double e_mu) {
 
 /* _kkt: the Riccati solve with IPOPT's inertia correction of delta_w; 0, 1 (NotPositiveDefinite,
  * NonFiniteKKT included, beyond DELTA_W_MAX) or IPM_OUT_OF_MEMORY (ric_solve's -1). */
-static int kkt(Run *r) {
-    const ipm_problem *p = r->p;
+static int kkt(Run *r, int fixed) {
     const ipm_constants *c = r->c;
-    double t0 = cpu_now(), delta = 0.0;
+    double t0 = cpu_now(), delta = fixed ? r->delta_now : 0.0;
     int rc = 0;
     for (;;) {
         r->n_kkt++;
@@ -289,6 +307,10 @@ static int kkt(Run *r) {
         if (st == 0) break;
         if (st == RIC_OUT_OF_MEMORY) {
             rc = IPM_OUT_OF_MEMORY;
+            break;
+        }
+        if (fixed) { /* the perturbation found for this matrix before: one solve */
+            rc = 1;
             break;
         }
         /* Not positive definite (k + 1), or a NaN or an infinity (-2: riccati.NonFiniteKKT,
@@ -303,7 +325,10 @@ static int kkt(Run *r) {
             break;
         }
     }
-    if (rc == 0 && delta > 0.0) r->delta_last = delta;
+    if (rc == 0 && !fixed) {
+        if (delta > 0.0) r->delta_last = delta;
+        r->delta_now = delta;
+    }
     r->kkt_s += cpu_now() - t0;
     return rc;
 }
@@ -325,7 +350,8 @@ static void plus_jac_i_t(Run *r, const double *base, const double *xi, double *r
 /* _step: the primal-dual step (dw, ds; with `full`, also dy, dzl, dzu, dv and grad_b) at the
  * iterate; `res` is the rows' residuals (residual() at the iterate, or a second-order
  * correction's). Sets fixed_step (the fixed variables' multipliers), as the Python does. */
-static int step(Run *r, double mu, const double *res, double *dw, double *ds, int full) {
+static int step(Run *r, double mu, const double *res, double *dw, double *ds, int full,
+                int fixed_delta) {
     const ipm_problem *p = r->p;
     double *dl = r->dl, *du = r->du;
     for (int i = 0; i < p->n_GI; i++) r->GI[i] = r->raw[p->gat_GI[i]];
@@ -346,7 +372,7 @@ static int step(Run *r, double mu, const double *res, double *dw, double *ds, in
     for (int i = 0; i < p->n_CD; i++) r->CD[i] = r->raw[p->gat_CD[i]];
     for (int i = 0; i < p->n_gap; i++) r->b[i] = -res[p->gap_rows[i]];
     for (int i = 0; i < p->n_e; i++) r->e[i] = p->e_src[i] < p->n_g ? res[p->e_src[i]] : 0.0;
-    int rc = kkt(r);
+    int rc = kkt(r, fixed_delta);
     if (rc != 0) return rc;
     memcpy(dw, r->z, sizeof(double) * (size_t)p->n_w);
     for (int i = 0; i < p->n_fix; i++) dw[p->idx_fix[i]] = 0.0;
@@ -436,7 +462,7 @@ static int second_order(Run *r, double alpha, double phi0, double dphi, double t
     for (int i = 0; i < p->n_g; i++) r->res_c[i] = alpha * r->res[i] + r->tmp[i];
     double theta_prev = theta_of(r, r->g_t, r->s_t);
     for (int k = 0; k < c->soc_max; k++) {
-        if (step(r, mu, r->res_c, r->dw_c, r->ds_c, 0) != 0) return 0;
+        if (step(r, mu, r->res_c, r->dw_c, r->ds_c, 0, 0) != 0) return 0;
         double a_soc = primal_to_boundary(r, r->dw_c, r->ds_c, r->tau);
         trial(r, a_soc, r->dw_c, r->ds_c);
         if (values(r, r->w_t, &r->f_t, r->g_t) != 0) return 0; /* a failed evaluation ends it */
@@ -588,6 +614,192 @@ static int start(Run *r) {
     return 0;
 }
 
+/* _take_step: the next iterate along the step in dw, ds, dy, dzl, dzu, dv (fraction to the
+ * boundary, filter line search), in place; 0 where the line search finds no acceptable point. */
+static int take_step(Run *r, double mu, double e_0, double theta_max, double theta_min) {
+    const ipm_problem *p = r->p;
+    double tau = py_max(r->c->tau_min, 1.0 - (r->free_mode ? e_0 : mu));
+    double a_max = primal_to_boundary(r, r->dw, r->ds, tau);
+    double a_z = to_boundary(r->zl, r->dzl, NULL, 1.0, p->n_l, tau);
+    a_z = py_min(a_z, to_boundary(r->zu, r->dzu, NULL, 1.0, p->n_u, tau));
+    a_z = py_min(a_z, to_boundary(r->v, r->dv, NULL, 1.0, p->n_in, tau));
+    r->tau = tau;
+    double phi0 = phi_of(r, r->f, r->w, r->s, mu);
+    double gdw = 0.0;
+    for (int i = 0; i < p->n_w; i++) gdw += r->grad_b[i] * r->dw[i];
+    for (int i = 0; i < p->n_in; i++) r->tmp[i] = r->ds[i] / r->s[i];
+    double dphi = gdw - mu * psum(r->tmp, p->n_in);
+    double theta = theta_of(r, r->g, r->s);
+    double alpha;
+    if (!line_search(r, a_max, mu, phi0, dphi, theta, theta_max, theta_min, &alpha)) return 0;
+    for (int i = 0; i < p->n_fix; i++)
+        r->fixed_mult[i] += alpha * (r->fixed_step[i] - r->fixed_mult[i]);
+    memcpy(r->w, r->w_t, sizeof(double) * (size_t)p->n_w);
+    memcpy(r->s, r->s_t, sizeof(double) * (size_t)p->n_in);
+    for (int i = 0; i < p->n_g; i++) r->y[i] += alpha * r->dy[i];
+    for (int i = 0; i < p->n_l; i++) r->zl[i] += a_z * r->dzl[i];
+    for (int i = 0; i < p->n_u; i++) r->zu[i] += a_z * r->dzu[i];
+    for (int i = 0; i < p->n_in; i++) r->v[i] += a_z * r->dv[i];
+    safeguard(r, mu);
+    return 1;
+}
+
+/* _monotone_mu: the barrier parameter a monotone phase of the adaptive mode starts from. */
+static double monotone_mu(Run *r) {
+    return py_min(py_max(r->c->adaptive_monotone_init * r->compl_avg, r->mu_min_a), r->mu_max_a);
+}
+
+/* _progress: whether (f, theta) is acceptable, with IPOPT's margin, to the progress filter. */
+static int progress(Run *r, double f, double theta, double e_0) {
+    double margin = r->c->filter_margin_fact * py_min(r->c->filter_max_margin, e_0);
+    for (int i = 0; i < r->n_prog; i++)
+        if (!(f + margin < r->prog[2 * i] || theta + margin < r->prog[2 * i + 1])) return 0;
+    return 1;
+}
+
+/* The steps' parts the quality function reads, stacked as it stacks them: the primal one
+ * (dw at the lower bounds, -dw at the upper ones, ds) and the dual one (dzl, dzu, dv). */
+static void stack_step(Run *r, const double *dw, const double *ds, const double *dzl,
+                       const double *dzu, const double *dv, double *primal, double *dual) {
+    const ipm_problem *p = r->p;
+    int nl = p->n_l, nu = p->n_u;
+    for (int i = 0; i < nl; i++) primal[i] = dw[p->idx_l[i]], dual[i] = dzl[i];
+    for (int i = 0; i < nu; i++) primal[nl + i] = -dw[p->idx_u[i]], dual[nl + i] = dzu[i];
+    for (int i = 0; i < p->n_in; i++) primal[nl + nu + i] = ds[i], dual[nl + nu + i] = dv[i];
+}
+
+/* _quality's q(sigma): the predicted KKT error of the step aff + sigma cen. */
+static double quality(Run *r, double sigma) {
+    const ipm_problem *p = r->p;
+    int nz = p->n_l + p->n_u + p->n_in;
+    for (int i = 0; i < nz; i++) {
+        r->q_dp[i] = r->aff_p[i] + sigma * r->cen_p[i];
+        r->q_dd[i] = r->aff_d[i] + sigma * r->cen_d[i];
+    }
+    double a_p = to_boundary(r->q_gap, r->q_dp, NULL, 1.0, nz, r->q_tau);
+    double a_d = to_boundary(r->q_mult, r->q_dd, NULL, 1.0, nz, r->q_tau);
+    for (int i = 0; i < nz; i++) {
+        double t = (r->q_gap[i] + a_p * r->q_dp[i]) * (r->q_mult[i] + a_d * r->q_dd[i]);
+        r->sq[i] = t * t;
+    }
+    double compl = nz ? psum(r->sq, nz) / (double)nz : 0.0;
+    return pow(1.0 - a_d, 2.0) * r->dual_sq + pow(1.0 - a_p, 2.0) * r->primal_sq + compl;
+}
+
+/* _golden: IPOPT's golden-section search for q's minimiser on [lo, up] (q_up, q_lo: the ends'
+ * values, negative where not evaluated). */
+static double golden(Run *r, double up, double q_up, double lo, double q_lo) {
+    const ipm_constants *c = r->c;
+    double up_in = up, lo_in = lo, g = c->golden;
+    double m1 = lo + g * (up - lo), m2 = lo + (1.0 - g) * (up - lo);
+    double q1 = quality(r, m1), q2 = quality(r, m2);
+    for (int k = 0; k < c->sigma_steps; k++) {
+        if (up - lo < c->sigma_tol * up) break;
+        if (q1 > q2) {
+            lo = m1, q_lo = q1, m1 = m2, q1 = q2;
+            m2 = lo + (1.0 - g) * (up - lo);
+            q2 = quality(r, m2);
+        } else {
+            up = m2, q_up = q2, m2 = m1, q2 = q1;
+            m1 = lo + g * (up - lo);
+            q1 = quality(r, m1);
+        }
+    }
+    double sigma = q1 < q2 ? m1 : m2, best = q1 < q2 ? q1 : q2;
+    if (up == up_in) {
+        double end_q = q_up < 0.0 ? quality(r, up) : q_up;
+        if (end_q < best) sigma = up;
+    } else if (lo == lo_in) {
+        double end_q = q_lo < 0.0 ? quality(r, lo) : q_lo;
+        if (end_q < best) sigma = lo;
+    }
+    return sigma;
+}
+
+/* _quality_mu: IPOPT's quality-function oracle; its mu in *mu and its step in dw, ds, dy, dzl,
+ * dzu, dv, grad_b, fixed_step. 0, 1 (a step failed) or IPM_OUT_OF_MEMORY. */
+static int quality_mu(Run *r, double tau, double *mu) {
+    const ipm_problem *p = r->p;
+    const ipm_constants *c = r->c;
+    size_t nw = (size_t)p->n_w, ng = (size_t)p->n_g, ni = (size_t)p->n_in;
+    double avg = r->compl_avg;
+    residual(r, r->g, r->s, r->res);
+    int rc = step(r, 0.0, r->res, r->dw, r->ds, 1, 0);
+    if (rc != 0) return rc;
+    memcpy(r->dw_a, r->dw, sizeof(double) * nw), memcpy(r->ds_a, r->ds, sizeof(double) * ni);
+    memcpy(r->dy_a, r->dy, sizeof(double) * ng), memcpy(r->dv_a, r->dv, sizeof(double) * ni);
+    memcpy(r->dzl_a, r->dzl, sizeof(double) * (size_t)p->n_l);
+    memcpy(r->dzu_a, r->dzu, sizeof(double) * (size_t)p->n_u);
+    memcpy(r->grad_b_a, r->grad_b, sizeof(double) * nw);
+    memcpy(r->fixed_a, r->fixed_step, sizeof(double) * (size_t)p->n_fix);
+    rc = step(r, avg, r->res, r->dw, r->ds, 1, 1);
+    if (rc != 0) return rc;
+    /* the centring step, cen = step(avg) - aff, in place */
+    for (size_t i = 0; i < nw; i++) r->dw[i] -= r->dw_a[i], r->grad_b[i] -= r->grad_b_a[i];
+    for (size_t i = 0; i < ni; i++) r->ds[i] -= r->ds_a[i], r->dv[i] -= r->dv_a[i];
+    for (size_t i = 0; i < ng; i++) r->dy[i] -= r->dy_a[i];
+    for (int i = 0; i < p->n_l; i++) r->dzl[i] -= r->dzl_a[i];
+    for (int i = 0; i < p->n_u; i++) r->dzu[i] -= r->dzu_a[i];
+    for (int i = 0; i < p->n_fix; i++) r->fixed_step[i] -= r->fixed_a[i];
+    gaps(r, r->w, r->dl, r->du);
+    int nl = p->n_l, nu = p->n_u;
+    for (int i = 0; i < nl; i++) r->q_gap[i] = r->dl[i], r->q_mult[i] = r->zl[i];
+    for (int i = 0; i < nu; i++) r->q_gap[nl + i] = r->du[i], r->q_mult[nl + i] = r->zu[i];
+    for (int i = 0; i < p->n_in; i++)
+        r->q_gap[nl + nu + i] = r->s[i], r->q_mult[nl + nu + i] = r->v[i];
+    stack_step(r, r->dw_a, r->ds_a, r->dzl_a, r->dzu_a, r->dv_a, r->aff_p, r->aff_d);
+    stack_step(r, r->dw, r->ds, r->dzl, r->dzu, r->dv, r->cen_p, r->cen_d);
+    r->q_tau = tau;
+    double one_minus = 1.0 - py_max(1e-4, c->sigma_tol), sigma;
+    double q_1 = quality(r, 1.0), q_1m = quality(r, one_minus);
+    if (q_1m > q_1) {
+        double up = py_min(c->sigma_max, r->mu_max_a / avg), lo = 1.0;
+        sigma = lo >= up ? up : golden(r, up, -1.0, lo, q_1);
+    } else {
+        double lo = py_max(c->sigma_min, r->mu_min_a / avg);
+        double up = py_min(py_max(lo, one_minus), r->mu_max_a / avg);
+        sigma = lo >= up ? lo : golden(r, up, q_1m, lo, -1.0);
+    }
+    *mu = py_min(py_max(sigma * avg, r->mu_min_a), r->mu_max_a);
+    double f = *mu / avg; /* the step of mu: aff + (mu / avg) cen */
+    for (size_t i = 0; i < nw; i++)
+        r->dw[i] = r->dw_a[i] + f * r->dw[i], r->grad_b[i] = r->grad_b_a[i] + f * r->grad_b[i];
+    for (size_t i = 0; i < ni; i++)
+        r->ds[i] = r->ds_a[i] + f * r->ds[i], r->dv[i] = r->dv_a[i] + f * r->dv[i];
+    for (size_t i = 0; i < ng; i++) r->dy[i] = r->dy_a[i] + f * r->dy[i];
+    for (int i = 0; i < p->n_l; i++) r->dzl[i] = r->dzl_a[i] + f * r->dzl[i];
+    for (int i = 0; i < p->n_u; i++) r->dzu[i] = r->dzu_a[i] + f * r->dzu[i];
+    for (int i = 0; i < p->n_fix; i++) r->fixed_step[i] = r->fixed_a[i] + f * r->fixed_step[i];
+    return 0;
+}
+
+/* _barrier (adaptive): IPOPT's free mode while the iterates make progress, a monotone phase
+ * otherwise; *mu in and out; *have_step: the oracle left its step. 0, 1 or IPM_OUT_OF_MEMORY. */
+static int barrier_adaptive(Run *r, double *mu, double e_mu, double e_0, int *have_step) {
+    const ipm_constants *c = r->c;
+    if (!isfinite(r->mu_max_a)) r->mu_max_a = c->mu_max_fact * r->compl_avg;
+    double theta = theta_of(r, r->g, r->s);
+    if (progress(r, r->f, theta, e_0)) {
+        r->free_mode = 1;
+        if (r->n_prog == r->cap_prog) {
+            int cap = r->cap_prog ? 2 * r->cap_prog : 16;
+            double *grown = realloc(r->prog, sizeof(double) * 2 * (size_t)cap);
+            if (!grown) return IPM_OUT_OF_MEMORY;
+            r->prog = grown, r->cap_prog = cap;
+        }
+        r->prog[2 * r->n_prog] = r->f, r->prog[2 * r->n_prog + 1] = theta;
+        r->n_prog++;
+    } else if (r->free_mode) {
+        r->free_mode = 0;
+        *mu = monotone_mu(r);
+    } else if (e_mu <= c->kappa_eps * *mu) {
+        *mu = py_max(py_min(c->kappa_mu * *mu, pow(*mu, c->theta_mu)), r->mu_min_a);
+    }
+    if (!r->free_mode || r->compl_avg <= 0.0) return 0;
+    *have_step = 1;
+    return quality_mu(r, py_max(c->tau_min, 1.0 - e_0), mu);
+}
+
 /* The iteration after the start (_Run.solve's loop); returns the status. */
 static int iterate(Run *r, double cpu0, int *it_out) {
     const ipm_problem *p = r->p;
@@ -623,45 +835,43 @@ static int iterate(Run *r, double cpu0, int *it_out) {
             status = IPM_SUCCEEDED;
             break;
         }
-        double mu_new = barrier(r, mu, e_mu);
-        if (mu_new != mu) mu = mu_new, r->n_filt = 0;
         if (it >= o->max_iter) break;
         if (cpu_now() - cpu0 > o->max_cpu_s) {
             status = IPM_MAX_CPU;
             break;
         }
-        residual(r, r->g, r->s, r->res);
-        rc = step(r, mu, r->res, r->dw, r->ds, 1);
+        double mu_new = mu;
+        int have_step = 0;
+        rc = 0;
+        if (o->adaptive)
+            rc = barrier_adaptive(r, &mu_new, e_mu, e_0, &have_step);
+        else
+            mu_new = barrier(r, mu, e_mu);
+        if (mu_new != mu || r->free_mode) mu = mu_new, r->n_filt = 0;
+        if (rc == 0 && !have_step) {
+            residual(r, r->g, r->s, r->res);
+            rc = step(r, mu, r->res, r->dw, r->ds, 1, 0);
+        }
         if (rc != 0) {
             status = rc == 1 ? IPM_STEP_FAILED : IPM_OUT_OF_MEMORY;
             break;
         }
-        double tau = py_max(c->tau_min, 1.0 - mu);
-        double a_max = primal_to_boundary(r, r->dw, r->ds, tau);
-        double a_z = to_boundary(r->zl, r->dzl, NULL, 1.0, p->n_l, tau);
-        a_z = py_min(a_z, to_boundary(r->zu, r->dzu, NULL, 1.0, p->n_u, tau));
-        a_z = py_min(a_z, to_boundary(r->v, r->dv, NULL, 1.0, p->n_in, tau));
-        r->tau = tau;
-        double phi0 = phi_of(r, r->f, r->w, r->s, mu);
-        double gdw = 0.0;
-        for (int i = 0; i < p->n_w; i++) gdw += r->grad_b[i] * r->dw[i];
-        for (int i = 0; i < p->n_in; i++) r->tmp[i] = r->ds[i] / r->s[i];
-        double dphi = gdw - mu * psum(r->tmp, p->n_in);
-        double theta = theta_of(r, r->g, r->s);
-        double alpha;
-        if (!line_search(r, a_max, mu, phi0, dphi, theta, theta_max, theta_min, &alpha)) {
+        int moved = take_step(r, mu, e_0, theta_max, theta_min);
+        if (!moved && r->free_mode) { /* free mode's step failed: a monotone phase */
+            r->free_mode = 0, r->n_filt = 0;
+            mu = monotone_mu(r);
+            residual(r, r->g, r->s, r->res);
+            rc = step(r, mu, r->res, r->dw, r->ds, 1, 0);
+            if (rc == IPM_OUT_OF_MEMORY) {
+                status = rc;
+                break;
+            }
+            moved = rc == 0 && take_step(r, mu, e_0, theta_max, theta_min);
+        }
+        if (!moved) {
             status = IPM_RESTORATION_FAILED;
             break;
         }
-        memcpy(r->w, r->w_t, sizeof(double) * (size_t)p->n_w);
-        memcpy(r->s, r->s_t, sizeof(double) * (size_t)p->n_in);
-        for (int i = 0; i < p->n_g; i++) r->y[i] += alpha * r->dy[i];
-        for (int i = 0; i < p->n_l; i++) r->zl[i] += a_z * r->dzl[i];
-        for (int i = 0; i < p->n_u; i++) r->zu[i] += a_z * r->dzu[i];
-        for (int i = 0; i < p->n_in; i++) r->v[i] += a_z * r->dv[i];
-        for (int i = 0; i < p->n_fix; i++)
-            r->fixed_mult[i] += alpha * (r->fixed_step[i] - r->fixed_mult[i]);
-        safeguard(r, mu);
         it++;
     }
     *it_out = it;
@@ -685,6 +895,12 @@ static size_t carve(Run *r, double *base) {
     TAKE(r->CD, (size_t)p->n_CD), TAKE(r->e, ne), TAKE(r->GI, (size_t)p->n_GI);
     TAKE(r->sig_s, ni), TAKE(r->sig_w, nw), TAKE(r->z, nw), TAKE(r->pi, ngap);
     TAKE(r->mu_rows, ne);
+    size_t nz = nl + nu + ni;
+    TAKE(r->dw_a, nw), TAKE(r->ds_a, ni), TAKE(r->dy_a, ng), TAKE(r->dzl_a, nl);
+    TAKE(r->dzu_a, nu), TAKE(r->dv_a, ni), TAKE(r->grad_b_a, nw);
+    TAKE(r->fixed_a, (size_t)p->n_fix), TAKE(r->sq, nmax);
+    TAKE(r->q_gap, nz), TAKE(r->q_mult, nz), TAKE(r->aff_p, nz), TAKE(r->aff_d, nz);
+    TAKE(r->cen_p, nz), TAKE(r->cen_d, nz), TAKE(r->q_dp, nz), TAKE(r->q_dd, nz);
 #undef TAKE
     return at;
 }
@@ -695,7 +911,7 @@ static int run_alloc(Run *r, void **mem) {
     size_t nw = (size_t)p->n_w;
     double *m = calloc(carve(r, NULL) + 1, sizeof(double));
     int *offs = malloc(sizeof(int) * 3 * ((size_t)p->N + 2));
-    unsigned char *masks = calloc(2 * nw + 2, 1);
+    unsigned char *masks = calloc(3 * nw + 3, 1);
     if (!m || !offs || !masks) {
         free(m), free(offs), free(masks);
         return 0;
@@ -711,7 +927,8 @@ static int run_alloc(Run *r, void **mem) {
         r->i_off[k + 1] = r->i_off[k] + p->ni[k];
         r->gi_off[k + 1] = r->gi_off[k] + p->ni[k] * (p->nx[k] + p->nu[k]);
     }
-    r->is_l = masks, r->is_u = masks + nw + 1;
+    r->is_l = masks, r->is_u = masks + nw + 1, r->is_fix = masks + 2 * (nw + 1);
+    for (int i = 0; i < p->n_fix; i++) r->is_fix[p->idx_fix[i]] = 1;
     for (int i = 0; i < p->n_l; i++) r->is_l[p->idx_l[i]] = 1;
     for (int i = 0; i < p->n_u; i++) r->is_u[p->idx_u[i]] = 1;
     return 1;
@@ -729,6 +946,8 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
     r->p = p, r->o = o, r->c = c, r->ev = ev, r->poll = poll;
     r->w = w, r->s = s, r->y = y, r->zl = zl, r->zu = zu, r->v = v, r->fixed_mult = fixed_mult;
     r->f = NAN;
+    r->free_mode = o->adaptive;
+    r->mu_min_a = o->tol / (c->kappa_eps + 1.0), r->mu_max_a = INFINITY;
     memset(fixed_mult, 0, sizeof(double) * (size_t)p->n_fix);
     void *mem[3] = {NULL, NULL, NULL};
     int it = 0, status;
@@ -743,7 +962,7 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
     res->f = r->f, res->kkt_s = r->kkt_s, res->eval_s = r->eval_s;
     res->iter_count = it, res->status = status, res->n_kkt = r->n_kkt;
     res->cpu_s = cpu_now() - cpu0;
-    free(mem[0]), free(mem[1]), free(mem[2]), free(r->filt);
+    free(mem[0]), free(mem[1]), free(mem[2]), free(r->filt), free(r->prog);
     if (r->ws) ric_ws_free(r->ws);
     return status;
 }

@@ -325,16 +325,31 @@ def test_sigint_inside_the_c_loop_is_raised_from_the_call(
     pytest.fail(f"no interrupt came from the C call: {callers}")
 
 
-def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> None:
-    """The adaptive barrier is the Python loop's only: with it, loop="c" runs Python."""
-    solver, kw = quick_call
-    c = _in_c(solver, mu_strategy="adaptive")
-    c(**kw)
-    assert c.stats()["loop"] == "python"
+def test_options_refuse_an_unknown_loop_or_evaluator() -> None:
     with pytest.raises(ValueError, match="loop must be"):
         ipm.IPMOptions(loop="fortran")
     with pytest.raises(ValueError, match="evaluator must be"):
         ipm.IPMOptions(evaluator="numba")
+
+
+@pytest.mark.parametrize("name", list(CASES), ids=str)
+def test_c_loop_equals_the_python_loop_with_the_adaptive_barrier(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """IPOPT's adaptive barrier (quality-function oracle, its two KKT solves per iteration with
+    one inertia correction, the progress filter) in C: the Python's iterates, from the cold
+    start with least-squares multipliers (measured: bit-identical on all five cases)."""
+    monkeypatch.setattr(riccati_nlp, "MU_STRATEGY", "adaptive")
+    riccati_nlp.clear_cache()
+    for solver, kw, out, stats in _record(monkeypatch, CASES[name], NODES):
+        assert solver.options.mu_strategy == "adaptive" and solver.options.least_squares_y
+        c = _in_c(solver)
+        out_c = c(**kw)
+        assert c.stats()["loop"] == "c"
+        assert c.stats()["iter_count"] == stats["iter_count"]
+        assert c.stats()["return_status"] == stats["return_status"] == "Solve_Succeeded"
+        _assert_same(out_c, out)
+    riccati_nlp.clear_cache()
 
 
 def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
