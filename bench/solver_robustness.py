@@ -74,10 +74,13 @@ def cold_solve(
 ) -> tuple[bool, str, int, float, float | None, str]:
     """Worker: one cold solve; (converged to a plan that stays above the ground, the solver's
     status, iterations, CPU s, t_f, the guess it converged from); ``mu_strategy``: our
-    interior point's barrier update (default :data:`optimize.riccati_nlp.MU_STRATEGY`)."""
-    if mu_strategy is not None and riccati_nlp.MU_STRATEGY != mu_strategy:
-        riccati_nlp.MU_STRATEGY = mu_strategy
-        riccati_nlp.clear_cache()
+    interior point's barrier updates, ``cold`` or ``cold/warm`` (default
+    :data:`optimize.riccati_nlp.MU_STRATEGY` and ``WARM_MU_STRATEGY``)."""
+    if mu_strategy is not None:
+        cold, _, warm = mu_strategy.partition("/")
+        if (riccati_nlp.MU_STRATEGY, riccati_nlp.WARM_MU_STRATEGY) != (cold, warm or cold):
+            riccati_nlp.MU_STRATEGY, riccati_nlp.WARM_MU_STRATEGY = cold, warm or cold
+            riccati_nlp.clear_cache()
     scenario = scenario_from_dict(doc)
     c0 = time.process_time()
     sol = solve(scenario, raise_on_failure=False, solver=solver, fatrop_fallback=False)
@@ -145,9 +148,9 @@ def main() -> None:
     ap.add_argument("--solver", choices=("ipopt", "fatrop", "riccati"), default="ipopt")
     ap.add_argument(
         "--mu-strategy",
-        choices=("monotone", "adaptive"),
+        choices=("monotone", "adaptive", "adaptive/monotone", "monotone/adaptive"),
         default=None,
-        help="riccati's barrier update (default: optimize.riccati_nlp.MU_STRATEGY)",
+        help="riccati's barrier updates, cold[/warm] (default: optimize.riccati_nlp's)",
     )
     args = ap.parse_args()
     print(

@@ -39,8 +39,14 @@ WARM_MU_INIT = 1e-7
 WARM_BOUND_PUSH = 1e-6
 # Warm starts take the previous solution's bound and inequality multipliers (warm_duals).
 DUAL_WARM_START = True
-# The barrier update (optimize.ipm.IPMOptions.mu_strategy).
-MU_STRATEGY = "monotone"
+# The barrier update (optimize.ipm.IPMOptions.mu_strategy) of a cold start, and of a warm one
+# (its barrier parameter starts near its end, WARM_MU_INIT). Measured, iterations (seed presolve
+# + refined solve; warm re-solve; the Replanner's four moved starts), with the multipliers, and
+# bench/solver_robustness.py's 200 starts: adaptive / adaptive 12 + 7; 8; 8, 6, 4, 6; 200 --
+# adaptive / monotone 12 + 6; 8; 7, 6, 5, 4; 199 -- monotone / monotone 18 + 6; 8; 7, 6, 5, 4;
+# 199 (docs/optimize.md, "Fewer iterations").
+MU_STRATEGY = "adaptive"
+WARM_MU_STRATEGY = "adaptive"
 # Compile the stage functions to C (one stage's code per segment size, a few seconds once).
 STAGE_FUNCTIONS_IN_C = False
 # Where the interior point's iteration runs (IPMOptions.loop): "python" (the reference) or "c"
@@ -81,8 +87,11 @@ def _structure(
 
 def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
     """The interior point's options from the IPOPT ones: tolerance, iteration and CPU limits,
-    verbosity; a warm start (``warm_start_init_point``) starts at :data:`WARM_MU_INIT`."""
+    verbosity; a warm start (``warm_start_init_point``) starts at :data:`WARM_MU_INIT` with the
+    barrier update :data:`WARM_MU_STRATEGY`, a cold one takes :data:`MU_STRATEGY`; the equality
+    multipliers start at their least-squares estimate with the adaptive update."""
     warm = ipopt.get("warm_start_init_point") == "yes"
+    strategy = WARM_MU_STRATEGY if warm else MU_STRATEGY
     return IPMOptions(
         tol=float(ipopt["tol"]),
         max_iter=int(ipopt["max_iter"]),
@@ -92,8 +101,8 @@ def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
         mu_init=WARM_MU_INIT if warm else 0.1,
         bound_push=WARM_BOUND_PUSH if warm else 1e-2,
         bound_frac=WARM_BOUND_PUSH if warm else 1e-2,
-        mu_strategy=MU_STRATEGY,
-        least_squares_y=MU_STRATEGY == "adaptive",
+        mu_strategy=strategy,
+        least_squares_y=strategy == "adaptive",
         loop=IPM_LOOP,
         evaluator=IPM_EVALUATOR,
     )

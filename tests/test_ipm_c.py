@@ -85,7 +85,10 @@ def test_c_loop_equals_the_python_loop_on_the_same_mesh(
     name: str, evaluator: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """With either evaluator: the Python callbacks into StageBlocks, or the compiled stage
-    functions called from C (optimize/stage_eval.c, bit-identical to CasADi's VM here)."""
+    functions called from C (optimize/stage_eval.c, bit-identical to CasADi's VM here); the
+    monotone barrier (the adaptive one: below)."""
+    monkeypatch.setattr(riccati_nlp, "MU_STRATEGY", "monotone")
+    monkeypatch.setattr(riccati_nlp, "WARM_MU_STRATEGY", "monotone")
     for solver, kw, out, stats in _record(monkeypatch, CASES[name], NODES):
         c = _in_c(solver, evaluator=evaluator)
         out_c = c(**kw)
@@ -126,8 +129,10 @@ def test_c_loop_equals_the_python_loop_from_starts_with_multipliers(
 
 @pytest.fixture(scope="module")
 def quick_call() -> tuple:
-    """One recorded Python-loop solve of the seed at QUICK_NODES: (solver, arguments)."""
+    """One recorded Python-loop solve of the seed at QUICK_NODES: (solver, arguments), with
+    the monotone barrier (the fault tests count its derivative calls and iterations)."""
     with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(riccati_nlp, "MU_STRATEGY", "monotone")
         solver, kw, _, _ = _record(mp, SEED, QUICK_NODES)[0]
     return solver, kw
 

@@ -127,6 +127,7 @@ def test_a_warm_start_with_the_duals_takes_fewer_iterations(monkeypatch, strateg
     params = scenario_params(SEED)
     scaling = boundary_and_scaling(SEED, plan_model(SEED, params).params)[2]
     monkeypatch.setattr(riccati_nlp, "MU_STRATEGY", strategy)
+    monkeypatch.setattr(riccati_nlp, "WARM_MU_STRATEGY", strategy)
     riccati_nlp.clear_cache()
     iterations, t_f = {False: 0, True: 0}, {}
     for duals in (False, True):
