@@ -11,7 +11,8 @@ figures of this run, the 100-node solve also against a plain SX + IPOPT transcri
 (bench/peers.py) timed in the same run.
 
     python bench/solve_scaling.py [--nodes 50 100 ...] [--repeats 5]
-        [--solver ipopt fatrop riccati ipopt-compiled fatrop-compiled riccati-compiled]
+        [--solver ipopt fatrop riccati ipopt-compiled fatrop-compiled riccati-compiled
+         riccati-monotone]
 
 ``*-compiled``: every function the solver evaluates compiled to C
 (:func:`optimize.compiled.compiled_nlpsol`; for ``riccati`` the stage functions,
@@ -193,7 +194,10 @@ def one_solver(scenario, args, name: str) -> dict:
     """The rows of one solver; ``*-compiled``: every function the solver evaluates compiled to
     C (builds then load the libraries cached on disk; the first solve of each size, which
     compiles when the cache has no library of that graph yet, is printed)."""
-    solver = name.removesuffix("-compiled")
+    solver = name.removesuffix("-compiled").removesuffix("-monotone")
+    # riccati-monotone: our interior point with the monotone barrier, cold and warm.
+    strategy = "monotone" if name == "riccati-monotone" else "adaptive"
+    riccati_nlp.MU_STRATEGY = riccati_nlp.WARM_MU_STRATEGY = strategy
     transcription.COMPILED = name == "ipopt-compiled"
     stages.STAGE_COMPILED = name == "fatrop-compiled"
     riccati_nlp.STAGE_FUNCTIONS_IN_C = name == "riccati-compiled"
@@ -331,6 +335,7 @@ def main() -> int:
             "ipopt-compiled",
             "fatrop-compiled",
             "riccati-compiled",
+            "riccati-monotone",
         ),
         default=["ipopt"],
     )

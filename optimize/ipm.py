@@ -45,9 +45,10 @@ S_THETA, S_PHI, ETA_PHI, GAMMA_ALPHA = 1.1, 2.3, 1e-8, 0.05
 # obj-constr-filter globalisation): an iterate is progress when it is acceptable, with the margin
 # FILTER_MARGIN_FACT * min(FILTER_MAX_MARGIN, E_0), to the (f, theta) filter of the earlier
 # accepted ones, else a monotone phase starts at ADAPTIVE_MONOTONE_INIT times the average
-# complementarity (adaptive_mu_monotone_init_factor); mu lies in [tol / (KAPPA_EPS + 1),
-# MU_MAX_FACT times the start's average complementarity] (mu_min's default, mu_max_fact).
-ADAPTIVE_MONOTONE_INIT, MU_MAX_FACT = 0.8, 1e3
+# complementarity (adaptive_mu_monotone_init_factor); mu lies in [min(MU_MIN_ADAPTIVE,
+# tol / (KAPPA_EPS + 1)), MU_MAX_FACT times the start's average complementarity] (IPOPT's mu_min
+# default, mu_max_fact).
+ADAPTIVE_MONOTONE_INIT, MU_MAX_FACT, MU_MIN_ADAPTIVE = 0.8, 1e3, 1e-11
 # The monotone update's floor: tol * MU_MIN_FACTOR.
 MU_MIN_FACTOR = 0.1
 FILTER_MARGIN_FACT, FILTER_MAX_MARGIN = 1e-5, 1.0
@@ -99,6 +100,7 @@ C_CONSTANTS = {
     "y_init_max": Y_INIT_MAX,
     "adaptive_monotone_init": ADAPTIVE_MONOTONE_INIT,
     "mu_max_fact": MU_MAX_FACT,
+    "mu_min_adaptive": MU_MIN_ADAPTIVE,
     "filter_margin_fact": FILTER_MARGIN_FACT,
     "filter_max_margin": FILTER_MAX_MARGIN,
     "sigma_max": SIGMA_MAX,
@@ -317,7 +319,7 @@ class _Run:
         self.free = options.mu_strategy == "adaptive"
         self.progress_filter: list[tuple[float, float]] = []
         self.compl_avg = self.dual_sq = self.primal_sq = 0.0
-        self.mu_min = options.tol / (KAPPA_EPS + 1.0)
+        self.mu_min = min(MU_MIN_ADAPTIVE, options.tol / (KAPPA_EPS + 1.0))
         self.mu_max = math.inf
         self.delta_now = 0.0
         self.step_context: tuple[Any, float] | None = None

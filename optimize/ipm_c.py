@@ -91,7 +91,7 @@ _CONSTANT_NAMES = (
     "kappa_eps kappa_mu theta_mu tau_min s_max kappa_sigma gamma_theta gamma_phi delta_switch "
     "s_theta s_phi eta_phi gamma_alpha mu_min_factor soc_kappa delta_w0 kappa_w_minus "
     "kappa_w_plus kappa_w_plus_first delta_w_min delta_w_max theta_max_factor theta_min_factor "
-    "backtrack rank_rtol rank_atol y_init_max adaptive_monotone_init mu_max_fact "
+    "backtrack rank_rtol rank_atol y_init_max adaptive_monotone_init mu_max_fact mu_min_adaptive "
     "filter_margin_fact filter_max_margin sigma_max sigma_min sigma_tol golden"
 )
 

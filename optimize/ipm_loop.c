@@ -80,7 +80,8 @@ typedef struct ipm_constants {
     double theta_max_factor, theta_min_factor, backtrack;
     double rank_rtol, rank_atol, y_init_max;
     /* the adaptive barrier's */
-    double adaptive_monotone_init, mu_max_fact, filter_margin_fact, filter_max_margin;
+    double adaptive_monotone_init, mu_max_fact, mu_min_adaptive, filter_margin_fact;
+    double filter_max_margin;
     double sigma_max, sigma_min, sigma_tol, golden;
     int soc_max, sigma_steps;
 } ipm_constants;
@@ -947,7 +948,8 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
     r->w = w, r->s = s, r->y = y, r->zl = zl, r->zu = zu, r->v = v, r->fixed_mult = fixed_mult;
     r->f = NAN;
     r->free_mode = o->adaptive;
-    r->mu_min_a = o->tol / (c->kappa_eps + 1.0), r->mu_max_a = INFINITY;
+    r->mu_min_a = py_min(c->mu_min_adaptive, o->tol / (c->kappa_eps + 1.0));
+    r->mu_max_a = INFINITY;
     memset(fixed_mult, 0, sizeof(double) * (size_t)p->n_fix);
     void *mem[3] = {NULL, NULL, NULL};
     int it = 0, status;
