@@ -11,14 +11,20 @@ figures of this run, the 100-node solve also against a plain SX + IPOPT transcri
 (bench/peers.py) timed in the same run.
 
     python bench/solve_scaling.py [--nodes 50 100 ...] [--repeats 5]
-        [--solver ipopt fatrop riccati ipopt-compiled fatrop-compiled riccati-compiled]
+        [--solver ipopt fatrop riccati ipopt-compiled fatrop-compiled riccati-compiled
+                  riccati-pyloop riccati-c]
 
 ``*-compiled``: every function the solver evaluates compiled to C
 (:func:`optimize.compiled.compiled_nlpsol`; for ``riccati`` the stage functions,
 ``riccati_nlp.STAGE_FUNCTIONS_IN_C``); the first solve of each size is printed with its
 compile (FATROP's takes minutes per size: docs/optimize.md, "Compiled solvers"). ``riccati`` is
 our own interior point on the stages (docs/optimize.md, "A solver of our own"); a row whose
-solve fell back to IPOPT says so.
+solve fell back to IPOPT says so. Its variants: ``riccati`` as configured
+(``riccati_nlp.IPM_LOOP``, ``IPM_EVALUATOR``: the iteration in C, evaluations through Python
+callbacks), ``riccati-pyloop`` the Python iteration (the reference, ``optimize/ipm.py``),
+``riccati-c`` the iteration in C evaluating the compiled stage functions from C. With any of
+them, a last table splits the 100-node one-mesh solve's CPU per iteration into loop, KKT and
+evaluations, variant by variant, in the same run.
 
 Wall times on a shared machine are noisy: the CPU column (the solver's process time) is steadier.
 """
@@ -189,15 +195,31 @@ def replan_resolve(scenario, degree: int, repeats: int, solver: str = "ipopt") -
     return {"solve_cpu_s": statistics.median(cpus), "iterations": int(statistics.median(iters))}
 
 
+# The riccati variants: (IPM_LOOP, IPM_EVALUATOR) of each (module docstring).
+RICCATI_VARIANTS = {
+    "riccati": (riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR),
+    "riccati-compiled": (riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR),
+    "riccati-pyloop": ("python", "python"),
+    "riccati-c": ("c", "c"),
+}
+
+
+def configure(name: str) -> str:
+    """Set the module switches of solver row ``name``; the solver it runs."""
+    transcription.COMPILED = name == "ipopt-compiled"
+    stages.STAGE_COMPILED = name == "fatrop-compiled"
+    riccati_nlp.STAGE_FUNCTIONS_IN_C = name == "riccati-compiled"
+    default = RICCATI_VARIANTS["riccati"]
+    riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR = RICCATI_VARIANTS.get(name, default)
+    return "riccati" if name in RICCATI_VARIANTS else name.removesuffix("-compiled")
+
+
 def one_solver(scenario, args, name: str) -> dict:
     """The rows of one solver; ``*-compiled``: every function the solver evaluates compiled to
     C (builds then load the libraries cached on disk; the first solve of each size, which
     compiles when the cache has no library of that graph yet, is printed)."""
-    solver = name.removesuffix("-compiled")
-    transcription.COMPILED = name == "ipopt-compiled"
-    stages.STAGE_COMPILED = name == "fatrop-compiled"
-    riccati_nlp.STAGE_FUNCTIONS_IN_C = name == "riccati-compiled"
-    if name.endswith("-compiled"):
+    solver = configure(name)
+    if name.endswith("-compiled") or name == "riccati-c":
         for n in args.nodes:
             _clear()
             t0 = time.perf_counter()
@@ -250,6 +272,53 @@ def one_solver(scenario, args, name: str) -> dict:
             f"warm re-plan of that start (Replanner, the MPC's call), 100 nodes: CPU "
             f"{rp['solve_cpu_s'] * 1e3:.1f} ms, {rp['iterations']} iterations"
         )
+    return out
+
+
+def iteration_split(scenario, names: list[str], degree: int, repeats: int) -> dict:
+    """Per riccati variant, the 100-node one-mesh solve (no refinement): the solver's CPU per
+    iteration split into the loop (the rest), the KKT solves and the evaluations (medians of
+    ``repeats`` solves, from ``RiccatiSolver.stats``), all in this run."""
+    from optimize import ipm
+
+    original = ipm.RiccatiSolver.__call__
+    stats: list[dict] = []
+
+    def recording(self, **kw):
+        out = original(self, **kw)
+        stats.append(self.stats())
+        return out
+
+    print(f"# per iteration, 100 nodes, one mesh (median of {repeats}; CPU ms)")
+    print(
+        f"{'variant':16s} {'solve':>7} {'iter':>5} {'/iter':>7} {'loop':>7} {'KKT':>7} {'eval':>7}"
+    )
+    out = {}
+    ipm.RiccatiSolver.__call__ = recording
+    try:
+        for name in names:
+            configure(name)
+            optimize.solve(scenario, nodes=100, degree=degree, refine=False, solver="riccati")
+            rows = []
+            for _ in range(repeats):
+                stats.clear()
+                optimize.solve(scenario, nodes=100, degree=degree, refine=False, solver="riccati")
+                rows.append(stats[-1])
+            med = {
+                k: statistics.median(r[k] for r in rows)
+                for k in ("t_proc_total", "kkt_s", "eval_s")
+            }
+            it = rows[-1]["iter_count"]
+            loop = med["t_proc_total"] - med["kkt_s"] - med["eval_s"]
+            out[name] = {**med, "iterations": it, "loop_s": loop, "where": rows[-1]["loop"]}
+            per = [v / it * 1e3 for v in (med["t_proc_total"], loop, med["kkt_s"], med["eval_s"])]
+            print(
+                f"{name:16s} {med['t_proc_total'] * 1e3:7.2f} {it:5d} "
+                + " ".join(f"{v:7.3f}" for v in per)
+            )
+    finally:
+        ipm.RiccatiSolver.__call__ = original
+        configure("ipopt")
     return out
 
 
@@ -331,6 +400,8 @@ def main() -> int:
             "ipopt-compiled",
             "fatrop-compiled",
             "riccati-compiled",
+            "riccati-pyloop",
+            "riccati-c",
         ),
         default=["ipopt"],
     )
@@ -343,12 +414,17 @@ def main() -> int:
     for solver in ("ipopt", "fatrop", "riccati"):  # load plugins and libraries once, untimed
         optimize.solve(scenario, nodes=20, solver=solver)
     results = {solver: one_solver(scenario, args, solver) for solver in args.solver}
-    transcription.COMPILED = stages.STAGE_COMPILED = riccati_nlp.STAGE_FUNCTIONS_IN_C = False
+    configure("ipopt")  # the module defaults again
+    riccati_rows = [name for name in args.solver if name in RICCATI_VARIANTS]
+    split = (
+        iteration_split(scenario, riccati_rows, args.degree, args.repeats) if riccati_rows else {}
+    )
     plain = plain_100(scenario, args.degree, args.repeats)
     print_targets(results, plain)
     out: dict = {
         "solvers": results,
         "plain_sx_ipopt_100": plain,
+        "riccati_iteration_split_100": split,
         "degree": args.degree,
         "symbolics": transcription.SYMBOLICS,
         "targets": TARGETS,
