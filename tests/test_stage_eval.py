@@ -34,6 +34,8 @@ def _captured(monkeypatch, scenario: Any, nodes: int, in_c: bool) -> tuple[Stage
     """The StageBlocks of a riccati solve of ``scenario`` on one mesh and the points
     (w, par, lam) its derivatives were taken at."""
     monkeypatch.setattr(riccati_nlp, "STAGE_FUNCTIONS_IN_C", in_c)
+    # The spy below sees StageBlocks.derivatives: the C loop calls it through Python callbacks.
+    monkeypatch.setattr(riccati_nlp, "IPM_EVALUATOR", "python")
     riccati_nlp.clear_cache()
     seen: list[tuple[StageBlocks, np.ndarray, np.ndarray, np.ndarray]] = []
     real = stage_blocks.StageBlocks.derivatives
