@@ -161,25 +161,28 @@ class PythonEvaluator:
             self._views[key] = view
         return view
 
+    # The callbacks the C calls: their try is their first statement (a signal handler that
+    # runs before it raises where nothing can catch it; the poll before each call makes that
+    # window small: docs/optimize.md, "The iteration in C").
     def _values(self, ctx: Any, w: int, f: int, g: int) -> int:
-        return self._guarded(self.values, w, f, g)
+        try:
+            if self.pending is None:
+                self.values(w, f, g)
+                return 0
+        except BaseException as exc:  # noqa: BLE001 -- carried to the caller through the C
+            self.pending = exc
+        return 1
 
     def _derivatives(
         self, ctx: Any, w: int, y: int, f: int, g: int, grad_f: int, jt_y: int, raw: int
     ) -> int:
-        return self._guarded(self.derivatives, w, y, f, g, grad_f, jt_y, raw)
-
-    def _guarded(self, evaluate: Any, *addresses: int) -> int:
-        """0 after ``evaluate(*addresses)``; 1, keeping the exception, if it (or an earlier
-        call) raised."""
-        if self.pending is not None:
-            return 1
         try:
-            evaluate(*addresses)
+            if self.pending is None:
+                self.derivatives(w, y, f, g, grad_f, jt_y, raw)
+                return 0
         except BaseException as exc:  # noqa: BLE001 -- carried to the caller through the C
             self.pending = exc
-            return 1
-        return 0
+        return 1
 
     def values(self, w: int, f: int, g: int) -> None:
         """stage_eval.h's ``values`` on the C's arrays at these addresses."""
@@ -300,6 +303,8 @@ def solve(
     last derivatives, and :meth:`optimize.ipm.RiccatiSolver.stats`. Raises the exception an
     interrupt (or a Python evaluator) raised during the solve.
     """
+    if np.size(w0) != prob.blocks.n_w:  # the C writes n_w doubles into it
+        raise ValueError(f"x0 has {np.size(w0)} entries, the problem {prob.blocks.n_w}")
     problem, keep = _problem(prob)
     ev = evaluator(prob.blocks, prob.par, options.evaluator)
     n_in = int(problem.n_in)
