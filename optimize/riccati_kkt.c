@@ -25,6 +25,13 @@
  * contiguous rows of length nt = nx + nu_N + 1 (row-major scratch), which the compiler
  * vectorises.
  *
+ * Iterative refinement (as IPOPT refines its linear solves): the KKT residual of the solution
+ * is computed, and while it is large against the solution and the right-hand side a correction
+ * is solved with the same matrices (a backward pass over the vectors only) and kept if the
+ * residual falls. On fine meshes the last stage's rows (the fixed touchdown state through one
+ * short segment) are ill-conditioned in u (~1e9 at 250 stages) and leave residuals of 1e-3 and
+ * more without it; on the seed's 25 stages it takes no step.
+ *
  * Entry points: ric_solve (one call: workspace made and freed inside) and the workspace API
  * ric_ws_create / ric_ws_solve / ric_ws_free (a workspace sized once per stage shape, reused by
  * every solve of that shape; not to be shared by two threads at once).
@@ -41,7 +48,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define AT(M, ld, i, j) ((M)[(size_t)(i) + (size_t)(j) * (size_t)(ld)])
+#define RIC_AT(M, ld, i, j) ((M)[(size_t)(i) + (size_t)(j) * (size_t)(ld)])
 #define RIC_NONFINITE (-2) /* a NaN or infinity in the blocks or the solution */
 
 /* What the backward pass keeps of one stage (or of the virtual stage of x_0). */
@@ -55,15 +62,20 @@ typedef struct {
     double *K;                /* (row-major nu x (nx + 1)) u = K [x; 1] */
     double *P, *p;            /* cost-to-go of x_k */
     double *G, *h;            /* (nr x nx), (nr): rows passed back */
-} Stage;
+    double *X, *MT, *S, *Hxu; /* kept for solves with another right-hand side: u_B = X r
+                                 (row-major rank x nt), M T (nxn x nt), the Cholesky of S, and
+                                 Hr[x, u_N] (row-major nx x nu_N) */
+} RicStage;
 
 /* Scratch shared by the stages (sized for the largest), and the stage shapes. */
 typedef struct ric_ws {
     int N;
     int *nx, *nu, *ne, *ni; /* N + 1 each */
     size_t *oH, *og, *oAB, *ob, *oCD, *oe, *oGI, *osig; /* offsets of stage k's blocks */
-    Stage *st;                                           /* st[0]: x_0's, st[k + 1]: stage k */
-    double *X, *Y, *Hr, *MT, *PMT, *S, *V, *Hb, *dd, *vec;
+    RicStage *st;                                           /* st[0]: x_0's, st[k + 1]: stage k */
+    double *X, *Y, *Hr, *MT, *PMT, *S, *V, *Hb, *dd, *vec; /* X, MT, S: the stage's own */
+    double *scratch; /* where Y .. vec live */
+    double *res, *cor; /* refinement: the residual and the correction (z, pi, mu each) */
     int *tpos;    /* (nz) the reduced coordinate of each z position, or -1 for u_B */
     double *ybuf; /* 3 x ystride: the forward pass's multiplier vectors */
     int ystride;  /* >= the most stacked rows of a stage, + 1 */
@@ -71,47 +83,59 @@ typedef struct ric_ws {
 
 /* In-place lower Cholesky of S (n x n); 1, 0 when not positive definite, -1 on a NaN or an
  * infinity. */
-static int cholesky(int n, double *S) {
+static int ric_cholesky(int n, double *S) {
     for (int j = 0; j < n; j++) {
-        double d = AT(S, n, j, j);
-        for (int l = 0; l < j; l++) d -= AT(S, n, j, l) * AT(S, n, j, l);
+        double d = RIC_AT(S, n, j, j);
+        for (int l = 0; l < j; l++) d -= RIC_AT(S, n, j, l) * RIC_AT(S, n, j, l);
         if (!(fabs(d) <= DBL_MAX)) return -1;
         if (!(d > 0.0)) return 0;
         d = sqrt(d);
-        AT(S, n, j, j) = d;
+        RIC_AT(S, n, j, j) = d;
         for (int i = j + 1; i < n; i++) {
-            double s = AT(S, n, i, j);
-            for (int l = 0; l < j; l++) s -= AT(S, n, i, l) * AT(S, n, j, l);
-            AT(S, n, i, j) = s / d;
+            double s = RIC_AT(S, n, i, j);
+            for (int l = 0; l < j; l++) s -= RIC_AT(S, n, i, l) * RIC_AT(S, n, j, l);
+            RIC_AT(S, n, i, j) = s / d;
         }
     }
     return 1;
 }
 
 /* y[0..n) += a x[0..n) */
-static inline void axpy(int n, double a, const double *restrict x, double *restrict y) {
+static inline void ric_axpy(int n, double a, const double *restrict x, double *restrict y) {
     for (int i = 0; i < n; i++) y[i] += a * x[i];
 }
 
-/* X (row-major n x c) <- S^-1 X with S = L L' from cholesky(): a row at a time, so each entry
+/* x' y with four partial sums (short dot products are latency-bound one sum at a time). */
+static inline double ric_dot(int n, const double *restrict x, const double *restrict y) {
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    int i = 0;
+    for (; i + 4 <= n; i += 4) {
+        s0 += x[i] * y[i], s1 += x[i + 1] * y[i + 1];
+        s2 += x[i + 2] * y[i + 2], s3 += x[i + 3] * y[i + 3];
+    }
+    for (; i < n; i++) s0 += x[i] * y[i];
+    return (s0 + s2) + (s1 + s3);
+}
+
+/* X (row-major n x c) <- S^-1 X with S = L L' from ric_cholesky(): a row at a time, so each entry
  * sees the operations of a column-by-column substitution in the same order. */
-static void chol_solve(int n, const double *L, int c, double *X) {
+static void ric_chol_solve(int n, const double *L, int c, double *X) {
     for (int i = 0; i < n; i++) {
         double *xi = X + (size_t)i * c;
-        for (int l = 0; l < i; l++) axpy(c, -AT(L, n, i, l), X + (size_t)l * c, xi);
-        for (int t = 0; t < c; t++) xi[t] /= AT(L, n, i, i);
+        for (int l = 0; l < i; l++) ric_axpy(c, -RIC_AT(L, n, i, l), X + (size_t)l * c, xi);
+        for (int t = 0; t < c; t++) xi[t] /= RIC_AT(L, n, i, i);
     }
     for (int i = n - 1; i >= 0; i--) {
         double *xi = X + (size_t)i * c;
-        for (int l = i + 1; l < n; l++) axpy(c, -AT(L, n, l, i), X + (size_t)l * c, xi);
-        for (int t = 0; t < c; t++) xi[t] /= AT(L, n, i, i);
+        for (int l = i + 1; l < n; l++) ric_axpy(c, -RIC_AT(L, n, l, i), X + (size_t)l * c, xi);
+        for (int t = 0; t < c; t++) xi[t] /= RIC_AT(L, n, i, i);
     }
 }
 
 /* Room for m stacked rows in a stage (grows only for dependent rows beyond the usual count;
  * called before the stage's rows are written, so nothing is copied). 0 when out of memory, the
  * old room kept. */
-static int stage_reserve(Stage *s, int m) {
+static int ric_stage_reserve(RicStage *s, int m) {
     if (m <= s->cap) return 1;
     size_t nz = (size_t)(s->nx + s->nu), cap = (size_t)m;
     double *W = malloc(sizeof(double) * (cap * (nz + 1) + cap * ((size_t)s->nx + 1)));
@@ -130,22 +154,28 @@ static int stage_reserve(Stage *s, int m) {
     return 1;
 }
 
-static int stage_init(Stage *s, int nx, int nu, int cap) {
+static int ric_stage_init(RicStage *s, int nx, int nu, int nxn, int cap) {
     s->nx = nx, s->nu = nu, s->cap = 0;
     s->W = NULL, s->perm = NULL;
-    size_t n = (size_t)nu * ((size_t)nx + 1) + (size_t)nx * ((size_t)nx + 1);
+    size_t x = (size_t)nx, u = (size_t)nu, nt = x + u + 1;
+    size_t n = u * (x + 1) + x * (x + 1) + u * nt + (size_t)nxn * nt + u * u + x * u;
     s->K = malloc(sizeof(double) * (n + 1));
     if (!s->K) return 0;
-    s->P = s->K + (size_t)nu * ((size_t)nx + 1);
-    s->p = s->P + (size_t)nx * nx;
-    return stage_reserve(s, cap > 0 ? cap : 1);
+    s->P = s->K + u * (x + 1);
+    s->p = s->P + x * x;
+    s->X = s->p + x;
+    s->MT = s->X + u * nt;
+    s->S = s->MT + (size_t)nxn * nt;
+    s->Hxu = s->S + u * u;
+    return ric_stage_reserve(s, cap > 0 ? cap : 1);
 }
 
 void ric_ws_free(ric_ws *ws) {
     if (!ws) return;
     if (ws->st)
         for (int k = 0; k <= ws->N + 1; k++) free(ws->st[k].W), free(ws->st[k].perm), free(ws->st[k].K);
-    free(ws->st), free(ws->nx), free(ws->oH), free(ws->X), free(ws->tpos), free(ws->ybuf);
+    free(ws->st), free(ws->nx), free(ws->oH), free(ws->scratch), free(ws->res), free(ws->tpos);
+    free(ws->ybuf);
     free(ws);
 }
 
@@ -159,7 +189,7 @@ ric_ws *ric_ws_create(int N, const int *nx, const int *nu, const int *ne, const 
     ws->N = N;
     ws->nx = malloc(sizeof(int) * 4 * n1);
     ws->oH = malloc(sizeof(size_t) * 8 * (n1 + 1));
-    ws->st = calloc(n1 + 1, sizeof(Stage));
+    ws->st = calloc(n1 + 1, sizeof(RicStage));
     if (!ws->nx || !ws->oH || !ws->st) goto fail;
     ws->nu = ws->nx + n1, ws->ne = ws->nu + n1, ws->ni = ws->ne + n1;
     memcpy(ws->nx, nx, sizeof(int) * n1), memcpy(ws->nu, nu, sizeof(int) * n1);
@@ -178,19 +208,22 @@ ric_ws *ric_ws_create(int N, const int *nx, const int *nu, const int *ne, const 
         ws->oCD[j + 1] = ws->oCD[j] + (size_t)ne[j] * nzj, ws->oe[j + 1] = ws->oe[j] + (size_t)ne[j];
         ws->oGI[j + 1] = ws->oGI[j] + (size_t)ni[j] * nzj, ws->osig[j + 1] = ws->osig[j] + (size_t)ni[j];
         nzmax = (int)nzj > nzmax ? (int)nzj : nzmax;
-        if (!stage_init(&ws->st[j + 1], nx[j], nu[j], ne[j] + (int)nxn)) goto fail;
+        if (!ric_stage_init(&ws->st[j + 1], nx[j], nu[j], (int)nxn, ne[j] + (int)nxn)) goto fail;
     }
-    if (!stage_init(&ws->st[0], 0, nx[0], nx[0])) goto fail;
-    /* Scratch: X (nu x nt), Y (nz x nt), Hr (nt x nt), MT, PMT (nx x nt), S (nu x nu),
-     * V (nu x nt), Hb (nz x nz), dd and vec (nz); nt <= nz + 1. */
+    if (!ric_stage_init(&ws->st[0], 0, nx[0], 0, nx[0])) goto fail;
+    /* Scratch: Y (nz x nt), Hr (nt x nt), PMT (nx x nt), V (nu x nt), Hb (nz x nz), dd and vec
+     * (nt each); nt <= nz + 1. */
     size_t nz = (size_t)nzmax, nt = nz + 1;
-    size_t count = nz * nt * 2 + nt * nt + 2 * nz * nt + nz * nz + nz * nt + nz * nz + 2 * nt;
-    ws->X = malloc(sizeof(double) * count);
+    size_t count = nz * nt + nt * nt + nz * nt + nz * nt + nz * nz + 2 * nt;
+    ws->scratch = malloc(sizeof(double) * count);
+    size_t total = ws->og[n1] + ws->ob[n1] + ws->oe[n1];
+    ws->res = malloc(sizeof(double) * (2 * total + 1));
     ws->tpos = malloc(sizeof(int) * nt);
-    if (!ws->X || !ws->tpos) goto fail;
-    ws->Y = ws->X + nz * nt, ws->Hr = ws->Y + nz * nt, ws->MT = ws->Hr + nt * nt;
-    ws->PMT = ws->MT + nz * nt, ws->S = ws->PMT + nz * nt, ws->V = ws->S + nz * nz;
-    ws->Hb = ws->V + nz * nt, ws->dd = ws->Hb + nz * nz, ws->vec = ws->dd + nt;
+    if (!ws->scratch || !ws->res || !ws->tpos) goto fail;
+    ws->cor = ws->res + total;
+    ws->Y = ws->scratch, ws->Hr = ws->Y + nz * nt, ws->PMT = ws->Hr + nt * nt;
+    ws->V = ws->PMT + nz * nt, ws->Hb = ws->V + nz * nt, ws->dd = ws->Hb + nz * nz;
+    ws->vec = ws->dd + nt;
     return ws;
 fail:
     ric_ws_free(ws);
@@ -202,7 +235,7 @@ fail:
  * largest is below rtol times D's largest entry, or atol, is set aside to the end). Rows with a
  * zero in the pivot column are skipped (the collocation rows are ~half zeros). Sets rank, perm,
  * cperm; 0, or RIC_NONFINITE when D holds a NaN or an infinity. */
-static int eliminate(Stage *st, double rtol, double atol) {
+static int ric_eliminate(RicStage *st, double rtol, double atol) {
     int nx = st->nx, nu = st->nu, m = st->m, nz = nx + nu, ld = nz + 1;
     double *W = st->W;
     int *rp = st->perm, *cp = st->cperm;
@@ -252,7 +285,7 @@ static int eliminate(Stage *st, double rtol, double atol) {
             if (wi[k] == 0.0) continue;
             double l = wi[k] / piv;
             wi[k] = l;
-            axpy(nz - k, -l, wk + k + 1, wi + k + 1);
+            ric_axpy(nz - k, -l, wk + k + 1, wi + k + 1);
         }
         rank++;
         k++;
@@ -264,7 +297,7 @@ static int eliminate(Stage *st, double rtol, double atol) {
 /* The stage's reduced coordinates r = [x; u_N; 1] (nt): X = -U11^-1 [C1 | U12 | e1] (row-major
  * rank x nt) gives u_B = X r; tpos maps each z position [x, u_B, u_N] to its coordinate (-1 for
  * u_B), zpos each z to its position. */
-static void reduced_map(const Stage *st, ric_ws *ws, int nt) {
+static void ric_reduced_map(const RicStage *st, ric_ws *ws, int nt) {
     int nx = st->nx, nu = st->nu, rank = st->rank, nv = nu - rank, nz = nx + nu, ld = nz + 1;
     double *X = ws->X;
     for (int i = 0; i < rank; i++) {
@@ -278,7 +311,7 @@ static void reduced_map(const Stage *st, ric_ws *ws, int nt) {
         const double *wi = st->W + (size_t)i * ld;
         double *xi = X + (size_t)i * nt;
         for (int r = i + 1; r < rank; r++)
-            if (wi[r] != 0.0) axpy(nt, -wi[r], X + (size_t)r * nt, xi);
+            if (wi[r] != 0.0) ric_axpy(nt, -wi[r], X + (size_t)r * nt, xi);
         double d = wi[i];
         for (int t = 0; t < nt; t++) xi[t] /= d;
     }
@@ -291,7 +324,7 @@ static void reduced_map(const Stage *st, ric_ws *ws, int nt) {
 
 /* Y (row-major nz x nt, rows in position order) = Hb T + [0 | g], T = dz/dr; Hb = H + diag(dd)
  * (H dense nz x nz, its zeros skipped). */
-static void hessian_times_map(const Stage *st, ric_ws *ws, const double *H, const double *g, int nt) {
+static void ric_hessian_times_map(const RicStage *st, ric_ws *ws, const double *H, const double *g, int nt) {
     int nx = st->nx, nz = nx + st->nu;
     const int *zp = st->zpos, *tp = ws->tpos;
     double *Y = ws->Y;
@@ -307,8 +340,8 @@ static void hessian_times_map(const Stage *st, ric_ws *ws, const double *H, cons
         } else {
             const double *xj = X + (size_t)(pj - nx) * nt;
             for (int i = 0; i < nz; i++)
-                if (hj[i] != 0.0) axpy(nt, hj[i], xj, Y + (size_t)zp[i] * nt);
-            axpy(nt, dd[j], xj, Y + (size_t)pj * nt);
+                if (hj[i] != 0.0) ric_axpy(nt, hj[i], xj, Y + (size_t)zp[i] * nt);
+            ric_axpy(nt, dd[j], xj, Y + (size_t)pj * nt);
         }
         Y[(size_t)pj * nt + nt - 1] += g[j];
     }
@@ -316,23 +349,23 @@ static void hessian_times_map(const Stage *st, ric_ws *ws, const double *H, cons
 
 /* Hr (row-major nt x nt) = T' Y, the stage cost in the reduced coordinates (its last column the
  * linear term). */
-static void reduce_stage_cost(const Stage *st, ric_ws *ws, int nt) {
+static void ric_reduce_stage_cost(const RicStage *st, ric_ws *ws, int nt) {
     int nx = st->nx, rank = st->rank, nz = nx + st->nu;
     double *Hr = ws->Hr;
     const double *X = ws->X, *Y = ws->Y;
     const int *tp = ws->tpos;
     memset(Hr, 0, sizeof(double) * (size_t)nt * nt);
     for (int q = 0; q < nz; q++)
-        if (tp[q] >= 0) axpy(nt, 1.0, Y + (size_t)q * nt, Hr + (size_t)tp[q] * nt);
+        if (tp[q] >= 0) ric_axpy(nt, 1.0, Y + (size_t)q * nt, Hr + (size_t)tp[q] * nt);
     for (int l = 0; l < rank; l++) {
         const double *xl = X + (size_t)l * nt, *yl = Y + (size_t)(nx + l) * nt;
         for (int a = 0; a < nt - 1; a++)
-            if (xl[a] != 0.0) axpy(nt, xl[a], yl, Hr + (size_t)a * nt);
+            if (xl[a] != 0.0) ric_axpy(nt, xl[a], yl, Hr + (size_t)a * nt);
     }
 }
 
 /* Hr += (M T + [0 | b])' (P (M T + [0 | b]) + [0 | p]): the cost-to-go of x_{k+1} = M z + b. */
-static void reduce_cost_to_go(const Stage *st, ric_ws *ws, const double *M, const double *b, int nxn,
+static void ric_reduce_cost_to_go(const RicStage *st, ric_ws *ws, const double *M, const double *b, int nxn,
                               const double *P, const double *p, int nt) {
     int nx = st->nx, nz = nx + st->nu;
     const int *zp = st->zpos, *tp = ws->tpos;
@@ -347,34 +380,34 @@ static void reduce_cost_to_go(const Stage *st, ric_ws *ws, const double *M, cons
             for (int r = 0; r < nxn; r++) MT[(size_t)r * nt + tj] += mj[r];
         else
             for (int r = 0; r < nxn; r++)
-                if (mj[r] != 0.0) axpy(nt, mj[r], X + (size_t)(pj - nx) * nt, MT + (size_t)r * nt);
+                if (mj[r] != 0.0) ric_axpy(nt, mj[r], X + (size_t)(pj - nx) * nt, MT + (size_t)r * nt);
     }
     for (int r = 0; r < nxn; r++) {
         double *pr = PMT + (size_t)r * nt;
         memset(pr, 0, sizeof(double) * (size_t)nt);
-        for (int s = 0; s < nxn; s++) axpy(nt, AT(P, nxn, r, s), MT + (size_t)s * nt, pr);
+        for (int s = 0; s < nxn; s++) ric_axpy(nt, RIC_AT(P, nxn, r, s), MT + (size_t)s * nt, pr);
         pr[nt - 1] += p[r];
     }
     for (int r = 0; r < nxn; r++) {
         const double *mr = MT + (size_t)r * nt, *pr = PMT + (size_t)r * nt;
         for (int a = 0; a < nt - 1; a++)
-            if (mr[a] != 0.0) axpy(nt, mr[a], pr, Hr + (size_t)a * nt);
+            if (mr[a] != 0.0) ric_axpy(nt, mr[a], pr, Hr + (size_t)a * nt);
     }
 }
 
 /* From Hr: u_N = V [x; 1] (row-major nu_N x (nx + 1); Cholesky of Hr's u_N block S), P, p
  * (the Schur complement) and the closed loop u = K [x; 1] in the original u order. 0, -1 when S
  * is not positive definite, RIC_NONFINITE on a NaN. */
-static int close_loop(Stage *st, ric_ws *ws, int nt) {
+static int ric_close_loop(RicStage *st, ric_ws *ws, int nt) {
     int nx = st->nx, nu = st->nu, rank = st->rank, nv = nu - rank, nc = nx + 1;
     const double *Hr = ws->Hr, *X = ws->X;
     double *S = ws->S, *V = ws->V, *row = ws->vec;
     const int *cp = st->cperm;
 #define HR(a, t) Hr[(size_t)(a) * nt + (t)]
     for (int c = 0; c < nv; c++)
-        for (int r = 0; r < nv; r++) AT(S, nv, r, c) = 0.5 * (HR(nx + r, nx + c) + HR(nx + c, nx + r));
+        for (int r = 0; r < nv; r++) RIC_AT(S, nv, r, c) = 0.5 * (HR(nx + r, nx + c) + HR(nx + c, nx + r));
     if (nv > 0) {
-        int ok = cholesky(nv, S);
+        int ok = ric_cholesky(nv, S);
         if (ok != 1) return ok < 0 ? RIC_NONFINITE : -1;
     }
     for (int r = 0; r < nv; r++) {
@@ -382,19 +415,20 @@ static int close_loop(Stage *st, ric_ws *ws, int nt) {
         for (int c = 0; c < nx; c++) vr[c] = -HR(nx + r, c);
         vr[nx] = -HR(nx + r, nt - 1);
     }
-    if (nv > 0) chol_solve(nv, S, nc, V);
+    if (nv > 0) ric_chol_solve(nv, S, nc, V);
+    for (int r = 0; r < nx; r++) memcpy(st->Hxu + (size_t)r * nv, Hr + (size_t)r * nt + nx, sizeof(double) * (size_t)nv);
     for (int r = 0; r < nx; r++) { /* [P | p] row r = Hr[r, x | 1] + Hr[r, u_N] V */
         for (int c = 0; c < nx; c++) row[c] = HR(r, c);
         row[nx] = HR(r, nt - 1);
-        for (int l = 0; l < nv; l++) axpy(nc, HR(r, nx + l), V + (size_t)l * nc, row);
+        for (int l = 0; l < nv; l++) ric_axpy(nc, HR(r, nx + l), V + (size_t)l * nc, row);
         memcpy(st->P + (size_t)r * nx, row, sizeof(double) * (size_t)nx);
         st->p[r] = row[nx];
     }
 #undef HR
     for (int c = 0; c < nx; c++)
         for (int r = c + 1; r < nx; r++) {
-            double sum = 0.5 * (AT(st->P, nx, r, c) + AT(st->P, nx, c, r));
-            AT(st->P, nx, r, c) = AT(st->P, nx, c, r) = sum;
+            double sum = 0.5 * (RIC_AT(st->P, nx, r, c) + RIC_AT(st->P, nx, c, r));
+            RIC_AT(st->P, nx, r, c) = RIC_AT(st->P, nx, c, r) = sum;
         }
     for (int j = 0; j < nv; j++) memcpy(st->K + (size_t)cp[rank + j] * nc, V + (size_t)j * nc, sizeof(double) * (size_t)nc);
     for (int i = 0; i < rank; i++) { /* u_B = X [x; V [x; 1]; 1] */
@@ -402,7 +436,7 @@ static int close_loop(Stage *st, ric_ws *ws, int nt) {
         double *ki = st->K + (size_t)cp[i] * nc;
         for (int c = 0; c < nx; c++) ki[c] = xi[c];
         ki[nx] = xi[nt - 1];
-        for (int j = 0; j < nv; j++) axpy(nc, xi[nx + j], V + (size_t)j * nc, ki);
+        for (int j = 0; j < nv; j++) ric_axpy(nc, xi[nx + j], V + (size_t)j * nc, ki);
     }
     return 0;
 }
@@ -411,30 +445,31 @@ static int close_loop(Stage *st, ric_ws *ws, int nt) {
  * diagonal added to H; M (nxn x nz), b, P, p the dynamics and the next cost-to-go (nxn = 0: none).
  * Out: u = K [x; 1], P, p, G, h; 0, -1 when the reduced Hessian is not positive definite,
  * RIC_NONFINITE on a NaN. */
-static int stage_backward(Stage *st, ric_ws *ws, const double *H, const double *g, const double *M,
+static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *H, const double *g, const double *M,
                           const double *b, int nxn, const double *P, const double *p, double rtol,
                           double atol) {
     int nx = st->nx, nu = st->nu, m = st->m, nz = nx + nu;
-    int status = eliminate(st, rtol, atol);
+    int status = ric_eliminate(st, rtol, atol);
     if (status != 0) return status;
     int rank = st->rank, nt = nx + (nu - rank) + 1;
+    ws->X = st->X, ws->MT = st->MT, ws->S = st->S;
     st->nr = m - rank;
     for (int i = rank; i < m; i++) {
         const double *wi = st->W + (size_t)i * (nz + 1);
-        for (int c = 0; c < nx; c++) AT(st->G, st->nr, i - rank, c) = wi[nu + c];
+        for (int c = 0; c < nx; c++) RIC_AT(st->G, st->nr, i - rank, c) = wi[nu + c];
         st->h[i - rank] = wi[nz];
     }
-    reduced_map(st, ws, nt);
-    hessian_times_map(st, ws, H, g, nt);
-    reduce_stage_cost(st, ws, nt);
-    if (nxn > 0) reduce_cost_to_go(st, ws, M, b, nxn, P, p, nt);
-    return close_loop(st, ws, nt);
+    ric_reduced_map(st, ws, nt);
+    ric_hessian_times_map(st, ws, H, g, nt);
+    ric_reduce_stage_cost(st, ws, nt);
+    if (nxn > 0) ric_reduce_cost_to_go(st, ws, M, b, nxn, P, p, nt);
+    return ric_close_loop(st, ws, nt);
 }
 
 /* Multipliers of a stage's stacked rows (m, stack order) from u's stationarity on the basic
  * controls and those of its rows passed back (nu_back, nr): y = P' L^-T [eta; nu_back] with
  * U11' eta = -r_uB, r_u = g_u + (Hb z)_u + B' w (w = P_{k+1} x_{k+1} + p_{k+1}; NULL: none). */
-static void stage_multipliers(const Stage *st, ric_ws *ws, const double *H, const double *g, const double *z,
+static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *H, const double *g, const double *z,
                               const double *M, const double *w, int nxn, const double *nu_back, double *y) {
     int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nz = nx + nu, ld = nz + 1;
     const double *W = st->W, *dd = ws->dd;
@@ -443,13 +478,10 @@ static void stage_multipliers(const Stage *st, ric_ws *ws, const double *H, cons
     for (int l = 0; l < nz; l++) {
         double zl = z[l];
         if (zl == 0.0) continue;
-        axpy(nu, zl, H + (size_t)l * nz + nx, ru);
+        ric_axpy(nu, zl, H + (size_t)l * nz + nx, ru);
     }
     for (int r = 0; r < nu && w; r++) {
-        const double *br = M + (size_t)(nx + r) * nxn;
-        double sum = 0.0;
-        for (int l = 0; l < nxn; l++) sum += br[l] * w[l];
-        ru[r] += sum;
+        ru[r] += ric_dot(nxn, M + (size_t)(nx + r) * nxn, w);
     }
     for (int i = 0; i < rank; i++) {
         double sum = -ru[st->cperm[i]];
@@ -470,9 +502,9 @@ static void stage_multipliers(const Stage *st, ric_ws *ws, const double *H, cons
     for (int i = 0; i < m; i++) y[st->perm[i]] = t[i];
 }
 
-/* Stage k's Hessian with the barrier's inequality rows (Hb less its diagonal; H itself when
+/* RicStage k's Hessian with the barrier's inequality rows (Hb less its diagonal; H itself when
  * there are none) and ws->dd = diag + delta. */
-static const double *stage_hessian(ric_ws *ws, int k, const double *H, const double *GI, const double *sig,
+static const double *ric_stage_hessian(ric_ws *ws, int k, const double *H, const double *GI, const double *sig,
                                    const double *diag, double delta) {
     int nz = ws->nx[k] + ws->nu[k], ni = ws->ni[k];
     for (int i = 0; i < nz; i++) ws->dd[i] = diag[ws->og[k] + i] + delta;
@@ -484,23 +516,23 @@ static const double *stage_hessian(ric_ws *ws, int k, const double *H, const dou
     for (int r = 0; r < ni; r++) { /* G' diag(sig) G */
         double wr = sig[ws->osig[k] + r];
         for (int c = 0; c < nz; c++) {
-            double gc = wr * AT(Gk, ni, r, c);
+            double gc = wr * RIC_AT(Gk, ni, r, c);
             if (gc == 0.0) continue;
-            for (int i = 0; i < nz; i++) AT(Hb, nz, i, c) += gc * AT(Gk, ni, r, i);
+            for (int i = 0; i < nz; i++) RIC_AT(Hb, nz, i, c) += gc * RIC_AT(Gk, ni, r, i);
         }
     }
     return Hb;
 }
 
-/* Stage k's rows (row-major, [D | C | e]): its own, then those passed back by k + 1 pulled
+/* RicStage k's rows (row-major, [D | C | e]): its own, then those passed back by k + 1 pulled
  * through the dynamics, [G B | G A | G b + h]. 0, or -1 when out of memory. */
-static int stack_rows(ric_ws *ws, int k, const double *AB, const double *b, const double *CD, const double *e) {
-    Stage *s = &ws->st[k + 1];
+static int ric_stack_rows(ric_ws *ws, int k, const double *AB, const double *b, const double *CD, const double *e) {
+    RicStage *s = &ws->st[k + 1];
     int N = ws->N, ne = ws->ne[k], nx = ws->nx[k], nu = ws->nu[k], nz = nx + nu, ld = nz + 1;
     int nxn = k < N ? ws->nx[k + 1] : 0;
-    const Stage *n1 = k < N ? &ws->st[k + 2] : NULL;
+    const RicStage *n1 = k < N ? &ws->st[k + 2] : NULL;
     s->m = ne + (n1 ? n1->nr : 0);
-    if (!stage_reserve(s, s->m)) return -1;
+    if (!ric_stage_reserve(s, s->m)) return -1;
     double *W = s->W;
     const double *CDk = CD + ws->oCD[k], *ek = e + ws->oe[k];
     for (int c = 0; c < nz; c++) {
@@ -516,7 +548,7 @@ static int stack_rows(ric_ws *ws, int k, const double *AB, const double *b, cons
             for (int c = 0; c <= nz; c++) {
                 const double *ac = c < nz ? ABk + (size_t)c * nxn : bk;
                 double sum = c < nz ? 0.0 : n1->h[i];
-                for (int l = 0; l < nxn; l++) sum += AT(n1->G, n1->nr, i, l) * ac[l];
+                for (int l = 0; l < nxn; l++) sum += RIC_AT(n1->G, n1->nr, i, l) * ac[l];
                 wi[c < nx ? nu + c : (c < nz ? c - nx : nz)] = sum;
             }
         }
@@ -524,40 +556,40 @@ static int stack_rows(ric_ws *ws, int k, const double *AB, const double *b, cons
     return 0;
 }
 
-static int all_finite(size_t n, const double *v) {
+static int ric_all_finite(size_t n, const double *v) {
     double acc = 0.0;
     for (size_t i = 0; i < n; i++) acc += v[i] * 0.0; /* NaN for a NaN or an infinity */
     return acc == 0.0;
 }
 
 /* Backward over the stages and the virtual stage of x_0. */
-static int backward(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+static int ric_backward(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
                     const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
                     double delta, double rtol, double atol) {
     int N = ws->N;
     for (int k = N; k >= 0; k--) {
-        Stage *s = &ws->st[k + 1];
-        if (stack_rows(ws, k, AB, b, CD, e) != 0) return -1;
-        const double *Hk = stage_hessian(ws, k, H, GI, sig, diag, delta);
+        RicStage *s = &ws->st[k + 1];
+        if (ric_stack_rows(ws, k, AB, b, CD, e) != 0) return -1;
+        const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
         int nxn = k < N ? ws->nx[k + 1] : 0;
-        const Stage *n1 = &ws->st[k + 2 <= N + 1 ? k + 2 : 0];
-        int status = stage_backward(s, ws, Hk, g + ws->og[k], AB + ws->oAB[k], b + ws->ob[k], nxn, n1->P, n1->p,
+        const RicStage *n1 = &ws->st[k + 2 <= N + 1 ? k + 2 : 0];
+        int status = ric_stage_backward(s, ws, Hk, g + ws->og[k], AB + ws->oAB[k], b + ws->ob[k], nxn, n1->P, n1->p,
                                     rtol, atol);
         if (status == -1) return k + 1;
         if (status != 0) return status;
     }
     /* x_0: a stage with no state, H = P_0, g = p_0, rows = those passed back by stage 0. */
-    Stage *v = &ws->st[0], *s0 = &ws->st[1];
+    RicStage *v = &ws->st[0], *s0 = &ws->st[1];
     int n0 = ws->nx[0];
     v->m = s0->nr;
-    if (!stage_reserve(v, v->m)) return -1;
+    if (!ric_stage_reserve(v, v->m)) return -1;
     for (int i = 0; i < v->m; i++) {
         double *wi = v->W + (size_t)i * (n0 + 1);
-        for (int c = 0; c < n0; c++) wi[c] = AT(s0->G, s0->nr, i, c);
+        for (int c = 0; c < n0; c++) wi[c] = RIC_AT(s0->G, s0->nr, i, c);
         wi[n0] = s0->h[i];
     }
     memset(ws->dd, 0, sizeof(double) * (size_t)n0);
-    int status = stage_backward(v, ws, s0->P, s0->p, NULL, NULL, 0, NULL, NULL, rtol, atol);
+    int status = ric_stage_backward(v, ws, s0->P, s0->p, NULL, NULL, 0, NULL, NULL, rtol, atol);
     if (status == -1) return N + 2;
     if (status != 0) return status;
     int mmax = 0; /* room for the forward pass's multiplier vectors */
@@ -571,48 +603,46 @@ static int backward(ric_ws *ws, const double *H, const double *g, const double *
 }
 
 /* Forward: x_0, u_k = K_k [x_k; 1] and the dynamics; the multipliers stage by stage. */
-static void forward(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+static void ric_forward(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
                     const double *GI, const double *sig, const double *diag, double delta, double *z, double *pi,
                     double *mu) {
     int N = ws->N;
-    Stage *v = &ws->st[0], *s0 = &ws->st[1];
+    RicStage *v = &ws->st[0], *s0 = &ws->st[1];
     double *yv = ws->ybuf + ws->ystride, *ystack = yv + ws->ystride, *wv = ws->Hr;
     int n0 = ws->nx[0];
     for (int r = 0; r < n0; r++) z[r] = v->K[r];
     memset(ws->dd, 0, sizeof(double) * (size_t)n0);
     memset(ystack, 0, sizeof(double) * (size_t)v->m);
-    stage_multipliers(v, ws, s0->P, s0->p, z, NULL, NULL, 0, ystack, yv); /* x_0's rows */
+    ric_stage_multipliers(v, ws, s0->P, s0->p, z, NULL, NULL, 0, ystack, yv); /* x_0's rows */
     size_t oz = 0, opi = 0, omu = 0;
     for (int k = 0; k <= N; k++) {
-        Stage *s = &ws->st[k + 1];
+        RicStage *s = &ws->st[k + 1];
         int nx = ws->nx[k], nu = ws->nu[k], nz = nx + nu, nxn = k < N ? ws->nx[k + 1] : 0;
         double *xk = z + oz, *uk = z + oz + nx;
         for (int r = 0; r < nu; r++) {
             const double *kr = s->K + (size_t)r * (nx + 1);
-            double sum = kr[nx];
-            for (int l = 0; l < nx; l++) sum += kr[l] * xk[l];
-            uk[r] = sum;
+            uk[r] = kr[nx] + ric_dot(nx, kr, xk);
         }
         const double *ABk = AB + ws->oAB[k], *w = NULL;
         if (k < N) { /* x_{k+1} = A x + B u + b, w = P x_{k+1} + p */
-            const Stage *n1 = &ws->st[k + 2];
+            const RicStage *n1 = &ws->st[k + 2];
             double *xn = z + oz + nz;
             memcpy(xn, b + ws->ob[k], sizeof(double) * (size_t)nxn);
-            for (int l = 0; l < nz; l++) axpy(nxn, z[oz + l], ABk + (size_t)l * nxn, xn);
+            for (int l = 0; l < nz; l++) ric_axpy(nxn, z[oz + l], ABk + (size_t)l * nxn, xn);
             memcpy(wv, n1->p, sizeof(double) * (size_t)nxn);
-            for (int l = 0; l < nxn; l++) axpy(nxn, xn[l], n1->P + (size_t)l * nxn, wv);
+            for (int l = 0; l < nxn; l++) ric_axpy(nxn, xn[l], n1->P + (size_t)l * nxn, wv);
             w = wv;
         }
-        const double *Hk = stage_hessian(ws, k, H, GI, sig, diag, delta);
-        stage_multipliers(s, ws, Hk, g + ws->og[k], z + oz, ABk, w, nxn, yv, ystack);
+        const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
+        ric_stage_multipliers(s, ws, Hk, g + ws->og[k], z + oz, ABk, w, nxn, yv, ystack);
         memcpy(mu + omu, ystack, sizeof(double) * (size_t)ws->ne[k]);
         omu += (size_t)ws->ne[k];
         if (k < N) { /* pi_k = -(P x_{k+1} + p + G' nu_{k+1}) */
-            const Stage *n1 = &ws->st[k + 2];
+            const RicStage *n1 = &ws->st[k + 2];
             const double *nun = ystack + ws->ne[k];
             for (int r = 0; r < nxn; r++) {
                 double sum = wv[r];
-                for (int l = 0; l < n1->nr; l++) sum += AT(n1->G, n1->nr, l, r) * nun[l];
+                for (int l = 0; l < n1->nr; l++) sum += RIC_AT(n1->G, n1->nr, l, r) * nun[l];
                 pi[opi + r] = -sum;
             }
             memcpy(yv, nun, sizeof(double) * (size_t)n1->nr);
@@ -622,6 +652,187 @@ static void forward(ric_ws *ws, const double *H, const double *g, const double *
     }
 }
 
+/* The backward step of one stage for another right-hand side (g, the stacked rows' constants
+ * v (m, stack order), b, the next p) with the matrices of the last full backward step: the
+ * rows' elimination, X, M T, S and Hr[x, u_N] as kept. Out: K's last column, p, h. */
+static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, const double *g, double *v,
+                               const double *M, const double *b, int nxn, const double *P, const double *p) {
+    int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nv = nu - rank, nz = nx + nu, ld = nz + 1;
+    int nt = nx + nv + 1, nc = nx + 1;
+    const double *W = st->W, *X = st->X, *MT = st->MT, *S = st->S, *dd = ws->dd;
+    const int *zp = st->zpos;
+    double *t = ws->ybuf, *xa = ws->vec, *y = ws->Y, *hr = ws->Hr, *mt = ws->PMT, *pm = mt + nxn;
+    double *vl = ws->V;
+    for (int i = 0; i < m; i++) t[i] = v[st->perm[i]];
+    for (int j = 0; j < rank; j++) /* L^-1, as the elimination applied it */
+        for (int i = j + 1; i < m; i++) {
+            double l = W[(size_t)i * ld + j];
+            if (l != 0.0) t[i] += -l * t[j];
+        }
+    for (int i = rank; i < m; i++) st->h[i - rank] = t[i];
+    for (int i = rank - 1; i >= 0; i--) { /* u_B's constant: -U11^-1 t */
+        const double *wi = W + (size_t)i * ld;
+        double sum = -t[i];
+        for (int r = i + 1; r < rank; r++) sum += -wi[r] * xa[r];
+        xa[i] = sum / wi[i];
+    }
+    for (int q = 0; q < nz; q++) y[q] = 0.0; /* Hb T's last column + g, position order */
+    for (int j = 0; j < nz; j++) {
+        int pj = zp[j];
+        y[pj] += g[j];
+        if (pj < nx || pj >= nx + rank) continue;
+        double f = xa[pj - nx];
+        const double *hj = H + (size_t)j * nz;
+        for (int i = 0; i < nz; i++)
+            if (hj[i] != 0.0) y[zp[i]] += hj[i] * f;
+        y[pj] += dd[j] * f;
+    }
+    for (int a = 0; a < nt - 1; a++) hr[a] = y[a < nx ? a : a + rank]; /* T' y */
+    for (int l = 0; l < rank; l++) ric_axpy(nt - 1, y[nx + l], X + (size_t)l * nt, hr);
+    if (nxn > 0) { /* + (M T)' (P (M T_last + b) + p) */
+        for (int r = 0; r < nxn; r++) mt[r] = b[r];
+        for (int j = 0; j < nz; j++) {
+            int pj = zp[j];
+            if (pj < nx || pj >= nx + rank) continue;
+            ric_axpy(nxn, xa[pj - nx], M + (size_t)j * nxn, mt);
+        }
+        for (int r = 0; r < nxn; r++) {
+            double sum = p[r];
+            sum += ric_dot(nxn, P + (size_t)r * nxn, mt); /* P symmetric */
+            pm[r] = sum;
+        }
+        for (int r = 0; r < nxn; r++) ric_axpy(nt - 1, pm[r], MT + (size_t)r * nt, hr);
+    }
+    for (int r = 0; r < nv; r++) vl[r] = -hr[nx + r];
+    if (nv > 0) ric_chol_solve(nv, S, 1, vl);
+    for (int r = 0; r < nx; r++) {
+        double sum = hr[r];
+        for (int l = 0; l < nv; l++) sum += st->Hxu[(size_t)r * nv + l] * vl[l];
+        st->p[r] = sum;
+    }
+    for (int j = 0; j < nv; j++) st->K[(size_t)st->cperm[rank + j] * nc + nx] = vl[j];
+    for (int i = 0; i < rank; i++) {
+        const double *xi = X + (size_t)i * nt;
+        double sum = xa[i];
+        for (int j = 0; j < nv; j++) sum += xi[nx + j] * vl[j];
+        st->K[(size_t)st->cperm[i] * nc + nx] = sum;
+    }
+}
+
+/* The backward pass for another right-hand side (g, b, e) after a full one. */
+static void ric_backward_rhs(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                         const double *e, const double *GI, const double *sig, const double *diag, double delta) {
+    int N = ws->N;
+    double *v = ws->ybuf + 2 * (size_t)ws->ystride;
+    for (int k = N; k >= 0; k--) {
+        RicStage *s = &ws->st[k + 1];
+        int ne = ws->ne[k], nxn = k < N ? ws->nx[k + 1] : 0;
+        const RicStage *n1 = &ws->st[k < N ? k + 2 : 0];
+        const double *bk = b + ws->ob[k];
+        memcpy(v, e + ws->oe[k], sizeof(double) * (size_t)ne);
+        for (int i = 0; k < N && i < n1->nr; i++) {
+            double sum = n1->h[i];
+            for (int l = 0; l < nxn; l++) sum += RIC_AT(n1->G, n1->nr, i, l) * bk[l];
+            v[ne + i] = sum;
+        }
+        const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
+        ric_stage_backward_rhs(s, ws, Hk, g + ws->og[k], v, AB + ws->oAB[k], bk, nxn, n1->P, n1->p);
+    }
+    RicStage *v0 = &ws->st[0], *s0 = &ws->st[1];
+    memcpy(v, s0->h, sizeof(double) * (size_t)v0->m);
+    memset(ws->dd, 0, sizeof(double) * (size_t)ws->nx[0]);
+    ric_stage_backward_rhs(v0, ws, s0->P, s0->p, v, NULL, NULL, 0, NULL, NULL);
+}
+
+/* The KKT residual of (z, pi, mu): rz = Hb z + g - M' pi_k + [pi_{k-1}; 0] + CD' mu (stationarity),
+ * rpi = x_{k+1} - M z - b, rmu = CD z + e (rows), in res; returns its largest magnitude. */
+static double ric_residual(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                       const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
+                       double delta, const double *z, const double *pi, const double *mu) {
+    int N = ws->N;
+    size_t nzt = ws->og[N + 1], npi = ws->ob[N + 1];
+    double *rz = ws->res, *rpi = rz + nzt, *rmu = rpi + npi, worst = 0.0;
+    for (int k = 0; k <= N; k++) {
+        int nx = ws->nx[k], nz = nx + ws->nu[k], ne = ws->ne[k], ni = ws->ni[k], nxn = k < N ? ws->nx[k + 1] : 0;
+        const double *zk = z + ws->og[k], *Hk = H + ws->oH[k], *CDk = CD + ws->oCD[k], *ABk = AB + ws->oAB[k];
+        double *r = rz + ws->og[k], *q = rmu + ws->oe[k];
+        for (int i = 0; i < nz; i++) r[i] = g[ws->og[k] + i] + (diag[ws->og[k] + i] + delta) * zk[i];
+        for (int l = 0; l < nz; l++) ric_axpy(nz, zk[l], Hk + (size_t)l * nz, r);
+        const double *Gk = GI + ws->oGI[k], *sk = sig + ws->osig[k];
+        for (int i = 0; i < ni; i++) { /* G' diag(sig) G z */
+            double sum = 0.0;
+            for (int l = 0; l < nz; l++) sum += RIC_AT(Gk, ni, i, l) * zk[l];
+            sum *= sk[i]; /* (G is row-strided: rarely used, left plain) */
+            for (int l = 0; l < nz; l++) r[l] += RIC_AT(Gk, ni, i, l) * sum;
+        }
+        for (int c = 0; c < nz; c++) {
+            r[c] += ric_dot(ne, CDk + (size_t)c * ne, mu + ws->oe[k]);
+            if (nxn > 0) r[c] -= ric_dot(nxn, ABk + (size_t)c * nxn, pi + ws->ob[k]);
+        }
+        if (k > 0)
+            for (int i = 0; i < nx; i++) r[i] += pi[ws->ob[k - 1] + i];
+        for (int i = 0; i < ne; i++) q[i] = e[ws->oe[k] + i];
+        for (int c = 0; c < nz; c++) ric_axpy(ne, zk[c], CDk + (size_t)c * ne, q);
+        if (k < N) {
+            double *rp = rpi + ws->ob[k];
+            for (int i = 0; i < nxn; i++) rp[i] = z[ws->og[k + 1] + i] - b[ws->ob[k] + i];
+            for (int c = 0; c < nz; c++) ric_axpy(nxn, -zk[c], ABk + (size_t)c * nxn, rp);
+        }
+    }
+    size_t total = nzt + npi + ws->oe[N + 1];
+    for (size_t i = 0; i < total; i++) {
+        double a = fabs(ws->res[i]);
+        worst = a > worst || a != a ? a : worst;
+    }
+    return worst;
+}
+
+static double ric_largest(size_t n, const double *v, double start) {
+    for (size_t i = 0; i < n; i++) start = fabs(v[i]) > start ? fabs(v[i]) : start;
+    return start;
+}
+
+/* Iterative refinement of (z, pi, mu) as IPOPT refines its linear solves: while the residual
+ * ratio |r| / (min(|sol|, RIC_MAX_COND |rhs|) + |rhs|) is above RIC_REFINE_RATIO, solve for a
+ * correction with the same matrices and keep it if the ratio falls (at most RIC_REFINE_STEPS).
+ * The rows of the last stages are ill-conditioned in u on fine meshes (the fixed touchdown state
+ * through one short segment: condition ~1e9 at 250 stages), which leaves residuals of 1e-3 and
+ * more without it. Returns the steps taken. */
+#define RIC_REFINE_STEPS 10
+#define RIC_REFINE_RATIO 1e-10
+#define RIC_MAX_COND 1e6
+static int ric_refine(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b, const double *CD,
+                  const double *e, const double *GI, const double *sig, const double *diag, double delta, double *z,
+                  double *pi, double *mu) {
+    int N = ws->N, steps = 0;
+    size_t nzt = ws->og[N + 1], npi = ws->ob[N + 1], nmu = ws->oe[N + 1], total = nzt + npi + nmu;
+    double rhs = ric_largest(nmu, e, ric_largest(npi, b, ric_largest(nzt, g, 0.0)));
+    double *out[3] = {z, pi, mu};
+    size_t len[3] = {nzt, npi, nmu};
+    double sol = ric_largest(nmu, mu, ric_largest(npi, pi, ric_largest(nzt, z, 0.0)));
+    double ratio = ric_residual(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu) /
+                   (fmin(sol, RIC_MAX_COND * rhs) + rhs);
+    double *c = ws->cor, *rz = ws->res, *rpi = rz + nzt, *rmu = rpi + npi;
+    while (steps < RIC_REFINE_STEPS && ratio > RIC_REFINE_RATIO) {
+        for (size_t i = 0; i < npi; i++) rpi[i] = -rpi[i]; /* the correction's b */
+        ric_backward_rhs(ws, H, rz, AB, rpi, rmu, GI, sig, diag, delta);
+        ric_forward(ws, H, rz, AB, rpi, GI, sig, diag, delta, c, c + nzt, c + nzt + npi);
+        size_t o = 0;
+        for (int j = 0; j < 3; j++)
+            for (size_t i = 0; i < len[j]; i++, o++) c[o] += out[j][i];
+        sol = ric_largest(total, c, 0.0);
+        double next = ric_residual(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, c, c + nzt, c + nzt + npi) /
+                      (fmin(sol, RIC_MAX_COND * rhs) + rhs);
+        if (!(next < ratio)) break;
+        o = 0;
+        for (int j = 0; j < 3; j++)
+            for (size_t i = 0; i < len[j]; i++, o++) out[j][i] = c[o];
+        ratio = next;
+        steps++;
+    }
+    return steps;
+}
+
 /* Solve with a workspace made by ric_ws_create for this shape. Returns 0; k + 1 when stage k's
  * reduced Hessian is not positive definite (N + 2: x_0's); -1 when out of memory;
  * RIC_NONFINITE (-2) when the blocks or the solution hold a NaN or an infinity. */
@@ -629,13 +840,14 @@ int ric_ws_solve(ric_ws *ws, const double *H, const double *g, const double *AB,
                  const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
                  double delta, double rtol, double atol, double *z, double *pi, double *mu) {
     if (!ws) return -1;
-    int status = backward(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, rtol, atol);
+    int status = ric_backward(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, rtol, atol);
     if (status != 0) return status;
     /* Rows passed back to x_0 and set aside there are dependent: their multipliers are 0. */
-    forward(ws, H, g, AB, b, GI, sig, diag, delta, z, pi, mu);
+    ric_forward(ws, H, g, AB, b, GI, sig, diag, delta, z, pi, mu);
     int N = ws->N;
-    if (!all_finite(ws->og[N + 1], z) || !all_finite(ws->ob[N + 1], pi) || !all_finite(ws->oe[N + 1], mu))
+    if (!ric_all_finite(ws->og[N + 1], z) || !ric_all_finite(ws->ob[N + 1], pi) || !ric_all_finite(ws->oe[N + 1], mu))
         return RIC_NONFINITE;
+    ric_refine(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu);
     return 0;
 }
 

@@ -315,3 +315,32 @@ def test_the_interior_point_ends_with_a_status_when_its_kkt_blocks_turn_nan(monk
     )
     assert sol.solver == "riccati" and not sol.success
     assert sol.return_status == "Error_In_Step_Computation"
+
+
+def _with_weak_last_controls(rng: np.random.Generator, weak: float) -> tuple[StageShape, dict]:
+    """A random problem whose last controls reach the fixed end state only by ``weak`` (the
+    touchdown state through one short segment of a fine mesh): the rows the last stage
+    eliminates are ill-conditioned in u, ~1 / weak."""
+    shape, blocks = _random_problem(rng, n_stages=6)
+    nz = shape.nz.astype(int)
+    nxn, k = int(shape.nx[-1]), shape.n_stages - 2
+    size = nxn * int(nz[k])
+    ab = blocks["AB"][-size:].reshape(nxn, int(nz[k]), order="F").copy()
+    ab[:, int(shape.nx[k]) :] *= weak
+    ab[0, int(shape.nx[k]) :] += 1.0  # one row of the end state stays well reached
+    blocks = dict(blocks, AB=np.concatenate([blocks["AB"][:-size], ab.ravel(order="F")]))
+    return shape, blocks
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_ill_conditioned_last_rows_are_refined_to_the_dense_solution(seed: int) -> None:
+    """With the last controls reaching the end state by 1e-5 only, the recursion alone leaves
+    multiplier errors up to 4e-2 of their size (measured with the refinement off: 8e-8 to 4e-2
+    over these seeds); the refined solve is the dense LU's to DENSE_TOL (measured 1e-13 to
+    4e-11)."""
+    shape, blocks = _with_weak_last_controls(np.random.default_rng(200 + seed), weak=1e-5)
+    z, pi, mu = solve_kkt(shape, blocks, 0.1)
+    z_ref, y_ref = _dense_solve(shape, blocks, 0.1)
+    scale = max(1.0, float(np.max(np.abs(z_ref))), float(np.max(np.abs(y_ref))))
+    assert np.max(np.abs(z - z_ref)) <= DENSE_TOL * scale
+    assert np.max(np.abs(np.concatenate([pi, mu]) - y_ref)) <= DENSE_TOL * scale
