@@ -3,14 +3,16 @@
 The blocks are those our interior point builds (docs/optimize.md, "A solver of our own"): a
 riccati solve of the seed scenario on one mesh (``refine=False``) at each ``--nodes`` (100 nodes
 are 25 stages + the end, 1000 are 250, 1600 are 400) records every KKT call; the middle one is
-timed, and for the seed also a call that failed the inertia test. ``--baseline`` names a git
+timed (the middle of those that passed the inertia test), and for the first size also a call
+that failed it. ``--baseline`` names a git
 revision whose ``optimize/riccati_kkt.c`` is built beside today's (the same compiler flags,
 through ``starship_mj/cbuild.py``) and timed round robin with it in the same run: median CPU µs
 per solve and per stage, C calls through ctypes with the arrays ready. Then the whole riccati
-solve at 100 nodes (one mesh, the NLP built) with each kernel, round robin: median CPU ms and
-iterations.
+solve at each ``--solve-nodes`` (one mesh, the NLP built) with each kernel, round robin: median
+CPU ms and iterations.
 
     python bench/kkt_speed.py [--nodes 100 1000 1600] [--repeats 21] [--baseline 7f3768a]
+        [--solve-nodes 100] [--solve-repeats 7]
 
 The default baseline, 7f3768a, is the kernel before the workspace rewrite.
 """
@@ -132,7 +134,7 @@ def time_kernels(old: Any, call: tuple, repeats: int) -> dict[str, float]:
     return result
 
 
-def whole_solve(old: Any, repeats: int) -> dict[str, tuple[float, int]]:
+def whole_solve(old: Any, nodes: int, repeats: int) -> dict[str, tuple[float, int]]:
     """Median CPU ms and iterations of the seed's one-mesh riccati solve with each kernel."""
     call_new = riccati._call
 
@@ -152,7 +154,9 @@ def whole_solve(old: Any, repeats: int) -> dict[str, tuple[float, int]]:
             for k, f in kernels.items():
                 riccati._call = f
                 c0 = time.process_time()
-                sol = optimize.solve(default_scenario(), nodes=100, solver="riccati", refine=False)
+                sol = optimize.solve(
+                    default_scenario(), nodes=nodes, solver="riccati", refine=False
+                )
                 if i > 0:  # the first round builds the NLP
                     samples[k].append(time.process_time() - c0)
                 iterations[k] = sol.iterations
@@ -167,8 +171,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=21)
     parser.add_argument("--solve-repeats", type=int, default=7)
     parser.add_argument("--baseline", default="7f3768a")
+    parser.add_argument("--solve-nodes", type=int, nargs="+", default=[100])
     args = parser.parse_args(argv)
-    if min(args.nodes) < 1 or args.repeats < 1 or args.solve_repeats < 1:
+    if min(args.nodes + args.solve_nodes) < 1 or args.repeats < 1 or args.solve_repeats < 1:
         sys.exit("kkt_speed: --nodes, --repeats and --solve-repeats must be positive")
     old = baseline_library(args.baseline)
     print(
@@ -178,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     print("nodes stages call      old µs  new µs  old µs/stage new µs/stage  ratio  max|diff|")
     for nodes in args.nodes:
         calls = recorded_calls(nodes)
-        picks = [("middle", calls[len(calls) // 2])]
+        solved = [c for c in calls if c[3]]
+        picks = [("middle", solved[len(solved) // 2])]
         failed = [c for c in calls if not c[3]]
         if nodes == args.nodes[0] and failed:
             picks.append(("failing", failed[0]))
@@ -193,12 +199,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['old'] / stages:12.2f} {r['new'] / stages:11.2f} {r['old'] / r['new']:6.2f}x"
                 f"  {diff}"
             )
-    whole = whole_solve(old, args.solve_repeats)
-    print(
-        f"seed riccati solve, 100 nodes, one mesh (CPU median of {args.solve_repeats}): "
-        f"baseline {whole['old'][0]:.1f} ms / {whole['old'][1]} iterations, "
-        f"this tree {whole['new'][0]:.1f} ms / {whole['new'][1]} iterations"
-    )
+    for nodes in args.solve_nodes:
+        whole = whole_solve(old, nodes, args.solve_repeats)
+        print(
+            f"seed riccati solve, {nodes} nodes, one mesh (CPU median of {args.solve_repeats}): "
+            f"baseline {whole['old'][0]:.1f} ms / {whole['old'][1]} iterations, "
+            f"this tree {whole['new'][0]:.1f} ms / {whole['new'][1]} iterations"
+        )
     return 0
 
 
