@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -116,7 +117,14 @@ def test_timestep_divides_control_and_video_periods():
 
 
 def test_joint_order_axes_and_dimensions(params):
-    model = load_model(SEED_GEOMETRY, params)
+    from starship_mj.sim.model import compile_model
+
+    # The whole scene: load_model (the flights' scene) has no sites; it is checked against
+    # compile_model(visual=False) array by array, and flies exactly as the whole scene (below).
+    model = compile_model(
+        SEED_GEOMETRY, params.mass_kg, params.pitch_inertia_kg_m2, params.gravity_m_s2,
+        DEFAULT_TIMESTEP_S, 0.0,
+    )  # fmt: skip
     assert model.nq == 3 and model.nv == 3
     assert tuple(model.joint(i).name for i in range(model.njnt)) == JOINT_NAMES
     slide, hinge = mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE
@@ -392,8 +400,9 @@ def test_edited_model_equals_a_freshly_compiled_one(params, geometry, mass_scale
     )
     edited = load_model(geometry, p, DEFAULT_TIMESTEP_S, offset)
     fresh = compile_model(
-        geometry, p.mass_kg, p.pitch_inertia_kg_m2, p.gravity_m_s2, DEFAULT_TIMESTEP_S, offset
-    )
+        geometry, p.mass_kg, p.pitch_inertia_kg_m2, p.gravity_m_s2, DEFAULT_TIMESTEP_S, offset,
+        visual=False,
+    )  # fmt: skip
     body = fresh.body("vehicle").id
     assert edited.body_mass[body] == fresh.body_mass[body] == p.mass_kg
     np.testing.assert_array_equal(edited.body_inertia, fresh.body_inertia)
@@ -469,13 +478,109 @@ def test_a_lent_flight_model_flies_as_a_fresh_copy(seed_solution):
 
     ref, scenario = seed_solution.trajectory, seed_solution.scenario
     first = fly(ref, scenario, "tracking")
-    lent = model_module._SCRATCH.lent[1]
+    lent = model_module._SCRATCH.lent.model
     assert lent.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # left by settling
     again = fly(ref, scenario, "tracking")
-    assert model_module._SCRATCH.lent[1] is lent
+    assert model_module._SCRATCH.lent.model is lent
     model_module._SCRATCH.lent = None  # the next flight copies afresh
     fresh = fly(ref, scenario, "tracking")
-    assert model_module._SCRATCH.lent[1] is not lent
+    assert model_module._SCRATCH.lent.model is not lent
     for flight in (again, fresh):
         for name in ("time_s", "qpos", "qvel", "throttle", "gimbal_rad"):
             np.testing.assert_array_equal(getattr(flight, name), getattr(first, name), name)
+
+
+def _model_bytes(model: mujoco.MjModel) -> dict[str, bytes]:
+    """Every array of a model and every field of its options and statistics, as bytes."""
+    out = {}
+    for name in dir(model):
+        value = getattr(model, name, None)
+        if not name.startswith("_") and isinstance(value, np.ndarray):
+            out[name] = value.tobytes()
+    for sub in ("opt", "stat"):
+        for name in dir(getattr(model, sub)):
+            value = getattr(getattr(model, sub), name)
+            if not name.startswith("_") and isinstance(value, float | int | np.ndarray):
+                out[f"{sub}.{name}"] = np.asarray(value).tobytes()
+    return out
+
+
+def test_the_thread_model_edited_in_place_equals_a_fresh_edit_after_any_vehicles(params):
+    """sim.model.flight_model edits one model per thread in place, vehicle after vehicle: after
+    each edit (a CM offset, none, a flight's toggled options) it holds exactly the bytes of
+    dispersed_copy's new model for that vehicle."""
+    from starship_mj.sim import model as model_module
+
+    model_module._SCRATCH.lent = None
+    base = model_module._base_model(SEED_GEOMETRY, params.gravity_m_s2, DEFAULT_TIMESTEP_S)
+    vehicles = [(1.0, 1.0, 0.0), (1.04, 0.97, 1.2), (0.95, 1.02, -1.4), (0.95, 1.02, -1.4),
+                (1.0, 1.0, 0.0), (1.01, 1.03, 0.3)]  # fmt: skip
+    first = None
+    for mass_scale, inertia_scale, offset in vehicles:
+        p = dataclasses.replace(
+            params,
+            mass_kg=params.mass_kg * mass_scale,
+            pitch_inertia_kg_m2=params.pitch_inertia_kg_m2 * inertia_scale,
+        )
+        lent = model_module.flight_model(SEED_GEOMETRY, p, DEFAULT_TIMESTEP_S, offset)
+        first = lent if first is None else first
+        assert lent is first  # one model, edited in place
+        fresh = model_module.dispersed_copy(
+            base, SEED_GEOMETRY, p.mass_kg, p.pitch_inertia_kg_m2, offset
+        )
+        mine, theirs = _model_bytes(lent), _model_bytes(fresh)
+        assert mine.keys() == theirs.keys() and len(mine) > 100
+        differ = [name for name in theirs if mine[name] != theirs[name]]
+        assert not differ, (mass_scale, offset, differ)
+        # What a flight leaves behind: the options it toggles (reset by the next call).
+        lent.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        lent.opt.disableflags = 0
+
+
+def test_flights_without_the_visual_geoms_equal_flights_with_them(seed_solution, monkeypatch):
+    """Flights use the scene without its visual geoms (sim.model.compile_model, visual=False):
+    every recorded array equals a flight's on the whole scene, bit for bit, through the
+    touchdown and a full settling on contacts (landed, tipped over, CM offsets both ways)."""
+    from starship_mj.sim import model as model_module
+
+    ref, scenario = seed_solution.trajectory, seed_solution.scenario
+    p = params_from_scenario(scenario)
+    cases = [("tracking", None, 0.0), ("open-loop", PERTURBED, 0.9), ("tracking", PERTURBED, -1.1)]
+
+    def flights() -> list[Any]:
+        model_module._SCRATCH.lent = None
+        out = []
+        for mode, start, offset in cases:
+            x0 = None
+            if start is not None:
+                x0 = np.array(ref.state[0], dtype=float)
+                x0[1] += start["north_m"]
+                x0[2] += start["v_up_m_s"]
+                x0[4] += math.radians(start["pitch_deg"])
+            r = fly(ref, scenario, mode, initial_state=x0, flown_params=p, cm_offset_m=offset,
+                    stop_when_decided=False)  # fmt: skip
+            out.append(r)
+        return out
+
+    lean = flights()
+    lent = model_module._SCRATCH.lent.model
+    assert lent.ngeom < 20 and lent.nsite == lent.ncam == lent.nlight == 0  # collisions alone
+    compile_model = model_module.compile_model
+
+    def whole(*args: Any, visual: bool = True) -> Any:  # the base model with every geom
+        return compile_model(*args, visual=True)
+
+    monkeypatch.setattr(model_module, "compile_model", whole)
+    model_module._base_model.cache_clear()
+    try:
+        full = flights()
+        assert model_module._SCRATCH.lent.model.ngeom > 30
+    finally:
+        model_module._base_model.cache_clear()
+        model_module._SCRATCH.lent = None
+    assert {r.outcome for r in lean} >= {"landed", "tipped_over"}
+    for a, b in zip(lean, full, strict=True):
+        assert (a.outcome, a.n_steps, a.upright_after_settling) == (
+            b.outcome, b.n_steps, b.upright_after_settling)  # fmt: skip
+        for name in ("qpos", "qvel", "throttle", "gimbal_rad"):
+            assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
