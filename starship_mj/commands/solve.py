@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("ipopt", "fatrop", "riccati"),
         default="ipopt",
         help="NLP solver (default ipopt; fatrop: the stage-structured solver; riccati: our own "
-        "interior point on the stages; both with an IPOPT fallback; docs/optimize.md)",
+        "interior point on the stages, its iteration in C with Riccati steps; both with an IPOPT "
+        "fallback; docs/optimize.md)",
     )
     parser.add_argument(
         "--elastic",
