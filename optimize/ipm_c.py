@@ -26,8 +26,8 @@ from weakref import WeakKeyDictionary
 
 import numpy as np
 
+from optimize import riccati
 from optimize.compiled import cache_dir
-from optimize.riccati import RANK_ATOL, RANK_RTOL
 from optimize.stage_blocks import StageBlocks
 from starship_mj.cbuild import build
 
@@ -47,8 +47,6 @@ STATUS = {
     6: "User_Requested_Stop",
 }
 
-_int_p = ctypes.POINTER(ctypes.c_int)
-_dbl_p = ctypes.POINTER(ctypes.c_double)
 VALUES = ctypes.CFUNCTYPE(ctypes.c_int, *[ctypes.c_void_p] * 4)
 DERIVATIVES = ctypes.CFUNCTYPE(ctypes.c_int, *[ctypes.c_void_p] * 8)
 
@@ -68,12 +66,12 @@ class _ProblemC(ctypes.Structure):
 
     _fields_ = [
         *_fields(ctypes.c_int, "n_w n_g n_raw N"),
-        *_fields(_int_p, "nx nu ne ni"),
+        *_fields(ctypes.c_void_p, "nx nu ne ni"),  # the pointers' addresses (int, double)
         *_fields(ctypes.c_int, "n_l n_u n_fix n_eq n_in n_gap n_e"),
-        *_fields(_int_p, "idx_l idx_u idx_fix idx_eq idx_in gap_rows mu_row e_src"),
+        *_fields(ctypes.c_void_p, "idx_l idx_u idx_fix idx_eq idx_in gap_rows mu_row e_src"),
         *_fields(ctypes.c_int, "n_H n_AB n_CD n_GI"),
-        *_fields(_int_p, "gat_H gat_AB gat_CD gat_GI"),
-        *_fields(_dbl_p, "lo hi fixed_value"),
+        *_fields(ctypes.c_void_p, "gat_H gat_AB gat_CD gat_GI"),
+        *_fields(ctypes.c_void_p, "lo hi fixed_value"),
         ("row_relax", ctypes.c_double),
     ]
 
@@ -126,6 +124,7 @@ def _library() -> Any:
     return lib
 
 
+@cache
 def _poll_address() -> int:
     """``PyErr_CheckSignals``: runs pending Python signal handlers (GIL held), -1 if one raised."""
     address = ctypes.cast(ctypes.pythonapi.PyErr_CheckSignals, ctypes.c_void_p).value
@@ -211,62 +210,57 @@ def evaluator(blocks: StageBlocks, par: np.ndarray, kind: str) -> Any:
 
 
 class _StructureArrays:
-    """What one :class:`optimize.ipm._Structure` gives the C: its sizes and index arrays as
-    int32 (made once per structure)."""
+    """What one :class:`optimize.ipm._Structure` gives the C, made once: its index arrays as
+    int32 and an ``ipm_problem`` with every field but the per-call ones (bounds) filled."""
 
     def __init__(self, prob: Any) -> None:
         as_i32 = lambda a: np.ascontiguousarray(a, dtype=np.int32)  # noqa: E731
-        shape, gat = prob.shape, prob.gat
-        self.shape = {n: as_i32(getattr(shape, n)) for n in ("nx", "nu", "ne", "ni")}
-        self.index = {
+        shape, gat, blocks = prob.shape, prob.gat, prob.blocks
+        self.arrays = {n: as_i32(getattr(shape, n)) for n in ("nx", "nu", "ne", "ni")}
+        self.arrays |= {
             "idx_eq": as_i32(np.flatnonzero(prob.eq)),
             "idx_in": as_i32(prob.ineq),
-            "gap_rows": as_i32(prob.blocks.gap_rows),
+            "gap_rows": as_i32(blocks.gap_rows),
             "mu_row": as_i32(prob.mu_row),
             "e_src": as_i32(prob.e_src),
             **{f"gat_{n}": as_i32(gat[n]) for n in ("H", "AB", "CD", "GI")},
         }
         self.n_fixed_rows = int(np.sum(prob.mu_row < 0))
+        c = self.template = _ProblemC()
+        c.n_w, c.n_g, c.n_raw, c.N = blocks.n_w, blocks.n_g, blocks.raw.size, shape.n_stages - 1
+        sizes = {"n_eq": "idx_eq", "n_in": "idx_in", "n_gap": "gap_rows", "n_e": "e_src"}
+        sizes |= {f"n_{n}": f"gat_{n}" for n in ("H", "AB", "CD", "GI")}
+        for size, name in sizes.items():
+            setattr(c, size, int(self.arrays[name].size))
+        for name, a in self.arrays.items():
+            setattr(c, name, a.ctypes.data)
+        c.row_relax = prob.row_relax
 
 
 _ARRAYS: WeakKeyDictionary[Any, _StructureArrays] = WeakKeyDictionary()
 
 
-def _problem(prob: Any) -> tuple[_ProblemC, list[np.ndarray]]:
-    """The C's ``ipm_problem`` of one call, and the arrays it points into (keep them alive)."""
+def _problem(prob: Any) -> tuple[_ProblemC, list[Any]]:
+    """The C's ``ipm_problem`` of one call, and what it points into (keep it alive)."""
     st = _ARRAYS.get(prob.structure)
     if st is None:
         st = _ARRAYS[prob.structure] = _StructureArrays(prob)
-    as_i32 = lambda a: np.ascontiguousarray(a, dtype=np.int32)  # noqa: E731
-    as_f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     per_call: dict[str, np.ndarray] = {
-        "idx_l": as_i32(np.flatnonzero(prob.has_l)),
-        "idx_u": as_i32(np.flatnonzero(prob.has_u)),
-        "idx_fix": as_i32(np.flatnonzero(prob.fixed)),
-    }
-    reals: dict[str, np.ndarray] = {
-        "lo": as_f64(prob.lo),
-        "hi": as_f64(prob.hi),
-        "fixed_value": as_f64(prob.fixed_value),
+        "idx_l": np.flatnonzero(prob.has_l).astype(np.int32),
+        "idx_u": np.flatnonzero(prob.has_u).astype(np.int32),
+        "idx_fix": np.flatnonzero(prob.fixed).astype(np.int32),
+        "lo": np.ascontiguousarray(prob.lo, dtype=np.float64),
+        "hi": np.ascontiguousarray(prob.hi, dtype=np.float64),
+        "fixed_value": np.ascontiguousarray(prob.fixed_value, dtype=np.float64),
     }
     n_fix = per_call["idx_fix"].size
     if n_fix != st.n_fixed_rows:
         raise ValueError(f"{n_fix} fixed variables but {st.n_fixed_rows} fixed rows")
-    c = _ProblemC()
-    blocks = prob.blocks
-    c.n_w, c.n_g, c.n_raw, c.N = blocks.n_w, blocks.n_g, blocks.raw.size, prob.shape.n_stages - 1
-    sizes = {"n_l": "idx_l", "n_u": "idx_u", "n_fix": "idx_fix", "n_eq": "idx_eq"}
-    sizes |= {"n_in": "idx_in", "n_gap": "gap_rows", "n_e": "e_src"}
-    sizes |= {f"n_{n}": f"gat_{n}" for n in ("H", "AB", "CD", "GI")}
-    ints: dict[str, np.ndarray] = {**st.shape, **st.index, **per_call}
-    for size, name in sizes.items():
-        setattr(c, size, int(ints[name].size))
-    for name, a in ints.items():
-        setattr(c, name, a.ctypes.data_as(_int_p))
-    for name, a in reals.items():
-        setattr(c, name, a.ctypes.data_as(_dbl_p))
-    c.row_relax = prob.row_relax
-    return c, [*ints.values(), *reals.values()]
+    c = _ProblemC.from_buffer_copy(st.template)
+    c.n_l, c.n_u, c.n_fix = per_call["idx_l"].size, per_call["idx_u"].size, n_fix
+    for name, a in per_call.items():
+        setattr(c, name, a.ctypes.data)
+    return c, [st, *per_call.values()]
 
 
 def _options(options: Any, duals: bool) -> _OptionsC:
@@ -279,8 +273,19 @@ def _options(options: Any, duals: bool) -> _OptionsC:
 
 
 def _constants(constants: dict[str, float]) -> _ConstantsC:
+    key = (tuple(constants.items()), riccati.RANK_RTOL, riccati.RANK_ATOL)
+    cached = _CONSTANTS.get(key)
+    if cached is None:
+        cached = _CONSTANTS[key] = _make_constants(constants)
+    return cached
+
+
+_CONSTANTS: dict[tuple, _ConstantsC] = {}
+
+
+def _make_constants(constants: dict[str, float]) -> _ConstantsC:
     c = _ConstantsC()
-    values = {**constants, "rank_rtol": RANK_RTOL, "rank_atol": RANK_ATOL}
+    values = {**constants, "rank_rtol": riccati.RANK_RTOL, "rank_atol": riccati.RANK_ATOL}
     for name in _CONSTANT_NAMES.split():
         setattr(c, name, float(values[name]))
     c.soc_max = int(values["soc_max"])
