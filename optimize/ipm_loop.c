@@ -322,9 +322,10 @@ static void plus_jac_i_t(Run *r, const double *base, const double *xi, double *r
     }
 }
 
-/* _step: the primal-dual step (dw, ds; with `full`, also dy, dzl, dzu, dv and grad_b) at the
- * iterate; `res` is the rows' residuals (residual() at the iterate, or a second-order
- * correction's). Sets fixed_step (the fixed variables' multipliers), as the Python does. */
+/* _step: the primal-dual step (dw, ds; with `full`, also dy, dzl, dzu, dv, grad_b and
+ * fixed_step, the fixed variables' multipliers) at the iterate; `res` is the rows' residuals
+ * (residual() at the iterate, or a second-order correction's: _second_order keeps only its dw
+ * and ds, so the fixed variables' multipliers stay the full step's, as in the Python). */
 static int step(Run *r, double mu, const double *res, double *dw, double *ds, int full) {
     const ipm_problem *p = r->p;
     double *dl = r->dl, *du = r->du;
@@ -350,8 +351,6 @@ static int step(Run *r, double mu, const double *res, double *dw, double *ds, in
     if (rc != 0) return rc;
     memcpy(dw, r->z, sizeof(double) * (size_t)p->n_w);
     for (int i = 0; i < p->n_fix; i++) dw[p->idx_fix[i]] = 0.0;
-    for (int i = 0, j = 0; i < p->n_e; i++)
-        if (p->mu_row[i] < 0) r->fixed_step[j++] = r->mu_rows[i];
     /* ds = jac_i dw + r_i, row by row (scipy's CSR product). */
     for (int k = 0; k <= p->N; k++) {
         int nz = p->nx[k] + p->nu[k], ni = p->ni[k], w0 = r->w_off[k], i0 = r->i_off[k];
@@ -363,6 +362,8 @@ static int step(Run *r, double mu, const double *res, double *dw, double *ds, in
         }
     }
     if (!full) return 0;
+    for (int i = 0, j = 0; i < p->n_e; i++)
+        if (p->mu_row[i] < 0) r->fixed_step[j++] = r->mu_rows[i];
     memset(r->dy, 0, sizeof(double) * (size_t)p->n_g);
     for (int i = 0; i < p->n_gap; i++) r->dy[p->gap_rows[i]] = r->pi[i];
     for (int i = 0; i < p->n_e; i++)

@@ -375,3 +375,19 @@ def test_a_nan_in_the_kkt_blocks_ends_both_loops_alike(
     assert py.stats()["return_status"] == "Error_In_Step_Computation"
     assert c.stats()["iter_count"] == py.stats()["iter_count"] == 1
     _assert_same(out_c, out_py)
+
+
+def test_every_iteration_limit_ends_both_loops_alike(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Stopped after each iteration count in turn, the loops leave the same iterate and
+    multipliers: also the fixed variables' ones right after a second-order correction (the
+    seed's mesh takes some, before iterations 6, 7 and 10), which a converged solve no longer
+    shows (a full step replaces them)."""
+    solver, kw, _, stats = _record(monkeypatch, CASES["seed"], NODES)[0]
+    for max_iter in range(1, stats["iter_count"]):
+        py = ipm.RiccatiSolver(
+            solver.blocks, dataclasses.replace(solver.options, max_iter=max_iter)
+        )
+        c = _in_c(solver, max_iter=max_iter)
+        out_py, out_c = py(**kw), c(**kw)
+        assert c.stats()["return_status"] == py.stats()["return_status"], max_iter
+        _assert_same(out_c, out_py)
