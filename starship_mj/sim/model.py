@@ -368,20 +368,38 @@ def profile_points(
     (the pitch plane). Over all attitudes, the lowest world point of those geoms is
     ``up + min(-x sin(phi) + z cos(phi))`` over the returned points (:func:`lowest_point_m`).
     """
-    corners = []
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-    for g in geom_ids:
-        centre, half = model.geom_aabb[g, :3], model.geom_aabb[g, 3:]
-        mat = np.empty(9)
-        mujoco.mju_quat2Mat(mat, model.geom_quat[g])
-        local = centre + signs * half
-        corners.append(model.geom_pos[g] + local @ mat.reshape(3, 3).T)
+    corners = [model.geom_pos[g] + _turned_box(model.geom_aabb[g], model.geom_quat[g])
+               for g in geom_ids]  # fmt: skip
     pts = np.unique(np.concatenate(corners)[:, [0, 2]], axis=0)
     if len(pts) >= 3:
         import scipy.spatial
 
         pts = pts[scipy.spatial.ConvexHull(pts).vertices]
     return tuple((float(x), float(z)) for x, z in pts)
+
+
+_BOX_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+
+
+def _turned_box(aabb: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """The 8 corners of a geom's bounding box (``aabb``: centre, half sizes in the geom frame)
+    turned by the geom's ``quat`` into the body frame, before the geom's position is added:
+    shape (8, 3). Remembered by content: a CM offset moves the geoms, never turns or resizes
+    them, so every dispersed vehicle of a geometry reuses its boxes."""
+    key = aabb.tobytes() + quat.tobytes()
+    return _TURNED_BOXES.get(key, lambda: _turn_box(aabb, quat))
+
+
+def _turn_box(aabb: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    mat = np.empty(9)
+    mujoco.mju_quat2Mat(mat, quat)
+    local = aabb[:3] + _BOX_SIGNS * aabb[3:]
+    turned = local @ mat.reshape(3, 3).T
+    turned.flags.writeable = False
+    return turned
+
+
+_TURNED_BOXES: ContentCache[np.ndarray] = ContentCache(256)
 
 
 def lowest_point_m(
