@@ -118,6 +118,11 @@ SCHEDULER_TIMEOUT_S = 10.0
 # A chunk holds at most this many runs (a few seconds of work): small enough for a live progress
 # bar and load balance, large enough that per-future overhead (~ms on Dask) is negligible.
 MAX_CHUNK_RUNS = 25
+# Chunks per parallel slot: a campaign ends when its slowest slot's last chunk does, so a short
+# campaign idles the other slots for up to one chunk (200 runs on 2 workers: 4 chunks of 25 runs,
+# ~0.4 s each, in a ~2 s campaign). Eight keeps that tail near 5 % while a chunk stays large next
+# to a future's overhead (~1 ms on Dask).
+CHUNKS_PER_SLOT = 8
 
 
 # --------------------------------------------------------------------------------------------
@@ -684,8 +689,9 @@ def _probe_scheduler(address: str) -> None:
 
 
 def chunk_size_for(runs: int, slots: int) -> int:
-    """About four chunks per parallel slot (load balance), at most :data:`MAX_CHUNK_RUNS` runs."""
-    return max(1, min(MAX_CHUNK_RUNS, math.ceil(runs / (4 * max(1, slots)))))
+    """About :data:`CHUNKS_PER_SLOT` chunks per parallel slot (load balance), at most
+    :data:`MAX_CHUNK_RUNS` runs."""
+    return max(1, min(MAX_CHUNK_RUNS, math.ceil(runs / (CHUNKS_PER_SLOT * max(1, slots)))))
 
 
 # --------------------------------------------------------------------------------------------

@@ -97,6 +97,26 @@ def test_engine_out_is_the_same_step_in_c_and_in_python(realistic_solution):
     _assert_same_flight(python, native)
 
 
+def test_the_vehicle_free_text_is_traced_once_per_state_of_its_python(monkeypatch):
+    """The laws' and the world models' C (native._vehicle_free_text) is kept per process, and
+    an edit of the Python it is traced from, even of a helper the traced function calls (the
+    gust inside the wind), traces it again; undone, the first text is back."""
+    first = native_module._vehicle_free_text()
+    assert native_module._vehicle_free_text() is first  # no second trace
+    gust = wind_models.one_minus_cos_gust_m_s
+
+    def sharper_gust(t_s, gust_m_s, start_s, length_s, ops=FLOAT_OPS):
+        return gust(t_s, gust_m_s, start_s, 0.5 * length_s, ops)
+
+    with monkeypatch.context() as edit:
+        edit.setattr(wind_models, "one_minus_cos_gust_m_s", sharper_gust)
+        edited = native_module._vehicle_free_text()
+        assert edited != first and "sm_air_velocity" in edited
+        assert native_module._vehicle_free_text() is edited
+    again = native_module._vehicle_free_text()
+    assert again == first and again is not edited
+
+
 def test_an_edit_of_the_actuator_and_wind_models_reaches_the_native_flight(
     realistic_solution, monkeypatch
 ):

@@ -72,7 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--chunk-size",
         type=int,
         metavar="K",
-        help="runs per task sent to a worker (default: about 4 tasks per worker, "
+        help="runs per task sent to a worker (default: about 8 tasks per worker, "
         "at most 25); does not change results",
     )
     p.add_argument(

@@ -34,6 +34,7 @@ from __future__ import annotations
 import copy
 import ctypes
 import math
+import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -50,7 +51,8 @@ from starship_mj.errors import EnvironmentFailure
 from starship_mj.fingerprint import IdentityCache
 from starship_mj.layout import N_STATES
 from starship_mj.physics import VehicleParams, initial_extra_states
-from starship_mj.sim import actuator_aware
+from starship_mj.sim import actuator_aware, flight_world, tracking
+from starship_mj.sim import callback as callback_module
 from starship_mj.sim import model as model_geometry
 from starship_mj.sim.callback import (
     HELD_ARGS,
@@ -789,8 +791,38 @@ def _build_source(params: VehicleParams, cm_offset_m: float, wind: bool) -> str:
     head += "".join(f"#define {k} {v}\n" for k, v in defines.items())
     nominal = _physics_source(params, 0.0, False, extra=False, name="sm_nominal_f_up")
     physics = _physics_source(params, cm_offset_m, wind)
-    laws = _law_source() + _terminal_source()
-    return head + _c_struct() + _C_MIN_MAX + physics + nominal + laws + model_sources() + _C_BODY
+    return head + _c_struct() + _C_MIN_MAX + physics + nominal + _vehicle_free_text() + _C_BODY
+
+
+def _vehicle_free_text() -> str:
+    """The laws' C (:func:`_law_source`, :func:`_terminal_source`) and :func:`model_sources`:
+    the part of a flight's file that no vehicle changes, traced once per state of the Python it
+    is traced from (a process of a campaign meets two or three structures, ~10 ms each)."""
+    inputs = _traced_inputs()
+    known = _VEHICLE_FREE.get("text")
+    if known is not None and len(known[0]) == len(inputs):
+        if all(a is b for a, b in zip(known[0], inputs, strict=True)):
+            return known[1]
+    text = _law_source() + _terminal_source() + model_sources()
+    _VEHICLE_FREE["text"] = (inputs, text)
+    return text
+
+
+def _traced_inputs() -> tuple[Any, ...]:
+    """What :func:`_vehicle_free_text` is traced from: every global of the modules its models
+    are written in (this one included: it imports some by name), with each function's code and
+    defaults, as objects (compared by identity, and kept alive by the cache). An edit of any of
+    them, a monkeypatched helper say, traces a new text (``tests/test_native.py``)."""
+    modules = (actuator_models, wind_models, sensor_models, actuator_aware, callback_module,
+               flight_world, tracking, sys.modules[__name__])  # fmt: skip
+    out: list[Any] = []
+    for module in modules:
+        for value in vars(module).values():
+            out += (value, getattr(value, "__code__", None), getattr(value, "__defaults__", None))
+    return tuple(out)
+
+
+_VEHICLE_FREE: dict[str, tuple[tuple[Any, ...], str]] = {}
 
 
 def model_sources() -> str:
