@@ -5,7 +5,8 @@ once, then runs the same seeded campaign on a local process pool of 1 and 2 work
 ``--dask``, on a 2-worker Dask LocalCluster), all on the native flight path
 (``starship_mj.sim.native``), plus 2 workers on the Python reference path for the ratio; and
 prints cases/s, the speed-up over 1 worker, and the time of one flight per mode and path in this
-process (with each run's world built, as the workers do). Results are checked to be identical
+process (with each run's world built, as the workers do), and the floor: a case's MuJoCo steps
+times MuJoCo's own RK4 step on the flights' model (in C, no callback), against a case's CPU. Results are checked to be identical
 across executors and paths (same seed -> same per-run outcomes, world draws included).
 
     python bench/montecarlo_speed.py [--runs 100] [--seed 0] [--dask] [--scenario NAME ...]
@@ -61,6 +62,50 @@ def _flight_times(
     return out
 
 
+def _floor(reference, scenario, repeats: int = 11) -> tuple[float, float, float]:
+    """``(steps, floor_s, cpu_s)`` per dispersed case (both modes), in this process: the MuJoCo
+    steps a case takes, what MuJoCo's own RK4 step costs on the flights' model (no callback,
+    contacts off, :mod:`mujoco.rollout`: the best case, a flight also settles on contacts)
+    times those steps, and the case's CPU through the campaign's code (native path)."""
+    import mujoco
+    from mujoco import rollout
+
+    from starship_mj.guidance import CAMPAIGN_LATENCY, make_controller
+    from starship_mj.sim import fly
+    from starship_mj.sim.model import DEFAULT_TIMESTEP_S, flight_model
+    from starship_mj.sim.replay import _DISABLE_CONTACT
+
+    ctx = mc._context(mc.make_payload(reference, scenario))
+    vehicle = mc.draw_dispersions(scenario.dispersions, 12345, repeats)
+    world = draw_world(scenario.dispersions, 12345, repeats, mc.TRUNCATION_SIGMA)
+    steps, cpus = [], []
+    for row in np.hstack([vehicle, world]):
+        x0, flown, cm = mc.dispersed_case(ctx.nominal_state, ctx.params, row[: vehicle.shape[1]])
+        built = ctx.world_for(row[vehicle.shape[1] :])
+        c0, n = time.process_time(), 0
+        for mode in mc.MODES:
+            law = make_controller(mode, reference, scenario, latency_default=CAMPAIGN_LATENCY)
+            r = fly(reference, scenario, mode, initial_state=x0, flown_params=flown,
+                    cm_offset_m=cm, world=built, record=False, controller=law)  # fmt: skip
+            n += r.n_steps
+        cpus.append(time.process_time() - c0)
+        steps.append(n)
+    model = flight_model(scenario.vehicle.geometry, ctx.params, DEFAULT_TIMESTEP_S)
+    model.opt.disableflags = _DISABLE_CONTACT
+    data = mujoco.MjData(model)
+    data.qpos[:] = (0.0, 500.0, 1.5)  # high above the ground, falling
+    kind = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    start = np.empty((1, mujoco.mj_stateSize(model, kind)))
+    mujoco.mj_getState(model, data, start[0], kind)
+    per_step = []
+    for _ in range(repeats):  # steps in C, no callback (mujoco.rollout)
+        c0 = time.process_time()
+        rollout.rollout(model, data, start, nstep=1000)
+        per_step.append((time.process_time() - c0) / 1000)
+    n_steps = statistics.median(steps)
+    return n_steps, n_steps * min(per_step), statistics.median(cpus)
+
+
 @contextlib.contextmanager
 def _reference_path(on: bool) -> Iterator[None]:
     """With ``on``, no compiled code at all (``STARSHIP_MJ_NO_NATIVE``): the flights' Python
@@ -111,6 +156,13 @@ def _bench(scenario_arg: str | None, args: argparse.Namespace) -> None:
                 f"  one {mode:>9} flight, {path:>6} path (median, in-process): "
                 f"{t * 1e3:6.1f} ms wall, {c * 1e3:6.1f} ms CPU"
             )
+
+    steps, floor, case_cpu = _floor(reference, scenario)
+    print(
+        f"  floor: {steps:.0f} MuJoCo steps per case x MuJoCo's own step = {floor * 1e3:.1f} ms "
+        f"CPU per case ({2 / floor:.0f} cases/s on 2 slots); a case here takes "
+        f"{case_cpu * 1e3:.1f} ms CPU ({case_cpu / floor:.2f}x the floor)"
+    )
 
     kw = {"seed": args.seed, "progress": False, "nominal": False}
     results = {}
