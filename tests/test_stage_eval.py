@@ -30,9 +30,11 @@ from optimize.stage_eval import CEvaluator, RicEvaluator
 DENSE_REL_TOL = 1e-9
 
 
-def _captured(monkeypatch, scenario: Any, nodes: int, in_c: bool) -> tuple[StageBlocks, list]:
-    """The StageBlocks of a riccati solve of ``scenario`` on one mesh and the points
-    (w, par, lam) its derivatives were taken at."""
+def _captured(
+    monkeypatch, scenario: Any, nodes: int, in_c: bool, refine: bool = False
+) -> tuple[StageBlocks, list]:
+    """The StageBlocks of a riccati solve of ``scenario`` (the refined mesh's with ``refine``)
+    and some of the points (w, par, lam) its derivatives were taken at."""
     monkeypatch.setattr(riccati_nlp, "STAGE_FUNCTIONS_IN_C", in_c)
     riccati_nlp.clear_cache()
     seen: list[tuple[StageBlocks, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -43,12 +45,13 @@ def _captured(monkeypatch, scenario: Any, nodes: int, in_c: bool) -> tuple[Stage
         return real(self, w, par, lam)
 
     monkeypatch.setattr(stage_blocks.StageBlocks, "derivatives", spy)
-    sol = optimize.solve(scenario, nodes=nodes, refine=False, solver="riccati")
+    sol = optimize.solve(scenario, nodes=nodes, refine=refine, solver="riccati")
     monkeypatch.setattr(stage_blocks.StageBlocks, "derivatives", real)
     riccati_nlp.clear_cache()
-    assert sol.solver == "riccati" and sol.success
+    assert sol.solver == "riccati" and sol.success and sol.refined == refine
     blocks = seen[-1][0]
-    return blocks, [s[1:] for s in seen[:: max(1, len(seen) // 4)]]
+    mine = [s[1:] for s in seen if s[0] is blocks]
+    return blocks, mine[:: max(1, len(mine) // 4)]
 
 
 def _assert_same(a: Any, b: Any) -> None:
@@ -59,13 +62,18 @@ def _assert_same(a: Any, b: Any) -> None:
 
 
 @pytest.mark.parametrize(
-    ("scenario", "nodes", "sizes"),
-    [(SEED, 100, {4}), (ALL_CASE, 30, {3, 4})],
-    ids=["seed", "mixed"],
+    ("scenario", "nodes", "refine", "sizes"),
+    [(SEED, 100, False, {4}), (ALL_CASE, 30, False, {3, 4}), (SEED, None, True, {4})],
+    ids=["seed", "mixed", "seed-refined"],
 )
-def test_the_c_evaluator_is_stage_blocks_to_the_bit(monkeypatch, scenario, nodes, sizes) -> None:
-    blocks, points = _captured(monkeypatch, scenario, nodes, in_c=True)
+def test_the_c_evaluator_is_stage_blocks_to_the_bit(
+    monkeypatch, scenario, nodes, refine, sizes
+) -> None:
+    """At the iterates of a solve; the refined mesh's segments have unequal lengths."""
+    blocks, points = _captured(monkeypatch, scenario, nodes, in_c=True, refine=refine)
     assert set(blocks.sizes) == sizes
+    spacing = points[-1][1][-len(blocks.sizes) :] / np.array(blocks.sizes)  # length per point
+    assert refine == (np.ptp(spacing) > 0.1 * np.max(spacing))  # the refined mesh is uneven
     ev = CEvaluator(blocks)
     vm = StageBlocks(*_rebuilt(blocks), in_c=False)  # CasADi's virtual machine
     for w, par, lam in points:
