@@ -36,6 +36,8 @@ def _captured(
     """The StageBlocks of a riccati solve of ``scenario`` (the refined mesh's with ``refine``)
     and some of the points (w, par, lam) its derivatives were taken at."""
     monkeypatch.setattr(riccati_nlp, "STAGE_FUNCTIONS_IN_C", in_c)
+    # The spy below sees StageBlocks.derivatives: the C loop calls it through Python callbacks.
+    monkeypatch.setattr(riccati_nlp, "IPM_EVALUATOR", "python")
     riccati_nlp.clear_cache()
     seen: list[tuple[StageBlocks, np.ndarray, np.ndarray, np.ndarray]] = []
     real = stage_blocks.StageBlocks.derivatives
