@@ -12,8 +12,12 @@ one run (docs/optimize.md, "The stage evaluations in C"):
 3. the compile of the stage functions (one library per segment size, one for the final state)
    in a fresh cache, per flag set, with the C evaluator's speed on each;
 4. the first ``starship-mj solve --solver riccati`` in a fresh cache (``STARSHIP_MJ_NLP_CACHE``)
-   against a warm one, with the stage functions on the virtual machine (today's default) and in
-   C.
+   against a warm one, the C loop evaluating through Python callbacks (the default) and with
+   the C evaluator (``riccati_nlp.IPM_EVALUATOR``);
+5. whole solves of the seed's mesh: the Python loop, the C loop (``riccati_nlp.IPM_LOOP``)
+   evaluating through Python callbacks (``IPM_EVALUATOR = "python"``), and the C loop with the
+   C evaluator (``"c"``, ``StageBlocks.c_evaluator``): the solver's CPU, of it the evaluations
+   and the KKT solves (interleaved rounds).
 
     python bench/stage_eval_speed.py [--repeats 300] [--skip-cli]
 """
@@ -37,7 +41,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 import optimize  # noqa: E402
-from optimize import compiled, riccati_nlp  # noqa: E402
+from optimize import compiled, ipm, riccati_nlp  # noqa: E402
 from optimize.stage_blocks import StageBlocks  # noqa: E402
 from optimize.stage_eval import CEvaluator, RicEvaluator  # noqa: E402
 from optimize.transcription import PARAM_NAMES  # noqa: E402
@@ -129,6 +133,7 @@ class _Direct:
         self.arrays = [np.ascontiguousarray(w), np.ascontiguousarray(y), np.zeros(1)]
         self.arrays += [np.zeros(b.n_g), np.zeros(b.n_w), np.zeros(b.n_w), np.zeros(b.raw.size)]
         self.p = [a.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) for a in self.arrays]
+        self.owner = ev  # the address is valid while the evaluator lives
         self.ev = RicEvaluator.from_address(ev.address)
 
     def values(self) -> None:
@@ -164,7 +169,7 @@ def per_call(blocks: StageBlocks, points: list, calls: dict, iterations: int, re
         f"solve: {iterations} iterations, {n_d} derivative and {n_v} value calls)"
     )
     print(f"   {'':<40} {'values us':>10} {'derivs us':>10} {'per solve ms':>13}")
-    medians = {}
+    medians: dict[str, tuple[list[float], list[float]]] = {}
     for _ in range(3):  # interleaved rounds, the medians of all
         for name, (fv, fd) in rows.items():
             medians.setdefault(name, ([], []))
@@ -185,10 +190,12 @@ def compiles(blocks: StageBlocks, points: list, repeats: int) -> None:
     n_libs = len(blocks.groups) + 1
     print(
         f"\n3. compiling the stage functions ({n_libs} libraries: segment size "
-        f"{sorted(set(blocks.sizes))} and the final state) in a fresh cache"
+        f"{sorted(set(blocks.sizes))} and the final state) in a fresh cache; then the C "
+        "evaluator on each (interleaved rounds)"
     )
     print(f"   {'flags':<16} {'compile CPU s':>13} {'wall s':>8} {'C evaluator derivs us':>22}")
     saved = os.environ.get(compiled.CACHE_ENV)
+    costs, direct = {}, {}
     try:
         for name, flags in FLAG_SETS.items():
             with tempfile.TemporaryDirectory() as tmp:
@@ -196,39 +203,93 @@ def compiles(blocks: StageBlocks, points: list, repeats: int) -> None:
                 c0, t0 = _child_cpu_s(), time.perf_counter()
                 for grp_functions in [g.functions for g in blocks.groups] + [blocks.end_functions]:
                     compiled.compiled_library(list(grp_functions), flags)
-                cpu, wall = _child_cpu_s() - c0, time.perf_counter() - t0
-                ev = CEvaluator(blocks, flags)
-                ev.bind(par)
-                d = _median_us(_Direct(ev, w, lam).derivatives, repeats)
-                print(f"   {name:<16} {cpu:>13.2f} {wall:>8.2f} {d:>22.1f}")
+                costs[name] = (_child_cpu_s() - c0, time.perf_counter() - t0)
+                # Loaded before the folder goes (a loaded library outlives its file).
+                direct[name] = _Direct(CEvaluator(blocks, par, cflags=flags), w, lam)
     finally:
         if saved is None:
             os.environ.pop(compiled.CACHE_ENV, None)
         else:
             os.environ[compiled.CACHE_ENV] = saved
+    times: dict[str, list[float]] = {name: [] for name in FLAG_SETS}
+    for _ in range(5):
+        for name, d in direct.items():
+            times[name].append(_median_us(d.derivatives, repeats // 5))
+    for name, (cpu, wall) in costs.items():
+        print(f"   {name:<16} {cpu:>13.2f} {wall:>8.2f} {statistics.median(times[name]):>22.1f}")
 
 
 _CLI = (
-    "import sys; from optimize import riccati_nlp; riccati_nlp.STAGE_FUNCTIONS_IN_C = {in_c}; "
+    "import sys; from optimize import riccati_nlp; riccati_nlp.IPM_EVALUATOR = {evaluator!r}; "
     "from starship_mj.cli import main; sys.exit(main(sys.argv[1:]))"
 )
 
 
 def first_solves() -> None:
-    print("\n4. `starship-mj solve --solver riccati --no-plots` (wall s, whole command)")
-    print(f"   {'stage functions':<22} {'fresh cache':>12} {'warm cache':>11}")
-    for in_c in (False, True):
+    print("\n4. `starship-mj solve --solver riccati --no-plots`, the whole command: wall s (CPU s")
+    print("   of the command and its compilers)")
+    print(f"   {'evaluations':<22} {'fresh cache':>16} {'warm cache':>16}")
+    for evaluator in ("python", "c"):
         with tempfile.TemporaryDirectory() as tmp:
             env = {**os.environ, compiled.CACHE_ENV: str(Path(tmp) / "cache")}
-            times = []
+            cells = []
             for run in range(2):
-                cmd = [sys.executable, "-c", _CLI.format(in_c=in_c), "solve", "--solver"]
-                cmd += ["riccati", "--no-plots", "--out", str(Path(tmp) / f"sol{run}")]
-                t0 = time.perf_counter()
+                cmd = [sys.executable, "-c", _CLI.format(evaluator=evaluator), "solve"]
+                cmd += ["--solver", "riccati", "--no-plots", "--out", str(Path(tmp) / f"s{run}")]
+                c0, t0 = _child_cpu_s(), time.perf_counter()
                 subprocess.run(cmd, env=env, check=True, capture_output=True)
-                times.append(time.perf_counter() - t0)
-        label = "in C" if in_c else "virtual machine"
-        print(f"   {label:<22} {times[0]:>12.2f} {times[1]:>11.2f}")
+                cells.append(f"{time.perf_counter() - t0:.2f} ({_child_cpu_s() - c0:.2f})")
+        label = "C evaluator" if evaluator == "c" else "Python callbacks (VM)"
+        print(f"   {label:<22} {cells[0]:>16} {cells[1]:>16}")
+
+
+def _loop_stats(loop: str, evaluator: str, rounds: int) -> list[dict[str, Any]]:
+    """The solver's stats of ``rounds`` seed solves with this loop and evaluator
+    (``riccati_nlp.IPM_LOOP``, ``riccati_nlp.IPM_EVALUATOR``)."""
+    stats: list[dict[str, Any]] = []
+    real_call = ipm.RiccatiSolver.__call__
+    saved = riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR
+
+    def recorded(self: ipm.RiccatiSolver, **kw: Any) -> dict[str, Any]:
+        out = real_call(self, **kw)
+        stats.append(self.stats())
+        return out
+
+    ipm.RiccatiSolver.__call__ = recorded  # type: ignore[method-assign]
+    riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR = loop, evaluator
+    try:
+        riccati_nlp.clear_cache()
+        for _ in range(rounds + 1):  # the first builds (and compiles): left out
+            optimize.solve(default_scenario(), nodes=NODES, refine=False, solver="riccati")
+    finally:
+        ipm.RiccatiSolver.__call__ = real_call  # type: ignore[method-assign]
+        riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR = saved
+        riccati_nlp.clear_cache()
+    return stats[1:]
+
+
+_STAT_KEYS = ("t_proc_total", "eval_s", "kkt_s")
+
+
+def whole_solves(rounds: int) -> None:
+    rows = {
+        "Python loop (StageBlocks, VM)": ("python", "python"),
+        "C loop, Python callbacks (VM)": ("c", "python"),
+        "C loop, C evaluator": ("c", "c"),
+    }
+    print(f"\n5. whole solves, seed mesh ({NODES} nodes), CPU medians of {rounds} x 3 interleaved")
+    print(f"   {'':<32} {'solver ms':>10} {'evals ms':>9} {'KKT ms':>8} {'iterations':>11}")
+    got: dict[str, list[dict[str, Any]]] = {name: [] for name in rows}
+    for _ in range(3):
+        for name, (loop, evaluator) in rows.items():
+            got[name] += _loop_stats(loop, evaluator, rounds)
+    for name, stats in got.items():
+        med = {k: 1e3 * statistics.median(s[k] for s in stats) for k in _STAT_KEYS}
+        its = sorted({s["iter_count"] for s in stats})
+        print(
+            f"   {name:<32} {med['t_proc_total']:>10.1f} {med['eval_s']:>9.2f} "
+            f"{med['kkt_s']:>8.2f} {str(its):>11}"
+        )
 
 
 def main() -> None:
@@ -244,6 +305,7 @@ def main() -> None:
     compiles(blocks, points, args.repeats)
     if not args.skip_cli:
         first_solves()
+    whole_solves(rounds=5)
 
 
 if __name__ == "__main__":

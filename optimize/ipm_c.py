@@ -4,8 +4,8 @@
 as :class:`optimize.ipm._Run` (the reference), its constants passed from ``optimize/ipm.py``.
 The C evaluates the NLP through an evaluator of ``optimize/stage_eval.h``:
 :class:`PythonEvaluator` (ctypes callbacks into :class:`~optimize.stage_blocks.StageBlocks`,
-the reference), or the stage functions' own C evaluator where ``StageBlocks`` offers one
-(:func:`evaluator`). The library is ``stage_eval.h``, ``riccati_kkt.c`` (its ``ric_solve``) and
+the reference), or the stage functions' own C evaluator (:class:`optimize.stage_eval.CEvaluator`,
+``IPMOptions.evaluator == "c"``). The library is ``stage_eval.h``, ``riccati_kkt.c`` (its ``ric_ws_*`` API) and
 ``ipm_loop.c`` in one source, built once through :func:`starship_mj.cbuild.build`.
 
 **Interrupts.** The library is called with the GIL held (``ctypes.PyDLL``) and polls Python's
@@ -83,7 +83,7 @@ class _OptionsC(ctypes.Structure):
 
     _fields_ = [
         *_fields(ctypes.c_double, "tol mu_init bound_push bound_frac max_cpu_s"),
-        *_fields(ctypes.c_int, "max_iter warm print_level"),
+        *_fields(ctypes.c_int, "max_iter warm print_level duals least_squares_y"),
     ]
 
 
@@ -91,7 +91,7 @@ _CONSTANT_NAMES = (
     "kappa_eps kappa_mu theta_mu tau_min s_max kappa_sigma gamma_theta gamma_phi delta_switch "
     "s_theta s_phi eta_phi gamma_alpha mu_min_factor soc_kappa delta_w0 kappa_w_minus "
     "kappa_w_plus kappa_w_plus_first delta_w_min delta_w_max theta_max_factor theta_min_factor "
-    "backtrack rank_rtol rank_atol"
+    "backtrack rank_rtol rank_atol y_init_max"
 )
 
 
@@ -161,25 +161,28 @@ class PythonEvaluator:
             self._views[key] = view
         return view
 
+    # The callbacks the C calls: their try is their first statement (a signal handler that
+    # runs before it raises where nothing can catch it; the poll before each call makes that
+    # window small: docs/optimize.md, "The iteration in C").
     def _values(self, ctx: Any, w: int, f: int, g: int) -> int:
-        return self._guarded(self.values, w, f, g)
+        try:
+            if self.pending is None:
+                self.values(w, f, g)
+                return 0
+        except BaseException as exc:  # noqa: BLE001 -- carried to the caller through the C
+            self.pending = exc
+        return 1
 
     def _derivatives(
         self, ctx: Any, w: int, y: int, f: int, g: int, grad_f: int, jt_y: int, raw: int
     ) -> int:
-        return self._guarded(self.derivatives, w, y, f, g, grad_f, jt_y, raw)
-
-    def _guarded(self, evaluate: Any, *addresses: int) -> int:
-        """0 after ``evaluate(*addresses)``; 1, keeping the exception, if it (or an earlier
-        call) raised."""
-        if self.pending is not None:
-            return 1
         try:
-            evaluate(*addresses)
+            if self.pending is None:
+                self.derivatives(w, y, f, g, grad_f, jt_y, raw)
+                return 0
         except BaseException as exc:  # noqa: BLE001 -- carried to the caller through the C
             self.pending = exc
-            return 1
-        return 0
+        return 1
 
     def values(self, w: int, f: int, g: int) -> None:
         """stage_eval.h's ``values`` on the C's arrays at these addresses."""
@@ -199,12 +202,12 @@ class PythonEvaluator:
         self._view(raw, b.raw.size)[:] = d.raw
 
 
-def evaluator(blocks: StageBlocks, par: np.ndarray) -> Any:
-    """The evaluator of one solve: ``blocks.c_evaluator(par)`` where the blocks offer one (the
-    compiled stage functions called from C), else :class:`PythonEvaluator`. Either has
-    ``address`` (a ``ric_evaluator*``, valid while the object lives) and ``pending``."""
-    make = getattr(blocks, "c_evaluator", None)
-    return make(par) if make is not None else PythonEvaluator(blocks, par)
+def evaluator(blocks: StageBlocks, par: np.ndarray, kind: str) -> Any:
+    """The evaluator of one solve: ``kind`` "python" (:class:`PythonEvaluator`) or "c"
+    (``blocks.c_evaluator(par)``: the compiled stage functions called from C,
+    :class:`optimize.stage_eval.CEvaluator`). Either has ``address`` (a ``ric_evaluator*``,
+    valid while the object lives) and ``pending`` (an exception to raise after the solve)."""
+    return blocks.c_evaluator(par) if kind == "c" else PythonEvaluator(blocks, par)
 
 
 class _StructureArrays:
@@ -266,11 +269,12 @@ def _problem(prob: Any) -> tuple[_ProblemC, list[np.ndarray]]:
     return c, [*ints.values(), *reals.values()]
 
 
-def _options(options: Any) -> _OptionsC:
+def _options(options: Any, duals: bool) -> _OptionsC:
     o = _OptionsC()
     for name in ("tol", "mu_init", "bound_push", "bound_frac", "max_cpu_s"):
         setattr(o, name, float(getattr(options, name)))
     o.max_iter, o.warm, o.print_level = options.max_iter, options.warm, options.print_level
+    o.duals, o.least_squares_y = duals, options.least_squares_y
     return o
 
 
@@ -283,16 +287,26 @@ def _constants(constants: dict[str, float]) -> _ConstantsC:
     return c
 
 
-def solve(prob: Any, options: Any, constants: dict[str, float], w0: np.ndarray) -> tuple[Any, ...]:
-    """One solve of :class:`optimize.ipm._Problem` ``prob`` from ``w0`` in C.
+def solve(
+    prob: Any,
+    options: Any,
+    constants: dict[str, float],
+    w0: np.ndarray,
+    multipliers: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> tuple[Any, ...]:
+    """One solve of :class:`optimize.ipm._Problem` ``prob`` from ``w0`` in C; ``multipliers``:
+    the start's bound and slack multipliers ``(zl, zu, v)`` (:meth:`optimize.ipm._Run._start`'s
+    from a warm start's duals), else the C's central-path or unit ones.
 
     Returns ``(w, s, y, zl, zu, v, fixed_multipliers, f, stats)``: the last iterate as
     :class:`optimize.ipm._Point`'s fields, the fixed variables' multipliers, the cost of the
     last derivatives, and :meth:`optimize.ipm.RiccatiSolver.stats`. Raises the exception an
     interrupt (or a Python evaluator) raised during the solve.
     """
+    if np.size(w0) != prob.blocks.n_w:  # the C writes n_w doubles into it
+        raise ValueError(f"x0 has {np.size(w0)} entries, the problem {prob.blocks.n_w}")
     problem, keep = _problem(prob)
-    ev = evaluator(prob.blocks, prob.par)
+    ev = evaluator(prob.blocks, prob.par, options.evaluator)
     n_in = int(problem.n_in)
     w = np.array(w0, dtype=np.float64)
     out = {
@@ -303,7 +317,14 @@ def solve(prob: Any, options: Any, constants: dict[str, float], w0: np.ndarray) 
         "v": np.zeros(n_in),
         "fixed": np.zeros(problem.n_fix),
     }
-    opts, consts, result = _options(options), _constants(constants), _ResultC()
+    if multipliers is not None:
+        for name, given in zip(("zl", "zu", "v"), multipliers, strict=True):
+            out[name][:] = given
+    opts, consts, result = (
+        _options(options, multipliers is not None),
+        _constants(constants),
+        _ResultC(),
+    )
     ref = ctypes.byref
     _library().ipm_solve(
         ref(problem),

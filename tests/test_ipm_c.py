@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import signal
+import subprocess
 import threading
 import time
 from typing import Any
@@ -34,6 +35,11 @@ QUICK_NODES = 40
 # When the interrupt test's SIGINT comes (s), and how much slower its evaluations are made (s).
 INTERRUPT_AFTER_S = 0.05
 SLOW_EVAL_S = 0.02
+# How long the C-evaluator interrupt test solves again and again waiting for its SIGINT (s).
+INTERRUPT_WAIT_S = 20.0
+INTERRUPT_TRIES = 5
+# The derivatives call from which the NaN test's Hessian entry is NaN (1: the start's).
+POISON_FROM = 3
 
 _ORIGINAL_CALL = ipm.RiccatiSolver.__call__
 
@@ -48,10 +54,13 @@ def _record(monkeypatch: pytest.MonkeyPatch, scenario: Any, nodes: int) -> list[
         return out
 
     monkeypatch.setattr(ipm.RiccatiSolver, "__call__", recording)
+    monkeypatch.setattr(riccati_nlp, "IPM_LOOP", "python")
+    riccati_nlp.clear_cache()
     sol = optimize.solve(
         scenario, nodes=nodes, refine=False, solver="riccati", fatrop_fallback=False
     )
-    monkeypatch.setattr(ipm.RiccatiSolver, "__call__", _ORIGINAL_CALL)
+    monkeypatch.undo()
+    riccati_nlp.clear_cache()
     assert sol.success and calls and all(st["loop"] == "python" for *_, st in calls)
     return calls
 
@@ -70,18 +79,49 @@ def _assert_same(out_c: dict, out_py: dict) -> None:
         assert float(np.max(np.abs(a - b))) <= SAME_LOOP_REL_TOL * scale, name
 
 
+@pytest.mark.parametrize("evaluator", ["python", "c"])
 @pytest.mark.parametrize("name", list(CASES), ids=str)
 def test_c_loop_equals_the_python_loop_on_the_same_mesh(
-    name: str, monkeypatch: pytest.MonkeyPatch
+    name: str, evaluator: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """With either evaluator: the Python callbacks into StageBlocks, or the compiled stage
+    functions called from C (optimize/stage_eval.c, bit-identical to CasADi's VM here)."""
     for solver, kw, out, stats in _record(monkeypatch, CASES[name], NODES):
-        c = _in_c(solver)
+        c = _in_c(solver, evaluator=evaluator)
         out_c = c(**kw)
         stats_c = c.stats()
         assert stats_c["loop"] == "c"
         assert stats_c["iter_count"] == stats["iter_count"]
         assert stats_c["return_status"] == stats["return_status"] == "Solve_Succeeded"
         _assert_same(out_c, out)
+
+
+@pytest.mark.parametrize("least_squares_y", [False, True], ids=["zero-y", "least-squares-y"])
+def test_c_loop_equals_the_python_loop_from_starts_with_multipliers(
+    least_squares_y: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The refined pipeline's solves (its refined solve starts from the loose solve's bound and
+    slack multipliers, the equality ones by least squares), with and without the least-squares
+    start of the cold solve: the C's iterates are the Python's."""
+    calls: list[tuple] = []
+
+    def recording(self: ipm.RiccatiSolver, **kw: Any) -> dict:
+        calls.append((self, kw))
+        return _ORIGINAL_CALL(self, **kw)
+
+    monkeypatch.setattr(ipm.RiccatiSolver, "__call__", recording)
+    sol = optimize.solve(SEED, solver="riccati", fatrop_fallback=False)
+    monkeypatch.setattr(ipm.RiccatiSolver, "__call__", _ORIGINAL_CALL)
+    assert sol.success and any("lam_x0" in kw for _, kw in calls)
+    for solver, kw in calls:
+        options = dataclasses.replace(solver.options, least_squares_y=least_squares_y)
+        py = ipm.RiccatiSolver(solver.blocks, options)
+        c = ipm.RiccatiSolver(solver.blocks, dataclasses.replace(options, loop="c"))
+        out_py, out_c = py(**kw), c(**kw)
+        assert c.stats()["loop"] == "c"
+        assert c.stats()["iter_count"] == py.stats()["iter_count"]
+        assert c.stats()["return_status"] == py.stats()["return_status"] == "Solve_Succeeded"
+        _assert_same(out_c, out_py)
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +174,7 @@ def test_a_failed_evaluation_is_a_rejected_trial_point(
     plain = solver(**kw)
     fail_at = 1  # C: 0 is the start; Python evaluates the start twice
     monkeypatch.setattr(
-        ipm_c, "evaluator", lambda blocks, par: _FailingEvaluator(blocks, par, fail_at)
+        ipm_c, "evaluator", lambda blocks, par, kind: _FailingEvaluator(blocks, par, fail_at)
     )
     c = _in_c(solver)
     out_c = c(**kw)
@@ -156,11 +196,59 @@ def test_a_failed_evaluation_is_a_rejected_trial_point(
     assert not np.array_equal(out_c["x"], plain["x"])  # the failure changed the path
 
 
+class _PoisonedEvaluator(ipm_c.PythonEvaluator):
+    """The reference evaluator whose derivatives put a NaN into a Hessian entry from the
+    POISON_FROM-th call on (the KKT solve then reports a non-finite system)."""
+
+    def __init__(self, blocks: Any, par: np.ndarray, entry: int) -> None:
+        super().__init__(blocks, par)
+        self.calls, self.entry = 0, entry
+
+    def derivatives(self, w: int, y: int, f: int, g: int, grad_f: int, jt_y: int, raw: int) -> None:
+        super().derivatives(w, y, f, g, grad_f, jt_y, raw)
+        self.calls += 1
+        if self.calls >= POISON_FROM:
+            self._view(raw, self.blocks.raw.size)[self.entry] = np.nan
+
+
+def test_a_nan_in_the_kkt_blocks_ends_both_loops_with_a_failed_step(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    solver, kw = quick_call
+    structure = next(iter(solver.blocks.structures.values()))
+    nz = int(structure.shape.nz[1])
+    control = int(structure.shape.nx[1]) + 1  # a control's Hessian diagonal in stage 1
+    entry = int(structure.gat["H"][int(structure.shape.nz[0]) ** 2 + control * (nz + 1)])
+    assert entry < solver.blocks.raw.size - 2  # not the gathers' shared zero or one
+    monkeypatch.setattr(
+        ipm_c, "evaluator", lambda blocks, par, kind: _PoisonedEvaluator(blocks, par, entry)
+    )
+    c = _in_c(solver)
+    out_c = c(**kw)
+    derivatives, count = solver.blocks.derivatives, [0]
+
+    def poisoned(w: np.ndarray, par: np.ndarray, lam: np.ndarray) -> Any:
+        d = derivatives(w, par, lam)
+        count[0] += 1
+        if count[0] >= POISON_FROM:
+            d.raw[entry] = np.nan
+        return d
+
+    monkeypatch.setattr(solver.blocks, "derivatives", poisoned)
+    py = ipm.RiccatiSolver(solver.blocks, solver.options)
+    out_py = py(**kw)
+    assert c.stats()["return_status"] == py.stats()["return_status"] == "Error_In_Step_Computation"
+    assert c.stats()["iter_count"] == py.stats()["iter_count"] == POISON_FROM - 1
+    _assert_same(out_c, out_py)
+
+
 def test_a_failed_start_evaluation_ends_the_solve(
     quick_call: tuple, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     solver, kw = quick_call
-    monkeypatch.setattr(ipm_c, "evaluator", lambda blocks, par: _FailingEvaluator(blocks, par, 0))
+    monkeypatch.setattr(
+        ipm_c, "evaluator", lambda blocks, par, kind: _FailingEvaluator(blocks, par, 0)
+    )
     c = _in_c(solver)
     c(**kw)
     assert c.stats()["return_status"] == "Invalid_Number_Detected"
@@ -182,7 +270,7 @@ def test_sigint_inside_an_evaluation_ends_the_c_loop_as_an_interrupt(
     """SIGINT a moment into a C-loop solve whose evaluations are slow: the handler's
     Interrupted, raised inside the evaluator's callback, ends the solve and is raised from it."""
     solver, kw = quick_call
-    monkeypatch.setattr(ipm_c, "evaluator", _SlowEvaluator)
+    monkeypatch.setattr(ipm_c, "evaluator", lambda blocks, par, kind: _SlowEvaluator(blocks, par))
     monkeypatch.setattr(interrupts, "_received", None)  # restored: later solves' check() passes
     c = _in_c(solver)
     timer = threading.Timer(INTERRUPT_AFTER_S, os.kill, (os.getpid(), signal.SIGINT))
@@ -199,6 +287,44 @@ def test_sigint_inside_an_evaluation_ends_the_c_loop_as_an_interrupt(
     assert time.perf_counter() - t0 < INTERRUPT_AFTER_S + 5 * SLOW_EVAL_S
 
 
+def _interrupted_solves(solver: ipm.RiccatiSolver, kw: dict) -> Any:
+    """Solve again and again until a SIGINT sent from outside (after INTERRUPT_AFTER_S)
+    raises Interrupted; its traceback."""
+    command = f"sleep {INTERRUPT_AFTER_S}; kill -INT {os.getpid()}"
+    deadline = time.monotonic() + INTERRUPT_WAIT_S
+    with interrupts.handled():
+        killer = subprocess.Popen(["sh", "-c", command])
+        try:
+            with pytest.raises(Interrupted) as info:
+                while time.monotonic() < deadline:
+                    solver(**kw)
+        finally:
+            killer.wait()
+    return info.traceback
+
+
+def test_sigint_inside_the_c_loop_is_raised_from_the_call(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With the C evaluator the whole solve is C (holding the GIL): a SIGINT from outside runs
+    the handler at the loop's next poll, and its Interrupted is raised from the C call itself.
+    A signal can also land in the wrapper's Python between two solves (a few % of the time):
+    then another try, up to INTERRUPT_TRIES."""
+    solver, kw = quick_call
+    c = _in_c(solver, evaluator="c", tol=0.0, max_iter=100_000)
+    monkeypatch.setattr(interrupts, "_received", None)  # restored: later solves' check() passes
+    callers = []
+    for _ in range(INTERRUPT_TRIES):
+        traceback = _interrupted_solves(c, kw)
+        # The handler's frame, and what it was called from.
+        assert traceback[-1].path.name == "interrupts.py"
+        caller = traceback[-2]
+        callers.append(f"{caller.path.name}: {caller.statement}")
+        if caller.path.name == "ipm_c.py" and "ipm_solve(" in str(caller.statement):
+            return
+    pytest.fail(f"no interrupt came from the C call: {callers}")
+
+
 def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> None:
     """The adaptive barrier is the Python loop's only: with it, loop="c" runs Python."""
     solver, kw = quick_call
@@ -207,12 +333,14 @@ def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> No
     assert c.stats()["loop"] == "python"
     with pytest.raises(ValueError, match="loop must be"):
         ipm.IPMOptions(loop="fortran")
+    with pytest.raises(ValueError, match="evaluator must be"):
+        ipm.IPMOptions(evaluator="numba")
 
 
 def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
-    """What the content hash covers: stage_eval.h, riccati_kkt.c's ric_solve and the loop."""
+    """What the content hash covers: stage_eval.h, riccati_kkt.c's KKT solve and the loop."""
     text = ipm_c.source()
-    assert "typedef struct ric_evaluator" in text and "int ric_solve(" in text
+    assert "typedef struct ric_evaluator" in text and "int ric_ws_solve(" in text
     assert "int ipm_solve(" in text and ipm_c.INCLUDE not in text
     assert riccati_nlp.IPM_LOOP in ("python", "c")
 
@@ -225,7 +353,9 @@ def test_a_nan_in_the_kkt_blocks_ends_both_loops_alike(
     the same inertia-correction attempts, with Error_In_Step_Computation (not as the C's
     out-of-memory)."""
     solver, kw = quick_call
-    monkeypatch.setattr(ipm_c, "evaluator", ipm_c.PythonEvaluator)
+    monkeypatch.setattr(
+        ipm_c, "evaluator", lambda blocks, par, kind: ipm_c.PythonEvaluator(blocks, par)
+    )
     derivatives, count = solver.blocks.derivatives, [0]
 
     def nan_second(w: np.ndarray, par: np.ndarray, lam: np.ndarray) -> Any:
