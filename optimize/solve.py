@@ -36,7 +36,8 @@ from optimize.transcription import (
     plan_running_cost,
 )
 from starship_mj import interrupts
-from starship_mj.errors import ScenarioError, SolveError
+from starship_mj.cbuild import compiler
+from starship_mj.errors import EnvironmentFailure, ScenarioError, SolveError
 from starship_mj.physics import (
     BASE_SLICE,
     MASS,
@@ -228,6 +229,9 @@ def solve(
     scenario, model, n = _checked_call(
         scenario, params, solver, nodes, degree, warm_start, hermite_guesses
     )
+    unavailable = _riccati_unavailable(solver, fatrop_fallback)
+    if unavailable is not None:
+        solver = "ipopt"  # as after a failed riccati run: IPOPT solves, fallback_from says why
     p = model.params
     mesh = make_mesh(n, degree)
     x0, xf, derived = boundary_and_scaling(scenario, p)
@@ -320,6 +324,9 @@ def solve(
             hermite_guesses=hermite_guesses,
             ipopt_extra=ipopt_extra,
         )
+    if unavailable is not None:
+        settings = dict(solution.solver_settings, fallback_from=f"riccati: {unavailable}")
+        solution = dataclasses.replace(solution, solver_settings=settings)
     if raise_on_failure and not solution.success:
         raise SolveError(
             f"{solution.solver.upper()} did not converge: {solution.return_status} after {runs.iterations} iterations "
@@ -327,6 +334,18 @@ def solve(
             f"{n} nodes)"
         )
     return solution
+
+
+def _riccati_unavailable(solver: str, fallback: bool) -> str | None:
+    """Why our interior point cannot run here, when IPOPT may take over (``fallback``): it
+    exists only in C, and there is no C compiler; else None (docs/optimize.md)."""
+    if solver != "riccati" or not fallback:
+        return None
+    try:
+        compiler()
+    except EnvironmentFailure as exc:
+        return str(exc)
+    return None
 
 
 def _built(

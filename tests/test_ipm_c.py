@@ -337,6 +337,23 @@ def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> No
         ipm.IPMOptions(evaluator="numba")
 
 
+def test_without_a_c_compiler_ipopt_solves_in_riccatis_place(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Any
+) -> None:
+    """Our interior point exists only in C: with no compiler on PATH, solve(solver="riccati")
+    is IPOPT's solve, and says so, as after a failed riccati run."""
+    monkeypatch.setenv("PATH", str(tmp_path))  # an empty folder: no cc, no gcc
+    monkeypatch.setenv("CC", "cc")
+    sol = optimize.solve(SEED, nodes=QUICK_NODES, solver="riccati")
+    monkeypatch.undo()
+    ref = optimize.solve(SEED, nodes=QUICK_NODES)
+    assert sol.solver == "ipopt" and sol.success
+    assert sol.solver_settings["fallback_from"] == (
+        "riccati: compiled C code needs a C compiler (cc or gcc) on PATH"
+    )
+    assert sol.t_final_s == ref.t_final_s and sol.cost == ref.cost
+
+
 def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
     """What the content hash covers: stage_eval.h, riccati_kkt.c's KKT solve and the loop."""
     text = ipm_c.source()
