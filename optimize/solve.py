@@ -226,12 +226,9 @@ def solve(
         ``iterations`` and ``solve_time_s`` add up every solver run of this call; ``solver``
         says which solver produced it.
     """
-    scenario, model, n = _checked_call(
-        scenario, params, solver, nodes, degree, warm_start, hermite_guesses
+    scenario, model, n, solver, settings = _checked_call(
+        scenario, params, solver, nodes, degree, warm_start, hermite_guesses, fatrop_fallback
     )
-    unavailable = _riccati_unavailable(solver, fatrop_fallback)
-    if unavailable is not None:
-        solver = "ipopt"  # as after a failed riccati run: IPOPT solves, fallback_from says why
     p = model.params
     mesh = make_mesh(n, degree)
     x0, xf, derived = boundary_and_scaling(scenario, p)
@@ -287,6 +284,7 @@ def solve(
         solve_cpu_s=runs.cpu_s,
         build_time_s=build_time,
         attempts=runs.count,
+        solver_settings={**solution.solver_settings, **settings},
     )
     # The fallbacks' own solves never fall back to IPOPT one by one (the whole call does below).
     options = {
@@ -324,9 +322,6 @@ def solve(
             hermite_guesses=hermite_guesses,
             ipopt_extra=ipopt_extra,
         )
-    if unavailable is not None:
-        settings = dict(solution.solver_settings, fallback_from=f"riccati: {unavailable}")
-        solution = dataclasses.replace(solution, solver_settings=settings)
     if raise_on_failure and not solution.success:
         raise SolveError(
             f"{solution.solver.upper()} did not converge: {solution.return_status} after {runs.iterations} iterations "
@@ -386,9 +381,12 @@ def _checked_call(
     degree: int,
     warm_start: Solution | None,
     hermite_guesses: int | None,
-) -> tuple[Scenario, PlanModel, int]:
+    fallback: bool,
+) -> tuple[Scenario, PlanModel, int, str, dict[str, str]]:
     """:func:`solve`'s arguments checked before any work: ``(scenario as solved, its planned
-    model, nodes)``; the scenario records the node count actually solved."""
+    model, nodes, solver, settings to record)``; the scenario records the node count actually
+    solved. Our interior point exists only in C: without a compiler, and with the IPOPT
+    ``fallback``, the solver is IPOPT and the settings say why (as after a failed run)."""
     if solver not in SOLVERS:
         raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
     # scenario_params: the aero table is read and fitted once per content, not per solve.
@@ -406,7 +404,10 @@ def _checked_call(
         scenario = dataclasses.replace(
             scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
         )
-    return scenario, model, n
+    unavailable = _riccati_unavailable(solver, fallback)
+    if unavailable is None:
+        return scenario, model, n, solver, {}
+    return scenario, model, n, "ipopt", {"fallback_from": f"riccati: {unavailable}"}
 
 
 def _check_warm_layout(warm_start: Solution, names: tuple[str, ...]) -> None:
