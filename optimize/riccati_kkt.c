@@ -65,6 +65,8 @@ typedef struct {
     double *X, *MT, *S, *Hxu; /* kept for solves with another right-hand side: u_B = X r
                                  (row-major rank x nt), M T (nxn x nt), the Cholesky of S, and
                                  Hr[x, u_N] (row-major nx x nu_N) */
+    int *hcol, *hrow, nnz;    /* the stage Hessian's nonzeros by column: rows hrow[hcol[j] ..
+                                 hcol[j + 1]) of column j (nnz -1: none found yet) */
 } RicStage;
 
 /* Scratch shared by the stages (sized for the largest), and the stage shapes. */
@@ -167,13 +169,18 @@ static int ric_stage_init(RicStage *s, int nx, int nu, int nxn, int cap) {
     s->MT = s->X + u * nt;
     s->S = s->MT + (size_t)nxn * nt;
     s->Hxu = s->S + u * u;
+    s->hcol = malloc(sizeof(int) * ((x + u) * (x + u) + x + u + 1));
+    s->nnz = -1;
+    if (!s->hcol) return 0;
+    s->hrow = s->hcol + x + u + 1;
     return ric_stage_reserve(s, cap > 0 ? cap : 1);
 }
 
 void ric_ws_free(ric_ws *ws) {
     if (!ws) return;
     if (ws->st)
-        for (int k = 0; k <= ws->N + 1; k++) free(ws->st[k].W), free(ws->st[k].perm), free(ws->st[k].K);
+        for (int k = 0; k <= ws->N + 1; k++)
+            free(ws->st[k].W), free(ws->st[k].perm), free(ws->st[k].K), free(ws->st[k].hcol);
     free(ws->st), free(ws->nx), free(ws->oH), free(ws->scratch), free(ws->res), free(ws->tpos);
     free(ws->ybuf);
     free(ws);
@@ -322,6 +329,29 @@ static void ric_reduced_map(const RicStage *st, ric_ws *ws, int nt) {
     for (int j = 0; j < nv; j++) tp[nx + rank + j] = nx + j;
 }
 
+/* The nonzeros of the stage Hessian H (nz x nz): those of the last call when H has as many
+ * nonzeros as it has on that list (then none is off it), else found again. A comparison per
+ * entry that vectorises, where finding them is a branch per entry. */
+static void ric_pattern(RicStage *s, const double *H) {
+    int nz = s->nx + s->nu, n = nz * nz;
+    if (s->nnz >= 0) {
+        long all = 0, listed = 0;
+        for (int i = 0; i < n; i++) all += H[i] != 0.0;
+        for (int j = 0; j < nz; j++)
+            for (int e = s->hcol[j]; e < s->hcol[j + 1]; e++) listed += H[(size_t)j * nz + s->hrow[e]] != 0.0;
+        if (all == listed) return;
+    }
+    int count = 0;
+    for (int j = 0; j < nz; j++) {
+        s->hcol[j] = count;
+        const double *hj = H + (size_t)j * nz;
+        for (int i = 0; i < nz; i++)
+            if (hj[i] != 0.0) s->hrow[count++] = i;
+    }
+    s->hcol[nz] = count;
+    s->nnz = count;
+}
+
 /* Y (row-major nz x nt, rows in position order) = Hb T + [0 | g], T = dz/dr; Hb = H + diag(dd)
  * (H dense nz x nz, its zeros skipped). */
 static void ric_hessian_times_map(const RicStage *st, ric_ws *ws, const double *H, const double *g, int nt) {
@@ -333,14 +363,13 @@ static void ric_hessian_times_map(const RicStage *st, ric_ws *ws, const double *
     for (int j = 0; j < nz; j++) {
         const double *hj = H + (size_t)j * nz;
         int pj = zp[j], tj = tp[pj];
+        const int *rows = st->hrow + st->hcol[j], nj = st->hcol[j + 1] - st->hcol[j];
         if (tj >= 0) {
-            for (int i = 0; i < nz; i++)
-                if (hj[i] != 0.0) Y[(size_t)zp[i] * nt + tj] += hj[i];
+            for (int e = 0; e < nj; e++) Y[(size_t)zp[rows[e]] * nt + tj] += hj[rows[e]];
             Y[(size_t)pj * nt + tj] += dd[j];
         } else {
             const double *xj = X + (size_t)(pj - nx) * nt;
-            for (int i = 0; i < nz; i++)
-                if (hj[i] != 0.0) ric_axpy(nt, hj[i], xj, Y + (size_t)zp[i] * nt);
+            for (int e = 0; e < nj; e++) ric_axpy(nt, hj[rows[e]], xj, Y + (size_t)zp[rows[e]] * nt);
             ric_axpy(nt, dd[j], xj, Y + (size_t)pj * nt);
         }
         Y[(size_t)pj * nt + nt - 1] += g[j];
@@ -475,10 +504,10 @@ static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *
     const double *W = st->W, *dd = ws->dd;
     double *t = ws->ybuf, *ru = ws->vec;
     for (int r = 0; r < nu; r++) ru[r] = g[nx + r] + dd[nx + r] * z[nx + r];
-    for (int l = 0; l < nz; l++) {
-        double zl = z[l];
-        if (zl == 0.0) continue;
-        ric_axpy(nu, zl, H + (size_t)l * nz + nx, ru);
+    for (int l = 0; l < nz; l++) { /* (H z)_u */
+        const double *hl = H + (size_t)l * nz;
+        for (int e = st->hcol[l]; e < st->hcol[l + 1]; e++)
+            if (st->hrow[e] >= nx) ru[st->hrow[e] - nx] += hl[st->hrow[e]] * z[l];
     }
     for (int r = 0; r < nu && w; r++) {
         ru[r] += ric_dot(nxn, M + (size_t)(nx + r) * nxn, w);
@@ -571,6 +600,7 @@ static int ric_backward(ric_ws *ws, const double *H, const double *g, const doub
         RicStage *s = &ws->st[k + 1];
         if (ric_stack_rows(ws, k, AB, b, CD, e) != 0) return -1;
         const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
+        ric_pattern(s, Hk);
         int nxn = k < N ? ws->nx[k + 1] : 0;
         const RicStage *n1 = &ws->st[k + 2 <= N + 1 ? k + 2 : 0];
         int status = ric_stage_backward(s, ws, Hk, g + ws->og[k], AB + ws->oAB[k], b + ws->ob[k], nxn, n1->P, n1->p,
@@ -589,6 +619,7 @@ static int ric_backward(ric_ws *ws, const double *H, const double *g, const doub
         wi[n0] = s0->h[i];
     }
     memset(ws->dd, 0, sizeof(double) * (size_t)n0);
+    ric_pattern(v, s0->P);
     int status = ric_stage_backward(v, ws, s0->P, s0->p, NULL, NULL, 0, NULL, NULL, rtol, atol);
     if (status == -1) return N + 2;
     if (status != 0) return status;
@@ -683,8 +714,7 @@ static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, co
         if (pj < nx || pj >= nx + rank) continue;
         double f = xa[pj - nx];
         const double *hj = H + (size_t)j * nz;
-        for (int i = 0; i < nz; i++)
-            if (hj[i] != 0.0) y[zp[i]] += hj[i] * f;
+        for (int e = st->hcol[j]; e < st->hcol[j + 1]; e++) y[zp[st->hrow[e]]] += hj[st->hrow[e]] * f;
         y[pj] += dd[j] * f;
     }
     for (int a = 0; a < nt - 1; a++) hr[a] = y[a < nx ? a : a + rank]; /* T' y */
@@ -757,7 +787,14 @@ static double ric_residual(ric_ws *ws, const double *H, const double *g, const d
         const double *zk = z + ws->og[k], *Hk = H + ws->oH[k], *CDk = CD + ws->oCD[k], *ABk = AB + ws->oAB[k];
         double *r = rz + ws->og[k], *q = rmu + ws->oe[k];
         for (int i = 0; i < nz; i++) r[i] = g[ws->og[k] + i] + (diag[ws->og[k] + i] + delta) * zk[i];
-        for (int l = 0; l < nz; l++) ric_axpy(nz, zk[l], Hk + (size_t)l * nz, r);
+        const RicStage *s = &ws->st[k + 1];
+        for (int l = 0; l < nz; l++) {
+            const double *hl = Hk + (size_t)l * nz;
+            if (ni > 0) /* the pattern is Hb's */
+                ric_axpy(nz, zk[l], hl, r);
+            else
+                for (int e = s->hcol[l]; e < s->hcol[l + 1]; e++) r[s->hrow[e]] += hl[s->hrow[e]] * zk[l];
+        }
         const double *Gk = GI + ws->oGI[k], *sk = sig + ws->osig[k];
         for (int i = 0; i < ni; i++) { /* G' diag(sig) G z */
             double sum = 0.0;
