@@ -79,14 +79,23 @@ def _assert_same(out_c: dict, out_py: dict) -> None:
         assert float(np.max(np.abs(a - b))) <= SAME_LOOP_REL_TOL * scale, name
 
 
+@pytest.fixture(scope="module")
+def same_mesh_calls() -> dict[str, list[tuple]]:
+    """Each case's recorded Python-loop solves on the same mesh, made on first use."""
+    return {}
+
+
 @pytest.mark.parametrize("evaluator", ["python", "c"])
 @pytest.mark.parametrize("name", list(CASES), ids=str)
 def test_c_loop_equals_the_python_loop_on_the_same_mesh(
-    name: str, evaluator: str, monkeypatch: pytest.MonkeyPatch
+    name: str, evaluator: str, same_mesh_calls: dict[str, list[tuple]]
 ) -> None:
     """With either evaluator: the Python callbacks into StageBlocks, or the compiled stage
     functions called from C (optimize/stage_eval.c, bit-identical to CasADi's VM here)."""
-    for solver, kw, out, stats in _record(monkeypatch, CASES[name], NODES):
+    if name not in same_mesh_calls:
+        with pytest.MonkeyPatch.context() as mp:
+            same_mesh_calls[name] = _record(mp, CASES[name], NODES)
+    for solver, kw, out, stats in same_mesh_calls[name]:
         c = _in_c(solver, evaluator=evaluator)
         out_c = c(**kw)
         stats_c = c.stats()
