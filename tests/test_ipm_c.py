@@ -337,6 +337,23 @@ def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> No
         ipm.IPMOptions(evaluator="numba")
 
 
+def test_without_a_c_compiler_ipopt_solves_in_riccatis_place(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Any
+) -> None:
+    """Our interior point exists only in C: with no compiler on PATH, solve(solver="riccati")
+    is IPOPT's solve, and says so, as after a failed riccati run."""
+    monkeypatch.setenv("PATH", str(tmp_path))  # an empty folder: no cc, no gcc
+    monkeypatch.setenv("CC", "cc")
+    sol = optimize.solve(SEED, nodes=QUICK_NODES, solver="riccati")
+    monkeypatch.undo()
+    ref = optimize.solve(SEED, nodes=QUICK_NODES)
+    assert sol.solver == "ipopt" and sol.success
+    assert sol.solver_settings["fallback_from"] == (
+        "riccati: compiled C code needs a C compiler (cc or gcc) on PATH"
+    )
+    assert sol.t_final_s == ref.t_final_s and sol.cost == ref.cost
+
+
 def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
     """What the content hash covers: stage_eval.h, riccati_kkt.c's KKT solve and the loop."""
     text = ipm_c.source()
@@ -375,3 +392,19 @@ def test_a_nan_in_the_kkt_blocks_ends_both_loops_alike(
     assert py.stats()["return_status"] == "Error_In_Step_Computation"
     assert c.stats()["iter_count"] == py.stats()["iter_count"] == 1
     _assert_same(out_c, out_py)
+
+
+def test_every_iteration_limit_ends_both_loops_alike(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Stopped after each iteration count in turn, the loops leave the same iterate and
+    multipliers: also the fixed variables' ones right after a second-order correction (the
+    seed's mesh takes some, before iterations 6, 7 and 10), which a converged solve no longer
+    shows (a full step replaces them)."""
+    solver, kw, _, stats = _record(monkeypatch, CASES["seed"], NODES)[0]
+    for max_iter in range(1, stats["iter_count"]):
+        py = ipm.RiccatiSolver(
+            solver.blocks, dataclasses.replace(solver.options, max_iter=max_iter)
+        )
+        c = _in_c(solver, max_iter=max_iter)
+        out_py, out_c = py(**kw), c(**kw)
+        assert c.stats()["return_status"] == py.stats()["return_status"], max_iter
+        _assert_same(out_c, out_py)
