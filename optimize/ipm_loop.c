@@ -105,6 +105,9 @@ typedef struct {
     /* the KKT blocks and solution */
     double *H, *rhs, *AB, *b, *CD, *e, *GI, *sig_s, *sig_w, *z, *pi, *mu_rows;
     int *w_off, *i_off, *gi_off; /* stage k's first variable, inequality row, GI entry */
+    /* The gathers of H, AB, CD and GI from raw less their reads of raw's zero slot (those
+     * entries of the blocks are structurally zero and stay as allocated: zero). */
+    int n_gather[4], *gather_dst[4], *gather_src[4];
     unsigned char *is_l, *is_u;
     double *filt; /* (theta, phi) pairs */
     int n_filt, cap_filt;
@@ -278,7 +281,6 @@ static double barrier(Run *r, double mu, double e_mu) {
 /* _kkt: the Riccati solve with IPOPT's inertia correction of delta_w; 0, 1 (NotPositiveDefinite,
  * NonFiniteKKT included, beyond DELTA_W_MAX) or IPM_OUT_OF_MEMORY (ric_solve's -1). */
 static int kkt(Run *r) {
-    const ipm_problem *p = r->p;
     const ipm_constants *c = r->c;
     double t0 = cpu_now(), delta = 0.0;
     int rc = 0;
@@ -322,6 +324,12 @@ static void plus_jac_i_t(Run *r, const double *base, const double *xi, double *r
     }
 }
 
+/* The KKT block `which` (0..3: H, AB, CD, GI) gathered from raw (StageBlocks.gathers). */
+static void gather(Run *r, int which, double *block) {
+    const int *dst = r->gather_dst[which], *src = r->gather_src[which];
+    for (int i = 0; i < r->n_gather[which]; i++) block[dst[i]] = r->raw[src[i]];
+}
+
 /* _step: the primal-dual step (dw, ds; with `full`, also dy, dzl, dzu, dv, grad_b and
  * fixed_step, the fixed variables' multipliers) at the iterate; `res` is the rows' residuals
  * (residual() at the iterate, or a second-order correction's: _second_order keeps only its dw
@@ -329,7 +337,7 @@ static void plus_jac_i_t(Run *r, const double *base, const double *xi, double *r
 static int step(Run *r, double mu, const double *res, double *dw, double *ds, int full) {
     const ipm_problem *p = r->p;
     double *dl = r->dl, *du = r->du;
-    for (int i = 0; i < p->n_GI; i++) r->GI[i] = r->raw[p->gat_GI[i]];
+    gather(r, 3, r->GI);
     gaps(r, r->w, dl, du);
     memset(r->sig_w, 0, sizeof(double) * (size_t)p->n_w);
     for (int i = 0; i < p->n_l; i++) r->sig_w[p->idx_l[i]] += r->zl[i] / dl[i];
@@ -342,9 +350,7 @@ static int step(Run *r, double mu, const double *res, double *dw, double *ds, in
     for (int i = 0; i < p->n_in; i++)
         r->xi[i] = r->sig_s[i] * res[p->idx_in[i]] - mu / r->s[i];
     plus_jac_i_t(r, grad_b, r->xi, r->rhs);
-    for (int i = 0; i < p->n_H; i++) r->H[i] = r->raw[p->gat_H[i]];
-    for (int i = 0; i < p->n_AB; i++) r->AB[i] = r->raw[p->gat_AB[i]];
-    for (int i = 0; i < p->n_CD; i++) r->CD[i] = r->raw[p->gat_CD[i]];
+    gather(r, 0, r->H), gather(r, 1, r->AB), gather(r, 2, r->CD);
     for (int i = 0; i < p->n_gap; i++) r->b[i] = -res[p->gap_rows[i]];
     for (int i = 0; i < p->n_e; i++) r->e[i] = p->e_src[i] < p->n_g ? res[p->e_src[i]] : 0.0;
     int rc = kkt(r);
@@ -690,6 +696,30 @@ static size_t carve(Run *r, double *base) {
     return at;
 }
 
+/* The KKT blocks' gathers less their reads of raw's zero slot (Run.gather_*), in mem[3]; 0
+ * when out of memory. */
+static int make_gathers(Run *r, void **mem) {
+    const ipm_problem *p = r->p;
+    const int *gat[4] = {p->gat_H, p->gat_AB, p->gat_CD, p->gat_GI};
+    int n[4] = {p->n_H, p->n_AB, p->n_CD, p->n_GI}, zero = p->n_raw - 2;
+    size_t total = 0;
+    for (int b = 0; b < 4; b++) {
+        r->n_gather[b] = 0;
+        for (int i = 0; i < n[b]; i++) r->n_gather[b] += gat[b][i] != zero;
+        total += 2 * (size_t)r->n_gather[b];
+    }
+    int *at = malloc(sizeof(int) * (total + 1));
+    if (!at) return 0;
+    mem[3] = at;
+    for (int b = 0; b < 4; b++) {
+        r->gather_dst[b] = at, r->gather_src[b] = at + r->n_gather[b];
+        for (int i = 0, j = 0; i < n[b]; i++)
+            if (gat[b][i] != zero) r->gather_dst[b][j] = i, r->gather_src[b][j++] = gat[b][i];
+        at += 2 * (size_t)r->n_gather[b];
+    }
+    return 1;
+}
+
 /* Allocate the run's scratch (carve) and its index helpers; 0 when out of memory. */
 static int run_alloc(Run *r, void **mem) {
     const ipm_problem *p = r->p;
@@ -715,7 +745,7 @@ static int run_alloc(Run *r, void **mem) {
     r->is_l = masks, r->is_u = masks + nw + 1;
     for (int i = 0; i < p->n_l; i++) r->is_l[p->idx_l[i]] = 1;
     for (int i = 0; i < p->n_u; i++) r->is_u[p->idx_u[i]] = 1;
-    return 1;
+    return make_gathers(r, mem);
 }
 
 /* One solve (ipm._Run.solve). In: x0 in w (n_w). Out: the last iterate in w, s (n_in), y (n_g),
@@ -731,7 +761,7 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
     r->w = w, r->s = s, r->y = y, r->zl = zl, r->zu = zu, r->v = v, r->fixed_mult = fixed_mult;
     r->f = NAN;
     memset(fixed_mult, 0, sizeof(double) * (size_t)p->n_fix);
-    void *mem[3] = {NULL, NULL, NULL};
+    void *mem[4] = {NULL, NULL, NULL, NULL};
     int it = 0, status;
     if (!run_alloc(r, mem)) {
         status = IPM_OUT_OF_MEMORY;
@@ -744,7 +774,7 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
     res->f = r->f, res->kkt_s = r->kkt_s, res->eval_s = r->eval_s;
     res->iter_count = it, res->status = status, res->n_kkt = r->n_kkt;
     res->cpu_s = cpu_now() - cpu0;
-    free(mem[0]), free(mem[1]), free(mem[2]), free(r->filt);
+    free(mem[0]), free(mem[1]), free(mem[2]), free(mem[3]), free(r->filt);
     if (r->ws) ric_ws_free(r->ws);
     return status;
 }
