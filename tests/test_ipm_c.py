@@ -79,17 +79,26 @@ def _assert_same(out_c: dict, out_py: dict) -> None:
         assert float(np.max(np.abs(a - b))) <= SAME_LOOP_REL_TOL * scale, name
 
 
+@pytest.fixture(scope="module")
+def same_mesh_calls() -> dict[str, list[tuple]]:
+    """Each case's recorded Python-loop solves on the same mesh, made on first use."""
+    return {}
+
+
 @pytest.mark.parametrize("evaluator", ["python", "c"])
 @pytest.mark.parametrize("name", list(CASES), ids=str)
 def test_c_loop_equals_the_python_loop_on_the_same_mesh(
-    name: str, evaluator: str, monkeypatch: pytest.MonkeyPatch
+    name: str, evaluator: str, same_mesh_calls: dict[str, list[tuple]]
 ) -> None:
     """With either evaluator: the Python callbacks into StageBlocks, or the compiled stage
     functions called from C (optimize/stage_eval.c, bit-identical to CasADi's VM here); the
     monotone barrier (the adaptive one: below)."""
-    monkeypatch.setattr(riccati_nlp, "MU_STRATEGY", "monotone")
-    monkeypatch.setattr(riccati_nlp, "WARM_MU_STRATEGY", "monotone")
-    for solver, kw, out, stats in _record(monkeypatch, CASES[name], NODES):
+    if name not in same_mesh_calls:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(riccati_nlp, "MU_STRATEGY", "monotone")
+            mp.setattr(riccati_nlp, "WARM_MU_STRATEGY", "monotone")
+            same_mesh_calls[name] = _record(mp, CASES[name], NODES)
+    for solver, kw, out, stats in same_mesh_calls[name]:
         c = _in_c(solver, evaluator=evaluator)
         out_c = c(**kw)
         stats_c = c.stats()
@@ -357,6 +366,23 @@ def test_c_loop_equals_the_python_loop_with_the_adaptive_barrier(
     riccati_nlp.clear_cache()
 
 
+def test_without_a_c_compiler_ipopt_solves_in_riccatis_place(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Any
+) -> None:
+    """Our interior point exists only in C: with no compiler on PATH, solve(solver="riccati")
+    is IPOPT's solve, and says so, as after a failed riccati run."""
+    monkeypatch.setenv("PATH", str(tmp_path))  # an empty folder: no cc, no gcc
+    monkeypatch.setenv("CC", "cc")
+    sol = optimize.solve(SEED, nodes=QUICK_NODES, solver="riccati")
+    monkeypatch.undo()
+    ref = optimize.solve(SEED, nodes=QUICK_NODES)
+    assert sol.solver == "ipopt" and sol.success
+    assert sol.solver_settings["fallback_from"] == (
+        "riccati: compiled C code needs a C compiler (cc or gcc) on PATH"
+    )
+    assert sol.t_final_s == ref.t_final_s and sol.cost == ref.cost
+
+
 def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
     """What the content hash covers: stage_eval.h, riccati_kkt.c's KKT solve and the loop."""
     text = ipm_c.source()
@@ -395,3 +421,19 @@ def test_a_nan_in_the_kkt_blocks_ends_both_loops_alike(
     assert py.stats()["return_status"] == "Error_In_Step_Computation"
     assert c.stats()["iter_count"] == py.stats()["iter_count"] == 1
     _assert_same(out_c, out_py)
+
+
+def test_every_iteration_limit_ends_both_loops_alike(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Stopped after each iteration count in turn, the loops leave the same iterate and
+    multipliers: also the fixed variables' ones right after a second-order correction (the
+    seed's mesh takes some, before iterations 6, 7 and 10), which a converged solve no longer
+    shows (a full step replaces them)."""
+    solver, kw, _, stats = _record(monkeypatch, CASES["seed"], NODES)[0]
+    for max_iter in range(1, stats["iter_count"]):
+        py = ipm.RiccatiSolver(
+            solver.blocks, dataclasses.replace(solver.options, max_iter=max_iter)
+        )
+        c = _in_c(solver, max_iter=max_iter)
+        out_py, out_c = py(**kw), c(**kw)
+        assert c.stats()["return_status"] == py.stats()["return_status"], max_iter
+        _assert_same(out_c, out_py)
