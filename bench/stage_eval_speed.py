@@ -50,7 +50,8 @@ from starship_mj.scenario import default_scenario  # noqa: E402
 
 NODES = 100
 IEEE = ("-shared", "-fPIC", "-std=c99", "-ffp-contract=off", "-fno-fast-math")
-FLAG_SETS = {"-O0": ("-O0", *IEEE), "-O1": ("-O1", *IEEE), "-O2 (default)": cbuild.CFLAGS}
+FLAG_SETS = {"-O0": ("-O0", *IEEE), "-O1 (STAGE_CFLAGS)": compiled.STAGE_CFLAGS}
+FLAG_SETS["-O2 (cbuild.CFLAGS)"] = cbuild.CFLAGS
 FLAG_SETS["-O3"] = ("-O3", *IEEE)
 
 
@@ -193,7 +194,7 @@ def compiles(blocks: StageBlocks, points: list, repeats: int) -> None:
         f"{sorted(set(blocks.sizes))} and the final state) in a fresh cache; then the C "
         "evaluator on each (interleaved rounds)"
     )
-    print(f"   {'flags':<16} {'compile CPU s':>13} {'wall s':>8} {'C evaluator derivs us':>22}")
+    print(f"   {'flags':<20} {'compile CPU s':>13} {'wall s':>8} {'C evaluator derivs us':>22}")
     saved = os.environ.get(compiled.CACHE_ENV)
     costs, direct = {}, {}
     try:
@@ -216,7 +217,7 @@ def compiles(blocks: StageBlocks, points: list, repeats: int) -> None:
         for name, d in direct.items():
             times[name].append(_median_us(d.derivatives, repeats // 5))
     for name, (cpu, wall) in costs.items():
-        print(f"   {name:<16} {cpu:>13.2f} {wall:>8.2f} {statistics.median(times[name]):>22.1f}")
+        print(f"   {name:<20} {cpu:>13.2f} {wall:>8.2f} {statistics.median(times[name]):>22.1f}")
 
 
 _CLI = (

@@ -20,6 +20,12 @@ from starship_mj.cbuild import CFLAGS, build, cache_folder, casadi_external
 
 # Folder of the compiled libraries (default ~/.cache/starship-mj/nlp).
 CACHE_ENV = "STARSHIP_MJ_NLP_CACHE"
+# The stage functions' flags: cbuild's at -O1. Measured on the seed's 4-point segment (one run,
+# interleaved, docs/optimize.md "The stage evaluations in C"): compile 0.84 s CPU against 1.25 s
+# at -O2, derivatives 0.66 against 0.63 us per stage; each new physics or constraint set
+# compiles once, so the compile weighs more than 5 % of a ~0.6 ms evaluation per solve. The
+# same IEEE operations at any -O (no fast-math, no contraction).
+STAGE_CFLAGS = tuple("-O1" if flag == "-O2" else flag for flag in CFLAGS)
 
 
 def cache_dir() -> Path:
@@ -36,7 +42,7 @@ def compiled(function: Any) -> Any:
     return casadi_external(function, cache_dir())
 
 
-def compiled_library(functions: list[Any], cflags: Sequence[str] = CFLAGS) -> Path:
+def compiled_library(functions: list[Any], cflags: Sequence[str] = STAGE_CFLAGS) -> Path:
     """The shared library of ``functions``' C code in one file (one compiler run), compiled on
     first use (with ``cflags``) and cached by that text; named after the first function."""
     import casadi as ca

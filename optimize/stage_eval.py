@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from optimize.compiled import cache_dir, compiled_library
+from optimize.compiled import STAGE_CFLAGS, cache_dir, compiled_library
 from optimize.transcription import PARAM_NAMES
-from starship_mj.cbuild import CFLAGS, build
+from starship_mj.cbuild import build
 
 SOURCE = Path(__file__).with_name("stage_eval.c")
 HEADER = Path(__file__).with_name("stage_eval.h")
@@ -111,7 +111,7 @@ class _Libraries:
     def __init__(self, blocks: Any, cflags: Sequence[str]) -> None:
         functions = [grp.functions for grp in blocks.groups] + [blocks.end_functions]
         made = [grp.library for grp in blocks.groups] + [blocks.end_library]
-        if tuple(cflags) != tuple(CFLAGS) or None in made:  # the same text: the same library
+        if tuple(cflags) != STAGE_CFLAGS or None in made:  # the same text: the same library
             made = [compiled_library(list(f), cflags) for f in functions]
         self.libs = [ctypes.CDLL(str(path)) for path in made]
         entry = [
@@ -163,7 +163,7 @@ class CEvaluator:
     """
 
     def __init__(
-        self, blocks: Any, par: np.ndarray | None = None, cflags: Sequence[str] = CFLAGS
+        self, blocks: Any, par: np.ndarray | None = None, cflags: Sequence[str] = STAGE_CFLAGS
     ) -> None:
         self.blocks = blocks
         #: An exception an evaluation met (never: the C reports failures by its return value);
