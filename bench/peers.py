@@ -7,7 +7,8 @@ Rows (100 collocation points unless ``--nodes``):
   mesh refinement included: what ``starship-mj solve`` runs); ``ours ipopt+C`` (and with
   ``--fatrop-compiled`` ``ours fatrop+C``): the same with every function the solver evaluates
   compiled to C (:func:`optimize.compiled.compiled_nlpsol`; its build time includes the compile
-  when the library is not cached yet: FATROP's takes minutes);
+  when the library is not cached yet: FATROP's takes minutes); ``ours riccati+C``: its C
+  iteration evaluating the compiled stage functions from C (``riccati_nlp.IPM_EVALUATOR``);
 * ``plain SX+IPOPT``: the textbook transcription written here from the CasADi examples: Radau
   collocation, ``d`` points per interval with the control at each point (as ours), one SX graph,
   ``expand``-style AD by ``nlpsol``, IPOPT/MUMPS defaults, the same scaling and Hermite guess, no
@@ -44,7 +45,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 import optimize  # noqa: E402
-from optimize import stages, transcription  # noqa: E402
+from optimize import riccati_nlp, stages, transcription  # noqa: E402
 from optimize.solve import boundary_and_scaling, initial_guess, time_guess_s  # noqa: E402
 from optimize.transcription import DEFAULT_DEGREE, lgr_points, make_mesh  # noqa: E402
 from starship_mj.physics import R_UP, casadi_ops  # noqa: E402
@@ -63,10 +64,13 @@ def ours(scenario: Scenario, n: int, solver: str, compiled: bool = False) -> tup
     def solve() -> optimize.Solution:
         transcription.COMPILED = compiled and solver == "ipopt"
         stages.STAGE_COMPILED = compiled and solver == "fatrop"
+        evaluator = riccati_nlp.IPM_EVALUATOR
+        riccati_nlp.IPM_EVALUATOR = "c" if compiled and solver == "riccati" else evaluator
         try:
             return optimize.solve(scenario, nodes=n, solver=solver)
         finally:
             transcription.COMPILED = stages.STAGE_COMPILED = False
+            riccati_nlp.IPM_EVALUATOR = evaluator
 
     t0 = time.perf_counter()
     solve()
@@ -243,6 +247,7 @@ def main() -> int:
         "ours ipopt+C": lambda: ours(scenario, n, "ipopt", compiled=True),
         "ours fatrop": lambda: ours(scenario, n, "fatrop"),
         "ours riccati": lambda: ours(scenario, n, "riccati"),
+        "ours riccati+C": lambda: ours(scenario, n, "riccati", compiled=True),
         **(
             {"ours fatrop+C": lambda: ours(scenario, n, "fatrop", compiled=True)}
             if args.fatrop_compiled
