@@ -270,8 +270,10 @@ class RiccatiSolver:
         prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx), self.blocks.structures)
         duals = None if lam_x0 is None else (as_vec(lam_g0), as_vec(lam_x0))
         point, fixed_multipliers, f, stats = self._solve(prob, self.options, as_vec(x0), duals)
-        plain = dataclasses.replace(self.options, mu_strategy="monotone", least_squares_y=False)
-        if stats["return_status"] in RETRIED and (duals is not None or self.options != plain):
+        plain = self.options
+        if stats["return_status"] in RETRIED:  # built only then (~0.25 ms per call)
+            plain = dataclasses.replace(plain, mu_strategy="monotone", least_squares_y=False)
+        if plain is not self.options and (duals is not None or self.options != plain):
             # No restoration phase: the monotone update from the primal start instead.
             first = stats
             point, fixed_multipliers, f, stats = self._solve(prob, plain, as_vec(x0), None)

@@ -71,7 +71,7 @@ def test_ipopt_takes_over_when_the_riccati_ipm_fails(monkeypatch) -> None:
 def test_adaptive_barrier_reaches_the_same_optimum(monkeypatch, name: str) -> None:
     """IPOPT's adaptive barrier (quality-function oracle, obj-constr-filter globalisation) on
     the five cases' meshes: IPOPT's optimum, in no more iterations than the monotone update
-    (measured 15 / 15 / 17 / 13 / 18 against 27 / 49 / 25 / 15 / 21)."""
+    (measured 15 / 15 / 17 / 13 / 18 against 22 / 49 / 39 / 15 / 22)."""
     scenario = CASES[name]
     monkeypatch.setattr(riccati_nlp, "MU_STRATEGY", "monotone")
     riccati_nlp.clear_cache()
