@@ -517,9 +517,9 @@ class _Run:
         solve with that perturbation, the one found for the same matrix before);
         :attr:`delta_now` is the perturbation used."""
         t0 = time.process_time()
-        if fixed_delta is not None:
+        if fixed_delta is not None:  # the last solve's matrix: its factors again
             try:
-                return solve_kkt(self.prob.shape, blocks, fixed_delta)
+                return solve_kkt(self.prob.shape, blocks, fixed_delta, again=True)
             finally:
                 self.kkt_s += time.process_time() - t0
         delta = 0.0

@@ -33,6 +33,9 @@ int ric_ws_solve(ric_ws *ws, const double *H, const double *g, const double *AB,
                  const double *CD, const double *e, const double *GI, const double *sig,
                  const double *diag, double delta, double rtol, double atol, double *z, double *pi,
                  double *mu);
+int ric_ws_resolve(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                   const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
+                   double delta, double *z, double *pi, double *mu);
 void ric_ws_free(ric_ws *ws);
 #define RIC_OUT_OF_MEMORY (-1)
 
@@ -306,8 +309,12 @@ static int kkt(Run *r, int fixed) {
     int rc = 0;
     for (;;) {
         r->n_kkt++;
-        int st = ric_ws_solve(r->ws, r->H, r->rhs, r->AB, r->b, r->CD, r->e, r->GI, r->sig_s,
-                              r->sig_w, delta, c->rank_rtol, c->rank_atol, r->z, r->pi, r->mu_rows);
+        int st = fixed /* the last solve's matrix (the affine step's): its factors again */
+                     ? ric_ws_resolve(r->ws, r->H, r->rhs, r->AB, r->b, r->CD, r->e, r->GI,
+                                      r->sig_s, r->sig_w, delta, r->z, r->pi, r->mu_rows)
+                     : ric_ws_solve(r->ws, r->H, r->rhs, r->AB, r->b, r->CD, r->e, r->GI,
+                                    r->sig_s, r->sig_w, delta, c->rank_rtol, c->rank_atol, r->z,
+                                    r->pi, r->mu_rows);
         if (st == 0) break;
         if (st == RIC_OUT_OF_MEMORY) {
             rc = IPM_OUT_OF_MEMORY;

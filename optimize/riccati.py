@@ -118,6 +118,8 @@ def _library() -> Any:
     lib.ric_ws_free.argtypes = [vp]
     lib.ric_ws_solve.restype = ctypes.c_int
     lib.ric_ws_solve.argtypes = [vp, *[vp] * 9, *[ctypes.c_double] * 3, vp, vp, vp]
+    lib.ric_ws_resolve.restype = ctypes.c_int
+    lib.ric_ws_resolve.argtypes = [vp, *[vp] * 9, ctypes.c_double, vp, vp, vp]
     return lib
 
 
@@ -162,6 +164,7 @@ def solve_kkt(
     shape: StageShape,
     blocks: dict[str, np.ndarray],
     delta: float = 0.0,
+    again: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Solve the stage QP; returns ``(z, pi, mu)``: the stage blocks, the dynamics multipliers
     (``sum nx[1:]``) and the equality rows' (``sum ne``), signs as in ``riccati_kkt.c``.
@@ -169,7 +172,9 @@ def solve_kkt(
     ``blocks``: flat float64 arrays ``H, g, AB, b, CD, e, GI, sig, diag`` of the lengths
     :meth:`StageShape.sizes` gives (``diag`` as ``g``); ``delta`` is added to every Hessian
     diagonal. Raises :class:`NotPositiveDefinite` on a wrong inertia, :class:`NonFiniteKKT`
-    when the blocks or the step hold a NaN or an infinity.
+    when the blocks or the step hold a NaN or an infinity. ``again``: the matrix (``H, AB, CD,
+    GI, sig, diag``, ``delta``) is the one this thread's last successful solve of ``shape``
+    factored, only ``g, b, e`` are new: its factors are reused (``ric_ws_resolve``).
     """
     sizes = shape.sizes()
     arrays = {}
@@ -182,7 +187,7 @@ def solve_kkt(
     z = np.empty(sizes["g"])
     pi = np.empty(sizes["b"])
     mu = np.empty(sizes["e"])
-    return _call(shape, arrays, delta, z, pi, mu)
+    return _call(shape, arrays, delta, z, pi, mu, again)
 
 
 def _call(
@@ -192,18 +197,15 @@ def _call(
     z: np.ndarray,
     pi: np.ndarray,
     mu: np.ndarray,
+    again: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ws = _workspace(shape)
-    status = ws.lib.ric_ws_solve(
-        ws.address,
-        *[arrays[n].ctypes.data for n in ("H", "g", "AB", "b", "CD", "e", "GI", "sig", "diag")],
-        delta,
-        RANK_RTOL,
-        RANK_ATOL,
-        z.ctypes.data,
-        pi.ctypes.data,
-        mu.ctypes.data,
-    )
+    data = [arrays[n].ctypes.data for n in ("H", "g", "AB", "b", "CD", "e", "GI", "sig", "diag")]
+    out = (z.ctypes.data, pi.ctypes.data, mu.ctypes.data)
+    if again:
+        status = ws.lib.ric_ws_resolve(ws.address, *data, delta, *out)
+    else:
+        status = ws.lib.ric_ws_solve(ws.address, *data, delta, RANK_RTOL, RANK_ATOL, *out)
     if status == _OUT_OF_MEMORY:
         raise MemoryError("the Riccati solve could not allocate its workspace")
     if status == _NON_FINITE:

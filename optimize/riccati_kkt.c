@@ -890,6 +890,23 @@ int ric_ws_solve(ric_ws *ws, const double *H, const double *g, const double *AB,
 
 /* One solve (workspace made and freed inside). Shapes: nx, nu, ne, ni have N + 1 entries.
  * Returns as ric_ws_solve. */
+/* The same matrix as the workspace's last successful ric_ws_solve (H, AB, CD, GI, sig, diag and
+ * delta unchanged), a new right-hand side (g, b, e): its factors are reused (the backward pass on
+ * the vectors only, the forward pass, the refinement). Returns 0, -1 without a workspace, or
+ * RIC_NONFINITE. */
+int ric_ws_resolve(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                   const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
+                   double delta, double *z, double *pi, double *mu) {
+    if (!ws) return -1;
+    ric_backward_rhs(ws, H, g, AB, b, e, GI, sig, diag, delta);
+    ric_forward(ws, H, g, AB, b, GI, sig, diag, delta, z, pi, mu);
+    int N = ws->N;
+    if (!ric_all_finite(ws->og[N + 1], z) || !ric_all_finite(ws->ob[N + 1], pi) || !ric_all_finite(ws->oe[N + 1], mu))
+        return RIC_NONFINITE;
+    ric_refine(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu);
+    return 0;
+}
+
 int ric_solve(int N, const int *nx, const int *nu, const int *ne, const int *ni, const double *H,
               const double *g, const double *AB, const double *b, const double *CD, const double *e,
               const double *GI, const double *sig, const double *diag, double delta, double rtol,

@@ -113,6 +113,22 @@ def test_riccati_matches_a_dense_kkt_solve(seed: int) -> None:
     assert np.max(np.abs(np.concatenate([pi, mu]) - y_ref)) <= DENSE_TOL * scale
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_a_second_right_hand_side_reuses_the_factors(seed: int) -> None:
+    """``again=True`` (ric_ws_resolve: the last solve's factors, new g, b, e) solves the same
+    matrix with the new right-hand side: the dense solution of that system."""
+    rng = np.random.default_rng(100 + seed)
+    shape, blocks = _random_problem(rng, n_stages=int(rng.integers(2, 9)))
+    delta = 0.0 if seed % 2 == 0 else 0.3
+    solve_kkt(shape, blocks, delta)
+    other = {**blocks, **{n: rng.standard_normal(blocks[n].size) for n in ("g", "b", "e")}}
+    z, pi, mu = solve_kkt(shape, other, delta, again=True)
+    z_ref, y_ref = _dense_solve(shape, other, delta)
+    scale = max(1.0, float(np.max(np.abs(z_ref))), float(np.max(np.abs(y_ref))))
+    assert np.max(np.abs(z - z_ref)) <= DENSE_TOL * scale
+    assert np.max(np.abs(np.concatenate([pi, mu]) - y_ref)) <= DENSE_TOL * scale
+
+
 def test_riccati_gives_the_lqr_of_the_discrete_are() -> None:
     """With the DARE's P as terminal cost the finite-horizon optimum is u_k = -K x_k exactly, and
     the costate is pi_k = -P x_{k+1}."""
@@ -294,12 +310,12 @@ def test_the_interior_point_ends_with_a_status_when_its_kkt_blocks_turn_nan(monk
     solve = ipm.solve_kkt
     calls = [0]
 
-    def poisoned(shape: StageShape, blocks: dict, delta: float = 0.0) -> tuple:
+    def poisoned(shape: StageShape, blocks: dict, delta: float = 0.0, again: bool = False) -> tuple:
         calls[0] += 1
         if calls[0] >= 3:
             blocks = dict(blocks, H=blocks["H"].copy())
             blocks["H"][7] = np.nan
-        return solve(shape, blocks, delta)
+        return solve(shape, blocks, delta, again)
 
     monkeypatch.setattr(ipm, "solve_kkt", poisoned)
     monkeypatch.setattr(riccati_nlp, "IPM_LOOP", "python")  # solve_kkt is the Python loop's
