@@ -107,23 +107,29 @@ def _c_bytes(functions: list[Any]) -> int:
     return len(str(generator.dump()))
 
 
+def _merged(fun: Any) -> Any:
+    """``fun`` with common subexpressions merged (``cse``: tried, not used)."""
+    inputs = fun.sx_in()
+    return ca.Function(fun.name(), inputs, fun.call(inputs), {"cse": True})
+
+
 def graphs(blocks: StageBlocks) -> None:
     grp = blocks.groups[0]
     previous = _previous_graph(blocks.stage_funs[blocks.sizes[0]], blocks.n_x)
-    values, derivs = grp.functions
+    t0 = time.process_time()
+    merged = _merged(grp.functions[1])
+    merge_ms = 1e3 * (time.process_time() - t0)
+    rows = {
+        "previous (dense)": previous,
+        "today (nonzeros, with J lam)": grp.functions[1],
+        "today, subexpressions merged (cse; not used)": merged,
+        "values (line searches)": grp.functions[0],
+    }
     print(f"\n1. the derivative function of a {blocks.sizes[0]}-point segment (nz {grp.nz})")
-    print(f"   {'graph':<44} {'operations':>10} {'C bytes':>9}")
-    print(
-        f"   {'previous (dense, no cse)':<44} {previous.n_instructions():>10} "
-        f"{_c_bytes([previous]):>9}"
-    )
-    print(
-        f"   {'today (nonzeros, cse, with J lam)':<44} {derivs.n_instructions():>10} "
-        f"{_c_bytes([derivs]):>9}"
-    )
-    print(
-        f"   {'values (line searches)':<44} {values.n_instructions():>10} {_c_bytes([values]):>9}"
-    )
+    print(f"   {'graph':<46} {'operations':>10} {'C bytes':>9}")
+    for name, fun in rows.items():
+        print(f"   {name:<46} {fun.n_instructions():>10} {_c_bytes([fun]):>9}")
+    print(f"   merging it (cse) takes {merge_ms:.1f} ms CPU, paid per structure's build")
 
 
 class _Direct:

@@ -20,10 +20,6 @@ from optimize.riccati import StageShape
 from optimize.stage_eval import CEvaluator, Evaluation
 from optimize.transcription import PARAM_NAMES
 
-# Merge common subexpressions of the stage graphs: fewer operations to evaluate and to compile,
-# the same operations on the same operands (so the same values).
-CSE = {"cse": True}
-
 
 class _Group:
     """The stages of one segment size: their mapped functions evaluated into fixed buffers
@@ -114,7 +110,9 @@ def _stage_derivatives(fun: Any, d: int, n_x: int) -> tuple[Any, Any]:
     """One stage's ``(z, x_next, fixed, seg_len, seg_start) -> (gap, path, cost)`` and, with the
     rows' multipliers ``lam`` too, ``-> (gap, path, cost, grad cost, -d gap/dz, d path/dz,
     Hessian of the Lagrangian, J' lam on z)``; the matrices sparse (their structural nonzeros
-    only), both graphs with common subexpressions merged (:data:`CSE`)."""
+    only). Not merged (``cse``): that costs ~20 ms per structure's build, and gcc compiles
+    the unmerged code as fast and as fast-running (docs/optimize.md, "The stage evaluations in
+    C")."""
     nz = n_x + int(fun.size1_in(1))
     z = ca.SX.sym("z", nz)
     xn = ca.SX.sym("xn", n_x)
@@ -125,10 +123,10 @@ def _stage_derivatives(fun: Any, d: int, n_x: int) -> tuple[Any, Any]:
     rows = ca.dot(lam, ca.vertcat(gap, path))
     hess = ca.hessian(cost + rows, z)[0]
     inputs = [z, xn, fixed, seg_len, seg_start]
-    values = ca.Function(f"stage_values{d}", inputs, [gap, path, cost], CSE)
+    values = ca.Function(f"stage_values{d}", inputs, [gap, path, cost])
     outputs = [gap, path, cost, ca.gradient(cost, z), -ca.jacobian(gap, z)]
     outputs += [ca.jacobian(path, z), hess, ca.gradient(rows, z)]
-    derivs = ca.Function(f"stage_derivs{d}", [*inputs, lam], outputs, CSE)
+    derivs = ca.Function(f"stage_derivs{d}", [*inputs, lam], outputs)
     return values, derivs
 
 
@@ -227,9 +225,9 @@ class StageBlocks:
         lam = ca.SX.sym("lam", path.shape[0])
         rows = ca.dot(lam, path)
         hess = ca.hessian(rows, x)[0]
-        values = ca.Function("end_values", [x, fixed], [path], CSE)
+        values = ca.Function("end_values", [x, fixed], [path])
         outputs = [path, ca.jacobian(path, x), hess, ca.gradient(rows, x)]
-        derivs = ca.Function("end_derivs", [x, fixed, lam], outputs, CSE)
+        derivs = ca.Function("end_derivs", [x, fixed, lam], outputs)
         self.end_functions = (values, derivs)  # the C evaluator's
         self._end_nonzero = {
             "J": _nonzero_index(derivs.sparsity_out(1)),
