@@ -9,7 +9,9 @@ revision whose ``optimize/riccati_kkt.c`` is built beside today's (the same comp
 through ``starship_mj/cbuild.py``) and timed round robin with it in the same run: median CPU µs
 per solve and per stage, C calls through ctypes with the arrays ready. Then the whole riccati
 solve at each ``--solve-nodes`` (one mesh, the NLP built) with each kernel, round robin: median
-CPU ms and iterations.
+CPU ms and iterations. Both use the Python loop (``riccati_nlp.IPM_LOOP = "python"``: the C loop holds
+the kernel in its own library, and needs the workspace API the baseline lacks); the C loop's
+solve with this tree's kernel follows.
 
     python bench/kkt_speed.py [--nodes 100 1000 1600] [--repeats 21] [--baseline 7f3768a]
         [--solve-nodes 100] [--solve-repeats 7]
@@ -35,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import optimize  # noqa: E402
-from optimize import ipm, riccati  # noqa: E402
+from optimize import ipm, riccati, riccati_nlp  # noqa: E402
 from optimize.compiled import cache_dir  # noqa: E402
 from starship_mj.cbuild import build  # noqa: E402
 from starship_mj.scenario import default_scenario  # noqa: E402
@@ -59,6 +61,12 @@ def baseline_library(revision: str) -> Any:
     lib.ric_solve.restype = ctypes.c_int
     lib.ric_solve.argtypes = [ctypes.c_int, *[vp] * 13, *[ctypes.c_double] * 3, vp, vp, vp]
     return lib
+
+
+def use_loop(loop: str) -> None:
+    """Solve with the Python or the C interior-point loop from now on."""
+    riccati_nlp.IPM_LOOP = loop
+    riccati_nlp.clear_cache()
 
 
 def recorded_calls(nodes: int) -> list[tuple[riccati.StageShape, dict, float, bool]]:
@@ -134,8 +142,21 @@ def time_kernels(old: Any, call: tuple, repeats: int) -> dict[str, float]:
     return result
 
 
+def timed_solves(nodes: int, repeats: int) -> tuple[float, int]:
+    """Median CPU ms and iterations of the seed's one-mesh riccati solve (after one untimed)."""
+    cpus, sol = [], None
+    for i in range(repeats + 1):
+        c0 = time.process_time()
+        sol = optimize.solve(default_scenario(), nodes=nodes, solver="riccati", refine=False)
+        if i > 0:
+            cpus.append(time.process_time() - c0)
+    assert sol is not None
+    return statistics.median(cpus) * 1e3, sol.iterations
+
+
 def whole_solve(old: Any, nodes: int, repeats: int) -> dict[str, tuple[float, int]]:
-    """Median CPU ms and iterations of the seed's one-mesh riccati solve with each kernel."""
+    """Median CPU ms and iterations of the seed's one-mesh riccati solve with each kernel
+    (the Python loop, round robin)."""
     call_new = riccati._call
 
     def call_old(shape, arrays, delta, z, pi, mu):  # riccati._call with the baseline's ric_solve
@@ -176,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     if min(args.nodes + args.solve_nodes) < 1 or args.repeats < 1 or args.solve_repeats < 1:
         sys.exit("kkt_speed: --nodes, --repeats and --solve-repeats must be positive")
     old = baseline_library(args.baseline)
+    loop = riccati_nlp.IPM_LOOP
+    use_loop("python")
     print(
         f"# KKT solve, baseline {args.baseline} vs this tree, CPU medians of {args.repeats} x "
         f"{CALLS_PER_SAMPLE} calls, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}"
@@ -206,6 +229,11 @@ def main(argv: list[str] | None = None) -> int:
             f"baseline {whole['old'][0]:.1f} ms / {whole['old'][1]} iterations, "
             f"this tree {whole['new'][0]:.1f} ms / {whole['new'][1]} iterations"
         )
+    use_loop("c")
+    for nodes in args.solve_nodes:
+        cpu, iterations = timed_solves(nodes, args.solve_repeats)
+        print(f"  the C loop, this tree, {nodes} nodes: {cpu:.1f} ms / {iterations} iterations")
+    use_loop(loop)
     return 0
 
 

@@ -512,21 +512,16 @@ static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *
     for (int r = 0; r < nu && w; r++) {
         ru[r] += ric_dot(nxn, M + (size_t)(nx + r) * nxn, w);
     }
-    for (int i = 0; i < rank; i++) {
-        double sum = -ru[st->cperm[i]];
-        for (int l = 0; l < i; l++) sum -= W[(size_t)l * ld + i] * t[l];
-        t[i] = sum / W[(size_t)i * ld + i];
+    /* Row-oriented substitutions (W's rows are contiguous): U11' eta = -r_uB, then
+     * eta - L21' nu_back, then L11'^-1. */
+    for (int i = 0; i < rank; i++) t[i] = -ru[st->cperm[i]];
+    for (int l = 0; l < rank; l++) {
+        const double *wl = W + (size_t)l * ld;
+        t[l] /= wl[l];
+        ric_axpy(rank - l - 1, -t[l], wl + l + 1, t + l + 1);
     }
-    for (int i = 0; i < rank; i++) {
-        double sum = 0.0;
-        for (int l = rank; l < m; l++) sum += W[(size_t)l * ld + i] * nu_back[l - rank];
-        t[i] -= sum;
-    }
-    for (int i = rank - 1; i >= 0; i--) {
-        double sum = t[i];
-        for (int l = i + 1; l < rank; l++) sum -= W[(size_t)l * ld + i] * t[l];
-        t[i] = sum;
-    }
+    for (int l = rank; l < m; l++) ric_axpy(rank, -nu_back[l - rank], W + (size_t)l * ld, t);
+    for (int l = rank - 1; l > 0; l--) ric_axpy(l, -t[l], W + (size_t)l * ld, t);
     for (int i = rank; i < m; i++) t[i] = nu_back[i - rank];
     for (int i = 0; i < m; i++) y[st->perm[i]] = t[i];
 }
@@ -834,7 +829,10 @@ static double ric_largest(size_t n, const double *v, double start) {
  * correction with the same matrices and keep it if the ratio falls (at most RIC_REFINE_STEPS).
  * The rows of the last stages are ill-conditioned in u on fine meshes (the fixed touchdown state
  * through one short segment: condition ~1e9 at 250 stages), which leaves residuals of 1e-3 and
- * more without it. Returns the steps taken. */
+ * more without it. Returns the steps taken. IPOPT's constants (residual_ratio_max 1e-10,
+ * max_refinement_steps 10). A step costs ~40 % of a solve here; on the seed's one-mesh solves
+ * a ratio of 1e-8 gave the same iterations (1000 nodes 33, 1600 nodes 33; 39 and 49 without
+ * refinement) for ~15 % less KKT time, but it only promises 1e-8. */
 #define RIC_REFINE_STEPS 10
 #define RIC_REFINE_RATIO 1e-10
 #define RIC_MAX_COND 1e6
