@@ -67,6 +67,7 @@ typedef struct {
                                  Hr[x, u_N] (row-major nx x nu_N) */
     int *hcol, *hrow, nnz;    /* the stage Hessian's nonzeros by column: rows hrow[hcol[j] ..
                                  hcol[j + 1]) of column j (nnz -1: none found yet) */
+    double *hoff;             /* (nz x nz) 1 where that list has no entry, else 0 */
 } RicStage;
 
 /* Scratch shared by the stages (sized for the largest), and the stage shapes. */
@@ -170,8 +171,9 @@ static int ric_stage_init(RicStage *s, int nx, int nu, int nxn, int cap) {
     s->S = s->MT + (size_t)nxn * nt;
     s->Hxu = s->S + u * u;
     s->hcol = malloc(sizeof(int) * ((x + u) * (x + u) + x + u + 1));
+    s->hoff = malloc(sizeof(double) * ((x + u) * (x + u) + 1));
     s->nnz = -1;
-    if (!s->hcol) return 0;
+    if (!s->hcol || !s->hoff) return 0;
     s->hrow = s->hcol + x + u + 1;
     return ric_stage_reserve(s, cap > 0 ? cap : 1);
 }
@@ -180,7 +182,8 @@ void ric_ws_free(ric_ws *ws) {
     if (!ws) return;
     if (ws->st)
         for (int k = 0; k <= ws->N + 1; k++)
-            free(ws->st[k].W), free(ws->st[k].perm), free(ws->st[k].K), free(ws->st[k].hcol);
+            free(ws->st[k].W), free(ws->st[k].perm), free(ws->st[k].K), free(ws->st[k].hcol),
+                free(ws->st[k].hoff);
     free(ws->st), free(ws->nx), free(ws->oH), free(ws->scratch), free(ws->res), free(ws->tpos);
     free(ws->ybuf);
     free(ws);
@@ -329,24 +332,29 @@ static void ric_reduced_map(const RicStage *st, ric_ws *ws, int nt) {
     for (int j = 0; j < nv; j++) tp[nx + rank + j] = nx + j;
 }
 
-/* The nonzeros of the stage Hessian H (nz x nz): those of the last call when H has as many
- * nonzeros as it has on that list (then none is off it), else found again. A comparison per
- * entry that vectorises, where finding them is a branch per entry. */
+/* The nonzeros of the stage Hessian H (nz x nz): those of the last call when every entry off
+ * that list is zero (sum |H| over them, 0 unless one is nonzero or NaN: a product per entry
+ * that vectorises, where finding them is a branch per entry), else found again. */
 static void ric_pattern(RicStage *s, const double *H) {
     int nz = s->nx + s->nu, n = nz * nz;
     if (s->nnz >= 0) {
-        long all = 0, listed = 0;
-        for (int i = 0; i < n; i++) all += H[i] != 0.0;
-        for (int j = 0; j < nz; j++)
-            for (int e = s->hcol[j]; e < s->hcol[j + 1]; e++) listed += H[(size_t)j * nz + s->hrow[e]] != 0.0;
-        if (all == listed) return;
+        double off[4] = {0.0, 0.0, 0.0, 0.0};
+        const double *m = s->hoff;
+        int i = 0;
+        for (; i + 4 <= n; i += 4)
+            for (int j = 0; j < 4; j++) off[j] += fabs(H[i + j]) * m[i + j];
+        for (; i < n; i++) off[0] += fabs(H[i]) * m[i];
+        if ((off[0] + off[1]) + (off[2] + off[3]) == 0.0) return;
     }
     int count = 0;
     for (int j = 0; j < nz; j++) {
         s->hcol[j] = count;
         const double *hj = H + (size_t)j * nz;
-        for (int i = 0; i < nz; i++)
+        double *mj = s->hoff + (size_t)j * nz;
+        for (int i = 0; i < nz; i++) {
+            mj[i] = hj[i] != 0.0 ? 0.0 : 1.0;
             if (hj[i] != 0.0) s->hrow[count++] = i;
+        }
     }
     s->hcol[nz] = count;
     s->nnz = count;
