@@ -79,14 +79,23 @@ def _assert_same(out_c: dict, out_py: dict) -> None:
         assert float(np.max(np.abs(a - b))) <= SAME_LOOP_REL_TOL * scale, name
 
 
+@pytest.fixture(scope="module")
+def same_mesh_calls() -> dict[str, list[tuple]]:
+    """Each case's recorded Python-loop solves on the same mesh, made on first use."""
+    return {}
+
+
 @pytest.mark.parametrize("evaluator", ["python", "c"])
 @pytest.mark.parametrize("name", list(CASES), ids=str)
 def test_c_loop_equals_the_python_loop_on_the_same_mesh(
-    name: str, evaluator: str, monkeypatch: pytest.MonkeyPatch
+    name: str, evaluator: str, same_mesh_calls: dict[str, list[tuple]]
 ) -> None:
     """With either evaluator: the Python callbacks into StageBlocks, or the compiled stage
     functions called from C (optimize/stage_eval.c, bit-identical to CasADi's VM here)."""
-    for solver, kw, out, stats in _record(monkeypatch, CASES[name], NODES):
+    if name not in same_mesh_calls:
+        with pytest.MonkeyPatch.context() as mp:
+            same_mesh_calls[name] = _record(mp, CASES[name], NODES)
+    for solver, kw, out, stats in same_mesh_calls[name]:
         c = _in_c(solver, evaluator=evaluator)
         out_c = c(**kw)
         stats_c = c.stats()
@@ -335,6 +344,23 @@ def test_the_c_loop_runs_the_adaptive_barrier_in_python(quick_call: tuple) -> No
         ipm.IPMOptions(loop="fortran")
     with pytest.raises(ValueError, match="evaluator must be"):
         ipm.IPMOptions(evaluator="numba")
+
+
+def test_without_a_c_compiler_ipopt_solves_in_riccatis_place(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Any
+) -> None:
+    """Our interior point exists only in C: with no compiler on PATH, solve(solver="riccati")
+    is IPOPT's solve, and says so, as after a failed riccati run."""
+    monkeypatch.setenv("PATH", str(tmp_path))  # an empty folder: no cc, no gcc
+    monkeypatch.setenv("CC", "cc")
+    sol = optimize.solve(SEED, nodes=QUICK_NODES, solver="riccati")
+    monkeypatch.undo()
+    ref = optimize.solve(SEED, nodes=QUICK_NODES)
+    assert sol.solver == "ipopt" and sol.success
+    assert sol.solver_settings["fallback_from"] == (
+        "riccati: compiled C code needs a C compiler (cc or gcc) on PATH"
+    )
+    assert sol.t_final_s == ref.t_final_s and sol.cost == ref.cost
 
 
 def test_the_library_is_one_source_of_the_interface_kkt_and_loop() -> None:
