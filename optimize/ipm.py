@@ -45,9 +45,10 @@ S_THETA, S_PHI, ETA_PHI, GAMMA_ALPHA = 1.1, 2.3, 1e-8, 0.05
 # obj-constr-filter globalisation): an iterate is progress when it is acceptable, with the margin
 # FILTER_MARGIN_FACT * min(FILTER_MAX_MARGIN, E_0), to the (f, theta) filter of the earlier
 # accepted ones, else a monotone phase starts at ADAPTIVE_MONOTONE_INIT times the average
-# complementarity (adaptive_mu_monotone_init_factor); mu lies in [tol / (KAPPA_EPS + 1),
-# MU_MAX_FACT times the start's average complementarity] (mu_min's default, mu_max_fact).
-ADAPTIVE_MONOTONE_INIT, MU_MAX_FACT = 0.8, 1e3
+# complementarity (adaptive_mu_monotone_init_factor); mu lies in [min(MU_MIN_ADAPTIVE,
+# tol / (KAPPA_EPS + 1)), MU_MAX_FACT times the start's average complementarity] (IPOPT's mu_min
+# default, mu_max_fact).
+ADAPTIVE_MONOTONE_INIT, MU_MAX_FACT, MU_MIN_ADAPTIVE = 0.8, 1e3, 1e-11
 # The monotone update's floor: tol * MU_MIN_FACTOR.
 MU_MIN_FACTOR = 0.1
 FILTER_MARGIN_FACT, FILTER_MAX_MARGIN = 1e-5, 1.0
@@ -97,6 +98,16 @@ C_CONSTANTS = {
     "backtrack": BACKTRACK,
     "soc_max": SOC_MAX,
     "y_init_max": Y_INIT_MAX,
+    "adaptive_monotone_init": ADAPTIVE_MONOTONE_INIT,
+    "mu_max_fact": MU_MAX_FACT,
+    "mu_min_adaptive": MU_MIN_ADAPTIVE,
+    "filter_margin_fact": FILTER_MARGIN_FACT,
+    "filter_max_margin": FILTER_MAX_MARGIN,
+    "sigma_max": SIGMA_MAX,
+    "sigma_min": SIGMA_MIN,
+    "sigma_tol": SIGMA_TOL,
+    "golden": GOLDEN,
+    "sigma_steps": SIGMA_STEPS,
 }
 
 
@@ -121,8 +132,8 @@ class IPMOptions:
     # a start with bound multipliers (``duals``) always takes the estimate.
     least_squares_y: bool = False
     # Where the iteration runs: "python" (_Run, the reference) or "c" (optimize/ipm_loop.c, one
-    # call per solve, the same algorithm; docs/optimize.md, "The iteration in C"). The adaptive
-    # barrier exists in Python only: with it, "c" runs the Python loop (stats' "loop" says so).
+    # call per solve, the same algorithm, both barrier updates; docs/optimize.md, "The iteration
+    # in C"; stats' "loop" says where it ran).
     loop: str = "python"
     # What the C loop evaluates the NLP with (optimize/stage_eval.h): "python" (callbacks into
     # StageBlocks, the reference) or "c" (optimize/stage_eval.c: the compiled stage functions).
@@ -283,9 +294,8 @@ class RiccatiSolver:
         duals: tuple[np.ndarray, np.ndarray] | None,
     ) -> tuple[_Point, np.ndarray, float, dict[str, Any]]:
         """One run: (last iterate, fixed variables' multipliers, cost, stats), in C where
-        ``options.loop`` says so and the C loop has the algorithm (monotone, zero or
-        primal-started multipliers), else in Python."""
-        if options.loop == "c" and options.mu_strategy == "monotone":
+        ``options.loop`` says so (both barrier updates, either start), else in Python."""
+        if options.loop == "c":
             given = None if duals is None else _pushed_multipliers(prob, duals, options.bound_push)
             w, s, y, zl, zu, v, fixed_multipliers, f, stats = ipm_c.solve(
                 prob, options, C_CONSTANTS, x0, given
@@ -309,7 +319,7 @@ class _Run:
         self.free = options.mu_strategy == "adaptive"
         self.progress_filter: list[tuple[float, float]] = []
         self.compl_avg = self.dual_sq = self.primal_sq = 0.0
-        self.mu_min = options.tol / (KAPPA_EPS + 1.0)
+        self.mu_min = min(MU_MIN_ADAPTIVE, options.tol / (KAPPA_EPS + 1.0))
         self.mu_max = math.inf
         self.delta_now = 0.0
         self.step_context: tuple[Any, float] | None = None
