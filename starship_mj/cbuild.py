@@ -134,24 +134,34 @@ def library_path(
 def _compile(
     source: str, library: Path, cc: str, link: Sequence[str], cflags: Sequence[str]
 ) -> None:
-    """Build ``source`` into ``library`` through a temporary file in the same folder."""
-    library.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as tmp:
-        c_file, partial = Path(tmp) / f"{library.stem}.c", Path(tmp) / library.name
-        c_file.write_text(source)
-        done = subprocess.run(
-            [cc, *cflags, str(c_file), "-o", str(partial), *link],
-            capture_output=True,
-            text=True,
-            check=False,
-        )
-        if done.returncode != 0:
-            said = (done.stderr or "").strip().splitlines()
-            detail = f": {said[-1]}" if said else ""
-            raise EnvironmentFailure(
-                f"compiling {library.stem} with {cc} failed (exit {done.returncode}){detail}"
+    """Build ``source`` into ``library`` through a temporary file in the same folder.
+
+    Any OS error on the way (the cache folder not a folder, not writable, full; the compiler
+    not executable) is the machine's failure: :class:`EnvironmentFailure`, one line (exit 6).
+    """
+    try:
+        library.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as tmp:
+            c_file, partial = Path(tmp) / f"{library.stem}.c", Path(tmp) / library.name
+            c_file.write_text(source)
+            done = subprocess.run(
+                [cc, *cflags, str(c_file), "-o", str(partial), *link],
+                capture_output=True,
+                text=True,
+                check=False,
             )
-        os.replace(partial, library)  # atomic: no reader ever sees half a library
+            if done.returncode != 0:
+                said = (done.stderr or "").strip().splitlines()
+                detail = f": {said[-1]}" if said else ""
+                raise EnvironmentFailure(
+                    f"compiling {library.stem} with {cc} failed (exit {done.returncode}){detail}"
+                )
+            os.replace(partial, library)  # atomic: no reader ever sees half a library
+    except OSError as exc:
+        where = f" ({exc.filename})" if exc.filename else ""
+        raise EnvironmentFailure(
+            f"cannot build {library.name} in {library.parent}: {exc.strerror or exc}{where}"
+        ) from exc
 
 
 def casadi_source(function: Any) -> str:

@@ -74,3 +74,12 @@ def test_the_flags_reach_the_compiler_and_the_key(tmp_path):
         fun = ctypes.CDLL(str(lib)).scaled
         fun.restype, fun.argtypes = ctypes.c_double, [ctypes.c_double]
         assert fun(1.5) == scale * 1.5
+
+
+def test_a_cache_folder_that_cannot_be_made_is_the_environments_failure(tmp_path):
+    """$STARSHIP_MJ_NLP_CACHE (or the native cache) under a file, say: one line, exit 6, not the
+    OS error's traceback."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    with pytest.raises(EnvironmentFailure, match=r"^cannot build twice-\w+\.so in .*a_file/sub: "):
+        cbuild.build(SOURCE, "twice", blocker / "sub")
