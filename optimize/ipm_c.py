@@ -19,6 +19,7 @@ solve returns.
 from __future__ import annotations
 
 import ctypes
+import sys
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -330,6 +331,8 @@ def solve(
         _constants(constants),
         _ResultC(),
     )
+    if options.print_level:
+        sys.stdout.flush()  # the C prints its iteration lines after what Python printed before
     ref = ctypes.byref
     _library().ipm_solve(
         ref(problem),
