@@ -12,7 +12,8 @@ figures of this run, the 100-node solve also against a plain SX + IPOPT transcri
 
     python bench/solve_scaling.py [--nodes 50 100 ...] [--repeats 5]
         [--solver ipopt fatrop riccati ipopt-compiled fatrop-compiled riccati-compiled
-                  riccati-pyloop riccati-c]
+                  riccati-pyloop riccati-c
+                  riccati-monotone]
 
 ``*-compiled``: every function the solver evaluates compiled to C
 (:func:`optimize.compiled.compiled_nlpsol`; for ``riccati`` the stage functions,
@@ -201,7 +202,11 @@ RICCATI_VARIANTS = {
     "riccati-compiled": (riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR),
     "riccati-pyloop": ("python", "python"),
     "riccati-c": ("c", "c"),
+    "riccati-monotone": (riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR),
 }
+# The barrier updates (cold, warm) of the riccati rows: riccati-monotone's, the others'.
+MONOTONE = ("monotone", "monotone")
+DEFAULT_STRATEGIES = (riccati_nlp.MU_STRATEGY, riccati_nlp.WARM_MU_STRATEGY)
 
 
 def configure(name: str) -> str:
@@ -211,6 +216,8 @@ def configure(name: str) -> str:
     riccati_nlp.STAGE_FUNCTIONS_IN_C = name == "riccati-compiled"
     default = RICCATI_VARIANTS["riccati"]
     riccati_nlp.IPM_LOOP, riccati_nlp.IPM_EVALUATOR = RICCATI_VARIANTS.get(name, default)
+    strategies = MONOTONE if name == "riccati-monotone" else DEFAULT_STRATEGIES
+    riccati_nlp.MU_STRATEGY, riccati_nlp.WARM_MU_STRATEGY = strategies
     return "riccati" if name in RICCATI_VARIANTS else name.removesuffix("-compiled")
 
 
@@ -402,6 +409,7 @@ def main() -> int:
             "riccati-compiled",
             "riccati-pyloop",
             "riccati-c",
+            "riccati-monotone",
         ),
         default=["ipopt"],
     )

@@ -36,7 +36,8 @@ from optimize.transcription import (
     plan_running_cost,
 )
 from starship_mj import interrupts
-from starship_mj.errors import ScenarioError, SolveError
+from starship_mj.cbuild import compiler
+from starship_mj.errors import EnvironmentFailure, ScenarioError, SolveError
 from starship_mj.physics import (
     BASE_SLICE,
     MASS,
@@ -225,8 +226,8 @@ def solve(
         ``iterations`` and ``solve_time_s`` add up every solver run of this call; ``solver``
         says which solver produced it.
     """
-    scenario, model, n = _checked_call(
-        scenario, params, solver, nodes, degree, warm_start, hermite_guesses
+    scenario, model, n, solver, settings = _checked_call(
+        scenario, params, solver, nodes, degree, warm_start, hermite_guesses, fatrop_fallback
     )
     p = model.params
     mesh = make_mesh(n, degree)
@@ -283,6 +284,7 @@ def solve(
         solve_cpu_s=runs.cpu_s,
         build_time_s=build_time,
         attempts=runs.count,
+        solver_settings={**solution.solver_settings, **settings},
     )
     # The fallbacks' own solves never fall back to IPOPT one by one (the whole call does below).
     options = {
@@ -329,6 +331,18 @@ def solve(
     return solution
 
 
+def _riccati_unavailable(solver: str, fallback: bool) -> str | None:
+    """Why our interior point cannot run here, when IPOPT may take over (``fallback``): it
+    exists only in C, and there is no C compiler; else None (docs/optimize.md)."""
+    if solver != "riccati" or not fallback:
+        return None
+    try:
+        compiler()
+    except EnvironmentFailure as exc:
+        return str(exc)
+    return None
+
+
 def _built(
     model: PlanModel,
     mesh: Mesh,
@@ -367,9 +381,12 @@ def _checked_call(
     degree: int,
     warm_start: Solution | None,
     hermite_guesses: int | None,
-) -> tuple[Scenario, PlanModel, int]:
+    fallback: bool,
+) -> tuple[Scenario, PlanModel, int, str, dict[str, str]]:
     """:func:`solve`'s arguments checked before any work: ``(scenario as solved, its planned
-    model, nodes)``; the scenario records the node count actually solved."""
+    model, nodes, solver, settings to record)``; the scenario records the node count actually
+    solved. Our interior point exists only in C: without a compiler, and with the IPOPT
+    ``fallback``, the solver is IPOPT and the settings say why (as after a failed run)."""
     if solver not in SOLVERS:
         raise SolveError(f"solver must be one of {SOLVERS}, got {solver!r}")
     # scenario_params: the aero table is read and fitted once per content, not per solve.
@@ -387,7 +404,10 @@ def _checked_call(
         scenario = dataclasses.replace(
             scenario, solver=dataclasses.replace(scenario.solver, nodes=n)
         )
-    return scenario, model, n
+    unavailable = _riccati_unavailable(solver, fallback)
+    if unavailable is None:
+        return scenario, model, n, solver, {}
+    return scenario, model, n, "ipopt", {"fallback_from": f"riccati: {unavailable}"}
 
 
 def _check_warm_layout(warm_start: Solution, names: tuple[str, ...]) -> None:
