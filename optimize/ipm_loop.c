@@ -113,6 +113,7 @@ typedef struct {
     /* The gathers of H, AB, CD and GI from raw less their reads of raw's zero slot (those
      * entries of the blocks are structurally zero and stay as allocated: zero). */
     int n_gather[4], *gather_dst[4], *gather_src[4];
+    int blocks_current; /* H, AB, CD, GI hold the gathers of the current raw */
     unsigned char *is_l, *is_u, *is_fix;
     double *filt; /* (theta, phi) pairs */
     int n_filt, cap_filt;
@@ -357,6 +358,27 @@ static void gather(Run *r, int which, double *block) {
     for (int i = 0; i < r->n_gather[which]; i++) block[dst[i]] = r->raw[src[i]];
 }
 
+/* The derivatives at the iterate with the rows' multipliers in lam (timed); the KKT blocks then
+ * no longer hold raw's gathers. 0, or the evaluator's failure. */
+static int derivatives(Run *r) {
+    const ipm_problem *p = r->p;
+    double t0 = cpu_now();
+    int rc = r->ev->derivatives(r->ev->ctx, r->w, r->lam, &r->f, r->g, r->grad_f, r->jt_y,
+                                r->raw);
+    r->eval_s += cpu_now() - t0;
+    r->raw[p->n_raw - 2] = 0.0, r->raw[p->n_raw - 1] = 1.0;
+    r->blocks_current = 0;
+    return rc;
+}
+
+/* The KKT blocks gathered from raw, once per derivatives (the steps of one iteration share
+ * them). */
+static void gather_blocks(Run *r) {
+    if (r->blocks_current) return;
+    gather(r, 0, r->H), gather(r, 1, r->AB), gather(r, 2, r->CD), gather(r, 3, r->GI);
+    r->blocks_current = 1;
+}
+
 /* _step: the primal-dual step (dw, ds; with `full`, also dy, dzl, dzu, dv, grad_b and
  * fixed_step, the fixed variables' multipliers) at the iterate; `res` is the rows' residuals
  * (residual() at the iterate, or a second-order correction's: _second_order keeps only its dw
@@ -365,7 +387,7 @@ static int step(Run *r, double mu, const double *res, double *dw, double *ds, in
                 int fixed_delta) {
     const ipm_problem *p = r->p;
     double *dl = r->dl, *du = r->du;
-    gather(r, 3, r->GI);
+    gather_blocks(r);
     gaps(r, r->w, dl, du);
     memset(r->sig_w, 0, sizeof(double) * (size_t)p->n_w);
     for (int i = 0; i < p->n_l; i++) r->sig_w[p->idx_l[i]] += r->zl[i] / dl[i];
@@ -378,7 +400,6 @@ static int step(Run *r, double mu, const double *res, double *dw, double *ds, in
     for (int i = 0; i < p->n_in; i++)
         r->xi[i] = r->sig_s[i] * res[p->idx_in[i]] - mu / r->s[i];
     plus_jac_i_t(r, grad_b, r->xi, r->rhs);
-    gather(r, 0, r->H), gather(r, 1, r->AB), gather(r, 2, r->CD);
     for (int i = 0; i < p->n_gap; i++) r->b[i] = -res[p->gap_rows[i]];
     for (int i = 0; i < p->n_e; i++) r->e[i] = p->e_src[i] < p->n_g ? res[p->e_src[i]] : 0.0;
     int rc = kkt(r, fixed_delta);
@@ -544,12 +565,7 @@ static int least_squares_y(Run *r) {
     memset(r->lam, 0, sizeof(double) * (size_t)p->n_g);
     for (int i = 0; i < p->n_in; i++) r->lam[p->idx_in[i]] = -r->v[i];
     if (poll(r)) return IPM_STOPPED;
-    double t0 = cpu_now();
-    int rc = r->ev->derivatives(r->ev->ctx, r->w, r->lam, &r->f, r->g, r->grad_f, r->jt_y,
-                                r->raw);
-    r->eval_s += cpu_now() - t0;
-    if (rc != 0) return IPM_INVALID_NUMBER;
-    r->raw[p->n_raw - 2] = 0.0, r->raw[p->n_raw - 1] = 1.0;
+    if (derivatives(r) != 0) return IPM_INVALID_NUMBER;
     gather(r, 3, r->GI);
     for (int i = 0; i < p->n_in; i++) r->xi[i] = -r->v[i];
     plus_jac_i_t(r, r->grad_f, r->xi, r->rhs);
@@ -561,7 +577,7 @@ static int least_squares_y(Run *r) {
     memset(r->e, 0, sizeof(double) * (size_t)p->n_e);
     memset(r->sig_s, 0, sizeof(double) * (size_t)p->n_in);
     for (int i = 0; i < p->n_w; i++) r->sig_w[i] = 1.0;
-    t0 = cpu_now();
+    double t0 = cpu_now();
     r->n_kkt++;
     int st = ric_solve(p->N, p->nx, p->nu, p->ne, p->ni, r->H, r->rhs, r->AB, r->b, r->CD, r->e,
                        r->GI, r->sig_s, r->sig_w, 0.0, r->c->rank_rtol, r->c->rank_atol, r->z,
@@ -824,15 +840,11 @@ static int iterate(Run *r, double cpu0, int *it_out) {
         memcpy(r->lam, r->y, sizeof(double) * (size_t)p->n_g);
         for (int i = 0; i < p->n_in; i++) r->lam[p->idx_in[i]] = -r->v[i];
         if (poll(r)) break;
-        double t0 = cpu_now();
-        int rc = r->ev->derivatives(r->ev->ctx, r->w, r->lam, &r->f, r->g, r->grad_f, r->jt_y,
-                                    r->raw);
-        r->eval_s += cpu_now() - t0;
+        int rc = derivatives(r);
         if (rc != 0) {
             status = IPM_INVALID_NUMBER;
             break;
         }
-        r->raw[p->n_raw - 2] = 0.0, r->raw[p->n_raw - 1] = 1.0;
         double e_mu, e_0;
         errors(r, mu, &e_mu, &e_0);
         if (o->print_level) {
