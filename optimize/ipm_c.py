@@ -5,8 +5,9 @@ as :class:`optimize.ipm._Run` (the reference), its constants passed from ``optim
 The C evaluates the NLP through an evaluator of ``optimize/stage_eval.h``:
 :class:`PythonEvaluator` (ctypes callbacks into :class:`~optimize.stage_blocks.StageBlocks`,
 the reference), or the stage functions' own C evaluator (:class:`optimize.stage_eval.CEvaluator`,
-``IPMOptions.evaluator == "c"``). The library is ``stage_eval.h``, ``riccati_kkt.c`` (its ``ric_ws_*`` API) and
-``ipm_loop.c`` in one source, built once through :func:`starship_mj.cbuild.build`.
+``IPMOptions.evaluator == "c"``). The library is ``stage_eval.h``, ``riccati_kkt.c`` (its
+``ric_ws_*`` API) and ``ipm_loop.c`` in one source, built once through
+:func:`starship_mj.cbuild.build`.
 
 **Interrupts.** The library is called with the GIL held (``ctypes.PyDLL``) and polls Python's
 ``PyErr_CheckSignals`` before every evaluation and at every iteration: a SIGINT or SIGTERM runs
