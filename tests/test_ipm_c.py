@@ -1,4 +1,4 @@
-"""The interior point's iteration in C (optimize/ipm_loop.c) against the Python reference (ipm._Run).
+"""The iteration in C (optimize/ipm_loop.c) against the Python reference (ipm._Run).
 
 Each solve the Python loop runs in the pipeline is recorded (solver, arguments, result) and run
 again with ``IPMOptions.loop == "c"`` on the same arguments: the same iteration count and return
