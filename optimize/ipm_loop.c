@@ -579,9 +579,8 @@ static int least_squares_y(Run *r) {
     for (int i = 0; i < p->n_w; i++) r->sig_w[i] = 1.0;
     double t0 = cpu_now();
     r->n_kkt++;
-    int st = ric_solve(p->N, p->nx, p->nu, p->ne, p->ni, r->H, r->rhs, r->AB, r->b, r->CD, r->e,
-                       r->GI, r->sig_s, r->sig_w, 0.0, r->c->rank_rtol, r->c->rank_atol, r->z,
-                       r->pi, r->mu_rows);
+    int st = ric_ws_solve(r->ws, r->H, r->rhs, r->AB, r->b, r->CD, r->e, r->GI, r->sig_s,
+                          r->sig_w, 0.0, r->c->rank_rtol, r->c->rank_atol, r->z, r->pi, r->mu_rows);
     r->kkt_s += cpu_now() - t0;
     if (st == -1) return IPM_OUT_OF_MEMORY;
     if (st != 0) return 0; /* y stays zero */
