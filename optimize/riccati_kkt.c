@@ -30,7 +30,7 @@
  * is solved with the same matrices (a backward pass over the vectors only) and kept if the
  * residual falls. On fine meshes the last stage's rows (the fixed touchdown state through one
  * short segment) are ill-conditioned in u (~1e9 at 250 stages) and leave residuals of 1e-3 and
- * more without it; on the seed's 25 stages it takes no step.
+ * more without it; on the seed's 25 stages about half the calls take one step.
  *
  * Entry points: ric_solve (one call: workspace made and freed inside) and the workspace API
  * ric_ws_create / ric_ws_solve / ric_ws_free (a workspace sized once per stage shape, reused by
