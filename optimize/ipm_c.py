@@ -5,8 +5,9 @@ as :class:`optimize.ipm._Run` (the reference), its constants passed from ``optim
 The C evaluates the NLP through an evaluator of ``optimize/stage_eval.h``:
 :class:`PythonEvaluator` (ctypes callbacks into :class:`~optimize.stage_blocks.StageBlocks`,
 the reference), or the stage functions' own C evaluator (:class:`optimize.stage_eval.CEvaluator`,
-``IPMOptions.evaluator == "c"``). The library is ``stage_eval.h``, ``riccati_kkt.c`` (its ``ric_ws_*`` API) and
-``ipm_loop.c`` in one source, built once through :func:`starship_mj.cbuild.build`.
+``IPMOptions.evaluator == "c"``). The library is ``stage_eval.h``, ``riccati_kkt.c`` (its
+``ric_ws_*`` API) and ``ipm_loop.c`` in one source, built once through
+:func:`starship_mj.cbuild.build`.
 
 **Interrupts.** The library is called with the GIL held (``ctypes.PyDLL``) and polls Python's
 ``PyErr_CheckSignals`` before every evaluation and at every iteration: a SIGINT or SIGTERM runs
@@ -19,6 +20,7 @@ solve returns.
 from __future__ import annotations
 
 import ctypes
+import sys
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -336,6 +338,8 @@ def solve(
         _constants(constants),
         _ResultC(),
     )
+    if options.print_level:
+        sys.stdout.flush()  # the C prints its iteration lines after what Python printed before
     ref = ctypes.byref
     _library().ipm_solve(
         ref(problem),
