@@ -894,8 +894,6 @@ int ric_ws_solve(ric_ws *ws, const double *H, const double *g, const double *AB,
     return 0;
 }
 
-/* One solve (workspace made and freed inside). Shapes: nx, nu, ne, ni have N + 1 entries.
- * Returns as ric_ws_solve. */
 /* The same matrix as the workspace's last successful ric_ws_solve (H, AB, CD, GI, sig, diag and
  * delta unchanged), a new right-hand side (g, b, e): its factors are reused (the backward pass on
  * the vectors only, the forward pass, the refinement). Returns 0, -1 without a workspace, or
@@ -913,6 +911,8 @@ int ric_ws_resolve(ric_ws *ws, const double *H, const double *g, const double *A
     return 0;
 }
 
+/* One solve (workspace made and freed inside). Shapes: nx, nu, ne, ni have N + 1 entries.
+ * Returns as ric_ws_solve. */
 int ric_solve(int N, const int *nx, const int *nu, const int *ne, const int *ni, const double *H,
               const double *g, const double *AB, const double *b, const double *CD, const double *e,
               const double *GI, const double *sig, const double *diag, double delta, double rtol,
