@@ -38,6 +38,7 @@ WORKSPACES_KEPT = 4
 # ric_ws_solve's return codes beside 0 and a stage's k + 1.
 _OUT_OF_MEMORY = -1
 _NON_FINITE = -2
+_NO_FACTORS = -3  # ric_ws_resolve: the workspace's last solve failed, or there was none
 
 
 class NotPositiveDefinite(ArithmeticError):
@@ -174,7 +175,8 @@ def solve_kkt(
     diagonal. Raises :class:`NotPositiveDefinite` on a wrong inertia, :class:`NonFiniteKKT`
     when the blocks or the step hold a NaN or an infinity. ``again``: the matrix (``H, AB, CD,
     GI, sig, diag``, ``delta``) is the one this thread's last successful solve of ``shape``
-    factored, only ``g, b, e`` are new: its factors are reused (``ric_ws_resolve``).
+    factored, only ``g, b, e`` are new: its factors are reused (``ric_ws_resolve``); a
+    RuntimeError when the last solve of ``shape`` on this thread failed, or there was none.
     """
     sizes = shape.sizes()
     arrays = {}
@@ -210,6 +212,8 @@ def _call(
         raise MemoryError("the Riccati solve could not allocate its workspace")
     if status == _NON_FINITE:
         raise NonFiniteKKT()
+    if status == _NO_FACTORS:
+        raise RuntimeError("solve_kkt(again=True) without a successful solve of this shape before")
     if status > 0:
         raise NotPositiveDefinite(status - 1)
     return z, pi, mu

@@ -50,6 +50,7 @@
 
 #define RIC_AT(M, ld, i, j) ((M)[(size_t)(i) + (size_t)(j) * (size_t)(ld)])
 #define RIC_NONFINITE (-2) /* a NaN or infinity in the blocks or the solution */
+#define RIC_NO_FACTORS (-3) /* ric_ws_resolve without a successful ric_ws_solve before it */
 
 /* What the backward pass keeps of one stage (or of the virtual stage of x_0). */
 typedef struct {
@@ -82,6 +83,7 @@ typedef struct ric_ws {
     int *tpos;    /* (nz) the reduced coordinate of each z position, or -1 for u_B */
     double *ybuf; /* 3 x ystride: the forward pass's multiplier vectors */
     int ystride;  /* >= the most stacked rows of a stage, + 1 */
+    int factored; /* the last ric_ws_solve succeeded: ric_ws_resolve may reuse its factors */
 } ric_ws;
 
 /* In-place lower Cholesky of S (n x n); 1, 0 when not positive definite, -1 on a NaN or an
@@ -876,15 +878,11 @@ static int ric_refine(ric_ws *ws, const double *H, const double *g, const double
     return steps;
 }
 
-/* Solve with a workspace made by ric_ws_create for this shape. Returns 0; k + 1 when stage k's
- * reduced Hessian is not positive definite (N + 2: x_0's); -1 when out of memory;
- * RIC_NONFINITE (-2) when the blocks or the solution hold a NaN or an infinity. */
-int ric_ws_solve(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
-                 const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
-                 double delta, double rtol, double atol, double *z, double *pi, double *mu) {
-    if (!ws) return -1;
-    int status = ric_backward(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, rtol, atol);
-    if (status != 0) return status;
+/* After a backward pass: the forward pass, the finiteness test and the refinement (0, or
+ * RIC_NONFINITE). */
+static int ric_finish(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                      const double *CD, const double *e, const double *GI, const double *sig,
+                      const double *diag, double delta, double *z, double *pi, double *mu) {
     /* Rows passed back to x_0 and set aside there are dependent: their multipliers are 0. */
     ric_forward(ws, H, g, AB, b, GI, sig, diag, delta, z, pi, mu);
     int N = ws->N;
@@ -894,21 +892,33 @@ int ric_ws_solve(ric_ws *ws, const double *H, const double *g, const double *AB,
     return 0;
 }
 
+/* Solve with a workspace made by ric_ws_create for this shape. Returns 0; k + 1 when stage k's
+ * reduced Hessian is not positive definite (N + 2: x_0's); -1 when out of memory;
+ * RIC_NONFINITE (-2) when the blocks or the solution hold a NaN or an infinity. */
+int ric_ws_solve(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
+                 const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
+                 double delta, double rtol, double atol, double *z, double *pi, double *mu) {
+    if (!ws) return -1;
+    ws->factored = 0; /* a failed pass leaves the stages half updated */
+    int status = ric_backward(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, rtol, atol);
+    if (status != 0) return status;
+    status = ric_finish(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu);
+    ws->factored = status == 0;
+    return status;
+}
+
 /* The same matrix as the workspace's last successful ric_ws_solve (H, AB, CD, GI, sig, diag and
  * delta unchanged), a new right-hand side (g, b, e): its factors are reused (the backward pass on
- * the vectors only, the forward pass, the refinement). Returns 0, -1 without a workspace, or
+ * the vectors only, the forward pass, the refinement). Returns 0, -1 without a workspace,
+ * RIC_NO_FACTORS when the workspace's last ric_ws_solve failed or there was none, or
  * RIC_NONFINITE. */
 int ric_ws_resolve(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
                    const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
                    double delta, double *z, double *pi, double *mu) {
     if (!ws) return -1;
+    if (!ws->factored) return RIC_NO_FACTORS;
     ric_backward_rhs(ws, H, g, AB, b, e, GI, sig, diag, delta);
-    ric_forward(ws, H, g, AB, b, GI, sig, diag, delta, z, pi, mu);
-    int N = ws->N;
-    if (!ric_all_finite(ws->og[N + 1], z) || !ric_all_finite(ws->ob[N + 1], pi) || !ric_all_finite(ws->oe[N + 1], mu))
-        return RIC_NONFINITE;
-    ric_refine(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu);
-    return 0;
+    return ric_finish(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu);
 }
 
 /* One solve (workspace made and freed inside). Shapes: nx, nu, ne, ni have N + 1 entries.

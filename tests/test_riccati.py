@@ -129,6 +129,24 @@ def test_a_second_right_hand_side_reuses_the_factors(seed: int) -> None:
     assert np.max(np.abs(np.concatenate([pi, mu]) - y_ref)) <= DENSE_TOL * scale
 
 
+def test_no_factors_to_reuse_after_a_failed_solve_or_none() -> None:
+    """``again=True`` needs this thread's last solve of the shape to have succeeded: on a shape
+    never solved, or after a solve refused as not positive definite, it raises instead of
+    reading half-updated stages (a NULL buffer, under UBSan, before the guard)."""
+    rng = np.random.default_rng(31)
+    shape, blocks = _random_problem(rng, n_stages=11)  # a shape no other test here solves
+    with pytest.raises(RuntimeError, match="without a successful solve"):
+        solve_kkt(shape, blocks, 0.0, again=True)
+    solve_kkt(shape, blocks, 0.0)
+    solve_kkt(shape, blocks, 0.0, again=True)  # now there are factors
+    nz = shape.nz.astype(int)
+    indefinite = blocks["H"] - 50.0 * np.concatenate([np.eye(n).ravel() for n in nz])
+    with pytest.raises(NotPositiveDefinite):
+        solve_kkt(shape, {**blocks, "H": indefinite}, 0.0)
+    with pytest.raises(RuntimeError, match="without a successful solve"):
+        solve_kkt(shape, blocks, 0.0, again=True)
+
+
 def test_riccati_gives_the_lqr_of_the_discrete_are() -> None:
     """With the DARE's P as terminal cost the finite-horizon optimum is u_k = -K x_k exactly, and
     the costate is pi_k = -P x_{k+1}."""
