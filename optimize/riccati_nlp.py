@@ -54,7 +54,7 @@ STAGE_FUNCTIONS_IN_C = False
 IPM_LOOP = "c"
 # What that C loop evaluates the NLP with (IPMOptions.evaluator): "python" (callbacks into the
 # stage blocks) or "c" (the compiled stage functions called from C, optimize/stage_eval.c).
-IPM_EVALUATOR = "python"
+IPM_EVALUATOR = "c"
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
 # The stage maps and blocks of a structure, shared by its option sets (the presolve's tolerance,

@@ -35,8 +35,8 @@ from optimize.transcription import (
     mesh_with_lengths,
     plan_running_cost,
 )
-from starship_mj import interrupts
-from starship_mj.cbuild import compiler
+from starship_mj import cbuild, interrupts
+from starship_mj.defaults import DEFAULT_SOLVER, SOLVERS
 from starship_mj.errors import EnvironmentFailure, ScenarioError, SolveError
 from starship_mj.physics import (
     BASE_SLICE,
@@ -87,8 +87,6 @@ TUNNEL_SAMPLES = 2001
 TUNNELS = "Plan_Tunnels_Below_Ground"
 # IPOPT statuses after which another initial guess cannot help (limits, user errors).
 NO_RETRY_STATUSES = ("Maximum_CpuTime_Exceeded", "Invalid_Option", "Invalid_Number_Detected")
-# The NLP solvers `solve --solver` accepts.
-SOLVERS = ("ipopt", "fatrop", "riccati")
 # FATROP's initial barrier parameter from a warm start. Its barrier update is monotone only, so
 # a start near the optimum pays for every decade above the final one: measured on the seed's
 # refined solve and four moved warm starts, 1e-7 takes 24 / 10, 9, 10, 15 iterations against
@@ -142,7 +140,7 @@ def solve(
     raise_on_failure: bool = True,
     params: VehicleParams | None = None,
     scaling: Scaling | None = None,
-    solver: str = "ipopt",
+    solver: str = DEFAULT_SOLVER,
     cold_fallback: bool = True,
     warm_max_iterations: int | None = None,
     homotopy: bool = True,
@@ -177,8 +175,9 @@ def solve(
         Rigid-vehicle physics to use instead of the scenario's (e.g. a pre-loaded aero model);
         the ``[plan]`` flags then add what the plan knows (:func:`starship_mj.planning.plan_model`).
     solver : str
-        The NLP solver, one of :data:`SOLVERS` (``"fatrop"``, ``"riccati"``: our own interior
-        point on the stages; see ``docs/optimize.md``).
+        The NLP solver, one of :data:`SOLVERS`: ``"riccati"`` (the default: our own interior
+        point on the stages, in C), ``"ipopt"`` (its cross-check and fallback), ``"fatrop"``;
+        see ``docs/optimize.md``.
     scaling : Scaling, optional
         Variable scaling instead of the one derived from the start and end states. A series of
         re-plans from moving starts passes one scaling: the built solver (cached by its
@@ -337,7 +336,7 @@ def _riccati_unavailable(solver: str, fallback: bool) -> str | None:
     if solver != "riccati" or not fallback:
         return None
     try:
-        compiler()
+        cbuild.compiler()  # through the module: what a test or a probe patches is seen
     except EnvironmentFailure as exc:
         return str(exc)
     return None

@@ -21,6 +21,14 @@ INTERPOLATIONS = ("consistent", "linear", "zoh")
 DEFAULT_POSITION_TOLERANCE_M = 1e-2
 DEFAULT_PITCH_TOLERANCE_DEG = 1e-2
 
+# --- solve (optimize.solve) ----------------------------------------------------------------------
+# The NLP solvers `solve --solver` accepts.
+SOLVERS = ("ipopt", "fatrop", "riccati")
+# The default: the faster one that passes the audit (SPEC; docs/optimize.md, "Which solver is the
+# default"): our interior point, its iteration and evaluations in C, ~4.5x faster than IPOPT on the
+# seed's 100-node solve; IPOPT is its cross-check and its fallback.
+DEFAULT_SOLVER = "riccati"
+
 # --- flight modes (starship_mj.sim, starship_mj.montecarlo) ------------------------------------
 # The simulator's own control laws (every mode name: starship_mj.guidance.MODES).
 SIM_MODES = ("open-loop", "tracking", "pd")

@@ -73,7 +73,7 @@ CASES = {
 @pytest.mark.parametrize("name", list(CASES), ids=str)
 def test_fatrop_matches_ipopt_on_the_same_mesh(name: str) -> None:
     scenario = CASES[name]
-    a = optimize.solve(scenario, nodes=NODES, refine=False)
+    a = optimize.solve(scenario, nodes=NODES, refine=False, solver="ipopt")
     b = optimize.solve(scenario, nodes=NODES, refine=False, solver="fatrop")
     assert (a.solver, b.solver) == ("ipopt", "fatrop") and b.success
     print(f"{name}: t_f {a.t_final_s:.9f} vs {b.t_final_s:.9f}, cost {a.cost:.9f} vs {b.cost:.9f}")
@@ -96,7 +96,7 @@ def assert_same_mesh_optimum(a: optimize.Solution, b: optimize.Solution) -> None
 def test_refined_fatrop_solve_passes_the_audit() -> None:
     """The default pipeline (loose first solve, switch-aligned mesh, full-tolerance re-solve)
     with FATROP: its mesh follows its own first solve, so t_f is compared at the mesh level."""
-    a = optimize.solve(SEED)
+    a = optimize.solve(SEED, solver="ipopt")
     b = optimize.solve(SEED, solver="fatrop")
     assert b.solver == "fatrop" and b.refined
     # The refined meshes differ (each follows its own loose first solve): 100 vs 200 nodes move
@@ -111,7 +111,7 @@ def test_ipopt_takes_over_when_fatrop_fails(monkeypatch) -> None:
 
     monkeypatch.setattr(stages.StageMaps, "call", breaks)
     sol = optimize.solve(SEED, nodes=40, solver="fatrop")
-    ref = optimize.solve(SEED, nodes=40)
+    ref = optimize.solve(SEED, solver="ipopt", nodes=40)
     assert sol.solver == "ipopt" and sol.success
     assert sol.solver_settings["fallback_from"].startswith("fatrop: FATROP_flag")
     assert sol.t_final_s == ref.t_final_s and sol.cost == ref.cost
@@ -152,9 +152,9 @@ def test_compiled_derivatives_give_the_same_solve(tmp_path, monkeypatch) -> None
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
-    ref = optimize.solve(SEED, nodes=20)
+    ref = optimize.solve(SEED, solver="ipopt", nodes=20)
     monkeypatch.setattr(transcription, "COMPILED", True)
-    sol = optimize.solve(SEED, nodes=20)
+    sol = optimize.solve(SEED, solver="ipopt", nodes=20)
     assert sol.t_final_s == pytest.approx(ref.t_final_s, rel=COMPILED_REL_TOL)
     assert sol.cost == pytest.approx(ref.cost, rel=COMPILED_REL_TOL)
     assert sol.iterations == ref.iterations
@@ -170,7 +170,9 @@ def test_compiled_derivatives_give_the_same_solve(tmp_path, monkeypatch) -> None
         kinds = {built.solver.get_function(name).class_name() for name in evaluated}
         assert kinds == {"External"}  # nothing left on the virtual machine
     transcription.clear_cache()
-    optimize.solve(SEED, nodes=20)  # rebuilt: the same content loads the cached libraries
+    optimize.solve(
+        SEED, solver="ipopt", nodes=20
+    )  # rebuilt: the same content loads the cached libraries
     assert sorted(p.name for p in compiled.cache_dir().glob("*.so")) == libraries
 
 

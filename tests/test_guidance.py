@@ -256,9 +256,15 @@ def test_replanner_is_the_general_solve(seed_solution, seed_scenario):
     )  # fmt: skip
     general = solve(
         dataclasses.replace(mpc_module.bounded(d.scenario), initial=initial),
-        nodes=d.scenario.mpc.nodes, warm_start=d.plan0, refine=False, params=d.params,
-        scaling=d.scaling, cold_fallback=False, homotopy=False,
-    )  # fmt: skip
+        nodes=d.scenario.mpc.nodes,
+        warm_start=d.plan0,
+        refine=False,
+        params=d.params,
+        scaling=d.scaling,
+        cold_fallback=False,
+        homotopy=False,
+        solver="ipopt",
+    )  # fmt: skip  (the Replanner's own solver)
     assert fast.iterations == general.iterations
     assert fast.t_final_s == pytest.approx(general.t_final_s, rel=REPLAN_MATCH_REL)
     np.testing.assert_allclose(

@@ -375,7 +375,7 @@ def test_without_a_c_compiler_ipopt_solves_in_riccatis_place(
     monkeypatch.setenv("CC", "cc")
     sol = optimize.solve(SEED, nodes=QUICK_NODES, solver="riccati")
     monkeypatch.undo()
-    ref = optimize.solve(SEED, nodes=QUICK_NODES)
+    ref = optimize.solve(SEED, nodes=QUICK_NODES, solver="ipopt")
     assert sol.solver == "ipopt" and sol.success
     assert sol.solver_settings["fallback_from"] == (
         "riccati: compiled C code needs a C compiler (cc or gcc) on PATH"

@@ -24,9 +24,14 @@ from starship_mj.scenario import Scenario, default_scenario, scenario_from_dict,
 # is our own (SPEC erratum 4) and its moment level was calibrated to give that figure
 # (docs/aero.md). The transcription's validation is tests/test_transcription_closed_form.py: an
 # analytic optimum at several node counts.
-REGRESSION_T_FINAL_S = 8.846498434
+# The default solver is our interior point (riccati); IPOPT's pipeline has its own values: the
+# two refined meshes follow each solver's loose first solve, so their t_f differ by 3.4e-6 while
+# on one mesh they agree to ~2.5e-7 (tests/test_riccati_ipm.py, docs/optimize.md).
+REGRESSION_T_FINAL_S = 8.846528255
 REGRESSION_COST = 1.489312081
-# IPOPT stops at tol 1e-8 (scaled); 1e-7 relative leaves room for platform round-off while a
+IPOPT_REGRESSION_T_FINAL_S = 8.846498434
+IPOPT_REGRESSION_COST = 1.489312081
+# Both stop at tol 1e-8 (scaled); 1e-7 relative leaves room for platform round-off while a
 # change of the node count (100 -> 200 moves t_f by ~1e-6) still fails.
 REGRESSION_REL_TOL = 1e-7
 # Boundary conditions are variable bounds: met to round-off after unscaling (1e-6 m or m/s is
@@ -98,7 +103,14 @@ def test_default_converges_to_its_regression_values(solution: optimize.Solution)
     assert solution.nodes == 100
     assert solution.t_final_s == pytest.approx(REGRESSION_T_FINAL_S, rel=REGRESSION_REL_TOL)
     assert solution.cost == pytest.approx(REGRESSION_COST, rel=REGRESSION_REL_TOL)
-    assert solution.iterations > 0
+    assert solution.iterations > 0 and solution.solver == "riccati"
+
+
+def test_ipopt_converges_to_its_regression_values() -> None:
+    ipopt = optimize.solve(default_scenario(), solver="ipopt")
+    assert ipopt.status == "optimal" and ipopt.solver == "ipopt"
+    assert ipopt.t_final_s == pytest.approx(IPOPT_REGRESSION_T_FINAL_S, rel=REGRESSION_REL_TOL)
+    assert ipopt.cost == pytest.approx(IPOPT_REGRESSION_COST, rel=REGRESSION_REL_TOL)
 
 
 def test_boundary_conditions_and_bounds(solution: optimize.Solution) -> None:

@@ -22,6 +22,7 @@ from optimize.solution import control_rates
 from optimize.solve import RATE_LIMITED_REFINE_PASSES
 from optimize.transcription import bernstein_derivative_matrix
 from starship_mj.cli import main
+from starship_mj.defaults import DEFAULT_SOLVER
 from starship_mj.physics import BASE_LAYOUT, MASS, MASS_LAYOUT, params_key
 from starship_mj.planning import plan_model
 from starship_mj.scenario import Actuators, Plan, Propellant, Scenario, Wind
@@ -166,7 +167,7 @@ def test_rate_limited_plan_matches_reference() -> None:
 
 def test_seed_reports_its_unlimited_gimbal_rate() -> None:
     summary = optimize.solve(SEED).summary()
-    assert summary["solver"] == "ipopt" and summary["propellant_used_kg"] == 0.0
+    assert summary["solver"] == DEFAULT_SOLVER and summary["propellant_used_kg"] == 0.0
     assert summary["max_gimbal_rate_deg_s"] > GIMBAL_RATE_DEG_S  # the limit above binds
 
 

@@ -35,7 +35,7 @@ MAP_ATOL = 1e-12
 @pytest.mark.parametrize("name", list(CASES), ids=str)
 def test_riccati_ipm_matches_ipopt_on_the_same_mesh(name: str) -> None:
     scenario = CASES[name]
-    a = optimize.solve(scenario, nodes=NODES, refine=False)
+    a = optimize.solve(scenario, nodes=NODES, refine=False, solver="ipopt")
     b = optimize.solve(scenario, nodes=NODES, refine=False, solver="riccati", fatrop_fallback=False)
     assert (a.solver, b.solver) == ("ipopt", "riccati") and b.success
     print(f"{name}: t_f {a.t_final_s:.9f} vs {b.t_final_s:.9f}, {b.iterations} iterations")
@@ -46,7 +46,7 @@ def test_refined_riccati_solve_passes_the_audit() -> None:
     """The default pipeline (loose first solve, switch-aligned mesh, warm full-tolerance
     re-solve) with our solver: its refined mesh follows its own loose first solve, so t_f is
     compared at the mesh level (as FATROP's)."""
-    a = optimize.solve(SEED)
+    a = optimize.solve(SEED, solver="ipopt")
     b = optimize.solve(SEED, solver="riccati", fatrop_fallback=False)
     assert b.solver == "riccati" and b.refined and b.success
     assert b.t_final_s == pytest.approx(a.t_final_s, rel=REFINED_TF_REL_TOL)
@@ -60,7 +60,7 @@ def test_ipopt_takes_over_when_the_riccati_ipm_fails(monkeypatch) -> None:
     )
     riccati_nlp.clear_cache()
     sol = optimize.solve(SEED, nodes=40, solver="riccati")
-    ref = optimize.solve(SEED, nodes=40)
+    ref = optimize.solve(SEED, solver="ipopt", nodes=40)
     riccati_nlp.clear_cache()
     assert sol.solver == "ipopt" and sol.success
     assert sol.solver_settings["fallback_from"] == "riccati: Maximum_Iterations_Exceeded"
@@ -80,7 +80,7 @@ def test_adaptive_barrier_reaches_the_same_optimum(monkeypatch, name: str) -> No
     )
     monkeypatch.setattr(riccati_nlp, "MU_STRATEGY", "adaptive")
     riccati_nlp.clear_cache()
-    a = optimize.solve(scenario, nodes=NODES, refine=False)
+    a = optimize.solve(scenario, nodes=NODES, refine=False, solver="ipopt")
     b = optimize.solve(scenario, nodes=NODES, refine=False, solver="riccati", fatrop_fallback=False)
     riccati_nlp.clear_cache()
     assert b.solver == "riccati" and b.success
@@ -94,7 +94,7 @@ def test_bound_duals_map_back_onto_the_ipopt_multipliers() -> None:
     """IPOPT's multipliers taken to the stage layout (bounds, inequality rows) and mapped back
     as the stage solver's result is: the same bound multipliers and inequality rows."""
     scenario = CASES["mass+rate+wind"]
-    sol = optimize.solve(scenario, nodes=NODES, refine=False)
+    sol = optimize.solve(scenario, nodes=NODES, refine=False, solver="ipopt")
     riccati_nlp.clear_cache()
     optimize.solve(scenario, nodes=NODES, refine=False, solver="riccati", fatrop_fallback=False)
     (nlp,) = riccati_nlp._CACHE._items.values()  # the one solver this solve built

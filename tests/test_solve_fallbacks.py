@@ -77,7 +77,10 @@ def _solve_on_one_core(scenario, cpu: int, busy: int):
         os.sched_setaffinity(0, {cpu})
         time.sleep(0.2 if busy else 0.0)  # the loops are running
         t0 = time.perf_counter()
-        sol = optimize.solve(scenario, raise_on_failure=False, homotopy=False, elastic_guess=False)
+        # IPOPT's attempts (riccati's would add its IPOPT fallback's after them).
+        sol = optimize.solve(
+            scenario, raise_on_failure=False, homotopy=False, elastic_guess=False, solver="ipopt"
+        )
         return sol, time.perf_counter() - t0
     finally:
         os.sched_setaffinity(0, before)
@@ -158,7 +161,12 @@ def test_hermite_guesses_limits_the_cold_guesses_tried(count: int):
     # 10 iterations: every cold guess of the seed stops at the limit, so each one allowed runs.
     quick = coarse_scenario(max_iterations=10)
     got = optimize.solve(
-        quick, raise_on_failure=False, homotopy=False, elastic_guess=False, hermite_guesses=count
+        quick,
+        raise_on_failure=False,
+        homotopy=False,
+        elastic_guess=False,
+        hermite_guesses=count,
+        solver="ipopt",  # without riccati's IPOPT fallback, which would try them again
     )
     assert got.attempts == count and got.return_status == "Maximum_Iterations_Exceeded"
     with pytest.raises(SolveError, match="hermite_guesses"):
@@ -176,6 +184,7 @@ def test_ipopt_extra_reaches_ipopt():
         elastic_guess=False,
         hermite_guesses=1,
         ipopt_extra={"max_iter": 5},
+        solver="ipopt",
     )
     assert capped.return_status == "Maximum_Iterations_Exceeded" and capped.iterations == 5
     assert optimize.solve(s, hermite_guesses=1).success

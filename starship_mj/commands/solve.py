@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from starship_mj.defaults import DEFAULT_SOLVER, SOLVERS
 from starship_mj.errors import ScenarioError, SolveError
 from starship_mj.outputs import claim_output_folder, publish, read_manifest, remove_outputs
 from starship_mj.scenario import resolve_scenario_arg
@@ -35,11 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     parser.add_argument(
         "--solver",
-        choices=("ipopt", "fatrop", "riccati"),
-        default="ipopt",
-        help="NLP solver (default ipopt; fatrop: the stage-structured solver; riccati: our own "
-        "interior point on the stages, its iteration in C with Riccati steps; both with an IPOPT "
-        "fallback; docs/optimize.md)",
+        choices=SOLVERS,
+        default=DEFAULT_SOLVER,
+        help=f"NLP solver (default {DEFAULT_SOLVER}; riccati: our own interior point on the "
+        "stages, its iteration and evaluations in C with Riccati steps; ipopt: IPOPT with MUMPS, "
+        "the cross-check; fatrop: the stage-structured solver; riccati and fatrop fall back to "
+        "IPOPT; docs/optimize.md)",
     )
     parser.add_argument(
         "--elastic",

@@ -110,10 +110,12 @@ class MPCDesign:
 
 
 def initial_plan(scenario: Scenario, params: VehicleParams) -> Solution:
-    """The scenario's problem on ``[mpc] nodes`` points (cached by content)."""
+    """The scenario's problem on ``[mpc] nodes`` points (cached by content), solved by IPOPT:
+    the solver of the re-plans it warm-starts and scales (docs/optimize.md, "Which solver is the
+    default")."""
     nodes = scenario.mpc.nodes
     key = (content_hash(scenario), params_key(params), nodes)
-    return _PLANS.get(key, lambda: solve(scenario, nodes=nodes, params=params))
+    return _PLANS.get(key, lambda: solve(scenario, nodes=nodes, params=params, solver="ipopt"))
 
 
 def design_mpc(
