@@ -69,8 +69,11 @@ MAX_REFINE_PASSES = 2
 # to the trapezoidal reference; docs/optimize.md, "Solve time of the plan").
 RATE_LIMITED_REFINE_PASSES = 1
 # With refinement on, the first (uniform-mesh) solve only has to locate the switches: it stops at
-# this tolerance; the refined solve(s) converge to [solver] tolerance.
-PRESOLVE_TOL = 1e-5
+# this tolerance; the refined solve(s) converge to [solver] tolerance. At 1e-5 the switches were
+# located loosely enough that IPOPT's and riccati's refined meshes differed and so did their t_f
+# (3.4e-6 on the seed); at 1e-6 the two pipelines agree to <= 5.4e-7 in t_f on the five
+# cross-check cases for 0-4 more iterations (docs/optimize.md, "Which solver is the default").
+PRESOLVE_TOL = 1e-6
 REFINE_SHIFT_TOL = 1e-3
 # Last fallback of a failed cold solve (_altitude_homotopy): the same start this many times
 # higher, walked back down to the real altitude in this many warm-started steps.

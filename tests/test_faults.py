@@ -32,10 +32,14 @@ SUBPROCESS_TIMEOUT_S = 120.0
 SLOW_SOLVE_NODES = "2000"
 # Monte Carlo runs of the interrupted campaign: many seconds of work on 2 workers.
 SLOW_CAMPAIGN_RUNS = "400"
-# An IPOPT iteration line in --verbose output (iteration number, then the objective).
-IPOPT_ITERATION = re.compile(r"^\s*\d+r?\s+[-+]?\d")
-# The header of IPOPT's iteration table, printed once per IPOPT run.
-IPOPT_HEADER = re.compile(r"^iter\s+objective")
+# An iteration line in each solver's --verbose output, and the line that starts one run of it:
+# IPOPT's (iteration number, then the objective; its table's header) and our interior point's
+# ("<k> f <objective>"; its iteration 0).
+ITERATION = {
+    "ipopt": re.compile(r"^\s*\d+r?\s+[-+]?\d"),
+    "riccati": re.compile(r"^\s*\d+ f [-+]?\d"),
+}
+RUN_START = {"ipopt": re.compile(r"^iter\s+objective"), "riccati": re.compile(r"^\s*0 f ")}
 
 
 def _env(**extra: str) -> dict[str, str]:
@@ -155,26 +159,29 @@ def private_tmpdir(tmp_path, monkeypatch) -> Path:
     return folder
 
 
+@pytest.mark.parametrize("solver", ["riccati", "ipopt"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_mid_solve_stops_it_at_once_and_keeps_the_previous_solution(
-    folder, sig, private_tmpdir
+    folder, sig, solver, private_tmpdir
 ):
     before = snapshot(folder)
     proc = start("solve", "--out", str(folder), "--nodes", SLOW_SOLVE_NODES, "--no-plots",
-                 "--verbose")  # fmt: skip
+                 "--verbose", "--solver", solver)  # fmt: skip
     assert proc.stdout is not None
     seen = []
-    for line in proc.stdout:  # wait until IPOPT iterates
+    for line in proc.stdout:  # wait until the solver iterates
         seen.append(line)
-        if IPOPT_ITERATION.match(line):
+        if ITERATION[solver].match(line):
             break
     proc.send_signal(sig)
     sent = time.monotonic()
     out, err = finish(proc)
     assert proc.returncode == 128 + sig
-    # CasADi swallows the interrupt (the run ends as if IPOPT failed): no other IPOPT run may
-    # follow it (the next initial guess, a refinement pass).
-    assert sum(1 for line in [*seen, *out.splitlines()] if IPOPT_HEADER.match(line)) == 1
+    # CasADi swallows the interrupt (the run ends as if IPOPT failed): no other run may follow
+    # it (the next initial guess, a refinement pass, riccati's IPOPT fallback).
+    lines = [*seen, *out.splitlines()]
+    assert sum(1 for line in lines if RUN_START[solver].match(line)) == 1
+    assert not any(RUN_START["ipopt"].match(line) for line in lines if solver == "riccati")
     assert time.monotonic() - sent < STOP_WITHIN_S
     assert error_lines(err) == [f"starship-mj solve: interrupted ({signal.Signals(sig).name})"]
     assert snapshot(folder) == before  # untouched, and no staging folder left

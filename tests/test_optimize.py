@@ -25,12 +25,12 @@ from starship_mj.scenario import Scenario, default_scenario, scenario_from_dict,
 # (docs/aero.md). The transcription's validation is tests/test_transcription_closed_form.py: an
 # analytic optimum at several node counts.
 # The default solver is our interior point (riccati); IPOPT's pipeline has its own values: the
-# two refined meshes follow each solver's loose first solve, so their t_f differ by 3.4e-6 while
+# two refined meshes follow each solver's loose first solve, so their t_f differ by 5.4e-7 while
 # on one mesh they agree to ~2.5e-7 (tests/test_riccati_ipm.py, docs/optimize.md).
-REGRESSION_T_FINAL_S = 8.846528255
-REGRESSION_COST = 1.489312081
-IPOPT_REGRESSION_T_FINAL_S = 8.846498434
-IPOPT_REGRESSION_COST = 1.489312081
+REGRESSION_T_FINAL_S = 8.846521626
+REGRESSION_COST = 1.489312079
+IPOPT_REGRESSION_T_FINAL_S = 8.846526389
+IPOPT_REGRESSION_COST = 1.489312086
 # Both stop at tol 1e-8 (scaled); 1e-7 relative leaves room for platform round-off while a
 # change of the node count (100 -> 200 moves t_f by ~1e-6) still fails.
 REGRESSION_REL_TOL = 1e-7
