@@ -11,6 +11,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from typing import Any
 
 import numpy as np
@@ -53,8 +56,24 @@ STAGE_FUNCTIONS_IN_C = False
 # (optimize/ipm_loop.c, one call per solve).
 IPM_LOOP = "c"
 # What that C loop evaluates the NLP with (IPMOptions.evaluator): "python" (callbacks into the
-# stage blocks) or "c" (the compiled stage functions called from C, optimize/stage_eval.c).
+# stage blocks) or "c" (the compiled stage functions called from C, optimize/stage_eval.c). The
+# two give the same bits; "c" compiles a structure's stage functions on its first solve (~1 s
+# CPU, cached on disk by content), then evaluates ~20x faster. `evaluations` overrides it.
 IPM_EVALUATOR = "c"
+_EVALUATOR: ContextVar[str | None] = ContextVar("riccati_evaluator", default=None)
+
+
+@contextmanager
+def evaluations(kind: str) -> Iterator[None]:
+    """Within this block (this thread or task), riccati solves evaluate with ``kind``
+    (``"python"`` or ``"c"``) instead of :data:`IPM_EVALUATOR`: e.g. a caller that solves a new
+    physics at every call and cannot wait for each one's compile (the viewer's vehicle edits)."""
+    token = _EVALUATOR.set(kind)
+    try:
+        yield
+    finally:
+        _EVALUATOR.reset(token)
+
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
 # The stage maps and blocks of a structure, shared by its option sets (the presolve's tolerance,
@@ -104,7 +123,7 @@ def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
         mu_strategy=strategy,
         least_squares_y=strategy == "adaptive",
         loop=IPM_LOOP,
-        evaluator=IPM_EVALUATOR,
+        evaluator=_EVALUATOR.get() or IPM_EVALUATOR,
     )
 
 

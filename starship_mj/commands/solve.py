@@ -95,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
         f"{sol.solve_time_s * 1e3:.0f} ms; "
         f"t_f = {sol.t_final_s:.4f} s, cost = {sol.cost:.6g}"
     )
+    fallback = sol.solver_settings.get("fallback_from")
+    if fallback:  # another solver's answer: say so (solution.json records it too)
+        print(f"solve: {sol.solver.upper()} solved it after {fallback}")
     report = audit(sol)
     print(
         f"solve: audit max|H| = {report.hamiltonian_max_abs:.2e} (target "
