@@ -209,10 +209,11 @@ class PythonEvaluator:
 
 def evaluator(blocks: StageBlocks, par: np.ndarray, kind: str) -> Any:
     """The evaluator of one solve: ``kind`` "python" (:class:`PythonEvaluator`) or "c"
-    (``blocks.c_evaluator(par)``: the compiled stage functions called from C,
-    :class:`optimize.stage_eval.CEvaluator`). Either has ``address`` (a ``ric_evaluator*``,
-    valid while the object lives) and ``pending`` (an exception to raise after the solve)."""
-    return blocks.c_evaluator(par) if kind == "c" else PythonEvaluator(blocks, par)
+    (``blocks.lend_c_evaluator(par)``: the compiled stage functions called from C,
+    :class:`optimize.stage_eval.CEvaluator`, handed back after the solve). Either has
+    ``address`` (a ``ric_evaluator*``, valid while the object lives) and ``pending`` (an
+    exception to raise after the solve)."""
+    return blocks.lend_c_evaluator(par) if kind == "c" else PythonEvaluator(blocks, par)
 
 
 class _StructureArrays:
@@ -319,7 +320,6 @@ def solve(
     if np.size(w0) != prob.blocks.n_w:  # the C writes n_w doubles into it
         raise ValueError(f"x0 has {np.size(w0)} entries, the problem {prob.blocks.n_w}")
     problem, keep = _problem(prob)
-    ev = evaluator(prob.blocks, prob.par, options.evaluator)
     n_in = int(problem.n_in)
     w = np.array(w0, dtype=np.float64)
     out = {
@@ -341,16 +341,20 @@ def solve(
     if options.print_level:
         sys.stdout.flush()  # the C prints its iteration lines after what Python printed before
     ref = ctypes.byref
-    _library().ipm_solve(
-        ref(problem),
-        ref(opts),
-        ref(consts),
-        ev.address,
-        _poll_address(),
-        w.ctypes.data,
-        *[a.ctypes.data for a in out.values()],
-        ref(result),
-    )
+    ev = evaluator(prob.blocks, prob.par, options.evaluator)
+    try:
+        _library().ipm_solve(
+            ref(problem),
+            ref(opts),
+            ref(consts),
+            ev.address,
+            _poll_address(),
+            w.ctypes.data,
+            *[a.ctypes.data for a in out.values()],
+            ref(result),
+        )
+    finally:
+        prob.blocks.keep_c_evaluator(ev)
     del keep
     if ev.pending is not None:
         raise ev.pending

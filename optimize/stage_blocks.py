@@ -216,6 +216,8 @@ class StageBlocks:
         self._gathers: dict[bytes, tuple[StageShape, dict[str, np.ndarray], np.ndarray]] = {}
         # What a solver derives per set of fixed variables (optimize.ipm), shared by its solvers.
         self.structures: dict[bytes, Any] = {}
+        # C evaluators no solve holds (lend_c_evaluator): one per concurrent solve, reused.
+        self._idle_evaluators: list[CEvaluator] = []
 
     def _end_functions(self, fun: Any, in_c: bool) -> None:
         n_x = self.n_x
@@ -248,6 +250,25 @@ class StageBlocks:
         (:class:`optimize.stage_eval.CEvaluator`: the compiled stage functions called from C,
         compiled on first use; what the interior point's C loop evaluates through)."""
         return CEvaluator(self, par)
+
+    def lend_c_evaluator(self, par: np.ndarray) -> CEvaluator:
+        """A C evaluator of these blocks bound to ``par`` for one solve: one the last solve
+        handed back (:meth:`keep_c_evaluator`), else a new one (~0.05 ms a solve less). Its
+        scratch carries nothing from one evaluation to the next (every output is written
+        before it is read) and :meth:`CEvaluator.bind` rewrites every parameter, so a reused
+        one evaluates the same bits as a new one. Concurrent solves each get their own."""
+        try:
+            ev = self._idle_evaluators.pop()  # atomic: two solves never get the same one
+        except IndexError:
+            return CEvaluator(self, par)
+        ev.bind(par)
+        return ev
+
+    def keep_c_evaluator(self, ev: Any) -> None:
+        """Keep ``ev`` for the next :meth:`lend_c_evaluator` once its solve is over (a C
+        evaluator of these blocks; anything else is left alone)."""
+        if isinstance(ev, CEvaluator) and ev.blocks is self:
+            self._idle_evaluators.append(ev)
 
     def _block(self, k: int, name: str, rows: np.ndarray) -> np.ndarray:
         """(nz_k, len(rows)): index in ``raw`` of the entries (row, col) of stage ``k``'s output

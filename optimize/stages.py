@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any
 
 import casadi as ca
@@ -97,12 +97,35 @@ class StageMaps:
     lbg: np.ndarray  # bounds of the stage-ordered constraints
     ubg: np.ndarray
 
+    # What every call maps through, derived once (a transpose alone is ~0.1 ms a call): the
+    # maps are frozen fields, so each derived value lives exactly as long as what it is of.
+    @cached_property
+    def to_stages_t(self) -> Any:
+        """``to_stages.T`` (sparse (n_w IPOPT, n_w stages))."""
+        return self.to_stages.T
+
+    @cached_property
+    def g_to_stages(self) -> Any:
+        """``g_from_stages.T`` (sparse (n_g stages, n_g IPOPT))."""
+        return self.g_from_stages.T
+
+    @cached_property
+    def picks(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """:func:`selection` of ``to_stages`` and of ``from_stages``."""
+        return selection(self.to_stages), selection(self.from_stages)
+
+    @cached_property
+    def _bounded(self) -> tuple[np.ndarray, np.ndarray]:
+        """The stage variables with bounds (a mask) and the IPOPT variables they take them of."""
+        has = self.bound_of >= 0
+        return has, self.bound_of[has]
+
     def bounds(self, lbx: np.ndarray, ubx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """IPOPT-layout variable bounds -> stage-layout ones (carried end values free)."""
-        has = self.bound_of >= 0
+        has, of = self._bounded
         lo = np.full(self.bound_of.size, -np.inf)
         hi = np.full(self.bound_of.size, np.inf)
-        lo[has], hi[has] = lbx[self.bound_of[has]], ubx[self.bound_of[has]]
+        lo[has], hi[has] = lbx[of], ubx[of]
         return lo, hi
 
     def unsolved(self, x0: np.ndarray, n_g: int) -> dict:
@@ -115,11 +138,11 @@ class StageMaps:
         the inequality rows' permuted (a one-to-one map, ``g_from_stages``' transpose there).
         The equality rows' entries are zero: ``A^T`` on the defects has no cheap inverse, and a
         solver re-estimates them from the bounds' (:func:`optimize.ipm` by least squares)."""
-        has = self.bound_of >= 0
-        copies = np.bincount(self.bound_of[has], minlength=lam_x.size)
+        has, of = self._bounded
+        copies = np.bincount(of, minlength=lam_x.size)
         lam_x_st = np.zeros(self.bound_of.size)
-        lam_x_st[has] = lam_x[self.bound_of[has]] / copies[self.bound_of[has]]
-        lam_g_st = np.where(self.ubg > 0.0, self.g_from_stages.T @ lam_g, 0.0)
+        lam_x_st[has] = lam_x[of] / copies[of]
+        lam_g_st = np.where(self.ubg > 0.0, self.g_to_stages @ lam_g, 0.0)
         return {"lam_g0": lam_g_st, "lam_x0": lam_x_st}
 
     def call(
@@ -133,9 +156,10 @@ class StageMaps:
         """Run the stage solver from an IPOPT-layout start (``duals``: stage-layout
         multipliers too, :meth:`bound_duals`); the result in the IPOPT layout."""
         lbx, ubx = self.bounds(bounds["lbx"], bounds["ubx"])
+        to_picks, from_picks = self.picks
         res = solver(
             p=par,
-            x0=self.to_stages @ x0,
+            x0=times(self.to_stages, to_picks, x0),
             lbx=lbx,
             ubx=ubx,
             lbg=self.lbg,
@@ -143,11 +167,42 @@ class StageMaps:
             **(duals or {}),
         )
         return {
-            "x": self.from_stages @ np.asarray(res["x"]).ravel(),
+            "x": times(self.from_stages, from_picks, np.asarray(res["x"]).ravel()),
             "f": res["f"],
             "lam_g": self.g_from_stages @ np.asarray(res["lam_g"]).ravel(),
-            "lam_x": self.to_stages.T @ np.asarray(res["lam_x"]).ravel(),
+            "lam_x": self._lam_x(np.asarray(res["lam_x"]).ravel()),
         }
+
+    def _lam_x(self, lam_x: np.ndarray) -> np.ndarray:
+        """``to_stages.T @ lam_x``; where ``to_stages`` is a selection, each IPOPT variable's
+        sum of its copies' entries in stage order from 0.0, as the sparse product adds them."""
+        picks = self.picks[0]
+        if picks is None or not _plain(lam_x, self.to_stages.shape[0]):
+            return self.to_stages_t @ lam_x
+        return np.bincount(picks, weights=lam_x, minlength=self.to_stages.shape[1])
+
+
+def selection(m: Any) -> np.ndarray | None:
+    """The column each row of sparse ``m`` picks where every row holds one entry, 1.0 (``m``
+    copies entries); None for any other matrix."""
+    csr = sps.csr_matrix(m)
+    if np.any(np.diff(csr.indptr) != 1) or np.any(csr.data != 1.0):
+        return None
+    return csr.indices.astype(np.intp)
+
+
+def _plain(x: Any, n: int) -> bool:
+    """``x`` is a float64 vector of ``n`` entries (what a product by index equals bit for bit)."""
+    return isinstance(x, np.ndarray) and x.dtype == np.float64 and x.shape == (n,)
+
+
+def times(m: Any, picks: np.ndarray | None, x: Any) -> Any:
+    """``m @ x`` with ``picks = selection(m)``: by index where ``m`` is a selection, to the bit
+    (the sparse product's row sum is ``0.0 + 1.0 * x_j``, which is ``x_j + 0.0``: -0.0 becomes
+    0.0, nothing else changes) and ~10x faster; else the sparse product."""
+    if picks is None or not _plain(x, m.shape[1]):
+        return m @ x
+    return x[picks] + 0.0
 
 
 class _Rows:

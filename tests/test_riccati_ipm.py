@@ -12,6 +12,7 @@ import types
 
 import numpy as np
 import pytest
+import scipy.sparse as sps
 from test_fatrop import CASES, NODES, assert_same_mesh_optimum
 from test_plan import SEED
 
@@ -175,3 +176,30 @@ def test_replanner_on_the_riccati_ipm_matches_ipopts_replan() -> None:
     )
     with pytest.raises(ValueError, match="ipopt or riccati"):
         Replanner(SEED, base, params, scaling, solver="fatrop")
+
+
+def test_selection_maps_by_index_are_the_sparse_products_to_the_bit() -> None:
+    """StageMaps' copies by index (stages.times, StageMaps._lam_x) give the sparse products'
+    bits, -0.0 and NaN included; any other matrix or input takes the sparse product."""
+    cols = np.array([2, 0, 2, 1, 3, 2])  # IPOPT variable 2 copied into three stage entries
+    copy = sps.csr_matrix((np.ones(cols.size), (np.arange(cols.size), cols)), shape=(6, 4))
+    picks = stages.selection(copy)
+    assert picks is not None and np.array_equal(picks, cols)
+    x = np.array([-0.0, 1.5, np.nan, -3.25e-300])
+    assert stages.times(copy, picks, x).tobytes() == (copy @ x).tobytes()
+    lam = np.array([1.0, -0.0, 1e16, -2.5, 7.0, -1e16])  # in stage order 0.0, else 1.0
+    maps = stages.StageMaps(
+        to_stages=copy,
+        bound_of=cols,
+        from_stages=copy.T.tocsr(),
+        g_from_stages=copy,
+        n_stages=1,
+        lbg=np.zeros(6),
+        ubg=np.zeros(6),
+    )
+    assert maps.picks[1] is None  # from_stages sums: not a selection
+    assert maps._lam_x(lam).tobytes() == (copy.T @ lam).tobytes()
+    scaled = sps.csr_matrix((np.full(cols.size, 2.0), (np.arange(cols.size), cols)), shape=(6, 4))
+    assert stages.selection(scaled) is None
+    column = x.reshape(-1, 1)  # not a plain vector: the sparse product, its shape
+    assert stages.times(copy, picks, column).shape == (copy @ column).shape

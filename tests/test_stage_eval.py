@@ -179,3 +179,26 @@ def test_sparse_blocks_are_the_dense_derivatives(monkeypatch) -> None:
     for name, ref in (("jt_y", jt_y), ("grad_f", grad)):
         scale = max(1.0, float(np.max(np.abs(ref))))
         assert np.max(np.abs(getattr(d, name) - ref)) <= DENSE_REL_TOL * scale, name
+
+
+def test_a_lent_evaluator_comes_back_bound_to_the_next_parameters(monkeypatch) -> None:
+    """StageBlocks.lend_c_evaluator hands out the evaluator the last solve kept, bound to the
+    new solve's parameters: the bits of a new evaluator's there, not the old parameters';
+    two solves at once get two evaluators."""
+    blocks, points = _captured(monkeypatch, ALL_CASE, 30, in_c=False)
+    w, par, lam = points[-1]
+    before = par.copy()
+    before[-len(blocks.sizes) :] *= 1.1  # other segment lengths
+    first = blocks.lend_c_evaluator(before)
+    stale = first.derivatives(w, lam)
+    other = blocks.lend_c_evaluator(par)  # while the first is lent
+    assert other is not first
+    blocks.keep_c_evaluator(other)
+    blocks.keep_c_evaluator(first)
+    again = blocks.lend_c_evaluator(par)
+    assert again is first  # the last one kept
+    got, want = again.derivatives(w, lam), CEvaluator(blocks, par).derivatives(w, lam)
+    _assert_same(got, want)
+    assert not np.array_equal(stale.g, want.g)  # the parameters matter: bind took
+    blocks.keep_c_evaluator(object())  # not one of these blocks' evaluators: left alone
+    assert blocks.lend_c_evaluator(par) is other
