@@ -261,13 +261,18 @@ class StageBlocks:
             ev = self._idle_evaluators.pop()  # atomic: two solves never get the same one
         except IndexError:
             return CEvaluator(self, par)
+        ev.blocks = self
         ev.bind(par)
         return ev
 
     def keep_c_evaluator(self, ev: Any) -> None:
         """Keep ``ev`` for the next :meth:`lend_c_evaluator` once its solve is over (a C
-        evaluator of these blocks; anything else is left alone)."""
+        evaluator of these blocks; anything else is left alone). A kept one holds no
+        reference to the blocks until lent again: no cycle, so the blocks still go as soon as
+        their last user lets go (a cycle waits for the garbage collector, whose pass over a
+        structure's CasADi graphs then lands inside someone's timed call)."""
         if isinstance(ev, CEvaluator) and ev.blocks is self:
+            ev.blocks = None
             self._idle_evaluators.append(ev)
 
     def _block(self, k: int, name: str, rows: np.ndarray) -> np.ndarray:

@@ -202,3 +202,7 @@ def test_a_lent_evaluator_comes_back_bound_to_the_next_parameters(monkeypatch) -
     assert not np.array_equal(stale.g, want.g)  # the parameters matter: bind took
     blocks.keep_c_evaluator(object())  # not one of these blocks' evaluators: left alone
     assert blocks.lend_c_evaluator(par) is other
+    blocks.keep_c_evaluator(other)
+    # A kept evaluator lets go of its blocks (no cycle: the blocks go with their last user,
+    # not at a later garbage collection inside someone's timed call); lent, it has them.
+    assert other.blocks is None and blocks.lend_c_evaluator(par).blocks is blocks
