@@ -20,9 +20,17 @@ import numpy as np
 
 from optimize.ipm import IPMOptions, RiccatiSolver
 from optimize.stage_blocks import StageBlocks
-from optimize.stages import StageMaps, stage_built_nlp, stage_functions, stage_nlp
+from optimize.stages import (
+    StageMaps,
+    stage_built_nlp,
+    stage_functions,
+    stage_nlp,
+    stage_parameters,
+    stage_shape,
+)
 from optimize.transcription import (
     CACHE_SIZE,
+    PARAM_NAMES,
     BuiltNLP,
     Layout,
     Mesh,
@@ -77,7 +85,9 @@ def evaluations(kind: str) -> Iterator[None]:
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
 # The stage maps and blocks of a structure, shared by its option sets (the presolve's tolerance,
-# the refined solve's warm options): only the solver object is per option set.
+# the refined solve's warm options) and by every vehicle and scaling of its shape (the stage
+# functions read those from their parameters: optimize.stages.stage_shape); only the solver
+# object is per option set and physics.
 _STRUCTURES: ContentCache[tuple[StageMaps, StageBlocks]] = ContentCache(CACHE_SIZE)
 
 
@@ -90,18 +100,37 @@ def clear_cache() -> None:
 def _structure(
     model: PlanModel, mesh: Mesh, scaling: Scaling, layout: Layout, problem: NLPProblem
 ) -> tuple[StageMaps, StageBlocks]:
-    """The stage maps and blocks of one structure (cached without the solver's options)."""
-    key = (STAGE_FUNCTIONS_IN_C, *structure_key(model, mesh, scaling, problem, {}))
+    """The stage maps and blocks of one structure (cached by its shape and segment sizes:
+    without the solver's options, the vehicle's numbers and the scaling)."""
+    sizes = tuple(int(d) for d in mesh.segment_sizes)
+    key = (STAGE_FUNCTIONS_IN_C, stage_shape(model, scaling, problem), sizes)
 
     def make() -> tuple[StageMaps, StageBlocks]:
         _, maps = stage_nlp(model, mesh, scaling, layout, problem, graph=False)
         stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
         n_x = int(end_fun.size1_in(0))
         eq = maps.ubg == 0.0
-        sizes = list(mesh.segment_sizes)
-        return maps, StageBlocks(stage_funs, end_fun, sizes, n_x, eq, in_c=STAGE_FUNCTIONS_IN_C)
+        return maps, StageBlocks(
+            stage_funs, end_fun, list(sizes), n_x, eq, in_c=STAGE_FUNCTIONS_IN_C
+        )
 
     return _STRUCTURES.get(key, make)
+
+
+class PhysicsSolver(RiccatiSolver):
+    """:class:`optimize.ipm.RiccatiSolver` on a structure's shared blocks for one vehicle and
+    scaling: each call's ``p`` (the NLP's parameters, then the segment lengths) gets the stage
+    physics vector (:func:`optimize.stages.stage_parameters`) after the NLP's parameters, as
+    the stage functions read it."""
+
+    def __init__(self, blocks: StageBlocks, options: IPMOptions, physics: np.ndarray) -> None:
+        super().__init__(blocks, options)
+        self.physics = np.asarray(physics, dtype=float)
+
+    def __call__(self, *, p: Any, **given: Any) -> dict[str, Any]:
+        par = np.asarray(p, dtype=float).ravel()
+        n = len(PARAM_NAMES)
+        return super().__call__(p=np.concatenate([par[:n], self.physics, par[n:]]), **given)
 
 
 def riccati_options(ipopt: dict[str, Any]) -> IPMOptions:
@@ -146,7 +175,7 @@ def build_riccati_nlp(
         t0 = time.perf_counter()
         layout = Layout(mesh.n_nodes, problem.n_path, model.layout.size)
         maps, blocks = _structure(model, mesh, scaling, layout, problem)
-        solver = RiccatiSolver(blocks, options)
+        solver = PhysicsSolver(blocks, options, stage_parameters(model, scaling, problem))
         described = (model, mesh, scaling, layout, problem)
         build_s = time.perf_counter() - t0
         return stage_built_nlp(solver, maps, described, "riccati", opts, build_s)

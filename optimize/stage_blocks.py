@@ -18,7 +18,6 @@ import numpy as np
 from optimize.compiled import compiled_library, externals
 from optimize.riccati import StageShape
 from optimize.stage_eval import CEvaluator, Evaluation
-from optimize.transcription import PARAM_NAMES
 
 
 class _Group:
@@ -42,7 +41,7 @@ class _Group:
         self.idx_z = o[:, None] + np.arange(nz)[None, :]
         self.idx_xn = blocks.offset[self.stages + 1][:, None] + np.arange(n_x)[None, :]
         self.idx_rows = r0[:, None] + np.arange(n_x + n_path)[None, :]
-        n_fixed = len(PARAM_NAMES)
+        n_fixed = blocks.n_fixed
         self.z, self.xn = np.zeros((c, nz)), np.zeros((c, n_x))
         self.fixed, self.seg, self.start = np.zeros((c, n_fixed)), np.zeros(c), np.zeros(c)
         self.lam = np.zeros((c, n_x + n_path))
@@ -74,11 +73,11 @@ class _Group:
         nonzero = self.nonzero[name][rows, :].T
         return np.where(nonzero >= 0, self.at[name] + pos * per_stage + nonzero, zero_at)
 
-    def load(self, w: np.ndarray, par: np.ndarray, n_x: int) -> None:
+    def load(self, w: np.ndarray, par: np.ndarray, n_fixed: int) -> None:
         self.z[:] = w[self.idx_z]
         self.xn[:] = w[self.idx_xn]
-        self.fixed[:] = par[None, : len(PARAM_NAMES)]
-        seg = par[len(PARAM_NAMES) :]
+        self.fixed[:] = par[None, :n_fixed]
+        seg = par[n_fixed:]
         self.seg[:] = seg[self.stages]
         self.start[:] = np.concatenate([[0.0], np.cumsum(seg)])[self.stages]
 
@@ -116,7 +115,7 @@ def _stage_derivatives(fun: Any, d: int, n_x: int) -> tuple[Any, Any]:
     nz = n_x + int(fun.size1_in(1))
     z = ca.SX.sym("z", nz)
     xn = ca.SX.sym("xn", n_x)
-    fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
+    fixed = ca.SX.sym("fixed", int(fun.size1_in(3)))
     seg_len, seg_start = ca.SX.sym("seg_len"), ca.SX.sym("seg_start")
     gap, path, cost = fun(z[:n_x], z[n_x:], xn, fixed, seg_len, seg_start)
     lam = ca.SX.sym("lam", n_x + path.shape[0])
@@ -163,6 +162,9 @@ class StageBlocks:
     ) -> None:
         self.stage_funs, self.end_fun = stage_funs, end_fun
         self.n_x = n_x
+        # The fixed parameters' count: the NLP's, then the stage physics vector
+        # (optimize.stages.stage_functions); par is they, then the segment lengths.
+        self.n_fixed = int(end_fun.size1_in(1))
         self.sizes = [int(d) for d in sizes]
         n_seg = len(self.sizes)
         n_u = [int(stage_funs[d].size1_in(1)) for d in self.sizes]
@@ -222,7 +224,7 @@ class StageBlocks:
     def _end_functions(self, fun: Any, in_c: bool) -> None:
         n_x = self.n_x
         x = ca.SX.sym("x", n_x)
-        fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
+        fixed = ca.SX.sym("fixed", self.n_fixed)
         path = fun(x, fixed)
         lam = ca.SX.sym("lam", path.shape[0])
         rows = ca.dot(lam, path)
@@ -239,7 +241,7 @@ class StageBlocks:
         self.end_library = compiled_library([values, derivs]) if in_c else None
         if self.end_library is not None:
             values, derivs = externals(self.end_library, [values, derivs])
-        self.x_end, self.fixed_end = np.zeros(n_x), np.zeros(len(PARAM_NAMES))
+        self.x_end, self.fixed_end = np.zeros(n_x), np.zeros(self.n_fixed)
         self.lam_end, self.path_end = np.zeros(self.n_end), np.zeros(self.n_end)
         self.jt_end = np.zeros(n_x)
         self._end_values = _Bound(values, [self.x_end, self.fixed_end], [self.path_end])
@@ -328,14 +330,14 @@ class StageBlocks:
 
     def _load_end(self, w: np.ndarray, par: np.ndarray) -> None:
         self.x_end[:] = w[self.offset[-2] :]
-        self.fixed_end[:] = par[: len(PARAM_NAMES)]
+        self.fixed_end[:] = par[: self.n_fixed]
 
     def values(self, w: np.ndarray, par: np.ndarray) -> Evaluation:
         """f and g at ``w`` (stage layout)."""
         g = np.empty(self.n_g)
         f = 0.0
         for grp in self.groups:
-            grp.load(w, par, self.n_x)
+            grp.load(w, par, self.n_fixed)
             grp.values_buffer()
             f += _sequential_sum(grp.cost)
             g[grp.idx_rows[:, : self.n_x]] = grp.gap
@@ -354,7 +356,7 @@ class StageBlocks:
         f = 0.0
         n_x = self.n_x
         for grp in self.groups:
-            grp.load(w, par, n_x)
+            grp.load(w, par, self.n_fixed)
             grp.lam[:] = lam[grp.idx_rows]
             assert grp.derivs_buffer is not None
             grp.derivs_buffer()

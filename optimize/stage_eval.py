@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 
 from optimize.compiled import STAGE_CFLAGS, cache_dir, compiled_library
-from optimize.transcription import PARAM_NAMES
 from starship_mj.cbuild import build
 
 SOURCE = Path(__file__).with_name("stage_eval.c")
@@ -174,7 +173,7 @@ class CEvaluator:
         longs = ctypes.c_longlong
         self._ctx = lib.ceval_new(
             blocks.n_x,
-            len(PARAM_NAMES),
+            blocks.n_fixed,
             len(blocks.sizes),
             _ptr(libs.offset, longs),
             _ptr(libs.row0, longs),
@@ -198,7 +197,7 @@ class CEvaluator:
     def bind(self, par: np.ndarray) -> None:
         """Bind the problem's parameters (fixed parameters, then the segment lengths)."""
         par = np.ascontiguousarray(par, dtype=float)
-        assert par.size == len(PARAM_NAMES) + len(self.blocks.sizes), par.size
+        assert par.size == self.blocks.n_fixed + len(self.blocks.sizes), par.size
         self._lib.ceval_bind(self._ctx, _ptr(par, ctypes.c_double))
 
     def values(self, w: np.ndarray) -> Evaluation:

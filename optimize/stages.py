@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sps
 
+from optimize import stage_physics
 from optimize.compiled import compiled_nlpsol
 from optimize.transcription import (
     APPROACH_PARAM,
@@ -51,12 +52,11 @@ from optimize.transcription import (
     lgr_weights,
     nlp_problem,
     plan_running_cost,
-    point_dynamics,
     segment_d,
     structure_key,
 )
 from starship_mj.fingerprint import ContentCache
-from starship_mj.physics import N_CONTROLS, R_NORTH, R_UP, VehicleParams
+from starship_mj.physics import N_CONTROLS, R_NORTH, R_UP, casadi_ops
 from starship_mj.planning import PlanModel
 
 # How the stage NLP is traced: "sx" (the stage functions inlined into one SX graph), "mx" (an MX
@@ -302,7 +302,8 @@ def stage_nlp(
     g_parts: list[Any] = []
     cost: Any = 0
     par = sym.sym("p", len(PARAM_NAMES) + n_seg)
-    fixed = par[: len(PARAM_NAMES)]
+    # The stage functions' fixed parameters: the NLP's, then this vehicle's and scaling's numbers.
+    fixed = ca.vertcat(par[: len(PARAM_NAMES)], ca.DM(stage_parameters(model, scaling, problem)))
     if graph:
         stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
 
@@ -426,6 +427,11 @@ def stage_functions(
     (``(x_j, u_j, x_{j+1}, fixed parameters, segment length, segment start) -> (gap, path,
     cost)``), and the final state's ``(x_N, fixed parameters) -> path rows``.
 
+    Their fixed parameters are the NLP's (:data:`PARAM_NAMES`) then the stage physics vector
+    (:func:`stage_parameters`: vehicle, aero table, hull, scaling): the functions hold no number
+    of the vehicle or the scaling, so vehicles and scalings of one :func:`stage_shape` share
+    them (``model`` and ``scaling`` only set the numbers the physics' tests read).
+
     Raises ValueError for a cost term the stage functions do not write (a re-plan's hand-over
     term): a stage solver must refuse it rather than drop it.
     """
@@ -434,15 +440,10 @@ def stage_functions(
     rate_limited = problem.limits(model)
     limited = [k for k in range(N_CONTROLS) if rate_limited[k]]
     n_x = model.layout.size + 1 + len(limited)
-    hull = dataclasses.replace(
-        model.params, ref_length_m=problem.hull_length_m, ref_diameter_m=problem.hull_diameter_m
-    )
     point = _PointTerms(
-        point_dynamics(model),
-        np.array(scaling.state),
-        np.array(scaling.control),
+        model,
         scaling,
-        hull,
+        (problem.hull_length_m, problem.hull_diameter_m),
         problem.ground_clearance,
         problem.glide_slope,
         problem.approach,
@@ -450,6 +451,39 @@ def stage_functions(
     )
     sizes = {int(d) for d in mesh.segment_sizes}
     return {d: _stage_function(d, point, n_x, limited) for d in sizes}, _end_function(point, n_x)
+
+
+def stage_parameters(model: PlanModel, scaling: Scaling, problem: NLPProblem) -> np.ndarray:
+    """The stage physics vector of :func:`stage_functions` (after the NLP's parameters):
+    :func:`optimize.stage_physics.values` of the planned vehicle, the problem's hull and the
+    scaling."""
+    hull_m = (problem.hull_length_m, problem.hull_diameter_m)
+    return stage_physics.values(model.params, hull_m, scaling)
+
+
+def stage_shape(model: PlanModel, scaling: Scaling, problem: NLPProblem) -> tuple[Any, ...]:
+    """What the stage functions' graph depends on besides the mesh's segment sizes: the state
+    layout, the wind profile, the constraint and cost set (rate limits resolved against
+    ``model``, no hull numbers), the aero table's size, and the outcome of every test the
+    physics makes of its numbers (:class:`optimize.stage_physics.Known`: the mass state, the
+    table's zero harmonics, the widest foot). Equal shapes trace to equal graphs."""
+    point = _PointTerms(
+        model, scaling, (problem.hull_length_m, problem.hull_diameter_m), True, False, False, False
+    )
+    sym = ca.SX.sym("fixed", len(PARAM_NAMES) + stage_physics.layout_of(model.params).size)
+    traced = point.traced(sym)
+    point.path(ca.SX.sym("x", point.n_st), sym, traced)
+    flags = dataclasses.replace(
+        problem, hull_length_m=0.0, hull_diameter_m=0.0, rate_limited=problem.limits(model)
+    )
+    return (
+        model.layout.names,
+        model.wind,
+        flags,
+        stage_physics.layout_of(model.params),
+        tuple(point.tape),
+        tuple(traced.tape),
+    )
 
 
 def _mapped_stages(
@@ -495,33 +529,54 @@ def _path_rows(rows: _Rows, offs: dict, a: int, d: int, n_hull: int, n_cone: int
         rows.add(n_cone, False, range(offs["cone"] + n_cone * p, offs["cone"] + n_cone * (p + 1)))
 
 
-@dataclass(frozen=True)
 class _PointTerms:
-    """What the stage functions evaluate at one point (scaled in, scaled out)."""
+    """What the stage functions evaluate at one point (scaled in, scaled out), the vehicle and
+    the scaling read from the fixed parameters (:mod:`optimize.stage_physics`)."""
 
-    f_point: Any
-    xs: np.ndarray
-    us: np.ndarray
-    scaling: Scaling
-    hull: VehicleParams  # the physics with the hull's length and diameter
-    ground_clearance: bool
-    glide_slope: bool
-    approach: bool
-    pad_cost: bool
+    def __init__(
+        self,
+        model: PlanModel,
+        scaling: Scaling,
+        hull_m: tuple[float, float],
+        ground_clearance: bool,
+        glide_slope: bool,
+        approach: bool,
+        pad_cost: bool,
+    ) -> None:
+        self.model, self.scaling, self.hull_m = model, scaling, hull_m
+        self.ground_clearance, self.glide_slope = ground_clearance, glide_slope
+        self.approach, self.pad_cost = approach, pad_cost
+        self.n_st = model.layout.size
+        self.n_physics = stage_physics.layout_of(model.params).size
+        # The point dynamics (x, u, physics) -> x': the one physics on Known numbers.
+        x = ca.SX.sym("x", self.n_st)
+        u = ca.SX.sym("u", N_CONTROLS)
+        physics = stage_physics.symbol(model.params)
+        traced = self._physics(physics)
+        self.tape = traced.tape
+        vehicle = dataclasses.replace(model, params=traced.params)
+        xdot = vehicle.rhs([x[i] for i in range(self.n_st)], [u[0], u[1]], casadi_ops())
+        xdot_sx = ca.vertcat(*(stage_physics.sx(v) for v in xdot))
+        self.f_point = ca.Function("f", [x, u, physics], [xdot_sx])
 
-    @property
-    def n_st(self) -> int:
-        return len(self.xs)
+    def _physics(self, physics: Any) -> stage_physics.Traced:
+        return stage_physics.traced(self.model.params, self.hull_m, self.scaling, physics)
 
-    def path(self, x_scaled: Any, fixed: Any, time_to_go_s: Any = None) -> Any:
+    def traced(self, fixed: Any) -> stage_physics.Traced:
+        """The vehicle, hull and scaling of a stage function's fixed parameters ``fixed``."""
+        return self._physics(fixed[len(PARAM_NAMES) :])
+
+    def path(
+        self, x_scaled: Any, fixed: Any, traced: stage_physics.Traced, time_to_go_s: Any = None
+    ) -> Any:
         """Path rows at one state point: the outline's corner heights (less the approach
         shape's ``1/2 k tau^2`` with ``approach``), then the glide-slope cone."""
-        x = x_scaled * ca.DM(self.xs)
-        scale_up = self.scaling.state[R_UP]
+        x = x_scaled * traced.state_scale
+        scale_up = traced.state_scale[R_UP]
         parts = []
         if self.ground_clearance:
             ttg = time_to_go_s if self.approach else None
-            corners = clearance_constraints(self.hull, x, ttg, fixed[APPROACH_PARAM])
+            corners = clearance_constraints(traced.hull, x, ttg, fixed[APPROACH_PARAM])
             parts.append(corners / scale_up)
         if self.glide_slope:
             parts.append(glide_cone(x, fixed) / scale_up)
@@ -535,18 +590,21 @@ def _stage_function(d: int, point: _PointTerms, n_x: int, limited: list[int]) ->
     xk = ca.SX.sym("xk", n_x)
     uk = ca.SX.sym("uk", N_CONTROLS * d + n_st * (d - 1))
     xn = ca.SX.sym("xn", n_x)
-    fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
+    fixed = ca.SX.sym("fixed", len(PARAM_NAMES) + point.n_physics)
     seg_len = ca.SX.sym("seg_len")
     seg_start = ca.SX.sym("seg_start")
+    traced = point.traced(fixed)
+    xs, us = traced.state_scale, traced.control_scale
     x0, tf_s, uprev = xk[:n_st], xk[n_st], xk[n_st + 1 :]
     u = ca.reshape(uk[: N_CONTROLS * d], N_CONTROLS, d)  # column i = control at point i
     x_in = ca.reshape(uk[N_CONTROLS * d :], n_st, d - 1)
     x_pts = ca.horzcat(x0, x_in)  # the d collocation points
-    tf = tf_s * point.scaling.time_s
+    tf = tf_s * traced.time_scale
     half = 0.5 * seg_len
-    u_phys = u * ca.repmat(ca.DM(point.us), 1, d)
-    f = point.f_point.map(d)(x_pts * ca.repmat(ca.DM(point.xs), 1, d), u_phys)
-    f = f / ca.repmat(ca.DM(point.xs), 1, d)
+    u_phys = u * ca.repmat(us, 1, d)
+    physics = fixed[len(PARAM_NAMES) :]
+    f = point.f_point.map(d)(x_pts * ca.repmat(xs, 1, d), u_phys, physics)
+    f = f / ca.repmat(xs, 1, d)
     quad = ca.mtimes(f, ca.DM(integration_matrix(d)).T) * (tf * half)  # n_st x d
     x_next = ca.horzcat(x_in, xn[:n_st])
     e = x_next - ca.repmat(x0, 1, d) - quad  # column i - 1: integral row i
@@ -559,14 +617,14 @@ def _stage_function(d: int, point: _PointTerms, n_x: int, limited: list[int]) ->
     path = [ca.vec(e[:, : d - 1])]
     path += [u[c, 0] - uprev[r] for r, c in enumerate(limited)]
     s_pts = seg_start + ca.DM((lgr_points(d) + 1.0) / 2.0) * seg_len
-    path += [point.path(x_pts[:, i], fixed, (1.0 - s_pts[i]) * tf) for i in range(d)]
+    path += [point.path(x_pts[:, i], fixed, traced, (1.0 - s_pts[i]) * tf) for i in range(d)]
     bern = ca.DM(bernstein_derivative_matrix(d))
     for c in limited:
-        scale = point.scaling.control[c]
+        scale = us[c]
         rate_tf = ca.mtimes(bern, u_phys[c, :].T) / half  # du/dtau / h = t_f du/dt
         limit = fixed[RATE_PARAMS[c]]
         path += [(limit * tf - rate_tf) / scale, (limit * tf + rate_tf) / scale]
-    north = x_pts[R_NORTH, :] * point.xs[R_NORTH]
+    north = x_pts[R_NORTH, :] * xs[R_NORTH]
     running = plan_running_cost(north, u_phys[0, :], u_phys[1, :], fixed, point.pad_cost)
     cost = 0.5 * tf * half * ca.dot(ca.DM(lgr_weights(d)), running.T)
     inputs = [xk, uk, xn, fixed, seg_len, seg_start]
@@ -576,8 +634,9 @@ def _stage_function(d: int, point: _PointTerms, n_x: int, limited: list[int]) ->
 def _end_function(point: _PointTerms, n_x: int) -> Any:
     """SX ``(x_N, fixed parameters) -> path rows`` of the final state point."""
     xe = ca.SX.sym("xe", n_x)
-    fixed = ca.SX.sym("fixed", len(PARAM_NAMES))
-    return ca.Function("end", [xe, fixed], [point.path(xe[: point.n_st], fixed)])
+    fixed = ca.SX.sym("fixed", len(PARAM_NAMES) + point.n_physics)
+    path = point.path(xe[: point.n_st], fixed, point.traced(fixed))
+    return ca.Function("end", [xe, fixed], [path])
 
 
 _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
