@@ -52,9 +52,14 @@ PARTS = {
 }
 
 
-def changes(n: int) -> list[tuple[str, float]]:
-    """N slider moves: north +2 m steps for the first half, then altitude +5 m steps."""
+def changes(n: int, vehicle: bool = False) -> list[tuple[str, float]]:
+    """N slider moves: north +2 m steps for the first half, then altitude +5 m steps; with
+    ``vehicle``, vehicle edits instead (each a new physics): mass +1 t steps, then thrust
+    +0.1 MN steps."""
     half = n // 2
+    if vehicle:
+        out = [("f-vehicle.mass_kg", 181000.0 + 1000.0 * (i + 1)) for i in range(half)]
+        return out + [("f-vehicle.max_thrust_n", 6.7e6 + 1e5 * (i + 1)) for i in range(n - half)]
     out = [("f-initial.north_m", 2.0 * (i + 1)) for i in range(half)]
     out += [("f-initial.altitude_m", 550.0 + 5.0 * (i + 1)) for i in range(n - half)]
     return out
@@ -65,6 +70,9 @@ def main() -> int:
     parser.add_argument("--changes", type=int, default=20)
     parser.add_argument("--mode", default="tracking")
     parser.add_argument("--screenshot", type=Path, default=None, metavar="PNG")
+    parser.add_argument(
+        "--vehicle", action="store_true", help="drag the vehicle's mass and thrust instead"
+    )
     args = parser.parse_args()
     found = browser_binaries()
     if isinstance(found, str):
@@ -83,7 +91,7 @@ def main() -> int:
         )
         browser.wait_for(f"return {SETTLED} && viewer.flight.mode === arguments[0];", 60, args.mode)
         rows = []
-        for element, value in changes(args.changes):
+        for element, value in changes(args.changes, args.vehicle):
             count = browser.execute("return viewer.cycleMs.length;")
             browser.execute(MOVE, element, value)
             browser.wait_for(
@@ -95,7 +103,7 @@ def main() -> int:
     finally:
         browser.close()
         viewer.close()
-    report(rows, args.mode)
+    report(rows, args.mode, args.vehicle)
     return 0
 
 
@@ -116,11 +124,12 @@ def screenshot(browser: Browser, path: Path) -> None:
     print(f"viewer_latency: wrote {path}")
 
 
-def report(rows: list[dict], mode: str) -> None:
+def report(rows: list[dict], mode: str, vehicle: bool = False) -> None:
     browser_s = [r["browser_ms"] / 1e3 for r in rows]
     server_s = [r["solve_s"] + r["fly_s"] for r in rows]
     q90 = statistics.quantiles(browser_s, n=10)[-1]
-    print(f"viewer_latency: {len(rows)} slider changes, mode {mode}, seed scenario")
+    what = "vehicle (mass, thrust)" if vehicle else "start (north, altitude)"
+    print(f"viewer_latency: {len(rows)} {what} slider changes, mode {mode}, seed scenario")
     print(
         f"  browser (change -> plan + flight drawn): median {statistics.median(browser_s):.3f} s, "
         f"p90 {q90:.3f} s, max {max(browser_s):.3f} s"

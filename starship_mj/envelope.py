@@ -290,15 +290,13 @@ class _Ladder:
 
     def solve(self, rung: str, **options: Any) -> Any | None:
         """``optimize.solve`` with ``options``; its Solution if it converged, else None."""
-        from optimize import riccati_nlp, solve
+        from optimize import solve
         from optimize.solve import TUNNELS, plan_above_ground
 
         c0 = time.process_time()
-        # Each point's start sets its own variable scaling, which the compiled stage functions
-        # carry: most points would first compile theirs (~1 s). Evaluated through Python, a
-        # point's solves give the same bits (docs/optimize.md, "Which solver is the default").
-        with riccati_nlp.evaluations("python"):
-            sol = solve(self.scenario, raise_on_failure=False, **options)
+        # Each point's start sets its own variable scaling: run-time numbers of the same
+        # compiled stage functions (docs/optimize.md, "The stage evaluations in C").
+        sol = solve(self.scenario, raise_on_failure=False, **options)
         self.iterations += sol.iterations
         self.solve_s += sol.solve_time_s
         ok = sol.success and plan_above_ground(sol.trajectory)

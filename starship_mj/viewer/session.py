@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Any
 
 import optimize
-from optimize import riccati_nlp
 from starship_mj.aero import load_aero_model
 from starship_mj.envelope import Axis, with_plan_clearance
 from starship_mj.errors import EnvironmentFailure, ScenarioError, SolveError, StarshipError
@@ -426,12 +425,10 @@ class ViewerSession:
         if previous is not None and not warm_startable(previous, scenario, params):
             previous = None  # another state layout (a plan that burns propellant, or not)
         try:
-            # A failed warm start goes on from the scenario's own guesses inside solve. Each
-            # vehicle edit is a new physics, whose compiled stage functions would cost ~1 s of
-            # compiling before the solve: the viewer evaluates through Python (the same bits,
-            # ~40 ms a re-solve; docs/optimize.md, "Which solver is the default").
-            with riccati_nlp.evaluations("python"):
-                sol = optimize.solve(scenario, warm_start=previous, params=params)
+            # A failed warm start goes on from the scenario's own guesses inside solve. A
+            # vehicle edit is new numbers for the same compiled stage functions
+            # (docs/optimize.md, "The stage evaluations in C"): nothing compiles per edit.
+            sol = optimize.solve(scenario, warm_start=previous, params=params)
         except SolveError as exc:
             extra = {"diagnosis": self.diagnose(scenario)}
             raise RequestError(422, cli_line("solve", exc), extra) from None
