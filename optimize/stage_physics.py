@@ -175,8 +175,9 @@ def traced(params: VehicleParams, hull_m: tuple[float, float], scaling: Any, sym
     number a :class:`Known` of its value here (the tests' outcomes go to the result's tape)."""
     numbers = values(params, hull_m, scaling)
     lay = layout_of(params)
-    tape: list[Any] = []
-    known: list[Any] = [Known(sym[i], numbers[i], tape) for i in range(lay.size)]
+    tape: list[Any] = [_structural(v) for v in numbers.tolist()]
+    leaves = [ca.SX(v) if _structural(v) else sym[i] for i, v in enumerate(numbers.tolist())]
+    known: list[Any] = [Known(leaves[i], numbers[i], tape) for i in range(lay.size)]
     n_v, n_t = len(VEHICLE_FIELDS), lay.table_size
     tables = np.empty(2 * n_t, dtype=object)
     tables[:] = known[n_v : n_v + 2 * n_t]
@@ -195,11 +196,21 @@ def traced(params: VehicleParams, hull_m: tuple[float, float], scaling: Any, sym
     return Traced(
         params=vehicle,
         hull=hull,
-        state_scale=sym[at : at + n_st],
-        control_scale=sym[at + n_st : at + n_st + 2],
-        time_scale=sym[at + n_st + 2],
+        state_scale=ca.vertcat(*leaves[at : at + n_st]),
+        control_scale=ca.vertcat(*leaves[at + n_st : at + n_st + 2]),
+        time_scale=leaves[at + n_st + 2],
         tape=tape,
     )
+
+
+# Numbers that enter the graph as constants rather than parameters: CasADi drops ``x * 1`` and
+# ``x + 0`` (an aero table's zero terms, the unit scales of the angles and the throttle), as it
+# did when every number was a constant. Which numbers are 0 or 1 is part of the shape (the tape).
+STRUCTURAL = (0.0, 1.0)
+
+
+def _structural(value: float) -> bool:
+    return value in STRUCTURAL
 
 
 def symbol(params: VehicleParams, name: str = "physics") -> Any:

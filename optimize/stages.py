@@ -440,15 +440,7 @@ def stage_functions(
     rate_limited = problem.limits(model)
     limited = [k for k in range(N_CONTROLS) if rate_limited[k]]
     n_x = model.layout.size + 1 + len(limited)
-    point = _PointTerms(
-        model,
-        scaling,
-        (problem.hull_length_m, problem.hull_diameter_m),
-        problem.ground_clearance,
-        problem.glide_slope,
-        problem.approach,
-        problem.pad_cost,
-    )
+    point = _point_terms(model, scaling, problem)
     sizes = {int(d) for d in mesh.segment_sizes}
     return {d: _stage_function(d, point, n_x, limited) for d in sizes}, _end_function(point, n_x)
 
@@ -464,26 +456,28 @@ def stage_parameters(model: PlanModel, scaling: Scaling, problem: NLPProblem) ->
 def stage_shape(model: PlanModel, scaling: Scaling, problem: NLPProblem) -> tuple[Any, ...]:
     """What the stage functions' graph depends on besides the mesh's segment sizes: the state
     layout, the wind profile, the constraint and cost set (rate limits resolved against
-    ``model``, no hull numbers), the aero table's size, and the outcome of every test the
-    physics makes of its numbers (:class:`optimize.stage_physics.Known`: the mass state, the
-    table's zero harmonics, the widest foot). Equal shapes trace to equal graphs."""
-    point = _PointTerms(
-        model, scaling, (problem.hull_length_m, problem.hull_diameter_m), True, False, False, False
-    )
-    sym = ca.SX.sym("fixed", len(PARAM_NAMES) + stage_physics.layout_of(model.params).size)
-    traced = point.traced(sym)
-    point.path(ca.SX.sym("x", point.n_st), sym, traced)
-    flags = dataclasses.replace(
+    ``model``, no hull numbers), the aero table's size, which numbers are 0 or 1, and the
+    outcome of every test the physics makes of its numbers (:class:`optimize.stage_physics.
+    Known`: the mass state, the table's zero harmonics, the widest foot). Equal shapes trace to
+    equal graphs."""
+    return _point_terms(model, scaling, problem).shape
+
+
+def _flags(model: PlanModel, problem: NLPProblem) -> NLPProblem:
+    """The constraint and cost set without its numbers (the hull's are stage parameters)."""
+    return dataclasses.replace(
         problem, hull_length_m=0.0, hull_diameter_m=0.0, rate_limited=problem.limits(model)
     )
-    return (
-        model.layout.names,
-        model.wind,
-        flags,
-        stage_physics.layout_of(model.params),
-        tuple(point.tape),
-        tuple(traced.tape),
-    )
+
+
+# Traced point terms by their numbers: a solve asks for its structure once per mesh.
+_POINTS: ContentCache[_PointTerms] = ContentCache(CACHE_SIZE)
+
+
+def _point_terms(model: PlanModel, scaling: Scaling, problem: NLPProblem) -> _PointTerms:
+    numbers = stage_parameters(model, scaling, problem).tobytes()
+    key = (numbers, model.layout.names, model.wind, _flags(model, problem))
+    return _POINTS.get(key, lambda: _PointTerms(model, scaling, problem))
 
 
 def _mapped_stages(
@@ -531,21 +525,14 @@ def _path_rows(rows: _Rows, offs: dict, a: int, d: int, n_hull: int, n_cone: int
 
 class _PointTerms:
     """What the stage functions evaluate at one point (scaled in, scaled out), the vehicle and
-    the scaling read from the fixed parameters (:mod:`optimize.stage_physics`)."""
+    the scaling read from the fixed parameters (:mod:`optimize.stage_physics`), and the shape
+    of the graph that makes (:func:`stage_shape`)."""
 
-    def __init__(
-        self,
-        model: PlanModel,
-        scaling: Scaling,
-        hull_m: tuple[float, float],
-        ground_clearance: bool,
-        glide_slope: bool,
-        approach: bool,
-        pad_cost: bool,
-    ) -> None:
-        self.model, self.scaling, self.hull_m = model, scaling, hull_m
-        self.ground_clearance, self.glide_slope = ground_clearance, glide_slope
-        self.approach, self.pad_cost = approach, pad_cost
+    def __init__(self, model: PlanModel, scaling: Scaling, problem: NLPProblem) -> None:
+        self.model, self.scaling = model, scaling
+        self.hull_m = (problem.hull_length_m, problem.hull_diameter_m)
+        self.ground_clearance, self.glide_slope = problem.ground_clearance, problem.glide_slope
+        self.approach, self.pad_cost = problem.approach, problem.pad_cost
         self.n_st = model.layout.size
         self.n_physics = stage_physics.layout_of(model.params).size
         # The point dynamics (x, u, physics) -> x': the one physics on Known numbers.
@@ -553,11 +540,21 @@ class _PointTerms:
         u = ca.SX.sym("u", N_CONTROLS)
         physics = stage_physics.symbol(model.params)
         traced = self._physics(physics)
-        self.tape = traced.tape
         vehicle = dataclasses.replace(model, params=traced.params)
         xdot = vehicle.rhs([x[i] for i in range(self.n_st)], [u[0], u[1]], casadi_ops())
         xdot_sx = ca.vertcat(*(stage_physics.sx(v) for v in xdot))
         self.f_point = ca.Function("f", [x, u, physics], [xdot_sx])
+        # The hull's tests too (traced whether or not the problem keeps it above the ground).
+        hull = self._physics(physics)
+        clearance_constraints(hull.hull, x, None, 0.0)
+        self.shape = (
+            model.layout.names,
+            model.wind,
+            _flags(model, problem),
+            stage_physics.layout_of(model.params),
+            tuple(traced.tape),
+            tuple(hull.tape),
+        )
 
     def _physics(self, physics: Any) -> stage_physics.Traced:
         return stage_physics.traced(self.model.params, self.hull_m, self.scaling, physics)
@@ -643,8 +640,9 @@ _CACHE: ContentCache[BuiltNLP] = ContentCache(CACHE_SIZE)
 
 
 def clear_cache() -> None:
-    """Forget every built stage solver (benchmarks time cold builds with this)."""
+    """Forget every built stage solver and traced point (benchmarks time cold builds)."""
     _CACHE.clear()
+    _POINTS.clear()
 
 
 def stage_built_nlp(
