@@ -205,25 +205,6 @@ def times(m: Any, picks: np.ndarray | None, x: Any) -> Any:
     return x[picks] + 0.0
 
 
-class _Rows:
-    """Collects constraint rows as (IPOPT row, coefficient) lists, one entry per stage row."""
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.eq: list[bool] = []
-        self.rows: list[int] = []  # stage row index
-        self.cols: list[int] = []  # IPOPT row index
-        self.vals: list[float] = []
-
-    def add(self, count: int, equality: bool, ipopt_rows: Any = None, sign: float = 1.0) -> None:
-        if ipopt_rows is not None:
-            self.rows += list(range(self.n, self.n + count))
-            self.cols += [int(r) for r in ipopt_rows]
-            self.vals += [sign] * count
-        self.eq += [equality] * count
-        self.n += count
-
-
 def _ipopt_row_offsets(mesh: Mesh, layout: Layout, n_hull: int, n_cone: int, limited: Any) -> dict:
     """Where the path and rate rows of each kind start in the IPOPT constraint vector."""
     n, n_seg = mesh.n_nodes, len(mesh.segment_sizes)
@@ -286,137 +267,227 @@ def stage_nlp(
     equality rows are those with ``maps.ubg == 0`` (their ``lbg`` is 0 too). ``graph=False``:
     the maps only (no expression graph: None in its place)."""
     rate_limited = problem.limits(model)
-    ground_clearance, glide_slope = problem.ground_clearance, problem.glide_slope
     n_st = model.layout.size
     limited = [k for k in range(N_CONTROLS) if rate_limited[k]]
-    n_r = len(limited)
-    n_x = n_st + 1 + n_r
+    n_x = n_st + 1 + len(limited)
     sizes = [int(d) for d in mesh.segment_sizes]
-    starts = mesh.starts
-    n_seg = len(sizes)
-    n_hull = 4 if ground_clearance else 0
-    n_cone = 2 if glide_slope else 0
+    n_hull = 4 if problem.ground_clearance else 0
+    n_cone = 2 if problem.glide_slope else 0
     offs = _ipopt_row_offsets(mesh, layout, n_hull, n_cone, rate_limited)
-
+    shape = _StageShape(np.array(sizes), mesh.starts, n_st, limited, n_hull + n_cone)
+    maps = _stage_maps(shape, layout, offs, n_hull, n_cone)
+    if not graph:
+        return None, maps
     sym: Any = ca.SX if STAGE_SYMBOLICS == "sx" else ca.MX
+    par = sym.sym("p", len(PARAM_NAMES) + len(sizes))
+    fixed = par[: len(PARAM_NAMES)]
+    stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
+    offset = shape.offset
+    w = sym.sym("w", shape.n_w)
+    lengths = par[len(PARAM_NAMES) :]
+    seg_start = [ca.sum1(lengths[:j]) for j in range(len(sizes))]
     g_parts: list[Any] = []
     cost: Any = 0
-    par = sym.sym("p", len(PARAM_NAMES) + n_seg)
-    fixed = par[: len(PARAM_NAMES)]
-    if graph:
-        stage_funs, end_fun = stage_functions(model, mesh, scaling, problem)
-
-    # Variable offsets and the IPOPT <-> stage maps of the primal vector.
-    n_u = [N_CONTROLS * d + n_st * (d - 1) for d in sizes]
-    offset = np.concatenate([[0], np.cumsum([n_x + m for m in n_u])]).astype(int)
-    n_w = int(offset[-1]) + n_x
-    to_r, to_c, to_v, direct = [], [], [], []
-
-    def put(stage_idx: int, ipopt_idx: int, value: float = 1.0, source: bool = True) -> None:
-        to_r.append(stage_idx)
-        to_c.append(ipopt_idx)
-        to_v.append(value)
-        direct.append(source)  # where from_stages reads the IPOPT variable back
-
-    n = mesh.n_nodes
-    x_at = lambda p, k: n_st * p + k  # noqa: E731 (IPOPT layout: X row-major, U, t_f)
-    u_at = lambda p, c: layout.n_x + N_CONTROLS * p + c  # noqa: E731
-    for j, d in enumerate([*sizes, 0]):
-        o, a = int(offset[j]), int(starts[j])
-        for k in range(n_st):
-            put(o + k, x_at(a, k))
-        put(o + n_st, layout.n_w - 1, source=j == 0)
-        for r, c in enumerate(limited):
-            if j == 0:
-                put(o + n_st + 1 + r, u_at(0, c), source=False)
-            else:  # the previous segment's polynomial at its end
-                dp, ap = sizes[j - 1], int(starts[j - 1])
-                for i, v in enumerate(end_extrapolation_row(dp)):
-                    put(o + n_st + 1 + r, u_at(ap + i, c), float(v), source=False)
-        for i in range(d):
-            for c in range(N_CONTROLS):
-                put(o + n_x + N_CONTROLS * i + c, u_at(a + i, c))
-        for i in range(1, d):
-            for k in range(n_st):
-                put(o + n_x + N_CONTROLS * d + n_st * (i - 1) + k, x_at(a + i, k))
-    to_stages = sps.csr_matrix((to_v, (to_r, to_c)), shape=(n_w, layout.n_w))
-    pick = np.array(direct)
-    from_stages = sps.csr_matrix(
-        (np.ones(int(pick.sum())), (np.array(to_c)[pick], np.array(to_r)[pick])),
-        shape=(layout.n_w, n_w),
-    )
-
-    # The NLP: stage by stage, gap rows first, then the stage's path rows.
-    w = sym.sym("w", n_w)
-    rows = _Rows()
-    g_back_r, g_back_c, g_back_v = [], [], []  # lam_g IPOPT = G @ lam_g stages (defects)
-    seg_start = [ca.sum1(par[len(PARAM_NAMES) : len(PARAM_NAMES) + j]) for j in range(n_seg)]
-    if graph and STAGE_SYMBOLICS == "mx-map":
+    if STAGE_SYMBOLICS == "mx-map":
         starts_row = ca.horzcat(*seg_start)
         g_parts, cost = _mapped_stages(stage_funs, sizes, offset, n_x, w, fixed, par, starts_row)
-    for j, d in enumerate(sizes):
-        o, a = int(offset[j]), int(starts[j])
-        if graph and STAGE_SYMBOLICS != "mx-map":
-            xk = w[o : o + n_x]
-            uk = w[o + n_x : o + n_x + n_u[j]]
-            xn = w[int(offset[j + 1]) : int(offset[j + 1]) + n_x]
+    else:
+        for j, d in enumerate(sizes):
+            o, o_next = int(offset[j]), int(offset[j + 1])
+            xk, uk, xn = w[o : o + n_x], w[o + n_x : o_next], w[o_next : o_next + n_x]
             seg_j = par[len(PARAM_NAMES) + j]
             gap, path, c = stage_funs[d](xk, uk, xn, fixed, seg_j, seg_start[j])
             g_parts += [gap, path]
             cost = cost + c
-        # lam_Delta (d rows x n_st) = A^T lam_E, E rows 1..d: interior rows in path, the last
-        # one the gap row.
-        amat = integration_matrix(d)
-        gap0 = rows.n
-        rows.add(n_st, True)
-        rows.add(1, True)  # t_f carried: no IPOPT row
-        rows.add(n_r, True)  # end values carried (multiplier: minus the continuity one's)
-        interior0 = rows.n
-        rows.add(n_st * (d - 1), True)
-        for i in range(1, d + 1):  # E row i
-            base = gap0 if i == d else interior0 + n_st * (i - 1)
-            for r_delta in range(d):
-                if amat[i - 1, r_delta] != 0.0:
-                    for k in range(n_st):
-                        g_back_r.append(x_at(a + r_delta, k))
-                        g_back_c.append(base + k)
-                        g_back_v.append(float(amat[i - 1, r_delta]))
-        for c_k in limited:
-            jump0 = offs["rates"][c_k][0]
-            rows.add(1, True, [jump0 + j - 1] if j > 0 else None, -1.0)
-        _path_rows(rows, offs, a, d, n_hull, n_cone)
-        for c_k in limited:
-            _, minus0, plus0 = offs["rates"][c_k]
-            b0 = int(sum(max(s - 1, 0) for s in sizes[:j]))
-            rows.add(d - 1, False, range(minus0 + b0, minus0 + b0 + d - 1))
-            rows.add(d - 1, False, range(plus0 + b0, plus0 + b0 + d - 1))
-    x_end = w[int(offset[-1]) : n_w]
-    if graph:
-        g_parts.append(end_fun(x_end, fixed))
-    _path_rows(rows, offs, n, 1, n_hull, n_cone)
-    g = ca.vertcat(*g_parts) if graph else None
-    assert g is None or rows.n == int(g.shape[0])
-    n_g_ip = offs["n_g"]
-    g_back = sps.csr_matrix(
-        (
-            np.concatenate([g_back_v, rows.vals]),
-            (np.concatenate([g_back_r, rows.cols]), np.concatenate([g_back_c, rows.rows])),
-        ),
-        shape=(n_g_ip, rows.n),
+    g_parts.append(end_fun(w[int(offset[-1]) : shape.n_w], fixed))
+    g = ca.vertcat(*g_parts)
+    assert shape.n_rows == int(g.shape[0])
+    return {"x": w, "p": par, "f": cost, "g": g}, maps
+
+
+@dataclass(frozen=True)
+class _StageShape:
+    """Where each stage's variables and rows start in the stage-ordered vectors (module
+    docstring): stage ``j`` (segment ``j``; the last, ``n_seg``, is the final state alone)."""
+
+    sizes: np.ndarray  # (n_seg,) points per segment
+    starts: np.ndarray  # (n_seg + 1,) each stage's first point in the IPOPT layout
+    n_st: int
+    limited: list[int]  # the rate-limited controls
+    n_path: int  # path rows per state point
+
+    @property
+    def n_x(self) -> int:
+        """A stage's state: the segment's first point, t_f's copy, the carried end values."""
+        return self.n_st + 1 + len(self.limited)
+
+    @cached_property
+    def offset(self) -> np.ndarray:
+        """(n_seg + 1,): each stage's first variable (its controls are the points' controls
+        and the interior states)."""
+        n_u = N_CONTROLS * self.sizes + self.n_st * (self.sizes - 1)
+        return np.concatenate([[0], np.cumsum(self.n_x + n_u)]).astype(int)
+
+    @property
+    def n_w(self) -> int:
+        return int(self.offset[-1]) + self.n_x
+
+    def row_counts(self, d: np.ndarray) -> np.ndarray:
+        """Rows of a segment of ``d`` points (stage order: gap, interior, jumps, path, rates)."""
+        n_r = len(self.limited)
+        return self.n_x + self.n_st * (d - 1) + n_r + self.n_path * d + 2 * n_r * (d - 1)
+
+    @cached_property
+    def row0(self) -> np.ndarray:
+        """(n_seg + 1,): each stage's first constraint row (the last: the final point's)."""
+        return np.concatenate([[0], np.cumsum(self.row_counts(self.sizes))]).astype(int)
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.row0[-1]) + self.n_path
+
+
+def _placed(
+    rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, coef: np.ndarray, at: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A per-stage pattern of sparse entries placed at several stages: entry ``e`` of stage
+    ``i`` is row ``at[i, 0] + rows[e]``, column ``cols[e] + coef[e] . at[i, 1:]``, value
+    ``vals[e]``; ``at`` (stages, 1 + k) holds each stage's first row and its ``k`` shifts."""
+    at = np.asarray(at, dtype=int).reshape(-1, 1 + coef.shape[1])
+    r = at[:, :1] + rows[None, :]
+    c = cols[None, :] + at[:, 1:] @ coef.T
+    return r.ravel(), c.ravel(), np.broadcast_to(vals, r.shape).ravel()
+
+
+def _stage_maps(
+    shape: _StageShape, layout: Layout, offs: dict, n_hull: int, n_cone: int
+) -> StageMaps:
+    """:class:`StageMaps` of a stage layout, from its sparse entries (pattern by pattern,
+    every stage of one segment size at once: the entry order does not matter, the sparse
+    matrices sort their entries)."""
+    to_r, to_c, to_v, pick = _primal_entries(shape, layout)
+    to_stages = sps.csr_matrix((to_v, (to_r, to_c)), shape=(shape.n_w, layout.n_w))
+    from_stages = sps.csr_matrix(
+        (np.ones(int(pick.sum())), (to_c[pick], to_r[pick])), shape=(layout.n_w, shape.n_w)
     )
-    bound_of = np.full(n_w, -1)
-    bound_of[np.array(to_r)[pick]] = np.array(to_c)[pick]
-    bound_of[offset + n_st] = layout.n_w - 1  # every copy of t_f has t_f's bounds
-    maps = StageMaps(
+    g_r, g_c, g_v, eq = _row_entries(shape, offs, n_hull, n_cone)
+    g_back = sps.csr_matrix((g_v, (g_r, g_c)), shape=(offs["n_g"], shape.n_rows))
+    bound_of = np.full(shape.n_w, -1)
+    bound_of[to_r[pick]] = to_c[pick]
+    bound_of[shape.offset + shape.n_st] = layout.n_w - 1  # every copy of t_f has t_f's bounds
+    return StageMaps(
         to_stages=to_stages,
         bound_of=bound_of,
         from_stages=from_stages,
         g_from_stages=g_back,
-        n_stages=n_seg,
-        lbg=np.zeros(rows.n),
-        ubg=np.where(rows.eq, 0.0, np.inf),
+        n_stages=len(shape.sizes),
+        lbg=np.zeros(shape.n_rows),
+        ubg=np.where(eq, 0.0, np.inf),
     )
-    return ({"x": w, "p": par, "f": cost, "g": g} if graph else None), maps
+
+
+def _primal_entries(
+    shape: _StageShape, layout: Layout
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``to_stages``' entries (stage variable, IPOPT variable, value) and which of them
+    ``from_stages`` reads back: per stage its state point, t_f's copy (read from stage 0),
+    the carried end values (the previous segment's control polynomial at its end; stage 0:
+    the first control), then its points' controls and interior states."""
+    n_st, sizes, starts, offset = shape.n_st, shape.sizes, shape.starts, shape.offset
+    n_seg, n_x = len(sizes), shape.n_x
+    parts: list[tuple[np.ndarray, ...]] = []
+
+    def add(entries: tuple[np.ndarray, ...], source: bool) -> None:
+        parts.append((*entries, np.full(entries[0].size, source)))
+
+    # The state point and t_f's copy, at every stage (column shift: n_st per point).
+    head = np.arange(n_st + 1)
+    head_cols = np.append(np.arange(n_st), layout.n_w - 1)
+    head_coef = np.append(np.full(n_st, n_st), 0)[:, None]
+    r, c, v = _placed(head, head_cols, np.ones(n_st + 1), head_coef, np.c_[offset, starts])
+    is_tf = np.tile(head == n_st, n_seg + 1)
+    first_tf = np.zeros(r.size, dtype=bool)
+    first_tf[n_st] = True  # stage 0's copy is t_f itself
+    parts.append((r, c, v, ~is_tf | first_tf))
+    u0 = layout.n_x  # IPOPT's first control
+    for k, ctl in enumerate(shape.limited):
+        row = n_st + 1 + k
+        one = np.ones(1)
+        add((np.array([row]), np.array([u0 + ctl]), one), False)  # stage 0: the first control
+        for d in np.unique(sizes):
+            js = np.flatnonzero(sizes == d) + 1  # the stages after a segment of d points
+            cols = u0 + N_CONTROLS * np.arange(d) + ctl
+            at = np.c_[offset[js], starts[js - 1]]
+            coef = np.full((d, 1), N_CONTROLS)
+            add(_placed(np.full(d, row), cols, end_extrapolation_row(int(d)), coef, at), False)
+    for d in np.unique(sizes):
+        js = np.flatnonzero(sizes == d)
+        n_ctl, n_int = N_CONTROLS * d, n_st * (d - 1)
+        rows = n_x + np.arange(n_ctl + n_int)
+        cols = np.concatenate([u0 + np.arange(n_ctl), n_st + np.arange(n_int)])
+        coef = np.concatenate([np.full(n_ctl, N_CONTROLS), np.full(n_int, n_st)])[:, None]
+        add(_placed(rows, cols, np.ones(rows.size), coef, np.c_[offset[js], starts[js]]), True)
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))  # type: ignore
+
+
+def _row_entries(
+    shape: _StageShape, offs: dict, n_hull: int, n_cone: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``g_from_stages``' entries (IPOPT row, stage row, value) and the stage rows' equality
+    mask. A segment's rows: the gap (its end state by quadrature, t_f carried, the carried end
+    values), the interior integral rows, each limited control's continuity (minus the IPOPT
+    jump row), its points' path rows, each limited control's rate rows (minus, plus); then the
+    final point's path rows. The defects' multipliers ``lam_Delta`` (d rows x n_st) are
+    ``A^T lam_E`` of the integral rows E 1..d (the last one the gap's)."""
+    n_st, sizes, starts, row0 = shape.n_st, shape.sizes, shape.starts, shape.row0
+    n_x, n_path = shape.n_x, shape.n_path
+    b0 = np.concatenate([[0], np.cumsum(sizes - 1)])  # rate rows before each segment
+    eq = np.zeros(shape.n_rows, dtype=bool)
+    parts: list[tuple[np.ndarray, ...]] = []
+    k = np.arange(n_st)
+    for d in np.unique(sizes):
+        js = np.flatnonzero(sizes == d)
+        n_eq = n_x + n_st * (d - 1) + len(shape.limited)
+        eq[(row0[js, None] + np.arange(n_eq)).ravel()] = True
+        amat = integration_matrix(int(d))
+        e, r_delta = np.nonzero(amat)  # E row e + 1 of point r_delta's defect
+        stage = (np.where(e == d - 1, 0, n_x + n_st * e)[:, None] + k).ravel()
+        ipopt = ((n_st * r_delta)[:, None] + k).ravel()
+        vals = np.repeat(amat[e, r_delta], n_st)
+        coef = np.full((ipopt.size, 1), n_st)
+        st, ip, v = _placed(stage, ipopt, vals, coef, np.c_[row0[js], starts[js]])
+        parts.append((ip, st, v))
+        for i, ctl in enumerate(shape.limited):
+            jump0, minus0, plus0 = offs["rates"][ctl]
+            later = js[js > 0]
+            continuity = row0[later] + n_x + n_st * (d - 1) + i
+            parts.append((jump0 + later - 1, continuity, np.full(later.size, -1.0)))
+            for side, first in enumerate((minus0, plus0)):
+                rel = n_eq + n_path * d + (2 * i + side) * (d - 1) + np.arange(d - 1)
+                ip = (first + b0[js, None] + np.arange(d - 1)).ravel()
+                parts.append((ip, (row0[js, None] + rel).ravel(), np.ones(ip.size)))
+        if n_path:
+            ip, rel = _path_entries(starts[js, None] + np.arange(d), offs, n_hull, n_cone)
+            parts.append((ip, (row0[js, None] + n_eq + rel).ravel(), np.ones(ip.size)))
+    if n_path:
+        ip, rel = _path_entries(np.array([[int(starts[-1])]]), offs, n_hull, n_cone)
+        parts.append((ip, int(row0[-1]) + rel.ravel(), np.ones(ip.size)))
+    g_r, g_c, g_v = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    return g_r, g_c, g_v, eq
+
+
+def _path_entries(
+    points: np.ndarray, offs: dict, n_hull: int, n_cone: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The path rows of ``points`` (stages, d): their IPOPT rows (flat) and their stage rows
+    relative to the stage's first path row (stages, d x (n_hull + n_cone)): per point its hull
+    rows, then its cone."""
+    hull = offs["hull"] + n_hull * points[..., None] + np.arange(n_hull)
+    cone = offs["cone"] + n_cone * points[..., None] + np.arange(n_cone)
+    ip = np.concatenate([hull, cone], axis=-1)  # (stages, d, n_path)
+    n_path = n_hull + n_cone
+    rel = np.arange(points.shape[1] * n_path)
+    return ip.ravel(), np.broadcast_to(rel, (points.shape[0], rel.size))
 
 
 def stage_functions(
@@ -486,13 +557,6 @@ def _mapped_stages(
         cost = cost + c
         j0 = j1
     return parts, cost
-
-
-def _path_rows(rows: _Rows, offs: dict, a: int, d: int, n_hull: int, n_cone: int) -> None:
-    """Book the path rows of points ``a .. a + d - 1``: per point its hull rows, then its cone."""
-    for p in range(a, a + d):
-        rows.add(n_hull, False, range(offs["hull"] + n_hull * p, offs["hull"] + n_hull * (p + 1)))
-        rows.add(n_cone, False, range(offs["cone"] + n_cone * p, offs["cone"] + n_cone * (p + 1)))
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 import pytest
 from test_clearance import scenario_with
@@ -283,3 +284,53 @@ def test_compiled_fatrop_gives_the_same_solve(tmp_path, monkeypatch) -> None:
     for nlp in built:
         names = nlp.solver.get_function()
         assert {nlp.solver.get_function(n).class_name() for n in names} == {"External"}
+
+
+# The stage rows are the IPOPT rows mapped: the integral form is A times the differential one,
+# equal to rounding (measured <= 1e-14 of the largest row).
+MAPPED_ROWS_REL_TOL = 1e-10
+MAP_CASES = {
+    # mixed segment sizes (5 and 4 points), both controls rate-limited, the mass state
+    "mass+rate+wind, 37 nodes": (ALL_CASE, 37, 4, None),
+    # segments of 3, the outline's corners and the cone, the throttle's rate alone
+    "ground+glide, 30 nodes": (GROUND_AND_GLIDE, 30, 3, (True, False)),
+    # the approach shape (time to go from the segment starts), the gimbal's rate alone
+    "approach, 23 nodes": (CASES["approach+pad cost"], 23, 5, (False, True)),
+}
+
+
+@pytest.mark.parametrize("name", list(MAP_CASES), ids=str)
+def test_the_stage_rows_are_the_ipopt_rows_through_the_maps(name: str) -> None:
+    """At any IPOPT-layout point ``w`` (a solution, perturbed) on a non-uniform mesh, the
+    stage-ordered rows at ``to_stages @ w`` are ``g_from_stages' @`` IPOPT's rows at ``w``
+    (the copies' own rows, t_f and the carried end values, are then zero), and ``from_stages``
+    reads ``w`` back: every entry of the three maps is exercised."""
+    from optimize.problem import problem_parameters
+
+    scenario, nodes, degree, limits = MAP_CASES[name]
+    sol = optimize.solve(scenario, nodes=nodes, degree=degree, refine=False, solver="ipopt")
+    model = plan_model(scenario)
+    problem = dataclasses.replace(NLPProblem.of(scenario), rate_limited=limits)
+    scaling = boundary_and_scaling(scenario, model.params)[2]
+    sizes = make_mesh(nodes, degree).segment_sizes
+    lengths = sizes * (1.0 + 0.3 * np.sin(np.arange(sizes.size)))
+    mesh = transcription.mesh_with_lengths(sizes, lengths)
+    par = np.concatenate([problem_parameters(scenario, model), mesh.segment_lengths])
+    rng = np.random.default_rng(3)
+    w = sol.nlp_vectors["w"] * (1.0 + 0.01 * rng.standard_normal(sol.nlp_vectors["w"].size))
+
+    ip = transcription._graph(model, mesh, scaling, problem)
+    g_ipopt = ca.Function("g", [ip.nlp["x"], ip.nlp["p"]], [ip.nlp["g"]])
+    st, maps = stages.stage_nlp(model, mesh, scaling, ip.layout, problem)
+    assert st is not None
+    g_stages = ca.Function("g", [st["x"], st["p"]], [st["g"]])
+    rows_ip = np.asarray(g_ipopt(w, par)).ravel()
+    rows_st = np.asarray(g_stages(maps.to_stages @ w, par)).ravel()
+    assert rows_ip.size == maps.g_from_stages.shape[0] and rows_st.size == maps.lbg.size
+    scale = np.abs(rows_st).max()
+    assert np.abs(rows_st - maps.g_from_stages.T @ rows_ip).max() <= MAPPED_ROWS_REL_TOL * scale
+    assert np.array_equal(maps.from_stages @ (maps.to_stages @ w), w)
+    # Bounds: every stage variable with a bound takes its IPOPT variable's (t_f's copies t_f's).
+    has = maps.bound_of >= 0
+    assert np.array_equal((maps.to_stages @ w)[has], w[maps.bound_of[has]])
+    assert np.array_equal(maps.ubg == 0.0, (maps.lbg == 0.0) & (maps.ubg == 0.0))
