@@ -52,19 +52,27 @@ def lgr_points(n: int) -> np.ndarray:
 
 
 def barycentric_weights(nodes: np.ndarray) -> np.ndarray:
-    """Barycentric Lagrange weights of distinct nodes; shape (n,)."""
-    diff = nodes[:, None] - nodes[None, :]
-    np.fill_diagonal(diff, 1.0)
-    return 1.0 / np.prod(diff, axis=1)
+    """Barycentric Lagrange weights of distinct nodes; shape (n,) (or (sets, n) for node sets
+    (sets, n), each row's weights to the bit as alone)."""
+    diff = nodes[..., :, None] - nodes[..., None, :]
+    diag = np.arange(nodes.shape[-1])
+    diff[..., diag, diag] = 1.0
+    return 1.0 / np.prod(diff, axis=-1)
 
 
 def lagrange_matrix(nodes: np.ndarray, at: np.ndarray) -> np.ndarray:
     """Matrix L (len(at), len(nodes)) with ``L @ values`` = the interpolating polynomial at ``at``."""
-    w = barycentric_weights(nodes)
-    diff = at[:, None] - nodes[None, :]
+    return _lagrange_rows(nodes[None, :], at, barycentric_weights(nodes)[None, :])
+
+
+def _lagrange_rows(nodes: np.ndarray, at: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(points, n): row ``i`` is the Lagrange row of ``at[i]`` on its own nodes ``nodes[i]``
+    with their barycentric ``weights`` (both (points, n), or (1, n) for one node set):
+    :func:`lagrange_matrix`'s rows, to the bit, for points on different node sets at once."""
+    diff = at[:, None] - nodes
     exact = diff == 0.0
     diff[exact] = 1.0
-    terms = w[None, :] / diff
+    terms = weights / diff
     mat = terms / terms.sum(axis=1, keepdims=True)
     rows = exact.any(axis=1)
     mat[rows] = exact[rows].astype(float)
@@ -149,14 +157,37 @@ class Trajectory:
         t = np.asarray(t, dtype=float)
         scalar = t.ndim == 0
         t = np.atleast_1d(t)
-        out = np.empty((t.size, values.shape[1]))
+        # The times segment by segment (in their order within each), and each segment's nodes.
         seg = self._segment_index(t)
         starts = self._segment_starts
-        for j in np.unique(seg):
-            sel = seg == j
-            hi = starts[j + 1] + (1 if include_end else 0)
-            nodes = self.time_s[starts[j] : hi]
-            out[sel] = lagrange_matrix(nodes, t[sel]) @ values[starts[j] : hi]
+        end = 1 if include_end else 0
+        if seg[0] == seg[-1] and np.all(seg == seg[0]):  # one segment (a single time, often)
+            j = int(seg[0])
+            nodes = self.time_s[starts[j] : starts[j + 1] + end]
+            out = lagrange_matrix(nodes, t) @ values[starts[j] : starts[j + 1] + end]
+            return out[0] if scalar else out
+        order = np.argsort(seg, kind="stable")
+        segs, first = np.unique(seg[order], return_index=True)
+        last = np.append(first[1:], t.size)
+        lo, hi = starts[segs], starts[segs + 1] + end
+        out = np.empty((t.size, values.shape[1]))
+        # The Lagrange rows of all times whose segments have n nodes at once; the product with
+        # the values segment by segment (the same products, to the bit, as one segment alone).
+        for n in np.unique(hi - lo):
+            group = np.flatnonzero(hi - lo == n)
+            nodes = self.time_s[lo[group, None] + np.arange(n)]
+            counts = last[group] - first[group]
+            owner = np.repeat(np.arange(group.size), counts)
+            picked = order[
+                np.concatenate(
+                    [np.arange(a, b) for a, b in zip(first[group], last[group], strict=True)]
+                )
+            ]
+            rows = _lagrange_rows(nodes[owner], t[picked], barycentric_weights(nodes)[owner])
+            at = 0
+            for g, count in zip(group, counts, strict=True):
+                out[picked[at : at + count]] = rows[at : at + count] @ values[lo[g] : hi[g]]
+                at += count
         return out[0] if scalar else out
 
     @property

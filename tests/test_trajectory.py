@@ -101,3 +101,24 @@ def test_matrices_equal_scipys_barycentric_interpolator() -> None:
         np.testing.assert_allclose(
             differentiation_matrix(nodes), ref.derivative(nodes), atol=SCIPY_MATCH_TOL * n**2
         )
+
+
+def test_the_interpolant_is_each_segments_own_polynomial_to_the_bit() -> None:
+    """state_at / control_at evaluate all segments' points at once: the same bits as each
+    segment's own Lagrange matrix on its own times (in any order, at the boundaries and
+    outside [0, t_f] too), on segments of several sizes."""
+    rng = np.random.default_rng(5)
+    waves = lambda t, n: np.column_stack([np.sin((k + 1) * t) for k in range(n)])  # noqa: E731
+    tr = make_trajectory(lambda t: waves(t, 6), lambda t: waves(t, 2), (4, 5, 4, 3, 4, 9, 4), 5.0)
+    bounds = tr.segment_bounds_s
+    t = np.concatenate([rng.uniform(-0.5, 5.5, 200), bounds, tr.time_s[::3]])
+    rng.shuffle(t)
+    starts = np.concatenate([[0], np.cumsum(tr.segment_sizes)])
+    seg = np.clip(np.searchsorted(bounds, t, side="right") - 1, 0, len(tr.segment_sizes) - 1)
+    for values, end, got in ((tr.state, 1, tr.state_at(t)), (tr.control, 0, tr.control_at(t))):
+        for j in range(len(tr.segment_sizes)):
+            sel = seg == j
+            nodes = tr.time_s[starts[j] : starts[j + 1] + end]
+            alone = lagrange_matrix(nodes, t[sel]) @ values[starts[j] : starts[j + 1] + end]
+            assert np.array_equal(got[sel], alone)
+    assert np.array_equal(tr.state_at(t[7]), tr.state_at(t[7:8])[0])
