@@ -130,6 +130,16 @@ def _stage_derivatives(fun: Any, d: int, n_x: int) -> tuple[Any, Any]:
     return values, derivs
 
 
+def _put(out: np.ndarray, starts: np.ndarray, blocks: np.ndarray) -> None:
+    """Write ``blocks`` (count, ...), each flat, into ``out`` at ``starts`` (one slice where
+    they follow each other, as the stages of one segment size mostly do)."""
+    size = int(np.prod(blocks.shape[1:]))
+    if starts.size and np.array_equal(starts, starts[0] + size * np.arange(starts.size)):
+        out[starts[0] : starts[0] + size * starts.size] = blocks.ravel()
+    else:
+        out[starts[:, None] + np.arange(size)] = blocks.reshape(starts.size, size)
+
+
 def _sequential_sum(values: np.ndarray) -> float:
     """The sum in index order (``np.sum`` sums pairwise): the C evaluator's order."""
     return float(np.add.accumulate(values)[-1]) if values.size else 0.0
@@ -176,20 +186,19 @@ class StageBlocks:
         self.n_g = int(self.row0[-1])
         self.eq = np.asarray(eq, dtype=bool)
         assert self.eq.size == self.n_g
-        self.gap_rows = np.concatenate(
-            [np.arange(self.row0[k], self.row0[k] + n_x) for k in range(n_seg)]
-        )
+        self.gap_rows = (self.row0[:n_seg, None] + np.arange(n_x)).ravel()
         self.ineq_rows = np.flatnonzero(~self.eq)
-        first = [int(self.row0[k]) + (n_x if k < n_seg else 0) for k in range(n_seg + 1)]
-        self.n_eq_path = np.array(
-            [int(np.sum(self.eq[first[k] : self.row0[k + 1]])) for k in range(n_seg + 1)]
+        # Per stage (counts by differences of the running count of equality rows): its first
+        # path row, after its gap rows (the last stage has none).
+        self.path0 = first = self.row0[:-1] + np.where(np.arange(n_seg + 1) < n_seg, n_x, 0)
+        n_eq_before = np.concatenate([[0], np.cumsum(self.eq)])
+        self.n_eq_path = n_eq_before[self.row0[1:]] - n_eq_before[first]
+        self.n_ineq = np.diff(self.row0) - (
+            n_eq_before[self.row0[1:]] - n_eq_before[self.row0[:-1]]
         )
-        self.n_ineq = np.array(
-            [int(np.sum(~self.eq[self.row0[k] : self.row0[k + 1]])) for k in range(n_seg + 1)]
-        )
-        for k in range(n_seg + 1):  # stage rows: equalities first, then inequalities
-            stage_eq = self.eq[first[k] : self.row0[k + 1]]
-            assert not np.any(stage_eq[self.n_eq_path[k] :]), "equality after an inequality row"
+        # Stage rows: equalities first, then inequalities.
+        in_front = n_eq_before[first + self.n_eq_path] - n_eq_before[first]
+        assert np.array_equal(in_front, self.n_eq_path), "equality after an inequality row"
         self.groups = [_Group(self, stage_funs[d], d, in_c) for d in sorted(set(self.sizes))]
         self._end_functions(end_fun, in_c)
         at = 0
@@ -275,19 +284,6 @@ class StageBlocks:
             ev.blocks = None
             self._idle_evaluators.append(ev)
 
-    def _block(self, k: int, name: str, rows: np.ndarray) -> np.ndarray:
-        """(nz_k, len(rows)): index in ``raw`` of the entries (row, col) of stage ``k``'s output
-        ``name`` ("AB", "J", "H"; their structural nonzeros in CasADi's column-major order, the
-        zeros read from the zero slot), one line per column."""
-        if k == len(self.sizes):
-            nonzero = self._end_nonzero[name][rows, :].T
-            return np.where(nonzero >= 0, self.end_at[name] + nonzero, self._zero_at)
-        for grp in self.groups:
-            hit = np.flatnonzero(grp.stages == k)
-            if hit.size:
-                return grp.block(name, int(hit[0]), rows, self._zero_at)
-        raise IndexError(k)
-
     def gathers(self, fixed: np.ndarray) -> tuple[StageShape, dict[str, np.ndarray], np.ndarray]:
         """The Riccati shape, the index in ``raw`` of every entry of ``H``, ``AB``, ``CD`` and
         ``GI``, and the variables of the fixed rows (in ``mu``'s order, after each stage's
@@ -301,28 +297,59 @@ class StageBlocks:
         self, fixed: np.ndarray
     ) -> tuple[StageShape, dict[str, np.ndarray], np.ndarray]:
         n_stages = len(self.sizes) + 1
-        nz = self.nz
-        idx: dict[str, list[np.ndarray]] = {"H": [], "AB": [], "CD": [], "GI": []}
-        fixed_vars: list[np.ndarray] = []
-        ne = []
-        for k in range(n_stages):
-            m = int(nz[k])
-            local_fixed = np.flatnonzero(fixed[self.offset[k] : self.offset[k + 1]])
-            fixed_vars.append(self.offset[k] + local_fixed)
-            n_eqp, n_in = int(self.n_eq_path[k]), int(self.n_ineq[k])
-            ne.append(n_eqp + local_fixed.size)
-            idx["H"].append(self._block(k, "H", np.arange(m)).ravel())
-            if k < n_stages - 1:
-                idx["AB"].append(self._block(k, "AB", np.arange(self.n_x)).ravel())
-            unit = np.where(
-                np.arange(m)[:, None] == local_fixed[None, :], self._one_at, self._zero_at
-            )
-            eq_rows = self._block(k, "J", np.arange(n_eqp))
-            idx["CD"].append(np.hstack([eq_rows, unit]).ravel())
-            idx["GI"].append(self._block(k, "J", n_eqp + np.arange(n_in)).ravel())
-        shape = StageShape.of([self.n_x] * n_stages, nz - self.n_x, ne, self.n_ineq)
-        gathers = {k: np.concatenate(v).astype(np.intp) for k, v in idx.items()}
-        return shape, gathers, np.concatenate(fixed_vars).astype(np.intp)
+        nz, n_x = self.nz, self.n_x
+        fixed_vars = np.flatnonzero(fixed)  # stage by stage, as each stage's mu rows take them
+        stage_of = np.searchsorted(self.offset, fixed_vars, side="right") - 1
+        n_fix = np.bincount(stage_of, minlength=n_stages)
+        ne = self.n_eq_path + n_fix
+        # Each stage's block of each output: nz_k lines (one per column) of this many entries.
+        width = {
+            "H": nz,
+            "AB": np.append(np.full(n_stages - 1, n_x), 0),
+            "CD": ne,
+            "GI": self.n_ineq,
+        }
+        at = {n: np.concatenate([[0], np.cumsum(nz * w)]).astype(int) for n, w in width.items()}
+        idx = {n: np.empty(int(a[-1]), dtype=np.intp) for n, a in at.items()}
+        for stages, nonzero, first, per_stage in self._stage_kinds():
+            counts = zip(self.n_eq_path[stages], self.n_ineq[stages], strict=True)
+            for n_eqp, n_in in sorted(set(counts)):
+                ks = stages[(self.n_eq_path[stages] == n_eqp) & (self.n_ineq[stages] == n_in)]
+                pos = np.searchsorted(stages, ks)  # each stage's place in its group
+                rows = {"H": ("H", np.arange(nz[ks[0]])), "AB": ("AB", np.arange(n_x))}
+                rows |= {"CD": ("J", np.arange(n_eqp)), "GI": ("J", n_eqp + np.arange(n_in))}
+                for name, (out, rws) in rows.items():
+                    if out not in nonzero:  # the final state: no dynamics
+                        continue
+                    # (stages, nz, rows): index in raw, one line per column; zeros: zero slot.
+                    entry = np.ascontiguousarray(nonzero[out][rws, :].T)
+                    one = np.where(entry >= 0, first[out] + entry, self._zero_at)
+                    lines = one + (pos * per_stage[out])[:, None, None] * (entry >= 0)
+                    plain = n_fix[ks] == 0 if name == "CD" else np.ones(ks.size, dtype=bool)
+                    _put(idx[name], at[name][ks[plain]], lines[plain])
+                    for k, block in zip(ks[~plain], lines[~plain], strict=True):
+                        # Its equality rows, then a unit column per fixed variable (its mu row).
+                        local = fixed_vars[stage_of == k] - self.offset[k]
+                        unit = np.where(
+                            np.arange(block.shape[0])[:, None] == local[None, :],
+                            self._one_at,
+                            self._zero_at,
+                        )
+                        idx[name][at[name][k] : at[name][k + 1]] = np.hstack([block, unit]).ravel()
+        shape = StageShape.of([n_x] * n_stages, nz - n_x, ne, self.n_ineq)
+        return shape, idx, fixed_vars.astype(np.intp)
+
+    def _stage_kinds(self) -> list[tuple[np.ndarray, dict, dict, dict]]:
+        """Per set of stages evaluated together (each segment size's group, then the final
+        state): its stages, the nonzero index of each output, each output's first entry in
+        ``raw`` and its entries per stage."""
+        kinds = []
+        for grp in self.groups:
+            per_stage = {n: grp.counts[n] // grp.stages.size for n in grp.counts}
+            kinds.append((grp.stages, grp.nonzero, grp.at, per_stage))
+        end = np.array([len(self.sizes)])
+        kinds.append((end, self._end_nonzero, self.end_at, {"J": 0, "H": 0}))
+        return kinds
 
     # -- evaluations ------------------------------------------------------------------------------
 
