@@ -168,31 +168,27 @@ class _Structure:
 
     def _rows_of_mu(self, blocks: StageBlocks) -> None:
         """Each ``mu`` entry's path equality row (-1 for a fixed variable's row), and the index
-        of every ``e`` entry in ``[g, 0]``."""
-        to_row, e_src = [], []
-        for k in range(self.shape.n_stages):
-            first = blocks.row0[k] + (blocks.n_x if k < self.shape.n_stages - 1 else 0)
-            n_eqp = int(blocks.n_eq_path[k])
-            rows = np.arange(first, first + n_eqp)
-            n_fix = int(self.shape.ne[k]) - n_eqp
-            to_row += [rows, np.full(n_fix, -1)]
-            e_src += [rows, np.full(n_fix, blocks.n_g)]
-        self.mu_row = np.concatenate(to_row).astype(np.intp)
-        self.e_src = np.concatenate(e_src).astype(np.intp)
+        of every ``e`` entry in ``[g, 0]``: per stage its path equalities (after its gap rows;
+        the last stage has none), then its fixed variables' rows."""
+        ne = self.shape.ne.astype(np.intp)
+        local = np.arange(int(ne.sum())) - np.repeat(np.cumsum(ne) - ne, ne)
+        is_path = local < np.repeat(blocks.n_eq_path, ne)
+        row = np.repeat(blocks.path0, ne) + local
+        self.mu_row = np.where(is_path, row, -1).astype(np.intp)
+        self.e_src = np.where(is_path, row, blocks.n_g).astype(np.intp)
 
     def _ineq_pattern(self, blocks: StageBlocks) -> None:
-        """CSR pattern of the inequality rows' Jacobian (dense per stage block)."""
-        rows, cols = [], []
-        r0 = 0
-        for k in range(self.shape.n_stages):
-            ni, nz = int(self.shape.ni[k]), int(self.shape.nz[k])
-            r, c = np.meshgrid(np.arange(ni), np.arange(nz))  # GI's column-major order
-            rows.append(r0 + r.ravel())
-            cols.append(blocks.offset[k] + c.ravel())
-            r0 += ni
-        rr, cc = np.concatenate(rows), np.concatenate(cols)
-        coo = sps.coo_matrix((np.arange(rr.size, dtype=float), (rr, cc)), shape=(r0, blocks.n_w))
-        csr = coo.tocsr()
+        """CSR pattern of the inequality rows' Jacobian (dense per stage block, in GI's
+        column-major order: stage by stage, column by column)."""
+        ni, nz = self.shape.ni.astype(np.intp), self.shape.nz.astype(np.intp)
+        count = ni * nz
+        local = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        per_col = np.repeat(np.maximum(ni, 1), count)
+        rows = np.repeat(np.cumsum(ni) - ni, count) + local % per_col
+        cols = np.repeat(blocks.offset[: ni.size], count) + local // per_col
+        data = np.arange(rows.size, dtype=float)
+        shape = (int(ni.sum()), blocks.n_w)
+        csr = sps.coo_matrix((data, (rows, cols)), shape=shape).tocsr()
         self.gi_perm = csr.data.astype(np.intp)  # CSR entry -> GI entry
         self.gi_csr = csr
 
