@@ -5,11 +5,14 @@ The one compile-and-cache core of the project: the flights' native callback
 solver's compiled derivatives (``optimize/compiled.py``) all build through :func:`build`.
 
 - **Content-hashed.** The library's name carries the sha256 of the source, the flags, the link
-  arguments, the compiler's path and the caller's extra key (a library version, say). Equal
-  sources share one library across processes and sessions; any change builds a new one.
-- **Atomic.** The compiler writes a temporary file in the cache folder, then ``os.replace``
-  renames it: a concurrent build in another worker never leaves half a library, and two
-  workers building the same text at once both end with the same complete file.
+  arguments, the compiler's path, the machine's architecture (a home shared by a cluster's
+  machines) and the caller's extra key (a library version, say). Equal sources share one
+  library across processes and sessions; any change builds a new one.
+- **Atomic.** The compiler writes a temporary file in the cache folder, which is flushed to the
+  disk, then ``os.replace`` renames it: a concurrent build in another worker never leaves half
+  a library, two workers building the same text at once both end with the same complete file,
+  and a crash never leaves the name on an empty file. A cached file that is not a whole shared
+  library anyway (cut short: a truncated copy of the cache) is compiled again over it.
 - **The environment's failure.** No compiler, or a compiler that fails, raises
   :class:`~starship_mj.errors.EnvironmentFailure` (exit 6) with the compiler's last line.
 - **IEEE order.** :data:`CFLAGS` forbid fast-math and FMA contraction, so compiled code does
@@ -21,8 +24,11 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
+import struct
 import subprocess
+import sys
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -108,7 +114,7 @@ def build(
         The library's path (it exists).
     """
     library = library_path(source, stem, folder, link, key, cflags)
-    if not library.exists():
+    if not _whole(library):
         _compile(source, library, compiler(), link, cflags)
     return library
 
@@ -126,9 +132,36 @@ def library_path(
     Raises :class:`~starship_mj.errors.EnvironmentFailure` without a C compiler (its path is
     part of the key).
     """
-    text = "\0".join((source, *cflags, *link, compiler(), *key))
+    text = "\0".join((source, *cflags, *link, compiler(), platform.machine(), *key))
     digest = hashlib.sha256(text.encode()).hexdigest()[:DIGEST_CHARS]
     return folder / f"{stem}-{digest}.so"
+
+
+# An ELF file's identification and where its header says the section table lies (the table
+# is written last: a file cut short loses it). Offsets of e_shoff, e_shentsize, e_shnum.
+_ELF_MAGIC = b"\x7fELF"
+_ELF_TABLE = {1: (0x20, "I", 0x2E), 2: (0x28, "Q", 0x3A)}  # EI_CLASS: 32-bit, 64-bit
+
+
+def _whole(library: Path) -> bool:
+    """Whether the cached ``library`` exists and, on an ELF system, is a whole shared object:
+    its section header table (at the end of the file) lies within the file. A file cut short
+    would fail every later load (``ctypes`` raises; CasADi too), so it is built again."""
+    try:
+        with library.open("rb") as file:
+            head, size = file.read(64), os.fstat(file.fileno()).st_size
+    except OSError:  # missing or unreadable: built again (a failure there is the machine's)
+        return False
+    if not head.startswith(_ELF_MAGIC):
+        return not sys.platform.startswith("linux")  # Mach-O, PE: not checked here
+    layout = _ELF_TABLE.get(head[4])
+    if layout is None or len(head) < 0x3E or head[5] not in (1, 2):
+        return False
+    at, offset_kind, sizes_at = layout
+    order = "<" if head[5] == 1 else ">"
+    (table,) = struct.unpack_from(order + offset_kind, head, at)
+    entry, count = struct.unpack_from(order + "HH", head, sizes_at)
+    return table + entry * count <= size  # (no table, e_shoff 0: nothing more to check)
 
 
 def _compile(
@@ -156,6 +189,8 @@ def _compile(
                 raise EnvironmentFailure(
                     f"compiling {library.stem} with {cc} failed (exit {done.returncode}){detail}"
                 )
+            with partial.open("rb") as built:  # on the disk before the name points at it
+                os.fsync(built.fileno())
             os.replace(partial, library)  # atomic: no reader ever sees half a library
     except OSError as exc:
         where = f" ({exc.filename})" if exc.filename else ""

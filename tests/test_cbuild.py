@@ -83,3 +83,66 @@ def test_a_cache_folder_that_cannot_be_made_is_the_environments_failure(tmp_path
     blocker.write_text("not a folder")
     with pytest.raises(EnvironmentFailure, match=r"^cannot build twice-\w+\.so in .*a_file/sub: "):
         cbuild.build(SOURCE, "twice", blocker / "sub")
+
+
+def _loads(library):
+    import ctypes
+
+    fun = ctypes.CDLL(str(library)).twice
+    fun.restype, fun.argtypes = ctypes.c_double, [ctypes.c_double]
+    return fun(1.25) == 2.5
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        pytest.param(lambda data: b"", id="empty"),  # a crash before its data reached the disk
+        pytest.param(lambda data: data[: len(data) // 2], id="cut-in-half"),
+        pytest.param(lambda data: b"#!/bin/sh\n", id="not-a-library"),
+    ],
+)
+def test_a_cached_library_that_is_not_whole_is_built_again(tmp_path, damage):
+    """A cached file cut short (a crash between the rename and the data reaching the disk, a
+    truncated copy of the cache) would make every later load fail (a traceback, for good): it
+    is compiled again, atomically, over the damaged one."""
+    library = cbuild.build(SOURCE, "twice", tmp_path)
+    library.write_bytes(damage(library.read_bytes()))
+    again = cbuild.build(SOURCE, "twice", tmp_path)
+    assert again == library
+    assert _loads(again)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [library.name]  # no temporary left
+
+
+def test_a_whole_cached_library_is_not_built_again(tmp_path, monkeypatch):
+    """The check reads the file's header only: a good library is never recompiled."""
+    library = cbuild.build(SOURCE, "twice", tmp_path)
+    monkeypatch.setattr(cbuild, "_compile", pytest.fail)
+    assert cbuild.build(SOURCE, "twice", tmp_path) == library
+
+
+def test_the_machine_is_part_of_the_key(tmp_path, monkeypatch):
+    """A cache shared by machines of two architectures (one home on a cluster) keeps one
+    library per architecture, instead of each loading the other's."""
+    here = cbuild.library_path(SOURCE, "twice", tmp_path)
+    monkeypatch.setattr(cbuild.platform, "machine", lambda: "another-cpu")
+    assert cbuild.library_path(SOURCE, "twice", tmp_path) != here
+
+
+def test_the_library_reaches_the_disk_before_its_name_does(tmp_path, monkeypatch):
+    """The compiled file is fsynced before the rename that publishes it: else a crash can
+    leave the name pointing at an empty file."""
+    events: list[str] = []
+    real_fsync, real_replace = cbuild.os.fsync, cbuild.os.replace
+
+    def fsync(fd):
+        events.append("fsync")
+        real_fsync(fd)
+
+    def replace(src, dst):
+        events.append("replace")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(cbuild.os, "fsync", fsync)
+    monkeypatch.setattr(cbuild.os, "replace", replace)
+    cbuild.build(SOURCE, "twice", tmp_path)
+    assert events == ["fsync", "replace"]
