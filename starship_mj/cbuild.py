@@ -22,10 +22,12 @@ solver's compiled derivatives (``optimize/compiled.py``) all build through :func
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import platform
 import shutil
+import signal
 import struct
 import subprocess
 import sys
@@ -174,20 +176,21 @@ def _compile(
     """
     try:
         library.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as tmp:
+        # (A pass killed mid-write may still be closing a file as the folder goes.)
+        build_folder = tempfile.TemporaryDirectory(
+            dir=library.parent, prefix=".build-", ignore_cleanup_errors=True
+        )
+        with build_folder as tmp:
             c_file, partial = Path(tmp) / f"{library.stem}.c", Path(tmp) / library.name
             c_file.write_text(source)
-            done = subprocess.run(
-                [cc, *cflags, str(c_file), "-o", str(partial), *link],
-                capture_output=True,
-                text=True,
-                check=False,
+            returncode, stderr = _run_compiler(
+                [cc, *cflags, str(c_file), "-o", str(partial), *link], tmp
             )
-            if done.returncode != 0:
-                said = (done.stderr or "").strip().splitlines()
+            if returncode != 0:
+                said = stderr.strip().splitlines()
                 detail = f": {said[-1]}" if said else ""
                 raise EnvironmentFailure(
-                    f"compiling {library.stem} with {cc} failed (exit {done.returncode}){detail}"
+                    f"compiling {library.stem} with {cc} failed (exit {returncode}){detail}"
                 )
             with partial.open("rb") as built:  # on the disk before the name points at it
                 os.fsync(built.fileno())
@@ -197,6 +200,35 @@ def _compile(
         raise EnvironmentFailure(
             f"cannot build {library.name} in {library.parent}: {exc.strerror or exc}{where}"
         ) from exc
+
+
+def _run_compiler(command: list[str], tmp: str) -> tuple[int, str]:
+    """Run the compiler in a process group of its own, its temporary files in ``tmp`` (the
+    build folder): ``(exit status, what it wrote on stderr)``.
+
+    Interrupted (SIGINT or SIGTERM raising here), the whole group is killed before the
+    exception goes on: gcc's driver removes its passes' temporaries only when the signal
+    reaches it, and ``kill`` (or a scheduler) signals this process alone, which left ``cc1``
+    compiling on and its ``/tmp/cc*.s`` behind. Its temporaries live in the build folder, which
+    goes with the exception.
+    """
+    env = {**os.environ, "TMPDIR": tmp}
+    with subprocess.Popen(
+        command,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    ) as process:
+        try:
+            _, stderr = process.communicate()
+        except BaseException:
+            with contextlib.suppress(ProcessLookupError):  # (the group has ended already)
+                os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+            raise
+    return process.returncode, stderr or ""
 
 
 def casadi_source(function: Any) -> str:

@@ -3,6 +3,10 @@ environment's failure when the compiler is missing or fails."""
 
 from __future__ import annotations
 
+import os
+import signal
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -146,3 +150,60 @@ def test_the_library_reaches_the_disk_before_its_name_does(tmp_path, monkeypatch
     monkeypatch.setattr(cbuild.os, "replace", replace)
     cbuild.build(SOURCE, "twice", tmp_path)
     assert events == ["fsync", "replace"]
+
+
+# A compiler driver whose pass (as gcc's cc1) writes a temporary file in $TMPDIR and runs on in
+# a child process; the pass writes its pid once its temporary exists.
+FAKE_CC = """#!/bin/sh
+sh -c 'echo partial > "${TMPDIR:-/tmp}/pass.s"; echo $$ > "%s"; exec sleep 30' &
+wait
+"""
+PASS_GONE_S = 5.0  # a killed process is reaped within milliseconds; generous on a loaded box
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"  # a zombie has ended (its parent has not reaped it yet)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_an_interrupted_compile_leaves_no_pass_running_and_no_temporary(tmp_path, monkeypatch):
+    """SIGINT / SIGTERM during a compile (the signal reaches this process only, as `kill`
+    sends it): the compiler's passes are ended with it and their temporary files go with the
+    build folder, none left in the system's temporary folder (SPEC: no temporary file left
+    behind, no process left running)."""
+    import subprocess
+    import time
+
+    pid_file, system_tmp, cache = tmp_path / "pass.pid", tmp_path / "tmp", tmp_path / "cache"
+    system_tmp.mkdir()
+    fake = tmp_path / "fakecc"
+    fake.write_text(FAKE_CC % pid_file)
+    fake.chmod(0o755)
+    monkeypatch.setenv("CC", str(fake))
+    monkeypatch.setenv("TMPDIR", str(system_tmp))
+
+    def interrupted(self, *args, **kwargs):  # the user's Ctrl-C once the pass is at work
+        deadline = time.monotonic() + PASS_GONE_S
+        while not pid_file.exists() or not pid_file.read_text().strip():
+            assert time.monotonic() < deadline, "the fake compiler's pass never started"
+            time.sleep(0.01)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(subprocess.Popen, "communicate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        cbuild.build(SOURCE, "twice", cache)
+    monkeypatch.undo()
+    pid = int(pid_file.read_text())
+    deadline = time.monotonic() + PASS_GONE_S
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    running = _running(pid)
+    if running:
+        os.kill(pid, signal.SIGKILL)  # not left behind by the test either
+    assert not running, "the compiler's pass runs on after the interrupt"
+    assert not list(system_tmp.iterdir()), "a compiler temporary left behind"
+    assert not list(cache.iterdir())
