@@ -207,3 +207,42 @@ def test_an_interrupted_compile_leaves_no_pass_running_and_no_temporary(tmp_path
     assert not running, "the compiler's pass runs on after the interrupt"
     assert not list(system_tmp.iterdir()), "a compiler temporary left behind"
     assert not list(cache.iterdir())
+
+
+def test_two_processes_building_one_text_at_once_end_with_one_whole_library(tmp_path):
+    """Two workers' first flights (or solves) compile the same library at the same moment: both
+    get a loadable library, there is one file, and no temporary is left (each builds in its
+    own folder and renames atomically over the other's identical file)."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys; from pathlib import Path; from starship_mj import cbuild; "
+        "print(cbuild.build(sys.argv[1], 'twice', Path(sys.argv[2])))"
+    )
+    # Each compile starts late (a slow compiler), so the two overlap whatever the scheduling.
+    runs = [
+        subprocess.Popen(
+            [sys.executable, "-c", script, SOURCE, str(tmp_path)],
+            stdout=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "CC": str(_slow_compiler(tmp_path))},
+        )
+        for _ in range(2)
+    ]
+    paths = {run.communicate(timeout=120)[0].strip() for run in runs}
+    assert all(run.returncode == 0 for run in runs)
+    assert len(paths) == 1
+    (library,) = paths
+    assert _loads(library)
+    assert [p.name for p in tmp_path.iterdir() if p.name != "slowcc"] == [Path(library).name]
+
+
+def _slow_compiler(folder: Path) -> Path:
+    """cc, half a second late: two builds started together are compiling at once."""
+    import shutil
+
+    cc = folder / "slowcc"
+    cc.write_text(f'#!/bin/sh\nsleep 0.5\nexec {shutil.which("cc") or shutil.which("gcc")} "$@"\n')
+    cc.chmod(0o755)
+    return cc
