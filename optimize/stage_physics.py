@@ -18,6 +18,7 @@ to the same graph.
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import operator
 from collections.abc import Callable
 from typing import Any
@@ -34,8 +35,9 @@ VEHICLE_FIELDS = tuple(f.name for f in dataclasses.fields(VehicleParams) if f.na
 class Known:
     """A traced run-time number (``sx``, a CasADi expression) whose value is known (``value``).
 
-    Arithmetic with numbers or other Known gives a Known (both computed); with anything else
-    (a state's symbols) the plain CasADi expression. ``bool``, ``<`` and the like answer from the
+    Arithmetic with numbers (any ``numbers.Real``) or other Known gives a Known (both
+    computed); with CasADi expressions (a state's symbols) the plain expression; anything else
+    raises TypeError (a value must never drop out of the trace unnoticed). ``bool``, ``<`` and the like answer from the
     value and append their outcome to ``tape`` (shared by every Known of one trace).
     """
 
@@ -48,10 +50,13 @@ class Known:
         if isinstance(other, Known):
             pair = (other, self) if swap else (self, other)
             return Known(op(pair[0].sx, pair[1].sx), op(pair[0].value, pair[1].value), self.tape)
-        if isinstance(other, (int, float)) and not isinstance(other, bool):
-            sx = op(other, self.sx) if swap else op(self.sx, other)
-            value = op(float(other), self.value) if swap else op(self.value, float(other))
+        if isinstance(other, numbers.Real):  # numpy's scalars too: still a known number
+            number = float(other)
+            sx = op(number, self.sx) if swap else op(self.sx, number)
+            value = op(number, self.value) if swap else op(self.value, number)
             return Known(sx, value, self.tape)
+        if not isinstance(other, (ca.SX, ca.MX, ca.DM)):
+            raise TypeError(f"a traced number met a {type(other).__name__}")
         return op(other, self.sx) if swap else op(self.sx, other)
 
     def __add__(self, o: Any) -> Any:
@@ -92,7 +97,9 @@ class Known:
         return outcome
 
     def _compare(self, other: Any, op: Callable[[Any, Any], bool]) -> bool:
-        value = other.value if isinstance(other, Known) else other
+        if not isinstance(other, (Known, numbers.Real)):
+            raise TypeError(f"a traced number compared with a {type(other).__name__}")
+        value = other.value if isinstance(other, Known) else float(other)
         return self._test(bool(op(self.value, value)))
 
     def __bool__(self) -> bool:

@@ -9,7 +9,7 @@ import dataclasses
 import casadi as ca
 import numpy as np
 import pytest
-from test_fatrop import NODES, assert_same_mesh_optimum
+from test_fatrop import ALL_CASE, NODES, assert_same_mesh_optimum
 
 import optimize
 from optimize import riccati_nlp, stage_physics, stages
@@ -23,6 +23,7 @@ from optimize.transcription import (
     make_mesh,
     point_dynamics,
 )
+from starship_mj import cbuild
 from starship_mj.physics import R_UP, scenario_params
 from starship_mj.planning import plan_model
 from starship_mj.scenario import Scenario, Wind, default_scenario
@@ -139,6 +140,14 @@ def test_a_test_of_a_number_changes_the_shape() -> None:
     with_mass = dataclasses.replace(scaling, state=(*scaling.state, 2.0**18))
     assert stages.stage_shape(burns, with_mass, problem) != shape
     assert stages.stage_shape(model, unit, problem) != shape
+    zeros = np.zeros((3, 1))  # one harmonic more, all zero: another table size
+    longer = dataclasses.replace(
+        aero,
+        cos_coeffs=np.hstack([aero.cos_coeffs, zeros]),
+        sin_coeffs=np.hstack([aero.sin_coeffs, zeros]),
+    )
+    sized = dataclasses.replace(model, params=dataclasses.replace(model.params, aero=longer))
+    assert stages.stage_shape(sized, scaling, problem) != shape
     assert stages.stage_shape(model, dataclasses.replace(scaling, time_s=8.0), problem) == shape
 
 
@@ -177,3 +186,56 @@ def test_each_problem_on_the_shared_structure_solves_its_own(scenario: Scenario)
     with riccati_nlp.evaluations("python"):
         c = optimize.solve(scenario, nodes=NODES, refine=False, solver="riccati")
     assert (c.t_final_s, c.cost, c.iterations) == (b.t_final_s, b.cost, b.iterations)
+
+
+def test_known_numbers_stay_known_with_numpy_scalars_and_refuse_strangers() -> None:
+    tape: list = []
+    k = stage_physics.Known(ca.SX.sym("k"), 2.0, tape)
+    for number in (np.int64(3), np.float32(0.5), 3, 0.5):
+        assert isinstance(k * number, stage_physics.Known) and isinstance(
+            number - k, stage_physics.Known
+        )
+    assert (k * np.float32(0.5)).value == 1.0 and (k > np.int64(1)) and tape == [True]
+    with pytest.raises(TypeError):
+        k * "2"  # noqa: B018
+    with pytest.raises(TypeError):
+        k < [1.0]  # noqa: B015
+
+
+@pytest.mark.parametrize("base", [SEED, ALL_CASE], ids=["seed", "mass+rate+wind"])
+def test_a_vehicle_on_a_structure_another_built_is_its_fresh_build_to_the_bit(
+    base: Scenario,
+) -> None:
+    """Vehicle B solved on the structure vehicle A's solve built is B solved after every cache
+    is cleared (a structure traced from B's own numbers): no number of A is in the graph."""
+    other = _edited(
+        base, mass_kg=0.93 * base.vehicle.mass_kg, pitch_inertia_kg_m2=4.0e7,
+        max_thrust_n=6.9e6, cm_to_gimbal_m=20.6, length_m=51.0, diameter_m=9.2,
+    )  # fmt: skip
+    optimize.solve(base, nodes=NODES, refine=False)
+    shared = optimize.solve(other, nodes=NODES, refine=False)
+    riccati_nlp.clear_cache()
+    stages.clear_cache()
+    fresh = optimize.solve(other, nodes=NODES, refine=False)
+    assert shared.solver == fresh.solver == "riccati" and shared.success
+    assert (shared.t_final_s, shared.cost, shared.iterations) == (
+        fresh.t_final_s, fresh.cost, fresh.iterations,
+    )  # fmt: skip
+    for name in ("w", "lam_g", "lam_x"):
+        assert np.array_equal(shared.nlp_vectors[name], fresh.nlp_vectors[name])
+
+
+def test_nothing_compiles_for_another_vehicle_or_scaling(monkeypatch: pytest.MonkeyPatch) -> None:
+    optimize.solve(SEED, nodes=NODES, refine=False)  # the seed's libraries (compiled if new)
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a library was compiled")
+
+    monkeypatch.setattr(cbuild, "_compile", refuse)
+    for fresh in (False, True):  # in this process's structure; from the C text on disk
+        if fresh:
+            riccati_nlp.clear_cache()
+            stages.clear_cache()
+        for scenario in (EDITED, HIGH):
+            sol = optimize.solve(scenario, nodes=NODES, refine=False)
+            assert sol.solver == "riccati" and sol.success  # not IPOPT after a failed build
