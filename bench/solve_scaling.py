@@ -24,8 +24,16 @@ solve fell back to IPOPT says so. Its variants: ``riccati`` as configured
 (``riccati_nlp.IPM_LOOP``, ``IPM_EVALUATOR``: the iteration in C, evaluations through Python
 callbacks), ``riccati-pyloop`` the Python iteration (the reference, ``optimize/ipm.py``),
 ``riccati-c`` the iteration in C evaluating the compiled stage functions from C. With any of
-them, a last table splits the 100-node one-mesh solve's CPU per iteration into loop, KKT and
-evaluations, variant by variant, in the same run.
+them, a last table splits the one-mesh solve's CPU per iteration into loop, KKT and
+evaluations, variant by variant and per node count (``--split-nodes``, default 100 1000 1600;
+also per node: flat where the cost is linear in the mesh), in the same run.
+
+What is timed: the "solve" columns (and the per-node growth target) are the solver runs of
+``optimize.solve`` (``Solution.solve_cpu_s``: each run's call into the solver and the reading
+of its result); "call" is the whole ``optimize.solve`` call with the NLP built, which adds the
+pipeline's work between the runs (switch times, the refined mesh, the warm start's
+interpolation and maps). The 1000-node cold figure is the whole call after clearing the
+caches: build (transcription, stage maps and blocks, CasADi functions) included.
 
 Wall times on a shared machine are noisy: the CPU column (the solver's process time) is steadier.
 """
@@ -33,6 +41,7 @@ Wall times on a shared machine are noisy: the CPU column (the solver's process t
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -105,9 +114,11 @@ def _cold_build(scenario, n: int, degree: int, solver: str) -> tuple[float, floa
 
 def measure(scenario, n: int, degree: int, repeats: int, solver: str = "ipopt") -> dict:
     builds = [_cold_build(scenario, n, degree, solver) for _ in range(max(1, repeats // 2))]
-    walls, cpus, iters = [], [], []
+    walls, cpus, iters, calls = [], [], [], []
     for _ in range(repeats):
+        c0 = time.process_time()
         sol = optimize.solve(scenario, nodes=n, degree=degree, solver=solver)
+        calls.append(time.process_time() - c0)
         if sol.solver != solver:
             print(f"# {n} nodes: {solver} fell back to {sol.solver}")
         walls.append(sol.solve_time_s)
@@ -120,6 +131,9 @@ def measure(scenario, n: int, degree: int, repeats: int, solver: str = "ipopt") 
         "build_cpu_s": statistics.median(b[1] for b in builds),
         "solve_s": solve,
         "solve_cpu_s": statistics.median(cpus),
+        # The whole call (built NLP cached): the solver runs plus the pipeline's work between
+        # and around them (refinement, warm-start maps, interpolation, the solution).
+        "call_cpu_s": statistics.median(calls),
         "iterations": int(statistics.median(iters)),
         "solve_per_node_ms": solve / n * 1e3,
         "t_final_s": sol.t_final_s,
@@ -137,7 +151,8 @@ def neighbour(scenario, dz: float = 3.0, dn: float = 2.0):
 
 def scaling_rows(scenario, nodes: list[int], degree: int, repeats: int, solver: str) -> list:
     print(
-        f"{'nodes':>6} {'build ms':>9} {'b. cpu':>7} {'solve ms':>9} {'cpu ms':>8} {'iter':>5} "
+        f"{'nodes':>6} {'build ms':>9} {'b. cpu':>7} {'solve ms':>9} {'cpu ms':>8} {'call':>8} "
+        f"{'iter':>5} "
         f"{'ms/node':>8} {'t_f s':>9} {'cost':>10} {'max|H|':>8}"
     )
     rows = []
@@ -147,7 +162,8 @@ def scaling_rows(scenario, nodes: list[int], degree: int, repeats: int, solver: 
         print(
             f"{n:6d} {r['build_s'] * 1e3:9.1f} {r['build_cpu_s'] * 1e3:7.1f} "
             f"{r['solve_s'] * 1e3:9.1f} "
-            f"{r['solve_cpu_s'] * 1e3:8.1f} {r['iterations']:5d} {r['solve_per_node_ms']:8.3f} "
+            f"{r['solve_cpu_s'] * 1e3:8.1f} {r['call_cpu_s'] * 1e3:8.1f} {r['iterations']:5d} "
+            f"{r['solve_per_node_ms']:8.3f} "
             f"{r['t_final_s']:9.5f} {r['cost']:10.7f} {r['hamiltonian_max_abs']:8.1e}",
             flush=True,
         )
@@ -255,7 +271,12 @@ def one_solver(scenario, args, name: str) -> dict:
         per_node = {n: by_n[n]["solve_cpu_s"] / n for n in (100, 1600)}
         growth = per_node[1600] / per_node[100]
         out["per_node_growth_100_to_1600"] = growth
-        print(f"solve CPU time per node, 1600 vs 100 nodes: x{growth:.2f}")
+        call = {n: by_n[n]["call_cpu_s"] / n for n in (100, 1600)}
+        out["per_node_call_growth_100_to_1600"] = call[1600] / call[100]
+        print(
+            f"solve CPU time per node, 1600 vs 100 nodes: x{growth:.2f} (the whole call: "
+            f"x{call[1600] / call[100]:.2f})"
+        )
     if not args.skip_1000:
         _clear()
         t0, c0 = time.perf_counter(), time.process_time()
@@ -282,10 +303,13 @@ def one_solver(scenario, args, name: str) -> dict:
     return out
 
 
-def iteration_split(scenario, names: list[str], degree: int, repeats: int) -> dict:
-    """Per riccati variant, the 100-node one-mesh solve (no refinement): the solver's CPU per
-    iteration split into the loop (the rest), the KKT solves and the evaluations (medians of
-    ``repeats`` solves, from ``RiccatiSolver.stats``), all in this run."""
+def iteration_split(
+    scenario, names: list[str], degree: int, repeats: int, nodes: tuple[int, ...] = (100,)
+) -> dict:
+    """Per riccati variant and node count, the one-mesh solve (no refinement): the solver's
+    CPU per iteration split into the loop (the rest), the KKT solves and the evaluations
+    (medians of ``repeats`` solves, from ``RiccatiSolver.stats``), all in this run; then the
+    same per node (us per node and iteration: flat where the cost is linear in the mesh)."""
     from optimize import ipm
 
     original = ipm.RiccatiSolver.__call__
@@ -296,33 +320,43 @@ def iteration_split(scenario, names: list[str], degree: int, repeats: int) -> di
         stats.append(self.stats())
         return out
 
-    print(f"# per iteration, 100 nodes, one mesh (median of {repeats}; CPU ms)")
+    print(f"# per iteration, one mesh (median of {repeats}; CPU ms; then us per node)")
     print(
-        f"{'variant':16s} {'solve':>7} {'iter':>5} {'/iter':>7} {'loop':>7} {'KKT':>7} {'eval':>7}"
+        f"{'variant':16s} {'nodes':>5} {'solve':>7} {'iter':>5} {'/iter':>7} {'loop':>7} "
+        f"{'KKT':>7} {'eval':>7} | {'loop/n':>7} {'KKT/n':>7} {'eval/n':>7}"
     )
-    out = {}
+    out: dict = {}
     ipm.RiccatiSolver.__call__ = recording
     try:
         for name in names:
             configure(name)
-            optimize.solve(scenario, nodes=100, degree=degree, refine=False, solver="riccati")
-            rows = []
-            for _ in range(repeats):
-                stats.clear()
-                optimize.solve(scenario, nodes=100, degree=degree, refine=False, solver="riccati")
-                rows.append(stats[-1])
-            med = {
-                k: statistics.median(r[k] for r in rows)
-                for k in ("t_proc_total", "kkt_s", "eval_s")
-            }
-            it = rows[-1]["iter_count"]
-            loop = med["t_proc_total"] - med["kkt_s"] - med["eval_s"]
-            out[name] = {**med, "iterations": it, "loop_s": loop, "where": rows[-1]["loop"]}
-            per = [v / it * 1e3 for v in (med["t_proc_total"], loop, med["kkt_s"], med["eval_s"])]
-            print(
-                f"{name:16s} {med['t_proc_total'] * 1e3:7.2f} {it:5d} "
-                + " ".join(f"{v:7.3f}" for v in per)
-            )
+            for n in nodes:
+                solve = functools.partial(
+                    optimize.solve, scenario, nodes=n, degree=degree, refine=False
+                )
+                solve(solver="riccati")
+                rows = []
+                for _ in range(repeats):
+                    stats.clear()
+                    solve(solver="riccati")
+                    rows.append(stats[-1])
+                med = {
+                    k: statistics.median(r[k] for r in rows)
+                    for k in ("t_proc_total", "kkt_s", "eval_s")
+                }
+                it = rows[-1]["iter_count"]
+                loop = med["t_proc_total"] - med["kkt_s"] - med["eval_s"]
+                key = name if n == 100 else f"{name}@{n}"
+                out[key] = {**med, "iterations": it, "loop_s": loop, "where": rows[-1]["loop"]}
+                parts = (loop, med["kkt_s"], med["eval_s"])
+                per = [v / it * 1e3 for v in (med["t_proc_total"], *parts)]
+                per_node = [v / it / n * 1e6 for v in parts]
+                print(
+                    f"{name:16s} {n:5d} {med['t_proc_total'] * 1e3:7.2f} {it:5d} "
+                    + " ".join(f"{v:7.3f}" for v in per)
+                    + " | "
+                    + " ".join(f"{v:7.3f}" for v in per_node)
+                )
     finally:
         ipm.RiccatiSolver.__call__ = original
         configure("ipopt")
@@ -414,6 +448,13 @@ def main() -> int:
         default=["ipopt"],
     )
     ap.add_argument("--skip-1000", action="store_true", help="leave out the cold 1000-node solve")
+    ap.add_argument(
+        "--split-nodes",
+        type=int,
+        nargs="+",
+        default=[100, 1000, 1600],
+        help="node counts of the per-iteration split table (riccati variants)",
+    )
     ap.add_argument("--json", type=Path, help="also write the figures here")
     args = ap.parse_args()
     if args.symbolics:
@@ -425,7 +466,9 @@ def main() -> int:
     configure("ipopt")  # the module defaults again
     riccati_rows = [name for name in args.solver if name in RICCATI_VARIANTS]
     split = (
-        iteration_split(scenario, riccati_rows, args.degree, args.repeats) if riccati_rows else {}
+        iteration_split(scenario, riccati_rows, args.degree, args.repeats, args.split_nodes)
+        if riccati_rows
+        else {}
     )
     plain = plain_100(scenario, args.degree, args.repeats)
     print_targets(results, plain)
