@@ -196,18 +196,20 @@ def mesh_with_lengths(sizes: np.ndarray, lengths: np.ndarray) -> Mesh:
     lengths = lengths / lengths.sum()
     bounds = np.concatenate([[0.0], np.cumsum(lengths)])
     bounds[-1] = 1.0
-    s, qw, half, lw = [], [], [], []
-    for j, d in enumerate(sizes):
-        a, b = bounds[j], bounds[j + 1]
+    n = int(sizes.sum())
+    s, qw, half, lw = np.empty(n + 1), np.empty(n), np.empty(n), np.empty(n)
+    s[n] = 1.0
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    for d in np.unique(sizes):  # every segment of d points at once (the same arithmetic)
+        js = np.flatnonzero(sizes == d)
+        a, b = bounds[js, None], bounds[js + 1, None]
         tau, w = _lgr(int(d))
-        s.append(a + (tau + 1.0) * (b - a) / 2.0)
-        qw.append(w * (b - a) / 2.0)
-        half.append(np.full(d, (b - a) / 2.0))
-        lw.append(w)
-    s.append([1.0])
-    return Mesh(
-        sizes, np.concatenate(s), np.concatenate(qw), np.concatenate(half), np.concatenate(lw)
-    )
+        at = starts[js, None] + np.arange(d)
+        s[at] = a + (tau + 1.0) * (b - a) / 2.0
+        qw[at] = w * (b - a) / 2.0
+        half[at] = (b - a) / 2.0
+        lw[at] = w
+    return Mesh(sizes, s, qw, half, lw)
 
 
 @dataclass(frozen=True)

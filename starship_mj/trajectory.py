@@ -178,11 +178,7 @@ class Trajectory:
             nodes = self.time_s[lo[group, None] + np.arange(n)]
             counts = last[group] - first[group]
             owner = np.repeat(np.arange(group.size), counts)
-            picked = order[
-                np.concatenate(
-                    [np.arange(a, b) for a, b in zip(first[group], last[group], strict=True)]
-                )
-            ]
+            picked = order[np.repeat(hi - lo == n, last - first)]  # in segment order
             rows = _lagrange_rows(nodes[owner], t[picked], barycentric_weights(nodes)[owner])
             at = 0
             for g, count in zip(group, counts, strict=True):
