@@ -9,12 +9,20 @@ the reference), or the stage functions' own C evaluator (:class:`optimize.stage_
 ``ric_ws_*`` API) and ``ipm_loop.c`` in one source, built once through
 :func:`starship_mj.cbuild.build`.
 
-**Interrupts.** The library is called with the GIL held (``ctypes.PyDLL``) and polls Python's
-``PyErr_CheckSignals`` before every evaluation and at every iteration: a SIGINT or SIGTERM runs
-its Python handler there, whose exception (``Interrupted``, or ``KeyboardInterrupt``) ends the
-solve and is raised from the call, as from any Python code (docs/reliability.md). An exception
-inside a Python evaluator's callback is kept, fails that evaluation, and is raised when the
-solve returns.
+**The GIL and interrupts.** The library is called with the GIL held (``ctypes.PyDLL``) and lets
+go of it for the solve, so other Python threads run meanwhile; it takes it back to poll Python's
+``PyErr_CheckSignals`` before an evaluation or an iteration, at most once per
+:data:`POLL_INTERVAL_S` of CPU time: a SIGINT or SIGTERM runs its Python handler there, whose
+exception (``Interrupted``, or ``KeyboardInterrupt``) ends the solve and is raised from the call,
+as from any Python code (docs/reliability.md). A Python evaluator's callbacks take the GIL
+themselves (ctypes). An exception inside one is kept, fails that evaluation, and is raised when
+the solve returns; one that escapes a callback before its ``try`` (a signal handler's, at the
+callback's first bytecode) leaves its "done" flag unset, which stops the solve at once, and
+:func:`solve` raises the interrupt then.
+
+**Kept workspaces.** The C's KKT workspace, block gathers, offsets and scratch are kept per
+structure across calls (:class:`_Workspace`, lent to one solve at a time, freed with the
+structure), like the stage functions' C evaluator (``StageBlocks.lend_c_evaluator``).
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ import numpy as np
 from optimize import riccati
 from optimize.compiled import cache_dir
 from optimize.stage_blocks import StageBlocks
+from starship_mj import interrupts
 from starship_mj.cbuild import build
 
 HERE = Path(__file__).parent
@@ -48,6 +57,11 @@ STATUS = {
     5: "Invalid_Number_Detected",
     6: "User_Requested_Stop",
 }
+
+# The least CPU time between two polls of Python's signal handlers during a solve (s): each poll
+# takes the GIL back, which waits for another running thread to let go of it (up to its switch
+# interval, 5 ms), and an interrupt lands within about this time.
+POLL_INTERVAL_S = 0.01
 
 VALUES = ctypes.CFUNCTYPE(ctypes.c_int, *[ctypes.c_void_p] * 4)
 DERIVATIVES = ctypes.CFUNCTYPE(ctypes.c_int, *[ctypes.c_void_p] * 8)
@@ -105,6 +119,16 @@ class _ConstantsC(ctypes.Structure):
     _fields_ = [*_fields(ctypes.c_double, _CONSTANT_NAMES), *_fields(ctypes.c_int, _INT_NAMES)]
 
 
+class _HooksC(ctypes.Structure):
+    """``struct ipm_hooks``: Python's signal poll and GIL, and a Python evaluator's flag."""
+
+    _fields_ = [
+        *_fields(ctypes.c_void_p, "check save restore"),
+        ("interval_s", ctypes.c_double),
+        ("done", ctypes.c_void_p),
+    ]
+
+
 class _ResultC(ctypes.Structure):
     """``struct ipm_result``."""
 
@@ -126,16 +150,54 @@ def _library() -> Any:
     lib = ctypes.PyDLL(str(build(source(), "ipm_loop", cache_dir(), link=("-lm",))))
     vp = ctypes.c_void_p
     lib.ipm_solve.restype = ctypes.c_int
-    lib.ipm_solve.argtypes = [vp] * 13
+    lib.ipm_solve.argtypes = [vp] * 14
+    lib.ipm_ws_new.restype = vp
+    lib.ipm_ws_new.argtypes = []
+    lib.ipm_ws_free.restype = None
+    lib.ipm_ws_free.argtypes = [vp]
     return lib
 
 
-@cache
-def _poll_address() -> int:
-    """``PyErr_CheckSignals``: runs pending Python signal handlers (GIL held), -1 if one raised."""
-    address = ctypes.cast(ctypes.pythonapi.PyErr_CheckSignals, ctypes.c_void_p).value
+def _address(function: Any) -> int:
+    address = ctypes.cast(function, ctypes.c_void_p).value
     assert address is not None
     return address
+
+
+def _hooks(done: int | None) -> _HooksC:
+    """The C's hooks: ``PyErr_CheckSignals`` (runs pending Python signal handlers, GIL held; -1
+    if one raised), ``PyEval_SaveThread`` / ``PyEval_RestoreThread``, and ``done``: the address
+    of a Python evaluator's flag (None for an evaluator in C)."""
+    api = ctypes.pythonapi
+    return _HooksC(
+        _address(api.PyErr_CheckSignals),
+        _address(api.PyEval_SaveThread),
+        _address(api.PyEval_RestoreThread),
+        POLL_INTERVAL_S,
+        done,
+    )
+
+
+@cache
+def _c_hooks() -> _HooksC:
+    """The hooks of a solve evaluating in C (no callback flag)."""
+    return _hooks(None)
+
+
+class _Workspace:
+    """One ``ipm_ws`` (ipm_loop.c): what the solves of one structure keep from call to call,
+    freed with this object. Used by one solve at a time."""
+
+    def __init__(self) -> None:
+        self._lib = _library()
+        self.address = self._lib.ipm_ws_new()
+        if not self.address:
+            raise MemoryError("the interior point's workspace")
+
+    def __del__(self) -> None:
+        address, self.address = getattr(self, "address", None), None
+        if address:
+            self._lib.ipm_ws_free(address)
 
 
 class PythonEvaluator:
@@ -151,6 +213,9 @@ class PythonEvaluator:
         self.pending: BaseException | None = None
         self._views: dict[tuple[int, int], np.ndarray] = {}
         self._struct = RicEvaluator(None, VALUES(self._values), DERIVATIVES(self._derivatives))
+        # Set by each callback that runs its body; the C reads it after the call.
+        self._done = ctypes.c_int(0)
+        self.hooks = _hooks(ctypes.addressof(self._done))
 
     @property
     def address(self) -> int:
@@ -166,11 +231,13 @@ class PythonEvaluator:
             self._views[key] = view
         return view
 
-    # The callbacks the C calls: their try is their first statement (a signal handler that
-    # runs before it raises where nothing can catch it; the poll before each call makes that
-    # window small: docs/optimize.md, "The iteration in C").
+    # The callbacks the C calls: their try is their first statement, and its first says the body
+    # ran. A signal handler that runs before it (at the callback's first bytecode) raises where
+    # nothing can catch it: ctypes prints it as ignored, the flag stays unset, and the C stops
+    # the solve (docs/optimize.md, "The iteration in C").
     def _values(self, ctx: Any, w: int, f: int, g: int) -> int:
         try:
+            self._done.value = 1
             if self.pending is None:
                 self.values(w, f, g)
                 return 0
@@ -182,6 +249,7 @@ class PythonEvaluator:
         self, ctx: Any, w: int, y: int, f: int, g: int, grad_f: int, jt_y: int, raw: int
     ) -> int:
         try:
+            self._done.value = 1
             if self.pending is None:
                 self.derivatives(w, y, f, g, grad_f, jt_y, raw)
                 return 0
@@ -218,7 +286,8 @@ def evaluator(blocks: StageBlocks, par: np.ndarray, kind: str) -> Any:
 
 class _StructureArrays:
     """What one :class:`optimize.ipm._Structure` gives the C, made once: its index arrays as
-    int32 and an ``ipm_problem`` with every field but the per-call ones (bounds) filled."""
+    int32, an ``ipm_problem`` with every field but the per-call ones (bounds) filled, and the
+    kept workspaces (:meth:`lend`)."""
 
     def __init__(self, prob: Any) -> None:
         as_i32 = lambda a: np.ascontiguousarray(a, dtype=np.int32)  # noqa: E731
@@ -242,6 +311,19 @@ class _StructureArrays:
         for name, a in self.arrays.items():
             setattr(c, name, a.ctypes.data)
         c.row_relax = prob.row_relax
+        self._idle: list[_Workspace] = []
+
+    def lend(self) -> _Workspace:
+        """A workspace for one solve: one a finished solve handed back (:meth:`keep`), else a
+        new one. Concurrent solves each get their own."""
+        try:
+            return self._idle.pop()  # atomic: two solves never get the same one
+        except IndexError:
+            return _Workspace()
+
+    def keep(self, ws: _Workspace) -> None:
+        """Keep ``ws`` for the next :meth:`lend` (its solve is over)."""
+        self._idle.append(ws)
 
 
 _ARRAYS: WeakKeyDictionary[Any, _StructureArrays] = WeakKeyDictionary()
@@ -342,23 +424,30 @@ def solve(
         sys.stdout.flush()  # the C prints its iteration lines after what Python printed before
     ref = ctypes.byref
     ev = evaluator(prob.blocks, prob.par, options.evaluator)
+    arrays = keep[0]
+    ws = arrays.lend()
     try:
         _library().ipm_solve(
             ref(problem),
             ref(opts),
             ref(consts),
             ev.address,
-            _poll_address(),
+            ref(getattr(ev, "hooks", None) or _c_hooks()),
+            ws.address,
             w.ctypes.data,
             *[a.ctypes.data for a in out.values()],
             ref(result),
         )
     finally:
+        arrays.keep(ws)
         prob.blocks.keep_c_evaluator(ev)
     del keep
     if ev.pending is not None:
         raise ev.pending
     status = STATUS.get(result.status, "Insufficient_Memory")
+    if status == "User_Requested_Stop":  # no exception came with it: one escaped a callback
+        interrupts.check()
+        raise KeyboardInterrupt
     stats = {
         "iter_count": result.iter_count,
         "return_status": status,

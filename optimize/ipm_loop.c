@@ -11,10 +11,20 @@
  * oracle with its obj-constr-filter globalisation, ipm._Run._barrier).
  *
  * An evaluation that returns nonzero is a failed trial point (rejected, as a NaN is in Python);
- * at the start or at an accepted point it ends the solve (IPM_INVALID_NUMBER). `poll` (Python's
- * PyErr_CheckSignals, the library being called with the GIL held) runs before every evaluation
- * and each iteration: nonzero ends the solve with IPM_STOPPED, and no evaluator is called after
- * it (a signal handler's exception, Interrupted, is then set and ctypes raises it).
+ * at the start or at an accepted point it ends the solve (IPM_INVALID_NUMBER).
+ *
+ * Python (ipm_hooks): the library is called with the GIL held and lets go of it for the solve
+ * (hooks->save), so other Python threads run meanwhile; it takes it back to poll
+ * hooks->check (Python's PyErr_CheckSignals) before an evaluation or an iteration, at most once
+ * per hooks->interval_s of CPU time: nonzero ends the solve with IPM_STOPPED, and no evaluator
+ * is called after it (a signal handler's exception, Interrupted, is then set, and ctypes raises
+ * it once the call returns with the GIL held again). A Python evaluator's callbacks take the GIL
+ * themselves (ctypes) and set *hooks->done when they end normally: one that did not (an
+ * exception escaped it before its `try`: a signal handler's) stops the solve the same way.
+ *
+ * Kept workspaces (ipm_ws): what a solve allocates and derives from the structure alone (the
+ * KKT workspace, the block gathers, the stage offsets, the scratch) is kept from one call to the
+ * next, re-made only for a problem of another structure.
  *
  * Built by optimize/ipm_c.py through starship_mj/cbuild.py. */
 #include <math.h>
@@ -95,6 +105,16 @@ typedef struct ipm_result {
     int iter_count, status, n_kkt;
 } ipm_result;
 
+/* How the loop meets Python (module comment); NULL: no polls, the GIL held throughout. */
+typedef struct ipm_hooks {
+    int (*check)(void);       /* PyErr_CheckSignals (GIL held), or NULL: no polls */
+    void *(*save)(void);      /* PyEval_SaveThread, or NULL: the GIL stays held */
+    void (*restore)(void *);  /* PyEval_RestoreThread */
+    double interval_s;        /* the least CPU time between two polls */
+    int *done;                /* set to 1 by a Python evaluator's callback that ended normally,
+                                 or NULL (an evaluator in C) */
+} ipm_hooks;
+
 typedef struct {
     const ipm_problem *p;
     const ipm_options *o;
@@ -128,8 +148,10 @@ typedef struct {
     double *prog, mu_min_a, mu_max_a, compl_avg, dual_sq, primal_sq, delta_now, q_tau;
     double *dw_a, *ds_a, *dy_a, *dzl_a, *dzu_a, *dv_a, *grad_b_a, *fixed_a, *sq;
     double *q_gap, *q_mult, *aff_p, *aff_d, *cen_p, *cen_d, *q_dp, *q_dd;
-    int (*poll)(void);
-    ric_ws *ws; /* the KKT solves' workspace, one per solve */
+    const struct ipm_hooks *hooks;
+    void *gil;        /* the thread state hooks->save gave, NULL while the GIL is held */
+    double last_poll; /* CPU time of the last poll, -inf before the first */
+    ric_ws *ws;       /* the KKT solves' workspace (the ipm_ws's) */
 } Run;
 
 static double cpu_now(void) { return (double)clock() / (double)CLOCKS_PER_SEC; }
@@ -194,15 +216,39 @@ static double to_boundary(const double *x, const double *dx, const int *idx, dou
 /* Whether the solve is to stop: the poll said so, now or before (then no evaluator is called
  * again: with Python's handlers, an exception is set). */
 static int poll(Run *r) {
-    if (!r->stopped && r->poll && r->poll() != 0) r->stopped = 1;
+    const ipm_hooks *h = r->hooks;
+    if (r->stopped || !h || !h->check) return r->stopped;
+    double now = cpu_now();
+    if (now - r->last_poll < h->interval_s) return 0;
+    r->last_poll = now;
+    if (r->gil) h->restore(r->gil);
+    int rc = h->check();
+    if (r->gil) r->gil = h->save();
+    if (rc != 0) r->stopped = 1;
     return r->stopped;
+}
+
+/* Before an evaluation: a Python evaluator's callback is to say it ended. */
+static void evaluating(Run *r) {
+    if (r->hooks && r->hooks->done) *r->hooks->done = 0;
+}
+
+/* After it: its return, or 1 with the solve stopped when a Python callback did not end
+ * normally (what it returned is then undefined). */
+static int evaluated(Run *r, int rc) {
+    if (r->hooks && r->hooks->done && !*r->hooks->done) {
+        r->stopped = 1;
+        return 1;
+    }
+    return rc;
 }
 
 /* _values: f and g at w through the evaluator (timed); 1 when it failed or the solve stops. */
 static int values(Run *r, const double *w, double *f, double *g) {
     if (poll(r)) return 1;
     double t0 = cpu_now();
-    int rc = r->ev->values(r->ev->ctx, w, f, g);
+    evaluating(r);
+    int rc = evaluated(r, r->ev->values(r->ev->ctx, w, f, g));
     r->eval_s += cpu_now() - t0;
     return rc;
 }
@@ -370,8 +416,9 @@ static void gather(Run *r, int which, double *block) {
 static int derivatives(Run *r) {
     const ipm_problem *p = r->p;
     double t0 = cpu_now();
-    int rc = r->ev->derivatives(r->ev->ctx, r->w, r->lam, &r->f, r->g, r->grad_f, r->jt_y,
-                                r->raw);
+    evaluating(r);
+    int rc = evaluated(r, r->ev->derivatives(r->ev->ctx, r->w, r->lam, &r->f, r->g, r->grad_f,
+                                             r->jt_y, r->raw));
     r->eval_s += cpu_now() - t0;
     r->raw[p->n_raw - 2] = 0.0, r->raw[p->n_raw - 1] = 1.0;
     r->blocks_current = 0;
@@ -917,8 +964,7 @@ static size_t carve(Run *r, double *base) {
     TAKE(r->dv, ni), TAKE(r->grad_b, nw), TAKE(r->dw_c, nw), TAKE(r->ds_c, ni);
     TAKE(r->fixed_step, (size_t)p->n_fix), TAKE(r->res, ng), TAKE(r->res_c, ng);
     TAKE(r->tmp, nmax), TAKE(r->xi, nmax), TAKE(r->lam, ng), TAKE(r->dl, nl), TAKE(r->du, nu);
-    TAKE(r->H, (size_t)p->n_H), TAKE(r->rhs, nw), TAKE(r->AB, (size_t)p->n_AB), TAKE(r->b, ngap);
-    TAKE(r->CD, (size_t)p->n_CD), TAKE(r->e, ne), TAKE(r->GI, (size_t)p->n_GI);
+    TAKE(r->rhs, nw), TAKE(r->b, ngap), TAKE(r->e, ne);
     TAKE(r->sig_s, ni), TAKE(r->sig_w, nw), TAKE(r->z, nw), TAKE(r->pi, ngap);
     TAKE(r->mu_rows, ne);
     size_t nz = nl + nu + ni;
@@ -931,89 +977,176 @@ static size_t carve(Run *r, double *base) {
     return at;
 }
 
-/* The KKT blocks' gathers less their reads of raw's zero slot (Run.gather_*), in mem[3]; 0
- * when out of memory. */
-static int make_gathers(Run *r, void **mem) {
-    const ipm_problem *p = r->p;
+/* A kept workspace: what solves of one structure share (ipm_ws_new / ipm_ws_free; one solve at
+ * a time). `shape` and `gat` are the structure it is made for (by the arrays' addresses and the
+ * sizes: optimize/ipm_c.py keeps one per structure, whose arrays live as long as it does). */
+struct ipm_ws {
+    int made; /* 0: nothing allocated (new, or after a failed ipm_ws_fit) */
+    int N, n_w, n_g, n_raw, n_in, n_blocks[4];
+    const int *shape[4], *gat[4];
+    ric_ws *ric;
+    /* H, AB, CD, GI: only their gathered entries are ever written (the rest stay zero from the
+     * allocation: structurally zero), each solve's gathers before any read */
+    double *blocks;
+    int *offs;              /* w_off, i_off, gi_off (Run's) */
+    int *gathers;           /* Run's gather_dst and gather_src, block by block */
+    int n_gather[4];
+    unsigned char *masks;   /* is_l, is_u, is_fix (set per call) */
+    double *scratch;        /* carve()'s arrays, zeroed per call */
+    size_t cap;             /* doubles in scratch */
+    double *filt, *prog;    /* the filters' room, grown as needed */
+    int cap_filt, cap_prog;
+};
+typedef struct ipm_ws ipm_ws;
+
+ipm_ws *ipm_ws_new(void) { return calloc(1, sizeof(ipm_ws)); }
+
+/* Free what the structure made (the workspace itself stays, empty). */
+static void ws_release(ipm_ws *ws) {
+    if (ws->ric) ric_ws_free(ws->ric);
+    free(ws->blocks), free(ws->offs), free(ws->gathers), free(ws->masks);
+    ws->ric = NULL, ws->blocks = NULL, ws->offs = NULL, ws->gathers = NULL, ws->masks = NULL;
+    ws->made = 0;
+}
+
+void ipm_ws_free(ipm_ws *ws) {
+    if (!ws) return;
+    ws_release(ws);
+    free(ws->scratch), free(ws->filt), free(ws->prog);
+    free(ws);
+}
+
+/* Whether ws is made for p's structure. */
+static int ws_fits(const ipm_ws *ws, const ipm_problem *p) {
+    const int *shape[4] = {p->nx, p->nu, p->ne, p->ni}, *gat[4] = {p->gat_H, p->gat_AB, p->gat_CD, p->gat_GI};
+    int n[4] = {p->n_H, p->n_AB, p->n_CD, p->n_GI};
+    if (!ws->made || ws->N != p->N || ws->n_w != p->n_w || ws->n_g != p->n_g || ws->n_raw != p->n_raw ||
+        ws->n_in != p->n_in)
+        return 0;
+    for (int b = 0; b < 4; b++)
+        if (ws->shape[b] != shape[b] || ws->gat[b] != gat[b] || ws->n_blocks[b] != n[b]) return 0;
+    return 1;
+}
+
+/* The KKT blocks' gathers less their reads of raw's zero slot (Run.gather_*); 0 when out of
+ * memory. */
+static int make_gathers(ipm_ws *ws, const ipm_problem *p) {
     const int *gat[4] = {p->gat_H, p->gat_AB, p->gat_CD, p->gat_GI};
     int n[4] = {p->n_H, p->n_AB, p->n_CD, p->n_GI}, zero = p->n_raw - 2;
     size_t total = 0;
     for (int b = 0; b < 4; b++) {
-        r->n_gather[b] = 0;
-        for (int i = 0; i < n[b]; i++) r->n_gather[b] += gat[b][i] != zero;
-        total += 2 * (size_t)r->n_gather[b];
+        ws->n_gather[b] = 0;
+        for (int i = 0; i < n[b]; i++) ws->n_gather[b] += gat[b][i] != zero;
+        total += 2 * (size_t)ws->n_gather[b];
     }
-    int *at = malloc(sizeof(int) * (total + 1));
+    int *at = ws->gathers = malloc(sizeof(int) * (total + 1));
     if (!at) return 0;
-    mem[3] = at;
     for (int b = 0; b < 4; b++) {
-        r->gather_dst[b] = at, r->gather_src[b] = at + r->n_gather[b];
+        int *dst = at, *src = at + ws->n_gather[b];
         for (int i = 0, j = 0; i < n[b]; i++)
-            if (gat[b][i] != zero) r->gather_dst[b][j] = i, r->gather_src[b][j++] = gat[b][i];
-        at += 2 * (size_t)r->n_gather[b];
+            if (gat[b][i] != zero) dst[j] = i, src[j++] = gat[b][i];
+        at += 2 * (size_t)ws->n_gather[b];
     }
     return 1;
 }
 
-/* Allocate the run's scratch (carve) and its index helpers; 0 when out of memory. */
-static int run_alloc(Run *r, void **mem) {
-    const ipm_problem *p = r->p;
-    size_t nw = (size_t)p->n_w;
-    double *m = calloc(carve(r, NULL) + 1, sizeof(double));
-    int *offs = malloc(sizeof(int) * 3 * ((size_t)p->N + 2));
-    unsigned char *masks = calloc(3 * nw + 3, 1);
-    if (!m || !offs || !masks) {
-        free(m), free(offs), free(masks);
+/* Make ws for p's structure unless it is made for it; 0 when out of memory (ws then empty). */
+static int ws_fit(ipm_ws *ws, const ipm_problem *p) {
+    if (ws_fits(ws, p)) return 1;
+    ws_release(ws);
+    size_t nw = (size_t)p->n_w, n_blocks = (size_t)p->n_H + p->n_AB + p->n_CD + p->n_GI;
+    ws->blocks = calloc(n_blocks + 1, sizeof(double));
+    ws->offs = malloc(sizeof(int) * 3 * ((size_t)p->N + 2));
+    ws->masks = malloc(3 * nw + 3);
+    ws->ric = ric_ws_create(p->N, p->nx, p->nu, p->ne, p->ni);
+    if (!ws->blocks || !ws->offs || !ws->masks || !ws->ric || !make_gathers(ws, p)) {
+        ws_release(ws);
         return 0;
     }
-    mem[0] = m, mem[1] = offs, mem[2] = masks;
-    r->ws = ric_ws_create(p->N, p->nx, p->nu, p->ne, p->ni);
-    if (!r->ws) return 0;
-    carve(r, m);
-    r->w_off = offs, r->i_off = offs + p->N + 2, r->gi_off = offs + 2 * (p->N + 2);
-    r->w_off[0] = r->i_off[0] = r->gi_off[0] = 0;
+    int *w_off = ws->offs, *i_off = w_off + p->N + 2, *gi_off = w_off + 2 * (p->N + 2);
+    w_off[0] = i_off[0] = gi_off[0] = 0;
     for (int k = 0; k <= p->N; k++) {
-        r->w_off[k + 1] = r->w_off[k] + p->nx[k] + p->nu[k];
-        r->i_off[k + 1] = r->i_off[k] + p->ni[k];
-        r->gi_off[k + 1] = r->gi_off[k] + p->ni[k] * (p->nx[k] + p->nu[k]);
+        w_off[k + 1] = w_off[k] + p->nx[k] + p->nu[k];
+        i_off[k + 1] = i_off[k] + p->ni[k];
+        gi_off[k + 1] = gi_off[k] + p->ni[k] * (p->nx[k] + p->nu[k]);
     }
-    r->is_l = masks, r->is_u = masks + nw + 1, r->is_fix = masks + 2 * (nw + 1);
+    const int *shape[4] = {p->nx, p->nu, p->ne, p->ni}, *gat[4] = {p->gat_H, p->gat_AB, p->gat_CD, p->gat_GI};
+    int n[4] = {p->n_H, p->n_AB, p->n_CD, p->n_GI};
+    for (int b = 0; b < 4; b++) ws->shape[b] = shape[b], ws->gat[b] = gat[b], ws->n_blocks[b] = n[b];
+    ws->N = p->N, ws->n_w = p->n_w, ws->n_g = p->n_g, ws->n_raw = p->n_raw, ws->n_in = p->n_in;
+    ws->made = 1;
+    return 1;
+}
+
+/* Point the run into ws (made for its structure): the scratch carved and zeroed (a run reads
+ * what a fresh allocation would hold), this call's masks; 0 when out of memory. */
+static int run_bind(Run *r, ipm_ws *ws) {
+    const ipm_problem *p = r->p;
+    size_t nw = (size_t)p->n_w, need = carve(r, NULL) + 1;
+    if (need > ws->cap) {
+        free(ws->scratch);
+        ws->cap = 0;
+        ws->scratch = malloc(sizeof(double) * need);
+        if (!ws->scratch) return 0;
+        ws->cap = need;
+    }
+    memset(ws->scratch, 0, sizeof(double) * need);
+    carve(r, ws->scratch);
+    double *blocks = ws->blocks;
+    r->H = blocks, r->AB = r->H + p->n_H, r->CD = r->AB + p->n_AB, r->GI = r->CD + p->n_CD;
+    r->ws = ws->ric;
+    r->w_off = ws->offs, r->i_off = ws->offs + p->N + 2, r->gi_off = ws->offs + 2 * (p->N + 2);
+    int *at = ws->gathers;
+    for (int b = 0; b < 4; b++) {
+        r->n_gather[b] = ws->n_gather[b];
+        r->gather_dst[b] = at, r->gather_src[b] = at + ws->n_gather[b];
+        at += 2 * (size_t)ws->n_gather[b];
+    }
+    memset(ws->masks, 0, 3 * nw + 3);
+    r->is_l = ws->masks, r->is_u = ws->masks + nw + 1, r->is_fix = ws->masks + 2 * (nw + 1);
     for (int i = 0; i < p->n_fix; i++) r->is_fix[p->idx_fix[i]] = 1;
     for (int i = 0; i < p->n_l; i++) r->is_l[p->idx_l[i]] = 1;
     for (int i = 0; i < p->n_u; i++) r->is_u[p->idx_u[i]] = 1;
-    return make_gathers(r, mem);
+    r->filt = ws->filt, r->cap_filt = ws->cap_filt, r->prog = ws->prog, r->cap_prog = ws->cap_prog;
+    return 1;
 }
 
-/* One solve (ipm._Run.solve). In: x0 in w (n_w). Out: the last iterate in w, s (n_in), y (n_g),
- * zl (n_l), zu (n_u), v (n_in), the fixed variables' multipliers (n_fix), and *res. */
+/* One solve (ipm._Run.solve) in the kept workspace ws (NULL: one made and freed for this call),
+ * meeting Python through hooks (NULL: none). In: x0 in w (n_w). Out: the last iterate in w, s
+ * (n_in), y (n_g), zl (n_l), zu (n_u), v (n_in), the fixed variables' multipliers (n_fix), and
+ * *res. Called with the GIL held when hooks->save is given; returns with it held. */
 int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c,
-              const ric_evaluator *ev, int (*poll)(void), double *w, double *s,
+              const ric_evaluator *ev, const ipm_hooks *hooks, ipm_ws *ws, double *w, double *s,
               double *y, double *zl, double *zu, double *v, double *fixed_mult, ipm_result *res) {
     double cpu0 = cpu_now();
     Run run;
     memset(&run, 0, sizeof run);
     Run *r = &run;
-    r->p = p, r->o = o, r->c = c, r->ev = ev, r->poll = poll;
+    r->p = p, r->o = o, r->c = c, r->ev = ev, r->hooks = hooks, r->last_poll = -INFINITY;
     r->w = w, r->s = s, r->y = y, r->zl = zl, r->zu = zu, r->v = v, r->fixed_mult = fixed_mult;
     r->f = NAN;
     r->free_mode = o->adaptive;
     r->mu_min_a = py_min(c->mu_min_adaptive, o->tol / (c->kappa_eps + 1.0));
     r->mu_max_a = INFINITY;
     memset(fixed_mult, 0, sizeof(double) * (size_t)p->n_fix);
-    void *mem[4] = {NULL, NULL, NULL, NULL};
+    ipm_ws *own = ws ? NULL : ipm_ws_new();
+    if (!ws) ws = own;
+    if (hooks && hooks->save) r->gil = hooks->save();
     int it = 0, status;
-    if (!run_alloc(r, mem)) {
+    if (!ws || !ws_fit(ws, p) || !run_bind(r, ws)) {
         status = IPM_OUT_OF_MEMORY;
     } else {
         r->raw[p->n_raw - 1] = 1.0;
         status = start(r);
         if (status == 0) status = iterate(r, cpu0, &it);
+        /* the filters' room stays with the workspace (Run's pointers: the last realloc's) */
+        ws->filt = r->filt, ws->cap_filt = r->cap_filt, ws->prog = r->prog, ws->cap_prog = r->cap_prog;
     }
+    if (r->gil) hooks->restore(r->gil);
     if (r->stopped) status = IPM_STOPPED;
     res->f = r->f, res->kkt_s = r->kkt_s, res->eval_s = r->eval_s;
     res->iter_count = it, res->status = status, res->n_kkt = r->n_kkt;
     res->cpu_s = cpu_now() - cpu0;
-    free(mem[0]), free(mem[1]), free(mem[2]), free(mem[3]), free(r->filt), free(r->prog);
-    if (r->ws) ric_ws_free(r->ws);
+    ipm_ws_free(own);
     return status;
 }

@@ -174,6 +174,7 @@ class _FailingEvaluator(ipm_c.PythonEvaluator):
     def _values(self, ctx: Any, w: int, f: int, g: int) -> int:
         self.calls += 1
         if self.calls - 1 == self.fail_at:
+            self._done.value = 1  # the callback ran to its end (ipm_c's callback protocol)
             return 1  # a failure without an exception (as a C evaluator's)
         return super()._values(ctx, w, f, g)
 
