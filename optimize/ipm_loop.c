@@ -16,7 +16,7 @@
  * Python (ipm_hooks): the library is called with the GIL held and lets go of it for the solve
  * (hooks->save), so other Python threads run meanwhile; it takes it back to poll
  * hooks->check (Python's PyErr_CheckSignals) before an evaluation or an iteration, at most once
- * per hooks->interval_s of CPU time: nonzero ends the solve with IPM_STOPPED, and no evaluator
+ * per hooks->interval_s of CPU time (a shorter solve takes it back only at its end): nonzero ends the solve with IPM_STOPPED, and no evaluator
  * is called after it (a signal handler's exception, Interrupted, is then set, and ctypes raises
  * it once the call returns with the GIL held again). A Python evaluator's callbacks take the GIL
  * themselves (ctypes) and set *hooks->done when they end normally: one that did not (an
@@ -150,7 +150,7 @@ typedef struct {
     double *q_gap, *q_mult, *aff_p, *aff_d, *cen_p, *cen_d, *q_dp, *q_dd;
     const struct ipm_hooks *hooks;
     void *gil;        /* the thread state hooks->save gave, NULL while the GIL is held */
-    double last_poll; /* CPU time of the last poll, -inf before the first */
+    double last_poll; /* CPU time of the last poll (the first: an interval into the solve) */
     ric_ws *ws;       /* the KKT solves' workspace (the ipm_ws's) */
 } Run;
 
@@ -1122,7 +1122,7 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
     Run run;
     memset(&run, 0, sizeof run);
     Run *r = &run;
-    r->p = p, r->o = o, r->c = c, r->ev = ev, r->hooks = hooks, r->last_poll = -INFINITY;
+    r->p = p, r->o = o, r->c = c, r->ev = ev, r->hooks = hooks, r->last_poll = cpu0;
     r->w = w, r->s = s, r->y = y, r->zl = zl, r->zu = zu, r->v = v, r->fixed_mult = fixed_mult;
     r->f = NAN;
     r->free_mode = o->adaptive;

@@ -13,6 +13,7 @@ import dataclasses
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from typing import Any
@@ -438,3 +439,201 @@ def test_every_iteration_limit_ends_both_loops_alike(monkeypatch: pytest.MonkeyP
         out_py, out_c = py(**kw), c(**kw)
         assert c.stats()["return_status"] == py.stats()["return_status"], max_iter
         _assert_same(out_c, out_py)
+
+
+# The most time from a SIGINT to its Interrupted out of a C-evaluator solve while another thread
+# keeps the GIL busy (s): a poll every ipm_c.POLL_INTERVAL_S of CPU time, plus the GIL's switch
+# interval (5 ms) to take it back, with room for a loaded machine.
+INTERRUPT_LATENCY_S = 0.25
+# Solves the thread tests run.
+THREAD_SOLVES = 4
+# The thread test's GIL switch interval (s; Python's default 5 ms would let the other thread
+# run for long stretches at each call's Python ends), and the most of a C call the other thread
+# may go without counting, in the median call (measured at THREAD_NODES: 0.11-0.14 with the GIL
+# let go, 0.86-0.99 with the C holding it).
+SWITCH_INTERVAL_S = 1e-4
+LARGEST_GAP_OF_CALL = 0.5
+# The thread tests' mesh: solves of ~30 ms (tol 0), long beside the machine's scheduling noise.
+THREAD_NODES = 120
+
+
+@pytest.fixture(scope="module")
+def long_call() -> tuple:
+    """As quick_call, at THREAD_NODES."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(riccati_nlp, "MU_STRATEGY", "monotone")
+        solver, kw, _, _ = _record(mp, SEED, THREAD_NODES)[0]
+    return solver, kw
+
+
+class _Busy:
+    """A Python thread counting as fast as it can while it holds the GIL (the time of every
+    100th count in ``times``)."""
+
+    def __init__(self) -> None:
+        self.times: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        count = 0
+        while not self._stop.is_set():
+            count += 1
+            if count % 100 == 0:
+                self.times.append(time.perf_counter())
+
+    def __enter__(self) -> _Busy:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def _timed_library(monkeypatch: pytest.MonkeyPatch) -> list[tuple[float, float]]:
+    """Record when each ``ipm_solve`` call began and ended."""
+    lib, calls = ipm_c._library(), []
+
+    class Timed:
+        def __getattr__(self, name: str) -> Any:
+            return getattr(lib, name)
+
+        def ipm_solve(self, *args: Any) -> int:
+            t0 = time.perf_counter()
+            status = lib.ipm_solve(*args)
+            calls.append((t0, time.perf_counter()))
+            return status
+
+    monkeypatch.setattr(ipm_c, "_library", lambda: Timed())
+    return calls
+
+
+def test_another_python_thread_runs_inside_a_c_evaluator_solve(
+    long_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The C lets go of the GIL for the solve: another thread counts on through each call (before,
+    the C held the GIL throughout and the count stood still until the call's Python end), and
+    the results are those of solves with no other thread."""
+    solver, kw = long_call
+    c = _in_c(solver, evaluator="c", tol=0.0)
+    alone = c(**kw)
+    calls = _timed_library(monkeypatch)
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        with _Busy() as busy:
+            outs = [c(**kw) for _ in range(THREAD_SOLVES)]
+    finally:
+        sys.setswitchinterval(switch)
+    times = np.array(busy.times)
+    gaps = []
+    for t0, t1 in calls:  # the longest the other thread went without counting, of each call
+        counted = np.concatenate([[t0], times[(times > t0) & (times < t1)], [t1]])
+        gaps.append(float(np.max(np.diff(counted))) / (t1 - t0))
+    assert len(calls) == THREAD_SOLVES and float(np.median(gaps)) < LARGEST_GAP_OF_CALL, gaps
+    for out in outs:
+        _assert_bit_identical(out, alone)
+
+
+def test_python_callbacks_take_the_gil_back_beside_another_thread(quick_call: tuple) -> None:
+    """With the GIL let go, a Python evaluator's callbacks take it back (ctypes): the same
+    results beside a busy thread as alone."""
+    solver, kw = quick_call
+    c = _in_c(solver, evaluator="python", tol=0.0)
+    alone = c(**kw)
+    with _Busy():
+        outs = [c(**kw) for _ in range(THREAD_SOLVES)]
+    for out in outs:
+        _assert_bit_identical(out, alone)
+
+
+def _assert_bit_identical(a: dict, b: dict) -> None:
+    assert a["f"] == b["f"]
+    for name in ("x", "lam_g", "lam_x"):
+        assert np.array_equal(a[name], b[name]), name
+
+
+def test_sigint_stops_a_c_solve_promptly_while_another_thread_runs(
+    long_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With another thread busy in Python (it holds the GIL whenever the solve lets go), a
+    SIGINT still ends C-evaluator solves within INTERRUPT_LATENCY_S, as Interrupted."""
+    solver, kw = long_call
+    c = _in_c(solver, evaluator="c", tol=0.0, max_iter=100_000)
+    monkeypatch.setattr(interrupts, "_received", None)  # restored: later solves' check() passes
+    sent: list[float] = []
+
+    def kill() -> None:
+        sent.append(time.perf_counter())
+        os.kill(os.getpid(), signal.SIGINT)
+
+    timer = threading.Timer(INTERRUPT_AFTER_S, kill)
+    deadline = time.monotonic() + INTERRUPT_WAIT_S
+    with _Busy(), interrupts.handled():
+        timer.start()
+        try:
+            with pytest.raises(Interrupted):
+                while time.monotonic() < deadline:
+                    c(**kw)
+        finally:
+            timer.cancel()
+        raised = time.perf_counter()
+    assert sent and raised - sent[0] < INTERRUPT_LATENCY_S
+
+
+class _EscapingEvaluator(ipm_c.PythonEvaluator):
+    """The reference evaluator whose ``escape_at``-th derivatives callback raises before its
+    ``try`` (as a signal handler's exception does when it runs at the callback's first
+    bytecode): ctypes reports it as ignored and returns an undefined value."""
+
+    def __init__(self, blocks: Any, par: np.ndarray, escape_at: int) -> None:
+        super().__init__(blocks, par)
+        self.calls, self.escape_at = 0, escape_at
+
+    def _derivatives(self, ctx: Any, *addresses: int) -> int:
+        self.calls += 1
+        if self.calls - 1 == self.escape_at:
+            raise Interrupted(signal.SIGINT)
+        return super()._derivatives(ctx, *addresses)
+
+
+# ctypes reports the escaped exception as ignored (what the test reproduces).
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.parametrize("handler", ["ours", "python's"])
+def test_an_exception_escaping_a_python_callback_stops_the_solve(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch, handler: str
+) -> None:
+    """The callback's done flag stays unset: the C stops at once (no evaluation after it) and
+    the solve raises the recorded interrupt (our handler's Interrupted), or KeyboardInterrupt
+    (Python's default handler, which records nothing). Before, the solve went on to its end."""
+    solver, kw = quick_call
+    escape_at = 3
+    made: list[_EscapingEvaluator] = []
+
+    def escaping(blocks: Any, par: np.ndarray, kind: str) -> _EscapingEvaluator:
+        made.append(_EscapingEvaluator(blocks, par, escape_at))
+        return made[-1]
+
+    monkeypatch.setattr(ipm_c, "evaluator", escaping)
+    monkeypatch.setattr(interrupts, "_received", signal.SIGINT if handler == "ours" else None)
+    with pytest.raises(Interrupted if handler == "ours" else KeyboardInterrupt):
+        _in_c(solver)(**kw)
+    assert made[0].calls == escape_at + 1  # nothing evaluated after the escape
+
+
+def test_a_kept_workspace_serves_another_structure_and_back(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One workspace lent to solves of two structures in turn (the C re-makes it for each):
+    every result is the one of a solve with a workspace of its own."""
+    solver, kw = quick_call
+    other_solver, other_kw, _, _ = _record(monkeypatch, SEED, QUICK_NODES + 10)[0]
+    c, other = _in_c(solver), _in_c(other_solver, mu_strategy=solver.options.mu_strategy)
+    fresh, other_fresh = c(**kw), other(**other_kw)
+    shared = ipm_c._Workspace()
+    monkeypatch.setattr(ipm_c._StructureArrays, "lend", lambda self: shared)
+    monkeypatch.setattr(ipm_c._StructureArrays, "keep", lambda self, ws: None)
+    for _ in range(2):
+        _assert_bit_identical(c(**kw), fresh)
+        _assert_bit_identical(other(**other_kw), other_fresh)
