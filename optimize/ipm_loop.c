@@ -145,9 +145,10 @@ typedef struct {
     /* the adaptive barrier: its mode, progress filter ((f, theta) pairs), mu's bounds, the
      * errors' by-products, the affine step, and the quality function's stacked arrays */
     int free_mode, n_prog, cap_prog;
-    double *prog, mu_min_a, mu_max_a, compl_avg, dual_sq, primal_sq, delta_now, q_tau;
+    double *prog, mu_min_a, mu_max_a, compl_avg, dual_sq, primal_sq, delta_now;
     double *dw_a, *ds_a, *dy_a, *dzl_a, *dzu_a, *dv_a, *grad_b_a, *fixed_a, *sq;
     double *q_gap, *q_mult, *aff_p, *aff_d, *cen_p, *cen_d, *q_dp, *q_dd;
+    double *q_lim_gap, *q_lim_mult; /* -tau q_gap, -tau q_mult (to_boundary's numerators) */
     const struct ipm_hooks *hooks;
     void *gil;        /* the thread state hooks->save gave, NULL while the GIL is held */
     double last_poll; /* CPU time of the last poll (the first: an interval into the solve) */
@@ -745,18 +746,36 @@ static void stack_step(Run *r, const double *dw, const double *ds, const double 
     for (int i = 0; i < p->n_in; i++) primal[nl + nu + i] = ds[i], dual[nl + nu + i] = dv[i];
 }
 
-/* _quality's q(sigma): the predicted KKT error of the step aff + sigma cen. */
+/* to_boundary's value from the first minimum m of its candidates and whether one was NaN. */
+static double boundary_step(double m, int nan_seen) { return nan_seen ? 1.0 : py_min(1.0, m); }
+
+/* _quality's q(sigma): the predicted KKT error of the step aff + sigma cen. The two steps to
+ * the boundary are to_boundary's on (q_gap, q_dp) and (q_mult, q_dd), in one pass with the
+ * steps themselves: the same candidates -tau x / d (numerators made once per oracle call) in
+ * the same order, so the same first minimum (a NaN among them gives 1, as to_boundary's). */
 static double quality(Run *r, double sigma) {
     const ipm_problem *p = r->p;
-    int nz = p->n_l + p->n_u + p->n_in;
+    int nz = p->n_l + p->n_u + p->n_in, nan_p = 0, nan_d = 0;
+    const double *ap = r->aff_p, *cp = r->cen_p, *ad = r->aff_d, *cd = r->cen_d;
+    const double *lim_p = r->q_lim_gap, *lim_d = r->q_lim_mult;
+    double *dp = r->q_dp, *dd = r->q_dd, m_p = INFINITY, m_d = INFINITY;
     for (int i = 0; i < nz; i++) {
-        r->q_dp[i] = r->aff_p[i] + sigma * r->cen_p[i];
-        r->q_dd[i] = r->aff_d[i] + sigma * r->cen_d[i];
+        double sp = ap[i] + sigma * cp[i], sd = ad[i] + sigma * cd[i];
+        dp[i] = sp, dd[i] = sd;
+        if (sp < 0.0) {
+            double a = lim_p[i] / sp;
+            nan_p |= isnan(a);
+            if (a < m_p) m_p = a;
+        }
+        if (sd < 0.0) {
+            double a = lim_d[i] / sd;
+            nan_d |= isnan(a);
+            if (a < m_d) m_d = a;
+        }
     }
-    double a_p = to_boundary(r->q_gap, r->q_dp, NULL, 1.0, nz, r->q_tau);
-    double a_d = to_boundary(r->q_mult, r->q_dd, NULL, 1.0, nz, r->q_tau);
+    double a_p = boundary_step(m_p, nan_p), a_d = boundary_step(m_d, nan_d);
     for (int i = 0; i < nz; i++) {
-        double t = (r->q_gap[i] + a_p * r->q_dp[i]) * (r->q_mult[i] + a_d * r->q_dd[i]);
+        double t = (r->q_gap[i] + a_p * dp[i]) * (r->q_mult[i] + a_d * dd[i]);
         r->sq[i] = t * t;
     }
     double compl = nz ? psum(r->sq, nz) / (double)nz : 0.0;
@@ -826,7 +845,8 @@ static int quality_mu(Run *r, double tau, double *mu) {
         r->q_gap[nl + nu + i] = r->s[i], r->q_mult[nl + nu + i] = r->v[i];
     stack_step(r, r->dw_a, r->ds_a, r->dzl_a, r->dzu_a, r->dv_a, r->aff_p, r->aff_d);
     stack_step(r, r->dw, r->ds, r->dzl, r->dzu, r->dv, r->cen_p, r->cen_d);
-    r->q_tau = tau;
+    for (int i = 0; i < nl + nu + p->n_in; i++)
+        r->q_lim_gap[i] = -tau * r->q_gap[i], r->q_lim_mult[i] = -tau * r->q_mult[i];
     double one_minus = 1.0 - py_max(1e-4, c->sigma_tol), sigma;
     double q_1 = quality(r, 1.0), q_1m = quality(r, one_minus);
     if (q_1m > q_1) {
@@ -973,6 +993,7 @@ static size_t carve(Run *r, double *base) {
     TAKE(r->fixed_a, (size_t)p->n_fix), TAKE(r->sq, nmax);
     TAKE(r->q_gap, nz), TAKE(r->q_mult, nz), TAKE(r->aff_p, nz), TAKE(r->aff_d, nz);
     TAKE(r->cen_p, nz), TAKE(r->cen_d, nz), TAKE(r->q_dp, nz), TAKE(r->q_dd, nz);
+    TAKE(r->q_lim_gap, nz), TAKE(r->q_lim_mult, nz);
 #undef TAKE
     return at;
 }
