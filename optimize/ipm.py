@@ -209,12 +209,13 @@ class _Problem:
         structures: dict[bytes, Any],
     ) -> None:
         self.blocks, self.par = blocks, par
-        self.fixed = np.isfinite(lo) & (lo == hi)
-        self.has_l = np.isfinite(lo) & ~self.fixed
-        self.has_u = np.isfinite(hi) & ~self.fixed
-        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(np.isfinite(lo), lo, 0.0)))
+        finite_lo, finite_hi = np.isfinite(lo), np.isfinite(hi)
+        self.fixed = finite_lo & (lo == hi)
+        free = ~self.fixed
+        self.has_l, self.has_u = finite_lo & free, finite_hi & free
+        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(finite_lo, lo, 0.0)))
         self.lo = np.where(self.has_l, lo - relax, lo)
-        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(np.isfinite(hi), hi, 0.0)))
+        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(finite_hi, hi, 0.0)))
         self.hi = np.where(self.has_u, hi + relax, hi)
         self.fixed_value = lo[self.fixed]
         # The rows >= 0 relaxed as IPOPT relaxes every bound: a row held at exactly 0 by fixed

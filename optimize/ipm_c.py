@@ -302,6 +302,7 @@ class _StructureArrays:
             **{f"gat_{n}": as_i32(gat[n]) for n in ("H", "AB", "CD", "GI")},
         }
         self.n_fixed_rows = int(np.sum(prob.mu_row < 0))
+        self.index = np.arange(blocks.n_w, dtype=np.int32)
         c = self.template = _ProblemC()
         c.n_w, c.n_g, c.n_raw, c.N = blocks.n_w, blocks.n_g, blocks.raw.size, shape.n_stages - 1
         sizes = {"n_eq": "idx_eq", "n_in": "idx_in", "n_gap": "gap_rows", "n_e": "e_src"}
@@ -334,10 +335,11 @@ def _problem(prob: Any) -> tuple[_ProblemC, list[Any]]:
     st = _ARRAYS.get(prob.structure)
     if st is None:
         st = _ARRAYS[prob.structure] = _StructureArrays(prob)
+    index = st.index  # arange(n_w) as int32: a mask's indices by selection
     per_call: dict[str, np.ndarray] = {
-        "idx_l": np.flatnonzero(prob.has_l).astype(np.int32),
-        "idx_u": np.flatnonzero(prob.has_u).astype(np.int32),
-        "idx_fix": np.flatnonzero(prob.fixed).astype(np.int32),
+        "idx_l": index[prob.has_l],
+        "idx_u": index[prob.has_u],
+        "idx_fix": index[prob.fixed],
         "lo": np.ascontiguousarray(prob.lo, dtype=np.float64),
         "hi": np.ascontiguousarray(prob.hi, dtype=np.float64),
         "fixed_value": np.ascontiguousarray(prob.fixed_value, dtype=np.float64),
