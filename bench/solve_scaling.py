@@ -25,7 +25,11 @@ solve fell back to IPOPT says so. Its variants: ``riccati`` as configured
 callbacks), ``riccati-pyloop`` the Python iteration (the reference, ``optimize/ipm.py``),
 ``riccati-c`` the iteration in C evaluating the compiled stage functions from C. With any of
 them, a last table splits the 100-node one-mesh solve's CPU per iteration into loop, KKT and
-evaluations, variant by variant, in the same run.
+evaluations, variant by variant, in the same run (with the C loop also its KKT factorisations and
+re-solves per iteration), and another the default 100-node pipeline (``riccati`` rows): the
+loose and the refined solve's iterations, the solver's CPU inside the C, the Python around the
+C call (``optimize/ipm.py``, ``optimize/ipm_c.py``), the stage maps and run plumbing around that,
+and the rest of ``optimize.solve`` (guess, refinement, extraction: outside the solve CPU).
 
 Wall times on a shared machine are noisy: the CPU column (the solver's process time) is steadier.
 """
@@ -299,6 +303,7 @@ def iteration_split(scenario, names: list[str], degree: int, repeats: int) -> di
     print(f"# per iteration, 100 nodes, one mesh (median of {repeats}; CPU ms)")
     print(
         f"{'variant':16s} {'solve':>7} {'iter':>5} {'/iter':>7} {'loop':>7} {'KKT':>7} {'eval':>7}"
+        f" {'fact/it':>7} {'reuse/it':>8}"
     )
     out = {}
     ipm.RiccatiSolver.__call__ = recording
@@ -317,16 +322,69 @@ def iteration_split(scenario, names: list[str], degree: int, repeats: int) -> di
             }
             it = rows[-1]["iter_count"]
             loop = med["t_proc_total"] - med["kkt_s"] - med["eval_s"]
-            out[name] = {**med, "iterations": it, "loop_s": loop, "where": rows[-1]["loop"]}
+            counts = {k: rows[-1].get(k) for k in ("kkt_factorizations", "kkt_resolves")}
+            out[name] = {**med, **counts, "iterations": it, "loop_s": loop}
+            out[name]["where"] = rows[-1]["loop"]
             per = [v / it * 1e3 for v in (med["t_proc_total"], loop, med["kkt_s"], med["eval_s"])]
+            fact, reuse = (f"{c / it:.2f}" if c is not None else "-" for c in counts.values())
             print(
                 f"{name:16s} {med['t_proc_total'] * 1e3:7.2f} {it:5d} "
                 + " ".join(f"{v:7.3f}" for v in per)
+                + f" {fact:>7} {reuse:>8}"
             )
     finally:
         ipm.RiccatiSolver.__call__ = original
         configure("ipopt")
     return out
+
+
+def pipeline_split(scenario, degree: int, repeats: int) -> dict:
+    """The default 100-node pipeline (loose first solve + refined solve, riccati as configured):
+    medians over ``repeats`` of each solve's iterations and of where its CPU goes, in ms: inside
+    the C (``RiccatiSolver.stats``' ``t_proc_total``), the Python around the C call
+    (``RiccatiSolver.__call__`` less that), the rest of the solve CPU (stage maps, run plumbing),
+    and ``optimize.solve``'s CPU outside the solve CPU (guess, refinement, extraction)."""
+    from optimize import ipm
+
+    original = ipm.RiccatiSolver.__call__
+    calls: list[tuple[float, dict]] = []
+
+    def recording(self, **kw):
+        cpu0 = time.process_time()
+        out = original(self, **kw)
+        calls.append((time.process_time() - cpu0, self.stats()))
+        return out
+
+    rows = []
+    ipm.RiccatiSolver.__call__ = recording
+    try:
+        optimize.solve(scenario, nodes=100, degree=degree, solver="riccati")
+        for _ in range(repeats):
+            calls.clear()
+            cpu0 = time.process_time()
+            sol = optimize.solve(scenario, nodes=100, degree=degree, solver="riccati")
+            whole = time.process_time() - cpu0
+            in_c = sum(st["t_proc_total"] for _, st in calls)
+            around = sum(cpu for cpu, _ in calls)
+            rows.append(
+                {
+                    "iterations": [st["iter_count"] for _, st in calls],
+                    "in_c_s": in_c,
+                    "python_around_c_s": around - in_c,
+                    "maps_and_plumbing_s": sol.solve_cpu_s - around,
+                    "outside_solve_cpu_s": whole - sol.solve_cpu_s,
+                    "solve_cpu_s": sol.solve_cpu_s,
+                }
+            )
+    finally:
+        ipm.RiccatiSolver.__call__ = original
+    keys = [k for k in rows[0] if k != "iterations"]
+    med = {k: statistics.median(r[k] for r in rows) for k in keys}
+    its = " + ".join(str(i) for i in rows[-1]["iterations"])
+    print(f"# the 100-node pipeline, riccati (median of {repeats}; CPU ms; iterations {its})")
+    print(" ".join(f"{k.removesuffix('_s'):>20s}" for k in keys))
+    print(" ".join(f"{med[k] * 1e3:20.2f}" for k in keys))
+    return {**med, "iterations": rows[-1]["iterations"]}
 
 
 def plain_100(scenario, degree: int, repeats: int) -> dict:
@@ -427,12 +485,14 @@ def main() -> int:
     split = (
         iteration_split(scenario, riccati_rows, args.degree, args.repeats) if riccati_rows else {}
     )
+    pipeline = pipeline_split(scenario, args.degree, args.repeats) if riccati_rows else {}
     plain = plain_100(scenario, args.degree, args.repeats)
     print_targets(results, plain)
     out: dict = {
         "solvers": results,
         "plain_sx_ipopt_100": plain,
         "riccati_iteration_split_100": split,
+        "riccati_pipeline_split_100": pipeline,
         "degree": args.degree,
         "symbolics": transcription.SYMBOLICS,
         "targets": TARGETS,

@@ -237,6 +237,10 @@ class _Problem:
         return j
 
 
+# The C loop's own counts in RiccatiSolver.stats (a rerun adds them up).
+_C_COUNTS = ("kkt_factorizations", "kkt_resolves")
+
+
 class RiccatiSolver:
     """The interior-point method on one :class:`StageBlocks` structure (module docstring)."""
 
@@ -248,7 +252,9 @@ class RiccatiSolver:
     def stats(self) -> dict[str, Any]:
         """Of the last call: ``iter_count``, ``return_status``, ``success``, ``t_proc_total``
         (CPU seconds of the call), ``kkt_s`` (of it in the Riccati solves), ``eval_s`` (in the
-        NLP evaluations), ``loop`` ("python" or "c": where the iteration ran)."""
+        NLP evaluations), ``loop`` ("python" or "c": where the iteration ran); from the C loop
+        also ``kkt_factorizations`` and ``kkt_resolves`` (the KKT solves that factorised, and
+        those that reused the last factors)."""
         return dict(self._stats)
 
     def __call__(
@@ -278,8 +284,9 @@ class RiccatiSolver:
             # No restoration phase: the monotone update from the primal start instead.
             first = stats
             point, fixed_multipliers, f, stats = self._solve(prob, plain, as_vec(x0), None)
-            for key in ("iter_count", "kkt_s", "eval_s", "t_proc_total"):
-                stats[key] += first[key]
+            for key in ("iter_count", "kkt_s", "eval_s", "t_proc_total", *_C_COUNTS):
+                if key in stats:
+                    stats[key] += first[key]
         self._stats = stats
         lam_g = point.y.copy()
         lam_g[prob.ineq] = -point.v

@@ -134,7 +134,7 @@ class _ResultC(ctypes.Structure):
 
     _fields_ = [
         *_fields(ctypes.c_double, "f kkt_s eval_s cpu_s"),
-        *_fields(ctypes.c_int, "iter_count status n_kkt"),
+        *_fields(ctypes.c_int, "iter_count status n_kkt n_factor n_resolve"),
     ]
 
 
@@ -457,6 +457,8 @@ def solve(
         "kkt_s": result.kkt_s,
         "eval_s": result.eval_s,
         "t_proc_total": result.cpu_s,
+        "kkt_factorizations": result.n_factor,
+        "kkt_resolves": result.n_resolve,
         "loop": "c",
     }
     return (w, *[out[n] for n in ("s", "y", "zl", "zu", "v", "fixed")], result.f, stats)

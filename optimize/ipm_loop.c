@@ -99,10 +99,11 @@ typedef struct ipm_constants {
     int soc_max, sigma_steps;
 } ipm_constants;
 
-/* What RiccatiSolver.stats reports, and the last derivatives' f. */
+/* What RiccatiSolver.stats reports, and the last derivatives' f; n_factor of the n_kkt KKT
+ * solves factorised (ric_ws_solve), n_resolve reused the last factors (ric_ws_resolve). */
 typedef struct ipm_result {
     double f, kkt_s, eval_s, cpu_s;
-    int iter_count, status, n_kkt;
+    int iter_count, status, n_kkt, n_factor, n_resolve;
 } ipm_result;
 
 /* How the loop meets Python (module comment); NULL: no polls, the GIL held throughout. */
@@ -141,7 +142,7 @@ typedef struct {
     double *filt; /* (theta, phi) pairs */
     int n_filt, cap_filt;
     double delta_last, kkt_s, eval_s, tau;
-    int n_kkt, stopped;
+    int n_kkt, n_factor, n_resolve, stopped;
     /* the adaptive barrier: its mode, progress filter ((f, theta) pairs), mu's bounds, the
      * errors' by-products, the affine step, and the quality function's stacked arrays */
     int free_mode, n_prog, cap_prog;
@@ -357,6 +358,10 @@ static int kkt(Run *r, int fixed) {
     int rc = 0;
     for (;;) {
         r->n_kkt++;
+        if (fixed)
+            r->n_resolve++;
+        else
+            r->n_factor++;
         int st = fixed /* the last solve's matrix (the affine step's): its factors again */
                      ? ric_ws_resolve(r->ws, r->H, r->rhs, r->AB, r->b, r->CD, r->e, r->GI,
                                       r->sig_s, r->sig_w, delta, r->z, r->pi, r->mu_rows)
@@ -633,7 +638,7 @@ static int least_squares_y(Run *r) {
     memset(r->sig_s, 0, sizeof(double) * (size_t)p->n_in);
     for (int i = 0; i < p->n_w; i++) r->sig_w[i] = 1.0;
     double t0 = cpu_now();
-    r->n_kkt++;
+    r->n_kkt++, r->n_factor++;
     int st = ric_ws_solve(r->ws, r->H, r->rhs, r->AB, r->b, r->CD, r->e, r->GI, r->sig_s,
                           r->sig_w, 0.0, r->c->rank_rtol, r->c->rank_atol, r->z, r->pi, r->mu_rows);
     r->kkt_s += cpu_now() - t0;
@@ -1167,6 +1172,7 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
     if (r->stopped) status = IPM_STOPPED;
     res->f = r->f, res->kkt_s = r->kkt_s, res->eval_s = r->eval_s;
     res->iter_count = it, res->status = status, res->n_kkt = r->n_kkt;
+    res->n_factor = r->n_factor, res->n_resolve = r->n_resolve;
     res->cpu_s = cpu_now() - cpu0;
     ipm_ws_free(own);
     return status;
