@@ -57,6 +57,7 @@ STATUS = {
     5: "Invalid_Number_Detected",
     6: "User_Requested_Stop",
 }
+OUT_OF_MEMORY = -1  # ipm_loop.c's IPM_OUT_OF_MEMORY: an allocation failed
 
 # The least CPU time between two polls of Python's signal handlers during a solve (s): each poll
 # takes the GIL back, which waits for another running thread to let go of it (up to its switch
@@ -446,7 +447,9 @@ def solve(
     del keep
     if ev.pending is not None:
         raise ev.pending
-    status = STATUS.get(result.status, "Insufficient_Memory")
+    if result.status == OUT_OF_MEMORY:  # an environment fault, never a solver's result
+        raise MemoryError("the interior point's arrays in C")
+    status = STATUS[result.status]
     if status == "User_Requested_Stop":  # no exception came with it: one escaped a callback
         interrupts.check()
         raise KeyboardInterrupt

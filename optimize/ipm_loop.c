@@ -143,6 +143,7 @@ typedef struct {
     int n_filt, cap_filt;
     double delta_last, kkt_s, eval_s, tau;
     int n_kkt, n_factor, n_resolve, stopped;
+    int oom; /* an allocation failed: the solve ends IPM_OUT_OF_MEMORY, whatever else failed */
     /* the adaptive barrier: its mode, progress filter ((f, theta) pairs), mu's bounds, the
      * errors' by-products, the affine step, and the quality function's stacked arrays */
     int free_mode, n_prog, cap_prog;
@@ -370,7 +371,7 @@ static int kkt(Run *r, int fixed) {
                                     r->pi, r->mu_rows);
         if (st == 0) break;
         if (st == RIC_OUT_OF_MEMORY) {
-            rc = IPM_OUT_OF_MEMORY;
+            rc = IPM_OUT_OF_MEMORY, r->oom = 1;
             break;
         }
         if (fixed) { /* the perturbation found for this matrix before: one solve */
@@ -531,7 +532,7 @@ static int acceptable(Run *r, double th, double ph, double alpha, double phi0, d
         if (r->n_filt == r->cap_filt) {
             int cap = r->cap_filt ? 2 * r->cap_filt : 16;
             double *grown = realloc(r->filt, sizeof(double) * 2 * (size_t)cap);
-            if (!grown) return 0; /* out of memory: reject (the line search then fails) */
+            if (!grown) return r->oom = 1, 0; /* out of memory: the line search stops */
             r->filt = grown, r->cap_filt = cap;
         }
         r->filt[2 * r->n_filt] = (1.0 - c->gamma_theta) * theta;
@@ -561,7 +562,7 @@ static int second_order(Run *r, double alpha, double phi0, double dphi, double t
             *a_out = a_soc;
             return 1;
         }
-        if (th > c->soc_kappa * theta_prev) return 0;
+        if (r->oom || th > c->soc_kappa * theta_prev) return 0;
         theta_prev = th;
         residual(r, r->g_t, r->s_t, r->tmp);
         for (int i = 0; i < p->n_g; i++) r->res_c[i] = a_soc * r->res_c[i] + r->tmp[i];
@@ -592,9 +593,11 @@ static int line_search(Run *r, double a_max, double mu, double phi0, double dphi
                 *alpha_out = alpha;
                 return 1;
             }
+            if (r->oom) return 0;
             if (first && th >= theta &&
                 second_order(r, alpha, phi0, dphi, theta, mu, theta_max, theta_min, alpha_out))
                 return 1;
+            if (r->oom) return 0;
         }
         first = 0;
         alpha *= c->backtrack;
@@ -642,7 +645,7 @@ static int least_squares_y(Run *r) {
     int st = ric_ws_solve(r->ws, r->H, r->rhs, r->AB, r->b, r->CD, r->e, r->GI, r->sig_s,
                           r->sig_w, 0.0, r->c->rank_rtol, r->c->rank_atol, r->z, r->pi, r->mu_rows);
     r->kkt_s += cpu_now() - t0;
-    if (st == -1) return IPM_OUT_OF_MEMORY;
+    if (st == -1) return r->oom = 1, IPM_OUT_OF_MEMORY;
     if (st != 0) return 0; /* y stays zero */
     double *y = r->dy;
     memset(y, 0, sizeof(double) * (size_t)p->n_g);
@@ -886,7 +889,7 @@ static int barrier_adaptive(Run *r, double *mu, double e_mu, double e_0, int *ha
         if (r->n_prog == r->cap_prog) {
             int cap = r->cap_prog ? 2 * r->cap_prog : 16;
             double *grown = realloc(r->prog, sizeof(double) * 2 * (size_t)cap);
-            if (!grown) return IPM_OUT_OF_MEMORY;
+            if (!grown) return r->oom = 1, IPM_OUT_OF_MEMORY;
             r->prog = grown, r->cap_prog = cap;
         }
         r->prog[2 * r->n_prog] = r->f, r->prog[2 * r->n_prog + 1] = theta;
@@ -1169,6 +1172,7 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
         ws->filt = r->filt, ws->cap_filt = r->cap_filt, ws->prog = r->prog, ws->cap_prog = r->cap_prog;
     }
     if (r->gil) hooks->restore(r->gil);
+    if (r->oom) status = IPM_OUT_OF_MEMORY;
     if (r->stopped) status = IPM_STOPPED;
     res->f = r->f, res->kkt_s = r->kkt_s, res->eval_s = r->eval_s;
     res->iter_count = it, res->status = status, res->n_kkt = r->n_kkt;

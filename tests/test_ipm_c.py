@@ -227,15 +227,21 @@ class _PoisonedEvaluator(ipm_c.PythonEvaluator):
             self._view(raw, self.blocks.raw.size)[self.entry] = np.nan
 
 
+def _hessian_entry(solver: ipm.RiccatiSolver) -> int:
+    """The entry of raw that a control's Hessian diagonal in stage 1 is gathered from."""
+    structure = next(iter(solver.blocks.structures.values()))
+    nz = int(structure.shape.nz[1])
+    control = int(structure.shape.nx[1]) + 1
+    entry = int(structure.gat["H"][int(structure.shape.nz[0]) ** 2 + control * (nz + 1)])
+    assert entry < solver.blocks.raw.size - 2  # not the gathers' shared zero or one
+    return entry
+
+
 def test_a_nan_in_the_kkt_blocks_ends_both_loops_with_a_failed_step(
     quick_call: tuple, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     solver, kw = quick_call
-    structure = next(iter(solver.blocks.structures.values()))
-    nz = int(structure.shape.nz[1])
-    control = int(structure.shape.nx[1]) + 1  # a control's Hessian diagonal in stage 1
-    entry = int(structure.gat["H"][int(structure.shape.nz[0]) ** 2 + control * (nz + 1)])
-    assert entry < solver.blocks.raw.size - 2  # not the gathers' shared zero or one
+    entry = _hessian_entry(solver)
     monkeypatch.setattr(
         ipm_c, "evaluator", lambda blocks, par, kind: _PoisonedEvaluator(blocks, par, entry)
     )
@@ -637,3 +643,34 @@ def test_a_kept_workspace_serves_another_structure_and_back(
     for _ in range(2):
         _assert_bit_identical(c(**kw), fresh)
         _assert_bit_identical(other(**other_kw), other_fresh)
+
+
+def test_a_solve_after_failed_ones_on_a_kept_workspace_equals_a_fresh_one(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One workspace through an iteration limit and a NaN Hessian (Error_In_Step_Computation),
+    then the plain solve: the bits of that solve on a workspace of its own, and of none (the C
+    makes one for the call)."""
+    solver, kw = quick_call
+    c, limited = _in_c(solver), _in_c(solver, max_iter=5)
+    fresh = c(**kw)
+    shared = ipm_c._Workspace()
+    monkeypatch.setattr(ipm_c._StructureArrays, "lend", lambda self: shared)
+    monkeypatch.setattr(ipm_c._StructureArrays, "keep", lambda self, ws: None)
+    limited(**kw)
+    assert limited.stats()["return_status"] == "Maximum_Iterations_Exceeded"
+    with monkeypatch.context() as mp:
+        mp.setattr(
+            ipm_c,
+            "evaluator",
+            lambda blocks, par, kind: _PoisonedEvaluator(blocks, par, _hessian_entry(solver)),
+        )
+        c(**kw)
+    assert c.stats()["return_status"] == "Error_In_Step_Computation"
+    _assert_bit_identical(c(**kw), fresh)
+
+    class NoWorkspace:
+        address = None  # NULL: ipm_solve makes and frees one for the call
+
+    monkeypatch.setattr(ipm_c._StructureArrays, "lend", lambda self: NoWorkspace())
+    _assert_bit_identical(c(**kw), fresh)
