@@ -3,6 +3,10 @@ environment's failure when the compiler is missing or fails."""
 
 from __future__ import annotations
 
+import os
+import signal
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -83,3 +87,162 @@ def test_a_cache_folder_that_cannot_be_made_is_the_environments_failure(tmp_path
     blocker.write_text("not a folder")
     with pytest.raises(EnvironmentFailure, match=r"^cannot build twice-\w+\.so in .*a_file/sub: "):
         cbuild.build(SOURCE, "twice", blocker / "sub")
+
+
+def _loads(library):
+    import ctypes
+
+    fun = ctypes.CDLL(str(library)).twice
+    fun.restype, fun.argtypes = ctypes.c_double, [ctypes.c_double]
+    return fun(1.25) == 2.5
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        pytest.param(lambda data: b"", id="empty"),  # a crash before its data reached the disk
+        pytest.param(lambda data: data[: len(data) // 2], id="cut-in-half"),
+        pytest.param(lambda data: b"#!/bin/sh\n", id="not-a-library"),
+    ],
+)
+def test_a_cached_library_that_is_not_whole_is_built_again(tmp_path, damage):
+    """A cached file cut short (a crash between the rename and the data reaching the disk, a
+    truncated copy of the cache) would make every later load fail (a traceback, for good): it
+    is compiled again, atomically, over the damaged one."""
+    library = cbuild.build(SOURCE, "twice", tmp_path)
+    library.write_bytes(damage(library.read_bytes()))
+    again = cbuild.build(SOURCE, "twice", tmp_path)
+    assert again == library
+    assert _loads(again)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [library.name]  # no temporary left
+
+
+def test_a_whole_cached_library_is_not_built_again(tmp_path, monkeypatch):
+    """The check reads the file's header only: a good library is never recompiled."""
+    library = cbuild.build(SOURCE, "twice", tmp_path)
+    monkeypatch.setattr(cbuild, "_compile", pytest.fail)
+    assert cbuild.build(SOURCE, "twice", tmp_path) == library
+
+
+def test_the_machine_is_part_of_the_key(tmp_path, monkeypatch):
+    """A cache shared by machines of two architectures (one home on a cluster) keeps one
+    library per architecture, instead of each loading the other's."""
+    here = cbuild.library_path(SOURCE, "twice", tmp_path)
+    monkeypatch.setattr(cbuild.platform, "machine", lambda: "another-cpu")
+    assert cbuild.library_path(SOURCE, "twice", tmp_path) != here
+
+
+def test_the_library_reaches_the_disk_before_its_name_does(tmp_path, monkeypatch):
+    """The compiled file is fsynced before the rename that publishes it: else a crash can
+    leave the name pointing at an empty file."""
+    events: list[str] = []
+    real_fsync, real_replace = cbuild.os.fsync, cbuild.os.replace
+
+    def fsync(fd):
+        events.append("fsync")
+        real_fsync(fd)
+
+    def replace(src, dst):
+        events.append("replace")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(cbuild.os, "fsync", fsync)
+    monkeypatch.setattr(cbuild.os, "replace", replace)
+    cbuild.build(SOURCE, "twice", tmp_path)
+    assert events == ["fsync", "replace"]
+
+
+# A compiler driver whose pass (as gcc's cc1) writes a temporary file in $TMPDIR and runs on in
+# a child process; the pass writes its pid once its temporary exists.
+FAKE_CC = """#!/bin/sh
+sh -c 'echo partial > "${TMPDIR:-/tmp}/pass.s"; echo $$ > "%s"; exec sleep 30' &
+wait
+"""
+PASS_GONE_S = 5.0  # a killed process is reaped within milliseconds; generous on a loaded box
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"  # a zombie has ended (its parent has not reaped it yet)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_an_interrupted_compile_leaves_no_pass_running_and_no_temporary(tmp_path, monkeypatch):
+    """SIGINT / SIGTERM during a compile (the signal reaches this process only, as `kill`
+    sends it): the compiler's passes are ended with it and their temporary files go with the
+    build folder, none left in the system's temporary folder (SPEC: no temporary file left
+    behind, no process left running)."""
+    import subprocess
+    import time
+
+    pid_file, system_tmp, cache = tmp_path / "pass.pid", tmp_path / "tmp", tmp_path / "cache"
+    system_tmp.mkdir()
+    fake = tmp_path / "fakecc"
+    fake.write_text(FAKE_CC % pid_file)
+    fake.chmod(0o755)
+    monkeypatch.setenv("CC", str(fake))
+    monkeypatch.setenv("TMPDIR", str(system_tmp))
+
+    def interrupted(self, *args, **kwargs):  # the user's Ctrl-C once the pass is at work
+        deadline = time.monotonic() + PASS_GONE_S
+        while not pid_file.exists() or not pid_file.read_text().strip():
+            assert time.monotonic() < deadline, "the fake compiler's pass never started"
+            time.sleep(0.01)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(subprocess.Popen, "communicate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        cbuild.build(SOURCE, "twice", cache)
+    monkeypatch.undo()
+    pid = int(pid_file.read_text())
+    deadline = time.monotonic() + PASS_GONE_S
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    running = _running(pid)
+    if running:
+        os.kill(pid, signal.SIGKILL)  # not left behind by the test either
+    assert not running, "the compiler's pass runs on after the interrupt"
+    assert not list(system_tmp.iterdir()), "a compiler temporary left behind"
+    assert not list(cache.iterdir())
+
+
+def test_two_processes_building_one_text_at_once_end_with_one_whole_library(tmp_path):
+    """Two workers' first flights (or solves) compile the same library at the same moment: both
+    get a loadable library, there is one file, and no temporary is left (each builds in its
+    own folder and renames atomically over the other's identical file)."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys; from pathlib import Path; from starship_mj import cbuild; "
+        "print(cbuild.build(sys.argv[1], 'twice', Path(sys.argv[2])))"
+    )
+    # Each compile starts late (a slow compiler), so the two overlap whatever the scheduling.
+    runs = [
+        subprocess.Popen(
+            [sys.executable, "-c", script, SOURCE, str(tmp_path)],
+            stdout=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "CC": str(_slow_compiler(tmp_path))},
+        )
+        for _ in range(2)
+    ]
+    paths = {run.communicate(timeout=120)[0].strip() for run in runs}
+    assert all(run.returncode == 0 for run in runs)
+    assert len(paths) == 1
+    (library,) = paths
+    assert _loads(library)
+    assert [p.name for p in tmp_path.iterdir() if p.name != "slowcc"] == [Path(library).name]
+
+
+def _slow_compiler(folder: Path) -> Path:
+    """cc, half a second late: two builds started together are compiling at once."""
+    import shutil
+
+    cc = folder / "slowcc"
+    cc.write_text(f'#!/bin/sh\nsleep 0.5\nexec {shutil.which("cc") or shutil.which("gcc")} "$@"\n')
+    cc.chmod(0o755)
+    return cc
