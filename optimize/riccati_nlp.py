@@ -65,8 +65,9 @@ STAGE_FUNCTIONS_IN_C = False
 IPM_LOOP = "c"
 # What that C loop evaluates the NLP with (IPMOptions.evaluator): "python" (callbacks into the
 # stage blocks) or "c" (the compiled stage functions called from C, optimize/stage_eval.c). The
-# two give the same bits; "c" compiles a structure's stage functions on its first solve (~1 s
-# CPU, cached on disk by content), then evaluates ~20x faster. `evaluations` overrides it.
+# two give the same bits; "c" compiles a shape's stage functions on its first solve (~1 s CPU,
+# cached on disk by content; every vehicle and scaling of the shape shares them), then
+# evaluates ~20x faster. `evaluations` overrides it.
 IPM_EVALUATOR = "c"
 _EVALUATOR: ContextVar[str | None] = ContextVar("riccati_evaluator", default=None)
 
@@ -75,7 +76,9 @@ _EVALUATOR: ContextVar[str | None] = ContextVar("riccati_evaluator", default=Non
 def evaluations(kind: str) -> Iterator[None]:
     """Within this block (this thread or task), riccati solves evaluate with ``kind``
     (``"python"`` or ``"c"``) instead of :data:`IPM_EVALUATOR`: e.g. a caller that solves a new
-    physics at every call and cannot wait for each one's compile (the viewer's vehicle edits)."""
+    shape at every call (constraint set, segment sizes: ``stages.stage_shape``) and cannot wait
+    for each one's compile; a new vehicle or scaling compiles nothing, and both give the same
+    bits (the tests compare them)."""
     token = _EVALUATOR.set(kind)
     try:
         yield
