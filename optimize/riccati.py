@@ -121,6 +121,8 @@ def _library() -> Any:
     lib.ric_ws_solve.argtypes = [vp, *[vp] * 9, *[ctypes.c_double] * 3, vp, vp, vp]
     lib.ric_ws_resolve.restype = ctypes.c_int
     lib.ric_ws_resolve.argtypes = [vp, *[vp] * 9, ctypes.c_double, vp, vp, vp]
+    lib.ric_ws_stats.restype = None
+    lib.ric_ws_stats.argtypes = [vp, vp]
     return lib
 
 
@@ -159,6 +161,16 @@ def _workspace(shape: StageShape) -> _Workspace:
             kept.popitem(last=False)
     kept.move_to_end(key)
     return ws
+
+
+def last_solve_stats(shape: StageShape) -> dict[str, int]:
+    """What this thread's last solve of ``shape`` did: its refinement ``steps``, the rows it
+    ``carried`` (eliminated at no stage, docs/optimize.md "The KKT kernel"), the ``stages``
+    they were carried through (each row counted) and the ``folds`` that solved them."""
+    out = np.zeros(4, dtype=np.int32)
+    ws = _workspace(shape)
+    ws.lib.ric_ws_stats(ws.address, out.ctypes.data)
+    return {"steps": int(out[0]), "carried": int(out[1]), "stages": int(out[2]), "folds": int(out[3])}
 
 
 def solve_kkt(

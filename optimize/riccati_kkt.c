@@ -51,6 +51,7 @@
 #define RIC_AT(M, ld, i, j) ((M)[(size_t)(i) + (size_t)(j) * (size_t)(ld)])
 #define RIC_NONFINITE (-2) /* a NaN or infinity in the blocks or the solution */
 #define RIC_NO_FACTORS (-3) /* ric_ws_resolve without a successful ric_ws_solve before it */
+#define RIC_NO_MEMORY (-4)  /* inside a stage's step (the entry points return -1) */
 
 /* What the backward pass keeps of one stage (or of the virtual stage of x_0). */
 typedef struct {
@@ -69,6 +70,17 @@ typedef struct {
     int *hcol, *hrow, nnz;    /* the stage Hessian's nonzeros by column: rows hrow[hcol[j] ..
                                  hcol[j + 1]) of column j (nnz -1: none found yet) */
     double *hoff;             /* (nz x nz) 1 where that list has no entry, else 0 */
+    double *rmax;             /* (m) each stacked row's largest |entry| in u and x, as stacked */
+    int nn, nc, nco, ccap;    /* carried rows: new at this stage (W's last nn rows), all those of
+                                 V_k (multipliers nu[0 .. nc): the later stages' first), those
+                                 carried on to the stage before (nc, or 0: folded here), room */
+    int fold, frank;          /* their multipliers are solved here (nu = Psi^-1 (F x + f)); the
+                                 rank of Psi (x_0's: rows beyond it are dependent, nu 0) */
+    double *F, *f, *L, *FcN;  /* V_k's nu' (F x + f) (row-major nc x nx, nc), u = K [x; 1] + L nu
+                                 (row-major nu x nc), the carried rows' u_N part (row-major
+                                 nc x nv, for another right-hand side) */
+    double *Pf;               /* (nc x nc) where folded: the pivoted Cholesky of Psi */
+    int *fperm;               /* (nc) its pivot order */
 } RicStage;
 
 /* Scratch shared by the stages (sized for the largest), and the stage shapes. */
@@ -81,9 +93,15 @@ typedef struct ric_ws {
     double *scratch; /* where Y .. vec live */
     double *res, *cor; /* refinement: the residual and the correction (z, pi, mu each) */
     int *tpos;    /* (nz) the reduced coordinate of each z position, or -1 for u_B */
-    double *ybuf; /* 3 x ystride: the forward pass's multiplier vectors */
+    double *ybuf; /* 4 x ystride: the forward pass's multiplier vectors */
     int ystride;  /* >= the most stacked rows of a stage, + 1 */
     int factored; /* the last ric_ws_solve succeeded: ric_ws_resolve may reuse its factors */
+    int pcap, ntmax;         /* room for carried rows; the longest r */
+    double *Psi, *nuv;       /* (pcap x pcap) Psi's lower triangle as the backward pass sums it
+                                 (the rows carried since the last fold), the multipliers nu */
+    double *Fc, *Z;          /* scratch: a stage's carried rows in r (row-major pcap x ntmax),
+                                 S^-1 FcN' (row-major nu x pcap) */
+    int steps;               /* refinement steps of the last solve */
 } ric_ws;
 
 /* In-place lower Cholesky of S (n x n); 1, 0 when not positive definite, -1 on a NaN or an
@@ -143,7 +161,7 @@ static void ric_chol_solve(int n, const double *L, int c, double *X) {
 static int ric_stage_reserve(RicStage *s, int m) {
     if (m <= s->cap) return 1;
     size_t nz = (size_t)(s->nx + s->nu), cap = (size_t)m;
-    double *W = malloc(sizeof(double) * (cap * (nz + 1) + cap * ((size_t)s->nx + 1)));
+    double *W = malloc(sizeof(double) * (cap * (nz + 1) + cap * ((size_t)s->nx + 2)));
     int *perm = malloc(sizeof(int) * (cap + (size_t)s->nu + nz));
     if (!W || !perm) {
         free(W), free(perm);
@@ -155,13 +173,46 @@ static int ric_stage_reserve(RicStage *s, int m) {
     s->zpos = s->cperm + s->nu;
     s->G = s->W + cap * (nz + 1);
     s->h = s->G + cap * (size_t)s->nx;
+    s->rmax = s->h + cap;
     s->cap = m;
     return 1;
 }
 
+/* Room for nc carried rows in a stage (F, f, L, FcN: all written by each backward pass, so
+ * nothing is copied). 0 when out of memory, the old room kept. */
+static int ric_stage_reserve_carried(RicStage *s, int nc) {
+    if (nc <= s->ccap) return 1;
+    size_t c = (size_t)nc, x = (size_t)s->nx, u = (size_t)s->nu;
+    double *F = malloc(sizeof(double) * (c * x + c + u * c + c * u + c * c + 1));
+    int *perm = malloc(sizeof(int) * c);
+    if (!F || !perm) {
+        free(F), free(perm);
+        return 0;
+    }
+    free(s->F), free(s->fperm);
+    s->F = F, s->f = F + c * x, s->L = s->f + c, s->FcN = s->L + u * c, s->Pf = s->FcN + c * u;
+    s->fperm = perm, s->ccap = nc;
+    return 1;
+}
+
+/* Room for nc carried rows in the workspace: Psi's summed block (its first nc0 rows and columns,
+ * the rows carried from later stages) is copied over. 0 when out of memory, the old room kept. */
+static int ric_ws_reserve_carried(ric_ws *ws, int nc, int nc0) {
+    if (nc <= ws->pcap) return 1;
+    int cap = nc > 2 * ws->pcap ? nc : 2 * ws->pcap;
+    size_t c = (size_t)cap, nt = (size_t)ws->ntmax;
+    double *Psi = malloc(sizeof(double) * (c * c + c + c * nt + nt * c));
+    if (!Psi) return 0;
+    for (int j = 0; j < nc0; j++)
+        memcpy(Psi + (size_t)j * c, ws->Psi + (size_t)j * ws->pcap, sizeof(double) * (size_t)nc0);
+    free(ws->Psi);
+    ws->Psi = Psi, ws->nuv = Psi + c * c, ws->Fc = ws->nuv + c, ws->Z = ws->Fc + c * nt, ws->pcap = cap;
+    return 1;
+}
+
 static int ric_stage_init(RicStage *s, int nx, int nu, int nxn, int cap) {
-    s->nx = nx, s->nu = nu, s->cap = 0;
-    s->W = NULL, s->perm = NULL;
+    s->nx = nx, s->nu = nu, s->cap = 0, s->ccap = 0, s->nc = 0, s->nn = 0, s->nco = 0, s->fold = 0;
+    s->W = NULL, s->perm = NULL, s->F = NULL, s->fperm = NULL;
     size_t x = (size_t)nx, u = (size_t)nu, nt = x + u + 1;
     size_t n = u * (x + 1) + x * (x + 1) + u * nt + (size_t)nxn * nt + u * u + x * u;
     s->K = malloc(sizeof(double) * (n + 1));
@@ -185,9 +236,9 @@ void ric_ws_free(ric_ws *ws) {
     if (ws->st)
         for (int k = 0; k <= ws->N + 1; k++)
             free(ws->st[k].W), free(ws->st[k].perm), free(ws->st[k].K), free(ws->st[k].hcol),
-                free(ws->st[k].hoff);
+                free(ws->st[k].hoff), free(ws->st[k].F), free(ws->st[k].fperm);
     free(ws->st), free(ws->nx), free(ws->oH), free(ws->scratch), free(ws->res), free(ws->tpos);
-    free(ws->ybuf);
+    free(ws->ybuf), free(ws->Psi);
     free(ws);
 }
 
@@ -222,7 +273,7 @@ ric_ws *ric_ws_create(int N, const int *nx, const int *nu, const int *ne, const 
         nzmax = (int)nzj > nzmax ? (int)nzj : nzmax;
         if (!ric_stage_init(&ws->st[j + 1], nx[j], nu[j], (int)nxn, ne[j] + (int)nxn)) goto fail;
     }
-    if (!ric_stage_init(&ws->st[0], 0, nx[0], 0, nx[0])) goto fail;
+    if (!ric_stage_init(&ws->st[0], 0, nx[0], nx[0], nx[0])) goto fail;
     /* Scratch: Y (nz x nt), Hr (nt x nt), PMT (nx x nt), V (nu x nt), Hb (nz x nz), dd and vec
      * (nt each); nt <= nz + 1. */
     size_t nz = (size_t)nzmax, nt = nz + 1;
@@ -236,51 +287,76 @@ ric_ws *ric_ws_create(int N, const int *nx, const int *nu, const int *ne, const 
     ws->Y = ws->scratch, ws->Hr = ws->Y + nz * nt, ws->PMT = ws->Hr + nt * nt;
     ws->V = ws->PMT + nz * nt, ws->Hb = ws->V + nz * nt, ws->dd = ws->Hb + nz * nz;
     ws->vec = ws->dd + nt;
+    ws->ntmax = (int)nt;
     return ws;
 fail:
     ric_ws_free(ws);
     return NULL;
 }
 
+/* Rows i and j of W (length ld) swapped, with their stack indices and largest entries. */
+static void ric_swap_rows(double *W, int *rp, double *rmax, int ld, int i, int j) {
+    if (i == j) return;
+    double *wi = W + (size_t)i * ld, *wj = W + (size_t)j * ld;
+    for (int c = 0; c < ld; c++) {
+        double t = wi[c];
+        wi[c] = wj[c], wj[c] = t;
+    }
+    int t = rp[i];
+    rp[i] = rp[j], rp[j] = t;
+    double r = rmax[i];
+    rmax[i] = rmax[j], rmax[j] = r;
+}
+
 /* Gaussian elimination of the stacked rows W (row-major m x (nz + 1): [D | C | e]) on their
- * u part D, row by row with column pivoting (each row's largest remaining u entry; a row whose
- * largest is below rtol times D's largest entry, or atol, is set aside to the end). Rows with a
- * zero in the pivot column are skipped (the collocation rows are ~half zeros). Sets rank, perm,
- * cperm; 0, or RIC_NONFINITE when D holds a NaN or an infinity. */
+ * u part D, row by row with column pivoting (each row's largest remaining u entry). A row whose
+ * largest is below rtol times D's largest entry, or atol, has no u: it is set aside and passed
+ * back. A row whose largest is below RIC_CARRY_RTOL times its own largest entry in u and x (as
+ * stacked) would fix u by a gain of 1 / RIC_CARRY_RTOL or more: it is set aside and carried
+ * (docs/optimize.md, "The KKT kernel"). Set-aside rows keep being reduced by the later pivots, so
+ * at the end they have no part in the pivot columns. Rows with a zero in the pivot column are
+ * skipped (the collocation rows are ~half zeros). Order at the end: [pivot rows (rank) | rows
+ * without u (nr) | carried rows (nn)]. Sets rank, nr, nn, perm, cperm; 0, or RIC_NONFINITE when
+ * D holds a NaN or an infinity. */
+#define RIC_CARRY_RTOL 1e-1
 static int ric_eliminate(RicStage *st, double rtol, double atol) {
     int nx = st->nx, nu = st->nu, m = st->m, nz = nx + nu, ld = nz + 1;
-    double *W = st->W;
+    double *W = st->W, *rmax = st->rmax;
     int *rp = st->perm, *cp = st->cperm;
     for (int i = 0; i < m; i++) rp[i] = i;
     for (int j = 0; j < nu; j++) cp[j] = j;
     double first = 0.0; /* the rank test is relative to D's largest entry */
     for (int i = 0; i < m; i++) {
         const double *wi = W + (size_t)i * ld;
-        for (int j = 0; j < nu; j++) {
+        double row = 0.0;
+        for (int j = 0; j < nz; j++) {
             double a = fabs(wi[j]);
-            first = a > first ? a : first;
+            row = a > row ? a : row;
+            if (j < nu) first = a > first ? a : first;
             if (a != a) return RIC_NONFINITE;
         }
+        rmax[i] = row;
     }
     if (!(first <= DBL_MAX)) return RIC_NONFINITE;
-    int rank = 0, end = m;
-    for (int k = 0; k < nu && k < end;) {
+    /* Rows [k, a) undecided, [a, b) without u, [b, m) carried. */
+    int rank = 0, a = m, b = m;
+    for (int k = 0; k < nu && k < a;) {
         double *wk = W + (size_t)k * ld;
         int jp = k;
         double best = -1.0;
         for (int j = k; j < nu; j++) {
-            double a = fabs(wk[j]);
-            if (a > best) best = a, jp = j;
+            double v = fabs(wk[j]);
+            if (v > best) best = v, jp = j;
         }
-        if (best <= rtol * first || best <= atol) {
-            end--; /* swap row k with the last undecided row and look again */
-            double *we = W + (size_t)end * ld;
-            for (int c = 0; c < ld; c++) {
-                double t = wk[c];
-                wk[c] = we[c], we[c] = t;
-            }
-            int t = rp[k];
-            rp[k] = rp[end], rp[end] = t;
+        if (best <= rtol * first || best <= atol) { /* no u: to the front of [a, b) */
+            ric_swap_rows(W, rp, rmax, ld, k, a - 1);
+            a--;
+            continue;
+        }
+        if (best < RIC_CARRY_RTOL * rmax[k]) { /* carried: to the front of [b, m) */
+            ric_swap_rows(W, rp, rmax, ld, k, b - 1); /* b - 1 <- k */
+            if (a < b) ric_swap_rows(W, rp, rmax, ld, k, a - 1); /* the rows without u shift */
+            a--, b--;
             continue;
         }
         if (jp != k) {
@@ -303,6 +379,8 @@ static int ric_eliminate(RicStage *st, double rtol, double atol) {
         k++;
     }
     st->rank = rank;
+    st->nr = b - rank; /* the undecided rows left when the u columns ran out have no u */
+    st->nn = m - b;
     return 0;
 }
 
@@ -480,20 +558,209 @@ static int ric_close_loop(RicStage *st, ric_ws *ws, int nt) {
     return 0;
 }
 
+/* MT (n x nt, row-major) = T itself, for x_0's virtual stage (z = x_0, no dynamics): its carried
+ * rows are those of stage 0 on x_0 directly. */
+static void ric_identity_map(const RicStage *st, ric_ws *ws, int nt) {
+    int nz = st->nx + st->nu;
+    const int *zp = st->zpos, *tp = ws->tpos;
+    double *MT = ws->MT;
+    memset(MT, 0, sizeof(double) * (size_t)nz * nt);
+    for (int j = 0; j < nz; j++) {
+        int pj = zp[j], tj = tp[pj];
+        if (tj >= 0)
+            MT[(size_t)j * nt + tj] = 1.0;
+        else
+            memcpy(MT + (size_t)j * nt, ws->X + (size_t)(pj - st->nx) * nt, sizeof(double) * (size_t)nt);
+    }
+}
+
+/* Carried rows are solved (folded) at the first stage where their Psi, scaled to a unit
+ * diagonal, has no pivot below RIC_FOLD_RTOL (each row keeps that share of its reach by the
+ * controls when the others are held), and at x_0's virtual stage in any case, where a pivot
+ * below RIC_PSI_RTOL marks a row dependent on the others (multiplier 0, as for the rows x_0
+ * sets aside). */
+#define RIC_FOLD_RTOL 3e-4
+#define RIC_PSI_RTOL 1e-13
+
+/* Psi (the stage's nc x nc block of ws->Psi, lower triangle) into st->Pf: a Cholesky with
+ * diagonal pivoting on Psi scaled to a unit diagonal (its pivots are then scale-free: the share
+ * of a row's reach by the controls that the other rows leave it), stopped at the first pivot
+ * below rtol. Returns the rank. */
+static int ric_factor_psi(RicStage *st, const ric_ws *ws, double rtol) {
+    int n = st->nc, lp = ws->pcap;
+    double *A = st->Pf, *d = ws->nuv; /* d: Psi's diagonal (scratch until the forward pass) */
+    int *pp = st->fperm;
+    for (int i = 0; i < n; i++) {
+        pp[i] = i;
+        for (int j = 0; j <= i; j++) RIC_AT(A, n, i, j) = RIC_AT(A, n, j, i) = ws->Psi[(size_t)i * lp + j];
+        d[i] = RIC_AT(A, n, i, i);
+    }
+    int r = 0;
+    for (; r < n; r++) {
+        int q = r;
+        double best = -1.0;
+        for (int i = r; i < n; i++) {
+            double v = d[pp[i]] > 0.0 ? RIC_AT(A, n, i, i) / d[pp[i]] : 0.0;
+            if (v > best) best = v, q = i;
+        }
+        if (!(best >= rtol)) break;
+        if (q != r) { /* symmetric swap of r and q */
+            for (int c = 0; c < n; c++) {
+                double t = RIC_AT(A, n, r, c);
+                RIC_AT(A, n, r, c) = RIC_AT(A, n, q, c), RIC_AT(A, n, q, c) = t;
+            }
+            for (int c = 0; c < n; c++) {
+                double t = RIC_AT(A, n, c, r);
+                RIC_AT(A, n, c, r) = RIC_AT(A, n, c, q), RIC_AT(A, n, c, q) = t;
+            }
+            int t = pp[r];
+            pp[r] = pp[q], pp[q] = t;
+        }
+        double piv = sqrt(RIC_AT(A, n, r, r));
+        RIC_AT(A, n, r, r) = piv;
+        for (int i = r + 1; i < n; i++) RIC_AT(A, n, i, r) /= piv;
+        for (int j = r + 1; j < n; j++)
+            for (int i = j; i < n; i++) {
+                RIC_AT(A, n, i, j) -= RIC_AT(A, n, i, r) * RIC_AT(A, n, j, r);
+                RIC_AT(A, n, j, i) = RIC_AT(A, n, i, j);
+            }
+    }
+    return r;
+}
+
+/* y <- Psi^+ y with st's factor (rank frank; the rows beyond it get 0): y in the rows' order,
+ * tmp scratch (nc). */
+static void ric_psi_solve(const RicStage *st, double *y, double *tmp) {
+    int n = st->nc, r = st->frank;
+    const double *A = st->Pf;
+    const int *pp = st->fperm;
+    for (int i = 0; i < r; i++) {
+        double s = y[pp[i]];
+        for (int l = 0; l < i; l++) s -= RIC_AT(A, n, i, l) * tmp[l];
+        tmp[i] = s / RIC_AT(A, n, i, i);
+    }
+    for (int i = r - 1; i >= 0; i--) {
+        double s = tmp[i];
+        for (int l = i + 1; l < r; l++) s -= RIC_AT(A, n, l, i) * tmp[l];
+        tmp[i] = s / RIC_AT(A, n, i, i);
+    }
+    for (int i = 0; i < n; i++) y[pp[i]] = i < r ? tmp[i] : 0.0;
+}
+
+/* The carried rows' multipliers where they are solved: nu = Psi^+ (F x + f) (the maximum of
+ * V_k(x, nu) over nu), into ws->nuv. */
+static void ric_fold_multipliers(const RicStage *st, ric_ws *ws, const double *x) {
+    double *nu = ws->nuv;
+    for (int i = 0; i < st->nc; i++) nu[i] = st->f[i] + ric_dot(st->nx, st->F + (size_t)i * st->nx, x);
+    ric_psi_solve(st, nu, ws->Fc);
+}
+
+/* p += F' Psi^-1 f (the folded cost-to-go's linear term; P's quadratic one is ric_fold's). */
+static void ric_fold_linear(RicStage *st, ric_ws *ws) {
+    double *y = ws->Z;
+    memcpy(y, st->f, sizeof(double) * (size_t)st->nc);
+    ric_psi_solve(st, y, ws->Fc);
+    for (int i = 0; i < st->nc; i++) ric_axpy(st->nx, y[i], st->F + (size_t)i * st->nx, st->p);
+}
+
+/* The carried rows solved at this stage: V_k(x) = max over nu of V_k(x, nu) = 1/2 x'(P + F'
+ * Psi^-1 F) x + (p + F' Psi^-1 f)' x + const, an exact cost-to-go without them (Psi positive
+ * definite adds their nc negative eigenvalues to the inertia). The stages before start afresh. */
+static void ric_fold(RicStage *st, ric_ws *ws, int rank) {
+    int nx = st->nx, nc = st->nc;
+    st->fold = 1, st->frank = rank, st->nco = 0;
+    double *Y = ws->Fc + (size_t)nc; /* (nc) a column of Psi^-1 F at a time */
+    for (int c = 0; c < nx; c++) {
+        for (int i = 0; i < nc; i++) Y[i] = st->F[(size_t)i * nx + c];
+        ric_psi_solve(st, Y, ws->Z);
+        for (int r = 0; r <= c; r++) {
+            double sum = 0.0;
+            for (int i = 0; i < nc; i++) sum += st->F[(size_t)i * nx + r] * Y[i];
+            RIC_AT(st->P, nx, r, c) += sum;
+            if (r != c) RIC_AT(st->P, nx, c, r) += sum;
+        }
+    }
+    if (nx > 0) ric_fold_linear(st, ws);
+}
+
+/* The carried rows of V_k(x, nu) = 1/2 x'P x + p'x + nu'(F x + f) - 1/2 nu' Psi nu (the rows with
+ * multipliers nu, which the stages before k do not eliminate): those of the next stage n1 through
+ * the dynamics (F_{k+1} (M T r + b) + f_{k+1}, with ws->MT = M T + [0 | b]; x_0's virtual stage:
+ * MT = T), then this stage's own (W's last nn rows, their pivot columns eliminated: in r
+ * directly). With Fc (nc x nt) their value in r = [x; u_N; 1], u_N's minimiser moves by
+ * -S^-1 FcN' nu, so F = Fc_x + FcN V_x, f = Fc_1 + FcN V_1, Psi += FcN S^-1 FcN' (kept in
+ * ws->Psi, multipliers in the order the backward pass meets their rows) and u = K [x; 1] + L nu.
+ * They are solved here when Psi allows (ric_fold), and at x_0's virtual stage (last) in any case.
+ * 1, 0 when out of memory. */
+static int ric_carry(RicStage *st, ric_ws *ws, const RicStage *n1, int nt, int last) {
+    int nx = st->nx, nu = st->nu, rank = st->rank, nv = nu - rank, nz = nx + nu, ld = nz + 1, nc1 = nx + 1;
+    int ncn = n1 ? n1->nco : 0, nn = st->nn, nc = ncn + nn, nxn = n1 ? n1->nx : 0;
+    st->nc = st->nco = nc, st->fold = 0;
+    if (nc == 0) return 1;
+    if (!ric_stage_reserve_carried(st, nc) || !ric_ws_reserve_carried(ws, nc, ncn)) return 0;
+    double *Fc = ws->Fc, *Z = ws->Z, *Psi = ws->Psi, *FcN = st->FcN;
+    const double *MT = ws->MT, *V = ws->V, *X = ws->X;
+    int lp = ws->pcap;
+    for (int i = 0; i < ncn; i++) { /* F_{k+1} MT + [0 | f_{k+1}] */
+        double *fi = Fc + (size_t)i * nt;
+        memset(fi, 0, sizeof(double) * (size_t)nt);
+        for (int r = 0; r < nxn; r++) ric_axpy(nt, n1->F[(size_t)i * nxn + r], MT + (size_t)r * nt, fi);
+        fi[nt - 1] += n1->f[i];
+    }
+    for (int i = 0; i < nn; i++) { /* the stage's own: [x part | u_N part | constant] */
+        const double *wi = st->W + (size_t)(rank + st->nr + i) * ld;
+        double *fi = Fc + (size_t)(ncn + i) * nt;
+        for (int t = 0; t < nx; t++) fi[t] = wi[nu + t];
+        for (int t = 0; t < nv; t++) fi[nx + t] = wi[rank + t];
+        fi[nt - 1] = wi[nz];
+    }
+    for (int i = 0; i < nc; i++) memcpy(FcN + (size_t)i * nv, Fc + (size_t)i * nt + nx, sizeof(double) * (size_t)nv);
+    for (int l = 0; l < nv; l++)
+        for (int i = 0; i < nc; i++) Z[(size_t)l * nc + i] = FcN[(size_t)i * nv + l];
+    if (nv > 0) ric_chol_solve(nv, st->S, nc, Z); /* Z = S^-1 FcN' */
+    for (int i = 0; i < nc; i++) { /* F, f */
+        const double *fi = Fc + (size_t)i * nt, *ni = FcN + (size_t)i * nv;
+        double *Fi = st->F + (size_t)i * nx, row1 = fi[nt - 1];
+        memcpy(Fi, fi, sizeof(double) * (size_t)nx);
+        for (int l = 0; l < nv; l++) {
+            ric_axpy(nx, ni[l], V + (size_t)l * nc1, Fi);
+            row1 += ni[l] * V[(size_t)l * nc1 + nx];
+        }
+        st->f[i] = row1;
+    }
+    for (int i = ncn; i < nc; i++) memset(Psi + (size_t)i * lp, 0, sizeof(double) * (size_t)(i + 1));
+    for (int i = 0; i < nc; i++) { /* Psi's lower triangle += FcN Z */
+        const double *ni = FcN + (size_t)i * nv;
+        double *pi = Psi + (size_t)i * lp;
+        for (int l = 0; l < nv; l++) ric_axpy(i + 1, ni[l], Z + (size_t)l * nc, pi);
+    }
+    for (int j = 0; j < nv; j++) { /* L: u_N's -Z, u_B's X_uN (-Z) */
+        double *lj = st->L + (size_t)st->cperm[rank + j] * nc;
+        for (int i = 0; i < nc; i++) lj[i] = -Z[(size_t)j * nc + i];
+    }
+    for (int b = 0; b < rank; b++) {
+        double *lb = st->L + (size_t)st->cperm[b] * nc;
+        memset(lb, 0, sizeof(double) * (size_t)nc);
+        for (int j = 0; j < nv; j++) ric_axpy(nc, -X[(size_t)b * nt + nx + j], Z + (size_t)j * nc, lb);
+    }
+    int rank_psi = ric_factor_psi(st, ws, last ? RIC_PSI_RTOL : RIC_FOLD_RTOL);
+    if (last || rank_psi == nc) ric_fold(st, ws, rank_psi);
+    return 1;
+}
+
 /* The backward step of one stage whose rows W are stacked (st->m): H (nz x nz), g, ws->dd the
- * diagonal added to H; M (nxn x nz), b, P, p the dynamics and the next cost-to-go (nxn = 0: none).
- * Out: u = K [x; 1], P, p, G, h; 0, -1 when the reduced Hessian is not positive definite,
- * RIC_NONFINITE on a NaN. */
+ * diagonal added to H; M (nxn x nz), b, P, p the dynamics and the next cost-to-go (nxn = 0: none),
+ * n1 the next stage (its carried rows; NULL: none). Out: u = K [x; 1] + L nu, P, p, G, h, F, f;
+ * 0, -1 when the reduced Hessian is not positive definite, RIC_NONFINITE on a NaN, RIC_NO_MEMORY. */
 static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *H, const double *g, const double *M,
-                          const double *b, int nxn, const double *P, const double *p, double rtol,
-                          double atol) {
-    int nx = st->nx, nu = st->nu, m = st->m, nz = nx + nu;
+                          const double *b, int nxn, const double *P, const double *p, const RicStage *n1,
+                          double rtol, double atol) {
+    int nx = st->nx, nu = st->nu, nz = nx + nu;
     int status = ric_eliminate(st, rtol, atol);
     if (status != 0) return status;
     int rank = st->rank, nt = nx + (nu - rank) + 1;
     ws->X = st->X, ws->MT = st->MT, ws->S = st->S;
-    st->nr = m - rank;
-    for (int i = rank; i < m; i++) {
+    for (int i = rank; i < rank + st->nr; i++) {
         const double *wi = st->W + (size_t)i * (nz + 1);
         for (int c = 0; c < nx; c++) RIC_AT(st->G, st->nr, i - rank, c) = wi[nu + c];
         st->h[i - rank] = wi[nz];
@@ -502,14 +769,19 @@ static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *H, const d
     ric_hessian_times_map(st, ws, H, g, nt);
     ric_reduce_stage_cost(st, ws, nt);
     if (nxn > 0) ric_reduce_cost_to_go(st, ws, M, b, nxn, P, p, nt);
-    return ric_close_loop(st, ws, nt);
+    status = ric_close_loop(st, ws, nt);
+    if (status != 0) return status;
+    if (nxn == 0 && n1 && n1->nc > 0) ric_identity_map(st, ws, nt); /* x_0's: z is x_0 itself */
+    return ric_carry(st, ws, n1, nt, nxn == 0 && n1) ? 0 : RIC_NO_MEMORY; /* x_0's: the rows end */
 }
 
 /* Multipliers of a stage's stacked rows (m, stack order) from u's stationarity on the basic
- * controls and those of its rows passed back (nu_back, nr): y = P' L^-T [eta; nu_back] with
- * U11' eta = -r_uB, r_u = g_u + (Hb z)_u + B' w (w = P_{k+1} x_{k+1} + p_{k+1}; NULL: none). */
+ * controls and those of its rows left after the elimination (nu_back, m - rank: passed back,
+ * then carried): y = P' L^-T [eta; nu_back] with U11' eta = -r_uB, r_u = g_u + (Hb z)_u + B' w
+ * + add (w = P_{k+1} x_{k+1} + p_{k+1} + F_{k+1}' nu; NULL: none; add: NULL, or x_0's F_0' nu). */
 static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *H, const double *g, const double *z,
-                              const double *M, const double *w, int nxn, const double *nu_back, double *y) {
+                              const double *M, const double *w, int nxn, const double *add, const double *nu_back,
+                              double *y) {
     int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nz = nx + nu, ld = nz + 1;
     const double *W = st->W, *dd = ws->dd;
     double *t = ws->ybuf, *ru = ws->vec;
@@ -522,6 +794,7 @@ static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *
     for (int r = 0; r < nu && w; r++) {
         ru[r] += ric_dot(nxn, M + (size_t)(nx + r) * nxn, w);
     }
+    for (int r = 0; r < nu && add; r++) ru[r] += add[r];
     /* Row-oriented substitutions (W's rows are contiguous): U11' eta = -r_uB, then
      * eta - L21' nu_back, then L11'^-1. */
     for (int i = 0; i < rank; i++) t[i] = -ru[st->cperm[i]];
@@ -596,81 +869,120 @@ static int ric_all_finite(size_t n, const double *v) {
     return acc == 0.0;
 }
 
+/* A stage's reduced Hessian failed with rows carried in from n1: without them it lacks their
+ * curvature (the dual cost-to-go of a longer carry can be indefinite where the problem is not),
+ * so they are solved at n1 if their Psi has full rank (1: the stage is to be done again), else
+ * the failure stands (0). ws->Psi still holds n1's: the failed stage never reached ric_carry. */
+static int ric_force_fold(RicStage *n1, ric_ws *ws) {
+    if (!n1 || n1->nco == 0) return 0;
+    int rank = ric_factor_psi(n1, ws, RIC_PSI_RTOL);
+    if (rank < n1->nc) return 0;
+    ric_fold(n1, ws, rank);
+    return 1;
+}
+
 /* Backward over the stages and the virtual stage of x_0. */
 static int ric_backward(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
                     const double *CD, const double *e, const double *GI, const double *sig, const double *diag,
                     double delta, double rtol, double atol) {
     int N = ws->N;
     for (int k = N; k >= 0; k--) {
-        RicStage *s = &ws->st[k + 1];
-        if (ric_stack_rows(ws, k, AB, b, CD, e) != 0) return -1;
+        RicStage *s = &ws->st[k + 1], *n1 = k < N ? &ws->st[k + 2] : NULL;
         const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
-        ric_pattern(s, Hk);
-        int nxn = k < N ? ws->nx[k + 1] : 0;
-        const RicStage *n1 = &ws->st[k + 2 <= N + 1 ? k + 2 : 0];
-        int status = ric_stage_backward(s, ws, Hk, g + ws->og[k], AB + ws->oAB[k], b + ws->ob[k], nxn, n1->P, n1->p,
-                                    rtol, atol);
+        int nxn = k < N ? ws->nx[k + 1] : 0, status;
+        do { /* again after a fold forced at k + 1 */
+            if (ric_stack_rows(ws, k, AB, b, CD, e) != 0) return -1;
+            ric_pattern(s, Hk);
+            status = ric_stage_backward(s, ws, Hk, g + ws->og[k], AB + ws->oAB[k], b + ws->ob[k], nxn,
+                                        n1 ? n1->P : NULL, n1 ? n1->p : NULL, n1, rtol, atol);
+        } while (status == -1 && ric_force_fold(n1, ws));
         if (status == -1) return k + 1;
+        if (status == RIC_NO_MEMORY) return -1;
         if (status != 0) return status;
     }
     /* x_0: a stage with no state, H = P_0, g = p_0, rows = those passed back by stage 0. */
     RicStage *v = &ws->st[0], *s0 = &ws->st[1];
-    int n0 = ws->nx[0];
+    int n0 = ws->nx[0], status;
     v->m = s0->nr;
     if (!ric_stage_reserve(v, v->m)) return -1;
-    for (int i = 0; i < v->m; i++) {
-        double *wi = v->W + (size_t)i * (n0 + 1);
-        for (int c = 0; c < n0; c++) wi[c] = RIC_AT(s0->G, s0->nr, i, c);
-        wi[n0] = s0->h[i];
-    }
-    memset(ws->dd, 0, sizeof(double) * (size_t)n0);
-    ric_pattern(v, s0->P);
-    int status = ric_stage_backward(v, ws, s0->P, s0->p, NULL, NULL, 0, NULL, NULL, rtol, atol);
+    do {
+        for (int i = 0; i < v->m; i++) {
+            double *wi = v->W + (size_t)i * (n0 + 1);
+            for (int c = 0; c < n0; c++) wi[c] = RIC_AT(s0->G, s0->nr, i, c);
+            wi[n0] = s0->h[i];
+        }
+        memset(ws->dd, 0, sizeof(double) * (size_t)n0);
+        ric_pattern(v, s0->P);
+        status = ric_stage_backward(v, ws, s0->P, s0->p, NULL, NULL, 0, NULL, NULL, s0, rtol, atol);
+    } while (status == -1 && ric_force_fold(s0, ws));
     if (status == -1) return N + 2;
+    if (status == RIC_NO_MEMORY) return -1;
     if (status != 0) return status;
     int mmax = 0; /* room for the forward pass's multiplier vectors */
     for (int k = 0; k <= N + 1; k++) mmax = ws->st[k].m > mmax ? ws->st[k].m : mmax;
     if (mmax + 1 > ws->ystride) {
-        double *y = realloc(ws->ybuf, sizeof(double) * 3 * ((size_t)mmax + 1));
+        double *y = realloc(ws->ybuf, sizeof(double) * 4 * ((size_t)mmax + 1));
         if (!y) return -1;
         ws->ybuf = y, ws->ystride = mmax + 1;
     }
     return 0;
 }
 
-/* Forward: x_0, u_k = K_k [x_k; 1] and the dynamics; the multipliers stage by stage. */
+/* The multipliers of a stage's rows left after its elimination, in W's order: those without u
+ * (passed back: back, from the stage before; NULL: x_0's, dependent, 0) and its carried rows
+ * (nu after those of the later stages n1). */
+static void ric_tail_multipliers(const RicStage *st, const RicStage *n1, const double *back, const double *nu,
+                                 double *tail) {
+    if (back)
+        memcpy(tail, back, sizeof(double) * (size_t)st->nr);
+    else
+        memset(tail, 0, sizeof(double) * (size_t)st->nr);
+    if (st->nn > 0) memcpy(tail + st->nr, nu + (n1 ? n1->nco : 0), sizeof(double) * (size_t)st->nn);
+}
+
+/* Forward: the carried rows' multipliers nu, x_0, u_k = K_k [x_k; 1] + L_k nu and the dynamics;
+ * the multipliers stage by stage. */
 static void ric_forward(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
                     const double *GI, const double *sig, const double *diag, double delta, double *z, double *pi,
                     double *mu) {
     int N = ws->N;
     RicStage *v = &ws->st[0], *s0 = &ws->st[1];
-    double *yv = ws->ybuf + ws->ystride, *ystack = yv + ws->ystride, *wv = ws->Hr;
+    double *yv = ws->ybuf + ws->ystride, *ystack = yv + ws->ystride, *tail = ystack + ws->ystride;
+    double *wv = ws->Hr, *add = ws->PMT;
+    const double *nu = ws->nuv;
     int n0 = ws->nx[0];
-    for (int r = 0; r < n0; r++) z[r] = v->K[r];
+    if (v->fold) ric_fold_multipliers(v, ws, NULL);
+    for (int r = 0; r < n0; r++) z[r] = v->K[r] + (v->nc > 0 ? ric_dot(v->nc, v->L + (size_t)r * v->nc, nu) : 0.0);
     memset(ws->dd, 0, sizeof(double) * (size_t)n0);
-    memset(ystack, 0, sizeof(double) * (size_t)v->m);
-    ric_stage_multipliers(v, ws, s0->P, s0->p, z, NULL, NULL, 0, ystack, yv); /* x_0's rows */
+    memset(add, 0, sizeof(double) * (size_t)n0); /* F_0' nu: stage 0's carried rows on x_0 */
+    for (int i = 0; i < s0->nco; i++) ric_axpy(n0, nu[i], s0->F + (size_t)i * n0, add);
+    ric_tail_multipliers(v, s0, NULL, nu, tail);
+    ric_stage_multipliers(v, ws, s0->P, s0->p, z, NULL, NULL, 0, add, tail, yv); /* x_0's rows */
     size_t oz = 0, opi = 0, omu = 0;
     for (int k = 0; k <= N; k++) {
         RicStage *s = &ws->st[k + 1];
-        int nx = ws->nx[k], nu = ws->nu[k], nz = nx + nu, nxn = k < N ? ws->nx[k + 1] : 0;
+        const RicStage *n1 = k < N ? &ws->st[k + 2] : NULL;
+        int nx = ws->nx[k], nu_k = ws->nu[k], nz = nx + nu_k, nxn = k < N ? ws->nx[k + 1] : 0;
         double *xk = z + oz, *uk = z + oz + nx;
-        for (int r = 0; r < nu; r++) {
+        if (s->fold) ric_fold_multipliers(s, ws, xk);
+        for (int r = 0; r < nu_k; r++) {
             const double *kr = s->K + (size_t)r * (nx + 1);
             uk[r] = kr[nx] + ric_dot(nx, kr, xk);
+            if (s->nc > 0) uk[r] += ric_dot(s->nc, s->L + (size_t)r * s->nc, nu);
         }
         const double *ABk = AB + ws->oAB[k], *w = NULL;
-        if (k < N) { /* x_{k+1} = A x + B u + b, w = P x_{k+1} + p */
-            const RicStage *n1 = &ws->st[k + 2];
+        if (n1) { /* x_{k+1} = A x + B u + b, w = P x_{k+1} + p + F' nu */
             double *xn = z + oz + nz;
             memcpy(xn, b + ws->ob[k], sizeof(double) * (size_t)nxn);
             for (int l = 0; l < nz; l++) ric_axpy(nxn, z[oz + l], ABk + (size_t)l * nxn, xn);
             memcpy(wv, n1->p, sizeof(double) * (size_t)nxn);
             for (int l = 0; l < nxn; l++) ric_axpy(nxn, xn[l], n1->P + (size_t)l * nxn, wv);
+            for (int i = 0; i < n1->nco; i++) ric_axpy(nxn, nu[i], n1->F + (size_t)i * nxn, wv);
             w = wv;
         }
         const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
-        ric_stage_multipliers(s, ws, Hk, g + ws->og[k], z + oz, ABk, w, nxn, yv, ystack);
+        ric_tail_multipliers(s, n1, yv, nu, tail);
+        ric_stage_multipliers(s, ws, Hk, g + ws->og[k], z + oz, ABk, w, nxn, NULL, tail, ystack);
         memcpy(mu + omu, ystack, sizeof(double) * (size_t)ws->ne[k]);
         omu += (size_t)ws->ne[k];
         if (k < N) { /* pi_k = -(P x_{k+1} + p + G' nu_{k+1}) */
@@ -689,10 +1001,11 @@ static void ric_forward(ric_ws *ws, const double *H, const double *g, const doub
 }
 
 /* The backward step of one stage for another right-hand side (g, the stacked rows' constants
- * v (m, stack order), b, the next p) with the matrices of the last full backward step: the
- * rows' elimination, X, M T, S and Hr[x, u_N] as kept. Out: K's last column, p, h. */
+ * v (m, stack order), b, the next p and f) with the matrices of the last full backward step: the
+ * rows' elimination, X, M T, S, Hr[x, u_N] and FcN as kept. Out: K's last column, p, h, f. */
 static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, const double *g, double *v,
-                               const double *M, const double *b, int nxn, const double *P, const double *p) {
+                               const double *M, const double *b, int nxn, const double *P, const double *p,
+                               const RicStage *n1) {
     int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nv = nu - rank, nz = nx + nu, ld = nz + 1;
     int nt = nx + nv + 1, nc = nx + 1;
     const double *W = st->W, *X = st->X, *MT = st->MT, *S = st->S, *dd = ws->dd;
@@ -705,7 +1018,7 @@ static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, co
             double l = W[(size_t)i * ld + j];
             if (l != 0.0) t[i] += -l * t[j];
         }
-    for (int i = rank; i < m; i++) st->h[i - rank] = t[i];
+    for (int i = rank; i < rank + st->nr; i++) st->h[i - rank] = t[i];
     for (int i = rank - 1; i >= 0; i--) { /* u_B's constant: -U11^-1 t */
         const double *wi = W + (size_t)i * ld;
         double sum = -t[i];
@@ -752,6 +1065,18 @@ static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, co
         for (int j = 0; j < nv; j++) sum += xi[nx + j] * vl[j];
         st->K[(size_t)st->cperm[i] * nc + nx] = sum;
     }
+    if (st->nc > 0) { /* f = Fc_1 + FcN V_1 (as ric_carry) */
+        int ncn = n1 ? n1->nco : 0, nxr = n1 ? n1->nx : 0;
+        if (nxn == 0) /* x_0's virtual stage: the next state's constant is T's, z itself */
+            for (int j = 0; j < nz; j++) {
+                int pj = zp[j];
+                mt[j] = pj >= nx && pj < nx + rank ? xa[pj - nx] : 0.0;
+            }
+        for (int i = 0; i < ncn; i++) st->f[i] = n1->f[i] + ric_dot(nxr, n1->F + (size_t)i * nxr, mt);
+        for (int i = 0; i < st->nn; i++) st->f[ncn + i] = t[rank + st->nr + i];
+        for (int i = 0; i < st->nc; i++) st->f[i] += ric_dot(nv, st->FcN + (size_t)i * nv, vl);
+        if (st->fold && nx > 0) ric_fold_linear(st, ws);
+    }
 }
 
 /* The backward pass for another right-hand side (g, b, e) after a full one. */
@@ -771,12 +1096,13 @@ static void ric_backward_rhs(ric_ws *ws, const double *H, const double *g, const
             v[ne + i] = sum;
         }
         const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
-        ric_stage_backward_rhs(s, ws, Hk, g + ws->og[k], v, AB + ws->oAB[k], bk, nxn, n1->P, n1->p);
+        ric_stage_backward_rhs(s, ws, Hk, g + ws->og[k], v, AB + ws->oAB[k], bk, nxn, n1->P, n1->p,
+                               k < N ? n1 : NULL);
     }
     RicStage *v0 = &ws->st[0], *s0 = &ws->st[1];
     memcpy(v, s0->h, sizeof(double) * (size_t)v0->m);
     memset(ws->dd, 0, sizeof(double) * (size_t)ws->nx[0]);
-    ric_stage_backward_rhs(v0, ws, s0->P, s0->p, v, NULL, NULL, 0, NULL, NULL);
+    ric_stage_backward_rhs(v0, ws, s0->P, s0->p, v, NULL, NULL, 0, NULL, NULL, s0);
 }
 
 /* The KKT residual of (z, pi, mu): rz = Hb z + g - M' pi_k + [pi_{k-1}; 0] + CD' mu (stationarity),
@@ -888,7 +1214,7 @@ static int ric_finish(ric_ws *ws, const double *H, const double *g, const double
     int N = ws->N;
     if (!ric_all_finite(ws->og[N + 1], z) || !ric_all_finite(ws->ob[N + 1], pi) || !ric_all_finite(ws->oe[N + 1], mu))
         return RIC_NONFINITE;
-    ric_refine(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu);
+    ws->steps = ric_refine(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu);
     return 0;
 }
 
@@ -919,6 +1245,19 @@ int ric_ws_resolve(ric_ws *ws, const double *H, const double *g, const double *A
     if (!ws->factored) return RIC_NO_FACTORS;
     ric_backward_rhs(ws, H, g, AB, b, e, GI, sig, diag, delta);
     return ric_finish(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu);
+}
+
+/* What the workspace's last solve did (for benchmarks and tests): out[0] its refinement steps,
+ * out[1] the rows it carried (eliminated at no stage), out[2] the stages they were carried
+ * through, each row counted, out[3] the stages that solved them (folds, x_0's included). */
+void ric_ws_stats(const ric_ws *ws, int *out) {
+    out[0] = out[1] = out[2] = out[3] = 0;
+    if (!ws) return;
+    out[0] = ws->steps;
+    for (int k = 0; k <= ws->N + 1; k++) {
+        const RicStage *s = &ws->st[k];
+        out[1] += s->nn, out[2] += s->nc, out[3] += s->fold;
+    }
 }
 
 /* One solve (workspace made and freed inside). Shapes: nx, nu, ne, ni have N + 1 entries.
