@@ -109,7 +109,13 @@ class StageShape:
 
 @cache
 def _library() -> Any:
-    lib = ctypes.CDLL(str(build(SOURCE.read_text(), "riccati_kkt", cache_dir(), link=("-lm",))))
+    return load_library(SOURCE.read_text(), "riccati_kkt")
+
+
+def load_library(source: str, name: str) -> Any:
+    """The ``ric_*`` entry points of ``source`` (``riccati_kkt.c`` or a variant of it, e.g. with
+    its refinement off for a test of the recursion alone), built as ``name`` and bound."""
+    lib = ctypes.CDLL(str(build(source, name, cache_dir(), link=("-lm",))))
     vp = ctypes.c_void_p  # array addresses (int32 for the sizes, float64 for the rest)
     lib.ric_solve.restype = ctypes.c_int
     lib.ric_solve.argtypes = [ctypes.c_int, *[vp] * 13, *[ctypes.c_double] * 3, vp, vp, vp]
@@ -127,10 +133,11 @@ def _library() -> Any:
 
 
 class _Workspace:
-    """A C workspace for one stage shape, freed with this object."""
+    """A C workspace for one stage shape (of ``lib``: :func:`load_library`'s; this module's kernel
+    by default), freed with this object."""
 
-    def __init__(self, shape: StageShape) -> None:
-        self.lib = _library()
+    def __init__(self, shape: StageShape, lib: Any = None) -> None:
+        self.lib = _library() if lib is None else lib
         self.shape = shape  # holds the size arrays the C side copied from
         address = self.lib.ric_ws_create(
             shape.n_stages - 1, *[getattr(shape, n).ctypes.data for n in ("nx", "nu", "ne", "ni")]
@@ -163,14 +170,20 @@ def _workspace(shape: StageShape) -> _Workspace:
     return ws
 
 
-def last_solve_stats(shape: StageShape) -> dict[str, int]:
-    """What this thread's last solve of ``shape`` did: its refinement ``steps``, the rows it
-    ``carried`` (eliminated at no stage, docs/optimize.md "The KKT kernel"), the ``stages``
-    they were carried through (each row counted) and the ``folds`` that solved them."""
+def last_solve_stats(shape: StageShape, ws: _Workspace | None = None) -> dict[str, int]:
+    """What this thread's last solve of ``shape`` (or ``ws``'s last) did: its refinement
+    ``steps``, the rows it ``carried`` (eliminated at no stage, docs/optimize.md "The KKT
+    kernel"), the ``stages`` they were carried through (each row counted) and the ``folds``
+    that solved them."""
     out = np.zeros(4, dtype=np.int32)
-    ws = _workspace(shape)
+    ws = _workspace(shape) if ws is None else ws
     ws.lib.ric_ws_stats(ws.address, out.ctypes.data)
-    return {"steps": int(out[0]), "carried": int(out[1]), "stages": int(out[2]), "folds": int(out[3])}
+    return {
+        "steps": int(out[0]),
+        "carried": int(out[1]),
+        "stages": int(out[2]),
+        "folds": int(out[3]),
+    }
 
 
 def solve_kkt(
@@ -212,8 +225,9 @@ def _call(
     pi: np.ndarray,
     mu: np.ndarray,
     again: bool = False,
+    ws: _Workspace | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    ws = _workspace(shape)
+    ws = _workspace(shape) if ws is None else ws
     data = [arrays[n].ctypes.data for n in ("H", "g", "AB", "b", "CD", "e", "GI", "sig", "diag")]
     out = (z.ctypes.data, pi.ctypes.data, mu.ctypes.data)
     if again:

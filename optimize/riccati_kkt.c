@@ -580,6 +580,7 @@ static void ric_identity_map(const RicStage *st, ric_ws *ws, int nt) {
  * below RIC_PSI_RTOL marks a row dependent on the others (multiplier 0, as for the rows x_0
  * sets aside). */
 #define RIC_FOLD_RTOL 3e-4
+#define RIC_FOLD_STIFF 1e4
 #define RIC_PSI_RTOL 1e-13
 
 /* Psi (the stage's nc x nc block of ws->Psi, lower triangle) into st->Pf: a Cholesky with
@@ -666,21 +667,48 @@ static void ric_fold_linear(RicStage *st, ric_ws *ws) {
 /* The carried rows solved at this stage: V_k(x) = max over nu of V_k(x, nu) = 1/2 x'(P + F'
  * Psi^-1 F) x + (p + F' Psi^-1 f)' x + const, an exact cost-to-go without them (Psi positive
  * definite adds their nc negative eigenvalues to the inertia). The stages before start afresh. */
-static void ric_fold(RicStage *st, ric_ws *ws, int rank) {
+static void ric_fold(RicStage *st, ric_ws *ws) {
     int nx = st->nx, nc = st->nc;
-    st->fold = 1, st->frank = rank, st->nco = 0;
-    double *Y = ws->Fc + (size_t)nc; /* (nc) a column of Psi^-1 F at a time */
-    for (int c = 0; c < nx; c++) {
-        for (int i = 0; i < nc; i++) Y[i] = st->F[(size_t)i * nx + c];
-        ric_psi_solve(st, Y, ws->Z);
+    const double *Y = ws->Z;
+    st->fold = 1, st->nco = 0;
+    for (int c = 0; c < nx; c++)
         for (int r = 0; r <= c; r++) {
             double sum = 0.0;
-            for (int i = 0; i < nc; i++) sum += st->F[(size_t)i * nx + r] * Y[i];
+            for (int i = 0; i < nc; i++) sum += st->F[(size_t)i * nx + r] * Y[(size_t)i * nx + c];
             RIC_AT(st->P, nx, r, c) += sum;
             if (r != c) RIC_AT(st->P, nx, c, r) += sum;
         }
-    }
     if (nx > 0) ric_fold_linear(st, ws);
+}
+
+/* Y = Psi^-1 F (row-major nc x nx, into ws->Z) with st's factor of that rank. */
+static void ric_fold_gain(RicStage *st, ric_ws *ws, int rank) {
+    int nx = st->nx, nc = st->nc;
+    double *Y = ws->Z, *col = ws->Fc, *tmp = ws->Fc + nc;
+    st->frank = rank;
+    for (int c = 0; c < nx; c++) {
+        for (int i = 0; i < nc; i++) col[i] = st->F[(size_t)i * nx + c];
+        ric_psi_solve(st, col, tmp);
+        for (int i = 0; i < nc; i++) Y[(size_t)i * nx + c] = col[i];
+    }
+}
+
+/* How much stiffer a fold would make the cost-to-go: the largest diagonal entry of F' Psi^-1 F
+ * (ric_fold_gain's Y) over P's largest (infinite when P has none > 0). A row barely reached by
+ * the controls so far (the end state through one short segment) folded at once would add
+ * curvature ~1 / reach to P, and every stage before would solve with a reduced Hessian that
+ * ill-conditioned. (Against P's largest, not each state's own: a state the cost-to-go does not
+ * curve, such as one only the rows fix, has P_jj = 0.) */
+static double ric_fold_stiffness(const RicStage *st, const ric_ws *ws) {
+    int nx = st->nx, nc = st->nc;
+    double add = 0.0, top = 0.0;
+    for (int j = 0; j < nx; j++) {
+        double a = 0.0, pj = RIC_AT(st->P, nx, j, j);
+        for (int i = 0; i < nc; i++) a += st->F[(size_t)i * nx + j] * ws->Z[(size_t)i * nx + j];
+        add = a > add ? a : add;
+        top = pj > top ? pj : top;
+    }
+    return top > 0.0 ? add / top : INFINITY;
 }
 
 /* The carried rows of V_k(x, nu) = 1/2 x'P x + p'x + nu'(F x + f) - 1/2 nu' Psi nu (the rows with
@@ -744,7 +772,10 @@ static int ric_carry(RicStage *st, ric_ws *ws, const RicStage *n1, int nt, int l
         for (int j = 0; j < nv; j++) ric_axpy(nc, -X[(size_t)b * nt + nx + j], Z + (size_t)j * nc, lb);
     }
     int rank_psi = ric_factor_psi(st, ws, last ? RIC_PSI_RTOL : RIC_FOLD_RTOL);
-    if (last || rank_psi == nc) ric_fold(st, ws, rank_psi);
+    if (last || rank_psi == nc) {
+        ric_fold_gain(st, ws, rank_psi);
+        if (last || ric_fold_stiffness(st, ws) <= RIC_FOLD_STIFF) ric_fold(st, ws);
+    }
     return 1;
 }
 
@@ -877,7 +908,8 @@ static int ric_force_fold(RicStage *n1, ric_ws *ws) {
     if (!n1 || n1->nco == 0) return 0;
     int rank = ric_factor_psi(n1, ws, RIC_PSI_RTOL);
     if (rank < n1->nc) return 0;
-    ric_fold(n1, ws, rank);
+    ric_fold_gain(n1, ws, rank);
+    ric_fold(n1, ws);
     return 1;
 }
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import cache
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -380,3 +382,174 @@ def test_ill_conditioned_last_rows_are_refined_to_the_dense_solution(seed: int) 
     scale = max(1.0, float(np.max(np.abs(z_ref))), float(np.max(np.abs(y_ref))))
     assert np.max(np.abs(z - z_ref)) <= DENSE_TOL * scale
     assert np.max(np.abs(np.concatenate([pi, mu]) - y_ref)) <= DENSE_TOL * scale
+
+
+# The recursion alone, without its iterative refinement: the ratio IPOPT refines to (and
+# riccati_kkt.c's RIC_REFINE_RATIO), so a solve that meets it takes no refinement step.
+UNREFINED_RATIO_TOL = 1e-10
+# The inertia test's eigenvalues: zero below this share of the largest (the matrices are O(1)).
+EIGEN_ZERO_RTOL = 1e-9
+
+
+@cache
+def _unrefined_library() -> object:
+    """riccati_kkt.c with its refinement off (RIC_REFINE_STEPS 0): the recursion's own answer."""
+    source = riccati.SOURCE.read_text()
+    assert "#define RIC_REFINE_STEPS 10" in source
+    off = source.replace("#define RIC_REFINE_STEPS 10", "#define RIC_REFINE_STEPS 0")
+    return riccati.load_library(off, "riccati_kkt_unrefined")
+
+
+def _solve_unrefined(shape: StageShape, blocks: dict, delta: float) -> tuple:
+    """(z, pi, mu, stats) of the recursion alone, on a fresh workspace."""
+    ws = riccati._Workspace(shape, _unrefined_library())
+    arrays = {n: np.ascontiguousarray(blocks[n], dtype=np.float64) for n in blocks}
+    sizes = shape.sizes()
+    z, pi, mu = (np.empty(sizes[n]) for n in ("g", "b", "e"))
+    riccati._call(shape, arrays, delta, z, pi, mu, ws=ws)
+    return z, pi, mu, riccati.last_solve_stats(shape, ws)
+
+
+def _residual_ratio(shape: StageShape, blocks: dict, delta: float, z, pi, mu) -> float:
+    """IPOPT's residual ratio |r| / (min(|sol|, 1e6 |rhs|) + |rhs|) of the sparse KKT system."""
+    kkt, rhs, _ = _sparse_kkt(shape, blocks, delta)
+    sol = np.concatenate([z, pi, mu])
+    r = float(np.max(np.abs(kkt @ sol - rhs)))
+    big_rhs, big_sol = float(np.max(np.abs(rhs))), float(np.max(np.abs(sol)))
+    return r / (min(big_sol, 1e6 * big_rhs) + big_rhs)
+
+
+def _sparse_kkt(shape: StageShape, b: dict, delta: float) -> tuple:
+    """_dense_kkt's system as a sparse matrix (fine meshes: thousands of unknowns)."""
+    import scipy.sparse as sp
+
+    nz = shape.nz.astype(int)
+    oz = np.concatenate([[0], np.cumsum(nz)])
+    n = int(oz[-1])
+
+    def rows_at(z0: int, block: np.ndarray) -> sp.csr_matrix:
+        m = block.shape[1]
+        pad = (sp.csr_matrix((block.shape[0], z0)), sp.csr_matrix((block.shape[0], n - z0 - m)))
+        return sp.hstack([pad[0], sp.csr_matrix(block), pad[1]])
+
+    hess, dyn, eq, c_dyn, c_eq = [], [], [], [], []
+    o = dict.fromkeys(("H", "AB", "b", "CD", "e", "GI", "sig"), 0)
+    for k in range(shape.n_stages):
+        z0, m, ne, ni = int(oz[k]), int(nz[k]), int(shape.ne[k]), int(shape.ni[k])
+        blk = b["H"][o["H"] : o["H"] + m * m].reshape(m, m, order="F")
+        gi = b["GI"][o["GI"] : o["GI"] + ni * m].reshape(ni, m, order="F")
+        sig = b["sig"][o["sig"] : o["sig"] + ni]
+        hess.append(blk + np.diag(b["diag"][z0 : z0 + m] + delta) + gi.T @ np.diag(sig) @ gi)
+        o["H"], o["GI"], o["sig"] = o["H"] + m * m, o["GI"] + ni * m, o["sig"] + ni
+        if k < shape.n_stages - 1:
+            nxn = int(shape.nx[k + 1])
+            ab = b["AB"][o["AB"] : o["AB"] + nxn * m].reshape(nxn, m, order="F")
+            dyn.append(rows_at(z0, np.hstack([-ab, np.eye(nxn)])))
+            c_dyn.append(-b["b"][o["b"] : o["b"] + nxn])
+            o["AB"], o["b"] = o["AB"] + nxn * m, o["b"] + nxn
+        eq.append(rows_at(z0, b["CD"][o["CD"] : o["CD"] + ne * m].reshape(ne, m, order="F")))
+        c_eq.append(b["e"][o["e"] : o["e"] + ne])
+        o["CD"], o["e"] = o["CD"] + ne * m, o["e"] + ne
+    jac = sp.vstack(dyn + eq)
+    kkt = sp.bmat([[sp.block_diag(hess), jac.T], [jac, None]], format="csr")
+    return kkt, -np.concatenate([b["g"], *c_dyn, *c_eq]), n
+
+
+class _FirstCall(BaseException):
+    """Stops a solve at its first KKT call (BaseException: no fallback catches it)."""
+
+
+def _seed_first_kkt_call(monkeypatch, nodes: int) -> tuple[StageShape, dict, float]:
+    """The first KKT system of the seed's one-mesh riccati solve at ``nodes``."""
+    from test_plan import SEED
+
+    import optimize
+    from optimize import ipm, riccati_nlp
+
+    seen: list = []
+
+    def first(shape: StageShape, blocks: dict, delta: float = 0.0, again: bool = False) -> tuple:
+        seen.append((shape, {k: np.array(v, dtype=np.float64) for k, v in blocks.items()}, delta))
+        raise _FirstCall
+
+    monkeypatch.setattr(ipm, "solve_kkt", first)
+    monkeypatch.setattr(riccati_nlp, "IPM_LOOP", "python")  # solve_kkt is the Python loop's
+    riccati_nlp.clear_cache()
+    with pytest.raises(_FirstCall):
+        optimize.solve(SEED, nodes=nodes, solver="riccati", refine=False, fatrop_fallback=False)
+    riccati_nlp.clear_cache()
+    return seen[0]
+
+
+def test_the_seeds_fine_mesh_kkt_is_solved_without_refinement(monkeypatch) -> None:
+    """1000 nodes (250 stages): the last segment's touchdown rows are ill-conditioned in its
+    controls (~5e9); the recursion carries them until their Psi is well conditioned. Alone
+    (refinement off) it meets IPOPT's refinement ratio, so the kernel as built takes no step.
+    Measured on this call: 8.5e-12; the kernel that eliminated them at the last stage left 8.7e-3
+    (its refinement then took 1-3 steps per call)."""
+    shape, blocks, delta = _seed_first_kkt_call(monkeypatch, 1000)
+    z, pi, mu, stats = _solve_unrefined(shape, blocks, delta)
+    assert stats["carried"] > 0 and stats["folds"] >= 1
+    assert _residual_ratio(shape, blocks, delta, z, pi, mu) <= UNREFINED_RATIO_TOL
+    solve_kkt(shape, blocks, delta)
+    assert riccati.last_solve_stats(shape)["steps"] == 0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_ill_conditioned_last_rows_are_exact_without_refinement(seed: int) -> None:
+    """The weakly reached end state again, with the refinement off: the carried rows give the
+    dense LU's answer to DENSE_TOL by the recursion alone (the kernel that eliminated them at the
+    last stage: errors 8e-8 to 4e-2 of the solution's size on these seeds)."""
+    shape, blocks = _with_weak_last_controls(np.random.default_rng(200 + seed), weak=1e-5)
+    z, pi, mu, stats = _solve_unrefined(shape, blocks, 0.1)
+    assert stats["carried"] > 0
+    z_ref, y_ref = _dense_solve(shape, blocks, 0.1)
+    scale = max(1.0, float(np.max(np.abs(z_ref))), float(np.max(np.abs(y_ref))))
+    assert np.max(np.abs(z - z_ref)) <= DENSE_TOL * scale
+    assert np.max(np.abs(np.concatenate([pi, mu]) - y_ref)) <= DENSE_TOL * scale
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_second_right_hand_side_with_carried_rows(seed: int) -> None:
+    """ric_ws_resolve with carried rows: their f, the folded p and the multipliers follow the
+    new right-hand side (the dense solution of the new system)."""
+    rng = np.random.default_rng(300 + seed)
+    shape, blocks = _with_weak_last_controls(rng, weak=1e-4)
+    solve_kkt(shape, blocks, 0.2)
+    assert riccati.last_solve_stats(shape)["carried"] > 0
+    other = {**blocks, **{n: rng.standard_normal(blocks[n].size) for n in ("g", "b", "e")}}
+    z, pi, mu = solve_kkt(shape, other, 0.2, again=True)
+    z_ref, y_ref = _dense_solve(shape, other, 0.2)
+    scale = max(1.0, float(np.max(np.abs(z_ref))), float(np.max(np.abs(y_ref))))
+    assert np.max(np.abs(z - z_ref)) <= DENSE_TOL * scale
+    assert np.max(np.abs(np.concatenate([pi, mu]) - y_ref)) <= DENSE_TOL * scale
+
+
+def test_a_solve_reports_the_inertia_of_a_dense_eigenvalue_count() -> None:
+    """Random problems, some with carried rows, their Hessians shifted down until many are
+    indefinite: a solve succeeds exactly where the dense KKT matrix has the inertia (n_z, rows,
+    0) (each carried row's negative eigenvalue is Psi's; a stage's failure is reported), and
+    both verdicts occur. (Measured over 400 such problems: no refusal of a right inertia; the
+    kernel that eliminated every row at one stage refused 1.)"""
+    verdicts, carried = set(), 0
+    for seed in range(60):
+        rng = np.random.default_rng(1000 + seed)
+        if seed % 3 == 0:
+            shape, blocks = _random_problem(rng, n_stages=int(rng.integers(2, 9)))
+        else:
+            shape, blocks = _with_weak_last_controls(rng, weak=10.0 ** -int(rng.integers(2, 7)))
+        eye = np.concatenate([np.eye(n).ravel() for n in shape.nz.astype(int)])
+        blocks = dict(blocks, H=blocks["H"] - rng.uniform(0.0, 1.5) * eye)
+        kkt, _, n = _dense_kkt(shape, blocks, 0.0)
+        eig = np.linalg.eigvalsh(kkt)
+        zero = EIGEN_ZERO_RTOL * np.max(np.abs(eig))
+        right = np.sum(eig > zero) == n and np.sum(eig < -zero) == kkt.shape[0] - n
+        try:
+            solve_kkt(shape, blocks, 0.0)
+            solved = True
+            carried += riccati.last_solve_stats(shape)["carried"]
+        except NotPositiveDefinite:
+            solved = False
+        assert right == solved, f"seed {seed}: inertia right {right}, solved {solved}"
+        verdicts.add(solved)
+    assert verdicts == {True, False} and carried > 0
