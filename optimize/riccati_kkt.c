@@ -781,11 +781,11 @@ static int ric_carry(RicStage *st, ric_ws *ws, const RicStage *n1, int nt, int l
 
 /* The backward step of one stage whose rows W are stacked (st->m): H (nz x nz), g, ws->dd the
  * diagonal added to H; M (nxn x nz), b, P, p the dynamics and the next cost-to-go (nxn = 0: none),
- * n1 the next stage (its carried rows; NULL: none). Out: u = K [x; 1] + L nu, P, p, G, h, F, f;
+ * n1 the next stage (its carried rows; NULL: none), x0: x_0's virtual stage. Out: u = K [x; 1] + L nu, P, p, G, h, F, f;
  * 0, -1 when the reduced Hessian is not positive definite, RIC_NONFINITE on a NaN, RIC_NO_MEMORY. */
 static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *H, const double *g, const double *M,
                           const double *b, int nxn, const double *P, const double *p, const RicStage *n1,
-                          double rtol, double atol) {
+                          int x0, double rtol, double atol) {
     int nx = st->nx, nu = st->nu, nz = nx + nu;
     int status = ric_eliminate(st, rtol, atol);
     if (status != 0) return status;
@@ -802,8 +802,8 @@ static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *H, const d
     if (nxn > 0) ric_reduce_cost_to_go(st, ws, M, b, nxn, P, p, nt);
     status = ric_close_loop(st, ws, nt);
     if (status != 0) return status;
-    if (nxn == 0 && n1 && n1->nc > 0) ric_identity_map(st, ws, nt); /* x_0's: z is x_0 itself */
-    return ric_carry(st, ws, n1, nt, nxn == 0 && n1) ? 0 : RIC_NO_MEMORY; /* x_0's: the rows end */
+    if (x0 && n1->nco > 0) ric_identity_map(st, ws, nt); /* x_0's: z is x_0 itself */
+    return ric_carry(st, ws, n1, nt, x0) ? 0 : RIC_NO_MEMORY; /* x_0's: the rows end there */
 }
 
 /* Multipliers of a stage's stacked rows (m, stack order) from u's stationarity on the basic
@@ -926,7 +926,7 @@ static int ric_backward(ric_ws *ws, const double *H, const double *g, const doub
             if (ric_stack_rows(ws, k, AB, b, CD, e) != 0) return -1;
             ric_pattern(s, Hk);
             status = ric_stage_backward(s, ws, Hk, g + ws->og[k], AB + ws->oAB[k], b + ws->ob[k], nxn,
-                                        n1 ? n1->P : NULL, n1 ? n1->p : NULL, n1, rtol, atol);
+                                        n1 ? n1->P : NULL, n1 ? n1->p : NULL, n1, 0, rtol, atol);
         } while (status == -1 && ric_force_fold(n1, ws));
         if (status == -1) return k + 1;
         if (status == RIC_NO_MEMORY) return -1;
@@ -945,7 +945,7 @@ static int ric_backward(ric_ws *ws, const double *H, const double *g, const doub
         }
         memset(ws->dd, 0, sizeof(double) * (size_t)n0);
         ric_pattern(v, s0->P);
-        status = ric_stage_backward(v, ws, s0->P, s0->p, NULL, NULL, 0, NULL, NULL, s0, rtol, atol);
+        status = ric_stage_backward(v, ws, s0->P, s0->p, NULL, NULL, 0, NULL, NULL, s0, 1, rtol, atol);
     } while (status == -1 && ric_force_fold(s0, ws));
     if (status == -1) return N + 2;
     if (status == RIC_NO_MEMORY) return -1;
@@ -1037,7 +1037,7 @@ static void ric_forward(ric_ws *ws, const double *H, const double *g, const doub
  * rows' elimination, X, M T, S, Hr[x, u_N] and FcN as kept. Out: K's last column, p, h, f. */
 static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, const double *g, double *v,
                                const double *M, const double *b, int nxn, const double *P, const double *p,
-                               const RicStage *n1) {
+                               const RicStage *n1, int x0) {
     int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nv = nu - rank, nz = nx + nu, ld = nz + 1;
     int nt = nx + nv + 1, nc = nx + 1;
     const double *W = st->W, *X = st->X, *MT = st->MT, *S = st->S, *dd = ws->dd;
@@ -1099,7 +1099,7 @@ static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, co
     }
     if (st->nc > 0) { /* f = Fc_1 + FcN V_1 (as ric_carry) */
         int ncn = n1 ? n1->nco : 0, nxr = n1 ? n1->nx : 0;
-        if (nxn == 0) /* x_0's virtual stage: the next state's constant is T's, z itself */
+        if (x0) /* x_0's virtual stage: the next state's constant is T's, z itself */
             for (int j = 0; j < nz; j++) {
                 int pj = zp[j];
                 mt[j] = pj >= nx && pj < nx + rank ? xa[pj - nx] : 0.0;
@@ -1129,12 +1129,12 @@ static void ric_backward_rhs(ric_ws *ws, const double *H, const double *g, const
         }
         const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
         ric_stage_backward_rhs(s, ws, Hk, g + ws->og[k], v, AB + ws->oAB[k], bk, nxn, n1->P, n1->p,
-                               k < N ? n1 : NULL);
+                               k < N ? n1 : NULL, 0);
     }
     RicStage *v0 = &ws->st[0], *s0 = &ws->st[1];
     memcpy(v, s0->h, sizeof(double) * (size_t)v0->m);
     memset(ws->dd, 0, sizeof(double) * (size_t)ws->nx[0]);
-    ric_stage_backward_rhs(v0, ws, s0->P, s0->p, v, NULL, NULL, 0, NULL, NULL, s0);
+    ric_stage_backward_rhs(v0, ws, s0->P, s0->p, v, NULL, NULL, 0, NULL, NULL, s0, 1);
 }
 
 /* The KKT residual of (z, pi, mu): rz = Hb z + g - M' pi_k + [pi_{k-1}; 0] + CD' mu (stationarity),
