@@ -720,7 +720,7 @@ static double ric_fold_stiffness(const RicStage *st, const ric_ws *ws) {
  * ws->Psi, multipliers in the order the backward pass meets their rows) and u = K [x; 1] + L nu.
  * They are solved here when Psi allows (ric_fold), and at x_0's virtual stage (last) in any case.
  * 1, 0 when out of memory. */
-static int ric_carry(RicStage *st, ric_ws *ws, const RicStage *n1, int nt, int last) {
+static int ric_carry(RicStage *st, ric_ws *ws, const RicStage *n1, int nt, int last, double rtol, double atol) {
     int nx = st->nx, nu = st->nu, rank = st->rank, nv = nu - rank, nz = nx + nu, ld = nz + 1, nc1 = nx + 1;
     int ncn = n1 ? n1->nco : 0, nn = st->nn, nc = ncn + nn, nxn = n1 ? n1->nx : 0;
     st->nc = st->nco = nc, st->fold = 0;
@@ -742,7 +742,16 @@ static int ric_carry(RicStage *st, ric_ws *ws, const RicStage *n1, int nt, int l
         for (int t = 0; t < nv; t++) fi[nx + t] = wi[rank + t];
         fi[nt - 1] = wi[nz];
     }
-    for (int i = 0; i < nc; i++) memcpy(FcN + (size_t)i * nv, Fc + (size_t)i * nt + nx, sizeof(double) * (size_t)nv);
+    for (int i = 0; i < nc; i++) { /* the elimination's rank test, row by row: a u_N part below
+                                      rtol times the row's largest entry is rounding (a row that
+                                      the rows eliminated or passed back have made dependent) */
+        double *fi = Fc + (size_t)i * nt, *ni = FcN + (size_t)i * nv, top = 0.0, u = 0.0;
+        for (int t = 0; t < nx + nv; t++) top = fabs(fi[t]) > top ? fabs(fi[t]) : top;
+        for (int t = 0; t < nv; t++) u = fabs(fi[nx + t]) > u ? fabs(fi[nx + t]) : u;
+        if (u <= rtol * top || u <= atol)
+            for (int t = 0; t < nv; t++) fi[nx + t] = 0.0;
+        memcpy(ni, fi + nx, sizeof(double) * (size_t)nv);
+    }
     for (int l = 0; l < nv; l++)
         for (int i = 0; i < nc; i++) Z[(size_t)l * nc + i] = FcN[(size_t)i * nv + l];
     if (nv > 0) ric_chol_solve(nv, st->S, nc, Z); /* Z = S^-1 FcN' */
@@ -803,7 +812,7 @@ static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *H, const d
     status = ric_close_loop(st, ws, nt);
     if (status != 0) return status;
     if (x0 && n1->nco > 0) ric_identity_map(st, ws, nt); /* x_0's: z is x_0 itself */
-    return ric_carry(st, ws, n1, nt, x0) ? 0 : RIC_NO_MEMORY; /* x_0's: the rows end there */
+    return ric_carry(st, ws, n1, nt, x0, rtol, atol) ? 0 : RIC_NO_MEMORY; /* x_0's: rows end there */
 }
 
 /* Multipliers of a stage's stacked rows (m, stack order) from u's stationarity on the basic

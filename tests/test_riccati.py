@@ -530,7 +530,7 @@ def test_a_solve_reports_the_inertia_of_a_dense_eigenvalue_count() -> None:
     indefinite: a solve succeeds exactly where the dense KKT matrix has the inertia (n_z, rows,
     0) (each carried row's negative eigenvalue is Psi's; a stage's failure is reported), and
     both verdicts occur. (Measured over 400 such problems: no refusal of a right inertia; the
-    kernel that eliminated every row at one stage refused 1.)"""
+    kernel that eliminated every row at one stage refused 1, seed 20 here.)"""
     verdicts, carried = set(), 0
     for seed in range(60):
         rng = np.random.default_rng(1000 + seed)
@@ -553,3 +553,68 @@ def test_a_solve_reports_the_inertia_of_a_dense_eigenvalue_count() -> None:
         assert right == solved, f"seed {seed}: inertia right {right}, solved {solved}"
         verdicts.add(solved)
     assert verdicts == {True, False} and carried > 0
+
+
+def _consistent_problem(rng: np.random.Generator) -> tuple[StageShape, dict]:
+    """Random shapes with more rows than controls at some stages (rows passed back or carried
+    through stages with few controls of their own turn dependent), H positive definite, and
+    b, e made from a random z: every row set has a solution and z is unique."""
+    n = int(rng.integers(1, 7))
+    nx, nu = rng.integers(0, 6, n), rng.integers(0, 6, n)
+    nx[0] = max(nx[0], 1)
+    ne, ni = rng.integers(0, 8, n), rng.integers(0, 4, n)
+    blocks: dict[str, list] = {k: [] for k in ("H", "g", "AB", "b", "CD", "e", "GI", "sig", "diag")}
+    zs = [rng.normal(size=int(nx[k] + nu[k])) for k in range(n)]
+    for k in range(n):
+        nz = int(nx[k] + nu[k])
+        m = rng.normal(size=(nz, nz))
+        h = m @ m.T + 0.1 * np.eye(nz)
+        if rng.random() < 0.3:
+            h[np.abs(h) < 0.5] = 0.0  # sparse (the kernel's zero-skipping paths)
+        blocks["H"].append(h.ravel(order="F"))
+        blocks["g"].append(rng.normal(size=nz))
+        blocks["diag"].append(rng.uniform(0.0, 1.0, nz))
+        if k < n - 1:
+            ab = rng.normal(size=(int(nx[k + 1]), nz))
+            if rng.random() < 0.3:
+                ab[rng.random(ab.shape) < 0.5] = 0.0
+            blocks["AB"].append(ab.ravel(order="F"))
+            blocks["b"].append(zs[k + 1][: nx[k + 1]] - ab @ zs[k])
+        cd = rng.normal(size=(int(ne[k]), nz))
+        if rng.random() < 0.2 and ne[k] > 0:
+            cd[0, int(nx[k]) :] = 0.0  # a row without u
+        blocks["CD"].append(cd.ravel(order="F"))
+        blocks["e"].append(-cd @ zs[k])
+        blocks["GI"].append(rng.normal(size=(int(ni[k]), nz)).ravel(order="F"))
+        blocks["sig"].append(rng.uniform(0.1, 2.0, int(ni[k])))
+    flat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in blocks.items()}
+    return StageShape.of(nx, nu, ne, ni), flat
+
+
+# Rows turned dependent make the KKT matrix singular (cond 1e18 and more) though z is unique:
+# the least-squares reference is feasible and stationary to ~1e-14; 1e-8 of z's size leaves
+# room for the rank decisions (RANK_RTOL 1e-11) on these O(1) blocks.
+DEPENDENT_Z_TOL = 1e-8
+
+
+def test_rows_turned_dependent_by_passing_back_give_the_unique_z() -> None:
+    """Consistent problems whose rows, passed back or carried through stages with few controls,
+    turn dependent: z is the least-squares solution of the dense system's, and (z, pi, mu)
+    satisfies every row and the stationarity. (The kernel that eliminated every row at one stage
+    fails this on seed 10147. On 2000 problems of this kind the review's comparison counted a
+    wrong z from it on 11, from this kernel on 4, the same problems; carrying without the rank
+    test on the carried rows' control parts was wrong on 70.)"""
+    for seed in range(150):
+        rng = np.random.default_rng(10_000 + seed)
+        shape, blocks = _consistent_problem(rng)
+        delta = 0.0 if seed % 2 else 0.5
+        z, pi, mu = solve_kkt(shape, blocks, delta)
+        kkt, rhs, n = _dense_kkt(shape, blocks, delta)
+        z_ref = np.linalg.lstsq(kkt, rhs, rcond=None)[0][:n]
+        scale = max(1.0, float(np.max(np.abs(z_ref))))
+        assert np.max(np.abs(z - z_ref)) <= DEPENDENT_Z_TOL * scale, f"seed {10_000 + seed}"
+        sol = np.concatenate([z, pi, mu])
+        big = max(scale, float(np.max(np.abs(sol), initial=0.0)))
+        assert np.max(np.abs(kkt @ sol - rhs), initial=0.0) <= RESIDUAL_TOL * big, (
+            f"seed {10_000 + seed}"
+        )
