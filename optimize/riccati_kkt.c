@@ -13,10 +13,20 @@
  * a later stage could not satisfy with its own u). At stage k those rows, pulled through the
  * dynamics, join the stage's rows; Gaussian elimination of their u-part (row by row, each row's
  * largest remaining u entry its pivot) splits them into rank rows that fix part of u (eliminated
- * here) and rows left with no u (passed back). The rest of u minimises the
- * reduced Hessian, which must be positive definite (else the call returns k + 1: the caller
- * raises delta, as IPOPT does on a wrong inertia). x_0 is solved by the same step as a stage with
- * no state. Forward: x, u, then the multipliers stage by stage.
+ * here), rows left with no u (passed back), and rows whose u part is small against their own
+ * size (carried: eliminated here they would fix u by huge gains, the fixed touchdown state
+ * through one short segment of a fine mesh). The rest of u minimises the reduced Hessian, which
+ * must be positive definite (else the call returns k + 1: the caller raises delta, as IPOPT does
+ * on a wrong inertia). x_0 is solved by the same step as a stage with no state. Forward: x, u,
+ * then the multipliers stage by stage.
+ *
+ * Carried rows (docs/optimize.md, "The KKT kernel"): the cost-to-go gains their multipliers nu,
+ * V_k(x, nu) = 1/2 x'P x + p'x + nu'(F x + f) - 1/2 nu' Psi nu, u = K [x; 1] + L nu, with
+ * Psi += FcN S^-1 FcN' at each stage they pass (FcN: their u_N part). They are solved (folded:
+ * V_k(x) = max over nu, P += F' Psi^-1 F, nu = Psi^-1 (F x + f) going forward) at the first
+ * stage where Psi is well conditioned and the fold stiffens P little, at x_0 in any case, or one
+ * stage after a reduced Hessian that fails without their curvature. Exact either way; Psi
+ * positive definite holds their negative eigenvalues, so the inertia test is unchanged.
  *
  * The reduced Hessian is formed without the stage's dense Hessian of the cost-to-go: with T the
  * map from the reduced coordinates r = [x; u_N; 1] to z, it is T' (Hb T) + (M T)' P (M T) for
@@ -28,9 +38,9 @@
  * Iterative refinement (as IPOPT refines its linear solves): the KKT residual of the solution
  * is computed, and while it is large against the solution and the right-hand side a correction
  * is solved with the same matrices (a backward pass over the vectors only) and kept if the
- * residual falls. On fine meshes the last stage's rows (the fixed touchdown state through one
- * short segment) are ill-conditioned in u (~1e9 at 250 stages) and leave residuals of 1e-3 and
- * more without it; on the seed's 25 stages about half the calls take one step.
+ * residual falls. With the carried rows the seed's calls meet its ratio without a step at 25,
+ * 250 and 400 stages; eliminating the touchdown rows at the last stage left residuals of 1e-3
+ * and more at 250 stages, and 1-3 steps per call.
  *
  * Entry points: ric_solve (one call: workspace made and freed inside) and the workspace API
  * ric_ws_create / ric_ws_solve / ric_ws_free (a workspace sized once per stage shape, reused by
@@ -1204,12 +1214,11 @@ static double ric_largest(size_t n, const double *v, double start) {
 /* Iterative refinement of (z, pi, mu) as IPOPT refines its linear solves: while the residual
  * ratio |r| / (min(|sol|, RIC_MAX_COND |rhs|) + |rhs|) is above RIC_REFINE_RATIO, solve for a
  * correction with the same matrices and keep it if the ratio falls (at most RIC_REFINE_STEPS).
- * The rows of the last stages are ill-conditioned in u on fine meshes (the fixed touchdown state
- * through one short segment: condition ~1e9 at 250 stages), which leaves residuals of 1e-3 and
- * more without it. Returns the steps taken. IPOPT's constants (residual_ratio_max 1e-10,
- * max_refinement_steps 10). A step costs ~40 % of a solve here; on the seed's one-mesh solves
- * a ratio of 1e-8 gave the same iterations (1000 nodes 33, 1600 nodes 33; 39 and 49 without
- * refinement) for ~15 % less KKT time, but it only promises 1e-8. */
+ * Returns the steps taken. IPOPT's constants (residual_ratio_max 1e-10, max_refinement_steps
+ * 10). The rows that made the recursion inaccurate on fine meshes (the fixed touchdown state
+ * through one short segment, ill-conditioned in u: ~1e9 at 250 stages) are carried now, and the
+ * seed's one-mesh solves at 100, 1000 and 1600 nodes take no step; it stays as the guard (a step
+ * costs ~40 % of a solve). */
 #define RIC_REFINE_STEPS 10
 #define RIC_REFINE_RATIO 1e-10
 #define RIC_MAX_COND 1e6
