@@ -240,6 +240,16 @@ class RiccatiSolver:
         self.options = options
         self._stats: dict[str, Any] = {}
 
+    def load_libraries(self) -> None:
+        """Build (or find in the compile cache) and load now what this solver's calls run in
+        C: the iteration's library and, with the C evaluator, the stage functions'. A machine
+        that cannot build them fails here (:class:`~starship_mj.errors.EnvironmentFailure`),
+        before any solve: ``optimize.solve`` then hands the problem to IPOPT."""
+        if self.options.loop == "c":
+            ipm_c.load()
+            if self.options.evaluator == "c":
+                self.blocks.ready_c_evaluator()
+
     def stats(self) -> dict[str, Any]:
         """Of the last call: ``iter_count``, ``return_status``, ``success``, ``t_proc_total``
         (CPU seconds of the call), ``kkt_s`` (of it in the Riccati solves), ``eval_s`` (in the

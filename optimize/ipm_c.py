@@ -130,6 +130,12 @@ def _library() -> Any:
     return lib
 
 
+def load() -> None:
+    """Build (or find in the compile cache) and load the library now: a machine that cannot
+    build it fails here (:class:`~starship_mj.errors.EnvironmentFailure`), before any solve."""
+    _library()
+
+
 @cache
 def _poll_address() -> int:
     """``PyErr_CheckSignals``: runs pending Python signal handlers (GIL held), -1 if one raised."""

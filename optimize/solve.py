@@ -237,15 +237,13 @@ def solve(
     scaling = derived if scaling is None else scaling
     warm = warm_start is not None
     problem = NLPProblem.of(scenario)
-
-    built = functools.partial(
-        _built, model, mesh, scaling, problem, scenario, verbose, solver, ipopt_extra or {}
+    builder = functools.partial(_built, model, mesh, scaling, problem, scenario, verbose)
+    first_tol = None if (warm or not refine) else PRESOLVE_TOL
+    first = (warm, first_tol, warm_max_iterations if warm else None)  # the first NLP's options
+    solver, built, nlp, unbuilt = _first_nlp(
+        builder, solver, ipopt_extra or {}, fatrop_fallback, first
     )
-    nlp = built(
-        warm,
-        None if (warm or not refine) else PRESOLVE_TOL,
-        warm_max_iterations if warm else None,
-    )
+    settings = {**settings, **unbuilt}
     build_time = nlp.build_time_s if _fresh(nlp) else 0.0
     lbx, ubx = _variable_bounds(nlp, scenario, x0, xf)
     fixed_par = problem_parameters(scenario, model)
@@ -333,14 +331,35 @@ def solve(
     return solution
 
 
-def _riccati_unavailable(solver: str, fallback: bool) -> str | None:
-    """Why our interior point cannot run here, when IPOPT may take over (``fallback``): it
-    exists only in C, and there is no C compiler; else None (docs/optimize.md)."""
+def _first_nlp(
+    builder: Any, solver: str, extra: dict[str, Any], fallback: bool, first: tuple[Any, ...]
+) -> tuple[str, Any, BuiltNLP, dict[str, str]]:
+    """:func:`solve`'s solver, its NLP builder (``builder`` with the solver and ``extra``) and
+    first NLP (``first``: its arguments), and the settings that say why: IPOPT's, before any
+    solve, where riccati's C cannot be built here (:func:`_riccati_unavailable`)."""
+    built = functools.partial(builder, solver, extra)
+    nlp = built(*first)
+    unbuilt = _riccati_unavailable(solver, fallback, nlp)
+    if unbuilt is None:
+        return solver, built, nlp, {}
+    built = functools.partial(builder, "ipopt", extra)
+    return "ipopt", built, built(*first), {"fallback_from": f"riccati: {unbuilt}"}
+
+
+def _riccati_unavailable(solver: str, fallback: bool, nlp: BuiltNLP | None = None) -> str | None:
+    """Why our interior point cannot run here, when IPOPT may take over (``fallback``), else
+    None (docs/optimize.md, "Which solver is the default"). It exists only in C: there is no C
+    compiler, or (given its first built ``nlp``) the libraries its solves load cannot be built,
+    as the flights fall back to their Python path: a compiler that fails or is killed, a compile
+    cache that cannot be written or is full. An interrupt during a compile is no such reason: it
+    goes on as an interrupt (a BaseException)."""
     if solver != "riccati" or not fallback:
         return None
     try:
         cbuild.compiler()  # through the module: what a test or a probe patches is seen
-    except EnvironmentFailure as exc:
+        if nlp is not None:
+            nlp.solver.load_libraries()
+    except (EnvironmentFailure, OSError) as exc:  # the build's (cbuild), or a library's load
         return str(exc)
     return None
 

@@ -284,6 +284,13 @@ class StageBlocks:
             ev.blocks = None
             self._idle_evaluators.append(ev)
 
+    def ready_c_evaluator(self) -> None:
+        """Have a C evaluator of these blocks at hand for the next :meth:`lend_c_evaluator`
+        (its libraries compiled or found, loaded): a machine that cannot build them fails here,
+        before any solve (:class:`~starship_mj.errors.EnvironmentFailure`)."""
+        if not self._idle_evaluators:
+            self.keep_c_evaluator(CEvaluator(self))
+
     def gathers(self, fixed: np.ndarray) -> tuple[StageShape, dict[str, np.ndarray], np.ndarray]:
         """The Riccati shape, the index in ``raw`` of every entry of ``H``, ``AB``, ``CD`` and
         ``GI``, and the variables of the fixed rows (in ``mu``'s order, after each stage's
