@@ -205,12 +205,13 @@ class _Problem:
         structures: dict[bytes, Any],
     ) -> None:
         self.blocks, self.par = blocks, par
-        self.fixed = np.isfinite(lo) & (lo == hi)
-        self.has_l = np.isfinite(lo) & ~self.fixed
-        self.has_u = np.isfinite(hi) & ~self.fixed
-        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(np.isfinite(lo), lo, 0.0)))
+        finite_lo, finite_hi = np.isfinite(lo), np.isfinite(hi)
+        self.fixed = finite_lo & (lo == hi)
+        free = ~self.fixed
+        self.has_l, self.has_u = finite_lo & free, finite_hi & free
+        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(finite_lo, lo, 0.0)))
         self.lo = np.where(self.has_l, lo - relax, lo)
-        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(np.isfinite(hi), hi, 0.0)))
+        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(finite_hi, hi, 0.0)))
         self.hi = np.where(self.has_u, hi + relax, hi)
         self.fixed_value = lo[self.fixed]
         # The rows >= 0 relaxed as IPOPT relaxes every bound: a row held at exactly 0 by fixed
@@ -232,6 +233,10 @@ class _Problem:
         return j
 
 
+# The C loop's own counts in RiccatiSolver.stats (a rerun adds them up).
+_C_COUNTS = ("kkt_factorizations", "kkt_resolves")
+
+
 class RiccatiSolver:
     """The interior-point method on one :class:`StageBlocks` structure (module docstring)."""
 
@@ -240,10 +245,22 @@ class RiccatiSolver:
         self.options = options
         self._stats: dict[str, Any] = {}
 
+    def load_libraries(self) -> None:
+        """Build (or find in the compile cache) and load now what this solver's calls run in
+        C: the iteration's library and, with the C evaluator, the stage functions'. A machine
+        that cannot build them fails here (:class:`~starship_mj.errors.EnvironmentFailure`),
+        before any solve: ``optimize.solve`` then hands the problem to IPOPT."""
+        if self.options.loop == "c":
+            ipm_c.load()
+            if self.options.evaluator == "c":
+                self.blocks.ready_c_evaluator()
+
     def stats(self) -> dict[str, Any]:
         """Of the last call: ``iter_count``, ``return_status``, ``success``, ``t_proc_total``
         (CPU seconds of the call), ``kkt_s`` (of it in the Riccati solves), ``eval_s`` (in the
-        NLP evaluations), ``loop`` ("python" or "c": where the iteration ran)."""
+        NLP evaluations), ``loop`` ("python" or "c": where the iteration ran); from the C loop
+        also ``kkt_factorizations`` and ``kkt_resolves`` (the KKT solves that factorised, and
+        those that reused the last factors)."""
         return dict(self._stats)
 
     def __call__(
@@ -273,8 +290,9 @@ class RiccatiSolver:
             # No restoration phase: the monotone update from the primal start instead.
             first = stats
             point, fixed_multipliers, f, stats = self._solve(prob, plain, as_vec(x0), None)
-            for key in ("iter_count", "kkt_s", "eval_s", "t_proc_total"):
-                stats[key] += first[key]
+            for key in ("iter_count", "kkt_s", "eval_s", "t_proc_total", *_C_COUNTS):
+                if key in stats:
+                    stats[key] += first[key]
         self._stats = stats
         lam_g = point.y.copy()
         lam_g[prob.ineq] = -point.v
