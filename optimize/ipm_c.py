@@ -159,6 +159,12 @@ def _library() -> Any:
     return lib
 
 
+def load() -> None:
+    """Build (or find in the compile cache) and load the library now: a machine that cannot
+    build it fails here (:class:`~starship_mj.errors.EnvironmentFailure`), before any solve."""
+    _library()
+
+
 def _address(function: Any) -> int:
     address = ctypes.cast(function, ctypes.c_void_p).value
     assert address is not None
