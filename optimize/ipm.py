@@ -272,24 +272,21 @@ class RiccatiSolver:
         as_vec = lambda v: np.asarray(v, dtype=float).ravel()  # noqa: E731
         prob = _Problem(self.blocks, as_vec(p), as_vec(lbx), as_vec(ubx), self.blocks.structures)
         duals = None if lam_x0 is None else (as_vec(lam_g0), as_vec(lam_x0))
-        point, fixed_multipliers, f, stats = self._solve(prob, self.options, as_vec(x0), duals)
+        point, fixed_multipliers, f, stats, lams = self._solve(
+            prob, self.options, as_vec(x0), duals
+        )
         plain = self.options
         if stats["return_status"] in RETRIED:  # built only then (~0.25 ms per call)
             plain = dataclasses.replace(plain, mu_strategy="monotone", least_squares_y=False)
         if plain is not self.options and (duals is not None or self.options != plain):
             # No restoration phase: the monotone update from the primal start instead.
             first = stats
-            point, fixed_multipliers, f, stats = self._solve(prob, plain, as_vec(x0), None)
+            point, fixed_multipliers, f, stats, lams = self._solve(prob, plain, as_vec(x0), None)
             for key in ("iter_count", "kkt_s", "eval_s", "t_proc_total", *_C_COUNTS):
                 if key in stats:
                     stats[key] += first[key]
         self._stats = stats
-        lam_g = point.y.copy()
-        lam_g[prob.ineq] = -point.v
-        lam_x = np.zeros(self.blocks.n_w)
-        lam_x[prob.has_l] -= point.zl
-        lam_x[prob.has_u] += point.zu
-        lam_x[prob.fixed_vars] = fixed_multipliers
+        lam_g, lam_x = lams or assembled_multipliers(prob, point, fixed_multipliers)
         return {"x": point.w, "f": f, "lam_g": lam_g, "lam_x": lam_x}
 
     def _solve(
@@ -298,18 +295,19 @@ class RiccatiSolver:
         options: IPMOptions,
         x0: np.ndarray,
         duals: tuple[np.ndarray, np.ndarray] | None,
-    ) -> tuple[_Point, np.ndarray, float, dict[str, Any]]:
-        """One run: (last iterate, fixed variables' multipliers, cost, stats), in C where
-        ``options.loop`` says so (both barrier updates, either start), else in Python."""
+    ) -> tuple[_Point, np.ndarray, float, dict[str, Any], tuple[np.ndarray, np.ndarray] | None]:
+        """One run: (last iterate, fixed variables' multipliers, cost, stats, the assembled
+        ``(lam_g, lam_x)`` or None), in C where ``options.loop`` says so (both barrier updates,
+        either start; the C assembles the multipliers), else in Python."""
         if options.loop == "c":
             given = None if duals is None else _pushed_multipliers(prob, duals, options.bound_push)
-            w, s, y, zl, zu, v, fixed_multipliers, f, stats = ipm_c.solve(
+            w, s, y, zl, zu, v, fixed_multipliers, f, stats, lam_g, lam_x = ipm_c.solve(
                 prob, options, C_CONSTANTS, x0, given
             )
-            return _Point(w, s, y, zl, zu, v), fixed_multipliers, f, stats
+            return _Point(w, s, y, zl, zu, v), fixed_multipliers, f, stats, (lam_g, lam_x)
         run = _Run(prob, options)
         point = run.solve(x0, duals)
-        return point, run.fixed_multipliers, run.f, {**run.stats, "loop": "python"}
+        return point, run.fixed_multipliers, run.f, {**run.stats, "loop": "python"}, None
 
 
 class _Run:
@@ -877,6 +875,21 @@ class _Run:
             (pt.v, pt.s),
         ):
             np.clip(z, mu / (KAPPA_SIGMA * gap), KAPPA_SIGMA * mu / gap, out=z)
+
+
+def assembled_multipliers(
+    prob: _Problem, point: _Point, fixed_multipliers: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(lam_g, lam_x)`` of an iterate (IPOPT's signs, stage layout): the rows' multipliers
+    with the inequality rows' ``-v``, the bound multipliers ``-zl + zu`` and the fixed
+    variables' (the reference of ``optimize/ipm_loop.c``'s ``multipliers``)."""
+    lam_g = point.y.copy()
+    lam_g[prob.ineq] = -point.v
+    lam_x = np.zeros(prob.blocks.n_w)
+    lam_x[prob.has_l] -= point.zl
+    lam_x[prob.has_u] += point.zu
+    lam_x[prob.fixed_vars] = fixed_multipliers
+    return lam_g, lam_x
 
 
 def _pushed_multipliers(

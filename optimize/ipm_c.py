@@ -151,7 +151,7 @@ def _library() -> Any:
     lib = ctypes.PyDLL(str(build(source(), "ipm_loop", cache_dir(), link=("-lm",))))
     vp = ctypes.c_void_p
     lib.ipm_solve.restype = ctypes.c_int
-    lib.ipm_solve.argtypes = [vp] * 14
+    lib.ipm_solve.argtypes = [vp] * 16
     lib.ipm_ws_new.restype = vp
     lib.ipm_ws_new.argtypes = []
     lib.ipm_ws_free.restype = None
@@ -397,10 +397,13 @@ def solve(
     the start's bound and slack multipliers ``(zl, zu, v)`` (:meth:`optimize.ipm._Run._start`'s
     from a warm start's duals), else the C's central-path or unit ones.
 
-    Returns ``(w, s, y, zl, zu, v, fixed_multipliers, f, stats)``: the last iterate as
-    :class:`optimize.ipm._Point`'s fields, the fixed variables' multipliers, the cost of the
-    last derivatives, and :meth:`optimize.ipm.RiccatiSolver.stats`. Raises the exception an
-    interrupt (or a Python evaluator) raised during the solve.
+    Returns ``(w, s, y, zl, zu, v, fixed_multipliers, f, stats, lam_g, lam_x)``: the last
+    iterate as :class:`optimize.ipm._Point`'s fields, the fixed variables' multipliers, the cost
+    of the last derivatives, :meth:`optimize.ipm.RiccatiSolver.stats`, and the multipliers as
+    :class:`~optimize.ipm.RiccatiSolver` returns them (IPOPT's signs, stage layout: assembled in
+    the C, as :func:`optimize.ipm.assembled_multipliers` does). Raises the exception an
+    interrupt (or a Python evaluator) raised during the solve, and MemoryError when the C ran
+    out of memory.
     """
     if np.size(w0) != prob.blocks.n_w:  # the C writes n_w doubles into it
         raise ValueError(f"x0 has {np.size(w0)} entries, the problem {prob.blocks.n_w}")
@@ -414,6 +417,8 @@ def solve(
         "zu": np.zeros(problem.n_u),
         "v": np.zeros(n_in),
         "fixed": np.zeros(problem.n_fix),
+        "lam_g": np.empty(problem.n_g),
+        "lam_x": np.empty(problem.n_w),
     }
     if multipliers is not None:
         for name, given in zip(("zl", "zu", "v"), multipliers, strict=True):
@@ -464,4 +469,5 @@ def solve(
         "kkt_resolves": result.n_resolve,
         "loop": "c",
     }
-    return (w, *[out[n] for n in ("s", "y", "zl", "zu", "v", "fixed")], result.f, stats)
+    point = [out[n] for n in ("s", "y", "zl", "zu", "v", "fixed")]
+    return (w, *point, result.f, stats, out["lam_g"], out["lam_x"])

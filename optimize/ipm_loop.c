@@ -1140,13 +1140,28 @@ static int run_bind(Run *r, ipm_ws *ws) {
     return 1;
 }
 
+/* RiccatiSolver.__call__'s multipliers of the last iterate, IPOPT's signs, stage layout:
+ * lam_g = y with the inequality rows' -v; lam_x = (0 - zl) at the lower bounds, + zu at the
+ * upper ones, the fixed variables' multipliers at theirs (numpy's operations, in its order). */
+static void multipliers(const Run *r, double *lam_g, double *lam_x) {
+    const ipm_problem *p = r->p;
+    memcpy(lam_g, r->y, sizeof(double) * (size_t)p->n_g);
+    for (int i = 0; i < p->n_in; i++) lam_g[p->idx_in[i]] = -r->v[i];
+    memset(lam_x, 0, sizeof(double) * (size_t)p->n_w);
+    for (int i = 0; i < p->n_l; i++) lam_x[p->idx_l[i]] -= r->zl[i];
+    for (int i = 0; i < p->n_u; i++) lam_x[p->idx_u[i]] += r->zu[i];
+    for (int i = 0; i < p->n_fix; i++) lam_x[p->idx_fix[i]] = r->fixed_mult[i];
+}
+
 /* One solve (ipm._Run.solve) in the kept workspace ws (NULL: one made and freed for this call),
  * meeting Python through hooks (NULL: none). In: x0 in w (n_w). Out: the last iterate in w, s
- * (n_in), y (n_g), zl (n_l), zu (n_u), v (n_in), the fixed variables' multipliers (n_fix), and
- * *res. Called with the GIL held when hooks->save is given; returns with it held. */
+ * (n_in), y (n_g), zl (n_l), zu (n_u), v (n_in), the fixed variables' multipliers (n_fix), their
+ * IPOPT-layout assembly lam_g (n_g) and lam_x (n_w) (multipliers()), and *res. Called with the
+ * GIL held when hooks->save is given; returns with it held. */
 int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c,
               const ric_evaluator *ev, const ipm_hooks *hooks, ipm_ws *ws, double *w, double *s,
-              double *y, double *zl, double *zu, double *v, double *fixed_mult, ipm_result *res) {
+              double *y, double *zl, double *zu, double *v, double *fixed_mult, double *lam_g,
+              double *lam_x, ipm_result *res) {
     double cpu0 = cpu_now();
     Run run;
     memset(&run, 0, sizeof run);
@@ -1171,6 +1186,7 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
         /* the filters' room stays with the workspace (Run's pointers: the last realloc's) */
         ws->filt = r->filt, ws->cap_filt = r->cap_filt, ws->prog = r->prog, ws->cap_prog = r->cap_prog;
     }
+    multipliers(r, lam_g, lam_x);
     if (r->gil) hooks->restore(r->gil);
     if (r->oom) status = IPM_OUT_OF_MEMORY;
     if (r->stopped) status = IPM_STOPPED;

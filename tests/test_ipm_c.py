@@ -674,3 +674,26 @@ def test_a_solve_after_failed_ones_on_a_kept_workspace_equals_a_fresh_one(
 
     monkeypatch.setattr(ipm_c._StructureArrays, "lend", lambda self: NoWorkspace())
     _assert_bit_identical(c(**kw), fresh)
+
+
+def test_the_c_assembles_the_multipliers_as_the_python_does(
+    quick_call: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The C's lam_g and lam_x of its last iterate are ipm.assembled_multipliers' to the bit
+    (signed zeros included), on a cold start and on a start with multipliers."""
+    solver, kw = quick_call
+    solve, seen = ipm_c.solve, []
+
+    def recording(prob: Any, *args: Any) -> tuple:
+        out = solve(prob, *args)
+        seen.append((prob, out))
+        return out
+
+    monkeypatch.setattr(ipm_c, "solve", recording)
+    c = _in_c(solver)
+    out = c(**kw)
+    c(**kw, lam_g0=out["lam_g"], lam_x0=out["lam_x"])
+    assert len(seen) == 2
+    for prob, (w, s, y, zl, zu, v, fixed, _, _, lam_g, lam_x) in seen:
+        ref = ipm.assembled_multipliers(prob, ipm._Point(w, s, y, zl, zu, v), fixed)
+        assert ref[0].tobytes() == lam_g.tobytes() and ref[1].tobytes() == lam_x.tobytes()
