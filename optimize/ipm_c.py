@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import ctypes
 import sys
-from functools import cache
+from functools import cache, lru_cache
 from pathlib import Path
 from typing import Any
 from weakref import WeakKeyDictionary
@@ -355,7 +355,9 @@ def _problem(prob: Any) -> tuple[_ProblemC, list[Any]]:
     return c, [st, *per_call.values()]
 
 
+@lru_cache(maxsize=64)
 def _options(options: Any, duals: bool) -> _OptionsC:
+    """The C's options (read only there) of one ``IPMOptions`` (frozen) and start."""
     o = _OptionsC()
     for name in ("tol", "mu_init", "bound_push", "bound_frac", "max_cpu_s"):
         setattr(o, name, float(getattr(options, name)))
