@@ -502,3 +502,31 @@ def test_replans_leave_a_throttle_margin_and_retry_at_full_throttle(
     assert replan["count"] > 0 and replan["failures"] == 0
     assert replan["full_throttle"] == replan["adopted"] == replan["count"]
     assert result.landed, result.detail
+
+
+def test_the_mpc_replans_every_estimate_step_on_one_compiled_library(
+    seed_solution, seed_scenario, monkeypatch
+):
+    """The default MPC plans and re-plans with riccati; a flight whose thrust-to-mass estimate
+    walks through several steps (a re-planner each: another vehicle each) compiles nothing after
+    its first plan: the steps share the stage functions' library (docs/optimize.md)."""
+    from starship_mj import cbuild
+    from starship_mj.sim.replay import nominal_params
+
+    ref = seed_solution.trajectory
+    p = nominal_params(seed_scenario)
+    flown = dataclasses.replace(
+        p, mass_kg=p.mass_kg * 1.05, pitch_inertia_kg_m2=p.pitch_inertia_kg_m2 * 1.05
+    )
+    c = guidance.make_controller("mpc", ref, seed_scenario, latency_default="budget")
+    assert c.d.plan0.solver == "riccati" and c.replanner.nlp.solver_name == "riccati"
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a library was compiled")
+
+    monkeypatch.setattr(cbuild, "_compile", refuse)
+    result = fly(ref, seed_scenario, "mpc", controller=c, flown_params=flown, record=False)
+    replan = result.summary()["replan"]
+    assert replan["solver"] == "riccati" and replan["raised"] == 0 and replan["failures"] == 0
+    assert len({key[:2] for key in c._solvers}) >= 2  # re-planners of other estimate steps
+    assert result.landed, result.detail

@@ -133,3 +133,13 @@ def test_the_riccati_replanner_refuses_a_handover_cost(seed_solution, seed_scena
     d = guidance.make_controller("mpc", seed_solution.trajectory, seed_scenario).d
     with pytest.raises(ValueError, match="hand-over"):
         Replanner(d.scenario, d.plan0, d.params, d.scaling, handover=TERM, solver="riccati")
+
+
+def test_a_handover_cost_keeps_the_mpcs_plans_on_ipopt(seed_solution, seed_scenario):
+    """riccati's stage NLP has no hand-over term: with one, plan0 and every re-plan are IPOPT's
+    (without one, the default solver's: tests/test_guidance.py)."""
+    scenario = _scenario_with(seed_scenario, handover_lateral_weight_s2_per_m2=0.05)
+    c = guidance.make_controller("mpc", seed_solution.trajectory, scenario)
+    assert mpc_module.plan_solver(c.d.scenario) == "ipopt" and c.d.plan0.solver == "ipopt"
+    assert mpc_module.replan_solver(c.d) == "ipopt"
+    assert c.replanner.nlp.solver_name == "ipopt" and c.summary()["replan"]["solver"] == "ipopt"

@@ -4,9 +4,9 @@ Every ``1 / [mpc] replan_hz`` seconds the controller solves its on-board problem
 state it sees (free final time: the horizon is the rest of the flight and shrinks with it; the
 scenario's problem with the ``[mpc]`` ground clearance, approach shape and pad-distance cost:
 :func:`onboard_problem`), from the mass it knows it burnt, warm-started from its current plan
-shifted to the present (and solved to ``[mpc] tolerance`` with a monotone barrier), on
-``[mpc] nodes`` collocation points: one mesh and one variable scaling for the whole flight, so
-the built IPOPT solver and the previous plan's multipliers are reused
+shifted to the present (and solved to ``[mpc] tolerance``), on ``[mpc] nodes`` collocation
+points: one mesh and one variable scaling for the whole flight, so the built solver (the
+default, riccati: :func:`replan_solver`) and the previous plan's multipliers are reused
 (:class:`optimize.replan.Replanner`). A new plan takes effect only after its compute time (the latency is
 part of the simulation):
 
@@ -38,6 +38,7 @@ from optimize.solution import Solution
 from optimize.solve import solve
 from optimize.transcription import Handover, Scaling
 from starship_mj import cbuild
+from starship_mj.defaults import DEFAULT_SOLVER
 from starship_mj.errors import ENVIRONMENT_FAULTS, SolveError
 from starship_mj.fingerprint import ContentCache, content_hash
 from starship_mj.guidance.thrust_estimate import ThrustToMassEstimate
@@ -109,13 +110,25 @@ class MPCDesign:
         return self.plan0 if self.first is None else self.first
 
 
+def plan_solver(scenario: Scenario) -> str:
+    """The solver of the MPC's plans: the default (:data:`starship_mj.defaults.DEFAULT_SOLVER`),
+    or IPOPT when ``[mpc]`` sets a hand-over cost term (the stage-ordered NLP has none:
+    docs/guidance.md)."""
+    m = scenario.mpc
+    if m.handover_lateral_weight_s2_per_m2 > 0 or m.handover_sink_weight_s2_per_m2 > 0:
+        return "ipopt"
+    return DEFAULT_SOLVER
+
+
 def initial_plan(scenario: Scenario, params: VehicleParams) -> Solution:
-    """The scenario's problem on ``[mpc] nodes`` points (cached by content), solved by IPOPT:
-    the solver of the re-plans it warm-starts and scales (docs/optimize.md, "Which solver is the
-    default")."""
+    """The scenario's problem on ``[mpc] nodes`` points (cached by content), solved by
+    :func:`plan_solver`'s solver, or IPOPT where that cannot run (no C compiler, a failed
+    build: :func:`optimize.solve`'s fallback); the re-plans it warm-starts and scales use the
+    solver that solved it (docs/optimize.md, "Which solver is the default")."""
     nodes = scenario.mpc.nodes
     key = (content_hash(scenario), params_key(params), nodes)
-    return _PLANS.get(key, lambda: solve(scenario, nodes=nodes, params=params, solver="ipopt"))
+    solver = plan_solver(scenario)
+    return _PLANS.get(key, lambda: solve(scenario, nodes=nodes, params=params, solver=solver))
 
 
 def design_mpc(
@@ -297,7 +310,7 @@ class MPCController:
         self.over_budget = 0
         self.full_throttle = 0  # re-plans adopted from the full-throttle retry
         self.adopted: list[tuple[float, float]] = []  # (flight time, plan start) of each switch
-        self.iterations: list[int] = []  # IPOPT iterations of each successful re-solve
+        self.iterations: list[int] = []  # solver iterations of each successful re-solve
 
     def update(
         self, t: float, x: tuple[float, ...], height_m: float | None = None
@@ -474,6 +487,7 @@ class MPCController:
                 "replan_hz": 1.0 / self.d.replan_period_s,
                 "nodes": self.d.scenario.mpc.nodes,
                 "thrust_to_mass_estimate": None if self.estimate is None else self.estimate.eta,
+                "solver": replan_solver(self.d),
             }
         }
 
@@ -560,9 +574,10 @@ def replanner(
         force = aero / eta
         params = dataclasses.replace(params, aero=params.aero.scaled(force, force, 1.0))
     compiled = compiled_replans(design)
+    solver = replan_solver(design)
     key = (content_hash(problem), params_key(params), content_hash(design.scaling), compiled)
     return _REPLANNERS.get(
-        key,
+        (*key, solver),
         lambda: Replanner(
             bounded(problem),
             design.plan0,
@@ -571,8 +586,19 @@ def replanner(
             compiled,
             options=REPLAN_IPOPT_OPTIONS,
             handover=handover_term(design),
+            solver=solver,
         ),
     )
+
+
+def replan_solver(design: MPCDesign) -> str:
+    """The re-plans' solver: the one that solved ``plan0`` (riccati, or IPOPT where riccati
+    could not run or did not converge), IPOPT with a hand-over cost term. With riccati, every
+    estimate step's re-planner shares one compiled library (docs/optimize.md, "The stage
+    evaluations in C")."""
+    if handover_term(design) is not None or design.plan0.solver != "riccati":
+        return "ipopt"
+    return "riccati"
 
 
 def handover_term(design: MPCDesign) -> Handover | None:
