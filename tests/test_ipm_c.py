@@ -334,6 +334,7 @@ def test_sigint_inside_the_c_loop_is_raised_from_the_call(
     then another try, up to INTERRUPT_TRIES."""
     solver, kw = quick_call
     c = _in_c(solver, evaluator="c", tol=0.0, max_iter=100_000)
+    c(**kw)  # the C evaluator made (its stage functions' C text found), before any signal
     monkeypatch.setattr(interrupts, "_received", None)  # restored: later solves' check() passes
     callers = []
     for _ in range(INTERRUPT_TRIES):
@@ -574,6 +575,7 @@ def test_sigint_stops_a_c_solve_promptly_while_another_thread_runs(
         sent.append(time.perf_counter())
         os.kill(os.getpid(), signal.SIGINT)
 
+    c(**kw)  # the C evaluator made before any signal
     timer = threading.Timer(INTERRUPT_AFTER_S, kill)
     deadline = time.monotonic() + INTERRUPT_WAIT_S
     with _Busy(), interrupts.handled():
