@@ -699,3 +699,25 @@ def test_the_c_assembles_the_multipliers_as_the_python_does(
     for prob, (w, s, y, zl, zu, v, fixed, _, _, lam_g, lam_x) in seen:
         ref = ipm.assembled_multipliers(prob, ipm._Point(w, s, y, zl, zu, v), fixed)
         assert ref[0].tobytes() == lam_g.tobytes() and ref[1].tobytes() == lam_x.tobytes()
+
+
+def test_two_threads_solving_at_once_get_the_results_of_one(quick_call: tuple) -> None:
+    """With the GIL let go, two threads' C solves of one structure run at the same time, each on
+    a workspace and an evaluator of its own: every result is that of the solve alone."""
+    solver, kw = quick_call
+    c = _in_c(solver, evaluator="c")
+    alone = c(**kw)
+    outs: list[dict] = []
+
+    def solve_some() -> None:
+        mine = _in_c(solver, evaluator="c")
+        outs.extend(mine(**kw) for _ in range(THREAD_SOLVES))
+
+    threads = [threading.Thread(target=solve_some) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(outs) == 2 * THREAD_SOLVES
+    for out in outs:
+        _assert_bit_identical(out, alone)
