@@ -79,7 +79,9 @@ typedef struct {
                                  Hr[x, u_N] (row-major nx x nu_N) */
     int *hcol, *hrow, nnz;    /* the stage Hessian's nonzeros by column: rows hrow[hcol[j] ..
                                  hcol[j + 1]) of column j (nnz -1: none found yet) */
-    double *hoff;             /* (nz x nz) 1 where that list has no entry, else 0 */
+    unsigned char *hoff;      /* (nz x nz) 1 where that list has no entry, else 0 */
+    double *hval;             /* (nnz) the Hessian's values on that list, as ric_pattern last
+                                 read them: the later passes read these, not H's ~90 % zeros */
     double *rmax;             /* (m) each stacked row's largest |entry| in u and x, as stacked */
     int nn, nc, nco, ccap;    /* carried rows: new at this stage (W's last nn rows), all those of
                                  V_k (multipliers nu[0 .. nc): the later stages' first), those
@@ -234,9 +236,10 @@ static int ric_stage_init(RicStage *s, int nx, int nu, int nxn, int cap) {
     s->S = s->MT + (size_t)nxn * nt;
     s->Hxu = s->S + u * u;
     s->hcol = malloc(sizeof(int) * ((x + u) * (x + u) + x + u + 1));
-    s->hoff = malloc(sizeof(double) * ((x + u) * (x + u) + 1));
+    s->hoff = malloc((x + u) * (x + u) + 1);
+    s->hval = malloc(sizeof(double) * ((x + u) * (x + u) + 1));
     s->nnz = -1;
-    if (!s->hcol || !s->hoff) return 0;
+    if (!s->hcol || !s->hoff || !s->hval) return 0;
     s->hrow = s->hcol + x + u + 1;
     return ric_stage_reserve(s, cap > 0 ? cap : 1);
 }
@@ -246,7 +249,7 @@ void ric_ws_free(ric_ws *ws) {
     if (ws->st)
         for (int k = 0; k <= ws->N + 1; k++)
             free(ws->st[k].W), free(ws->st[k].perm), free(ws->st[k].K), free(ws->st[k].hcol),
-                free(ws->st[k].hoff), free(ws->st[k].F), free(ws->st[k].fperm);
+                free(ws->st[k].hoff), free(ws->st[k].hval), free(ws->st[k].F), free(ws->st[k].fperm);
     free(ws->st), free(ws->nx), free(ws->oH), free(ws->scratch), free(ws->res), free(ws->tpos);
     free(ws->ybuf), free(ws->Psi);
     free(ws);
@@ -424,50 +427,58 @@ static void ric_reduced_map(const RicStage *st, ric_ws *ws, int nt) {
 
 /* The nonzeros of the stage Hessian H (nz x nz): those of the last call when every entry off
  * that list is zero (sum |H| over them, 0 unless one is nonzero or NaN: a product per entry
- * that vectorises, where finding them is a branch per entry), else found again. */
+ * that vectorises, where finding them is a branch per entry), else found again; then their
+ * values packed (hval), while H is in cache. */
 static void ric_pattern(RicStage *s, const double *H) {
     int nz = s->nx + s->nu, n = nz * nz;
+    int same = 0;
     if (s->nnz >= 0) {
         double off[4] = {0.0, 0.0, 0.0, 0.0};
-        const double *m = s->hoff;
+        const unsigned char *m = s->hoff;
         int i = 0;
         for (; i + 4 <= n; i += 4)
-            for (int j = 0; j < 4; j++) off[j] += fabs(H[i + j]) * m[i + j];
-        for (; i < n; i++) off[0] += fabs(H[i]) * m[i];
-        if ((off[0] + off[1]) + (off[2] + off[3]) == 0.0) return;
+            for (int j = 0; j < 4; j++) off[j] += fabs(H[i + j]) * (double)m[i + j];
+        for (; i < n; i++) off[0] += fabs(H[i]) * (double)m[i];
+        same = (off[0] + off[1]) + (off[2] + off[3]) == 0.0;
     }
-    int count = 0;
-    for (int j = 0; j < nz; j++) {
-        s->hcol[j] = count;
-        const double *hj = H + (size_t)j * nz;
-        double *mj = s->hoff + (size_t)j * nz;
-        for (int i = 0; i < nz; i++) {
-            mj[i] = hj[i] != 0.0 ? 0.0 : 1.0;
-            if (hj[i] != 0.0) s->hrow[count++] = i;
+    if (!same) {
+        int count = 0;
+        for (int j = 0; j < nz; j++) {
+            s->hcol[j] = count;
+            const double *hj = H + (size_t)j * nz;
+            unsigned char *mj = s->hoff + (size_t)j * nz;
+            for (int i = 0; i < nz; i++) {
+                mj[i] = hj[i] != 0.0 ? 0 : 1;
+                if (hj[i] != 0.0) s->hrow[count++] = i;
+            }
         }
+        s->hcol[nz] = count;
+        s->nnz = count;
     }
-    s->hcol[nz] = count;
-    s->nnz = count;
+    for (int j = 0; j < nz; j++) {
+        const double *hj = H + (size_t)j * nz;
+        for (int e = s->hcol[j]; e < s->hcol[j + 1]; e++) s->hval[e] = hj[s->hrow[e]];
+    }
 }
 
 /* Y (row-major nz x nt, rows in position order) = Hb T + [0 | g], T = dz/dr; Hb = H + diag(dd)
  * (H dense nz x nz, its zeros skipped). */
-static void ric_hessian_times_map(const RicStage *st, ric_ws *ws, const double *H, const double *g, int nt) {
+static void ric_hessian_times_map(const RicStage *st, ric_ws *ws, const double *g, int nt) {
     int nx = st->nx, nz = nx + st->nu;
     const int *zp = st->zpos, *tp = ws->tpos;
     double *Y = ws->Y;
     const double *X = ws->X, *dd = ws->dd;
     memset(Y, 0, sizeof(double) * (size_t)nz * nt);
     for (int j = 0; j < nz; j++) {
-        const double *hj = H + (size_t)j * nz;
+        const double *hj = st->hval + st->hcol[j];
         int pj = zp[j], tj = tp[pj];
         const int *rows = st->hrow + st->hcol[j], nj = st->hcol[j + 1] - st->hcol[j];
         if (tj >= 0) {
-            for (int e = 0; e < nj; e++) Y[(size_t)zp[rows[e]] * nt + tj] += hj[rows[e]];
+            for (int e = 0; e < nj; e++) Y[(size_t)zp[rows[e]] * nt + tj] += hj[e];
             Y[(size_t)pj * nt + tj] += dd[j];
         } else {
             const double *xj = X + (size_t)(pj - nx) * nt;
-            for (int e = 0; e < nj; e++) ric_axpy(nt, hj[rows[e]], xj, Y + (size_t)zp[rows[e]] * nt);
+            for (int e = 0; e < nj; e++) ric_axpy(nt, hj[e], xj, Y + (size_t)zp[rows[e]] * nt);
             ric_axpy(nt, dd[j], xj, Y + (size_t)pj * nt);
         }
         Y[(size_t)pj * nt + nt - 1] += g[j];
@@ -802,7 +813,7 @@ static int ric_carry(RicStage *st, ric_ws *ws, const RicStage *n1, int nt, int l
  * diagonal added to H; M (nxn x nz), b, P, p the dynamics and the next cost-to-go (nxn = 0: none),
  * n1 the next stage (its carried rows; NULL: none), x0: x_0's virtual stage. Out: u = K [x; 1] + L nu, P, p, G, h, F, f;
  * 0, -1 when the reduced Hessian is not positive definite, RIC_NONFINITE on a NaN, RIC_NO_MEMORY. */
-static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *H, const double *g, const double *M,
+static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *g, const double *M,
                           const double *b, int nxn, const double *P, const double *p, const RicStage *n1,
                           int x0, double rtol, double atol) {
     int nx = st->nx, nu = st->nu, nz = nx + nu;
@@ -816,7 +827,7 @@ static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *H, const d
         st->h[i - rank] = wi[nz];
     }
     ric_reduced_map(st, ws, nt);
-    ric_hessian_times_map(st, ws, H, g, nt);
+    ric_hessian_times_map(st, ws, g, nt);
     ric_reduce_stage_cost(st, ws, nt);
     if (nxn > 0) ric_reduce_cost_to_go(st, ws, M, b, nxn, P, p, nt);
     status = ric_close_loop(st, ws, nt);
@@ -829,7 +840,7 @@ static int ric_stage_backward(RicStage *st, ric_ws *ws, const double *H, const d
  * controls and those of its rows left after the elimination (nu_back, m - rank: passed back,
  * then carried): y = P' L^-T [eta; nu_back] with U11' eta = -r_uB, r_u = g_u + (Hb z)_u + B' w
  * + add (w = P_{k+1} x_{k+1} + p_{k+1} + F_{k+1}' nu; NULL: none; add: NULL, or x_0's F_0' nu). */
-static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *H, const double *g, const double *z,
+static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *g, const double *z,
                               const double *M, const double *w, int nxn, const double *add, const double *nu_back,
                               double *y) {
     int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nz = nx + nu, ld = nz + 1;
@@ -837,9 +848,8 @@ static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *
     double *t = ws->ybuf, *ru = ws->vec;
     for (int r = 0; r < nu; r++) ru[r] = g[nx + r] + dd[nx + r] * z[nx + r];
     for (int l = 0; l < nz; l++) { /* (H z)_u */
-        const double *hl = H + (size_t)l * nz;
         for (int e = st->hcol[l]; e < st->hcol[l + 1]; e++)
-            if (st->hrow[e] >= nx) ru[st->hrow[e] - nx] += hl[st->hrow[e]] * z[l];
+            if (st->hrow[e] >= nx) ru[st->hrow[e] - nx] += st->hval[e] * z[l];
     }
     for (int r = 0; r < nu && w; r++) {
         ru[r] += ric_dot(nxn, M + (size_t)(nx + r) * nxn, w);
@@ -861,10 +871,17 @@ static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *
 
 /* RicStage k's Hessian with the barrier's inequality rows (Hb less its diagonal; H itself when
  * there are none) and ws->dd = diag + delta. */
+/* ws->dd = stage k's diag + delta (the passes after the backward one read the Hessian's kept
+ * values, hval, and need only this). */
+static void ric_stage_diag(ric_ws *ws, int k, const double *diag, double delta) {
+    int nz = ws->nx[k] + ws->nu[k];
+    for (int i = 0; i < nz; i++) ws->dd[i] = diag[ws->og[k] + i] + delta;
+}
+
 static const double *ric_stage_hessian(ric_ws *ws, int k, const double *H, const double *GI, const double *sig,
                                    const double *diag, double delta) {
     int nz = ws->nx[k] + ws->nu[k], ni = ws->ni[k];
-    for (int i = 0; i < nz; i++) ws->dd[i] = diag[ws->og[k] + i] + delta;
+    ric_stage_diag(ws, k, diag, delta);
     const double *Hk = H + ws->oH[k];
     if (ni == 0) return Hk;
     double *Hb = ws->Hb;
@@ -944,7 +961,7 @@ static int ric_backward(ric_ws *ws, const double *H, const double *g, const doub
         do { /* again after a fold forced at k + 1 */
             if (ric_stack_rows(ws, k, AB, b, CD, e) != 0) return -1;
             ric_pattern(s, Hk);
-            status = ric_stage_backward(s, ws, Hk, g + ws->og[k], AB + ws->oAB[k], b + ws->ob[k], nxn,
+            status = ric_stage_backward(s, ws, g + ws->og[k], AB + ws->oAB[k], b + ws->ob[k], nxn,
                                         n1 ? n1->P : NULL, n1 ? n1->p : NULL, n1, 0, rtol, atol);
         } while (status == -1 && ric_force_fold(n1, ws));
         if (status == -1) return k + 1;
@@ -964,7 +981,7 @@ static int ric_backward(ric_ws *ws, const double *H, const double *g, const doub
         }
         memset(ws->dd, 0, sizeof(double) * (size_t)n0);
         ric_pattern(v, s0->P);
-        status = ric_stage_backward(v, ws, s0->P, s0->p, NULL, NULL, 0, NULL, NULL, s0, 1, rtol, atol);
+        status = ric_stage_backward(v, ws, s0->p, NULL, NULL, 0, NULL, NULL, s0, 1, rtol, atol);
     } while (status == -1 && ric_force_fold(s0, ws));
     if (status == -1) return N + 2;
     if (status == RIC_NO_MEMORY) return -1;
@@ -993,9 +1010,8 @@ static void ric_tail_multipliers(const RicStage *st, const RicStage *n1, const d
 
 /* Forward: the carried rows' multipliers nu, x_0, u_k = K_k [x_k; 1] + L_k nu and the dynamics;
  * the multipliers stage by stage. */
-static void ric_forward(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
-                    const double *GI, const double *sig, const double *diag, double delta, double *z, double *pi,
-                    double *mu) {
+static void ric_forward(ric_ws *ws, const double *g, const double *AB, const double *b, const double *diag,
+                        double delta, double *z, double *pi, double *mu) {
     int N = ws->N;
     RicStage *v = &ws->st[0], *s0 = &ws->st[1];
     double *yv = ws->ybuf + ws->ystride, *ystack = yv + ws->ystride, *tail = ystack + ws->ystride;
@@ -1008,7 +1024,7 @@ static void ric_forward(ric_ws *ws, const double *H, const double *g, const doub
     memset(add, 0, sizeof(double) * (size_t)n0); /* F_0' nu: stage 0's carried rows on x_0 */
     for (int i = 0; i < s0->nco; i++) ric_axpy(n0, nu[i], s0->F + (size_t)i * n0, add);
     ric_tail_multipliers(v, s0, NULL, nu, tail);
-    ric_stage_multipliers(v, ws, s0->P, s0->p, z, NULL, NULL, 0, add, tail, yv); /* x_0's rows */
+    ric_stage_multipliers(v, ws, s0->p, z, NULL, NULL, 0, add, tail, yv); /* x_0's rows */
     size_t oz = 0, opi = 0, omu = 0;
     for (int k = 0; k <= N; k++) {
         RicStage *s = &ws->st[k + 1];
@@ -1031,9 +1047,9 @@ static void ric_forward(ric_ws *ws, const double *H, const double *g, const doub
             for (int i = 0; i < n1->nco; i++) ric_axpy(nxn, nu[i], n1->F + (size_t)i * nxn, wv);
             w = wv;
         }
-        const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
+        ric_stage_diag(ws, k, diag, delta);
         ric_tail_multipliers(s, n1, yv, nu, tail);
-        ric_stage_multipliers(s, ws, Hk, g + ws->og[k], z + oz, ABk, w, nxn, NULL, tail, ystack);
+        ric_stage_multipliers(s, ws, g + ws->og[k], z + oz, ABk, w, nxn, NULL, tail, ystack);
         memcpy(mu + omu, ystack, sizeof(double) * (size_t)ws->ne[k]);
         omu += (size_t)ws->ne[k];
         if (k < N) { /* pi_k = -(P x_{k+1} + p + G' nu_{k+1}) */
@@ -1054,7 +1070,7 @@ static void ric_forward(ric_ws *ws, const double *H, const double *g, const doub
 /* The backward step of one stage for another right-hand side (g, the stacked rows' constants
  * v (m, stack order), b, the next p and f) with the matrices of the last full backward step: the
  * rows' elimination, X, M T, S, Hr[x, u_N] and FcN as kept. Out: K's last column, p, h, f. */
-static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, const double *g, double *v,
+static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *g, double *v,
                                const double *M, const double *b, int nxn, const double *P, const double *p,
                                const RicStage *n1, int x0) {
     int nx = st->nx, nu = st->nu, m = st->m, rank = st->rank, nv = nu - rank, nz = nx + nu, ld = nz + 1;
@@ -1082,8 +1098,7 @@ static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, co
         y[pj] += g[j];
         if (pj < nx || pj >= nx + rank) continue;
         double f = xa[pj - nx];
-        const double *hj = H + (size_t)j * nz;
-        for (int e = st->hcol[j]; e < st->hcol[j + 1]; e++) y[zp[st->hrow[e]]] += hj[st->hrow[e]] * f;
+        for (int e = st->hcol[j]; e < st->hcol[j + 1]; e++) y[zp[st->hrow[e]]] += st->hval[e] * f;
         y[pj] += dd[j] * f;
     }
     for (int a = 0; a < nt - 1; a++) hr[a] = y[a < nx ? a : a + rank]; /* T' y */
@@ -1131,8 +1146,8 @@ static void ric_stage_backward_rhs(RicStage *st, ric_ws *ws, const double *H, co
 }
 
 /* The backward pass for another right-hand side (g, b, e) after a full one. */
-static void ric_backward_rhs(ric_ws *ws, const double *H, const double *g, const double *AB, const double *b,
-                         const double *e, const double *GI, const double *sig, const double *diag, double delta) {
+static void ric_backward_rhs(ric_ws *ws, const double *g, const double *AB, const double *b, const double *e,
+                             const double *diag, double delta) {
     int N = ws->N;
     double *v = ws->ybuf + 2 * (size_t)ws->ystride;
     for (int k = N; k >= 0; k--) {
@@ -1146,14 +1161,14 @@ static void ric_backward_rhs(ric_ws *ws, const double *H, const double *g, const
             for (int l = 0; l < nxn; l++) sum += RIC_AT(n1->G, n1->nr, i, l) * bk[l];
             v[ne + i] = sum;
         }
-        const double *Hk = ric_stage_hessian(ws, k, H, GI, sig, diag, delta);
-        ric_stage_backward_rhs(s, ws, Hk, g + ws->og[k], v, AB + ws->oAB[k], bk, nxn, n1->P, n1->p,
+        ric_stage_diag(ws, k, diag, delta);
+        ric_stage_backward_rhs(s, ws, g + ws->og[k], v, AB + ws->oAB[k], bk, nxn, n1->P, n1->p,
                                k < N ? n1 : NULL, 0);
     }
     RicStage *v0 = &ws->st[0], *s0 = &ws->st[1];
     memcpy(v, s0->h, sizeof(double) * (size_t)v0->m);
     memset(ws->dd, 0, sizeof(double) * (size_t)ws->nx[0]);
-    ric_stage_backward_rhs(v0, ws, s0->P, s0->p, v, NULL, NULL, 0, NULL, NULL, s0, 1);
+    ric_stage_backward_rhs(v0, ws, s0->p, v, NULL, NULL, 0, NULL, NULL, s0, 1);
 }
 
 /* The KKT residual of (z, pi, mu): rz = Hb z + g - M' pi_k + [pi_{k-1}; 0] + CD' mu (stationarity),
@@ -1175,7 +1190,7 @@ static double ric_residual(ric_ws *ws, const double *H, const double *g, const d
             if (ni > 0) /* the pattern is Hb's */
                 ric_axpy(nz, zk[l], hl, r);
             else
-                for (int e = s->hcol[l]; e < s->hcol[l + 1]; e++) r[s->hrow[e]] += hl[s->hrow[e]] * zk[l];
+                for (int e = s->hcol[l]; e < s->hcol[l + 1]; e++) r[s->hrow[e]] += s->hval[e] * zk[l];
         }
         const double *Gk = GI + ws->oGI[k], *sk = sig + ws->osig[k];
         for (int i = 0; i < ni; i++) { /* G' diag(sig) G z */
@@ -1184,19 +1199,22 @@ static double ric_residual(ric_ws *ws, const double *H, const double *g, const d
             sum *= sk[i]; /* (G is row-strided: rarely used, left plain) */
             for (int l = 0; l < nz; l++) r[l] += RIC_AT(Gk, ni, i, l) * sum;
         }
+        /* One pass over each column of CD and of AB for both its uses (the same operations, in
+         * the same order, for each entry of r, q and rp). */
+        double *rp = k < N ? rpi + ws->ob[k] : NULL;
+        for (int i = 0; i < ne; i++) q[i] = e[ws->oe[k] + i];
+        for (int i = 0; i < nxn; i++) rp[i] = z[ws->og[k + 1] + i] - b[ws->ob[k] + i];
         for (int c = 0; c < nz; c++) {
-            r[c] += ric_dot(ne, CDk + (size_t)c * ne, mu + ws->oe[k]);
-            if (nxn > 0) r[c] -= ric_dot(nxn, ABk + (size_t)c * nxn, pi + ws->ob[k]);
+            const double *cdc = CDk + (size_t)c * ne, *abc = ABk + (size_t)c * nxn;
+            r[c] += ric_dot(ne, cdc, mu + ws->oe[k]);
+            ric_axpy(ne, zk[c], cdc, q);
+            if (nxn > 0) {
+                r[c] -= ric_dot(nxn, abc, pi + ws->ob[k]);
+                ric_axpy(nxn, -zk[c], abc, rp);
+            }
         }
         if (k > 0)
             for (int i = 0; i < nx; i++) r[i] += pi[ws->ob[k - 1] + i];
-        for (int i = 0; i < ne; i++) q[i] = e[ws->oe[k] + i];
-        for (int c = 0; c < nz; c++) ric_axpy(ne, zk[c], CDk + (size_t)c * ne, q);
-        if (k < N) {
-            double *rp = rpi + ws->ob[k];
-            for (int i = 0; i < nxn; i++) rp[i] = z[ws->og[k + 1] + i] - b[ws->ob[k] + i];
-            for (int c = 0; c < nz; c++) ric_axpy(nxn, -zk[c], ABk + (size_t)c * nxn, rp);
-        }
     }
     size_t total = nzt + npi + ws->oe[N + 1];
     for (size_t i = 0; i < total; i++) {
@@ -1236,8 +1254,8 @@ static int ric_refine(ric_ws *ws, const double *H, const double *g, const double
     double *c = ws->cor, *rz = ws->res, *rpi = rz + nzt, *rmu = rpi + npi;
     while (steps < RIC_REFINE_STEPS && ratio > RIC_REFINE_RATIO) {
         for (size_t i = 0; i < npi; i++) rpi[i] = -rpi[i]; /* the correction's b */
-        ric_backward_rhs(ws, H, rz, AB, rpi, rmu, GI, sig, diag, delta);
-        ric_forward(ws, H, rz, AB, rpi, GI, sig, diag, delta, c, c + nzt, c + nzt + npi);
+        ric_backward_rhs(ws, rz, AB, rpi, rmu, diag, delta);
+        ric_forward(ws, rz, AB, rpi, diag, delta, c, c + nzt, c + nzt + npi);
         size_t o = 0;
         for (int j = 0; j < 3; j++)
             for (size_t i = 0; i < len[j]; i++, o++) c[o] += out[j][i];
@@ -1260,7 +1278,7 @@ static int ric_finish(ric_ws *ws, const double *H, const double *g, const double
                       const double *CD, const double *e, const double *GI, const double *sig,
                       const double *diag, double delta, double *z, double *pi, double *mu) {
     /* Rows passed back to x_0 and set aside there are dependent: their multipliers are 0. */
-    ric_forward(ws, H, g, AB, b, GI, sig, diag, delta, z, pi, mu);
+    ric_forward(ws, g, AB, b, diag, delta, z, pi, mu);
     int N = ws->N;
     if (!ric_all_finite(ws->og[N + 1], z) || !ric_all_finite(ws->ob[N + 1], pi) || !ric_all_finite(ws->oe[N + 1], mu))
         return RIC_NONFINITE;
@@ -1293,7 +1311,7 @@ int ric_ws_resolve(ric_ws *ws, const double *H, const double *g, const double *A
                    double delta, double *z, double *pi, double *mu) {
     if (!ws) return -1;
     if (!ws->factored) return RIC_NO_FACTORS;
-    ric_backward_rhs(ws, H, g, AB, b, e, GI, sig, diag, delta);
+    ric_backward_rhs(ws, g, AB, b, e, diag, delta);
     return ric_finish(ws, H, g, AB, b, CD, e, GI, sig, diag, delta, z, pi, mu);
 }
 
