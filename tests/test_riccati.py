@@ -7,6 +7,7 @@ from functools import cache
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.sparse as sp
 
 from optimize import riccati
 from optimize.riccati import NonFiniteKKT, NotPositiveDefinite, StageShape, solve_kkt
@@ -56,44 +57,9 @@ def _random_problem(rng: np.random.Generator, n_stages: int) -> tuple[StageShape
 
 def _dense_kkt(shape: StageShape, b: dict, delta: float) -> tuple[np.ndarray, np.ndarray, int]:
     """The same KKT system assembled whole: the matrix, the right-hand side (unknowns z, then
-    [pi; mu]) and the length of z."""
-    nz = shape.nz.astype(int)
-    oz = np.concatenate([[0], np.cumsum(nz)])
-    n = int(oz[-1])
-    hess = np.zeros((n, n))
-    rows_dyn, rows_eq, c_dyn, c_eq = [], [], [], []
-    o = dict.fromkeys(("H", "AB", "b", "CD", "e", "GI", "sig"), 0)
-    for k in range(shape.n_stages):
-        z0, m, ne, ni = int(oz[k]), int(nz[k]), int(shape.ne[k]), int(shape.ni[k])
-        blk = b["H"][o["H"] : o["H"] + m * m].reshape(m, m, order="F")
-        gi = b["GI"][o["GI"] : o["GI"] + ni * m].reshape(ni, m, order="F")
-        sig = b["sig"][o["sig"] : o["sig"] + ni]
-        diag = b["diag"][z0 : z0 + m] + delta
-        hess[z0 : z0 + m, z0 : z0 + m] = blk + np.diag(diag) + gi.T @ np.diag(sig) @ gi
-        o["H"] += m * m
-        o["GI"] += ni * m
-        o["sig"] += ni
-        if k < shape.n_stages - 1:
-            nxn = int(shape.nx[k + 1])
-            ab = b["AB"][o["AB"] : o["AB"] + nxn * m].reshape(nxn, m, order="F")
-            row = np.zeros((nxn, n))
-            row[:, z0 : z0 + m] = -ab
-            row[:, int(oz[k + 1]) : int(oz[k + 1]) + nxn] = np.eye(nxn)
-            rows_dyn.append(row)
-            c_dyn.append(-b["b"][o["b"] : o["b"] + nxn])
-            o["AB"] += nxn * m
-            o["b"] += nxn
-        cd = b["CD"][o["CD"] : o["CD"] + ne * m].reshape(ne, m, order="F")
-        row = np.zeros((ne, n))
-        row[:, z0 : z0 + m] = cd
-        rows_eq.append(row)
-        c_eq.append(b["e"][o["e"] : o["e"] + ne])
-        o["CD"] += ne * m
-        o["e"] += ne
-    jac = np.vstack(rows_dyn + rows_eq)
-    c0 = np.concatenate(c_dyn + c_eq)
-    kkt = np.block([[hess, jac.T], [jac, np.zeros((jac.shape[0],) * 2)]])
-    return kkt, -np.concatenate([b["g"], c0]), n
+    [pi; mu]) and the length of z (:func:`_sparse_kkt`'s, dense)."""
+    kkt, rhs, n = _sparse_kkt(shape, b, delta)
+    return kkt.toarray(), rhs, n
 
 
 def _dense_solve(shape: StageShape, b: dict, delta: float) -> tuple[np.ndarray, np.ndarray]:
@@ -420,9 +386,9 @@ def _residual_ratio(shape: StageShape, blocks: dict, delta: float, z, pi, mu) ->
 
 
 def _sparse_kkt(shape: StageShape, b: dict, delta: float) -> tuple:
-    """_dense_kkt's system as a sparse matrix (fine meshes: thousands of unknowns)."""
-    import scipy.sparse as sp
-
+    """The stage QP's KKT system as a sparse matrix: Hessian blocks, then the dynamics rows
+    (``x_{k+1} - A x - B u = b``) and the equality rows, unknowns ``z`` then ``[pi; mu]``; the
+    right-hand side and the length of z."""
     nz = shape.nz.astype(int)
     oz = np.concatenate([[0], np.cumsum(nz)])
     n = int(oz[-1])
