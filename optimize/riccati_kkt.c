@@ -392,6 +392,14 @@ static int ric_eliminate(RicStage *st, double rtol, double atol) {
         k++;
     }
     st->rank = rank;
+    /* A carried row the later pivots have left without u (its remainder below the rank test, or
+     * no u column left) has none: it is passed back like the others. */
+    for (int i = b; i < m; i++) {
+        const double *wi = W + (size_t)i * ld;
+        double left = 0.0;
+        for (int j = rank; j < nu; j++) left = fabs(wi[j]) > left ? fabs(wi[j]) : left;
+        if (left <= rtol * first || left <= atol) ric_swap_rows(W, rp, rmax, ld, i, b++);
+    }
     st->nr = b - rank; /* the undecided rows left when the u columns ran out have no u */
     st->nn = m - b;
     return 0;

@@ -521,10 +521,13 @@ def test_a_solve_reports_the_inertia_of_a_dense_eigenvalue_count() -> None:
     assert verdicts == {True, False} and carried > 0
 
 
-def _consistent_problem(rng: np.random.Generator) -> tuple[StageShape, dict]:
+def _consistent_problem(
+    rng: np.random.Generator, duplicate: float = 0.0
+) -> tuple[StageShape, dict]:
     """Random shapes with more rows than controls at some stages (rows passed back or carried
     through stages with few controls of their own turn dependent), H positive definite, and
-    b, e made from a random z: every row set has a solution and z is unique."""
+    b, e made from a random z: every row set has a solution and z is unique. ``duplicate``: the
+    chance that a stage's second row is twice its first (explicitly dependent rows)."""
     n = int(rng.integers(1, 7))
     nx, nu = rng.integers(0, 6, n), rng.integers(0, 6, n)
     nx[0] = max(nx[0], 1)
@@ -547,6 +550,8 @@ def _consistent_problem(rng: np.random.Generator) -> tuple[StageShape, dict]:
             blocks["AB"].append(ab.ravel(order="F"))
             blocks["b"].append(zs[k + 1][: nx[k + 1]] - ab @ zs[k])
         cd = rng.normal(size=(int(ne[k]), nz))
+        if rng.random() < duplicate and ne[k] > 1:
+            cd[1] = 2.0 * cd[0]
         if rng.random() < 0.2 and ne[k] > 0:
             cd[0, int(nx[k]) :] = 0.0  # a row without u
         blocks["CD"].append(cd.ravel(order="F"))
@@ -563,24 +568,28 @@ def _consistent_problem(rng: np.random.Generator) -> tuple[StageShape, dict]:
 DEPENDENT_Z_TOL = 1e-8
 
 
-def test_rows_turned_dependent_by_passing_back_give_the_unique_z() -> None:
+@pytest.mark.parametrize(
+    ("first_seed", "count", "duplicate"), [(10_000, 150, 0.0), (20_000, 200, 0.3)]
+)
+def test_rows_turned_dependent_by_passing_back_give_the_unique_z(
+    first_seed: int, count: int, duplicate: float
+) -> None:
     """Consistent problems whose rows, passed back or carried through stages with few controls,
     turn dependent: z is the least-squares solution of the dense system's, and (z, pi, mu)
     satisfies every row and the stationarity. (The kernel that eliminated every row at one stage
     fails this on seed 10147. On 2000 problems of this kind the review's comparison counted a
     wrong z from it on 11, from this kernel on 4, the same problems; carrying without the rank
-    test on the carried rows' control parts was wrong on 70.)"""
-    for seed in range(150):
-        rng = np.random.default_rng(10_000 + seed)
-        shape, blocks = _consistent_problem(rng)
+    test on the carried rows' control parts was wrong on 70. With duplicated rows: a carried row
+    that the later pivots left without u, kept carried, gave a wrong z on seed 20152.)"""
+    for seed in range(first_seed, first_seed + count):
+        rng = np.random.default_rng(seed)
+        shape, blocks = _consistent_problem(rng, duplicate)
         delta = 0.0 if seed % 2 else 0.5
         z, pi, mu = solve_kkt(shape, blocks, delta)
         kkt, rhs, n = _dense_kkt(shape, blocks, delta)
         z_ref = np.linalg.lstsq(kkt, rhs, rcond=None)[0][:n]
         scale = max(1.0, float(np.max(np.abs(z_ref))))
-        assert np.max(np.abs(z - z_ref)) <= DEPENDENT_Z_TOL * scale, f"seed {10_000 + seed}"
+        assert np.max(np.abs(z - z_ref)) <= DEPENDENT_Z_TOL * scale, f"seed {seed}"
         sol = np.concatenate([z, pi, mu])
         big = max(scale, float(np.max(np.abs(sol), initial=0.0)))
-        assert np.max(np.abs(kkt @ sol - rhs), initial=0.0) <= RESIDUAL_TOL * big, (
-            f"seed {10_000 + seed}"
-        )
+        assert np.max(np.abs(kkt @ sol - rhs), initial=0.0) <= RESIDUAL_TOL * big, f"seed {seed}"
