@@ -84,18 +84,23 @@ class StageMaps:
 
     ``to_stages`` maps a scaled IPOPT vector ``w`` to the stage vector (``t_f`` copied into every
     stage, the carried control end values computed); ``from_stages`` picks ``w`` back. Multipliers:
-    ``lam_x`` (IPOPT) ``= to_stages.T @ lam_x`` (stages) since the copies share one bound each;
+    ``lam_x`` (IPOPT) ``= to_stages.T @ lam_x`` (stages) since one copy of a variable carries its
+    bounds (``bound_of``; t_f's: stage 0's copy) and the others none or its lower bound alone
+    (``lower_of``: t_f's later copies);
     ``lam_g`` (IPOPT) ``= g_from_stages @ lam_g`` (stages): ``A^T`` on the defects, a permutation
     on the path and rate rows.
     """
 
     to_stages: Any  # sparse (n_w stages, n_w IPOPT)
     bound_of: np.ndarray  # (n_w stages,): the IPOPT variable whose bounds apply, -1 for none
+    # (each IPOPT variable's bounds apply to one stage variable)
     from_stages: Any  # sparse (n_w IPOPT, n_w stages)
     g_from_stages: Any  # sparse (n_g IPOPT, n_g stages)
     n_stages: int
     lbg: np.ndarray  # bounds of the stage-ordered constraints
     ubg: np.ndarray
+    # (n_w stages,): the IPOPT variable whose lower bound alone applies, -1 for none
+    lower_of: np.ndarray | None = None
 
     # What every call maps through, derived once (a transpose alone is ~0.1 ms a call): the
     # maps are frozen fields, so each derived value lives exactly as long as what it is of.
@@ -120,12 +125,21 @@ class StageMaps:
         has = self.bound_of >= 0
         return has, self.bound_of[has]
 
+    @cached_property
+    def _lower_only(self) -> tuple[np.ndarray, np.ndarray]:
+        """The stage variables with a lower bound alone (a mask) and whose they take."""
+        of = np.full(self.bound_of.size, -1) if self.lower_of is None else self.lower_of
+        low = of >= 0
+        return low, of[low]
+
     def bounds(self, lbx: np.ndarray, ubx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """IPOPT-layout variable bounds -> stage-layout ones (carried end values free)."""
         has, of = self._bounded
+        low, low_of = self._lower_only
         lo = np.full(self.bound_of.size, -np.inf)
         hi = np.full(self.bound_of.size, np.inf)
         lo[has], hi[has] = lbx[of], ubx[of]
+        lo[low] = lbx[low_of]
         return lo, hi
 
     def unsolved(self, x0: np.ndarray, n_g: int) -> dict:
@@ -134,14 +148,25 @@ class StageMaps:
 
     def bound_duals(self, lam_g: np.ndarray, lam_x: np.ndarray) -> dict[str, np.ndarray]:
         """IPOPT-layout multipliers -> the stage layout's of its bounds and inequality rows
-        (``lam_x0``, ``lam_g0``): each bound's multiplier shared among the copies that carry it,
+        (``lam_x0``, ``lam_g0``): each bound's multiplier shared among the copies that carry it
+        (a lower bound's also with its lower-only copies),
         the inequality rows' permuted (a one-to-one map, ``g_from_stages``' transpose there).
         The equality rows' entries are zero: ``A^T`` on the defects has no cheap inverse, and a
         solver re-estimates them from the bounds' (:func:`optimize.ipm` by least squares)."""
         has, of = self._bounded
+        low, low_of = self._lower_only
         copies = np.bincount(of, minlength=lam_x.size)
         lam_x_st = np.zeros(self.bound_of.size)
         lam_x_st[has] = lam_x[of] / copies[of]
+        if low.any():  # a lower bound's multiplier (< 0) shared with its lower-only copies
+            lower = copies + np.bincount(low_of, minlength=lam_x.size)
+            neg = np.minimum(lam_x, 0.0)
+            shared = np.flatnonzero(lower > copies)
+            at = np.isin(of, shared)
+            lam_x_st[np.flatnonzero(has)[at]] = (neg / lower + np.maximum(lam_x, 0.0) / copies)[
+                of[at]
+            ]
+            lam_x_st[low] = (neg / lower)[low_of]
         lam_g_st = np.where(self.ubg > 0.0, self.g_to_stages @ lam_g, 0.0)
         return {"lam_g0": lam_g_st, "lam_x0": lam_x_st}
 
@@ -372,12 +397,19 @@ def _stage_maps(
     )
     g_r, g_c, g_v, eq = _row_entries(shape, offs, n_hull, n_cone)
     g_back = sps.csr_matrix((g_v, (g_r, g_c)), shape=(offs["n_g"], shape.n_rows))
+    # Each IPOPT variable's bounds on the one stage variable it is read back from (t_f's: stage
+    # 0's copy). t_f's later copies, equal to it through their equality rows, keep its lower
+    # bound: each is its stage's own time scale. Not its far upper bound: on every copy its
+    # complementarity products inflated the average the adaptive barrier picks mu from, and
+    # the first solve's iterations grew with the mesh (docs/optimize.md, "At size").
     bound_of = np.full(shape.n_w, -1)
     bound_of[to_r[pick]] = to_c[pick]
-    bound_of[shape.offset + shape.n_st] = layout.n_w - 1  # every copy of t_f has t_f's bounds
+    lower_of = np.full(shape.n_w, -1)
+    lower_of[shape.offset[1:] + shape.n_st] = layout.n_w - 1
     return StageMaps(
         to_stages=to_stages,
         bound_of=bound_of,
+        lower_of=lower_of,
         from_stages=from_stages,
         g_from_stages=g_back,
         n_stages=len(shape.sizes),

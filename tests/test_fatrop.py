@@ -134,10 +134,20 @@ def test_stage_bounds_follow_the_ipopt_bounds() -> None:
     )
     lbx = np.arange(nlp.layout.n_w, dtype=float)
     lo, hi = nlp.stages.bounds(lbx, lbx + 1.0)
-    copies = nlp.stages.bound_of >= 0
-    assert np.array_equal(lo[copies], nlp.stages.bound_of[copies])
-    assert np.all(np.isinf(lo[~copies])) and np.all(np.isinf(hi[~copies]))
-    assert int((~copies).sum()) == 2 * (nlp.stages.n_stages + 1)  # carried end values
+    maps = nlp.stages
+    copies = maps.bound_of >= 0
+    assert np.array_equal(lo[copies], maps.bound_of[copies])
+    assert np.array_equal(hi[copies], maps.bound_of[copies] + 1.0)
+    # t_f's copies after stage 0's (t_f itself) keep its lower bound alone.
+    assert maps.lower_of is not None
+    low = maps.lower_of >= 0
+    assert np.all(maps.lower_of[low] == nlp.layout.n_w - 1) and not np.any(low & copies)
+    assert np.all(lo[low] == nlp.layout.n_w - 1) and np.all(np.isinf(hi[low]))
+    # Free: the carried end values (2 per stage).
+    free = ~copies & ~low
+    assert np.all(np.isinf(lo[free])) and np.all(np.isinf(hi[free]))
+    n_seg = maps.n_stages
+    assert int(low.sum()) == n_seg and int(free.sum()) == 2 * (n_seg + 1)
 
 
 # Compiled C evaluates the same operations in the same order as CasADi's virtual machine (no
@@ -330,7 +340,13 @@ def test_the_stage_rows_are_the_ipopt_rows_through_the_maps(name: str) -> None:
     scale = np.abs(rows_st).max()
     assert np.abs(rows_st - maps.g_from_stages.T @ rows_ip).max() <= MAPPED_ROWS_REL_TOL * scale
     assert np.array_equal(maps.from_stages @ (maps.to_stages @ w), w)
-    # Bounds: every stage variable with a bound takes its IPOPT variable's (t_f's copies t_f's).
+    # Bounds: a stage variable with a bound takes its IPOPT variable's; each IPOPT variable's
+    # upper bound applies once (t_f's on stage 0's copy), t_f's lower one on every copy.
     has = maps.bound_of >= 0
     assert np.array_equal((maps.to_stages @ w)[has], w[maps.bound_of[has]])
+    assert np.array_equal(np.bincount(maps.bound_of[has]), np.ones(w.size, dtype=int))
+    assert maps.bound_of[model.layout.size] == w.size - 1  # stage 0's copy of t_f
+    assert maps.lower_of is not None
+    low = maps.lower_of >= 0
+    assert np.all((maps.to_stages @ w)[low] == w[-1]) and int(low.sum()) == sizes.size
     assert np.array_equal(maps.ubg == 0.0, (maps.lbg == 0.0) & (maps.ubg == 0.0))

@@ -25,10 +25,10 @@ from starship_mj.scenario import Scenario, default_scenario, scenario_from_dict,
 # (docs/aero.md). The transcription's validation is tests/test_transcription_closed_form.py: an
 # analytic optimum at several node counts.
 # The default solver is our interior point (riccati); IPOPT's pipeline has its own values: the
-# two refined meshes follow each solver's loose first solve, so their t_f differ by 5.4e-7 while
-# on one mesh they agree to ~2.5e-7 (tests/test_riccati_ipm.py, docs/optimize.md).
-REGRESSION_T_FINAL_S = 8.846521626
-REGRESSION_COST = 1.489312079
+# two refined meshes follow each solver's loose first solve, so their t_f differ by 4.6e-7 while
+# on one mesh they agree to ~1.4e-8 (tests/test_riccati_ipm.py, docs/optimize.md).
+REGRESSION_T_FINAL_S = 8.846522327
+REGRESSION_COST = 1.489312078
 IPOPT_REGRESSION_T_FINAL_S = 8.846526389
 IPOPT_REGRESSION_COST = 1.489312086
 # Both stop at tol 1e-8 (scaled); 1e-7 relative leaves room for platform round-off while a
