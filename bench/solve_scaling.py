@@ -279,7 +279,8 @@ def one_solver(scenario, args, name: str) -> dict:
         call = {n: by_n[n]["call_cpu_s"] / n for n in (100, 1600)}
         out["per_node_call_growth_100_to_1600"] = call[1600] / call[100]
         print(
-            f"solve CPU time per node, 1600 vs 100 nodes: x{growth:.2f} (the whole call: "
+            f"solve CPU time per node, 1600 vs 100 nodes: x{growth:.2f} (the target's figure; "
+            f"the whole call, the pipeline's Python between the runs included: "
             f"x{call[1600] / call[100]:.2f})"
         )
     if not args.skip_1000:
