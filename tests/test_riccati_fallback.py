@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -50,9 +51,13 @@ def _script(folder: Path, name: str, text: str) -> Path:
 def _mounted(target: Path, *how: str) -> Iterator[None]:
     """``mount *how target`` for the block (skipped where this process may not mount)."""
     target.mkdir(parents=True, exist_ok=True)
+    if shutil.which("mount") is None or shutil.which("umount") is None:
+        pytest.skip("no mount command here")
     for step in how:
         done = subprocess.run(["mount", *step.split(), str(target)], capture_output=True)
         if done.returncode != 0:
+            if step is not how[0]:  # the first step mounted: undo it before skipping
+                subprocess.run(["umount", str(target)], check=True)
             pytest.skip(f"cannot mount here: {done.stderr.decode().strip()}")
     try:
         yield
