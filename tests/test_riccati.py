@@ -7,6 +7,7 @@ from functools import cache
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.sparse as sp
 
 from optimize import riccati
 from optimize.riccati import NonFiniteKKT, NotPositiveDefinite, StageShape, solve_kkt
@@ -56,44 +57,9 @@ def _random_problem(rng: np.random.Generator, n_stages: int) -> tuple[StageShape
 
 def _dense_kkt(shape: StageShape, b: dict, delta: float) -> tuple[np.ndarray, np.ndarray, int]:
     """The same KKT system assembled whole: the matrix, the right-hand side (unknowns z, then
-    [pi; mu]) and the length of z."""
-    nz = shape.nz.astype(int)
-    oz = np.concatenate([[0], np.cumsum(nz)])
-    n = int(oz[-1])
-    hess = np.zeros((n, n))
-    rows_dyn, rows_eq, c_dyn, c_eq = [], [], [], []
-    o = dict.fromkeys(("H", "AB", "b", "CD", "e", "GI", "sig"), 0)
-    for k in range(shape.n_stages):
-        z0, m, ne, ni = int(oz[k]), int(nz[k]), int(shape.ne[k]), int(shape.ni[k])
-        blk = b["H"][o["H"] : o["H"] + m * m].reshape(m, m, order="F")
-        gi = b["GI"][o["GI"] : o["GI"] + ni * m].reshape(ni, m, order="F")
-        sig = b["sig"][o["sig"] : o["sig"] + ni]
-        diag = b["diag"][z0 : z0 + m] + delta
-        hess[z0 : z0 + m, z0 : z0 + m] = blk + np.diag(diag) + gi.T @ np.diag(sig) @ gi
-        o["H"] += m * m
-        o["GI"] += ni * m
-        o["sig"] += ni
-        if k < shape.n_stages - 1:
-            nxn = int(shape.nx[k + 1])
-            ab = b["AB"][o["AB"] : o["AB"] + nxn * m].reshape(nxn, m, order="F")
-            row = np.zeros((nxn, n))
-            row[:, z0 : z0 + m] = -ab
-            row[:, int(oz[k + 1]) : int(oz[k + 1]) + nxn] = np.eye(nxn)
-            rows_dyn.append(row)
-            c_dyn.append(-b["b"][o["b"] : o["b"] + nxn])
-            o["AB"] += nxn * m
-            o["b"] += nxn
-        cd = b["CD"][o["CD"] : o["CD"] + ne * m].reshape(ne, m, order="F")
-        row = np.zeros((ne, n))
-        row[:, z0 : z0 + m] = cd
-        rows_eq.append(row)
-        c_eq.append(b["e"][o["e"] : o["e"] + ne])
-        o["CD"] += ne * m
-        o["e"] += ne
-    jac = np.vstack(rows_dyn + rows_eq)
-    c0 = np.concatenate(c_dyn + c_eq)
-    kkt = np.block([[hess, jac.T], [jac, np.zeros((jac.shape[0],) * 2)]])
-    return kkt, -np.concatenate([b["g"], c0]), n
+    [pi; mu]) and the length of z (:func:`_sparse_kkt`'s, dense)."""
+    kkt, rhs, n = _sparse_kkt(shape, b, delta)
+    return kkt.toarray(), rhs, n
 
 
 def _dense_solve(shape: StageShape, b: dict, delta: float) -> tuple[np.ndarray, np.ndarray]:
@@ -420,9 +386,9 @@ def _residual_ratio(shape: StageShape, blocks: dict, delta: float, z, pi, mu) ->
 
 
 def _sparse_kkt(shape: StageShape, b: dict, delta: float) -> tuple:
-    """_dense_kkt's system as a sparse matrix (fine meshes: thousands of unknowns)."""
-    import scipy.sparse as sp
-
+    """The stage QP's KKT system as a sparse matrix: Hessian blocks, then the dynamics rows
+    (``x_{k+1} - A x - B u = b``) and the equality rows, unknowns ``z`` then ``[pi; mu]``; the
+    right-hand side and the length of z."""
     nz = shape.nz.astype(int)
     oz = np.concatenate([[0], np.cumsum(nz)])
     n = int(oz[-1])
@@ -555,10 +521,13 @@ def test_a_solve_reports_the_inertia_of_a_dense_eigenvalue_count() -> None:
     assert verdicts == {True, False} and carried > 0
 
 
-def _consistent_problem(rng: np.random.Generator) -> tuple[StageShape, dict]:
+def _consistent_problem(
+    rng: np.random.Generator, duplicate: float = 0.0
+) -> tuple[StageShape, dict]:
     """Random shapes with more rows than controls at some stages (rows passed back or carried
     through stages with few controls of their own turn dependent), H positive definite, and
-    b, e made from a random z: every row set has a solution and z is unique."""
+    b, e made from a random z: every row set has a solution and z is unique. ``duplicate``: the
+    chance that a stage's second row is twice its first (explicitly dependent rows)."""
     n = int(rng.integers(1, 7))
     nx, nu = rng.integers(0, 6, n), rng.integers(0, 6, n)
     nx[0] = max(nx[0], 1)
@@ -581,6 +550,8 @@ def _consistent_problem(rng: np.random.Generator) -> tuple[StageShape, dict]:
             blocks["AB"].append(ab.ravel(order="F"))
             blocks["b"].append(zs[k + 1][: nx[k + 1]] - ab @ zs[k])
         cd = rng.normal(size=(int(ne[k]), nz))
+        if rng.random() < duplicate and ne[k] > 1:
+            cd[1] = 2.0 * cd[0]
         if rng.random() < 0.2 and ne[k] > 0:
             cd[0, int(nx[k]) :] = 0.0  # a row without u
         blocks["CD"].append(cd.ravel(order="F"))
@@ -597,24 +568,28 @@ def _consistent_problem(rng: np.random.Generator) -> tuple[StageShape, dict]:
 DEPENDENT_Z_TOL = 1e-8
 
 
-def test_rows_turned_dependent_by_passing_back_give_the_unique_z() -> None:
+@pytest.mark.parametrize(
+    ("first_seed", "count", "duplicate"), [(10_000, 150, 0.0), (20_000, 200, 0.3)]
+)
+def test_rows_turned_dependent_by_passing_back_give_the_unique_z(
+    first_seed: int, count: int, duplicate: float
+) -> None:
     """Consistent problems whose rows, passed back or carried through stages with few controls,
     turn dependent: z is the least-squares solution of the dense system's, and (z, pi, mu)
     satisfies every row and the stationarity. (The kernel that eliminated every row at one stage
     fails this on seed 10147. On 2000 problems of this kind the review's comparison counted a
     wrong z from it on 11, from this kernel on 4, the same problems; carrying without the rank
-    test on the carried rows' control parts was wrong on 70.)"""
-    for seed in range(150):
-        rng = np.random.default_rng(10_000 + seed)
-        shape, blocks = _consistent_problem(rng)
+    test on the carried rows' control parts was wrong on 70. With duplicated rows: a carried row
+    that the later pivots left without u, kept carried, gave a wrong z on seed 20152.)"""
+    for seed in range(first_seed, first_seed + count):
+        rng = np.random.default_rng(seed)
+        shape, blocks = _consistent_problem(rng, duplicate)
         delta = 0.0 if seed % 2 else 0.5
         z, pi, mu = solve_kkt(shape, blocks, delta)
         kkt, rhs, n = _dense_kkt(shape, blocks, delta)
         z_ref = np.linalg.lstsq(kkt, rhs, rcond=None)[0][:n]
         scale = max(1.0, float(np.max(np.abs(z_ref))))
-        assert np.max(np.abs(z - z_ref)) <= DEPENDENT_Z_TOL * scale, f"seed {10_000 + seed}"
+        assert np.max(np.abs(z - z_ref)) <= DEPENDENT_Z_TOL * scale, f"seed {seed}"
         sol = np.concatenate([z, pi, mu])
         big = max(scale, float(np.max(np.abs(sol), initial=0.0)))
-        assert np.max(np.abs(kkt @ sol - rhs), initial=0.0) <= RESIDUAL_TOL * big, (
-            f"seed {10_000 + seed}"
-        )
+        assert np.max(np.abs(kkt @ sol - rhs), initial=0.0) <= RESIDUAL_TOL * big, f"seed {seed}"
