@@ -29,7 +29,6 @@ import platform
 import shutil
 import signal
 import struct
-import subprocess
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -202,33 +201,58 @@ def _compile(
         ) from exc
 
 
+# The signals that end a command (SIGINT, SIGTERM): held back while the compiler is spawned, so
+# that its process id is known before a handler can raise; in the compiler itself they, and
+# what Python ignores (SIGPIPE, SIGXFSZ), are the defaults again.
+_HELD = (signal.SIGINT, signal.SIGTERM)
+_DEFAULTS = (*_HELD, signal.SIGPIPE, signal.SIGXFSZ)
+
+
 def _run_compiler(command: list[str], tmp: str) -> tuple[int, str]:
     """Run the compiler in a process group of its own, its temporary files in ``tmp`` (the
     build folder): ``(exit status, what it wrote on stderr)``.
 
-    Interrupted (SIGINT or SIGTERM raising here), the whole group is killed before the
-    exception goes on: gcc's driver removes its passes' temporaries only when the signal
-    reaches it, and ``kill`` (or a scheduler) signals this process alone, which left ``cc1``
-    compiling on and its ``/tmp/cc*.s`` behind. Its temporaries live in the build folder, which
-    goes with the exception.
+    Interrupted (SIGINT or SIGTERM raising here), the whole group is killed and reaped before
+    the exception goes on. gcc's driver removes its passes' temporaries only when the signal
+    reaches it itself, and ``kill`` (or a scheduler) signals this process alone, which left
+    ``cc1`` compiling on and its ``/tmp/cc*.s`` behind. Its temporaries now live in the build
+    folder, which goes with the exception. ``posix_spawn`` with the signals held back in this
+    thread: a signal during the spawn is raised once the process id is known
+    (``subprocess.Popen`` raised it while still waiting for the exec, and the compiler ran on).
+    One window is left: a signal the kernel gives another thread has its Python handler run here
+    at once, and one at the very end of the spawn call (microseconds) loses the id.
     """
-    env = {**os.environ, "TMPDIR": tmp}
-    with subprocess.Popen(
-        command,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-        start_new_session=True,
-    ) as process:
+    said = os.path.join(tmp, "compiler.stderr")
+    actions = [
+        (os.POSIX_SPAWN_OPEN, 0, os.devnull, os.O_RDONLY, 0),
+        (os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0),
+        (os.POSIX_SPAWN_OPEN, 2, said, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600),
+    ]
+    pid = 0
+    try:
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
         try:
-            _, stderr = process.communicate()
-        except BaseException:
+            pid = os.posix_spawn(
+                command[0],
+                command,
+                {**os.environ, "TMPDIR": tmp},
+                file_actions=actions,
+                setpgroup=0,  # its own group, led by the compiler: killpg(pid) ends every pass
+                setsigmask=(),
+                setsigdef=_DEFAULTS,
+            )
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
+        _, status = os.waitpid(pid, 0)
+    except BaseException:
+        if pid:
             with contextlib.suppress(ProcessLookupError):  # (the group has ended already)
-                os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
-            raise
-    return process.returncode, stderr or ""
+                os.killpg(pid, signal.SIGKILL)
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(pid, 0)
+        raise
+    with open(said, errors="replace") as stderr:
+        return os.waitstatus_to_exitcode(status), stderr.read()
 
 
 def casadi_source(function: Any) -> str:

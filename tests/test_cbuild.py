@@ -170,13 +170,20 @@ def _running(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
-def test_an_interrupted_compile_leaves_no_pass_running_and_no_temporary(tmp_path, monkeypatch):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_compile_leaves_no_pass_running_and_no_temporary(
+    tmp_path, monkeypatch, signum
+):
     """SIGINT / SIGTERM during a compile (the signal reaches this process only, as `kill`
     sends it): the compiler's passes are ended with it and their temporary files go with the
     build folder, none left in the system's temporary folder (SPEC: no temporary file left
-    behind, no process left running)."""
-    import subprocess
+    behind, no process left running). The signal comes the moment the pass has started (it
+    caught subprocess.Popen still waiting for the exec: the compiler ran on)."""
+    import threading
     import time
+
+    from starship_mj import interrupts
+    from starship_mj.errors import Interrupted
 
     pid_file, system_tmp, cache = tmp_path / "pass.pid", tmp_path / "tmp", tmp_path / "cache"
     system_tmp.mkdir()
@@ -186,17 +193,20 @@ def test_an_interrupted_compile_leaves_no_pass_running_and_no_temporary(tmp_path
     monkeypatch.setenv("CC", str(fake))
     monkeypatch.setenv("TMPDIR", str(system_tmp))
 
-    def interrupted(self, *args, **kwargs):  # the user's Ctrl-C once the pass is at work
+    def interrupt() -> None:  # the user's signal once the pass is at work
         deadline = time.monotonic() + PASS_GONE_S
         while not pid_file.exists() or not pid_file.read_text().strip():
-            assert time.monotonic() < deadline, "the fake compiler's pass never started"
-            time.sleep(0.01)
-        raise KeyboardInterrupt
+            if time.monotonic() > deadline:
+                return  # the fake compiler's pass never started: build returns, the test fails
+            time.sleep(0.001)
+        os.kill(os.getpid(), signum)
 
-    monkeypatch.setattr(subprocess.Popen, "communicate", interrupted)
-    with pytest.raises(KeyboardInterrupt):
+    sender = threading.Thread(target=interrupt)
+    monkeypatch.setattr(interrupts, "_received", None)  # restored after: later checks pass
+    with interrupts.handled(), pytest.raises(Interrupted):
+        sender.start()
         cbuild.build(SOURCE, "twice", cache)
-    monkeypatch.undo()
+    sender.join()
     pid = int(pid_file.read_text())
     deadline = time.monotonic() + PASS_GONE_S
     while _running(pid) and time.monotonic() < deadline:
@@ -246,3 +256,44 @@ def _slow_compiler(folder: Path) -> Path:
     cc.write_text(f'#!/bin/sh\nsleep 0.5\nexec {shutil.which("cc") or shutil.which("gcc")} "$@"\n')
     cc.chmod(0o755)
     return cc
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_a_signal_during_the_spawn_itself_still_ends_the_compiler(tmp_path, monkeypatch):
+    """The signal lands while the compiler is being spawned (here: sent to this thread from
+    inside the spawn call, right after the child exists). subprocess.Popen raised it from its constructor, before
+    the process id reached the code that kills the compiler's group: the compiler ran on. Held
+    back during the spawn, it is raised once the id is known."""
+    import threading
+    import time
+
+    from starship_mj import interrupts
+    from starship_mj.errors import Interrupted
+
+    pid_file, cache = tmp_path / "pass.pid", tmp_path / "cache"
+    fake = tmp_path / "fakecc"
+    fake.write_text(FAKE_CC % pid_file)
+    fake.chmod(0o755)
+    monkeypatch.setenv("CC", str(fake))
+    spawn, spawned = cbuild.os.posix_spawn, []
+
+    def spawn_then_signal(*args, **kwargs):
+        spawned.append(spawn(*args, **kwargs))
+        # To this thread: one to the process may go to another of pytest's threads, and its
+        # handler then runs here at once (the window _run_compiler's docstring leaves open).
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGTERM)
+        return spawned[-1]
+
+    monkeypatch.setattr(cbuild.os, "posix_spawn", spawn_then_signal)
+    monkeypatch.setattr(interrupts, "_received", None)  # restored after: later checks pass
+    with interrupts.handled(), pytest.raises(Interrupted):
+        cbuild.build(SOURCE, "twice", cache)
+    (pid,) = spawned
+    deadline = time.monotonic() + PASS_GONE_S
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    running = _running(pid)
+    if running:
+        os.kill(pid, signal.SIGKILL)  # not left behind by the test either
+    assert not running, "the compiler runs on after the interrupt"
+    assert not list(cache.iterdir())
