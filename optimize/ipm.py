@@ -21,6 +21,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -107,6 +108,7 @@ C_CONSTANTS = {
     "sigma_min": SIGMA_MIN,
     "sigma_tol": SIGMA_TOL,
     "golden": GOLDEN,
+    "bound_relax": BOUND_RELAX,
     "sigma_steps": SIGMA_STEPS,
 }
 
@@ -205,15 +207,11 @@ class _Problem:
         structures: dict[bytes, Any],
     ) -> None:
         self.blocks, self.par = blocks, par
+        self.lbx, self.ubx = lo, hi  # as given (the C relaxes them itself)
         finite_lo, finite_hi = np.isfinite(lo), np.isfinite(hi)
         self.fixed = finite_lo & (lo == hi)
         free = ~self.fixed
         self.has_l, self.has_u = finite_lo & free, finite_hi & free
-        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(finite_lo, lo, 0.0)))
-        self.lo = np.where(self.has_l, lo - relax, lo)
-        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(finite_hi, hi, 0.0)))
-        self.hi = np.where(self.has_u, hi + relax, hi)
-        self.fixed_value = lo[self.fixed]
         # The rows >= 0 relaxed as IPOPT relaxes every bound: a row held at exactly 0 by fixed
         # variables (the hull's corners at the fixed touchdown state) leaves its slack room.
         self.row_relax = BOUND_RELAX
@@ -226,6 +224,25 @@ class _Problem:
         self.mu_row, self.e_src = st.mu_row, st.e_src
         self.gi_perm, self.gi_csr = st.gi_perm, st.gi_csr
         self.eq, self.ineq = blocks.eq, blocks.ineq_rows
+
+    @cached_property
+    def lo(self) -> np.ndarray:
+        """The lower bounds relaxed by IPOPT's bound_relax_factor (the C's relaxed_bounds)."""
+        lo = self.lbx
+        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(np.isfinite(lo), lo, 0.0)))
+        return np.where(self.has_l, lo - relax, lo)
+
+    @cached_property
+    def hi(self) -> np.ndarray:
+        """The upper bounds relaxed likewise."""
+        hi = self.ubx
+        relax = BOUND_RELAX * np.maximum(1.0, np.abs(np.where(np.isfinite(hi), hi, 0.0)))
+        return np.where(self.has_u, hi + relax, hi)
+
+    @cached_property
+    def fixed_value(self) -> np.ndarray:
+        """The fixed variables' values."""
+        return self.lbx[self.fixed]
 
     def jac_ineq(self, gi: np.ndarray) -> Any:
         j = self.gi_csr.copy()

@@ -88,7 +88,7 @@ class _ProblemC(ctypes.Structure):
         *_fields(ctypes.c_void_p, "idx_l idx_u idx_fix idx_eq idx_in gap_rows mu_row e_src"),
         *_fields(ctypes.c_int, "n_H n_AB n_CD n_GI"),
         *_fields(ctypes.c_void_p, "gat_H gat_AB gat_CD gat_GI"),
-        *_fields(ctypes.c_void_p, "lo hi fixed_value"),
+        *_fields(ctypes.c_void_p, "lbx ubx"),
         ("row_relax", ctypes.c_double),
     ]
 
@@ -107,7 +107,7 @@ _CONSTANT_NAMES = (
     "s_theta s_phi eta_phi gamma_alpha mu_min_factor soc_kappa delta_w0 kappa_w_minus "
     "kappa_w_plus kappa_w_plus_first delta_w_min delta_w_max theta_max_factor theta_min_factor "
     "backtrack rank_rtol rank_atol y_init_max adaptive_monotone_init mu_max_fact mu_min_adaptive "
-    "filter_margin_fact filter_max_margin sigma_max sigma_min sigma_tol golden"
+    "filter_margin_fact filter_max_margin sigma_max sigma_min sigma_tol golden bound_relax"
 )
 
 
@@ -347,9 +347,8 @@ def _problem(prob: Any) -> tuple[_ProblemC, list[Any]]:
         "idx_l": index[prob.has_l],
         "idx_u": index[prob.has_u],
         "idx_fix": index[prob.fixed],
-        "lo": np.ascontiguousarray(prob.lo, dtype=np.float64),
-        "hi": np.ascontiguousarray(prob.hi, dtype=np.float64),
-        "fixed_value": np.ascontiguousarray(prob.fixed_value, dtype=np.float64),
+        "lbx": np.ascontiguousarray(prob.lbx, dtype=np.float64),
+        "ubx": np.ascontiguousarray(prob.ubx, dtype=np.float64),
     }
     n_fix = per_call["idx_fix"].size
     if n_fix != st.n_fixed_rows:

@@ -61,8 +61,8 @@ enum {
     IPM_OUT_OF_MEMORY = -1
 };
 
-/* One call's problem (ipm._Problem and its _Structure): sizes, index arrays (0-based), relaxed
- * bounds. Stage k's variables are nx[k] + nu[k] consecutive entries of w; its inequality rows
+/* One call's problem (ipm._Problem and its _Structure): sizes, index arrays (0-based), the
+ * variable bounds as given (lbx, ubx: the run relaxes them, as ipm._Problem does). Stage k's variables are nx[k] + nu[k] consecutive entries of w; its inequality rows
  * (ni[k], consecutive in idx_in) have the dense Jacobian block GI_k (ni[k] x nz_k, column-major).
  */
 typedef struct ipm_problem {
@@ -72,7 +72,7 @@ typedef struct ipm_problem {
     const int *idx_l, *idx_u, *idx_fix, *idx_eq, *idx_in, *gap_rows, *mu_row, *e_src;
     int n_H, n_AB, n_CD, n_GI;
     const int *gat_H, *gat_AB, *gat_CD, *gat_GI;
-    const double *lo, *hi, *fixed_value;
+    const double *lbx, *ubx;
     double row_relax;
 } ipm_problem;
 
@@ -96,6 +96,7 @@ typedef struct ipm_constants {
     double adaptive_monotone_init, mu_max_fact, mu_min_adaptive, filter_margin_fact;
     double filter_max_margin;
     double sigma_max, sigma_min, sigma_tol, golden;
+    double bound_relax; /* bound_relax_factor */
     int soc_max, sigma_steps;
 } ipm_constants;
 
@@ -123,6 +124,8 @@ typedef struct {
     const ric_evaluator *ev;
     /* the iterate (ipm._Point), in the caller's arrays */
     double *w, *s, *y, *zl, *zu, *v, *fixed_mult;
+    /* the relaxed bounds (ipm._Problem's lo, hi) and the fixed variables' values */
+    double *lo, *hi, *fixed_value;
     /* the derivatives at it (the `d` of ipm._Run.solve) */
     double f, *g, *grad_f, *jt_y, *raw;
     /* a trial point and its values */
@@ -259,8 +262,8 @@ static int values(Run *r, const double *w, double *f, double *g) {
 /* The gaps to the relaxed bounds, (w - lo)[has_l] and (hi - w)[has_u]. */
 static void gaps(const Run *r, const double *w, double *dl, double *du) {
     const ipm_problem *p = r->p;
-    for (int i = 0; i < p->n_l; i++) dl[i] = w[p->idx_l[i]] - p->lo[p->idx_l[i]];
-    for (int i = 0; i < p->n_u; i++) du[i] = p->hi[p->idx_u[i]] - w[p->idx_u[i]];
+    for (int i = 0; i < p->n_l; i++) dl[i] = w[p->idx_l[i]] - r->lo[p->idx_l[i]];
+    for (int i = 0; i < p->n_u; i++) du[i] = r->hi[p->idx_u[i]] - w[p->idx_u[i]];
 }
 
 /* residual: the rows' residuals, c_E and c_I + relax - s. */
@@ -508,7 +511,7 @@ static void trial(Run *r, double alpha, const double *dw, const double *ds) {
     const ipm_problem *p = r->p;
     for (int i = 0; i < p->n_w; i++) r->w_t[i] = r->w[i] + alpha * dw[i];
     for (int i = 0; i < p->n_in; i++) r->s_t[i] = r->s[i] + alpha * ds[i];
-    for (int i = 0; i < p->n_fix; i++) r->w_t[p->idx_fix[i]] = p->fixed_value[i];
+    for (int i = 0; i < p->n_fix; i++) r->w_t[p->idx_fix[i]] = r->fixed_value[i];
 }
 
 /* _acceptable: the filter's verdict on a trial point (1 accepted, 0 rejected); an accepted
@@ -672,19 +675,19 @@ static int start(Run *r) {
     double *w = r->w;
     for (int i = 0; i < p->n_l; i++) {
         int j = p->idx_l[i];
-        double span = r->is_u[j] ? p->hi[j] - p->lo[j] : INFINITY;
+        double span = r->is_u[j] ? r->hi[j] - r->lo[j] : INFINITY;
         double push =
-            np_minimum(o->bound_push * np_maximum(1.0, fabs(p->lo[j])), o->bound_frac * span);
-        w[j] = np_maximum(w[j], p->lo[j] + push);
+            np_minimum(o->bound_push * np_maximum(1.0, fabs(r->lo[j])), o->bound_frac * span);
+        w[j] = np_maximum(w[j], r->lo[j] + push);
     }
     for (int i = 0; i < p->n_u; i++) {
         int j = p->idx_u[i];
-        double span = r->is_l[j] ? p->hi[j] - p->lo[j] : INFINITY;
+        double span = r->is_l[j] ? r->hi[j] - r->lo[j] : INFINITY;
         double push =
-            np_minimum(o->bound_push * np_maximum(1.0, fabs(p->hi[j])), o->bound_frac * span);
-        w[j] = np_minimum(w[j], p->hi[j] - push);
+            np_minimum(o->bound_push * np_maximum(1.0, fabs(r->hi[j])), o->bound_frac * span);
+        w[j] = np_minimum(w[j], r->hi[j] - push);
     }
-    for (int i = 0; i < p->n_fix; i++) w[p->idx_fix[i]] = p->fixed_value[i];
+    for (int i = 0; i < p->n_fix; i++) w[p->idx_fix[i]] = r->fixed_value[i];
     if (values(r, w, &r->f_t, r->g_t) != 0) return IPM_INVALID_NUMBER;
     for (int i = 0; i < p->n_in; i++)
         r->s[i] = np_maximum(r->g_t[p->idx_in[i]] + p->row_relax, o->bound_push);
@@ -1002,6 +1005,7 @@ static size_t carve(Run *r, double *base) {
     TAKE(r->q_gap, nz), TAKE(r->q_mult, nz), TAKE(r->aff_p, nz), TAKE(r->aff_d, nz);
     TAKE(r->cen_p, nz), TAKE(r->cen_d, nz), TAKE(r->q_dp, nz), TAKE(r->q_dd, nz);
     TAKE(r->q_lim_gap, nz), TAKE(r->q_lim_mult, nz);
+    TAKE(r->lo, nw), TAKE(r->hi, nw), TAKE(r->fixed_value, (size_t)p->n_fix);
 #undef TAKE
     return at;
 }
@@ -1107,6 +1111,25 @@ static int ws_fit(ipm_ws *ws, const ipm_problem *p) {
     return 1;
 }
 
+/* ipm._Problem's relaxed bounds: each finite bound of a variable that is not fixed moved out by
+ * bound_relax max(1, |bound|) (IPOPT's bound_relax_factor), the others as given; the fixed
+ * variables' values are their lower bounds. */
+static void relaxed_bounds(Run *r) {
+    const ipm_problem *p = r->p;
+    double br = r->c->bound_relax;
+    memcpy(r->lo, p->lbx, sizeof(double) * (size_t)p->n_w);
+    memcpy(r->hi, p->ubx, sizeof(double) * (size_t)p->n_w);
+    for (int i = 0; i < p->n_l; i++) {
+        int j = p->idx_l[i];
+        r->lo[j] = p->lbx[j] - br * np_maximum(1.0, fabs(p->lbx[j]));
+    }
+    for (int i = 0; i < p->n_u; i++) {
+        int j = p->idx_u[i];
+        r->hi[j] = p->ubx[j] + br * np_maximum(1.0, fabs(p->ubx[j]));
+    }
+    for (int i = 0; i < p->n_fix; i++) r->fixed_value[i] = p->lbx[p->idx_fix[i]];
+}
+
 /* Point the run into ws (made for its structure): the scratch carved and zeroed (a run reads
  * what a fresh allocation would hold), this call's masks; 0 when out of memory. */
 static int run_bind(Run *r, ipm_ws *ws) {
@@ -1137,6 +1160,7 @@ static int run_bind(Run *r, ipm_ws *ws) {
     for (int i = 0; i < p->n_l; i++) r->is_l[p->idx_l[i]] = 1;
     for (int i = 0; i < p->n_u; i++) r->is_u[p->idx_u[i]] = 1;
     r->filt = ws->filt, r->cap_filt = ws->cap_filt, r->prog = ws->prog, r->cap_prog = ws->cap_prog;
+    relaxed_bounds(r);
     return 1;
 }
 
