@@ -12,9 +12,9 @@ the reference), or the stage functions' own C evaluator (:class:`optimize.stage_
 **The GIL and interrupts.** The library is called with the GIL held (``ctypes.PyDLL``) and lets
 go of it for the solve, so other Python threads run meanwhile; it takes it back to poll Python's
 ``PyErr_CheckSignals`` before an evaluation or an iteration, at most once per
-:data:`POLL_INTERVAL_S` of CPU time: a SIGINT or SIGTERM runs its Python handler there, whose
-exception (``Interrupted``, or ``KeyboardInterrupt``) ends the solve and is raised from the call,
-as from any Python code (docs/reliability.md). A Python evaluator's callbacks take the GIL
+:data:`POLL_INTERVAL_S` of process CPU time: a SIGINT or SIGTERM runs its Python handler there,
+whose exception (``Interrupted``, or ``KeyboardInterrupt``) ends the solve and is raised from the
+call, as from any Python code (docs/reliability.md). A Python evaluator's callbacks take the GIL
 themselves (ctypes). An exception inside one is kept, fails that evaluation, and is raised when
 the solve returns; one that escapes a callback before its ``try`` (a signal handler's, at the
 callback's first bytecode) leaves its "done" flag unset, which stops the solve at once, and
@@ -59,9 +59,9 @@ STATUS = {
 }
 OUT_OF_MEMORY = -1  # ipm_loop.c's IPM_OUT_OF_MEMORY: an allocation failed
 
-# The least CPU time between two polls of Python's signal handlers during a solve (s): each poll
-# takes the GIL back, which waits for another running thread to let go of it (up to its switch
-# interval, 5 ms), and an interrupt lands within about this time.
+# The least process CPU time between two polls of Python's signal handlers during a solve (s):
+# each poll takes the GIL back, which waits for another running thread to let go of it (up to its
+# switch interval, 5 ms), and an interrupt lands within about this time.
 POLL_INTERVAL_S = 0.01
 
 VALUES = ctypes.CFUNCTYPE(ctypes.c_int, *[ctypes.c_void_p] * 4)

@@ -16,9 +16,10 @@
  * Python (ipm_hooks): the library is called with the GIL held and lets go of it for the solve
  * (hooks->save), so other Python threads run meanwhile; it takes it back to poll
  * hooks->check (Python's PyErr_CheckSignals) before an evaluation or an iteration, at most once
- * per hooks->interval_s of CPU time (a shorter solve takes it back only at its end): nonzero ends the solve with IPM_STOPPED, and no evaluator
- * is called after it (a signal handler's exception, Interrupted, is then set, and ctypes raises
- * it once the call returns with the GIL held again). A Python evaluator's callbacks take the GIL
+ * per hooks->interval_s of process CPU time (a shorter solve takes it back only at its end):
+ * nonzero ends the solve with IPM_STOPPED, and no evaluator is called after it (a signal
+ * handler's exception, Interrupted, is then set, and ctypes raises it once the call returns with
+ * the GIL held again). A Python evaluator's callbacks take the GIL
  * themselves (ctypes) and set *hooks->done when they end normally: one that did not (an
  * exception escaped it before its `try`: a signal handler's) stops the solve the same way.
  *
@@ -62,9 +63,9 @@ enum {
 };
 
 /* One call's problem (ipm._Problem and its _Structure): sizes, index arrays (0-based), the
- * variable bounds as given (lbx, ubx: the run relaxes them, as ipm._Problem does). Stage k's variables are nx[k] + nu[k] consecutive entries of w; its inequality rows
- * (ni[k], consecutive in idx_in) have the dense Jacobian block GI_k (ni[k] x nz_k, column-major).
- */
+ * variable bounds as given (lbx, ubx: the run relaxes them, as ipm._Problem does). Stage k's
+ * variables are nx[k] + nu[k] consecutive entries of w; its inequality rows (ni[k], consecutive
+ * in idx_in) have the dense Jacobian block GI_k (ni[k] x nz_k, column-major). */
 typedef struct ipm_problem {
     int n_w, n_g, n_raw, N;
     const int *nx, *nu, *ne, *ni;
@@ -1049,12 +1050,21 @@ void ipm_ws_free(ipm_ws *ws) {
     free(ws);
 }
 
+/* p's structure as a workspace records it: the stage shape's arrays, the gathers' arrays and
+ * their sizes. */
+static void structure_of(const ipm_problem *p, const int **shape, const int **gat, int *n) {
+    shape[0] = p->nx, shape[1] = p->nu, shape[2] = p->ne, shape[3] = p->ni;
+    gat[0] = p->gat_H, gat[1] = p->gat_AB, gat[2] = p->gat_CD, gat[3] = p->gat_GI;
+    n[0] = p->n_H, n[1] = p->n_AB, n[2] = p->n_CD, n[3] = p->n_GI;
+}
+
 /* Whether ws is made for p's structure. */
 static int ws_fits(const ipm_ws *ws, const ipm_problem *p) {
-    const int *shape[4] = {p->nx, p->nu, p->ne, p->ni}, *gat[4] = {p->gat_H, p->gat_AB, p->gat_CD, p->gat_GI};
-    int n[4] = {p->n_H, p->n_AB, p->n_CD, p->n_GI};
-    if (!ws->made || ws->N != p->N || ws->n_w != p->n_w || ws->n_g != p->n_g || ws->n_raw != p->n_raw ||
-        ws->n_in != p->n_in)
+    const int *shape[4], *gat[4];
+    int n[4];
+    structure_of(p, shape, gat, n);
+    if (!ws->made || ws->N != p->N || ws->n_w != p->n_w || ws->n_g != p->n_g ||
+        ws->n_raw != p->n_raw || ws->n_in != p->n_in)
         return 0;
     for (int b = 0; b < 4; b++)
         if (ws->shape[b] != shape[b] || ws->gat[b] != gat[b] || ws->n_blocks[b] != n[b]) return 0;
@@ -1103,9 +1113,7 @@ static int ws_fit(ipm_ws *ws, const ipm_problem *p) {
         i_off[k + 1] = i_off[k] + p->ni[k];
         gi_off[k + 1] = gi_off[k] + p->ni[k] * (p->nx[k] + p->nu[k]);
     }
-    const int *shape[4] = {p->nx, p->nu, p->ne, p->ni}, *gat[4] = {p->gat_H, p->gat_AB, p->gat_CD, p->gat_GI};
-    int n[4] = {p->n_H, p->n_AB, p->n_CD, p->n_GI};
-    for (int b = 0; b < 4; b++) ws->shape[b] = shape[b], ws->gat[b] = gat[b], ws->n_blocks[b] = n[b];
+    structure_of(p, ws->shape, ws->gat, ws->n_blocks);
     ws->N = p->N, ws->n_w = p->n_w, ws->n_g = p->n_g, ws->n_raw = p->n_raw, ws->n_in = p->n_in;
     ws->made = 1;
     return 1;
@@ -1208,7 +1216,8 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
         status = start(r);
         if (status == 0) status = iterate(r, cpu0, &it);
         /* the filters' room stays with the workspace (Run's pointers: the last realloc's) */
-        ws->filt = r->filt, ws->cap_filt = r->cap_filt, ws->prog = r->prog, ws->cap_prog = r->cap_prog;
+        ws->filt = r->filt, ws->cap_filt = r->cap_filt;
+        ws->prog = r->prog, ws->cap_prog = r->cap_prog;
     }
     multipliers(r, lam_g, lam_x);
     if (r->gil) hooks->restore(r->gil);
