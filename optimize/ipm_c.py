@@ -12,9 +12,9 @@ the reference), or the stage functions' own C evaluator (:class:`optimize.stage_
 **The GIL and interrupts.** The library is called with the GIL held (``ctypes.PyDLL``) and lets
 go of it for the solve, so other Python threads run meanwhile; it takes it back to poll Python's
 ``PyErr_CheckSignals`` before an evaluation or an iteration, at most once per
-:data:`POLL_INTERVAL_S` of CPU time: a SIGINT or SIGTERM runs its Python handler there, whose
-exception (``Interrupted``, or ``KeyboardInterrupt``) ends the solve and is raised from the call,
-as from any Python code (docs/reliability.md). A Python evaluator's callbacks take the GIL
+:data:`POLL_INTERVAL_S` of process CPU time: a SIGINT or SIGTERM runs its Python handler there,
+whose exception (``Interrupted``, or ``KeyboardInterrupt``) ends the solve and is raised from the
+call, as from any Python code (docs/reliability.md). A Python evaluator's callbacks take the GIL
 themselves (ctypes). An exception inside one is kept, fails that evaluation, and is raised when
 the solve returns; one that escapes a callback before its ``try`` (a signal handler's, at the
 callback's first bytecode) leaves its "done" flag unset, which stops the solve at once, and
@@ -59,9 +59,9 @@ STATUS = {
 }
 OUT_OF_MEMORY = -1  # ipm_loop.c's IPM_OUT_OF_MEMORY: an allocation failed
 
-# The least CPU time between two polls of Python's signal handlers during a solve (s): each poll
-# takes the GIL back, which waits for another running thread to let go of it (up to its switch
-# interval, 5 ms), and an interrupt lands within about this time.
+# The least process CPU time between two polls of Python's signal handlers during a solve (s):
+# each poll takes the GIL back, which waits for another running thread to let go of it (up to its
+# switch interval, 5 ms), and an interrupt lands within about this time.
 POLL_INTERVAL_S = 0.01
 
 VALUES = ctypes.CFUNCTYPE(ctypes.c_int, *[ctypes.c_void_p] * 4)
@@ -88,7 +88,7 @@ class _ProblemC(ctypes.Structure):
         *_fields(ctypes.c_void_p, "idx_l idx_u idx_fix idx_eq idx_in gap_rows mu_row e_src"),
         *_fields(ctypes.c_int, "n_H n_AB n_CD n_GI"),
         *_fields(ctypes.c_void_p, "gat_H gat_AB gat_CD gat_GI"),
-        *_fields(ctypes.c_void_p, "lo hi fixed_value"),
+        *_fields(ctypes.c_void_p, "lbx ubx"),
         ("row_relax", ctypes.c_double),
     ]
 
@@ -107,7 +107,7 @@ _CONSTANT_NAMES = (
     "s_theta s_phi eta_phi gamma_alpha mu_min_factor soc_kappa delta_w0 kappa_w_minus "
     "kappa_w_plus kappa_w_plus_first delta_w_min delta_w_max theta_max_factor theta_min_factor "
     "backtrack rank_rtol rank_atol y_init_max adaptive_monotone_init mu_max_fact mu_min_adaptive "
-    "filter_margin_fact filter_max_margin sigma_max sigma_min sigma_tol golden"
+    "filter_margin_fact filter_max_margin sigma_max sigma_min sigma_tol golden bound_relax"
 )
 
 
@@ -347,9 +347,8 @@ def _problem(prob: Any) -> tuple[_ProblemC, list[Any]]:
         "idx_l": index[prob.has_l],
         "idx_u": index[prob.has_u],
         "idx_fix": index[prob.fixed],
-        "lo": np.ascontiguousarray(prob.lo, dtype=np.float64),
-        "hi": np.ascontiguousarray(prob.hi, dtype=np.float64),
-        "fixed_value": np.ascontiguousarray(prob.fixed_value, dtype=np.float64),
+        "lbx": np.ascontiguousarray(prob.lbx, dtype=np.float64),
+        "ubx": np.ascontiguousarray(prob.ubx, dtype=np.float64),
     }
     n_fix = per_call["idx_fix"].size
     if n_fix != st.n_fixed_rows:

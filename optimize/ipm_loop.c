@@ -16,9 +16,10 @@
  * Python (ipm_hooks): the library is called with the GIL held and lets go of it for the solve
  * (hooks->save), so other Python threads run meanwhile; it takes it back to poll
  * hooks->check (Python's PyErr_CheckSignals) before an evaluation or an iteration, at most once
- * per hooks->interval_s of CPU time (a shorter solve takes it back only at its end): nonzero ends the solve with IPM_STOPPED, and no evaluator
- * is called after it (a signal handler's exception, Interrupted, is then set, and ctypes raises
- * it once the call returns with the GIL held again). A Python evaluator's callbacks take the GIL
+ * per hooks->interval_s of process CPU time (a shorter solve takes it back only at its end):
+ * nonzero ends the solve with IPM_STOPPED, and no evaluator is called after it (a signal
+ * handler's exception, Interrupted, is then set, and ctypes raises it once the call returns with
+ * the GIL held again). A Python evaluator's callbacks take the GIL
  * themselves (ctypes) and set *hooks->done when they end normally: one that did not (an
  * exception escaped it before its `try`: a signal handler's) stops the solve the same way.
  *
@@ -61,10 +62,10 @@ enum {
     IPM_OUT_OF_MEMORY = -1
 };
 
-/* One call's problem (ipm._Problem and its _Structure): sizes, index arrays (0-based), relaxed
- * bounds. Stage k's variables are nx[k] + nu[k] consecutive entries of w; its inequality rows
- * (ni[k], consecutive in idx_in) have the dense Jacobian block GI_k (ni[k] x nz_k, column-major).
- */
+/* One call's problem (ipm._Problem and its _Structure): sizes, index arrays (0-based), the
+ * variable bounds as given (lbx, ubx: the run relaxes them, as ipm._Problem does). Stage k's
+ * variables are nx[k] + nu[k] consecutive entries of w; its inequality rows (ni[k], consecutive
+ * in idx_in) have the dense Jacobian block GI_k (ni[k] x nz_k, column-major). */
 typedef struct ipm_problem {
     int n_w, n_g, n_raw, N;
     const int *nx, *nu, *ne, *ni;
@@ -72,7 +73,7 @@ typedef struct ipm_problem {
     const int *idx_l, *idx_u, *idx_fix, *idx_eq, *idx_in, *gap_rows, *mu_row, *e_src;
     int n_H, n_AB, n_CD, n_GI;
     const int *gat_H, *gat_AB, *gat_CD, *gat_GI;
-    const double *lo, *hi, *fixed_value;
+    const double *lbx, *ubx;
     double row_relax;
 } ipm_problem;
 
@@ -96,6 +97,7 @@ typedef struct ipm_constants {
     double adaptive_monotone_init, mu_max_fact, mu_min_adaptive, filter_margin_fact;
     double filter_max_margin;
     double sigma_max, sigma_min, sigma_tol, golden;
+    double bound_relax; /* bound_relax_factor */
     int soc_max, sigma_steps;
 } ipm_constants;
 
@@ -123,6 +125,8 @@ typedef struct {
     const ric_evaluator *ev;
     /* the iterate (ipm._Point), in the caller's arrays */
     double *w, *s, *y, *zl, *zu, *v, *fixed_mult;
+    /* the relaxed bounds (ipm._Problem's lo, hi) and the fixed variables' values */
+    double *lo, *hi, *fixed_value;
     /* the derivatives at it (the `d` of ipm._Run.solve) */
     double f, *g, *grad_f, *jt_y, *raw;
     /* a trial point and its values */
@@ -259,8 +263,8 @@ static int values(Run *r, const double *w, double *f, double *g) {
 /* The gaps to the relaxed bounds, (w - lo)[has_l] and (hi - w)[has_u]. */
 static void gaps(const Run *r, const double *w, double *dl, double *du) {
     const ipm_problem *p = r->p;
-    for (int i = 0; i < p->n_l; i++) dl[i] = w[p->idx_l[i]] - p->lo[p->idx_l[i]];
-    for (int i = 0; i < p->n_u; i++) du[i] = p->hi[p->idx_u[i]] - w[p->idx_u[i]];
+    for (int i = 0; i < p->n_l; i++) dl[i] = w[p->idx_l[i]] - r->lo[p->idx_l[i]];
+    for (int i = 0; i < p->n_u; i++) du[i] = r->hi[p->idx_u[i]] - w[p->idx_u[i]];
 }
 
 /* residual: the rows' residuals, c_E and c_I + relax - s. */
@@ -508,7 +512,7 @@ static void trial(Run *r, double alpha, const double *dw, const double *ds) {
     const ipm_problem *p = r->p;
     for (int i = 0; i < p->n_w; i++) r->w_t[i] = r->w[i] + alpha * dw[i];
     for (int i = 0; i < p->n_in; i++) r->s_t[i] = r->s[i] + alpha * ds[i];
-    for (int i = 0; i < p->n_fix; i++) r->w_t[p->idx_fix[i]] = p->fixed_value[i];
+    for (int i = 0; i < p->n_fix; i++) r->w_t[p->idx_fix[i]] = r->fixed_value[i];
 }
 
 /* _acceptable: the filter's verdict on a trial point (1 accepted, 0 rejected); an accepted
@@ -672,19 +676,19 @@ static int start(Run *r) {
     double *w = r->w;
     for (int i = 0; i < p->n_l; i++) {
         int j = p->idx_l[i];
-        double span = r->is_u[j] ? p->hi[j] - p->lo[j] : INFINITY;
+        double span = r->is_u[j] ? r->hi[j] - r->lo[j] : INFINITY;
         double push =
-            np_minimum(o->bound_push * np_maximum(1.0, fabs(p->lo[j])), o->bound_frac * span);
-        w[j] = np_maximum(w[j], p->lo[j] + push);
+            np_minimum(o->bound_push * np_maximum(1.0, fabs(r->lo[j])), o->bound_frac * span);
+        w[j] = np_maximum(w[j], r->lo[j] + push);
     }
     for (int i = 0; i < p->n_u; i++) {
         int j = p->idx_u[i];
-        double span = r->is_l[j] ? p->hi[j] - p->lo[j] : INFINITY;
+        double span = r->is_l[j] ? r->hi[j] - r->lo[j] : INFINITY;
         double push =
-            np_minimum(o->bound_push * np_maximum(1.0, fabs(p->hi[j])), o->bound_frac * span);
-        w[j] = np_minimum(w[j], p->hi[j] - push);
+            np_minimum(o->bound_push * np_maximum(1.0, fabs(r->hi[j])), o->bound_frac * span);
+        w[j] = np_minimum(w[j], r->hi[j] - push);
     }
-    for (int i = 0; i < p->n_fix; i++) w[p->idx_fix[i]] = p->fixed_value[i];
+    for (int i = 0; i < p->n_fix; i++) w[p->idx_fix[i]] = r->fixed_value[i];
     if (values(r, w, &r->f_t, r->g_t) != 0) return IPM_INVALID_NUMBER;
     for (int i = 0; i < p->n_in; i++)
         r->s[i] = np_maximum(r->g_t[p->idx_in[i]] + p->row_relax, o->bound_push);
@@ -1002,6 +1006,7 @@ static size_t carve(Run *r, double *base) {
     TAKE(r->q_gap, nz), TAKE(r->q_mult, nz), TAKE(r->aff_p, nz), TAKE(r->aff_d, nz);
     TAKE(r->cen_p, nz), TAKE(r->cen_d, nz), TAKE(r->q_dp, nz), TAKE(r->q_dd, nz);
     TAKE(r->q_lim_gap, nz), TAKE(r->q_lim_mult, nz);
+    TAKE(r->lo, nw), TAKE(r->hi, nw), TAKE(r->fixed_value, (size_t)p->n_fix);
 #undef TAKE
     return at;
 }
@@ -1045,12 +1050,21 @@ void ipm_ws_free(ipm_ws *ws) {
     free(ws);
 }
 
+/* p's structure as a workspace records it: the stage shape's arrays, the gathers' arrays and
+ * their sizes. */
+static void structure_of(const ipm_problem *p, const int **shape, const int **gat, int *n) {
+    shape[0] = p->nx, shape[1] = p->nu, shape[2] = p->ne, shape[3] = p->ni;
+    gat[0] = p->gat_H, gat[1] = p->gat_AB, gat[2] = p->gat_CD, gat[3] = p->gat_GI;
+    n[0] = p->n_H, n[1] = p->n_AB, n[2] = p->n_CD, n[3] = p->n_GI;
+}
+
 /* Whether ws is made for p's structure. */
 static int ws_fits(const ipm_ws *ws, const ipm_problem *p) {
-    const int *shape[4] = {p->nx, p->nu, p->ne, p->ni}, *gat[4] = {p->gat_H, p->gat_AB, p->gat_CD, p->gat_GI};
-    int n[4] = {p->n_H, p->n_AB, p->n_CD, p->n_GI};
-    if (!ws->made || ws->N != p->N || ws->n_w != p->n_w || ws->n_g != p->n_g || ws->n_raw != p->n_raw ||
-        ws->n_in != p->n_in)
+    const int *shape[4], *gat[4];
+    int n[4];
+    structure_of(p, shape, gat, n);
+    if (!ws->made || ws->N != p->N || ws->n_w != p->n_w || ws->n_g != p->n_g ||
+        ws->n_raw != p->n_raw || ws->n_in != p->n_in)
         return 0;
     for (int b = 0; b < 4; b++)
         if (ws->shape[b] != shape[b] || ws->gat[b] != gat[b] || ws->n_blocks[b] != n[b]) return 0;
@@ -1099,12 +1113,29 @@ static int ws_fit(ipm_ws *ws, const ipm_problem *p) {
         i_off[k + 1] = i_off[k] + p->ni[k];
         gi_off[k + 1] = gi_off[k] + p->ni[k] * (p->nx[k] + p->nu[k]);
     }
-    const int *shape[4] = {p->nx, p->nu, p->ne, p->ni}, *gat[4] = {p->gat_H, p->gat_AB, p->gat_CD, p->gat_GI};
-    int n[4] = {p->n_H, p->n_AB, p->n_CD, p->n_GI};
-    for (int b = 0; b < 4; b++) ws->shape[b] = shape[b], ws->gat[b] = gat[b], ws->n_blocks[b] = n[b];
+    structure_of(p, ws->shape, ws->gat, ws->n_blocks);
     ws->N = p->N, ws->n_w = p->n_w, ws->n_g = p->n_g, ws->n_raw = p->n_raw, ws->n_in = p->n_in;
     ws->made = 1;
     return 1;
+}
+
+/* ipm._Problem's relaxed bounds: each finite bound of a variable that is not fixed moved out by
+ * bound_relax max(1, |bound|) (IPOPT's bound_relax_factor), the others as given; the fixed
+ * variables' values are their lower bounds. */
+static void relaxed_bounds(Run *r) {
+    const ipm_problem *p = r->p;
+    double br = r->c->bound_relax;
+    memcpy(r->lo, p->lbx, sizeof(double) * (size_t)p->n_w);
+    memcpy(r->hi, p->ubx, sizeof(double) * (size_t)p->n_w);
+    for (int i = 0; i < p->n_l; i++) {
+        int j = p->idx_l[i];
+        r->lo[j] = p->lbx[j] - br * np_maximum(1.0, fabs(p->lbx[j]));
+    }
+    for (int i = 0; i < p->n_u; i++) {
+        int j = p->idx_u[i];
+        r->hi[j] = p->ubx[j] + br * np_maximum(1.0, fabs(p->ubx[j]));
+    }
+    for (int i = 0; i < p->n_fix; i++) r->fixed_value[i] = p->lbx[p->idx_fix[i]];
 }
 
 /* Point the run into ws (made for its structure): the scratch carved and zeroed (a run reads
@@ -1137,6 +1168,7 @@ static int run_bind(Run *r, ipm_ws *ws) {
     for (int i = 0; i < p->n_l; i++) r->is_l[p->idx_l[i]] = 1;
     for (int i = 0; i < p->n_u; i++) r->is_u[p->idx_u[i]] = 1;
     r->filt = ws->filt, r->cap_filt = ws->cap_filt, r->prog = ws->prog, r->cap_prog = ws->cap_prog;
+    relaxed_bounds(r);
     return 1;
 }
 
@@ -1184,7 +1216,8 @@ int ipm_solve(const ipm_problem *p, const ipm_options *o, const ipm_constants *c
         status = start(r);
         if (status == 0) status = iterate(r, cpu0, &it);
         /* the filters' room stays with the workspace (Run's pointers: the last realloc's) */
-        ws->filt = r->filt, ws->cap_filt = r->cap_filt, ws->prog = r->prog, ws->cap_prog = r->cap_prog;
+        ws->filt = r->filt, ws->cap_filt = r->cap_filt;
+        ws->prog = r->prog, ws->cap_prog = r->cap_prog;
     }
     multipliers(r, lam_g, lam_x);
     if (r->gil) hooks->restore(r->gil);
