@@ -25,7 +25,7 @@ DEFAULT_PITCH_TOLERANCE_DEG = 1e-2
 # The NLP solvers `solve --solver` accepts.
 SOLVERS = ("ipopt", "fatrop", "riccati")
 # The default: the faster one that passes the audit (SPEC; docs/optimize.md, "Which solver is the
-# default"): our interior point, its iteration and evaluations in C, ~4x faster than IPOPT on the
+# default"): our interior point, its iteration and evaluations in C, 4-5x faster than IPOPT on the
 # seed's 100-node solve; IPOPT is its cross-check and its fallback.
 DEFAULT_SOLVER = "riccati"
 
