@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -169,6 +170,18 @@ def _running(pid: int) -> bool:
     return state != "Z"  # a zombie has ended (its parent has not reaped it yet)
 
 
+def _assert_gone(pid: int, message: str) -> None:
+    """Wait up to PASS_GONE_S for process ``pid`` to end; kill it (not left behind by the test
+    either) and fail with ``message`` if it does not."""
+    deadline = time.monotonic() + PASS_GONE_S
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    running = _running(pid)
+    if running:
+        os.kill(pid, signal.SIGKILL)
+    assert not running, message
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_an_interrupted_compile_leaves_no_pass_running_and_no_temporary(
@@ -180,7 +193,6 @@ def test_an_interrupted_compile_leaves_no_pass_running_and_no_temporary(
     behind, no process left running). The signal comes the moment the pass has started (it
     caught subprocess.Popen still waiting for the exec: the compiler ran on)."""
     import threading
-    import time
 
     from starship_mj import interrupts
     from starship_mj.errors import Interrupted
@@ -208,13 +220,7 @@ def test_an_interrupted_compile_leaves_no_pass_running_and_no_temporary(
         cbuild.build(SOURCE, "twice", cache)
     sender.join()
     pid = int(pid_file.read_text())
-    deadline = time.monotonic() + PASS_GONE_S
-    while _running(pid) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    running = _running(pid)
-    if running:
-        os.kill(pid, signal.SIGKILL)  # not left behind by the test either
-    assert not running, "the compiler's pass runs on after the interrupt"
+    _assert_gone(pid, "the compiler's pass runs on after the interrupt")
     assert not list(system_tmp.iterdir()), "a compiler temporary left behind"
     assert not list(cache.iterdir())
 
@@ -265,7 +271,6 @@ def test_a_signal_during_the_spawn_itself_still_ends_the_compiler(tmp_path, monk
     the process id reached the code that kills the compiler's group: the compiler ran on. Held
     back during the spawn, it is raised once the id is known."""
     import threading
-    import time
 
     from starship_mj import interrupts
     from starship_mj.errors import Interrupted
@@ -289,11 +294,5 @@ def test_a_signal_during_the_spawn_itself_still_ends_the_compiler(tmp_path, monk
     with interrupts.handled(), pytest.raises(Interrupted):
         cbuild.build(SOURCE, "twice", cache)
     (pid,) = spawned
-    deadline = time.monotonic() + PASS_GONE_S
-    while _running(pid) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    running = _running(pid)
-    if running:
-        os.kill(pid, signal.SIGKILL)  # not left behind by the test either
-    assert not running, "the compiler runs on after the interrupt"
+    _assert_gone(pid, "the compiler runs on after the interrupt")
     assert not list(cache.iterdir())
