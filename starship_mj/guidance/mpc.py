@@ -113,9 +113,13 @@ class MPCDesign:
 def plan_solver(scenario: Scenario) -> str:
     """The solver of the MPC's plans: the default (:data:`starship_mj.defaults.DEFAULT_SOLVER`),
     or IPOPT when ``[mpc]`` sets a hand-over cost term (the stage-ordered NLP has none:
-    docs/guidance.md)."""
+    docs/guidance.md) or when :data:`starship_mj.cbuild.DISABLE_ENV` asks for no compiled code
+    (riccati runs only in C; the MPC's compiled speed-ups give way to the references, as the
+    flights and the filter do)."""
     m = scenario.mpc
     if m.handover_lateral_weight_s2_per_m2 > 0 or m.handover_sink_weight_s2_per_m2 > 0:
+        return "ipopt"
+    if cbuild.disabled():
         return "ipopt"
     return DEFAULT_SOLVER
 
@@ -126,8 +130,8 @@ def initial_plan(scenario: Scenario, params: VehicleParams) -> Solution:
     build: :func:`optimize.solve`'s fallback); the re-plans it warm-starts and scales use the
     solver that solved it (docs/optimize.md, "Which solver is the default")."""
     nodes = scenario.mpc.nodes
-    key = (content_hash(scenario), params_key(params), nodes)
     solver = plan_solver(scenario)
+    key = (content_hash(scenario), params_key(params), nodes, solver)
     return _PLANS.get(key, lambda: solve(scenario, nodes=nodes, params=params, solver=solver))
 
 
@@ -595,8 +599,11 @@ def replan_solver(design: MPCDesign) -> str:
     """The re-plans' solver: the one that solved ``plan0`` (riccati, or IPOPT where riccati
     could not run or did not converge), IPOPT with a hand-over cost term. With riccati, every
     estimate step's re-planner shares one compiled library (docs/optimize.md, "The stage
-    evaluations in C")."""
+    evaluations in C"); IPOPT when :data:`starship_mj.cbuild.DISABLE_ENV` asks for no compiled
+    code (:func:`plan_solver`)."""
     if handover_term(design) is not None or design.plan0.solver != "riccati":
+        return "ipopt"
+    if cbuild.disabled():
         return "ipopt"
     return "riccati"
 
