@@ -704,10 +704,11 @@ class _Run:
             return mu, None
         if not math.isfinite(self.mu_max):
             self.mu_max = MU_MAX_FACT * self.compl_avg
-        progress = self._progress(d.f, self._theta(d.g, pt.s), e_0)
+        theta = self._theta(d.g, pt.s)
+        progress = self._progress(d.f, theta, e_0)
         if progress:
             self.free = True
-            self.progress_filter.append((d.f, self._theta(d.g, pt.s)))
+            self.progress_filter.append((d.f, theta))
         elif self.free:  # no progress in free mode: a monotone phase
             self.free = False
             mu = self._monotone_mu()

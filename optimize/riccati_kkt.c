@@ -877,8 +877,6 @@ static void ric_stage_multipliers(const RicStage *st, ric_ws *ws, const double *
     for (int i = 0; i < m; i++) y[st->perm[i]] = t[i];
 }
 
-/* RicStage k's Hessian with the barrier's inequality rows (Hb less its diagonal; H itself when
- * there are none) and ws->dd = diag + delta. */
 /* ws->dd = stage k's diag + delta (the passes after the backward one read the Hessian's kept
  * values, hval, and need only this). */
 static void ric_stage_diag(ric_ws *ws, int k, const double *diag, double delta) {
@@ -886,6 +884,8 @@ static void ric_stage_diag(ric_ws *ws, int k, const double *diag, double delta) 
     for (int i = 0; i < nz; i++) ws->dd[i] = diag[ws->og[k] + i] + delta;
 }
 
+/* Stage k's Hessian with the barrier's inequality rows (Hb less its diagonal; H itself when
+ * there are none) and ws->dd = diag + delta. */
 static const double *ric_stage_hessian(ric_ws *ws, int k, const double *H, const double *GI, const double *sig,
                                    const double *diag, double delta) {
     int nz = ws->nx[k] + ws->nu[k], ni = ws->ni[k];
@@ -906,7 +906,7 @@ static const double *ric_stage_hessian(ric_ws *ws, int k, const double *H, const
     return Hb;
 }
 
-/* RicStage k's rows (row-major, [D | C | e]): its own, then those passed back by k + 1 pulled
+/* Stage k's rows (row-major, [D | C | e]): its own, then those passed back by k + 1 pulled
  * through the dynamics, [G B | G A | G b + h]. 0, or -1 when out of memory. */
 static int ric_stack_rows(ric_ws *ws, int k, const double *AB, const double *b, const double *CD, const double *e) {
     RicStage *s = &ws->st[k + 1];
@@ -1061,7 +1061,6 @@ static void ric_forward(ric_ws *ws, const double *g, const double *AB, const dou
         memcpy(mu + omu, ystack, sizeof(double) * (size_t)ws->ne[k]);
         omu += (size_t)ws->ne[k];
         if (k < N) { /* pi_k = -(P x_{k+1} + p + G' nu_{k+1}) */
-            const RicStage *n1 = &ws->st[k + 2];
             const double *nun = ystack + ws->ne[k];
             for (int r = 0; r < nxn; r++) {
                 double sum = wv[r];
@@ -1161,17 +1160,17 @@ static void ric_backward_rhs(ric_ws *ws, const double *g, const double *AB, cons
     for (int k = N; k >= 0; k--) {
         RicStage *s = &ws->st[k + 1];
         int ne = ws->ne[k], nxn = k < N ? ws->nx[k + 1] : 0;
-        const RicStage *n1 = &ws->st[k < N ? k + 2 : 0];
+        const RicStage *n1 = k < N ? &ws->st[k + 2] : NULL;
         const double *bk = b + ws->ob[k];
         memcpy(v, e + ws->oe[k], sizeof(double) * (size_t)ne);
-        for (int i = 0; k < N && i < n1->nr; i++) {
+        for (int i = 0; n1 && i < n1->nr; i++) {
             double sum = n1->h[i];
             for (int l = 0; l < nxn; l++) sum += RIC_AT(n1->G, n1->nr, i, l) * bk[l];
             v[ne + i] = sum;
         }
         ric_stage_diag(ws, k, diag, delta);
-        ric_stage_backward_rhs(s, ws, g + ws->og[k], v, AB + ws->oAB[k], bk, nxn, n1->P, n1->p,
-                               k < N ? n1 : NULL, 0);
+        ric_stage_backward_rhs(s, ws, g + ws->og[k], v, AB + ws->oAB[k], bk, nxn, n1 ? n1->P : NULL,
+                               n1 ? n1->p : NULL, n1, 0);
     }
     RicStage *v0 = &ws->st[0], *s0 = &ws->st[1];
     memcpy(v, s0->h, sizeof(double) * (size_t)v0->m);

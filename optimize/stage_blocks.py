@@ -66,13 +66,6 @@ class _Group:
         outputs = [self.gap, self.path, self.cost, self.grad, *parts, self.jt]
         self.derivs_buffer = _Bound(self.derivs_fun, inputs, outputs)
 
-    def block(self, name: str, pos: int, rows: np.ndarray, zero_at: int) -> np.ndarray:
-        """(nz, len(rows)): index in ``raw`` of the entries (row, col) of the output ``name`` of
-        the group's stage ``pos``, one line per column; a structural zero reads ``zero_at``."""
-        per_stage = self.counts[name] // self.stages.size
-        nonzero = self.nonzero[name][rows, :].T
-        return np.where(nonzero >= 0, self.at[name] + pos * per_stage + nonzero, zero_at)
-
     def load(self, w: np.ndarray, par: np.ndarray, n_fixed: int) -> None:
         self.z[:] = w[self.idx_z]
         self.xn[:] = w[self.idx_xn]
@@ -259,7 +252,8 @@ class StageBlocks:
     def c_evaluator(self, par: np.ndarray) -> Any:
         """The C evaluator of these blocks bound to ``par``
         (:class:`optimize.stage_eval.CEvaluator`: the compiled stage functions called from C,
-        compiled on first use; what the interior point's C loop evaluates through)."""
+        compiled on first use; the interior point's C loop borrows one through
+        :meth:`lend_c_evaluator` instead)."""
         return CEvaluator(self, par)
 
     def lend_c_evaluator(self, par: np.ndarray) -> CEvaluator:

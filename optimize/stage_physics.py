@@ -11,7 +11,7 @@ symbol whose value is known while tracing, as :class:`starship_mj.codegen.ParamE
 flights' C. Its arithmetic is the symbol's (the generated code computes ``0.5 * rho`` at run time,
 the same IEEE operation as the constant it replaces), its truth tests and comparisons are the
 number's (``isp_s > 0``, an aero table's zero harmonics, the widest foot). Every test's outcome is
-recorded: with the sizes, they are the shape (:func:`shape_key`), and vehicles of one shape trace
+recorded: with the sizes, they are the shape (:func:`optimize.stages.stage_shape`), and vehicles of one shape trace
 to the same graph.
 """
 

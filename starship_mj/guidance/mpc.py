@@ -579,9 +579,15 @@ def replanner(
         params = dataclasses.replace(params, aero=params.aero.scaled(force, force, 1.0))
     compiled = compiled_replans(design)
     solver = replan_solver(design)
-    key = (content_hash(problem), params_key(params), content_hash(design.scaling), compiled)
+    key = (
+        content_hash(problem),
+        params_key(params),
+        content_hash(design.scaling),
+        compiled,
+        solver,
+    )
     return _REPLANNERS.get(
-        (*key, solver),
+        key,
         lambda: Replanner(
             bounded(problem),
             design.plan0,
@@ -596,16 +602,11 @@ def replanner(
 
 
 def replan_solver(design: MPCDesign) -> str:
-    """The re-plans' solver: the one that solved ``plan0`` (riccati, or IPOPT where riccati
-    could not run or did not converge), IPOPT with a hand-over cost term. With riccati, every
-    estimate step's re-planner shares one compiled library (docs/optimize.md, "The stage
-    evaluations in C"); IPOPT when :data:`starship_mj.cbuild.DISABLE_ENV` asks for no compiled
-    code (:func:`plan_solver`)."""
-    if handover_term(design) is not None or design.plan0.solver != "riccati":
-        return "ipopt"
-    if cbuild.disabled():
-        return "ipopt"
-    return "riccati"
+    """The re-plans' solver: the one that solved ``plan0`` (:func:`plan_solver`'s: IPOPT with a
+    hand-over cost term or without compiled code; else riccati, or IPOPT where riccati could not
+    run or did not converge). With riccati, every estimate step's re-planner shares one
+    compiled library (docs/optimize.md, "The stage evaluations in C")."""
+    return "riccati" if design.plan0.solver == "riccati" else "ipopt"
 
 
 def handover_term(design: MPCDesign) -> Handover | None:
